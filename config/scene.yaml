@@ -1,0 +1,42 @@
+# The bundled work cell (shared/paper Fig. 6a): a UR arm on a table, a person across the table
+# threading a string, the robot moving an object from A to B. Workspace frame `world`: origin at
+# the robot base, z up, table top at z = 0. Metres and radians throughout.
+scene:
+  frame: world
+  grid:                      # the voxel grid of H and of every cost layer
+    origin: [-0.6, -0.6, -0.2]
+    upper: [1.0, 1.4, 1.0]
+    resolution: 0.025        # 64 x 80 x 48 voxels
+  robot:
+    model: ur5e              # ur5e (Universal Robots' kinematics) | ur3 | ur5 | ur10 | urdf path
+    tf_prefix: ''
+    base_xyz: [0.0, 0.0, 0.0]
+    base_rpy: [0.0, 0.0, 0.0]
+  camera:                    # the skeleton sensor (Azure Kinect depth camera) in the workspace
+    frame: depth_camera_link # frame_id of its body_tracking_data markers
+    xyz: [1.2, -0.3, 0.9]    # camera origin in `world`, metres
+    rpy: [-2.2, 0.0, 0.8]    # fixed-axis roll, pitch, yaw of the camera in `world`, radians
+  obstacles:                 # eq. (5): boxes (centre, full size) and vertical cylinders
+    - {type: box, name: table, center: [0.25, 0.25, -0.03], size: [1.3, 1.5, 0.06]}
+    - {type: cylinder, name: string_post_short, center: [0.22, 0.40, 0.04], radius: 0.02,
+       height: 0.08}
+    - {type: cylinder, name: string_post_long, center: [0.30, 0.58, 0.06], radius: 0.02,
+       height: 0.12}
+  human:                     # where the simulated person stands and works (hacoll_ros.sim)
+    stand_xy: [0.25, 1.15]   # pelvis position on the floor plane, across the table
+    facing_yaw: -1.5708      # facing -y, towards the robot
+    floor_z: -0.75
+    height: 1.75
+    tasks:
+      short:                 # 5 cm string, worked close to the robot base
+        work_center: [0.22, 0.40, 0.10]
+        work_radius: 0.07
+        trial_duration: [8.0, 12.0]
+      long:                  # 20 cm string: a larger region and longer trials
+        work_center: [0.30, 0.58, 0.16]
+        work_radius: 0.16
+        trial_duration: [14.0, 20.0]
+  tasks:                     # robot motions A -> B (joint order of the UR driver)
+    a_to_b:
+      start: [-0.2, -1.2, 1.5, -1.87, -1.5708, 0.0]
+      goal: [1.9, -1.2, 1.5, -1.87, -1.5708, 0.0]

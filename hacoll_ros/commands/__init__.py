@@ -1,0 +1,1 @@
+"""Subcommands of the hacoll CLI, one module each."""

@@ -1,0 +1,1 @@
+"""The paper's experiment: hacoll evaluate and its figures."""

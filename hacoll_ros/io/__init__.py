@@ -1,0 +1,1 @@
+"""File formats: rosbag2 bags, MAP.npz and COST.npz."""

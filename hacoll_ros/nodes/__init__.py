@@ -1,0 +1,1 @@
+"""rclpy nodes of hacoll_ros, one Node subclass per module."""

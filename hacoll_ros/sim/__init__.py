@@ -1,0 +1,1 @@
+"""Seeded simulated human demonstrations (the generator behind bags/)."""

@@ -1,0 +1,56 @@
+"""Setuptools entry for the ament_python package hacoll_ros."""
+
+from glob import glob
+import os
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'hacoll_ros'
+
+NODES = [
+    'skeleton_ingest',
+    'occupancy_mapper',
+    'costmap_publisher',
+    'stomp_planner',
+    'session_recorder',
+    'bag_player',
+]
+
+
+def _tree(src: str, dest: str) -> list:
+    """data_files entries installing every file below ``src`` to ``dest``."""
+    out = []
+    for root, _dirs, files in os.walk(src):
+        if files:
+            out.append((os.path.join(dest, os.path.relpath(root, src)).rstrip('/.'),
+                        [os.path.join(root, f) for f in files]))
+    return out
+
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*', 'benchmarks']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+    ] + _tree('bags', 'share/' + PACKAGE + '/bags'),
+    package_data={PACKAGE: ['py.typed']},
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='hacoll_ros developers',
+    maintainer_email='hacoll@example.com',
+    description='Human-behaviour-aware motion planning for Universal Robots arms.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': (
+            [f'{name} = {PACKAGE}.nodes.{name}:main' for name in NODES]
+            + [
+                f'bringup = {PACKAGE}.nodes.bringup:main',
+                f'hacoll = {PACKAGE}.cli:main',
+            ]
+        ),
+    },
+)
