@@ -35,6 +35,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+        ('share/' + PACKAGE + '/launch', glob('launch/*.py')),
     ] + _tree('bags', 'share/' + PACKAGE + '/bags'),
     package_data={PACKAGE: ['py.typed']},
     install_requires=['setuptools'],
