@@ -34,9 +34,9 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
-        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
         ('share/' + PACKAGE + '/launch', glob('launch/*.py')),
-    ] + _tree('bags', 'share/' + PACKAGE + '/bags'),
+    ] + _tree('config', 'share/' + PACKAGE + '/config')
+    + _tree('bags', 'share/' + PACKAGE + '/bags'),
     package_data={PACKAGE: ['py.typed']},
     install_requires=['setuptools'],
     zip_safe=True,
