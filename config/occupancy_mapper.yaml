@@ -1,0 +1,12 @@
+# occupancy_mapper: /human/skeleton -> H (eq. 1) -> /human/occupancy; ~/reset, ~/save.
+occupancy_mapper:
+  ros__parameters:
+    scene_file: ''                   # '' = bundled config/scene.yaml (grid geometry)
+    body_model_file: ''              # '' = bundled config/body_model.yaml
+    mode: points                     # points (eq. 1) | voxels_once
+    input_topic: /human/skeleton
+    output_topic: /human/occupancy
+    publish_rate: 2.0                # Hz, when H changed
+    save_path: MAP.npz               # written by ~/save (relative to the working directory)
+    initial_map: ''                  # MAP.npz on the scene grid loaded at start; '' = empty
+    log_throttle: 5.0

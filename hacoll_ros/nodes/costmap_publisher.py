@@ -1,0 +1,215 @@
+"""costmap_publisher: the combined cost map (eqs. 2-7) from H and the scene's obstacles.
+
+Subscribes
+    ``/human/occupancy`` (parameter ``input_topic``): the sparse ``sensor_msgs/PointCloud2`` of
+    ``occupancy_mapper`` (fields x, y, z FLOAT32 at voxel centres, count UINT32). LATCHED_QOS.
+    A cloud whose frame differs from the scene grid's, or whose points are not voxel centres
+    of the grid, is rejected (logged, counted) and the last good map is kept.
+
+Publishes (both LATCHED_QOS: reliable, transient local, depth 1)
+    ``/human/costmap`` (parameter ``costmap_topic``): ``sensor_msgs/PointCloud2``, dense: every
+    voxel of the grid in C order (i slowest, k fastest), height 1, width nx*ny*nz, is_dense
+    true; fields ``x, y, z`` (FLOAT32 voxel centres, m) and ``cost`` (FLOAT32);
+    ``header.frame_id`` = grid frame. ``hacoll_ros.ros.conversions.cloud_to_costmap`` turns
+    it back into a ``CostMap`` (grid reconstructed from the centres).
+
+    ``/human/costmap_cloud`` (parameter ``cloud_topic``): ``sensor_msgs/PointCloud2`` with
+    fields ``x, y, z, cost`` (FLOAT32) of the voxels whose cost is above ``cloud_threshold``,
+    for RViz/Foxglove.
+
+    ``~/stats``: ``std_msgs/String`` JSON counters, LATCHED_QOS: ``received``, ``unchanged``
+    (clouds equal to the current H, not recomputed), ``rejected`` (by reason: ``wrong_frame``,
+    ``not_on_grid``, ``malformed``), ``builds``, ``published``, ``last_build_ms``, ``mode``.
+
+At start the cost map of an empty H (obstacles only) is published, so a planner always finds a
+map. The cost map is recomputed only when H differs from the last one used, or when a parameter
+that shapes it (``mode``, ``empty_value``, ``occupied_min_count``) changes at run time.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Any, Mapping
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import String
+
+from hacoll_ros.core.errors import GridError, HacollError
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.ros.conversions import (cloud_to_occupancy, costmap_threshold_cloud,
+                                        costmap_to_cloud, MessageError)
+from hacoll_ros.ros.params import finite_vector, one_of, ParameterTable, ParamSpec, positive
+from hacoll_ros.ros.qos import LATCHED_QOS
+
+NODE_NAME = 'costmap_publisher'
+MODES = ('occ', 'occ_sdf')
+_SHAPING = ('mode', 'empty_value', 'occupied_min_count')
+
+
+def _finite_number(value: Any) -> str | None:
+    return finite_vector(1)([value])
+
+
+def _min_count(value: Any) -> str | None:
+    return None if isinstance(value, int) and value >= 1 else 'must be an integer >= 1'
+
+
+PARAMS = (
+    ParamSpec('scene_file', '', "scene YAML giving grid and obstacles; '' = bundled "
+              'config/scene.yaml', read_only=True),
+    ParamSpec('mode', 'occ_sdf', 'cost of eq. (6) occ or eq. (7) occ_sdf',
+              check=one_of(*MODES), constraints=' | '.join(MODES)),
+    ParamSpec('empty_value', 0.9, 'occH of a voxel where no human was seen (eq. 2)',
+              check=_finite_number),
+    ParamSpec('occupied_min_count', 1, 'H count from which a voxel is human-occupied (for the '
+              'signed distance of eq. 3)', check=_min_count, constraints='>= 1'),
+    ParamSpec('cloud_threshold', 0.5, 'voxels with cost above this go to /human/costmap_cloud',
+              check=_finite_number),
+    ParamSpec('input_topic', '/human/occupancy', 'sparse occupancy PointCloud2 topic',
+              read_only=True),
+    ParamSpec('costmap_topic', '/human/costmap', 'dense cost map PointCloud2 topic',
+              read_only=True),
+    ParamSpec('cloud_topic', '/human/costmap_cloud', 'thresholded cost PointCloud2 topic',
+              read_only=True),
+    ParamSpec('log_throttle', 5.0, 'at most one rejection warning per this many seconds',
+              check=positive),
+)
+
+
+def layer_options(values: Mapping[str, Any]):
+    """Build the ``CostLayerOptions`` the parameter ``values`` describe (ConfigError)."""
+    from hacoll_ros.core.cost_layers import CostLayerOptions
+    return CostLayerOptions(mode=values['mode'], empty_value=float(values['empty_value']),
+                            occupied_min_count=int(values['occupied_min_count']))
+
+
+def _cross_check(values: Mapping[str, Any]) -> str | None:
+    try:
+        layer_options(values)
+    except HacollError as exc:
+        return str(exc)
+    return None
+
+
+class CostmapPublisherNode(Node):
+    """Rebuild and publish the cost map whenever H (or the cost mode) changes."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self.params = ParameterTable(self, PARAMS, cross_check=_cross_check,
+                                     on_change=self._on_change)
+        self._scene = Scene.load(self.params['scene_file'] or None)
+        self._grid = self._scene.grid
+        self._options = layer_options(self.params.values)
+        self._H = np.zeros(self._grid.shape, dtype=np.int64)
+        self._costmap = None
+        self._counts = {'received': 0, 'unchanged': 0, 'builds': 0, 'published': 0,
+                        'last_build_ms': 0.0}
+        self._rejected = {'wrong_frame': 0, 'not_on_grid': 0, 'malformed': 0}
+
+        self._costmap_pub = self.create_publisher(PointCloud2, self.params['costmap_topic'],
+                                                  LATCHED_QOS)
+        self._cloud_pub = self.create_publisher(PointCloud2, self.params['cloud_topic'],
+                                                LATCHED_QOS)
+        self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
+        self.create_subscription(PointCloud2, self.params['input_topic'], self._on_occupancy,
+                                 LATCHED_QOS)
+        self._rebuild()
+        self.get_logger().info(
+            f'cost map ({self.params["mode"]}) on grid {self._grid.shape} @ '
+            f'{self._grid.resolution} m in {self._grid.frame!r}, '
+            f'{len(self._scene.obstacles)} obstacles -> {self.params["costmap_topic"]}')
+
+    # -- parameters ----------------------------------------------------------------------
+    def _on_change(self, changed: set) -> None:
+        self._options = layer_options(self.params.values)
+        self.get_logger().info(f'parameters changed: {sorted(changed)}')
+        if changed & set(_SHAPING):
+            self._rebuild()
+        elif 'cloud_threshold' in changed and self._costmap is not None:
+            self._publish(cost_only=False, cloud_only=True)
+            self._publish_stats()
+
+    # -- input ---------------------------------------------------------------------------
+    def _reject(self, reason: str, detail: str) -> None:
+        self._rejected[reason] += 1
+        self.get_logger().warning(f'occupancy cloud rejected ({reason}): {detail}',
+                                  throttle_duration_sec=float(self.params['log_throttle']))
+        self._publish_stats()
+
+    def _on_occupancy(self, msg: PointCloud2) -> None:
+        self._counts['received'] += 1
+        if msg.header.frame_id != self._grid.frame:
+            self._reject('wrong_frame', f'frame {msg.header.frame_id!r}, grid frame is '
+                         f'{self._grid.frame!r}')
+            return
+        try:
+            H = cloud_to_occupancy(msg, self._grid)
+        except GridError as exc:
+            self._reject('not_on_grid', str(exc))
+            return
+        except (MessageError, HacollError) as exc:
+            self._reject('malformed', str(exc))
+            return
+        if np.array_equal(H, self._H):
+            self._counts['unchanged'] += 1
+            self._publish_stats()
+            return
+        self._H = H
+        self._rebuild()
+
+    # -- output --------------------------------------------------------------------------
+    def _rebuild(self) -> None:
+        from hacoll_ros.core.cost_layers import build_cost_layers
+        t0 = time.perf_counter()
+        layers = build_cost_layers(self._H, self._grid, self._scene.obstacles, self._options)
+        self._costmap = layers.cost_map()
+        self._counts['builds'] += 1
+        self._counts['last_build_ms'] = round(1e3 * (time.perf_counter() - t0), 3)
+        self._publish()
+        self._publish_stats()
+
+    def _publish(self, cost_only: bool = False, cloud_only: bool = False) -> None:
+        stamp = self.get_clock().now().nanoseconds
+        if not cloud_only:
+            self._costmap_pub.publish(costmap_to_cloud(self._costmap, stamp))
+            self._counts['published'] += 1
+        if not cost_only:
+            self._cloud_pub.publish(costmap_threshold_cloud(
+                self._costmap, self.params['cloud_threshold'], stamp))
+
+    def stats(self) -> dict:
+        """Counters as published on ``~/stats``."""
+        return {**self._counts, 'rejected': dict(self._rejected), 'mode': self.params['mode']}
+
+    def _publish_stats(self) -> None:
+        self._stats_pub.publish(String(data=json.dumps(self.stats(), sort_keys=True)))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node until interrupted; returns the exit code."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = CostmapPublisherNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except HacollError as exc:
+        rclpy.logging.get_logger(NODE_NAME).error(f'cannot start: {exc}')
+        code = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,231 @@
+"""occupancy_mapper: accumulate the human occupancy map H (eq. 1) from canonical skeletons.
+
+Subscribes
+    ``/human/skeleton`` (parameter ``input_topic``): ``sensor_msgs/PointCloud2`` in the layout
+    of ``skeleton_ingest`` (fields x, y, z FLOAT32 m, body UINT32, joint UINT16 index into
+    ``CANONICAL_JOINTS``). SENSOR_QOS. Every body of a message is one frame of eq. (1): the
+    body model (``config/body_model.yaml``, ``hacoll_ros.core.body_model``) samples points on
+    its 24 cylindrical links and each point increments its voxel (mode ``points``), or each
+    voxel a link covers is incremented once per frame (mode ``voxels_once``). Messages whose
+    frame differs from the grid frame, malformed or empty messages are rejected and counted.
+
+Publishes
+    ``/human/occupancy`` (parameter ``output_topic``): ``sensor_msgs/PointCloud2``, sparse: one
+    point per voxel with H > 0 at the voxel centre, fields ``x, y, z`` (FLOAT32, m) and
+    ``count`` (UINT32); ``header.frame_id`` = grid frame. LATCHED_QOS (reliable, transient
+    local, depth 1). Sent once at start and then at ``publish_rate`` Hz whenever H changed.
+    The grid geometry is not in the message: every node reads it from the scene file
+    (parameter ``scene_file``).
+
+    ``~/stats``: ``std_msgs/String`` JSON counters, LATCHED_QOS: ``messages``, ``frames``
+    (bodies added), ``points_added``, ``points_dropped`` (outside the grid), ``rejected``
+    (messages by reason: ``wrong_frame``, ``malformed``, ``empty``), ``published``,
+    ``total`` (sum of H), ``max_count``.
+
+Services
+    ``~/reset`` (std_srvs/Trigger): clear H (and publish the empty map).
+    ``~/save`` (std_srvs/Trigger): write MAP.npz (``hacoll_ros.io.maps.save_map``) to the
+    parameter ``save_path``; the response message holds the absolute path or the error.
+
+Parameter ``initial_map``: a MAP.npz loaded at start. A map whose grid geometry (frame, origin,
+resolution, shape) differs from the scene's grid is refused: the node logs the difference and
+exits with status 1 instead of silently starting empty or on the wrong grid.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from hacoll_ros.core.body_model import BodyModel
+from hacoll_ros.core.errors import GridError, HacollError
+from hacoll_ros.core.occupancy import OccupancyMap
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.ros.conversions import cloud_to_skeletons, occupancy_to_cloud
+from hacoll_ros.ros.params import non_empty, one_of, ParameterTable, ParamSpec, positive
+from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
+
+NODE_NAME = 'occupancy_mapper'
+MODES = ('points', 'voxels_once')
+
+PARAMS = (
+    ParamSpec('scene_file', '', "scene YAML giving the grid; '' = bundled config/scene.yaml",
+              read_only=True),
+    ParamSpec('body_model_file', '', "body model YAML; '' = bundled config/body_model.yaml",
+              read_only=True),
+    ParamSpec('mode', 'points', 'points: every sample point increments its voxel (eq. 1); '
+              'voxels_once: each voxel a link covers counts once per frame',
+              check=one_of(*MODES), constraints=' | '.join(MODES)),
+    ParamSpec('input_topic', '/human/skeleton', 'canonical skeleton PointCloud2 topic',
+              read_only=True),
+    ParamSpec('output_topic', '/human/occupancy', 'sparse occupancy PointCloud2 topic',
+              read_only=True),
+    ParamSpec('publish_rate', 2.0, 'rate of /human/occupancy updates when H changed, Hz',
+              check=positive, constraints='> 0'),
+    ParamSpec('save_path', 'MAP.npz', 'file ~/save writes (relative to the working directory)',
+              check=non_empty),
+    ParamSpec('initial_map', '', "MAP.npz loaded at start (must match the scene grid); '' = "
+              'start empty', read_only=True),
+    ParamSpec('log_throttle', 5.0, 'at most one rejection warning per this many seconds',
+              check=positive),
+)
+
+
+class OccupancyMapperNode(Node):
+    """Accumulate H from skeletons; publish it, reset it and save it on request."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self.params = ParameterTable(self, PARAMS, on_change=self._on_change)
+        self._scene = Scene.load(self.params['scene_file'] or None)
+        self._grid = self._scene.grid
+        self._body = BodyModel.load(self.params['body_model_file'] or None)
+        self._map = self._initial_map(self.params['initial_map'])
+        self._counts = {'messages': 0, 'frames': 0, 'points_added': 0, 'points_dropped': 0,
+                        'published': 0}
+        self._rejected = {'wrong_frame': 0, 'malformed': 0, 'empty': 0}
+        self._changed = True
+        self._stats_changed = True
+
+        self._pub = self.create_publisher(PointCloud2, self.params['output_topic'],
+                                          LATCHED_QOS)
+        self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
+        self.create_subscription(PointCloud2, self.params['input_topic'], self._on_skeleton,
+                                 SENSOR_QOS)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.create_service(Trigger, '~/save', self._on_save)
+        self._timer = self.create_timer(1.0 / self.params['publish_rate'], self._tick)
+        self._tick()
+        self.get_logger().info(
+            f'mapping {self.params["input_topic"]} ({self.params["mode"]}) onto grid '
+            f'{self._grid.shape} @ {self._grid.resolution} m in {self._grid.frame!r}; '
+            f'{self._body.num_links} links')
+
+    def _initial_map(self, path: str) -> OccupancyMap:
+        if not path:
+            return OccupancyMap(self._grid)
+        from hacoll_ros.io.maps import load_map
+        loaded = load_map(os.path.expanduser(path))
+        if not loaded.grid.same_geometry(self._grid):
+            raise GridError(f'initial_map {path} has grid {loaded.grid}, the scene grid is '
+                            f'{self._grid}; refusing to start')
+        self.get_logger().info(f'loaded initial map {path}: total {int(loaded.counts.sum())}')
+        return loaded
+
+    def _on_change(self, changed: set) -> None:
+        if 'publish_rate' in changed:
+            self._timer.cancel()
+            self.destroy_timer(self._timer)
+            self._timer = self.create_timer(1.0 / self.params['publish_rate'], self._tick)
+        self.get_logger().info(f'parameters changed: {sorted(changed)}')
+
+    # -- input ---------------------------------------------------------------------------
+    def _reject(self, reason: str, detail: str) -> None:
+        self._rejected[reason] += 1
+        self.get_logger().warning(f'skeleton message rejected ({reason}): {detail}',
+                                  throttle_duration_sec=float(self.params['log_throttle']))
+
+    def _on_skeleton(self, msg: PointCloud2) -> None:
+        self._counts['messages'] += 1
+        self._stats_changed = True
+        if msg.header.frame_id != self._grid.frame:
+            self._reject('wrong_frame', f'frame {msg.header.frame_id!r}, grid frame is '
+                         f'{self._grid.frame!r}')
+            return
+        try:
+            bodies = cloud_to_skeletons(msg)
+        except HacollError as exc:
+            self._reject('malformed', str(exc))
+            return
+        if not bodies:
+            self._reject('empty', 'no bodies')
+            return
+        skeletons = np.stack(list(bodies.values()))
+        added, dropped = self._map.add_skeletons(skeletons, self._body, self.params['mode'])
+        self._counts['frames'] += skeletons.shape[0]
+        self._counts['points_added'] += int(added)
+        self._counts['points_dropped'] += int(dropped)
+        if added:
+            self._changed = True
+
+    # -- output --------------------------------------------------------------------------
+    def _publish_map(self) -> None:
+        self._pub.publish(occupancy_to_cloud(self._map.counts, self._grid,
+                                             self.get_clock().now().nanoseconds))
+        self._counts['published'] += 1
+        self._changed = False
+        self._stats_changed = True
+
+    def _tick(self) -> None:
+        if self._changed:
+            self._publish_map()
+        if self._stats_changed:
+            self._stats_changed = False
+            self._stats_pub.publish(String(data=json.dumps(self.stats(), sort_keys=True)))
+
+    def stats(self) -> dict:
+        """Counters as published on ``~/stats``."""
+        counts = self._map.counts
+        return {**self._counts, 'rejected': dict(self._rejected),
+                'total': int(counts.sum()), 'max_count': int(counts.max()) if counts.size else 0}
+
+    # -- services ------------------------------------------------------------------------
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        self._map.reset()
+        self._publish_map()
+        self._tick()
+        response.success = True
+        response.message = 'occupancy map cleared'
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_save(self, request: Trigger.Request, response: Trigger.Response
+                 ) -> Trigger.Response:
+        from hacoll_ros.io.maps import save_map
+        path = Path(os.path.expanduser(self.params['save_path'])).resolve()
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            save_map(path, self._map, mode=self.params['mode'])
+        except (HacollError, OSError) as exc:
+            response.success = False
+            response.message = f'cannot save {path}: {exc}'
+            self.get_logger().error(response.message)
+            return response
+        response.success = True
+        response.message = str(path)
+        self.get_logger().info(f'saved occupancy map to {path}')
+        return response
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node until interrupted; returns the exit code."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = OccupancyMapperNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except HacollError as exc:
+        rclpy.logging.get_logger(NODE_NAME).error(f'cannot start: {exc}')
+        code = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,285 @@
+"""skeleton_ingest: tracker skeletons -> canonical skeletons in the workspace frame.
+
+Subscribes
+    ``body_tracking_data`` (parameter ``marker_topic``; ``''`` = off):
+    ``visualization_msgs/MarkerArray`` in the Azure Kinect driver layout (all bodies in one
+    message, marker id = body_id * 100 + joint index in ``marker_profile`` order, DELETE and
+    DELETEALL markers ignored). SENSOR_QOS.
+
+    parameter ``pose_topic`` (``''`` = off): ``geometry_msgs/PoseArray``, one body (id 0) with
+    one pose per joint of ``pose_profile`` in profile order. SENSOR_QOS.
+
+Publishes
+    ``/human/skeleton`` (parameter ``output_topic``): ``sensor_msgs/PointCloud2``, one message
+    per input message holding every accepted body; ``header.frame_id`` = workspace frame (the
+    scene's ``frame``, default ``world``), ``header.stamp`` = source stamp; fields ``x, y, z``
+    (FLOAT32, metres), ``body`` (UINT32, source body id), ``joint`` (UINT16, index into
+    ``hacoll_ros.core.skeleton.CANONICAL_JOINTS``, the 32 K4ABT joints); only the joints the
+    source provides. Little endian, packed (point_step 14), height 1. SENSOR_QOS (best effort).
+    Nothing is published for a message without an accepted body.
+
+    ``~/stats``: ``std_msgs/String`` holding JSON counters, LATCHED_QOS, sent every
+    ``stats_period`` s when they changed: ``messages`` (received), ``empty_messages``,
+    ``malformed`` (messages that could not be decoded), ``accepted`` (bodies), ``rejected``
+    (bodies by reason: ``non_finite``, ``missing_joints``, ``bone_length``, ``wrong_frame``,
+    ``outside_grid``, ``empty``), ``published`` (messages).
+
+Processing (``hacoll_ros.core.skeleton.SkeletonIngestor``): a body whose ``frame_id`` is
+``camera_frame`` is transformed by the static camera -> workspace extrinsic (``camera_xyz`` and
+``camera_rpy``, or ``camera_quat`` when set; defaults from the scene file's ``camera:``); a body
+already in the workspace frame passes untransformed; any other frame is rejected. Bodies with
+NaN/inf, missing required joints or impossible bone lengths are rejected and counted, with a
+throttled warning; the good bodies of the same message still flow.
+
+Parameters: see :data:`STATIC_PARAMS` and :func:`scene_params` (``ros2 param describe``).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Mapping
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseArray
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import String
+from visualization_msgs.msg import MarkerArray
+
+from hacoll_ros.core.errors import ConfigError, HacollError
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.skeleton import (CORE_JOINTS, get_profile, IngestedSkeleton, IngestStats,
+                                      JOINT_INDEX,
+                                      SkeletonCheckOptions, SkeletonIngestor,
+                                      transform_from_xyz_quat, transform_from_xyz_rpy)
+from hacoll_ros.ros.conversions import skeletons_to_cloud
+from hacoll_ros.ros.params import (finite_vector, non_negative, ParameterTable, ParamSpec,
+                                   positive)
+from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
+
+NODE_NAME = 'skeleton_ingest'
+
+
+def _profile_check(value: Any) -> str | None:
+    try:
+        get_profile(value)
+    except ConfigError as exc:
+        return str(exc)
+    return None
+
+
+def _joints_check(value: Any) -> str | None:
+    bad = [j for j in value if str(j).lower() not in JOINT_INDEX]
+    return f'unknown canonical joints {bad}' if bad else None
+
+
+def _quat_check(value: Any) -> str | None:
+    reason = finite_vector(0, 4)(value)
+    if reason is None and value and float(np.linalg.norm(value)) < 1e-6:
+        reason = 'quaternion must be non-zero'
+    return reason
+
+
+STATIC_PARAMS = (
+    ParamSpec('scene_file', '', "scene YAML giving frame, grid and camera; '' = bundled "
+              'config/scene.yaml', read_only=True),
+    ParamSpec('marker_topic', 'body_tracking_data', "Azure-Kinect-style MarkerArray topic; "
+              "'' = no MarkerArray input", read_only=True),
+    ParamSpec('marker_profile', 'azure_kinect', 'joint profile of the markers (marker id % 100 '
+              'indexes it): azure_kinect, kinect_v2, openni or a profile YAML path',
+              check=_profile_check, read_only=True),
+    ParamSpec('pose_topic', '', "PoseArray topic (one body, one pose per joint); '' = off",
+              read_only=True),
+    ParamSpec('pose_profile', 'azure_kinect', 'joint profile of the PoseArray poses',
+              check=_profile_check, read_only=True),
+    ParamSpec('output_topic', '/human/skeleton', 'canonical skeleton PointCloud2 topic',
+              read_only=True),
+    ParamSpec('required_joints', list(CORE_JOINTS), 'canonical joints a body must provide',
+              check=_joints_check),
+    ParamSpec('min_bone_length', 0.01, 'shortest plausible bone, m', check=non_negative,
+              constraints='>= 0 and < max_bone_length'),
+    ParamSpec('max_bone_length', 0.8, 'longest plausible bone, m', check=positive,
+              constraints='> min_bone_length'),
+    ParamSpec('max_abs_coordinate', 100.0, 'largest plausible |coordinate| of a joint, m',
+              check=positive),
+    ParamSpec('reject_outside_grid', False, 'reject bodies with no joint inside the grid'),
+    ParamSpec('log_throttle', 5.0, 'at most one rejection warning per this many seconds',
+              check=positive),
+    ParamSpec('stats_period', 1.0, 'period of the ~/stats counters, s', check=positive,
+              read_only=True),
+)
+
+
+def scene_params(scene: Scene) -> tuple[ParamSpec, ...]:
+    """Camera parameters whose defaults come from the scene file's ``camera:`` block."""
+    cam = dict(scene.raw.get('camera') or {})
+    xyz = [float(v) for v in cam.get('xyz', [0.0, 0.0, 0.0])]
+    rpy = [float(v) for v in cam.get('rpy', [0.0, 0.0, 0.0])]
+    quat = [float(v) for v in cam.get('quat', [])]
+    return (
+        ParamSpec('camera_frame', str(cam.get('frame', 'depth_camera_link')),
+                  'frame_id of the tracker messages (the camera frame)',
+                  check=lambda v: None if str(v).strip() else 'must not be empty'),
+        ParamSpec('camera_xyz', xyz, 'camera origin in the workspace frame, m',
+                  check=finite_vector(3)),
+        ParamSpec('camera_rpy', rpy, 'camera orientation in the workspace frame: fixed-axis '
+                  'roll, pitch, yaw, rad (used when camera_quat is empty)',
+                  check=finite_vector(3)),
+        ParamSpec('camera_quat', quat, 'camera orientation as quaternion x, y, z, w; empty = '
+                  'use camera_rpy', check=_quat_check, array_type='double_array'),
+    )
+
+
+def build_ingestor(values: Mapping[str, Any], scene: Scene,
+                   profile: str = 'marker_profile') -> SkeletonIngestor:
+    """Build the ingestor the parameter ``values`` describe for one input (ConfigError).
+
+    ``profile`` names the parameter holding the input's joint profile (``marker_profile`` or
+    ``pose_profile``).
+    """
+    check = SkeletonCheckOptions(required_joints=tuple(values['required_joints']),
+                                 min_bone_length=values['min_bone_length'],
+                                 max_bone_length=values['max_bone_length'],
+                                 max_abs_coordinate=values['max_abs_coordinate'])
+    if values['camera_quat']:
+        T = transform_from_xyz_quat(values['camera_xyz'], values['camera_quat'])
+    else:
+        T = transform_from_xyz_rpy(values['camera_xyz'], values['camera_rpy'])
+    return SkeletonIngestor(get_profile(values[profile]), T,
+                            camera_frame=values['camera_frame'], world_frame=scene.frame,
+                            check=check,
+                            grid=scene.grid if values['reject_outside_grid'] else None)
+
+
+class SkeletonIngestNode(Node):
+    """Decode tracker messages, transform, check and publish canonical skeletons."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self._scene: Scene | None = None
+        self.params = ParameterTable(self, STATIC_PARAMS, cross_check=self._cross_check,
+                                     on_change=self._on_change)
+        self._scene = Scene.load(self.params['scene_file'] or None)
+        self.params.declare(scene_params(self._scene))
+        self._ingestors = self._build_ingestors(IngestStats())
+        self._counts = {'messages': 0, 'malformed': 0, 'published': 0}
+        self._stats_dirty = True
+
+        self._pub = self.create_publisher(PointCloud2, self.params['output_topic'], SENSOR_QOS)
+        self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
+        self._subs = []
+        if self.params['marker_topic']:
+            self._subs.append(self.create_subscription(
+                MarkerArray, self.params['marker_topic'], self._on_markers, SENSOR_QOS))
+        if self.params['pose_topic']:
+            self._subs.append(self.create_subscription(
+                PoseArray, self.params['pose_topic'], self._on_poses, SENSOR_QOS))
+        if not self._subs:
+            self.get_logger().warning('no input: marker_topic and pose_topic are both empty')
+        self.create_timer(self.params['stats_period'], self._publish_stats)
+        self._publish_stats()
+        self.get_logger().info(
+            f'ingesting {self.params["marker_topic"] or "-"} (markers, '
+            f'{self.params["marker_profile"]}) and {self.params["pose_topic"] or "-"} (poses, '
+            f'{self.params["pose_profile"]}) from frame {self.params["camera_frame"]!r} into '
+            f'{self._scene.frame!r} on {self.params["output_topic"]}')
+
+    # -- parameters ----------------------------------------------------------------------
+    def _cross_check(self, values: Mapping[str, Any]) -> str | None:
+        if self._scene is None or 'camera_xyz' not in values:
+            return None
+        try:
+            build_ingestor(values, self._scene)
+        except HacollError as exc:
+            return str(exc)
+        return None
+
+    def _build_ingestors(self, stats: IngestStats) -> dict[str, SkeletonIngestor]:
+        out = {}
+        for key in ('marker_profile', 'pose_profile'):
+            out[key] = build_ingestor(self.params.values, self._scene, key)
+            out[key].stats = stats  # one set of counters for both inputs
+        return out
+
+    def _on_change(self, changed: set) -> None:
+        self._ingestors = self._build_ingestors(self._ingestors['marker_profile'].stats)
+        self.get_logger().info(f'parameters changed: {sorted(changed)}')
+
+    # -- input ---------------------------------------------------------------------------
+    def _on_markers(self, msg) -> None:
+        from hacoll_ros.io.skeleton_decode import bodies_from_marker_array
+        self._handle(msg, bodies_from_marker_array, self._ingestors['marker_profile'])
+
+    def _on_poses(self, msg) -> None:
+        from hacoll_ros.io.skeleton_decode import bodies_from_pose_array
+        self._handle(msg, bodies_from_pose_array, self._ingestors['pose_profile'])
+
+    def _handle(self, msg, decode, ingestor: SkeletonIngestor) -> None:
+        self._counts['messages'] += 1
+        self._stats_dirty = True
+        throttle = float(self.params['log_throttle'])
+        try:
+            bodies = decode(msg, ingestor.profile)
+        except HacollError as exc:
+            self._counts['malformed'] += 1
+            self.get_logger().warning(f'malformed message dropped: {exc}',
+                                      throttle_duration_sec=throttle)
+            return
+        if not bodies:
+            ingestor.ingest(bodies)
+            self.get_logger().warning('empty message dropped', throttle_duration_sec=throttle)
+            return
+        accepted = []
+        for body in bodies:
+            res = ingestor.ingest_body(body)
+            if isinstance(res, IngestedSkeleton):
+                accepted.append(res)
+            else:
+                self.get_logger().warning(
+                    f'body {body.body_id} in frame {body.frame_id!r} rejected: {res.value}',
+                    throttle_duration_sec=throttle)
+        if not accepted:
+            return
+        cloud = skeletons_to_cloud([(s.body_id, s.joints) for s in accepted],
+                                   self._scene.frame, accepted[0].stamp_ns)
+        self._pub.publish(cloud)
+        self._counts['published'] += 1
+
+    # -- stats ---------------------------------------------------------------------------
+    def stats(self) -> dict:
+        """Counters as published on ``~/stats``."""
+        s = self._ingestors['marker_profile'].stats
+        return {**self._counts, 'empty_messages': s.empty_messages, 'accepted': s.accepted,
+                'rejected': dict(s.rejected), 'total_rejected': s.total_rejected}
+
+    def _publish_stats(self) -> None:
+        if not self._stats_dirty:
+            return
+        self._stats_dirty = False
+        self._stats_pub.publish(String(data=json.dumps(self.stats(), sort_keys=True)))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node until interrupted; returns the exit code."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = SkeletonIngestNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except HacollError as exc:
+        rclpy.logging.get_logger(NODE_NAME).error(f'cannot start: {exc}')
+        code = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
