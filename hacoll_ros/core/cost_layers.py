@@ -1,0 +1,342 @@
+"""Cost layers from the occupancy map H: eqs. (2)-(7) of the paper.
+
+- occH (eq. 2): ``log(H + 1) / log(maxH + 1)`` where H > 0 and ``log(0.9 + 1) / log(maxH + 1)``
+  where H = 0 (the paper prints ``log(H[m(p) + 1])``, a typo). An empty map (maxH = 0) has
+  no human information: occH = 0 everywhere.
+- sdf (the sdf(H, p) of eq. 3): signed distance in metres to the boundary of the
+  human-occupied region O = {H >= occupied_min_count}, negative inside, positive outside.
+  Boundary convention: the boundary is the set of voxel faces between an occupied and a free
+  voxel, so a voxel's value is the Euclidean distance between its centre and the nearest centre
+  of the other class minus half a voxel: ``sdf = d_free - res/2`` for a free voxel,
+  ``sdf = -(d_occupied - res/2)`` for an occupied one. Neighbours across the boundary get
+  +-res/2 and the trilinear interpolation of the field is 0 exactly on the boundary faces.
+  Degenerate maps: with no occupied voxel sdf = +D everywhere, with no free voxel sdf = -D,
+  D being the grid's diagonal length (larger than any distance inside the grid).
+- sdfH (eq. 3): ``(atan(maxSH) - atan(sdf)) / (atan(maxSH) - atan(minSH))`` with maxSH and
+  minSH the largest and smallest sdf of the map; when maxSH = minSH (a degenerate map) sdfH is
+  0 without occupied voxels and 1 when every voxel is occupied.
+- pencost (eq. 4) = occH * sdfH; obstacle (eq. 5) = 1 where a voxel centre is inside a static
+  obstacle; cost = occH + obstacle (eq. 6, mode ``occ``) or pencost + obstacle (eq. 7, mode
+  ``occ_sdf``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import logging
+import math
+
+import numpy as np
+
+from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.errors import ConfigError, GridError
+from hacoll_ros.core.grid import VoxelGrid
+from hacoll_ros.core.obstacles import Box, Cylinder, ObstacleSet
+
+_LOG = logging.getLogger(__name__)
+
+try:  # the edt package is 2-4x faster than scipy on 100^3 grids
+    import edt as _edt
+except ImportError:  # pragma: no cover - exercised only without the package
+    _edt = None
+    _LOG.debug('edt package not available: signed distance falls back to scipy')
+
+MODES = ('occ', 'occ_sdf')
+
+
+@dataclass(frozen=True)
+class CostLayerOptions:
+    """Options of :func:`build_cost_layers`.
+
+    Parameters
+    ----------
+    mode
+        ``occ`` (eq. 6) or ``occ_sdf`` (eq. 7).
+    empty_value
+        The stand-in count of an unvisited voxel in eq. (2) (paper: 0.9); in [0, 1).
+    occupied_min_count
+        Voxels with H >= this count form the human-occupied region of the sdf (>= 1).
+    threads
+        Threads of the ``edt`` distance transform.
+
+    """
+
+    mode: str = 'occ_sdf'
+    empty_value: float = 0.9
+    occupied_min_count: int = 1
+    threads: int = 2
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError(f'cost mode must be one of {MODES}, got {self.mode!r}')
+        ev = float(self.empty_value)
+        if not (np.isfinite(ev) and 0.0 <= ev < 1.0):
+            raise ConfigError(f'empty_value must be in [0, 1), got {self.empty_value!r}')
+        object.__setattr__(self, 'empty_value', ev)
+        omc = int(self.occupied_min_count)
+        if omc < 1 or omc != self.occupied_min_count:
+            raise ConfigError('occupied_min_count must be an integer >= 1, got '
+                              f'{self.occupied_min_count!r}')
+        object.__setattr__(self, 'occupied_min_count', omc)
+        th = int(self.threads)
+        if th < 1 or th > 64:
+            raise ConfigError(f'threads must be in 1..64, got {self.threads!r}')
+        object.__setattr__(self, 'threads', th)
+
+
+def _counts(H: np.ndarray) -> np.ndarray:
+    arr = np.asarray(H)
+    if arr.ndim != 3:
+        raise GridError(f'H must be a 3-D array, got shape {arr.shape}')
+    if arr.dtype.kind == 'f' and not np.all(np.isfinite(arr)):
+        raise GridError('H must be finite')
+    if arr.size and arr.min() < 0:
+        raise GridError('H must be >= 0')
+    return arr
+
+
+def occ_layer(H: np.ndarray, empty_value: float = 0.9) -> np.ndarray:
+    """Eq. (2): occH of every voxel, dimensionless in [0, 1].
+
+    Parameters
+    ----------
+    H
+        Occupancy counts, shape (nx, ny, nz), >= 0.
+    empty_value
+        Stand-in count of unvisited voxels (0.9).
+
+    Returns
+    -------
+    numpy.ndarray
+        float64 array of H's shape; all zeros when maxH = 0.
+
+    """
+    arr = _counts(H)
+    max_h = float(arr.max()) if arr.size else 0.0
+    if max_h <= 0.0:
+        return np.zeros(arr.shape)
+    denom = math.log(max_h + 1.0)
+    if arr.dtype.kind in 'iub' and max_h <= 1 << 20:
+        # H takes few distinct values: a lookup table is much faster than log over the grid
+        table = np.log1p(np.arange(int(max_h) + 1, dtype=float)) / denom
+        table[0] = math.log1p(empty_value) / denom
+        return table[arr]
+    out = np.log1p(arr.astype(float))
+    out[arr == 0] = math.log1p(empty_value)
+    out /= denom
+    return out
+
+
+def _edt_pair_scipy(occupied: np.ndarray, resolution: float) -> np.ndarray:
+    from scipy import ndimage
+    d_out = ndimage.distance_transform_edt(~occupied, sampling=resolution)
+    d_in = ndimage.distance_transform_edt(occupied, sampling=resolution)
+    return np.where(occupied, d_in, d_out)
+
+
+def signed_distance(occupied: np.ndarray, resolution: float, threads: int = 2,
+                    backend: str = 'auto') -> np.ndarray:
+    """Signed distance (metres) to the boundary of the occupied region (see module doc).
+
+    Parameters
+    ----------
+    occupied
+        Boolean grid, True in the human-occupied region.
+    resolution
+        Voxel edge length, metres.
+    threads
+        Threads of the ``edt`` backend.
+    backend
+        ``auto`` (``edt`` when importable, else scipy), ``edt`` or ``scipy``.
+
+    Returns
+    -------
+    numpy.ndarray
+        float64 array of the same shape: negative inside, positive outside.
+
+    """
+    occ = np.ascontiguousarray(np.asarray(occupied, dtype=bool))
+    res = float(resolution)
+    if not (np.isfinite(res) and res > 0):
+        raise ConfigError(f'resolution must be > 0 m, got {resolution!r}')
+    diag = float(np.linalg.norm(np.asarray(occ.shape, dtype=float))) * res
+    n_occ = int(occ.sum())
+    if n_occ == 0:
+        return np.full(occ.shape, diag)
+    if n_occ == occ.size:
+        return np.full(occ.shape, -diag)
+    if backend not in ('auto', 'edt', 'scipy'):
+        raise ConfigError(f'unknown distance backend {backend!r}')
+    if backend == 'edt' and _edt is None:
+        raise ConfigError('the edt package is not installed')
+    if backend == 'scipy' or _edt is None:
+        dist = _edt_pair_scipy(occ, res)
+    else:
+        # one multi-label pass: the distance of every voxel to the nearest voxel centre of
+        # the other label, i.e. d_in on occupied voxels and d_out on free ones
+        labels = occ.view(np.uint8) + np.uint8(1)
+        dist = _edt.edt(labels, anisotropy=(res, res, res), black_border=False,
+                        parallel=int(threads)).astype(np.float64, copy=False)
+    half = 0.5 * res
+    dist -= half
+    np.negative(dist, out=dist, where=occ)
+    return dist
+
+
+def sdf_layer(sdf: np.ndarray, occupied_any: bool | None = None) -> np.ndarray:
+    """Eq. (3): sdfH from the signed distance field, dimensionless in [0, 1].
+
+    Parameters
+    ----------
+    sdf
+        Signed distance, metres (from :func:`signed_distance`).
+    occupied_any
+        For a constant field (maxSH = minSH): whether the map has occupied voxels (then 1
+        everywhere) or not (0). ``None`` infers it from the sign of the field.
+
+    Returns
+    -------
+    numpy.ndarray
+        float64 array of the same shape: 1 at the deepest inside point, 0 farthest outside.
+
+    """
+    s = np.asarray(sdf, dtype=float)
+    if s.size == 0:
+        return np.zeros(s.shape)
+    if not np.all(np.isfinite(s)):
+        raise GridError('sdf must be finite')
+    max_sh, min_sh = float(s.max()), float(s.min())
+    if max_sh == min_sh:
+        full = (min_sh < 0) if occupied_any is None else bool(occupied_any)
+        return np.full(s.shape, 1.0 if full else 0.0)
+    top = math.atan(max_sh)
+    out = np.arctan(s)
+    np.subtract(top, out, out=out)
+    out /= top - math.atan(min_sh)
+    return out
+
+
+def pencost_layer(occ: np.ndarray, sdfH: np.ndarray) -> np.ndarray:
+    """Eq. (4): pencost = occH * sdfH."""
+    return np.multiply(occ, sdfH)
+
+
+def obstacle_layer(obstacles: ObstacleSet | None, grid: VoxelGrid) -> np.ndarray:
+    """Eq. (5) on the grid: 1.0 where the voxel centre is inside an obstacle, else 0.0.
+
+    Boxes and vertical cylinders are rasterized separably along the axes, which gives the same
+    voxels as ``ObstacleSet.rasterize`` in a fraction of the time.
+    """
+    out = np.zeros(grid.shape, dtype=bool)
+    if obstacles is None or len(obstacles) == 0:
+        return out.astype(float)
+    axes = [grid.origin[a] + (np.arange(grid.shape[a]) + 0.5) * grid.resolution
+            for a in range(3)]
+    others = []
+    for ob in obstacles.obstacles:
+        if isinstance(ob, Box):
+            half = 0.5 * ob.size
+            m = [np.abs(axes[a] - ob.center[a]) - half[a] <= 0.0 for a in range(3)]
+            out |= m[0][:, None, None] & m[1][None, :, None] & m[2][None, None, :]
+        elif isinstance(ob, Cylinder):
+            radial = np.hypot(axes[0][:, None] - ob.center[0],
+                              axes[1][None, :] - ob.center[1]) <= ob.radius
+            mz = np.abs(axes[2] - ob.center[2]) <= 0.5 * ob.height
+            out |= radial[:, :, None] & mz[None, None, :]
+        else:
+            others.append(ob)
+    if others:
+        out |= ObstacleSet(tuple(others)).contains(grid.centers())
+    return out.astype(float)
+
+
+def combined_cost(occ: np.ndarray, pencost: np.ndarray, obstacle: np.ndarray,
+                  mode: str = 'occ_sdf') -> np.ndarray:
+    """Eq. (6) (``occ``: occH + obstacle) or eq. (7) (``occ_sdf``: pencost + obstacle)."""
+    if mode == 'occ':
+        return np.add(occ, obstacle)
+    if mode == 'occ_sdf':
+        return np.add(pencost, obstacle)
+    raise ConfigError(f'cost mode must be one of {MODES}, got {mode!r}')
+
+
+@dataclass(frozen=True, eq=False)
+class CostLayers:
+    """Every layer of the cost map on one grid (float64 arrays of ``grid.shape``).
+
+    Attributes
+    ----------
+    occ, sdf, sdfH, pencost, obstacle, cost
+        occH (eq. 2), signed distance (m), sdfH (eq. 3), pencost (eq. 4), obstacle (eq. 5)
+        and the combined cost (eq. 6 or 7 by ``mode``).
+    grid
+        Their geometry.
+    mode
+        ``occ`` or ``occ_sdf``.
+
+    """
+
+    occ: np.ndarray
+    sdf: np.ndarray
+    sdfH: np.ndarray
+    pencost: np.ndarray
+    obstacle: np.ndarray
+    cost: np.ndarray
+    grid: VoxelGrid
+    mode: str = 'occ_sdf'
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError(f'cost mode must be one of {MODES}, got {self.mode!r}')
+        for name in ('occ', 'sdf', 'sdfH', 'pencost', 'obstacle', 'cost'):
+            arr = np.asarray(self.grid.check_array(getattr(self, name), name), dtype=float)
+            object.__setattr__(self, name, arr)
+
+    def cost_map(self, outside: float | None = None) -> CostMap:
+        """The combined cost as a :class:`CostMap` (outside = the map's minimum by default)."""
+        return CostMap(self.grid, self.cost, outside=outside, mode=self.mode)
+
+    def layer(self, name: str) -> np.ndarray:
+        """Layer by name (``occ``, ``sdf``, ``sdfH``, ``pencost``, ``obstacle``, ``cost``)."""
+        if name not in ('occ', 'sdf', 'sdfH', 'pencost', 'obstacle', 'cost'):
+            raise ConfigError(f'unknown cost layer {name!r}')
+        return getattr(self, name)
+
+
+def build_cost_layers(H: np.ndarray, grid: VoxelGrid, obstacles: ObstacleSet | None = None,
+                      options: CostLayerOptions | None = None,
+                      obstacle: np.ndarray | None = None) -> CostLayers:
+    """All layers of eqs. (2)-(7) from the counts H.
+
+    Parameters
+    ----------
+    H
+        Occupancy counts on ``grid`` (or an OccupancyMap's ``counts``).
+    grid
+        Geometry of H.
+    obstacles
+        Static obstacles for eq. (5); ``None`` = none.
+    options
+        Mode and eq. (2)/(3) parameters.
+    obstacle
+        A precomputed obstacle layer (from :func:`obstacle_layer`) to reuse instead of
+        rasterizing ``obstacles`` again.
+
+    Returns
+    -------
+    CostLayers
+
+    """
+    opts = options or CostLayerOptions()
+    arr = _counts(grid.check_array(H, 'H'))
+    occ = occ_layer(arr, opts.empty_value)
+    occupied = arr >= opts.occupied_min_count
+    sdf = signed_distance(occupied, grid.resolution, threads=opts.threads)
+    sdfH = sdf_layer(sdf, occupied_any=bool(occupied.any()))
+    pen = pencost_layer(occ, sdfH)
+    if obstacle is None:
+        obs = obstacle_layer(obstacles, grid)
+    else:
+        obs = np.asarray(grid.check_array(obstacle, 'obstacle layer'), dtype=float)
+    cost = combined_cost(occ, pen, obs, opts.mode)
+    return CostLayers(occ, sdf, sdfH, pen, obs, cost, grid, opts.mode)

@@ -1,0 +1,302 @@
+"""Human occupancy map H (the paper's eq. 1), accumulated from body sample points.
+
+Two counting modes:
+
+- ``points`` (eq. 1 exactly): every sample point p_m^n of every link increments the voxel
+  m(p) it falls in, so a voxel can gain several counts from one frame.
+- ``voxels_once``: the links are rasterized exactly - a voxel belongs to a link when its centre
+  lies within the link radius of the link's axis segment (a capsule: the cylinder with
+  hemispherical end caps) - and each voxel gains at most 1 per frame, whatever the number of
+  links covering it.
+
+Points (or covered voxel centres) outside the grid are counted in ``dropped`` and never clipped
+into the border. NaN sample points (links whose joints a profile lacks) are not points: they are
+neither added nor dropped.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from hacoll_ros.core.errors import ConfigError, GridError
+from hacoll_ros.core.grid import VoxelGrid
+
+_LOG = logging.getLogger(__name__)
+
+MODES = ('points', 'voxels_once')
+
+#: Frames processed per batch (bounds the memory of the vectorized update).
+BATCH_FRAMES = 1024
+
+
+class OccupancyMap:
+    """Integer occupancy counts H[i, j, k] on a voxel grid.
+
+    Parameters
+    ----------
+    grid
+        Geometry of the map.
+    counts
+        Initial counts, shape ``grid.shape``, non-negative integers; default zeros.
+    frames, dropped
+        Initial values of the frame and dropped-point counters.
+
+    """
+
+    def __init__(self, grid: VoxelGrid, counts: np.ndarray | None = None, frames: int = 0,
+                 dropped: int = 0) -> None:
+        self.grid = grid
+        if counts is None:
+            self._H = np.zeros(grid.shape, dtype=np.int64)
+        else:
+            arr = grid.check_array(counts, 'occupancy counts')
+            if arr.dtype.kind not in 'iub':
+                if not np.all(np.isfinite(arr)) or np.any(arr != np.round(arr)):
+                    raise GridError('occupancy counts must be integers')
+            arr = arr.astype(np.int64)
+            if np.any(arr < 0):
+                raise GridError('occupancy counts must be >= 0')
+            self._H = np.ascontiguousarray(arr)
+        self._flat = self._H.reshape(-1)
+        self._frames = int(frames)
+        self._dropped = int(dropped)
+        self._skipped = 0
+        self._revision = 0
+
+    # -- state ----------------------------------------------------------------------------
+    @property
+    def counts(self) -> np.ndarray:
+        """H as a read-only int64 view, shape ``grid.shape``."""
+        view = self._H.view()
+        view.setflags(write=False)
+        return view
+
+    @property
+    def max_count(self) -> int:
+        """maxH of eq. (2)."""
+        return int(self._H.max()) if self._H.size else 0
+
+    @property
+    def total(self) -> int:
+        """Sum of all counts (increments so far)."""
+        return int(self._H.sum())
+
+    @property
+    def frames(self) -> int:
+        """Skeleton frames accumulated."""
+        return self._frames
+
+    @property
+    def dropped(self) -> int:
+        """Points (or covered voxels) that fell outside the grid."""
+        return self._dropped
+
+    @property
+    def skipped_nonfinite(self) -> int:
+        """Non-finite points passed to :meth:`add_points` (not counted anywhere else)."""
+        return self._skipped
+
+    @property
+    def revision(self) -> int:
+        """Increases whenever the counts change (for "recompute only when changed")."""
+        return self._revision
+
+    def reset(self) -> None:
+        """Set every count and counter to zero."""
+        self._H[...] = 0
+        self._frames = 0
+        self._dropped = 0
+        self._skipped = 0
+        self._revision += 1
+
+    def copy(self) -> 'OccupancyMap':
+        """Independent copy."""
+        out = OccupancyMap(self.grid, self._H.copy(), self._frames, self._dropped)
+        out._skipped = self._skipped
+        return out
+
+    def merge(self, other: 'OccupancyMap') -> None:
+        """Add the counts and counters of a map with the same geometry."""
+        self.grid.require_same(other.grid)
+        self._H += other._H
+        self._frames += other.frames
+        self._dropped += other.dropped
+        self._skipped += other.skipped_nonfinite
+        self._revision += 1
+
+    # -- updates --------------------------------------------------------------------------
+    def _add_flat(self, flat: np.ndarray) -> None:
+        if flat.size:
+            self._flat += np.bincount(flat, minlength=self._flat.size)
+            self._revision += 1
+
+    def add_points(self, points: np.ndarray) -> tuple[int, int]:
+        """Eq. (1): increment the voxel of every point.
+
+        Parameters
+        ----------
+        points
+            Points in the grid frame, metres, shape (..., 3).
+
+        Returns
+        -------
+        added, dropped
+            Points counted, and finite points outside the grid (not counted). Non-finite
+            points are in neither number (see :attr:`skipped_nonfinite`).
+
+        """
+        pts = np.asarray(points, dtype=float)
+        if pts.shape[-1:] != (3,):
+            raise GridError(f'points must have shape (..., 3), got {pts.shape}')
+        pts = pts.reshape(-1, 3)
+        finite = np.all(np.isfinite(pts), axis=1)
+        flat, inside = self.grid.flat_index(pts)
+        added = int(inside.sum())
+        dropped = int(finite.sum()) - added
+        self._skipped += int((~finite).sum())
+        self._add_flat(flat[inside])
+        self._dropped += dropped
+        return added, dropped
+
+    def add_skeletons(self, skeletons: np.ndarray, body_model, mode: str = 'points'
+                      ) -> tuple[int, int]:
+        """Accumulate canonical skeleton frames through a body model.
+
+        Parameters
+        ----------
+        skeletons
+            Canonical skeletons in the grid frame, metres, shape (F, 32, 3) or (32, 3).
+        body_model
+            A :class:`hacoll_ros.core.body_model.BodyModel`.
+        mode
+            ``points`` (eq. 1) or ``voxels_once`` (see the module docstring).
+
+        Returns
+        -------
+        added, dropped
+            Increments made and points (voxels for ``voxels_once``) outside the grid.
+
+        """
+        if mode not in MODES:
+            raise ConfigError(f'occupancy mode must be one of {MODES}, got {mode!r}')
+        skel = np.asarray(skeletons, dtype=float)
+        if skel.ndim == 2:
+            skel = skel[None]
+        if skel.ndim != 3 or skel.shape[1:] != (32, 3):
+            raise GridError(f'skeletons must be (F, 32, 3), got {skel.shape}')
+        added = dropped = 0
+        for start in range(0, skel.shape[0], BATCH_FRAMES):
+            batch = skel[start:start + BATCH_FRAMES]
+            if mode == 'points':
+                a, d = self._add_points_batch(batch, body_model)
+            else:
+                a, d = self._add_voxels_once_batch(batch, body_model)
+            added += a
+            dropped += d
+        self._frames += skel.shape[0]
+        self._dropped += dropped
+        return added, dropped
+
+    def _add_points_batch(self, skel: np.ndarray, body_model) -> tuple[int, int]:
+        g = self.grid
+        # sample directly in voxel units: floor gives the index of m(p)
+        pts = body_model.sample_points(skel, offset=g.origin, scale=1.0 / g.resolution)
+        pts = pts.reshape(-1, 3)
+        finite = ~np.isnan(pts[:, 0])
+        pts = pts[finite]
+        f = np.floor(pts)
+        shape = np.asarray(g.shape)
+        inside = np.all((f >= 0) & (f < shape), axis=1)
+        ijk = f[inside].astype(np.int64)
+        flat = (ijk[:, 0] * g.shape[1] + ijk[:, 1]) * g.shape[2] + ijk[:, 2]
+        self._add_flat(flat)
+        return int(flat.size), int(pts.shape[0] - flat.size)
+
+    def _add_voxels_once_batch(self, skel: np.ndarray, body_model) -> tuple[int, int]:
+        keys, outside_keys = rasterize_capsules(self.grid, *body_model.cylinders(skel))
+        flat = keys % self.grid.size
+        self._add_flat(flat)
+        return int(flat.size), int(outside_keys)
+
+
+def rasterize_capsules(grid: VoxelGrid, a: np.ndarray, b: np.ndarray, radius: np.ndarray
+                       ) -> tuple[np.ndarray, int]:
+    """Voxels whose centre lies within ``radius`` of segment a-b, each once per frame.
+
+    Long segments are split into pieces no longer than ``max(2 r, 4)`` voxels so that the
+    candidate box of each piece stays small; duplicates are removed per frame.
+
+    Parameters
+    ----------
+    grid
+        The voxel grid.
+    a, b
+        Segment ends, metres, shape (F, L, 3); rows with NaN are skipped.
+    radius
+        Radius per link, metres, shape (L,).
+
+    Returns
+    -------
+    keys
+        Sorted unique ``frame * grid.size + flat_index`` of the covered voxels inside the grid.
+    outside
+        Number of distinct (frame, voxel) pairs covered but outside the grid.
+
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    F, L = a.shape[:2]
+    res = grid.resolution
+    shape = np.asarray(grid.shape, dtype=np.int64)
+    keys_in: list[np.ndarray] = []
+    keys_out: list[np.ndarray] = []
+    # voxel units: the centre of voxel i is at i + 0.5
+    A = (a - grid.origin) / res
+    B = (b - grid.origin) / res
+    for n in range(L):
+        r = float(radius[n]) / res
+        ok = ~(np.isnan(A[:, n]).any(1) | np.isnan(B[:, n]).any(1))
+        if not ok.any():
+            continue
+        fid = np.nonzero(ok)[0].astype(np.int64)
+        An, Dn = A[ok, n], B[ok, n] - A[ok, n]
+        piece = max(2.0 * r, 4.0)
+        k = np.maximum(1, np.ceil(np.linalg.norm(Dn, axis=1) / piece)).astype(np.int64)
+        row = np.repeat(np.arange(fid.size), k)
+        j = np.arange(row.size) - np.repeat(np.cumsum(k) - k, k)
+        step = Dn[row] / k[row, None]
+        pa = An[row] + j[:, None] * step                      # piece start (R, 3)
+        pf = fid[row]
+        lo = np.floor(np.minimum(pa, pa + step) - r - 0.5).astype(np.int64)
+        hi = np.ceil(np.maximum(pa, pa + step) + r - 0.5).astype(np.int64)
+        span = (hi - lo + 1).max(axis=0)
+        offs = np.stack(np.meshgrid(*[np.arange(s) for s in span], indexing='ij'),
+                        axis=-1).reshape(-1, 3)
+        dd = np.einsum('ij,ij->i', step, step)
+        group = max(1, int(1_000_000 // max(1, offs.shape[0])))
+        for s in range(0, pa.shape[0], group):
+            ijk = lo[s:s + group, None, :] + offs[None]           # (G, K, 3)
+            w = (ijk + 0.5) - pa[s:s + group, None, :]
+            d_ = step[s:s + group, None, :]
+            dd_ = dd[s:s + group, None]
+            t = np.einsum('gkj,gij->gk', w, d_)
+            t = np.clip(np.divide(t, dd_, out=np.zeros_like(t), where=dd_ > 0), 0.0, 1.0)
+            diff = w - t[..., None] * d_
+            cover = np.einsum('gkj,gkj->gk', diff, diff) <= r * r
+            inside = np.all((ijk >= 0) & (ijk < shape), axis=-1)
+            f_ = np.broadcast_to(pf[s:s + group, None], cover.shape)
+            sel = cover & inside
+            if sel.any():
+                g_ijk = ijk[sel]
+                flat = (g_ijk[:, 0] * shape[1] + g_ijk[:, 1]) * shape[2] + g_ijk[:, 2]
+                keys_in.append(f_[sel] * grid.size + flat)
+            out = cover & ~inside
+            if out.any():
+                keys_out.append(np.concatenate([f_[out][:, None], ijk[out]], axis=1))
+    keys = np.unique(np.concatenate(keys_in)) if keys_in else np.zeros(0, dtype=np.int64)
+    n_out = 0
+    if keys_out:
+        n_out = int(np.unique(np.concatenate(keys_out), axis=0).shape[0])
+    return keys, n_out

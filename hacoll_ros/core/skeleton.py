@@ -1,0 +1,564 @@
+"""Human skeletons: joint profiles, the canonical skeleton, validity checks and ingestion.
+
+The canonical skeleton is the 32-joint Azure Kinect Body Tracking (K4ABT) layout in the driver's
+order (:data:`CANONICAL_JOINTS`): an array of shape (32, 3), metres, with NaN rows for joints the
+source does not provide. Every source profile (``azure_kinect``, ``kinect_v2``, ``openni`` or a
+YAML file) names its joints in source order and maps each to a canonical joint.
+
+:class:`SkeletonIngestor` is the one place where a decoded body becomes a canonical skeleton in
+the workspace frame: frame check -> canonical re-ordering -> camera extrinsic -> validity check.
+Both the ``skeleton_ingest`` node and ``hacoll build-map`` use it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import enum
+import logging
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+import yaml
+
+from hacoll_ros.core.errors import ConfigError, SkeletonError
+from hacoll_ros.core.grid import VoxelGrid
+
+_LOG = logging.getLogger(__name__)
+
+#: The 32 K4ABT joints, lower-case, in the Azure Kinect driver's order (marker id % 100).
+CANONICAL_JOINTS: tuple[str, ...] = (
+    'pelvis', 'spine_navel', 'spine_chest', 'neck',
+    'clavicle_left', 'shoulder_left', 'elbow_left', 'wrist_left', 'hand_left', 'handtip_left',
+    'thumb_left',
+    'clavicle_right', 'shoulder_right', 'elbow_right', 'wrist_right', 'hand_right',
+    'handtip_right', 'thumb_right',
+    'hip_left', 'knee_left', 'ankle_left', 'foot_left',
+    'hip_right', 'knee_right', 'ankle_right', 'foot_right',
+    'head', 'nose', 'eye_left', 'ear_left', 'eye_right', 'ear_right',
+)
+NUM_JOINTS = len(CANONICAL_JOINTS)
+JOINT_INDEX: Mapping[str, int] = {name: i for i, name in enumerate(CANONICAL_JOINTS)}
+
+#: K4ABT joint hierarchy as (parent, child) canonical names: the bones checked for length.
+BONES: tuple[tuple[str, str], ...] = (
+    ('pelvis', 'spine_navel'), ('spine_navel', 'spine_chest'), ('spine_chest', 'neck'),
+    ('spine_chest', 'clavicle_left'), ('clavicle_left', 'shoulder_left'),
+    ('shoulder_left', 'elbow_left'), ('elbow_left', 'wrist_left'), ('wrist_left', 'hand_left'),
+    ('hand_left', 'handtip_left'), ('wrist_left', 'thumb_left'),
+    ('spine_chest', 'clavicle_right'), ('clavicle_right', 'shoulder_right'),
+    ('shoulder_right', 'elbow_right'), ('elbow_right', 'wrist_right'),
+    ('wrist_right', 'hand_right'), ('hand_right', 'handtip_right'),
+    ('wrist_right', 'thumb_right'),
+    ('pelvis', 'hip_left'), ('hip_left', 'knee_left'), ('knee_left', 'ankle_left'),
+    ('ankle_left', 'foot_left'),
+    ('pelvis', 'hip_right'), ('hip_right', 'knee_right'), ('knee_right', 'ankle_right'),
+    ('ankle_right', 'foot_right'),
+    ('neck', 'head'), ('head', 'nose'), ('head', 'eye_left'), ('head', 'ear_left'),
+    ('head', 'eye_right'), ('head', 'ear_right'),
+)
+_BONE_INDEX = np.array([[JOINT_INDEX[a], JOINT_INDEX[b]] for a, b in BONES], dtype=np.intp)
+
+#: Joints every built-in profile provides; the default set a frame must contain.
+CORE_JOINTS: tuple[str, ...] = (
+    'neck', 'head', 'shoulder_left', 'elbow_left', 'hand_left',
+    'shoulder_right', 'elbow_right', 'hand_right',
+)
+
+
+# -- profiles -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SkeletonProfile:
+    """Joint layout of a skeleton source.
+
+    Parameters
+    ----------
+    name
+        Profile name.
+    joints
+        Source joint names in source order (the PoseArray order, or marker id % 100).
+    canonical_index
+        Canonical index (into :data:`CANONICAL_JOINTS`) of each source joint; -1 = none.
+
+    """
+
+    name: str
+    joints: tuple[str, ...]
+    canonical_index: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        joints = tuple(str(j) for j in self.joints)
+        index = tuple(int(i) for i in self.canonical_index)
+        if not joints:
+            raise ConfigError(f'profile {self.name!r} has no joints')
+        if len(index) != len(joints):
+            raise ConfigError(f'profile {self.name!r}: {len(joints)} joints but '
+                              f'{len(index)} canonical indices')
+        if len(set(joints)) != len(joints):
+            raise ConfigError(f'profile {self.name!r} repeats a joint name')
+        used = [i for i in index if i >= 0]
+        if any(i >= NUM_JOINTS or i < -1 for i in index):
+            raise ConfigError(f'profile {self.name!r}: canonical index out of range')
+        if len(set(used)) != len(used):
+            raise ConfigError(f'profile {self.name!r} maps two joints to one canonical joint')
+        object.__setattr__(self, 'joints', joints)
+        object.__setattr__(self, 'canonical_index', index)
+        src = np.array([k for k, i in enumerate(index) if i >= 0], dtype=np.intp)
+        dst = np.array([i for i in index if i >= 0], dtype=np.intp)
+        object.__setattr__(self, '_src', src)
+        object.__setattr__(self, '_dst', dst)
+
+    @property
+    def num_joints(self) -> int:
+        """Number of source joints."""
+        return len(self.joints)
+
+    @property
+    def canonical_mask(self) -> np.ndarray:
+        """(32,) bool: canonical joints this profile can provide."""
+        mask = np.zeros(NUM_JOINTS, dtype=bool)
+        mask[self._dst] = True
+        return mask
+
+    def to_canonical(self, positions: np.ndarray) -> np.ndarray:
+        """Re-order source joints into canonical skeleton(s).
+
+        Parameters
+        ----------
+        positions
+            Joint positions in profile order, metres, shape (J, 3) or (F, J, 3).
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (32, 3) or (F, 32, 3); NaN rows for joints without a source.
+
+        """
+        pos = np.asarray(positions, dtype=float)
+        if pos.shape[-2:] != (self.num_joints, 3):
+            raise SkeletonError(f'profile {self.name} needs ({self.num_joints}, 3) positions, '
+                                f'got {pos.shape}')
+        out = np.full(pos.shape[:-2] + (NUM_JOINTS, 3), np.nan)
+        out[..., self._dst, :] = pos[..., self._src, :]
+        return out
+
+    def provided_to_canonical(self, provided: np.ndarray) -> np.ndarray:
+        """Map a source (J,) or (F, J) provided mask to the canonical (32,) / (F, 32) mask."""
+        prov = np.asarray(provided, dtype=bool)
+        if prov.shape[-1:] != (self.num_joints,):
+            raise SkeletonError(f'profile {self.name} needs ({self.num_joints},) mask, '
+                                f'got {prov.shape}')
+        out = np.zeros(prov.shape[:-1] + (NUM_JOINTS,), dtype=bool)
+        out[..., self._dst] = prov[..., self._src]
+        return out
+
+
+def _profile_from_names(name: str, joints: Iterable[str],
+                        canonical: Mapping[str, str | None]) -> SkeletonProfile:
+    joints = tuple(joints)
+    index = []
+    for j in joints:
+        target = canonical.get(j)
+        if target is None:
+            index.append(-1)
+            continue
+        target = str(target).lower()
+        if target not in JOINT_INDEX:
+            raise ConfigError(f'profile {name!r}: joint {j!r} maps to unknown canonical '
+                              f'joint {target!r}')
+        index.append(JOINT_INDEX[target])
+    return SkeletonProfile(name, joints, tuple(index))
+
+
+_AZURE = SkeletonProfile('azure_kinect', CANONICAL_JOINTS, tuple(range(NUM_JOINTS)))
+
+_KINECT_V2_JOINTS = (
+    'SpineBase', 'SpineMid', 'Neck', 'Head', 'ShoulderLeft', 'ElbowLeft', 'WristLeft',
+    'HandLeft', 'ShoulderRight', 'ElbowRight', 'WristRight', 'HandRight', 'HipLeft',
+    'KneeLeft', 'AnkleLeft', 'FootLeft', 'HipRight', 'KneeRight', 'AnkleRight', 'FootRight',
+    'SpineShoulder', 'HandTipLeft', 'ThumbLeft', 'HandTipRight', 'ThumbRight',
+)
+_KINECT_V2_CANONICAL = {
+    'SpineBase': 'pelvis', 'SpineMid': 'spine_navel', 'Neck': 'neck', 'Head': 'head',
+    'ShoulderLeft': 'shoulder_left', 'ElbowLeft': 'elbow_left', 'WristLeft': 'wrist_left',
+    'HandLeft': 'hand_left', 'ShoulderRight': 'shoulder_right', 'ElbowRight': 'elbow_right',
+    'WristRight': 'wrist_right', 'HandRight': 'hand_right', 'HipLeft': 'hip_left',
+    'KneeLeft': 'knee_left', 'AnkleLeft': 'ankle_left', 'FootLeft': 'foot_left',
+    'HipRight': 'hip_right', 'KneeRight': 'knee_right', 'AnkleRight': 'ankle_right',
+    'FootRight': 'foot_right', 'SpineShoulder': 'spine_chest', 'HandTipLeft': 'handtip_left',
+    'ThumbLeft': 'thumb_left', 'HandTipRight': 'handtip_right', 'ThumbRight': 'thumb_right',
+}
+_KINECT_V2 = _profile_from_names('kinect_v2', _KINECT_V2_JOINTS, _KINECT_V2_CANONICAL)
+
+# openni_tracker's frames in the order it publishes them. The OpenNI torso sits mid-trunk
+# (K4ABT spine_navel); its hand and foot are taken as K4ABT hand and foot.
+_OPENNI_JOINTS = (
+    'head', 'neck', 'torso', 'left_shoulder', 'left_elbow', 'left_hand', 'right_shoulder',
+    'right_elbow', 'right_hand', 'left_hip', 'left_knee', 'left_foot', 'right_hip',
+    'right_knee', 'right_foot',
+)
+_OPENNI_CANONICAL = {
+    'head': 'head', 'neck': 'neck', 'torso': 'spine_navel',
+    'left_shoulder': 'shoulder_left', 'left_elbow': 'elbow_left', 'left_hand': 'hand_left',
+    'right_shoulder': 'shoulder_right', 'right_elbow': 'elbow_right',
+    'right_hand': 'hand_right', 'left_hip': 'hip_left', 'left_knee': 'knee_left',
+    'left_foot': 'foot_left', 'right_hip': 'hip_right', 'right_knee': 'knee_right',
+    'right_foot': 'foot_right',
+}
+_OPENNI = _profile_from_names('openni', _OPENNI_JOINTS, _OPENNI_CANONICAL)
+
+BUILTIN_PROFILES: Mapping[str, SkeletonProfile] = {
+    p.name: p for p in (_AZURE, _KINECT_V2, _OPENNI)
+}
+
+
+def profile_from_mapping(cfg: Mapping[str, Any], default_name: str = 'custom'
+                         ) -> SkeletonProfile:
+    """Build a profile from ``{name, joints: [...], canonical: {source: canonical}}``.
+
+    A source joint missing from ``canonical`` (or mapped to null) has no canonical counterpart;
+    when ``canonical`` is absent, joints are matched by (lower-case) canonical name.
+    """
+    if not isinstance(cfg, Mapping):
+        raise ConfigError('a skeleton profile must be a mapping')
+    joints = cfg.get('joints')
+    if not isinstance(joints, (list, tuple)) or not joints:
+        raise ConfigError('a skeleton profile needs a non-empty list `joints`')
+    canonical = cfg.get('canonical')
+    if canonical is None:
+        canonical = {j: str(j).lower() for j in joints if str(j).lower() in JOINT_INDEX}
+    if not isinstance(canonical, Mapping):
+        raise ConfigError('profile `canonical` must map source names to canonical names')
+    unknown = set(canonical) - {str(j) for j in joints}
+    if unknown:
+        raise ConfigError(f'profile `canonical` names unknown source joints {sorted(unknown)}')
+    return _profile_from_names(str(cfg.get('name', default_name)), [str(j) for j in joints],
+                               canonical)
+
+
+def get_profile(name_or_path: str) -> SkeletonProfile:
+    """Profile by name (``azure_kinect``, ``kinect_v2``, ``openni``) or YAML file path."""
+    key = str(name_or_path)
+    if key in BUILTIN_PROFILES:
+        return BUILTIN_PROFILES[key]
+    path = Path(key)
+    if path.suffix.lower() in ('.yaml', '.yml') or path.exists():
+        try:
+            with open(path, encoding='utf-8') as fh:
+                cfg = yaml.safe_load(fh)
+        except OSError as exc:
+            raise ConfigError(f'cannot read skeleton profile {path}: {exc}') from None
+        except yaml.YAMLError as exc:
+            raise ConfigError(f'skeleton profile {path} is not valid YAML: {exc}') from None
+        if isinstance(cfg, Mapping) and 'profile' in cfg:
+            cfg = cfg['profile']
+        return profile_from_mapping(cfg, default_name=path.stem)
+    raise ConfigError(f'unknown skeleton profile {key!r}: use one of '
+                      f'{sorted(BUILTIN_PROFILES)} or a YAML file path')
+
+
+# -- checks ---------------------------------------------------------------------------------
+class RejectReason(str, enum.Enum):
+    """Why a skeleton frame was not used (values are counter keys)."""
+
+    EMPTY = 'empty'
+    NON_FINITE = 'non_finite'
+    MISSING_JOINTS = 'missing_joints'
+    BONE_LENGTH = 'bone_length'
+    WRONG_FRAME = 'wrong_frame'
+    OUTSIDE_GRID = 'outside_grid'
+
+
+@dataclass(frozen=True)
+class SkeletonCheckOptions:
+    """Validity rules for a canonical skeleton.
+
+    Parameters
+    ----------
+    required_joints
+        Canonical joints a frame must provide.
+    min_bone_length, max_bone_length
+        Allowed length of every bone of :data:`BONES` whose two joints are provided, metres.
+    max_abs_coordinate
+        Largest allowed absolute coordinate of a joint, metres (catches garbage values).
+
+    """
+
+    required_joints: tuple[str, ...] = CORE_JOINTS
+    min_bone_length: float = 0.01
+    max_bone_length: float = 0.8
+    max_abs_coordinate: float = 100.0
+
+    def __post_init__(self) -> None:
+        req = tuple(str(j).lower() for j in self.required_joints)
+        bad = [j for j in req if j not in JOINT_INDEX]
+        if bad:
+            raise ConfigError(f'unknown required joints {bad}')
+        object.__setattr__(self, 'required_joints', req)
+        lo, hi = float(self.min_bone_length), float(self.max_bone_length)
+        if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 <= lo < hi):
+            raise ConfigError(f'bone lengths need 0 <= min < max, got {lo}, {hi}')
+        object.__setattr__(self, 'min_bone_length', lo)
+        object.__setattr__(self, 'max_bone_length', hi)
+        mac = float(self.max_abs_coordinate)
+        if not mac > 0:
+            raise ConfigError('max_abs_coordinate must be > 0 m')
+        object.__setattr__(self, 'max_abs_coordinate', mac)
+        object.__setattr__(self, '_required_index',
+                           np.array([JOINT_INDEX[j] for j in req], dtype=np.intp))
+
+
+def check_skeleton(canonical: np.ndarray, provided: np.ndarray | None = None,
+                   options: SkeletonCheckOptions | None = None) -> RejectReason | None:
+    """Check one canonical skeleton; ``None`` when it is usable.
+
+    Parameters
+    ----------
+    canonical
+        Canonical skeleton, metres, shape (32, 3).
+    provided
+        (32,) bool, joints the source delivered. ``None`` takes every joint without a NaN
+        coordinate (then a NaN can only mean "missing", never NON_FINITE; inf still is).
+    options
+        Rules; default :class:`SkeletonCheckOptions`.
+
+    Returns
+    -------
+    RejectReason or None
+        EMPTY (nothing provided), NON_FINITE (NaN/inf or a huge value in a provided joint),
+        MISSING_JOINTS (a required joint not provided), BONE_LENGTH, else None.
+
+    """
+    opts = options or SkeletonCheckOptions()
+    skel = np.asarray(canonical, dtype=float)
+    if skel.shape != (NUM_JOINTS, 3):
+        raise SkeletonError(f'canonical skeleton must be ({NUM_JOINTS}, 3), got {skel.shape}')
+    if provided is None:
+        prov = ~np.any(np.isnan(skel), axis=1)
+    else:
+        prov = np.asarray(provided, dtype=bool).reshape(-1)
+        if prov.shape != (NUM_JOINTS,):
+            raise SkeletonError(f'provided mask must be ({NUM_JOINTS},), got {prov.shape}')
+    if not prov.any():
+        return RejectReason.EMPTY
+    given = skel[prov]
+    if not np.all(np.isfinite(given)) or np.any(np.abs(given) > opts.max_abs_coordinate):
+        return RejectReason.NON_FINITE
+    if not np.all(prov[opts._required_index]):
+        return RejectReason.MISSING_JOINTS
+    both = prov[_BONE_INDEX[:, 0]] & prov[_BONE_INDEX[:, 1]]
+    if both.any():
+        ends = _BONE_INDEX[both]
+        length = np.linalg.norm(skel[ends[:, 1]] - skel[ends[:, 0]], axis=1)
+        if np.any(length < opts.min_bone_length) or np.any(length > opts.max_bone_length):
+            return RejectReason.BONE_LENGTH
+    return None
+
+
+# -- rigid transforms -----------------------------------------------------------------------
+def rotation_from_rpy(rpy: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) of fixed-axis roll, pitch, yaw (radians): Rz(y) Ry(p) Rx(r)."""
+    r, p, y = (float(v) for v in np.asarray(rpy, dtype=float).reshape(3))
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])
+
+
+def rotation_from_quat(quat: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) of a quaternion (x, y, z, w); normalized, must be non-zero."""
+    q = np.asarray(quat, dtype=float).reshape(-1)
+    if q.shape != (4,) or not np.all(np.isfinite(q)):
+        raise ConfigError(f'quaternion must be 4 finite numbers (x, y, z, w), got {quat!r}')
+    n = np.linalg.norm(q)
+    if n < 1e-9:
+        raise ConfigError('quaternion has zero norm')
+    x, y, z, w = q / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _vec3(value: Any, what: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ConfigError(f'{what} must be 3 finite numbers, got {value!r}')
+    return arr
+
+
+def transform_from_xyz_rpy(xyz: np.ndarray, rpy: np.ndarray) -> np.ndarray:
+    """Homogeneous transform (4, 4) from a translation (m) and fixed-axis rpy (rad)."""
+    T = np.eye(4)
+    T[:3, :3] = rotation_from_rpy(_vec3(rpy, 'rpy'))
+    T[:3, 3] = _vec3(xyz, 'xyz')
+    return T
+
+
+def transform_from_xyz_quat(xyz: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    """Homogeneous transform (4, 4) from a translation (m) and a quaternion (x, y, z, w)."""
+    T = np.eye(4)
+    T[:3, :3] = rotation_from_quat(quat)
+    T[:3, 3] = _vec3(xyz, 'xyz')
+    return T
+
+
+def apply_transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a (4, 4) transform to points (..., 3); NaN rows stay NaN."""
+    T = np.asarray(T, dtype=float)
+    if T.shape != (4, 4):
+        raise ConfigError(f'transform must be (4, 4), got {T.shape}')
+    pts = np.asarray(points, dtype=float)
+    return pts @ T[:3, :3].T + T[:3, 3]
+
+
+# -- ingestion ------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class DecodedBody:
+    """One body decoded from a message, still in the source frame and profile order.
+
+    Parameters
+    ----------
+    body_id
+        Tracker body id (0 for sources without ids).
+    frame_id
+        ``header.frame_id`` of the message (or marker).
+    stamp_ns
+        Header stamp, nanoseconds.
+    positions
+        Joint positions in profile order, metres, shape (J, 3); NaN where not provided.
+    provided
+        (J,) bool, joints the message contained.
+
+    """
+
+    body_id: int
+    frame_id: str
+    stamp_ns: int
+    positions: np.ndarray
+    provided: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class IngestedSkeleton:
+    """A body that passed :class:`SkeletonIngestor`: canonical, in the workspace frame."""
+
+    body_id: int
+    stamp_ns: int
+    joints: np.ndarray        # (32, 3) metres, NaN rows for joints not provided
+    provided: np.ndarray      # (32,) bool
+
+
+@dataclass
+class IngestStats:
+    """Counters of :class:`SkeletonIngestor` (accepted bodies and rejections by reason)."""
+
+    accepted: int = 0
+    empty_messages: int = 0
+    rejected: dict[str, int] = field(default_factory=lambda: {r.value: 0 for r in RejectReason})
+
+    @property
+    def total_rejected(self) -> int:
+        """Rejected bodies over all reasons."""
+        return int(sum(self.rejected.values()))
+
+
+class SkeletonIngestor:
+    """Decoded body -> canonical skeleton in the workspace frame, or a counted rejection.
+
+    Steps: (1) the body's ``frame_id`` must be ``camera_frame`` (then ``camera_to_world`` is
+    applied) or ``world_frame`` (identity); else WRONG_FRAME. (2) Source joints are re-ordered
+    into the canonical layout. (3) :func:`check_skeleton`. (4) With a ``grid``, a skeleton none
+    of whose provided joints lies in the grid is OUTSIDE_GRID.
+
+    Parameters
+    ----------
+    profile
+        Joint profile of the decoded bodies.
+    camera_to_world
+        (4, 4) transform of camera coordinates into the workspace frame.
+    camera_frame
+        ``frame_id`` of the camera's messages.
+    world_frame
+        The workspace frame; bodies already in it are passed through.
+    check
+        Validity rules.
+    grid
+        Optional grid for the OUTSIDE_GRID check.
+
+    """
+
+    def __init__(self, profile: SkeletonProfile, camera_to_world: np.ndarray | None = None,
+                 camera_frame: str = 'depth_camera_link', world_frame: str = 'world',
+                 check: SkeletonCheckOptions | None = None,
+                 grid: VoxelGrid | None = None) -> None:
+        self.profile = profile
+        T = np.eye(4) if camera_to_world is None else np.asarray(camera_to_world, dtype=float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ConfigError('camera_to_world must be a finite (4, 4) transform')
+        self.camera_to_world = T
+        if not camera_frame or not world_frame:
+            raise ConfigError('camera_frame and world_frame must be non-empty')
+        self.camera_frame = str(camera_frame)
+        self.world_frame = str(world_frame)
+        self.check = check or SkeletonCheckOptions()
+        self.grid = grid
+        self.stats = IngestStats()
+
+    @classmethod
+    def from_scene(cls, scene: Any, profile: SkeletonProfile,
+                   check: SkeletonCheckOptions | None = None,
+                   use_grid: bool = False) -> 'SkeletonIngestor':
+        """Build from a :class:`hacoll_ros.core.scene.Scene` (its ``camera`` xyz/rpy/frame)."""
+        cam = dict(scene.raw.get('camera') or {})
+        T = transform_from_xyz_rpy(cam.get('xyz', [0, 0, 0]), cam.get('rpy', [0, 0, 0]))
+        return cls(profile, T, camera_frame=str(cam.get('frame', 'depth_camera_link')),
+                   world_frame=scene.frame, check=check,
+                   grid=scene.grid if use_grid else None)
+
+    def _reject(self, reason: RejectReason) -> RejectReason:
+        self.stats.rejected[reason.value] += 1
+        return reason
+
+    def ingest_body(self, body: DecodedBody) -> IngestedSkeleton | RejectReason:
+        """Process one body; returns the skeleton or the (counted) reason it was rejected."""
+        frame = str(body.frame_id).lstrip('/')
+        if frame == self.camera_frame.lstrip('/'):
+            T = self.camera_to_world
+        elif frame == self.world_frame.lstrip('/'):
+            T = None
+        else:
+            return self._reject(RejectReason.WRONG_FRAME)
+        try:
+            canon = self.profile.to_canonical(body.positions)
+            prov = self.profile.provided_to_canonical(body.provided)
+        except SkeletonError:
+            return self._reject(RejectReason.MISSING_JOINTS)
+        canon[~prov] = np.nan
+        reason = check_skeleton(canon, prov, self.check)
+        if reason is not None:
+            return self._reject(reason)
+        if T is not None:
+            canon = apply_transform(T, canon)
+        if self.grid is not None:
+            _, inside = self.grid.index(canon[prov])
+            if not inside.any():
+                return self._reject(RejectReason.OUTSIDE_GRID)
+        self.stats.accepted += 1
+        return IngestedSkeleton(int(body.body_id), int(body.stamp_ns), canon, prov)
+
+    def ingest(self, bodies: Iterable[DecodedBody]) -> list[IngestedSkeleton]:
+        """Process the bodies of one message; an empty message is counted in ``stats``."""
+        bodies = list(bodies)
+        if not bodies:
+            self.stats.empty_messages += 1
+            return []
+        out = []
+        for body in bodies:
+            res = self.ingest_body(body)
+            if isinstance(res, IngestedSkeleton):
+                out.append(res)
+        return out
