@@ -238,7 +238,7 @@ class BodyModel:
 
     @classmethod
     def default(cls) -> 'BodyModel':
-        """The built-in model (the values of the bundled ``config/body_model.yaml``)."""
+        """Build the built-in model (the values of the bundled ``config/body_model.yaml``)."""
         return cls()
 
     @property
@@ -284,22 +284,32 @@ class BodyModel:
         b[bad] = np.nan
         return a, b, self.radii.copy()
 
-    def sample_points(self, skeletons: np.ndarray, offset: np.ndarray | None = None,
-                      scale: float = 1.0) -> np.ndarray:
-        """Sample points p_m^n on every link of every frame (the points of eq. 1).
+    @property
+    def link_coefficients(self) -> tuple[np.ndarray, ...]:
+        """Per link, the (P_l, 3) coefficients (t, c, s): p = a + t (b - a) + c u + s v."""
+        return tuple(self._coef)
+
+    @property
+    def link_slices(self) -> tuple[slice, ...]:
+        """Per link, its slice of the P sample points."""
+        return tuple(self._slices)
+
+    def axis_frames(self, skeletons: np.ndarray, offset: np.ndarray | None = None,
+                    scale: float = 1.0
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Axis start a, axis vector d = b - a and unit normals u, v of every link.
 
         Parameters
         ----------
         skeletons
             Canonical skeletons, metres, shape (F, 32, 3) (or (32, 3)).
         offset, scale
-            Optional affine map applied to the result, ``(p - offset) * scale`` (e.g. into
-            voxel units); default the identity.
+            Affine map ``(p - offset) * scale`` applied to positions (u, v scaled too).
 
         Returns
         -------
-        numpy.ndarray
-            Shape (F, P, 3) with P = :attr:`num_points`; NaN for links with missing ends.
+        a, d, u, v
+            Each (F, L, 3); a and d are NaN for links with missing ends.
 
         """
         a, b, _ = self.cylinders(skeletons)
@@ -321,8 +331,30 @@ class BodyModel:
         u = np.cross(axis, helper)
         u /= np.linalg.norm(u, axis=-1, keepdims=True)
         v = np.cross(axis, u)
-        u *= scale
-        v *= scale
+        if scale != 1.0:
+            u *= scale
+            v *= scale
+        return a, d, u, v
+
+    def sample_points(self, skeletons: np.ndarray, offset: np.ndarray | None = None,
+                      scale: float = 1.0) -> np.ndarray:
+        """Sample points p_m^n on every link of every frame (the points of eq. 1).
+
+        Parameters
+        ----------
+        skeletons
+            Canonical skeletons, metres, shape (F, 32, 3) (or (32, 3)).
+        offset, scale
+            Optional affine map applied to the result, ``(p - offset) * scale`` (e.g. into
+            voxel units); default the identity.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (F, P, 3) with P = :attr:`num_points`; NaN for links with missing ends.
+
+        """
+        a, d, u, v = self.axis_frames(skeletons, offset, scale)
         F = a.shape[0]
         out = np.empty((F, self.num_points, 3))
         for n, sl in enumerate(self._slices):

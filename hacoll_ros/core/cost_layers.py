@@ -293,7 +293,7 @@ class CostLayers:
             object.__setattr__(self, name, arr)
 
     def cost_map(self, outside: float | None = None) -> CostMap:
-        """The combined cost as a :class:`CostMap` (outside = the map's minimum by default)."""
+        """Return the combined cost as a :class:`CostMap` (outside: the minimum by default)."""
         return CostMap(self.grid, self.cost, outside=outside, mode=self.mode)
 
     def layer(self, name: str) -> np.ndarray:

@@ -28,7 +28,7 @@ _LOG = logging.getLogger(__name__)
 MODES = ('points', 'voxels_once')
 
 #: Frames processed per batch (bounds the memory of the vectorized update).
-BATCH_FRAMES = 1024
+BATCH_FRAMES = 128
 
 
 class OccupancyMap:
@@ -75,7 +75,7 @@ class OccupancyMap:
 
     @property
     def max_count(self) -> int:
-        """maxH of eq. (2)."""
+        """Largest count, the maxH of eq. (2)."""
         return int(self._H.max()) if self._H.size else 0
 
     @property
@@ -201,18 +201,39 @@ class OccupancyMap:
 
     def _add_points_batch(self, skel: np.ndarray, body_model) -> tuple[int, int]:
         g = self.grid
-        # sample directly in voxel units: floor gives the index of m(p)
-        pts = body_model.sample_points(skel, offset=g.origin, scale=1.0 / g.resolution)
-        pts = pts.reshape(-1, 3)
-        finite = ~np.isnan(pts[:, 0])
-        pts = pts[finite]
-        f = np.floor(pts)
-        shape = np.asarray(g.shape)
-        inside = np.all((f >= 0) & (f < shape), axis=1)
-        ijk = f[inside].astype(np.int64)
-        flat = (ijk[:, 0] * g.shape[1] + ijk[:, 1]) * g.shape[2] + ijk[:, 2]
+        shape = np.asarray(g.shape, dtype=float)
+        strides = np.array([g.shape[1] * g.shape[2], g.shape[2], 1], dtype=float)
+        # link frames in voxel units: floor of a point's coordinates is its voxel m(p)
+        scale = 1.0 / g.resolution
+        a, d, u, v = body_model.axis_frames(skel, offset=g.origin, scale=scale)
+        flats: list[np.ndarray] = []
+        dropped = 0
+        for n, coef in enumerate(body_model.link_coefficients):
+            ok = ~np.isnan(a[:, n, 0]) & ~np.isnan(d[:, n, 0])
+            if not ok.any():
+                continue
+            # a link whose bounding box lies inside the grid needs no per-point bound check
+            r = float(np.max(np.abs(coef[:, 1:]))) * scale + 1e-6
+            lo = np.minimum(a[:, n], a[:, n] + d[:, n]) - r
+            hi = np.maximum(a[:, n], a[:, n] + d[:, n]) + r
+            safe = ok & np.all(lo >= 0, axis=1) & np.all(hi < shape - 1e-9, axis=1)
+            risky = ok & ~safe
+            c4 = np.concatenate([np.ones((coef.shape[0], 1)), coef], axis=1)   # (P_l, 4)
+            for sel, check in ((safe, False), (risky, True)):
+                m = int(sel.sum())
+                if m == 0:
+                    continue
+                M = np.stack([a[sel, n], d[sel, n], u[sel, n], v[sel, n]], axis=1)
+                pts = (c4 @ M.transpose(1, 0, 2).reshape(4, m * 3)).reshape(-1, 3)
+                np.floor(pts, out=pts)
+                if check:
+                    inside = np.all((pts >= 0) & (pts < shape), axis=1)
+                    dropped += int(inside.size - inside.sum())
+                    pts = pts[inside]
+                flats.append((pts @ strides).astype(np.intp))
+        flat = np.concatenate(flats) if flats else np.zeros(0, dtype=np.intp)
         self._add_flat(flat)
-        return int(flat.size), int(pts.shape[0] - flat.size)
+        return int(flat.size), dropped
 
     def _add_voxels_once_batch(self, skel: np.ndarray, body_model) -> tuple[int, int]:
         keys, outside_keys = rasterize_capsules(self.grid, *body_model.cylinders(skel))

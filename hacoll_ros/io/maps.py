@@ -105,7 +105,7 @@ def load_map(path: str | Path) -> OccupancyMap:
 
 
 def load_map_meta(path: str | Path) -> dict[str, Any]:
-    """The ``meta_<key>`` entries of a MAP.npz, as plain Python values."""
+    """Read the ``meta_<key>`` entries of a MAP.npz as plain Python values."""
     data = _read_npz(path, 'map')
     return {k[5:]: data[k].tolist() for k in data if k.startswith('meta_')}
 

@@ -98,7 +98,7 @@ def bodies_from_marker_array(msg: Any, profile: SkeletonProfile,
 def bodies_from_pose_array(msg: Any, profile: SkeletonProfile,
                            stats: MutableMapping[str, int] | None = None
                            ) -> list[DecodedBody]:
-    """The one body (id 0) of a PoseArray whose poses are the joints in profile order.
+    """Decode the one body (id 0) of a PoseArray whose poses are the joints in profile order.
 
     An empty PoseArray gives no body. Missing trailing poses are unprovided joints; extra
     poses are ignored and counted in ``stats['ignored_poses']``.
@@ -129,4 +129,4 @@ def decode_message(msg: Any, profile: SkeletonProfile,
     if hasattr(msg, 'poses'):
         return bodies_from_pose_array(msg, profile, stats)
     raise SkeletonError(f'cannot decode skeletons from {type(msg).__name__}: '
-                    'expected a MarkerArray or a PoseArray')
+                        'expected a MarkerArray or a PoseArray')
