@@ -46,7 +46,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from hacoll_ros.core.body_model import BodyModel
+from hacoll_ros.core.body_model import BodyModel, default_body_model_path
 from hacoll_ros.core.errors import GridError, HacollError
 from hacoll_ros.core.occupancy import OccupancyMap
 from hacoll_ros.core.scene import Scene
@@ -60,8 +60,8 @@ MODES = ('points', 'voxels_once')
 PARAMS = (
     ParamSpec('scene_file', '', "scene YAML giving the grid; '' = bundled config/scene.yaml",
               read_only=True),
-    ParamSpec('body_model_file', '', "body model YAML; '' = bundled config/body_model.yaml",
-              read_only=True),
+    ParamSpec('body_model_file', '', "body model YAML; '' = bundled config/body_model.yaml (the "
+              'built-in model if that file is absent)', read_only=True),
     ParamSpec('mode', 'points', 'points: every sample point increments its voxel (eq. 1); '
               'voxels_once: each voxel a link covers counts once per frame',
               check=one_of(*MODES), constraints=' | '.join(MODES)),
@@ -88,7 +88,7 @@ class OccupancyMapperNode(Node):
         self.params = ParameterTable(self, PARAMS, on_change=self._on_change)
         self._scene = Scene.load(self.params['scene_file'] or None)
         self._grid = self._scene.grid
-        self._body = BodyModel.load(self.params['body_model_file'] or None)
+        self._body = self._load_body_model(self.params['body_model_file'])
         self._map = self._initial_map(self.params['initial_map'])
         self._counts = {'messages': 0, 'frames': 0, 'points_added': 0, 'points_dropped': 0,
                         'published': 0}
@@ -109,6 +109,13 @@ class OccupancyMapperNode(Node):
             f'mapping {self.params["input_topic"]} ({self.params["mode"]}) onto grid '
             f'{self._grid.shape} @ {self._grid.resolution} m in {self._grid.frame!r}; '
             f'{self._body.num_links} links')
+
+    def _load_body_model(self, path: str) -> BodyModel:
+        if path or default_body_model_path().is_file():
+            return BodyModel.load(path or None)
+        self.get_logger().warning(f'{default_body_model_path()} not found: using the built-in '
+                                  'body model')
+        return BodyModel.default()
 
     def _initial_map(self, path: str) -> OccupancyMap:
         if not path:

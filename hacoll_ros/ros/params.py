@@ -37,6 +37,12 @@ _ARRAY_TYPES = {
     'integer_array': ParameterType.PARAMETER_INTEGER_ARRAY,
     'bool_array': ParameterType.PARAMETER_BOOL_ARRAY,
 }
+_DECLARE_TYPES = {
+    'double_array': Parameter.Type.DOUBLE_ARRAY,
+    'string_array': Parameter.Type.STRING_ARRAY,
+    'integer_array': Parameter.Type.INTEGER_ARRAY,
+    'bool_array': Parameter.Type.BOOL_ARRAY,
+}
 _ARRAY_FIELDS = {
     ParameterType.PARAMETER_DOUBLE_ARRAY: 'double_array_value',
     ParameterType.PARAMETER_STRING_ARRAY: 'string_array_value',
@@ -66,7 +72,7 @@ class ParamSpec:
         Human-readable constraint text for the descriptor (e.g. ``'> 0'``).
     array_type
         ``'double_array'``, ``'string_array'``, ``'integer_array'`` or ``'bool_array'`` for an
-        empty default sequence.
+        empty default sequence (declared by type: unset until given a value, read as ``[]``).
 
     """
 
@@ -88,13 +94,19 @@ class ParamSpec:
             raise ConfigError(f'parameter {self.name}: empty default needs array_type')
 
     def initial_value(self) -> Any:
-        """Return the default as rclpy accepts it (a ParameterValue for empty arrays)."""
+        """Return the default as rclpy accepts it (a ``Parameter.Type`` for empty arrays)."""
         if isinstance(self.default, (list, tuple)):
             if not self.default:
-                ptype = _ARRAY_TYPES[self.array_type]
-                return ParameterValue(type=ptype)
+                return _DECLARE_TYPES[self.array_type]
             return list(self.default)
         return self.default
+
+    def plain(self, value: Any) -> Any:
+        """Return a parameter value as plain Python (``[]`` for an unset array)."""
+        if value is None and (self.array_type is not None
+                              or isinstance(self.default, (list, tuple))):
+            return []
+        return _plain(value)
 
 
 class ParameterTable:
@@ -146,7 +158,7 @@ class ParameterTable:
                     param = self._node.declare_parameter(spec.name, spec.initial_value(), desc)
                 except Exception as exc:  # noqa: BLE001 - rclpy raises several types here
                     raise ConfigError(f'parameter {spec.name}: {exc}') from None
-                self._values[spec.name] = _plain(param.value)
+                self._values[spec.name] = spec.plain(param.value)
         finally:
             self._declaring = False
         if self._cross_check is not None:
@@ -176,7 +188,7 @@ class ParameterTable:
             if spec.read_only and not self._declaring:
                 return SetParametersResult(
                     successful=False, reason=f'{param.name} is read-only (set it at start)')
-            value = _plain(param.value)
+            value = spec.plain(param.value)
             if spec.check is not None:
                 try:
                     reason = spec.check(value)
@@ -200,7 +212,7 @@ class ParameterTable:
         changed = set()
         for param in params:
             if param.name in self._specs:
-                self._values[param.name] = _plain(param.value)
+                self._values[param.name] = self._specs[param.name].plain(param.value)
                 changed.add(param.name)
         if changed and not self._declaring and self._on_change is not None:
             self._on_change(changed)
