@@ -1,0 +1,201 @@
+"""``hacoll build-map``: accumulate the occupancy map H (eq. 1) from skeleton bags."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass, field
+import json
+import logging
+import sys
+from typing import Any, Iterable
+
+import numpy as np
+
+from hacoll_ros.core.body_model import BodyModel
+from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.core.occupancy import MODES, OccupancyMap
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.skeleton import (SkeletonCheckOptions, SkeletonIngestor, SkeletonProfile,
+                                      get_profile)
+from hacoll_ros.io.skeleton_decode import decode_message
+
+HELP = 'accumulate the human occupancy map H (MAP.npz) from rosbag2 skeleton recordings'
+
+_LOG = logging.getLogger(__name__)
+
+#: Message types build-map decodes (any topic of these types, unless --topic is given).
+SKELETON_TYPES = ('visualization_msgs/msg/MarkerArray', 'geometry_msgs/msg/PoseArray')
+
+#: Skeletons buffered before a vectorized occupancy update.
+FLUSH_FRAMES = 512
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare the arguments of ``hacoll build-map``."""
+    parser.add_argument('bags', nargs='+', metavar='BAG',
+                        help='rosbag2 bag directory or bare .mcap / .db3 file')
+    parser.add_argument('-o', '--output', required=True, metavar='MAP.npz',
+                        help='output occupancy map')
+    parser.add_argument('--config', metavar='SCENE_YAML', default=None,
+                        help='scene config (grid, camera extrinsic); default config/scene.yaml')
+    parser.add_argument('--topic', action='append', default=None, metavar='T',
+                        help='skeleton topic (repeatable); default every MarkerArray and '
+                             'PoseArray topic')
+    parser.add_argument('--profile', default='azure_kinect',
+                        help='joint profile: azure_kinect, kinect_v2, openni or a YAML file')
+    parser.add_argument('--mode', choices=MODES, default='points',
+                        help='points: eq. (1), every sample point counts; voxels_once: each '
+                             'voxel at most once per frame')
+    parser.add_argument('--body-model', default=None, metavar='YAML',
+                        help='body model config; default config/body_model.yaml')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+
+
+@dataclass
+class BuildMapSummary:
+    """Counters of one build-map run."""
+
+    messages: int = 0
+    skeletons_used: int = 0
+    empty_messages: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+    points_added: int = 0
+    points_dropped: int = 0
+    decode_stats: dict[str, int] = field(default_factory=dict)
+    undecodable_messages: int = 0
+
+    def lines(self) -> list[str]:
+        """Human-readable summary lines."""
+        rej = ', '.join(f'{k} {v}' for k, v in sorted(self.rejected.items()) if v) or 'none'
+        out = [f'messages read: {self.messages}',
+               f'skeleton frames used: {self.skeletons_used}',
+               f'frames rejected: {sum(self.rejected.values())} ({rej})',
+               f'messages without bodies: {self.empty_messages}',
+               f'occupancy increments: {self.points_added}',
+               f'points dropped outside the grid: {self.points_dropped}']
+        if self.undecodable_messages:
+            out.append(f'messages that are not skeletons: {self.undecodable_messages}')
+        for k, v in sorted(self.decode_stats.items()):
+            out.append(f'{k.replace("_", " ")}: {v}')
+        return out
+
+
+def accumulate(messages: Iterable[Any], occupancy: OccupancyMap, ingestor: SkeletonIngestor,
+               body_model: BodyModel, mode: str = 'points',
+               summary: BuildMapSummary | None = None) -> BuildMapSummary:
+    """Decode, ingest and accumulate skeleton messages into ``occupancy``.
+
+    Parameters
+    ----------
+    messages
+        Deserialized MarkerArray / PoseArray messages (or objects with a ``msg`` attribute,
+        like :class:`hacoll_ros.io.bags.BagMessage`).
+    occupancy
+        The map to update (in the ingestor's workspace frame).
+    ingestor
+        Frame check, canonical mapping, camera extrinsic and validity checks.
+    body_model
+        Body model whose sample points are counted.
+    mode
+        ``points`` or ``voxels_once``.
+    summary
+        Counters to continue; a new one by default.
+
+    Returns
+    -------
+    BuildMapSummary
+
+    """
+    summary = summary if summary is not None else BuildMapSummary()
+    buffer: list[np.ndarray] = []
+
+    def flush() -> None:
+        if buffer:
+            added, dropped = occupancy.add_skeletons(np.stack(buffer), body_model, mode)
+            summary.points_added += added
+            summary.points_dropped += dropped
+            buffer.clear()
+
+    for item in messages:
+        msg = getattr(item, 'msg', item)
+        summary.messages += 1
+        try:
+            bodies = decode_message(msg, ingestor.profile, summary.decode_stats)
+        except ConfigError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a malformed message is counted, not fatal
+            summary.undecodable_messages += 1
+            _LOG.debug('cannot decode a %s: %s', type(msg).__name__, exc)
+            continue
+        for skel in ingestor.ingest(bodies):
+            buffer.append(skel.joints)
+        if len(buffer) >= FLUSH_FRAMES:
+            flush()
+    flush()
+    stats = ingestor.stats
+    summary.skeletons_used = stats.accepted
+    summary.empty_messages = stats.empty_messages
+    summary.rejected = dict(stats.rejected)
+    return summary
+
+
+def _bag_messages(paths: list[str], topics: list[str] | None, progress: bool):
+    """Yield skeleton messages of the bags, with a tqdm bar on stderr."""
+    from hacoll_ros.io import bags
+
+    selected: list[tuple[str, list[str]]] = []
+    total = 0
+    for path in paths:
+        info = bags.bag_info(path)
+        if topics:
+            wanted = [t for t in info.topics if t in topics or t.lstrip('/') in
+                      {x.lstrip('/') for x in topics}]
+        else:
+            wanted = [t for t, (mt, _) in info.topics.items() if mt in SKELETON_TYPES]
+        if not wanted:
+            _LOG.warning('%s has no skeleton topic (topics: %s)', path,
+                         ', '.join(info.topics) or 'none')
+        total += sum(info.topics[t][1] for t in wanted)
+        selected.append((path, wanted))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=total, unit='msg', file=sys.stderr, desc='build-map')
+    try:
+        for path, wanted in selected:
+            if not wanted:
+                continue
+            report = bags.BagReadReport()
+            for bm in bags.read_messages(path, wanted, report):
+                if bar is not None:
+                    bar.update(1)
+                yield bm
+            if not report.ok:
+                _LOG.warning('%s: %s', path, report.summary())
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``hacoll build-map``."""
+    scene = Scene.load(args.config)
+    profile: SkeletonProfile = get_profile(args.profile)
+    body_model = BodyModel.load(args.body_model)
+    ingestor = SkeletonIngestor.from_scene(scene, profile, SkeletonCheckOptions())
+    occupancy = OccupancyMap(scene.grid)
+    summary = accumulate(_bag_messages(list(args.bags), args.topic, not args.no_progress),
+                         occupancy, ingestor, body_model, args.mode)
+    from hacoll_ros.io.maps import save_map
+    save_map(args.output, occupancy, bags=json.dumps([str(b) for b in args.bags]),
+             profile=profile.name, mode=args.mode,
+             summary=json.dumps({'skeletons_used': summary.skeletons_used,
+                                 'rejected': summary.rejected,
+                                 'empty_messages': summary.empty_messages,
+                                 'points_dropped': summary.points_dropped}))
+    for line in summary.lines():
+        print(line)
+    print(f'max count: {occupancy.max_count}; wrote {args.output}')
+    if summary.skeletons_used == 0:
+        _LOG.warning('no skeleton frame was usable: the map is empty')
+    return 0
