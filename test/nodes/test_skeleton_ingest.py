@@ -1,0 +1,297 @@
+"""skeleton_ingest as a real process: tracker messages in over DDS, /human/skeleton out.
+
+The expected workspace positions are computed here independently of the core (scipy's
+fixed-axis rotation), the camera-frame input is made from them with the inverse extrinsic.
+"""
+
+import json
+import math
+
+from geometry_msgs.msg import Pose, PoseArray
+import numpy as np
+import pytest
+import rclpy
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.parameter import Parameter
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import String
+import yaml
+from visualization_msgs.msg import Marker, MarkerArray
+
+from hacoll_ros.core.skeleton import BONES, get_profile, JOINT_INDEX
+from hacoll_ros.ros.conversions import cloud_to_skeletons, ns_to_stamp, stamp_to_ns
+from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
+from support.ros import spin_until, start_node, stop_process, write_params
+
+CAM_XYZ = [1.1, -0.4, 0.8]
+CAM_RPY = [-2.0, 0.15, 0.7]
+
+
+def _cam_to_world(p, xyz=CAM_XYZ, rpy=CAM_RPY):
+    return Rotation.from_euler('xyz', rpy).apply(p) + np.asarray(xyz)
+
+
+def _world_to_cam(p, xyz=CAM_XYZ, rpy=CAM_RPY):
+    return Rotation.from_euler('xyz', rpy).inv().apply(np.asarray(p) - np.asarray(xyz))
+
+
+def plausible_skeleton(rng, root):
+    """32 joints in the workspace frame, every bone 0.1 m long in a random direction."""
+    pos = np.full((32, 3), np.nan)
+    pos[JOINT_INDEX['pelvis']] = root
+    for a, b in BONES:
+        d = rng.normal(size=3)
+        pos[JOINT_INDEX[b]] = pos[JOINT_INDEX[a]] + 0.1 * d / np.linalg.norm(d)
+    assert not np.isnan(pos).any()
+    return pos
+
+
+def marker_array(bodies, frame, stamp_ns, skip=()):
+    msg = MarkerArray()
+    for body_id, pos in bodies.items():
+        for j, p in enumerate(pos):
+            if (body_id, j) in skip:
+                continue
+            m = Marker()
+            m.header.frame_id = frame
+            m.header.stamp = ns_to_stamp(stamp_ns)
+            m.id = body_id * 100 + j
+            m.type = Marker.SPHERE
+            m.action = Marker.ADD
+            m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in p)
+            m.pose.orientation.w = 1.0
+            msg.markers.append(m)
+    return msg
+
+
+def _scene(tmp_path):
+    path = tmp_path / 'scene.yaml'
+    path.write_text(yaml.safe_dump({'scene': {
+        'frame': 'world',
+        'grid': {'origin': [-1.0, -1.0, -1.0], 'upper': [1.0, 1.0, 1.0], 'resolution': 0.1},
+        'camera': {'frame': 'cam', 'xyz': CAM_XYZ, 'rpy': CAM_RPY},
+        'obstacles': [],
+    }}))
+    return path
+
+
+class Probe:
+    """Test-side DDS endpoints: tracker publishers, skeleton and stats subscribers."""
+
+    def __init__(self, node):
+        self.node = node
+        self.markers = node.create_publisher(MarkerArray, 'markers_in', SENSOR_QOS)
+        self.poses = node.create_publisher(PoseArray, 'poses_in', SENSOR_QOS)
+        self.out = []
+        self.stats = None
+        self._subs = [
+            node.create_subscription(PointCloud2, '/human/skeleton', self.out.append,
+                                     SENSOR_QOS),
+            node.create_subscription(String, '/skeleton_ingest/stats', self._on_stats,
+                                     LATCHED_QOS),
+        ]
+
+    def _on_stats(self, msg):
+        self.stats = json.loads(msg.data)
+
+    def send(self, pub, msg, timeout=10.0):
+        """Publish and wait until the node has counted the message."""
+        before = self.stats['messages']
+        pub.publish(msg)
+        assert spin_until(self.node, lambda: self.stats['messages'] > before, timeout), \
+            'node did not count the message'
+
+    def settle(self, n_out, timeout=5.0):
+        spin_until(self.node, lambda: len(self.out) >= n_out, timeout)
+        spin_until(self.node, lambda: False, 0.3)  # let stragglers arrive
+        return len(self.out)
+
+
+@pytest.fixture(scope='module')
+def ros_node():
+    rclpy.init()
+    node = rclpy.create_node('test_skeleton_ingest')
+    yield node
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+@pytest.fixture(scope='module')
+def ingest(tmp_path_factory, ros_node):
+    tmp = tmp_path_factory.mktemp('ingest')
+    params = write_params(tmp, 'skeleton_ingest', {
+        'scene_file': str(_scene(tmp)), 'marker_topic': 'markers_in',
+        'pose_topic': 'poses_in', 'pose_profile': 'openni', 'stats_period': 0.1,
+        'log_throttle': 0.5})
+    log = tmp / 'node.log'
+    proc = start_node('skeleton_ingest', params_file=params, log_path=log)
+    probe = Probe(ros_node)
+    ok = spin_until(ros_node, lambda: probe.stats is not None
+                    and probe.markers.get_subscription_count() > 0
+                    and probe.poses.get_subscription_count() > 0
+                    and probe._subs[0].get_publisher_count() > 0, 30.0)
+    assert ok, f'node did not come up:\n{log.read_text()}'
+    yield probe, proc, log
+    assert proc.poll() is None, f'node died:\n{log.read_text()}'
+    assert stop_process(proc) == 0, log.read_text()
+
+
+def test_good_frames_come_out_transformed(ingest):
+    probe, _, _ = ingest
+    rng = np.random.default_rng(1)
+    world = {3: plausible_skeleton(rng, [0.2, 0.5, 0.1]), 5: plausible_skeleton(rng, [0, 0, 0])}
+    n0 = len(probe.out)
+    stamp = 1_234_567_890_123
+    probe.send(probe.markers, marker_array({k: _world_to_cam(v) for k, v in world.items()},
+                                           'cam', stamp))
+    assert probe.settle(n0 + 1) == n0 + 1
+    msg = probe.out[-1]
+    assert msg.header.frame_id == 'world'
+    assert stamp_to_ns(msg.header.stamp) == stamp
+    bodies = cloud_to_skeletons(msg)
+    assert sorted(bodies) == [3, 5]
+    for body_id, expected in world.items():
+        np.testing.assert_allclose(bodies[body_id], expected, atol=1e-5)
+
+
+def test_workspace_frame_passes_untransformed(ingest):
+    probe, _, _ = ingest
+    world = plausible_skeleton(np.random.default_rng(2), [0.1, -0.2, 0.3])
+    n0 = len(probe.out)
+    probe.send(probe.markers, marker_array({0: world}, 'world', 99))
+    assert probe.settle(n0 + 1) == n0 + 1
+    np.testing.assert_allclose(cloud_to_skeletons(probe.out[-1])[0], world, atol=1e-6)
+
+
+def test_pose_array_with_profile(ingest):
+    probe, _, _ = ingest
+    profile = get_profile('openni')
+    world = plausible_skeleton(np.random.default_rng(3), [0.0, 0.4, 0.0])
+    canon = np.asarray(profile.canonical_index)
+    cam = _world_to_cam(world[canon])
+    msg = PoseArray()
+    msg.header.frame_id = 'cam'
+    msg.header.stamp = ns_to_stamp(5_000)
+    for p in cam:
+        pose = Pose()
+        pose.position.x, pose.position.y, pose.position.z = (float(v) for v in p)
+        pose.orientation.w = 1.0
+        msg.poses.append(pose)
+    n0 = len(probe.out)
+    probe.send(probe.poses, msg)
+    assert probe.settle(n0 + 1) == n0 + 1
+    out = cloud_to_skeletons(probe.out[-1])[0]
+    provided = ~np.isnan(out).any(axis=1)
+    assert set(np.flatnonzero(provided)) == set(canon.tolist())
+    np.testing.assert_allclose(out[canon], world[canon], atol=1e-5)
+
+
+def test_bad_frames_rejected_and_counted_while_good_ones_flow(ingest):
+    probe, _, _ = ingest
+    rng = np.random.default_rng(4)
+    good = plausible_skeleton(rng, [0.3, 0.3, 0.0])
+    cam = _world_to_cam(good)
+    nan = cam.copy()
+    nan[JOINT_INDEX['elbow_left']] = np.nan
+    inf = cam.copy()
+    inf[JOINT_INDEX['pelvis'], 2] = math.inf
+    long_bone = cam.copy()
+    long_bone[JOINT_INDEX['hand_right']] += [1.5, 0.0, 0.0]
+    before = dict(probe.stats['rejected'])
+    accepted0, empty0 = probe.stats['accepted'], probe.stats['empty_messages']
+    n0 = len(probe.out)
+    sequence = [
+        (marker_array({1: nan}, 'cam', 10), None),
+        (marker_array({1: cam}, 'cam', 11), 11),
+        (marker_array({1: cam}, 'some_other_frame', 12), None),
+        (marker_array({1: cam}, 'cam', 13, skip={(1, JOINT_INDEX['head'])}), None),
+        (marker_array({1: long_bone}, 'cam', 14), None),
+        (MarkerArray(), None),
+        (marker_array({1: inf}, 'cam', 15), None),
+        (marker_array({1: cam, 2: nan}, 'cam', 16), 16),
+    ]
+    for msg, _ in sequence:
+        probe.send(probe.markers, msg)
+    expected_stamps = [s for _, s in sequence if s is not None]
+    assert probe.settle(n0 + len(expected_stamps)) == n0 + len(expected_stamps)
+    out = probe.out[n0:]
+    assert [stamp_to_ns(m.header.stamp) for m in out] == expected_stamps
+    for m in out:
+        bodies = cloud_to_skeletons(m)
+        assert list(bodies) == [1]  # body 2 of the mixed message was dropped
+        np.testing.assert_allclose(bodies[1], good, atol=1e-5)
+    spin_until(probe.node, lambda: probe.stats['accepted'] == accepted0 + 2, 3.0)
+    stats = probe.stats
+    delta = {k: stats['rejected'][k] - before[k] for k in before}
+    assert delta == {'non_finite': 3, 'wrong_frame': 1, 'missing_joints': 1, 'bone_length': 1,
+                     'empty': 0, 'outside_grid': 0}
+    assert stats['empty_messages'] - empty0 == 1
+    assert stats['accepted'] - accepted0 == 2
+
+
+def _call(node, srv_type, name, request):
+    cli = node.create_client(srv_type, name)
+    try:
+        assert cli.wait_for_service(timeout_sec=10.0)
+        future = cli.call_async(request)
+        rclpy.spin_until_future_complete(node, future, timeout_sec=10.0)
+        assert future.done()
+        return future.result()
+    finally:
+        node.destroy_client(cli)
+
+
+def set_params(node, target, **values):
+    req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                            for k, v in values.items()])
+    return _call(node, SetParameters, f'/{target}/set_parameters', req).results
+
+
+def get_param(node, target, name):
+    res = _call(node, GetParameters, f'/{target}/get_parameters',
+                GetParameters.Request(names=[name]))
+    return Parameter.from_parameter_msg(ParameterMsg(name=name, value=res.values[0])).value
+
+
+def test_bad_parameters_refused_with_reason(ingest, ros_node):
+    probe, _, _ = ingest
+    cases = {
+        'max_bone_length': (-1.0, 'max_bone_length'),
+        'min_bone_length': (0.9, 'bone lengths'),
+        'camera_quat': ([0.0, 0.0, 0.0, 0.0], 'non-zero'),
+        'camera_xyz': ([1.0, 2.0], '3 finite'),
+        'camera_frame': ('', 'empty'),
+        'required_joints': (['head', 'tail'], 'tail'),
+        'marker_topic': ('elsewhere', 'read-only'),
+    }
+    for name, (value, words) in cases.items():
+        result, = set_params(ros_node, 'skeleton_ingest', **{name: value})
+        assert not result.successful, name
+        assert words in result.reason, (name, result.reason)
+    assert get_param(ros_node, 'skeleton_ingest', 'max_bone_length') == 0.8
+    # The node still works with its old values, and a good change takes effect.
+    world = plausible_skeleton(np.random.default_rng(5), [0.0, 0.0, 0.2])
+    new_xyz = [0.0, 0.0, 1.0]
+    result, = set_params(ros_node, 'skeleton_ingest', camera_xyz=new_xyz)
+    assert result.successful, result.reason
+    n0 = len(probe.out)
+    probe.send(probe.markers, marker_array({4: world}, 'cam', 77))
+    assert probe.settle(n0 + 1) == n0 + 1
+    np.testing.assert_allclose(cloud_to_skeletons(probe.out[-1])[4],
+                               _cam_to_world(world, xyz=new_xyz), atol=1e-5)
+    result, = set_params(ros_node, 'skeleton_ingest', camera_xyz=CAM_XYZ)
+    assert result.successful
+
+
+def test_bad_start_parameter_exits_with_reason(tmp_path):
+    params = write_params(tmp_path, 'skeleton_ingest', {'scene_file': str(_scene(tmp_path)),
+                                                        'max_bone_length': -2.0})
+    log = tmp_path / 'bad.log'
+    proc = start_node('skeleton_ingest', params_file=params, log_path=log)
+    try:
+        assert proc.wait(30) == 1
+    finally:
+        stop_process(proc)
+    assert 'max_bone_length' in log.read_text()
