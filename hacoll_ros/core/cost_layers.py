@@ -10,6 +10,8 @@
   of the other class minus half a voxel: ``sdf = d_free - res/2`` for a free voxel,
   ``sdf = -(d_occupied - res/2)`` for an occupied one. Neighbours across the boundary get
   +-res/2 and the trilinear interpolation of the field is 0 exactly on the boundary faces.
+  The grid border is no boundary: what lies outside the grid is unknown, not free.
+  (The ``edt`` backend computes in float32: values agree with scipy to ~1e-7 m.)
   Degenerate maps: with no occupied voxel sdf = +D everywhere, with no free voxel sdf = -D,
   D being the grid's diagonal length (larger than any distance inside the grid).
 - sdfH (eq. 3): ``(atan(maxSH) - atan(sdf)) / (atan(maxSH) - atan(minSH))`` with maxSH and

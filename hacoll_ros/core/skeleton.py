@@ -562,3 +562,43 @@ class SkeletonIngestor:
             if isinstance(res, IngestedSkeleton):
                 out.append(res)
         return out
+
+
+# -- a reference pose -----------------------------------------------------------------------
+_NEUTRAL_LEFT = {  # x forward, y to the person's left, z up; pelvis at the origin; metres
+    'clavicle': (0.0, 0.05, 0.55), 'shoulder': (0.0, 0.18, 0.55), 'elbow': (0.05, 0.20, 0.28),
+    'wrist': (0.30, 0.18, 0.25), 'hand': (0.38, 0.17, 0.25), 'handtip': (0.45, 0.16, 0.25),
+    'thumb': (0.38, 0.12, 0.27), 'hip': (0.0, 0.10, -0.02), 'knee': (0.02, 0.10, -0.45),
+    'ankle': (0.0, 0.10, -0.87), 'foot': (0.15, 0.10, -0.90), 'eye': (0.08, 0.035, 0.79),
+    'ear': (0.0, 0.08, 0.76),
+}
+_NEUTRAL_CENTRE = {
+    'pelvis': (0.0, 0.0, 0.0), 'spine_navel': (0.0, 0.0, 0.20), 'spine_chest': (0.0, 0.0, 0.40),
+    'neck': (0.0, 0.0, 0.60), 'head': (0.0, 0.0, 0.75), 'nose': (0.10, 0.0, 0.75),
+}
+
+
+def neutral_skeleton(pelvis: np.ndarray | None = None, yaw: float = 0.0) -> np.ndarray:
+    """A plausible adult canonical skeleton: standing, forearms forward (as at a table).
+
+    Parameters
+    ----------
+    pelvis
+        Pelvis position, metres (default the origin).
+    yaw
+        Heading about +z, radians; at 0 the person faces +x with z up.
+
+    Returns
+    -------
+    numpy.ndarray
+        (32, 3) canonical skeleton, metres, every joint provided.
+
+    """
+    out = np.empty((NUM_JOINTS, 3))
+    for name, xyz in _NEUTRAL_CENTRE.items():
+        out[JOINT_INDEX[name]] = xyz
+    for part, (x, y, z) in _NEUTRAL_LEFT.items():
+        out[JOINT_INDEX[f'{part}_left']] = (x, y, z)
+        out[JOINT_INDEX[f'{part}_right']] = (x, -y, z)
+    T = transform_from_xyz_rpy(np.zeros(3) if pelvis is None else pelvis, (0.0, 0.0, yaw))
+    return apply_transform(T, out)
