@@ -157,7 +157,11 @@ class OccupancyMapperNode(Node):
             self._reject('empty', 'no bodies')
             return
         skeletons = np.stack(list(bodies.values()))
-        added, dropped = self._map.add_skeletons(skeletons, self._body, self.params['mode'])
+        try:
+            added, dropped = self._map.add_skeletons(skeletons, self._body, self.params['mode'])
+        except HacollError as exc:
+            self._reject('malformed', str(exc))
+            return
         self._counts['frames'] += skeletons.shape[0]
         self._counts['points_added'] += int(added)
         self._counts['points_dropped'] += int(dropped)

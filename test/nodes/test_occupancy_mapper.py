@@ -1,0 +1,262 @@
+"""occupancy_mapper as a real process: /human/skeleton in, /human/occupancy out, services.
+
+Reference counts come from the core (OccupancyMap + the bundled body model) fed with the same
+skeletons as the node received (the float32 positions of the messages).
+"""
+
+import json
+
+import numpy as np
+import pytest
+import rclpy
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+import yaml
+
+from hacoll_ros.core.body_model import BodyModel
+from hacoll_ros.core.grid import VoxelGrid
+from hacoll_ros.core.occupancy import OccupancyMap
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.skeleton import BONES, JOINT_INDEX
+from hacoll_ros.io.maps import load_map, save_map
+from hacoll_ros.ros.conversions import (array_to_cloud, cloud_to_array, cloud_to_occupancy,
+                                        cloud_to_skeletons, skeletons_to_cloud)
+from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
+from support.ros import spin_until, start_node, stop_process, write_params
+
+
+def plausible_skeleton(rng, root):
+    """32 joints, every bone 0.1 m long in a random direction."""
+    pos = np.full((32, 3), np.nan)
+    pos[JOINT_INDEX['pelvis']] = root
+    for a, b in BONES:
+        d = rng.normal(size=3)
+        pos[JOINT_INDEX[b]] = pos[JOINT_INDEX[a]] + 0.1 * d / np.linalg.norm(d)
+    return pos
+
+
+def _scene(tmp_path, resolution=0.05):
+    path = tmp_path / f'scene_{resolution}.yaml'
+    path.write_text(yaml.safe_dump({'scene': {
+        'frame': 'world',
+        'grid': {'origin': [-1.0, -1.0, -1.0], 'upper': [1.0, 1.0, 1.0],
+                 'resolution': resolution},
+        'obstacles': [],
+    }}))
+    return path
+
+
+class Probe:
+    def __init__(self, node, occupancy_topic='/human/occupancy', stats_topic=None):
+        self.node = node
+        self.skeleton = node.create_publisher(PointCloud2, '/human/skeleton', SENSOR_QOS)
+        self.maps = []
+        self.stats = None
+        self._subs = [node.create_subscription(PointCloud2, occupancy_topic, self.maps.append,
+                                               LATCHED_QOS)]
+        if stats_topic:
+            self._subs.append(node.create_subscription(String, stats_topic, self._on_stats,
+                                                       LATCHED_QOS))
+
+    def _on_stats(self, msg):
+        self.stats = json.loads(msg.data)
+
+    def send(self, msg, timeout=10.0):
+        before = self.stats['messages']
+        self.skeleton.publish(msg)
+        assert spin_until(self.node, lambda: self.stats['messages'] > before, timeout)
+
+    def wait_map(self, predicate, timeout=10.0):
+        assert spin_until(self.node, lambda: self.maps and predicate(self.maps[-1]), timeout)
+        return self.maps[-1]
+
+
+def call(node, srv_type, name, request, timeout=10.0):
+    cli = node.create_client(srv_type, name)
+    try:
+        assert cli.wait_for_service(timeout_sec=timeout)
+        future = cli.call_async(request)
+        rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
+        assert future.done()
+        return future.result()
+    finally:
+        node.destroy_client(cli)
+
+
+def set_params(node, target, **values):
+    req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                            for k, v in values.items()])
+    return call(node, SetParameters, f'/{target}/set_parameters', req).results
+
+
+@pytest.fixture(scope='module')
+def ros_node():
+    rclpy.init()
+    node = rclpy.create_node('test_occupancy_mapper')
+    yield node
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+@pytest.fixture(scope='module')
+def setup(tmp_path_factory, ros_node):
+    tmp = tmp_path_factory.mktemp('mapper')
+    scene = _scene(tmp)
+    params = write_params(tmp, 'occupancy_mapper', {
+        'scene_file': str(scene), 'publish_rate': 20.0, 'save_path': str(tmp / 'saved.npz'),
+        'log_throttle': 0.5})
+    log = tmp / 'node.log'
+    proc = start_node('occupancy_mapper', params_file=params, log_path=log)
+    probe = Probe(ros_node, stats_topic='/occupancy_mapper/stats')
+    ok = spin_until(ros_node, lambda: probe.stats is not None and probe.maps
+                    and probe.skeleton.get_subscription_count() > 0, 30.0)
+    assert ok, f'node did not come up:\n{log.read_text()}'
+    yield {'probe': probe, 'tmp': tmp, 'scene': scene, 'log': log,
+           'grid': Scene.load(scene).grid}
+    assert proc.poll() is None, f'node died:\n{log.read_text()}'
+    assert stop_process(proc) == 0, log.read_text()
+
+
+def _reset(ros_node, probe):
+    res = call(ros_node, Trigger, '/occupancy_mapper/reset', Trigger.Request())
+    assert res.success
+    probe.wait_map(lambda m: m.width == 0)
+
+
+def _feed(setup, ros_node, mode, seed):
+    """Send skeleton messages and return the core's counts for them."""
+    probe, grid = setup['probe'], setup['grid']
+    rng = np.random.default_rng(seed)
+    body = BodyModel.load()
+    reference = OccupancyMap(grid)
+    frames0 = probe.stats['frames']
+    n_frames = 0
+    for k in range(6):
+        bodies = {b: plausible_skeleton(rng, rng.uniform(-0.4, 0.4, 3)) for b in range(k % 2 + 1)}
+        if k == 5:  # partly outside the grid: those points are dropped, not clipped
+            bodies[0][:, 0] += 0.85
+        msg = skeletons_to_cloud(bodies, 'world', k)
+        probe.send(msg)
+        received = cloud_to_skeletons(msg)  # what the node got: float32 positions
+        reference.add_skeletons(np.stack(list(received.values())), body, mode)
+        n_frames += len(bodies)
+    assert spin_until(ros_node, lambda: probe.stats['frames'] == frames0 + n_frames, 5.0)
+    return reference
+
+
+def test_counts_match_core(setup, ros_node):
+    probe = setup['probe']
+    _reset(ros_node, probe)
+    dropped0 = probe.stats['points_dropped']
+    reference = _feed(setup, ros_node, 'points', seed=11)
+    assert reference.dropped > 0
+    msg = probe.wait_map(lambda m: m.width == int(np.count_nonzero(reference.counts)))
+    assert msg.header.frame_id == 'world'
+    H = cloud_to_occupancy(msg, setup['grid'])
+    np.testing.assert_array_equal(H, reference.counts)
+    assert spin_until(ros_node, lambda: probe.stats['total'] == reference.total, 5.0)
+    assert probe.stats['points_dropped'] - dropped0 == reference.dropped
+
+
+def test_voxels_once_mode_at_run_time(setup, ros_node):
+    probe = setup['probe']
+    result, = set_params(ros_node, 'occupancy_mapper', mode='voxels_once')
+    assert result.successful, result.reason
+    try:
+        _reset(ros_node, probe)
+        reference = _feed(setup, ros_node, 'voxels_once', seed=12)
+        assert reference.max_count <= 6 + 3  # at most once per frame
+        msg = probe.wait_map(lambda m: m.width == int(np.count_nonzero(reference.counts)))
+        np.testing.assert_array_equal(cloud_to_occupancy(msg, setup['grid']), reference.counts)
+    finally:
+        result, = set_params(ros_node, 'occupancy_mapper', mode='points')
+        assert result.successful
+
+
+def test_bad_messages_rejected_counted_map_unchanged(setup, ros_node):
+    probe = setup['probe']
+    _reset(ros_node, probe)
+    rng = np.random.default_rng(13)
+    good = skeletons_to_cloud({0: plausible_skeleton(rng, [0.0, 0.0, 0.0])}, 'world', 1)
+    probe.send(good)
+    first = probe.wait_map(lambda m: m.width > 0)
+    before = dict(probe.stats['rejected'])
+    wrong_frame = skeletons_to_cloud({0: plausible_skeleton(rng, [0.1, 0, 0])}, 'cam', 2)
+    no_joint = array_to_cloud(cloud_to_array(good)[['x', 'y', 'z', 'body']], 'world', 3)
+    empty = skeletons_to_cloud({}, 'world', 4)
+    for msg in (wrong_frame, no_joint, empty):
+        probe.send(msg)
+    assert spin_until(ros_node, lambda: sum(probe.stats['rejected'].values())
+                      == sum(before.values()) + 3, 5.0)
+    delta = {k: probe.stats['rejected'][k] - before[k] for k in before}
+    assert delta == {'wrong_frame': 1, 'malformed': 1, 'empty': 1}
+    spin_until(ros_node, lambda: False, 0.3)
+    np.testing.assert_array_equal(cloud_to_occupancy(probe.maps[-1], setup['grid']),
+                                  cloud_to_occupancy(first, setup['grid']))
+
+
+def test_save_and_initial_map(setup, ros_node):
+    probe, tmp = setup['probe'], setup['tmp']
+    _reset(ros_node, probe)
+    reference = _feed(setup, ros_node, 'points', seed=14)
+    probe.wait_map(lambda m: m.width == int(np.count_nonzero(reference.counts)))
+    res = call(ros_node, Trigger, '/occupancy_mapper/save', Trigger.Request())
+    assert res.success, res.message
+    assert res.message == str((tmp / 'saved.npz').resolve())
+    saved = load_map(res.message)
+    assert saved.grid.same_geometry(setup['grid'])
+    np.testing.assert_array_equal(saved.counts, reference.counts)
+
+    # A second mapper (renamed, own output topic) starts from the saved map.
+    params = write_params(tmp, 'mapper_b', {
+        'scene_file': str(setup['scene']), 'initial_map': res.message,
+        'output_topic': '/test/occupancy_b', 'input_topic': '/test/unused'})
+    log = tmp / 'b.log'
+    proc = start_node('occupancy_mapper', '-r', '__node:=mapper_b', params_file=params,
+                      log_path=log)
+    try:
+        other = Probe(ros_node, occupancy_topic='/test/occupancy_b')
+        assert spin_until(ros_node, lambda: bool(other.maps), 30.0), log.read_text()
+        np.testing.assert_array_equal(cloud_to_occupancy(other.maps[-1], setup['grid']),
+                                      reference.counts)
+    finally:
+        assert stop_process(proc) == 0, log.read_text()
+
+
+def test_initial_map_on_another_grid_refused(setup, tmp_path):
+    wrong = OccupancyMap(VoxelGrid([-1.0, -1.0, -1.0], 0.1, (20, 20, 20), 'world'))
+    path = save_map(tmp_path / 'wrong.npz', wrong)
+    params = write_params(tmp_path, 'mapper_c', {
+        'scene_file': str(setup['scene']), 'initial_map': str(path),
+        'output_topic': '/test/occupancy_c', 'input_topic': '/test/unused'})
+    log = tmp_path / 'c.log'
+    proc = start_node('occupancy_mapper', '-r', '__node:=mapper_c', params_file=params,
+                      log_path=log)
+    try:
+        assert proc.wait(30) == 1
+    finally:
+        stop_process(proc)
+    text = log.read_text()
+    assert 'refusing to start' in text and 'wrong.npz' in text
+
+
+def test_reset_service_clears(setup, ros_node):
+    probe = setup['probe']
+    _feed(setup, ros_node, 'points', seed=15)
+    probe.wait_map(lambda m: m.width > 0)
+    _reset(ros_node, probe)
+    assert spin_until(ros_node, lambda: probe.stats['total'] == 0, 5.0)
+
+
+def test_bad_parameters_refused(setup, ros_node):
+    cases = {'mode': ('every_point', 'points, voxels_once'), 'publish_rate': (0.0, '> 0'),
+             'save_path': ('', 'empty'), 'initial_map': ('x.npz', 'read-only')}
+    for name, (value, words) in cases.items():
+        result, = set_params(ros_node, 'occupancy_mapper', **{name: value})
+        assert not result.successful, name
+        assert words in result.reason, (name, result.reason)
+    result, = set_params(ros_node, 'occupancy_mapper', publish_rate=25.0)
+    assert result.successful
