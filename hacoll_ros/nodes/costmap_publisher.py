@@ -52,7 +52,7 @@ _SHAPING = ('mode', 'empty_value', 'occupied_min_count')
 
 
 def _finite_number(value: Any) -> str | None:
-    return finite_vector(1)([value])
+    return None if finite_vector(1)([value]) is None else 'must be a finite number'
 
 
 def _min_count(value: Any) -> str | None:

@@ -1,0 +1,218 @@
+"""costmap_publisher as a real process: /human/occupancy in, /human/costmap(_cloud) out.
+
+The cost maps that come back over DDS are decoded with cloud_to_costmap and compared with what
+the core (build_cost_layers) computes for the same H, grid and obstacles.
+"""
+
+import json
+
+import numpy as np
+import pytest
+import rclpy
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import String
+import yaml
+
+from hacoll_ros.core.cost_layers import build_cost_layers, CostLayerOptions
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.ros.conversions import (array_to_cloud, cloud_to_array, cloud_to_costmap,
+                                        occupancy_to_cloud)
+from hacoll_ros.ros.qos import LATCHED_QOS
+from support.ros import spin_until, start_node, stop_process, write_params
+
+THRESHOLD = 0.5
+
+
+def _scene(tmp_path):
+    path = tmp_path / 'scene.yaml'
+    path.write_text(yaml.safe_dump({'scene': {
+        'frame': 'world',
+        'grid': {'origin': [-0.5, -0.5, -0.5], 'upper': [0.5, 0.5, 0.5], 'resolution': 0.05},
+        'obstacles': [
+            {'type': 'box', 'name': 'table', 'center': [0.0, 0.0, -0.4],
+             'size': [0.8, 0.8, 0.1]},
+            {'type': 'cylinder', 'name': 'post', 'center': [0.3, 0.3, -0.2], 'radius': 0.06,
+             'height': 0.3},
+        ],
+    }}))
+    return path
+
+
+def _blob_H(grid, centre, seed):
+    """Counts 1..20 in a ball of 0.15 m around ``centre``, more towards the middle."""
+    rng = np.random.default_rng(seed)
+    d = np.linalg.norm(grid.centers() - np.asarray(centre), axis=-1)
+    H = np.where(d < 0.15, np.ceil(20 * (1 - d / 0.15)), 0).astype(np.int64)
+    return H + (H > 0) * rng.integers(0, 3, grid.shape)
+
+
+def _expected(H, scene, mode):
+    layers = build_cost_layers(H, scene.grid, scene.obstacles, CostLayerOptions(mode=mode))
+    return layers.cost_map().values
+
+
+class Probe:
+    def __init__(self, node):
+        self.node = node
+        self.occupancy = node.create_publisher(PointCloud2, '/human/occupancy', LATCHED_QOS)
+        self.costmaps = []
+        self.clouds = []
+        self.stats = None
+        self._subs = [
+            node.create_subscription(PointCloud2, '/human/costmap', self.costmaps.append,
+                                     LATCHED_QOS),
+            node.create_subscription(PointCloud2, '/human/costmap_cloud', self.clouds.append,
+                                     LATCHED_QOS),
+            node.create_subscription(String, '/costmap_publisher/stats', self._on_stats,
+                                     LATCHED_QOS),
+        ]
+
+    def _on_stats(self, msg):
+        self.stats = json.loads(msg.data)
+
+    def send(self, msg, timeout=15.0):
+        before = self.stats['received']
+        self.occupancy.publish(msg)
+        assert spin_until(self.node, lambda: self.stats['received'] > before, timeout)
+
+
+def set_params(node, **values):
+    cli = node.create_client(SetParameters, '/costmap_publisher/set_parameters')
+    try:
+        assert cli.wait_for_service(timeout_sec=10.0)
+        req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                                for k, v in values.items()])
+        future = cli.call_async(req)
+        rclpy.spin_until_future_complete(node, future, timeout_sec=15.0)
+        return future.result().results
+    finally:
+        node.destroy_client(cli)
+
+
+@pytest.fixture(scope='module')
+def ros_node():
+    rclpy.init()
+    node = rclpy.create_node('test_costmap_publisher')
+    yield node
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+@pytest.fixture(scope='module')
+def setup(tmp_path_factory, ros_node):
+    tmp = tmp_path_factory.mktemp('costmap')
+    scene_path = _scene(tmp)
+    params = write_params(tmp, 'costmap_publisher', {
+        'scene_file': str(scene_path), 'cloud_threshold': THRESHOLD, 'log_throttle': 0.5})
+    log = tmp / 'node.log'
+    proc = start_node('costmap_publisher', params_file=params, log_path=log)
+    probe = Probe(ros_node)
+    ok = spin_until(ros_node, lambda: probe.stats is not None and probe.costmaps
+                    and probe.clouds and probe.occupancy.get_subscription_count() > 0, 30.0)
+    assert ok, f'node did not come up:\n{log.read_text()}'
+    yield {'probe': probe, 'scene': Scene.load(scene_path), 'log': log}
+    assert proc.poll() is None, f'node died:\n{log.read_text()}'
+    assert stop_process(proc) == 0, log.read_text()
+
+
+def _check_costmap(msg, scene, expected):
+    cm = cloud_to_costmap(msg)
+    assert cm.grid.same_geometry(scene.grid)
+    assert (msg.height, msg.width, msg.is_dense) == (1, scene.grid.size, True)
+    np.testing.assert_array_equal(cm.values, expected.astype(np.float32))
+
+
+def _check_cloud(msg, scene, expected):
+    arr = cloud_to_array(msg, ('x', 'y', 'z', 'cost'))
+    assert arr.shape[0] == int(np.count_nonzero(expected > THRESHOLD))
+    ijk, inside = scene.grid.index(np.stack([arr['x'], arr['y'], arr['z']], -1))
+    assert inside.all()
+    np.testing.assert_array_equal(arr['cost'], expected[tuple(ijk.T)].astype(np.float32))
+
+
+def test_initial_map_is_obstacles_only(setup):
+    probe, scene = setup['probe'], setup['scene']
+    expected = _expected(np.zeros(scene.grid.shape, np.int64), scene, 'occ_sdf')
+    _check_costmap(probe.costmaps[0], scene, expected)
+    _check_cloud(probe.clouds[0], scene, expected)
+    assert probe.costmaps[0].header.frame_id == 'world'
+
+
+def test_costmap_follows_occupancy_and_matches_core(setup, ros_node):
+    probe, scene = setup['probe'], setup['scene']
+    H = _blob_H(scene.grid, [0.05, -0.1, 0.1], seed=1)
+    n0 = len(probe.costmaps)
+    probe.send(occupancy_to_cloud(H, scene.grid, 42))
+    assert spin_until(ros_node, lambda: len(probe.costmaps) > n0 and len(probe.clouds) > n0,
+                      15.0)
+    expected = _expected(H, scene, 'occ_sdf')
+    assert np.ptp(expected) > 0.5  # a real map, not a constant
+    _check_costmap(probe.costmaps[-1], scene, expected)
+    _check_cloud(probe.clouds[-1], scene, expected)
+
+    # The same H again: counted as unchanged, nothing recomputed or republished.
+    builds, unchanged = probe.stats['builds'], probe.stats['unchanged']
+    n1 = len(probe.costmaps)
+    probe.send(occupancy_to_cloud(H, scene.grid, 43))
+    assert spin_until(ros_node, lambda: probe.stats['unchanged'] == unchanged + 1, 5.0)
+    spin_until(ros_node, lambda: False, 0.3)
+    assert probe.stats['builds'] == builds
+    assert len(probe.costmaps) == n1
+
+
+def test_mode_change_at_run_time(setup, ros_node):
+    probe, scene = setup['probe'], setup['scene']
+    H = _blob_H(scene.grid, [-0.2, 0.1, 0.0], seed=2)
+    probe.send(occupancy_to_cloud(H, scene.grid))
+    for mode in ('occ', 'occ_sdf'):
+        n0 = len(probe.costmaps)
+        result, = set_params(ros_node, mode=mode)
+        assert result.successful, result.reason
+        assert spin_until(ros_node, lambda: len(probe.costmaps) > n0, 15.0)
+        _check_costmap(probe.costmaps[-1], scene, _expected(H, scene, mode))
+    occ, occ_sdf = _expected(H, scene, 'occ'), _expected(H, scene, 'occ_sdf')
+    assert not np.allclose(occ, occ_sdf)
+
+
+def test_bad_clouds_rejected_map_kept(setup, ros_node):
+    probe, scene = setup['probe'], setup['scene']
+    H = _blob_H(scene.grid, [0.0, 0.0, 0.0], seed=3)
+    good = occupancy_to_cloud(H, scene.grid)
+    before = dict(probe.stats['rejected'])
+    n0 = len(probe.costmaps)
+    wrong_frame = occupancy_to_cloud(H, scene.grid)
+    wrong_frame.header.frame_id = 'camera'
+    arr = cloud_to_array(good)
+    arr['x'] += 0.02  # not voxel centres any more
+    shifted = array_to_cloud(arr, 'world')
+    malformed = array_to_cloud(cloud_to_array(good)[['x', 'y', 'z']], 'world')
+    for msg in (wrong_frame, shifted, malformed):
+        probe.send(msg)
+    assert spin_until(ros_node, lambda: sum(probe.stats['rejected'].values())
+                      == sum(before.values()) + 3, 5.0)
+    delta = {k: probe.stats['rejected'][k] - before[k] for k in before}
+    assert delta == {'wrong_frame': 1, 'not_on_grid': 1, 'malformed': 1}
+    spin_until(ros_node, lambda: False, 0.3)
+    assert len(probe.costmaps) == n0
+    # ...and a good cloud still goes through.
+    probe.send(good)
+    assert spin_until(ros_node, lambda: len(probe.costmaps) > n0, 15.0)
+    _check_costmap(probe.costmaps[-1], scene, _expected(H, scene, probe.stats['mode']))
+
+
+def test_bad_parameters_refused(setup, ros_node):
+    cases = {'mode': ('sdf', 'occ, occ_sdf'), 'occupied_min_count': (0, '>= 1'),
+             'cloud_threshold': (float('nan'), 'finite number'),
+             'empty_value': (float('inf'), 'finite number'),
+             'costmap_topic': ('/x', 'read-only')}
+    probe = setup['probe']
+    builds = probe.stats['builds']
+    for name, (value, words) in cases.items():
+        result, = set_params(ros_node, **{name: value})
+        assert not result.successful, name
+        assert words in result.reason, (name, result.reason)
+    spin_until(ros_node, lambda: False, 0.3)
+    assert probe.stats['builds'] == builds
+    assert probe.stats['mode'] in ('occ', 'occ_sdf')
