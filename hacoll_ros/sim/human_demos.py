@@ -392,7 +392,7 @@ def simulate_worker(region: TaskRegion, human: StandingHuman, duration: float, r
 
 def simulate_passerby(human: StandingHuman, t: np.ndarray, rng: np.random.Generator
                       ) -> tuple[np.ndarray, np.ndarray]:
-    """A second person walking by behind the worker: (visible mask (F,), skeletons (F,32,3))."""
+    """Simulate a second person walking by behind the worker: visible (F,), skeletons (F,32,3)."""
     behind = np.array([*human.stand_xy, 0.0]) - rng.uniform(0.8, 1.1) * human.forward
     direction = human.left if rng.uniform() < 0.5 else -human.left
     speed = rng.uniform(1.0, 1.4)                                   # m/s

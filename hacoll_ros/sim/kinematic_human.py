@@ -230,8 +230,8 @@ class StandingHuman:
             out[:, J[f'wrist_{side}']] = elbow + FOREARM * s * fore
             out[:, J[f'hand_{side}']] = hand
             out[:, J[f'handtip_{side}']] = hand + HAND_TO_TIP * s * _unit(fore - 0.8 * u)
-            out[:, J[f'thumb_{side}']] = hand + THUMB * s * _unit(0.4 * fore - sign * lt
-                                                                   + 0.4 * u)
+            thumb_dir = _unit(0.4 * fore - sign * lt + 0.4 * u)   # towards the midline
+            out[:, J[f'thumb_{side}']] = hand + THUMB * s * thumb_dir
         # legs: feet fixed on the floor, knees solved between hips and ankles
         f, left = self.forward, self.left
         for side, sign in (('left', 1.0), ('right', -1.0)):
