@@ -1,0 +1,194 @@
+"""`hacoll build-map`, `hacoll costmap` and `hacoll plot-map` on a real rosbag2 MCAP bag."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import Pose, PoseArray
+from rclpy.serialization import serialize_message
+from visualization_msgs.msg import Marker, MarkerArray
+
+from hacoll_ros.cli import main as hacoll
+from hacoll_ros.commands.build_map import BuildMapSummary, accumulate
+from hacoll_ros.core.body_model import BodyModel
+from hacoll_ros.core.cost_layers import CostLayerOptions, build_cost_layers
+from hacoll_ros.core.occupancy import OccupancyMap
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.skeleton import (JOINT_INDEX, SkeletonIngestor, apply_transform,
+                                      get_profile, neutral_skeleton, transform_from_xyz_rpy)
+from hacoll_ros.io.bags import BagWriter
+from hacoll_ros.io.maps import load_cost_layers, load_map
+
+TOPIC = '/body_tracking_data'
+N_GOOD = 30
+
+
+def markers(joints_by_body, frame, stamp_ns):
+    msg = MarkerArray()
+    for body_id, joints in joints_by_body.items():
+        for j, xyz in enumerate(joints):
+            m = Marker()
+            m.header.frame_id = frame
+            m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+            m.id = body_id * 100 + j
+            m.type = Marker.SPHERE
+            m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in xyz)
+            m.pose.orientation.w = 1.0
+            msg.markers.append(m)
+    return msg
+
+
+def world_frames(scene):
+    """Skeletons of the person standing across the table, in the workspace frame."""
+    human = scene.raw['human']
+    rng = np.random.default_rng(4)
+    out = []
+    for k in range(N_GOOD):
+        pelvis = [human['stand_xy'][0] + 0.05 * np.sin(k / 5), human['stand_xy'][1],
+                  human['floor_z'] + 0.95]
+        s = neutral_skeleton(pelvis, human['facing_yaw'])
+        out.append(s + rng.normal(0, 0.005, s.shape))
+    return out
+
+
+def camera_transform(scene):
+    cam = scene.raw['camera']
+    return transform_from_xyz_rpy(cam['xyz'], cam['rpy']), cam['frame']
+
+
+def bad_messages(scene, cam_frame, T_inv):
+    """(kind, message) pairs that build-map must reject and count."""
+    s = apply_transform(T_inv, world_frames(scene)[0])
+    nan = s.copy()
+    nan[JOINT_INDEX['elbow_left'], 0] = np.nan
+    long = s.copy()
+    long[JOINT_INDEX['knee_left']] += [0, 0, 2.0]
+    return [('wrong_frame', markers({0: s}, 'some_other_frame', 1)),
+            ('non_finite', markers({0: nan}, cam_frame, 2)),
+            ('missing_joints', markers({0: s[:20]}, cam_frame, 3)),
+            ('bone_length', markers({0: long}, cam_frame, 4)),
+            ('empty', MarkerArray())]
+
+
+@pytest.fixture(scope='module')
+def bag(tmp_path_factory):
+    scene = Scene.load()
+    T, cam_frame = camera_transform(scene)
+    T_inv = np.linalg.inv(T)
+    path = tmp_path_factory.mktemp('bags') / 'demo_bag'
+    with BagWriter(path) as w:
+        w.add_topic(TOPIC, 'visualization_msgs/msg/MarkerArray')
+        w.add_topic('/chatter_poses', 'geometry_msgs/msg/PoseArray')
+        t = 1_000_000_000
+        bad = bad_messages(scene, cam_frame, T_inv)
+        for k, world in enumerate(world_frames(scene)):
+            t += 33_000_000
+            msg = markers({1: apply_transform(T_inv, world)}, cam_frame, t)
+            w.write(TOPIC, t, serialize_message(msg))
+            if k < len(bad):
+                t += 1_000_000
+                w.write(TOPIC, t, serialize_message(bad[k][1]))
+        pa = PoseArray()
+        pa.poses = [Pose()]
+        w.write('/chatter_poses', t + 1, serialize_message(pa))
+    return path
+
+
+def expected_counts(scene, mode='points'):
+    om = OccupancyMap(scene.grid)
+    om.add_skeletons(np.stack(world_frames(scene)), BodyModel.load(), mode)
+    return om
+
+
+def test_accumulate_logic_without_a_bag():
+    scene = Scene.load()
+    T, cam_frame = camera_transform(scene)
+    T_inv = np.linalg.inv(T)
+    msgs = [markers({0: apply_transform(T_inv, w), 5: w}, cam_frame, 10)
+            for w in world_frames(scene)[:4]]
+    # body 5 is published in the camera frame but holds world coordinates: still accepted
+    msgs += [m for _, m in bad_messages(scene, cam_frame, T_inv)]
+    om = OccupancyMap(scene.grid)
+    ing = SkeletonIngestor.from_scene(scene, get_profile('azure_kinect'))
+    summary = accumulate(msgs, om, ing, BodyModel.load())
+    assert isinstance(summary, BuildMapSummary)
+    assert summary.messages == 9 and summary.skeletons_used == 8
+    assert summary.empty_messages == 1
+    for reason in ('wrong_frame', 'non_finite', 'missing_joints', 'bone_length'):
+        assert summary.rejected[reason] == 1, reason
+    assert om.frames == 8 and summary.points_added == om.total
+    assert any('rejected: 4' in line for line in summary.lines())
+
+
+def test_build_map_cli_end_to_end(bag, tmp_path, capsys):
+    scene = Scene.load()
+    out = tmp_path / 'MAP.npz'
+    rc = hacoll(['build-map', str(bag), '-o', str(out), '--no-progress'])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert f'skeleton frames used: {N_GOOD}' in text
+    # every MarkerArray / PoseArray topic is read by default: the stray PoseArray on
+    # /chatter_poses has no camera frame and is rejected as a wrong frame too
+    assert 'messages read: 36' in text
+    assert 'frames rejected: 5' in text and 'wrong_frame 2' in text
+    assert 'messages without bodies: 1' in text
+    om = load_map(out)
+    ref = expected_counts(scene)
+    assert om.frames == N_GOOD
+    assert np.array_equal(om.counts, ref.counts)
+    assert om.dropped == ref.dropped > 0          # the legs reach below the grid
+    assert f'points dropped outside the grid: {ref.dropped}' in text
+
+    cost = tmp_path / 'COST.npz'
+    assert hacoll(['costmap', str(out), '--mode', 'occ', '-o', str(cost)]) == 0
+    layers = load_cost_layers(cost)
+    want = build_cost_layers(ref.counts, scene.grid, scene.obstacles,
+                             CostLayerOptions(mode='occ'))
+    assert layers.mode == 'occ'
+    np.testing.assert_allclose(layers.cost, want.cost)
+    assert layers.obstacle.sum() > 0 and layers.occ.max() == 1.0
+
+    figs = tmp_path / 'figs'
+    assert hacoll(['plot-map', str(out), '-o', str(figs), '--slices', '3']) == 0
+    for stem in ('occH', 'sdfH', 'pencost'):
+        png = figs / f'{stem}.png'
+        assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_build_map_voxels_once_and_topic_filter(bag, tmp_path, capsys):
+    out = tmp_path / 'MAP.npz'
+    assert hacoll(['build-map', str(bag), '-o', str(out), '--no-progress', '--mode',
+                   'voxels_once', '--topic', 'body_tracking_data']) == 0
+    text = capsys.readouterr().out
+    assert 'messages read: 35' in text and 'wrong_frame 1' in text
+    om = load_map(out)
+    assert om.max_count <= N_GOOD
+    assert np.array_equal(om.counts, expected_counts(Scene.load(), 'voxels_once').counts)
+    out2 = tmp_path / 'EMPTY.npz'
+    assert hacoll(['build-map', str(bag), '-o', str(out2), '--no-progress', '--topic',
+                   '/nothing']) == 0
+    assert load_map(out2).total == 0
+
+
+def test_progress_bar_goes_to_stderr_and_errors_exit_1(bag, tmp_path):
+    out = tmp_path / 'MAP.npz'
+    proc = subprocess.run([sys.executable, '-m', 'hacoll_ros.cli', 'build-map', str(bag),
+                           '-o', str(out)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert 'build-map' in proc.stderr and '100%' in proc.stderr
+    assert 'skeleton frames used' in proc.stdout and '100%' not in proc.stdout
+    bad = subprocess.run([sys.executable, '-m', 'hacoll_ros.cli', 'build-map',
+                          str(tmp_path / 'no_such_bag'), '-o', str(out), '--no-progress'],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 1 and 'error' in bad.stderr
+    bad = subprocess.run([sys.executable, '-m', 'hacoll_ros.cli', 'costmap',
+                          str(tmp_path / 'missing.npz'), '-o', str(tmp_path / 'c.npz')],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 1 and 'does not exist' in bad.stderr
+
+
+def test_build_map_bad_profile_is_a_user_error(bag, tmp_path, capsys):
+    rc = hacoll(['build-map', str(bag), '-o', str(tmp_path / 'm.npz'), '--profile', 'nope'])
+    assert rc == 1
+    assert 'unknown skeleton profile' in capsys.readouterr().err
