@@ -34,6 +34,7 @@ import hashlib
 import heapq
 import logging
 import os
+import shutil
 import sqlite3
 import sys
 from dataclasses import dataclass, field
@@ -852,6 +853,85 @@ def _db3_definitions(con: sqlite3.Connection) -> dict[str, tuple[str, str]]:
     return {str(t): (str(e), str(d or '')) for t, e, d in rows}
 
 
+def _patched_copy(path: Path) -> Path | None:
+    """A copy of a truncated sqlite file whose header claims only the pages present.
+
+    sqlite refuses a file shorter than its header's page count ("malformed") before reading
+    a single row; with the count corrected, every page that is present stays readable.
+    """
+    import struct
+    import tempfile
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    if len(data) < 100 or not data.startswith(SQLITE_MAGIC):
+        return None
+    page = struct.unpack('>H', data[16:18])[0]
+    page = 65536 if page == 1 else page
+    if page < 512:
+        return None
+    pages = len(data) // page
+    if pages < 1:
+        return None
+    fixed = bytearray(data[:pages * page])
+    fixed[28:32] = struct.pack('>I', pages)
+    tmp = Path(tempfile.mkdtemp(prefix='hacoll_db3_')) / path.name
+    tmp.write_bytes(bytes(fixed))
+    return tmp
+
+
+def _open_db3(path: Path, report: BagReadReport):
+    """(connection, temporary copy or None) for a .db3, repairing a truncated header."""
+    try:
+        con = _connect_ro(path)
+        con.execute('SELECT count(*) FROM sqlite_master').fetchall()
+        return con, None
+    except sqlite3.DatabaseError as exc:
+        first = exc
+    tmp = _patched_copy(path)
+    if tmp is not None:
+        try:
+            con = _connect_ro(tmp)
+            con.execute('SELECT count(*) FROM sqlite_master').fetchall()
+            report.truncated_files += 1
+            report._problem(f'{path}: sqlite3 file truncated or damaged ({first}); '
+                            'reading the pages that are present')
+            return con, tmp
+        except sqlite3.DatabaseError:
+            _remove_tmp(tmp)
+    report.truncated_files += 1
+    report._problem(f'{path}: unreadable sqlite3 bag ({first})')
+    return None, None
+
+
+def _remove_tmp(tmp: Path | None) -> None:
+    if tmp is not None:
+        shutil.rmtree(tmp.parent, ignore_errors=True)
+
+
+def _scan_rows(con: sqlite3.Connection, where: str, after_ts: int | None) -> list[tuple]:
+    """Rows readable in rowid order, resyncing past damaged pages (a bounded number of tries)."""
+    rows: list[tuple] = []
+    last, skip, failures = -1, 1, 0
+    while failures < 24:
+        try:
+            cur = con.execute(f'SELECT id, topic_id, timestamp, data FROM messages {where} '
+                              f'{"AND" if where else "WHERE"} id > ? ORDER BY id', (last,))
+            for row in cur:
+                last = int(row[0])
+                skip = 1
+                if after_ts is None or row[2] > after_ts:
+                    rows.append(row)
+            break
+        except sqlite3.DatabaseError:
+            failures += 1
+            last += skip
+            skip *= 4
+    rows.sort(key=lambda r: (r[2], r[0]))
+    return rows
+
+
 def _iter_db3(f: _StorageFile, wanted: set[str] | None, report: BagReadReport,
               schemas_out: dict[str, tuple[str, str]] | None = None
               ) -> Iterator[RawBagMessage]:
@@ -860,68 +940,64 @@ def _iter_db3(f: _StorageFile, wanted: set[str] | None, report: BagReadReport,
     decompress: Callable[[bytes], bytes] | None = None
     if f.message_compression == 'zstd':
         import zstandard
-        dctx = zstandard.ZstdDecompressor()
-        decompress = dctx.decompress
+        decompress = zstandard.ZstdDecompressor().decompress
     elif f.message_compression:
         report._problem(f'{path}: unsupported message compression {f.message_compression!r}')
         return
-    try:
-        con = _connect_ro(path)
-        topics = _db3_topics(con)
-        defs = _db3_definitions(con)
-    except sqlite3.DatabaseError as exc:
-        report.truncated_files += 1
-        report._problem(f'{path}: unreadable sqlite3 bag ({exc})')
+    con, tmp = _open_db3(path, report)
+    if con is None:
         return
-    if schemas_out is not None:
-        for name, msgtype, _, _ in topics.values():
-            schemas_out.setdefault(name, defs.get(msgtype, ('ros2msg', '')))
-    ids = [tid for tid, t in topics.items() if wanted is None or t[0] in wanted]
-    if not ids:
-        con.close()
-        return
-    where = f'WHERE topic_id IN ({",".join(str(i) for i in ids)})'
-    delivered = 0
     try:
+        try:
+            topics = _db3_topics(con)
+            defs = _db3_definitions(con)
+        except sqlite3.DatabaseError as exc:
+            if tmp is None:
+                report.truncated_files += 1
+            report._problem(f'{path}: topics table unreadable ({exc})')
+            return
+        if schemas_out is not None:
+            for name, msgtype, _, _ in topics.values():
+                schemas_out.setdefault(name, defs.get(msgtype, ('ros2msg', '')))
+        ids = [tid for tid, t in topics.items() if wanted is None or t[0] in wanted]
+        if not ids:
+            return
+        where = f'WHERE topic_id IN ({",".join(str(i) for i in ids)})'
+
+        def message(tid, ts, data):
+            data = bytes(data)
+            if decompress is not None:
+                try:
+                    data = decompress(data)
+                except Exception:  # noqa: BLE001 - a corrupt compressed message
+                    report.decode_errors += 1
+                    return None
+            name, msgtype, _, _ = topics[tid]
+            return RawBagMessage(name, msgtype, int(ts), data)
+
+        last_ts = None
         try:
             cur = con.execute(f'SELECT topic_id, timestamp, data FROM messages {where} '
                               'ORDER BY timestamp, id')
             for tid, ts, data in cur:
-                data = bytes(data)
-                if decompress is not None:
-                    try:
-                        data = decompress(data)
-                    except Exception:  # noqa: BLE001
-                        report.decode_errors += 1
-                        continue
-                name, msgtype, _, _ = topics[tid]
-                delivered += 1
-                yield RawBagMessage(name, msgtype, int(ts), data)
+                m = message(tid, ts, data)
+                last_ts = int(ts)
+                if m is not None:
+                    yield m
+            return
         except sqlite3.DatabaseError as exc:
-            report.truncated_files += 1
-            report._problem(f'{path}: sqlite3 stopped after {delivered} messages ({exc})')
-            if delivered:
-                return
-            # the timestamp index may be what is broken: scan rows in storage order instead
-            rows = []
-            try:
-                for row in con.execute(f'SELECT topic_id, timestamp, data FROM messages {where}'):
-                    rows.append(row)
-            except sqlite3.DatabaseError:
-                pass
-            rows.sort(key=lambda r: r[1])
-            for tid, ts, data in rows:
-                name, msgtype, _, _ = topics[tid]
-                data = bytes(data)
-                if decompress is not None:
-                    try:
-                        data = decompress(data)
-                    except Exception:  # noqa: BLE001
-                        report.decode_errors += 1
-                        continue
-                yield RawBagMessage(name, msgtype, int(ts), data)
+            if tmp is None:
+                report.truncated_files += 1
+            report._problem(f'{path}: sqlite3 stopped in time order ({exc}); '
+                            'scanning the remaining rows')
+        # the timestamp index or some table pages are damaged: scan what rows remain
+        for _, tid, ts, data in _scan_rows(con, where, last_ts):
+            m = message(tid, ts, data)
+            if m is not None:
+                yield m
     finally:
         con.close()
+        _remove_tmp(tmp)
 
 
 def _db3_info(path: Path) -> dict[str, Any]:
