@@ -60,7 +60,8 @@ def plot_layers(layers, H: np.ndarray, out_dir: str | Path, axis: str = 'z',
     for key, (title, stem) in PLOTTED.items():
         data = getattr(layers, key)
         cols = len(idx)
-        fig, axes = plt.subplots(1, cols, figsize=(3.2 * cols + 1.0, 3.4), squeeze=False)
+        fig, axes = plt.subplots(1, cols, figsize=(3.2 * cols + 1.0, 3.4), squeeze=False,
+                                 layout='constrained')
         vmin, vmax = float(data.min()), float(data.max())
         if vmax <= vmin:
             vmax = vmin + 1e-9

@@ -1,0 +1,59 @@
+"""CostMap: point queries of a dense cost grid (the costmap(H, p) of eqs. 6-8)."""
+
+import numpy as np
+import pytest
+
+from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.errors import ConfigError, GridError
+from hacoll_ros.core.grid import VoxelGrid
+
+
+def cost_map(outside=None):
+    grid = VoxelGrid([0, 0, 0], 0.5, (2, 2, 2))
+    values = np.arange(8, dtype=float).reshape(2, 2, 2) + 1.0
+    return CostMap(grid, values, outside=outside)
+
+
+def test_query_nearest_voxel_by_hand():
+    cm = cost_map()
+    pts = np.array([[0.1, 0.1, 0.1], [0.9, 0.1, 0.6], [0.6, 0.9, 0.9], [0.25, 0.75, 0.25]])
+    # value of (i, j, k) is 4 i + 2 j + k + 1
+    np.testing.assert_allclose(cm.query(pts), [1, 6, 8, 3])
+
+
+def test_outside_points_cost_the_minimum_or_the_given_value():
+    pts = np.array([[-0.1, 0.1, 0.1], [1.0, 0.5, 0.5], [np.nan, 0, 0]])
+    np.testing.assert_allclose(cost_map().query(pts), [1, 1, 1])
+    np.testing.assert_allclose(cost_map(outside=7.5).query(pts), [7.5, 7.5, 7.5])
+
+
+def test_query_shapes():
+    cm = cost_map()
+    assert cm.query(np.zeros((5, 7, 3))).shape == (5, 7)
+    assert np.ndim(cm.query(np.zeros(3))) == 0
+
+
+def test_values_are_read_only_and_validated():
+    cm = cost_map()
+    with pytest.raises(ValueError):
+        cm.values[0, 0, 0] = 3.0
+    grid = VoxelGrid([0, 0, 0], 0.5, (2, 2, 2))
+    with pytest.raises(GridError):
+        CostMap(grid, np.zeros((2, 2, 3)))
+    bad = np.zeros((2, 2, 2))
+    bad[1, 1, 1] = np.nan
+    with pytest.raises(ConfigError):
+        CostMap(grid, bad)
+    with pytest.raises(ConfigError):
+        CostMap(grid, np.zeros((2, 2, 2)), outside=np.inf)
+
+
+@pytest.mark.xfail(strict=True, reason='costmap.py bug: np.ascontiguousarray keeps the caller '
+                   "array when it is already float64, and setflags(write=False) then makes the "
+                   "caller's array read-only")
+def test_query_does_not_alias_caller_array():
+    grid = VoxelGrid([0, 0, 0], 0.5, (2, 2, 2))
+    values = np.ones((2, 2, 2))
+    cm = CostMap(grid, values)
+    values[...] = 5.0
+    assert cm.query(np.array([0.1, 0.1, 0.1])) == 1.0
