@@ -27,8 +27,8 @@ def test_cylinder_contains_and_distance_by_hand():
                     [0.25, 0, 1]])
     assert cyl.contains(pts).tolist() == [True, True, False, False, False, True]
     np.testing.assert_allclose(cyl.distance(pts),
-                               [-0.5, np.hypot(0.3, 0.3) - 0.5, np.hypot(0.4, 0.4) - 0.5, 0.5, np.hypot(1, 0.5),
-                                -0.25])
+                               [-0.5, np.hypot(0.3, 0.3) - 0.5, np.hypot(0.4, 0.4) - 0.5, 0.5,
+                                np.hypot(1, 0.5), -0.25])
 
 
 def test_obstacle_set_from_config_and_queries():
