@@ -15,7 +15,7 @@ Publishes
     scene's ``frame``, default ``world``), ``header.stamp`` = source stamp; fields ``x, y, z``
     (FLOAT32, metres), ``body`` (UINT32, source body id), ``joint`` (UINT16, index into
     ``hacoll_ros.core.skeleton.CANONICAL_JOINTS``, the 32 K4ABT joints); only the joints the
-    source provides. Little endian, packed (point_step 14), height 1. SENSOR_QOS (best effort).
+    source provides. Little endian, packed (point_step 18), height 1. SENSOR_QOS (best effort).
     Nothing is published for a message without an accepted body.
 
     ``~/stats``: ``std_msgs/String`` holding JSON counters, LATCHED_QOS, sent every

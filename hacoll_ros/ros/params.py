@@ -9,6 +9,8 @@ check) and hands them to a :class:`ParameterTable`. The table
   optional whole-table check on the values as they would be after the change, and refuses the
   change with the reason when one fails (also for initial values from a parameter file, which
   then make the node fail at start with that reason instead of later);
+- accepts integers for float parameters in parameter files and on the command line
+  (``publish_rate: 2``), which rclpy alone would refuse;
 - keeps the current values in a plain dict and calls ``on_change(changed_names)`` after a
   successful run-time change, so the node rebuilds its options in one place.
 
@@ -151,6 +153,7 @@ class ParameterTable:
         self._declaring = True
         try:
             for spec in specs:
+                self._widen_override(spec)
                 desc = ParameterDescriptor(name=spec.name, description=spec.description,
                                            read_only=spec.read_only,
                                            additional_constraints=spec.constraints)
@@ -165,6 +168,26 @@ class ParameterTable:
             reason = self._cross_check(self._values)
             if reason:
                 raise ConfigError(f'parameters refused: {reason}')
+
+    def _widen_override(self, spec: ParamSpec) -> None:
+        """Accept integers given (in a parameter file or on the command line) for a float.
+
+        ``publish_rate: 2`` in YAML is an INTEGER parameter, which rclpy would refuse for a
+        DOUBLE parameter; the value is converted before declaration instead.
+        """
+        overrides = getattr(self._node, '_parameter_overrides', None)
+        if not isinstance(overrides, dict) or spec.name not in overrides:
+            return
+        value = overrides[spec.name].value
+        floats = isinstance(spec.default, float) and not isinstance(spec.default, bool)
+        float_array = (spec.array_type == 'double_array' or (
+            isinstance(spec.default, (list, tuple)) and spec.default
+            and all(isinstance(v, float) for v in spec.default)))
+        if floats and isinstance(value, int) and not isinstance(value, bool):
+            overrides[spec.name] = Parameter(spec.name, value=float(value))
+        elif float_array and isinstance(value, (list, tuple)) and value and all(
+                isinstance(v, int) and not isinstance(v, bool) for v in value):
+            overrides[spec.name] = Parameter(spec.name, value=[float(v) for v in value])
 
     # -- access --------------------------------------------------------------------------
     def __getitem__(self, name: str) -> Any:

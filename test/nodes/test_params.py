@@ -124,6 +124,20 @@ def test_bad_initial_value_fails_at_declaration():
         node.destroy_node()
 
 
+def test_integers_accepted_for_floats_at_start():
+    node, table = _make([Parameter('rate', value=3), Parameter('xyz', value=[1, 2, 3]),
+                         Parameter('quat', value=[0, 0, 0, 1])])
+    try:
+        assert table['rate'] == 3.0 and isinstance(table['rate'], float)
+        assert table['xyz'] == [1.0, 2.0, 3.0]
+        assert table['quat'] == [0.0, 0.0, 0.0, 1.0]
+        assert node.get_parameter('rate').type_ == Parameter.Type.DOUBLE
+    finally:
+        node.destroy_node()
+    with pytest.raises(ConfigError, match='rate'):
+        _make([Parameter('rate', value=-3)])  # converted, then still checked
+
+
 def test_empty_default_needs_array_type():
     with pytest.raises(ConfigError):
         ParamSpec('x', [], 'an empty list')
