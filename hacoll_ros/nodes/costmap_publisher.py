@@ -132,7 +132,7 @@ class CostmapPublisherNode(Node):
         if changed & set(_SHAPING):
             self._rebuild()
         elif 'cloud_threshold' in changed and self._costmap is not None:
-            self._publish(cost_only=False, cloud_only=True)
+            self._publish(cloud_only=True)
             self._publish_stats()
 
     # -- input ---------------------------------------------------------------------------
@@ -174,14 +174,13 @@ class CostmapPublisherNode(Node):
         self._publish()
         self._publish_stats()
 
-    def _publish(self, cost_only: bool = False, cloud_only: bool = False) -> None:
+    def _publish(self, cloud_only: bool = False) -> None:
         stamp = self.get_clock().now().nanoseconds
         if not cloud_only:
             self._costmap_pub.publish(costmap_to_cloud(self._costmap, stamp))
             self._counts['published'] += 1
-        if not cost_only:
-            self._cloud_pub.publish(costmap_threshold_cloud(
-                self._costmap, self.params['cloud_threshold'], stamp))
+        self._cloud_pub.publish(costmap_threshold_cloud(
+            self._costmap, self.params['cloud_threshold'], stamp))
 
     def stats(self) -> dict:
         """Counters as published on ``~/stats``."""

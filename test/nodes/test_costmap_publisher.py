@@ -124,9 +124,9 @@ def _check_costmap(msg, scene, expected):
     np.testing.assert_array_equal(cm.values, expected.astype(np.float32))
 
 
-def _check_cloud(msg, scene, expected):
+def _check_cloud(msg, scene, expected, threshold=THRESHOLD):
     arr = cloud_to_array(msg, ('x', 'y', 'z', 'cost'))
-    assert arr.shape[0] == int(np.count_nonzero(expected > THRESHOLD))
+    assert arr.shape[0] == int(np.count_nonzero(expected > threshold))
     ijk, inside = scene.grid.index(np.stack([arr['x'], arr['y'], arr['z']], -1))
     assert inside.all()
     np.testing.assert_array_equal(arr['cost'], expected[tuple(ijk.T)].astype(np.float32))
@@ -174,6 +174,21 @@ def test_mode_change_at_run_time(setup, ros_node):
         _check_costmap(probe.costmaps[-1], scene, _expected(H, scene, mode))
     occ, occ_sdf = _expected(H, scene, 'occ'), _expected(H, scene, 'occ_sdf')
     assert not np.allclose(occ, occ_sdf)
+
+
+def test_threshold_change_republishes_cloud_only(setup, ros_node):
+    probe, scene = setup['probe'], setup['scene']
+    builds, n_maps, n_clouds = probe.stats['builds'], len(probe.costmaps), len(probe.clouds)
+    expected = cloud_to_costmap(probe.costmaps[-1]).values
+    result, = set_params(ros_node, cloud_threshold=0.9)
+    assert result.successful, result.reason
+    try:
+        assert spin_until(ros_node, lambda: len(probe.clouds) > n_clouds, 10.0)
+        _check_cloud(probe.clouds[-1], scene, expected, threshold=0.9)
+        assert probe.stats['builds'] == builds and len(probe.costmaps) == n_maps
+    finally:
+        result, = set_params(ros_node, cloud_threshold=THRESHOLD)
+        assert result.successful
 
 
 def test_bad_clouds_rejected_map_kept(setup, ros_node):
