@@ -96,8 +96,9 @@ class Supervisor:
     """Starts node processes, watches them, and stops them all together."""
 
     def __init__(self, config: BringupConfig, extra_ros_args: Sequence[str] = (),
-                 env: dict | None = None) -> None:
+                 env: dict | None = None, log_dir: Path | None = None) -> None:
         self.config = config
+        self.log_dir = log_dir
         self.extra_ros_args = tuple(extra_ros_args)
         self.env = dict(os.environ if env is None else env)
         self.procs: dict[str, subprocess.Popen] = {}
@@ -112,7 +113,17 @@ class Supervisor:
     def _spawn(self, name: str) -> None:
         cmd = node_command(name, self.config, self.extra_ros_args)
         LOG.info('starting %s', name)
-        self.procs[name] = subprocess.Popen(cmd, env=self.env)
+        out = None
+        if self.log_dir is not None:
+            out = open(Path(self.log_dir) / f'{name}.log', 'ab')
+        self.procs[name] = subprocess.Popen(cmd, env=self.env, stdout=out,
+                                            stderr=subprocess.STDOUT if out else None)
+        if out is not None:
+            out.close()
+
+    def exited(self) -> dict[str, int]:
+        """Nodes that have exited so far, with their exit codes."""
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
 
     def poll(self) -> bool:
         """Check the nodes once; returns False when every node has exited."""

@@ -1,0 +1,225 @@
+"""The rclpy side of ``hacoll demo``: a client of the node suite and a stand-in robot.
+
+It publishes ``/joint_states`` at the task's start configuration (as the UR driver's
+joint_state_broadcaster would), watches the map being built, calls the planner's ``~/plan``
+service and receives the trajectory on the UR driver topic.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.srv import GetPlan
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState, PointCloud2
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from hacoll_ros.core.errors import HacollError
+from hacoll_ros.core.robot_model import quat_from_matrix, RobotModel
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS
+
+CONTROLLER_TOPIC = '/scaled_joint_trajectory_controller/joint_trajectory'
+
+
+class DemoStepError(HacollError):
+    """A demo step did not complete before the deadline, or a node died."""
+
+
+class DemoClient(Node):
+    """Drives the demo: joint states out, maps and trajectories in, services called."""
+
+    def __init__(self, scene: Scene, deadline: float, supervisor=None,
+                 task: str = 'a_to_b') -> None:
+        super().__init__('hacoll_demo')
+        self.scene = scene
+        self.deadline = deadline
+        self.supervisor = supervisor
+        if task not in scene.tasks:
+            raise DemoStepError(f'scene has no task {task!r}')
+        self.task = scene.tasks[task]
+        self.robot = RobotModel.from_scene(scene)
+        self.joint_names = list(self.robot.joint_names)
+        self.stats: dict[str, dict] = {}
+        self.last_occupancy_rx = 0.0
+        self.last_costmap_rx = 0.0
+        self.costmap_msg: PointCloud2 | None = None
+        self.trajectory: JointTrajectory | None = None
+        self.status: list[dict] = []
+        self._js_pub = self.create_publisher(JointState, '/joint_states', 10)
+        self.create_timer(0.05, self._publish_joint_state)
+        for node in ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher'):
+            self.create_subscription(String, f'/{node}/stats',
+                                     lambda m, n=node: self._on_stats(n, m), LATCHED_QOS)
+        self.create_subscription(PointCloud2, '/human/occupancy', self._on_occupancy,
+                                 LATCHED_QOS)
+        self.create_subscription(PointCloud2, '/human/costmap', self._on_costmap, LATCHED_QOS)
+        self.create_subscription(JointTrajectory, CONTROLLER_TOPIC, self._on_trajectory,
+                                 QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self.create_subscription(String, '/stomp_planner/status', self._on_status, COMMAND_QOS)
+        self.save_cli = self.create_client(Trigger, '/occupancy_mapper/save')
+        self.plan_cli = self.create_client(GetPlan, '/stomp_planner/plan')
+        self.stop_cli = self.create_client(Trigger, '/session_recorder/stop')
+
+    # -- callbacks ----------------------------------------------------------------------------
+    def _publish_joint_state(self) -> None:
+        msg = JointState()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.name = self.joint_names
+        msg.position = [float(v) for v in self.task.start]
+        msg.velocity = [0.0] * 6
+        self._js_pub.publish(msg)
+
+    def _on_stats(self, node: str, msg: String) -> None:
+        try:
+            self.stats[node] = json.loads(msg.data)
+        except ValueError:
+            self.get_logger().warning(f'unreadable stats from {node}')
+
+    def _on_occupancy(self, _msg: PointCloud2) -> None:
+        self.last_occupancy_rx = time.monotonic()
+
+    def _on_costmap(self, msg: PointCloud2) -> None:
+        self.last_costmap_rx = time.monotonic()
+        self.costmap_msg = msg
+
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        self.trajectory = msg
+
+    def _on_status(self, msg: String) -> None:
+        try:
+            self.status.append(json.loads(msg.data))
+        except ValueError:
+            self.get_logger().warning('unreadable planner status')
+
+    # -- waiting ------------------------------------------------------------------------------
+    def expired(self) -> bool:
+        """True once the demo's deadline has passed."""
+        return time.monotonic() > self.deadline
+
+    def spin_for(self, seconds: float) -> None:
+        """Process callbacks for ``seconds``; raise if a node died or time ran out."""
+        import rclpy
+        end = time.monotonic() + seconds
+        while True:
+            rclpy.spin_once(self, timeout_sec=max(0.0, min(0.05, end - time.monotonic())))
+            if self.supervisor is not None:
+                dead = self.supervisor.exited()
+                if dead:
+                    raise DemoStepError(f'node(s) exited early: {dead}; see the logs/ folder')
+            if self.expired():
+                raise DemoStepError('the demo ran out of time')
+            if time.monotonic() >= end:
+                return
+
+    def _wait(self, predicate, what: str) -> None:
+        while not predicate():
+            if self.expired():
+                raise DemoStepError(f'timed out waiting for {what}')
+            self.spin_for(0.05)
+
+    def wait_for_nodes(self) -> None:
+        """Wait until every service of the pipeline is up."""
+        for cli in (self.save_cli, self.plan_cli, self.stop_cli):
+            self._wait(lambda c=cli: c.service_is_ready(), f'service {cli.srv_name}')
+        # the recorder's subscriptions need discovery too: give DDS a moment
+        self.spin_for(1.0)
+
+    def wait_for_final_costmap(self, quiet_s: float = 2.0) -> None:
+        """Wait until H stops changing and a cost map newer than the last H has arrived."""
+        def settled() -> bool:
+            now = time.monotonic()
+            return (self.costmap_msg is not None and self.last_occupancy_rx > 0
+                    and now - self.last_occupancy_rx > quiet_s
+                    and self.last_costmap_rx > self.last_occupancy_rx)
+        self._wait(settled, 'the cost map of the replayed demonstrations')
+        self.spin_for(1.0)  # the planner receives the same latched map
+
+    def _call(self, cli, request, what: str):
+        future = cli.call_async(request)
+        self._wait(future.done, what)
+        return future.result()
+
+    def save_map(self) -> str:
+        """Ask occupancy_mapper to write MAP.npz; return its path."""
+        res = self._call(self.save_cli, Trigger.Request(), 'occupancy_mapper ~/save')
+        if not res.success:
+            raise DemoStepError(f'occupancy_mapper could not save the map: {res.message}')
+        return res.message
+
+    def plan_a_to_b(self) -> dict:
+        """Call ``~/plan`` from the current state to B's end-effector pose; wait for the result."""
+        pose = self.robot.ee_pose(np.asarray(self.task.goal, dtype=float))
+        quat = quat_from_matrix(pose[:3, :3])
+        req = GetPlan.Request()
+        req.start = PoseStamped()  # empty start: the current joint state
+        req.goal.header.frame_id = self.scene.frame
+        req.goal.pose.position.x, req.goal.pose.position.y, req.goal.pose.position.z = (
+            float(v) for v in pose[:3, 3])
+        (req.goal.pose.orientation.x, req.goal.pose.orientation.y,
+         req.goal.pose.orientation.z, req.goal.pose.orientation.w) = (float(v) for v in quat)
+        t0 = time.monotonic()
+        res = self._call(self.plan_cli, req, 'the planner ~/plan service')
+        final = ('succeeded', 'failed', 'canceled')
+        self._wait(lambda: any(s.get('state') in final for s in self.status),
+                   'the planner final status')
+        status = [s for s in self.status if s.get('state') in final][-1]
+        if status.get('state') == 'succeeded':
+            self._wait(lambda: self.trajectory is not None,
+                       f'the trajectory on {CONTROLLER_TOPIC}')
+        return {'status': status, 'path_poses': len(res.plan.poses),
+                'call_time': time.monotonic() - t0}
+
+    def stop_recorder(self) -> str:
+        """Stop and finalize the session recording; return the recorder's message."""
+        self.spin_for(1.0)  # let the last messages reach the recorder
+        res = self._call(self.stop_cli, Trigger.Request(), 'session_recorder ~/stop')
+        if not res.success:
+            raise DemoStepError(f'session_recorder could not stop: {res.message}')
+        return res.message
+
+    # -- reporting ----------------------------------------------------------------------------
+    def summary_map(self) -> str:
+        """One line about the map built so far."""
+        occ = self.stats.get('occupancy_mapper', {})
+        return f"{occ.get('frames', '?')} body frames, max H {occ.get('max_count', '?')}"
+
+    def summary(self, result: dict, out: Path, map_path: str) -> dict:
+        """Summary mapping of the run; writes the trajectory JSON beside it."""
+        from hacoll_ros.ros.trajectory_conversions import check_jtc_trajectory
+        status = result['status']
+        traj = self.trajectory
+        problems = (['no trajectory received: ' + str(status.get('reason'))] if traj is None
+                    else check_jtc_trajectory(traj, self.joint_names))
+        traj_json = out / 'trajectory.json'
+        if traj is not None:
+            traj_json.write_text(json.dumps({
+                'joint_names': list(traj.joint_names),
+                'points': [{'positions': list(p.positions), 'velocities': list(p.velocities),
+                            'accelerations': list(p.accelerations),
+                            'time_from_start': p.time_from_start.sec
+                            + 1e-9 * p.time_from_start.nanosec} for p in traj.points]},
+                indent=1), encoding='utf-8')
+        ingest = self.stats.get('skeleton_ingest', {})
+        rejected = ingest.get('rejected', {})
+        sessions = sorted((out / 'sessions').glob('*')) if (out / 'sessions').exists() else []
+        return {
+            'planner_state': status.get('state'), 'reason': status.get('reason', ''),
+            'trajectory_valid': traj is not None and not problems, 'problems': problems,
+            'trajectory_points': 0 if traj is None else len(traj.points),
+            'trajcost': float(status.get('trajcost') or float('nan')),
+            'trajlen': float(status.get('trajlen') or float('nan')),
+            'exec_time': float(status.get('exec_time') or float('nan')),
+            'plan_time': float(status.get('plan_time') or float('nan')),
+            'frames': ingest.get('accepted', 0),
+            'rejected': sum(rejected.values()) if isinstance(rejected, dict) else rejected,
+            'map': map_path, 'session': str(sessions[-1]) if sessions else '(none)',
+            'trajectory_json': str(traj_json), 'figures': str(out / 'figures'),
+        }
