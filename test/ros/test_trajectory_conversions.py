@@ -1,0 +1,210 @@
+"""Trajectory, joint-state and pose conversions; the JointTrajectoryController validator."""
+
+import copy
+import math
+
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Pose
+import numpy as np
+import pytest
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from hacoll_ros.core.timing import time_parameterize, TimedTrajectory, TimingOptions
+from hacoll_ros.ros.conversions import MessageError
+from hacoll_ros.ros.trajectory_conversions import (
+    array_to_pose, check_jtc_trajectory, duration_to_seconds, ee_path_msg, joint_state_msg,
+    joint_state_vector, joint_trajectory_arrays, joint_trajectory_msg, matrix_to_pose,
+    pose_to_array, pose_to_matrix, quaternion_from_matrix, seconds_to_duration,
+    ur_joint_names)
+
+NAMES = ur_joint_names('arm_')
+
+
+def _timed(amax=5.0):
+    rng = np.random.default_rng(3)
+    start = np.array([-0.2, -1.2, 1.5, -1.87, -1.5708, 0.0])
+    goal = np.array([1.9, -1.2, 1.5, -1.87, -1.5708, 0.0])
+    s = np.linspace(0, 1, 30)[:, None]
+    wp = start + s * (goal - start)
+    wp[1:-1] += 0.05 * np.sin(np.pi * s[1:-1]) * rng.standard_normal(6)
+    return time_parameterize(wp, TimingOptions(max_acceleration=amax), NAMES)
+
+
+@pytest.fixture()
+def msg():
+    return joint_trajectory_msg(_timed(), NAMES)
+
+
+def test_timed_trajectory_round_trip(msg):
+    traj = _timed()
+    assert msg.joint_names == list(NAMES)
+    assert msg.header.stamp == Time()
+    times, pos, vel, acc = joint_trajectory_arrays(msg, NAMES)
+    np.testing.assert_allclose(times, traj.times, atol=1e-9)
+    np.testing.assert_array_equal(pos, traj.positions)
+    np.testing.assert_array_equal(vel, traj.velocities)
+    np.testing.assert_array_equal(acc, traj.accelerations)
+    assert check_jtc_trajectory(msg, NAMES) == []
+    # column order follows the names asked for
+    rev = list(reversed(NAMES))
+    _, pos_rev, _, _ = joint_trajectory_arrays(msg, rev)
+    np.testing.assert_array_equal(pos_rev, traj.positions[:, ::-1])
+
+
+def test_names_in_another_order_are_valid(msg):
+    shuffled = copy.deepcopy(msg)
+    perm = [3, 1, 5, 0, 2, 4]
+    shuffled.joint_names = [NAMES[i] for i in perm]
+    for p in shuffled.points:
+        for field in ('positions', 'velocities', 'accelerations'):
+            vals = list(getattr(p, field))
+            setattr(p, field, [vals[i] for i in perm])
+    assert check_jtc_trajectory(shuffled, NAMES) == []
+    np.testing.assert_array_equal(joint_trajectory_arrays(shuffled, NAMES)[1],
+                                  joint_trajectory_arrays(msg, NAMES)[1])
+
+
+def _broken(msg, how):
+    m = copy.deepcopy(msg)
+    how(m)
+    return m
+
+
+def _set(obj, field, value):
+    setattr(obj, field, value)
+
+
+CASES = {
+    'no names': (lambda m: _set(m, 'joint_names', []), 'joint_names is empty'),
+    'no points': (lambda m: _set(m, 'points', []), 'points is empty'),
+    'five joints': (lambda m: _set(m, 'joint_names', list(NAMES[:5])), 'missing'),
+    'unprefixed': (lambda m: _set(m, 'joint_names', list(ur_joint_names())), 'unknown'),
+    'repeated': (lambda m: _set(m, 'joint_names', list(NAMES[:5]) + [NAMES[0]]), 'repeated'),
+    'moving at the end': (lambda m: _set(m.points[-1], 'velocities', [0.0] * 5 + [0.01]),
+                          'last point velocity'),
+    'stamped': (lambda m: _set(m.header, 'stamp', Time(sec=5)), 'header.stamp'),
+    'time not increasing': (lambda m: _set(m.points[4], 'time_from_start',
+                                           m.points[3].time_from_start), 'point 4'),
+    'short positions': (lambda m: _set(m.points[2], 'positions', [0.0] * 5), 'positions'),
+    'long velocities': (lambda m: _set(m.points[2], 'velocities', [0.0] * 7), 'velocities'),
+    'effort': (lambda m: _set(m.points[2], 'effort', [0.0] * 6), 'effort'),
+    'nan': (lambda m: _set(m.points[2], 'positions', [math.nan] * 6), 'NaN'),
+    'elbow beyond pi': (lambda m: _set(m.points[0], 'positions', [0, 0, 3.3, 0, 0, 0]),
+                        'outside the joint limits'),
+}
+
+
+@pytest.mark.parametrize('case', sorted(CASES))
+def test_each_rule_is_reported(msg, case):
+    how, needle = CASES[case]
+    problems = check_jtc_trajectory(_broken(msg, how), NAMES)
+    assert problems, case
+    assert any(needle in p for p in problems), problems
+
+
+def test_stamp_in_the_past_when_stamps_allowed(msg):
+    m = _broken(msg, lambda m: _set(m.header, 'stamp', Time(sec=100)))
+    assert check_jtc_trajectory(m, NAMES, require_zero_stamp=False, now_ns=50 * 10**9) == []
+    problems = check_jtc_trajectory(m, NAMES, require_zero_stamp=False, now_ns=200 * 10**9)
+    assert any('in the past' in p for p in problems)
+
+
+def test_limits_checked_between_points():
+    # Two points at rest 0.1 s apart: fine at the points, a velocity peak of 1.875 rad/s and
+    # far too much acceleration in between under the quintic interpolation.
+    m = JointTrajectory(joint_names=list(NAMES), points=[
+        JointTrajectoryPoint(positions=[0.0] * 6, velocities=[0.0] * 6,
+                             accelerations=[0.0] * 6, time_from_start=seconds_to_duration(0)),
+        JointTrajectoryPoint(positions=[0.1] + [0.0] * 5, velocities=[0.0] * 6,
+                             accelerations=[0.0] * 6,
+                             time_from_start=seconds_to_duration(0.1))])
+    problems = check_jtc_trajectory(m, NAMES)
+    assert any('interpolated acceleration' in p for p in problems), problems
+    assert not any('velocity' in p for p in problems), problems
+    assert check_jtc_trajectory(m, NAMES, max_acceleration=60.0) == []
+    assert any('interpolated velocity' in p
+               for p in check_jtc_trajectory(m, NAMES, max_velocity=1.5, max_acceleration=60))
+    # positions only: linear interpolation, velocity = 0.1 / 0.1 s
+    for p in m.points:
+        p.velocities, p.accelerations = [], []
+    assert check_jtc_trajectory(m, NAMES, max_velocity=1.01) == []
+    assert check_jtc_trajectory(m, NAMES, max_velocity=0.99) != []
+
+
+def test_acceleration_limit_is_the_configured_one():
+    traj = _timed(amax=2.0)
+    m = joint_trajectory_msg(traj, NAMES)
+    assert check_jtc_trajectory(m, NAMES, max_acceleration=2.0) == []
+    fast = joint_trajectory_msg(_timed(amax=5.0), NAMES)
+    assert check_jtc_trajectory(fast, NAMES, max_acceleration=2.0) != []
+
+
+def test_last_velocity_forced_to_zero():
+    traj = _timed()
+    vel = np.array(traj.velocities)
+    vel[-1] = 1e-12
+    t2 = TimedTrajectory(traj.times, traj.positions, vel, traj.accelerations, NAMES)
+    m = joint_trajectory_msg(t2, NAMES)
+    assert list(m.points[-1].velocities) == [0.0] * 6
+    with pytest.raises(MessageError):
+        joint_trajectory_msg(traj, NAMES[:5])
+
+
+def test_joint_state_by_name_any_order_with_extras():
+    q = np.array([0.1, -0.2, 0.3, -0.4, 0.5, -0.6])
+    msg = JointState(name=['gripper'] + list(reversed(NAMES)),
+                     position=[0.7] + q[::-1].tolist())
+    np.testing.assert_array_equal(joint_state_vector(msg, NAMES), q)
+    np.testing.assert_array_equal(joint_state_vector(joint_state_msg(q, NAMES), NAMES), q)
+
+
+@pytest.mark.parametrize('msg, needle', [
+    (JointState(name=list(NAMES[:5]), position=[0.0] * 5), 'lacks joints'),
+    (JointState(name=list(ur_joint_names()), position=[0.0] * 6), 'lacks joints'),
+    (JointState(name=list(NAMES), position=[0.0] * 5), 'names but'),
+    (JointState(name=list(NAMES) + [NAMES[0]], position=[0.0] * 7), 'twice'),
+    (JointState(name=list(NAMES), position=[0.0, math.nan, 0, 0, 0, 0]), 'non-finite'),
+])
+def test_joint_state_rejections(msg, needle):
+    with pytest.raises(MessageError, match=needle):
+        joint_state_vector(msg, NAMES)
+
+
+def test_pose_conversions_match_pinocchio():
+    import pinocchio as pin
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        R = pin.exp3(rng.normal(size=3) * 2.0)
+        q = quaternion_from_matrix(R)
+        ref = np.asarray(pin.Quaternion(R).coeffs())
+        ref = -ref if ref[3] < 0 else ref
+        np.testing.assert_allclose(q, ref, atol=1e-12)
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, rng.normal(size=3)
+        np.testing.assert_allclose(pose_to_matrix(matrix_to_pose(T)), T, atol=1e-12)
+    arr = np.array([0.1, 0.2, 0.3, 0.0, 0.0, 0.6, 0.8])
+    np.testing.assert_array_equal(pose_to_array(array_to_pose(arr)), arr)
+    with pytest.raises(MessageError, match='zero length'):
+        pose_to_matrix(array_to_pose([0, 0, 0, 0, 0, 0, 0]))
+    bad = Pose()
+    bad.position.x = math.nan
+    with pytest.raises(MessageError, match='NaN'):
+        pose_to_matrix(bad)
+
+
+def test_ee_path():
+    T = np.tile(np.eye(4), (3, 1, 1))
+    T[:, 0, 3] = [0.0, 0.1, 0.2]
+    path = ee_path_msg(T, 'world', 7)
+    assert path.header.frame_id == 'world' and len(path.poses) == 3
+    assert [p.pose.position.x for p in path.poses] == [0.0, 0.1, 0.2]
+    assert all(p.header.frame_id == 'world' for p in path.poses)
+    assert ee_path_msg(np.zeros((0, 4, 4)), 'world').poses == []
+
+
+def test_durations():
+    for t in (0.0, 0.5, 1.000000001, 12.3456789):
+        assert abs(duration_to_seconds(seconds_to_duration(t)) - t) < 1e-9
+    d = seconds_to_duration(1.9999999999)
+    assert (d.sec, d.nanosec) == (2, 0)
