@@ -54,6 +54,7 @@ from hacoll_ros.core.skeleton import (CORE_JOINTS, get_profile, IngestedSkeleton
                                       JOINT_INDEX,
                                       SkeletonCheckOptions, SkeletonIngestor,
                                       transform_from_xyz_quat, transform_from_xyz_rpy)
+from hacoll_ros.io.skeleton_decode import bodies_from_marker_array, bodies_from_pose_array
 from hacoll_ros.ros.conversions import skeletons_to_cloud
 from hacoll_ros.ros.params import (finite_vector, non_negative, ParameterTable, ParamSpec,
                                    positive)
@@ -209,11 +210,9 @@ class SkeletonIngestNode(Node):
 
     # -- input ---------------------------------------------------------------------------
     def _on_markers(self, msg) -> None:
-        from hacoll_ros.io.skeleton_decode import bodies_from_marker_array
         self._handle(msg, bodies_from_marker_array, self._ingestors['marker_profile'])
 
     def _on_poses(self, msg) -> None:
-        from hacoll_ros.io.skeleton_decode import bodies_from_pose_array
         self._handle(msg, bodies_from_pose_array, self._ingestors['pose_profile'])
 
     def _handle(self, msg, decode, ingestor: SkeletonIngestor) -> None:
