@@ -39,6 +39,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 
+from hacoll_ros.core.cost_layers import build_cost_layers, CostLayerOptions
 from hacoll_ros.core.errors import GridError, HacollError
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.conversions import (cloud_to_occupancy, costmap_threshold_cloud,
@@ -81,9 +82,8 @@ PARAMS = (
 )
 
 
-def layer_options(values: Mapping[str, Any]):
+def layer_options(values: Mapping[str, Any]) -> CostLayerOptions:
     """Build the ``CostLayerOptions`` the parameter ``values`` describe (ConfigError)."""
-    from hacoll_ros.core.cost_layers import CostLayerOptions
     return CostLayerOptions(mode=values['mode'], empty_value=float(values['empty_value']),
                             occupied_min_count=int(values['occupied_min_count']))
 
@@ -165,7 +165,6 @@ class CostmapPublisherNode(Node):
 
     # -- output --------------------------------------------------------------------------
     def _rebuild(self) -> None:
-        from hacoll_ros.core.cost_layers import build_cost_layers
         t0 = time.perf_counter()
         layers = build_cost_layers(self._H, self._grid, self._scene.obstacles, self._options)
         self._costmap = layers.cost_map()

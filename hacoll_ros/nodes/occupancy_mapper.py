@@ -50,6 +50,7 @@ from hacoll_ros.core.body_model import BodyModel, default_body_model_path
 from hacoll_ros.core.errors import GridError, HacollError
 from hacoll_ros.core.occupancy import OccupancyMap
 from hacoll_ros.core.scene import Scene
+from hacoll_ros.io.maps import load_map, save_map
 from hacoll_ros.ros.conversions import cloud_to_skeletons, occupancy_to_cloud
 from hacoll_ros.ros.params import non_empty, one_of, ParameterTable, ParamSpec, positive
 from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
@@ -120,7 +121,6 @@ class OccupancyMapperNode(Node):
     def _initial_map(self, path: str) -> OccupancyMap:
         if not path:
             return OccupancyMap(self._grid)
-        from hacoll_ros.io.maps import load_map
         loaded = load_map(os.path.expanduser(path))
         if not loaded.grid.same_geometry(self._grid):
             raise GridError(f'initial_map {path} has grid {loaded.grid}, the scene grid is '
@@ -202,7 +202,6 @@ class OccupancyMapperNode(Node):
 
     def _on_save(self, request: Trigger.Request, response: Trigger.Response
                  ) -> Trigger.Response:
-        from hacoll_ros.io.maps import save_map
         path = Path(os.path.expanduser(self.params['save_path'])).resolve()
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
