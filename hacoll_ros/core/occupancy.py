@@ -220,17 +220,23 @@ class OccupancyMap:
             risky = ok & ~safe
             c4 = np.concatenate([np.ones((coef.shape[0], 1)), coef], axis=1)   # (P_l, 4)
             for sel, check in ((safe, False), (risky, True)):
-                m = int(sel.sum())
-                if m == 0:
+                if not sel.any():
                     continue
-                M = np.stack([a[sel, n], d[sel, n], u[sel, n], v[sel, n]], axis=1)
-                pts = (c4 @ M.transpose(1, 0, 2).reshape(4, m * 3)).reshape(-1, 3)
-                np.floor(pts, out=pts)
+                M = np.stack([a[sel, n], d[sel, n], u[sel, n], v[sel, n]], axis=0)  # (4, m, 3)
+                # one small matrix product per coordinate: contiguous (P_l, m) arrays
+                X, Y, Z = (np.floor(c4 @ M[:, :, k]) for k in range(3))
                 if check:
-                    inside = np.all((pts >= 0) & (pts < shape), axis=1)
-                    dropped += int(inside.size - inside.sum())
-                    pts = pts[inside]
-                flats.append((pts @ strides).astype(np.intp))
+                    inside = ((X >= 0) & (X < shape[0]) & (Y >= 0) & (Y < shape[1])
+                              & (Z >= 0) & (Z < shape[2]))
+                    n_in = int(np.count_nonzero(inside))
+                    dropped += inside.size - n_in
+                    if n_in < inside.size:
+                        X, Y, Z = X[inside], Y[inside], Z[inside]
+                X *= strides[0]
+                Y *= strides[1]
+                X += Y
+                X += Z
+                flats.append(X.astype(np.intp).ravel())
         flat = np.concatenate(flats) if flats else np.zeros(0, dtype=np.intp)
         self._add_flat(flat)
         return int(flat.size), dropped
@@ -242,12 +248,18 @@ class OccupancyMap:
         return int(flat.size), int(outside_keys)
 
 
+_OUT_BIAS = 1 << 15            # outside voxels are keyed in a (2^16)^3 virtual grid
+
+
 def rasterize_capsules(grid: VoxelGrid, a: np.ndarray, b: np.ndarray, radius: np.ndarray
                        ) -> tuple[np.ndarray, int]:
     """Voxels whose centre lies within ``radius`` of segment a-b, each once per frame.
 
     Long segments are split into pieces no longer than ``max(2 r, 4)`` voxels so that the
-    candidate box of each piece stays small; duplicates are removed per frame.
+    candidate box of each piece stays small; duplicates are removed per frame. The squared
+    distance of a candidate centre c to a piece p + t s (t in [0, 1]) is computed as
+    ``|w|^2 - 2 t (w.s) + t^2 |s|^2`` with ``w = c - p`` and t clamped, using two small
+    matrix products per batch of pieces.
 
     Parameters
     ----------
@@ -263,14 +275,16 @@ def rasterize_capsules(grid: VoxelGrid, a: np.ndarray, b: np.ndarray, radius: np
     keys
         Sorted unique ``frame * grid.size + flat_index`` of the covered voxels inside the grid.
     outside
-        Number of distinct (frame, voxel) pairs covered but outside the grid.
+        Number of distinct (frame, voxel) pairs covered but outside the grid (voxels more than
+        2^15 voxels away from the grid are merged at that distance).
 
     """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
-    F, L = a.shape[:2]
+    L = a.shape[1]
     res = grid.resolution
     shape = np.asarray(grid.shape, dtype=np.int64)
+    strides = np.array([shape[1] * shape[2], shape[2], 1], dtype=np.int64)
     keys_in: list[np.ndarray] = []
     keys_out: list[np.ndarray] = []
     # voxel units: the centre of voxel i is at i + 0.5
@@ -287,37 +301,63 @@ def rasterize_capsules(grid: VoxelGrid, a: np.ndarray, b: np.ndarray, radius: np
         k = np.maximum(1, np.ceil(np.linalg.norm(Dn, axis=1) / piece)).astype(np.int64)
         row = np.repeat(np.arange(fid.size), k)
         j = np.arange(row.size) - np.repeat(np.cumsum(k) - k, k)
-        step = Dn[row] / k[row, None]
-        pa = An[row] + j[:, None] * step                      # piece start (R, 3)
+        step = Dn[row] / k[row, None]                         # piece axis s (R, 3)
+        pa = An[row] + j[:, None] * step                      # piece start p (R, 3)
         pf = fid[row]
         lo = np.floor(np.minimum(pa, pa + step) - r - 0.5).astype(np.int64)
         hi = np.ceil(np.maximum(pa, pa + step) + r - 0.5).astype(np.int64)
         span = (hi - lo + 1).max(axis=0)
-        offs = np.stack(np.meshgrid(*[np.arange(s) for s in span], indexing='ij'),
+        offs = np.stack(np.meshgrid(*[np.arange(sp) for sp in span], indexing='ij'),
                         axis=-1).reshape(-1, 3)
-        dd = np.einsum('ij,ij->i', step, step)
-        group = max(1, int(1_000_000 // max(1, offs.shape[0])))
-        for s in range(0, pa.shape[0], group):
-            ijk = lo[s:s + group, None, :] + offs[None]           # (G, K, 3)
-            w = (ijk + 0.5) - pa[s:s + group, None, :]
-            d_ = step[s:s + group, None, :]
-            dd_ = dd[s:s + group, None]
-            t = np.einsum('gkj,gij->gk', w, d_)
-            t = np.clip(np.divide(t, dd_, out=np.zeros_like(t), where=dd_ > 0), 0.0, 1.0)
-            diff = w - t[..., None] * d_
-            cover = np.einsum('gkj,gkj->gk', diff, diff) <= r * r
-            inside = np.all((ijk >= 0) & (ijk < shape), axis=-1)
-            f_ = np.broadcast_to(pf[s:s + group, None], cover.shape)
+        offs_f = offs.astype(float)
+        offs_sq = np.einsum('kj,kj->k', offs_f, offs_f)
+        offs_flat = offs @ strides
+        w0 = lo + 0.5 - pa                                    # w of offset (0, 0, 0)
+        ss = np.einsum('ij,ij->i', step, step)
+        group = max(1, int(400_000 // max(1, offs.shape[0])))
+        for g0 in range(0, pa.shape[0], group):
+            sl = slice(g0, g0 + group)
+            w, s_, ss_ = w0[sl], step[sl], ss[sl, None]
+            wd = (np.einsum('ij,ij->i', w, s_)[:, None] + s_ @ offs_f.T)        # (G, K)
+            ww = (np.einsum('ij,ij->i', w, w)[:, None] + 2.0 * (w @ offs_f.T)
+                  + offs_sq[None, :])
+            t = np.divide(wd, ss_, out=np.zeros_like(wd), where=ss_ > 0)
+            np.clip(t, 0.0, 1.0, out=t)
+            dist2 = ww - t * (2.0 * wd - t * ss_)
+            cover = dist2 <= r * r
+            if not cover.any():
+                continue
+            lo_g = lo[sl]
+            inside = np.ones(cover.shape, dtype=bool)
+            for ax in range(3):
+                coord = lo_g[:, ax, None] + np.arange(span[ax])[None, :]       # (G, span)
+                ok_ax = (coord >= 0) & (coord < shape[ax])
+                inside &= ok_ax[:, offs[:, ax]]
+            f_ = np.broadcast_to(pf[sl, None], cover.shape)
             sel = cover & inside
             if sel.any():
-                g_ijk = ijk[sel]
-                flat = (g_ijk[:, 0] * shape[1] + g_ijk[:, 1]) * shape[2] + g_ijk[:, 2]
-                keys_in.append(f_[sel] * grid.size + flat)
+                flat = (lo_g @ strides)[:, None] + offs_flat[None, :]
+                keys_in.append(f_[sel] * grid.size + flat[sel])
             out = cover & ~inside
             if out.any():
-                keys_out.append(np.concatenate([f_[out][:, None], ijk[out]], axis=1))
-    keys = np.unique(np.concatenate(keys_in)) if keys_in else np.zeros(0, dtype=np.int64)
-    n_out = 0
-    if keys_out:
-        n_out = int(np.unique(np.concatenate(keys_out), axis=0).shape[0])
+                gi, ki = np.nonzero(out)
+                ijk = np.clip(lo_g[gi] + offs[ki] + _OUT_BIAS, 0, 2 * _OUT_BIAS - 1)
+                vkey = (ijk[:, 0] << 32) | (ijk[:, 1] << 16) | ijk[:, 2]
+                keys_out.append((pf[sl][gi] << 48) | vkey)
+    keys = _sorted_unique(keys_in)
+    n_out = int(_sorted_unique(keys_out).size)
     return keys, n_out
+
+
+def _sorted_unique(parts: list[np.ndarray]) -> np.ndarray:
+    """Sorted distinct values of the concatenated int64 arrays (sort based: faster here)."""
+    if not parts:
+        return np.zeros(0, dtype=np.int64)
+    keys = np.concatenate(parts)
+    keys.sort()
+    if keys.size:
+        keep = np.empty(keys.size, dtype=bool)
+        keep[0] = True
+        np.not_equal(keys[1:], keys[:-1], out=keep[1:])
+        keys = keys[keep]
+    return keys
