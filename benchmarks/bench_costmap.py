@@ -24,7 +24,7 @@ from hacoll_ros.core.scene import Scene
 
 
 def synthetic_counts(grid: VoxelGrid, rng: np.random.Generator) -> np.ndarray:
-    """Counts like an accumulated person: a few overlapping Gaussian blobs of visits."""
+    """Make counts like an accumulated person: a few overlapping Gaussian blobs of visits."""
     c = grid.centers()
     H = np.zeros(grid.shape)
     for _ in range(6):
@@ -36,7 +36,7 @@ def synthetic_counts(grid: VoxelGrid, rng: np.random.Generator) -> np.ndarray:
 
 
 def reference(H: np.ndarray, grid: VoxelGrid, obstacles, mode: str = 'occ_sdf') -> dict:
-    """The cost layers written the straightforward way."""
+    """Compute the cost layers the straightforward way."""
     max_h = H.max()
     occ = np.where(H > 0, np.log(H + 1.0), np.log(0.9 + 1.0)) / np.log(max_h + 1.0)
     occupied = H >= 1

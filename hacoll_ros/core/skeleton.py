@@ -579,7 +579,7 @@ _NEUTRAL_CENTRE = {
 
 
 def neutral_skeleton(pelvis: np.ndarray | None = None, yaw: float = 0.0) -> np.ndarray:
-    """A plausible adult canonical skeleton: standing, forearms forward (as at a table).
+    """Return a plausible adult canonical skeleton: standing, forearms forward (at a table).
 
     Parameters
     ----------
