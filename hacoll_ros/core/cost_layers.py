@@ -262,6 +262,11 @@ def combined_cost(occ: np.ndarray, pencost: np.ndarray, obstacle: np.ndarray,
     raise ConfigError(f'cost mode must be one of {MODES}, got {mode!r}')
 
 
+#: Names of the API note (hacoll_ros notes/costmap_api.md).
+pencost = pencost_layer
+combined = combined_cost
+
+
 @dataclass(frozen=True, eq=False)
 class CostLayers:
     """Every layer of the cost map on one grid (float64 arrays of ``grid.shape``).

@@ -133,6 +133,7 @@ def test_pencost_and_combined_costs():
                                [1.0, 0.25, 1.0])
     with pytest.raises(ConfigError):
         combined_cost(occ, pen, obstacle, 'sdf')
+    assert cl.pencost is pencost_layer and cl.combined is combined_cost
 
 
 def test_obstacle_layer_hand_values():
