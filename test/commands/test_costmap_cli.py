@@ -192,3 +192,13 @@ def test_build_map_bad_profile_is_a_user_error(bag, tmp_path, capsys):
     rc = hacoll(['build-map', str(bag), '-o', str(tmp_path / 'm.npz'), '--profile', 'nope'])
     assert rc == 1
     assert 'unknown skeleton profile' in capsys.readouterr().err
+
+
+def test_build_map_bare_mcap_and_several_bags(bag, tmp_path):
+    mcap = sorted(bag.glob('*.mcap'))[0]
+    out = tmp_path / 'MAP.npz'
+    assert hacoll(['build-map', str(mcap), str(bag), '-o', str(out), '--no-progress',
+                   '--topic', TOPIC]) == 0
+    om = load_map(out)
+    assert om.frames == 2 * N_GOOD
+    assert np.array_equal(om.counts, 2 * expected_counts(Scene.load()).counts)
