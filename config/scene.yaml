@@ -37,6 +37,11 @@ scene:
         work_radius: 0.16
         trial_duration: [14.0, 20.0]
   tasks:                     # robot motions A -> B (joint order of the UR driver)
-    a_to_b:
-      start: [-0.2, -1.2, 1.5, -1.87, -1.5708, 0.0]
-      goal: [1.9, -1.2, 1.5, -1.87, -1.5708, 0.0]
+    a_to_b:                  # ur5e at the origin: tool0 15 cm above the table, pointing down;
+      # the straight joint line only turns the shoulder pan (-0.65 -> 2.05 rad), so tool0
+      # sweeps an arc of radius ~0.45 m at z = 0.15 m right over the short-string work centre
+      # (5 cm from [0.22, 0.40, 0.10]) and past the long-string region; 2.5 cm clear of the
+      # short post, both ends collision-free.
+      start: [-0.65, -1.31, 2.28, -2.54, -1.5708, 0.0]
+      goal: [2.05, -1.31, 2.28, -2.54, -1.5708, 0.0]
+      goal_pose: [-0.317, 0.3209, 0.1499, 0.9714, 0.2373, 0.0001, 0.0004]   # tool0 at goal

@@ -1,0 +1,488 @@
+"""The paper's planning pipeline for one request (Zhao & Pan, Sections II-C and III).
+
+Stable public API (the ``stomp_planner`` node and ``hacoll plan`` build on it):
+
+``Planner(robot: RobotModel, obstacles: ObstacleSet, options: PlannerOptions | None = None)``
+    ``Planner.from_scene(scene, options=None)`` builds robot and obstacles from a Scene.
+
+``Planner.plan(start, goal=None, *, goal_pose=None, method=None, cost_map=None,
+metric_map=None, rng=None, cancel=None, progress=None) -> PlanResult``
+    ``start``/``goal`` joint configurations (6,) in UR driver order (rad); or ``goal_pose``
+    ``x y z qx qy qz qw`` / (4, 4) of ``tool0`` in the workspace frame (IK through
+    pinocchio, the solution nearest to the start). ``method`` ``'rrt' | 'occ' | 'occ_sdf'``
+    (default ``options.method``). ``cost_map`` a :class:`CostLayers` (the planner picks eq. 6
+    or 7 by method and measures trajcost in occ_sdf) or a :class:`CostMap` used as is (and for
+    trajcost unless ``metric_map`` is given); methods ``occ``/``occ_sdf`` need one, ``rrt``
+    does not. ``rng`` a numpy Generator or an int seed. ``cancel`` a threading.Event or a
+    callable returning True. ``progress(iteration, cost)`` is called by STOMP.
+    Never raises for planning failures: the result carries ``status`` and ``reason``.
+
+``PlanResult`` fields: ``status`` ('succeeded' | 'failed' | 'canceled'), ``reason`` (text),
+``failure`` (code, '' on success, see ``FAILURE_CODES``), ``method``, ``trajectory``
+(:class:`TimedTrajectory`: times, positions, velocities, accelerations, joint_names),
+``waypoints`` (W, 6), ``start``, ``goal`` (6,), ``trajcost``, ``trajlen`` (m), ``exec_time``
+(s), ``plan_time`` (s), ``stomp_cost``, ``iterations``, ``guess`` (which initial guess won:
+'straight_line', 'rrt_1', 'rrt_2' or 'rrt'), ``candidates`` (guess -> final STOMP cost; an RRT
+path identical to an earlier guess - e.g. simplified to the straight line - is run once),
+``fallback`` (True when every STOMP result collided and the collision-free RRT path was kept).
+
+Pipeline (methods ``occ``/``occ_sdf``): initial guesses = the straight joint-space line and
+``rrt_guesses`` OMPL RRTConnect paths (static obstacles only), STOMP from each - batched in one
+run - with state cost eq. (8) in the chosen cost map plus a static-obstacle clearance penalty,
+joint-limit and joint-step penalties; the lowest-cost result that passes the hard collision
+check (joint limits and no sample sphere inside a static obstacle, checked densely) is timed
+within the UR limits. Method ``rrt`` is the paper's baseline: the RRTConnect path, simplified
+and resampled to W waypoints, timed the same way.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.core.metrics import trajcost as metric_trajcost, trajlen as metric_trajlen
+from hacoll_ros.core.obstacles import ObstacleSet
+from hacoll_ros.core.robot_model import IkOptions, RobotModel, pose_from_xyz_quat
+from hacoll_ros.core.rrt_baseline import CollisionChecker, RrtOptions, plan_rrt, seed_ompl
+from hacoll_ros.core.stomp import (JointLimitCost, RobotMapCost, Stomp, StompOptions,
+                                   VelocityCost, straight_line, sum_costs)
+from hacoll_ros.core.timing import TimedTrajectory, TimingOptions, time_parameterize
+
+LOG = logging.getLogger(__name__)
+
+METHODS = ('rrt', 'occ', 'occ_sdf')
+
+STATUS_SUCCEEDED = 'succeeded'
+STATUS_FAILED = 'failed'
+STATUS_CANCELED = 'canceled'
+
+#: Failure codes of PlanResult.failure.
+FAILURE_CODES = ('invalid_input', 'start_out_of_limits', 'start_in_collision',
+                 'goal_out_of_limits', 'goal_in_collision', 'ik_no_solution', 'no_cost_map',
+                 'no_path', 'canceled')
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Options of :class:`Planner` (``config/planner.yaml``, section ``planner``).
+
+    Parameters
+    ----------
+    method
+        Default method: ``rrt`` (baseline), ``occ`` (eq. 6) or ``occ_sdf`` (eq. 7).
+    num_waypoints
+        W of STOMP and of the resampled RRT path (the paper: 30).
+    straight_line_guess
+        Use the straight joint-space line as an initial guess.
+    rrt_guesses
+        Number of RRTConnect paths used as further initial guesses (the paper: 2).
+    map_weight
+        Weight of eq. (8) in the STOMP state cost.
+    obstacle_weight
+        Weight of the static-obstacle clearance penalty (per point, per squared margin).
+    clearance_margin
+        Clearance beyond each sample sphere that the penalty asks for, metres.
+    joint_limit_weight, joint_limit_margin
+        Penalty on positions closer than the margin (rad) to the joint limits.
+    velocity_weight, max_joint_step
+        Penalty on joint steps between waypoints above ``max_joint_step`` rad.
+    collision_margin
+        Extra clearance of the hard collision check, metres (RRT and final check).
+    check_resolution
+        Joint-space resolution of the hard collision check along the trajectory, rad.
+    ik_attempts
+        IK calls (each with its own random restarts) to find a collision-free goal.
+    stomp, rrt, timing, ik
+        Options of the parts.
+
+    """
+
+    method: str = 'occ_sdf'
+    num_waypoints: int = 30
+    straight_line_guess: bool = True
+    rrt_guesses: int = 2
+    map_weight: float = 1.0
+    obstacle_weight: float = 50.0
+    clearance_margin: float = 0.02
+    joint_limit_weight: float = 1000.0
+    joint_limit_margin: float = 0.05
+    velocity_weight: float = 100.0
+    max_joint_step: float = 0.35
+    collision_margin: float = 0.0
+    check_resolution: float = 0.05
+    ik_attempts: int = 3
+    stomp: StompOptions = field(default_factory=StompOptions)
+    rrt: RrtOptions = field(default_factory=RrtOptions)
+    timing: TimingOptions = field(default_factory=TimingOptions)
+    ik: IkOptions = field(default_factory=IkOptions)
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ConfigError(f'method must be one of {METHODS}, got {self.method!r}')
+        if int(self.num_waypoints) < 3:
+            raise ConfigError('num_waypoints must be >= 3')
+        object.__setattr__(self, 'num_waypoints', int(self.num_waypoints))
+        if int(self.rrt_guesses) < 0 or int(self.ik_attempts) < 1:
+            raise ConfigError('rrt_guesses must be >= 0 and ik_attempts >= 1')
+        if not self.straight_line_guess and int(self.rrt_guesses) == 0:
+            raise ConfigError('at least one initial guess is needed')
+        for name in ('map_weight', 'obstacle_weight', 'joint_limit_weight', 'velocity_weight',
+                     'joint_limit_margin', 'collision_margin'):
+            v = float(getattr(self, name))
+            if not (np.isfinite(v) and v >= 0):
+                raise ConfigError(f'{name} must be >= 0, got {getattr(self, name)!r}')
+        for name in ('clearance_margin', 'max_joint_step', 'check_resolution'):
+            v = float(getattr(self, name))
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(f'{name} must be > 0, got {getattr(self, name)!r}')
+        for name, cls in (('stomp', StompOptions), ('rrt', RrtOptions),
+                          ('timing', TimingOptions), ('ik', IkOptions)):
+            if not isinstance(getattr(self, name), cls):
+                raise ConfigError(f'{name} must be a {cls.__name__}')
+        W = self.num_waypoints
+        if self.stomp.num_waypoints != W:
+            object.__setattr__(self, 'stomp', dataclasses.replace(self.stomp, num_waypoints=W))
+        if self.rrt.num_waypoints != W:
+            object.__setattr__(self, 'rrt', dataclasses.replace(self.rrt, num_waypoints=W))
+
+    @classmethod
+    def from_dict(cls, cfg: Mapping[str, Any] | None) -> 'PlannerOptions':
+        """Build from a mapping like ``config/planner.yaml``'s ``planner`` section.
+
+        Nested sections ``stomp``, ``rrt``, ``timing``, ``ik`` map to the part options; an
+        unknown key raises ConfigError (typos must not pass silently).
+        """
+        cfg = dict(cfg or {})
+        if 'planner' in cfg and isinstance(cfg['planner'], Mapping):
+            cfg = dict(cfg['planner'])
+        parts = {'stomp': StompOptions, 'rrt': RrtOptions, 'timing': TimingOptions,
+                 'ik': IkOptions}
+        kwargs: dict[str, Any] = {}
+        own = {f.name for f in dataclasses.fields(cls)}
+        for key, value in cfg.items():
+            if key in parts:
+                sub = parts[key]
+                names = {f.name for f in dataclasses.fields(sub)}
+                bad = set(value or {}) - names
+                if bad:
+                    raise ConfigError(f'unknown {key} option(s): {sorted(bad)}')
+                vals = {k: (tuple(v) if isinstance(v, list) else v)
+                        for k, v in (value or {}).items()}
+                kwargs[key] = sub(**vals)
+            elif key in own:
+                kwargs[key] = value
+            else:
+                raise ConfigError(f'unknown planner option {key!r}')
+        try:
+            return cls(**kwargs)
+        except TypeError as exc:
+            raise ConfigError(f'bad planner options: {exc}') from None
+
+    @classmethod
+    def load(cls, path) -> 'PlannerOptions':
+        """Read a YAML file (``config/planner.yaml`` layout)."""
+        import yaml
+        try:
+            with open(path, encoding='utf-8') as fh:
+                data = yaml.safe_load(fh) or {}
+        except OSError as exc:
+            raise ConfigError(f'cannot read planner config {path}: {exc}') from None
+        return cls.from_dict(data)
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """Outcome of :meth:`Planner.plan` (see the module docstring for the fields)."""
+
+    status: str
+    reason: str = ''
+    failure: str = ''
+    method: str = ''
+    trajectory: TimedTrajectory | None = None
+    waypoints: np.ndarray | None = None
+    start: np.ndarray | None = None
+    goal: np.ndarray | None = None
+    trajcost: float = float('nan')
+    trajlen: float = float('nan')
+    exec_time: float = float('nan')
+    plan_time: float = float('nan')
+    stomp_cost: float = float('nan')
+    iterations: int = 0
+    guess: str = ''
+    candidates: Mapping[str, float] = field(default_factory=dict)
+    fallback: bool = False
+
+    @property
+    def success(self) -> bool:
+        """True when a trajectory was produced."""
+        return self.status == STATUS_SUCCEEDED
+
+    def summary(self) -> str:
+        """``trajcost=... trajlen=... exec_time=... plan_time=...`` (the CLI's last line)."""
+        return (f'trajcost={self.trajcost:.3f} trajlen={self.trajlen:.4f} '
+                f'exec_time={self.exec_time:.3f} plan_time={self.plan_time:.4f}')
+
+
+def _is_cancelled(cancel) -> bool:
+    if cancel is None:
+        return False
+    if isinstance(cancel, threading.Event):
+        return cancel.is_set()
+    return bool(cancel())
+
+
+class Planner:
+    """Plans one request at a time; caches per-grid data between requests.
+
+    Parameters
+    ----------
+    robot
+        The arm (base pose, limits, sample points).
+    obstacles
+        Static obstacles in the workspace frame.
+    options
+        :class:`PlannerOptions`.
+
+    """
+
+    def __init__(self, robot: RobotModel, obstacles: ObstacleSet,
+                 options: PlannerOptions | None = None) -> None:
+        self.robot = robot
+        self.obstacles = obstacles
+        self.options = options or PlannerOptions()
+        self.checker = CollisionChecker(robot, obstacles, self.options.collision_margin)
+        self._dist_cache: dict = {}
+        self._map_cache: dict = {}
+
+    @classmethod
+    def from_scene(cls, scene, options: PlannerOptions | None = None,
+                   robot: RobotModel | None = None) -> 'Planner':
+        """Planner for a :class:`hacoll_ros.core.scene.Scene` (its robot and obstacles)."""
+        return cls(robot or RobotModel.from_scene(scene), scene.obstacles, options)
+
+    # -- cost maps --------------------------------------------------------------------------
+    def obstacle_distance(self, grid) -> np.ndarray:
+        """Signed distance (m) to the static obstacles at the voxel centres of ``grid``."""
+        key = hash(grid)
+        if key not in self._dist_cache:
+            if len(self.obstacles) == 0:
+                dist = np.full(grid.shape, 10.0)
+            else:
+                dist = self.obstacles.distance(grid.centers())
+            self._dist_cache = {key: dist}
+        return self._dist_cache[key]
+
+    @staticmethod
+    def select_maps(cost_map, method: str,
+                    metric_map: CostMap | None = None) -> tuple[CostMap | None, CostMap | None]:
+        """(planning map, metric map) for a method from CostLayers or a CostMap."""
+        if cost_map is None:
+            return None, metric_map
+        if isinstance(cost_map, CostMap):
+            return cost_map, metric_map if metric_map is not None else cost_map
+        layers = cost_map  # duck-typed CostLayers: occ, pencost, obstacle, grid
+        occ_sdf = CostMap(layers.grid, layers.pencost + layers.obstacle, mode='occ_sdf')
+        if method == 'occ':
+            plan_map = CostMap(layers.grid, layers.occ + layers.obstacle, mode='occ')
+        else:
+            plan_map = occ_sdf
+        return plan_map, metric_map if metric_map is not None else occ_sdf
+
+    def _map_term(self, cost_map: CostMap) -> RobotMapCost:
+        key = id(cost_map)
+        cached = self._map_cache.get(key)
+        if cached is not None and cached[0] is cost_map:
+            return cached[1]
+        o = self.options
+        term = RobotMapCost(self.robot, cost_map, weight=o.map_weight,
+                            obstacle_distance=self.obstacle_distance(cost_map.grid),
+                            obstacle_weight=o.obstacle_weight, margin=o.clearance_margin)
+        self._map_cache = {key: (cost_map, term)}
+        return term
+
+    def state_cost(self, cost_map: CostMap) -> Callable[[np.ndarray], np.ndarray]:
+        """Build the STOMP state cost of this planner in ``cost_map``: (K, T, 6) -> (K, T)."""
+        o = self.options
+        terms = [self._map_term(cost_map)]
+        if o.joint_limit_weight > 0:
+            terms.append(JointLimitCost(self.robot.limits.lower, self.robot.limits.upper,
+                                        o.joint_limit_weight, o.joint_limit_margin))
+        if o.velocity_weight > 0:
+            terms.append(VelocityCost(o.max_joint_step, o.velocity_weight))
+        return sum_costs(terms)
+
+    # -- validation -------------------------------------------------------------------------
+    def _check_config(self, q, what: str) -> tuple[np.ndarray | None, str, str]:
+        try:
+            arr = np.asarray(q, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            return None, 'invalid_input', f'{what} is not a list of numbers'
+        if arr.shape != (6,):
+            return None, 'invalid_input', f'{what} needs 6 joint values, got {arr.size}'
+        if not np.all(np.isfinite(arr)):
+            return None, 'invalid_input', f'{what} contains NaN or inf'
+        if not self.robot.within_limits(arr):
+            return None, f'{what}_out_of_limits', f'{what} {np.round(arr, 4).tolist()} is ' \
+                'outside the joint limits'
+        if self.checker.colliding(arr[None])[0]:
+            return None, f'{what}_in_collision', f'{what} {np.round(arr, 4).tolist()} is in ' \
+                'collision with a static obstacle'
+        return arr, '', ''
+
+    def _goal_from_pose(self, goal_pose, start: np.ndarray,
+                        rng: np.random.Generator) -> tuple[np.ndarray | None, str, str]:
+        try:
+            T = np.asarray(goal_pose, dtype=float)
+            if T.shape == (7,) or T.size == 7:
+                T = pose_from_xyz_quat(T.reshape(7))
+            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+                raise ConfigError('goal pose must be x y z qx qy qz qw or a 4x4 transform')
+        except (ConfigError, TypeError, ValueError) as exc:
+            return None, 'invalid_input', f'goal pose: {exc}'
+        last = None
+        for attempt in range(self.options.ik_attempts):
+            res = self.robot.ik(T, seeds=start, rng=rng, options=self.options.ik,
+                                reference=start)
+            if not res.success:
+                last = res
+                continue
+            if self.checker.colliding(res.q[None])[0]:
+                last = res
+                LOG.debug('IK solution %s collides, retrying', res.q)
+                continue
+            return res.q, '', ''
+        if last is not None and last.success:
+            return None, 'goal_in_collision', 'every IK solution found for the goal pose is ' \
+                'in collision with a static obstacle'
+        err = '' if last is None else f' (best error {last.position_error:.4f} m, ' \
+            f'{last.orientation_error:.4f} rad)'
+        return None, 'ik_no_solution', f'IK found no joint solution for the goal pose{err}'
+
+    # -- planning ---------------------------------------------------------------------------
+    def plan(self, start, goal=None, *, goal_pose=None, method: str | None = None,
+             cost_map=None, metric_map: CostMap | None = None,
+             rng: np.random.Generator | int | None = None,
+             cancel: Callable[[], bool] | threading.Event | None = None,
+             progress: Callable[[int, float], None] | None = None) -> PlanResult:
+        """Plan from ``start`` to ``goal`` (joints) or ``goal_pose``; see the module docstring."""
+        t0 = time.perf_counter()
+        method = method or self.options.method
+
+        def failed(code: str, reason: str, status: str = STATUS_FAILED, **kw) -> PlanResult:
+            LOG.info('planning %s: %s', status, reason)
+            return PlanResult(status=status, reason=reason, failure=code, method=method,
+                              plan_time=time.perf_counter() - t0, **kw)
+
+        if method not in METHODS:
+            return failed('invalid_input', f'method must be one of {METHODS}, got {method!r}')
+        if isinstance(rng, np.random.Generator):
+            gen = rng
+            seed = int(rng.integers(0, 2 ** 31 - 1))
+        else:
+            seed = None if rng is None else int(rng)
+            gen = np.random.default_rng(seed)
+            if seed is None:
+                seed = int(gen.integers(0, 2 ** 31 - 1))
+        q0, code, reason = self._check_config(start, 'start')
+        if q0 is None:
+            return failed(code, reason)
+        if (goal is None) == (goal_pose is None):
+            return failed('invalid_input', 'give exactly one of goal (joints) and goal_pose')
+        if goal is not None:
+            q1, code, reason = self._check_config(goal, 'goal')
+        else:
+            q1, code, reason = self._goal_from_pose(goal_pose, q0, gen)
+        if q1 is None:
+            return failed(code, reason, start=q0)
+        plan_map, score_map = self.select_maps(cost_map, method, metric_map)
+        if method != 'rrt' and plan_map is None:
+            return failed('no_cost_map', f'method {method} needs a cost map and none was given',
+                          start=q0, goal=q1)
+        if _is_cancelled(cancel):
+            return failed('canceled', 'canceled', STATUS_CANCELED, start=q0, goal=q1)
+        o = self.options
+        W = o.num_waypoints
+        seed_ompl(seed)
+        guesses: dict[str, np.ndarray] = {}
+        if method == 'rrt':
+            rrt = plan_rrt(self.robot, self.obstacles, q0, q1, o.rrt, cancel=cancel,
+                           checker=self.checker, rng=gen)
+            if not rrt.success:
+                code = 'canceled' if rrt.status == 'canceled' else 'no_path'
+                return failed(code, rrt.reason, rrt.status if rrt.status == 'canceled'
+                              else STATUS_FAILED, start=q0, goal=q1)
+            return self._finish(t0, method, rrt.waypoints, q0, q1, score_map, guess='rrt')
+        line = straight_line(q0, q1, W)
+        if o.straight_line_guess:
+            guesses['straight_line'] = line
+        rrt_count = o.rrt_guesses
+        if rrt_count and o.rrt.simplifier == 'shortcut' and self.checker.path_valid(
+                line[[0, -1]], o.rrt.resolution):
+            # the shortcut simplifier first tries the direct motion: every RRT path would
+            # collapse to the straight line, so the RRT runs are skipped
+            LOG.debug('straight line is collision-free: RRT guesses equal it')
+            if not o.straight_line_guess:
+                guesses['rrt_1'] = line
+            rrt_count = 0
+        for i in range(rrt_count):
+            rrt = plan_rrt(self.robot, self.obstacles, q0, q1, o.rrt, cancel=cancel,
+                           checker=self.checker, rng=gen)
+            if rrt.status == 'canceled':
+                return failed('canceled', 'canceled', STATUS_CANCELED, start=q0, goal=q1)
+            if not rrt.success:
+                LOG.warning('RRT initial guess %d failed: %s', i + 1, rrt.reason)
+                continue
+            # identical guesses (an RRT path simplified to the straight line) run once
+            if any(np.max(np.abs(rrt.waypoints - g)) < 1e-6 for g in guesses.values()):
+                LOG.debug('RRT initial guess %d equals an earlier guess', i + 1)
+                continue
+            guesses[f'rrt_{i + 1}'] = rrt.waypoints
+        names = list(guesses)
+        stomp = Stomp(self.state_cost(plan_map), o.stomp)
+        results = stomp.optimize_batch(np.stack([guesses[n] for n in names]), gen, cancel,
+                                       progress)
+        if any(r.status == 'canceled' for r in results):
+            return failed('canceled', 'canceled', STATUS_CANCELED, start=q0, goal=q1)
+        candidates = {n: r.cost for n, r in zip(names, results)}
+        order = sorted(range(len(names)), key=lambda i: results[i].cost)
+        for i in order:
+            traj = results[i].trajectory
+            if self.checker.path_valid(traj, o.check_resolution):
+                return self._finish(t0, method, traj, q0, q1, score_map, guess=names[i],
+                                    stomp_cost=results[i].cost,
+                                    iterations=results[i].iterations, candidates=candidates)
+            LOG.info('STOMP result from %s collides with a static obstacle', names[i])
+        # every optimized trajectory collides: keep a collision-free initial guess (RRT)
+        for name in names:
+            if name.startswith('rrt') and self.checker.path_valid(guesses[name],
+                                                                  o.check_resolution):
+                LOG.warning('every STOMP result collides; returning the %s path', name)
+                return self._finish(t0, method, guesses[name], q0, q1, score_map, guess=name,
+                                    candidates=candidates, fallback=True)
+        return failed('no_path', 'no collision-free trajectory: STOMP results collide and no '
+                      'RRT path was found', start=q0, goal=q1, candidates=candidates)
+
+    def _finish(self, t0: float, method: str, waypoints: np.ndarray, q0: np.ndarray,
+                q1: np.ndarray, score_map: CostMap | None, guess: str,
+                stomp_cost: float = float('nan'),
+                iterations: int = 0, candidates: Mapping[str, float] | None = None,
+                fallback: bool = False) -> PlanResult:
+        wp = np.array(waypoints, dtype=float)
+        wp[0], wp[-1] = q0, q1
+        traj = time_parameterize(wp, self.options.timing, self.robot.joint_names)
+        plan_time = time.perf_counter() - t0
+        cost = metric_trajcost(traj, self.robot, score_map) if score_map is not None \
+            else float('nan')
+        return PlanResult(status=STATUS_SUCCEEDED, method=method, trajectory=traj,
+                          waypoints=wp, start=q0, goal=q1, trajcost=cost,
+                          trajlen=metric_trajlen(traj, self.robot), exec_time=traj.duration,
+                          plan_time=plan_time, stomp_cost=stomp_cost, iterations=iterations,
+                          guess=guess, candidates=dict(candidates or {}), fallback=fallback)

@@ -1,0 +1,494 @@
+"""The paper's RRT baseline (OMPL RRTConnect, static obstacles only) and OMPL's optimizers.
+
+* :class:`CollisionChecker` - a configuration is valid when it is inside the joint limits and
+  no robot sample sphere (:attr:`RobotModel.point_radii`, plus ``margin``) reaches into a static
+  obstacle (signed distance from :meth:`ObstacleSet.distance`). Batched over configurations;
+  motions are checked at a joint-space resolution in one batch.
+* :func:`plan_rrt` - OMPL RRTConnect in the 6-D joint box, the path simplified (by
+  :func:`shortcut_path` or OMPL's ``PathSimplifier``), then resampled to W waypoints
+  (:func:`resample_path`, keeping the simplified path's vertices so that the resampled
+  polyline is the checked one).
+* :func:`plan_optimizing` - RRT*, Informed RRT* or BIT* with :class:`CostMapObjective`, an
+  ``ob.OptimizationObjective`` subclass whose ``motionCost`` integrates a batch state cost
+  (e.g. eq. (8) in a cost map) along each motion. Used by the benchmark against STOMP.
+
+OMPL 2.0.1 wheel notes: states come from ``space.allocState()``; a plain Python callable works as
+the state validity checker; motions use a Python ``ob.MotionValidator`` subclass (one batched
+check per motion instead of one Python call per state). Overriding ``stateCost`` on
+``ob.StateCostIntegralObjective`` is ignored, so the objective subclasses
+``ob.OptimizationObjective`` directly. PRM* with a Python objective hangs: not offered.
+
+Reproducibility: OMPL draws from its own global RNG. :func:`seed_ompl` calls
+``ompl.util.RNG.setSeed`` once per process (OMPL ignores later calls, with a warning), so a
+*sequence* of plans in a fresh process is reproducible for a given seed, but a single plan
+depends on how many OMPL RNGs were created before it in the process. ``time_limit`` also makes
+results depend on machine speed when planning does not finish early. Everything downstream
+(resampling, STOMP) is deterministic given its inputs and numpy Generator.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.core.obstacles import ObstacleSet
+
+LOG = logging.getLogger(__name__)
+
+_OMPL = None
+_SEEDED: list[int] = []
+
+#: Planners of :func:`plan_optimizing`.
+OPTIMIZING_PLANNERS = ('RRTstar', 'InformedRRTstar', 'BITstar')
+
+
+def _ompl():
+    """Import OMPL lazily (it is slow to import) and silence its console logging."""
+    global _OMPL
+    if _OMPL is None:
+        from ompl import base as ob, geometric as og, util as ou
+        ou.setLogLevel(ou.LogLevel.LOG_WARN)
+        _OMPL = (ob, og, ou)
+    return _OMPL
+
+
+def seed_ompl(seed: int) -> bool:
+    """Seed OMPL's global RNG; True when this call took effect (first call in the process)."""
+    _, _, ou = _ompl()
+    if _SEEDED:
+        return _SEEDED[0] == int(seed)
+    ou.RNG.setSeed(int(seed) & 0x7FFFFFFF or 1)
+    _SEEDED.append(int(seed))
+    return True
+
+
+@dataclass(frozen=True)
+class RrtOptions:
+    """Settings of :func:`plan_rrt` and :func:`plan_optimizing`.
+
+    Parameters
+    ----------
+    time_limit
+        Planning time limit, s (RRTConnect stops at the first solution).
+    simplifier
+        ``'shortcut'`` (:func:`shortcut_path`: greedy vertex reduction then random shortcuts
+        drawn from the numpy Generator - fast and reproducible), ``'ompl'`` (OMPL's
+        ``PathSimplifier.simplify`` for ``simplify_time``) or ``'none'``.
+    simplify_time
+        Time budget of OMPL's path simplifier, s.
+    shortcut_attempts
+        Random shortcut attempts of the ``'shortcut'`` simplifier.
+    resolution
+        Joint-space step of motion collision checks, rad.
+    margin
+        Extra clearance around each robot sample sphere, metres.
+    range
+        RRT step length, rad (0 = OMPL's automatic choice).
+    num_waypoints
+        W, waypoints of the resampled output.
+
+    """
+
+    time_limit: float = 1.0
+    simplifier: str = 'shortcut'
+    simplify_time: float = 0.02
+    shortcut_attempts: int = 20
+    resolution: float = 0.05
+    margin: float = 0.0
+    range: float = 0.0
+    num_waypoints: int = 30
+
+    def __post_init__(self) -> None:
+        if not (self.time_limit > 0 and self.simplify_time >= 0):
+            raise ConfigError('time_limit must be > 0 s and simplify_time >= 0 s')
+        if not (self.resolution > 0 and self.margin >= 0 and self.range >= 0):
+            raise ConfigError('resolution must be > 0 rad, margin and range >= 0')
+        if int(self.num_waypoints) < 2:
+            raise ConfigError('num_waypoints must be >= 2')
+        if self.simplifier not in ('shortcut', 'ompl', 'none'):
+            raise ConfigError(f"simplifier must be 'shortcut', 'ompl' or 'none', got "
+                              f'{self.simplifier!r}')
+        if int(self.shortcut_attempts) < 0:
+            raise ConfigError('shortcut_attempts must be >= 0')
+        object.__setattr__(self, 'shortcut_attempts', int(self.shortcut_attempts))
+        object.__setattr__(self, 'num_waypoints', int(self.num_waypoints))
+
+
+@dataclass(frozen=True)
+class RrtResult:
+    """Outcome of an OMPL plan.
+
+    ``status`` is ``'succeeded'``, ``'failed'`` or ``'canceled'``; ``path`` the (simplified)
+    OMPL path (M, 6) and ``waypoints`` its resampling to W points (both None on failure);
+    ``plan_time`` in s; ``cost`` the objective value for optimizing planners (else NaN).
+    """
+
+    status: str
+    reason: str
+    path: np.ndarray | None
+    waypoints: np.ndarray | None
+    plan_time: float
+    cost: float = float('nan')
+
+    @property
+    def success(self) -> bool:
+        """True on success."""
+        return self.status == 'succeeded'
+
+
+class CollisionChecker:
+    """Batched validity of configurations against joint limits and static obstacles.
+
+    Parameters
+    ----------
+    robot
+        :class:`hacoll_ros.core.robot_model.RobotModel` (sample spheres and limits).
+    obstacles
+        Static obstacles in the robot's workspace frame.
+    margin
+        Extra clearance, metres, added to every sphere radius.
+
+    """
+
+    def __init__(self, robot, obstacles: ObstacleSet, margin: float = 0.0) -> None:
+        self.robot = robot
+        self.obstacles = obstacles
+        self.margin = float(margin)
+        self._clear = np.asarray(robot.point_radii, dtype=float) + self.margin
+        self.checks = 0
+
+    def colliding(self, q: np.ndarray) -> np.ndarray:
+        """Mask (...,) of configurations (..., 6) with a sample sphere in an obstacle."""
+        q = np.asarray(q, dtype=float)
+        lead = q.shape[:-1]
+        flat = q.reshape(-1, 6)
+        self.checks += flat.shape[0]
+        if len(self.obstacles) == 0:
+            return np.zeros(lead, dtype=bool)
+        pts = self.robot.sample_points(flat)                       # (n, P, 3)
+        hit = np.any(self.obstacles.distance(pts) < self._clear, axis=1)
+        return hit.reshape(lead)
+
+    def valid(self, q: np.ndarray) -> np.ndarray:
+        """Mask (...,) of finite configurations inside the limits and collision-free."""
+        q = np.asarray(q, dtype=float)
+        ok = np.all(np.isfinite(q), axis=-1) & self.robot.within_limits(np.nan_to_num(q))
+        out = ok.copy()
+        if ok.any():
+            out[ok] = ~self.colliding(q[ok])
+        return out
+
+    def densify(self, waypoints: np.ndarray, resolution: float) -> np.ndarray:
+        """Return configurations along a polyline (M, 6) at most ``resolution`` rad apart."""
+        w = np.asarray(waypoints, dtype=float)
+        out = [w[:1]]
+        for a, b in zip(w[:-1], w[1:]):
+            n = max(1, int(math.ceil(float(np.max(np.abs(b - a))) / resolution)))
+            s = np.arange(1, n + 1)[:, None] / n
+            out.append(a[None] + s * (b - a)[None])
+        return np.concatenate(out)
+
+    def path_valid(self, waypoints: np.ndarray, resolution: float = 0.05) -> bool:
+        """Tell whether the whole polyline is valid at the checking resolution (rad)."""
+        return bool(np.all(self.valid(self.densify(waypoints, resolution))))
+
+    def first_invalid(self, waypoints: np.ndarray,
+                      resolution: float = 0.05) -> tuple[int, np.ndarray] | None:
+        """Index of the first invalid densified configuration and that configuration, or None."""
+        dense = self.densify(waypoints, resolution)
+        bad = np.flatnonzero(~self.valid(dense))
+        return None if bad.size == 0 else (int(bad[0]), dense[bad[0]])
+
+
+def resample_path(path: np.ndarray, num: int) -> np.ndarray:
+    """Resample a joint-space polyline (M, dof) to ``num`` waypoints evenly by arc length.
+
+    When ``num >= M`` every vertex is kept (so the resampled polyline is the original one) and
+    the remaining points are spread over the segments in proportion to their length; when
+    ``num < M`` the points are placed evenly by arc length.
+    """
+    p = np.asarray(path, dtype=float)
+    if p.ndim != 2 or p.shape[0] < 1:
+        raise ConfigError('path must be (M >= 1, dof)')
+    num = int(num)
+    if p.shape[0] == 1:
+        return np.repeat(p, num, axis=0)
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    total = float(seg.sum())
+    M = p.shape[0]
+    if total <= 0.0:
+        return np.repeat(p[:1], num, axis=0)
+    if num < M:
+        s = np.concatenate([[0.0], np.cumsum(seg)])
+        target = np.linspace(0.0, total, num)
+        return np.stack([np.interp(target, s, p[:, j]) for j in range(p.shape[1])], axis=1)
+    extra = num - M
+    share = seg / total * extra
+    counts = np.floor(share).astype(int)
+    rest = extra - int(counts.sum())
+    if rest > 0:
+        counts[np.argsort(-(share - counts))[:rest]] += 1
+    out = [p[:1]]
+    for i in range(M - 1):
+        n = counts[i] + 1
+        s = np.arange(1, n + 1)[:, None] / n
+        out.append(p[i][None] + s * (p[i + 1] - p[i])[None])
+    return np.concatenate(out)
+
+
+def shortcut_path(checker: CollisionChecker, path: np.ndarray, rng: np.random.Generator,
+                  resolution: float = 0.05, attempts: int = 20) -> np.ndarray:
+    """Shorten a valid joint-space polyline (M, 6) without leaving the valid set.
+
+    First greedy vertex reduction (from each kept vertex jump to the farthest vertex reachable
+    by a valid straight motion), then ``attempts`` random shortcuts between two points drawn
+    uniformly along the path (kept when the straight motion between them is valid). Every
+    accepted motion is checked at ``resolution`` rad, so the result is valid whenever the
+    input was.
+    """
+    p = np.asarray(path, dtype=float)
+    if p.shape[0] <= 2:
+        return p.copy()
+    # greedy reduction
+    out = [p[0]]
+    i = 0
+    M = p.shape[0]
+    while i < M - 1:
+        j = M - 1
+        while j > i + 1 and not checker.path_valid(np.stack([p[i], p[j]]), resolution):
+            j -= 1
+        out.append(p[j])
+        i = j
+    p = np.stack(out)
+    for _ in range(attempts):
+        if p.shape[0] <= 2:
+            break
+        seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        a, b = np.sort(rng.uniform(0.0, cum[-1], 2))
+        ia = int(np.searchsorted(cum, a, side='right') - 1)
+        ib = int(np.searchsorted(cum, b, side='right') - 1)
+        ia = min(ia, len(seg) - 1)
+        ib = min(ib, len(seg) - 1)
+        if ib <= ia:
+            continue  # both on one segment: nothing to gain
+        qa = p[ia] + (a - cum[ia]) / max(seg[ia], 1e-12) * (p[ia + 1] - p[ia])
+        qb = p[ib] + (b - cum[ib]) / max(seg[ib], 1e-12) * (p[ib + 1] - p[ib])
+        if checker.path_valid(np.stack([qa, qb]), resolution):
+            p = np.concatenate([p[:ia + 1], qa[None], qb[None], p[ib + 1:]])
+            # drop duplicate neighbours created at segment ends
+            keep = np.concatenate([[True], np.linalg.norm(np.diff(p, axis=0), axis=1) > 1e-9])
+            p = p[keep]
+    return p
+
+
+def _make_space(robot, checker: CollisionChecker, resolution: float):
+    ob, og, _ = _ompl()
+    space = ob.RealVectorStateSpace(6)
+    bounds = ob.RealVectorBounds(6)
+    for j in range(6):
+        bounds.setLow(j, float(robot.limits.lower[j]))
+        bounds.setHigh(j, float(robot.limits.upper[j]))
+    space.setBounds(bounds)
+    si = ob.SpaceInformation(space)
+
+    def to_np(state) -> np.ndarray:
+        return np.array([state[j] for j in range(6)])
+
+    def is_valid(state) -> bool:
+        return bool(checker.valid(to_np(state)[None])[0])
+
+    class _BatchMotionValidator(ob.MotionValidator):
+        """Checks a whole motion in one batched FK call."""
+
+        def checkMotion(self, s1, s2, *rest) -> bool:  # noqa: N802 - OMPL's name
+            a, b = to_np(s1), to_np(s2)
+            n = max(1, int(math.ceil(float(np.max(np.abs(b - a))) / resolution)))
+            s = np.arange(1, n + 1)[:, None] / n
+            return bool(np.all(checker.valid(a[None] + s * (b - a)[None])))
+
+    si.setStateValidityChecker(is_valid)
+    mv = _BatchMotionValidator(si)
+    si.setMotionValidator(mv)
+    si.setup()
+    return space, si, mv, to_np
+
+
+def _set_state(space, values: np.ndarray):
+    st = space.allocState()
+    for j in range(6):
+        st[j] = float(values[j])
+    return st
+
+
+def _path_array(path, to_np) -> np.ndarray:
+    return np.stack([to_np(path.getState(i)) for i in range(path.getStateCount())])
+
+
+def _termination(time_limit: float, cancel):
+    ob, _, _ = _ompl()
+    timed = ob.timedPlannerTerminationCondition(float(time_limit))
+    if cancel is None:
+        return timed
+    if isinstance(cancel, threading.Event):
+        fn = cancel.is_set
+    else:
+        fn = cancel
+    return ob.plannerOrTerminationCondition(timed, ob.PlannerTerminationCondition(
+        lambda: bool(fn())))
+
+
+def plan_rrt(robot, obstacles: ObstacleSet, start: np.ndarray, goal: np.ndarray,
+             options: RrtOptions | None = None, seed: int | None = None,
+             cancel: Callable[[], bool] | threading.Event | None = None,
+             checker: CollisionChecker | None = None,
+             rng: np.random.Generator | None = None) -> RrtResult:
+    """OMPL RRTConnect from ``start`` to ``goal`` (rad, (6,)) avoiding static obstacles.
+
+    ``seed`` seeds OMPL's RNG (see the module notes); ``rng`` draws the shortcuts of the
+    ``'shortcut'`` simplifier (default: a Generator seeded with ``seed`` or 0).
+
+    Returns
+    -------
+    RrtResult
+        ``waypoints`` (W, 6) on success: the simplified path resampled by
+        :func:`resample_path`; start and goal exactly as given.
+
+    """
+    opts = options or RrtOptions()
+    t0 = time.perf_counter()
+    checker = checker or CollisionChecker(robot, obstacles, opts.margin)
+    start = np.asarray(start, dtype=float).reshape(6)
+    goal = np.asarray(goal, dtype=float).reshape(6)
+    if not checker.valid(start[None])[0]:
+        return RrtResult('failed', 'start is invalid (limits or collision)', None, None,
+                         time.perf_counter() - t0)
+    if not checker.valid(goal[None])[0]:
+        return RrtResult('failed', 'goal is invalid (limits or collision)', None, None,
+                         time.perf_counter() - t0)
+    if seed is not None:
+        seed_ompl(seed)
+    ob, og, _ = _ompl()
+    space, si, mv, to_np = _make_space(robot, checker, opts.resolution)
+    pdef = ob.ProblemDefinition(si)
+    pdef.setStartAndGoalStates(_set_state(space, start), _set_state(space, goal))
+    planner = og.RRTConnect(si)
+    if opts.range > 0:
+        planner.setRange(opts.range)
+    planner.setProblemDefinition(pdef)
+    planner.setup()
+    solved = planner.solve(_termination(opts.time_limit, cancel))
+    elapsed = time.perf_counter() - t0
+    if cancel is not None and (cancel.is_set() if isinstance(cancel, threading.Event)
+                               else cancel()):
+        return RrtResult('canceled', 'canceled', None, None, elapsed)
+    if not pdef.hasExactSolution():
+        return RrtResult('failed', f'RRTConnect found no path within {opts.time_limit} s '
+                         f'({solved})', None, None, elapsed)
+    path = pdef.getSolutionPath()
+    if opts.simplifier == 'ompl' and opts.simplify_time > 0:
+        og.PathSimplifier(si).simplify(path, float(opts.simplify_time))
+    arr = _path_array(path, to_np)
+    arr[0], arr[-1] = start, goal
+    if opts.simplifier == 'shortcut':
+        gen = rng if rng is not None else np.random.default_rng(0 if seed is None else seed)
+        arr = shortcut_path(checker, arr, gen, opts.resolution, opts.shortcut_attempts)
+    waypoints = resample_path(arr, opts.num_waypoints)
+    return RrtResult('succeeded', '', arr, waypoints, time.perf_counter() - t0)
+
+
+def _objective_class():
+    ob, _, _ = _ompl()
+
+    class CostMapObjective(ob.OptimizationObjective):
+        """Path integral of a batch state cost: motionCost = sum_k c(q_k) * step (rad).
+
+        ``state_cost`` maps configurations (n, 6) to costs (n,); each motion is split into
+        steps of at most ``resolution`` rad (inf-norm) and evaluated in one batch, the cost
+        weighted by the Euclidean joint-space length of each step, plus ``length_weight``
+        times the motion length (keeps the objective positive in cost-free space).
+        """
+
+        def __init__(self, si, state_cost: Callable[[np.ndarray], np.ndarray],
+                     resolution: float = 0.05, length_weight: float = 0.0) -> None:
+            super().__init__(si)
+            self._fn = state_cost
+            self._res = float(resolution)
+            self._lw = float(length_weight)
+            self.evaluations = 0
+
+        def stateCost(self, s):  # noqa: N802 - OMPL's name
+            q = np.array([s[j] for j in range(6)])[None]
+            self.evaluations += 1
+            return ob.Cost(float(self._fn(q)[0]))
+
+        def motionCost(self, s1, s2):  # noqa: N802 - OMPL's name
+            a = np.array([s1[j] for j in range(6)])
+            b = np.array([s2[j] for j in range(6)])
+            length = float(np.linalg.norm(b - a))
+            n = max(1, int(math.ceil(float(np.max(np.abs(b - a))) / self._res)))
+            s = (np.arange(n) + 0.5)[:, None] / n
+            c = self._fn(a[None] + s * (b - a)[None])
+            self.evaluations += n
+            return ob.Cost(float(np.sum(c)) * length / n + self._lw * length)
+
+    return CostMapObjective
+
+
+def make_objective(si, state_cost: Callable[[np.ndarray], np.ndarray], resolution: float = 0.05,
+                   length_weight: float = 0.0):
+    """Make a :class:`CostMapObjective` (``ob.OptimizationObjective`` subclass) on ``si``."""
+    return _objective_class()(si, state_cost, resolution, length_weight)
+
+
+def plan_optimizing(robot, obstacles: ObstacleSet, start: np.ndarray, goal: np.ndarray,
+                    state_cost: Callable[[np.ndarray], np.ndarray], planner: str = 'RRTstar',
+                    options: RrtOptions | None = None, seed: int | None = None,
+                    length_weight: float = 0.0,
+                    cancel: Callable[[], bool] | threading.Event | None = None) -> RrtResult:
+    """Plan with an OMPL optimizing planner minimizing the path integral of ``state_cost``.
+
+    Runs for the whole ``options.time_limit`` (no early stop), then resamples the best path to
+    W waypoints without simplification (simplifying would undo the optimization).
+    """
+    if planner not in OPTIMIZING_PLANNERS:
+        raise ConfigError(f'planner must be one of {OPTIMIZING_PLANNERS}, got {planner!r}')
+    opts = options or RrtOptions()
+    t0 = time.perf_counter()
+    checker = CollisionChecker(robot, obstacles, opts.margin)
+    start = np.asarray(start, dtype=float).reshape(6)
+    goal = np.asarray(goal, dtype=float).reshape(6)
+    if not (checker.valid(start[None])[0] and checker.valid(goal[None])[0]):
+        return RrtResult('failed', 'start or goal is invalid', None, None,
+                         time.perf_counter() - t0)
+    if seed is not None:
+        seed_ompl(seed)
+    ob, og, _ = _ompl()
+    space, si, mv, to_np = _make_space(robot, checker, opts.resolution)
+    pdef = ob.ProblemDefinition(si)
+    pdef.setStartAndGoalStates(_set_state(space, start), _set_state(space, goal))
+    objective = make_objective(si, state_cost, opts.resolution, length_weight)
+    pdef.setOptimizationObjective(objective)
+    algo = getattr(og, planner)(si)
+    if opts.range > 0 and hasattr(algo, 'setRange'):
+        algo.setRange(opts.range)
+    algo.setProblemDefinition(pdef)
+    algo.setup()
+    algo.solve(_termination(opts.time_limit, cancel))
+    elapsed = time.perf_counter() - t0
+    if not pdef.hasExactSolution():
+        return RrtResult('failed', f'{planner} found no path within {opts.time_limit} s', None,
+                         None, elapsed)
+    path = pdef.getSolutionPath()
+    arr = _path_array(path, to_np)
+    arr[0], arr[-1] = start, goal
+    cost = float(path.cost(objective).value())
+    return RrtResult('succeeded', '', arr, resample_path(arr, opts.num_waypoints), elapsed,
+                     cost)
