@@ -128,9 +128,16 @@ class OccupancyMap:
 
     # -- updates --------------------------------------------------------------------------
     def _add_flat(self, flat: np.ndarray) -> None:
-        if flat.size:
+        if not flat.size:
+            return
+        if 8 * flat.size >= self._flat.size:
             self._flat += np.bincount(flat, minlength=self._flat.size)
-            self._revision += 1
+        else:   # few increments on a large grid: count by sorting, not a full-size bincount
+            idx = np.sort(flat)
+            start = np.flatnonzero(np.concatenate(([True], idx[1:] != idx[:-1])))
+            counts = np.diff(np.append(start, idx.size))
+            self._flat[idx[start]] += counts
+        self._revision += 1
 
     def add_points(self, points: np.ndarray) -> tuple[int, int]:
         """Eq. (1): increment the voxel of every point.

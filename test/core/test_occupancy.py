@@ -222,3 +222,20 @@ def test_add_skeletons_rejects_bad_input():
         om.add_skeletons(neutral_skeleton(), BodyModel(), mode='capsules')
     with pytest.raises(GridError):
         om.add_skeletons(np.zeros((2, 25, 3)), BodyModel())
+
+
+def test_sparse_and_dense_update_paths_agree():
+    """Few points on a big grid are counted by sorting, many by bincount: same result."""
+    grid = VoxelGrid([0, 0, 0], 0.01, (50, 40, 30))
+    rng = np.random.default_rng(5)
+    for n in (7, 100, 100_000):
+        pts = rng.uniform(-0.05, 0.55, (n, 3))
+        pts[: n // 3] = pts[0]                     # repeated voxels
+        om = OccupancyMap(grid)
+        om.add_points(pts)
+        H, dropped = reference_point_loop(grid, pts) if n < 1000 else (None, None)
+        flat, inside = grid.flat_index(pts)
+        ref = np.bincount(flat[inside], minlength=grid.size).reshape(grid.shape)
+        assert np.array_equal(om.counts, ref)
+        if H is not None:
+            assert np.array_equal(H, ref) and dropped == om.dropped
