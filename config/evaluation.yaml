@@ -1,0 +1,33 @@
+# `hacoll evaluate` (hacoll_ros.evaluation.experiment; shared/paper Sec. III, issue 5).
+# Command-line options override tasks, trials, holdout and seed. Metres, seconds.
+evaluation:
+  tasks: [short, long]       # bags/<task>/trial_NN: the two threading tasks
+  trials: 15                 # planner runs per method, seeds (seed, task, k) (the paper: 15)
+  holdout: 5                 # the last 5 trials of each task are kept out of the map and replayed
+  seed: 20190520
+  robot_task: a_to_b         # start and goal joints from config/scene.yaml
+  methods: [rrt, occ, occ_sdf]
+  profile: azure_kinect      # joint profile of the bags
+  map_mode: points           # eq. (1): every body-model sample point counts
+  occupied_min_count: 1      # H >= this is the human region of the sdf (eq. 3)
+  metric_waypoints: 30       # trajcost / trajlen / penetration instants, evenly spaced in time
+  # Simulated task success: each held-out trial is replayed against each executed trajectory,
+  # the robot starting its motion at these offsets into the human trial (fractions of the
+  # trial's duration; the same offsets for every method and planner run) ...
+  start_fractions: [0.2, 0.35, 0.5]
+  # ... plus this many offsets drawn per held-out trial, uniformly in random_start_range,
+  # from numpy default_rng([seed, task index, 1000 + trial number]).
+  random_starts: 2
+  random_start_range: [0.1, 0.6]
+  replay:
+    clearance: 0.05          # robot spheres and human capsules closer than this: the robot
+                             # blocks the human, the attempt fails
+    time_step: 0.02          # sampling of the robot motion during the check
+    chunk: 64                # time samples per vectorized block
+  # Planner options, identical for all three methods (never tuned per method). Empty: use
+  # planner_config, or config/planner.yaml when it exists, or the planner's defaults.
+  planner: {}
+  planner_config: null
+  scene: null                # null = config/scene.yaml
+  bags_root: null            # null = the bundled bags/
+  body_model: null           # null = config/body_model.yaml

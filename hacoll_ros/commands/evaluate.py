@@ -1,0 +1,114 @@
+"""``hacoll evaluate``: the paper's experiment end to end (results.json, results.md, figures)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+import shlex
+import sys
+
+from hacoll_ros.core.errors import ConfigError
+
+HELP = ('reproduce the paper\'s experiment: maps from training trials, RRT / STOMP Occ / '
+        'STOMP Occ+SDF plans, metrics, held-out human replay; writes results.json, results.md '
+        'and PNG figures')
+
+_LOG = logging.getLogger(__name__)
+
+
+def _tasks(text: str) -> tuple[str, ...]:
+    names = tuple(t.strip() for t in text.split(',') if t.strip())
+    if not names:
+        raise argparse.ArgumentTypeError('give at least one task, e.g. short,long')
+    return names
+
+
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'not an integer: {text!r}') from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f'must be >= 1, got {v}')
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'not an integer: {text!r}') from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f'must be >= 0, got {v}')
+    return v
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare the arguments of ``hacoll evaluate``."""
+    parser.add_argument('-o', '--output', required=True, metavar='DIR',
+                        help='directory for results.json, results.md and the figures')
+    parser.add_argument('--tasks', type=_tasks, default=None, metavar='T1,T2',
+                        help='threading tasks (default from the config: short,long)')
+    parser.add_argument('--trials', type=_positive, default=None, metavar='N',
+                        help='planner runs per method (default from the config: 15)')
+    parser.add_argument('--holdout', type=_positive, default=None, metavar='N',
+                        help='human trials per task held out of the map and replayed '
+                             '(default from the config: 5)')
+    parser.add_argument('--seed', type=_seed, default=None, metavar='N',
+                        help='base seed (default from the config)')
+    parser.add_argument('--config', default=None, metavar='YAML',
+                        help='evaluation config; default config/evaluation.yaml')
+    parser.add_argument('--scene', default=None, metavar='YAML',
+                        help='scene config; default the evaluation config\'s (config/scene.yaml)')
+    parser.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``hacoll evaluate``."""
+    from hacoll_ros.evaluation.experiment import EvaluationOptions, run_evaluation
+    from hacoll_ros.evaluation.report import check_orderings, write_json, write_markdown
+
+    opts = EvaluationOptions.load(args.config)
+    changes = {k: v for k, v in (('tasks', args.tasks), ('trials', args.trials),
+                                 ('holdout', args.holdout), ('seed', args.seed),
+                                 ('scene', args.scene)) if v is not None}
+    opts = opts.replace(**changes) if changes else opts
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f'--output {out} exists and is not a directory')
+    out.mkdir(parents=True, exist_ok=True)
+
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm
+        bar = tqdm(total=1, unit='step', file=sys.stderr, desc='evaluate', dynamic_ncols=True)
+
+    def progress(ev) -> None:
+        if bar is None:
+            return
+        bar.total = ev.total
+        bar.n = ev.done
+        bar.set_postfix_str(f'{ev.task} {ev.stage} {ev.detail}'.strip(), refresh=False)
+        bar.refresh()
+
+    try:
+        result = run_evaluation(opts, progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    figures = []
+    if not args.no_figures:
+        from hacoll_ros.evaluation.figures import write_figures
+        figures = write_figures(result, out)
+    command = 'hacoll evaluate ' + ' '.join(shlex.quote(a) for a in sys.argv[2:]) \
+        if len(sys.argv) > 1 and sys.argv[1] == 'evaluate' else ''
+    jpath = write_json(result, out / 'results.json', figures)
+    mpath = write_markdown(result, out / 'results.md', figures, command)
+    for c in check_orderings(result):
+        state = {True: 'holds', False: 'does NOT hold', None: 'not tested'}[c.holds]
+        print(f'{c.task}: {c.name}: {state}')
+    print(f'wrote {mpath}, {jpath} and {len(figures)} figures '
+          f'({result.timings["total"]:.1f} s)')
+    return 0

@@ -1,0 +1,728 @@
+"""The paper's experiment end to end (shared/paper, Sec. III; issue 5): ``hacoll evaluate``.
+
+For each bundled threading task (``short``, ``long``):
+
+1. **Map.** The occupancy map H (eq. 1) is accumulated from the training trials with the same
+   bag -> skeleton -> body model logic as ``hacoll build-map``
+   (:func:`hacoll_ros.commands.build_map.accumulate`); the last ``holdout`` trials of the task
+   are held out. Cost layers (eqs. 2-7) are built from H and the scene's static obstacles.
+2. **Plan.** The configured robot task (``a_to_b`` of ``config/scene.yaml``) is planned with the
+   three methods of the paper - ``rrt`` (OMPL RRTConnect baseline, static obstacles only),
+   ``occ`` (STOMP in eq. 6) and ``occ_sdf`` (STOMP in eq. 7) - ``trials`` times each. Trial k
+   of every method uses the same seed, ``numpy.random.default_rng([seed, task, k])`` (common
+   random numbers; the methods differ only by their cost). The planner options are the same for
+   every method.
+3. **Metrics** of each trajectory (:mod:`hacoll_ros.core.metrics`): trajcost (eq. 9) in the
+   ``occ_sdf`` map over 30 waypoints evenly spaced in time, trajlen (eq. 10), execution time,
+   penetration share (robot sample points in voxels with H > 0 over those waypoints).
+4. **Simulated task success.** Every held-out human trial is replayed in time
+   (:mod:`hacoll_ros.evaluation.human_replay`) against every executed trajectory, with the
+   robot starting at several offsets into the human trial: the fixed ``start_fractions`` of the
+   trial's duration plus ``random_starts`` offsets drawn uniformly from ``random_start_range``
+   (fractions of the duration) with ``default_rng([seed, task, 1000 + trial number])``; the same
+   offsets for every method and planner trial. An attempt fails (the robot blocks the human) when
+   the robot's sample spheres and the human's body capsules come closer than ``clearance``
+   during the motion (from the robot's start to its arrival at B). The human is replayed open
+   loop: unlike the paper's subjects, they do not adapt to the robot. The success rate of a
+   method is the mean over held-out trials of each trial's unblocked share (its std is over
+   held-out trials, as the paper's is over subjects).
+
+Results are dataclasses (:class:`EvaluationResult`); the core never prints, progress goes
+through a callback.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+import logging
+import math
+from pathlib import Path
+import time
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+import yaml
+
+from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.evaluation.human_replay import ReplayOptions
+
+_LOG = logging.getLogger(__name__)
+
+#: The paper's methods, in table order.
+METHODS = ('rrt', 'occ', 'occ_sdf')
+#: Row labels of the paper's Table I.
+METHOD_LABELS = {'rrt': 'Baseline (RRT)', 'occ': 'STOMP Occ', 'occ_sdf': 'STOMP Occ and SDF'}
+#: Bundled threading tasks.
+TASKS = ('short', 'long')
+
+
+def default_evaluation_config() -> Path:
+    """Path of the bundled ``config/evaluation.yaml``."""
+    from hacoll_ros.core.scene import default_config_dir
+    return default_config_dir() / 'evaluation.yaml'
+
+
+def _tuple(value: Any, cast=float) -> tuple:
+    if isinstance(value, (str, bytes)) or not hasattr(value, '__iter__'):
+        value = [value]
+    return tuple(cast(v) for v in value)
+
+
+@dataclass(frozen=True)
+class EvaluationOptions:
+    """Settings of :func:`run_evaluation` (``config/evaluation.yaml``, section ``evaluation``).
+
+    Parameters
+    ----------
+    tasks
+        Threading tasks to evaluate (bag sub-directories: ``short``, ``long``).
+    trials
+        Planner runs per method (different seeds; the paper: 15).
+    holdout
+        Human trials per task held out of the map for the replay (the last ones by number).
+    seed
+        Base seed of the planner runs and the random start offsets.
+    robot_task
+        Robot task of the scene (start and goal joints), default ``a_to_b``.
+    methods
+        Subset of :data:`METHODS`, in table order.
+    profile
+        Skeleton joint profile of the bags.
+    map_mode
+        Occupancy update: ``points`` (eq. 1) or ``voxels_once``.
+    occupied_min_count
+        H >= this count is the human-occupied region of the sdf (eq. 3).
+    metric_waypoints
+        Waypoints evenly spaced in time for trajcost, trajlen and penetration (the paper: 30).
+    start_fractions
+        Robot start offsets into each held-out human trial, fractions of its duration in [0, 1).
+    random_starts
+        Further seeded offsets per held-out trial, uniform in ``random_start_range``.
+    random_start_range
+        (low, high) fractions of the trial duration, 0 <= low <= high < 1.
+    replay
+        Clearance (m) and sampling of the replay.
+    planner
+        Planner options, the same for every method (a mapping of ``config/planner.yaml``'s
+        layout); empty = ``planner_config`` or the planner's defaults.
+    planner_config
+        Planner YAML used when ``planner`` is empty; ``None`` = ``config/planner.yaml`` if it
+        exists.
+    scene
+        Scene YAML; ``None`` = ``config/scene.yaml``.
+    bags_root
+        Directory of the demonstration bags; ``None`` = the bundled ``bags/``.
+    body_model
+        Body model YAML; ``None`` = ``config/body_model.yaml``.
+
+    """
+
+    tasks: tuple[str, ...] = TASKS
+    trials: int = 15
+    holdout: int = 5
+    seed: int = 20190520
+    robot_task: str = 'a_to_b'
+    methods: tuple[str, ...] = METHODS
+    profile: str = 'azure_kinect'
+    map_mode: str = 'points'
+    occupied_min_count: int = 1
+    metric_waypoints: int = 30
+    start_fractions: tuple[float, ...] = (0.2, 0.35, 0.5)
+    random_starts: int = 2
+    random_start_range: tuple[float, float] = (0.1, 0.6)
+    replay: ReplayOptions = field(default_factory=ReplayOptions)
+    planner: Mapping[str, Any] = field(default_factory=dict)
+    planner_config: str | None = None
+    scene: str | None = None
+    bags_root: str | None = None
+    body_model: str | None = None
+
+    def __post_init__(self) -> None:
+        tasks = _tuple(self.tasks, str)
+        if not tasks or len(set(tasks)) != len(tasks) or any(not t for t in tasks):
+            raise ConfigError(f'tasks must be distinct non-empty names, got {self.tasks!r}')
+        object.__setattr__(self, 'tasks', tasks)
+        methods = _tuple(self.methods, str)
+        bad = [m for m in methods if m not in METHODS]
+        if not methods or bad or len(set(methods)) != len(methods):
+            raise ConfigError(f'methods must be distinct names of {METHODS}, got {self.methods!r}')
+        object.__setattr__(self, 'methods', tuple(m for m in METHODS if m in methods))
+        for name, low in (('trials', 1), ('holdout', 1), ('metric_waypoints', 2),
+                          ('occupied_min_count', 1), ('random_starts', 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or int(v) < low:
+                raise ConfigError(f'{name} must be an integer >= {low}, got {v!r}')
+            object.__setattr__(self, name, int(v))
+        if isinstance(self.seed, bool) or int(self.seed) != self.seed or int(self.seed) < 0:
+            raise ConfigError(f'seed must be an integer >= 0, got {self.seed!r}')
+        object.__setattr__(self, 'seed', int(self.seed))
+        fr = _tuple(self.start_fractions)
+        if any(not (np.isfinite(f) and 0.0 <= f < 1.0) for f in fr):
+            raise ConfigError(f'start_fractions must be in [0, 1), got {self.start_fractions!r}')
+        object.__setattr__(self, 'start_fractions', fr)
+        rr = _tuple(self.random_start_range)
+        if len(rr) != 2 or not (0.0 <= rr[0] <= rr[1] < 1.0):
+            raise ConfigError('random_start_range must be (low, high) with 0 <= low <= high < 1, '
+                              f'got {self.random_start_range!r}')
+        object.__setattr__(self, 'random_start_range', rr)
+        if not fr and self.random_starts == 0:
+            raise ConfigError('no robot start offset: give start_fractions or random_starts')
+        if isinstance(self.replay, Mapping):
+            object.__setattr__(self, 'replay', ReplayOptions(**dict(self.replay)))
+        if not isinstance(self.replay, ReplayOptions):
+            raise ConfigError('replay must be ReplayOptions or a mapping')
+        from hacoll_ros.core.occupancy import MODES
+        if self.map_mode not in MODES:
+            raise ConfigError(f'map_mode must be one of {MODES}, got {self.map_mode!r}')
+        if not isinstance(self.planner, Mapping):
+            raise ConfigError('planner must be a mapping of planner options')
+        object.__setattr__(self, 'planner', dict(self.planner))
+        if not self.robot_task:
+            raise ConfigError('robot_task must be named')
+
+    @classmethod
+    def from_dict(cls, cfg: Mapping[str, Any] | None) -> 'EvaluationOptions':
+        """Build from a mapping (``config/evaluation.yaml``); unknown keys raise ConfigError."""
+        cfg = dict(cfg or {})
+        if 'evaluation' in cfg and isinstance(cfg['evaluation'], Mapping):
+            cfg = dict(cfg['evaluation'])
+        names = {f.name for f in dataclasses.fields(cls)}
+        bad = sorted(set(cfg) - names)
+        if bad:
+            raise ConfigError(f'unknown evaluation option(s): {bad}')
+        if isinstance(cfg.get('replay'), Mapping):
+            rnames = {f.name for f in dataclasses.fields(ReplayOptions)}
+            rbad = sorted(set(cfg['replay']) - rnames)
+            if rbad:
+                raise ConfigError(f'unknown replay option(s): {rbad}')
+            cfg['replay'] = ReplayOptions(**cfg['replay'])
+        cfg['planner'] = cfg.get('planner') or {}
+        try:
+            return cls(**cfg)
+        except TypeError as exc:
+            raise ConfigError(f'bad evaluation options: {exc}') from None
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> 'EvaluationOptions':
+        """Read a YAML file; ``None`` reads the bundled ``config/evaluation.yaml``."""
+        path = Path(path) if path else default_evaluation_config()
+        try:
+            with open(path, encoding='utf-8') as fh:
+                data = yaml.safe_load(fh) or {}
+        except OSError as exc:
+            raise ConfigError(f'cannot read evaluation config {path}: {exc}') from None
+        except yaml.YAMLError as exc:
+            raise ConfigError(f'evaluation config {path} is not valid YAML: {exc}') from None
+        return cls.from_dict(data)
+
+    def replace(self, **changes: Any) -> 'EvaluationOptions':
+        """Copy with fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        """JSON-friendly mapping."""
+        out = dataclasses.asdict(self)
+        out['tasks'] = list(self.tasks)
+        out['methods'] = list(self.methods)
+        out['start_fractions'] = list(self.start_fractions)
+        out['random_start_range'] = list(self.random_start_range)
+        return out
+
+
+# -- results --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Stat:
+    """Mean and sample standard deviation (ddof 1; 0 for a single value) of n finite values."""
+
+    mean: float
+    std: float
+    n: int
+
+    @classmethod
+    def of(cls, values: Sequence[float]) -> 'Stat':
+        """Statistics of the finite entries of ``values`` (NaN mean when there are none)."""
+        v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=float)
+        if v.size == 0:
+            return cls(float('nan'), float('nan'), 0)
+        return cls(float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0, int(v.size))
+
+    def to_dict(self) -> dict:
+        """JSON-friendly mapping."""
+        return {'mean': _num(self.mean), 'std': _num(self.std), 'n': self.n}
+
+
+def _num(x: float) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+@dataclass(frozen=True, eq=False)
+class PlanRun:
+    """One planner run of one method.
+
+    ``trajcost`` is eq. (9) in the task's occ_sdf map, ``penetration`` the share of robot sample
+    points in voxels with H > 0, both over ``ee_path``'s instants (evenly spaced in time).
+    """
+
+    task: str
+    method: str
+    trial: int
+    seed: tuple[int, ...]
+    status: str
+    reason: str
+    trajcost: float
+    trajlen: float
+    exec_time: float
+    plan_time: float
+    penetration: float
+    guess: str = ''
+    fallback: bool = False
+    configurations: np.ndarray | None = field(default=None, repr=False)   # (W, 6) rad
+    ee_path: np.ndarray | None = field(default=None, repr=False)          # (W, 3) m
+    trajectory: Any = field(default=None, repr=False)                     # TimedTrajectory
+
+    @property
+    def success(self) -> bool:
+        """True when the planner produced a trajectory."""
+        return self.status == 'succeeded'
+
+    def to_dict(self) -> dict:
+        """JSON-friendly mapping (trajectory as its waypoints and times)."""
+        out = {'task': self.task, 'method': self.method, 'trial': self.trial,
+               'seed': list(self.seed), 'status': self.status, 'reason': self.reason,
+               'trajcost': _num(self.trajcost), 'trajlen': _num(self.trajlen),
+               'exec_time': _num(self.exec_time), 'plan_time': _num(self.plan_time),
+               'penetration': _num(self.penetration), 'guess': self.guess,
+               'fallback': self.fallback}
+        if self.configurations is not None:
+            out['configurations'] = np.round(self.configurations, 6).tolist()
+        if self.ee_path is not None:
+            out['ee_path'] = np.round(self.ee_path, 5).tolist()
+        if self.trajectory is not None:
+            out['trajectory'] = {'times': np.round(self.trajectory.times, 6).tolist(),
+                                 'positions': np.round(self.trajectory.positions, 6).tolist()}
+        return out
+
+
+@dataclass(frozen=True)
+class ReplayAttempt:
+    """One held-out human trial replayed against one planner run at one start offset."""
+
+    method: str
+    trial: int
+    human_trial: str
+    start_offset: float
+    min_distance: float
+    time_of_min: float
+    blocked: bool
+
+    def to_dict(self) -> dict:
+        """JSON-friendly mapping."""
+        return {'method': self.method, 'trial': self.trial, 'human_trial': self.human_trial,
+                'start_offset': round(self.start_offset, 4),
+                'min_distance': _num(round(self.min_distance, 5)),
+                'time_of_min': _num(self.time_of_min), 'blocked': self.blocked}
+
+
+@dataclass(frozen=True)
+class MethodSummary:
+    """Aggregates of one method on one task.
+
+    ``success`` is over held-out human trials (each trial's unblocked share of its attempts);
+    ``success_all`` the unblocked share of all attempts; ``min_distance`` the smallest
+    robot-human distance of any attempt and ``min_distance_mean`` the mean of the per-attempt
+    minima (metres).
+    """
+
+    method: str
+    plans: int
+    plans_failed: int
+    fallbacks: int
+    trajcost: Stat
+    trajlen: Stat
+    exec_time: Stat
+    plan_time: Stat
+    penetration: Stat
+    attempts: int
+    blocked: int
+    success: Stat
+    success_all: float
+    min_distance: float
+    min_distance_mean: float
+
+    def to_dict(self) -> dict:
+        """JSON-friendly mapping."""
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = v.to_dict() if isinstance(v, Stat) else (
+                _num(v) if isinstance(v, float) else v)
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class TaskResult:
+    """Everything measured on one threading task.
+
+    ``layers`` (the task's cost layers, occ_sdf mode) and ``counts`` (H) are kept for the
+    figures and are not serialized.
+    """
+
+    task: str
+    train_trials: tuple[int, ...]
+    heldout_trials: tuple[int, ...]
+    map_info: Mapping[str, Any]
+    heldout_info: tuple[Mapping[str, Any], ...]
+    start_offsets: Mapping[str, tuple[float, ...]]
+    methods: Mapping[str, MethodSummary]
+    runs: tuple[PlanRun, ...]
+    attempts: tuple[ReplayAttempt, ...]
+    timings: Mapping[str, float]
+    layers: Any = field(default=None, repr=False)
+    counts: np.ndarray | None = field(default=None, repr=False)
+
+    def runs_of(self, method: str) -> list[PlanRun]:
+        """Return the runs of one method, in trial order."""
+        return [r for r in self.runs if r.method == method]
+
+    def example_run(self, method: str) -> PlanRun | None:
+        """Return the successful run whose trajcost is nearest the method's median (for Fig. 4)."""
+        ok = [r for r in self.runs_of(method) if r.success and np.isfinite(r.trajcost)]
+        if not ok:
+            return None
+        med = float(np.median([r.trajcost for r in ok]))
+        return min(ok, key=lambda r: (abs(r.trajcost - med), r.trial))
+
+    def to_dict(self, include_runs: bool = True) -> dict:
+        """JSON-friendly mapping."""
+        out = {'task': self.task, 'train_trials': list(self.train_trials),
+               'heldout_trials': list(self.heldout_trials), 'map': dict(self.map_info),
+               'heldout': [dict(h) for h in self.heldout_info],
+               'start_offsets': {k: [round(x, 4) for x in v]
+                                 for k, v in self.start_offsets.items()},
+               'methods': {m: s.to_dict() for m, s in self.methods.items()},
+               'examples': {m: (r.trial if r is not None else None)
+                            for m, r in ((m, self.example_run(m)) for m in self.methods)},
+               'timings_s': {k: round(v, 3) for k, v in self.timings.items()}}
+        if include_runs:
+            out['runs'] = [r.to_dict() for r in self.runs]
+            out['attempts'] = [a.to_dict() for a in self.attempts]
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class EvaluationResult:
+    """The whole experiment: options, per-task results, wall-clock timings (s)."""
+
+    options: EvaluationOptions
+    tasks: Mapping[str, TaskResult]
+    timings: Mapping[str, float]
+    planner_options: Mapping[str, Any] = field(default_factory=dict)
+    environment: Mapping[str, Any] = field(default_factory=dict)
+
+    def to_dict(self, include_runs: bool = True) -> dict:
+        """JSON-friendly mapping."""
+        return {'options': self.options.to_dict(),
+                'planner_options': dict(self.planner_options),
+                'environment': dict(self.environment),
+                'timings_s': {k: round(v, 3) for k, v in self.timings.items()},
+                'tasks': {t: r.to_dict(include_runs) for t, r in self.tasks.items()}}
+
+
+@dataclass(frozen=True)
+class ProgressEvent:
+    """Progress of :func:`run_evaluation`: ``done`` of ``total`` steps (maps, plans, replays)."""
+
+    task: str
+    stage: str
+    done: int
+    total: int
+    detail: str = ''
+
+
+ProgressCallback = Callable[[ProgressEvent], None]
+
+
+# -- the experiment -------------------------------------------------------------------------
+def _planner_options(opts: EvaluationOptions):
+    from hacoll_ros.core.planner import PlannerOptions
+    from hacoll_ros.core.scene import default_config_dir
+    if opts.planner:
+        return PlannerOptions.from_dict(opts.planner), 'evaluation.yaml planner section'
+    path = Path(opts.planner_config) if opts.planner_config else \
+        default_config_dir() / 'planner.yaml'
+    if opts.planner_config or path.exists():
+        return PlannerOptions.load(path), str(path)
+    return PlannerOptions(), 'planner defaults'
+
+
+def split_trials(task: str, holdout: int, root: str | Path | None = None
+                 ) -> tuple[list[Path], list[Path]]:
+    """Training and held-out bag directories of a task: the last ``holdout`` trials held out."""
+    from hacoll_ros.sim.human_demos import trial_bags
+    bags = trial_bags(task, root)
+    if holdout >= len(bags):
+        raise ConfigError(f'task {task!r} has {len(bags)} trials: cannot hold out {holdout} '
+                          'and still build a map')
+    return bags[:-holdout], bags[-holdout:]
+
+
+def _trial_number(path: Path) -> int:
+    try:
+        return int(path.name.split('_')[-1])
+    except ValueError:
+        return -1
+
+
+def start_offsets(duration: float, options: EvaluationOptions,
+                  rng: np.random.Generator) -> tuple[float, ...]:
+    """Robot start offsets (s) into a human trial of ``duration`` s (see the module docstring)."""
+    lo, hi = options.random_start_range
+    fr = list(options.start_fractions) + list(rng.uniform(lo, hi, options.random_starts))
+    return tuple(float(f) * float(duration) for f in fr)
+
+
+def build_task_map(bags: Sequence[Path], scene, body_model, profile, mode: str):
+    """Occupancy map of the training bags via ``hacoll build-map``'s accumulation.
+
+    Returns (OccupancyMap, BuildMapSummary).
+    """
+    from hacoll_ros.commands.build_map import SKELETON_TYPES, accumulate
+    from hacoll_ros.core.occupancy import OccupancyMap
+    from hacoll_ros.core.skeleton import SkeletonCheckOptions, SkeletonIngestor
+    from hacoll_ros.io import bags as bag_io
+
+    occupancy = OccupancyMap(scene.grid)
+    ingestor = SkeletonIngestor.from_scene(scene, profile, SkeletonCheckOptions())
+    summary = None
+
+    def messages():
+        for path in bags:
+            info = bag_io.bag_info(path)
+            topics = [t for t, (mt, _) in info.topics.items() if mt in SKELETON_TYPES]
+            if not topics:
+                _LOG.warning('%s has no skeleton topic', path)
+                continue
+            report = bag_io.BagReadReport()
+            yield from bag_io.read_messages(path, topics, report)
+            if not report.ok:
+                _LOG.warning('%s: %s', path, report.summary())
+
+    summary = accumulate(messages(), occupancy, ingestor, body_model, mode)
+    return occupancy, summary
+
+
+def _summarize(method: str, runs: Sequence[PlanRun], attempts: Sequence[ReplayAttempt],
+               heldout: Sequence[str]) -> MethodSummary:
+    ok = [r for r in runs if r.success]
+    per_trial = []
+    for name in heldout:
+        mine = [a for a in attempts if a.human_trial == name]
+        if mine:
+            per_trial.append(1.0 - sum(a.blocked for a in mine) / len(mine))
+    dists = [a.min_distance for a in attempts]
+    finite = [d for d in dists if np.isfinite(d)]
+    return MethodSummary(
+        method=method, plans=len(runs), plans_failed=len(runs) - len(ok),
+        fallbacks=sum(r.fallback for r in ok),
+        trajcost=Stat.of([r.trajcost for r in ok]), trajlen=Stat.of([r.trajlen for r in ok]),
+        exec_time=Stat.of([r.exec_time for r in ok]),
+        plan_time=Stat.of([r.plan_time for r in runs]),
+        penetration=Stat.of([r.penetration for r in ok]),
+        attempts=len(attempts), blocked=int(sum(a.blocked for a in attempts)),
+        success=Stat.of(per_trial),
+        success_all=(1.0 - sum(a.blocked for a in attempts) / len(attempts)
+                     if attempts else float('nan')),
+        min_distance=float(min(dists)) if dists else float('nan'),
+        min_distance_mean=float(np.mean(finite)) if finite else float('nan'))
+
+
+def run_evaluation(options: EvaluationOptions | None = None,
+                   progress: ProgressCallback | None = None) -> EvaluationResult:
+    """Run the experiment (see the module docstring).
+
+    Parameters
+    ----------
+    options
+        :class:`EvaluationOptions` (default: the built-in defaults, not the YAML).
+    progress
+        Called after each step (a task's map, a planner run, a held-out trial's replay).
+
+    Returns
+    -------
+    EvaluationResult
+
+    Raises
+    ------
+    ConfigError
+        Bad options, unknown task, too few trials to hold some out.
+
+    """
+    from hacoll_ros.core import metrics
+    from hacoll_ros.core.body_model import BodyModel
+    from hacoll_ros.core.cost_layers import CostLayerOptions, build_cost_layers
+    from hacoll_ros.core.costmap import CostMap
+    from hacoll_ros.core.planner import Planner
+    from hacoll_ros.core.scene import Scene
+    from hacoll_ros.core.skeleton import SkeletonCheckOptions, SkeletonIngestor, get_profile
+    from hacoll_ros.evaluation.human_replay import load_trial, replay, robot_motion_samples
+
+    opts = options or EvaluationOptions()
+    t_all = time.perf_counter()
+    scene = Scene.load(opts.scene)
+    if opts.robot_task not in scene.tasks:
+        raise ConfigError(f'robot task {opts.robot_task!r} is not in the scene '
+                          f'(tasks: {", ".join(scene.tasks) or "none"})')
+    task_def = scene.tasks[opts.robot_task]
+    body_model = BodyModel.load(opts.body_model)
+    profile = get_profile(opts.profile)
+    popts, psource = _planner_options(opts)
+    planner = Planner.from_scene(scene, popts)
+    robot = planner.robot
+    splits = {t: split_trials(t, opts.holdout, opts.bags_root) for t in opts.tasks}
+    total = sum(1 + len(opts.methods) * opts.trials + len(h) for _, h in splits.values())
+    done = 0
+
+    def step(task: str, stage: str, detail: str = '') -> None:
+        nonlocal done
+        done += 1
+        if progress is not None:
+            progress(ProgressEvent(task, stage, done, total, detail))
+
+    results: dict[str, TaskResult] = {}
+    timings: dict[str, float] = {}
+    for ti, task in enumerate(opts.tasks):
+        train, heldout = splits[task]
+        t0 = time.perf_counter()
+        occupancy, summary = build_task_map(train, scene, body_model, profile, opts.map_mode)
+        layers = build_cost_layers(occupancy.counts, scene.grid, scene.obstacles,
+                                   CostLayerOptions(mode='occ_sdf',
+                                                    occupied_min_count=opts.occupied_min_count))
+        occ_sdf_map = CostMap(scene.grid, layers.pencost + layers.obstacle, mode='occ_sdf')
+        H = occupancy.counts
+        map_info = {'frames': int(summary.skeletons_used), 'max_count': int(occupancy.max_count),
+                    'occupied_voxels': int(np.count_nonzero(H)),
+                    'points_added': int(summary.points_added),
+                    'points_dropped': int(summary.points_dropped),
+                    'rejected': {k: v for k, v in summary.rejected.items() if v},
+                    'mode': opts.map_mode}
+        t_map = time.perf_counter() - t0
+        if summary.skeletons_used == 0:
+            raise ConfigError(f'task {task}: no usable skeleton frame in the training bags')
+        step(task, 'map', f'{len(train)} trials, {map_info["frames"]} frames')
+
+        runs: list[PlanRun] = []
+        t0 = time.perf_counter()
+        for method in opts.methods:
+            for k in range(opts.trials):
+                seed = (opts.seed, ti, k)
+                res = planner.plan(task_def.start, task_def.goal, method=method,
+                                   cost_map=layers, metric_map=occ_sdf_map,
+                                   rng=np.random.default_rng(list(seed)))
+                if res.success:
+                    traj = res.trajectory
+                    q = metrics.metric_configurations(traj, opts.metric_waypoints)
+                    run = PlanRun(
+                        task, method, k, seed, res.status, res.reason,
+                        trajcost=metrics.trajcost(traj, robot, occ_sdf_map,
+                                                  opts.metric_waypoints),
+                        trajlen=metrics.trajlen(traj, robot, opts.metric_waypoints),
+                        exec_time=float(traj.duration), plan_time=float(res.plan_time),
+                        penetration=metrics.penetration_share(traj, robot, H, scene.grid,
+                                                              opts.metric_waypoints),
+                        guess=res.guess, fallback=bool(res.fallback), configurations=q,
+                        ee_path=robot.ee_position(q), trajectory=traj)
+                else:
+                    _LOG.warning('%s %s trial %d: planning %s: %s', task, method, k,
+                                 res.status, res.reason)
+                    run = PlanRun(task, method, k, seed, res.status, res.reason,
+                                  float('nan'), float('nan'), float('nan'),
+                                  float(res.plan_time), float('nan'))
+                runs.append(run)
+                step(task, 'plan', f'{method} {k + 1}/{opts.trials}')
+        t_plan = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        motions = {}
+        for run in runs:
+            if run.success:
+                motions[(run.method, run.trial)] = robot_motion_samples(
+                    run.trajectory, robot, opts.replay.time_step)
+        attempts: list[ReplayAttempt] = []
+        heldout_info = []
+        offsets_by_trial: dict[str, tuple[float, ...]] = {}
+        heldout_names = []
+        for path in heldout:
+            ingestor = SkeletonIngestor.from_scene(scene, profile, SkeletonCheckOptions())
+            trial = load_trial(path, ingestor, body_model, name=f'{task}/{path.name}')
+            heldout_names.append(trial.name)
+            rng = np.random.default_rng([opts.seed, ti, 1000 + _trial_number(path)])
+            offsets = start_offsets(trial.duration, opts, rng)
+            offsets_by_trial[trial.name] = offsets
+            heldout_info.append({'name': trial.name, 'duration_s': round(trial.duration, 3),
+                                 'frames': trial.frames, 'bodies': len(trial.tracks),
+                                 'rejected': trial.rejected})
+            for run in runs:
+                if not run.success:
+                    continue
+                tau, pts = motions[(run.method, run.trial)]
+                for off in offsets:
+                    out = replay(trial, tau, pts, robot.point_radii, off, opts.replay)
+                    attempts.append(ReplayAttempt(run.method, run.trial, trial.name,
+                                                  out.start_offset, out.min_distance,
+                                                  out.time_of_min, out.blocked))
+            step(task, 'replay', trial.name)
+        t_replay = time.perf_counter() - t0
+
+        summaries = {m: _summarize(m, [r for r in runs if r.method == m],
+                                   [a for a in attempts if a.method == m], heldout_names)
+                     for m in opts.methods}
+        results[task] = TaskResult(
+            task=task, train_trials=tuple(_trial_number(p) for p in train),
+            heldout_trials=tuple(_trial_number(p) for p in heldout), map_info=map_info,
+            heldout_info=tuple(heldout_info), start_offsets=offsets_by_trial,
+            methods=summaries, runs=tuple(runs), attempts=tuple(attempts),
+            timings={'map': t_map, 'plan': t_plan, 'replay': t_replay},
+            layers=layers, counts=np.array(H))
+        timings[task] = t_map + t_plan + t_replay
+        _LOG.info('task %s: map %.1f s, plans %.1f s, replay %.1f s', task, t_map, t_plan,
+                  t_replay)
+    timings['total'] = time.perf_counter() - t_all
+    return EvaluationResult(opts, results, timings,
+                            planner_options={'source': psource, **_jsonable(popts)},
+                            environment=_environment())
+
+
+def _jsonable(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(x) for x in obj]
+    if isinstance(obj, Mapping):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    return obj
+
+
+def _environment() -> dict:
+    import platform
+    out = {'python': platform.python_version(), 'numpy': np.__version__,
+           'machine': platform.machine(), 'cpus': _cpus()}
+    try:
+        import pinocchio
+        out['pinocchio'] = pinocchio.__version__
+    except Exception:  # noqa: BLE001 - informational only
+        pass
+    return out
+
+
+def _cpus() -> int:
+    import os
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1

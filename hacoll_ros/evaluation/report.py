@@ -1,0 +1,434 @@
+"""``results.json`` and ``results.md`` of ``hacoll evaluate`` (the paper's Table I and Fig. 5).
+
+The markdown holds a table shaped like the paper's Table I (execution time, task success per
+task) with the simulated columns beside it, the per-task trajectory metrics (Fig. 5's numbers),
+and for each task whether each of the paper's orderings holds:
+
+* trajcost RRT > Occ > Occ+SDF,
+* trajlen RRT < Occ < Occ+SDF,
+* task success of STOMP Occ above the baseline and of STOMP Occ+SDF above the baseline,
+
+each with the numbers it rests on (means, stds, Welch's t-test p-value) and, where it does not
+hold, the facts from the data that explain it (penetration shares, distances, spreads).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import json
+import math
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from hacoll_ros.evaluation.experiment import (METHOD_LABELS, EvaluationResult, MethodSummary,
+                                              TaskResult)
+
+#: The paper's reported numbers (Sec. III-B and Table I) for the comparison section.
+PAPER = {
+    'trajcost': {'rrt': (8272.30, 23.18), 'occ': (8254.23, 8.21), 'occ_sdf': (8215.83, 14.47)},
+    'trajlen': {'rrt': (0.68, 0.01), 'occ': (0.76, 0.09), 'occ_sdf': (1.11, 0.20)},
+    'exec_time': {'rrt': 2.462, 'occ': 3.083, 'occ_sdf': 3.969},
+    'success': {'short': {'rrt': (75.00, 14.14), 'occ': (95.00, 5.00),
+                          'occ_sdf': (93.75, 21.18)},
+                'long': {'rrt': (43.75, 26.43), 'occ': (92.50, 6.61),
+                         'occ_sdf': (86.25, 15.76)}},
+}
+
+SHORT = {'rrt': 'RRT', 'occ': 'Occ', 'occ_sdf': 'Occ+SDF'}
+
+
+@dataclass(frozen=True)
+class OrderingCheck:
+    """Whether one of the paper's orderings holds on one task.
+
+    Attributes
+    ----------
+    task, name
+        Task and ordering label (e.g. ``trajcost RRT > Occ > Occ+SDF``).
+    holds
+        True when every pairwise relation holds on the means; None when a method is missing.
+    pairs
+        Per relation ``(a, b)`` meaning "a > b" for the stated metric: means, stds, p-value.
+    explanation
+        Facts from the data (always given; the reasons when it does not hold).
+
+    """
+
+    task: str
+    name: str
+    holds: bool | None
+    pairs: tuple[dict, ...]
+    explanation: tuple[str, ...] = field(default_factory=tuple)
+
+    def to_dict(self) -> dict:
+        """JSON-friendly mapping."""
+        return {'task': self.task, 'ordering': self.name, 'holds': self.holds,
+                'pairs': list(self.pairs), 'explanation': list(self.explanation)}
+
+
+def _f(x: float, nd: int = 3) -> str:
+    return 'n/a' if x is None or not math.isfinite(x) else f'{x:.{nd}f}'
+
+
+def _pm(stat, nd: int = 3, scale: float = 1.0) -> str:
+    if stat.n == 0:
+        return 'n/a'
+    return f'{stat.mean * scale:.{nd}f} ± {stat.std * scale:.{nd}f}'
+
+
+def _values(task: TaskResult, method: str, metric: str) -> list[float]:
+    if metric == 'success':
+        per = {}
+        for a in task.attempts:
+            if a.method == method:
+                per.setdefault(a.human_trial, []).append(0.0 if a.blocked else 1.0)
+        return [float(np.mean(v)) for v in per.values()]
+    return [getattr(r, metric) for r in task.runs_of(method)
+            if r.success and math.isfinite(getattr(r, metric))]
+
+
+def _welch_p(a: Sequence[float], b: Sequence[float]) -> float:
+    """Two-sided Welch t-test p-value (NaN when it is undefined)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if a.size < 2 or b.size < 2:
+        return float('nan')
+    scale = max(float(np.abs(np.concatenate([a, b])).max()), 1e-300)
+    if a.std() <= 1e-12 * scale and b.std() <= 1e-12 * scale:
+        return 0.0 if abs(a.mean() - b.mean()) > 1e-12 * scale else 1.0
+    import warnings
+    from scipy import stats
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore', RuntimeWarning)
+        p = float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+    return p
+
+
+def _stat(summary: MethodSummary, metric: str):
+    return getattr(summary, metric)
+
+
+def _pair(task: TaskResult, metric: str, hi: str, lo: str) -> dict:
+    """Test the relation mean(hi) > mean(lo) of a metric."""
+    s_hi, s_lo = _stat(task.methods[hi], metric), _stat(task.methods[lo], metric)
+    p = _welch_p(_values(task, hi, metric), _values(task, lo, metric))
+    holds = bool(s_hi.n and s_lo.n and s_hi.mean > s_lo.mean)
+    return {'greater': hi, 'smaller': lo, 'metric': metric,
+            'greater_mean': s_hi.mean, 'greater_std': s_hi.std,
+            'smaller_mean': s_lo.mean, 'smaller_std': s_lo.std,
+            'p_value': None if not math.isfinite(p) else p, 'holds': holds}
+
+
+def _pen(task: TaskResult, m: str) -> str:
+    s = task.methods[m].penetration
+    return f'{100 * s.mean:.2f} %' if s.n else 'n/a'
+
+
+def _explain_cost_or_length(task: TaskResult, metric: str, pair: dict) -> list[str]:
+    hi, lo = pair['greater'], pair['smaller']
+    A, B = task.methods[hi], task.methods[lo]
+    unit = '' if metric == 'trajcost' else ' m'
+    out = []
+    if pair['holds']:
+        return out
+    diff = pair['smaller_mean'] - pair['greater_mean']
+    spread = max(pair['greater_std'], pair['smaller_std'])
+    rel = f'{SHORT[lo]} {_f(pair["smaller_mean"])}{unit} vs {SHORT[hi]} ' \
+        f'{_f(pair["greater_mean"])}{unit}'
+    if spread > 0 and diff <= spread:
+        out.append(f'{rel}: the reversal ({_f(diff)}{unit}) is within the run-to-run spread '
+                   f'(std up to {_f(spread)}{unit}; Welch p = {_f(pair["p_value"], 3)}).')
+    else:
+        out.append(f'{rel}: a reversal of {_f(diff)}{unit} (Welch p = '
+                   f'{_f(pair["p_value"], 3)}).')
+    out.append(f'Penetration (robot sample points in voxels with H > 0): {SHORT[hi]} '
+               f'{_pen(task, hi)}, {SHORT[lo]} {_pen(task, lo)}; mean trajlen {SHORT[hi]} '
+               f'{_f(A.trajlen.mean)} m, {SHORT[lo]} {_f(B.trajlen.mean)} m.')
+    pa, pb = A.penetration.mean, B.penetration.mean
+    if metric == 'trajcost':
+        if A.penetration.n and B.penetration.n and pa < 1e-9 and pb < 1e-9:
+            out.append('Neither enters the observed human region: the whole difference comes '
+                       'from the background of the occ_sdf map (the unvisited-voxel occH times '
+                       'sdfH, which falls off with distance from the region), summed over the '
+                       '30 waypoints and the robot\'s sample points.')
+        elif lo != 'rrt' and pb > pa:
+            out.append(f'{SHORT[lo]} enters the human region more often than {SHORT[hi]} '
+                       f'({100 * pb:.2f} % vs {100 * pa:.2f} %): its optimum in its own map '
+                       'is not the optimum of the occ_sdf map the metric uses.')
+        if hi == 'rrt':
+            out.append('The RRT baseline is planned without the human map; its trajcost is '
+                       'low when its path happens to pass outside the human region.')
+    else:
+        if hi != 'rrt' and B.penetration.n and A.penetration.n:
+            out.append(f'{SHORT[hi]} reaches a penetration of {_pen(task, hi)} with a path of '
+                       f'{_f(A.trajlen.mean)} m; {SHORT[lo]} needs {_f(B.trajlen.mean)} m for '
+                       f'{_pen(task, lo)}: in this scene the avoiding detour of the '
+                       f'{SHORT[lo]} cost is not longer.')
+        if lo == 'rrt' or hi == 'rrt':
+            r = task.methods['rrt']
+            out.append(f'The baseline path is {_f(r.trajlen.mean)} ± {_f(r.trajlen.std)} m '
+                       f'long with penetration {_pen(task, "rrt")}.')
+    if A.fallbacks or B.fallbacks:
+        out.append(f'STOMP fell back to the collision-free RRT path in {A.fallbacks} '
+                   f'({SHORT[hi]}) and {B.fallbacks} ({SHORT[lo]}) runs.')
+    return out
+
+
+def _explain_success(task: TaskResult, pair: dict, clearance: float) -> list[str]:
+    hi, lo = pair['greater'], pair['smaller']
+    A, B = task.methods[hi], task.methods[lo]
+    if pair['holds']:
+        return []
+    out = [f'Success {SHORT[hi]} {100 * A.success.mean:.1f} % vs {SHORT[lo]} '
+           f'{100 * B.success.mean:.1f} % ({A.blocked}/{A.attempts} and {B.blocked}/'
+           f'{B.attempts} attempts blocked).']
+    if A.blocked == 0 and B.blocked == 0:
+        out.append(f'No attempt of either method came closer than the clearance of '
+                   f'{clearance:.3f} m (smallest distances {_f(A.min_distance)} m and '
+                   f'{_f(B.min_distance)} m): with these held-out motions and start offsets '
+                   'the baseline does not block the human either, so the rates tie.')
+    elif A.attempts and B.attempts and A.blocked == A.attempts and B.blocked == B.attempts:
+        out.append(f'Every attempt of both methods was blocked (smallest distances '
+                   f'{_f(A.min_distance)} m and {_f(B.min_distance)} m): the robot cannot move '
+                   'from A to B without coming within the clearance of the held-out motions.')
+    out.append(f'Penetration {SHORT[hi]} {_pen(task, hi)}, {SHORT[lo]} {_pen(task, lo)}; mean '
+               f'per-attempt minimum distance {SHORT[hi]} {_f(A.min_distance_mean)} m, '
+               f'{SHORT[lo]} {_f(B.min_distance_mean)} m.')
+    if A.plans_failed:
+        out.append(f'{A.plans_failed} {SHORT[hi]} plans failed and were not replayed.')
+    return out
+
+
+def check_orderings(result: EvaluationResult) -> list[OrderingCheck]:
+    """Check the paper's orderings on every task of ``result``."""
+    out = []
+    clearance = result.options.replay.clearance
+    for task_name, task in result.tasks.items():
+        have = set(task.methods)
+        specs = (
+            ('trajcost RRT > Occ > Occ+SDF', 'trajcost', (('rrt', 'occ'), ('occ', 'occ_sdf'))),
+            ('trajlen RRT < Occ < Occ+SDF', 'trajlen', (('occ', 'rrt'), ('occ_sdf', 'occ'))),
+            ('success STOMP Occ > RRT', 'success', (('occ', 'rrt'),)),
+            ('success STOMP Occ+SDF > RRT', 'success', (('occ_sdf', 'rrt'),)),
+        )
+        for name, metric, rels in specs:
+            if not all(a in have and b in have for a, b in rels):
+                out.append(OrderingCheck(task_name, name, None, (),
+                                         ('not every method of this ordering was run',)))
+                continue
+            pairs = tuple(_pair(task, metric, a, b) for a, b in rels)
+            expl: list[str] = []
+            for p in pairs:
+                if metric == 'success':
+                    expl += _explain_success(task, p, clearance)
+                else:
+                    expl += _explain_cost_or_length(task, metric, p)
+            out.append(OrderingCheck(task_name, name, all(p['holds'] for p in pairs), pairs,
+                                     tuple(expl)))
+    return out
+
+
+# -- writing --------------------------------------------------------------------------------
+def _clean(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, (np.floating, np.integer)):
+        return _clean(obj.item())
+    return obj
+
+
+def results_dict(result: EvaluationResult, figures: Sequence[Path] = ()) -> dict:
+    """Everything of ``results.json``: options, per-task summaries, runs, attempts, orderings."""
+    data = result.to_dict(include_runs=True)
+    data['orderings'] = [c.to_dict() for c in check_orderings(result)]
+    data['figures'] = [Path(f).name for f in figures]
+    data['paper'] = PAPER
+    return _clean(data)
+
+
+def write_json(result: EvaluationResult, path: str | Path,
+               figures: Sequence[Path] = ()) -> Path:
+    """Write ``results.json``; returns its path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, 'w', encoding='utf-8') as fh:
+        json.dump(results_dict(result, figures), fh, indent=1, allow_nan=False)
+        fh.write('\n')
+    return path
+
+
+def _yes(h: bool | None) -> str:
+    return {True: 'holds', False: '**does not hold**', None: 'not tested'}[h]
+
+
+def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
+             command: str = '') -> str:
+    """Return the text of ``results.md``."""
+    opts = result.options
+    tasks = list(result.tasks)
+    methods = list(opts.methods)
+    L: list[str] = ['# Evaluation: human-behaviour-aware planning on the bundled threading tasks',
+                    '']
+    if command:
+        L += [f'Command: `{command}`', '']
+    L += ['Reproduction of Zhao & Pan, Sec. III, in simulation: three methods (RRT baseline, '
+          'STOMP with the Occ map, STOMP with the Occ+SDF map), '
+          f'{opts.trials} planner runs each (seeds `({opts.seed}, task, k)`), maps built from '
+          f'the training trials of each task, the last {opts.holdout} trials held out and '
+          'replayed against the executed trajectories. Paper numbers come from real subjects '
+          'and a real UR arm; here the human is the bundled simulated demonstrations.', '']
+
+    # Table I
+    L += ['## Table I (shape of the paper\'s) with the simulated columns', '']
+    head = ['Method'] + [f'Execution time ({t}) [s]' for t in tasks] + \
+        [f'Task success ({t}) [%]' for t in tasks] + \
+        [f'trajcost ({t})' for t in tasks] + [f'trajlen ({t}) [m]' for t in tasks] + \
+        [f'Penetration ({t}) [%]' for t in tasks] + [f'Min. distance ({t}) [m]' for t in tasks]
+    L += ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
+    for m in methods:
+        row = [METHOD_LABELS[m]]
+        S = [result.tasks[t].methods[m] for t in tasks]
+        row += [_pm(s.exec_time) for s in S]
+        row += [_pm(s.success, 2, 100.0) for s in S]
+        row += [_pm(s.trajcost, 2) for s in S]
+        row += [_pm(s.trajlen) for s in S]
+        row += [_pm(s.penetration, 2, 100.0) for s in S]
+        row += [_f(s.min_distance) for s in S]
+        L.append('| ' + ' | '.join(row) + ' |')
+    L += ['', 'Mean ± sample std. Execution time, trajcost (eq. 9, in the task\'s Occ+SDF map, '
+          f'{opts.metric_waypoints} waypoints evenly spaced in time), trajlen (eq. 10) and '
+          'penetration (share of robot sample points in voxels with H > 0 over those waypoints) '
+          f'are over the {opts.trials} planner runs; task success is over the held-out human '
+          'trials (each trial\'s share of unblocked attempts, the std across trials as the '
+          'paper\'s is across subjects); min. distance is the smallest robot-human surface '
+          'distance over all attempts (negative: the bodies overlap).', '']
+    L += ['Paper (Table I, real subjects): execution time '
+          + ', '.join(f'{SHORT[m]} {PAPER["exec_time"][m]} s' for m in methods) + '; success '
+          + '; '.join(f'{t}: ' + ', '.join(f'{SHORT[m]} {PAPER["success"][t][m][0]:.2f} ± '
+                                           f'{PAPER["success"][t][m][1]:.2f} %'
+                                           for m in methods)
+                      for t in tasks if t in PAPER['success'])
+          + '. Sec. III-B: trajcost '
+          + ', '.join(f'{SHORT[m]} {PAPER["trajcost"][m][0]} ± {PAPER["trajcost"][m][1]}'
+                      for m in methods)
+          + '; trajlen '
+          + ', '.join(f'{SHORT[m]} {PAPER["trajlen"][m][0]} ± {PAPER["trajlen"][m][1]} m'
+                      for m in methods)
+          + ' (absolute trajcost depends on the map and the robot\'s sample points; only the '
+          'ordering compares).', '']
+
+    # per task details
+    for t in tasks:
+        tr = result.tasks[t]
+        mi = tr.map_info
+        L += [f'## Task `{t}`', '',
+              f'Map: training trials {_ranges(tr.train_trials)} ({mi["frames"]} skeleton frames, '
+              f'max H {mi["max_count"]}, {mi["occupied_voxels"]} voxels with H > 0); held out: '
+              f'{_ranges(tr.heldout_trials)}. Robot start offsets per held-out trial: '
+              + '; '.join(f'{n.split("/")[-1]}: ' + ', '.join(f'{o:.2f}' for o in offs) + ' s'
+                          for n, offs in tr.start_offsets.items()) + '.', '']
+        head = ['Method', 'trajcost', 'trajlen [m]', 'exec. time [s]', 'penetration [%]',
+                'success [%]', 'blocked / attempts', 'min. dist. [m]', 'mean min. dist. [m]',
+                'plan time [s]', 'failed plans', 'STOMP fallbacks']
+        L += ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
+        for m in methods:
+            s = tr.methods[m]
+            L.append('| ' + ' | '.join([
+                METHOD_LABELS[m], _pm(s.trajcost, 2), _pm(s.trajlen), _pm(s.exec_time),
+                _pm(s.penetration, 2, 100.0), _pm(s.success, 2, 100.0),
+                f'{s.blocked} / {s.attempts}', _f(s.min_distance), _f(s.min_distance_mean),
+                _pm(s.plan_time, 3), str(s.plans_failed), str(s.fallbacks)]) + ' |')
+        L.append('')
+
+    # orderings
+    checks = check_orderings(result)
+    L += ['## The paper\'s orderings', '',
+          '| Task | Ordering | Result | Means (Welch p per relation) |', '|---|---|---|---|']
+    for c in checks:
+        rels = []
+        for p in c.pairs:
+            nd = 1 if p['metric'] == 'success' else 3
+            sc = 100.0 if p['metric'] == 'success' else 1.0
+            rels.append(f'{SHORT[p["greater"]]} {p["greater_mean"] * sc:.{nd}f} vs '
+                        f'{SHORT[p["smaller"]]} {p["smaller_mean"] * sc:.{nd}f} '
+                        f'(p = {_f(p["p_value"], 3)})')
+        L.append(f'| {c.task} | {c.name} | {_yes(c.holds)} | {"; ".join(rels)} |')
+    L.append('')
+    failing = [c for c in checks if c.holds is False]
+    if failing:
+        L += ['### Where an ordering does not hold, and why (from the data)', '']
+        for c in failing:
+            L.append(f'- **{c.task}: {c.name}.** ' + ' '.join(c.explanation))
+        L.append('')
+    else:
+        L += ['Every ordering holds on the means for every task.', '']
+    L += ['No planner parameter differs between the methods: all three use the same '
+          f'planner options ({result.planner_options.get("source", "defaults")}); the methods '
+          'differ only in the cost map (none, eq. 6, eq. 7).', '']
+
+    # protocol
+    L += ['## Protocol of the simulated task success', '',
+          '- Each held-out trial (bag) is decoded and ingested like the map\'s trials (frame '
+          'check, camera extrinsic, skeleton checks) and turned into the 24 body-model capsules '
+          'per frame, stamped with the header time from the trial start (first message log '
+          'time minus the median receive latency); between frames the capsules are '
+          'interpolated linearly. The worker is held at their first pose before the tracker '
+          'locks on and at their last pose after the recording; a passer-by exists only while '
+          'tracked.',
+          '- The robot starts its motion at each offset (fractions '
+          f'{list(opts.start_fractions)} of the trial duration plus {opts.random_starts} '
+          f'seeded uniform draws in {list(opts.random_start_range)}) and is checked every '
+          f'{opts.replay.time_step} s from its start at A to its arrival at B.',
+          f'- An attempt fails when any robot sample sphere comes within {opts.replay.clearance}'
+          ' m of any human capsule (surface to surface): the robot blocks the human.',
+          '- The human is replayed open loop (no adaptation to the robot, unlike the paper\'s '
+          'subjects); the robot executes its timed trajectory open loop as in the paper.',
+          '- The same offsets are used for every method and planner run; planner run k uses the '
+          'same seed for every method.', '']
+
+    # timings
+    L += ['## Timings', '']
+    for t in tasks:
+        tm = result.tasks[t].timings
+        L.append(f'- {t}: map {tm["map"]:.1f} s, {len(methods) * opts.trials} plans '
+                 f'{tm["plan"]:.1f} s, replay {tm["replay"]:.1f} s')
+    L.append(f'- total {result.timings.get("total", float("nan")):.1f} s on '
+             f'{result.environment.get("cpus", "?")} CPU(s)')
+    L.append('')
+    if figures:
+        L += ['## Figures', '']
+        for f in figures:
+            L.append(f'- ![{Path(f).stem}]({Path(f).name})')
+        L.append('')
+    return '\n'.join(L)
+
+
+def _ranges(nums: Sequence[int]) -> str:
+    nums = sorted(int(n) for n in nums)
+    if not nums:
+        return 'none'
+    parts = []
+    start = prev = nums[0]
+    for n in nums[1:] + [None]:
+        if n is not None and n == prev + 1:
+            prev = n
+            continue
+        parts.append(f'{start}' if start == prev else f'{start}-{prev}')
+        if n is not None:
+            start = prev = n
+    return ', '.join(parts)
+
+
+def write_markdown(result: EvaluationResult, path: str | Path, figures: Sequence[Path] = (),
+                   command: str = '') -> Path:
+    """Write ``results.md``; returns its path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(markdown(result, figures, command), encoding='utf-8')
+    return path
