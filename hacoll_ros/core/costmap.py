@@ -34,8 +34,8 @@ class CostMap:
     mode: str = 'occ_sdf'
 
     def __post_init__(self) -> None:
-        vals = np.ascontiguousarray(self.grid.check_array(self.values, 'cost values'),
-                                    dtype=np.float64)
+        vals = np.array(self.grid.check_array(self.values, 'cost values'), dtype=np.float64,
+                        order='C', copy=True)
         if not np.all(np.isfinite(vals)):
             raise ConfigError('cost map values must be finite')
         vals.setflags(write=False)

@@ -40,15 +40,21 @@ class VoxelGrid:
     _origin_key: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        origin = np.asarray(self.origin, dtype=float).reshape(-1)
+        try:
+            origin = np.asarray(self.origin, dtype=float).reshape(-1)
+            res = float(self.resolution)
+            shape_f = np.asarray(self.shape, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise ConfigError(f'grid origin, resolution and shape must be numbers, got '
+                              f'{self.origin!r}, {self.resolution!r}, {self.shape!r}') from None
         if origin.shape != (3,) or not np.all(np.isfinite(origin)):
             raise ConfigError(f'grid origin must be 3 finite numbers, got {self.origin!r}')
-        res = float(self.resolution)
         if not np.isfinite(res) or res <= 0.0:
             raise ConfigError(f'grid resolution must be > 0 m, got {self.resolution!r}')
-        shape = tuple(int(s) for s in self.shape)
-        if len(shape) != 3 or min(shape) < 1:
+        if (shape_f.shape != (3,) or not np.all(np.isfinite(shape_f)) or np.any(shape_f < 1)
+                or np.any(shape_f != np.round(shape_f))):
             raise ConfigError(f'grid shape must be 3 positive integers, got {self.shape!r}')
+        shape = tuple(int(s) for s in shape_f)
         if not isinstance(self.frame, str) or not self.frame:
             raise ConfigError('grid frame must be a non-empty string')
         origin.setflags(write=False)
@@ -62,9 +68,16 @@ class VoxelGrid:
     def from_bounds(cls, lower: np.ndarray, upper: np.ndarray, resolution: float,
                     frame: str = 'world') -> 'VoxelGrid':
         """Grid covering the box [lower, upper] (metres); the upper edge is rounded up."""
-        lower = np.asarray(lower, dtype=float)
-        upper = np.asarray(upper, dtype=float)
-        if np.any(upper <= lower):
+        try:
+            lower = np.asarray(lower, dtype=float)
+            upper = np.asarray(upper, dtype=float)
+            resolution = float(resolution)
+        except (TypeError, ValueError):
+            raise ConfigError(f'grid bounds and resolution must be numbers, got {lower!r}, '
+                              f'{upper!r}, {resolution!r}') from None
+        if not np.isfinite(resolution) or resolution <= 0.0:
+            raise ConfigError(f'grid resolution must be > 0 m, got {resolution!r}')
+        if lower.shape != (3,) or upper.shape != (3,) or np.any(upper <= lower):
             raise ConfigError(f'grid bounds must have upper > lower, got {lower} {upper}')
         shape = np.ceil((upper - lower) / float(resolution) - 1e-9).astype(int)
         return cls(lower, resolution, tuple(shape), frame)
@@ -147,7 +160,7 @@ class VoxelGrid:
         return flat, inside
 
     def centers(self, ijk: np.ndarray | None = None) -> np.ndarray:
-        """Voxel centres, metres: of the given (..., 3) indices, or of all voxels (nx, ny, nz, 3)."""
+        """Voxel centres, metres: of the given (..., 3) indices, or of all voxels (nx,ny,nz,3)."""
         if ijk is None:
             axes = [self.origin[a] + (np.arange(self.shape[a]) + 0.5) * self.resolution
                     for a in range(3)]

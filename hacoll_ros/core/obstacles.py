@@ -16,7 +16,10 @@ from hacoll_ros.core.grid import VoxelGrid
 
 
 def _vec3(value: Any, what: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float).reshape(-1)
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ConfigError(f'{what} must be 3 numbers, got {value!r}') from None
     if arr.shape != (3,) or not np.all(np.isfinite(arr)):
         raise ConfigError(f'{what} must be 3 finite numbers, got {value!r}')
     return arr
@@ -61,7 +64,11 @@ class Cylinder:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, 'center', _vec3(self.center, f'cylinder {self.name} center'))
-        if not (float(self.radius) > 0 and float(self.height) > 0):
+        try:
+            ok = float(self.radius) > 0 and float(self.height) > 0
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
             raise ConfigError(f'cylinder {self.name} radius and height must be > 0')
         object.__setattr__(self, 'radius', float(self.radius))
         object.__setattr__(self, 'height', float(self.height))
@@ -95,6 +102,8 @@ class ObstacleSet:
         """Build from a list of ``{type: box|cylinder, name, center, size | radius+height}``."""
         out: list[Obstacle] = []
         for n, item in enumerate(items or ()):
+            if not isinstance(item, Mapping):
+                raise ConfigError(f'obstacle {n} must be a mapping, got {item!r}')
             kind = str(item.get('type', '')).lower()
             name = str(item.get('name', f'obstacle_{n}'))
             try:
@@ -107,6 +116,8 @@ class ObstacleSet:
                                       f'got {kind!r}')
             except KeyError as exc:
                 raise ConfigError(f'obstacle {name} lacks {exc}') from None
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f'obstacle {name}: {exc}') from None
         return cls(tuple(out))
 
     def __len__(self) -> int:
@@ -131,4 +142,3 @@ class ObstacleSet:
     def rasterize(self, grid: VoxelGrid) -> np.ndarray:
         """Eq. (5) on a grid: float array of ``grid.shape``, 1 where the voxel centre is inside."""
         return self.contains(grid.centers()).astype(float)
-

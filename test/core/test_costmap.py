@@ -48,9 +48,6 @@ def test_values_are_read_only_and_validated():
         CostMap(grid, np.zeros((2, 2, 2)), outside=np.inf)
 
 
-@pytest.mark.xfail(strict=True, reason='costmap.py bug: np.ascontiguousarray keeps the caller '
-                   "array when it is already float64, and setflags(write=False) then makes the "
-                   "caller's array read-only")
 def test_query_does_not_alias_caller_array():
     grid = VoxelGrid([0, 0, 0], 0.5, (2, 2, 2))
     values = np.ones((2, 2, 2))

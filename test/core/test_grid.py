@@ -107,15 +107,11 @@ def test_config_errors():
         VoxelGrid.from_bounds([0, 0, 0], [0, 1, 1], 0.1)
 
 
-@pytest.mark.xfail(strict=True, reason='grid.py bug: non-numeric origin/resolution raise a '
-                   'plain ValueError, not ConfigError (the CLI prints a traceback)')
 def test_non_numeric_values_are_config_errors():
     with pytest.raises(HacollError):
         VoxelGrid([0, 0, 0], 'fine', (1, 1, 1))
 
 
-@pytest.mark.xfail(strict=True, reason='grid.py bug: a fractional shape is truncated '
-                   'silently instead of being refused')
 def test_fractional_shape_is_refused():
     with pytest.raises(ConfigError):
         VoxelGrid([0, 0, 0], 0.1, (1.5, 2, 2))

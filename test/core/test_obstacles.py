@@ -65,8 +65,6 @@ def test_bad_obstacle_config_is_a_config_error(item):
         ObstacleSet.from_config([item])
 
 
-@pytest.mark.xfail(strict=True, reason='obstacles.py bug: a non-mapping list item raises '
-                   'AttributeError and a non-numeric value a plain ValueError')
 @pytest.mark.parametrize('items', [
     ['box'],
     [{'type': 'cylinder', 'center': [0, 0, 0], 'radius': 'wide', 'height': 1}],
