@@ -1,0 +1,31 @@
+# stomp_planner: human-aware STOMP (or the RRT baseline) for the UR arm. Interface, message
+# layouts and client examples: docs/planner_interface.md. Read-only parameters take effect at
+# start; the others can be changed at run time (`ros2 param set /stomp_planner mode rrt`) and
+# are validated (a bad value is refused with the reason).
+stomp_planner:
+  ros__parameters:
+    # -- start-up (read-only) --
+    scene_file: ''                   # '' = bundled config/scene.yaml (frame, obstacles, base pose)
+    robot_model: ''                  # '' = scene robot.model | ur5e | ur3 | ur5 | ur10 |
+                                     # /path/to/robot.urdf | topic (wait for robot_description)
+    # tf_prefix defaults to the scene's robot.tf_prefix; set it here to override
+    planner_config: ''               # PlannerOptions YAML for the options not listed here
+    robot_description_topic: /robot_description
+    costmap_topic: /human/costmap
+    joint_states_topic: /joint_states
+    controller_topic: /scaled_joint_trajectory_controller/joint_trajectory
+    # -- run time --
+    mode: occ_sdf                    # occ | occ_sdf (STOMP in the received map) | rrt (baseline)
+    seed: 0                          # >= 0: every request reproducible; < 0: fresh entropy
+    execute: false                   # also send successful trajectories to controller_topic
+    stamp_trajectories: false        # false: header.stamp 0 = start on arrival
+    max_velocity: 3.141592653589793  # rad/s, UR limit pi
+    max_acceleration: 5.0            # rad/s^2 (ur_moveit_config's conservative value)
+    num_waypoints: 30                # W (the paper: 30)
+    max_iterations: 40               # STOMP iteration limit
+    min_iterations: 4                # before the convergence test (= max_iterations: no early stop)
+    convergence_tol: 0.002           # converged: best cost improved <= this fraction in the window
+    rrt_guesses: 2                   # RRTConnect initial guesses beside the straight line
+    planning_timeout: 30.0           # s; a request planning longer fails
+    joint_state_max_age: 1.0         # s; older joint states are not a current state (0 = off)
+    log_throttle: 5.0                # s between repeated rejection warnings

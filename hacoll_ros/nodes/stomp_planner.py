@@ -1,0 +1,674 @@
+"""stomp_planner: human-aware STOMP (or the RRT baseline) for a UR arm, action-style.
+
+Wraps :class:`hacoll_ros.core.planner.Planner` (Zhao & Pan, Section II-C) for one request at a
+time; ``docs/planner_interface.md`` has the full interface with examples.
+
+Subscribes
+    ``/human/costmap`` (parameter ``costmap_topic``): dense ``sensor_msgs/PointCloud2`` of
+    ``costmap_publisher`` (x, y, z, cost), LATCHED_QOS, decoded with
+    :func:`hacoll_ros.ros.conversions.cloud_to_costmap`; a cloud in another frame than the
+    scene's, or a malformed one, is rejected (logged, counted) and the last good map kept.
+    ``/joint_states`` (parameter ``joint_states_topic``): ``sensor_msgs/JointState``, the six
+    arm joints by name (with ``tf_prefix``, any order, extra joints ignored); messages with a
+    missing or non-finite arm joint are rejected and counted.
+    ``/robot_description`` (``std_msgs/String``, transient local) when ``robot_model`` is
+    ``topic``.
+
+Goals (a new goal preempts the running one; an invalid goal fails at once without preempting)
+    ``~/goal_joints``: ``sensor_msgs/JointState``, goal positions by joint name.
+    ``~/goal_pose``: ``geometry_msgs/PoseStamped``, ``tool0`` pose in the workspace frame.
+    ``~/plan``: ``nav_msgs/srv/GetPlan``, synchronous: start and goal ``tool0`` poses; an
+    empty start (``frame_id`` '' or an all-zero quaternion) is the current joint state. The
+    response's ``plan`` is the planned end-effector path, empty on failure (the reason is on
+    ``~/status``). A trajectory from another start is published on ``~/trajectory`` but never
+    sent to the controller.
+    ``~/cancel``: ``std_srvs/Trigger``, cancels the running goal.
+
+Publishes
+    ``~/status`` (``std_msgs/String`` JSON, reliable, depth 10): ``goal_id``, ``source``,
+    ``state`` (accepted, succeeded, failed, canceled), ``reason``, ``failure`` (code),
+    ``method``, ``trajcost``, ``trajlen``, ``exec_time``, ``plan_time``, ``executed``.
+    ``~/feedback`` (``std_msgs/String`` JSON): ``goal_id``, ``iteration``, ``cost``.
+    ``~/trajectory`` (``trajectory_msgs/JointTrajectory``, LATCHED_QOS) and, with ``execute``,
+    ``controller_topic`` (default the UR driver's
+    ``/scaled_joint_trajectory_controller/joint_trajectory``, reliable, depth 10).
+    ``~/ee_path`` (``nav_msgs/Path``, LATCHED_QOS): the end-effector path.
+    ``~/stats`` (``std_msgs/String`` JSON, LATCHED_QOS): counters.
+
+Every JointTrajectory passes :func:`hacoll_ros.ros.trajectory_conversions.check_jtc_trajectory`
+before it is published; one that would not fails the goal with the problems as reason.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+import json
+import math
+import threading
+import time
+from typing import Any, Mapping
+
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path
+from nav_msgs.srv import GetPlan
+import numpy as np
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState, PointCloud2
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from hacoll_ros.core.errors import HacollError
+from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
+from hacoll_ros.core.robot_model import pose_matrix, RobotModel
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.ros.conversions import cloud_to_costmap, MessageError
+from hacoll_ros.ros.params import in_range, non_negative, one_of, ParameterTable, ParamSpec, \
+    positive
+from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
+from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, ee_path_msg,
+                                                   joint_state_vector, joint_trajectory_msg,
+                                                   pose_to_matrix)
+
+NODE_NAME = 'stomp_planner'
+MODES = ('occ', 'occ_sdf', 'rrt')
+BUILTIN_MODELS = ('ur5e', 'ur3', 'ur5', 'ur10')
+UR_TOPIC = '/scaled_joint_trajectory_controller/joint_trajectory'
+
+ACCEPTED, SUCCEEDED, FAILED, CANCELED = 'accepted', 'succeeded', 'failed', 'canceled'
+
+
+def _integer(lo: int):
+    def check(value: Any) -> str | None:
+        ok = isinstance(value, int) and not isinstance(value, bool) and value >= lo
+        return None if ok else f'must be an integer >= {lo}'
+    return check
+
+
+def _any_integer(value: Any) -> str | None:
+    return None if isinstance(value, int) and not isinstance(value, bool) \
+        else 'must be an integer'
+
+
+def _robot_model(value: Any) -> str | None:
+    return None if isinstance(value, str) else 'must be a string'
+
+
+STATIC_PARAMS = (
+    ParamSpec('scene_file', '', "scene YAML (grid frame, obstacles, robot base pose); '' = "
+              'bundled config/scene.yaml', read_only=True),
+    ParamSpec('robot_model', '', "ur5e | ur3 | ur5 | ur10 | path to a URDF | topic (wait for "
+              "robot_description_topic); '' = the scene's robot.model", check=_robot_model,
+              read_only=True),
+    ParamSpec('planner_config', '', "YAML of PlannerOptions (config/planner.yaml layout) for "
+              "the options not exposed here; '' = built-in defaults", read_only=True),
+    ParamSpec('robot_description_topic', '/robot_description',
+              'URDF topic (std_msgs/String, transient local) used when robot_model is topic',
+              read_only=True),
+    ParamSpec('costmap_topic', '/human/costmap', 'dense cost map PointCloud2 topic',
+              read_only=True),
+    ParamSpec('joint_states_topic', '/joint_states', 'sensor_msgs/JointState topic',
+              read_only=True),
+    ParamSpec('controller_topic', UR_TOPIC, 'JointTrajectory topic of the UR driver controller '
+              '(used when execute is true)', read_only=True),
+)
+
+DYNAMIC_PARAMS = (
+    ParamSpec('mode', 'occ_sdf', 'occ | occ_sdf: STOMP in the received cost map (eq. 6 or 7, '
+              'as costmap_publisher computes it); rrt: the OMPL RRTConnect baseline',
+              check=one_of(*MODES), constraints=' | '.join(MODES)),
+    ParamSpec('seed', 0, 'seed of every request (>= 0: reproducible per request); < 0 = fresh '
+              'entropy each time', check=_any_integer),
+    ParamSpec('execute', False, 'also publish successful trajectories on controller_topic'),
+    ParamSpec('stamp_trajectories', False, 'header.stamp = now instead of 0 (0 = start on '
+              'arrival at the controller)'),
+    ParamSpec('max_velocity', math.pi, 'joint velocity limit, rad/s (UR: pi)',
+              check=lambda v: None if in_range(1e-3, math.pi)(v) is None
+              else 'must be in (0, pi] rad/s', constraints='(0, pi]'),
+    ParamSpec('max_acceleration', 5.0, 'joint acceleration limit, rad/s^2 (ur_moveit_config: '
+              '5.0, "chosen conservatively")', check=positive, constraints='> 0'),
+    ParamSpec('num_waypoints', 30, 'W, waypoints of STOMP and of the resampled RRT path',
+              check=_integer(3), constraints='>= 3'),
+    ParamSpec('max_iterations', 40, 'STOMP iteration limit', check=_integer(1),
+              constraints='>= 1'),
+    ParamSpec('min_iterations', 4, 'STOMP iterations before the convergence test may stop it '
+              '(= max_iterations: always run max_iterations)', check=_integer(0),
+              constraints='>= 0'),
+    ParamSpec('convergence_tol', 2e-3, 'STOMP has converged when the best cost improves by at '
+              'most this fraction over its patience window', check=non_negative,
+              constraints='>= 0'),
+    ParamSpec('rrt_guesses', 2, 'RRTConnect paths used as extra STOMP initial guesses',
+              check=_integer(0), constraints='>= 0'),
+    ParamSpec('planning_timeout', 30.0, 'a request still planning after this many seconds fails',
+              check=positive, constraints='> 0'),
+    ParamSpec('joint_state_max_age', 1.0, 'the current joint state must be younger than this, '
+              's (0 = any age)', check=non_negative, constraints='>= 0'),
+    ParamSpec('log_throttle', 5.0, 'at most one rejection warning per this many seconds',
+              check=positive),
+)
+
+
+def planner_options(base: PlannerOptions, values: Mapping[str, Any]) -> PlannerOptions:
+    """Return ``base`` with the node's parameters applied (they take precedence; ConfigError)."""
+    stomp = dataclasses.replace(base.stomp, max_iterations=int(values['max_iterations']),
+                                min_iterations=int(values['min_iterations']),
+                                convergence_tol=float(values['convergence_tol']))
+    timing = dataclasses.replace(base.timing, max_velocity=float(values['max_velocity']),
+                                 max_acceleration=float(values['max_acceleration']))
+    return dataclasses.replace(base, method=values['mode'],
+                               num_waypoints=int(values['num_waypoints']),
+                               rrt_guesses=int(values['rrt_guesses']), stomp=stomp,
+                               timing=timing)
+
+
+@dataclass(eq=False)
+class Goal:
+    """One planning request as the worker sees it."""
+
+    goal_id: int
+    source: str                                 # goal_joints | goal_pose | plan
+    goal_q: np.ndarray | None = None            # (6,) rad
+    goal_pose: np.ndarray | None = None         # (4, 4) in the workspace frame
+    start_pose: np.ndarray | None = None        # (4, 4); None = the current joint state
+    cancel: threading.Event = field(default_factory=threading.Event)
+    done: threading.Event = field(default_factory=threading.Event)
+    cancel_reason: str = 'canceled'
+    state: str = ACCEPTED
+    path: Path | None = None
+
+
+class StompPlannerNode(Node):
+    """Plan UR trajectories in the human cost map; publish them JointTrajectoryController-valid."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self._lock = threading.RLock()
+        self._base_options = PlannerOptions()
+        self._options: PlannerOptions | None = None
+        self.params = ParameterTable(self, STATIC_PARAMS, cross_check=self._cross_check,
+                                     on_change=self._on_change)
+        self._scene = Scene.load(self.params['scene_file'] or None)
+        if self.params['planner_config']:
+            self._base_options = PlannerOptions.load(self.params['planner_config'])
+        robot_cfg = dict(self._scene.raw.get('robot', {}) or {})
+        self.params.declare(DYNAMIC_PARAMS + (ParamSpec(
+            'tf_prefix', str(robot_cfg.get('tf_prefix', '') or ''),
+            "prefix of the UR joint names (as the driver's tf_prefix); default from the scene",
+            read_only=True),))
+        self._options = planner_options(self._base_options, self.params.values)
+        self._tf_prefix = self.params['tf_prefix']
+        self._frame = self._scene.frame
+        self._base_pose = pose_matrix(self._scene.robot_base_xyz, self._scene.robot_base_rpy)
+
+        self._robot: RobotModel | None = None
+        self._planner: Planner | None = None
+        self._joint_names: tuple[str, ...] | None = None
+        self._costmap = None
+        self._joint_state: tuple[np.ndarray, float] | None = None
+        self._stats = {
+            'joint_states': {'received': 0, 'rejected': 0, 'last_reason': ''},
+            'costmaps': {'received': 0, 'rejected': 0, 'last_reason': '', 'last_decode_ms': 0.0,
+                         'shape': None},
+            'goals': {'received': 0, 'rejected': 0, SUCCEEDED: 0, FAILED: 0, CANCELED: 0},
+            'robot': None,
+        }
+        self._stats_dirty = True
+
+        self._next_id = 1
+        self._current: Goal | None = None
+        self._pending: Goal | None = None
+        self._wake = threading.Condition(self._lock)
+        self._stopping = False
+
+        spec = self.params['robot_model'] or self._scene.robot_model
+        if spec != 'topic':
+            self._set_robot(self._build_robot(spec))
+
+        sensors = MutuallyExclusiveCallbackGroup()
+        maps = MutuallyExclusiveCallbackGroup()
+        goals = MutuallyExclusiveCallbackGroup()
+        blocking = ReentrantCallbackGroup()
+        self._status_pub = self.create_publisher(String, '~/status', COMMAND_QOS)
+        self._feedback_pub = self.create_publisher(String, '~/feedback', COMMAND_QOS)
+        self._traj_pub = self.create_publisher(JointTrajectory, '~/trajectory', LATCHED_QOS)
+        self._controller_pub = self.create_publisher(
+            JointTrajectory, self.params['controller_topic'], COMMAND_QOS)
+        self._path_pub = self.create_publisher(Path, '~/ee_path', LATCHED_QOS)
+        self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
+        self.create_subscription(JointState, self.params['joint_states_topic'],
+                                 self._on_joint_state, SENSOR_QOS, callback_group=sensors)
+        self.create_subscription(PointCloud2, self.params['costmap_topic'], self._on_costmap,
+                                 LATCHED_QOS, callback_group=maps)
+        if spec == 'topic':
+            self.create_subscription(String, self.params['robot_description_topic'],
+                                     self._on_robot_description, LATCHED_QOS,
+                                     callback_group=maps)
+        self.create_subscription(JointState, '~/goal_joints', self._on_goal_joints,
+                                 COMMAND_QOS, callback_group=goals)
+        self.create_subscription(PoseStamped, '~/goal_pose', self._on_goal_pose, COMMAND_QOS,
+                                 callback_group=goals)
+        self.create_service(Trigger, '~/cancel', self._on_cancel, callback_group=goals)
+        self.create_service(GetPlan, '~/plan', self._on_plan, callback_group=blocking)
+        self.create_timer(0.5, self._publish_stats, callback_group=goals)
+
+        self._worker = threading.Thread(target=self._work, name='stomp_planner_worker',
+                                        daemon=True)
+        self._worker.start()
+        self._publish_stats()
+        self.get_logger().info(
+            f'planner ready: robot {spec!r} (tf_prefix {self._tf_prefix!r}), mode '
+            f'{self.params["mode"]}, frame {self._frame!r}, {len(self._scene.obstacles)} '
+            f'obstacles, execute={self.params["execute"]} -> {self.params["controller_topic"]}')
+
+    # -- parameters ----------------------------------------------------------------------
+    def _cross_check(self, values: Mapping[str, Any]) -> str | None:
+        if any(spec.name not in values for spec in DYNAMIC_PARAMS):
+            return None  # the static rows are declared first
+        try:
+            planner_options(self._base_options, values)
+        except (HacollError, TypeError, ValueError) as exc:
+            return str(exc)
+        return None
+
+    def _on_change(self, changed: set) -> None:
+        options = planner_options(self._base_options, self.params.values)
+        with self._lock:
+            if options != self._options:
+                self._options = options
+                if self._robot is not None:
+                    self._planner = Planner(self._robot, self._scene.obstacles, options)
+        self.get_logger().info(f'parameters changed: {sorted(changed)}')
+
+    # -- robot ---------------------------------------------------------------------------
+    def _build_robot(self, spec: str) -> RobotModel:
+        return RobotModel.from_spec(spec, tf_prefix=self._tf_prefix, base_pose=self._base_pose)
+
+    def _set_robot(self, robot: RobotModel) -> None:
+        with self._lock:
+            self._robot = robot
+            self._planner = Planner(robot, self._scene.obstacles, self._options)
+            self._joint_names = tuple(robot.joint_names)
+            self._stats['robot'] = robot.name
+            self._stats_dirty = True
+
+    def _on_robot_description(self, msg: String) -> None:
+        try:
+            robot = RobotModel.from_urdf(msg.data, tf_prefix=self._tf_prefix,
+                                         base_pose=self._base_pose)
+        except HacollError as exc:
+            self.get_logger().error(f'robot_description refused: {exc}')
+            return
+        self._set_robot(robot)
+        self.get_logger().info(f'robot model {robot.name!r} from robot_description, joints '
+                               f'{list(robot.joint_names)}')
+
+    # -- inputs --------------------------------------------------------------------------
+    def _throttled_warning(self, text: str) -> None:
+        self.get_logger().warning(text, throttle_duration_sec=float(self.params['log_throttle']))
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        stats = self._stats['joint_states']
+        stats['received'] += 1
+        names = self._joint_names
+        if names is None:
+            return  # no robot model yet: nothing to read
+        try:
+            q = joint_state_vector(msg, names)
+        except MessageError as exc:
+            stats['rejected'] += 1
+            stats['last_reason'] = str(exc)
+            self._stats_dirty = True
+            self._throttled_warning(f'joint state rejected: {exc}')
+            return
+        with self._lock:
+            self._joint_state = (q, time.monotonic())
+
+    def _on_costmap(self, msg: PointCloud2) -> None:
+        stats = self._stats['costmaps']
+        stats['received'] += 1
+        self._stats_dirty = True
+        if msg.header.frame_id != self._frame:
+            reason = f'cost map frame {msg.header.frame_id!r} is not the workspace frame ' \
+                f'{self._frame!r}'
+        else:
+            t0 = time.perf_counter()
+            try:
+                costmap = cloud_to_costmap(msg, 'occ' if self.params['mode'] == 'occ'
+                                           else 'occ_sdf')
+            except HacollError as exc:
+                reason = f'cost map cloud refused: {exc}'
+            else:
+                stats['last_decode_ms'] = round(1e3 * (time.perf_counter() - t0), 3)
+                stats['shape'] = list(costmap.grid.shape)
+                with self._lock:
+                    self._costmap = costmap
+                return
+        stats['rejected'] += 1
+        stats['last_reason'] = reason
+        self._throttled_warning(reason)
+
+    # -- goals ---------------------------------------------------------------------------
+    def _new_id(self) -> int:
+        with self._lock:
+            goal_id = self._next_id
+            self._next_id += 1
+            self._stats['goals']['received'] += 1
+            self._stats_dirty = True
+            return goal_id
+
+    def _reject(self, goal_id: int, source: str, reason: str) -> None:
+        """Fail an unusable goal at once; the running goal is not touched."""
+        self._stats['goals']['rejected'] += 1
+        self._stats['goals'][FAILED] += 1
+        self._stats_dirty = True
+        self.get_logger().warning(f'goal {goal_id} ({source}) failed: {reason}')
+        self._publish_status(goal_id, source, FAILED, reason, failure='invalid_input')
+
+    def _on_goal_joints(self, msg: JointState) -> None:
+        goal_id = self._new_id()
+        names = self._joint_names
+        if names is None:
+            self._reject(goal_id, 'goal_joints', 'no robot model yet (waiting for '
+                         f'{self.params["robot_description_topic"]})')
+            return
+        unknown = [n for n in msg.name if n not in names]
+        if unknown:
+            self._reject(goal_id, 'goal_joints', f'unknown joint names {unknown}; the arm has '
+                         f'{list(names)}')
+            return
+        try:
+            q = joint_state_vector(msg, names)
+        except MessageError as exc:
+            self._reject(goal_id, 'goal_joints', f'goal joints: {exc}')
+            return
+        self._submit(Goal(goal_id, 'goal_joints', goal_q=q))
+
+    def _pose_goal(self, msg: PoseStamped, what: str) -> np.ndarray:
+        """4x4 pose of a PoseStamped in the workspace frame (MessageError)."""
+        if msg.header.frame_id != self._frame:
+            raise MessageError(f'{what} frame {msg.header.frame_id!r} is not the workspace '
+                               f'frame {self._frame!r} (no TF lookup here)')
+        try:
+            return pose_to_matrix(msg.pose)
+        except MessageError as exc:
+            raise MessageError(f'{what}: {exc}') from None
+
+    def _on_goal_pose(self, msg: PoseStamped) -> None:
+        goal_id = self._new_id()
+        try:
+            T = self._pose_goal(msg, 'goal pose')
+        except MessageError as exc:
+            self._reject(goal_id, 'goal_pose', str(exc))
+            return
+        self._submit(Goal(goal_id, 'goal_pose', goal_pose=T))
+
+    @staticmethod
+    def _empty_start(msg: PoseStamped) -> bool:
+        o = msg.pose.orientation
+        return msg.header.frame_id == '' or (o.x == 0 and o.y == 0 and o.z == 0 and o.w == 0)
+
+    def _on_plan(self, request: GetPlan.Request, response: GetPlan.Response
+                 ) -> GetPlan.Response:
+        goal_id = self._new_id()
+        response.plan = Path()
+        response.plan.header.frame_id = self._frame
+        try:
+            T_goal = self._pose_goal(request.goal, 'plan goal')
+            T_start = None if self._empty_start(request.start) else \
+                self._pose_goal(request.start, 'plan start')
+        except MessageError as exc:
+            self._reject(goal_id, 'plan', str(exc))
+            return response
+        goal = Goal(goal_id, 'plan', goal_pose=T_goal, start_pose=T_start)
+        self._submit(goal)
+        wait = float(self.params['planning_timeout']) + 10.0
+        if not goal.done.wait(wait):
+            goal.cancel_reason = 'the ~/plan call waited too long'
+            goal.cancel.set()
+            goal.done.wait(10.0)
+        if goal.state == SUCCEEDED and goal.path is not None:
+            response.plan = goal.path
+        return response
+
+    def _on_cancel(self, _request: Trigger.Request, response: Trigger.Response
+                   ) -> Trigger.Response:
+        with self._lock:
+            goals = [g for g in (self._current, self._pending) if g is not None]
+            for g in goals:
+                g.cancel_reason = 'canceled through ~/cancel'
+                g.cancel.set()
+        response.success = bool(goals)
+        response.message = (f'canceling goal(s) {[g.goal_id for g in goals]}' if goals
+                            else 'no goal is running')
+        return response
+
+    def _submit(self, goal: Goal) -> None:
+        """Queue ``goal``, preempting the running and any pending goal."""
+        self._publish_status(goal.goal_id, goal.source, ACCEPTED, '')
+        with self._lock:
+            for old in (self._current, self._pending):
+                if old is not None and not old.cancel.is_set():
+                    old.cancel_reason = f'preempted by goal {goal.goal_id}'
+                    old.cancel.set()
+            dropped = self._pending
+            self._pending = goal
+            self._wake.notify_all()
+        if dropped is not None:
+            self._finish(dropped, CANCELED, dropped.cancel_reason)
+
+    # -- worker --------------------------------------------------------------------------
+    def _work(self) -> None:
+        while True:
+            with self._lock:
+                while self._pending is None and not self._stopping:
+                    self._wake.wait()
+                if self._stopping:
+                    return
+                goal, self._pending = self._pending, None
+                self._current = goal
+            try:
+                self._run(goal)
+            except Exception as exc:  # noqa: BLE001 - a bug must fail the goal, not the node
+                self.get_logger().error(f'goal {goal.goal_id}: planner error: {exc!r}')
+                self._finish(goal, FAILED, f'internal planner error: {exc!r}',
+                             failure='internal')
+            finally:
+                with self._lock:
+                    self._current = None
+                if not goal.done.is_set():
+                    self._finish(goal, FAILED, 'ended without a result', failure='internal')
+
+    def _run(self, goal: Goal) -> None:
+        with self._lock:
+            planner, robot, costmap = self._planner, self._robot, self._costmap
+            joint_state, options = self._joint_state, self._options
+            values = self.params.values
+        if goal.cancel.is_set():
+            self._finish(goal, CANCELED, goal.cancel_reason)
+            return
+        if planner is None or robot is None:
+            self._finish(goal, FAILED, 'no robot model yet (waiting for '
+                         f'{values["robot_description_topic"]})', failure='no_robot_model')
+            return
+        current = None
+        if joint_state is not None:
+            q, stamp = joint_state
+            age = time.monotonic() - stamp
+            max_age = float(values['joint_state_max_age'])
+            if max_age <= 0 or age <= max_age:
+                current = q
+            elif goal.start_pose is None:
+                self._finish(goal, FAILED, f'the last joint state is {age:.1f} s old (limit '
+                             f'{max_age} s)', failure='no_joint_state')
+                return
+        if current is None and goal.start_pose is None:
+            self._finish(goal, FAILED, f'no joint state yet on {values["joint_states_topic"]}',
+                         failure='no_joint_state')
+            return
+        method = values['mode']
+        if costmap is None and method != 'rrt':
+            self._finish(goal, FAILED, f'no cost map yet on {values["costmap_topic"]}',
+                         failure='no_cost_map')
+            return
+        seed = int(values['seed'])
+        rng = np.random.default_rng(seed if seed >= 0 else None)
+        deadline = time.monotonic() + float(values['planning_timeout'])
+
+        def cancelled() -> bool:
+            return goal.cancel.is_set() or time.monotonic() > deadline
+
+        start = current
+        if goal.start_pose is not None:
+            ik = robot.ik(goal.start_pose, seeds=current, rng=rng, options=options.ik,
+                          reference=current)
+            if not ik.success:
+                self._finish(goal, FAILED, 'IK found no joint solution for the start pose '
+                             f'(best error {ik.position_error:.4f} m)', failure='ik_no_solution')
+                return
+            start = ik.q
+
+        def progress(iteration: int, cost: float) -> None:
+            self._feedback_pub.publish(String(data=json.dumps(
+                {'goal_id': goal.goal_id, 'iteration': int(iteration),
+                 'cost': _finite_or_none(cost)})))
+
+        result = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose, method=method,
+                              cost_map=costmap, rng=rng, cancel=cancelled, progress=progress)
+        if result.status == CANCELED or (goal.cancel.is_set() and result.status != SUCCEEDED):
+            if goal.cancel.is_set():
+                self._finish(goal, CANCELED, goal.cancel_reason, result)
+            else:
+                self._finish(goal, FAILED, f'planning took longer than '
+                             f'{values["planning_timeout"]} s', result, failure='timeout')
+            return
+        if not result.success:
+            self._finish(goal, FAILED, result.reason, result, failure=result.failure)
+            return
+        if goal.cancel.is_set():  # canceled after the plan was done: do not publish it
+            self._finish(goal, CANCELED, goal.cancel_reason, result)
+            return
+        self._publish_result(goal, result, robot, values, from_current=goal.start_pose is None)
+
+    def _publish_result(self, goal: Goal, result: PlanResult, robot: RobotModel,
+                        values: Mapping[str, Any], from_current: bool) -> None:
+        now = self.get_clock().now().nanoseconds
+        stamped = bool(values['stamp_trajectories'])
+        msg = joint_trajectory_msg(result.trajectory, robot.joint_names,
+                                   stamp=now if stamped else None)
+        problems = check_jtc_trajectory(
+            msg, robot.joint_names, max_velocity=float(values['max_velocity']),
+            max_acceleration=float(values['max_acceleration']),
+            position_limits=(robot.limits.lower, robot.limits.upper),
+            require_zero_stamp=not stamped, now_ns=now)
+        if problems:
+            self._finish(goal, FAILED, 'the trajectory would be refused by the controller: '
+                         + '; '.join(problems), result, failure='invalid_trajectory')
+            return
+        path = ee_path_msg(robot.ee_pose(result.trajectory.positions), self._frame, now)
+        self._traj_pub.publish(msg)
+        executed = False
+        note = ''
+        if values['execute']:
+            if from_current:
+                self._controller_pub.publish(msg)
+                executed = True
+            else:
+                note = 'not executed: the start is not the current joint state'
+        self._path_pub.publish(path)
+        goal.path = path
+        self._finish(goal, SUCCEEDED, note, result, executed=executed)
+
+    def _finish(self, goal: Goal, state: str, reason: str, result: PlanResult | None = None,
+                failure: str = '', executed: bool = False) -> None:
+        with self._lock:
+            if goal.done.is_set():
+                return
+            goal.state = state
+            self._stats['goals'][state] += 1
+            self._stats_dirty = True
+        if state == FAILED:
+            self.get_logger().warning(f'goal {goal.goal_id} ({goal.source}) failed: {reason}')
+        else:
+            self.get_logger().info(f'goal {goal.goal_id} ({goal.source}) {state}'
+                                   + (f': {reason}' if reason else ''))
+        self._publish_status(goal.goal_id, goal.source, state, reason, result,
+                             failure or (result.failure if result is not None else ''),
+                             executed)
+        goal.done.set()
+
+    # -- output --------------------------------------------------------------------------
+    def _publish_status(self, goal_id: int, source: str, state: str, reason: str,
+                        result: PlanResult | None = None, failure: str = '',
+                        executed: bool = False) -> None:
+        body = {'goal_id': goal_id, 'source': source, 'state': state, 'reason': reason,
+                'failure': failure if state == FAILED else '',
+                'method': result.method if result is not None else self.params['mode'],
+                'executed': executed}
+        for key in ('trajcost', 'trajlen', 'exec_time', 'plan_time'):
+            body[key] = _finite_or_none(getattr(result, key)) if result is not None else None
+        try:
+            self._status_pub.publish(String(data=json.dumps(body)))
+        except Exception as exc:  # noqa: BLE001 - shutting down: the context is gone
+            self.get_logger().debug(f'status not published: {exc}')
+
+    def _publish_stats(self) -> None:
+        if not self._stats_dirty:
+            return
+        self._stats_dirty = False
+        with self._lock:
+            text = json.dumps(self._stats, sort_keys=True)
+        self._stats_pub.publish(String(data=text))
+
+    def stop(self) -> None:
+        """Cancel any goal and stop the worker thread."""
+        with self._lock:
+            self._stopping = True
+            for g in (self._current, self._pending):
+                if g is not None:
+                    g.cancel_reason = 'node shutting down'
+                    g.cancel.set()
+            self._wake.notify_all()
+        self._worker.join(timeout=10.0)
+        with self._lock:
+            pending, self._pending = self._pending, None
+        if pending is not None:
+            self._finish(pending, CANCELED, pending.cancel_reason)
+
+
+def _finite_or_none(value: Any) -> float | None:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node until interrupted; returns the exit code."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = StompPlannerNode()
+        executor = MultiThreadedExecutor(num_threads=6)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except HacollError as exc:
+        rclpy.logging.get_logger(NODE_NAME).error(f'cannot start: {exc}')
+        code = 1
+    finally:
+        if node is not None:
+            node.stop()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
