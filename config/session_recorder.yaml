@@ -1,0 +1,28 @@
+# session_recorder: one rosbag2 MCAP bag directory per session (hacoll_ros/nodes/session_recorder.py)
+session_recorder:
+  ros__parameters:
+    output_dir: sessions              # <output_dir>/session_<UTC timestamp>/
+    session_prefix: session
+    topics:                           # names or shell-style patterns
+      - /body_tracking_data
+      - /human/*
+      - /stomp_planner/goal_joints
+      - /stomp_planner/goal_pose
+      - /stomp_planner/feedback
+      - /stomp_planner/status
+      - /stomp_planner/trajectory
+      - /scaled_joint_trajectory_controller/joint_trajectory
+      - /joint_states
+    all_topics: false                 # true: record everything except `exclude`
+    exclude: [/rosout, /parameter_events, /session_recorder/*]
+    discovery_period: 0.5             # s
+    compression: zstd                 # zstd | none
+    chunk_size: 1048576               # bytes (uncompressed)
+    max_chunk_age: 1.0                # s: a SIGKILL loses at most this much
+    split_size: 0                     # bytes; 0 = one file
+    split_duration: 0.0               # s; 0 = one file
+    queue_depth: 1000
+    reliable_keep_all: true
+    drain_timeout: 2.0                # s
+    status_period: 1.0                # s
+    exit_on_stop: true

@@ -1,0 +1,396 @@
+"""session_recorder: record the suite's topics into a rosbag2-compatible MCAP bag per session.
+
+Records
+    The topics matching ``topics`` (names or shell-style patterns such as ``/human/*``; the
+    default list is the skeleton input, ``/human/*``, the planner's goals, feedback, status and
+    trajectory, the UR driver topic and ``/joint_states``), or every topic with ``all_topics``,
+    minus ``exclude``. Topics are discovered every ``discovery_period`` s, so publishers may
+    appear after the recorder starts. Subscriptions are raw (serialized CDR bytes, no
+    deserialization) and adapt to the publishers: reliable when every publisher is reliable
+    (then ``KEEP_ALL``, so a slow recorder slows the publisher instead of losing messages; the
+    publisher needs a deep enough history as well), transient local when every publisher is.
+    The publishers' QoS profiles are recorded per topic (``offered_qos_profiles``).
+
+Output
+    ``<output_dir>/<session_prefix>_<UTC YYYYmmdd_HHMMSS>/`` (one directory per session, a
+    suffix ``_1``, ``_2`` ... if taken): ``<dir>_0.mcap`` (``_1``, ... when split by
+    ``split_size`` bytes or ``split_duration`` s) and ``metadata.yaml`` (rosbag2 version 9),
+    written by :class:`hacoll_ros.io.bags.BagWriter`: profile ros2, cdr, ros2msg schemas, the
+    rosbag2 metadata record, zstd chunks. Log time = the receive time, publish time = the
+    source timestamp, both from the middleware.
+
+Stopping
+    SIGINT, SIGTERM or the ``~/stop`` service (std_srvs/Trigger; the response holds the bag
+    path and counts) drain every subscription's queue into the file and finalize it, then the
+    process exits. Chunks are finished and handed to the operating system at least every
+    ``max_chunk_age`` s, so a process killed outright (SIGKILL) leaves a file readable up to
+    the last finished chunk (``hacoll bag-info``/``read_messages`` read it without its summary).
+
+Publishes
+    ``~/status``: std_msgs/String JSON (state, bag path, messages per topic, skipped topics),
+    latched, on every change of the topic set and every ``status_period`` s.
+
+Signals are handled by this module, not by rclpy (``SignalHandlerOptions.NO``): the default
+handler would shut the context down before the queues are drained.
+"""
+
+from __future__ import annotations
+
+import datetime
+import fnmatch
+import importlib
+import json
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from hacoll_ros.core.errors import BagError, HacollError
+from hacoll_ros.io.bags import BagWriter, BagWriterOptions, qos_profile_dict
+from hacoll_ros.ros.params import non_empty, non_negative, one_of, ParameterTable, ParamSpec, \
+    positive
+from hacoll_ros.ros.qos import LATCHED_QOS
+
+NODE_NAME = 'session_recorder'
+
+DEFAULT_TOPICS = (
+    '/body_tracking_data',
+    '/human/*',
+    '/stomp_planner/goal_joints', '/stomp_planner/goal_pose',
+    '/stomp_planner/feedback', '/stomp_planner/status', '/stomp_planner/trajectory',
+    '/scaled_joint_trajectory_controller/joint_trajectory',
+    '/joint_states',
+)
+DEFAULT_EXCLUDE = ('/rosout', '/parameter_events', f'/{NODE_NAME}/*')
+
+
+def _check_patterns(value: Any) -> str | None:
+    if not all(isinstance(v, str) and v.strip() for v in value):
+        return 'every entry must be a non-empty topic name or pattern'
+    return None
+
+
+PARAMS = (
+    ParamSpec('output_dir', 'sessions', 'directory that receives one bag directory per session',
+              check=non_empty, read_only=True),
+    ParamSpec('session_prefix', 'session', 'name of the session directory before its UTC '
+              'timestamp', check=non_empty, read_only=True),
+    ParamSpec('topics', list(DEFAULT_TOPICS), 'topics to record: names or shell-style patterns '
+              '(/human/*); relative names are taken from /', check=_check_patterns,
+              array_type='string_array'),
+    ParamSpec('all_topics', False, 'record every topic (except exclude), ignoring topics'),
+    ParamSpec('exclude', list(DEFAULT_EXCLUDE), 'topics or patterns never recorded',
+              check=_check_patterns, array_type='string_array'),
+    ParamSpec('discovery_period', 0.5, 'how often new matching topics are looked up, s',
+              check=positive, constraints='> 0'),
+    ParamSpec('compression', 'zstd', "chunk compression: 'zstd' or 'none'",
+              check=one_of('zstd', 'none'), read_only=True, constraints='zstd | none'),
+    ParamSpec('chunk_size', 1 << 20, 'uncompressed chunk size at which a chunk is finished, '
+              'bytes', check=lambda v: None if v >= 1024 else 'must be >= 1024',
+              read_only=True, constraints='>= 1024'),
+    ParamSpec('max_chunk_age', 1.0, 'a chunk is finished and flushed at least this often, s '
+              '(bounds what a SIGKILL loses)', check=positive, constraints='> 0'),
+    ParamSpec('split_size', 0, 'start a new file at this many bytes; 0 = never',
+              check=non_negative, read_only=True, constraints='>= 0'),
+    ParamSpec('split_duration', 0.0, 'start a new file after this much time, s; 0 = never',
+              check=non_negative, read_only=True, constraints='>= 0'),
+    ParamSpec('queue_depth', 1000, 'subscription depth for best-effort or KEEP_LAST topics',
+              check=lambda v: None if v >= 1 else 'must be >= 1', read_only=True,
+              constraints='>= 1'),
+    ParamSpec('reliable_keep_all', True, 'subscribe KEEP_ALL to reliable topics (no loss: the '
+              'middleware slows the publisher when the recorder lags)', read_only=True),
+    ParamSpec('drain_timeout', 2.0, 'at stop, how long queued messages are drained at most, s',
+              check=non_negative),
+    ParamSpec('status_period', 1.0, 'period of ~/status, s', check=positive),
+    ParamSpec('exit_on_stop', True, 'exit the process after ~/stop finalized the bag'),
+)
+
+
+def import_message_class(msgtype: str):
+    """Import the class of ``pkg/msg/Name`` (or ``pkg/srv/Name_Event`` ...); None if absent."""
+    parts = msgtype.split('/')
+    if len(parts) == 2:
+        parts = [parts[0], 'msg', parts[1]]
+    if len(parts) != 3 or not all(parts):
+        return None
+    try:
+        module = importlib.import_module(f'{parts[0]}.{parts[1]}')
+    except ImportError:
+        return None
+    return getattr(module, parts[2], None)
+
+
+def qos_to_dict(qos: QoSProfile) -> dict[str, Any]:
+    """Convert an rclpy QoS profile to rosbag2's ``offered_qos_profiles`` form."""
+    def ns(d) -> int:
+        return int(getattr(d, 'nanoseconds', 0))
+    return qos_profile_dict(
+        reliability=qos.reliability.name.lower(), durability=qos.durability.name.lower(),
+        history=qos.history.name.lower(), depth=int(qos.depth),
+        deadline_ns=ns(qos.deadline), lifespan_ns=ns(qos.lifespan),
+        liveliness=qos.liveliness.name.lower(),
+        liveliness_lease_duration_ns=ns(qos.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions))
+
+
+def _normalize(pattern: str) -> str:
+    pattern = pattern.strip()
+    return pattern if pattern.startswith('/') else '/' + pattern
+
+
+class SessionRecorderNode(Node):
+    """Subscribe raw to the selected topics and write every message into one session bag."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self.params = ParameterTable(self, PARAMS)
+        p = self.params
+        self.session_dir = self._session_dir(Path(p['output_dir']), p['session_prefix'])
+        options = BagWriterOptions(
+            compression='' if p['compression'] == 'none' else 'zstd',
+            chunk_size=int(p['chunk_size']), split_size=int(p['split_size']),
+            split_duration_ns=int(float(p['split_duration']) * 1e9))
+        self.writer = BagWriter(self.session_dir, options, custom_data={
+            'hacoll.recorder': NODE_NAME,
+            'hacoll.started_utc': datetime.datetime.now(datetime.timezone.utc).isoformat()})
+        self.counts: dict[str, int] = {}
+        self.skipped: dict[str, str] = {}
+        self.state = 'recording'
+        self.stop_requested = False
+        self._subs: dict[str, Any] = {}
+        self._last_flush = time.monotonic()
+        self._status_pub = self.create_publisher(String, '~/status', LATCHED_QOS)
+        self.create_service(Trigger, '~/stop', self._on_stop)
+        self._discovery = self.create_timer(float(p['discovery_period']), self._discover)
+        self.create_timer(min(0.25, float(p['max_chunk_age'])), self._maybe_flush)
+        self.create_timer(float(p['status_period']), self._publish_status)
+        self.get_logger().info(f'recording into {self.session_dir}')
+        self._discover()
+        self._publish_status()
+
+    # -- session directory -------------------------------------------------------------------
+    @staticmethod
+    def _session_dir(base: Path, prefix: str) -> Path:
+        stamp = datetime.datetime.now(datetime.timezone.utc).strftime('%Y%m%d_%H%M%S')
+        path = base / f'{prefix}_{stamp}'
+        k = 1
+        while path.exists():
+            path = base / f'{prefix}_{stamp}_{k}'
+            k += 1
+        return path
+
+    # -- topic selection -----------------------------------------------------------------------
+    def wanted(self, topic: str) -> bool:
+        """Tell whether ``topic`` is selected by ``topics``/``all_topics`` and not excluded."""
+        p = self.params
+        if any(fnmatch.fnmatchcase(topic, _normalize(x)) for x in p['exclude']):
+            return False
+        if p['all_topics']:
+            return True
+        return any(fnmatch.fnmatchcase(topic, _normalize(x)) for x in p['topics'])
+
+    def _discover(self) -> None:
+        if self.state != 'recording':
+            return
+        changed = False
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subs or topic in self.skipped or not self.wanted(topic):
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue            # subscribers only: nothing to record (yet)
+            changed |= self._subscribe(topic, types, infos)
+        if changed:
+            self._publish_status()
+
+    def _subscribe(self, topic: str, types: list[str], infos: list) -> bool:
+        msgtype = types[0]
+        if len(types) > 1:
+            self.get_logger().warning(f'{topic} has several types {types}; recording {msgtype}')
+        cls = import_message_class(msgtype)
+        if cls is None:
+            self.skipped[topic] = f'type {msgtype} not importable in Python'
+            self.get_logger().warning(f'not recording {topic}: {self.skipped[topic]}')
+            return True
+        infos = [i for i in infos if i.topic_type == msgtype] or infos
+        offered = [qos_to_dict(i.qos_profile) for i in infos]
+        reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+        latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                      for i in infos)
+        depth = int(self.params['queue_depth'])
+        if reliable and self.params['reliable_keep_all']:
+            qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=depth,
+                             reliability=ReliabilityPolicy.RELIABLE)
+        else:
+            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                             reliability=(ReliabilityPolicy.RELIABLE if reliable
+                                          else ReliabilityPolicy.BEST_EFFORT))
+        qos.durability = (DurabilityPolicy.TRANSIENT_LOCAL if latched
+                          else DurabilityPolicy.VOLATILE)
+        type_hash = ''
+        for i in infos:
+            h = str(getattr(i, 'topic_type_hash', '') or '')
+            if h.startswith('RIHS01_'):
+                type_hash = h
+                break
+        try:
+            self.writer.add_topic(topic, msgtype, offered, type_hash=type_hash or None)
+        except BagError as exc:
+            self.skipped[topic] = str(exc)
+            self.get_logger().warning(f'not recording {topic}: {exc}')
+            return True
+        write = self.writer.write
+        counts = self.counts
+        counts[topic] = 0
+
+        def callback(data: bytes, info: dict) -> None:
+            write(topic, info['received_timestamp'], data, info['source_timestamp'])
+            counts[topic] += 1
+
+        self._subs[topic] = self.create_subscription(cls, topic, callback, qos, raw=True)
+        self.get_logger().info(
+            f'recording {topic} [{msgtype}] ({"reliable" if reliable else "best effort"}'
+            f'{", transient local" if latched else ""})')
+        return True
+
+    # -- chunks, status, stop --------------------------------------------------------------
+    def _maybe_flush(self) -> None:
+        now = time.monotonic()
+        if self.state == 'recording' and now - self._last_flush >= self.params['max_chunk_age']:
+            self.writer.flush_chunk()
+            self._last_flush = now
+
+    def status(self) -> dict[str, Any]:
+        """Return the current state as a plain mapping (what ``~/status`` publishes)."""
+        return {'state': self.state, 'bag': str(self.session_dir),
+                'messages': sum(self.counts.values()), 'topics': dict(self.counts),
+                'skipped': dict(self.skipped)}
+
+    def _publish_status(self) -> None:
+        try:
+            self._status_pub.publish(String(data=json.dumps(self.status())))
+        except Exception:  # noqa: BLE001 - publishing status must never stop recording
+            pass
+
+    def take_pending(self, limit: int = 5000) -> int:
+        """Take up to ``limit`` queued messages per subscription and write them.
+
+        Called by the main loop between executor turns: taking directly from the subscription
+        handles avoids the executor's per-message dispatch (wait-set rebuild), which is what
+        limits a Python recorder's throughput.
+        """
+        taken = 0
+        for sub in list(self._subs.values()):
+            callback = sub.callback
+            for _ in range(limit):
+                try:
+                    with sub.handle:
+                        item = sub.handle.take_message(sub.msg_type, True)
+                except Exception:  # noqa: BLE001 - a destroyed handle: nothing to take
+                    item = None
+                if item is None:
+                    break
+                callback(*item)
+                taken += 1
+        return taken
+
+    def drain(self) -> int:
+        """Take every message still queued in the subscriptions and write it.
+
+        Repeats until no subscription held anything for 0.1 s (messages still in flight
+        arrive), bounded by ``drain_timeout``. Returns the number of messages taken.
+        """
+        taken = 0
+        deadline = time.monotonic() + float(self.params['drain_timeout'])
+        quiet_since = time.monotonic()
+        while True:
+            got = self.take_pending()
+            taken += got
+            now = time.monotonic()
+            if got:
+                quiet_since = now
+            if now - quiet_since >= 0.1 or now >= deadline:
+                return taken
+            time.sleep(0.01)
+
+    def finalize(self) -> None:
+        """Drain the queues, close the bag (metadata.yaml); idempotent."""
+        if self.state != 'recording':
+            return
+        self.state = 'stopping'
+        drained = self.drain()
+        for sub in self._subs.values():
+            self.destroy_subscription(sub)
+        self._subs.clear()
+        self.writer.close()
+        self.state = 'stopped'
+        self.get_logger().info(
+            f'session finalized: {self.session_dir} ({sum(self.counts.values())} messages, '
+            f'{drained} drained at stop)')
+        self._publish_status()
+
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response
+                 ) -> Trigger.Response:
+        try:
+            self.finalize()
+            response.success = True
+            response.message = json.dumps(self.status())
+        except Exception as exc:  # noqa: BLE001 - report instead of crashing the service
+            response.success = False
+            response.message = f'finalizing failed: {exc}'
+        if self.params['exit_on_stop']:
+            # leave the loop once the response is out
+            self.create_timer(0.2, self._request_exit)
+        return response
+
+    def _request_exit(self) -> None:
+        self.stop_requested = True
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the recorder until SIGINT/SIGTERM/~/stop; finalize the bag; return the exit code."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    code = 0
+    stop = {'signal': None}
+
+    def on_signal(signum, frame):
+        stop['signal'] = signum
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        node = SessionRecorderNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and stop['signal'] is None and not node.stop_requested:
+            # messages straight from the queues; timers and services between batches
+            busy = node.take_pending()
+            executor.spin_once(timeout_sec=0.0 if busy else 0.05)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except HacollError as exc:
+        rclpy.logging.get_logger(NODE_NAME).error(f'cannot start: {exc}')
+        code = 1
+    finally:
+        if node is not None:
+            try:
+                node.finalize()
+            except Exception as exc:  # noqa: BLE001 - report, still shut down
+                node.get_logger().error(f'finalizing the bag failed: {exc}')
+                code = 1
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,240 @@
+"""session_recorder as a real process: what a test publisher sends is in the bag, exactly.
+
+The bags are read back with independent readers: ``mcap_ros2`` for finalized files and the
+``mcap`` stream reader for files a killed recorder left without summary.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+from pathlib import Path
+
+import pytest
+import rclpy
+import yaml
+from mcap.stream_reader import StreamReader
+from mcap_ros2.decoder import DecoderFactory
+from mcap_ros2.reader import read_ros2_messages
+from rcl_interfaces.srv import SetParameters
+from rclpy.duration import Duration
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Int32, String
+from std_srvs.srv import Trigger
+
+from hacoll_ros.io.bags import BagReadReport, read_messages
+from support.ros import spin_until, start_node, stop_process, write_params
+
+RELIABLE_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+BEST_EFFORT = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+@pytest.fixture(scope='module')
+def ros_node():
+    rclpy.init()
+    node = rclpy.create_node('test_session_recorder')
+    yield node
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+class Recorder:
+    """A recorder process and a probe on its ~/status."""
+
+    def __init__(self, node, tmp: Path, **params):
+        self.node = node
+        self.out = tmp / 'sessions'
+        defaults = {'output_dir': str(self.out), 'discovery_period': 0.2,
+                    'status_period': 0.2}
+        defaults.update(params)
+        self.log = tmp / 'recorder.log'
+        self.proc = start_node('session_recorder',
+                               params_file=write_params(tmp, 'session_recorder', defaults),
+                               log_path=self.log)
+        self.status = None
+        self._sub = node.create_subscription(String, '/session_recorder/status',
+                                             self._on_status, LATCHED)
+
+    def _on_status(self, msg):
+        self.status = json.loads(msg.data)
+
+    def wait(self, predicate, timeout=30.0):
+        ok = spin_until(self.node, lambda: self.status is not None and predicate(self.status),
+                        timeout)
+        assert ok, f'recorder status {self.status}\n{self.log.read_text()}'
+
+    def bag(self) -> Path:
+        (bag,) = list(self.out.iterdir())
+        return bag
+
+    def close(self):
+        self.node.destroy_subscription(self._sub)
+        stop_process(self.proc, signal.SIGKILL)
+
+
+def wait_matched(node, pub, timeout=30.0):
+    assert spin_until(node, lambda: pub.get_subscription_count() > 0, timeout)
+
+
+def independent_messages(bag: Path) -> list:
+    files = sorted(bag.glob('*.mcap'))
+    return [m for f in files for m in read_ros2_messages(str(f))]
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_every_message_sent_at_full_rate_is_recorded_in_order(ros_node, tmp_path, sig):
+    topic = f'/hacoll_test/count_{sig.name.lower()}'
+    rec = Recorder(ros_node, tmp_path, topics=[topic])
+    pub = ros_node.create_publisher(Int32, topic, RELIABLE_ALL)
+    try:
+        wait_matched(ros_node, pub)
+        n = 5000
+        for i in range(n):
+            pub.publish(Int32(data=i))
+        # acknowledged = in the recorder's middleware queue, maybe not yet taken by the node;
+        # stop right away: what is queued must be drained into the file
+        assert pub.wait_for_all_acked(Duration(seconds=30))
+        assert stop_process(rec.proc, sig, timeout=20) == 0, rec.log.read_text()
+        bag = rec.bag()
+        assert (bag / 'metadata.yaml').exists()
+        msgs = independent_messages(bag)
+        assert [m.ros_msg.data for m in msgs] == list(range(n))
+        times = [m.log_time_ns for m in msgs]
+        assert times == sorted(times)
+        assert {m.channel.topic for m in msgs} == {topic}
+        meta = yaml.safe_load((bag / 'metadata.yaml').read_text())[
+            'rosbag2_bagfile_information']
+        (entry,) = meta['topics_with_message_count']
+        assert entry['message_count'] == n
+        assert entry['topic_metadata']['type'] == 'std_msgs/msg/Int32'
+        (qos,) = entry['topic_metadata']['offered_qos_profiles']
+        # discovery carries reliability and durability, not history (rosbag2 records the same)
+        assert (qos['reliability'], qos['durability']) == ('reliable', 'volatile')
+        assert entry['topic_metadata']['type_description_hash'].startswith('RIHS01_')
+    finally:
+        ros_node.destroy_publisher(pub)
+        rec.close()
+
+
+def test_stop_service_patterns_and_qos(ros_node, tmp_path):
+    latched = ros_node.create_publisher(String, '/human/latched', LATCHED)
+    latched.publish(String(data='published before the recorder started'))
+    rec = Recorder(ros_node, tmp_path, topics=['/human/*', 'hacoll_test/sensor'],
+                   exclude=['/human/ignored', '/rosout', '/parameter_events'])
+    sensor = ros_node.create_publisher(Int32, '/hacoll_test/sensor', BEST_EFFORT)
+    ignored = ros_node.create_publisher(Int32, '/human/ignored', RELIABLE_ALL)
+    other = ros_node.create_publisher(Int32, '/hacoll_test/not_selected', RELIABLE_ALL)
+    try:
+        rec.wait(lambda s: {'/human/latched', '/hacoll_test/sensor'} <= set(s['topics']))
+        rec.wait(lambda s: s['topics']['/human/latched'] == 1)
+        for i in range(20):
+            sensor.publish(Int32(data=i))
+            ignored.publish(Int32(data=i))
+            other.publish(Int32(data=i))
+            time.sleep(0.01)
+        rec.wait(lambda s: s['topics']['/hacoll_test/sensor'] >= 15)
+        cli = ros_node.create_client(Trigger, '/session_recorder/stop')
+        assert cli.wait_for_service(timeout_sec=10)
+        future = cli.call_async(Trigger.Request())
+        rclpy.spin_until_future_complete(ros_node, future, timeout_sec=20)
+        res = future.result()
+        assert res.success, res.message
+        state = json.loads(res.message)
+        assert state['state'] == 'stopped'
+        assert rec.proc.wait(timeout=20) == 0          # exits after ~/stop
+        bag = rec.bag()
+        assert state['bag'] == str(bag)
+        msgs = independent_messages(bag)
+        by_topic = {}
+        for m in msgs:
+            by_topic.setdefault(m.channel.topic, []).append(m)
+        assert set(by_topic) == {'/human/latched', '/hacoll_test/sensor'}
+        assert by_topic['/human/latched'][0].ros_msg.data.startswith('published before')
+        sensor_data = [m.ros_msg.data for m in by_topic['/hacoll_test/sensor']]
+        assert sensor_data == sorted(sensor_data) and len(sensor_data) == \
+            state['topics']['/hacoll_test/sensor']
+        channels = {m.channel.topic: m.channel for m in msgs}
+        qos_sensor = yaml.safe_load(channels['/hacoll_test/sensor'].metadata[
+            'offered_qos_profiles'])
+        qos_latched = yaml.safe_load(channels['/human/latched'].metadata['offered_qos_profiles'])
+        assert qos_sensor[0]['reliability'] == 'best_effort'
+        assert qos_latched[0]['durability'] == 'transient_local'
+    finally:
+        for p in (latched, sensor, ignored, other):
+            ros_node.destroy_publisher(p)
+        rec.close()
+
+
+def _stream_count(mcap_file: Path) -> tuple[list[int], bool]:
+    """Message data of a file without summary, with the plain mcap stream reader."""
+    decoder = None
+    out, complete = [], True
+    schemas, channels = {}, {}
+    try:
+        for rec in StreamReader(str(mcap_file)).records:
+            kind = type(rec).__name__
+            if kind == 'Schema':
+                schemas[rec.id] = rec
+            elif kind == 'Channel':
+                channels[rec.id] = rec
+            elif kind == 'Message':
+                ch = channels[rec.channel_id]
+                if decoder is None:
+                    decoder = DecoderFactory().decoder_for('cdr', schemas[ch.schema_id])
+                out.append(decoder(rec.data).data)
+    except Exception:  # the file ends without footer
+        complete = False
+    return out, complete
+
+
+def test_sigkill_leaves_a_file_readable_up_to_the_last_chunk(ros_node, tmp_path):
+    topic = '/hacoll_test/killed'
+    rec = Recorder(ros_node, tmp_path, topics=[topic], max_chunk_age=0.3)
+    pub = ros_node.create_publisher(Int32, topic, RELIABLE_ALL)
+    try:
+        wait_matched(ros_node, pub)
+        for i in range(300):
+            pub.publish(Int32(data=i))
+        rec.wait(lambda s: s['topics'].get(topic) == 300)
+        spin_until(ros_node, lambda: False, 1.0)       # > max_chunk_age: the chunk is out
+        stop_process(rec.proc, signal.SIGKILL)
+        bag = rec.bag()
+        assert not (bag / 'metadata.yaml').exists()
+        (f,) = list(bag.glob('*.mcap'))
+        data, complete = _stream_count(f)
+        assert not complete and data == list(range(300))
+        report = BagReadReport()
+        assert [m.msg.data for m in read_messages(bag, report=report)] == list(range(300))
+        assert report.truncated_files == 1
+    finally:
+        ros_node.destroy_publisher(pub)
+        rec.close()
+
+
+def test_bad_parameter_refused_with_reason(ros_node, tmp_path):
+    rec = Recorder(ros_node, tmp_path, topics=['/hacoll_test/none'])
+    try:
+        rec.wait(lambda s: s['state'] == 'recording')
+        cli = ros_node.create_client(SetParameters, '/session_recorder/set_parameters')
+        assert cli.wait_for_service(timeout_sec=10)
+        req = SetParameters.Request(parameters=[
+            Parameter('max_chunk_age', value=-1.0).to_parameter_msg()])
+        future = cli.call_async(req)
+        rclpy.spin_until_future_complete(ros_node, future, timeout_sec=10)
+        (result,) = future.result().results
+        assert not result.successful and 'max_chunk_age' in result.reason
+        req = SetParameters.Request(parameters=[
+            Parameter('topics', value=['/ok', '']).to_parameter_msg()])
+        future = cli.call_async(req)
+        rclpy.spin_until_future_complete(ros_node, future, timeout_sec=10)
+        (result,) = future.result().results
+        assert not result.successful
+        ros_node.destroy_client(cli)
+        assert rec.proc.poll() is None
+    finally:
+        assert stop_process(rec.proc) == 0
+        rec.close()
