@@ -647,6 +647,21 @@ def _finite_or_none(value: Any) -> float | None:
     return v if math.isfinite(v) else None
 
 
+def _spin(executor: MultiThreadedExecutor) -> None:
+    """Spin until shutdown.
+
+    On SIGINT rclpy invalidates the context while the executor's threads may still be building
+    a wait set; the RCLError that follows is the shutdown, not a failure.
+    """
+    try:
+        executor.spin()
+    except Exception:  # noqa: BLE001 - re-raised unless the context was shut down
+        if rclpy.ok():
+            raise
+    finally:
+        executor.shutdown(timeout_sec=5.0)
+
+
 def main(args: list[str] | None = None) -> int:
     """Run the node until interrupted; returns the exit code."""
     rclpy.init(args=args)
@@ -656,7 +671,7 @@ def main(args: list[str] | None = None) -> int:
         node = StompPlannerNode()
         executor = MultiThreadedExecutor(num_threads=6)
         executor.add_node(node)
-        executor.spin()
+        _spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except HacollError as exc:
