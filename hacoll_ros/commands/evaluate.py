@@ -81,13 +81,15 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
 
     bar = None
-    if not args.no_progress:
-        from tqdm import tqdm
-        bar = tqdm(total=1, unit='step', file=sys.stderr, desc='evaluate', dynamic_ncols=True)
 
     def progress(ev) -> None:
-        if bar is None:
+        nonlocal bar
+        if args.no_progress:
             return
+        if bar is None:
+            from tqdm import tqdm
+            bar = tqdm(total=ev.total, unit='step', file=sys.stderr, desc='evaluate',
+                       dynamic_ncols=True)
         bar.total = ev.total
         bar.n = ev.done
         bar.set_postfix_str(f'{ev.task} {ev.stage} {ev.detail}'.strip(), refresh=False)

@@ -432,7 +432,11 @@ class EvaluationResult:
 
 @dataclass(frozen=True)
 class ProgressEvent:
-    """Progress of :func:`run_evaluation`: ``done`` of ``total`` steps (maps, plans, replays)."""
+    """Progress of :func:`run_evaluation`: ``done`` of ``total`` steps (maps, plans, replays).
+
+    Stage ``start`` (a task begins, ``done`` unchanged) precedes ``map``, ``plan`` and ``replay``
+    (each a finished step).
+    """
 
     task: str
     stage: str
@@ -547,7 +551,8 @@ def run_evaluation(options: EvaluationOptions | None = None,
     options
         :class:`EvaluationOptions` (default: the built-in defaults, not the YAML).
     progress
-        Called after each step (a task's map, a planner run, a held-out trial's replay).
+        Called when a task starts and after each step (a task's map, a planner run, a
+        held-out trial's replay).
 
     Returns
     -------
@@ -594,6 +599,9 @@ def run_evaluation(options: EvaluationOptions | None = None,
     timings: dict[str, float] = {}
     for ti, task in enumerate(opts.tasks):
         train, heldout = splits[task]
+        if progress is not None:
+            progress(ProgressEvent(task, 'start', done, total,
+                                   f'building the map of {len(train)} trials'))
         t0 = time.perf_counter()
         occupancy, summary = build_task_map(train, scene, body_model, profile, opts.map_mode)
         layers = build_cost_layers(occupancy.counts, scene.grid, scene.obstacles,

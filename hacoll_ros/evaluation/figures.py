@@ -54,56 +54,88 @@ def _arm_polyline(robot, q: np.ndarray) -> np.ndarray:
 
 
 def trajectories(task: TaskResult, robot, out_path: str | Path,
-                 methods: Sequence[str] | None = None, max_voxels: int = 2500) -> Path:
-    """Fig. 4: example end-effector paths of each method over the human region."""
+                 methods: Sequence[str] | None = None, max_voxels: int = 2000) -> Path:
+    """Fig. 4: example end-effector paths of each method over the human region.
+
+    Top row: 3-D view (voxels with H > 0 thinned for drawing, coloured by occH); bottom row:
+    top view over the largest occH of each (x, y) column.
+    """
     plt = _plt()
     methods = list(methods or task.methods)
     grid = task.layers.grid
     H = np.asarray(task.counts)
+    occ_layer = np.where(H > 0, task.layers.occ, np.nan)
     idx = np.argwhere(H > 0)
     rng = np.random.default_rng(0)  # only thins the scatter for drawing
     if len(idx) > max_voxels:
         idx = idx[np.sort(rng.choice(len(idx), max_voxels, replace=False))]
     centers = grid.centers(idx) if len(idx) else np.zeros((0, 3))
     occ = task.layers.occ[tuple(idx.T)] if len(idx) else np.zeros(0)
-    fig = plt.figure(figsize=(5.2 * len(methods), 5.0))
+    with np.errstate(invalid='ignore'):
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore', RuntimeWarning)
+            top = np.nanmax(occ_layer, axis=2)
+    lo, hi = grid.origin, grid.upper
+    fig = plt.figure(figsize=(4.6 * len(methods) + 0.8, 9.0))
+    gs = fig.add_gridspec(2, len(methods), height_ratios=(1.0, 1.0), hspace=0.25, wspace=0.15,
+                          left=0.04, right=0.92, top=0.9, bottom=0.06)
+    im = None
     for c, m in enumerate(methods):
-        ax = fig.add_subplot(1, len(methods), c + 1, projection='3d')
+        ax = fig.add_subplot(gs[0, c], projection='3d')
+        ax2 = fig.add_subplot(gs[1, c])
+        im = ax2.imshow(top.T, origin='lower', extent=[lo[0], hi[0], lo[1], hi[1]],
+                        cmap='jet', vmin=0.0, vmax=1.0, alpha=0.55, interpolation='nearest')
         if len(centers):
-            sc = ax.scatter(centers[:, 0], centers[:, 1], centers[:, 2], c=occ, cmap='jet',
-                            s=3, alpha=0.15, vmin=0.0, vmax=1.0, depthshade=False)
+            ax.scatter(centers[:, 0], centers[:, 1], centers[:, 2], c=occ, cmap='jet', s=2,
+                       alpha=0.12, vmin=0.0, vmax=1.0, depthshade=False)
         for r in task.runs_of(m):
             if r.success and r.ee_path is not None:
-                ax.plot(*r.ee_path.T, color=COLORS.get(m, 'k'), alpha=0.25, lw=0.8)
+                ax.plot(*r.ee_path.T, color=COLORS.get(m, 'k'), alpha=0.35, lw=0.8)
+                ax2.plot(r.ee_path[:, 0], r.ee_path[:, 1], color=COLORS.get(m, 'k'),
+                         alpha=0.35, lw=0.8)
         ex = task.example_run(m)
         if ex is not None:
             tr = ex.trajectory
             dense = tr.sample(np.linspace(0.0, tr.duration, 120))[0]
             ee = robot.ee_position(dense)
-            ax.plot(*ee.T, color='k', lw=2.0, label=f'run {ex.trial}')
+            ax.plot(*ee.T, color='k', lw=2.0)
+            ax2.plot(ee[:, 0], ee[:, 1], color='k', lw=2.0, label=f'example: run {ex.trial}')
             for frac, ls in ((0.0, '-'), (0.5, '--'), (1.0, '-')):
                 q = tr.sample(np.array([frac * tr.duration]))[0][0]
                 arm = _arm_polyline(robot, q)
-                ax.plot(*arm.T, color='0.3', lw=1.2, ls=ls, marker='o', ms=2)
-            ax.scatter(*ee[0], color='k', marker='^', s=30)
-            ax.scatter(*ee[-1], color='k', marker='s', s=30)
-            ax.text(*ee[0], ' A', fontsize=9)
-            ax.text(*ee[-1], ' B', fontsize=9)
+                ax.plot(*arm.T, color='0.25', lw=1.2, ls=ls, marker='o', ms=2)
+                ax2.plot(arm[:, 0], arm[:, 1], color='0.25', lw=1.0, ls=ls, marker='o', ms=2)
+            for axx, pts in ((ax, ee), (ax2, ee[:, :2])):
+                axx.scatter(*pts[0], color='k', marker='^', s=30)
+                axx.scatter(*pts[-1], color='k', marker='s', s=30)
+                axx.text(*pts[0], ' A', fontsize=9)
+                axx.text(*pts[-1], ' B', fontsize=9)
             s = task.methods[m]
             ax.set_title(f'{METHOD_LABELS[m]}\ntrajcost {ex.trajcost:.1f}, trajlen '
-                         f'{ex.trajlen:.2f} m, pen. {100 * ex.penetration:.1f} %\n'
-                         f'(success {100 * s.success.mean:.0f} %)', fontsize=9)
+                         f'{ex.trajlen:.2f} m, penetration {100 * ex.penetration:.1f} %\n'
+                         f'method: success {100 * s.success.mean:.0f} %, penetration '
+                         f'{100 * s.penetration.mean:.1f} %', fontsize=9)
+            ax2.legend(fontsize=7, loc='lower left')
         ax.set_xlabel('x (m)')
         ax.set_ylabel('y (m)')
         ax.set_zlabel('z (m)')
-        lo, hi = grid.origin, grid.upper
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
         ax.set_zlim(max(lo[2], -0.1), hi[2])
         ax.view_init(elev=35, azim=-120)
-    if len(centers):
-        fig.colorbar(sc, ax=fig.axes, shrink=0.6, label='occH (voxels with H > 0)')
-    fig.suptitle(f'Task {task.task}: example trajectories (black) and all runs (faint)')
+        ax2.set_xlim(lo[0], hi[0])
+        ax2.set_ylim(lo[1], hi[1])
+        ax2.set_aspect('equal')
+        ax2.set_xlabel('x (m)')
+        if c == 0:
+            ax2.set_ylabel('y (m)')
+        ax2.set_title('top view (max occH over z)', fontsize=9)
+    if im is not None:
+        cax = fig.add_axes([0.94, 0.25, 0.012, 0.5])
+        fig.colorbar(im, cax=cax, label='occH where H > 0')
+    fig.suptitle(f'Task {task.task}: example trajectory of each method (black; the arm at start, '
+                 'middle, goal) and all runs (colour)')
     path = Path(out_path)
     fig.savefig(path, dpi=90)
     plt.close(fig)

@@ -1,0 +1,108 @@
+"""`hacoll evaluate` as a process: outputs, progress bar, errors (commands/evaluate.py)."""
+
+import json
+from pathlib import Path
+import subprocess
+import sys
+
+import pytest
+
+from hacoll_ros.sim.human_demos import trial_bags
+
+
+def _hacoll(*args, timeout=180):
+    return subprocess.run([sys.executable, '-m', 'hacoll_ros.cli', *map(str, args)],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope='module')
+def small_config(tmp_path_factory):
+    """An evaluation config over 4 bundled short trials (symlinked) with 2 start offsets."""
+    root = tmp_path_factory.mktemp('eval')
+    bags = root / 'bags' / 'short'
+    bags.mkdir(parents=True)
+    for src in trial_bags('short', trials=range(4)):
+        (bags / src.name).symlink_to(src, target_is_directory=True)
+    cfg = root / 'evaluation.yaml'
+    cfg.write_text('evaluation:\n'
+                   '  tasks: [long]\n'            # overridden by --tasks below
+                   '  trials: 9\n'                # overridden by --trials below
+                   '  start_fractions: [0.25]\n'
+                   '  random_starts: 1\n'
+                   f'  bags_root: {root / "bags"}\n'
+                   '  replay: {clearance: 0.04}\n')
+    return cfg
+
+
+@pytest.fixture(scope='module')
+def run_dir(small_config, tmp_path_factory):
+    out = tmp_path_factory.mktemp('out') / 'results'
+    proc = _hacoll('evaluate', '--config', small_config, '--tasks', 'short', '--trials', 2,
+                   '--holdout', 1, '--seed', 7, '-o', out)
+    return proc, out
+
+
+def test_evaluate_writes_results_and_figures(run_dir):
+    proc, out = run_dir
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads((out / 'results.json').read_text())
+    opts = data['options']
+    assert (opts['tasks'], opts['trials'], opts['holdout'], opts['seed']) == (['short'], 2, 1, 7)
+    assert opts['replay']['clearance'] == 0.04
+    task = data['tasks']['short']
+    assert task['heldout_trials'] == [3] and task['train_trials'] == [0, 1, 2]
+    assert len(task['runs']) == 6
+    assert len(task['attempts']) == 6 * 2
+    assert len(data['orderings']) == 4
+    md = (out / 'results.md').read_text()
+    for label in ('Baseline (RRT)', 'STOMP Occ', 'STOMP Occ and SDF', 'trajcost RRT > Occ > '
+                  'Occ+SDF', 'trajlen RRT < Occ < Occ+SDF', 'Protocol'):
+        assert label in md
+    for c in data['orderings']:
+        assert f'| {c["task"]} | {c["ordering"]} |' in md
+    pngs = sorted(p.name for p in out.glob('*.png'))
+    assert pngs == sorted(['fig3_short_occH.png', 'fig3_short_sdfH.png',
+                           'fig3_short_pencost.png', 'fig4_short_trajectories.png',
+                           'fig5_cost_length.png', 'fig6_success.png'])
+    assert data['figures'] == [p for p in data['figures'] if p in pngs]
+    for p in pngs:
+        assert (out / p).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_evaluate_progress_bar_on_stderr_and_orderings_on_stdout(run_dir):
+    proc, _ = run_dir
+    assert 'evaluate:' in proc.stderr and '8/8' in proc.stderr  # map + 6 plans + 1 held-out trial
+    lines = proc.stdout.strip().splitlines()
+    assert sum(': holds' in ln or 'does NOT hold' in ln for ln in lines) == 4
+    assert lines[-1].startswith('wrote ')
+
+
+def test_ordering_verdicts_agree_with_the_numbers(run_dir):
+    _, out = run_dir
+    data = json.loads((out / 'results.json').read_text())
+    methods = data['tasks']['short']['methods']
+    verdict = {c['ordering']: c['holds'] for c in data['orderings']}
+    cost = [methods[m]['trajcost']['mean'] for m in ('rrt', 'occ', 'occ_sdf')]
+    length = [methods[m]['trajlen']['mean'] for m in ('rrt', 'occ', 'occ_sdf')]
+    succ = [methods[m]['success']['mean'] for m in ('rrt', 'occ', 'occ_sdf')]
+    assert verdict['trajcost RRT > Occ > Occ+SDF'] == (cost[0] > cost[1] > cost[2])
+    assert verdict['trajlen RRT < Occ < Occ+SDF'] == (length[0] < length[1] < length[2])
+    assert verdict['success STOMP Occ > RRT'] == (succ[1] > succ[0])
+    assert verdict['success STOMP Occ+SDF > RRT'] == (succ[2] > succ[0])
+
+
+def test_evaluate_errors(small_config, tmp_path):
+    proc = _hacoll('evaluate', '--config', small_config, '--tasks', 'nosuch', '-o', tmp_path)
+    assert proc.returncode == 1 and 'nosuch' in proc.stderr
+    proc = _hacoll('evaluate', '--config', small_config, '--holdout', 4, '--tasks', 'short',
+                   '-o', tmp_path)
+    assert proc.returncode == 1 and 'hold out' in proc.stderr
+    proc = _hacoll('evaluate', '--trials', 0, '-o', tmp_path)
+    assert proc.returncode == 2 and '--trials' in proc.stderr
+    proc = _hacoll('evaluate', '--config', tmp_path / 'missing.yaml', '-o', tmp_path)
+    assert proc.returncode == 1 and 'missing.yaml' in proc.stderr
+    f = tmp_path / 'file'
+    f.write_text('')
+    proc = _hacoll('evaluate', '--config', small_config, '--tasks', 'short', '-o', f)
+    assert proc.returncode == 1 and 'not a directory' in proc.stderr
+    assert not list(Path(tmp_path).glob('*.json'))
