@@ -16,7 +16,8 @@ stomp_planner:
     controller_topic: /scaled_joint_trajectory_controller/joint_trajectory
     # -- run time --
     mode: occ_sdf                    # occ | occ_sdf (STOMP in the received map) | rrt (baseline)
-    seed: 0                          # >= 0: every request reproducible; < 0: fresh entropy
+    seed: 0                          # numpy Generator seed of each request (OMPL: once per
+                                     # process); < 0: fresh entropy
     execute: false                   # also send successful trajectories to controller_topic
     stamp_trajectories: false        # false: header.stamp 0 = start on arrival
     max_velocity: 3.141592653589793  # rad/s, UR limit pi

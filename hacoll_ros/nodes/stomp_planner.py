@@ -62,7 +62,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from hacoll_ros.core.errors import HacollError
+from hacoll_ros.core.errors import ConfigError, HacollError
 from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
@@ -121,8 +121,9 @@ DYNAMIC_PARAMS = (
     ParamSpec('mode', 'occ_sdf', 'occ | occ_sdf: STOMP in the received cost map (eq. 6 or 7, '
               'as costmap_publisher computes it); rrt: the OMPL RRTConnect baseline',
               check=one_of(*MODES), constraints=' | '.join(MODES)),
-    ParamSpec('seed', 0, 'seed of every request (>= 0: reproducible per request); < 0 = fresh '
-              'entropy each time', check=_any_integer),
+    ParamSpec('seed', 0, 'seed of the numpy Generator of every request (STOMP noise, IK '
+              'restarts; OMPL is seeded once per process from it); < 0 = fresh entropy',
+              check=_any_integer),
     ParamSpec('execute', False, 'also publish successful trajectories on controller_topic'),
     ParamSpec('stamp_trajectories', False, 'header.stamp = now instead of 0 (0 = start on '
               'arrival at the controller)'),
@@ -214,6 +215,7 @@ class StompPlannerNode(Node):
             'costmaps': {'received': 0, 'rejected': 0, 'last_reason': '', 'last_decode_ms': 0.0,
                          'shape': None},
             'goals': {'received': 0, 'rejected': 0, SUCCEEDED: 0, FAILED: 0, CANCELED: 0},
+            'robot_descriptions': {'received': 0, 'rejected': 0, 'last_reason': ''},
             'robot': None,
         }
         self._stats_dirty = True
@@ -296,11 +298,18 @@ class StompPlannerNode(Node):
             self._stats_dirty = True
 
     def _on_robot_description(self, msg: String) -> None:
+        stats = self._stats['robot_descriptions']
+        stats['received'] += 1
+        self._stats_dirty = True
         try:
+            if not msg.data.strip():
+                raise ConfigError('empty robot_description')
             robot = RobotModel.from_urdf(msg.data, tf_prefix=self._tf_prefix,
                                          base_pose=self._base_pose)
-        except HacollError as exc:
-            self.get_logger().error(f'robot_description refused: {exc}')
+        except Exception as exc:  # noqa: BLE001 - any bad URDF is refused, never fatal
+            stats['rejected'] += 1
+            stats['last_reason'] = str(exc)
+            self.get_logger().error(f'robot_description refused (model kept): {exc}')
             return
         self._set_robot(robot)
         self.get_logger().info(f'robot model {robot.name!r} from robot_description, joints '
@@ -339,7 +348,7 @@ class StompPlannerNode(Node):
             try:
                 costmap = cloud_to_costmap(msg, 'occ' if self.params['mode'] == 'occ'
                                            else 'occ_sdf')
-            except HacollError as exc:
+            except Exception as exc:  # noqa: BLE001 - any malformed cloud is refused
                 reason = f'cost map cloud refused: {exc}'
             else:
                 stats['last_decode_ms'] = round(1e3 * (time.perf_counter() - t0), 3)

@@ -429,3 +429,86 @@ def test_bad_parameter_refused(setup, name, value, needle):
     assert not result.successful and needle in result.reason, result.reason
     assert probe.get_param('mode') == 'occ_sdf'
     assert probe.get_param('controller_topic') == UR_TOPIC
+
+
+def test_stale_joint_state_and_timeout_fail(setup):
+    probe = setup['probe']
+    probe.set_state(START)
+    assert all(r.successful for r in probe.set_params(joint_state_max_age=0.3))
+    try:
+        probe.q = None                              # the driver stops publishing
+        probe.spin(0.8)
+        _failed_with(probe, probe.send_joints(GOAL), 'old')
+    finally:
+        assert all(r.successful for r in probe.set_params(joint_state_max_age=5.0))
+    probe.set_state(START)
+    assert all(r.successful for r in probe.set_params(planning_timeout=0.5,
+                                                      max_iterations=100000,
+                                                      min_iterations=100000))
+    try:
+        st = _failed_with(probe, probe.send_joints(GOAL), 'longer than 0.5 s')
+        assert st['failure'] == 'timeout'
+    finally:
+        assert all(r.successful for r in probe.set_params(planning_timeout=30.0,
+                                                          max_iterations=40, min_iterations=4))
+
+
+def _prefixed_urdf(prefix):
+    from hacoll_ros.core.robot_model import generated_ur_urdf, UR_JOINT_NAMES
+    text = generated_ur_urdf('ur5e')
+    for name in UR_JOINT_NAMES:
+        text = text.replace(f'name="{name}"', f'name="{prefix}{name}"')
+    return text
+
+
+def test_robot_model_from_robot_description_topic(setup, ros_node, tmp_path):
+    """A second planner (renamed) waits for /robot_description, refuses a bad one, then plans."""
+    probe, robot = setup['probe'], setup['robot']
+    name = 'planner_from_topic'
+    scene_file = tmp_path / 'scene.yaml'
+    scene_file.write_text(_scene(tmp_path).read_text())
+    log = tmp_path / 'node.log'
+    proc = start_node('stomp_planner', '-r', f'__node:={name}', '-p', 'robot_model:=topic',
+                      '-p', f'scene_file:={scene_file}', '-p', 'robot_description_topic:=/rd',
+                      log_path=log)
+    status, stats = [], {}
+    subs = [ros_node.create_subscription(String, f'/{name}/status',
+                                         lambda m: status.append(json.loads(m.data)),
+                                         COMMAND_QOS),
+            ros_node.create_subscription(String, f'/{name}/stats',
+                                         lambda m: stats.update(json.loads(m.data)),
+                                         LATCHED_QOS)]
+    goal_pub = ros_node.create_publisher(JointState, f'/{name}/goal_joints', COMMAND_QOS)
+    rd_pub = ros_node.create_publisher(String, '/rd', LATCHED_QOS)
+    try:
+        assert spin_until(ros_node, lambda: goal_pub.get_subscription_count() > 0
+                          and stats, 30.0), log.read_text()
+        assert stats['robot'] is None
+
+        def send_goal():
+            n = len(status)
+            goal_pub.publish(JointState(name=list(robot.joint_names),
+                                        position=[float(v) for v in GOAL]))
+            assert spin_until(ros_node, lambda: any(s['state'] in FINAL
+                                                    for s in status[n:]), 30.0)
+            return [s for s in status[n:] if s['state'] in FINAL][0]
+
+        st = send_goal()
+        assert st['state'] == 'failed' and 'no robot model yet' in st['reason'], st
+        rd_pub.publish(String(data='<robot name="broken">'))
+        assert spin_until(ros_node, lambda: stats['robot_descriptions']['rejected'] == 1, 10.0)
+        rd_pub.publish(String(data=_prefixed_urdf('arm_')))
+        assert spin_until(ros_node, lambda: stats['robot'] == 'ur5e', 10.0), stats
+        probe.set_state(START)
+        n_ur = len(probe.ur)
+        st = send_goal()
+        assert st['state'] == 'succeeded', st
+        assert not st['executed']                   # execute defaults to false
+        probe.spin(0.3)
+        assert len(probe.ur) == n_ur
+    finally:
+        for sub in subs:
+            ros_node.destroy_subscription(sub)
+        ros_node.destroy_publisher(goal_pub)
+        ros_node.destroy_publisher(rd_pub)
+        assert stop_process(proc) == 0, log.read_text()
