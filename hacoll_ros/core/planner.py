@@ -5,6 +5,9 @@ Stable public API (the ``stomp_planner`` node and ``hacoll plan`` build on it):
 ``Planner(robot: RobotModel, obstacles: ObstacleSet, options: PlannerOptions | None = None)``
     ``Planner.from_scene(scene, options=None)`` builds robot and obstacles from a Scene.
 
+``Planner.prepare(cost_map, method=None)`` optionally precomputes per-map data (obstacle
+    distance field on the map's grid) so that it is not part of the first ``plan_time``.
+
 ``Planner.plan(start, goal=None, *, goal_pose=None, method=None, cost_map=None,
 metric_map=None, rng=None, cancel=None, progress=None) -> PlanResult``
     ``start``/``goal`` joint configurations (6,) in UR driver order (rad); or ``goal_pose``
@@ -261,6 +264,7 @@ class Planner:
         self.checker = CollisionChecker(robot, obstacles, self.options.collision_margin)
         self._dist_cache: dict = {}
         self._map_cache: dict = {}
+        self._layer_maps: dict = {}
 
     @classmethod
     def from_scene(cls, scene, options: PlannerOptions | None = None,
@@ -280,21 +284,40 @@ class Planner:
             self._dist_cache = {key: dist}
         return self._dist_cache[key]
 
-    @staticmethod
-    def select_maps(cost_map, method: str,
-                    metric_map: CostMap | None = None) -> tuple[CostMap | None, CostMap | None]:
-        """(planning map, metric map) for a method from CostLayers or a CostMap."""
+    def select_maps(self, cost_map, method: str, metric_map: CostMap | None = None
+                    ) -> tuple[CostMap | None, CostMap | None]:
+        """Return (planning map, metric map) for a method from CostLayers or a CostMap.
+
+        CostLayers give eq. (6) (``occ``) or eq. (7) (``occ_sdf``, also the metric map); a
+        CostMap is used as given, and as the metric map unless ``metric_map`` is passed.
+        """
         if cost_map is None:
             return None, metric_map
         if isinstance(cost_map, CostMap):
             return cost_map, metric_map if metric_map is not None else cost_map
         layers = cost_map  # duck-typed CostLayers: occ, pencost, obstacle, grid
-        occ_sdf = CostMap(layers.grid, layers.pencost + layers.obstacle, mode='occ_sdf')
-        if method == 'occ':
-            plan_map = CostMap(layers.grid, layers.occ + layers.obstacle, mode='occ')
-        else:
-            plan_map = occ_sdf
+        cached = self._layer_maps.get(method)
+        if cached is None or cached[0] is not layers:
+            occ_sdf = CostMap(layers.grid, layers.pencost + layers.obstacle, mode='occ_sdf')
+            if method == 'occ':
+                plan_map = CostMap(layers.grid, layers.occ + layers.obstacle, mode='occ')
+            else:
+                plan_map = occ_sdf
+            self._layer_maps = {k: v for k, v in self._layer_maps.items() if v[0] is layers}
+            cached = (layers, plan_map, occ_sdf)
+            self._layer_maps[method] = cached
+        _, plan_map, occ_sdf = cached
         return plan_map, metric_map if metric_map is not None else occ_sdf
+
+    def prepare(self, cost_map, method: str | None = None) -> None:
+        """Precompute what a plan in ``cost_map`` needs (obstacle distances on its grid, lookups).
+
+        Optional: :meth:`plan` does it on first use; a node calls it when a new map arrives so
+        that the first plan's ``plan_time`` does not include it.
+        """
+        plan_map, _ = self.select_maps(cost_map, method or self.options.method)
+        if plan_map is not None:
+            self._map_term(plan_map)
 
     def _map_term(self, cost_map: CostMap) -> RobotMapCost:
         key = id(cost_map)
@@ -410,9 +433,9 @@ class Planner:
             return failed('canceled', 'canceled', STATUS_CANCELED, start=q0, goal=q1)
         o = self.options
         W = o.num_waypoints
-        seed_ompl(seed)
         guesses: dict[str, np.ndarray] = {}
         if method == 'rrt':
+            seed_ompl(seed)
             rrt = plan_rrt(self.robot, self.obstacles, q0, q1, o.rrt, cancel=cancel,
                            checker=self.checker, rng=gen)
             if not rrt.success:
@@ -433,6 +456,7 @@ class Planner:
                 guesses['rrt_1'] = line
             rrt_count = 0
         for i in range(rrt_count):
+            seed_ompl(seed)
             rrt = plan_rrt(self.robot, self.obstacles, q0, q1, o.rrt, cancel=cancel,
                            checker=self.checker, rng=gen)
             if rrt.status == 'canceled':

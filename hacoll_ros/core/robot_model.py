@@ -315,8 +315,8 @@ class IkOptions:
     restarts: int = 12
     damping: float = 1e-3
     step: float = 1.0
-    position_tolerance: float = 1e-4
-    orientation_tolerance: float = 1e-3
+    position_tolerance: float = 1e-5
+    orientation_tolerance: float = 1e-4
 
     def __post_init__(self) -> None:
         if self.max_iterations < 1 or self.restarts < 0:
@@ -922,7 +922,10 @@ class RobotModel:
                 break
             J = pin.computeFrameJacobian(m, d, q, fid, pin.ReferenceFrame.LOCAL)
             J = pin.Jlog6(err_se3) @ J
-            dq = J.T @ np.linalg.solve(J @ J.T + lam * eye, err)
+            # damping shrinks with the error: robust far away, Newton-fast near the solution
+            # (also close to a wrist singularity, where fixed damping stalls)
+            damp = lam * min(1.0, float(err @ err)) + 1e-12
+            dq = J.T @ np.linalg.solve(J @ J.T + damp * eye, err)
             q = np.clip(q + opts.step * dq, lo, hi)
         else:
             perr, rerr = self._pose_error(q, target)

@@ -10,9 +10,10 @@ The trajectory is W waypoints (default 30) in joint space with both ends fixed. 
    composable batch callables ``(K, T, dof) -> (K, T)``; control = acceleration squared);
 3. weights the rollouts per waypoint, ``P = exp(-h (S - min S) / (max S - min S))`` normalized
    over rollouts;
-4. updates ``theta += M sum_k P_k eps_k`` with ``M = R^-1`` whose columns are scaled to a peak of
-   1/N (the smoothing projection of the paper) and keeps the update only if the total cost
-   ``Q(theta) = sum_t state_t + control`` decreases (a non-improving update is reverted);
+4. updates ``theta += step * M sum_k P_k eps_k`` with ``M = R^-1`` whose columns are scaled to
+   a peak of 1/N (the smoothing projection of the paper) and keeps the update only if the
+   total cost ``Q(theta) = sum_t state_t + control`` decreases (a non-improving update is
+   reverted and the step halved; an accepted one grows it back towards ``step_size``);
 5. reuses the best previous rollouts (``reused_rollouts``) and decays the noise.
 
 It stops on the iteration limit, on convergence (best cost improving less than
@@ -84,8 +85,9 @@ class StompOptions:
         Weight of the control cost: 0.5 * w * sum of squared accelerations (rad/s^2, on a unit
         trajectory duration) times the waypoint spacing, per waypoint.
     step_size
-        Factor on the smoothed update ``M sum_k P_k eps_k`` (1 = Kalakrishnan's update; larger
-        values move faster, a non-improving step is reverted anyway).
+        Largest factor on the smoothed update ``M sum_k P_k eps_k`` (1 = Kalakrishnan's
+        update). Larger values move faster; a non-improving step is reverted and the factor
+        halved, an improving one multiplies it by 1.5 (up to ``step_size``).
 
     """
 
@@ -457,6 +459,7 @@ class Stomp:
         initial_cost = best_cost.copy()
         history = [[float(c)] for c in best_cost]
         active = np.ones(G, dtype=bool)
+        step = np.full(G, opts.step_size)
         status = [STATUS_MAX_ITERATIONS] * G
         iterations = np.zeros(G, dtype=int)
         prev_rollouts = None  # (G, reuse, W, D) parameters of the best previous rollouts
@@ -490,7 +493,7 @@ class Stomp:
             raw = np.einsum('akw,akwd->awd', P, eps)[:, 1:-1, :]          # (A, N, D)
             delta = np.einsum('ij,ajd->aid', self._M, raw)
             cand = th.copy()
-            cand[:, 1:-1, :] += opts.step_size * delta
+            cand[:, 1:-1, :] += step[act][:, None, None] * delta
             c_state, c_ctrl = self.total_cost(cand)
             c_total = c_state + c_ctrl
             # keep the best rollouts (by summed cost) for the next iteration
@@ -511,6 +514,9 @@ class Stomp:
                     best_ctrl[g] = c_ctrl[n]
                     best_traj[g] = cand[n]
                     theta[g] = cand[n]       # accept; otherwise revert (theta unchanged)
+                    step[g] = min(opts.step_size, 1.5 * step[g])
+                else:                        # overshoot: shorter steps until one improves
+                    step[g] = max(opts.step_size * 1e-2, 0.5 * step[g])
                 history[g].append(float(best_cost[g]))
                 hist = history[g]
                 if it >= max(opts.min_iterations, opts.convergence_patience):

@@ -1,0 +1,48 @@
+# Planner options (hacoll_ros.core.planner.PlannerOptions.from_dict): used by `hacoll plan` and,
+# through the `planner_config` parameter, by the stomp_planner node. Units: rad, m, s.
+planner:
+  method: occ_sdf            # rrt (OMPL RRTConnect baseline) | occ (eq. 6) | occ_sdf (eq. 7)
+  num_waypoints: 30          # W of STOMP and of the resampled RRT path (the paper: 30)
+  straight_line_guess: true  # initial guesses: the straight joint line ...
+  rrt_guesses: 2             # ... and this many RRTConnect paths (skipped when the straight
+                             # line is collision-free: they would simplify to it)
+  map_weight: 1.0            # weight of eq. (8) in the STOMP state cost
+  obstacle_weight: 50.0      # static-obstacle clearance penalty (per point, per margin^2)
+  clearance_margin: 0.02     # m beyond each sample sphere that the penalty asks for
+  joint_limit_weight: 1000.0
+  joint_limit_margin: 0.05   # rad
+  velocity_weight: 100.0     # penalty on joint steps above max_joint_step between waypoints
+  max_joint_step: 0.35       # rad
+  collision_margin: 0.0      # m, hard collision check (RRT and final trajectory)
+  check_resolution: 0.05     # rad, joint-space step of the hard check along the trajectory
+  ik_attempts: 3
+  stomp:                     # Kalakrishnan et al. 2011 (hacoll_ros.core.stomp.StompOptions)
+    num_rollouts: 10
+    reused_rollouts: 5
+    max_iterations: 25
+    min_iterations: 8
+    convergence_tol: 0.001
+    convergence_patience: 6
+    noise_stddev: 0.3        # rad, peak of the R^-1 shaped noise
+    noise_decay: 0.93
+    min_noise_fraction: 0.15
+    sensitivity: 20.0        # h of exp(-h (S - min S) / (max S - min S))
+    control_cost_weight: 0.05
+    step_size: 4.0
+  rrt:                       # hacoll_ros.core.rrt_baseline.RrtOptions
+    time_limit: 1.0
+    simplifier: shortcut     # shortcut (numpy-seeded) | ompl | none
+    shortcut_attempts: 20
+    resolution: 0.05         # rad, motion check step
+    margin: 0.0
+  timing:                    # hacoll_ros.core.timing.TimingOptions (UR limits)
+    max_velocity: 3.14159265 # rad/s, every joint
+    max_acceleration: 5.0    # rad/s^2, ur_moveit_config's conservative value
+    velocity_scale: 1.0
+    acceleration_scale: 1.0
+  ik:                        # hacoll_ros.core.robot_model.IkOptions
+    max_iterations: 200
+    restarts: 12
+    damping: 0.001
+    position_tolerance: 0.00001  # m
+    orientation_tolerance: 0.0001  # rad

@@ -1,0 +1,118 @@
+"""``hacoll plan``: plan one motion in a recorded occupancy map (MAP.npz -> TRAJ.json).
+
+The map's counts H go through :func:`hacoll_ros.core.cost_layers.build_cost_layers` with the
+scene's static obstacles; the planner (:class:`hacoll_ros.core.planner.Planner`) then runs the
+requested method. trajcost is always measured in the ``occ_sdf`` map (eq. 9, as the paper).
+The last line printed is ``trajcost=... trajlen=... exec_time=... plan_time=...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+
+from hacoll_ros.core.errors import ConfigError, PlanningError
+
+HELP = 'plan a motion (rrt | occ | occ_sdf) in a MAP.npz; writes TRAJ.json'
+
+_LOG = logging.getLogger(__name__)
+
+
+def _numbers(text: str, count: int, what: str) -> np.ndarray:
+    try:
+        values = np.array([float(v) for v in str(text).replace(',', ' ').split()])
+    except ValueError:
+        raise ConfigError(f'{what} must be {count} numbers, got {text!r}') from None
+    if values.shape != (count,) or not np.all(np.isfinite(values)):
+        raise ConfigError(f'{what} must be {count} finite numbers, got {text!r}')
+    return values
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare the arguments of ``hacoll plan``."""
+    parser.add_argument('--map', required=True, metavar='MAP.npz',
+                        help='occupancy map (hacoll build-map)')
+    parser.add_argument('--mode', choices=('rrt', 'occ', 'occ_sdf'), default='occ_sdf',
+                        help='rrt: OMPL RRTConnect baseline; occ / occ_sdf: STOMP in the cost '
+                             'map of eq. (6) / eq. (7)')
+    parser.add_argument('--start', metavar='"q1 .. q6"', default=None,
+                        help='start joints, rad, UR driver order (default: the task start)')
+    goal = parser.add_mutually_exclusive_group()
+    goal.add_argument('--goal', metavar='"q1 .. q6"', default=None, help='goal joints, rad')
+    goal.add_argument('--goal-pose', metavar='"x y z qx qy qz qw"', default=None,
+                      help='goal pose of tool0 in the workspace frame (m, quaternion)')
+    parser.add_argument('--task', default='a_to_b',
+                        help='scene task used for a missing start/goal (default a_to_b)')
+    parser.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
+    parser.add_argument('--config', metavar='YAML', default=None,
+                        help='planner options (config/planner.yaml layout); default: that file')
+    parser.add_argument('--scene', metavar='YAML', default=None,
+                        help='scene (robot, obstacles, tasks); default config/scene.yaml')
+    parser.add_argument('-o', '--output', required=True, metavar='TRAJ.json',
+                        help='output trajectory')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``hacoll plan``."""
+    from hacoll_ros.core.cost_layers import build_cost_layers
+    from hacoll_ros.core.planner import Planner, PlannerOptions
+    from hacoll_ros.core.scene import Scene, default_config_dir
+    from hacoll_ros.io.maps import load_map
+
+    scene = Scene.load(args.scene)
+    config = args.config
+    if config is None and (default_config_dir() / 'planner.yaml').exists():
+        config = default_config_dir() / 'planner.yaml'
+    options = PlannerOptions.load(config) if config else PlannerOptions()
+    occupancy = load_map(args.map)
+    if occupancy.grid.frame != scene.frame:
+        raise ConfigError(f'map frame {occupancy.grid.frame!r} differs from the scene frame '
+                          f'{scene.frame!r}')
+    layers = build_cost_layers(occupancy.counts, occupancy.grid, scene.obstacles)
+
+    task = scene.tasks.get(args.task)
+    if (args.start is None or (args.goal is None and args.goal_pose is None)) and task is None:
+        raise ConfigError(f'no task {args.task!r} in the scene for the missing start/goal')
+    start = _numbers(args.start, 6, '--start') if args.start is not None else task.start
+    goal = goal_pose = None
+    if args.goal is not None:
+        goal = _numbers(args.goal, 6, '--goal')
+    elif args.goal_pose is not None:
+        goal_pose = _numbers(args.goal_pose, 7, '--goal-pose')
+    else:
+        goal = task.goal
+
+    planner = Planner.from_scene(scene, options)
+    planner.prepare(layers, args.mode)
+    result = planner.plan(start, goal, goal_pose=goal_pose, method=args.mode, cost_map=layers,
+                          rng=int(args.seed))
+    if not result.success:
+        raise PlanningError(f'{result.failure}: {result.reason}')
+    traj = result.trajectory
+    doc = {
+        'method': result.method, 'seed': int(args.seed), 'map': str(args.map),
+        'frame': scene.frame, 'joint_names': list(traj.joint_names),
+        'points': [{'positions': traj.positions[i].tolist(),
+                    'velocities': traj.velocities[i].tolist(),
+                    'accelerations': traj.accelerations[i].tolist(),
+                    'time_from_start': float(traj.times[i])} for i in range(len(traj.times))],
+        'metrics': {k: (None if not math.isfinite(v) else v) for k, v in {
+            'trajcost': result.trajcost, 'trajlen': result.trajlen,
+            'exec_time': result.exec_time, 'plan_time': result.plan_time}.items()},
+        'guess': result.guess, 'iterations': result.iterations, 'fallback': result.fallback,
+    }
+    out = Path(args.output)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(doc, indent=1) + '\n', encoding='utf-8')
+    except OSError as exc:
+        raise ConfigError(f'cannot write {out}: {exc}') from None
+    print(f'{result.method}: {len(traj.times)} waypoints from guess {result.guess or "-"} '
+          f'({result.iterations} STOMP iterations); wrote {out}')
+    print(result.summary())
+    return 0

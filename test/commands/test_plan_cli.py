@@ -1,0 +1,97 @@
+"""Tests of ``hacoll plan`` run as a real process on a MAP.npz."""
+
+import json
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hacoll_ros.core.occupancy import OccupancyMap
+from hacoll_ros.core.robot_model import RobotModel
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.io.maps import save_map
+
+SUMMARY = re.compile(r'^trajcost=(\S+) trajlen=(\S+) exec_time=(\S+) plan_time=(\S+)$')
+
+
+def _counts(scene: Scene) -> np.ndarray:
+    c = scene.grid.centers()
+    wc = np.asarray(scene.raw['human']['tasks']['short']['work_center'], float)
+    d = np.linalg.norm(c - wc, axis=-1)
+    return np.floor(150.0 * np.exp(-0.5 * (d / 0.05) ** 2) * (d < 0.12)).astype(np.int64)
+
+
+@pytest.fixture(scope='module')
+def map_path(tmp_path_factory):
+    scene = Scene.load()
+    path = tmp_path_factory.mktemp('plan') / 'map.npz'
+    save_map(path, OccupancyMap(scene.grid, _counts(scene)))
+    return path
+
+
+def _plan(*args):
+    return subprocess.run([sys.executable, '-m', 'hacoll_ros.cli', 'plan', *map(str, args)],
+                          capture_output=True, text=True, timeout=120)
+
+
+def _read(path):
+    doc = json.loads(path.read_text())
+    t = np.array([p['time_from_start'] for p in doc['points']])
+    q = np.array([p['positions'] for p in doc['points']])
+    return doc, t, q
+
+
+@pytest.mark.parametrize('mode', ['rrt', 'occ', 'occ_sdf'])
+def test_plans_the_configured_task(mode, map_path, tmp_path):
+    out = tmp_path / f'{mode}.json'
+    proc = _plan('--map', map_path, '--mode', mode, '--seed', 3, '-o', out)
+    assert proc.returncode == 0, proc.stderr
+    last = proc.stdout.strip().splitlines()[-1]
+    m = SUMMARY.match(last)
+    assert m, last
+    trajcost, trajlen, exec_time, plan_time = (float(v) for v in m.groups())
+    doc, t, q = _read(out)
+    task = Scene.load().tasks['a_to_b']
+    assert doc['method'] == mode and len(doc['joint_names']) == 6
+    assert doc['joint_names'][0] == 'shoulder_pan_joint'
+    np.testing.assert_allclose(q[0], task.start)
+    np.testing.assert_allclose(q[-1], task.goal)
+    assert np.all(np.diff(t) > 0) and t[0] == 0.0
+    assert np.all(np.array(doc['points'][-1]['velocities']) == 0.0)
+    assert exec_time == pytest.approx(t[-1], abs=1e-3)
+    assert trajcost == pytest.approx(doc['metrics']['trajcost'], abs=1e-3)
+    assert trajlen > 0 and plan_time > 0
+
+
+def test_joint_goal_and_goal_pose(map_path, tmp_path):
+    start = '-0.65 -1.31 2.28 -2.54 -1.5708 0.0'
+    goal = '1.2 -1.4 2.0 -2.2 -1.5708 0.3'
+    out = tmp_path / 'joints.json'
+    proc = _plan('--map', map_path, '--start', start, '--goal', goal, '-o', out)
+    assert proc.returncode == 0, proc.stderr
+    _, _, q = _read(out)
+    np.testing.assert_allclose(q[-1], [float(v) for v in goal.split()])
+    # a pose goal: the end effector ends there
+    robot = RobotModel.from_name('ur5e')
+    pose = Scene.load().tasks['a_to_b'].goal_pose
+    out = tmp_path / 'pose.json'
+    proc = _plan('--map', map_path, '--start', start, '--goal-pose',
+                 ' '.join(str(v) for v in pose), '--mode', 'rrt', '-o', out)
+    assert proc.returncode == 0, proc.stderr
+    _, _, q = _read(out)
+    np.testing.assert_allclose(robot.ee_pose(q[-1])[:3, 3], pose[:3], atol=1e-3)
+
+
+def test_errors_exit_1_with_a_message(map_path, tmp_path):
+    out = tmp_path / 'x.json'
+    proc = _plan('--map', map_path, '--start', '0 0 0 0 0 nan', '-o', out)
+    assert proc.returncode == 1 and '--start' in proc.stderr
+    proc = _plan('--map', map_path, '--goal-pose', '3 0 0 0 0 0 1', '-o', out)
+    assert proc.returncode == 1 and 'ik_no_solution' in proc.stderr
+    proc = _plan('--map', map_path, '--goal', '0 0.3 1.0 -1.3 -1.57 0', '-o', out)
+    assert proc.returncode == 1 and 'goal_in_collision' in proc.stderr
+    proc = _plan('--map', tmp_path / 'missing.npz', '-o', out)
+    assert proc.returncode == 1
+    assert not out.exists()

@@ -1,0 +1,220 @@
+"""Tests of hacoll_ros.core.planner: the pipeline, its failure modes and its results."""
+
+import threading
+
+import numpy as np
+import pytest
+
+from hacoll_ros.core.cost_layers import build_cost_layers
+from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.core.metrics import trajcost
+from hacoll_ros.core.obstacles import Box, ObstacleSet
+from hacoll_ros.core.planner import FAILURE_CODES, Planner, PlannerOptions
+from hacoll_ros.core.robot_model import pose_matrix, quat_from_matrix
+from hacoll_ros.core.scene import Scene, default_config_dir
+from hacoll_ros.core.timing import check_limits
+
+
+def synthetic_counts(scene: Scene, peak: float = 200.0) -> np.ndarray:
+    """H of a person working at the scene's two work centres (Gaussian blobs + a forearm)."""
+    c = scene.grid.centers()
+    H = np.zeros(scene.grid.shape)
+    human = scene.raw['human']
+    for task in human['tasks'].values():
+        wc = np.asarray(task['work_center'], float)
+        r = float(task['work_radius'])
+        d = np.linalg.norm(c - wc, axis=-1)
+        H += peak * np.exp(-0.5 * (d / (0.6 * r)) ** 2) * (d < 1.5 * r)
+    wc = np.asarray(human['tasks']['short']['work_center'], float)
+    shoulder = np.array([human['stand_xy'][0], human['stand_xy'][1] - 0.15, 0.35])
+    u = (shoulder - wc) / np.linalg.norm(shoulder - wc)
+    s = np.clip((c - wc) @ u, 0.0, np.linalg.norm(shoulder - wc))
+    H += 0.3 * peak * (np.linalg.norm(c - (wc + s[..., None] * u), axis=-1) < 0.08)
+    return np.floor(H).astype(np.int64)
+
+
+@pytest.fixture(scope='module')
+def scene():
+    return Scene.load()
+
+
+@pytest.fixture(scope='module')
+def layers(scene):
+    return build_cost_layers(synthetic_counts(scene), scene.grid, scene.obstacles)
+
+
+@pytest.fixture(scope='module')
+def planner(scene):
+    return Planner.from_scene(scene)
+
+
+@pytest.fixture(scope='module')
+def task(scene):
+    return scene.tasks['a_to_b']
+
+
+def _assert_valid_result(res, planner, start, goal):
+    assert res.success, res.reason
+    assert res.failure == '' and res.reason == ''
+    traj = res.trajectory
+    np.testing.assert_array_equal(traj.positions[0], start)
+    np.testing.assert_allclose(traj.positions[-1], goal, atol=1e-12)
+    assert np.all(np.diff(traj.times) > 0) and traj.times[0] == 0.0
+    assert np.all(traj.velocities[-1] == 0.0) and np.all(traj.velocities[0] == 0.0)
+    vr, ar = check_limits(traj, planner.options.timing)
+    assert vr <= 1.0 + 1e-6 and ar <= 1.0 + 1e-6
+    assert traj.joint_names == planner.robot.joint_names
+    assert planner.checker.path_valid(traj.positions, resolution=0.01)
+    assert np.all(planner.robot.within_limits(traj.positions))
+    assert res.exec_time == traj.duration and res.plan_time > 0 and res.trajlen > 0
+
+
+def test_scene_task_straight_line_crosses_the_human_region(scene, layers, planner, task):
+    # the bundled A -> B passes the short-string work centre and is collision-free
+    line = np.linspace(task.start, task.goal, 60)
+    pts = planner.robot.sample_points(line)
+    wc = np.asarray(scene.raw['human']['tasks']['short']['work_center'])
+    assert np.min(np.linalg.norm(pts - wc, axis=-1)) < 0.07
+    assert planner.checker.path_valid(line, resolution=0.01)
+    assert np.all(planner.robot.ee_pose(line)[:, 2, 3] > 0.05)        # above the table
+
+
+@pytest.mark.parametrize('method', ['rrt', 'occ', 'occ_sdf'])
+def test_each_method_plans_a_valid_trajectory(method, layers, planner, task):
+    res = planner.plan(task.start, task.goal, method=method, cost_map=layers, rng=0)
+    _assert_valid_result(res, planner, task.start, task.goal)
+    assert res.method == method and res.waypoints.shape == (30, 6)
+    assert np.isfinite(res.trajcost)
+
+
+def test_stomp_lowers_the_cost_of_the_rrt_baseline(layers, planner, task):
+    rrt = planner.plan(task.start, task.goal, method='rrt', cost_map=layers, rng=0)
+    for method in ('occ', 'occ_sdf'):
+        costs = [planner.plan(task.start, task.goal, method=method, cost_map=layers,
+                              rng=s).trajcost for s in range(3)]
+        assert max(costs) < rrt.trajcost, (method, costs, rrt.trajcost)
+    # trajcost is measured in the occ_sdf map whatever the method
+    occ_sdf = CostMap(layers.grid, layers.pencost + layers.obstacle)
+    res = planner.plan(task.start, task.goal, method='occ', cost_map=layers, rng=0)
+    assert res.trajcost == pytest.approx(trajcost(res.trajectory, planner.robot, occ_sdf))
+
+
+def test_same_seed_same_plan(layers, planner, task):
+    a = planner.plan(task.start, task.goal, cost_map=layers, rng=4)
+    b = planner.plan(task.start, task.goal, cost_map=layers, rng=np.random.default_rng(4))
+    c = planner.plan(task.start, task.goal, cost_map=layers, rng=4)
+    np.testing.assert_array_equal(a.waypoints, c.waypoints)
+    assert b.success
+
+
+def test_goal_pose_through_ik(layers, planner, task):
+    res = planner.plan(task.start, goal_pose=task.goal_pose, cost_map=layers, rng=0)
+    assert res.success, res.reason
+    T = planner.robot.ee_pose(res.goal)
+    np.testing.assert_allclose(T[:3, 3], task.goal_pose[:3], atol=2e-4)
+    q = quat_from_matrix(T[:3, :3])
+    assert abs(abs(float(q @ (task.goal_pose[3:] / np.linalg.norm(task.goal_pose[3:])))) - 1) \
+        < 1e-6
+    _assert_valid_result(res, planner, task.start, res.goal)
+    T4 = planner.robot.ee_pose(task.goal)
+    res4 = planner.plan(task.start, goal_pose=T4, method='rrt', rng=0)
+    assert res4.success
+
+
+def test_rrt_method_needs_no_cost_map(planner, task):
+    res = planner.plan(task.start, task.goal, method='rrt', rng=0)
+    assert res.success and np.isnan(res.trajcost)
+
+
+def test_planning_around_an_obstacle_on_the_straight_line(scene, layers, task):
+    pillar = Box('pillar', [0.33, 0.30, 0.25], [0.12, 0.12, 0.5])
+    obstacles = ObstacleSet(scene.obstacles.obstacles + (pillar,))
+    blocked = Planner(Planner.from_scene(scene).robot, obstacles)
+    assert not blocked.checker.path_valid(np.linspace(task.start, task.goal, 60))
+    lay = build_cost_layers(synthetic_counts(scene), scene.grid, obstacles)
+    res = blocked.plan(task.start, task.goal, cost_map=lay, rng=1)
+    _assert_valid_result(res, blocked, task.start, task.goal)
+    assert res.guess in res.candidates and len(res.candidates) >= 2
+
+
+@pytest.mark.parametrize('start, code', [
+    ([0.0, -1.3, np.nan, -1.9, -1.57, 0.0], 'invalid_input'),
+    ([0.0, -1.3, 1.6], 'invalid_input'),
+    ('abc', 'invalid_input'),
+    ([0.0, -1.3, 3.5, -1.9, -1.57, 0.0], 'start_out_of_limits'),
+    ([0.0, 0.3, 1.0, -1.3, -1.57, 0.0], 'start_in_collision'),
+])
+def test_bad_start(start, code, layers, planner, task):
+    res = planner.plan(start, task.goal, cost_map=layers, rng=0)
+    assert res.status == 'failed' and res.failure == code and res.reason
+    assert res.trajectory is None and code in FAILURE_CODES
+
+
+@pytest.mark.parametrize('goal, code', [
+    ([np.inf, -1.3, 1.6, -1.9, -1.57, 0.0], 'invalid_input'),
+    ([0.0, -1.3, 1.6, 7.0, -1.57, 0.0], 'goal_out_of_limits'),
+    ([0.0, 0.3, 1.0, -1.3, -1.57, 0.0], 'goal_in_collision'),
+])
+def test_bad_goal(goal, code, layers, planner, task):
+    res = planner.plan(task.start, goal, cost_map=layers, rng=0)
+    assert res.status == 'failed' and res.failure == code and res.reason
+
+
+def test_goal_pose_failures(layers, planner, task):
+    far = planner.plan(task.start, goal_pose=pose_matrix([2.5, 0.0, 0.3]), cost_map=layers,
+                       rng=0)
+    assert far.status == 'failed' and far.failure == 'ik_no_solution'
+    # reachable, but inside the table: every IK solution collides
+    low = planner.robot.ee_pose(task.goal).copy()
+    low[2, 3] = -0.02
+    res = planner.plan(task.start, goal_pose=low, cost_map=layers, rng=0)
+    assert res.status == 'failed' and res.failure == 'goal_in_collision'
+    bad = planner.plan(task.start, goal_pose=[0, 0, 0, 0, 0, 0, 0], cost_map=layers, rng=0)
+    assert bad.failure == 'invalid_input'
+    both = planner.plan(task.start, task.goal, goal_pose=task.goal_pose, rng=0)
+    assert both.failure == 'invalid_input'
+    neither = planner.plan(task.start, rng=0)
+    assert neither.failure == 'invalid_input'
+
+
+def test_no_cost_map_and_cancel(layers, planner, task):
+    res = planner.plan(task.start, task.goal, method='occ_sdf', rng=0)
+    assert res.status == 'failed' and res.failure == 'no_cost_map'
+    ev = threading.Event()
+    ev.set()
+    res = planner.plan(task.start, task.goal, cost_map=layers, rng=0, cancel=ev)
+    assert res.status == 'canceled' and res.failure == 'canceled'
+    seen = []
+
+    def progress(it, cost):
+        seen.append(it)
+
+    res = planner.plan(task.start, task.goal, cost_map=layers, rng=0,
+                       cancel=lambda: len(seen) >= 2, progress=progress)
+    assert res.status == 'canceled' and seen[:2] == [1, 2]
+    res = planner.plan(task.start, task.goal, method='magic', cost_map=layers)
+    assert res.failure == 'invalid_input'
+
+
+def test_plain_cost_map_is_used_as_given(layers, planner, task):
+    cmap = layers.cost_map()
+    res = planner.plan(task.start, task.goal, cost_map=cmap, rng=0)
+    assert res.success
+    assert res.trajcost == pytest.approx(trajcost(res.trajectory, planner.robot, cmap))
+
+
+def test_options_from_config_file_and_validation():
+    opts = PlannerOptions.load(default_config_dir() / 'planner.yaml')
+    assert opts.method == 'occ_sdf' and opts.stomp.num_waypoints == opts.num_waypoints
+    with pytest.raises(ConfigError):
+        PlannerOptions.from_dict({'planner': {'metod': 'occ'}})
+    with pytest.raises(ConfigError):
+        PlannerOptions.from_dict({'stomp': {'rollouts': 3}})
+    with pytest.raises(ConfigError):
+        PlannerOptions(method='prm')
+    with pytest.raises(ConfigError):
+        PlannerOptions(straight_line_guess=False, rrt_guesses=0)
+    o = PlannerOptions.from_dict({'num_waypoints': 40, 'stomp': {'max_iterations': 5}})
+    assert o.stomp.num_waypoints == 40 and o.rrt.num_waypoints == 40
+    assert o.stomp.max_iterations == 5

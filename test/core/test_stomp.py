@@ -1,0 +1,192 @@
+"""Tests of hacoll_ros.core.stomp: convergence on a toy cost with a known optimum, API rules."""
+
+import threading
+
+import numpy as np
+import pytest
+
+from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.core.grid import VoxelGrid
+from hacoll_ros.core.robot_model import RobotModel
+from hacoll_ros.core.stomp import (
+    JointLimitCost, RobotMapCost, Stomp, StompOptions, VelocityCost, VoxelLookup,
+    acceleration_matrix, control_cost, straight_line, sum_costs)
+
+W = 30
+
+
+def _toy(control_weight: float = 0.0005):
+    """Quadratic tracking of a smooth target: the optimum solves a linear system."""
+    s = np.linspace(0.0, 1.0, W)[:, None]
+    start, goal = np.zeros(2), np.array([1.0, -0.5])
+    target = start + s * (goal - start) + np.array([0.6, 0.4]) * np.sin(np.pi * s)
+
+    def cost(rollouts):
+        return np.sum((rollouts - target) ** 2, axis=-1)
+
+    # exact minimizer of sum_t |q_t - target_t|^2 + control_cost(q) with fixed ends
+    dt = 1.0 / (W - 1)
+    a = 0.5 * control_weight / dt ** 3
+    D2 = np.zeros((W - 2, W))
+    for r in range(W - 2):
+        D2[r, r:r + 3] = [1.0, -2.0, 1.0]
+    H = a * D2.T @ D2
+    H[1:-1, 1:-1] += np.eye(W - 2)
+    exact = target.copy()
+    for d in range(2):
+        rhs = target[1:-1, d] - H[1:-1][:, [0, -1]] @ target[[0, -1], d]
+        exact[1:-1, d] = np.linalg.solve(H[1:-1, 1:-1], rhs)
+    return start, goal, cost, exact
+
+
+def test_converges_to_the_known_optimum_of_a_toy_cost():
+    start, goal, cost, exact = _toy()
+    opts = StompOptions(num_waypoints=W, max_iterations=200, control_cost_weight=0.0005)
+    stomp = Stomp(cost, opts)
+    init = straight_line(start, goal, W)
+    res = stomp.optimize(init, np.random.default_rng(0))
+    optimum = float(sum(stomp.total_cost(exact[None]))[0])
+    assert res.cost < res.initial_cost
+    # closes > 99 % of the gap between the initial and the optimal cost
+    assert (res.cost - optimum) / (res.initial_cost - optimum) < 0.01
+    assert np.max(np.abs(res.trajectory - exact)) < 0.06
+    # the start and goal never move
+    np.testing.assert_array_equal(res.trajectory[0], start)
+    np.testing.assert_array_equal(res.trajectory[-1], goal)
+    # best cost is monotone
+    assert np.all(np.diff(res.cost_history) <= 0)
+    assert res.status in ('converged', 'max_iterations')
+
+
+def test_zero_state_cost_keeps_the_straight_line():
+    stomp = Stomp(lambda r: np.zeros(r.shape[:-1]), StompOptions(max_iterations=10))
+    line = straight_line(np.zeros(6), np.ones(6), W)
+    res = stomp.optimize(line, np.random.default_rng(0))
+    # the straight line has zero control cost: no update can improve it
+    np.testing.assert_allclose(res.trajectory, line)
+    assert res.cost < 1e-20
+
+
+def test_same_seed_same_result_other_seed_differs():
+    start, goal, cost, _ = _toy()
+    stomp = Stomp(cost, StompOptions(max_iterations=15))
+    init = straight_line(start, goal, W)
+    a = stomp.optimize(init, np.random.default_rng(7))
+    b = stomp.optimize(init, np.random.default_rng(7))
+    c = stomp.optimize(init, np.random.default_rng(8))
+    np.testing.assert_array_equal(a.trajectory, b.trajectory)
+    assert not np.array_equal(a.trajectory, c.trajectory)
+    with pytest.raises(ConfigError):
+        stomp.optimize(init, 7)
+
+
+def test_batch_optimizes_each_guess():
+    start, goal, cost, _ = _toy()
+    stomp = Stomp(cost, StompOptions(max_iterations=20))
+    line = straight_line(start, goal, W)
+    bent = line.copy()
+    bent[1:-1, 0] -= 0.3 * np.sin(np.linspace(0, np.pi, W))[1:-1]
+    results = stomp.optimize_batch(np.stack([line, bent]), np.random.default_rng(0))
+    assert len(results) == 2
+    for init, res in zip((line, bent), results):
+        assert res.cost < res.initial_cost
+        np.testing.assert_allclose(res.initial_cost, sum(stomp.total_cost(init[None]))[0])
+        np.testing.assert_array_equal(res.trajectory[[0, -1]], init[[0, -1]])
+
+
+def test_cancel_event_and_callable_and_progress():
+    start, goal, cost, _ = _toy()
+    stomp = Stomp(cost, StompOptions(max_iterations=50, min_iterations=50))
+    init = straight_line(start, goal, W)
+    ev = threading.Event()
+    ev.set()
+    res = stomp.optimize(init, np.random.default_rng(0), cancel=ev)
+    assert res.status == 'canceled' and res.iterations == 0
+    np.testing.assert_array_equal(res.trajectory, init)
+
+    seen = []
+    stop = threading.Event()
+
+    def progress(it, c):
+        seen.append((it, c))
+        if it == 3:
+            stop.set()
+
+    res = stomp.optimize(init, np.random.default_rng(0), cancel=stop, progress=progress)
+    assert res.status == 'canceled' and res.iterations == 3
+    assert [it for it, _ in seen] == [1, 2, 3]
+    assert all(b[1] <= a[1] for a, b in zip(seen, seen[1:]))
+    calls = []
+    res = stomp.optimize(init, np.random.default_rng(0), cancel=lambda: len(calls) > 0,
+                         progress=lambda it, c: calls.append(it))
+    assert res.status == 'canceled' and res.iterations == 1
+
+
+def test_bad_inputs_and_options():
+    stomp = Stomp(lambda r: np.zeros(r.shape[:-1]))
+    with pytest.raises(ConfigError):
+        stomp.optimize(np.zeros((W - 1, 6)), np.random.default_rng(0))
+    bad = np.zeros((W, 6))
+    bad[3, 2] = np.nan
+    with pytest.raises(ConfigError):
+        stomp.optimize(bad, np.random.default_rng(0))
+    for kw in (dict(num_waypoints=2), dict(num_rollouts=1), dict(noise_stddev=-0.1),
+               dict(noise_decay=0.0), dict(sensitivity=0.0), dict(step_size=0.0),
+               dict(max_iterations=0)):
+        with pytest.raises(ConfigError):
+            StompOptions(**kw)
+    assert StompOptions(noise_stddev=[0.1, 0.2]).noise_stddev == (0.1, 0.2)
+
+
+def test_control_cost_and_acceleration_matrix():
+    line = straight_line(np.zeros(3), np.ones(3), 10)
+    assert np.all(control_cost(line) < 1e-20)
+    parabola = (np.linspace(0, 1, 10) ** 2)[:, None]
+    # second difference of s^2 on dt = 1/9 is 2 dt^2 -> acceleration 2 everywhere inside
+    cc = control_cost(parabola, weight=2.0)
+    np.testing.assert_allclose(cc[1:-1], 0.5 * 2.0 * 4.0 / 9.0)
+    assert cc[0] == 0.0 and cc[-1] == 0.0
+    A = acceleration_matrix(10)
+    assert A.shape == (10, 8)
+    # rows away from the (zero-assumed) ends are second differences of the free waypoints
+    np.testing.assert_allclose((A @ parabola[1:-1, 0])[2:-2], 2.0)
+
+
+def test_penalty_terms():
+    lim = JointLimitCost(-np.ones(2), np.ones(2), weight=10.0)
+    r = np.array([[[0.0, 0.0], [1.5, 0.0], [0.0, -3.0]]])
+    np.testing.assert_allclose(lim(r), [[0.0, 2.5, 40.0]])
+    vel = VelocityCost(0.5, weight=2.0)
+    np.testing.assert_allclose(vel(r), [[0.0, 2.0 * 1.0, 2.0 * (1.0 + 2.5 ** 2)]])
+    both = sum_costs([lim, vel])
+    np.testing.assert_allclose(both(r), lim(r) + vel(r))
+
+
+def test_voxel_lookup_agrees_with_costmap_query():
+    grid = VoxelGrid([-0.5, -0.5, 0.0], 0.05, (20, 24, 10))
+    values = np.random.default_rng(0).uniform(0.1, 2.0, grid.shape)
+    cmap = CostMap(grid, values, outside=0.37)
+    pts = np.random.default_rng(1).uniform([-0.8, -0.8, -0.3], [0.8, 1.0, 0.8], (5000, 3))
+    pts[:5] = np.nan
+    lookup = VoxelLookup(grid)
+    flat = lookup.pad(cmap.values, cmap.outside)
+    np.testing.assert_array_equal(flat[lookup.index(pts)], cmap.query(pts))
+    xyz = pts.T.reshape(3, 50, 100)
+    np.testing.assert_array_equal(flat[lookup.index_xyz(xyz)], cmap.query(pts).reshape(50, 100))
+
+
+def test_robot_map_cost_is_eq8():
+    robot = RobotModel.from_name('ur5e')
+    grid = VoxelGrid([-1.0, -1.0, -0.2], 0.05, (40, 40, 30))
+    values = np.random.default_rng(2).uniform(0.0, 1.0, grid.shape)
+    cmap = CostMap(grid, values)
+    term = RobotMapCost(robot, cmap)
+    q = np.random.default_rng(3).uniform(-2, 2, (4, 7, 6))
+    expected = cmap.query(robot.sample_points(q)).sum(axis=-1)
+    np.testing.assert_allclose(term(q), expected)
+    # with an obstacle distance field: penalty only where a sphere is within the margin
+    far = RobotMapCost(robot, cmap, obstacle_distance=np.full(grid.shape, 5.0))
+    np.testing.assert_allclose(far(q), expected)
+    near = RobotMapCost(robot, cmap, obstacle_distance=np.full(grid.shape, -0.1))
+    assert np.all(near(q) > expected + 1.0)
