@@ -11,8 +11,9 @@ from hacoll_ros.core.timing import (TimedTrajectory, TimingOptions, check_limits
 
 
 def _line(a, b, n=30):
-    return np.asarray(a, float) + np.linspace(0, 1, n)[:, None] * (np.asarray(b, float)
-                                                                    - np.asarray(a, float))
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    return a + np.linspace(0, 1, n)[:, None] * (b - a)
 
 
 def _assert_jtc_valid(traj: TimedTrajectory, waypoints: np.ndarray, opts=None):
