@@ -330,7 +330,8 @@ class MethodSummary:
     """Aggregates of one method on one task.
 
     ``success`` is over held-out human trials (each trial's unblocked share of its attempts);
-    ``success_all`` the unblocked share of all attempts; ``min_distance`` the smallest
+    ``success_all`` the unblocked share of all attempts; ``overlaps`` the attempts in which the
+    bodies interpenetrate (distance < 0, a subset of ``blocked``); ``min_distance`` the smallest
     robot-human distance of any attempt and ``min_distance_mean`` the mean of the per-attempt
     minima (metres).
     """
@@ -346,6 +347,7 @@ class MethodSummary:
     penetration: Stat
     attempts: int
     blocked: int
+    overlaps: int
     success: Stat
     success_all: float
     min_distance: float
@@ -451,13 +453,17 @@ ProgressCallback = Callable[[ProgressEvent], None]
 # -- the experiment -------------------------------------------------------------------------
 def _planner_options(opts: EvaluationOptions):
     from hacoll_ros.core.planner import PlannerOptions
-    from hacoll_ros.core.scene import default_config_dir
+    from hacoll_ros.core.scene import PACKAGE_ROOT, default_config_dir
     if opts.planner:
-        return PlannerOptions.from_dict(opts.planner), 'evaluation.yaml planner section'
+        return PlannerOptions.from_dict(opts.planner), 'evaluation config planner section'
     path = Path(opts.planner_config) if opts.planner_config else \
         default_config_dir() / 'planner.yaml'
     if opts.planner_config or path.exists():
-        return PlannerOptions.load(path), str(path)
+        try:
+            label = str(path.resolve().relative_to(PACKAGE_ROOT))
+        except ValueError:
+            label = str(path)
+        return PlannerOptions.load(path), label
     return PlannerOptions(), 'planner defaults'
 
 
@@ -535,6 +541,7 @@ def _summarize(method: str, runs: Sequence[PlanRun], attempts: Sequence[ReplayAt
         plan_time=Stat.of([r.plan_time for r in runs]),
         penetration=Stat.of([r.penetration for r in ok]),
         attempts=len(attempts), blocked=int(sum(a.blocked for a in attempts)),
+        overlaps=int(sum(a.min_distance < 0 for a in attempts)),
         success=Stat.of(per_trial),
         success_all=(1.0 - sum(a.blocked for a in attempts) / len(attempts)
                      if attempts else float('nan')),

@@ -201,6 +201,36 @@ def _explain_success(task: TaskResult, pair: dict, clearance: float) -> list[str
     return out
 
 
+def data_notes(task: TaskResult, clearance: float, trials: int) -> list[str]:
+    """Facts of one task's data worth stating beside the tables (identical runs, near misses)."""
+    out = []
+    for m, s in task.methods.items():
+        ok = [r for r in task.runs_of(m) if r.success]
+        if len(ok) > 1:
+            first = ok[0].configurations
+            same = all(r.configurations is not None and first is not None
+                       and np.allclose(r.configurations, first, atol=1e-9) for r in ok)
+            if same:
+                out.append(f'All {len(ok)} {SHORT[m]} runs gave the same trajectory (guess '
+                           f'`{ok[0].guess}`): its spread is zero, not its uncertainty.')
+        if s.plans_failed:
+            out.append(f'{s.plans_failed} of {s.plans} {SHORT[m]} plans failed and are '
+                       'excluded from the metrics and the replay.')
+        near = s.blocked - s.overlaps
+        if m != 'rrt' and s.blocked and s.penetration.n and s.penetration.mean < 0.005:
+            out.append(f'{SHORT[m]} keeps its waypoints out of the training region (penetration '
+                       f'{100 * s.penetration.mean:.2f} %), yet {s.blocked} of {s.attempts} '
+                       f'attempts came within the {clearance:.3f} m clearance ({s.overlaps} '
+                       f'overlapping, {near} near misses): the held-out motions reach to and '
+                       'beyond the boundary of the training region' + (
+                           ', and occH (eq. 2) is flat outside it, so nothing in the Occ cost '
+                           'keeps a path away from the boundary (the sdfH term of Occ+SDF does).'
+                           if m == 'occ' else
+                           '; the sdfH term (eq. 3) falls off with distance from the region, '
+                           'so it keeps paths only a limited distance away.'))
+    return out
+
+
 def check_orderings(result: EvaluationResult) -> list[OrderingCheck]:
     """Check the paper's orderings on every task of ``result``."""
     out = []
@@ -258,7 +288,7 @@ def write_json(result: EvaluationResult, path: str | Path,
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, 'w', encoding='utf-8') as fh:
-        json.dump(results_dict(result, figures), fh, indent=1, allow_nan=False)
+        json.dump(results_dict(result, figures), fh, separators=(',', ':'), allow_nan=False)
         fh.write('\n')
     return path
 
@@ -334,7 +364,8 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
               + '; '.join(f'{n.split("/")[-1]}: ' + ', '.join(f'{o:.2f}' for o in offs) + ' s'
                           for n, offs in tr.start_offsets.items()) + '.', '']
         head = ['Method', 'trajcost', 'trajlen [m]', 'exec. time [s]', 'penetration [%]',
-                'success [%]', 'blocked / attempts', 'min. dist. [m]', 'mean min. dist. [m]',
+                'success [%]', 'blocked / attempts', 'overlaps', 'min. dist. [m]',
+                'mean min. dist. [m]',
                 'plan time [s]', 'failed plans', 'STOMP fallbacks']
         L += ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
         for m in methods:
@@ -342,14 +373,19 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
             L.append('| ' + ' | '.join([
                 METHOD_LABELS[m], _pm(s.trajcost, 2), _pm(s.trajlen), _pm(s.exec_time),
                 _pm(s.penetration, 2, 100.0), _pm(s.success, 2, 100.0),
-                f'{s.blocked} / {s.attempts}', _f(s.min_distance), _f(s.min_distance_mean),
+                f'{s.blocked} / {s.attempts}', str(s.overlaps), _f(s.min_distance),
+                _f(s.min_distance_mean),
                 _pm(s.plan_time, 3), str(s.plans_failed), str(s.fallbacks)]) + ' |')
         L.append('')
+        notes = data_notes(tr, opts.replay.clearance, opts.trials)
+        if notes:
+            L += ['Notes from the data:', ''] + [f'- {n}' for n in notes] + ['']
 
     # orderings
     checks = check_orderings(result)
     L += ['## The paper\'s orderings', '',
-          '| Task | Ordering | Result | Means (Welch p per relation) |', '|---|---|---|---|']
+          '| Task | Ordering | Result | Every relation significant (Welch p < 0.05) | '
+          'Means (p per relation) |', '|---|---|---|---|---|']
     for c in checks:
         rels = []
         for p in c.pairs:
@@ -358,7 +394,10 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
             rels.append(f'{SHORT[p["greater"]]} {p["greater_mean"] * sc:.{nd}f} vs '
                         f'{SHORT[p["smaller"]]} {p["smaller_mean"] * sc:.{nd}f} '
                         f'(p = {_f(p["p_value"], 3)})')
-        L.append(f'| {c.task} | {c.name} | {_yes(c.holds)} | {"; ".join(rels)} |')
+        ps = [p['p_value'] for p in c.pairs]
+        sig = 'n/a' if not ps or any(p is None for p in ps) else \
+            ('yes' if all(p < 0.05 for p in ps) else 'no')
+        L.append(f'| {c.task} | {c.name} | {_yes(c.holds)} | {sig} | {"; ".join(rels)} |')
     L.append('')
     failing = [c for c in checks if c.holds is False]
     if failing:
@@ -367,7 +406,8 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
             L.append(f'- **{c.task}: {c.name}.** ' + ' '.join(c.explanation))
         L.append('')
     else:
-        L += ['Every ordering holds on the means for every task.', '']
+        L += ['Every ordering holds on the means for every task (the significance column says '
+              'where the difference could still be chance).', '']
     L += ['No planner parameter differs between the methods: all three use the same '
           f'planner options ({result.planner_options.get("source", "defaults")}); the methods '
           'differ only in the cost map (none, eq. 6, eq. 7).', '']
