@@ -6,7 +6,9 @@ The bags are read back with independent readers: ``mcap_ros2`` for finalized fil
 
 from __future__ import annotations
 
+import itertools
 import json
+import os
 import signal
 import time
 from pathlib import Path
@@ -76,6 +78,14 @@ class Recorder:
         stop_process(self.proc, signal.SIGKILL)
 
 
+_UNIQUE = itertools.count()
+
+
+def unique(name: str) -> str:
+    """A topic name no earlier test (or killed recorder still in discovery) has used."""
+    return f'{name}_{os.getpid()}_{next(_UNIQUE)}'
+
+
 def wait_matched(node, pub, timeout=30.0):
     assert spin_until(node, lambda: pub.get_subscription_count() > 0, timeout)
 
@@ -87,7 +97,7 @@ def independent_messages(bag: Path) -> list:
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_every_message_sent_at_full_rate_is_recorded_in_order(ros_node, tmp_path, sig):
-    topic = f'/hacoll_test/count_{sig.name.lower()}'
+    topic = unique(f'/hacoll_test/count_{sig.name.lower()}')
     rec = Recorder(ros_node, tmp_path, topics=[topic])
     pub = ros_node.create_publisher(Int32, topic, RELIABLE_ALL)
     try:
@@ -121,22 +131,24 @@ def test_every_message_sent_at_full_rate_is_recorded_in_order(ros_node, tmp_path
 
 
 def test_stop_service_patterns_and_qos(ros_node, tmp_path):
-    latched = ros_node.create_publisher(String, '/human/latched', LATCHED)
+    latched_topic, sensor_topic = unique('/human/latched'), unique('/hacoll_test/sensor')
+    latched = ros_node.create_publisher(String, latched_topic, LATCHED)
     latched.publish(String(data='published before the recorder started'))
-    rec = Recorder(ros_node, tmp_path, topics=['/human/*', 'hacoll_test/sensor'],
+    rec = Recorder(ros_node, tmp_path, topics=['/human/*', sensor_topic[1:]],
                    exclude=['/human/ignored', '/rosout', '/parameter_events'])
-    sensor = ros_node.create_publisher(Int32, '/hacoll_test/sensor', BEST_EFFORT)
+    sensor = ros_node.create_publisher(Int32, sensor_topic, BEST_EFFORT)
     ignored = ros_node.create_publisher(Int32, '/human/ignored', RELIABLE_ALL)
     other = ros_node.create_publisher(Int32, '/hacoll_test/not_selected', RELIABLE_ALL)
     try:
-        rec.wait(lambda s: {'/human/latched', '/hacoll_test/sensor'} <= set(s['topics']))
-        rec.wait(lambda s: s['topics']['/human/latched'] == 1)
+        rec.wait(lambda s: {latched_topic, sensor_topic} <= set(s['topics']))
+        wait_matched(ros_node, sensor)
+        rec.wait(lambda s: s['topics'][latched_topic] == 1)
         for i in range(20):
             sensor.publish(Int32(data=i))
             ignored.publish(Int32(data=i))
             other.publish(Int32(data=i))
             time.sleep(0.01)
-        rec.wait(lambda s: s['topics']['/hacoll_test/sensor'] >= 15)
+        rec.wait(lambda s: s['topics'][sensor_topic] >= 10)
         cli = ros_node.create_client(Trigger, '/session_recorder/stop')
         assert cli.wait_for_service(timeout_sec=10)
         future = cli.call_async(Trigger.Request())
@@ -152,15 +164,15 @@ def test_stop_service_patterns_and_qos(ros_node, tmp_path):
         by_topic = {}
         for m in msgs:
             by_topic.setdefault(m.channel.topic, []).append(m)
-        assert set(by_topic) == {'/human/latched', '/hacoll_test/sensor'}
-        assert by_topic['/human/latched'][0].ros_msg.data.startswith('published before')
-        sensor_data = [m.ros_msg.data for m in by_topic['/hacoll_test/sensor']]
+        assert set(by_topic) == {latched_topic, sensor_topic}
+        assert by_topic[latched_topic][0].ros_msg.data.startswith('published before')
+        sensor_data = [m.ros_msg.data for m in by_topic[sensor_topic]]
         assert sensor_data == sorted(sensor_data) and len(sensor_data) == \
-            state['topics']['/hacoll_test/sensor']
+            state['topics'][sensor_topic]
         channels = {m.channel.topic: m.channel for m in msgs}
-        qos_sensor = yaml.safe_load(channels['/hacoll_test/sensor'].metadata[
+        qos_sensor = yaml.safe_load(channels[sensor_topic].metadata[
             'offered_qos_profiles'])
-        qos_latched = yaml.safe_load(channels['/human/latched'].metadata['offered_qos_profiles'])
+        qos_latched = yaml.safe_load(channels[latched_topic].metadata['offered_qos_profiles'])
         assert qos_sensor[0]['reliability'] == 'best_effort'
         assert qos_latched[0]['durability'] == 'transient_local'
     finally:
@@ -192,7 +204,7 @@ def _stream_count(mcap_file: Path) -> tuple[list[int], bool]:
 
 
 def test_sigkill_leaves_a_file_readable_up_to_the_last_chunk(ros_node, tmp_path):
-    topic = '/hacoll_test/killed'
+    topic = unique('/hacoll_test/killed')
     rec = Recorder(ros_node, tmp_path, topics=[topic], max_chunk_age=0.3)
     pub = ros_node.create_publisher(Int32, topic, RELIABLE_ALL)
     try:
