@@ -446,7 +446,8 @@ class StompPlannerNode(Node):
     def _on_cancel(self, _request: Trigger.Request, response: Trigger.Response
                    ) -> Trigger.Response:
         with self._lock:
-            goals = [g for g in (self._current, self._pending) if g is not None]
+            goals = [g for g in (self._current, self._pending)
+                     if g is not None and not g.done.is_set()]
             for g in goals:
                 g.cancel_reason = 'canceled through ~/cancel'
                 g.cancel.set()
