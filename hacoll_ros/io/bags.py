@@ -298,6 +298,29 @@ def _qos_yaml(profiles: Sequence[Mapping[str, Any]]) -> str:
 
 
 # ------------------------------------------------------------------------------------------------
+# Python message classes (rosidl-generated packages; no rclpy)
+
+def ros_message_class(msgtype: str):
+    """Import the rosidl-generated Python class of ``pkg/msg/Name`` (``pkg/srv/X_Event`` ...).
+
+    Returns None when the package or the class is not installed. Used by the nodes that
+    publish or subscribe to a type known only by name (recorder, player).
+    """
+    import importlib
+    parts = msgtype.split('/')
+    if len(parts) == 2:
+        parts = [parts[0], 'msg', parts[1]]
+    if len(parts) != 3 or not all(p.isidentifier() for p in parts):
+        return None
+    try:
+        module = importlib.import_module(f'{parts[0]}.{parts[1]}')
+    except ImportError:
+        return None
+    cls = getattr(module, parts[2], None)
+    return cls if isinstance(cls, type) else None
+
+
+# ------------------------------------------------------------------------------------------------
 # Type definitions and (de)serialization through rosbags
 
 _JAZZY = None
@@ -854,7 +877,7 @@ def _db3_definitions(con: sqlite3.Connection) -> dict[str, tuple[str, str]]:
 
 
 def _patched_copy(path: Path) -> Path | None:
-    """A copy of a truncated sqlite file whose header claims only the pages present.
+    """Copy a truncated sqlite file, its header claiming only the pages present.
 
     sqlite refuses a file shorter than its header's page count ("malformed") before reading
     a single row; with the count corrected, every page that is present stays readable.
@@ -882,7 +905,7 @@ def _patched_copy(path: Path) -> Path | None:
 
 
 def _open_db3(path: Path, report: BagReadReport):
-    """(connection, temporary copy or None) for a .db3, repairing a truncated header."""
+    """Open a .db3 read-only: (connection, temporary copy or None); repairs a cut header."""
     try:
         con = _connect_ro(path)
         con.execute('SELECT count(*) FROM sqlite_master').fetchall()
@@ -1480,4 +1503,4 @@ def _library_id() -> str:
 __all__ = ['BagMessage', 'RawBagMessage', 'BagReadReport', 'TopicInfo', 'BagInfo', 'Bag',
            'BagWriter', 'BagWriterOptions', 'open_bag', 'bag_info', 'read_messages',
            'read_raw_messages', 'message_definition', 'qos_profile_dict', 'parse_qos_profiles',
-           'DEFAULT_QOS']
+           'ros_message_class', 'DEFAULT_QOS']

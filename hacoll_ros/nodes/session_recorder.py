@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import datetime
 import fnmatch
-import importlib
 import json
 import signal
 import time
@@ -54,7 +53,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from hacoll_ros.core.errors import BagError, HacollError
-from hacoll_ros.io.bags import BagWriter, BagWriterOptions, qos_profile_dict
+from hacoll_ros.io.bags import BagWriter, BagWriterOptions, qos_profile_dict, ros_message_class
 from hacoll_ros.ros.params import non_empty, non_negative, one_of, ParameterTable, ParamSpec, \
     positive
 from hacoll_ros.ros.qos import LATCHED_QOS
@@ -112,20 +111,6 @@ PARAMS = (
     ParamSpec('status_period', 1.0, 'period of ~/status, s', check=positive),
     ParamSpec('exit_on_stop', True, 'exit the process after ~/stop finalized the bag'),
 )
-
-
-def import_message_class(msgtype: str):
-    """Import the class of ``pkg/msg/Name`` (or ``pkg/srv/Name_Event`` ...); None if absent."""
-    parts = msgtype.split('/')
-    if len(parts) == 2:
-        parts = [parts[0], 'msg', parts[1]]
-    if len(parts) != 3 or not all(parts):
-        return None
-    try:
-        module = importlib.import_module(f'{parts[0]}.{parts[1]}')
-    except ImportError:
-        return None
-    return getattr(module, parts[2], None)
 
 
 def qos_to_dict(qos: QoSProfile) -> dict[str, Any]:
@@ -215,7 +200,7 @@ class SessionRecorderNode(Node):
         msgtype = types[0]
         if len(types) > 1:
             self.get_logger().warning(f'{topic} has several types {types}; recording {msgtype}')
-        cls = import_message_class(msgtype)
+        cls = ros_message_class(msgtype)
         if cls is None:
             self.skipped[topic] = f'type {msgtype} not importable in Python'
             self.get_logger().warning(f'not recording {topic}: {self.skipped[topic]}')

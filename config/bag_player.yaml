@@ -1,0 +1,14 @@
+# bag_player: replay a rosbag2 bag with its recorded timing (hacoll_ros/nodes/bag_player.py)
+bag_player:
+  ros__parameters:
+    bag: bags/short/trial_00          # bag directory, bare .mcap or .db3
+    rate: 1.0                         # playback speed factor
+    loop: false                       # false: exit when done
+    start_offset: 0.0                 # s after the bag start
+    topics: []                        # exact names to play; [] = all
+    remap: []                         # ['body_tracking_data:=/camera/body_tracking_data']
+    qos_depth: 100
+    wait_for_subscribers: 0           # wait for this many subscriptions per topic first
+    wait_timeout: 10.0                # s
+    delay: 0.0                        # s before the first message
+    ack_timeout: 2.0                  # s at the end for reliable subscribers
