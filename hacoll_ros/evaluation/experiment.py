@@ -422,11 +422,13 @@ class EvaluationResult:
     timings: Mapping[str, float]
     planner_options: Mapping[str, Any] = field(default_factory=dict)
     environment: Mapping[str, Any] = field(default_factory=dict)
+    robot: Mapping[str, Any] = field(default_factory=dict)
 
     def to_dict(self, include_runs: bool = True) -> dict:
         """JSON-friendly mapping."""
         return {'options': self.options.to_dict(),
                 'planner_options': dict(self.planner_options),
+                'robot': dict(self.robot),
                 'environment': dict(self.environment),
                 'timings_s': {k: round(v, 3) for k, v in self.timings.items()},
                 'tasks': {t: r.to_dict(include_runs) for t, r in self.tasks.items()}}
@@ -521,6 +523,20 @@ def build_task_map(bags: Sequence[Path], scene, body_model, profile, mode: str):
 
     summary = accumulate(messages(), occupancy, ingestor, body_model, mode)
     return occupancy, summary
+
+
+def outside_share(trial, body_model, counts: np.ndarray, grid) -> float:
+    """Share of a held-out worker's body-model sample points (in the grid) where H = 0.
+
+    How much of the held-out motion lies outside the region the training trials occupied.
+    """
+    sk = trial.worker.skeletons
+    if sk is None or len(sk) == 0:
+        return float('nan')
+    flat, inside = grid.flat_index(body_model.sample_points(sk).reshape(-1, 3))
+    if not inside.any():
+        return float('nan')
+    return float(np.mean(np.asarray(counts).reshape(-1)[flat[inside]] == 0))
 
 
 def _summarize(method: str, runs: Sequence[PlanRun], attempts: Sequence[ReplayAttempt],
@@ -677,7 +693,9 @@ def run_evaluation(options: EvaluationOptions | None = None,
             offsets_by_trial[trial.name] = offsets
             heldout_info.append({'name': trial.name, 'duration_s': round(trial.duration, 3),
                                  'frames': trial.frames, 'bodies': len(trial.tracks),
-                                 'rejected': trial.rejected})
+                                 'rejected': trial.rejected,
+                                 'outside_training_share': outside_share(
+                                     trial, body_model, H, scene.grid)})
             for run in runs:
                 if not run.success:
                     continue
@@ -706,7 +724,10 @@ def run_evaluation(options: EvaluationOptions | None = None,
     timings['total'] = time.perf_counter() - t_all
     return EvaluationResult(opts, results, timings,
                             planner_options={'source': psource, **_jsonable(popts)},
-                            environment=_environment())
+                            environment=_environment(),
+                            robot={'model': robot.name, 'sample_points': int(robot.num_points),
+                                   'radius_min': float(np.min(robot.point_radii)),
+                                   'radius_max': float(np.max(robot.point_radii))})
 
 
 def _jsonable(obj: Any) -> Any:

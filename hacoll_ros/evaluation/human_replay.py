@@ -82,6 +82,8 @@ class HumanTrack:
         Capsule radii, metres, (L,).
     hold
         True for the worker: held at the first/last pose outside ``times``.
+    skeletons
+        The canonical skeletons the capsules come from, metres, (F, 32, 3), if kept.
 
     """
 
@@ -91,6 +93,7 @@ class HumanTrack:
     b: np.ndarray
     radius: np.ndarray
     hold: bool = False
+    skeletons: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         t = np.asarray(self.times, dtype=float)
@@ -251,10 +254,10 @@ def trial_from_messages(messages: Iterable[Any], ingestor: SkeletonIngestor,
         sk = np.stack([f[1] for f, k in zip(frames, keep) if k])
         t = (stamps[keep] - origin) * 1e-9
         a, b, r = body_model.cylinders(sk)
-        tracks.append((len(t), body_id, t, a, b, r))
+        tracks.append((len(t), body_id, t, a, b, r, sk))
     tracks.sort(key=lambda x: (-x[0], x[1]))
-    out = tuple(HumanTrack(bid, t, a, b, r, hold=(k == 0))
-                for k, (_, bid, t, a, b, r) in enumerate(tracks))
+    out = tuple(HumanTrack(bid, t, a, b, r, hold=(k == 0), skeletons=sk)
+                for k, (_, bid, t, a, b, r, sk) in enumerate(tracks))
     rejected = {k: v - before.get(k, 0) for k, v in ingestor.stats.rejected.items()
                 if v - before.get(k, 0)}
     duration = max((last_log - origin) * 1e-9, max(tr.end for tr in out))

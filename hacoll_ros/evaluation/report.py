@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import json
 import math
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -201,9 +201,15 @@ def _explain_success(task: TaskResult, pair: dict, clearance: float) -> list[str
     return out
 
 
-def data_notes(task: TaskResult, clearance: float, trials: int) -> list[str]:
+def data_notes(task: TaskResult, clearance: float, robot: Mapping[str, Any]) -> list[str]:
     """Facts of one task's data worth stating beside the tables (identical runs, near misses)."""
     out = []
+    shares = [h.get('outside_training_share') for h in task.heldout_info]
+    shares = [x for x in shares if x is not None and math.isfinite(x)]
+    if shares:
+        out.append(f'{100 * float(np.mean(shares)):.1f} % of the held-out workers\' body-model '
+                   'points (in the grid) lie in voxels no training trial occupied (per trial: '
+                   + ', '.join(f'{100 * x:.1f} %' for x in shares) + ').')
     for m, s in task.methods.items():
         ok = [r for r in task.runs_of(m) if r.success]
         if len(ok) > 1:
@@ -218,16 +224,24 @@ def data_notes(task: TaskResult, clearance: float, trials: int) -> list[str]:
                        'excluded from the metrics and the replay.')
         near = s.blocked - s.overlaps
         if m != 'rrt' and s.blocked and s.penetration.n and s.penetration.mean < 0.005:
-            out.append(f'{SHORT[m]} keeps its waypoints out of the training region (penetration '
-                       f'{100 * s.penetration.mean:.2f} %), yet {s.blocked} of {s.attempts} '
-                       f'attempts came within the {clearance:.3f} m clearance ({s.overlaps} '
-                       f'overlapping, {near} near misses): the held-out motions reach to and '
-                       'beyond the boundary of the training region' + (
-                           ', and occH (eq. 2) is flat outside it, so nothing in the Occ cost '
-                           'keeps a path away from the boundary (the sdfH term of Occ+SDF does).'
-                           if m == 'occ' else
-                           '; the sdfH term (eq. 3) falls off with distance from the region, '
-                           'so it keeps paths only a limited distance away.'))
+            rmax = robot.get('radius_max')
+            rtxt = f' (radius up to {rmax:.3f} m)' if rmax else ''
+            out.append(
+                f'{SHORT[m]} keeps its sample-sphere centres out of the training region '
+                f'(penetration {100 * s.penetration.mean:.2f} % at the metric waypoints), yet '
+                f'{s.blocked} of {s.attempts} attempts came within the {clearance:.3f} m '
+                f'clearance ({s.overlaps} overlapping, {near} near misses): penetration counts '
+                f'sphere centres, while a block needs only the spheres{rtxt} within the '
+                'clearance of a held-out body' + (
+                    ', and the held-out bodies also move where no training trial went'
+                    if shares and float(np.mean(shares)) > 0.01 else
+                    ' - the held-out bodies stay inside the training region, so these are paths '
+                    'that run along its boundary') + (
+                    '; occH (eq. 2) is flat outside the region, so nothing in the Occ cost keeps '
+                    'a path away from its boundary (the sdfH term of Occ+SDF does).'
+                    if m == 'occ' else
+                    '; the sdfH term (eq. 3) falls off with the distance from the region, so it '
+                    'keeps paths only a limited distance away.'))
     return out
 
 
@@ -377,7 +391,7 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
                 _f(s.min_distance_mean),
                 _pm(s.plan_time, 3), str(s.plans_failed), str(s.fallbacks)]) + ' |')
         L.append('')
-        notes = data_notes(tr, opts.replay.clearance, opts.trials)
+        notes = data_notes(tr, opts.replay.clearance, result.robot)
         if notes:
             L += ['Notes from the data:', ''] + [f'- {n}' for n in notes] + ['']
 

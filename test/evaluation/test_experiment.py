@@ -246,3 +246,20 @@ def test_options_from_yaml_and_unknown_keys(tmp_path):
 def test_unknown_robot_task_is_a_config_error(options):
     with pytest.raises(ConfigError, match='robot task'):
         run_evaluation(options.replace(robot_task='c_to_d'))
+
+
+def test_outside_share_of_the_heldout_bodies(result, bags_root):
+    from hacoll_ros.evaluation.experiment import outside_share
+    res, _ = result
+    tr = res.tasks['short']
+    scene = Scene.load()
+    body_model = BodyModel.load()
+    bag = trial_bags('short', bags_root, [tr.heldout_trials[0]])[0]
+    trial = load_trial(bag, SkeletonIngestor.from_scene(scene, get_profile('azure_kinect')),
+                       body_model)
+    assert trial.worker.skeletons.shape == (trial.worker.times.size, 32, 3)
+    share = outside_share(trial, body_model, tr.counts, scene.grid)
+    assert share == pytest.approx(tr.heldout_info[0]['outside_training_share'])
+    assert 0.0 <= share < 0.5
+    assert outside_share(trial, body_model, np.zeros(scene.grid.shape), scene.grid) == 1.0
+    assert outside_share(trial, body_model, np.ones(scene.grid.shape), scene.grid) == 0.0
