@@ -245,6 +245,30 @@ def data_notes(task: TaskResult, clearance: float, robot: Mapping[str, Any]) -> 
     return out
 
 
+#: Clearances (m) of the sensitivity table (the configured one is added).
+SENSITIVITY_CLEARANCES = (0.0, 0.025, 0.05, 0.1)
+
+
+def success_at_clearance(task: TaskResult, method: str, clearance: float) -> float:
+    """Success rate (mean over held-out trials) had the clearance been ``clearance`` m.
+
+    Recomputed from the stored per-attempt minimum distances, no new replay.
+    """
+    per = {}
+    for a in task.attempts:
+        if a.method == method:
+            per.setdefault(a.human_trial, []).append(a.min_distance >= clearance)
+    return float(np.mean([np.mean(v) for v in per.values()])) if per else float('nan')
+
+
+def clearance_sensitivity(result: EvaluationResult) -> dict:
+    """Task -> clearance -> method -> success, for :data:`SENSITIVITY_CLEARANCES`."""
+    cs = sorted(set(SENSITIVITY_CLEARANCES) | {result.options.replay.clearance})
+    return {t: {f'{c:.3f}': {m: success_at_clearance(tr, m, c) for m in tr.methods}
+                for c in cs}
+            for t, tr in result.tasks.items()}
+
+
 def check_orderings(result: EvaluationResult) -> list[OrderingCheck]:
     """Check the paper's orderings on every task of ``result``."""
     out = []
@@ -291,6 +315,7 @@ def results_dict(result: EvaluationResult, figures: Sequence[Path] = ()) -> dict
     """Everything of ``results.json``: options, per-task summaries, runs, attempts, orderings."""
     data = result.to_dict(include_runs=True)
     data['orderings'] = [c.to_dict() for c in check_orderings(result)]
+    data['clearance_sensitivity'] = clearance_sensitivity(result)
     data['figures'] = [Path(f).name for f in figures]
     data['paper'] = PAPER
     return _clean(data)
@@ -422,6 +447,23 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
     else:
         L += ['Every ordering holds on the means for every task (the significance column says '
               'where the difference could still be chance).', '']
+    sens = clearance_sensitivity(result)
+    cs = list(next(iter(sens.values())).keys()) if sens else []
+    L += ['### Sensitivity of the simulated success to the clearance', '',
+          'The same attempts scored with other clearances (from their stored minimum '
+          f'distances; the results above use {opts.replay.clearance:.3f} m). "STOMP > RRT" '
+          'marks where both STOMP variants beat the baseline.', '',
+          '| Task | Method | ' + ' | '.join(f'{float(c):.3f} m' for c in cs) + ' |',
+          '|---|---|' + '---|' * len(cs)]
+    for t, by_c in sens.items():
+        for m in methods:
+            L.append(f'| {t} | {METHOD_LABELS[m]} | '
+                     + ' | '.join(f'{100 * by_c[c][m]:.1f} %' for c in cs) + ' |')
+        if all(k in methods for k in ('rrt', 'occ', 'occ_sdf')):
+            L.append(f'| {t} | STOMP > RRT | ' + ' | '.join(
+                'yes' if min(by_c[c]['occ'], by_c[c]['occ_sdf']) > by_c[c]['rrt'] else 'no'
+                for c in cs) + ' |')
+    L.append('')
     L += ['No planner parameter differs between the methods: all three use the same '
           f'planner options ({result.planner_options.get("source", "defaults")}); the methods '
           'differ only in the cost map (none, eq. 6, eq. 7).', '']

@@ -263,3 +263,26 @@ def test_outside_share_of_the_heldout_bodies(result, bags_root):
     assert 0.0 <= share < 0.5
     assert outside_share(trial, body_model, np.zeros(scene.grid.shape), scene.grid) == 1.0
     assert outside_share(trial, body_model, np.ones(scene.grid.shape), scene.grid) == 0.0
+
+
+def test_report_sensitivity_and_orderings_agree_with_the_summaries(result, options):
+    from hacoll_ros.evaluation.report import (check_orderings, clearance_sensitivity,
+                                              success_at_clearance)
+    res, _ = result
+    tr = res.tasks['short']
+    c = options.replay.clearance
+    for m in METHODS:
+        assert success_at_clearance(tr, m, c) == pytest.approx(tr.methods[m].success.mean)
+        assert success_at_clearance(tr, m, -1.0) == 1.0
+        assert success_at_clearance(tr, m, 1e9) == 0.0
+    sens = clearance_sensitivity(res)['short']
+    vals = [[sens[k][m] for k in sorted(sens, key=float)] for m in METHODS]
+    assert all(np.all(np.diff(v) <= 1e-12) for v in vals)   # larger clearance, fewer successes
+    checks = {c.name: c for c in check_orderings(res)}
+    s = tr.methods
+    assert checks['trajcost RRT > Occ > Occ+SDF'].holds == (
+        s['rrt'].trajcost.mean > s['occ'].trajcost.mean > s['occ_sdf'].trajcost.mean)
+    pairs = (('success STOMP Occ > RRT', 'occ'), ('success STOMP Occ+SDF > RRT', 'occ_sdf'))
+    for name, m in pairs:
+        assert checks[name].holds == (s[m].success.mean > s['rrt'].success.mean)
+        assert checks[name].holds or checks[name].explanation
