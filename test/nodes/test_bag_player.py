@@ -1,0 +1,246 @@
+"""bag_player as a real process: timing, rate, offset, loop, selection, remapping, bad bags.
+
+Timing tolerance (issue 4 asks for one): every message arrives within 20 ms of its recorded
+time relative to the first message (scaled by the rate), the median error is below 5 ms. Times
+are the middleware's receive timestamps at the test subscriber (about 1 ms was measured here).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.typesys import get_types_from_msg, get_typestore, Stores
+from std_msgs.msg import Int32, String
+from visualization_msgs.msg import MarkerArray
+
+from hacoll_ros.io.bags import BagWriter, BagWriterOptions, qos_profile_dict, read_raw_messages
+from support.ros import spin_until, start_node, stop_process, write_params
+
+TS = get_typestore(Stores.ROS2_JAZZY)
+RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+BASE = 1_700_000_000 * 10**9
+BUNDLED = Path(__file__).resolve().parents[2] / 'bags' / 'short' / 'trial_00'
+_UNIQUE = itertools.count()
+
+
+def unique(name: str) -> str:
+    return f'{name}_{os.getpid()}_{next(_UNIQUE)}'
+
+
+def int32(i: int) -> bytes:
+    return bytes(TS.serialize_cdr(TS.types['std_msgs/msg/Int32'](data=i), 'std_msgs/msg/Int32'))
+
+
+def string(s: str) -> bytes:
+    return bytes(TS.serialize_cdr(TS.types['std_msgs/msg/String'](data=s),
+                                  'std_msgs/msg/String'))
+
+
+@pytest.fixture(scope='module')
+def ros_node():
+    rclpy.init()
+    node = rclpy.create_node('test_bag_player')
+    yield node
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+class Sink:
+    """Subscriptions that keep (data, receive time ns) per topic."""
+
+    def __init__(self, node, topics: dict):
+        self.node = node
+        self.got = {t: [] for t in topics}
+        self.status = None
+        self._subs = [node.create_subscription(cls, t, self._cb(t), RELIABLE)
+                      for t, cls in topics.items()]
+        self._subs.append(node.create_subscription(String, '/bag_player/status',
+                                                   self._on_status, LATCHED))
+
+    def _cb(self, topic):
+        def cb(msg, info):
+            self.got[topic].append((msg, info['received_timestamp']))
+        return cb
+
+    def _on_status(self, msg):
+        self.status = json.loads(msg.data)
+
+    def close(self):
+        for s in self._subs:
+            self.node.destroy_subscription(s)
+
+
+def play(tmp_path, **params):
+    params.setdefault('wait_for_subscribers', 1)
+    log = tmp_path / 'player.log'
+    proc = start_node('bag_player', params_file=write_params(tmp_path, 'bag_player', params),
+                      log_path=log)
+    return proc, log
+
+
+def finish(node, proc, log, timeout=30.0):
+    assert spin_until(node, lambda: proc.poll() is not None, timeout), log.read_text()
+    spin_until(node, lambda: False, 0.3)           # last deliveries
+    assert proc.returncode == 0, log.read_text()
+
+
+def timed_bag(path: Path, topic: str, n: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = BASE + np.concatenate([[0], np.cumsum(rng.integers(20, 120, n - 1))]) * 10**6
+    with BagWriter(path) as w:
+        w.add_topic(topic, 'std_msgs/msg/Int32', [qos_profile_dict()])
+        for i, ts in enumerate(t):
+            w.write(topic, int(ts), int32(i))
+    return t
+
+
+@pytest.mark.parametrize('rate', [1.0, 2.5])
+def test_replay_keeps_the_recorded_timing(ros_node, tmp_path, rate):
+    topic = unique('/hacoll_test/timed')
+    t = timed_bag(tmp_path / 'bag', topic, 25, seed=int(rate * 10))
+    sink = Sink(ros_node, {topic: Int32})
+    try:
+        proc, log = play(tmp_path, bag=str(tmp_path / 'bag'), rate=rate)
+        finish(ros_node, proc, log)
+        got = sink.got[topic]
+        assert [m.data for m, _ in got] == list(range(25))
+        recv = np.array([r for _, r in got], dtype=np.int64)
+        want = (t - t[0]) / rate
+        err = np.abs((recv - recv[0]) - want) / 1e6          # ms
+        assert err.max() < 20 and np.median(err) < 5, err.round(1)
+        assert sink.status['state'] == 'done' and sink.status['loops'] == 1
+    finally:
+        sink.close()
+
+
+def test_selection_remapping_and_unknown_types(ros_node, tmp_path):
+    a, b, c = unique('/hacoll_test/a'), unique('/hacoll_test/b'), unique('/hacoll_test/c')
+    renamed, acme = unique('/hacoll_test/renamed'), unique('/hacoll_test/acme')
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(get_types_from_msg('int32 value\nstring note\n', 'acme_msgs/msg/Thing'))
+    Thing = store.types['acme_msgs/msg/Thing']
+    bag = tmp_path / 'bag'
+    with BagWriter(bag) as w:
+        w.add_topic(a, 'std_msgs/msg/Int32')
+        w.add_topic(b, 'std_msgs/msg/String')
+        w.add_topic(c, 'std_msgs/msg/Int32')
+        w.add_topic(acme, 'acme_msgs/msg/Thing', msgdef='int32 value\nstring note\n')
+        for i in range(10):
+            ts = BASE + i * 10**7
+            w.write(a, ts, int32(i))
+            w.write(b, ts + 1, string(f's{i}'))
+            w.write(c, ts + 2, int32(-i))
+            w.write(acme, ts + 3, bytes(store.serialize_cdr(Thing(value=i, note='x'),
+                                                            'acme_msgs/msg/Thing')))
+    sink = Sink(ros_node, {a: Int32, renamed: String, b: String, c: Int32})
+    try:
+        proc, log = play(tmp_path, bag=str(bag), topics=[a, b, acme], remap=[f'{b}:={renamed}'])
+        finish(ros_node, proc, log)
+        assert [m.data for m, _ in sink.got[a]] == list(range(10))
+        assert [m.data for m, _ in sink.got[renamed]] == [f's{i}' for i in range(10)]
+        assert sink.got[b] == [] and sink.got[c] == []
+        assert list(sink.status['skipped']) == [acme]
+        assert sink.status['published'] == {a: 10, renamed: 10}
+        warnings = [line for line in log.read_text().splitlines()
+                    if 'WARN' in line and acme in line]
+        assert len(warnings) == 1, log.read_text()
+    finally:
+        sink.close()
+
+
+def test_start_offset_and_db3(ros_node, tmp_path):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    topic = unique('/hacoll_test/db3')
+    with Writer(tmp_path / 'dbbag', version=8, storage_plugin=StoragePlugin.SQLITE3) as w:
+        conn = w.add_connection(topic, 'std_msgs/msg/Int32', typestore=TS)
+        for i in range(20):
+            w.write(conn, BASE + i * 50 * 10**6, int32(i))
+    db3 = next((tmp_path / 'dbbag').glob('*.db3'))
+    sink = Sink(ros_node, {topic: Int32})
+    try:
+        proc, log = play(tmp_path, bag=str(db3), start_offset=0.5, rate=2.0)
+        finish(ros_node, proc, log)
+        assert [m.data for m, _ in sink.got[topic]] == list(range(10, 20))
+    finally:
+        sink.close()
+
+
+def test_loop_until_interrupted_and_bad_rate_refused(ros_node, tmp_path):
+    topic = unique('/hacoll_test/looped')
+    timed_bag(tmp_path / 'bag', topic, 5, seed=1)
+    sink = Sink(ros_node, {topic: Int32})
+    try:
+        proc, log = play(tmp_path, bag=str(tmp_path / 'bag'), loop=True, rate=4.0)
+        assert spin_until(ros_node, lambda: len(sink.got[topic]) >= 16, 30), log.read_text()
+        cli = ros_node.create_client(SetParameters, '/bag_player/set_parameters')
+        assert cli.wait_for_service(timeout_sec=10)
+        future = cli.call_async(SetParameters.Request(
+            parameters=[Parameter('rate', value=0.0).to_parameter_msg()]))
+        rclpy.spin_until_future_complete(ros_node, future, timeout_sec=10)
+        (res,) = future.result().results
+        assert not res.successful and 'rate' in res.reason
+        ros_node.destroy_client(cli)
+        assert proc.poll() is None                       # still looping
+        assert stop_process(proc, signal.SIGINT) == 0, log.read_text()
+        data = [m.data for m, _ in sink.got[topic]]
+        assert data[:15] == [0, 1, 2, 3, 4] * 3
+    finally:
+        sink.close()
+
+
+def test_truncated_bag_replays_what_is_readable(ros_node, tmp_path):
+    topic = unique('/hacoll_test/cut')
+    bag = tmp_path / 'bag'
+    with BagWriter(bag, BagWriterOptions(chunk_size=2048)) as w:
+        w.add_topic(topic, 'std_msgs/msg/String')
+        for i in range(400):
+            w.write(topic, BASE + i * 10**6, string(f'message number {i:04d} ' + 'x' * 40))
+    data = next(bag.glob('*.mcap')).read_bytes()
+    cut = tmp_path / 'cut.mcap'
+    cut.write_bytes(data[:len(data) // 2])
+    readable = [m.data for m in read_raw_messages(cut)]
+    assert 50 < len(readable) < 400
+    sink = Sink(ros_node, {topic: String})
+    try:
+        proc, log = play(tmp_path, bag=str(cut), rate=5.0)
+        finish(ros_node, proc, log)
+        assert [m.data for m, _ in sink.got[topic]] == \
+            [f'message number {i:04d} ' + 'x' * 40 for i in range(len(readable))]
+        read = sink.status['read']
+        assert read['truncated_files'] == 1 and not read['ok'] and read['problems']
+    finally:
+        sink.close()
+
+
+def test_bundled_bag_plays_azure_kinect_markers(ros_node, tmp_path):
+    sink = Sink(ros_node, {'/body_tracking_data': MarkerArray})
+    try:
+        proc, log = play(tmp_path, bag=str(BUNDLED), rate=8.0)
+        finish(ros_node, proc, log)
+        msgs = [m for m, _ in sink.got['/body_tracking_data']]
+        expected = [m.data for m in read_raw_messages(BUNDLED)]
+        assert len(msgs) == len(expected)
+        full = [m for m in msgs if m.markers]
+        assert full and all(len(m.markers) % 32 == 0 for m in full)
+        assert full[0].markers[0].header.frame_id == 'depth_camera_link'
+    finally:
+        sink.close()
+
+
+def test_not_a_bag_exits_with_error(tmp_path):
+    (tmp_path / 'nothing.txt').write_text('no bag here')
+    proc, log = play(tmp_path, bag=str(tmp_path / 'nothing.txt'))
+    assert proc.wait(timeout=30) == 1
+    assert 'not a bag' in log.read_text()
