@@ -753,7 +753,25 @@ def _environment() -> dict:
         out['pinocchio'] = pinocchio.__version__
     except Exception:  # noqa: BLE001 - informational only
         pass
+    out.update(_git_state())
     return out
+
+
+def _git_state() -> dict:
+    """Commit of the source tree and its uncommitted code/config files (provenance)."""
+    import subprocess
+    from hacoll_ros.core.scene import PACKAGE_ROOT
+    try:
+        head = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=PACKAGE_ROOT, text=True,
+                              capture_output=True, timeout=10)
+        dirty = subprocess.run(['git', 'status', '--porcelain', '--', 'hacoll_ros', 'config'],
+                               cwd=PACKAGE_ROOT, text=True, capture_output=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return {}
+    if head.returncode != 0:
+        return {}
+    return {'git_commit': head.stdout.strip(),
+            'uncommitted': [ln[3:] for ln in dirty.stdout.splitlines() if ln.strip()]}
 
 
 def _cpus() -> int:

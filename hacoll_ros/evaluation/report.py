@@ -496,6 +496,12 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
                  f'{tm["plan"]:.1f} s, replay {tm["replay"]:.1f} s')
     L.append(f'- total {result.timings.get("total", float("nan")):.1f} s on '
              f'{result.environment.get("cpus", "?")} CPU(s)')
+    env = result.environment
+    if env.get('git_commit'):
+        dirty = env.get('uncommitted') or []
+        L.append(f'- source: commit `{env["git_commit"][:12]}`'
+                 + (f', uncommitted changes in {", ".join(dirty)}' if dirty else
+                    ', no uncommitted code or config'))
     L.append('')
     if figures:
         L += ['## Figures', '']
