@@ -22,10 +22,12 @@ metric_map=None, rng=None, cancel=None, progress=None) -> PlanResult``
 
 ``PlanResult`` fields: ``status`` ('succeeded' | 'failed' | 'canceled'), ``reason`` (text),
 ``failure`` (code, '' on success, see ``FAILURE_CODES``), ``method``, ``trajectory``
-(:class:`TimedTrajectory`: times, positions, velocities, accelerations, joint_names),
-``waypoints`` (W, 6), ``start``, ``goal`` (6,), ``trajcost``, ``trajlen`` (m), ``exec_time``
-(s), ``plan_time`` (s), ``stomp_cost``, ``iterations``, ``guess`` (which initial guess won:
-'straight_line', 'rrt_1', 'rrt_2' or 'rrt'), ``candidates`` (guess -> final STOMP cost; an RRT
+(:class:`TimedTrajectory`: times, positions, velocities, accelerations, joint_names; checked
+collision-free along its splines, so it may hold 3x or 9x the W points where the spline through
+the W waypoints would cut a corner), ``waypoints`` (W, 6), ``start``, ``goal`` (6,),
+``trajcost``, ``trajlen`` (m), ``exec_time`` (s), ``plan_time`` (s), ``stomp_cost``,
+``iterations``, ``guess`` (which initial guess won: 'straight_line', 'rrt_1', 'rrt_2' or
+'rrt'), ``candidates`` (guess -> final STOMP cost; an RRT
 path identical to an earlier guess - e.g. simplified to the straight line - is run once),
 ``fallback`` (True when every STOMP result collided and the collision-free RRT path was kept).
 
@@ -54,7 +56,8 @@ from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.metrics import trajcost as metric_trajcost, trajlen as metric_trajlen
 from hacoll_ros.core.obstacles import ObstacleSet
 from hacoll_ros.core.robot_model import IkOptions, RobotModel, pose_from_xyz_quat
-from hacoll_ros.core.rrt_baseline import CollisionChecker, RrtOptions, plan_rrt, seed_ompl
+from hacoll_ros.core.rrt_baseline import (CollisionChecker, RrtOptions, plan_rrt,
+                                          resample_path, seed_ompl)
 from hacoll_ros.core.stomp import (JointLimitCost, RobotMapCost, Stomp, StompOptions,
                                    VelocityCost, straight_line, sum_costs)
 from hacoll_ros.core.timing import TimedTrajectory, TimingOptions, time_parameterize
@@ -442,7 +445,12 @@ class Planner:
                 code = 'canceled' if rrt.status == 'canceled' else 'no_path'
                 return failed(code, rrt.reason, rrt.status if rrt.status == 'canceled'
                               else STATUS_FAILED, start=q0, goal=q1)
-            return self._finish(t0, method, rrt.waypoints, q0, q1, score_map, guess='rrt')
+            timed = self._timed(rrt.waypoints)
+            if timed is None:
+                return failed('no_path', 'the timed RRT path cuts into an obstacle even when '
+                              'densified', start=q0, goal=q1)
+            return self._finish(t0, method, rrt.waypoints, timed, q0, q1, score_map,
+                                guess='rrt')
         line = straight_line(q0, q1, W)
         if o.straight_line_guess:
             guesses['straight_line'] = line
@@ -479,34 +487,59 @@ class Planner:
         order = sorted(range(len(names)), key=lambda i: results[i].cost)
         for i in order:
             traj = results[i].trajectory
-            if self.checker.path_valid(traj, o.check_resolution):
-                return self._finish(t0, method, traj, q0, q1, score_map, guess=names[i],
-                                    stomp_cost=results[i].cost,
+            timed = self._timed(traj)     # checks the executed splines densely
+            if timed is not None:
+                return self._finish(t0, method, traj, timed, q0, q1, score_map,
+                                    guess=names[i], stomp_cost=results[i].cost,
                                     iterations=results[i].iterations, candidates=candidates)
             LOG.info('STOMP result from %s collides with a static obstacle', names[i])
         # every optimized trajectory collides: keep a collision-free initial guess (RRT)
         for name in names:
-            if name.startswith('rrt') and self.checker.path_valid(guesses[name],
-                                                                  o.check_resolution):
+            if name.startswith('rrt'):
+                timed = self._timed(guesses[name])
+                if timed is None:
+                    continue
                 LOG.warning('every STOMP result collides; returning the %s path', name)
-                return self._finish(t0, method, guesses[name], q0, q1, score_map, guess=name,
-                                    candidates=candidates, fallback=True)
+                return self._finish(t0, method, guesses[name], timed, q0, q1, score_map,
+                                    guess=name, candidates=candidates, fallback=True)
         return failed('no_path', 'no collision-free trajectory: STOMP results collide and no '
                       'RRT path was found', start=q0, goal=q1, candidates=candidates)
 
-    def _finish(self, t0: float, method: str, waypoints: np.ndarray, q0: np.ndarray,
-                q1: np.ndarray, score_map: CostMap | None, guess: str,
-                stomp_cost: float = float('nan'),
-                iterations: int = 0, candidates: Mapping[str, float] | None = None,
+    def trajectory_valid(self, traj: TimedTrajectory) -> bool:
+        """Check the executed motion: the timed splines sampled densely (<= check_resolution).
+
+        The controller interpolates between the points (quintic = the cubic pieces here), so
+        this checks what the robot will do, not only the polyline through the waypoints.
+        """
+        vmax = float(np.max(self.options.timing.limits(traj.dof)[0]))
+        n = max(2 * len(traj.times), int(np.ceil(traj.duration * vmax
+                                                 / self.options.check_resolution)) + 1)
+        q = traj.sample(np.linspace(0.0, traj.duration, n))[0]
+        return bool(np.all(self.checker.valid(q)))
+
+    def _timed(self, waypoints: np.ndarray) -> TimedTrajectory | None:
+        """Time the waypoints; densify them (vertex-preserving) if the spline cuts a corner."""
+        wp = np.asarray(waypoints, dtype=float)
+        for factor in (1, 3, 9):
+            pts = wp if factor == 1 else resample_path(wp, factor * (len(wp) - 1) + 1)
+            traj = time_parameterize(pts, self.options.timing, self.robot.joint_names)
+            if self.trajectory_valid(traj):
+                if factor > 1:
+                    LOG.info('timed trajectory densified x%d to stay collision-free', factor)
+                return traj
+        return None
+
+    def _finish(self, t0: float, method: str, waypoints: np.ndarray, traj: TimedTrajectory,
+                q0: np.ndarray, q1: np.ndarray, score_map: CostMap | None, guess: str,
+                stomp_cost: float = float('nan'), iterations: int = 0,
+                candidates: Mapping[str, float] | None = None,
                 fallback: bool = False) -> PlanResult:
-        wp = np.array(waypoints, dtype=float)
-        wp[0], wp[-1] = q0, q1
-        traj = time_parameterize(wp, self.options.timing, self.robot.joint_names)
         plan_time = time.perf_counter() - t0
         cost = metric_trajcost(traj, self.robot, score_map) if score_map is not None \
             else float('nan')
         return PlanResult(status=STATUS_SUCCEEDED, method=method, trajectory=traj,
-                          waypoints=wp, start=q0, goal=q1, trajcost=cost,
-                          trajlen=metric_trajlen(traj, self.robot), exec_time=traj.duration,
-                          plan_time=plan_time, stomp_cost=stomp_cost, iterations=iterations,
-                          guess=guess, candidates=dict(candidates or {}), fallback=fallback)
+                          waypoints=np.array(waypoints, dtype=float), start=q0, goal=q1,
+                          trajcost=cost, trajlen=metric_trajlen(traj, self.robot),
+                          exec_time=traj.duration, plan_time=plan_time, stomp_cost=stomp_cost,
+                          iterations=iterations, guess=guess,
+                          candidates=dict(candidates or {}), fallback=fallback)

@@ -404,7 +404,12 @@ def plan_rrt(robot, obstacles: ObstacleSet, start: np.ndarray, goal: np.ndarray,
     return RrtResult('succeeded', '', arr, waypoints, time.perf_counter() - t0)
 
 
+_OBJECTIVE_CLASS: list = []
+
+
 def _objective_class():
+    if _OBJECTIVE_CLASS:
+        return _OBJECTIVE_CLASS[0]
     ob, _, _ = _ompl()
 
     class CostMapObjective(ob.OptimizationObjective):
@@ -439,6 +444,7 @@ def _objective_class():
             self.evaluations += n
             return ob.Cost(float(np.sum(c)) * length / n + self._lw * length)
 
+    _OBJECTIVE_CLASS.append(CostMapObjective)
     return CostMapObjective
 
 

@@ -66,6 +66,7 @@ def _assert_valid_result(res, planner, start, goal):
     assert vr <= 1.0 + 1e-6 and ar <= 1.0 + 1e-6
     assert traj.joint_names == planner.robot.joint_names
     assert planner.checker.path_valid(traj.positions, resolution=0.01)
+    assert planner.trajectory_valid(traj)          # the executed splines, densely sampled
     assert np.all(planner.robot.within_limits(traj.positions))
     assert res.exec_time == traj.duration and res.plan_time > 0 and res.trajlen > 0
 
@@ -136,6 +137,9 @@ def test_planning_around_an_obstacle_on_the_straight_line(scene, layers, task):
     res = blocked.plan(task.start, task.goal, cost_map=lay, rng=1)
     _assert_valid_result(res, blocked, task.start, task.goal)
     assert res.guess in res.candidates and len(res.candidates) >= 2
+    for seed in range(3):
+        rrt = blocked.plan(task.start, task.goal, method='rrt', rng=seed)
+        _assert_valid_result(rrt, blocked, task.start, task.goal)
 
 
 @pytest.mark.parametrize('start, code', [
