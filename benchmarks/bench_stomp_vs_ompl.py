@@ -18,9 +18,8 @@ Printed: per planner the mean and spread of trajcost and planning time, then the
 STOMP to each OMPL planner (trajcost and time). Targets: lower trajcost than the OMPL
 optimizers while using <= 1/10 of their time.
 
-OMPL's RNG is seeded once per process (``ompl.util.RNG.setSeed``), so the OMPL runs of one
-invocation are reproducible as a sequence, not one by one; their time budget makes them depend
-on machine speed too.
+OMPL runs are seeded (``ompl.util.RNG.setSeed`` before each), but they run to their time
+budget, so how far they get - and their result - depends on machine speed and load.
 
 Run: ``python benchmarks/bench_stomp_vs_ompl.py [--map MAP.npz] [--seeds 5] [--budget 1.0]``.
 """
@@ -37,7 +36,7 @@ import numpy as np
 from hacoll_ros.core.cost_layers import build_cost_layers
 from hacoll_ros.core.metrics import trajcost
 from hacoll_ros.core.planner import Planner, PlannerOptions
-from hacoll_ros.core.rrt_baseline import RrtOptions, plan_optimizing, seed_ompl
+from hacoll_ros.core.rrt_baseline import RrtOptions, plan_optimizing
 from hacoll_ros.core.scene import Scene, default_config_dir
 from hacoll_ros.core.timing import time_parameterize
 
@@ -71,7 +70,6 @@ def main() -> None:
     plan_map, metric_map = planner.select_maps(layers, 'occ_sdf')
     planner.prepare(layers, 'occ_sdf')
     term = planner._map_term(plan_map)
-    seed_ompl(12345)
     print(f'map: {source}; task a_to_b; OMPL budget {args.budget} s per run, objective + '
           f'{args.length_weight} x length')
 
@@ -100,7 +98,7 @@ def main() -> None:
                                   objectives[objective], name_,
                                   RrtOptions(time_limit=args.budget,
                                              num_waypoints=options.num_waypoints),
-                                  length_weight=args.length_weight)
+                                  seed=s, length_weight=args.length_weight)
             dt = time.perf_counter() - t0
             if not out.success:
                 print(f'{name} seed {s}: {out.reason}')

@@ -464,7 +464,7 @@ class Planner:
                 guesses['rrt_1'] = line
             rrt_count = 0
         for i in range(rrt_count):
-            seed_ompl(seed)
+            seed_ompl(seed + 7919 * i)     # each RRT guess its own (reproducible) sequence
             rrt = plan_rrt(self.robot, self.obstacles, q0, q1, o.rrt, cancel=cancel,
                            checker=self.checker, rng=gen)
             if rrt.status == 'canceled':

@@ -18,12 +18,14 @@ check per motion instead of one Python call per state). Overriding ``stateCost``
 ``ob.StateCostIntegralObjective`` is ignored, so the objective subclasses
 ``ob.OptimizationObjective`` directly. PRM* with a Python objective hangs: not offered.
 
-Reproducibility: OMPL draws from its own global RNG. :func:`seed_ompl` calls
-``ompl.util.RNG.setSeed`` once per process (OMPL ignores later calls, with a warning), so a
-*sequence* of plans in a fresh process is reproducible for a given seed, but a single plan
-depends on how many OMPL RNGs were created before it in the process. ``time_limit`` also makes
-results depend on machine speed when planning does not finish early. Everything downstream
-(resampling, STOMP) is deterministic given its inputs and numpy Generator.
+Reproducibility: OMPL draws from its own RNGs, each seeded at creation from a global seed
+generator. :func:`seed_ompl` reseeds that generator (``ompl.util.RNG.setSeed``) right before a
+planner is set up, so a plan with a given ``seed`` is reproducible within and across processes
+(tested for RRTConnect). Not reproducible: a run that hits ``time_limit`` (how far it got depends
+on machine speed - the optimizing planners always run to their limit, so their results vary
+with load), and OMPL's own ``PathSimplifier`` (its RNG is created with the space information).
+The ``'shortcut'`` simplifier, resampling and STOMP are deterministic given their numpy
+Generator.
 """
 
 from __future__ import annotations
@@ -43,7 +45,6 @@ from hacoll_ros.core.obstacles import ObstacleSet
 LOG = logging.getLogger(__name__)
 
 _OMPL = None
-_SEEDED: list[int] = []
 
 #: Planners of :func:`plan_optimizing`.
 OPTIMIZING_PLANNERS = ('RRTstar', 'InformedRRTstar', 'BITstar')
@@ -54,19 +55,26 @@ def _ompl():
     global _OMPL
     if _OMPL is None:
         from ompl import base as ob, geometric as og, util as ou
-        ou.setLogLevel(ou.LogLevel.LOG_WARN)
+        ou.setLogLevel(ou.LogLevel.LOG_ERROR)
         _OMPL = (ob, og, ou)
     return _OMPL
 
 
-def seed_ompl(seed: int) -> bool:
-    """Seed OMPL's global RNG; True when this call took effect (first call in the process)."""
+def seed_ompl(seed: int) -> None:
+    """Seed OMPL's RNG seed generator, so that the planners set up next sample reproducibly.
+
+    OMPL logs an error when this happens after random numbers were drawn ("changing seed now
+    will not lead to deterministic sampling") but still reseeds the generator that seeds every
+    new RNG instance; the planners here create theirs at setup, after this call. The log is
+    silenced for the call.
+    """
     _, _, ou = _ompl()
-    if _SEEDED:
-        return _SEEDED[0] == int(seed)
-    ou.RNG.setSeed(int(seed) & 0x7FFFFFFF or 1)
-    _SEEDED.append(int(seed))
-    return True
+    level = ou.getLogLevel()
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    try:
+        ou.RNG.setSeed(int(seed) % 0x7FFFFFFF or 1)
+    finally:
+        ou.setLogLevel(level)
 
 
 @dataclass(frozen=True)

@@ -137,6 +137,8 @@ def test_planning_around_an_obstacle_on_the_straight_line(scene, layers, task):
     res = blocked.plan(task.start, task.goal, cost_map=lay, rng=1)
     _assert_valid_result(res, blocked, task.start, task.goal)
     assert res.guess in res.candidates and len(res.candidates) >= 2
+    again = blocked.plan(task.start, task.goal, cost_map=lay, rng=1)   # RRT guesses included
+    np.testing.assert_array_equal(again.waypoints, res.waypoints)
     for seed in range(3):
         rrt = blocked.plan(task.start, task.goal, method='rrt', rng=seed)
         _assert_valid_result(rrt, blocked, task.start, task.goal)

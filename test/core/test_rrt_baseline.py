@@ -59,6 +59,17 @@ def test_rrt_path_is_collision_free(setup):
         assert np.min(np.linalg.norm(res.waypoints - v, axis=1)) < 1e-9
 
 
+def test_rrt_is_reproducible_by_seed(setup):
+    robot, obstacles = setup
+    opts = RrtOptions(simplifier='none')
+    a = plan_rrt(robot, obstacles, A, B, opts, seed=5)
+    b = plan_rrt(robot, obstacles, A, B, opts, seed=9)
+    c = plan_rrt(robot, obstacles, A, B, opts, seed=5)
+    assert a.success and b.success and c.success
+    np.testing.assert_array_equal(a.path, c.path)
+    assert a.path.shape != b.path.shape or not np.array_equal(a.path, b.path)
+
+
 def test_rrt_refuses_invalid_ends(setup):
     robot, obstacles = setup
     down = np.array([0.0, 0.3, 1.0, -1.3, -1.57, 0.0])
