@@ -727,7 +727,12 @@ def run_evaluation(options: EvaluationOptions | None = None,
                             environment=_environment(),
                             robot={'model': robot.name, 'sample_points': int(robot.num_points),
                                    'radius_min': float(np.min(robot.point_radii)),
-                                   'radius_max': float(np.max(robot.point_radii))})
+                                   'radius_max': float(np.max(robot.point_radii)),
+                                   'task': opts.robot_task,
+                                   'start': [float(x) for x in task_def.start],
+                                   'goal': [float(x) for x in task_def.goal],
+                                   'start_ee': robot.ee_position(task_def.start).tolist(),
+                                   'goal_ee': robot.ee_position(task_def.goal).tolist()})
 
 
 def _jsonable(obj: Any) -> Any:

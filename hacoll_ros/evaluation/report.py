@@ -350,8 +350,18 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
           'STOMP with the Occ map, STOMP with the Occ+SDF map), '
           f'{opts.trials} planner runs each (seeds `({opts.seed}, task, k)`), maps built from '
           f'the training trials of each task, the last {opts.holdout} trials held out and '
-          'replayed against the executed trajectories. Paper numbers come from real subjects '
-          'and a real UR arm; here the human is the bundled simulated demonstrations.', '']
+          'replayed against the executed trajectories. The paper\'s trajcost and trajlen come '
+          'from its simulated environment with recorded human data, its success rates from '
+          'real subjects working beside a real UR arm; here the human is the bundled '
+          'simulated demonstrations (bags/) throughout.', '']
+    rb = result.robot
+    if rb.get('start') and rb.get('goal'):
+        L += [f'Robot: {rb.get("model", "?")}, {rb.get("sample_points", "?")} sample spheres '
+              f'(radius {_f(rb.get("radius_min"))}-{_f(rb.get("radius_max"))} m); task '
+              f'`{rb.get("task")}` from A = {[round(x, 4) for x in rb["start"]]} to B = '
+              f'{[round(x, 4) for x in rb["goal"]]} rad (end effector '
+              f'{[round(x, 3) for x in rb["start_ee"]]} -> {[round(x, 3) for x in rb["goal_ee"]]}'
+              ' m).', '']
 
     # Table I
     L += ['## Table I (shape of the paper\'s) with the simulated columns', '']
