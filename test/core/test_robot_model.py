@@ -110,6 +110,62 @@ def test_urdf_string_and_file_give_the_same_kinematics():
     np.testing.assert_allclose(prefixed.ee_pose(q), built.ee_pose(q), atol=1e-12)
 
 
+def modern_ur_urdf(name='ur5e', prefix=''):
+    """URDF in the layout of Universal_Robots_ROS2_Description (DH joints, all axes z)."""
+    d1, a2, a3, d4, d5, d6 = UR_DH[name]
+    pi = math.pi
+    joints = [('shoulder_pan_joint', 'base_link_inertia', 'shoulder_link', (0, 0, d1),
+               (0, 0, 0)),
+              ('shoulder_lift_joint', 'shoulder_link', 'upper_arm_link', (0, 0, 0),
+               (pi / 2, 0, 0)),
+              ('elbow_joint', 'upper_arm_link', 'forearm_link', (a2, 0, 0), (0, 0, 0)),
+              ('wrist_1_joint', 'forearm_link', 'wrist_1_link', (a3, 0, d4), (0, 0, 0)),
+              ('wrist_2_joint', 'wrist_1_link', 'wrist_2_link', (0, -d5, 0), (pi / 2, 0, 0)),
+              ('wrist_3_joint', 'wrist_2_link', 'wrist_3_link', (0, d6, 0), (pi / 2, pi, pi))]
+    links = ['world', 'base_link', 'base_link_inertia', 'shoulder_link', 'upper_arm_link',
+             'forearm_link', 'wrist_1_link', 'wrist_2_link', 'wrist_3_link', 'flange', 'tool0',
+             'base']
+    out = ['<robot name="ur">']
+    for link in links:
+        out.append(f'<link name="{prefix}{link}"/>')
+
+    def fixed(n, p, c, xyz, rpy):
+        out.append(f'<joint name="{prefix}{n}" type="fixed"><parent link="{prefix}{p}"/>'
+                   f'<child link="{prefix}{c}"/><origin xyz="{xyz[0]} {xyz[1]} {xyz[2]}" '
+                   f'rpy="{rpy[0]} {rpy[1]} {rpy[2]}"/></joint>')
+    fixed('world_joint', 'world', 'base_link', (0, 0, 0), (0, 0, 0))
+    fixed('base_link-base_link_inertia', 'base_link', 'base_link_inertia', (0, 0, 0), (0, 0, pi))
+    fixed('base_link-base_fixed_joint', 'base_link', 'base', (0, 0, 0), (0, 0, pi))
+    for n, p, c, xyz, rpy in joints:
+        lim = pi if n == 'elbow_joint' else 2 * pi
+        out.append(f'<joint name="{prefix}{n}" type="revolute"><parent link="{prefix}{p}"/>'
+                   f'<child link="{prefix}{c}"/><origin xyz="{xyz[0]} {xyz[1]} {xyz[2]}" '
+                   f'rpy="{rpy[0]} {rpy[1]} {rpy[2]}"/><axis xyz="0 0 1"/>'
+                   f'<limit effort="150" lower="{-lim}" upper="{lim}" velocity="3.14159"/>'
+                   '</joint>')
+    fixed('wrist_3-flange', 'wrist_3_link', 'flange', (0, 0, 0), (0, -pi / 2, -pi / 2))
+    fixed('flange-tool0', 'flange', 'tool0', (0, 0, 0), (pi / 2, 0, pi / 2))
+    out.append('</robot>')
+    return '\n'.join(out)
+
+
+def test_ros2_description_layout_and_gripper_urdf():
+    q = np.random.default_rng(6).uniform(-3, 3, (20, 6))
+    robot = RobotModel.from_urdf(modern_ur_urdf('ur5e', 'left_'), tf_prefix='left_')
+    assert robot.joint_names == tuple('left_' + n for n in UR_JOINT_NAMES)
+    assert robot.ee_frame == 'left_tool0'
+    np.testing.assert_allclose(robot.ee_pose(q), RobotModel.from_name('ur5e').ee_pose(q),
+                               atol=1e-12)
+    for k in range(5):
+        np.testing.assert_allclose(robot.ee_pose(q[k]), robot.ee_pose_pinocchio(q[k]),
+                                   atol=1e-12)
+    # extra (gripper) joints are locked: the arm stays 6-DOF with the same kinematics
+    gripper = RobotModel.from_urdf(str(example_robot_data_dir() / 'ur5_gripper.urdf'))
+    assert gripper.joint_names == UR_JOINT_NAMES
+    np.testing.assert_allclose(gripper.ee_pose(q), RobotModel.from_name('ur5').ee_pose(q),
+                               atol=1e-6)
+
+
 def test_bad_models_are_refused():
     with pytest.raises(ConfigError):
         RobotModel.from_name('ur99')
