@@ -288,15 +288,16 @@ class VoxelLookup:
 
     def index_xyz(self, pts: np.ndarray) -> np.ndarray:
         """Flat padded indices (...) of points in coordinate-major layout (3, ...), metres."""
-        flat = None
-        for a in range(3):
-            f = np.floor((pts[a] - self._origin[a]) * self._inv)
-            f += 1.0
-            np.clip(f, 0.0, self._hi[a], out=f)
-            f *= self._strides[a]
-            flat = f if flat is None else flat + f
-        # NaN coordinates become the border voxel (index 0 after clip of NaN is NaN -> 0)
-        return np.nan_to_num(flat, nan=0.0).astype(np.intp)
+        pts = np.asarray(pts, dtype=float)
+        lead = pts.shape[1:]
+        f = pts.reshape(3, -1) - self._origin[:, None]
+        f *= self._inv
+        np.floor(f, out=f)
+        f += 1.0
+        np.clip(f, 0.0, self._hi[:, None], out=f)     # NaN stays NaN here
+        flat = self._strides @ f                       # one BLAS gemv for the 3 axes
+        # NaN coordinates land on the border voxel 0 (the outside value)
+        return np.nan_to_num(flat, nan=0.0).astype(np.intp).reshape(lead)
 
     def index(self, points: np.ndarray) -> np.ndarray:
         """Flat padded indices (...) of points (..., 3)."""
@@ -475,8 +476,9 @@ class Stomp:
             A_ = len(act)
             th = theta[act]                                               # (A, W, D)
             z = rng.standard_normal((A_, K, D, self._N))
-            eps_int = np.einsum('ij,akdj->akid', self._noise_L, z)        # (A, K, N, D)
-            eps_int *= (sigma0 * noise_scale)[None, None, None, :]
+            # eps = L z per joint: (A*K*D, N) @ L^T, then to (A, K, N, D)
+            eps_int = (z.reshape(-1, self._N) @ self._noise_L.T).reshape(A_, K, D, self._N)
+            eps_int = eps_int.transpose(0, 1, 3, 2) * (sigma0 * noise_scale)
             rollouts = np.repeat(th[:, None], K, axis=1)
             rollouts[:, :, 1:-1, :] += eps_int
             S = self.state_cost(rollouts.reshape(A_ * K, W, D)).reshape(A_, K, W)
@@ -490,8 +492,8 @@ class Stomp:
             span = np.where(smax - smin > 1e-12, smax - smin, 1.0)
             P = np.exp(-h * (S - smin) / span)
             P /= P.sum(axis=1, keepdims=True)
-            raw = np.einsum('akw,akwd->awd', P, eps)[:, 1:-1, :]          # (A, N, D)
-            delta = np.einsum('ij,ajd->aid', self._M, raw)
+            raw = np.sum(P[..., None] * eps, axis=1)[:, 1:-1, :]          # (A, N, D)
+            delta = np.matmul(self._M, raw)                               # (A, N, D)
             cand = th.copy()
             cand[:, 1:-1, :] += step[act][:, None, None] * delta
             c_state, c_ctrl = self.total_cost(cand)
