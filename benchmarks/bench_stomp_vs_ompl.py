@@ -5,7 +5,8 @@ with the static obstacles as hard constraints - and every result is timed the sa
 (``time_parameterize``) and scored by trajcost (eq. 9, 30 waypoints evenly spaced in time) in
 that map:
 
-* STOMP: ``Planner.plan(method='occ_sdf')`` (straight line + RRT initial guesses, batched STOMP).
+* STOMP: ``Planner.plan(method='occ_sdf')`` (straight line + RRT initial guesses, batched STOMP),
+  with the configured options and once more with ``--long-iterations`` (default 100).
 * OMPL RRT* / BIT*: ``plan_optimizing`` with ``CostMapObjective`` (an ``ob.OptimizationObjective``
   subclass whose ``motionCost`` integrates a state cost along each motion, plus
   ``--length-weight`` times the joint-space length), run for the whole time budget, then
@@ -27,6 +28,7 @@ Run: ``python benchmarks/bench_stomp_vs_ompl.py [--map MAP.npz] [--seeds 5] [--b
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -57,6 +59,8 @@ def main() -> None:
                              'of eq. (8); hinge = of eq. (8) above its start/goal value')
     parser.add_argument('--length-weight', type=float, default=0.1,
                         help='OMPL objective weight on joint-space path length (per rad)')
+    parser.add_argument('--long-iterations', type=int, default=100,
+                        help='STOMP iteration limit of the second (longer) STOMP row')
     parser.add_argument('--config', default=str(default_config_dir() / 'planner.yaml'))
     args = parser.parse_args()
 
@@ -88,6 +92,16 @@ def main() -> None:
            for s in range(args.seeds)]
     rows['STOMP occ_sdf'] = (np.array([r.trajcost for r in res]),
                              np.array([r.plan_time for r in res]))
+    # the same with a longer iteration budget (still far below 1/10 of the OMPL budget)
+    long_opts = dataclasses.replace(options, stomp=dataclasses.replace(
+        options.stomp, max_iterations=args.long_iterations, min_iterations=30,
+        convergence_patience=15))
+    long_planner = Planner.from_scene(scene, long_opts, robot=robot)
+    long_planner.prepare(layers, 'occ_sdf')
+    res = [long_planner.plan(task.start, task.goal, method='occ_sdf', cost_map=layers, rng=s)
+           for s in range(args.seeds)]
+    rows[f'STOMP occ_sdf {args.long_iterations}it'] = (
+        np.array([r.trajcost for r in res]), np.array([r.plan_time for r in res]))
     runs = [(p, o) for o in args.objective.split(',') for p in args.planners.split(',')]
     for name_, objective in runs:
         name = f'{name_} {objective}'
@@ -113,15 +127,17 @@ def main() -> None:
             continue
         print(f'{name:22s} trajcost {c.mean():8.2f} +- {c.std():6.2f} (min {c.min():.2f}) | '
               f'time {np.median(t) * 1e3:8.1f} ms median')
-    sc, st = rows['STOMP occ_sdf']
-    for name, (c, t) in rows.items():
-        if name.startswith('STOMP') or len(c) == 0:
-            continue
-        cost_ratio = sc.mean() / c.mean()
-        time_ratio = np.median(st) / np.median(t)
-        ok = cost_ratio < 1.0 and time_ratio <= 0.1
-        print(f'STOMP / {name}: trajcost x{cost_ratio:.3f}, time x{time_ratio:.4f} '
-              f'({"meets" if ok else "misses"} lower cost at <= 1/10 time)')
+    for stomp_name in [n for n in rows if n.startswith('STOMP')]:
+        sc, st = rows[stomp_name]
+        for name, (c, t) in rows.items():
+            if name.startswith('STOMP') or len(c) == 0:
+                continue
+            cost_ratio = sc.mean() / c.mean()
+            time_ratio = np.median(st) / np.median(t)
+            ok = cost_ratio < 1.0 and time_ratio <= 0.1
+            print(f'{stomp_name} / {name}: trajcost x{cost_ratio:.3f}, time '
+                  f'x{time_ratio:.4f} ({"meets" if ok else "misses"} lower cost at <= 1/10 '
+                  'time)')
 
 
 if __name__ == '__main__':
