@@ -43,6 +43,7 @@ planner:
   ik:                        # hacoll_ros.core.robot_model.IkOptions
     max_iterations: 200
     restarts: 12
+    solutions: 4             # with a reference (the start): nearest of the first 4 found
     damping: 0.001
     position_tolerance: 0.00001  # m
     orientation_tolerance: 0.0001  # rad

@@ -300,6 +300,8 @@ class IkOptions:
         Iterations per restart.
     restarts
         Random restarts after the seeds (uniform inside the joint limits).
+    solutions
+        With a ``reference``, stop after this many solutions and return the nearest one.
     damping
         DLS damping lambda (dimensionless; on m and rad errors).
     step
@@ -313,14 +315,15 @@ class IkOptions:
 
     max_iterations: int = 200
     restarts: int = 12
+    solutions: int = 4
     damping: float = 1e-3
     step: float = 1.0
     position_tolerance: float = 1e-5
     orientation_tolerance: float = 1e-4
 
     def __post_init__(self) -> None:
-        if self.max_iterations < 1 or self.restarts < 0:
-            raise ConfigError('IK needs max_iterations >= 1 and restarts >= 0')
+        if self.max_iterations < 1 or self.restarts < 0 or self.solutions < 1:
+            raise ConfigError('IK needs max_iterations >= 1, restarts >= 0, solutions >= 1')
         if not (self.damping >= 0 and 0 < self.step <= 1):
             raise ConfigError('IK damping must be >= 0 and step in (0, 1]')
         if not (self.position_tolerance > 0 and self.orientation_tolerance > 0):
@@ -846,8 +849,8 @@ class RobotModel:
         options
             Iteration limits and tolerances.
         reference
-            Among all solutions found, return the one closest to this configuration (rad);
-            without it the first solution is returned.
+            Among the solutions found (up to ``options.solutions``), return the one closest
+            to this configuration (rad, L1); without it the first solution is returned.
 
         Returns
         -------
@@ -884,7 +887,7 @@ class RobotModel:
                 best = (score, q, perr, rerr)
             if perr <= opts.position_tolerance and rerr <= opts.orientation_tolerance:
                 solutions.append(q)
-                if reference is None:
+                if reference is None or len(solutions) >= opts.solutions:
                     break
         if solutions:
             if reference is not None:
