@@ -340,6 +340,31 @@ class SessionRecorderNode(Node):
         self.stop_requested = True
 
 
+def run_loop(node: SessionRecorderNode, executor, should_stop) -> None:
+    """Take messages straight from the queues; run timers and services in between.
+
+    While messages stream in, the queues are polled (0.5 ms pauses when empty) and the executor
+    gets a non-blocking turn every 20 ms: an executor turn per message (a wait-set rebuild over
+    every timer and service) would cost more than recording the message. After 50 ms without
+    messages the loop blocks in the executor (woken by the next message) instead of polling.
+    """
+    last_turn = 0.0
+    idle_polls = 0
+    while rclpy.ok() and not should_stop():
+        taken = node.take_pending()
+        idle_polls = 0 if taken else idle_polls + 1
+        if idle_polls > 100:
+            executor.spin_once(timeout_sec=0.05)
+            last_turn = time.monotonic()
+            continue
+        now = time.monotonic()
+        if now - last_turn >= 0.02:
+            executor.spin_once(timeout_sec=0.0)
+            last_turn = now
+        if not taken:
+            time.sleep(0.0005)
+
+
 def main(args: list[str] | None = None) -> int:
     """Run the recorder until SIGINT/SIGTERM/~/stop; finalize the bag; return the exit code."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -356,10 +381,7 @@ def main(args: list[str] | None = None) -> int:
         node = SessionRecorderNode()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok() and stop['signal'] is None and not node.stop_requested:
-            # messages straight from the queues; timers and services between batches
-            busy = node.take_pending()
-            executor.spin_once(timeout_sec=0.0 if busy else 0.05)
+        run_loop(node, executor, lambda: stop['signal'] is not None or node.stop_requested)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except HacollError as exc:
