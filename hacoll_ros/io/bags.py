@@ -1070,6 +1070,25 @@ def _file_info(f: _StorageFile) -> dict[str, Any]:
     return _mcap_info(f.path) if f.storage == 'mcap' else _db3_info(f.path)
 
 
+#: (msgtype, encoding, schema digest) -> (decoder or None, reason): building a decoder
+#: registers and compiles the types, which costs more than reading a small bag.
+_DECODERS: dict[tuple[str, str, str], tuple[_Decoder | None, str]] = {}
+
+
+def _decoder_for(key: tuple[str, str, str], encoding: str, text: str
+                 ) -> tuple[_Decoder | None, str]:
+    hit = _DECODERS.get(key)
+    if hit is None:
+        try:
+            hit = (_Decoder(key[0], encoding, text), '')
+        except BagError as exc:
+            hit = (None, str(exc))
+        if len(_DECODERS) > 512:
+            _DECODERS.clear()
+        _DECODERS[key] = hit
+    return hit
+
+
 def _decode(items: Iterator[tuple[RawBagMessage, tuple[str, str]]], report: BagReadReport
             ) -> Iterator[tuple[RawBagMessage, object]]:
     decoders: dict[tuple[str, str, str], _Decoder | None] = {}
@@ -1081,11 +1100,7 @@ def _decode(items: Iterator[tuple[RawBagMessage, tuple[str, str]]], report: BagR
         key = (raw.msgtype, encoding, hashlib.sha1(text.encode()).hexdigest() if text else '')
         dec = decoders.get(key, False)
         if dec is False:
-            try:
-                dec = _Decoder(raw.msgtype, encoding, text)
-            except BagError as exc:
-                dec = None
-                reason = str(exc)
+            dec, reason = _decoder_for(key, encoding, text)
             decoders[key] = dec
             if dec is None:
                 report.undecodable_topics[raw.topic] = reason
@@ -1356,6 +1371,7 @@ class BagWriter:
             self._file_start = ts
         f = self._files[-1]
         f['count'] += 1
+        f['topics'][topic] = f['topics'].get(topic, 0) + 1
         f['start'] = ts if f['start'] is None else min(f['start'], ts)
         f['end'] = ts if f['end'] is None else max(f['end'], ts)
         self._writer.add_message(t.channel_id, ts, bytes(data),
@@ -1407,7 +1423,8 @@ class BagWriter:
         # chunks are finished by flush_chunk, never by mcap's own size rule
         self._writer = Writer(self._raw, chunk_size=1 << 62, compression=comp)
         self._writer.start(profile='ros2', library=_library_id())
-        self._files.append({'path': name, 'count': 0, 'start': None, 'end': None})
+        self._files.append({'path': name, 'count': 0, 'start': None, 'end': None,
+                            'topics': {}})
         self._file_start = None
         self._chunk_bytes = 0
 
@@ -1434,7 +1451,7 @@ class BagWriter:
         start = min(starts) if starts else 0
         end = max(ends) if ends else 0
         if file_counts and len(files) == 1:
-            counts = self._file_topic_counts
+            counts = files[0]['topics']
         else:
             counts = {n: t.count for n, t in self._topics.items()}
         return {
@@ -1461,12 +1478,6 @@ class BagWriter:
             'custom_data': dict(self.custom_data) or None,
             'ros_distro': ROS_DISTRO,
         }
-
-    @property
-    def _file_topic_counts(self) -> dict[str, int]:
-        # per-file topic counts are not tracked separately; the bag totals are exact for
-        # unsplit bags and metadata.yaml (the file readers use) always holds exact totals
-        return {n: t.count for n, t in self._topics.items()}
 
     def close(self) -> None:
         """Finish the last file and write ``metadata.yaml``. Idempotent."""

@@ -121,6 +121,14 @@ def test_split_bags_hold_every_message_once(tmp_path, split):
     assert sum(f['message_count'] for f in meta['files']) == 900
     independent = sum(1 for f in files for _ in read_ros2_messages(str(f)))
     assert independent == 900
+    for f, entry in zip(files, meta['files']):       # each file's own rosbag2 record
+        with open(f, 'rb') as fh:
+            reader = make_reader(fh)
+            n_file = reader.get_summary().statistics.message_count
+            (record,) = list(reader.iter_metadata())
+        inner = yaml.safe_load(record.metadata['serialized_metadata'])
+        assert inner['message_count'] == n_file == entry['message_count']
+        assert sum(t['message_count'] for t in inner['topics_with_message_count']) == n_file
     msgs = list(read_messages(bag))
     assert [m.log_time_ns for m in msgs] == sorted(m.log_time_ns for m in msgs)
     assert [m.msg.data for m in msgs if m.topic == '/a'] == [f'msg {i}' for i in range(600)]
