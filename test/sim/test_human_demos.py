@@ -180,3 +180,14 @@ def test_options_are_validated():
         simulate_trial('medium', 0)
     with pytest.raises(ConfigError):
         StandingHuman(stand_xy=(0.0, 0.0), facing_yaw=0.0, floor_z=-0.7, height=3.0)
+
+
+def test_command_line_regenerates_bundled_trials(tmp_path):
+    from pathlib import Path
+    from hacoll_ros.sim.human_demos import main
+    assert main(['--out', str(tmp_path), '--tasks', 'short', '--trials', '2']) == 0
+    bundled = Path(__file__).resolve().parents[2] / 'bags' / 'short'
+    for i in range(2):
+        name = f'trial_{i:02d}/trial_{i:02d}_0.mcap'
+        assert (tmp_path / 'short' / name).read_bytes() == (bundled / name).read_bytes()
+    assert main(['--out', str(tmp_path), '--tasks', 'short', '--trials', '1']) == 1  # exists
