@@ -91,14 +91,15 @@ def wait_matched(node, pub, timeout=30.0):
 
 
 def independent_messages(bag: Path) -> list:
-    files = sorted(bag.glob('*.mcap'))
+    files = sorted(bag.glob('*.mcap'), key=lambda f: int(f.stem.rsplit('_', 1)[1]))
     return [m for f in files for m in read_ros2_messages(str(f))]
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_every_message_sent_at_full_rate_is_recorded_in_order(ros_node, tmp_path, sig):
     topic = unique(f'/hacoll_test/count_{sig.name.lower()}')
-    rec = Recorder(ros_node, tmp_path, topics=[topic])
+    split = {'chunk_size': 8192, 'split_size': 40000} if sig == signal.SIGTERM else {}
+    rec = Recorder(ros_node, tmp_path, topics=[topic], **split)
     pub = ros_node.create_publisher(Int32, topic, RELIABLE_ALL)
     try:
         wait_matched(ros_node, pub)
@@ -113,6 +114,7 @@ def test_every_message_sent_at_full_rate_is_recorded_in_order(ros_node, tmp_path
         assert (bag / 'metadata.yaml').exists()
         msgs = independent_messages(bag)
         assert [m.ros_msg.data for m in msgs] == list(range(n))
+        assert len(list(bag.glob('*.mcap'))) > (3 if split else 0)
         times = [m.log_time_ns for m in msgs]
         assert times == sorted(times)
         assert {m.channel.topic for m in msgs} == {topic}
