@@ -119,6 +119,8 @@ class BagReadReport:
         Human-readable descriptions, one per problem found.
     files : list of str
         Storage files read.
+    log : bool
+        Log each problem as a warning when found (default True).
     """
 
     messages: int = 0
@@ -129,6 +131,7 @@ class BagReadReport:
     undecodable_topics: dict[str, str] = field(default_factory=dict)
     problems: list[str] = field(default_factory=list)
     files: list[str] = field(default_factory=list)
+    log: bool = field(default=True, repr=False)
 
     @property
     def ok(self) -> bool:
@@ -147,7 +150,8 @@ class BagReadReport:
 
     def _problem(self, text: str) -> None:
         self.problems.append(text)
-        LOG.warning('%s', text)
+        if self.log:
+            LOG.warning('%s', text)
 
 
 @dataclass(frozen=True)
@@ -687,8 +691,12 @@ def _mcap_records(path: Path, report: BagReadReport, *, emit_chunks: bool = True
                 yield rec
         except Exception as exc:  # noqa: BLE001 - any decode error means "stop here"
             report.truncated_files += 1
-            report._problem(f'{path}: unreadable after byte {fh.tell()} of {size} '
-                            f'({type(exc).__name__}: {exc}); kept what came before')
+            if type(exc).__name__ == 'EndOfFile':
+                why = 'the file ends inside a record (truncated)'
+            else:
+                why = f'{type(exc).__name__}: {exc}'
+            report._problem(f'{path}: unreadable after byte {fh.tell()} of {size} ({why}); '
+                            'kept what came before')
             return
         if not footer:
             report.truncated_files += 1
@@ -824,8 +832,9 @@ def _mcap_info(path: Path) -> dict[str, Any]:
         return {'topics': topics, 'count': n,
                 'start': int(st.message_start_time) if n else None,
                 'end': int(st.message_end_time) if n else None, 'complete': True}
-    # no summary: scan (decompressing, not deserializing)
-    report = BagReadReport()
+    # no summary: scan (decompressing, not deserializing); problems are the reader's to report
+    LOG.info('%s has no summary; counting by scanning', path)
+    report = BagReadReport(log=False)
     counts: dict[str, int] = {}
     types: dict[str, str] = {}
     start = end = None
@@ -835,9 +844,9 @@ def _mcap_info(path: Path) -> dict[str, Any]:
         types[m.topic] = m.msgtype
         start = m.log_time_ns if start is None else min(start, m.log_time_ns)
         end = m.log_time_ns if end is None else max(end, m.log_time_ns)
-    for rec in _mcap_records(path, BagReadReport()):
+    for rec in _mcap_records(path, BagReadReport(log=False)):
         if type(rec).__name__ == 'Chunk':
-            for inner in _chunk_records(rec, path, BagReadReport()):
+            for inner in _chunk_records(rec, path, BagReadReport(log=False)):
                 if type(inner).__name__ == 'Channel':
                     chans[inner.id] = inner
         elif type(rec).__name__ == 'Channel':
@@ -1036,8 +1045,8 @@ def _db3_info(path: Path) -> dict[str, Any]:
                 hashes[str(name)] = str(h or '')
         con.close()
     except sqlite3.DatabaseError as exc:
-        LOG.warning('%s: %s; counting by scanning', path, exc)
-        report = BagReadReport()
+        LOG.info('%s: %s; counting by scanning', path, exc)
+        report = BagReadReport(log=False)
         counts: dict[str, tuple[str, int]] = {}
         start = end = None
         for m in _iter_db3(_StorageFile(path, 'sqlite3'), None, report):
