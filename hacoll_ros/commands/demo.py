@@ -122,7 +122,9 @@ def run(args: argparse.Namespace) -> int:
         print(f'[demo] cost map ready ({client.summary_map()}); saved {map_path}', flush=True)
         result = client.plan_a_to_b()
         client.stop_recorder()
+        figures = _figures(Path(map_path), out / 'figures', scene)
         summary = client.summary(result, out, map_path)
+        summary['figures'] = [str(p) for p in figures]
         (out / 'summary.json').write_text(json.dumps(summary, indent=2), encoding='utf-8')
         _print_summary(summary)
         return 0 if summary['trajectory_valid'] else 1
@@ -139,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _play(bag: Path, rate: float, env: dict, log_dir: Path, client) -> None:
     cmd = [sys.executable, '-m', 'hacoll_ros.nodes.bag_player', '--ros-args',
-           '-p', f'bag:={bag}', '-p', f'rate:={rate}']
+           '-p', f'bag:={bag}', '-p', f'rate:={rate}', '-p', 'wait_for_subscribers:=1']
     with open(log_dir / 'bag_player.log', 'ab') as log:
         proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
         while proc.poll() is None:
@@ -150,6 +152,16 @@ def _play(bag: Path, rate: float, env: dict, log_dir: Path, client) -> None:
     if proc.returncode != 0:
         raise DemoError(f'bag_player failed on {bag} (exit {proc.returncode}); see '
                         f'{log_dir / "bag_player.log"}')
+
+
+def _figures(map_path: Path, out_dir: Path, scene: Scene) -> list[Path]:
+    """PNG slices of occH, sdfH and pencost of the live-built map (the paper's Fig. 3)."""
+    from hacoll_ros.commands.plot_map import plot_layers
+    from hacoll_ros.core.cost_layers import build_cost_layers
+    from hacoll_ros.io.maps import load_map
+    occupancy = load_map(map_path)
+    layers = build_cost_layers(occupancy.counts, occupancy.grid, scene.obstacles)
+    return plot_layers(layers, occupancy.counts, out_dir)
 
 
 def _print_summary(s: dict) -> None:
@@ -164,6 +176,7 @@ def _print_summary(s: dict) -> None:
     print(f"  map          : {s['map']}")
     print(f"  session bag  : {s['session']}")
     print(f"  trajectory   : {s['trajectory_json']}")
+    print(f"  figures      : {', '.join(s['figures'])}")
     print('  look at them : hacoll bag-info ' + str(s['session']))
-    print('                 hacoll plot-map ' + str(s['map']) + ' -o ' + str(s['figures']))
-    print('                 (or open the .mcap in Foxglove Studio)')
+    print('                 (open the .mcap in Foxglove Studio: /human/costmap_cloud, '
+          '/stomp_planner/ee_path)')

@@ -221,5 +221,5 @@ class DemoClient(Node):
             'frames': ingest.get('accepted', 0),
             'rejected': sum(rejected.values()) if isinstance(rejected, dict) else rejected,
             'map': map_path, 'session': str(sessions[-1]) if sessions else '(none)',
-            'trajectory_json': str(traj_json), 'figures': str(out / 'figures'),
+            'trajectory_json': str(traj_json),
         }
