@@ -3,9 +3,10 @@
 The person stands on the floor with both feet fixed, facing the table. Given where the hands
 should be at every frame, the body bends forward at the hips as far as the hands need (a
 comfortable reach), sways a little and turns the head towards the hands; each arm is a two-bone
-chain solved in closed form with the elbow pointing out and down. Segment lengths are the
-usual fractions of body height (Winter, *Biomechanics and Motor Control of Human Movement*,
-Fig. 4.1), scaled from a 1.75 m reference.
+chain solved in closed form with the elbow pointing out and down. Segment lengths are close to
+the usual fractions of body height (Winter, *Biomechanics and Motor Control of Human Movement*,
+Fig. 4.1: thigh 0.245 H, shank 0.246 H, forearm 0.146 H; the upper arm here is 0.166 H, a little
+shorter than Winter's 0.186 H), given for a 1.75 m reference and scaled with height.
 
 Everything is vectorized over frames: arrays are (F, 3) per joint and (F, 32, 3) per skeleton,
 in metres, in the workspace frame. No randomness here (see :mod:`hacoll_ros.sim.human_demos`).
