@@ -14,7 +14,7 @@ Duck-typed: works on rclpy messages and on messages deserialized by ``rosbags`` 
 from __future__ import annotations
 
 import logging
-from typing import Any, MutableMapping
+from typing import Any, MutableMapping, Sequence
 
 import numpy as np
 
@@ -22,7 +22,7 @@ from hacoll_ros.core.errors import SkeletonError
 from hacoll_ros.core.skeleton import DecodedBody, SkeletonProfile
 
 __all__ = ['DecodedBody', 'bodies_from_marker_array', 'bodies_from_pose_array',
-           'decode_message', 'stamp_to_ns']
+           'decode_message', 'group_markers', 'stamp_to_ns']
 
 _LOG = logging.getLogger(__name__)
 
@@ -43,6 +43,77 @@ def _count(stats: MutableMapping[str, int] | None, key: str, n: int = 1) -> None
         stats[key] = stats.get(key, 0) + n
 
 
+def group_markers(ids: Sequence[int], actions: Sequence[int], frame_ids: Sequence[str],
+                  stamps_ns: Sequence[int], positions: np.ndarray, profile: SkeletonProfile,
+                  stats: MutableMapping[str, int] | None = None) -> list[DecodedBody]:
+    """Group per-marker fields of an Azure-Kinect-style MarkerArray into bodies.
+
+    The one grouping rule for every MarkerArray reader (rclpy/rosbags/mcap messages through
+    :func:`bodies_from_marker_array`, raw CDR through
+    :func:`hacoll_ros.io.marker_cdr.bodies_from_marker_array_cdr`).
+
+    Parameters
+    ----------
+    ids, actions
+        Marker ``id`` and ``action`` per marker, message order.
+    frame_ids
+        ``header.frame_id`` per marker.
+    stamps_ns
+        ``header.stamp`` per marker, integer nanoseconds.
+    positions
+        ``pose.position`` per marker, metres, shape (N, 3).
+    profile
+        Joint profile: ``id % 100`` indexes ``profile.joints``.
+    stats
+        Optional counters, incremented for ``ignored_markers`` (DELETE/DELETEALL, negative id,
+        joint index beyond the profile) and ``duplicate_markers`` (a body/joint seen before:
+        the first one wins).
+
+    Returns
+    -------
+    list of DecodedBody
+        One per body id (``id // 100``), sorted by body id; stamp and frame of the body's first
+        marker; a body whose markers disagree on ``frame_id`` gets ``'<mixed>'``.
+
+    """
+    ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+    n = ids.size
+    if n == 0:
+        return []
+    actions = np.asarray(actions, dtype=np.int64).reshape(-1)
+    positions = np.asarray(positions, dtype=float).reshape(n, 3)
+    J = profile.num_joints
+    body_of, joint_of = np.divmod(ids, JOINTS_PER_BODY_ID)
+    keep = (actions != DELETE) & (actions != DELETEALL) & (ids >= 0) & (joint_of < J)
+    kept = np.flatnonzero(keep)
+    if kept.size < n:
+        _count(stats, 'ignored_markers', n - int(kept.size))
+    if kept.size == 0:
+        return []
+    _, first = np.unique(ids[kept], return_index=True)
+    if first.size < kept.size:
+        _count(stats, 'duplicate_markers', int(kept.size - first.size))
+    chosen = kept[first]                       # first marker of each (body, joint)
+    kept_bodies = body_of[kept]
+    uniq_bodies, body_first = np.unique(kept_bodies, return_index=True)
+    one_frame = len(set(frame_ids)) == 1
+    out = []
+    for body_id, f in zip(uniq_bodies.tolist(), body_first.tolist()):
+        i0 = int(kept[f])
+        frame = str(frame_ids[i0])
+        if not one_frame and any(frame_ids[i] != frame
+                                 for i in kept[kept_bodies == body_id].tolist()):
+            frame = '<mixed>'
+        mine = chosen[body_of[chosen] == body_id]
+        joints = joint_of[mine]
+        pos = np.full((J, 3), np.nan)
+        prov = np.zeros(J, dtype=bool)
+        pos[joints] = positions[mine]
+        prov[joints] = True
+        out.append(DecodedBody(int(body_id), frame, int(stamps_ns[i0]), pos, prov))
+    return out
+
+
 def bodies_from_marker_array(msg: Any, profile: SkeletonProfile,
                              stats: MutableMapping[str, int] | None = None
                              ) -> list[DecodedBody]:
@@ -61,38 +132,24 @@ def bodies_from_marker_array(msg: Any, profile: SkeletonProfile,
     -------
     list of DecodedBody
         One per body id; a body whose markers disagree on ``frame_id`` gets the frame_id
-        ``'<mixed>'`` (so the ingestor rejects it as a wrong frame).
+        ``'<mixed>'`` (so the ingestor rejects it as a wrong frame). See
+        :func:`group_markers`.
 
     """
-    J = profile.num_joints
-    bodies: dict[int, dict[str, Any]] = {}
-    for marker in getattr(msg, 'markers', None) or ():
-        action = int(getattr(marker, 'action', 0))
-        mid = int(getattr(marker, 'id', -1))
-        if action in (DELETE, DELETEALL) or mid < 0:
-            _count(stats, 'ignored_markers')
-            continue
-        body_id, joint = divmod(mid, JOINTS_PER_BODY_ID)
-        if joint >= J:
-            _count(stats, 'ignored_markers')
-            continue
+    markers = getattr(msg, 'markers', None) or ()
+    ids, actions, frames, stamps, positions = [], [], [], [], []
+    for marker in markers:
+        ids.append(int(getattr(marker, 'id', -1)))
+        actions.append(int(getattr(marker, 'action', 0)))
         header = getattr(marker, 'header', None)
-        frame = str(getattr(header, 'frame_id', ''))
-        body = bodies.get(body_id)
-        if body is None:
-            body = {'frame': frame, 'stamp': stamp_to_ns(getattr(header, 'stamp', None)),
-                    'pos': np.full((J, 3), np.nan), 'prov': np.zeros(J, dtype=bool)}
-            bodies[body_id] = body
-        elif body['frame'] != frame:
-            body['frame'] = '<mixed>'
-        if body['prov'][joint]:
-            _count(stats, 'duplicate_markers')
-            continue
+        frames.append(str(getattr(header, 'frame_id', '')))
+        stamps.append(stamp_to_ns(getattr(header, 'stamp', None)))
         p = marker.pose.position
-        body['pos'][joint] = (float(p.x), float(p.y), float(p.z))
-        body['prov'][joint] = True
-    return [DecodedBody(bid, b['frame'], b['stamp'], b['pos'], b['prov'])
-            for bid, b in sorted(bodies.items())]
+        positions.append((float(p.x), float(p.y), float(p.z)))
+    if not ids:
+        return []
+    return group_markers(ids, actions, frames, stamps, np.array(positions, dtype=float),
+                         profile, stats)
 
 
 def bodies_from_pose_array(msg: Any, profile: SkeletonProfile,

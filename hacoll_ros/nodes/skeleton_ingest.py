@@ -4,7 +4,11 @@ Subscribes
     ``body_tracking_data`` (parameter ``marker_topic``; ``''`` = off):
     ``visualization_msgs/MarkerArray`` in the Azure Kinect driver layout (all bodies in one
     message, marker id = body_id * 100 + joint index in ``marker_profile`` order, DELETE and
-    DELETEALL markers ignored). SENSOR_QOS.
+    DELETEALL markers ignored). Best effort, keep last ``queue_depth`` (a burst waits in the
+    queue instead of being overwritten). With ``raw_markers`` (default) the node takes the
+    serialized message and reads it with :mod:`hacoll_ros.io.marker_cdr` (about 15x cheaper
+    than rclpy's deserialization of a 32-marker array); ``raw_markers: false`` uses rclpy's
+    message and :func:`~hacoll_ros.io.skeleton_decode.bodies_from_marker_array` (same result).
 
     parameter ``pose_topic`` (``''`` = off): ``geometry_msgs/PoseArray``, one body (id 0) with
     one pose per joint of ``pose_profile`` in profile order. SENSOR_QOS.
@@ -22,7 +26,20 @@ Publishes
     ``stats_period`` s when they changed: ``messages`` (received), ``empty_messages``,
     ``malformed`` (messages that could not be decoded), ``accepted`` (bodies), ``rejected``
     (bodies by reason: ``non_finite``, ``missing_joints``, ``bone_length``, ``wrong_frame``,
-    ``outside_grid``, ``empty``), ``published`` (messages).
+    ``outside_grid``, ``empty``), ``published`` (messages), ``lost`` and ``loss_untracked``
+    (below).
+
+Lost messages (marker input): the subscription callback takes rclpy's message info, whose
+``publication_sequence_number`` (rmw_fastrtps and rmw_cyclonedds fill it; the writer's DDS
+sequence number, +1 per message) exposes every message that was published but never reached
+the callback - lost on the wire or overwritten in the subscription queue - as a gap. rclpy
+(Jazzy, 7.1) does not hand out the publisher's gid with the message, so the gaps cannot be
+attributed to a publisher: they are counted only while exactly one publisher is matched
+(``lost``); messages received while several publishers (or none known) are matched, or without
+a sequence number (an rmw that does not provide it), are counted in ``loss_untracked`` and
+contribute nothing to ``lost``. A sequence number that goes backwards (a restarted
+publisher) restarts tracking without counting. Messages lost after the last received one are
+counted when the next one arrives. Losses are logged with a throttled warning.
 
 Processing (``hacoll_ros.core.skeleton.SkeletonIngestor``): a body whose ``frame_id`` is
 ``camera_frame`` is transformed by the static camera -> workspace extrinsic (``camera_xyz`` and
@@ -36,6 +53,7 @@ Parameters: see :data:`STATIC_PARAMS` and :func:`scene_params` (``ros2 param des
 
 from __future__ import annotations
 
+import copy
 import json
 from typing import Any, Mapping
 
@@ -54,6 +72,7 @@ from hacoll_ros.core.skeleton import (CORE_JOINTS, get_profile, IngestedSkeleton
                                       JOINT_INDEX,
                                       SkeletonCheckOptions, SkeletonIngestor,
                                       transform_from_xyz_quat, transform_from_xyz_rpy)
+from hacoll_ros.io.marker_cdr import bodies_from_marker_array_cdr
 from hacoll_ros.io.skeleton_decode import bodies_from_marker_array, bodies_from_pose_array
 from hacoll_ros.ros.conversions import skeletons_to_cloud
 from hacoll_ros.ros.params import (finite_vector, non_negative, ParameterTable, ParamSpec,
@@ -88,6 +107,11 @@ STATIC_PARAMS = (
               'config/scene.yaml', read_only=True),
     ParamSpec('marker_topic', 'body_tracking_data', "Azure-Kinect-style MarkerArray topic; "
               "'' = no MarkerArray input", read_only=True),
+    ParamSpec('queue_depth', 100, 'subscription queue depth (keep last) of the MarkerArray '
+              'input, messages', check=lambda v: None if v >= 1 else 'must be >= 1',
+              constraints='>= 1', read_only=True),
+    ParamSpec('raw_markers', True, 'read MarkerArrays from their serialized bytes with the '
+              'fast CDR reader (false: rclpy deserialization)', read_only=True),
     ParamSpec('marker_profile', 'azure_kinect', 'joint profile of the markers (marker id % 100 '
               'indexes it): azure_kinect, kinect_v2, openni or a profile YAML path',
               check=_profile_check, read_only=True),
@@ -154,6 +178,34 @@ def build_ingestor(values: Mapping[str, Any], scene: Scene,
                             grid=scene.grid if values['reject_outside_grid'] else None)
 
 
+class SequenceGapCounter:
+    """Count messages lost between one publisher and a subscription from sequence gaps.
+
+    Feed every received message's ``publication_sequence_number`` and the number of matched
+    publishers. Gaps are counted only while exactly one publisher is matched (the sequence
+    numbers of several publishers interleave and rclpy gives no publisher id to separate
+    them); everything else is counted as ``untracked``.
+    """
+
+    def __init__(self) -> None:
+        self.lost = 0
+        self.untracked = 0
+        self._last: int | None = None
+
+    def update(self, seq: int | None, publishers: int) -> int:
+        """Account for one received message; returns the messages found lost before it."""
+        if seq is None or publishers != 1:
+            self.untracked += 1
+            self._last = None
+            return 0
+        last, self._last = self._last, seq
+        if last is None or seq <= last:
+            return 0
+        gap = seq - last - 1
+        self.lost += gap
+        return gap
+
+
 class SkeletonIngestNode(Node):
     """Decode tracker messages, transform, check and publish canonical skeletons."""
 
@@ -166,14 +218,20 @@ class SkeletonIngestNode(Node):
         self.params.declare(scene_params(self._scene))
         self._ingestors = self._build_ingestors(IngestStats())
         self._counts = {'messages': 0, 'malformed': 0, 'published': 0}
+        self._gaps = SequenceGapCounter()
         self._stats_dirty = True
 
         self._pub = self.create_publisher(PointCloud2, self.params['output_topic'], SENSOR_QOS)
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
         self._subs = []
         if self.params['marker_topic']:
-            self._subs.append(self.create_subscription(
-                MarkerArray, self.params['marker_topic'], self._on_markers, SENSOR_QOS))
+            qos = copy.copy(SENSOR_QOS)
+            qos.depth = int(self.params['queue_depth'])
+            raw = bool(self.params['raw_markers'])
+            self._marker_sub = self.create_subscription(
+                MarkerArray, self.params['marker_topic'],
+                self._on_raw_markers if raw else self._on_markers, qos, raw=raw)
+            self._subs.append(self._marker_sub)
         if self.params['pose_topic']:
             self._subs.append(self.create_subscription(
                 PoseArray, self.params['pose_topic'], self._on_poses, SENSOR_QOS))
@@ -209,8 +267,23 @@ class SkeletonIngestNode(Node):
         self.get_logger().info(f'parameters changed: {sorted(changed)}')
 
     # -- input ---------------------------------------------------------------------------
-    def _on_markers(self, msg) -> None:
+    def _on_raw_markers(self, data: bytes, info: Mapping[str, Any]) -> None:
+        self._count_lost(info)
+        self._handle(data, bodies_from_marker_array_cdr, self._ingestors['marker_profile'])
+
+    def _on_markers(self, msg, info: Mapping[str, Any]) -> None:
+        self._count_lost(info)
         self._handle(msg, bodies_from_marker_array, self._ingestors['marker_profile'])
+
+    def _count_lost(self, info: Mapping[str, Any]) -> None:
+        seq = info.get('publication_sequence_number') if info else None
+        gap = self._gaps.update(seq, self._marker_sub.get_publisher_count())
+        if gap:
+            self.get_logger().warning(
+                f'{gap} message(s) lost before publication #{seq} on '
+                f'{self._marker_sub.topic_name} ({self._gaps.lost} in total): the node fell '
+                'behind (raise queue_depth) or the network dropped them',
+                throttle_duration_sec=float(self.params['log_throttle']))
 
     def _on_poses(self, msg) -> None:
         self._handle(msg, bodies_from_pose_array, self._ingestors['pose_profile'])
@@ -250,7 +323,8 @@ class SkeletonIngestNode(Node):
     def stats(self) -> dict:
         """Counters as published on ``~/stats``."""
         s = self._ingestors['marker_profile'].stats
-        return {**self._counts, 'empty_messages': s.empty_messages, 'accepted': s.accepted,
+        return {**self._counts, 'lost': self._gaps.lost, 'loss_untracked': self._gaps.untracked,
+                'empty_messages': s.empty_messages, 'accepted': s.accepted,
                 'rejected': dict(s.rejected), 'total_rejected': s.total_rejected}
 
     def _publish_stats(self) -> None:

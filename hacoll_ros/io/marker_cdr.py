@@ -1,0 +1,286 @@
+"""Fast reader of serialized ``visualization_msgs/msg/MarkerArray`` (CDR) for skeleton ingestion.
+
+Reads only what ingestion needs per marker - ``header.stamp``, ``header.frame_id``, ``id``,
+``type``, ``action``, ``pose.position`` - and skips every other field without building Python
+objects, which is about an order of magnitude cheaper than a full deserialization (rclpy's or
+rosbags'). Imports no rclpy.
+
+Wire format (ROS 2 Jazzy, plain XCDR1 as written by rmw_fastrtps / rmw_cyclonedds and stored
+in rosbag2 ``cdr`` bags): a 4-byte encapsulation header (``00 00`` big endian, ``00 01`` little
+endian, then two option bytes), then the payload; primitives are aligned to their size (at most
+8) relative to the payload start. Strings are a uint32 length counting the terminating NUL,
+then the bytes; sequences a uint32 count, then the elements. The Jazzy ``Marker`` field order:
+
+    header (stamp: int32 sec, uint32 nanosec; string frame_id), string ns, int32 id,
+    int32 type, int32 action, Pose pose (7 float64), Vector3 scale (3 float64),
+    ColorRGBA color (4 float32), Duration lifetime (int32, uint32), bool frame_locked,
+    Point[] points, ColorRGBA[] colors, string texture_resource,
+    sensor_msgs/CompressedImage texture (Header, string format, uint8[] data),
+    UVCoordinate[] uv_coordinates (2 float32 each), string text, string mesh_resource,
+    MeshFile mesh_file (string filename, uint8[] data), bool mesh_use_embedded_materials
+
+Markers whose variable-length tail is minimal (empty sequences, empty strings - what body
+trackers send) are read with one precompiled ``struct`` per marker; any other marker goes
+through the general field-by-field walk. A buffer that is truncated, has an unknown
+encapsulation or counts that cannot fit raises :class:`MarkerCdrError` (a
+:class:`~hacoll_ros.core.errors.SkeletonError`), never an IndexError, a huge allocation or a
+hang: every marker consumes at least :data:`MIN_MARKER_BYTES` and every count is checked
+against the bytes left.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import struct
+from typing import MutableMapping
+
+import numpy as np
+
+from hacoll_ros.core.errors import SkeletonError
+from hacoll_ros.core.skeleton import DecodedBody, SkeletonProfile
+from hacoll_ros.io.skeleton_decode import group_markers
+
+__all__ = ['MarkerCdrError', 'MarkerFields', 'MIN_MARKER_BYTES', 'bodies_from_marker_array_cdr',
+           'parse_marker_array_cdr']
+
+#: Encapsulation identifiers (first two bytes) -> struct byte order.
+_ENCAPSULATION = {b'\x00\x00': '>', b'\x00\x01': '<'}
+_HDR = 4  # encapsulation header bytes; alignment is relative to the payload after it
+
+#: Fewest bytes a serialized Marker can take (every string/sequence empty, no padding).
+MIN_MARKER_BYTES = 4 + 4 + 4 + 4 + 12 + 56 + 24 + 16 + 8 + 1 + 4 + 4 + 4 + 8 + 4 + 4 + 4 + 4 \
+    + 4 + 4 + 4 + 4 + 1
+
+# Minimal tail, from the 8-aligned start of pose to the end of the marker (185 bytes):
+# position (3d) | orientation, scale, color, lifetime, frame_locked, pad | points count |
+# colors count | texture_resource len, NUL, pad | texture stamp | texture frame_id len, NUL, pad
+# | format len, NUL, pad | data count | uv count | text len, NUL, pad | mesh_resource len, NUL,
+# pad | mesh filename len, NUL, pad | mesh data count | mesh_use_embedded_materials
+_TAIL = '3d32x24x16x8x1x3xIII4x8xI4xI4xIII4xI4xI4xI1x'
+_TAIL_BYTES = 185
+#: points, colors, texture_resource, texture.frame_id, format, texture.data, uv, text,
+#: mesh_resource, mesh_file.filename, mesh_file.data of a minimal tail (strings hold a NUL).
+_MINIMAL_TAIL = (0, 0, 1, 1, 1, 0, 0, 1, 1, 1, 0)
+
+
+class MarkerCdrError(SkeletonError):
+    """A serialized MarkerArray is malformed (truncated, bad encapsulation, impossible count)."""
+
+
+@dataclass(frozen=True, eq=False)
+class MarkerFields:
+    """Per-marker fields of one MarkerArray, message order.
+
+    Parameters
+    ----------
+    ids, types, actions
+        ``id``, ``type``, ``action``, int64 arrays of shape (N,).
+    frame_ids
+        ``header.frame_id`` per marker.
+    stamps_ns
+        ``header.stamp`` per marker, integer nanoseconds.
+    positions
+        ``pose.position``, metres, float64 (N, 3).
+
+    """
+
+    ids: np.ndarray
+    types: np.ndarray
+    actions: np.ndarray
+    frame_ids: list[str]
+    stamps_ns: list[int]
+    positions: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.ids.size)
+
+
+class _Layout:
+    """Precompiled structs of one byte order."""
+
+    def __init__(self, order: str) -> None:
+        self.u32 = struct.Struct(order + 'I')
+        self.header = struct.Struct(order + 'iII')        # sec, nanosec, frame_id length
+        self.ids = struct.Struct(order + '3i')
+        self.ns_ids = struct.Struct(order + 'I4x3i')      # ns length 1 (''), then id/type/action
+        self.point = struct.Struct(order + '3d')
+        self.tail = struct.Struct(order + _TAIL)
+
+
+_LAYOUTS = {order: _Layout(order) for order in ('<', '>')}
+
+
+def _fail(what: str, p: int, n: int) -> MarkerCdrError:
+    return MarkerCdrError(f'malformed MarkerArray CDR: {what} at byte {p} of {n}')
+
+
+def _skip_string(lay: _Layout, buf: bytes, p: int, n: int, what: str) -> int:
+    p += -p & 3
+    if p + 4 > n:
+        raise _fail(f'truncated before {what}', p, n)
+    (length,) = lay.u32.unpack_from(buf, p)
+    p += 4 + length
+    if p > n:
+        raise _fail(f'{what} of {length} bytes runs past the end', p - length, n)
+    return p
+
+
+def _skip_sequence(lay: _Layout, buf: bytes, p: int, n: int, item: int, align: int,
+                   what: str) -> int:
+    p += -p & 3
+    if p + 4 > n:
+        raise _fail(f'truncated before {what}', p, n)
+    (count,) = lay.u32.unpack_from(buf, p)
+    p += 4
+    if count:
+        if align == 8:
+            p += (_HDR - p) & 7
+        p += count * item
+        if p > n:
+            raise _fail(f'{what} of {count} elements runs past the end', p - count * item, n)
+    return p
+
+
+def _skip_tail(lay: _Layout, buf: bytes, p: int, n: int) -> int:
+    """General walk from the end of ``frame_locked`` to the end of the marker."""
+    p = _skip_sequence(lay, buf, p, n, 24, 8, 'points')
+    p = _skip_sequence(lay, buf, p, n, 16, 4, 'colors')
+    p = _skip_string(lay, buf, p, n, 'texture_resource')
+    p += -p & 3
+    p += 8                                                  # texture.header.stamp
+    p = _skip_string(lay, buf, p, n, 'texture.header.frame_id')
+    p = _skip_string(lay, buf, p, n, 'texture.format')
+    p = _skip_sequence(lay, buf, p, n, 1, 1, 'texture.data')
+    p = _skip_sequence(lay, buf, p, n, 8, 4, 'uv_coordinates')
+    p = _skip_string(lay, buf, p, n, 'text')
+    p = _skip_string(lay, buf, p, n, 'mesh_resource')
+    p = _skip_string(lay, buf, p, n, 'mesh_file.filename')
+    p = _skip_sequence(lay, buf, p, n, 1, 1, 'mesh_file.data')
+    p += 1                                                  # mesh_use_embedded_materials
+    if p > n:
+        raise _fail('truncated in mesh_use_embedded_materials', p - 1, n)
+    return p
+
+
+def _decode_str(raw: bytes, p: int, n: int) -> str:
+    if raw.endswith(b'\x00'):
+        raw = raw[:-1]
+    try:
+        return raw.decode('utf-8')
+    except UnicodeDecodeError as exc:
+        raise _fail(f'frame_id is not UTF-8 ({exc.reason})', p, n) from None
+
+
+def parse_marker_array_cdr(data: bytes | bytearray | memoryview) -> MarkerFields:
+    """Read the ingestion fields of every marker of a serialized MarkerArray.
+
+    Parameters
+    ----------
+    data
+        The serialized message including its 4-byte encapsulation header (what a raw rclpy
+        subscription, ``rclpy.serialization.serialize_message`` or a rosbag2 ``cdr`` record
+        gives).
+
+    Returns
+    -------
+    MarkerFields
+        Stamp, frame, id, type, action and position of each marker, message order.
+
+    Raises
+    ------
+    MarkerCdrError
+        Truncated buffer, unknown encapsulation, a count or length that cannot fit.
+
+    """
+    buf = bytes(data)
+    n = len(buf)
+    if n < _HDR + 4:
+        raise _fail(f'message of {n} bytes is shorter than header and marker count', 0, n)
+    lay = _LAYOUTS.get(buf[:2])
+    if lay is None:
+        order = _ENCAPSULATION.get(buf[:2])
+        if order is None:
+            raise MarkerCdrError(f'malformed MarkerArray CDR: unsupported encapsulation '
+                                 f'{buf[:2].hex()} (expected plain CDR 0000 or 0001)')
+        lay = _LAYOUTS[order]
+    (count,) = lay.u32.unpack_from(buf, _HDR)
+    p = _HDR + 4
+    if count * MIN_MARKER_BYTES > n - p:
+        raise _fail(f'{count} markers cannot fit in {n - p} bytes', _HDR, n)
+    ids = [0] * count
+    types = [0] * count
+    actions = [0] * count
+    frames = [''] * count
+    stamps = [0] * count
+    points = [(0.0, 0.0, 0.0)] * count
+    names: dict[bytes, str] = {}
+    header, ns_ids, tail = lay.header, lay.ns_ids, lay.tail
+    tail_size = _TAIL_BYTES
+    minimal = _MINIMAL_TAIL
+    try:
+        for k in range(count):
+            p += -p & 3
+            sec, nsec, flen = header.unpack_from(buf, p)
+            p += 12
+            end = p + flen
+            if end > n:
+                raise _fail(f'frame_id of {flen} bytes runs past the end', p, n)
+            raw = buf[p:end]
+            frame = names.get(raw)
+            if frame is None:
+                frame = names[raw] = _decode_str(raw, p, n)
+            p = end + (-end & 3)
+            nslen, mid, mtype, action = ns_ids.unpack_from(buf, p)
+            if nslen == 1:
+                p += 20
+            else:
+                p = _skip_string(lay, buf, p, n, 'ns')
+                p += -p & 3
+                mid, mtype, action = lay.ids.unpack_from(buf, p)
+                p += 12
+            p += (_HDR - p) & 7                              # pose: float64, 8-aligned
+            if p + tail_size <= n:
+                t = tail.unpack_from(buf, p)
+                if t[3:] == minimal:
+                    p += tail_size
+                    x, y, z = t[0], t[1], t[2]
+                else:
+                    x, y, z = t[0], t[1], t[2]
+                    p = _skip_tail(lay, buf, p + 105, n)
+            else:
+                x, y, z = lay.point.unpack_from(buf, p)
+                p = _skip_tail(lay, buf, p + 105, n)
+            ids[k] = mid
+            types[k] = mtype
+            actions[k] = action
+            frames[k] = frame
+            stamps[k] = sec * 1_000_000_000 + nsec
+            points[k] = (x, y, z)
+    except struct.error as exc:
+        raise _fail(f'truncated in marker {k} ({exc})', p, n) from None
+    if p > n:
+        raise _fail(f'truncated in marker {count - 1}', p, n)
+    positions = np.array(points, dtype=float).reshape(count, 3)
+    return MarkerFields(np.array(ids, dtype=np.int64), np.array(types, dtype=np.int64),
+                        np.array(actions, dtype=np.int64), frames, stamps, positions)
+
+
+def bodies_from_marker_array_cdr(data: bytes | bytearray | memoryview, profile: SkeletonProfile,
+                                 stats: MutableMapping[str, int] | None = None
+                                 ) -> list[DecodedBody]:
+    """Bodies of a serialized Azure-Kinect-style MarkerArray, sorted by body id.
+
+    Same result as :func:`hacoll_ros.io.skeleton_decode.bodies_from_marker_array` on the
+    deserialized message (both use :func:`~hacoll_ros.io.skeleton_decode.group_markers`).
+
+    Raises
+    ------
+    MarkerCdrError
+        The buffer is not a well-formed serialized MarkerArray.
+
+    """
+    fields = parse_marker_array_cdr(data)
+    if not len(fields):
+        return []
+    return group_markers(fields.ids, fields.actions, fields.frame_ids, fields.stamps_ns,
+                         fields.positions, profile, stats)
