@@ -1,0 +1,218 @@
+"""The raw CDR MarkerArray reader against rclpy's (and rosbags') deserialization.
+
+References: rclpy's ``serialize_message``/``deserialize_message`` (Fast CDR typesupport) and
+:func:`bodies_from_marker_array` on the deserialized message; rosbags' own CDR serializer for
+big-endian bytes; the bundled bag read with the ``mcap`` library.
+"""
+
+from pathlib import Path
+
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point
+from mcap.reader import make_reader
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.typesys import get_typestore, Stores
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray, UVCoordinate
+
+from hacoll_ros.core.errors import HacollError
+from hacoll_ros.core.skeleton import get_profile
+from hacoll_ros.io.marker_cdr import (bodies_from_marker_array_cdr, MarkerCdrError,
+                                      parse_marker_array_cdr)
+from hacoll_ros.io.skeleton_decode import bodies_from_marker_array
+
+REPO = Path(__file__).resolve().parents[2]
+AZURE = get_profile('azure_kinect')
+OPENNI = get_profile('openni')
+TYPE = 'visualization_msgs/msg/MarkerArray'
+FRAMES = ['depth_camera_link', 'world', 'cämera/ß', '']
+
+
+def random_marker(rng, body_id, joint, frame, stamp, fancy):
+    """One marker; ``fancy`` fills the fields the reader skips."""
+    m = Marker()
+    m.header.frame_id = frame
+    m.header.stamp = stamp
+    m.id = int(body_id * 100 + joint)
+    m.type = int(rng.choice([Marker.SPHERE, Marker.CUBE, Marker.ARROW, Marker.LINE_STRIP,
+                             Marker.TEXT_VIEW_FACING, Marker.MESH_RESOURCE]))
+    m.action = int(rng.choice([Marker.ADD, Marker.ADD, Marker.ADD, Marker.DELETE,
+                               Marker.DELETEALL]))
+    m.pose.position.x, m.pose.position.y, m.pose.position.z = rng.normal(size=3).tolist()
+    m.pose.orientation.w = 1.0
+    m.scale.x = m.scale.y = m.scale.z = 0.05
+    m.color.r, m.color.a = 0.5, 1.0
+    m.lifetime.nanosec = 250_000_000
+    if fancy:
+        k = int(rng.integers(0, 4))
+        m.ns = 'ns' * int(rng.integers(0, 5))
+        m.frame_locked = bool(rng.integers(0, 2))
+        m.points = [Point(x=float(v)) for v in rng.normal(size=k)]
+        m.colors = [ColorRGBA(r=float(v)) for v in rng.random(int(rng.integers(0, 3)))]
+        m.texture_resource = 'embedded://tex' if rng.random() < 0.5 else ''
+        m.texture.header.frame_id = 'tex_frame' * int(rng.integers(0, 2))
+        m.texture.format = 'png' if rng.random() < 0.5 else ''
+        m.texture.data = rng.integers(0, 256, size=int(rng.integers(0, 7))).tolist()
+        m.uv_coordinates = [UVCoordinate(u=float(u), v=0.5)
+                            for u in rng.random(int(rng.integers(0, 3)))]
+        m.text = 'hello' * int(rng.integers(0, 3))
+        m.mesh_resource = 'package://x/y.stl' if rng.random() < 0.3 else ''
+        m.mesh_file.filename = 'y.dae' * int(rng.integers(0, 2))
+        m.mesh_file.data = rng.integers(0, 256, size=int(rng.integers(0, 9))).tolist()
+        m.mesh_use_embedded_materials = bool(rng.integers(0, 2))
+    return m
+
+
+def random_array(rng):
+    """Several bodies, DELETE markers, other types, ids beyond the profile, duplicates."""
+    msg = MarkerArray()
+    n_bodies = int(rng.integers(0, 4))
+    fancy_msg = rng.random() < 0.6
+    for body_id in rng.choice(np.arange(0, 10), size=n_bodies, replace=False).tolist():
+        frame = FRAMES[int(rng.integers(0, len(FRAMES)))]
+        stamp = Time(sec=int(rng.integers(0, 2**31)), nanosec=int(rng.integers(0, 10**9)))
+        joints = rng.permutation(40)[:int(rng.integers(1, 40))]
+        for j in joints.tolist():
+            if rng.random() < 0.05:
+                frame = FRAMES[int(rng.integers(0, len(FRAMES)))]
+            fancy = fancy_msg and rng.random() < 0.5
+            msg.markers.append(random_marker(rng, body_id, j, frame, stamp, fancy))
+            if rng.random() < 0.05:  # a duplicate of this joint
+                msg.markers.append(random_marker(rng, body_id, j, frame, stamp, fancy))
+    if rng.random() < 0.1:
+        msg.markers.append(random_marker(rng, -1, 5, 'world', Time(), False))
+    return msg
+
+
+def assert_same_bodies(got, want):
+    assert [b.body_id for b in got] == [b.body_id for b in want]
+    for g, w in zip(got, want):
+        assert g.frame_id == w.frame_id
+        assert g.stamp_ns == w.stamp_ns
+        np.testing.assert_array_equal(g.provided, w.provided)
+        np.testing.assert_array_equal(g.positions, w.positions)  # bit-exact, NaN = NaN
+
+
+def test_fields_equal_rclpy_message_on_generated_arrays():
+    rng = np.random.default_rng(11)
+    for _ in range(150):
+        msg = random_array(rng)
+        data = serialize_message(msg)
+        f = parse_marker_array_cdr(data)
+        ref = deserialize_message(data, MarkerArray).markers
+        assert len(f) == len(ref)
+        assert f.ids.tolist() == [m.id for m in ref]
+        assert f.types.tolist() == [m.type for m in ref]
+        assert f.actions.tolist() == [m.action for m in ref]
+        assert f.frame_ids == [m.header.frame_id for m in ref]
+        assert f.stamps_ns == [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in ref]
+        want = [[m.pose.position.x, m.pose.position.y, m.pose.position.z] for m in ref]
+        np.testing.assert_array_equal(f.positions, np.array(want).reshape(-1, 3))
+
+
+@pytest.mark.parametrize('profile', [AZURE, OPENNI], ids=['azure', 'openni'])
+def test_bodies_equal_rclpy_path_on_generated_arrays(profile):
+    rng = np.random.default_rng(12)
+    fast_stats, ref_stats = {}, {}
+    for _ in range(150):
+        data = serialize_message(random_array(rng))
+        assert_same_bodies(bodies_from_marker_array_cdr(data, profile, fast_stats),
+                           bodies_from_marker_array(deserialize_message(data, MarkerArray),
+                                                    profile, ref_stats))
+    assert fast_stats == ref_stats
+    assert fast_stats['ignored_markers'] > 0 and fast_stats['duplicate_markers'] > 0
+
+
+def test_empty_array():
+    data = serialize_message(MarkerArray())
+    assert len(parse_marker_array_cdr(data)) == 0
+    assert bodies_from_marker_array_cdr(data, AZURE) == []
+
+
+def test_big_endian_bytes_from_rosbags_serializer():
+    store = get_typestore(Stores.ROS2_JAZZY)
+    rng = np.random.default_rng(13)
+    for _ in range(40):
+        msg = random_array(rng)
+        little = serialize_message(msg)
+        big = bytes(store.serialize_cdr(store.deserialize_cdr(little, TYPE), TYPE,
+                                        little_endian=False))
+        assert big[:2] == b'\x00\x00'
+        assert_same_bodies(bodies_from_marker_array_cdr(big, AZURE),
+                           bodies_from_marker_array(msg, AZURE))
+
+
+def test_real_bag_messages_read_with_mcap():
+    path = REPO / 'bags' / 'short' / 'trial_00' / 'trial_00_0.mcap'
+    n = bodies = 0
+    with open(path, 'rb') as fh:
+        for schema, channel, message in make_reader(fh).iter_messages():
+            assert schema.name == TYPE and channel.message_encoding == 'cdr'
+            got = bodies_from_marker_array_cdr(message.data, AZURE)
+            assert_same_bodies(got, bodies_from_marker_array(
+                deserialize_message(message.data, MarkerArray), AZURE))
+            n += 1
+            bodies += len(got)
+    assert n > 100 and bodies > 100
+
+
+def _fancy_pair():
+    rng = np.random.default_rng(14)
+    msg = MarkerArray()
+    for j in range(2):
+        msg.markers.append(random_marker(rng, 1, j, 'depth_camera_link', Time(sec=3), True))
+    msg.markers[0].points = [Point(x=1.0), Point(y=2.0)]
+    msg.markers[1].text = 'some text'
+    return serialize_message(msg)
+
+
+def test_every_truncation_raises_a_clear_error():
+    data = _fancy_pair()
+    for n in range(len(data) - 1):
+        with pytest.raises(MarkerCdrError, match='malformed MarkerArray CDR'):
+            parse_marker_array_cdr(data[:n])
+    parse_marker_array_cdr(data)
+
+
+def _patch_u32(data, offset, value):
+    return data[:offset] + int(value).to_bytes(4, 'little') + data[offset + 4:]
+
+
+def test_impossible_counts_and_bad_headers_raise():
+    data = _fancy_pair()
+    cases = {
+        'bad encapsulation': b'\x00\x03' + data[2:],
+        'huge marker count': _patch_u32(data, 4, 2**32 - 1),
+        'huge frame_id length': _patch_u32(data, 16, 2**31),
+        'not utf-8': serialize_message(MarkerArray(markers=[Marker()]))[:16]
+        + b'\x02\x00\x00\x00\xff\x00' + serialize_message(MarkerArray(markers=[Marker()]))[22:],
+    }
+    for what, buf in cases.items():
+        with pytest.raises(MarkerCdrError):
+            parse_marker_array_cdr(buf)
+    assert issubclass(MarkerCdrError, HacollError)
+    # A count in the skipped tail that runs past the end: Marker.points. frame_id of 17
+    # characters, ns empty: points count at byte 168 (see the layout in marker_cdr).
+    m = Marker(points=[Point(), Point()])
+    m.header.frame_id = 'depth_camera_link'
+    good = serialize_message(MarkerArray(markers=[m]))
+    assert int.from_bytes(good[168:172], 'little') == 2
+    assert len(parse_marker_array_cdr(good)) == 1
+    with pytest.raises(MarkerCdrError, match='points'):
+        parse_marker_array_cdr(_patch_u32(good, 168, 10**8))
+
+
+def test_random_corruption_never_escapes_as_another_error():
+    rng = np.random.default_rng(15)
+    data = bytearray(_fancy_pair())
+    for _ in range(3000):
+        buf = bytearray(data)
+        for i in rng.integers(4, len(buf), size=int(rng.integers(1, 4))):
+            buf[i] = int(rng.integers(0, 256))
+        try:
+            fields = parse_marker_array_cdr(buf)
+        except MarkerCdrError:
+            continue
+        assert len(fields) <= len(buf) // 186
