@@ -6,6 +6,7 @@ fixed-axis rotation), the camera-frame input is made from them with the inverse 
 
 import json
 import math
+import time
 
 from geometry_msgs.msg import Pose, PoseArray
 import numpy as np
@@ -14,6 +15,7 @@ import rclpy
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
@@ -21,8 +23,9 @@ import yaml
 from visualization_msgs.msg import Marker, MarkerArray
 
 from hacoll_ros.core.skeleton import BONES, get_profile, JOINT_INDEX
+from hacoll_ros.nodes.skeleton_ingest import SequenceGapCounter
 from hacoll_ros.ros.conversions import cloud_to_skeletons, ns_to_stamp, stamp_to_ns
-from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
+from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
 from support.ros import spin_until, start_node, stop_process, write_params
 
 CAM_XYZ = [1.1, -0.4, 0.8]
@@ -295,3 +298,90 @@ def test_bad_start_parameter_exits_with_reason(tmp_path):
     finally:
         stop_process(proc)
     assert 'max_bone_length' in log.read_text()
+
+
+def test_sequence_gap_counter():
+    c = SequenceGapCounter()
+    assert [c.update(s, 1) for s in (1, 2, 5, 6, 10)] == [0, 0, 2, 0, 3]
+    assert c.lost == 5 and c.untracked == 0
+    assert c.update(1, 1) == 0          # restarted publisher: no loss, tracking restarts
+    assert c.update(3, 1) == 1
+    assert c.update(9, 2) == 0          # two publishers: nothing counted ...
+    assert c.update(4, 2) == 0
+    assert c.update(None, 1) == 0       # ... nor without a sequence number
+    assert c.update(20, 1) == 0         # first tracked message after untracked ones
+    assert c.update(22, 1) == 1
+    assert (c.lost, c.untracked) == (7, 3)
+
+
+@pytest.mark.parametrize('raw, depth, rate', [(True, 100, 300.0), (False, 100, 300.0),
+                                              (True, 1, None)],
+                         ids=['raw-300Hz', 'rclpy-300Hz', 'raw-depth1-flood'])
+def test_burst_is_received_or_counted_lost(tmp_path, ros_node, raw, depth, rate):
+    """N MarkerArrays at a high rate from a reliable publisher: received + lost == published."""
+    name = 'burst_ingest'
+    params = write_params(tmp_path, name, {
+        'scene_file': str(_scene(tmp_path)), 'marker_topic': 'burst_in', 'pose_topic': '',
+        'output_topic': '/burst/skeleton', 'queue_depth': depth, 'raw_markers': raw,
+        'stats_period': 0.05})
+    log = tmp_path / 'burst.log'
+    proc = start_node('skeleton_ingest', '-r', f'__node:={name}', params_file=params,
+                      log_path=log)
+    pub = ros_node.create_publisher(MarkerArray, 'burst_in', COMMAND_QOS)
+    stats = {}
+    sub = ros_node.create_subscription(String, f'/{name}/stats',
+                                       lambda m: stats.update(json.loads(m.data)), LATCHED_QOS)
+    rng = np.random.default_rng(6)
+    frames = [serialize_message(marker_array(
+        {1: _world_to_cam(plausible_skeleton(rng, [0.1, 0.2, 0.0]))}, 'cam', 1000 + k))
+        for k in range(20)]
+    sent = 0
+
+    def publish():
+        nonlocal sent
+        pub.publish(frames[sent % len(frames)])
+        sent += 1
+
+    def seen():
+        return stats['messages'] + stats['lost']
+
+    try:
+        assert spin_until(ros_node, lambda: bool(stats) and pub.get_subscription_count() > 0,
+                          30.0), log.read_text()
+        # Warm up until the node tracks sequence numbers (it has discovered our publisher).
+        for _ in range(50):
+            publish()
+            if spin_until(ros_node, lambda: stats['messages'] > stats['loss_untracked'], 0.2):
+                break
+        assert stats['messages'] > stats['loss_untracked'], stats
+        spin_until(ros_node, lambda: seen() == sent, 5.0)
+        base = dict(stats)
+        n0 = sent
+        n_burst = 600
+        start = time.perf_counter()
+        for k in range(n_burst):
+            publish()
+            if rate is not None:
+                delay = start + (k + 1) / rate - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+        # Slow sentinels until everything sent is accounted for: the last one received exposes
+        # every loss before it.
+        for _ in range(50):
+            if spin_until(ros_node, lambda: seen() - base['messages'] - base['lost']
+                          == sent - n0, 0.3):
+                break
+            publish()
+        received = stats['messages'] - base['messages']
+        lost = stats['lost'] - base['lost']
+        assert received + lost == sent - n0, (stats, base, sent, n0)
+        assert stats['loss_untracked'] == base['loss_untracked']
+        assert stats['malformed'] == 0
+        assert stats['accepted'] - base['accepted'] == received  # one good body per message
+        if rate is None:
+            assert lost > 0  # a depth-1 queue cannot hold a flood: the loss is visible
+        assert proc.poll() is None, log.read_text()
+    finally:
+        ros_node.destroy_subscription(sub)
+        ros_node.destroy_publisher(pub)
+        assert stop_process(proc) == 0, log.read_text()
