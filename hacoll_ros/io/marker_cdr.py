@@ -19,9 +19,11 @@ then the bytes; sequences a uint32 count, then the elements. The Jazzy ``Marker`
     UVCoordinate[] uv_coordinates (2 float32 each), string text, string mesh_resource,
     MeshFile mesh_file (string filename, uint8[] data), bool mesh_use_embedded_materials
 
-Markers whose variable-length tail is minimal (empty sequences, empty strings - what body
-trackers send) are read with one precompiled ``struct`` per marker; any other marker goes
-through the general field-by-field walk. A buffer that is truncated, has an unknown
+A body tracker's markers share one layout (same frame_id and ns, empty strings and sequences
+in the tail): once one such marker has been walked with precompiled ``struct`` objects, the run of
+markers laid out alike after it is checked (every length and count) and read with one numpy
+gather. Any other marker
+goes through the general field-by-field walk. A buffer that is truncated, has an unknown
 encapsulation or counts that cannot fit raises :class:`MarkerCdrError` (a
 :class:`~hacoll_ros.core.errors.SkeletonError`), never an IndexError, a huge allocation or a
 hang: every marker consumes at least :data:`MIN_MARKER_BYTES` and every count is checked
@@ -32,7 +34,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import struct
-from typing import MutableMapping
+from typing import MutableMapping, NamedTuple
 
 import numpy as np
 
@@ -171,7 +173,108 @@ def _decode_str(raw: bytes, p: int, n: int) -> str:
         raise _fail(f'frame_id is not UTF-8 ({exc.reason})', p, n) from None
 
 
-def parse_marker_array_cdr(data: bytes | bytearray | memoryview) -> MarkerFields:
+class _Row(NamedTuple):
+    """One marker as walked by :func:`_read_marker` (offsets relative to ``start``)."""
+
+    start: int          # 4-aligned first byte
+    end: int            # byte after the marker
+    sec: int
+    nanosec: int
+    frame: str
+    id: int
+    type: int
+    action: int
+    x: float
+    y: float
+    z: float
+    frame_end: int      # end of the frame_id bytes
+    ns: int             # ns length field
+    ns_end: int         # end of the ns bytes
+    ids: int            # id, type, action
+    pose: int
+    minimal: bool       # the tail after the pose is minimal (empty strings and sequences)
+
+
+def _read_marker(lay: _Layout, buf: bytes, p: int, n: int, names: dict[bytes, str]) -> _Row:
+    """Walk one marker from its (unaligned) start ``p``."""
+    p += -p & 3
+    start = p
+    sec, nsec, flen = lay.header.unpack_from(buf, p)
+    p += 12
+    end = p + flen
+    if end > n:
+        raise _fail(f'frame_id of {flen} bytes runs past the end', p, n)
+    raw = buf[p:end]
+    frame = names.get(raw)
+    if frame is None:
+        frame = names[raw] = _decode_str(raw, p, n)
+    ns = end + (-end & 3)
+    nslen, mid, mtype, action = lay.ns_ids.unpack_from(buf, ns)
+    if nslen == 1:
+        ns_end = ns + 5
+        p = ns + 8
+    else:
+        p = ns_end = _skip_string(lay, buf, ns, n, 'ns')
+        p += -p & 3
+        mid, mtype, action = lay.ids.unpack_from(buf, p)
+    ids = p
+    p += 12
+    p += (_HDR - p) & 7                                      # pose: float64, 8-aligned
+    pose = p
+    minimal = False
+    if p + _TAIL_BYTES <= n:
+        t = lay.tail.unpack_from(buf, p)
+        x, y, z = t[0], t[1], t[2]
+        minimal = t[3:] == _MINIMAL_TAIL
+    else:
+        x, y, z = lay.point.unpack_from(buf, p)
+    p = p + _TAIL_BYTES if minimal else _skip_tail(lay, buf, p + 105, n)
+    return _Row(start, p, sec, nsec, frame, mid, mtype, action, x, y, z, end - start,
+                ns - start, ns_end - start, ids - start, pose - start, minimal)
+
+
+# Offsets (from the pose) of the 11 counts/lengths of a minimal tail, see _TAIL.
+_TAIL_COUNT_OFFSETS = np.array([108, 112, 116, 132, 140, 148, 152, 156, 164, 172, 180])
+_MINIMAL_TAIL_U32 = np.array(_MINIMAL_TAIL, dtype=np.uint32)
+_MIN_UNIFORM = 4        # fewest markers worth one numpy gather
+_MAX_GATHERS = 4        # per message; then the walk goes on marker by marker
+
+
+def _uniform(order: str, buf: bytes, stride: int, count: int, tmpl: _Row
+             ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorized read of up to ``count`` markers laid out like ``tmpl``, every ``stride`` bytes.
+
+    The frame_id and ns (lengths and bytes) and the 11 tail counts of every marker are checked
+    against the template (whose tail is minimal). Equal field lengths and an 8-byte multiple
+    ``stride`` mean equal alignment padding, so the constant stride is exact for the leading
+    run of markers that pass. Returns ``(m, id/type/action (m, 3) int64, positions (m, 3),
+    stamps_ns (m,) int64)`` for that run (m >= 1: the template itself).
+    """
+    size = tmpl.end - tmpl.start
+    count = min(count, (len(buf) - tmpl.start - size) // stride + 1)
+    cols = np.concatenate([
+        np.arange(0, 8),                                 # stamp
+        np.arange(tmpl.ids, tmpl.ids + 12),              # id, type, action
+        np.arange(tmpl.pose, tmpl.pose + 24),            # position
+        (tmpl.pose + _TAIL_COUNT_OFFSETS[:, None] + np.arange(4)).ravel(),
+        np.arange(8, tmpl.frame_end),                    # frame_id length and bytes
+        np.arange(tmpl.ns, tmpl.ns_end),                 # ns length and bytes
+    ])
+    starts = tmpl.start + stride * np.arange(count)
+    block = np.frombuffer(buf, dtype=np.uint8)[starts[:, None] + cols[None, :]]
+    counts = np.ascontiguousarray(block[:, 44:88]).view(order + 'u4')
+    ok = (block[:, 88:] == block[0, 88:]).all(axis=1) & (counts == _MINIMAL_TAIL_U32).all(axis=1)
+    m = count if ok.all() else int(np.argmin(ok))
+    block = block[:m]
+    sec = np.ascontiguousarray(block[:, 0:4]).view(order + 'i4')[:, 0].astype(np.int64)
+    nsec = np.ascontiguousarray(block[:, 4:8]).view(order + 'u4')[:, 0].astype(np.int64)
+    ids = np.ascontiguousarray(block[:, 8:20]).view(order + 'i4').astype(np.int64)
+    pos = np.ascontiguousarray(block[:, 20:44]).view(order + 'f8').astype(float)
+    return m, ids, pos, sec * 1_000_000_000 + nsec
+
+
+def parse_marker_array_cdr(data: bytes | bytearray | memoryview,
+                           vectorized: bool = True) -> MarkerFields:
     """Read the ingestion fields of every marker of a serialized MarkerArray.
 
     Parameters
@@ -180,6 +283,10 @@ def parse_marker_array_cdr(data: bytes | bytearray | memoryview) -> MarkerFields
         The serialized message including its 4-byte encapsulation header (what a raw rclpy
         subscription, ``rclpy.serialization.serialize_message`` or a rosbag2 ``cdr`` record
         gives).
+    vectorized
+        Read runs of markers that share one layout (same frame_id and ns, minimal tail - a
+        body tracker's output) with one numpy gather; False walks every marker (same result;
+        for tests and benchmarks).
 
     Returns
     -------
@@ -196,73 +303,65 @@ def parse_marker_array_cdr(data: bytes | bytearray | memoryview) -> MarkerFields
     n = len(buf)
     if n < _HDR + 4:
         raise _fail(f'message of {n} bytes is shorter than header and marker count', 0, n)
-    lay = _LAYOUTS.get(buf[:2])
-    if lay is None:
-        order = _ENCAPSULATION.get(buf[:2])
-        if order is None:
-            raise MarkerCdrError(f'malformed MarkerArray CDR: unsupported encapsulation '
-                                 f'{buf[:2].hex()} (expected plain CDR 0000 or 0001)')
-        lay = _LAYOUTS[order]
+    order = _ENCAPSULATION.get(buf[:2])
+    if order is None:
+        raise MarkerCdrError(f'malformed MarkerArray CDR: unsupported encapsulation '
+                             f'{buf[:2].hex()} (expected plain CDR 0000 or 0001)')
+    lay = _LAYOUTS[order]
     (count,) = lay.u32.unpack_from(buf, _HDR)
     p = _HDR + 4
     if count * MIN_MARKER_BYTES > n - p:
         raise _fail(f'{count} markers cannot fit in {n - p} bytes', _HDR, n)
-    ids = [0] * count
-    types = [0] * count
-    actions = [0] * count
-    frames = [''] * count
-    stamps = [0] * count
-    points = [(0.0, 0.0, 0.0)] * count
     names: dict[bytes, str] = {}
-    header, ns_ids, tail = lay.header, lay.ns_ids, lay.tail
-    tail_size = _TAIL_BYTES
-    minimal = _MINIMAL_TAIL
+    parts: list[_Row | tuple] = []      # walked markers and vectorized runs, message order
+    done = 0
+    gathers = _MAX_GATHERS if vectorized else 0
     try:
-        for k in range(count):
-            p += -p & 3
-            sec, nsec, flen = header.unpack_from(buf, p)
-            p += 12
-            end = p + flen
-            if end > n:
-                raise _fail(f'frame_id of {flen} bytes runs past the end', p, n)
-            raw = buf[p:end]
-            frame = names.get(raw)
-            if frame is None:
-                frame = names[raw] = _decode_str(raw, p, n)
-            p = end + (-end & 3)
-            nslen, mid, mtype, action = ns_ids.unpack_from(buf, p)
-            if nslen == 1:
-                p += 20
+        while done < count:
+            row = _read_marker(lay, buf, p, n, names)
+            p = row.end
+            stride = (p + (-p & 3)) - row.start
+            # A marker whose size is a multiple of 8 keeps the alignment phase: the markers
+            # laid out alike after it follow at a constant stride; read them in one go.
+            if gathers and row.minimal and count - done >= _MIN_UNIFORM and stride % 8 == 0:
+                gathers -= 1                          # bounded work on mixed layouts
+                run = _uniform(order, buf, stride, count - done, row)
+                parts.append((row.frame,) + run)
+                done += run[0]
+                p = row.start + (run[0] - 1) * stride + (row.end - row.start)
             else:
-                p = _skip_string(lay, buf, p, n, 'ns')
-                p += -p & 3
-                mid, mtype, action = lay.ids.unpack_from(buf, p)
-                p += 12
-            p += (_HDR - p) & 7                              # pose: float64, 8-aligned
-            if p + tail_size <= n:
-                t = tail.unpack_from(buf, p)
-                if t[3:] == minimal:
-                    p += tail_size
-                    x, y, z = t[0], t[1], t[2]
-                else:
-                    x, y, z = t[0], t[1], t[2]
-                    p = _skip_tail(lay, buf, p + 105, n)
-            else:
-                x, y, z = lay.point.unpack_from(buf, p)
-                p = _skip_tail(lay, buf, p + 105, n)
-            ids[k] = mid
-            types[k] = mtype
-            actions[k] = action
-            frames[k] = frame
-            stamps[k] = sec * 1_000_000_000 + nsec
-            points[k] = (x, y, z)
+                parts.append(row)
+                done += 1
     except struct.error as exc:
-        raise _fail(f'truncated in marker {k} ({exc})', p, n) from None
+        raise _fail(f'truncated in marker {done} ({exc})', p, n) from None
     if p > n:
         raise _fail(f'truncated in marker {count - 1}', p, n)
-    positions = np.array(points, dtype=float).reshape(count, 3)
-    return MarkerFields(np.array(ids, dtype=np.int64), np.array(types, dtype=np.int64),
-                        np.array(actions, dtype=np.int64), frames, stamps, positions)
+    return _join(parts, count)
+
+
+def _join(parts: list, count: int) -> MarkerFields:
+    """Build the fields from walked rows and vectorized runs (in message order)."""
+    ids = np.empty((count, 3), dtype=np.int64)
+    xyz = np.empty((count, 3), dtype=float)
+    frames: list[str] = []
+    stamps: list[int] = []
+    k = 0
+    for part in parts:
+        if isinstance(part, _Row):
+            ids[k] = (part.id, part.type, part.action)
+            xyz[k] = (part.x, part.y, part.z)
+            frames.append(part.frame)
+            stamps.append(part.sec * 1_000_000_000 + part.nanosec)
+            k += 1
+        else:
+            frame, m, run_ids, run_xyz, run_stamps = part
+            ids[k:k + m] = run_ids
+            xyz[k:k + m] = run_xyz
+            frames += [frame] * m
+            stamps += run_stamps.tolist()
+            k += m
+    return MarkerFields(ids[:, 0].copy(), ids[:, 1].copy(), ids[:, 2].copy(), frames, stamps,
+                        xyz)
 
 
 def bodies_from_marker_array_cdr(data: bytes | bytearray | memoryview, profile: SkeletonProfile,

@@ -95,21 +95,44 @@ def assert_same_bodies(got, want):
         np.testing.assert_array_equal(g.positions, w.positions)  # bit-exact, NaN = NaN
 
 
-def test_fields_equal_rclpy_message_on_generated_arrays():
+def assert_fields_equal_message(f, msg):
+    ref = msg.markers
+    assert len(f) == len(ref)
+    assert f.ids.tolist() == [m.id for m in ref]
+    assert f.types.tolist() == [m.type for m in ref]
+    assert f.actions.tolist() == [m.action for m in ref]
+    assert f.frame_ids == [m.header.frame_id for m in ref]
+    assert f.stamps_ns == [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in ref]
+    want = [[m.pose.position.x, m.pose.position.y, m.pose.position.z] for m in ref]
+    np.testing.assert_array_equal(f.positions, np.array(want).reshape(-1, 3))
+
+
+@pytest.mark.parametrize('vectorized', [True, False], ids=['vectorized', 'walk'])
+def test_fields_equal_rclpy_message_on_generated_arrays(vectorized):
     rng = np.random.default_rng(11)
     for _ in range(150):
-        msg = random_array(rng)
+        data = serialize_message(random_array(rng))
+        assert_fields_equal_message(parse_marker_array_cdr(data, vectorized),
+                                    deserialize_message(data, MarkerArray))
+
+
+def test_uniform_runs_around_odd_markers():
+    """Runs of tracker-like markers broken by markers with other frames or filled tails."""
+    rng = np.random.default_rng(16)
+    for _ in range(100):
+        msg = MarkerArray()
+        n = int(rng.integers(1, 70))
+        for k in range(n):
+            odd = rng.random() < 0.08
+            frame = ('depth_camera_link' if rng.random() < 0.97
+                     else FRAMES[int(rng.integers(0, len(FRAMES)))])
+            msg.markers.append(random_marker(rng, k // 32, k % 32, frame,
+                                             Time(sec=int(rng.integers(0, 9)), nanosec=k), odd))
+            msg.markers[-1].action = Marker.ADD
         data = serialize_message(msg)
-        f = parse_marker_array_cdr(data)
-        ref = deserialize_message(data, MarkerArray).markers
-        assert len(f) == len(ref)
-        assert f.ids.tolist() == [m.id for m in ref]
-        assert f.types.tolist() == [m.type for m in ref]
-        assert f.actions.tolist() == [m.action for m in ref]
-        assert f.frame_ids == [m.header.frame_id for m in ref]
-        assert f.stamps_ns == [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in ref]
-        want = [[m.pose.position.x, m.pose.position.y, m.pose.position.z] for m in ref]
-        np.testing.assert_array_equal(f.positions, np.array(want).reshape(-1, 3))
+        assert_fields_equal_message(parse_marker_array_cdr(data), msg)
+        assert_same_bodies(bodies_from_marker_array_cdr(data, AZURE),
+                           bodies_from_marker_array(msg, AZURE))
 
 
 @pytest.mark.parametrize('profile', [AZURE, OPENNI], ids=['azure', 'openni'])
@@ -168,12 +191,23 @@ def _fancy_pair():
     return serialize_message(msg)
 
 
-def test_every_truncation_raises_a_clear_error():
-    data = _fancy_pair()
-    for n in range(len(data) - 1):
-        with pytest.raises(MarkerCdrError, match='malformed MarkerArray CDR'):
-            parse_marker_array_cdr(data[:n])
-    parse_marker_array_cdr(data)
+def _tracker_like(n):
+    msg = MarkerArray()
+    for j in range(n):
+        m = Marker(id=100 + j, type=Marker.SPHERE)
+        m.header.frame_id = 'depth_camera_link'
+        m.pose.position.x = float(j)
+        msg.markers.append(m)
+    return serialize_message(msg)
+
+
+@pytest.mark.parametrize('vectorized', [True, False], ids=['vectorized', 'walk'])
+def test_every_truncation_raises_a_clear_error(vectorized):
+    for data in (_fancy_pair(), _tracker_like(6)):
+        for n in range(len(data) - 1):
+            with pytest.raises(MarkerCdrError, match='malformed MarkerArray CDR'):
+                parse_marker_array_cdr(data[:n], vectorized)
+        assert len(parse_marker_array_cdr(data, vectorized)) in (2, 6)
 
 
 def _patch_u32(data, offset, value):
@@ -204,10 +238,12 @@ def test_impossible_counts_and_bad_headers_raise():
         parse_marker_array_cdr(_patch_u32(good, 168, 10**8))
 
 
-def test_random_corruption_never_escapes_as_another_error():
+@pytest.mark.parametrize('make', [_fancy_pair, lambda: _tracker_like(8)],
+                         ids=['fancy', 'tracker'])
+def test_random_corruption_never_escapes_as_another_error(make):
     rng = np.random.default_rng(15)
-    data = bytearray(_fancy_pair())
-    for _ in range(3000):
+    data = bytearray(make())
+    for _ in range(2000):
         buf = bytearray(data)
         for i in rng.integers(4, len(buf), size=int(rng.integers(1, 4))):
             buf[i] = int(rng.integers(0, 256))
