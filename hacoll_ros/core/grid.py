@@ -111,7 +111,7 @@ class VoxelGrid:
         return self.origin + np.asarray(self.shape) * self.resolution
 
     def same_geometry(self, other: 'VoxelGrid') -> bool:
-        """True when both grids have the same frame, origin, resolution and shape."""
+        """Tell whether both grids have the same frame, origin, resolution and shape."""
         return (self.frame == other.frame and self.shape == other.shape
                 and abs(self.resolution - other.resolution) < 1e-12
                 and self._origin_key == other._origin_key)

@@ -101,7 +101,7 @@ class DemoClient(Node):
 
     # -- waiting ------------------------------------------------------------------------------
     def expired(self) -> bool:
-        """True once the demo's deadline has passed."""
+        """Tell whether the demo's deadline has passed."""
         return time.monotonic() > self.deadline
 
     def spin_for(self, seconds: float) -> None:
