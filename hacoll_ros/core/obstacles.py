@@ -46,7 +46,7 @@ class Box:
         return np.all(d <= 0.0, axis=-1)
 
     def distance(self, points: np.ndarray) -> np.ndarray:
-        """Return the signed distance (m) of points (..., 3) to the box surface; < 0 inside."""
+        """Return the signed distance in metres of points (..., 3) to the box; < 0 inside."""
         d = np.abs(np.asarray(points, dtype=float) - self.center) - 0.5 * self.size
         outside = np.linalg.norm(np.maximum(d, 0.0), axis=-1)
         inside = np.minimum(np.max(d, axis=-1), 0.0)
@@ -80,7 +80,7 @@ class Cylinder:
         return radial & (np.abs(d[..., 2]) <= 0.5 * self.height + margin)
 
     def distance(self, points: np.ndarray) -> np.ndarray:
-        """Return the signed distance (m) of points (..., 3) to the cylinder; < 0 inside."""
+        """Return the signed distance in metres of points (..., 3) to the cylinder; < 0 inside."""
         d = np.asarray(points, dtype=float) - self.center
         dr = np.hypot(d[..., 0], d[..., 1]) - self.radius
         dz = np.abs(d[..., 2]) - 0.5 * self.height
@@ -132,7 +132,7 @@ class ObstacleSet:
         return mask
 
     def distance(self, points: np.ndarray) -> np.ndarray:
-        """Return the signed distance (m) to the nearest obstacle; +inf when there are none."""
+        """Return the signed distance in metres to the nearest obstacle; +inf if there is none."""
         pts = np.asarray(points, dtype=float)
         dist = np.full(pts.shape[:-1], np.inf)
         for ob in self.obstacles:
