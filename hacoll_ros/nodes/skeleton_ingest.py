@@ -6,9 +6,10 @@ Subscribes
     message, marker id = body_id * 100 + joint index in ``marker_profile`` order, DELETE and
     DELETEALL markers ignored). Best effort, keep last ``queue_depth`` (a burst waits in the
     queue instead of being overwritten). With ``raw_markers`` (default) the node takes the
-    serialized message and reads it with :mod:`hacoll_ros.io.marker_cdr` (about 15x cheaper
-    than rclpy's deserialization of a 32-marker array); ``raw_markers: false`` uses rclpy's
-    message and :func:`~hacoll_ros.io.skeleton_decode.bodies_from_marker_array` (same result).
+    serialized message and reads it with :mod:`hacoll_ros.io.marker_cdr` (about 0.08 ms for a
+    32-marker array instead of rclpy's 1.6 ms deserialization); ``raw_markers: false`` uses
+    rclpy's message and :func:`~hacoll_ros.io.skeleton_decode.bodies_from_marker_array` (same
+    result).
 
     parameter ``pose_topic`` (``''`` = off): ``geometry_msgs/PoseArray``, one body (id 0) with
     one pose per joint of ``pose_profile`` in profile order. SENSOR_QOS.
@@ -30,16 +31,16 @@ Publishes
     (below).
 
 Lost messages (marker input): the subscription callback takes rclpy's message info, whose
-``publication_sequence_number`` (rmw_fastrtps and rmw_cyclonedds fill it; the writer's DDS
-sequence number, +1 per message) exposes every message that was published but never reached
-the callback - lost on the wire or overwritten in the subscription queue - as a gap. rclpy
-(Jazzy, 7.1) does not hand out the publisher's gid with the message, so the gaps cannot be
-attributed to a publisher: they are counted only while exactly one publisher is matched
-(``lost``); messages received while several publishers (or none known) are matched, or without
-a sequence number (an rmw that does not provide it), are counted in ``loss_untracked`` and
-contribute nothing to ``lost``. A sequence number that goes backwards (a restarted
-publisher) restarts tracking without counting. Messages lost after the last received one are
-counted when the next one arrives. Losses are logged with a throttled warning.
+``publication_sequence_number`` (the writer's DDS sequence number, +1 per message; verified
+with rmw_fastrtps_cpp, the rmw of this install; an rmw that does not provide it gives None)
+exposes every message that was published but never reached the callback - lost on the wire or
+overwritten in the subscription queue - as a gap. rclpy (Jazzy, 7.1) does not hand out the
+publisher's gid with the message, so gaps cannot be attributed to a publisher: they are
+counted only while exactly one publisher is matched (``lost``); messages received while
+several publishers (or none known) are matched, or without a sequence number, are counted in
+``loss_untracked`` and add nothing to ``lost``. A sequence number that goes backwards (a
+restarted publisher) restarts tracking without counting. Messages lost after the last received
+one are counted when the next one arrives. Losses are logged with a throttled warning.
 
 Processing (``hacoll_ros.core.skeleton.SkeletonIngestor``): a body whose ``frame_id`` is
 ``camera_frame`` is transformed by the static camera -> workspace extrinsic (``camera_xyz`` and

@@ -380,6 +380,8 @@ def test_burst_is_received_or_counted_lost(tmp_path, ros_node, raw, depth, rate)
         assert stats['accepted'] - base['accepted'] == received  # one good body per message
         if rate is None:
             assert lost > 0  # a depth-1 queue cannot hold a flood: the loss is visible
+            assert spin_until(ros_node, lambda: 'message(s) lost before publication'
+                              in log.read_text(), 5.0), log.read_text()
         assert proc.poll() is None, log.read_text()
     finally:
         ros_node.destroy_subscription(sub)
