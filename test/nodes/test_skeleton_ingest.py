@@ -288,16 +288,17 @@ def test_bad_parameters_refused_with_reason(ingest, ros_node):
     assert result.successful
 
 
-def test_bad_start_parameter_exits_with_reason(tmp_path):
+@pytest.mark.parametrize('name, value', [('max_bone_length', -2.0), ('queue_depth', 0)])
+def test_bad_start_parameter_exits_with_reason(tmp_path, name, value):
     params = write_params(tmp_path, 'skeleton_ingest', {'scene_file': str(_scene(tmp_path)),
-                                                        'max_bone_length': -2.0})
+                                                        name: value})
     log = tmp_path / 'bad.log'
     proc = start_node('skeleton_ingest', params_file=params, log_path=log)
     try:
         assert proc.wait(30) == 1
     finally:
         stop_process(proc)
-    assert 'max_bone_length' in log.read_text()
+    assert name in log.read_text()
 
 
 def test_sequence_gap_counter():
