@@ -388,3 +388,22 @@ def test_burst_is_received_or_counted_lost(tmp_path, ros_node, raw, depth, rate)
         ros_node.destroy_subscription(sub)
         ros_node.destroy_publisher(pub)
         assert stop_process(proc) == 0, log.read_text()
+
+
+def test_malformed_bytes_are_counted_and_good_frames_still_flow(ingest):
+    """Raw bytes that are no MarkerArray (truncated, bad count) reach the fast reader."""
+    probe, proc, log = ingest
+    good = marker_array({2: plausible_skeleton(np.random.default_rng(7), [0, 0, 0])},
+                        'world', 4242)
+    data = serialize_message(good)
+    malformed0 = probe.stats['malformed']
+    for bad in (data[:len(data) // 2], b'\x00\x01\x00\x00\xff\xff\xff\xff',
+                b'\x00\x09\x00\x00' + data[4:]):
+        probe.send(probe.markers, bad)
+    spin_until(probe.node, lambda: probe.stats['malformed'] == malformed0 + 3, 3.0)
+    assert probe.stats['malformed'] == malformed0 + 3
+    n0 = len(probe.out)
+    probe.send(probe.markers, data)
+    assert probe.settle(n0 + 1) == n0 + 1
+    assert stamp_to_ns(probe.out[-1].header.stamp) == 4242
+    assert proc.poll() is None, log.read_text()
