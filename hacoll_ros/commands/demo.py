@@ -140,8 +140,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _play(bag: Path, rate: float, env: dict, log_dir: Path, client) -> None:
+    # wait_for_subscribers 2: skeleton_ingest and session_recorder are both matched before the
+    # first message, so neither misses the start of a trial.
     cmd = [sys.executable, '-m', 'hacoll_ros.nodes.bag_player', '--ros-args',
-           '-p', f'bag:={bag}', '-p', f'rate:={rate}', '-p', 'wait_for_subscribers:=1']
+           '-p', f'bag:={bag}', '-p', f'rate:={rate}', '-p', 'wait_for_subscribers:=2']
     with open(log_dir / 'bag_player.log', 'ab') as log:
         proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
         while proc.poll() is None:
@@ -172,7 +174,9 @@ def _print_summary(s: dict) -> None:
     print(f"  trajcost     : {s['trajcost']:.2f}   (eq. 9, occ_sdf map, 30 waypoints)")
     print(f"  trajlen      : {s['trajlen']:.3f} m (eq. 10, end effector)")
     print(f"  duration     : {s['exec_time']:.2f} s   plan time {s['plan_time']:.3f} s")
-    print(f"  human frames : {s['frames']} accepted, {s['rejected']} rejected")
+    print(f"  human frames : {s['frames']} bodies accepted by skeleton_ingest "
+          f"({s['rejected']} rejected, {s['lost_ingest']} lost before it); "
+          f"{s['map_frames']} in the map ({s['lost_mapper']} lost before occupancy_mapper)")
     print(f"  map          : {s['map']}")
     print(f"  session bag  : {s['session']}")
     print(f"  trajectory   : {s['trajectory_json']}")
