@@ -30,17 +30,11 @@ Publishes
     ``outside_grid``, ``empty``), ``published`` (messages), ``lost`` and ``loss_untracked``
     (below).
 
-Lost messages (marker input): the subscription callback takes rclpy's message info, whose
-``publication_sequence_number`` (the writer's DDS sequence number, +1 per message; verified
-with rmw_fastrtps_cpp, the rmw of this install; an rmw that does not provide it gives None)
-exposes every message that was published but never reached the callback - lost on the wire or
-overwritten in the subscription queue - as a gap. rclpy (Jazzy, 7.1) does not hand out the
-publisher's gid with the message, so gaps cannot be attributed to a publisher: they are
-counted only while exactly one publisher is matched (``lost``); messages received while
-several publishers (or none known) are matched, or without a sequence number, are counted in
-``loss_untracked`` and add nothing to ``lost``. A sequence number that goes backwards (a
-restarted publisher) restarts tracking without counting. Messages lost after the last received
-one are counted when the next one arrives. Losses are logged with a throttled warning.
+Lost messages (marker input): the subscription callback takes rclpy's message info; gaps in
+its ``publication_sequence_number`` count the messages published but never received - lost on
+the wire or overwritten in the subscription queue - as ``lost`` while exactly one publisher is
+matched, else the message counts in ``loss_untracked`` (:mod:`hacoll_ros.ros.loss` has the
+details). Losses are logged with a throttled warning.
 
 Processing (``hacoll_ros.core.skeleton.SkeletonIngestor``): a body whose ``frame_id`` is
 ``camera_frame`` is transformed by the static camera -> workspace extrinsic (``camera_xyz`` and
@@ -76,6 +70,7 @@ from hacoll_ros.core.skeleton import (CORE_JOINTS, get_profile, IngestedSkeleton
 from hacoll_ros.io.marker_cdr import bodies_from_marker_array_cdr
 from hacoll_ros.io.skeleton_decode import bodies_from_marker_array, bodies_from_pose_array
 from hacoll_ros.ros.conversions import skeletons_to_cloud
+from hacoll_ros.ros.loss import loss_warning, SequenceGapCounter
 from hacoll_ros.ros.params import (finite_vector, non_negative, ParameterTable, ParamSpec,
                                    positive)
 from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
@@ -179,34 +174,6 @@ def build_ingestor(values: Mapping[str, Any], scene: Scene,
                             grid=scene.grid if values['reject_outside_grid'] else None)
 
 
-class SequenceGapCounter:
-    """Count messages lost between one publisher and a subscription from sequence gaps.
-
-    Feed every received message's ``publication_sequence_number`` and the number of matched
-    publishers. Gaps are counted only while exactly one publisher is matched (the sequence
-    numbers of several publishers interleave and rclpy gives no publisher id to separate
-    them); everything else is counted as ``untracked``.
-    """
-
-    def __init__(self) -> None:
-        self.lost = 0
-        self.untracked = 0
-        self._last: int | None = None
-
-    def update(self, seq: int | None, publishers: int) -> int:
-        """Account for one received message; returns the messages found lost before it."""
-        if seq is None or publishers != 1:
-            self.untracked += 1
-            self._last = None
-            return 0
-        last, self._last = self._last, seq
-        if last is None or seq <= last:
-            return 0
-        gap = seq - last - 1
-        self.lost += gap
-        return gap
-
-
 class SkeletonIngestNode(Node):
     """Decode tracker messages, transform, check and publish canonical skeletons."""
 
@@ -277,13 +244,10 @@ class SkeletonIngestNode(Node):
         self._handle(msg, bodies_from_marker_array, self._ingestors['marker_profile'])
 
     def _count_lost(self, info: Mapping[str, Any]) -> None:
-        seq = info.get('publication_sequence_number') if info else None
-        gap = self._gaps.update(seq, self._marker_sub.get_publisher_count())
+        gap, seq = self._gaps.update_from_info(info, self._marker_sub.get_publisher_count())
         if gap:
             self.get_logger().warning(
-                f'{gap} message(s) lost before publication #{seq} on '
-                f'{self._marker_sub.topic_name} ({self._gaps.lost} in total): the node fell '
-                'behind (raise queue_depth) or the network dropped them',
+                loss_warning(gap, seq, self._marker_sub.topic_name, self._gaps.lost),
                 throttle_duration_sec=float(self.params['log_throttle']))
 
     def _on_poses(self, msg) -> None:
@@ -324,7 +288,7 @@ class SkeletonIngestNode(Node):
     def stats(self) -> dict:
         """Counters as published on ``~/stats``."""
         s = self._ingestors['marker_profile'].stats
-        return {**self._counts, 'lost': self._gaps.lost, 'loss_untracked': self._gaps.untracked,
+        return {**self._counts, **self._gaps.stats(),
                 'empty_messages': s.empty_messages, 'accepted': s.accepted,
                 'rejected': dict(s.rejected), 'total_rejected': s.total_rejected}
 

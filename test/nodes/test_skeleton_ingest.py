@@ -23,7 +23,6 @@ import yaml
 from visualization_msgs.msg import Marker, MarkerArray
 
 from hacoll_ros.core.skeleton import BONES, get_profile, JOINT_INDEX
-from hacoll_ros.nodes.skeleton_ingest import SequenceGapCounter
 from hacoll_ros.ros.conversions import cloud_to_skeletons, ns_to_stamp, stamp_to_ns
 from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
 from support.ros import spin_until, start_node, stop_process, write_params
@@ -299,20 +298,6 @@ def test_bad_start_parameter_exits_with_reason(tmp_path, name, value):
     finally:
         stop_process(proc)
     assert name in log.read_text()
-
-
-def test_sequence_gap_counter():
-    c = SequenceGapCounter()
-    assert [c.update(s, 1) for s in (1, 2, 5, 6, 10)] == [0, 0, 2, 0, 3]
-    assert c.lost == 5 and c.untracked == 0
-    assert c.update(1, 1) == 0          # restarted publisher: no loss, tracking restarts
-    assert c.update(3, 1) == 1
-    assert c.update(9, 2) == 0          # two publishers: nothing counted ...
-    assert c.update(4, 2) == 0
-    assert c.update(None, 1) == 0       # ... nor without a sequence number
-    assert c.update(20, 1) == 0         # first tracked message after untracked ones
-    assert c.update(22, 1) == 1
-    assert (c.lost, c.untracked) == (7, 3)
 
 
 @pytest.mark.parametrize('raw, depth, rate', [(True, 100, 300.0), (False, 100, 300.0),
