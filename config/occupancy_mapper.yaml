@@ -5,6 +5,8 @@ occupancy_mapper:
     body_model_file: ''              # '' = bundled config/body_model.yaml
     mode: points                     # points (eq. 1) | voxels_once
     input_topic: /human/skeleton
+    queue_depth: 100                 # input subscription depth (best effort): bursts are kept
+    max_batch_frames: 256            # queued frames that trigger an update of H before a tick
     output_topic: /human/occupancy
     publish_rate: 2.0                # Hz, when H changed
     save_path: MAP.npz               # written by ~/save (relative to the working directory)

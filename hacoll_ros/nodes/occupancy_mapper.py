@@ -3,11 +3,25 @@
 Subscribes
     ``/human/skeleton`` (parameter ``input_topic``): ``sensor_msgs/PointCloud2`` in the layout
     of ``skeleton_ingest`` (fields x, y, z FLOAT32 m, body UINT32, joint UINT16 index into
-    ``CANONICAL_JOINTS``). SENSOR_QOS. Every body of a message is one frame of eq. (1): the
-    body model (``config/body_model.yaml``, ``hacoll_ros.core.body_model``) samples points on
-    its 24 cylindrical links and each point increments its voxel (mode ``points``), or each
-    voxel a link covers is incremented once per frame (mode ``voxels_once``). Messages whose
+    ``CANONICAL_JOINTS``). Best effort, keep last ``queue_depth`` (default 100: a burst waits
+    in the queue instead of being overwritten). Every body of a message is one frame of
+    eq. (1): the body model (``config/body_model.yaml``, ``hacoll_ros.core.body_model``)
+    samples points on its 24 cylindrical links and each point increments its voxel (mode
+    ``points``), or each voxel a link covers is incremented once per frame (mode
+    ``voxels_once``). Messages whose
     frame differs from the grid frame, malformed or empty messages are rejected and counted.
+
+    Lost messages: the callback takes rclpy's message info; gaps in its
+    ``publication_sequence_number`` count the messages published but never received (lost on
+    the wire or overwritten in the queue) as ``lost`` while exactly one publisher is matched,
+    else the message counts in ``loss_untracked`` (:mod:`hacoll_ros.ros.loss`). Losses are
+    logged with a throttled warning.
+
+    Batching: the callback only decodes and checks a message and queues its bodies; the
+    queued frames go into H in one vectorized update (about 20x cheaper per frame than one
+    update per message, same counts) at every publish tick, when ``max_batch_frames`` are
+    queued, and before a reset, a save or a mode change takes effect. ``frames`` and the point
+    counters of ``~/stats`` count frames once they are in H.
 
 Publishes
     ``/human/occupancy`` (parameter ``output_topic``): ``sensor_msgs/PointCloud2``, sparse: one
@@ -20,7 +34,7 @@ Publishes
     ``~/stats``: ``std_msgs/String`` JSON counters, LATCHED_QOS: ``messages``, ``frames``
     (bodies added), ``points_added``, ``points_dropped`` (outside the grid), ``rejected``
     (messages by reason: ``wrong_frame``, ``malformed``, ``empty``), ``published``,
-    ``total`` (sum of H), ``max_count``.
+    ``total`` (sum of H), ``max_count``, ``lost`` and ``loss_untracked`` (above).
 
 Services
     ``~/reset`` (std_srvs/Trigger): clear H (and publish the empty map).
@@ -34,9 +48,11 @@ exits with status 1 instead of silently starting empty or on the wrong grid.
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 from pathlib import Path
+from typing import Any, Mapping
 
 import numpy as np
 import rclpy
@@ -52,6 +68,7 @@ from hacoll_ros.core.occupancy import OccupancyMap
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.io.maps import load_map, save_map
 from hacoll_ros.ros.conversions import cloud_to_skeletons, occupancy_to_cloud
+from hacoll_ros.ros.loss import loss_warning, SequenceGapCounter
 from hacoll_ros.ros.params import non_empty, one_of, ParameterTable, ParamSpec, positive
 from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
 
@@ -68,6 +85,12 @@ PARAMS = (
               check=one_of(*MODES), constraints=' | '.join(MODES)),
     ParamSpec('input_topic', '/human/skeleton', 'canonical skeleton PointCloud2 topic',
               read_only=True),
+    ParamSpec('queue_depth', 100, 'subscription queue depth (keep last, best effort) of the '
+              'skeleton input, messages', check=lambda v: None if v >= 1 else 'must be >= 1',
+              constraints='>= 1', read_only=True),
+    ParamSpec('max_batch_frames', 256, 'queued skeleton frames that trigger an update of H '
+              'before the next publish tick, frames',
+              check=lambda v: None if v >= 1 else 'must be >= 1', constraints='>= 1'),
     ParamSpec('output_topic', '/human/occupancy', 'sparse occupancy PointCloud2 topic',
               read_only=True),
     ParamSpec('publish_rate', 2.0, 'rate of /human/occupancy updates when H changed, Hz',
@@ -96,12 +119,17 @@ class OccupancyMapperNode(Node):
         self._rejected = {'wrong_frame': 0, 'malformed': 0, 'empty': 0}
         self._changed = True
         self._stats_changed = True
+        self._gaps = SequenceGapCounter()
+        self._pending: list[np.ndarray] = []   # (32, 3) frames not yet in H
+        self._pending_mode = self.params['mode']
 
         self._pub = self.create_publisher(PointCloud2, self.params['output_topic'],
                                           LATCHED_QOS)
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
-        self.create_subscription(PointCloud2, self.params['input_topic'], self._on_skeleton,
-                                 SENSOR_QOS)
+        qos = copy.copy(SENSOR_QOS)
+        qos.depth = int(self.params['queue_depth'])
+        self._sub = self.create_subscription(PointCloud2, self.params['input_topic'],
+                                             self._on_skeleton, qos)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(Trigger, '~/save', self._on_save)
         self._timer = self.create_timer(1.0 / self.params['publish_rate'], self._tick)
@@ -129,6 +157,8 @@ class OccupancyMapperNode(Node):
         return loaded
 
     def _on_change(self, changed: set) -> None:
+        if 'mode' in changed:
+            self._flush()  # frames received before the change count in the old mode
         if 'publish_rate' in changed:
             self._timer.cancel()
             self.destroy_timer(self._timer)
@@ -141,9 +171,14 @@ class OccupancyMapperNode(Node):
         self.get_logger().warning(f'skeleton message rejected ({reason}): {detail}',
                                   throttle_duration_sec=float(self.params['log_throttle']))
 
-    def _on_skeleton(self, msg: PointCloud2) -> None:
+    def _on_skeleton(self, msg: PointCloud2, info: Mapping[str, Any] | None) -> None:
         self._counts['messages'] += 1
         self._stats_changed = True
+        gap, seq = self._gaps.update_from_info(info, self._sub.get_publisher_count())
+        if gap:
+            self.get_logger().warning(loss_warning(gap, seq, self._sub.topic_name,
+                                                   self._gaps.lost),
+                                      throttle_duration_sec=float(self.params['log_throttle']))
         if msg.header.frame_id != self._grid.frame:
             self._reject('wrong_frame', f'frame {msg.header.frame_id!r}, grid frame is '
                          f'{self._grid.frame!r}')
@@ -156,15 +191,29 @@ class OccupancyMapperNode(Node):
         if not bodies:
             self._reject('empty', 'no bodies')
             return
-        skeletons = np.stack(list(bodies.values()))
-        try:
-            added, dropped = self._map.add_skeletons(skeletons, self._body, self.params['mode'])
-        except HacollError as exc:
-            self._reject('malformed', str(exc))
+        if not self._pending:
+            self._pending_mode = self.params['mode']
+        self._pending.extend(bodies.values())
+        if len(self._pending) >= self.params['max_batch_frames']:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Add the queued frames to H in one vectorized update (in the mode they came in)."""
+        if not self._pending:
             return
-        self._counts['frames'] += skeletons.shape[0]
+        frames = np.stack(self._pending)
+        self._pending = []
+        try:
+            added, dropped = self._map.add_skeletons(frames, self._body, self._pending_mode)
+        except HacollError as exc:  # cannot happen for decoded clouds; never lose it silently
+            self._rejected['malformed'] += frames.shape[0]
+            self.get_logger().error(f'{frames.shape[0]} skeleton frame(s) could not be added: '
+                                    f'{exc}')
+            return
+        self._counts['frames'] += frames.shape[0]
         self._counts['points_added'] += int(added)
         self._counts['points_dropped'] += int(dropped)
+        self._stats_changed = True
         if added:
             self._changed = True
 
@@ -177,6 +226,7 @@ class OccupancyMapperNode(Node):
         self._stats_changed = True
 
     def _tick(self) -> None:
+        self._flush()
         if self._changed:
             self._publish_map()
         if self._stats_changed:
@@ -186,12 +236,13 @@ class OccupancyMapperNode(Node):
     def stats(self) -> dict:
         """Counters as published on ``~/stats``."""
         counts = self._map.counts
-        return {**self._counts, 'rejected': dict(self._rejected),
+        return {**self._counts, **self._gaps.stats(), 'rejected': dict(self._rejected),
                 'total': int(counts.sum()), 'max_count': int(counts.max()) if counts.size else 0}
 
     # -- services ------------------------------------------------------------------------
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
+        self._flush()
         self._map.reset()
         self._publish_map()
         self._tick()
@@ -202,6 +253,7 @@ class OccupancyMapperNode(Node):
 
     def _on_save(self, request: Trigger.Request, response: Trigger.Response
                  ) -> Trigger.Response:
+        self._flush()
         path = Path(os.path.expanduser(self.params['save_path'])).resolve()
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
