@@ -1,9 +1,19 @@
-"""``hacoll build-map``: accumulate the occupancy map H (eq. 1) from skeleton bags."""
+"""``hacoll build-map``: accumulate the occupancy map H (eq. 1) from skeleton bags.
+
+MarkerArray topics recorded with the Jazzy definition (the bag's type hash is the one of
+``visualization_msgs/msg/MarkerArray`` in ROS 2 Jazzy) are read as serialized bytes and decoded
+with the fast CDR reader :func:`hacoll_ros.io.marker_cdr.bodies_from_marker_array_cdr` (same
+bodies as the deserialized path, several times faster); a message the fast reader refuses is
+deserialized (rosbags, Jazzy types) and decoded the ordinary way, and counted
+(``raw_fallbacks``). PoseArray topics, MarkerArray topics recorded with another definition (or
+without a type hash) and ``--deserialize`` go through the deserializing bag reader.
+"""
 
 from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass, field
+import heapq
 import json
 import logging
 import sys
@@ -17,6 +27,7 @@ from hacoll_ros.core.occupancy import MODES, OccupancyMap
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.core.skeleton import (SkeletonCheckOptions, SkeletonIngestor, SkeletonProfile,
                                       get_profile)
+from hacoll_ros.io.marker_cdr import bodies_from_marker_array_cdr, MarkerCdrError
 from hacoll_ros.io.skeleton_decode import decode_message
 
 HELP = 'accumulate the human occupancy map H (MAP.npz) from rosbag2 skeleton recordings'
@@ -25,6 +36,7 @@ _LOG = logging.getLogger(__name__)
 
 #: Message types build-map decodes (any topic of these types, unless --topic is given).
 SKELETON_TYPES = ('visualization_msgs/msg/MarkerArray', 'geometry_msgs/msg/PoseArray')
+MARKER_ARRAY = SKELETON_TYPES[0]
 
 #: Skeletons buffered before a vectorized occupancy update.
 FLUSH_FRAMES = 512
@@ -49,6 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--body-model', default=None, metavar='YAML',
                         help='body model config; default config/body_model.yaml')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--deserialize', action='store_true',
+                        help='deserialize every message instead of reading MarkerArray bytes '
+                             'with the fast CDR reader (same result, slower)')
 
 
 @dataclass
@@ -63,6 +78,8 @@ class BuildMapSummary:
     points_dropped: int = 0
     decode_stats: dict[str, int] = field(default_factory=dict)
     undecodable_messages: int = 0
+    raw_messages: int = 0
+    raw_fallbacks: int = 0
 
     def lines(self) -> list[str]:
         """Human-readable summary lines."""
@@ -75,6 +92,9 @@ class BuildMapSummary:
                f'points dropped outside the grid: {self.points_dropped}']
         if self.undecodable_messages:
             out.append(f'messages that are not skeletons: {self.undecodable_messages}')
+        if self.raw_fallbacks:
+            out.append(f'MarkerArrays the fast reader refused (deserialized instead): '
+                       f'{self.raw_fallbacks}')
         for k, v in sorted(self.decode_stats.items()):
             out.append(f'{k.replace("_", " ")}: {v}')
         return out
@@ -89,7 +109,9 @@ def accumulate(messages: Iterable[Any], occupancy: OccupancyMap, ingestor: Skele
     ----------
     messages
         Deserialized MarkerArray / PoseArray messages (or objects with a ``msg`` attribute,
-        like :class:`hacoll_ros.io.bags.BagMessage`).
+        like :class:`hacoll_ros.io.bags.BagMessage`) and serialized MarkerArrays
+        (:class:`hacoll_ros.io.bags.RawBagMessage` of type ``MarkerArray``, read with the
+        fast CDR reader; one it refuses is deserialized and counted in ``raw_fallbacks``).
     occupancy
         The map to update (in the ingestor's workspace frame).
     ingestor
@@ -116,16 +138,22 @@ def accumulate(messages: Iterable[Any], occupancy: OccupancyMap, ingestor: Skele
             summary.points_dropped += dropped
             buffer.clear()
 
+    from hacoll_ros.io.bags import RawBagMessage
+
     for item in messages:
-        msg = getattr(item, 'msg', item)
         summary.messages += 1
         try:
-            bodies = decode_message(msg, ingestor.profile, summary.decode_stats)
+            if isinstance(item, RawBagMessage):
+                bodies = _decode_raw(item, ingestor.profile, summary)
+            else:
+                msg = getattr(item, 'msg', item)
+                bodies = decode_message(msg, ingestor.profile, summary.decode_stats)
         except ConfigError:
             raise
         except Exception as exc:  # noqa: BLE001 - a malformed message is counted, not fatal
             summary.undecodable_messages += 1
-            _LOG.debug('cannot decode a %s: %s', type(msg).__name__, exc)
+            _LOG.debug('cannot decode a %s: %s', getattr(item, 'msgtype', type(item).__name__),
+                       exc)
             continue
         for skel in ingestor.ingest(bodies):
             buffer.append(skel.joints)
@@ -139,11 +167,63 @@ def accumulate(messages: Iterable[Any], occupancy: OccupancyMap, ingestor: Skele
     return summary
 
 
-def _bag_messages(paths: list[str], topics: list[str] | None, progress: bool):
-    """Yield skeleton messages of the bags, with a tqdm bar on stderr."""
+def _decode_raw(item: Any, profile: SkeletonProfile, summary: BuildMapSummary) -> list:
+    """Bodies of a serialized MarkerArray: fast reader, else rosbags deserialization."""
+    if item.msgtype != MARKER_ARRAY:
+        raise ConfigError(f'only {MARKER_ARRAY} is read raw, not {item.msgtype}')
+    try:
+        bodies = bodies_from_marker_array_cdr(item.data, profile, summary.decode_stats)
+    except MarkerCdrError as exc:
+        summary.raw_fallbacks += 1
+        _LOG.debug('fast reader refused a MarkerArray (%s); deserializing it', exc)
+        msg = _jazzy_store().deserialize_cdr(item.data, item.msgtype)
+        return decode_message(msg, profile, summary.decode_stats)
+    summary.raw_messages += 1
+    return bodies
+
+
+_STORE: list[Any] = []
+
+
+def _jazzy_store():
+    """Return the rosbags type store of ROS 2 Jazzy (built once)."""
+    if not _STORE:
+        from rosbags.typesys import get_typestore, Stores
+        _STORE.append(get_typestore(Stores.ROS2_JAZZY))
+    return _STORE[0]
+
+
+def jazzy_marker_array_hash() -> str:
+    """RIHS01 type hash of the Jazzy ``visualization_msgs/msg/MarkerArray``."""
+    return _jazzy_store().hash_rihs01(MARKER_ARRAY)
+
+
+def raw_topics(info: Any, topics: Iterable[str]) -> list[str]:
+    """Those of ``topics`` of a :class:`~hacoll_ros.io.bags.BagInfo` build-map reads raw.
+
+    A MarkerArray topic whose recorded type hash is Jazzy's: the layout the fast CDR reader
+    knows. A missing hash (older recorders) or another one goes through deserialization.
+    """
+    want = jazzy_marker_array_hash()
+    out = []
+    for t in topics:
+        ti = info.topic_info.get(t)
+        if info.topics[t][0] == MARKER_ARRAY and ti is not None and ti.type_hash == want:
+            out.append(t)
+    return out
+
+
+def bag_messages(paths: list[str], topics: list[str] | None = None, progress: bool = False,
+                 raw: bool = True):
+    """Yield skeleton messages of the bags in log-time order, with a tqdm bar on stderr.
+
+    With ``raw``, the topics :func:`raw_topics` picks come as
+    :class:`~hacoll_ros.io.bags.RawBagMessage`, the others as deserialized
+    :class:`~hacoll_ros.io.bags.BagMessage`.
+    """
     from hacoll_ros.io import bags
 
-    selected: list[tuple[str, list[str]]] = []
+    selected: list[tuple[str, list[str], list[str]]] = []
     total = 0
     for path in paths:
         info = bags.bag_info(path)
@@ -156,22 +236,36 @@ def _bag_messages(paths: list[str], topics: list[str] | None, progress: bool):
             _LOG.warning('%s has no skeleton topic (topics: %s)', path,
                          ', '.join(info.topics) or 'none')
         total += sum(info.topics[t][1] for t in wanted)
-        selected.append((path, wanted))
+        fast = raw_topics(info, wanted) if raw else []
+        slow = [t for t in wanted if t not in fast]
+        for t in slow:
+            if raw and info.topics[t][0] == MARKER_ARRAY:
+                _LOG.info('%s: %s is not recorded with the Jazzy MarkerArray type hash; '
+                          'deserializing it', path, t)
+        selected.append((path, fast, slow))
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=total, unit='msg', file=sys.stderr, desc='build-map')
     try:
-        for path, wanted in selected:
-            if not wanted:
-                continue
-            report = bags.BagReadReport()
-            for bm in bags.read_messages(path, wanted, report):
+        for path, fast, slow in selected:
+            reports = []
+            streams = []
+            if fast:
+                reports.append(bags.BagReadReport())
+                streams.append(bags.read_raw_messages(path, fast, reports[-1]))
+            if slow:
+                reports.append(bags.BagReadReport())
+                streams.append(bags.read_messages(path, slow, reports[-1]))
+            merged = (heapq.merge(*streams, key=lambda m: m.log_time_ns) if len(streams) > 1
+                      else streams[0] if streams else ())
+            for bm in merged:
                 if bar is not None:
                     bar.update(1)
                 yield bm
-            if not report.ok:
-                _LOG.warning('%s: %s', path, report.summary())
+            for report in reports:
+                if not report.ok:
+                    _LOG.warning('%s: %s', path, report.summary())
     finally:
         if bar is not None:
             bar.close()
@@ -184,7 +278,8 @@ def run(args: argparse.Namespace) -> int:
     body_model = BodyModel.load(args.body_model)
     ingestor = SkeletonIngestor.from_scene(scene, profile, SkeletonCheckOptions())
     occupancy = OccupancyMap(scene.grid)
-    summary = accumulate(_bag_messages(list(args.bags), args.topic, not args.no_progress),
+    summary = accumulate(bag_messages(list(args.bags), args.topic, not args.no_progress,
+                                      raw=not args.deserialize),
                          occupancy, ingestor, body_model, args.mode)
     from hacoll_ros.io.maps import save_map
     save_map(args.output, occupancy, bags=json.dumps([str(b) for b in args.bags]),

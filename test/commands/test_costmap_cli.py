@@ -10,15 +10,17 @@ from rclpy.serialization import serialize_message
 from visualization_msgs.msg import Marker, MarkerArray
 
 from hacoll_ros.cli import main as hacoll
-from hacoll_ros.commands.build_map import BuildMapSummary, accumulate
+from hacoll_ros.commands.build_map import (accumulate, bag_messages, BuildMapSummary,
+                                           jazzy_marker_array_hash)
 from hacoll_ros.core.body_model import BodyModel
 from hacoll_ros.core.cost_layers import CostLayerOptions, build_cost_layers
 from hacoll_ros.core.occupancy import OccupancyMap
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.core.skeleton import (JOINT_INDEX, SkeletonIngestor, apply_transform,
                                       get_profile, neutral_skeleton, transform_from_xyz_rpy)
-from hacoll_ros.io.bags import BagWriter
+from hacoll_ros.io.bags import BagMessage, BagWriter, RawBagMessage, read_messages
 from hacoll_ros.io.maps import load_cost_layers, load_map
+from hacoll_ros.sim.human_demos import trial_bags
 
 TOPIC = '/body_tracking_data'
 N_GOOD = 30
@@ -202,3 +204,84 @@ def test_build_map_bare_mcap_and_several_bags(bag, tmp_path):
     om = load_map(out)
     assert om.frames == 2 * N_GOOD
     assert np.array_equal(om.counts, 2 * expected_counts(Scene.load()).counts)
+
+
+def _accumulate_bag(paths, raw, topics=None):
+    scene = Scene.load()
+    om = OccupancyMap(scene.grid)
+    ing = SkeletonIngestor.from_scene(scene, get_profile('azure_kinect'))
+    items = list(bag_messages([str(p) for p in paths], topics, raw=raw))
+    return om, accumulate(items, om, ing, BodyModel.load()), items
+
+
+def test_build_map_raw_path_equals_deserialized_path(bag, tmp_path, capsys):
+    om_raw, s_raw, items = _accumulate_bag([bag], raw=True)
+    # the MarkerArray topic really went through the fast reader, the PoseArray did not
+    assert {type(i) for i in items if i.topic == TOPIC} == {RawBagMessage}
+    assert {type(i) for i in items if i.topic == '/chatter_poses'} == {BagMessage}
+    assert s_raw.raw_messages == len(items) - 1 and s_raw.raw_fallbacks == 0
+    # reference: accumulate on the messages the independent deserializing reader gives
+    scene = Scene.load()
+    om_ref = OccupancyMap(scene.grid)
+    s_ref = accumulate(read_messages(bag), om_ref,
+                       SkeletonIngestor.from_scene(scene, get_profile('azure_kinect')),
+                       BodyModel.load())
+    assert s_ref.raw_messages == 0
+    assert np.array_equal(om_raw.counts, om_ref.counts) and om_raw.frames == om_ref.frames
+    assert s_raw.lines() == s_ref.lines()
+    # and the CLI both ways writes the same MAP
+    out_raw, out_des = tmp_path / 'raw.npz', tmp_path / 'des.npz'
+    assert hacoll(['build-map', str(bag), '-o', str(out_raw), '--no-progress']) == 0
+    text_raw = capsys.readouterr().out
+    assert hacoll(['build-map', str(bag), '-o', str(out_des), '--no-progress',
+                   '--deserialize']) == 0
+    assert capsys.readouterr().out.replace('des.npz', 'raw.npz') == text_raw
+    a, b = load_map(out_raw), load_map(out_des)
+    assert np.array_equal(a.counts, b.counts) and (a.frames, a.dropped) == (b.frames, b.dropped)
+
+
+def test_build_map_bundled_short_bags_same_map_both_ways():
+    paths = trial_bags('short', trials=range(3))
+    om_raw, s_raw, _ = _accumulate_bag(paths, raw=True)
+    om_des, s_des, _ = _accumulate_bag(paths, raw=False)
+    assert s_raw.raw_messages == s_raw.messages > 0 and s_des.raw_messages == 0
+    assert s_raw.skeletons_used > 0 and om_raw.total > 0
+    assert np.array_equal(om_raw.counts, om_des.counts)
+    assert s_raw.lines() == s_des.lines()
+    assert (om_raw.frames, om_raw.dropped) == (om_des.frames, om_des.dropped)
+
+
+def test_raw_path_fallbacks_and_other_type_hash(tmp_path):
+    """Bytes the fast reader refuses are counted; another recorded definition is deserialized."""
+    scene = Scene.load()
+    T, cam_frame = camera_transform(scene)
+    T_inv = np.linalg.inv(T)
+    worlds = world_frames(scene)[:3]
+    good = [serialize_message(markers({1: apply_transform(T_inv, w)}, cam_frame, k + 1))
+            for k, w in enumerate(worlds)]
+    path = tmp_path / 'odd_bag'
+    with BagWriter(path) as w:
+        w.add_topic(TOPIC, 'visualization_msgs/msg/MarkerArray')
+        w.add_topic('/other_hash', 'visualization_msgs/msg/MarkerArray',
+                    type_hash='RIHS01_' + '0' * 64)
+        for k, data in enumerate(good):
+            w.write(TOPIC, 10 * k + 1, data)
+            w.write('/other_hash', 10 * k + 2, data)
+        w.write(TOPIC, 100, good[0][:len(good[0]) // 2])          # truncated
+        w.write(TOPIC, 101, b'\x00\x07\x00\x00' + good[0][4:])   # unknown encapsulation
+    om, summary, items = _accumulate_bag([path], raw=True)
+    assert {type(i) for i in items if i.topic == TOPIC} == {RawBagMessage}
+    assert {type(i) for i in items if i.topic == '/other_hash'} == {BagMessage}
+    assert summary.raw_messages == 3 and summary.raw_fallbacks == 2
+    assert summary.undecodable_messages == 2       # rosbags cannot read them either
+    assert summary.skeletons_used == 6
+    assert any('fast reader refused' in line and line.endswith(': 2')
+               for line in summary.lines())
+    om_des, s_des, _ = _accumulate_bag([path], raw=False)
+    assert np.array_equal(om.counts, om_des.counts) and om.frames == 6
+    assert s_des.undecodable_messages == 0 and s_des.skeletons_used == 6  # reader skipped them
+
+
+def test_jazzy_marker_array_hash_is_the_recorded_one(bag):
+    from hacoll_ros.io.bags import bag_info
+    assert bag_info(bag).topic_info[TOPIC].type_hash == jazzy_marker_array_hash()
