@@ -5,12 +5,14 @@ skeletons as the node received (the float32 positions of the messages).
 """
 
 import json
+import time
 
 import numpy as np
 import pytest
 import rclpy
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -24,7 +26,7 @@ from hacoll_ros.core.skeleton import BONES, JOINT_INDEX
 from hacoll_ros.io.maps import load_map, save_map
 from hacoll_ros.ros.conversions import (array_to_cloud, cloud_to_array, cloud_to_occupancy,
                                         cloud_to_skeletons, skeletons_to_cloud)
-from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
+from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
 from support.ros import spin_until, start_node, stop_process, write_params
 
 
@@ -253,10 +255,106 @@ def test_reset_service_clears(setup, ros_node):
 
 def test_bad_parameters_refused(setup, ros_node):
     cases = {'mode': ('every_point', 'points, voxels_once'), 'publish_rate': (0.0, '> 0'),
-             'save_path': ('', 'empty'), 'initial_map': ('x.npz', 'read-only')}
+             'save_path': ('', 'empty'), 'initial_map': ('x.npz', 'read-only'),
+             'queue_depth': (5, 'read-only'), 'max_batch_frames': (0, '>= 1')}
     for name, (value, words) in cases.items():
         result, = set_params(ros_node, 'occupancy_mapper', **{name: value})
         assert not result.successful, name
         assert words in result.reason, (name, result.reason)
     result, = set_params(ros_node, 'occupancy_mapper', publish_rate=25.0)
     assert result.successful
+
+
+def test_queue_depth_zero_at_start_is_refused(tmp_path):
+    params = write_params(tmp_path, 'occupancy_mapper', {'scene_file': str(_scene(tmp_path)),
+                                                         'queue_depth': 0})
+    log = tmp_path / 'bad.log'
+    proc = start_node('occupancy_mapper', params_file=params, log_path=log)
+    try:
+        assert proc.wait(30) == 1
+    finally:
+        stop_process(proc)
+    assert 'queue_depth' in log.read_text()
+
+
+@pytest.mark.parametrize('depth, rate', [(100, 300.0), (1, None)],
+                         ids=['depth100-300Hz', 'depth1-flood'])
+def test_burst_frames_plus_lost_equals_published(tmp_path, ros_node, depth, rate):
+    """N clouds at a high rate from a reliable publisher: frames + lost == N, H exact.
+
+    Every message holds the same body, so H must be (frames received) x the single-frame
+    counts of the core whichever messages were lost, which checks the batched updates too.
+    """
+    name = 'burst_mapper'
+    scene = _scene(tmp_path)
+    params = write_params(tmp_path, name, {
+        'scene_file': str(scene), 'input_topic': '/burst/skeleton',
+        'output_topic': '/burst/occupancy', 'queue_depth': depth, 'publish_rate': 20.0,
+        'max_batch_frames': 64})
+    log = tmp_path / 'burst.log'
+    proc = start_node('occupancy_mapper', '-r', f'__node:={name}', params_file=params,
+                      log_path=log)
+    pub = ros_node.create_publisher(PointCloud2, '/burst/skeleton', COMMAND_QOS)
+    stats = {}
+    sub = ros_node.create_subscription(String, f'/{name}/stats',
+                                       lambda m: stats.update(json.loads(m.data)), LATCHED_QOS)
+    maps = []
+    map_sub = ros_node.create_subscription(PointCloud2, '/burst/occupancy', maps.append,
+                                           LATCHED_QOS)
+    msg = skeletons_to_cloud({7: plausible_skeleton(np.random.default_rng(21), [0.1, 0, 0])},
+                             'world', 5)
+    data = serialize_message(msg)
+    single = OccupancyMap(Scene.load(scene).grid)
+    single.add_skeletons(np.stack(list(cloud_to_skeletons(msg).values())), BodyModel.load())
+    sent = 0
+
+    def publish():
+        nonlocal sent
+        pub.publish(data)
+        sent += 1
+
+    def seen():
+        return stats['messages'] + stats['lost']
+
+    try:
+        assert spin_until(ros_node, lambda: bool(stats) and pub.get_subscription_count() > 0,
+                          30.0), log.read_text()
+        for _ in range(50):  # until the node tracks our sequence numbers
+            publish()
+            if spin_until(ros_node, lambda: stats['messages'] > stats['loss_untracked'], 0.2):
+                break
+        assert stats['messages'] > stats['loss_untracked'], stats
+        spin_until(ros_node, lambda: seen() == sent, 5.0)
+        base, n0 = dict(stats), sent
+        start = time.perf_counter()
+        for k in range(600):
+            publish()
+            if rate is not None:
+                delay = start + (k + 1) / rate - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+        for _ in range(50):  # slow sentinels expose every loss before them
+            if spin_until(ros_node, lambda: seen() - base['messages'] - base['lost']
+                          == sent - n0 and stats['frames'] == stats['messages'], 0.3):
+                break
+            publish()
+        received = stats['messages'] - base['messages']
+        lost = stats['lost'] - base['lost']
+        assert received + lost == sent - n0, (stats, base, sent, n0)
+        assert stats['frames'] - base['frames'] == received   # one body per message
+        assert stats['loss_untracked'] == base['loss_untracked']
+        assert sum(stats['rejected'].values()) == 0
+        assert spin_until(ros_node, lambda: bool(maps) and stats['total']
+                          == stats['frames'] * single.total, 5.0), (stats, single.total)
+        assert spin_until(ros_node, lambda: np.array_equal(
+            cloud_to_occupancy(maps[-1], single.grid), stats['frames'] * single.counts), 5.0)
+        if rate is None:
+            assert lost > 0  # a depth-1 queue cannot hold a flood: the loss is visible
+            assert spin_until(ros_node, lambda: 'message(s) lost before publication'
+                              in log.read_text(), 5.0), log.read_text()
+        assert proc.poll() is None, log.read_text()
+    finally:
+        for s in (sub, map_sub):
+            ros_node.destroy_subscription(s)
+        ros_node.destroy_publisher(pub)
+        assert stop_process(proc) == 0, log.read_text()
