@@ -496,32 +496,18 @@ def start_offsets(duration: float, options: EvaluationOptions,
 
 
 def build_task_map(bags: Sequence[Path], scene, body_model, profile, mode: str):
-    """Occupancy map of the training bags via ``hacoll build-map``'s accumulation.
+    """Occupancy map of the training bags with ``hacoll build-map``'s reading and accumulation.
 
     Returns (OccupancyMap, BuildMapSummary).
     """
-    from hacoll_ros.commands.build_map import SKELETON_TYPES, accumulate
+    from hacoll_ros.commands.build_map import accumulate, bag_messages
     from hacoll_ros.core.occupancy import OccupancyMap
     from hacoll_ros.core.skeleton import SkeletonCheckOptions, SkeletonIngestor
-    from hacoll_ros.io import bags as bag_io
 
     occupancy = OccupancyMap(scene.grid)
     ingestor = SkeletonIngestor.from_scene(scene, profile, SkeletonCheckOptions())
-    summary = None
-
-    def messages():
-        for path in bags:
-            info = bag_io.bag_info(path)
-            topics = [t for t, (mt, _) in info.topics.items() if mt in SKELETON_TYPES]
-            if not topics:
-                _LOG.warning('%s has no skeleton topic', path)
-                continue
-            report = bag_io.BagReadReport()
-            yield from bag_io.read_messages(path, topics, report)
-            if not report.ok:
-                _LOG.warning('%s: %s', path, report.summary())
-
-    summary = accumulate(messages(), occupancy, ingestor, body_model, mode)
+    summary = accumulate(bag_messages([str(p) for p in bags], None, progress=False),
+                         occupancy, ingestor, body_model, mode)
     return occupancy, summary
 
 
