@@ -41,8 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='bundled human task to replay (default short)')
     parser.add_argument('--trials', default='0-9',
                         help='trials to replay, e.g. 0-9 or 0,3,5 (default 0-9)')
-    parser.add_argument('--rate', type=float, default=10.0,
-                        help='replay rate factor (default 10x real time)')
+    parser.add_argument('--rate', type=float, default=5.0,
+                        help='replay rate factor (default 5x real time)')
     parser.add_argument('--mode', default='occ_sdf', choices=('occ', 'occ_sdf', 'rrt'),
                         help='planner cost (default occ_sdf)')
     parser.add_argument('--seed', type=int, default=0, help='planner seed')
@@ -143,7 +143,8 @@ def _play(bag: Path, rate: float, env: dict, log_dir: Path, client) -> None:
     # wait_for_subscribers 2: skeleton_ingest and session_recorder are both matched before the
     # first message, so neither misses the start of a trial.
     cmd = [sys.executable, '-m', 'hacoll_ros.nodes.bag_player', '--ros-args',
-           '-p', f'bag:={bag}', '-p', f'rate:={rate}', '-p', 'wait_for_subscribers:=2']
+           '-p', f'bag:={bag}', '-p', f'rate:={rate}', '-p', 'wait_for_subscribers:=2',
+           '-p', 'delay:=0.5']
     with open(log_dir / 'bag_player.log', 'ab') as log:
         proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
         while proc.poll() is None:
