@@ -1,6 +1,6 @@
 generator: python -m hacoll_ros.sim.human_demos
 seed: 20190520
-topic: body_tracking_data
+topic: /body_tracking_data
 type: visualization_msgs/msg/MarkerArray
 camera_frame: depth_camera_link
 rate_hz: 30.0

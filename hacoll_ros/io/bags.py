@@ -552,7 +552,10 @@ class Bag:
 
     def _raw_with_schema(self, topics, report):
         schemas: dict[str, tuple[str, str]] = {}
-        wanted = None if topics is None else set(topics)
+        # 'x' and '/x' name the same topic: rosbag2 stores fully qualified names, users and some
+        # tools write relative ones.
+        wanted = None if topics is None else {f'{p}{t.lstrip("/")}' for t in topics
+                                              for p in ('', '/')}
         streams = [_iter_file(f, wanted, report, schemas) for f in self.files]
         merged = (streams[0] if len(streams) == 1
                   else heapq.merge(*streams, key=lambda m: m.log_time_ns))

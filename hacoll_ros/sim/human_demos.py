@@ -44,7 +44,7 @@ from hacoll_ros.sim.kinematic_human import J, K4ABT_JOINTS, StandingHuman
 
 LOG = logging.getLogger(__name__)
 
-TOPIC = 'body_tracking_data'
+TOPIC = '/body_tracking_data'
 MSGTYPE = 'visualization_msgs/msg/MarkerArray'
 TASKS = ('short', 'long')
 DEFAULT_SEED = 20190520        # the paper's year and ICRA month; any int works

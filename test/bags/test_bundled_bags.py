@@ -41,7 +41,7 @@ def decoded():
 
 def test_layout_index_and_size():
     index = yaml.safe_load((BAGS / 'index.yaml').read_text())
-    assert index['seed'] == DEFAULT_SEED and index['topic'] == 'body_tracking_data'
+    assert index['seed'] == DEFAULT_SEED and index['topic'] == '/body_tracking_data'
     for task in TASKS:
         entries = index['tasks'][task]
         assert [e['trial'] for e in entries] == list(range(20))
@@ -72,7 +72,7 @@ def test_rosbag2_mcap_profile_and_zstd_chunks():
                 'rosbag2_bagfile_information']
             assert summary.statistics.message_count == meta['message_count'] > 200
             (ch,) = summary.channels.values()
-            assert ch.topic == 'body_tracking_data' and ch.message_encoding == 'cdr'
+            assert ch.topic == '/body_tracking_data' and ch.message_encoding == 'cdr'
             assert 'offered_qos_profiles' in ch.metadata
             schema = summary.schemas[ch.schema_id]
             assert (schema.name, schema.encoding) == ('visualization_msgs/msg/MarkerArray',
@@ -87,7 +87,7 @@ def test_azure_kinect_marker_layout(decoded):
             stamps = []
             for m in msgs:
                 ma = m.ros_msg
-                assert m.channel.topic == 'body_tracking_data'
+                assert m.channel.topic == '/body_tracking_data'
                 ids = [mk.id for mk in ma.markers]
                 bodies = sorted({i // 100 for i in ids})
                 assert ids == [b * 100 + j for b in bodies for j in range(32)]

@@ -24,7 +24,7 @@ def test_bundled_bag_summary(capsys):
     assert hacoll(['bag-info', str(BUNDLED), '--json']) == 0
     d = json.loads(capsys.readouterr().out)
     (topic,) = d['topics']
-    assert (topic['name'], topic['type']) == ('body_tracking_data',
+    assert (topic['name'], topic['type']) == ('/body_tracking_data',
                                               'visualization_msgs/msg/MarkerArray')
     # counts and duration agree with an independent reader
     from mcap_ros2.reader import read_ros2_messages

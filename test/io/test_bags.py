@@ -365,3 +365,12 @@ def test_message_definition_of_common_and_unknown_types():
     assert enc == 'ros2msg' and 'MSG: visualization_msgs/Marker' in text
     assert h.startswith('RIHS01_')
     assert message_definition('nobody_msgs/msg/Nothing') == ('', 'ros2msg', '')
+
+
+def test_topic_filter_accepts_relative_and_absolute_names():
+    from hacoll_ros.sim.human_demos import trial_bags
+    bag = trial_bags('short', trials=[0])[0]
+    absolute = sum(1 for _ in read_raw_messages(bag, ['/body_tracking_data']))
+    relative = sum(1 for _ in read_raw_messages(bag, ['body_tracking_data']))
+    assert absolute == relative == bag_info(bag).topics['/body_tracking_data'][1] > 0
+    assert sum(1 for _ in read_raw_messages(bag, ['/other'])) == 0

@@ -156,7 +156,7 @@ def test_trial_bag_reads_back_exactly(tmp_path, trials):
     msgs = [m for f in sorted(bag.glob('*.mcap')) for m in read_ros2_messages(str(f))]
     assert len(msgs) == len(t.bodies)
     for m, stamp, log_t, frame in zip(msgs, t.stamps_ns, t.log_times_ns, t.bodies):
-        assert m.channel.topic == 'body_tracking_data' and m.log_time_ns == log_t
+        assert m.channel.topic == '/body_tracking_data' and m.log_time_ns == log_t
         ma = m.ros_msg
         assert len(ma.markers) == 32 * len(frame)
         for body_id, pos in frame.items():

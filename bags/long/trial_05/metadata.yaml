@@ -8,7 +8,7 @@ rosbag2_bagfile_information:
   message_count: 531
   topics_with_message_count:
   - topic_metadata:
-      name: body_tracking_data
+      name: /body_tracking_data
       type: visualization_msgs/msg/MarkerArray
       serialization_format: cdr
       offered_qos_profiles:
