@@ -1,4 +1,5 @@
-"""hacoll_ros: human-behaviour-aware motion planning for Universal Robots arms.
+"""
+hacoll_ros: human-behaviour-aware motion planning for Universal Robots arms.
 
 After Zhao and Pan, "Considering Human Behavior in Motion Planning for Smooth Human-Robot
 Collaboration in Close Proximity".

@@ -1,4 +1,5 @@
-"""The ``hacoll`` command: offline tools (no DDS) and the end-to-end demo.
+"""
+The ``hacoll`` command: offline tools (no DDS) and the end-to-end demo.
 
 Each subcommand lives in ``hacoll_ros/commands/<name>.py`` and defines ``HELP``,
 ``add_arguments(parser)`` and ``run(args) -> int``.

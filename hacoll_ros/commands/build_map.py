@@ -1,4 +1,5 @@
-"""``hacoll build-map``: accumulate the occupancy map H (eq. 1) from skeleton bags.
+"""
+``hacoll build-map``: accumulate the occupancy map H (eq. 1) from skeleton bags.
 
 MarkerArray topics recorded with the Jazzy definition (the bag's type hash is the one of
 ``visualization_msgs/msg/MarkerArray`` in ROS 2 Jazzy) are read as serialized bytes and decoded
@@ -103,7 +104,8 @@ class BuildMapSummary:
 def accumulate(messages: Iterable[Any], occupancy: OccupancyMap, ingestor: SkeletonIngestor,
                body_model: BodyModel, mode: str = 'points',
                summary: BuildMapSummary | None = None) -> BuildMapSummary:
-    """Decode, ingest and accumulate skeleton messages into ``occupancy``.
+    """
+    Decode, ingest and accumulate skeleton messages into ``occupancy``.
 
     Parameters
     ----------
@@ -199,7 +201,8 @@ def jazzy_marker_array_hash() -> str:
 
 
 def raw_topics(info: Any, topics: Iterable[str]) -> list[str]:
-    """Those of ``topics`` of a :class:`~hacoll_ros.io.bags.BagInfo` build-map reads raw.
+    """
+    Those of ``topics`` of a :class:`~hacoll_ros.io.bags.BagInfo` build-map reads raw.
 
     A MarkerArray topic whose recorded type hash is Jazzy's: the layout the fast CDR reader
     knows. A missing hash (older recorders) or another one goes through deserialization.
@@ -215,7 +218,8 @@ def raw_topics(info: Any, topics: Iterable[str]) -> list[str]:
 
 def bag_messages(paths: list[str], topics: list[str] | None = None, progress: bool = False,
                  raw: bool = True):
-    """Yield skeleton messages of the bags in log-time order, with a tqdm bar on stderr.
+    """
+    Yield skeleton messages of the bags in log-time order, with a tqdm bar on stderr.
 
     With ``raw``, the topics :func:`raw_topics` picks come as
     :class:`~hacoll_ros.io.bags.RawBagMessage`, the others as deserialized

@@ -1,4 +1,5 @@
-"""``hacoll demo``: the end-to-end main job on the bundled human bags, over real DDS.
+"""
+``hacoll demo``: the end-to-end main job on the bundled human bags, over real DDS.
 
 Starts the node suite as separate processes (skeleton_ingest, occupancy_mapper,
 costmap_publisher, stomp_planner, session_recorder), replays bundled human demonstrations with

@@ -1,4 +1,5 @@
-"""``hacoll plan``: plan one motion in a recorded occupancy map (MAP.npz -> TRAJ.json).
+"""
+``hacoll plan``: plan one motion in a recorded occupancy map (MAP.npz -> TRAJ.json).
 
 The map's counts H go through :func:`hacoll_ros.core.cost_layers.build_cost_layers` with the
 scene's static obstacles; the planner (:class:`hacoll_ros.core.planner.Planner`) then runs the

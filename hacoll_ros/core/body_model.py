@@ -1,4 +1,5 @@
-"""Human body model: 24 cylindrical links between canonical joints and their sample points.
+"""
+Human body model: 24 cylindrical links between canonical joints and their sample points.
 
 The paper (Sec. II-A) models the body as a 17-DOF mechanism of 24 cylindrical links and updates
 the occupancy map with sample points p_m^n on each link (eq. 1). Here a link is a cylinder of a
@@ -33,7 +34,8 @@ from hacoll_ros.core.skeleton import JOINT_INDEX, NUM_JOINTS
 
 @dataclass(frozen=True)
 class Link:
-    """One cylindrical link of the body model.
+    """
+    One cylindrical link of the body model.
 
     Parameters
     ----------
@@ -100,7 +102,8 @@ def default_body_model_path() -> Path:
 
 @dataclass(frozen=True)
 class BodyModelOptions:
-    """Options of :class:`BodyModel`.
+    """
+    Options of :class:`BodyModel`.
 
     Parameters
     ----------
@@ -257,7 +260,8 @@ class BodyModel:
         return skel
 
     def cylinders(self, skeletons: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Link axes of each frame for exact rasterization.
+        """
+        Link axes of each frame for exact rasterization.
 
         Parameters
         ----------
@@ -297,7 +301,8 @@ class BodyModel:
     def axis_frames(self, skeletons: np.ndarray, offset: np.ndarray | None = None,
                     scale: float = 1.0
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Axis start a, axis vector d = b - a and unit normals u, v of every link.
+        """
+        Axis start a, axis vector d = b - a and unit normals u, v of every link.
 
         Parameters
         ----------
@@ -338,7 +343,8 @@ class BodyModel:
 
     def sample_points(self, skeletons: np.ndarray, offset: np.ndarray | None = None,
                       scale: float = 1.0) -> np.ndarray:
-        """Sample points p_m^n on every link of every frame (the points of eq. 1).
+        """
+        Sample points p_m^n on every link of every frame (the points of eq. 1).
 
         Parameters
         ----------

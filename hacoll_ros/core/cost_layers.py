@@ -1,4 +1,5 @@
-"""Cost layers from the occupancy map H: eqs. (2)-(7) of the paper.
+"""
+Cost layers from the occupancy map H: eqs. (2)-(7) of the paper.
 
 - occH (eq. 2): ``log(H + 1) / log(maxH + 1)`` where H > 0 and ``log(0.9 + 1) / log(maxH + 1)``
   where H = 0 (the paper prints ``log(H[m(p) + 1])``, a typo). An empty map (maxH = 0) has
@@ -48,7 +49,8 @@ MODES = ('occ', 'occ_sdf')
 
 @dataclass(frozen=True)
 class CostLayerOptions:
-    """Options of :func:`build_cost_layers`.
+    """
+    Options of :func:`build_cost_layers`.
 
     Parameters
     ----------
@@ -98,7 +100,8 @@ def _counts(H: np.ndarray) -> np.ndarray:
 
 
 def occ_layer(H: np.ndarray, empty_value: float = 0.9) -> np.ndarray:
-    """Eq. (2): occH of every voxel, dimensionless in [0, 1].
+    """
+    Eq. (2): occH of every voxel, dimensionless in [0, 1].
 
     Parameters
     ----------
@@ -138,7 +141,8 @@ def _edt_pair_scipy(occupied: np.ndarray, resolution: float) -> np.ndarray:
 
 def signed_distance(occupied: np.ndarray, resolution: float, threads: int = 2,
                     backend: str = 'auto') -> np.ndarray:
-    """Signed distance (metres) to the boundary of the occupied region (see module doc).
+    """
+    Signed distance (metres) to the boundary of the occupied region (see module doc).
 
     Parameters
     ----------
@@ -186,7 +190,8 @@ def signed_distance(occupied: np.ndarray, resolution: float, threads: int = 2,
 
 
 def sdf_layer(sdf: np.ndarray, occupied_any: bool | None = None) -> np.ndarray:
-    """Eq. (3): sdfH from the signed distance field, dimensionless in [0, 1].
+    """
+    Eq. (3): sdfH from the signed distance field, dimensionless in [0, 1].
 
     Parameters
     ----------
@@ -224,7 +229,8 @@ def pencost_layer(occ: np.ndarray, sdfH: np.ndarray) -> np.ndarray:
 
 
 def obstacle_layer(obstacles: ObstacleSet | None, grid: VoxelGrid) -> np.ndarray:
-    """Eq. (5) on the grid: 1.0 where the voxel centre is inside an obstacle, else 0.0.
+    """
+    Eq. (5) on the grid: 1.0 where the voxel centre is inside an obstacle, else 0.0.
 
     Boxes and vertical cylinders are rasterized separably along the axes, which gives the same
     voxels as ``ObstacleSet.rasterize`` in a fraction of the time.
@@ -269,7 +275,8 @@ combined = combined_cost
 
 @dataclass(frozen=True, eq=False)
 class CostLayers:
-    """Every layer of the cost map on one grid (float64 arrays of ``grid.shape``).
+    """
+    Every layer of the cost map on one grid (float64 arrays of ``grid.shape``).
 
     Attributes
     ----------
@@ -313,7 +320,8 @@ class CostLayers:
 def build_cost_layers(H: np.ndarray, grid: VoxelGrid, obstacles: ObstacleSet | None = None,
                       options: CostLayerOptions | None = None,
                       obstacle: np.ndarray | None = None) -> CostLayers:
-    """All layers of eqs. (2)-(7) from the counts H.
+    """
+    All layers of eqs. (2)-(7) from the counts H.
 
     Parameters
     ----------

@@ -12,7 +12,8 @@ from hacoll_ros.core.grid import VoxelGrid
 
 @dataclass(frozen=True, eq=False)
 class CostMap:
-    """Cost values on a grid, queried by the nearest voxel (the paper's m(p)).
+    """
+    Cost values on a grid, queried by the nearest voxel (the paper's m(p)).
 
     Parameters
     ----------

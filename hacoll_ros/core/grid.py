@@ -1,4 +1,5 @@
-"""Voxel grid geometry: the paper's mapping m(p) = (i, j, k) and its inverse.
+"""
+Voxel grid geometry: the paper's mapping m(p) = (i, j, k) and its inverse.
 
 A grid is an axis-aligned box in a named frame, split into cubic voxels of edge ``resolution``
 metres. Voxel (i, j, k) covers ``origin + [i, i+1) * resolution`` on x (likewise y, z). Points
@@ -18,7 +19,8 @@ from hacoll_ros.core.errors import ConfigError, GridError
 
 @dataclass(frozen=True, eq=False)
 class VoxelGrid:
-    """Geometry of a 3D voxel grid.
+    """
+    Geometry of a 3D voxel grid.
 
     Parameters
     ----------
@@ -128,7 +130,8 @@ class VoxelGrid:
             raise GridError(f'grids differ: {self} vs {other}')
 
     def index(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Map points to voxel indices, m(p) of the paper.
+        """
+        Map points to voxel indices, m(p) of the paper.
 
         Parameters
         ----------

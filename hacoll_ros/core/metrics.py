@@ -1,4 +1,5 @@
-"""Evaluation metrics of Section III: trajcost (eq. 9), trajlen (eq. 10), execution time.
+"""
+Evaluation metrics of Section III: trajcost (eq. 9), trajlen (eq. 10), execution time.
 
 All metrics look at the trajectory at ``num`` instants evenly spaced in execution time (the
 paper: 30), both ends included, so trajectories of different planners are compared on the same
@@ -29,7 +30,8 @@ METRIC_WAYPOINTS = 30
 
 def metric_configurations(traj: TimedTrajectory | np.ndarray,
                           num: int = METRIC_WAYPOINTS) -> np.ndarray:
-    """Return configurations (num, dof) evenly spaced in time.
+    """
+    Return configurations (num, dof) evenly spaced in time.
 
     A :class:`TimedTrajectory` is sampled on its splines; a plain waypoint array (W, dof) is
     taken as evenly timed and interpolated linearly.

@@ -1,4 +1,5 @@
-"""Static obstacles of the work cell (tables, fixtures) as boxes and vertical cylinders.
+"""
+Static obstacles of the work cell (tables, fixtures) as boxes and vertical cylinders.
 
 These give eq. (5) of the paper, obstacle(p) = 1 inside an obstacle and 0 outside, both as an
 exact point test (for collision checks of robot sample points) and rasterized on a voxel grid.

@@ -1,4 +1,5 @@
-"""Human occupancy map H (the paper's eq. 1), accumulated from body sample points.
+"""
+Human occupancy map H (the paper's eq. 1), accumulated from body sample points.
 
 Two counting modes:
 
@@ -32,7 +33,8 @@ BATCH_FRAMES = 128
 
 
 class OccupancyMap:
-    """Integer occupancy counts H[i, j, k] on a voxel grid.
+    """
+    Integer occupancy counts H[i, j, k] on a voxel grid.
 
     Parameters
     ----------
@@ -140,7 +142,8 @@ class OccupancyMap:
         self._revision += 1
 
     def add_points(self, points: np.ndarray) -> tuple[int, int]:
-        """Eq. (1): increment the voxel of every point.
+        """
+        Eq. (1): increment the voxel of every point.
 
         Parameters
         ----------
@@ -169,7 +172,8 @@ class OccupancyMap:
 
     def add_skeletons(self, skeletons: np.ndarray, body_model, mode: str = 'points'
                       ) -> tuple[int, int]:
-        """Accumulate canonical skeleton frames through a body model.
+        """
+        Accumulate canonical skeleton frames through a body model.
 
         Parameters
         ----------
@@ -260,7 +264,8 @@ _OUT_BIAS = 1 << 15            # outside voxels are keyed in a (2^16)^3 virtual 
 
 def rasterize_capsules(grid: VoxelGrid, a: np.ndarray, b: np.ndarray, radius: np.ndarray
                        ) -> tuple[np.ndarray, int]:
-    """Voxels whose centre lies within ``radius`` of segment a-b, each once per frame.
+    """
+    Voxels whose centre lies within ``radius`` of segment a-b, each once per frame.
 
     Long segments are split into pieces no longer than ``max(2 r, 4)`` voxels so that the
     candidate box of each piece stays small; duplicates are removed per frame. The squared

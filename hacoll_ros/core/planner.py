@@ -1,4 +1,5 @@
-"""The paper's planning pipeline for one request (Zhao & Pan, Sections II-C and III).
+"""
+The paper's planning pipeline for one request (Zhao & Pan, Sections II-C and III).
 
 Stable public API (the ``stomp_planner`` node and ``hacoll plan`` build on it):
 
@@ -78,7 +79,8 @@ FAILURE_CODES = ('invalid_input', 'start_out_of_limits', 'start_in_collision',
 
 @dataclass(frozen=True)
 class PlannerOptions:
-    """Options of :class:`Planner` (``config/planner.yaml``, section ``planner``).
+    """
+    Options of :class:`Planner` (``config/planner.yaml``, section ``planner``).
 
     Parameters
     ----------
@@ -161,7 +163,8 @@ class PlannerOptions:
 
     @classmethod
     def from_dict(cls, cfg: Mapping[str, Any] | None) -> 'PlannerOptions':
-        """Build from a mapping like ``config/planner.yaml``'s ``planner`` section.
+        """
+        Build from a mapping like ``config/planner.yaml``'s ``planner`` section.
 
         Nested sections ``stomp``, ``rrt``, ``timing``, ``ik`` map to the part options; an
         unknown key raises ConfigError (typos must not pass silently).
@@ -246,7 +249,8 @@ def _is_cancelled(cancel) -> bool:
 
 
 class Planner:
-    """Plans one request at a time; caches per-grid data between requests.
+    """
+    Plans one request at a time; caches per-grid data between requests.
 
     Parameters
     ----------
@@ -289,7 +293,8 @@ class Planner:
 
     def select_maps(self, cost_map, method: str, metric_map: CostMap | None = None
                     ) -> tuple[CostMap | None, CostMap | None]:
-        """Return (planning map, metric map) for a method from CostLayers or a CostMap.
+        """
+        Return (planning map, metric map) for a method from CostLayers or a CostMap.
 
         CostLayers give eq. (6) (``occ``) or eq. (7) (``occ_sdf``, also the metric map); a
         CostMap is used as given, and as the metric map unless ``metric_map`` is passed.
@@ -313,7 +318,8 @@ class Planner:
         return plan_map, metric_map if metric_map is not None else occ_sdf
 
     def prepare(self, cost_map, method: str | None = None) -> None:
-        """Precompute what a plan in ``cost_map`` needs (obstacle distances on its grid, lookups).
+        """
+        Precompute what a plan in ``cost_map`` needs (obstacle distances on its grid, lookups).
 
         Optional: :meth:`plan` does it on first use; a node calls it when a new map arrives so
         that the first plan's ``plan_time`` does not include it.
@@ -506,7 +512,8 @@ class Planner:
                       'RRT path was found', start=q0, goal=q1, candidates=candidates)
 
     def trajectory_valid(self, traj: TimedTrajectory) -> bool:
-        """Check the executed motion: the timed splines sampled densely (<= check_resolution).
+        """
+        Check the executed motion: the timed splines sampled densely (<= check_resolution).
 
         The controller interpolates between the points (quintic = the cubic pieces here), so
         this checks what the robot will do, not only the polyline through the waypoints.

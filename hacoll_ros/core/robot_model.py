@@ -1,4 +1,5 @@
-"""Kinematic model of a UR arm: joints, limits, link sample points, batched FK and IK.
+"""
+Kinematic model of a UR arm: joints, limits, link sample points, batched FK and IK.
 
 The planner's state cost, eq. (8) of Zhao & Pan, sums the cost map over points p_mr^nr fixed on
 each robot link and moved by the link transforms Tr_0^nr(s). This module provides that model:
@@ -142,7 +143,8 @@ def quat_from_matrix(R: np.ndarray) -> np.ndarray:
 
 def dh_forward_kinematics(dh: Sequence[float], q: np.ndarray,
                           alpha: Sequence[float] = UR_DH_ALPHA) -> np.ndarray:
-    """UR forward kinematics from the standard DH table: ``tool0`` in the DH ``base`` frame.
+    """
+    UR forward kinematics from the standard DH table: ``tool0`` in the DH ``base`` frame.
 
     Parameters
     ----------
@@ -172,7 +174,8 @@ def dh_forward_kinematics(dh: Sequence[float], q: np.ndarray,
 
 
 def generated_ur_urdf(name: str = 'ur5e') -> str:
-    """URDF string of a UR arm built from :data:`UR_DH` (CB3 link layout, real offsets).
+    """
+    URDF string of a UR arm built from :data:`UR_DH` (CB3 link layout, real offsets).
 
     The joint frames follow example-robot-data's ur5_robot.urdf: the shoulder-lift and elbow
     origins carry the link offsets along the joint axes, and the wrist-2 origin the remainder
@@ -218,7 +221,8 @@ def generated_ur_urdf(name: str = 'ur5e') -> str:
 
 @dataclass(frozen=True)
 class SampleOptions:
-    """How the points p_mr^nr of eq. (8) are placed on the links.
+    """
+    How the points p_mr^nr of eq. (8) are placed on the links.
 
     Parameters
     ----------
@@ -292,7 +296,8 @@ class JointLimits:
 
 @dataclass(frozen=True)
 class IkOptions:
-    """Damped least-squares IK settings.
+    """
+    Damped least-squares IK settings.
 
     Parameters
     ----------
@@ -332,7 +337,8 @@ class IkOptions:
 
 @dataclass(frozen=True)
 class IkResult:
-    """Outcome of :meth:`RobotModel.ik`.
+    """
+    Outcome of :meth:`RobotModel.ik`.
 
     ``status`` is ``'solved'`` or ``'no_solution'``; ``q`` the best configuration found (rad,
     inside the limits) even when not solved; errors in metres and radians.
@@ -377,7 +383,8 @@ def _frame_to_z(axis: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class _ChainGeometry:
-    """Constant arrays of the vectorized FK, derived from the pinocchio model.
+    """
+    Constant arrays of the vectorized FK, derived from the pinocchio model.
 
     Every joint frame is re-expressed as ``F'_i = F_i C_i`` with its axis along z, so that the
     chain is ``F'_i = F'_{i-1} N_i Rz(q_i)`` with constant ``N_i = C_{i-1}^T M_i C_i``.
@@ -394,7 +401,8 @@ class _ChainGeometry:
 
 
 class RobotModel:
-    """A serial 6-joint revolute arm with workspace base pose, limits and sample points.
+    """
+    A serial 6-joint revolute arm with workspace base pose, limits and sample points.
 
     Parameters
     ----------
@@ -664,7 +672,8 @@ class RobotModel:
         return arr
 
     def _frames(self, qf: np.ndarray) -> tuple[list, list]:
-        """Aligned joint frames of configurations (n, 6), coordinate-major.
+        """
+        Aligned joint frames of configurations (n, 6), coordinate-major.
 
         Returns ``cols[i] = (c0, c1, c2)`` (the rotation columns of joint i, each (3, n)) and
         ``pos[i]`` (3, n). The constant placements of UR-like models are signed permutations, so
@@ -718,7 +727,8 @@ class RobotModel:
         return rot, trans
 
     def joint_frames(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Joint frames (pinocchio's ``oMi``) in the workspace for configurations (..., 6).
+        """
+        Joint frames (pinocchio's ``oMi``) in the workspace for configurations (..., 6).
 
         Returns
         -------
@@ -740,7 +750,8 @@ class RobotModel:
         return R.reshape(lead + (6, 3, 3)), np.ascontiguousarray(p).reshape(lead + (6, 3))
 
     def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Batched FK: sample points and end-effector pose in the workspace frame.
+        """
+        Batched FK: sample points and end-effector pose in the workspace frame.
 
         Parameters
         ----------
@@ -770,7 +781,8 @@ class RobotModel:
         return pts.reshape(q.shape[:-1] + (self.num_points, 3))
 
     def sample_points_xyz(self, q: np.ndarray) -> np.ndarray:
-        """Sample points in coordinate-major layout (3, n, P) for configurations (n, 6).
+        """
+        Sample points in coordinate-major layout (3, n, P) for configurations (n, 6).
 
         The fastest form for cost lookups (no transpose): ``[a]`` is coordinate ``a`` of every
         point, (n, P).
@@ -835,7 +847,8 @@ class RobotModel:
     def ik(self, target: np.ndarray, seeds: np.ndarray | Sequence[np.ndarray] | None = None,
            rng: np.random.Generator | None = None, options: IkOptions | None = None,
            reference: np.ndarray | None = None) -> IkResult:
-        """Joint configuration placing the end effector at ``target``.
+        """
+        Joint configuration placing the end effector at ``target``.
 
         Parameters
         ----------
@@ -940,7 +953,8 @@ class RobotModel:
         return self.limits.within(self._check_q(q))
 
     def joint_index(self, names: Sequence[str]) -> np.ndarray:
-        """Index of each of this model's joints in ``names`` (e.g. a JointState's name list).
+        """
+        Index of each of this model's joints in ``names`` (e.g. a JointState's name list).
 
         Raises ConfigError when one is missing. Accepts names with or without ``tf_prefix``.
         """

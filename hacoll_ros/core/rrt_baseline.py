@@ -1,4 +1,5 @@
-"""The paper's RRT baseline (OMPL RRTConnect, static obstacles only) and OMPL's optimizers.
+"""
+The paper's RRT baseline (OMPL RRTConnect, static obstacles only) and OMPL's optimizers.
 
 * :class:`CollisionChecker` - a configuration is valid when it is inside the joint limits and
   no robot sample sphere (:attr:`RobotModel.point_radii`, plus ``margin``) reaches into a static
@@ -61,7 +62,8 @@ def _ompl():
 
 
 def seed_ompl(seed: int) -> None:
-    """Seed OMPL's RNG seed generator, so that the planners set up next sample reproducibly.
+    """
+    Seed OMPL's RNG seed generator, so that the planners set up next sample reproducibly.
 
     OMPL logs an error when this happens after random numbers were drawn ("changing seed now
     will not lead to deterministic sampling") but still reseeds the generator that seeds every
@@ -79,7 +81,8 @@ def seed_ompl(seed: int) -> None:
 
 @dataclass(frozen=True)
 class RrtOptions:
-    """Settings of :func:`plan_rrt` and :func:`plan_optimizing`.
+    """
+    Settings of :func:`plan_rrt` and :func:`plan_optimizing`.
 
     Parameters
     ----------
@@ -131,7 +134,8 @@ class RrtOptions:
 
 @dataclass(frozen=True)
 class RrtResult:
-    """Outcome of an OMPL plan.
+    """
+    Outcome of an OMPL plan.
 
     ``status`` is ``'succeeded'``, ``'failed'`` or ``'canceled'``; ``path`` the (simplified)
     OMPL path (M, 6) and ``waypoints`` its resampling to W points (both None on failure);
@@ -152,7 +156,8 @@ class RrtResult:
 
 
 class CollisionChecker:
-    """Batched validity of configurations against joint limits and static obstacles.
+    """
+    Batched validity of configurations against joint limits and static obstacles.
 
     Parameters
     ----------
@@ -216,7 +221,8 @@ class CollisionChecker:
 
 
 def resample_path(path: np.ndarray, num: int) -> np.ndarray:
-    """Resample a joint-space polyline (M, dof) to ``num`` waypoints evenly by arc length.
+    """
+    Resample a joint-space polyline (M, dof) to ``num`` waypoints evenly by arc length.
 
     When ``num >= M`` every vertex is kept (so the resampled polyline is the original one) and
     the remaining points are spread over the segments in proportion to their length; when
@@ -253,7 +259,8 @@ def resample_path(path: np.ndarray, num: int) -> np.ndarray:
 
 def shortcut_path(checker: CollisionChecker, path: np.ndarray, rng: np.random.Generator,
                   resolution: float = 0.05, attempts: int = 20) -> np.ndarray:
-    """Shorten a valid joint-space polyline (M, 6) without leaving the valid set.
+    """
+    Shorten a valid joint-space polyline (M, 6) without leaving the valid set.
 
     First greedy vertex reduction (from each kept vertex jump to the farthest vertex reachable
     by a valid straight motion), then ``attempts`` random shortcuts between two points drawn
@@ -358,7 +365,8 @@ def plan_rrt(robot, obstacles: ObstacleSet, start: np.ndarray, goal: np.ndarray,
              cancel: Callable[[], bool] | threading.Event | None = None,
              checker: CollisionChecker | None = None,
              rng: np.random.Generator | None = None) -> RrtResult:
-    """OMPL RRTConnect from ``start`` to ``goal`` (rad, (6,)) avoiding static obstacles.
+    """
+    OMPL RRTConnect from ``start`` to ``goal`` (rad, (6,)) avoiding static obstacles.
 
     ``seed`` seeds OMPL's RNG (see the module notes); ``rng`` draws the shortcuts of the
     ``'shortcut'`` simplifier (default: a Generator seeded with ``seed`` or 0).
@@ -421,7 +429,8 @@ def _objective_class():
     ob, _, _ = _ompl()
 
     class CostMapObjective(ob.OptimizationObjective):
-        """Path integral of a batch state cost: motionCost = sum_k c(q_k) * step (rad).
+        """
+        Path integral of a batch state cost: motionCost = sum_k c(q_k) * step (rad).
 
         ``state_cost`` maps configurations (n, 6) to costs (n,); each motion is split into
         steps of at most ``resolution`` rad (inf-norm) and evaluated in one batch, the cost
@@ -467,7 +476,8 @@ def plan_optimizing(robot, obstacles: ObstacleSet, start: np.ndarray, goal: np.n
                     options: RrtOptions | None = None, seed: int | None = None,
                     length_weight: float = 0.0,
                     cancel: Callable[[], bool] | threading.Event | None = None) -> RrtResult:
-    """Plan with an OMPL optimizing planner minimizing the path integral of ``state_cost``.
+    """
+    Plan with an OMPL optimizing planner minimizing the path integral of ``state_cost``.
 
     Runs for the whole ``options.time_limit`` (no early stop), then resamples the best path to
     W waypoints without simplification (simplifying would undo the optimization).

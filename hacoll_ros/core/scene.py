@@ -1,4 +1,5 @@
-"""The work cell: grid, static obstacles, robot base pose, the human's work area, tasks A -> B.
+"""
+The work cell: grid, static obstacles, robot base pose, the human's work area, tasks A -> B.
 
 Loaded from ``config/scene.yaml`` (or any YAML of the same layout, see that file).
 """

@@ -1,4 +1,5 @@
-"""Human skeletons: joint profiles, the canonical skeleton, validity checks and ingestion.
+"""
+Human skeletons: joint profiles, the canonical skeleton, validity checks and ingestion.
 
 The canonical skeleton is the 32-joint Azure Kinect Body Tracking (K4ABT) layout in the driver's
 order (:data:`CANONICAL_JOINTS`): an array of shape (32, 3), metres, with NaN rows for joints the
@@ -69,7 +70,8 @@ CORE_JOINTS: tuple[str, ...] = (
 # -- profiles -------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SkeletonProfile:
-    """Joint layout of a skeleton source.
+    """
+    Joint layout of a skeleton source.
 
     Parameters
     ----------
@@ -121,7 +123,8 @@ class SkeletonProfile:
         return mask
 
     def to_canonical(self, positions: np.ndarray) -> np.ndarray:
-        """Re-order source joints into canonical skeleton(s).
+        """
+        Re-order source joints into canonical skeleton(s).
 
         Parameters
         ----------
@@ -214,7 +217,8 @@ BUILTIN_PROFILES: Mapping[str, SkeletonProfile] = {
 
 def profile_from_mapping(cfg: Mapping[str, Any], default_name: str = 'custom'
                          ) -> SkeletonProfile:
-    """Build a profile from ``{name, joints: [...], canonical: {source: canonical}}``.
+    """
+    Build a profile from ``{name, joints: [...], canonical: {source: canonical}}``.
 
     A source joint missing from ``canonical`` (or mapped to null) has no canonical counterpart;
     when ``canonical`` is absent, joints are matched by (lower-case) canonical name.
@@ -271,7 +275,8 @@ class RejectReason(str, enum.Enum):
 
 @dataclass(frozen=True)
 class SkeletonCheckOptions:
-    """Validity rules for a canonical skeleton.
+    """
+    Validity rules for a canonical skeleton.
 
     Parameters
     ----------
@@ -310,7 +315,8 @@ class SkeletonCheckOptions:
 
 def check_skeleton(canonical: np.ndarray, provided: np.ndarray | None = None,
                    options: SkeletonCheckOptions | None = None) -> RejectReason | None:
-    """Check one canonical skeleton; ``None`` when it is usable.
+    """
+    Check one canonical skeleton; ``None`` when it is usable.
 
     Parameters
     ----------
@@ -418,7 +424,8 @@ def apply_transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
 # -- ingestion ------------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class DecodedBody:
-    """One body decoded from a message, still in the source frame and profile order.
+    """
+    One body decoded from a message, still in the source frame and profile order.
 
     Parameters
     ----------
@@ -467,7 +474,8 @@ class IngestStats:
 
 
 class SkeletonIngestor:
-    """Decoded body -> canonical skeleton in the workspace frame, or a counted rejection.
+    """
+    Decoded body -> canonical skeleton in the workspace frame, or a counted rejection.
 
     Steps: (1) the body's ``frame_id`` must be ``camera_frame`` (then ``camera_to_world`` is
     applied) or ``world_frame`` (identity); else WRONG_FRAME. (2) Source joints are re-ordered
@@ -579,7 +587,8 @@ _NEUTRAL_CENTRE = {
 
 
 def neutral_skeleton(pelvis: np.ndarray | None = None, yaw: float = 0.0) -> np.ndarray:
-    """Return a plausible adult canonical skeleton: standing, forearms forward (at a table).
+    """
+    Return a plausible adult canonical skeleton: standing, forearms forward (at a table).
 
     Parameters
     ----------

@@ -1,4 +1,5 @@
-"""STOMP: stochastic trajectory optimization (Kalakrishnan et al., ICRA 2011).
+"""
+STOMP: stochastic trajectory optimization (Kalakrishnan et al., ICRA 2011).
 
 The trajectory is W waypoints (default 30) in joint space with both ends fixed. Each iteration
 
@@ -54,7 +55,8 @@ STATUS_CANCELED = 'canceled'
 
 @dataclass(frozen=True)
 class StompOptions:
-    """STOMP settings (defaults tuned for the 30-waypoint UR task; MoveIt's in brackets).
+    """
+    STOMP settings (defaults tuned for the 30-waypoint UR task; MoveIt's in brackets).
 
     Parameters
     ----------
@@ -138,7 +140,8 @@ class StompOptions:
 
 @dataclass(frozen=True)
 class StompResult:
-    """Outcome of one STOMP run.
+    """
+    Outcome of one STOMP run.
 
     Attributes
     ----------
@@ -180,7 +183,8 @@ def straight_line(start: np.ndarray, goal: np.ndarray, num_waypoints: int) -> np
 
 
 def acceleration_matrix(num_waypoints: int) -> np.ndarray:
-    """Finite-difference acceleration operator A, (W, W - 2), over the free waypoints.
+    """
+    Finite-difference acceleration operator A, (W, W - 2), over the free waypoints.
 
     Row i gives the second difference at waypoint i of a trajectory whose ends are zero, on a
     unit duration (waypoint spacing dt = 1 / (W - 1)).
@@ -197,7 +201,8 @@ def acceleration_matrix(num_waypoints: int) -> np.ndarray:
 
 
 def control_cost(traj: np.ndarray, weight: float = 1.0) -> np.ndarray:
-    """Per-waypoint control cost of trajectories (..., W, dof): 0.5 w |acc|^2 dt, (..., W).
+    """
+    Per-waypoint control cost of trajectories (..., W, dof): 0.5 w |acc|^2 dt, (..., W).
 
     Accelerations are second differences on a unit duration (dt = 1 / (W - 1)); the ends get
     zero (they are fixed).
@@ -240,7 +245,8 @@ class JointLimitCost:
 
 
 class VelocityCost:
-    """Penalty on joint steps larger than ``max_step`` rad between neighbouring waypoints.
+    """
+    Penalty on joint steps larger than ``max_step`` rad between neighbouring waypoints.
 
     Per waypoint t: w * sum_j max(0, |q_t - q_{t-1}| - max_step)^2 (t = 0 has none). With a
     nominal duration, ``max_step = v_max * duration / (W - 1)`` bounds the joint velocity; the
@@ -261,7 +267,8 @@ class VelocityCost:
 
 
 class VoxelLookup:
-    """Nearest-voxel lookup of several grid layers at once, with a padded border.
+    """
+    Nearest-voxel lookup of several grid layers at once, with a padded border.
 
     Each layer is padded by one voxel (a constant for cost maps - the ``outside`` value - or
     the edge values for distance fields), so out-of-grid points clamp onto the border and no
@@ -307,7 +314,8 @@ class VoxelLookup:
 
 
 class RobotMapCost:
-    """Eq. (8) as a batch cost term plus a static-obstacle clearance penalty.
+    """
+    Eq. (8) as a batch cost term plus a static-obstacle clearance penalty.
 
     Per configuration s: ``weight * sum_p costmap(p(s)) + obstacle_weight * sum_p max(0,
     radius_p + margin - d(p(s)))^2 / margin^2`` where p(s) are the robot sample points and
@@ -376,7 +384,8 @@ def _is_cancelled(cancel) -> bool:
 
 
 class Stomp:
-    """The STOMP optimizer for a fixed number of waypoints and a state cost.
+    """
+    The STOMP optimizer for a fixed number of waypoints and a state cost.
 
     Parameters
     ----------
@@ -416,7 +425,8 @@ class Stomp:
     def optimize_batch(self, initials: np.ndarray, rng: np.random.Generator,
                        cancel: Callable[[], bool] | threading.Event | None = None,
                        progress: ProgressCallback | None = None) -> list[StompResult]:
-        """Optimize G independent trajectories (G, W, dof) in one batched run.
+        """
+        Optimize G independent trajectories (G, W, dof) in one batched run.
 
         Parameters
         ----------

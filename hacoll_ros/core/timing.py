@@ -1,4 +1,5 @@
-"""Time parameterization of joint-space waypoints within UR velocity and acceleration limits.
+"""
+Time parameterization of joint-space waypoints within UR velocity and acceleration limits.
 
 :func:`time_parameterize` turns waypoints (W, dof) into a :class:`TimedTrajectory`: strictly
 increasing times starting at 0, and at every waypoint the position (unchanged), velocity and
@@ -27,7 +28,8 @@ from hacoll_ros.core.errors import ConfigError
 
 @dataclass(frozen=True)
 class TimingOptions:
-    """Limits and tolerances of :func:`time_parameterize`.
+    """
+    Limits and tolerances of :func:`time_parameterize`.
 
     Parameters
     ----------
@@ -85,7 +87,8 @@ class TimingOptions:
 
 @dataclass(frozen=True, eq=False)
 class TimedTrajectory:
-    """A time-parameterized joint trajectory.
+    """
+    A time-parameterized joint trajectory.
 
     Attributes
     ----------
@@ -134,7 +137,8 @@ class TimedTrajectory:
         return int(self.positions.shape[1])
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Positions, velocities, accelerations at times t (s), each (len(t), dof).
+        """
+        Positions, velocities, accelerations at times t (s), each (len(t), dof).
 
         Evaluates the cubic Hermite pieces defined by the points' positions and velocities
         (identical to the clamped spline the trajectory was built from). Times are clipped to
@@ -164,7 +168,8 @@ def _clamped_spline(times: np.ndarray, q: np.ndarray) -> CubicSpline:
 
 
 def _profile_segments(q: np.ndarray, vmax: np.ndarray, amax: np.ndarray) -> np.ndarray:
-    """Segment durations of a forward-backward path-speed profile (a simplified TOPP).
+    """
+    Segment durations of a forward-backward path-speed profile (a simplified TOPP).
 
     The path coordinate is ``u = sum max_j |dq_j| / v_j`` (time at full speed), so the path
     speed ``w = du/dt`` is at most 1. Joint accelerations are ``q'(u) w' + q''(u) w^2``; half
@@ -202,7 +207,8 @@ def _profile_segments(q: np.ndarray, vmax: np.ndarray, amax: np.ndarray) -> np.n
 
 def time_parameterize(waypoints: np.ndarray, options: TimingOptions | None = None,
                       joint_names: tuple[str, ...] = ()) -> TimedTrajectory:
-    """Time the waypoints (W, dof), rad, within the limits of ``options``.
+    """
+    Time the waypoints (W, dof), rad, within the limits of ``options``.
 
     Returns
     -------
@@ -263,7 +269,8 @@ def time_parameterize(waypoints: np.ndarray, options: TimingOptions | None = Non
 
 def check_limits(traj: TimedTrajectory, options: TimingOptions | None = None,
                  samples: int = 2000, tol: float = 1e-6) -> tuple[float, float]:
-    """Largest velocity and acceleration ratios to the limits over a dense sampling.
+    """
+    Largest velocity and acceleration ratios to the limits over a dense sampling.
 
     Returns (max |v| / v_max, max |a| / a_max); both <= 1 + tol for a valid trajectory.
     """

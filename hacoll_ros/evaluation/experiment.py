@@ -1,4 +1,5 @@
-"""The paper's experiment end to end (shared/paper, Sec. III; issue 5): ``hacoll evaluate``.
+"""
+The paper's experiment end to end (shared/paper, Sec. III; issue 5): ``hacoll evaluate``.
 
 For each bundled threading task (``short``, ``long``):
 
@@ -71,7 +72,8 @@ def _tuple(value: Any, cast=float) -> tuple:
 
 @dataclass(frozen=True)
 class EvaluationOptions:
-    """Settings of :func:`run_evaluation` (``config/evaluation.yaml``, section ``evaluation``).
+    """
+    Settings of :func:`run_evaluation` (``config/evaluation.yaml``, section ``evaluation``).
 
     Parameters
     ----------
@@ -259,7 +261,8 @@ def _num(x: float) -> float | None:
 
 @dataclass(frozen=True, eq=False)
 class PlanRun:
-    """One planner run of one method.
+    """
+    One planner run of one method.
 
     ``trajcost`` is eq. (9) in the task's occ_sdf map, ``penetration`` the share of robot sample
     points in voxels with H > 0, both over ``ee_path``'s instants (evenly spaced in time).
@@ -327,7 +330,8 @@ class ReplayAttempt:
 
 @dataclass(frozen=True)
 class MethodSummary:
-    """Aggregates of one method on one task.
+    """
+    Aggregates of one method on one task.
 
     ``success`` is over held-out human trials (each trial's unblocked share of its attempts);
     ``success_all`` the unblocked share of all attempts; ``overlaps`` the attempts in which the
@@ -365,7 +369,8 @@ class MethodSummary:
 
 @dataclass(frozen=True, eq=False)
 class TaskResult:
-    """Everything measured on one threading task.
+    """
+    Everything measured on one threading task.
 
     ``layers`` (the task's cost layers, occ_sdf mode) and ``counts`` (H) are kept for the
     figures and are not serialized.
@@ -436,7 +441,8 @@ class EvaluationResult:
 
 @dataclass(frozen=True)
 class ProgressEvent:
-    """Progress of :func:`run_evaluation`: ``done`` of ``total`` steps (maps, plans, replays).
+    """
+    Progress of :func:`run_evaluation`: ``done`` of ``total`` steps (maps, plans, replays).
 
     Stage ``start`` (a task begins, ``done`` unchanged) precedes ``map``, ``plan`` and ``replay``
     (each a finished step).
@@ -496,7 +502,8 @@ def start_offsets(duration: float, options: EvaluationOptions,
 
 
 def build_task_map(bags: Sequence[Path], scene, body_model, profile, mode: str):
-    """Occupancy map of the training bags with ``hacoll build-map``'s reading and accumulation.
+    """
+    Occupancy map of the training bags with ``hacoll build-map``'s reading and accumulation.
 
     Returns (OccupancyMap, BuildMapSummary).
     """
@@ -512,7 +519,8 @@ def build_task_map(bags: Sequence[Path], scene, body_model, profile, mode: str):
 
 
 def outside_share(trial, body_model, counts: np.ndarray, grid) -> float:
-    """Share of a held-out worker's body-model sample points (in the grid) where H = 0.
+    """
+    Share of a held-out worker's body-model sample points (in the grid) where H = 0.
 
     How much of the held-out motion lies outside the region the training trials occupied.
     """
@@ -553,7 +561,8 @@ def _summarize(method: str, runs: Sequence[PlanRun], attempts: Sequence[ReplayAt
 
 def run_evaluation(options: EvaluationOptions | None = None,
                    progress: ProgressCallback | None = None) -> EvaluationResult:
-    """Run the experiment (see the module docstring).
+    """
+    Run the experiment (see the module docstring).
 
     Parameters
     ----------

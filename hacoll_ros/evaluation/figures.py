@@ -1,4 +1,5 @@
-"""PNG figures of ``hacoll evaluate`` like the paper's Figs. 3-6 (matplotlib, Agg backend).
+"""
+PNG figures of ``hacoll evaluate`` like the paper's Figs. 3-6 (matplotlib, Agg backend).
 
 * ``fig3_<task>_occH.png``, ``fig3_<task>_sdfH.png``, ``fig3_<task>_pencost.png``: horizontal
   slices of the cost layers (``hacoll plot-map``'s plotting);
@@ -55,7 +56,8 @@ def _arm_polyline(robot, q: np.ndarray) -> np.ndarray:
 
 def trajectories(task: TaskResult, robot, out_path: str | Path,
                  methods: Sequence[str] | None = None, max_voxels: int = 2000) -> Path:
-    """Fig. 4: example end-effector paths of each method over the human region.
+    """
+    Fig. 4: example end-effector paths of each method over the human region.
 
     Top row: 3-D view (voxels with H > 0 thinned for drawing, coloured by occH); bottom row:
     top view over the largest occH of each (x, y) column.

@@ -1,4 +1,5 @@
-"""Held-out human trials replayed in time against an executed robot trajectory.
+"""
+Held-out human trials replayed in time against an executed robot trajectory.
 
 The simulated task success of ``hacoll evaluate`` (shared/paper, Sec. III: "if the robot blocks
 the human worker, the task will be counted as fail"). A held-out demonstration bag goes through
@@ -34,7 +35,8 @@ _LOG = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class ReplayOptions:
-    """How a held-out trial is replayed against a robot trajectory.
+    """
+    How a held-out trial is replayed against a robot trajectory.
 
     Parameters
     ----------
@@ -67,7 +69,8 @@ class ReplayOptions:
 
 @dataclass(frozen=True, eq=False)
 class HumanTrack:
-    """One tracked body of a trial as body-model capsules over time.
+    """
+    One tracked body of a trial as body-model capsules over time.
 
     Attributes
     ----------
@@ -145,7 +148,8 @@ class HumanTrack:
 
 @dataclass(frozen=True, eq=False)
 class HumanTrial:
-    """A held-out demonstration: its bodies over time.
+    """
+    A held-out demonstration: its bodies over time.
 
     Attributes
     ----------
@@ -187,7 +191,8 @@ class HumanTrial:
 
 def trial_from_messages(messages: Iterable[Any], ingestor: SkeletonIngestor,
                         body_model: BodyModel, name: str = 'trial') -> HumanTrial:
-    """Decode, ingest and model one trial's skeleton messages.
+    """
+    Decode, ingest and model one trial's skeleton messages.
 
     Parameters
     ----------
@@ -266,7 +271,8 @@ def trial_from_messages(messages: Iterable[Any], ingestor: SkeletonIngestor,
 
 def load_trial(bag: str | Path, ingestor: SkeletonIngestor, body_model: BodyModel,
                topics: Sequence[str] | None = None, name: str | None = None) -> HumanTrial:
-    """Read one trial bag (:func:`hacoll_ros.io.bags.read_messages`) into a :class:`HumanTrial`.
+    """
+    Read one trial bag (:func:`hacoll_ros.io.bags.read_messages`) into a :class:`HumanTrial`.
 
     ``topics`` default: every MarkerArray / PoseArray topic of the bag.
     """
@@ -290,7 +296,8 @@ def load_trial(bag: str | Path, ingestor: SkeletonIngestor, body_model: BodyMode
 
 def sphere_capsule_distance(centers: np.ndarray, radii: np.ndarray, a: np.ndarray,
                             b: np.ndarray, cap_radius: np.ndarray) -> np.ndarray:
-    """Surface distances between spheres and capsules at N instants.
+    """
+    Surface distances between spheres and capsules at N instants.
 
     Parameters
     ----------
@@ -327,7 +334,8 @@ def sphere_capsule_distance(centers: np.ndarray, radii: np.ndarray, a: np.ndarra
 
 @dataclass(frozen=True)
 class ReplayOutcome:
-    """One replay of a human trial against one robot motion.
+    """
+    One replay of a human trial against one robot motion.
 
     Attributes
     ----------
@@ -350,7 +358,8 @@ class ReplayOutcome:
 
 def robot_motion_samples(trajectory: Any, robot: Any, time_step: float
                          ) -> tuple[np.ndarray, np.ndarray]:
-    """Sample a timed trajectory: times (N,), s, and robot sample points (N, P, 3).
+    """
+    Sample a timed trajectory: times (N,), s, and robot sample points (N, P, 3).
 
     ``trajectory`` is a :class:`hacoll_ros.core.timing.TimedTrajectory` (``duration``,
     ``sample(t)``); the samples cover [0, duration] with both ends.
@@ -365,7 +374,8 @@ def robot_motion_samples(trajectory: Any, robot: Any, time_step: float
 def replay(trial: HumanTrial, tau: np.ndarray, robot_points: np.ndarray,
            robot_radii: np.ndarray, start_offset: float,
            options: ReplayOptions | None = None) -> ReplayOutcome:
-    """Replay ``trial`` with the robot starting its motion ``start_offset`` s into it.
+    """
+    Replay ``trial`` with the robot starting its motion ``start_offset`` s into it.
 
     Parameters
     ----------

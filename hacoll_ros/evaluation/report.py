@@ -1,4 +1,5 @@
-"""``results.json`` and ``results.md`` of ``hacoll evaluate`` (the paper's Table I and Fig. 5).
+"""
+``results.json`` and ``results.md`` of ``hacoll evaluate`` (the paper's Table I and Fig. 5).
 
 The markdown holds a table shaped like the paper's Table I (execution time, task success per
 task) with the simulated columns beside it, the per-task trajectory metrics (Fig. 5's numbers),
@@ -41,7 +42,8 @@ SHORT = {'rrt': 'RRT', 'occ': 'Occ', 'occ_sdf': 'Occ+SDF'}
 
 @dataclass(frozen=True)
 class OrderingCheck:
-    """Whether one of the paper's orderings holds on one task.
+    """
+    Whether one of the paper's orderings holds on one task.
 
     Attributes
     ----------
@@ -250,7 +252,8 @@ SENSITIVITY_CLEARANCES = (0.0, 0.025, 0.05, 0.1)
 
 
 def success_at_clearance(task: TaskResult, method: str, clearance: float) -> float:
-    """Success rate (mean over held-out trials) had the clearance been ``clearance`` m.
+    """
+    Success rate (mean over held-out trials) had the clearance been ``clearance`` m.
 
     Recomputed from the stored per-attempt minimum distances, no new replay.
     """

@@ -1,4 +1,5 @@
-"""Reading and writing rosbag2 bags: bag directories, bare MCAP files and sqlite3 ``.db3`` files.
+"""
+Reading and writing rosbag2 bags: bag directories, bare MCAP files and sqlite3 ``.db3`` files.
 
 Reading
 -------
@@ -66,7 +67,8 @@ DEFAULT_QOS: dict[str, Any] = {
 
 @dataclass(frozen=True)
 class BagMessage:
-    """One deserialized message of a bag.
+    """
+    One deserialized message of a bag.
 
     Attributes
     ----------
@@ -99,7 +101,8 @@ class RawBagMessage:
 
 @dataclass
 class BagReadReport:
-    """What a read found that it could not deliver. Pass one in to collect the counts.
+    """
+    What a read found that it could not deliver. Pass one in to collect the counts.
 
     Attributes
     ----------
@@ -156,7 +159,8 @@ class BagReadReport:
 
 @dataclass(frozen=True)
 class TopicInfo:
-    """One topic of a bag.
+    """
+    One topic of a bag.
 
     ``offered_qos_profiles`` is the rosbag2 v9 form: a list of mappings (history, depth,
     reliability, durability, deadline, lifespan, liveliness, ...); empty when not recorded.
@@ -172,7 +176,8 @@ class TopicInfo:
 
 @dataclass(frozen=True)
 class BagInfo:
-    """Summary of a bag.
+    """
+    Summary of a bag.
 
     Attributes
     ----------
@@ -222,7 +227,8 @@ def qos_profile_dict(*, reliability: str = 'reliable', durability: str = 'volati
                      liveliness: str = 'automatic',
                      liveliness_lease_duration_ns: int = 0,
                      avoid_ros_namespace_conventions: bool = False) -> dict[str, Any]:
-    """One QoS profile in rosbag2's v9 ``offered_qos_profiles`` form.
+    """
+    One QoS profile in rosbag2's v9 ``offered_qos_profiles`` form.
 
     Parameters
     ----------
@@ -263,7 +269,8 @@ _QOS_ENUMS = {
 
 def parse_qos_profiles(value: str | Sequence[Mapping[str, Any]] | None
                        ) -> tuple[dict[str, Any], ...]:
-    """Normalize recorded ``offered_qos_profiles`` (YAML text, v8 ints or v9 names) to v9 dicts.
+    """
+    Normalize recorded ``offered_qos_profiles`` (YAML text, v8 ints or v9 names) to v9 dicts.
 
     Returns an empty tuple for missing or unparsable input (logged).
     """
@@ -305,7 +312,8 @@ def _qos_yaml(profiles: Sequence[Mapping[str, Any]]) -> str:
 # Python message classes (rosidl-generated packages; no rclpy)
 
 def ros_message_class(msgtype: str):
-    """Import the rosidl-generated Python class of ``pkg/msg/Name`` (``pkg/srv/X_Event`` ...).
+    """
+    Import the rosidl-generated Python class of ``pkg/msg/Name`` (``pkg/srv/X_Event`` ...).
 
     Returns None when the package or the class is not installed. Used by the nodes that
     publish or subscribe to a type known only by name (recorder, player).
@@ -374,7 +382,8 @@ _DEFINITION_CACHE: dict[str, tuple[str, str, str]] = {}
 
 
 def message_definition(msgtype: str) -> tuple[str, str, str]:
-    """Look up the ``ros2msg`` definition of a type (with dependencies) and its RIHS01 hash.
+    """
+    Look up the ``ros2msg`` definition of a type (with dependencies) and its RIHS01 hash.
 
     Looks in the ``rosbags`` Jazzy type store (common_interfaces), then in ``.msg`` files under
     ``share/`` of this Python prefix and of ``AMENT_PREFIX_PATH``.
@@ -512,7 +521,8 @@ def _sniff(path: Path) -> str | None:
 
 
 class Bag:
-    """A resolved bag: its storage files, ``metadata.yaml`` (if any) and per-file readers.
+    """
+    A resolved bag: its storage files, ``metadata.yaml`` (if any) and per-file readers.
 
     Use :func:`open_bag` to make one.
     """
@@ -602,7 +612,8 @@ class Bag:
 
 
 def open_bag(path: str | os.PathLike) -> Bag:
-    """Resolve a bag directory, a bare ``.mcap`` or a ``.db3`` file.
+    """
+    Resolve a bag directory, a bare ``.mcap`` or a ``.db3`` file.
 
     Raises
     ------
@@ -720,7 +731,8 @@ def _chunk_records(chunk, path: Path, report: BagReadReport) -> list:
 def _iter_mcap(f: _StorageFile, wanted: set[str] | None, report: BagReadReport,
                schemas_out: dict[str, tuple[str, str]] | None = None
                ) -> Iterator[RawBagMessage]:
-    """Messages of one MCAP file in log-time order.
+    """
+    Messages of one MCAP file in log-time order.
 
     Chunks are read in file order; messages are sorted within a chunk and merged with a
     one-chunk look-ahead, which gives exact log-time order whenever chunk start times do not
@@ -889,7 +901,8 @@ def _db3_definitions(con: sqlite3.Connection) -> dict[str, tuple[str, str]]:
 
 
 def _patched_copy(path: Path) -> Path | None:
-    """Copy a truncated sqlite file, its header claiming only the pages present.
+    """
+    Copy a truncated sqlite file, its header claiming only the pages present.
 
     sqlite refuses a file shorter than its header's page count ("malformed") before reading
     a single row; with the count corrected, every page that is present stays readable.
@@ -1138,7 +1151,8 @@ def _decode(items: Iterator[tuple[RawBagMessage, tuple[str, str]]], report: BagR
 
 def read_messages(path: str | os.PathLike, topics: Iterable[str] | None = None,
                   report: BagReadReport | None = None) -> Iterator[BagMessage]:
-    """Deserialized messages of a bag in log-time order.
+    """
+    Deserialized messages of a bag in log-time order.
 
     Parameters
     ----------
@@ -1164,7 +1178,8 @@ def read_raw_messages(path: str | os.PathLike, topics: Iterable[str] | None = No
 
 
 def bag_info(path: str | os.PathLike) -> BagInfo:
-    """Topics, types, message counts and time range of a bag.
+    """
+    Topics, types, message counts and time range of a bag.
 
     Raises
     ------
@@ -1179,7 +1194,8 @@ def bag_info(path: str | os.PathLike) -> BagInfo:
 
 @dataclass(frozen=True)
 class BagWriterOptions:
-    """Options of :class:`BagWriter`.
+    """
+    Options of :class:`BagWriter`.
 
     Attributes
     ----------
@@ -1249,7 +1265,8 @@ class _TellingFile:
 
 
 class BagWriter:
-    """Write a rosbag2-compatible MCAP bag directory.
+    """
+    Write a rosbag2-compatible MCAP bag directory.
 
     Parameters
     ----------
@@ -1293,7 +1310,8 @@ class BagWriter:
                   qos: str | Sequence[Mapping[str, Any]] | None = None, *,
                   msgdef: str | None = None, type_hash: str | None = None,
                   serialization_format: str = 'cdr', qos_yaml: str | None = None) -> None:
-        """Declare a topic before writing to it.
+        """
+        Declare a topic before writing to it.
 
         Parameters
         ----------
@@ -1353,7 +1371,8 @@ class BagWriter:
     # -- writing -------------------------------------------------------------------------------
     def write(self, topic: str, timestamp_ns: int, data: bytes | memoryview | object,
               publish_time_ns: int | None = None) -> None:
-        """Write one message.
+        """
+        Write one message.
 
         Parameters
         ----------
@@ -1417,7 +1436,8 @@ class BagWriter:
                     and ts - self._file_start >= o.split_duration_ns)
 
     def flush_chunk(self) -> None:
-        """Finish the current chunk and hand it to the operating system.
+        """
+        Finish the current chunk and hand it to the operating system.
 
         After this returns the messages written so far survive the process being killed.
         """

@@ -1,4 +1,5 @@
-"""MAP.npz (occupancy counts H) and COST.npz (cost layers) files.
+"""
+MAP.npz (occupancy counts H) and COST.npz (cost layers) files.
 
 MAP.npz: ``H`` (int64, (nx, ny, nz)), ``origin`` (3,), ``resolution`` (m), ``frame`` (str),
 ``shape`` (3,), ``frames`` (skeleton frames accumulated), ``dropped`` (points outside the grid),

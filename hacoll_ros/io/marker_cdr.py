@@ -1,4 +1,5 @@
-"""Fast reader of serialized ``visualization_msgs/msg/MarkerArray`` (CDR) for skeleton ingestion.
+"""
+Fast reader of serialized ``visualization_msgs/msg/MarkerArray`` (CDR) for skeleton ingestion.
 
 Reads only what ingestion needs per marker - ``header.stamp``, ``header.frame_id``, ``id``,
 ``type``, ``action``, ``pose.position`` - and skips every other field without building Python
@@ -71,7 +72,8 @@ class MarkerCdrError(SkeletonError):
 
 @dataclass(frozen=True, eq=False)
 class MarkerFields:
-    """Per-marker fields of one MarkerArray, message order.
+    """
+    Per-marker fields of one MarkerArray, message order.
 
     Parameters
     ----------
@@ -242,7 +244,8 @@ _MAX_GATHERS = 4        # per message; then the walk goes on marker by marker
 
 def _uniform(order: str, buf: bytes, stride: int, count: int, tmpl: _Row
              ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
-    """Vectorized read of up to ``count`` markers laid out like ``tmpl``, every ``stride`` bytes.
+    """
+    Vectorized read of up to ``count`` markers laid out like ``tmpl``, every ``stride`` bytes.
 
     The frame_id and ns (lengths and bytes) and the 11 tail counts of every marker are checked
     against the template (whose tail is minimal). Equal field lengths and an 8-byte multiple
@@ -275,7 +278,8 @@ def _uniform(order: str, buf: bytes, stride: int, count: int, tmpl: _Row
 
 def parse_marker_array_cdr(data: bytes | bytearray | memoryview,
                            vectorized: bool = True) -> MarkerFields:
-    """Read the ingestion fields of every marker of a serialized MarkerArray.
+    """
+    Read the ingestion fields of every marker of a serialized MarkerArray.
 
     Parameters
     ----------
@@ -367,7 +371,8 @@ def _join(parts: list, count: int) -> MarkerFields:
 def bodies_from_marker_array_cdr(data: bytes | bytearray | memoryview, profile: SkeletonProfile,
                                  stats: MutableMapping[str, int] | None = None
                                  ) -> list[DecodedBody]:
-    """Bodies of a serialized Azure-Kinect-style MarkerArray, sorted by body id.
+    """
+    Bodies of a serialized Azure-Kinect-style MarkerArray, sorted by body id.
 
     Same result as :func:`hacoll_ros.io.skeleton_decode.bodies_from_marker_array` on the
     deserialized message (both use :func:`~hacoll_ros.io.skeleton_decode.group_markers`).

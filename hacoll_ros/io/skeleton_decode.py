@@ -1,4 +1,5 @@
-"""Decode skeleton messages into :class:`~hacoll_ros.core.skeleton.DecodedBody` objects.
+"""
+Decode skeleton messages into :class:`~hacoll_ros.core.skeleton.DecodedBody` objects.
 
 Duck-typed: works on rclpy messages and on messages deserialized by ``rosbags`` or
 ``mcap_ros2`` alike, since all use the ROS field names. Imports no rclpy.
@@ -46,7 +47,8 @@ def _count(stats: MutableMapping[str, int] | None, key: str, n: int = 1) -> None
 def group_markers(ids: Sequence[int], actions: Sequence[int], frame_ids: Sequence[str],
                   stamps_ns: Sequence[int], positions: np.ndarray, profile: SkeletonProfile,
                   stats: MutableMapping[str, int] | None = None) -> list[DecodedBody]:
-    """Group per-marker fields of an Azure-Kinect-style MarkerArray into bodies.
+    """
+    Group per-marker fields of an Azure-Kinect-style MarkerArray into bodies.
 
     The one grouping rule for every MarkerArray reader (rclpy/rosbags/mcap messages through
     :func:`bodies_from_marker_array`, raw CDR through
@@ -117,7 +119,8 @@ def group_markers(ids: Sequence[int], actions: Sequence[int], frame_ids: Sequenc
 def bodies_from_marker_array(msg: Any, profile: SkeletonProfile,
                              stats: MutableMapping[str, int] | None = None
                              ) -> list[DecodedBody]:
-    """Bodies of an Azure-Kinect-style MarkerArray, sorted by body id.
+    """
+    Bodies of an Azure-Kinect-style MarkerArray, sorted by body id.
 
     Parameters
     ----------
@@ -155,7 +158,8 @@ def bodies_from_marker_array(msg: Any, profile: SkeletonProfile,
 def bodies_from_pose_array(msg: Any, profile: SkeletonProfile,
                            stats: MutableMapping[str, int] | None = None
                            ) -> list[DecodedBody]:
-    """Decode the one body (id 0) of a PoseArray whose poses are the joints in profile order.
+    """
+    Decode the one body (id 0) of a PoseArray whose poses are the joints in profile order.
 
     An empty PoseArray gives no body. Missing trailing poses are unprovided joints; extra
     poses are ignored and counted in ``stats['ignored_poses']``.

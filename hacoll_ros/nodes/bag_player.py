@@ -1,4 +1,5 @@
-"""bag_player: replay a rosbag2 bag (bag directory, bare ``.mcap`` or ``.db3``) with its timing.
+"""
+bag_player: replay a rosbag2 bag (bag directory, bare ``.mcap`` or ``.db3``) with its timing.
 
 Plays
     Every topic of ``bag`` (or those in ``topics``), renamed by ``remap`` (``from:=to``), with the

@@ -1,4 +1,5 @@
-"""Start the hacoll_ros node suite from one config file and shut it down cleanly.
+"""
+Start the hacoll_ros node suite from one config file and shut it down cleanly.
 
 There is no ``ros2 launch`` in a wheel-only ROS install, so ``bringup`` is a small process
 supervisor: it starts each configured node as its own process (``python -m

@@ -1,4 +1,5 @@
-"""costmap_publisher: the combined cost map (eqs. 2-7) from H and the scene's obstacles.
+"""
+costmap_publisher: the combined cost map (eqs. 2-7) from H and the scene's obstacles.
 
 Subscribes
     ``/human/occupancy`` (parameter ``input_topic``): the sparse ``sensor_msgs/PointCloud2`` of

@@ -1,4 +1,5 @@
-"""occupancy_mapper: accumulate the human occupancy map H (eq. 1) from canonical skeletons.
+"""
+occupancy_mapper: accumulate the human occupancy map H (eq. 1) from canonical skeletons.
 
 Subscribes
     ``/human/skeleton`` (parameter ``input_topic``): ``sensor_msgs/PointCloud2`` in the layout

@@ -1,4 +1,5 @@
-"""session_recorder: record the suite's topics into a rosbag2-compatible MCAP bag per session.
+"""
+session_recorder: record the suite's topics into a rosbag2-compatible MCAP bag per session.
 
 Records
     The topics matching ``topics`` (names or shell-style patterns such as ``/human/*``; the
@@ -266,7 +267,8 @@ class SessionRecorderNode(Node):
             pass
 
     def take_pending(self, limit: int = 5000) -> int:
-        """Take up to ``limit`` queued messages per subscription and write them.
+        """
+        Take up to ``limit`` queued messages per subscription and write them.
 
         Called by the main loop between executor turns: taking directly from the subscription
         handles avoids the executor's per-message dispatch (wait-set rebuild), which is what
@@ -288,7 +290,8 @@ class SessionRecorderNode(Node):
         return taken
 
     def drain(self) -> int:
-        """Take every message still queued in the subscriptions and write it.
+        """
+        Take every message still queued in the subscriptions and write it.
 
         Repeats until no subscription held anything for 0.1 s (messages still in flight
         arrive), bounded by ``drain_timeout``. Returns the number of messages taken.
@@ -341,7 +344,8 @@ class SessionRecorderNode(Node):
 
 
 def run_loop(node: SessionRecorderNode, executor, should_stop) -> None:
-    """Take messages straight from the queues; run timers and services in between.
+    """
+    Take messages straight from the queues; run timers and services in between.
 
     While messages stream in, the queues are polled (0.5 ms pauses when empty) and the executor
     gets a non-blocking turn every 20 ms: an executor turn per message (a wait-set rebuild over

@@ -1,4 +1,5 @@
-"""skeleton_ingest: tracker skeletons -> canonical skeletons in the workspace frame.
+"""
+skeleton_ingest: tracker skeletons -> canonical skeletons in the workspace frame.
 
 Subscribes
     ``body_tracking_data`` (parameter ``marker_topic``; ``''`` = off):
@@ -155,7 +156,8 @@ def scene_params(scene: Scene) -> tuple[ParamSpec, ...]:
 
 def build_ingestor(values: Mapping[str, Any], scene: Scene,
                    profile: str = 'marker_profile') -> SkeletonIngestor:
-    """Build the ingestor the parameter ``values`` describe for one input (ConfigError).
+    """
+    Build the ingestor the parameter ``values`` describe for one input (ConfigError).
 
     ``profile`` names the parameter holding the input's joint profile (``marker_profile`` or
     ``pose_profile``).

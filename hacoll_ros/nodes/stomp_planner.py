@@ -1,4 +1,5 @@
-"""stomp_planner: human-aware STOMP (or the RRT baseline) for a UR arm, action-style.
+"""
+stomp_planner: human-aware STOMP (or the RRT baseline) for a UR arm, action-style.
 
 Wraps :class:`hacoll_ros.core.planner.Planner` (Zhao & Pan, Section II-C) for one request at a
 time; ``docs/planner_interface.md`` has the full interface with examples.
@@ -658,7 +659,8 @@ def _finite_or_none(value: Any) -> float | None:
 
 
 def _spin(executor: MultiThreadedExecutor) -> None:
-    """Spin until shutdown.
+    """
+    Spin until shutdown.
 
     On SIGINT rclpy invalidates the context while the executor's threads may still be building
     a wait set; the RCLError that follows is the shutdown, not a failure.

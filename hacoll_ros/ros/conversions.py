@@ -1,4 +1,5 @@
-"""Messages <-> core types for the human topics (standard ``sensor_msgs/PointCloud2`` only).
+"""
+Messages <-> core types for the human topics (standard ``sensor_msgs/PointCloud2`` only).
 
 Layouts (little endian, packed, ``height`` 1, ``is_dense`` true unless said otherwise):
 
@@ -77,7 +78,8 @@ def _stamp(stamp: Time | int | None) -> Time:
 # -- generic PointCloud2 <-> structured array -----------------------------------------------
 def array_to_cloud(points: np.ndarray, frame_id: str, stamp: Time | int | None = None
                    ) -> PointCloud2:
-    """Pack a 1-D numpy structured array (one field per column) into a PointCloud2.
+    """
+    Pack a 1-D numpy structured array (one field per column) into a PointCloud2.
 
     Parameters
     ----------
@@ -120,7 +122,8 @@ def array_to_cloud(points: np.ndarray, frame_id: str, stamp: Time | int | None =
 
 
 def cloud_to_array(msg: PointCloud2, required: Sequence[str] = ()) -> np.ndarray:
-    """Unpack a PointCloud2 into a 1-D structured array (native byte order).
+    """
+    Unpack a PointCloud2 into a 1-D structured array (native byte order).
 
     Parameters
     ----------
@@ -195,7 +198,8 @@ SKELETON_DTYPE = np.dtype([('x', '<f4'), ('y', '<f4'), ('z', '<f4'), ('body', '<
 
 def skeletons_to_cloud(bodies: Mapping[int, np.ndarray] | Iterable[tuple[int, np.ndarray]],
                        frame_id: str, stamp: Time | int | None = None) -> PointCloud2:
-    """Convert canonical skeletons to the ``/human/skeleton`` cloud.
+    """
+    Convert canonical skeletons to the ``/human/skeleton`` cloud.
 
     Parameters
     ----------
@@ -228,7 +232,8 @@ def skeletons_to_cloud(bodies: Mapping[int, np.ndarray] | Iterable[tuple[int, np
 
 
 def cloud_to_skeletons(msg: PointCloud2) -> dict[int, np.ndarray]:
-    """Convert the ``/human/skeleton`` cloud to ``{body_id: (32, 3) positions}``.
+    """
+    Convert the ``/human/skeleton`` cloud to ``{body_id: (32, 3) positions}``.
 
     Joints a body does not provide are NaN rows. Bodies keep the order of their first point.
 
@@ -281,7 +286,8 @@ def occupancy_to_cloud(counts: np.ndarray, grid: VoxelGrid, stamp: Time | int | 
 
 def cloud_to_occupancy(msg: PointCloud2, grid: VoxelGrid, tolerance: float = 0.05
                        ) -> np.ndarray:
-    """Convert the sparse ``/human/occupancy`` cloud to H counts (int64, ``grid.shape``).
+    """
+    Convert the sparse ``/human/occupancy`` cloud to H counts (int64, ``grid.shape``).
 
     Parameters
     ----------
@@ -370,7 +376,8 @@ def _axis_lattice(values: np.ndarray, what: str) -> tuple[float, float, np.ndarr
 
 def cloud_to_costmap(msg: PointCloud2, mode: str = 'occ_sdf',
                      resolution: float | None = None) -> CostMap:
-    """Convert the dense ``/human/costmap`` cloud to a :class:`~hacoll_ros.core.costmap.CostMap`.
+    """
+    Convert the dense ``/human/costmap`` cloud to a :class:`~hacoll_ros.core.costmap.CostMap`.
 
     The grid is reconstructed from the voxel centres: per axis the smallest and largest
     coordinate and the spacing of the distinct levels give the resolution (the same on all

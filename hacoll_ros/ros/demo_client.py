@@ -1,4 +1,5 @@
-"""The rclpy side of ``hacoll demo``: a client of the node suite and a stand-in robot.
+"""
+The rclpy side of ``hacoll demo``: a client of the node suite and a stand-in robot.
 
 It publishes ``/joint_states`` at the task's start configuration (as the UR driver's
 joint_state_broadcaster would), watches the map being built, calls the planner's ``~/plan``

@@ -1,4 +1,5 @@
-"""Messages lost between a publisher and a subscription, from DDS sequence-number gaps.
+"""
+Messages lost between a publisher and a subscription, from DDS sequence-number gaps.
 
 A subscription callback that takes rclpy's message info gets the writer's
 ``publication_sequence_number`` (+1 per message; verified with rmw_fastrtps_cpp, the rmw of
@@ -24,7 +25,8 @@ __all__ = ['SequenceGapCounter', 'loss_warning']
 
 
 class SequenceGapCounter:
-    """Count messages lost between one publisher and a subscription from sequence gaps.
+    """
+    Count messages lost between one publisher and a subscription from sequence gaps.
 
     Feed every received message's ``publication_sequence_number`` and the number of matched
     publishers. Gaps are counted only while exactly one publisher is matched (the sequence
@@ -45,7 +47,8 @@ class SequenceGapCounter:
         self._last: int | None = None
 
     def update(self, seq: int | None, publishers: int) -> int:
-        """Account for one received message; returns the messages found lost before it.
+        """
+        Account for one received message; returns the messages found lost before it.
 
         Parameters
         ----------
@@ -77,7 +80,8 @@ class SequenceGapCounter:
 
 
 def loss_warning(gap: int, seq: int | None, topic: str, total: int) -> str:
-    """Text of the (throttled) warning a node logs when ``gap`` messages were lost on ``topic``.
+    """
+    Text of the (throttled) warning a node logs when ``gap`` messages were lost on ``topic``.
 
     Parameters
     ----------

@@ -1,4 +1,5 @@
-"""Declarative ROS parameters: one table per node, declared with descriptions, validated on set.
+"""
+Declarative ROS parameters: one table per node, declared with descriptions, validated on set.
 
 Each node lists its parameters once as :class:`ParamSpec` rows (name, default, description,
 check) and hands them to a :class:`ParameterTable`. The table
@@ -55,7 +56,8 @@ _ARRAY_FIELDS = {
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """One parameter of a node.
+    """
+    One parameter of a node.
 
     Parameters
     ----------
@@ -112,7 +114,8 @@ class ParamSpec:
 
 
 class ParameterTable:
-    """Declare a node's parameters from a table of :class:`ParamSpec` and validate changes.
+    """
+    Declare a node's parameters from a table of :class:`ParamSpec` and validate changes.
 
     Parameters
     ----------
@@ -170,7 +173,8 @@ class ParameterTable:
                 raise ConfigError(f'parameters refused: {reason}')
 
     def _widen_override(self, spec: ParamSpec) -> None:
-        """Accept integers given (in a parameter file or on the command line) for a float.
+        """
+        Accept integers given (in a parameter file or on the command line) for a float.
 
         ``publish_rate: 2`` in YAML is an INTEGER parameter, which rclpy would refuse for a
         DOUBLE parameter; the value is converted before declaration instead.

@@ -1,4 +1,5 @@
-"""QoS profiles of the suite, in one place.
+"""
+QoS profiles of the suite, in one place.
 
 - Skeleton streams: best effort, keep last 10 (sensor data; a late frame is worthless).
 - Maps and the latest trajectory: reliable, transient local, depth 1 (late joiners get the

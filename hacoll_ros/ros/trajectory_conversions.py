@@ -1,4 +1,5 @@
-"""Messages <-> core types for the planner: joint trajectories, joint states, poses, ee paths.
+"""
+Messages <-> core types for the planner: joint trajectories, joint states, poses, ee paths.
 
 - :func:`joint_trajectory_msg` turns a core
   :class:`~hacoll_ros.core.timing.TimedTrajectory` into a ``trajectory_msgs/JointTrajectory``
@@ -69,7 +70,8 @@ def duration_to_seconds(d: Duration) -> float:
 # -- JointTrajectory -------------------------------------------------------------------------
 def joint_trajectory_msg(traj, joint_names: Sequence[str],
                          stamp: Time | int | None = None) -> JointTrajectory:
-    """Convert a :class:`~hacoll_ros.core.timing.TimedTrajectory` to a JointTrajectory.
+    """
+    Convert a :class:`~hacoll_ros.core.timing.TimedTrajectory` to a JointTrajectory.
 
     Parameters
     ----------
@@ -116,7 +118,8 @@ def joint_trajectory_msg(traj, joint_names: Sequence[str],
 
 def joint_trajectory_arrays(msg: JointTrajectory, joint_names: Sequence[str] | None = None
                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Read a JointTrajectory back as arrays, columns in ``joint_names`` order.
+    """
+    Read a JointTrajectory back as arrays, columns in ``joint_names`` order.
 
     Returns
     -------
@@ -160,7 +163,8 @@ def _column_order(names: Sequence[str], wanted: Sequence[str], what: str) -> lis
 
 # -- JointState ------------------------------------------------------------------------------
 def joint_state_vector(msg: JointState, joint_names: Sequence[str]) -> np.ndarray:
-    """Positions (rad) of ``joint_names`` from a JointState, in ``joint_names`` order.
+    """
+    Positions (rad) of ``joint_names`` from a JointState, in ``joint_names`` order.
 
     Parameters
     ----------
@@ -243,7 +247,8 @@ def matrix_to_pose(T: np.ndarray) -> Pose:
 
 
 def pose_to_matrix(pose: Pose) -> np.ndarray:
-    """``geometry_msgs/Pose`` -> 4x4 transform (quaternion normalized).
+    """
+    ``geometry_msgs/Pose`` -> 4x4 transform (quaternion normalized).
 
     Raises
     ------
@@ -282,7 +287,8 @@ def check_jtc_trajectory(msg: JointTrajectory, joint_names: Sequence[str], *,
                          position_limits: tuple[Sequence[float], Sequence[float]] | None = None,
                          require_zero_stamp: bool = True, now_ns: int | None = None,
                          tolerance: float = 1e-3, samples_per_segment: int = 16) -> list[str]:
-    """Problems a JointTrajectoryController (UR driver) would have with ``msg``.
+    """
+    Problems a JointTrajectoryController (UR driver) would have with ``msg``.
 
     Checks, in the order of ros2_controllers' ``validate_trajectory_msg``: joint names not
     empty, none unknown or repeated, exactly the controller's joints (no partial goals);
@@ -416,7 +422,8 @@ def _limit_problems(msg: JointTrajectory, wanted: list[str], max_velocity, max_a
 def _interpolated_derivatives(times: np.ndarray, pos: np.ndarray, vel: np.ndarray | None,
                               acc: np.ndarray | None, samples: int
                               ) -> tuple[np.ndarray, np.ndarray | None]:
-    """Velocity and acceleration of the controller's segment interpolation, sampled.
+    """
+    Velocity and acceleration of the controller's segment interpolation, sampled.
 
     Quintic Hermite segments when points carry velocities and accelerations, cubic Hermite with
     velocities only, linear with positions only (acceleration then undefined: ``None``).

@@ -1,4 +1,5 @@
-"""Simulated human demonstrations of the paper's two threading tasks, and the bundled bags.
+"""
+Simulated human demonstrations of the paper's two threading tasks, and the bundled bags.
 
 Zhao and Pan (shared/paper, Sec. III-A) record a person threading a short (5 cm) string close
 to the robot base and a long (20 cm) string over a larger region, 20 trials per task, and
@@ -80,7 +81,8 @@ class TaskRegion:
 
 @dataclass(frozen=True)
 class DemoOptions:
-    """Options of the demonstration generator.
+    """
+    Options of the demonstration generator.
 
     Attributes
     ----------
@@ -185,7 +187,8 @@ def _transform_from_xyz_rpy(xyz: np.ndarray, rpy: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class Trial:
-    """One simulated trial.
+    """
+    One simulated trial.
 
     Attributes
     ----------
@@ -315,7 +318,8 @@ def _ellipsoid_point(rng: np.random.Generator, radius: float, vertical: float = 
 
 def hand_script(region: TaskRegion, human: StandingHuman, duration: float,
                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Via points (times s, left (K,3), right (K,3)) of one threading trial.
+    """
+    Via points (times s, left (K,3), right (K,3)) of one threading trial.
 
     The hands start and end at rest on the table edge; in between they reach the work centre
     and repeat threading cycles within ``work_radius`` of it until the trial's time is up.
@@ -423,7 +427,8 @@ def trial_seed(seed: int, task: str, index: int) -> tuple[int, int, int]:
 
 def simulate_trial(task: str, index: int, *, seed: int = DEFAULT_SEED, scene: Any = None,
                    options: DemoOptions | None = None) -> Trial:
-    """Simulate trial ``index`` of ``task`` ('short' or 'long').
+    """
+    Simulate trial ``index`` of ``task`` ('short' or 'long').
 
     Parameters
     ----------
@@ -572,7 +577,8 @@ def write_trial_bag(path: str | Path, trial: Trial, camera_frame: str,
 def generate_bundled_bags(out: str | Path, *, seed: int = DEFAULT_SEED, scene: Any = None,
                           options: DemoOptions | None = None,
                           tasks: Sequence[str] = TASKS, overwrite: bool = False) -> list[Path]:
-    """Write ``out/<task>/trial_NN/`` bag directories and ``out/index.yaml``.
+    """
+    Write ``out/<task>/trial_NN/`` bag directories and ``out/index.yaml``.
 
     Existing trial directories are replaced only with ``overwrite``. Returns the bag paths.
     """
@@ -623,7 +629,8 @@ def default_bags_dir() -> Path:
 
 def trial_bags(task: str, root: str | Path | None = None,
                trials: Sequence[int] | None = None) -> list[Path]:
-    """Bag directories of a task's bundled trials, in trial order.
+    """
+    Bag directories of a task's bundled trials, in trial order.
 
     Parameters
     ----------

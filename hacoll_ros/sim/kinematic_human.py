@@ -1,4 +1,5 @@
-"""A kinematic standing human: 32 Azure Kinect (K4ABT) joints from hand targets.
+"""
+A kinematic standing human: 32 Azure Kinect (K4ABT) joints from hand targets.
 
 The person stands on the floor with both feet fixed, facing the table. Given where the hands
 should be at every frame, the body bends forward at the hips as far as the hands need (a
@@ -64,7 +65,8 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class StandingHuman:
-    """Where and how tall the person is.
+    """
+    Where and how tall the person is.
 
     Attributes
     ----------
@@ -157,7 +159,8 @@ class StandingHuman:
 
     def lean_for(self, hand_left: np.ndarray, hand_right: np.ndarray, tilt: np.ndarray,
                  twist: np.ndarray, shift: np.ndarray, max_lean: float = 1.2) -> np.ndarray:
-        """Forward bend (rad) that brings the hands to a comfortable reach, per frame.
+        """
+        Forward bend (rad) that brings the hands to a comfortable reach, per frame.
 
         The smallest lean at which both shoulder-to-hand distances are at most
         ``COMFORT_REACH`` of the arm length (or the lean minimizing the larger distance when
@@ -179,7 +182,8 @@ class StandingHuman:
                  lean: np.ndarray | None = None, tilt: np.ndarray | None = None,
                  twist: np.ndarray | None = None, shift: np.ndarray | None = None,
                  gaze: np.ndarray | None = None) -> np.ndarray:
-        """All 32 joints (F, 32, 3) for hand targets (F, 3) each.
+        """
+        All 32 joints (F, 32, 3) for hand targets (F, 3) each.
 
         Parameters
         ----------
@@ -265,7 +269,8 @@ class StandingHuman:
 
 def _two_bone(root: np.ndarray, target: np.ndarray, l1: float, l2: float,
               pole: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Closed-form two-bone IK: (middle joint, reached end) per frame.
+    """
+    Closed-form two-bone IK: (middle joint, reached end) per frame.
 
     The middle joint lies in the plane of root, target and ``pole`` (a direction), on the
     pole's side. Targets beyond reach are approached along the root-target line.
