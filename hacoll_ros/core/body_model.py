@@ -246,7 +246,7 @@ class BodyModel:
 
     @property
     def num_links(self) -> int:
-        """Number of links (24)."""
+        """Return the number of links (24)."""
         return len(self.links)
 
     # -- geometry -------------------------------------------------------------------------

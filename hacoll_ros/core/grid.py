@@ -104,7 +104,7 @@ class VoxelGrid:
     # -- geometry -------------------------------------------------------------------------
     @property
     def size(self) -> int:
-        """Number of voxels."""
+        """Return the number of voxels."""
         return int(np.prod(self.shape))
 
     @property

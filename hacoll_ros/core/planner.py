@@ -231,7 +231,7 @@ class PlanResult:
 
     @property
     def success(self) -> bool:
-        """True when a trajectory was produced."""
+        """Return True when a trajectory was produced."""
         return self.status == STATUS_SUCCEEDED
 
     def summary(self) -> str:

@@ -152,6 +152,8 @@ def dh_forward_kinematics(dh: Sequence[float], q: np.ndarray,
         (d1, a2, a3, d4, d5, d6) in metres, as in :data:`UR_DH`.
     q
         Joint angles, rad, shape (6,).
+    alpha
+        Link twists alpha1..alpha6, rad; default :data:`UR_DH_ALPHA` (the UR family's).
 
     Returns
     -------
@@ -353,7 +355,7 @@ class IkResult:
 
     @property
     def success(self) -> bool:
-        """True when the pose was reached within the tolerances."""
+        """Return True when the pose was reached within the tolerances."""
         return self.status == 'solved'
 
 
@@ -651,12 +653,12 @@ class RobotModel:
     # -- properties -------------------------------------------------------------------------
     @property
     def dof(self) -> int:
-        """Number of joints (6)."""
+        """Return the number of joints (6)."""
         return 6
 
     @property
     def num_points(self) -> int:
-        """Number P of sample points."""
+        """Return the number P of sample points."""
         return int(self.point_link.shape[0])
 
     @property

@@ -151,7 +151,7 @@ class RrtResult:
 
     @property
     def success(self) -> bool:
-        """True on success."""
+        """Return True on success."""
         return self.status == 'succeeded'
 
 

@@ -112,7 +112,7 @@ class SkeletonProfile:
 
     @property
     def num_joints(self) -> int:
-        """Number of source joints."""
+        """Return the number of source joints."""
         return len(self.joints)
 
     @property

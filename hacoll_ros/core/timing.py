@@ -128,12 +128,12 @@ class TimedTrajectory:
 
     @property
     def duration(self) -> float:
-        """Execution time, s."""
+        """Return the execution time, s."""
         return float(self.times[-1])
 
     @property
     def dof(self) -> int:
-        """Number of joints."""
+        """Return the number of joints."""
         return int(self.positions.shape[1])
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -87,7 +87,7 @@ class EvaluationOptions:
         Base seed of the planner runs and the random start offsets.
     robot_task
         Robot task of the scene (start and goal joints), default ``a_to_b``.
-    methods
+    methods : tuple of str
         Subset of :data:`METHODS`, in table order.
     profile
         Skeleton joint profile of the bags.
@@ -287,7 +287,7 @@ class PlanRun:
 
     @property
     def success(self) -> bool:
-        """True when the planner produced a trajectory."""
+        """Return True when the planner produced a trajectory."""
         return self.status == 'succeeded'
 
     def to_dict(self) -> dict:

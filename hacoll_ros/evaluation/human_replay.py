@@ -177,7 +177,7 @@ class HumanTrial:
 
     @property
     def worker(self) -> HumanTrack:
-        """The main body (most frames)."""
+        """Return the main body (most frames)."""
         return self.tracks[0]
 
     def capsules_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -80,6 +80,7 @@ class BagMessage:
         Receive (log) time, nanoseconds since the epoch of the recording clock.
     msg : object
         The deserialized message (a ``rosbags`` dataclass with rclpy's field names).
+
     """
 
     topic: str
@@ -124,6 +125,7 @@ class BagReadReport:
         Storage files read.
     log : bool
         Log each problem as a warning when found (default True).
+
     """
 
     messages: int = 0
@@ -138,7 +140,7 @@ class BagReadReport:
 
     @property
     def ok(self) -> bool:
-        """True when everything in the bag was read and decoded."""
+        """Return True when everything in the bag was read and decoded."""
         return not (self.undecodable or self.decode_errors or self.corrupt_chunks
                     or self.truncated_files or self.problems)
 
@@ -199,6 +201,7 @@ class BagInfo:
         ``custom_data`` of ``metadata.yaml`` (empty if none).
     complete : bool
         False when a file lacks its summary (counted by scanning) or has unreadable parts.
+
     """
 
     path: Path
@@ -241,6 +244,7 @@ def qos_profile_dict(*, reliability: str = 'reliable', durability: str = 'volati
         Durations in nanoseconds (0 = unset).
     avoid_ros_namespace_conventions : bool
         As in rmw.
+
     """
     def _t(ns: int) -> dict[str, int]:
         ns = int(ns)
@@ -393,6 +397,7 @@ def message_definition(msgtype: str) -> tuple[str, str, str]:
     tuple of str
         ``(text, encoding, rihs01)``; ``('', 'ros2msg', '')`` when the type is not found
         (rosbag2 records such topics with an empty definition as well).
+
     """
     if msgtype in _DEFINITION_CACHE:
         return _DEFINITION_CACHE[msgtype]
@@ -619,6 +624,7 @@ def open_bag(path: str | os.PathLike) -> Bag:
     ------
     BagError
         The path does not exist or is not a bag (no storage file with MCAP or sqlite magic).
+
     """
     path = Path(path)
     if not path.exists():
@@ -1167,6 +1173,7 @@ def read_messages(path: str | os.PathLike, topics: Iterable[str] | None = None,
     ------
     BagError
         The path is not a bag. Problems inside the bag are reported, never raised.
+
     """
     return open_bag(path).messages(topics, report)
 
@@ -1185,6 +1192,7 @@ def bag_info(path: str | os.PathLike) -> BagInfo:
     ------
     BagError
         The path is not a bag.
+
     """
     return open_bag(path).info()
 
@@ -1207,6 +1215,7 @@ class BagWriterOptions:
         Start a new file when the current one reaches this many bytes (0 = never).
     split_duration_ns : int
         Start a new file when the current one spans this much log time (0 = never).
+
     """
 
     compression: str = 'zstd'
@@ -1282,6 +1291,7 @@ class BagWriter:
     >>> with BagWriter(tmp / 'bag') as w:                        # doctest: +SKIP
     ...     w.add_topic('/chatter', 'std_msgs/msg/String')
     ...     w.write('/chatter', 1_000_000_000, cdr_bytes)
+
     """
 
     def __init__(self, path: str | os.PathLike, options: BagWriterOptions | None = None,
@@ -1327,6 +1337,10 @@ class BagWriter:
             RIHS01 type hash; computed with the definition when omitted.
         serialization_format : str
             ``'cdr'``.
+        qos_yaml : str, optional
+            rosbag2 YAML text of the offered QoS profiles; used only when ``qos`` is
+            ``None``.
+
         """
         if self._closed:
             raise BagError('bag writer is closed')
@@ -1360,7 +1374,7 @@ class BagWriter:
 
     @property
     def topics(self) -> dict[str, str]:
-        """Declared topics: name -> type."""
+        """Return the declared topics: name -> type."""
         return {n: t.msgtype for n, t in self._topics.items()}
 
     @property
@@ -1384,6 +1398,7 @@ class BagWriter:
             CDR bytes, or a ``rosbags`` message dataclass (serialized here).
         publish_time_ns : int, optional
             Publish time; defaults to ``timestamp_ns``.
+
         """
         t = self._topics.get(topic)
         if t is None:

@@ -39,6 +39,7 @@ class SequenceGapCounter:
         Messages found missing between tracked messages.
     untracked : int
         Messages received while gaps could not be tracked.
+
     """
 
     def __init__(self) -> None:
@@ -56,6 +57,7 @@ class SequenceGapCounter:
             The message's ``publication_sequence_number`` (None when the rmw gives none).
         publishers
             Publishers matched by the subscription when the message was taken.
+
         """
         if seq is None or publishers != 1:
             self.untracked += 1
@@ -93,6 +95,7 @@ def loss_warning(gap: int, seq: int | None, topic: str, total: int) -> str:
         The subscription's topic.
     total
         Messages lost on the subscription so far.
+
     """
     return (f'{gap} message(s) lost before publication #{seq} on {topic} ({total} in total): '
             'the node fell behind (raise queue_depth) or the network dropped them')

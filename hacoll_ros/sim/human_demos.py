@@ -108,6 +108,7 @@ class DemoOptions:
         Probability per trial that a second person walks by behind the worker.
     jitter : float
         Amplitude of the smooth hand jitter, metres.
+
     """
 
     rate_hz: float = 30.0
@@ -211,6 +212,7 @@ class Trial:
         Time of every frame from the trial start, seconds.
     published : ndarray of bool, shape (F_all,)
         Which frames were published.
+
     """
 
     task: str
@@ -442,6 +444,7 @@ def simulate_trial(task: str, index: int, *, seed: int = DEFAULT_SEED, scene: An
         The scene (default: the bundled ``config/scene.yaml``).
     options : DemoOptions, optional
         Generator options.
+
     """
     o = options if options is not None else DemoOptions()
     raw = _scene_raw(scene)
@@ -640,6 +643,7 @@ def trial_bags(task: str, root: str | Path | None = None,
         The bags directory (default :func:`default_bags_dir`).
     trials : sequence of int, optional
         Only these trial numbers (e.g. the training split); default all.
+
     """
     root = Path(root) if root is not None else default_bags_dir()
     found = sorted(p for p in (root / task).glob('trial_*') if (p / 'metadata.yaml').exists())

@@ -78,6 +78,7 @@ class StandingHuman:
         Floor height in the workspace frame, metres.
     height : float
         Body height, metres.
+
     """
 
     stand_xy: tuple[float, float]
@@ -198,6 +199,7 @@ class StandingHuman:
             Pelvis shift (left, forward), metres (default 0).
         gaze : ndarray, shape (F, 3), optional
             Point the head turns towards (default: between the hands).
+
         """
         hl = np.asarray(hand_left, dtype=float)
         hr = np.asarray(hand_right, dtype=float)
