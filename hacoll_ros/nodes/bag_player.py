@@ -32,13 +32,14 @@ from typing import Any
 
 import rclpy
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from hacoll_ros.core.errors import ConfigError, HacollError
+from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.io.bags import BagReadReport, open_bag, ros_message_class
+from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import non_empty, non_negative, ParameterTable, ParamSpec, positive
 from hacoll_ros.ros.qos import LATCHED_QOS
 
@@ -245,24 +246,12 @@ class BagPlayerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Play the bag; exit when done (unless looping) or interrupted; returns the exit code."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = BagPlayerNode()
+    def spin(node: BagPlayerNode) -> None:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         node.run(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except HacollError as exc:
-        rclpy.logging.get_logger(NODE_NAME).error(f'cannot play: {exc}')
-        code = 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+
+    return run_node(BagPlayerNode, NODE_NAME, spin=spin, args=args, failure='cannot play')
 
 
 if __name__ == '__main__':

@@ -34,8 +34,6 @@ import time
 from typing import Any, Mapping
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
@@ -45,6 +43,7 @@ from hacoll_ros.core.errors import GridError, HacollError
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.conversions import (cloud_to_occupancy, costmap_threshold_cloud,
                                         costmap_to_cloud, MessageError)
+from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import finite_vector, one_of, ParameterTable, ParamSpec, positive
 from hacoll_ros.ros.qos import LATCHED_QOS
 
@@ -192,22 +191,7 @@ class CostmapPublisherNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until interrupted; returns the exit code."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = CostmapPublisherNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except HacollError as exc:
-        rclpy.logging.get_logger(NODE_NAME).error(f'cannot start: {exc}')
-        code = 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_node(CostmapPublisherNode, NODE_NAME, args=args)
 
 
 if __name__ == '__main__':

@@ -56,8 +56,6 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
@@ -70,6 +68,7 @@ from hacoll_ros.core.scene import Scene
 from hacoll_ros.io.maps import load_map, save_map
 from hacoll_ros.ros.conversions import cloud_to_skeletons, occupancy_to_cloud
 from hacoll_ros.ros.loss import loss_warning, SequenceGapCounter
+from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import non_empty, one_of, ParameterTable, ParamSpec, positive
 from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
 
@@ -272,22 +271,7 @@ class OccupancyMapperNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until interrupted; returns the exit code."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = OccupancyMapperNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except HacollError as exc:
-        rclpy.logging.get_logger(NODE_NAME).error(f'cannot start: {exc}')
-        code = 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_node(OccupancyMapperNode, NODE_NAME, args=args)
 
 
 if __name__ == '__main__':

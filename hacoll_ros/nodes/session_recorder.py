@@ -46,15 +46,16 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from hacoll_ros.core.errors import BagError, HacollError
+from hacoll_ros.core.errors import BagError
 from hacoll_ros.io.bags import BagWriter, BagWriterOptions, qos_profile_dict, ros_message_class
+from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import non_empty, non_negative, one_of, ParameterTable, ParamSpec, \
     positive
 from hacoll_ros.ros.qos import LATCHED_QOS
@@ -371,36 +372,21 @@ def run_loop(node: SessionRecorderNode, executor, should_stop) -> None:
 
 def main(args: list[str] | None = None) -> int:
     """Run the recorder until SIGINT/SIGTERM/~/stop; finalize the bag; return the exit code."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    code = 0
     stop = {'signal': None}
 
     def on_signal(signum, frame):
         stop['signal'] = signum
 
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    try:
-        node = SessionRecorderNode()
+    def spin(node: SessionRecorderNode) -> None:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         run_loop(node, executor, lambda: stop['signal'] is not None or node.stop_requested)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except HacollError as exc:
-        rclpy.logging.get_logger(NODE_NAME).error(f'cannot start: {exc}')
-        code = 1
-    finally:
-        if node is not None:
-            try:
-                node.finalize()
-            except Exception as exc:  # noqa: BLE001 - report, still shut down
-                node.get_logger().error(f'finalizing the bag failed: {exc}')
-                code = 1
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    return run_node(SessionRecorderNode, NODE_NAME, spin=spin,
+                    cleanup=SessionRecorderNode.finalize, args=args,
+                    signal_handler_options=SignalHandlerOptions.NO)
 
 
 if __name__ == '__main__':

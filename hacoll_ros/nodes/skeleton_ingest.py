@@ -54,9 +54,7 @@ import json
 from typing import Any, Mapping
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseArray
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
@@ -72,6 +70,7 @@ from hacoll_ros.io.marker_cdr import bodies_from_marker_array_cdr
 from hacoll_ros.io.skeleton_decode import bodies_from_marker_array, bodies_from_pose_array
 from hacoll_ros.ros.conversions import skeletons_to_cloud
 from hacoll_ros.ros.loss import loss_warning, SequenceGapCounter
+from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import (finite_vector, non_negative, ParameterTable, ParamSpec,
                                    positive)
 from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
@@ -303,22 +302,7 @@ class SkeletonIngestNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until interrupted; returns the exit code."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = SkeletonIngestNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except HacollError as exc:
-        rclpy.logging.get_logger(NODE_NAME).error(f'cannot start: {exc}')
-        code = 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_node(SkeletonIngestNode, NODE_NAME, args=args)
 
 
 if __name__ == '__main__':

@@ -56,7 +56,7 @@ from nav_msgs.srv import GetPlan
 import numpy as np
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
@@ -68,6 +68,7 @@ from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.conversions import cloud_to_costmap, MessageError
+from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import in_range, non_negative, one_of, ParameterTable, ParamSpec, \
     positive
 from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
@@ -676,25 +677,13 @@ def _spin(executor: MultiThreadedExecutor) -> None:
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until interrupted; returns the exit code."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = StompPlannerNode()
+    def spin(node: StompPlannerNode) -> None:
         executor = MultiThreadedExecutor(num_threads=6)
         executor.add_node(node)
         _spin(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except HacollError as exc:
-        rclpy.logging.get_logger(NODE_NAME).error(f'cannot start: {exc}')
-        code = 1
-    finally:
-        if node is not None:
-            node.stop()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+
+    return run_node(StompPlannerNode, NODE_NAME, spin=spin, cleanup=StompPlannerNode.stop,
+                    args=args)
 
 
 if __name__ == '__main__':
