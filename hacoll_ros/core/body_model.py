@@ -26,8 +26,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-import yaml
-
+from hacoll_ros.core.config import load_yaml_mapping
 from hacoll_ros.core.errors import ConfigError, SkeletonError
 from hacoll_ros.core.skeleton import JOINT_INDEX, NUM_JOINTS
 
@@ -230,14 +229,7 @@ class BodyModel:
     def load(cls, path: str | Path | None = None) -> 'BodyModel':
         """Load a body model YAML; ``None`` loads the bundled ``config/body_model.yaml``."""
         path = Path(path) if path else default_body_model_path()
-        try:
-            with open(path, encoding='utf-8') as fh:
-                cfg = yaml.safe_load(fh) or {}
-        except OSError as exc:
-            raise ConfigError(f'cannot read body model {path}: {exc}') from None
-        except yaml.YAMLError as exc:
-            raise ConfigError(f'body model {path} is not valid YAML: {exc}') from None
-        return cls.from_config(cfg)
+        return cls.from_config(load_yaml_mapping(path, 'body model'))
 
     @classmethod
     def default(cls) -> 'BodyModel':

@@ -52,6 +52,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from hacoll_ros.core.config import load_yaml_mapping
 from hacoll_ros.core.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.metrics import trajcost as metric_trajcost, trajlen as metric_trajlen
@@ -198,13 +199,7 @@ class PlannerOptions:
     @classmethod
     def load(cls, path) -> 'PlannerOptions':
         """Read a YAML file (``config/planner.yaml`` layout)."""
-        import yaml
-        try:
-            with open(path, encoding='utf-8') as fh:
-                data = yaml.safe_load(fh) or {}
-        except OSError as exc:
-            raise ConfigError(f'cannot read planner config {path}: {exc}') from None
-        return cls.from_dict(data)
+        return cls.from_dict(load_yaml_mapping(path, 'planner config'))
 
 
 @dataclass(frozen=True)

@@ -11,8 +11,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-import yaml
-
+from hacoll_ros.core.config import load_yaml_mapping
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.grid import VoxelGrid
 from hacoll_ros.core.obstacles import ObstacleSet
@@ -91,11 +90,7 @@ class Scene:
     def load(cls, path: str | Path | None = None) -> 'Scene':
         """Load a scene YAML; ``None`` loads the bundled ``config/scene.yaml``."""
         path = Path(path) if path else default_scene_path()
-        try:
-            with open(path, encoding='utf-8') as fh:
-                cfg = yaml.safe_load(fh) or {}
-        except OSError as exc:
-            raise ConfigError(f'cannot read scene {path}: {exc}') from None
+        cfg = load_yaml_mapping(path, 'scene')
         if 'scene' in cfg:
             cfg = cfg['scene']
         return cls.from_dict(cfg)

@@ -20,8 +20,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 import numpy as np
-import yaml
-
+from hacoll_ros.core.config import load_yaml_mapping
 from hacoll_ros.core.errors import ConfigError, SkeletonError
 from hacoll_ros.core.grid import VoxelGrid
 
@@ -247,14 +246,8 @@ def get_profile(name_or_path: str) -> SkeletonProfile:
         return BUILTIN_PROFILES[key]
     path = Path(key)
     if path.suffix.lower() in ('.yaml', '.yml') or path.exists():
-        try:
-            with open(path, encoding='utf-8') as fh:
-                cfg = yaml.safe_load(fh)
-        except OSError as exc:
-            raise ConfigError(f'cannot read skeleton profile {path}: {exc}') from None
-        except yaml.YAMLError as exc:
-            raise ConfigError(f'skeleton profile {path} is not valid YAML: {exc}') from None
-        if isinstance(cfg, Mapping) and 'profile' in cfg:
+        cfg = load_yaml_mapping(path, 'skeleton profile')
+        if 'profile' in cfg:
             cfg = cfg['profile']
         return profile_from_mapping(cfg, default_name=path.stem)
     raise ConfigError(f'unknown skeleton profile {key!r}: use one of '

@@ -43,8 +43,7 @@ import time
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
-import yaml
-
+from hacoll_ros.core.config import load_yaml_mapping
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.evaluation.human_replay import ReplayOptions
 
@@ -209,14 +208,7 @@ class EvaluationOptions:
     def load(cls, path: str | Path | None = None) -> 'EvaluationOptions':
         """Read a YAML file; ``None`` reads the bundled ``config/evaluation.yaml``."""
         path = Path(path) if path else default_evaluation_config()
-        try:
-            with open(path, encoding='utf-8') as fh:
-                data = yaml.safe_load(fh) or {}
-        except OSError as exc:
-            raise ConfigError(f'cannot read evaluation config {path}: {exc}') from None
-        except yaml.YAMLError as exc:
-            raise ConfigError(f'evaluation config {path} is not valid YAML: {exc}') from None
-        return cls.from_dict(data)
+        return cls.from_dict(load_yaml_mapping(path, 'evaluation config'))
 
     def replace(self, **changes: Any) -> 'EvaluationOptions':
         """Copy with fields changed (validated again)."""

@@ -20,18 +20,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.core.skeleton import CANONICAL_JOINTS
 
 #: K4ABT joint names in driver order (index = joint id in the Azure Kinect MarkerArray).
-K4ABT_JOINTS: tuple[str, ...] = (
-    'pelvis', 'spine_navel', 'spine_chest', 'neck',
-    'clavicle_left', 'shoulder_left', 'elbow_left', 'wrist_left', 'hand_left', 'handtip_left',
-    'thumb_left',
-    'clavicle_right', 'shoulder_right', 'elbow_right', 'wrist_right', 'hand_right',
-    'handtip_right', 'thumb_right',
-    'hip_left', 'knee_left', 'ankle_left', 'foot_left',
-    'hip_right', 'knee_right', 'ankle_right', 'foot_right',
-    'head', 'nose', 'eye_left', 'ear_left', 'eye_right', 'ear_right',
-)
+K4ABT_JOINTS: tuple[str, ...] = CANONICAL_JOINTS
 J = {name: i for i, name in enumerate(K4ABT_JOINTS)}
 
 REFERENCE_HEIGHT = 1.75  # m; the lengths below are for this height and scale linearly
