@@ -15,16 +15,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
-from rcl_interfaces.srv import SetParameters
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores
 from std_msgs.msg import Int32, String
 from visualization_msgs.msg import MarkerArray
 
 from hacoll_ros.io.bags import BagWriter, BagWriterOptions, qos_profile_dict, read_raw_messages
-from support.ros import spin_until, start_node, stop_process, write_params
+from support.ros import (ros_node_fixture, set_parameters, spin_until, start_node, stop_process,
+                         write_params)
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
@@ -48,13 +46,7 @@ def string(s: str) -> bytes:
                                   'std_msgs/msg/String'))
 
 
-@pytest.fixture(scope='module')
-def ros_node():
-    rclpy.init()
-    node = rclpy.create_node('test_bag_player')
-    yield node
-    node.destroy_node()
-    rclpy.try_shutdown()
+ros_node = ros_node_fixture('test_bag_player')
 
 
 class Sink:
@@ -184,14 +176,8 @@ def test_loop_until_interrupted_and_bad_rate_refused(ros_node, tmp_path):
     try:
         proc, log = play(tmp_path, bag=str(tmp_path / 'bag'), loop=True, rate=4.0)
         assert spin_until(ros_node, lambda: len(sink.got[topic]) >= 16, 30), log.read_text()
-        cli = ros_node.create_client(SetParameters, '/bag_player/set_parameters')
-        assert cli.wait_for_service(timeout_sec=10)
-        future = cli.call_async(SetParameters.Request(
-            parameters=[Parameter('rate', value=0.0).to_parameter_msg()]))
-        rclpy.spin_until_future_complete(ros_node, future, timeout_sec=10)
-        (res,) = future.result().results
+        (res,) = set_parameters(ros_node, 'bag_player', {'rate': 0.0})
         assert not res.successful and 'rate' in res.reason
-        ros_node.destroy_client(cli)
         assert proc.poll() is None                       # still looping
         assert stop_process(proc, signal.SIGINT) == 0, log.read_text()
         data = [m.data for m, _ in sink.got[topic]]

@@ -13,6 +13,7 @@ import yaml
 
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.nodes.bringup import BringupConfig, node_command
+from support.ros import ros_node_fixture
 
 
 def _children(pid: int) -> list[int]:
@@ -20,13 +21,7 @@ def _children(pid: int) -> list[int]:
     return [int(p) for p in out.stdout.split()]
 
 
-@pytest.fixture
-def ros_node():
-    rclpy.init()
-    node = rclpy.create_node('test_bringup_probe')
-    yield node
-    node.destroy_node()
-    rclpy.try_shutdown()
+ros_node = ros_node_fixture('test_bringup_probe', scope='function')
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])

@@ -8,36 +8,29 @@ import json
 
 import numpy as np
 import pytest
-import rclpy
-from rcl_interfaces.srv import SetParameters
-from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
-import yaml
 
 from hacoll_ros.core.cost_layers import build_cost_layers, CostLayerOptions
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.conversions import (array_to_cloud, cloud_to_array, cloud_to_costmap,
                                         occupancy_to_cloud)
 from hacoll_ros.ros.qos import LATCHED_QOS
-from support.ros import spin_until, start_node, stop_process, write_params
+from support.ros import (ros_node_fixture, set_parameters, spin_until, start_node, stop_process,
+                         write_params)
+from support.scenes import write_scene
 
 THRESHOLD = 0.5
 
 
 def _scene(tmp_path):
-    path = tmp_path / 'scene.yaml'
-    path.write_text(yaml.safe_dump({'scene': {
-        'frame': 'world',
-        'grid': {'origin': [-0.5, -0.5, -0.5], 'upper': [0.5, 0.5, 0.5], 'resolution': 0.05},
-        'obstacles': [
-            {'type': 'box', 'name': 'table', 'center': [0.0, 0.0, -0.4],
-             'size': [0.8, 0.8, 0.1]},
-            {'type': 'cylinder', 'name': 'post', 'center': [0.3, 0.3, -0.2], 'radius': 0.06,
-             'height': 0.3},
-        ],
-    }}))
-    return path
+    return write_scene(tmp_path / 'scene.yaml', origin=[-0.5, -0.5, -0.5], upper=[0.5, 0.5, 0.5],
+                       resolution=0.05, obstacles=[
+                           {'type': 'box', 'name': 'table', 'center': [0.0, 0.0, -0.4],
+                            'size': [0.8, 0.8, 0.1]},
+                           {'type': 'cylinder', 'name': 'post', 'center': [0.3, 0.3, -0.2],
+                            'radius': 0.06, 'height': 0.3},
+                       ])
 
 
 def _blob_H(grid, centre, seed):
@@ -79,25 +72,11 @@ class Probe:
 
 
 def set_params(node, **values):
-    cli = node.create_client(SetParameters, '/costmap_publisher/set_parameters')
-    try:
-        assert cli.wait_for_service(timeout_sec=10.0)
-        req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
-                                                for k, v in values.items()])
-        future = cli.call_async(req)
-        rclpy.spin_until_future_complete(node, future, timeout_sec=15.0)
-        return future.result().results
-    finally:
-        node.destroy_client(cli)
+    """SetParameters on the node under test: 10 s to appear, 15 s to answer."""
+    return set_parameters(node, 'costmap_publisher', values, timeout=15.0, wait_timeout=10.0)
 
 
-@pytest.fixture(scope='module')
-def ros_node():
-    rclpy.init()
-    node = rclpy.create_node('test_costmap_publisher')
-    yield node
-    node.destroy_node()
-    rclpy.try_shutdown()
+ros_node = ros_node_fixture('test_costmap_publisher')
 
 
 @pytest.fixture(scope='module')

@@ -9,46 +9,28 @@ import time
 
 import numpy as np
 import pytest
-import rclpy
-from rcl_interfaces.srv import SetParameters
-from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
-import yaml
 
 from hacoll_ros.core.body_model import BodyModel
 from hacoll_ros.core.grid import VoxelGrid
 from hacoll_ros.core.occupancy import OccupancyMap
 from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.skeleton import BONES, JOINT_INDEX
 from hacoll_ros.io.maps import load_map, save_map
 from hacoll_ros.ros.conversions import (array_to_cloud, cloud_to_array, cloud_to_occupancy,
                                         cloud_to_skeletons, skeletons_to_cloud)
 from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
-from support.ros import spin_until, start_node, stop_process, write_params
-
-
-def plausible_skeleton(rng, root):
-    """32 joints, every bone 0.1 m long in a random direction."""
-    pos = np.full((32, 3), np.nan)
-    pos[JOINT_INDEX['pelvis']] = root
-    for a, b in BONES:
-        d = rng.normal(size=3)
-        pos[JOINT_INDEX[b]] = pos[JOINT_INDEX[a]] + 0.1 * d / np.linalg.norm(d)
-    return pos
+from support.ros import (call_service, ros_node_fixture, set_parameters, spin_until, start_node,
+                         stop_process, write_params)
+from support.scenes import write_scene
+from support.skeletons import plausible_skeleton
 
 
 def _scene(tmp_path, resolution=0.05):
-    path = tmp_path / f'scene_{resolution}.yaml'
-    path.write_text(yaml.safe_dump({'scene': {
-        'frame': 'world',
-        'grid': {'origin': [-1.0, -1.0, -1.0], 'upper': [1.0, 1.0, 1.0],
-                 'resolution': resolution},
-        'obstacles': [],
-    }}))
-    return path
+    return write_scene(tmp_path / f'scene_{resolution}.yaml', origin=[-1.0, -1.0, -1.0],
+                       upper=[1.0, 1.0, 1.0], resolution=resolution)
 
 
 class Probe:
@@ -76,31 +58,7 @@ class Probe:
         return self.maps[-1]
 
 
-def call(node, srv_type, name, request, timeout=10.0):
-    cli = node.create_client(srv_type, name)
-    try:
-        assert cli.wait_for_service(timeout_sec=timeout)
-        future = cli.call_async(request)
-        rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
-        assert future.done()
-        return future.result()
-    finally:
-        node.destroy_client(cli)
-
-
-def set_params(node, target, **values):
-    req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
-                                            for k, v in values.items()])
-    return call(node, SetParameters, f'/{target}/set_parameters', req).results
-
-
-@pytest.fixture(scope='module')
-def ros_node():
-    rclpy.init()
-    node = rclpy.create_node('test_occupancy_mapper')
-    yield node
-    node.destroy_node()
-    rclpy.try_shutdown()
+ros_node = ros_node_fixture('test_occupancy_mapper')
 
 
 @pytest.fixture(scope='module')
@@ -123,7 +81,7 @@ def setup(tmp_path_factory, ros_node):
 
 
 def _reset(ros_node, probe):
-    res = call(ros_node, Trigger, '/occupancy_mapper/reset', Trigger.Request())
+    res = call_service(ros_node, Trigger, '/occupancy_mapper/reset', Trigger.Request())
     assert res.success
     probe.wait_map(lambda m: m.width == 0)
 
@@ -165,7 +123,7 @@ def test_counts_match_core(setup, ros_node):
 
 def test_voxels_once_mode_at_run_time(setup, ros_node):
     probe = setup['probe']
-    result, = set_params(ros_node, 'occupancy_mapper', mode='voxels_once')
+    result, = set_parameters(ros_node, 'occupancy_mapper', {'mode': 'voxels_once'})
     assert result.successful, result.reason
     try:
         _reset(ros_node, probe)
@@ -174,7 +132,7 @@ def test_voxels_once_mode_at_run_time(setup, ros_node):
         msg = probe.wait_map(lambda m: m.width == int(np.count_nonzero(reference.counts)))
         np.testing.assert_array_equal(cloud_to_occupancy(msg, setup['grid']), reference.counts)
     finally:
-        result, = set_params(ros_node, 'occupancy_mapper', mode='points')
+        result, = set_parameters(ros_node, 'occupancy_mapper', {'mode': 'points'})
         assert result.successful
 
 
@@ -205,7 +163,7 @@ def test_save_and_initial_map(setup, ros_node):
     _reset(ros_node, probe)
     reference = _feed(setup, ros_node, 'points', seed=14)
     probe.wait_map(lambda m: m.width == int(np.count_nonzero(reference.counts)))
-    res = call(ros_node, Trigger, '/occupancy_mapper/save', Trigger.Request())
+    res = call_service(ros_node, Trigger, '/occupancy_mapper/save', Trigger.Request())
     assert res.success, res.message
     assert res.message == str((tmp / 'saved.npz').resolve())
     saved = load_map(res.message)
@@ -258,10 +216,10 @@ def test_bad_parameters_refused(setup, ros_node):
              'save_path': ('', 'empty'), 'initial_map': ('x.npz', 'read-only'),
              'queue_depth': (5, 'read-only'), 'max_batch_frames': (0, '>= 1')}
     for name, (value, words) in cases.items():
-        result, = set_params(ros_node, 'occupancy_mapper', **{name: value})
+        result, = set_parameters(ros_node, 'occupancy_mapper', {name: value})
         assert not result.successful, name
         assert words in result.reason, (name, result.reason)
-    result, = set_params(ros_node, 'occupancy_mapper', publish_rate=25.0)
+    result, = set_parameters(ros_node, 'occupancy_mapper', {'publish_rate': 25.0})
     assert result.successful
 
 

@@ -14,20 +14,18 @@ import time
 from pathlib import Path
 
 import pytest
-import rclpy
 import yaml
 from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.reader import read_ros2_messages
-from rcl_interfaces.srv import SetParameters
 from rclpy.duration import Duration
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Int32, String
 from std_srvs.srv import Trigger
 
 from hacoll_ros.io.bags import BagReadReport, read_messages
-from support.ros import spin_until, start_node, stop_process, write_params
+from support.ros import (call_service, ros_node_fixture, set_parameters, spin_until, start_node,
+                         stop_process, write_params)
 
 RELIABLE_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 BEST_EFFORT = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -35,13 +33,7 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-@pytest.fixture(scope='module')
-def ros_node():
-    rclpy.init()
-    node = rclpy.create_node('test_session_recorder')
-    yield node
-    node.destroy_node()
-    rclpy.try_shutdown()
+ros_node = ros_node_fixture('test_session_recorder')
 
 
 class Recorder:
@@ -151,11 +143,8 @@ def test_stop_service_patterns_and_qos(ros_node, tmp_path):
             other.publish(Int32(data=i))
             time.sleep(0.01)
         rec.wait(lambda s: s['topics'][sensor_topic] >= 10)
-        cli = ros_node.create_client(Trigger, '/session_recorder/stop')
-        assert cli.wait_for_service(timeout_sec=10)
-        future = cli.call_async(Trigger.Request())
-        rclpy.spin_until_future_complete(ros_node, future, timeout_sec=20)
-        res = future.result()
+        res = call_service(ros_node, Trigger, '/session_recorder/stop', Trigger.Request(),
+                           timeout=20, wait_timeout=10)
         assert res.success, res.message
         state = json.loads(res.message)
         assert state['state'] == 'stopped'
@@ -233,21 +222,10 @@ def test_bad_parameter_refused_with_reason(ros_node, tmp_path):
     rec = Recorder(ros_node, tmp_path, topics=['/hacoll_test/none'])
     try:
         rec.wait(lambda s: s['state'] == 'recording')
-        cli = ros_node.create_client(SetParameters, '/session_recorder/set_parameters')
-        assert cli.wait_for_service(timeout_sec=10)
-        req = SetParameters.Request(parameters=[
-            Parameter('max_chunk_age', value=-1.0).to_parameter_msg()])
-        future = cli.call_async(req)
-        rclpy.spin_until_future_complete(ros_node, future, timeout_sec=10)
-        (result,) = future.result().results
+        (result,) = set_parameters(ros_node, 'session_recorder', {'max_chunk_age': -1.0})
         assert not result.successful and 'max_chunk_age' in result.reason
-        req = SetParameters.Request(parameters=[
-            Parameter('topics', value=['/ok', '']).to_parameter_msg()])
-        future = cli.call_async(req)
-        rclpy.spin_until_future_complete(ros_node, future, timeout_sec=10)
-        (result,) = future.result().results
+        (result,) = set_parameters(ros_node, 'session_recorder', {'topics': ['/ok', '']})
         assert not result.successful
-        ros_node.destroy_client(cli)
         assert rec.proc.poll() is None
     finally:
         assert stop_process(rec.proc) == 0

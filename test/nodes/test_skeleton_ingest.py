@@ -11,21 +11,19 @@ import time
 from geometry_msgs.msg import Pose, PoseArray
 import numpy as np
 import pytest
-import rclpy
-from rcl_interfaces.msg import Parameter as ParameterMsg
-from rcl_interfaces.srv import GetParameters, SetParameters
-from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
-import yaml
 from visualization_msgs.msg import Marker, MarkerArray
 
-from hacoll_ros.core.skeleton import BONES, get_profile, JOINT_INDEX
+from hacoll_ros.core.skeleton import get_profile, JOINT_INDEX
 from hacoll_ros.ros.conversions import cloud_to_skeletons, ns_to_stamp, stamp_to_ns
 from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
-from support.ros import spin_until, start_node, stop_process, write_params
+from support.ros import (get_parameter, ros_node_fixture, set_parameters, spin_until, start_node,
+                         stop_process, write_params)
+from support.scenes import write_scene
+from support.skeletons import plausible_skeleton
 
 CAM_XYZ = [1.1, -0.4, 0.8]
 CAM_RPY = [-2.0, 0.15, 0.7]
@@ -37,17 +35,6 @@ def _cam_to_world(p, xyz=CAM_XYZ, rpy=CAM_RPY):
 
 def _world_to_cam(p, xyz=CAM_XYZ, rpy=CAM_RPY):
     return Rotation.from_euler('xyz', rpy).inv().apply(np.asarray(p) - np.asarray(xyz))
-
-
-def plausible_skeleton(rng, root):
-    """32 joints in the workspace frame, every bone 0.1 m long in a random direction."""
-    pos = np.full((32, 3), np.nan)
-    pos[JOINT_INDEX['pelvis']] = root
-    for a, b in BONES:
-        d = rng.normal(size=3)
-        pos[JOINT_INDEX[b]] = pos[JOINT_INDEX[a]] + 0.1 * d / np.linalg.norm(d)
-    assert not np.isnan(pos).any()
-    return pos
 
 
 def marker_array(bodies, frame, stamp_ns, skip=()):
@@ -69,14 +56,8 @@ def marker_array(bodies, frame, stamp_ns, skip=()):
 
 
 def _scene(tmp_path):
-    path = tmp_path / 'scene.yaml'
-    path.write_text(yaml.safe_dump({'scene': {
-        'frame': 'world',
-        'grid': {'origin': [-1.0, -1.0, -1.0], 'upper': [1.0, 1.0, 1.0], 'resolution': 0.1},
-        'camera': {'frame': 'cam', 'xyz': CAM_XYZ, 'rpy': CAM_RPY},
-        'obstacles': [],
-    }}))
-    return path
+    return write_scene(tmp_path / 'scene.yaml', origin=[-1.0, -1.0, -1.0], upper=[1.0, 1.0, 1.0],
+                       resolution=0.1, camera={'frame': 'cam', 'xyz': CAM_XYZ, 'rpy': CAM_RPY})
 
 
 class Probe:
@@ -111,13 +92,7 @@ class Probe:
         return len(self.out)
 
 
-@pytest.fixture(scope='module')
-def ros_node():
-    rclpy.init()
-    node = rclpy.create_node('test_skeleton_ingest')
-    yield node
-    node.destroy_node()
-    rclpy.try_shutdown()
+ros_node = ros_node_fixture('test_skeleton_ingest')
 
 
 @pytest.fixture(scope='module')
@@ -233,30 +208,6 @@ def test_bad_frames_rejected_and_counted_while_good_ones_flow(ingest):
     assert stats['accepted'] - accepted0 == 2
 
 
-def _call(node, srv_type, name, request):
-    cli = node.create_client(srv_type, name)
-    try:
-        assert cli.wait_for_service(timeout_sec=10.0)
-        future = cli.call_async(request)
-        rclpy.spin_until_future_complete(node, future, timeout_sec=10.0)
-        assert future.done()
-        return future.result()
-    finally:
-        node.destroy_client(cli)
-
-
-def set_params(node, target, **values):
-    req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
-                                            for k, v in values.items()])
-    return _call(node, SetParameters, f'/{target}/set_parameters', req).results
-
-
-def get_param(node, target, name):
-    res = _call(node, GetParameters, f'/{target}/get_parameters',
-                GetParameters.Request(names=[name]))
-    return Parameter.from_parameter_msg(ParameterMsg(name=name, value=res.values[0])).value
-
-
 def test_bad_parameters_refused_with_reason(ingest, ros_node):
     probe, _, _ = ingest
     cases = {
@@ -269,21 +220,21 @@ def test_bad_parameters_refused_with_reason(ingest, ros_node):
         'marker_topic': ('elsewhere', 'read-only'),
     }
     for name, (value, words) in cases.items():
-        result, = set_params(ros_node, 'skeleton_ingest', **{name: value})
+        result, = set_parameters(ros_node, 'skeleton_ingest', {name: value})
         assert not result.successful, name
         assert words in result.reason, (name, result.reason)
-    assert get_param(ros_node, 'skeleton_ingest', 'max_bone_length') == 0.8
+    assert get_parameter(ros_node, 'skeleton_ingest', 'max_bone_length') == 0.8
     # The node still works with its old values, and a good change takes effect.
     world = plausible_skeleton(np.random.default_rng(5), [0.0, 0.0, 0.2])
     new_xyz = [0.0, 0.0, 1.0]
-    result, = set_params(ros_node, 'skeleton_ingest', camera_xyz=new_xyz)
+    result, = set_parameters(ros_node, 'skeleton_ingest', {'camera_xyz': new_xyz})
     assert result.successful, result.reason
     n0 = len(probe.out)
     probe.send(probe.markers, marker_array({4: world}, 'cam', 77))
     assert probe.settle(n0 + 1) == n0 + 1
     np.testing.assert_allclose(cloud_to_skeletons(probe.out[-1])[4],
                                _cam_to_world(world, xyz=new_xyz), atol=1e-5)
-    result, = set_params(ros_node, 'skeleton_ingest', camera_xyz=CAM_XYZ)
+    result, = set_parameters(ros_node, 'skeleton_ingest', {'camera_xyz': CAM_XYZ})
     assert result.successful
 
 

@@ -9,17 +9,13 @@ import json
 
 import numpy as np
 import pytest
-import rclpy
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from nav_msgs.srv import GetPlan
-from rcl_interfaces.srv import GetParameters, SetParameters
-from rclpy.parameter import Parameter, parameter_value_to_python
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
-import yaml
 
 from hacoll_ros.core.costmap import CostMap
 from hacoll_ros.core.robot_model import RobotModel
@@ -29,7 +25,9 @@ from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS
 from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, joint_state_msg,
                                                    joint_trajectory_arrays, matrix_to_pose,
                                                    pose_to_matrix)
-from support.ros import spin_until, start_node, stop_process, write_params
+from support.ros import (get_parameter, ros_node_fixture, set_parameters, spin_until, start_node,
+                         stop_process, write_params)
+from support.scenes import write_scene
 
 UR_TOPIC = '/scaled_joint_trajectory_controller/joint_trajectory'
 NODE = '/stomp_planner'
@@ -42,15 +40,10 @@ FINAL = ('succeeded', 'failed', 'canceled')
 
 
 def _scene(tmp_path):
-    path = tmp_path / 'scene.yaml'
-    path.write_text(yaml.safe_dump({'scene': {
-        'frame': 'world',
-        'grid': {'origin': [-0.6, -0.6, -0.2], 'upper': [1.0, 1.4, 1.0], 'resolution': 0.1},
-        'robot': {'model': 'ur5e', 'tf_prefix': 'arm_'},
-        'obstacles': [{'type': 'box', 'name': 'table', 'center': [0.25, 0.25, -0.03],
-                       'size': [1.3, 1.5, 0.06]}],
-    }}))
-    return path
+    return write_scene(tmp_path / 'scene.yaml', origin=[-0.6, -0.6, -0.2], upper=[1.0, 1.4, 1.0],
+                       resolution=0.1, robot={'model': 'ur5e', 'tf_prefix': 'arm_'},
+                       obstacles=[{'type': 'box', 'name': 'table', 'center': [0.25, 0.25, -0.03],
+                                   'size': [1.3, 1.5, 0.06]}])
 
 
 def _costmap(scene):
@@ -144,30 +137,13 @@ class Probe:
         return future.result()
 
     def set_params(self, **values):
-        cli = self.node.create_client(SetParameters, f'{NODE}/set_parameters')
-        try:
-            req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
-                                                    for k, v in values.items()])
-            return self.call(cli, req, 15.0).results
-        finally:
-            self.node.destroy_client(cli)
+        return set_parameters(self.node, 'stomp_planner', values, timeout=15.0, wait_timeout=10.0)
 
     def get_param(self, name):
-        cli = self.node.create_client(GetParameters, f'{NODE}/get_parameters')
-        try:
-            value = self.call(cli, GetParameters.Request(names=[name]), 15.0).values[0]
-            return parameter_value_to_python(value)
-        finally:
-            self.node.destroy_client(cli)
+        return get_parameter(self.node, 'stomp_planner', name, timeout=15.0, wait_timeout=10.0)
 
 
-@pytest.fixture(scope='module')
-def ros_node():
-    rclpy.init()
-    node = rclpy.create_node('test_stomp_planner')
-    yield node
-    node.destroy_node()
-    rclpy.try_shutdown()
+ros_node = ros_node_fixture('test_stomp_planner')
 
 
 @pytest.fixture(scope='module')

@@ -58,3 +58,68 @@ def spin_until(node, predicate: Callable[[], bool], timeout: float = 20.0) -> bo
         if predicate():
             return True
     return predicate()
+
+
+def ros_node_fixture(node_name: str, scope: str = 'module', fixture_name: str = 'ros_node'):
+    """Return a pytest fixture that yields an rclpy node named ``node_name``.
+
+    The fixture initialises rclpy, creates the node, and on teardown destroys it and calls
+    ``rclpy.try_shutdown()``. Assign it in a test module: ``ros_node = ros_node_fixture(...)``.
+    """
+    import pytest
+
+    @pytest.fixture(scope=scope, name=fixture_name)
+    def _ros_node():
+        import rclpy
+        rclpy.init()
+        node = rclpy.create_node(node_name)
+        yield node
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+    return _ros_node
+
+
+def call_service(node, srv_type, name: str, request, timeout: float = 10.0,
+                 wait_timeout: float | None = None):
+    """Call service ``name`` from ``node`` and return the response.
+
+    Asserts that the service appears within ``wait_timeout`` s (default: ``timeout``) and that
+    the response arrives within ``timeout`` s of spinning ``node``. The client is destroyed.
+    """
+    import rclpy
+    cli = node.create_client(srv_type, name)
+    try:
+        assert cli.wait_for_service(timeout_sec=timeout if wait_timeout is None
+                                    else wait_timeout), f'{name} not available'
+        future = cli.call_async(request)
+        rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
+        assert future.done(), f'{name} did not answer'
+        return future.result()
+    finally:
+        node.destroy_client(cli)
+
+
+def set_parameters(node, target: str, values: dict, timeout: float = 10.0,
+                   wait_timeout: float | None = None) -> list:
+    """Set ``values`` (name -> value) on node ``target`` in one SetParameters call.
+
+    Returns the list of ``SetParametersResult`` (one per value, in order). Timeouts as in
+    :func:`call_service`.
+    """
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                            for k, v in values.items()])
+    return call_service(node, SetParameters, f'/{target}/set_parameters', req, timeout,
+                        wait_timeout).results
+
+
+def get_parameter(node, target: str, name: str, timeout: float = 10.0,
+                  wait_timeout: float | None = None):
+    """Return the Python value of parameter ``name`` of node ``target`` (GetParameters)."""
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.parameter import parameter_value_to_python
+    res = call_service(node, GetParameters, f'/{target}/get_parameters',
+                       GetParameters.Request(names=[name]), timeout, wait_timeout)
+    return parameter_value_to_python(res.values[0])
