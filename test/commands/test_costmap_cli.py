@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import Pose, PoseArray
 from rclpy.serialization import serialize_message
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from hacoll_ros.cli import main as hacoll
 from hacoll_ros.commands.build_map import (accumulate, bag_messages, BuildMapSummary,
@@ -21,24 +21,10 @@ from hacoll_ros.core.skeleton import (JOINT_INDEX, SkeletonIngestor, apply_trans
 from hacoll_ros.io.bags import BagMessage, BagWriter, RawBagMessage, read_messages
 from hacoll_ros.io.maps import load_cost_layers, load_map
 from hacoll_ros.sim.human_demos import trial_bags
+from support.markers import marker_array
 
 TOPIC = '/body_tracking_data'
 N_GOOD = 30
-
-
-def markers(joints_by_body, frame, stamp_ns):
-    msg = MarkerArray()
-    for body_id, joints in joints_by_body.items():
-        for j, xyz in enumerate(joints):
-            m = Marker()
-            m.header.frame_id = frame
-            m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-            m.id = body_id * 100 + j
-            m.type = Marker.SPHERE
-            m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in xyz)
-            m.pose.orientation.w = 1.0
-            msg.markers.append(m)
-    return msg
 
 
 def world_frames(scene):
@@ -66,10 +52,10 @@ def bad_messages(scene, cam_frame, T_inv):
     nan[JOINT_INDEX['elbow_left'], 0] = np.nan
     long = s.copy()
     long[JOINT_INDEX['knee_left']] += [0, 0, 2.0]
-    return [('wrong_frame', markers({0: s}, 'some_other_frame', 1)),
-            ('non_finite', markers({0: nan}, cam_frame, 2)),
-            ('missing_joints', markers({0: s[:20]}, cam_frame, 3)),
-            ('bone_length', markers({0: long}, cam_frame, 4)),
+    return [('wrong_frame', marker_array({0: s}, 'some_other_frame', 1)),
+            ('non_finite', marker_array({0: nan}, cam_frame, 2)),
+            ('missing_joints', marker_array({0: s[:20]}, cam_frame, 3)),
+            ('bone_length', marker_array({0: long}, cam_frame, 4)),
             ('empty', MarkerArray())]
 
 
@@ -86,7 +72,7 @@ def bag(tmp_path_factory):
         bad = bad_messages(scene, cam_frame, T_inv)
         for k, world in enumerate(world_frames(scene)):
             t += 33_000_000
-            msg = markers({1: apply_transform(T_inv, world)}, cam_frame, t)
+            msg = marker_array({1: apply_transform(T_inv, world)}, cam_frame, t)
             w.write(TOPIC, t, serialize_message(msg))
             if k < len(bad):
                 t += 1_000_000
@@ -107,7 +93,7 @@ def test_accumulate_logic_without_a_bag():
     scene = Scene.load()
     T, cam_frame = camera_transform(scene)
     T_inv = np.linalg.inv(T)
-    msgs = [markers({0: apply_transform(T_inv, w), 5: w}, cam_frame, 10)
+    msgs = [marker_array({0: apply_transform(T_inv, w), 5: w}, cam_frame, 10)
             for w in world_frames(scene)[:4]]
     # body 5 is published in the camera frame but holds world coordinates: still accepted
     msgs += [m for _, m in bad_messages(scene, cam_frame, T_inv)]
@@ -257,7 +243,7 @@ def test_raw_path_fallbacks_and_other_type_hash(tmp_path):
     T, cam_frame = camera_transform(scene)
     T_inv = np.linalg.inv(T)
     worlds = world_frames(scene)[:3]
-    good = [serialize_message(markers({1: apply_transform(T_inv, w)}, cam_frame, k + 1))
+    good = [serialize_message(marker_array({1: apply_transform(T_inv, w)}, cam_frame, k + 1))
             for k, w in enumerate(worlds)]
     path = tmp_path / 'odd_bag'
     with BagWriter(path) as w:

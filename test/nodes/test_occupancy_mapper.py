@@ -5,7 +5,6 @@ skeletons as the node received (the float32 positions of the messages).
 """
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -22,6 +21,7 @@ from hacoll_ros.io.maps import load_map, save_map
 from hacoll_ros.ros.conversions import (array_to_cloud, cloud_to_array, cloud_to_occupancy,
                                         cloud_to_skeletons, skeletons_to_cloud)
 from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
+from support.burst import publish_burst
 from support.ros import (call_service, ros_node_fixture, set_parameters, spin_until, start_node,
                          stop_process, write_params)
 from support.scenes import write_scene
@@ -264,41 +264,15 @@ def test_burst_frames_plus_lost_equals_published(tmp_path, ros_node, depth, rate
     data = serialize_message(msg)
     single = OccupancyMap(Scene.load(scene).grid)
     single.add_skeletons(np.stack(list(cloud_to_skeletons(msg).values())), BodyModel.load())
-    sent = 0
-
-    def publish():
-        nonlocal sent
-        pub.publish(data)
-        sent += 1
-
-    def seen():
-        return stats['messages'] + stats['lost']
-
     try:
         assert spin_until(ros_node, lambda: bool(stats) and pub.get_subscription_count() > 0,
                           30.0), log.read_text()
-        for _ in range(50):  # until the node tracks our sequence numbers
-            publish()
-            if spin_until(ros_node, lambda: stats['messages'] > stats['loss_untracked'], 0.2):
-                break
-        assert stats['messages'] > stats['loss_untracked'], stats
-        spin_until(ros_node, lambda: seen() == sent, 5.0)
-        base, n0 = dict(stats), sent
-        start = time.perf_counter()
-        for k in range(600):
-            publish()
-            if rate is not None:
-                delay = start + (k + 1) / rate - time.perf_counter()
-                if delay > 0:
-                    time.sleep(delay)
-        for _ in range(50):  # slow sentinels expose every loss before them
-            if spin_until(ros_node, lambda: seen() - base['messages'] - base['lost']
-                          == sent - n0 and stats['frames'] == stats['messages'], 0.3):
-                break
-            publish()
+        burst = publish_burst(ros_node, pub, [data], stats, 600, rate,
+                              settled=lambda: stats['frames'] == stats['messages'])
+        base = burst.base
         received = stats['messages'] - base['messages']
         lost = stats['lost'] - base['lost']
-        assert received + lost == sent - n0, (stats, base, sent, n0)
+        assert received + lost == burst.sent, (stats, base, burst.sent)
         assert stats['frames'] - base['frames'] == received   # one body per message
         assert stats['loss_untracked'] == base['loss_untracked']
         assert sum(stats['rejected'].values()) == 0

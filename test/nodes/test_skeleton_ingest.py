@@ -6,7 +6,6 @@ fixed-axis rotation), the camera-frame input is made from them with the inverse 
 
 import json
 import math
-import time
 
 from geometry_msgs.msg import Pose, PoseArray
 import numpy as np
@@ -15,11 +14,13 @@ from rclpy.serialization import serialize_message
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from hacoll_ros.core.skeleton import get_profile, JOINT_INDEX
 from hacoll_ros.ros.conversions import cloud_to_skeletons, ns_to_stamp, stamp_to_ns
 from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
+from support.burst import publish_burst
+from support.markers import marker_array
 from support.ros import (get_parameter, ros_node_fixture, set_parameters, spin_until, start_node,
                          stop_process, write_params)
 from support.scenes import write_scene
@@ -35,24 +36,6 @@ def _cam_to_world(p, xyz=CAM_XYZ, rpy=CAM_RPY):
 
 def _world_to_cam(p, xyz=CAM_XYZ, rpy=CAM_RPY):
     return Rotation.from_euler('xyz', rpy).inv().apply(np.asarray(p) - np.asarray(xyz))
-
-
-def marker_array(bodies, frame, stamp_ns, skip=()):
-    msg = MarkerArray()
-    for body_id, pos in bodies.items():
-        for j, p in enumerate(pos):
-            if (body_id, j) in skip:
-                continue
-            m = Marker()
-            m.header.frame_id = frame
-            m.header.stamp = ns_to_stamp(stamp_ns)
-            m.id = body_id * 100 + j
-            m.type = Marker.SPHERE
-            m.action = Marker.ADD
-            m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in p)
-            m.pose.orientation.w = 1.0
-            msg.markers.append(m)
-    return msg
 
 
 def _scene(tmp_path):
@@ -272,46 +255,14 @@ def test_burst_is_received_or_counted_lost(tmp_path, ros_node, raw, depth, rate)
     frames = [serialize_message(marker_array(
         {1: _world_to_cam(plausible_skeleton(rng, [0.1, 0.2, 0.0]))}, 'cam', 1000 + k))
         for k in range(20)]
-    sent = 0
-
-    def publish():
-        nonlocal sent
-        pub.publish(frames[sent % len(frames)])
-        sent += 1
-
-    def seen():
-        return stats['messages'] + stats['lost']
-
     try:
         assert spin_until(ros_node, lambda: bool(stats) and pub.get_subscription_count() > 0,
                           30.0), log.read_text()
-        # Warm up until the node tracks sequence numbers (it has discovered our publisher).
-        for _ in range(50):
-            publish()
-            if spin_until(ros_node, lambda: stats['messages'] > stats['loss_untracked'], 0.2):
-                break
-        assert stats['messages'] > stats['loss_untracked'], stats
-        spin_until(ros_node, lambda: seen() == sent, 5.0)
-        base = dict(stats)
-        n0 = sent
-        n_burst = 600
-        start = time.perf_counter()
-        for k in range(n_burst):
-            publish()
-            if rate is not None:
-                delay = start + (k + 1) / rate - time.perf_counter()
-                if delay > 0:
-                    time.sleep(delay)
-        # Slow sentinels until everything sent is accounted for: the last one received exposes
-        # every loss before it.
-        for _ in range(50):
-            if spin_until(ros_node, lambda: seen() - base['messages'] - base['lost']
-                          == sent - n0, 0.3):
-                break
-            publish()
+        burst = publish_burst(ros_node, pub, frames, stats, 600, rate)
+        base = burst.base
         received = stats['messages'] - base['messages']
         lost = stats['lost'] - base['lost']
-        assert received + lost == sent - n0, (stats, base, sent, n0)
+        assert received + lost == burst.sent, (stats, base, burst.sent)
         assert stats['loss_untracked'] == base['loss_untracked']
         assert stats['malformed'] == 0
         assert stats['accepted'] - base['accepted'] == received  # one good body per message
