@@ -52,6 +52,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from hacoll_ros.core.cancellation import is_cancelled
 from hacoll_ros.core.config import load_yaml_mapping
 from hacoll_ros.core.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
@@ -233,14 +234,6 @@ class PlanResult:
         """``trajcost=... trajlen=... exec_time=... plan_time=...`` (the CLI's last line)."""
         return (f'trajcost={self.trajcost:.3f} trajlen={self.trajlen:.4f} '
                 f'exec_time={self.exec_time:.3f} plan_time={self.plan_time:.4f}')
-
-
-def _is_cancelled(cancel) -> bool:
-    if cancel is None:
-        return False
-    if isinstance(cancel, threading.Event):
-        return cancel.is_set()
-    return bool(cancel())
 
 
 class Planner:
@@ -433,7 +426,7 @@ class Planner:
         if method != 'rrt' and plan_map is None:
             return failed('no_cost_map', f'method {method} needs a cost map and none was given',
                           start=q0, goal=q1)
-        if _is_cancelled(cancel):
+        if is_cancelled(cancel):
             return failed('canceled', 'canceled', STATUS_CANCELED, start=q0, goal=q1)
         o = self.options
         W = o.num_waypoints

@@ -40,6 +40,7 @@ from typing import Callable
 
 import numpy as np
 
+from hacoll_ros.core.cancellation import is_cancelled
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.obstacles import ObstacleSet
 
@@ -360,6 +361,28 @@ def _termination(time_limit: float, cancel):
         lambda: bool(fn())))
 
 
+def _invalid_endpoint(checker: 'CollisionChecker', start: np.ndarray,
+                      goal: np.ndarray) -> str:
+    """Return why the start or goal cannot be planned from or to ('' when both are valid)."""
+    if not checker.valid(start[None])[0]:
+        return 'start is invalid (limits or collision)'
+    if not checker.valid(goal[None])[0]:
+        return 'goal is invalid (limits or collision)'
+    return ''
+
+
+def _problem(robot, checker: 'CollisionChecker', opts: 'RrtOptions', start: np.ndarray,
+             goal: np.ndarray, seed: int | None):
+    """Seed OMPL and build the space and problem definition from ``start`` to ``goal``."""
+    if seed is not None:
+        seed_ompl(seed)
+    ob, og, _ = _ompl()
+    space, si, _mv, to_np = _make_space(robot, checker, opts.resolution)
+    pdef = ob.ProblemDefinition(si)
+    pdef.setStartAndGoalStates(_set_state(space, start), _set_state(space, goal))
+    return og, si, to_np, pdef
+
+
 def plan_rrt(robot, obstacles: ObstacleSet, start: np.ndarray, goal: np.ndarray,
              options: RrtOptions | None = None, seed: int | None = None,
              cancel: Callable[[], bool] | threading.Event | None = None,
@@ -383,18 +406,10 @@ def plan_rrt(robot, obstacles: ObstacleSet, start: np.ndarray, goal: np.ndarray,
     checker = checker or CollisionChecker(robot, obstacles, opts.margin)
     start = np.asarray(start, dtype=float).reshape(6)
     goal = np.asarray(goal, dtype=float).reshape(6)
-    if not checker.valid(start[None])[0]:
-        return RrtResult('failed', 'start is invalid (limits or collision)', None, None,
-                         time.perf_counter() - t0)
-    if not checker.valid(goal[None])[0]:
-        return RrtResult('failed', 'goal is invalid (limits or collision)', None, None,
-                         time.perf_counter() - t0)
-    if seed is not None:
-        seed_ompl(seed)
-    ob, og, _ = _ompl()
-    space, si, mv, to_np = _make_space(robot, checker, opts.resolution)
-    pdef = ob.ProblemDefinition(si)
-    pdef.setStartAndGoalStates(_set_state(space, start), _set_state(space, goal))
+    invalid = _invalid_endpoint(checker, start, goal)
+    if invalid:
+        return RrtResult('failed', invalid, None, None, time.perf_counter() - t0)
+    og, si, to_np, pdef = _problem(robot, checker, opts, start, goal, seed)
     planner = og.RRTConnect(si)
     if opts.range > 0:
         planner.setRange(opts.range)
@@ -402,8 +417,7 @@ def plan_rrt(robot, obstacles: ObstacleSet, start: np.ndarray, goal: np.ndarray,
     planner.setup()
     solved = planner.solve(_termination(opts.time_limit, cancel))
     elapsed = time.perf_counter() - t0
-    if cancel is not None and (cancel.is_set() if isinstance(cancel, threading.Event)
-                               else cancel()):
+    if is_cancelled(cancel):
         return RrtResult('canceled', 'canceled', None, None, elapsed)
     if not pdef.hasExactSolution():
         return RrtResult('failed', f'RRTConnect found no path within {opts.time_limit} s '
@@ -489,15 +503,10 @@ def plan_optimizing(robot, obstacles: ObstacleSet, start: np.ndarray, goal: np.n
     checker = CollisionChecker(robot, obstacles, opts.margin)
     start = np.asarray(start, dtype=float).reshape(6)
     goal = np.asarray(goal, dtype=float).reshape(6)
-    if not (checker.valid(start[None])[0] and checker.valid(goal[None])[0]):
-        return RrtResult('failed', 'start or goal is invalid', None, None,
-                         time.perf_counter() - t0)
-    if seed is not None:
-        seed_ompl(seed)
-    ob, og, _ = _ompl()
-    space, si, mv, to_np = _make_space(robot, checker, opts.resolution)
-    pdef = ob.ProblemDefinition(si)
-    pdef.setStartAndGoalStates(_set_state(space, start), _set_state(space, goal))
+    invalid = _invalid_endpoint(checker, start, goal)
+    if invalid:
+        return RrtResult('failed', invalid, None, None, time.perf_counter() - t0)
+    og, si, to_np, pdef = _problem(robot, checker, opts, start, goal, seed)
     objective = make_objective(si, state_cost, opts.resolution, length_weight)
     pdef.setOptimizationObjective(objective)
     algo = getattr(og, planner)(si)

@@ -37,6 +37,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from hacoll_ros.core.cancellation import is_cancelled
 from hacoll_ros.core.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.grid import VoxelGrid
@@ -375,14 +376,6 @@ class RobotMapCost:
         return total.reshape(lead)
 
 
-def _is_cancelled(cancel) -> bool:
-    if cancel is None:
-        return False
-    if isinstance(cancel, threading.Event):
-        return cancel.is_set()
-    return bool(cancel())
-
-
 class Stomp:
     """
     The STOMP optimizer for a fixed number of waypoints and a state cost.
@@ -477,7 +470,7 @@ class Stomp:
         prev_costs = None     # (G, reuse, W)
         it = 0
         for it in range(1, opts.max_iterations + 1):
-            if _is_cancelled(cancel):
+            if is_cancelled(cancel):
                 for g in np.flatnonzero(active):
                     status[g] = STATUS_CANCELED
                 LOG.debug('STOMP cancelled at iteration %d', it)
