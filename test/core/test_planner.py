@@ -14,24 +14,7 @@ from hacoll_ros.core.planner import FAILURE_CODES, Planner, PlannerOptions
 from hacoll_ros.core.robot_model import pose_matrix, quat_from_matrix
 from hacoll_ros.core.scene import Scene, default_config_dir
 from hacoll_ros.core.timing import check_limits
-
-
-def synthetic_counts(scene: Scene, peak: float = 200.0) -> np.ndarray:
-    """H of a person working at the scene's two work centres (Gaussian blobs + a forearm)."""
-    c = scene.grid.centers()
-    H = np.zeros(scene.grid.shape)
-    human = scene.raw['human']
-    for task in human['tasks'].values():
-        wc = np.asarray(task['work_center'], float)
-        r = float(task['work_radius'])
-        d = np.linalg.norm(c - wc, axis=-1)
-        H += peak * np.exp(-0.5 * (d / (0.6 * r)) ** 2) * (d < 1.5 * r)
-    wc = np.asarray(human['tasks']['short']['work_center'], float)
-    shoulder = np.array([human['stand_xy'][0], human['stand_xy'][1] - 0.15, 0.35])
-    u = (shoulder - wc) / np.linalg.norm(shoulder - wc)
-    s = np.clip((c - wc) @ u, 0.0, np.linalg.norm(shoulder - wc))
-    H += 0.3 * peak * (np.linalg.norm(c - (wc + s[..., None] * u), axis=-1) < 0.08)
-    return np.floor(H).astype(np.int64)
+from hacoll_ros.sim.synthetic_map import synthetic_counts
 
 
 @pytest.fixture(scope='module')
