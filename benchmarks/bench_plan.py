@@ -70,6 +70,15 @@ def reference_state_cost(planner: Planner, cost_map):
                       VelocityCost(o.max_joint_step, o.velocity_weight)])
 
 
+def load_task(map_path: str | None, config: str):
+    """Return the scene, counts H and their source label, cost layers, options and planner."""
+    scene = Scene.load()
+    H, source = load_counts(scene, map_path)
+    layers = build_cost_layers(H, scene.grid, scene.obstacles)
+    options = PlannerOptions.load(config)
+    return scene, H, source, layers, options, Planner.from_scene(scene, options)
+
+
 def main() -> None:
     """Run the benchmark and print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -78,11 +87,7 @@ def main() -> None:
     parser.add_argument('--config', default=str(default_config_dir() / 'planner.yaml'))
     args = parser.parse_args()
 
-    scene = Scene.load()
-    H, source = load_counts(scene, args.map)
-    layers = build_cost_layers(H, scene.grid, scene.obstacles)
-    options = PlannerOptions.load(args.config)
-    planner = Planner.from_scene(scene, options)
+    scene, H, source, layers, options, planner = load_task(args.map, args.config)
     task = scene.tasks['a_to_b']
     print(f'map: {source}; maxH {int(H.max())}; robot {planner.robot.name} with '
           f'{planner.robot.num_points} sample points; W = {options.num_waypoints}')

@@ -35,15 +35,14 @@ import time
 
 import numpy as np
 
-from hacoll_ros.core.cost_layers import build_cost_layers
 from hacoll_ros.core.metrics import trajcost
-from hacoll_ros.core.planner import Planner, PlannerOptions
+from hacoll_ros.core.planner import Planner
 from hacoll_ros.core.rrt_baseline import RrtOptions, plan_optimizing
-from hacoll_ros.core.scene import Scene, default_config_dir
+from hacoll_ros.core.scene import default_config_dir
 from hacoll_ros.core.timing import time_parameterize
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_plan import load_counts  # noqa: E402 - sibling benchmark script
+from bench_plan import load_task  # noqa: E402 - sibling benchmark script
 
 
 def main() -> None:
@@ -64,11 +63,7 @@ def main() -> None:
     parser.add_argument('--config', default=str(default_config_dir() / 'planner.yaml'))
     args = parser.parse_args()
 
-    scene = Scene.load()
-    H, source = load_counts(scene, args.map)
-    layers = build_cost_layers(H, scene.grid, scene.obstacles)
-    options = PlannerOptions.load(args.config)
-    planner = Planner.from_scene(scene, options)
+    scene, H, source, layers, options, planner = load_task(args.map, args.config)
     robot = planner.robot
     task = scene.tasks['a_to_b']
     plan_map, metric_map = planner.select_maps(layers, 'occ_sdf')
