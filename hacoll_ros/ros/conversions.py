@@ -16,7 +16,9 @@ Layouts (little endian, packed, ``height`` 1, ``is_dense`` true unless said othe
 ``/human/costmap`` (:func:`costmap_to_cloud`, :func:`cloud_to_costmap`)
     Dense: every voxel of the grid in C order (i slowest, k fastest), width nx*ny*nz; fields
     ``x, y, z`` (FLOAT32 voxel centres, metres) and ``cost`` (FLOAT32). The grid (origin,
-    resolution, shape) is reconstructed from the centres.
+    resolution, shape) is reconstructed from the centres; a consumer that knows the scene
+    compares it with the scene's grid (:func:`check_grid_matches`, ``expected=`` of
+    :func:`cloud_to_costmap`) and refuses a map of another grid.
 ``/human/costmap_cloud`` (:func:`costmap_threshold_cloud`)
     Fields ``x, y, z, cost`` (FLOAT32) of the voxels whose cost is above a threshold.
 
@@ -51,6 +53,23 @@ _DATATYPE_OF = {np.dtype(v).newbyteorder('<'): k for k, v in _NUMPY_OF.items()}
 
 class MessageError(HacollError, ValueError):
     """A message is malformed (missing fields, wrong data length, non-finite values)."""
+
+
+class GridMismatchError(GridError):
+    """
+    A well-formed grid message that is not on the expected grid.
+
+    Attributes
+    ----------
+    code : str
+        ``wrong_frame`` (another ``frame_id``) or ``wrong_grid`` (another shape, origin or
+        resolution).
+
+    """
+
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(message)
+        self.code = code
 
 
 # -- stamps ----------------------------------------------------------------------------------
@@ -374,8 +393,52 @@ def _axis_lattice(values: np.ndarray, what: str) -> tuple[float, float, np.ndarr
     return lo, hi, s[starts]
 
 
+def check_grid_matches(got: VoxelGrid, expected: VoxelGrid, tolerance: float = 0.05,
+                       what: str = 'cost map') -> None:
+    """
+    Refuse a decoded grid that is not ``expected`` (the scene's grid).
+
+    Parameters
+    ----------
+    got
+        Grid decoded from a message.
+    expected
+        The grid the consumer works on (from its scene file).
+    tolerance
+        Largest allowed misplacement, in voxels of ``expected``: of the origin along each axis,
+        and of the far corner caused by a resolution difference
+        (``|res_got - res_expected| * max(shape) <= tolerance * res_expected``). The float32
+        centres of the cloud are far more precise than the default 0.05 voxels.
+    what
+        Name of the message in the error text.
+
+    Raises
+    ------
+    GridMismatchError
+        ``code`` ``wrong_frame`` or ``wrong_grid``; the message names expected and got.
+
+    """
+    if got.frame != expected.frame:
+        raise GridMismatchError('wrong_frame', f'{what} frame {got.frame!r} is not the scene '
+                                f'grid frame {expected.frame!r}')
+    res = float(expected.resolution)
+    problems = []
+    if tuple(got.shape) != tuple(expected.shape):
+        problems.append(f'shape {tuple(got.shape)} (expected {tuple(expected.shape)})')
+    if abs(float(got.resolution) - res) * max(expected.shape) > tolerance * res:
+        problems.append(f'resolution {got.resolution:.6g} m (expected {res:.6g} m)')
+    off = np.abs(np.asarray(got.origin, dtype=float) - np.asarray(expected.origin, dtype=float))
+    if not np.all(off <= tolerance * res):
+        problems.append(f'origin {np.round(got.origin, 6).tolist()} m (expected '
+                        f'{np.round(expected.origin, 6).tolist()} m)')
+    if problems:
+        raise GridMismatchError('wrong_grid', f'{what} is not on the scene grid: '
+                                + ', '.join(problems))
+
+
 def cloud_to_costmap(msg: PointCloud2, mode: str = 'occ_sdf',
-                     resolution: float | None = None) -> CostMap:
+                     resolution: float | None = None,
+                     expected: VoxelGrid | None = None, tolerance: float = 0.05) -> CostMap:
     """
     Convert the dense ``/human/costmap`` cloud to a :class:`~hacoll_ros.core.costmap.CostMap`.
 
@@ -394,17 +457,29 @@ def cloud_to_costmap(msg: PointCloud2, mode: str = 'occ_sdf',
     resolution
         Voxel edge (m) to use when the cloud cannot tell (one voxel along every axis); when
         given for a larger cloud it must agree with the spacing of the centres.
+    expected
+        The grid the map must be on (the scene's): the frame is checked before decoding, the
+        decoded grid with :func:`check_grid_matches`, and the returned map is on ``expected``
+        itself. ``None``: any grid is accepted.
+    tolerance
+        Of :func:`check_grid_matches`, in voxels.
 
     Raises
     ------
     MessageError
         Missing fields, an empty cloud, non-finite coordinates or costs.
+    GridMismatchError
+        With ``expected``: the cloud is in another frame or on another grid.
     GridError
         Points not on a regular cubic lattice, missing or repeated voxels.
 
     """
     if not msg.header.frame_id:
         raise MessageError('cost map cloud has an empty frame_id')
+    if expected is not None:
+        if msg.header.frame_id != expected.frame:
+            raise GridMismatchError('wrong_frame', f'cost map frame {msg.header.frame_id!r} is '
+                                    f'not the scene grid frame {expected.frame!r}')
     arr = cloud_to_array(msg, ('x', 'y', 'z', 'cost'))
     if arr.shape[0] == 0:
         raise MessageError('cost map cloud is empty')
@@ -416,6 +491,8 @@ def cloud_to_costmap(msg: PointCloud2, mode: str = 'occ_sdf',
         raise MessageError('cost map cloud holds non-finite costs')
     axes = [_axis_lattice(xyz[:, a], 'xyz'[a]) for a in range(3)]
     steps = [np.min(np.diff(levels)) for _, _, levels in axes if levels.size > 1]
+    if not steps and resolution is None and expected is not None:
+        resolution = expected.resolution        # one voxel: only the scene can tell
     if not steps:
         if resolution is None:
             raise GridError('cost map cloud has one voxel: its resolution is unknown '
@@ -450,6 +527,9 @@ def cloud_to_costmap(msg: PointCloud2, mode: str = 'occ_sdf',
         raise GridError('cost map cloud repeats voxels (and lacks others)')
     origin = np.round(lows - 0.5 * res, 6)
     grid = VoxelGrid(origin, res, shape, msg.header.frame_id)
+    if expected is not None:
+        check_grid_matches(grid, expected, tolerance)
+        grid = expected
     values = np.empty(size, dtype=np.float64)
     values[flat] = cost
     return CostMap(grid, values.reshape(shape), mode=mode)

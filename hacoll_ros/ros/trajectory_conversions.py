@@ -253,15 +253,18 @@ def pose_to_matrix(pose: Pose) -> np.ndarray:
     Raises
     ------
     MessageError
-        Non-finite values or a zero quaternion.
+        Non-finite values, or a quaternion whose norm vanishes (< 1e-9) or overflows to inf.
 
     """
     a = pose_to_array(pose)
     if not np.all(np.isfinite(a)):
         raise MessageError('pose holds NaN or inf')
-    n = float(np.linalg.norm(a[3:]))
+    with np.errstate(over='ignore', under='ignore'):
+        n = float(np.linalg.norm(a[3:]))
+    if not np.isfinite(n):
+        raise MessageError(f'pose quaternion norm overflows (components {a[3:].tolist()})')
     if n < 1e-9:
-        raise MessageError('pose quaternion has zero length')
+        raise MessageError(f'pose quaternion norm vanishes (|q| = {n:.3g}, zero length)')
     x, y, z, w = a[3:] / n
     T = np.eye(4)
     T[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -269,6 +272,22 @@ def pose_to_matrix(pose: Pose) -> np.ndarray:
                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
     T[:3, 3] = a[:3]
     return T
+
+
+def checked_stamp_ns(stamp: Time, what: str = 'stamp') -> int:
+    """
+    ``builtin_interfaces/Time`` -> integer nanoseconds, refusing a denormalized stamp.
+
+    Raises
+    ------
+    MessageError
+        ``nanosec >= 1e9`` (not a valid ``Time``; its meaning is ambiguous).
+
+    """
+    if int(stamp.nanosec) >= 1_000_000_000:
+        raise MessageError(f'{what} has nanosec {int(stamp.nanosec)} >= 1e9 (sec '
+                           f'{int(stamp.sec)}): not a valid builtin_interfaces/Time')
+    return stamp_to_ns(stamp)
 
 
 def ee_path_msg(poses: np.ndarray, frame_id: str, stamp: Time | int | None = None) -> Path:

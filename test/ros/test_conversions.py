@@ -126,6 +126,47 @@ def test_costmap_flat_axis_uses_other_axes():
     np.testing.assert_array_equal(back.values.reshape(-1), np.arange(6.0))
 
 
+def test_costmap_on_the_scene_grid_is_accepted_and_put_on_it(grid, rng):
+    values = rng.random(grid.shape)
+    back = conv.cloud_to_costmap(conv.costmap_to_cloud(CostMap(grid, values)), expected=grid)
+    assert back.grid is grid
+    np.testing.assert_array_equal(back.values, values.astype(np.float32))
+    one = VoxelGrid([0.0, 0.0, 0.0], 0.1, (1, 1, 1), 'world')   # one voxel: resolution known
+    back = conv.cloud_to_costmap(conv.costmap_to_cloud(CostMap(one, np.ones((1, 1, 1)))),
+                                 expected=one)
+    assert back.grid is one
+
+
+@pytest.mark.parametrize('other, code, needles', [
+    (VoxelGrid([-0.6, -0.55, -0.2], 0.05, (7, 5, 4), 'camera'), 'wrong_frame',
+     ("'camera'", "'world'")),
+    (VoxelGrid([1.4, 1.45, 1.8], 0.05, (4, 4, 4), 'world'), 'wrong_grid',
+     ('shape (4, 4, 4)', 'expected (7, 5, 4)', 'origin')),
+    (VoxelGrid([-0.6, -0.55, -0.2], 0.05, (7, 5, 5), 'world'), 'wrong_grid', ('shape',)),
+    (VoxelGrid([-0.6, -0.55, -0.18], 0.05, (7, 5, 4), 'world'), 'wrong_grid',
+     ('origin [-0.6, -0.55, -0.18]',)),
+    (VoxelGrid([-0.6, -0.55, -0.2], 0.051, (7, 5, 4), 'world'), 'wrong_grid',
+     ('resolution 0.051',)),
+])
+def test_costmap_on_another_grid_is_refused(grid, rng, other, code, needles):
+    msg = conv.costmap_to_cloud(CostMap(other, rng.random(other.shape)))
+    assert conv.cloud_to_costmap(msg).grid.same_geometry(other)    # decodes without a scene
+    with pytest.raises(conv.GridMismatchError) as info:
+        conv.cloud_to_costmap(msg, expected=grid)
+    assert info.value.code == code
+    assert all(n in str(info.value) for n in needles), str(info.value)
+
+
+def test_grid_match_tolerance_is_in_voxels(grid):
+    shifted = VoxelGrid(grid.origin + 0.04 * grid.resolution, grid.resolution, grid.shape)
+    conv.check_grid_matches(shifted, grid)                          # float32-level noise
+    with pytest.raises(conv.GridMismatchError, match='origin'):
+        conv.check_grid_matches(shifted, grid, tolerance=0.01)
+    far = VoxelGrid(grid.origin, grid.resolution * 1.01, grid.shape)  # corner off by 0.07 voxel
+    with pytest.raises(conv.GridMismatchError, match='resolution'):
+        conv.check_grid_matches(far, grid)
+
+
 @pytest.mark.parametrize('damage', ['drop_point', 'duplicate_point', 'nan_cost', 'nan_xyz',
                                     'off_lattice', 'no_cost_field', 'truncated', 'empty',
                                     'no_frame', 'anisotropic'])

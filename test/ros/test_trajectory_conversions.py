@@ -13,7 +13,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from hacoll_ros.core.timing import time_parameterize, TimedTrajectory, TimingOptions
 from hacoll_ros.ros.conversions import MessageError
 from hacoll_ros.ros.trajectory_conversions import (
-    array_to_pose, check_jtc_trajectory, duration_to_seconds, ee_path_msg, joint_state_msg,
+    array_to_pose, check_jtc_trajectory, checked_stamp_ns, duration_to_seconds, ee_path_msg, joint_state_msg,
     joint_state_vector, joint_trajectory_arrays, joint_trajectory_msg, matrix_to_pose,
     pose_to_array, pose_to_matrix, quaternion_from_matrix, seconds_to_duration,
     ur_joint_names)
@@ -191,6 +191,24 @@ def test_pose_conversions_match_pinocchio():
     bad.position.x = math.nan
     with pytest.raises(MessageError, match='NaN'):
         pose_to_matrix(bad)
+
+
+@pytest.mark.parametrize('quat, needle', [
+    ([1e200, 1e200, 1e200, 1e200], 'overflows'),          # |q| = inf: was the identity
+    ([1e-170, 0.0, 0.0, 1e-170], 'vanishes'),              # |q|^2 underflows to 0
+    ([1e-12, 0.0, 0.0, 0.0], 'vanishes'),
+])
+def test_extreme_quaternions_are_refused(quat, needle):
+    with pytest.raises(MessageError, match=needle):
+        pose_to_matrix(array_to_pose([0.1, 0.2, 0.3, *quat]))
+    big = pose_to_matrix(array_to_pose([0.0, 0.0, 0.0, 0.0, 0.0, 1e150, 1e150]))  # finite norm
+    np.testing.assert_allclose(big[:3, :3], [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
+
+
+def test_checked_stamp_refuses_denormalized_nanosec():
+    assert checked_stamp_ns(Time(sec=3, nanosec=999_999_999)) == 3_999_999_999
+    with pytest.raises(MessageError, match='nanosec 1000000000 >= 1e9'):
+        checked_stamp_ns(Time(sec=3, nanosec=1_000_000_000), 'goal header.stamp')
 
 
 def test_ee_path():
