@@ -7,8 +7,11 @@ time; ``docs/planner_interface.md`` has the full interface with examples.
 Subscribes
     ``/human/costmap`` (parameter ``costmap_topic``): dense ``sensor_msgs/PointCloud2`` of
     ``costmap_publisher`` (x, y, z, cost), LATCHED_QOS, decoded with
-    :func:`hacoll_ros.ros.conversions.cloud_to_costmap`; a cloud in another frame than the
-    scene's, or a malformed one, is rejected (logged, counted) and the last good map kept.
+    :func:`hacoll_ros.ros.conversions.cloud_to_costmap` with ``expected`` = the scene grid: a
+    cloud in another frame (``wrong_frame``), of another shape, origin or resolution
+    (``wrong_grid``) or a malformed one (``malformed``) is rejected (throttled warning naming
+    expected vs got, counted by reason) and the last good map kept. Good maps replaced by a
+    newer one before any plan used them are counted (``replaced_unused``).
     ``/joint_states`` (parameter ``joint_states_topic``): ``sensor_msgs/JointState``, the six
     arm joints by name (with ``tf_prefix``, any order, extra joints ignored); messages with a
     missing or non-finite arm joint are rejected and counted.
@@ -16,6 +19,9 @@ Subscribes
     ``topic``.
 
 Goals (a new goal preempts the running one; an invalid goal fails at once without preempting)
+    Goal topics use GOAL_QOS (reliable, depth 1000) so that a burst is not overwritten; a
+    quaternion whose norm vanishes or overflows and a ``header.stamp`` with ``nanosec >= 1e9``
+    are ``invalid_input``.
     ``~/goal_joints``: ``sensor_msgs/JointState``, goal positions by joint name.
     ``~/goal_pose``: ``geometry_msgs/PoseStamped``, ``tool0`` pose in the workspace frame.
     ``~/plan``: ``nav_msgs/srv/GetPlan``, synchronous: start and goal ``tool0`` poses; an
@@ -26,9 +32,13 @@ Goals (a new goal preempts the running one; an invalid goal fails at once withou
     ``~/cancel``: ``std_srvs/Trigger``, cancels the running goal.
 
 Publishes
-    ``~/status`` (``std_msgs/String`` JSON, reliable, depth 10): ``goal_id``, ``source``,
-    ``state`` (accepted, succeeded, failed, canceled), ``reason``, ``failure`` (code),
-    ``method``, ``trajcost``, ``trajlen``, ``exec_time``, ``plan_time``, ``executed``.
+    ``~/status`` (``std_msgs/String`` JSON, GOAL_QOS): ``goal_id``, ``source``, ``state``
+    (accepted, succeeded, failed, canceled), ``reason``, ``failure`` (code), ``goal_stamp``
+    ({sec, nanosec}) and ``goal_frame`` (the request's header echoed: a ``~/plan`` caller
+    finds its own status by ``source`` 'plan' and its ``goal.header.stamp``), ``method``,
+    ``trajcost``, ``trajlen``, ``exec_time``, ``plan_time``, ``executed``. Every goal gets
+    exactly one final status; on SIGINT/SIGTERM the running goal ends ``canceled`` (reason
+    ``node shutting down (SIGTERM)``) and the node waits for that status to be acknowledged.
     ``~/feedback`` (``std_msgs/String`` JSON): ``goal_id``, ``iteration``, ``cost``.
     ``~/trajectory`` (``trajectory_msgs/JointTrajectory``, LATCHED_QOS) and, with ``execute``,
     ``controller_topic`` (default the UR driver's
@@ -46,6 +56,7 @@ import dataclasses
 from dataclasses import dataclass, field
 import json
 import math
+import signal
 import threading
 import time
 from typing import Any, Mapping
@@ -56,6 +67,7 @@ from nav_msgs.srv import GetPlan
 import numpy as np
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.duration import Duration
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
@@ -67,14 +79,14 @@ from hacoll_ros.core.errors import ConfigError, HacollError
 from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
-from hacoll_ros.ros.conversions import cloud_to_costmap, MessageError
+from hacoll_ros.ros.conversions import cloud_to_costmap, GridMismatchError, MessageError
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import in_range, non_negative, one_of, ParameterTable, ParamSpec, \
     positive
-from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
-from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, ee_path_msg,
-                                                   joint_state_vector, joint_trajectory_msg,
-                                                   pose_to_matrix)
+from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
+from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, checked_stamp_ns,
+                                                   ee_path_msg, joint_state_vector,
+                                                   joint_trajectory_msg, pose_to_matrix)
 
 NODE_NAME = 'stomp_planner'
 MODES = ('occ', 'occ_sdf', 'rrt')
@@ -174,6 +186,8 @@ class Goal:
 
     goal_id: int
     source: str                                 # goal_joints | goal_pose | plan
+    stamp: tuple[int, int] = (0, 0)             # the request's header.stamp (sec, nanosec)
+    frame: str = ''                             # the request's header.frame_id
     goal_q: np.ndarray | None = None            # (6,) rad
     goal_pose: np.ndarray | None = None         # (4, 4) in the workspace frame
     start_pose: np.ndarray | None = None        # (4, 4); None = the current joint state
@@ -211,11 +225,14 @@ class StompPlannerNode(Node):
         self._planner: Planner | None = None
         self._joint_names: tuple[str, ...] | None = None
         self._costmap = None
+        self._costmap_used = False      # has a plan used self._costmap?
         self._joint_state: tuple[np.ndarray, float] | None = None
         self._stats = {
             'joint_states': {'received': 0, 'rejected': 0, 'last_reason': ''},
-            'costmaps': {'received': 0, 'rejected': 0, 'last_reason': '', 'last_decode_ms': 0.0,
-                         'shape': None},
+            'costmaps': {'received': 0, 'accepted': 0, 'rejected': 0,
+                         'rejected_by': {'wrong_frame': 0, 'wrong_grid': 0, 'malformed': 0},
+                         'used': 0, 'replaced_unused': 0, 'last_reason': '',
+                         'last_decode_ms': 0.0, 'shape': None},
             'goals': {'received': 0, 'rejected': 0, SUCCEEDED: 0, FAILED: 0, CANCELED: 0},
             'robot_descriptions': {'received': 0, 'rejected': 0, 'last_reason': ''},
             'robot': None,
@@ -236,7 +253,7 @@ class StompPlannerNode(Node):
         maps = MutuallyExclusiveCallbackGroup()
         goals = MutuallyExclusiveCallbackGroup()
         blocking = ReentrantCallbackGroup()
-        self._status_pub = self.create_publisher(String, '~/status', COMMAND_QOS)
+        self._status_pub = self.create_publisher(String, '~/status', GOAL_QOS)
         self._feedback_pub = self.create_publisher(String, '~/feedback', COMMAND_QOS)
         self._traj_pub = self.create_publisher(JointTrajectory, '~/trajectory', LATCHED_QOS)
         self._controller_pub = self.create_publisher(
@@ -252,8 +269,8 @@ class StompPlannerNode(Node):
                                      self._on_robot_description, LATCHED_QOS,
                                      callback_group=maps)
         self.create_subscription(JointState, '~/goal_joints', self._on_goal_joints,
-                                 COMMAND_QOS, callback_group=goals)
-        self.create_subscription(PoseStamped, '~/goal_pose', self._on_goal_pose, COMMAND_QOS,
+                                 GOAL_QOS, callback_group=goals)
+        self.create_subscription(PoseStamped, '~/goal_pose', self._on_goal_pose, GOAL_QOS,
                                  callback_group=goals)
         self.create_service(Trigger, '~/cancel', self._on_cancel, callback_group=goals)
         self.create_service(GetPlan, '~/plan', self._on_plan, callback_group=blocking)
@@ -342,25 +359,28 @@ class StompPlannerNode(Node):
         stats = self._stats['costmaps']
         stats['received'] += 1
         self._stats_dirty = True
-        if msg.header.frame_id != self._frame:
-            reason = f'cost map frame {msg.header.frame_id!r} is not the workspace frame ' \
-                f'{self._frame!r}'
+        t0 = time.perf_counter()
+        try:
+            costmap = cloud_to_costmap(msg, 'occ' if self.params['mode'] == 'occ'
+                                       else 'occ_sdf', expected=self._scene.grid)
+        except GridMismatchError as exc:
+            code, reason = exc.code, f'cost map refused ({exc.code}): {exc}'
+        except Exception as exc:  # noqa: BLE001 - any malformed cloud is refused
+            code, reason = 'malformed', f'cost map refused (malformed): {exc}'
         else:
-            t0 = time.perf_counter()
-            try:
-                costmap = cloud_to_costmap(msg, 'occ' if self.params['mode'] == 'occ'
-                                           else 'occ_sdf')
-            except Exception as exc:  # noqa: BLE001 - any malformed cloud is refused
-                reason = f'cost map cloud refused: {exc}'
-            else:
-                stats['last_decode_ms'] = round(1e3 * (time.perf_counter() - t0), 3)
-                stats['shape'] = list(costmap.grid.shape)
-                with self._lock:
-                    self._costmap = costmap
-                return
+            stats['last_decode_ms'] = round(1e3 * (time.perf_counter() - t0), 3)
+            stats['shape'] = list(costmap.grid.shape)
+            stats['accepted'] += 1
+            with self._lock:
+                if self._costmap is not None and not self._costmap_used:
+                    stats['replaced_unused'] += 1
+                self._costmap = costmap
+                self._costmap_used = False
+            return
         stats['rejected'] += 1
+        stats['rejected_by'][code] += 1
         stats['last_reason'] = reason
-        self._throttled_warning(reason)
+        self._throttled_warning(reason + ' (the last good map is kept)')
 
     # -- goals ---------------------------------------------------------------------------
     def _new_id(self) -> int:
@@ -371,51 +391,61 @@ class StompPlannerNode(Node):
             self._stats_dirty = True
             return goal_id
 
-    def _reject(self, goal_id: int, source: str, reason: str) -> None:
+    def _new_goal(self, source: str, header) -> Goal:
+        """Make a Goal with a fresh id that echoes the request's header (stamp, frame)."""
+        return Goal(self._new_id(), source, stamp=(int(header.stamp.sec),
+                                                   int(header.stamp.nanosec)),
+                    frame=str(header.frame_id))
+
+    def _reject(self, goal: Goal, reason: str) -> None:
         """Fail an unusable goal at once; the running goal is not touched."""
-        self._stats['goals']['rejected'] += 1
-        self._stats['goals'][FAILED] += 1
-        self._stats_dirty = True
-        self.get_logger().warning(f'goal {goal_id} ({source}) failed: {reason}')
-        self._publish_status(goal_id, source, FAILED, reason, failure='invalid_input')
+        with self._lock:
+            self._stats['goals']['rejected'] += 1
+            self._stats['goals'][FAILED] += 1
+            self._stats_dirty = True
+            goal.state = FAILED
+        self.get_logger().warning(f'goal {goal.goal_id} ({goal.source}) failed: {reason}')
+        self._publish_status(goal, FAILED, reason, failure='invalid_input')
+        goal.done.set()
 
     def _on_goal_joints(self, msg: JointState) -> None:
-        goal_id = self._new_id()
+        goal = self._new_goal('goal_joints', msg.header)
         names = self._joint_names
         if names is None:
-            self._reject(goal_id, 'goal_joints', 'no robot model yet (waiting for '
+            self._reject(goal, 'no robot model yet (waiting for '
                          f'{self.params["robot_description_topic"]})')
             return
         unknown = [n for n in msg.name if n not in names]
         if unknown:
-            self._reject(goal_id, 'goal_joints', f'unknown joint names {unknown}; the arm has '
-                         f'{list(names)}')
+            self._reject(goal, f'unknown joint names {unknown}; the arm has {list(names)}')
             return
         try:
-            q = joint_state_vector(msg, names)
+            checked_stamp_ns(msg.header.stamp, 'goal joints header.stamp')
+            goal.goal_q = joint_state_vector(msg, names)
         except MessageError as exc:
-            self._reject(goal_id, 'goal_joints', f'goal joints: {exc}')
+            self._reject(goal, f'goal joints: {exc}')
             return
-        self._submit(Goal(goal_id, 'goal_joints', goal_q=q))
+        self._submit(goal)
 
     def _pose_goal(self, msg: PoseStamped, what: str) -> np.ndarray:
         """4x4 pose of a PoseStamped in the workspace frame (MessageError)."""
         if msg.header.frame_id != self._frame:
             raise MessageError(f'{what} frame {msg.header.frame_id!r} is not the workspace '
                                f'frame {self._frame!r} (no TF lookup here)')
+        checked_stamp_ns(msg.header.stamp, f'{what} header.stamp')
         try:
             return pose_to_matrix(msg.pose)
         except MessageError as exc:
             raise MessageError(f'{what}: {exc}') from None
 
     def _on_goal_pose(self, msg: PoseStamped) -> None:
-        goal_id = self._new_id()
+        goal = self._new_goal('goal_pose', msg.header)
         try:
-            T = self._pose_goal(msg, 'goal pose')
+            goal.goal_pose = self._pose_goal(msg, 'goal pose')
         except MessageError as exc:
-            self._reject(goal_id, 'goal_pose', str(exc))
+            self._reject(goal, str(exc))
             return
-        self._submit(Goal(goal_id, 'goal_pose', goal_pose=T))
+        self._submit(goal)
 
     @staticmethod
     def _empty_start(msg: PoseStamped) -> bool:
@@ -424,17 +454,16 @@ class StompPlannerNode(Node):
 
     def _on_plan(self, request: GetPlan.Request, response: GetPlan.Response
                  ) -> GetPlan.Response:
-        goal_id = self._new_id()
+        goal = self._new_goal('plan', request.goal.header)
         response.plan = Path()
         response.plan.header.frame_id = self._frame
         try:
-            T_goal = self._pose_goal(request.goal, 'plan goal')
-            T_start = None if self._empty_start(request.start) else \
+            goal.goal_pose = self._pose_goal(request.goal, 'plan goal')
+            goal.start_pose = None if self._empty_start(request.start) else \
                 self._pose_goal(request.start, 'plan start')
         except MessageError as exc:
-            self._reject(goal_id, 'plan', str(exc))
+            self._reject(goal, str(exc))
             return response
-        goal = Goal(goal_id, 'plan', goal_pose=T_goal, start_pose=T_start)
         self._submit(goal)
         wait = float(self.params['planning_timeout']) + 10.0
         if not goal.done.wait(wait):
@@ -460,7 +489,7 @@ class StompPlannerNode(Node):
 
     def _submit(self, goal: Goal) -> None:
         """Queue ``goal``, preempting the running and any pending goal."""
-        self._publish_status(goal.goal_id, goal.source, ACCEPTED, '')
+        self._publish_status(goal, ACCEPTED, '')
         with self._lock:
             for old in (self._current, self._pending):
                 if old is not None and not old.cancel.is_set():
@@ -523,7 +552,10 @@ class StompPlannerNode(Node):
             return
         method = values['mode']
         if costmap is None and method != 'rrt':
-            self._finish(goal, FAILED, f'no cost map yet on {values["costmap_topic"]}',
+            maps = self._stats['costmaps']
+            refused = (f' ({maps["rejected"]} refused, the last: {maps["last_reason"]})'
+                       if maps['rejected'] else '')
+            self._finish(goal, FAILED, f'no cost map yet on {values["costmap_topic"]}{refused}',
                          failure='no_cost_map')
             return
         seed = int(values['seed'])
@@ -544,10 +576,19 @@ class StompPlannerNode(Node):
             start = ik.q
 
         def progress(iteration: int, cost: float) -> None:
-            self._feedback_pub.publish(String(data=json.dumps(
-                {'goal_id': goal.goal_id, 'iteration': int(iteration),
-                 'cost': _finite_or_none(cost)})))
+            try:
+                self._feedback_pub.publish(String(data=json.dumps(
+                    {'goal_id': goal.goal_id, 'iteration': int(iteration),
+                     'cost': _finite_or_none(cost)})))
+            except Exception as exc:  # noqa: BLE001 - shutting down: the context is gone
+                self.get_logger().debug(f'feedback not published: {exc}')
 
+        if method != 'rrt':
+            with self._lock:
+                if self._costmap is costmap and not self._costmap_used:
+                    self._costmap_used = True
+                    self._stats['costmaps']['used'] += 1
+                    self._stats_dirty = True
         result = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose, method=method,
                               cost_map=costmap, rng=rng, cancel=cancelled, progress=progress)
         if result.status == CANCELED or (goal.cancel.is_set() and result.status != SUCCEEDED):
@@ -607,17 +648,19 @@ class StompPlannerNode(Node):
         else:
             self.get_logger().info(f'goal {goal.goal_id} ({goal.source}) {state}'
                                    + (f': {reason}' if reason else ''))
-        self._publish_status(goal.goal_id, goal.source, state, reason, result,
+        self._publish_status(goal, state, reason, result,
                              failure or (result.failure if result is not None else ''),
                              executed)
         goal.done.set()
 
     # -- output --------------------------------------------------------------------------
-    def _publish_status(self, goal_id: int, source: str, state: str, reason: str,
+    def _publish_status(self, goal: Goal, state: str, reason: str,
                         result: PlanResult | None = None, failure: str = '',
                         executed: bool = False) -> None:
-        body = {'goal_id': goal_id, 'source': source, 'state': state, 'reason': reason,
-                'failure': failure if state == FAILED else '',
+        body = {'goal_id': goal.goal_id, 'source': goal.source, 'state': state,
+                'reason': reason, 'failure': failure if state == FAILED else '',
+                'goal_stamp': {'sec': goal.stamp[0], 'nanosec': goal.stamp[1]},
+                'goal_frame': goal.frame,
                 'method': result.method if result is not None else self.params['mode'],
                 'executed': executed}
         for key in ('trajcost', 'trajlen', 'exec_time', 'plan_time'):
@@ -635,13 +678,13 @@ class StompPlannerNode(Node):
             text = json.dumps(self._stats, sort_keys=True)
         self._stats_pub.publish(String(data=text))
 
-    def stop(self) -> None:
-        """Cancel any goal and stop the worker thread."""
+    def stop(self, reason: str = 'node shutting down') -> None:
+        """Cancel any goal (final status ``canceled``) and stop the worker thread."""
         with self._lock:
             self._stopping = True
             for g in (self._current, self._pending):
-                if g is not None:
-                    g.cancel_reason = 'node shutting down'
+                if g is not None and not g.cancel.is_set():
+                    g.cancel_reason = reason
                     g.cancel.set()
             self._wake.notify_all()
         self._worker.join(timeout=10.0)
@@ -649,6 +692,23 @@ class StompPlannerNode(Node):
             pending, self._pending = self._pending, None
         if pending is not None:
             self._finish(pending, CANCELED, pending.cancel_reason)
+
+    def on_signal(self, signum: int) -> None:
+        """
+        SIGINT/SIGTERM (from :func:`~hacoll_ros.ros.node_main.run_node`, context still up).
+
+        The running and any pending goal end ``canceled`` with reason ``node shutting down
+        (SIGTERM)``; their final status is published and the node waits up to 3 s for the
+        subscribers to acknowledge it.
+        """
+        try:
+            name = signal.Signals(signum).name
+        except ValueError:
+            name = f'signal {signum}'
+        self.get_logger().info(f'{name}: canceling the running goal and shutting down')
+        self.stop(f'node shutting down ({name})')
+        if not self._status_pub.wait_for_all_acked(Duration(seconds=3.0)):
+            self.get_logger().warning('not every subscriber acknowledged the final status')
 
 
 def _finite_or_none(value: Any) -> float | None:
@@ -683,7 +743,7 @@ def main(args: list[str] | None = None) -> int:
         _spin(executor)
 
     return run_node(StompPlannerNode, NODE_NAME, spin=spin, cleanup=StompPlannerNode.stop,
-                    args=args)
+                    on_signal=StompPlannerNode.on_signal, args=args)
 
 
 if __name__ == '__main__':

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import signal
+import threading
 from typing import Any, Callable, TypeVar
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from hacoll_ros.core.errors import HacollError
 
@@ -17,6 +20,7 @@ def run_node(make_node: Callable[[], N], name: str,
              spin: Callable[[N], None] = rclpy.spin,
              cleanup: Callable[[N], None] | None = None,
              args: list[str] | None = None, failure: str = 'cannot start',
+             on_signal: Callable[[N, int], None] | None = None,
              **init_kwargs: Any) -> int:
     """
     Run one node the way ros2/examples do and return the process exit code.
@@ -37,21 +41,32 @@ def run_node(make_node: Callable[[], N], name: str,
         Command-line arguments for ``rclpy.init`` (default ``sys.argv``).
     failure
         Prefix of the start-up error message.
+    on_signal
+        Called as ``on_signal(node, signum)`` on the first SIGINT or SIGTERM while the ROS
+        context is still up, so the node can still publish (end its work, send final
+        messages and wait for their acknowledgement); rclpy is shut down after it returns.
+        rclpy's own signal handlers (which shut the context down at once) are then not
+        installed, and ``spin`` runs in a thread. A second signal while it runs is ignored.
     init_kwargs
         Passed to ``rclpy.init`` (e.g. ``signal_handler_options``).
 
     Returns
     -------
     int
-        0 after a normal or interrupted (SIGINT, external shutdown) run, 1 on failure.
+        0 after a normal or interrupted (SIGINT, SIGTERM, external shutdown) run, 1 on failure.
 
     """
+    if on_signal is not None:
+        init_kwargs.setdefault('signal_handler_options', SignalHandlerOptions.NO)
     rclpy.init(args=args, **init_kwargs)
     node = None
     code = 0
     try:
         node = make_node()
-        spin(node)
+        if on_signal is None:
+            spin(node)
+        elif not _spin_until_signal(node, spin, on_signal):
+            code = 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except HacollError as exc:
@@ -68,3 +83,49 @@ def run_node(make_node: Callable[[], N], name: str,
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def _spin_until_signal(node: N, spin: Callable[[N], None],
+                       on_signal: Callable[[N, int], None]) -> bool:
+    """
+    Spin ``node`` in a thread until SIGINT/SIGTERM or the end of ``spin``.
+
+    Re-raises what ``spin`` raised; returns False when ``on_signal`` failed (logged).
+    """
+    ok = True
+    signals: list[int] = []
+    wake = threading.Event()
+    errors: list[BaseException] = []
+
+    def handler(signum: int, _frame: Any) -> None:
+        signals.append(signum)
+        wake.set()
+
+    def run() -> None:
+        try:
+            spin(node)
+        except BaseException as exc:  # noqa: BLE001 - handed to the main thread
+            errors.append(exc)
+        finally:
+            wake.set()
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    thread = threading.Thread(target=run, name=f'{node.get_name()}_spin', daemon=True)
+    thread.start()
+    try:
+        while not wake.wait(0.2):
+            pass
+        if signals and not errors:
+            try:
+                on_signal(node, signals[0])
+            except Exception as exc:  # noqa: BLE001 - report, still shut down
+                node.get_logger().error(f'shutting down on signal {signals[0]} failed: {exc}')
+                ok = False
+    finally:
+        rclpy.try_shutdown()
+        thread.join(10.0)
+        for s, h in previous.items():
+            signal.signal(s, h)
+    if errors and not isinstance(errors[0], (KeyboardInterrupt, ExternalShutdownException)):
+        raise errors[0]
+    return ok

@@ -5,6 +5,10 @@ QoS profiles of the suite, in one place.
 - Maps and the latest trajectory: reliable, transient local, depth 1 (late joiners get the
   current value).
 - Commands, feedback and status: reliable, volatile, depth 10.
+- Goals and goal status (the planner's ``~/goal_*`` and ``~/status``): reliable, volatile,
+  depth 1000, so that a burst of goals, and the two status messages of each, are not
+  overwritten in a keep-last queue before they are taken. Clients use it on their side too
+  (any depth matches, but a depth-10 reader or writer loses the burst).
 """
 
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
@@ -20,3 +24,7 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
+
+GOAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)

@@ -6,6 +6,7 @@ from the core robot model (forward kinematics) and the validator check_jtc_traje
 """
 
 import json
+import signal
 
 import numpy as np
 import pytest
@@ -18,10 +19,11 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.grid import VoxelGrid
 from hacoll_ros.core.robot_model import RobotModel
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.conversions import costmap_to_cloud
-from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS
+from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS
 from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, joint_state_msg,
                                                    joint_trajectory_arrays, matrix_to_pose,
                                                    pose_to_matrix)
@@ -68,14 +70,14 @@ class Probe:
         self.stats = None
         self.js_pub = node.create_publisher(JointState, '/joint_states', 10)
         self.map_pub = node.create_publisher(PointCloud2, '/human/costmap', LATCHED_QOS)
-        self.goal_joints = node.create_publisher(JointState, f'{NODE}/goal_joints', COMMAND_QOS)
-        self.goal_pose = node.create_publisher(PoseStamped, f'{NODE}/goal_pose', COMMAND_QOS)
+        self.goal_joints = node.create_publisher(JointState, f'{NODE}/goal_joints', GOAL_QOS)
+        self.goal_pose = node.create_publisher(PoseStamped, f'{NODE}/goal_pose', GOAL_QOS)
         self.plan_cli = node.create_client(GetPlan, f'{NODE}/plan')
         self.cancel_cli = node.create_client(Trigger, f'{NODE}/cancel')
         self._subs = [
             node.create_subscription(String, f'{NODE}/status',
                                      lambda m: self.status.append(json.loads(m.data)),
-                                     COMMAND_QOS),
+                                     GOAL_QOS),
             node.create_subscription(String, f'{NODE}/feedback',
                                      lambda m: self.feedback.append(json.loads(m.data)),
                                      COMMAND_QOS),
@@ -186,15 +188,90 @@ def test_failures_before_inputs(setup):
     probe.set_state(START)
     gid = probe.send_joints(GOAL)
     _failed_with(probe, gid, 'no cost map yet')
-    # a cost map in another frame is refused and counted; the right one is taken
+    # a cost map in another frame is refused and counted
     cloud = costmap_to_cloud(_costmap(scene))
     cloud.header.frame_id = 'camera'
     probe.map_pub.publish(cloud)
     assert spin_until(probe.node, lambda: probe.stats['costmaps']['rejected'] == 1, 10.0)
+    assert probe.stats['costmaps']['rejected_by']['wrong_frame'] == 1
+    assert 'camera' in probe.stats['costmaps']['last_reason']
+    # a well-formed 4x4x4 map in the right frame 2 m away is not the scene's: refused too,
+    # and with only wrong maps a goal fails with 'no cost map' (it used to be planned on)
+    probe.map_pub.publish(costmap_to_cloud(_away_costmap()))
+    assert spin_until(probe.node, lambda: probe.stats['costmaps']['rejected'] == 2, 10.0)
+    maps = probe.stats['costmaps']
+    assert maps['rejected_by']['wrong_grid'] == 1 and maps['accepted'] == 0, maps
+    assert 'shape (4, 4, 4)' in maps['last_reason'] and 'origin' in maps['last_reason']
+    st = _failed_with(probe, probe.send_joints(GOAL), 'no cost map', 'wrong_grid')
+    assert st['failure'] == 'no_cost_map'
+    # the scene's map is taken
     probe.map_pub.publish(costmap_to_cloud(_costmap(scene)))
     assert spin_until(probe.node, lambda: probe.stats['costmaps']['shape']
                       == list(scene.grid.shape), 10.0), probe.stats
-    assert 'camera' in probe.stats['costmaps']['last_reason']
+    assert probe.stats['costmaps']['accepted'] == 1
+
+
+def _away_costmap():
+    """A 4x4x4 map in the scene frame 2 m away from the scene grid, all free (cost 0)."""
+    return CostMap(VoxelGrid([2.0, 2.0, 2.0], 0.1, (4, 4, 4), 'world'), np.zeros((4, 4, 4)))
+
+
+def test_wrong_grid_map_is_refused_and_the_good_one_kept(setup):
+    """The plan after a refused map is the plan on the good map (same seed, same cost)."""
+    probe, scene = setup['probe'], setup['scene']
+    probe.set_state(START)
+    assert all(r.successful for r in probe.set_params(rrt_guesses=0))  # STOMP only: seeded
+    try:
+        probe.map_pub.publish(costmap_to_cloud(_costmap(scene)))
+        before = probe.stats['costmaps']
+        assert spin_until(probe.node, lambda: probe.stats['costmaps']['accepted']
+                          > before['accepted'], 10.0)
+        good = probe.final(probe.send_joints(GOAL2))
+        assert good['state'] == 'succeeded' and good['trajcost'] > 0, good
+        for damage in ('away', 'shifted', 'coarse'):
+            if damage == 'away':
+                cm = _away_costmap()
+            else:
+                g = scene.grid
+                g = VoxelGrid(g.origin + [0.0, 0.0, 0.05], g.resolution, g.shape, g.frame) \
+                    if damage == 'shifted' else VoxelGrid(g.origin, 0.2, (8, 10, 6), g.frame)
+                cm = CostMap(g, np.zeros(g.shape))
+            n = probe.stats['costmaps']['rejected_by']['wrong_grid']
+            probe.map_pub.publish(costmap_to_cloud(cm))
+            assert spin_until(probe.node, lambda: probe.stats['costmaps']['rejected_by'][
+                'wrong_grid'] == n + 1, 10.0), (damage, probe.stats)
+            again = probe.final(probe.send_joints(GOAL2))
+            assert again['state'] == 'succeeded', again
+            assert again['trajcost'] == pytest.approx(good['trajcost'], rel=1e-9), damage
+        assert 'expected' in probe.stats['costmaps']['last_reason']
+        log = setup['log'].read_text()
+        assert 'cost map refused (wrong_grid)' in log and 'last good map is kept' in log
+    finally:
+        assert all(r.successful for r in probe.set_params(rrt_guesses=2))
+
+
+def test_costmaps_replaced_before_use_are_counted(setup):
+    probe, scene = setup['probe'], setup['scene']
+    probe.set_state(START)
+    assert probe.final(probe.send_joints(GOAL))['state'] == 'succeeded'  # current map: used
+    probe.spin(1.0)
+    start = dict(probe.stats['costmaps'])
+    for _ in range(3):                  # three good maps, no plan in between
+        n = probe.stats['costmaps']['accepted']
+        probe.map_pub.publish(costmap_to_cloud(_costmap(scene)))
+        assert spin_until(probe.node, lambda: probe.stats['costmaps']['accepted'] == n + 1,
+                          10.0)
+    assert spin_until(probe.node, lambda: probe.stats['costmaps']['replaced_unused']
+                      == start['replaced_unused'] + 2, 10.0), probe.stats
+    assert probe.stats['costmaps']['used'] == start['used']
+    for q in (GOAL2, GOAL):             # two plans on the last map: it is used once
+        assert probe.final(probe.send_joints(q))['state'] == 'succeeded'
+    assert spin_until(probe.node, lambda: probe.stats['costmaps']['used'] == start['used'] + 1,
+                      10.0), probe.stats
+    probe.spin(1.0)
+    maps = probe.stats['costmaps']
+    assert maps['used'] == start['used'] + 1, maps
+    assert maps['replaced_unused'] == start['replaced_unused'] + 2, maps
 
 
 def test_goal_joints_gives_valid_trajectory_on_ur_topic(setup):
@@ -369,6 +446,182 @@ def test_new_goal_preempts_running_plan_call(setup):
     assert spin_until(probe.node, lambda: len(probe.ur) > n_ur, 10.0)
     _, pos, _, _ = joint_trajectory_arrays(probe.ur[-1], robot.joint_names)
     np.testing.assert_allclose(pos[-1], GOAL, atol=1e-9)
+
+
+def _goal_statuses(probe, ids, timeout):
+    """Spin until every goal in ``ids`` has a final status; return {id: [status, ...]}."""
+    def all_final():
+        done = {s['goal_id'] for s in probe.status if s['state'] in FINAL}
+        return set(ids) <= done
+    assert spin_until(probe.node, all_final, timeout), \
+        f'no final status for {sorted(set(ids) - {s["goal_id"] for s in probe.status})}'
+    probe.spin(1.0)                                 # nothing more arrives for them
+    return {i: [s for s in probe.status if s['goal_id'] == i] for i in ids}
+
+
+@pytest.mark.parametrize('topic', ['goal_joints', 'goal_pose'])
+def test_burst_of_goals_each_gets_a_final_status(setup, topic):
+    """50 goals back to back: 50 ids, each accepted once and ended once (the last succeeds)."""
+    probe, robot = setup['probe'], setup['robot']
+    probe.set_state(START)
+    before = probe.last_id()
+    n_status = len(probe.status)
+    targets = [GOAL, GOAL2]
+    for i in range(50):
+        q = targets[i % 2]
+        if topic == 'goal_joints':
+            probe.goal_joints.publish(JointState(name=list(probe.names),
+                                                 position=[float(v) for v in q]))
+        else:
+            msg = PoseStamped()
+            msg.header.frame_id = 'world'
+            msg.header.stamp.sec = i
+            msg.pose = matrix_to_pose(robot.ee_pose(q))
+            probe.goal_pose.publish(msg)
+    ids = list(range(before + 1, before + 51))
+    got = _goal_statuses(probe, ids, 120.0)
+    new_ids = {s['goal_id'] for s in probe.status[n_status:]}
+    assert new_ids == set(ids), sorted(new_ids ^ set(ids))
+    for gid, sts in got.items():
+        states = [s['state'] for s in sts]
+        assert states.count('accepted') == 1 and len(sts) == 2, sts
+        assert states[-1] in FINAL, sts
+        assert all(s['source'] == topic for s in sts)
+        if gid != ids[-1]:
+            assert states[-1] == 'canceled' and 'preempted by goal' in sts[-1]['reason'], sts
+    assert got[ids[-1]][-1]['state'] == 'succeeded', got[ids[-1]]
+    if topic == 'goal_pose':                        # statuses echo each goal's header.stamp
+        assert [got[i][-1]['goal_stamp']['sec'] for i in ids] == list(range(50))
+
+
+def _plan_request(robot, q, sec, nanosec, frame='world'):
+    req = GetPlan.Request()
+    req.goal.header.frame_id = frame
+    req.goal.header.stamp.sec, req.goal.header.stamp.nanosec = sec, nanosec
+    req.goal.pose = matrix_to_pose(robot.ee_pose(q))
+    return req
+
+
+def test_plan_caller_finds_its_status_by_stamp(setup):
+    """Two concurrent ~/plan calls: each finds its statuses by its goal.header.stamp."""
+    probe, robot = setup['probe'], setup['robot']
+    probe.set_state(START)
+    assert all(r.successful for r in probe.set_params(max_iterations=100000,
+                                                      min_iterations=100000))
+    try:
+        first = probe.plan_cli.call_async(_plan_request(robot, GOAL2, 1111, 22))
+        assert spin_until(probe.node, lambda: any(
+            s['goal_stamp'] == {'sec': 1111, 'nanosec': 22} for s in probe.status), 20.0)
+        assert all(r.successful for r in probe.set_params(max_iterations=40,
+                                                          min_iterations=4))
+        second = probe.plan_cli.call_async(_plan_request(robot, GOAL, 3333, 44))
+        assert spin_until(probe.node, lambda: first.done() and second.done(), 60.0)
+    finally:
+        assert all(r.successful for r in probe.set_params(max_iterations=40,
+                                                          min_iterations=4))
+
+    def mine(sec, nanosec, frame='world'):
+        sts = [s for s in probe.status if s['source'] == 'plan'
+               and s['goal_stamp'] == {'sec': sec, 'nanosec': nanosec}]
+        assert len({s['goal_id'] for s in sts}) == 1, sts
+        assert all(s['goal_frame'] == frame for s in sts)
+        return sts
+    one, two = mine(1111, 22), mine(3333, 44)
+    assert [s['state'] for s in one] == ['accepted', 'canceled'], one
+    assert f'preempted by goal {two[0]["goal_id"]}' in one[-1]['reason']
+    assert [s['state'] for s in two] == ['accepted', 'succeeded'], two
+    assert first.result().plan.poses == [] and len(second.result().plan.poses) == 30
+    # a refused request echoes its stamp too
+    res = probe.call(probe.plan_cli, _plan_request(robot, GOAL, 5555, 66, frame='tool0'))
+    assert res.plan.poses == []
+    bad, = mine(5555, 66, 'tool0')
+    assert bad['state'] == 'failed' and bad['failure'] == 'invalid_input' and \
+        "'tool0'" in bad['reason'], bad
+
+
+def test_extreme_goal_quaternions_and_stamps_are_invalid_input(setup):
+    probe, robot = setup['probe'], setup['robot']
+    probe.set_state(START)
+    pose = matrix_to_pose(robot.ee_pose(GOAL2))
+    for value, needle in ((1e200, 'overflows'), (1e-170, 'vanishes')):
+        q = _pose_msg(robot.ee_pose(GOAL2))
+        q.orientation.x = q.orientation.y = q.orientation.z = q.orientation.w = value
+        st = _failed_with(probe, probe.send_pose(q), 'quaternion', needle)
+        assert st['failure'] == 'invalid_input', st
+        req = GetPlan.Request()
+        req.goal.header.frame_id = 'world'
+        req.goal.pose = q
+        before = probe.last_id()
+        assert probe.call(probe.plan_cli, req).plan.poses == []
+        st = _failed_with(probe, probe._new_goal_id(before), 'plan goal', needle)
+        assert st['failure'] == 'invalid_input', st
+    # header.stamp.nanosec >= 1e9 on every goal source
+    before = probe.last_id()
+    msg = PoseStamped()
+    msg.header.frame_id = 'world'
+    msg.header.stamp.nanosec = 1_000_000_000
+    msg.pose = pose
+    probe.goal_pose.publish(msg)
+    st = _failed_with(probe, probe._new_goal_id(before), 'nanosec 1000000000')
+    assert st['failure'] == 'invalid_input' and st['goal_stamp']['nanosec'] == 10 ** 9, st
+    before = probe.last_id()
+    js = JointState(name=list(probe.names), position=[float(v) for v in GOAL])
+    js.header.stamp.nanosec = 4_000_000_000
+    probe.goal_joints.publish(js)
+    st = _failed_with(probe, probe._new_goal_id(before), 'nanosec 4000000000')
+    assert st['failure'] == 'invalid_input', st
+    before = probe.last_id()
+    req = _plan_request(robot, GOAL2, 7, 1_500_000_000)
+    assert probe.call(probe.plan_cli, req).plan.poses == []
+    st = _failed_with(probe, probe._new_goal_id(before), 'nanosec 1500000000')
+    assert st['failure'] == 'invalid_input', st
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_signal_during_planning_cancels_the_goal(setup, ros_node, tmp_path, sig):
+    """A renamed planner gets a long goal, then SIGINT/SIGTERM: 'canceled' arrives, exit 0."""
+    probe, robot = setup['probe'], setup['robot']
+    name = f'planner_{sig.name.lower()}'
+    log = tmp_path / 'node.log'
+    scene_file = tmp_path / 'scene.yaml'
+    scene_file.write_text(_scene(tmp_path).read_text())
+    proc = start_node('stomp_planner', '-r', f'__node:={name}', '-p', f'scene_file:={scene_file}',
+                      '-p', 'max_iterations:=1000000', '-p', 'min_iterations:=1000000',
+                      '-p', 'planning_timeout:=600.0', '-p', 'joint_state_max_age:=5.0',
+                      log_path=log)
+    status, feedback = [], []
+    subs = [ros_node.create_subscription(String, f'/{name}/status',
+                                         lambda m: status.append(json.loads(m.data)), GOAL_QOS),
+            ros_node.create_subscription(String, f'/{name}/feedback',
+                                         lambda m: feedback.append(json.loads(m.data)),
+                                         COMMAND_QOS)]
+    goal_pub = ros_node.create_publisher(JointState, f'/{name}/goal_joints', GOAL_QOS)
+    try:
+        assert spin_until(ros_node, lambda: goal_pub.get_subscription_count() > 0
+                          and ros_node.count_publishers(f'/{name}/status') > 0, 40.0), \
+            log.read_text()
+        probe.set_state(START)                      # the probe's timer keeps publishing
+        goal_pub.publish(JointState(name=list(robot.joint_names),
+                                    position=[float(v) for v in GOAL]))
+        assert spin_until(ros_node, lambda: len(feedback) >= 3, 60.0), \
+            (status, log.read_text())
+        gid = feedback[-1]['goal_id']
+        proc.send_signal(sig)
+        assert spin_until(ros_node, lambda: any(s['state'] in FINAL for s in status),
+                          30.0), log.read_text()
+        assert proc.wait(30) == 0, log.read_text()
+        finals = [s for s in status if s['state'] in FINAL]
+        assert len(finals) == 1 and finals[0]['goal_id'] == gid, status
+        assert finals[0]['state'] == 'canceled', finals
+        assert f'node shutting down ({sig.name})' in finals[0]['reason'], finals
+        text = log.read_text()
+        assert 'internal' not in text and 'Traceback' not in text, text
+    finally:
+        for sub in subs:
+            ros_node.destroy_subscription(sub)
+        ros_node.destroy_publisher(goal_pub)
+        if proc.poll() is None:
+            stop_process(proc, signal.SIGKILL)
 
 
 def test_rrt_mode_and_stamped_trajectories(setup):

@@ -13,9 +13,9 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from hacoll_ros.core.timing import time_parameterize, TimedTrajectory, TimingOptions
 from hacoll_ros.ros.conversions import MessageError
 from hacoll_ros.ros.trajectory_conversions import (
-    array_to_pose, check_jtc_trajectory, checked_stamp_ns, duration_to_seconds, ee_path_msg, joint_state_msg,
-    joint_state_vector, joint_trajectory_arrays, joint_trajectory_msg, matrix_to_pose,
-    pose_to_array, pose_to_matrix, quaternion_from_matrix, seconds_to_duration,
+    array_to_pose, check_jtc_trajectory, checked_stamp_ns, duration_to_seconds, ee_path_msg,
+    joint_state_msg, joint_state_vector, joint_trajectory_arrays, joint_trajectory_msg,
+    matrix_to_pose, pose_to_array, pose_to_matrix, quaternion_from_matrix, seconds_to_duration,
     ur_joint_names)
 
 NAMES = ur_joint_names('arm_')
