@@ -8,4 +8,11 @@ nodes:
   - stomp_planner
 params_files: []
 scene_file: ''               # '' = the bundled config/scene.yaml
-respawn: false               # restart a node that exits with an error
+respawn: false               # restart a node that exits with an error, with backoff:
+respawn_delay: 1.0           #   s before the first restart
+respawn_factor: 2.0          #   the delay grows by this factor per restart in the window
+respawn_max_delay: 30.0      #   s, cap of the delay
+max_restarts: 5              #   restarts within respawn_window; one more failure: left down
+respawn_window: 300.0        #   s, sliding window over which restarts are counted
+grace_s: 10.0                # s the nodes get to exit on SIGINT/SIGTERM before being killed
+status_file: ''              # JSON with every node's state, rewritten on change ('' = none)

@@ -7,14 +7,26 @@ hacoll_ros.nodes.<name> --ros-args --params-file ...``), forwards SIGINT/SIGTERM
 waits for them to exit (killing stragglers after a grace period) and returns non-zero when a node
 failed. On a full ROS install, ``launch/hacoll.launch.py`` does the same through ``ros2 launch``.
 
+With ``respawn: true`` a node that exits with an error is restarted after a delay that grows
+exponentially (``respawn_delay`` * ``respawn_factor`` ** k, capped at ``respawn_max_delay``,
+k = restarts within the last ``respawn_window`` s). A node that has been restarted
+``max_restarts`` times within ``respawn_window`` s and fails again is reported (log error, state
+``given_up`` in the status) and left down; the other nodes keep running, and ``bringup`` exits 1
+when it stops. The state of every node (``running``, ``waiting`` for a restart, ``given_up``,
+``exited``; pid, starts, restart delays, last exit code) is logged on every change and, with
+``status_file`` / ``--status-file``, written there as JSON.
+
 Usage::
 
     bringup [--config config/bringup.yaml] [--nodes a,b] [--params-file extra.yaml]
+            [--scene-file scene.yaml] [--status-file status.json]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import logging
 import os
 import signal
@@ -39,13 +51,47 @@ KNOWN_NODES = ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher', 'stom
 
 @dataclass(frozen=True)
 class BringupConfig:
-    """What to start: node names, extra parameter files, the scene file, respawn policy."""
+    """
+    What to start: node names, extra parameter files, the scene file, respawn policy.
+
+    Parameters
+    ----------
+    nodes
+        Node executables to start (of :data:`KNOWN_NODES`).
+    params_files
+        Extra ROS parameter files for every node, in order.
+    scene_file
+        Scene YAML for every node ('' = each node's default).
+    respawn
+        Restart a node that exits with an error.
+    grace_s
+        Seconds the nodes get to exit after SIGINT/SIGTERM before they are killed.
+    respawn_delay
+        Delay before the first restart, s (> 0).
+    respawn_factor
+        Growth of the delay per restart within ``respawn_window`` (>= 1).
+    respawn_max_delay
+        Cap of the delay, s (>= ``respawn_delay``).
+    max_restarts
+        Restarts allowed within ``respawn_window``; one more failure leaves the node down.
+    respawn_window
+        Sliding window, s, over which restarts are counted (> 0).
+    status_file
+        JSON file rewritten with the state of every node on every change ('' = none).
+
+    """
 
     nodes: tuple[str, ...]
     params_files: tuple[str, ...] = ()
     scene_file: str = ''
     respawn: bool = False
     grace_s: float = 10.0
+    respawn_delay: float = 1.0
+    respawn_factor: float = 2.0
+    respawn_max_delay: float = 30.0
+    max_restarts: int = 5
+    respawn_window: float = 300.0
+    status_file: str = ''
 
     def __post_init__(self) -> None:
         unknown = [n for n in self.nodes if n not in KNOWN_NODES]
@@ -60,6 +106,23 @@ class BringupConfig:
                 raise ConfigError(f'params file {path} does not exist')
         if self.grace_s <= 0:
             raise ConfigError('grace_s must be > 0')
+        if not self.respawn_delay > 0:
+            raise ConfigError(f'respawn_delay must be > 0 s, got {self.respawn_delay}')
+        if not self.respawn_factor >= 1:
+            raise ConfigError(f'respawn_factor must be >= 1, got {self.respawn_factor}')
+        if not self.respawn_max_delay >= self.respawn_delay:
+            raise ConfigError(f'respawn_max_delay ({self.respawn_max_delay} s) must be >= '
+                              f'respawn_delay ({self.respawn_delay} s)')
+        if isinstance(self.max_restarts, bool) or not isinstance(self.max_restarts, int) \
+                or self.max_restarts < 0:
+            raise ConfigError(f'max_restarts must be an integer >= 0, got {self.max_restarts!r}')
+        if not self.respawn_window > 0:
+            raise ConfigError(f'respawn_window must be > 0 s, got {self.respawn_window}')
+
+    def restart_delay(self, recent_restarts: int) -> float:
+        """Delay, s, before the next restart when ``recent_restarts`` happened in the window."""
+        return min(self.respawn_max_delay,
+                   self.respawn_delay * self.respawn_factor ** max(0, int(recent_restarts)))
 
     @classmethod
     def load(cls, path: str | Path | None) -> 'BringupConfig':
@@ -69,13 +132,31 @@ class BringupConfig:
             cfg = yaml.safe_load(path.read_text(encoding='utf-8')) or {}
         except (OSError, yaml.YAMLError) as exc:
             raise ConfigError(f'cannot read bringup config {path}: {exc}') from None
+        if not isinstance(cfg, dict):
+            raise ConfigError(f'bringup config {path} is not a mapping')
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(cfg) - known)
+        if unknown:
+            raise ConfigError(f'bringup config {path}: unknown keys {unknown}; known: '
+                              f'{sorted(known)}')
         base = path.parent
         files = tuple(str((base / p) if not Path(p).is_absolute() else p)
                       for p in cfg.get('params_files') or ())
-        return cls(nodes=tuple(cfg.get('nodes') or ()), params_files=files,
-                   scene_file=str(cfg.get('scene_file') or ''),
-                   respawn=bool(cfg.get('respawn', False)),
-                   grace_s=float(cfg.get('grace_s', 10.0)))
+        kwargs = {k: v for k, v in cfg.items() if k not in ('nodes', 'params_files')}
+        try:
+            for key in ('grace_s', 'respawn_delay', 'respawn_factor', 'respawn_max_delay',
+                        'respawn_window'):
+                if key in kwargs:
+                    kwargs[key] = float(kwargs[key])
+        except (TypeError, ValueError):
+            raise ConfigError(f'bringup config {path}: {key} must be a number, got '
+                              f'{kwargs[key]!r}') from None
+        if 'respawn' in kwargs:
+            kwargs['respawn'] = bool(kwargs['respawn'])
+        for key in ('scene_file', 'status_file'):
+            if key in kwargs:
+                kwargs[key] = str(kwargs[key] or '')
+        return cls(nodes=tuple(cfg.get('nodes') or ()), params_files=files, **kwargs)
 
 
 def node_command(name: str, config: BringupConfig,
@@ -93,8 +174,29 @@ def node_command(name: str, config: BringupConfig,
     return cmd
 
 
+@dataclass
+class NodeState:
+    """What the supervisor knows about one node."""
+
+    state: str = 'waiting'              # running | waiting | given_up | exited
+    pid: int | None = None
+    starts: int = 0
+    last_exit_code: int | None = None
+    restart_times: list[float] = dataclasses.field(default_factory=list)  # monotonic
+    delays: list[float] = dataclasses.field(default_factory=list)         # scheduled, s
+    next_start: float = 0.0             # monotonic time of the next start while waiting
+
+    def report(self, now: float) -> dict:
+        """JSON-ready view (``next_start_in`` in s while waiting)."""
+        return {'state': self.state, 'pid': self.pid, 'starts': self.starts,
+                'restarts': max(0, self.starts - 1), 'last_exit_code': self.last_exit_code,
+                'delays': [round(d, 3) for d in self.delays],
+                'next_start_in': round(max(0.0, self.next_start - now), 3)
+                if self.state == 'waiting' else None}
+
+
 class Supervisor:
-    """Starts node processes, watches them, and stops them all together."""
+    """Starts node processes, watches them, restarts them with backoff, stops them together."""
 
     def __init__(self, config: BringupConfig, extra_ros_args: Sequence[str] = (),
                  env: dict | None = None, log_dir: Path | None = None) -> None:
@@ -103,17 +205,21 @@ class Supervisor:
         self.extra_ros_args = tuple(extra_ros_args)
         self.env = dict(os.environ if env is None else env)
         self.procs: dict[str, subprocess.Popen] = {}
+        self.nodes: dict[str, NodeState] = {n: NodeState() for n in config.nodes}
         self.failed: dict[str, int] = {}
+        self.start_times: dict[str, list[float]] = {n: [] for n in config.nodes}
         self._stopping = False
 
     def start(self) -> None:
         """Start every configured node."""
         for name in self.config.nodes:
             self._spawn(name)
+        self._changed()
 
     def _spawn(self, name: str) -> None:
         cmd = node_command(name, self.config, self.extra_ros_args)
-        LOG.info('starting %s', name)
+        st = self.nodes[name]
+        LOG.info('starting %s%s', name, f' (restart {st.starts})' if st.starts else '')
         out = None
         if self.log_dir is not None:
             out = open(Path(self.log_dir) / f'{name}.log', 'ab')
@@ -121,28 +227,79 @@ class Supervisor:
                                             stderr=subprocess.STDOUT if out else None)
         if out is not None:
             out.close()
+        st.state, st.pid = 'running', self.procs[name].pid
+        st.starts += 1
+        self.start_times[name].append(time.monotonic())
 
     def exited(self) -> dict[str, int]:
         """Nodes that have exited so far, with their exit codes."""
         return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
 
+    def status(self) -> dict:
+        """State of every node (what ``status_file`` holds)."""
+        now = time.monotonic()
+        return {'nodes': {n: st.report(now) for n, st in self.nodes.items()},
+                'given_up': sorted(n for n, st in self.nodes.items() if st.state == 'given_up'),
+                'failed': dict(self.failed)}
+
+    def _changed(self) -> None:
+        text = json.dumps(self.status(), sort_keys=True)
+        LOG.info('status %s', text)
+        if self.config.status_file:
+            path = Path(self.config.status_file)
+            tmp = path.with_name(path.name + '.tmp')
+            try:
+                tmp.write_text(text + '\n', encoding='utf-8')
+                os.replace(tmp, path)
+            except OSError as exc:
+                LOG.error('cannot write status file %s: %s', path, exc)
+
+    def _on_exit(self, name: str, code: int) -> None:
+        st = self.nodes[name]
+        st.last_exit_code, st.pid = code, None
+        self.procs.pop(name)
+        if code == 0 or self._stopping:
+            st.state = 'exited'
+            LOG.info('%s exited with code %d', name, code)
+            return
+        LOG.error('%s exited with code %d', name, code)
+        self.failed[name] = code
+        if not self.config.respawn:
+            st.state = 'exited'
+            return
+        now = time.monotonic()
+        window = self.config.respawn_window
+        st.restart_times = [t for t in st.restart_times if now - t <= window]
+        recent = len(st.restart_times)
+        if recent >= self.config.max_restarts:
+            st.state = 'given_up'
+            LOG.error('%s keeps failing: %d restarts within %.0f s (max_restarts %d), last exit '
+                      'code %d; it is left down, the other nodes keep running', name, recent,
+                      window, self.config.max_restarts, code)
+            return
+        delay = self.config.restart_delay(recent)
+        st.state, st.next_start = 'waiting', now + delay
+        st.restart_times.append(st.next_start)
+        st.delays.append(delay)
+        LOG.warning('%s: restart %d of at most %d within %.0f s in %.2f s', name, recent + 1,
+                    self.config.max_restarts, window, delay)
+
     def poll(self) -> bool:
-        """Check the nodes once; returns False when every node has exited."""
-        alive = False
+        """Check the nodes once; returns False when no node is running or waiting."""
+        changed = False
         for name, proc in list(self.procs.items()):
             code = proc.poll()
-            if code is None:
-                alive = True
-                continue
-            if code != 0 and not self._stopping:
-                LOG.error('%s exited with code %d', name, code)
-                self.failed[name] = code
-                if self.config.respawn:
-                    self._spawn(name)
-                    alive = True
-                    continue
-            self.procs.pop(name)
-        return alive
+            if code is not None:
+                self._on_exit(name, code)
+                changed = True
+        now = time.monotonic()
+        for name, st in self.nodes.items():
+            if st.state == 'waiting' and not self._stopping and now >= st.next_start:
+                self._spawn(name)
+                changed = True
+        if changed:
+            self._changed()
+        return any(st.state in ('running', 'waiting') for st in self.nodes.values())
 
     def stop(self, sig: int = signal.SIGINT) -> None:
         """Signal every node, wait ``grace_s``, then kill what is left."""
@@ -161,7 +318,13 @@ class Supervisor:
                 proc.wait(5)
             if proc.returncode not in (0, -signal.SIGINT, -signal.SIGTERM, 130, 143):
                 self.failed.setdefault(name, proc.returncode)
+            st = self.nodes[name]
+            st.state, st.pid, st.last_exit_code = 'exited', None, proc.returncode
+        for st in self.nodes.values():
+            if st.state == 'waiting':
+                st.state = 'exited'
         self.procs.clear()
+        self._changed()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -172,16 +335,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--params-file', action='append', default=[],
                         help='extra ROS parameter file for every node (repeatable)')
     parser.add_argument('--scene-file', help='scene YAML for every node')
+    parser.add_argument('--status-file', help='JSON file with the state of every node')
     args, ros_args = parser.parse_known_args(argv)
     logging.basicConfig(level=logging.INFO, format='[bringup] %(levelname)s %(message)s')
     try:
         config = BringupConfig.load(args.config)
-        if args.nodes or args.params_file or args.scene_file:
-            config = BringupConfig(
-                nodes=tuple(args.nodes.split(',')) if args.nodes else config.nodes,
+        if args.nodes or args.params_file or args.scene_file or args.status_file:
+            config = dataclasses.replace(
+                config, nodes=tuple(args.nodes.split(',')) if args.nodes else config.nodes,
                 params_files=config.params_files + tuple(args.params_file),
                 scene_file=args.scene_file or config.scene_file,
-                respawn=config.respawn, grace_s=config.grace_s)
+                status_file=args.status_file or config.status_file)
     except ConfigError as exc:
         print(f'bringup: error: {exc}', file=sys.stderr)
         return 2
@@ -201,6 +365,9 @@ def main(argv: list[str] | None = None) -> int:
             time.sleep(0.2)
     finally:
         sup.stop(stop_signal[0] if stop_signal else signal.SIGINT)
+    given_up = sup.status()['given_up']
+    if given_up:
+        LOG.error('nodes left down after repeated failures: %s', given_up)
     if sup.failed:
         LOG.error('nodes that failed: %s', sup.failed)
         return 1

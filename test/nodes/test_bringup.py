@@ -1,5 +1,6 @@
 """bringup starts the configured nodes as processes and stops them all on SIGINT/SIGTERM."""
 
+import json
 import os
 import signal
 import subprocess
@@ -66,6 +67,82 @@ def test_bringup_reports_a_failing_node(tmp_path):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1
     assert 'occupancy_mapper' in proc.stderr
+
+
+def _read_status(path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def test_a_node_that_keeps_failing_is_respawned_with_backoff_then_left_down(tmp_path):
+    """occupancy_mapper fails at every start; skeleton_ingest keeps running beside it."""
+    status_file = tmp_path / 'status.json'
+    cfg = tmp_path / 'bringup.yaml'
+    cfg.write_text(yaml.safe_dump({
+        'nodes': ['skeleton_ingest', 'occupancy_mapper'], 'respawn': True,
+        'respawn_delay': 0.5, 'respawn_factor': 2.0, 'respawn_max_delay': 1.5,
+        'max_restarts': 3, 'respawn_window': 600.0, 'status_file': str(status_file)}))
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(yaml.safe_dump({'occupancy_mapper': {'ros__parameters': {
+        'initial_map': str(tmp_path / 'missing.npz')}}}))
+    log = tmp_path / 'bringup.log'
+    with open(log, 'wb') as out:
+        proc = subprocess.Popen([sys.executable, '-m', 'hacoll_ros.nodes.bringup', '--config',
+                                 str(cfg), '--params-file', str(bad)], env=dict(os.environ),
+                                stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 180
+        st = None
+        while time.monotonic() < deadline and proc.poll() is None:
+            st = _read_status(status_file)
+            if st and st['given_up']:
+                break
+            time.sleep(0.2)
+        assert st and st['given_up'] == ['occupancy_mapper'], (st, log.read_text())
+        mapper = st['nodes']['occupancy_mapper']
+        assert mapper['state'] == 'given_up' and mapper['starts'] == 4, mapper
+        assert mapper['delays'] == [0.5, 1.0, 1.5], mapper      # doubled, capped at 1.5 s
+        assert mapper['last_exit_code'] == 1
+        healthy = st['nodes']['skeleton_ingest']
+        assert healthy['state'] == 'running' and healthy['starts'] == 1, healthy
+        time.sleep(2.0)                                         # still down, still running
+        assert proc.poll() is None, log.read_text()
+        st = _read_status(status_file)
+        assert st['nodes']['occupancy_mapper']['starts'] == 4
+        assert st['nodes']['skeleton_ingest']['pid'] == healthy['pid']
+        assert os.path.exists(f'/proc/{healthy["pid"]}')
+        assert _children(proc.pid) == [healthy['pid']]
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(30) == 1                               # a node was left down
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    text = log.read_text()
+    assert 'occupancy_mapper keeps failing: 3 restarts' in text and 'left down' in text, text
+    starts = [line for line in text.splitlines() if 'starting occupancy_mapper' in line]
+    assert len(starts) == 4, text
+
+
+def test_restart_delay_grows_and_is_capped():
+    cfg = BringupConfig(nodes=('skeleton_ingest',), respawn=True, respawn_delay=0.2,
+                        respawn_factor=3.0, respawn_max_delay=2.0)
+    assert [cfg.restart_delay(k) for k in range(4)] == pytest.approx([0.2, 0.6, 1.8, 2.0])
+    with pytest.raises(ConfigError, match='respawn_factor'):
+        BringupConfig(nodes=('skeleton_ingest',), respawn_factor=0.5)
+    with pytest.raises(ConfigError, match='respawn_max_delay'):
+        BringupConfig(nodes=('skeleton_ingest',), respawn_delay=5.0, respawn_max_delay=1.0)
+    with pytest.raises(ConfigError, match='max_restarts'):
+        BringupConfig(nodes=('skeleton_ingest',), max_restarts=-1)
+
+
+def test_unknown_config_key_is_an_error(tmp_path):
+    cfg = tmp_path / 'bringup.yaml'
+    cfg.write_text(yaml.safe_dump({'nodes': ['skeleton_ingest'], 'respwan': True}))
+    with pytest.raises(ConfigError, match=r"unknown keys \['respwan'\]"):
+        BringupConfig.load(cfg)
+    BringupConfig.load(None)                                    # the bundled file loads
 
 
 def test_config_is_validated(tmp_path):
