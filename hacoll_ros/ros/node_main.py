@@ -47,6 +47,7 @@ def run_node(make_node: Callable[[], N], name: str,
         messages and wait for their acknowledgement); rclpy is shut down after it returns.
         rclpy's own signal handlers (which shut the context down at once) are then not
         installed, and ``spin`` runs in a thread. A second signal while it runs is ignored.
+        Ignored when ``run_node`` is not called from the main thread.
     init_kwargs
         Passed to ``rclpy.init`` (e.g. ``signal_handler_options``).
 
@@ -56,6 +57,8 @@ def run_node(make_node: Callable[[], N], name: str,
         0 after a normal or interrupted (SIGINT, SIGTERM, external shutdown) run, 1 on failure.
 
     """
+    if threading.current_thread() is not threading.main_thread():
+        on_signal = None                # Python signal handlers need the main thread
     if on_signal is not None:
         init_kwargs.setdefault('signal_handler_options', SignalHandlerOptions.NO)
     rclpy.init(args=args, **init_kwargs)
