@@ -1,6 +1,7 @@
 # skeleton_ingest: tracker skeletons -> /human/skeleton (canonical, workspace frame).
-# The camera extrinsic (camera_frame, camera_xyz, camera_rpy, camera_quat) defaults to the
-# scene file's `camera:` block; set them here only to override the scene.
+# The camera extrinsic (camera_frame, camera_xyz, camera_rpy, camera_quat: the first camera;
+# extra_cameras: "frame_id x y z qx qy qz qw" per further sensor) defaults to the
+# scene file's `camera:` / `cameras:`; set them here only to override the scene.
 skeleton_ingest:
   ros__parameters:
     scene_file: ''                   # '' = bundled config/scene.yaml

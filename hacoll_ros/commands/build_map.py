@@ -13,6 +13,7 @@ without a type hash) and ``--deserialize`` go through the deserializing bag read
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from dataclasses import dataclass, field
 import heapq
 import json
@@ -23,11 +24,12 @@ from typing import Any, Iterable
 import numpy as np
 
 from hacoll_ros.core.body_model import BodyModel
-from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.commands.flags import add_deprecated_config, add_scene_argument
+from hacoll_ros.core.errors import ConfigError, SkeletonError
 from hacoll_ros.core.occupancy import MODES, OccupancyMap
 from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.skeleton import (SkeletonCheckOptions, SkeletonIngestor, SkeletonProfile,
-                                      get_profile)
+from hacoll_ros.core.skeleton import (BUILTIN_PROFILES, RejectReason, SkeletonCheckOptions,
+                                      SkeletonIngestor, SkeletonProfile, get_profile)
 from hacoll_ros.io.marker_cdr import bodies_from_marker_array_cdr, MarkerCdrError
 from hacoll_ros.io.skeleton_decode import decode_message
 
@@ -42,6 +44,9 @@ MARKER_ARRAY = SKELETON_TYPES[0]
 #: Skeletons buffered before a vectorized occupancy update.
 FLUSH_FRAMES = 512
 
+#: build-map refuses to write when one rejection reason took at least this share of bodies.
+MAX_REJECTED_SHARE = 0.95
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the arguments of ``hacoll build-map``."""
@@ -49,8 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='rosbag2 bag directory or bare .mcap / .db3 file')
     parser.add_argument('-o', '--output', required=True, metavar='MAP.npz',
                         help='output occupancy map')
-    parser.add_argument('--config', metavar='SCENE_YAML', default=None,
-                        help='scene config (grid, camera extrinsic); default config/scene.yaml')
+    add_scene_argument(parser, 'scene file (grid, camera extrinsics); default '
+                               'config/scene.yaml')
+    add_deprecated_config(parser, '--scene', 'scene')
     parser.add_argument('--topic', action='append', default=None, metavar='T',
                         help='skeleton topic (repeatable); default every MarkerArray and '
                              'PoseArray topic')
@@ -65,6 +71,100 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--deserialize', action='store_true',
                         help='deserialize every message instead of reading MarkerArray bytes '
                              'with the fast CDR reader (same result, slower)')
+    parser.add_argument('--max-rejected-share', type=_share, default=MAX_REJECTED_SHARE,
+                        metavar='FRACTION',
+                        help='refuse to write the map when one rejection reason took at least '
+                             f'this share of the bodies (default {MAX_REJECTED_SHARE})')
+    parser.add_argument('--allow-rejections', action='store_true',
+                        help='write the map whatever share of bodies was rejected (a map '
+                             'without any accepted frame is still refused)')
+    add_check_arguments(parser)
+
+
+def _share(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float('nan')
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f'must be a fraction in (0, 1], got {text!r}')
+    return value
+
+
+#: Help of the skeleton-check flags (a SkeletonCheckOptions field's ``metadata['help']`` wins).
+CHECK_HELP = {
+    'required_joints': 'canonical joints a body must provide, comma separated',
+    'min_bone_length': 'shortest plausible bone, m',
+    'max_bone_length': 'longest plausible bone, m',
+    'max_abs_coordinate': 'largest plausible |coordinate| of a joint, m (checked in camera '
+                          'and in workspace coordinates)',
+}
+
+#: Ingestor options beside SkeletonCheckOptions that skeleton_ingest exposes as parameters.
+INGESTOR_CHECKS = ('reject_outside_grid',)
+
+
+def _field_default(f: dataclasses.Field) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None
+
+
+def _sequence_of(cast):
+    def parse(text: str) -> tuple:
+        try:
+            return tuple(cast(v) for v in str(text).replace(',', ' ').split())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'not a list of {cast.__name__}: {text!r}') \
+                from None
+    return parse
+
+
+def check_fields() -> tuple[dataclasses.Field, ...]:
+    """Return the :class:`SkeletonCheckOptions` fields that are build-map flags (all public)."""
+    return tuple(f for f in dataclasses.fields(SkeletonCheckOptions)
+                 if f.init and not f.name.startswith('_'))
+
+
+def add_check_arguments(parser: argparse.ArgumentParser) -> None:
+    """
+    One flag per :class:`SkeletonCheckOptions` field, generated from the dataclass.
+
+    ``--min-bone-length`` for ``min_bone_length`` and so on (dest ``check_<name>``, default
+    ``None`` = the dataclass default); a new field becomes a flag without editing build-map.
+    Also ``--reject-outside-grid`` (:data:`INGESTOR_CHECKS`).
+    """
+    group = parser.add_argument_group('skeleton checks (as the skeleton_ingest parameters)')
+    for f in check_fields():
+        default = _field_default(f)
+        text = f.metadata.get('help') or CHECK_HELP.get(f.name) or f.name.replace('_', ' ')
+        kwargs: dict[str, Any] = {'dest': f'check_{f.name}', 'default': None}
+        if isinstance(default, bool):
+            kwargs['action'] = argparse.BooleanOptionalAction
+        elif isinstance(default, (int, float)):
+            kwargs['type'] = type(default)
+            kwargs['metavar'] = 'X'
+        elif isinstance(default, (tuple, list)):
+            cast = type(default[0]) if default else str
+            kwargs['type'] = _sequence_of(cast)
+            kwargs['metavar'] = 'A,B,..'
+            default = ','.join(str(v) for v in default)
+        else:
+            kwargs['metavar'] = 'V'
+        group.add_argument(f'--{f.name.replace("_", "-")}',
+                           help=f'{text} (default {default})', **kwargs)
+    group.add_argument('--reject-outside-grid', action='store_true',
+                       help='reject bodies with no joint inside the grid (counted '
+                            'outside_grid)')
+
+
+def check_options(args: argparse.Namespace) -> SkeletonCheckOptions:
+    """:class:`SkeletonCheckOptions` from the flags :func:`add_check_arguments` declared."""
+    given = {f.name: getattr(args, f'check_{f.name}') for f in check_fields()
+             if getattr(args, f'check_{f.name}', None) is not None}
+    return SkeletonCheckOptions(**given)
 
 
 @dataclass
@@ -237,8 +337,12 @@ def bag_messages(paths: list[str], topics: list[str] | None = None, progress: bo
         else:
             wanted = [t for t, (mt, _) in info.topics.items() if mt in SKELETON_TYPES]
         if not wanted:
-            _LOG.warning('%s has no skeleton topic (topics: %s)', path,
-                         ', '.join(info.topics) or 'none')
+            listing = ', '.join(f'{t} ({mt})' for t, (mt, _) in info.topics.items()) or 'none'
+            if topics:
+                raise ConfigError(f'{path} has no topic {", ".join(topics)} (its topics: '
+                                  f'{listing})')
+            raise ConfigError(f'{path} has no skeleton topic ({" or ".join(SKELETON_TYPES)}; '
+                              f'its topics: {listing}); pick one with --topic')
         total += sum(info.topics[t][1] for t in wanted)
         fast = raw_topics(info, wanted) if raw else []
         slow = [t for t in wanted if t not in fast]
@@ -275,26 +379,86 @@ def bag_messages(paths: list[str], topics: list[str] | None = None, progress: bo
             bar.close()
 
 
+def refusal(summary: BuildMapSummary, ingestor: SkeletonIngestor,
+            max_rejected_share: float | None = MAX_REJECTED_SHARE) -> str | None:
+    """
+    Why a map built from these counters cannot be right, or ``None`` when it may be written.
+
+    Refused: no message at all; no body accepted; or (unless ``max_rejected_share`` is
+    ``None``) one rejection reason took at least ``max_rejected_share`` of the bodies. The
+    reason says what was seen against what was expected (:func:`rejection_detail`).
+    """
+    if summary.messages == 0:
+        return 'the bags hold no skeleton message'
+    rejected = {k: v for k, v in summary.rejected.items() if v}
+    bodies = summary.skeletons_used + sum(rejected.values())
+    if bodies == 0:
+        return (f'no body in {summary.messages} messages ({summary.empty_messages} without '
+                f'bodies, {summary.undecodable_messages} not decodable as skeletons)')
+    top = max(rejected, key=rejected.get) if rejected else None
+    share = rejected[top] / bodies if top else 0.0
+    if summary.skeletons_used == 0:
+        head = f'no skeleton frame was accepted: all {bodies} bodies were rejected ' \
+               f'({", ".join(f"{k} {v}" for k, v in sorted(rejected.items()))})'
+    elif max_rejected_share is not None and share >= max_rejected_share:
+        head = (f'{rejected[top]} of {bodies} bodies ({share:.1%}, threshold '
+                f'{max_rejected_share:.0%}) were rejected {top}; --allow-rejections writes the '
+                'map anyway')
+    else:
+        return None
+    return f'{head}. {rejection_detail(top, summary, ingestor)}'
+
+
+def rejection_detail(reason: str | None, summary: BuildMapSummary,
+                     ingestor: SkeletonIngestor) -> str:
+    """Say what was seen against what was expected, for the rejection ``reason``."""
+    stats = ingestor.stats
+    if reason == RejectReason.WRONG_FRAME.value:
+        return (f'{ingestor.wrong_frame_detail()}; declare the sensor in the scene\'s '
+                '`cameras:` (or give --scene)')
+    if reason in (RejectReason.MISSING_JOINTS.value, RejectReason.BONE_LENGTH.value):
+        hist = stats.joints_seen.get(reason, {})
+        seen = ', '.join(f'{n} joints ({c} bodies)' for n, c in
+                         sorted(hist.items(), key=lambda kv: -kv[1])[:3]) or 'unknown'
+        beyond = summary.decode_stats.get('ignored_markers', 0)
+        extra = f'; {beyond} markers had a joint index beyond the profile' if beyond else ''
+        counts = ', '.join(f'{n} {p.num_joints}' for n, p in BUILTIN_PROFILES.items())
+        return (f'bodies provided {seen}{extra}; the profile {ingestor.profile.name} has '
+                f'{ingestor.profile.num_joints} joints; is --profile right? ({counts}); '
+                f'required joints: {", ".join(ingestor.check.required_joints)}')
+    if reason == RejectReason.NON_FINITE.value:
+        after = stats.outside_limit_after_transform
+        return (f'NaN/inf or |coordinate| > {ingestor.check.max_abs_coordinate} m '
+                f'({after} only after the camera transform: check the scene\'s camera '
+                'extrinsic and --max-abs-coordinate)')
+    if reason == RejectReason.OUTSIDE_GRID.value:
+        return 'no joint inside the scene grid: check the camera extrinsic and the grid'
+    return f'frames seen: {dict(stats.frames_seen)}' if reason else ''
+
+
 def run(args: argparse.Namespace) -> int:
-    """Run ``hacoll build-map``."""
-    scene = Scene.load(args.config)
+    """Run ``hacoll build-map`` (refuses to write a map that cannot be right, see refusal)."""
+    scene = Scene.load(args.scene)
     profile: SkeletonProfile = get_profile(args.profile)
     body_model = BodyModel.load(args.body_model)
-    ingestor = SkeletonIngestor.from_scene(scene, profile, SkeletonCheckOptions())
+    ingestor = SkeletonIngestor.from_scene(scene, profile, check_options(args),
+                                           use_grid=args.reject_outside_grid)
     occupancy = OccupancyMap(scene.grid)
     summary = accumulate(bag_messages(list(args.bags), args.topic, not args.no_progress,
                                       raw=not args.deserialize),
                          occupancy, ingestor, body_model, args.mode)
+    for line in summary.lines():
+        print(line)
+    why = refusal(summary, ingestor, None if args.allow_rejections else args.max_rejected_share)
+    if why is not None:
+        raise SkeletonError(f'{why}; {args.output} not written')
     from hacoll_ros.io.maps import save_map
     save_map(args.output, occupancy, bags=json.dumps([str(b) for b in args.bags]),
              profile=profile.name, mode=args.mode,
              summary=json.dumps({'skeletons_used': summary.skeletons_used,
                                  'rejected': summary.rejected,
                                  'empty_messages': summary.empty_messages,
-                                 'points_dropped': summary.points_dropped}))
-    for line in summary.lines():
-        print(line)
+                                 'points_dropped': summary.points_dropped,
+                                 'frames_seen': ingestor.stats.frames_seen}))
     print(f'max count: {occupancy.max_count}; wrote {args.output}')
-    if summary.skeletons_used == 0:
-        _LOG.warning('no skeleton frame was usable: the map is empty')
     return 0

@@ -513,8 +513,7 @@ class RobotModel:
     @classmethod
     def from_scene(cls, scene, **kwargs) -> 'RobotModel':
         """Model of a :class:`hacoll_ros.core.scene.Scene` (model, tf_prefix, base pose)."""
-        robot_cfg = dict(scene.raw.get('robot', {}) or {})
-        kwargs.setdefault('tf_prefix', str(robot_cfg.get('tf_prefix', '') or ''))
+        kwargs.setdefault('tf_prefix', scene.robot_tf_prefix)
         kwargs.setdefault('base_pose', pose_matrix(scene.robot_base_xyz, scene.robot_base_rpy))
         return cls.from_spec(scene.robot_model, **kwargs)
 

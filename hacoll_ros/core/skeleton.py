@@ -459,6 +459,15 @@ class IngestStats:
     accepted: int = 0
     empty_messages: int = 0
     rejected: dict[str, int] = field(default_factory=lambda: {r.value: 0 for r in RejectReason})
+    #: Bodies per ``frame_id`` seen (every body offered, accepted or not; leading ``/`` removed).
+    frames_seen: dict[str, int] = field(default_factory=dict)
+    #: Bodies per ``frame_id`` rejected as WRONG_FRAME (a frame no camera declares).
+    wrong_frames: dict[str, int] = field(default_factory=dict)
+    #: Provided source joints per body -> bodies, of bodies rejected MISSING_JOINTS / BONE_LENGTH.
+    joints_seen: dict[str, dict[int, int]] = field(default_factory=dict)
+    #: Bodies rejected NON_FINITE because a joint exceeded the coordinate limit only after the
+    #: camera transform (valid camera coordinates, absurd in the workspace).
+    outside_limit_after_transform: int = 0
 
     @property
     def total_rejected(self) -> int:
@@ -470,68 +479,117 @@ class SkeletonIngestor:
     """
     Decoded body -> canonical skeleton in the workspace frame, or a counted rejection.
 
-    Steps: (1) the body's ``frame_id`` must be ``camera_frame`` (then ``camera_to_world`` is
-    applied) or ``world_frame`` (identity); else WRONG_FRAME. (2) Source joints are re-ordered
-    into the canonical layout. (3) :func:`check_skeleton`. (4) With a ``grid``, a skeleton none
-    of whose provided joints lies in the grid is OUTSIDE_GRID.
+    Steps: (1) the body's ``frame_id`` must be one of the cameras' frames (then that camera's
+    camera -> workspace transform is applied) or ``world_frame`` (identity); else WRONG_FRAME,
+    and the frame is counted in ``stats.wrong_frames``. (2) Source joints are re-ordered into
+    the canonical layout. (3) :func:`check_skeleton`. (4) The coordinate limit
+    ``check.max_abs_coordinate`` is checked again after the transform (NON_FINITE, also counted
+    in ``stats.outside_limit_after_transform``). (5) With a ``grid``, a skeleton none of whose
+    provided joints lies in the grid is OUTSIDE_GRID.
 
     Parameters
     ----------
     profile
         Joint profile of the decoded bodies.
     camera_to_world
-        (4, 4) transform of camera coordinates into the workspace frame.
+        (4, 4) transform of ``camera_frame`` coordinates into the workspace frame (the
+        single-camera form; ignored when ``cameras`` is given).
     camera_frame
-        ``frame_id`` of the camera's messages.
+        ``frame_id`` of the camera's messages (single-camera form).
     world_frame
         The workspace frame; bodies already in it are passed through.
     check
         Validity rules.
     grid
         Optional grid for the OUTSIDE_GRID check.
+    cameras
+        Several sensors: ``frame_id`` -> (4, 4) camera -> workspace transform (or objects with
+        ``frame_id`` and ``camera_to_world``, like :class:`hacoll_ros.core.scene.CameraExtrinsic`).
+        Replaces ``camera_to_world`` / ``camera_frame``.
 
     """
 
     def __init__(self, profile: SkeletonProfile, camera_to_world: np.ndarray | None = None,
                  camera_frame: str = 'depth_camera_link', world_frame: str = 'world',
                  check: SkeletonCheckOptions | None = None,
-                 grid: VoxelGrid | None = None) -> None:
+                 grid: VoxelGrid | None = None,
+                 cameras: Mapping[str, np.ndarray] | Iterable[Any] | None = None) -> None:
         self.profile = profile
-        T = np.eye(4) if camera_to_world is None else np.asarray(camera_to_world, dtype=float)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-            raise ConfigError('camera_to_world must be a finite (4, 4) transform')
-        self.camera_to_world = T
-        if not camera_frame or not world_frame:
-            raise ConfigError('camera_frame and world_frame must be non-empty')
-        self.camera_frame = str(camera_frame)
+        if not world_frame or not str(world_frame).strip('/ '):
+            raise ConfigError('world_frame must be non-empty')
         self.world_frame = str(world_frame)
+        if cameras is None:
+            cameras = {camera_frame: np.eye(4) if camera_to_world is None else camera_to_world}
+        elif not isinstance(cameras, Mapping):
+            cameras = {c.frame_id: c.camera_to_world for c in cameras}
+        self.cameras: dict[str, np.ndarray] = {}
+        for frame, T in cameras.items():
+            key = str(frame or '').strip().lstrip('/')
+            if not key:
+                raise ConfigError('camera frame ids must be non-empty')
+            T = np.asarray(T, dtype=float)
+            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+                raise ConfigError(f'camera {key}: camera_to_world must be a finite (4, 4) '
+                                  'transform')
+            if key in self.cameras:
+                raise ConfigError(f'camera frame {key!r} given twice')
+            if key == self.world_frame.lstrip('/'):
+                raise ConfigError(f'camera frame {key!r} is the workspace frame')
+            self.cameras[key] = T
+        if not self.cameras:
+            raise ConfigError('an ingestor needs at least one camera')
         self.check = check or SkeletonCheckOptions()
         self.grid = grid
         self.stats = IngestStats()
+
+    @property
+    def camera_frame(self) -> str:
+        """Frame id of the first (in the single-camera form: the only) camera."""
+        return next(iter(self.cameras))
+
+    @property
+    def camera_to_world(self) -> np.ndarray:
+        """Transform of the first (in the single-camera form: the only) camera."""
+        return self.cameras[self.camera_frame]
+
+    @property
+    def expected_frames(self) -> tuple[str, ...]:
+        """Frame ids a body may carry: the cameras' and the workspace frame."""
+        return tuple(self.cameras) + (self.world_frame.lstrip('/'),)
 
     @classmethod
     def from_scene(cls, scene: Any, profile: SkeletonProfile,
                    check: SkeletonCheckOptions | None = None,
                    use_grid: bool = False) -> 'SkeletonIngestor':
-        """Build from a :class:`hacoll_ros.core.scene.Scene` (its ``camera`` xyz/rpy/frame)."""
-        cam = dict(scene.raw.get('camera') or {})
-        T = transform_from_xyz_rpy(cam.get('xyz', [0, 0, 0]), cam.get('rpy', [0, 0, 0]))
-        return cls(profile, T, camera_frame=str(cam.get('frame', 'depth_camera_link')),
-                   world_frame=scene.frame, check=check,
-                   grid=scene.grid if use_grid else None)
+        """Build from a :class:`hacoll_ros.core.scene.Scene`: its cameras, frame and grid."""
+        return cls(profile, world_frame=scene.frame, check=check,
+                   grid=scene.grid if use_grid else None, cameras=scene.cameras)
+
+    def wrong_frame_detail(self) -> str:
+        """Frame ids rejected as WRONG_FRAME (with body counts) against the frames expected."""
+        seen = ', '.join(f'{f!r} ({n})' for f, n in sorted(self.stats.wrong_frames.items()))
+        return (f'frames seen: {seen or "none"}; expected the camera frames '
+                f'{", ".join(repr(f) for f in self.cameras)} or the workspace frame '
+                f'{self.world_frame!r}')
 
     def _reject(self, reason: RejectReason) -> RejectReason:
         self.stats.rejected[reason.value] += 1
         return reason
 
+    def _count_joints(self, reason: RejectReason, body: DecodedBody) -> None:
+        n = int(np.count_nonzero(body.provided))
+        hist = self.stats.joints_seen.setdefault(reason.value, {})
+        hist[n] = hist.get(n, 0) + 1
+
     def ingest_body(self, body: DecodedBody) -> IngestedSkeleton | RejectReason:
         """Process one body; returns the skeleton or the (counted) reason it was rejected."""
         frame = str(body.frame_id).lstrip('/')
-        if frame == self.camera_frame.lstrip('/'):
-            T = self.camera_to_world
-        elif frame == self.world_frame.lstrip('/'):
-            T = None
-        else:
+        seen = self.stats.frames_seen
+        seen[frame] = seen.get(frame, 0) + 1
+        T = self.cameras.get(frame)
+        if T is None and frame != self.world_frame.lstrip('/'):
+            wrong = self.stats.wrong_frames
+            wrong[frame] = wrong.get(frame, 0) + 1
             return self._reject(RejectReason.WRONG_FRAME)
         try:
             canon = self.profile.to_canonical(body.positions)
@@ -541,9 +599,16 @@ class SkeletonIngestor:
         canon[~prov] = np.nan
         reason = check_skeleton(canon, prov, self.check)
         if reason is not None:
+            if reason in (RejectReason.MISSING_JOINTS, RejectReason.BONE_LENGTH):
+                self._count_joints(reason, body)
             return self._reject(reason)
         if T is not None:
             canon = apply_transform(T, canon)
+            given = canon[prov]
+            if (not np.all(np.isfinite(given))
+                    or np.any(np.abs(given) > self.check.max_abs_coordinate)):
+                self.stats.outside_limit_after_transform += 1
+                return self._reject(RejectReason.NON_FINITE)
         if self.grid is not None:
             _, inside = self.grid.index(canon[prov])
             if not inside.any():

@@ -29,7 +29,10 @@ Publishes
     ``malformed`` (messages that could not be decoded), ``accepted`` (bodies), ``rejected``
     (bodies by reason: ``non_finite``, ``missing_joints``, ``bone_length``, ``wrong_frame``,
     ``outside_grid``, ``empty``), ``published`` (messages), ``lost`` and ``loss_untracked``
-    (below).
+    (below); ``frames_seen`` (bodies per ``frame_id``), ``wrong_frames`` (bodies rejected
+    ``wrong_frame`` per ``frame_id``) against ``expected_frames`` (the camera frames, then the
+    workspace frame), ``outside_limit_after_transform`` (bodies within ``max_abs_coordinate`` in
+    camera coordinates but beyond it in the workspace; counted in ``non_finite``).
 
 Lost messages (marker input): the subscription callback takes rclpy's message info; gaps in
 its ``publication_sequence_number`` count the messages published but never received - lost on
@@ -39,8 +42,13 @@ details). Losses are logged with a throttled warning.
 
 Processing (``hacoll_ros.core.skeleton.SkeletonIngestor``): a body whose ``frame_id`` is
 ``camera_frame`` is transformed by the static camera -> workspace extrinsic (``camera_xyz`` and
-``camera_rpy``, or ``camera_quat`` when set; defaults from the scene file's ``camera:``); a body
-already in the workspace frame passes untransformed; any other frame is rejected. Bodies with
+``camera_rpy``, or ``camera_quat`` when set; defaults from the scene file's first camera); a
+body whose ``frame_id`` is one of ``extra_cameras`` (default: the scene's other ``cameras:``)
+by that camera's extrinsic; a body already in the workspace frame passes untransformed; any
+other frame is rejected ``wrong_frame`` and the warning names the frame seen and the frames
+expected. ``max_abs_coordinate`` is checked before and after the transform. A scene file
+with an unknown key or a bad value stops the node at start (exit code 1, the file and key path
+in the error). Bodies with
 NaN/inf, missing required joints or impossible bone lengths are rejected and counted, with a
 throttled warning; the good bodies of the same message still flow.
 
@@ -61,11 +69,10 @@ from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from hacoll_ros.core.errors import ConfigError, HacollError
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.scene import CameraExtrinsic, Scene
 from hacoll_ros.core.skeleton import (CORE_JOINTS, get_profile, IngestedSkeleton, IngestStats,
-                                      JOINT_INDEX,
-                                      SkeletonCheckOptions, SkeletonIngestor,
-                                      transform_from_xyz_quat, transform_from_xyz_rpy)
+                                      JOINT_INDEX, RejectReason,
+                                      SkeletonCheckOptions, SkeletonIngestor)
 from hacoll_ros.io.marker_cdr import bodies_from_marker_array_cdr
 from hacoll_ros.io.skeleton_decode import bodies_from_marker_array, bodies_from_pose_array
 from hacoll_ros.ros.conversions import skeletons_to_cloud
@@ -133,23 +140,76 @@ STATIC_PARAMS = (
 )
 
 
+def _fmt(x: float) -> str:
+    return repr(float(x))
+
+
+def camera_spec(cam: CameraExtrinsic) -> str:
+    """``extra_cameras`` entry of a camera: ``'frame_id x y z qx qy qz qw'`` (m, quaternion)."""
+    from scipy.spatial.transform import Rotation
+    q = Rotation.from_matrix(cam.camera_to_world[:3, :3]).as_quat()
+    return ' '.join([cam.frame_id] + [_fmt(v) for v in cam.xyz] + [_fmt(v) for v in q])
+
+
+def parse_camera_spec(spec: str) -> CameraExtrinsic:
+    """
+    Parse an ``extra_cameras`` entry (ConfigError).
+
+    ``'frame_id x y z qx qy qz qw'`` (translation in metres, quaternion) or ``'frame_id x y z
+    roll pitch yaw'`` (fixed-axis, radians), whitespace separated.
+    """
+    parts = str(spec).split()
+    if len(parts) not in (7, 8):
+        raise ConfigError(f'extra_cameras entry {spec!r}: want "frame_id x y z qx qy qz qw" '
+                          'or "frame_id x y z roll pitch yaw"')
+    try:
+        nums = [float(v) for v in parts[1:]]
+    except ValueError:
+        raise ConfigError(f'extra_cameras entry {spec!r}: not numbers') from None
+    if len(nums) == 7:
+        return CameraExtrinsic.from_pose(parts[0], nums[:3], quat=nums[3:])
+    return CameraExtrinsic.from_pose(parts[0], nums[:3], rpy=nums[3:])
+
+
+def _cameras_check(value: Any) -> str | None:
+    try:
+        frames = [parse_camera_spec(v).frame_id for v in value]
+    except ConfigError as exc:
+        return str(exc)
+    dup = sorted({f for f in frames if frames.count(f) > 1})
+    return f'frame ids given twice: {dup}' if dup else None
+
+
 def scene_params(scene: Scene) -> tuple[ParamSpec, ...]:
-    """Camera parameters whose defaults come from the scene file's ``camera:`` block."""
-    cam = dict(scene.raw.get('camera') or {})
-    xyz = [float(v) for v in cam.get('xyz', [0.0, 0.0, 0.0])]
-    rpy = [float(v) for v in cam.get('rpy', [0.0, 0.0, 0.0])]
-    quat = [float(v) for v in cam.get('quat', [])]
+    """
+    Camera parameters whose defaults come from the scene file's cameras.
+
+    ``camera_frame``, ``camera_xyz``, ``camera_rpy`` / ``camera_quat`` describe the scene's
+    first (usually only) camera and override it; ``extra_cameras`` holds the others.
+    """
+    first = scene.cameras[0]
+    rpy = list(first.rpy) if first.rpy is not None else [0.0, 0.0, 0.0]
+    if first.quat is not None:
+        quat = list(first.quat)
+    elif first.rpy is None:   # built from a matrix: give its quaternion
+        quat = [float(v) for v in camera_spec(first).split()[4:]]
+    else:
+        quat = []
     return (
-        ParamSpec('camera_frame', str(cam.get('frame', 'depth_camera_link')),
-                  'frame_id of the tracker messages (the camera frame)',
+        ParamSpec('camera_frame', first.frame_id,
+                  'frame_id of the tracker messages (the first camera of the scene)',
                   check=lambda v: None if str(v).strip() else 'must not be empty'),
-        ParamSpec('camera_xyz', xyz, 'camera origin in the workspace frame, m',
-                  check=finite_vector(3)),
-        ParamSpec('camera_rpy', rpy, 'camera orientation in the workspace frame: fixed-axis '
-                  'roll, pitch, yaw, rad (used when camera_quat is empty)',
+        ParamSpec('camera_xyz', [float(v) for v in first.xyz],
+                  'camera origin in the workspace frame, m', check=finite_vector(3)),
+        ParamSpec('camera_rpy', rpy or [0.0, 0.0, 0.0], 'camera orientation in the workspace '
+                  'frame: fixed-axis roll, pitch, yaw, rad (used when camera_quat is empty)',
                   check=finite_vector(3)),
         ParamSpec('camera_quat', quat, 'camera orientation as quaternion x, y, z, w; empty = '
                   'use camera_rpy', check=_quat_check, array_type='double_array'),
+        ParamSpec('extra_cameras', [camera_spec(c) for c in scene.cameras[1:]],
+                  'further sensors, one "frame_id x y z qx qy qz qw" (or "frame_id x y z roll '
+                  'pitch yaw") each, workspace frame, m / rad; default the scene\'s other '
+                  'cameras', check=_cameras_check, array_type='string_array'),
     )
 
 
@@ -166,12 +226,14 @@ def build_ingestor(values: Mapping[str, Any], scene: Scene,
                                  max_bone_length=values['max_bone_length'],
                                  max_abs_coordinate=values['max_abs_coordinate'])
     if values['camera_quat']:
-        T = transform_from_xyz_quat(values['camera_xyz'], values['camera_quat'])
+        first = CameraExtrinsic.from_pose(values['camera_frame'], values['camera_xyz'],
+                                          quat=values['camera_quat'])
     else:
-        T = transform_from_xyz_rpy(values['camera_xyz'], values['camera_rpy'])
-    return SkeletonIngestor(get_profile(values[profile]), T,
-                            camera_frame=values['camera_frame'], world_frame=scene.frame,
-                            check=check,
+        first = CameraExtrinsic.from_pose(values['camera_frame'], values['camera_xyz'],
+                                          rpy=values['camera_rpy'])
+    cameras = [first] + [parse_camera_spec(v) for v in values.get('extra_cameras') or ()]
+    return SkeletonIngestor(get_profile(values[profile]), world_frame=scene.frame,
+                            check=check, cameras=cameras,
                             grid=scene.grid if values['reject_outside_grid'] else None)
 
 
@@ -275,9 +337,12 @@ class SkeletonIngestNode(Node):
             if isinstance(res, IngestedSkeleton):
                 accepted.append(res)
             else:
+                detail = ''
+                if res is RejectReason.WRONG_FRAME:
+                    detail = f' ({ingestor.wrong_frame_detail()})'
                 self.get_logger().warning(
-                    f'body {body.body_id} in frame {body.frame_id!r} rejected: {res.value}',
-                    throttle_duration_sec=throttle)
+                    f'body {body.body_id} in frame {body.frame_id!r} rejected: {res.value}'
+                    f'{detail}', throttle_duration_sec=throttle)
         if not accepted:
             return
         cloud = skeletons_to_cloud([(s.body_id, s.joints) for s in accepted],
@@ -288,10 +353,14 @@ class SkeletonIngestNode(Node):
     # -- stats ---------------------------------------------------------------------------
     def stats(self) -> dict:
         """Counters as published on ``~/stats``."""
-        s = self._ingestors['marker_profile'].stats
+        ing = self._ingestors['marker_profile']
+        s = ing.stats
         return {**self._counts, **self._gaps.stats(),
                 'empty_messages': s.empty_messages, 'accepted': s.accepted,
-                'rejected': dict(s.rejected), 'total_rejected': s.total_rejected}
+                'rejected': dict(s.rejected), 'total_rejected': s.total_rejected,
+                'frames_seen': dict(s.frames_seen), 'wrong_frames': dict(s.wrong_frames),
+                'expected_frames': list(ing.expected_frames),
+                'outside_limit_after_transform': s.outside_limit_after_transform}
 
     def _publish_stats(self) -> None:
         if not self._stats_dirty:

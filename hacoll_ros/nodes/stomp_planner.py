@@ -197,9 +197,8 @@ class StompPlannerNode(Node):
         self._scene = Scene.load(self.params['scene_file'] or None)
         if self.params['planner_config']:
             self._base_options = PlannerOptions.load(self.params['planner_config'])
-        robot_cfg = dict(self._scene.raw.get('robot', {}) or {})
         self.params.declare(DYNAMIC_PARAMS + (ParamSpec(
-            'tf_prefix', str(robot_cfg.get('tf_prefix', '') or ''),
+            'tf_prefix', self._scene.robot_tf_prefix,
             "prefix of the UR joint names (as the driver's tf_prefix); default from the scene",
             read_only=True),))
         self._options = planner_options(self._base_options, self.params.values)

@@ -154,14 +154,19 @@ class Camera:
 
     @classmethod
     def from_config(cls, cam: Mapping[str, Any]) -> 'Camera':
-        """Build from the ``camera:`` section (``frame``, ``xyz``, fixed-axis ``rpy``)."""
-        try:
-            xyz = np.asarray(cam['xyz'], dtype=float)
-            rpy = np.asarray(cam['rpy'], dtype=float)
-            frame = str(cam['frame'])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ConfigError(f'bad camera config: {exc}') from None
-        return cls(frame, _transform_from_xyz_rpy(xyz, rpy))
+        """Build from a ``camera:`` section (``frame``, ``xyz``, ``rpy`` or ``quat``)."""
+        from hacoll_ros.core.scene import CameraExtrinsic
+        return cls.from_extrinsic(CameraExtrinsic.from_config(cam))
+
+    @classmethod
+    def from_extrinsic(cls, cam: Any) -> 'Camera':
+        """Build from a :class:`hacoll_ros.core.scene.CameraExtrinsic`."""
+        return cls(cam.frame_id, np.array(cam.camera_to_world, dtype=float))
+
+    @classmethod
+    def from_scene(cls, scene: Any) -> 'Camera':
+        """Take the first camera of a :class:`~hacoll_ros.core.scene.Scene` (or scene mapping)."""
+        return cls.from_extrinsic(_scene(scene).cameras[0])
 
     def to_camera(self, points: np.ndarray) -> np.ndarray:
         """Workspace points (..., 3) -> camera frame (..., 3)."""
@@ -172,18 +177,6 @@ class Camera:
         """Camera-frame points (..., 3) -> workspace frame (..., 3)."""
         T = self.T_world_camera
         return np.asarray(points) @ T[:3, :3].T + T[:3, 3]
-
-
-def _transform_from_xyz_rpy(xyz: np.ndarray, rpy: np.ndarray) -> np.ndarray:
-    try:
-        from hacoll_ros.core.skeleton import transform_from_xyz_rpy
-    except ImportError:  # the skeleton module not available: same maths with scipy
-        from scipy.spatial.transform import Rotation
-        T = np.eye(4)
-        T[:3, :3] = Rotation.from_euler('xyz', rpy).as_matrix()
-        T[:3, 3] = xyz
-        return T
-    return transform_from_xyz_rpy(xyz, rpy)
 
 
 @dataclass(frozen=True, eq=False)
@@ -236,23 +229,33 @@ class Trial:
 # ------------------------------------------------------------------------------------------------
 # Scene
 
-def task_regions(raw: Mapping[str, Any]) -> dict[str, TaskRegion]:
-    """Task regions from the ``human.tasks`` section of a scene mapping."""
-    try:
-        tasks = raw['human']['tasks']
-        return {name: TaskRegion(name, tuple(float(v) for v in t['work_center']),
-                                 float(t['work_radius']),
-                                 tuple(float(v) for v in t['trial_duration']))
-                for name, t in tasks.items()}
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ConfigError(f'scene human.tasks: {exc}') from None
+def task_regions(scene: Any) -> dict[str, TaskRegion]:
+    """Task regions from the ``human.tasks`` section of a Scene (or a scene mapping)."""
+    scene = _scene(scene)
+    if scene.human is None or not scene.human.tasks:
+        raise ConfigError(f'{scene.source}: the scene has no human.tasks')
+    return {name: TaskRegion(name, t.work_center, t.work_radius, t.trial_duration)
+            for name, t in scene.human.tasks.items()}
 
 
-def _scene_raw(scene: Any = None) -> Mapping[str, Any]:
+def _scene(scene: Any = None):
+    """``scene`` as a :class:`~hacoll_ros.core.scene.Scene`: None = bundled, a mapping parsed."""
+    from hacoll_ros.core.scene import Scene
     if scene is None:
-        from hacoll_ros.core.scene import Scene
-        scene = Scene.load()
-    return scene.raw if hasattr(scene, 'raw') else scene
+        return Scene.load()
+    if isinstance(scene, Scene):
+        return scene
+    if isinstance(scene, Mapping) and 'scene' in scene:
+        return Scene.from_dict(scene['scene'], prefix='scene')
+    return Scene.from_dict(scene)
+
+
+def _standing_human(scene: Any) -> StandingHuman:
+    h = _scene(scene).human
+    if h is None:
+        raise ConfigError('the scene has no human section')
+    return StandingHuman(stand_xy=h.stand_xy, facing_yaw=h.facing_yaw, floor_z=h.floor_z,
+                         **({} if h.height is None else {'height': h.height}))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -447,13 +450,13 @@ def simulate_trial(task: str, index: int, *, seed: int = DEFAULT_SEED, scene: An
 
     """
     o = options if options is not None else DemoOptions()
-    raw = _scene_raw(scene)
-    regions = task_regions(raw)
+    scene = _scene(scene)
+    regions = task_regions(scene)
     if task not in regions:
         raise ConfigError(f'unknown task {task!r}; the scene has {sorted(regions)}')
     region = regions[task]
-    human = StandingHuman.from_config(raw['human'])
-    camera = Camera.from_config(raw['camera'])
+    human = _standing_human(scene)
+    camera = Camera.from_scene(scene)
     sseq = trial_seed(seed, task, index)
     rng = np.random.default_rng(sseq)
     duration = float(rng.uniform(*region.trial_duration))
@@ -586,8 +589,8 @@ def generate_bundled_bags(out: str | Path, *, seed: int = DEFAULT_SEED, scene: A
     Existing trial directories are replaced only with ``overwrite``. Returns the bag paths.
     """
     o = options if options is not None else DemoOptions()
-    raw = _scene_raw(scene)
-    camera = Camera.from_config(raw['camera'])
+    scene = _scene(scene)
+    camera = Camera.from_scene(scene)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
@@ -597,7 +600,7 @@ def generate_bundled_bags(out: str | Path, *, seed: int = DEFAULT_SEED, scene: A
     for task in tasks:
         entries = []
         for i in range(o.trials):
-            trial = simulate_trial(task, i, seed=seed, scene=raw, options=o)
+            trial = simulate_trial(task, i, seed=seed, scene=scene, options=o)
             path = out / task / f'trial_{i:02d}'
             if path.exists():
                 if not overwrite:
