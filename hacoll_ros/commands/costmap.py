@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 
+from hacoll_ros.commands.flags import add_deprecated_config, add_scene_argument
 from hacoll_ros.core.cost_layers import MODES, CostLayerOptions, build_cost_layers
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.scene import Scene
@@ -25,8 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'obstacle (eq. 7)')
     parser.add_argument('-o', '--output', required=True, metavar='COST.npz',
                         help='output cost layers')
-    parser.add_argument('--config', metavar='YAML', default=None,
-                        help='scene config with the static obstacles; default config/scene.yaml')
+    add_scene_argument(parser, 'scene file with the static obstacles; default '
+                               'config/scene.yaml')
+    add_deprecated_config(parser, '--scene', 'scene')
     parser.add_argument('--empty-value', type=float, default=0.9,
                         help='stand-in count of unvisited voxels in eq. (2) (default 0.9)')
     parser.add_argument('--occupied-min-count', type=int, default=1,
@@ -37,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     """Run ``hacoll costmap``."""
     from hacoll_ros.io.maps import load_map, save_cost_layers
     occupancy = load_map(args.map)
-    scene = Scene.load(args.config)
+    scene = Scene.load(args.scene)
     if scene.frame != occupancy.grid.frame:
         raise ConfigError(f'map frame {occupancy.grid.frame!r} differs from the scene frame '
                           f'{scene.frame!r}: obstacles cannot be placed')

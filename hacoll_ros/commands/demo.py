@@ -23,6 +23,7 @@ from pathlib import Path
 
 import yaml
 
+from hacoll_ros.commands.flags import add_scene_argument
 from hacoll_ros.core.errors import HacollError
 from hacoll_ros.core.scene import PACKAGE_ROOT, Scene
 
@@ -51,6 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a random one)')
     parser.add_argument('--timeout', type=float, default=240.0,
                         help='give up after this many seconds (default 240)')
+    add_scene_argument(parser, 'scene file for every node and the client (its camera must '
+                               'match the bundled bags); default config/scene.yaml')
 
 
 def _parse_trials(spec: str) -> list[int]:
@@ -86,6 +89,8 @@ def run(args: argparse.Namespace) -> int:
     from hacoll_ros.nodes.bringup import BringupConfig, Supervisor
     from hacoll_ros.sim.human_demos import trial_bags
 
+    scene = Scene.load(args.scene)   # a bad scene fails here, before any node starts
+    scene_file = str(Path(args.scene).resolve()) if args.scene else ''
     stamp = time.strftime('%Y%m%d-%H%M%S')
     out = Path(args.out) if args.out else PACKAGE_ROOT / 'out' / f'demo-{stamp}'
     out.mkdir(parents=True, exist_ok=True)
@@ -100,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     print(f'[demo] output in {out} (ROS_DOMAIN_ID={domain})', flush=True)
 
     config = BringupConfig(nodes=PIPELINE, params_files=(str(_demo_params(out, args)),),
-                           grace_s=15.0)
+                           scene_file=scene_file, grace_s=15.0)
     sup = Supervisor(config, env=env, log_dir=log_dir)
     client = None
     t0 = time.monotonic()
@@ -109,7 +114,6 @@ def run(args: argparse.Namespace) -> int:
         import rclpy
         from hacoll_ros.ros.demo_client import DemoClient
         rclpy.init()
-        scene = Scene.load()
         client = DemoClient(scene, deadline=t0 + args.timeout, supervisor=sup)
         client.wait_for_nodes()
         print(f'[demo] nodes up after {time.monotonic() - t0:.1f} s; replaying {len(bags)} '

@@ -8,6 +8,7 @@ from pathlib import Path
 import shlex
 import sys
 
+from hacoll_ros.commands.flags import add_deprecated_config, add_scene_argument
 from hacoll_ros.core.errors import ConfigError
 
 HELP = ('reproduce the paper\'s experiment: maps from training trials, RRT / STOMP Occ / '
@@ -57,10 +58,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '(default from the config: 5)')
     parser.add_argument('--seed', type=_seed, default=None, metavar='N',
                         help='base seed (default from the config)')
-    parser.add_argument('--config', default=None, metavar='YAML',
+    parser.add_argument('--eval-config', default=None, metavar='YAML',
                         help='evaluation config; default config/evaluation.yaml')
-    parser.add_argument('--scene', default=None, metavar='YAML',
-                        help='scene config; default the evaluation config\'s (config/scene.yaml)')
+    add_deprecated_config(parser, '--eval-config', 'eval_config')
+    add_scene_argument(parser, 'scene file; default the evaluation config\'s '
+                               '(config/scene.yaml)')
     parser.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
@@ -70,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     from hacoll_ros.evaluation.experiment import EvaluationOptions, run_evaluation
     from hacoll_ros.evaluation.report import check_orderings, write_json, write_markdown
 
-    opts = EvaluationOptions.load(args.config)
+    opts = EvaluationOptions.load(args.eval_config)
     changes = {k: v for k, v in (('tasks', args.tasks), ('trials', args.trials),
                                  ('holdout', args.holdout), ('seed', args.seed),
                                  ('scene', args.scene)) if v is not None}

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hacoll_ros.commands.flags import add_deprecated_config, add_scene_argument
 from hacoll_ros.core.errors import ConfigError, PlanningError
 
 HELP = 'plan a motion (rrt | occ | occ_sdf) in a MAP.npz; writes TRAJ.json'
@@ -50,10 +51,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--task', default='a_to_b',
                         help='scene task used for a missing start/goal (default a_to_b)')
     parser.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
-    parser.add_argument('--config', metavar='YAML', default=None,
+    parser.add_argument('--planner-config', metavar='YAML', default=None,
                         help='planner options (config/planner.yaml layout); default: that file')
-    parser.add_argument('--scene', metavar='YAML', default=None,
-                        help='scene (robot, obstacles, tasks); default config/scene.yaml')
+    add_deprecated_config(parser, '--planner-config', 'planner_config')
+    add_scene_argument(parser, 'scene file (robot, obstacles, tasks); default '
+                               'config/scene.yaml')
+    parser.add_argument('--allow-empty-map', action='store_true',
+                        help='plan even when the map has no occupied voxel (the person is not '
+                             'in it, so the plan ignores them)')
     parser.add_argument('-o', '--output', required=True, metavar='TRAJ.json',
                         help='output trajectory')
 
@@ -66,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     from hacoll_ros.io.maps import load_map
 
     scene = Scene.load(args.scene)
-    config = args.config
+    config = args.planner_config
     if config is None and (default_config_dir() / 'planner.yaml').exists():
         config = default_config_dir() / 'planner.yaml'
     options = PlannerOptions.load(config) if config else PlannerOptions()
@@ -74,6 +79,13 @@ def run(args: argparse.Namespace) -> int:
     if occupancy.grid.frame != scene.frame:
         raise ConfigError(f'map frame {occupancy.grid.frame!r} differs from the scene frame '
                           f'{scene.frame!r}')
+    if not np.any(occupancy.counts > 0):
+        message = (f'map {args.map} has no occupied voxel (all counts 0): the person is not in '
+                   'it, so a plan would ignore them')
+        if not args.allow_empty_map:
+            raise PlanningError(f'{message}; rebuild it with hacoll build-map, or pass '
+                                '--allow-empty-map')
+        _LOG.warning('%s (--allow-empty-map)', message)
     layers = build_cost_layers(occupancy.counts, occupancy.grid, scene.obstacles)
 
     task = scene.tasks.get(args.task)

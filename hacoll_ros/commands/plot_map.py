@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hacoll_ros.commands.flags import add_scene_argument
 from hacoll_ros.core.cost_layers import CostLayerOptions, build_cost_layers
 from hacoll_ros.core.errors import ConfigError
 
@@ -23,6 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('map', metavar='MAP.npz', help='occupancy map from hacoll build-map')
     parser.add_argument('-o', '--output', required=True, metavar='DIR',
                         help='directory for occH.png, sdfH.png and pencost.png')
+    add_scene_argument(parser, 'scene file whose static obstacles enter the layers (its frame '
+                               'must be the map\'s); default: none, human layers only')
     parser.add_argument('--axis', choices=sorted(_AXES), default='z',
                         help='slice normal (default z: horizontal layers)')
     parser.add_argument('--slices', type=int, default=6,
@@ -89,7 +92,15 @@ def run(args: argparse.Namespace) -> int:
     """Run ``hacoll plot-map``."""
     from hacoll_ros.io.maps import load_map
     occupancy = load_map(args.map)
-    layers = build_cost_layers(occupancy.counts, occupancy.grid, None,
+    obstacles = None
+    if args.scene is not None:
+        from hacoll_ros.core.scene import Scene
+        scene = Scene.load(args.scene)
+        if scene.frame != occupancy.grid.frame:
+            raise ConfigError(f'map frame {occupancy.grid.frame!r} differs from the scene '
+                              f'frame {scene.frame!r} of {args.scene}')
+        obstacles = scene.obstacles
+    layers = build_cost_layers(occupancy.counts, occupancy.grid, obstacles,
                                CostLayerOptions(occupied_min_count=args.occupied_min_count))
     for path in plot_layers(layers, occupancy.counts, args.output, args.axis, args.slices):
         print(f'wrote {path}')

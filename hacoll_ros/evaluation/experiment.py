@@ -497,9 +497,12 @@ def build_task_map(bags: Sequence[Path], scene, body_model, profile, mode: str):
     """
     Occupancy map of the training bags with ``hacoll build-map``'s reading and accumulation.
 
-    Returns (OccupancyMap, BuildMapSummary).
+    Returns (OccupancyMap, BuildMapSummary). Raises SkeletonError when build-map would refuse
+    the map (:func:`hacoll_ros.commands.build_map.refusal`: no frame accepted, or one rejection
+    reason took nearly all bodies), so no result is computed on a map that cannot be right.
     """
-    from hacoll_ros.commands.build_map import accumulate, bag_messages
+    from hacoll_ros.commands.build_map import accumulate, bag_messages, refusal
+    from hacoll_ros.core.errors import SkeletonError
     from hacoll_ros.core.occupancy import OccupancyMap
     from hacoll_ros.core.skeleton import SkeletonCheckOptions, SkeletonIngestor
 
@@ -507,6 +510,9 @@ def build_task_map(bags: Sequence[Path], scene, body_model, profile, mode: str):
     ingestor = SkeletonIngestor.from_scene(scene, profile, SkeletonCheckOptions())
     summary = accumulate(bag_messages([str(p) for p in bags], None, progress=False),
                          occupancy, ingestor, body_model, mode)
+    why = refusal(summary, ingestor)
+    if why is not None:
+        raise SkeletonError(f'map of {len(bags)} training bags ({bags[0]} ...): {why}')
     return occupancy, summary
 
 

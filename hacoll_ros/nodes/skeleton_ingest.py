@@ -58,6 +58,7 @@ Parameters: see :data:`STATIC_PARAMS` and :func:`scene_params` (``ros2 param des
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 from typing import Any, Mapping
 
@@ -221,10 +222,9 @@ def build_ingestor(values: Mapping[str, Any], scene: Scene,
     ``profile`` names the parameter holding the input's joint profile (``marker_profile`` or
     ``pose_profile``).
     """
-    check = SkeletonCheckOptions(required_joints=tuple(values['required_joints']),
-                                 min_bone_length=values['min_bone_length'],
-                                 max_bone_length=values['max_bone_length'],
-                                 max_abs_coordinate=values['max_abs_coordinate'])
+    check = SkeletonCheckOptions(**{
+        f.name: tuple(values[f.name]) if isinstance(values[f.name], list) else values[f.name]
+        for f in dataclasses.fields(SkeletonCheckOptions) if f.init and f.name in values})
     if values['camera_quat']:
         first = CameraExtrinsic.from_pose(values['camera_frame'], values['camera_xyz'],
                                           quat=values['camera_quat'])
