@@ -181,6 +181,9 @@ class BuildMapSummary:
     undecodable_messages: int = 0
     raw_messages: int = 0
     raw_fallbacks: int = 0
+    frames_seen: dict[str, int] = field(default_factory=dict)
+    wrong_frames: dict[str, int] = field(default_factory=dict)
+    expected_frames: tuple[str, ...] = ()
 
     def lines(self) -> list[str]:
         """Human-readable summary lines."""
@@ -191,6 +194,10 @@ class BuildMapSummary:
                f'messages without bodies: {self.empty_messages}',
                f'occupancy increments: {self.points_added}',
                f'points dropped outside the grid: {self.points_dropped}']
+        if self.wrong_frames:
+            seen = ', '.join(f'{f!r} {n}' for f, n in sorted(self.wrong_frames.items()))
+            out.append(f'bodies in frames no camera declares: {seen} (expected '
+                       f'{", ".join(map(repr, self.expected_frames))})')
         if self.undecodable_messages:
             out.append(f'messages that are not skeletons: {self.undecodable_messages}')
         if self.raw_fallbacks:
@@ -266,6 +273,9 @@ def accumulate(messages: Iterable[Any], occupancy: OccupancyMap, ingestor: Skele
     summary.skeletons_used = stats.accepted
     summary.empty_messages = stats.empty_messages
     summary.rejected = dict(stats.rejected)
+    summary.frames_seen = dict(stats.frames_seen)
+    summary.wrong_frames = dict(stats.wrong_frames)
+    summary.expected_frames = ingestor.expected_frames
     return summary
 
 

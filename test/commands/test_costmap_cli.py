@@ -154,9 +154,10 @@ def test_build_map_voxels_once_and_topic_filter(bag, tmp_path, capsys):
     assert om.max_count <= N_GOOD
     assert np.array_equal(om.counts, expected_counts(Scene.load(), 'voxels_once').counts)
     out2 = tmp_path / 'EMPTY.npz'
+    # a --topic the bag does not hold is an error, not an empty MAP.npz (issue 8)
     assert hacoll(['build-map', str(bag), '-o', str(out2), '--no-progress', '--topic',
-                   '/nothing']) == 0
-    assert load_map(out2).total == 0
+                   '/nothing']) == 1
+    assert not out2.exists()
 
 
 def test_progress_bar_goes_to_stderr_and_errors_exit_1(bag, tmp_path):
