@@ -23,12 +23,12 @@ from hacoll_ros.core.skeleton import neutral_skeleton
 
 def make_frames(scene: Scene, count: int, rng: np.random.Generator) -> np.ndarray:
     """Skeletons of a person swaying at the scene's work position (32 joints each)."""
-    human = scene.raw['human']
-    base = np.array([human['stand_xy'][0], human['stand_xy'][1], human['floor_z'] + 0.95])
+    human = scene.human
+    base = np.array([human.stand_xy[0], human.stand_xy[1], human.floor_z + 0.95])
     out = np.empty((count, 32, 3))
     for k in range(count):
         s = neutral_skeleton(base + rng.normal(0, 0.05, 3),
-                             human['facing_yaw'] + rng.normal(0, 0.2))
+                             human.facing_yaw + rng.normal(0, 0.2))
         out[k] = s + rng.normal(0, 0.01, s.shape)
     return out
 

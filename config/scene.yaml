@@ -16,6 +16,13 @@ scene:
     frame: depth_camera_link # frame_id of its body_tracking_data markers
     xyz: [1.2, -0.3, 0.9]    # camera origin in `world`, metres
     rpy: [-2.2, 0.0, 0.8]    # fixed-axis roll, pitch, yaw of the camera in `world`, radians
+    # quat: [x, y, z, w]     # ... or the orientation as a quaternion (not both)
+  # Several sensors (or mounts): replace `camera:` by a list keyed by frame_id, e.g.
+  # cameras:
+  #   - {frame_id: kinect_a, xyz: [1.2, -0.3, 0.9], rpy: [-2.2, 0.0, 0.8]}
+  #   - {frame_id: kinect_b, xyz: [-0.6, 1.6, 1.1], quat: [-0.6945, 0.4751, -0.3051, 0.4459]}
+  # Markers in a frame no camera declares are rejected (wrong_frame). Any key not shown in
+  # this file is an error naming the file and the key.
   obstacles:                 # eq. (5): boxes (centre, full size) and vertical cylinders
     - {type: box, name: table, center: [0.25, 0.25, -0.03], size: [1.3, 1.5, 0.06]}
     - {type: cylinder, name: string_post_short, center: [0.22, 0.40, 0.04], radius: 0.02,
