@@ -265,7 +265,7 @@ class Task:
 
 
 def _default_cameras() -> tuple[CameraExtrinsic, ...]:
-    return (CameraExtrinsic(DEFAULT_CAMERA_FRAME, np.eye(4)),)
+    return (CameraExtrinsic(DEFAULT_CAMERA_FRAME, np.eye(4), rpy=(0.0, 0.0, 0.0)),)
 
 
 @dataclass(frozen=True, eq=False)
