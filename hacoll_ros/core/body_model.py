@@ -12,6 +12,13 @@ joint may name fallbacks used when a profile lacks it (Kinect v2 has no clavicle
 shoulder link starts at spine_chest; OpenNI has no wrists, so its forearm ends at the hand).
 A link whose ends are missing yields NaN sample points, which are never counted.
 
+A joint the ingestor dropped in one frame (NaN, low confidence, too short a bone, too fast;
+see :func:`hacoll_ros.core.skeleton.assess_skeleton`) is a NaN row like a joint the profile
+lacks, so exactly the same rule applies: the links with that joint as an end are skipped,
+unless the end has a fallback joint that is usable (a dropped wrist: the hand link is
+skipped, the forearm runs from the elbow to the hand). The link ends are
+:data:`hacoll_ros.core.skeleton.LINK_ENDS` (the ingestor's ``no_links`` rule uses them too).
+
 Sample points of a link, for ``n_s`` axial stations evenly spaced from one joint to the other:
 the axis point and, for each of ``radial_layers`` rings (radius r k / radial_layers, k = 1..),
 ``max(min_ring_points, ceil(2 pi rho points_per_metre))`` points evenly spaced on the ring.
@@ -28,7 +35,7 @@ from typing import Any, Mapping
 import numpy as np
 from hacoll_ros.core.config import load_yaml_mapping
 from hacoll_ros.core.errors import ConfigError, SkeletonError
-from hacoll_ros.core.skeleton import JOINT_INDEX, NUM_JOINTS
+from hacoll_ros.core.skeleton import JOINT_INDEX, LINK_ENDS, NUM_JOINTS
 
 
 @dataclass(frozen=True)
@@ -60,30 +67,20 @@ class Link:
     nominal_length: float = 0.2
 
 
+# name, default radius (m), nominal length (m); the link ends are core.skeleton.LINK_ENDS
+_LINK_GEOMETRY: Mapping[str, tuple[float, float]] = {
+    'abdomen': (0.12, 0.20), 'chest': (0.13, 0.20), 'neck': (0.05, 0.15), 'head': (0.10, 0.15),
+    **{k: v for side in ('left', 'right') for k, v in (
+        (f'clavicle_{side}', (0.05, 0.05)), (f'shoulder_{side}', (0.05, 0.15)),
+        (f'upper_arm_{side}', (0.045, 0.30)), (f'forearm_{side}', (0.04, 0.25)),
+        (f'hand_{side}', (0.04, 0.08)), (f'fingers_{side}', (0.03, 0.08)),
+        (f'hip_{side}', (0.08, 0.10)), (f'thigh_{side}', (0.07, 0.42)),
+        (f'shank_{side}', (0.05, 0.42)), (f'foot_{side}', (0.04, 0.15)),
+    )},
+}
 # name, joint a (+ fallbacks), joint b (+ fallbacks), default radius (m), nominal length (m)
-_LINK_TABLE: tuple[tuple[str, tuple[str, ...], tuple[str, ...], float, float], ...] = (
-    ('abdomen', ('pelvis',), ('spine_navel',), 0.12, 0.20),
-    ('chest', ('spine_navel',), ('spine_chest', 'neck'), 0.13, 0.20),
-    ('neck', ('spine_chest',), ('neck',), 0.05, 0.15),
-    ('head', ('neck',), ('head',), 0.10, 0.15),
-) + tuple(
-    item for side in ('left', 'right') for item in (
-        (f'clavicle_{side}', ('spine_chest',), (f'clavicle_{side}',), 0.05, 0.05),
-        (f'shoulder_{side}', (f'clavicle_{side}', 'spine_chest', 'neck'), (f'shoulder_{side}',),
-         0.05, 0.15),
-        (f'upper_arm_{side}', (f'shoulder_{side}',), (f'elbow_{side}',), 0.045, 0.30),
-        (f'forearm_{side}', (f'elbow_{side}',), (f'wrist_{side}', f'hand_{side}'), 0.04, 0.25),
-        (f'hand_{side}', (f'wrist_{side}',), (f'hand_{side}',), 0.04, 0.08),
-        (f'fingers_{side}', (f'hand_{side}',), (f'handtip_{side}',), 0.03, 0.08),
-    )
-) + tuple(
-    item for side in ('left', 'right') for item in (
-        (f'hip_{side}', ('pelvis', 'spine_navel'), (f'hip_{side}',), 0.08, 0.10),
-        (f'thigh_{side}', (f'hip_{side}',), (f'knee_{side}',), 0.07, 0.42),
-        (f'shank_{side}', (f'knee_{side}',), (f'ankle_{side}', f'foot_{side}'), 0.05, 0.42),
-        (f'foot_{side}', (f'ankle_{side}',), (f'foot_{side}',), 0.04, 0.15),
-    )
-)
+_LINK_TABLE: tuple[tuple[str, tuple[str, ...], tuple[str, ...], float, float], ...] = tuple(
+    (name, ends_a, ends_b) + _LINK_GEOMETRY[name] for name, ends_a, ends_b in LINK_ENDS)
 
 #: Link names in model order.
 LINK_NAMES: tuple[str, ...] = tuple(row[0] for row in _LINK_TABLE)

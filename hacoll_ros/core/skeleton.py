@@ -66,6 +66,61 @@ CORE_JOINTS: tuple[str, ...] = (
 )
 
 
+#: The 24 links of the body model (:mod:`hacoll_ros.core.body_model`) as (name, end a, end b);
+#: an end lists the canonical joint and the fallbacks taken, in order, when it is not usable.
+LINK_ENDS: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...] = (
+    ('abdomen', ('pelvis',), ('spine_navel',)),
+    ('chest', ('spine_navel',), ('spine_chest', 'neck')),
+    ('neck', ('spine_chest',), ('neck',)),
+    ('head', ('neck',), ('head',)),
+) + tuple(
+    item for side in ('left', 'right') for item in (
+        (f'clavicle_{side}', ('spine_chest',), (f'clavicle_{side}',)),
+        (f'shoulder_{side}', (f'clavicle_{side}', 'spine_chest', 'neck'), (f'shoulder_{side}',)),
+        (f'upper_arm_{side}', (f'shoulder_{side}',), (f'elbow_{side}',)),
+        (f'forearm_{side}', (f'elbow_{side}',), (f'wrist_{side}', f'hand_{side}')),
+        (f'hand_{side}', (f'wrist_{side}',), (f'hand_{side}',)),
+        (f'fingers_{side}', (f'hand_{side}',), (f'handtip_{side}',)),
+    )
+) + tuple(
+    item for side in ('left', 'right') for item in (
+        (f'hip_{side}', ('pelvis', 'spine_navel'), (f'hip_{side}',)),
+        (f'thigh_{side}', (f'hip_{side}',), (f'knee_{side}',)),
+        (f'shank_{side}', (f'knee_{side}',), (f'ankle_{side}', f'foot_{side}')),
+        (f'foot_{side}', (f'ankle_{side}',), (f'foot_{side}',)),
+    )
+)
+
+
+def _resolve_end(usable: np.ndarray, names: tuple[str, ...]) -> int:
+    for name in names:
+        if usable[JOINT_INDEX[name]]:
+            return JOINT_INDEX[name]
+    return -1
+
+
+def formed_links(usable: np.ndarray) -> np.ndarray:
+    """
+    (24,) bool: the links of :data:`LINK_ENDS` whose two ends (or fallbacks) are usable.
+
+    Parameters
+    ----------
+    usable
+        (32,) bool, canonical joints with a usable position.
+
+    """
+    use = np.asarray(usable, dtype=bool).reshape(NUM_JOINTS)
+    out = np.zeros(len(LINK_ENDS), dtype=bool)
+    for n, (_, ends_a, ends_b) in enumerate(LINK_ENDS):
+        a, b = _resolve_end(use, ends_a), _resolve_end(use, ends_b)
+        out[n] = a >= 0 and b >= 0 and a != b
+    return out
+
+
+#: Where a profile's per-joint confidence comes from (see :class:`SkeletonProfile`).
+CONFIDENCE_SOURCES: tuple[str, ...] = ('none', 'marker_alpha')
+
+
 # -- profiles -------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SkeletonProfile:
@@ -80,14 +135,37 @@ class SkeletonProfile:
         Source joint names in source order (the PoseArray order, or marker id % 100).
     canonical_index
         Canonical index (into :data:`CANONICAL_JOINTS`) of each source joint; -1 = none.
+    confidence_source
+        Where the decoders read a per-joint confidence: ``'none'`` (the source has none: every
+        joint is confident) or ``'marker_alpha'`` (the ``color.a`` of each joint's marker in a
+        MarkerArray; a PoseArray has no such field).
+    confidence_levels
+        Optional ``(raw, confidence)`` pairs mapping the raw values the source writes (e.g. the
+        Kinect v2 TrackingState 0, 1, 2) to a confidence in [0, 1]. A raw value not listed
+        (within 1e-3) gets confidence 0. Empty: the raw value is the confidence (values
+        outside [0, 1] or NaN get 0).
 
     """
 
     name: str
     joints: tuple[str, ...]
     canonical_index: tuple[int, ...]
+    confidence_source: str = 'none'
+    confidence_levels: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self) -> None:
+        if self.confidence_source not in CONFIDENCE_SOURCES:
+            raise ConfigError(f'profile {self.name!r}: confidence source must be one of '
+                              f'{list(CONFIDENCE_SOURCES)}, got {self.confidence_source!r}')
+        try:
+            levels = tuple((float(r), float(c)) for r, c in self.confidence_levels)
+        except (TypeError, ValueError):
+            raise ConfigError(f'profile {self.name!r}: confidence levels must map numbers '
+                              'to numbers') from None
+        if any(not (np.isfinite(r) and 0.0 <= c <= 1.0) for r, c in levels):
+            raise ConfigError(f'profile {self.name!r}: confidence levels map finite raw '
+                              'values to a confidence in [0, 1]')
+        object.__setattr__(self, 'confidence_levels', levels)
         joints = tuple(str(j) for j in self.joints)
         index = tuple(int(i) for i in self.canonical_index)
         if not joints:
@@ -144,6 +222,34 @@ class SkeletonProfile:
         out[..., self._dst, :] = pos[..., self._src, :]
         return out
 
+    @property
+    def has_confidence(self) -> bool:
+        """Return whether the profile declares a per-joint confidence."""
+        return self.confidence_source != 'none'
+
+    def confidence_from_raw(self, raw: np.ndarray) -> np.ndarray:
+        """Map raw per-joint values of the source to confidences in [0, 1] (see the class)."""
+        val = np.asarray(raw, dtype=float)
+        if not self.confidence_levels:
+            ok = np.isfinite(val) & (val >= 0.0) & (val <= 1.0)
+            return np.where(ok, val, 0.0)
+        out = np.zeros(val.shape)
+        for r, c in self.confidence_levels:
+            out[np.abs(val - r) <= 1e-3] = c
+        return out
+
+    def confidence_to_canonical(self, confidence: np.ndarray | None) -> np.ndarray:
+        """Map a source (J,) confidence to canonical (32,); ``None`` = all 1, unmapped = 1."""
+        out = np.ones(NUM_JOINTS)
+        if confidence is None:
+            return out
+        conf = np.asarray(confidence, dtype=float).reshape(-1)
+        if conf.shape != (self.num_joints,):
+            raise SkeletonError(f'profile {self.name} needs ({self.num_joints},) confidences, '
+                                f'got {conf.shape}')
+        out[self._dst] = conf[self._src]
+        return out
+
     def provided_to_canonical(self, provided: np.ndarray) -> np.ndarray:
         """Map a source (J,) or (F, J) provided mask to the canonical (32,) / (F, 32) mask."""
         prov = np.asarray(provided, dtype=bool)
@@ -156,7 +262,8 @@ class SkeletonProfile:
 
 
 def _profile_from_names(name: str, joints: Iterable[str],
-                        canonical: Mapping[str, str | None]) -> SkeletonProfile:
+                        canonical: Mapping[str, str | None],
+                        confidence: Mapping[str, Any] | None = None) -> SkeletonProfile:
     joints = tuple(joints)
     index = []
     for j in joints:
@@ -169,7 +276,18 @@ def _profile_from_names(name: str, joints: Iterable[str],
             raise ConfigError(f'profile {name!r}: joint {j!r} maps to unknown canonical '
                               f'joint {target!r}')
         index.append(JOINT_INDEX[target])
-    return SkeletonProfile(name, joints, tuple(index))
+    conf = dict(confidence or {})
+    unknown = sorted(set(conf) - {'source', 'levels'})
+    if unknown:
+        raise ConfigError(f'profile {name!r}: unknown confidence keys {unknown} '
+                          '(use source, levels)')
+    levels = conf.get('levels') or {}
+    if not isinstance(levels, Mapping):
+        raise ConfigError(f'profile {name!r}: confidence levels must map raw values to '
+                          'confidences in [0, 1]')
+    return SkeletonProfile(name, joints, tuple(index),
+                           confidence_source=str(conf.get('source', 'none')),
+                           confidence_levels=tuple(levels.items()))
 
 
 _AZURE = SkeletonProfile('azure_kinect', CANONICAL_JOINTS, tuple(range(NUM_JOINTS)))
@@ -220,7 +338,9 @@ def profile_from_mapping(cfg: Mapping[str, Any], default_name: str = 'custom'
     Build a profile from ``{name, joints: [...], canonical: {source: canonical}}``.
 
     A source joint missing from ``canonical`` (or mapped to null) has no canonical counterpart;
-    when ``canonical`` is absent, joints are matched by (lower-case) canonical name.
+    when ``canonical`` is absent, joints are matched by (lower-case) canonical name. An
+    optional ``confidence: {source: marker_alpha, levels: {raw: confidence}}`` declares a
+    per-joint confidence (see :class:`SkeletonProfile`).
     """
     if not isinstance(cfg, Mapping):
         raise ConfigError('a skeleton profile must be a mapping')
@@ -235,8 +355,11 @@ def profile_from_mapping(cfg: Mapping[str, Any], default_name: str = 'custom'
     unknown = set(canonical) - {str(j) for j in joints}
     if unknown:
         raise ConfigError(f'profile `canonical` names unknown source joints {sorted(unknown)}')
+    confidence = cfg.get('confidence')
+    if confidence is not None and not isinstance(confidence, Mapping):
+        raise ConfigError('profile `confidence` must be a mapping {source, levels}')
     return _profile_from_names(str(cfg.get('name', default_name)), [str(j) for j in joints],
-                               canonical)
+                               canonical, confidence)
 
 
 def get_profile(name_or_path: str) -> SkeletonProfile:
@@ -264,6 +387,17 @@ class RejectReason(str, enum.Enum):
     BONE_LENGTH = 'bone_length'
     WRONG_FRAME = 'wrong_frame'
     OUTSIDE_GRID = 'outside_grid'
+    NO_LINKS = 'no_links'
+    NO_CONFIDENCE = 'no_confidence'
+
+
+class JointDropReason(str, enum.Enum):
+    """Why one joint of an otherwise usable body was dropped (values are counter keys)."""
+
+    NON_FINITE = 'non_finite'
+    LOW_CONFIDENCE = 'low_confidence'
+    SHORT_BONE = 'short_bone'
+    SPEED = 'speed'
 
 
 @dataclass(frozen=True)
@@ -271,14 +405,36 @@ class SkeletonCheckOptions:
     """
     Validity rules for a canonical skeleton.
 
+    A *delivered* joint is one the message contains (a marker, a pose); a *usable* joint is a
+    delivered joint that survives the per-joint checks (NaN coordinate, confidence, short
+    bone, speed). A dropped joint only removes the body-model links that need it.
+
     Parameters
     ----------
     required_joints
-        Canonical joints a frame must provide.
-    min_bone_length, max_bone_length
-        Allowed length of every bone of :data:`BONES` whose two joints are provided, metres.
+        Canonical joints the message must deliver (else MISSING_JOINTS: the layout does not
+        match the profile). A delivered required joint that is then dropped does not reject.
+    min_bone_length
+        Shortest plausible bone, metres: a bone of :data:`BONES` shorter than this drops its
+        distal (child) joint (counted ``short_bone``), e.g. a 2 mm hand-tip bone drops the
+        hand tip only.
+    max_bone_length
+        Longest plausible bone, metres: a longer bone between two usable joints rejects the
+        whole body (BONE_LENGTH: a wrong profile or garbage).
     max_abs_coordinate
-        Largest allowed absolute coordinate of a joint, metres (catches garbage values).
+        Largest allowed absolute coordinate of a joint, metres; a larger or infinite value
+        rejects the body (NON_FINITE: garbage). A NaN coordinate drops only that joint.
+    min_confidence
+        Joints whose confidence (in [0, 1], from profiles that declare one) is below this are
+        dropped (``low_confidence``). The default 0.5 keeps Kinect v2 *inferred* joints
+        (0.5) and drops *not tracked* ones (0); 1.0 drops inferred joints too; 0 keeps all.
+    max_joint_speed
+        Fastest plausible joint speed, m/s: a joint that moved farther than
+        ``max_joint_speed * dt`` since its last accepted position in the same tracked body is
+        dropped (``speed``). 0 disables the check.
+    track_timeout
+        Seconds (of message stamps) after which a body id not seen is forgotten: its next
+        frame starts a new track (counted ``tracks_expired``).
 
     """
 
@@ -286,6 +442,9 @@ class SkeletonCheckOptions:
     min_bone_length: float = 0.01
     max_bone_length: float = 0.8
     max_abs_coordinate: float = 100.0
+    min_confidence: float = 0.5
+    max_joint_speed: float = 5.0
+    track_timeout: float = 1.0
 
     def __post_init__(self) -> None:
         req = tuple(str(j).lower() for j in self.required_joints)
@@ -302,14 +461,64 @@ class SkeletonCheckOptions:
         if not mac > 0:
             raise ConfigError('max_abs_coordinate must be > 0 m')
         object.__setattr__(self, 'max_abs_coordinate', mac)
+        conf = float(self.min_confidence)
+        if not 0.0 <= conf <= 1.0:
+            raise ConfigError(f'min_confidence must be in [0, 1], got {self.min_confidence}')
+        object.__setattr__(self, 'min_confidence', conf)
+        speed = float(self.max_joint_speed)
+        if not (np.isfinite(speed) and speed >= 0.0):
+            raise ConfigError(f'max_joint_speed must be >= 0 m/s (0 = off), got '
+                              f'{self.max_joint_speed}')
+        object.__setattr__(self, 'max_joint_speed', speed)
+        timeout = float(self.track_timeout)
+        if not (np.isfinite(timeout) and timeout > 0.0):
+            raise ConfigError(f'track_timeout must be > 0 s, got {self.track_timeout}')
+        object.__setattr__(self, 'track_timeout', timeout)
         object.__setattr__(self, '_required_index',
                            np.array([JOINT_INDEX[j] for j in req], dtype=np.intp))
 
 
-def check_skeleton(canonical: np.ndarray, provided: np.ndarray | None = None,
-                   options: SkeletonCheckOptions | None = None) -> RejectReason | None:
+@dataclass(frozen=True, eq=False)
+class SkeletonAssessment:
     """
-    Check one canonical skeleton; ``None`` when it is usable.
+    Result of :func:`assess_skeleton`.
+
+    Parameters
+    ----------
+    reason
+        Why the whole body is rejected, or None.
+    usable
+        (32,) bool, joints kept (delivered and not dropped).
+    dropped
+        (32,) object: the :class:`JointDropReason` of each dropped joint, else None.
+
+    """
+
+    reason: RejectReason | None
+    usable: np.ndarray
+    dropped: np.ndarray
+
+    def drop_counts(self) -> dict[str, int]:
+        """Dropped joints by reason (counter keys)."""
+        out = {r.value: 0 for r in JointDropReason}
+        for r in self.dropped:
+            if r is not None:
+                out[r.value] += 1
+        return out
+
+
+def assess_skeleton(canonical: np.ndarray, provided: np.ndarray | None = None,
+                    options: SkeletonCheckOptions | None = None,
+                    confidence: np.ndarray | None = None) -> SkeletonAssessment:
+    """
+    Check one canonical skeleton joint by joint (the rules of :class:`SkeletonCheckOptions`).
+
+    Order: EMPTY (nothing delivered) -> NON_FINITE (inf or beyond ``max_abs_coordinate``) ->
+    MISSING_JOINTS (a required joint not delivered) -> drop NaN joints (``non_finite``) and
+    joints below ``min_confidence`` (``low_confidence``) -> BONE_LENGTH (a too long bone
+    between usable joints) -> drop the distal joint of each too short bone, parents first
+    (``short_bone``) -> NO_LINKS (the usable joints form no body-model link, see
+    :func:`formed_links`). The speed check needs a track; :class:`SkeletonIngestor` does it.
 
     Parameters
     ----------
@@ -317,15 +526,11 @@ def check_skeleton(canonical: np.ndarray, provided: np.ndarray | None = None,
         Canonical skeleton, metres, shape (32, 3).
     provided
         (32,) bool, joints the source delivered. ``None`` takes every joint without a NaN
-        coordinate (then a NaN can only mean "missing", never NON_FINITE; inf still is).
+        coordinate.
     options
         Rules; default :class:`SkeletonCheckOptions`.
-
-    Returns
-    -------
-    RejectReason or None
-        EMPTY (nothing provided), NON_FINITE (NaN/inf or a huge value in a provided joint),
-        MISSING_JOINTS (a required joint not provided), BONE_LENGTH, else None.
+    confidence
+        (32,) confidences in [0, 1]; ``None`` = every joint confident.
 
     """
     opts = options or SkeletonCheckOptions()
@@ -338,20 +543,72 @@ def check_skeleton(canonical: np.ndarray, provided: np.ndarray | None = None,
         prov = np.asarray(provided, dtype=bool).reshape(-1)
         if prov.shape != (NUM_JOINTS,):
             raise SkeletonError(f'provided mask must be ({NUM_JOINTS},), got {prov.shape}')
+    dropped = np.full(NUM_JOINTS, None, dtype=object)
+    usable = prov.copy()
+
+    def done(reason: RejectReason | None) -> SkeletonAssessment:
+        return SkeletonAssessment(reason, usable if reason is None else
+                                  np.zeros(NUM_JOINTS, dtype=bool), dropped)
+
     if not prov.any():
-        return RejectReason.EMPTY
+        return done(RejectReason.EMPTY)
     given = skel[prov]
-    if not np.all(np.isfinite(given)) or np.any(np.abs(given) > opts.max_abs_coordinate):
-        return RejectReason.NON_FINITE
+    with np.errstate(invalid='ignore'):
+        if np.any(np.isinf(given)) or np.any(np.abs(given) > opts.max_abs_coordinate):
+            return done(RejectReason.NON_FINITE)
     if not np.all(prov[opts._required_index]):
-        return RejectReason.MISSING_JOINTS
-    both = prov[_BONE_INDEX[:, 0]] & prov[_BONE_INDEX[:, 1]]
+        return done(RejectReason.MISSING_JOINTS)
+    nan = usable & np.any(np.isnan(skel), axis=1)
+    dropped[nan] = JointDropReason.NON_FINITE
+    usable &= ~nan
+    if confidence is not None:
+        conf = np.asarray(confidence, dtype=float).reshape(-1)
+        if conf.shape != (NUM_JOINTS,):
+            raise SkeletonError(f'confidence must be ({NUM_JOINTS},), got {conf.shape}')
+        low = usable & ~(conf >= opts.min_confidence)
+        dropped[low] = JointDropReason.LOW_CONFIDENCE
+        usable &= ~low
+    both = usable[_BONE_INDEX[:, 0]] & usable[_BONE_INDEX[:, 1]]
+    length = np.full(len(BONES), np.nan)
     if both.any():
         ends = _BONE_INDEX[both]
-        length = np.linalg.norm(skel[ends[:, 1]] - skel[ends[:, 0]], axis=1)
-        if np.any(length < opts.min_bone_length) or np.any(length > opts.max_bone_length):
-            return RejectReason.BONE_LENGTH
-    return None
+        length[both] = np.linalg.norm(skel[ends[:, 1]] - skel[ends[:, 0]], axis=1)
+        if np.any(length[both] > opts.max_bone_length):
+            return done(RejectReason.BONE_LENGTH)
+        for k in np.flatnonzero(both & (length < opts.min_bone_length)):   # parents first
+            parent, child = _BONE_INDEX[k]
+            if usable[parent] and usable[child]:
+                usable[child] = False
+                dropped[child] = JointDropReason.SHORT_BONE
+    if not formed_links(usable).any():
+        return done(RejectReason.NO_LINKS)
+    return done(None)
+
+
+def check_skeleton(canonical: np.ndarray, provided: np.ndarray | None = None,
+                   options: SkeletonCheckOptions | None = None) -> RejectReason | None:
+    """
+    Check one canonical skeleton; ``None`` when it is usable (see :func:`assess_skeleton`).
+
+    Parameters
+    ----------
+    canonical
+        Canonical skeleton, metres, shape (32, 3).
+    provided
+        (32,) bool, joints the source delivered. ``None`` takes every joint without a NaN
+        coordinate.
+    options
+        Rules; default :class:`SkeletonCheckOptions`.
+
+    Returns
+    -------
+    RejectReason or None
+        EMPTY, NON_FINITE (inf or a huge value), MISSING_JOINTS, BONE_LENGTH (too long),
+        NO_LINKS, else None (NaN joints and distal joints of too short bones are dropped,
+        see :func:`assess_skeleton` for which).
+
+    """
+    return assess_skeleton(canonical, provided, options).reason
 
 
 # -- rigid transforms -----------------------------------------------------------------------
@@ -431,7 +688,11 @@ class DecodedBody:
     positions
         Joint positions in profile order, metres, shape (J, 3); NaN where not provided.
     provided
-        (J,) bool, joints the message contained.
+        (J,) bool, joints the message contained (a NaN coordinate in one of them marks the
+        joint missing: it is dropped, counted ``non_finite``).
+    confidence
+        Optional (J,) per-joint confidence in [0, 1] (profiles that declare one); ``None`` =
+        every joint confident.
 
     """
 
@@ -440,6 +701,7 @@ class DecodedBody:
     stamp_ns: int
     positions: np.ndarray
     provided: np.ndarray
+    confidence: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -459,11 +721,97 @@ class IngestStats:
     accepted: int = 0
     empty_messages: int = 0
     rejected: dict[str, int] = field(default_factory=lambda: {r.value: 0 for r in RejectReason})
+    #: Joints dropped from accepted or rejected bodies, by :class:`JointDropReason`.
+    joints_dropped: dict[str, int] = field(
+        default_factory=lambda: {r.value: 0 for r in JointDropReason})
+    #: Body tracks restarted because a stamp went backwards.
+    track_resets: int = 0
+    #: Body tracks forgotten after ``track_timeout`` without the body.
+    tracks_expired: int = 0
 
     @property
     def total_rejected(self) -> int:
         """Rejected bodies over all reasons."""
         return int(sum(self.rejected.values()))
+
+
+class _Track:
+    """Last accepted position and stamp of every joint of one tracked body."""
+
+    __slots__ = ('stamp_ns', 'positions', 'joint_stamp_ns')
+
+    def __init__(self) -> None:
+        self.stamp_ns = 0
+        self.positions = np.full((NUM_JOINTS, 3), np.nan)
+        self.joint_stamp_ns = np.zeros(NUM_JOINTS, dtype=np.int64)
+
+
+class JointTracks:
+    """
+    Per body id state of the joint speed check (see :meth:`check`).
+
+    Rules: a body id's first frame (or the first after its track was reset or expired) has
+    nothing to compare with and is accepted as it is; a joint is compared with its own last
+    accepted position and stamp, so a joint dropped for speed is accepted again once
+    ``max_joint_speed * dt`` covers the jump. A stamp older than the track's last stamp
+    resets the track (``track_resets``); a stamp equal to it is not speed-checked. Tracks
+    not seen for ``track_timeout`` (stamp time) are forgotten (``tracks_expired``).
+    """
+
+    def __init__(self, max_joint_speed: float, track_timeout: float) -> None:
+        self.max_joint_speed = float(max_joint_speed)
+        self.timeout_ns = int(float(track_timeout) * 1e9)
+        self._tracks: dict[int, _Track] = {}
+        self._newest_ns = 0
+        self._last_prune_ns = 0
+
+    def __len__(self) -> int:
+        return len(self._tracks)
+
+    def _prune(self, stats: IngestStats) -> None:
+        if self._newest_ns - self._last_prune_ns < self.timeout_ns:
+            return
+        self._last_prune_ns = self._newest_ns
+        stale = [k for k, t in self._tracks.items()
+                 if self._newest_ns - t.stamp_ns > self.timeout_ns]
+        for k in stale:
+            del self._tracks[k]
+        stats.tracks_expired += len(stale)
+
+    def check(self, body_id: int, stamp_ns: int, joints: np.ndarray, usable: np.ndarray,
+              stats: IngestStats) -> np.ndarray:
+        """(32,) bool: usable joints that moved too fast since their last accepted position."""
+        fast = np.zeros(NUM_JOINTS, dtype=bool)
+        stamp_ns = int(stamp_ns)
+        self._newest_ns = max(self._newest_ns, stamp_ns)
+        self._prune(stats)
+        track = self._tracks.get(body_id)
+        if track is not None and stamp_ns - track.stamp_ns > self.timeout_ns:
+            del self._tracks[body_id]
+            stats.tracks_expired += 1
+            track = None
+        elif track is not None and stamp_ns < track.stamp_ns:
+            del self._tracks[body_id]
+            stats.track_resets += 1
+            track = None
+        if track is None or self.max_joint_speed <= 0.0 or stamp_ns == track.stamp_ns:
+            return fast
+        known = usable & ~np.isnan(track.positions[:, 0])
+        if known.any():
+            dt = (stamp_ns - track.joint_stamp_ns[known]) * 1e-9
+            dist = np.linalg.norm(joints[known] - track.positions[known], axis=1)
+            fast[np.flatnonzero(known)[dist > self.max_joint_speed * dt]] = True
+        return fast
+
+    def update(self, body_id: int, stamp_ns: int, joints: np.ndarray,
+               usable: np.ndarray) -> None:
+        """Store the accepted joints of an accepted body."""
+        track = self._tracks.get(body_id)
+        if track is None:
+            track = self._tracks[body_id] = _Track()
+        track.stamp_ns = max(track.stamp_ns, int(stamp_ns))
+        track.positions[usable] = joints[usable]
+        track.joint_stamp_ns[usable] = int(stamp_ns)
 
 
 class SkeletonIngestor:
@@ -525,7 +873,16 @@ class SkeletonIngestor:
         return reason
 
     def ingest_body(self, body: DecodedBody) -> IngestedSkeleton | RejectReason:
-        """Process one body; returns the skeleton or the (counted) reason it was rejected."""
+        """
+        Process one body; returns the skeleton or the (counted) reason it was rejected.
+
+        Per-joint quality (:func:`assess_skeleton`, then the speed check of
+        :class:`JointTracks` in the workspace frame): dropped joints are NaN and not provided
+        in the result and counted in ``stats.joints_dropped``; a body left without a
+        body-model link is NO_LINKS. A profile that declares a confidence but a body decoded
+        without one (a decoder that cannot read it) is NO_CONFIDENCE, never taken as
+        confident.
+        """
         frame = str(body.frame_id).lstrip('/')
         if frame == self.camera_frame.lstrip('/'):
             T = self.camera_to_world
@@ -539,17 +896,48 @@ class SkeletonIngestor:
         except SkeletonError:
             return self._reject(RejectReason.MISSING_JOINTS)
         canon[~prov] = np.nan
-        reason = check_skeleton(canon, prov, self.check)
-        if reason is not None:
-            return self._reject(reason)
+        conf = None
+        if self.profile.has_confidence:
+            if body.confidence is None:
+                return self._reject(RejectReason.NO_CONFIDENCE)
+            conf = self.profile.confidence_to_canonical(body.confidence)
+        result = assess_skeleton(canon, prov, self.check, conf)
+        self._count_drops(result.dropped)
+        if result.reason is not None:
+            return self._reject(result.reason)
+        prov = result.usable
+        canon[~prov] = np.nan
         if T is not None:
             canon = apply_transform(T, canon)
+        tracks = self._joint_tracks()
+        fast = tracks.check(int(body.body_id), int(body.stamp_ns), canon, prov, self.stats)
+        if fast.any():
+            self.stats.joints_dropped[JointDropReason.SPEED.value] += int(fast.sum())
+            prov = prov & ~fast
+            canon[fast] = np.nan
+            if not formed_links(prov).any():
+                return self._reject(RejectReason.NO_LINKS)
         if self.grid is not None:
             _, inside = self.grid.index(canon[prov])
             if not inside.any():
                 return self._reject(RejectReason.OUTSIDE_GRID)
+        tracks.update(int(body.body_id), int(body.stamp_ns), canon, prov)
         self.stats.accepted += 1
         return IngestedSkeleton(int(body.body_id), int(body.stamp_ns), canon, prov)
+
+    def _count_drops(self, dropped: np.ndarray) -> None:
+        for r in dropped:
+            if r is not None:
+                self.stats.joints_dropped[r.value] += 1
+
+    def _joint_tracks(self) -> JointTracks:
+        """The speed-check state, (re)built when the check options changed."""
+        tracks = getattr(self, '_tracks', None)
+        key = (self.check.max_joint_speed, self.check.track_timeout)
+        if tracks is None or getattr(self, '_tracks_key', None) != key:
+            tracks = self._tracks = JointTracks(*key)
+            self._tracks_key = key
+        return tracks
 
     def ingest(self, bodies: Iterable[DecodedBody]) -> list[IngestedSkeleton]:
         """Process the bodies of one message; an empty message is counted in ``stats``."""

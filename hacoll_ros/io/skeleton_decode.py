@@ -9,7 +9,11 @@ Duck-typed: works on rclpy messages and on messages deserialized by ``rosbags`` 
   Any marker type with a pose is accepted; markers with action DELETE (2) or DELETEALL (3),
   a negative id or a joint index beyond the profile are ignored (and counted in ``stats``).
 - ``geometry_msgs/PoseArray``: one body (id 0), poses in profile order. Fewer poses than the
-  profile has joints leave the rest unprovided; extra poses are ignored and counted.
+  profile has joints leave the rest unprovided; extra poses are ignored and counted. A pose
+  with a NaN coordinate marks its joint missing (the ingestor drops that joint only).
+
+A profile with ``confidence_source: marker_alpha`` gets each joint's confidence from its
+marker's ``color.a`` (mapped by the profile's levels) in ``DecodedBody.confidence``.
 """
 
 from __future__ import annotations
@@ -46,7 +50,8 @@ def _count(stats: MutableMapping[str, int] | None, key: str, n: int = 1) -> None
 
 def group_markers(ids: Sequence[int], actions: Sequence[int], frame_ids: Sequence[str],
                   stamps_ns: Sequence[int], positions: np.ndarray, profile: SkeletonProfile,
-                  stats: MutableMapping[str, int] | None = None) -> list[DecodedBody]:
+                  stats: MutableMapping[str, int] | None = None,
+                  confidence: Sequence[float] | None = None) -> list[DecodedBody]:
     """
     Group per-marker fields of an Azure-Kinect-style MarkerArray into bodies.
 
@@ -70,6 +75,10 @@ def group_markers(ids: Sequence[int], actions: Sequence[int], frame_ids: Sequenc
         Optional counters, incremented for ``ignored_markers`` (DELETE/DELETEALL, negative id,
         joint index beyond the profile) and ``duplicate_markers`` (a body/joint seen before:
         the first one wins).
+    confidence
+        Optional raw confidence per marker (``color.a``), mapped by
+        :meth:`~hacoll_ros.core.skeleton.SkeletonProfile.confidence_from_raw`; joints without a
+        marker get 0.
 
     Returns
     -------
@@ -84,6 +93,8 @@ def group_markers(ids: Sequence[int], actions: Sequence[int], frame_ids: Sequenc
         return []
     actions = np.asarray(actions, dtype=np.int64).reshape(-1)
     positions = np.asarray(positions, dtype=float).reshape(n, 3)
+    conf_all = (None if confidence is None else
+                profile.confidence_from_raw(np.asarray(confidence, dtype=float).reshape(n)))
     J = profile.num_joints
     body_of, joint_of = np.divmod(ids, JOINTS_PER_BODY_ID)
     keep = (actions != DELETE) & (actions != DELETEALL) & (ids >= 0) & (joint_of < J)
@@ -112,7 +123,11 @@ def group_markers(ids: Sequence[int], actions: Sequence[int], frame_ids: Sequenc
         prov = np.zeros(J, dtype=bool)
         pos[joints] = positions[mine]
         prov[joints] = True
-        out.append(DecodedBody(int(body_id), frame, int(stamps_ns[i0]), pos, prov))
+        conf = None
+        if conf_all is not None:
+            conf = np.zeros(J)
+            conf[joints] = conf_all[mine]
+        out.append(DecodedBody(int(body_id), frame, int(stamps_ns[i0]), pos, prov, conf))
     return out
 
 
@@ -140,7 +155,8 @@ def bodies_from_marker_array(msg: Any, profile: SkeletonProfile,
 
     """
     markers = getattr(msg, 'markers', None) or ()
-    ids, actions, frames, stamps, positions = [], [], [], [], []
+    ids, actions, frames, stamps, positions, alphas = [], [], [], [], [], []
+    want_alpha = profile.confidence_source == 'marker_alpha'
     for marker in markers:
         ids.append(int(getattr(marker, 'id', -1)))
         actions.append(int(getattr(marker, 'action', 0)))
@@ -149,10 +165,12 @@ def bodies_from_marker_array(msg: Any, profile: SkeletonProfile,
         stamps.append(stamp_to_ns(getattr(header, 'stamp', None)))
         p = marker.pose.position
         positions.append((float(p.x), float(p.y), float(p.z)))
+        if want_alpha:
+            alphas.append(float(getattr(getattr(marker, 'color', None), 'a', np.nan)))
     if not ids:
         return []
     return group_markers(ids, actions, frames, stamps, np.array(positions, dtype=float),
-                         profile, stats)
+                         profile, stats, alphas if want_alpha else None)
 
 
 def bodies_from_pose_array(msg: Any, profile: SkeletonProfile,

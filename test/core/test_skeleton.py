@@ -97,8 +97,8 @@ def test_check_skeleton_reasons():
     assert check_skeleton(good, np.ones(32, bool), opts) is None
     assert check_skeleton(good, np.zeros(32, bool), opts) is RejectReason.EMPTY
     nan = good.copy()
-    nan[5, 1] = np.nan
-    assert check_skeleton(nan, np.ones(32, bool), opts) is RejectReason.NON_FINITE
+    nan[5, 1] = np.nan                   # a NaN joint is dropped, not the body
+    assert check_skeleton(nan, np.ones(32, bool), opts) is None
     inf = good.copy()
     inf[2, 0] = np.inf
     assert check_skeleton(inf, None, opts) is RejectReason.NON_FINITE
@@ -111,9 +111,9 @@ def test_check_skeleton_reasons():
     long = good.copy()
     long[JOINT_INDEX['elbow_left']] += [0.0, 0.0, -1.0]
     assert check_skeleton(long) is RejectReason.BONE_LENGTH
-    short = good.copy()
+    short = good.copy()                  # a too short bone drops its distal joint only
     short[JOINT_INDEX['hand_left']] = short[JOINT_INDEX['wrist_left']]
-    assert check_skeleton(short) is RejectReason.BONE_LENGTH
+    assert check_skeleton(short) is None
     # a missing (NaN, not provided) thumb is fine
     thumbless = good.copy()
     thumbless[JOINT_INDEX['thumb_left']] = np.nan
@@ -131,7 +131,8 @@ def test_check_options_validated():
 
 def test_reject_reason_values_are_counter_keys():
     assert {r.value for r in RejectReason} == {'empty', 'non_finite', 'missing_joints',
-                                               'bone_length', 'wrong_frame', 'outside_grid'}
+                                               'bone_length', 'wrong_frame', 'outside_grid',
+                                               'no_links', 'no_confidence'}
 
 
 def test_transforms():
@@ -176,7 +177,7 @@ def test_ingestor_transforms_checks_and_counts():
     assert ing.stats.accepted == 2
     assert ing.stats.rejected['wrong_frame'] == 1
     bad = cam.copy()
-    bad[3] = np.nan
+    bad[3] = np.inf
     assert ing.ingest_body(body(bad, frame='/cam')) is RejectReason.NON_FINITE
     assert ing.ingest([]) == [] and ing.stats.empty_messages == 1
     assert ing.stats.total_rejected == 2
