@@ -340,10 +340,27 @@ def profile_from_mapping(cfg: Mapping[str, Any], default_name: str = 'custom'
     A source joint missing from ``canonical`` (or mapped to null) has no canonical counterpart;
     when ``canonical`` is absent, joints are matched by (lower-case) canonical name. An
     optional ``confidence: {source: marker_alpha, levels: {raw: confidence}}`` declares a
-    per-joint confidence (see :class:`SkeletonProfile`).
+    per-joint confidence (see :class:`SkeletonProfile`). ``base: kinect_v2`` (a built-in
+    profile name) takes the joints and canonical mapping of that profile (then ``joints`` and
+    ``canonical`` must not be given), e.g. to add a confidence declaration to it.
     """
     if not isinstance(cfg, Mapping):
         raise ConfigError('a skeleton profile must be a mapping')
+    unknown = sorted(set(cfg) - {'name', 'joints', 'canonical', 'confidence', 'base'})
+    if unknown:
+        raise ConfigError(f'unknown skeleton profile keys {unknown} '
+                          '(use name, joints, canonical, confidence, base)')
+    if cfg.get('base') is not None:
+        base = BUILTIN_PROFILES.get(str(cfg['base']))
+        if base is None:
+            raise ConfigError(f'profile base must be one of {sorted(BUILTIN_PROFILES)}, '
+                              f'got {cfg["base"]!r}')
+        if 'joints' in cfg or 'canonical' in cfg:
+            raise ConfigError('a profile with `base` takes its joints and canonical mapping '
+                              'from it: remove `joints` and `canonical`')
+        cfg = {**cfg, 'joints': list(base.joints),
+               'canonical': {j: (CANONICAL_JOINTS[i] if i >= 0 else None)
+                             for j, i in zip(base.joints, base.canonical_index)}}
     joints = cfg.get('joints')
     if not isinstance(joints, (list, tuple)) or not joints:
         raise ConfigError('a skeleton profile needs a non-empty list `joints`')
@@ -499,7 +516,7 @@ class SkeletonAssessment:
     dropped: np.ndarray
 
     def drop_counts(self) -> dict[str, int]:
-        """Dropped joints by reason (counter keys)."""
+        """Count the dropped joints by reason (counter keys)."""
         out = {r.value: 0 for r in JointDropReason}
         for r in self.dropped:
             if r is not None:
@@ -931,7 +948,7 @@ class SkeletonIngestor:
                 self.stats.joints_dropped[r.value] += 1
 
     def _joint_tracks(self) -> JointTracks:
-        """The speed-check state, (re)built when the check options changed."""
+        """Return the speed-check state, (re)built when the check options changed."""
         tracks = getattr(self, '_tracks', None)
         key = (self.check.max_joint_speed, self.check.track_timeout)
         if tracks is None or getattr(self, '_tracks_key', None) != key:
