@@ -28,8 +28,11 @@ Publishes
     ``stats_period`` s when they changed: ``messages`` (received), ``empty_messages``,
     ``malformed`` (messages that could not be decoded), ``accepted`` (bodies), ``rejected``
     (bodies by reason: ``non_finite``, ``missing_joints``, ``bone_length``, ``wrong_frame``,
-    ``outside_grid``, ``empty``), ``published`` (messages), ``lost`` and ``loss_untracked``
-    (below).
+    ``outside_grid``, ``empty``, ``no_links``, ``no_confidence``), ``joints_dropped``
+    (single joints dropped from bodies by reason: ``non_finite``, ``low_confidence``,
+    ``short_bone``, ``speed``), ``track_resets`` (a body's stamps went backwards),
+    ``tracks_expired`` (body ids forgotten after ``track_timeout``), ``published``
+    (messages), ``lost`` and ``loss_untracked`` (below).
 
 Lost messages (marker input): the subscription callback takes rclpy's message info; gaps in
 its ``publication_sequence_number`` count the messages published but never received - lost on
@@ -41,8 +44,17 @@ Processing (``hacoll_ros.core.skeleton.SkeletonIngestor``): a body whose ``frame
 ``camera_frame`` is transformed by the static camera -> workspace extrinsic (``camera_xyz`` and
 ``camera_rpy``, or ``camera_quat`` when set; defaults from the scene file's ``camera:``); a body
 already in the workspace frame passes untransformed; any other frame is rejected. Bodies with
-NaN/inf, missing required joints or impossible bone lengths are rejected and counted, with a
-throttled warning; the good bodies of the same message still flow.
+inf or huge coordinates, required joints absent from the message, a too long bone, or no
+body-model link left are rejected and counted, with a throttled warning; the good bodies of
+the same message still flow. Single bad joints only drop themselves (and the body-model links
+that need them), counted in ``joints_dropped``: a joint with a NaN coordinate (how a
+PoseArray marks one joint missing), a confidence below ``min_confidence`` (profiles that
+declare one, e.g. ``config/skeleton_profiles/kinect_v2_tracking_state.yaml``; such a
+``marker_profile`` makes the node read MarkerArrays with rclpy, as the CDR reader has no
+``color.a``), the distal joint of a bone shorter than ``min_bone_length`` (a 2 mm finger
+bone), and a joint faster than ``max_joint_speed`` since its last accepted position in the
+same body id (the first frame of a body id is taken as it is; see
+``hacoll_ros.core.skeleton.JointTracks``).
 
 Parameters: see :data:`STATIC_PARAMS` and :func:`scene_params` (``ros2 param describe``).
 """
@@ -125,6 +137,15 @@ STATIC_PARAMS = (
               constraints='> min_bone_length'),
     ParamSpec('max_abs_coordinate', 100.0, 'largest plausible |coordinate| of a joint, m',
               check=positive),
+    ParamSpec('min_confidence', 0.5, 'joints whose confidence (profiles that declare one) is '
+              'below this are dropped; 0.5 keeps Kinect v2 inferred joints, 1.0 drops them',
+              check=lambda v: None if 0.0 <= v <= 1.0 else 'must be in [0, 1]',
+              constraints='0 <= value <= 1'),
+    ParamSpec('max_joint_speed', 5.0, 'fastest plausible joint speed, m/s: a joint that moved '
+              'faster since its last accepted position in the same body id is dropped; 0 = off',
+              check=non_negative),
+    ParamSpec('track_timeout', 1.0, 'a body id not seen for this long (message stamps) is '
+              'forgotten; its next frame starts a new speed track, s', check=positive),
     ParamSpec('reject_outside_grid', False, 'reject bodies with no joint inside the grid'),
     ParamSpec('log_throttle', 5.0, 'at most one rejection warning per this many seconds',
               check=positive),
@@ -164,7 +185,10 @@ def build_ingestor(values: Mapping[str, Any], scene: Scene,
     check = SkeletonCheckOptions(required_joints=tuple(values['required_joints']),
                                  min_bone_length=values['min_bone_length'],
                                  max_bone_length=values['max_bone_length'],
-                                 max_abs_coordinate=values['max_abs_coordinate'])
+                                 max_abs_coordinate=values['max_abs_coordinate'],
+                                 min_confidence=values['min_confidence'],
+                                 max_joint_speed=values['max_joint_speed'],
+                                 track_timeout=values['track_timeout'])
     if values['camera_quat']:
         T = transform_from_xyz_quat(values['camera_xyz'], values['camera_quat'])
     else:
@@ -197,6 +221,10 @@ class SkeletonIngestNode(Node):
             qos = copy.copy(SENSOR_QOS)
             qos.depth = int(self.params['queue_depth'])
             raw = bool(self.params['raw_markers'])
+            if raw and self._ingestors['marker_profile'].profile.has_confidence:
+                raw = False     # the CDR reader has no color.a: decode the whole message
+                self.get_logger().info('marker_profile declares a confidence: reading '
+                                       'MarkerArrays with rclpy (raw_markers ignored)')
             self._marker_sub = self.create_subscription(
                 MarkerArray, self.params['marker_topic'],
                 self._on_raw_markers if raw else self._on_markers, qos, raw=raw)
@@ -291,7 +319,9 @@ class SkeletonIngestNode(Node):
         s = self._ingestors['marker_profile'].stats
         return {**self._counts, **self._gaps.stats(),
                 'empty_messages': s.empty_messages, 'accepted': s.accepted,
-                'rejected': dict(s.rejected), 'total_rejected': s.total_rejected}
+                'rejected': dict(s.rejected), 'total_rejected': s.total_rejected,
+                'joints_dropped': dict(s.joints_dropped), 'track_resets': s.track_resets,
+                'tracks_expired': s.tracks_expired}
 
     def _publish_stats(self) -> None:
         if not self._stats_dirty:

@@ -160,10 +160,11 @@ def test_bad_frames_rejected_and_counted_while_good_ones_flow(ingest):
     long_bone = cam.copy()
     long_bone[JOINT_INDEX['hand_right']] += [1.5, 0.0, 0.0]
     before = dict(probe.stats['rejected'])
+    dropped0 = probe.stats['joints_dropped']['non_finite']
     accepted0, empty0 = probe.stats['accepted'], probe.stats['empty_messages']
     n0 = len(probe.out)
     sequence = [
-        (marker_array({1: nan}, 'cam', 10), None),
+        (marker_array({1: nan}, 'cam', 10), 10),    # a NaN joint drops only that joint
         (marker_array({1: cam}, 'cam', 11), 11),
         (marker_array({1: cam}, 'some_other_frame', 12), None),
         (marker_array({1: cam}, 'cam', 13, skip={(1, JOINT_INDEX['head'])}), None),
@@ -178,23 +179,33 @@ def test_bad_frames_rejected_and_counted_while_good_ones_flow(ingest):
     assert probe.settle(n0 + len(expected_stamps)) == n0 + len(expected_stamps)
     out = probe.out[n0:]
     assert [stamp_to_ns(m.header.stamp) for m in out] == expected_stamps
-    for m in out:
+    elbow = JOINT_INDEX['elbow_left']
+    for m, bodies_in in zip(out, ([1], [1], [1, 2])):
         bodies = cloud_to_skeletons(m)
-        assert list(bodies) == [1]  # body 2 of the mixed message was dropped
-        np.testing.assert_allclose(bodies[1], good, atol=1e-5)
-    spin_until(probe.node, lambda: probe.stats['accepted'] == accepted0 + 2, 3.0)
+        assert sorted(bodies) == bodies_in
+        for body_id, joints in bodies.items():
+            kept = np.ones(len(good), bool)
+            if (stamp_to_ns(m.header.stamp), body_id) in ((10, 1), (16, 2)):
+                kept[elbow] = False
+            assert np.all(np.isnan(joints[~kept]))
+            np.testing.assert_allclose(joints[kept], good[kept], atol=1e-5)
+    spin_until(probe.node, lambda: probe.stats['accepted'] == accepted0 + 4, 3.0)
     stats = probe.stats
     delta = {k: stats['rejected'][k] - before[k] for k in before}
-    assert delta == {'non_finite': 3, 'wrong_frame': 1, 'missing_joints': 1, 'bone_length': 1,
-                     'empty': 0, 'outside_grid': 0}
+    assert delta == {'non_finite': 1, 'wrong_frame': 1, 'missing_joints': 1, 'bone_length': 1,
+                     'empty': 0, 'outside_grid': 0, 'no_links': 0, 'no_confidence': 0}
+    assert stats['joints_dropped']['non_finite'] - dropped0 == 2
     assert stats['empty_messages'] - empty0 == 1
-    assert stats['accepted'] - accepted0 == 2
+    assert stats['accepted'] - accepted0 == 4
 
 
 def test_bad_parameters_refused_with_reason(ingest, ros_node):
     probe, _, _ = ingest
     cases = {
         'max_bone_length': (-1.0, 'max_bone_length'),
+        'max_joint_speed': (-1.0, 'max_joint_speed'),
+        'min_confidence': (1.5, 'min_confidence'),
+        'track_timeout': (0.0, 'track_timeout'),
         'min_bone_length': (0.9, 'bone lengths'),
         'camera_quat': ([0.0, 0.0, 0.0, 0.0], 'non-zero'),
         'camera_xyz': ([1.0, 2.0], '3 finite'),
@@ -243,7 +254,8 @@ def test_burst_is_received_or_counted_lost(tmp_path, ros_node, raw, depth, rate)
     params = write_params(tmp_path, name, {
         'scene_file': str(_scene(tmp_path)), 'marker_topic': 'burst_in', 'pose_topic': '',
         'output_topic': '/burst/skeleton', 'queue_depth': depth, 'raw_markers': raw,
-        'stats_period': 0.05})
+        'stats_period': 0.05,
+        'max_joint_speed': 0.0})  # the frames are unrelated random people 1 ns apart
     log = tmp_path / 'burst.log'
     proc = start_node('skeleton_ingest', '-r', f'__node:={name}', params_file=params,
                       log_path=log)
@@ -294,3 +306,63 @@ def test_malformed_bytes_are_counted_and_good_frames_still_flow(ingest):
     assert probe.settle(n0 + 1) == n0 + 1
     assert stamp_to_ns(probe.out[-1].header.stamp) == 4242
     assert proc.poll() is None, log.read_text()
+
+
+def _pose_array(positions, frame, stamp_ns):
+    msg = PoseArray()
+    msg.header.frame_id = frame
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    for p in positions:
+        pose = Pose()
+        pose.position.x, pose.position.y, pose.position.z = (float(v) for v in p)
+        pose.orientation.w = 1.0
+        msg.poses.append(pose)
+    return msg
+
+
+def test_pose_array_nan_joint_is_published_missing_and_counted(ingest):
+    probe, _, _ = ingest
+    profile = get_profile('openni')
+    world = plausible_skeleton(np.random.default_rng(6), [0.1, 0.3, 0.0])
+    canon = np.asarray(profile.canonical_index)
+    cam = _world_to_cam(world[canon])
+    cam[profile.joints.index('left_elbow')] = np.nan          # the tracker lost this joint
+    dropped0, accepted0 = probe.stats['joints_dropped']['non_finite'], probe.stats['accepted']
+    n0 = len(probe.out)
+    probe.send(probe.poses, _pose_array(cam, 'cam', 50_000_000_000))
+    assert probe.settle(n0 + 1) == n0 + 1
+    out = cloud_to_skeletons(probe.out[-1])[0]
+    provided = set(np.flatnonzero(~np.isnan(out).any(axis=1)).tolist())
+    assert provided == set(canon.tolist()) - {JOINT_INDEX['elbow_left']}
+    kept = [i for i in canon if i != JOINT_INDEX['elbow_left']]
+    np.testing.assert_allclose(out[kept], world[kept], atol=1e-5)
+    assert spin_until(probe.node, lambda: probe.stats['accepted'] == accepted0 + 1, 3.0)
+    assert probe.stats['joints_dropped']['non_finite'] - dropped0 == 1
+
+
+def test_max_joint_speed_parameter_takes_effect(ingest, ros_node):
+    probe, _, _ = ingest
+    world = plausible_skeleton(np.random.default_rng(7), [0.0, 0.2, 0.1])
+    moved = world.copy()
+    hand = JOINT_INDEX['hand_left']
+    moved[hand] += [0.0, 0.0, 0.2]                  # 0.2 m in 0.1 s: 2 m/s
+    t0 = 200_000_000_000
+
+    def send_pair(t, expect_hand):
+        speed0 = probe.stats['joints_dropped']['speed']
+        n0 = len(probe.out)
+        probe.send(probe.markers, marker_array({9: _world_to_cam(world)}, 'cam', t))
+        probe.send(probe.markers, marker_array({9: _world_to_cam(moved)}, 'cam', t + 10 ** 8))
+        assert probe.settle(n0 + 2) == n0 + 2
+        out = cloud_to_skeletons(probe.out[-1])[9]
+        assert np.isnan(out[hand]).any() != expect_hand
+        assert spin_until(probe.node, lambda: probe.stats['joints_dropped']['speed']
+                          == speed0 + (0 if expect_hand else 1), 3.0)
+
+    assert get_parameter(ros_node, 'skeleton_ingest', 'max_joint_speed') == 5.0
+    send_pair(t0, expect_hand=True)                 # 2 m/s is plausible at 5 m/s
+    result, = set_parameters(ros_node, 'skeleton_ingest', {'max_joint_speed': 0.5})
+    assert result.successful, result.reason
+    send_pair(t0 + 5 * 10 ** 9, expect_hand=False)  # at 0.5 m/s the hand is dropped
+    result, = set_parameters(ros_node, 'skeleton_ingest', {'max_joint_speed': 5.0})
+    assert result.successful, result.reason
