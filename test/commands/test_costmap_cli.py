@@ -48,8 +48,8 @@ def camera_transform(scene):
 def bad_messages(scene, cam_frame, T_inv):
     """(kind, message) pairs that build-map must reject and count."""
     s = apply_transform(T_inv, world_frames(scene)[0])
-    nan = s.copy()
-    nan[JOINT_INDEX['elbow_left'], 0] = np.nan
+    nan = s.copy()       # inf rejects the body (a NaN joint would only drop that joint)
+    nan[JOINT_INDEX['elbow_left'], 0] = np.inf
     long = s.copy()
     long[JOINT_INDEX['knee_left']] += [0, 0, 2.0]
     return [('wrong_frame', marker_array({0: s}, 'some_other_frame', 1)),
@@ -243,7 +243,9 @@ def test_raw_path_fallbacks_and_other_type_hash(tmp_path):
     T, cam_frame = camera_transform(scene)
     T_inv = np.linalg.inv(T)
     worlds = world_frames(scene)[:3]
-    good = [serialize_message(marker_array({1: apply_transform(T_inv, w)}, cam_frame, k + 1))
+    # header stamps 33 ms apart (a tracker's rate: the joint speed check sees a person)
+    good = [serialize_message(marker_array({1: apply_transform(T_inv, w)}, cam_frame,
+                                           (k + 1) * 33_000_000))
             for k, w in enumerate(worlds)]
     path = tmp_path / 'odd_bag'
     with BagWriter(path) as w:
