@@ -13,9 +13,15 @@ skeleton_ingest:
     raw_markers: true                # decode MarkerArray CDR directly (13x faster than rclpy)
     required_joints: [neck, head, shoulder_left, elbow_left, hand_left, shoulder_right,
                       elbow_right, hand_right]
-    min_bone_length: 0.01            # m
-    max_bone_length: 0.8             # m
+    min_bone_length: 0.01            # m; a shorter bone drops its distal joint
+    max_bone_length: 0.8             # m; a longer bone rejects the body
     max_abs_coordinate: 100.0        # m
+    # Noisy joints are dropped one by one (counted in ~/stats joints_dropped), not the body;
+    # see config/skeleton_profiles/README.md.
+    min_confidence: 0.5              # [0, 1]; profiles with a confidence (Kinect v2 states:
+                                     # 0.5 keeps inferred joints, 1.0 drops them)
+    max_joint_speed: 5.0             # m/s since the joint's last accepted position; 0 = off
+    track_timeout: 1.0               # s (message stamps) until an unseen body id is forgotten
     reject_outside_grid: false
     log_throttle: 5.0                # s between rejection warnings
     stats_period: 1.0                # s, ~/stats

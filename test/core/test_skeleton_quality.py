@@ -253,3 +253,34 @@ def test_profile_confidence_declaration_errors(tmp_path):
         profile_from_mapping({'base': 'kinect_v2', 'joints': joints})
     with pytest.raises(ConfigError, match='unknown skeleton profile keys'):
         profile_from_mapping({'joints': joints, 'confidance': {}})
+
+
+def test_documented_extrinsics():
+    """The rpy / quat formulas of config/skeleton_profiles/README.md, per source's axes."""
+    from scipy.spatial.transform import Rotation
+    from hacoll_ros.core.skeleton import rotation_from_quat, rotation_from_rpy
+    text = (REPO / 'config' / 'skeleton_profiles' / 'README.md').read_text()
+    # camera axes (x, y, z) in the body convention (x forward, y left, z up) of each source
+    axes = {'azure': np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0]], float).T,   # right down fwd
+            'kinect_v2': np.array([[0, 1, 0], [0, 0, 1], [1, 0, 0]], float).T}  # left up fwd
+    for psi, theta in ((0.0, 0.0), (0.7, 0.3), (2.5, 0.1), (-1.0, 0.5)):
+        look = Rotation.from_euler('ZY', [psi, theta]).as_matrix()  # heading psi, theta down
+        np.testing.assert_allclose(rotation_from_rpy([-(np.pi / 2 + theta), 0, psi - np.pi / 2]),
+                                   look @ axes['azure'], atol=1e-12)
+        np.testing.assert_allclose(rotation_from_rpy([np.pi / 2 + theta, 0, psi + np.pi / 2]),
+                                   look @ axes['kinect_v2'], atol=1e-12)
+        np.testing.assert_allclose(rotation_from_rpy([0, theta, psi]), look, atol=1e-12)
+    assert 'rpy: [-(pi/2 + theta), 0, psi - pi/2]' in text
+    assert 'rpy: [pi/2 + theta, 0, psi + pi/2]' in text
+    assert 'rpy: [0, theta, psi]' in text
+    np.testing.assert_allclose(rotation_from_quat([0.5, -0.5, 0.5, -0.5]), axes['azure'],
+                               atol=1e-12)
+    np.testing.assert_allclose(rotation_from_quat([0.5, 0.5, 0.5, 0.5]), axes['kinect_v2'],
+                               atol=1e-12)
+    np.testing.assert_allclose(rotation_from_rpy([-1.9199, 0, -1.5708]),
+                               Rotation.from_euler('ZY', [0, np.deg2rad(20)]).as_matrix()
+                               @ axes['azure'], atol=1e-4)
+    # openni_tracker: setEulerZYX(pi/2, 0, pi/2) applied to (-X, Y, Z) gives (Z, -X, Y)
+    X, Y, Z = 0.3, 1.2, 2.5
+    np.testing.assert_allclose(Rotation.from_euler('ZYX', [np.pi / 2, 0, np.pi / 2]).apply(
+        [-X, Y, Z]), [Z, -X, Y], atol=1e-12)
