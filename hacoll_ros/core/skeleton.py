@@ -92,11 +92,20 @@ LINK_ENDS: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...] = (
 )
 
 
-def _resolve_end(usable: np.ndarray, names: tuple[str, ...]) -> int:
-    for name in names:
-        if usable[JOINT_INDEX[name]]:
-            return JOINT_INDEX[name]
+_LINK_END_INDEX = tuple((tuple(JOINT_INDEX[j] for j in a), tuple(JOINT_INDEX[j] for j in b))
+                        for _, a, b in LINK_ENDS)
+
+
+def _resolve_end(usable: list, candidates: tuple[int, ...]) -> int:
+    for i in candidates:
+        if usable[i]:
+            return i
     return -1
+
+
+def _link_formed(usable: list, ends: tuple[tuple[int, ...], tuple[int, ...]]) -> bool:
+    a, b = _resolve_end(usable, ends[0]), _resolve_end(usable, ends[1])
+    return a >= 0 and b >= 0 and a != b
 
 
 def formed_links(usable: np.ndarray) -> np.ndarray:
@@ -109,12 +118,14 @@ def formed_links(usable: np.ndarray) -> np.ndarray:
         (32,) bool, canonical joints with a usable position.
 
     """
-    use = np.asarray(usable, dtype=bool).reshape(NUM_JOINTS)
-    out = np.zeros(len(LINK_ENDS), dtype=bool)
-    for n, (_, ends_a, ends_b) in enumerate(LINK_ENDS):
-        a, b = _resolve_end(use, ends_a), _resolve_end(use, ends_b)
-        out[n] = a >= 0 and b >= 0 and a != b
-    return out
+    use = np.asarray(usable, dtype=bool).reshape(NUM_JOINTS).tolist()
+    return np.array([_link_formed(use, ends) for ends in _LINK_END_INDEX], dtype=bool)
+
+
+def has_link(usable: np.ndarray) -> bool:
+    """Return whether any link of :data:`LINK_ENDS` is formed (:func:`formed_links`)."""
+    use = np.asarray(usable, dtype=bool).reshape(NUM_JOINTS).tolist()
+    return any(_link_formed(use, ends) for ends in _LINK_END_INDEX)
 
 
 #: Where a profile's per-joint confidence comes from (see :class:`SkeletonProfile`).
@@ -495,6 +506,11 @@ class SkeletonCheckOptions:
                            np.array([JOINT_INDEX[j] for j in req], dtype=np.intp))
 
 
+#: Joint drop reasons in code order (see :attr:`SkeletonAssessment.dropped`).
+JOINT_DROP_REASONS: tuple[JointDropReason, ...] = tuple(JointDropReason)
+_DROP_CODE = {r: k + 1 for k, r in enumerate(JOINT_DROP_REASONS)}
+
+
 @dataclass(frozen=True, eq=False)
 class SkeletonAssessment:
     """
@@ -505,9 +521,10 @@ class SkeletonAssessment:
     reason
         Why the whole body is rejected, or None.
     usable
-        (32,) bool, joints kept (delivered and not dropped).
+        (32,) bool, joints kept (delivered and not dropped); all False when rejected.
     dropped
-        (32,) object: the :class:`JointDropReason` of each dropped joint, else None.
+        (32,) int8: 0 for a joint not dropped, else 1 + the index of its
+        :class:`JointDropReason` in :data:`JOINT_DROP_REASONS`.
 
     """
 
@@ -517,11 +534,12 @@ class SkeletonAssessment:
 
     def drop_counts(self) -> dict[str, int]:
         """Count the dropped joints by reason (counter keys)."""
-        out = {r.value: 0 for r in JointDropReason}
-        for r in self.dropped:
-            if r is not None:
-                out[r.value] += 1
-        return out
+        n = np.bincount(self.dropped, minlength=len(JOINT_DROP_REASONS) + 1)
+        return {r.value: int(n[k + 1]) for k, r in enumerate(JOINT_DROP_REASONS)}
+
+    def dropped_joints(self, reason: JointDropReason) -> np.ndarray:
+        """(32,) bool: the joints dropped for ``reason``."""
+        return self.dropped == _DROP_CODE[reason]
 
 
 def assess_skeleton(canonical: np.ndarray, provided: np.ndarray | None = None,
@@ -560,46 +578,52 @@ def assess_skeleton(canonical: np.ndarray, provided: np.ndarray | None = None,
         prov = np.asarray(provided, dtype=bool).reshape(-1)
         if prov.shape != (NUM_JOINTS,):
             raise SkeletonError(f'provided mask must be ({NUM_JOINTS},), got {prov.shape}')
-    dropped = np.full(NUM_JOINTS, None, dtype=object)
+    dropped = np.zeros(NUM_JOINTS, dtype=np.int8)
     usable = prov.copy()
-
-    def done(reason: RejectReason | None) -> SkeletonAssessment:
-        return SkeletonAssessment(reason, usable if reason is None else
-                                  np.zeros(NUM_JOINTS, dtype=bool), dropped)
-
-    if not prov.any():
-        return done(RejectReason.EMPTY)
-    given = skel[prov]
-    with np.errstate(invalid='ignore'):
-        if np.any(np.isinf(given)) or np.any(np.abs(given) > opts.max_abs_coordinate):
-            return done(RejectReason.NON_FINITE)
-    if not np.all(prov[opts._required_index]):
-        return done(RejectReason.MISSING_JOINTS)
-    nan = usable & np.any(np.isnan(skel), axis=1)
-    dropped[nan] = JointDropReason.NON_FINITE
+    reason = _body_reason(skel, prov, opts)
+    if reason is not None:
+        return SkeletonAssessment(reason, np.zeros(NUM_JOINTS, dtype=bool), dropped)
+    nan = usable & np.isnan(skel).any(axis=1)
+    dropped[nan] = _DROP_CODE[JointDropReason.NON_FINITE]
     usable &= ~nan
     if confidence is not None:
         conf = np.asarray(confidence, dtype=float).reshape(-1)
         if conf.shape != (NUM_JOINTS,):
             raise SkeletonError(f'confidence must be ({NUM_JOINTS},), got {conf.shape}')
         low = usable & ~(conf >= opts.min_confidence)
-        dropped[low] = JointDropReason.LOW_CONFIDENCE
+        dropped[low] = _DROP_CODE[JointDropReason.LOW_CONFIDENCE]
         usable &= ~low
     both = usable[_BONE_INDEX[:, 0]] & usable[_BONE_INDEX[:, 1]]
     length = np.full(len(BONES), np.nan)
     if both.any():
         ends = _BONE_INDEX[both]
         length[both] = np.linalg.norm(skel[ends[:, 1]] - skel[ends[:, 0]], axis=1)
-        if np.any(length[both] > opts.max_bone_length):
-            return done(RejectReason.BONE_LENGTH)
+        if length[both].max() > opts.max_bone_length:
+            return SkeletonAssessment(RejectReason.BONE_LENGTH,
+                                      np.zeros(NUM_JOINTS, dtype=bool), dropped)
         for k in np.flatnonzero(both & (length < opts.min_bone_length)):   # parents first
             parent, child = _BONE_INDEX[k]
             if usable[parent] and usable[child]:
                 usable[child] = False
-                dropped[child] = JointDropReason.SHORT_BONE
-    if not formed_links(usable).any():
-        return done(RejectReason.NO_LINKS)
-    return done(None)
+                dropped[child] = _DROP_CODE[JointDropReason.SHORT_BONE]
+    if not has_link(usable):
+        return SkeletonAssessment(RejectReason.NO_LINKS, np.zeros(NUM_JOINTS, dtype=bool),
+                                  dropped)
+    return SkeletonAssessment(None, usable, dropped)
+
+
+def _body_reason(skel: np.ndarray, prov: np.ndarray,
+                 opts: SkeletonCheckOptions) -> RejectReason | None:
+    """EMPTY, NON_FINITE or MISSING_JOINTS of a whole body (see :func:`assess_skeleton`)."""
+    if not prov.any():
+        return RejectReason.EMPTY
+    given = skel[prov]
+    with np.errstate(invalid='ignore'):
+        if np.isinf(given).any() or (np.abs(given) > opts.max_abs_coordinate).any():
+            return RejectReason.NON_FINITE
+    if not prov[opts._required_index].all():
+        return RejectReason.MISSING_JOINTS
+    return None
 
 
 def check_skeleton(canonical: np.ndarray, provided: np.ndarray | None = None,
@@ -919,7 +943,7 @@ class SkeletonIngestor:
                 return self._reject(RejectReason.NO_CONFIDENCE)
             conf = self.profile.confidence_to_canonical(body.confidence)
         result = assess_skeleton(canon, prov, self.check, conf)
-        self._count_drops(result.dropped)
+        self._count_drops(result)
         if result.reason is not None:
             return self._reject(result.reason)
         prov = result.usable
@@ -932,7 +956,7 @@ class SkeletonIngestor:
             self.stats.joints_dropped[JointDropReason.SPEED.value] += int(fast.sum())
             prov = prov & ~fast
             canon[fast] = np.nan
-            if not formed_links(prov).any():
+            if not has_link(prov):
                 return self._reject(RejectReason.NO_LINKS)
         if self.grid is not None:
             _, inside = self.grid.index(canon[prov])
@@ -942,10 +966,10 @@ class SkeletonIngestor:
         self.stats.accepted += 1
         return IngestedSkeleton(int(body.body_id), int(body.stamp_ns), canon, prov)
 
-    def _count_drops(self, dropped: np.ndarray) -> None:
-        for r in dropped:
-            if r is not None:
-                self.stats.joints_dropped[r.value] += 1
+    def _count_drops(self, result: SkeletonAssessment) -> None:
+        if result.dropped.any():
+            for key, n in result.drop_counts().items():
+                self.stats.joints_dropped[key] += n
 
     def _joint_tracks(self) -> JointTracks:
         """Return the speed-check state, (re)built when the check options changed."""
