@@ -466,13 +466,24 @@ class SkeletonCheckOptions:
 
     """
 
-    required_joints: tuple[str, ...] = CORE_JOINTS
-    min_bone_length: float = 0.01
-    max_bone_length: float = 0.8
+    # metadata['help']: the one-line help of the generated build-map flag
+    required_joints: tuple[str, ...] = field(default=CORE_JOINTS, metadata={
+        'help': 'canonical joints the message must deliver (else missing_joints), comma '
+                'separated'})
+    min_bone_length: float = field(default=0.01, metadata={
+        'help': 'shortest plausible bone, m: a shorter bone drops its distal joint '
+                '(joints_dropped short_bone)'})
+    max_bone_length: float = field(default=0.8, metadata={
+        'help': 'longest plausible bone, m: a longer bone rejects the body (bone_length)'})
     max_abs_coordinate: float = 100.0
-    min_confidence: float = 0.5
-    max_joint_speed: float = 5.0
-    track_timeout: float = 1.0
+    min_confidence: float = field(default=0.5, metadata={
+        'help': 'joints below this confidence (profiles that declare one) are dropped; 0.5 '
+                'keeps Kinect v2 inferred joints, 1.0 drops them'})
+    max_joint_speed: float = field(default=5.0, metadata={
+        'help': 'fastest plausible joint speed, m/s, since its last accepted position in '
+                'the same body id (joints_dropped speed); 0 = off'})
+    track_timeout: float = field(default=1.0, metadata={
+        'help': 'a body id unseen this long (message stamps, s) starts a new speed track'})
 
     def __post_init__(self) -> None:
         req = tuple(str(j).lower() for j in self.required_joints)
