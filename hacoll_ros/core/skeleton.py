@@ -807,8 +807,12 @@ class JointTracks:
     accepted position and stamp, so a joint dropped for speed is accepted again once
     ``max_joint_speed * dt`` covers the jump. A stamp older than the track's last stamp
     resets the track (``track_resets``); a stamp equal to it is not speed-checked. Tracks
-    not seen for ``track_timeout`` (stamp time) are forgotten (``tracks_expired``).
+    not seen for ``track_timeout`` (stamp time) are forgotten (``tracks_expired``), and so is
+    the least recently updated one when more than ``max_tracks`` body ids are live.
     """
+
+    #: Most body ids tracked at once (a flood of ids cannot grow the state without bound).
+    max_tracks = 4096
 
     def __init__(self, max_joint_speed: float, track_timeout: float) -> None:
         self.max_joint_speed = float(max_joint_speed)
@@ -855,12 +859,17 @@ class JointTracks:
             fast[np.flatnonzero(known)[dist > self.max_joint_speed * dt]] = True
         return fast
 
-    def update(self, body_id: int, stamp_ns: int, joints: np.ndarray,
-               usable: np.ndarray) -> None:
+    def update(self, body_id: int, stamp_ns: int, joints: np.ndarray, usable: np.ndarray,
+               stats: IngestStats | None = None) -> None:
         """Store the accepted joints of an accepted body."""
-        track = self._tracks.get(body_id)
+        track = self._tracks.pop(body_id, None)         # re-inserted: most recent last
         if track is None:
-            track = self._tracks[body_id] = _Track()
+            track = _Track()
+            while len(self._tracks) >= self.max_tracks:
+                del self._tracks[next(iter(self._tracks))]
+                if stats is not None:
+                    stats.tracks_expired += 1
+        self._tracks[body_id] = track
         track.stamp_ns = max(track.stamp_ns, int(stamp_ns))
         track.positions[usable] = joints[usable]
         track.joint_stamp_ns[usable] = int(stamp_ns)
@@ -973,7 +982,7 @@ class SkeletonIngestor:
             _, inside = self.grid.index(canon[prov])
             if not inside.any():
                 return self._reject(RejectReason.OUTSIDE_GRID)
-        tracks.update(int(body.body_id), int(body.stamp_ns), canon, prov)
+        tracks.update(int(body.body_id), int(body.stamp_ns), canon, prov, self.stats)
         self.stats.accepted += 1
         return IngestedSkeleton(int(body.body_id), int(body.stamp_ns), canon, prov)
 

@@ -284,3 +284,14 @@ def test_documented_extrinsics():
     X, Y, Z = 0.3, 1.2, 2.5
     np.testing.assert_allclose(Rotation.from_euler('ZYX', [np.pi / 2, 0, np.pi / 2]).apply(
         [-X, Y, Z]), [Z, -X, Y], atol=1e-12)
+
+
+def test_track_count_is_bounded():
+    ing = SkeletonIngestor(get_profile('azure_kinect'))
+    tracks = ing._joint_tracks()
+    tracks.max_tracks = 8
+    skel = neutral_skeleton()
+    for body_id in range(20):                       # 20 ids within one track_timeout
+        assert isinstance(ing.ingest_body(body(skel, 1_000_000_000, body_id=body_id)),
+                          IngestedSkeleton)
+    assert len(tracks) == 8 and ing.stats.tracks_expired == 12
