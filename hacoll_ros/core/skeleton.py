@@ -66,6 +66,72 @@ CORE_JOINTS: tuple[str, ...] = (
 )
 
 
+#: The 24 links of the body model (:mod:`hacoll_ros.core.body_model`) as (name, end a, end b);
+#: an end lists the canonical joint and the fallbacks taken, in order, when it is not usable.
+LINK_ENDS: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...] = (
+    ('abdomen', ('pelvis',), ('spine_navel',)),
+    ('chest', ('spine_navel',), ('spine_chest', 'neck')),
+    ('neck', ('spine_chest',), ('neck',)),
+    ('head', ('neck',), ('head',)),
+) + tuple(
+    item for side in ('left', 'right') for item in (
+        (f'clavicle_{side}', ('spine_chest',), (f'clavicle_{side}',)),
+        (f'shoulder_{side}', (f'clavicle_{side}', 'spine_chest', 'neck'), (f'shoulder_{side}',)),
+        (f'upper_arm_{side}', (f'shoulder_{side}',), (f'elbow_{side}',)),
+        (f'forearm_{side}', (f'elbow_{side}',), (f'wrist_{side}', f'hand_{side}')),
+        (f'hand_{side}', (f'wrist_{side}',), (f'hand_{side}',)),
+        (f'fingers_{side}', (f'hand_{side}',), (f'handtip_{side}',)),
+    )
+) + tuple(
+    item for side in ('left', 'right') for item in (
+        (f'hip_{side}', ('pelvis', 'spine_navel'), (f'hip_{side}',)),
+        (f'thigh_{side}', (f'hip_{side}',), (f'knee_{side}',)),
+        (f'shank_{side}', (f'knee_{side}',), (f'ankle_{side}', f'foot_{side}')),
+        (f'foot_{side}', (f'ankle_{side}',), (f'foot_{side}',)),
+    )
+)
+
+
+_LINK_END_INDEX = tuple((tuple(JOINT_INDEX[j] for j in a), tuple(JOINT_INDEX[j] for j in b))
+                        for _, a, b in LINK_ENDS)
+
+
+def _resolve_end(usable: list, candidates: tuple[int, ...]) -> int:
+    for i in candidates:
+        if usable[i]:
+            return i
+    return -1
+
+
+def _link_formed(usable: list, ends: tuple[tuple[int, ...], tuple[int, ...]]) -> bool:
+    a, b = _resolve_end(usable, ends[0]), _resolve_end(usable, ends[1])
+    return a >= 0 and b >= 0 and a != b
+
+
+def formed_links(usable: np.ndarray) -> np.ndarray:
+    """
+    (24,) bool: the links of :data:`LINK_ENDS` whose two ends (or fallbacks) are usable.
+
+    Parameters
+    ----------
+    usable
+        (32,) bool, canonical joints with a usable position.
+
+    """
+    use = np.asarray(usable, dtype=bool).reshape(NUM_JOINTS).tolist()
+    return np.array([_link_formed(use, ends) for ends in _LINK_END_INDEX], dtype=bool)
+
+
+def has_link(usable: np.ndarray) -> bool:
+    """Return whether any link of :data:`LINK_ENDS` is formed (:func:`formed_links`)."""
+    use = np.asarray(usable, dtype=bool).reshape(NUM_JOINTS).tolist()
+    return any(_link_formed(use, ends) for ends in _LINK_END_INDEX)
+
+
+#: Where a profile's per-joint confidence comes from (see :class:`SkeletonProfile`).
+CONFIDENCE_SOURCES: tuple[str, ...] = ('none', 'marker_alpha')
+
+
 # -- profiles -------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SkeletonProfile:
@@ -80,14 +146,37 @@ class SkeletonProfile:
         Source joint names in source order (the PoseArray order, or marker id % 100).
     canonical_index
         Canonical index (into :data:`CANONICAL_JOINTS`) of each source joint; -1 = none.
+    confidence_source
+        Where the decoders read a per-joint confidence: ``'none'`` (the source has none: every
+        joint is confident) or ``'marker_alpha'`` (the ``color.a`` of each joint's marker in a
+        MarkerArray; a PoseArray has no such field).
+    confidence_levels
+        Optional ``(raw, confidence)`` pairs mapping the raw values the source writes (e.g. the
+        Kinect v2 TrackingState 0, 1, 2) to a confidence in [0, 1]. A raw value not listed
+        (within 1e-3) gets confidence 0. Empty: the raw value is the confidence (values
+        outside [0, 1] or NaN get 0).
 
     """
 
     name: str
     joints: tuple[str, ...]
     canonical_index: tuple[int, ...]
+    confidence_source: str = 'none'
+    confidence_levels: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self) -> None:
+        if self.confidence_source not in CONFIDENCE_SOURCES:
+            raise ConfigError(f'profile {self.name!r}: confidence source must be one of '
+                              f'{list(CONFIDENCE_SOURCES)}, got {self.confidence_source!r}')
+        try:
+            levels = tuple((float(r), float(c)) for r, c in self.confidence_levels)
+        except (TypeError, ValueError):
+            raise ConfigError(f'profile {self.name!r}: confidence levels must map numbers '
+                              'to numbers') from None
+        if any(not (np.isfinite(r) and 0.0 <= c <= 1.0) for r, c in levels):
+            raise ConfigError(f'profile {self.name!r}: confidence levels map finite raw '
+                              'values to a confidence in [0, 1]')
+        object.__setattr__(self, 'confidence_levels', levels)
         joints = tuple(str(j) for j in self.joints)
         index = tuple(int(i) for i in self.canonical_index)
         if not joints:
@@ -144,6 +233,34 @@ class SkeletonProfile:
         out[..., self._dst, :] = pos[..., self._src, :]
         return out
 
+    @property
+    def has_confidence(self) -> bool:
+        """Return whether the profile declares a per-joint confidence."""
+        return self.confidence_source != 'none'
+
+    def confidence_from_raw(self, raw: np.ndarray) -> np.ndarray:
+        """Map raw per-joint values of the source to confidences in [0, 1] (see the class)."""
+        val = np.asarray(raw, dtype=float)
+        if not self.confidence_levels:
+            ok = np.isfinite(val) & (val >= 0.0) & (val <= 1.0)
+            return np.where(ok, val, 0.0)
+        out = np.zeros(val.shape)
+        for r, c in self.confidence_levels:
+            out[np.abs(val - r) <= 1e-3] = c
+        return out
+
+    def confidence_to_canonical(self, confidence: np.ndarray | None) -> np.ndarray:
+        """Map a source (J,) confidence to canonical (32,); ``None`` = all 1, unmapped = 1."""
+        out = np.ones(NUM_JOINTS)
+        if confidence is None:
+            return out
+        conf = np.asarray(confidence, dtype=float).reshape(-1)
+        if conf.shape != (self.num_joints,):
+            raise SkeletonError(f'profile {self.name} needs ({self.num_joints},) confidences, '
+                                f'got {conf.shape}')
+        out[self._dst] = conf[self._src]
+        return out
+
     def provided_to_canonical(self, provided: np.ndarray) -> np.ndarray:
         """Map a source (J,) or (F, J) provided mask to the canonical (32,) / (F, 32) mask."""
         prov = np.asarray(provided, dtype=bool)
@@ -156,7 +273,8 @@ class SkeletonProfile:
 
 
 def _profile_from_names(name: str, joints: Iterable[str],
-                        canonical: Mapping[str, str | None]) -> SkeletonProfile:
+                        canonical: Mapping[str, str | None],
+                        confidence: Mapping[str, Any] | None = None) -> SkeletonProfile:
     joints = tuple(joints)
     index = []
     for j in joints:
@@ -169,7 +287,18 @@ def _profile_from_names(name: str, joints: Iterable[str],
             raise ConfigError(f'profile {name!r}: joint {j!r} maps to unknown canonical '
                               f'joint {target!r}')
         index.append(JOINT_INDEX[target])
-    return SkeletonProfile(name, joints, tuple(index))
+    conf = dict(confidence or {})
+    unknown = sorted(set(conf) - {'source', 'levels'})
+    if unknown:
+        raise ConfigError(f'profile {name!r}: unknown confidence keys {unknown} '
+                          '(use source, levels)')
+    levels = conf.get('levels') or {}
+    if not isinstance(levels, Mapping):
+        raise ConfigError(f'profile {name!r}: confidence levels must map raw values to '
+                          'confidences in [0, 1]')
+    return SkeletonProfile(name, joints, tuple(index),
+                           confidence_source=str(conf.get('source', 'none')),
+                           confidence_levels=tuple(levels.items()))
 
 
 _AZURE = SkeletonProfile('azure_kinect', CANONICAL_JOINTS, tuple(range(NUM_JOINTS)))
@@ -220,10 +349,29 @@ def profile_from_mapping(cfg: Mapping[str, Any], default_name: str = 'custom'
     Build a profile from ``{name, joints: [...], canonical: {source: canonical}}``.
 
     A source joint missing from ``canonical`` (or mapped to null) has no canonical counterpart;
-    when ``canonical`` is absent, joints are matched by (lower-case) canonical name.
+    when ``canonical`` is absent, joints are matched by (lower-case) canonical name. An
+    optional ``confidence: {source: marker_alpha, levels: {raw: confidence}}`` declares a
+    per-joint confidence (see :class:`SkeletonProfile`). ``base: kinect_v2`` (a built-in
+    profile name) takes the joints and canonical mapping of that profile (then ``joints`` and
+    ``canonical`` must not be given), e.g. to add a confidence declaration to it.
     """
     if not isinstance(cfg, Mapping):
         raise ConfigError('a skeleton profile must be a mapping')
+    unknown = sorted(set(cfg) - {'name', 'joints', 'canonical', 'confidence', 'base'})
+    if unknown:
+        raise ConfigError(f'unknown skeleton profile keys {unknown} '
+                          '(use name, joints, canonical, confidence, base)')
+    if cfg.get('base') is not None:
+        base = BUILTIN_PROFILES.get(str(cfg['base']))
+        if base is None:
+            raise ConfigError(f'profile base must be one of {sorted(BUILTIN_PROFILES)}, '
+                              f'got {cfg["base"]!r}')
+        if 'joints' in cfg or 'canonical' in cfg:
+            raise ConfigError('a profile with `base` takes its joints and canonical mapping '
+                              'from it: remove `joints` and `canonical`')
+        cfg = {**cfg, 'joints': list(base.joints),
+               'canonical': {j: (CANONICAL_JOINTS[i] if i >= 0 else None)
+                             for j, i in zip(base.joints, base.canonical_index)}}
     joints = cfg.get('joints')
     if not isinstance(joints, (list, tuple)) or not joints:
         raise ConfigError('a skeleton profile needs a non-empty list `joints`')
@@ -235,8 +383,11 @@ def profile_from_mapping(cfg: Mapping[str, Any], default_name: str = 'custom'
     unknown = set(canonical) - {str(j) for j in joints}
     if unknown:
         raise ConfigError(f'profile `canonical` names unknown source joints {sorted(unknown)}')
+    confidence = cfg.get('confidence')
+    if confidence is not None and not isinstance(confidence, Mapping):
+        raise ConfigError('profile `confidence` must be a mapping {source, levels}')
     return _profile_from_names(str(cfg.get('name', default_name)), [str(j) for j in joints],
-                               canonical)
+                               canonical, confidence)
 
 
 def get_profile(name_or_path: str) -> SkeletonProfile:
@@ -264,6 +415,17 @@ class RejectReason(str, enum.Enum):
     BONE_LENGTH = 'bone_length'
     WRONG_FRAME = 'wrong_frame'
     OUTSIDE_GRID = 'outside_grid'
+    NO_LINKS = 'no_links'
+    NO_CONFIDENCE = 'no_confidence'
+
+
+class JointDropReason(str, enum.Enum):
+    """Why one joint of an otherwise usable body was dropped (values are counter keys)."""
+
+    NON_FINITE = 'non_finite'
+    LOW_CONFIDENCE = 'low_confidence'
+    SHORT_BONE = 'short_bone'
+    SPEED = 'speed'
 
 
 @dataclass(frozen=True)
@@ -271,21 +433,57 @@ class SkeletonCheckOptions:
     """
     Validity rules for a canonical skeleton.
 
+    A *delivered* joint is one the message contains (a marker, a pose); a *usable* joint is a
+    delivered joint that survives the per-joint checks (NaN coordinate, confidence, short
+    bone, speed). A dropped joint only removes the body-model links that need it.
+
     Parameters
     ----------
     required_joints
-        Canonical joints a frame must provide.
-    min_bone_length, max_bone_length
-        Allowed length of every bone of :data:`BONES` whose two joints are provided, metres.
+        Canonical joints the message must deliver (else MISSING_JOINTS: the layout does not
+        match the profile). A delivered required joint that is then dropped does not reject.
+    min_bone_length
+        Shortest plausible bone, metres: a bone of :data:`BONES` shorter than this drops its
+        distal (child) joint (counted ``short_bone``), e.g. a 2 mm hand-tip bone drops the
+        hand tip only.
+    max_bone_length
+        Longest plausible bone, metres: a longer bone between two usable joints rejects the
+        whole body (BONE_LENGTH: a wrong profile or garbage).
     max_abs_coordinate
-        Largest allowed absolute coordinate of a joint, metres (catches garbage values).
+        Largest allowed absolute coordinate of a joint, metres; a larger or infinite value
+        rejects the body (NON_FINITE: garbage). A NaN coordinate drops only that joint.
+    min_confidence
+        Joints whose confidence (in [0, 1], from profiles that declare one) is below this are
+        dropped (``low_confidence``). The default 0.5 keeps Kinect v2 *inferred* joints
+        (0.5) and drops *not tracked* ones (0); 1.0 drops inferred joints too; 0 keeps all.
+    max_joint_speed
+        Fastest plausible joint speed, m/s: a joint that moved farther than
+        ``max_joint_speed * dt`` since its last accepted position in the same tracked body is
+        dropped (``speed``). 0 disables the check.
+    track_timeout
+        Seconds (of message stamps) after which a body id not seen is forgotten: its next
+        frame starts a new track (counted ``tracks_expired``).
 
     """
 
-    required_joints: tuple[str, ...] = CORE_JOINTS
-    min_bone_length: float = 0.01
-    max_bone_length: float = 0.8
+    # metadata['help']: the one-line help of the generated build-map flag
+    required_joints: tuple[str, ...] = field(default=CORE_JOINTS, metadata={
+        'help': 'canonical joints the message must deliver (else missing_joints), comma '
+                'separated'})
+    min_bone_length: float = field(default=0.01, metadata={
+        'help': 'shortest plausible bone, m: a shorter bone drops its distal joint '
+                '(joints_dropped short_bone)'})
+    max_bone_length: float = field(default=0.8, metadata={
+        'help': 'longest plausible bone, m: a longer bone rejects the body (bone_length)'})
     max_abs_coordinate: float = 100.0
+    min_confidence: float = field(default=0.5, metadata={
+        'help': 'joints below this confidence (profiles that declare one) are dropped; 0.5 '
+                'keeps Kinect v2 inferred joints, 1.0 drops them'})
+    max_joint_speed: float = field(default=5.0, metadata={
+        'help': 'fastest plausible joint speed, m/s, since its last accepted position in '
+                'the same body id (joints_dropped speed); 0 = off'})
+    track_timeout: float = field(default=1.0, metadata={
+        'help': 'a body id unseen this long (message stamps, s) starts a new speed track'})
 
     def __post_init__(self) -> None:
         req = tuple(str(j).lower() for j in self.required_joints)
@@ -302,14 +500,71 @@ class SkeletonCheckOptions:
         if not mac > 0:
             raise ConfigError('max_abs_coordinate must be > 0 m')
         object.__setattr__(self, 'max_abs_coordinate', mac)
+        conf = float(self.min_confidence)
+        if not 0.0 <= conf <= 1.0:
+            raise ConfigError(f'min_confidence must be in [0, 1], got {self.min_confidence}')
+        object.__setattr__(self, 'min_confidence', conf)
+        speed = float(self.max_joint_speed)
+        if not (np.isfinite(speed) and speed >= 0.0):
+            raise ConfigError(f'max_joint_speed must be >= 0 m/s (0 = off), got '
+                              f'{self.max_joint_speed}')
+        object.__setattr__(self, 'max_joint_speed', speed)
+        timeout = float(self.track_timeout)
+        if not (np.isfinite(timeout) and timeout > 0.0):
+            raise ConfigError(f'track_timeout must be > 0 s, got {self.track_timeout}')
+        object.__setattr__(self, 'track_timeout', timeout)
         object.__setattr__(self, '_required_index',
                            np.array([JOINT_INDEX[j] for j in req], dtype=np.intp))
 
 
-def check_skeleton(canonical: np.ndarray, provided: np.ndarray | None = None,
-                   options: SkeletonCheckOptions | None = None) -> RejectReason | None:
+#: Joint drop reasons in code order (see :attr:`SkeletonAssessment.dropped`).
+JOINT_DROP_REASONS: tuple[JointDropReason, ...] = tuple(JointDropReason)
+_DROP_CODE = {r: k + 1 for k, r in enumerate(JOINT_DROP_REASONS)}
+
+
+@dataclass(frozen=True, eq=False)
+class SkeletonAssessment:
     """
-    Check one canonical skeleton; ``None`` when it is usable.
+    Result of :func:`assess_skeleton`.
+
+    Parameters
+    ----------
+    reason
+        Why the whole body is rejected, or None.
+    usable
+        (32,) bool, joints kept (delivered and not dropped); all False when rejected.
+    dropped
+        (32,) int8: 0 for a joint not dropped, else 1 + the index of its
+        :class:`JointDropReason` in :data:`JOINT_DROP_REASONS`.
+
+    """
+
+    reason: RejectReason | None
+    usable: np.ndarray
+    dropped: np.ndarray
+
+    def drop_counts(self) -> dict[str, int]:
+        """Count the dropped joints by reason (counter keys)."""
+        n = np.bincount(self.dropped, minlength=len(JOINT_DROP_REASONS) + 1)
+        return {r.value: int(n[k + 1]) for k, r in enumerate(JOINT_DROP_REASONS)}
+
+    def dropped_joints(self, reason: JointDropReason) -> np.ndarray:
+        """(32,) bool: the joints dropped for ``reason``."""
+        return self.dropped == _DROP_CODE[reason]
+
+
+def assess_skeleton(canonical: np.ndarray, provided: np.ndarray | None = None,
+                    options: SkeletonCheckOptions | None = None,
+                    confidence: np.ndarray | None = None) -> SkeletonAssessment:
+    """
+    Check one canonical skeleton joint by joint (the rules of :class:`SkeletonCheckOptions`).
+
+    Order: EMPTY (nothing delivered) -> NON_FINITE (inf or beyond ``max_abs_coordinate``) ->
+    MISSING_JOINTS (a required joint not delivered) -> drop NaN joints (``non_finite``) and
+    joints below ``min_confidence`` (``low_confidence``) -> BONE_LENGTH (a too long bone
+    between usable joints) -> drop the distal joint of each too short bone, parents first
+    (``short_bone``) -> NO_LINKS (the usable joints form no body-model link, see
+    :func:`formed_links`). The speed check needs a track; :class:`SkeletonIngestor` does it.
 
     Parameters
     ----------
@@ -317,15 +572,11 @@ def check_skeleton(canonical: np.ndarray, provided: np.ndarray | None = None,
         Canonical skeleton, metres, shape (32, 3).
     provided
         (32,) bool, joints the source delivered. ``None`` takes every joint without a NaN
-        coordinate (then a NaN can only mean "missing", never NON_FINITE; inf still is).
+        coordinate.
     options
         Rules; default :class:`SkeletonCheckOptions`.
-
-    Returns
-    -------
-    RejectReason or None
-        EMPTY (nothing provided), NON_FINITE (NaN/inf or a huge value in a provided joint),
-        MISSING_JOINTS (a required joint not provided), BONE_LENGTH, else None.
+    confidence
+        (32,) confidences in [0, 1]; ``None`` = every joint confident.
 
     """
     opts = options or SkeletonCheckOptions()
@@ -338,20 +589,78 @@ def check_skeleton(canonical: np.ndarray, provided: np.ndarray | None = None,
         prov = np.asarray(provided, dtype=bool).reshape(-1)
         if prov.shape != (NUM_JOINTS,):
             raise SkeletonError(f'provided mask must be ({NUM_JOINTS},), got {prov.shape}')
+    dropped = np.zeros(NUM_JOINTS, dtype=np.int8)
+    usable = prov.copy()
+    reason = _body_reason(skel, prov, opts)
+    if reason is not None:
+        return SkeletonAssessment(reason, np.zeros(NUM_JOINTS, dtype=bool), dropped)
+    nan = usable & np.isnan(skel).any(axis=1)
+    dropped[nan] = _DROP_CODE[JointDropReason.NON_FINITE]
+    usable &= ~nan
+    if confidence is not None:
+        conf = np.asarray(confidence, dtype=float).reshape(-1)
+        if conf.shape != (NUM_JOINTS,):
+            raise SkeletonError(f'confidence must be ({NUM_JOINTS},), got {conf.shape}')
+        low = usable & ~(conf >= opts.min_confidence)
+        dropped[low] = _DROP_CODE[JointDropReason.LOW_CONFIDENCE]
+        usable &= ~low
+    both = usable[_BONE_INDEX[:, 0]] & usable[_BONE_INDEX[:, 1]]
+    length = np.full(len(BONES), np.nan)
+    if both.any():
+        ends = _BONE_INDEX[both]
+        length[both] = np.linalg.norm(skel[ends[:, 1]] - skel[ends[:, 0]], axis=1)
+        if length[both].max() > opts.max_bone_length:
+            return SkeletonAssessment(RejectReason.BONE_LENGTH,
+                                      np.zeros(NUM_JOINTS, dtype=bool), dropped)
+        for k in np.flatnonzero(both & (length < opts.min_bone_length)):   # parents first
+            parent, child = _BONE_INDEX[k]
+            if usable[parent] and usable[child]:
+                usable[child] = False
+                dropped[child] = _DROP_CODE[JointDropReason.SHORT_BONE]
+    if not has_link(usable):
+        return SkeletonAssessment(RejectReason.NO_LINKS, np.zeros(NUM_JOINTS, dtype=bool),
+                                  dropped)
+    return SkeletonAssessment(None, usable, dropped)
+
+
+def _body_reason(skel: np.ndarray, prov: np.ndarray,
+                 opts: SkeletonCheckOptions) -> RejectReason | None:
+    """EMPTY, NON_FINITE or MISSING_JOINTS of a whole body (see :func:`assess_skeleton`)."""
     if not prov.any():
         return RejectReason.EMPTY
     given = skel[prov]
-    if not np.all(np.isfinite(given)) or np.any(np.abs(given) > opts.max_abs_coordinate):
-        return RejectReason.NON_FINITE
-    if not np.all(prov[opts._required_index]):
+    with np.errstate(invalid='ignore'):
+        if np.isinf(given).any() or (np.abs(given) > opts.max_abs_coordinate).any():
+            return RejectReason.NON_FINITE
+    if not prov[opts._required_index].all():
         return RejectReason.MISSING_JOINTS
-    both = prov[_BONE_INDEX[:, 0]] & prov[_BONE_INDEX[:, 1]]
-    if both.any():
-        ends = _BONE_INDEX[both]
-        length = np.linalg.norm(skel[ends[:, 1]] - skel[ends[:, 0]], axis=1)
-        if np.any(length < opts.min_bone_length) or np.any(length > opts.max_bone_length):
-            return RejectReason.BONE_LENGTH
     return None
+
+
+def check_skeleton(canonical: np.ndarray, provided: np.ndarray | None = None,
+                   options: SkeletonCheckOptions | None = None) -> RejectReason | None:
+    """
+    Check one canonical skeleton; ``None`` when it is usable (see :func:`assess_skeleton`).
+
+    Parameters
+    ----------
+    canonical
+        Canonical skeleton, metres, shape (32, 3).
+    provided
+        (32,) bool, joints the source delivered. ``None`` takes every joint without a NaN
+        coordinate.
+    options
+        Rules; default :class:`SkeletonCheckOptions`.
+
+    Returns
+    -------
+    RejectReason or None
+        EMPTY, NON_FINITE (inf or a huge value), MISSING_JOINTS, BONE_LENGTH (too long),
+        NO_LINKS, else None (NaN joints and distal joints of too short bones are dropped,
+        see :func:`assess_skeleton` for which).
+
+    """
+    return assess_skeleton(canonical, provided, options).reason
 
 
 # -- rigid transforms -----------------------------------------------------------------------
@@ -431,7 +740,11 @@ class DecodedBody:
     positions
         Joint positions in profile order, metres, shape (J, 3); NaN where not provided.
     provided
-        (J,) bool, joints the message contained.
+        (J,) bool, joints the message contained (a NaN coordinate in one of them marks the
+        joint missing: it is dropped, counted ``non_finite``).
+    confidence
+        Optional (J,) per-joint confidence in [0, 1] (profiles that declare one); ``None`` =
+        every joint confident.
 
     """
 
@@ -440,6 +753,7 @@ class DecodedBody:
     stamp_ns: int
     positions: np.ndarray
     provided: np.ndarray
+    confidence: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -468,11 +782,106 @@ class IngestStats:
     #: Bodies rejected NON_FINITE because a joint exceeded the coordinate limit only after the
     #: camera transform (valid camera coordinates, absurd in the workspace).
     outside_limit_after_transform: int = 0
+    #: Joints dropped from accepted or rejected bodies, by :class:`JointDropReason`.
+    joints_dropped: dict[str, int] = field(
+        default_factory=lambda: {r.value: 0 for r in JointDropReason})
+    #: Body tracks restarted because a stamp went backwards.
+    track_resets: int = 0
+    #: Body tracks forgotten after ``track_timeout`` without the body.
+    tracks_expired: int = 0
 
     @property
     def total_rejected(self) -> int:
         """Rejected bodies over all reasons."""
         return int(sum(self.rejected.values()))
+
+
+class _Track:
+    """Last accepted position and stamp of every joint of one tracked body."""
+
+    __slots__ = ('stamp_ns', 'positions', 'joint_stamp_ns')
+
+    def __init__(self) -> None:
+        self.stamp_ns = 0
+        self.positions = np.full((NUM_JOINTS, 3), np.nan)
+        self.joint_stamp_ns = np.zeros(NUM_JOINTS, dtype=np.int64)
+
+
+class JointTracks:
+    """
+    Per body id state of the joint speed check (see :meth:`check`).
+
+    Rules: a body id's first frame (or the first after its track was reset or expired) has
+    nothing to compare with and is accepted as it is; a joint is compared with its own last
+    accepted position and stamp, so a joint dropped for speed is accepted again once
+    ``max_joint_speed * dt`` covers the jump. A stamp older than the track's last stamp
+    resets the track (``track_resets``); a stamp equal to it is not speed-checked. Tracks
+    not seen for ``track_timeout`` (stamp time) are forgotten (``tracks_expired``), and so is
+    the least recently updated one when more than ``max_tracks`` body ids are live.
+    """
+
+    #: Most body ids tracked at once (a flood of ids cannot grow the state without bound).
+    max_tracks = 4096
+
+    def __init__(self, max_joint_speed: float, track_timeout: float) -> None:
+        self.max_joint_speed = float(max_joint_speed)
+        self.timeout_ns = int(float(track_timeout) * 1e9)
+        self._tracks: dict[int, _Track] = {}
+        self._newest_ns = 0
+        self._last_prune_ns = 0
+
+    def __len__(self) -> int:
+        return len(self._tracks)
+
+    def _prune(self, stats: IngestStats) -> None:
+        if self._newest_ns - self._last_prune_ns < self.timeout_ns:
+            return
+        self._last_prune_ns = self._newest_ns
+        stale = [k for k, t in self._tracks.items()
+                 if self._newest_ns - t.stamp_ns > self.timeout_ns]
+        for k in stale:
+            del self._tracks[k]
+        stats.tracks_expired += len(stale)
+
+    def check(self, body_id: int, stamp_ns: int, joints: np.ndarray, usable: np.ndarray,
+              stats: IngestStats) -> np.ndarray:
+        """(32,) bool: usable joints that moved too fast since their last accepted position."""
+        fast = np.zeros(NUM_JOINTS, dtype=bool)
+        stamp_ns = int(stamp_ns)
+        self._newest_ns = max(self._newest_ns, stamp_ns)
+        self._prune(stats)
+        track = self._tracks.get(body_id)
+        if track is not None and stamp_ns - track.stamp_ns > self.timeout_ns:
+            del self._tracks[body_id]
+            stats.tracks_expired += 1
+            track = None
+        elif track is not None and stamp_ns < track.stamp_ns:
+            del self._tracks[body_id]
+            stats.track_resets += 1
+            track = None
+        if track is None or self.max_joint_speed <= 0.0 or stamp_ns == track.stamp_ns:
+            return fast
+        known = usable & ~np.isnan(track.positions[:, 0])
+        if known.any():
+            dt = (stamp_ns - track.joint_stamp_ns[known]) * 1e-9
+            dist = np.linalg.norm(joints[known] - track.positions[known], axis=1)
+            fast[np.flatnonzero(known)[dist > self.max_joint_speed * dt]] = True
+        return fast
+
+    def update(self, body_id: int, stamp_ns: int, joints: np.ndarray, usable: np.ndarray,
+               stats: IngestStats | None = None) -> None:
+        """Store the accepted joints of an accepted body."""
+        track = self._tracks.pop(body_id, None)         # re-inserted: most recent last
+        if track is None:
+            track = _Track()
+            while len(self._tracks) >= self.max_tracks:
+                del self._tracks[next(iter(self._tracks))]
+                if stats is not None:
+                    stats.tracks_expired += 1
+        self._tracks[body_id] = track
+        track.stamp_ns = max(track.stamp_ns, int(stamp_ns))
+        track.positions[usable] = joints[usable]
+        track.joint_stamp_ns[usable] = int(stamp_ns)
 
 
 class SkeletonIngestor:
@@ -582,7 +991,16 @@ class SkeletonIngestor:
         hist[n] = hist.get(n, 0) + 1
 
     def ingest_body(self, body: DecodedBody) -> IngestedSkeleton | RejectReason:
-        """Process one body; returns the skeleton or the (counted) reason it was rejected."""
+        """
+        Process one body; returns the skeleton or the (counted) reason it was rejected.
+
+        Per-joint quality (:func:`assess_skeleton`, then the speed check of
+        :class:`JointTracks` in the workspace frame): dropped joints are NaN and not provided
+        in the result and counted in ``stats.joints_dropped``; a body left without a
+        body-model link is NO_LINKS. A profile that declares a confidence but a body decoded
+        without one (a decoder that cannot read it) is NO_CONFIDENCE, never taken as
+        confident.
+        """
         frame = str(body.frame_id).lstrip('/')
         seen = self.stats.frames_seen
         seen[frame] = seen.get(frame, 0) + 1
@@ -597,11 +1015,19 @@ class SkeletonIngestor:
         except SkeletonError:
             return self._reject(RejectReason.MISSING_JOINTS)
         canon[~prov] = np.nan
-        reason = check_skeleton(canon, prov, self.check)
-        if reason is not None:
-            if reason in (RejectReason.MISSING_JOINTS, RejectReason.BONE_LENGTH):
-                self._count_joints(reason, body)
-            return self._reject(reason)
+        conf = None
+        if self.profile.has_confidence:
+            if body.confidence is None:
+                return self._reject(RejectReason.NO_CONFIDENCE)
+            conf = self.profile.confidence_to_canonical(body.confidence)
+        result = assess_skeleton(canon, prov, self.check, conf)
+        self._count_drops(result)
+        if result.reason is not None:
+            if result.reason in (RejectReason.MISSING_JOINTS, RejectReason.BONE_LENGTH):
+                self._count_joints(result.reason, body)
+            return self._reject(result.reason)
+        prov = result.usable
+        canon[~prov] = np.nan
         if T is not None:
             canon = apply_transform(T, canon)
             given = canon[prov]
@@ -609,12 +1035,35 @@ class SkeletonIngestor:
                     or np.any(np.abs(given) > self.check.max_abs_coordinate)):
                 self.stats.outside_limit_after_transform += 1
                 return self._reject(RejectReason.NON_FINITE)
+        tracks = self._joint_tracks()
+        fast = tracks.check(int(body.body_id), int(body.stamp_ns), canon, prov, self.stats)
+        if fast.any():
+            self.stats.joints_dropped[JointDropReason.SPEED.value] += int(fast.sum())
+            prov = prov & ~fast
+            canon[fast] = np.nan
+            if not has_link(prov):
+                return self._reject(RejectReason.NO_LINKS)
         if self.grid is not None:
             _, inside = self.grid.index(canon[prov])
             if not inside.any():
                 return self._reject(RejectReason.OUTSIDE_GRID)
+        tracks.update(int(body.body_id), int(body.stamp_ns), canon, prov, self.stats)
         self.stats.accepted += 1
         return IngestedSkeleton(int(body.body_id), int(body.stamp_ns), canon, prov)
+
+    def _count_drops(self, result: SkeletonAssessment) -> None:
+        if result.dropped.any():
+            for key, n in result.drop_counts().items():
+                self.stats.joints_dropped[key] += n
+
+    def _joint_tracks(self) -> JointTracks:
+        """Return the speed-check state, (re)built when the check options changed."""
+        tracks = getattr(self, '_tracks', None)
+        key = (self.check.max_joint_speed, self.check.track_timeout)
+        if tracks is None or getattr(self, '_tracks_key', None) != key:
+            tracks = self._tracks = JointTracks(*key)
+            self._tracks_key = key
+        return tracks
 
     def ingest(self, bodies: Iterable[DecodedBody]) -> list[IngestedSkeleton]:
         """Process the bodies of one message; an empty message is counted in ``stats``."""
