@@ -41,7 +41,7 @@ import numpy as np
 
 from hacoll_ros.core.errors import SkeletonError
 from hacoll_ros.core.skeleton import DecodedBody, SkeletonProfile
-from hacoll_ros.io.skeleton_decode import group_markers
+from hacoll_ros.io.skeleton_decode import check_nanosec, group_markers, NANOSEC_PER_SEC
 
 __all__ = ['MarkerCdrError', 'MarkerFields', 'MIN_MARKER_BYTES', 'bodies_from_marker_array_cdr',
            'parse_marker_array_cdr']
@@ -85,6 +85,9 @@ class MarkerFields:
         ``header.stamp`` per marker, integer nanoseconds.
     positions
         ``pose.position``, metres, float64 (N, 3).
+    bad_stamp
+        ``(marker index, nanosec)`` of the first marker whose ``header.stamp.nanosec`` is not
+        below 1e9 (not a valid time; its ``stamps_ns`` entry is meaningless), or None.
 
     """
 
@@ -94,6 +97,7 @@ class MarkerFields:
     frame_ids: list[str]
     stamps_ns: list[int]
     positions: np.ndarray
+    bad_stamp: tuple[int, int] | None = None
 
     def __len__(self) -> int:
         return int(self.ids.size)
@@ -251,7 +255,7 @@ def _uniform(order: str, buf: bytes, stride: int, count: int, tmpl: _Row
     against the template (whose tail is minimal). Equal field lengths and an 8-byte multiple
     ``stride`` mean equal alignment padding, so the constant stride is exact for the leading
     run of markers that pass. Returns ``(m, id/type/action (m, 3) int64, positions (m, 3),
-    stamps_ns (m,) int64)`` for that run (m >= 1: the template itself).
+    stamps_ns (m,) int64, nanosec (m,) int64)`` for that run (m >= 1: the template itself).
     """
     size = tmpl.end - tmpl.start
     count = min(count, (len(buf) - tmpl.start - size) // stride + 1)
@@ -273,7 +277,7 @@ def _uniform(order: str, buf: bytes, stride: int, count: int, tmpl: _Row
     nsec = np.ascontiguousarray(block[:, 4:8]).view(order + 'u4')[:, 0].astype(np.int64)
     ids = np.ascontiguousarray(block[:, 8:20]).view(order + 'i4').astype(np.int64)
     pos = np.ascontiguousarray(block[:, 20:44]).view(order + 'f8').astype(float)
-    return m, ids, pos, sec * 1_000_000_000 + nsec
+    return m, ids, pos, sec * 1_000_000_000 + nsec, nsec
 
 
 def parse_marker_array_cdr(data: bytes | bytearray | memoryview,
@@ -349,6 +353,7 @@ def _join(parts: list, count: int) -> MarkerFields:
     xyz = np.empty((count, 3), dtype=float)
     frames: list[str] = []
     stamps: list[int] = []
+    bad: tuple[int, int] | None = None
     k = 0
     for part in parts:
         if isinstance(part, _Row):
@@ -356,16 +361,21 @@ def _join(parts: list, count: int) -> MarkerFields:
             xyz[k] = (part.x, part.y, part.z)
             frames.append(part.frame)
             stamps.append(part.sec * 1_000_000_000 + part.nanosec)
+            if bad is None and part.nanosec >= NANOSEC_PER_SEC:
+                bad = (k, int(part.nanosec))
             k += 1
         else:
-            frame, m, run_ids, run_xyz, run_stamps = part
+            frame, m, run_ids, run_xyz, run_stamps, run_nsec = part
             ids[k:k + m] = run_ids
             xyz[k:k + m] = run_xyz
             frames += [frame] * m
             stamps += run_stamps.tolist()
+            over = np.flatnonzero(run_nsec >= NANOSEC_PER_SEC)
+            if bad is None and over.size:
+                bad = (k + int(over[0]), int(run_nsec[over[0]]))
             k += m
     return MarkerFields(ids[:, 0].copy(), ids[:, 1].copy(), ids[:, 2].copy(), frames, stamps,
-                        xyz)
+                        xyz, bad)
 
 
 def bodies_from_marker_array_cdr(data: bytes | bytearray | memoryview, profile: SkeletonProfile,
@@ -374,16 +384,23 @@ def bodies_from_marker_array_cdr(data: bytes | bytearray | memoryview, profile: 
     """
     Bodies of a serialized Azure-Kinect-style MarkerArray, sorted by body id.
 
-    Same result as :func:`hacoll_ros.io.skeleton_decode.bodies_from_marker_array` on the
-    deserialized message (both use :func:`~hacoll_ros.io.skeleton_decode.group_markers`).
+    Same result and same ``stats`` counts as
+    :func:`hacoll_ros.io.skeleton_decode.bodies_from_marker_array` on the deserialized message
+    (both use :func:`~hacoll_ros.io.skeleton_decode.group_markers`).
 
     Raises
     ------
     MarkerCdrError
         The buffer is not a well-formed serialized MarkerArray.
+    hacoll_ros.io.skeleton_decode.InvalidStampError
+        A marker's header stamp has ``nanosec >= 1e9`` (well-formed bytes, invalid time: not
+        a :class:`MarkerCdrError`, so a reader does not retry it with another decoder).
 
     """
     fields = parse_marker_array_cdr(data)
+    if fields.bad_stamp is not None:
+        k, nanosec = fields.bad_stamp
+        check_nanosec(nanosec, f'marker {k}', stats)
     if not len(fields):
         return []
     return group_markers(fields.ids, fields.actions, fields.frame_ids, fields.stamps_ns,

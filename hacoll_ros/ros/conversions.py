@@ -251,17 +251,16 @@ def cloud_to_skeletons(msg: PointCloud2) -> dict[int, np.ndarray]:
     if joints.size and (joints.min() < 0 or joints.max() >= N_CANONICAL):
         raise MessageError(f'skeleton cloud joint index out of 0..{N_CANONICAL - 1}')
     body_ids = arr['body'].astype(np.int64)
-    _, first = np.unique(body_ids, return_index=True)
-    out: dict[int, np.ndarray] = {}
-    for body in body_ids[np.sort(first)]:
-        sel = body_ids == body
-        j = joints[sel]
-        if np.unique(j).size != j.size:
-            raise MessageError(f'skeleton cloud gives a joint twice for body {body}')
-        pos = np.full((N_CANONICAL, 3), np.nan)
-        pos[j] = xyz[sel]
-        out[int(body)] = pos
-    return out
+    uniq, first, inverse = np.unique(body_ids, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    key = np.sort(inverse * N_CANONICAL + joints)   # one sort, linear in the bodies
+    twice = np.flatnonzero(key[1:] == key[:-1])
+    if twice.size:
+        raise MessageError('skeleton cloud gives a joint twice for body '
+                           f'{int(uniq[key[twice[0]] // N_CANONICAL])}')
+    pos = np.full((uniq.size, N_CANONICAL, 3), np.nan)
+    pos[inverse, joints] = xyz
+    return {int(uniq[b]): pos[b] for b in np.argsort(first, kind='stable').tolist()}
 
 
 # -- /human/occupancy ------------------------------------------------------------------------

@@ -21,7 +21,7 @@ from hacoll_ros.core.errors import HacollError
 from hacoll_ros.core.skeleton import get_profile
 from hacoll_ros.io.marker_cdr import (bodies_from_marker_array_cdr, MarkerCdrError,
                                       parse_marker_array_cdr)
-from hacoll_ros.io.skeleton_decode import bodies_from_marker_array
+from hacoll_ros.io.skeleton_decode import bodies_from_marker_array, InvalidStampError
 
 REPO = Path(__file__).resolve().parents[2]
 AZURE = get_profile('azure_kinect')
@@ -145,7 +145,60 @@ def test_bodies_equal_rclpy_path_on_generated_arrays(profile):
                            bodies_from_marker_array(deserialize_message(data, MarkerArray),
                                                     profile, ref_stats))
     assert fast_stats == ref_stats
-    assert fast_stats['ignored_markers'] > 0 and fast_stats['duplicate_markers'] > 0
+    for key in ('ignored_markers', 'duplicate_markers', 'duplicate_bodies',
+                'joint_index_out_of_range'):
+        assert fast_stats[key] > 0, key
+
+
+@pytest.mark.parametrize('vectorized', [True, False], ids=['vectorized', 'walk'])
+def test_invalid_stamps_refused_like_the_rclpy_path(vectorized):
+    """nanosec >= 1e9 in any marker (inside a uniform run or a walked one): same refusal."""
+    rng = np.random.default_rng(17)
+    refused = 0
+    for _ in range(60):
+        msg = MarkerArray()
+        n = int(rng.integers(1, 40))
+        for k in range(n):
+            msg.markers.append(random_marker(rng, k // 8, k % 8, 'depth_camera_link',
+                                             Time(sec=1, nanosec=k), rng.random() < 0.1))
+        if rng.random() < 0.5:
+            k = int(rng.integers(0, n))
+            msg.markers[k].header.stamp.nanosec = int(rng.integers(10**9, 2**32))
+        data = serialize_message(msg)
+        fast, ref = {}, {}
+        fields = parse_marker_array_cdr(data, vectorized)
+        try:
+            want = bodies_from_marker_array(msg, AZURE, ref)
+        except InvalidStampError as exc:
+            refused += 1
+            assert fields.bad_stamp is not None and f'marker {fields.bad_stamp[0]}' in str(exc)
+            with pytest.raises(InvalidStampError, match=str(exc).split(':')[0]):
+                bodies_from_marker_array_cdr(data, AZURE, fast)
+            assert fast == ref == {'invalid_stamp': 1}
+            continue
+        assert fields.bad_stamp is None
+        assert_same_bodies(bodies_from_marker_array_cdr(data, AZURE, fast), want)
+        assert fast == ref
+    assert 10 < refused < 50
+
+
+def test_many_one_joint_bodies_same_counts_both_paths():
+    """30k one-joint bodies and a duplicated body in one message (the mapper-blocking case)."""
+    n = 30_000
+    msg = MarkerArray()
+    for b in range(n):
+        m = Marker(id=b * 100 + b % 32, type=Marker.SPHERE)
+        m.header.frame_id = 'depth_camera_link'
+        m.pose.position.x = b * 1e-3
+        msg.markers.append(m)
+    msg.markers.append(Marker(id=77 * 100 + 77 % 32))        # body 77 twice: dropped
+    data = serialize_message(msg)
+    fast, ref = {}, {}
+    got = bodies_from_marker_array_cdr(data, AZURE, fast)
+    assert_same_bodies(got, bodies_from_marker_array(msg, AZURE, ref))
+    assert fast == ref == {'duplicate_markers': 1, 'duplicate_bodies': 1}
+    assert [b.body_id for b in got] == [b for b in range(n) if b != 77]
+    assert all(b.provided.sum() == 1 and b.provided[b.body_id % 32] for b in got)
 
 
 def test_empty_array():
