@@ -13,6 +13,11 @@ Two counting modes:
 Points (or covered voxel centres) outside the grid are counted in ``dropped`` and never clipped
 into the border. NaN sample points (links whose joints a profile lacks) are not points: they are
 neither added nor dropped.
+
+Counts are int64 and saturate at :data:`COUNT_MAX` (2^63 - 1) instead of wrapping: increments
+beyond it are counted in :attr:`OccupancyMap.saturated_increments` and logged. (The UINT32
+``count`` field of the ``/human/occupancy`` cloud is narrower; ``occupancy_mapper`` clips to it
+and counts the clipped voxels.)
 """
 
 from __future__ import annotations
@@ -30,6 +35,9 @@ MODES = ('points', 'voxels_once')
 
 #: Frames processed per batch (bounds the memory of the vectorized update).
 BATCH_FRAMES = 128
+
+#: Largest count a voxel holds; increments beyond it are counted, not wrapped.
+COUNT_MAX = int(np.iinfo(np.int64).max)
 
 
 class OccupancyMap:
@@ -57,6 +65,10 @@ class OccupancyMap:
             if arr.dtype.kind not in 'iub':
                 if not np.all(np.isfinite(arr)) or np.any(arr != np.round(arr)):
                     raise GridError('occupancy counts must be integers')
+            if arr.dtype.kind == 'f' and np.any(arr > COUNT_MAX):
+                raise GridError('occupancy counts must be <= 2^63 - 1')
+            if arr.dtype.kind == 'u' and arr.size and int(arr.max()) > COUNT_MAX:
+                raise GridError('occupancy counts must be <= 2^63 - 1')
             arr = arr.astype(np.int64)
             if np.any(arr < 0):
                 raise GridError('occupancy counts must be >= 0')
@@ -65,6 +77,8 @@ class OccupancyMap:
         self._frames = int(frames)
         self._dropped = int(dropped)
         self._skipped = 0
+        self._saturated = 0
+        self._bound = self.max_count    # upper bound of the largest count (saturation check)
         self._revision = 0
 
     # -- state ----------------------------------------------------------------------------
@@ -101,6 +115,11 @@ class OccupancyMap:
         return self._skipped
 
     @property
+    def saturated_increments(self) -> int:
+        """Increments not made because their voxel already held :data:`COUNT_MAX`."""
+        return self._saturated
+
+    @property
     def revision(self) -> int:
         """Increases whenever the counts change (for "recompute only when changed")."""
         return self._revision
@@ -111,27 +130,52 @@ class OccupancyMap:
         self._frames = 0
         self._dropped = 0
         self._skipped = 0
+        self._saturated = 0
+        self._bound = 0
         self._revision += 1
 
     def copy(self) -> 'OccupancyMap':
         """Independent copy."""
         out = OccupancyMap(self.grid, self._H.copy(), self._frames, self._dropped)
         out._skipped = self._skipped
+        out._saturated = self._saturated
         return out
 
     def merge(self, other: 'OccupancyMap') -> None:
         """Add the counts and counters of a map with the same geometry."""
         self.grid.require_same(other.grid)
-        self._H += other._H
+        if self._bound + other._bound > COUNT_MAX:
+            self._add_saturating(other._H.reshape(-1))
+        else:
+            self._H += other._H
+            self._bound += other._bound
+        self._saturated += other._saturated
         self._frames += other.frames
         self._dropped += other.dropped
         self._skipped += other.skipped_nonfinite
         self._revision += 1
 
     # -- updates --------------------------------------------------------------------------
+    def _add_saturating(self, add: np.ndarray) -> None:
+        """``H += add`` (flat, non-negative) with every voxel clipped at COUNT_MAX, counted."""
+        room = COUNT_MAX - self._flat
+        over = add > room
+        lost = int((add[over] - room[over]).sum(dtype=object)) if over.any() else 0
+        np.add(self._flat, np.minimum(add, room), out=self._flat)
+        self._bound = self.max_count
+        if lost:
+            self._saturated += lost
+            _LOG.warning('%d occupancy increment(s) beyond the count limit 2^63 - 1 were not '
+                         'made (%d in total)', lost, self._saturated)
+
     def _add_flat(self, flat: np.ndarray) -> None:
         if not flat.size:
             return
+        if self._bound + flat.size > COUNT_MAX:   # only near the limit: exact clipping
+            self._add_saturating(np.bincount(flat, minlength=self._flat.size))
+            self._revision += 1
+            return
+        self._bound += int(flat.size)
         if 8 * flat.size >= self._flat.size:
             self._flat += np.bincount(flat, minlength=self._flat.size)
         else:   # few increments on a large grid: count by sorting, not a full-size bincount

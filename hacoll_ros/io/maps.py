@@ -8,15 +8,23 @@ MAP.npz: ``H`` (int64, (nx, ny, nz)), ``origin`` (3,), ``resolution`` (m), ``fra
 COST.npz: ``occ``, ``sdf`` (signed, metres), ``sdfH``, ``pencost``, ``obstacle``, ``cost`` (float64
 on H's grid), ``origin``, ``resolution``, ``frame``, ``shape``, ``mode``, ``format``
 ('hacoll_cost/1').
+
+Both loaders validate every entry they use (present, numeric or string as documented, the
+documented shape) and fail with one :class:`~hacoll_ros.core.errors.ConfigError` naming the
+file and the entry for anything else - a truncated or non-zip file, a corrupt member, wrong
+keys, dtypes or shapes - never with another exception. Every reader (``hacoll costmap``,
+``plot-map``, ``plan --map``, ``demo``, ``occupancy_mapper``'s ``initial_map``) goes through them.
 """
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
+import struct
 import tempfile
 from typing import Any
 import zipfile
+import zlib
 
 import numpy as np
 
@@ -54,8 +62,41 @@ def _read_npz(path: str | Path, what: str) -> dict[str, np.ndarray]:
             return {k: data[k] for k in data.files}
     except FileNotFoundError:
         raise ConfigError(f'{what} {path} does not exist') from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise ConfigError(f'{what} {path} is not a readable .npz file: {exc}') from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error, struct.error,
+            KeyError, NotImplementedError, RuntimeError, TypeError) as exc:
+        # truncated/corrupt zip members raise any of these from inside numpy/zipfile
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConfigError(f'{what} {path} is not a readable .npz file: {reason}') from None
+
+
+def _scalar(data: dict[str, np.ndarray], key: str, kinds: str, what: str) -> Any:
+    """Return the single value of entry ``key`` (dtype kind one of ``kinds``)."""
+    arr = data[key]
+    if arr.dtype.kind not in kinds or arr.size != 1:
+        raise ConfigError(f'{what}: {key!r} must be a single '
+                          f'{"string" if kinds == "US" else "number"}, got dtype {arr.dtype} '
+                          f'shape {arr.shape}')
+    value = arr.reshape(-1)[0].item()
+    if kinds != 'US' and not np.isfinite(value):
+        raise ConfigError(f'{what}: {key!r} must be finite, got {value}')
+    return value
+
+
+def _counter(data: dict[str, np.ndarray], key: str, what: str) -> int:
+    """Return the optional non-negative integer entry ``key`` (0 when absent)."""
+    if key not in data:
+        return 0
+    value = _scalar(data, key, 'iub', what)
+    if value < 0:
+        raise ConfigError(f'{what}: {key!r} must be >= 0, got {value}')
+    return int(value)
+
+
+def _check_array(arr: np.ndarray, key: str, what: str, kinds: str, ndim: int) -> None:
+    if arr.dtype.kind not in kinds:
+        raise ConfigError(f'{what}: {key!r} must be numeric, got dtype {arr.dtype}')
+    if arr.ndim != ndim:
+        raise ConfigError(f'{what}: {key!r} must be {ndim}-D, got shape {arr.shape}')
 
 
 def _grid_from(data: dict[str, np.ndarray], ref_shape: tuple[int, ...], what: str
@@ -63,15 +104,25 @@ def _grid_from(data: dict[str, np.ndarray], ref_shape: tuple[int, ...], what: st
     for key in ('origin', 'resolution', 'frame'):
         if key not in data:
             raise ConfigError(f'{what} lacks {key!r}')
+    origin = data['origin']
+    _check_array(origin, 'origin', what, 'iuf', 1)
+    if origin.shape != (3,):
+        raise ConfigError(f'{what}: \'origin\' must hold 3 numbers, got shape {origin.shape}')
+    resolution = _scalar(data, 'resolution', 'iuf', what)
+    frame = _scalar(data, 'frame', 'US', what)
+    if isinstance(frame, bytes):
+        frame = frame.decode('utf-8', 'replace')
     try:
-        grid = VoxelGrid(np.asarray(data['origin'], dtype=float),
-                         float(data['resolution']), tuple(int(s) for s in ref_shape),
-                         str(data['frame']))
-    except (TypeError, ValueError) as exc:
+        grid = VoxelGrid(origin.astype(float), float(resolution),
+                         tuple(int(s) for s in ref_shape), str(frame))
+    except (TypeError, ValueError, ConfigError) as exc:
         raise ConfigError(f'{what} has an invalid grid: {exc}') from None
-    if 'shape' in data and tuple(int(s) for s in data['shape']) != grid.shape:
-        raise ConfigError(f'{what}: shape {tuple(data["shape"])} does not match its arrays '
-                          f'{grid.shape}')
+    if 'shape' in data:
+        shape = data['shape']
+        _check_array(shape, 'shape', what, 'iu', 1)
+        if tuple(int(s) for s in shape) != grid.shape:
+            raise ConfigError(f'{what}: shape {tuple(int(s) for s in shape)} does not match '
+                              f'its arrays {grid.shape}')
     return grid
 
 
@@ -92,17 +143,19 @@ def save_map(path: str | Path, occupancy: OccupancyMap, **meta: Any) -> Path:
 def load_map(path: str | Path) -> OccupancyMap:
     """Read a MAP.npz written by :func:`save_map` (or any npz with H/origin/resolution/frame)."""
     data = _read_npz(path, 'map')
+    what = f'map {path}'
     if 'H' not in data:
-        raise ConfigError(f'map {path} lacks the counts array H')
+        raise ConfigError(f'{what} lacks the counts array H (keys: {sorted(data)})')
     H = data['H']
-    if H.ndim != 3:
-        raise ConfigError(f'map {path}: H must be 3-D, got shape {H.shape}')
-    grid = _grid_from(data, H.shape, f'map {path}')
+    _check_array(H, 'H', what, 'iubf', 3)
+    if H.dtype.kind == 'u' and H.size and int(H.max()) > np.iinfo(np.int64).max:
+        raise ConfigError(f'{what}: counts above the int64 range')
+    grid = _grid_from(data, H.shape, what)
     try:
-        return OccupancyMap(grid, H, frames=int(data.get('frames', 0)),
-                            dropped=int(data.get('dropped', 0)))
+        return OccupancyMap(grid, H, frames=_counter(data, 'frames', what),
+                            dropped=_counter(data, 'dropped', what))
     except GridError as exc:
-        raise ConfigError(f'map {path}: {exc}') from None
+        raise ConfigError(f'{what}: {exc}') from None
 
 
 def load_map_meta(path: str | Path) -> dict[str, Any]:
@@ -127,12 +180,12 @@ def load_cost_layers(path: str | Path) -> CostLayers:
     missing = [n for n in LAYER_NAMES if n not in data]
     if missing:
         raise ConfigError(f'cost file {path} lacks layers {missing}')
+    for name in LAYER_NAMES:
+        _check_array(data[name], name, f'cost file {path}', 'iubf', 3)
     shape = data['cost'].shape
-    if len(shape) != 3:
-        raise ConfigError(f'cost file {path}: layers must be 3-D, got {shape}')
     grid = _grid_from(data, shape, f'cost file {path}')
     try:
         return CostLayers(*(data[n] for n in LAYER_NAMES), grid=grid,
                           mode=str(data.get('mode', 'occ_sdf')))
-    except GridError as exc:
+    except (GridError, ConfigError) as exc:
         raise ConfigError(f'cost file {path}: {exc}') from None

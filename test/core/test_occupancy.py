@@ -239,3 +239,31 @@ def test_sparse_and_dense_update_paths_agree():
         assert np.array_equal(om.counts, ref)
         if H is not None:
             assert np.array_equal(H, ref) and dropped == om.dropped
+
+
+def test_counts_saturate_at_the_int64_limit_instead_of_wrapping():
+    from hacoll_ros.core.occupancy import COUNT_MAX
+    H = np.zeros((3, 2, 2), dtype=np.int64)
+    H[0, 0, 0] = COUNT_MAX - 1
+    om = OccupancyMap(small_grid(), H)
+    pts = np.array([[0.05, 0.05, 0.05]] * 3 + [[0.25, 0.15, 0.15]])
+    assert om.add_points(pts) == (4, 0)
+    assert om.counts[0, 0, 0] == COUNT_MAX and om.counts[2, 1, 1] == 1
+    assert om.saturated_increments == 2
+    other = om.copy()
+    om.merge(other)                                  # COUNT_MAX + COUNT_MAX: clipped too
+    assert om.counts[0, 0, 0] == COUNT_MAX and om.counts[2, 1, 1] == 2
+    assert om.saturated_increments == 2 + 2 + COUNT_MAX
+    assert om.counts.min() >= 0
+    om.reset()
+    assert om.saturated_increments == 0
+    assert om.add_points(pts) == (4, 0) and om.counts[0, 0, 0] == 3
+
+
+def test_counts_beyond_int64_refused():
+    H = np.zeros((3, 2, 2), dtype=np.uint64)
+    H[1, 1, 1] = np.iinfo(np.uint64).max
+    with pytest.raises(GridError, match='2\\^63'):
+        OccupancyMap(small_grid(), H)
+    with pytest.raises(GridError, match='2\\^63'):
+        OccupancyMap(small_grid(), H.astype(float))

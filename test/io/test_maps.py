@@ -76,3 +76,98 @@ def test_save_is_atomic_and_leaves_no_temp_files(tmp_path):
     save_map(tmp_path / 'MAP.npz', filled_map())
     save_map(tmp_path / 'MAP.npz', filled_map())       # overwrite
     assert sorted(p.name for p in tmp_path.iterdir()) == ['MAP.npz']
+
+
+def _npz(path, **entries):
+    np.savez(path, **entries)
+    return path
+
+
+GOOD = dict(H=np.ones((2, 2, 2), np.int64), origin=np.zeros(3), resolution=np.array(0.1),
+            frame=np.array('world'), shape=np.array([2, 2, 2]), frames=np.array(3),
+            dropped=np.array(0))
+
+
+@pytest.mark.parametrize('name, change, words', [
+    ('text_H', {'H': np.full((2, 2, 2), 'a')}, "'H' must be numeric"),
+    ('flat_H', {'H': np.ones(8, np.int64)}, "'H' must be 3-D"),
+    ('float_H', {'H': np.full((2, 2, 2), 0.5)}, 'integers'),
+    ('nan_H', {'H': np.full((2, 2, 2), np.nan)}, 'integers'),
+    ('huge_H', {'H': np.full((2, 2, 2), 2**64 - 1, np.uint64)}, 'int64 range'),
+    ('origin2', {'origin': np.zeros(2)}, "'origin' must hold 3 numbers"),
+    ('origin_text', {'origin': np.array(['a', 'b', 'c'])}, "'origin' must be numeric"),
+    ('res_vector', {'resolution': np.ones(3)}, "'resolution' must be a single number"),
+    ('res_zero', {'resolution': np.array(0.0)}, 'resolution must be > 0'),
+    ('res_nan', {'resolution': np.array(np.nan)}, "'resolution' must be finite"),
+    ('frame_number', {'frame': np.array(3)}, "'frame' must be a single string"),
+    ('frame_empty', {'frame': np.array('')}, 'frame must be a non-empty'),
+    ('shape_wrong', {'shape': np.array([2, 2, 3])}, 'does not match'),
+    ('shape_text', {'shape': np.array('2x2x2')}, "'shape' must be numeric"),
+    ('frames_text', {'frames': np.array('many')}, "'frames' must be a single number"),
+    ('frames_neg', {'frames': np.array(-1)}, "'frames' must be >= 0"),
+    ('dropped_vec', {'dropped': np.zeros(2, int)}, "'dropped' must be a single number"),
+])
+def test_wrong_entries_give_one_clear_error(tmp_path, name, change, words):
+    path = _npz(tmp_path / f'{name}.npz', **{**GOOD, **change})
+    with pytest.raises(ConfigError, match='^map .*' + name + r'\.npz') as info:
+        load_map(path)
+    assert words in str(info.value) and '\n' not in str(info.value)
+
+
+def test_every_truncation_and_corruption_gives_a_clear_error(tmp_path):
+    good = save_map(tmp_path / 'good.npz', filled_map())
+    data = good.read_bytes()
+    load_map(good)
+    bad = tmp_path / 'bad.npz'
+    rng = np.random.default_rng(3)
+    cases = [data[:n] for n in range(0, len(data), max(1, len(data) // 97))]
+    for _ in range(150):                     # flipped bytes inside the compressed members
+        buf = bytearray(data)
+        for i in rng.integers(0, len(buf), size=int(rng.integers(1, 6))):
+            buf[i] = int(rng.integers(0, 256))
+        cases.append(bytes(buf))
+    cases += [b'', b'not a zip file at all', b'PK\x03\x04' + bytes(100)]
+    errors = 0
+    for case in cases:
+        bad.write_bytes(case)
+        try:
+            load_map(bad)
+        except ConfigError as exc:
+            errors += 1
+            assert 'bad.npz' in str(exc) and '\n' not in str(exc)
+    assert errors > len(cases) // 2
+    with pytest.raises(ConfigError, match='not a readable'):
+        load_map(tmp_path)                       # a directory
+
+
+def test_corrupt_cost_file_entries(tmp_path):
+    entries = {n: np.zeros((2, 2, 2)) for n in ('occ', 'sdf', 'sdfH', 'pencost', 'obstacle',
+                                                'cost')}
+    entries.update(origin=np.zeros(3), resolution=np.array(0.1), frame=np.array('world'))
+    load_cost_layers(_npz(tmp_path / 'ok.npz', **entries))
+    entries['sdf'] = np.full((2, 2, 2), 'x')
+    with pytest.raises(ConfigError, match="'sdf' must be numeric"):
+        load_cost_layers(_npz(tmp_path / 'text.npz', **entries))
+
+
+@pytest.mark.parametrize('command', [['costmap', '-o', '{out}/COST.npz', '{map}'],
+                                     ['plot-map', '-o', '{out}', '{map}'],
+                                     ['plan', '--map', '{map}', '--mode', 'occ', '-o',
+                                      '{out}/TRAJ.json']],
+                         ids=['costmap', 'plot-map', 'plan'])
+@pytest.mark.parametrize('corrupt', ['truncated', 'text_H', 'not_zip'])
+def test_cli_on_a_corrupt_map_exits_1_with_one_line(tmp_path, capsys, command, corrupt):
+    from hacoll_ros.cli import main
+    path = tmp_path / 'MAP.npz'
+    if corrupt == 'truncated':
+        save_map(path, filled_map())
+        path.write_bytes(path.read_bytes()[:-40])
+    elif corrupt == 'text_H':
+        _npz(path, **{**GOOD, 'H': np.full((2, 2, 2), 'a')})
+    else:
+        path.write_text('H: [1, 2, 3]\n')
+    args = [a.format(out=tmp_path / 'out', map=path) for a in command]
+    assert main(args) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(path) in err[0] and 'Traceback' not in err[0], err
+    assert err[0].startswith(f'hacoll {command[0]}: error: map ')
