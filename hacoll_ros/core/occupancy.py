@@ -96,8 +96,10 @@ class OccupancyMap:
 
     @property
     def total(self) -> int:
-        """Sum of all counts (increments so far)."""
-        return int(self._H.sum())
+        """Sum of all counts (increments so far; exact also beyond the int64 range)."""
+        if self._bound <= COUNT_MAX // max(1, self._H.size):
+            return int(self._H.sum())
+        return int(self._H.sum(dtype=object))
 
     @property
     def frames(self) -> int:

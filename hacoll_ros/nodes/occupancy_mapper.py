@@ -10,13 +10,16 @@ Subscribes
     samples points on its 24 cylindrical links and each point increments its voxel (mode
     ``points``), or each voxel a link covers is incremented once per frame (mode
     ``voxels_once``). Messages whose
-    frame differs from the grid frame, malformed or empty messages are rejected and counted.
+    frame differs from the grid frame, whose header stamp has ``nanosec >= 1e9``, malformed or
+    empty messages are rejected and counted.
 
     Lost messages: the callback takes rclpy's message info; gaps in its
     ``publication_sequence_number`` count the messages published but never received (lost on
     the wire or overwritten in the queue) as ``lost`` while exactly one publisher is matched,
-    else the message counts in ``loss_untracked`` (:mod:`hacoll_ros.ros.loss`). Losses are
-    logged with a throttled warning.
+    else the message counts in ``loss_untracked`` (:mod:`hacoll_ros.ros.loss`). A publisher's
+    messages before the first one received (its first sequence number - 1: sent before this
+    node subscribed, or lost) are ``lost_before_first``. Losses are logged with a throttled
+    warning.
 
     Batching: the callback only decodes and checks a message and queues its bodies; the
     queued frames go into H in one vectorized update (about 20x cheaper per frame than one
@@ -27,15 +30,19 @@ Subscribes
 Publishes
     ``/human/occupancy`` (parameter ``output_topic``): ``sensor_msgs/PointCloud2``, sparse: one
     point per voxel with H > 0 at the voxel centre, fields ``x, y, z`` (FLOAT32, m) and
-    ``count`` (UINT32); ``header.frame_id`` = grid frame. LATCHED_QOS (reliable, transient
-    local, depth 1). Sent once at start and then at ``publish_rate`` Hz whenever H changed.
-    The grid geometry is not in the message: every node reads it from the scene file
-    (parameter ``scene_file``).
+    ``count`` (UINT32; H is int64 in the node and in MAP.npz, a count above 2^32 - 1 is sent
+    as 2^32 - 1 and counted in ``saturated_voxels``); ``header.frame_id`` = grid frame.
+    LATCHED_QOS (reliable, transient local, depth 1). Sent once at start and then at
+    ``publish_rate`` Hz whenever H changed. The grid geometry is not in the message: every
+    node reads it from the scene file (parameter ``scene_file``).
 
     ``~/stats``: ``std_msgs/String`` JSON counters, LATCHED_QOS: ``messages``, ``frames``
     (bodies added), ``points_added``, ``points_dropped`` (outside the grid), ``rejected``
-    (messages by reason: ``wrong_frame``, ``malformed``, ``empty``), ``published``,
-    ``total`` (sum of H), ``max_count``, ``lost`` and ``loss_untracked`` (above).
+    (messages by reason: ``wrong_frame``, ``invalid_stamp``, ``malformed``, ``empty``),
+    ``published``, ``total`` (sum of H), ``max_count``, ``saturated_voxels`` (voxels whose
+    count the last published cloud clipped to the UINT32 maximum; logged once per
+    publication that clips), ``saturated_increments`` (increments not made because a voxel
+    held 2^63 - 1), ``lost``, ``lost_before_first`` and ``loss_untracked`` (above).
 
 Services
     ``~/reset`` (std_srvs/Trigger): clear H (and publish the empty map).
@@ -44,7 +51,9 @@ Services
 
 Parameter ``initial_map``: a MAP.npz loaded at start. A map whose grid geometry (frame, origin,
 resolution, shape) differs from the scene's grid is refused: the node logs the difference and
-exits with status 1 instead of silently starting empty or on the wrong grid.
+exits with status 1 instead of silently starting empty or on the wrong grid. A file that is not
+a valid MAP.npz (missing, truncated, not a zip, wrong keys, dtypes or shapes) is refused the
+same way, with one line naming the file and the problem (``hacoll_ros.io.maps.load_map``).
 """
 
 from __future__ import annotations
@@ -62,18 +71,20 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from hacoll_ros.core.body_model import BodyModel, default_body_model_path
-from hacoll_ros.core.errors import GridError, HacollError
+from hacoll_ros.core.errors import ConfigError, GridError, HacollError
 from hacoll_ros.core.occupancy import OccupancyMap
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.io.maps import load_map, save_map
 from hacoll_ros.ros.conversions import cloud_to_skeletons, occupancy_to_cloud
-from hacoll_ros.ros.loss import loss_warning, SequenceGapCounter
+from hacoll_ros.ros.loss import before_first_warning, loss_warning, SequenceGapCounter
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import non_empty, one_of, ParameterTable, ParamSpec, positive
 from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
 
 NODE_NAME = 'occupancy_mapper'
 MODES = ('points', 'voxels_once')
+#: Largest value of the UINT32 ``count`` field of /human/occupancy.
+WIRE_COUNT_MAX = int(np.iinfo(np.uint32).max)
 
 PARAMS = (
     ParamSpec('scene_file', '', "scene YAML giving the grid; '' = bundled config/scene.yaml",
@@ -116,7 +127,8 @@ class OccupancyMapperNode(Node):
         self._map = self._initial_map(self.params['initial_map'])
         self._counts = {'messages': 0, 'frames': 0, 'points_added': 0, 'points_dropped': 0,
                         'published': 0}
-        self._rejected = {'wrong_frame': 0, 'malformed': 0, 'empty': 0}
+        self._rejected = {'wrong_frame': 0, 'invalid_stamp': 0, 'malformed': 0, 'empty': 0}
+        self._saturated_voxels = 0
         self._changed = True
         self._stats_changed = True
         self._gaps = SequenceGapCounter()
@@ -149,11 +161,14 @@ class OccupancyMapperNode(Node):
     def _initial_map(self, path: str) -> OccupancyMap:
         if not path:
             return OccupancyMap(self._grid)
-        loaded = load_map(os.path.expanduser(path))
+        try:
+            loaded = load_map(os.path.expanduser(path))
+        except ConfigError as exc:
+            raise ConfigError(f'initial_map: {exc}') from None
         if not loaded.grid.same_geometry(self._grid):
             raise GridError(f'initial_map {path} has grid {loaded.grid}, the scene grid is '
                             f'{self._grid}; refusing to start')
-        self.get_logger().info(f'loaded initial map {path}: total {int(loaded.counts.sum())}')
+        self.get_logger().info(f'loaded initial map {path}: total {loaded.total}')
         return loaded
 
     def _on_change(self, changed: set) -> None:
@@ -175,10 +190,20 @@ class OccupancyMapperNode(Node):
         self._counts['messages'] += 1
         self._stats_changed = True
         gap, seq = self._gaps.update_from_info(info, self._sub.get_publisher_count())
+        throttle = float(self.params['log_throttle'])
         if gap:
             self.get_logger().warning(loss_warning(gap, seq, self._sub.topic_name,
                                                    self._gaps.lost),
-                                      throttle_duration_sec=float(self.params['log_throttle']))
+                                      throttle_duration_sec=throttle)
+        if self._gaps.last_before_first:
+            self.get_logger().warning(
+                before_first_warning(self._gaps.last_before_first, seq, self._sub.topic_name,
+                                     self._gaps.lost_before_first),
+                throttle_duration_sec=throttle)
+        if msg.header.stamp.nanosec >= 1_000_000_000:
+            self._reject('invalid_stamp', f'header stamp nanosec {msg.header.stamp.nanosec} is '
+                         'not below 1e9')
+            return
         if msg.header.frame_id != self._grid.frame:
             self._reject('wrong_frame', f'frame {msg.header.frame_id!r}, grid frame is '
                          f'{self._grid.frame!r}')
@@ -219,7 +244,19 @@ class OccupancyMapperNode(Node):
 
     # -- output --------------------------------------------------------------------------
     def _publish_map(self) -> None:
-        self._pub.publish(occupancy_to_cloud(self._map.counts, self._grid,
+        counts = self._map.counts
+        if self._map.max_count > WIRE_COUNT_MAX:   # the UINT32 field cannot hold it: clip
+            over = counts > WIRE_COUNT_MAX
+            self._saturated_voxels = int(np.count_nonzero(over))
+            counts = np.where(over, WIRE_COUNT_MAX, counts)
+            self.get_logger().warning(
+                f'{self._saturated_voxels} voxel count(s) exceed the UINT32 count field of '
+                f'{self._pub.topic_name}: published as {WIRE_COUNT_MAX} (H keeps the exact '
+                'counts; ~/save writes them)',
+                throttle_duration_sec=float(self.params['log_throttle']))
+        else:
+            self._saturated_voxels = 0
+        self._pub.publish(occupancy_to_cloud(counts, self._grid,
                                              self.get_clock().now().nanoseconds))
         self._counts['published'] += 1
         self._changed = False
@@ -235,9 +272,10 @@ class OccupancyMapperNode(Node):
 
     def stats(self) -> dict:
         """Counters as published on ``~/stats``."""
-        counts = self._map.counts
         return {**self._counts, **self._gaps.stats(), 'rejected': dict(self._rejected),
-                'total': int(counts.sum()), 'max_count': int(counts.max()) if counts.size else 0}
+                'total': self._map.total, 'max_count': self._map.max_count,
+                'saturated_voxels': self._saturated_voxels,
+                'saturated_increments': self._map.saturated_increments}
 
     # -- services ------------------------------------------------------------------------
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response

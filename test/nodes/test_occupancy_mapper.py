@@ -147,12 +147,14 @@ def test_bad_messages_rejected_counted_map_unchanged(setup, ros_node):
     wrong_frame = skeletons_to_cloud({0: plausible_skeleton(rng, [0.1, 0, 0])}, 'cam', 2)
     no_joint = array_to_cloud(cloud_to_array(good)[['x', 'y', 'z', 'body']], 'world', 3)
     empty = skeletons_to_cloud({}, 'world', 4)
-    for msg in (wrong_frame, no_joint, empty):
+    bad_stamp = skeletons_to_cloud({0: plausible_skeleton(rng, [0.1, 0, 0])}, 'world', 5)
+    bad_stamp.header.stamp.nanosec = 1_000_000_000
+    for msg in (wrong_frame, no_joint, empty, bad_stamp):
         probe.send(msg)
     assert spin_until(ros_node, lambda: sum(probe.stats['rejected'].values())
-                      == sum(before.values()) + 3, 5.0)
-    delta = {k: probe.stats['rejected'][k] - before[k] for k in before}
-    assert delta == {'wrong_frame': 1, 'malformed': 1, 'empty': 1}
+                      == sum(before.values()) + 4, 5.0)
+    delta = {k: probe.stats['rejected'][k] - before.get(k, 0) for k in probe.stats['rejected']}
+    assert delta == {'wrong_frame': 1, 'malformed': 1, 'empty': 1, 'invalid_stamp': 1}
     spin_until(ros_node, lambda: False, 0.3)
     np.testing.assert_array_equal(cloud_to_occupancy(probe.maps[-1], setup['grid']),
                                   cloud_to_occupancy(first, setup['grid']))
@@ -290,3 +292,149 @@ def test_burst_frames_plus_lost_equals_published(tmp_path, ros_node, depth, rate
             ros_node.destroy_subscription(s)
         ros_node.destroy_publisher(pub)
         assert stop_process(proc) == 0, log.read_text()
+
+
+def _start_renamed(tmp_path, name, scene, **params):
+    path = write_params(tmp_path, name, {'scene_file': str(scene), **params})
+    log = tmp_path / f'{name}.log'
+    return start_node('occupancy_mapper', '-r', f'__node:={name}', params_file=path,
+                      log_path=log), log
+
+
+def test_counts_beyond_uint32_saturate_on_the_wire_and_the_mapper_survives(setup, ros_node,
+                                                                           tmp_path):
+    """An initial map near 2^32 - 1 plus more skeletons: published clipped, saved exact."""
+    grid = setup['grid']
+    body = BodyModel.load()
+    msg = skeletons_to_cloud({0: plausible_skeleton(np.random.default_rng(31), [0, 0, 0])},
+                             'world', 1)
+    single = OccupancyMap(grid)
+    single.add_skeletons(np.stack(list(cloud_to_skeletons(msg).values())), body)
+    near = np.where(single.counts > 0, 2**32 - 2, 0).astype(np.int64)
+    start = save_map(tmp_path / 'near.npz', OccupancyMap(grid, near))
+    saved = tmp_path / 'sat_saved.npz'
+    proc, log = _start_renamed(tmp_path, 'mapper_sat', setup['scene'], initial_map=str(start),
+                               input_topic='/sat/skeleton', output_topic='/sat/occupancy',
+                               save_path=str(saved), publish_rate=20.0)
+    maps, stats = [], {}
+    subs = [ros_node.create_subscription(PointCloud2, '/sat/occupancy', maps.append,
+                                         LATCHED_QOS),
+            ros_node.create_subscription(String, '/mapper_sat/stats',
+                                         lambda m: stats.update(json.loads(m.data)),
+                                         LATCHED_QOS)]
+    pub = ros_node.create_publisher(PointCloud2, '/sat/skeleton', COMMAND_QOS)
+    try:
+        assert spin_until(ros_node, lambda: bool(stats) and bool(maps)
+                          and pub.get_subscription_count() > 0, 30.0), log.read_text()
+        assert stats['saturated_voxels'] == 0
+        for _ in range(3):
+            pub.publish(msg)
+        assert spin_until(ros_node, lambda: stats.get('frames') == 3
+                          and stats['saturated_voxels'] > 0, 10.0), (stats, log.read_text())
+        expected = near + 3 * single.counts
+        assert stats['saturated_voxels'] == int(np.count_nonzero(expected > 2**32 - 1))
+        assert stats['max_count'] == int(expected.max()) > 2**32 - 1
+        assert stats['total'] == int(expected.sum())
+        assert stats['saturated_increments'] == 0
+        on_wire = cloud_to_array(maps[-1])['count']
+        assert on_wire.max() == 2**32 - 1 and on_wire.size == np.count_nonzero(expected)
+        assert 'exceed the UINT32 count field' in log.read_text()
+        res = call_service(ros_node, Trigger, '/mapper_sat/save', Trigger.Request())
+        assert res.success, res.message
+        np.testing.assert_array_equal(load_map(saved).counts, expected)   # exact in MAP.npz
+        with np.load(saved) as data:                                       # plain numpy reads
+            assert data['H'].dtype == np.int64
+        assert proc.poll() is None, log.read_text()
+    finally:
+        for sub in subs:
+            ros_node.destroy_subscription(sub)
+        ros_node.destroy_publisher(pub)
+        assert stop_process(proc) == 0, log.read_text()
+
+
+@pytest.mark.parametrize('corrupt', ['truncated', 'not_zip', 'no_H', 'text_H', 'flat_origin'])
+def test_corrupt_initial_map_exits_1_with_one_line_naming_the_file(setup, tmp_path, corrupt):
+    path = tmp_path / f'{corrupt}.npz'
+    good = save_map(tmp_path / 'good.npz', OccupancyMap(setup['grid']))
+    entries = {'H': np.zeros(setup['grid'].shape, np.int64), 'origin': setup['grid'].origin,
+               'resolution': np.array(setup['grid'].resolution), 'frame': np.array('world')}
+    if corrupt == 'truncated':
+        path.write_bytes(good.read_bytes()[:-30])
+    elif corrupt == 'not_zip':
+        path.write_text('this is not a map\n')
+    elif corrupt == 'no_H':
+        np.savez(path, **{k: v for k, v in entries.items() if k != 'H'})
+    elif corrupt == 'text_H':
+        np.savez(path, **{**entries, 'H': np.full(setup['grid'].shape, 'x')})
+    else:
+        np.savez(path, **{**entries, 'origin': np.zeros((3, 1))})
+    proc, log = _start_renamed(tmp_path, 'mapper_corrupt', setup['scene'],
+                               initial_map=str(path), input_topic='/test/unused',
+                               output_topic='/test/occupancy_corrupt')
+    try:
+        assert proc.wait(30) == 1
+    finally:
+        stop_process(proc)
+    text = log.read_text()
+    assert 'Traceback' not in text, text
+    errors = [line for line in text.splitlines() if 'initial_map' in line and str(path) in line]
+    assert len(errors) == 1 and 'cannot start' in errors[0], text
+
+
+def test_messages_before_the_first_received_counted(setup, ros_node, tmp_path):
+    """A publisher that sent 7 clouds before the mapper existed: lost_before_first >= 7."""
+    msg = skeletons_to_cloud({0: plausible_skeleton(np.random.default_rng(32), [0, 0, 0])},
+                             'world', 1)
+    pub = ros_node.create_publisher(PointCloud2, '/early/skeleton', COMMAND_QOS)
+    for _ in range(7):
+        pub.publish(msg)                              # nobody listens yet
+    sent = 7
+    proc, log = _start_renamed(tmp_path, 'mapper_early', setup['scene'],
+                               input_topic='/early/skeleton', output_topic='/early/occupancy')
+    stats = {}
+    sub = ros_node.create_subscription(String, '/mapper_early/stats',
+                                       lambda m: stats.update(json.loads(m.data)), LATCHED_QOS)
+    try:
+        assert spin_until(ros_node, lambda: bool(stats) and pub.get_subscription_count() > 0,
+                          30.0), log.read_text()
+        for _ in range(50):
+            pub.publish(msg)
+            sent += 1
+            if spin_until(ros_node, lambda: stats['messages'] > 0, 0.3):
+                break
+        for _ in range(5):
+            pub.publish(msg)
+            sent += 1
+        assert spin_until(ros_node, lambda: stats['messages'] + stats['lost']
+                          + stats['lost_before_first'] == sent, 10.0), (stats, sent)
+        assert stats['lost_before_first'] >= 7 and stats['loss_untracked'] == 0
+        assert spin_until(ros_node, lambda: 'first message received on /early/skeleton is '
+                          'publication #' in log.read_text(), 5.0), log.read_text()
+    finally:
+        ros_node.destroy_subscription(sub)
+        ros_node.destroy_publisher(pub)
+        assert stop_process(proc) == 0, log.read_text()
+
+
+def test_30k_one_joint_bodies_do_not_block_the_mapper(setup, ros_node):
+    """One cloud of 30k bodies: decoded linearly (the per-body rescan took over a minute)."""
+    probe = setup['probe']
+    n = 30_000
+    pts = np.zeros(n, dtype=[('x', '<f4'), ('y', '<f4'), ('z', '<f4'), ('body', '<u4'),
+                             ('joint', '<u2')])
+    pts['x'] = np.linspace(-0.9, 0.9, n)
+    pts['body'] = np.arange(n)
+    pts['joint'] = np.arange(n) % 32
+    frames0, messages0 = probe.stats['frames'], probe.stats['messages']
+    # reliable: a 540 kB sample is fragmented, best effort may lose a fragment
+    pub = ros_node.create_publisher(PointCloud2, '/human/skeleton', COMMAND_QOS)
+    try:
+        assert spin_until(ros_node, lambda: pub.get_subscription_count() > 0, 10.0)
+        pub.publish(array_to_cloud(pts, 'world', 3))
+        assert spin_until(ros_node, lambda: probe.stats['frames'] == frames0 + n, 60.0), \
+            probe.stats
+        assert probe.stats['messages'] == messages0 + 1
+    finally:
+        ros_node.destroy_publisher(pub)
+    # still responsive: a normal skeleton right after is mapped
+    _feed(setup, ros_node, 'points', seed=33)

@@ -36,8 +36,8 @@ def publish_burst(node, pub, payloads: Sequence[bytes], stats: dict, n_burst: in
         pub.publish(payloads[count % len(payloads)])
         count += 1
 
-    def seen():
-        return stats['messages'] + stats['lost']
+    def seen():  # lost_before_first: warm-up messages sent before discovery matched us
+        return stats['messages'] + stats['lost'] + stats.get('lost_before_first', 0)
 
     for _ in range(50):  # until the node tracks our sequence numbers (it has discovered us)
         publish()
@@ -46,6 +46,7 @@ def publish_burst(node, pub, payloads: Sequence[bytes], stats: dict, n_burst: in
     assert stats['messages'] > stats['loss_untracked'], stats
     spin_until(node, lambda: seen() == count, 5.0)
     base, n0 = dict(stats), count
+    base_seen = seen()
     start = time.perf_counter()
     for k in range(n_burst):
         publish()
@@ -55,7 +56,7 @@ def publish_burst(node, pub, payloads: Sequence[bytes], stats: dict, n_burst: in
                 time.sleep(delay)
     # Slow sentinels: the last one received exposes every loss before it.
     for _ in range(50):
-        if spin_until(node, lambda: seen() - base['messages'] - base['lost'] == count - n0
+        if spin_until(node, lambda: seen() - base_seen == count - n0
                       and settled(), 0.3):
             break
         publish()
