@@ -13,7 +13,8 @@ Subscribes
     result).
 
     parameter ``pose_topic`` (``''`` = off): ``geometry_msgs/PoseArray``, one body (id 0) with
-    one pose per joint of ``pose_profile`` in profile order. SENSOR_QOS.
+    one pose per joint of ``pose_profile`` in profile order. Best effort, keep last
+    ``queue_depth`` like the marker input.
 
 Publishes
     ``/human/skeleton`` (parameter ``output_topic``): ``sensor_msgs/PointCloud2``, one message
@@ -26,16 +27,24 @@ Publishes
 
     ``~/stats``: ``std_msgs/String`` holding JSON counters, LATCHED_QOS, sent every
     ``stats_period`` s when they changed: ``messages`` (received), ``empty_messages``,
-    ``malformed`` (messages that could not be decoded), ``accepted`` (bodies), ``rejected``
-    (bodies by reason: ``non_finite``, ``missing_joints``, ``bone_length``, ``wrong_frame``,
-    ``outside_grid``, ``empty``), ``published`` (messages), ``lost`` and ``loss_untracked``
-    (below).
+    ``malformed`` (messages that could not be decoded, including a header stamp with
+    ``nanosec >= 1e9``), ``accepted`` (bodies), ``rejected`` (bodies by reason:
+    ``non_finite``, ``missing_joints``, ``bone_length``, ``wrong_frame``, ``outside_grid``,
+    ``empty``), ``decode`` (what the decoders dropped, by reason:
+    :data:`hacoll_ros.io.skeleton_decode.DECODE_COUNTERS` - ``ignored_markers``,
+    ``joint_index_out_of_range``, ``duplicate_markers``, ``duplicate_bodies`` (a body with a
+    marker id given twice is dropped whole), ``extra_poses``, ``invalid_stamp``),
+    ``published`` (messages), ``lost``, ``lost_before_first`` and ``loss_untracked`` (below,
+    summed over both inputs; ``loss_by_input`` has them per input, ``markers`` and
+    ``poses``).
 
-Lost messages (marker input): the subscription callback takes rclpy's message info; gaps in
+Lost messages (both inputs): each subscription callback takes rclpy's message info; gaps in
 its ``publication_sequence_number`` count the messages published but never received - lost on
 the wire or overwritten in the subscription queue - as ``lost`` while exactly one publisher is
 matched, else the message counts in ``loss_untracked`` (:mod:`hacoll_ros.ros.loss` has the
-details). Losses are logged with a throttled warning.
+details). A publisher's messages before the first one received (its first sequence number - 1)
+are ``lost_before_first``: sent before this node subscribed (normal for a live sensor started
+first) or lost. Losses are logged with a throttled warning.
 
 Processing (``hacoll_ros.core.skeleton.SkeletonIngestor``): a body whose ``frame_id`` is
 ``camera_frame`` is transformed by the static camera -> workspace extrinsic (``camera_xyz`` and
@@ -69,7 +78,7 @@ from hacoll_ros.core.skeleton import (CORE_JOINTS, get_profile, IngestedSkeleton
 from hacoll_ros.io.marker_cdr import bodies_from_marker_array_cdr
 from hacoll_ros.io.skeleton_decode import bodies_from_marker_array, bodies_from_pose_array
 from hacoll_ros.ros.conversions import skeletons_to_cloud
-from hacoll_ros.ros.loss import loss_warning, SequenceGapCounter
+from hacoll_ros.ros.loss import before_first_warning, loss_warning, SequenceGapCounter
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import (finite_vector, non_negative, ParameterTable, ParamSpec,
                                    positive)
@@ -103,8 +112,8 @@ STATIC_PARAMS = (
               'config/scene.yaml', read_only=True),
     ParamSpec('marker_topic', 'body_tracking_data', "Azure-Kinect-style MarkerArray topic; "
               "'' = no MarkerArray input", read_only=True),
-    ParamSpec('queue_depth', 100, 'subscription queue depth (keep last) of the MarkerArray '
-              'input, messages', check=lambda v: None if v >= 1 else 'must be >= 1',
+    ParamSpec('queue_depth', 100, 'subscription queue depth (keep last) of the MarkerArray and '
+              'PoseArray inputs, messages', check=lambda v: None if v >= 1 else 'must be >= 1',
               constraints='>= 1', read_only=True),
     ParamSpec('raw_markers', True, 'read MarkerArrays from their serialized bytes with the '
               'fast CDR reader (false: rclpy deserialization)', read_only=True),
@@ -187,23 +196,25 @@ class SkeletonIngestNode(Node):
         self.params.declare(scene_params(self._scene))
         self._ingestors = self._build_ingestors(IngestStats())
         self._counts = {'messages': 0, 'malformed': 0, 'published': 0}
-        self._gaps = SequenceGapCounter()
+        self._decode: dict[str, int] = {}
+        self._gaps = {'markers': SequenceGapCounter(), 'poses': SequenceGapCounter()}
         self._stats_dirty = True
 
         self._pub = self.create_publisher(PointCloud2, self.params['output_topic'], SENSOR_QOS)
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
         self._subs = []
+        qos = copy.copy(SENSOR_QOS)
+        qos.depth = int(self.params['queue_depth'])
         if self.params['marker_topic']:
-            qos = copy.copy(SENSOR_QOS)
-            qos.depth = int(self.params['queue_depth'])
             raw = bool(self.params['raw_markers'])
             self._marker_sub = self.create_subscription(
                 MarkerArray, self.params['marker_topic'],
                 self._on_raw_markers if raw else self._on_markers, qos, raw=raw)
             self._subs.append(self._marker_sub)
         if self.params['pose_topic']:
-            self._subs.append(self.create_subscription(
-                PoseArray, self.params['pose_topic'], self._on_poses, SENSOR_QOS))
+            self._pose_sub = self.create_subscription(
+                PoseArray, self.params['pose_topic'], self._on_poses, qos)
+            self._subs.append(self._pose_sub)
         if not self._subs:
             self.get_logger().warning('no input: marker_topic and pose_topic are both empty')
         self.create_timer(self.params['stats_period'], self._publish_stats)
@@ -237,34 +248,50 @@ class SkeletonIngestNode(Node):
 
     # -- input ---------------------------------------------------------------------------
     def _on_raw_markers(self, data: bytes, info: Mapping[str, Any]) -> None:
-        self._count_lost(info)
+        self._count_lost('markers', self._marker_sub, info)
         self._handle(data, bodies_from_marker_array_cdr, self._ingestors['marker_profile'])
 
     def _on_markers(self, msg, info: Mapping[str, Any]) -> None:
-        self._count_lost(info)
+        self._count_lost('markers', self._marker_sub, info)
         self._handle(msg, bodies_from_marker_array, self._ingestors['marker_profile'])
 
-    def _count_lost(self, info: Mapping[str, Any]) -> None:
-        gap, seq = self._gaps.update_from_info(info, self._marker_sub.get_publisher_count())
+    def _count_lost(self, which: str, sub, info: Mapping[str, Any]) -> None:
+        gaps = self._gaps[which]
+        gap, seq = gaps.update_from_info(info, sub.get_publisher_count())
+        throttle = float(self.params['log_throttle'])
         if gap:
+            self.get_logger().warning(loss_warning(gap, seq, sub.topic_name, gaps.lost),
+                                      throttle_duration_sec=throttle)
+        if gaps.last_before_first:
             self.get_logger().warning(
-                loss_warning(gap, seq, self._marker_sub.topic_name, self._gaps.lost),
-                throttle_duration_sec=float(self.params['log_throttle']))
+                before_first_warning(gaps.last_before_first, seq, sub.topic_name,
+                                     gaps.lost_before_first),
+                throttle_duration_sec=throttle)
 
-    def _on_poses(self, msg) -> None:
+    def _on_poses(self, msg, info: Mapping[str, Any]) -> None:
+        self._count_lost('poses', self._pose_sub, info)
         self._handle(msg, bodies_from_pose_array, self._ingestors['pose_profile'])
 
     def _handle(self, msg, decode, ingestor: SkeletonIngestor) -> None:
         self._counts['messages'] += 1
         self._stats_dirty = True
         throttle = float(self.params['log_throttle'])
+        before = dict(self._decode)
         try:
-            bodies = decode(msg, ingestor.profile)
+            bodies = decode(msg, ingestor.profile, self._decode)
         except HacollError as exc:
             self._counts['malformed'] += 1
             self.get_logger().warning(f'malformed message dropped: {exc}',
                                       throttle_duration_sec=throttle)
             return
+        dropped = {k: v - before.get(k, 0) for k, v in self._decode.items()
+                   if v != before.get(k, 0)}
+        if dropped:
+            self.get_logger().warning(
+                f'decoding dropped {dropped} (profile {ingestor.profile.name!r}; a body with '
+                'a marker id given twice is dropped whole)', throttle_duration_sec=throttle)
+        if not bodies and dropped.get('duplicate_bodies'):
+            return  # not empty: every body had duplicate markers (counted in decode)
         if not bodies:
             ingestor.ingest(bodies)
             self.get_logger().warning('empty message dropped', throttle_duration_sec=throttle)
@@ -289,7 +316,10 @@ class SkeletonIngestNode(Node):
     def stats(self) -> dict:
         """Counters as published on ``~/stats``."""
         s = self._ingestors['marker_profile'].stats
-        return {**self._counts, **self._gaps.stats(),
+        by_input = {k: g.stats() for k, g in self._gaps.items()}
+        loss = {k: sum(v[k] for v in by_input.values()) for k in by_input['markers']}
+        return {**self._counts, **loss, 'loss_by_input': by_input,
+                'decode': dict(sorted(self._decode.items())),
                 'empty_messages': s.empty_messages, 'accepted': s.accepted,
                 'rejected': dict(s.rejected), 'total_rejected': s.total_rejected}
 

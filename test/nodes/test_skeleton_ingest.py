@@ -234,27 +234,52 @@ def test_bad_start_parameter_exits_with_reason(tmp_path, name, value):
     assert name in log.read_text()
 
 
-@pytest.mark.parametrize('raw, depth, rate', [(True, 100, 300.0), (False, 100, 300.0),
-                                              (True, 1, None)],
-                         ids=['raw-300Hz', 'rclpy-300Hz', 'raw-depth1-flood'])
-def test_burst_is_received_or_counted_lost(tmp_path, ros_node, raw, depth, rate):
-    """N MarkerArrays at a high rate from a reliable publisher: received + lost == published."""
+def _pose_array(cam_positions, frame='cam', stamp_ns=5_000):
+    msg = PoseArray()
+    msg.header.frame_id = frame
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    for p in cam_positions:
+        pose = Pose()
+        pose.position.x, pose.position.y, pose.position.z = (float(v) for v in p)
+        pose.orientation.w = 1.0
+        msg.poses.append(pose)
+    return msg
+
+
+@pytest.mark.parametrize('raw, depth, rate, poses', [
+    (True, 100, 300.0, False), (False, 100, 300.0, False), (True, 1, None, False),
+    (True, 100, 300.0, True), (True, 1, None, True)],
+    ids=['raw-300Hz', 'rclpy-300Hz', 'raw-depth1-flood', 'poses-300Hz', 'poses-depth1-flood'])
+def test_burst_is_received_or_counted_lost(tmp_path, ros_node, raw, depth, rate, poses):
+    """N MarkerArrays (or PoseArrays) at a high rate from a reliable publisher.
+
+    received + lost == published: the PoseArray input honours queue_depth and counts its
+    losses like the MarkerArray input.
+    """
     name = 'burst_ingest'
     params = write_params(tmp_path, name, {
-        'scene_file': str(_scene(tmp_path)), 'marker_topic': 'burst_in', 'pose_topic': '',
+        'scene_file': str(_scene(tmp_path)), 'marker_topic': '' if poses else 'burst_in',
+        'pose_topic': 'burst_in' if poses else '', 'pose_profile': 'openni',
         'output_topic': '/burst/skeleton', 'queue_depth': depth, 'raw_markers': raw,
         'stats_period': 0.05})
     log = tmp_path / 'burst.log'
     proc = start_node('skeleton_ingest', '-r', f'__node:={name}', params_file=params,
                       log_path=log)
-    pub = ros_node.create_publisher(MarkerArray, 'burst_in', COMMAND_QOS)
+    pub = ros_node.create_publisher(PoseArray if poses else MarkerArray, 'burst_in',
+                                    COMMAND_QOS)
     stats = {}
     sub = ros_node.create_subscription(String, f'/{name}/stats',
                                        lambda m: stats.update(json.loads(m.data)), LATCHED_QOS)
     rng = np.random.default_rng(6)
-    frames = [serialize_message(marker_array(
-        {1: _world_to_cam(plausible_skeleton(rng, [0.1, 0.2, 0.0]))}, 'cam', 1000 + k))
-        for k in range(20)]
+    canon = np.asarray(get_profile('openni').canonical_index)
+    if poses:
+        frames = [serialize_message(_pose_array(
+            _world_to_cam(plausible_skeleton(rng, [0.1, 0.2, 0.0])[canon]), 'cam', 1000 + k))
+            for k in range(20)]
+    else:
+        frames = [serialize_message(marker_array(
+            {1: _world_to_cam(plausible_skeleton(rng, [0.1, 0.2, 0.0]))}, 'cam', 1000 + k))
+            for k in range(20)]
     try:
         assert spin_until(ros_node, lambda: bool(stats) and pub.get_subscription_count() > 0,
                           30.0), log.read_text()
@@ -264,6 +289,8 @@ def test_burst_is_received_or_counted_lost(tmp_path, ros_node, raw, depth, rate)
         lost = stats['lost'] - base['lost']
         assert received + lost == burst.sent, (stats, base, burst.sent)
         assert stats['loss_untracked'] == base['loss_untracked']
+        which = 'poses' if poses else 'markers'
+        assert stats['loss_by_input'][which]['lost'] == stats['lost']
         assert stats['malformed'] == 0
         assert stats['accepted'] - base['accepted'] == received  # one good body per message
         if rate is None:
@@ -294,3 +321,123 @@ def test_malformed_bytes_are_counted_and_good_frames_still_flow(ingest):
     assert probe.settle(n0 + 1) == n0 + 1
     assert stamp_to_ns(probe.out[-1].header.stamp) == 4242
     assert proc.poll() is None, log.read_text()
+
+
+def test_duplicate_ids_and_joint_indices_beyond_the_profile_counted(ingest):
+    """A copy of body 4 50 m away under the same ids: dropped whole and counted, body 2 flows."""
+    probe, _, _ = ingest
+    rng = np.random.default_rng(8)
+    good = plausible_skeleton(rng, [0.2, 0.1, 0.0])
+    other = plausible_skeleton(rng, [-0.3, 0.1, 0.0])
+    msg = marker_array({2: _world_to_cam(good), 4: _world_to_cam(other)}, 'cam', 808)
+    copy = marker_array({4: _world_to_cam(other + [50.0, 0.0, 0.0])}, 'cam', 808)
+    msg.markers.extend(copy.markers)                       # all 32 ids of body 4 twice
+    beyond = marker_array({2: _world_to_cam(good[:1])}, 'cam', 808).markers[0]
+    beyond.id = 2 * 100 + 45                               # no joint 45 in azure_kinect
+    msg.markers.append(beyond)
+    decode0 = dict(probe.stats['decode'])
+    n0 = len(probe.out)
+    probe.send(probe.markers, msg)
+    assert probe.settle(n0 + 1) == n0 + 1
+    bodies = cloud_to_skeletons(probe.out[-1])
+    assert list(bodies) == [2]
+    np.testing.assert_allclose(bodies[2], good, atol=1e-5)
+    # body 4 alone flows; body 4 given twice (nothing else) is not counted as "empty"
+    empty0 = probe.stats['empty_messages']
+    alone = marker_array({4: _world_to_cam(other)}, 'cam', 809)
+    probe.send(probe.markers, alone)
+    twice = marker_array({4: _world_to_cam(other)}, 'cam', 810)
+    twice.markers.extend(alone.markers)
+    probe.send(probe.markers, twice)
+    assert spin_until(probe.node, lambda: probe.stats['decode'].get('duplicate_bodies', 0)
+                      == decode0.get('duplicate_bodies', 0) + 2, 5.0), probe.stats
+    delta = {k: v - decode0.get(k, 0) for k, v in probe.stats['decode'].items()}
+    assert delta == {'duplicate_markers': 64, 'duplicate_bodies': 2,
+                     'joint_index_out_of_range': 1}, probe.stats['decode']
+    assert probe.stats['empty_messages'] == empty0
+    assert probe.settle(n0 + 2) == n0 + 2                  # only the lone body 4 flowed
+    assert list(cloud_to_skeletons(probe.out[-1])) == [4]
+
+
+def test_extra_poses_counted_body_kept(ingest):
+    probe, _, _ = ingest
+    profile = get_profile('openni')
+    canon = np.asarray(profile.canonical_index)
+    world = plausible_skeleton(np.random.default_rng(9), [0.0, -0.3, 0.0])
+    cam = _world_to_cam(world[canon])
+    msg = _pose_array(np.concatenate([cam, cam[:5] + 3.0]))    # 20 poses, profile has 15
+    extra0 = probe.stats['decode'].get('extra_poses', 0)
+    n0 = len(probe.out)
+    probe.send(probe.poses, msg)
+    assert probe.settle(n0 + 1) == n0 + 1
+    np.testing.assert_allclose(cloud_to_skeletons(probe.out[-1])[0][canon], world[canon],
+                               atol=1e-5)
+    assert spin_until(probe.node, lambda: probe.stats['decode'].get('extra_poses', 0)
+                      == extra0 + 5, 3.0), probe.stats
+
+
+def test_stamp_nanosec_out_of_range_refused_on_both_inputs(ingest):
+    probe, proc, log = ingest
+    world = plausible_skeleton(np.random.default_rng(10), [0.0, 0.0, 0.0])
+    markers = marker_array({1: _world_to_cam(world)}, 'cam', 1_000)
+    markers.markers[3].header.stamp.nanosec = 1_000_000_000
+    canon = np.asarray(get_profile('openni').canonical_index)
+    poses = _pose_array(_world_to_cam(world[canon]))
+    poses.header.stamp.nanosec = 2**32 - 1
+    malformed0 = probe.stats['malformed']
+    invalid0 = probe.stats['decode'].get('invalid_stamp', 0)
+    n0 = len(probe.out)
+    probe.send(probe.markers, serialize_message(markers))   # raw path
+    probe.send(probe.poses, poses)
+    assert spin_until(probe.node, lambda: probe.stats['malformed'] == malformed0 + 2, 3.0)
+    assert probe.stats['decode']['invalid_stamp'] == invalid0 + 2
+    assert probe.settle(n0) == n0                            # nothing published
+    assert 'nanosec 1000000000 is not below 1e9' in log.read_text()
+
+
+@pytest.mark.parametrize('poses', [False, True], ids=['markers', 'poses'])
+def test_messages_before_the_first_received_counted(tmp_path, ros_node, poses):
+    """A publisher that sent 6 messages before the node existed: lost_before_first >= 6."""
+    name = 'early_ingest'
+    topic = 'early_in'
+    rng = np.random.default_rng(11)
+    world = plausible_skeleton(rng, [0.1, 0.0, 0.0])
+    canon = np.asarray(get_profile('openni').canonical_index)
+    msg = (_pose_array(_world_to_cam(world[canon])) if poses
+           else marker_array({1: _world_to_cam(world)}, 'cam', 5))
+    pub = ros_node.create_publisher(PoseArray if poses else MarkerArray, topic, COMMAND_QOS)
+    for _ in range(6):
+        pub.publish(msg)                                      # nobody listens yet
+    sent = 6
+    params = write_params(tmp_path, name, {
+        'scene_file': str(_scene(tmp_path)), 'marker_topic': '' if poses else topic,
+        'pose_topic': topic if poses else '', 'pose_profile': 'openni',
+        'output_topic': '/early/skeleton', 'stats_period': 0.05})
+    log = tmp_path / 'early.log'
+    proc = start_node('skeleton_ingest', '-r', f'__node:={name}', params_file=params,
+                      log_path=log)
+    stats = {}
+    sub = ros_node.create_subscription(String, f'/{name}/stats',
+                                       lambda m: stats.update(json.loads(m.data)), LATCHED_QOS)
+    try:
+        assert spin_until(ros_node, lambda: bool(stats) and pub.get_subscription_count() > 0,
+                          30.0), log.read_text()
+        for _ in range(50):
+            pub.publish(msg)
+            sent += 1
+            if spin_until(ros_node, lambda: stats['messages'] > 0, 0.3):
+                break
+        for _ in range(5):
+            pub.publish(msg)
+            sent += 1
+        assert spin_until(ros_node, lambda: stats['messages'] + stats['lost']
+                          + stats['lost_before_first'] == sent, 10.0), (stats, sent)
+        assert stats['lost_before_first'] >= 6 and stats['loss_untracked'] == 0
+        which = 'poses' if poses else 'markers'
+        assert stats['loss_by_input'][which]['lost_before_first'] == stats['lost_before_first']
+        assert spin_until(ros_node, lambda: f'first message received on /{topic} is '
+                          'publication #' in log.read_text(), 5.0), log.read_text()
+    finally:
+        ros_node.destroy_subscription(sub)
+        ros_node.destroy_publisher(pub)
+        assert stop_process(proc) == 0, log.read_text()
