@@ -11,6 +11,12 @@ Part 1 (always, in process): the MarkerArray messages of a bundled bag (raw CDR 
 same messages, same run, interleaved repetitions (best of ``--repeat``); prints messages/s of
 each and the ratio fast / rclpy. Results of both paths are checked equal first.
 
+Part 1b (always, in process): scaling in the number of bodies. One MarkerArray of N one-joint
+bodies (a tracker gone wild, or a crafted message) and one of 4N, through the fast CDR
+reader, the rclpy-message decode and the ``/human/skeleton`` cloud decode of
+``occupancy_mapper``; prints the time ratio 4N / N of each (about 4 when linear, 16 when
+quadratic; ``--scale-bodies`` sets N, default 7500, so 4N is the 30k of issue 8).
+
 Part 2 (``--node``): the real ``skeleton_ingest`` process, once with ``raw_markers: true`` and
 once with ``false``, fed from a reliable publisher of pre-serialized bag messages at each rate
 of ``--rates`` (msg/s, 0 = as fast as possible) for ``--seconds``; prints received and lost
@@ -109,6 +115,59 @@ def bench_decoders(datas: list[bytes], repeat: int) -> None:
     fast_t = best['fast (marker_cdr + ingest)']
     print(f'ratio fast / rclpy:   {best["rclpy deserialize + decode + ingest"] / fast_t:.1f}x')
     print(f'ratio fast / rosbags: {best["rosbags deserialize + decode + ingest"] / fast_t:.1f}x')
+
+
+def bench_scaling(n: int, repeat: int) -> None:
+    """Part 1b: time of N vs 4N one-joint bodies in one message for each decoder."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from hacoll_ros.core.skeleton import get_profile
+    from hacoll_ros.io.marker_cdr import bodies_from_marker_array_cdr
+    from hacoll_ros.io.skeleton_decode import bodies_from_marker_array
+    from hacoll_ros.ros.conversions import array_to_cloud, cloud_to_skeletons
+
+    profile = get_profile('azure_kinect')
+
+    def message(count: int) -> bytes:
+        msg = MarkerArray()
+        for b in range(count):
+            m = Marker(id=b * 100 + b % 32, type=Marker.SPHERE)
+            m.header.frame_id = 'depth_camera_link'
+            m.pose.position.x = b * 1e-4
+            msg.markers.append(m)
+        return serialize_message(msg)
+
+    def cloud(count: int):
+        pts = np.zeros(count, dtype=[('x', '<f4'), ('y', '<f4'), ('z', '<f4'),
+                                     ('body', '<u4'), ('joint', '<u2')])
+        pts['body'] = np.arange(count)
+        pts['joint'] = np.arange(count) % 32
+        return array_to_cloud(pts, 'world', 0)
+
+    inputs = {}
+    for count in (n, 4 * n):
+        data = message(count)
+        inputs[count] = (data, deserialize_message(data, MarkerArray), cloud(count))
+    runs = {
+        'fast CDR reader (marker_cdr)': lambda x: bodies_from_marker_array_cdr(x[0], profile),
+        'rclpy message decode (skeleton_decode)':
+            lambda x: bodies_from_marker_array(x[1], profile),
+        'skeleton cloud decode (occupancy_mapper)': lambda x: cloud_to_skeletons(x[2]),
+    }
+    print(f'one message of N = {n} vs 4N = {4 * n} one-joint bodies, best of {repeat}')
+    for name, fn in runs.items():
+        best = {}
+        for count, x in inputs.items():
+            assert len(fn(x)) == count
+            times = []
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                fn(x)
+                times.append(time.perf_counter() - t0)
+            best[count] = min(times)
+        print(f'  {name:42s} N {1e3 * best[n]:8.1f} ms   4N {1e3 * best[4 * n]:8.1f} ms   '
+              f'ratio 4N / N {best[4 * n] / best[n]:5.1f} (linear ~4, quadratic ~16)')
 
 
 def _run_node_rates(datas: list[bytes], raw: bool, rates: list[float], seconds: float,
@@ -217,12 +276,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--rates', type=float, nargs='+', default=[300, 1000, 2000, 0])
     parser.add_argument('--seconds', type=float, default=2.0)
     parser.add_argument('--queue-depth', type=int, default=100)
+    parser.add_argument('--scale-bodies', type=int, default=7500,
+                        help='N of the N vs 4N bodies scaling run (0 = skip it)')
     args = parser.parse_args(argv)
     datas = [d for d in _bag_messages(args.bag) if int.from_bytes(d[4:8], 'little') > 0]
     if not datas:
         print(f'no non-empty MarkerArray messages in {args.bag}', file=sys.stderr)
         return 1
     bench_decoders(datas, args.repeat)
+    if args.scale_bodies > 0:
+        bench_scaling(args.scale_bodies, min(args.repeat, 3))
     if args.node:
         bench_node(datas, args.rates, args.seconds, args.queue_depth)
     return 0
