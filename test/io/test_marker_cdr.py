@@ -305,3 +305,38 @@ def test_random_corruption_never_escapes_as_another_error(make):
         except MarkerCdrError:
             continue
         assert len(fields) <= len(buf) // 186
+
+
+@pytest.mark.parametrize('raw', [True, False], ids=['raw', 'deserialized'])
+def test_build_map_summary_carries_the_decode_counters(raw):
+    """build-map's decode_stats (printed in its summary) get the same counters either way."""
+    from hacoll_ros.commands.build_map import accumulate
+    from hacoll_ros.core.body_model import BodyModel
+    from hacoll_ros.core.occupancy import OccupancyMap
+    from hacoll_ros.core.scene import Scene
+    from hacoll_ros.core.skeleton import neutral_skeleton, SkeletonIngestor
+    from hacoll_ros.io.bags import RawBagMessage
+
+    s = neutral_skeleton()
+    msg = MarkerArray()
+    for body_id in (1, 2):
+        for j, p in enumerate(s):
+            m = Marker(id=body_id * 100 + j)
+            m.header.frame_id = 'depth_camera_link'
+            m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in p)
+            msg.markers.append(m)
+    msg.markers.append(Marker(id=2 * 100 + 3))                 # body 2 twice: dropped
+    msg.markers.append(Marker(id=1 * 100 + 50))                # no joint 50
+    bad = deserialize_message(serialize_message(msg), MarkerArray)
+    bad.markers[0].header.stamp.nanosec = 1_000_000_000
+    items = [msg, bad]
+    if raw:
+        items = [RawBagMessage('/body_tracking_data', TYPE, 0, serialize_message(m))
+                 for m in items]
+    scene = Scene.load()
+    summary = accumulate(items, OccupancyMap(scene.grid),
+                         SkeletonIngestor.from_scene(scene, AZURE), BodyModel.load())
+    assert summary.decode_stats == {'duplicate_markers': 1, 'duplicate_bodies': 1,
+                                    'joint_index_out_of_range': 1, 'invalid_stamp': 1}
+    assert summary.undecodable_messages == 1 and summary.raw_fallbacks == 0
+    assert any('duplicate bodies: 1' in line for line in summary.lines())
