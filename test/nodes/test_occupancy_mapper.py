@@ -416,24 +416,32 @@ def test_messages_before_the_first_received_counted(setup, ros_node, tmp_path):
         assert stop_process(proc) == 0, log.read_text()
 
 
-def test_30k_one_joint_bodies_do_not_block_the_mapper(setup, ros_node):
-    """One cloud of 30k bodies: decoded linearly (the per-body rescan took over a minute)."""
+def test_60k_one_joint_bodies_do_not_block_the_mapper(setup, ros_node):
+    """One cloud of 60k bodies: decoded linearly in well under a second.
+
+    The old per-body rescan of the cloud took 80 s for 30k bodies, so about 5 min for these
+    60k (beyond the waits below); the machine may be loaded, hence the generous waits.
+    """
     probe = setup['probe']
-    n = 30_000
+    n = 60_000
     pts = np.zeros(n, dtype=[('x', '<f4'), ('y', '<f4'), ('z', '<f4'), ('body', '<u4'),
                              ('joint', '<u2')])
     pts['x'] = np.linspace(-0.9, 0.9, n)
     pts['body'] = np.arange(n)
     pts['joint'] = np.arange(n) % 32
     frames0, messages0 = probe.stats['frames'], probe.stats['messages']
-    # reliable: a 540 kB sample is fragmented, best effort may lose a fragment
+    # reliable: a 1 MB sample is fragmented, best effort may lose a fragment
     pub = ros_node.create_publisher(PointCloud2, '/human/skeleton', COMMAND_QOS)
     try:
         assert spin_until(ros_node, lambda: pub.get_subscription_count() > 0, 10.0)
-        pub.publish(array_to_cloud(pts, 'world', 3))
-        assert spin_until(ros_node, lambda: probe.stats['frames'] == frames0 + n, 60.0), \
-            probe.stats
-        assert probe.stats['messages'] == messages0 + 1
+        cloud = array_to_cloud(pts, 'world', 3)
+        for _ in range(6):  # the best-effort reader may not have matched us yet: resend
+            pub.publish(cloud)
+            if spin_until(ros_node, lambda: probe.stats['messages'] > messages0, 10.0):
+                break
+        assert spin_until(ros_node, lambda: probe.stats['frames'] == frames0 + n * (
+            probe.stats['messages'] - messages0), 90.0), probe.stats
+        assert probe.stats['messages'] > messages0
     finally:
         ros_node.destroy_publisher(pub)
     # still responsive: a normal skeleton right after is mapped
