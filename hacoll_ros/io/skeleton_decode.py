@@ -12,6 +12,9 @@ Duck-typed: works on rclpy messages and on messages deserialized by ``rosbags`` 
 - ``geometry_msgs/PoseArray``: one body (id 0), poses in profile order. Fewer poses than the
   profile has joints leave the rest unprovided; extra poses are dropped and counted.
 
+Only positions are read: marker and pose orientations are not used, so a degenerate or
+overflowing quaternion there does not affect a body.
+
 Every drop is counted in the optional ``stats`` mapping (keys :data:`DECODE_COUNTERS`). A
 message with a header stamp whose ``nanosec`` is not below 1e9 (not a valid
 ``builtin_interfaces/Time``) is refused whole with :class:`InvalidStampError` and counted in
