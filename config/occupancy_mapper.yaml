@@ -10,5 +10,6 @@ occupancy_mapper:
     output_topic: /human/occupancy
     publish_rate: 2.0                # Hz, when H changed
     save_path: MAP.npz               # written by ~/save (relative to the working directory)
-    initial_map: ''                  # MAP.npz on the scene grid loaded at start; '' = empty
+    initial_map: ''                  # MAP.npz on the scene grid loaded at start (a corrupt or
+                                     # mismatching file: exit 1 with the reason); '' = empty
     log_throttle: 5.0

@@ -9,7 +9,7 @@ skeleton_ingest:
     pose_topic: ''                   # PoseArray input (one body); '' = off
     pose_profile: azure_kinect
     output_topic: /human/skeleton
-    queue_depth: 100                 # marker subscription depth (best effort): bursts are kept
+    queue_depth: 100                 # marker and pose subscription depth (best effort)
     raw_markers: true                # decode MarkerArray CDR directly (13x faster than rclpy)
     required_joints: [neck, head, shoulder_left, elbow_left, hand_left, shoulder_right,
                       elbow_right, hand_right]
