@@ -407,6 +407,7 @@ def refusal(summary: BuildMapSummary, ingestor: SkeletonIngestor,
                 f'bodies, {summary.undecodable_messages} not decodable as skeletons)')
     top = max(rejected, key=rejected.get) if rejected else None
     share = rejected[top] / bodies if top else 0.0
+    beyond = summary.decode_stats.get('joint_index_out_of_range', 0)
     if summary.skeletons_used == 0:
         head = f'no skeleton frame was accepted: all {bodies} bodies were rejected ' \
                f'({", ".join(f"{k} {v}" for k, v in sorted(rejected.items()))})'
@@ -414,9 +415,22 @@ def refusal(summary: BuildMapSummary, ingestor: SkeletonIngestor,
         head = (f'{rejected[top]} of {bodies} bodies ({share:.1%}, threshold '
                 f'{max_rejected_share:.0%}) were rejected {top}; --allow-rejections writes the '
                 'map anyway')
+    elif max_rejected_share is not None and beyond >= summary.skeletons_used:
+        # A source with more joints than the profile (e.g. Azure Kinect read as openni) can
+        # give bodies that pass every check: on average a marker per accepted body whose
+        # joint index the profile does not have means the profile is not the source's.
+        return (f'{beyond} markers had a joint index beyond the profile '
+                f'{ingestor.profile.name} ({ingestor.profile.num_joints} joints) against '
+                f'{summary.skeletons_used} accepted bodies: the profile does not match the '
+                f'source; is --profile right? ({_profile_counts()}); --allow-rejections '
+                'writes the map anyway')
     else:
         return None
     return f'{head}. {rejection_detail(top, summary, ingestor)}'
+
+
+def _profile_counts() -> str:
+    return ', '.join(f'{n} {p.num_joints}' for n, p in BUILTIN_PROFILES.items())
 
 
 def rejection_detail(reason: str | None, summary: BuildMapSummary,
@@ -430,11 +444,11 @@ def rejection_detail(reason: str | None, summary: BuildMapSummary,
         hist = stats.joints_seen.get(reason, {})
         seen = ', '.join(f'{n} joints ({c} bodies)' for n, c in
                          sorted(hist.items(), key=lambda kv: -kv[1])[:3]) or 'unknown'
-        beyond = summary.decode_stats.get('ignored_markers', 0)
+        beyond = summary.decode_stats.get('joint_index_out_of_range', 0)
         extra = f'; {beyond} markers had a joint index beyond the profile' if beyond else ''
-        counts = ', '.join(f'{n} {p.num_joints}' for n, p in BUILTIN_PROFILES.items())
         return (f'bodies provided {seen}{extra}; the profile {ingestor.profile.name} has '
-                f'{ingestor.profile.num_joints} joints; is --profile right? ({counts}); '
+                f'{ingestor.profile.num_joints} joints; is --profile right? '
+                f'({_profile_counts()}); '
                 f'required joints: {", ".join(ingestor.check.required_joints)}')
     if reason == RejectReason.NON_FINITE.value:
         after = stats.outside_limit_after_transform
@@ -454,11 +468,21 @@ def run(args: argparse.Namespace) -> int:
     ingestor = SkeletonIngestor.from_scene(scene, profile, check_options(args),
                                            use_grid=args.reject_outside_grid)
     occupancy = OccupancyMap(scene.grid)
+    # The fast CDR reader has no marker colour: a profile that declares a confidence
+    # (color.a) is read through the deserializing path, or every body would be no_confidence.
+    raw = not (args.deserialize or profile.has_confidence)
     summary = accumulate(bag_messages(list(args.bags), args.topic, not args.no_progress,
-                                      raw=not args.deserialize),
+                                      raw=raw),
                          occupancy, ingestor, body_model, args.mode)
     for line in summary.lines():
         print(line)
+    stats = ingestor.stats
+    drops = ', '.join(f'{k} {v}' for k, v in sorted(stats.joints_dropped.items()) if v)
+    if drops:
+        print(f'single joints dropped (their bodies kept): {drops}')
+    if stats.track_resets or stats.tracks_expired:
+        print(f'speed tracks reset (stamps went backwards): {stats.track_resets}; '
+              f'forgotten: {stats.tracks_expired}')
     why = refusal(summary, ingestor, None if args.allow_rejections else args.max_rejected_share)
     if why is not None:
         raise SkeletonError(f'{why}; {args.output} not written')

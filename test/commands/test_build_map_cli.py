@@ -185,6 +185,18 @@ def test_refuses_a_wrong_profile_and_says_what_was_seen(tmp_path, capsys):
     assert rc == 0, err
 
 
+def test_refuses_a_profile_smaller_than_the_source(tmp_path, capsys):
+    """Azure Kinect (32 joints) read as openni (15): bodies pass, the extra markers tell."""
+    out = tmp_path / 'MAP.npz'
+    bag = trial_bags('short', trials=[0])[0]
+    rc, _, err = build(capsys, bag, '--profile', 'openni', '-o', out)
+    assert rc == 1 and not out.exists(), err
+    assert 'joint index beyond the profile openni (15 joints)' in err
+    assert 'azure_kinect 32' in err and '--profile' in err
+    rc, _, err = build(capsys, bag, '--profile', 'openni', '--allow-rejections', '-o', out)
+    assert rc == 0 and out.exists(), err
+
+
 def test_a_bag_without_skeleton_topic_is_an_error(tmp_path, capsys):
     path = tmp_path / 'chatter'
     with BagWriter(path) as w:
