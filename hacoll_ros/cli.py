@@ -21,6 +21,7 @@ COMMANDS = {
     'plot-map': 'plot_map',
     'plan': 'plan',
     'bag-info': 'bag_info',
+    'bag-reindex': 'bag_reindex',
     'evaluate': 'evaluate',
     'demo': 'demo',
 }

@@ -405,7 +405,9 @@ def message_definition(msgtype: str) -> tuple[str, str, str]:
     from rosbags.typesys.base import TypesysError
     jazzy = _jazzy_store()
     result = ('', 'ros2msg', '')
+    found = False
     if msgtype in jazzy.fielddefs:
+        found = True
         text, _ = jazzy.generate_msgdef(msgtype, ros_version=2)
         result = (text, 'ros2msg', jazzy.hash_rihs01(msgtype))
     else:
@@ -438,28 +440,52 @@ def message_definition(msgtype: str) -> tuple[str, str, str]:
             try:
                 text, _ = store.generate_msgdef(msgtype, ros_version=2)
                 result = (text, 'ros2msg', store.hash_rihs01(msgtype))
+                found = True
             except (TypesysError, KeyError) as exc:
                 LOG.warning('cannot build the definition of %s: %s', msgtype, exc)
-    if not result[0]:
+    # a fieldless type (std_msgs/msg/Empty) has an empty definition: found, nothing to warn
+    if not found:
         LOG.warning('no message definition found for %s; recording it with an empty schema',
                     msgtype)
     _DEFINITION_CACHE[msgtype] = result
     return result
 
 
+def _fieldless_cdr(data: bytes) -> bool:
+    """
+    Tell whether ``data`` is the CDR of a message without fields.
+
+    rosidl gives a fieldless type one ``uint8 structure_needs_at_least_one_member`` (0): a
+    4-byte encapsulation header, that byte and at most 3 bytes of zero padding.
+    """
+    return 5 <= len(data) <= 8 and data[0] == 0 and data[1] in (0, 1) and not any(data[4:])
+
+
 class _Decoder:
-    """Deserializes the CDR bytes of one type given the schema recorded with it."""
+    """
+    Deserializes the CDR bytes of one type given the schema recorded with it.
+
+    An empty schema (no text, or only blanks and comments) is how rosbag2 records a fieldless
+    type such as ``std_msgs/msg/Empty`` - and also, with encoding ``ros2msg`` or ``unknown``,
+    a type whose definition it did not find. A known type is decoded with its common_interfaces
+    definition; an unknown one as a fieldless message, each message checked to be the CDR of a
+    fieldless message (anything longer is a decode error, never a silently wrong message).
+    """
 
     def __init__(self, msgtype: str, encoding: str, text: str):
         from rosbags.typesys import Stores, get_typestore, get_types_from_idl, get_types_from_msg
         self.msgtype = msgtype
+        self.fieldless_only = False
         jazzy = _jazzy_store()
-        if not text:
-            if msgtype not in jazzy.fielddefs:
-                raise BagError(f'no definition recorded for {msgtype} and it is not a known '
-                               'common_interfaces type')
-            self.store = jazzy
-            return
+        if not _definition_lines(text) and encoding in ('ros2msg', '', 'unknown'):
+            if msgtype in jazzy.fielddefs:
+                self.store = jazzy
+                return
+            if not _is_type_name(msgtype):
+                raise BagError(f'no definition recorded for {msgtype!r} and it is not a '
+                               'type name')
+            text, encoding = '', 'ros2msg'
+            self.fieldless_only = True
         try:
             if encoding == 'ros2idl':
                 types = get_types_from_idl(text)
@@ -499,7 +525,21 @@ class _Decoder:
         self.store = store
 
     def __call__(self, data: bytes) -> object:
+        if self.fieldless_only and not _fieldless_cdr(data):
+            raise BagError(f'no definition recorded for {self.msgtype} and the message is not '
+                           f'that of a fieldless type ({len(data)} bytes)')
         return self.store.deserialize_cdr(data, self.msgtype)
+
+
+def _definition_lines(text: str) -> list[str]:
+    """Lines of a ``ros2msg`` text that define something (no blanks, no comments)."""
+    return [line for line in (text or '').splitlines()
+            if line.strip() and not line.lstrip().startswith('#')]
+
+
+def _is_type_name(msgtype: str) -> bool:
+    parts = msgtype.split('/')
+    return len(parts) in (2, 3) and all(p.isidentifier() for p in parts)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -1313,6 +1353,7 @@ class BagWriter:
         self._file_start: int | None = None
         self._closed = False
         self._serializers: dict[str, Any] = {}
+        self._write_marker()
         self._open_file()
 
     # -- topics --------------------------------------------------------------------------------
@@ -1430,9 +1471,10 @@ class BagWriter:
     def _serialize(self, t: _Topic, msg: object) -> bytes:
         store = self._serializers.get(t.msgtype)
         if store is None:
-            if not t.msgdef:
-                raise BagError(f'cannot serialize {t.msgtype}: no definition; pass CDR bytes')
-            store = _Decoder(t.msgtype, t.encoding, t.msgdef).store
+            try:
+                store = _Decoder(t.msgtype, t.encoding, t.msgdef).store
+            except BagError as exc:
+                raise BagError(f'cannot serialize {t.msgtype}: {exc}; pass CDR bytes') from None
             self._serializers[t.msgtype] = store
         try:
             return bytes(store.serialize_cdr(msg, t.msgtype))
@@ -1493,38 +1535,13 @@ class BagWriter:
     def _metadata(self, files: list[dict[str, Any]] | None = None,
                   file_counts: bool = False) -> dict[str, Any]:
         files = self._files if files is None else files
-        starts = [f['start'] for f in files if f['start'] is not None]
-        ends = [f['end'] for f in files if f['end'] is not None]
-        start = min(starts) if starts else 0
-        end = max(ends) if ends else 0
         if file_counts and len(files) == 1:
             counts = files[0]['topics']
         else:
             counts = {n: t.count for n, t in self._topics.items()}
-        return {
-            'version': ROSBAG2_VERSION,
-            'storage_identifier': 'mcap',
-            'duration': {'nanoseconds': max(0, end - start)},
-            'starting_time': {'nanoseconds_since_epoch': start},
-            'message_count': sum(f['count'] for f in files),
-            'topics_with_message_count': [
-                {'topic_metadata': {
-                    'name': t.name, 'type': t.msgtype,
-                    'serialization_format': t.serialization_format,
-                    'offered_qos_profiles': [dict(q) for q in t.qos],
-                    'type_description_hash': t.type_hash},
-                 'message_count': counts.get(t.name, 0)}
-                for t in self._topics.values()],
-            'compression_format': '',
-            'compression_mode': '',
-            'relative_file_paths': [f['path'] for f in files],
-            'files': [{'path': f['path'],
-                       'starting_time': {'nanoseconds_since_epoch': f['start'] or 0},
-                       'duration': {'nanoseconds': max(0, (f['end'] or 0) - (f['start'] or 0))},
-                       'message_count': f['count']} for f in files],
-            'custom_data': dict(self.custom_data) or None,
-            'ros_distro': ROS_DISTRO,
-        }
+        topics = [TopicInfo(t.name, t.msgtype, counts.get(t.name, 0), t.serialization_format,
+                            t.qos, t.type_hash) for t in self._topics.values()]
+        return rosbag2_metadata(topics, files, 'mcap', self.custom_data)
 
     def close(self) -> None:
         """Finish the last file and write ``metadata.yaml``. Idempotent."""
@@ -1532,11 +1549,26 @@ class BagWriter:
             return
         self._close_file()
         self._closed = True
-        text = yaml.safe_dump({'rosbag2_bagfile_information': self._metadata()},
-                              default_flow_style=False, sort_keys=False)
-        tmp = self.path / 'metadata.yaml.tmp'
-        tmp.write_text(text, encoding='utf-8')
-        tmp.replace(self.path / 'metadata.yaml')
+        write_metadata_yaml(self.path, self._metadata())
+        try:
+            (self.path / RECORDING_MARKER).unlink()
+        except FileNotFoundError:
+            pass
+
+    def _write_marker(self) -> None:
+        """``recording_in_progress.yaml``: who writes this bag; removed by :meth:`close`."""
+        import datetime
+        import socket
+        marker = {
+            'note': 'this bag is being written, or its writer died before finishing it; '
+                    'if no process writes it any more, run: hacoll bag-reindex <this directory>',
+            'pid': os.getpid(), 'host': socket.gethostname(),
+            'started_utc': datetime.datetime.now(datetime.timezone.utc).isoformat(),
+            'custom_data': dict(self.custom_data),
+        }
+        tmp = self.path / (RECORDING_MARKER + '.tmp')
+        tmp.write_text(yaml.safe_dump(marker, sort_keys=False), encoding='utf-8')
+        tmp.replace(self.path / RECORDING_MARKER)
 
     @property
     def files(self) -> list[Path]:
@@ -1550,6 +1582,74 @@ class BagWriter:
         self.close()
 
 
+#: Written into a bag directory by :class:`BagWriter` when it starts, removed when it closes:
+#: a bag directory that holds it was not finished (see ``hacoll bag-reindex``).
+RECORDING_MARKER = 'recording_in_progress.yaml'
+
+
+def rosbag2_metadata(topics: Sequence[TopicInfo], files: Sequence[Mapping[str, Any]],
+                     storage: str = 'mcap',
+                     custom_data: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """
+    Build the ``rosbag2_bagfile_information`` mapping (rosbag2 version 9) of a bag.
+
+    Parameters
+    ----------
+    topics : sequence of TopicInfo
+        Every topic with its message count.
+    files : sequence of mapping
+        Per storage file: ``path`` (relative to the bag directory), ``count`` (messages),
+        ``start`` and ``end`` (first and last log time, ns; None when the file is empty).
+    storage : str
+        ``'mcap'`` or ``'sqlite3'``.
+    custom_data : mapping, optional
+        ``custom_data`` entries.
+
+    """
+    starts = [f['start'] for f in files if f['start'] is not None]
+    ends = [f['end'] for f in files if f['end'] is not None]
+    start = min(starts) if starts else 0
+    end = max(ends) if ends else 0
+    return {
+        'version': ROSBAG2_VERSION,
+        'storage_identifier': storage,
+        'duration': {'nanoseconds': max(0, end - start)},
+        'starting_time': {'nanoseconds_since_epoch': start},
+        'message_count': sum(int(f['count']) for f in files),
+        'topics_with_message_count': [
+            {'topic_metadata': {
+                'name': t.name, 'type': t.msgtype,
+                'serialization_format': t.serialization_format,
+                'offered_qos_profiles': [dict(q) for q in t.offered_qos_profiles],
+                'type_description_hash': t.type_hash},
+             'message_count': int(t.count)}
+            for t in topics],
+        'compression_format': '',
+        'compression_mode': '',
+        'relative_file_paths': [f['path'] for f in files],
+        'files': [{'path': f['path'],
+                   'starting_time': {'nanoseconds_since_epoch': f['start'] or 0},
+                   'duration': {'nanoseconds': max(0, (f['end'] or 0) - (f['start'] or 0))},
+                   'message_count': int(f['count'])} for f in files],
+        'custom_data': dict(custom_data or {}) or None,
+        'ros_distro': ROS_DISTRO,
+    }
+
+
+def write_metadata_yaml(directory: Path, info: Mapping[str, Any]) -> Path:
+    """Write ``metadata.yaml`` atomically (temporary file, fsync, rename); returns its path."""
+    text = yaml.safe_dump({'rosbag2_bagfile_information': dict(info)},
+                          default_flow_style=False, sort_keys=False)
+    target = Path(directory) / 'metadata.yaml'
+    tmp = target.with_name('metadata.yaml.tmp')
+    with open(tmp, 'w', encoding='utf-8') as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    tmp.replace(target)
+    return target
+
+
 def _library_id() -> str:
     try:
         from importlib.metadata import version
@@ -1561,4 +1661,5 @@ def _library_id() -> str:
 __all__ = ['BagMessage', 'RawBagMessage', 'BagReadReport', 'TopicInfo', 'BagInfo', 'Bag',
            'BagWriter', 'BagWriterOptions', 'open_bag', 'bag_info', 'read_messages',
            'read_raw_messages', 'message_definition', 'qos_profile_dict', 'parse_qos_profiles',
-           'ros_message_class', 'DEFAULT_QOS']
+           'ros_message_class', 'DEFAULT_QOS', 'RECORDING_MARKER', 'rosbag2_metadata',
+           'write_metadata_yaml']
