@@ -27,9 +27,20 @@ Stopping
     ``max_chunk_age`` s, so a process killed outright (SIGKILL) leaves a file readable up to
     the last finished chunk (``hacoll bag-info``/``read_messages`` read it without its summary).
 
+Crash recovery
+    While a session is recorded its directory holds ``recording_in_progress.yaml`` (the
+    recorder's pid and host, the session's custom data); it is removed after ``metadata.yaml``
+    is written at stop. A session left by a killed recorder (marker, or MCAP files without
+    ``metadata.yaml``, and no live writer) opens in standard tools (``rosbags`` Reader,
+    ``mcap`` ``make_reader``, ``ros2 bag``) after ``hacoll bag-reindex <session dir>``; with
+    ``reindex_unfinished`` (default) the recorder does that itself when it starts in the same
+    ``output_dir``, logging each repaired session (and a failed repair as an error), and lists
+    them in ``~/status`` (``reindexed``, ``reindex_failed``).
+
 Publishes
-    ``~/status``: std_msgs/String JSON (state, bag path, messages per topic, skipped topics),
-    latched, on every change of the topic set and every ``status_period`` s.
+    ``~/status``: std_msgs/String JSON (state, bag path, messages per topic, skipped topics,
+    sessions repaired at start: ``reindexed``, ``reindex_failed``), latched, on every change
+    of the topic set and every ``status_period`` s.
 
 Signals are handled by this module, not by rclpy (``SignalHandlerOptions.NO``): the default
 handler would shut the context down before the queues are drained.
@@ -53,7 +64,8 @@ from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from hacoll_ros.core.errors import BagError
+from hacoll_ros.core.errors import BagError, HacollError
+from hacoll_ros.io.bag_reindex import find_unfinished, reindex_bag
 from hacoll_ros.io.bags import BagWriter, BagWriterOptions, qos_profile_dict, ros_message_class
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import non_empty, non_negative, one_of, ParameterTable, ParamSpec, \
@@ -112,6 +124,8 @@ PARAMS = (
               check=non_negative),
     ParamSpec('status_period', 1.0, 'period of ~/status, s', check=positive),
     ParamSpec('exit_on_stop', True, 'exit the process after ~/stop finalized the bag'),
+    ParamSpec('reindex_unfinished', True, 'at start, repair the sessions in output_dir that a '
+              'killed recorder left unfinished (as hacoll bag-reindex does)', read_only=True),
 )
 
 
@@ -140,6 +154,10 @@ class SessionRecorderNode(Node):
         super().__init__(NODE_NAME)
         self.params = ParameterTable(self, PARAMS)
         p = self.params
+        self.reindexed: dict[str, str] = {}
+        self.reindex_failed: dict[str, str] = {}
+        if p['reindex_unfinished']:
+            self._reindex_unfinished(Path(p['output_dir']))
         self.session_dir = self._session_dir(Path(p['output_dir']), p['session_prefix'])
         options = BagWriterOptions(
             compression='' if p['compression'] == 'none' else 'zstd',
@@ -164,6 +182,20 @@ class SessionRecorderNode(Node):
         self._publish_status()
 
     # -- session directory -------------------------------------------------------------------
+    def _reindex_unfinished(self, base: Path) -> None:
+        """Repair the sessions under ``base`` left unfinished by a dead recorder."""
+        for d in find_unfinished(base):
+            try:
+                result = reindex_bag(d)
+            except HacollError as exc:
+                self.reindex_failed[str(d)] = str(exc)
+                self.get_logger().error(f'unfinished session {d} could not be repaired: {exc}; '
+                                        'run hacoll bag-reindex on it')
+                continue
+            self.reindexed[str(d)] = result.summary()
+            self.get_logger().warning(f'unfinished session (recorder killed?) repaired: '
+                                      f'{result.summary()}')
+
     @staticmethod
     def _session_dir(base: Path, prefix: str) -> Path:
         stamp = datetime.datetime.now(datetime.timezone.utc).strftime('%Y%m%d_%H%M%S')
@@ -259,7 +291,8 @@ class SessionRecorderNode(Node):
         """Return the current state as a plain mapping (what ``~/status`` publishes)."""
         return {'state': self.state, 'bag': str(self.session_dir),
                 'messages': sum(self.counts.values()), 'topics': dict(self.counts),
-                'skipped': dict(self.skipped)}
+                'skipped': dict(self.skipped), 'reindexed': sorted(self.reindexed),
+                'reindex_failed': dict(self.reindex_failed)}
 
     def _publish_status(self) -> None:
         try:

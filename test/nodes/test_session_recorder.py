@@ -10,20 +10,26 @@ import itertools
 import json
 import os
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 import pytest
 import yaml
+from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.reader import read_ros2_messages
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.rosbag2 import Reader as RosbagsReader
+from rosbags.rosbag2.errors import ReaderError as RosbagsReaderError
+from rosbags.typesys import get_typestore, Stores
 from std_msgs.msg import Int32, String
 from std_srvs.srv import Trigger
 
-from hacoll_ros.io.bags import BagReadReport, read_messages
+from hacoll_ros.io.bags import BagReadReport, read_messages, RECORDING_MARKER
 from support.ros import (call_service, ros_node_fixture, set_parameters, spin_until, start_node,
                          stop_process, write_params)
 
@@ -31,6 +37,7 @@ RELIABLE_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=Reliabilit
 BEST_EFFORT = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TS = get_typestore(Stores.ROS2_JAZZY)
 
 
 ros_node = ros_node_fixture('test_session_recorder')
@@ -213,8 +220,78 @@ def test_sigkill_leaves_a_file_readable_up_to_the_last_chunk(ros_node, tmp_path)
         report = BagReadReport()
         assert [m.msg.data for m in read_messages(bag, report=report)] == list(range(300))
         assert report.truncated_files == 1
+        # standard tools do not open it as it is
+        with pytest.raises((RosbagsReaderError, FileNotFoundError)):
+            RosbagsReader(bag).open()
+        with pytest.raises(Exception):
+            with open(f, 'rb') as fh:
+                list(make_reader(fh).iter_messages())
+        # one documented command repairs it
+        cli = subprocess.run([sys.executable, '-m', 'hacoll_ros.cli', 'bag-reindex', str(bag)],
+                             capture_output=True, text=True, timeout=120)
+        assert cli.returncode == 0, cli.stderr
+        assert '300 messages' in cli.stdout
+        assert_opens_in_standard_tools(bag, topic, list(range(300)))
     finally:
         ros_node.destroy_publisher(pub)
+        rec.close()
+
+
+def assert_opens_in_standard_tools(bag: Path, topic: str, data: list[int]) -> None:
+    """The rosbags Reader and mcap's default reader both read exactly ``data`` on ``topic``."""
+    assert not (bag / RECORDING_MARKER).exists()
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['message_count'] == len(data)
+    (entry,) = meta['topics_with_message_count']
+    assert (entry['topic_metadata']['name'], entry['message_count']) == (topic, len(data))
+    assert entry['topic_metadata']['offered_qos_profiles'][0]['reliability'] == 'reliable'
+    assert meta['custom_data']['hacoll.recorder'] == 'session_recorder'
+    with RosbagsReader(bag) as reader:
+        assert reader.message_count == len(data)
+        got = [(conn.topic, TS.deserialize_cdr(raw, conn.msgtype).data, t)
+               for conn, t, raw in reader.messages()]
+    assert [d for _, d, _ in got] == data and {t for t, _, _ in got} == {topic}
+    times = [t for _, _, t in got]
+    assert meta['starting_time']['nanoseconds_since_epoch'] == times[0]
+    assert meta['duration']['nanoseconds'] == times[-1] - times[0]
+    decoded = []
+    for f in sorted(bag.glob('*.mcap')):
+        with open(f, 'rb') as fh:
+            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+            assert reader.get_summary() is not None
+            decoded += [m.data for _, _, _, m in reader.iter_decoded_messages()]
+    assert decoded == data
+
+
+def test_restarted_recorder_repairs_the_killed_session(ros_node, tmp_path):
+    topic = unique('/hacoll_test/killed_restart')
+    rec = Recorder(ros_node, tmp_path, topics=[topic], max_chunk_age=0.3)
+    pub = ros_node.create_publisher(Int32, topic, RELIABLE_ALL)
+    rec2 = None
+    try:
+        wait_matched(ros_node, pub)
+        for i in range(300):
+            pub.publish(Int32(data=i))
+        rec.wait(lambda s: s['topics'].get(topic) == 300)
+        spin_until(ros_node, lambda: False, 1.0)       # > max_chunk_age: the chunk is out
+        for i in range(300, 350):                      # maybe in the file, maybe not yet
+            pub.publish(Int32(data=i))
+        stop_process(rec.proc, signal.SIGKILL)
+        killed = rec.bag()
+        assert (killed / RECORDING_MARKER).exists()
+        in_file = [m.msg.data for m in read_messages(killed)]
+        assert 300 <= len(in_file) <= 350 and in_file == list(range(len(in_file)))
+        rec.close()
+        rec2 = Recorder(ros_node, tmp_path, topics=[unique('/hacoll_test/other')])
+        rec2.wait(lambda s: s['state'] == 'recording' and s['reindexed'])
+        assert rec2.status['reindexed'] == [str(killed)] and not rec2.status['reindex_failed']
+        assert 'unfinished session' in rec2.log.read_text()
+        assert_opens_in_standard_tools(killed, topic, in_file)
+    finally:
+        ros_node.destroy_publisher(pub)
+        if rec2 is not None:
+            stop_process(rec2.proc)
+            rec2.close()
         rec.close()
 
 
