@@ -5,10 +5,11 @@ bag_player:
     rate: 1.0                         # playback speed factor
     loop: false                       # false: exit when done
     start_offset: 0.0                 # s after the bag start
-    topics: []                        # exact names to play; [] = all
+    topics: []                        # names to play (leading / optional); [] = all
     remap: []                         # ['body_tracking_data:=/camera/body_tracking_data']
-    qos_depth: 100
+    qos_depth: 0                      # publisher history; 0 = per topic its message count
+    max_publish_rate: 20000.0         # messages/s cap in bursts (best-effort subscribers); 0 = none
     wait_for_subscribers: 0           # wait for this many subscriptions per topic first
     wait_timeout: 10.0                # s
     delay: 0.0                        # s before the first message
-    ack_timeout: 2.0                  # s at the end for reliable subscribers
+    ack_timeout: 5.0                  # s at the end for reliable subscribers (DDS acks every ~3 s)

@@ -7,18 +7,56 @@ Plays
     after the bag's start; ``loop`` restarts at the end, otherwise the process exits (status 0)
     once the last message is out and acknowledged by reliable subscribers (at most
     ``ack_timeout`` s). Messages are published as the recorded CDR bytes (no deserialization).
-    Publishers use the recorded QoS (reliable unless every recorded publisher was best effort,
-    transient local when every one was; depth ``qos_depth``).
+
+    Topic names: a bag may store names without the leading ``/`` (other tools write them that
+    way); such a name is played as the absolute name (``a/b`` on ``/a/b``), and ``topics`` and
+    ``remap`` entries match it with or without the ``/``. An entry of ``topics`` or ``remap``
+    that names no topic of the bag is an error (exit 1, naming the entry and the bag's topics),
+    and so is a selection that leaves nothing to play (every selected topic of an unknown type,
+    or an empty bag).
 
     Types are those with an importable Python message package (common_interfaces and whatever
     else is installed); a topic of another type is skipped with one warning. A truncated or
     corrupt file is replayed as far as it is readable; what was not is logged and reported in
-    ``~/status``.
+    ``~/status``. A fieldless type recorded with an empty schema (``std_msgs/msg/Empty``) plays.
+
+QoS
+    Publishers use the recorded QoS: reliable unless every recorded publisher was best effort,
+    transient local when every one was; history ``KEEP_LAST`` with depth ``qos_depth``. The
+    default ``qos_depth: 0`` (auto) makes the depth of each topic the number of its messages in
+    the bag (at least 10, at most 100000): a burst replay (a high ``rate``) then never overwrites
+    a message in the publisher's history before a slow reliable subscriber acknowledged it.
+    Best effort cannot be repaired by DDS: where messages fall due faster than
+    ``max_publish_rate`` (default 20000 messages/s over all topics, 0 = no cap) the player
+    paces them (blocks of 64) at that rate, which a subscriber on the same host with a queue as
+    deep as the burst keeps up with (measured here: 3000 messages back to back, about 100000/s,
+    lost ~5% at a best-effort subscriber in another process; at 40000/s none). A best-effort
+    subscription shallower than the burst still loses messages, and DDS does not tell the
+    player (see Acknowledgements).
+
+Acknowledgements
+    At the end of playback the player asks DDS, topic by topic, whether every subscriber
+    matched to a reliable publisher acknowledged every message (``wait_for_all_acked``,
+    sharing one ``ack_timeout``; Fast DDS asks readers for acknowledgements every 3 s by
+    default, so a timeout much below that reports delivered messages as unacknowledged).
+    DDS answers yes or no, not how many: a topic is reported ``acked: <published>`` when all
+    were acknowledged by the matched subscribers, ``acked: null, unacked: null`` (unknown
+    count, at least one) when not; a reliable topic with no subscriber at the end has nothing
+    acknowledged (``unacked: <published>``); best-effort topics are ``not tracked by DDS``. A
+    topic that published more messages than its history depth (``loop``, or a ``qos_depth``
+    below its count) is never reported fully acknowledged: DDS drops a message overwritten in a
+    KEEP_LAST history without telling. Subscribers that left before the end are not accounted.
 
 Publishes
     ``~/status``: std_msgs/String JSON, latched: ``state`` (waiting, playing, done), ``loops``,
     ``published`` per output topic, ``skipped`` topics with the reason, ``read`` (the bag
     reader's report: truncated files, corrupt chunks, problems).
+
+    ``~/stats``: std_msgs/String JSON counters, latched, every second and at the end:
+    ``published`` (total), ``topics`` (per output topic: ``published``, ``reliability``,
+    ``depth``, ``subscribers``, ``acked``, ``unacked``, ``ack``: the verdict in words),
+    ``acked``, ``unacked_topics``, ``untracked`` (best-effort messages), ``read_problems``.
+    The final log line says the same.
 
 Before the first message the player waits until every played topic has
 ``wait_for_subscribers`` subscriptions (at most ``wait_timeout`` s), then ``delay`` s.
@@ -44,6 +82,11 @@ from hacoll_ros.ros.params import non_empty, non_negative, ParameterTable, Param
 from hacoll_ros.ros.qos import LATCHED_QOS
 
 NODE_NAME = 'bag_player'
+
+
+#: Publisher history depth of a topic with ``qos_depth: 0`` (auto): its message count, clamped.
+AUTO_DEPTH_MIN = 10
+AUTO_DEPTH_MAX = 100_000
 
 
 def parse_remaps(entries: list[str]) -> dict[str, str]:
@@ -85,12 +128,16 @@ PARAMS = (
     ParamSpec('loop', False, 'restart at the end instead of exiting'),
     ParamSpec('start_offset', 0.0, 'start this many seconds after the bag start, s',
               check=non_negative, read_only=True, constraints='>= 0'),
-    ParamSpec('topics', [], 'topics to play (exact names); empty = all', check=_check_topics,
+    ParamSpec('topics', [], 'topics to play (with or without the leading /); empty = all',
+              check=_check_topics,
               array_type='string_array', read_only=True),
     ParamSpec('remap', [], "output topic names: 'from:=to' entries", check=_check_remaps,
               array_type='string_array', read_only=True),
-    ParamSpec('qos_depth', 100, 'history depth of the publishers',
-              check=lambda v: None if v >= 1 else 'must be >= 1', read_only=True),
+    ParamSpec('qos_depth', 0, 'history depth of the publishers; 0 = auto: per topic its '
+              f'message count in the bag ({AUTO_DEPTH_MIN}..{AUTO_DEPTH_MAX})',
+              check=lambda v: None if v >= 0 else 'must be >= 0 (0 = auto)', read_only=True),
+    ParamSpec('max_publish_rate', 20000.0, 'cap on messages per second over all topics in a '
+              'burst (a high rate); 0 = none', check=non_negative, constraints='>= 0'),
     ParamSpec('wait_for_subscribers', 0, 'before playing, wait until every played topic has '
               'this many subscriptions', check=lambda v: None if v >= 0 else 'must be >= 0',
               read_only=True),
@@ -98,8 +145,9 @@ PARAMS = (
               read_only=True),
     ParamSpec('delay', 0.0, 'pause before the first message, s', check=non_negative,
               read_only=True),
-    ParamSpec('ack_timeout', 2.0, 'at the end, wait this long at most for reliable '
-              'subscribers to acknowledge, s', check=non_negative),
+    ParamSpec('ack_timeout', 5.0, 'at the end, wait this long at most for reliable '
+              'subscribers to acknowledge (all topics together), s; Fast DDS asks for '
+              'acknowledgements every 3 s by default', check=non_negative),
 )
 
 
@@ -115,6 +163,12 @@ def qos_from_recorded(profiles, depth: int) -> QoSProfile:
                                   else DurabilityPolicy.VOLATILE))
 
 
+#: Messages per pacing block of ``max_publish_rate``.
+_BURST_BLOCK = 64
+
+_UNTRACKED = {'acked': None, 'unacked': None, 'ack': 'best effort: not tracked by DDS'}
+
+
 class BagPlayerNode(Node):
     """Publish the messages of one bag with their recorded timing."""
 
@@ -127,31 +181,49 @@ class BagPlayerNode(Node):
         self.start_ns = info.start_ns
         self.end_ns = info.end_ns
         remaps = parse_remaps(p['remap'])
+        # bag topic -> its absolute name ('a/b' and '/a/b' are the same topic to ROS)
+        absolute = {name: _absolute(name) for name in info.topic_info}
+        known = set(absolute.values())
         include = {_absolute(t) for t in p['topics']}
-        missing = include - set(info.topic_info)
-        if missing:
-            self.get_logger().warning(f'not in the bag: {sorted(missing)}')
+        for what, names in (('topics', include), ('remap', set(remaps))):
+            missing = sorted(names - known)
+            if missing:
+                raise ConfigError(f'{what} entries {missing} name no topic of {self.bag.path} '
+                                  f'(its topics: {sorted(known) or "none"})')
         self.publishers_: dict[str, Any] = {}
         self.output: dict[str, str] = {}
         self.skipped: dict[str, str] = {}
+        self.depth: dict[str, int] = {}
+        out_types: dict[str, str] = {}
         for name, ti in info.topic_info.items():
-            if include and name not in include:
+            if include and absolute[name] not in include:
                 continue
             cls = ros_message_class(ti.msgtype)
             if cls is None:
                 self.skipped[name] = f'type {ti.msgtype} is not known here'
                 self.get_logger().warning(f'skipping {name}: {self.skipped[name]}')
                 continue
-            out = remaps.get(name, name)
-            qos = qos_from_recorded(ti.offered_qos_profiles, int(p['qos_depth']))
+            out = remaps.get(absolute[name], absolute[name])
+            if out_types.setdefault(out, ti.msgtype) != ti.msgtype:
+                raise ConfigError(f'{name} ({ti.msgtype}) would be played on {out}, which '
+                                  f'already carries {out_types[out]}; remap one of them')
+            depth = int(p['qos_depth']) or min(AUTO_DEPTH_MAX, max(AUTO_DEPTH_MIN, ti.count))
+            qos = qos_from_recorded(ti.offered_qos_profiles, depth)
             self.publishers_[name] = self.create_publisher(cls, out, qos)
             self.output[name] = out
+            self.depth[out] = max(depth, self.depth.get(out, 0))
+        if not self.publishers_:
+            why = '; '.join(f'{n}: {r}' for n, r in self.skipped.items()) or (
+                'the bag has no topics' if not info.topic_info else 'no topic selected')
+            raise ConfigError(f'nothing to play in {self.bag.path} ({why})')
         self.published: dict[str, int] = {self.output[n]: 0 for n in self.publishers_}
+        self.acks: dict[str, dict[str, Any]] = {}
         self.report = BagReadReport()
         self.state = 'waiting'
         self.loops = 0
         self._rate_changed = False
         self._status_pub = self.create_publisher(String, '~/status', LATCHED_QOS)
+        self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
         self.create_timer(1.0, self.publish_status)
         self.get_logger().info(
             f'{self.bag.path}: playing {len(self.publishers_)} topic(s), '
@@ -171,9 +243,99 @@ class BagPlayerNode(Node):
                          'truncated_files': r.truncated_files,
                          'corrupt_chunks': r.corrupt_chunks, 'problems': list(r.problems)}}
 
+    def stats(self) -> dict[str, Any]:
+        """Counters as published on ``~/stats`` (acknowledgements once playback ended)."""
+        topics = {}
+        for name, pub in self.publishers_.items():
+            out = self.output[name]
+            if out in topics:
+                continue
+            reliable = pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+            entry = {'published': self.published[out],
+                     'reliability': 'reliable' if reliable else 'best_effort',
+                     'depth': self.depth[out], 'subscribers': pub.get_subscription_count()}
+            entry.update(self.acks.get(out) or (
+                {'acked': None, 'unacked': None, 'ack': 'pending (asked at the end)'}
+                if reliable else _UNTRACKED))
+            topics[out] = entry
+        unacked = sorted(t for t, e in topics.items()
+                         if e['reliability'] == 'reliable' and e['acked'] != e['published'])
+        return {'state': self.state, 'published': sum(self.published.values()),
+                'acked': sum(e['acked'] or 0 for e in topics.values()),
+                'unacked_topics': unacked if self.acks else [],
+                'untracked': sum(e['published'] for e in topics.values()
+                                 if e['reliability'] != 'reliable'),
+                'read_problems': len(self.report.problems), 'topics': topics}
+
     def publish_status(self) -> None:
-        """Publish ``~/status``."""
+        """Publish ``~/status`` and ``~/stats``."""
         self._status_pub.publish(String(data=json.dumps(self.status())))
+        self._stats_pub.publish(String(data=json.dumps(self.stats(), sort_keys=True)))
+
+    def collect_acks(self) -> None:
+        """
+        Ask DDS whether each reliable topic's subscribers acknowledged everything.
+
+        One ``ack_timeout`` is shared by all topics. DDS says yes or no per publisher, not how
+        many messages are missing: a no gives ``acked``/``unacked`` ``None`` (unknown).
+        """
+        timeout = float(self.params['ack_timeout'])
+        deadline = time.monotonic() + timeout
+        per_out: dict[str, list] = {}
+        for name, pub in self.publishers_.items():
+            per_out.setdefault(self.output[name], []).append(pub)
+        for out, pubs in per_out.items():
+            if pubs[0].qos_profile.reliability != ReliabilityPolicy.RELIABLE:
+                self.acks[out] = dict(_UNTRACKED)
+                continue
+            n = self.published[out]
+            subs = min(p.get_subscription_count() for p in pubs)
+            if not subs:
+                self.acks[out] = {'acked': 0, 'unacked': n,
+                                  'ack': 'no subscriber matched at the end: nothing '
+                                         'acknowledged'}
+                continue
+            ok = all(pub.wait_for_all_acked(
+                Duration(seconds=max(0.0, deadline - time.monotonic()))) for pub in pubs)
+            if ok and n > self.depth[out]:
+                # KEEP_LAST: a message overwritten in the history before it was acknowledged
+                # is gone without DDS saying so; 'all acked' covers only what was still held
+                self.acks[out] = {'acked': None, 'unacked': None,
+                                  'ack': f'DDS reports all it still held acknowledged, but '
+                                         f'{n} published > history depth {self.depth[out]}: '
+                                         'older messages may have been overwritten before '
+                                         'acknowledgement (raise qos_depth)'}
+            elif ok:
+                self.acks[out] = {'acked': n, 'unacked': 0,
+                                  'ack': f'all acknowledged by the {subs} matched '
+                                         'subscriber(s)'}
+            else:
+                self.acks[out] = {'acked': None, 'unacked': None,
+                                  'ack': f'NOT all acknowledged within {timeout:g} s by the '
+                                         f'{subs} matched subscriber(s); DDS does not say how '
+                                         'many are missing'}
+
+    def final_line(self) -> str:
+        """Return the last log line: published, acknowledged, unacknowledged, untracked."""
+        st = self.stats()
+        rel = {t: e for t, e in st['topics'].items() if e['reliability'] == 'reliable'}
+        ok = [t for t, e in rel.items() if e['acked'] == e['published'] and e['subscribers']]
+        none = [t for t, e in rel.items() if not e['subscribers']]
+        bad = [t for t in rel if t not in ok and t not in none]
+        text = (f'done: {st["published"]} messages published on {len(st["topics"])} topic(s); '
+                f'reliable: {sum(rel[t]["published"] for t in ok)} acknowledged by every '
+                f'subscriber ({len(ok)} topic(s))')
+        if bad:
+            why = {t: ('may be overwritten in a history shallower than published'
+                       if 'history depth' in rel[t]['ack'] else 'timeout') for t in bad}
+            text += (f', {sum(rel[t]["published"] for t in bad)} NOT all acknowledged as far '
+                     'as DDS tells (it gives no count): '
+                     + ', '.join(f'{t} ({why[t]})' for t in sorted(bad)))
+        if none:
+            text += f', no subscriber at the end: {", ".join(sorted(none))}'
+        if st['untracked']:
+            text += f'; best effort: {st["untracked"]} not tracked by DDS'
+        return text
 
     # -- playback ----------------------------------------------------------------------------
     def _wait_until(self, target: float, executor) -> None:
@@ -207,6 +369,8 @@ class BagPlayerNode(Node):
         pubs = self.publishers_
         out_names = self.output
         counts = self.published
+        max_rate = float(self.params['max_publish_rate'])
+        block_n, block_t0 = 0, time.monotonic()
         for m in self.bag.raw_messages(topics=list(pubs), report=report):
             if m.log_time_ns < t0_bag:
                 continue
@@ -224,6 +388,14 @@ class BagPlayerNode(Node):
                 return
             pubs[m.topic].publish(m.data)
             counts[out_names[m.topic]] += 1
+            block_n += 1
+            if block_n == _BURST_BLOCK:
+                # a burst (messages due faster than max_publish_rate): pause so that the
+                # average stays at the cap; best-effort subscribers would lose the excess
+                pause = block_n / max_rate - (time.monotonic() - block_t0) if max_rate else 0
+                if pause > 0:
+                    self._wait_until(time.monotonic() + pause, executor)
+                block_n, block_t0 = 0, time.monotonic()
         self.loops += 1
         if not report.ok:
             self.get_logger().warning(f'{self.bag.path}: {report.summary()}')
@@ -235,13 +407,18 @@ class BagPlayerNode(Node):
             self.play_once(executor)
             if not self.params['loop']:
                 break
+        self.collect_acks()
         self.state = 'done'
-        timeout = Duration(seconds=float(self.params['ack_timeout']))
-        for pub in self.publishers_.values():
-            if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
-                pub.wait_for_all_acked(timeout)
         self.publish_status()
-        self.get_logger().info(f'done: {sum(self.published.values())} messages published')
+        for pub in (self._status_pub, self._stats_pub):   # the final state reaches its readers
+            if pub.get_subscription_count():
+                pub.wait_for_all_acked(Duration(seconds=1.0))
+        line = self.final_line()
+        st = self.stats()
+        if st['unacked_topics']:
+            self.get_logger().warning(line)
+        else:
+            self.get_logger().info(line)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -230,3 +230,170 @@ def test_not_a_bag_exits_with_error(tmp_path):
     proc, log = play(tmp_path, bag=str(tmp_path / 'nothing.txt'))
     assert proc.wait(timeout=30) == 1
     assert 'not a bag' in log.read_text()
+
+
+def rosbags_bag(path: Path, topics: dict[str, str], n: int) -> None:
+    """A bag written by another tool: rosbags' rosbag2 Writer, MCAP, names without '/'."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {t: w.add_connection(t, msgtype, typestore=TS) for t, msgtype in topics.items()}
+        for i in range(n):
+            for k, (t, msgtype) in enumerate(topics.items()):
+                fields = {'std_msgs/msg/Int32': {'data': i}, 'std_msgs/msg/String':
+                          {'data': f's{i}'}}.get(msgtype, {})
+                data = bytes(TS.serialize_cdr(TS.types[msgtype](**fields), msgtype))
+                w.write(conns[t], BASE + i * 10**7 + k, data)
+
+
+class Stats:
+    """The player's ~/stats, last message."""
+
+    def __init__(self, node):
+        self.value = None
+        self._sub = node.create_subscription(String, '/bag_player/stats', self._cb, LATCHED)
+        self.node = node
+
+    def _cb(self, msg):
+        self.value = json.loads(msg.data)
+
+    def close(self):
+        self.node.destroy_subscription(self._sub)
+
+
+def test_topics_stored_without_leading_slash_filter_remap_and_empty_type(ros_node, tmp_path):
+    from std_msgs.msg import Empty
+    tag = unique('hacoll_test/rel')[len('hacoll_test/'):]
+    a, b, c, ping = (f'hacoll_test/{tag}/{x}' for x in ('a', 'b', 'c', 'ping'))
+    renamed = f'/hacoll_test/{tag}/renamed'
+    rosbags_bag(tmp_path / 'bag', {a: 'std_msgs/msg/Int32', b: 'std_msgs/msg/String',
+                                   c: 'std_msgs/msg/Int32', ping: 'std_msgs/msg/Empty'}, 10)
+    sink = Sink(ros_node, {f'/{a}': Int32, renamed: String, f'/{b}': String, f'/{c}': Int32,
+                           f'/{ping}': Empty})
+    stats = Stats(ros_node)
+    try:
+        # filter entries with and without '/', remap given without '/'
+        proc, log = play(tmp_path, bag=str(tmp_path / 'bag'), topics=[a, f'/{b}', ping],
+                         remap=[f'{b}:={renamed}'])
+        finish(ros_node, proc, log)
+        assert [m.data for m, _ in sink.got[f'/{a}']] == list(range(10))
+        assert [m.data for m, _ in sink.got[renamed]] == [f's{i}' for i in range(10)]
+        assert len(sink.got[f'/{ping}']) == 10                 # fieldless, empty schema
+        assert sink.got[f'/{b}'] == [] and sink.got[f'/{c}'] == []
+        assert sink.status['published'] == {f'/{a}': 10, renamed: 10, f'/{ping}': 10}
+        assert spin_until(ros_node, lambda: stats.value and stats.value['state'] == 'done')
+        st = stats.value
+        assert st['published'] == 30 and st['acked'] == 30 and st['unacked_topics'] == []
+        assert st['topics'][renamed]['ack'].startswith('all acknowledged')
+        assert 'reliable: 30 acknowledged by every subscriber' in log.read_text()
+    finally:
+        stats.close()
+        sink.close()
+
+
+@pytest.mark.parametrize('params, message', [
+    ({'topics': ['/hacoll_test/not_there']}, "topics entries ['/hacoll_test/not_there']"),
+    ({'remap': ['hacoll_test/not_there:=/x']}, "remap entries ['/hacoll_test/not_there']"),
+])
+def test_filter_or_remap_matching_nothing_fails(tmp_path, params, message):
+    rosbags_bag(tmp_path / 'bag', {'hacoll_test/present': 'std_msgs/msg/Int32'}, 3)
+    proc, log = play(tmp_path, bag=str(tmp_path / 'bag'), wait_for_subscribers=0, **params)
+    assert proc.wait(timeout=60) == 1, log.read_text()
+    text = log.read_text()
+    assert message in text and 'name no topic' in text and '/hacoll_test/present' in text
+
+
+def test_nothing_playable_fails(tmp_path):
+    bag = tmp_path / 'bag'
+    with BagWriter(bag) as w:
+        w.add_topic('/acme', 'acme_msgs/msg/Thing', msgdef='int32 value\n')
+        w.write('/acme', BASE, b'\x00\x01\x00\x00\x07\x00\x00\x00')
+    proc, log = play(tmp_path, bag=str(bag), wait_for_subscribers=0)
+    assert proc.wait(timeout=60) == 1, log.read_text()
+    assert 'nothing to play' in log.read_text()
+
+
+def test_burst_replay_loses_nothing_reliable_and_best_effort(ros_node, tmp_path):
+    topic = unique('/hacoll_test/burst')
+    n = 3000
+    with BagWriter(tmp_path / 'bag') as w:
+        w.add_topic(topic, 'std_msgs/msg/Int32', [qos_profile_dict(depth=10)])
+        for i in range(n):
+            w.write(topic, BASE + i * 10**6, int32(i))
+    got = {'reliable': [], 'best_effort': []}
+    qos = {'reliable': RELIABLE,
+           'best_effort': QoSProfile(depth=n, reliability=ReliabilityPolicy.BEST_EFFORT)}
+    subs = [ros_node.create_subscription(Int32, topic, lambda m, k=k: got[k].append(m.data),
+                                         qos[k]) for k in got]
+    stats = Stats(ros_node)
+    try:
+        proc, log = play(tmp_path, bag=str(tmp_path / 'bag'), rate=1000.0,
+                         wait_for_subscribers=2, ack_timeout=30.0)
+        assert spin_until(ros_node, lambda: proc.poll() is not None
+                          and all(len(v) == n for v in got.values()), 90), \
+            ({k: len(v) for k, v in got.items()}, log.read_text())
+        assert proc.returncode == 0
+        assert got['reliable'] == list(range(n)) and got['best_effort'] == list(range(n))
+        assert spin_until(ros_node, lambda: stats.value and stats.value['state'] == 'done')
+        entry = stats.value['topics'][topic]
+        assert entry['depth'] == n and entry['subscribers'] == 2
+        assert (entry['published'], entry['acked'], entry['unacked']) == (n, n, 0)
+    finally:
+        stats.close()
+        for s in subs:
+            ros_node.destroy_subscription(s)
+
+
+FROZEN_SUBSCRIBER = '''
+import sys, rclpy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Int32
+rclpy.init()
+node = rclpy.create_node('frozen_subscriber')
+node.create_subscription(Int32, sys.argv[1], lambda m: None,
+                         QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                                    reliability=ReliabilityPolicy.RELIABLE))
+print('ready', flush=True)
+rclpy.spin(node)
+'''
+
+
+def test_unacknowledged_and_best_effort_are_reported_not_claimed(ros_node, tmp_path):
+    import subprocess
+    import sys
+    reliable_topic, be_topic = unique('/hacoll_test/unacked'), unique('/hacoll_test/be')
+    with BagWriter(tmp_path / 'bag') as w:
+        w.add_topic(reliable_topic, 'std_msgs/msg/Int32', [qos_profile_dict()])
+        w.add_topic(be_topic, 'std_msgs/msg/Int32',
+                    [qos_profile_dict(reliability='best_effort')])
+        for i in range(200):
+            w.write(reliable_topic, BASE + i * 10**6, int32(i))
+            w.write(be_topic, BASE + i * 10**6 + 1, int32(i))
+    frozen = subprocess.Popen([sys.executable, '-c', FROZEN_SUBSCRIBER, reliable_topic],
+                              stdout=subprocess.PIPE, start_new_session=True)
+    stats = Stats(ros_node)
+    be_sub = ros_node.create_subscription(
+        Int32, be_topic, lambda m: None,
+        QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    try:
+        assert frozen.stdout.readline().strip() == b'ready'
+        proc, log = play(tmp_path, bag=str(tmp_path / 'bag'), rate=50.0,
+                         wait_for_subscribers=1, ack_timeout=1.0)
+        # freeze the subscriber once the player sees it: it stops acknowledging
+        assert spin_until(ros_node, lambda: stats.value is not None, 30), log.read_text()
+        frozen.send_signal(signal.SIGSTOP)
+        finish(ros_node, proc, log, timeout=60)
+        assert spin_until(ros_node, lambda: stats.value['state'] == 'done')
+        st = stats.value
+        rel, be = st['topics'][reliable_topic], st['topics'][be_topic]
+        assert st['unacked_topics'] == [reliable_topic]
+        assert rel['published'] == 200 and rel['acked'] is None and rel['unacked'] is None
+        assert rel['ack'].startswith('NOT all acknowledged')
+        assert be['ack'] == 'best effort: not tracked by DDS' and be['acked'] is None
+        assert st['untracked'] == 200
+        text = log.read_text()
+        assert 'NOT all acknowledged' in text and 'best effort: 200 not tracked by DDS' in text
+    finally:
+        frozen.send_signal(signal.SIGCONT)
+        stop_process(frozen)
+        ros_node.destroy_subscription(be_sub)
+        stats.close()
