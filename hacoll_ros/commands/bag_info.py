@@ -1,4 +1,11 @@
-"""``hacoll bag-info BAG``: topics, types, message counts and duration of rosbag2 bags."""
+"""
+``hacoll bag-info BAG``: topics, types, message counts and duration of rosbag2 bags.
+
+Counts and times come from the MCAP summaries (or the sqlite tables). Where a file's
+Statistics record disagrees with its chunk index, or ``metadata.yaml`` with the files, start,
+duration and counts are taken from the messages and a ``Note:`` line (``notes`` in ``--json``)
+says what disagreed.
+"""
 
 from __future__ import annotations
 
@@ -35,6 +42,7 @@ def describe(path: str, verify: bool = False) -> dict:
         'files': [str(f) for f in info.files], 'messages': info.message_count,
         'start_ns': info.start_ns, 'end_ns': info.end_ns, 'duration_s': info.duration_ns / 1e9,
         'complete': info.complete, 'custom_data': info.custom_data,
+        'notes': list(info.notes),
         'topics': [{'name': t.name, 'type': t.msgtype, 'count': t.count,
                     'serialization_format': t.serialization_format,
                     'qos': [{k: q[k] for k in ('reliability', 'durability', 'history', 'depth')
@@ -71,6 +79,8 @@ def _print(d: dict) -> None:
         qos = ', '.join(f'{q.get("reliability", "?")}/{q.get("durability", "?")}'
                         for q in t['qos']) or '-'
         print(f'  {t["name"]:<{width}}  {t["type"]:<{tw}}  {t["count"]:>8}  qos: {qos}')
+    for note in d['notes']:
+        print(f'Note:         {note}')
     if d['custom_data']:
         print('Custom data:  ' + ', '.join(f'{k}={v}' for k, v in d['custom_data'].items()))
     if 'verify' in d:

@@ -201,6 +201,9 @@ class BagInfo:
         ``custom_data`` of ``metadata.yaml`` (empty if none).
     complete : bool
         False when a file lacks its summary (counted by scanning) or has unreadable parts.
+    notes : tuple of str
+        Where a file's statistics (MCAP Statistics record, ``metadata.yaml``) disagree with
+        the messages; the values shown are then taken from the messages.
 
     """
 
@@ -214,6 +217,7 @@ class BagInfo:
     topic_info: dict[str, TopicInfo] = field(default_factory=dict)
     custom_data: dict[str, str] = field(default_factory=dict)
     complete: bool = True
+    notes: tuple[str, ...] = ()
 
     @property
     def duration_ns(self) -> int:
@@ -622,9 +626,11 @@ class Bag:
         topics: dict[str, TopicInfo] = {}
         start, end, total = None, None, 0
         complete = True
+        notes: list[str] = []
         for f in self.files:
             part = _file_info(f)
             complete &= part['complete']
+            notes += part.get('notes', [])
             total += part['count']
             if part['start'] is not None:
                 start = part['start'] if start is None else min(start, part['start'])
@@ -648,12 +654,34 @@ class Bag:
                                          parse_qos_profiles(meta.get('offered_qos_profiles')),
                                          ti.type_hash or str(meta.get('type_description_hash')
                                                              or ''))
+        notes += self._metadata_disagreements(start or 0, end or 0, total)
         return BagInfo(path=self.path, storage=self.storage,
                        files=tuple(f.path for f in self.files),
                        topics={n: (t.msgtype, t.count) for n, t in sorted(topics.items())},
                        start_ns=start or 0, end_ns=end or 0, message_count=total,
                        topic_info=dict(sorted(topics.items())), custom_data=self.custom_data,
-                       complete=complete)
+                       complete=complete, notes=tuple(notes))
+
+    def _metadata_disagreements(self, start: int, end: int, total: int) -> list[str]:
+        """List where ``metadata.yaml`` disagrees with the files (whose values are used)."""
+        meta = self.metadata
+        if not meta:
+            return []
+
+        def ns(key: str, sub: str) -> int | None:
+            v = meta.get(key)
+            v = v.get(sub) if isinstance(v, Mapping) else None
+            return int(v) if isinstance(v, (int, float)) else None
+        said = {'start': ns('starting_time', 'nanoseconds_since_epoch'),
+                'duration': ns('duration', 'nanoseconds'),
+                'messages': meta.get('message_count')}
+        seen = {'start': start, 'duration': max(0, end - start), 'messages': total}
+        diff = [f'{k} {said[k]} (files: {seen[k]})' for k in ('start', 'duration', 'messages')
+                if isinstance(said[k], int) and said[k] != seen[k] and (total or said[k])]
+        if not diff:
+            return []
+        return ['metadata.yaml disagrees with the messages: ' + ', '.join(diff)
+                + '; the values from the messages are shown (hacoll bag-reindex rewrites it)']
 
 
 def open_bag(path: str | os.PathLike) -> Bag:
@@ -875,9 +903,41 @@ def _chunks_out_of_order(path: Path) -> bool:
     return any(b < a for a, b in zip(starts, starts[1:]))
 
 
+def _stats_disagree(summary) -> str:
+    """
+    Why the Statistics record of an MCAP summary cannot be trusted for the time range, or ''.
+
+    The chunk indexes carry each chunk's first and last log time: their range must be the
+    Statistics range (some writers left ``message_start_time`` at 0, or never updated it). A
+    file with messages but no chunk index cannot be checked and is scanned.
+    """
+    st = summary.statistics
+    n = int(st.message_count)
+    if not n:
+        return ''
+    if not summary.chunk_indexes:
+        return 'no chunk index to check the Statistics record against'
+    start = min(int(c.message_start_time) for c in summary.chunk_indexes)
+    end = max(int(c.message_end_time) for c in summary.chunk_indexes)
+    if (start, end) != (int(st.message_start_time), int(st.message_end_time)):
+        return (f'Statistics record says {int(st.message_start_time)}..'
+                f'{int(st.message_end_time)} ns, the chunks hold {start}..{end} ns')
+    return ''
+
+
 def _mcap_info(path: Path) -> dict[str, Any]:
     summary = _mcap_summary(path)
     topics: dict[str, TopicInfo] = {}
+    why = _stats_disagree(summary) if summary is not None and summary.statistics is not None \
+        else ''
+    if why:
+        scanned = _mcap_scan_info(path)
+        if (scanned['start'], scanned['end']) != (int(summary.statistics.message_start_time),
+                                                  int(summary.statistics.message_end_time)):
+            scanned['notes'] = [f'{path.name}: {why}; start and duration taken from the '
+                                f'messages ({scanned["start"]}..{scanned["end"]} ns)']
+        scanned['complete'] = True
+        return scanned
     if summary is not None and summary.statistics is not None:
         st = summary.statistics
         for cid, ch in summary.channels.items():
@@ -895,6 +955,12 @@ def _mcap_info(path: Path) -> dict[str, Any]:
                 'end': int(st.message_end_time) if n else None, 'complete': True}
     # no summary: scan (decompressing, not deserializing); problems are the reader's to report
     LOG.info('%s has no summary; counting by scanning', path)
+    return _mcap_scan_info(path)
+
+
+def _mcap_scan_info(path: Path) -> dict[str, Any]:
+    """Topics, counts and time range of an MCAP file from its messages (a full scan)."""
+    topics: dict[str, TopicInfo] = {}
     report = BagReadReport(log=False)
     counts: dict[str, int] = {}
     types: dict[str, str] = {}
@@ -919,7 +985,7 @@ def _mcap_info(path: Path) -> dict[str, Any]:
                                  parse_qos_profiles(meta.get('offered_qos_profiles')),
                                  meta.get('topic_type_hash', ''))
     return {'topics': topics, 'count': sum(counts.values()), 'start': start, 'end': end,
-            'complete': False}
+            'complete': not report.truncated_files and not report.corrupt_chunks}
 
 
 # ------------------------------------------------------------------------------------------------

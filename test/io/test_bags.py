@@ -374,3 +374,39 @@ def test_topic_filter_accepts_relative_and_absolute_names():
     relative = sum(1 for _ in read_raw_messages(bag, ['body_tracking_data']))
     assert absolute == relative == bag_info(bag).topics['/body_tracking_data'][1] > 0
     assert sum(1 for _ in read_raw_messages(bag, ['/other'])) == 0
+
+
+def test_fieldless_types_with_empty_schema_decode(tmp_path, caplog):
+    from mcap.writer import Writer as McapWriter
+    empty_cdr = cdr('std_msgs/msg/Empty')
+    f = tmp_path / 'fieldless.mcap'
+    with open(f, 'wb') as fh:
+        w = McapWriter(fh)
+        w.start(profile='ros2', library='test')
+        # fieldless types of a package this machine does not have, schema text '' / comments
+        ping = w.register_channel('ping', 'cdr',
+                                  w.register_schema('acme_msgs/msg/Ping', 'ros2msg', b''))
+        tick = w.register_channel('/tick', 'cdr', w.register_schema(
+            'acme_msgs/msg/Tick', 'ros2msg', b'\n# nothing here\n'))
+        for i in range(5):
+            w.add_message(ping, 100 + i, empty_cdr, 100 + i)
+        w.add_message(tick, 200, empty_cdr, 200)
+        # bytes that are not a fieldless message under an empty schema: refused, not guessed
+        w.add_message(tick, 201, b'\x00\x01\x00\x00\x07\x00\x00\x00\x01', 201)
+        w.finish()
+    report = BagReadReport()
+    with caplog.at_level(logging.WARNING):
+        got = [(m.topic, m.msgtype) for m in read_messages(f, report=report)]
+    assert got == [('ping', 'acme_msgs/msg/Ping')] * 5 + [('/tick', 'acme_msgs/msg/Tick')]
+    assert report.decode_errors == 1 and report.undecodable == 0
+    assert 'not that of a fieldless type' in caplog.text
+    # std_msgs/msg/Empty written as a message object (its definition is empty), read back
+    bag = tmp_path / 'bag'
+    with BagWriter(bag) as w:
+        w.add_topic('/e', 'std_msgs/msg/Empty')
+        w.write('/e', 5, TS.types['std_msgs/msg/Empty']())
+    assert 'no message definition found' not in caplog.text
+    (m,) = list(read_messages(bag))
+    assert m.msgtype == 'std_msgs/msg/Empty'
+    (r,) = list(read_ros2_messages(str(mcap_files(bag)[0])))
+    assert r.channel.topic == '/e' and r.schema.data == b''
