@@ -397,3 +397,22 @@ def test_unacknowledged_and_best_effort_are_reported_not_claimed(ros_node, tmp_p
         stop_process(frozen)
         ros_node.destroy_subscription(be_sub)
         stats.close()
+
+
+def test_history_shallower_than_published_is_not_claimed_acknowledged(ros_node, tmp_path):
+    topic = unique('/hacoll_test/shallow')
+    timed_bag(tmp_path / 'bag', topic, 30, seed=3)
+    sink = Sink(ros_node, {topic: Int32})
+    stats = Stats(ros_node)
+    try:
+        proc, log = play(tmp_path, bag=str(tmp_path / 'bag'), rate=20.0, qos_depth=10)
+        finish(ros_node, proc, log)
+        assert len(sink.got[topic]) == 30           # delivered here, but DDS cannot vouch
+        assert spin_until(ros_node, lambda: stats.value and stats.value['state'] == 'done')
+        entry = stats.value['topics'][topic]
+        assert stats.value['unacked_topics'] == [topic]
+        assert entry['acked'] is None and 'history depth 10' in entry['ack']
+        assert 'may be overwritten in a history shallower than published' in log.read_text()
+    finally:
+        stats.close()
+        sink.close()
