@@ -377,9 +377,11 @@ def test_unacknowledged_and_best_effort_are_reported_not_claimed(ros_node, tmp_p
     try:
         assert frozen.stdout.readline().strip() == b'ready'
         proc, log = play(tmp_path, bag=str(tmp_path / 'bag'), rate=50.0,
-                         wait_for_subscribers=1, ack_timeout=1.0)
-        # freeze the subscriber once the player sees it: it stops acknowledging
-        assert spin_until(ros_node, lambda: stats.value is not None, 30), log.read_text()
+                         wait_for_subscribers=1, ack_timeout=1.0, delay=3.0)
+        # freeze the subscriber once the player is matched to it (during the 3 s delay before
+        # the first message): it stops acknowledging
+        assert spin_until(ros_node, lambda: stats.value is not None and stats.value['topics'][
+            reliable_topic]['subscribers'] >= 1, 30), log.read_text()
         frozen.send_signal(signal.SIGSTOP)
         finish(ros_node, proc, log, timeout=60)
         assert spin_until(ros_node, lambda: stats.value['state'] == 'done')
@@ -394,7 +396,7 @@ def test_unacknowledged_and_best_effort_are_reported_not_claimed(ros_node, tmp_p
         assert 'NOT all acknowledged' in text and 'best effort: 200 not tracked by DDS' in text
     finally:
         frozen.send_signal(signal.SIGCONT)
-        stop_process(frozen)
+        stop_process(frozen, signal.SIGKILL)
         ros_node.destroy_subscription(be_sub)
         stats.close()
 

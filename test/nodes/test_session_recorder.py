@@ -73,7 +73,9 @@ class Recorder:
         return bag
 
     def close(self):
-        self.node.destroy_subscription(self._sub)
+        if self._sub is not None:
+            self.node.destroy_subscription(self._sub)
+            self._sub = None
         stop_process(self.proc, signal.SIGKILL)
 
 
