@@ -186,12 +186,19 @@ def writer_alive(directory: str | os.PathLike) -> int | None:
 
 
 def find_unfinished(output_dir: str | os.PathLike) -> list[Path]:
-    """Bag directories directly under ``output_dir`` left unfinished by a dead writer."""
+    """
+    List the bag directories directly under ``output_dir`` that a dead writer left unfinished.
+
+    Only directories with the :data:`~hacoll_ros.io.bags.RECORDING_MARKER` of a writer that
+    no longer runs: a directory without ``metadata.yaml`` but without the marker may be
+    another tool's recording in progress (``ros2 bag record`` writes ``metadata.yaml`` only at
+    the end), and rewriting a file another process appends to would lose its data.
+    """
     base = Path(output_dir)
     if not base.is_dir():
         return []
     return sorted(d for d in base.iterdir()
-                  if d.is_dir() and is_unfinished(d) and writer_alive(d) is None)
+                  if d.is_dir() and (d / RECORDING_MARKER).exists() and writer_alive(d) is None)
 
 
 # ------------------------------------------------------------------------------------------------

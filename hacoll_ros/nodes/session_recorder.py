@@ -35,7 +35,9 @@ Crash recovery
     ``mcap`` ``make_reader``, ``ros2 bag``) after ``hacoll bag-reindex <session dir>``; with
     ``reindex_unfinished`` (default) the recorder does that itself when it starts in the same
     ``output_dir``, logging each repaired session (and a failed repair as an error), and lists
-    them in ``~/status`` (``reindexed``, ``reindex_failed``).
+    them in ``~/status`` (``reindexed``, ``reindex_failed``). Only directories with the marker
+    of a recorder that no longer runs are touched at start; another tool's directory without
+    ``metadata.yaml`` may be a recording in progress and is left to ``hacoll bag-reindex``.
 
 Publishes
     ``~/status``: std_msgs/String JSON (state, bag path, messages per topic, skipped topics,

@@ -152,6 +152,7 @@ def test_foreign_bags_without_leading_slash_and_without_metadata(tmp_path):
     with open(f, 'rb') as fh:
         summary_start = make_reader(fh).get_summary() and _summary_start(f)
     f.write_bytes(f.read_bytes()[:summary_start])
+    assert find_unfinished(tmp_path) == []       # no marker: maybe another tool still writes
     result = reindex_bag(bag)
     assert result.topics == {'ping': 50, 'relative/topic': 50}
     with Reader(bag) as r:
@@ -187,3 +188,19 @@ def test_not_a_bag_is_an_error(tmp_path, capsys):
     assert hacoll(['bag-reindex', str(tmp_path / 'empty')]) == 1
     assert 'not a bag' in capsys.readouterr().err
     shutil.rmtree(tmp_path / 'empty')
+
+
+def test_db3_bag_gets_metadata(tmp_path):
+    bag = tmp_path / 'db'
+    with Writer(bag, version=8, storage_plugin=StoragePlugin.SQLITE3) as w:
+        conn = w.add_connection('/m', 'std_msgs/msg/Int32', typestore=TS)
+        for i in range(7):
+            w.write(conn, BASE + i * 10**8, int32(i))
+    (bag / 'metadata.yaml').unlink()
+    result = reindex_bag(bag)
+    assert result.topics == {'/m': 7} and not result.files[0].rewritten
+    with Reader(bag) as r:
+        assert [TS.deserialize_cdr(raw, c.msgtype).data for c, _, raw in r.messages()] == \
+            list(range(7))
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['storage_identifier'] == 'sqlite3' and meta['message_count'] == 7
