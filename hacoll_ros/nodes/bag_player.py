@@ -26,6 +26,8 @@ QoS
     default ``qos_depth: 0`` (auto) makes the depth of each topic the number of its messages in
     the bag (at least 10, at most 100000): a burst replay (a high ``rate``) then never overwrites
     a message in the publisher's history before a slow reliable subscriber acknowledged it.
+    Transient-local topics keep the recorded depth (1 when not recorded), since a late-joining
+    subscriber receives that many old messages.
     Best effort cannot be repaired by DDS: where messages fall due faster than
     ``max_publish_rate`` (default 20000 messages/s over all topics, 0 = no cap) the player
     paces them (blocks of 64) at that rate, which a subscriber on the same host with a queue as
@@ -163,6 +165,19 @@ def qos_from_recorded(profiles, depth: int) -> QoSProfile:
                                   else DurabilityPolicy.VOLATILE))
 
 
+def auto_depth(profiles, count: int) -> int:
+    """
+    Return the publisher depth for ``qos_depth: 0``: the message count, clamped.
+
+    A transient-local topic keeps the recorded depth (1 when unknown): a late-joining
+    subscriber gets that many old messages, as from the recorded publisher.
+    """
+    if profiles and all(p.get('durability') == 'transient_local' for p in profiles):
+        recorded = [int(p.get('depth') or 0) for p in profiles]
+        return max(1, max(recorded))
+    return min(AUTO_DEPTH_MAX, max(AUTO_DEPTH_MIN, int(count)))
+
+
 #: Messages per pacing block of ``max_publish_rate``.
 _BURST_BLOCK = 64
 
@@ -207,7 +222,7 @@ class BagPlayerNode(Node):
             if out_types.setdefault(out, ti.msgtype) != ti.msgtype:
                 raise ConfigError(f'{name} ({ti.msgtype}) would be played on {out}, which '
                                   f'already carries {out_types[out]}; remap one of them')
-            depth = int(p['qos_depth']) or min(AUTO_DEPTH_MAX, max(AUTO_DEPTH_MIN, ti.count))
+            depth = int(p['qos_depth']) or auto_depth(ti.offered_qos_profiles, ti.count)
             qos = qos_from_recorded(ti.offered_qos_profiles, depth)
             self.publishers_[name] = self.create_publisher(cls, out, qos)
             self.output[name] = out
