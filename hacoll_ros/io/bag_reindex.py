@@ -115,7 +115,7 @@ class ReindexResult:
 
     @property
     def lost(self) -> bool:
-        """True when part of an old file was unreadable (kept in the backups, if any)."""
+        """Tell whether part of an old file was unreadable (kept in the backups, if any)."""
         return any(f.dropped_bytes or f.corrupt_chunks or f.orphan_messages for f in self.files)
 
     def summary(self) -> str:
