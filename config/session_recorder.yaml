@@ -18,7 +18,7 @@ session_recorder:
     discovery_period: 0.5             # s
     compression: zstd                 # zstd | none
     chunk_size: 1048576               # bytes (uncompressed)
-    max_chunk_age: 1.0                # s: a SIGKILL loses at most this much
+    max_chunk_age: 1.0                # s: a SIGKILL loses at most this much (then: hacoll bag-reindex)
     split_size: 0                     # bytes; 0 = one file
     split_duration: 0.0               # s; 0 = one file
     queue_depth: 1000
@@ -26,3 +26,4 @@ session_recorder:
     drain_timeout: 2.0                # s
     status_period: 1.0                # s
     exit_on_stop: true
+    reindex_unfinished: true          # at start, repair sessions a killed recorder left here
