@@ -2,9 +2,11 @@
 Repair an unfinished rosbag2 bag so that standard tools open it (like ``ros2 bag reindex``).
 
 A recorder killed outright (SIGKILL, power loss) leaves MCAP files without summary and footer
-and no ``metadata.yaml``: the ``rosbags`` Reader needs ``metadata.yaml``, and the ``mcap``
-library's default reader (``make_reader(f).iter_messages()``) finds no footer, falls back to a
-linear scan and raises at the cut. :func:`reindex_bag`
+and no ``metadata.yaml``: the ``rosbags`` Reader needs ``metadata.yaml`` (and a valid footer),
+and the ``mcap`` library's default reader (mcap 1.6: ``make_reader(f)`` is a ``SeekingReader``)
+reads the footer from the last bytes of the file, finds chunk data there and raises (e.g.
+``RecordLengthLimitExceeded``) before yielding a single message - it falls back to a linear
+scan only when a valid footer says there is no summary. :func:`reindex_bag`
 
 - rewrites every MCAP file that lacks a valid summary/footer: the readable records (every
   complete chunk that passes its CRC, every top-level message, schema, channel and metadata
