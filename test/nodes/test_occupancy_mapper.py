@@ -21,7 +21,7 @@ from hacoll_ros.io.maps import load_map, save_map
 from hacoll_ros.ros.conversions import (array_to_cloud, cloud_to_array, cloud_to_occupancy,
                                         cloud_to_skeletons, skeletons_to_cloud)
 from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
-from support.burst import publish_burst
+from support.burst import publish_after_early, publish_burst
 from support.ros import (call_service, ros_node_fixture, set_parameters, spin_until, start_node,
                          stop_process, write_params)
 from support.scenes import write_scene
@@ -395,19 +395,8 @@ def test_messages_before_the_first_received_counted(setup, ros_node, tmp_path):
     sub = ros_node.create_subscription(String, '/mapper_early/stats',
                                        lambda m: stats.update(json.loads(m.data)), LATCHED_QOS)
     try:
-        assert spin_until(ros_node, lambda: bool(stats) and pub.get_subscription_count() > 0,
-                          30.0), log.read_text()
-        for _ in range(50):
-            pub.publish(msg)
-            sent += 1
-            if spin_until(ros_node, lambda: stats['messages'] > 0, 0.3):
-                break
-        for _ in range(5):
-            pub.publish(msg)
-            sent += 1
-        assert spin_until(ros_node, lambda: stats['messages'] + stats['lost']
-                          + stats['lost_before_first'] == sent, 10.0), (stats, sent)
-        assert stats['lost_before_first'] >= 7 and stats['loss_untracked'] == 0
+        sent = publish_after_early(ros_node, pub, msg, stats, sent, log)
+        assert stats['lost_before_first'] >= 7
         assert spin_until(ros_node, lambda: 'first message received on /early/skeleton is '
                           'publication #' in log.read_text(), 5.0), log.read_text()
     finally:

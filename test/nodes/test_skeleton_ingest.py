@@ -19,7 +19,7 @@ from visualization_msgs.msg import MarkerArray
 from hacoll_ros.core.skeleton import get_profile, JOINT_INDEX
 from hacoll_ros.ros.conversions import cloud_to_skeletons, ns_to_stamp, stamp_to_ns
 from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
-from support.burst import publish_burst
+from support.burst import publish_after_early, publish_burst
 from support.markers import marker_array
 from support.ros import (get_parameter, ros_node_fixture, set_parameters, spin_until, start_node,
                          stop_process, write_params)
@@ -480,19 +480,8 @@ def test_messages_before_the_first_received_counted(tmp_path, ros_node, poses):
     sub = ros_node.create_subscription(String, f'/{name}/stats',
                                        lambda m: stats.update(json.loads(m.data)), LATCHED_QOS)
     try:
-        assert spin_until(ros_node, lambda: bool(stats) and pub.get_subscription_count() > 0,
-                          30.0), log.read_text()
-        for _ in range(50):
-            pub.publish(msg)
-            sent += 1
-            if spin_until(ros_node, lambda: stats['messages'] > 0, 0.3):
-                break
-        for _ in range(5):
-            pub.publish(msg)
-            sent += 1
-        assert spin_until(ros_node, lambda: stats['messages'] + stats['lost']
-                          + stats['lost_before_first'] == sent, 10.0), (stats, sent)
-        assert stats['lost_before_first'] >= 6 and stats['loss_untracked'] == 0
+        sent = publish_after_early(ros_node, pub, msg, stats, sent, log)
+        assert stats['lost_before_first'] >= 6
         which = 'poses' if poses else 'markers'
         assert stats['loss_by_input'][which]['lost_before_first'] == stats['lost_before_first']
         assert spin_until(ros_node, lambda: f'first message received on /{topic} is '

@@ -61,3 +61,26 @@ def publish_burst(node, pub, payloads: Sequence[bytes], stats: dict, n_burst: in
             break
         publish()
     return Burst(base, count - n0)
+
+
+def publish_after_early(node, pub, msg, stats: dict, sent: int, log) -> int:
+    """Publish ``msg`` until the node received one, then 5 more; return the total sent.
+
+    For publishers that already sent ``sent`` messages before the node existed: asserts that
+    every message is received or counted (``messages + lost + lost_before_first == sent``) and
+    that nothing was untracked. ``log`` is the node's log file (shown on failure).
+    """
+    assert spin_until(node, lambda: bool(stats) and pub.get_subscription_count() > 0,
+                      30.0), log.read_text()
+    for _ in range(50):
+        pub.publish(msg)
+        sent += 1
+        if spin_until(node, lambda: stats['messages'] > 0, 0.3):
+            break
+    for _ in range(5):
+        pub.publish(msg)
+        sent += 1
+    assert spin_until(node, lambda: stats['messages'] + stats['lost']
+                      + stats['lost_before_first'] == sent, 10.0), (stats, sent)
+    assert stats['loss_untracked'] == 0, stats
+    return sent
