@@ -131,16 +131,8 @@ def test_pose_array_with_profile(ingest):
     world = plausible_skeleton(np.random.default_rng(3), [0.0, 0.4, 0.0])
     canon = np.asarray(profile.canonical_index)
     cam = _world_to_cam(world[canon])
-    msg = PoseArray()
-    msg.header.frame_id = 'cam'
-    msg.header.stamp = ns_to_stamp(5_000)
-    for p in cam:
-        pose = Pose()
-        pose.position.x, pose.position.y, pose.position.z = (float(v) for v in p)
-        pose.orientation.w = 1.0
-        msg.poses.append(pose)
     n0 = len(probe.out)
-    probe.send(probe.poses, msg)
+    probe.send(probe.poses, _pose_array(cam))
     assert probe.settle(n0 + 1) == n0 + 1
     out = cloud_to_skeletons(probe.out[-1])[0]
     provided = ~np.isnan(out).any(axis=1)
