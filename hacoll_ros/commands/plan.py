@@ -42,12 +42,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--mode', choices=('rrt', 'occ', 'occ_sdf'), default='occ_sdf',
                         help='rrt: OMPL RRTConnect baseline; occ / occ_sdf: STOMP in the cost '
                              'map of eq. (6) / eq. (7)')
-    parser.add_argument('--start', metavar='"q1 .. q6"', default=None,
-                        help='start joints, rad, UR driver order (default: the task start)')
+    parser.add_argument('--start', metavar='"q1 .. qN"', default=None,
+                        help='start joints, rad, one per joint of the scene\'s robot model in '
+                             'its order (UR: the 6 driver joints; default: the task start)')
     goal = parser.add_mutually_exclusive_group()
-    goal.add_argument('--goal', metavar='"q1 .. q6"', default=None, help='goal joints, rad')
+    goal.add_argument('--goal', metavar='"q1 .. qN"', default=None, help='goal joints, rad')
     goal.add_argument('--goal-pose', metavar='"x y z qx qy qz qw"', default=None,
-                      help='goal pose of tool0 in the workspace frame (m, quaternion)')
+                      help='goal pose of the end effector (UR tool0) in the workspace frame '
+                           '(m, quaternion)')
     parser.add_argument('--task', default='a_to_b',
                         help='scene task used for a missing start/goal (default a_to_b)')
     parser.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
@@ -88,19 +90,20 @@ def run(args: argparse.Namespace) -> int:
         _LOG.warning('%s (--allow-empty-map)', message)
     layers = build_cost_layers(occupancy.counts, occupancy.grid, scene.obstacles)
 
+    planner = Planner.from_scene(scene, options)  # checks the tasks against the robot's joints
+    dof = planner.robot.dof
     task = scene.tasks.get(args.task)
     if (args.start is None or (args.goal is None and args.goal_pose is None)) and task is None:
         raise ConfigError(f'no task {args.task!r} in the scene for the missing start/goal')
-    start = _numbers(args.start, 6, '--start') if args.start is not None else task.start
+    start = _numbers(args.start, dof, '--start') if args.start is not None else task.start
     goal = goal_pose = None
     if args.goal is not None:
-        goal = _numbers(args.goal, 6, '--goal')
+        goal = _numbers(args.goal, dof, '--goal')
     elif args.goal_pose is not None:
         goal_pose = _numbers(args.goal_pose, 7, '--goal-pose')
     else:
         goal = task.goal
 
-    planner = Planner.from_scene(scene, options)
     planner.prepare(layers, args.mode)
     result = planner.plan(start, goal, goal_pose=goal_pose, method=args.mode, cost_map=layers,
                           rng=int(args.seed))

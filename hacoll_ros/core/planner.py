@@ -11,8 +11,10 @@ Stable public API (the ``stomp_planner`` node and ``hacoll plan`` build on it):
 
 ``Planner.plan(start, goal=None, *, goal_pose=None, method=None, cost_map=None,
 metric_map=None, rng=None, cancel=None, progress=None) -> PlanResult``
-    ``start``/``goal`` joint configurations (6,) in UR driver order (rad); or ``goal_pose``
-    ``x y z qx qy qz qw`` / (4, 4) of ``tool0`` in the workspace frame (IK through
+    ``start``/``goal`` joint configurations (dof,) in ``robot.joint_names`` order (rad; a UR:
+    6 in driver order, the Panda: 7); or ``goal_pose``
+    ``x y z qx qy qz qw`` / (4, 4) of the end effector (UR ``tool0``) in the workspace frame
+    (IK through
     pinocchio, the solution nearest to the start). ``method`` ``'rrt' | 'occ' | 'occ_sdf'``
     (default ``options.method``). ``cost_map`` a :class:`CostLayers` (the planner picks eq. 6
     or 7 by method and measures trajcost in occ_sdf) or a :class:`CostMap` used as is (and for
@@ -25,7 +27,7 @@ metric_map=None, rng=None, cancel=None, progress=None) -> PlanResult``
 ``failure`` (code, '' on success, see ``FAILURE_CODES``), ``method``, ``trajectory``
 (:class:`TimedTrajectory`: times, positions, velocities, accelerations, joint_names; checked
 collision-free along its splines, so it may hold 3x or 9x the W points where the spline through
-the W waypoints would cut a corner), ``waypoints`` (W, 6), ``start``, ``goal`` (6,),
+the W waypoints would cut a corner), ``waypoints`` (W, dof), ``start``, ``goal`` (dof,),
 ``trajcost``, ``trajlen`` (m), ``exec_time`` (s), ``plan_time`` (s), ``stomp_cost``,
 ``iterations``, ``guess`` (which initial guess won: 'straight_line', 'rrt_1', 'rrt_2' or
 'rrt'), ``candidates`` (guess -> final STOMP cost; an RRT
@@ -37,8 +39,10 @@ Pipeline (methods ``occ``/``occ_sdf``): initial guesses = the straight joint-spa
 run - with state cost eq. (8) in the chosen cost map plus a static-obstacle clearance penalty,
 joint-limit and joint-step penalties; the lowest-cost result that passes the hard collision
 check (joint limits and no sample sphere inside a static obstacle, checked densely) is timed
-within the UR limits. Method ``rrt`` is the paper's baseline: the RRTConnect path, simplified
-and resampled to W waypoints, timed the same way.
+within ``options.timing`` capped per joint at the model's velocity and acceleration limits
+(``Planner.timing``; UR: pi rad/s and 5 rad/s^2, the Panda: its URDF and Franka's limits).
+Method ``rrt`` is the paper's baseline: the RRTConnect path, simplified and resampled to W
+waypoints, timed the same way.
 """
 
 from __future__ import annotations
@@ -257,6 +261,9 @@ class Planner:
         self.obstacles = obstacles
         self.options = options or PlannerOptions()
         self.checker = CollisionChecker(robot, obstacles, self.options.collision_margin)
+        #: options.timing capped at the model's velocity and acceleration limits, per joint
+        self.timing = self.options.timing.capped(robot.limits.velocity,
+                                                 robot.limits.acceleration)
         self._dist_cache: dict = {}
         self._map_cache: dict = {}
         self._layer_maps: dict = {}
@@ -329,7 +336,7 @@ class Planner:
         return term
 
     def state_cost(self, cost_map: CostMap) -> Callable[[np.ndarray], np.ndarray]:
-        """Build the STOMP state cost of this planner in ``cost_map``: (K, T, 6) -> (K, T)."""
+        """Build the STOMP state cost of this planner in ``cost_map``: (K, T, dof) -> (K, T)."""
         o = self.options
         terms = [self._map_term(cost_map)]
         if o.joint_limit_weight > 0:
@@ -345,8 +352,10 @@ class Planner:
             arr = np.asarray(q, dtype=float).reshape(-1)
         except (TypeError, ValueError):
             return None, 'invalid_input', f'{what} is not a list of numbers'
-        if arr.shape != (6,):
-            return None, 'invalid_input', f'{what} needs 6 joint values, got {arr.size}'
+        dof = self.robot.dof
+        if arr.shape != (dof,):
+            return None, 'invalid_input', f'{what} needs {dof} joint values (one per joint of ' \
+                f'{self.robot.name}), got {arr.size}'
         if not np.all(np.isfinite(arr)):
             return None, 'invalid_input', f'{what} contains NaN or inf'
         if not self.robot.within_limits(arr):
@@ -506,7 +515,7 @@ class Planner:
         The controller interpolates between the points (quintic = the cubic pieces here), so
         this checks what the robot will do, not only the polyline through the waypoints.
         """
-        vmax = float(np.max(self.options.timing.limits(traj.dof)[0]))
+        vmax = float(np.max(self.timing.limits(traj.dof)[0]))
         n = max(2 * len(traj.times), int(np.ceil(traj.duration * vmax
                                                  / self.options.check_resolution)) + 1)
         q = traj.sample(np.linspace(0.0, traj.duration, n))[0]
@@ -517,7 +526,7 @@ class Planner:
         wp = np.asarray(waypoints, dtype=float)
         for factor in (1, 3, 9):
             pts = wp if factor == 1 else resample_path(wp, factor * (len(wp) - 1) + 1)
-            traj = time_parameterize(pts, self.options.timing, self.robot.joint_names)
+            traj = time_parameterize(pts, self.timing, self.robot.joint_names)
             if self.trajectory_valid(traj):
                 if factor > 1:
                     LOG.info('timed trajectory densified x%d to stay collision-free', factor)

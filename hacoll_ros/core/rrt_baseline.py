@@ -5,10 +5,10 @@ The paper's RRT baseline (OMPL RRTConnect, static obstacles only) and OMPL's opt
   no robot sample sphere (:attr:`RobotModel.point_radii`, plus ``margin``) reaches into a static
   obstacle (signed distance from :meth:`ObstacleSet.distance`). Batched over configurations;
   motions are checked at a joint-space resolution in one batch.
-* :func:`plan_rrt` - OMPL RRTConnect in the 6-D joint box, the path simplified (by
-  :func:`shortcut_path` or OMPL's ``PathSimplifier``), then resampled to W waypoints
-  (:func:`resample_path`, keeping the simplified path's vertices so that the resampled
-  polyline is the checked one).
+* :func:`plan_rrt` - OMPL RRTConnect in the joint box (one dimension per joint), the path
+  simplified (by :func:`shortcut_path` or OMPL's ``PathSimplifier``), then resampled to W
+  waypoints (:func:`resample_path`, keeping the simplified path's vertices so that the
+  resampled polyline is the checked one).
 * :func:`plan_optimizing` - RRT*, Informed RRT* or BIT* with :class:`CostMapObjective`, an
   ``ob.OptimizationObjective`` subclass whose ``motionCost`` integrates a batch state cost
   (e.g. eq. (8) in a cost map) along each motion. Used by the benchmark against STOMP.
@@ -139,7 +139,7 @@ class RrtResult:
     Outcome of an OMPL plan.
 
     ``status`` is ``'succeeded'``, ``'failed'`` or ``'canceled'``; ``path`` the (simplified)
-    OMPL path (M, 6) and ``waypoints`` its resampling to W points (both None on failure);
+    OMPL path (M, dof) and ``waypoints`` its resampling to W points (both None on failure);
     ``plan_time`` in s; ``cost`` the objective value for optimizing planners (else NaN).
     """
 
@@ -179,10 +179,10 @@ class CollisionChecker:
         self.checks = 0
 
     def colliding(self, q: np.ndarray) -> np.ndarray:
-        """Mask (...,) of configurations (..., 6) with a sample sphere in an obstacle."""
+        """Mask (...,) of configurations (..., dof) with a sample sphere in an obstacle."""
         q = np.asarray(q, dtype=float)
         lead = q.shape[:-1]
-        flat = q.reshape(-1, 6)
+        flat = q.reshape(-1, self.robot.dof)
         self.checks += flat.shape[0]
         if len(self.obstacles) == 0:
             return np.zeros(lead, dtype=bool)
@@ -200,7 +200,7 @@ class CollisionChecker:
         return out
 
     def densify(self, waypoints: np.ndarray, resolution: float) -> np.ndarray:
-        """Return configurations along a polyline (M, 6) at most ``resolution`` rad apart."""
+        """Return configurations along a polyline (M, dof) at most ``resolution`` rad apart."""
         w = np.asarray(waypoints, dtype=float)
         out = [w[:1]]
         for a, b in zip(w[:-1], w[1:]):
@@ -261,7 +261,7 @@ def resample_path(path: np.ndarray, num: int) -> np.ndarray:
 def shortcut_path(checker: CollisionChecker, path: np.ndarray, rng: np.random.Generator,
                   resolution: float = 0.05, attempts: int = 20) -> np.ndarray:
     """
-    Shorten a valid joint-space polyline (M, 6) without leaving the valid set.
+    Shorten a valid joint-space polyline (M, dof) without leaving the valid set.
 
     First greedy vertex reduction (from each kept vertex jump to the farthest vertex reachable
     by a valid straight motion), then ``attempts`` random shortcuts between two points drawn
@@ -305,18 +305,28 @@ def shortcut_path(checker: CollisionChecker, path: np.ndarray, rng: np.random.Ge
     return p
 
 
+def _joint_vector(q, robot, what: str) -> np.ndarray:
+    """``q`` as (dof,) floats of ``robot`` (ConfigError naming ``what`` otherwise)."""
+    arr = np.asarray(q, dtype=float).reshape(-1)
+    if arr.shape != (robot.dof,):
+        raise ConfigError(f'{what} needs {robot.dof} joint values (one per joint of '
+                          f'{robot.name}), got {arr.size}')
+    return arr
+
+
 def _make_space(robot, checker: CollisionChecker, resolution: float):
     ob, og, _ = _ompl()
-    space = ob.RealVectorStateSpace(6)
-    bounds = ob.RealVectorBounds(6)
-    for j in range(6):
+    dof = int(robot.dof)
+    space = ob.RealVectorStateSpace(dof)
+    bounds = ob.RealVectorBounds(dof)
+    for j in range(dof):
         bounds.setLow(j, float(robot.limits.lower[j]))
         bounds.setHigh(j, float(robot.limits.upper[j]))
     space.setBounds(bounds)
     si = ob.SpaceInformation(space)
 
     def to_np(state) -> np.ndarray:
-        return np.array([state[j] for j in range(6)])
+        return np.array([state[j] for j in range(dof)])
 
     def is_valid(state) -> bool:
         return bool(checker.valid(to_np(state)[None])[0])
@@ -339,7 +349,7 @@ def _make_space(robot, checker: CollisionChecker, resolution: float):
 
 def _set_state(space, values: np.ndarray):
     st = space.allocState()
-    for j in range(6):
+    for j in range(len(values)):
         st[j] = float(values[j])
     return st
 
@@ -389,7 +399,7 @@ def plan_rrt(robot, obstacles: ObstacleSet, start: np.ndarray, goal: np.ndarray,
              checker: CollisionChecker | None = None,
              rng: np.random.Generator | None = None) -> RrtResult:
     """
-    OMPL RRTConnect from ``start`` to ``goal`` (rad, (6,)) avoiding static obstacles.
+    OMPL RRTConnect from ``start`` to ``goal`` (rad, (dof,)) avoiding static obstacles.
 
     ``seed`` seeds OMPL's RNG (see the module notes); ``rng`` draws the shortcuts of the
     ``'shortcut'`` simplifier (default: a Generator seeded with ``seed`` or 0).
@@ -397,15 +407,15 @@ def plan_rrt(robot, obstacles: ObstacleSet, start: np.ndarray, goal: np.ndarray,
     Returns
     -------
     RrtResult
-        ``waypoints`` (W, 6) on success: the simplified path resampled by
+        ``waypoints`` (W, dof) on success: the simplified path resampled by
         :func:`resample_path`; start and goal exactly as given.
 
     """
     opts = options or RrtOptions()
     t0 = time.perf_counter()
     checker = checker or CollisionChecker(robot, obstacles, opts.margin)
-    start = np.asarray(start, dtype=float).reshape(6)
-    goal = np.asarray(goal, dtype=float).reshape(6)
+    start = _joint_vector(start, robot, 'start')
+    goal = _joint_vector(goal, robot, 'goal')
     invalid = _invalid_endpoint(checker, start, goal)
     if invalid:
         return RrtResult('failed', invalid, None, None, time.perf_counter() - t0)
@@ -446,7 +456,7 @@ def _objective_class():
         """
         Path integral of a batch state cost: motionCost = sum_k c(q_k) * step (rad).
 
-        ``state_cost`` maps configurations (n, 6) to costs (n,); each motion is split into
+        ``state_cost`` maps configurations (n, dof) to costs (n,); each motion is split into
         steps of at most ``resolution`` rad (inf-norm) and evaluated in one batch, the cost
         weighted by the Euclidean joint-space length of each step, plus ``length_weight``
         times the motion length (keeps the objective positive in cost-free space).
@@ -458,16 +468,17 @@ def _objective_class():
             self._fn = state_cost
             self._res = float(resolution)
             self._lw = float(length_weight)
+            self._dof = int(si.getStateDimension())
             self.evaluations = 0
 
         def stateCost(self, s):  # noqa: N802 - OMPL's name
-            q = np.array([s[j] for j in range(6)])[None]
+            q = np.array([s[j] for j in range(self._dof)])[None]
             self.evaluations += 1
             return ob.Cost(float(self._fn(q)[0]))
 
         def motionCost(self, s1, s2):  # noqa: N802 - OMPL's name
-            a = np.array([s1[j] for j in range(6)])
-            b = np.array([s2[j] for j in range(6)])
+            a = np.array([s1[j] for j in range(self._dof)])
+            b = np.array([s2[j] for j in range(self._dof)])
             length = float(np.linalg.norm(b - a))
             n = max(1, int(math.ceil(float(np.max(np.abs(b - a))) / self._res)))
             s = (np.arange(n) + 0.5)[:, None] / n
@@ -501,8 +512,8 @@ def plan_optimizing(robot, obstacles: ObstacleSet, start: np.ndarray, goal: np.n
     opts = options or RrtOptions()
     t0 = time.perf_counter()
     checker = CollisionChecker(robot, obstacles, opts.margin)
-    start = np.asarray(start, dtype=float).reshape(6)
-    goal = np.asarray(goal, dtype=float).reshape(6)
+    start = _joint_vector(start, robot, 'start')
+    goal = _joint_vector(goal, robot, 'goal')
     invalid = _invalid_endpoint(checker, start, goal)
     if invalid:
         return RrtResult('failed', invalid, None, None, time.perf_counter() - t0)

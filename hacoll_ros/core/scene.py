@@ -12,7 +12,8 @@ Schema (metres, radians; everything under an optional top-level ``scene:``)::
 
     frame: world                       # the workspace frame
     grid: {origin, upper | shape, resolution[, frame]}
-    robot: {model, tf_prefix, base_xyz, base_rpy}
+    robot: {model, tf_prefix, base_xyz, base_rpy}   # model: ur5e | ur3 | ur5 | ur10 | panda |
+                                       # URDF path
     cameras:                           # one entry per sensor / mount, keyed by frame_id
       - frame_id: depth_camera_link
         xyz: [x, y, z]                 # camera origin in the workspace frame
@@ -23,7 +24,8 @@ Schema (metres, radians; everything under an optional top-level ``scene:``)::
                 height}]
     human: {stand_xy, facing_yaw, floor_z, height, tasks: {NAME: {work_center, work_radius,
             trial_duration}}}
-    tasks: {NAME: {start, goal[, goal_pose]}}
+    tasks: {NAME: {start, goal[, goal_pose]}}   # one value per joint of the robot model,
+                                                # checked when the model is loaded
 
 A scene with neither ``camera`` nor ``cameras`` has one camera ``depth_camera_link`` at the
 workspace origin (identity extrinsic), as before.
@@ -109,6 +111,16 @@ class _Where:
             arr = None
         if arr is None or arr.shape != (n,) or not np.all(np.isfinite(arr)):
             raise self.error(f'must be {n} finite numbers, got {value!r}')
+        return arr
+
+    def joint_vector(self, value: Any) -> np.ndarray:
+        """``value`` as one or more finite floats (a joint configuration, rad)."""
+        try:
+            arr = np.asarray(value, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            arr = None
+        if arr is None or arr.size < 1 or not np.all(np.isfinite(arr)):
+            raise self.error(f'must be a list of finite joint values (rad), got {value!r}')
         return arr
 
     def number(self, value: Any, positive: bool = False) -> float:
@@ -304,6 +316,25 @@ class Scene:
                               'frame')
         object.__setattr__(self, 'cameras', cams)
 
+    def check_dof(self, dof: int, robot: str = 'the robot') -> None:
+        """
+        Check that every task's start and goal has one value per joint of the robot.
+
+        Called when the robot model is known (:meth:`RobotModel.from_scene`); the length of a
+        task's configurations cannot be checked while parsing, since it depends on the model.
+
+        Raises
+        ------
+        ConfigError
+            Naming the scene file, the task and both lengths.
+
+        """
+        for name, task in self.tasks.items():
+            if task.start.size != int(dof):
+                raise ConfigError(f'{self.source}: tasks.{name}: start and goal have '
+                                  f'{task.start.size} joint values but {robot} has {int(dof)} '
+                                  'joints')
+
     @property
     def camera_frames(self) -> tuple[str, ...]:
         """Frame ids of the scene's cameras, in declaration order."""
@@ -422,8 +453,11 @@ def _parse_tasks(items: Any, where: _Where) -> dict[str, Task]:
             if key not in t:
                 raise tw.error(f'lacks {key}')
         pose = t.get('goal_pose')
-        tasks[str(name)] = Task(str(name), (tw / 'start').vector(t['start'], 6),
-                                (tw / 'goal').vector(t['goal'], 6),
+        start = (tw / 'start').joint_vector(t['start'])
+        goal = (tw / 'goal').joint_vector(t['goal'])
+        if start.shape != goal.shape:
+            raise tw.error(f'start has {start.size} joint values but goal has {goal.size}')
+        tasks[str(name)] = Task(str(name), start, goal,
                                 None if pose is None else (tw / 'goal_pose').vector(pose, 7))
     return tasks
 

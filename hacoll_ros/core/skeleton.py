@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 import numpy as np
+from hacoll_ros.core import pose_math
 from hacoll_ros.core.config import load_yaml_mapping
 from hacoll_ros.core.errors import ConfigError, SkeletonError
 from hacoll_ros.core.grid import VoxelGrid
@@ -357,52 +358,28 @@ def check_skeleton(canonical: np.ndarray, provided: np.ndarray | None = None,
 # -- rigid transforms -----------------------------------------------------------------------
 def rotation_from_rpy(rpy: np.ndarray) -> np.ndarray:
     """Rotation matrix (3, 3) of fixed-axis roll, pitch, yaw (radians): Rz(y) Ry(p) Rx(r)."""
-    r, p, y = (float(v) for v in np.asarray(rpy, dtype=float).reshape(3))
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.array([
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ])
+    return pose_math.rpy_to_matrix(rpy)
 
 
 def rotation_from_quat(quat: np.ndarray) -> np.ndarray:
     """Rotation matrix (3, 3) of a quaternion (x, y, z, w); normalized, must be non-zero."""
-    q = np.asarray(quat, dtype=float).reshape(-1)
-    if q.shape != (4,) or not np.all(np.isfinite(q)):
-        raise ConfigError(f'quaternion must be 4 finite numbers (x, y, z, w), got {quat!r}')
-    n = np.linalg.norm(q)
-    if n < 1e-9:
-        raise ConfigError('quaternion has zero norm')
-    x, y, z, w = q / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return pose_math.quat_to_matrix(quat, min_norm=1e-9, error=ConfigError)
 
 
 def _vec3(value: Any, what: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float).reshape(-1)
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-        raise ConfigError(f'{what} must be 3 finite numbers, got {value!r}')
-    return arr
+    return pose_math.vec3(value, what, ConfigError)
 
 
 def transform_from_xyz_rpy(xyz: np.ndarray, rpy: np.ndarray) -> np.ndarray:
     """Homogeneous transform (4, 4) from a translation (m) and fixed-axis rpy (rad)."""
-    T = np.eye(4)
-    T[:3, :3] = rotation_from_rpy(_vec3(rpy, 'rpy'))
-    T[:3, 3] = _vec3(xyz, 'xyz')
-    return T
+    R = pose_math.rpy_to_matrix(_vec3(rpy, 'rpy'))
+    return pose_math.make_transform(_vec3(xyz, 'xyz'), R)
 
 
 def transform_from_xyz_quat(xyz: np.ndarray, quat: np.ndarray) -> np.ndarray:
     """Homogeneous transform (4, 4) from a translation (m) and a quaternion (x, y, z, w)."""
-    T = np.eye(4)
-    T[:3, :3] = rotation_from_quat(quat)
-    T[:3, 3] = _vec3(xyz, 'xyz')
-    return T
+    R = rotation_from_quat(quat)
+    return pose_math.make_transform(_vec3(xyz, 'xyz'), R)
 
 
 def apply_transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -357,8 +357,9 @@ class RobotMapCost:
         self._clear = np.asarray(robot.point_radii, dtype=float) + self.margin
 
     def point_costs(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Cost-map value and clearance penalty per sample point, each (n, P), of q (n, 6)."""
-        pts = self.robot.sample_points_xyz(np.asarray(q, dtype=float).reshape(-1, 6))
+        """Cost-map value and clearance penalty per sample point, each (n, P), of q (n, dof)."""
+        q = np.asarray(q, dtype=float)
+        pts = self.robot.sample_points_xyz(q.reshape(-1, self.robot.dof))
         idx = self.lookup.index_xyz(pts)
         cost = self._cost[idx]
         if self._dist is None:
@@ -367,7 +368,7 @@ class RobotMapCost:
         return cost, pen * pen * (1.0 / self.margin ** 2)
 
     def __call__(self, rollouts: np.ndarray) -> np.ndarray:
-        """Cost per waypoint (K, T) of rollouts (K, T, 6)."""
+        """Cost per waypoint (K, T) of rollouts (K, T, dof)."""
         lead = rollouts.shape[:-1]
         cost, pen = self.point_costs(rollouts.reshape(-1, rollouts.shape[-1]))
         total = self.weight * cost.sum(axis=1)

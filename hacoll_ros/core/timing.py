@@ -17,8 +17,10 @@ the points as well, not only at them.
 
 from __future__ import annotations
 
-import math
+import dataclasses
 from dataclasses import dataclass
+import math
+from typing import Sequence
 
 import numpy as np
 from scipy.interpolate import CubicHermiteSpline, CubicSpline
@@ -77,6 +79,34 @@ class TimingOptions:
             raise ConfigError('min_segment must be > 0, check_samples >= 2, max_passes >= 1')
         if not self.local_threshold > 1.0:
             raise ConfigError('local_threshold must be > 1')
+
+    def capped(self, velocity: Sequence[float], acceleration: Sequence[float]
+               ) -> 'TimingOptions':
+        """
+        Return these options with the limits lowered to a robot's (per joint, elementwise min).
+
+        ``velocity`` (rad/s) and ``acceleration`` (rad/s^2) are the model's limits, one per
+        joint: the planner never times a motion faster than the arm allows, and a configured
+        limit below the model's (UR: the configured pi = the model's pi) stays as it is.
+
+        Raises
+        ------
+        ConfigError
+            A per-joint configured limit of another length than the robot's joints.
+
+        """
+        v_model = np.asarray(velocity, dtype=float).reshape(-1)
+        a_model = np.asarray(acceleration, dtype=float).reshape(-1)
+        dof = v_model.shape[0]
+        try:
+            v_cfg = np.broadcast_to(np.asarray(self.max_velocity, dtype=float), (dof,))
+            a_cfg = np.broadcast_to(np.asarray(self.max_acceleration, dtype=float), (dof,))
+        except ValueError:
+            raise ConfigError(f'timing limits {self.max_velocity!r} / {self.max_acceleration!r} '
+                              f'do not fit a robot with {dof} joints') from None
+        return dataclasses.replace(
+            self, max_velocity=tuple(np.minimum(v_cfg, v_model).tolist()),
+            max_acceleration=tuple(np.minimum(a_cfg, a_model).tolist()))
 
     def limits(self, dof: int) -> tuple[np.ndarray, np.ndarray]:
         """Return the effective velocity and acceleration bounds (dof,) after scaling."""

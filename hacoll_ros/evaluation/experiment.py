@@ -273,7 +273,7 @@ class PlanRun:
     penetration: float
     guess: str = ''
     fallback: bool = False
-    configurations: np.ndarray | None = field(default=None, repr=False)   # (W, 6) rad
+    configurations: np.ndarray | None = field(default=None, repr=False)   # (W, dof) rad
     ee_path: np.ndarray | None = field(default=None, repr=False)          # (W, 3) m
     trajectory: Any = field(default=None, repr=False)                     # TimedTrajectory
 

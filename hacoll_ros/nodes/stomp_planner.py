@@ -1,5 +1,5 @@
 """
-stomp_planner: human-aware STOMP (or the RRT baseline) for a UR arm, action-style.
+stomp_planner: human-aware STOMP (or the RRT baseline) for a serial arm, action-style.
 
 Wraps :class:`hacoll_ros.core.planner.Planner` (Zhao & Pan, Section II-C) for one request at a
 time; ``docs/planner_interface.md`` has the full interface with examples.
@@ -12,9 +12,10 @@ Subscribes
     (``wrong_grid``) or a malformed one (``malformed``) is rejected (throttled warning naming
     expected vs got, counted by reason) and the last good map kept. Good maps replaced by a
     newer one before any plan used them are counted (``replaced_unused``).
-    ``/joint_states`` (parameter ``joint_states_topic``): ``sensor_msgs/JointState``, the six
-    arm joints by name (with ``tf_prefix``, any order, extra joints ignored); messages with a
-    missing or non-finite arm joint are rejected and counted.
+    ``/joint_states`` (parameter ``joint_states_topic``): ``sensor_msgs/JointState``, the arm
+    model's joints by name (six for a UR, seven ``panda_joint1..7`` for the Panda; with
+    ``tf_prefix``, any order, extra joints such as fingers ignored); messages with a missing
+    or non-finite arm joint are rejected and counted.
     ``/robot_description`` (``std_msgs/String``, transient local) when ``robot_model`` is
     ``topic``.
 
@@ -23,8 +24,9 @@ Goals (a new goal preempts the running one; an invalid goal fails at once withou
     quaternion whose norm vanishes or overflows and a ``header.stamp`` with ``nanosec >= 1e9``
     are ``invalid_input``.
     ``~/goal_joints``: ``sensor_msgs/JointState``, goal positions by joint name.
-    ``~/goal_pose``: ``geometry_msgs/PoseStamped``, ``tool0`` pose in the workspace frame.
-    ``~/plan``: ``nav_msgs/srv/GetPlan``, synchronous: start and goal ``tool0`` poses; an
+    ``~/goal_pose``: ``geometry_msgs/PoseStamped``, end-effector pose (UR ``tool0``, Panda
+    ``panda_hand_tcp``) in the workspace frame.
+    ``~/plan``: ``nav_msgs/srv/GetPlan``, synchronous: start and goal end-effector poses; an
     empty start (``frame_id`` '' or an all-zero quaternion) is the current joint state. The
     response's ``plan`` is the planned end-effector path, empty on failure (the reason is on
     ``~/status``). A trajectory from another start is published on ``~/trajectory`` but never
@@ -47,7 +49,10 @@ Publishes
     ``~/stats`` (``std_msgs/String`` JSON, LATCHED_QOS): counters.
 
 Every JointTrajectory passes :func:`hacoll_ros.ros.trajectory_conversions.check_jtc_trajectory`
-before it is published; one that would not fails the goal with the problems as reason.
+before it is published, with the model's limits (positions and velocities from the URDF,
+accelerations from the model's config) lowered to ``max_velocity`` / ``max_acceleration``; one
+that would not pass fails the goal with the problems as reason. The joint count, names and
+limits all come from the robot model (``robot_model``, default the scene's; UR is the default).
 """
 
 from __future__ import annotations
@@ -115,9 +120,9 @@ def _robot_model(value: Any) -> str | None:
 STATIC_PARAMS = (
     ParamSpec('scene_file', '', "scene YAML (grid frame, obstacles, robot base pose); '' = "
               'bundled config/scene.yaml', read_only=True),
-    ParamSpec('robot_model', '', "ur5e | ur3 | ur5 | ur10 | path to a URDF | topic (wait for "
-              "robot_description_topic); '' = the scene's robot.model", check=_robot_model,
-              read_only=True),
+    ParamSpec('robot_model', '', "ur5e | ur3 | ur5 | ur10 | panda | path to a URDF | topic "
+              "(wait for robot_description_topic); '' = the scene's robot.model",
+              check=_robot_model, read_only=True),
     ParamSpec('planner_config', '', "YAML of PlannerOptions (config/planner.yaml layout) for "
               "the options not exposed here; '' = built-in defaults", read_only=True),
     ParamSpec('robot_description_topic', '/robot_description',
@@ -141,11 +146,13 @@ DYNAMIC_PARAMS = (
     ParamSpec('execute', False, 'also publish successful trajectories on controller_topic'),
     ParamSpec('stamp_trajectories', False, 'header.stamp = now instead of 0 (0 = start on '
               'arrival at the controller)'),
-    ParamSpec('max_velocity', math.pi, 'joint velocity limit, rad/s (UR: pi)',
+    ParamSpec('max_velocity', math.pi, 'joint velocity limit, rad/s (UR: pi); the model\'s '
+              'per-joint limits are never exceeded (the lower of the two applies)',
               check=lambda v: None if in_range(1e-3, math.pi)(v) is None
               else 'must be in (0, pi] rad/s', constraints='(0, pi]'),
     ParamSpec('max_acceleration', 5.0, 'joint acceleration limit, rad/s^2 (ur_moveit_config: '
-              '5.0, "chosen conservatively")', check=positive, constraints='> 0'),
+              '5.0, "chosen conservatively"); capped per joint by the model\'s', check=positive,
+              constraints='> 0'),
     ParamSpec('num_waypoints', 30, 'W, waypoints of STOMP and of the resampled RRT path',
               check=_integer(3), constraints='>= 3'),
     ParamSpec('max_iterations', 40, 'STOMP iteration limit', check=_integer(1),
@@ -188,7 +195,7 @@ class Goal:
     source: str                                 # goal_joints | goal_pose | plan
     stamp: tuple[int, int] = (0, 0)             # the request's header.stamp (sec, nanosec)
     frame: str = ''                             # the request's header.frame_id
-    goal_q: np.ndarray | None = None            # (6,) rad
+    goal_q: np.ndarray | None = None            # (dof,) rad, the model's joints
     goal_pose: np.ndarray | None = None         # (4, 4) in the workspace frame
     start_pose: np.ndarray | None = None        # (4, 4); None = the current joint state
     cancel: threading.Event = field(default_factory=threading.Event)
@@ -199,7 +206,7 @@ class Goal:
 
 
 class StompPlannerNode(Node):
-    """Plan UR trajectories in the human cost map; publish them JointTrajectoryController-valid."""
+    """Plan arm trajectories in the human cost map; publish them JTC-valid."""
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
@@ -213,7 +220,7 @@ class StompPlannerNode(Node):
             self._base_options = PlannerOptions.load(self.params['planner_config'])
         self.params.declare(DYNAMIC_PARAMS + (ParamSpec(
             'tf_prefix', self._scene.robot_tf_prefix,
-            "prefix of the UR joint names (as the driver's tf_prefix); default from the scene",
+            "prefix of the joint names (as the driver's tf_prefix); default from the scene",
             read_only=True),))
         self._options = planner_options(self._base_options, self.params.values)
         self._tf_prefix = self.params['tf_prefix']
@@ -614,7 +621,7 @@ class StompPlannerNode(Node):
         problems = check_jtc_trajectory(
             msg, robot.joint_names, max_velocity=float(values['max_velocity']),
             max_acceleration=float(values['max_acceleration']),
-            position_limits=(robot.limits.lower, robot.limits.upper),
+            limits=robot.limits,
             require_zero_stamp=not stamped, now_ns=now)
         if problems:
             self._finish(goal, FAILED, 'the trajectory would be refused by the controller: '

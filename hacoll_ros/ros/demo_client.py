@@ -75,7 +75,7 @@ class DemoClient(Node):
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.name = self.joint_names
         msg.position = [float(v) for v in self.task.start]
-        msg.velocity = [0.0] * 6
+        msg.velocity = [0.0] * len(self.joint_names)
         self._js_pub.publish(msg)
 
     def _on_stats(self, node: str, msg: String) -> None:
@@ -198,7 +198,7 @@ class DemoClient(Node):
         status = result['status']
         traj = self.trajectory
         problems = (['no trajectory received: ' + str(status.get('reason'))] if traj is None
-                    else check_jtc_trajectory(traj, self.joint_names))
+                    else check_jtc_trajectory(traj, self.joint_names, limits=self.robot.limits))
         traj_json = out / 'trajectory.json'
         if traj is not None:
             traj_json.write_text(json.dumps({

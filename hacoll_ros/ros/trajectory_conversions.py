@@ -6,15 +6,17 @@ Messages <-> core types for the planner: joint trajectories, joint states, poses
   for the UR driver's ``scaled_joint_trajectory_controller`` (positions, velocities and
   accelerations per point, so the controller interpolates quintic; ``header.stamp`` zero =
   start on arrival); :func:`joint_trajectory_arrays` reads one back by joint name.
-- :func:`joint_state_vector` picks the six arm joints out of a ``sensor_msgs/JointState`` by
-  name (any order, extra joints ignored, names as the driver publishes them, i.e. with
-  ``tf_prefix``); :func:`joint_state_msg` builds one.
+- :func:`joint_state_vector` picks the arm joints (any number: six for a UR, seven for the
+  Panda) out of a ``sensor_msgs/JointState`` by name (any order, extra joints ignored,
+  names as the driver publishes them, i.e. with ``tf_prefix``); :func:`joint_state_msg`
+  builds one.
 - :func:`pose_to_array` / :func:`array_to_pose` convert ``geometry_msgs/Pose`` <-> ``(7,)``
   ``x y z qx qy qz qw``; :func:`matrix_to_pose` / :func:`pose_to_matrix` go through 4x4
   transforms; :func:`ee_path_msg` makes the ``nav_msgs/Path`` of end-effector poses.
 - :func:`check_jtc_trajectory` is a pure validator of a JointTrajectory against the rules of
-  ros2_controllers' JointTrajectoryController (and the UR limits): it returns the list of
-  problems, empty when the controller would accept the message and execute it within limits.
+  ros2_controllers' JointTrajectoryController (and the arm's limits: UR by default, a
+  model's with ``limits=``): it returns the list of problems, empty when the controller
+  would accept the message and execute it within limits.
 
 Errors on malformed input are :class:`~hacoll_ros.ros.conversions.MessageError`.
 """
@@ -32,6 +34,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from hacoll_ros.core import pose_math
 from hacoll_ros.ros.conversions import MessageError, ns_to_stamp, stamp_to_ns
 
 #: UR driver joint names in driver order (without ``tf_prefix``).
@@ -222,22 +225,7 @@ def array_to_pose(arr: Sequence[float]) -> Pose:
 
 def quaternion_from_matrix(R: np.ndarray) -> np.ndarray:
     """Return the unit quaternion ``qx qy qz qw`` (qw >= 0) of a rotation matrix (3, 3)."""
-    m = np.asarray(R, dtype=float)[:3, :3]
-    tr = float(np.trace(m))
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4]
-    else:
-        i = int(np.argmax(np.diag(m)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * math.sqrt(max(1.0 + m[i, i] - m[j, j] - m[k, k], 1e-300))
-        q = [0.0, 0.0, 0.0, (m[k, j] - m[j, k]) / s]
-        q[i] = s / 4
-        q[j] = (m[j, i] + m[i, j]) / s
-        q[k] = (m[k, i] + m[i, k]) / s
-    q = np.asarray(q)
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0 else q
+    return pose_math.matrix_to_quat(R)
 
 
 def matrix_to_pose(T: np.ndarray) -> Pose:
@@ -265,13 +253,7 @@ def pose_to_matrix(pose: Pose) -> np.ndarray:
         raise MessageError(f'pose quaternion norm overflows (components {a[3:].tolist()})')
     if n < 1e-9:
         raise MessageError(f'pose quaternion norm vanishes (|q| = {n:.3g}, zero length)')
-    x, y, z, w = a[3:] / n
-    T = np.eye(4)
-    T[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                 [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                 [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
-    T[:3, 3] = a[:3]
-    return T
+    return pose_math.xyz_quat_to_matrix(a[:3], a[3:] / n)
 
 
 def checked_stamp_ns(stamp: Time, what: str = 'stamp') -> int:
@@ -304,7 +286,7 @@ def check_jtc_trajectory(msg: JointTrajectory, joint_names: Sequence[str], *,
                          max_velocity: float | Sequence[float] = UR_VELOCITY_LIMIT,
                          max_acceleration: float | Sequence[float] = UR_ACCELERATION_LIMIT,
                          position_limits: tuple[Sequence[float], Sequence[float]] | None = None,
-                         require_zero_stamp: bool = True, now_ns: int | None = None,
+                         limits=None, require_zero_stamp: bool = True, now_ns: int | None = None,
                          tolerance: float = 1e-3, samples_per_segment: int = 16) -> list[str]:
     """
     Problems a JointTrajectoryController (UR driver) would have with ``msg``.
@@ -329,7 +311,14 @@ def check_jtc_trajectory(msg: JointTrajectory, joint_names: Sequence[str], *,
     max_velocity, max_acceleration
         Limits, rad/s and rad/s^2: one value or one per entry of ``joint_names``.
     position_limits
-        (lower, upper) per entry of ``joint_names``, rad; ``None``: the UR limits.
+        (lower, upper) per entry of ``joint_names``, rad; ``None``: those of ``limits``, else
+        the UR limits.
+    limits
+        The arm model's limits (a :class:`~hacoll_ros.core.kinematics.JointLimits`, or any
+        object with ``lower``, ``upper``, ``velocity`` and ``acceleration`` arrays, one entry
+        per ``joint_names``): positions from it unless ``position_limits`` is given, and the
+        velocity / acceleration bounds lowered to it per joint (``min(max_velocity,
+        limits.velocity)``). Use it for any arm that is not a UR.
     require_zero_stamp
         Report a non-zero ``header.stamp`` (the planner's default is to start on arrival).
     now_ns
@@ -397,6 +386,20 @@ def check_jtc_trajectory(msg: JointTrajectory, joint_names: Sequence[str], *,
                 problems.append(f'point {i}: {field} hold NaN or inf')
     if problems or missing or unknown:
         return problems
+    if limits is not None:
+        dof = len(wanted)
+        model = [np.asarray(getattr(limits, k), dtype=float).reshape(-1)
+                 for k in ('lower', 'upper', 'velocity', 'acceleration')]
+        if any(a.shape != (dof,) for a in model):
+            problems.append(f'model limits have {model[0].shape[0]} joints, the controller '
+                            f'{dof}')
+            return problems
+        max_velocity = np.minimum(np.broadcast_to(np.asarray(max_velocity, float), (dof,)),
+                                  model[2])
+        max_acceleration = np.minimum(
+            np.broadcast_to(np.asarray(max_acceleration, float), (dof,)), model[3])
+        if position_limits is None:
+            position_limits = (model[0], model[1])
     problems.extend(_limit_problems(msg, wanted, max_velocity, max_acceleration,
                                     position_limits, tolerance, samples_per_segment))
     return problems

@@ -1,0 +1,54 @@
+# The bundled work cell of config/scene.yaml with a 7-DOF Franka Panda in place of the UR arm
+# (issue 9: any serial arm from a URDF). Same table, posts, camera and person; only the robot
+# and its tasks (7 joint values each, in panda_joint1..7 order) differ. Workspace frame `world`:
+# origin at the robot base, z up, table top at z = 0. Metres and radians throughout.
+scene:
+  frame: world
+  grid:                      # the voxel grid of H and of every cost layer
+    origin: [-0.6, -0.6, -0.2]
+    upper: [1.0, 1.4, 1.0]
+    resolution: 0.025        # 64 x 80 x 48 voxels
+  robot:
+    model: panda             # Franka Emika Panda of example-robot-data: 7 arm joints plan,
+                             # the 2 finger joints are locked (closed); limits from its URDF
+    tf_prefix: ''
+    base_xyz: [0.0, 0.0, 0.0]
+    base_rpy: [0.0, 0.0, 0.0]
+  camera:                    # the skeleton sensor (Azure Kinect depth camera) in the workspace
+    frame: depth_camera_link # frame_id of its body_tracking_data markers
+    xyz: [1.2, -0.3, 0.9]    # camera origin in `world`, metres
+    rpy: [-2.2, 0.0, 0.8]    # fixed-axis roll, pitch, yaw of the camera in `world`, radians
+    # quat: [x, y, z, w]     # ... or the orientation as a quaternion (not both)
+  # Several sensors (or mounts): replace `camera:` by a list keyed by frame_id, e.g.
+  # cameras:
+  #   - {frame_id: kinect_a, xyz: [1.2, -0.3, 0.9], rpy: [-2.2, 0.0, 0.8]}
+  #   - {frame_id: kinect_b, xyz: [-0.6, 1.6, 1.1], quat: [-0.6945, 0.4751, -0.3051, 0.4459]}
+  # Markers in a frame no camera declares are rejected (wrong_frame). Any key not shown in
+  # this file is an error naming the file and the key.
+  obstacles:                 # eq. (5): boxes (centre, full size) and vertical cylinders
+    - {type: box, name: table, center: [0.25, 0.25, -0.03], size: [1.3, 1.5, 0.06]}
+    - {type: cylinder, name: string_post_short, center: [0.22, 0.40, 0.04], radius: 0.02,
+       height: 0.08}
+    - {type: cylinder, name: string_post_long, center: [0.30, 0.58, 0.06], radius: 0.02,
+       height: 0.12}
+  human:                     # where the simulated person stands and works (hacoll_ros.sim)
+    stand_xy: [0.25, 1.15]   # pelvis position on the floor plane, across the table
+    facing_yaw: -1.5708      # facing -y, towards the robot
+    floor_z: -0.75
+    height: 1.75
+    tasks:
+      short:                 # 5 cm string, worked close to the robot base
+        work_center: [0.22, 0.40, 0.10]
+        work_radius: 0.07
+        trial_duration: [8.0, 12.0]
+      long:                  # 20 cm string: a larger region and longer trials
+        work_center: [0.30, 0.58, 0.16]
+        work_radius: 0.16
+        trial_duration: [14.0, 20.0]
+  tasks:                     # robot motions A -> B (panda_joint1..7 order, rad)
+    a_to_b:                  # panda at the origin, hand pointing down ~14 cm above the table;
+      # the straight joint line only turns panda_joint1 (-0.6 -> 2.0 rad): the hand sweeps an
+      # arc of radius ~0.55 m past the short-string work centre [0.22, 0.40, 0.10]; both ends
+      # collision-free and inside the URDF limits.
+      start: [-0.6, 0.3, 0.0, -2.2, 0.0, 2.5, 0.785]
+      goal: [2.0, 0.3, 0.0, -2.2, 0.0, 2.5, 0.785]
