@@ -95,3 +95,35 @@ def test_errors_exit_1_with_a_message(map_path, tmp_path):
     proc = _plan('--map', tmp_path / 'missing.npz', '-o', out)
     assert proc.returncode == 1
     assert not out.exists()
+
+
+def test_the_panda_scene_plans_seven_joints(tmp_path):
+    from hacoll_ros.core.scene import default_config_dir
+    from hacoll_ros.sim.synthetic_map import synthetic_counts
+    scene_path = default_config_dir() / 'scenes' / 'panda.yaml'
+    scene = Scene.load(scene_path)
+    map_path = save_map(tmp_path / 'panda_map.npz',
+                        OccupancyMap(scene.grid, synthetic_counts(scene)))
+    out = tmp_path / 'panda.json'
+    proc = _plan('--map', map_path, '--scene', scene_path, '--mode', 'occ_sdf', '--seed', 1,
+                 '-o', out)
+    assert proc.returncode == 0, proc.stderr
+    assert SUMMARY.match(proc.stdout.strip().splitlines()[-1])
+    doc, t, q = _read(out)
+    robot = RobotModel.from_scene(scene)
+    assert doc['joint_names'] == [f'panda_joint{i}' for i in range(1, 8)]
+    assert q.shape[1] == 7
+    np.testing.assert_allclose(q[0], scene.tasks['a_to_b'].start)
+    np.testing.assert_allclose(q[-1], scene.tasks['a_to_b'].goal)
+    assert np.all(robot.within_limits(q))
+    v = np.array([p['velocities'] for p in doc['points']])
+    assert np.all(np.abs(v) <= robot.limits.velocity * (1 + 1e-6))
+    # a joint goal of the robot's length; a UR-length one names the 7 joints it needs
+    goal = '0.3 0.3 0.0 -2.2 0.0 2.5 0.785'
+    proc = _plan('--map', map_path, '--scene', scene_path, '--goal', goal, '--mode', 'rrt',
+                 '-o', out)
+    assert proc.returncode == 0, proc.stderr
+    np.testing.assert_allclose(_read(out)[2][-1], [float(v) for v in goal.split()])
+    proc = _plan('--map', map_path, '--scene', scene_path, '--goal', '0 0 0 0 0 0', '-o',
+                 tmp_path / 'x.json')
+    assert proc.returncode == 1 and '--goal must be 7 finite numbers' in proc.stderr

@@ -207,3 +207,51 @@ def test_options_from_config_file_and_validation():
     o = PlannerOptions.from_dict({'num_waypoints': 40, 'stomp': {'max_iterations': 5}})
     assert o.stomp.num_waypoints == 40 and o.rrt.num_waypoints == 40
     assert o.stomp.max_iterations == 5
+
+
+# -- a 7-DOF arm through the same pipeline (issue 9) ------------------------------------------
+@pytest.fixture(scope='module')
+def panda_scene():
+    return Scene.load(default_config_dir() / 'scenes' / 'panda.yaml')
+
+
+@pytest.fixture(scope='module')
+def panda_planner(panda_scene):
+    return Planner.from_scene(panda_scene, PlannerOptions.load(default_config_dir()
+                                                               / 'planner.yaml'))
+
+
+@pytest.mark.parametrize('method', ['rrt', 'occ', 'occ_sdf'])
+def test_the_panda_plans_in_the_synthetic_human_map(method, panda_scene, panda_planner):
+    robot = panda_planner.robot
+    assert robot.dof == 7 and robot.name == 'panda'
+    layers = build_cost_layers(synthetic_counts(panda_scene), panda_scene.grid,
+                               panda_scene.obstacles)
+    task = panda_scene.tasks['a_to_b']
+    res = panda_planner.plan(task.start, task.goal, method=method, cost_map=layers, rng=3)
+    _assert_valid_result(res, panda_planner, task.start, task.goal)
+    assert res.waypoints.shape == (30, 7) and res.trajectory.positions.shape[1] == 7
+    assert res.trajectory.joint_names == tuple(f'panda_joint{i}' for i in range(1, 8))
+    # timed within the Panda's own limits, not the UR's pi rad/s
+    vr, ar = check_limits(res.trajectory, panda_planner.timing)
+    assert vr <= 1.0 + 1e-6 and ar <= 1.0 + 1e-6
+    assert np.all(np.abs(res.trajectory.velocities) <= robot.limits.velocity * (1 + 1e-6))
+    assert np.isfinite(res.trajcost)
+
+
+def test_the_panda_timing_is_capped_at_its_model_limits(panda_planner, planner):
+    np.testing.assert_allclose(panda_planner.timing.limits(7)[0],
+                               [2.175] * 4 + [2.61] * 3)
+    # the configured 5 rad/s^2 stays below the Panda's 7.5..20 rad/s^2
+    np.testing.assert_allclose(panda_planner.timing.limits(7)[1], np.full(7, 5.0))
+    # UR: the configured limits, unchanged (the model's are the same pi and 5)
+    np.testing.assert_array_equal(planner.timing.limits(6)[0],
+                                  planner.options.timing.limits(6)[0])
+    np.testing.assert_array_equal(planner.timing.limits(6)[1],
+                                  planner.options.timing.limits(6)[1])
+
+
+def test_the_panda_refuses_six_joint_requests(panda_planner, task):
+    res = panda_planner.plan(task.start, task.goal, method='rrt')
+    assert res.failure == 'invalid_input'
+    assert 'start needs 7 joint values (one per joint of panda), got 6' in res.reason

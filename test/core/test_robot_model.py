@@ -3,13 +3,16 @@
 import math
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.robot_model import (
-    UR_DH, UR_JOINT_NAMES, IkOptions, JointLimits, RobotModel, SampleOptions,
-    dh_forward_kinematics, example_robot_data_dir, generated_ur_urdf, pose_from_xyz_quat,
+    DEFAULT_LINK_RADII, PANDA_ACCELERATION_LIMITS, PANDA_JOINT_NAMES, UR_DH, UR_JOINT_NAMES,
+    IkOptions, JointLimits, RobotModel, SampleOptions, dh_forward_kinematics,
+    example_robot_data_dir, example_robot_data_robots, generated_ur_urdf, pose_from_xyz_quat,
     pose_matrix, quat_from_matrix)
+from hacoll_ros.core.scene import default_config_dir
 
 # UR's DH ``base`` frame is base_link rotated by pi about z
 RZ_PI = np.diag([-1.0, -1.0, 1.0, 1.0])
@@ -234,3 +237,163 @@ def test_ik_prefers_the_solution_nearest_the_reference(ur5e):
     res = ur5e.ik(T, seeds=q_ref + 0.05, rng=np.random.default_rng(1), reference=q_ref)
     assert res.success
     np.testing.assert_allclose(res.q, q_ref, atol=1e-3)
+
+
+# -- any serial arm (issue 9): the Panda and generic URDFs ---------------------------------------
+@pytest.fixture(scope='module')
+def panda():
+    return RobotModel.from_name('panda', base_pose=pose_matrix([0.2, -0.1, 0.05], [0, 0, 0.7]))
+
+
+def _panda_urdf_path():
+    return example_robot_data_robots() / 'panda_description' / 'urdf' / 'panda.urdf'
+
+
+def test_panda_has_seven_joints_and_the_urdf_limits(panda):
+    urdf = pin.buildModelFromUrdf(str(_panda_urdf_path()))   # independent read of the URDF
+    arm = [i for i in range(1, urdf.njoints) if urdf.names[i].startswith('panda_joint')]
+    assert panda.dof == 7 and panda.joint_names == tuple(urdf.names[i] for i in arm)
+    assert panda.joint_names == PANDA_JOINT_NAMES
+    idx = [urdf.idx_qs[i] for i in arm]
+    np.testing.assert_array_equal(panda.limits.lower, urdf.lowerPositionLimit[idx])
+    np.testing.assert_array_equal(panda.limits.upper, urdf.upperPositionLimit[idx])
+    np.testing.assert_array_equal(panda.limits.velocity, urdf.velocityLimit[idx])
+    np.testing.assert_array_equal(panda.limits.acceleration, PANDA_ACCELERATION_LIMITS)
+    assert panda.ee_frame == 'panda_hand_tcp'
+    assert not panda.within_limits(np.zeros(7))  # panda_joint4 upper limit is -0.0698 rad
+    # the finger joints are locked, not planned: names of a JointState with fingers are picked
+    names = list(panda.joint_names) + ['panda_finger_joint1', 'panda_finger_joint2']
+    np.testing.assert_array_equal(panda.joint_index(names[::-1]), np.arange(8, 1, -1))
+
+
+def test_panda_batch_fk_equals_pinocchio(panda):
+    q = np.random.default_rng(11).uniform(panda.limits.lower, panda.limits.upper, (30, 7))
+    points, ee = panda.forward(q)
+    R, p = panda.joint_frames(q)
+    assert points.shape == (30, panda.num_points, 3) and R.shape == (30, 7, 3, 3)
+    # reference: the full URDF model (fingers at 0) in pinocchio, configuration by configuration
+    full = pin.buildModelFromUrdf(str(_panda_urdf_path()))
+    data = full.createData()
+    fid = full.getFrameId('panda_hand_tcp')
+    for k in range(len(q)):
+        qf = np.concatenate([q[k], [0.0, 0.0]])
+        pin.framesForwardKinematics(full, data, qf)
+        np.testing.assert_allclose(ee[k], panda.base_pose @ data.oMf[fid].homogeneous,
+                                   atol=1e-12)
+        frames = panda.joint_frames_pinocchio(q[k])
+        for j in range(7):
+            np.testing.assert_allclose(frames[j], panda.base_pose @ data.oMi[j + 1].homogeneous,
+                                       atol=1e-12)
+        np.testing.assert_allclose(R[k], frames[:, :3, :3], atol=1e-12)
+        np.testing.assert_allclose(p[k], frames[:, :3, 3], atol=1e-12)
+        expected = np.concatenate([
+            (frames[j, :3, :3] @ panda.points_local[j].T).T + frames[j, :3, 3]
+            for j in range(7)])
+        np.testing.assert_allclose(points[k], expected, atol=1e-12)
+    np.testing.assert_allclose(panda.sample_points_xyz(q).transpose(1, 2, 0), points,
+                               atol=1e-14)
+    with pytest.raises(ConfigError, match=r'\(\.\.\., 7\)'):
+        panda.forward(np.zeros(6))
+
+
+def test_panda_link_radii_come_from_the_collision_meshes(panda):
+    assert panda.link_radii_source == 'collision geometry'
+    assert len(panda.link_radii) == 7
+    # every collision-mesh vertex of a link that lies beside one of its legs is inside the
+    # capsule of that leg (the radius bounds the cross-section), recomputed here from the STL
+    share = example_robot_data_robots().parent.parent
+    full = pin.buildModelFromUrdf(str(_panda_urdf_path()))
+    geom = pin.buildGeomFromUrdf(full, str(_panda_urdf_path()), pin.GeometryType.COLLISION,
+                                 package_dirs=[str(share)])
+    legs = panda.link_legs()
+    for obj in geom.geometryObjects:
+        j = int(obj.parentJoint)
+        if not 1 <= j <= 7 or not hasattr(obj.geometry, 'vertices'):
+            continue
+        v = np.asarray(obj.geometry.vertices()) @ obj.placement.rotation.T \
+            + obj.placement.translation
+        r = panda.link_radii[j - 1]
+        for a, b in legs[j - 1]:
+            d = b - a
+            if d @ d < 1e-12:
+                continue
+            t = (v - a) @ d / (d @ d)
+            inside = (t >= 0) & (t <= 1)
+            perp = np.linalg.norm(v - (a + t[:, None] * d), axis=1)[inside]
+            assert np.all(perp <= r + 1e-12)
+    assert 0.05 < min(panda.link_radii) and max(panda.link_radii) < 0.2
+    # a table overrides the geometry; the UR presets keep their table
+    table = RobotModel.from_name('panda', sample_options=SampleOptions(link_radii=(0.08,)))
+    assert table.link_radii == (0.08,) * 7 and table.link_radii_source == 'table'
+    assert RobotModel.from_name('ur5').link_radii == DEFAULT_LINK_RADII
+
+
+def test_panda_ik_round_trip(panda):
+    rng = np.random.default_rng(12)
+    mid = 0.5 * (panda.limits.lower + panda.limits.upper)
+    half = 0.4 * (panda.limits.upper - panda.limits.lower)
+    for _ in range(4):
+        q = rng.uniform(mid - half, mid + half)
+        target = panda.ee_pose(q)
+        res = panda.ik(target, seeds=q + rng.normal(0, 0.1, 7), rng=rng, reference=q)
+        assert res.success, res
+        np.testing.assert_allclose(panda.ee_pose(res.q), target, atol=1e-4)
+        assert panda.within_limits(res.q)
+
+
+def _chain_urdf(n, name='arm'):
+    """A generic n-joint revolute arm without meshes (alternating z / y axes)."""
+    out = [f'<robot name="{name}">', '<link name="base"/>']
+    parent = 'base'
+    for i in range(1, n + 1):
+        out.append(f'<link name="l{i}"/>')
+        axis = '0 0 1' if i % 2 else '0 1 0'
+        out.append(f'<joint name="j{i}" type="revolute"><parent link="{parent}"/>'
+                   f'<child link="l{i}"/><origin xyz="0 0 0.2" rpy="0 0 0"/>'
+                   f'<axis xyz="{axis}"/><limit effort="1" lower="-2" upper="2" '
+                   f'velocity="{1.0 + 0.1 * i}"/></joint>')
+        parent = f'l{i}'
+    out.append('<link name="tip"/><joint name="tip_joint" type="fixed">'
+               f'<parent link="{parent}"/><child link="tip"/><origin xyz="0 0 0.1"/></joint>')
+    out.append('<link name="finger"/><joint name="finger_joint" type="prismatic">'
+               f'<parent link="{parent}"/><child link="finger"/><axis xyz="1 0 0"/>'
+               '<limit effort="1" lower="0" upper="0.04" velocity="0.1"/></joint>')
+    out.append('</robot>')
+    return '\n'.join(out)
+
+
+@pytest.mark.parametrize('n', [3, 7, 9])
+def test_any_revolute_chain_from_a_urdf_string(n):
+    robot = RobotModel.from_urdf(_chain_urdf(n), tf_prefix='x_', acceleration=3.0)
+    assert robot.dof == n and robot.joint_names == tuple(f'x_j{i}' for i in range(1, n + 1))
+    np.testing.assert_allclose(robot.limits.velocity, 1.0 + 0.1 * np.arange(1, n + 1))
+    np.testing.assert_allclose(robot.limits.acceleration, np.full(n, 3.0))
+    assert robot.ee_frame == 'tip'          # the last frame on the last joint
+    # no meshes: the default table, last value repeated
+    assert robot.link_radii_source == 'default table'
+    assert robot.link_radii == tuple(DEFAULT_LINK_RADII[:n]) + (DEFAULT_LINK_RADII[-1],) * (
+        n - len(DEFAULT_LINK_RADII))
+    q = np.random.default_rng(n).uniform(-2, 2, (12, n))
+    ee = robot.ee_pose(q)
+    for k in range(len(q)):
+        np.testing.assert_allclose(ee[k], robot.ee_pose_pinocchio(q[k]), atol=1e-12)
+    # arm_joints picks a sub-chain, the rest is locked
+    sub = RobotModel.from_urdf(_chain_urdf(n), arm_joints=['j1', 'j2'])
+    assert sub.joint_names == ('j1', 'j2')
+    with pytest.raises(ConfigError, match='not in the model'):
+        RobotModel.from_urdf(_chain_urdf(n), arm_joints=['j1', 'nope'])
+
+
+def test_scene_tasks_are_checked_against_the_model(tmp_path):
+    from hacoll_ros.core.scene import Scene
+    scene = Scene.load(default_config_dir() / 'scenes' / 'panda.yaml')
+    assert scene.tasks['a_to_b'].start.shape == (7,)
+    robot = RobotModel.from_scene(scene)
+    assert robot.dof == 7 and robot.name == 'panda'
+    # the UR scene's 6-joint tasks on a Panda: refused, naming file, task and both counts
+    ur = Scene.load()
+    bad = Scene(frame=ur.frame, grid=ur.grid, obstacles=ur.obstacles, robot_model='panda',
+                tasks=ur.tasks, source='ur_tasks.yaml')
+    with pytest.raises(ConfigError, match=r'ur_tasks.yaml: tasks.a_to_b: .*6 joint values but '
+                                          r'panda has 7 joints'):
+        RobotModel.from_scene(bad)

@@ -226,3 +226,30 @@ def test_durations():
         assert abs(duration_to_seconds(seconds_to_duration(t)) - t) < 1e-9
     d = seconds_to_duration(1.9999999999)
     assert (d.sec, d.nanosec) == (2, 0)
+
+
+def test_validator_uses_the_model_limits_of_a_seven_joint_arm():
+    from hacoll_ros.core.robot_model import RobotModel
+    panda = RobotModel.from_name('panda')
+    names = list(panda.joint_names)
+    start = np.array([-0.6, 0.3, 0.0, -2.2, 0.0, 2.5, 0.785])
+    goal = start + np.array([2.6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    wp = start + np.linspace(0, 1, 20)[:, None] * (goal - start)
+    # timed at the UR's pi rad/s: faster than the Panda's 2.175 rad/s on panda_joint1
+    fast = joint_trajectory_msg(time_parameterize(wp, TimingOptions(), names), names)
+    assert check_jtc_trajectory(fast, names) == []           # UR limits: accepted
+    problems = check_jtc_trajectory(fast, names, limits=panda.limits)
+    ratio = math.pi / 2.175
+    assert any(p.startswith('interpolated velocity reaches') and
+               abs(float(p.split()[3]) - ratio) < 0.02 for p in problems), problems
+    # timed within the model's limits: accepted with them
+    capped = TimingOptions().capped(panda.limits.velocity, panda.limits.acceleration)
+    ok = joint_trajectory_msg(time_parameterize(wp, capped, names), names)
+    assert check_jtc_trajectory(ok, names, limits=panda.limits) == []
+    # positions outside the URDF limits (panda_joint4 must stay below -0.0698 rad)
+    out = joint_trajectory_msg(time_parameterize(wp * [1, 1, 1, 0, 1, 1, 1], capped, names),
+                               names)
+    problems = check_jtc_trajectory(out, names, limits=panda.limits)
+    assert any('outside the joint limits' in p and 'panda_joint4' in p for p in problems)
+    # the fingers are not the controller's joints; a 6-joint limits object does not fit
+    assert check_jtc_trajectory(ok, names[:6], limits=panda.limits)
