@@ -741,3 +741,105 @@ def test_robot_model_from_robot_description_topic(setup, ros_node, tmp_path):
         ros_node.destroy_publisher(goal_pub)
         ros_node.destroy_publisher(rd_pub)
         assert stop_process(proc) == 0, log.read_text()
+
+
+PANDA_START = np.array([-0.6, 0.3, 0.0, -2.2, 0.0, 2.5, 0.785])
+PANDA_GOAL = np.array([2.0, 0.3, 0.0, -2.2, 0.0, 2.5, 0.785])
+
+
+def test_a_panda_plans_over_dds(setup, ros_node, tmp_path):
+    """A 7-DOF Franka Panda scene: 7-joint JointTrajectories within the URDF's limits."""
+    probe, ur_scene = setup['probe'], setup['scene']
+    scene_file = write_scene(tmp_path / 'panda.yaml', origin=[-0.6, -0.6, -0.2],
+                             upper=[1.0, 1.4, 1.0], resolution=0.1, robot={'model': 'panda'},
+                             obstacles=[{'type': 'box', 'name': 'table',
+                                         'center': [0.25, 0.25, -0.03],
+                                         'size': [1.3, 1.5, 0.06]}])
+    scene = Scene.load(scene_file)
+    assert scene.grid == ur_scene.grid          # the same cost map fits both planners
+    panda = RobotModel.from_scene(scene)
+    names = list(panda.joint_names)
+    name = 'panda_planner'
+    log = tmp_path / 'panda.log'
+    proc = start_node('stomp_planner', '-r', f'__node:={name}',
+                      '-r', '/joint_states:=/panda/joint_states',
+                      '-p', f'scene_file:={scene_file}', '-p', 'seed:=2', log_path=log)
+    status, stats, trajs, paths = [], {}, [], []
+    subs = [ros_node.create_subscription(String, f'/{name}/status',
+                                         lambda m: status.append(json.loads(m.data)), GOAL_QOS),
+            ros_node.create_subscription(String, f'/{name}/stats',
+                                         lambda m: stats.update(json.loads(m.data)),
+                                         LATCHED_QOS),
+            ros_node.create_subscription(JointTrajectory, f'/{name}/trajectory', trajs.append,
+                                         LATCHED_QOS),
+            ros_node.create_subscription(Path, f'/{name}/ee_path', paths.append, LATCHED_QOS)]
+    goal_pub = ros_node.create_publisher(JointState, f'/{name}/goal_joints', GOAL_QOS)
+    js_pub = ros_node.create_publisher(JointState, '/panda/joint_states', 10)
+    plan_cli = ros_node.create_client(GetPlan, f'/{name}/plan')
+    # the arm joints and the two (locked) finger joints, as franka's driver publishes them
+    state = JointState(name=names[::-1] + ['panda_finger_joint1', 'panda_finger_joint2'],
+                       position=[float(v) for v in PANDA_START[::-1]] + [0.04, 0.04])
+    timer = ros_node.create_timer(0.05, lambda: js_pub.publish(state))
+
+    def finished(n):
+        assert spin_until(ros_node, lambda: any(s['state'] in FINAL for s in status[n:]),
+                          60.0), log.read_text()
+        return [s for s in status[n:] if s['state'] in FINAL][0]
+
+    def check(msg):
+        assert list(msg.joint_names) == names
+        assert all(len(p.positions) == 7 for p in msg.points)
+        assert check_jtc_trajectory(msg, names, limits=panda.limits) == []
+        _, pos, vel, _ = joint_trajectory_arrays(msg, names)
+        assert np.all(np.abs(vel) <= panda.limits.velocity * (1 + 1e-6))
+        assert np.all(panda.within_limits(pos))
+        return pos
+
+    try:
+        assert spin_until(ros_node, lambda: goal_pub.get_subscription_count() > 0 and stats
+                          and plan_cli.service_is_ready(), 30.0), log.read_text()
+        assert stats['robot'] == 'panda'
+        probe.map_pub.publish(costmap_to_cloud(_costmap(ur_scene)))
+        assert spin_until(ros_node, lambda: stats.get('costmaps', {}).get('accepted', 0) >= 1
+                          and stats['joint_states']['received'] > 0, 20.0), stats
+        assert stats['joint_states']['rejected'] == 0, stats
+        # a joint goal by name (any order): 7 joints, limits of the URDF
+        n = len(status)
+        goal_pub.publish(JointState(name=names[::-1],
+                                    position=[float(v) for v in PANDA_GOAL[::-1]]))
+        st = finished(n)
+        assert st['state'] == 'succeeded', st
+        assert spin_until(ros_node, lambda: trajs, 10.0)
+        pos = check(trajs[-1])
+        np.testing.assert_allclose(pos[0], PANDA_START, atol=1e-9)
+        np.testing.assert_allclose(pos[-1], PANDA_GOAL, atol=1e-9)
+        # a UR goal (6 UR names) is refused, naming what is missing
+        n = len(status)
+        goal_pub.publish(JointState(name=list(setup['robot'].joint_names),
+                                    position=[float(v) for v in GOAL]))
+        st = finished(n)
+        assert st['state'] == 'failed' and 'panda_joint1' in st['reason'], st
+        # ~/plan to an end-effector pose (IK on the 7-DOF arm, nearest the current state)
+        target = panda.ee_pose(np.array([1.0, 0.1, 0.0, -2.0, 0.0, 2.3, 0.785]))
+        req = GetPlan.Request()
+        req.start = PoseStamped()
+        req.goal.header.frame_id = 'world'
+        req.goal.pose = matrix_to_pose(target)
+        n_traj = len(trajs)
+        future = plan_cli.call_async(req)
+        assert spin_until(ros_node, future.done, 60.0), log.read_text()
+        res = future.result()
+        assert len(res.plan.poses) >= 2, [s for s in status if s['source'] == 'plan']
+        end = pose_to_matrix(res.plan.poses[-1].pose)
+        assert np.linalg.norm(end[:3, 3] - target[:3, 3]) < 1e-3
+        assert spin_until(ros_node, lambda: len(trajs) > n_traj, 10.0)
+        pos = check(trajs[-1])
+        np.testing.assert_allclose(panda.ee_pose(pos[-1]), target, atol=1e-3)
+    finally:
+        ros_node.destroy_timer(timer)
+        for sub in subs:
+            ros_node.destroy_subscription(sub)
+        for pub in (goal_pub, js_pub):
+            ros_node.destroy_publisher(pub)
+        ros_node.destroy_client(plan_cli)
+        assert stop_process(proc) == 0, log.read_text()
