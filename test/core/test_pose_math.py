@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from hacoll_ros.core import pose_math
 from hacoll_ros.core.errors import ConfigError
@@ -43,6 +44,8 @@ def test_rpy_is_fixed_axis_urdf_convention_in_every_wrapper():
                   pose_matrix([0, 0, 0], rpy)[:3, :3],
                   transform_from_xyz_rpy([1, 2, 3], rpy)[:3, :3]):
             np.testing.assert_allclose(R, expected, atol=1e-14)
+        np.testing.assert_allclose(pose_math.rpy_to_matrix(rpy),
+                                   Rotation.from_euler('xyz', rpy).as_matrix(), atol=1e-15)
     T = transform_from_xyz_rpy([1, 2, 3], [0.1, 0.2, 0.3])
     np.testing.assert_array_equal(T[:3, 3], [1, 2, 3])
     np.testing.assert_array_equal(T[3], [0, 0, 0, 1])
