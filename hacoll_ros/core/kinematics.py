@@ -400,11 +400,19 @@ class RobotModel:
         """
         Model of a :class:`hacoll_ros.core.scene.Scene` (model, tf_prefix, base pose).
 
+        The scene's ``robot.link_radii`` and ``robot.acceleration`` (config tables, one value or
+        one per joint) override the model's radii and acceleration limits.
+
         The scene's tasks are checked against the model's joint count (ConfigError naming the
         scene file and task).
         """
         kwargs.setdefault('tf_prefix', scene.robot_tf_prefix)
         kwargs.setdefault('base_pose', pose_matrix(scene.robot_base_xyz, scene.robot_base_rpy))
+        for field_name, key in (('robot_link_radii', 'link_radii'),
+                                ('robot_acceleration', 'acceleration')):
+            value = getattr(scene, field_name, None)
+            if value is not None:   # the scene's robot.link_radii / robot.acceleration
+                kwargs.setdefault(key, value)
         robot = cls.from_spec(scene.robot_model, **kwargs)
         check = getattr(scene, 'check_dof', None)
         if check is not None:

@@ -12,8 +12,10 @@ Schema (metres, radians; everything under an optional top-level ``scene:``)::
 
     frame: world                       # the workspace frame
     grid: {origin, upper | shape, resolution[, frame]}
-    robot: {model, tf_prefix, base_xyz, base_rpy}   # model: ur5e | ur3 | ur5 | ur10 | panda |
-                                       # URDF path
+    robot: {model, tf_prefix, base_xyz, base_rpy[, link_radii][, acceleration]}
+                                       # model: ur5e | ur3 | ur5 | ur10 | panda | URDF path;
+                                       # link_radii (m) / acceleration (rad/s^2): one value or
+                                       # one per joint, override the model's table / config
     cameras:                           # one entry per sensor / mount, keyed by frame_id
       - frame_id: depth_camera_link
         xyz: [x, y, z]                 # camera origin in the workspace frame
@@ -51,7 +53,7 @@ DEFAULT_CAMERA_FRAME = 'depth_camera_link'
 
 _TOP_KEYS = ('frame', 'grid', 'robot', 'camera', 'cameras', 'obstacles', 'human', 'tasks')
 _GRID_KEYS = ('origin', 'upper', 'shape', 'resolution', 'frame')
-_ROBOT_KEYS = ('model', 'tf_prefix', 'base_xyz', 'base_rpy')
+_ROBOT_KEYS = ('model', 'tf_prefix', 'base_xyz', 'base_rpy', 'link_radii', 'acceleration')
 _CAMERA_KEYS = ('frame_id', 'frame', 'xyz', 'rpy', 'quat')
 _OBSTACLE_KEYS = ('type', 'name', 'center', 'size', 'radius', 'height')
 _HUMAN_KEYS = ('stand_xy', 'facing_yaw', 'floor_z', 'height', 'tasks')
@@ -300,6 +302,8 @@ class Scene:
     cameras: tuple[CameraExtrinsic, ...] = field(default_factory=_default_cameras)
     robot_tf_prefix: str = ''
     human: HumanArea | None = None
+    robot_link_radii: tuple[float, ...] | None = None       # m, overrides the model's radii
+    robot_acceleration: tuple[float, ...] | None = None     # rad/s^2, overrides the model's
     source: str = '<scene>'
 
     def __post_init__(self) -> None:
@@ -391,7 +395,16 @@ class Scene:
         if not isinstance(tf_prefix, str):
             raise (rw / 'tf_prefix').error(f'must be a string, got {tf_prefix!r}')
         obstacles = _parse_obstacles(cfg.get('obstacles'), top / 'obstacles')
-        return cls(frame=frame, grid=grid, obstacles=obstacles,
+        overrides = {}
+        for key, field_name in (('link_radii', 'robot_link_radii'),
+                                ('acceleration', 'robot_acceleration')):
+            if robot.get(key) is not None:
+                arr = (rw / key).joint_vector(robot[key])
+                if np.any(arr < 0) or (key == 'acceleration' and np.any(arr <= 0)):
+                    raise (rw / key).error(f'must be {"> 0" if key == "acceleration" else ">= 0"}'
+                                           f', got {robot[key]!r}')
+                overrides[field_name] = tuple(arr.tolist())
+        return cls(**overrides, frame=frame, grid=grid, obstacles=obstacles,
                    robot_model=str(robot.get('model', 'ur5e')),
                    robot_base_xyz=(rw / 'base_xyz').vector(robot.get('base_xyz', [0, 0, 0]), 3),
                    robot_base_rpy=(rw / 'base_rpy').vector(robot.get('base_rpy', [0, 0, 0]), 3),

@@ -397,3 +397,21 @@ def test_scene_tasks_are_checked_against_the_model(tmp_path):
     with pytest.raises(ConfigError, match=r'ur_tasks.yaml: tasks.a_to_b: .*6 joint values but '
                                           r'panda has 7 joints'):
         RobotModel.from_scene(bad)
+
+
+def test_scene_config_tables_override_radii_and_accelerations():
+    import yaml
+    from hacoll_ros.core.scene import Scene
+    cfg = yaml.safe_load((default_config_dir() / 'scenes' / 'panda.yaml').read_text())['scene']
+    cfg['robot']['link_radii'] = [0.09, 0.08]
+    cfg['robot']['acceleration'] = 4.0
+    robot = RobotModel.from_scene(Scene.from_dict(cfg))
+    assert robot.link_radii == (0.09,) + (0.08,) * 6 and robot.link_radii_source == 'table'
+    np.testing.assert_array_equal(robot.limits.acceleration, np.full(7, 4.0))
+    np.testing.assert_array_equal(robot.limits.velocity, [2.175] * 4 + [2.61] * 3)  # URDF
+    cfg['robot']['acceleration'] = [1.0, 2.0]
+    with pytest.raises(ConfigError, match='one value or 7'):
+        RobotModel.from_scene(Scene.from_dict(cfg))
+    cfg['robot']['acceleration'] = [0.0]
+    with pytest.raises(ConfigError, match=r'robot.acceleration: must be > 0'):
+        Scene.from_dict(cfg)
