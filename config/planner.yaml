@@ -35,7 +35,8 @@ planner:
     shortcut_attempts: 20
     resolution: 0.05         # rad, motion check step
     margin: 0.0
-  timing:                    # hacoll_ros.core.timing.TimingOptions (UR limits)
+  timing:                    # hacoll_ros.core.timing.TimingOptions (UR limits; the planner caps
+                             # them per joint at the robot model's limits, Planner.timing)
     max_velocity: 3.14159265 # rad/s, every joint
     max_acceleration: 5.0    # rad/s^2, ur_moveit_config's conservative value
     velocity_scale: 1.0

@@ -6,8 +6,9 @@ stomp_planner:
   ros__parameters:
     # -- start-up (read-only) --
     scene_file: ''                   # '' = bundled config/scene.yaml (frame, obstacles, base pose)
-    robot_model: ''                  # '' = scene robot.model | ur5e | ur3 | ur5 | ur10 |
+    robot_model: ''                  # '' = scene robot.model | ur5e | ur3 | ur5 | ur10 | panda |
                                      # /path/to/robot.urdf | topic (wait for robot_description)
+                                     # (joints, names and limits all come from the model)
     # tf_prefix defaults to the scene's robot.tf_prefix; set it here to override
     planner_config: ''               # PlannerOptions YAML for the options not listed here
     robot_description_topic: /robot_description
@@ -20,8 +21,9 @@ stomp_planner:
                                      # process); < 0: fresh entropy
     execute: false                   # also send successful trajectories to controller_topic
     stamp_trajectories: false        # false: header.stamp 0 = start on arrival
-    max_velocity: 3.141592653589793  # rad/s, UR limit pi
-    max_acceleration: 5.0            # rad/s^2 (ur_moveit_config's conservative value)
+    max_velocity: 3.141592653589793  # rad/s, UR limit pi (lower model limits apply per joint)
+    max_acceleration: 5.0            # rad/s^2 (ur_moveit_config's conservative value; capped
+                                     # per joint by the model's)
     num_waypoints: 30                # W (the paper: 30)
     max_iterations: 40               # STOMP iteration limit
     min_iterations: 4                # before the convergence test (= max_iterations: no early stop)
