@@ -103,3 +103,15 @@ def test_bad_input():
     with pytest.raises(ConfigError):
         TimedTrajectory(np.array([0.0, 0.0]), np.zeros((2, 6)), np.zeros((2, 6)),
                         np.zeros((2, 6)))
+
+
+def test_capped_lowers_the_limits_to_a_robot_per_joint():
+    opts = TimingOptions(max_velocity=math.pi, max_acceleration=5.0, velocity_scale=0.5)
+    capped = opts.capped([2.175, 2.175, 4.0], [15.0, 3.0, 20.0])
+    np.testing.assert_allclose(capped.limits(3)[0], 0.5 * np.array([2.175, 2.175, math.pi]))
+    np.testing.assert_allclose(capped.limits(3)[1], [5.0, 3.0, 5.0])
+    # the same limits as configured: the options' numbers, unchanged
+    same = TimingOptions().capped(np.full(6, math.pi), np.full(6, 5.0))
+    np.testing.assert_array_equal(same.limits(6)[0], TimingOptions().limits(6)[0])
+    with pytest.raises(ConfigError, match='do not fit a robot with 7 joints'):
+        TimingOptions(max_velocity=(1.0,) * 6).capped(np.ones(7), np.ones(7))
