@@ -311,8 +311,17 @@ class StompPlannerNode(Node):
         self.get_logger().info(f'parameters changed: {sorted(changed)}')
 
     # -- robot ---------------------------------------------------------------------------
+    def _robot_kwargs(self) -> dict:
+        """tf_prefix, base pose and the scene's robot.link_radii / robot.acceleration tables."""
+        kwargs = {'tf_prefix': self._tf_prefix, 'base_pose': self._base_pose}
+        if self._scene.robot_link_radii is not None:
+            kwargs['link_radii'] = self._scene.robot_link_radii
+        if self._scene.robot_acceleration is not None:
+            kwargs['acceleration'] = self._scene.robot_acceleration
+        return kwargs
+
     def _build_robot(self, spec: str) -> RobotModel:
-        return RobotModel.from_spec(spec, tf_prefix=self._tf_prefix, base_pose=self._base_pose)
+        return RobotModel.from_spec(spec, **self._robot_kwargs())
 
     def _set_robot(self, robot: RobotModel) -> None:
         with self._lock:
@@ -329,8 +338,7 @@ class StompPlannerNode(Node):
         try:
             if not msg.data.strip():
                 raise ConfigError('empty robot_description')
-            robot = RobotModel.from_urdf(msg.data, tf_prefix=self._tf_prefix,
-                                         base_pose=self._base_pose)
+            robot = RobotModel.from_urdf(msg.data, **self._robot_kwargs())
         except Exception as exc:  # noqa: BLE001 - any bad URDF is refused, never fatal
             stats['rejected'] += 1
             stats['last_reason'] = str(exc)

@@ -751,13 +751,15 @@ def test_a_panda_plans_over_dds(setup, ros_node, tmp_path):
     """A 7-DOF Franka Panda scene: 7-joint JointTrajectories within the URDF's limits."""
     probe, ur_scene = setup['probe'], setup['scene']
     scene_file = write_scene(tmp_path / 'panda.yaml', origin=[-0.6, -0.6, -0.2],
-                             upper=[1.0, 1.4, 1.0], resolution=0.1, robot={'model': 'panda'},
+                             upper=[1.0, 1.4, 1.0], resolution=0.1,
+                             robot={'model': 'panda', 'acceleration': 3.0},  # a config table
                              obstacles=[{'type': 'box', 'name': 'table',
                                          'center': [0.25, 0.25, -0.03],
                                          'size': [1.3, 1.5, 0.06]}])
     scene = Scene.load(scene_file)
     assert scene.grid == ur_scene.grid          # the same cost map fits both planners
     panda = RobotModel.from_scene(scene)
+    np.testing.assert_array_equal(panda.limits.acceleration, np.full(7, 3.0))
     names = list(panda.joint_names)
     name = 'panda_planner'
     log = tmp_path / 'panda.log'
@@ -790,8 +792,9 @@ def test_a_panda_plans_over_dds(setup, ros_node, tmp_path):
         assert list(msg.joint_names) == names
         assert all(len(p.positions) == 7 for p in msg.points)
         assert check_jtc_trajectory(msg, names, limits=panda.limits) == []
-        _, pos, vel, _ = joint_trajectory_arrays(msg, names)
+        _, pos, vel, acc = joint_trajectory_arrays(msg, names)
         assert np.all(np.abs(vel) <= panda.limits.velocity * (1 + 1e-6))
+        assert np.all(np.abs(acc) <= 3.0 * (1 + 1e-6))   # the scene's table, not 5 rad/s^2
         assert np.all(panda.within_limits(pos))
         return pos
 
