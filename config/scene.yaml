@@ -29,6 +29,9 @@ scene:
        height: 0.08}
     - {type: cylinder, name: string_post_long, center: [0.30, 0.58, 0.06], radius: 0.02,
        height: 0.12}
+  keepout: []                # soft keep-out boxes of the `keepout` cost layer (used only when
+                             # a layers list names it, docs/cost_layers.md), e.g.
+                             # - {name: tray, center: [0.5, -0.2, 0.1], size: [0.2, 0.2, 0.2]}
   human:                     # where the simulated person stands and works (hacoll_ros.sim)
     stand_xy: [0.25, 1.15]   # pelvis position on the floor plane, across the table
     facing_yaw: -1.5708      # facing -y, towards the robot

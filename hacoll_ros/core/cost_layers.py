@@ -21,19 +21,30 @@ Cost layers from the occupancy map H: eqs. (2)-(7) of the paper.
 - pencost (eq. 4) = occH * sdfH; obstacle (eq. 5) = 1 where a voxel centre is inside a static
   obstacle; cost = occH + obstacle (eq. 6, mode ``occ``) or pencost + obstacle (eq. 7, mode
   ``occ_sdf``).
+
+The combined cost is composed of layers (:mod:`hacoll_ros.core.layers`): ``occupancy`` (occH),
+``distance`` (sdfH), ``penetration`` (pencost), ``obstacles`` and any registered layer, each
+with a rule and a weight; the modes ``occ`` and ``occ_sdf`` are the presets ``occupancy +
+obstacles`` and ``penetration + obstacles``. :class:`LayerContext` holds the inputs (H,
+obstacles, keep-out boxes) and computes the products of H once for all layers;
+:class:`LayeredCostmap` keeps the layers, updates the ones that are not current and combines
+them with :func:`hacoll_ros.core.layers.combine`, the one place the cost is built.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import logging
 import math
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from hacoll_ros.core.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError, GridError
 from hacoll_ros.core.grid import VoxelGrid
+from hacoll_ros.core.layers import (combine, layers_label, LayerSpec, make_layers, parse_layers,
+                                    PRESETS, preset_of)
 from hacoll_ros.core.obstacles import Box, Cylinder, ObstacleSet
 
 _LOG = logging.getLogger(__name__)
@@ -44,7 +55,10 @@ except ImportError:  # pragma: no cover - exercised only without the package
     _edt = None
     _LOG.debug('edt package not available: signed distance falls back to scipy')
 
-MODES = ('occ', 'occ_sdf')
+MODES = tuple(PRESETS)
+
+#: Label of a cost built from a layer list that is no preset.
+CUSTOM = 'custom'
 
 
 @dataclass(frozen=True)
@@ -55,7 +69,12 @@ class CostLayerOptions:
     Parameters
     ----------
     mode
-        ``occ`` (eq. 6) or ``occ_sdf`` (eq. 7).
+        ``occ`` (eq. 6) or ``occ_sdf`` (eq. 7): the preset used when ``layers`` is empty. With
+        ``layers`` it becomes the preset the list equals, or ``custom``.
+    layers
+        Layer list (see :func:`hacoll_ros.core.layers.parse_layers`: names, ``name:rule:weight``
+        strings, mappings, a preset name); empty = the preset ``mode``. Stored parsed, as a
+        tuple of :class:`~hacoll_ros.core.layers.LayerSpec`.
     empty_value
         The stand-in count of an unvisited voxel in eq. (2) (paper: 0.9); in [0, 1).
     occupied_min_count
@@ -69,10 +88,15 @@ class CostLayerOptions:
     empty_value: float = 0.9
     occupied_min_count: int = 1
     threads: int = 2
+    layers: Any = ()
 
     def __post_init__(self) -> None:
-        if self.mode not in MODES:
+        given = self.layers if not isinstance(self.layers, str) else self.layers.strip()
+        if not given and self.mode not in MODES:
             raise ConfigError(f'cost mode must be one of {MODES}, got {self.mode!r}')
+        specs = parse_layers(given, self.mode if self.mode in MODES else None)
+        object.__setattr__(self, 'layers', specs)
+        object.__setattr__(self, 'mode', preset_of(specs) or CUSTOM)
         ev = float(self.empty_value)
         if not (np.isfinite(ev) and 0.0 <= ev < 1.0):
             raise ConfigError(f'empty_value must be in [0, 1), got {self.empty_value!r}')
@@ -261,16 +285,22 @@ def obstacle_layer(obstacles: ObstacleSet | None, grid: VoxelGrid) -> np.ndarray
 def combined_cost(occ: np.ndarray, pencost: np.ndarray, obstacle: np.ndarray,
                   mode: str = 'occ_sdf') -> np.ndarray:
     """Eq. (6) (``occ``: occH + obstacle) or eq. (7) (``occ_sdf``: pencost + obstacle)."""
-    if mode == 'occ':
-        return np.add(occ, obstacle)
-    if mode == 'occ_sdf':
-        return np.add(pencost, obstacle)
-    raise ConfigError(f'cost mode must be one of {MODES}, got {mode!r}')
+    if mode not in MODES:
+        raise ConfigError(f'cost mode must be one of {MODES}, got {mode!r}')
+    arrays = {'occupancy': occ, 'penetration': pencost, 'obstacles': obstacle}
+    return combine((('add', 1.0, arrays[n], None) for n in PRESETS[mode]), np.shape(occ))
 
 
 #: Names of the API note (hacoll_ros notes/costmap_api.md).
 pencost = pencost_layer
 combined = combined_cost
+
+
+#: The arrays of :class:`CostLayers` (and COST.npz), by built-in layer name.
+LAYER_ARRAYS = {'occupancy': 'occ', 'distance': 'sdfH', 'penetration': 'pencost',
+                'obstacles': 'obstacle'}
+
+_ARRAY_NAMES = ('occ', 'sdf', 'sdfH', 'pencost', 'obstacle', 'cost')
 
 
 @dataclass(frozen=True, eq=False)
@@ -282,11 +312,16 @@ class CostLayers:
     ----------
     occ, sdf, sdfH, pencost, obstacle, cost
         occH (eq. 2), signed distance (m), sdfH (eq. 3), pencost (eq. 4), obstacle (eq. 5)
-        and the combined cost (eq. 6 or 7 by ``mode``).
+        and the combined cost (eq. 6 or 7 by ``mode``, or of the ``layers`` list).
     grid
         Their geometry.
     mode
-        ``occ`` or ``occ_sdf``.
+        ``occ``, ``occ_sdf`` or ``custom`` (a layer list that is no preset).
+    layers
+        The layer list ``cost`` was combined from (``name[:rule[:weight]]``, comma-separated);
+        '' = the preset ``mode``.
+    extra
+        Values of the layers beyond the built-in arrays (e.g. ``keepout``), by layer name.
 
     """
 
@@ -298,30 +333,220 @@ class CostLayers:
     cost: np.ndarray
     grid: VoxelGrid
     mode: str = 'occ_sdf'
+    layers: str = ''
+    extra: Mapping[str, np.ndarray] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ConfigError(f'cost mode must be one of {MODES}, got {self.mode!r}')
-        for name in ('occ', 'sdf', 'sdfH', 'pencost', 'obstacle', 'cost'):
+        if self.mode not in MODES + (CUSTOM,):
+            raise ConfigError(f'cost mode must be one of {MODES + (CUSTOM,)}, got '
+                              f'{self.mode!r}')
+        if not self.layers:
+            if self.mode == CUSTOM:
+                raise ConfigError('custom cost layers need their layers list')
+            object.__setattr__(self, 'layers', ','.join(PRESETS[self.mode]))
+        for name in _ARRAY_NAMES:
             arr = np.asarray(self.grid.check_array(getattr(self, name), name), dtype=float)
             object.__setattr__(self, name, arr)
+        extra = {str(k): np.asarray(self.grid.check_array(v, f'layer {k}'), dtype=float)
+                 for k, v in dict(self.extra).items()}
+        object.__setattr__(self, 'extra', extra)
 
     def cost_map(self, outside: float | None = None) -> CostMap:
         """Return the combined cost as a :class:`CostMap` (outside: the minimum by default)."""
         return CostMap(self.grid, self.cost, outside=outside, mode=self.mode)
 
+    def preset_map(self, preset: str, outside: float | None = None) -> CostMap:
+        """
+        Return the cost of a preset (``occ`` or ``occ_sdf``) from these layers as a CostMap.
+
+        The planner uses it to plan by method and to measure trajcost in ``occ_sdf``; it
+        combines the stored built-in arrays with :func:`~hacoll_ros.core.layers.combine`.
+        """
+        if preset not in MODES:
+            raise ConfigError(f'cost preset must be one of {MODES}, got {preset!r}')
+        if preset == self.mode:
+            return self.cost_map(outside)
+        values = combine((('add', 1.0, getattr(self, LAYER_ARRAYS[n]), None)
+                          for n in PRESETS[preset]), self.grid.shape)
+        return CostMap(self.grid, values, outside=outside, mode=preset)
+
     def layer(self, name: str) -> np.ndarray:
-        """Layer by name (``occ``, ``sdf``, ``sdfH``, ``pencost``, ``obstacle``, ``cost``)."""
-        if name not in ('occ', 'sdf', 'sdfH', 'pencost', 'obstacle', 'cost'):
-            raise ConfigError(f'unknown cost layer {name!r}')
-        return getattr(self, name)
+        """Return a layer by name (occ, sdf, sdfH, pencost, obstacle, cost or an extra one)."""
+        if name in _ARRAY_NAMES:
+            return getattr(self, name)
+        if name in self.extra:
+            return self.extra[name]
+        raise ConfigError(f'unknown cost layer {name!r}; have '
+                          f'{", ".join(_ARRAY_NAMES + tuple(self.extra))}')
+
+
+class LayerContext:
+    """
+    The inputs of the layers on one grid, versioned, with the products of H computed once.
+
+    Inputs: ``H`` (occupancy counts), ``obstacles`` (:class:`ObstacleSet`), ``keepout``
+    (keep-out boxes, :class:`hacoll_ros.core.layers.keepout.KeepOutBox`). :meth:`set` bumps
+    an input's version (a layer depending on it is then not current) and drops what was
+    derived from it. Derived, on first use: :meth:`occ_h` (eq. 2), :meth:`sdf`, :meth:`sdf_h`
+    (eq. 3), :meth:`pencost` (eq. 4), :meth:`obstacle` (eq. 5).
+    """
+
+    _DERIVED = {'H': ('occ', 'occupied', 'sdf', 'sdfH', 'pencost'), 'obstacles': ('obstacle',),
+                'keepout': ()}
+
+    def __init__(self, grid: VoxelGrid, options: CostLayerOptions | None = None) -> None:
+        self.grid = grid
+        self.options = options or CostLayerOptions()
+        self._inputs: dict[str, Any] = {'H': np.zeros(grid.shape, dtype=np.int64),
+                                        'obstacles': ObstacleSet(), 'keepout': ()}
+        self._versions: dict[str, int] = {}
+        self._cache: dict[str, np.ndarray] = {}
+
+    def version(self, key: str) -> int:
+        """Version of input ``key`` (0 until first set)."""
+        return self._versions.get(key, 0)
+
+    def get(self, key: str) -> Any:
+        """Return the current value of input ``key``."""
+        if key not in self._inputs:
+            raise ConfigError(f'unknown layer input {key!r}; have {sorted(self._inputs)}')
+        return self._inputs[key]
+
+    def set(self, key: str, value: Any) -> None:
+        """Set input ``key`` (``H`` is checked against the grid) and bump its version."""
+        if key == 'H':
+            value = _counts(self.grid.check_array(value, 'H'))
+        elif key == 'obstacles':
+            value = value if value is not None else ObstacleSet()
+        elif key == 'keepout':
+            value = tuple(value or ())
+        self._inputs[key] = value
+        self._versions[key] = self.version(key) + 1
+        for name in self._DERIVED.get(key, ()):
+            self._cache.pop(name, None)
+
+    def set_obstacle_layer(self, obstacle: np.ndarray) -> None:
+        """Use a precomputed eq. (5) array for the current obstacles (not rasterized again)."""
+        self._cache['obstacle'] = np.asarray(self.grid.check_array(obstacle, 'obstacle layer'),
+                                             dtype=float)
+
+    @property
+    def H(self) -> np.ndarray:
+        """Occupancy counts."""
+        return self._inputs['H']
+
+    def _derived(self, name: str, make) -> np.ndarray:
+        if name not in self._cache:
+            self._cache[name] = make()
+        return self._cache[name]
+
+    def occ_h(self) -> np.ndarray:
+        """Eq. (2) occH."""
+        return self._derived('occ', lambda: occ_layer(self.H, self.options.empty_value))
+
+    def occupied(self) -> np.ndarray:
+        """Voxels of the human-occupied region (H >= occupied_min_count)."""
+        return self._derived('occupied', lambda: self.H >= self.options.occupied_min_count)
+
+    def sdf(self) -> np.ndarray:
+        """Signed distance (m) to the human-occupied region."""
+        return self._derived('sdf', lambda: signed_distance(
+            self.occupied(), self.grid.resolution, threads=self.options.threads))
+
+    def sdf_h(self) -> np.ndarray:
+        """Eq. (3) sdfH."""
+        return self._derived('sdfH', lambda: sdf_layer(
+            self.sdf(), occupied_any=bool(self.occupied().any())))
+
+    def pencost(self) -> np.ndarray:
+        """Eq. (4) pencost = occH * sdfH."""
+        return self._derived('pencost', lambda: pencost_layer(self.occ_h(), self.sdf_h()))
+
+    def obstacle(self) -> np.ndarray:
+        """Eq. (5) on the grid."""
+        return self._derived('obstacle', lambda: obstacle_layer(self._inputs['obstacles'],
+                                                                self.grid))
+
+
+class LayeredCostmap:
+    """
+    The layers of a ``layers`` list on one grid and their combined cost.
+
+    Parameters
+    ----------
+    grid
+        Geometry of every layer.
+    options
+        Layer list (or mode preset) and the eq. (2)/(3) parameters.
+    obstacles, keepout
+        Initial static inputs (obstacles of eq. 5, keep-out boxes).
+
+    :meth:`update` sets the inputs given, recomputes only the layers that are not current and
+    combines all of them; ``last_updated`` names the layers recomputed by the last call.
+    """
+
+    def __init__(self, grid: VoxelGrid, options: CostLayerOptions | None = None,
+                 obstacles: ObstacleSet | None = None,
+                 keepout: Sequence[Any] = ()) -> None:
+        self.grid = grid
+        self.options = options or CostLayerOptions()
+        self.specs: tuple[LayerSpec, ...] = tuple(self.options.layers)
+        self.layers = make_layers(self.specs)
+        self.context = LayerContext(grid, self.options)
+        self.context.set('obstacles', obstacles)
+        self.context.set('keepout', keepout)
+        self.cost: np.ndarray | None = None
+        self.last_updated: tuple[str, ...] = ()
+
+    @property
+    def mode(self) -> str:
+        """Preset the layer list equals, or ``custom``."""
+        return self.options.mode
+
+    @property
+    def label(self) -> str:
+        """The layer list as ``name[:rule[:weight]]`` strings, comma-separated."""
+        return layers_label(self.specs)
+
+    def is_current(self) -> bool:
+        """Return True when every layer (and so the combined cost) is current."""
+        return self.cost is not None and all(la.is_current(self.context)
+                                             for la in self.layers)
+
+    def update(self, **inputs: Any) -> np.ndarray:
+        """
+        Set ``inputs`` (``H=``, ``obstacles=``, ``keepout=``), update the stale layers, combine.
+
+        Returns the combined cost (float64, ``grid.shape``); unchanged inputs cost nothing.
+        """
+        for key, value in inputs.items():
+            self.context.set(key, value)
+        updated = tuple(la.name for la in self.layers if la.update(self.context))
+        self.last_updated = updated
+        if updated or self.cost is None:
+            self.cost = combine((la.contribution() for la in self.layers), self.grid.shape)
+        return self.cost
+
+    def cost_map(self, outside: float | None = None) -> CostMap:
+        """Return the combined cost as a CostMap labelled with the mode (updating if needed)."""
+        cost = self.cost if self.is_current() else self.update()
+        return CostMap(self.grid, cost, outside=outside, mode=self.mode)
+
+    def cost_layers(self) -> CostLayers:
+        """Return every built-in array, the extra layers and the cost as :class:`CostLayers`."""
+        cost = self.cost if self.is_current() else self.update()
+        ctx = self.context
+        extra = {la.name: la.values for la in self.layers if la.array_name is None}
+        return CostLayers(ctx.occ_h(), ctx.sdf(), ctx.sdf_h(), ctx.pencost(), ctx.obstacle(),
+                          cost, self.grid, self.mode, self.label, extra)
 
 
 def build_cost_layers(H: np.ndarray, grid: VoxelGrid, obstacles: ObstacleSet | None = None,
                       options: CostLayerOptions | None = None,
-                      obstacle: np.ndarray | None = None) -> CostLayers:
+                      obstacle: np.ndarray | None = None,
+                      keepout: Sequence[Any] = ()) -> CostLayers:
     """
-    All layers of eqs. (2)-(7) from the counts H.
+    All layers of eqs. (2)-(7) from the counts H, the cost combined from ``options.layers``.
 
     Parameters
     ----------
@@ -332,26 +557,20 @@ def build_cost_layers(H: np.ndarray, grid: VoxelGrid, obstacles: ObstacleSet | N
     obstacles
         Static obstacles for eq. (5); ``None`` = none.
     options
-        Mode and eq. (2)/(3) parameters.
+        Layer list or mode, and eq. (2)/(3) parameters.
     obstacle
         A precomputed obstacle layer (from :func:`obstacle_layer`) to reuse instead of
         rasterizing ``obstacles`` again.
+    keepout
+        Keep-out boxes for the ``keepout`` layer (a scene's ``keepout``).
 
     Returns
     -------
     CostLayers
 
     """
-    opts = options or CostLayerOptions()
-    arr = _counts(grid.check_array(H, 'H'))
-    occ = occ_layer(arr, opts.empty_value)
-    occupied = arr >= opts.occupied_min_count
-    sdf = signed_distance(occupied, grid.resolution, threads=opts.threads)
-    sdfH = sdf_layer(sdf, occupied_any=bool(occupied.any()))
-    pen = pencost_layer(occ, sdfH)
-    if obstacle is None:
-        obs = obstacle_layer(obstacles, grid)
-    else:
-        obs = np.asarray(grid.check_array(obstacle, 'obstacle layer'), dtype=float)
-    cost = combined_cost(occ, pen, obs, opts.mode)
-    return CostLayers(occ, sdf, sdfH, pen, obs, cost, grid, opts.mode)
+    layered = LayeredCostmap(grid, options, obstacles, keepout)
+    if obstacle is not None:
+        layered.context.set_obstacle_layer(obstacle)
+    layered.update(H=H)
+    return layered.cost_layers()

@@ -284,21 +284,19 @@ class Planner:
         """
         Return (planning map, metric map) for a method from CostLayers or a CostMap.
 
-        CostLayers give eq. (6) (``occ``) or eq. (7) (``occ_sdf``, also the metric map); a
-        CostMap is used as given, and as the metric map unless ``metric_map`` is passed.
+        CostLayers give their preset map (:meth:`CostLayers.preset_map`): eq. (6) for ``occ``,
+        eq. (7) for ``occ_sdf`` (also the metric map); a CostMap is used as given, and as the
+        metric map unless ``metric_map`` is passed.
         """
         if cost_map is None:
             return None, metric_map
         if isinstance(cost_map, CostMap):
             return cost_map, metric_map if metric_map is not None else cost_map
-        layers = cost_map  # duck-typed CostLayers: occ, pencost, obstacle, grid
+        layers = cost_map  # duck-typed CostLayers: preset_map(name) -> CostMap
         cached = self._layer_maps.get(method)
         if cached is None or cached[0] is not layers:
-            occ_sdf = CostMap(layers.grid, layers.pencost + layers.obstacle, mode='occ_sdf')
-            if method == 'occ':
-                plan_map = CostMap(layers.grid, layers.occ + layers.obstacle, mode='occ')
-            else:
-                plan_map = occ_sdf
+            occ_sdf = layers.preset_map('occ_sdf')
+            plan_map = layers.preset_map('occ') if method == 'occ' else occ_sdf
             self._layer_maps = {k: v for k, v in self._layer_maps.items() if v[0] is layers}
             cached = (layers, plan_map, occ_sdf)
             self._layer_maps[method] = cached

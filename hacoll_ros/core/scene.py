@@ -21,6 +21,7 @@ Schema (metres, radians; everything under an optional top-level ``scene:``)::
     camera: {frame, xyz, rpy | quat}   # old single-camera form; same as a one-entry `cameras`
     obstacles: [{type: box, name, center, size} | {type: cylinder, name, center, radius,
                 height}]
+    keepout: [{name, center, size[, cost]}]   # soft keep-out boxes of the `keepout` cost layer
     human: {stand_xy, facing_yaw, floor_z, height, tasks: {NAME: {work_center, work_radius,
             trial_duration}}}
     tasks: {NAME: {start, goal[, goal_pose]}}
@@ -39,6 +40,7 @@ import numpy as np
 from hacoll_ros.core.config import load_yaml_mapping
 from hacoll_ros.core.errors import ConfigError, GridError
 from hacoll_ros.core.grid import VoxelGrid
+from hacoll_ros.core.layers.keepout import KeepOutBox, parse_keepout
 from hacoll_ros.core.obstacles import ObstacleSet
 from hacoll_ros.core.skeleton import rotation_from_quat, rotation_from_rpy
 
@@ -47,7 +49,8 @@ PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 #: Frame of the camera a scene without ``camera``/``cameras`` has (identity extrinsic).
 DEFAULT_CAMERA_FRAME = 'depth_camera_link'
 
-_TOP_KEYS = ('frame', 'grid', 'robot', 'camera', 'cameras', 'obstacles', 'human', 'tasks')
+_TOP_KEYS = ('frame', 'grid', 'robot', 'camera', 'cameras', 'obstacles', 'keepout', 'human',
+             'tasks')
 _GRID_KEYS = ('origin', 'upper', 'shape', 'resolution', 'frame')
 _ROBOT_KEYS = ('model', 'tf_prefix', 'base_xyz', 'base_rpy')
 _CAMERA_KEYS = ('frame_id', 'frame', 'xyz', 'rpy', 'quat')
@@ -289,6 +292,7 @@ class Scene:
     robot_tf_prefix: str = ''
     human: HumanArea | None = None
     source: str = '<scene>'
+    keepout: tuple[KeepOutBox, ...] = ()
 
     def __post_init__(self) -> None:
         cams = tuple(self.cameras)
@@ -360,13 +364,18 @@ class Scene:
         if not isinstance(tf_prefix, str):
             raise (rw / 'tf_prefix').error(f'must be a string, got {tf_prefix!r}')
         obstacles = _parse_obstacles(cfg.get('obstacles'), top / 'obstacles')
+        try:
+            keepout = parse_keepout(cfg.get('keepout'))
+        except ConfigError as exc:
+            raise (top / 'keepout').error(str(exc)) from None
         return cls(frame=frame, grid=grid, obstacles=obstacles,
                    robot_model=str(robot.get('model', 'ur5e')),
                    robot_base_xyz=(rw / 'base_xyz').vector(robot.get('base_xyz', [0, 0, 0]), 3),
                    robot_base_rpy=(rw / 'base_rpy').vector(robot.get('base_rpy', [0, 0, 0]), 3),
                    tasks=_parse_tasks(cfg.get('tasks'), top / 'tasks'), raw=dict(cfg),
                    cameras=_parse_cameras(cfg, top), robot_tf_prefix=tf_prefix,
-                   human=_parse_human(cfg.get('human'), top / 'human'), source=source)
+                   human=_parse_human(cfg.get('human'), top / 'human'), source=source,
+                   keepout=keepout)
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> 'Scene':

@@ -583,7 +583,6 @@ def run_evaluation(options: EvaluationOptions | None = None,
     from hacoll_ros.core import metrics
     from hacoll_ros.core.body_model import BodyModel
     from hacoll_ros.core.cost_layers import CostLayerOptions, build_cost_layers
-    from hacoll_ros.core.costmap import CostMap
     from hacoll_ros.core.planner import Planner
     from hacoll_ros.core.scene import Scene
     from hacoll_ros.core.skeleton import SkeletonCheckOptions, SkeletonIngestor, get_profile
@@ -623,7 +622,7 @@ def run_evaluation(options: EvaluationOptions | None = None,
         layers = build_cost_layers(occupancy.counts, scene.grid, scene.obstacles,
                                    CostLayerOptions(mode='occ_sdf',
                                                     occupied_min_count=opts.occupied_min_count))
-        occ_sdf_map = CostMap(scene.grid, layers.pencost + layers.obstacle, mode='occ_sdf')
+        occ_sdf_map = layers.preset_map('occ_sdf')
         H = occupancy.counts
         map_info = {'frames': int(summary.skeletons_used), 'max_count': int(occupancy.max_count),
                     'occupied_voxels': int(np.count_nonzero(H)),

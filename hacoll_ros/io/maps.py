@@ -6,8 +6,10 @@ MAP.npz: ``H`` (int64, (nx, ny, nz)), ``origin`` (3,), ``resolution`` (m), ``fra
 ``format`` ('hacoll_map/1') and any extra ``meta_<key>`` entries given to :func:`save_map`.
 
 COST.npz: ``occ``, ``sdf`` (signed, metres), ``sdfH``, ``pencost``, ``obstacle``, ``cost`` (float64
-on H's grid), ``origin``, ``resolution``, ``frame``, ``shape``, ``mode``, ``format``
-('hacoll_cost/1').
+on H's grid), ``origin``, ``resolution``, ``frame``, ``shape``, ``mode`` (``occ``, ``occ_sdf``
+or ``custom``), ``layers`` (the layer list ``cost`` was combined from, e.g.
+``penetration,obstacles``; older files lack it and get the list of their mode), one
+``layer_<name>`` array per extra layer (e.g. ``layer_keepout``), ``format`` ('hacoll_cost/1').
 """
 
 from __future__ import annotations
@@ -117,7 +119,9 @@ def save_cost_layers(path: str | Path, layers: CostLayers) -> Path:
     arrays: dict[str, Any] = {name: getattr(layers, name) for name in LAYER_NAMES}
     arrays.update({'format': np.array(COST_FORMAT), 'origin': g.origin,
                    'resolution': np.array(g.resolution), 'frame': np.array(g.frame),
-                   'shape': np.array(g.shape, dtype=np.int64), 'mode': np.array(layers.mode)})
+                   'shape': np.array(g.shape, dtype=np.int64), 'mode': np.array(layers.mode),
+                   'layers': np.array(layers.layers)})
+    arrays.update({f'layer_{name}': values for name, values in layers.extra.items()})
     return _write_npz(path, arrays)
 
 
@@ -133,6 +137,8 @@ def load_cost_layers(path: str | Path) -> CostLayers:
     grid = _grid_from(data, shape, f'cost file {path}')
     try:
         return CostLayers(*(data[n] for n in LAYER_NAMES), grid=grid,
-                          mode=str(data.get('mode', 'occ_sdf')))
+                          mode=str(data.get('mode', 'occ_sdf')),
+                          layers=str(data.get('layers', '')),
+                          extra={k[6:]: data[k] for k in data if k.startswith('layer_')})
     except GridError as exc:
         raise ConfigError(f'cost file {path}: {exc}') from None

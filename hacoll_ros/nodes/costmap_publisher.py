@@ -7,12 +7,16 @@ Subscribes
     A cloud whose frame differs from the scene grid's, or whose points are not voxel centres
     of the grid, is rejected (logged, counted) and the last good map is kept.
 
-Publishes (both LATCHED_QOS: reliable, transient local, depth 1)
-    ``/human/costmap`` (parameter ``costmap_topic``): ``sensor_msgs/PointCloud2``, dense: every
-    voxel of the grid in C order (i slowest, k fastest), height 1, width nx*ny*nz, is_dense
-    true; fields ``x, y, z`` (FLOAT32 voxel centres, m) and ``cost`` (FLOAT32);
-    ``header.frame_id`` = grid frame. ``hacoll_ros.ros.conversions.cloud_to_costmap`` turns
-    it back into a ``CostMap`` (grid reconstructed from the centres).
+Publishes (all LATCHED_QOS: reliable, transient local, depth 1)
+    ``/human/costmap_grid`` (parameter ``grid_topic``): the planner-facing map, a compact,
+    self-describing ``sensor_msgs/PointCloud2`` (format ``hacoll_grid=1``, 4 bytes per voxel:
+    one FLOAT32 ``cost`` field, organized nx*ny rows of nz voxels, grid shape, origin,
+    resolution, mode and layer list in zero-count ``key=value`` fields, frame in the header;
+    :mod:`hacoll_ros.ros.costmap_msg`). ``stomp_planner`` subscribes to it.
+
+    ``/human/costmap`` (parameter ``costmap_topic``), only with ``dense_costmap`` true: the
+    old dense cloud, every voxel in C order with fields ``x, y, z, cost`` (FLOAT32, 16 bytes
+    per voxel); ``stomp_planner`` still reads it when its ``costmap_topic`` is remapped there.
 
     ``/human/costmap_cloud`` (parameter ``cloud_topic``): ``sensor_msgs/PointCloud2`` with
     fields ``x, y, z, cost`` (FLOAT32) of the voxels whose cost is above ``cloud_threshold``,
@@ -20,11 +24,21 @@ Publishes (both LATCHED_QOS: reliable, transient local, depth 1)
 
     ``~/stats``: ``std_msgs/String`` JSON counters, LATCHED_QOS: ``received``, ``unchanged``
     (clouds equal to the current H, not recomputed), ``rejected`` (by reason: ``wrong_frame``,
-    ``not_on_grid``, ``malformed``), ``builds``, ``published``, ``last_build_ms``, ``mode``.
+    ``not_on_grid``, ``malformed``), ``builds``, ``published`` (grid maps),
+    ``published_dense`` (old dense clouds), ``last_build_ms``, ``mode`` (``occ``,
+    ``occ_sdf`` or ``custom``), ``layers`` (the layer list), ``layer_updates`` (recomputations
+    per layer: a layer that is current, e.g. ``obstacles`` when only H changed, is not
+    recomputed).
+
+Cost layers: the parameter ``layers`` (string array, ``name[:rule[:weight]]`` entries, see
+``docs/cost_layers.md``) lists them in combination order; empty = the preset ``mode`` (``occ``
+= occupancy + obstacles, eq. 6; ``occ_sdf`` = penetration + obstacles, eq. 7). The ``keepout``
+layer reads the scene's ``keepout`` boxes.
 
 At start the cost map of an empty H (obstacles only) is published, so a planner always finds a
 map. The cost map is recomputed only when H differs from the last one used, or when a parameter
-that shapes it (``mode``, ``empty_value``, ``occupied_min_count``) changes at run time.
+that shapes it (``mode``, ``layers``, ``empty_value``, ``occupied_min_count``) changes at run
+time.
 """
 
 from __future__ import annotations
@@ -38,18 +52,20 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 
-from hacoll_ros.core.cost_layers import build_cost_layers, CostLayerOptions
+from hacoll_ros.core.cost_layers import CostLayerOptions, LayeredCostmap
 from hacoll_ros.core.errors import GridError, HacollError
+from hacoll_ros.core.layers import available_layers
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.conversions import (cloud_to_occupancy, costmap_threshold_cloud,
                                         costmap_to_cloud, MessageError)
+from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import finite_vector, one_of, ParameterTable, ParamSpec, positive
 from hacoll_ros.ros.qos import LATCHED_QOS
 
 NODE_NAME = 'costmap_publisher'
 MODES = ('occ', 'occ_sdf')
-_SHAPING = ('mode', 'empty_value', 'occupied_min_count')
+_SHAPING = ('mode', 'layers', 'empty_value', 'occupied_min_count')
 
 
 def _finite_number(value: Any) -> str | None:
@@ -63,8 +79,11 @@ def _min_count(value: Any) -> str | None:
 PARAMS = (
     ParamSpec('scene_file', '', "scene YAML giving grid and obstacles; '' = bundled "
               'config/scene.yaml', read_only=True),
-    ParamSpec('mode', 'occ_sdf', 'cost of eq. (6) occ or eq. (7) occ_sdf',
-              check=one_of(*MODES), constraints=' | '.join(MODES)),
+    ParamSpec('mode', 'occ_sdf', 'cost of eq. (6) occ or eq. (7) occ_sdf (the preset used '
+              'when layers is empty)', check=one_of(*MODES), constraints=' | '.join(MODES)),
+    ParamSpec('layers', [], 'cost layers in combination order, name[:rule[:weight]] with rule '
+              f'add | max | overwrite (layers: {", ".join(available_layers())}); empty = the '
+              'preset mode', array_type='string_array'),
     ParamSpec('empty_value', 0.9, 'occH of a voxel where no human was seen (eq. 2)',
               check=_finite_number),
     ParamSpec('occupied_min_count', 1, 'H count from which a voxel is human-occupied (for the '
@@ -73,8 +92,12 @@ PARAMS = (
               check=_finite_number),
     ParamSpec('input_topic', '/human/occupancy', 'sparse occupancy PointCloud2 topic',
               read_only=True),
-    ParamSpec('costmap_topic', '/human/costmap', 'dense cost map PointCloud2 topic',
-              read_only=True),
+    ParamSpec('grid_topic', '/human/costmap_grid', 'planner-facing compact cost map '
+              '(PointCloud2, hacoll_grid=1 layout, 4 B/voxel)', read_only=True),
+    ParamSpec('dense_costmap', False, 'also publish the old dense x, y, z, cost cloud '
+              '(16 B/voxel) on costmap_topic', read_only=True),
+    ParamSpec('costmap_topic', '/human/costmap', 'old dense cost map PointCloud2 topic (only '
+              'with dense_costmap true)', read_only=True),
     ParamSpec('cloud_topic', '/human/costmap_cloud', 'thresholded cost PointCloud2 topic',
               read_only=True),
     ParamSpec('log_throttle', 5.0, 'at most one rejection warning per this many seconds',
@@ -84,7 +107,9 @@ PARAMS = (
 
 def layer_options(values: Mapping[str, Any]) -> CostLayerOptions:
     """Build the ``CostLayerOptions`` the parameter ``values`` describe (ConfigError)."""
-    return CostLayerOptions(mode=values['mode'], empty_value=float(values['empty_value']),
+    layers = tuple(str(v) for v in values.get('layers') or () if str(v).strip())
+    return CostLayerOptions(mode=values['mode'], layers=layers,
+                            empty_value=float(values['empty_value']),
                             occupied_min_count=int(values['occupied_min_count']))
 
 
@@ -107,29 +132,42 @@ class CostmapPublisherNode(Node):
         self._grid = self._scene.grid
         self._options = layer_options(self.params.values)
         self._H = np.zeros(self._grid.shape, dtype=np.int64)
+        self._layered = self._make_layered()
         self._costmap = None
         self._counts = {'received': 0, 'unchanged': 0, 'builds': 0, 'published': 0,
-                        'last_build_ms': 0.0}
+                        'published_dense': 0, 'last_build_ms': 0.0}
+        self._layer_updates: dict[str, int] = {}
         self._rejected = {'wrong_frame': 0, 'not_on_grid': 0, 'malformed': 0}
 
-        self._costmap_pub = self.create_publisher(PointCloud2, self.params['costmap_topic'],
-                                                  LATCHED_QOS)
+        self._grid_pub = self.create_publisher(PointCloud2, self.params['grid_topic'],
+                                               LATCHED_QOS)
+        self._costmap_pub = None
+        if self.params['dense_costmap']:
+            self._costmap_pub = self.create_publisher(
+                PointCloud2, self.params['costmap_topic'], LATCHED_QOS)
         self._cloud_pub = self.create_publisher(PointCloud2, self.params['cloud_topic'],
                                                 LATCHED_QOS)
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
         self.create_subscription(PointCloud2, self.params['input_topic'], self._on_occupancy,
                                  LATCHED_QOS)
         self._rebuild()
+        dense = f' and {self.params["costmap_topic"]}' if self._costmap_pub else ''
         self.get_logger().info(
-            f'cost map ({self.params["mode"]}) on grid {self._grid.shape} @ '
-            f'{self._grid.resolution} m in {self._grid.frame!r}, '
-            f'{len(self._scene.obstacles)} obstacles -> {self.params["costmap_topic"]}')
+            f'cost map ({self._layered.mode}: {self._layered.label}) on grid '
+            f'{self._grid.shape} @ {self._grid.resolution} m in {self._grid.frame!r}, '
+            f'{len(self._scene.obstacles)} obstacles, {len(self._scene.keepout)} keep-out '
+            f'boxes -> {self.params["grid_topic"]}{dense}')
+
+    def _make_layered(self) -> LayeredCostmap:
+        return LayeredCostmap(self._grid, self._options, self._scene.obstacles,
+                              self._scene.keepout)
 
     # -- parameters ----------------------------------------------------------------------
     def _on_change(self, changed: set) -> None:
         self._options = layer_options(self.params.values)
         self.get_logger().info(f'parameters changed: {sorted(changed)}')
         if changed & set(_SHAPING):
+            self._layered = self._make_layered()
             self._rebuild()
         elif 'cloud_threshold' in changed and self._costmap is not None:
             self._publish(cloud_only=True)
@@ -166,8 +204,10 @@ class CostmapPublisherNode(Node):
     # -- output --------------------------------------------------------------------------
     def _rebuild(self) -> None:
         t0 = time.perf_counter()
-        layers = build_cost_layers(self._H, self._grid, self._scene.obstacles, self._options)
-        self._costmap = layers.cost_map()
+        self._layered.update(H=self._H)
+        for name in self._layered.last_updated:
+            self._layer_updates[name] = self._layer_updates.get(name, 0) + 1
+        self._costmap = self._layered.cost_map()
         self._counts['builds'] += 1
         self._counts['last_build_ms'] = round(1e3 * (time.perf_counter() - t0), 3)
         self._publish()
@@ -176,14 +216,19 @@ class CostmapPublisherNode(Node):
     def _publish(self, cloud_only: bool = False) -> None:
         stamp = self.get_clock().now().nanoseconds
         if not cloud_only:
-            self._costmap_pub.publish(costmap_to_cloud(self._costmap, stamp))
+            self._grid_pub.publish(costmap_to_grid_cloud(self._costmap, stamp,
+                                                         self._layered.label))
             self._counts['published'] += 1
+            if self._costmap_pub is not None:
+                self._costmap_pub.publish(costmap_to_cloud(self._costmap, stamp))
+                self._counts['published_dense'] += 1
         self._cloud_pub.publish(costmap_threshold_cloud(
             self._costmap, self.params['cloud_threshold'], stamp))
 
     def stats(self) -> dict:
         """Counters as published on ``~/stats``."""
-        return {**self._counts, 'rejected': dict(self._rejected), 'mode': self.params['mode']}
+        return {**self._counts, 'rejected': dict(self._rejected), 'mode': self._layered.mode,
+                'layers': self._layered.label, 'layer_updates': dict(self._layer_updates)}
 
     def _publish_stats(self) -> None:
         self._stats_pub.publish(String(data=json.dumps(self.stats(), sort_keys=True)))

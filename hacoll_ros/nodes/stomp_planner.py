@@ -5,13 +5,17 @@ Wraps :class:`hacoll_ros.core.planner.Planner` (Zhao & Pan, Section II-C) for on
 time; ``docs/planner_interface.md`` has the full interface with examples.
 
 Subscribes
-    ``/human/costmap`` (parameter ``costmap_topic``): dense ``sensor_msgs/PointCloud2`` of
-    ``costmap_publisher`` (x, y, z, cost), LATCHED_QOS, decoded with
-    :func:`hacoll_ros.ros.conversions.cloud_to_costmap` with ``expected`` = the scene grid: a
-    cloud in another frame (``wrong_frame``), of another shape, origin or resolution
-    (``wrong_grid``) or a malformed one (``malformed``) is rejected (throttled warning naming
-    expected vs got, counted by reason) and the last good map kept. Good maps replaced by a
-    newer one before any plan used them are counted (``replaced_unused``).
+    ``/human/costmap_grid`` (parameter ``costmap_topic``): the compact, self-describing
+    ``sensor_msgs/PointCloud2`` of ``costmap_publisher`` (format ``hacoll_grid=1``: FLOAT32
+    cost per voxel, grid geometry in the message, :mod:`hacoll_ros.ros.costmap_msg`),
+    LATCHED_QOS; the old dense x, y, z, cost cloud (``/human/costmap``, published with
+    ``costmap_publisher``'s ``dense_costmap`` true) is read too when ``costmap_topic``
+    points there. Decoded with :func:`hacoll_ros.ros.costmap_msg.decode_costmap` with
+    ``expected`` = the scene grid: a cloud in another frame (``wrong_frame``), of another shape,
+    origin or resolution (``wrong_grid``) or a malformed one (``malformed``) is rejected
+    (throttled warning naming expected vs got, counted by reason) and the last good map kept.
+    Good maps replaced by a newer one before any plan used them are counted
+    (``replaced_unused``).
     ``/joint_states`` (parameter ``joint_states_topic``): ``sensor_msgs/JointState``, the six
     arm joints by name (with ``tf_prefix``, any order, extra joints ignored); messages with a
     missing or non-finite arm joint are rejected and counted.
@@ -79,7 +83,8 @@ from hacoll_ros.core.errors import ConfigError, HacollError
 from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
-from hacoll_ros.ros.conversions import cloud_to_costmap, GridMismatchError, MessageError
+from hacoll_ros.ros.conversions import GridMismatchError, MessageError
+from hacoll_ros.ros.costmap_msg import decode_costmap, grid_description, is_grid_cloud
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import in_range, non_negative, one_of, ParameterTable, ParamSpec, \
     positive
@@ -123,8 +128,9 @@ STATIC_PARAMS = (
     ParamSpec('robot_description_topic', '/robot_description',
               'URDF topic (std_msgs/String, transient local) used when robot_model is topic',
               read_only=True),
-    ParamSpec('costmap_topic', '/human/costmap', 'dense cost map PointCloud2 topic',
-              read_only=True),
+    ParamSpec('costmap_topic', '/human/costmap_grid', 'cost map PointCloud2 topic (the '
+              'hacoll_grid=1 map of costmap_publisher; the old dense /human/costmap cloud is '
+              'read too)', read_only=True),
     ParamSpec('joint_states_topic', '/joint_states', 'sensor_msgs/JointState topic',
               read_only=True),
     ParamSpec('controller_topic', UR_TOPIC, 'JointTrajectory topic of the UR driver controller '
@@ -231,7 +237,8 @@ class StompPlannerNode(Node):
             'costmaps': {'received': 0, 'accepted': 0, 'rejected': 0,
                          'rejected_by': {'wrong_frame': 0, 'wrong_grid': 0, 'malformed': 0},
                          'used': 0, 'replaced_unused': 0, 'last_reason': '',
-                         'last_decode_ms': 0.0, 'shape': None},
+                         'last_decode_ms': 0.0, 'shape': None, 'format': None,
+                         'map_mode': None, 'layers': None},
             'goals': {'received': 0, 'rejected': 0, SUCCEEDED: 0, FAILED: 0, CANCELED: 0},
             'robot_descriptions': {'received': 0, 'rejected': 0, 'last_reason': ''},
             'robot': None,
@@ -360,8 +367,10 @@ class StompPlannerNode(Node):
         self._stats_dirty = True
         t0 = time.perf_counter()
         try:
-            costmap = cloud_to_costmap(msg, 'occ' if self.params['mode'] == 'occ'
-                                       else 'occ_sdf', expected=self._scene.grid)
+            grid_format = is_grid_cloud(msg)
+            costmap = decode_costmap(msg, expected=self._scene.grid,
+                                     mode=None if grid_format else
+                                     'occ' if self.params['mode'] == 'occ' else 'occ_sdf')
         except GridMismatchError as exc:
             code, reason = exc.code, f'cost map refused ({exc.code}): {exc}'
         except Exception as exc:  # noqa: BLE001 - any malformed cloud is refused
@@ -369,6 +378,9 @@ class StompPlannerNode(Node):
         else:
             stats['last_decode_ms'] = round(1e3 * (time.perf_counter() - t0), 3)
             stats['shape'] = list(costmap.grid.shape)
+            stats['format'] = 'grid' if grid_format else 'dense'
+            stats['map_mode'] = costmap.mode
+            stats['layers'] = grid_description(msg).get('layers') if grid_format else None
             stats['accepted'] += 1
             with self._lock:
                 if self._costmap is not None and not self._costmap_used:
@@ -554,7 +566,11 @@ class StompPlannerNode(Node):
             maps = self._stats['costmaps']
             refused = (f' ({maps["rejected"]} refused, the last: {maps["last_reason"]})'
                        if maps['rejected'] else '')
-            self._finish(goal, FAILED, f'no cost map yet on {values["costmap_topic"]}{refused}',
+            hint = ('' if maps['received'] else ' (costmap_publisher publishes '
+                    '/human/costmap_grid; the old dense /human/costmap only with its '
+                    'dense_costmap true)')
+            self._finish(goal, FAILED,
+                         f'no cost map yet on {values["costmap_topic"]}{refused}{hint}',
                          failure='no_cost_map')
             return
         seed = int(values['seed'])

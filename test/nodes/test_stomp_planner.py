@@ -1,7 +1,8 @@
 """stomp_planner as a real process over DDS: goals in, controller-valid trajectories out.
 
 A test node plays the rest of the system: the UR driver's /joint_states (with a tf_prefix) and
-a small synthetic dense cost map on /human/costmap (costmap_to_cloud). Expected values come
+a small synthetic cost map on /human/costmap_grid (costmap_to_grid_cloud, the compact
+hacoll_grid=1 cloud; the old dense cloud of costmap_to_cloud is still read). Expected values come
 from the core robot model (forward kinematics) and the validator check_jtc_trajectory.
 """
 
@@ -23,6 +24,7 @@ from hacoll_ros.core.grid import VoxelGrid
 from hacoll_ros.core.robot_model import RobotModel
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.conversions import costmap_to_cloud
+from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS
 from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, joint_state_msg,
                                                    joint_trajectory_arrays, matrix_to_pose,
@@ -69,7 +71,7 @@ class Probe:
         self.paths = []
         self.stats = None
         self.js_pub = node.create_publisher(JointState, '/joint_states', 10)
-        self.map_pub = node.create_publisher(PointCloud2, '/human/costmap', LATCHED_QOS)
+        self.map_pub = node.create_publisher(PointCloud2, '/human/costmap_grid', LATCHED_QOS)
         self.goal_joints = node.create_publisher(JointState, f'{NODE}/goal_joints', GOAL_QOS)
         self.goal_pose = node.create_publisher(PoseStamped, f'{NODE}/goal_pose', GOAL_QOS)
         self.plan_cli = node.create_client(GetPlan, f'{NODE}/plan')
@@ -187,9 +189,9 @@ def test_failures_before_inputs(setup):
     _failed_with(probe, gid, 'no joint state yet')
     probe.set_state(START)
     gid = probe.send_joints(GOAL)
-    _failed_with(probe, gid, 'no cost map yet')
+    _failed_with(probe, gid, 'no cost map yet', 'human/costmap_grid')
     # a cost map in another frame is refused and counted
-    cloud = costmap_to_cloud(_costmap(scene))
+    cloud = costmap_to_grid_cloud(_costmap(scene))
     cloud.header.frame_id = 'camera'
     probe.map_pub.publish(cloud)
     assert spin_until(probe.node, lambda: probe.stats['costmaps']['rejected'] == 1, 10.0)
@@ -197,7 +199,7 @@ def test_failures_before_inputs(setup):
     assert 'camera' in probe.stats['costmaps']['last_reason']
     # a well-formed 4x4x4 map in the right frame 2 m away is not the scene's: refused too,
     # and with only wrong maps a goal fails with 'no cost map' (it used to be planned on)
-    probe.map_pub.publish(costmap_to_cloud(_away_costmap()))
+    probe.map_pub.publish(costmap_to_grid_cloud(_away_costmap()))
     assert spin_until(probe.node, lambda: probe.stats['costmaps']['rejected'] == 2, 10.0)
     maps = probe.stats['costmaps']
     assert maps['rejected_by']['wrong_grid'] == 1 and maps['accepted'] == 0, maps
@@ -205,10 +207,37 @@ def test_failures_before_inputs(setup):
     st = _failed_with(probe, probe.send_joints(GOAL), 'no cost map', 'wrong_grid')
     assert st['failure'] == 'no_cost_map'
     # the scene's map is taken
-    probe.map_pub.publish(costmap_to_cloud(_costmap(scene)))
+    probe.map_pub.publish(costmap_to_grid_cloud(_costmap(scene)))
     assert spin_until(probe.node, lambda: probe.stats['costmaps']['shape']
                       == list(scene.grid.shape), 10.0), probe.stats
     assert probe.stats['costmaps']['accepted'] == 1
+    assert probe.stats['costmaps']['format'] == 'grid'
+
+
+def test_grid_message_malformed_refused_and_old_dense_cloud_still_read(setup):
+    """A damaged hacoll_grid cloud is 'malformed'; the old dense x y z cost cloud is accepted."""
+    probe, scene = setup['probe'], setup['scene']
+    good = costmap_to_grid_cloud(_costmap(scene), layers='penetration,obstacles')
+    truncated = costmap_to_grid_cloud(_costmap(scene))
+    truncated.data = bytes(truncated.data)[:-4]
+    no_shape = costmap_to_grid_cloud(_costmap(scene))
+    no_shape.fields = [f for f in no_shape.fields if not f.name.startswith('shape=')]
+    future = costmap_to_grid_cloud(_costmap(scene))
+    future.fields[1].name = 'hacoll_grid=2'
+    for bad, words in ((truncated, 'bytes'), (no_shape, 'shape'), (future, 'hacoll_grid=2')):
+        n = probe.stats['costmaps']['rejected_by']['malformed']
+        probe.map_pub.publish(bad)
+        assert spin_until(probe.node, lambda: probe.stats['costmaps']['rejected_by'][
+            'malformed'] == n + 1, 10.0), probe.stats
+        assert words in probe.stats['costmaps']['last_reason'], probe.stats['costmaps']
+    n = probe.stats['costmaps']['accepted']
+    probe.map_pub.publish(costmap_to_cloud(_costmap(scene)))     # the old dense layout
+    assert spin_until(probe.node, lambda: probe.stats['costmaps']['accepted'] == n + 1, 10.0)
+    assert probe.stats['costmaps']['format'] == 'dense'
+    probe.map_pub.publish(good)
+    assert spin_until(probe.node, lambda: probe.stats['costmaps']['accepted'] == n + 2, 10.0)
+    maps = probe.stats['costmaps']
+    assert (maps['format'], maps['layers']) == ('grid', 'penetration,obstacles'), maps
 
 
 def _away_costmap():
@@ -222,7 +251,7 @@ def test_wrong_grid_map_is_refused_and_the_good_one_kept(setup):
     probe.set_state(START)
     assert all(r.successful for r in probe.set_params(rrt_guesses=0))  # STOMP only: seeded
     try:
-        probe.map_pub.publish(costmap_to_cloud(_costmap(scene)))
+        probe.map_pub.publish(costmap_to_grid_cloud(_costmap(scene)))
         before = probe.stats['costmaps']
         assert spin_until(probe.node, lambda: probe.stats['costmaps']['accepted']
                           > before['accepted'], 10.0)
@@ -237,7 +266,7 @@ def test_wrong_grid_map_is_refused_and_the_good_one_kept(setup):
                     if damage == 'shifted' else VoxelGrid(g.origin, 0.2, (8, 10, 6), g.frame)
                 cm = CostMap(g, np.zeros(g.shape))
             n = probe.stats['costmaps']['rejected_by']['wrong_grid']
-            probe.map_pub.publish(costmap_to_cloud(cm))
+            probe.map_pub.publish(costmap_to_grid_cloud(cm))
             assert spin_until(probe.node, lambda: probe.stats['costmaps']['rejected_by'][
                 'wrong_grid'] == n + 1, 10.0), (damage, probe.stats)
             again = probe.final(probe.send_joints(GOAL2))
@@ -258,7 +287,7 @@ def test_costmaps_replaced_before_use_are_counted(setup):
     start = dict(probe.stats['costmaps'])
     for _ in range(3):                  # three good maps, no plan in between
         n = probe.stats['costmaps']['accepted']
-        probe.map_pub.publish(costmap_to_cloud(_costmap(scene)))
+        probe.map_pub.publish(costmap_to_grid_cloud(_costmap(scene)))
         assert spin_until(probe.node, lambda: probe.stats['costmaps']['accepted'] == n + 1,
                           10.0)
     assert spin_until(probe.node, lambda: probe.stats['costmaps']['replaced_unused']
