@@ -1,13 +1,23 @@
-# costmap_publisher: /human/occupancy + scene obstacles -> /human/costmap (dense) and
-# /human/costmap_cloud (voxels above cloud_threshold).
+# costmap_publisher: /human/occupancy + scene obstacles (and keep-out boxes) -> the combined
+# cost map on /human/costmap_grid (compact hacoll_grid=1 PointCloud2, 4 B/voxel, the planner's
+# input), optionally the old dense cloud on /human/costmap, and /human/costmap_cloud (voxels
+# above cloud_threshold, for RViz/Foxglove). Cost layers: docs/cost_layers.md.
 costmap_publisher:
   ros__parameters:
-    scene_file: ''                   # '' = bundled config/scene.yaml (grid, obstacles)
-    mode: occ_sdf                    # occ (eq. 6) | occ_sdf (eq. 7); changeable at run time
+    scene_file: ''                   # '' = bundled config/scene.yaml (grid, obstacles, keepout)
+    mode: occ_sdf                    # occ (eq. 6) | occ_sdf (eq. 7): the preset used when
+                                     # layers is empty; changeable at run time
+    # layers: [penetration, obstacles, keepout]  # cost layers in order, name[:rule[:weight]],
+                                     # rule add | max | overwrite; layers: occupancy, distance,
+                                     # penetration, obstacles, keepout (the scene's keepout
+                                     # boxes); unset = the preset `mode` ([penetration,
+                                     # obstacles] = occ_sdf, [occupancy, obstacles] = occ)
     empty_value: 0.9                 # occH where no human was seen (eq. 2)
     occupied_min_count: 1            # H from which a voxel counts as human-occupied
     cloud_threshold: 0.5
     input_topic: /human/occupancy
-    costmap_topic: /human/costmap
+    grid_topic: /human/costmap_grid  # the planner-facing map (hacoll_ros.ros.costmap_msg)
+    dense_costmap: false             # true: also the old dense x y z cost cloud (16 B/voxel)
+    costmap_topic: /human/costmap    # ... on this topic
     cloud_topic: /human/costmap_cloud
     log_throttle: 5.0

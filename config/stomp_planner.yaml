@@ -11,7 +11,8 @@ stomp_planner:
     # tf_prefix defaults to the scene's robot.tf_prefix; set it here to override
     planner_config: ''               # PlannerOptions YAML for the options not listed here
     robot_description_topic: /robot_description
-    costmap_topic: /human/costmap
+    costmap_topic: /human/costmap_grid  # hacoll_grid=1 map of costmap_publisher (the old dense
+                                     # /human/costmap cloud is read too)
     joint_states_topic: /joint_states
     controller_topic: /scaled_joint_trajectory_controller/joint_trajectory
     # -- run time --

@@ -61,7 +61,7 @@ class DemoClient(Node):
                                      lambda m, n=node: self._on_stats(n, m), LATCHED_QOS)
         self.create_subscription(PointCloud2, '/human/occupancy', self._on_occupancy,
                                  LATCHED_QOS)
-        self.create_subscription(PointCloud2, '/human/costmap', self._on_costmap, LATCHED_QOS)
+        self.create_subscription(PointCloud2, '/human/costmap_grid', self._on_costmap, LATCHED_QOS)
         self.create_subscription(JointTrajectory, CONTROLLER_TOPIC, self._on_trajectory,
                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self.create_subscription(String, '/stomp_planner/status', self._on_status, COMMAND_QOS)

@@ -15,7 +15,7 @@ from hacoll_ros.commands.build_map import (accumulate, bag_messages, BuildMapSum
 from hacoll_ros.core.body_model import BodyModel
 from hacoll_ros.core.cost_layers import CostLayerOptions, build_cost_layers
 from hacoll_ros.core.occupancy import OccupancyMap
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.scene import default_config_dir, Scene
 from hacoll_ros.core.skeleton import (JOINT_INDEX, SkeletonIngestor, apply_transform,
                                       get_profile, neutral_skeleton, transform_from_xyz_rpy)
 from hacoll_ros.io.bags import BagMessage, BagWriter, RawBagMessage, read_messages
@@ -136,6 +136,26 @@ def test_build_map_cli_end_to_end(bag, tmp_path, capsys):
     assert layers.mode == 'occ'
     np.testing.assert_allclose(layers.cost, want.cost)
     assert layers.obstacle.sum() > 0 and layers.occ.max() == 1.0
+
+    # --layers: the preset as a list gives the same numbers as --mode; a custom list and a
+    # YAML file (the bundled config/cost_layers.yaml, with a keep-out box) are combined in order
+    cost2 = tmp_path / 'COST2.npz'
+    assert hacoll(['costmap', str(out), '--layers', 'occupancy,obstacles', '-o', str(cost2)]) == 0
+    assert np.array_equal(load_cost_layers(cost2).cost, layers.cost)
+    assert load_cost_layers(cost2).mode == 'occ'
+    assert hacoll(['costmap', str(out), '--layers', str(default_config_dir() / 'cost_layers.yaml'),
+                   '-o', str(cost2)]) == 0
+    kept = load_cost_layers(cost2)
+    occ_sdf = build_cost_layers(ref.counts, scene.grid, scene.obstacles).cost
+    tray = (np.abs(scene.grid.centers() - [0.55, -0.25, 0.10]) <= 0.1).all(-1)
+    assert kept.mode == 'custom' and kept.layers == 'penetration,obstacles,keepout:max'
+    np.testing.assert_array_equal(kept.cost[tray], np.maximum(occ_sdf[tray], 2.0))
+    np.testing.assert_array_equal(kept.cost[~tray], occ_sdf[~tray])
+    assert 'layers penetration,obstacles,keepout:max (mode custom)' in capsys.readouterr().out
+    for argv, words in ((['--layers', 'penetration,nosuch'], "unknown cost layer 'nosuch'"),
+                        (['--layers', 'occ', '--mode', 'occ'], 'not both')):
+        assert hacoll(['costmap', str(out), *argv, '-o', str(cost2)]) == 1
+        assert words in capsys.readouterr().err
 
     figs = tmp_path / 'figs'
     assert hacoll(['plot-map', str(out), '-o', str(figs), '--slices', '3']) == 0

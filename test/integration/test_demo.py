@@ -47,7 +47,7 @@ def test_demo_end_to_end(tmp_path):
                 if channel.topic == CONTROLLER:
                     trajectories.append(decoded)
     for topic in ('/body_tracking_data', '/human/skeleton', '/human/occupancy',
-                  '/human/costmap', '/joint_states', '/stomp_planner/status'):
+                  '/human/costmap_grid', '/joint_states', '/stomp_planner/status'):
         assert counts.get(topic, 0) > 0, (topic, counts)
     assert len(trajectories) == 1
     traj = trajectories[0]

@@ -221,7 +221,7 @@ def test_layers_parameter_at_run_time(setup, ros_node):
         now = probe.stats['layer_updates']
         assert (now['obstacles'], now['keepout']) == (updates['obstacles'], updates['keepout'])
     finally:
-        result, = set_params(ros_node, layers=['penetration', 'obstacles'])  # = occ_sdf
+        result, = set_params(ros_node, layers=[''])   # [''] = unset: the preset mode
         assert result.successful, result.reason
     assert spin_until(ros_node, lambda: probe.stats['mode'] == 'occ_sdf', 10.0)
 
