@@ -432,7 +432,7 @@ class LayerContext:
 
     @property
     def H(self) -> np.ndarray:
-        """Occupancy counts."""
+        """Return the occupancy counts."""
         return self._inputs['H']
 
     def _derived(self, name: str, make) -> np.ndarray:
@@ -472,6 +472,9 @@ class LayeredCostmap:
     """
     The layers of a ``layers`` list on one grid and their combined cost.
 
+    :meth:`update` sets the inputs given, recomputes only the layers that are not current and
+    combines all of them; ``last_updated`` names the layers recomputed by the last call.
+
     Parameters
     ----------
     grid
@@ -481,8 +484,6 @@ class LayeredCostmap:
     obstacles, keepout
         Initial static inputs (obstacles of eq. 5, keep-out boxes).
 
-    :meth:`update` sets the inputs given, recomputes only the layers that are not current and
-    combines all of them; ``last_updated`` names the layers recomputed by the last call.
     """
 
     def __init__(self, grid: VoxelGrid, options: CostLayerOptions | None = None,
@@ -500,12 +501,12 @@ class LayeredCostmap:
 
     @property
     def mode(self) -> str:
-        """Preset the layer list equals, or ``custom``."""
+        """Return the preset the layer list equals, or ``custom``."""
         return self.options.mode
 
     @property
     def label(self) -> str:
-        """The layer list as ``name[:rule[:weight]]`` strings, comma-separated."""
+        """Return the layer list as ``name[:rule[:weight]]`` strings, comma-separated."""
         return layers_label(self.specs)
 
     def is_current(self) -> bool:
