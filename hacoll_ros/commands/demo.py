@@ -77,6 +77,9 @@ def _demo_params(out: Path, args: argparse.Namespace) -> Path:
         'occupancy_mapper': {'ros__parameters': {'save_path': str(out / 'MAP.npz')}},
         'stomp_planner': {'ros__parameters': {'execute': True, 'mode': args.mode,
                                               'seed': args.seed}},
+        # the map must be the mode's preset (eq. 6 or 7); rrt ignores the map
+        'costmap_publisher': {'ros__parameters': {
+            'mode': args.mode if args.mode in ('occ', 'occ_sdf') else 'occ_sdf'}},
         'session_recorder': {'ros__parameters': {'output_dir': str(out / 'sessions')}},
     }
     path = out / 'demo_params.yaml'

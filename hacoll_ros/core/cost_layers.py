@@ -74,7 +74,8 @@ class CostLayerOptions:
     layers
         Layer list (see :func:`hacoll_ros.core.layers.parse_layers`: names, ``name:rule:weight``
         strings, mappings, a preset name); empty = the preset ``mode``. Stored parsed, as a
-        tuple of :class:`~hacoll_ros.core.layers.LayerSpec`.
+        tuple of :class:`~hacoll_ros.core.layers.LayerSpec` (``()`` when not given; ``specs``
+        is the list in effect either way).
     empty_value
         The stand-in count of an unvisited voxel in eq. (2) (paper: 0.9); in [0, 1).
     occupied_min_count
@@ -92,11 +93,14 @@ class CostLayerOptions:
 
     def __post_init__(self) -> None:
         given = self.layers if not isinstance(self.layers, str) else self.layers.strip()
-        if not given and self.mode not in MODES:
-            raise ConfigError(f'cost mode must be one of {MODES}, got {self.mode!r}')
-        specs = parse_layers(given, self.mode if self.mode in MODES else None)
-        object.__setattr__(self, 'layers', specs)
-        object.__setattr__(self, 'mode', preset_of(specs) or CUSTOM)
+        if given:
+            specs = parse_layers(given)
+            object.__setattr__(self, 'layers', specs)
+            object.__setattr__(self, 'mode', preset_of(specs) or CUSTOM)
+        else:
+            if self.mode not in MODES:
+                raise ConfigError(f'cost mode must be one of {MODES}, got {self.mode!r}')
+            object.__setattr__(self, 'layers', ())
         ev = float(self.empty_value)
         if not (np.isfinite(ev) and 0.0 <= ev < 1.0):
             raise ConfigError(f'empty_value must be in [0, 1), got {self.empty_value!r}')
@@ -110,6 +114,11 @@ class CostLayerOptions:
         if th < 1 or th > 64:
             raise ConfigError(f'threads must be in 1..64, got {self.threads!r}')
         object.__setattr__(self, 'threads', th)
+
+    @property
+    def specs(self) -> tuple[LayerSpec, ...]:
+        """Return the layer list in effect: ``layers``, or the preset ``mode`` when empty."""
+        return self.layers or parse_layers(None, self.mode)
 
 
 def _counts(H: np.ndarray) -> np.ndarray:
@@ -491,7 +500,7 @@ class LayeredCostmap:
                  keepout: Sequence[Any] = ()) -> None:
         self.grid = grid
         self.options = options or CostLayerOptions()
-        self.specs: tuple[LayerSpec, ...] = tuple(self.options.layers)
+        self.specs: tuple[LayerSpec, ...] = self.options.specs
         self.layers = make_layers(self.specs)
         self.context = LayerContext(grid, self.options)
         self.context.set('obstacles', obstacles)

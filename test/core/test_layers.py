@@ -1,5 +1,6 @@
 """Composable cost layers: rules, registry, presets (= the paper's modes), currency, keep-out."""
 
+import dataclasses
 import sys
 import textwrap
 
@@ -129,6 +130,10 @@ def test_custom_list_overrides_mode_and_is_labelled(scene):
     assert layers.mode == 'custom' and layers.layers == 'distance:max:0.5,obstacles'
     np.testing.assert_array_equal(layers.cost, np.maximum(0.0, 0.5 * layers.sdfH)
                                   + layers.obstacle)
+    # options without a list follow their mode, also through dataclasses.replace
+    plain = CostLayerOptions()
+    assert plain.layers == () and [x.name for x in plain.specs] == list(PRESETS['occ_sdf'])
+    assert [x.name for x in dataclasses.replace(plain, mode='occ').specs] == list(PRESETS['occ'])
 
 
 # -- currency: a layer that is current is not recomputed -------------------------------------

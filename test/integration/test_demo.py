@@ -54,3 +54,17 @@ def test_demo_end_to_end(tmp_path):
     assert list(traj.joint_names) == list(ur_joint_names(''))
     assert len(traj.points) == summary['trajectory_points']
     assert list(traj.points[-1].velocities) == [0.0] * 6
+
+
+def test_demo_builds_the_map_of_its_mode(tmp_path):
+    """`hacoll demo --mode occ` plans in eq. (6): costmap_publisher gets the same preset."""
+    import argparse
+
+    import yaml
+
+    from hacoll_ros.commands.demo import _demo_params
+    for mode, preset in (('occ', 'occ'), ('occ_sdf', 'occ_sdf'), ('rrt', 'occ_sdf')):
+        path = _demo_params(tmp_path, argparse.Namespace(mode=mode, seed=0))
+        params = yaml.safe_load(path.read_text())
+        assert params['stomp_planner']['ros__parameters']['mode'] == mode
+        assert params['costmap_publisher']['ros__parameters']['mode'] == preset
