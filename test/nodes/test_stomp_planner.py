@@ -189,7 +189,7 @@ def test_failures_before_inputs(setup):
     _failed_with(probe, gid, 'no joint state yet')
     probe.set_state(START)
     gid = probe.send_joints(GOAL)
-    _failed_with(probe, gid, 'no cost map yet', 'human/costmap_grid')
+    _failed_with(probe, gid, 'no cost map yet', 'human/costmap_grid', 'dense_costmap')
     # a cost map in another frame is refused and counted
     cloud = costmap_to_grid_cloud(_costmap(scene))
     cloud.header.frame_id = 'camera'
