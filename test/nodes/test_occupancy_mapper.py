@@ -405,33 +405,49 @@ def test_messages_before_the_first_received_counted(setup, ros_node, tmp_path):
         assert stop_process(proc) == 0, log.read_text()
 
 
-def test_60k_one_joint_bodies_do_not_block_the_mapper(setup, ros_node):
+def test_60k_one_joint_bodies_do_not_block_the_mapper(setup, ros_node, tmp_path):
     """One cloud of 60k bodies: decoded linearly in well under a second.
 
     The old per-body rescan of the cloud took 80 s for 30k bodies, so about 5 min for these
-    60k (beyond the waits below); the machine may be loaded, hence the generous waits.
+    60k (beyond the waits below); the machine may be loaded, hence the generous waits. Its own
+    mapper and topics: the module's mapper shares its input with other publishers of the tests.
     """
-    probe = setup['probe']
     n = 60_000
     pts = np.zeros(n, dtype=[('x', '<f4'), ('y', '<f4'), ('z', '<f4'), ('body', '<u4'),
                              ('joint', '<u2')])
     pts['x'] = np.linspace(-0.9, 0.9, n)
     pts['body'] = np.arange(n)
     pts['joint'] = np.arange(n) % 32
-    frames0, messages0 = probe.stats['frames'], probe.stats['messages']
+    proc, log = _start_renamed(tmp_path, 'mapper_many', setup['scene'],
+                               input_topic='/many/skeleton', output_topic='/many/occupancy')
+    stats = {}
+    sub = ros_node.create_subscription(String, '/mapper_many/stats',
+                                       lambda m: stats.update(json.loads(m.data)), LATCHED_QOS)
     # reliable: a 1 MB sample is fragmented, best effort may lose a fragment
-    pub = ros_node.create_publisher(PointCloud2, '/human/skeleton', COMMAND_QOS)
+    pub = ros_node.create_publisher(PointCloud2, '/many/skeleton', COMMAND_QOS)
+    small = skeletons_to_cloud({0: plausible_skeleton(np.random.default_rng(33), [0, 0, 0])},
+                               'world', 2)
     try:
-        assert spin_until(ros_node, lambda: pub.get_subscription_count() > 0, 10.0)
-        cloud = array_to_cloud(pts, 'world', 3)
-        for _ in range(6):  # the best-effort reader may not have matched us yet: resend
+        assert spin_until(ros_node, lambda: bool(stats) and pub.get_subscription_count() > 0,
+                          30.0), log.read_text()
+        cloud = array_to_cloud(pts, 'world', 1)
+        for _ in range(10):  # the best-effort reader may not have matched us yet: resend
             pub.publish(cloud)
-            if spin_until(ros_node, lambda: probe.stats['messages'] > messages0, 10.0):
+            if spin_until(ros_node, lambda: stats['messages'] > 0, 10.0):
                 break
-        assert spin_until(ros_node, lambda: probe.stats['frames'] == frames0 + n * (
-            probe.stats['messages'] - messages0), 90.0), probe.stats
-        assert probe.stats['messages'] > messages0
+        assert stats['messages'] > 0, (stats, log.read_text())
+        assert spin_until(ros_node, lambda: stats['frames'] == n * stats['messages'],
+                          90.0), stats
+        # still responsive: a normal skeleton right after is mapped
+        before = stats['messages']
+        for _ in range(10):
+            pub.publish(small)
+            if spin_until(ros_node, lambda: stats['messages'] > before, 3.0):
+                break
+        assert spin_until(ros_node, lambda: stats['frames'] == n * before + 1
+                          * (stats['messages'] - before), 10.0), stats
+        assert stats['messages'] > before and proc.poll() is None, log.read_text()
     finally:
+        ros_node.destroy_subscription(sub)
         ros_node.destroy_publisher(pub)
-    # still responsive: a normal skeleton right after is mapped
-    _feed(setup, ros_node, 'points', seed=33)
+        assert stop_process(proc) == 0, log.read_text()
