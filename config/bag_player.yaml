@@ -13,3 +13,4 @@ bag_player:
     wait_timeout: 10.0                # s
     delay: 0.0                        # s before the first message
     ack_timeout: 5.0                  # s at the end for reliable subscribers (DDS acks every ~3 s)
+    diagnostics_period: 1.0           # s, the node status on /diagnostics

@@ -11,3 +11,4 @@ costmap_publisher:
     costmap_topic: /human/costmap
     cloud_topic: /human/costmap_cloud
     log_throttle: 5.0
+    diagnostics_period: 1.0          # s, the node status on /diagnostics

@@ -13,3 +13,5 @@ occupancy_mapper:
     initial_map: ''                  # MAP.npz on the scene grid loaded at start (a corrupt or
                                      # mismatching file: exit 1 with the reason); '' = empty
     log_throttle: 5.0
+    diagnostics_period: 1.0          # s, the node status on /diagnostics
+    diagnostics_stale_after: 5.0     # s without input while a publisher is matched: WARN

@@ -27,3 +27,4 @@ session_recorder:
     status_period: 1.0                # s
     exit_on_stop: true
     reindex_unfinished: true          # at start, repair sessions a killed recorder left here
+    diagnostics_period: 1.0           # s, the node status on /diagnostics

@@ -26,3 +26,5 @@ skeleton_ingest:
     reject_outside_grid: false
     log_throttle: 5.0                # s between rejection warnings
     stats_period: 1.0                # s, ~/stats
+    diagnostics_period: 1.0          # s, the node status on /diagnostics
+    diagnostics_stale_after: 5.0     # s without input while a publisher is matched: WARN

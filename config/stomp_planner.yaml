@@ -30,3 +30,4 @@ stomp_planner:
     planning_timeout: 30.0           # s; a request planning longer fails
     joint_state_max_age: 1.0         # s; older joint states are not a current state (0 = off)
     log_throttle: 5.0                # s between repeated rejection warnings
+    diagnostics_period: 1.0          # s, the node status on /diagnostics

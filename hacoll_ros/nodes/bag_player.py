@@ -60,6 +60,10 @@ Publishes
     ``acked``, ``unacked_topics``, ``untracked`` (best-effort messages), ``read_problems``.
     The final log line says the same.
 
+    ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
+    status (OK / WARN / ERROR with the reasons, these counters as key-values, the last one when
+    playback ended); the level rules are :data:`hacoll_ros.ros.diagnostics.BAG_PLAYER_RULES`.
+
 Before the first message the player waits until every played topic has
 ``wait_for_subscribers`` subscriptions (at most ``wait_timeout`` s), then ``delay`` s.
 """
@@ -79,6 +83,7 @@ from std_msgs.msg import String
 
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.io.bags import BagReadReport, open_bag, ros_message_class
+from hacoll_ros.ros.diagnostics import BAG_PLAYER_RULES, NodeDiagnostics
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import non_empty, non_negative, ParameterTable, ParamSpec, positive
 from hacoll_ros.ros.qos import LATCHED_QOS
@@ -240,6 +245,10 @@ class BagPlayerNode(Node):
         self._status_pub = self.create_publisher(String, '~/status', LATCHED_QOS)
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
         self.create_timer(1.0, self.publish_status)
+        self._diagnostics = NodeDiagnostics(
+            self, self.params, 'player', self._diagnostic_counters, BAG_PLAYER_RULES,
+            ok_message=lambda c: f'{c["state"]}: {c["published"]} messages published from '
+                                 f'{c["bag"]}')
         self.get_logger().info(
             f'{self.bag.path}: playing {len(self.publishers_)} topic(s), '
             f'{(self.end_ns - self.start_ns) / 1e9:.2f} s at rate {p["rate"]}')
@@ -281,6 +290,11 @@ class BagPlayerNode(Node):
                 'untracked': sum(e['published'] for e in topics.values()
                                  if e['reliability'] != 'reliable'),
                 'read_problems': len(self.report.problems), 'topics': topics}
+
+    def _diagnostic_counters(self) -> dict[str, Any]:
+        """Counters of the /diagnostics status: ``~/stats`` plus bag, loops, skipped topics."""
+        return {**self.stats(), 'bag': str(self.bag.path), 'loops': self.loops,
+                'skipped': dict(self.skipped)}
 
     def publish_status(self) -> None:
         """Publish ``~/status`` and ``~/stats``."""
@@ -425,6 +439,7 @@ class BagPlayerNode(Node):
         self.collect_acks()
         self.state = 'done'
         self.publish_status()
+        self._diagnostics.publish()     # the final state, before the process exits
         for pub in (self._status_pub, self._stats_pub):   # the final state reaches its readers
             if pub.get_subscription_count():
                 pub.wait_for_all_acked(Duration(seconds=1.0))

@@ -22,6 +22,10 @@ Publishes (both LATCHED_QOS: reliable, transient local, depth 1)
     (clouds equal to the current H, not recomputed), ``rejected`` (by reason: ``wrong_frame``,
     ``not_on_grid``, ``malformed``), ``builds``, ``published``, ``last_build_ms``, ``mode``.
 
+    ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
+    status (OK / WARN / ERROR with the reasons, these counters as key-values); the level rules
+    are :data:`hacoll_ros.ros.diagnostics.COSTMAP_PUBLISHER_RULES`.
+
 At start the cost map of an empty H (obstacles only) is published, so a planner always finds a
 map. The cost map is recomputed only when H differs from the last one used, or when a parameter
 that shapes it (``mode``, ``empty_value``, ``occupied_min_count``) changes at run time.
@@ -43,6 +47,7 @@ from hacoll_ros.core.errors import GridError, HacollError
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.conversions import (cloud_to_occupancy, costmap_threshold_cloud,
                                         costmap_to_cloud, MessageError)
+from hacoll_ros.ros.diagnostics import COSTMAP_PUBLISHER_RULES, NodeDiagnostics
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import finite_vector, one_of, ParameterTable, ParamSpec, positive
 from hacoll_ros.ros.qos import LATCHED_QOS
@@ -120,6 +125,9 @@ class CostmapPublisherNode(Node):
         self.create_subscription(PointCloud2, self.params['input_topic'], self._on_occupancy,
                                  LATCHED_QOS)
         self._rebuild()
+        self._diagnostics = NodeDiagnostics(
+            self, self.params, 'cost map', self.stats, COSTMAP_PUBLISHER_RULES,
+            ok_message=lambda c: f'{c["builds"]} cost map builds, {c["published"]} published')
         self.get_logger().info(
             f'cost map ({self.params["mode"]}) on grid {self._grid.shape} @ '
             f'{self._grid.resolution} m in {self._grid.frame!r}, '

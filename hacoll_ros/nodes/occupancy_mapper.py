@@ -44,6 +44,11 @@ Publishes
     publication that clips), ``saturated_increments`` (increments not made because a voxel
     held 2^63 - 1), ``lost``, ``lost_before_first`` and ``loss_untracked`` (above).
 
+    ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
+    status (OK / WARN / ERROR with the reasons, these counters as key-values, WARN after
+    ``diagnostics_stale_after`` s without input while a publisher is matched); the level rules
+    are :data:`hacoll_ros.ros.diagnostics.OCCUPANCY_MAPPER_RULES`.
+
 Services
     ``~/reset`` (std_srvs/Trigger): clear H (and publish the empty map).
     ``~/save`` (std_srvs/Trigger): write MAP.npz (``hacoll_ros.io.maps.save_map``) to the
@@ -76,6 +81,7 @@ from hacoll_ros.core.occupancy import OccupancyMap
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.io.maps import load_map, save_map
 from hacoll_ros.ros.conversions import cloud_to_skeletons, occupancy_to_cloud
+from hacoll_ros.ros.diagnostics import NodeDiagnostics, OCCUPANCY_MAPPER_RULES
 from hacoll_ros.ros.loss import before_first_warning, loss_warning, SequenceGapCounter
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import non_empty, one_of, ParameterTable, ParamSpec, positive
@@ -146,6 +152,10 @@ class OccupancyMapperNode(Node):
         self.create_service(Trigger, '~/save', self._on_save)
         self._timer = self.create_timer(1.0 / self.params['publish_rate'], self._tick)
         self._tick()
+        self._diagnostics = NodeDiagnostics(
+            self, self.params, 'occupancy map', self._diagnostic_counters,
+            OCCUPANCY_MAPPER_RULES, input_counter='messages',
+            ok_message=lambda c: f'{c["frames"]} frames in the map, total {c["total"]}')
         self.get_logger().info(
             f'mapping {self.params["input_topic"]} ({self.params["mode"]}) onto grid '
             f'{self._grid.shape} @ {self._grid.resolution} m in {self._grid.frame!r}; '
@@ -276,6 +286,10 @@ class OccupancyMapperNode(Node):
                 'total': self._map.total, 'max_count': self._map.max_count,
                 'saturated_voxels': self._saturated_voxels,
                 'saturated_increments': self._map.saturated_increments}
+
+    def _diagnostic_counters(self) -> dict:
+        """Counters of the /diagnostics status: ``~/stats`` plus the input's publishers."""
+        return {**self.stats(), 'input_publishers': self._sub.get_publisher_count()}
 
     # -- services ------------------------------------------------------------------------
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response

@@ -41,8 +41,13 @@ Crash recovery
 
 Publishes
     ``~/status``: std_msgs/String JSON (state, bag path, messages per topic, skipped topics,
-    sessions repaired at start: ``reindexed``, ``reindex_failed``), latched, on every change
-    of the topic set and every ``status_period`` s.
+    sessions repaired at start: ``reindexed``, ``reindex_failed``; ``write_errors`` and
+    ``last_write_error``: messages or chunks that could not be written, each logged), latched,
+    on every change of the topic set and every ``status_period`` s.
+
+    ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
+    status (OK / WARN / ERROR with the reasons, these counters as key-values of ``~/status``);
+    the level rules are :data:`hacoll_ros.ros.diagnostics.SESSION_RECORDER_RULES`.
 
 Signals are handled by this module, not by rclpy (``SignalHandlerOptions.NO``): the default
 handler would shut the context down before the queues are drained.
@@ -69,6 +74,7 @@ from std_srvs.srv import Trigger
 from hacoll_ros.core.errors import BagError, HacollError
 from hacoll_ros.io.bag_reindex import find_unfinished, reindex_bag
 from hacoll_ros.io.bags import BagWriter, BagWriterOptions, qos_profile_dict, ros_message_class
+from hacoll_ros.ros.diagnostics import NodeDiagnostics, SESSION_RECORDER_RULES
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import non_empty, non_negative, one_of, ParameterTable, ParamSpec, \
     positive
@@ -170,6 +176,8 @@ class SessionRecorderNode(Node):
             'hacoll.started_utc': datetime.datetime.now(datetime.timezone.utc).isoformat()})
         self.counts: dict[str, int] = {}
         self.skipped: dict[str, str] = {}
+        self.write_errors = 0
+        self.last_write_error = ''
         self.state = 'recording'
         self.stop_requested = False
         self._subs: dict[str, Any] = {}
@@ -179,6 +187,10 @@ class SessionRecorderNode(Node):
         self._discovery = self.create_timer(float(p['discovery_period']), self._discover)
         self.create_timer(min(0.25, float(p['max_chunk_age'])), self._maybe_flush)
         self.create_timer(float(p['status_period']), self._publish_status)
+        self._diagnostics = NodeDiagnostics(
+            self, self.params, 'recorder', self.status, SESSION_RECORDER_RULES,
+            ok_message=lambda c: f'{c["state"]}: {c["messages"]} messages on '
+                                 f'{len(c["topics"])} topics into {c["bag"]}')
         self.get_logger().info(f'recording into {self.session_dir}')
         self._discover()
         self._publish_status()
@@ -273,7 +285,11 @@ class SessionRecorderNode(Node):
         counts[topic] = 0
 
         def callback(data: bytes, info: dict) -> None:
-            write(topic, info['received_timestamp'], data, info['source_timestamp'])
+            try:
+                write(topic, info['received_timestamp'], data, info['source_timestamp'])
+            except Exception as exc:  # noqa: BLE001 - counted, logged, ERROR on /diagnostics
+                self._write_failed(topic, exc)
+                return
             counts[topic] += 1
 
         self._subs[topic] = self.create_subscription(cls, topic, callback, qos, raw=True)
@@ -286,15 +302,27 @@ class SessionRecorderNode(Node):
     def _maybe_flush(self) -> None:
         now = time.monotonic()
         if self.state == 'recording' and now - self._last_flush >= self.params['max_chunk_age']:
-            self.writer.flush_chunk()
             self._last_flush = now
+            try:
+                self.writer.flush_chunk()
+            except Exception as exc:  # noqa: BLE001 - counted, logged, ERROR on /diagnostics
+                self._write_failed('(chunk flush)', exc)
+
+    def _write_failed(self, topic: str, exc: Exception) -> None:
+        """Count a message (or chunk) that could not be written; log it (throttled)."""
+        self.write_errors += 1
+        self.last_write_error = f'{topic}: {exc}'
+        self.get_logger().error(f'cannot write to {self.session_dir}: {self.last_write_error} '
+                                f'({self.write_errors} write errors)',
+                                throttle_duration_sec=5.0)
 
     def status(self) -> dict[str, Any]:
         """Return the current state as a plain mapping (what ``~/status`` publishes)."""
         return {'state': self.state, 'bag': str(self.session_dir),
                 'messages': sum(self.counts.values()), 'topics': dict(self.counts),
                 'skipped': dict(self.skipped), 'reindexed': sorted(self.reindexed),
-                'reindex_failed': dict(self.reindex_failed)}
+                'reindex_failed': dict(self.reindex_failed),
+                'write_errors': self.write_errors, 'last_write_error': self.last_write_error}
 
     def _publish_status(self) -> None:
         try:

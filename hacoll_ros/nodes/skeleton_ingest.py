@@ -44,6 +44,11 @@ Publishes
     workspace frame), ``outside_limit_after_transform`` (bodies within ``max_abs_coordinate``
     in camera coordinates but beyond it in the workspace; counted in ``non_finite``).
 
+    ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
+    status (OK / WARN / ERROR with the reasons, these counters as key-values, WARN after
+    ``diagnostics_stale_after`` s without input while a publisher is matched); the level rules
+    are :data:`hacoll_ros.ros.diagnostics.SKELETON_INGEST_RULES`.
+
 Lost messages (both inputs): each subscription callback takes rclpy's message info; gaps in
 its ``publication_sequence_number`` count the messages published but never received - lost on
 the wire or overwritten in the subscription queue - as ``lost`` while exactly one publisher is
@@ -98,6 +103,7 @@ from hacoll_ros.core.skeleton import (CORE_JOINTS, get_profile, IngestedSkeleton
 from hacoll_ros.io.marker_cdr import bodies_from_marker_array_cdr
 from hacoll_ros.io.skeleton_decode import bodies_from_marker_array, bodies_from_pose_array
 from hacoll_ros.ros.conversions import skeletons_to_cloud
+from hacoll_ros.ros.diagnostics import NodeDiagnostics, SKELETON_INGEST_RULES
 from hacoll_ros.ros.loss import before_first_warning, loss_warning, SequenceGapCounter
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import (finite_vector, non_negative, ParameterTable, ParamSpec,
@@ -306,6 +312,11 @@ class SkeletonIngestNode(Node):
             self.get_logger().warning('no input: marker_topic and pose_topic are both empty')
         self.create_timer(self.params['stats_period'], self._publish_stats)
         self._publish_stats()
+        self._diagnostics = NodeDiagnostics(
+            self, self.params, 'skeleton ingest', self._diagnostic_counters,
+            SKELETON_INGEST_RULES, input_counter='messages',
+            ok_message=lambda c: f'{c["accepted"]} bodies accepted, {c["published"]} '
+                                 'messages published')
         self.get_logger().info(
             f'ingesting {self.params["marker_topic"] or "-"} (markers, '
             f'{self.params["marker_profile"]}) and {self.params["pose_topic"] or "-"} (poses, '
@@ -418,6 +429,11 @@ class SkeletonIngestNode(Node):
                 'outside_limit_after_transform': s.outside_limit_after_transform,
                 'joints_dropped': dict(s.joints_dropped), 'track_resets': s.track_resets,
                 'tracks_expired': s.tracks_expired}
+
+    def _diagnostic_counters(self) -> dict:
+        """Counters of the /diagnostics status: ``~/stats`` plus inputs and their publishers."""
+        return {**self.stats(), 'inputs': len(self._subs),
+                'input_publishers': sum(s.get_publisher_count() for s in self._subs)}
 
     def _publish_stats(self) -> None:
         if not self._stats_dirty:

@@ -44,7 +44,11 @@ Publishes
     ``controller_topic`` (default the UR driver's
     ``/scaled_joint_trajectory_controller/joint_trajectory``, reliable, depth 10).
     ``~/ee_path`` (``nav_msgs/Path``, LATCHED_QOS): the end-effector path.
-    ``~/stats`` (``std_msgs/String`` JSON, LATCHED_QOS): counters.
+    ``~/stats`` (``std_msgs/String`` JSON, LATCHED_QOS): counters (``goals.failed_by``: failed
+    goals per failure code).
+    ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
+    status (OK / WARN / ERROR with the reasons, these counters as key-values); the level rules
+    are :data:`hacoll_ros.ros.diagnostics.STOMP_PLANNER_RULES`.
 
 Every JointTrajectory passes :func:`hacoll_ros.ros.trajectory_conversions.check_jtc_trajectory`
 before it is published; one that would not fails the goal with the problems as reason.
@@ -52,6 +56,7 @@ before it is published; one that would not fails the goal with the problems as r
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass, field
 import json
@@ -80,6 +85,7 @@ from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.conversions import cloud_to_costmap, GridMismatchError, MessageError
+from hacoll_ros.ros.diagnostics import NodeDiagnostics, STOMP_PLANNER_RULES
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import in_range, non_negative, one_of, ParameterTable, ParamSpec, \
     positive
@@ -232,7 +238,8 @@ class StompPlannerNode(Node):
                          'rejected_by': {'wrong_frame': 0, 'wrong_grid': 0, 'malformed': 0},
                          'used': 0, 'replaced_unused': 0, 'last_reason': '',
                          'last_decode_ms': 0.0, 'shape': None},
-            'goals': {'received': 0, 'rejected': 0, SUCCEEDED: 0, FAILED: 0, CANCELED: 0},
+            'goals': {'received': 0, 'rejected': 0, SUCCEEDED: 0, FAILED: 0, CANCELED: 0,
+                      'failed_by': {}},
             'robot_descriptions': {'received': 0, 'rejected': 0, 'last_reason': ''},
             'robot': None,
         }
@@ -274,6 +281,11 @@ class StompPlannerNode(Node):
         self.create_service(Trigger, '~/cancel', self._on_cancel, callback_group=goals)
         self.create_service(GetPlan, '~/plan', self._on_plan, callback_group=blocking)
         self.create_timer(0.5, self._publish_stats, callback_group=goals)
+        self._diagnostics = NodeDiagnostics(
+            self, self.params, 'planner', self._diagnostic_counters, STOMP_PLANNER_RULES,
+            callback_group=goals,
+            ok_message=lambda c: f'ready ({c["mode"]}): {c["goals"][SUCCEEDED]} goals '
+                                 f'succeeded, {c["goals"][FAILED]} failed')
 
         self._worker = threading.Thread(target=self._work, name='stomp_planner_worker',
                                         daemon=True)
@@ -401,6 +413,7 @@ class StompPlannerNode(Node):
         with self._lock:
             self._stats['goals']['rejected'] += 1
             self._stats['goals'][FAILED] += 1
+            self._count_failure('invalid_input')
             self._stats_dirty = True
             goal.state = FAILED
         self.get_logger().warning(f'goal {goal.goal_id} ({goal.source}) failed: {reason}')
@@ -641,6 +654,9 @@ class StompPlannerNode(Node):
                 return
             goal.state = state
             self._stats['goals'][state] += 1
+            if state == FAILED:
+                self._count_failure(failure or (result.failure if result is not None else '')
+                                    or 'unknown')
             self._stats_dirty = True
         if state == FAILED:
             self.get_logger().warning(f'goal {goal.goal_id} ({goal.source}) failed: {reason}')
@@ -668,6 +684,19 @@ class StompPlannerNode(Node):
             self._status_pub.publish(String(data=json.dumps(body)))
         except Exception as exc:  # noqa: BLE001 - shutting down: the context is gone
             self.get_logger().debug(f'status not published: {exc}')
+
+    def _count_failure(self, code: str) -> None:
+        """Count a failed goal by failure code in ``goals.failed_by`` (caller holds the lock)."""
+        by = self._stats['goals']['failed_by']
+        by[code] = by.get(code, 0) + 1
+
+    def _diagnostic_counters(self) -> dict:
+        """Counters of the /diagnostics status: ``~/stats`` plus mode and cost map topic."""
+        with self._lock:
+            counters = copy.deepcopy(self._stats)
+        counters['mode'] = self.params['mode']
+        counters['costmap_topic'] = self.params['costmap_topic']
+        return counters
 
     def _publish_stats(self) -> None:
         if not self._stats_dirty:

@@ -9,6 +9,8 @@ QoS profiles of the suite, in one place.
   depth 1000, so that a burst of goals, and the two status messages of each, are not
   overwritten in a keep-last queue before they are taken. Clients use it on their side too
   (any depth matches, but a depth-10 reader or writer loses the burst).
+- ``/diagnostics``: reliable, volatile, depth 10, as ``diagnostic_updater`` publishes it (the
+  aggregator's subscription matches it).
 """
 
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
@@ -28,3 +30,7 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 GOAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
+
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
