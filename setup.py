@@ -1,20 +1,22 @@
 """Setuptools entry for the ament_python package hacoll_ros."""
 
 from glob import glob
+import importlib.util
 import os
 
 from setuptools import find_packages, setup
 
 PACKAGE = 'hacoll_ros'
+HERE = os.path.dirname(os.path.abspath(__file__))
 
-NODES = [
-    'skeleton_ingest',
-    'occupancy_mapper',
-    'costmap_publisher',
-    'stomp_planner',
-    'session_recorder',
-    'bag_player',
-]
+
+def _node_table():
+    """hacoll_ros/node_table.py, loaded by path (the package itself is not importable here)."""
+    spec = importlib.util.spec_from_file_location(
+        'hacoll_ros_node_table', os.path.join(HERE, PACKAGE, 'node_table.py'))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def _tree(src: str, dest: str) -> list:
@@ -46,12 +48,7 @@ setup(
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={
-        'console_scripts': (
-            [f'{name} = {PACKAGE}.nodes.{name}:main' for name in NODES]
-            + [
-                f'bringup = {PACKAGE}.nodes.bringup:main',
-                f'hacoll = {PACKAGE}.cli:main',
-            ]
-        ),
+        # every node, bringup and hacoll: hacoll_ros/node_table.py is the one list
+        'console_scripts': _node_table().console_scripts(),
     },
 )

@@ -8,17 +8,17 @@ from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-NODES = ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher', 'stomp_planner')
+from hacoll_ros.node_table import node, PACKAGE, PIPELINE
 
 
 def generate_launch_description():
-    """Start the four pipeline nodes with their bundled parameter files."""
-    config = os.path.join(get_package_share_directory('hacoll_ros'), 'config')
+    """Start the pipeline nodes of hacoll_ros/node_table.py with their bundled parameters."""
+    config = os.path.join(get_package_share_directory(PACKAGE), 'config')
     scene = LaunchConfiguration('scene_file')
     nodes = [
-        Node(package='hacoll_ros', executable=name, name=name, output='screen',
-             parameters=[os.path.join(config, f'{name}.yaml'), {'scene_file': scene}])
-        for name in NODES
+        Node(package=PACKAGE, executable=name, name=name, output='screen',
+             parameters=[os.path.join(config, node(name).config), {'scene_file': scene}])
+        for name in PIPELINE
     ]
     return LaunchDescription(
         [DeclareLaunchArgument('scene_file', default_value='',

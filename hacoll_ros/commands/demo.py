@@ -26,11 +26,12 @@ import yaml
 from hacoll_ros.commands.flags import add_scene_argument
 from hacoll_ros.core.errors import HacollError
 from hacoll_ros.core.scene import PACKAGE_ROOT, Scene
+from hacoll_ros.node_table import node, PIPELINE as PIPELINE_NODES
 
 HELP = 'end-to-end demo: replay bundled bags, build the map live, plan A -> B, record MCAP'
 
-PIPELINE = ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher', 'stomp_planner',
-            'session_recorder')
+#: The nodes the demo starts: the pipeline of hacoll_ros/node_table.py and the recorder.
+PIPELINE = PIPELINE_NODES + ('session_recorder',)
 
 
 class DemoError(HacollError):
@@ -147,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
 def _play(bag: Path, rate: float, env: dict, log_dir: Path, client) -> None:
     # wait_for_subscribers 2: skeleton_ingest and session_recorder are both matched before the
     # first message, so neither misses the start of a trial.
-    cmd = [sys.executable, '-m', 'hacoll_ros.nodes.bag_player', '--ros-args',
+    cmd = [sys.executable, '-m', node('bag_player').module, '--ros-args',
            '-p', f'bag:={bag}', '-p', f'rate:={rate}', '-p', 'wait_for_subscribers:=2',
            '-p', 'delay:=0.5']
     with open(log_dir / 'bag_player.log', 'ab') as log:

@@ -41,12 +41,12 @@ import yaml
 
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.scene import default_config_dir
+from hacoll_ros.node_table import node, NODE_NAMES
 
 LOG = logging.getLogger('bringup')
 
-#: Every node executable of the package.
-KNOWN_NODES = ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher', 'stomp_planner',
-               'session_recorder', 'bag_player')
+#: Every node executable of the package (from :mod:`hacoll_ros.node_table`).
+KNOWN_NODES = NODE_NAMES
 
 
 @dataclass(frozen=True)
@@ -162,8 +162,9 @@ class BringupConfig:
 def node_command(name: str, config: BringupConfig,
                  extra_ros_args: Sequence[str] = ()) -> list[str]:
     """Command line that starts node ``name`` with its parameters."""
-    cmd = [sys.executable, '-m', f'hacoll_ros.nodes.{name}', '--ros-args']
-    own = default_config_dir() / f'{name}.yaml'
+    entry = node(name)
+    cmd = [sys.executable, '-m', entry.module, '--ros-args']
+    own = default_config_dir() / entry.config
     if own.is_file():
         cmd += ['--params-file', str(own)]
     for path in config.params_files:

@@ -16,11 +16,11 @@ import pytest
 import rclpy
 from std_msgs.msg import String
 
+from hacoll_ros.node_table import NODE_NAMES
 from hacoll_ros.ros.qos import LATCHED_QOS
 from support.ros import REPO, spin_until, stop_process
 
-NODE_EXECUTABLES = ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher',
-                    'stomp_planner', 'session_recorder', 'bag_player', 'bringup')
+NODE_EXECUTABLES = NODE_NAMES + ('bringup',)  # hacoll_ros/node_table.py
 SITE = f'python{sys.version_info.major}.{sys.version_info.minor}'
 
 
