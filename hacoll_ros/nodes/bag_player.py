@@ -440,7 +440,8 @@ class BagPlayerNode(Node):
         self.state = 'done'
         self.publish_status()
         self._diagnostics.publish()     # the final state, before the process exits
-        for pub in (self._status_pub, self._stats_pub):   # the final state reaches its readers
+        # the final state reaches its readers
+        for pub in (self._status_pub, self._stats_pub, self._diagnostics.publisher):
             if pub.get_subscription_count():
                 pub.wait_for_all_acked(Duration(seconds=1.0))
         line = self.final_line()

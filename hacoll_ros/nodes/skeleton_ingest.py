@@ -310,13 +310,13 @@ class SkeletonIngestNode(Node):
             self._subs.append(self._pose_sub)
         if not self._subs:
             self.get_logger().warning('no input: marker_topic and pose_topic are both empty')
-        self.create_timer(self.params['stats_period'], self._publish_stats)
-        self._publish_stats()
         self._diagnostics = NodeDiagnostics(
             self, self.params, 'skeleton ingest', self._diagnostic_counters,
             SKELETON_INGEST_RULES, input_counter='messages',
             ok_message=lambda c: f'{c["accepted"]} bodies accepted, {c["published"]} '
                                  'messages published')
+        self.create_timer(self.params['stats_period'], self._publish_stats)
+        self._publish_stats()
         self.get_logger().info(
             f'ingesting {self.params["marker_topic"] or "-"} (markers, '
             f'{self.params["marker_profile"]}) and {self.params["pose_topic"] or "-"} (poses, '

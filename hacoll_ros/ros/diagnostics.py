@@ -19,7 +19,7 @@ The level comes from pure rules over the counters of this report and of the prev
 rule, and a node returns to OK in the report after the loss stopped. Counters missing from a
 snapshot count as 0, so the first report compares against a node that has counted nothing.
 The rule tables of the nodes are at the end of this module (``*_RULES``), so that they are
-tested without ROS (``test/ros/test_diagnostics.py``) and documented in one place.
+tested without ROS (``test/ros/test_diagnostic_rules.py``) and documented in one place.
 
 :class:`NodeDiagnostics` is the ROS side: it declares ``diagnostics_period`` (and, for nodes
 with an input stream, ``diagnostics_stale_after``) on the node's parameter table, makes the
@@ -272,6 +272,11 @@ class NodeDiagnostics:
         self._timer = node.create_timer(float(params['diagnostics_period']), self.publish,
                                         callback_group=callback_group)
 
+    @property
+    def publisher(self) -> Any:
+        """Return the publisher of ``/diagnostics`` (to wait for acknowledgements at exit)."""
+        return self._pub
+
     def snapshot(self) -> dict[str, Any]:
         """Counters of this report, with the input-staleness entries when configured."""
         current = dict(self._counters())
@@ -386,6 +391,14 @@ SESSION_RECORDER_RULES = (
                   f'{t}: {r}' for t, r in sorted(lookup(c, 'skipped').items()))),
 )
 
+
+def _unacked(c: Mapping[str, Any], with_subscribers: bool) -> list[str]:
+    """Unacknowledged topics of the player that had (or had no) subscriber at the end."""
+    topics = lookup(c, 'topics', {}) or {}
+    return [t for t in lookup(c, 'unacked_topics', []) or []
+            if bool((topics.get(t) or {}).get('subscribers')) == with_subscribers]
+
+
 BAG_PLAYER_RULES = (
     condition(lambda c, p: lookup(c, 'state') == 'done' and total(c, 'published') <= 0, ERROR,
               'playback ended without publishing a message'),
@@ -394,7 +407,10 @@ BAG_PLAYER_RULES = (
               'problem(s) (see ~/status read)'),
     condition(lambda c, p: bool(lookup(c, 'skipped')), WARN,
               lambda c: 'topics not played: ' + ', '.join(sorted(lookup(c, 'skipped')))),
-    condition(lambda c, p: bool(lookup(c, 'unacked_topics')), WARN,
-              lambda c: 'not every reliable subscriber acknowledged: '
-              + ', '.join(lookup(c, 'unacked_topics'))),
+    condition(lambda c, p: bool(_unacked(c, True)), WARN,
+              lambda c: 'not every reliable subscriber acknowledged everything (DDS gives no '
+              'count): ' + ', '.join(_unacked(c, True))),
+    condition(lambda c, p: bool(_unacked(c, False)), WARN,
+              lambda c: 'no subscriber matched at the end, nothing acknowledged: '
+              + ', '.join(_unacked(c, False))),
 )

@@ -8,6 +8,7 @@ planner without a cost map receiving goals), then removes the cause.
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
@@ -26,6 +27,8 @@ UR_JOINTS = [f'arm_{j}' for j in ('shoulder_pan_joint', 'shoulder_lift_joint', '
                                   'wrist_1_joint', 'wrist_2_joint', 'wrist_3_joint')]
 START = [-0.2, -1.2, 1.5, -1.87, -1.5708, 0.0]
 GOAL = [1.9, -1.2, 1.5, -1.87, -1.5708, 0.0]
+
+RELIABLE = ReliabilityPolicy.RELIABLE
 
 ros_node = ros_node_fixture('test_diagnostics')
 
@@ -218,3 +221,27 @@ def test_mapper_warns_when_a_matched_input_goes_silent_then_recovers(tmp_path, r
             ros_node.destroy_timer(timer)
         if pub is not None:
             ros_node.destroy_publisher(pub)
+
+
+def test_player_reports_its_final_state_before_exiting(tmp_path, ros_node):
+    diag = Diagnostics(ros_node)
+    bag = PACKAGE_ROOT / 'bags' / 'short' / 'trial_00'
+    params = write_params(tmp_path, 'diag_player', {
+        'bag': str(bag), 'rate': 20.0, 'wait_for_subscribers': 0,
+        'remap': ['/body_tracking_data:=/diag_final_replay'], 'diagnostics_period': 0.3})
+    received = []
+    sub = ros_node.create_subscription(MarkerArray, '/diag_final_replay', received.append,
+                                       QoSProfile(depth=1000, reliability=RELIABLE))
+    proc = start_node('bag_player', '-r', '__node:=diag_player', params_file=params,
+                      log_path=tmp_path / 'player.log')
+    try:
+        name = '/diag_player: player'
+        done = diag.wait(name, lambda s: s[4].get('state') == 'done', 60.0)
+        assert proc.wait(30) == 0
+        assert int(done[4]['published']) == 256          # bags/index.yaml: trial_00
+        assert done[1] == OK, done
+        assert done[2].startswith('done: 256 messages published from')
+        assert int(done[4]['acked']) == 256 and len(received) == 256
+    finally:
+        stop_process(proc)
+        ros_node.destroy_subscription(sub)

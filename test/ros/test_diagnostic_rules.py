@@ -201,6 +201,10 @@ def test_player_nothing_played_is_error_read_problems_warn():
         == ERROR
     level, message = evaluate({**base, 'read_problems': 2}, None, BAG_PLAYER_RULES)
     assert level == WARN and 'partly unreadable' in message
-    level, message = evaluate({**base, 'state': 'done', 'unacked_topics': ['/a']}, None,
-                              BAG_PLAYER_RULES)
-    assert level == WARN and '/a' in message
+    unacked = {**base, 'state': 'done', 'unacked_topics': ['/a', '/b'],
+               'topics': {'/a': {'subscribers': 2}, '/b': {'subscribers': 0}}}
+    level, message = evaluate(unacked, None, BAG_PLAYER_RULES)
+    assert level == WARN
+    assert 'not every reliable subscriber acknowledged everything (DDS gives no count): /a' \
+        in message
+    assert 'no subscriber matched at the end, nothing acknowledged: /b' in message
