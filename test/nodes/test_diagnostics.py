@@ -245,3 +245,61 @@ def test_player_reports_its_final_state_before_exiting(tmp_path, ros_node):
     finally:
         stop_process(proc)
         ros_node.destroy_subscription(sub)
+
+
+def test_recorder_write_errors_are_error_then_warn(tmp_path, ros_node, monkeypatch):
+    """A recorder whose bag can no longer be written: counted, logged, ERROR, then WARN.
+
+    The recorder runs in this process so that its real BagWriter can be closed under it (the
+    write of the next message then fails as on a lost disk); messages come over DDS.
+    """
+    from hacoll_ros.nodes.session_recorder import SessionRecorderNode
+    monkeypatch.chdir(tmp_path)                       # output_dir 'sessions' -> tmp_path
+    diag = Diagnostics(ros_node)
+    recorder = SessionRecorderNode()
+    js = ros_node.create_publisher(JointState, '/joint_states', 10)
+    name = f'{recorder.get_fully_qualified_name()}: recorder'
+
+    def spin_both(predicate, timeout):
+        import time
+        import rclpy
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not predicate():
+            rclpy.spin_once(recorder, timeout_sec=0.02)
+            rclpy.spin_once(ros_node, timeout_sec=0.02)
+        return predicate()
+
+    def publish_until(predicate, timeout=30.0):
+        import time
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not predicate():
+            js.publish(joint_state_msg(np.array(START), UR_JOINTS))
+            spin_both(lambda: False, 0.1)
+        return predicate()
+
+    try:
+        assert publish_until(lambda: recorder.counts.get('/joint_states', 0) > 0), \
+            recorder.status()
+        assert spin_both(lambda: any(s[0] == name and s[1] == OK for s in diag.seen), 30.0), \
+            diag.of(name)
+        recorder.writer.close()                       # the bag cannot take another message
+        mark = len(diag.seen)
+        assert publish_until(lambda: recorder.write_errors > 0)
+        assert spin_both(lambda: any(s[0] == name and s[1] == ERROR for s in diag.seen[mark:]),
+                         30.0), diag.of(name)[-3:]
+        error = next(s for s in diag.seen[mark:] if s[0] == name and s[1] == ERROR)
+        assert 'could not be written to the bag' in error[2], error
+        assert int(error[4]['write_errors']) >= 1
+        assert 'bag writer is closed' in error[4]['last_write_error']
+        assert recorder.status()['write_errors'] == recorder.write_errors
+        # no more messages: the loss stays visible as WARN, not OK
+        stopped = recorder.write_errors
+        after = len(diag.seen)
+        assert spin_both(lambda: any(s[0] == name and s[1] == WARN
+                                     and 'could not be written earlier' in s[2]
+                                     for s in diag.seen[after:]), 30.0), diag.of(name)[-3:]
+        assert recorder.write_errors >= stopped
+    finally:
+        ros_node.destroy_publisher(js)
+        recorder.state = 'stopped'                    # its writer is already closed
+        recorder.destroy_node()
