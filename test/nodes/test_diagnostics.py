@@ -6,16 +6,21 @@ conditions through their inputs (a silent publisher, messages sent before the no
 planner without a cost map receiving goals), then removes the cause.
 """
 
+import json
+
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.serialization import serialize_message
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, PointCloud2
+from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from hacoll_ros.core.scene import PACKAGE_ROOT
 from hacoll_ros.ros.conversions import skeletons_to_cloud
-from hacoll_ros.ros.qos import COMMAND_QOS, DIAGNOSTICS_QOS, GOAL_QOS, SENSOR_QOS
+from hacoll_ros.ros.qos import COMMAND_QOS, DIAGNOSTICS_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
 from hacoll_ros.ros.trajectory_conversions import joint_state_msg
+from support.burst import publish_burst
 from support.markers import marker_array
 from support.ros import ros_node_fixture, spin_until, start_node, stop_process, write_params
 from support.scenes import write_scene
@@ -227,8 +232,9 @@ def test_player_reports_its_final_state_before_exiting(tmp_path, ros_node):
     diag = Diagnostics(ros_node)
     bag = PACKAGE_ROOT / 'bags' / 'short' / 'trial_00'
     params = write_params(tmp_path, 'diag_player', {
-        'bag': str(bag), 'rate': 20.0, 'wait_for_subscribers': 0,
-        'remap': ['/body_tracking_data:=/diag_final_replay'], 'diagnostics_period': 0.3})
+        'bag': str(bag), 'rate': 20.0, 'wait_for_subscribers': 1, 'wait_timeout': 30.0,
+        'delay': 0.5, 'remap': ['/body_tracking_data:=/diag_final_replay'],
+        'diagnostics_period': 0.3})
     received = []
     sub = ros_node.create_subscription(MarkerArray, '/diag_final_replay', received.append,
                                        QoSProfile(depth=1000, reliability=RELIABLE))
@@ -303,3 +309,39 @@ def test_recorder_write_errors_are_error_then_warn(tmp_path, ros_node, monkeypat
         ros_node.destroy_publisher(js)
         recorder.state = 'stopped'                    # its writer is already closed
         recorder.destroy_node()
+
+
+def test_ingest_warns_while_a_flood_overruns_its_queue_then_ok(tmp_path, ros_node):
+    """A depth-1 input queue flooded by a reliable publisher: sequence gaps, WARN, then OK."""
+    diag = Diagnostics(ros_node)
+    name = '/diag_flood: skeleton ingest'
+    params = write_params(tmp_path, 'diag_flood', {
+        'scene_file': str(_scene(tmp_path)), 'marker_topic': 'diag_flood_in',
+        'output_topic': '/diag/flood_skeleton', 'queue_depth': 1, 'stats_period': 0.05,
+        'max_joint_speed': 0.0, 'diagnostics_period': 0.3})
+    proc = start_node('skeleton_ingest', '-r', '__node:=diag_flood', params_file=params,
+                      log_path=tmp_path / 'flood.log')
+    pub = ros_node.create_publisher(MarkerArray, 'diag_flood_in', COMMAND_QOS)
+    stats = {}
+    sub = ros_node.create_subscription(String, '/diag_flood/stats',
+                                       lambda m: stats.update(json.loads(m.data)), LATCHED_QOS)
+    rng = np.random.default_rng(8)
+    frames = [serialize_message(marker_array(
+        {1: plausible_skeleton(rng, [0.2, 0.4, 0.4])}, 'cam', 1000 + k)) for k in range(20)]
+    try:
+        assert spin_until(ros_node, lambda: bool(stats) and pub.get_subscription_count() > 0,
+                          30.0)
+        mark = len(diag.seen)
+        burst = publish_burst(ros_node, pub, frames, stats, 600, None)
+        lost = stats['lost'] - burst.base['lost']
+        assert lost > 0, stats                  # a depth-1 queue cannot hold a flood
+        warn = diag.wait(name, lambda s: s[1] == WARN
+                         and 'lost on the input (publication sequence gaps)' in s[2],
+                         30.0, after=mark)
+        assert int(warn[4]['lost']) > 0
+        ok = diag.wait(name, lambda s: s[1] == OK, 30.0, after=diag.seen.index(warn) + 1)
+        assert int(ok[4]['lost']) == stats['lost']
+    finally:
+        stop_process(proc)
+        ros_node.destroy_subscription(sub)
+        ros_node.destroy_publisher(pub)
