@@ -32,17 +32,17 @@ class NodeEntry(NamedTuple):
 
     @property
     def module(self) -> str:
-        """Python module of the node (``python -m`` target)."""
+        """Return the Python module of the node (``python -m`` target)."""
         return f'{PACKAGE}.nodes.{self.name}'
 
     @property
     def config(self) -> str:
-        """Default parameter file, relative to the package's config directory."""
+        """Return the default parameter file, relative to the package's config directory."""
         return f'{self.name}.yaml'
 
     @property
     def entry_point(self) -> str:
-        """``console_scripts`` entry of the node."""
+        """Return the ``console_scripts`` entry of the node."""
         return f'{self.name} = {self.module}:main'
 
 
