@@ -35,6 +35,10 @@ Cost layers: the parameter ``layers`` (string array, ``name[:rule[:weight]]`` en
 = occupancy + obstacles, eq. 6; ``occ_sdf`` = penetration + obstacles, eq. 7). The ``keepout``
 layer reads the scene's ``keepout`` boxes.
 
+    ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
+    status (OK / WARN / ERROR with the reasons, these counters as key-values); the level rules
+    are :data:`hacoll_ros.ros.diagnostics.COSTMAP_PUBLISHER_RULES`.
+
 At start the cost map of an empty H (obstacles only) is published, so a planner always finds a
 map. The cost map is recomputed only when H differs from the last one used, or when a parameter
 that shapes it (``mode``, ``layers``, ``empty_value``, ``occupied_min_count``) changes at run
@@ -59,6 +63,7 @@ from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.conversions import (cloud_to_occupancy, costmap_threshold_cloud,
                                         costmap_to_cloud, MessageError)
 from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
+from hacoll_ros.ros.diagnostics import COSTMAP_PUBLISHER_RULES, NodeDiagnostics
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import finite_vector, one_of, ParameterTable, ParamSpec, positive
 from hacoll_ros.ros.qos import LATCHED_QOS
@@ -151,6 +156,9 @@ class CostmapPublisherNode(Node):
         self.create_subscription(PointCloud2, self.params['input_topic'], self._on_occupancy,
                                  LATCHED_QOS)
         self._rebuild()
+        self._diagnostics = NodeDiagnostics(
+            self, self.params, 'cost map', self.stats, COSTMAP_PUBLISHER_RULES,
+            ok_message=lambda c: f'{c["builds"]} cost map builds, {c["published"]} published')
         dense = f' and {self.params["costmap_topic"]}' if self._costmap_pub else ''
         self.get_logger().info(
             f'cost map ({self._layered.mode}: {self._layered.label}) on grid '
