@@ -65,8 +65,8 @@ from hacoll_ros.core.obstacles import ObstacleSet
 from hacoll_ros.core.robot_model import IkOptions, RobotModel, pose_from_xyz_quat
 from hacoll_ros.core.rrt_baseline import (CollisionChecker, RrtOptions, plan_rrt,
                                           resample_path, seed_ompl)
-from hacoll_ros.core.stomp import (JointLimitCost, RobotMapCost, Stomp, StompOptions,
-                                   VelocityCost, straight_line, sum_costs)
+from hacoll_ros.core.stomp import (JointLimitCost, RobotMapCost, STATE_COST_SAMPLES, Stomp,
+                                   StompOptions, VelocityCost, straight_line, sum_costs)
 from hacoll_ros.core.timing import TimedTrajectory, TimingOptions, time_parameterize
 
 LOG = logging.getLogger(__name__)
@@ -100,6 +100,11 @@ class PlannerOptions:
         Number of RRTConnect paths used as further initial guesses (the paper: 2).
     map_weight
         Weight of eq. (8) in the STOMP state cost.
+    state_cost_samples
+        Where eq. (8) reads the cost map per sample sphere: ``volume`` (the largest cost
+        over the sphere's volume, so the links' surface keeps out of the human region) or
+        ``centres`` (at the centres on the link axes only); see
+        :class:`hacoll_ros.core.stomp.RobotMapCost`.
     obstacle_weight
         Weight of the static-obstacle clearance penalty (per point, per squared margin).
     clearance_margin
@@ -124,6 +129,7 @@ class PlannerOptions:
     straight_line_guess: bool = True
     rrt_guesses: int = 2
     map_weight: float = 1.0
+    state_cost_samples: str = 'volume'
     obstacle_weight: float = 50.0
     clearance_margin: float = 0.02
     joint_limit_weight: float = 1000.0
@@ -144,6 +150,9 @@ class PlannerOptions:
         if int(self.num_waypoints) < 3:
             raise ConfigError('num_waypoints must be >= 3')
         object.__setattr__(self, 'num_waypoints', int(self.num_waypoints))
+        if self.state_cost_samples not in STATE_COST_SAMPLES:
+            raise ConfigError(f'state_cost_samples must be one of {STATE_COST_SAMPLES}, got '
+                              f'{self.state_cost_samples!r}')
         if int(self.rrt_guesses) < 0 or int(self.ik_attempts) < 1:
             raise ConfigError('rrt_guesses must be >= 0 and ik_attempts >= 1')
         if not self.straight_line_guess and int(self.rrt_guesses) == 0:
@@ -329,7 +338,8 @@ class Planner:
         o = self.options
         term = RobotMapCost(self.robot, cost_map, weight=o.map_weight,
                             obstacle_distance=self.obstacle_distance(cost_map.grid),
-                            obstacle_weight=o.obstacle_weight, margin=o.clearance_margin)
+                            obstacle_weight=o.obstacle_weight, margin=o.clearance_margin,
+                            samples=o.state_cost_samples)
         self._map_cache = {key: (cost_map, term)}
         return term
 

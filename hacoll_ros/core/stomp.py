@@ -31,6 +31,7 @@ Public API: :class:`StompOptions`, :class:`StompResult`, :class:`Stomp`, the cos
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
@@ -314,15 +315,95 @@ class VoxelLookup:
         return self.index_xyz(pts.reshape(-1, 3).T).reshape(lead)
 
 
+#: How eq. (8) samples the cost map (:class:`RobotMapCost`).
+STATE_COST_SAMPLES = ('volume', 'centres')
+
+
+def ball_offsets(radius: float, resolution: float) -> np.ndarray:
+    """
+    Voxel offsets (n, 3) whose cube comes closer than ``radius`` to the centre voxel's centre.
+
+    Offset o is in the ball when ``|max(|o| - 1/2, 0)| * resolution < radius`` (per axis, then
+    the Euclidean norm): the cube of voxel u + o intersects the open sphere of ``radius`` m
+    around voxel u's centre. Always holds (0, 0, 0).
+    """
+    w = int(math.ceil(float(radius) / float(resolution) + 0.5))
+    o = np.arange(-w, w + 1)
+    g = np.maximum(np.abs(o) - 0.5, 0.0) * float(resolution)
+    d2 = g[:, None, None] ** 2 + g[None, :, None] ** 2 + g[None, None, :] ** 2
+    idx = np.argwhere(d2 < float(radius) ** 2) - w
+    if not len(idx):
+        idx = np.zeros((1, 3), dtype=int)
+    return idx.astype(int)
+
+
+def dilate_max(values: np.ndarray, radii: Sequence[float], resolution: float,
+               outside: float) -> list[np.ndarray]:
+    """
+    The largest value within each radius of every voxel: one grey dilation per radius.
+
+    Parameters
+    ----------
+    values
+        A layer (nx, ny, nz).
+    radii
+        Ball radii, metres (see :func:`ball_offsets` for which voxels a ball holds).
+    resolution
+        Voxel edge, metres.
+    outside
+        Value beyond the grid (the cost map's ``outside``).
+
+    Returns
+    -------
+    list of numpy.ndarray
+        One array of ``values.shape`` per radius, in the order given. The balls are nested, so
+        each radius only adds its shell of offsets to the previous (smaller) one.
+
+    """
+    vals = np.asarray(values, dtype=float)
+    order = sorted(range(len(radii)), key=lambda i: float(radii[i]))
+    out: list[np.ndarray | None] = [None] * len(radii)
+    if not len(radii):
+        return []
+    big = ball_offsets(max(float(r) for r in radii), resolution)
+    w = int(np.abs(big).max())
+    padded = np.pad(vals, w, mode='constant', constant_values=float(outside))
+    nx, ny, nz = vals.shape
+    acc = vals.copy()
+    done: set[tuple[int, int, int]] = {(0, 0, 0)}
+    for i in order:
+        for o in ball_offsets(float(radii[i]), resolution):
+            key = (int(o[0]), int(o[1]), int(o[2]))
+            if key in done:
+                continue
+            done.add(key)
+            x, y, z = key[0] + w, key[1] + w, key[2] + w
+            np.maximum(acc, padded[x:x + nx, y:y + ny, z:z + nz], out=acc)
+        out[i] = acc.copy()
+    return out  # type: ignore[return-value]
+
+
 class RobotMapCost:
     """
     Eq. (8) as a batch cost term plus a static-obstacle clearance penalty.
 
-    Per configuration s: ``weight * sum_p costmap(p(s)) + obstacle_weight * sum_p max(0,
+    Per configuration s: ``weight * sum_p costmap_p(p(s)) + obstacle_weight * sum_p max(0,
     radius_p + margin - d(p(s)))^2 / margin^2`` where p(s) are the robot sample points and
     d the signed distance to the nearest static obstacle (looked up on the cost map's grid;
     nearest voxel, so +- half a voxel). The obstacle term is graded (not just the 0/1 of eq. 5)
     so that sampled rollouts can tell "deeper" from "shallower" collisions.
+
+    ``samples`` says where eq. (8) reads the cost map for each sample sphere (centre p,
+    radius r):
+
+    * ``volume`` (default): the largest cost over the sphere's volume, i.e. the cost map
+      grey-dilated by a ball of radius r (:func:`dilate_max`, one dilated map per distinct
+      radius, computed once per map) read at the nearest voxel of p. The ball holds every voxel
+      whose cube comes within r of the voxel centre (:func:`ball_offsets`), so a sphere whose
+      volume reaches into the human region pays for it although its centre is outside. Same
+      lookup cost per sphere as ``centres``.
+    * ``centres``: the cost at the centre only (the model of the paper's eq. 8 on the link
+      axes; the arm's surface may sweep into the region while every centre stays out).
 
     Parameters
     ----------
@@ -338,30 +419,46 @@ class RobotMapCost:
         Weight of the clearance penalty.
     margin
         Clearance demanded beyond each sample sphere's radius, metres (> 0).
+    samples
+        ``volume`` or ``centres`` (see above).
 
     """
 
     def __init__(self, robot, cost_map: CostMap, weight: float = 1.0,
                  obstacle_distance: np.ndarray | None = None, obstacle_weight: float = 50.0,
-                 margin: float = 0.02) -> None:
+                 margin: float = 0.02, samples: str = 'volume') -> None:
+        if samples not in STATE_COST_SAMPLES:
+            raise ConfigError(f'state cost samples must be one of {STATE_COST_SAMPLES}, got '
+                              f'{samples!r}')
         self.robot = robot
         self.cost_map = cost_map
+        self.samples = samples
         self.lookup = VoxelLookup(cost_map.grid)
         self.weight = float(weight)
-        self._cost = self.lookup.pad(cost_map.values, cost_map.outside)
+        radii = np.asarray(robot.point_radii, dtype=float)
+        if samples == 'volume':
+            levels, slot = np.unique(radii, return_inverse=True)
+            maps = dilate_max(cost_map.values, levels.tolist(), cost_map.grid.resolution,
+                              cost_map.outside)
+            self._cost = np.concatenate([self.lookup.pad(m, cost_map.outside) for m in maps])
+            #: offset of each sample point's dilated map in ``_cost``
+            self._slot = (slot.reshape(-1) * int(np.prod(self.lookup._shape))).astype(np.intp)
+        else:
+            self._cost = self.lookup.pad(cost_map.values, cost_map.outside)
+            self._slot = None
         self._dist = None if obstacle_distance is None else self.lookup.pad(obstacle_distance)
         self.obstacle_weight = float(obstacle_weight)
         if not margin > 0:
             raise ConfigError('clearance margin must be > 0 m')
         self.margin = float(margin)
-        self._clear = np.asarray(robot.point_radii, dtype=float) + self.margin
+        self._clear = radii + self.margin
 
     def point_costs(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Cost-map value and clearance penalty per sample point, each (n, P), of q (n, dof)."""
         q = np.asarray(q, dtype=float)
         pts = self.robot.sample_points_xyz(q.reshape(-1, self.robot.dof))
         idx = self.lookup.index_xyz(pts)
-        cost = self._cost[idx]
+        cost = self._cost[idx if self._slot is None else idx + self._slot]
         if self._dist is None:
             return cost, np.zeros_like(cost)
         pen = np.maximum(self._clear - self._dist[idx], 0.0)
