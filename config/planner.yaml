@@ -7,6 +7,10 @@ planner:
   rrt_guesses: 2             # ... and this many RRTConnect paths (skipped when the straight
                              # line is collision-free: they would simplify to it)
   map_weight: 1.0            # weight of eq. (8) in the STOMP state cost
+  state_cost_samples: volume # where eq. (8) reads the map per link sphere: volume (the largest
+                             # cost over the sphere, the map grey-dilated by each radius, so
+                             # the links' surface keeps out of the human region) | centres (the
+                             # sphere centres on the link axes only)
   obstacle_weight: 50.0      # static-obstacle clearance penalty (per point, per margin^2)
   clearance_margin: 0.02     # m beyond each sample sphere that the penalty asks for
   joint_limit_weight: 1000.0

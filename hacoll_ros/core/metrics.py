@@ -229,7 +229,7 @@ def sphere_depths(centres: np.ndarray, radii: np.ndarray, occupied: np.ndarray,
 
 def _dense_configurations(traj: TimedTrajectory | np.ndarray, robot, time_step: float,
                           max_move: float) -> tuple[np.ndarray, np.ndarray]:
-    """Configurations along the motion, with no sample point moving > max_move between them."""
+    """Return times and sample points along the motion, none moving > max_move per step."""
     if isinstance(traj, TimedTrajectory):
         end = traj.duration
 

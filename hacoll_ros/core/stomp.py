@@ -321,15 +321,16 @@ STATE_COST_SAMPLES = ('volume', 'centres')
 
 def ball_offsets(radius: float, resolution: float) -> np.ndarray:
     """
-    Voxel offsets (n, 3) whose cube comes closer than ``radius`` to the centre voxel's centre.
+    Voxel offsets (n, 3) of the cubes a sphere of ``radius`` centred in voxel u may reach.
 
-    Offset o is in the ball when ``|max(|o| - 1/2, 0)| * resolution < radius`` (per axis, then
-    the Euclidean norm): the cube of voxel u + o intersects the open sphere of ``radius`` m
-    around voxel u's centre. Always holds (0, 0, 0).
+    Offset o is in the ball when ``|max(|o| - 1, 0)| * resolution < radius`` (per axis, then
+    the Euclidean norm): the distance between the cubes of voxels u and u + o is below the
+    radius, so for a centre anywhere in u's cube (the nearest-voxel lookup does not know where)
+    every voxel the sphere enters is in the ball. Always holds (0, 0, 0).
     """
-    w = int(math.ceil(float(radius) / float(resolution) + 0.5))
+    w = int(math.ceil(float(radius) / float(resolution))) + 1
     o = np.arange(-w, w + 1)
-    g = np.maximum(np.abs(o) - 0.5, 0.0) * float(resolution)
+    g = np.maximum(np.abs(o) - 1.0, 0.0) * float(resolution)
     d2 = g[:, None, None] ** 2 + g[None, :, None] ** 2 + g[None, None, :] ** 2
     idx = np.argwhere(d2 < float(radius) ** 2) - w
     if not len(idx):
@@ -340,7 +341,7 @@ def ball_offsets(radius: float, resolution: float) -> np.ndarray:
 def dilate_max(values: np.ndarray, radii: Sequence[float], resolution: float,
                outside: float) -> list[np.ndarray]:
     """
-    The largest value within each radius of every voxel: one grey dilation per radius.
+    Return the largest value within each radius of every voxel (a grey dilation per radius).
 
     Parameters
     ----------
@@ -399,9 +400,11 @@ class RobotMapCost:
     * ``volume`` (default): the largest cost over the sphere's volume, i.e. the cost map
       grey-dilated by a ball of radius r (:func:`dilate_max`, one dilated map per distinct
       radius, computed once per map) read at the nearest voxel of p. The ball holds every voxel
-      whose cube comes within r of the voxel centre (:func:`ball_offsets`), so a sphere whose
-      volume reaches into the human region pays for it although its centre is outside. Same
-      lookup cost per sphere as ``centres``.
+      that a sphere centred anywhere in p's voxel can enter (:func:`ball_offsets`; so it is
+      conservative by up to a voxel diagonal), so a sphere whose volume reaches into the
+      human region pays for it although its centre is outside, and a waypoint whose spheres
+      all read the map's free cost keeps the robot's volume out. Same lookup cost per sphere
+      as ``centres``.
     * ``centres``: the cost at the centre only (the model of the paper's eq. 8 on the link
       axes; the arm's surface may sweep into the region while every centre stays out).
 

@@ -9,7 +9,8 @@ from hacoll_ros.core.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.grid import VoxelGrid
 from hacoll_ros.core.metrics import (evaluate, metric_configurations, penetration_share,
-                                     state_costs, trajcost, trajlen)
+                                     sphere_depths, state_costs, trajcost, trajlen,
+                                     volume_intrusion)
 from hacoll_ros.core.robot_model import RobotModel
 from hacoll_ros.core.timing import time_parameterize
 
@@ -83,3 +84,84 @@ def test_metric_configurations_inputs():
         metric_configurations(wp, 1)
     with pytest.raises(ConfigError):
         metric_configurations(np.zeros(6), 30)
+
+
+# -- robot-volume intrusion ------------------------------------------------------------------
+BOX_GRID = VoxelGrid([0.0, 0.0, 0.0], 0.1, (10, 10, 10))
+
+
+def _box_occupied():
+    occ = np.zeros(BOX_GRID.shape, bool)
+    occ[5:8, 3:7, 3:7] = True        # the box x in [0.5, 0.8], y and z in [0.3, 0.7] m
+    return occ
+
+
+@pytest.mark.parametrize('centre, radius, depth', [
+    ((0.42, 0.5, 0.5), 0.10, 0.02),                          # 8 cm before the x = 0.5 face
+    ((0.45, 0.25, 0.5), 0.10, 0.1 - math.hypot(0.05, 0.05)),  # beside the edge x=0.5, y=0.3
+    ((0.45, 0.25, 0.25), 0.10, 0.1 - math.sqrt(3) * 0.05),   # beside the corner
+    ((0.55, 0.5, 0.5), 0.10, 0.15),     # centre 5 cm inside: the radius plus 5 cm
+    ((0.65, 0.5, 0.5), 0.02, 0.17),     # centre 15 cm deep (farther than the reach of r)
+    ((0.40, 0.5, 0.5), 0.10, 0.0),      # touching the face: no intrusion
+    ((0.30, 0.5, 0.5), 0.10, 0.0),      # 20 cm away
+    ((-0.5, 0.5, 0.5), 0.30, 0.0),      # outside the grid
+])
+def test_sphere_depth_into_an_occupied_box_by_hand(centre, radius, depth):
+    got = sphere_depths(np.array([centre]), np.array([radius]), _box_occupied(), BOX_GRID)
+    if centre[0] == 0.65:
+        # the nearest free voxel is 15 cm away, beyond ceil(0.02 / 0.1) = 1 voxel of reach:
+        # the documented lower bound r + reach (0.02 + 0.1)
+        assert got[0] == pytest.approx(0.12)
+    else:
+        assert got[0] == pytest.approx(depth, abs=1e-12)
+
+
+def test_sphere_depth_at_the_grid_border_counts_outside_as_free():
+    occ = np.zeros(BOX_GRID.shape, bool)
+    occ[9, :, :] = True                  # the last slab, x in [0.9, 1.0]
+    got = sphere_depths(np.array([[0.97, 0.5, 0.5], [0.85, 0.5, 0.5]]),
+                        np.array([0.01, 0.1]), occ, BOX_GRID)
+    np.testing.assert_allclose(got, [0.01 + 0.03, 0.05], atol=1e-12)
+    with pytest.raises(ConfigError):
+        sphere_depths(np.array([[0.5, 0.5, np.nan]]), np.array([0.1]), occ, BOX_GRID)
+
+
+def _box_distance(p, lo, hi):
+    out = np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0), axis=-1)
+    inside = np.all((p >= lo) & (p <= hi), axis=-1)
+    depth_in = np.min(np.minimum(p - lo, hi - p), axis=-1)
+    return np.where(inside, -depth_in, out)
+
+
+def test_volume_intrusion_of_a_timed_motion_against_brute_force(robot):
+    traj = time_parameterize(_pan(-0.5, 1.5))
+    grid = VoxelGrid([-1.2, -1.2, -0.425], 0.05, (48, 48, 36))
+    H = np.zeros(grid.shape, int)
+    # a box under the tool's path (tool0 sweeps a circle at z = 0.15 m): x and y in
+    # [0.2, 0.45], z in [-0.025, 0.125]; the last sphere (r = 4.5 cm) enters it by 2 cm
+    lo, hi = np.array([0.2, 0.2, -0.025]), np.array([0.45, 0.45, 0.125])
+    i0 = np.round((lo - grid.origin) / grid.resolution).astype(int)
+    i1 = np.round((hi - grid.origin) / grid.resolution).astype(int)
+    H[i0[0]:i1[0], i0[1]:i1[1], i0[2]:i1[2]] = 1
+    H[0, 0, 0] = 7                        # far away
+    vi = volume_intrusion(traj, robot, H, grid)
+    t = np.linspace(0.0, traj.duration, 4001)
+    pts = robot.sample_points(traj.sample(t)[0])
+    depth = np.maximum(robot.point_radii - _box_distance(pts, lo, hi), 0.0)
+    assert depth.max() > 0.015                # the case is not trivial
+    assert vi.depth == pytest.approx(depth.max(), abs=2e-3)
+    assert vi.fraction == pytest.approx(np.mean(depth.max(axis=1) > 1e-9), abs=0.02)
+    assert vi.samples >= traj.duration / 0.01
+    assert 0.0 <= vi.time_of_max <= traj.duration and 0 <= vi.point_of_max < robot.num_points
+    # the centres alone (radius 0) intrude less: the volume is what the metric measures
+    centre_depth = np.maximum(-_box_distance(pts, lo, hi), 0.0).max()
+    assert centre_depth < vi.depth
+    # a count threshold above the box's counts: nothing intrudes
+    none = volume_intrusion(traj, robot, H, grid, min_count=2)
+    assert none.depth == 0.0 and none.fraction == 0.0 and none.point_of_max == -1
+    # plain waypoints are interpolated linearly
+    assert volume_intrusion(_pan(-0.5, 1.5), robot, H, grid).depth == pytest.approx(
+        depth.max(), abs=5e-3)
+    for bad in ({'min_count': 0}, {'min_count': 1.5}, {'time_step': 0.0}):
+        with pytest.raises(ConfigError):
+            volume_intrusion(traj, robot, H, grid, **bad)

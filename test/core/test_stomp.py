@@ -11,7 +11,7 @@ from hacoll_ros.core.grid import VoxelGrid
 from hacoll_ros.core.robot_model import RobotModel
 from hacoll_ros.core.stomp import (
     JointLimitCost, RobotMapCost, Stomp, StompOptions, VelocityCost, VoxelLookup,
-    acceleration_matrix, control_cost, straight_line, sum_costs)
+    acceleration_matrix, ball_offsets, control_cost, dilate_max, straight_line, sum_costs)
 
 W = 30
 
@@ -181,12 +181,72 @@ def test_robot_map_cost_is_eq8():
     grid = VoxelGrid([-1.0, -1.0, -0.2], 0.05, (40, 40, 30))
     values = np.random.default_rng(2).uniform(0.0, 1.0, grid.shape)
     cmap = CostMap(grid, values)
-    term = RobotMapCost(robot, cmap)
+    term = RobotMapCost(robot, cmap, samples='centres')
     q = np.random.default_rng(3).uniform(-2, 2, (4, 7, 6))
     expected = cmap.query(robot.sample_points(q)).sum(axis=-1)
     np.testing.assert_allclose(term(q), expected)
     # with an obstacle distance field: penalty only where a sphere is within the margin
-    far = RobotMapCost(robot, cmap, obstacle_distance=np.full(grid.shape, 5.0))
+    far = RobotMapCost(robot, cmap, obstacle_distance=np.full(grid.shape, 5.0),
+                       samples='centres')
     np.testing.assert_allclose(far(q), expected)
-    near = RobotMapCost(robot, cmap, obstacle_distance=np.full(grid.shape, -0.1))
+    near = RobotMapCost(robot, cmap, obstacle_distance=np.full(grid.shape, -0.1),
+                        samples='centres')
     assert np.all(near(q) > expected + 1.0)
+    with pytest.raises(ConfigError, match='state cost samples'):
+        RobotMapCost(robot, cmap, samples='surface')
+
+
+def test_ball_offsets_hold_every_voxel_a_sphere_in_the_centre_voxel_can_reach():
+    res = 0.1
+    # r = 0.05: only the 27 neighbours (cube gap 0 along each axis) can be reached
+    assert len(ball_offsets(0.05, res)) == 27
+    # r = 0.15: two voxels along an axis (gap 0.1 < 0.15), (2, 1, 0) too (gap 0.1), (2, 2, 0)
+    # (gap 0.141 < 0.15) and (2, 2, 1); not (2, 2, 2) (gap 0.173) nor (3, 0, 0) (gap 0.2)
+    off = {tuple(o) for o in ball_offsets(0.15, res).tolist()}
+    assert {(2, 0, 0), (2, 1, 1), (2, 2, 0), (2, 2, 1), (0, 0, 0)} <= off
+    assert (2, 2, 2) not in off and (3, 0, 0) not in off
+    # brute force: centres sampled in voxel 0's cube, spheres of r = 0.15 m
+    rng = np.random.default_rng(5)
+    c = rng.uniform(0.0, res, (4000, 3))
+    reached = set()
+    for o in np.argwhere(np.ones((7, 7, 7))) - 3:
+        lo = o * res
+        gap = np.maximum(np.maximum(lo - c, c - (lo + res)), 0.0)
+        if np.any(np.linalg.norm(gap, axis=1) < 0.15):
+            reached.add(tuple(o.tolist()))
+    assert reached <= off
+
+
+def test_dilate_max_is_the_largest_value_in_each_ball():
+    rng = np.random.default_rng(6)
+    values = rng.uniform(0.0, 1.0, (9, 8, 7))
+    out = dilate_max(values, [0.12, 0.05], 0.05, outside=0.5)
+    for r, got in zip((0.12, 0.05), out):
+        off = ball_offsets(r, 0.05)
+        for ijk in [(0, 0, 0), (4, 4, 3), (8, 7, 6), (2, 5, 1)]:
+            nb = np.asarray(ijk) + off
+            ok = np.all((nb >= 0) & (nb < values.shape), axis=1)
+            vals = list(values[tuple(nb[ok].T)]) + ([0.5] if not ok.all() else [])
+            assert got[ijk] == pytest.approx(max(vals))
+
+
+def test_volume_samples_charge_a_sphere_whose_surface_reaches_a_costly_voxel():
+    robot = RobotModel.from_name('ur5e')
+    grid = VoxelGrid([-1.0, -1.0, -0.2], 0.025, (80, 80, 60))
+    q = np.array([[0.3, -1.31, 2.28, -2.54, -1.5708, 0.0]])
+    pts = robot.sample_points(q)[0]
+    tip, r = pts[-1], robot.point_radii[-1]
+    # one costly voxel just beside the last sphere, outside its centre's voxel
+    ijk, _ = grid.index(tip + np.array([r - 0.005, 0.0, 0.0]))
+    centre_ijk, _ = grid.index(tip)
+    assert tuple(ijk) != tuple(centre_ijk)
+    values = np.zeros(grid.shape)
+    values[tuple(ijk)] = 1.0
+    cmap = CostMap(grid, values, outside=0.0)
+    assert RobotMapCost(robot, cmap, samples='centres')(q[None])[0, 0] == 0.0
+    assert RobotMapCost(robot, cmap, samples='volume')(q[None])[0, 0] >= 1.0
+    # a voxel far from every sphere costs nothing in either mode
+    values = np.zeros(grid.shape)
+    values[0, 0, 0] = 1.0
+    cmap = CostMap(grid, values, outside=0.0)
+    assert RobotMapCost(robot, cmap)(q[None])[0, 0] == 0.0
