@@ -11,6 +11,13 @@ evaluation:
   map_mode: points           # eq. (1): every body-model sample point counts
   occupied_min_count: 1      # H >= this is the human region of the sdf (eq. 3)
   metric_waypoints: 30       # trajcost / trajlen / penetration instants, evenly spaced in time
+  # Robot-volume intrusion: the largest depth (m) by which a robot sample sphere (with its
+  # radius) enters the voxels with H >= intrusion_min_count (1: every voxel with H > 0; the
+  # voxels are cubes, so the region's boundary lies half a voxel from its outermost centres),
+  # over the executed motion sampled every intrusion_time_step s or finer (no sample point
+  # moving more than half a voxel between samples); plus the share of intruding time samples.
+  intrusion_min_count: 1
+  intrusion_time_step: 0.01
   # Simulated task success: each held-out trial is replayed against each executed trajectory,
   # the robot starting its motion at these offsets into the human trial (fractions of the
   # trial's duration; the same offsets for every method and planner run) ...

@@ -15,7 +15,11 @@ For each bundled threading task (``short``, ``long``):
    every method.
 3. **Metrics** of each trajectory (:mod:`hacoll_ros.core.metrics`): trajcost (eq. 9) in the
    ``occ_sdf`` map over 30 waypoints evenly spaced in time, trajlen (eq. 10), execution time,
-   penetration share (robot sample points in voxels with H > 0 over those waypoints).
+   penetration share (robot sample points in voxels with H > 0 over those waypoints), and the
+   robot-volume intrusion (:func:`hacoll_ros.core.metrics.volume_intrusion`): over the executed
+   motion sampled every ``intrusion_time_step`` s (or finer), the largest depth (m) by which a
+   sample sphere with its radius enters the voxels with H >= ``intrusion_min_count`` and the
+   share of time samples with some intrusion.
 4. **Simulated task success.** Every held-out human trial is replayed in time
    (:mod:`hacoll_ros.evaluation.human_replay`) against every executed trajectory, with the
    robot starting at several offsets into the human trial: the fixed ``start_fractions`` of the
@@ -96,6 +100,10 @@ class EvaluationOptions:
         H >= this count is the human-occupied region of the sdf (eq. 3).
     metric_waypoints
         Waypoints evenly spaced in time for trajcost, trajlen and penetration (the paper: 30).
+    intrusion_min_count
+        H at which a voxel counts for the robot-volume intrusion (1: every voxel with H > 0).
+    intrusion_time_step
+        Largest sampling step (s) of the executed motion for the robot-volume intrusion.
     start_fractions
         Robot start offsets into each held-out human trial, fractions of its duration in [0, 1).
     random_starts
@@ -129,6 +137,8 @@ class EvaluationOptions:
     map_mode: str = 'points'
     occupied_min_count: int = 1
     metric_waypoints: int = 30
+    intrusion_min_count: int = 1
+    intrusion_time_step: float = 0.01
     start_fractions: tuple[float, ...] = (0.2, 0.35, 0.5)
     random_starts: int = 2
     random_start_range: tuple[float, float] = (0.1, 0.6)
@@ -150,7 +160,8 @@ class EvaluationOptions:
             raise ConfigError(f'methods must be distinct names of {METHODS}, got {self.methods!r}')
         object.__setattr__(self, 'methods', tuple(m for m in METHODS if m in methods))
         for name, low in (('trials', 1), ('holdout', 1), ('metric_waypoints', 2),
-                          ('occupied_min_count', 1), ('random_starts', 0)):
+                          ('occupied_min_count', 1), ('random_starts', 0),
+                          ('intrusion_min_count', 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or int(v) < low:
                 raise ConfigError(f'{name} must be an integer >= {low}, got {v!r}')
@@ -158,6 +169,11 @@ class EvaluationOptions:
         if isinstance(self.seed, bool) or int(self.seed) != self.seed or int(self.seed) < 0:
             raise ConfigError(f'seed must be an integer >= 0, got {self.seed!r}')
         object.__setattr__(self, 'seed', int(self.seed))
+        its = self.intrusion_time_step
+        if isinstance(its, bool) or not (isinstance(its, (int, float)) and np.isfinite(its)
+                                         and 0.0 < its <= 1.0):
+            raise ConfigError(f'intrusion_time_step must be in (0, 1] s, got {its!r}')
+        object.__setattr__(self, 'intrusion_time_step', float(its))
         fr = _tuple(self.start_fractions)
         if any(not (np.isfinite(f) and 0.0 <= f < 1.0) for f in fr):
             raise ConfigError(f'start_fractions must be in [0, 1), got {self.start_fractions!r}')
@@ -257,7 +273,9 @@ class PlanRun:
     One planner run of one method.
 
     ``trajcost`` is eq. (9) in the task's occ_sdf map, ``penetration`` the share of robot sample
-    points in voxels with H > 0, both over ``ee_path``'s instants (evenly spaced in time).
+    points in voxels with H > 0, both over ``ee_path``'s instants (evenly spaced in time);
+    ``intrusion`` the robot-volume intrusion depth (m) over the densely sampled motion and
+    ``intrusion_share`` the share of its time samples with some sphere intruding.
     """
 
     task: str
@@ -271,6 +289,8 @@ class PlanRun:
     exec_time: float
     plan_time: float
     penetration: float
+    intrusion: float = float('nan')
+    intrusion_share: float = float('nan')
     guess: str = ''
     fallback: bool = False
     configurations: np.ndarray | None = field(default=None, repr=False)   # (W, dof) rad
@@ -288,7 +308,9 @@ class PlanRun:
                'seed': list(self.seed), 'status': self.status, 'reason': self.reason,
                'trajcost': _num(self.trajcost), 'trajlen': _num(self.trajlen),
                'exec_time': _num(self.exec_time), 'plan_time': _num(self.plan_time),
-               'penetration': _num(self.penetration), 'guess': self.guess,
+               'penetration': _num(self.penetration),
+               'intrusion': _num(self.intrusion), 'intrusion_share': _num(self.intrusion_share),
+               'guess': self.guess,
                'fallback': self.fallback}
         if self.configurations is not None:
             out['configurations'] = np.round(self.configurations, 6).tolist()
@@ -329,7 +351,9 @@ class MethodSummary:
     ``success_all`` the unblocked share of all attempts; ``overlaps`` the attempts in which the
     bodies interpenetrate (distance < 0, a subset of ``blocked``); ``min_distance`` the smallest
     robot-human distance of any attempt and ``min_distance_mean`` the mean of the per-attempt
-    minima (metres).
+    minima (metres); ``intrusion`` and ``intrusion_share`` the runs' robot-volume intrusion
+    depth (m) and share of intruding time samples, ``intrusion_max`` the deepest of any run and
+    ``intrusion_runs`` the runs with any intrusion.
     """
 
     method: str
@@ -348,6 +372,10 @@ class MethodSummary:
     success_all: float
     min_distance: float
     min_distance_mean: float
+    intrusion: Stat = field(default_factory=lambda: Stat.of([]))
+    intrusion_share: Stat = field(default_factory=lambda: Stat.of([]))
+    intrusion_max: float = float('nan')
+    intrusion_runs: int = 0
 
     def to_dict(self) -> dict:
         """JSON-friendly mapping."""
@@ -541,6 +569,7 @@ def _summarize(method: str, runs: Sequence[PlanRun], attempts: Sequence[ReplayAt
             per_trial.append(1.0 - sum(a.blocked for a in mine) / len(mine))
     dists = [a.min_distance for a in attempts]
     finite = [d for d in dists if np.isfinite(d)]
+    depths = [r.intrusion for r in ok if np.isfinite(r.intrusion)]
     return MethodSummary(
         method=method, plans=len(runs), plans_failed=len(runs) - len(ok),
         fallbacks=sum(r.fallback for r in ok),
@@ -554,7 +583,10 @@ def _summarize(method: str, runs: Sequence[PlanRun], attempts: Sequence[ReplayAt
         success_all=(1.0 - sum(a.blocked for a in attempts) / len(attempts)
                      if attempts else float('nan')),
         min_distance=float(min(dists)) if dists else float('nan'),
-        min_distance_mean=float(np.mean(finite)) if finite else float('nan'))
+        min_distance_mean=float(np.mean(finite)) if finite else float('nan'),
+        intrusion=Stat.of(depths), intrusion_share=Stat.of([r.intrusion_share for r in ok]),
+        intrusion_max=float(max(depths)) if depths else float('nan'),
+        intrusion_runs=int(sum(d > 0 for d in depths)))
 
 
 def run_evaluation(options: EvaluationOptions | None = None,
@@ -646,6 +678,9 @@ def run_evaluation(options: EvaluationOptions | None = None,
                 if res.success:
                     traj = res.trajectory
                     q = metrics.metric_configurations(traj, opts.metric_waypoints)
+                    vi = metrics.volume_intrusion(traj, robot, H, scene.grid,
+                                                  opts.intrusion_min_count,
+                                                  opts.intrusion_time_step)
                     run = PlanRun(
                         task, method, k, seed, res.status, res.reason,
                         trajcost=metrics.trajcost(traj, robot, occ_sdf_map,
@@ -654,7 +689,8 @@ def run_evaluation(options: EvaluationOptions | None = None,
                         exec_time=float(traj.duration), plan_time=float(res.plan_time),
                         penetration=metrics.penetration_share(traj, robot, H, scene.grid,
                                                               opts.metric_waypoints),
-                        guess=res.guess, fallback=bool(res.fallback), configurations=q,
+                        intrusion=vi.depth, intrusion_share=vi.fraction, guess=res.guess,
+                        fallback=bool(res.fallback), configurations=q,
                         ee_path=robot.ee_position(q), trajectory=traj)
                 else:
                     _LOG.warning('%s %s trial %d: planning %s: %s', task, method, k,

@@ -123,6 +123,15 @@ def _pair(task: TaskResult, metric: str, hi: str, lo: str) -> dict:
             'p_value': None if not math.isfinite(p) else p, 'holds': holds}
 
 
+def _intrusion(summary: MethodSummary) -> str:
+    """Deepest robot-volume intrusion (cm), then mean over runs (cm) and time share (%)."""
+    s = summary.intrusion
+    if not s.n:
+        return 'n/a'
+    return (f'max {_f(100.0 * summary.intrusion_max, 2)} (mean {_f(100.0 * s.mean, 2)}; '
+            f'{_f(100.0 * summary.intrusion_share.mean, 2)} % of time)')
+
+
 def _pen(task: TaskResult, m: str) -> str:
     s = task.methods[m].penetration
     return f'{100 * s.mean:.2f} %' if s.n else 'n/a'
@@ -371,7 +380,9 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
     head = ['Method'] + [f'Execution time ({t}) [s]' for t in tasks] + \
         [f'Task success ({t}) [%]' for t in tasks] + \
         [f'trajcost ({t})' for t in tasks] + [f'trajlen ({t}) [m]' for t in tasks] + \
-        [f'Penetration ({t}) [%]' for t in tasks] + [f'Min. distance ({t}) [m]' for t in tasks]
+        [f'Penetration ({t}) [%]' for t in tasks] + \
+        [f'Volume intrusion ({t}) [cm]' for t in tasks] + \
+        [f'Min. distance ({t}) [m]' for t in tasks]
     L += ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
     for m in methods:
         row = [METHOD_LABELS[m]]
@@ -381,14 +392,20 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
         row += [_pm(s.trajcost, 2) for s in S]
         row += [_pm(s.trajlen) for s in S]
         row += [_pm(s.penetration, 2, 100.0) for s in S]
+        row += [_intrusion(s) for s in S]
         row += [_f(s.min_distance) for s in S]
         L.append('| ' + ' | '.join(row) + ' |')
     L += ['', 'Mean ± sample std. Execution time, trajcost (eq. 9, in the task\'s Occ+SDF map, '
           f'{opts.metric_waypoints} waypoints evenly spaced in time), trajlen (eq. 10) and '
           'penetration (share of robot sample points in voxels with H > 0 over those waypoints) '
-          f'are over the {opts.trials} planner runs; task success is over the held-out human '
-          'trials (each trial\'s share of unblocked attempts, the std across trials as the '
-          'paper\'s is across subjects); min. distance is the smallest robot-human surface '
+          f'are over the {opts.trials} planner runs; volume intrusion is the largest depth by '
+          'which a robot sample sphere (with its radius) enters the voxels with H >= '
+          f'{opts.intrusion_min_count} over the executed motion sampled every '
+          f'{1000 * opts.intrusion_time_step:g} ms or finer: the deepest run, then the mean '
+          'over runs and the mean share of intruding time samples; task success is over the '
+          'held-out human trials (each trial\'s share of unblocked attempts, the std across '
+          'trials as the paper\'s is across subjects); min. distance is the smallest '
+          'robot-human surface '
           'distance over all attempts (negative: the bodies overlap).', '']
     L += ['Paper (Table I, real subjects): execution time '
           + ', '.join(f'{SHORT[m]} {PAPER["exec_time"][m]} s' for m in methods) + '; success '
@@ -416,7 +433,8 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
               + '; '.join(f'{n.split("/")[-1]}: ' + ', '.join(f'{o:.2f}' for o in offs) + ' s'
                           for n, offs in tr.start_offsets.items()) + '.', '']
         head = ['Method', 'trajcost', 'trajlen [m]', 'exec. time [s]', 'penetration [%]',
-                'success [%]', 'blocked / attempts', 'overlaps', 'min. dist. [m]',
+                'volume intrusion [cm]', 'intruding runs', 'success [%]', 'blocked / attempts',
+                'overlaps', 'min. dist. [m]',
                 'mean min. dist. [m]',
                 'plan time [s]', 'failed plans', 'STOMP fallbacks']
         L += ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
@@ -424,7 +442,8 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
             s = tr.methods[m]
             L.append('| ' + ' | '.join([
                 METHOD_LABELS[m], _pm(s.trajcost, 2), _pm(s.trajlen), _pm(s.exec_time),
-                _pm(s.penetration, 2, 100.0), _pm(s.success, 2, 100.0),
+                _pm(s.penetration, 2, 100.0), _intrusion(s),
+                f'{s.intrusion_runs} / {s.intrusion.n}', _pm(s.success, 2, 100.0),
                 f'{s.blocked} / {s.attempts}', str(s.overlaps), _f(s.min_distance),
                 _f(s.min_distance_mean),
                 _pm(s.plan_time, 3), str(s.plans_failed), str(s.fallbacks)]) + ' |')

@@ -52,11 +52,13 @@ def test_evaluate_writes_results_and_figures(run_dir):
     task = data['tasks']['short']
     assert task['heldout_trials'] == [3] and task['train_trials'] == [0, 1, 2]
     assert len(task['runs']) == 6
+    assert all(r['intrusion'] >= 0.0 for r in task['runs'])
     assert len(task['attempts']) == 6 * 2
     assert len(data['orderings']) == 4
     md = (out / 'results.md').read_text()
     for label in ('Baseline (RRT)', 'STOMP Occ', 'STOMP Occ and SDF', 'trajcost RRT > Occ > '
-                  'Occ+SDF', 'trajlen RRT < Occ < Occ+SDF', 'Protocol'):
+                  'Occ+SDF', 'trajlen RRT < Occ < Occ+SDF', 'Protocol',
+                  'Volume intrusion (short) [cm]', 'volume intrusion [cm]'):
         assert label in md
     for c in data['orderings']:
         assert f'| {c["task"]} | {c["ordering"]} |' in md

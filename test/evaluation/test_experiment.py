@@ -117,6 +117,36 @@ def test_run_metrics_recomputed_from_the_layers(result, robot):
         np.testing.assert_allclose(traj.positions[-1], Scene.load().tasks['a_to_b'].goal)
 
 
+def test_volume_intrusion_of_each_run_and_its_summary(result, robot):
+    from hacoll_ros.core.metrics import sphere_depths
+    res, _ = result
+    tr = res.tasks['short']
+    grid = tr.layers.grid
+    occupied = tr.counts > 0
+    for run in tr.runs:
+        traj = run.trajectory
+        # the executed motion at 2 ms (finer than the metric's 10 ms), by plain sampling
+        t = np.linspace(0.0, traj.duration, int(traj.duration / 0.002) + 2)
+        pts = robot.sample_points(traj.sample(t)[0])
+        depth = sphere_depths(pts, robot.point_radii, occupied, grid).max(axis=1)
+        assert run.intrusion == pytest.approx(depth.max(), abs=1e-3)
+        assert run.intrusion_share == pytest.approx(np.mean(depth > 1e-9), abs=0.03)
+    rrt = [r for r in tr.runs if r.method == 'rrt']
+    assert all(r.intrusion > 0.05 for r in rrt)     # the straight line crosses the person
+    for m in METHODS:
+        s = tr.methods[m]
+        depths = [r.intrusion for r in tr.runs_of(m)]
+        assert s.intrusion.mean == pytest.approx(np.mean(depths))
+        assert s.intrusion_max == max(depths)
+        assert s.intrusion_runs == sum(d > 0 for d in depths)
+        assert s.intrusion_share.mean == pytest.approx(
+            np.mean([r.intrusion_share for r in tr.runs_of(m)]))
+    data = res.to_dict()['tasks']['short']
+    assert data['runs'][0]['intrusion'] == pytest.approx(tr.runs[0].intrusion)
+    assert data['methods']['rrt']['intrusion_max'] == pytest.approx(
+        tr.methods['rrt'].intrusion_max)
+
+
 def test_same_seed_for_run_k_of_every_method(result):
     res, _ = result
     by = {}
@@ -223,7 +253,9 @@ def test_stat_of_skips_nan_and_handles_small_samples():
                                  {'random_start_range': (0.5, 0.2)},
                                  {'start_fractions': (), 'random_starts': 0},
                                  {'map_mode': 'sometimes'}, {'seed': -1},
-                                 {'replay': {'clearance': -1}}])
+                                 {'replay': {'clearance': -1}},
+                                 {'intrusion_min_count': 0}, {'intrusion_time_step': 0.0},
+                                 {'intrusion_time_step': 'fast'}])
 def test_options_refuse_bad_values(bad):
     with pytest.raises(ConfigError):
         EvaluationOptions(**bad)
