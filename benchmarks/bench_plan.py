@@ -11,6 +11,12 @@ per configuration, then ``CostMap.query`` - instead of the batched numpy FK of
 ``RobotModel.sample_points_xyz``; the script prints the speed-up of the batched STOMP. Target on
 a 2-core machine: median occ_sdf plan <= 30 ms.
 
+Eq. (8) over the robot's volume against its axis, in the same run: the occ and occ_sdf plans of
+the same seeds, alternating ``state_cost_samples: volume`` and ``centres`` (the old sampling at
+the sphere centres), with the median plan time, the time to prepare a map (the grey dilations
+of the volume sampling) and the robot-volume intrusion into the voxels with H > 0
+(:func:`hacoll_ros.core.metrics.volume_intrusion`).
+
 Map: ``--map MAP.npz`` (``hacoll build-map``), else a synthetic person working at the scene's two
 work centres (the same counts as test/core/test_planner.py).
 
@@ -20,11 +26,13 @@ Run: ``python benchmarks/bench_plan.py [--map MAP.npz] [--seeds 15]``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import numpy as np
 
 from hacoll_ros.core.cost_layers import build_cost_layers
+from hacoll_ros.core.metrics import volume_intrusion
 from hacoll_ros.core.planner import Planner, PlannerOptions
 from hacoll_ros.core.scene import Scene, default_config_dir
 from hacoll_ros.core.stomp import (JointLimitCost, Stomp, VelocityCost, straight_line,
@@ -79,6 +87,35 @@ def load_task(map_path: str | None, config: str):
     return scene, H, source, layers, options, Planner.from_scene(scene, options)
 
 
+def compare_samples(scene, H, layers, options, seeds: int) -> None:
+    """Print plan time, map preparation time and volume intrusion: volume against centres."""
+    task = scene.tasks['a_to_b']
+    planners = {s: Planner.from_scene(scene, dataclasses.replace(options, state_cost_samples=s))
+                for s in ('volume', 'centres')}
+    for method in ('occ', 'occ_sdf'):
+        rows = {s: [] for s in planners}
+        prep = {}
+        for s, p in planners.items():
+            t0 = time.perf_counter()
+            p.prepare(layers, method)
+            prep[s] = time.perf_counter() - t0
+            p.plan(task.start, task.goal, method=method, cost_map=layers, rng=999)  # warm
+        for seed in range(seeds):
+            for s, p in planners.items():        # alternate: the same load for both
+                r = p.plan(task.start, task.goal, method=method, cost_map=layers, rng=seed)
+                vi = volume_intrusion(r.trajectory, p.robot, H, scene.grid)
+                rows[s].append((r.plan_time * 1e3, vi.depth, vi.fraction, r.trajcost,
+                                r.trajlen))
+        for s, vals in rows.items():
+            a = np.array(vals)
+            print(f'{method:8s} state_cost_samples={s:8s} plan_time median '
+                  f'{np.median(a[:, 0]):6.1f}'
+                  f' ms | prepare {prep[s] * 1e3:6.1f} ms | volume intrusion max '
+                  f'{100 * a[:, 1].max():5.2f} cm, mean {100 * a[:, 1].mean():5.2f} cm, '
+                  f'{int(np.sum(a[:, 1] > 0))}/{len(a)} runs, {100 * a[:, 2].mean():5.2f} % of '
+                  f'time | trajcost {a[:, 3].mean():7.2f} | trajlen {a[:, 4].mean():.3f} m')
+
+
 def main() -> None:
     """Run the benchmark and print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -127,6 +164,7 @@ def main() -> None:
           f'({rr.iterations} it, cost {rr.cost:.3f}); speed-up x{tr / tb:.1f}')
     verdict = 'meets' if median_occ_sdf <= 30.0 else 'misses'
     print(f'target median occ_sdf plan <= 30 ms: {median_occ_sdf:.1f} ms ({verdict})')
+    compare_samples(scene, H, layers, options, args.seeds)
 
 
 if __name__ == '__main__':
