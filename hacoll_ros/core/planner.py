@@ -65,8 +65,8 @@ from hacoll_ros.core.obstacles import ObstacleSet
 from hacoll_ros.core.robot_model import IkOptions, RobotModel, pose_from_xyz_quat
 from hacoll_ros.core.rrt_baseline import (CollisionChecker, RrtOptions, plan_rrt,
                                           resample_path, seed_ompl)
-from hacoll_ros.core.stomp import (JointLimitCost, RobotMapCost, STATE_COST_SAMPLES, Stomp,
-                                   StompOptions, VelocityCost, straight_line, sum_costs)
+from hacoll_ros.core.stomp import (JointLimitCost, RobotMapCost, Stomp, StompOptions,
+                                   VelocityCost, straight_line, sum_costs)
 from hacoll_ros.core.timing import TimedTrajectory, TimingOptions, time_parameterize
 
 LOG = logging.getLogger(__name__)
@@ -150,6 +150,7 @@ class PlannerOptions:
         if int(self.num_waypoints) < 3:
             raise ConfigError('num_waypoints must be >= 3')
         object.__setattr__(self, 'num_waypoints', int(self.num_waypoints))
+        from hacoll_ros.core.stomp import STATE_COST_SAMPLES
         if self.state_cost_samples not in STATE_COST_SAMPLES:
             raise ConfigError(f'state_cost_samples must be one of {STATE_COST_SAMPLES}, got '
                               f'{self.state_cost_samples!r}')
