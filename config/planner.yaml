@@ -11,6 +11,8 @@ planner:
                              # cost over the sphere, the map grey-dilated by each radius, so
                              # the links' surface keeps out of the human region) | centres (the
                              # sphere centres on the link axes only)
+  state_cost_margin: 0.0125  # m added to each sphere radius with volume (half a 2.5 cm voxel:
+                             # also covers the spheres' sweep between waypoints)
   obstacle_weight: 50.0      # static-obstacle clearance penalty (per point, per margin^2)
   clearance_margin: 0.02     # m beyond each sample sphere that the penalty asks for
   joint_limit_weight: 1000.0

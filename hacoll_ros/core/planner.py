@@ -105,6 +105,9 @@ class PlannerOptions:
         over the sphere's volume, so the links' surface keeps out of the human region) or
         ``centres`` (at the centres on the link axes only); see
         :class:`hacoll_ros.core.stomp.RobotMapCost`.
+    state_cost_margin
+        With ``volume``: metres added to each sphere's radius in eq. (8) (>= 0; the default,
+        half a voxel of the bundled 2.5 cm grid, also covers the sweep between waypoints).
     obstacle_weight
         Weight of the static-obstacle clearance penalty (per point, per squared margin).
     clearance_margin
@@ -130,6 +133,7 @@ class PlannerOptions:
     rrt_guesses: int = 2
     map_weight: float = 1.0
     state_cost_samples: str = 'volume'
+    state_cost_margin: float = 0.0125
     obstacle_weight: float = 50.0
     clearance_margin: float = 0.02
     joint_limit_weight: float = 1000.0
@@ -159,7 +163,7 @@ class PlannerOptions:
         if not self.straight_line_guess and int(self.rrt_guesses) == 0:
             raise ConfigError('at least one initial guess is needed')
         for name in ('map_weight', 'obstacle_weight', 'joint_limit_weight', 'velocity_weight',
-                     'joint_limit_margin', 'collision_margin'):
+                     'joint_limit_margin', 'collision_margin', 'state_cost_margin'):
             v = float(getattr(self, name))
             if not (np.isfinite(v) and v >= 0):
                 raise ConfigError(f'{name} must be >= 0, got {getattr(self, name)!r}')
@@ -340,7 +344,8 @@ class Planner:
         term = RobotMapCost(self.robot, cost_map, weight=o.map_weight,
                             obstacle_distance=self.obstacle_distance(cost_map.grid),
                             obstacle_weight=o.obstacle_weight, margin=o.clearance_margin,
-                            samples=o.state_cost_samples)
+                            samples=o.state_cost_samples,
+                            volume_margin=o.state_cost_margin)
         self._map_cache = {key: (cost_map, term)}
         return term
 

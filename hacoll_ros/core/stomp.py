@@ -424,15 +424,23 @@ class RobotMapCost:
         Clearance demanded beyond each sample sphere's radius, metres (> 0).
     samples
         ``volume`` or ``centres`` (see above).
+    volume_margin
+        With ``volume``: metres added to every sphere radius of the dilation (>= 0). The cost
+        is read at the waypoints only; a margin keeps the spheres' sweep between neighbouring
+        waypoints and the links' surface in the map's lowest-cost fringe out too.
 
     """
 
     def __init__(self, robot, cost_map: CostMap, weight: float = 1.0,
                  obstacle_distance: np.ndarray | None = None, obstacle_weight: float = 50.0,
-                 margin: float = 0.02, samples: str = 'volume') -> None:
+                 margin: float = 0.02, samples: str = 'volume',
+                 volume_margin: float = 0.0) -> None:
         if samples not in STATE_COST_SAMPLES:
             raise ConfigError(f'state cost samples must be one of {STATE_COST_SAMPLES}, got '
                               f'{samples!r}')
+        if not (np.isfinite(volume_margin) and volume_margin >= 0):
+            raise ConfigError(f'volume margin must be >= 0 m, got {volume_margin!r}')
+        self.volume_margin = float(volume_margin)
         self.robot = robot
         self.cost_map = cost_map
         self.samples = samples
@@ -441,7 +449,8 @@ class RobotMapCost:
         radii = np.asarray(robot.point_radii, dtype=float)
         if samples == 'volume':
             levels, slot = np.unique(radii, return_inverse=True)
-            maps = dilate_max(cost_map.values, levels.tolist(), cost_map.grid.resolution,
+            maps = dilate_max(cost_map.values, (levels + self.volume_margin).tolist(),
+                              cost_map.grid.resolution,
                               cost_map.outside)
             self._cost = np.concatenate([self.lookup.pad(m, cost_map.outside) for m in maps])
             #: offset of each sample point's dilated map in ``_cost``

@@ -245,6 +245,16 @@ def test_volume_samples_charge_a_sphere_whose_surface_reaches_a_costly_voxel():
     cmap = CostMap(grid, values, outside=0.0)
     assert RobotMapCost(robot, cmap, samples='centres')(q[None])[0, 0] == 0.0
     assert RobotMapCost(robot, cmap, samples='volume')(q[None])[0, 0] >= 1.0
+    # a voxel 3 cm beyond the sphere's surface along x: reached only with a margin beyond
+    # the radius (and a voxel diagonal of the conservative ball)
+    values = np.zeros(grid.shape)
+    far_ijk, _ = grid.index(tip + np.array([r + 0.03 + 0.0433, 0.0, 0.0]))
+    values[tuple(far_ijk)] = 1.0
+    cmap = CostMap(grid, values, outside=0.0)
+    assert RobotMapCost(robot, cmap)(q[None])[0, 0] == 0.0
+    assert RobotMapCost(robot, cmap, volume_margin=0.1)(q[None])[0, 0] >= 1.0
+    with pytest.raises(ConfigError, match='volume margin'):
+        RobotMapCost(robot, cmap, volume_margin=-0.1)
     # a voxel far from every sphere costs nothing in either mode
     values = np.zeros(grid.shape)
     values[0, 0, 0] = 1.0

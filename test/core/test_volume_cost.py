@@ -60,6 +60,9 @@ def test_state_cost_samples_option():
         == 'centres'
     with pytest.raises(ConfigError, match='state_cost_samples'):
         PlannerOptions(state_cost_samples='surface')
+    assert opts.state_cost_margin == PlannerOptions().state_cost_margin == 0.0125
+    with pytest.raises(ConfigError, match='state_cost_margin'):
+        PlannerOptions(state_cost_margin=-0.01)
 
 
 @pytest.mark.parametrize('delta', [(0.0, 0.0, 0.0), (0.0, 0.0, 0.1)],
