@@ -357,31 +357,72 @@ def dilate_max(values: np.ndarray, radii: Sequence[float], resolution: float,
     Returns
     -------
     list of numpy.ndarray
-        One array of ``values.shape`` per radius, in the order given. The balls are nested, so
-        each radius only adds its shell of offsets to the previous (smaller) one.
+        One array of ``values.shape`` per radius, in the order given; equal to the maximum over
+        :func:`ball_offsets` of each radius. Computed separably: the ball is the 3x3x3 cube
+        dilated by the voxel-centre ball {q : |q| res < r}, whose slices along z are unions of
+        rectangles, each a separable running maximum (``scipy.ndimage.maximum_filter1d``),
+        so a map costs tens of array passes instead of one per offset.
 
     """
+    from scipy import ndimage
+
     vals = np.asarray(values, dtype=float)
-    order = sorted(range(len(radii)), key=lambda i: float(radii[i]))
-    out: list[np.ndarray | None] = [None] * len(radii)
+    res = float(resolution)
+    out_v = float(outside)
     if not len(radii):
         return []
-    big = ball_offsets(max(float(r) for r in radii), resolution)
-    w = int(np.abs(big).max())
-    padded = np.pad(vals, w, mode='constant', constant_values=float(outside))
-    nx, ny, nz = vals.shape
-    acc = vals.copy()
-    done: set[tuple[int, int, int]] = {(0, 0, 0)}
-    for i in order:
-        for o in ball_offsets(float(radii[i]), resolution):
-            key = (int(o[0]), int(o[1]), int(o[2]))
-            if key in done:
+
+    def run_max(arr: np.ndarray, half: int, axis: int) -> np.ndarray:
+        if half == 0:
+            return arr
+        return ndimage.maximum_filter1d(arr, 2 * half + 1, axis=axis, mode='constant',
+                                        cval=out_v)
+
+    def inside(q2: int, r: float) -> bool:
+        return q2 * res * res < r * r
+
+    cube = vals
+    for axis in range(3):
+        cube = run_max(cube, 1, axis)
+    wz = max(int(math.ceil(float(r) / res)) for r in radii)
+    nz = vals.shape[2]
+    rows: dict[int, np.ndarray] = {}
+    rects: dict[tuple[int, int], np.ndarray] = {}
+
+    def rect(a: int, b: int) -> np.ndarray:
+        """Return the cube-dilated map's max over |ox| <= a, |oy| <= b, padded by wz in z."""
+        if (a, b) not in rects:
+            if a not in rows:
+                rows[a] = run_max(cube, a, 0)
+            rects[(a, b)] = np.pad(run_max(rows[a], b, 1), ((0, 0), (0, 0), (wz, wz)),
+                                   mode='constant', constant_values=out_v)
+        return rects[(a, b)]
+
+    out: list[np.ndarray] = []
+    for r in (float(x) for x in radii):
+        if not inside(0, r):          # r = 0: the voxel itself
+            out.append(vals.copy())
+            continue
+        w = int(math.ceil(r / res))
+        acc = None
+        for dz in range(-w, w + 1):
+            if not inside(dz * dz, r):
                 continue
-            done.add(key)
-            x, y, z = key[0] + w, key[1] + w, key[2] + w
-            np.maximum(acc, padded[x:x + nx, y:y + ny, z:z + nz], out=acc)
-        out[i] = acc.copy()
-    return out  # type: ignore[return-value]
+            spans = []                # (a, b): the largest b with dz^2 + a^2 + b^2 inside
+            for a in range(w + 1):
+                if not inside(dz * dz + a * a, r):
+                    break
+                b = 0
+                while inside(dz * dz + a * a + (b + 1) ** 2, r):
+                    b += 1
+                spans.append((a, b))
+            for k, (a, b) in enumerate(spans):
+                if k + 1 < len(spans) and spans[k + 1][1] == b:
+                    continue          # contained in the next, wider rectangle
+                sl = rect(a, b)[:, :, wz + dz:wz + dz + nz]
+                acc = sl.copy() if acc is None else np.maximum(acc, sl, out=acc)
+        out.append(acc)
+    return out
 
 
 class RobotMapCost:
