@@ -230,6 +230,20 @@ def test_dilate_max_is_the_largest_value_in_each_ball():
             assert got[ijk] == pytest.approx(max(vals))
 
 
+@pytest.mark.parametrize('resolution', [0.025, 0.033, 0.05])
+def test_dilate_max_equals_a_maximum_filter_over_the_ball(resolution):
+    from scipy import ndimage
+    values = np.random.default_rng(7).uniform(0.0, 1.0, (30, 26, 22))
+    radii = [0.0, 0.01, 0.0575, 0.0875, 0.05, 0.1]
+    for r, got in zip(radii, dilate_max(values, radii, resolution, outside=0.3)):
+        off = ball_offsets(r, resolution)
+        w = int(np.abs(off).max())
+        footprint = np.zeros((2 * w + 1,) * 3, dtype=bool)
+        footprint[tuple((off + w).T)] = True
+        want = ndimage.maximum_filter(values, footprint=footprint, mode='constant', cval=0.3)
+        np.testing.assert_array_equal(got, want)
+
+
 def test_volume_samples_charge_a_sphere_whose_surface_reaches_a_costly_voxel():
     robot = RobotModel.from_name('ur5e')
     grid = VoxelGrid([-1.0, -1.0, -0.2], 0.025, (80, 80, 60))
