@@ -28,6 +28,8 @@
   <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-edt-pip</exec_depend>
+  <!-- toppra (time-optimal timing, core/timing.py) has no rosdep key: pip only,
+       from requirements.txt (pip install 'toppra>=0.6,<0.7') -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

@@ -41,6 +41,8 @@ planner:
     max_acceleration: 5.0    # rad/s^2, ur_moveit_config's conservative value
     velocity_scale: 1.0
     acceleration_scale: 1.0
+    method: toppra           # toppra (time-optimal, TOPP-RA) | spline_scaling (the earlier method)
+    num_points: 45           # toppra: the waypoints plus even subdivisions, gaps <= T / 44
   ik:                        # hacoll_ros.core.robot_model.IkOptions
     max_iterations: 200
     restarts: 12

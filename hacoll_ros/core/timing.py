@@ -1,31 +1,54 @@
 """
-Time parameterization of joint-space waypoints within UR velocity and acceleration limits.
+Time parameterization of joint-space waypoints within the joint velocity and acceleration limits.
 
 :func:`time_parameterize` turns waypoints (W, dof) into a :class:`TimedTrajectory`: strictly
-increasing times starting at 0, and at every waypoint the position (unchanged), velocity and
-acceleration of a C2 cubic spline with zero velocity at both ends (clamped spline).
+increasing times starting at 0 and, per point, position, velocity and acceleration, zero velocity
+at both ends. ros2_controllers' JointTrajectoryController interpolates a quintic between points
+given with positions, velocities and accelerations; :meth:`TimedTrajectory.sample` evaluates
+exactly that quintic, and every method here holds the limits over it, not only at the points.
 
-Method (iterative segment scaling, in the spirit of MoveIt's iterative time parameterization):
-initial segment durations come from the velocity limit (``max_j |dq_j| / v_j``); the clamped
-spline through the timed waypoints is checked on a dense grid, and every segment where
-``|v| / v_max`` or ``sqrt(|a| / a_max)`` exceeds 1 is stretched by that ratio, until all
-limits hold (with a final uniform stretch as a guarantee). Each spline piece is a cubic, so the
-quintic interpolation that ros2_controllers' JointTrajectoryController runs between points given
-with positions, velocities and accelerations reproduces it exactly: the limits then hold between
-the points as well, not only at them.
+Methods (``TimingOptions.method``):
+
+``'toppra'`` (default): time-optimal path parameterization by reachability analysis (TOPP-RA,
+    the ``toppra`` library, Pham & Pham 2018) of the cubic spline through the waypoints (chord-
+    length parameter, not-a-knot ends), with the per-joint velocity and acceleration limits,
+    rest to rest. The optimal profile is bang-bang: its joint accelerations jump, which no
+    quintic through pos/vel/acc points reproduces (the controller's quintic overshoots up to
+    ~25 % near a jump). So the profile is sampled at the W waypoints (unchanged) plus even
+    subdivisions of every gap longer than duration / (``num_points`` - 1) - W to
+    W + ``num_points`` - 1 points, about 45-60 for the paper's W = 30 - and the quintic through
+    those samples is checked (accelerations exactly, velocities densely, against limits 0.1 %
+    below the true ones); where it exceeds a limit the acceleration bound of TOPP-RA is lowered at
+    the gridpoints under that stretch by the overshoot (``retime_passes`` rounds); each round's
+    result, uniformly stretched by its remaining worst ratio (v ~ 1/k, a ~ 1/k^2, positions
+    unchanged), is within the limits, and the fastest is kept.
+    Durations are within a few per cent of the unconstrained TOPP-RA optimum
+    (``benchmarks/bench_timing.py``). If TOPP-RA finds no profile (numerically degenerate
+    paths) the ``'spline_scaling'`` result is returned and a warning logged.
+``'spline_scaling'`` (the earlier method, kept for comparison; 1.1-1.4x slower): a clamped
+    cubic spline through the W waypoints in time, segments stretched where ``|v| / v_max`` or
+    ``sqrt(|a| / a_max)`` exceed 1 (in the spirit of MoveIt's iterative time parameterization),
+    then uniformly by the worst remaining ratio. W points, the waypoints themselves; each piece
+    is a cubic, which the controller's quintic reproduces exactly.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+import logging
 import math
 from typing import Sequence
 
 import numpy as np
-from scipy.interpolate import CubicHermiteSpline, CubicSpline
+from scipy.interpolate import CubicSpline
 
 from hacoll_ros.core.errors import ConfigError
+
+LOG = logging.getLogger(__name__)
+
+#: Methods of :func:`time_parameterize`.
+TIMING_METHODS = ('toppra', 'spline_scaling')
 
 
 @dataclass(frozen=True)
@@ -51,6 +74,15 @@ class TimingOptions:
         Local stretching passes before the final uniform stretch.
     local_threshold
         Segments whose limit ratio exceeds this are stretched locally (> 1).
+    method
+        ``'toppra'`` (time-optimal, default) or ``'spline_scaling'`` (the earlier method).
+    num_points
+        ``'toppra'``: at least this many output points (and at least W), evenly spaced in time.
+    grid_points
+        ``'toppra'``: at least this many TOPP-RA gridpoints along the path.
+    retime_passes
+        ``'toppra'``: rounds of lowering the acceleration bound where the controller's quintic
+        through the samples overshoots, before the final uniform stretch.
 
     """
 
@@ -62,8 +94,20 @@ class TimingOptions:
     check_samples: int = 8
     max_passes: int = 30
     local_threshold: float = 1.25
+    method: str = 'toppra'
+    num_points: int = 45
+    grid_points: int = 100
+    retime_passes: int = 3
 
     def __post_init__(self) -> None:
+        if self.method not in TIMING_METHODS:
+            raise ConfigError(f'timing method must be one of {TIMING_METHODS}, got '
+                              f'{self.method!r}')
+        for name, low in (('num_points', 2), ('grid_points', 10), ('retime_passes', 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or int(v) < low:
+                raise ConfigError(f'{name} must be an integer >= {low}, got {v!r}')
+            object.__setattr__(self, name, int(v))
         for name in ('max_velocity', 'max_acceleration'):
             arr = np.atleast_1d(np.asarray(getattr(self, name), dtype=float))
             if arr.ndim != 1 or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
@@ -170,13 +214,14 @@ class TimedTrajectory:
         """
         Positions, velocities, accelerations at times t (s), each (len(t), dof).
 
-        Evaluates the cubic Hermite pieces defined by the points' positions and velocities
-        (identical to the clamped spline the trajectory was built from). Times are clipped to
-        [0, duration].
+        Evaluates the quintic through each pair of neighbouring points' positions, velocities
+        and accelerations: the motion the JointTrajectoryController executes (for the
+        ``'spline_scaling'`` method that is the clamped cubic spline itself). Times are clipped
+        to [0, duration].
         """
         t = np.clip(np.asarray(t, dtype=float), 0.0, self.duration)
-        spline = CubicHermiteSpline(self.times, self.positions, self.velocities, axis=0)
-        return spline(t), spline(t, 1), spline(t, 2)
+        return quintic_sample(self.times, self.positions, self.velocities, self.accelerations,
+                              t)
 
     def evenly_spaced(self, num: int = 30) -> np.ndarray:
         """Positions (num, dof) at ``num`` instants evenly spaced in time, ends included."""
@@ -235,6 +280,231 @@ def _profile_segments(q: np.ndarray, vmax: np.ndarray, amax: np.ndarray) -> np.n
     return du / mean
 
 
+def quintic_sample(times: np.ndarray, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray,
+                   t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Evaluate the piecewise quintic through points with pos/vel/acc at times t (s).
+
+    ``times`` (M,) strictly increasing; ``pos``, ``vel``, ``acc`` (M, dof). On each segment the
+    quintic matching position, velocity and acceleration at both ends (ros2_controllers'
+    JointTrajectoryController's interpolation). Returns positions, velocities and
+    accelerations, each (len(t), dof).
+    """
+    times = np.asarray(times, dtype=float)
+    t = np.asarray(t, dtype=float).reshape(-1)
+    k = np.clip(np.searchsorted(times, t, side='right') - 1, 0, len(times) - 2)
+    T = (times[k + 1] - times[k])[:, None]
+    u = ((t - times[k])[:, None] / T)
+    p0, p1 = pos[k], pos[k + 1]
+    v0, v1 = vel[k] * T, vel[k + 1] * T
+    a0, a1 = acc[k] * T ** 2, acc[k + 1] * T ** 2
+    dp = p1 - p0
+    c3 = 10 * dp - 6 * v0 - 4 * v1 - 1.5 * a0 + 0.5 * a1
+    c4 = -15 * dp + 8 * v0 + 7 * v1 + 1.5 * a0 - a1
+    c5 = 6 * dp - 3 * v0 - 3 * v1 - 0.5 * a0 + 0.5 * a1
+    q = p0 + u * (v0 + u * (0.5 * a0 + u * (c3 + u * (c4 + u * c5))))
+    dq = v0 + u * (a0 + u * (3 * c3 + u * (4 * c4 + u * 5 * c5)))
+    ddq = a0 + u * (6 * c3 + u * (12 * c4 + u * 20 * c5))
+    return q, dq / T, ddq / T ** 2
+
+
+def _segment_ratios(times: np.ndarray, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray,
+                    vmax: np.ndarray, amax: np.ndarray, samples: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Per segment the largest |v| / v_max and |a| / a_max of the quintic, (M-1,) each.
+
+    Accelerations exactly (the quintic's acceleration is a cubic: its ends and the roots of
+    its derivative), velocities at ``samples`` instants per segment and the points.
+    """
+    T = np.diff(times)[:, None]                                       # (S, 1)
+    p0, p1 = pos[:-1], pos[1:]
+    v0, v1 = vel[:-1] * T, vel[1:] * T
+    a0, a1 = acc[:-1] * T ** 2, acc[1:] * T ** 2
+    dp = p1 - p0
+    c3 = 10 * dp - 6 * v0 - 4 * v1 - 1.5 * a0 + 0.5 * a1
+    c4 = -15 * dp + 8 * v0 + 7 * v1 + 1.5 * a0 - a1
+    c5 = 6 * dp - 3 * v0 - 3 * v1 - 0.5 * a0 + 0.5 * a1
+    # acceleration a(u) = a0 + 6 c3 u + 12 c4 u^2 + 20 c5 u^3; a'(u) = 0 where
+    # 60 c5 u^2 + 24 c4 u + 6 c3 = 0
+    qa, qb, qc = 60 * c5, 24 * c4, 6 * c3
+    cand = [np.zeros_like(qa), np.ones_like(qa)]
+    disc = qb ** 2 - 4 * qa * qc
+    sq = np.sqrt(np.maximum(disc, 0.0))
+    with np.errstate(divide='ignore', invalid='ignore'):
+        lin = np.where(np.abs(qb) > 1e-300, -qc / qb, 0.0)
+        for sign in (1.0, -1.0):
+            root = np.where(np.abs(qa) > 1e-12 * (np.abs(qb) + np.abs(qc) + 1e-300),
+                            (-qb + sign * sq) / (2 * qa), lin)
+            cand.append(np.where(disc >= 0, np.clip(np.nan_to_num(root), 0.0, 1.0), 0.0))
+    u = np.stack(cand)                                                # (4, S, dof)
+    a = (a0 + u * (6 * c3 + u * (12 * c4 + u * 20 * c5))) / T ** 2
+    ra = np.max(np.abs(a) / amax, axis=(0, 2))
+    uv = np.linspace(0.0, 1.0, samples)[:, None, None]
+    v = (v0 + uv * (a0 + uv * (3 * c3 + uv * (4 * c4 + uv * 5 * c5)))) / T
+    rv = np.max(np.abs(v) / vmax, axis=(0, 2))
+    return rv, ra
+
+
+_TOPPRA: list = []
+
+#: Relative margin below the limits that the ``'toppra'`` method keeps (sampling slack).
+_MARGIN = 1e-3
+
+
+def _toppra_modules():
+    """Import toppra lazily (its import is slow) and keep its INFO logging quiet."""
+    if not _TOPPRA:
+        import toppra
+        import toppra.algorithm
+        import toppra.constraint
+        logging.getLogger('toppra').setLevel(logging.WARNING)
+
+        class ScaledJointAcceleration(toppra.constraint.JointAccelerationConstraint):
+            """Joint acceleration bounds times ``scale`` (one factor per gridpoint)."""
+
+            def __init__(self, alim: np.ndarray, scale: np.ndarray) -> None:
+                super().__init__(alim)
+                self.scale = np.asarray(scale, dtype=float)
+
+            def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
+                if len(gridpoints) != len(self.scale):
+                    raise ValueError('one scale per gridpoint is needed')
+                # a u + b x <= f g  <=>  (a / f) u + (b / f) x <= g, per gridpoint
+                ps = path(gridpoints, order=1).reshape(-1, path.dof) / self.scale[:, None]
+                pss = path(gridpoints, order=2).reshape(-1, path.dof) / self.scale[:, None]
+                F = np.vstack([np.eye(path.dof), -np.eye(path.dof)])
+                g = np.concatenate([self.alim[:, 1], -self.alim[:, 0]])
+                return toppra.constraint.linear_constraint.canlinear_colloc_to_interpolate(
+                    ps, pss, np.zeros_like(ps), F, g, None, None, gridpoints, identical=True)
+
+        _TOPPRA.append((toppra, ScaledJointAcceleration))
+    return _TOPPRA[0]
+
+
+class ToppraProblem:
+    """
+    TOPP-RA on the cubic spline through ``waypoints`` (W, dof) within the joint limits.
+
+    The path is parameterized by cumulative joint-space chord length (consecutive duplicate
+    waypoints dropped; not-a-knot ends), on ``grid_points`` + 1 gridpoints evenly spaced along
+    it plus the waypoints (``knots``: the gridpoint index of each waypoint). :meth:`solve` runs
+    TOPP-RA rest to rest, optionally with the acceleration bound times ``scale`` (one factor
+    <= 1 per gridpoint). The unscaled result is the reference of
+    ``benchmarks/bench_timing.py``.
+    """
+
+    def __init__(self, waypoints: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
+                 grid_points: int = 100) -> None:
+        ta, scaled_cls = _toppra_modules()
+        q = np.asarray(waypoints, dtype=float)
+        keep = np.concatenate([[True], np.linalg.norm(np.diff(q, axis=0), axis=1) > 1e-12])
+        q = q[keep]
+        if len(q) < 2:
+            raise ConfigError('TOPP-RA needs a path of non-zero length')
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=1))])
+        self._ta = ta
+        self.path = ta.SplineInterpolator(s, q, bc_type='not-a-knot' if len(q) > 3
+                                          else 'natural')
+        even = np.linspace(0.0, float(s[-1]), int(grid_points) + 1)
+        near = np.min(np.abs(even[:, None] - s[None]), axis=1) < 1e-6 * float(s[-1])
+        self.gridpoints = np.union1d(even[~near], s)
+        #: gridpoint index of each (kept) waypoint
+        self.knots = np.searchsorted(self.gridpoints, s)
+        #: index of each input waypoint among the kept ones
+        self.kept = np.cumsum(keep) - 1
+        self._vel = ta.constraint.JointVelocityConstraint(np.asarray(vmax, dtype=float))
+        self._acc = scaled_cls(np.asarray(amax, dtype=float), np.ones(len(self.gridpoints)))
+
+    def solve(self, scale: np.ndarray | None = None):
+        """
+        Return (trajectory, gridpoint_times), or (None, None) when TOPP-RA found no profile.
+
+        ``trajectory(t, order)`` is toppra's ParametrizeConstAccel result (positions at
+        order 0, velocities 1, accelerations 2); ``gridpoint_times`` the time at which it
+        passes each gridpoint.
+        """
+        self._acc.scale = np.ones(len(self.gridpoints)) if scale is None else \
+            np.asarray(scale, dtype=float)
+        algo = self._ta.algorithm.TOPPRA([self._vel, self._acc], self.path,
+                                         gridpoints=self.gridpoints,
+                                         parametrizer='ParametrizeConstAccel')
+        try:
+            traj = algo.compute_trajectory(0.0, 0.0)
+        except Exception as exc:  # noqa: BLE001 - toppra raises plain exceptions on failure
+            LOG.debug('TOPP-RA failed: %s', exc)
+            traj = None
+        if traj is None:
+            return None, None
+        # time at each gridpoint of the constant-path-acceleration profile
+        sd = np.asarray(algo.problem_data.sd_vec, dtype=float)
+        dt = 2.0 * np.diff(self.gridpoints) / np.maximum(sd[:-1] + sd[1:], 1e-12)
+        return traj, np.concatenate([[0.0], np.cumsum(dt)])
+
+
+def _sample_times(knot_t: np.ndarray, num_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return the output times and the index of each waypoint among them.
+
+    The times are the waypoint times ``knot_t`` plus even subdivisions of every gap longer
+    than duration / (num_points - 1).
+    """
+    dt = float(knot_t[-1]) / max(num_points - 1, 1)
+    counts = np.maximum(1, np.ceil(np.diff(knot_t) / dt - 1e-9).astype(int))
+    at_knot = np.concatenate([[0], np.cumsum(counts)])
+    times = np.empty(at_knot[-1] + 1)
+    for i, n in enumerate(counts):
+        times[at_knot[i]:at_knot[i + 1]] = knot_t[i] + (knot_t[i + 1] - knot_t[i]) \
+            * np.arange(n) / n
+    times[at_knot] = knot_t
+    return times, at_knot
+
+
+def _toppra_parameterize(q: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
+                         opts: TimingOptions) -> tuple | None:
+    """Return times, pos, vel, acc of the ``'toppra'`` method (module notes), or None."""
+    problem = ToppraProblem(q, vmax, amax, opts.grid_points)
+    traj, grid_t = problem.solve()
+    if traj is None:
+        return None
+    scale = np.ones(len(problem.gridpoints))
+    checks = max(opts.check_samples, 32)
+    # ratios are taken to limits 0.1 % below the true ones (sampling and rounding slack)
+    v_chk, a_chk = vmax * (1.0 - _MARGIN), amax * (1.0 - _MARGIN)
+    best = None
+    for round_ in range(opts.retime_passes + 1):
+        knot_t = grid_t[problem.knots]
+        times, at_knot = _sample_times(knot_t, opts.num_points)
+        pos = np.asarray(traj(times), dtype=float)
+        vel = np.asarray(traj(times, 1), dtype=float)
+        acc = np.asarray(traj(times, 2), dtype=float)
+        pos[at_knot] = q[np.searchsorted(problem.kept, np.arange(len(problem.knots)))]
+        vel[0] = vel[-1] = 0.0
+        rv, ra = _segment_ratios(times, pos, vel, acc, v_chk, a_chk, checks)
+        # this round's candidate: uniformly stretched by its worst ratio (v ~ 1/k, a ~ 1/k^2,
+        # positions unchanged) if it exceeds a limit anywhere
+        k = max(float(rv.max()), math.sqrt(float(ra.max())), 1.0) * (1.0 + 1e-9)
+        if best is None or k * times[-1] < best[0][-1]:
+            best = (times * k, pos, vel / k, acc / k ** 2)
+        bad = np.flatnonzero(ra > 1.0)
+        if bad.size == 0 or round_ == opts.retime_passes:
+            break
+        new_scale = scale.copy()
+        n = len(times)
+        for i in bad:
+            # gridpoints under this segment and its neighbours (the quintic's overshoot comes
+            # from an acceleration jump inside or next to it)
+            lo, hi = times[max(i - 1, 0)], times[min(i + 2, n - 1)]
+            under = (grid_t >= lo - 1e-12) & (grid_t <= hi + 1e-12)
+            new_scale[under] = np.minimum(new_scale[under], scale[under] / ra[i])
+        scale = new_scale
+        traj, grid_t = problem.solve(scale)
+        if traj is None:
+            break
+    times, pos, vel, acc = best
+    return times, pos, vel, acc
+
+
 def time_parameterize(waypoints: np.ndarray, options: TimingOptions | None = None,
                       joint_names: tuple[str, ...] = ()) -> TimedTrajectory:
     """
@@ -243,9 +513,12 @@ def time_parameterize(waypoints: np.ndarray, options: TimingOptions | None = Non
     Returns
     -------
     TimedTrajectory
-        W points: the waypoints at strictly increasing times from 0, with velocities and
-        accelerations of the clamped cubic spline (zero velocity at both ends). All points and
-        the spline between them respect the velocity and acceleration limits.
+        Strictly increasing times from 0; start and goal exactly the first and last waypoint,
+        zero velocity there. ``'toppra'``: the W waypoints (unchanged, W to W + num_points - 1
+        points with the subdivisions of long gaps) sampled from the time-optimal profile;
+        ``'spline_scaling'``: the W waypoints with the velocities and accelerations of the
+        clamped cubic spline. The controller's quintic between the points
+        respects the velocity and acceleration limits.
 
     """
     opts = options or TimingOptions()
@@ -254,8 +527,24 @@ def time_parameterize(waypoints: np.ndarray, options: TimingOptions | None = Non
         raise ConfigError(f'waypoints must be (W >= 2, dof), got {q.shape}')
     if not np.all(np.isfinite(q)):
         raise ConfigError('waypoints contain NaN or inf')
+    vmax, amax = opts.limits(q.shape[1])
+    if opts.method == 'toppra':
+        if float(np.max(np.abs(q - q[0]))) <= 1e-12:   # no motion: a rest trajectory
+            zero = np.zeros((2, q.shape[1]))
+            return TimedTrajectory(np.array([0.0, opts.min_segment]), q[[0, -1]], zero, zero,
+                                   tuple(joint_names))
+        out = _toppra_parameterize(q, vmax, amax, opts)
+        if out is not None:
+            return TimedTrajectory(*out, tuple(joint_names))
+        LOG.warning('TOPP-RA found no time parameterization of a %d-waypoint path; using '
+                    'spline scaling', q.shape[0])
+    return TimedTrajectory(*_spline_scaling(q, vmax, amax, opts), tuple(joint_names))
+
+
+def _spline_scaling(q: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
+                    opts: TimingOptions) -> tuple:
+    """Return times, pos, vel, acc of the ``'spline_scaling'`` method (module notes)."""
     dof = q.shape[1]
-    vmax, amax = opts.limits(dof)
     seg = _profile_segments(q, vmax, amax)
     seg = np.maximum(seg, opts.min_segment)
     n = opts.check_samples
@@ -294,7 +583,7 @@ def time_parameterize(waypoints: np.ndarray, options: TimingOptions | None = Non
     vel[0] = 0.0
     vel[-1] = 0.0
     acc = spline(times, 2)
-    return TimedTrajectory(times, q.copy(), vel, acc, tuple(joint_names))
+    return times, q.copy(), vel, acc
 
 
 def check_limits(traj: TimedTrajectory, options: TimingOptions | None = None,
