@@ -29,11 +29,21 @@ planner:
     sensitivity: 20.0        # h of exp(-h (S - min S) / (max S - min S))
     control_cost_weight: 0.05
     step_size: 4.0
-  rrt:                       # hacoll_ros.core.rrt_baseline.RrtOptions
+  rrt:                       # hacoll_ros.core.rrt_baseline.RrtOptions: STOMP's RRT guesses
     time_limit: 1.0
-    simplifier: shortcut     # shortcut (numpy-seeded) | ompl | none
+    planner: RRTConnect      # RRTConnect | RRT
+    simplifier: shortcut     # shortcut (numpy-seeded) | ompl | ompl_steps | none
     shortcut_attempts: 20
     resolution: 0.05         # rad, motion check step
+    margin: 0.0
+  baseline:                  # RrtOptions of method rrt (the paper's RRT baseline)
+    time_limit: 1.0
+    planner: RRTConnect
+    range: 0.25              # rad per RRT step (OMPL's automatic ~6 rad is a straight line or
+                             # a far detour)
+    simplifier: ompl_steps   # OMPL PathSimplifier: partial shortcuts, B-spline smoothing
+    simplify_time: 1.0       # s, upper bound (it stops when no step improves)
+    resolution: 0.05
     margin: 0.0
   timing:                    # hacoll_ros.core.timing.TimingOptions (UR limits; the planner caps
                              # them per joint at the robot model's limits, Planner.timing)

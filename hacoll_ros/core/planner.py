@@ -32,7 +32,9 @@ the W waypoints would cut a corner), ``waypoints`` (W, dof), ``start``, ``goal``
 ``iterations``, ``guess`` (which initial guess won: 'straight_line', 'rrt_1', 'rrt_2' or
 'rrt'), ``candidates`` (guess -> final STOMP cost; an RRT
 path identical to an earlier guess - e.g. simplified to the straight line - is run once),
-``fallback`` (True when every STOMP result collided and the collision-free RRT path was kept).
+``fallback`` (True when every STOMP result collided and the collision-free RRT path was kept),
+``straight_line`` (True when the waypoints lie on the straight start-goal line within
+``rrt_baseline.STRAIGHT_LINE_TOLERANCE`` rad: how often the baseline is STOMP's own first guess).
 
 Pipeline (methods ``occ``/``occ_sdf``): initial guesses = the straight joint-space line and
 ``rrt_guesses`` OMPL RRTConnect paths (static obstacles only), STOMP from each - batched in one
@@ -41,7 +43,9 @@ joint-limit and joint-step penalties; the lowest-cost result that passes the har
 check (joint limits and no sample sphere inside a static obstacle, checked densely) is timed
 within ``options.timing`` capped per joint at the model's velocity and acceleration limits
 (``Planner.timing``; UR: pi rad/s and 5 rad/s^2, the Panda: its URDF and Franka's limits).
-Method ``rrt`` is the paper's baseline: the RRTConnect path, simplified and resampled to W
+Method ``rrt`` is the paper's baseline (``options.baseline``): an OMPL RRTConnect path seeded
+from ``rng`` (a different path per seed), simplified by OMPL's PathSimplifier steps (partial
+shortcuts and B-spline smoothing, not the direct start-goal jump) and resampled to W
 waypoints, timed the same way.
 """
 
@@ -63,8 +67,9 @@ from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.metrics import trajcost as metric_trajcost, trajlen as metric_trajlen
 from hacoll_ros.core.obstacles import ObstacleSet
 from hacoll_ros.core.robot_model import IkOptions, RobotModel, pose_from_xyz_quat
-from hacoll_ros.core.rrt_baseline import (CollisionChecker, RrtOptions, plan_rrt,
-                                          resample_path, seed_ompl)
+from hacoll_ros.core.rrt_baseline import (CollisionChecker, RrtOptions,
+                                          STRAIGHT_LINE_TOLERANCE, plan_rrt, resample_path,
+                                          seed_ompl, straight_line_deviation)
 from hacoll_ros.core.stomp import (JointLimitCost, RobotMapCost, Stomp, StompOptions,
                                    VelocityCost, straight_line, sum_costs)
 from hacoll_ros.core.timing import TimedTrajectory, TimingOptions, time_parameterize
@@ -115,7 +120,12 @@ class PlannerOptions:
     ik_attempts
         IK calls (each with its own random restarts) to find a collision-free goal.
     stomp, rrt, timing, ik
-        Options of the parts.
+        Options of the parts (``rrt``: STOMP's RRT initial guesses).
+    baseline
+        Options of method ``rrt``, the paper's baseline: OMPL RRTConnect with a 0.25 rad step
+        (OMPL's automatic step, a fifth of the joint box, ~6 rad for a UR, makes the first
+        extension towards the goal the straight line or a far detour), simplified by the
+        metric-space steps of OMPL's PathSimplifier (``'ompl_steps'``), resampled to W.
 
     """
 
@@ -137,6 +147,8 @@ class PlannerOptions:
     rrt: RrtOptions = field(default_factory=RrtOptions)
     timing: TimingOptions = field(default_factory=TimingOptions)
     ik: IkOptions = field(default_factory=IkOptions)
+    baseline: RrtOptions = field(default_factory=lambda: RrtOptions(
+        planner='RRTConnect', simplifier='ompl_steps', simplify_time=1.0, range=0.25))
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -158,7 +170,8 @@ class PlannerOptions:
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(f'{name} must be > 0, got {getattr(self, name)!r}')
         for name, cls in (('stomp', StompOptions), ('rrt', RrtOptions),
-                          ('timing', TimingOptions), ('ik', IkOptions)):
+                          ('timing', TimingOptions), ('ik', IkOptions),
+                          ('baseline', RrtOptions)):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f'{name} must be a {cls.__name__}')
         W = self.num_waypoints
@@ -166,20 +179,24 @@ class PlannerOptions:
             object.__setattr__(self, 'stomp', dataclasses.replace(self.stomp, num_waypoints=W))
         if self.rrt.num_waypoints != W:
             object.__setattr__(self, 'rrt', dataclasses.replace(self.rrt, num_waypoints=W))
+        if self.baseline.num_waypoints != W:
+            object.__setattr__(self, 'baseline',
+                               dataclasses.replace(self.baseline, num_waypoints=W))
 
     @classmethod
     def from_dict(cls, cfg: Mapping[str, Any] | None) -> 'PlannerOptions':
         """
         Build from a mapping like ``config/planner.yaml``'s ``planner`` section.
 
-        Nested sections ``stomp``, ``rrt``, ``timing``, ``ik`` map to the part options; an
-        unknown key raises ConfigError (typos must not pass silently).
+        Nested sections ``stomp``, ``rrt``, ``timing``, ``ik``, ``baseline`` map to the part
+        options (``baseline``: keys over the defaults of :class:`PlannerOptions`); an unknown
+        key raises ConfigError (typos must not pass silently).
         """
         cfg = dict(cfg or {})
         if 'planner' in cfg and isinstance(cfg['planner'], Mapping):
             cfg = dict(cfg['planner'])
         parts = {'stomp': StompOptions, 'rrt': RrtOptions, 'timing': TimingOptions,
-                 'ik': IkOptions}
+                 'ik': IkOptions, 'baseline': RrtOptions}
         kwargs: dict[str, Any] = {}
         own = {f.name for f in dataclasses.fields(cls)}
         for key, value in cfg.items():
@@ -191,7 +208,10 @@ class PlannerOptions:
                     raise ConfigError(f'unknown {key} option(s): {sorted(bad)}')
                 vals = {k: (tuple(v) if isinstance(v, list) else v)
                         for k, v in (value or {}).items()}
-                kwargs[key] = sub(**vals)
+                if key == 'baseline':
+                    kwargs[key] = dataclasses.replace(cls().baseline, **vals)
+                else:
+                    kwargs[key] = sub(**vals)
             elif key in own:
                 kwargs[key] = value
             else:
@@ -228,6 +248,7 @@ class PlanResult:
     guess: str = ''
     candidates: Mapping[str, float] = field(default_factory=dict)
     fallback: bool = False
+    straight_line: bool = False
 
     @property
     def success(self) -> bool:
@@ -441,9 +462,8 @@ class Planner:
         W = o.num_waypoints
         guesses: dict[str, np.ndarray] = {}
         if method == 'rrt':
-            seed_ompl(seed)
-            rrt = plan_rrt(self.robot, self.obstacles, q0, q1, o.rrt, cancel=cancel,
-                           checker=self.checker, rng=gen)
+            rrt = plan_rrt(self.robot, self.obstacles, q0, q1, o.baseline, seed=seed,
+                           cancel=cancel, checker=self.checker, rng=gen)
             if not rrt.success:
                 code = 'canceled' if rrt.status == 'canceled' else 'no_path'
                 return failed(code, rrt.reason, rrt.status if rrt.status == 'canceled'
@@ -541,9 +561,11 @@ class Planner:
         plan_time = time.perf_counter() - t0
         cost = metric_trajcost(traj, self.robot, score_map) if score_map is not None \
             else float('nan')
+        straight = straight_line_deviation(waypoints, q0, q1) <= STRAIGHT_LINE_TOLERANCE
         return PlanResult(status=STATUS_SUCCEEDED, method=method, trajectory=traj,
                           waypoints=np.array(waypoints, dtype=float), start=q0, goal=q1,
                           trajcost=cost, trajlen=metric_trajlen(traj, self.robot),
                           exec_time=traj.duration, plan_time=plan_time, stomp_cost=stomp_cost,
                           iterations=iterations, guess=guess,
-                          candidates=dict(candidates or {}), fallback=fallback)
+                          candidates=dict(candidates or {}), fallback=fallback,
+                          straight_line=straight)

@@ -5,10 +5,17 @@ The paper's RRT baseline (OMPL RRTConnect, static obstacles only) and OMPL's opt
   no robot sample sphere (:attr:`RobotModel.point_radii`, plus ``margin``) reaches into a static
   obstacle (signed distance from :meth:`ObstacleSet.distance`). Batched over configurations;
   motions are checked at a joint-space resolution in one batch.
-* :func:`plan_rrt` - OMPL RRTConnect in the joint box (one dimension per joint), the path
-  simplified (by :func:`shortcut_path` or OMPL's ``PathSimplifier``), then resampled to W
-  waypoints (:func:`resample_path`, keeping the simplified path's vertices so that the
-  resampled polyline is the checked one).
+* :func:`plan_rrt` - OMPL RRTConnect or RRT in the joint box (one dimension per joint), the
+  path simplified (by :func:`shortcut_path`, OMPL's ``PathSimplifier.simplify`` or its
+  metric-space steps :func:`simplify_ompl_steps`), then resampled to W waypoints
+  (:func:`resample_path`, keeping the simplified path's vertices when it has at most W, and
+  thinning it validly with :func:`decimate_path` when an even resampling would cut a corner
+  into an obstacle). ``RrtResult.straight_line`` tells whether the path is the straight
+  start-goal line (:func:`straight_line_deviation`). The planner's method ``rrt`` (the
+  paper's baseline) uses RRTConnect with a 0.25 rad step and ``'ompl_steps'``: a different,
+  near-straight path per seed; with static obstacles only, ``'shortcut'`` and OMPL's full
+  ``simplify`` both return the straight line whenever it is free (their first step is the
+  direct start-goal motion), which is STOMP's own first guess.
 * :func:`plan_optimizing` - RRT*, Informed RRT* or BIT* with :class:`CostMapObjective`, an
   ``ob.OptimizationObjective`` subclass whose ``motionCost`` integrates a batch state cost
   (e.g. eq. (8) in a cost map) along each motion. Used by the benchmark against STOMP.
@@ -24,7 +31,9 @@ generator. :func:`seed_ompl` reseeds that generator (``ompl.util.RNG.setSeed``) 
 planner is set up, so a plan with a given ``seed`` is reproducible within and across processes
 (tested for RRTConnect). Not reproducible: a run that hits ``time_limit`` (how far it got depends
 on machine speed - the optimizing planners always run to their limit, so their results vary
-with load), and OMPL's own ``PathSimplifier`` (its RNG is created with the space information).
+with load), and OMPL's ``PathSimplifier.simplify`` with a time budget. ``'ompl_steps'`` creates
+its ``PathSimplifier`` after the seeded planner and runs a bounded number of steps, so it is
+reproducible by seed (tested) unless its ``simplify_time`` runs out first.
 The ``'shortcut'`` simplifier, resampling and STOMP are deterministic given their numpy
 Generator.
 """
@@ -51,6 +60,16 @@ _OMPL = None
 #: Planners of :func:`plan_optimizing`.
 OPTIMIZING_PLANNERS = ('RRTstar', 'InformedRRTstar', 'BITstar')
 
+#: Planners of :func:`plan_rrt`.
+RRT_PLANNERS = ('RRTConnect', 'RRT')
+
+#: Path simplifiers of :func:`plan_rrt`.
+SIMPLIFIERS = ('shortcut', 'ompl', 'ompl_steps', 'none')
+
+#: A path whose vertices are all within this (rad, joint-space distance) of the straight
+#: start-goal segment counts as the straight line (:func:`straight_line_deviation`).
+STRAIGHT_LINE_TOLERANCE = 1e-3
+
 
 def _ompl():
     """Import OMPL lazily (it is slow to import) and silence its console logging."""
@@ -75,7 +94,7 @@ def seed_ompl(seed: int) -> None:
     level = ou.getLogLevel()
     ou.setLogLevel(ou.LogLevel.LOG_NONE)
     try:
-        ou.RNG.setSeed(int(seed) % 0x7FFFFFFF or 1)
+        ou.RNG.setSeed(int(seed) % 0x7FFFFFFE + 1)     # > 0, distinct for 0 and 1
     finally:
         ou.setLogLevel(level)
 
@@ -88,13 +107,24 @@ class RrtOptions:
     Parameters
     ----------
     time_limit
-        Planning time limit, s (RRTConnect stops at the first solution).
+        Planning time limit, s (RRTConnect and RRT stop at the first solution).
+    planner
+        ``'RRTConnect'`` (STOMP's RRT initial guesses) or ``'RRT'`` (the paper's baseline,
+        LaValle's RRT with OMPL's goal bias).
     simplifier
         ``'shortcut'`` (:func:`shortcut_path`: greedy vertex reduction then random shortcuts
-        drawn from the numpy Generator - fast and reproducible), ``'ompl'`` (OMPL's
-        ``PathSimplifier.simplify`` for ``simplify_time``) or ``'none'``.
+        drawn from the numpy Generator - fast and reproducible; its first step is the direct
+        start-goal motion), ``'ompl'`` (OMPL's ``PathSimplifier.simplify`` for
+        ``simplify_time``: ends with ``reduceVertices``, whose first step is also the direct
+        start-goal motion), ``'ompl_steps'`` (the metric-space steps of OMPL's ``simplify``
+        - ``partialShortcutPath`` rounds while they improve, at most 6, then
+        ``smoothBSpline(3, length / 100)`` - without the final ``reduceVertices``: shortcuts
+        of at most a third of the path length each, so a path stays a sampled one instead of
+        becoming the straight line whenever that is free; see :func:`simplify_ompl_steps`) or
+        ``'none'``.
     simplify_time
-        Time budget of OMPL's path simplifier, s.
+        Time budget of OMPL's path simplifier, s (``'ompl'``; an upper bound for
+        ``'ompl_steps'``, which stops earlier when no step improves).
     shortcut_attempts
         Random shortcut attempts of the ``'shortcut'`` simplifier.
     resolution
@@ -109,6 +139,7 @@ class RrtOptions:
     """
 
     time_limit: float = 1.0
+    planner: str = 'RRTConnect'
     simplifier: str = 'shortcut'
     simplify_time: float = 0.02
     shortcut_attempts: int = 20
@@ -124,9 +155,11 @@ class RrtOptions:
             raise ConfigError('resolution must be > 0 rad, margin and range >= 0')
         if int(self.num_waypoints) < 2:
             raise ConfigError('num_waypoints must be >= 2')
-        if self.simplifier not in ('shortcut', 'ompl', 'none'):
-            raise ConfigError(f"simplifier must be 'shortcut', 'ompl' or 'none', got "
+        if self.simplifier not in SIMPLIFIERS:
+            raise ConfigError(f'simplifier must be one of {SIMPLIFIERS}, got '
                               f'{self.simplifier!r}')
+        if self.planner not in RRT_PLANNERS:
+            raise ConfigError(f'planner must be one of {RRT_PLANNERS}, got {self.planner!r}')
         if int(self.shortcut_attempts) < 0:
             raise ConfigError('shortcut_attempts must be >= 0')
         object.__setattr__(self, 'shortcut_attempts', int(self.shortcut_attempts))
@@ -140,7 +173,9 @@ class RrtResult:
 
     ``status`` is ``'succeeded'``, ``'failed'`` or ``'canceled'``; ``path`` the (simplified)
     OMPL path (M, dof) and ``waypoints`` its resampling to W points (both None on failure);
-    ``plan_time`` in s; ``cost`` the objective value for optimizing planners (else NaN).
+    ``plan_time`` in s; ``cost`` the objective value for optimizing planners (else NaN);
+    ``straight_line`` True when the path is the straight start-goal line (every vertex within
+    :data:`STRAIGHT_LINE_TOLERANCE`), ``deviation`` its largest distance from that line, rad.
     """
 
     status: str
@@ -149,6 +184,8 @@ class RrtResult:
     waypoints: np.ndarray | None
     plan_time: float
     cost: float = float('nan')
+    straight_line: bool = False
+    deviation: float = float('nan')
 
     @property
     def success(self) -> bool:
@@ -242,8 +279,10 @@ def resample_path(path: np.ndarray, num: int) -> np.ndarray:
         return np.repeat(p[:1], num, axis=0)
     if num < M:
         s = np.concatenate([[0.0], np.cumsum(seg)])
-        target = np.linspace(0.0, total, num)
-        return np.stack([np.interp(target, s, p[:, j]) for j in range(p.shape[1])], axis=1)
+        target = np.linspace(0.0, float(s[-1]), num)
+        out = np.stack([np.interp(target, s, p[:, j]) for j in range(p.shape[1])], axis=1)
+        out[0], out[-1] = p[0], p[-1]
+        return out
     extra = num - M
     share = seg / total * extra
     counts = np.floor(share).astype(int)
@@ -256,6 +295,42 @@ def resample_path(path: np.ndarray, num: int) -> np.ndarray:
         s = np.arange(1, n + 1)[:, None] / n
         out.append(p[i][None] + s * (p[i + 1] - p[i])[None])
     return np.concatenate(out)
+
+
+def decimate_path(checker: CollisionChecker, path: np.ndarray, num: int,
+                  resolution: float = 0.05) -> np.ndarray:
+    """
+    Drop vertices of a valid polyline (M, dof) until at most ``num`` remain, staying valid.
+
+    Repeatedly removes the interior vertex that lies closest to the chord of its neighbours
+    (the least change of shape: a B-spline-smoothed path keeps its curve) when the motion
+    between the neighbours is valid at ``resolution`` rad. Returns fewer than M but possibly
+    more than ``num`` vertices when no further vertex can go; start and goal always stay.
+    """
+    p = [np.asarray(v, dtype=float) for v in np.asarray(path, dtype=float)]
+    blocked: set[int] = set()          # ids of vertices whose removal was found invalid
+    ids = list(range(len(p)))
+    while len(p) > max(int(num), 2):
+        arr = np.stack(p)
+        a, m, b = arr[:-2], arr[1:-1], arr[2:]
+        d = b - a
+        n2 = np.maximum(np.sum(d * d, axis=1), 1e-300)
+        lam = np.clip(np.sum((m - a) * d, axis=1) / n2, 0.0, 1.0)
+        dev = np.linalg.norm(m - (a + lam[:, None] * d), axis=1)
+        removed = False
+        for k in np.argsort(dev, kind='stable'):
+            if ids[k + 1] in blocked:
+                continue
+            if checker.path_valid(np.stack([p[k], p[k + 2]]), resolution):
+                del p[k + 1]
+                del ids[k + 1]
+                blocked.clear()           # the neighbours' chords changed
+                removed = True
+                break
+            blocked.add(ids[k + 1])
+        if not removed:
+            break
+    return np.stack(p)
 
 
 def shortcut_path(checker: CollisionChecker, path: np.ndarray, rng: np.random.Generator,
@@ -303,6 +378,69 @@ def shortcut_path(checker: CollisionChecker, path: np.ndarray, rng: np.random.Ge
             keep = np.concatenate([[True], np.linalg.norm(np.diff(p, axis=0), axis=1) > 1e-9])
             p = p[keep]
     return p
+
+
+def straight_line_deviation(path: np.ndarray, start: np.ndarray | None = None,
+                            goal: np.ndarray | None = None) -> float:
+    """
+    Largest joint-space distance (rad) of the path's vertices (M, dof) from the segment.
+
+    The segment runs from ``start`` to ``goal`` (default: the path's first and last vertex).
+    A polyline through points all within a tolerance of the segment is, within it, the
+    straight line (its parameterization aside).
+    """
+    p = np.asarray(path, dtype=float)
+    a = p[0] if start is None else np.asarray(start, dtype=float)
+    b = p[-1] if goal is None else np.asarray(goal, dtype=float)
+    d = b - a
+    n2 = float(d @ d)
+    lam = np.zeros(len(p)) if n2 <= 0.0 else np.clip((p - a) @ d / n2, 0.0, 1.0)
+    return float(np.max(np.linalg.norm(p - (a + lam[:, None] * d), axis=1)))
+
+
+def simplify_ompl_steps(si, space, path, time_budget: float, checker: CollisionChecker,
+                        resolution: float, to_np: Callable) -> int:
+    """
+    Simplify an OMPL path in place with the metric-space steps of ``PathSimplifier.simplify``.
+
+    ``partialShortcutPath`` (OMPL 2's successor of ``shortcutPath``: random shortcuts between
+    two points at most a third of the path length apart) is repeated while it improves, at
+    most 6 times, then ``smoothBSpline(path, 3, length / 100)``: the order of OMPL's
+    ``simplify``, without its closing ``reduceVertices`` (which first tries the direct
+    start-goal motion and so returns the straight line whenever that is free of the static
+    obstacles). In the OMPL 2.0.1 wheel ``partialShortcutPath`` was seen to leave invalid
+    states on paths near obstacles (``simplify`` repairs them with ``checkAndRepair``, which the
+    bindings cannot return): every step is therefore checked with ``checker`` at ``resolution``
+    rad and undone if the path became invalid. Stops when ``time_budget`` (s) is used up. The
+    simplifier's RNG is seeded from OMPL's seed generator (:func:`seed_ompl`), so a seeded plan
+    simplifies reproducibly while the budget holds. Returns the number of kept shortcut rounds.
+    """
+    _, og, _ = _ompl()
+    deadline = time.perf_counter() + float(time_budget)
+    simplifier = og.PathSimplifier(si)
+
+    def checked(step) -> bool:
+        before = _path_array(path, to_np)
+        changed = bool(step())
+        if checker.path_valid(_path_array(path, to_np), resolution):
+            return changed
+        path.clear()
+        for q in before:
+            path.append(_set_state(space, q))
+        return False
+
+    rounds = 0
+    for _ in range(6):
+        if time.perf_counter() >= deadline:
+            break
+        if checked(lambda: simplifier.partialShortcutPath(path)):
+            rounds += 1
+        elif checker.path_valid(_path_array(path, to_np), resolution):
+            break                                            # no improvement: done
+    if time.perf_counter() < deadline:
+        checked(lambda: simplifier.smoothBSpline(path, 3, float(path.length()) / 100.0)
+                or True)
+    return rounds
 
 
 def _joint_vector(q, robot, what: str) -> np.ndarray:
@@ -399,7 +537,7 @@ def plan_rrt(robot, obstacles: ObstacleSet, start: np.ndarray, goal: np.ndarray,
              checker: CollisionChecker | None = None,
              rng: np.random.Generator | None = None) -> RrtResult:
     """
-    OMPL RRTConnect from ``start`` to ``goal`` (rad, (dof,)) avoiding static obstacles.
+    OMPL RRTConnect or RRT from ``start`` to ``goal`` (rad, (dof,)) avoiding static obstacles.
 
     ``seed`` seeds OMPL's RNG (see the module notes); ``rng`` draws the shortcuts of the
     ``'shortcut'`` simplifier (default: a Generator seeded with ``seed`` or 0).
@@ -408,7 +546,9 @@ def plan_rrt(robot, obstacles: ObstacleSet, start: np.ndarray, goal: np.ndarray,
     -------
     RrtResult
         ``waypoints`` (W, dof) on success: the simplified path resampled by
-        :func:`resample_path`; start and goal exactly as given.
+        :func:`resample_path` (evenly by arc length when it has more than W vertices; if that
+        polyline cuts into an obstacle, the path is first thinned by :func:`decimate_path`,
+        keeping it valid); start and goal exactly as given.
 
     """
     opts = options or RrtOptions()
@@ -420,7 +560,8 @@ def plan_rrt(robot, obstacles: ObstacleSet, start: np.ndarray, goal: np.ndarray,
     if invalid:
         return RrtResult('failed', invalid, None, None, time.perf_counter() - t0)
     og, si, to_np, pdef = _problem(robot, checker, opts, start, goal, seed)
-    planner = og.RRTConnect(si)
+    space = si.getStateSpace()
+    planner = getattr(og, opts.planner)(si)
     if opts.range > 0:
         planner.setRange(opts.range)
     planner.setProblemDefinition(pdef)
@@ -430,18 +571,30 @@ def plan_rrt(robot, obstacles: ObstacleSet, start: np.ndarray, goal: np.ndarray,
     if is_cancelled(cancel):
         return RrtResult('canceled', 'canceled', None, None, elapsed)
     if not pdef.hasExactSolution():
-        return RrtResult('failed', f'RRTConnect found no path within {opts.time_limit} s '
+        return RrtResult('failed', f'{opts.planner} found no path within {opts.time_limit} s '
                          f'({solved})', None, None, elapsed)
     path = pdef.getSolutionPath()
     if opts.simplifier == 'ompl' and opts.simplify_time > 0:
         og.PathSimplifier(si).simplify(path, float(opts.simplify_time))
+    elif opts.simplifier == 'ompl_steps' and opts.simplify_time > 0:
+        simplify_ompl_steps(si, space, path, opts.simplify_time, checker, opts.resolution,
+                            to_np)
     arr = _path_array(path, to_np)
     arr[0], arr[-1] = start, goal
     if opts.simplifier == 'shortcut':
         gen = rng if rng is not None else np.random.default_rng(0 if seed is None else seed)
         arr = shortcut_path(checker, arr, gen, opts.resolution, opts.shortcut_attempts)
     waypoints = resample_path(arr, opts.num_waypoints)
-    return RrtResult('succeeded', '', arr, waypoints, time.perf_counter() - t0)
+    if len(arr) > opts.num_waypoints and not checker.path_valid(waypoints, opts.resolution):
+        # the paper's W waypoints evenly along a densely smoothed path cut a corner into an
+        # obstacle: drop vertices of the checked path instead, keeping it valid
+        arr = decimate_path(checker, arr, opts.num_waypoints, opts.resolution)
+        if len(arr) > opts.num_waypoints:
+            arr = shortcut_path(checker, arr, np.random.default_rng(0), opts.resolution, 0)
+        waypoints = resample_path(arr, opts.num_waypoints)
+    dev = straight_line_deviation(arr)
+    return RrtResult('succeeded', '', arr, waypoints, time.perf_counter() - t0,
+                     straight_line=dev <= STRAIGHT_LINE_TOLERANCE, deviation=dev)
 
 
 _OBJECTIVE_CLASS: list = []

@@ -1,15 +1,22 @@
 """Tests of hacoll_ros.core.rrt_baseline: OMPL RRTConnect paths are collision-free."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
+from hacoll_ros.core.cost_layers import build_cost_layers
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.obstacles import Box, ObstacleSet
+from hacoll_ros.core.planner import Planner, PlannerOptions
 from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.rrt_baseline import (CollisionChecker, RrtOptions, plan_optimizing,
-                                          plan_rrt, resample_path, shortcut_path)
+from hacoll_ros.core.rrt_baseline import (CollisionChecker, RrtOptions,
+                                          STRAIGHT_LINE_TOLERANCE, decimate_path,
+                                          plan_optimizing, plan_rrt, resample_path,
+                                          shortcut_path, straight_line_deviation)
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.core.stomp import straight_line
+from hacoll_ros.sim.synthetic_map import synthetic_counts
 
 A = np.array([-0.65, -1.31, 2.28, -2.54, -1.5708, 0.0])
 B = np.array([2.05, -1.31, 2.28, -2.54, -1.5708, 0.0])
@@ -126,11 +133,119 @@ def test_optimizing_planner_with_cost_objective(setup):
         calls.append(len(q))
         return np.abs(q[:, 1] + 1.31) + 0.1
 
+    # seed 1: OMPL seed 2 (seed_ompl maps s -> s + 1, so that seeds 0 and 1 differ)
     res = plan_optimizing(robot, obstacles, A, B, cost, 'RRTstar',
-                          RrtOptions(time_limit=0.5), seed=2)
+                          RrtOptions(time_limit=0.5), seed=1)
     assert res.success, res.reason
     assert np.isfinite(res.cost) and res.cost > 0
     assert sum(calls) > 0                  # the Python objective was called from C++
     assert CollisionChecker(robot, obstacles).path_valid(res.waypoints, resolution=0.02)
     with pytest.raises(ConfigError):
         plan_optimizing(robot, obstacles, A, B, cost, 'PRMstar')
+
+
+# -- the paper's baseline (Planner method 'rrt', options.baseline) on the bundled short task --
+
+@pytest.fixture(scope='module')
+def bundled():
+    scene = Scene.load()
+    layers = build_cost_layers(synthetic_counts(scene), scene.grid, scene.obstacles)
+    return scene, layers, Planner.from_scene(scene), scene.tasks['a_to_b']
+
+
+@pytest.fixture(scope='module')
+def baseline_runs(bundled):
+    scene, layers, planner, task = bundled
+    return [planner.plan(task.start, task.goal, method='rrt', cost_map=layers, rng=s)
+            for s in range(10)]
+
+
+def test_baseline_is_a_sampling_planner_with_spread_over_seeds(bundled, baseline_runs):
+    scene, layers, planner, task = bundled
+    # the straight line is free of the static obstacles here, so the old baseline (and OMPL's
+    # full simplify) returned exactly the line for every seed: zero spread
+    assert planner.checker.path_valid(straight_line(task.start, task.goal, 30), 0.01)
+    assert all(r.success for r in baseline_runs), [r.reason for r in baseline_runs]
+    costs = np.array([r.trajcost for r in baseline_runs])
+    lengths = np.array([r.trajlen for r in baseline_runs])
+    assert np.std(costs) > 0 and np.std(lengths) > 0
+    assert len({tuple(np.round(r.waypoints.ravel(), 9)) for r in baseline_runs}) == 10
+    line = straight_line(task.start, task.goal, 30)
+    for r in baseline_runs:
+        assert not r.straight_line
+        assert not np.allclose(r.waypoints, line, atol=1e-3)
+        assert r.guess == 'rrt' and r.waypoints.shape == (30, 6)
+
+
+def test_baseline_is_collision_free_and_ends_exactly(bundled, baseline_runs):
+    scene, layers, planner, task = bundled
+    for r in baseline_runs:
+        np.testing.assert_array_equal(r.waypoints[0], task.start)
+        np.testing.assert_array_equal(r.waypoints[-1], task.goal)
+        np.testing.assert_array_equal(r.trajectory.positions[0], task.start)
+        np.testing.assert_array_equal(r.trajectory.positions[-1], task.goal)
+        assert planner.checker.path_valid(r.waypoints, resolution=0.01)
+        assert planner.trajectory_valid(r.trajectory)
+
+
+def test_baseline_same_seed_same_path(bundled, baseline_runs):
+    scene, layers, planner, task = bundled
+    again = planner.plan(task.start, task.goal, method='rrt', cost_map=layers, rng=3)
+    np.testing.assert_array_equal(again.waypoints, baseline_runs[3].waypoints)
+    gen_a = planner.plan(task.start, task.goal, method='rrt', rng=np.random.default_rng(8))
+    gen_b = planner.plan(task.start, task.goal, method='rrt', rng=np.random.default_rng(8))
+    np.testing.assert_array_equal(gen_a.waypoints, gen_b.waypoints)
+
+
+def test_straight_line_flag(bundled):
+    scene, layers, planner, task = bundled
+    line = straight_line(task.start, task.goal, 30)
+    assert straight_line_deviation(line) == pytest.approx(0.0, abs=1e-12)
+    bent = line.copy()
+    bent[10, 1] += 0.01
+    assert straight_line_deviation(bent) == pytest.approx(0.01, rel=1e-6)
+    assert straight_line_deviation(bent, task.start, task.goal) > STRAIGHT_LINE_TOLERANCE
+    # the old baseline's simplifier (direct start-goal motion first): the flag is set
+    old = dataclasses.replace(PlannerOptions(), baseline=RrtOptions(simplifier='shortcut'))
+    res = Planner.from_scene(scene, old).plan(task.start, task.goal, method='rrt',
+                                              cost_map=layers, rng=0)
+    assert res.success and res.straight_line
+    # STOMP moves off the line on this task; the flag says so
+    occ = planner.plan(task.start, task.goal, method='occ', cost_map=layers, rng=0)
+    assert occ.success and not occ.straight_line
+
+
+def test_baseline_options_from_config():
+    opts = PlannerOptions.from_dict({'baseline': {'range': 0.5}})
+    assert opts.baseline.range == 0.5 and opts.baseline.simplifier == 'ompl_steps'
+    assert opts.rrt.simplifier == 'shortcut'          # STOMP's guesses keep their simplifier
+    with pytest.raises(ConfigError, match='unknown baseline option'):
+        PlannerOptions.from_dict({'baseline': {'rnage': 0.5}})
+    with pytest.raises(ConfigError):
+        RrtOptions(planner='PRM')
+
+
+def test_ompl_steps_keeps_the_path_valid_around_an_obstacle(setup):
+    robot, obstacles = setup
+    checker = CollisionChecker(robot, obstacles)
+    opts = RrtOptions(simplifier='ompl_steps', simplify_time=1.0, range=0.25, time_limit=5.0)
+    res = plan_rrt(robot, obstacles, A, B, opts, seed=2, checker=checker)
+    assert res.success, res.reason
+    assert checker.path_valid(res.path, resolution=0.01)
+    assert checker.path_valid(res.waypoints, resolution=0.01)
+    np.testing.assert_array_equal(res.waypoints[[0, -1]], np.stack([A, B]))
+    assert not res.straight_line and res.deviation > STRAIGHT_LINE_TOLERANCE
+
+
+def test_decimate_keeps_a_smoothed_path_valid(setup):
+    robot, obstacles = setup
+    checker = CollisionChecker(robot, obstacles)
+    opts = RrtOptions(simplifier='ompl_steps', simplify_time=1.0, range=0.25, time_limit=5.0,
+                      num_waypoints=200)
+    res = plan_rrt(robot, obstacles, A, B, opts, seed=4, checker=checker)
+    assert res.success and len(res.path) > 30        # B-spline smoothing subdivides
+    thin = decimate_path(checker, res.path, 30, 0.05)
+    assert 2 <= len(thin) <= 30
+    np.testing.assert_array_equal(thin[[0, -1]], res.path[[0, -1]])
+    assert checker.path_valid(thin, resolution=0.05)
+    assert checker.path_valid(resample_path(thin, 30), resolution=0.05)
