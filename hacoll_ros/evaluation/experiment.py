@@ -273,6 +273,7 @@ class PlanRun:
     penetration: float
     guess: str = ''
     fallback: bool = False
+    straight_line: bool = False            # waypoints on the straight start-goal line
     configurations: np.ndarray | None = field(default=None, repr=False)   # (W, dof) rad
     ee_path: np.ndarray | None = field(default=None, repr=False)          # (W, 3) m
     trajectory: Any = field(default=None, repr=False)                     # TimedTrajectory
@@ -289,7 +290,7 @@ class PlanRun:
                'trajcost': _num(self.trajcost), 'trajlen': _num(self.trajlen),
                'exec_time': _num(self.exec_time), 'plan_time': _num(self.plan_time),
                'penetration': _num(self.penetration), 'guess': self.guess,
-               'fallback': self.fallback}
+               'fallback': self.fallback, 'straight_line': self.straight_line}
         if self.configurations is not None:
             out['configurations'] = np.round(self.configurations, 6).tolist()
         if self.ee_path is not None:
@@ -348,6 +349,7 @@ class MethodSummary:
     success_all: float
     min_distance: float
     min_distance_mean: float
+    straight_lines: int = 0                # successful plans equal to the straight line
 
     def to_dict(self) -> dict:
         """JSON-friendly mapping."""
@@ -544,6 +546,7 @@ def _summarize(method: str, runs: Sequence[PlanRun], attempts: Sequence[ReplayAt
     return MethodSummary(
         method=method, plans=len(runs), plans_failed=len(runs) - len(ok),
         fallbacks=sum(r.fallback for r in ok),
+        straight_lines=sum(r.straight_line for r in ok),
         trajcost=Stat.of([r.trajcost for r in ok]), trajlen=Stat.of([r.trajlen for r in ok]),
         exec_time=Stat.of([r.exec_time for r in ok]),
         plan_time=Stat.of([r.plan_time for r in runs]),
@@ -655,7 +658,8 @@ def run_evaluation(options: EvaluationOptions | None = None,
                         exec_time=float(traj.duration), plan_time=float(res.plan_time),
                         penetration=metrics.penetration_share(traj, robot, H, scene.grid,
                                                               opts.metric_waypoints),
-                        guess=res.guess, fallback=bool(res.fallback), configurations=q,
+                        guess=res.guess, fallback=bool(res.fallback),
+                        straight_line=bool(res.straight_line), configurations=q,
                         ee_path=robot.ee_position(q), trajectory=traj)
                 else:
                     _LOG.warning('%s %s trial %d: planning %s: %s', task, method, k,

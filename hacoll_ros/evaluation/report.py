@@ -429,6 +429,15 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
                 _f(s.min_distance_mean),
                 _pm(s.plan_time, 3), str(s.plans_failed), str(s.fallbacks)]) + ' |')
         L.append('')
+        if 'rrt' in methods:
+            r = tr.methods['rrt']
+            L += [f'The RRT baseline is OMPL RRTConnect (seeded per run, 0.25 rad step) with '
+                  'the metric-space steps of OMPL\'s PathSimplifier, resampled to the '
+                  'planner\'s W waypoints (the paper: 30) and planned without the human map; '
+                  f'its path equals the straight line (STOMP\'s first guess) in '
+                  f'{r.straight_lines} of {r.plans - r.plans_failed} runs. Every method\'s '
+                  'trajectory is timed by the planner\'s time parameterization (default: '
+                  'time-optimal, TOPP-RA within the joint limits).', '']
         notes = data_notes(tr, opts.replay.clearance, result.robot)
         if notes:
             L += ['Notes from the data:', ''] + [f'- {n}' for n in notes] + ['']

@@ -145,6 +145,13 @@ def test_summaries_follow_from_runs_and_attempts(result, options):
         assert s.min_distance == min(a.min_distance for a in att)
         for a in att:
             assert a.blocked == (a.min_distance < options.replay.clearance)
+        assert s.straight_lines == sum(r.straight_line for r in runs)
+    # the baseline is a sampled path, not STOMP's straight-line guess; the report says so
+    assert tr.methods['rrt'].straight_lines == 0
+    from hacoll_ros.evaluation.report import markdown
+    text = markdown(res)
+    assert 'its path equals the straight line (STOMP\'s first guess) in 0 of 2 runs' in text
+    assert all('straight_line' in r.to_dict() for r in tr.runs)
 
 
 def test_offsets_are_the_configured_fractions_and_seeded(result, options):

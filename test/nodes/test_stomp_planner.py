@@ -22,6 +22,7 @@ from hacoll_ros.core.costmap import CostMap
 from hacoll_ros.core.grid import VoxelGrid
 from hacoll_ros.core.robot_model import RobotModel
 from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.timing import TimingOptions
 from hacoll_ros.ros.conversions import costmap_to_cloud
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS
 from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, joint_state_msg,
@@ -293,7 +294,7 @@ def test_goal_joints_gives_valid_trajectory_on_ur_topic(setup):
     times, pos, vel, _ = joint_trajectory_arrays(msg, robot.joint_names)
     np.testing.assert_allclose(pos[0], START, atol=1e-9)
     np.testing.assert_allclose(pos[-1], GOAL, atol=1e-9)
-    assert len(msg.points) == 30 and times[0] == 0.0
+    assert _point_count_ok(len(msg.points)) and times[0] == 0.0
     assert abs(times[-1] - st['exec_time']) < 1e-6
     assert np.max(np.abs(vel)) <= np.pi
     # the same trajectory latched on ~/trajectory, the ee path on ~/ee_path
@@ -310,6 +311,11 @@ def test_goal_joints_gives_valid_trajectory_on_ur_topic(setup):
     assert [f['iteration'] for f in fb] == sorted(f['iteration'] for f in fb)
 
 
+def _point_count_ok(n: int) -> bool:
+    """The W = 30 waypoints (x3 when densified) plus the time-optimal timing's subdivisions."""
+    return 30 <= n <= 3 * 29 + 1 + TimingOptions().num_points - 1
+
+
 def test_plan_service_returns_ee_path(setup):
     probe, robot = setup['probe'], setup['robot']
     probe.set_state(START)
@@ -320,7 +326,7 @@ def test_plan_service_returns_ee_path(setup):
     req.goal.pose = matrix_to_pose(target)
     n_ur = len(probe.ur)
     res = probe.call(probe.plan_cli, req)
-    assert len(res.plan.poses) == 30 and res.plan.header.frame_id == 'world'
+    assert _point_count_ok(len(res.plan.poses)) and res.plan.header.frame_id == 'world'
     np.testing.assert_allclose(pose_to_matrix(res.plan.poses[0].pose), robot.ee_pose(START),
                                atol=1e-9)
     end = pose_to_matrix(res.plan.poses[-1].pose)
@@ -336,7 +342,7 @@ def test_plan_service_returns_ee_path(setup):
     req.start.pose = matrix_to_pose(robot.ee_pose(GOAL))
     n_ur = len(probe.ur)
     res = probe.call(probe.plan_cli, req)
-    assert len(res.plan.poses) == 30
+    assert _point_count_ok(len(res.plan.poses))
     first = pose_to_matrix(res.plan.poses[0].pose)
     assert np.linalg.norm(first[:3, 3] - robot.ee_pose(GOAL)[:3, 3]) < 1e-3
     st = [s for s in probe.status if s['source'] == 'plan'][-1]
@@ -532,7 +538,7 @@ def test_plan_caller_finds_its_status_by_stamp(setup):
     assert [s['state'] for s in one] == ['accepted', 'canceled'], one
     assert f'preempted by goal {two[0]["goal_id"]}' in one[-1]['reason']
     assert [s['state'] for s in two] == ['accepted', 'succeeded'], two
-    assert first.result().plan.poses == [] and len(second.result().plan.poses) == 30
+    assert first.result().plan.poses == [] and _point_count_ok(len(second.result().plan.poses))
     # a refused request echoes its stamp too
     res = probe.call(probe.plan_cli, _plan_request(robot, GOAL, 5555, 66, frame='tool0'))
     assert res.plan.poses == []

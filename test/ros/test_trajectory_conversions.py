@@ -253,3 +253,59 @@ def test_validator_uses_the_model_limits_of_a_seven_joint_arm():
     assert any('outside the joint limits' in p and 'panda_joint4' in p for p in problems)
     # the fingers are not the controller's joints; a 6-joint limits object does not fit
     assert check_jtc_trajectory(ok, names[:6], limits=panda.limits)
+
+
+@pytest.fixture(scope='module')
+def bundled_plans():
+    from hacoll_ros.core.cost_layers import build_cost_layers
+    from hacoll_ros.core.planner import Planner
+    from hacoll_ros.core.scene import Scene
+    from hacoll_ros.sim.synthetic_map import synthetic_counts
+    scene = Scene.load()
+    layers = build_cost_layers(synthetic_counts(scene), scene.grid, scene.obstacles)
+    planner = Planner.from_scene(scene)
+    plans = [planner.plan(task.start, task.goal, method=method, cost_map=layers, rng=seed)
+             for task in scene.tasks.values() for method in ('rrt', 'occ', 'occ_sdf')
+             for seed in range(3)]
+    assert all(p.success for p in plans), [p.reason for p in plans if not p.success]
+    return planner, plans
+
+
+def test_bundled_plans_are_time_optimal_and_jtc_valid(bundled_plans):
+    # every planned trajectory: accepted by the controller with the model's limits over the
+    # interpolated quintic, and within 1.05x of TOPP-RA's optimum on the same waypoints
+    from hacoll_ros.core.timing import ToppraProblem
+    planner, plans = bundled_plans
+    names = list(planner.robot.joint_names)
+    vmax, amax = planner.timing.limits(len(names))
+    for p in plans:
+        msg = joint_trajectory_msg(p.trajectory, names)
+        assert check_jtc_trajectory(msg, names, max_velocity=vmax, max_acceleration=amax,
+                                    limits=planner.robot.limits, tolerance=1e-6,
+                                    samples_per_segment=64) == []
+        ref = ToppraProblem(p.waypoints, vmax, amax, planner.timing.grid_points).solve()[0]
+        timed = time_parameterize(p.waypoints, planner.timing, names)
+        assert timed.duration <= 1.05 * ref.duration, (p.method, timed.duration / ref.duration)
+        # the old method: the clamped cubic was 1.1-1.4x slower on these waypoints
+        old = time_parameterize(p.waypoints, TimingOptions(method='spline_scaling'), names)
+        assert old.duration > timed.duration
+
+
+def test_raw_toppra_samples_break_the_limits_between_points(bundled_plans):
+    # TOPP-RA's bang-bang profile sampled into points as it is: the controller's quintic
+    # between them overshoots the acceleration limit; the verification + retime fixes that
+    from hacoll_ros.core.timing import ToppraProblem
+    planner, plans = bundled_plans
+    names = list(planner.robot.joint_names)
+    vmax, amax = planner.timing.limits(len(names))
+    overshoots = 0
+    for p in plans:
+        prof = ToppraProblem(p.waypoints, vmax, amax).solve()[0]
+        t = np.linspace(0.0, prof.duration, 45)
+        vel = prof(t, 1)
+        vel[[0, -1]] = 0.0
+        raw = TimedTrajectory(t, prof(t), vel, prof(t, 2))
+        problems = check_jtc_trajectory(joint_trajectory_msg(raw, names), names,
+                                        max_velocity=vmax, max_acceleration=amax)
+        overshoots += any('interpolated acceleration' in x for x in problems)
+    assert overshoots >= len(plans) // 2
