@@ -83,6 +83,9 @@ class TimingOptions:
     retime_passes
         ``'toppra'``: rounds of lowering the acceleration bound where the controller's quintic
         through the samples overshoots, before the final uniform stretch.
+    optimum_slack
+        ``'toppra'``: no further round once a result is within this fraction of TOPP-RA's
+        optimum (0.01: 1 %).
 
     """
 
@@ -98,6 +101,7 @@ class TimingOptions:
     num_points: int = 45
     grid_points: int = 100
     retime_passes: int = 3
+    optimum_slack: float = 0.01
 
     def __post_init__(self) -> None:
         if self.method not in TIMING_METHODS:
@@ -108,6 +112,8 @@ class TimingOptions:
             if isinstance(v, bool) or int(v) != v or int(v) < low:
                 raise ConfigError(f'{name} must be an integer >= {low}, got {v!r}')
             object.__setattr__(self, name, int(v))
+        if not (0.0 <= float(self.optimum_slack) < 1.0):
+            raise ConfigError(f'optimum_slack must be in [0, 1), got {self.optimum_slack!r}')
         for name in ('max_velocity', 'max_acceleration'):
             arr = np.atleast_1d(np.asarray(getattr(self, name), dtype=float))
             if arr.ndim != 1 or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
@@ -467,6 +473,7 @@ def _toppra_parameterize(q: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
     traj, grid_t = problem.solve()
     if traj is None:
         return None
+    optimum = float(traj.duration)
     scale = np.ones(len(problem.gridpoints))
     checks = max(opts.check_samples, 32)
     # ratios are taken to limits 0.1 % below the true ones (sampling and rounding slack)
@@ -487,7 +494,8 @@ def _toppra_parameterize(q: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
         if best is None or k * times[-1] < best[0][-1]:
             best = (times * k, pos, vel / k, acc / k ** 2)
         bad = np.flatnonzero(ra > 1.0)
-        if bad.size == 0 or round_ == opts.retime_passes:
+        if bad.size == 0 or round_ == opts.retime_passes or \
+                best[0][-1] <= (1.0 + opts.optimum_slack) * optimum:
             break
         new_scale = scale.copy()
         n = len(times)

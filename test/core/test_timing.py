@@ -137,7 +137,7 @@ def test_configurable_limits():
     _assert_jtc_valid(traj, wp, scaled)
     for kw in (dict(max_velocity=0.0), dict(max_acceleration=-1.0), dict(velocity_scale=1.5),
                dict(min_segment=0.0), dict(method='topp'), dict(num_points=1),
-               dict(grid_points=2.5), dict(retime_passes=-1)):
+               dict(grid_points=2.5), dict(retime_passes=-1), dict(optimum_slack=1.0)):
         with pytest.raises(ConfigError):
             TimingOptions(**kw)
 
