@@ -27,10 +27,11 @@ metric_map=None, rng=None, cancel=None, progress=None) -> PlanResult``
 ``failure`` (code, '' on success, see ``FAILURE_CODES``), ``method``, ``trajectory``
 (:class:`TimedTrajectory`: times, positions, velocities, accelerations, joint_names; checked
 collision-free along its splines, so it may hold 3x or 9x the W points where the spline through
-the W waypoints would cut a corner), ``waypoints`` (W, dof), ``start``, ``goal`` (dof,),
-``trajcost``, ``trajlen`` (m), ``exec_time`` (s), ``plan_time`` (s), ``stomp_cost``,
-``iterations``, ``guess`` (which initial guess won: 'straight_line', 'rrt_1', 'rrt_2' or
-'rrt'), ``candidates`` (guess -> final STOMP cost; an RRT
+the W waypoints would cut a corner; the time-optimal timing adds up to
+``timing.num_points`` - 1 points in its longer gaps), ``waypoints`` (W, dof), ``start``,
+``goal`` (dof,), ``trajcost``, ``trajlen`` (m), ``exec_time`` (s), ``plan_time`` (s),
+``stomp_cost``, ``iterations``, ``guess`` (which initial guess won: 'straight_line', 'rrt_1',
+'rrt_2' or 'rrt'), ``candidates`` (guess -> final STOMP cost; an RRT
 path identical to an earlier guess - e.g. simplified to the straight line - is run once),
 ``fallback`` (True when every STOMP result collided and the collision-free RRT path was kept),
 ``straight_line`` (True when the waypoints lie on the straight start-goal line within
