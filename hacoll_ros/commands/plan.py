@@ -121,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
             'trajcost': result.trajcost, 'trajlen': result.trajlen,
             'exec_time': result.exec_time, 'plan_time': result.plan_time}.items()},
         'guess': result.guess, 'iterations': result.iterations, 'fallback': result.fallback,
+        'straight_line': result.straight_line,
     }
     out = Path(args.output)
     try:

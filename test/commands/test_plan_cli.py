@@ -63,6 +63,7 @@ def test_plans_the_configured_task(mode, map_path, tmp_path):
     assert exec_time == pytest.approx(t[-1], abs=1e-3)
     assert trajcost == pytest.approx(doc['metrics']['trajcost'], abs=1e-3)
     assert trajlen > 0 and plan_time > 0
+    assert doc['straight_line'] is False        # the baseline too is a sampled path here
 
 
 def test_joint_goal_and_goal_pose(map_path, tmp_path):
