@@ -7,7 +7,8 @@ package.xml comment, never under an invented key).
 
 Where the keys were checked (ros/rosdistro): ``rosdep/python.yaml`` has python3-numpy,
 python3-scipy, python3-yaml, python3-matplotlib, python3-tqdm and python3-pytest, and no key
-for mcap, mcap-ros2-support, rosbags, edt, lz4 or zstandard (neither plain nor ``-pip``);
+for mcap, mcap-ros2-support, rosbags, edt, lz4, zstandard or toppra (neither plain nor
+``-pip``; toppra as reported by the change that added it);
 ``jazzy/distribution.yaml`` releases pinocchio, ompl, ament_index_python (ament_index) and the
 diagnostics stack, and no example-robot-data. The ROS message and client packages are the core
 packages of Jazzy (rclpy, rcl_interfaces, common_interfaces, launch, launch_ros).
@@ -51,6 +52,7 @@ PIP_ONLY = {
     'edt': 'edt',
     'lz4': 'lz4',
     'zstandard': 'zstandard',
+    'toppra': 'toppra',
 }
 
 #: Runtime dependencies that are not imported (data read from their install prefix).
