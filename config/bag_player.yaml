@@ -1,5 +1,6 @@
 # bag_player: replay a rosbag2 bag with its recorded timing (hacoll_ros/nodes/bag_player.py)
-bag_player:
+# Keyed /**/bag_player: applies in any namespace (-r __ns:=/cell_a); a plain key would not.
+/**/bag_player:
   ros__parameters:
     bag: bags/short/trial_00          # bag directory, bare .mcap or .db3
     rate: 1.0                         # playback speed factor

@@ -1,13 +1,14 @@
-# occupancy_mapper: /human/skeleton -> H (eq. 1) -> /human/occupancy; ~/reset, ~/save.
-occupancy_mapper:
+# occupancy_mapper: human/skeleton -> H (eq. 1) -> human/occupancy; ~/reset, ~/save.
+# Keyed /**/occupancy_mapper: applies in any namespace (-r __ns:=/cell_a); a plain key would not.
+/**/occupancy_mapper:
   ros__parameters:
     scene_file: ''                   # '' = bundled config/scene.yaml (grid geometry)
     body_model_file: ''              # '' = bundled config/body_model.yaml
     mode: points                     # points (eq. 1) | voxels_once
-    input_topic: /human/skeleton
     queue_depth: 100                 # input subscription depth (best effort): bursts are kept
     max_batch_frames: 256            # queued frames that trigger an update of H before a tick
-    output_topic: /human/occupancy
+    # Topics are relative names (namespace with -r __ns:=/cell_a); rename one by remapping,
+    # e.g. --ros-args -r human/occupancy:=/elsewhere (the old *_topic parameters are deprecated).
     publish_rate: 2.0                # Hz, when H changed
     save_path: MAP.npz               # written by ~/save (relative to the working directory)
     initial_map: ''                  # MAP.npz on the scene grid loaded at start (a corrupt or

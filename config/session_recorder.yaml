@@ -1,20 +1,21 @@
 # session_recorder: one rosbag2 MCAP bag directory per session (hacoll_ros/nodes/session_recorder.py)
-session_recorder:
+# Keyed /**/session_recorder: applies in any namespace (-r __ns:=/cell_a); a plain key would not.
+/**/session_recorder:
   ros__parameters:
     output_dir: sessions              # <output_dir>/session_<UTC timestamp>/
     session_prefix: session
-    topics:                           # names or shell-style patterns
-      - /body_tracking_data
-      - /human/*
-      - /stomp_planner/goal_joints
-      - /stomp_planner/goal_pose
-      - /stomp_planner/feedback
-      - /stomp_planner/status
-      - /stomp_planner/trajectory
-      - /scaled_joint_trajectory_controller/joint_trajectory
-      - /joint_states
+    topics:                           # names or shell-style patterns, relative to the namespace
+      - body_tracking_data
+      - human/*
+      - stomp_planner/goal_joints
+      - stomp_planner/goal_pose
+      - stomp_planner/feedback
+      - stomp_planner/status
+      - stomp_planner/trajectory
+      - scaled_joint_trajectory_controller/joint_trajectory
+      - joint_states
     all_topics: false                 # true: record everything except `exclude`
-    exclude: [/rosout, /parameter_events, /session_recorder/*]
+    exclude: [/rosout, /parameter_events, '~/*']   # ~/ = this node's own topics
     discovery_period: 0.5             # s
     compression: zstd                 # zstd | none
     chunk_size: 1048576               # bytes (uncompressed)

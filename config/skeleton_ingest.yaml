@@ -1,15 +1,17 @@
-# skeleton_ingest: tracker skeletons -> /human/skeleton (canonical, workspace frame).
+# skeleton_ingest: tracker skeletons -> human/skeleton (canonical, workspace frame).
 # The camera extrinsic (camera_frame, camera_xyz, camera_rpy, camera_quat: the first camera;
 # extra_cameras: "frame_id x y z qx qy qz qw" per further sensor) defaults to the
 # scene file's `camera:` / `cameras:`; set them here only to override the scene.
-skeleton_ingest:
+# Keyed /**/skeleton_ingest: applies in any namespace (-r __ns:=/cell_a); a plain key would not.
+/**/skeleton_ingest:
   ros__parameters:
     scene_file: ''                   # '' = bundled config/scene.yaml
-    marker_topic: body_tracking_data # Azure Kinect driver MarkerArray; '' = off
+    marker_topic: body_tracking_data # Azure Kinect driver MarkerArray; '' = off (kept: a switch)
     marker_profile: azure_kinect     # azure_kinect | kinect_v2 | openni | profile YAML path
     pose_topic: ''                   # PoseArray input (one body); '' = off
     pose_profile: azure_kinect
-    output_topic: /human/skeleton
+    # Topics are relative names (namespace with -r __ns:=/cell_a); rename one by remapping,
+    # e.g. --ros-args -r human/skeleton:=/elsewhere (the old *_topic parameters are deprecated).
     queue_depth: 100                 # marker and pose subscription depth (best effort)
     raw_markers: true                # decode MarkerArray CDR directly (13x faster than rclpy)
     required_joints: [neck, head, shoulder_left, elbow_left, hand_left, shoulder_right,

@@ -2,7 +2,8 @@
 # layouts and client examples: docs/planner_interface.md. Read-only parameters take effect at
 # start; the others can be changed at run time (`ros2 param set /stomp_planner mode rrt`) and
 # are validated (a bad value is refused with the reason).
-stomp_planner:
+# Keyed /**/stomp_planner: applies in any namespace (-r __ns:=/cell_a); a plain key would not.
+/**/stomp_planner:
   ros__parameters:
     # -- start-up (read-only) --
     scene_file: ''                   # '' = bundled config/scene.yaml (frame, obstacles, base pose)
@@ -10,15 +11,15 @@ stomp_planner:
                                      # /path/to/robot.urdf | topic (wait for robot_description)
     # tf_prefix defaults to the scene's robot.tf_prefix; set it here to override
     planner_config: ''               # PlannerOptions YAML for the options not listed here
-    robot_description_topic: /robot_description
-    costmap_topic: /human/costmap
-    joint_states_topic: /joint_states
-    controller_topic: /scaled_joint_trajectory_controller/joint_trajectory
+    # Topics (relative: human/costmap, joint_states, robot_description and, with execute, the UR
+    # driver's scaled_joint_trajectory_controller/joint_trajectory) are renamed by remapping,
+    # e.g. -r scaled_joint_trajectory_controller/joint_trajectory:=/my_controller/joint_trajectory
+    # (the old *_topic parameters are deprecated).
     # -- run time --
     mode: occ_sdf                    # occ | occ_sdf (STOMP in the received map) | rrt (baseline)
     seed: 0                          # numpy Generator seed of each request (OMPL: once per
                                      # process); < 0: fresh entropy
-    execute: false                   # also send successful trajectories to controller_topic
+    execute: false                   # also send successful trajectories to the controller
     stamp_trajectories: false        # false: header.stamp 0 = start on arrival
     max_velocity: 3.141592653589793  # rad/s, UR limit pi
     max_acceleration: 5.0            # rad/s^2 (ur_moveit_config's conservative value)

@@ -2,19 +2,19 @@
 costmap_publisher: the combined cost map (eqs. 2-7) from H and the scene's obstacles.
 
 Subscribes
-    ``/human/occupancy`` (parameter ``input_topic``): the sparse ``sensor_msgs/PointCloud2`` of
+    ``human/occupancy`` (remap it; deprecated: ``input_topic``): the sparse PointCloud2 of
     ``occupancy_mapper`` (fields x, y, z FLOAT32 at voxel centres, count UINT32). LATCHED_QOS.
     A cloud whose frame differs from the scene grid's, or whose points are not voxel centres
     of the grid, is rejected (logged, counted) and the last good map is kept.
 
 Publishes (both LATCHED_QOS: reliable, transient local, depth 1)
-    ``/human/costmap`` (parameter ``costmap_topic``): ``sensor_msgs/PointCloud2``, dense: every
+    ``human/costmap`` (remap; deprecated: ``costmap_topic``): ``sensor_msgs/PointCloud2``, every
     voxel of the grid in C order (i slowest, k fastest), height 1, width nx*ny*nz, is_dense
     true; fields ``x, y, z`` (FLOAT32 voxel centres, m) and ``cost`` (FLOAT32);
     ``header.frame_id`` = grid frame. ``hacoll_ros.ros.conversions.cloud_to_costmap`` turns
     it back into a ``CostMap`` (grid reconstructed from the centres).
 
-    ``/human/costmap_cloud`` (parameter ``cloud_topic``): ``sensor_msgs/PointCloud2`` with
+    ``human/costmap_cloud`` (remap; deprecated: ``cloud_topic``): ``sensor_msgs/PointCloud2`` with
     fields ``x, y, z, cost`` (FLOAT32) of the voxels whose cost is above ``cloud_threshold``,
     for RViz/Foxglove.
 
@@ -41,6 +41,7 @@ from std_msgs.msg import String
 from hacoll_ros.core.cost_layers import build_cost_layers, CostLayerOptions
 from hacoll_ros.core.errors import GridError, HacollError
 from hacoll_ros.core.scene import Scene
+from hacoll_ros.ros import names
 from hacoll_ros.ros.conversions import (cloud_to_occupancy, costmap_threshold_cloud,
                                         costmap_to_cloud, MessageError)
 from hacoll_ros.ros.node_main import run_node
@@ -69,13 +70,13 @@ PARAMS = (
               check=_finite_number),
     ParamSpec('occupied_min_count', 1, 'H count from which a voxel is human-occupied (for the '
               'signed distance of eq. 3)', check=_min_count, constraints='>= 1'),
-    ParamSpec('cloud_threshold', 0.5, 'voxels with cost above this go to /human/costmap_cloud',
+    ParamSpec('cloud_threshold', 0.5, 'voxels with cost above this go to human/costmap_cloud',
               check=_finite_number),
-    ParamSpec('input_topic', '/human/occupancy', 'sparse occupancy PointCloud2 topic',
+    ParamSpec('input_topic', '', names.deprecated_topic_description(names.OCCUPANCY),
               read_only=True),
-    ParamSpec('costmap_topic', '/human/costmap', 'dense cost map PointCloud2 topic',
+    ParamSpec('costmap_topic', '', names.deprecated_topic_description(names.COSTMAP),
               read_only=True),
-    ParamSpec('cloud_topic', '/human/costmap_cloud', 'thresholded cost PointCloud2 topic',
+    ParamSpec('cloud_topic', '', names.deprecated_topic_description(names.COSTMAP_CLOUD),
               read_only=True),
     ParamSpec('log_throttle', 5.0, 'at most one rejection warning per this many seconds',
               check=positive),
@@ -112,18 +113,18 @@ class CostmapPublisherNode(Node):
                         'last_build_ms': 0.0}
         self._rejected = {'wrong_frame': 0, 'not_on_grid': 0, 'malformed': 0}
 
-        self._costmap_pub = self.create_publisher(PointCloud2, self.params['costmap_topic'],
-                                                  LATCHED_QOS)
-        self._cloud_pub = self.create_publisher(PointCloud2, self.params['cloud_topic'],
-                                                LATCHED_QOS)
+        self._costmap_pub = self.create_publisher(PointCloud2, names.deprecated_topic_parameter(
+            self, self.params, 'costmap_topic', names.COSTMAP), LATCHED_QOS)
+        self._cloud_pub = self.create_publisher(PointCloud2, names.deprecated_topic_parameter(
+            self, self.params, 'cloud_topic', names.COSTMAP_CLOUD), LATCHED_QOS)
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
-        self.create_subscription(PointCloud2, self.params['input_topic'], self._on_occupancy,
-                                 LATCHED_QOS)
+        self.create_subscription(PointCloud2, names.deprecated_topic_parameter(
+            self, self.params, 'input_topic', names.OCCUPANCY), self._on_occupancy, LATCHED_QOS)
         self._rebuild()
         self.get_logger().info(
             f'cost map ({self.params["mode"]}) on grid {self._grid.shape} @ '
             f'{self._grid.resolution} m in {self._grid.frame!r}, '
-            f'{len(self._scene.obstacles)} obstacles -> {self.params["costmap_topic"]}')
+            f'{len(self._scene.obstacles)} obstacles -> {self._costmap_pub.topic_name}')
 
     # -- parameters ----------------------------------------------------------------------
     def _on_change(self, changed: set) -> None:

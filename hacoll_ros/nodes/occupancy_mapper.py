@@ -2,7 +2,7 @@
 occupancy_mapper: accumulate the human occupancy map H (eq. 1) from canonical skeletons.
 
 Subscribes
-    ``/human/skeleton`` (parameter ``input_topic``): ``sensor_msgs/PointCloud2`` in the layout
+    ``human/skeleton`` (remap it; deprecated: ``input_topic``): a PointCloud2 in the layout
     of ``skeleton_ingest`` (fields x, y, z FLOAT32 m, body UINT32, joint UINT16 index into
     ``CANONICAL_JOINTS``). Best effort, keep last ``queue_depth`` (default 100: a burst waits
     in the queue instead of being overwritten). Every body of a message is one frame of
@@ -28,7 +28,8 @@ Subscribes
     counters of ``~/stats`` count frames once they are in H.
 
 Publishes
-    ``/human/occupancy`` (parameter ``output_topic``): ``sensor_msgs/PointCloud2``, sparse: one
+    ``human/occupancy`` (remap it; deprecated: ``output_topic``): ``sensor_msgs/PointCloud2``,
+    sparse: one
     point per voxel with H > 0 at the voxel centre, fields ``x, y, z`` (FLOAT32, m) and
     ``count`` (UINT32; H is int64 in the node and in MAP.npz, a count above 2^32 - 1 is sent
     as 2^32 - 1 and counted in ``saturated_voxels``); ``header.frame_id`` = grid frame.
@@ -75,6 +76,7 @@ from hacoll_ros.core.errors import ConfigError, GridError, HacollError
 from hacoll_ros.core.occupancy import OccupancyMap
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.io.maps import load_map, save_map
+from hacoll_ros.ros import names
 from hacoll_ros.ros.conversions import cloud_to_skeletons, occupancy_to_cloud
 from hacoll_ros.ros.loss import before_first_warning, loss_warning, SequenceGapCounter
 from hacoll_ros.ros.node_main import run_node
@@ -83,7 +85,7 @@ from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
 
 NODE_NAME = 'occupancy_mapper'
 MODES = ('points', 'voxels_once')
-#: Largest value of the UINT32 ``count`` field of /human/occupancy.
+#: Largest value of the UINT32 ``count`` field of human/occupancy.
 WIRE_COUNT_MAX = int(np.iinfo(np.uint32).max)
 
 PARAMS = (
@@ -94,7 +96,7 @@ PARAMS = (
     ParamSpec('mode', 'points', 'points: every sample point increments its voxel (eq. 1); '
               'voxels_once: each voxel a link covers counts once per frame',
               check=one_of(*MODES), constraints=' | '.join(MODES)),
-    ParamSpec('input_topic', '/human/skeleton', 'canonical skeleton PointCloud2 topic',
+    ParamSpec('input_topic', '', names.deprecated_topic_description(names.SKELETON),
               read_only=True),
     ParamSpec('queue_depth', 100, 'subscription queue depth (keep last, best effort) of the '
               'skeleton input, messages', check=lambda v: None if v >= 1 else 'must be >= 1',
@@ -102,9 +104,9 @@ PARAMS = (
     ParamSpec('max_batch_frames', 256, 'queued skeleton frames that trigger an update of H '
               'before the next publish tick, frames',
               check=lambda v: None if v >= 1 else 'must be >= 1', constraints='>= 1'),
-    ParamSpec('output_topic', '/human/occupancy', 'sparse occupancy PointCloud2 topic',
+    ParamSpec('output_topic', '', names.deprecated_topic_description(names.OCCUPANCY),
               read_only=True),
-    ParamSpec('publish_rate', 2.0, 'rate of /human/occupancy updates when H changed, Hz',
+    ParamSpec('publish_rate', 2.0, 'rate of human/occupancy updates when H changed, Hz',
               check=positive, constraints='> 0'),
     ParamSpec('save_path', 'MAP.npz', 'file ~/save writes (relative to the working directory)',
               check=non_empty),
@@ -135,19 +137,19 @@ class OccupancyMapperNode(Node):
         self._pending: list[np.ndarray] = []   # (32, 3) frames not yet in H
         self._pending_mode = self.params['mode']
 
-        self._pub = self.create_publisher(PointCloud2, self.params['output_topic'],
-                                          LATCHED_QOS)
+        self._pub = self.create_publisher(PointCloud2, names.deprecated_topic_parameter(
+            self, self.params, 'output_topic', names.OCCUPANCY), LATCHED_QOS)
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
         qos = copy.copy(SENSOR_QOS)
         qos.depth = int(self.params['queue_depth'])
-        self._sub = self.create_subscription(PointCloud2, self.params['input_topic'],
-                                             self._on_skeleton, qos)
+        self._sub = self.create_subscription(PointCloud2, names.deprecated_topic_parameter(
+            self, self.params, 'input_topic', names.SKELETON), self._on_skeleton, qos)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(Trigger, '~/save', self._on_save)
         self._timer = self.create_timer(1.0 / self.params['publish_rate'], self._tick)
         self._tick()
         self.get_logger().info(
-            f'mapping {self.params["input_topic"]} ({self.params["mode"]}) onto grid '
+            f'mapping {self._sub.topic_name} ({self.params["mode"]}) onto grid '
             f'{self._grid.shape} @ {self._grid.resolution} m in {self._grid.frame!r}; '
             f'{self._body.num_links} links')
 

@@ -2,15 +2,17 @@
 session_recorder: record the suite's topics into a rosbag2-compatible MCAP bag per session.
 
 Records
-    The topics matching ``topics`` (names or shell-style patterns such as ``/human/*``; the
-    default list is the skeleton input, ``/human/*``, the planner's goals, feedback, status and
-    trajectory, the UR driver topic and ``/joint_states``), or every topic with ``all_topics``,
-    minus ``exclude``. Topics are discovered every ``discovery_period`` s, so publishers may
+    The topics matching ``topics`` (names or shell-style patterns such as ``human/*``, expanded
+    like topic names: relative to the node's namespace, so ``-r __ns:=/cell_a`` records
+    ``/cell_a/human/*``; the default list is the skeleton input, ``human/*``, the planner's goals,
+    feedback, status and trajectory, the UR driver topic and ``joint_states``), or every topic with
+    ``all_topics``, minus ``exclude`` (default ``/rosout``, ``/parameter_events`` and the
+    recorder's own ``~/*``). Topics are discovered every ``discovery_period`` s, so publishers may
     appear after the recorder starts. Subscriptions are raw (serialized CDR bytes, no
-    deserialization) and adapt to the publishers: reliable when every publisher is reliable
-    (then ``KEEP_ALL``, so a slow recorder slows the publisher instead of losing messages; the
-    publisher needs a deep enough history as well), transient local when every publisher is.
-    The publishers' QoS profiles are recorded per topic (``offered_qos_profiles``).
+    deserialization) and adapt to the publishers: reliable when every publisher is reliable (then
+    ``KEEP_ALL``, so a slow recorder slows the publisher instead of losing messages; the publisher
+    needs a deep enough history as well), transient local when every publisher is. The publishers'
+    QoS profiles are recorded per topic (``offered_qos_profiles``).
 
 Output
     ``<output_dir>/<session_prefix>_<UTC YYYYmmdd_HHMMSS>/`` (one directory per session, a
@@ -77,14 +79,14 @@ from hacoll_ros.ros.qos import LATCHED_QOS
 NODE_NAME = 'session_recorder'
 
 DEFAULT_TOPICS = (
-    '/body_tracking_data',
-    '/human/*',
-    '/stomp_planner/goal_joints', '/stomp_planner/goal_pose',
-    '/stomp_planner/feedback', '/stomp_planner/status', '/stomp_planner/trajectory',
-    '/scaled_joint_trajectory_controller/joint_trajectory',
-    '/joint_states',
+    'body_tracking_data',
+    'human/*',
+    'stomp_planner/goal_joints', 'stomp_planner/goal_pose',
+    'stomp_planner/feedback', 'stomp_planner/status', 'stomp_planner/trajectory',
+    'scaled_joint_trajectory_controller/joint_trajectory',
+    'joint_states',
 )
-DEFAULT_EXCLUDE = ('/rosout', '/parameter_events', f'/{NODE_NAME}/*')
+DEFAULT_EXCLUDE = ('/rosout', '/parameter_events', '~/*')
 
 
 def _check_patterns(value: Any) -> str | None:
@@ -99,8 +101,8 @@ PARAMS = (
     ParamSpec('session_prefix', 'session', 'name of the session directory before its UTC '
               'timestamp', check=non_empty, read_only=True),
     ParamSpec('topics', list(DEFAULT_TOPICS), 'topics to record: names or shell-style patterns '
-              '(/human/*); relative names are taken from /', check=_check_patterns,
-              array_type='string_array'),
+              "(human/*); relative names are taken from the node's namespace, ~/ from its "
+              'name, /... are absolute', check=_check_patterns, array_type='string_array'),
     ParamSpec('all_topics', False, 'record every topic (except exclude), ignoring topics'),
     ParamSpec('exclude', list(DEFAULT_EXCLUDE), 'topics or patterns never recorded',
               check=_check_patterns, array_type='string_array'),
@@ -144,9 +146,20 @@ def qos_to_dict(qos: QoSProfile) -> dict[str, Any]:
         avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions))
 
 
-def _normalize(pattern: str) -> str:
+def expand_pattern(pattern: str, namespace: str, node_name: str) -> str:
+    """
+    Expand a topic pattern as ROS expands a topic name: relative to ``namespace``.
+
+    ``/a/*`` stays absolute, ``human/*`` becomes ``<namespace>/human/*`` and ``~/*``
+    ``<namespace>/<node_name>/*`` (in the root namespace: ``/human/*``, ``/<node_name>/*``).
+    """
     pattern = pattern.strip()
-    return pattern if pattern.startswith('/') else '/' + pattern
+    if pattern.startswith('/'):
+        return pattern
+    base = namespace.rstrip('/')
+    if pattern == '~' or pattern.startswith('~/'):
+        return f'{base}/{node_name}{pattern[1:]}'
+    return f'{base}/{pattern}'
 
 
 class SessionRecorderNode(Node):
@@ -212,11 +225,12 @@ class SessionRecorderNode(Node):
     def wanted(self, topic: str) -> bool:
         """Tell whether ``topic`` is selected by ``topics``/``all_topics`` and not excluded."""
         p = self.params
-        if any(fnmatch.fnmatchcase(topic, _normalize(x)) for x in p['exclude']):
+        ns, name = self.get_namespace(), self.get_name()
+        if any(fnmatch.fnmatchcase(topic, expand_pattern(x, ns, name)) for x in p['exclude']):
             return False
         if p['all_topics']:
             return True
-        return any(fnmatch.fnmatchcase(topic, _normalize(x)) for x in p['topics'])
+        return any(fnmatch.fnmatchcase(topic, expand_pattern(x, ns, name)) for x in p['topics'])
 
     def _discover(self) -> None:
         if self.state != 'recording':

@@ -2,7 +2,8 @@
 skeleton_ingest: tracker skeletons -> canonical skeletons in the workspace frame.
 
 Subscribes
-    ``body_tracking_data`` (parameter ``marker_topic``; ``''`` = off):
+    ``body_tracking_data`` (parameter ``marker_topic``; ``''`` = off; kept beside remapping
+    because it switches the input off):
     ``visualization_msgs/MarkerArray`` in the Azure Kinect driver layout (all bodies in one
     message, marker id = body_id * 100 + joint index in ``marker_profile`` order, DELETE and
     DELETEALL markers ignored). Best effort, keep last ``queue_depth`` (a burst waits in the
@@ -17,9 +18,10 @@ Subscribes
     ``queue_depth`` like the marker input.
 
 Publishes
-    ``/human/skeleton`` (parameter ``output_topic``): ``sensor_msgs/PointCloud2``, one message
-    per input message holding every accepted body; ``header.frame_id`` = workspace frame (the
-    scene's ``frame``, default ``world``), ``header.stamp`` = source stamp; fields ``x, y, z``
+    ``human/skeleton`` (remap it; the deprecated ``output_topic`` still works):
+    ``sensor_msgs/PointCloud2``, one message per input message holding every accepted body;
+    ``header.frame_id`` = workspace frame (the scene's ``frame``, default ``world``),
+    ``header.stamp`` = source stamp; fields ``x, y, z``
     (FLOAT32, metres), ``body`` (UINT32, source body id), ``joint`` (UINT16, index into
     ``hacoll_ros.core.skeleton.CANONICAL_JOINTS``, the 32 K4ABT joints); only the joints the
     source provides. Little endian, packed (point_step 18), height 1. SENSOR_QOS (best effort).
@@ -97,6 +99,7 @@ from hacoll_ros.core.skeleton import (CORE_JOINTS, get_profile, IngestedSkeleton
                                       SkeletonCheckOptions, SkeletonIngestor)
 from hacoll_ros.io.marker_cdr import bodies_from_marker_array_cdr
 from hacoll_ros.io.skeleton_decode import bodies_from_marker_array, bodies_from_pose_array
+from hacoll_ros.ros import names
 from hacoll_ros.ros.conversions import skeletons_to_cloud
 from hacoll_ros.ros.loss import before_first_warning, loss_warning, SequenceGapCounter
 from hacoll_ros.ros.node_main import run_node
@@ -130,8 +133,9 @@ def _quat_check(value: Any) -> str | None:
 STATIC_PARAMS = (
     ParamSpec('scene_file', '', "scene YAML giving frame, grid and camera; '' = bundled "
               'config/scene.yaml', read_only=True),
-    ParamSpec('marker_topic', 'body_tracking_data', "Azure-Kinect-style MarkerArray topic; "
-              "'' = no MarkerArray input", read_only=True),
+    ParamSpec('marker_topic', names.BODY_TRACKING, "Azure-Kinect-style MarkerArray topic; "
+              "'' = no MarkerArray input (kept beside remapping: '' switches the input off)",
+              read_only=True),
     ParamSpec('queue_depth', 100, 'subscription queue depth (keep last) of the MarkerArray and '
               'PoseArray inputs, messages', check=lambda v: None if v >= 1 else 'must be >= 1',
               constraints='>= 1', read_only=True),
@@ -140,11 +144,11 @@ STATIC_PARAMS = (
     ParamSpec('marker_profile', 'azure_kinect', 'joint profile of the markers (marker id % 100 '
               'indexes it): azure_kinect, kinect_v2, openni or a profile YAML path',
               check=_profile_check, read_only=True),
-    ParamSpec('pose_topic', '', "PoseArray topic (one body, one pose per joint); '' = off",
-              read_only=True),
+    ParamSpec('pose_topic', '', "PoseArray topic (one body, one pose per joint); '' = off "
+              '(kept beside remapping: an optional input with no fixed name)', read_only=True),
     ParamSpec('pose_profile', 'azure_kinect', 'joint profile of the PoseArray poses',
               check=_profile_check, read_only=True),
-    ParamSpec('output_topic', '/human/skeleton', 'canonical skeleton PointCloud2 topic',
+    ParamSpec('output_topic', '', names.deprecated_topic_description(names.SKELETON),
               read_only=True),
     ParamSpec('required_joints', list(CORE_JOINTS), 'canonical joints a body must provide',
               check=_joints_check),
@@ -283,7 +287,8 @@ class SkeletonIngestNode(Node):
         self._gaps = {'markers': SequenceGapCounter(), 'poses': SequenceGapCounter()}
         self._stats_dirty = True
 
-        self._pub = self.create_publisher(PointCloud2, self.params['output_topic'], SENSOR_QOS)
+        self._pub = self.create_publisher(PointCloud2, names.deprecated_topic_parameter(
+            self, self.params, 'output_topic', names.SKELETON), SENSOR_QOS)
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
         self._subs = []
         qos = copy.copy(SENSOR_QOS)
@@ -310,7 +315,7 @@ class SkeletonIngestNode(Node):
             f'ingesting {self.params["marker_topic"] or "-"} (markers, '
             f'{self.params["marker_profile"]}) and {self.params["pose_topic"] or "-"} (poses, '
             f'{self.params["pose_profile"]}) from frame {self.params["camera_frame"]!r} into '
-            f'{self._scene.frame!r} on {self.params["output_topic"]}')
+            f'{self._scene.frame!r} on {self._pub.topic_name}')
 
     # -- parameters ----------------------------------------------------------------------
     def _cross_check(self, values: Mapping[str, Any]) -> str | None:

@@ -5,18 +5,19 @@ Wraps :class:`hacoll_ros.core.planner.Planner` (Zhao & Pan, Section II-C) for on
 time; ``docs/planner_interface.md`` has the full interface with examples.
 
 Subscribes
-    ``/human/costmap`` (parameter ``costmap_topic``): dense ``sensor_msgs/PointCloud2`` of
+    ``human/costmap`` (remap it; deprecated: ``costmap_topic``): dense PointCloud2 of
     ``costmap_publisher`` (x, y, z, cost), LATCHED_QOS, decoded with
     :func:`hacoll_ros.ros.conversions.cloud_to_costmap` with ``expected`` = the scene grid: a
     cloud in another frame (``wrong_frame``), of another shape, origin or resolution
     (``wrong_grid``) or a malformed one (``malformed``) is rejected (throttled warning naming
     expected vs got, counted by reason) and the last good map kept. Good maps replaced by a
     newer one before any plan used them are counted (``replaced_unused``).
-    ``/joint_states`` (parameter ``joint_states_topic``): ``sensor_msgs/JointState``, the six
+    ``joint_states`` (remap it; deprecated: ``joint_states_topic``): JointState, the six
     arm joints by name (with ``tf_prefix``, any order, extra joints ignored); messages with a
     missing or non-finite arm joint are rejected and counted.
-    ``/robot_description`` (``std_msgs/String``, transient local) when ``robot_model`` is
-    ``topic``.
+    ``robot_description`` (``std_msgs/String``, transient local; relative like the UR driver's
+    and robot_state_publisher's; deprecated: ``robot_description_topic``) when
+    ``robot_model`` is ``topic``.
 
 Goals (a new goal preempts the running one; an invalid goal fails at once without preempting)
     Goal topics use GOAL_QOS (reliable, depth 1000) so that a burst is not overwritten; a
@@ -41,8 +42,8 @@ Publishes
     ``node shutting down (SIGTERM)``) and the node waits for that status to be acknowledged.
     ``~/feedback`` (``std_msgs/String`` JSON): ``goal_id``, ``iteration``, ``cost``.
     ``~/trajectory`` (``trajectory_msgs/JointTrajectory``, LATCHED_QOS) and, with ``execute``,
-    ``controller_topic`` (default the UR driver's
-    ``/scaled_joint_trajectory_controller/joint_trajectory``, reliable, depth 10).
+    the UR driver's ``scaled_joint_trajectory_controller/joint_trajectory`` (reliable, depth
+    10; remap it for another controller; deprecated: ``controller_topic``).
     ``~/ee_path`` (``nav_msgs/Path``, LATCHED_QOS): the end-effector path.
     ``~/stats`` (``std_msgs/String`` JSON, LATCHED_QOS): counters.
 
@@ -80,6 +81,9 @@ from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.conversions import cloud_to_costmap, GridMismatchError, MessageError
+from hacoll_ros.ros.names import (COSTMAP, deprecated_topic_description,
+                                  deprecated_topic_parameter, JOINT_STATES, ROBOT_DESCRIPTION,
+                                  UR_CONTROLLER)
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import in_range, non_negative, one_of, ParameterTable, ParamSpec, \
     positive
@@ -91,7 +95,7 @@ from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, checked
 NODE_NAME = 'stomp_planner'
 MODES = ('occ', 'occ_sdf', 'rrt')
 BUILTIN_MODELS = ('ur5e', 'ur3', 'ur5', 'ur10')
-UR_TOPIC = '/scaled_joint_trajectory_controller/joint_trajectory'
+UR_TOPIC = UR_CONTROLLER
 
 ACCEPTED, SUCCEEDED, FAILED, CANCELED = 'accepted', 'succeeded', 'failed', 'canceled'
 
@@ -116,19 +120,18 @@ STATIC_PARAMS = (
     ParamSpec('scene_file', '', "scene YAML (grid frame, obstacles, robot base pose); '' = "
               'bundled config/scene.yaml', read_only=True),
     ParamSpec('robot_model', '', "ur5e | ur3 | ur5 | ur10 | path to a URDF | topic (wait for "
-              "robot_description_topic); '' = the scene's robot.model", check=_robot_model,
+              "robot_description); '' = the scene's robot.model", check=_robot_model,
               read_only=True),
     ParamSpec('planner_config', '', "YAML of PlannerOptions (config/planner.yaml layout) for "
               "the options not exposed here; '' = built-in defaults", read_only=True),
-    ParamSpec('robot_description_topic', '/robot_description',
-              'URDF topic (std_msgs/String, transient local) used when robot_model is topic',
+    ParamSpec('robot_description_topic', '',
+              deprecated_topic_description(ROBOT_DESCRIPTION), read_only=True),
+    ParamSpec('costmap_topic', '', deprecated_topic_description(COSTMAP),
               read_only=True),
-    ParamSpec('costmap_topic', '/human/costmap', 'dense cost map PointCloud2 topic',
+    ParamSpec('joint_states_topic', '', deprecated_topic_description(JOINT_STATES),
               read_only=True),
-    ParamSpec('joint_states_topic', '/joint_states', 'sensor_msgs/JointState topic',
+    ParamSpec('controller_topic', '', deprecated_topic_description(UR_TOPIC),
               read_only=True),
-    ParamSpec('controller_topic', UR_TOPIC, 'JointTrajectory topic of the UR driver controller '
-              '(used when execute is true)', read_only=True),
 )
 
 DYNAMIC_PARAMS = (
@@ -255,16 +258,22 @@ class StompPlannerNode(Node):
         self._status_pub = self.create_publisher(String, '~/status', GOAL_QOS)
         self._feedback_pub = self.create_publisher(String, '~/feedback', COMMAND_QOS)
         self._traj_pub = self.create_publisher(JointTrajectory, '~/trajectory', LATCHED_QOS)
+        self._topics = {param: deprecated_topic_parameter(self, self.params, param, name)
+                        for param, name in (('robot_description_topic', ROBOT_DESCRIPTION),
+                                            ('costmap_topic', COSTMAP),
+                                            ('joint_states_topic', JOINT_STATES),
+                                            ('controller_topic', UR_TOPIC))}
+        self._resolved = {p: self.resolve_topic_name(t) for p, t in self._topics.items()}
         self._controller_pub = self.create_publisher(
-            JointTrajectory, self.params['controller_topic'], COMMAND_QOS)
+            JointTrajectory, self._topics['controller_topic'], COMMAND_QOS)
         self._path_pub = self.create_publisher(Path, '~/ee_path', LATCHED_QOS)
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
-        self.create_subscription(JointState, self.params['joint_states_topic'],
+        self.create_subscription(JointState, self._topics['joint_states_topic'],
                                  self._on_joint_state, SENSOR_QOS, callback_group=sensors)
-        self.create_subscription(PointCloud2, self.params['costmap_topic'], self._on_costmap,
+        self.create_subscription(PointCloud2, self._topics['costmap_topic'], self._on_costmap,
                                  LATCHED_QOS, callback_group=maps)
         if spec == 'topic':
-            self.create_subscription(String, self.params['robot_description_topic'],
+            self.create_subscription(String, self._topics['robot_description_topic'],
                                      self._on_robot_description, LATCHED_QOS,
                                      callback_group=maps)
         self.create_subscription(JointState, '~/goal_joints', self._on_goal_joints,
@@ -282,7 +291,7 @@ class StompPlannerNode(Node):
         self.get_logger().info(
             f'planner ready: robot {spec!r} (tf_prefix {self._tf_prefix!r}), mode '
             f'{self.params["mode"]}, frame {self._frame!r}, {len(self._scene.obstacles)} '
-            f'obstacles, execute={self.params["execute"]} -> {self.params["controller_topic"]}')
+            f'obstacles, execute={self.params["execute"]} -> {self._controller_pub.topic_name}')
 
     # -- parameters ----------------------------------------------------------------------
     def _cross_check(self, values: Mapping[str, Any]) -> str | None:
@@ -412,7 +421,7 @@ class StompPlannerNode(Node):
         names = self._joint_names
         if names is None:
             self._reject(goal, 'no robot model yet (waiting for '
-                         f'{self.params["robot_description_topic"]})')
+                         f'{self._resolved["robot_description_topic"]})')
             return
         unknown = [n for n in msg.name if n not in names]
         if unknown:
@@ -532,7 +541,8 @@ class StompPlannerNode(Node):
             return
         if planner is None or robot is None:
             self._finish(goal, FAILED, 'no robot model yet (waiting for '
-                         f'{values["robot_description_topic"]})', failure='no_robot_model')
+                         f'{self._resolved["robot_description_topic"]})',
+                         failure='no_robot_model')
             return
         current = None
         if joint_state is not None:
@@ -546,7 +556,8 @@ class StompPlannerNode(Node):
                              f'{max_age} s)', failure='no_joint_state')
                 return
         if current is None and goal.start_pose is None:
-            self._finish(goal, FAILED, f'no joint state yet on {values["joint_states_topic"]}',
+            self._finish(goal, FAILED,
+                         f'no joint state yet on {self._resolved["joint_states_topic"]}',
                          failure='no_joint_state')
             return
         method = values['mode']
@@ -554,7 +565,8 @@ class StompPlannerNode(Node):
             maps = self._stats['costmaps']
             refused = (f' ({maps["rejected"]} refused, the last: {maps["last_reason"]})'
                        if maps['rejected'] else '')
-            self._finish(goal, FAILED, f'no cost map yet on {values["costmap_topic"]}{refused}',
+            self._finish(goal, FAILED,
+                         f'no cost map yet on {self._resolved["costmap_topic"]}{refused}',
                          failure='no_cost_map')
             return
         seed = int(values['seed'])

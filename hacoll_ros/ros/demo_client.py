@@ -25,9 +25,10 @@ from trajectory_msgs.msg import JointTrajectory
 from hacoll_ros.core.errors import HacollError
 from hacoll_ros.core.robot_model import quat_from_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
+from hacoll_ros.ros.names import COSTMAP, JOINT_STATES, OCCUPANCY, UR_CONTROLLER
 from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS
 
-CONTROLLER_TOPIC = '/scaled_joint_trajectory_controller/joint_trajectory'
+CONTROLLER_TOPIC = UR_CONTROLLER
 
 
 class DemoStepError(HacollError):
@@ -54,20 +55,20 @@ class DemoClient(Node):
         self.costmap_msg: PointCloud2 | None = None
         self.trajectory: JointTrajectory | None = None
         self.status: list[dict] = []
-        self._js_pub = self.create_publisher(JointState, '/joint_states', 10)
+        self._js_pub = self.create_publisher(JointState, JOINT_STATES, 10)
         self.create_timer(0.05, self._publish_joint_state)
         for node in ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher'):
-            self.create_subscription(String, f'/{node}/stats',
+            self.create_subscription(String, f'{node}/stats',
                                      lambda m, n=node: self._on_stats(n, m), LATCHED_QOS)
-        self.create_subscription(PointCloud2, '/human/occupancy', self._on_occupancy,
+        self.create_subscription(PointCloud2, OCCUPANCY, self._on_occupancy,
                                  LATCHED_QOS)
-        self.create_subscription(PointCloud2, '/human/costmap', self._on_costmap, LATCHED_QOS)
+        self.create_subscription(PointCloud2, COSTMAP, self._on_costmap, LATCHED_QOS)
         self.create_subscription(JointTrajectory, CONTROLLER_TOPIC, self._on_trajectory,
                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
-        self.create_subscription(String, '/stomp_planner/status', self._on_status, COMMAND_QOS)
-        self.save_cli = self.create_client(Trigger, '/occupancy_mapper/save')
-        self.plan_cli = self.create_client(GetPlan, '/stomp_planner/plan')
-        self.stop_cli = self.create_client(Trigger, '/session_recorder/stop')
+        self.create_subscription(String, 'stomp_planner/status', self._on_status, COMMAND_QOS)
+        self.save_cli = self.create_client(Trigger, 'occupancy_mapper/save')
+        self.plan_cli = self.create_client(GetPlan, 'stomp_planner/plan')
+        self.stop_cli = self.create_client(Trigger, 'session_recorder/stop')
 
     # -- callbacks ----------------------------------------------------------------------------
     def _publish_joint_state(self) -> None:

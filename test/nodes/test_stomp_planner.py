@@ -654,10 +654,11 @@ def test_rrt_mode_and_stamped_trajectories(setup):
 ])
 def test_bad_parameter_refused(setup, name, value, needle):
     probe = setup['probe']
+    controller_topic = probe.get_param('controller_topic')
     result, = probe.set_params(**{name: value})
     assert not result.successful and needle in result.reason, result.reason
     assert probe.get_param('mode') == 'occ_sdf'
-    assert probe.get_param('controller_topic') == UR_TOPIC
+    assert probe.get_param('controller_topic') == controller_topic
 
 
 def test_stale_joint_state_and_timeout_fail(setup):

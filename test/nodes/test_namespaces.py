@@ -1,0 +1,196 @@
+"""Namespaces and remapping: two pipelines side by side on one domain, and a remapped topic.
+
+Two cells (``/cell_a`` and ``/cell_b``) each run skeleton_ingest + occupancy_mapper +
+costmap_publisher, started only with ``--ros-args -r __ns:=/cell_x`` (no topic parameter).
+Skeletons go to ``/cell_a`` only: cell A's map fills, cell B's stays empty, and every
+endpoint of a cell's topics belongs to that cell's nodes.
+"""
+
+import json
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import String
+from visualization_msgs.msg import MarkerArray
+
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.ros.conversions import cloud_to_occupancy, cloud_to_skeletons
+from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
+from support.markers import marker_array
+from support.ros import ros_node_fixture, spin_until, start_node, stop_process
+from support.scenes import write_scene
+from support.skeletons import plausible_skeleton
+
+CELLS = ('cell_a', 'cell_b')
+PIPELINE = ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher')
+TOPICS = ('body_tracking_data', 'human/skeleton', 'human/occupancy', 'human/costmap',
+          'human/costmap_cloud')
+FAST = {'skeleton_ingest': ['-p', 'stats_period:=0.1'],
+        'occupancy_mapper': ['-p', 'publish_rate:=20.0'],
+        'costmap_publisher': []}
+
+ros_node = ros_node_fixture('test_namespaces')
+
+
+class Cell:
+    """The test's endpoints in one cell's namespace."""
+
+    def __init__(self, node, ns):
+        self.ns = ns
+        self.markers = node.create_publisher(MarkerArray, f'/{ns}/body_tracking_data',
+                                             SENSOR_QOS)
+        self.stats = {}
+        self.occupancy = []
+        self._subs = [node.create_subscription(PointCloud2, f'/{ns}/human/occupancy',
+                                               self.occupancy.append, LATCHED_QOS)]
+        for name in PIPELINE:
+            self._subs.append(node.create_subscription(
+                String, f'/{ns}/{name}/stats',
+                lambda m, n=name: self.stats.__setitem__(n, json.loads(m.data)), LATCHED_QOS))
+
+    def up(self):
+        return (len(self.stats) == len(PIPELINE) and self.occupancy
+                and self.markers.get_subscription_count() > 0)
+
+
+@pytest.fixture(scope='module')
+def cells(tmp_path_factory, ros_node):
+    tmp = tmp_path_factory.mktemp('namespaces')
+    scene = write_scene(tmp / 'scene.yaml', origin=[-1.0, -1.0, -1.0], upper=[1.0, 1.0, 1.0],
+                        resolution=0.1)
+    procs, logs = [], []
+    for ns in CELLS:
+        for name in PIPELINE:
+            log = tmp / f'{ns}_{name}.log'
+            procs.append(start_node(name, '-r', f'__ns:=/{ns}', '-p', f'scene_file:={scene}',
+                                    *FAST[name], log_path=log))
+            logs.append(log)
+    probes = {ns: Cell(ros_node, ns) for ns in CELLS}
+
+    def dump():
+        return '\n'.join(f'--- {log.name}\n{log.read_text()}' for log in logs)
+
+    assert spin_until(ros_node, lambda: all(c.up() for c in probes.values()), 60.0), dump()
+    yield probes, dump, Scene.load(scene).grid
+    for proc in procs:
+        assert proc.poll() is None, dump()
+    for proc in procs:
+        assert stop_process(proc) == 0, dump()
+
+
+def test_each_cell_has_its_own_topics_and_nothing_at_the_root(cells, ros_node):
+    probes, dump, _ = cells
+    names = {name for name, _ in ros_node.get_topic_names_and_types()}
+    for ns in CELLS:
+        for topic in TOPICS:
+            assert f'/{ns}/{topic}' in names, (ns, topic, sorted(names))
+        for name in PIPELINE:
+            assert f'/{ns}/{name}/stats' in names
+    # No cell node has an endpoint on the root names (other runs may use the root namespace).
+    cell_namespaces = {f'/{ns}' for ns in CELLS}
+    for topic in TOPICS:
+        infos = (ros_node.get_publishers_info_by_topic(f'/{topic}')
+                 + ros_node.get_subscriptions_info_by_topic(f'/{topic}'))
+        assert not [i for i in infos if i.node_namespace in cell_namespaces], topic
+    # Every endpoint of a cell's pipeline topics is a node of that cell (or this test).
+    for ns in CELLS:
+        for topic in TOPICS:
+            infos = (ros_node.get_publishers_info_by_topic(f'/{ns}/{topic}')
+                     + ros_node.get_subscriptions_info_by_topic(f'/{ns}/{topic}'))
+            assert infos, topic
+            for info in infos:
+                assert info.node_namespace == f'/{ns}' or info.node_name == 'test_namespaces', \
+                    (ns, topic, info.node_namespace, info.node_name)
+
+
+def test_skeletons_fed_to_one_cell_stay_in_that_cell(cells, ros_node):
+    probes, dump, grid = cells
+    a, b = probes['cell_a'], probes['cell_b']
+    builds_b = b.stats['costmap_publisher']['builds']
+    rng = np.random.default_rng(7)
+    n = 5
+    for k in range(n):
+        skel = plausible_skeleton(rng, [0.1 * k - 0.2, 0.0, 0.0])
+        a.markers.publish(marker_array({k + 1: skel}, 'world', (k + 1) * 10_000_000_000))
+        spin_until(ros_node, lambda: False, 0.05)
+    assert spin_until(ros_node, lambda: a.stats['occupancy_mapper']['frames'] == n, 30.0), \
+        json.dumps(a.stats) + dump()
+    assert spin_until(ros_node, lambda: a.occupancy
+                      and cloud_to_occupancy(a.occupancy[-1], grid).sum() > 0, 30.0)
+    assert spin_until(ros_node, lambda: a.stats['costmap_publisher']['builds'] >= 2, 30.0)
+    spin_until(ros_node, lambda: False, 1.0)        # let anything that crossed arrive
+
+    assert a.stats['skeleton_ingest']['messages'] == n
+    assert a.stats['skeleton_ingest']['published'] == n
+    assert a.stats['occupancy_mapper']['messages'] == n
+    # Cell B saw nothing: no input, no skeleton, an empty map, no rebuilt cost map.
+    assert b.stats['skeleton_ingest']['messages'] == 0
+    assert b.stats['skeleton_ingest']['published'] == 0
+    assert b.stats['occupancy_mapper']['messages'] == 0
+    assert b.stats['occupancy_mapper']['frames'] == 0
+    assert all(msg.width == 0 for msg in b.occupancy), [m.width for m in b.occupancy]
+    assert b.stats['costmap_publisher']['builds'] == builds_b
+    assert cloud_to_occupancy(b.occupancy[-1], grid).sum() == 0
+
+
+def test_remap_rule_and_deprecated_parameter_move_the_output(tmp_path, ros_node):
+    """``-r human/skeleton:=/other/skel`` remaps; ``output_topic`` still works, with a warning."""
+    scene = write_scene(tmp_path / 'scene.yaml', origin=[-1.0, -1.0, -1.0],
+                        upper=[1.0, 1.0, 1.0], resolution=0.1)
+    got = {'/other/skel': [], '/old/skel': [], '/human/skeleton': []}
+    subs = [ros_node.create_subscription(PointCloud2, t, got[t].append, SENSOR_QOS)
+            for t in got]
+    markers = ros_node.create_publisher(MarkerArray, '/remap_in', SENSOR_QOS)
+    common = ['-p', f'scene_file:={scene}', '-r', 'body_tracking_data:=/remap_in']
+    logs = [tmp_path / 'remapped.log', tmp_path / 'deprecated.log']
+    procs = [start_node('skeleton_ingest', '-r', '__node:=ingest_remapped',
+                        '-r', 'human/skeleton:=/other/skel', *common, log_path=logs[0]),
+             start_node('skeleton_ingest', '-r', '__node:=ingest_deprecated',
+                        '-p', 'output_topic:=/old/skel', *common, log_path=logs[1])]
+    try:
+        assert spin_until(ros_node, lambda: markers.get_subscription_count() == 2
+                          and subs[0].get_publisher_count() == 1
+                          and subs[1].get_publisher_count() == 1, 60.0), \
+            '\n'.join(log.read_text() for log in logs)
+        skel = plausible_skeleton(np.random.default_rng(3), [0.0, 0.0, 0.0])
+        for k in range(3):
+            markers.publish(marker_array({0: skel}, 'world', (k + 1) * 1_000_000_000))
+            spin_until(ros_node, lambda: False, 0.1)
+        assert spin_until(ros_node, lambda: got['/other/skel'] and got['/old/skel'], 20.0)
+        spin_until(ros_node, lambda: False, 0.5)
+        np.testing.assert_allclose(cloud_to_skeletons(got['/other/skel'][-1])[0], skel,
+                                   atol=1e-6)
+        assert got['/human/skeleton'] == []
+        assert ros_node.count_publishers('/human/skeleton') == 0
+        text = logs[1].read_text()
+        assert 'parameter output_topic is deprecated' in text, text
+        assert '-r human/skeleton:=/old/skel' in text, text
+        assert 'deprecated' not in logs[0].read_text()
+    finally:
+        for proc in procs:
+            assert stop_process(proc) == 0
+        for sub in subs:
+            ros_node.destroy_subscription(sub)
+        ros_node.destroy_publisher(markers)
+
+
+def test_bundled_parameter_files_apply_in_a_namespace(tmp_path, ros_node):
+    """config/<node>.yaml is keyed ``/**/<node>``: it still configures a namespaced node."""
+    import yaml
+    from support.ros import get_parameter, REPO
+    data = yaml.safe_load((REPO / 'config' / 'occupancy_mapper.yaml').read_text())
+    assert list(data) == ['/**/occupancy_mapper']
+    data['/**/occupancy_mapper']['ros__parameters']['max_batch_frames'] = 77
+    params = tmp_path / 'occupancy_mapper.yaml'
+    params.write_text(yaml.safe_dump(data))
+    log = tmp_path / 'node.log'
+    scene = write_scene(tmp_path / 'scene.yaml', origin=[-1.0, -1.0, -1.0],
+                        upper=[1.0, 1.0, 1.0], resolution=0.1)
+    proc = start_node('occupancy_mapper', '-r', '__ns:=/cell_c', '-p', f'scene_file:={scene}',
+                      params_file=params, log_path=log)
+    try:
+        assert get_parameter(ros_node, 'cell_c/occupancy_mapper', 'max_batch_frames',
+                             wait_timeout=60.0) == 77, log.read_text()
+    finally:
+        assert stop_process(proc) == 0, log.read_text()
