@@ -164,7 +164,7 @@ def _play(bag: Path, rate: float, env: dict, log_dir: Path, client) -> None:
 
 def _figures(map_path: Path, out_dir: Path, scene: Scene) -> list[Path]:
     """PNG slices of occH, sdfH and pencost of the live-built map (the paper's Fig. 3)."""
-    from hacoll_ros.commands.plot_map import plot_layers
+    from hacoll_ros.evaluation.map_plots import plot_layers
     from hacoll_ros.core.cost_layers import build_cost_layers
     from hacoll_ros.io.maps import load_map
     occupancy = load_map(map_path)

@@ -1,22 +1,20 @@
-"""``hacoll plot-map``: PNG slices of occH, sdfH and pencost (the paper's Fig. 3)."""
+"""``hacoll plot-map``: PNG slices of occH, sdfH and pencost (the paper's Fig. 3).
+
+The drawing is :mod:`hacoll_ros.evaluation.map_plots`; this module parses flags and builds the
+layers.
+"""
 
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
-
-import numpy as np
 
 from hacoll_ros.commands.flags import add_scene_argument
 from hacoll_ros.core.cost_layers import CostLayerOptions, build_cost_layers
 from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.evaluation.map_plots import (  # noqa: F401 - re-exported
+    AXES, plot_layers, PLOTTED, slice_indices)
 
 HELP = 'plot slices of occH, sdfH and pencost of a MAP.npz as PNG files (paper Fig. 3)'
-
-#: Layer name -> (title, file stem).
-PLOTTED = {'occ': ('occH(H, p)', 'occH'), 'sdfH': ('sdfH(H, p)', 'sdfH'),
-           'pencost': ('pencost(H, p)', 'pencost')}
-_AXES = {'x': 0, 'y': 1, 'z': 2}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -26,66 +24,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='directory for occH.png, sdfH.png and pencost.png')
     add_scene_argument(parser, 'scene file whose static obstacles enter the layers (its frame '
                                'must be the map\'s); default: none, human layers only')
-    parser.add_argument('--axis', choices=sorted(_AXES), default='z',
+    parser.add_argument('--axis', choices=sorted(AXES), default='z',
                         help='slice normal (default z: horizontal layers)')
     parser.add_argument('--slices', type=int, default=6,
                         help='number of slices, spread over the occupied region (default 6)')
     parser.add_argument('--occupied-min-count', type=int, default=1,
                         help='H >= this count is the human-occupied region of the sdf')
-
-
-def slice_indices(H: np.ndarray, axis: int, count: int) -> np.ndarray:
-    """Evenly spread slice indices along ``axis`` over the layers that hold counts."""
-    if count < 1:
-        raise ConfigError(f'--slices must be >= 1, got {count}')
-    other = tuple(a for a in range(3) if a != axis)
-    used = np.nonzero(np.asarray(H).sum(axis=other) > 0)[0]
-    lo, hi = (int(used[0]), int(used[-1])) if used.size else (0, H.shape[axis] - 1)
-    return np.unique(np.round(np.linspace(lo, hi, count)).astype(int))
-
-
-def plot_layers(layers, H: np.ndarray, out_dir: str | Path, axis: str = 'z',
-                slices: int = 6) -> list[Path]:
-    """Write one PNG per plotted layer, each a row of slices; returns the paths."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    ax_i = _AXES[axis]
-    idx = slice_indices(H, ax_i, slices)
-    g = layers.grid
-    other = [a for a in range(3) if a != ax_i]
-    extent = [g.origin[other[0]], g.upper[other[0]], g.origin[other[1]], g.upper[other[1]]]
-    names = 'xyz'
-    paths = []
-    for key, (title, stem) in PLOTTED.items():
-        data = getattr(layers, key)
-        cols = len(idx)
-        fig, axes = plt.subplots(1, cols, figsize=(3.2 * cols + 1.0, 3.4), squeeze=False,
-                                 layout='constrained')
-        vmin, vmax = float(data.min()), float(data.max())
-        if vmax <= vmin:
-            vmax = vmin + 1e-9
-        im = None
-        for c, k in enumerate(idx):
-            img = np.take(data, int(k), axis=ax_i).T
-            ax = axes[0, c]
-            im = ax.imshow(img, origin='lower', extent=extent, cmap='jet', vmin=vmin,
-                           vmax=vmax, interpolation='nearest')
-            level = g.origin[ax_i] + (k + 0.5) * g.resolution
-            ax.set_title(f'{axis} = {level:.3f} m', fontsize=9)
-            ax.set_xlabel(f'{names[other[0]]} (m)')
-            if c == 0:
-                ax.set_ylabel(f'{names[other[1]]} (m)')
-        fig.suptitle(f'{title}, frame {g.frame}')
-        fig.colorbar(im, ax=axes[0].tolist(), shrink=0.85)
-        path = out / f'{stem}.png'
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        paths.append(path)
-    return paths
 
 
 def run(args: argparse.Namespace) -> int:

@@ -5,7 +5,7 @@ For each bundled threading task (``short``, ``long``):
 
 1. **Map.** The occupancy map H (eq. 1) is accumulated from the training trials with the same
    bag -> skeleton -> body model logic as ``hacoll build-map``
-   (:func:`hacoll_ros.commands.build_map.accumulate`); the last ``holdout`` trials of the task
+   (:func:`hacoll_ros.io.map_builder.accumulate`); the last ``holdout`` trials of the task
    are held out. Cost layers (eqs. 2-7) are built from H and the scene's static obstacles.
 2. **Plan.** The configured robot task (``a_to_b`` of ``config/scene.yaml``) is planned with the
    three methods of the paper - ``rrt`` (OMPL RRTConnect baseline, static obstacles only),
@@ -498,10 +498,10 @@ def build_task_map(bags: Sequence[Path], scene, body_model, profile, mode: str):
     Occupancy map of the training bags with ``hacoll build-map``'s reading and accumulation.
 
     Returns (OccupancyMap, BuildMapSummary). Raises SkeletonError when build-map would refuse
-    the map (:func:`hacoll_ros.commands.build_map.refusal`: no frame accepted, or one rejection
+    the map (:func:`hacoll_ros.io.map_builder.refusal`: no frame accepted, or one rejection
     reason took nearly all bodies), so no result is computed on a map that cannot be right.
     """
-    from hacoll_ros.commands.build_map import accumulate, bag_messages, refusal
+    from hacoll_ros.io.map_builder import accumulate, bag_messages, refusal
     from hacoll_ros.core.errors import SkeletonError
     from hacoll_ros.core.occupancy import OccupancyMap
     from hacoll_ros.core.skeleton import SkeletonCheckOptions, SkeletonIngestor

@@ -32,7 +32,7 @@ def _plt():
 
 def cost_map_slices(task: TaskResult, out_dir: str | Path, slices: int = 6) -> list[Path]:
     """Fig. 3: slices of occH, sdfH and pencost of a task's map; returns the PNG paths."""
-    from hacoll_ros.commands.plot_map import plot_layers
+    from hacoll_ros.evaluation.map_plots import plot_layers
     out = Path(out_dir)
     tmp = out / f'.fig3_{task.task}'
     paths = []

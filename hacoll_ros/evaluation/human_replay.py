@@ -276,7 +276,7 @@ def load_trial(bag: str | Path, ingestor: SkeletonIngestor, body_model: BodyMode
 
     ``topics`` default: every MarkerArray / PoseArray topic of the bag.
     """
-    from hacoll_ros.commands.build_map import SKELETON_TYPES
+    from hacoll_ros.io.map_builder import SKELETON_TYPES
     from hacoll_ros.io import bags
 
     path = Path(bag)
