@@ -37,7 +37,7 @@ from typing import Any
 import yaml
 
 from hacoll_ros.core.errors import BagError
-from hacoll_ros.io import bags as _bags
+from hacoll_ros.io import bag_reader as _bags
 from hacoll_ros.io.bags import (BagReadReport, open_bag, parse_qos_profiles, RECORDING_MARKER,
                                 rosbag2_metadata, TopicInfo, write_metadata_yaml)
 
