@@ -194,3 +194,35 @@ def test_bundled_parameter_files_apply_in_a_namespace(tmp_path, ros_node):
                              wait_timeout=60.0) == 77, log.read_text()
     finally:
         assert stop_process(proc) == 0, log.read_text()
+
+
+def test_recorder_in_a_namespace_records_that_namespace_only(tmp_path, ros_node):
+    """The default ``topics`` (``human/*``, ...) are relative: /cell_r/human/* only."""
+    import signal
+    from hacoll_ros.io.bags import read_messages
+    out = tmp_path / 'sessions'
+    log = tmp_path / 'recorder.log'
+    inside, outside = '/cell_r/human/ns_probe', '/human/ns_probe'
+    pubs = {t: ros_node.create_publisher(String, t, LATCHED_QOS) for t in (inside, outside)}
+    status = []
+    sub = ros_node.create_subscription(String, '/cell_r/session_recorder/status',
+                                       lambda m: status.append(json.loads(m.data)), LATCHED_QOS)
+    proc = start_node('session_recorder', '-r', '__ns:=/cell_r', '-p', f'output_dir:={out}',
+                      '-p', 'discovery_period:=0.2', '-p', 'status_period:=0.2', log_path=log)
+    try:
+        assert spin_until(ros_node, lambda: pubs[inside].get_subscription_count() > 0, 60.0), \
+            log.read_text()
+        for k in range(3):
+            for topic, pub in pubs.items():
+                pub.publish(String(data=f'{topic} {k}'))
+            spin_until(ros_node, lambda: False, 0.1)
+        assert spin_until(ros_node, lambda: status and status[-1]['topics'].get(inside) == 3,
+                          30.0), (status[-1:], log.read_text())
+        assert pubs[outside].get_subscription_count() == 0
+    finally:
+        assert stop_process(proc, signal.SIGINT) == 0, log.read_text()
+        ros_node.destroy_subscription(sub)
+    (bag,) = list(out.iterdir())
+    msgs = list(read_messages(bag))
+    assert {m.topic for m in msgs} == {inside}, sorted({m.topic for m in msgs})
+    assert [m.msg.data for m in msgs] == [f'{inside} {k}' for k in range(3)]
