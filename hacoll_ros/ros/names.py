@@ -62,7 +62,13 @@ def deprecated_topic_parameter(node: Node, params: Mapping[str, Any], parameter:
     value = str(params[parameter] or '')
     if not value or value == name:
         return name
-    node.get_logger().warning(
-        f'parameter {parameter} is deprecated (it duplicates remapping): use '
-        f'--ros-args -r {name}:={value} instead; honouring {parameter}={value!r} for now')
+    if value == '/' + name:
+        node.get_logger().warning(
+            f'parameter {parameter} is deprecated (it duplicates remapping): {value!r} is the '
+            f'old absolute default; delete the parameter to use the relative name {name} '
+            f'(the same topic in the root namespace); honouring {value!r} for now')
+    else:
+        node.get_logger().warning(
+            f'parameter {parameter} is deprecated (it duplicates remapping): use '
+            f'--ros-args -r {name}:={value} instead; honouring {parameter}={value!r} for now')
     return value
