@@ -24,6 +24,8 @@ SKELETON = 'human/skeleton'
 OCCUPANCY = 'human/occupancy'
 COSTMAP = 'human/costmap'
 COSTMAP_CLOUD = 'human/costmap_cloud'
+#: The compact planner-facing cost map (issue 9 section 2).
+COSTMAP_GRID = 'human/costmap_grid'
 JOINT_STATES = 'joint_states'
 ROBOT_DESCRIPTION = 'robot_description'
 UR_CONTROLLER = 'scaled_joint_trajectory_controller/joint_trajectory'

@@ -46,6 +46,7 @@ def test_deprecated_topic_parameter(value, used, warned):
 
 def test_pipeline_names_are_relative():
     for name in (names.SKELETON, names.OCCUPANCY, names.COSTMAP, names.COSTMAP_CLOUD,
+                 names.COSTMAP_GRID,
                  names.JOINT_STATES, names.ROBOT_DESCRIPTION, names.UR_CONTROLLER,
                  names.BODY_TRACKING):
         assert not name.startswith(('/', '~'))
