@@ -1,13 +1,24 @@
-# costmap_publisher: human/occupancy + scene obstacles -> human/costmap (dense) and
-# human/costmap_cloud (voxels above cloud_threshold).
+# costmap_publisher: human/occupancy + scene obstacles (and keep-out boxes) -> the combined
+# cost map on human/costmap_grid (compact hacoll_grid=1 PointCloud2, 4 B/voxel, the planner's
+# input), optionally the old dense cloud on human/costmap, and human/costmap_cloud (voxels
+# above cloud_threshold, for RViz/Foxglove). Cost layers: docs/cost_layers.md.
 # Keyed /**/costmap_publisher: applies in any namespace (-r __ns:=/cell_a); a plain key would not.
 /**/costmap_publisher:
   ros__parameters:
-    scene_file: ''                   # '' = bundled config/scene.yaml (grid, obstacles)
-    mode: occ_sdf                    # occ (eq. 6) | occ_sdf (eq. 7); changeable at run time
+    scene_file: ''                   # '' = bundled config/scene.yaml (grid, obstacles, keepout)
+    mode: occ_sdf                    # occ (eq. 6) | occ_sdf (eq. 7): the preset used when
+                                     # layers is empty; changeable at run time
+    # layers: [penetration, obstacles, keepout]  # cost layers in order, name[:rule[:weight]],
+                                     # rule add | max | overwrite; layers: occupancy, distance,
+                                     # penetration, obstacles, keepout (the scene's keepout
+                                     # boxes); unset = the preset `mode` ([penetration,
+                                     # obstacles] = occ_sdf, [occupancy, obstacles] = occ)
     empty_value: 0.9                 # occH where no human was seen (eq. 2)
     occupied_min_count: 1            # H from which a voxel counts as human-occupied
     cloud_threshold: 0.5
+    dense_costmap: false             # true: also the old dense x y z cost cloud (16 B/voxel)
+                                     # on human/costmap
     # Topics are relative names (namespace with -r __ns:=/cell_a); rename one by remapping,
-    # e.g. --ros-args -r human/costmap:=/elsewhere (the old *_topic parameters are deprecated).
+    # e.g. --ros-args -r human/costmap_grid:=/elsewhere (the old *_topic parameters are
+    # deprecated).
     log_throttle: 5.0

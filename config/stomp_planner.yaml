@@ -7,13 +7,16 @@
   ros__parameters:
     # -- start-up (read-only) --
     scene_file: ''                   # '' = bundled config/scene.yaml (frame, obstacles, base pose)
-    robot_model: ''                  # '' = scene robot.model | ur5e | ur3 | ur5 | ur10 |
+    robot_model: ''                  # '' = scene robot.model | ur5e | ur3 | ur5 | ur10 | panda |
                                      # /path/to/robot.urdf | topic (wait for robot_description)
+                                     # (joints, names and limits all come from the model)
     # tf_prefix defaults to the scene's robot.tf_prefix; set it here to override
     planner_config: ''               # PlannerOptions YAML for the options not listed here
-    # Topics (relative: human/costmap, joint_states, robot_description and, with execute, the UR
-    # driver's scaled_joint_trajectory_controller/joint_trajectory) are renamed by remapping,
-    # e.g. -r scaled_joint_trajectory_controller/joint_trajectory:=/my_controller/joint_trajectory
+    # Topics (relative: human/costmap_grid - the hacoll_grid=1 map of costmap_publisher, the old
+    # dense human/costmap cloud is read too when remapped there -, joint_states,
+    # robot_description and, with execute, the UR driver's
+    # scaled_joint_trajectory_controller/joint_trajectory) are renamed by remapping, e.g.
+    # -r scaled_joint_trajectory_controller/joint_trajectory:=/my_controller/joint_trajectory
     # (the old *_topic parameters are deprecated).
     # -- run time --
     mode: occ_sdf                    # occ | occ_sdf (STOMP in the received map) | rrt (baseline)
@@ -21,8 +24,9 @@
                                      # process); < 0: fresh entropy
     execute: false                   # also send successful trajectories to the controller
     stamp_trajectories: false        # false: header.stamp 0 = start on arrival
-    max_velocity: 3.141592653589793  # rad/s, UR limit pi
-    max_acceleration: 5.0            # rad/s^2 (ur_moveit_config's conservative value)
+    max_velocity: 3.141592653589793  # rad/s, UR limit pi (lower model limits apply per joint)
+    max_acceleration: 5.0            # rad/s^2 (ur_moveit_config's conservative value; capped
+                                     # per joint by the model's)
     num_waypoints: 30                # W (the paper: 30)
     max_iterations: 40               # STOMP iteration limit
     min_iterations: 4                # before the convergence test (= max_iterations: no early stop)

@@ -12,7 +12,10 @@ Schema (metres, radians; everything under an optional top-level ``scene:``)::
 
     frame: world                       # the workspace frame
     grid: {origin, upper | shape, resolution[, frame]}
-    robot: {model, tf_prefix, base_xyz, base_rpy}
+    robot: {model, tf_prefix, base_xyz, base_rpy[, link_radii][, acceleration]}
+                                       # model: ur5e | ur3 | ur5 | ur10 | panda | URDF path;
+                                       # link_radii (m) / acceleration (rad/s^2): one value or
+                                       # one per joint, override the model's table / config
     cameras:                           # one entry per sensor / mount, keyed by frame_id
       - frame_id: depth_camera_link
         xyz: [x, y, z]                 # camera origin in the workspace frame
@@ -21,9 +24,11 @@ Schema (metres, radians; everything under an optional top-level ``scene:``)::
     camera: {frame, xyz, rpy | quat}   # old single-camera form; same as a one-entry `cameras`
     obstacles: [{type: box, name, center, size} | {type: cylinder, name, center, radius,
                 height}]
+    keepout: [{name, center, size[, cost]}]   # soft keep-out boxes of the `keepout` cost layer
     human: {stand_xy, facing_yaw, floor_z, height, tasks: {NAME: {work_center, work_radius,
             trial_duration}}}
-    tasks: {NAME: {start, goal[, goal_pose]}}
+    tasks: {NAME: {start, goal[, goal_pose]}}   # one value per joint of the robot model,
+                                                # checked when the model is loaded
 
 A scene with neither ``camera`` nor ``cameras`` has one camera ``depth_camera_link`` at the
 workspace origin (identity extrinsic), as before.
@@ -39,6 +44,7 @@ import numpy as np
 from hacoll_ros.core.config import load_yaml_mapping
 from hacoll_ros.core.errors import ConfigError, GridError
 from hacoll_ros.core.grid import VoxelGrid
+from hacoll_ros.core.layers.keepout import KeepOutBox, parse_keepout
 from hacoll_ros.core.obstacles import ObstacleSet
 from hacoll_ros.core.skeleton import rotation_from_quat, rotation_from_rpy
 
@@ -47,9 +53,10 @@ PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 #: Frame of the camera a scene without ``camera``/``cameras`` has (identity extrinsic).
 DEFAULT_CAMERA_FRAME = 'depth_camera_link'
 
-_TOP_KEYS = ('frame', 'grid', 'robot', 'camera', 'cameras', 'obstacles', 'human', 'tasks')
+_TOP_KEYS = ('frame', 'grid', 'robot', 'camera', 'cameras', 'obstacles', 'keepout', 'human',
+             'tasks')
 _GRID_KEYS = ('origin', 'upper', 'shape', 'resolution', 'frame')
-_ROBOT_KEYS = ('model', 'tf_prefix', 'base_xyz', 'base_rpy')
+_ROBOT_KEYS = ('model', 'tf_prefix', 'base_xyz', 'base_rpy', 'link_radii', 'acceleration')
 _CAMERA_KEYS = ('frame_id', 'frame', 'xyz', 'rpy', 'quat')
 _OBSTACLE_KEYS = ('type', 'name', 'center', 'size', 'radius', 'height')
 _HUMAN_KEYS = ('stand_xy', 'facing_yaw', 'floor_z', 'height', 'tasks')
@@ -109,6 +116,16 @@ class _Where:
             arr = None
         if arr is None or arr.shape != (n,) or not np.all(np.isfinite(arr)):
             raise self.error(f'must be {n} finite numbers, got {value!r}')
+        return arr
+
+    def joint_vector(self, value: Any) -> np.ndarray:
+        """``value`` as one or more finite floats (a joint configuration, rad)."""
+        try:
+            arr = np.asarray(value, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            arr = None
+        if arr is None or arr.size < 1 or not np.all(np.isfinite(arr)):
+            raise self.error(f'must be a list of finite joint values (rad), got {value!r}')
         return arr
 
     def number(self, value: Any, positive: bool = False) -> float:
@@ -288,7 +305,10 @@ class Scene:
     cameras: tuple[CameraExtrinsic, ...] = field(default_factory=_default_cameras)
     robot_tf_prefix: str = ''
     human: HumanArea | None = None
+    robot_link_radii: tuple[float, ...] | None = None       # m, overrides the model's radii
+    robot_acceleration: tuple[float, ...] | None = None     # rad/s^2, overrides the model's
     source: str = '<scene>'
+    keepout: tuple[KeepOutBox, ...] = ()
 
     def __post_init__(self) -> None:
         cams = tuple(self.cameras)
@@ -303,6 +323,25 @@ class Scene:
             raise ConfigError(f'{self.source}: camera frame_id {self.frame!r} is the workspace '
                               'frame')
         object.__setattr__(self, 'cameras', cams)
+
+    def check_dof(self, dof: int, robot: str = 'the robot') -> None:
+        """
+        Check that every task's start and goal has one value per joint of the robot.
+
+        Called when the robot model is known (:meth:`RobotModel.from_scene`); the length of a
+        task's configurations cannot be checked while parsing, since it depends on the model.
+
+        Raises
+        ------
+        ConfigError
+            Naming the scene file, the task and both lengths.
+
+        """
+        for name, task in self.tasks.items():
+            if task.start.size != int(dof):
+                raise ConfigError(f'{self.source}: tasks.{name}: start and goal have '
+                                  f'{task.start.size} joint values but {robot} has {int(dof)} '
+                                  'joints')
 
     @property
     def camera_frames(self) -> tuple[str, ...]:
@@ -360,13 +399,27 @@ class Scene:
         if not isinstance(tf_prefix, str):
             raise (rw / 'tf_prefix').error(f'must be a string, got {tf_prefix!r}')
         obstacles = _parse_obstacles(cfg.get('obstacles'), top / 'obstacles')
-        return cls(frame=frame, grid=grid, obstacles=obstacles,
+        overrides = {}
+        for key, field_name in (('link_radii', 'robot_link_radii'),
+                                ('acceleration', 'robot_acceleration')):
+            if robot.get(key) is not None:
+                arr = (rw / key).joint_vector(robot[key])
+                if np.any(arr < 0) or (key == 'acceleration' and np.any(arr <= 0)):
+                    raise (rw / key).error(f'must be {"> 0" if key == "acceleration" else ">= 0"}'
+                                           f', got {robot[key]!r}')
+                overrides[field_name] = tuple(arr.tolist())
+        try:
+            keepout = parse_keepout(cfg.get('keepout'))
+        except ConfigError as exc:
+            raise (top / 'keepout').error(str(exc)) from None
+        return cls(**overrides, frame=frame, grid=grid, obstacles=obstacles,
                    robot_model=str(robot.get('model', 'ur5e')),
                    robot_base_xyz=(rw / 'base_xyz').vector(robot.get('base_xyz', [0, 0, 0]), 3),
                    robot_base_rpy=(rw / 'base_rpy').vector(robot.get('base_rpy', [0, 0, 0]), 3),
                    tasks=_parse_tasks(cfg.get('tasks'), top / 'tasks'), raw=dict(cfg),
                    cameras=_parse_cameras(cfg, top), robot_tf_prefix=tf_prefix,
-                   human=_parse_human(cfg.get('human'), top / 'human'), source=source)
+                   human=_parse_human(cfg.get('human'), top / 'human'), source=source,
+                   keepout=keepout)
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> 'Scene':
@@ -422,8 +475,11 @@ def _parse_tasks(items: Any, where: _Where) -> dict[str, Task]:
             if key not in t:
                 raise tw.error(f'lacks {key}')
         pose = t.get('goal_pose')
-        tasks[str(name)] = Task(str(name), (tw / 'start').vector(t['start'], 6),
-                                (tw / 'goal').vector(t['goal'], 6),
+        start = (tw / 'start').joint_vector(t['start'])
+        goal = (tw / 'goal').joint_vector(t['goal'])
+        if start.shape != goal.shape:
+            raise tw.error(f'start has {start.size} joint values but goal has {goal.size}')
+        tasks[str(name)] = Task(str(name), start, goal,
                                 None if pose is None else (tw / 'goal_pose').vector(pose, 7))
     return tasks
 

@@ -25,7 +25,7 @@ from trajectory_msgs.msg import JointTrajectory
 from hacoll_ros.core.errors import HacollError
 from hacoll_ros.core.robot_model import quat_from_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
-from hacoll_ros.ros.names import COSTMAP, JOINT_STATES, OCCUPANCY, UR_CONTROLLER
+from hacoll_ros.ros.names import COSTMAP_GRID, JOINT_STATES, OCCUPANCY, UR_CONTROLLER
 from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS
 
 CONTROLLER_TOPIC = UR_CONTROLLER
@@ -62,7 +62,7 @@ class DemoClient(Node):
                                      lambda m, n=node: self._on_stats(n, m), LATCHED_QOS)
         self.create_subscription(PointCloud2, OCCUPANCY, self._on_occupancy,
                                  LATCHED_QOS)
-        self.create_subscription(PointCloud2, COSTMAP, self._on_costmap, LATCHED_QOS)
+        self.create_subscription(PointCloud2, COSTMAP_GRID, self._on_costmap, LATCHED_QOS)
         self.create_subscription(JointTrajectory, CONTROLLER_TOPIC, self._on_trajectory,
                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self.create_subscription(String, 'stomp_planner/status', self._on_status, COMMAND_QOS)
@@ -76,7 +76,7 @@ class DemoClient(Node):
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.name = self.joint_names
         msg.position = [float(v) for v in self.task.start]
-        msg.velocity = [0.0] * 6
+        msg.velocity = [0.0] * len(self.joint_names)
         self._js_pub.publish(msg)
 
     def _on_stats(self, node: str, msg: String) -> None:
@@ -199,7 +199,7 @@ class DemoClient(Node):
         status = result['status']
         traj = self.trajectory
         problems = (['no trajectory received: ' + str(status.get('reason'))] if traj is None
-                    else check_jtc_trajectory(traj, self.joint_names))
+                    else check_jtc_trajectory(traj, self.joint_names, limits=self.robot.limits))
         traj_json = out / 'trajectory.json'
         if traj is not None:
             traj_json.write_text(json.dumps({

@@ -1,7 +1,8 @@
 """stomp_planner as a real process over DDS: goals in, controller-valid trajectories out.
 
 A test node plays the rest of the system: the UR driver's /joint_states (with a tf_prefix) and
-a small synthetic dense cost map on /human/costmap (costmap_to_cloud). Expected values come
+a small synthetic cost map on /human/costmap_grid (costmap_to_grid_cloud, the compact
+hacoll_grid=1 cloud; the old dense cloud of costmap_to_cloud is still read). Expected values come
 from the core robot model (forward kinematics) and the validator check_jtc_trajectory.
 """
 
@@ -23,6 +24,7 @@ from hacoll_ros.core.grid import VoxelGrid
 from hacoll_ros.core.robot_model import RobotModel
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.conversions import costmap_to_cloud
+from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS
 from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, joint_state_msg,
                                                    joint_trajectory_arrays, matrix_to_pose,
@@ -69,7 +71,7 @@ class Probe:
         self.paths = []
         self.stats = None
         self.js_pub = node.create_publisher(JointState, '/joint_states', 10)
-        self.map_pub = node.create_publisher(PointCloud2, '/human/costmap', LATCHED_QOS)
+        self.map_pub = node.create_publisher(PointCloud2, '/human/costmap_grid', LATCHED_QOS)
         self.goal_joints = node.create_publisher(JointState, f'{NODE}/goal_joints', GOAL_QOS)
         self.goal_pose = node.create_publisher(PoseStamped, f'{NODE}/goal_pose', GOAL_QOS)
         self.plan_cli = node.create_client(GetPlan, f'{NODE}/plan')
@@ -187,9 +189,9 @@ def test_failures_before_inputs(setup):
     _failed_with(probe, gid, 'no joint state yet')
     probe.set_state(START)
     gid = probe.send_joints(GOAL)
-    _failed_with(probe, gid, 'no cost map yet')
+    _failed_with(probe, gid, 'no cost map yet', 'human/costmap_grid', 'dense_costmap')
     # a cost map in another frame is refused and counted
-    cloud = costmap_to_cloud(_costmap(scene))
+    cloud = costmap_to_grid_cloud(_costmap(scene))
     cloud.header.frame_id = 'camera'
     probe.map_pub.publish(cloud)
     assert spin_until(probe.node, lambda: probe.stats['costmaps']['rejected'] == 1, 10.0)
@@ -197,7 +199,7 @@ def test_failures_before_inputs(setup):
     assert 'camera' in probe.stats['costmaps']['last_reason']
     # a well-formed 4x4x4 map in the right frame 2 m away is not the scene's: refused too,
     # and with only wrong maps a goal fails with 'no cost map' (it used to be planned on)
-    probe.map_pub.publish(costmap_to_cloud(_away_costmap()))
+    probe.map_pub.publish(costmap_to_grid_cloud(_away_costmap()))
     assert spin_until(probe.node, lambda: probe.stats['costmaps']['rejected'] == 2, 10.0)
     maps = probe.stats['costmaps']
     assert maps['rejected_by']['wrong_grid'] == 1 and maps['accepted'] == 0, maps
@@ -205,10 +207,37 @@ def test_failures_before_inputs(setup):
     st = _failed_with(probe, probe.send_joints(GOAL), 'no cost map', 'wrong_grid')
     assert st['failure'] == 'no_cost_map'
     # the scene's map is taken
-    probe.map_pub.publish(costmap_to_cloud(_costmap(scene)))
+    probe.map_pub.publish(costmap_to_grid_cloud(_costmap(scene)))
     assert spin_until(probe.node, lambda: probe.stats['costmaps']['shape']
                       == list(scene.grid.shape), 10.0), probe.stats
     assert probe.stats['costmaps']['accepted'] == 1
+    assert probe.stats['costmaps']['format'] == 'grid'
+
+
+def test_grid_message_malformed_refused_and_old_dense_cloud_still_read(setup):
+    """A damaged hacoll_grid cloud is 'malformed'; the old dense x y z cost cloud is accepted."""
+    probe, scene = setup['probe'], setup['scene']
+    good = costmap_to_grid_cloud(_costmap(scene), layers='penetration,obstacles')
+    truncated = costmap_to_grid_cloud(_costmap(scene))
+    truncated.data = bytes(truncated.data)[:-4]
+    no_shape = costmap_to_grid_cloud(_costmap(scene))
+    no_shape.fields = [f for f in no_shape.fields if not f.name.startswith('shape=')]
+    future = costmap_to_grid_cloud(_costmap(scene))
+    future.fields[1].name = 'hacoll_grid=2'
+    for bad, words in ((truncated, 'bytes'), (no_shape, 'shape'), (future, 'hacoll_grid=2')):
+        n = probe.stats['costmaps']['rejected_by']['malformed']
+        probe.map_pub.publish(bad)
+        assert spin_until(probe.node, lambda: probe.stats['costmaps']['rejected_by'][
+            'malformed'] == n + 1, 10.0), probe.stats
+        assert words in probe.stats['costmaps']['last_reason'], probe.stats['costmaps']
+    n = probe.stats['costmaps']['accepted']
+    probe.map_pub.publish(costmap_to_cloud(_costmap(scene)))     # the old dense layout
+    assert spin_until(probe.node, lambda: probe.stats['costmaps']['accepted'] == n + 1, 10.0)
+    assert probe.stats['costmaps']['format'] == 'dense'
+    probe.map_pub.publish(good)
+    assert spin_until(probe.node, lambda: probe.stats['costmaps']['accepted'] == n + 2, 10.0)
+    maps = probe.stats['costmaps']
+    assert (maps['format'], maps['layers']) == ('grid', 'penetration,obstacles'), maps
 
 
 def _away_costmap():
@@ -222,7 +251,7 @@ def test_wrong_grid_map_is_refused_and_the_good_one_kept(setup):
     probe.set_state(START)
     assert all(r.successful for r in probe.set_params(rrt_guesses=0))  # STOMP only: seeded
     try:
-        probe.map_pub.publish(costmap_to_cloud(_costmap(scene)))
+        probe.map_pub.publish(costmap_to_grid_cloud(_costmap(scene)))
         before = probe.stats['costmaps']
         assert spin_until(probe.node, lambda: probe.stats['costmaps']['accepted']
                           > before['accepted'], 10.0)
@@ -237,7 +266,7 @@ def test_wrong_grid_map_is_refused_and_the_good_one_kept(setup):
                     if damage == 'shifted' else VoxelGrid(g.origin, 0.2, (8, 10, 6), g.frame)
                 cm = CostMap(g, np.zeros(g.shape))
             n = probe.stats['costmaps']['rejected_by']['wrong_grid']
-            probe.map_pub.publish(costmap_to_cloud(cm))
+            probe.map_pub.publish(costmap_to_grid_cloud(cm))
             assert spin_until(probe.node, lambda: probe.stats['costmaps']['rejected_by'][
                 'wrong_grid'] == n + 1, 10.0), (damage, probe.stats)
             again = probe.final(probe.send_joints(GOAL2))
@@ -258,7 +287,7 @@ def test_costmaps_replaced_before_use_are_counted(setup):
     start = dict(probe.stats['costmaps'])
     for _ in range(3):                  # three good maps, no plan in between
         n = probe.stats['costmaps']['accepted']
-        probe.map_pub.publish(costmap_to_cloud(_costmap(scene)))
+        probe.map_pub.publish(costmap_to_grid_cloud(_costmap(scene)))
         assert spin_until(probe.node, lambda: probe.stats['costmaps']['accepted'] == n + 1,
                           10.0)
     assert spin_until(probe.node, lambda: probe.stats['costmaps']['replaced_unused']
@@ -487,8 +516,10 @@ def test_burst_of_goals_each_gets_a_final_status(setup, topic):
         assert states.count('accepted') == 1 and len(sts) == 2, sts
         assert states[-1] in FINAL, sts
         assert all(s['source'] == topic for s in sts)
-        if gid != ids[-1]:
-            assert states[-1] == 'canceled' and 'preempted by goal' in sts[-1]['reason'], sts
+        if gid != ids[-1] and states[-1] == 'canceled':    # one may finish before the next
+            assert 'preempted by goal' in sts[-1]['reason'], sts
+        else:
+            assert states[-1] == 'succeeded', sts
     assert got[ids[-1]][-1]['state'] == 'succeeded', got[ids[-1]]
     if topic == 'goal_pose':                        # statuses echo each goal's header.stamp
         assert [got[i][-1]['goal_stamp']['sec'] for i in ids] == list(range(50))
@@ -741,4 +772,109 @@ def test_robot_model_from_robot_description_topic(setup, ros_node, tmp_path):
             ros_node.destroy_subscription(sub)
         ros_node.destroy_publisher(goal_pub)
         ros_node.destroy_publisher(rd_pub)
+        assert stop_process(proc) == 0, log.read_text()
+
+
+PANDA_START = np.array([-0.6, 0.3, 0.0, -2.2, 0.0, 2.5, 0.785])
+PANDA_GOAL = np.array([2.0, 0.3, 0.0, -2.2, 0.0, 2.5, 0.785])
+
+
+def test_a_panda_plans_over_dds(setup, ros_node, tmp_path):
+    """A 7-DOF Franka Panda scene: 7-joint JointTrajectories within the URDF's limits."""
+    probe, ur_scene = setup['probe'], setup['scene']
+    scene_file = write_scene(tmp_path / 'panda.yaml', origin=[-0.6, -0.6, -0.2],
+                             upper=[1.0, 1.4, 1.0], resolution=0.1,
+                             robot={'model': 'panda', 'acceleration': 3.0},  # a config table
+                             obstacles=[{'type': 'box', 'name': 'table',
+                                         'center': [0.25, 0.25, -0.03],
+                                         'size': [1.3, 1.5, 0.06]}])
+    scene = Scene.load(scene_file)
+    assert scene.grid == ur_scene.grid          # the same cost map fits both planners
+    panda = RobotModel.from_scene(scene)
+    np.testing.assert_array_equal(panda.limits.acceleration, np.full(7, 3.0))
+    names = list(panda.joint_names)
+    name = 'panda_planner'
+    log = tmp_path / 'panda.log'
+    proc = start_node('stomp_planner', '-r', f'__node:={name}',
+                      '-r', '/joint_states:=/panda/joint_states',
+                      '-p', f'scene_file:={scene_file}', '-p', 'seed:=2', log_path=log)
+    status, stats, trajs, paths = [], {}, [], []
+    subs = [ros_node.create_subscription(String, f'/{name}/status',
+                                         lambda m: status.append(json.loads(m.data)), GOAL_QOS),
+            ros_node.create_subscription(String, f'/{name}/stats',
+                                         lambda m: stats.update(json.loads(m.data)),
+                                         LATCHED_QOS),
+            ros_node.create_subscription(JointTrajectory, f'/{name}/trajectory', trajs.append,
+                                         LATCHED_QOS),
+            ros_node.create_subscription(Path, f'/{name}/ee_path', paths.append, LATCHED_QOS)]
+    goal_pub = ros_node.create_publisher(JointState, f'/{name}/goal_joints', GOAL_QOS)
+    js_pub = ros_node.create_publisher(JointState, '/panda/joint_states', 10)
+    plan_cli = ros_node.create_client(GetPlan, f'/{name}/plan')
+    # the arm joints and the two (locked) finger joints, as franka's driver publishes them
+    state = JointState(name=names[::-1] + ['panda_finger_joint1', 'panda_finger_joint2'],
+                       position=[float(v) for v in PANDA_START[::-1]] + [0.04, 0.04])
+    timer = ros_node.create_timer(0.05, lambda: js_pub.publish(state))
+
+    def finished(n):
+        assert spin_until(ros_node, lambda: any(s['state'] in FINAL for s in status[n:]),
+                          60.0), log.read_text()
+        return [s for s in status[n:] if s['state'] in FINAL][0]
+
+    def check(msg):
+        assert list(msg.joint_names) == names
+        assert all(len(p.positions) == 7 for p in msg.points)
+        assert check_jtc_trajectory(msg, names, limits=panda.limits) == []
+        _, pos, vel, acc = joint_trajectory_arrays(msg, names)
+        assert np.all(np.abs(vel) <= panda.limits.velocity * (1 + 1e-6))
+        assert np.all(np.abs(acc) <= 3.0 * (1 + 1e-6))   # the scene's table, not 5 rad/s^2
+        assert np.all(panda.within_limits(pos))
+        return pos
+
+    try:
+        assert spin_until(ros_node, lambda: goal_pub.get_subscription_count() > 0 and stats
+                          and plan_cli.service_is_ready(), 30.0), log.read_text()
+        assert stats['robot'] == 'panda'
+        probe.map_pub.publish(costmap_to_cloud(_costmap(ur_scene)))
+        assert spin_until(ros_node, lambda: stats.get('costmaps', {}).get('accepted', 0) >= 1
+                          and stats['joint_states']['received'] > 0, 20.0), stats
+        assert stats['joint_states']['rejected'] == 0, stats
+        # a joint goal by name (any order): 7 joints, limits of the URDF
+        n = len(status)
+        goal_pub.publish(JointState(name=names[::-1],
+                                    position=[float(v) for v in PANDA_GOAL[::-1]]))
+        st = finished(n)
+        assert st['state'] == 'succeeded', st
+        assert spin_until(ros_node, lambda: trajs, 10.0)
+        pos = check(trajs[-1])
+        np.testing.assert_allclose(pos[0], PANDA_START, atol=1e-9)
+        np.testing.assert_allclose(pos[-1], PANDA_GOAL, atol=1e-9)
+        # a UR goal (6 UR names) is refused, naming what is missing
+        n = len(status)
+        goal_pub.publish(JointState(name=list(setup['robot'].joint_names),
+                                    position=[float(v) for v in GOAL]))
+        st = finished(n)
+        assert st['state'] == 'failed' and 'panda_joint1' in st['reason'], st
+        # ~/plan to an end-effector pose (IK on the 7-DOF arm, nearest the current state)
+        target = panda.ee_pose(np.array([1.0, 0.1, 0.0, -2.0, 0.0, 2.3, 0.785]))
+        req = GetPlan.Request()
+        req.start = PoseStamped()
+        req.goal.header.frame_id = 'world'
+        req.goal.pose = matrix_to_pose(target)
+        n_traj = len(trajs)
+        future = plan_cli.call_async(req)
+        assert spin_until(ros_node, future.done, 60.0), log.read_text()
+        res = future.result()
+        assert len(res.plan.poses) >= 2, [s for s in status if s['source'] == 'plan']
+        end = pose_to_matrix(res.plan.poses[-1].pose)
+        assert np.linalg.norm(end[:3, 3] - target[:3, 3]) < 1e-3
+        assert spin_until(ros_node, lambda: len(trajs) > n_traj, 10.0)
+        pos = check(trajs[-1])
+        np.testing.assert_allclose(panda.ee_pose(pos[-1]), target, atol=1e-3)
+    finally:
+        ros_node.destroy_timer(timer)
+        for sub in subs:
+            ros_node.destroy_subscription(sub)
+        for pub in (goal_pub, js_pub):
+            ros_node.destroy_publisher(pub)
+        ros_node.destroy_client(plan_cli)
         assert stop_process(proc) == 0, log.read_text()
