@@ -24,7 +24,7 @@ from support.skeletons import plausible_skeleton
 
 CELLS = ('cell_a', 'cell_b')
 PIPELINE = ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher')
-TOPICS = ('body_tracking_data', 'human/skeleton', 'human/occupancy', 'human/costmap',
+TOPICS = ('body_tracking_data', 'human/skeleton', 'human/occupancy', 'human/costmap_grid',
           'human/costmap_cloud')
 FAST = {'skeleton_ingest': ['-p', 'stats_period:=0.1'],
         'occupancy_mapper': ['-p', 'publish_rate:=20.0'],
