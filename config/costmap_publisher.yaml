@@ -22,3 +22,4 @@
     # e.g. --ros-args -r human/costmap_grid:=/elsewhere (the old *_topic parameters are
     # deprecated).
     log_throttle: 5.0
+    diagnostics_period: 1.0          # s, the node status on /diagnostics

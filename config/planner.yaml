@@ -7,6 +7,12 @@ planner:
   rrt_guesses: 2             # ... and this many RRTConnect paths (skipped when the straight
                              # line is collision-free: they would simplify to it)
   map_weight: 1.0            # weight of eq. (8) in the STOMP state cost
+  state_cost_samples: volume # where eq. (8) reads the map per link sphere: volume (the largest
+                             # cost over the sphere, the map grey-dilated by each radius, so
+                             # the links' surface keeps out of the human region) | centres (the
+                             # sphere centres on the link axes only)
+  state_cost_margin: 0.0125  # m added to each sphere radius with volume (half a 2.5 cm voxel:
+                             # also covers the spheres' sweep between waypoints)
   obstacle_weight: 50.0      # static-obstacle clearance penalty (per point, per margin^2)
   clearance_margin: 0.02     # m beyond each sample sphere that the penalty asks for
   joint_limit_weight: 1000.0
@@ -29,11 +35,21 @@ planner:
     sensitivity: 20.0        # h of exp(-h (S - min S) / (max S - min S))
     control_cost_weight: 0.05
     step_size: 4.0
-  rrt:                       # hacoll_ros.core.rrt_baseline.RrtOptions
+  rrt:                       # hacoll_ros.core.rrt_baseline.RrtOptions: STOMP's RRT guesses
     time_limit: 1.0
-    simplifier: shortcut     # shortcut (numpy-seeded) | ompl | none
+    planner: RRTConnect      # RRTConnect | RRT
+    simplifier: shortcut     # shortcut (numpy-seeded) | ompl | ompl_steps | none
     shortcut_attempts: 20
     resolution: 0.05         # rad, motion check step
+    margin: 0.0
+  baseline:                  # RrtOptions of method rrt (the paper's RRT baseline)
+    time_limit: 1.0
+    planner: RRTConnect
+    range: 0.25              # rad per RRT step (OMPL's automatic ~6 rad is a straight line or
+                             # a far detour)
+    simplifier: ompl_steps   # OMPL PathSimplifier: partial shortcuts, B-spline smoothing
+    simplify_time: 1.0       # s, upper bound (it stops when no step improves)
+    resolution: 0.05
     margin: 0.0
   timing:                    # hacoll_ros.core.timing.TimingOptions (UR limits; the planner caps
                              # them per joint at the robot model's limits, Planner.timing)
@@ -41,6 +57,8 @@ planner:
     max_acceleration: 5.0    # rad/s^2, ur_moveit_config's conservative value
     velocity_scale: 1.0
     acceleration_scale: 1.0
+    method: toppra           # toppra (time-optimal, TOPP-RA) | spline_scaling (the earlier method)
+    num_points: 45           # toppra: the waypoints plus even subdivisions, gaps <= T / 44
   ik:                        # hacoll_ros.core.robot_model.IkOptions
     max_iterations: 200
     restarts: 12
