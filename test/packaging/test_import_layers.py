@@ -20,9 +20,10 @@ ALLOWED = {
     'sim': {'core', 'io', 'sim'},
     'evaluation': {'core', 'io', 'sim', 'evaluation'},
     'ros': {'core', 'io', 'ros'},
-    'nodes': {'core', 'io', 'ros', 'nodes'},
-    'commands': {'core', 'io', 'sim', 'evaluation', 'ros', 'nodes', 'commands'},
+    'nodes': {'core', 'io', 'ros', 'nodes', 'node_table'},
+    'commands': {'core', 'io', 'sim', 'evaluation', 'ros', 'nodes', 'commands', 'node_table'},
     'cli': {'core', 'commands'},
+    'node_table': set(),            # the one list of node executables: standard library only
 }
 ROS_FREE = ('core', 'io', 'sim', 'evaluation')
 ROS_PACKAGES = {'rclpy', 'rcl_interfaces', 'builtin_interfaces', 'rosidl_runtime_py', 'launch',

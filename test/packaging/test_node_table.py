@@ -37,7 +37,8 @@ def test_table_lists_exactly_the_node_modules_each_with_main_and_config():
         assert mod.NODE_NAME == entry.name            # executable = module = node name
         config = REPO / 'config' / entry.config
         assert config.is_file(), config
-        assert entry.name in yaml.safe_load(config.read_text()), config   # node: ros__param..
+        # keyed /**/<node>: (any namespace, hacoll_ros.ros.names); a plain key would not apply
+        assert f'/**/{entry.name}' in yaml.safe_load(config.read_text()), config
     assert set(PIPELINE) < set(NODE_NAMES)
     with pytest.raises(KeyError, match='known'):
         node('no_such_node')
