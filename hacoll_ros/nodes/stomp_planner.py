@@ -736,7 +736,7 @@ class StompPlannerNode(Node):
         with self._lock:
             counters = copy.deepcopy(self._stats)
         counters['mode'] = self.params['mode']
-        counters['costmap_topic'] = self.params['costmap_topic']
+        counters['costmap_topic'] = self._resolved['costmap_topic']
         return counters
 
     def _publish_stats(self) -> None:
