@@ -1,8 +1,9 @@
-# costmap_publisher: /human/occupancy + scene obstacles (and keep-out boxes) -> the combined
-# cost map on /human/costmap_grid (compact hacoll_grid=1 PointCloud2, 4 B/voxel, the planner's
-# input), optionally the old dense cloud on /human/costmap, and /human/costmap_cloud (voxels
+# costmap_publisher: human/occupancy + scene obstacles (and keep-out boxes) -> the combined
+# cost map on human/costmap_grid (compact hacoll_grid=1 PointCloud2, 4 B/voxel, the planner's
+# input), optionally the old dense cloud on human/costmap, and human/costmap_cloud (voxels
 # above cloud_threshold, for RViz/Foxglove). Cost layers: docs/cost_layers.md.
-costmap_publisher:
+# Keyed /**/costmap_publisher: applies in any namespace (-r __ns:=/cell_a); a plain key would not.
+/**/costmap_publisher:
   ros__parameters:
     scene_file: ''                   # '' = bundled config/scene.yaml (grid, obstacles, keepout)
     mode: occ_sdf                    # occ (eq. 6) | occ_sdf (eq. 7): the preset used when
@@ -15,10 +16,10 @@ costmap_publisher:
     empty_value: 0.9                 # occH where no human was seen (eq. 2)
     occupied_min_count: 1            # H from which a voxel counts as human-occupied
     cloud_threshold: 0.5
-    input_topic: /human/occupancy
-    grid_topic: /human/costmap_grid  # the planner-facing map (hacoll_ros.ros.costmap_msg)
     dense_costmap: false             # true: also the old dense x y z cost cloud (16 B/voxel)
-    costmap_topic: /human/costmap    # ... on this topic
-    cloud_topic: /human/costmap_cloud
+                                     # on human/costmap
+    # Topics are relative names (namespace with -r __ns:=/cell_a); rename one by remapping,
+    # e.g. --ros-args -r human/costmap_grid:=/elsewhere (the old *_topic parameters are
+    # deprecated).
     log_throttle: 5.0
     diagnostics_period: 1.0          # s, the node status on /diagnostics

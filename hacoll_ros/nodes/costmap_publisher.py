@@ -2,23 +2,24 @@
 costmap_publisher: the combined cost map (eqs. 2-7) from H and the scene's obstacles.
 
 Subscribes
-    ``/human/occupancy`` (parameter ``input_topic``): the sparse ``sensor_msgs/PointCloud2`` of
+    ``human/occupancy`` (remap it; deprecated: ``input_topic``): the sparse PointCloud2 of
     ``occupancy_mapper`` (fields x, y, z FLOAT32 at voxel centres, count UINT32). LATCHED_QOS.
     A cloud whose frame differs from the scene grid's, or whose points are not voxel centres
     of the grid, is rejected (logged, counted) and the last good map is kept.
 
 Publishes (all LATCHED_QOS: reliable, transient local, depth 1)
-    ``/human/costmap_grid`` (parameter ``grid_topic``): the planner-facing map, a compact,
-    self-describing ``sensor_msgs/PointCloud2`` (format ``hacoll_grid=1``, 4 bytes per voxel:
-    one FLOAT32 ``cost`` field, organized nx*ny rows of nz voxels, grid shape, origin,
+    ``human/costmap_grid`` (remap it; deprecated: ``grid_topic``): the planner-facing map, a
+    compact, self-describing ``sensor_msgs/PointCloud2`` (format ``hacoll_grid=1``, 4 bytes per
+    voxel: one FLOAT32 ``cost`` field, organized nx*ny rows of nz voxels, grid shape, origin,
     resolution, mode and layer list in zero-count ``key=value`` fields, frame in the header;
     :mod:`hacoll_ros.ros.costmap_msg`). ``stomp_planner`` subscribes to it.
 
-    ``/human/costmap`` (parameter ``costmap_topic``), only with ``dense_costmap`` true: the
-    old dense cloud, every voxel in C order with fields ``x, y, z, cost`` (FLOAT32, 16 bytes
-    per voxel); ``stomp_planner`` still reads it when its ``costmap_topic`` is remapped there.
+    ``human/costmap`` (remap it; deprecated: ``costmap_topic``), only with ``dense_costmap``
+    true: the old dense cloud, every voxel in C order with fields ``x, y, z, cost`` (FLOAT32, 16
+    bytes per voxel); ``stomp_planner`` still reads it when its ``human/costmap_grid`` input is
+    remapped there.
 
-    ``/human/costmap_cloud`` (parameter ``cloud_topic``): ``sensor_msgs/PointCloud2`` with
+    ``human/costmap_cloud`` (remap; deprecated: ``cloud_topic``): ``sensor_msgs/PointCloud2`` with
     fields ``x, y, z, cost`` (FLOAT32) of the voxels whose cost is above ``cloud_threshold``,
     for RViz/Foxglove.
 
@@ -60,6 +61,7 @@ from hacoll_ros.core.cost_layers import CostLayerOptions, LayeredCostmap
 from hacoll_ros.core.errors import GridError, HacollError
 from hacoll_ros.core.layers import available_layers
 from hacoll_ros.core.scene import Scene
+from hacoll_ros.ros import names
 from hacoll_ros.ros.conversions import (cloud_to_occupancy, costmap_threshold_cloud,
                                         costmap_to_cloud, MessageError)
 from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
@@ -93,17 +95,17 @@ PARAMS = (
               check=_finite_number),
     ParamSpec('occupied_min_count', 1, 'H count from which a voxel is human-occupied (for the '
               'signed distance of eq. 3)', check=_min_count, constraints='>= 1'),
-    ParamSpec('cloud_threshold', 0.5, 'voxels with cost above this go to /human/costmap_cloud',
+    ParamSpec('cloud_threshold', 0.5, 'voxels with cost above this go to human/costmap_cloud',
               check=_finite_number),
-    ParamSpec('input_topic', '/human/occupancy', 'sparse occupancy PointCloud2 topic',
+    ParamSpec('input_topic', '', names.deprecated_topic_description(names.OCCUPANCY),
               read_only=True),
-    ParamSpec('grid_topic', '/human/costmap_grid', 'planner-facing compact cost map '
-              '(PointCloud2, hacoll_grid=1 layout, 4 B/voxel)', read_only=True),
+    ParamSpec('grid_topic', '', names.deprecated_topic_description(names.COSTMAP_GRID),
+              read_only=True),
     ParamSpec('dense_costmap', False, 'also publish the old dense x, y, z, cost cloud '
-              '(16 B/voxel) on costmap_topic', read_only=True),
-    ParamSpec('costmap_topic', '/human/costmap', 'old dense cost map PointCloud2 topic (only '
-              'with dense_costmap true)', read_only=True),
-    ParamSpec('cloud_topic', '/human/costmap_cloud', 'thresholded cost PointCloud2 topic',
+              '(16 B/voxel) on human/costmap', read_only=True),
+    ParamSpec('costmap_topic', '', names.deprecated_topic_description(names.COSTMAP),
+              read_only=True),
+    ParamSpec('cloud_topic', '', names.deprecated_topic_description(names.COSTMAP_CLOUD),
               read_only=True),
     ParamSpec('log_throttle', 5.0, 'at most one rejection warning per this many seconds',
               check=positive),
@@ -144,27 +146,28 @@ class CostmapPublisherNode(Node):
         self._layer_updates: dict[str, int] = {}
         self._rejected = {'wrong_frame': 0, 'not_on_grid': 0, 'malformed': 0}
 
-        self._grid_pub = self.create_publisher(PointCloud2, self.params['grid_topic'],
-                                               LATCHED_QOS)
+        self._grid_pub = self.create_publisher(PointCloud2, names.deprecated_topic_parameter(
+            self, self.params, 'grid_topic', names.COSTMAP_GRID), LATCHED_QOS)
         self._costmap_pub = None
         if self.params['dense_costmap']:
             self._costmap_pub = self.create_publisher(
-                PointCloud2, self.params['costmap_topic'], LATCHED_QOS)
-        self._cloud_pub = self.create_publisher(PointCloud2, self.params['cloud_topic'],
-                                                LATCHED_QOS)
+                PointCloud2, names.deprecated_topic_parameter(
+                    self, self.params, 'costmap_topic', names.COSTMAP), LATCHED_QOS)
+        self._cloud_pub = self.create_publisher(PointCloud2, names.deprecated_topic_parameter(
+            self, self.params, 'cloud_topic', names.COSTMAP_CLOUD), LATCHED_QOS)
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
-        self.create_subscription(PointCloud2, self.params['input_topic'], self._on_occupancy,
-                                 LATCHED_QOS)
+        self.create_subscription(PointCloud2, names.deprecated_topic_parameter(
+            self, self.params, 'input_topic', names.OCCUPANCY), self._on_occupancy, LATCHED_QOS)
         self._rebuild()
         self._diagnostics = NodeDiagnostics(
             self, self.params, 'cost map', self.stats, COSTMAP_PUBLISHER_RULES,
             ok_message=lambda c: f'{c["builds"]} cost map builds, {c["published"]} published')
-        dense = f' and {self.params["costmap_topic"]}' if self._costmap_pub else ''
+        dense = f' and {self._costmap_pub.topic_name}' if self._costmap_pub else ''
         self.get_logger().info(
             f'cost map ({self._layered.mode}: {self._layered.label}) on grid '
             f'{self._grid.shape} @ {self._grid.resolution} m in {self._grid.frame!r}, '
             f'{len(self._scene.obstacles)} obstacles, {len(self._scene.keepout)} keep-out '
-            f'boxes -> {self.params["grid_topic"]}{dense}')
+            f'boxes -> {self._grid_pub.topic_name}{dense}')
 
     def _make_layered(self) -> LayeredCostmap:
         return LayeredCostmap(self._grid, self._options, self._scene.obstacles,
