@@ -1,4 +1,5 @@
-"""``hacoll plot-map``: PNG slices of occH, sdfH and pencost (the paper's Fig. 3).
+"""
+``hacoll plot-map``: PNG slices of occH, sdfH and pencost (the paper's Fig. 3).
 
 The drawing is :mod:`hacoll_ros.evaluation.map_plots`; this module parses flags and builds the
 layers.

@@ -405,14 +405,16 @@ def test_messages_before_the_first_received_counted(setup, ros_node, tmp_path):
         assert stop_process(proc) == 0, log.read_text()
 
 
-def test_60k_one_joint_bodies_do_not_block_the_mapper(setup, ros_node, tmp_path):
-    """One cloud of 60k bodies: decoded linearly in well under a second.
+def test_many_one_joint_bodies_do_not_block_the_mapper(setup, ros_node, tmp_path):
+    """One cloud of 8k bodies is mapped and the mapper stays responsive.
 
-    The old per-body rescan of the cloud took 80 s for 30k bodies, so about 5 min for these
-    60k (beyond the waits below); the machine may be loaded, hence the generous waits. Its own
-    mapper and topics: the module's mapper shares its input with other publishers of the tests.
+    8k bodies keep the cloud (144 kB) within what a best-effort reader on a loaded machine
+    receives in one piece; 60k (1 MB) was lost at the transport whenever the suite ran before
+    it. Linear decoding of many more bodies is tested without DDS
+    (test_conversions.test_skeleton_cloud_of_many_bodies_decodes_linearly). Its own mapper and
+    topics: the module's mapper shares its input with other publishers of the tests.
     """
-    n = 60_000
+    n = 8_000
     pts = np.zeros(n, dtype=[('x', '<f4'), ('y', '<f4'), ('z', '<f4'), ('body', '<u4'),
                              ('joint', '<u2')])
     pts['x'] = np.linspace(-0.9, 0.9, n)

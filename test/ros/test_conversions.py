@@ -280,3 +280,20 @@ def test_skeleton_malformed_raise(rng):
             conv.cloud_to_skeletons(conv.array_to_cloud(bad, 'world'))
     with pytest.raises(conv.MessageError):
         conv.skeletons_to_cloud({1: np.zeros((25, 3))}, 'world')
+
+
+@pytest.mark.timeout(120)
+def test_skeleton_cloud_of_many_bodies_decodes_linearly():
+    """300k one-joint bodies: the old per-body rescan (80 s for 30k) would take hours."""
+    n = 300_000
+    pts = np.zeros(n, dtype=[('x', '<f4'), ('y', '<f4'), ('z', '<f4'), ('body', '<u4'),
+                             ('joint', '<u2')])
+    pts['x'] = np.linspace(-0.9, 0.9, n)
+    pts['body'] = np.arange(n)[::-1]
+    pts['joint'] = np.arange(n) % 32
+    bodies = conv.cloud_to_skeletons(conv.array_to_cloud(pts, 'world', 3))
+    assert list(bodies) == pts['body'].tolist()                # order of first point kept
+    k = 12345
+    joints = bodies[int(pts['body'][k])]
+    assert np.isclose(joints[pts['joint'][k], 0], pts['x'][k])
+    assert np.count_nonzero(~np.isnan(joints).any(axis=1)) == 1
