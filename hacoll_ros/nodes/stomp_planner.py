@@ -62,7 +62,7 @@ limits all come from the robot model (``robot_model``, default the scene's; UR i
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 import json
 import math
 import signal
@@ -85,6 +85,8 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from hacoll_ros.core.errors import ConfigError, HacollError
+from hacoll_ros.core.goal_manager import ACCEPTED, CANCELED, FAILED, Goal, GoalManager, \
+    SUCCEEDED
 from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
@@ -102,8 +104,6 @@ NODE_NAME = 'stomp_planner'
 MODES = ('occ', 'occ_sdf', 'rrt')
 BUILTIN_MODELS = ('ur5e', 'ur3', 'ur5', 'ur10')
 UR_TOPIC = '/scaled_joint_trajectory_controller/joint_trajectory'
-
-ACCEPTED, SUCCEEDED, FAILED, CANCELED = 'accepted', 'succeeded', 'failed', 'canceled'
 
 
 def _integer(lo: int):
@@ -194,20 +194,12 @@ def planner_options(base: PlannerOptions, values: Mapping[str, Any]) -> PlannerO
 
 
 @dataclass(eq=False)
-class Goal:
-    """One planning request as the worker sees it."""
+class PlanGoal(Goal):
+    """One planning request: the goal, its optional start, the planned path for ~/plan."""
 
-    goal_id: int
-    source: str                                 # goal_joints | goal_pose | plan
-    stamp: tuple[int, int] = (0, 0)             # the request's header.stamp (sec, nanosec)
-    frame: str = ''                             # the request's header.frame_id
     goal_q: np.ndarray | None = None            # (dof,) rad, the model's joints
     goal_pose: np.ndarray | None = None         # (4, 4) in the workspace frame
     start_pose: np.ndarray | None = None        # (4, 4); None = the current joint state
-    cancel: threading.Event = field(default_factory=threading.Event)
-    done: threading.Event = field(default_factory=threading.Event)
-    cancel_reason: str = 'canceled'
-    state: str = ACCEPTED
     path: Path | None = None
 
 
@@ -246,17 +238,12 @@ class StompPlannerNode(Node):
                          'used': 0, 'replaced_unused': 0, 'last_reason': '',
                          'last_decode_ms': 0.0, 'shape': None, 'format': None,
                          'map_mode': None, 'layers': None},
-            'goals': {'received': 0, 'rejected': 0, SUCCEEDED: 0, FAILED: 0, CANCELED: 0},
             'robot_descriptions': {'received': 0, 'rejected': 0, 'last_reason': ''},
             'robot': None,
         }
         self._stats_dirty = True
 
-        self._next_id = 1
-        self._current: Goal | None = None
-        self._pending: Goal | None = None
-        self._wake = threading.Condition(self._lock)
-        self._stopping = False
+        self._goals = GoalManager(self._on_goal_status)
 
         spec = self.params['robot_model'] or self._scene.robot_model
         if spec != 'topic':
@@ -289,9 +276,7 @@ class StompPlannerNode(Node):
         self.create_service(GetPlan, '~/plan', self._on_plan, callback_group=blocking)
         self.create_timer(0.5, self._publish_stats, callback_group=goals)
 
-        self._worker = threading.Thread(target=self._work, name='stomp_planner_worker',
-                                        daemon=True)
-        self._worker.start()
+        self._goals.start(self._run, name='stomp_planner_worker')
         self._publish_stats()
         self.get_logger().info(
             f'planner ready: robot {spec!r} (tf_prefix {self._tf_prefix!r}), mode '
@@ -409,30 +394,14 @@ class StompPlannerNode(Node):
         self._throttled_warning(reason + ' (the last good map is kept)')
 
     # -- goals ---------------------------------------------------------------------------
-    def _new_id(self) -> int:
-        with self._lock:
-            goal_id = self._next_id
-            self._next_id += 1
-            self._stats['goals']['received'] += 1
-            self._stats_dirty = True
-            return goal_id
+    def _new_goal(self, source: str, header) -> PlanGoal:
+        """Make a goal with a fresh id that echoes the request's header (stamp, frame)."""
+        return self._goals.new_goal(source, (header.stamp.sec, header.stamp.nanosec),
+                                    header.frame_id, goal_type=PlanGoal)
 
-    def _new_goal(self, source: str, header) -> Goal:
-        """Make a Goal with a fresh id that echoes the request's header (stamp, frame)."""
-        return Goal(self._new_id(), source, stamp=(int(header.stamp.sec),
-                                                   int(header.stamp.nanosec)),
-                    frame=str(header.frame_id))
-
-    def _reject(self, goal: Goal, reason: str) -> None:
+    def _reject(self, goal: PlanGoal, reason: str) -> None:
         """Fail an unusable goal at once; the running goal is not touched."""
-        with self._lock:
-            self._stats['goals']['rejected'] += 1
-            self._stats['goals'][FAILED] += 1
-            self._stats_dirty = True
-            goal.state = FAILED
-        self.get_logger().warning(f'goal {goal.goal_id} ({goal.source}) failed: {reason}')
-        self._publish_status(goal, FAILED, reason, failure='invalid_input')
-        goal.done.set()
+        self._goals.reject(goal, reason)
 
     def _on_goal_joints(self, msg: JointState) -> None:
         goal = self._new_goal('goal_joints', msg.header)
@@ -493,8 +462,7 @@ class StompPlannerNode(Node):
         self._submit(goal)
         wait = float(self.params['planning_timeout']) + 10.0
         if not goal.done.wait(wait):
-            goal.cancel_reason = 'the ~/plan call waited too long'
-            goal.cancel.set()
+            goal.request_cancel('the ~/plan call waited too long')
             goal.done.wait(10.0)
         if goal.state == SUCCEEDED and goal.path is not None:
             response.plan = goal.path
@@ -502,54 +470,17 @@ class StompPlannerNode(Node):
 
     def _on_cancel(self, _request: Trigger.Request, response: Trigger.Response
                    ) -> Trigger.Response:
-        with self._lock:
-            goals = [g for g in (self._current, self._pending)
-                     if g is not None and not g.done.is_set()]
-            for g in goals:
-                g.cancel_reason = 'canceled through ~/cancel'
-                g.cancel.set()
-        response.success = bool(goals)
-        response.message = (f'canceling goal(s) {[g.goal_id for g in goals]}' if goals
-                            else 'no goal is running')
+        ids = self._goals.cancel('canceled through ~/cancel')
+        response.success = bool(ids)
+        response.message = f'canceling goal(s) {ids}' if ids else 'no goal is running'
         return response
 
-    def _submit(self, goal: Goal) -> None:
+    def _submit(self, goal: PlanGoal) -> None:
         """Queue ``goal``, preempting the running and any pending goal."""
-        self._publish_status(goal, ACCEPTED, '')
-        with self._lock:
-            for old in (self._current, self._pending):
-                if old is not None and not old.cancel.is_set():
-                    old.cancel_reason = f'preempted by goal {goal.goal_id}'
-                    old.cancel.set()
-            dropped = self._pending
-            self._pending = goal
-            self._wake.notify_all()
-        if dropped is not None:
-            self._finish(dropped, CANCELED, dropped.cancel_reason)
+        self._goals.submit(goal)
 
     # -- worker --------------------------------------------------------------------------
-    def _work(self) -> None:
-        while True:
-            with self._lock:
-                while self._pending is None and not self._stopping:
-                    self._wake.wait()
-                if self._stopping:
-                    return
-                goal, self._pending = self._pending, None
-                self._current = goal
-            try:
-                self._run(goal)
-            except Exception as exc:  # noqa: BLE001 - a bug must fail the goal, not the node
-                self.get_logger().error(f'goal {goal.goal_id}: planner error: {exc!r}')
-                self._finish(goal, FAILED, f'internal planner error: {exc!r}',
-                             failure='internal')
-            finally:
-                with self._lock:
-                    self._current = None
-                if not goal.done.is_set():
-                    self._finish(goal, FAILED, 'ended without a result', failure='internal')
-
-    def _run(self, goal: Goal) -> None:
+    def _run(self, goal: PlanGoal) -> None:
         with self._lock:
             planner, robot, costmap = self._planner, self._robot, self._costmap
             joint_state, options = self._joint_state, self._options
@@ -636,7 +567,7 @@ class StompPlannerNode(Node):
             return
         self._publish_result(goal, result, robot, values, from_current=goal.start_pose is None)
 
-    def _publish_result(self, goal: Goal, result: PlanResult, robot: RobotModel,
+    def _publish_result(self, goal: PlanGoal, result: PlanResult, robot: RobotModel,
                         values: Mapping[str, Any], from_current: bool) -> None:
         now = self.get_clock().now().nanoseconds
         stamped = bool(values['stamp_trajectories'])
@@ -665,28 +596,24 @@ class StompPlannerNode(Node):
         goal.path = path
         self._finish(goal, SUCCEEDED, note, result, executed=executed)
 
-    def _finish(self, goal: Goal, state: str, reason: str, result: PlanResult | None = None,
-                failure: str = '', executed: bool = False) -> None:
-        with self._lock:
-            if goal.done.is_set():
-                return
-            goal.state = state
-            self._stats['goals'][state] += 1
-            self._stats_dirty = True
-        if state == FAILED:
-            self.get_logger().warning(f'goal {goal.goal_id} ({goal.source}) failed: {reason}')
-        else:
-            self.get_logger().info(f'goal {goal.goal_id} ({goal.source}) {state}'
-                                   + (f': {reason}' if reason else ''))
-        self._publish_status(goal, state, reason, result,
-                             failure or (result.failure if result is not None else ''),
-                             executed)
-        goal.done.set()
+    def _finish(self, goal: PlanGoal, state: str, reason: str,
+                result: PlanResult | None = None, failure: str = '',
+                executed: bool = False) -> None:
+        self._goals.finish(goal, state, reason,
+                           failure=failure or (result.failure if result is not None else ''),
+                           result=result, executed=executed)
 
     # -- output --------------------------------------------------------------------------
-    def _publish_status(self, goal: Goal, state: str, reason: str,
+    def _on_goal_status(self, goal: Goal, state: str, reason: str,
                         result: PlanResult | None = None, failure: str = '',
                         executed: bool = False) -> None:
+        """Log and publish a status the goal manager reports (accepted or final)."""
+        self._stats_dirty = True
+        if state == FAILED:
+            self.get_logger().warning(f'goal {goal.goal_id} ({goal.source}) failed: {reason}')
+        elif state != ACCEPTED:
+            self.get_logger().info(f'goal {goal.goal_id} ({goal.source}) {state}'
+                                   + (f': {reason}' if reason else ''))
         body = {'goal_id': goal.goal_id, 'source': goal.source, 'state': state,
                 'reason': reason, 'failure': failure if state == FAILED else '',
                 'goal_stamp': {'sec': goal.stamp[0], 'nanosec': goal.stamp[1]},
@@ -705,23 +632,13 @@ class StompPlannerNode(Node):
             return
         self._stats_dirty = False
         with self._lock:
-            text = json.dumps(self._stats, sort_keys=True)
+            text = json.dumps({**self._stats, 'goals': self._goals.counts()}, sort_keys=True)
         self._stats_pub.publish(String(data=text))
 
     def stop(self, reason: str = 'node shutting down') -> None:
         """Cancel any goal (final status ``canceled``) and stop the worker thread."""
-        with self._lock:
-            self._stopping = True
-            for g in (self._current, self._pending):
-                if g is not None and not g.cancel.is_set():
-                    g.cancel_reason = reason
-                    g.cancel.set()
-            self._wake.notify_all()
-        self._worker.join(timeout=10.0)
-        with self._lock:
-            pending, self._pending = self._pending, None
-        if pending is not None:
-            self._finish(pending, CANCELED, pending.cancel_reason)
+        if not self._goals.shutdown(reason, timeout=10.0):
+            self.get_logger().warning('the running goal did not stop within 10 s')
 
     def on_signal(self, signum: int) -> None:
         """

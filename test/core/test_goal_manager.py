@@ -1,0 +1,336 @@
+"""GoalManager: ids, preemption, cancel, one final status per goal, shutdown, a real worker."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from hacoll_ros.core.goal_manager import ACCEPTED, CANCELED, FAILED, FINAL_STATES, Goal, \
+    GoalManager, SUCCEEDED
+
+
+class Recorder:
+    """The ``report`` sink: every status in order, thread-safe."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.statuses: list[tuple[int, str, str, dict]] = []
+
+    def __call__(self, goal: Goal, state: str, reason: str, **details) -> None:
+        with self.lock:
+            self.statuses.append((goal.goal_id, state, reason, details))
+
+    def of(self, goal_id: int) -> list[tuple[str, str]]:
+        with self.lock:
+            return [(s, r) for g, s, r, _ in self.statuses if g == goal_id]
+
+    def finals(self, goal_id: int) -> list[tuple[str, str]]:
+        return [(s, r) for s, r in self.of(goal_id) if s in FINAL_STATES]
+
+
+class Blocking:
+    """A ``run`` that holds each goal until released or canceled (like a planner)."""
+
+    def __init__(self, manager: GoalManager) -> None:
+        self.manager = manager
+        self.started = threading.Event()
+        self.release = threading.Event()
+        self.running: list[int] = []
+
+    def __call__(self, goal: Goal) -> None:
+        self.running.append(goal.goal_id)
+        self.started.set()
+        while not goal.cancel.wait(0.005):
+            if self.release.is_set():
+                self.manager.finish(goal, SUCCEEDED, '', plan='ok')
+                return
+        self.manager.finish(goal, CANCELED, goal.cancel_reason)
+
+
+@pytest.fixture
+def managed():
+    rec = Recorder()
+    manager = GoalManager(rec)
+    run = Blocking(manager)
+    manager.start(run)
+    yield manager, rec, run
+    manager.shutdown('test over')
+
+
+def test_ids_and_header_echo():
+    manager = GoalManager(Recorder())
+    a = manager.new_goal('plan', (12, 34), 'world')
+    b = manager.new_goal('goal_pose')
+    assert (a.goal_id, b.goal_id) == (1, 2)
+    assert a.stamp == (12, 34) and a.frame == 'world' and a.source == 'plan'
+    assert manager.counts()['received'] == 2
+
+
+def test_goal_subclass_carries_request_data():
+    class Mine(Goal):
+        pass
+
+    manager = GoalManager(Recorder())
+    goal = manager.new_goal('x', goal_type=Mine)
+    assert isinstance(goal, Mine) and goal.goal_id == 1
+
+
+def test_a_goal_runs_and_succeeds_with_accepted_first(managed):
+    manager, rec, run = managed
+    goal = manager.new_goal('plan', (1, 2), 'world')
+    assert manager.submit(goal)
+    assert run.started.wait(10)
+    assert manager.current is goal
+    run.release.set()
+    assert goal.done.wait(10)
+    assert rec.of(goal.goal_id) == [(ACCEPTED, ''), (SUCCEEDED, '')]
+    details = [d for g, s, _, d in rec.statuses if s == SUCCEEDED][0]
+    assert details['plan'] == 'ok' and details['failure'] == ''
+    assert goal.state == SUCCEEDED and manager.counts()[SUCCEEDED] == 1
+
+
+def test_newer_goal_preempts_the_running_one(managed):
+    manager, rec, run = managed
+    first = manager.new_goal('goal_pose')
+    manager.submit(first)
+    assert run.started.wait(10)
+    second = manager.new_goal('goal_pose')
+    manager.submit(second)
+    assert first.done.wait(10)
+    assert rec.finals(first.goal_id) == [(CANCELED, f'preempted by goal {second.goal_id}')]
+    run.release.set()
+    assert second.done.wait(10)
+    assert rec.finals(second.goal_id) == [(SUCCEEDED, '')]
+
+
+def test_queued_goal_is_replaced_and_canceled_at_once():
+    rec = Recorder()
+    manager = GoalManager(rec)          # no worker: goals stay queued
+    a, b = manager.new_goal('t'), manager.new_goal('t')
+    manager.submit(a)
+    assert manager.pending is a and not a.done.is_set()
+    manager.submit(b)
+    assert a.done.is_set() and manager.pending is b
+    assert rec.of(a.goal_id) == [(ACCEPTED, ''), (CANCELED, f'preempted by goal {b.goal_id}')]
+
+
+def test_cancel_running_and_queued_goals():
+    rec = Recorder()
+    manager = GoalManager(rec)
+    run = Blocking(manager)
+    a = manager.new_goal('t')
+    manager.submit(a)
+    manager.start(run)
+    assert run.started.wait(10)
+    # a queued goal behind the running one: take the worker's place by hand
+    b = manager.new_goal('t')
+    with manager._lock:                 # queue b without preempting a (white box)
+        b.state = ACCEPTED
+        manager._pending = b
+    ids = manager.cancel('canceled through ~/cancel')
+    assert sorted(ids) == [a.goal_id, b.goal_id]
+    assert b.done.is_set(), 'a queued goal is canceled at once'
+    assert a.done.wait(10)
+    assert rec.finals(a.goal_id) == [(CANCELED, 'canceled through ~/cancel')]
+    assert rec.finals(b.goal_id) == [(CANCELED, 'canceled through ~/cancel')]
+    assert manager.cancel('again') == []
+    manager.shutdown()
+
+
+def test_reject_does_not_preempt(managed):
+    manager, rec, run = managed
+    a = manager.new_goal('t')
+    manager.submit(a)
+    assert run.started.wait(10)
+    bad = manager.new_goal('t')
+    assert manager.reject(bad, 'unknown joint names')
+    assert rec.finals(bad.goal_id) == [(FAILED, 'unknown joint names')]
+    assert [d['failure'] for g, s, _, d in rec.statuses if g == bad.goal_id] == ['invalid_input']
+    assert not a.cancel.is_set() and manager.current is a
+    assert manager.counts()['rejected'] == 1
+    with pytest.raises(ValueError):
+        manager.submit(bad)
+
+
+def test_finish_counts_only_once():
+    rec = Recorder()
+    manager = GoalManager(rec)
+    goal = manager.new_goal('t')
+    manager.submit(goal)
+    assert manager.finish(goal, FAILED, 'first', failure='timeout')
+    assert not manager.finish(goal, SUCCEEDED, 'second')
+    assert not manager.finish(goal, CANCELED, 'third')
+    assert rec.finals(goal.goal_id) == [(FAILED, 'first')]
+    assert goal.failure == 'timeout' and goal.reason == 'first'
+    assert manager.counts()[FAILED] == 1 and manager.counts()[SUCCEEDED] == 0
+    with pytest.raises(ValueError):
+        manager.finish(goal, ACCEPTED, '')
+
+
+def test_worker_exception_fails_the_goal_and_the_worker_goes_on():
+    rec = Recorder()
+    manager = GoalManager(rec)
+    calls = []
+
+    def run(goal):
+        calls.append(goal.goal_id)
+        if len(calls) == 1:
+            raise RuntimeError('boom')
+        manager.finish(goal, SUCCEEDED, '')
+
+    manager.start(run)
+    a = manager.new_goal('t')
+    manager.submit(a)
+    assert a.done.wait(10)
+    assert rec.finals(a.goal_id)[0][0] == FAILED and 'boom' in rec.finals(a.goal_id)[0][1]
+    b = manager.new_goal('t')
+    manager.submit(b)
+    assert b.done.wait(10) and b.state == SUCCEEDED
+    manager.shutdown()
+
+
+def test_run_that_forgets_to_finish_fails_the_goal():
+    rec = Recorder()
+    manager = GoalManager(rec)
+    manager.start(lambda goal: None)
+    goal = manager.new_goal('t')
+    manager.submit(goal)
+    assert goal.done.wait(10)
+    assert rec.finals(goal.goal_id) == [(FAILED, 'ended without a result')]
+    manager.shutdown()
+
+
+def test_a_failing_report_sink_does_not_break_the_bookkeeping():
+    def report(goal, state, reason, **details):
+        raise RuntimeError('publisher gone')
+
+    manager = GoalManager(report)
+    goal = manager.new_goal('t')
+    manager.submit(goal)
+    assert manager.finish(goal, SUCCEEDED, '') and goal.done.is_set()
+
+
+def test_burst_of_50_goals_each_gets_exactly_one_final_status(managed):
+    manager, rec, run = managed
+    goals = []
+    for _ in range(50):
+        goal = manager.new_goal('goal_joints')
+        manager.submit(goal)
+        goals.append(goal)
+    run.release.set()
+    for goal in goals:
+        assert goal.done.wait(10), goal.goal_id
+    for goal in goals:
+        states = [s for s, _ in rec.of(goal.goal_id)]
+        assert states[0] == ACCEPTED and len(states) == 2, (goal.goal_id, states)
+    assert goals[-1].state == SUCCEEDED
+    for goal in goals[:-1]:          # each was preempted, or (a race) finished first
+        assert goal.state in (CANCELED, SUCCEEDED)
+        if goal.state == CANCELED:
+            assert goal.reason.startswith('preempted by goal '), goal.reason
+    counts = manager.counts()
+    assert counts['received'] == 50
+    assert counts[SUCCEEDED] + counts[CANCELED] + counts[FAILED] == 50
+
+
+def test_concurrent_submitters_and_cancels_with_a_worker():
+    """Four threads submit, one cancels, while the worker runs: still one final each."""
+    rec = Recorder()
+    manager = GoalManager(rec)
+
+    def run(goal):
+        if goal.cancel.wait(0.002):
+            manager.finish(goal, CANCELED, goal.cancel_reason)
+        else:
+            manager.finish(goal, SUCCEEDED, '')
+
+    manager.start(run)
+    goals: list[Goal] = []
+    lock = threading.Lock()
+    stop = threading.Event()
+
+    def submitter():
+        for _ in range(40):
+            goal = manager.new_goal('t')
+            with lock:
+                goals.append(goal)
+            manager.submit(goal)
+
+    def canceler():
+        while not stop.is_set():
+            manager.cancel('canceled through ~/cancel')
+            stop.wait(0.001)
+
+    threads = [threading.Thread(target=submitter) for _ in range(4)]
+    cancel_thread = threading.Thread(target=canceler)
+    cancel_thread.start()
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    stop.set()
+    cancel_thread.join(10)
+    for goal in goals:
+        assert goal.done.wait(10), goal.goal_id
+    assert len({g.goal_id for g in goals}) == 160
+    for goal in goals:
+        states = [s for s, _ in rec.of(goal.goal_id)]
+        assert states[0] == ACCEPTED and len(states) == 2 and states[1] in FINAL_STATES, states
+    manager.shutdown()
+
+
+def test_shutdown_cancels_all_and_refuses_new_goals():
+    rec = Recorder()
+    manager = GoalManager(rec)
+    run = Blocking(manager)
+    manager.start(run)
+    a = manager.new_goal('t')
+    manager.submit(a)
+    assert run.started.wait(10)
+    assert manager.shutdown('node shutting down (SIGTERM)')
+    assert a.done.is_set(), 'the running goal has its final status when shutdown returns'
+    assert rec.finals(a.goal_id) == [(CANCELED, 'node shutting down (SIGTERM)')]
+    late = manager.new_goal('t')
+    assert not manager.submit(late)
+    assert rec.of(late.goal_id) == [(ACCEPTED, ''), (FAILED, 'node shutting down (SIGTERM)')]
+    assert late.failure == 'inactive'
+    assert manager.shutdown('again')        # idempotent
+
+
+def test_shutdown_cancels_a_queued_goal_too():
+    rec = Recorder()
+    manager = GoalManager(rec)
+    a = manager.new_goal('t')
+    manager.submit(a)
+    manager.shutdown('node shutting down (SIGINT)')
+    assert rec.finals(a.goal_id) == [(CANCELED, 'node shutting down (SIGINT)')]
+
+
+def test_deactivate_cancels_and_refuses_until_activated(managed):
+    manager, rec, run = managed
+    a = manager.new_goal('t')
+    manager.submit(a)
+    assert run.started.wait(10)
+    assert manager.deactivate('node deactivated') == [a.goal_id]
+    assert a.done.is_set() and rec.finals(a.goal_id) == [(CANCELED, 'node deactivated')]
+    assert not manager.active
+    b = manager.new_goal('t')
+    assert not manager.submit(b)
+    assert b.state == FAILED and b.failure == 'inactive' and b.reason == 'node deactivated'
+    assert manager.counts()['inactive'] == 1
+    manager.activate()
+    run.started.clear()
+    c = manager.new_goal('t')
+    assert manager.submit(c)
+    assert run.started.wait(10)
+    run.release.set()
+    assert c.done.wait(10) and c.state == SUCCEEDED
+
+
+def test_inactive_from_the_start():
+    rec = Recorder()
+    manager = GoalManager(rec, active=False)
+    goal = manager.new_goal('t')
+    assert not manager.submit(goal)
+    assert goal.state == FAILED and goal.failure == 'inactive'
