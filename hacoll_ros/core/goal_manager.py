@@ -91,10 +91,13 @@ class GoalManager:
     active
         Accept goals from the start (False: every submitted goal fails ``inactive`` until
         :meth:`activate`).
+    inactive_reason
+        Reason of the goals refused while not active (until :meth:`deactivate` gives one).
 
     """
 
-    def __init__(self, report: Report, active: bool = True) -> None:
+    def __init__(self, report: Report, active: bool = True,
+                 inactive_reason: str = 'not active') -> None:
         self._report = report
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
@@ -102,7 +105,7 @@ class GoalManager:
         self._current: Goal | None = None
         self._pending: Goal | None = None
         self._active = bool(active)
-        self._inactive_reason = 'not active'
+        self._inactive_reason = inactive_reason
         self._stopping = False
         self._worker: threading.Thread | None = None
         self._counts = {'received': 0, 'rejected': 0, 'inactive': 0, SUCCEEDED: 0, FAILED: 0,
@@ -220,17 +223,19 @@ class GoalManager:
         with self._lock:
             self._active = True
 
-    def deactivate(self, reason: str, wait: float | None = 10.0) -> list[int]:
+    def deactivate(self, reason: str, wait: float | None = 10.0,
+                   refuse_reason: str | None = None) -> list[int]:
         """
-        Stop accepting goals: later goals fail ``inactive`` with ``reason``.
+        Stop accepting goals: later goals fail ``inactive`` with ``refuse_reason``.
 
-        The running and queued goals are canceled with ``reason``; waits up to ``wait`` s
-        (None: forever) for the running goal's final status. Returns the canceled ids.
+        The running and queued goals are canceled with ``reason`` (also the default of
+        ``refuse_reason``); waits up to ``wait`` s (None: forever) for the running goal's
+        final status. Returns the canceled ids.
         """
         with self._lock:
             self._active = False
             if not self._stopping:
-                self._inactive_reason = reason
+                self._inactive_reason = reason if refuse_reason is None else refuse_reason
         running = self.current
         ids = self.cancel(reason)
         if running is not None and wait != 0:

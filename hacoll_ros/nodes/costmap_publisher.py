@@ -48,7 +48,7 @@ import time
 from typing import Any, Mapping
 
 import numpy as np
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 
@@ -59,6 +59,7 @@ from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.conversions import (cloud_to_occupancy, costmap_threshold_cloud,
                                         costmap_to_cloud, MessageError)
 from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
+from hacoll_ros.ros.lifecycle import ManagedNode, SUCCESS
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import finite_vector, one_of, ParameterTable, ParamSpec, positive
 from hacoll_ros.ros.qos import LATCHED_QOS
@@ -121,35 +122,55 @@ def _cross_check(values: Mapping[str, Any]) -> str | None:
     return None
 
 
-class CostmapPublisherNode(Node):
+class CostmapPublisherNode(ManagedNode):
     """Rebuild and publish the cost map whenever H (or the cost mode) changes."""
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         self.params = ParameterTable(self, PARAMS, cross_check=_cross_check,
                                      on_change=self._on_change)
+        self._options = layer_options(self.params.values)
+        self._scene: Scene | None = None
+        self._layered: LayeredCostmap | None = None
+        self._costmap = None
+        self._active = False
+        self._counts = {'received': 0, 'unchanged': 0, 'builds': 0, 'published': 0,
+                        'published_dense': 0, 'last_build_ms': 0.0}
+        self._layer_updates: dict[str, int] = {}
+        self._rejected = {'wrong_frame': 0, 'not_on_grid': 0, 'malformed': 0}
+        self.start()
+
+    # -- lifecycle -----------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Load the scene, build the layers, create the publishers and the subscription."""
+        return self.transition('configure', self._configure, undo=self._release)
+
+    def _configure(self) -> None:
+        self.mark_entities()
         self._scene = Scene.load(self.params['scene_file'] or None)
         self._grid = self._scene.grid
         self._options = layer_options(self.params.values)
         self._H = np.zeros(self._grid.shape, dtype=np.int64)
         self._layered = self._make_layered()
-        self._costmap = None
-        self._counts = {'received': 0, 'unchanged': 0, 'builds': 0, 'published': 0,
-                        'published_dense': 0, 'last_build_ms': 0.0}
-        self._layer_updates: dict[str, int] = {}
-        self._rejected = {'wrong_frame': 0, 'not_on_grid': 0, 'malformed': 0}
 
-        self._grid_pub = self.create_publisher(PointCloud2, self.params['grid_topic'],
-                                               LATCHED_QOS)
+        self._grid_pub = self.create_lifecycle_publisher(PointCloud2, self.params['grid_topic'],
+                                                         LATCHED_QOS)
         self._costmap_pub = None
         if self.params['dense_costmap']:
-            self._costmap_pub = self.create_publisher(
+            self._costmap_pub = self.create_lifecycle_publisher(
                 PointCloud2, self.params['costmap_topic'], LATCHED_QOS)
-        self._cloud_pub = self.create_publisher(PointCloud2, self.params['cloud_topic'],
-                                                LATCHED_QOS)
+        self._cloud_pub = self.create_lifecycle_publisher(PointCloud2,
+                                                          self.params['cloud_topic'],
+                                                          LATCHED_QOS)
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
         self.create_subscription(PointCloud2, self.params['input_topic'], self._on_occupancy,
                                  LATCHED_QOS)
+        self._publish_stats()
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Publish the cost map of the latest H, and every change from now on."""
+        result = super().on_activate(state)        # enables the lifecycle publishers
+        self._active = True
         self._rebuild()
         dense = f' and {self.params["costmap_topic"]}' if self._costmap_pub else ''
         self.get_logger().info(
@@ -157,6 +178,23 @@ class CostmapPublisherNode(Node):
             f'{self._grid.shape} @ {self._grid.resolution} m in {self._grid.frame!r}, '
             f'{len(self._scene.obstacles)} obstacles, {len(self._scene.keepout)} keep-out '
             f'boxes -> {self.params["grid_topic"]}{dense}')
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop publishing; the latest H is still kept and used on the next activation."""
+        self._active = False
+        self.get_logger().info('deactivated: no cost maps are published until activated')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Destroy the publishers and the subscription, drop the scene and the map."""
+        self._release()
+        return SUCCESS
+
+    def _release(self) -> None:
+        self._active = False
+        self.release_entities()
+        self._scene = self._layered = self._costmap = None
 
     def _make_layered(self) -> LayeredCostmap:
         return LayeredCostmap(self._grid, self._options, self._scene.obstacles,
@@ -166,10 +204,13 @@ class CostmapPublisherNode(Node):
     def _on_change(self, changed: set) -> None:
         self._options = layer_options(self.params.values)
         self.get_logger().info(f'parameters changed: {sorted(changed)}')
+        if self._layered is None:
+            return                  # not configured: on_configure reads the parameters
         if changed & set(_SHAPING):
             self._layered = self._make_layered()
-            self._rebuild()
-        elif 'cloud_threshold' in changed and self._costmap is not None:
+            if self._active:
+                self._rebuild()
+        elif 'cloud_threshold' in changed and self._costmap is not None and self._active:
             self._publish(cloud_only=True)
             self._publish_stats()
 
@@ -199,7 +240,8 @@ class CostmapPublisherNode(Node):
             self._publish_stats()
             return
         self._H = H
-        self._rebuild()
+        if self._active:            # inactive: the latest H waits for on_activate
+            self._rebuild()
 
     # -- output --------------------------------------------------------------------------
     def _rebuild(self) -> None:
@@ -227,8 +269,11 @@ class CostmapPublisherNode(Node):
 
     def stats(self) -> dict:
         """Counters as published on ``~/stats``."""
-        return {**self._counts, 'rejected': dict(self._rejected), 'mode': self._layered.mode,
-                'layers': self._layered.label, 'layer_updates': dict(self._layer_updates)}
+        layered = self._layered
+        return {**self._counts, 'rejected': dict(self._rejected),
+                'mode': layered.mode if layered else None,
+                'layers': layered.label if layered else None,
+                'layer_updates': dict(self._layer_updates)}
 
     def _publish_stats(self) -> None:
         self._stats_pub.publish(String(data=json.dumps(self.stats(), sort_keys=True)))

@@ -60,7 +60,7 @@ from typing import Any
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
@@ -69,6 +69,7 @@ from std_srvs.srv import Trigger
 from hacoll_ros.core.errors import BagError, HacollError
 from hacoll_ros.io.bag_reindex import find_unfinished, reindex_bag
 from hacoll_ros.io.bags import BagWriter, BagWriterOptions, qos_profile_dict, ros_message_class
+from hacoll_ros.ros.lifecycle import ManagedNode, SUCCESS
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import non_empty, non_negative, one_of, ParameterTable, ParamSpec, \
     positive
@@ -149,39 +150,75 @@ def _normalize(pattern: str) -> str:
     return pattern if pattern.startswith('/') else '/' + pattern
 
 
-class SessionRecorderNode(Node):
+class SessionRecorderNode(ManagedNode):
     """Subscribe raw to the selected topics and write every message into one session bag."""
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         self.params = ParameterTable(self, PARAMS)
-        p = self.params
         self.reindexed: dict[str, str] = {}
         self.reindex_failed: dict[str, str] = {}
-        if p['reindex_unfinished']:
-            self._reindex_unfinished(Path(p['output_dir']))
-        self.session_dir = self._session_dir(Path(p['output_dir']), p['session_prefix'])
-        options = BagWriterOptions(
-            compression='' if p['compression'] == 'none' else 'zstd',
-            chunk_size=int(p['chunk_size']), split_size=int(p['split_size']),
-            split_duration_ns=int(float(p['split_duration']) * 1e9))
-        self.writer = BagWriter(self.session_dir, options, custom_data={
-            'hacoll.recorder': NODE_NAME,
-            'hacoll.started_utc': datetime.datetime.now(datetime.timezone.utc).isoformat()})
+        self.session_dir: Path | None = None
+        self.writer: BagWriter | None = None
         self.counts: dict[str, int] = {}
         self.skipped: dict[str, str] = {}
-        self.state = 'recording'
+        self.state = 'idle'                 # idle | recording | stopping | stopped
         self.stop_requested = False
         self._subs: dict[str, Any] = {}
         self._last_flush = time.monotonic()
+        self._status_pub = None
+        self.start()
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Repair unfinished sessions; create ~/status, ~/stop and the timers."""
+        return self.transition('configure', self._configure, undo=self.release_entities)
+
+    def _configure(self) -> None:
+        self.mark_entities()
+        p = self.params
+        if p['reindex_unfinished']:
+            self._reindex_unfinished(Path(p['output_dir']))
         self._status_pub = self.create_publisher(String, '~/status', LATCHED_QOS)
         self.create_service(Trigger, '~/stop', self._on_stop)
         self._discovery = self.create_timer(float(p['discovery_period']), self._discover)
         self.create_timer(min(0.25, float(p['max_chunk_age'])), self._maybe_flush)
         self.create_timer(float(p['status_period']), self._publish_status)
+        self._publish_status()
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Open a new session bag and start recording."""
+        result = self.transition('activate', self._open_session)
+        return super().on_activate(state) if result == SUCCESS else result
+
+    def _open_session(self) -> None:
+        p = self.params
+        session_dir = self._session_dir(Path(p['output_dir']), p['session_prefix'])
+        options = BagWriterOptions(
+            compression='' if p['compression'] == 'none' else 'zstd',
+            chunk_size=int(p['chunk_size']), split_size=int(p['split_size']),
+            split_duration_ns=int(float(p['split_duration']) * 1e9))
+        self.writer = BagWriter(session_dir, options, custom_data={
+            'hacoll.recorder': NODE_NAME,
+            'hacoll.started_utc': datetime.datetime.now(datetime.timezone.utc).isoformat()})
+        self.session_dir = session_dir
+        self.counts, self.skipped = {}, {}
+        self.state = 'recording'
+        self._last_flush = time.monotonic()
         self.get_logger().info(f'recording into {self.session_dir}')
         self._discover()
         self._publish_status()
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Finalize the session (drain the queues, metadata.yaml), as ``~/stop`` does."""
+        result = self.transition('deactivate', self.finalize)
+        return super().on_deactivate(state) if result == SUCCESS else result
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Destroy ~/status, ~/stop and the timers."""
+        self.release_entities()
+        self._status_pub = None
+        return SUCCESS
 
     # -- session directory -------------------------------------------------------------------
     def _reindex_unfinished(self, base: Path) -> None:
@@ -291,12 +328,15 @@ class SessionRecorderNode(Node):
 
     def status(self) -> dict[str, Any]:
         """Return the current state as a plain mapping (what ``~/status`` publishes)."""
-        return {'state': self.state, 'bag': str(self.session_dir),
+        return {'state': self.state, 'lifecycle': self.lifecycle_state,
+                'bag': str(self.session_dir) if self.session_dir else '',
                 'messages': sum(self.counts.values()), 'topics': dict(self.counts),
                 'skipped': dict(self.skipped), 'reindexed': sorted(self.reindexed),
                 'reindex_failed': dict(self.reindex_failed)}
 
     def _publish_status(self) -> None:
+        if self._status_pub is None:
+            return
         try:
             self._status_pub.publish(String(data=json.dumps(self.status())))
         except Exception:  # noqa: BLE001 - publishing status must never stop recording
@@ -363,13 +403,14 @@ class SessionRecorderNode(Node):
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response
                  ) -> Trigger.Response:
-        try:
-            self.finalize()
-            response.success = True
-            response.message = json.dumps(self.status())
-        except Exception as exc:  # noqa: BLE001 - report instead of crashing the service
-            response.success = False
-            response.message = f'finalizing failed: {exc}'
+        """Deactivate (finalize the session); the response holds the bag path and counts."""
+        if self.lifecycle_state == 'active':
+            ok = self.trigger_deactivate() == SUCCESS
+        else:
+            ok = self.state in ('idle', 'stopped')      # nothing is being recorded
+        response.success = ok
+        response.message = (json.dumps(self.status()) if ok else
+                            f'finalizing failed: {self.last_transition_error}')
         if self.params['exit_on_stop']:
             # leave the loop once the response is out
             self.create_timer(0.2, self._request_exit)

@@ -78,7 +78,7 @@ import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.duration import Duration
 from rclpy.executors import MultiThreadedExecutor
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -92,6 +92,7 @@ from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.conversions import GridMismatchError, MessageError
 from hacoll_ros.ros.costmap_msg import decode_costmap, grid_description, is_grid_cloud
+from hacoll_ros.ros.lifecycle import ManagedNode, SUCCESS
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import in_range, non_negative, one_of, ParameterTable, ParamSpec, \
     positive
@@ -104,6 +105,11 @@ NODE_NAME = 'stomp_planner'
 MODES = ('occ', 'occ_sdf', 'rrt')
 BUILTIN_MODELS = ('ur5e', 'ur3', 'ur5', 'ur10')
 UR_TOPIC = '/scaled_joint_trajectory_controller/joint_trajectory'
+#: Reason of a goal refused while the node is not active (failure ``inactive``).
+INACTIVE_REASON = ('stomp_planner is not active (lifecycle): goals are accepted only after '
+                   'configure and activate through ~/change_state')
+#: Reason of the goals canceled by the deactivate transition.
+DEACTIVATED_REASON = 'stomp_planner deactivated (lifecycle)'
 
 
 def _integer(lo: int):
@@ -203,7 +209,7 @@ class PlanGoal(Goal):
     path: Path | None = None
 
 
-class StompPlannerNode(Node):
+class StompPlannerNode(ManagedNode):
     """Plan arm trajectories in the human cost map; publish them JTC-valid."""
 
     def __init__(self) -> None:
@@ -213,18 +219,7 @@ class StompPlannerNode(Node):
         self._options: PlannerOptions | None = None
         self.params = ParameterTable(self, STATIC_PARAMS, cross_check=self._cross_check,
                                      on_change=self._on_change)
-        self._scene = Scene.load(self.params['scene_file'] or None)
-        if self.params['planner_config']:
-            self._base_options = PlannerOptions.load(self.params['planner_config'])
-        self.params.declare(DYNAMIC_PARAMS + (ParamSpec(
-            'tf_prefix', self._scene.robot_tf_prefix,
-            "prefix of the joint names (as the driver's tf_prefix); default from the scene",
-            read_only=True),))
-        self._options = planner_options(self._base_options, self.params.values)
-        self._tf_prefix = self.params['tf_prefix']
-        self._frame = self._scene.frame
-        self._base_pose = pose_matrix(self._scene.robot_base_xyz, self._scene.robot_base_rpy)
-
+        self._scene: Scene | None = None
         self._robot: RobotModel | None = None
         self._planner: Planner | None = None
         self._joint_names: tuple[str, ...] | None = None
@@ -242,23 +237,48 @@ class StompPlannerNode(Node):
             'robot': None,
         }
         self._stats_dirty = True
+        self._status_pub = None
+        self._goals = GoalManager(self._on_goal_status, active=False,
+                                  inactive_reason=INACTIVE_REASON)
+        self._goals.start(self._run, name='stomp_planner_worker')
+        self.start()
 
-        self._goals = GoalManager(self._on_goal_status)
+    # -- lifecycle -----------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Load the scene and the robot model; create the topics and services."""
+        return self.transition('configure', self._configure, undo=self._release)
+
+    def _configure(self) -> None:
+        self.mark_entities()
+        self._scene = Scene.load(self.params['scene_file'] or None)
+        if self.params['planner_config']:
+            self._base_options = PlannerOptions.load(self.params['planner_config'])
+        if 'mode' not in self.params:       # declared once (the default comes from the scene)
+            self.params.declare(DYNAMIC_PARAMS + (ParamSpec(
+                'tf_prefix', self._scene.robot_tf_prefix,
+                "prefix of the joint names (as the driver's tf_prefix); default from the "
+                'scene', read_only=True),))
+        self._options = planner_options(self._base_options, self.params.values)
+        self._tf_prefix = self.params['tf_prefix']
+        self._frame = self._scene.frame
+        self._base_pose = pose_matrix(self._scene.robot_base_xyz, self._scene.robot_base_rpy)
 
         spec = self.params['robot_model'] or self._scene.robot_model
         if spec != 'topic':
             self._set_robot(self._build_robot(spec))
+        self._spec = spec
 
         sensors = MutuallyExclusiveCallbackGroup()
         maps = MutuallyExclusiveCallbackGroup()
         goals = MutuallyExclusiveCallbackGroup()
         blocking = ReentrantCallbackGroup()
         self._status_pub = self.create_publisher(String, '~/status', GOAL_QOS)
-        self._feedback_pub = self.create_publisher(String, '~/feedback', COMMAND_QOS)
-        self._traj_pub = self.create_publisher(JointTrajectory, '~/trajectory', LATCHED_QOS)
-        self._controller_pub = self.create_publisher(
+        self._feedback_pub = self.create_lifecycle_publisher(String, '~/feedback', COMMAND_QOS)
+        self._traj_pub = self.create_lifecycle_publisher(JointTrajectory, '~/trajectory',
+                                                         LATCHED_QOS)
+        self._controller_pub = self.create_lifecycle_publisher(
             JointTrajectory, self.params['controller_topic'], COMMAND_QOS)
-        self._path_pub = self.create_publisher(Path, '~/ee_path', LATCHED_QOS)
+        self._path_pub = self.create_lifecycle_publisher(Path, '~/ee_path', LATCHED_QOS)
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
         self.create_subscription(JointState, self.params['joint_states_topic'],
                                  self._on_joint_state, SENSOR_QOS, callback_group=sensors)
@@ -275,13 +295,36 @@ class StompPlannerNode(Node):
         self.create_service(Trigger, '~/cancel', self._on_cancel, callback_group=goals)
         self.create_service(GetPlan, '~/plan', self._on_plan, callback_group=blocking)
         self.create_timer(0.5, self._publish_stats, callback_group=goals)
-
-        self._goals.start(self._run, name='stomp_planner_worker')
         self._publish_stats()
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Accept goals (and enable the trajectory, path and feedback publishers)."""
+        result = super().on_activate(state)
+        self._goals.activate()
         self.get_logger().info(
-            f'planner ready: robot {spec!r} (tf_prefix {self._tf_prefix!r}), mode '
+            f'planner ready: robot {self._spec!r} (tf_prefix {self._tf_prefix!r}), mode '
             f'{self.params["mode"]}, frame {self._frame!r}, {len(self._scene.obstacles)} '
             f'obstacles, execute={self.params["execute"]} -> {self.params["controller_topic"]}')
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Cancel the running and any queued goal (final status canceled); refuse new ones."""
+        ids = self._goals.deactivate(DEACTIVATED_REASON, wait=15.0,
+                                     refuse_reason=INACTIVE_REASON)
+        self.get_logger().info('deactivated' + (f': canceled goal(s) {ids}' if ids else ''))
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Destroy the topics and services; drop the scene, robot model and inputs."""
+        self._release()
+        return SUCCESS
+
+    def _release(self) -> None:
+        self.release_entities()
+        with self._lock:
+            self._status_pub = None
+            self._robot = self._planner = self._joint_names = None
+            self._costmap, self._costmap_used, self._joint_state = None, False, None
 
     # -- parameters ----------------------------------------------------------------------
     def _cross_check(self, values: Mapping[str, Any]) -> str | None:
@@ -654,7 +697,8 @@ class StompPlannerNode(Node):
             name = f'signal {signum}'
         self.get_logger().info(f'{name}: canceling the running goal and shutting down')
         self.stop(f'node shutting down ({name})')
-        if not self._status_pub.wait_for_all_acked(Duration(seconds=3.0)):
+        status_pub = self._status_pub
+        if status_pub is not None and not status_pub.wait_for_all_acked(Duration(seconds=3.0)):
             self.get_logger().warning('not every subscriber acknowledged the final status')
 
 

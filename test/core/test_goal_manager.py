@@ -330,7 +330,19 @@ def test_deactivate_cancels_and_refuses_until_activated(managed):
 
 def test_inactive_from_the_start():
     rec = Recorder()
-    manager = GoalManager(rec, active=False)
+    manager = GoalManager(rec, active=False, inactive_reason='not configured')
     goal = manager.new_goal('t')
     assert not manager.submit(goal)
     assert goal.state == FAILED and goal.failure == 'inactive'
+    assert goal.reason == 'not configured'
+
+
+def test_deactivate_with_a_separate_reason_for_later_goals():
+    manager = GoalManager(Recorder())
+    running = manager.new_goal('t')
+    manager.submit(running)
+    manager.deactivate('node deactivated', wait=0, refuse_reason='the node is inactive')
+    assert running.state == CANCELED and running.reason == 'node deactivated'
+    later = manager.new_goal('t')
+    manager.submit(later)
+    assert later.reason == 'the node is inactive'
