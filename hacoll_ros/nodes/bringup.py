@@ -13,8 +13,23 @@ k = restarts within the last ``respawn_window`` s). A node that has been restart
 ``max_restarts`` times within ``respawn_window`` s and fails again is reported (log error, state
 ``given_up`` in the status) and left down; the other nodes keep running, and ``bringup`` exits 1
 when it stops. The state of every node (``running``, ``waiting`` for a restart, ``given_up``,
-``exited``; pid, starts, restart delays, last exit code) is logged on every change and, with
-``status_file`` / ``--status-file``, written there as JSON.
+``exited``, ``configure_failed``, ``activate_failed``; pid, starts, restart delays, last exit
+code, lifecycle state) is logged on every change and, with ``status_file`` /
+``--status-file``, written there as JSON.
+
+Managed nodes (:data:`MANAGED_NODES`: ``costmap_publisher``, ``stomp_planner``,
+``session_recorder``, rclpy lifecycle nodes) are started with ``autostart:=false`` and driven
+through their ``<node>/change_state`` service (``lifecycle_msgs/srv/ChangeState``), as nav2's
+lifecycle manager does: configure, then activate, one node after the other in the configured
+order (waiting at most ``lifecycle_timeout`` s for each service and transition). A node that
+fails to configure (or to activate) is reported (log error with the node's own reason, read
+from ``/rosout``; state ``configure_failed`` / ``activate_failed`` and ``reason`` in the
+status, its name in ``configure_failed``), stopped and left down; the other nodes keep
+running, and ``bringup`` exits 1 when it stops. On shutdown the active managed nodes are
+deactivated first (in reverse order: the planner cancels its running goal with a final
+status, the recorder finalizes its bag), then every node is signalled. A respawned managed node
+is configured and activated again. ``manage_lifecycle: false`` lets the managed nodes
+configure and activate themselves (their ``autostart``) instead.
 
 Usage::
 
@@ -35,8 +50,16 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState
+from rcl_interfaces.msg import Log
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 import yaml
 
 from hacoll_ros.core.errors import ConfigError
@@ -47,6 +70,8 @@ LOG = logging.getLogger('bringup')
 #: Every node executable of the package.
 KNOWN_NODES = ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher', 'stomp_planner',
                'session_recorder', 'bag_player')
+#: The lifecycle nodes, configured and activated by bringup through ~/change_state.
+MANAGED_NODES = ('costmap_publisher', 'stomp_planner', 'session_recorder')
 
 
 @dataclass(frozen=True)
@@ -78,6 +103,12 @@ class BringupConfig:
         Sliding window, s, over which restarts are counted (> 0).
     status_file
         JSON file rewritten with the state of every node on every change ('' = none).
+    manage_lifecycle
+        Drive the managed nodes' transitions (configure, activate; deactivate at stop);
+        False: they configure and activate themselves (``autostart``).
+    lifecycle_timeout
+        Seconds to wait for a managed node's ``change_state`` service and for each
+        transition (> 0).
 
     """
 
@@ -92,6 +123,8 @@ class BringupConfig:
     max_restarts: int = 5
     respawn_window: float = 300.0
     status_file: str = ''
+    manage_lifecycle: bool = True
+    lifecycle_timeout: float = 60.0
 
     def __post_init__(self) -> None:
         unknown = [n for n in self.nodes if n not in KNOWN_NODES]
@@ -118,6 +151,12 @@ class BringupConfig:
             raise ConfigError(f'max_restarts must be an integer >= 0, got {self.max_restarts!r}')
         if not self.respawn_window > 0:
             raise ConfigError(f'respawn_window must be > 0 s, got {self.respawn_window}')
+        if not self.lifecycle_timeout > 0:
+            raise ConfigError(f'lifecycle_timeout must be > 0 s, got {self.lifecycle_timeout}')
+
+    def managed(self, name: str) -> bool:
+        """Tell whether bringup drives the lifecycle transitions of node ``name``."""
+        return self.manage_lifecycle and name in MANAGED_NODES
 
     def restart_delay(self, recent_restarts: int) -> float:
         """Delay, s, before the next restart when ``recent_restarts`` happened in the window."""
@@ -145,14 +184,15 @@ class BringupConfig:
         kwargs = {k: v for k, v in cfg.items() if k not in ('nodes', 'params_files')}
         try:
             for key in ('grace_s', 'respawn_delay', 'respawn_factor', 'respawn_max_delay',
-                        'respawn_window'):
+                        'respawn_window', 'lifecycle_timeout'):
                 if key in kwargs:
                     kwargs[key] = float(kwargs[key])
         except (TypeError, ValueError):
             raise ConfigError(f'bringup config {path}: {key} must be a number, got '
                               f'{kwargs[key]!r}') from None
-        if 'respawn' in kwargs:
-            kwargs['respawn'] = bool(kwargs['respawn'])
+        for key in ('respawn', 'manage_lifecycle'):
+            if key in kwargs:
+                kwargs[key] = bool(kwargs[key])
         for key in ('scene_file', 'status_file'):
             if key in kwargs:
                 kwargs[key] = str(kwargs[key] or '')
@@ -170,6 +210,8 @@ def node_command(name: str, config: BringupConfig,
         cmd += ['--params-file', path]
     if config.scene_file:
         cmd += ['-p', f'scene_file:={config.scene_file}']
+    if config.managed(name):
+        cmd += ['-p', 'autostart:=false']
     cmd += list(extra_ros_args)
     return cmd
 
@@ -178,7 +220,9 @@ def node_command(name: str, config: BringupConfig,
 class NodeState:
     """What the supervisor knows about one node."""
 
-    state: str = 'waiting'              # running | waiting | given_up | exited
+    state: str = 'waiting'  # running | waiting | given_up | exited | configure/activate_failed
+    lifecycle: str | None = None        # managed nodes: unconfigured | inactive | active
+    reason: str = ''                    # why a managed node failed to configure or activate
     pid: int | None = None
     starts: int = 0
     last_exit_code: int | None = None
@@ -192,7 +236,94 @@ class NodeState:
                 'restarts': max(0, self.starts - 1), 'last_exit_code': self.last_exit_code,
                 'delays': [round(d, 3) for d in self.delays],
                 'next_start_in': round(max(0.0, self.next_start - now), 3)
-                if self.state == 'waiting' else None}
+                if self.state == 'waiting' else None,
+                'lifecycle': self.lifecycle, 'reason': self.reason}
+
+
+class LifecycleClient:
+    """
+    Calls ``<node>/change_state`` of the managed nodes from an rclpy node of its own context.
+
+    The context is private (the process may use the default one, as ``hacoll demo`` does) and
+    installs no signal handlers (bringup has its own). The last ERROR each node logged on
+    ``/rosout`` is kept, to give the reason of a failed transition.
+    """
+
+    def __init__(self, env: dict, namespace: str = '') -> None:
+        self.namespace = namespace.rstrip('/')
+        self.context = Context()
+        domain = env.get('ROS_DOMAIN_ID', '')
+        kwargs = {'domain_id': int(domain)} if domain.strip().isdigit() else {}
+        rclpy.init(args=[], context=self.context,
+                   signal_handler_options=SignalHandlerOptions.NO, **kwargs)
+        self.node = rclpy.create_node(f'bringup_lifecycle_{os.getpid()}',
+                                      context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.errors: dict[str, str] = {}
+        self.node.create_subscription(Log, '/rosout', self._on_log, QoSProfile(
+            depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+
+    def _on_log(self, msg: Log) -> None:
+        if msg.level >= Log.ERROR:
+            self.errors[msg.name.rsplit('.', 1)[-1]] = msg.msg
+
+    def spin(self, seconds: float) -> None:
+        """Process callbacks (the /rosout subscription) for ``seconds``."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
+
+    def change_state(self, name: str, transition: int, timeout: float,
+                     alive: Callable[[], bool]) -> str | None:
+        """
+        Trigger ``transition`` on node ``name``; '' on success, else why it failed.
+
+        Waits up to ``timeout`` s for the service and as long for the answer, while
+        ``alive()`` is true (the process runs, bringup is not interrupted).
+        """
+        service = f'{self.namespace}/{name}/change_state'
+        client = self.node.create_client(ChangeState, service)
+        try:
+            deadline = time.monotonic() + timeout
+            while not client.service_is_ready():
+                if not alive():
+                    return 'the node exited or bringup was interrupted'
+                if time.monotonic() > deadline:
+                    return f'{service} did not appear within {timeout:.0f} s'
+                self.spin(0.1)
+            request = ChangeState.Request()
+            request.transition.id = transition
+            future = client.call_async(request)
+            deadline = time.monotonic() + timeout
+            while not future.done():
+                if time.monotonic() > deadline:
+                    return f'{service} did not answer within {timeout:.0f} s'
+                if not alive():
+                    return 'the node exited or bringup was interrupted'
+                self.executor.spin_once(timeout_sec=0.05)
+            if future.result().success:
+                return ''
+            self.spin(0.5)                  # the node's error message on /rosout
+            return self.errors.get(name) or 'the transition failed (see the node log)'
+        finally:
+            self.node.destroy_client(client)
+
+    def close(self) -> None:
+        """Destroy the node and shut the private context down."""
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def _namespace(ros_args: Sequence[str]) -> str:
+    """Return the ``__ns:=`` remapping among ``ros_args`` ('' = none)."""
+    ns = ''
+    for arg in ros_args:
+        if arg.startswith('__ns:='):
+            ns = arg[len('__ns:='):]
+    return ns if not ns or ns.startswith('/') else '/' + ns
 
 
 class Supervisor:
@@ -209,12 +340,82 @@ class Supervisor:
         self.failed: dict[str, int] = {}
         self.start_times: dict[str, list[float]] = {n: [] for n in config.nodes}
         self._stopping = False
+        self._lifecycle: LifecycleClient | None = None
+        #: Returns True when bringup is asked to stop (checked while waiting for nodes).
+        self.interrupted: Callable[[], bool] = lambda: False
 
     def start(self) -> None:
-        """Start every configured node."""
+        """Start every configured node, then configure and activate the managed ones."""
         for name in self.config.nodes:
             self._spawn(name)
         self._changed()
+        for name in self.config.nodes:
+            if self.config.managed(name):
+                self._bring_up(name)
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def _client(self) -> LifecycleClient:
+        if self._lifecycle is None:
+            self._lifecycle = LifecycleClient(self.env, _namespace(self.extra_ros_args))
+        return self._lifecycle
+
+    def _alive(self, name: str) -> Callable[[], bool]:
+        def alive() -> bool:
+            proc = self.procs.get(name)
+            return proc is not None and proc.poll() is None and not self.interrupted()
+        return alive
+
+    def _bring_up(self, name: str) -> None:
+        """Configure, then activate node ``name``; report and stop it when either fails."""
+        st = self.nodes[name]
+        st.lifecycle, st.reason = 'unconfigured', ''
+        for transition, done, failed in ((Transition.TRANSITION_CONFIGURE, 'inactive',
+                                          'configure_failed'),
+                                         (Transition.TRANSITION_ACTIVATE, 'active',
+                                          'activate_failed')):
+            if self._stopping or name not in self.procs:
+                return
+            LOG.info('%s: %s', name, 'configuring' if done == 'inactive' else 'activating')
+            error = self._client().change_state(name, transition, self.config.lifecycle_timeout,
+                                                self._alive(name))
+            if not self._alive(name)():
+                return                  # exited (poll() handles it) or interrupted
+            if error:
+                self._left_down(name, failed, error)
+                return
+            st.lifecycle = done
+            self._changed()
+
+    def _left_down(self, name: str, state: str, reason: str) -> None:
+        st = self.nodes[name]
+        what = 'configure' if state == 'configure_failed' else 'activate'
+        LOG.error('%s failed to %s: %s; it is left down, the other nodes keep running', name,
+                  what, reason)
+        proc = self.procs.pop(name)
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(self.config.grace_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+        st.state, st.reason, st.pid, st.last_exit_code = state, reason, None, proc.returncode
+        self._changed()
+
+    def _deactivate_all(self) -> None:
+        """Deactivate the active managed nodes, the last started first."""
+        for name in reversed(self.config.nodes):
+            st = self.nodes[name]
+            proc = self.procs.get(name)
+            if st.lifecycle != 'active' or proc is None or proc.poll() is not None:
+                continue
+            LOG.info('deactivating %s', name)
+            error = self._client().change_state(
+                name, Transition.TRANSITION_DEACTIVATE, self.config.lifecycle_timeout,
+                lambda proc=proc: proc.poll() is None)
+            if error:
+                LOG.warning('%s did not deactivate: %s (it is stopped anyway)', name, error)
+            else:
+                st.lifecycle = 'inactive'
 
     def _spawn(self, name: str) -> None:
         cmd = node_command(name, self.config, self.extra_ros_args)
@@ -240,6 +441,9 @@ class Supervisor:
         now = time.monotonic()
         return {'nodes': {n: st.report(now) for n, st in self.nodes.items()},
                 'given_up': sorted(n for n, st in self.nodes.items() if st.state == 'given_up'),
+                'configure_failed': sorted(n for n, st in self.nodes.items()
+                                           if st.state in ('configure_failed',
+                                                           'activate_failed')),
                 'failed': dict(self.failed)}
 
     def _changed(self) -> None:
@@ -296,14 +500,18 @@ class Supervisor:
         for name, st in self.nodes.items():
             if st.state == 'waiting' and not self._stopping and now >= st.next_start:
                 self._spawn(name)
-                changed = True
+                self._changed()
+                if self.config.managed(name):
+                    self._bring_up(name)
         if changed:
             self._changed()
         return any(st.state in ('running', 'waiting') for st in self.nodes.values())
 
     def stop(self, sig: int = signal.SIGINT) -> None:
-        """Signal every node, wait ``grace_s``, then kill what is left."""
+        """Deactivate the managed nodes, signal every node, wait ``grace_s``, kill the rest."""
         self._stopping = True
+        if self._lifecycle is not None:
+            self._deactivate_all()
         for proc in self.procs.values():
             if proc.poll() is None:
                 proc.send_signal(sig)
@@ -323,7 +531,12 @@ class Supervisor:
         for st in self.nodes.values():
             if st.state == 'waiting':
                 st.state = 'exited'
+            if st.state == 'exited':
+                st.lifecycle = None
         self.procs.clear()
+        if self._lifecycle is not None:
+            self._lifecycle.close()
+            self._lifecycle = None
         self._changed()
 
 
@@ -359,15 +572,20 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
-    sup.start()
+    sup.interrupted = lambda: bool(stop_signal)
     try:
+        sup.start()
         while not stop_signal and sup.poll():
             time.sleep(0.2)
     finally:
         sup.stop(stop_signal[0] if stop_signal else signal.SIGINT)
-    given_up = sup.status()['given_up']
-    if given_up:
-        LOG.error('nodes left down after repeated failures: %s', given_up)
+    status = sup.status()
+    if status['given_up']:
+        LOG.error('nodes left down after repeated failures: %s', status['given_up'])
+    if status['configure_failed']:
+        LOG.error('nodes left down, they failed to configure or activate: %s',
+                  {n: status['nodes'][n]['reason'] for n in status['configure_failed']})
+        return 1
     if sup.failed:
         LOG.error('nodes that failed: %s', sup.failed)
         return 1
