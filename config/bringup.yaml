@@ -16,3 +16,7 @@ max_restarts: 5              #   restarts within respawn_window; one more failur
 respawn_window: 300.0        #   s, sliding window over which restarts are counted
 grace_s: 10.0                # s the nodes get to exit on SIGINT/SIGTERM before being killed
 status_file: ''              # JSON with every node's state, rewritten on change ('' = none)
+manage_lifecycle: true       # configure + activate costmap_publisher, stomp_planner and
+                             # session_recorder through change_state (they start with
+                             # autostart:=false); false: they autostart themselves
+lifecycle_timeout: 60.0      # s to wait for a managed node's change_state and each transition

@@ -4,6 +4,8 @@
 # above cloud_threshold, for RViz/Foxglove). Cost layers: docs/cost_layers.md.
 costmap_publisher:
   ros__parameters:
+    autostart: true                  # lifecycle node: configure + activate at start (bringup starts it
+                                     # with autostart:=false and drives ~/change_state)
     scene_file: ''                   # '' = bundled config/scene.yaml (grid, obstacles, keepout)
     mode: occ_sdf                    # occ (eq. 6) | occ_sdf (eq. 7): the preset used when
                                      # layers is empty; changeable at run time

@@ -1,6 +1,8 @@
 # session_recorder: one rosbag2 MCAP bag directory per session (hacoll_ros/nodes/session_recorder.py)
 session_recorder:
   ros__parameters:
+    autostart: true                  # lifecycle node: configure + activate at start (bringup starts it
+                                     # with autostart:=false and drives ~/change_state)
     output_dir: sessions              # <output_dir>/session_<UTC timestamp>/
     session_prefix: session
     topics:                           # names or shell-style patterns

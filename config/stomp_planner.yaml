@@ -4,6 +4,8 @@
 # are validated (a bad value is refused with the reason).
 stomp_planner:
   ros__parameters:
+    autostart: true                  # lifecycle node: configure + activate at start (bringup starts it
+                                     # with autostart:=false and drives ~/change_state)
     # -- start-up (read-only) --
     scene_file: ''                   # '' = bundled config/scene.yaml (frame, obstacles, base pose)
     robot_model: ''                  # '' = scene robot.model | ur5e | ur3 | ur5 | ur10 | panda |

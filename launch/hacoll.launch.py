@@ -1,25 +1,60 @@
-"""ros2 launch file for full ROS installs: the same node suite that ``bringup`` starts."""
+"""
+ros2 launch file for full ROS installs: the same node suite that ``bringup`` starts.
+
+The managed (lifecycle) nodes, ``costmap_publisher`` and ``stomp_planner``, are started with
+``autostart: false`` as ``launch_ros`` LifecycleNode actions and driven as ``bringup`` does
+(the pattern of ros2/demos' lifecycle launch file): configure at start, activate when a node
+reaches ``inactive``; a node whose configure fails (back to ``unconfigured``) is reported with
+an error log line and left down, the other nodes keep running. (This file cannot be run in a
+wheel-only install: there is no ``launch`` package; ``bringup`` is the tested path.)
+"""
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, EmitEvent, LogInfo, RegisterEventHandler
+from launch.events import matches_action
 from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
+from launch_ros.actions import LifecycleNode, Node
+from launch_ros.event_handlers import OnStateTransition
+from launch_ros.events.lifecycle import ChangeState
+from lifecycle_msgs.msg import Transition
 
 NODES = ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher', 'stomp_planner')
+#: The lifecycle nodes (as hacoll_ros.nodes.bringup.MANAGED_NODES).
+MANAGED_NODES = ('costmap_publisher', 'stomp_planner', 'session_recorder')
+
+
+def _managed(name, parameters):
+    """A LifecycleNode with autostart false, and the events that configure and activate it."""
+    node = LifecycleNode(package='hacoll_ros', executable=name, name=name, namespace='',
+                         output='screen', parameters=parameters + [{'autostart': False}])
+    configure = EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(node),
+                                            transition_id=Transition.TRANSITION_CONFIGURE))
+    activate = RegisterEventHandler(OnStateTransition(
+        target_lifecycle_node=node, start_state='configuring', goal_state='inactive',
+        entities=[EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(node),
+                                              transition_id=Transition.TRANSITION_ACTIVATE))]))
+    failed = RegisterEventHandler(OnStateTransition(
+        target_lifecycle_node=node, start_state='configuring', goal_state='unconfigured',
+        entities=[LogInfo(msg=f'ERROR: {name} failed to configure (the reason is in its '
+                              'log); it is left down, the other nodes keep running')]))
+    return [node, activate, failed, configure]
 
 
 def generate_launch_description():
     """Start the four pipeline nodes with their bundled parameter files."""
     config = os.path.join(get_package_share_directory('hacoll_ros'), 'config')
     scene = LaunchConfiguration('scene_file')
-    nodes = [
-        Node(package='hacoll_ros', executable=name, name=name, output='screen',
-             parameters=[os.path.join(config, f'{name}.yaml'), {'scene_file': scene}])
-        for name in NODES
-    ]
+    entities = []
+    for name in NODES:
+        parameters = [os.path.join(config, f'{name}.yaml'), {'scene_file': scene}]
+        if name in MANAGED_NODES:
+            entities += _managed(name, parameters)
+        else:
+            entities.append(Node(package='hacoll_ros', executable=name, name=name,
+                                 output='screen', parameters=parameters))
     return LaunchDescription(
         [DeclareLaunchArgument('scene_file', default_value='',
-                               description="scene YAML ('' = the bundled one)")] + nodes)
+                               description="scene YAML ('' = the bundled one)")] + entities)

@@ -35,10 +35,17 @@ Cost layers: the parameter ``layers`` (string array, ``name[:rule[:weight]]`` en
 = occupancy + obstacles, eq. 6; ``occ_sdf`` = penetration + obstacles, eq. 7). The ``keepout``
 layer reads the scene's ``keepout`` boxes.
 
-At start the cost map of an empty H (obstacles only) is published, so a planner always finds a
-map. The cost map is recomputed only when H differs from the last one used, or when a parameter
-that shapes it (``mode``, ``layers``, ``empty_value``, ``occupied_min_count``) changes at run
-time.
+Lifecycle (``rclpy.lifecycle``, :class:`hacoll_ros.ros.lifecycle.ManagedNode`): configure
+loads the scene, builds the layers and creates the topics; activate publishes the map of the
+latest H (and every later change); deactivate stops publishing (an H received meanwhile is
+kept and used at the next activation); cleanup destroys the topics. With ``autostart`` (default
+true) the node configures and activates itself at start; with ``autostart:=false`` it waits
+in ``unconfigured`` for ``~/change_state`` (``bringup`` does that).
+
+At activation the cost map of the current H (at first an empty H: obstacles only) is
+published, so a planner always finds a map. The cost map is recomputed only when H differs
+from the last one used, or when a parameter that shapes it (``mode``, ``layers``,
+``empty_value``, ``occupied_min_count``) changes at run time.
 """
 
 from __future__ import annotations

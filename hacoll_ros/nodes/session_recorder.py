@@ -20,10 +20,18 @@ Output
     rosbag2 metadata record, zstd chunks. Log time = the receive time, publish time = the
     source timestamp, both from the middleware.
 
+Lifecycle (``rclpy.lifecycle``, :class:`hacoll_ros.ros.lifecycle.ManagedNode`)
+    configure repairs unfinished sessions and creates ``~/status``, ``~/stop`` and the timers;
+    activate opens a new session bag and records; deactivate finalizes the session (as
+    ``~/stop``); cleanup destroys the services and timers. Each activation is one session.
+    With ``autostart`` (default true) the node configures and activates itself at start; with
+    ``autostart:=false`` it waits in ``unconfigured`` for ``~/change_state`` (``bringup``).
+
 Stopping
-    SIGINT, SIGTERM or the ``~/stop`` service (std_srvs/Trigger; the response holds the bag
-    path and counts) drain every subscription's queue into the file and finalize it, then the
-    process exits. Chunks are finished and handed to the operating system at least every
+    SIGINT, SIGTERM or the ``~/stop`` service (std_srvs/Trigger; it triggers the deactivate
+    transition; the response holds the bag path and counts) drain every subscription's queue
+    into the file and finalize it, then the process exits (after ``~/stop`` only with
+    ``exit_on_stop``). Chunks are finished and handed to the operating system at least every
     ``max_chunk_age`` s, so a process killed outright (SIGKILL) leaves a file readable up to
     the last finished chunk (``hacoll bag-info``/``read_messages`` read it without its summary).
 

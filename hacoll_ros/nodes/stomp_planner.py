@@ -52,6 +52,18 @@ Publishes
     ``~/ee_path`` (``nav_msgs/Path``, LATCHED_QOS): the end-effector path.
     ``~/stats`` (``std_msgs/String`` JSON, LATCHED_QOS): counters.
 
+Lifecycle (``rclpy.lifecycle``, :class:`hacoll_ros.ros.lifecycle.ManagedNode`): configure
+loads the scene and the robot model and creates the topics and services (before it, no
+``~/plan`` exists); activate accepts goals (and enables ``~/trajectory``, ``~/ee_path``,
+``~/feedback`` and the controller topic, lifecycle publishers); deactivate cancels the running
+and any queued goal (final status ``canceled``, reason ``stomp_planner deactivated
+(lifecycle)``) and waits for its status; while not active a goal is accepted, then fails with
+failure ``inactive``; cleanup destroys the topics and services. With ``autostart`` (default
+true) the node configures and activates itself at start (a bad scene file: exit 1); with
+``autostart:=false`` it waits in ``unconfigured`` for ``~/change_state`` (``bringup``).
+The goal bookkeeping (ids, queue, preemption, cancel, one final status per goal) is
+:class:`hacoll_ros.core.goal_manager.GoalManager`; this node only translates.
+
 Every JointTrajectory passes :func:`hacoll_ros.ros.trajectory_conversions.check_jtc_trajectory`
 before it is published, with the model's limits (positions and velocities from the URDF,
 accelerations from the model's config) lowered to ``max_velocity`` / ``max_acceleration``; one
