@@ -24,12 +24,15 @@ from __future__ import annotations
 from typing import Callable
 
 from lifecycle_msgs.msg import State
+from lifecycle_msgs.srv import ChangeState
+from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.lifecycle.publisher import LifecyclePublisher
 from rcl_interfaces.msg import ParameterDescriptor
 
 from hacoll_ros.core.errors import HacollError
 
+RCLError = rclpy_implementation.RCLError
 SUCCESS = TransitionCallbackReturn.SUCCESS
 FAILURE = TransitionCallbackReturn.FAILURE
 
@@ -54,6 +57,28 @@ class ManagedNode(LifecycleNode):
         self._starting = False
         self._baseline: tuple[list, ...] | None = None
         self.last_transition_error = ''
+        service = self._service_change_state
+        service.callback = self._guarded_change_state(service.callback)
+
+    def _guarded_change_state(self, handle: Callable) -> Callable:
+        """
+        Wrap rclpy's ``~/change_state`` handler: a transition the state does not allow.
+
+        rclpy raises RCLError from the service callback (which ends the executor, i.e. the
+        node); here the request gets ``success`` false and a warning names the state.
+        """
+        def change_state(request: ChangeState.Request, response: ChangeState.Response
+                         ) -> ChangeState.Response:
+            state = self.lifecycle_state
+            try:
+                return handle(request, response)
+            except RCLError as exc:
+                self.get_logger().warning(
+                    f'transition {request.transition.label or request.transition.id} refused '
+                    f'in state {state!r}: {exc}')
+                response.success = False
+                return response
+        return change_state
 
     # -- state -------------------------------------------------------------------------------
     @property

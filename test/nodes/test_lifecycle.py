@@ -115,6 +115,10 @@ def test_managed_planner_waits_unconfigured_then_works_and_deactivate_cancels(
                                   'wrist_1_joint', 'wrist_2_joint', 'wrist_3_joint')]
     timer = ros_node.create_timer(0.05, lambda: js_pub.publish(joint_state_msg(START, names)))
     plan_cli = ros_node.create_client(GetPlan, f'/{name}/plan')
+    stats = []
+    stats_sub = ros_node.create_subscription(String, f'/{name}/stats',
+                                             lambda m: stats.append(json.loads(m.data)),
+                                             LATCHED_QOS)
 
     def send(q):
         before = statuses.last_id()
@@ -151,6 +155,8 @@ def test_managed_planner_waits_unconfigured_then_works_and_deactivate_cancels(
         assert all(r.successful for r in set_parameters(ros_node, name, {'mode': 'occ_sdf'}))
         map_pub.publish(costmap_to_grid_cloud(CostMap(scene.grid, np.full(scene.grid.shape,
                                                                           0.9))))
+        assert spin_until(ros_node, lambda: stats and stats[-1]['costmaps']['accepted'] >= 1,
+                          30.0), (stats[-1:], log.read_text())
         gid = send(GOAL)
         assert spin_until(ros_node, lambda: any(f['goal_id'] == gid for f in feedback), 60.0), \
             (statuses.items, log.read_text())
@@ -174,7 +180,7 @@ def test_managed_planner_waits_unconfigured_then_works_and_deactivate_cancels(
         assert 'Traceback' not in log.read_text(), log.read_text()
     finally:
         ros_node.destroy_timer(timer)
-        for sub in (statuses.sub, fb_sub):
+        for sub in (statuses.sub, fb_sub, stats_sub):
             ros_node.destroy_subscription(sub)
         for pub in (goal_pub, js_pub, map_pub):
             ros_node.destroy_publisher(pub)
@@ -198,6 +204,9 @@ def test_managed_costmap_publisher_publishes_only_when_active(ros_node, tmp_path
     occ_pub = ros_node.create_publisher(PointCloud2, '/lc/occupancy', LATCHED_QOS)
     try:
         assert get_state(ros_node, name) == 'unconfigured', log.read_text()
+        # a transition the state does not allow is refused; the node keeps running
+        assert not change_state(ros_node, name, Transition.TRANSITION_DEACTIVATE)
+        assert get_state(ros_node, name) == 'unconfigured' and proc.poll() is None
         assert not spin_until(ros_node, lambda: maps, 2.0)
         assert ros_node.count_publishers('/lc/grid') == 0
         assert change_state(ros_node, name, Transition.TRANSITION_CONFIGURE), log.read_text()
@@ -215,6 +224,7 @@ def test_managed_costmap_publisher_publishes_only_when_active(ros_node, tmp_path
         assert spin_until(ros_node, lambda: len(maps) > 1, 20.0), log.read_text()
         assert maps[-1].data != maps[0].data
         assert stop_process(proc) == 0, log.read_text()
+        assert 'refused in state' in log.read_text()
     finally:
         ros_node.destroy_subscription(sub)
         ros_node.destroy_publisher(occ_pub)
@@ -387,9 +397,9 @@ def test_bringup_deactivates_the_recorder_on_shutdown_and_the_bag_is_finalized(
                                        lambda m: status.update(json.loads(m.data)), LATCHED_QOS)
     try:
         assert spin_until(ros_node, lambda: status.get('state') == 'recording'
+                          and status.get('lifecycle') == 'active'
                           and topic in status.get('topics', {}), 90.0), \
             (status, log.read_text())
-        assert status['lifecycle'] == 'active'
         for v in ('x', 'y'):
             pub.publish(String(data=v))
         assert spin_until(ros_node, lambda: status['topics'][topic] == 2, 30.0), status
