@@ -118,24 +118,34 @@ def test_queued_goal_is_replaced_and_canceled_at_once():
 def test_cancel_running_and_queued_goals():
     rec = Recorder()
     manager = GoalManager(rec)
-    run = Blocking(manager)
+    release = threading.Event()
+    started = threading.Event()
+
+    def slow_to_stop(goal):             # a run that notices cancel only when released
+        started.set()
+        release.wait(10)
+        manager.finish(goal, CANCELED, goal.cancel_reason)
+
+    manager.start(slow_to_stop)
     a = manager.new_goal('t')
     manager.submit(a)
-    manager.start(run)
-    assert run.started.wait(10)
-    # a queued goal behind the running one: take the worker's place by hand
+    assert started.wait(10)
+    assert manager.cancel('canceled through ~/cancel') == [a.goal_id]
     b = manager.new_goal('t')
-    with manager._lock:                 # queue b without preempting a (white box)
-        b.state = ACCEPTED
-        manager._pending = b
-    ids = manager.cancel('canceled through ~/cancel')
-    assert sorted(ids) == [a.goal_id, b.goal_id]
-    assert b.done.is_set(), 'a queued goal is canceled at once'
+    manager.submit(b)                   # queued behind a, which has not stopped yet
+    assert manager.pending is b and manager.current is a
+    c = manager.new_goal('t')
+    manager.submit(c)                   # replaces b in the queue: b canceled at once
+    assert b.done.is_set()
+    assert rec.finals(b.goal_id) == [(CANCELED, f'preempted by goal {c.goal_id}')]
+    assert sorted(manager.cancel('canceled through ~/cancel')) == [a.goal_id, c.goal_id]
+    assert c.done.is_set(), 'a queued goal is canceled at once'
+    assert rec.finals(c.goal_id) == [(CANCELED, 'canceled through ~/cancel')]
+    release.set()
     assert a.done.wait(10)
     assert rec.finals(a.goal_id) == [(CANCELED, 'canceled through ~/cancel')]
-    assert rec.finals(b.goal_id) == [(CANCELED, 'canceled through ~/cancel')]
     assert manager.cancel('again') == []
-    manager.shutdown()
+    assert manager.shutdown()
 
 
 def test_reject_does_not_preempt(managed):
