@@ -27,7 +27,7 @@ MANAGED_NODES = ('costmap_publisher', 'stomp_planner', 'session_recorder')
 
 
 def _managed(name, parameters):
-    """A LifecycleNode with autostart false, and the events that configure and activate it."""
+    """Return a LifecycleNode with autostart false and the events that configure, activate it."""
     node = LifecycleNode(package='hacoll_ros', executable=name, name=name, namespace='',
                          output='screen', parameters=parameters + [{'autostart': False}])
     configure = EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(node),

@@ -58,7 +58,7 @@ class Goal:
 
     @property
     def final(self) -> bool:
-        """True once the final status was reported (``done`` is set)."""
+        """Tell whether the final status was reported (``done`` is set)."""
         return self.done.is_set()
 
     def request_cancel(self, reason: str) -> bool:
@@ -214,7 +214,7 @@ class GoalManager:
     # -- lifecycle -------------------------------------------------------------------------
     @property
     def active(self) -> bool:
-        """True while goals are accepted."""
+        """Tell whether goals are accepted."""
         with self._lock:
             return self._active and not self._stopping
 
@@ -244,13 +244,13 @@ class GoalManager:
 
     @property
     def current(self) -> Goal | None:
-        """The running goal, if any."""
+        """Return the running goal, if any."""
         with self._lock:
             return self._current
 
     @property
     def pending(self) -> Goal | None:
-        """The queued goal, if any."""
+        """Return the queued goal, if any."""
         with self._lock:
             return self._pending
 
