@@ -229,8 +229,8 @@ class StompPlannerNode(ManagedNode):
         self._lock = threading.RLock()
         self._base_options = PlannerOptions()
         self._options: PlannerOptions | None = None
-        self.params = ParameterTable(self, STATIC_PARAMS, cross_check=self._cross_check,
-                                     on_change=self._on_change)
+        self.params = ParameterTable(self, STATIC_PARAMS + DYNAMIC_PARAMS,
+                                     cross_check=self._cross_check, on_change=self._on_change)
         self._scene: Scene | None = None
         self._robot: RobotModel | None = None
         self._planner: Planner | None = None
@@ -265,8 +265,8 @@ class StompPlannerNode(ManagedNode):
         self._scene = Scene.load(self.params['scene_file'] or None)
         if self.params['planner_config']:
             self._base_options = PlannerOptions.load(self.params['planner_config'])
-        if 'mode' not in self.params:       # declared once (the default comes from the scene)
-            self.params.declare(DYNAMIC_PARAMS + (ParamSpec(
+        if 'tf_prefix' not in self.params:  # declared once (the default comes from the scene)
+            self.params.declare((ParamSpec(
                 'tf_prefix', self._scene.robot_tf_prefix,
                 "prefix of the joint names (as the driver's tf_prefix); default from the "
                 'scene', read_only=True),))
