@@ -22,7 +22,9 @@ from std_srvs.srv import Trigger
 import yaml
 
 from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.scene import Scene
+from hacoll_ros.nodes.bringup import _namespace, BringupConfig, node_command
 from hacoll_ros.ros.conversions import occupancy_to_cloud
 from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS
@@ -414,3 +416,23 @@ def test_bringup_deactivates_the_recorder_on_shutdown_and_the_bag_is_finalized(
     assert (bag / 'metadata.yaml').is_file()
     assert _read_bag(bag) == [(topic, 'x'), (topic, 'y')]
     assert 'deactivating session_recorder' in log.read_text()
+
+
+def test_bringup_starts_only_the_managed_nodes_with_autostart_false(tmp_path):
+    cfg = BringupConfig(nodes=('occupancy_mapper', 'stomp_planner', 'session_recorder'))
+    assert 'autostart:=false' not in node_command('occupancy_mapper', cfg)
+    for name in ('stomp_planner', 'session_recorder'):
+        cmd = node_command(name, cfg, ('-r', '__ns:=/cell_a'))
+        assert cmd[cmd.index('autostart:=false') - 1] == '-p'
+        assert cmd.index('autostart:=false') < cmd.index('__ns:=/cell_a')    # user args last
+    unmanaged = BringupConfig(nodes=('stomp_planner',), manage_lifecycle=False)
+    assert 'autostart:=false' not in node_command('stomp_planner', unmanaged)
+    assert _namespace(['-r', '__ns:=cell_a']) == '/cell_a' and _namespace([]) == ''
+    with pytest.raises(ConfigError, match='lifecycle_timeout'):
+        BringupConfig(nodes=('stomp_planner',), lifecycle_timeout=0.0)
+    path = tmp_path / 'bringup.yaml'
+    path.write_text(yaml.safe_dump({'nodes': ['stomp_planner'], 'manage_lifecycle': False,
+                                    'lifecycle_timeout': 5}))
+    loaded = BringupConfig.load(path)
+    assert loaded.manage_lifecycle is False and loaded.lifecycle_timeout == 5.0
+    assert BringupConfig.load(None).manage_lifecycle is True    # the bundled config
