@@ -284,6 +284,7 @@ class LifecycleClient:
         ``alive()`` is true (the process runs, bringup is not interrupted).
         """
         service = f'{self.namespace}/{name}/change_state'
+        self.errors.pop(name, None)         # an error of an earlier run is not the reason
         client = self.node.create_client(ChangeState, service)
         try:
             deadline = time.monotonic() + timeout
