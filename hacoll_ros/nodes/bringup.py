@@ -50,10 +50,10 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 from lifecycle_msgs.msg import Transition
-from lifecycle_msgs.srv import ChangeState
+from lifecycle_msgs.srv import ChangeState, GetState
 from rcl_interfaces.msg import Log
 import rclpy
 from rclpy.context import Context
@@ -72,6 +72,10 @@ KNOWN_NODES = ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher', 'stom
                'session_recorder', 'bag_player')
 #: The lifecycle nodes, configured and activated by bringup through ~/change_state.
 MANAGED_NODES = ('costmap_publisher', 'stomp_planner', 'session_recorder')
+#: The state a successful transition ends in.
+_GOAL_STATES = {Transition.TRANSITION_CONFIGURE: 'inactive',
+                Transition.TRANSITION_ACTIVATE: 'active',
+                Transition.TRANSITION_DEACTIVATE: 'inactive'}
 
 
 @dataclass(frozen=True)
@@ -261,6 +265,8 @@ class LifecycleClient:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.errors: dict[str, str] = {}
+        self._clients: dict[str, Any] = {}
+        self._used: set[str] = set()
         self.node.create_subscription(Log, '/rosout', self._on_log, QoSProfile(
             depth=1000, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL))
@@ -285,31 +291,66 @@ class LifecycleClient:
         """
         service = f'{self.namespace}/{name}/change_state'
         self.errors.pop(name, None)         # an error of an earlier run is not the reason
-        client = self.node.create_client(ChangeState, service)
-        try:
-            deadline = time.monotonic() + timeout
-            while not client.service_is_ready():
-                if not alive():
-                    return 'the node exited or bringup was interrupted'
-                if time.monotonic() > deadline:
-                    return f'{service} did not appear within {timeout:.0f} s'
-                self.spin(0.1)
-            request = ChangeState.Request()
-            request.transition.id = transition
-            future = client.call_async(request)
-            deadline = time.monotonic() + timeout
-            while not future.done():
-                if time.monotonic() > deadline:
-                    return f'{service} did not answer within {timeout:.0f} s'
-                if not alive():
-                    return 'the node exited or bringup was interrupted'
-                self.executor.spin_once(timeout_sec=0.05)
-            if future.result().success:
+        client = self._ready_client(ChangeState, service, timeout, alive)
+        if isinstance(client, str):
+            return client
+        request = ChangeState.Request()
+        request.transition.id = transition
+        answer = self._call(client, request, timeout, alive)
+        if answer is None:
+            # the answer may be lost (response path not matched yet): ask for the state
+            state = self._state(name, min(timeout, 10.0), alive)
+            if state == _GOAL_STATES.get(transition):
                 return ''
-            self.spin(0.5)                  # the node's error message on /rosout
-            return self.errors.get(name) or 'the transition failed (see the node log)'
-        finally:
-            self.node.destroy_client(client)
+            return (f'{service} did not answer within {timeout:.0f} s (state '
+                    f'{state or "unknown"})' if alive() else
+                    'the node exited or bringup was interrupted')
+        if answer.success:
+            return ''
+        self.spin(0.5)                      # the node's error message on /rosout
+        return self.errors.get(name) or 'the transition failed (see the node log)'
+
+    def _ready_client(self, srv_type, service: str, timeout: float,
+                      alive: Callable[[], bool]):
+        """
+        Return the client of ``service`` once it is ready (or why not, as a string).
+
+        Clients are kept per service: ``service_is_ready`` only says the request path
+        matched; a first call waits 0.3 s more so that the answer is not lost.
+        """
+        client = self._clients.get(service)
+        if client is None:
+            client = self._clients[service] = self.node.create_client(srv_type, service)
+        deadline = time.monotonic() + timeout
+        fresh = not client.service_is_ready()
+        while not client.service_is_ready():
+            if not alive():
+                return 'the node exited or bringup was interrupted'
+            if time.monotonic() > deadline:
+                return f'{service} did not appear within {timeout:.0f} s'
+            self.spin(0.1)
+        if fresh or service not in self._used:
+            self.spin(0.3)
+            self._used.add(service)
+        return client
+
+    def _call(self, client, request, timeout: float, alive: Callable[[], bool]):
+        future = client.call_async(request)
+        deadline = time.monotonic() + timeout
+        while not future.done():
+            if time.monotonic() > deadline or not alive():
+                client.remove_pending_request(future)
+                return None
+            self.executor.spin_once(timeout_sec=0.05)
+        return future.result()
+
+    def _state(self, name: str, timeout: float, alive: Callable[[], bool]) -> str:
+        client = self._ready_client(GetState, f'{self.namespace}/{name}/get_state', timeout,
+                                    alive)
+        if isinstance(client, str):
+            return ''
+        answer = self._call(client, GetState.Request(), timeout, alive)
+        return answer.current_state.label if answer is not None else ''
 
     def close(self) -> None:
         """Destroy the node and shut the private context down."""

@@ -29,7 +29,7 @@ from hacoll_ros.ros.conversions import occupancy_to_cloud
 from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS
 from hacoll_ros.ros.trajectory_conversions import joint_state_msg
-from support.ros import (call_service, ros_node_fixture, set_parameters, spin_until, start_node,
+from support.ros import (ros_node_fixture, set_parameters, spin_until, start_node,
                          stop_process, write_params)
 from support.scenes import write_scene
 
@@ -49,17 +49,36 @@ def _scene(tmp_path):
                                    'size': [1.3, 1.5, 0.06]}])
 
 
+_CLIENTS: dict = {}
+
+
+def _call(node, srv_type, service: str, request, timeout: float = 60.0):
+    """
+    Call ``service`` through one client per service, kept for the module.
+
+    ``wait_for_service`` only says that the request path matched; a response sent before the
+    client's response reader matched is lost (seen under load), so a new client waits 0.5 s
+    more before its first call.
+    """
+    cli = _CLIENTS.get((id(node), service))
+    if cli is None:
+        cli = node.create_client(srv_type, service)
+        assert cli.wait_for_service(timeout_sec=40.0), f'{service} not available'
+        spin_until(node, lambda: False, 0.5)
+        _CLIENTS[(id(node), service)] = cli
+    future = cli.call_async(request)
+    assert spin_until(node, future.done, timeout), f'{service} did not answer'
+    return future.result()
+
+
 def get_state(node, name: str) -> str:
-    res = call_service(node, GetState, f'/{name}/get_state', GetState.Request(), timeout=20.0,
-                       wait_timeout=40.0)
-    return res.current_state.label
+    return _call(node, GetState, f'/{name}/get_state', GetState.Request()).current_state.label
 
 
 def change_state(node, name: str, transition: int) -> bool:
     req = ChangeState.Request()
     req.transition.id = transition
-    return call_service(node, ChangeState, f'/{name}/change_state', req, timeout=60.0,
-                        wait_timeout=40.0).success
+    return _call(node, ChangeState, f'/{name}/change_state', req).success
 
 
 def _wait_gone(node, client, timeout=15.0) -> bool:
@@ -144,7 +163,7 @@ def test_managed_planner_waits_unconfigured_then_works_and_deactivate_cancels(
         assert 'not active' in st['reason'] and 'change_state' in st['reason'], st
         states = [s['state'] for s in statuses.items if s['goal_id'] == gid]
         assert states == ['accepted', 'failed'], states
-        res = call_service(ros_node, GetPlan, f'/{name}/plan', GetPlan.Request(), timeout=30.0)
+        res = _call(ros_node, GetPlan, f'/{name}/plan', GetPlan.Request())
         assert res.plan.poses == []
 
         assert change_state(ros_node, name, Transition.TRANSITION_ACTIVATE), log.read_text()
@@ -284,7 +303,7 @@ def test_recorder_deactivate_finalizes_the_session_and_stop_maps_onto_deactivate
         record(['d'])
         second = status['bag']
         assert second != first
-        res = call_service(ros_node, Trigger, f'/{name}/stop', Trigger.Request(), timeout=30.0)
+        res = _call(ros_node, Trigger, f'/{name}/stop', Trigger.Request())
         assert res.success, res.message
         assert json.loads(res.message)['state'] == 'stopped'
         assert get_state(ros_node, name) == 'inactive'
