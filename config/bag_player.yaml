@@ -1,5 +1,6 @@
 # bag_player: replay a rosbag2 bag with its recorded timing (hacoll_ros/nodes/bag_player.py)
-bag_player:
+# Keyed /**/bag_player: applies in any namespace (-r __ns:=/cell_a); a plain key would not.
+/**/bag_player:
   ros__parameters:
     bag: bags/short/trial_00          # bag directory, bare .mcap or .db3
     rate: 1.0                         # playback speed factor
@@ -13,3 +14,4 @@ bag_player:
     wait_timeout: 10.0                # s
     delay: 0.0                        # s before the first message
     ack_timeout: 5.0                  # s at the end for reliable subscribers (DDS acks every ~3 s)
+    diagnostics_period: 1.0           # s, the node status on /diagnostics

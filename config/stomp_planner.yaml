@@ -2,7 +2,8 @@
 # layouts and client examples: docs/planner_interface.md. Read-only parameters take effect at
 # start; the others can be changed at run time (`ros2 param set /stomp_planner mode rrt`) and
 # are validated (a bad value is refused with the reason).
-stomp_planner:
+# Keyed /**/stomp_planner: applies in any namespace (-r __ns:=/cell_a); a plain key would not.
+/**/stomp_planner:
   ros__parameters:
     autostart: true                  # lifecycle node: configure + activate at start (bringup starts it
                                      # with autostart:=false and drives ~/change_state)
@@ -13,16 +14,17 @@ stomp_planner:
                                      # (joints, names and limits all come from the model)
     # tf_prefix defaults to the scene's robot.tf_prefix; set it here to override
     planner_config: ''               # PlannerOptions YAML for the options not listed here
-    robot_description_topic: /robot_description
-    costmap_topic: /human/costmap_grid  # hacoll_grid=1 map of costmap_publisher (the old dense
-                                     # /human/costmap cloud is read too)
-    joint_states_topic: /joint_states
-    controller_topic: /scaled_joint_trajectory_controller/joint_trajectory
+    # Topics (relative: human/costmap_grid - the hacoll_grid=1 map of costmap_publisher, the old
+    # dense human/costmap cloud is read too when remapped there -, joint_states,
+    # robot_description and, with execute, the UR driver's
+    # scaled_joint_trajectory_controller/joint_trajectory) are renamed by remapping, e.g.
+    # -r scaled_joint_trajectory_controller/joint_trajectory:=/my_controller/joint_trajectory
+    # (the old *_topic parameters are deprecated).
     # -- run time --
     mode: occ_sdf                    # occ | occ_sdf (STOMP in the received map) | rrt (baseline)
     seed: 0                          # numpy Generator seed of each request (OMPL: once per
                                      # process); < 0: fresh entropy
-    execute: false                   # also send successful trajectories to controller_topic
+    execute: false                   # also send successful trajectories to the controller
     stamp_trajectories: false        # false: header.stamp 0 = start on arrival
     max_velocity: 3.141592653589793  # rad/s, UR limit pi (lower model limits apply per joint)
     max_acceleration: 5.0            # rad/s^2 (ur_moveit_config's conservative value; capped
@@ -35,3 +37,4 @@ stomp_planner:
     planning_timeout: 30.0           # s; a request planning longer fails
     joint_state_max_age: 1.0         # s; older joint states are not a current state (0 = off)
     log_throttle: 5.0                # s between repeated rejection warnings
+    diagnostics_period: 1.0          # s, the node status on /diagnostics

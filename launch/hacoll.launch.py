@@ -1,12 +1,14 @@
 """
 ros2 launch file for full ROS installs: the same node suite that ``bringup`` starts.
 
-The managed (lifecycle) nodes, ``costmap_publisher`` and ``stomp_planner``, are started with
-``autostart: false`` as ``launch_ros`` LifecycleNode actions and driven as ``bringup`` does
-(the pattern of ros2/demos' lifecycle launch file): configure at start, activate when a node
-reaches ``inactive``; a node whose configure fails (back to ``unconfigured``) is reported with
-an error log line and left down, the other nodes keep running. (This file cannot be run in a
-wheel-only install: there is no ``launch`` package; ``bringup`` is the tested path.)
+The nodes are the pipeline of ``hacoll_ros/node_table.py`` (``PIPELINE``). The managed
+(lifecycle) nodes among them (``MANAGED``: ``costmap_publisher`` and ``stomp_planner``) are
+started with ``autostart: false`` as ``launch_ros`` LifecycleNode actions and driven as
+``bringup`` does (the pattern of ros2/demos' lifecycle launch file): configure at start,
+activate when a node reaches ``inactive``; a node whose configure fails (back to
+``unconfigured``) is reported with an error log line and left down, the other nodes keep
+running. (This file cannot be run in a wheel-only install: there is no ``launch`` package;
+``bringup`` is the tested path.)
 """
 
 import os
@@ -21,39 +23,41 @@ from launch_ros.event_handlers import OnStateTransition
 from launch_ros.events.lifecycle import ChangeState
 from lifecycle_msgs.msg import Transition
 
-NODES = ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher', 'stomp_planner')
-#: The lifecycle nodes (as hacoll_ros.nodes.bringup.MANAGED_NODES).
-MANAGED_NODES = ('costmap_publisher', 'stomp_planner', 'session_recorder')
+from hacoll_ros.node_table import MANAGED, node, PACKAGE, PIPELINE
 
 
 def _managed(name, parameters):
     """Return a LifecycleNode with autostart false and the events that configure, activate it."""
-    node = LifecycleNode(package='hacoll_ros', executable=name, name=name, namespace='',
-                         output='screen', parameters=parameters + [{'autostart': False}])
-    configure = EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(node),
-                                            transition_id=Transition.TRANSITION_CONFIGURE))
+    lifecycle_node = LifecycleNode(package=PACKAGE, executable=name, name=name, namespace='',
+                                   output='screen',
+                                   parameters=parameters + [{'autostart': False}])
+    configure = EmitEvent(event=ChangeState(
+        lifecycle_node_matcher=matches_action(lifecycle_node),
+        transition_id=Transition.TRANSITION_CONFIGURE))
     activate = RegisterEventHandler(OnStateTransition(
-        target_lifecycle_node=node, start_state='configuring', goal_state='inactive',
-        entities=[EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(node),
-                                              transition_id=Transition.TRANSITION_ACTIVATE))]))
+        target_lifecycle_node=lifecycle_node, start_state='configuring', goal_state='inactive',
+        entities=[EmitEvent(event=ChangeState(
+            lifecycle_node_matcher=matches_action(lifecycle_node),
+            transition_id=Transition.TRANSITION_ACTIVATE))]))
     failed = RegisterEventHandler(OnStateTransition(
-        target_lifecycle_node=node, start_state='configuring', goal_state='unconfigured',
+        target_lifecycle_node=lifecycle_node, start_state='configuring',
+        goal_state='unconfigured',
         entities=[LogInfo(msg=f'ERROR: {name} failed to configure (the reason is in its '
                               'log); it is left down, the other nodes keep running')]))
-    return [node, activate, failed, configure]
+    return [lifecycle_node, activate, failed, configure]
 
 
 def generate_launch_description():
-    """Start the four pipeline nodes with their bundled parameter files."""
-    config = os.path.join(get_package_share_directory('hacoll_ros'), 'config')
+    """Start the pipeline nodes of hacoll_ros/node_table.py with their bundled parameters."""
+    config = os.path.join(get_package_share_directory(PACKAGE), 'config')
     scene = LaunchConfiguration('scene_file')
     entities = []
-    for name in NODES:
-        parameters = [os.path.join(config, f'{name}.yaml'), {'scene_file': scene}]
-        if name in MANAGED_NODES:
+    for name in PIPELINE:
+        parameters = [os.path.join(config, node(name).config), {'scene_file': scene}]
+        if name in MANAGED:
             entities += _managed(name, parameters)
         else:
-            entities.append(Node(package='hacoll_ros', executable=name, name=name,
+            entities.append(Node(package=PACKAGE, executable=name, name=name,
                                  output='screen', parameters=parameters))
     return LaunchDescription(
         [DeclareLaunchArgument('scene_file', default_value='',

@@ -110,6 +110,7 @@ class GoalManager:
         self._worker: threading.Thread | None = None
         self._counts = {'received': 0, 'rejected': 0, 'inactive': 0, SUCCEEDED: 0, FAILED: 0,
                         CANCELED: 0}
+        self._failed_by: dict[str, int] = {}
 
     # -- goals in --------------------------------------------------------------------------
     def new_goal(self, source: str, stamp: tuple[int, int] = (0, 0), frame: str = '',
@@ -186,6 +187,9 @@ class GoalManager:
             goal.state, goal.reason = state, reason
             goal.failure = failure if state == FAILED else ''
             self._counts[state] += 1
+            if state == FAILED:
+                code = goal.failure or 'unknown'
+                self._failed_by[code] = self._failed_by.get(code, 0) + 1
         self._call_report(goal, state, reason, failure=goal.failure, **details)
         goal.done.set()
         return True
@@ -254,10 +258,15 @@ class GoalManager:
         with self._lock:
             return self._pending
 
-    def counts(self) -> dict[str, int]:
-        """Counters: received, rejected (invalid), inactive, succeeded, failed, canceled."""
+    def counts(self) -> dict[str, Any]:
+        """
+        Counters: received, rejected (invalid), inactive, succeeded, failed, canceled.
+
+        ``failed_by`` maps each failure code to its failed goals (``unknown`` for a goal
+        failed without a code); its values sum to ``failed``.
+        """
         with self._lock:
-            return dict(self._counts)
+            return {**self._counts, 'failed_by': dict(self._failed_by)}
 
     # -- worker ----------------------------------------------------------------------------
     def start(self, run: Callable[[Goal], None], name: str = 'goal_worker') -> None:

@@ -31,6 +31,7 @@ Public API: :class:`StompOptions`, :class:`StompResult`, :class:`Stomp`, the cos
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
@@ -314,15 +315,139 @@ class VoxelLookup:
         return self.index_xyz(pts.reshape(-1, 3).T).reshape(lead)
 
 
+#: How eq. (8) samples the cost map (:class:`RobotMapCost`).
+STATE_COST_SAMPLES = ('volume', 'centres')
+
+
+def ball_offsets(radius: float, resolution: float) -> np.ndarray:
+    """
+    Voxel offsets (n, 3) of the cubes a sphere of ``radius`` centred in voxel u may reach.
+
+    Offset o is in the ball when ``|max(|o| - 1, 0)| * resolution < radius`` (per axis, then
+    the Euclidean norm): the distance between the cubes of voxels u and u + o is below the
+    radius, so for a centre anywhere in u's cube (the nearest-voxel lookup does not know where)
+    every voxel the sphere enters is in the ball. Always holds (0, 0, 0).
+    """
+    w = int(math.ceil(float(radius) / float(resolution))) + 1
+    o = np.arange(-w, w + 1)
+    g = np.maximum(np.abs(o) - 1.0, 0.0) * float(resolution)
+    d2 = g[:, None, None] ** 2 + g[None, :, None] ** 2 + g[None, None, :] ** 2
+    idx = np.argwhere(d2 < float(radius) ** 2) - w
+    if not len(idx):
+        idx = np.zeros((1, 3), dtype=int)
+    return idx.astype(int)
+
+
+def dilate_max(values: np.ndarray, radii: Sequence[float], resolution: float,
+               outside: float) -> list[np.ndarray]:
+    """
+    Return the largest value within each radius of every voxel (a grey dilation per radius).
+
+    Parameters
+    ----------
+    values
+        A layer (nx, ny, nz).
+    radii
+        Ball radii, metres (see :func:`ball_offsets` for which voxels a ball holds).
+    resolution
+        Voxel edge, metres.
+    outside
+        Value beyond the grid (the cost map's ``outside``).
+
+    Returns
+    -------
+    list of numpy.ndarray
+        One array of ``values.shape`` per radius, in the order given; equal to the maximum over
+        :func:`ball_offsets` of each radius. Computed separably: the ball is the 3x3x3 cube
+        dilated by the voxel-centre ball {q : |q| res < r}, whose slices along z are unions of
+        rectangles, each a separable running maximum (``scipy.ndimage.maximum_filter1d``),
+        so a map costs tens of array passes instead of one per offset.
+
+    """
+    from scipy import ndimage
+
+    vals = np.asarray(values, dtype=float)
+    res = float(resolution)
+    out_v = float(outside)
+    if not len(radii):
+        return []
+
+    def run_max(arr: np.ndarray, half: int, axis: int) -> np.ndarray:
+        if half == 0:
+            return arr
+        return ndimage.maximum_filter1d(arr, 2 * half + 1, axis=axis, mode='constant',
+                                        cval=out_v)
+
+    def inside(q2: int, r: float) -> bool:
+        return q2 * res * res < r * r
+
+    cube = vals
+    for axis in range(3):
+        cube = run_max(cube, 1, axis)
+    wz = max(int(math.ceil(float(r) / res)) for r in radii)
+    nz = vals.shape[2]
+    rows: dict[int, np.ndarray] = {}
+    rects: dict[tuple[int, int], np.ndarray] = {}
+
+    def rect(a: int, b: int) -> np.ndarray:
+        """Return the cube-dilated map's max over |ox| <= a, |oy| <= b, padded by wz in z."""
+        if (a, b) not in rects:
+            if a not in rows:
+                rows[a] = run_max(cube, a, 0)
+            rects[(a, b)] = np.pad(run_max(rows[a], b, 1), ((0, 0), (0, 0), (wz, wz)),
+                                   mode='constant', constant_values=out_v)
+        return rects[(a, b)]
+
+    out: list[np.ndarray] = []
+    for r in (float(x) for x in radii):
+        if not inside(0, r):          # r = 0: the voxel itself
+            out.append(vals.copy())
+            continue
+        w = int(math.ceil(r / res))
+        acc = None
+        for dz in range(-w, w + 1):
+            if not inside(dz * dz, r):
+                continue
+            spans = []                # (a, b): the largest b with dz^2 + a^2 + b^2 inside
+            for a in range(w + 1):
+                if not inside(dz * dz + a * a, r):
+                    break
+                b = 0
+                while inside(dz * dz + a * a + (b + 1) ** 2, r):
+                    b += 1
+                spans.append((a, b))
+            for k, (a, b) in enumerate(spans):
+                if k + 1 < len(spans) and spans[k + 1][1] == b:
+                    continue          # contained in the next, wider rectangle
+                sl = rect(a, b)[:, :, wz + dz:wz + dz + nz]
+                acc = sl.copy() if acc is None else np.maximum(acc, sl, out=acc)
+        out.append(acc)
+    return out
+
+
 class RobotMapCost:
     """
     Eq. (8) as a batch cost term plus a static-obstacle clearance penalty.
 
-    Per configuration s: ``weight * sum_p costmap(p(s)) + obstacle_weight * sum_p max(0,
+    Per configuration s: ``weight * sum_p costmap_p(p(s)) + obstacle_weight * sum_p max(0,
     radius_p + margin - d(p(s)))^2 / margin^2`` where p(s) are the robot sample points and
     d the signed distance to the nearest static obstacle (looked up on the cost map's grid;
     nearest voxel, so +- half a voxel). The obstacle term is graded (not just the 0/1 of eq. 5)
     so that sampled rollouts can tell "deeper" from "shallower" collisions.
+
+    ``samples`` says where eq. (8) reads the cost map for each sample sphere (centre p,
+    radius r):
+
+    * ``volume`` (default): the largest cost over the sphere's volume, i.e. the cost map
+      grey-dilated by a ball of radius r (:func:`dilate_max`, one dilated map per distinct
+      radius, computed once per map) read at the nearest voxel of p. The ball holds every voxel
+      that a sphere centred anywhere in p's voxel can enter (:func:`ball_offsets`; so it is
+      conservative by up to a voxel diagonal), so a sphere whose volume reaches into the
+      human region pays for it although its centre is outside, and a waypoint whose spheres
+      all read the map's free cost keeps the robot's volume out. Same lookup cost per sphere
+      as ``centres``.
+    * ``centres``: the cost at the centre only (the model of the paper's eq. 8 on the link
+      axes; the arm's surface may sweep into the region while every centre stays out).
 
     Parameters
     ----------
@@ -338,30 +463,55 @@ class RobotMapCost:
         Weight of the clearance penalty.
     margin
         Clearance demanded beyond each sample sphere's radius, metres (> 0).
+    samples
+        ``volume`` or ``centres`` (see above).
+    volume_margin
+        With ``volume``: metres added to every sphere radius of the dilation (>= 0). The cost
+        is read at the waypoints only; a margin keeps the spheres' sweep between neighbouring
+        waypoints and the links' surface in the map's lowest-cost fringe out too.
 
     """
 
     def __init__(self, robot, cost_map: CostMap, weight: float = 1.0,
                  obstacle_distance: np.ndarray | None = None, obstacle_weight: float = 50.0,
-                 margin: float = 0.02) -> None:
+                 margin: float = 0.02, samples: str = 'volume',
+                 volume_margin: float = 0.0) -> None:
+        if samples not in STATE_COST_SAMPLES:
+            raise ConfigError(f'state cost samples must be one of {STATE_COST_SAMPLES}, got '
+                              f'{samples!r}')
+        if not (np.isfinite(volume_margin) and volume_margin >= 0):
+            raise ConfigError(f'volume margin must be >= 0 m, got {volume_margin!r}')
+        self.volume_margin = float(volume_margin)
         self.robot = robot
         self.cost_map = cost_map
+        self.samples = samples
         self.lookup = VoxelLookup(cost_map.grid)
         self.weight = float(weight)
-        self._cost = self.lookup.pad(cost_map.values, cost_map.outside)
+        radii = np.asarray(robot.point_radii, dtype=float)
+        if samples == 'volume':
+            levels, slot = np.unique(radii, return_inverse=True)
+            maps = dilate_max(cost_map.values, (levels + self.volume_margin).tolist(),
+                              cost_map.grid.resolution,
+                              cost_map.outside)
+            self._cost = np.concatenate([self.lookup.pad(m, cost_map.outside) for m in maps])
+            #: offset of each sample point's dilated map in ``_cost``
+            self._slot = (slot.reshape(-1) * int(np.prod(self.lookup._shape))).astype(np.intp)
+        else:
+            self._cost = self.lookup.pad(cost_map.values, cost_map.outside)
+            self._slot = None
         self._dist = None if obstacle_distance is None else self.lookup.pad(obstacle_distance)
         self.obstacle_weight = float(obstacle_weight)
         if not margin > 0:
             raise ConfigError('clearance margin must be > 0 m')
         self.margin = float(margin)
-        self._clear = np.asarray(robot.point_radii, dtype=float) + self.margin
+        self._clear = radii + self.margin
 
     def point_costs(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Cost-map value and clearance penalty per sample point, each (n, P), of q (n, dof)."""
         q = np.asarray(q, dtype=float)
         pts = self.robot.sample_points_xyz(q.reshape(-1, self.robot.dof))
         idx = self.lookup.index_xyz(pts)
-        cost = self._cost[idx]
+        cost = self._cost[idx if self._slot is None else idx + self._slot]
         if self._dist is None:
             return cost, np.zeros_like(cost)
         pen = np.maximum(self._clear - self._dist[idx], 0.0)

@@ -2,15 +2,17 @@
 session_recorder: record the suite's topics into a rosbag2-compatible MCAP bag per session.
 
 Records
-    The topics matching ``topics`` (names or shell-style patterns such as ``/human/*``; the
-    default list is the skeleton input, ``/human/*``, the planner's goals, feedback, status and
-    trajectory, the UR driver topic and ``/joint_states``), or every topic with ``all_topics``,
-    minus ``exclude``. Topics are discovered every ``discovery_period`` s, so publishers may
+    The topics matching ``topics`` (names or shell-style patterns such as ``human/*``, expanded
+    like topic names: relative to the node's namespace, so ``-r __ns:=/cell_a`` records
+    ``/cell_a/human/*``; the default list is the skeleton input, ``human/*``, the planner's goals,
+    feedback, status and trajectory, the UR driver topic and ``joint_states``), or every topic with
+    ``all_topics``, minus ``exclude`` (default ``/rosout``, ``/parameter_events`` and the
+    recorder's own ``~/*``). Topics are discovered every ``discovery_period`` s, so publishers may
     appear after the recorder starts. Subscriptions are raw (serialized CDR bytes, no
-    deserialization) and adapt to the publishers: reliable when every publisher is reliable
-    (then ``KEEP_ALL``, so a slow recorder slows the publisher instead of losing messages; the
-    publisher needs a deep enough history as well), transient local when every publisher is.
-    The publishers' QoS profiles are recorded per topic (``offered_qos_profiles``).
+    deserialization) and adapt to the publishers: reliable when every publisher is reliable (then
+    ``KEEP_ALL``, so a slow recorder slows the publisher instead of losing messages; the publisher
+    needs a deep enough history as well), transient local when every publisher is. The publishers'
+    QoS profiles are recorded per topic (``offered_qos_profiles``).
 
 Output
     ``<output_dir>/<session_prefix>_<UTC YYYYmmdd_HHMMSS>/`` (one directory per session, a
@@ -49,8 +51,16 @@ Crash recovery
 
 Publishes
     ``~/status``: std_msgs/String JSON (state, bag path, messages per topic, skipped topics,
-    sessions repaired at start: ``reindexed``, ``reindex_failed``), latched, on every change
-    of the topic set and every ``status_period`` s.
+    sessions repaired at start: ``reindexed``, ``reindex_failed``; ``write_errors`` and
+    ``last_write_error``: messages or chunks that could not be written, each logged), latched,
+    on every change of the topic set and every ``status_period`` s.
+
+    ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
+    status (OK / WARN / ERROR with the reasons, these counters as key-values of ``~/status``
+    plus ``lifecycle_state``; the OK message names the state when the node is not active); the
+    level rules are :data:`hacoll_ros.ros.diagnostics.SESSION_RECORDER_RULES`. It is made at
+    construction, so it reports in every lifecycle state. ``write_errors`` count over the
+    process (every session since start).
 
 Signals are handled by this module, not by rclpy (``SignalHandlerOptions.NO``): the default
 handler would shut the context down before the queues are drained.
@@ -77,6 +87,7 @@ from std_srvs.srv import Trigger
 from hacoll_ros.core.errors import BagError, HacollError
 from hacoll_ros.io.bag_reindex import find_unfinished, reindex_bag
 from hacoll_ros.io.bags import BagWriter, BagWriterOptions, qos_profile_dict, ros_message_class
+from hacoll_ros.ros.diagnostics import NodeDiagnostics, SESSION_RECORDER_RULES
 from hacoll_ros.ros.lifecycle import ManagedNode, SUCCESS
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import non_empty, non_negative, one_of, ParameterTable, ParamSpec, \
@@ -86,14 +97,14 @@ from hacoll_ros.ros.qos import LATCHED_QOS
 NODE_NAME = 'session_recorder'
 
 DEFAULT_TOPICS = (
-    '/body_tracking_data',
-    '/human/*',
-    '/stomp_planner/goal_joints', '/stomp_planner/goal_pose',
-    '/stomp_planner/feedback', '/stomp_planner/status', '/stomp_planner/trajectory',
-    '/scaled_joint_trajectory_controller/joint_trajectory',
-    '/joint_states',
+    'body_tracking_data',
+    'human/*',
+    'stomp_planner/goal_joints', 'stomp_planner/goal_pose',
+    'stomp_planner/feedback', 'stomp_planner/status', 'stomp_planner/trajectory',
+    'scaled_joint_trajectory_controller/joint_trajectory',
+    'joint_states',
 )
-DEFAULT_EXCLUDE = ('/rosout', '/parameter_events', f'/{NODE_NAME}/*')
+DEFAULT_EXCLUDE = ('/rosout', '/parameter_events', '~/*')
 
 
 def _check_patterns(value: Any) -> str | None:
@@ -108,8 +119,8 @@ PARAMS = (
     ParamSpec('session_prefix', 'session', 'name of the session directory before its UTC '
               'timestamp', check=non_empty, read_only=True),
     ParamSpec('topics', list(DEFAULT_TOPICS), 'topics to record: names or shell-style patterns '
-              '(/human/*); relative names are taken from /', check=_check_patterns,
-              array_type='string_array'),
+              "(human/*); relative names are taken from the node's namespace, ~/ from its "
+              'name, /... are absolute', check=_check_patterns, array_type='string_array'),
     ParamSpec('all_topics', False, 'record every topic (except exclude), ignoring topics'),
     ParamSpec('exclude', list(DEFAULT_EXCLUDE), 'topics or patterns never recorded',
               check=_check_patterns, array_type='string_array'),
@@ -153,9 +164,20 @@ def qos_to_dict(qos: QoSProfile) -> dict[str, Any]:
         avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions))
 
 
-def _normalize(pattern: str) -> str:
+def expand_pattern(pattern: str, namespace: str, node_name: str) -> str:
+    """
+    Expand a topic pattern as ROS expands a topic name: relative to ``namespace``.
+
+    ``/a/*`` stays absolute, ``human/*`` becomes ``<namespace>/human/*`` and ``~/*``
+    ``<namespace>/<node_name>/*`` (in the root namespace: ``/human/*``, ``/<node_name>/*``).
+    """
     pattern = pattern.strip()
-    return pattern if pattern.startswith('/') else '/' + pattern
+    if pattern.startswith('/'):
+        return pattern
+    base = namespace.rstrip('/')
+    if pattern == '~' or pattern.startswith('~/'):
+        return f'{base}/{node_name}{pattern[1:]}'
+    return f'{base}/{pattern}'
 
 
 class SessionRecorderNode(ManagedNode):
@@ -170,11 +192,19 @@ class SessionRecorderNode(ManagedNode):
         self.writer: BagWriter | None = None
         self.counts: dict[str, int] = {}
         self.skipped: dict[str, str] = {}
+        self.write_errors = 0               # over the process, not reset per session
+        self.last_write_error = ''
         self.state = 'idle'                 # idle | recording | stopping | stopped
         self.stop_requested = False
         self._subs: dict[str, Any] = {}
         self._last_flush = time.monotonic()
         self._status_pub = None
+        # Made before start(): not released on cleanup, reports in every lifecycle state.
+        self._diagnostics = NodeDiagnostics(
+            self, self.params, 'recorder', self.lifecycle_counters(self.status),
+            SESSION_RECORDER_RULES, ok_message=self.lifecycle_message(
+                lambda c: f'{c["state"]}: {c["messages"]} messages on '
+                          f'{len(c["topics"])} topics into {c["bag"] or "(no session)"}'))
         self.start()
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -257,11 +287,12 @@ class SessionRecorderNode(ManagedNode):
     def wanted(self, topic: str) -> bool:
         """Tell whether ``topic`` is selected by ``topics``/``all_topics`` and not excluded."""
         p = self.params
-        if any(fnmatch.fnmatchcase(topic, _normalize(x)) for x in p['exclude']):
+        ns, name = self.get_namespace(), self.get_name()
+        if any(fnmatch.fnmatchcase(topic, expand_pattern(x, ns, name)) for x in p['exclude']):
             return False
         if p['all_topics']:
             return True
-        return any(fnmatch.fnmatchcase(topic, _normalize(x)) for x in p['topics'])
+        return any(fnmatch.fnmatchcase(topic, expand_pattern(x, ns, name)) for x in p['topics'])
 
     def _discover(self) -> None:
         if self.state != 'recording':
@@ -318,7 +349,11 @@ class SessionRecorderNode(ManagedNode):
         counts[topic] = 0
 
         def callback(data: bytes, info: dict) -> None:
-            write(topic, info['received_timestamp'], data, info['source_timestamp'])
+            try:
+                write(topic, info['received_timestamp'], data, info['source_timestamp'])
+            except Exception as exc:  # noqa: BLE001 - counted, logged, ERROR on /diagnostics
+                self._write_failed(topic, exc)
+                return
             counts[topic] += 1
 
         self._subs[topic] = self.create_subscription(cls, topic, callback, qos, raw=True)
@@ -331,8 +366,19 @@ class SessionRecorderNode(ManagedNode):
     def _maybe_flush(self) -> None:
         now = time.monotonic()
         if self.state == 'recording' and now - self._last_flush >= self.params['max_chunk_age']:
-            self.writer.flush_chunk()
             self._last_flush = now
+            try:
+                self.writer.flush_chunk()
+            except Exception as exc:  # noqa: BLE001 - counted, logged, ERROR on /diagnostics
+                self._write_failed('(chunk flush)', exc)
+
+    def _write_failed(self, topic: str, exc: Exception) -> None:
+        """Count a message (or chunk) that could not be written; log it (throttled)."""
+        self.write_errors += 1
+        self.last_write_error = f'{topic}: {exc}'
+        self.get_logger().error(f'cannot write to {self.session_dir}: {self.last_write_error} '
+                                f'({self.write_errors} write errors)',
+                                throttle_duration_sec=5.0)
 
     def status(self) -> dict[str, Any]:
         """Return the current state as a plain mapping (what ``~/status`` publishes)."""
@@ -340,7 +386,8 @@ class SessionRecorderNode(ManagedNode):
                 'bag': str(self.session_dir) if self.session_dir else '',
                 'messages': sum(self.counts.values()), 'topics': dict(self.counts),
                 'skipped': dict(self.skipped), 'reindexed': sorted(self.reindexed),
-                'reindex_failed': dict(self.reindex_failed)}
+                'reindex_failed': dict(self.reindex_failed),
+                'write_errors': self.write_errors, 'last_write_error': self.last_write_error}
 
     def _publish_status(self) -> None:
         if self._status_pub is None:

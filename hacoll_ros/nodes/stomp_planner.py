@@ -5,23 +5,24 @@ Wraps :class:`hacoll_ros.core.planner.Planner` (Zhao & Pan, Section II-C) for on
 time; ``docs/planner_interface.md`` has the full interface with examples.
 
 Subscribes
-    ``/human/costmap_grid`` (parameter ``costmap_topic``): the compact, self-describing
-    ``sensor_msgs/PointCloud2`` of ``costmap_publisher`` (format ``hacoll_grid=1``: FLOAT32
-    cost per voxel, grid geometry in the message, :mod:`hacoll_ros.ros.costmap_msg`),
-    LATCHED_QOS; the old dense x, y, z, cost cloud (``/human/costmap``, published with
-    ``costmap_publisher``'s ``dense_costmap`` true) is read too when ``costmap_topic``
-    points there. Decoded with :func:`hacoll_ros.ros.costmap_msg.decode_costmap` with
-    ``expected`` = the scene grid: a cloud in another frame (``wrong_frame``), of another shape,
-    origin or resolution (``wrong_grid``) or a malformed one (``malformed``) is rejected
-    (throttled warning naming expected vs got, counted by reason) and the last good map kept.
-    Good maps replaced by a newer one before any plan used them are counted
-    (``replaced_unused``).
-    ``/joint_states`` (parameter ``joint_states_topic``): ``sensor_msgs/JointState``, the arm
-    model's joints by name (six for a UR, seven ``panda_joint1..7`` for the Panda; with
+    ``human/costmap_grid`` (remap it; deprecated: ``costmap_topic``): the compact,
+    self-describing ``sensor_msgs/PointCloud2`` of ``costmap_publisher`` (format
+    ``hacoll_grid=1``: FLOAT32 cost per voxel, grid geometry in the message,
+    :mod:`hacoll_ros.ros.costmap_msg`), LATCHED_QOS; the old dense x, y, z, cost cloud
+    (``human/costmap``, published with ``costmap_publisher``'s ``dense_costmap`` true) is read
+    too when this input is remapped there. Decoded with
+    :func:`hacoll_ros.ros.costmap_msg.decode_costmap` with ``expected`` = the scene grid: a
+    cloud in another frame (``wrong_frame``), of another shape, origin or resolution
+    (``wrong_grid``) or a malformed one (``malformed``) is rejected (throttled warning naming
+    expected vs got, counted by reason) and the last good map kept. Good maps replaced by a
+    newer one before any plan used them are counted (``replaced_unused``).
+    ``joint_states`` (remap it; deprecated: ``joint_states_topic``): ``sensor_msgs/JointState``,
+    the arm model's joints by name (six for a UR, seven ``panda_joint1..7`` for the Panda; with
     ``tf_prefix``, any order, extra joints such as fingers ignored); messages with a missing
     or non-finite arm joint are rejected and counted.
-    ``/robot_description`` (``std_msgs/String``, transient local) when ``robot_model`` is
-    ``topic``.
+    ``robot_description`` (``std_msgs/String``, transient local; relative like the UR driver's
+    and robot_state_publisher's; deprecated: ``robot_description_topic``) when
+    ``robot_model`` is ``topic``.
 
 Goals (a new goal preempts the running one; an invalid goal fails at once without preempting)
     Goal topics use GOAL_QOS (reliable, depth 1000) so that a burst is not overwritten; a
@@ -47,10 +48,16 @@ Publishes
     ``node shutting down (SIGTERM)``) and the node waits for that status to be acknowledged.
     ``~/feedback`` (``std_msgs/String`` JSON): ``goal_id``, ``iteration``, ``cost``.
     ``~/trajectory`` (``trajectory_msgs/JointTrajectory``, LATCHED_QOS) and, with ``execute``,
-    ``controller_topic`` (default the UR driver's
-    ``/scaled_joint_trajectory_controller/joint_trajectory``, reliable, depth 10).
+    the UR driver's ``scaled_joint_trajectory_controller/joint_trajectory`` (reliable, depth
+    10; remap it for another controller; deprecated: ``controller_topic``).
     ``~/ee_path`` (``nav_msgs/Path``, LATCHED_QOS): the end-effector path.
-    ``~/stats`` (``std_msgs/String`` JSON, LATCHED_QOS): counters.
+    ``~/stats`` (``std_msgs/String`` JSON, LATCHED_QOS): counters (``goals.failed_by``: failed
+    goals per failure code).
+    ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
+    status (OK / WARN / ERROR with the reasons, these counters as key-values plus ``mode``,
+    ``costmap_topic`` and ``lifecycle_state``; the OK message names the state when the node is
+    not active); the level rules are :data:`hacoll_ros.ros.diagnostics.STOMP_PLANNER_RULES`.
+    It is made at construction, so it reports in every lifecycle state.
 
 Lifecycle (``rclpy.lifecycle``, :class:`hacoll_ros.ros.lifecycle.ManagedNode`): configure
 loads the scene and the robot model and creates the topics and services (before it, no
@@ -73,6 +80,7 @@ limits all come from the robot model (``robot_model``, default the scene's; UR i
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass
 import json
@@ -104,7 +112,11 @@ from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.conversions import GridMismatchError, MessageError
 from hacoll_ros.ros.costmap_msg import decode_costmap, grid_description, is_grid_cloud
+from hacoll_ros.ros.diagnostics import NodeDiagnostics, STOMP_PLANNER_RULES
 from hacoll_ros.ros.lifecycle import ManagedNode, SUCCESS
+from hacoll_ros.ros.names import (COSTMAP_GRID, deprecated_topic_description,
+                                  deprecated_topic_parameter, JOINT_STATES, ROBOT_DESCRIPTION,
+                                  UR_CONTROLLER)
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import in_range, non_negative, one_of, ParameterTable, ParamSpec, \
     positive
@@ -116,7 +128,7 @@ from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, checked
 NODE_NAME = 'stomp_planner'
 MODES = ('occ', 'occ_sdf', 'rrt')
 BUILTIN_MODELS = ('ur5e', 'ur3', 'ur5', 'ur10')
-UR_TOPIC = '/scaled_joint_trajectory_controller/joint_trajectory'
+UR_TOPIC = UR_CONTROLLER
 #: Reason of a goal refused while the node is not active (failure ``inactive``).
 INACTIVE_REASON = ('stomp_planner is not active (lifecycle): goals are accepted only after '
                    'configure and activate through ~/change_state')
@@ -144,20 +156,18 @@ STATIC_PARAMS = (
     ParamSpec('scene_file', '', "scene YAML (grid frame, obstacles, robot base pose); '' = "
               'bundled config/scene.yaml', read_only=True),
     ParamSpec('robot_model', '', "ur5e | ur3 | ur5 | ur10 | panda | path to a URDF | topic "
-              "(wait for robot_description_topic); '' = the scene's robot.model",
+              "(wait for robot_description); '' = the scene's robot.model",
               check=_robot_model, read_only=True),
     ParamSpec('planner_config', '', "YAML of PlannerOptions (config/planner.yaml layout) for "
               "the options not exposed here; '' = built-in defaults", read_only=True),
-    ParamSpec('robot_description_topic', '/robot_description',
-              'URDF topic (std_msgs/String, transient local) used when robot_model is topic',
+    ParamSpec('robot_description_topic', '',
+              deprecated_topic_description(ROBOT_DESCRIPTION), read_only=True),
+    ParamSpec('costmap_topic', '', deprecated_topic_description(COSTMAP_GRID),
               read_only=True),
-    ParamSpec('costmap_topic', '/human/costmap_grid', 'cost map PointCloud2 topic (the '
-              'hacoll_grid=1 map of costmap_publisher; the old dense /human/costmap cloud is '
-              'read too)', read_only=True),
-    ParamSpec('joint_states_topic', '/joint_states', 'sensor_msgs/JointState topic',
+    ParamSpec('joint_states_topic', '', deprecated_topic_description(JOINT_STATES),
               read_only=True),
-    ParamSpec('controller_topic', UR_TOPIC, 'JointTrajectory topic of the UR driver controller '
-              '(used when execute is true)', read_only=True),
+    ParamSpec('controller_topic', '', deprecated_topic_description(UR_TOPIC),
+              read_only=True),
 )
 
 DYNAMIC_PARAMS = (
@@ -253,6 +263,14 @@ class StompPlannerNode(ManagedNode):
         self._goals = GoalManager(self._on_goal_status, active=False,
                                   inactive_reason=INACTIVE_REASON)
         self._goals.start(self._run, name='stomp_planner_worker')
+        self._resolved: dict[str, str] = {}
+        # Made before start(): not released on cleanup, reports in every lifecycle state.
+        self._diagnostics = NodeDiagnostics(
+            self, self.params, 'planner', self.lifecycle_counters(self._diagnostic_counters),
+            STOMP_PLANNER_RULES, callback_group=MutuallyExclusiveCallbackGroup(),
+            ok_message=self.lifecycle_message(
+                lambda c: f'ready ({c["mode"]}): {c["goals"][SUCCEEDED]} goals '
+                          f'succeeded, {c["goals"][FAILED]} failed'))
         self.start()
 
     # -- lifecycle -----------------------------------------------------------------------
@@ -288,16 +306,22 @@ class StompPlannerNode(ManagedNode):
         self._feedback_pub = self.create_lifecycle_publisher(String, '~/feedback', COMMAND_QOS)
         self._traj_pub = self.create_lifecycle_publisher(JointTrajectory, '~/trajectory',
                                                          LATCHED_QOS)
+        self._topics = {param: deprecated_topic_parameter(self, self.params, param, name)
+                        for param, name in (('robot_description_topic', ROBOT_DESCRIPTION),
+                                            ('costmap_topic', COSTMAP_GRID),
+                                            ('joint_states_topic', JOINT_STATES),
+                                            ('controller_topic', UR_TOPIC))}
+        self._resolved = {p: self.resolve_topic_name(t) for p, t in self._topics.items()}
         self._controller_pub = self.create_lifecycle_publisher(
-            JointTrajectory, self.params['controller_topic'], COMMAND_QOS)
+            JointTrajectory, self._topics['controller_topic'], COMMAND_QOS)
         self._path_pub = self.create_lifecycle_publisher(Path, '~/ee_path', LATCHED_QOS)
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
-        self.create_subscription(JointState, self.params['joint_states_topic'],
+        self.create_subscription(JointState, self._topics['joint_states_topic'],
                                  self._on_joint_state, SENSOR_QOS, callback_group=sensors)
-        self.create_subscription(PointCloud2, self.params['costmap_topic'], self._on_costmap,
+        self.create_subscription(PointCloud2, self._topics['costmap_topic'], self._on_costmap,
                                  LATCHED_QOS, callback_group=maps)
         if spec == 'topic':
-            self.create_subscription(String, self.params['robot_description_topic'],
+            self.create_subscription(String, self._topics['robot_description_topic'],
                                      self._on_robot_description, LATCHED_QOS,
                                      callback_group=maps)
         self.create_subscription(JointState, '~/goal_joints', self._on_goal_joints,
@@ -316,7 +340,7 @@ class StompPlannerNode(ManagedNode):
         self.get_logger().info(
             f'planner ready: robot {self._spec!r} (tf_prefix {self._tf_prefix!r}), mode '
             f'{self.params["mode"]}, frame {self._frame!r}, {len(self._scene.obstacles)} '
-            f'obstacles, execute={self.params["execute"]} -> {self.params["controller_topic"]}')
+            f'obstacles, execute={self.params["execute"]} -> {self._controller_pub.topic_name}')
         return result
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -337,6 +361,8 @@ class StompPlannerNode(ManagedNode):
             self._status_pub = None
             self._robot = self._planner = self._joint_names = None
             self._costmap, self._costmap_used, self._joint_state = None, False, None
+            self._stats['robot'] = None     # /diagnostics: no robot model (WARN) until configured
+            self._stats_dirty = True
 
     # -- parameters ----------------------------------------------------------------------
     def _cross_check(self, values: Mapping[str, Any]) -> str | None:
@@ -463,7 +489,7 @@ class StompPlannerNode(ManagedNode):
         names = self._joint_names
         if names is None:
             self._reject(goal, 'no robot model yet (waiting for '
-                         f'{self.params["robot_description_topic"]})')
+                         f'{self._resolved["robot_description_topic"]})')
             return
         unknown = [n for n in msg.name if n not in names]
         if unknown:
@@ -545,7 +571,8 @@ class StompPlannerNode(ManagedNode):
             return
         if planner is None or robot is None:
             self._finish(goal, FAILED, 'no robot model yet (waiting for '
-                         f'{values["robot_description_topic"]})', failure='no_robot_model')
+                         f'{self._resolved["robot_description_topic"]})',
+                         failure='no_robot_model')
             return
         current = None
         if joint_state is not None:
@@ -559,7 +586,8 @@ class StompPlannerNode(ManagedNode):
                              f'{max_age} s)', failure='no_joint_state')
                 return
         if current is None and goal.start_pose is None:
-            self._finish(goal, FAILED, f'no joint state yet on {values["joint_states_topic"]}',
+            self._finish(goal, FAILED,
+                         f'no joint state yet on {self._resolved["joint_states_topic"]}',
                          failure='no_joint_state')
             return
         method = values['mode']
@@ -568,10 +596,10 @@ class StompPlannerNode(ManagedNode):
             refused = (f' ({maps["rejected"]} refused, the last: {maps["last_reason"]})'
                        if maps['rejected'] else '')
             hint = ('' if maps['received'] else ' (costmap_publisher publishes '
-                    '/human/costmap_grid; the old dense /human/costmap only with its '
+                    'human/costmap_grid; the old dense human/costmap only with its '
                     'dense_costmap true)')
             self._finish(goal, FAILED,
-                         f'no cost map yet on {values["costmap_topic"]}{refused}{hint}',
+                         f'no cost map yet on {self._resolved["costmap_topic"]}{refused}{hint}',
                          failure='no_cost_map')
             return
         seed = int(values['seed'])
@@ -681,6 +709,22 @@ class StompPlannerNode(ManagedNode):
             self._status_pub.publish(String(data=json.dumps(body)))
         except Exception as exc:  # noqa: BLE001 - shutting down: the context is gone
             self.get_logger().debug(f'status not published: {exc}')
+
+    def _diagnostic_counters(self) -> dict:
+        """
+        Counters of the /diagnostics status: ``~/stats`` plus mode and cost map topic.
+
+        Works in every lifecycle state: before configure (and after cleanup) the cost map
+        topic is the one configure would subscribe to.
+        """
+        with self._lock:
+            counters = copy.deepcopy(self._stats)
+        counters['goals'] = self._goals.counts()
+        counters['mode'] = self.params['mode']
+        counters['costmap_topic'] = (self._resolved.get('costmap_topic')
+                                     or self.resolve_topic_name(self.params['costmap_topic']
+                                                                or COSTMAP_GRID))
+        return counters
 
     def _publish_stats(self) -> None:
         if not self._stats_dirty:

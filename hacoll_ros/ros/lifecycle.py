@@ -16,12 +16,18 @@ nodes (``costmap_publisher``, ``stomp_planner``, ``session_recorder``) share:
   silent ERROR;
 - :meth:`ManagedNode.mark_entities` / :meth:`ManagedNode.release_entities`: what a node
   creates in ``on_configure`` (publishers, subscriptions, services, timers, clients) is
-  destroyed again in ``on_cleanup`` without listing it twice.
+  destroyed again in ``on_cleanup`` without listing it twice. What the subclass makes in
+  ``__init__`` before :meth:`ManagedNode.start` (the ``/diagnostics`` publisher and timer of
+  :class:`~hacoll_ros.ros.diagnostics.NodeDiagnostics`) is not released and works in every
+  state;
+- :meth:`ManagedNode.lifecycle_counters` / :meth:`ManagedNode.lifecycle_message`: the
+  ``/diagnostics`` counters carry the key ``lifecycle_state`` and an OK message says when the
+  node is not active (the level rules are the node's, unchanged).
 """
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Any, Callable, Mapping
 
 from lifecycle_msgs.msg import State
 from lifecycle_msgs.srv import ChangeState
@@ -85,6 +91,22 @@ class ManagedNode(LifecycleNode):
     def lifecycle_state(self) -> str:
         """Label of the current state: unconfigured, inactive, active, finalized, ..."""
         return str(self._state_machine.current_state[1])
+
+    def lifecycle_counters(self, counters: Callable[[], Mapping[str, Any]]
+                           ) -> Callable[[], dict[str, Any]]:
+        """Wrap a ``/diagnostics`` counters callable: add ``lifecycle_state``."""
+        def with_state() -> dict[str, Any]:
+            return {**counters(), 'lifecycle_state': self.lifecycle_state}
+        return with_state
+
+    def lifecycle_message(self, ok_message: str | Callable[[Mapping[str, Any]], str]
+                          ) -> Callable[[Mapping[str, Any]], str]:
+        """Wrap a ``/diagnostics`` OK message: it names the state when not ``active``."""
+        def message(counters: Mapping[str, Any]) -> str:
+            text = ok_message(counters) if callable(ok_message) else ok_message
+            state = counters.get('lifecycle_state', self.lifecycle_state)
+            return text if state == 'active' else f'{state} (lifecycle): {text}'
+        return message
 
     def start(self) -> None:
         """

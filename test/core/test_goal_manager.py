@@ -317,6 +317,28 @@ def test_shutdown_cancels_a_queued_goal_too():
     assert rec.finals(a.goal_id) == [(CANCELED, 'node shutting down (SIGINT)')]
 
 
+def test_failed_goals_are_counted_by_failure_code():
+    """``failed_by`` (the planner's goals.failed_by on /diagnostics) sums to ``failed``."""
+    manager = GoalManager(Recorder())
+    codes = ['no_cost_map', 'no_cost_map', 'timeout', '']
+    for code in codes:
+        goal = manager.new_goal('t')
+        manager.submit(goal)
+        assert manager.finish(goal, FAILED, 'why', failure=code)
+    ok = manager.new_goal('t')
+    manager.submit(ok)
+    manager.finish(ok, SUCCEEDED, '')
+    manager.reject(manager.new_goal('t'), 'bad input')
+    manager.deactivate('off', wait=0)
+    manager.submit(manager.new_goal('t'))                  # refused: failure inactive
+    counts = manager.counts()
+    assert counts['failed_by'] == {'no_cost_map': 2, 'timeout': 1, 'unknown': 1,
+                                   'invalid_input': 1, 'inactive': 1}
+    assert sum(counts['failed_by'].values()) == counts[FAILED] == 6
+    counts['failed_by']['timeout'] = 99                    # a copy, not the manager's table
+    assert manager.counts()['failed_by']['timeout'] == 1
+
+
 def test_deactivate_cancels_and_refuses_until_activated(managed):
     manager, rec, run = managed
     a = manager.new_goal('t')

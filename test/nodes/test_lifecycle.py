@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 import numpy as np
@@ -27,7 +28,7 @@ from hacoll_ros.core.scene import Scene
 from hacoll_ros.nodes.bringup import _namespace, BringupConfig, node_command
 from hacoll_ros.ros.conversions import occupancy_to_cloud
 from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
-from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS
+from hacoll_ros.ros.qos import COMMAND_QOS, DIAGNOSTICS_QOS, GOAL_QOS, LATCHED_QOS
 from hacoll_ros.ros.trajectory_conversions import joint_state_msg
 from support.ros import (ros_node_fixture, set_parameters, spin_until, start_node,
                          stop_process, write_params)
@@ -455,3 +456,95 @@ def test_bringup_starts_only_the_managed_nodes_with_autostart_false(tmp_path):
     loaded = BringupConfig.load(path)
     assert loaded.manage_lifecycle is False and loaded.lifecycle_timeout == 5.0
     assert BringupConfig.load(None).manage_lifecycle is True    # the bundled config
+
+
+class _Diagnostics:
+    """Every DiagnosticStatus seen on /diagnostics: (name, level, message, values)."""
+
+    def __init__(self, node):
+        self.seen = []
+        self.sub = node.create_subscription(DiagnosticArray, '/diagnostics', self._on,
+                                            DIAGNOSTICS_QOS)
+
+    def _on(self, msg):
+        for s in msg.status:
+            level = s.level[0] if isinstance(s.level, (bytes, bytearray)) else int(s.level)
+            self.seen.append((s.name, level, s.message, {kv.key: kv.value for kv in s.values}))
+
+    def wait(self, node, name, state, after=0, timeout=60.0):
+        def found():
+            return any(s[0] == name and s[3].get('lifecycle_state') == state
+                       for s in self.seen[after:])
+        assert spin_until(node, found, timeout), (name, state, [s for s in self.seen
+                                                                if s[0] == name][-3:])
+        return next(s for s in self.seen[after:]
+                    if s[0] == name and s[3].get('lifecycle_state') == state)
+
+
+def test_managed_nodes_report_on_diagnostics_in_every_lifecycle_state(ros_node, tmp_path):
+    """/diagnostics is made at construction: it reports unconfigured, active, after cleanup."""
+    scene = _scene(tmp_path)
+    nodes = {
+        'lcd_costmap': ('costmap_publisher', 'cost map',
+                        ['-p', f'scene_file:={scene}', '-r', 'human/occupancy:=/lcd/occupancy',
+                         '-r', 'human/costmap_grid:=/lcd/costmap_grid',
+                         '-r', 'human/costmap_cloud:=/lcd/costmap_cloud']),
+        'lcd_planner': ('stomp_planner', 'planner',
+                        ['-p', f'scene_file:={scene}', '-p', 'mode:=rrt',
+                         '-r', 'human/costmap_grid:=/lcd/costmap_grid',
+                         '-r', 'joint_states:=/lcd/joint_states']),
+        'lcd_recorder': ('session_recorder', 'recorder',
+                         ['-p', f'output_dir:={tmp_path / "sessions"}',
+                          '-p', 'topics:=[/lcd/nothing]']),
+    }
+    diag = _Diagnostics(ros_node)
+    procs = [start_node(module, '-r', f'__node:={name}', '-p', 'autostart:=false',
+                        '-p', 'diagnostics_period:=0.3', *args,
+                        log_path=tmp_path / f'{name}.log')
+             for name, (module, _what, args) in nodes.items()]
+    try:
+        for name, (_module, what, _args) in nodes.items():
+            status = f'/{name}: {what}'
+            # unconfigured: the status is there, says so, and its counters are readable
+            _n, level, message, values = diag.wait(ros_node, status, 'unconfigured')
+            assert 'health rule failed' not in message, message
+            if name == 'lcd_planner':      # H's rule: no robot model is WARN, whatever the state
+                assert level == 1 and 'no robot model yet' in message, message
+                assert values['robot'] == '' and values['goals.received'] == '0'
+            else:
+                assert level == 0 and message.startswith('unconfigured (lifecycle): '), message
+            if name == 'lcd_costmap':
+                assert values['builds'] == '0', values
+            if name == 'lcd_recorder':
+                assert values['state'] == 'idle' and values['bag'] == '', values
+            mark = len(diag.seen)
+            assert change_state(ros_node, name, Transition.TRANSITION_CONFIGURE)
+            assert change_state(ros_node, name, Transition.TRANSITION_ACTIVATE)
+            _n, level, message, values = diag.wait(ros_node, status, 'active', after=mark)
+            assert level == 0, message
+            assert not message.startswith('active'), message     # the node's own OK message
+            if name == 'lcd_costmap':
+                assert int(values['builds']) >= 1 and values['mode'] == 'occ_sdf', values
+            if name == 'lcd_planner':
+                assert message.startswith('ready (rrt)') and values['robot'] == 'ur5e', values
+                assert values['costmap_topic'] == '/lcd/costmap_grid', values
+            if name == 'lcd_recorder':
+                assert values['state'] == 'recording' and values['bag'], values
+            mark = len(diag.seen)
+            assert change_state(ros_node, name, Transition.TRANSITION_DEACTIVATE)
+            assert change_state(ros_node, name, Transition.TRANSITION_CLEANUP)
+            # after cleanup the entities made in configure are gone, /diagnostics is not
+            _n, level, message, values = diag.wait(ros_node, status, 'unconfigured',
+                                                   after=mark)
+            assert 'health rule failed' not in message, message
+            if name == 'lcd_costmap':
+                assert level == 0 and message.startswith('unconfigured (lifecycle): ')
+                assert int(values['builds']) >= 1, values     # counters kept over cleanup
+            if name == 'lcd_planner':
+                assert level == 1 and 'no robot model yet' in message, message
+            if name == 'lcd_recorder':
+                assert values['state'] == 'stopped', values
+    finally:
+        for proc in procs:
+            stop_process(proc)
+        ros_node.destroy_subscription(diag.sub)
