@@ -2,6 +2,8 @@
 # Keyed /**/session_recorder: applies in any namespace (-r __ns:=/cell_a); a plain key would not.
 /**/session_recorder:
   ros__parameters:
+    autostart: true                  # lifecycle node: configure + activate at start (bringup starts it
+                                     # with autostart:=false and drives ~/change_state)
     output_dir: sessions              # <output_dir>/session_<UTC timestamp>/
     session_prefix: session
     topics:                           # names or shell-style patterns, relative to the namespace

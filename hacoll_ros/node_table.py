@@ -7,9 +7,10 @@ Everything that names the nodes derives from :data:`NODES` or is checked against
 - ``setup.py``: the console-script entry points (:func:`console_scripts`; setup.py loads this
   file by path, so it imports nothing but the standard library);
 - ``hacoll_ros/nodes/bringup.py``: the nodes it may start (``KNOWN_NODES``) and their
-  parameter files; ``config/bringup.yaml``: the default ``nodes`` (= :data:`PIPELINE`,
-  checked);
-- ``launch/hacoll.launch.py``: the nodes it starts (:data:`PIPELINE`) and their parameter files;
+  parameter files, the lifecycle nodes it drives (``MANAGED_NODES`` = :data:`MANAGED`);
+  ``config/bringup.yaml``: the default ``nodes`` (= :data:`PIPELINE`, checked);
+- ``launch/hacoll.launch.py``: the nodes it starts (:data:`PIPELINE`), their parameter files,
+  and which are lifecycle nodes (:data:`MANAGED`);
 - ``hacoll demo``: the pipeline plus the recorder.
 
 A node's executable, its module (``hacoll_ros.nodes.<name>``, which has ``main()``) and its
@@ -29,6 +30,7 @@ class NodeEntry(NamedTuple):
     name: str           # executable = module hacoll_ros.nodes.<name> = default node name
     pipeline: bool      # started by default by bringup and the launch file
     what: str           # one line: what it does
+    managed: bool = False   # an rclpy lifecycle node (ros/lifecycle.ManagedNode)
 
     @property
     def module(self) -> str:
@@ -50,9 +52,9 @@ class NodeEntry(NamedTuple):
 NODES = (
     NodeEntry('skeleton_ingest', True, 'tracker skeletons -> canonical skeletons'),
     NodeEntry('occupancy_mapper', True, 'skeletons -> occupancy map H (eq. 1)'),
-    NodeEntry('costmap_publisher', True, 'H + obstacles -> cost map (eqs. 2-7)'),
-    NodeEntry('stomp_planner', True, 'cost map + goals -> JointTrajectory'),
-    NodeEntry('session_recorder', False, 'topics -> rosbag2 MCAP session'),
+    NodeEntry('costmap_publisher', True, 'H + obstacles -> cost map (eqs. 2-7)', managed=True),
+    NodeEntry('stomp_planner', True, 'cost map + goals -> JointTrajectory', managed=True),
+    NodeEntry('session_recorder', False, 'topics -> rosbag2 MCAP session', managed=True),
     NodeEntry('bag_player', False, 'rosbag2 bag -> topics, with the recorded timing'),
 )
 
@@ -60,6 +62,9 @@ NODES = (
 NODE_NAMES = tuple(n.name for n in NODES)
 #: The nodes bringup and the launch file start by default.
 PIPELINE = tuple(n.name for n in NODES if n.pipeline)
+#: The lifecycle nodes: bringup and the launch file start them with ``autostart`` false and
+#: drive them through configure and activate.
+MANAGED = tuple(n.name for n in NODES if n.managed)
 #: Console scripts that are not nodes: the process supervisor and the offline CLI.
 OTHER_SCRIPTS = (
     f'bringup = {PACKAGE}.nodes.bringup:main',

@@ -54,8 +54,22 @@ Publishes
     ``~/stats`` (``std_msgs/String`` JSON, LATCHED_QOS): counters (``goals.failed_by``: failed
     goals per failure code).
     ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
-    status (OK / WARN / ERROR with the reasons, these counters as key-values); the level rules
-    are :data:`hacoll_ros.ros.diagnostics.STOMP_PLANNER_RULES`.
+    status (OK / WARN / ERROR with the reasons, these counters as key-values plus ``mode``,
+    ``costmap_topic`` and ``lifecycle_state``; the OK message names the state when the node is
+    not active); the level rules are :data:`hacoll_ros.ros.diagnostics.STOMP_PLANNER_RULES`.
+    It is made at construction, so it reports in every lifecycle state.
+
+Lifecycle (``rclpy.lifecycle``, :class:`hacoll_ros.ros.lifecycle.ManagedNode`): configure
+loads the scene and the robot model and creates the topics and services (before it, no
+``~/plan`` exists); activate accepts goals (and enables ``~/trajectory``, ``~/ee_path``,
+``~/feedback`` and the controller topic, lifecycle publishers); deactivate cancels the running
+and any queued goal (final status ``canceled``, reason ``stomp_planner deactivated
+(lifecycle)``) and waits for its status; while not active a goal is accepted, then fails with
+failure ``inactive``; cleanup destroys the topics and services. With ``autostart`` (default
+true) the node configures and activates itself at start (a bad scene file: exit 1); with
+``autostart:=false`` it waits in ``unconfigured`` for ``~/change_state`` (``bringup``).
+The goal bookkeeping (ids, queue, preemption, cancel, one final status per goal) is
+:class:`hacoll_ros.core.goal_manager.GoalManager`; this node only translates.
 
 Every JointTrajectory passes :func:`hacoll_ros.ros.trajectory_conversions.check_jtc_trajectory`
 before it is published, with the model's limits (positions and velocities from the URDF,
@@ -68,7 +82,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 import json
 import math
 import signal
@@ -84,19 +98,22 @@ import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.duration import Duration
 from rclpy.executors import MultiThreadedExecutor
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from hacoll_ros.core.errors import ConfigError, HacollError
+from hacoll_ros.core.goal_manager import ACCEPTED, CANCELED, FAILED, Goal, GoalManager, \
+    SUCCEEDED
 from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.conversions import GridMismatchError, MessageError
 from hacoll_ros.ros.costmap_msg import decode_costmap, grid_description, is_grid_cloud
 from hacoll_ros.ros.diagnostics import NodeDiagnostics, STOMP_PLANNER_RULES
+from hacoll_ros.ros.lifecycle import ManagedNode, SUCCESS
 from hacoll_ros.ros.names import (COSTMAP_GRID, deprecated_topic_description,
                                   deprecated_topic_parameter, JOINT_STATES, ROBOT_DESCRIPTION,
                                   UR_CONTROLLER)
@@ -112,8 +129,11 @@ NODE_NAME = 'stomp_planner'
 MODES = ('occ', 'occ_sdf', 'rrt')
 BUILTIN_MODELS = ('ur5e', 'ur3', 'ur5', 'ur10')
 UR_TOPIC = UR_CONTROLLER
-
-ACCEPTED, SUCCEEDED, FAILED, CANCELED = 'accepted', 'succeeded', 'failed', 'canceled'
+#: Reason of a goal refused while the node is not active (failure ``inactive``).
+INACTIVE_REASON = ('stomp_planner is not active (lifecycle): goals are accepted only after '
+                   'configure and activate through ~/change_state')
+#: Reason of the goals canceled by the deactivate transition.
+DEACTIVATED_REASON = 'stomp_planner deactivated (lifecycle)'
 
 
 def _integer(lo: int):
@@ -202,24 +222,16 @@ def planner_options(base: PlannerOptions, values: Mapping[str, Any]) -> PlannerO
 
 
 @dataclass(eq=False)
-class Goal:
-    """One planning request as the worker sees it."""
+class PlanGoal(Goal):
+    """One planning request: the goal, its optional start, the planned path for ~/plan."""
 
-    goal_id: int
-    source: str                                 # goal_joints | goal_pose | plan
-    stamp: tuple[int, int] = (0, 0)             # the request's header.stamp (sec, nanosec)
-    frame: str = ''                             # the request's header.frame_id
     goal_q: np.ndarray | None = None            # (dof,) rad, the model's joints
     goal_pose: np.ndarray | None = None         # (4, 4) in the workspace frame
     start_pose: np.ndarray | None = None        # (4, 4); None = the current joint state
-    cancel: threading.Event = field(default_factory=threading.Event)
-    done: threading.Event = field(default_factory=threading.Event)
-    cancel_reason: str = 'canceled'
-    state: str = ACCEPTED
     path: Path | None = None
 
 
-class StompPlannerNode(Node):
+class StompPlannerNode(ManagedNode):
     """Plan arm trajectories in the human cost map; publish them JTC-valid."""
 
     def __init__(self) -> None:
@@ -227,20 +239,9 @@ class StompPlannerNode(Node):
         self._lock = threading.RLock()
         self._base_options = PlannerOptions()
         self._options: PlannerOptions | None = None
-        self.params = ParameterTable(self, STATIC_PARAMS, cross_check=self._cross_check,
-                                     on_change=self._on_change)
-        self._scene = Scene.load(self.params['scene_file'] or None)
-        if self.params['planner_config']:
-            self._base_options = PlannerOptions.load(self.params['planner_config'])
-        self.params.declare(DYNAMIC_PARAMS + (ParamSpec(
-            'tf_prefix', self._scene.robot_tf_prefix,
-            "prefix of the joint names (as the driver's tf_prefix); default from the scene",
-            read_only=True),))
-        self._options = planner_options(self._base_options, self.params.values)
-        self._tf_prefix = self.params['tf_prefix']
-        self._frame = self._scene.frame
-        self._base_pose = pose_matrix(self._scene.robot_base_xyz, self._scene.robot_base_rpy)
-
+        self.params = ParameterTable(self, STATIC_PARAMS + DYNAMIC_PARAMS,
+                                     cross_check=self._cross_check, on_change=self._on_change)
+        self._scene: Scene | None = None
         self._robot: RobotModel | None = None
         self._planner: Planner | None = None
         self._joint_names: tuple[str, ...] | None = None
@@ -254,39 +255,66 @@ class StompPlannerNode(Node):
                          'used': 0, 'replaced_unused': 0, 'last_reason': '',
                          'last_decode_ms': 0.0, 'shape': None, 'format': None,
                          'map_mode': None, 'layers': None},
-            'goals': {'received': 0, 'rejected': 0, SUCCEEDED: 0, FAILED: 0, CANCELED: 0,
-                      'failed_by': {}},
             'robot_descriptions': {'received': 0, 'rejected': 0, 'last_reason': ''},
             'robot': None,
         }
         self._stats_dirty = True
+        self._status_pub = None
+        self._goals = GoalManager(self._on_goal_status, active=False,
+                                  inactive_reason=INACTIVE_REASON)
+        self._goals.start(self._run, name='stomp_planner_worker')
+        self._resolved: dict[str, str] = {}
+        # Made before start(): not released on cleanup, reports in every lifecycle state.
+        self._diagnostics = NodeDiagnostics(
+            self, self.params, 'planner', self.lifecycle_counters(self._diagnostic_counters),
+            STOMP_PLANNER_RULES, callback_group=MutuallyExclusiveCallbackGroup(),
+            ok_message=self.lifecycle_message(
+                lambda c: f'ready ({c["mode"]}): {c["goals"][SUCCEEDED]} goals '
+                          f'succeeded, {c["goals"][FAILED]} failed'))
+        self.start()
 
-        self._next_id = 1
-        self._current: Goal | None = None
-        self._pending: Goal | None = None
-        self._wake = threading.Condition(self._lock)
-        self._stopping = False
+    # -- lifecycle -----------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Load the scene and the robot model; create the topics and services."""
+        return self.transition('configure', self._configure, undo=self._release)
+
+    def _configure(self) -> None:
+        self.mark_entities()
+        self._scene = Scene.load(self.params['scene_file'] or None)
+        if self.params['planner_config']:
+            self._base_options = PlannerOptions.load(self.params['planner_config'])
+        if 'tf_prefix' not in self.params:  # declared once (the default comes from the scene)
+            self.params.declare((ParamSpec(
+                'tf_prefix', self._scene.robot_tf_prefix,
+                "prefix of the joint names (as the driver's tf_prefix); default from the "
+                'scene', read_only=True),))
+        self._options = planner_options(self._base_options, self.params.values)
+        self._tf_prefix = self.params['tf_prefix']
+        self._frame = self._scene.frame
+        self._base_pose = pose_matrix(self._scene.robot_base_xyz, self._scene.robot_base_rpy)
 
         spec = self.params['robot_model'] or self._scene.robot_model
         if spec != 'topic':
             self._set_robot(self._build_robot(spec))
+        self._spec = spec
 
         sensors = MutuallyExclusiveCallbackGroup()
         maps = MutuallyExclusiveCallbackGroup()
         goals = MutuallyExclusiveCallbackGroup()
         blocking = ReentrantCallbackGroup()
         self._status_pub = self.create_publisher(String, '~/status', GOAL_QOS)
-        self._feedback_pub = self.create_publisher(String, '~/feedback', COMMAND_QOS)
-        self._traj_pub = self.create_publisher(JointTrajectory, '~/trajectory', LATCHED_QOS)
+        self._feedback_pub = self.create_lifecycle_publisher(String, '~/feedback', COMMAND_QOS)
+        self._traj_pub = self.create_lifecycle_publisher(JointTrajectory, '~/trajectory',
+                                                         LATCHED_QOS)
         self._topics = {param: deprecated_topic_parameter(self, self.params, param, name)
                         for param, name in (('robot_description_topic', ROBOT_DESCRIPTION),
                                             ('costmap_topic', COSTMAP_GRID),
                                             ('joint_states_topic', JOINT_STATES),
                                             ('controller_topic', UR_TOPIC))}
         self._resolved = {p: self.resolve_topic_name(t) for p, t in self._topics.items()}
-        self._controller_pub = self.create_publisher(
+        self._controller_pub = self.create_lifecycle_publisher(
             JointTrajectory, self._topics['controller_topic'], COMMAND_QOS)
-        self._path_pub = self.create_publisher(Path, '~/ee_path', LATCHED_QOS)
+        self._path_pub = self.create_lifecycle_publisher(Path, '~/ee_path', LATCHED_QOS)
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
         self.create_subscription(JointState, self._topics['joint_states_topic'],
                                  self._on_joint_state, SENSOR_QOS, callback_group=sensors)
@@ -303,20 +331,38 @@ class StompPlannerNode(Node):
         self.create_service(Trigger, '~/cancel', self._on_cancel, callback_group=goals)
         self.create_service(GetPlan, '~/plan', self._on_plan, callback_group=blocking)
         self.create_timer(0.5, self._publish_stats, callback_group=goals)
-        self._diagnostics = NodeDiagnostics(
-            self, self.params, 'planner', self._diagnostic_counters, STOMP_PLANNER_RULES,
-            callback_group=goals,
-            ok_message=lambda c: f'ready ({c["mode"]}): {c["goals"][SUCCEEDED]} goals '
-                                 f'succeeded, {c["goals"][FAILED]} failed')
-
-        self._worker = threading.Thread(target=self._work, name='stomp_planner_worker',
-                                        daemon=True)
-        self._worker.start()
         self._publish_stats()
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Accept goals (and enable the trajectory, path and feedback publishers)."""
+        result = super().on_activate(state)
+        self._goals.activate()
         self.get_logger().info(
-            f'planner ready: robot {spec!r} (tf_prefix {self._tf_prefix!r}), mode '
+            f'planner ready: robot {self._spec!r} (tf_prefix {self._tf_prefix!r}), mode '
             f'{self.params["mode"]}, frame {self._frame!r}, {len(self._scene.obstacles)} '
             f'obstacles, execute={self.params["execute"]} -> {self._controller_pub.topic_name}')
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Cancel the running and any queued goal (final status canceled); refuse new ones."""
+        ids = self._goals.deactivate(DEACTIVATED_REASON, wait=15.0,
+                                     refuse_reason=INACTIVE_REASON)
+        self.get_logger().info('deactivated' + (f': canceled goal(s) {ids}' if ids else ''))
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Destroy the topics and services; drop the scene, robot model and inputs."""
+        self._release()
+        return SUCCESS
+
+    def _release(self) -> None:
+        self.release_entities()
+        with self._lock:
+            self._status_pub = None
+            self._robot = self._planner = self._joint_names = None
+            self._costmap, self._costmap_used, self._joint_state = None, False, None
+            self._stats['robot'] = None     # /diagnostics: no robot model (WARN) until configured
+            self._stats_dirty = True
 
     # -- parameters ----------------------------------------------------------------------
     def _cross_check(self, values: Mapping[str, Any]) -> str | None:
@@ -429,31 +475,14 @@ class StompPlannerNode(Node):
         self._throttled_warning(reason + ' (the last good map is kept)')
 
     # -- goals ---------------------------------------------------------------------------
-    def _new_id(self) -> int:
-        with self._lock:
-            goal_id = self._next_id
-            self._next_id += 1
-            self._stats['goals']['received'] += 1
-            self._stats_dirty = True
-            return goal_id
+    def _new_goal(self, source: str, header) -> PlanGoal:
+        """Make a goal with a fresh id that echoes the request's header (stamp, frame)."""
+        return self._goals.new_goal(source, (header.stamp.sec, header.stamp.nanosec),
+                                    header.frame_id, goal_type=PlanGoal)
 
-    def _new_goal(self, source: str, header) -> Goal:
-        """Make a Goal with a fresh id that echoes the request's header (stamp, frame)."""
-        return Goal(self._new_id(), source, stamp=(int(header.stamp.sec),
-                                                   int(header.stamp.nanosec)),
-                    frame=str(header.frame_id))
-
-    def _reject(self, goal: Goal, reason: str) -> None:
+    def _reject(self, goal: PlanGoal, reason: str) -> None:
         """Fail an unusable goal at once; the running goal is not touched."""
-        with self._lock:
-            self._stats['goals']['rejected'] += 1
-            self._stats['goals'][FAILED] += 1
-            self._count_failure('invalid_input')
-            self._stats_dirty = True
-            goal.state = FAILED
-        self.get_logger().warning(f'goal {goal.goal_id} ({goal.source}) failed: {reason}')
-        self._publish_status(goal, FAILED, reason, failure='invalid_input')
-        goal.done.set()
+        self._goals.reject(goal, reason)
 
     def _on_goal_joints(self, msg: JointState) -> None:
         goal = self._new_goal('goal_joints', msg.header)
@@ -514,8 +543,7 @@ class StompPlannerNode(Node):
         self._submit(goal)
         wait = float(self.params['planning_timeout']) + 10.0
         if not goal.done.wait(wait):
-            goal.cancel_reason = 'the ~/plan call waited too long'
-            goal.cancel.set()
+            goal.request_cancel('the ~/plan call waited too long')
             goal.done.wait(10.0)
         if goal.state == SUCCEEDED and goal.path is not None:
             response.plan = goal.path
@@ -523,54 +551,17 @@ class StompPlannerNode(Node):
 
     def _on_cancel(self, _request: Trigger.Request, response: Trigger.Response
                    ) -> Trigger.Response:
-        with self._lock:
-            goals = [g for g in (self._current, self._pending)
-                     if g is not None and not g.done.is_set()]
-            for g in goals:
-                g.cancel_reason = 'canceled through ~/cancel'
-                g.cancel.set()
-        response.success = bool(goals)
-        response.message = (f'canceling goal(s) {[g.goal_id for g in goals]}' if goals
-                            else 'no goal is running')
+        ids = self._goals.cancel('canceled through ~/cancel')
+        response.success = bool(ids)
+        response.message = f'canceling goal(s) {ids}' if ids else 'no goal is running'
         return response
 
-    def _submit(self, goal: Goal) -> None:
+    def _submit(self, goal: PlanGoal) -> None:
         """Queue ``goal``, preempting the running and any pending goal."""
-        self._publish_status(goal, ACCEPTED, '')
-        with self._lock:
-            for old in (self._current, self._pending):
-                if old is not None and not old.cancel.is_set():
-                    old.cancel_reason = f'preempted by goal {goal.goal_id}'
-                    old.cancel.set()
-            dropped = self._pending
-            self._pending = goal
-            self._wake.notify_all()
-        if dropped is not None:
-            self._finish(dropped, CANCELED, dropped.cancel_reason)
+        self._goals.submit(goal)
 
     # -- worker --------------------------------------------------------------------------
-    def _work(self) -> None:
-        while True:
-            with self._lock:
-                while self._pending is None and not self._stopping:
-                    self._wake.wait()
-                if self._stopping:
-                    return
-                goal, self._pending = self._pending, None
-                self._current = goal
-            try:
-                self._run(goal)
-            except Exception as exc:  # noqa: BLE001 - a bug must fail the goal, not the node
-                self.get_logger().error(f'goal {goal.goal_id}: planner error: {exc!r}')
-                self._finish(goal, FAILED, f'internal planner error: {exc!r}',
-                             failure='internal')
-            finally:
-                with self._lock:
-                    self._current = None
-                if not goal.done.is_set():
-                    self._finish(goal, FAILED, 'ended without a result', failure='internal')
-
-    def _run(self, goal: Goal) -> None:
+    def _run(self, goal: PlanGoal) -> None:
         with self._lock:
             planner, robot, costmap = self._planner, self._robot, self._costmap
             joint_state, options = self._joint_state, self._options
@@ -659,7 +650,7 @@ class StompPlannerNode(Node):
             return
         self._publish_result(goal, result, robot, values, from_current=goal.start_pose is None)
 
-    def _publish_result(self, goal: Goal, result: PlanResult, robot: RobotModel,
+    def _publish_result(self, goal: PlanGoal, result: PlanResult, robot: RobotModel,
                         values: Mapping[str, Any], from_current: bool) -> None:
         now = self.get_clock().now().nanoseconds
         stamped = bool(values['stamp_trajectories'])
@@ -688,31 +679,24 @@ class StompPlannerNode(Node):
         goal.path = path
         self._finish(goal, SUCCEEDED, note, result, executed=executed)
 
-    def _finish(self, goal: Goal, state: str, reason: str, result: PlanResult | None = None,
-                failure: str = '', executed: bool = False) -> None:
-        with self._lock:
-            if goal.done.is_set():
-                return
-            goal.state = state
-            self._stats['goals'][state] += 1
-            if state == FAILED:
-                self._count_failure(failure or (result.failure if result is not None else '')
-                                    or 'unknown')
-            self._stats_dirty = True
-        if state == FAILED:
-            self.get_logger().warning(f'goal {goal.goal_id} ({goal.source}) failed: {reason}')
-        else:
-            self.get_logger().info(f'goal {goal.goal_id} ({goal.source}) {state}'
-                                   + (f': {reason}' if reason else ''))
-        self._publish_status(goal, state, reason, result,
-                             failure or (result.failure if result is not None else ''),
-                             executed)
-        goal.done.set()
+    def _finish(self, goal: PlanGoal, state: str, reason: str,
+                result: PlanResult | None = None, failure: str = '',
+                executed: bool = False) -> None:
+        self._goals.finish(goal, state, reason,
+                           failure=failure or (result.failure if result is not None else ''),
+                           result=result, executed=executed)
 
     # -- output --------------------------------------------------------------------------
-    def _publish_status(self, goal: Goal, state: str, reason: str,
+    def _on_goal_status(self, goal: Goal, state: str, reason: str,
                         result: PlanResult | None = None, failure: str = '',
                         executed: bool = False) -> None:
+        """Log and publish a status the goal manager reports (accepted or final)."""
+        self._stats_dirty = True
+        if state == FAILED:
+            self.get_logger().warning(f'goal {goal.goal_id} ({goal.source}) failed: {reason}')
+        elif state != ACCEPTED:
+            self.get_logger().info(f'goal {goal.goal_id} ({goal.source}) {state}'
+                                   + (f': {reason}' if reason else ''))
         body = {'goal_id': goal.goal_id, 'source': goal.source, 'state': state,
                 'reason': reason, 'failure': failure if state == FAILED else '',
                 'goal_stamp': {'sec': goal.stamp[0], 'nanosec': goal.stamp[1]},
@@ -726,17 +710,20 @@ class StompPlannerNode(Node):
         except Exception as exc:  # noqa: BLE001 - shutting down: the context is gone
             self.get_logger().debug(f'status not published: {exc}')
 
-    def _count_failure(self, code: str) -> None:
-        """Count a failed goal by failure code in ``goals.failed_by`` (caller holds the lock)."""
-        by = self._stats['goals']['failed_by']
-        by[code] = by.get(code, 0) + 1
-
     def _diagnostic_counters(self) -> dict:
-        """Counters of the /diagnostics status: ``~/stats`` plus mode and cost map topic."""
+        """
+        Counters of the /diagnostics status: ``~/stats`` plus mode and cost map topic.
+
+        Works in every lifecycle state: before configure (and after cleanup) the cost map
+        topic is the one configure would subscribe to.
+        """
         with self._lock:
             counters = copy.deepcopy(self._stats)
+        counters['goals'] = self._goals.counts()
         counters['mode'] = self.params['mode']
-        counters['costmap_topic'] = self._resolved['costmap_topic']
+        counters['costmap_topic'] = (self._resolved.get('costmap_topic')
+                                     or self.resolve_topic_name(self.params['costmap_topic']
+                                                                or COSTMAP_GRID))
         return counters
 
     def _publish_stats(self) -> None:
@@ -744,23 +731,13 @@ class StompPlannerNode(Node):
             return
         self._stats_dirty = False
         with self._lock:
-            text = json.dumps(self._stats, sort_keys=True)
+            text = json.dumps({**self._stats, 'goals': self._goals.counts()}, sort_keys=True)
         self._stats_pub.publish(String(data=text))
 
     def stop(self, reason: str = 'node shutting down') -> None:
         """Cancel any goal (final status ``canceled``) and stop the worker thread."""
-        with self._lock:
-            self._stopping = True
-            for g in (self._current, self._pending):
-                if g is not None and not g.cancel.is_set():
-                    g.cancel_reason = reason
-                    g.cancel.set()
-            self._wake.notify_all()
-        self._worker.join(timeout=10.0)
-        with self._lock:
-            pending, self._pending = self._pending, None
-        if pending is not None:
-            self._finish(pending, CANCELED, pending.cancel_reason)
+        if not self._goals.shutdown(reason, timeout=10.0):
+            self.get_logger().warning('the running goal did not stop within 10 s')
 
     def on_signal(self, signum: int) -> None:
         """
@@ -776,7 +753,8 @@ class StompPlannerNode(Node):
             name = f'signal {signum}'
         self.get_logger().info(f'{name}: canceling the running goal and shutting down')
         self.stop(f'node shutting down ({name})')
-        if not self._status_pub.wait_for_all_acked(Duration(seconds=3.0)):
+        status_pub = self._status_pub
+        if status_pub is not None and not status_pub.wait_for_all_acked(Duration(seconds=3.0)):
             self.get_logger().warning('not every subscriber acknowledged the final status')
 
 

@@ -1,9 +1,9 @@
 """hacoll_ros/node_table.py is the one list of nodes: setup.py, bringup, launch and demo agree.
 
 The launch file cannot run here (no ``launch`` package in a wheel-only install): it is parsed,
-and its ``generate_launch_description`` is run against small recording stand-ins for the four
-launch classes it uses, so what it would start (executables, names, parameter files) is
-checked against the table.
+and its ``generate_launch_description`` is run against small recording stand-ins for the launch
+classes it uses, so what it would start (executables, names, parameter files, which nodes are
+lifecycle nodes and how they are driven) is checked against the table.
 """
 
 import ast
@@ -13,10 +13,12 @@ import subprocess
 import sys
 import types
 
+from lifecycle_msgs.msg import Transition
 import pytest
 import yaml
 
-from hacoll_ros.node_table import console_scripts, node, NODE_NAMES, NODES, PIPELINE
+from hacoll_ros.node_table import console_scripts, MANAGED, node, NODE_NAMES, NODES, PIPELINE
+from hacoll_ros.ros.lifecycle import ManagedNode
 from support.ros import REPO
 
 
@@ -102,17 +104,46 @@ def test_launch_file_starts_the_pipeline_of_the_table(monkeypatch):
     class Node(_Recorded):
         pass
 
+    class LifecycleNode(Node):
+        pass
+
+    class EmitEvent(_Recorded):
+        pass
+
+    class RegisterEventHandler(_Recorded):
+        pass
+
+    class OnStateTransition(_Recorded):
+        pass
+
+    class ChangeState(_Recorded):
+        pass
+
+    def matches_action(action):
+        return ('matches', action)
+
     fake = {'launch': types.ModuleType('launch'),
             'launch.actions': types.ModuleType('launch.actions'),
+            'launch.events': types.ModuleType('launch.events'),
             'launch.substitutions': types.ModuleType('launch.substitutions'),
             'launch_ros': types.ModuleType('launch_ros'),
-            'launch_ros.actions': types.ModuleType('launch_ros.actions')}
+            'launch_ros.actions': types.ModuleType('launch_ros.actions'),
+            'launch_ros.event_handlers': types.ModuleType('launch_ros.event_handlers'),
+            'launch_ros.events': types.ModuleType('launch_ros.events'),
+            'launch_ros.events.lifecycle': types.ModuleType('launch_ros.events.lifecycle')}
     fake['launch'].LaunchDescription = type('LaunchDescription', (_Recorded,), {})
     fake['launch.actions'].DeclareLaunchArgument = type('DeclareLaunchArgument',
                                                         (_Recorded,), {})
+    fake['launch.actions'].EmitEvent = EmitEvent
+    fake['launch.actions'].LogInfo = type('LogInfo', (_Recorded,), {})
+    fake['launch.actions'].RegisterEventHandler = RegisterEventHandler
+    fake['launch.events'].matches_action = matches_action
     fake['launch.substitutions'].LaunchConfiguration = type('LaunchConfiguration',
                                                             (_Recorded,), {})
     fake['launch_ros.actions'].Node = Node
+    fake['launch_ros.actions'].LifecycleNode = LifecycleNode
+    fake['launch_ros.event_handlers'].OnStateTransition = OnStateTransition
+    fake['launch_ros.events.lifecycle'].ChangeState = ChangeState
     for name, module in fake.items():
         monkeypatch.setitem(sys.modules, name, module)
     import ament_index_python.packages as index
@@ -127,3 +158,37 @@ def test_launch_file_starts_the_pipeline_of_the_table(monkeypatch):
         assert params_file == str(REPO / 'config' / f'{n.kwargs["executable"]}.yaml')
         assert (REPO / 'config' / f'{n.kwargs["executable"]}.yaml').is_file()
     assert all(n in description.args[0] for n in nodes)
+    # the lifecycle nodes of the table (and only they) are LifecycleNode actions started with
+    # autostart false, configured at start and activated on reaching inactive
+    managed = [n for n in nodes if isinstance(n, LifecycleNode)]
+    assert [n.kwargs['executable'] for n in managed] == [p for p in PIPELINE if p in MANAGED]
+    assert managed, 'no lifecycle node in the pipeline'
+    for n in managed:
+        assert {'autostart': False} in n.kwargs['parameters']
+        changes = [c.kwargs['transition_id'] for c in _Recorded.made
+                   if isinstance(c, ChangeState)
+                   and c.kwargs['lifecycle_node_matcher'] == ('matches', n)]
+        assert sorted(changes) == sorted([Transition.TRANSITION_CONFIGURE,
+                                          Transition.TRANSITION_ACTIVATE]), changes
+        handlers = [h for h in _Recorded.made if isinstance(h, OnStateTransition)
+                    and h.kwargs['target_lifecycle_node'] is n]
+        assert {(h.kwargs['start_state'], h.kwargs['goal_state']) for h in handlers} == {
+            ('configuring', 'inactive'), ('configuring', 'unconfigured')}
+    for n in nodes:
+        if not isinstance(n, LifecycleNode):
+            assert not any('autostart' in p for p in n.kwargs['parameters']
+                           if isinstance(p, dict))
+
+
+def test_bringup_drives_the_lifecycle_nodes_of_the_table():
+    from hacoll_ros.nodes import bringup
+    assert bringup.MANAGED_NODES == MANAGED
+    assert set(MANAGED) <= set(NODE_NAMES)
+    config = bringup.BringupConfig.load(None)
+    for name in NODE_NAMES:
+        cmd = bringup.node_command(name, config)
+        assert ('autostart:=false' in cmd) == (name in MANAGED), (name, cmd)
+        mod = importlib.import_module(node(name).module)
+        node_class = next(v for v in vars(mod).values() if isinstance(v, type)
+                          and v.__module__ == mod.__name__ and hasattr(v, 'get_name'))
+        assert issubclass(node_class, ManagedNode) == (name in MANAGED), name

@@ -11,7 +11,8 @@ for mcap, mcap-ros2-support, rosbags, edt, lz4, zstandard or toppra (neither pla
 ``-pip``; toppra as reported by the change that added it);
 ``jazzy/distribution.yaml`` releases pinocchio, ompl, ament_index_python (ament_index) and the
 diagnostics stack, and no example-robot-data. The ROS message and client packages are the core
-packages of Jazzy (rclpy, rcl_interfaces, common_interfaces, launch, launch_ros).
+packages of Jazzy (rclpy, rcl_interfaces, lifecycle_msgs, common_interfaces, launch,
+launch_ros).
 """
 
 import ast
@@ -34,6 +35,7 @@ ROSDEP_KEYS = {
     'trajectory_msgs': 'trajectory_msgs',
     'visualization_msgs': 'visualization_msgs',
     'diagnostic_msgs': 'diagnostic_msgs',
+    'lifecycle_msgs': 'lifecycle_msgs',
     'launch': 'launch',
     'launch_ros': 'launch_ros',
     'numpy': 'python3-numpy',
