@@ -626,18 +626,25 @@ def test_signal_during_planning_cancels_the_goal(setup, ros_node, tmp_path, sig)
                       '-p', 'max_iterations:=1000000', '-p', 'min_iterations:=1000000',
                       '-p', 'planning_timeout:=600.0', '-p', 'joint_state_max_age:=5.0',
                       log_path=log)
-    status, feedback = [], []
+    status, feedback, stats = [], [], {}
     subs = [ros_node.create_subscription(String, f'/{name}/status',
                                          lambda m: status.append(json.loads(m.data)), GOAL_QOS),
             ros_node.create_subscription(String, f'/{name}/feedback',
                                          lambda m: feedback.append(json.loads(m.data)),
-                                         COMMAND_QOS)]
+                                         COMMAND_QOS),
+            ros_node.create_subscription(String, f'/{name}/stats',
+                                         lambda m: stats.update(json.loads(m.data)),
+                                         LATCHED_QOS)]
     goal_pub = ros_node.create_publisher(JointState, f'/{name}/goal_joints', GOAL_QOS)
     try:
         assert spin_until(ros_node, lambda: goal_pub.get_subscription_count() > 0
                           and ros_node.count_publishers(f'/{name}/status') > 0, 40.0), \
             log.read_text()
         probe.set_state(START)                      # the probe's timer keeps publishing
+        # the test's own map (latched): it must not depend on what earlier tests published
+        probe.map_pub.publish(costmap_to_grid_cloud(_costmap(setup['scene'])))
+        assert spin_until(ros_node, lambda: stats.get('costmaps', {}).get('accepted', 0) > 0,
+                          30.0), (stats, log.read_text())
         goal_pub.publish(JointState(name=list(robot.joint_names),
                                     position=[float(v) for v in GOAL]))
         assert spin_until(ros_node, lambda: len(feedback) >= 3, 60.0), \
