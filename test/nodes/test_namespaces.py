@@ -79,8 +79,25 @@ def cells(tmp_path_factory, ros_node):
         assert stop_process(proc) == 0, dump()
 
 
+def _endpoints(node, topic):
+    return (node.get_publishers_info_by_topic(topic)
+            + node.get_subscriptions_info_by_topic(topic))
+
+
+def _known(node):
+    """True once every endpoint of the cells' topics has its node's name (graph discovered).
+
+    DDS can show an endpoint before the participant's node names arrive; such an endpoint is
+    reported as ``_NODE_NAMESPACE_UNKNOWN_`` / ``_NODE_NAME_UNKNOWN_`` for a moment.
+    """
+    names = [f'/{ns}/{topic}' for ns in ('',) + CELLS for topic in TOPICS]
+    return all(not i.node_name.startswith('_NODE_NAME_UNKNOWN')
+               for name in names for i in _endpoints(node, name.replace('//', '/')))
+
+
 def test_each_cell_has_its_own_topics_and_nothing_at_the_root(cells, ros_node):
     probes, dump, _ = cells
+    assert spin_until(ros_node, lambda: _known(ros_node), 20.0)
     names = {name for name, _ in ros_node.get_topic_names_and_types()}
     for ns in CELLS:
         for topic in TOPICS:
@@ -90,14 +107,12 @@ def test_each_cell_has_its_own_topics_and_nothing_at_the_root(cells, ros_node):
     # No cell node has an endpoint on the root names (other runs may use the root namespace).
     cell_namespaces = {f'/{ns}' for ns in CELLS}
     for topic in TOPICS:
-        infos = (ros_node.get_publishers_info_by_topic(f'/{topic}')
-                 + ros_node.get_subscriptions_info_by_topic(f'/{topic}'))
+        infos = _endpoints(ros_node, f'/{topic}')
         assert not [i for i in infos if i.node_namespace in cell_namespaces], topic
     # Every endpoint of a cell's pipeline topics is a node of that cell (or this test).
     for ns in CELLS:
         for topic in TOPICS:
-            infos = (ros_node.get_publishers_info_by_topic(f'/{ns}/{topic}')
-                     + ros_node.get_subscriptions_info_by_topic(f'/{ns}/{topic}'))
+            infos = _endpoints(ros_node, f'/{ns}/{topic}')
             assert infos, topic
             for info in infos:
                 assert info.node_namespace == f'/{ns}' or info.node_name == 'test_namespaces', \
