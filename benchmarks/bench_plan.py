@@ -78,6 +78,15 @@ def reference_state_cost(planner: Planner, cost_map):
                       VelocityCost(o.max_joint_step, o.velocity_weight)])
 
 
+def task_arguments(doc: str, seeds: int, seeds_help: str) -> argparse.Namespace:
+    """Parse the flags of a planning benchmark: ``--map``, ``--seeds`` and ``--config``."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument('--map', default=None, help='MAP.npz (default: synthetic counts)')
+    parser.add_argument('--seeds', type=int, default=seeds, help=seeds_help)
+    parser.add_argument('--config', default=str(default_config_dir() / 'planner.yaml'))
+    return parser.parse_args()
+
+
 def load_task(map_path: str | None, config: str):
     """Return the scene, counts H and their source label, cost layers, options and planner."""
     scene = Scene.load()
@@ -118,11 +127,7 @@ def compare_samples(scene, H, layers, options, seeds: int) -> None:
 
 def main() -> None:
     """Run the benchmark and print the table."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--map', default=None, help='MAP.npz (default: synthetic counts)')
-    parser.add_argument('--seeds', type=int, default=15, help='plans per method')
-    parser.add_argument('--config', default=str(default_config_dir() / 'planner.yaml'))
-    args = parser.parse_args()
+    args = task_arguments(__doc__, 15, 'plans per method')
 
     scene, H, source, layers, options, planner = load_task(args.map, args.config)
     task = scene.tasks['a_to_b']

@@ -22,7 +22,6 @@ Run: ``python benchmarks/bench_timing.py [--map MAP.npz] [--seeds 5]``.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import sys
@@ -30,12 +29,11 @@ import time
 
 import numpy as np
 
-from hacoll_ros.core.scene import default_config_dir
 from hacoll_ros.core.timing import ToppraProblem, time_parameterize
 from hacoll_ros.ros.trajectory_conversions import check_jtc_trajectory, joint_trajectory_msg
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_plan import load_task  # noqa: E402 - sibling benchmark script
+from bench_plan import load_task, task_arguments  # noqa: E402 - sibling benchmark script
 
 
 def _timed(fn):
@@ -46,11 +44,7 @@ def _timed(fn):
 
 def main() -> None:
     """Run the benchmark and print the table."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--map', default=None, help='MAP.npz (default: synthetic counts)')
-    parser.add_argument('--seeds', type=int, default=5, help='plans per task and method')
-    parser.add_argument('--config', default=str(default_config_dir() / 'planner.yaml'))
-    args = parser.parse_args()
+    args = task_arguments(__doc__, 5, 'plans per task and method')
 
     scene, H, source, layers, options, planner = load_task(args.map, args.config)
     robot = planner.robot
