@@ -81,21 +81,36 @@ def ros_node_fixture(node_name: str, scope: str = 'module', fixture_name: str = 
 
 
 def call_service(node, srv_type, name: str, request, timeout: float = 10.0,
-                 wait_timeout: float | None = None):
+                 wait_timeout: float | None = None, resend_period: float | None = None):
     """Call service ``name`` from ``node`` and return the response.
 
     Asserts that the service appears within ``wait_timeout`` s (default: ``timeout``) and that
     the response arrives within ``timeout`` s of spinning ``node``. The client is destroyed.
+
+    ``resend_period`` (s), for idempotent requests only: send the request again when no answer
+    came within that time. DDS may report a service available once the request writer matched
+    but before the server's response writer matched the client's reader; the answer to a
+    request sent in that window is lost (seen on a loaded 2-core CI run).
     """
+    import time
     import rclpy
     cli = node.create_client(srv_type, name)
     try:
         assert cli.wait_for_service(timeout_sec=timeout if wait_timeout is None
                                     else wait_timeout), f'{name} not available'
-        future = cli.call_async(request)
-        rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
-        assert future.done(), f'{name} did not answer'
-        return future.result()
+        deadline = time.monotonic() + timeout
+        futures = []
+        while True:
+            futures.append(cli.call_async(request))
+            left = deadline - time.monotonic()
+            step = left if resend_period is None else min(left, resend_period)
+            rclpy.spin_until_future_complete(node, futures[-1], timeout_sec=max(step, 0.0))
+            done = [f for f in futures if f.done()]
+            if done:
+                return done[0].result()
+            if time.monotonic() >= deadline:
+                break
+        raise AssertionError(f'{name} did not answer ({len(futures)} request(s) in {timeout} s)')
     finally:
         node.destroy_client(cli)
 
@@ -112,7 +127,7 @@ def set_parameters(node, target: str, values: dict, timeout: float = 10.0,
     req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
                                             for k, v in values.items()])
     return call_service(node, SetParameters, f'/{target}/set_parameters', req, timeout,
-                        wait_timeout).results
+                        wait_timeout, resend_period=2.0).results
 
 
 def get_parameter(node, target: str, name: str, timeout: float = 10.0,
@@ -121,5 +136,6 @@ def get_parameter(node, target: str, name: str, timeout: float = 10.0,
     from rcl_interfaces.srv import GetParameters
     from rclpy.parameter import parameter_value_to_python
     res = call_service(node, GetParameters, f'/{target}/get_parameters',
-                       GetParameters.Request(names=[name]), timeout, wait_timeout)
+                       GetParameters.Request(names=[name]), timeout, wait_timeout,
+                       resend_period=2.0)
     return parameter_value_to_python(res.values[0])
