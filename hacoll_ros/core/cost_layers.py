@@ -17,7 +17,9 @@ Cost layers from the occupancy map H: eqs. (2)-(7) of the paper.
   D being the grid's diagonal length (larger than any distance inside the grid).
 - sdfH (eq. 3): ``(atan(maxSH) - atan(sdf)) / (atan(maxSH) - atan(minSH))`` with maxSH and
   minSH the largest and smallest sdf of the map; when maxSH = minSH (a degenerate map) sdfH is
-  0 without occupied voxels and 1 when every voxel is occupied.
+  0 without occupied voxels and 1 when every voxel is occupied. The sdf enters the atan in
+  metres (default) or, with the ``units: voxels`` option of the ``distance`` and
+  ``penetration`` layers, in voxel edges (sdf / resolution): the paper does not state its unit.
 - pencost (eq. 4) = occH * sdfH; obstacle (eq. 5) = 1 where a voxel centre is inside a static
   obstacle; cost = occH + obstacle (eq. 6, mode ``occ``) or pencost + obstacle (eq. 7, mode
   ``occ_sdf``).
@@ -222,9 +224,26 @@ def signed_distance(occupied: np.ndarray, resolution: float, threads: int = 2,
     return dist
 
 
-def sdf_layer(sdf: np.ndarray, occupied_any: bool | None = None) -> np.ndarray:
+#: Units of the signed distance inside eq. (3)'s atan: metres (the default) or voxel edges.
+SDF_UNITS = ('m', 'voxels')
+
+
+def check_sdf_units(units: Any, where: str = 'sdf units') -> str:
+    """Return ``units`` when it is one of :data:`SDF_UNITS`, else raise ConfigError."""
+    if not isinstance(units, str) or units not in SDF_UNITS:
+        raise ConfigError(f'{where} must be one of {SDF_UNITS}, got {units!r}')
+    return units
+
+
+def sdf_layer(sdf: np.ndarray, occupied_any: bool | None = None, units: str = 'm',
+              resolution: float | None = None) -> np.ndarray:
     """
     Eq. (3): sdfH from the signed distance field, dimensionless in [0, 1].
+
+    Eq. (3) takes atan of the distance, so its shape depends on the unit: in metres (the
+    default) the bundled grid's distances (up to ~1.5 m) stay on the near-linear part of atan;
+    in voxels (``sdf / resolution``) they saturate a few voxels from the region. The
+    normalisation by atan(maxSH) - atan(minSH) keeps sdfH in [0, 1] in both.
 
     Parameters
     ----------
@@ -233,6 +252,10 @@ def sdf_layer(sdf: np.ndarray, occupied_any: bool | None = None) -> np.ndarray:
     occupied_any
         For a constant field (maxSH = minSH): whether the map has occupied voxels (then 1
         everywhere) or not (0). ``None`` infers it from the sign of the field.
+    units
+        ``m`` (metres, the default) or ``voxels`` (the distance divided by ``resolution``).
+    resolution
+        Voxel edge length, metres; required for ``units='voxels'``.
 
     Returns
     -------
@@ -241,6 +264,11 @@ def sdf_layer(sdf: np.ndarray, occupied_any: bool | None = None) -> np.ndarray:
 
     """
     s = np.asarray(sdf, dtype=float)
+    if check_sdf_units(units) == 'voxels':
+        res = float(resolution) if resolution is not None else math.nan
+        if not (math.isfinite(res) and res > 0):
+            raise ConfigError(f'sdf in voxels needs a resolution > 0 m, got {resolution!r}')
+        s = s / res
     if s.size == 0:
         return np.zeros(s.shape)
     if not np.all(np.isfinite(s)):
@@ -310,6 +338,9 @@ LAYER_ARRAYS = {'occupancy': 'occ', 'distance': 'sdfH', 'penetration': 'pencost'
                 'obstacles': 'obstacle'}
 
 _ARRAY_NAMES = ('occ', 'sdf', 'sdfH', 'pencost', 'obstacle', 'cost')
+
+#: The layers whose values depend on the sdf units of eq. (3) (their ``units`` option).
+_SDF_LAYERS = ('distance', 'penetration')
 
 
 @dataclass(frozen=True, eq=False)
@@ -400,8 +431,9 @@ class LayerContext:
     (eq. 3), :meth:`pencost` (eq. 4), :meth:`obstacle` (eq. 5).
     """
 
-    _DERIVED = {'H': ('occ', 'occupied', 'sdf', 'sdfH', 'pencost'), 'obstacles': ('obstacle',),
-                'keepout': ()}
+    _DERIVED = {'H': ('occ', 'occupied', 'sdf', 'sdfH', 'pencost', 'sdfH@voxels',
+                      'pencost@voxels'),
+                'obstacles': ('obstacle',), 'keepout': ()}
 
     def __init__(self, grid: VoxelGrid, options: CostLayerOptions | None = None) -> None:
         self.grid = grid
@@ -462,14 +494,17 @@ class LayerContext:
         return self._derived('sdf', lambda: signed_distance(
             self.occupied(), self.grid.resolution, threads=self.options.threads))
 
-    def sdf_h(self) -> np.ndarray:
-        """Eq. (3) sdfH."""
-        return self._derived('sdfH', lambda: sdf_layer(
-            self.sdf(), occupied_any=bool(self.occupied().any())))
+    def sdf_h(self, units: str = 'm') -> np.ndarray:
+        """Eq. (3) sdfH, the sdf in ``units`` (``m`` or ``voxels``) inside the atan."""
+        key = 'sdfH' if check_sdf_units(units) == 'm' else f'sdfH@{units}'
+        return self._derived(key, lambda: sdf_layer(
+            self.sdf(), occupied_any=bool(self.occupied().any()), units=units,
+            resolution=self.grid.resolution))
 
-    def pencost(self) -> np.ndarray:
-        """Eq. (4) pencost = occH * sdfH."""
-        return self._derived('pencost', lambda: pencost_layer(self.occ_h(), self.sdf_h()))
+    def pencost(self, units: str = 'm') -> np.ndarray:
+        """Eq. (4) pencost = occH * sdfH (sdfH with the sdf in ``units``)."""
+        key = 'pencost' if check_sdf_units(units) == 'm' else f'pencost@{units}'
+        return self._derived(key, lambda: pencost_layer(self.occ_h(), self.sdf_h(units)))
 
     def obstacle(self) -> np.ndarray:
         """Eq. (5) on the grid."""
@@ -502,6 +537,13 @@ class LayeredCostmap:
         self.options = options or CostLayerOptions()
         self.specs: tuple[LayerSpec, ...] = self.options.specs
         self.layers = make_layers(self.specs)
+        units = sorted({getattr(la, 'units', 'm') for la in self.layers
+                        if la.name in _SDF_LAYERS})
+        if len(units) > 1:
+            raise ConfigError('layers distance and penetration must use the same sdf units, '
+                              f'got {units}')
+        #: Units of the sdf in eq. (3) for sdfH and pencost (``m`` unless a layer says so).
+        self.sdf_units: str = units[0] if units else 'm'
         self.context = LayerContext(grid, self.options)
         self.context.set('obstacles', obstacles)
         self.context.set('keepout', keepout)
@@ -547,7 +589,8 @@ class LayeredCostmap:
         cost = self.cost if self.is_current() else self.update()
         ctx = self.context
         extra = {la.name: la.values for la in self.layers if la.array_name is None}
-        return CostLayers(ctx.occ_h(), ctx.sdf(), ctx.sdf_h(), ctx.pencost(), ctx.obstacle(),
+        u = self.sdf_units
+        return CostLayers(ctx.occ_h(), ctx.sdf(), ctx.sdf_h(u), ctx.pencost(u), ctx.obstacle(),
                           cost, self.grid, self.mode, self.label, extra)
 
 

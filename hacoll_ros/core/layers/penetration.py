@@ -2,20 +2,33 @@
 
 from __future__ import annotations
 
+from typing import Any, Mapping
+
 import numpy as np
 
 from hacoll_ros.core.layers import Layer, register
+from hacoll_ros.core.layers.distance import sdf_units_option
 
 
 @register
 class PenetrationLayer(Layer):
-    """Occupancy weighted by the depth inside the human region, dimensionless in [0, 1]."""
+    """
+    Occupancy weighted by the depth inside the human region, dimensionless in [0, 1].
+
+    Option ``units``: the unit of the sdf inside sdfH's atan, ``m`` (default) or ``voxels``
+    (see the ``distance`` layer).
+    """
 
     name = 'penetration'
     default_rule = 'add'
     inputs = ('H',)
+    options = ('units',)
     array_name = 'pencost'
+
+    def configure(self, options: Mapping[str, Any]) -> None:
+        """Read ``units`` (``m`` or ``voxels``)."""
+        self.units = sdf_units_option(self.name, options)
 
     def compute(self, ctx) -> np.ndarray:
         """Return pencost of the context's H."""
-        return ctx.pencost()
+        return ctx.pencost(self.units)
