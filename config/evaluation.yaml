@@ -5,7 +5,13 @@ evaluation:
   trials: 15                 # planner runs per method, seeds (seed, task, k) (the paper: 15)
   holdout: 5                 # the last 5 trials of each task are kept out of the map and replayed
   seed: 20190520
-  robot_task: a_to_b         # start and goal joints from config/scene.yaml
+  robot_task: a_to_b         # start and goal joints from config/scene.yaml: Table I, orderings
+  # Further robot tasks planned and replayed on the same maps, reported in their own section:
+  # a_to_c's straight line stays out of the human region (where avoidance costs nothing).
+  extra_robot_tasks: [a_to_c]
+  # Eq. (3) unit ablation: occ_sdf planned again with the sdf in voxels (layer option
+  # `units: voxels`, docs/cost_layers.md); the planner's default stays metres.
+  units_ablation: true
   methods: [rrt, occ, occ_sdf]
   profile: azure_kinect      # joint profile of the bags
   map_mode: points           # eq. (1): every body-model sample point counts
@@ -31,6 +37,10 @@ evaluation:
                              # blocks the human, the attempt fails
     time_step: 0.02          # sampling of the robot motion during the check
     chunk: 64                # time samples per vectorized block
+  # The success rate is a geometric proxy (open-loop humans, a clearance threshold): it is
+  # also reported at these clearances (m), from the same replay's per-attempt minimum
+  # distances (results.md table, fig_clearance_sweep.png); replay.clearance is always added.
+  clearance_sweep: [0.0, 0.02, 0.05, 0.10]
   # Planner options, identical for all three methods (never tuned per method). Empty: use
   # planner_config, or config/planner.yaml when it exists, or the planner's defaults.
   planner: {}

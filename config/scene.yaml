@@ -55,3 +55,10 @@ scene:
       start: [-0.65, -1.31, 2.28, -2.54, -1.5708, 0.0]
       goal: [2.05, -1.31, 2.28, -2.54, -1.5708, 0.0]
       goal_pose: [-0.317, 0.3209, 0.1499, 0.9714, 0.2373, 0.0001, 0.0004]   # tool0 at goal
+    a_to_c:                  # the same start A, the shoulder pan turning the other way
+      # (-0.65 -> -2.6 rad): tool0 sweeps the arc on the robot's side of the table, away from
+      # the person, to C = [-0.301, -0.336, 0.15]. Its straight joint line stays out of the
+      # human region of both bundled maps (zero penetration, zero volume intrusion; `hacoll
+      # evaluate` measures and reports it): the task where avoiding the human costs nothing.
+      start: [-0.65, -1.31, 2.28, -2.54, -1.5708, 0.0]
+      goal: [-2.6, -1.31, 2.28, -2.54, -1.5708, 0.0]

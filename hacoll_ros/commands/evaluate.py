@@ -12,8 +12,8 @@ from hacoll_ros.commands.flags import add_deprecated_config, add_scene_argument
 from hacoll_ros.core.errors import ConfigError
 
 HELP = ('reproduce the paper\'s experiment: maps from training trials, RRT / STOMP Occ / '
-        'STOMP Occ+SDF plans, metrics, held-out human replay; writes results.json, results.md '
-        'and PNG figures')
+        'STOMP Occ+SDF plans, metrics, held-out human replay, clearance sweep, further robot '
+        'tasks, eq. (3) unit ablation; writes results.json, results.md and PNG figures')
 
 _LOG = logging.getLogger(__name__)
 
@@ -70,7 +70,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``hacoll evaluate``."""
     from hacoll_ros.evaluation.experiment import EvaluationOptions, run_evaluation
-    from hacoll_ros.evaluation.report import check_orderings, write_json, write_markdown
+    from hacoll_ros.evaluation.report import (check_orderings, summary_lines, write_json,
+                                              write_markdown)
 
     opts = EvaluationOptions.load(args.eval_config)
     changes = {k: v for k, v in (('tasks', args.tasks), ('trials', args.trials),
@@ -113,6 +114,8 @@ def run(args: argparse.Namespace) -> int:
     for c in check_orderings(result):
         state = {True: 'holds', False: 'does NOT hold', None: 'not tested'}[c.holds]
         print(f'{c.task}: {c.name}: {state}')
+    for line in summary_lines(result):
+        print(line)
     print(f'wrote {mpath}, {jpath} and {len(figures)} figures '
           f'({result.timings["total"]:.1f} s)')
     return 0

@@ -32,6 +32,21 @@ For each bundled threading task (``short``, ``long``):
    method is the mean over held-out trials of each trial's unblocked share (its std is over
    held-out trials, as the paper's is over subjects).
 
+The success rate is a geometric proxy, not a measured task outcome: an attempt counts as
+blocked when a robot sample sphere comes within the clearance of a held-out body, and the human
+does not react to the robot. Every attempt stores its minimum distance, so the success at the
+other clearances of ``clearance_sweep`` follows from the same replay (no second pass).
+
+5. **More robot tasks** (``extra_robot_tasks``, the bundled ``a_to_c``): planned with the same
+   methods on the same maps and replayed against the same held-out trials; reported in their
+   own section (not in Table I or the orderings). For every robot task the straight joint line
+   start -> goal is measured in each map (:func:`straight_line_facts`: penetration, volume
+   intrusion, clearance to the human region, distance to the work centre), and every run its
+   end effector's largest distance from the line's path.
+6. **Eq. (3) unit ablation** (``units_ablation``): ``occ_sdf`` planned once more with the sdf in
+   voxels inside eq. (3) (the ``units: voxels`` option of the ``penetration`` layer), same
+   seeds, metrics in the same metres occ_sdf map, replayed like the others.
+
 Results are dataclasses (:class:`EvaluationResult`); the core never prints, progress goes
 through a callback.
 """
@@ -59,6 +74,8 @@ METHODS = ('rrt', 'occ', 'occ_sdf')
 METHOD_LABELS = {'rrt': 'Baseline (RRT)', 'occ': 'STOMP Occ', 'occ_sdf': 'STOMP Occ and SDF'}
 #: Bundled threading tasks.
 TASKS = ('short', 'long')
+#: Variant label of the eq. (3) unit ablation (occ_sdf with the sdf in voxels).
+VOXEL_VARIANT = 'sdf in voxels'
 
 
 def default_evaluation_config() -> Path:
@@ -112,6 +129,14 @@ class EvaluationOptions:
         (low, high) fractions of the trial duration, 0 <= low <= high < 1.
     replay
         Clearance (m) and sampling of the replay.
+    clearance_sweep
+        Clearances (m) at which the success is also reported, from the stored per-attempt
+        minimum distances (the configured ``replay.clearance`` is always among them).
+    extra_robot_tasks
+        Further robot tasks of the scene, planned and replayed on the same maps (reported apart
+        from Table I and the orderings); ``()`` = none.
+    units_ablation
+        Also plan ``occ_sdf`` with the sdf of eq. (3) in voxels instead of metres.
     planner
         Planner options, the same for every method (a mapping of ``config/planner.yaml``'s
         layout); empty = ``planner_config`` or the planner's defaults.
@@ -143,6 +168,9 @@ class EvaluationOptions:
     random_starts: int = 2
     random_start_range: tuple[float, float] = (0.1, 0.6)
     replay: ReplayOptions = field(default_factory=ReplayOptions)
+    clearance_sweep: tuple[float, ...] = (0.0, 0.02, 0.05, 0.10)
+    extra_robot_tasks: tuple[str, ...] = ()
+    units_ablation: bool = False
     planner: Mapping[str, Any] = field(default_factory=dict)
     planner_config: str | None = None
     scene: str | None = None
@@ -197,6 +225,21 @@ class EvaluationOptions:
         object.__setattr__(self, 'planner', dict(self.planner))
         if not self.robot_task:
             raise ConfigError('robot_task must be named')
+        sweep = _tuple(self.clearance_sweep) if self.clearance_sweep is not None else ()
+        if any(not (math.isfinite(c) and 0.0 <= c <= 1.0) for c in sweep):
+            raise ConfigError('clearance_sweep must be clearances in [0, 1] m, got '
+                              f'{self.clearance_sweep!r}')
+        object.__setattr__(self, 'clearance_sweep',
+                           tuple(sorted(set(sweep) | {self.replay.clearance})))
+        extra = _tuple(self.extra_robot_tasks or (), str)
+        if any(not t for t in extra) or len(set(extra)) != len(extra) \
+                or self.robot_task in extra:
+            raise ConfigError('extra_robot_tasks must be distinct task names other than '
+                              f'robot_task {self.robot_task!r}, got {self.extra_robot_tasks!r}')
+        object.__setattr__(self, 'extra_robot_tasks', extra)
+        if not isinstance(self.units_ablation, bool):
+            raise ConfigError(f'units_ablation must be true or false, got '
+                              f'{self.units_ablation!r}')
 
     @classmethod
     def from_dict(cls, cfg: Mapping[str, Any] | None) -> 'EvaluationOptions':
@@ -237,6 +280,8 @@ class EvaluationOptions:
         out['methods'] = list(self.methods)
         out['start_fractions'] = list(self.start_fractions)
         out['random_start_range'] = list(self.random_start_range)
+        out['clearance_sweep'] = list(self.clearance_sweep)
+        out['extra_robot_tasks'] = list(self.extra_robot_tasks)
         return out
 
 
@@ -294,6 +339,7 @@ class PlanRun:
     guess: str = ''
     fallback: bool = False
     straight_line: bool = False            # waypoints on the straight start-goal line
+    line_deviation: float = float('nan')   # m: largest ee distance from the line's ee path
     configurations: np.ndarray | None = field(default=None, repr=False)   # (W, dof) rad
     ee_path: np.ndarray | None = field(default=None, repr=False)          # (W, 3) m
     trajectory: Any = field(default=None, repr=False)                     # TimedTrajectory
@@ -312,7 +358,8 @@ class PlanRun:
                'penetration': _num(self.penetration),
                'intrusion': _num(self.intrusion), 'intrusion_share': _num(self.intrusion_share),
                'guess': self.guess,
-               'fallback': self.fallback, 'straight_line': self.straight_line}
+               'fallback': self.fallback, 'straight_line': self.straight_line,
+               'line_deviation': _num(self.line_deviation)}
         if self.configurations is not None:
             out['configurations'] = np.round(self.configurations, 6).tolist()
         if self.ee_path is not None:
@@ -394,8 +441,10 @@ class TaskResult:
     """
     Everything measured on one threading task.
 
-    ``layers`` (the task's cost layers, occ_sdf mode) and ``counts`` (H) are kept for the
-    figures and are not serialized.
+    ``robot_task`` names the robot task planned, ``variant`` a variant of the methods ('' for
+    the paper's, e.g. ``sdf in voxels`` for the ablation); ``straight_line`` holds
+    :func:`straight_line_facts` of the robot task in this map. ``layers`` (the task's cost
+    layers, occ_sdf mode) and ``counts`` (H) are kept for the figures and are not serialized.
     """
 
     task: str
@@ -410,6 +459,9 @@ class TaskResult:
     timings: Mapping[str, float]
     layers: Any = field(default=None, repr=False)
     counts: np.ndarray | None = field(default=None, repr=False)
+    robot_task: str = ''
+    variant: str = ''
+    straight_line: Mapping[str, Any] = field(default_factory=dict)
 
     def runs_of(self, method: str) -> list[PlanRun]:
         """Return the runs of one method, in trial order."""
@@ -433,7 +485,9 @@ class TaskResult:
                'methods': {m: s.to_dict() for m, s in self.methods.items()},
                'examples': {m: (r.trial if r is not None else None)
                             for m, r in ((m, self.example_run(m)) for m in self.methods)},
-               'timings_s': {k: round(v, 3) for k, v in self.timings.items()}}
+               'timings_s': {k: round(v, 3) for k, v in self.timings.items()},
+               'robot_task': self.robot_task, 'variant': self.variant,
+               'straight_line': dict(self.straight_line)}
         if include_runs:
             out['runs'] = [r.to_dict() for r in self.runs]
             out['attempts'] = [a.to_dict() for a in self.attempts]
@@ -442,7 +496,14 @@ class TaskResult:
 
 @dataclass(frozen=True, eq=False)
 class EvaluationResult:
-    """The whole experiment: options, per-task results, wall-clock timings (s)."""
+    """
+    The whole experiment: options, per-task results, wall-clock timings (s).
+
+    ``tasks`` holds the primary robot task (``options.robot_task``) per threading task: Table I
+    and the orderings. ``robot_tasks`` holds the ``extra_robot_tasks`` (robot task -> threading
+    task -> result), ``ablation`` the ``occ_sdf`` runs with the sdf in voxels (threading task ->
+    result, method ``occ_sdf`` only).
+    """
 
     options: EvaluationOptions
     tasks: Mapping[str, TaskResult]
@@ -450,6 +511,8 @@ class EvaluationResult:
     planner_options: Mapping[str, Any] = field(default_factory=dict)
     environment: Mapping[str, Any] = field(default_factory=dict)
     robot: Mapping[str, Any] = field(default_factory=dict)
+    robot_tasks: Mapping[str, Mapping[str, TaskResult]] = field(default_factory=dict)
+    ablation: Mapping[str, TaskResult] = field(default_factory=dict)
 
     def to_dict(self, include_runs: bool = True) -> dict:
         """JSON-friendly mapping."""
@@ -458,7 +521,10 @@ class EvaluationResult:
                 'robot': dict(self.robot),
                 'environment': dict(self.environment),
                 'timings_s': {k: round(v, 3) for k, v in self.timings.items()},
-                'tasks': {t: r.to_dict(include_runs) for t, r in self.tasks.items()}}
+                'tasks': {t: r.to_dict(include_runs) for t, r in self.tasks.items()},
+                'robot_tasks': {rt: {t: r.to_dict(include_runs) for t, r in by.items()}
+                                for rt, by in self.robot_tasks.items()},
+                'ablation': {t: r.to_dict(include_runs) for t, r in self.ablation.items()}}
 
 
 @dataclass(frozen=True)
@@ -592,6 +658,96 @@ def _summarize(method: str, runs: Sequence[PlanRun], attempts: Sequence[ReplayAt
         intrusion_runs=int(sum(d > 0 for d in depths)))
 
 
+#: Configurations along the straight line for :func:`straight_line_facts` and the deviation.
+LINE_SAMPLES = 400
+
+
+def straight_line_facts(start: np.ndarray, goal: np.ndarray, robot, counts: np.ndarray,
+                        sdf: np.ndarray, grid, work_center: Sequence[float] | None = None,
+                        min_count: int = 1, num: int = 30,
+                        samples: int = LINE_SAMPLES) -> dict:
+    """
+    Measure the straight joint line start -> goal in one map (why the baseline fails or not).
+
+    Parameters
+    ----------
+    start, goal
+        Joint configurations, rad.
+    robot
+        The arm (``sample_points``, ``point_radii``, ``ee_position``).
+    counts
+        Occupancy counts H on ``grid``.
+    sdf
+        Signed distance to the human region (m, :func:`hacoll_ros.core.cost_layers.
+        signed_distance` of H >= ``min_count``) on ``grid``.
+    grid
+        Geometry of both.
+    work_center
+        The human's work centre (m), or ``None`` when the scene has none.
+    min_count
+        H at which a voxel belongs to the human region.
+    num
+        Instants of the penetration share (the metric waypoints).
+    samples
+        Configurations along the line for the distances.
+
+    Returns
+    -------
+    dict
+        ``penetration`` (share of sample points in voxels with H > 0 over ``num`` instants),
+        ``intrusion`` (m) and ``intrusion_share`` (:func:`hacoll_ros.core.metrics.
+        volume_intrusion` of the line), ``clearance`` (m: the smallest sdf at a sphere centre
+        minus its radius, to within a voxel; negative: the arm's volume is inside the region;
+        ``None`` when no sphere is in the grid), ``ee_to_work_center`` and
+        ``body_to_work_center`` (m: the end effector's and the nearest sphere surface's
+        smallest distance from the work centre; ``None`` without one), ``ee_path_length`` (m).
+
+    """
+    from hacoll_ros.core import metrics
+    a = np.asarray(start, dtype=float)
+    b = np.asarray(goal, dtype=float)
+    line = np.stack([a, b])
+    q = a + np.linspace(0.0, 1.0, int(samples))[:, None] * (b - a)
+    pts = robot.sample_points(q)
+    radii = np.asarray(robot.point_radii, dtype=float)
+    vi = metrics.volume_intrusion(line, robot, counts, grid, min_count)
+    flat, inside = grid.flat_index(pts.reshape(-1, 3))
+    clearance = None
+    if inside.any():
+        d = np.asarray(sdf, dtype=float).reshape(-1)[flat[inside]] \
+            - np.broadcast_to(radii, pts.shape[:-1]).reshape(-1)[inside]
+        clearance = float(d.min())
+    ee = robot.ee_position(q)
+    out = {'penetration': metrics.penetration_share(line, robot, counts, grid, num),
+           'intrusion': float(vi.depth), 'intrusion_share': float(vi.fraction),
+           'clearance': clearance, 'ee_to_work_center': None, 'body_to_work_center': None,
+           'ee_path_length': float(np.linalg.norm(np.diff(ee, axis=0), axis=1).sum()),
+           'work_center': None}
+    if work_center is not None:
+        wc = np.asarray(work_center, dtype=float)
+        out['work_center'] = [float(x) for x in wc]
+        out['ee_to_work_center'] = float(np.linalg.norm(ee - wc, axis=1).min())
+        out['body_to_work_center'] = float((np.linalg.norm(pts - wc, axis=-1) - radii).min())
+    return out
+
+
+def line_deviation(ee_path: np.ndarray, line_ee: np.ndarray) -> float:
+    """Largest distance (m) of the points of ``ee_path`` from the polyline ``line_ee`` (M, 3)."""
+    p = np.asarray(ee_path, dtype=float)[:, None, :]
+    a = np.asarray(line_ee, dtype=float)[None, :-1, :]
+    d = np.asarray(line_ee, dtype=float)[None, 1:, :] - a
+    t = np.clip(np.einsum('nmk,nmk->nm', p - a, d)
+                / np.maximum(np.einsum('nmk,nmk->nm', d, d), 1e-300), 0.0, 1.0)
+    dist = np.linalg.norm(p - (a + t[..., None] * d), axis=-1).min(axis=1)
+    return float(dist.max())
+
+
+def _work_center(scene, task: str):
+    human = getattr(scene, 'human', None)
+    area = human.tasks.get(task) if human is not None else None
+    return None if area is None else area.work_center
+
+
 def run_evaluation(options: EvaluationOptions | None = None,
                    progress: ProgressCallback | None = None) -> EvaluationResult:
     """
@@ -626,8 +782,10 @@ def run_evaluation(options: EvaluationOptions | None = None,
     opts = options or EvaluationOptions()
     t_all = time.perf_counter()
     scene = Scene.load(opts.scene)
-    if opts.robot_task not in scene.tasks:
-        raise ConfigError(f'robot task {opts.robot_task!r} is not in the scene '
+    robot_tasks = (opts.robot_task,) + opts.extra_robot_tasks
+    missing = [rt for rt in robot_tasks if rt not in scene.tasks]
+    if missing:
+        raise ConfigError(f'robot task {missing[0]!r} is not in the scene '
                           f'(tasks: {", ".join(scene.tasks) or "none"})')
     task_def = scene.tasks[opts.robot_task]
     body_model = BodyModel.load(opts.body_model)
@@ -636,7 +794,13 @@ def run_evaluation(options: EvaluationOptions | None = None,
     planner = Planner.from_scene(scene, popts)
     robot = planner.robot
     splits = {t: split_trials(t, opts.holdout, opts.bags_root) for t in opts.tasks}
-    total = sum(1 + len(opts.methods) * opts.trials + len(h) for _, h in splits.values())
+    # planner groups per threading task: (key, robot task, methods, variant)
+    groups = [('main', opts.robot_task, opts.methods, '')]
+    groups += [(f'robot:{rt}', rt, opts.methods, '') for rt in opts.extra_robot_tasks]
+    if opts.units_ablation:
+        groups.append(('ablation', opts.robot_task, ('occ_sdf',), VOXEL_VARIANT))
+    plans_per_task = sum(len(m) for _, _, m, _ in groups) * opts.trials
+    total = sum(1 + plans_per_task + len(h) for _, h in splits.values())
     done = 0
 
     def step(task: str, stage: str, detail: str = '') -> None:
@@ -646,6 +810,8 @@ def run_evaluation(options: EvaluationOptions | None = None,
             progress(ProgressEvent(task, stage, done, total, detail))
 
     results: dict[str, TaskResult] = {}
+    extra: dict[str, dict[str, TaskResult]] = {rt: {} for rt in opts.extra_robot_tasks}
+    ablation: dict[str, TaskResult] = {}
     timings: dict[str, float] = {}
     for ti, task in enumerate(opts.tasks):
         train, heldout = splits[task]
@@ -658,6 +824,14 @@ def run_evaluation(options: EvaluationOptions | None = None,
                                    CostLayerOptions(mode='occ_sdf',
                                                     occupied_min_count=opts.occupied_min_count))
         occ_sdf_map = layers.preset_map('occ_sdf')
+        plan_maps = {'main': layers}
+        if opts.units_ablation:
+            plan_maps['ablation'] = build_cost_layers(
+                occupancy.counts, scene.grid, scene.obstacles,
+                CostLayerOptions(layers=[{'name': 'penetration', 'units': 'voxels'},
+                                         'obstacles'],
+                                 occupied_min_count=opts.occupied_min_count),
+                obstacle=layers.obstacle).preset_map('occ_sdf')
         H = occupancy.counts
         map_info = {'frames': int(summary.skeletons_used), 'max_count': int(occupancy.max_count),
                     'occupied_voxels': int(np.count_nonzero(H)),
@@ -670,49 +844,69 @@ def run_evaluation(options: EvaluationOptions | None = None,
             raise ConfigError(f'task {task}: no usable skeleton frame in the training bags')
         step(task, 'map', f'{len(train)} trials, {map_info["frames"]} frames')
 
-        runs: list[PlanRun] = []
+        wc = _work_center(scene, task)
+        lines = {}
+        for rt in robot_tasks:
+            td = scene.tasks[rt]
+            facts = straight_line_facts(td.start, td.goal, robot, H, layers.sdf, scene.grid,
+                                        wc, opts.occupied_min_count, opts.metric_waypoints)
+            q = td.start + np.linspace(0.0, 1.0, LINE_SAMPLES)[:, None] * (td.goal - td.start)
+            lines[rt] = (facts, robot.ee_position(q))
+
+        runs_by_group: dict[str, list[PlanRun]] = {}
         t0 = time.perf_counter()
-        for method in opts.methods:
-            for k in range(opts.trials):
-                seed = (opts.seed, ti, k)
-                res = planner.plan(task_def.start, task_def.goal, method=method,
-                                   cost_map=layers, metric_map=occ_sdf_map,
-                                   rng=np.random.default_rng(list(seed)))
-                if res.success:
-                    traj = res.trajectory
-                    q = metrics.metric_configurations(traj, opts.metric_waypoints)
-                    vi = metrics.volume_intrusion(traj, robot, H, scene.grid,
-                                                  opts.intrusion_min_count,
-                                                  opts.intrusion_time_step)
-                    run = PlanRun(
-                        task, method, k, seed, res.status, res.reason,
-                        trajcost=metrics.trajcost(traj, robot, occ_sdf_map,
-                                                  opts.metric_waypoints),
-                        trajlen=metrics.trajlen(traj, robot, opts.metric_waypoints),
-                        exec_time=float(traj.duration), plan_time=float(res.plan_time),
-                        penetration=metrics.penetration_share(traj, robot, H, scene.grid,
-                                                              opts.metric_waypoints),
-                        intrusion=vi.depth, intrusion_share=vi.fraction, guess=res.guess,
-                        fallback=bool(res.fallback), straight_line=bool(res.straight_line),
-                        configurations=q,
-                        ee_path=robot.ee_position(q), trajectory=traj)
-                else:
-                    _LOG.warning('%s %s trial %d: planning %s: %s', task, method, k,
-                                 res.status, res.reason)
-                    run = PlanRun(task, method, k, seed, res.status, res.reason,
-                                  float('nan'), float('nan'), float('nan'),
-                                  float(res.plan_time), float('nan'))
-                runs.append(run)
-                step(task, 'plan', f'{method} {k + 1}/{opts.trials}')
+        for gi, (key, rt, methods, variant) in enumerate(groups):
+            td = scene.tasks[rt]
+            cost_map = plan_maps.get(key, layers)
+            runs = runs_by_group.setdefault(key, [])
+            for method in methods:
+                for k in range(opts.trials):
+                    # the primary group keeps the seeds (seed, task, k); the ablation shares
+                    # them (common random numbers); other robot tasks get their own
+                    seed = (opts.seed, ti, k) if not key.startswith('robot:') else \
+                        (opts.seed, ti, k, 1 + opts.extra_robot_tasks.index(rt))
+                    res = planner.plan(td.start, td.goal, method=method, cost_map=cost_map,
+                                       metric_map=occ_sdf_map,
+                                       rng=np.random.default_rng(list(seed)))
+                    if res.success:
+                        traj = res.trajectory
+                        q = metrics.metric_configurations(traj, opts.metric_waypoints)
+                        vi = metrics.volume_intrusion(traj, robot, H, scene.grid,
+                                                      opts.intrusion_min_count,
+                                                      opts.intrusion_time_step)
+                        ee = robot.ee_position(q)
+                        run = PlanRun(
+                            task, method, k, seed, res.status, res.reason,
+                            trajcost=metrics.trajcost(traj, robot, occ_sdf_map,
+                                                      opts.metric_waypoints),
+                            trajlen=metrics.trajlen(traj, robot, opts.metric_waypoints),
+                            exec_time=float(traj.duration), plan_time=float(res.plan_time),
+                            penetration=metrics.penetration_share(traj, robot, H, scene.grid,
+                                                                  opts.metric_waypoints),
+                            intrusion=vi.depth, intrusion_share=vi.fraction, guess=res.guess,
+                            fallback=bool(res.fallback), straight_line=bool(res.straight_line),
+                            line_deviation=line_deviation(ee, lines[rt][1]),
+                            configurations=q, ee_path=ee, trajectory=traj)
+                    else:
+                        _LOG.warning('%s %s %s%s trial %d: planning %s: %s', task, rt, method,
+                                     f' ({variant})' if variant else '', k, res.status,
+                                     res.reason)
+                        run = PlanRun(task, method, k, seed, res.status, res.reason,
+                                      float('nan'), float('nan'), float('nan'),
+                                      float(res.plan_time), float('nan'))
+                    runs.append(run)
+                    label = f'{rt} {method}' + (f' ({variant})' if variant else '')
+                    step(task, 'plan', f'{label} {k + 1}/{opts.trials}')
         t_plan = time.perf_counter() - t0
 
         t0 = time.perf_counter()
         motions = {}
-        for run in runs:
-            if run.success:
-                motions[(run.method, run.trial)] = robot_motion_samples(
-                    run.trajectory, robot, opts.replay.time_step)
-        attempts: list[ReplayAttempt] = []
+        for key, runs in runs_by_group.items():
+            for run in runs:
+                if run.success:
+                    motions[(key, run.method, run.trial)] = robot_motion_samples(
+                        run.trajectory, robot, opts.replay.time_step)
+        attempts_by_group: dict[str, list[ReplayAttempt]] = {k: [] for k in runs_by_group}
         heldout_info = []
         offsets_by_trial: dict[str, tuple[float, ...]] = {}
         heldout_names = []
@@ -728,28 +922,39 @@ def run_evaluation(options: EvaluationOptions | None = None,
                                  'rejected': trial.rejected,
                                  'outside_training_share': outside_share(
                                      trial, body_model, H, scene.grid)})
-            for run in runs:
-                if not run.success:
-                    continue
-                tau, pts = motions[(run.method, run.trial)]
-                for off in offsets:
-                    out = replay(trial, tau, pts, robot.point_radii, off, opts.replay)
-                    attempts.append(ReplayAttempt(run.method, run.trial, trial.name,
-                                                  out.start_offset, out.min_distance,
-                                                  out.time_of_min, out.blocked))
+            for key, runs in runs_by_group.items():
+                for run in runs:
+                    if not run.success:
+                        continue
+                    tau, pts = motions[(key, run.method, run.trial)]
+                    for off in offsets:
+                        out = replay(trial, tau, pts, robot.point_radii, off, opts.replay)
+                        attempts_by_group[key].append(ReplayAttempt(
+                            run.method, run.trial, trial.name, out.start_offset,
+                            out.min_distance, out.time_of_min, out.blocked))
             step(task, 'replay', trial.name)
         t_replay = time.perf_counter() - t0
 
-        summaries = {m: _summarize(m, [r for r in runs if r.method == m],
-                                   [a for a in attempts if a.method == m], heldout_names)
-                     for m in opts.methods}
-        results[task] = TaskResult(
-            task=task, train_trials=tuple(_trial_number(p) for p in train),
-            heldout_trials=tuple(_trial_number(p) for p in heldout), map_info=map_info,
-            heldout_info=tuple(heldout_info), start_offsets=offsets_by_trial,
-            methods=summaries, runs=tuple(runs), attempts=tuple(attempts),
-            timings={'map': t_map, 'plan': t_plan, 'replay': t_replay},
-            layers=layers, counts=np.array(H))
+        for key, rt, methods, variant in groups:
+            runs = runs_by_group[key]
+            attempts = attempts_by_group[key]
+            summaries = {m: _summarize(m, [r for r in runs if r.method == m],
+                                       [a for a in attempts if a.method == m], heldout_names)
+                         for m in methods}
+            tr = TaskResult(
+                task=task, train_trials=tuple(_trial_number(p) for p in train),
+                heldout_trials=tuple(_trial_number(p) for p in heldout), map_info=map_info,
+                heldout_info=tuple(heldout_info), start_offsets=offsets_by_trial,
+                methods=summaries, runs=tuple(runs), attempts=tuple(attempts),
+                timings={'map': t_map, 'plan': t_plan, 'replay': t_replay},
+                layers=layers, counts=np.array(H), robot_task=rt, variant=variant,
+                straight_line=lines[rt][0])
+            if key == 'main':
+                results[task] = tr
+            elif key == 'ablation':
+                ablation[task] = tr
+            else:
+                extra[rt][task] = tr
         timings[task] = t_map + t_plan + t_replay
         _LOG.info('task %s: map %.1f s, plans %.1f s, replay %.1f s', task, t_map, t_plan,
                   t_replay)
@@ -764,7 +969,17 @@ def run_evaluation(options: EvaluationOptions | None = None,
                                    'start': [float(x) for x in task_def.start],
                                    'goal': [float(x) for x in task_def.goal],
                                    'start_ee': robot.ee_position(task_def.start).tolist(),
-                                   'goal_ee': robot.ee_position(task_def.goal).tolist()})
+                                   'goal_ee': robot.ee_position(task_def.goal).tolist(),
+                                   'tasks': {rt: {'start': [float(x) for x in
+                                                            scene.tasks[rt].start],
+                                                  'goal': [float(x) for x in
+                                                           scene.tasks[rt].goal],
+                                                  'start_ee': robot.ee_position(
+                                                      scene.tasks[rt].start).tolist(),
+                                                  'goal_ee': robot.ee_position(
+                                                      scene.tasks[rt].goal).tolist()}
+                                             for rt in robot_tasks}},
+                            robot_tasks=extra, ablation=ablation)
 
 
 def _jsonable(obj: Any) -> Any:

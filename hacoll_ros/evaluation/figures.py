@@ -7,7 +7,10 @@ PNG figures of ``hacoll evaluate`` like the paper's Figs. 3-6 (matplotlib, Agg b
   method's median) - its end-effector path and the arm at start, middle and goal - over the
   human region (voxels with H > 0, coloured by occH), with the other runs' paths faint;
 * ``fig5_cost_length.png``: trajcost (occ_sdf map) and trajlen bars, mean and std;
-* ``fig6_success.png``: simulated task success per held-out trial and overall, per task.
+* ``fig6_success.png``: simulated task success per held-out trial and overall, per task;
+* ``fig_clearance_sweep.png``: the simulated success (a geometric proxy) against the clearance
+  of the block test, per method, one panel per threading task and robot task;
+* ``fig4_<task>_<robot task>_trajectories.png``: Fig. 4 of each further robot task.
 """
 
 from __future__ import annotations
@@ -136,8 +139,9 @@ def trajectories(task: TaskResult, robot, out_path: str | Path,
     if im is not None:
         cax = fig.add_axes([0.94, 0.25, 0.012, 0.5])
         fig.colorbar(im, cax=cax, label='occH where H > 0')
-    fig.suptitle(f'Task {task.task}: example trajectory of each method (black; the arm at start, '
-                 'middle, goal) and all runs (colour)')
+    rt = f', robot task {task.robot_task}' if task.robot_task else ''
+    fig.suptitle(f'Task {task.task}{rt}: example trajectory of each method (black; the arm at '
+                 'start, middle, goal) and all runs (colour)')
     path = Path(out_path)
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -207,6 +211,50 @@ def success_bars(result: EvaluationResult, out_path: str | Path) -> Path:
     return path
 
 
+def clearance_sweep_plot(result: EvaluationResult, out_path: str | Path) -> Path:
+    """
+    Plot the simulated success (mean over held-out trials) against the clearance, per method.
+
+    One panel per threading task (columns) and robot task (rows: the primary one, then the
+    ``extra_robot_tasks``); the configured clearance is marked. From the stored per-attempt
+    minimum distances (:func:`hacoll_ros.evaluation.report.success_at_clearance`).
+    """
+    from hacoll_ros.evaluation.report import success_at_clearance
+    plt = _plt()
+    opts = result.options
+    rows = [(opts.robot_task, result.tasks)] + [(rt, result.robot_tasks[rt])
+                                                for rt in opts.extra_robot_tasks
+                                                if rt in result.robot_tasks]
+    tasks = list(result.tasks)
+    cs = np.asarray(opts.clearance_sweep, dtype=float)
+    fig, axes = plt.subplots(len(rows), len(tasks), figsize=(5 * len(tasks), 3.6 * len(rows)),
+                             squeeze=False)
+    for r, (rt, by_task) in enumerate(rows):
+        for c, t in enumerate(tasks):
+            ax = axes[r][c]
+            tr = by_task.get(t)
+            if tr is None:
+                ax.set_axis_off()
+                continue
+            for m in tr.methods:
+                ax.plot(100.0 * cs, [100.0 * success_at_clearance(tr, m, x) for x in cs],
+                        marker='o', color=COLORS.get(m), label=METHOD_LABELS[m])
+            ax.axvline(100.0 * opts.replay.clearance, color='0.5', ls='--', lw=1)
+            ax.set_ylim(-3, 103)
+            ax.set_xlabel('clearance of the block test [cm]')
+            ax.set_ylabel('simulated success [%]')
+            ax.set_title(f'{t} string, robot task {rt}', fontsize=10)
+            ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8, loc='lower left')
+    fig.suptitle('Simulated success is a geometric proxy (open-loop humans): an attempt fails '
+                 'when the robot comes within the clearance of a held-out body', fontsize=9)
+    fig.tight_layout()
+    path = Path(out_path)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def write_figures(result: EvaluationResult, out_dir: str | Path, robot=None) -> list[Path]:
     """All figures into ``out_dir``; returns their paths. ``robot`` defaults to the scene's."""
     out = Path(out_dir)
@@ -221,4 +269,8 @@ def write_figures(result: EvaluationResult, out_dir: str | Path, robot=None) -> 
         paths.append(trajectories(task, robot, out / f'fig4_{name}_trajectories.png'))
     paths.append(cost_length_bars(result, out / 'fig5_cost_length.png'))
     paths.append(success_bars(result, out / 'fig6_success.png'))
+    paths.append(clearance_sweep_plot(result, out / 'fig_clearance_sweep.png'))
+    for rt, by_task in result.robot_tasks.items():
+        for name, task in by_task.items():
+            paths.append(trajectories(task, robot, out / f'fig4_{name}_{rt}_trajectories.png'))
     return paths

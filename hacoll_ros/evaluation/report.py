@@ -11,6 +11,12 @@ and for each task whether each of the paper's orderings holds:
 
 each with the numbers it rests on (means, stds, Welch's t-test p-value) and, where it does not
 hold, the facts from the data that explain it (penetration shares, distances, spreads).
+
+Beside them: the paper's Table I numbers next to ours method by method with the differences
+explained (:func:`table_i_side_by_side`), the clearance sweep of the simulated success (a
+geometric proxy, :func:`clearance_sweep`), why the baseline scores what it does (the straight
+line measured in each map, :func:`baseline_notes`), the further robot tasks
+(:func:`robot_task_lines`) and the eq. (3) unit ablation (:func:`ablation_lines`).
 """
 
 from __future__ import annotations
@@ -23,8 +29,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from hacoll_ros.evaluation.experiment import (METHOD_LABELS, EvaluationResult, MethodSummary,
-                                              TaskResult)
+from hacoll_ros.evaluation.experiment import (METHOD_LABELS, METHODS, EvaluationResult,
+                                              MethodSummary, TaskResult)
 
 #: The paper's reported numbers (Sec. III-B and Table I) for the comparison section.
 PAPER = {
@@ -35,6 +41,7 @@ PAPER = {
                           'occ_sdf': (93.75, 21.18)},
                 'long': {'rrt': (43.75, 26.43), 'occ': (92.50, 6.61),
                          'occ_sdf': (86.25, 15.76)}},
+    'preference': {'rrt': (1.125, 0.331), 'occ': (3.625, 0.857), 'occ_sdf': (2.250, 0.661)},
 }
 
 SHORT = {'rrt': 'RRT', 'occ': 'Occ', 'occ_sdf': 'Occ+SDF'}
@@ -256,15 +263,17 @@ def data_notes(task: TaskResult, clearance: float, robot: Mapping[str, Any]) -> 
     return out
 
 
-#: Clearances (m) of the sensitivity table (the configured one is added).
-SENSITIVITY_CLEARANCES = (0.0, 0.025, 0.05, 0.1)
+#: Clearances (m) of the sweep table when the options give none (the default of the options).
+SENSITIVITY_CLEARANCES = (0.0, 0.02, 0.05, 0.1)
 
 
 def success_at_clearance(task: TaskResult, method: str, clearance: float) -> float:
     """
     Success rate (mean over held-out trials) had the clearance been ``clearance`` m.
 
-    Recomputed from the stored per-attempt minimum distances, no new replay.
+    Recomputed from the stored per-attempt minimum distances, no new replay: an attempt is
+    unblocked when its minimum robot-human distance is at least the clearance (the replay's
+    ``blocked`` is ``min_distance < clearance``).
     """
     per = {}
     for a in task.attempts:
@@ -273,12 +282,407 @@ def success_at_clearance(task: TaskResult, method: str, clearance: float) -> flo
     return float(np.mean([np.mean(v) for v in per.values()])) if per else float('nan')
 
 
+def _sweep(result: EvaluationResult) -> list[float]:
+    cs = getattr(result.options, 'clearance_sweep', None) or SENSITIVITY_CLEARANCES
+    return sorted(set(float(c) for c in cs) | {result.options.replay.clearance})
+
+
+def sweep_of(task: TaskResult, clearances: Sequence[float]) -> dict:
+    """Clearance (``'%.3f'`` m) -> method -> success of one task result."""
+    return {f'{c:.3f}': {m: success_at_clearance(task, m, c) for m in task.methods}
+            for c in clearances}
+
+
 def clearance_sensitivity(result: EvaluationResult) -> dict:
-    """Task -> clearance -> method -> success, for :data:`SENSITIVITY_CLEARANCES`."""
-    cs = sorted(set(SENSITIVITY_CLEARANCES) | {result.options.replay.clearance})
-    return {t: {f'{c:.3f}': {m: success_at_clearance(tr, m, c) for m in tr.methods}
-                for c in cs}
-            for t, tr in result.tasks.items()}
+    """Task -> clearance -> method -> success of the primary robot task (``clearance_sweep``)."""
+    cs = _sweep(result)
+    return {t: sweep_of(tr, cs) for t, tr in result.tasks.items()}
+
+
+def clearance_sweep(result: EvaluationResult) -> dict:
+    """Robot task -> task -> clearance -> method -> success, every robot task of the run."""
+    cs = _sweep(result)
+    out = {result.options.robot_task: clearance_sensitivity(result)}
+    for rt, by in result.robot_tasks.items():
+        out[rt] = {t: sweep_of(tr, cs) for t, tr in by.items()}
+    return out
+
+
+def _ratio(a: float, b: float) -> str:
+    return 'n/a' if not (math.isfinite(a) and math.isfinite(b) and b != 0) else f'{a / b:.3f}'
+
+
+def _order_holds(vals: Sequence[float]) -> bool | None:
+    if any(not math.isfinite(v) for v in vals):
+        return None
+    return all(x < y for x, y in zip(vals, vals[1:]))
+
+
+def table_i_side_by_side(result: EvaluationResult) -> list[dict]:
+    """
+    Put the paper's Table I (and Sec. III-B) beside ours, method by method.
+
+    One row per method and quantity: ``paper`` (mean, std or None), ``ours`` (task -> mean,
+    std of the primary robot task), ``note`` (the difference, from the data). The quantities:
+    execution time, task success per task, trajcost, trajlen, human preference (not simulated).
+    """
+    methods = [m for m in METHODS if m in result.options.methods]
+    tasks = list(result.tasks)
+    c = result.options.replay.clearance
+    sweep = clearance_sensitivity(result)
+
+    def ours(metric: str, m: str, scale: float = 1.0) -> dict:
+        out = {}
+        for t in tasks:
+            s = getattr(result.tasks[t].methods[m], metric)
+            out[t] = (s.mean * scale, s.std * scale) if s.n else (float('nan'), float('nan'))
+        return out
+
+    def mean_of(metric: str, m: str, t: str) -> float:
+        s = getattr(result.tasks[t].methods[m], metric)
+        return s.mean if s.n else float('nan')
+
+    rows = []
+    have = all(k in methods for k in METHODS)
+    for m in methods:
+        # execution time
+        order = {t: _order_holds([mean_of('exec_time', k, t) for k in METHODS])
+                 for t in tasks} if have else {}
+        rat = ', '.join(f'{t} {_ratio(mean_of("exec_time", m, t), PAPER["exec_time"][m])}'
+                        for t in tasks)
+        note = f'ours / paper: {rat}. TOPP-RA time-optimal at the planner\'s limits (a).'
+        if m == 'rrt' and order:
+            note += ' Ordering RRT < Occ < Occ+SDF (paper: holds): ' + ', '.join(
+                f'{t} {_yes(order[t]).replace("**", "")}' for t in tasks) + '.'
+        rows.append({'method': m, 'quantity': 'Execution time [s]',
+                     'paper': (PAPER['exec_time'][m], None), 'ours': ours('exec_time', m),
+                     'note': note})
+        # success per task
+        for t in tasks:
+            if t not in PAPER['success']:
+                continue
+            s = result.tasks[t].methods[m]
+            pv = PAPER['success'][t][m]
+            by_c = sweep.get(t, {})
+            vals = [100.0 * v[m] for v in by_c.values() if m in v]
+            rng = (f'{min(vals):.0f}-{max(vals):.0f} % over clearances '
+                   f'{min(float(k) for k in by_c) * 100:g}-{max(float(k) for k in by_c) * 100:g}'
+                   ' cm') if vals else ''
+            note = f'proxy (b): blocked within {100 * c:g} cm; {rng}.'
+            if s.success.n and 100.0 * s.success.mean < pv[0] - 20.0:
+                note += (f' {s.overlaps} of {s.attempts} attempts overlap a held-out body: the '
+                         'replayed person never makes room, the paper\'s subjects adapted.')
+            elif s.success.n and 100.0 * s.success.mean > pv[0] + 5.0:
+                note += (' No hesitation or misjudged timing is simulated, only geometric '
+                         'blocks.')
+            rows.append({'method': m, 'quantity': f'Task success ({t}) [%]', 'paper': pv,
+                         'ours': {t: (100.0 * s.success.mean, 100.0 * s.success.std)
+                                  if s.success.n else (float('nan'), float('nan'))},
+                         'note': note})
+        # trajcost and trajlen: scale-free comparison as ratios to the baseline
+        for metric, label, unit in (('trajcost', 'trajcost (eq. 9)', ''),
+                                    ('trajlen', 'trajlen (eq. 10) [m]', ' m')):
+            pv = PAPER[metric][m]
+            if m == 'rrt' or 'rrt' not in methods:
+                note = ('absolute scale differs (c).' if metric == 'trajcost' else
+                        'a different A -> B (d).')
+            else:
+                pr = pv[0] / PAPER[metric]['rrt'][0]
+                ours_r = ', '.join(
+                    f'{t} {_ratio(mean_of(metric, m, t), mean_of(metric, "rrt", t))}'
+                    for t in tasks)
+                note = f'ratio to RRT: paper {pr:.3f}, ours {ours_r} ' + \
+                    ('(c).' if metric == 'trajcost' else '(d).')
+            rows.append({'method': m, 'quantity': label, 'paper': pv, 'ours': ours(metric, m),
+                         'note': note})
+        rows.append({'method': m, 'quantity': 'Human preference (1-5 Likert)',
+                     'paper': PAPER['preference'][m], 'ours': {},
+                     'note': 'not simulated: no subjects (b).'})
+    return rows
+
+
+#: The general notes (a)-(d) under the side-by-side table.
+TABLE_I_NOTES = (
+    '(a) Execution time: the paper measured its trajectories on the real UR arm with a time '
+    'parameterization it does not state; ours are timed by the planner (TOPP-RA, time-optimal '
+    'within the joint velocity and acceleration limits of config/planner.yaml) on a different '
+    'A -> B, so only the ordering between methods compares.',
+    '(b) Task success: the paper\'s rates are 8 real subjects x 10 trials per task and method, '
+    'people who saw the robot and adapted to it; ours is a geometric proxy: open-loop replayed '
+    'held-out human trials, an attempt blocked when a robot sample sphere comes within the '
+    'clearance of a body capsule. The std is over held-out trials (the paper\'s over '
+    'subjects). Human preference needs people and is not simulated.',
+    '(c) trajcost: the paper sums the cost over the voxels each configuration occupies in its '
+    'own map (about 8272 per trajectory); ours sums eq. (8) over the 34 sample-sphere centres '
+    'at 30 waypoints in our Occ+SDF map. The absolute numbers do not compare; the ratios to '
+    'the baseline do.',
+    '(d) trajlen: the paper does not give its A and B (its baseline moves 0.68 m); ours is the '
+    'bundled a_to_b, a 2.7 rad turn of the shoulder pan. The ratios to the baseline compare.',
+)
+
+
+def _cell(v: tuple | None, nd: int) -> str:
+    if not v:
+        return 'n/a'
+    mean, std = v
+    if mean is None or not math.isfinite(mean):
+        return 'n/a'
+    return f'{mean:.{nd}f}' + ('' if std is None or not math.isfinite(std) else
+                               f' ± {std:.{nd}f}')
+
+
+def _side_by_side_lines(result: EvaluationResult) -> list[str]:
+    rows = table_i_side_by_side(result)
+    L = ['| Method | Quantity | Paper | Ours | Difference explained |', '|---|---|---|---|---|']
+    for r in rows:
+        nd = 2 if ('success' in r['quantity'] or 'trajcost' in r['quantity']) else 3
+        paper = _cell(r['paper'], nd)
+        ours = '; '.join(f'{t}: {_cell(v, nd)}' for t, v in r['ours'].items()) or 'n/a'
+        L.append(f'| {METHOD_LABELS[r["method"]]} | {r["quantity"]} | {paper} | {ours} | '
+                 f'{r["note"]} |')
+    return L + [''] + [f'{n}' for n in TABLE_I_NOTES] + ['']
+
+
+def _line_text(f: Mapping[str, Any]) -> str:
+    """One sentence of :func:`straight_line_facts`."""
+    parts = []
+    if f.get('ee_to_work_center') is not None:
+        parts.append(f'its end effector passes {_f(f["ee_to_work_center"])} m from the work '
+                     f'centre {f.get("work_center")} (the nearest sphere surface '
+                     f'{_f(f["body_to_work_center"])} m)')
+    parts.append(f'penetration {100 * f["penetration"]:.2f} %')
+    parts.append(f'volume intrusion {100 * f["intrusion"]:.2f} cm in '
+                 f'{100 * f["intrusion_share"]:.1f} % of the line')
+    if f.get('clearance') is not None:
+        parts.append(f'clearance of the arm\'s volume to the human region {_f(f["clearance"])} m '
+                     '(to within a voxel; negative: inside)')
+    return ', '.join(parts)
+
+
+def _deviation(task: TaskResult, m: str) -> tuple[float, float]:
+    d = [r.line_deviation for r in task.runs_of(m) if r.success and math.isfinite(
+        r.line_deviation)]
+    return (float(np.mean(d)), float(np.max(d))) if d else (float('nan'), float('nan'))
+
+
+def baseline_notes(task: TaskResult, clearance: float) -> list[str]:
+    """Why the baseline scores what it does on one task: the straight line and the RRT runs."""
+    f = task.straight_line
+    out = []
+    if f:
+        out.append(f'The straight joint line A -> B in this map: {_line_text(f)}.')
+    if 'rrt' in task.methods:
+        r = task.methods['rrt']
+        mean_d, max_d = _deviation(task, 'rrt')
+        txt = (f'The RRT baseline plans without the human map: its end effector stays within '
+               f'{_f(mean_d)} m of the line\'s path on average (at most {_f(max_d)} m), so it '
+               f'crosses the region as the line does (volume intrusion max '
+               f'{_f(100 * r.intrusion_max, 2)} cm, penetration {100 * r.penetration.mean:.2f} '
+               f'%); {r.overlaps} of {r.attempts} attempts overlap a held-out body and '
+               f'{r.blocked} come within {clearance:.3f} m')
+        if r.success.n and r.success.mean == 0.0:
+            txt += (', so it scores 0 %: the held-out person works at that spot throughout '
+                    'and, replayed open loop, never makes room.')
+        else:
+            txt += '.'
+        out.append(txt)
+    return out
+
+
+def _method_rows(task: TaskResult, label=None) -> list[str]:
+    out = []
+    for m, s in task.methods.items():
+        mean_d, max_d = _deviation(task, m)
+        out.append('| ' + ' | '.join([
+            label or METHOD_LABELS[m], _pm(s.trajcost, 2), _pm(s.trajlen), _pm(s.exec_time),
+            _pm(s.penetration, 2, 100.0), _intrusion(s), _pm(s.success, 2, 100.0),
+            f'{s.blocked} / {s.attempts}', _f(s.min_distance),
+            f'{_f(mean_d)} (max {_f(max_d)})', f'{s.straight_lines} / {s.plans - s.plans_failed}',
+            str(s.plans_failed)]) + ' |')
+    return out
+
+
+_METHOD_HEAD = ['trajcost', 'trajlen [m]', 'exec. time [s]', 'penetration [%]',
+                'volume intrusion [cm]', 'success [%]', 'blocked / attempts', 'min. dist. [m]',
+                'ee distance from the line [m]', 'straight-line runs', 'failed plans']
+
+
+def robot_task_lines(result: EvaluationResult) -> list[str]:
+    """Sections of the ``extra_robot_tasks``: the straight line's facts and every method."""
+    L: list[str] = []
+    rb = result.robot.get('tasks', {})
+    for rt, by in result.robot_tasks.items():
+        info = rb.get(rt, {})
+        L += [f'## Robot task `{rt}`: where avoiding the human costs nothing', '']
+        if info:
+            L += [f'From A = {[round(x, 4) for x in info["start"]]} to the goal '
+                  f'{[round(x, 4) for x in info["goal"]]} rad (end effector '
+                  f'{[round(x, 3) for x in info["start_ee"]]} -> '
+                  f'{[round(x, 3) for x in info["goal_ee"]]} m), on the same maps, with the '
+                  'same planner options and held-out trials as above; not part of Table I or '
+                  'the orderings.', '']
+        for t, tr in by.items():
+            f = tr.straight_line
+            L += [f'### `{rt}` on task `{t}`', '']
+            if f:
+                free = f['penetration'] == 0.0 and f['intrusion'] == 0.0
+                L += [f'The straight joint line: {_line_text(f)}; its end-effector path is '
+                      f'{_f(f["ee_path_length"])} m. '
+                      + ('It is free of the human region: the line is the cheapest answer a '
+                         'human-aware planner could give.' if free else
+                         '**It is not free of the human region in this map.**'), '']
+            L += ['| Method | ' + ' | '.join(_METHOD_HEAD) + ' |',
+                  '|' + '---|' * (len(_METHOD_HEAD) + 1)]
+            L += _method_rows(tr)
+            L.append('')
+            notes = []
+            if f:
+                for m, s in tr.methods.items():
+                    if s.trajlen.n:
+                        ratio = _ratio(s.trajlen.mean, f['ee_path_length'])
+                        notes.append(f'{SHORT[m]}: trajlen {ratio}x the line\'s, success '
+                                     f'{100 * s.success.mean:.1f} %.')
+            if 'occ' in tr.methods and 'occ_sdf' in tr.methods and f:
+                o, sd = tr.methods['occ'], tr.methods['occ_sdf']
+                if sd.trajlen.n and o.trajlen.n and sd.trajlen.mean > 1.05 * o.trajlen.mean:
+                    notes.append('Occ+SDF leaves the line even here: sdfH (eq. 3) falls off '
+                                 'with the distance from the region everywhere in the grid, '
+                                 'so its cost still rewards moving farther away, while occH '
+                                 '(Occ) is flat outside the region.')
+            if notes:
+                L += ['Notes from the data:', ''] + [f'- {n}' for n in notes] + ['']
+    return L
+
+
+def ablation_lines(result: EvaluationResult) -> list[str]:
+    """Return the eq. (3) unit ablation: Occ+SDF with the sdf in metres and in voxels."""
+    if not result.ablation:
+        return []
+    L = ['## Ablation: the unit of the sdf in eq. (3)', '',
+         'STOMP Occ+SDF with the sdf of eq. (3) in metres (the default, the rows above) and in '
+         'voxels (sdf / resolution; the `units: voxels` option of the `penetration` layer, '
+         'docs/cost_layers.md), same seeds; trajcost is measured in the metres Occ+SDF map for '
+         'both.', '',
+         '| Task | sdf unit | ' + ' | '.join(_METHOD_HEAD) + ' |',
+         '|---|---|' + '---|' * len(_METHOD_HEAD)]
+    for t, ab in result.ablation.items():
+        main = result.tasks.get(t)
+        if main is not None and 'occ_sdf' in main.methods:
+            sub = TaskResultView(main, ('occ_sdf',))
+            L += [f'| {t} | ' + row[2:] for row in _method_rows(sub, 'm')]
+        L += [f'| {t} | ' + row[2:] for row in _method_rows(ab, 'voxels')]
+    L.append('')
+    notes = []
+    for t, ab in result.ablation.items():
+        main = result.tasks.get(t)
+        if main is None or 'occ_sdf' not in main.methods or 'occ_sdf' not in ab.methods:
+            continue
+        a, v = main.methods['occ_sdf'], ab.methods['occ_sdf']
+        notes.append(f'{t}: voxels vs metres: trajlen {_f(v.trajlen.mean)} vs '
+                     f'{_f(a.trajlen.mean)} m, trajcost {_f(v.trajcost.mean, 2)} vs '
+                     f'{_f(a.trajcost.mean, 2)}, success {100 * v.success.mean:.1f} vs '
+                     f'{100 * a.success.mean:.1f} %, smallest distance {_f(v.min_distance)} vs '
+                     f'{_f(a.min_distance)} m.')
+    res = None
+    for tr in result.tasks.values():
+        if tr.layers is not None:
+            res = tr.layers.grid.resolution
+            break
+    if res:
+        notes.append(f'In voxels the sdf is divided by {res:g} m: the grid\'s distances reach '
+                     'tens of voxels, where atan saturates, so sdfH drops to near 0 a few voxels '
+                     'outside the region; in metres it falls off slowly over the whole grid and '
+                     'pushes the path farther away.')
+    L += ['Notes from the data:', ''] + [f'- {n}' for n in notes] + ['']
+    return L
+
+
+class TaskResultView:
+    """A task result restricted to some methods (for table rows), read-only."""
+
+    def __init__(self, task: TaskResult, methods: Sequence[str]) -> None:
+        self._task = task
+        self.methods = {m: task.methods[m] for m in methods if m in task.methods}
+
+    def runs_of(self, method: str):
+        """Return the runs of one method."""
+        return self._task.runs_of(method)
+
+
+def _beats(by_m: Mapping[str, float]) -> str:
+    """``yes`` when both STOMP variants beat the baseline, ``tie`` when all three are equal."""
+    if by_m['occ'] == by_m['occ_sdf'] == by_m['rrt']:
+        return 'tie'
+    return 'yes' if min(by_m['occ'], by_m['occ_sdf']) > by_m['rrt'] else 'no'
+
+
+def sweep_lines(result: EvaluationResult) -> list[str]:
+    """Return the clearance sweep table (every robot task) and what it shows."""
+    opts = result.options
+    cs = _sweep(result)
+    sw = clearance_sweep(result)
+    L = ['### The simulated success is a proxy: clearance sweep', '',
+         'The success rate here is a geometric proxy with open-loop humans, not a measured task '
+         'outcome: a held-out attempt counts as blocked when a robot sample sphere comes within '
+         'the clearance of a held-out body capsule, and the replayed person never reacts to the '
+         'robot (the paper\'s subjects did). The same attempts scored at other clearances, from '
+         f'their stored minimum distances (one replay; the results above use '
+         f'{opts.replay.clearance:.3f} m, marked *). "STOMP > RRT" marks where both STOMP '
+         'variants beat the baseline ("tie": all three equal). Figure: fig_clearance_sweep.png.',
+         '',
+         '| Robot task | Task | Method | ' + ' | '.join(
+             f'{100 * c:g} cm' + (' *' if c == opts.replay.clearance else '') for c in cs)
+         + ' |', '|---|---|---|' + '---|' * len(cs)]
+    for rt, by_t in sw.items():
+        for t, by_c in by_t.items():
+            keys = list(by_c)
+            ms = list(next(iter(by_c.values())).keys()) if by_c else []
+            for m in ms:
+                L.append(f'| {rt} | {t} | {METHOD_LABELS[m]} | '
+                         + ' | '.join(f'{100 * by_c[k][m]:.1f} %' for k in keys) + ' |')
+            if all(k in ms for k in ('rrt', 'occ', 'occ_sdf')):
+                L.append(f'| {rt} | {t} | STOMP > RRT | ' + ' | '.join(
+                    _beats(by_c[k]) for k in keys) + ' |')
+    L.append('')
+    return L
+
+
+def summary_lines(result: EvaluationResult) -> list[str]:
+    """
+    Return the console summary of ``hacoll evaluate`` beyond the orderings.
+
+    Per robot task and threading task: the straight line's distance to the work centre and its
+    volume intrusion, then each method's success at the clearances of the sweep and its volume
+    intrusion; per task of the ablation: Occ+SDF in voxels against metres.
+    """
+    out = []
+    groups = [(result.options.robot_task, result.tasks)] + list(result.robot_tasks.items())
+    cs = _sweep(result)
+    for rt, by in groups:
+        for t, tr in by.items():
+            f = tr.straight_line
+            if f:
+                wc = '' if f.get('ee_to_work_center') is None else \
+                    f'ee {f["ee_to_work_center"]:.3f} m from the work centre, '
+                out.append(f'{t} {rt}: straight line: {wc}volume intrusion '
+                           f'{100 * f["intrusion"]:.2f} cm, penetration '
+                           f'{100 * f["penetration"]:.2f} %')
+            for m, s in tr.methods.items():
+                sweep = ', '.join(f'{100 * success_at_clearance(tr, m, c):.0f}'
+                                  for c in cs)
+                out.append(f'{t} {rt}: {SHORT[m]}: success % at clearance '
+                           f'{"/".join(f"{100 * c:g}" for c in cs)} cm: {sweep}; volume '
+                           f'intrusion max {_f(100 * s.intrusion_max, 2)} cm')
+    for t, ab in result.ablation.items():
+        main = result.tasks.get(t)
+        if main is None or 'occ_sdf' not in main.methods or 'occ_sdf' not in ab.methods:
+            continue
+        a, v = main.methods['occ_sdf'], ab.methods['occ_sdf']
+        out.append(f'{t}: ablation Occ+SDF sdf in voxels vs metres: trajcost '
+                   f'{_f(v.trajcost.mean, 2)} vs {_f(a.trajcost.mean, 2)}, trajlen '
+                   f'{_f(v.trajlen.mean)} vs {_f(a.trajlen.mean)} m, success '
+                   f'{100 * v.success.mean:.1f} vs {100 * a.success.mean:.1f} %')
+    return out
 
 
 def check_orderings(result: EvaluationResult) -> list[OrderingCheck]:
@@ -328,6 +732,9 @@ def results_dict(result: EvaluationResult, figures: Sequence[Path] = ()) -> dict
     data = result.to_dict(include_runs=True)
     data['orderings'] = [c.to_dict() for c in check_orderings(result)]
     data['clearance_sensitivity'] = clearance_sensitivity(result)
+    data['clearance_sweep'] = clearance_sweep(result)
+    data['table_i'] = [{**r, 'ours': {t: list(v) for t, v in r['ours'].items()},
+                        'paper': list(r['paper'])} for r in table_i_side_by_side(result)]
     data['figures'] = [Path(f).name for f in figures]
     data['paper'] = PAPER
     return _clean(data)
@@ -407,20 +814,10 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
           'trials as the paper\'s is across subjects); min. distance is the smallest '
           'robot-human surface '
           'distance over all attempts (negative: the bodies overlap).', '']
-    L += ['Paper (Table I, real subjects): execution time '
-          + ', '.join(f'{SHORT[m]} {PAPER["exec_time"][m]} s' for m in methods) + '; success '
-          + '; '.join(f'{t}: ' + ', '.join(f'{SHORT[m]} {PAPER["success"][t][m][0]:.2f} ± '
-                                           f'{PAPER["success"][t][m][1]:.2f} %'
-                                           for m in methods)
-                      for t in tasks if t in PAPER['success'])
-          + '. Sec. III-B: trajcost '
-          + ', '.join(f'{SHORT[m]} {PAPER["trajcost"][m][0]} ± {PAPER["trajcost"][m][1]}'
-                      for m in methods)
-          + '; trajlen '
-          + ', '.join(f'{SHORT[m]} {PAPER["trajlen"][m][0]} ± {PAPER["trajlen"][m][1]} m'
-                      for m in methods)
-          + ' (absolute trajcost depends on the map and the robot\'s sample points; only the '
-          'ordering compares).', '']
+    L += ['## Table I side by side: the paper\'s numbers and ours', '',
+          'Ours: the primary robot task, mean ± std per threading task. Paper: Table I (real '
+          'subjects) and Sec. III-B (its simulated environment). Orderings below.', '']
+    L += _side_by_side_lines(result)
 
     # per task details
     for t in tasks:
@@ -457,7 +854,8 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
                   f'{r.straight_lines} of {r.plans - r.plans_failed} runs. Every method\'s '
                   'trajectory is timed by the planner\'s time parameterization (default: '
                   'time-optimal, TOPP-RA within the joint limits).', '']
-        notes = data_notes(tr, opts.replay.clearance, result.robot)
+        notes = baseline_notes(tr, opts.replay.clearance) + \
+            data_notes(tr, opts.replay.clearance, result.robot)
         if notes:
             L += ['Notes from the data:', ''] + [f'- {n}' for n in notes] + ['']
 
@@ -488,26 +886,13 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
     else:
         L += ['Every ordering holds on the means for every task (the significance column says '
               'where the difference could still be chance).', '']
-    sens = clearance_sensitivity(result)
-    cs = list(next(iter(sens.values())).keys()) if sens else []
-    L += ['### Sensitivity of the simulated success to the clearance', '',
-          'The same attempts scored with other clearances (from their stored minimum '
-          f'distances; the results above use {opts.replay.clearance:.3f} m). "STOMP > RRT" '
-          'marks where both STOMP variants beat the baseline.', '',
-          '| Task | Method | ' + ' | '.join(f'{float(c):.3f} m' for c in cs) + ' |',
-          '|---|---|' + '---|' * len(cs)]
-    for t, by_c in sens.items():
-        for m in methods:
-            L.append(f'| {t} | {METHOD_LABELS[m]} | '
-                     + ' | '.join(f'{100 * by_c[c][m]:.1f} %' for c in cs) + ' |')
-        if all(k in methods for k in ('rrt', 'occ', 'occ_sdf')):
-            L.append(f'| {t} | STOMP > RRT | ' + ' | '.join(
-                'yes' if min(by_c[c]['occ'], by_c[c]['occ_sdf']) > by_c[c]['rrt'] else 'no'
-                for c in cs) + ' |')
-    L.append('')
+    L += sweep_lines(result)
     L += ['No planner parameter differs between the methods: all three use the same '
           f'planner options ({result.planner_options.get("source", "defaults")}); the methods '
           'differ only in the cost map (none, eq. 6, eq. 7).', '']
+
+    L += robot_task_lines(result)
+    L += ablation_lines(result)
 
     # protocol
     L += ['## Protocol of the simulated task success', '',
@@ -533,7 +918,10 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
     L += ['## Timings', '']
     for t in tasks:
         tm = result.tasks[t].timings
-        L.append(f'- {t}: map {tm["map"]:.1f} s, {len(methods) * opts.trials} plans '
+        n_plans = sum(len(tr.runs) for tr in [result.tasks[t]] + [
+            by[t] for by in result.robot_tasks.values() if t in by] + (
+            [result.ablation[t]] if t in result.ablation else []))
+        L.append(f'- {t}: map {tm["map"]:.1f} s, {n_plans} plans '
                  f'{tm["plan"]:.1f} s, replay {tm["replay"]:.1f} s')
     L.append(f'- total {result.timings.get("total", float("nan")):.1f} s on '
              f'{result.environment.get("cpus", "?")} CPU(s)')
