@@ -17,7 +17,10 @@ def _hacoll(*args, timeout=180):
 
 @pytest.fixture(scope='module')
 def small_config(tmp_path_factory):
-    """An evaluation config over 4 bundled short trials (symlinked) with 2 start offsets."""
+    """An evaluation config over 4 bundled short trials (symlinked) with 2 start offsets.
+
+    With the further robot task a_to_c, the eq. (3) unit ablation and a 3-clearance sweep.
+    """
     root = tmp_path_factory.mktemp('eval')
     bags = root / 'bags' / 'short'
     bags.mkdir(parents=True)
@@ -30,7 +33,10 @@ def small_config(tmp_path_factory):
                    '  start_fractions: [0.25]\n'
                    '  random_starts: 1\n'
                    f'  bags_root: {root / "bags"}\n'
-                   '  replay: {clearance: 0.04}\n')
+                   '  replay: {clearance: 0.04}\n'
+                   '  clearance_sweep: [0.0, 0.1]\n'
+                   '  extra_robot_tasks: [a_to_c]\n'
+                   '  units_ablation: true\n')
     return cfg
 
 
@@ -49,6 +55,7 @@ def test_evaluate_writes_results_and_figures(run_dir):
     opts = data['options']
     assert (opts['tasks'], opts['trials'], opts['holdout'], opts['seed']) == (['short'], 2, 1, 7)
     assert opts['replay']['clearance'] == 0.04
+    assert opts['clearance_sweep'] == [0.0, 0.04, 0.1]
     task = data['tasks']['short']
     assert task['heldout_trials'] == [3] and task['train_trials'] == [0, 1, 2]
     assert len(task['runs']) == 6
@@ -62,10 +69,22 @@ def test_evaluate_writes_results_and_figures(run_dir):
         assert label in md
     for c in data['orderings']:
         assert f'| {c["task"]} | {c["ordering"]} |' in md
+    free = data['robot_tasks']['a_to_c']['short']
+    assert len(free['runs']) == 6 and len(free['attempts']) == 6 * 2
+    assert free['straight_line']['intrusion'] == 0.0
+    assert [r['method'] for r in data['ablation']['short']['runs']] == ['occ_sdf'] * 2
+    assert set(data['clearance_sweep']) == {'a_to_b', 'a_to_c'}
+    assert list(data['clearance_sweep']['a_to_b']['short']) == ['0.000', '0.040', '0.100']
+    assert {r['quantity'] for r in data['table_i']} >= {'Execution time [s]',
+                                                        'Task success (short) [%]'}
+    for label in ('clearance sweep', '| 0 cm | 4 cm * | 10 cm |', 'Robot task `a_to_c`',
+                  'Ablation: the unit of the sdf in eq. (3)', 'Table I side by side'):
+        assert label in md
     pngs = sorted(p.name for p in out.glob('*.png'))
     assert pngs == sorted(['fig3_short_occH.png', 'fig3_short_sdfH.png',
                            'fig3_short_pencost.png', 'fig4_short_trajectories.png',
-                           'fig5_cost_length.png', 'fig6_success.png'])
+                           'fig5_cost_length.png', 'fig6_success.png',
+                           'fig_clearance_sweep.png', 'fig4_short_a_to_c_trajectories.png'])
     assert data['figures'] == [p for p in data['figures'] if p in pngs]
     for p in pngs:
         assert (out / p).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
@@ -73,9 +92,14 @@ def test_evaluate_writes_results_and_figures(run_dir):
 
 def test_evaluate_progress_bar_on_stderr_and_orderings_on_stdout(run_dir):
     proc, _ = run_dir
-    assert 'evaluate:' in proc.stderr and '8/8' in proc.stderr  # map + 6 plans + 1 held-out trial
+    # map + 6 plans + 6 plans of a_to_c + 2 ablation plans + 1 held-out trial
+    assert 'evaluate:' in proc.stderr and '16/16' in proc.stderr
     lines = proc.stdout.strip().splitlines()
     assert sum(': holds' in ln or 'does NOT hold' in ln for ln in lines) == 4
+    assert any(ln.startswith('short a_to_b: straight line: ee ') for ln in lines)
+    assert any(ln.startswith('short a_to_c: Occ+SDF: success % at clearance 0/4/10 cm: ')
+               for ln in lines)
+    assert any(ln.startswith('short: ablation Occ+SDF sdf in voxels vs metres') for ln in lines)
     assert lines[-1].startswith('wrote ')
 
 
