@@ -87,7 +87,10 @@ def default_evaluation_config() -> Path:
 def _tuple(value: Any, cast=float) -> tuple:
     if isinstance(value, (str, bytes)) or not hasattr(value, '__iter__'):
         value = [value]
-    return tuple(cast(v) for v in value)
+    try:
+        return tuple(cast(v) for v in value)
+    except (TypeError, ValueError):
+        raise ConfigError(f'expected a list of {cast.__name__} values, got {value!r}') from None
 
 
 @dataclass(frozen=True)
@@ -785,7 +788,9 @@ def run_evaluation(options: EvaluationOptions | None = None,
     robot_tasks = (opts.robot_task,) + opts.extra_robot_tasks
     missing = [rt for rt in robot_tasks if rt not in scene.tasks]
     if missing:
-        raise ConfigError(f'robot task {missing[0]!r} is not in the scene '
+        extra = '' if missing[0] == opts.robot_task else \
+            ' (of extra_robot_tasks: remove it there for this scene)'
+        raise ConfigError(f'robot task {missing[0]!r}{extra} is not in the scene '
                           f'(tasks: {", ".join(scene.tasks) or "none"})')
     task_def = scene.tasks[opts.robot_task]
     body_model = BodyModel.load(opts.body_model)

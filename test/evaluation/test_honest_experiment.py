@@ -87,8 +87,8 @@ def test_sweep_options_are_validated_and_hold_the_configured_clearance():
     o = EvaluationOptions(clearance_sweep=(0.1, 0.0, 0.02), replay={'clearance': 0.04})
     assert o.clearance_sweep == (0.0, 0.02, 0.04, 0.1)
     assert EvaluationOptions.load().clearance_sweep == (0.0, 0.02, 0.05, 0.1)
-    for bad in ((-0.01,), (float('nan'),), (2.0,), ('wide',)):
-        with pytest.raises((ConfigError, ValueError)):
+    for bad in ((-0.01,), (float('nan'),), (2.0,), ('wide',), 'wide', ([0.1],)):
+        with pytest.raises(ConfigError, match='clearance_sweep|list of float'):
             EvaluationOptions(clearance_sweep=bad)
 
 
@@ -229,7 +229,7 @@ def test_options_of_the_new_parts_are_validated(options):
                 {'units_ablation': 'yes'}):
         with pytest.raises(ConfigError):
             EvaluationOptions(**bad)
-    with pytest.raises(ConfigError, match="robot task 'c_to_d'"):
+    with pytest.raises(ConfigError, match="robot task 'c_to_d' .of extra_robot_tasks"):
         run_evaluation(options.replace(extra_robot_tasks=('c_to_d',)))
 
 
