@@ -6,6 +6,14 @@ planner:
   straight_line_guess: true  # initial guesses: the straight joint line ...
   rrt_guesses: 2             # ... and this many RRTConnect paths (skipped when the straight
                              # line is collision-free: they would simplify to it)
+  guesses:                   # ... and smooth detours of the line where STOMP's objective is
+                             # low (hacoll_ros.core.initial_guesses.GuessOptions)
+    count: 3                 # detours kept (0 = none)
+    candidates: 32           # candidate via offsets scored per round (one batched cost call)
+    rounds: 2                # the second samples around the best with half the spread
+    spread: 1.0              # rad, stddev of a moved joint's offset at the midpoint
+    joint_probability: 0.5   # chance that a joint moves in a candidate
+    min_separation: 0.3      # rad, kept detours differ this much from the line and each other
   map_weight: 1.0            # weight of eq. (8) in the STOMP state cost
   state_cost_samples: volume # where eq. (8) reads the map per link sphere: volume (the largest
                              # cost over the sphere, the map grey-dilated by each radius, so
@@ -35,6 +43,8 @@ planner:
     sensitivity: 20.0        # h of exp(-h (S - min S) / (max S - min S))
     control_cost_weight: 0.05
     step_size: 4.0
+    abandon_iteration: 4     # early abandoning: after 4 iterations only the best start goes on
+    abandon_keep: 1
   rrt:                       # hacoll_ros.core.rrt_baseline.RrtOptions: STOMP's RRT guesses
     time_limit: 1.0
     planner: RRTConnect      # RRTConnect | RRT

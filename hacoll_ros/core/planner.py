@@ -65,6 +65,7 @@ from hacoll_ros.core.cancellation import is_cancelled
 from hacoll_ros.core.config import load_yaml_mapping
 from hacoll_ros.core.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.core.initial_guesses import detour_guesses, GuessOptions
 from hacoll_ros.core.metrics import trajcost as metric_trajcost, trajlen as metric_trajlen
 from hacoll_ros.core.obstacles import ObstacleSet
 from hacoll_ros.core.robot_model import IkOptions, RobotModel, pose_from_xyz_quat
@@ -128,6 +129,9 @@ class PlannerOptions:
         Joint-space resolution of the hard collision check along the trajectory, rad.
     ik_attempts
         IK calls (each with its own random restarts) to find a collision-free goal.
+    guesses
+        :class:`hacoll_ros.core.initial_guesses.GuessOptions`: the smooth detours of the
+        straight line chosen where STOMP's objective is low (``count: 0`` turns them off).
     stomp, rrt, timing, ik
         Options of the parts (``rrt``: STOMP's RRT initial guesses).
     baseline
@@ -154,6 +158,7 @@ class PlannerOptions:
     collision_margin: float = 0.0
     check_resolution: float = 0.05
     ik_attempts: int = 3
+    guesses: GuessOptions = field(default_factory=GuessOptions)
     stomp: StompOptions = field(default_factory=StompOptions)
     rrt: RrtOptions = field(default_factory=RrtOptions)
     timing: TimingOptions = field(default_factory=TimingOptions)
@@ -173,8 +178,6 @@ class PlannerOptions:
                               f'{self.state_cost_samples!r}')
         if int(self.rrt_guesses) < 0 or int(self.ik_attempts) < 1:
             raise ConfigError('rrt_guesses must be >= 0 and ik_attempts >= 1')
-        if not self.straight_line_guess and int(self.rrt_guesses) == 0:
-            raise ConfigError('at least one initial guess is needed')
         for name in ('map_weight', 'obstacle_weight', 'joint_limit_weight', 'velocity_weight',
                      'joint_limit_margin', 'collision_margin', 'state_cost_margin'):
             v = float(getattr(self, name))
@@ -184,11 +187,14 @@ class PlannerOptions:
             v = float(getattr(self, name))
             if not (np.isfinite(v) and v > 0):
                 raise ConfigError(f'{name} must be > 0, got {getattr(self, name)!r}')
-        for name, cls in (('stomp', StompOptions), ('rrt', RrtOptions),
-                          ('timing', TimingOptions), ('ik', IkOptions),
+        for name, cls in (('guesses', GuessOptions), ('stomp', StompOptions),
+                          ('rrt', RrtOptions), ('timing', TimingOptions), ('ik', IkOptions),
                           ('baseline', RrtOptions)):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f'{name} must be a {cls.__name__}')
+        if not self.straight_line_guess and int(self.rrt_guesses) == 0 \
+                and self.guesses.count == 0:
+            raise ConfigError('at least one initial guess is needed')
         W = self.num_waypoints
         if self.stomp.num_waypoints != W:
             object.__setattr__(self, 'stomp', dataclasses.replace(self.stomp, num_waypoints=W))
@@ -203,15 +209,16 @@ class PlannerOptions:
         """
         Build from a mapping like ``config/planner.yaml``'s ``planner`` section.
 
-        Nested sections ``stomp``, ``rrt``, ``timing``, ``ik``, ``baseline`` map to the part
+        Nested sections ``guesses``, ``stomp``, ``rrt``, ``timing``, ``ik``, ``baseline`` map
+        to the part
         options (``baseline``: keys over the defaults of :class:`PlannerOptions`); an unknown
         key raises ConfigError (typos must not pass silently).
         """
         cfg = dict(cfg or {})
         if 'planner' in cfg and isinstance(cfg['planner'], Mapping):
             cfg = dict(cfg['planner'])
-        parts = {'stomp': StompOptions, 'rrt': RrtOptions, 'timing': TimingOptions,
-                 'ik': IkOptions, 'baseline': RrtOptions}
+        parts = {'guesses': GuessOptions, 'stomp': StompOptions, 'rrt': RrtOptions,
+                 'timing': TimingOptions, 'ik': IkOptions, 'baseline': RrtOptions}
         kwargs: dict[str, Any] = {}
         own = {f.name for f in dataclasses.fields(cls)}
         for key, value in cfg.items():
@@ -474,8 +481,6 @@ class Planner:
         if is_cancelled(cancel):
             return failed('canceled', 'canceled', STATUS_CANCELED, start=q0, goal=q1)
         o = self.options
-        W = o.num_waypoints
-        guesses: dict[str, np.ndarray] = {}
         if method == 'rrt':
             rrt = plan_rrt(self.robot, self.obstacles, q0, q1, o.baseline, seed=seed,
                            cancel=cancel, checker=self.checker, rng=gen)
@@ -489,9 +494,70 @@ class Planner:
                               'densified', start=q0, goal=q1)
             return self._finish(t0, method, rrt.waypoints, timed, q0, q1, score_map,
                                 guess='rrt')
-        line = straight_line(q0, q1, W)
+        stomp = Stomp(self.state_cost(plan_map), o.stomp)
+        # one draw fixes every STOMP noise stream and the detour sampling: a guess's noise
+        # depends only on the seed and its place in the list (the straight line first), not
+        # on how many other guesses there are
+        stomp_seed = int(gen.integers(0, 2 ** 63 - 1))
+        guesses, failure = self._initial_guesses(q0, q1, stomp, stomp_seed, seed, gen, cancel)
+        if failure is not None:
+            return failed(*failure, start=q0, goal=q1)
+        names = list(guesses)
+        streams = [np.random.default_rng([stomp_seed, 2, i]) for i in range(len(names))]
+        results = stomp.optimize_batch(np.stack([guesses[n] for n in names]), streams,
+                                       cancel, progress)
+        if any(r.status == 'canceled' for r in results):
+            return failed('canceled', 'canceled', STATUS_CANCELED, start=q0, goal=q1)
+        candidates = {n: r.cost for n, r in zip(names, results)}
+        order = sorted(range(len(names)), key=lambda i: results[i].cost)
+        for i in order:
+            traj = results[i].trajectory
+            timed = self._timed(traj)     # checks the executed splines densely
+            if timed is not None:
+                return self._finish(t0, method, traj, timed, q0, q1, score_map,
+                                    guess=names[i], stomp_cost=results[i].cost,
+                                    iterations=results[i].iterations, candidates=candidates)
+            LOG.info('STOMP result from %s collides with a static obstacle', names[i])
+        # every optimized trajectory collides: keep the cheapest collision-free initial guess
+        # (the straight line, a detour or an RRT path), in the order of their initial cost
+        for i in sorted(range(len(names)), key=lambda i: results[i].initial_cost):
+            name = names[i]
+            timed = self._timed(guesses[name])
+            if timed is None:
+                continue
+            LOG.warning('every STOMP result collides; returning the initial guess %s', name)
+            return self._finish(t0, method, guesses[name], timed, q0, q1, score_map,
+                                guess=name, candidates=candidates, fallback=True)
+        return failed('no_path', 'no collision-free trajectory: every STOMP result and every '
+                      f'initial guess ({", ".join(names)}) collides', start=q0, goal=q1,
+                      candidates=candidates)
+
+    def _initial_guesses(self, q0: np.ndarray, q1: np.ndarray, stomp: Stomp,
+                         stomp_seed: int, seed: int, gen: np.random.Generator,
+                         cancel) -> tuple[dict[str, np.ndarray], tuple | None]:
+        """
+        Return the named initial guesses (W, dof) and None, or {} and (code, reason, status).
+
+        Order: ``straight_line``, ``detour_1``.. (:func:`detour_guesses`, scored by STOMP's
+        objective), ``rrt_1``.. (RRTConnect on the static obstacles; skipped when the
+        straight line is free and the ``shortcut`` simplifier would return it).
+        """
+        o = self.options
+        line = straight_line(q0, q1, o.num_waypoints)
+        guesses: dict[str, np.ndarray] = {}
         if o.straight_line_guess:
             guesses['straight_line'] = line
+        if o.guesses.count:
+            def score(trajs: np.ndarray) -> np.ndarray:
+                state, ctrl = stomp.total_cost(trajs)
+                return state + ctrl
+
+            margin = o.joint_limit_margin
+            detours, _ = detour_guesses(line, score, np.random.default_rng([stomp_seed, 1]),
+                                        o.guesses, self.robot.limits.lower + margin,
+                                        self.robot.limits.upper - margin)
+            for i, d in enumerate(detours):
+                guesses[f'detour_{i + 1}'] = d
         rrt_count = o.rrt_guesses
         if rrt_count and o.rrt.simplifier == 'shortcut' and self.checker.path_valid(
                 line[[0, -1]], o.rrt.resolution):
@@ -506,7 +572,7 @@ class Planner:
             rrt = plan_rrt(self.robot, self.obstacles, q0, q1, o.rrt, cancel=cancel,
                            checker=self.checker, rng=gen)
             if rrt.status == 'canceled':
-                return failed('canceled', 'canceled', STATUS_CANCELED, start=q0, goal=q1)
+                return {}, ('canceled', 'canceled', STATUS_CANCELED)
             if not rrt.success:
                 LOG.warning('RRT initial guess %d failed: %s', i + 1, rrt.reason)
                 continue
@@ -515,33 +581,10 @@ class Planner:
                 LOG.debug('RRT initial guess %d equals an earlier guess', i + 1)
                 continue
             guesses[f'rrt_{i + 1}'] = rrt.waypoints
-        names = list(guesses)
-        stomp = Stomp(self.state_cost(plan_map), o.stomp)
-        results = stomp.optimize_batch(np.stack([guesses[n] for n in names]), gen, cancel,
-                                       progress)
-        if any(r.status == 'canceled' for r in results):
-            return failed('canceled', 'canceled', STATUS_CANCELED, start=q0, goal=q1)
-        candidates = {n: r.cost for n, r in zip(names, results)}
-        order = sorted(range(len(names)), key=lambda i: results[i].cost)
-        for i in order:
-            traj = results[i].trajectory
-            timed = self._timed(traj)     # checks the executed splines densely
-            if timed is not None:
-                return self._finish(t0, method, traj, timed, q0, q1, score_map,
-                                    guess=names[i], stomp_cost=results[i].cost,
-                                    iterations=results[i].iterations, candidates=candidates)
-            LOG.info('STOMP result from %s collides with a static obstacle', names[i])
-        # every optimized trajectory collides: keep a collision-free initial guess (RRT)
-        for name in names:
-            if name.startswith('rrt'):
-                timed = self._timed(guesses[name])
-                if timed is None:
-                    continue
-                LOG.warning('every STOMP result collides; returning the %s path', name)
-                return self._finish(t0, method, guesses[name], timed, q0, q1, score_map,
-                                    guess=name, candidates=candidates, fallback=True)
-        return failed('no_path', 'no collision-free trajectory: STOMP results collide and no '
-                      'RRT path was found', start=q0, goal=q1, candidates=candidates)
+        if not guesses:
+            return {}, ('no_path', 'no initial guess: the straight line is off and every RRT '
+                        'initial guess failed', STATUS_FAILED)
+        return guesses, None
 
     def trajectory_valid(self, traj: TimedTrajectory) -> bool:
         """

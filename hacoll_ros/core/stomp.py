@@ -53,6 +53,7 @@ ProgressCallback = Callable[[int, float], None]
 STATUS_CONVERGED = 'converged'
 STATUS_MAX_ITERATIONS = 'max_iterations'
 STATUS_CANCELED = 'canceled'
+STATUS_ABANDONED = 'abandoned'
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,12 @@ class StompOptions:
         Largest factor on the smoothed update ``M sum_k P_k eps_k`` (1 = Kalakrishnan's
         update). Larger values move faster; a non-improving step is reverted and the factor
         halved, an improving one multiplies it by 1.5 (up to ``step_size``).
+    abandon_iteration
+        Early abandoning of poor starts in :meth:`Stomp.optimize_batch`: after this many
+        iterations only the ``abandon_keep`` guesses with the lowest cost so far go on, the
+        others stop with status ``'abandoned'`` (0 = never; every guess runs to its end).
+    abandon_keep
+        Guesses kept at ``abandon_iteration`` (>= 1).
 
     """
 
@@ -108,6 +115,8 @@ class StompOptions:
     sensitivity: float = 20.0
     control_cost_weight: float = 0.05
     step_size: float = 4.0
+    abandon_iteration: int = 0
+    abandon_keep: int = 1
 
     def __post_init__(self) -> None:
         if int(self.num_waypoints) < 3:
@@ -131,8 +140,11 @@ class StompOptions:
             raise ConfigError('control_cost_weight must be >= 0')
         if not (np.isfinite(self.step_size) and self.step_size > 0):
             raise ConfigError('step_size must be > 0')
+        if int(self.abandon_iteration) < 0 or int(self.abandon_keep) < 1:
+            raise ConfigError('abandon_iteration must be >= 0 and abandon_keep >= 1')
         for name in ('num_waypoints', 'num_rollouts', 'reused_rollouts', 'max_iterations',
-                     'min_iterations', 'convergence_patience'):
+                     'min_iterations', 'convergence_patience', 'abandon_iteration',
+                     'abandon_keep'):
             object.__setattr__(self, name, int(getattr(self, name)))
         if isinstance(self.noise_stddev, (list, tuple, np.ndarray)):
             object.__setattr__(self, 'noise_stddev', tuple(float(v) for v in noise))
@@ -148,7 +160,8 @@ class StompResult:
     Attributes
     ----------
     status
-        ``'converged'``, ``'max_iterations'`` or ``'canceled'``.
+        ``'converged'``, ``'max_iterations'``, ``'canceled'`` or ``'abandoned'`` (stopped
+        early by ``abandon_iteration``: a poorer start than those kept).
     trajectory
         Best trajectory found, rad, (W, dof); ends equal the inputs.
     cost
@@ -566,7 +579,8 @@ class Stomp:
         return self.optimize_batch(np.asarray(initial, dtype=float)[None], rng, cancel,
                                    progress)[0]
 
-    def optimize_batch(self, initials: np.ndarray, rng: np.random.Generator,
+    def optimize_batch(self, initials: np.ndarray,
+                       rng: np.random.Generator | Sequence[np.random.Generator],
                        cancel: Callable[[], bool] | threading.Event | None = None,
                        progress: ProgressCallback | None = None) -> list[StompResult]:
         """
@@ -577,7 +591,10 @@ class Stomp:
         initials
             Initial trajectories, rad, (G, W, dof); W must equal ``options.num_waypoints``.
         rng
-            Source of all noise (runs are reproducible by seed).
+            Source of all noise (runs are reproducible by seed): one Generator for the whole
+            batch, or one per initial trajectory - then each trajectory's noise comes from its
+            own Generator only, and (without abandoning) its result equals
+            :meth:`optimize` of it alone with that Generator.
         cancel
             A ``threading.Event`` or a callable returning True to stop; checked every
             iteration. The best trajectory so far is returned with status ``'canceled'``.
@@ -590,8 +607,6 @@ class Stomp:
             One per initial trajectory, in order.
 
         """
-        if not isinstance(rng, np.random.Generator):
-            raise ConfigError('STOMP needs an explicit numpy.random.Generator')
         opts = self.options
         theta = np.array(initials, dtype=float)
         if theta.ndim != 3 or theta.shape[1] != opts.num_waypoints:
@@ -600,6 +615,12 @@ class Stomp:
         if not np.all(np.isfinite(theta)):
             raise ConfigError('initial trajectories contain NaN or inf')
         G, W, D = theta.shape
+        rngs = None
+        if not isinstance(rng, np.random.Generator):
+            rngs = list(rng) if isinstance(rng, (list, tuple)) else []
+            if len(rngs) != G or not all(isinstance(r, np.random.Generator) for r in rngs):
+                raise ConfigError('STOMP needs an explicit numpy.random.Generator (or one per '
+                                  'initial trajectory)')
         K = opts.num_rollouts
         reuse = min(opts.reused_rollouts, K)
         sigma0 = np.broadcast_to(np.asarray(opts.noise_stddev, dtype=float), (D,)).copy()
@@ -629,7 +650,10 @@ class Stomp:
             act = np.flatnonzero(active)
             A_ = len(act)
             th = theta[act]                                               # (A, W, D)
-            z = rng.standard_normal((A_, K, D, self._N))
+            if rngs is None:
+                z = rng.standard_normal((A_, K, D, self._N))
+            else:
+                z = np.stack([rngs[g].standard_normal((K, D, self._N)) for g in act])
             # eps = L z per joint: (A*K*D, N) @ L^T, then to (A, K, N, D)
             eps_int = (z.reshape(-1, self._N) @ self._noise_L.T).reshape(A_, K, D, self._N)
             eps_int = eps_int.transpose(0, 1, 3, 2) * (sigma0 * noise_scale)
@@ -680,6 +704,14 @@ class Stomp:
                     if old - hist[-1] <= opts.convergence_tol * max(abs(old), 1e-12):
                         active[g] = False
                         status[g] = STATUS_CONVERGED
+            if it == opts.abandon_iteration and active.sum() > opts.abandon_keep:
+                act = np.flatnonzero(active)
+                order = act[np.argsort(best_cost[act], kind='stable')]
+                for g in order[opts.abandon_keep:]:
+                    active[g] = False
+                    status[g] = STATUS_ABANDONED
+                LOG.debug('STOMP abandoned %d of %d starts at iteration %d',
+                          len(order) - opts.abandon_keep, len(order), it)
             noise_scale = max(noise_scale * opts.noise_decay, opts.min_noise_fraction)
             if progress is not None:
                 progress(it, float(best_cost.min()))

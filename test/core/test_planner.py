@@ -8,6 +8,7 @@ import pytest
 from hacoll_ros.core.cost_layers import build_cost_layers
 from hacoll_ros.core.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.core.initial_guesses import GuessOptions
 from hacoll_ros.core.metrics import trajcost
 from hacoll_ros.core.obstacles import Box, ObstacleSet
 from hacoll_ros.core.planner import FAILURE_CODES, Planner, PlannerOptions
@@ -203,7 +204,8 @@ def test_options_from_config_file_and_validation():
     with pytest.raises(ConfigError):
         PlannerOptions(method='prm')
     with pytest.raises(ConfigError):
-        PlannerOptions(straight_line_guess=False, rrt_guesses=0)
+        PlannerOptions(straight_line_guess=False, rrt_guesses=0,
+                       guesses=GuessOptions(count=0))
     o = PlannerOptions.from_dict({'num_waypoints': 40, 'stomp': {'max_iterations': 5}})
     assert o.stomp.num_waypoints == 40 and o.rrt.num_waypoints == 40
     assert o.stomp.max_iterations == 5
