@@ -316,10 +316,12 @@ class VoxelLookup:
         f *= self._inv
         np.floor(f, out=f)
         f += 1.0
-        np.clip(f, 0.0, self._hi[:, None], out=f)     # NaN stays NaN here
+        # fmax/fmin return the non-NaN operand: a NaN coordinate lands on the border layer 0
+        # of its axis (the outside value of a cost map), with no separate NaN pass
+        np.fmax(f, 0.0, out=f)
+        np.fmin(f, self._hi[:, None], out=f)
         flat = self._strides @ f                       # one BLAS gemv for the 3 axes
-        # NaN coordinates land on the border voxel 0 (the outside value)
-        return np.nan_to_num(flat, nan=0.0).astype(np.intp).reshape(lead)
+        return flat.astype(np.intp).reshape(lead)
 
     def index(self, points: np.ndarray) -> np.ndarray:
         """Flat padded indices (...) of points (..., 3)."""
@@ -518,6 +520,31 @@ class RobotMapCost:
             raise ConfigError('clearance margin must be > 0 m')
         self.margin = float(margin)
         self._clear = radii + self.margin
+        self._fused, self._fused_slot = self._fuse(radii)
+
+    def _fuse(self, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Return one padded table per distinct sphere radius of the whole per-point cost.
+
+        ``weight * costmap + obstacle_weight * max(0, r + margin - d)^2 / margin^2`` at every
+        voxel, so :meth:`__call__` reads each sample point once (the same nearest voxel as
+        :meth:`point_costs`, so the same values up to the order of the additions).
+        """
+        levels, slot = np.unique(radii, return_inverse=True)
+        size = int(np.prod(self.lookup._shape))
+        tables = []
+        for i, r in enumerate(levels):
+            if self._slot is None:
+                cost = self._cost
+            else:
+                first = int(np.flatnonzero(slot.reshape(-1) == i)[0])
+                cost = self._cost[self._slot[first]:self._slot[first] + size]
+            table = self.weight * cost
+            if self._dist is not None:
+                pen = np.maximum(r + self.margin - self._dist, 0.0)
+                table = table + self.obstacle_weight * (pen * pen * (1.0 / self.margin ** 2))
+            tables.append(table)
+        return np.concatenate(tables), (slot.reshape(-1) * size).astype(np.intp)
 
     def point_costs(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Cost-map value and clearance penalty per sample point, each (n, P), of q (n, dof)."""
@@ -533,11 +560,10 @@ class RobotMapCost:
     def __call__(self, rollouts: np.ndarray) -> np.ndarray:
         """Cost per waypoint (K, T) of rollouts (K, T, dof)."""
         lead = rollouts.shape[:-1]
-        cost, pen = self.point_costs(rollouts.reshape(-1, rollouts.shape[-1]))
-        total = self.weight * cost.sum(axis=1)
-        if self._dist is not None:
-            total += self.obstacle_weight * pen.sum(axis=1)
-        return total.reshape(lead)
+        q = np.asarray(rollouts, dtype=float).reshape(-1, rollouts.shape[-1])
+        idx = self.lookup.index_xyz(self.robot.sample_points_xyz(q))
+        idx += self._fused_slot
+        return self._fused[idx].sum(axis=1).reshape(lead)
 
 
 class Stomp:

@@ -34,6 +34,7 @@ Methods (``TimingOptions.method``):
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass
 import logging
@@ -85,7 +86,8 @@ class TimingOptions:
         through the samples overshoots, before the final uniform stretch.
     optimum_slack
         ``'toppra'``: no further round once a result is within this fraction of TOPP-RA's
-        optimum (0.01: 1 %).
+        optimum (0.03: 3 %, inside the 5 % target of issue 10 §4; each further round is one
+        more TOPP-RA solve, about a third of the timing cost).
 
     """
 
@@ -101,7 +103,7 @@ class TimingOptions:
     num_points: int = 45
     grid_points: int = 100
     retime_passes: int = 3
-    optimum_slack: float = 0.01
+    optimum_slack: float = 0.03
 
     def __post_init__(self) -> None:
         if self.method not in TIMING_METHODS:
@@ -388,6 +390,30 @@ def _toppra_modules():
     return _TOPPRA[0]
 
 
+_CONSTRAINTS: dict = {}
+
+
+def _constraints(vmax: np.ndarray, amax: np.ndarray):
+    """
+    Return toppra's velocity and (scaled) acceleration constraints for these limits, cached.
+
+    Building them formats the limit arrays into log messages (about 0.2 ms each); a planner
+    times every plan with the same limits, so they are made once per limit pair. The velocity
+    constraint is shared as is (toppra only reads it), the acceleration one is copied per
+    problem (its ``scale`` changes per solve).
+    """
+    key = (vmax.tobytes(), amax.tobytes())
+    hit = _CONSTRAINTS.get(key)
+    if hit is None:
+        ta, scaled_cls = _toppra_modules()
+        hit = (ta.constraint.JointVelocityConstraint(vmax.copy()),
+               scaled_cls(amax.copy(), np.ones(1)))
+        if len(_CONSTRAINTS) >= 16:
+            _CONSTRAINTS.clear()
+        _CONSTRAINTS[key] = hit
+    return hit
+
+
 class ToppraProblem:
     """
     TOPP-RA on the cubic spline through ``waypoints`` (W, dof) within the joint limits.
@@ -402,7 +428,7 @@ class ToppraProblem:
 
     def __init__(self, waypoints: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
                  grid_points: int = 100) -> None:
-        ta, scaled_cls = _toppra_modules()
+        ta, _ = _toppra_modules()
         q = np.asarray(waypoints, dtype=float)
         keep = np.concatenate([[True], np.linalg.norm(np.diff(q, axis=0), axis=1) > 1e-12])
         q = q[keep]
@@ -419,8 +445,10 @@ class ToppraProblem:
         self.knots = np.searchsorted(self.gridpoints, s)
         #: index of each input waypoint among the kept ones
         self.kept = np.cumsum(keep) - 1
-        self._vel = ta.constraint.JointVelocityConstraint(np.asarray(vmax, dtype=float))
-        self._acc = scaled_cls(np.asarray(amax, dtype=float), np.ones(len(self.gridpoints)))
+        self._vel, acc = _constraints(np.asarray(vmax, dtype=float),
+                                      np.asarray(amax, dtype=float))
+        self._acc = copy.copy(acc)      # own ``scale``; the limits arrays are shared
+        self._acc.scale = np.ones(len(self.gridpoints))
 
     def solve(self, scale: np.ndarray | None = None):
         """
