@@ -8,8 +8,8 @@ planner:
                              # line is collision-free: they would simplify to it)
   guesses:                   # ... and smooth detours of the line where STOMP's objective is
                              # low (hacoll_ros.core.initial_guesses.GuessOptions)
-    count: 3                 # detours kept (0 = none)
-    candidates: 32           # candidate via offsets scored per round (one batched cost call)
+    count: 2                 # detours kept (0 = none)
+    candidates: 24           # candidate via offsets scored per round (one batched cost call)
     rounds: 2                # the second samples around the best with half the spread
     spread: 1.0              # rad, stddev of a moved joint's offset at the midpoint
     joint_probability: 0.5   # chance that a joint moves in a candidate
@@ -31,19 +31,20 @@ planner:
   check_resolution: 0.05     # rad, joint-space step of the hard check along the trajectory
   ik_attempts: 3
   stomp:                     # Kalakrishnan et al. 2011 (hacoll_ros.core.stomp.StompOptions)
-    num_rollouts: 10
-    reused_rollouts: 5
-    max_iterations: 25
-    min_iterations: 8
+    num_rollouts: 8          # K new rollouts per iteration
+    reused_rollouts: 4
+    max_iterations: 18
+    min_iterations: 6
     convergence_tol: 0.001
-    convergence_patience: 6
+    convergence_patience: 4
     noise_stddev: 0.3        # rad, peak of the R^-1 shaped noise
     noise_decay: 0.93
     min_noise_fraction: 0.15
     sensitivity: 20.0        # h of exp(-h (S - min S) / (max S - min S))
-    control_cost_weight: 0.05
+    control_cost_weight: 0.01  # smoothness; 0.05 (earlier) keeps STOMP next to the line
+                             # and its trajcost above OMPL BIT*'s (issue 10 §2)
     step_size: 4.0
-    abandon_iteration: 4     # early abandoning: after 4 iterations only the best start goes on
+    abandon_iteration: 3     # early abandoning: after 3 iterations only the best start goes on
     abandon_keep: 1
   rrt:                       # hacoll_ros.core.rrt_baseline.RrtOptions: STOMP's RRT guesses
     time_limit: 1.0

@@ -122,6 +122,8 @@ def run(args: argparse.Namespace) -> int:
             'exec_time': result.exec_time, 'plan_time': result.plan_time}.items()},
         'guess': result.guess, 'iterations': result.iterations, 'fallback': result.fallback,
         'straight_line': result.straight_line,
+        'candidates': {k: (None if not math.isfinite(v) else v)
+                       for k, v in result.candidates.items()},
     }
     out = Path(args.output)
     try:
@@ -130,6 +132,10 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise ConfigError(f'cannot write {out}: {exc}') from None
     print(f'{result.method}: {len(traj.times)} waypoints from guess {result.guess or "-"} '
-          f'({result.iterations} STOMP iterations); wrote {out}')
+          f'({result.iterations} STOMP iterations'
+          f'{"; fallback: every STOMP result collided" if result.fallback else ""}); wrote {out}')
+    if result.candidates:
+        print('STOMP cost per initial guess: ' + ', '.join(
+            f'{k} {v:.3f}' for k, v in result.candidates.items()))
     print(result.summary())
     return 0

@@ -60,8 +60,8 @@ class GuessOptions:
 
     """
 
-    count: int = 3
-    candidates: int = 48
+    count: int = 2
+    candidates: int = 24
     rounds: int = 2
     spread: float = 1.0
     joint_probability: float = 0.5

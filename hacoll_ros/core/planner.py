@@ -9,6 +9,9 @@ Stable public API (the ``stomp_planner`` node and ``hacoll plan`` build on it):
 ``Planner.prepare(cost_map, method=None)`` optionally precomputes per-map data (obstacle
     distance field on the map's grid) so that it is not part of the first ``plan_time``.
 
+``Planner.initial_guesses(start, goal, cost_map, method=None, rng=None)`` the named guesses
+    a plan with the same arguments starts STOMP from.
+
 ``Planner.plan(start, goal=None, *, goal_pose=None, method=None, cost_map=None,
 metric_map=None, rng=None, cancel=None, progress=None) -> PlanResult``
     ``start``/``goal`` joint configurations (dof,) in ``robot.joint_names`` order (rad; a UR:
@@ -30,19 +33,25 @@ collision-free along its splines, so it may hold 3x or 9x the W points where the
 the W waypoints would cut a corner; the time-optimal timing adds up to
 ``timing.num_points`` - 1 points in its longer gaps), ``waypoints`` (W, dof), ``start``,
 ``goal`` (dof,), ``trajcost``, ``trajlen`` (m), ``exec_time`` (s), ``plan_time`` (s),
-``stomp_cost``, ``iterations``, ``guess`` (which initial guess won: 'straight_line', 'rrt_1',
-'rrt_2' or 'rrt'), ``candidates`` (guess -> final STOMP cost; an RRT
-path identical to an earlier guess - e.g. simplified to the straight line - is run once),
-``fallback`` (True when every STOMP result collided and the collision-free RRT path was kept),
+``stomp_cost``, ``iterations``, ``guess`` (which initial guess won: 'straight_line',
+'detour_1'.., 'rrt_1'.. or, for method rrt, 'rrt'), ``candidates`` (guess -> final STOMP
+cost, or its cost when it was abandoned early; an RRT path identical to an earlier guess -
+e.g. simplified to the straight line - is run once),
+``fallback`` (True when every STOMP result collided and a collision-free initial guess - the
+straight line, a detour or an RRT path, the cheapest first - was kept),
 ``straight_line`` (True when the waypoints lie on the straight start-goal line within
 ``rrt_baseline.STRAIGHT_LINE_TOLERANCE`` rad: how often the baseline is STOMP's own first guess).
 
-Pipeline (methods ``occ``/``occ_sdf``): initial guesses = the straight joint-space line and
-``rrt_guesses`` OMPL RRTConnect paths (static obstacles only), STOMP from each - batched in one
-run - with state cost eq. (8) in the chosen cost map plus a static-obstacle clearance penalty,
-joint-limit and joint-step penalties; the lowest-cost result that passes the hard collision
-check (joint limits and no sample sphere inside a static obstacle, checked densely) is timed
-within ``options.timing`` capped per joint at the model's velocity and acceleration limits
+Pipeline (methods ``occ``/``occ_sdf``): initial guesses = the straight joint-space line,
+``guesses.count`` smooth detours of it chosen where STOMP's objective is low
+(:mod:`hacoll_ros.core.initial_guesses`; they keep the multi-start real when the line is
+free) and ``rrt_guesses`` OMPL RRTConnect paths (static obstacles only; skipped when the line
+is free, they would shortcut to it), STOMP from each - batched in one run, every guess with
+its own noise stream, the poorer starts abandoned after ``stomp.abandon_iteration``
+iterations - with state cost eq. (8) in the chosen cost map plus a static-obstacle clearance
+penalty, joint-limit and joint-step penalties; the lowest-cost result that passes the hard
+collision check (joint limits and no sample sphere inside a static obstacle, checked densely)
+is timed within ``options.timing`` capped per joint at the model's velocity and acceleration limits
 (``Planner.timing``; UR: pi rad/s and 5 rad/s^2, the Panda: its URDF and Franka's limits).
 Method ``rrt`` is the paper's baseline (``options.baseline``): an OMPL RRTConnect path seeded
 from ``rng`` (a different path per seed), simplified by OMPL's PathSimplifier steps (partial
@@ -159,7 +168,7 @@ class PlannerOptions:
     check_resolution: float = 0.05
     ik_attempts: int = 3
     guesses: GuessOptions = field(default_factory=GuessOptions)
-    stomp: StompOptions = field(default_factory=StompOptions)
+    stomp: StompOptions = field(default_factory=lambda: StompOptions(abandon_iteration=3))
     rrt: RrtOptions = field(default_factory=RrtOptions)
     timing: TimingOptions = field(default_factory=TimingOptions)
     ik: IkOptions = field(default_factory=IkOptions)
@@ -281,6 +290,17 @@ class PlanResult:
         """``trajcost=... trajlen=... exec_time=... plan_time=...`` (the CLI's last line)."""
         return (f'trajcost={self.trajcost:.3f} trajlen={self.trajlen:.4f} '
                 f'exec_time={self.exec_time:.3f} plan_time={self.plan_time:.4f}')
+
+
+def _generator(rng: np.random.Generator | int | None) -> tuple[np.random.Generator, int]:
+    """Return the Generator of a plan and its int seed (for OMPL) from a Generator or seed."""
+    if isinstance(rng, np.random.Generator):
+        return rng, int(rng.integers(0, 2 ** 31 - 1))
+    seed = None if rng is None else int(rng)
+    gen = np.random.default_rng(seed)
+    if seed is None:
+        seed = int(gen.integers(0, 2 ** 31 - 1))
+    return gen, seed
 
 
 class Planner:
@@ -455,14 +475,7 @@ class Planner:
 
         if method not in METHODS:
             return failed('invalid_input', f'method must be one of {METHODS}, got {method!r}')
-        if isinstance(rng, np.random.Generator):
-            gen = rng
-            seed = int(rng.integers(0, 2 ** 31 - 1))
-        else:
-            seed = None if rng is None else int(rng)
-            gen = np.random.default_rng(seed)
-            if seed is None:
-                seed = int(gen.integers(0, 2 ** 31 - 1))
+        gen, seed = _generator(rng)
         q0, code, reason = self._check_config(start, 'start')
         if q0 is None:
             return failed(code, reason)
@@ -531,6 +544,32 @@ class Planner:
         return failed('no_path', 'no collision-free trajectory: every STOMP result and every '
                       f'initial guess ({", ".join(names)}) collides', start=q0, goal=q1,
                       candidates=candidates)
+
+    def initial_guesses(self, start, goal, cost_map, method: str | None = None,
+                        rng: np.random.Generator | int | None = None
+                        ) -> dict[str, np.ndarray]:
+        """
+        Return the named initial guesses (W, dof), rad, that :meth:`plan` starts STOMP from.
+
+        For joint ``start``/``goal`` and an int seed ``rng`` these are exactly the guesses of
+        ``plan(start, goal, method=method, cost_map=cost_map, rng=rng)`` (with a Generator:
+        of a plan given a Generator in the same state). Raises ConfigError on a bad request.
+        """
+        method = method or self.options.method
+        if method == 'rrt':
+            raise ConfigError('method rrt has no STOMP initial guesses')
+        gen, seed = _generator(rng)
+        q0, _, reason = self._check_config(start, 'start')
+        q1, _, reason1 = self._check_config(goal, 'goal') if q0 is not None else (None, '', '')
+        plan_map, _ = self.select_maps(cost_map, method)
+        if q0 is None or q1 is None or plan_map is None:
+            raise ConfigError(reason or reason1 or f'method {method} needs a cost map')
+        stomp = Stomp(self.state_cost(plan_map), self.options.stomp)
+        guesses, failure = self._initial_guesses(q0, q1, stomp, int(gen.integers(0, 2 ** 63 - 1)),
+                                                 seed, gen, None)
+        if failure is not None:
+            raise ConfigError(failure[1])
+        return guesses
 
     def _initial_guesses(self, q0: np.ndarray, q1: np.ndarray, stomp: Stomp,
                          stomp_seed: int, seed: int, gen: np.random.Generator,

@@ -20,8 +20,11 @@ The trajectory is W waypoints (default 30) in joint space with both ends fixed. 
 It stops on the iteration limit, on convergence (best cost improving less than
 ``convergence_tol`` relatively over ``convergence_patience`` iterations), or when cancelled.
 Several initial guesses can be optimized in one batched run (:meth:`Stomp.optimize_batch`):
-their rollouts go through the cost terms together, which is how the planner runs the paper's
-three initial guesses (straight line and two RRT paths) at the cost of about one.
+their rollouts go through the cost terms together, which is how the planner runs its initial
+guesses (the straight line, detours of it, RRT paths). Given one Generator per guess, each
+guess draws its noise from its own, so its result does not depend on the other guesses; with
+``abandon_iteration`` the poorer starts stop early (status ``'abandoned'``) and only the
+``abandon_keep`` cheapest go on.
 
 Public API: :class:`StompOptions`, :class:`StompResult`, :class:`Stomp`, the cost terms
 :class:`JointLimitCost`, :class:`VelocityCost`, :class:`RobotMapCost`, :func:`sum_costs`,
@@ -103,17 +106,17 @@ class StompOptions:
     """
 
     num_waypoints: int = 30
-    num_rollouts: int = 10
-    reused_rollouts: int = 5
-    max_iterations: int = 25
-    min_iterations: int = 8
+    num_rollouts: int = 8
+    reused_rollouts: int = 4
+    max_iterations: int = 18
+    min_iterations: int = 6
     convergence_tol: float = 1e-3
-    convergence_patience: int = 6
+    convergence_patience: int = 4
     noise_stddev: float | tuple[float, ...] = 0.3
     noise_decay: float = 0.93
     min_noise_fraction: float = 0.15
     sensitivity: float = 20.0
-    control_cost_weight: float = 0.05
+    control_cost_weight: float = 0.01
     step_size: float = 4.0
     abandon_iteration: int = 0
     abandon_keep: int = 1

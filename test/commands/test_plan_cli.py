@@ -64,6 +64,9 @@ def test_plans_the_configured_task(mode, map_path, tmp_path):
     assert trajcost == pytest.approx(doc['metrics']['trajcost'], abs=1e-3)
     assert trajlen > 0 and plan_time > 0
     assert doc['straight_line'] is False        # the baseline too is a sampled path here
+    if mode != 'rrt':                           # the winning start and every start's cost
+        assert doc['guess'] in doc['candidates'] and len(doc['candidates']) >= 2
+        assert f'from guess {doc["guess"]}' in proc.stdout
 
 
 def test_joint_goal_and_goal_pose(map_path, tmp_path):

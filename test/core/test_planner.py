@@ -1,5 +1,6 @@
 """Tests of hacoll_ros.core.planner: the pipeline, its failure modes and its results."""
 
+import dataclasses
 import threading
 
 import numpy as np
@@ -14,6 +15,7 @@ from hacoll_ros.core.obstacles import Box, ObstacleSet
 from hacoll_ros.core.planner import FAILURE_CODES, Planner, PlannerOptions
 from hacoll_ros.core.robot_model import pose_matrix, quat_from_matrix
 from hacoll_ros.core.scene import Scene, default_config_dir
+from hacoll_ros.core.stomp import StompOptions, straight_line
 from hacoll_ros.core.timing import check_limits
 from hacoll_ros.sim.synthetic_map import synthetic_counts
 
@@ -126,6 +128,98 @@ def test_planning_around_an_obstacle_on_the_straight_line(scene, layers, task):
     for seed in range(3):
         rrt = blocked.plan(task.start, task.goal, method='rrt', rng=seed)
         _assert_valid_result(rrt, blocked, task.start, task.goal)
+
+
+def test_multi_start_guesses_are_distinct_when_the_line_is_free(layers, planner, task):
+    line = straight_line(task.start, task.goal, 30)
+    assert planner.checker.path_valid(line, resolution=0.01)   # RRT would shortcut to it
+    guesses = planner.initial_guesses(task.start, task.goal, layers, rng=3)
+    sep = planner.options.guesses.min_separation
+    names = list(guesses)
+    assert names[0] == 'straight_line' and len(names) >= 3
+    np.testing.assert_array_equal(guesses['straight_line'], line)
+    for i, a in enumerate(names):
+        np.testing.assert_array_equal(guesses[a][[0, -1]], line[[0, -1]])
+        for b in names[:i]:
+            assert np.max(np.abs(guesses[a] - guesses[b])) >= sep, (a, b)
+    res = planner.plan(task.start, task.goal, cost_map=layers, rng=3)
+    assert list(res.candidates) == names        # every guess was optimized
+
+
+def test_the_cheapest_collision_free_result_wins_and_is_recorded(layers, planner, task):
+    winners = []
+    for seed in range(3):
+        res = planner.plan(task.start, task.goal, cost_map=layers, rng=seed)
+        _assert_valid_result(res, planner, task.start, task.goal)
+        assert not res.fallback and res.guess in res.candidates
+        assert res.stomp_cost == res.candidates[res.guess] == min(res.candidates.values())
+        winners.append(res.guess)
+    assert any(w != 'straight_line' for w in winners), winners   # the detours matter
+
+
+def test_multi_start_is_never_worse_than_the_single_start(scene, layers, planner, task):
+    # without early abandoning the straight line's run is the same in both (own noise stream),
+    # so the multi-start's best can only be lower
+    no_abandon = PlannerOptions(stomp=StompOptions(abandon_iteration=0))
+    multi = Planner(planner.robot, scene.obstacles, no_abandon)
+    single = Planner(planner.robot, scene.obstacles, dataclasses.replace(
+        no_abandon, guesses=GuessOptions(count=0)))
+    better = 0
+    for seed in range(4):
+        m = multi.plan(task.start, task.goal, cost_map=layers, rng=seed)
+        s = single.plan(task.start, task.goal, cost_map=layers, rng=seed)
+        assert list(s.candidates) == ['straight_line'] and len(m.candidates) >= 3
+        assert m.candidates['straight_line'] == s.candidates['straight_line']
+        assert m.stomp_cost <= s.stomp_cost
+        better += m.stomp_cost < s.stomp_cost
+    assert better >= 1
+
+
+def test_falls_back_to_the_free_straight_line_when_every_stomp_result_collides(scene, task):
+    # a cost map that pulls every link into a box beside the (free) straight line, with no
+    # obstacle penalty in STOMP: every optimized trajectory ends in the box
+    base = Planner.from_scene(scene)
+    line = straight_line(task.start, task.goal, 30)
+    mid = base.robot.ee_pose(line)[15, :3, 3]
+    centre = mid * np.array([1.35, 1.35, 1.0])
+    bait = Box('bait', centre.tolist(), [0.1, 0.1, 0.3])
+    obstacles = ObstacleSet(scene.obstacles.obstacles + (bait,))
+    pull = CostMap(scene.grid, 5.0 * np.linalg.norm(scene.grid.centers() - centre, axis=-1))
+    for count in (0, 2):
+        p = Planner(base.robot, obstacles, PlannerOptions(obstacle_weight=0.0,
+                                                          guesses=GuessOptions(count=count)))
+        assert p.checker.path_valid(line, resolution=0.01)
+        res = p.plan(task.start, task.goal, cost_map=pull, rng=0)
+        _assert_valid_result(res, p, task.start, task.goal)
+        assert res.fallback and res.guess == 'straight_line'
+        np.testing.assert_array_equal(res.waypoints, line)
+        assert len(res.candidates) == count + 1
+    # with every guess colliding too (a pillar on the line, a flat map, no penalty pushing
+    # STOMP out of it): a clear failure, not a colliding trajectory
+    pillar = Box('pillar', [0.33, 0.30, 0.25], [0.12, 0.12, 0.5])
+    blocked = Planner(base.robot, ObstacleSet(scene.obstacles.obstacles + (pillar,)),
+                      PlannerOptions(obstacle_weight=0.0, rrt_guesses=0,
+                                     guesses=GuessOptions(count=0)))
+    res = blocked.plan(task.start, task.goal, cost_map=CostMap(scene.grid, np.zeros(
+        scene.grid.shape)), rng=0)
+    assert not res.success and res.failure == 'no_path' and res.trajectory is None
+    assert 'straight_line' in res.reason
+
+
+def test_same_seed_same_guesses_and_plan(layers, planner, task):
+    a = planner.plan(task.start, task.goal, cost_map=layers, rng=11)
+    b = planner.plan(task.start, task.goal, cost_map=layers, rng=11)
+    np.testing.assert_array_equal(a.waypoints, b.waypoints)
+    assert a.candidates == b.candidates and a.guess == b.guess
+    ga = planner.initial_guesses(task.start, task.goal, layers, rng=11)
+    gb = planner.initial_guesses(task.start, task.goal, layers, rng=11)
+    gc = planner.initial_guesses(task.start, task.goal, layers, rng=12)
+    assert list(ga) == list(gb)
+    for name in ga:
+        np.testing.assert_array_equal(ga[name], gb[name])
+    assert not np.array_equal(ga['detour_1'], gc['detour_1'])
+    with pytest.raises(ConfigError, match='cost map'):
+        planner.initial_guesses(task.start, task.goal, None)
 
 
 @pytest.mark.parametrize('start, code', [

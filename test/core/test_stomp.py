@@ -95,6 +95,49 @@ def test_batch_optimizes_each_guess():
         np.testing.assert_array_equal(res.trajectory[[0, -1]], init[[0, -1]])
 
 
+def test_one_generator_per_guess_makes_the_batch_equal_the_loop():
+    start, goal, cost, _ = _toy()
+    stomp = Stomp(cost, StompOptions(max_iterations=15))
+    line = straight_line(start, goal, W)
+    bent = line.copy()
+    bent[1:-1, 1] += 0.5 * np.sin(np.linspace(0, np.pi, W))[1:-1]
+    inits = np.stack([line, bent, line + 0.0])
+    batch = stomp.optimize_batch(inits, [np.random.default_rng([7, i]) for i in range(3)])
+    for i, res in enumerate(batch):
+        alone = stomp.optimize(inits[i], np.random.default_rng([7, i]))
+        np.testing.assert_array_equal(res.trajectory, alone.trajectory)
+        assert res.cost == alone.cost and res.iterations == alone.iterations
+    # the two copies of the line drew different noise: different results
+    assert not np.array_equal(batch[0].trajectory, batch[2].trajectory)
+    with pytest.raises(ConfigError, match='one per initial trajectory'):
+        stomp.optimize_batch(inits, [np.random.default_rng(0)] * 2)
+
+
+def test_abandoning_stops_all_but_the_cheapest_starts():
+    start, goal, cost, _ = _toy()
+    line = straight_line(start, goal, W)
+    bump = np.sin(np.linspace(0, np.pi, W))[1:-1]
+    far, farther = line.copy(), line.copy()
+    far[1:-1, 0] -= 1.0 * bump
+    farther[1:-1, 1] -= 1.5 * bump
+    inits = np.stack([far, line, farther])
+    opts = StompOptions(max_iterations=20, min_iterations=20, abandon_iteration=3,
+                        abandon_keep=1)
+    res = Stomp(cost, opts).optimize_batch(inits, np.random.default_rng(1))
+    assert [r.status for r in res] == ['abandoned', 'max_iterations', 'abandoned']
+    assert [r.iterations for r in res] == [3, 20, 3]
+    at_three = [r.cost_history[3] for r in res]
+    assert int(np.argmin(at_three)) == 1           # the kept start was the cheapest then
+    assert res[0].cost == res[0].cost_history[-1] == at_three[0]
+    keep_two = Stomp(cost, StompOptions(max_iterations=20, min_iterations=20,
+                                        abandon_iteration=3, abandon_keep=2))
+    assert sum(r.status == 'abandoned'
+               for r in keep_two.optimize_batch(inits, np.random.default_rng(1))) == 1
+    for bad in (dict(abandon_iteration=-1), dict(abandon_keep=0)):
+        with pytest.raises(ConfigError, match='abandon'):
+            StompOptions(**bad)
+
+
 def test_cancel_event_and_callable_and_progress():
     start, goal, cost, _ = _toy()
     stomp = Stomp(cost, StompOptions(max_iterations=50, min_iterations=50))
@@ -194,6 +237,24 @@ def test_robot_map_cost_is_eq8():
     assert np.all(near(q) > expected + 1.0)
     with pytest.raises(ConfigError, match='state cost samples'):
         RobotMapCost(robot, cmap, samples='surface')
+
+
+@pytest.mark.parametrize('samples', ['volume', 'centres'])
+def test_robot_map_cost_call_equals_its_point_costs(samples):
+    # __call__ reads one fused table per sphere radius; point_costs reads map and distance
+    robot = RobotModel.from_name('ur5e')
+    grid = VoxelGrid([-1.0, -1.0, -0.2], 0.05, (40, 40, 30))
+    rng = np.random.default_rng(5)
+    cmap = CostMap(grid, rng.uniform(0.0, 1.0, grid.shape), outside=0.3)
+    dist = rng.uniform(-0.05, 0.2, grid.shape)
+    term = RobotMapCost(robot, cmap, weight=1.7, obstacle_distance=dist, obstacle_weight=50.0,
+                        margin=0.02, samples=samples, volume_margin=0.01)
+    q = rng.uniform(-2, 2, (5, 9, 6))
+    q[0, 0] = np.nan
+    cost, pen = term.point_costs(q.reshape(-1, 6))
+    expected = (1.7 * cost.sum(axis=1) + 50.0 * pen.sum(axis=1)).reshape(5, 9)
+    assert np.all(pen.sum(axis=1)[1:] > 0)         # the penalty is exercised
+    np.testing.assert_allclose(term(q), expected, rtol=1e-12)
 
 
 def test_ball_offsets_hold_every_voxel_a_sphere_in_the_centre_voxel_can_reach():
