@@ -5,11 +5,17 @@ For each method the planner (``hacoll_ros.core.planner.Planner``, options of
 trials per method) and the script prints the median and spread of ``plan_time`` and the mean and
 standard deviation of trajcost (eq. 9, occ_sdf map), trajlen (eq. 10) and execution time.
 
-Reference measured in the same run: STOMP with the same options and seed but its state cost
-computed the straightforward way - pinocchio forward kinematics and reading the joint poses back
-per configuration, then ``CostMap.query`` - instead of the batched numpy FK of
-``RobotModel.sample_points_xyz``; the script prints the speed-up of the batched STOMP. Target on
-a 2-core machine: median occ_sdf plan <= 30 ms.
+OMPL in the same run: the ``rrt`` method's plan time (OMPL RRTConnect and its path simplifier,
+the paper's baseline) and ``--ompl-seeds`` runs of OMPL BIT* with the hinged eq. (8) objective
+of ``bench_stomp_vs_ompl.py`` (``--ompl-budget`` s each; it runs to its budget); the script
+prints the median occ_sdf plan time, its ratio to both and the trajcost ratio to BIT*, and
+which initial guess won the occ/occ_sdf plans (the multi-start of issue 10 §2).
+
+Reference measured in the same run: STOMP with the same options and seed (eq. (8) at the
+sphere centres in both) but its state cost computed the straightforward way - pinocchio
+forward kinematics and reading the joint poses back per configuration, then ``CostMap.query``
+- instead of the batched numpy FK of ``RobotModel.sample_points_xyz``; the script prints the
+speed-up of the batched STOMP. Target on a 2-core machine: median occ_sdf plan <= 30 ms.
 
 Eq. (8) over the robot's volume against its axis, in the same run: the occ and occ_sdf plans of
 the same seeds, alternating ``state_cost_samples: volume`` and ``centres`` (the old sampling at
@@ -20,12 +26,14 @@ of the volume sampling) and the robot-volume intrusion into the voxels with H > 
 Map: ``--map MAP.npz`` (``hacoll build-map``), else a synthetic person working at the scene's two
 work centres (the same counts as test/core/test_planner.py).
 
-Run: ``python benchmarks/bench_plan.py [--map MAP.npz] [--seeds 15]``.
+Run: ``python benchmarks/bench_plan.py [--map MAP.npz] [--seeds 15] [--ompl-budget 1.0]
+[--ompl-seeds 3]``.
 """
 
 from __future__ import annotations
 
 import argparse
+from collections import Counter
 import dataclasses
 import time
 
@@ -78,13 +86,50 @@ def reference_state_cost(planner: Planner, cost_map):
                       VelocityCost(o.max_joint_step, o.velocity_weight)])
 
 
-def task_arguments(doc: str, seeds: int, seeds_help: str) -> argparse.Namespace:
-    """Parse the flags of a planning benchmark: ``--map``, ``--seeds`` and ``--config``."""
+def task_arguments(doc: str, seeds: int, seeds_help: str,
+                   ompl: bool = False) -> argparse.Namespace:
+    """
+    Parse the flags of a planning benchmark: ``--map``, ``--seeds`` and ``--config``.
+
+    With ``ompl`` also ``--ompl-budget`` and ``--ompl-seeds`` (the OMPL reference).
+    """
     parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument('--map', default=None, help='MAP.npz (default: synthetic counts)')
     parser.add_argument('--seeds', type=int, default=seeds, help=seeds_help)
     parser.add_argument('--config', default=str(default_config_dir() / 'planner.yaml'))
+    if ompl:
+        parser.add_argument('--ompl-budget', type=float, default=1.0,
+                            help='OMPL BIT* planning time per run, s')
+        parser.add_argument('--ompl-seeds', type=int, default=3,
+                            help='OMPL BIT* runs (0: skip BIT*)')
     return parser.parse_args()
+
+
+def ompl_reference(scene, planner: Planner, layers, budget: float,
+                   seeds: int) -> tuple[np.ndarray, np.ndarray]:
+    """Trajcost and planning time (s) of OMPL BIT* with the hinged eq. (8) objective."""
+    from hacoll_ros.core.metrics import trajcost
+    from hacoll_ros.core.rrt_baseline import plan_optimizing, RrtOptions
+    from hacoll_ros.core.timing import time_parameterize
+    task = scene.tasks['a_to_b']
+    plan_map, metric_map = planner.select_maps(layers, 'occ_sdf')
+    term = planner._map_term(plan_map)
+    raw = lambda q: term.point_costs(q)[0].sum(axis=1)  # noqa: E731 - eq. (8) per config
+    floor = min(float(raw(task.start[None])[0]), float(raw(task.goal[None])[0]))
+    costs, times = [], []
+    for s in range(seeds):
+        t0 = time.perf_counter()
+        out = plan_optimizing(planner.robot, scene.obstacles, task.start, task.goal,
+                              lambda q: np.maximum(raw(q) - floor, 0.0), 'BITstar',
+                              RrtOptions(time_limit=budget,
+                                         num_waypoints=planner.options.num_waypoints),
+                              seed=s, length_weight=0.1)
+        dt = time.perf_counter() - t0
+        if out.success:
+            costs.append(trajcost(time_parameterize(out.waypoints, planner.timing),
+                                  planner.robot, metric_map))
+            times.append(dt)
+    return np.array(costs), np.array(times)
 
 
 def load_task(map_path: str | None, config: str):
@@ -127,12 +172,14 @@ def compare_samples(scene, H, layers, options, seeds: int) -> None:
 
 def main() -> None:
     """Run the benchmark and print the table."""
-    args = task_arguments(__doc__, 15, 'plans per method')
+    args = task_arguments(__doc__, 15, 'plans per method', ompl=True)
 
     scene, H, source, layers, options, planner = load_task(args.map, args.config)
     task = scene.tasks['a_to_b']
     print(f'map: {source}; maxH {int(H.max())}; robot {planner.robot.name} with '
           f'{planner.robot.num_points} sample points; W = {options.num_waypoints}')
+    medians: dict[str, float] = {}
+    costs: dict[str, np.ndarray] = {}
     for method in ('rrt', 'occ', 'occ_sdf'):
         planner.prepare(layers, method)
         planner.plan(task.start, task.goal, method=method, cost_map=layers, rng=999)  # warm
@@ -146,18 +193,36 @@ def main() -> None:
         ex = np.array([r.exec_time for r in ok])
         it = np.array([r.iterations for r in ok])
         q1, q3 = np.percentile(t, [25, 75])
+        wins = Counter(r.guess for r in ok)
         print(f'{method:8s} plan_time median {np.median(t):6.1f} ms (IQR {q1:.1f}-{q3:.1f}, '
               f'min {t.min():.1f}, max {t.max():.1f}) | trajcost {c.mean():8.2f} +- '
               f'{c.std():6.2f} | trajlen {ln.mean():.3f} +- {ln.std():.3f} m | exec '
-              f'{ex.mean():.2f} s | STOMP iterations {it.mean():.1f} | failed {len(bad)}')
-        if method == 'occ_sdf':
-            median_occ_sdf = float(np.median(t))
+              f'{ex.mean():.2f} s | STOMP iterations {it.mean():.1f} | failed {len(bad)}'
+              + ('' if method == 'rrt' else ' | winning start: ' + ', '.join(
+                  f'{k} {v}' for k, v in sorted(wins.items()))))
+        medians[method] = float(np.median(t))
+        costs[method] = c
+    median_occ_sdf = medians['occ_sdf']
+    print(f'median occ_sdf plan / median OMPL RRTConnect baseline plan (method rrt, same run): '
+          f'x{median_occ_sdf / medians["rrt"]:.3f}')
+    if args.ompl_seeds > 0:
+        bc, bt = ompl_reference(scene, planner, layers, args.ompl_budget, args.ompl_seeds)
+        if len(bc):
+            print(f'OMPL BIT* (hinged eq. 8, {args.ompl_budget} s budget): trajcost '
+                  f'{bc.mean():.2f} +- {bc.std():.2f}, time {np.median(bt) * 1e3:.1f} ms median;'
+                  f' occ_sdf / BIT*: time x{median_occ_sdf / (np.median(bt) * 1e3):.4f}, '
+                  f'trajcost x{costs["occ_sdf"].mean() / bc.mean():.3f}')
+        else:
+            print('OMPL BIT*: no result')
 
-    # reference: the same STOMP run with per-configuration pinocchio FK
-    plan_map, _ = planner.select_maps(layers, 'occ_sdf')
+    # reference: the same STOMP run with per-configuration pinocchio FK (both reading eq. (8)
+    # at the sphere centres, the reference's straightforward CostMap.query)
+    centres = Planner.from_scene(scene, dataclasses.replace(options,
+                                                            state_cost_samples='centres'))
+    plan_map, _ = centres.select_maps(layers, 'occ_sdf')
     init = straight_line(task.start, task.goal, options.num_waypoints)[None]
-    batched = Stomp(planner.state_cost(plan_map), options.stomp)
-    reference = Stomp(reference_state_cost(planner, plan_map), options.stomp)
+    batched = Stomp(centres.state_cost(plan_map), options.stomp)
+    reference = Stomp(reference_state_cost(centres, plan_map), options.stomp)
     t0 = time.perf_counter()
     rb = batched.optimize_batch(init, np.random.default_rng(0))[0]
     tb = time.perf_counter() - t0
