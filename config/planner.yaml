@@ -70,7 +70,8 @@ planner:
     acceleration_scale: 1.0
     method: toppra           # toppra (time-optimal, TOPP-RA) | spline_scaling (the earlier method)
     num_points: 45           # toppra: the waypoints plus even subdivisions, gaps <= T / 44
-    optimum_slack: 0.03      # toppra: stop refining within 3 % of TOPP-RA's optimum
+    optimum_slack: 0.04      # toppra: stop refining within 4 % of TOPP-RA's optimum (each
+                             # further round is one more TOPP-RA solve)
   ik:                        # hacoll_ros.core.robot_model.IkOptions
     max_iterations: 200
     restarts: 12

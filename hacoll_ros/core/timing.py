@@ -86,7 +86,7 @@ class TimingOptions:
         through the samples overshoots, before the final uniform stretch.
     optimum_slack
         ``'toppra'``: no further round once a result is within this fraction of TOPP-RA's
-        optimum (0.03: 3 %, inside the 5 % target of issue 10 §4; each further round is one
+        optimum (0.04: 4 %, inside the 5 % target of issue 10 §4; each further round is one
         more TOPP-RA solve, about a third of the timing cost).
 
     """
@@ -103,7 +103,7 @@ class TimingOptions:
     num_points: int = 45
     grid_points: int = 100
     retime_passes: int = 3
-    optimum_slack: float = 0.03
+    optimum_slack: float = 0.04
 
     def __post_init__(self) -> None:
         if self.method not in TIMING_METHODS:
@@ -366,7 +366,17 @@ def _toppra_modules():
         import toppra
         import toppra.algorithm
         import toppra.constraint
+        import toppra.solverwrapper
         logging.getLogger('toppra').setLevel(logging.WARNING)
+        # every TOPPRA() asks importlib whether qpoases and cvxpy are installed (~0.3 ms, a
+        # tenth of a solve); the answer cannot change within a process, so it is asked once
+        asked = toppra.solverwrapper.available_solvers
+        solvers = asked(output_msg=False)
+
+        def available_solvers(output_msg: bool = True):
+            return asked(True) if output_msg else solvers      # toppra's printing kept
+
+        toppra.solverwrapper.available_solvers = available_solvers
 
         class ScaledJointAcceleration(toppra.constraint.JointAccelerationConstraint):
             """Joint acceleration bounds times ``scale`` (one factor per gridpoint)."""
