@@ -14,6 +14,7 @@ from hacoll_ros.core.metrics import trajcost
 from hacoll_ros.core.obstacles import Box, ObstacleSet
 from hacoll_ros.core.planner import FAILURE_CODES, Planner, PlannerOptions
 from hacoll_ros.core.robot_model import pose_matrix, quat_from_matrix
+from hacoll_ros.core.rrt_baseline import RrtOptions
 from hacoll_ros.core.scene import Scene, default_config_dir
 from hacoll_ros.core.stomp import StompOptions, straight_line
 from hacoll_ros.core.timing import check_limits
@@ -204,6 +205,19 @@ def test_falls_back_to_the_free_straight_line_when_every_stomp_result_collides(s
         scene.grid.shape)), rng=0)
     assert not res.success and res.failure == 'no_path' and res.trajectory is None
     assert 'straight_line' in res.reason
+
+
+def test_no_initial_guess_is_a_clear_failure(scene, task):
+    # no straight line, no detours and an RRT that cannot finish: a failure, not a crash
+    pillar = Box('pillar', [0.33, 0.30, 0.25], [0.12, 0.12, 0.5])
+    base = Planner.from_scene(scene)
+    p = Planner(base.robot, ObstacleSet(scene.obstacles.obstacles + (pillar,)), PlannerOptions(
+        straight_line_guess=False, rrt_guesses=1, guesses=GuessOptions(count=0),
+        rrt=RrtOptions(time_limit=1e-6)))
+    lay = build_cost_layers(synthetic_counts(scene), scene.grid, p.obstacles)
+    res = p.plan(task.start, task.goal, cost_map=lay, rng=0)
+    assert res.status == 'failed' and res.failure == 'no_path'
+    assert 'no initial guess' in res.reason
 
 
 def test_same_seed_same_guesses_and_plan(layers, planner, task):
