@@ -621,8 +621,8 @@ class Planner:
                 continue
             guesses[f'rrt_{i + 1}'] = rrt.waypoints
         if not guesses:
-            return {}, ('no_path', 'no initial guess: the straight line is off and every RRT '
-                        'initial guess failed', STATUS_FAILED)
+            return {}, ('no_path', 'no initial guess: the straight line is off, no detour was '
+                        'found and every RRT initial guess failed', STATUS_FAILED)
         return guesses, None
 
     def trajectory_valid(self, traj: TimedTrajectory) -> bool:
