@@ -141,6 +141,7 @@ def test_multi_start_guesses_are_distinct_when_the_line_is_free(layers, planner,
     np.testing.assert_array_equal(guesses['straight_line'], line)
     for i, a in enumerate(names):
         np.testing.assert_array_equal(guesses[a][[0, -1]], line[[0, -1]])
+        assert np.all(planner.robot.within_limits(guesses[a]))
         for b in names[:i]:
             assert np.max(np.abs(guesses[a] - guesses[b])) >= sep, (a, b)
     res = planner.plan(task.start, task.goal, cost_map=layers, rng=3)
