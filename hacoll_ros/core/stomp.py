@@ -20,8 +20,11 @@ The trajectory is W waypoints (default 30) in joint space with both ends fixed. 
 It stops on the iteration limit, on convergence (best cost improving less than
 ``convergence_tol`` relatively over ``convergence_patience`` iterations), or when cancelled.
 Several initial guesses can be optimized in one batched run (:meth:`Stomp.optimize_batch`):
-their rollouts go through the cost terms together, which is how the planner runs the paper's
-three initial guesses (straight line and two RRT paths) at the cost of about one.
+their rollouts go through the cost terms together, which is how the planner runs its initial
+guesses (the straight line, detours of it, RRT paths). Given one Generator per guess, each
+guess draws its noise from its own, so its result does not depend on the other guesses; with
+``abandon_iteration`` the poorer starts stop early (status ``'abandoned'``) and only the
+``abandon_keep`` cheapest go on.
 
 Public API: :class:`StompOptions`, :class:`StompResult`, :class:`Stomp`, the cost terms
 :class:`JointLimitCost`, :class:`VelocityCost`, :class:`RobotMapCost`, :func:`sum_costs`,
@@ -53,6 +56,7 @@ ProgressCallback = Callable[[int, float], None]
 STATUS_CONVERGED = 'converged'
 STATUS_MAX_ITERATIONS = 'max_iterations'
 STATUS_CANCELED = 'canceled'
+STATUS_ABANDONED = 'abandoned'
 
 
 @dataclass(frozen=True)
@@ -92,22 +96,30 @@ class StompOptions:
         Largest factor on the smoothed update ``M sum_k P_k eps_k`` (1 = Kalakrishnan's
         update). Larger values move faster; a non-improving step is reverted and the factor
         halved, an improving one multiplies it by 1.5 (up to ``step_size``).
+    abandon_iteration
+        Early abandoning of poor starts in :meth:`Stomp.optimize_batch`: after this many
+        iterations only the ``abandon_keep`` guesses with the lowest cost so far go on, the
+        others stop with status ``'abandoned'`` (0 = never; every guess runs to its end).
+    abandon_keep
+        Guesses kept at ``abandon_iteration`` (>= 1).
 
     """
 
     num_waypoints: int = 30
-    num_rollouts: int = 10
-    reused_rollouts: int = 5
-    max_iterations: int = 25
-    min_iterations: int = 8
+    num_rollouts: int = 8
+    reused_rollouts: int = 4
+    max_iterations: int = 18
+    min_iterations: int = 6
     convergence_tol: float = 1e-3
-    convergence_patience: int = 6
+    convergence_patience: int = 4
     noise_stddev: float | tuple[float, ...] = 0.3
     noise_decay: float = 0.93
     min_noise_fraction: float = 0.15
     sensitivity: float = 20.0
-    control_cost_weight: float = 0.05
+    control_cost_weight: float = 0.01
     step_size: float = 4.0
+    abandon_iteration: int = 0
+    abandon_keep: int = 1
 
     def __post_init__(self) -> None:
         if int(self.num_waypoints) < 3:
@@ -131,8 +143,11 @@ class StompOptions:
             raise ConfigError('control_cost_weight must be >= 0')
         if not (np.isfinite(self.step_size) and self.step_size > 0):
             raise ConfigError('step_size must be > 0')
+        if int(self.abandon_iteration) < 0 or int(self.abandon_keep) < 1:
+            raise ConfigError('abandon_iteration must be >= 0 and abandon_keep >= 1')
         for name in ('num_waypoints', 'num_rollouts', 'reused_rollouts', 'max_iterations',
-                     'min_iterations', 'convergence_patience'):
+                     'min_iterations', 'convergence_patience', 'abandon_iteration',
+                     'abandon_keep'):
             object.__setattr__(self, name, int(getattr(self, name)))
         if isinstance(self.noise_stddev, (list, tuple, np.ndarray)):
             object.__setattr__(self, 'noise_stddev', tuple(float(v) for v in noise))
@@ -148,7 +163,8 @@ class StompResult:
     Attributes
     ----------
     status
-        ``'converged'``, ``'max_iterations'`` or ``'canceled'``.
+        ``'converged'``, ``'max_iterations'``, ``'canceled'`` or ``'abandoned'`` (stopped
+        early by ``abandon_iteration``: a poorer start than those kept).
     trajectory
         Best trajectory found, rad, (W, dof); ends equal the inputs.
     cost
@@ -303,10 +319,12 @@ class VoxelLookup:
         f *= self._inv
         np.floor(f, out=f)
         f += 1.0
-        np.clip(f, 0.0, self._hi[:, None], out=f)     # NaN stays NaN here
+        # fmax/fmin return the non-NaN operand: a NaN coordinate lands on the border layer 0
+        # of its axis (the outside value of a cost map), with no separate NaN pass
+        np.fmax(f, 0.0, out=f)
+        np.fmin(f, self._hi[:, None], out=f)
         flat = self._strides @ f                       # one BLAS gemv for the 3 axes
-        # NaN coordinates land on the border voxel 0 (the outside value)
-        return np.nan_to_num(flat, nan=0.0).astype(np.intp).reshape(lead)
+        return flat.astype(np.intp).reshape(lead)
 
     def index(self, points: np.ndarray) -> np.ndarray:
         """Flat padded indices (...) of points (..., 3)."""
@@ -505,6 +523,31 @@ class RobotMapCost:
             raise ConfigError('clearance margin must be > 0 m')
         self.margin = float(margin)
         self._clear = radii + self.margin
+        self._fused, self._fused_slot = self._fuse(radii)
+
+    def _fuse(self, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Return one padded table per distinct sphere radius of the whole per-point cost.
+
+        ``weight * costmap + obstacle_weight * max(0, r + margin - d)^2 / margin^2`` at every
+        voxel, so :meth:`__call__` reads each sample point once (the same nearest voxel as
+        :meth:`point_costs`, so the same values up to the order of the additions).
+        """
+        levels, slot = np.unique(radii, return_inverse=True)
+        size = int(np.prod(self.lookup._shape))
+        tables = []
+        for i, r in enumerate(levels):
+            if self._slot is None:
+                cost = self._cost
+            else:
+                first = int(np.flatnonzero(slot.reshape(-1) == i)[0])
+                cost = self._cost[self._slot[first]:self._slot[first] + size]
+            table = self.weight * cost
+            if self._dist is not None:
+                pen = np.maximum(r + self.margin - self._dist, 0.0)
+                table = table + self.obstacle_weight * (pen * pen * (1.0 / self.margin ** 2))
+            tables.append(table)
+        return np.concatenate(tables), (slot.reshape(-1) * size).astype(np.intp)
 
     def point_costs(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Cost-map value and clearance penalty per sample point, each (n, P), of q (n, dof)."""
@@ -520,11 +563,10 @@ class RobotMapCost:
     def __call__(self, rollouts: np.ndarray) -> np.ndarray:
         """Cost per waypoint (K, T) of rollouts (K, T, dof)."""
         lead = rollouts.shape[:-1]
-        cost, pen = self.point_costs(rollouts.reshape(-1, rollouts.shape[-1]))
-        total = self.weight * cost.sum(axis=1)
-        if self._dist is not None:
-            total += self.obstacle_weight * pen.sum(axis=1)
-        return total.reshape(lead)
+        q = np.asarray(rollouts, dtype=float).reshape(-1, rollouts.shape[-1])
+        idx = self.lookup.index_xyz(self.robot.sample_points_xyz(q))
+        idx += self._fused_slot
+        return self._fused[idx].sum(axis=1).reshape(lead)
 
 
 class Stomp:
@@ -566,7 +608,8 @@ class Stomp:
         return self.optimize_batch(np.asarray(initial, dtype=float)[None], rng, cancel,
                                    progress)[0]
 
-    def optimize_batch(self, initials: np.ndarray, rng: np.random.Generator,
+    def optimize_batch(self, initials: np.ndarray,
+                       rng: np.random.Generator | Sequence[np.random.Generator],
                        cancel: Callable[[], bool] | threading.Event | None = None,
                        progress: ProgressCallback | None = None) -> list[StompResult]:
         """
@@ -577,7 +620,10 @@ class Stomp:
         initials
             Initial trajectories, rad, (G, W, dof); W must equal ``options.num_waypoints``.
         rng
-            Source of all noise (runs are reproducible by seed).
+            Source of all noise (runs are reproducible by seed): one Generator for the whole
+            batch, or one per initial trajectory - then each trajectory's noise comes from its
+            own Generator only, and (without abandoning) its result equals
+            :meth:`optimize` of it alone with that Generator.
         cancel
             A ``threading.Event`` or a callable returning True to stop; checked every
             iteration. The best trajectory so far is returned with status ``'canceled'``.
@@ -590,8 +636,6 @@ class Stomp:
             One per initial trajectory, in order.
 
         """
-        if not isinstance(rng, np.random.Generator):
-            raise ConfigError('STOMP needs an explicit numpy.random.Generator')
         opts = self.options
         theta = np.array(initials, dtype=float)
         if theta.ndim != 3 or theta.shape[1] != opts.num_waypoints:
@@ -600,6 +644,12 @@ class Stomp:
         if not np.all(np.isfinite(theta)):
             raise ConfigError('initial trajectories contain NaN or inf')
         G, W, D = theta.shape
+        rngs = None
+        if not isinstance(rng, np.random.Generator):
+            rngs = list(rng) if isinstance(rng, (list, tuple)) else []
+            if len(rngs) != G or not all(isinstance(r, np.random.Generator) for r in rngs):
+                raise ConfigError('STOMP needs an explicit numpy.random.Generator (or one per '
+                                  'initial trajectory)')
         K = opts.num_rollouts
         reuse = min(opts.reused_rollouts, K)
         sigma0 = np.broadcast_to(np.asarray(opts.noise_stddev, dtype=float), (D,)).copy()
@@ -629,7 +679,10 @@ class Stomp:
             act = np.flatnonzero(active)
             A_ = len(act)
             th = theta[act]                                               # (A, W, D)
-            z = rng.standard_normal((A_, K, D, self._N))
+            if rngs is None:
+                z = rng.standard_normal((A_, K, D, self._N))
+            else:
+                z = np.stack([rngs[g].standard_normal((K, D, self._N)) for g in act])
             # eps = L z per joint: (A*K*D, N) @ L^T, then to (A, K, N, D)
             eps_int = (z.reshape(-1, self._N) @ self._noise_L.T).reshape(A_, K, D, self._N)
             eps_int = eps_int.transpose(0, 1, 3, 2) * (sigma0 * noise_scale)
@@ -680,6 +733,14 @@ class Stomp:
                     if old - hist[-1] <= opts.convergence_tol * max(abs(old), 1e-12):
                         active[g] = False
                         status[g] = STATUS_CONVERGED
+            if it == opts.abandon_iteration and active.sum() > opts.abandon_keep:
+                act = np.flatnonzero(active)
+                order = act[np.argsort(best_cost[act], kind='stable')]
+                for g in order[opts.abandon_keep:]:
+                    active[g] = False
+                    status[g] = STATUS_ABANDONED
+                LOG.debug('STOMP abandoned %d of %d starts at iteration %d',
+                          len(order) - opts.abandon_keep, len(order), it)
             noise_scale = max(noise_scale * opts.noise_decay, opts.min_noise_fraction)
             if progress is not None:
                 progress(it, float(best_cost.min()))
