@@ -41,8 +41,9 @@ planner:
     noise_decay: 0.93
     min_noise_fraction: 0.15
     sensitivity: 20.0        # h of exp(-h (S - min S) / (max S - min S))
-    control_cost_weight: 0.01  # smoothness; 0.05 (earlier) keeps STOMP next to the line
-                             # and its trajcost above OMPL BIT*'s (issue 10 §2)
+    control_cost_weight: 0.02  # smoothness; 0.05 (earlier) keeps STOMP next to the line
+                             # and its trajcost above OMPL BIT*'s; 0.01 lowers trajcost a
+                             # little more for ~5 m tool paths (issue 10 §2)
     step_size: 4.0
     abandon_iteration: 3     # early abandoning: after 3 iterations only the best start goes on
     abandon_keep: 1

@@ -83,7 +83,8 @@ class TimingOptions:
         ``'toppra'``: at least this many TOPP-RA gridpoints along the path.
     retime_passes
         ``'toppra'``: rounds of lowering the acceleration bound where the controller's quintic
-        through the samples overshoots, before the final uniform stretch.
+        through the samples overshoots, before the final uniform stretch (6: the a_to_c RRT
+        path of seed 0 needed more than 3 rounds to come within 5 %).
     optimum_slack
         ``'toppra'``: no further round once a result is within this fraction of TOPP-RA's
         optimum (0.04: 4 %, inside the 5 % target of issue 10 §4; each further round is one
@@ -102,7 +103,7 @@ class TimingOptions:
     method: str = 'toppra'
     num_points: int = 45
     grid_points: int = 100
-    retime_passes: int = 3
+    retime_passes: int = 6
     optimum_slack: float = 0.04
 
     def __post_init__(self) -> None:

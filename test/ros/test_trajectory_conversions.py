@@ -278,6 +278,7 @@ def test_bundled_plans_are_time_optimal_and_jtc_valid(bundled_plans):
     planner, plans = bundled_plans
     names = list(planner.robot.joint_names)
     vmax, amax = planner.timing.limits(len(names))
+    ratios = []
     for p in plans:
         msg = joint_trajectory_msg(p.trajectory, names)
         assert check_jtc_trajectory(msg, names, max_velocity=vmax, max_acceleration=amax,
@@ -286,9 +287,12 @@ def test_bundled_plans_are_time_optimal_and_jtc_valid(bundled_plans):
         ref = ToppraProblem(p.waypoints, vmax, amax, planner.timing.grid_points).solve()[0]
         timed = time_parameterize(p.waypoints, planner.timing, names)
         assert timed.duration <= 1.05 * ref.duration, (p.method, timed.duration / ref.duration)
-        # the old method: the clamped cubic was 1.1-1.4x slower on these waypoints
+        # the old method: the clamped cubic stretched by its worst point; on a near-straight
+        # one-joint motion (a_to_c) it is about as fast, on the detours 1.1-1.4x slower
         old = time_parameterize(p.waypoints, TimingOptions(method='spline_scaling'), names)
-        assert old.duration > timed.duration
+        ratios.append(old.duration / timed.duration)
+        assert ratios[-1] > 0.97, (p.method, ratios[-1])
+    assert float(np.median(ratios)) > 1.05, ratios
 
 
 def test_raw_toppra_samples_break_the_limits_between_points(bundled_plans):
