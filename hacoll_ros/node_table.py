@@ -56,6 +56,8 @@ NODES = (
     NodeEntry('stomp_planner', True, 'cost map + goals -> JointTrajectory', managed=True),
     NodeEntry('session_recorder', False, 'topics -> rosbag2 MCAP session', managed=True),
     NodeEntry('bag_player', False, 'rosbag2 bag -> topics, with the recorded timing'),
+    NodeEntry('mock_ur_controller', False, 'JointTrajectory -> executed joint_states (UR mock '
+              'hardware + scaled JTC)'),
 )
 
 #: Node names (= executables = modules under hacoll_ros/nodes).

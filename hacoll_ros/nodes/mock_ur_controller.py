@@ -1,0 +1,331 @@
+"""
+mock_ur_controller: the UR cell without a robot (ur_robot_driver's mock hardware + scaled JTC).
+
+It stands in for ``ur_robot_driver`` with ``use_mock_hardware:=true``: the
+``scaled_joint_trajectory_controller`` executes the trajectories it receives and the
+joint_state_broadcaster publishes where the arm is. Any serial arm of the scene (``robot.model``
+and ``robot.tf_prefix`` of ``scene_file``: a UR by default, the Panda, a URDF) gives the joint
+names and limits. The execution is :class:`hacoll_ros.core.jtc_execution.TrajectoryExecutor`.
+
+Subscribes
+    ``scaled_joint_trajectory_controller/joint_trajectory`` (``trajectory_msgs/JointTrajectory``,
+    reliable, depth 10; relative, as ``stomp_planner`` publishes it). Each message is checked by
+    :func:`hacoll_ros.ros.trajectory_conversions.check_jtc_trajectory` (the JTC's rules: the
+    arm's joints with ``tf_prefix`` in any order, no partial goals, strictly increasing
+    ``time_from_start``, one value per joint, no effort, zero velocity at the last point, a
+    stamp + last time not in the past; then finite values and the limits over the interpolated
+    motion, ``max_velocity`` / ``max_acceleration`` capped by the model's), then against the
+    state it takes over from: when the first point's ``time_from_start`` is > 0 the controller
+    interpolates from the current state to it (that segment must keep the limits too), else
+    the position it commands at the takeover must be within ``start_tolerance`` of the current
+    state. A refused message is logged (throttled) with its reason and counted; the running
+    motion (or hold) goes on.
+
+    Replacement, as the JTC: ``header.stamp`` 0 = start now, replacing the running motion
+    from the current state; a stamp in the future takes over at that time (the running motion
+    goes on until then; a later message replaces a scheduled one); points already in the past
+    (a past stamp) are dropped. A message without points stops: the arm holds where it is.
+    Interpolation per segment: quintic with positions, velocities and accelerations, cubic
+    with positions and velocities, linear with positions only.
+
+Publishes
+    ``joint_states`` (``sensor_msgs/JointState``, reliable, depth 10, as the
+    joint_state_broadcaster): the arm's joint names with ``tf_prefix``, positions (rad) and
+    velocities (rad/s), every 1 / ``publish_rate`` s, stamped with the node's clock.
+    ``speed_scaling_factor`` (``std_msgs/Float64``, LATCHED_QOS): ``speed_scaling``, at start
+    and on every change (the driver publishes the pendant's slider the same way).
+    ``~/stats`` (``std_msgs/String`` JSON, LATCHED_QOS), on every trajectory event and at 1 Hz:
+    ``received``, ``accepted``, ``rejected`` (by reason: ``wrong_joints``, ``not_increasing``,
+    ``wrong_size``, ``non_finite``, ``limits``, ``nonzero_final_velocity``, ``effort_set``,
+    ``in_past``, ``start_mismatch``, ``malformed``), ``rejected_total``, ``replaced``
+    (running or scheduled trajectories replaced by a newer one), ``completed``, ``stops``
+    (trajectories without points), ``last_rejection`` (the reason text), ``goal`` (the latest
+    accepted trajectory: ``id``, ``state`` idle | pending | executing | succeeded | stopped |
+    rejected, ``points``, ``interpolation``, ``duration_s``, ``start_ns``, ``progress_s``),
+    ``joint_states_published``, ``speed_scaling``, ``joint_names``.
+    ``/diagnostics``: one status every ``diagnostics_period`` s, WARN when trajectories were
+    rejected since the last report (:data:`MOCK_UR_CONTROLLER_RULES`).
+
+Parameters: see :data:`PARAMS` (``config/mock_ur_controller.yaml``); ``tf_prefix`` defaults
+to the scene's ``robot.tf_prefix``; ``initial_positions`` ``[]`` = the start of the scene's
+task ``initial_task`` (default the first task, ``a_to_b`` in the bundled scene), zeros clipped
+into the limits when the scene has no task.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Header, String
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.core.jtc_execution import (ExecutionOptions, JointTrajectoryData,
+                                           TrajectoryExecutor, TrajectoryRejected)
+from hacoll_ros.core.robot_model import RobotModel
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.ros.conversions import ns_to_stamp
+from hacoll_ros.ros.diagnostics import increased, NodeDiagnostics, WARN
+from hacoll_ros.ros.names import JOINT_STATES, UR_CONTROLLER
+from hacoll_ros.ros.node_main import run_node
+from hacoll_ros.ros.params import in_range, ParameterTable, ParamSpec, positive
+from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS
+from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, checked_stamp_ns,
+                                                   joint_trajectory_arrays,
+                                                   seconds_to_duration)
+
+NODE_NAME = 'mock_ur_controller'
+SPEED_SCALING_TOPIC = 'speed_scaling_factor'
+#: Rejection reasons (keys of ~/stats ``rejected``).
+REASONS = ('wrong_joints', 'not_increasing', 'wrong_size', 'non_finite', 'limits',
+           'nonzero_final_velocity', 'effort_set', 'in_past', 'start_mismatch', 'malformed')
+
+MOCK_UR_CONTROLLER_RULES = (
+    increased('rejected', WARN, 'trajectory(ies) rejected, the arm kept its motion'),
+)
+
+
+def _finite_list(value: Any) -> str | None:
+    ok = all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+             for v in value)
+    return None if ok else 'must be finite numbers (rad), one per joint, or [] for the default'
+
+
+PARAMS = (
+    ParamSpec('scene_file', '', "scene YAML: robot model, tf_prefix and tasks; '' = bundled "
+              'config/scene.yaml', read_only=True),
+    ParamSpec('publish_rate', 125.0, 'joint_states rate, Hz (the UR driver: 125 on CB3, up to '
+              '500 on e-Series)', check=positive, constraints='> 0', read_only=True),
+    ParamSpec('initial_positions', [], 'where the arm starts, rad, one per joint in the '
+              "model's order; [] = the start of initial_task", array_type='double_array',
+              check=_finite_list, read_only=True),
+    ParamSpec('initial_task', '', "scene task whose start is the default initial_positions; "
+              "'' = the first task (zeros clipped into the limits when there is none)",
+              read_only=True),
+    ParamSpec('speed_scaling', 1.0, 'factor on the time axis of the execution, as the teach '
+              "pendant's speed slider (0.5 = half speed, 0 = paused)", check=in_range(0.0, 1.0),
+              constraints='[0, 1]'),
+    ParamSpec('start_tolerance', 0.05, 'rad: a trajectory that takes over at its first point '
+              'must command a position this close to the current state (start_mismatch)',
+              check=positive, constraints='> 0'),
+    ParamSpec('max_velocity', math.pi, "joint velocity limit, rad/s, capped by the model's",
+              check=positive, constraints='> 0'),
+    ParamSpec('max_acceleration', 5.0, "joint acceleration limit, rad/s^2, capped by the "
+              "model's", check=positive, constraints='> 0'),
+    ParamSpec('log_throttle', 5.0, 'at most one rejection warning per this many seconds',
+              check=positive),
+)
+
+
+def reason_code(problem: str) -> str:
+    """Map a problem text of :func:`check_jtc_trajectory` to a ``rejected`` counter key."""
+    text = problem.lower()
+    if 'joint names' in text or 'joint_names' in text or 'joints missing' in text:
+        return 'wrong_joints'
+    if 'in the past' in text:
+        return 'in_past'
+    if 'last point velocity' in text:
+        return 'nonzero_final_velocity'
+    if 'time_from_start' in text:
+        return 'not_increasing' if 'not after' in text else 'malformed'
+    if 'effort' in text:
+        return 'effort_set'
+    if 'nan or inf' in text:
+        return 'non_finite'
+    if ' for ' in text and ' joints' in text:
+        return 'wrong_size'
+    if 'limit' in text:
+        return 'limits'
+    return 'malformed'
+
+
+class MockUrControllerNode(Node):
+    """Execute JointTrajectory messages like the UR's scaled JTC; publish joint_states."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self.params = ParameterTable(self, PARAMS, on_change=self._on_change)
+        scene = Scene.load(self.params['scene_file'] or None)
+        self.params.declare((ParamSpec(
+            'tf_prefix', scene.robot_tf_prefix, "prefix of the joint names (the driver's "
+            'tf_prefix); default from the scene', read_only=True),))
+        self._robot = RobotModel.from_scene(scene, tf_prefix=self.params['tf_prefix'])
+        self._joint_names = tuple(self._robot.joint_names)
+        q0 = self._initial_positions(scene)
+        self._options = ExecutionOptions(start_tolerance=float(self.params['start_tolerance']))
+        self._executor = TrajectoryExecutor(q0, self._options, now_ns=self._now())
+        self._counts = {'received': 0, 'joint_states_published': 0}
+        self._last_rejection = ''
+
+        self._js_pub = self.create_publisher(JointState, JOINT_STATES, COMMAND_QOS)
+        self._scaling_pub = self.create_publisher(Float64, SPEED_SCALING_TOPIC, LATCHED_QOS)
+        self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
+        self.create_subscription(JointTrajectory, UR_CONTROLLER, self._on_trajectory,
+                                 COMMAND_QOS)
+        self._diagnostics = NodeDiagnostics(
+            self, self.params, 'mock controller', self.stats, MOCK_UR_CONTROLLER_RULES,
+            ok_message=lambda c: f"{c['goal']['state']}: {c['accepted']} trajectories "
+                                 f"accepted, {c['completed']} completed")
+        self.create_timer(1.0 / float(self.params['publish_rate']), self._tick)
+        self.create_timer(1.0, self._publish_stats)
+        self._publish_scaling()
+        self._publish_stats()
+        self.get_logger().info(
+            f'mock controller for {self._robot.name!r}, joints {list(self._joint_names)}, at '
+            f'{np.round(q0, 4).tolist()} rad; joint_states at '
+            f'{float(self.params["publish_rate"]):g} Hz, speed_scaling '
+            f'{float(self.params["speed_scaling"]):g}; listening on '
+            f'{self.resolve_topic_name(UR_CONTROLLER)}')
+
+    # -- set up --------------------------------------------------------------------------
+    def _now(self) -> int:
+        return int(self.get_clock().now().nanoseconds)
+
+    def _initial_positions(self, scene: Scene) -> np.ndarray:
+        dof = len(self._joint_names)
+        given = list(self.params['initial_positions'] or ())
+        lim = self._robot.limits
+        if given:
+            q = np.asarray(given, dtype=float)
+            if q.shape != (dof,):
+                raise ConfigError(f'initial_positions has {q.size} values, the arm {dof} '
+                                  f'joints {list(self._joint_names)}')
+            what = 'initial_positions'
+        else:
+            name = self.params['initial_task'] or next(iter(scene.tasks), '')
+            if self.params['initial_task'] and name not in scene.tasks:
+                raise ConfigError(f'initial_task {name!r}: the scene has tasks '
+                                  f'{sorted(scene.tasks)}')
+            q = np.asarray(scene.tasks[name].start, dtype=float) if name else \
+                np.clip(np.zeros(dof), lim.lower, lim.upper)
+            what = f'the start of task {name!r}' if name else 'zeros clipped into the limits'
+        if not bool(lim.within(q)):
+            raise ConfigError(f'{what} {q.tolist()} is outside the joint limits')
+        return q
+
+    def _on_change(self, changed: set) -> None:
+        if 'start_tolerance' in changed:
+            self._options = ExecutionOptions(
+                start_tolerance=float(self.params['start_tolerance']))
+            self._executor.options = self._options
+        if 'speed_scaling' in changed:
+            self._publish_scaling()
+        self.get_logger().info(f'parameters changed: {sorted(changed)}')
+
+    # -- trajectories --------------------------------------------------------------------
+    def _reject(self, reason: str, detail: str) -> None:
+        self._executor.reject(reason, detail)
+        self._last_rejection = f'{reason}: {detail}'
+        self.get_logger().warning(
+            f'trajectory rejected ({reason}): {detail}; the arm keeps its current motion',
+            throttle_duration_sec=float(self.params['log_throttle']))
+        self._publish_stats()
+
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        self._counts['received'] += 1
+        now = self._now()
+        self._executor.advance(now, float(self.params['speed_scaling']))
+        try:
+            self._handle(msg, now)
+        except TrajectoryRejected as exc:
+            self._reject(exc.reason, str(exc))
+        except Exception as exc:  # noqa: BLE001 - a bad message never stops the arm
+            self._reject('malformed', f'{type(exc).__name__}: {exc}')
+        self._publish_stats()
+
+    def _handle(self, msg: JointTrajectory, now: int) -> None:
+        if not msg.points:
+            self._executor.stop()
+            self.get_logger().info('trajectory without points: stop, holding at '
+                                   f'{np.round(self._executor.positions, 4).tolist()}')
+            return
+        stamp_ns = checked_stamp_ns(msg.header.stamp, 'header.stamp')
+        limits = dict(max_velocity=float(self.params['max_velocity']),
+                      max_acceleration=float(self.params['max_acceleration']),
+                      limits=self._robot.limits)
+        problems = check_jtc_trajectory(msg, self._joint_names, require_zero_stamp=False,
+                                        now_ns=now, **limits)
+        if problems:
+            raise TrajectoryRejected(reason_code(problems[0]), '; '.join(problems))
+        times, pos, vel, acc = joint_trajectory_arrays(msg, self._joint_names)
+        data = JointTrajectoryData(times, pos, vel, acc, start_ns=stamp_ns)
+        prepared = self._executor.prepare(data, now)
+        if prepared.prepended:
+            # the segment from the current state to the first point: the same rules
+            t, p, v, a = prepared.knots_from_takeover()
+            problems = check_jtc_trajectory(_knots_msg(self._joint_names, t, p, v, a),
+                                            self._joint_names, **limits)
+            if problems:
+                raise TrajectoryRejected(
+                    reason_code(problems[0]), 'from the current state to the first point: '
+                    + '; '.join(problems))
+        goal = self._executor.accept(prepared)
+        self.get_logger().info(
+            f'trajectory {goal} accepted: {len(msg.points)} points, '
+            f'{prepared.spline.kind()}, {float(times[-1]):.3f} s'
+            + (f', starts in {(prepared.start_ns - now) * 1e-9:.3f} s'
+               if prepared.start_ns > now else ''))
+
+    # -- output --------------------------------------------------------------------------
+    def _tick(self) -> None:
+        now = self._now()
+        events = self._executor.advance(now, float(self.params['speed_scaling']))
+        msg = JointState(header=Header(stamp=ns_to_stamp(now)), name=list(self._joint_names),
+                         position=self._executor.positions.tolist(),
+                         velocity=self._executor.velocities.tolist())
+        self._js_pub.publish(msg)
+        self._counts['joint_states_published'] += 1
+        if events:
+            if 'completed' in events:
+                self.get_logger().info(f'trajectory {self._executor.goal.get("id")} '
+                                       'completed')
+            self._publish_stats()
+
+    def _publish_scaling(self) -> None:
+        self._scaling_pub.publish(Float64(data=float(self.params['speed_scaling'])))
+
+    def stats(self) -> dict:
+        """Counters as published on ``~/stats``."""
+        c = self._executor.counts
+        rejected = {r: c['rejected'].get(r, 0) for r in REASONS}
+        rejected.update(c['rejected'])
+        return {**self._counts, 'accepted': c['accepted'], 'rejected': rejected,
+                'rejected_total': sum(rejected.values()), 'replaced': c['replaced'],
+                'completed': c['completed'], 'stops': c['stops'],
+                'last_rejection': self._last_rejection, 'goal': dict(self._executor.goal),
+                'speed_scaling': float(self.params['speed_scaling']),
+                'joint_names': list(self._joint_names)}
+
+    def _publish_stats(self) -> None:
+        try:
+            self._stats_pub.publish(String(data=json.dumps(self.stats(), sort_keys=True)))
+        except Exception as exc:  # noqa: BLE001 - never let reporting stop the arm
+            self.get_logger().debug(f'~/stats not published: {exc}')
+
+
+def _knots_msg(joint_names, times, positions, velocities, accelerations) -> JointTrajectory:
+    """Build a JointTrajectory of knots (NaN rows = field left empty) for the validator."""
+    msg = JointTrajectory(joint_names=list(joint_names))
+    for i, t in enumerate(times):
+        point = JointTrajectoryPoint(positions=positions[i].tolist(),
+                                     time_from_start=seconds_to_duration(float(t)))
+        if not np.isnan(velocities[i]).any():
+            point.velocities = velocities[i].tolist()
+        if not np.isnan(accelerations[i]).any():
+            point.accelerations = accelerations[i].tolist()
+        msg.points.append(point)
+    return msg
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node until interrupted; returns the exit code."""
+    return run_node(MockUrControllerNode, NODE_NAME, args=args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
