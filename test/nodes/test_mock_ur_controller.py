@@ -1,0 +1,351 @@
+"""mock_ur_controller as a real process over DDS: trajectories in, executed joint_states out.
+
+The test node plays the planner: it sends JointTrajectory messages (timed by the planner's own
+core.timing, converted by joint_trajectory_msg as stomp_planner does) to the relative UR driver
+topic and reads the controller's joint_states, speed_scaling_factor, ~/stats and /diagnostics.
+The scene has a tf_prefix, so every name carries it.
+"""
+
+import json
+import time
+
+from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+import pytest
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, String
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from hacoll_ros.core.robot_model import RobotModel
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.timing import time_parameterize, TimingOptions
+from hacoll_ros.ros.qos import COMMAND_QOS, DIAGNOSTICS_QOS, LATCHED_QOS
+from hacoll_ros.ros.trajectory_conversions import joint_trajectory_msg
+from support.ros import ros_node_fixture, set_parameters, spin_until, start_node, \
+    stop_process, write_params
+from support.scenes import write_scene
+
+UR_TOPIC = '/scaled_joint_trajectory_controller/joint_trajectory'
+NODE = 'mock_ur_controller'
+START = np.array([-0.2, -1.2, 1.5, -1.87, -1.5708, 0.0])
+GOAL = np.array([1.0, -1.3, 1.6, -1.8, -1.5708, 0.2])
+RATE = 125.0
+
+
+class Probe:
+    """The test's side: trajectories out; joint states, stats, scaling, diagnostics in."""
+
+    def __init__(self, node):
+        self.node = node
+        self.states = []            # (stamp s, positions, velocities)
+        self.stats = None
+        self.scaling = []
+        self.diagnostics = []
+        self.pub = node.create_publisher(JointTrajectory, UR_TOPIC, COMMAND_QOS)
+        node.create_subscription(JointState, '/joint_states', self._on_state, COMMAND_QOS)
+        node.create_subscription(String, f'/{NODE}/stats', self._on_stats, LATCHED_QOS)
+        node.create_subscription(Float64, '/speed_scaling_factor',
+                                 lambda m: self.scaling.append(m.data), LATCHED_QOS)
+        node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag,
+                                 DIAGNOSTICS_QOS)
+
+    def _on_state(self, msg):
+        self.names = list(msg.name)
+        self.states.append((msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec,
+                            np.array(msg.position), np.array(msg.velocity)))
+
+    def _on_stats(self, msg):
+        self.stats = json.loads(msg.data)
+
+    def _on_diag(self, msg):
+        self.diagnostics += [s for s in msg.status if NODE in s.name]
+
+    @property
+    def q(self):
+        return self.states[-1][1]
+
+    def spin(self, seconds):
+        spin_until(self.node, lambda: False, seconds)
+
+    def wait_stats(self, predicate, timeout=20.0):
+        ok = spin_until(self.node, lambda: self.stats is not None and predicate(self.stats),
+                        timeout)
+        assert ok, self.stats
+        return self.stats
+
+    def send(self, msg):
+        self.pub.publish(msg)
+
+    def settle(self):
+        """Wait until the arm holds (no goal executing) and return where it is."""
+        self.wait_stats(lambda s: s['goal']['state'] not in ('executing', 'pending'), 30.0)
+        self.spin(0.2)
+        return self.q.copy()
+
+
+ros_node = ros_node_fixture('test_mock_ur_controller')
+
+
+@pytest.fixture(scope='module')
+def setup(tmp_path_factory, ros_node):
+    tmp = tmp_path_factory.mktemp('mock')
+    scene_path = write_scene(tmp / 'scene.yaml', origin=[-0.6, -0.6, -0.2],
+                             upper=[1.0, 1.4, 1.0], resolution=0.1,
+                             robot={'model': 'ur5e', 'tf_prefix': 'arm_'})
+    robot = RobotModel.from_scene(Scene.load(scene_path))
+    params = write_params(tmp, NODE, {'scene_file': str(scene_path),
+                                      'initial_positions': START.tolist(),
+                                      'publish_rate': RATE, 'log_throttle': 0.1,
+                                      'diagnostics_period': 0.5})
+    log = tmp / 'node.log'
+    proc = start_node(NODE, params_file=params, log_path=log)
+    probe = Probe(ros_node)
+    ok = spin_until(ros_node, lambda: probe.stats is not None and len(probe.states) > 5
+                    and probe.pub.get_subscription_count() > 0, 30.0)
+    assert ok, f'node did not come up:\n{log.read_text()}'
+    yield {'probe': probe, 'robot': robot, 'log': log, 'proc': proc}
+    assert proc.poll() is None, f'node died:\n{log.read_text()}'
+    assert stop_process(proc) == 0, log.read_text()
+
+
+def _planned(robot, q0, q1, stamp=None):
+    """A trajectory as stomp_planner makes it: waypoints timed by core.timing, quintic."""
+    waypoints = np.linspace(q0, q1, 12)
+    traj = time_parameterize(waypoints, TimingOptions(max_velocity=1.0, max_acceleration=2.0))
+    return joint_trajectory_msg(traj, robot.joint_names, stamp=stamp), traj
+
+
+def _point(q, t, v=None):
+    return JointTrajectoryPoint(positions=[float(x) for x in q],
+                                velocities=[] if v is None else [float(x) for x in v],
+                                time_from_start=Duration(sec=int(t), nanosec=int(t % 1 * 1e9)))
+
+
+def _max_speed(states):
+    """Largest |dq/dt| between consecutive joint states (by their stamps)."""
+    t = np.array([s[0] for s in states])
+    q = np.array([s[1] for s in states])
+    dt = np.diff(t)
+    keep = dt > 1e-6
+    return float(np.max(np.abs(np.diff(q, axis=0)[keep]) / dt[keep][:, None]))
+
+
+def test_joint_states_at_the_publish_rate_with_the_prefixed_names(setup):
+    probe, robot = setup['probe'], setup['robot']
+    assert probe.names == list(robot.joint_names)
+    assert all(n.startswith('arm_') for n in probe.names)
+    np.testing.assert_allclose(probe.q, START)
+    assert probe.scaling and probe.scaling[-1] == 1.0
+    probe.states.clear()
+    t0 = time.monotonic()
+    probe.spin(4.0)
+    elapsed = time.monotonic() - t0
+    rate = len(probe.states) / elapsed
+    assert 0.4 * RATE < rate < 1.6 * RATE, rate          # generous: the machine is loaded
+    stamps = np.array([s[0] for s in probe.states])
+    assert np.all(np.diff(stamps) > 0)
+    assert np.median(np.diff(stamps)) == pytest.approx(1 / RATE, rel=0.5)
+    assert probe.stats['joint_names'] == list(robot.joint_names)
+
+
+def test_executes_a_planner_made_trajectory_to_its_last_point(setup):
+    probe, robot = setup['probe'], setup['robot']
+    q0 = probe.settle()
+    before = probe.stats
+    msg, traj = _planned(robot, q0, GOAL)
+    probe.states.clear()
+    probe.send(msg)
+    st = probe.wait_stats(lambda s: s['completed'] == before['completed'] + 1,
+                          traj.duration + 20.0)
+    assert st['accepted'] == before['accepted'] + 1 and st['rejected_total'] == 0
+    assert st['goal']['state'] == 'succeeded' and st['goal']['interpolation'] == 'quintic'
+    assert st['goal']['points'] == len(msg.points)
+    probe.spin(0.3)
+    np.testing.assert_allclose(probe.q, GOAL, atol=1e-6)
+    np.testing.assert_allclose(probe.states[-1][2], 0.0, atol=1e-9)
+    # it moved through the planned motion: at most the planned speed, reached the middle
+    assert _max_speed(probe.states) < 1.0 * 1.05
+    mid = traj.positions[len(traj.positions) // 2]
+    dist = [np.abs(s[1] - mid).max() for s in probe.states]
+    assert min(dist) < 0.05
+    # the motion took about the planned time (node clock stamps)
+    moving = [s[0] for s in probe.states if np.abs(s[1] - q0).max() > 1e-6
+              and np.abs(s[1] - GOAL).max() > 1e-6]
+    assert moving[-1] - moving[0] == pytest.approx(traj.duration, abs=0.2)
+
+
+def _wrong_names(robot, q):
+    msg = JointTrajectory(joint_names=[n.replace('arm_', '') for n in robot.joint_names])
+    msg.points = [_point(q, 1.0, np.zeros(6))]
+    return msg
+
+
+def _not_increasing(robot, q):
+    msg = JointTrajectory(joint_names=list(robot.joint_names))
+    msg.points = [_point(q, 1.0), _point(q + 0.1, 1.0), _point(q + 0.2, 2.0, np.zeros(6))]
+    return msg
+
+
+def _nan(robot, q):
+    msg = JointTrajectory(joint_names=list(robot.joint_names))
+    bad = q.copy()
+    bad[2] = np.nan
+    msg.points = [_point(q + 0.05, 1.0), _point(bad, 2.0)]
+    return msg
+
+
+def _far_start(robot, q):
+    """Starts at time 0 half a radian from where the arm is."""
+    msg = JointTrajectory(joint_names=list(robot.joint_names))
+    msg.points = [_point(q + 0.5, 0.0, np.zeros(6)), _point(q + 0.6, 2.0, np.zeros(6))]
+    return msg
+
+
+def _too_fast_from_here(robot, q):
+    """First point at 0.1 s but 1 rad away: the segment from the state breaks the limits."""
+    msg = JointTrajectory(joint_names=list(robot.joint_names))
+    msg.points = [_point(q + np.array([1.0, 0, 0, 0, 0, 0]), 0.1, np.zeros(6))]
+    return msg
+
+
+def _partial(robot, q):
+    msg = JointTrajectory(joint_names=list(robot.joint_names)[:5])
+    msg.points = [_point(q[:5], 1.0, np.zeros(5))]
+    return msg
+
+
+def _short_positions(robot, q):
+    msg = JointTrajectory(joint_names=list(robot.joint_names))
+    msg.points = [_point(q[:4], 1.0)]
+    return msg
+
+
+def _moving_at_the_end(robot, q):
+    msg = JointTrajectory(joint_names=list(robot.joint_names))
+    msg.points = [_point(q + 0.1, 1.0, np.full(6, 0.1))]
+    return msg
+
+
+def _in_the_past(robot, q):
+    msg = JointTrajectory(joint_names=list(robot.joint_names))
+    msg.header.stamp.sec = 1000             # 1970: long past
+    msg.points = [_point(q + 0.1, 1.0, np.zeros(6))]
+    return msg
+
+
+@pytest.mark.parametrize('make, reason', [
+    (_wrong_names, 'wrong_joints'), (_partial, 'wrong_joints'),
+    (_not_increasing, 'not_increasing'), (_nan, 'non_finite'),
+    (_far_start, 'start_mismatch'), (_too_fast_from_here, 'limits'),
+    (_short_positions, 'wrong_size'), (_moving_at_the_end, 'nonzero_final_velocity'),
+    (_in_the_past, 'in_past')])
+def test_invalid_trajectories_are_rejected_counted_and_the_arm_holds(setup, make, reason):
+    probe, robot = setup['probe'], setup['robot']
+    q = probe.settle()
+    before = probe.stats
+    probe.send(make(robot, q))
+    st = probe.wait_stats(lambda s: s['rejected'][reason] == before['rejected'][reason] + 1)
+    assert st['rejected_total'] == before['rejected_total'] + 1
+    assert st['accepted'] == before['accepted']
+    assert st['last_rejection'].startswith(reason)
+    probe.spin(0.5)
+    np.testing.assert_allclose(probe.q, q, atol=1e-12)        # holding
+    assert setup['proc'].poll() is None
+    assert f'trajectory rejected ({reason})' in setup['log'].read_text()
+
+
+def test_a_rejection_mid_motion_keeps_the_motion_and_diagnostics_warn(setup):
+    probe, robot = setup['probe'], setup['robot']
+    q0 = probe.settle()
+    msg, traj = _planned(robot, q0, START)
+    before = probe.stats
+    probe.send(msg)
+    probe.wait_stats(lambda s: s['accepted'] == before['accepted'] + 1)
+    probe.spin(0.5)
+    probe.send(_far_start(robot, probe.q))
+    probe.diagnostics.clear()
+    st = probe.wait_stats(lambda s: s['completed'] == before['completed'] + 1,
+                          traj.duration + 20.0)
+    assert st['rejected']['start_mismatch'] == before['rejected']['start_mismatch'] + 1
+    probe.spin(0.3)
+    np.testing.assert_allclose(probe.q, START, atol=1e-6)
+    assert spin_until(probe.node, lambda: any(d.level == b'\x01' for d in probe.diagnostics),
+                      10.0), [d.message for d in probe.diagnostics]
+    warn = [d for d in probe.diagnostics if d.level == b'\x01'][0]
+    assert 'rejected' in warn.message and 'start_mismatch' in warn.message
+
+
+def test_replacement_mid_motion_is_continuous(setup):
+    probe, robot = setup['probe'], setup['robot']
+    q0 = probe.settle()
+    msg, traj = _planned(robot, q0, GOAL)
+    before = probe.stats
+    probe.states.clear()
+    probe.send(msg)
+    probe.wait_stats(lambda s: s['accepted'] == before['accepted'] + 1)
+    spin_until(probe.node, lambda: np.abs(probe.q - q0).max() > 0.3, 20.0)
+    # stamp 0, first point 0.4 s ahead: from the current state (whatever it is on arrival)
+    target = q0 + np.array([-0.3, 0.1, -0.1, 0.0, 0.0, 0.0])
+    new = JointTrajectory(joint_names=list(robot.joint_names))
+    new.points = [_point(target, 1.6, np.zeros(6))]
+    probe.send(new)
+    st = probe.wait_stats(lambda s: s['replaced'] == before['replaced'] + 1)
+    assert st['completed'] == before['completed']          # the first one did not complete
+    st = probe.wait_stats(lambda s: s['completed'] == before['completed'] + 1, 20.0)
+    assert st['goal']['interpolation'] == 'cubic'
+    probe.spin(0.3)
+    np.testing.assert_allclose(probe.q, target, atol=1e-6)
+    # no jump: between any two joint states the arm moved at most at the limit speed
+    assert _max_speed(probe.states) < np.pi * 1.05
+    # and it really turned back: the pan joint went up, then down to the target
+    pan = np.array([s[1][0] for s in probe.states])
+    assert pan.max() > q0[0] + 0.3 and pan[-1] == pytest.approx(target[0], abs=1e-6)
+
+
+def test_an_empty_trajectory_stops_and_holds(setup):
+    probe, robot = setup['probe'], setup['robot']
+    q0 = probe.settle()
+    msg, traj = _planned(robot, q0, START if np.abs(q0 - START).max() > 0.5 else GOAL)
+    before = probe.stats
+    probe.send(msg)
+    probe.wait_stats(lambda s: s['accepted'] == before['accepted'] + 1)
+    spin_until(probe.node, lambda: np.abs(probe.q - q0).max() > 0.2, 20.0)
+    probe.send(JointTrajectory(joint_names=list(robot.joint_names)))
+    st = probe.wait_stats(lambda s: s['stops'] == before['stops'] + 1)
+    assert st['goal']['state'] == 'stopped'
+    probe.spin(0.3)
+    held = probe.q.copy()
+    probe.spin(1.0)
+    np.testing.assert_allclose(probe.q, held, atol=1e-12)
+    assert np.abs(held - q0).max() > 0.2
+    assert probe.stats['completed'] == before['completed']
+
+
+def test_speed_scaling_one_half_takes_about_twice_as_long(setup):
+    probe, robot = setup['probe'], setup['robot']
+    durations = {}
+    for scaling in (1.0, 0.5):
+        res = set_parameters(probe.node, NODE, {'speed_scaling': scaling}, timeout=15.0)
+        assert res[0].successful, res[0].reason
+        assert spin_until(probe.node, lambda: probe.scaling and probe.scaling[-1] == scaling,
+                          10.0)
+        q0 = probe.settle()
+        target = START if np.abs(q0 - START).max() > 0.5 else GOAL
+        msg, traj = _planned(robot, q0, target)
+        before = probe.stats
+        probe.states.clear()
+        probe.send(msg)
+        probe.wait_stats(lambda s: s['completed'] == before['completed'] + 1,
+                         traj.duration / scaling + 20.0)
+        probe.spin(0.2)
+        moving = [s for s in probe.states if np.abs(s[1] - q0).max() > 1e-6
+                  and np.abs(s[1] - target).max() > 1e-6]
+        durations[scaling] = (moving[-1][0] - moving[0][0]) / traj.duration
+        if scaling == 0.5:
+            assert _max_speed(probe.states) < 0.5 * 1.0 * 1.1    # half the planned speed
+    set_parameters(probe.node, NODE, {'speed_scaling': 1.0}, timeout=15.0)
+    assert durations[1.0] == pytest.approx(1.0, abs=0.15)
+    assert durations[0.5] / durations[1.0] == pytest.approx(2.0, abs=0.25)
+    res = set_parameters(probe.node, NODE, {'speed_scaling': 1.5}, timeout=15.0)
+    assert not res[0].successful and '[0.0, 1.0]' in res[0].reason
