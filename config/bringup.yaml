@@ -20,3 +20,6 @@ manage_lifecycle: true       # configure + activate costmap_publisher, stomp_pla
                              # session_recorder through change_state (they start with
                              # autostart:=false); false: they autostart themselves
 lifecycle_timeout: 60.0      # s to wait for a managed node's change_state and each transition
+mock_controller: false       # true: also start mock_ur_controller (the UR cell without a
+                             # robot: executes the planner's trajectories, publishes
+                             # joint_states). Keep false on a real cell (ur_robot_driver)

@@ -11,7 +11,9 @@ Everything that names the nodes derives from :data:`NODES` or is checked against
   ``config/bringup.yaml``: the default ``nodes`` (= :data:`PIPELINE`, checked);
 - ``launch/hacoll.launch.py``: the nodes it starts (:data:`PIPELINE`), their parameter files,
   and which are lifecycle nodes (:data:`MANAGED`);
-- ``hacoll demo``: the pipeline plus the recorder.
+- ``hacoll demo``: the pipeline plus the recorder, and :data:`MOCK_CONTROLLER` (the UR cell
+  without a robot), which bringup (``mock_controller: true``) and the launch file
+  (``mock_controller:=true``) start only when asked.
 
 A node's executable, its module (``hacoll_ros.nodes.<name>``, which has ``main()``) and its
 default node name are the same string; its default parameters are ``config/<name>.yaml``.
@@ -67,6 +69,9 @@ PIPELINE = tuple(n.name for n in NODES if n.pipeline)
 #: The lifecycle nodes: bringup and the launch file start them with ``autostart`` false and
 #: drive them through configure and activate.
 MANAGED = tuple(n.name for n in NODES if n.managed)
+#: The UR cell without a robot: started with ``mock_controller`` (bringup, the launch file's
+#: argument) and by ``hacoll demo``; never by default (a real cell runs ur_robot_driver).
+MOCK_CONTROLLER = 'mock_ur_controller'
 #: Console scripts that are not nodes: the process supervisor and the offline CLI.
 OTHER_SCRIPTS = (
     f'bringup = {PACKAGE}.nodes.bringup:main',

@@ -7,8 +7,10 @@ started with ``autostart: false`` as ``launch_ros`` LifecycleNode actions and dr
 ``bringup`` does (the pattern of ros2/demos' lifecycle launch file): configure at start,
 activate when a node reaches ``inactive``; a node whose configure fails (back to
 ``unconfigured``) is reported with an error log line and left down, the other nodes keep
-running. (This file cannot be run in a wheel-only install: there is no ``launch`` package;
-``bringup`` is the tested path.)
+running. With ``mock_controller:=true`` it also starts ``mock_ur_controller`` (the UR cell
+without a robot: it executes the planner's trajectories and publishes ``joint_states``); keep it
+false on a real cell, where ur_robot_driver owns those topics. (This file cannot be run in a
+wheel-only install: there is no ``launch`` package; ``bringup`` is the tested path.)
 """
 
 import os
@@ -16,6 +18,7 @@ import os
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, LogInfo, RegisterEventHandler
+from launch.conditions import IfCondition
 from launch.events import matches_action
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import LifecycleNode, Node
@@ -23,7 +26,7 @@ from launch_ros.event_handlers import OnStateTransition
 from launch_ros.events.lifecycle import ChangeState
 from lifecycle_msgs.msg import Transition
 
-from hacoll_ros.node_table import MANAGED, node, PACKAGE, PIPELINE
+from hacoll_ros.node_table import MANAGED, MOCK_CONTROLLER, node, PACKAGE, PIPELINE
 
 
 def _managed(name, parameters):
@@ -59,6 +62,14 @@ def generate_launch_description():
         else:
             entities.append(Node(package=PACKAGE, executable=name, name=name,
                                  output='screen', parameters=parameters))
+    entities.append(Node(
+        package=PACKAGE, executable=MOCK_CONTROLLER, name=MOCK_CONTROLLER, output='screen',
+        parameters=[os.path.join(config, node(MOCK_CONTROLLER).config), {'scene_file': scene}],
+        condition=IfCondition(LaunchConfiguration('mock_controller'))))
     return LaunchDescription(
         [DeclareLaunchArgument('scene_file', default_value='',
-                               description="scene YAML ('' = the bundled one)")] + entities)
+                               description="scene YAML ('' = the bundled one)"),
+         DeclareLaunchArgument('mock_controller', default_value='false',
+                               description='also start mock_ur_controller (no robot: it '
+                               'executes the trajectories and publishes joint_states)')]
+        + entities)

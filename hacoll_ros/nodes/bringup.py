@@ -34,7 +34,7 @@ configure and activate themselves (their ``autostart``) instead.
 Usage::
 
     bringup [--config config/bringup.yaml] [--nodes a,b] [--params-file extra.yaml]
-            [--scene-file scene.yaml] [--status-file status.json]
+            [--scene-file scene.yaml] [--status-file status.json] [--mock-controller]
 """
 
 from __future__ import annotations
@@ -64,7 +64,8 @@ import yaml
 
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.scene import default_config_dir
-from hacoll_ros.node_table import MANAGED, node, NODE_NAMES
+from hacoll_ros.node_table import MANAGED, MOCK_CONTROLLER as MOCK_CONTROLLER_NODE, node, \
+    NODE_NAMES
 
 LOG = logging.getLogger('bringup')
 
@@ -73,6 +74,8 @@ KNOWN_NODES = NODE_NAMES
 #: The lifecycle nodes, configured and activated by bringup through ~/change_state (from
 #: :mod:`hacoll_ros.node_table`).
 MANAGED_NODES = MANAGED
+#: The node ``mock_controller: true`` adds: the UR mock hardware with the scaled JTC.
+MOCK_CONTROLLER = MOCK_CONTROLLER_NODE
 #: The state a successful transition ends in.
 _GOAL_STATES = {Transition.TRANSITION_CONFIGURE: 'inactive',
                 Transition.TRANSITION_ACTIVATE: 'active',
@@ -114,6 +117,10 @@ class BringupConfig:
     lifecycle_timeout
         Seconds to wait for a managed node's ``change_state`` service and for each
         transition (> 0).
+    mock_controller
+        Also start :data:`MOCK_CONTROLLER` (``mock_ur_controller``, first), the UR cell
+        without a robot: it executes the planner's trajectories and publishes
+        ``joint_states``. Off by default: on a real cell ``ur_robot_driver`` owns those topics.
 
     """
 
@@ -130,8 +137,11 @@ class BringupConfig:
     status_file: str = ''
     manage_lifecycle: bool = True
     lifecycle_timeout: float = 60.0
+    mock_controller: bool = False
 
     def __post_init__(self) -> None:
+        if self.mock_controller and MOCK_CONTROLLER not in self.nodes:
+            object.__setattr__(self, 'nodes', (MOCK_CONTROLLER,) + tuple(self.nodes))
         unknown = [n for n in self.nodes if n not in KNOWN_NODES]
         if unknown:
             raise ConfigError(f'unknown nodes {unknown}; known: {list(KNOWN_NODES)}')
@@ -195,7 +205,7 @@ class BringupConfig:
         except (TypeError, ValueError):
             raise ConfigError(f'bringup config {path}: {key} must be a number, got '
                               f'{kwargs[key]!r}') from None
-        for key in ('respawn', 'manage_lifecycle'):
+        for key in ('respawn', 'manage_lifecycle', 'mock_controller'):
             if key in kwargs:
                 kwargs[key] = bool(kwargs[key])
         for key in ('scene_file', 'status_file'):
@@ -593,16 +603,21 @@ def main(argv: list[str] | None = None) -> int:
                         help='extra ROS parameter file for every node (repeatable)')
     parser.add_argument('--scene-file', help='scene YAML for every node')
     parser.add_argument('--status-file', help='JSON file with the state of every node')
+    parser.add_argument('--mock-controller', action='store_true',
+                        help='also start mock_ur_controller (no robot: it executes the '
+                             'trajectories and publishes joint_states)')
     args, ros_args = parser.parse_known_args(argv)
     logging.basicConfig(level=logging.INFO, format='[bringup] %(levelname)s %(message)s')
     try:
         config = BringupConfig.load(args.config)
-        if args.nodes or args.params_file or args.scene_file or args.status_file:
+        if args.nodes or args.params_file or args.scene_file or args.status_file \
+                or args.mock_controller:
             config = dataclasses.replace(
                 config, nodes=tuple(args.nodes.split(',')) if args.nodes else config.nodes,
                 params_files=config.params_files + tuple(args.params_file),
                 scene_file=args.scene_file or config.scene_file,
-                status_file=args.status_file or config.status_file)
+                status_file=args.status_file or config.status_file,
+                mock_controller=args.mock_controller or config.mock_controller)
     except ConfigError as exc:
         print(f'bringup: error: {exc}', file=sys.stderr)
         return 2

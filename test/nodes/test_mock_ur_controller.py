@@ -349,3 +349,23 @@ def test_speed_scaling_one_half_takes_about_twice_as_long(setup):
     assert durations[0.5] / durations[1.0] == pytest.approx(2.0, abs=0.25)
     res = set_parameters(probe.node, NODE, {'speed_scaling': 1.5}, timeout=15.0)
     assert not res[0].successful and '[0.0, 1.0]' in res[0].reason
+
+
+def test_bringup_starts_the_mock_controller_only_when_switched_on(tmp_path):
+    from hacoll_ros.nodes.bringup import BringupConfig, node_command
+    from hacoll_ros.node_table import PIPELINE
+    assert BringupConfig.load(None).mock_controller is False
+    assert NODE not in BringupConfig.load(None).nodes         # real cells: off by default
+    cfg = tmp_path / 'bringup.yaml'
+    cfg.write_text('nodes: [stomp_planner]\nmock_controller: true\n')
+    config = BringupConfig.load(cfg)
+    assert config.nodes == (NODE, 'stomp_planner')
+    assert BringupConfig(nodes=PIPELINE, mock_controller=True).nodes == (NODE,) + PIPELINE
+    assert BringupConfig(nodes=(NODE,), mock_controller=True).nodes == (NODE,)
+    import yaml
+    from support.ros import REPO
+    data = yaml.safe_load((REPO / 'config' / f'{NODE}.yaml').read_text())
+    assert list(data) == [f'/**/{NODE}']          # applies in any namespace
+    cmd = node_command(NODE, config)
+    assert cmd[cmd.index('--params-file') + 1].endswith('config/mock_ur_controller.yaml')
+    assert 'autostart:=false' not in cmd

@@ -17,7 +17,8 @@ from lifecycle_msgs.msg import Transition
 import pytest
 import yaml
 
-from hacoll_ros.node_table import console_scripts, MANAGED, node, NODE_NAMES, NODES, PIPELINE
+from hacoll_ros.node_table import console_scripts, MANAGED, MOCK_CONTROLLER, node, NODE_NAMES, \
+    NODES, PIPELINE
 from hacoll_ros.ros.lifecycle import ManagedNode
 from support.ros import REPO
 
@@ -124,6 +125,7 @@ def test_launch_file_starts_the_pipeline_of_the_table(monkeypatch):
 
     fake = {'launch': types.ModuleType('launch'),
             'launch.actions': types.ModuleType('launch.actions'),
+            'launch.conditions': types.ModuleType('launch.conditions'),
             'launch.events': types.ModuleType('launch.events'),
             'launch.substitutions': types.ModuleType('launch.substitutions'),
             'launch_ros': types.ModuleType('launch_ros'),
@@ -138,6 +140,7 @@ def test_launch_file_starts_the_pipeline_of_the_table(monkeypatch):
     fake['launch.actions'].LogInfo = type('LogInfo', (_Recorded,), {})
     fake['launch.actions'].RegisterEventHandler = RegisterEventHandler
     fake['launch.events'].matches_action = matches_action
+    fake['launch.conditions'].IfCondition = type('IfCondition', (_Recorded,), {})
     fake['launch.substitutions'].LaunchConfiguration = type('LaunchConfiguration',
                                                             (_Recorded,), {})
     fake['launch_ros.actions'].Node = Node
@@ -151,7 +154,15 @@ def test_launch_file_starts_the_pipeline_of_the_table(monkeypatch):
     _Recorded.made.clear()
     description = runpy.run_path(str(path))['generate_launch_description']()
     nodes = [m for m in _Recorded.made if isinstance(m, Node)]
+    optional = [n for n in nodes if 'condition' in n.kwargs]
+    nodes = [n for n in nodes if 'condition' not in n.kwargs]
     assert [n.kwargs['executable'] for n in nodes] == list(PIPELINE)
+    # the mock controller only with the launch argument mock_controller (default false)
+    assert [n.kwargs['executable'] for n in optional] == [MOCK_CONTROLLER]
+    assert optional[0].kwargs['condition'].args[0].args == ('mock_controller',)
+    declared = {a.args[0]: a.kwargs for a in _Recorded.made
+                if type(a).__name__ == 'DeclareLaunchArgument'}
+    assert declared['mock_controller']['default_value'] == 'false'
     for n in nodes:
         assert n.kwargs['package'] == 'hacoll_ros' and n.kwargs['name'] == n.kwargs['executable']
         params_file = n.kwargs['parameters'][0]
