@@ -1,13 +1,15 @@
 """
 ``hacoll demo``: the end-to-end main job on the bundled human bags, over real DDS.
 
-Starts the node suite as separate processes (skeleton_ingest, occupancy_mapper,
-costmap_publisher, stomp_planner, session_recorder), replays bundled human demonstrations with
-bag_player, lets the map build live, asks the planner for the A -> B motion through its
-``~/plan`` service (nav_msgs/srv/GetPlan), receives the JointTrajectory on the UR driver topic,
-checks it against the JointTrajectoryController rules, records the whole session to MCAP and
-prints a summary. A stand-in for the UR driver's joint_state_broadcaster publishes
-``/joint_states`` at A. Everything runs on a private ROS_DOMAIN_ID unless ``--domain-id``.
+Starts the node suite as separate processes (mock_ur_controller, skeleton_ingest,
+occupancy_mapper, costmap_publisher, stomp_planner, session_recorder), replays bundled human
+demonstrations with bag_player, lets the map build live, asks the planner for the A -> B motion
+through its ``~/plan`` service (nav_msgs/srv/GetPlan), receives the JointTrajectory on the UR
+driver topic, checks it against the JointTrajectoryController rules, waits until
+``mock_ur_controller`` (the UR cell without a robot: it starts the arm at A, publishes
+``/joint_states`` and executes the trajectory like the scaled JTC) has moved the arm to B,
+records the whole session to MCAP and prints a summary. Everything runs on a private
+ROS_DOMAIN_ID unless ``--domain-id``.
 """
 
 from __future__ import annotations
@@ -26,11 +28,12 @@ import yaml
 from hacoll_ros.commands.flags import add_scene_argument
 from hacoll_ros.core.errors import HacollError
 from hacoll_ros.core.scene import PACKAGE_ROOT, Scene
-from hacoll_ros.node_table import node, PIPELINE as PIPELINE_NODES
+from hacoll_ros.node_table import MOCK_CONTROLLER, node, PIPELINE as PIPELINE_NODES
 
 HELP = 'end-to-end demo: replay bundled bags, build the map live, plan A -> B, record MCAP'
 
-#: The nodes the demo starts: the pipeline of hacoll_ros/node_table.py and the recorder.
+#: The nodes the demo starts: the pipeline of hacoll_ros/node_table.py and the recorder (and,
+#: through bringup's ``mock_controller``, mock_ur_controller first).
 PIPELINE = PIPELINE_NODES + ('session_recorder',)
 
 
@@ -82,6 +85,8 @@ def _demo_params(out: Path, args: argparse.Namespace) -> Path:
         'costmap_publisher': {'ros__parameters': {
             'mode': args.mode if args.mode in ('occ', 'occ_sdf') else 'occ_sdf'}},
         'session_recorder': {'ros__parameters': {'output_dir': str(out / 'sessions')}},
+        # the arm starts at A (the task the client plans)
+        MOCK_CONTROLLER: {'ros__parameters': {'initial_task': 'a_to_b'}},
     }
     path = out / 'demo_params.yaml'
     path.write_text(yaml.safe_dump(params), encoding='utf-8')
@@ -89,7 +94,7 @@ def _demo_params(out: Path, args: argparse.Namespace) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the demo; returns 0 when a valid trajectory reached the UR driver topic."""
+    """Run the demo; 0 when a valid trajectory reached the UR driver topic and was executed."""
     from hacoll_ros.nodes.bringup import BringupConfig, Supervisor
     from hacoll_ros.sim.human_demos import trial_bags
 
@@ -109,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     print(f'[demo] output in {out} (ROS_DOMAIN_ID={domain})', flush=True)
 
     config = BringupConfig(nodes=PIPELINE, params_files=(str(_demo_params(out, args)),),
-                           scene_file=scene_file, grace_s=15.0)
+                           scene_file=scene_file, grace_s=15.0, mock_controller=True)
     sup = Supervisor(config, env=env, log_dir=log_dir)
     client = None
     t0 = time.monotonic()
@@ -136,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
         summary['figures'] = [str(p) for p in figures]
         (out / 'summary.json').write_text(json.dumps(summary, indent=2), encoding='utf-8')
         _print_summary(summary)
-        return 0 if summary['trajectory_valid'] else 1
+        return 0 if summary['trajectory_valid'] and summary['executed'] else 1
     finally:
         if client is not None:
             client.destroy_node()
@@ -184,6 +189,14 @@ def _print_summary(s: dict) -> None:
     print(f"  trajcost     : {s['trajcost']:.2f}   (eq. 9, occ_sdf map, 30 waypoints)")
     print(f"  trajlen      : {s['trajlen']:.3f} m (eq. 10, end effector)")
     print(f"  duration     : {s['exec_time']:.2f} s   plan time {s['plan_time']:.3f} s")
+    ex = s['execution']
+    if ex.get('state') == 'not sent':
+        print('  executed     : no (no trajectory was sent)')
+    else:
+        print(f"  executed     : mock_ur_controller {ex['state']}, arm "
+              f"{'at' if ex.get('at_goal') else 'NOT at'} the last point "
+              f"(max error {ex['final_error_rad']:.2g} rad), {ex['rejected']} rejected"
+              + (f" ({ex['last_rejection']})" if ex['rejected'] else ''))
     print(f"  human frames : {s['frames']} bodies accepted by skeleton_ingest "
           f"({s['rejected']} rejected, {s['lost_ingest']} lost before it); "
           f"{s['map_frames']} in the map ({s['lost_mapper']} lost before occupancy_mapper)")

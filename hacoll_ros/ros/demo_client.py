@@ -1,9 +1,11 @@
 """
-The rclpy side of ``hacoll demo``: a client of the node suite and a stand-in robot.
+The rclpy side of ``hacoll demo``: a client of the node suite.
 
-It publishes ``/joint_states`` at the task's start configuration (as the UR driver's
-joint_state_broadcaster would), watches the map being built, calls the planner's ``~/plan``
-service and receives the trajectory on the UR driver topic.
+The robot is ``mock_ur_controller`` (the UR cell without a robot): the planner's start is the
+controller's ``joint_states`` (the task's start at first), and the controller executes the
+planned trajectory. The client watches the map being built, calls the planner's ``~/plan``
+service, receives the trajectory on the UR driver topic and waits until the controller has
+executed it, then compares where the arm is with the trajectory's last point.
 """
 
 from __future__ import annotations
@@ -25,10 +27,14 @@ from trajectory_msgs.msg import JointTrajectory
 from hacoll_ros.core.errors import HacollError
 from hacoll_ros.core.robot_model import quat_from_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
+from hacoll_ros.node_table import MOCK_CONTROLLER
 from hacoll_ros.ros.names import COSTMAP_GRID, JOINT_STATES, OCCUPANCY, UR_CONTROLLER
 from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS
 
 CONTROLLER_TOPIC = UR_CONTROLLER
+#: The arm must end within this of the trajectory's last point, rad (the controller ends
+#: exactly there; the joint state is its report).
+GOAL_TOLERANCE = 1e-3
 
 
 class DemoStepError(HacollError):
@@ -36,7 +42,7 @@ class DemoStepError(HacollError):
 
 
 class DemoClient(Node):
-    """Drives the demo: joint states out, maps and trajectories in, services called."""
+    """Drives the demo: maps, trajectories and joint states in, services called."""
 
     def __init__(self, scene: Scene, deadline: float, supervisor=None,
                  task: str = 'a_to_b') -> None:
@@ -55,9 +61,11 @@ class DemoClient(Node):
         self.costmap_msg: PointCloud2 | None = None
         self.trajectory: JointTrajectory | None = None
         self.status: list[dict] = []
-        self._js_pub = self.create_publisher(JointState, JOINT_STATES, 10)
-        self.create_timer(0.05, self._publish_joint_state)
-        for node in ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher'):
+        self.joint_state: JointState | None = None
+        self.joint_states = 0
+        self.create_subscription(JointState, JOINT_STATES, self._on_joint_state, COMMAND_QOS)
+        for node in ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher',
+                     MOCK_CONTROLLER):
             self.create_subscription(String, f'{node}/stats',
                                      lambda m, n=node: self._on_stats(n, m), LATCHED_QOS)
         self.create_subscription(PointCloud2, OCCUPANCY, self._on_occupancy,
@@ -71,13 +79,16 @@ class DemoClient(Node):
         self.stop_cli = self.create_client(Trigger, 'session_recorder/stop')
 
     # -- callbacks ----------------------------------------------------------------------------
-    def _publish_joint_state(self) -> None:
-        msg = JointState()
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.name = self.joint_names
-        msg.position = [float(v) for v in self.task.start]
-        msg.velocity = [0.0] * len(self.joint_names)
-        self._js_pub.publish(msg)
+    def _on_joint_state(self, msg: JointState) -> None:
+        self.joint_state = msg
+        self.joint_states += 1
+
+    def arm_positions(self) -> np.ndarray | None:
+        """Return where the controller reports the arm (rad, the model's joints), or None."""
+        from hacoll_ros.ros.trajectory_conversions import joint_state_vector
+        if self.joint_state is None:
+            return None
+        return joint_state_vector(self.joint_state, self.joint_names)
 
     def _on_stats(self, node: str, msg: String) -> None:
         try:
@@ -131,6 +142,8 @@ class DemoClient(Node):
         """Wait until every service of the pipeline is up."""
         for cli in (self.save_cli, self.plan_cli, self.stop_cli):
             self._wait(lambda c=cli: c.service_is_ready(), f'service {cli.srv_name}')
+        self._wait(lambda: self.joint_state is not None and MOCK_CONTROLLER in self.stats,
+                   f'joint states from {MOCK_CONTROLLER}')
         # the recorder's subscriptions need discovery too: give DDS a moment
         self.spin_for(1.0)
 
@@ -173,11 +186,35 @@ class DemoClient(Node):
         self._wait(lambda: any(s.get('state') in final for s in self.status),
                    'the planner final status')
         status = [s for s in self.status if s.get('state') in final][-1]
+        execution: dict = {'state': 'not sent'}
         if status.get('state') == 'succeeded':
             self._wait(lambda: self.trajectory is not None,
                        f'the trajectory on {CONTROLLER_TOPIC}')
+            execution = self.wait_for_execution()
         return {'status': status, 'path_poses': len(res.plan.poses),
-                'call_time': time.monotonic() - t0}
+                'call_time': time.monotonic() - t0, 'execution': execution}
+
+    def wait_for_execution(self) -> dict:
+        """Wait until the controller has executed (or refused) the trajectory; report it."""
+        def stats() -> dict:
+            return self.stats.get(MOCK_CONTROLLER, {})
+
+        def ended() -> bool:
+            s = stats()
+            return s.get('completed', 0) >= 1 or s.get('rejected_total', 0) >= 1
+        t0 = time.monotonic()
+        self._wait(ended, f'{MOCK_CONTROLLER} executing the trajectory')
+        self.spin_for(0.3)      # joint states after the end
+        s = stats()
+        last = np.asarray(self.trajectory.points[-1].positions, dtype=float)
+        q = self.arm_positions()
+        error = float(np.max(np.abs(q - last))) if q is not None else float('nan')
+        return {'state': s.get('goal', {}).get('state', '?'),
+                'accepted': s.get('accepted', 0), 'rejected': s.get('rejected_total', 0),
+                'last_rejection': s.get('last_rejection', ''),
+                'final_error_rad': error, 'wait_s': round(time.monotonic() - t0, 3),
+                'final_positions': [] if q is None else q.tolist(),
+                'at_goal': bool(error <= GOAL_TOLERANCE)}
 
     def stop_recorder(self) -> str:
         """Stop and finalize the session recording; return the recorder's message."""
@@ -200,6 +237,7 @@ class DemoClient(Node):
         traj = self.trajectory
         problems = (['no trajectory received: ' + str(status.get('reason'))] if traj is None
                     else check_jtc_trajectory(traj, self.joint_names, limits=self.robot.limits))
+        execution = result.get('execution', {'state': 'not sent'})
         traj_json = out / 'trajectory.json'
         if traj is not None:
             traj_json.write_text(json.dumps({
@@ -227,4 +265,6 @@ class DemoClient(Node):
             'rejected': sum(rejected.values()) if isinstance(rejected, dict) else rejected,
             'map': map_path, 'session': str(sessions[-1]) if sessions else '(none)',
             'trajectory_json': str(traj_json),
+            'execution': execution,
+            'executed': bool(execution.get('at_goal')) and execution.get('state') == 'succeeded',
         }

@@ -54,6 +54,12 @@ def test_demo_end_to_end(tmp_path):
     assert list(traj.joint_names) == list(ur_joint_names(''))
     assert len(traj.points) == summary['trajectory_points']
     assert list(traj.points[-1].velocities) == [0.0] * 6
+    # mock_ur_controller executed it: the arm ends at the last point, and the recorded
+    # /joint_states (the controller's) went from the first point to the last
+    ex = summary['execution']
+    assert summary['executed'] and ex['state'] == 'succeeded' and ex['rejected'] == 0, ex
+    np.testing.assert_allclose(ex['final_positions'], traj.points[-1].positions, atol=1e-6)
+    assert 'executed     : mock_ur_controller succeeded, arm at the last point' in proc.stdout
 
 
 def test_demo_builds_the_map_of_its_mode(tmp_path):
