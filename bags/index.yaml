@@ -287,3 +287,88 @@ tasks:
     frames_dropped: 8
     untracked_frames: 2
     passerby: false
+  reach:
+  - path: reach/trial_00
+    trial: 0
+    duration_s: 11.327
+    messages: 338
+    frames_dropped: 2
+    untracked_frames: 8
+    passerby: false
+    base_task: short
+    reach:
+      hand: right
+      start_s: 5.477
+      arrive_s: 6.086
+      leave_s: 7.519
+      end_s: 8.214
+      target_world:
+      - -0.0318
+      - 0.4499
+      - 0.1499
+      robot_task: a_to_b
+      path_fraction: 0.7375
+      hand_to_path_m: 0.0
+  - path: reach/trial_01
+    trial: 1
+    duration_s: 9.701
+    messages: 287
+    frames_dropped: 5
+    untracked_frames: 8
+    passerby: false
+    base_task: short
+    reach:
+      hand: right
+      start_s: 4.182
+      arrive_s: 4.873
+      leave_s: 5.882
+      end_s: 6.62
+      target_world:
+      - -0.0318
+      - 0.4499
+      - 0.1499
+      robot_task: a_to_b
+      path_fraction: 0.7375
+      hand_to_path_m: 0.0
+  - path: reach/trial_02
+    trial: 2
+    duration_s: 9.217
+    messages: 275
+    frames_dropped: 2
+    untracked_frames: 6
+    passerby: true
+    base_task: short
+    reach:
+      hand: right
+      start_s: 3.29
+      arrive_s: 3.974
+      leave_s: 4.988
+      end_s: 5.661
+      target_world:
+      - 0.0291
+      - 0.4501
+      - 0.1499
+      robot_task: a_to_b
+      path_fraction: 0.6875
+      hand_to_path_m: 0.0
+  - path: reach/trial_03
+    trial: 3
+    duration_s: 9.399
+    messages: 279
+    frames_dropped: 3
+    untracked_frames: 6
+    passerby: false
+    base_task: short
+    reach:
+      hand: right
+      start_s: 4.268
+      arrive_s: 4.947
+      leave_s: 6.002
+      end_s: 6.63
+      target_world:
+      - -0.0318
+      - 0.4499
+      - 0.1499
+      robot_task: a_to_b
+      path_fraction: 0.7375
+      hand_to_path_m: 0.0

@@ -22,6 +22,13 @@ with a seeded kinematic human (:mod:`hacoll_ros.sim.kinematic_human`):
   frame_id = the camera frame, lifetime 0.25 s), positions in the camera frame (the inverse of
   the camera extrinsic of ``camera:`` in ``config/scene.yaml``).
 
+Scenario ``reach`` (:data:`SCENARIOS`): the person works as in the short task and, mid-trial at
+a seeded, recorded time, reaches across the robot's path: the hand nearer to it leaves the
+work, moves (minimum jerk) onto the end-effector path of the scene's ``a_to_b`` straight joint
+line (the point of it that is out of the usual work region and nearest to that shoulder), holds
+there and goes back to work (:class:`Reach`, :func:`plan_reach`). When it happens is in each
+trial's ``reach`` entry of ``bags/index.yaml`` and in the bag's ``custom_data``.
+
 Command line: ``python -m hacoll_ros.sim.human_demos --out bags/`` regenerates ``bags/`` (one
 rosbag2 MCAP bag directory per trial, ``bags/<task>/trial_NN/``; see ``bags/README.md``).
 The same seed gives byte-identical bags with the same library versions.
@@ -48,6 +55,12 @@ LOG = logging.getLogger(__name__)
 TOPIC = '/body_tracking_data'
 MSGTYPE = 'visualization_msgs/msg/MarkerArray'
 TASKS = ('short', 'long')
+#: Scenarios built on a task of the scene: name -> the task the person works at.
+SCENARIOS = {'reach': 'short'}
+#: The robot motion whose path the ``reach`` scenario crosses (a task of the scene's ``tasks``).
+REACH_ROBOT_TASK = 'a_to_b'
+#: Trials of each scenario in the bundled set (kept small: the repository carries them).
+SCENARIO_TRIALS = 4
 DEFAULT_SEED = 20190520        # the paper's year and ICRA month; any int works
 #: 2026-01-01T00:00:00Z: stamps of the generated recordings start here.
 BASE_TIME_NS = 1_767_225_600 * 1_000_000_000
@@ -259,6 +272,109 @@ def _standing_human(scene: Any) -> StandingHuman:
 
 
 # ------------------------------------------------------------------------------------------------
+# The reach across the robot's path
+
+@dataclass(frozen=True)
+class Reach:
+    """
+    One reach of a hand onto the robot's path (workspace frame; s from the trial start).
+
+    The hand blends from its work motion to ``target`` over [``start_s``, ``arrive_s``]
+    (minimum jerk), holds there until ``leave_s`` and blends back by ``end_s``.
+    """
+
+    hand: str                        # 'left' or 'right'
+    target: tuple[float, float, float]
+    start_s: float
+    arrive_s: float
+    leave_s: float
+    end_s: float
+    path_fraction: float             # where on the robot task's straight joint line, 0..1
+
+    def __post_init__(self):
+        if self.hand not in ('left', 'right'):
+            raise ConfigError(f'reach hand must be left or right, got {self.hand!r}')
+        if not (0.0 <= self.start_s < self.arrive_s <= self.leave_s < self.end_s):
+            raise ConfigError('reach times must be 0 <= start < arrive <= leave < end')
+
+    def weight(self, t: np.ndarray) -> np.ndarray:
+        """Return the blend (F,) in [0, 1] at times ``t``: 0 = the work motion, 1 = the target."""
+        def ramp(x):
+            x = np.clip(x, 0.0, 1.0)
+            return x ** 3 * (10 - 15 * x + 6 * x ** 2)
+        up = ramp((t - self.start_s) / (self.arrive_s - self.start_s))
+        down = ramp((t - self.leave_s) / (self.end_s - self.leave_s))
+        return up * (1.0 - down)
+
+    def to_dict(self, path_distance: float | None = None) -> dict[str, Any]:
+        """Return the index.yaml entry (times s from the first message's stamp)."""
+        out = {'hand': self.hand, 'start_s': self.start_s, 'arrive_s': self.arrive_s,
+               'leave_s': self.leave_s, 'end_s': self.end_s,
+               'target_world': [round(float(v), 4) for v in self.target],
+               'robot_task': REACH_ROBOT_TASK, 'path_fraction': self.path_fraction}
+        if path_distance is not None:
+            out['hand_to_path_m'] = round(float(path_distance), 4)
+        return out
+
+
+def robot_task_path(scene: Any, task: str = REACH_ROBOT_TASK, samples: int = 81
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """
+    End-effector positions along a robot task's straight joint line.
+
+    Returns
+    -------
+    s, points
+        (samples,) fractions 0..1 and (samples, 3) workspace positions, metres.
+
+    """
+    from hacoll_ros.core.robot_model import RobotModel
+    scene = _scene(scene)
+    if task not in scene.tasks:
+        raise ConfigError(f'{scene.source}: no robot task {task!r} for the reach scenario '
+                          f'(tasks: {sorted(scene.tasks)})')
+    robot = RobotModel.from_scene(scene)
+    t = scene.tasks[task]
+    fractions = np.linspace(0.0, 1.0, samples)
+    q = t.start[None, :] + fractions[:, None] * (t.goal - t.start)[None, :]
+    return fractions, np.array([robot.ee_pose(qi)[:3, 3] for qi in q])
+
+
+def plan_reach(scene: Any, region: TaskRegion, human: StandingHuman, duration: float,
+               rng: np.random.Generator, min_clearance: float = 0.15) -> Reach:
+    """
+    Draw the reach of one trial: where on the robot's path, which hand, when.
+
+    The target is the end-effector path point of :data:`REACH_ROBOT_TASK` that is at least
+    ``min_clearance`` beyond the work region (``work_radius`` of ``work_center``) and nearest
+    to a shoulder of the person leaning over the table (the nearest point overall when none
+    is that far), moved by up to 2.5 % of the path; the hand is that shoulder's. The reach
+    starts at 35-50 % of the trial and lasts about 2-3 s.
+    """
+    fractions, points = robot_task_path(scene)
+    lean = np.array([0.6])
+    zero = np.zeros(1)
+    shoulders = human.shoulders(lean, zero, zero, np.zeros((1, 2)))
+    dist = np.stack([np.linalg.norm(points - sh[0], axis=1) for sh in shoulders])  # (2, S)
+    c = np.asarray(region.work_center, float)
+    away = np.linalg.norm(points - c, axis=1) >= region.work_radius + min_clearance
+    cost = np.where(away[None, :], dist, dist + 10.0)
+    side, k = np.unravel_index(int(np.argmin(cost)), cost.shape)
+    k = int(np.clip(k + rng.integers(-2, 3), 0, len(fractions) - 1))
+    reach_in = float(rng.uniform(0.5, 0.7))
+    hold = float(rng.uniform(1.0, 1.5))
+    reach_out = float(rng.uniform(0.6, 0.8))
+    total = reach_in + hold + reach_out
+    latest = max(1.0, duration - 1.5 - total)
+    start = min(float(rng.uniform(0.35, 0.5)) * duration, latest)
+    r3 = lambda v: round(float(v), 3)  # noqa: E731 - recorded with ms resolution
+    return Reach(hand=('left', 'right')[side], target=tuple(float(v) for v in points[k]),
+                 start_s=r3(start), arrive_s=r3(start + reach_in),
+                 leave_s=r3(start + reach_in + hold), end_s=r3(start + total),
+                 path_fraction=round(float(fractions[k]), 4))
+
+
+# ------------------------------------------------------------------------------------------------
 # Hand motion
 
 def _min_jerk(t: np.ndarray, knots: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -370,15 +486,27 @@ def hand_script(region: TaskRegion, human: StandingHuman, duration: float,
 
 
 def simulate_worker(region: TaskRegion, human: StandingHuman, duration: float, rate_hz: float,
-                    rng: np.random.Generator, jitter: float = 0.004
+                    rng: np.random.Generator, jitter: float = 0.004, reach: Reach | None = None
                     ) -> tuple[np.ndarray, np.ndarray]:
-    """Noise-free worker skeletons: (frame times (F,) s, skeletons (F, 32, 3) world, metres)."""
+    """
+    Noise-free worker skeletons: (frame times (F,) s, skeletons (F, 32, 3) world, metres).
+
+    With ``reach`` one hand leaves its work motion for the reach (the draws from ``rng`` are
+    the same with and without it).
+    """
     from scipy.ndimage import gaussian_filter1d
     knots, vl, vr = hand_script(region, human, duration, rng)
     n = int(np.floor(duration * rate_hz)) + 1
     t = np.arange(n) / rate_hz
     hl = _min_jerk(t, knots, vl) + _smooth_noise(rng, n, jitter, 0.15 * rate_hz)
     hr = _min_jerk(t, knots, vr) + _smooth_noise(rng, n, jitter, 0.15 * rate_hz)
+    if reach is not None:
+        w = reach.weight(t)[:, None]
+        target = np.asarray(reach.target, float)[None, :]
+        if reach.hand == 'left':
+            hl = hl + w * (target - hl)
+        else:
+            hr = hr + w * (target - hr)
     hl[:, 2] = np.maximum(hl[:, 2], TABLE_CLEARANCE + 0.02)
     hr[:, 2] = np.maximum(hr[:, 2], TABLE_CLEARANCE + 0.02)
     f1, f2 = rng.uniform(0.15, 0.35, 2)
@@ -438,7 +566,8 @@ def simulate_trial(task: str, index: int, *, seed: int = DEFAULT_SEED, scene: An
     Parameters
     ----------
     task : str
-        A task of ``human.tasks`` in the scene.
+        A task of ``human.tasks`` in the scene, or a scenario of :data:`SCENARIOS`
+        (``'reach'``: the short task with a reach across the robot's path, in ``meta['reach']``).
     index : int
         Trial number (also selects the trial's start time).
     seed : int
@@ -452,15 +581,20 @@ def simulate_trial(task: str, index: int, *, seed: int = DEFAULT_SEED, scene: An
     o = options if options is not None else DemoOptions()
     scene = _scene(scene)
     regions = task_regions(scene)
-    if task not in regions:
-        raise ConfigError(f'unknown task {task!r}; the scene has {sorted(regions)}')
-    region = regions[task]
+    base = SCENARIOS.get(task, task)
+    if base not in regions:
+        raise ConfigError(f'unknown task {task!r}; the scene has {sorted(regions)} (and the '
+                          f'scenarios {sorted(SCENARIOS)})')
+    region = regions[base]
     human = _standing_human(scene)
     camera = Camera.from_scene(scene)
     sseq = trial_seed(seed, task, index)
     rng = np.random.default_rng(sseq)
     duration = float(rng.uniform(*region.trial_duration))
-    t, world = simulate_worker(region, human, duration, o.rate_hz, rng, o.jitter)
+    reach = None
+    if task == 'reach':     # its own stream: the worker's draws are those of a plain trial
+        reach = plan_reach(scene, region, human, duration, np.random.default_rng((*sseq, 1)))
+    t, world = simulate_worker(region, human, duration, o.rate_hz, rng, o.jitter, reach=reach)
     n = len(t)
     # frames: untracked start, single drops, one burst
     published = np.ones(n, bool)
@@ -505,12 +639,19 @@ def simulate_trial(task: str, index: int, *, seed: int = DEFAULT_SEED, scene: An
             frame[2] = cam2[k]
         bodies.append(frame)
     keep = np.flatnonzero(published)
+    meta = {'duration_s': round(duration, 3), 'frames': int(n),
+            'published': int(published.sum()), 'untracked': int((~tracked).sum())}
+    if reach is not None:
+        joints = [J[f'{n}_{reach.hand}'] for n in ('wrist', 'hand', 'handtip', 'thumb')]
+        held = (t >= reach.arrive_s) & (t <= reach.leave_s)
+        _s, path = robot_task_path(scene)
+        hand = world[held][:, joints].reshape(-1, 3)
+        gap = np.linalg.norm(hand[:, None, :] - path[None], axis=-1).min()
+        meta['reach'] = reach.to_dict(path_distance=gap)
+        meta['base_task'] = base
     return Trial(task=task, index=index, seed=sseq, stamps_ns=stamps[keep],
                  log_times_ns=log_times[keep], bodies=bodies, world=world, frame_times=t,
-                 published=published, passerby=bool(passerby),
-                 meta={'duration_s': round(duration, 3), 'frames': int(n),
-                       'published': int(published.sum()),
-                       'untracked': int((~tracked).sum())})
+                 published=published, passerby=bool(passerby), meta=meta)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -569,6 +710,11 @@ def write_trial_bag(path: str | Path, trial: Trial, camera_frame: str,
     custom = {'hacoll.generator': 'hacoll_ros.sim.human_demos', 'hacoll.task': trial.task,
               'hacoll.trial': str(trial.index), 'hacoll.seed': ','.join(map(str, trial.seed)),
               'hacoll.camera_frame': camera_frame}
+    if 'reach' in trial.meta:
+        r = trial.meta['reach']
+        custom['hacoll.base_task'] = trial.meta['base_task']
+        custom.update({f'hacoll.reach.{k}': str(r[k]) for k in
+                       ('hand', 'start_s', 'arrive_s', 'leave_s', 'end_s')})
     custom.update(extra_custom_data or {})
     factory = _MarkerArrayFactory(camera_frame)
     qos = [qos_profile_dict(reliability='reliable', durability='volatile', depth=10)]
@@ -582,11 +728,17 @@ def write_trial_bag(path: str | Path, trial: Trial, camera_frame: str,
 
 def generate_bundled_bags(out: str | Path, *, seed: int = DEFAULT_SEED, scene: Any = None,
                           options: DemoOptions | None = None,
-                          tasks: Sequence[str] = TASKS, overwrite: bool = False) -> list[Path]:
+                          tasks: Sequence[str] = TASKS + tuple(SCENARIOS),
+                          overwrite: bool = False,
+                          scenario_trials: int = SCENARIO_TRIALS) -> list[Path]:
     """
     Write ``out/<task>/trial_NN/`` bag directories and ``out/index.yaml``.
 
-    Existing trial directories are replaced only with ``overwrite``. Returns the bag paths.
+    Tasks get ``options.trials`` trials, scenarios (``reach``) ``scenario_trials``; a
+    scenario's index entries carry its ``base_task`` and ``reach`` (when, which hand, where).
+    Entries of tasks not generated now are kept from an existing ``index.yaml`` of the same
+    seed. Existing trial directories are replaced only with ``overwrite``. Returns the bag
+    paths.
     """
     o = options if options is not None else DemoOptions()
     scene = _scene(scene)
@@ -597,9 +749,15 @@ def generate_bundled_bags(out: str | Path, *, seed: int = DEFAULT_SEED, scene: A
     index: dict[str, Any] = {'generator': 'python -m hacoll_ros.sim.human_demos',
                              'seed': int(seed), 'topic': TOPIC, 'type': MSGTYPE,
                              'camera_frame': camera.frame, 'rate_hz': o.rate_hz, 'tasks': {}}
+    old_index = out / 'index.yaml'
+    if old_index.exists():
+        old = yaml.safe_load(old_index.read_text(encoding='utf-8')) or {}
+        if old.get('seed') == int(seed):
+            index['tasks'].update({k: v for k, v in (old.get('tasks') or {}).items()
+                                   if k not in tasks})
     for task in tasks:
         entries = []
-        for i in range(o.trials):
+        for i in range(scenario_trials if task in SCENARIOS else o.trials):
             trial = simulate_trial(task, i, seed=seed, scene=scene, options=o)
             path = out / task / f'trial_{i:02d}'
             if path.exists():
@@ -614,6 +772,9 @@ def generate_bundled_bags(out: str | Path, *, seed: int = DEFAULT_SEED, scene: A
                             'frames_dropped': trial.meta['frames'] - trial.meta['published'],
                             'untracked_frames': trial.meta['untracked'],
                             'passerby': trial.passerby})
+            if 'reach' in trial.meta:
+                entries[-1]['base_task'] = trial.meta['base_task']
+                entries[-1]['reach'] = trial.meta['reach']
             paths.append(path)
             LOG.info('%s: %d messages, %.1f s', path, len(trial.bodies), trial.duration)
         index['tasks'][task] = entries
@@ -641,7 +802,7 @@ def trial_bags(task: str, root: str | Path | None = None,
     Parameters
     ----------
     task : str
-        ``'short'`` or ``'long'``.
+        ``'short'``, ``'long'`` or a scenario (``'reach'``).
     root : path, optional
         The bags directory (default :func:`default_bags_dir`).
     trials : sequence of int, optional
@@ -666,7 +827,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--out', default='bags', help='output directory (default: bags)')
     parser.add_argument('--seed', type=int, default=DEFAULT_SEED, help='base seed')
     parser.add_argument('--trials', type=int, default=20, help='trials per task')
-    parser.add_argument('--tasks', nargs='+', default=list(TASKS), help='tasks to generate')
+    parser.add_argument('--tasks', nargs='+', default=list(TASKS) + list(SCENARIOS),
+                        help='tasks and scenarios to generate (default: all)')
+    parser.add_argument('--scenario-trials', type=int, default=SCENARIO_TRIALS,
+                        help=f'trials per scenario (default {SCENARIO_TRIALS})')
     parser.add_argument('--scene', default=None, help='scene YAML (default config/scene.yaml)')
     parser.add_argument('--force', action='store_true', help='replace existing trials')
     args = parser.parse_args(argv)
@@ -676,7 +840,8 @@ def main(argv: list[str] | None = None) -> int:
         scene = Scene.load(args.scene)
         paths = generate_bundled_bags(args.out, seed=args.seed, scene=scene,
                                       options=DemoOptions(trials=args.trials),
-                                      tasks=args.tasks, overwrite=args.force)
+                                      tasks=args.tasks, overwrite=args.force,
+                                      scenario_trials=args.scenario_trials)
     except ConfigError as exc:
         LOG.error('error: %s', exc)
         return 1
