@@ -891,3 +891,72 @@ def test_a_panda_plans_over_dds(setup, ros_node, tmp_path):
             ros_node.destroy_publisher(pub)
         ros_node.destroy_client(plan_cli)
         assert stop_process(proc) == 0, log.read_text()
+
+
+def test_plans_from_the_mock_controller_state_and_the_arm_reaches_each_goal(
+        setup, ros_node, tmp_path):
+    """The cell without a robot: planner + mock_ur_controller in a namespace, no hand-fed state.
+
+    The planner's start is the controller's joint_states; the controller executes the
+    trajectory; the next goal is planned from where the arm stopped.
+    """
+    scene_path, robot, ns = _scene(tmp_path), setup['robot'], '/cell_m'
+    logs = {n: tmp_path / f'{n}.log' for n in ('stomp_planner', 'mock_ur_controller')}
+    procs = [start_node('stomp_planner', '-r', f'__ns:={ns}', '-p', f'scene_file:={scene_path}',
+                        '-p', 'execute:=true', '-p', 'seed:=3',
+                        '-p', f'max_acceleration:={MAX_ACC}', log_path=logs['stomp_planner']),
+             start_node('mock_ur_controller', '-r', f'__ns:={ns}',
+                        '-p', f'scene_file:={scene_path}',
+                        '-p', f'initial_positions:={START.tolist()}',
+                        log_path=logs['mock_ur_controller'])]
+    status, stats, ctrl, states, trajs = [], {}, {}, [], []
+    subs = [ros_node.create_subscription(String, f'{ns}/stomp_planner/status',
+                                         lambda m: status.append(json.loads(m.data)), GOAL_QOS),
+            ros_node.create_subscription(String, f'{ns}/stomp_planner/stats',
+                                         lambda m: stats.update(json.loads(m.data)),
+                                         LATCHED_QOS),
+            ros_node.create_subscription(String, f'{ns}/mock_ur_controller/stats',
+                                         lambda m: ctrl.update(json.loads(m.data)), LATCHED_QOS),
+            ros_node.create_subscription(JointState, f'{ns}/joint_states', states.append,
+                                         COMMAND_QOS),
+            ros_node.create_subscription(JointTrajectory, f'{ns}{UR_TOPIC}', trajs.append,
+                                         COMMAND_QOS)]
+    map_pub = ros_node.create_publisher(PointCloud2, f'{ns}/human/costmap_grid', LATCHED_QOS)
+    goal_pub = ros_node.create_publisher(JointState, f'{ns}/stomp_planner/goal_joints', GOAL_QOS)
+
+    def text():
+        return '\n'.join(f'--- {n}\n{p.read_text()}' for n, p in logs.items())
+
+    def arm():
+        return np.array(states[-1].position)
+
+    try:
+        map_pub.publish(costmap_to_grid_cloud(_costmap(setup['scene'])))
+        assert spin_until(ros_node, lambda: stats.get('costmaps', {}).get('accepted', 0) >= 1
+                          and goal_pub.get_subscription_count() > 0 and ctrl and states
+                          and stats['joint_states']['received'] > 0, 60.0), text()
+        assert list(states[-1].name) == list(robot.joint_names)     # arm_ prefixed
+        for k, goal in enumerate((GOAL, START)):
+            here = arm()
+            n = len(status)
+            goal_pub.publish(JointState(name=list(robot.joint_names),
+                                        position=[float(v) for v in goal]))
+            assert spin_until(ros_node, lambda: any(s['state'] in FINAL for s in status[n:]),
+                              60.0), text()
+            st = [s for s in status[n:] if s['state'] in FINAL][0]
+            assert st['state'] == 'succeeded' and st['executed'], st
+            assert spin_until(ros_node, lambda: ctrl.get('completed', 0) == k + 1,
+                              st['exec_time'] + 30.0), (ctrl, text())
+            _, pos, _, _ = joint_trajectory_arrays(trajs[-1], robot.joint_names)
+            np.testing.assert_allclose(pos[0], here, atol=1e-9)    # planned from the arm
+            spin_until(ros_node, lambda: False, 0.3)
+            np.testing.assert_allclose(arm(), goal, atol=1e-6)    # executed to the goal
+        assert ctrl['accepted'] == 2 and ctrl['rejected_total'] == 0, ctrl
+        assert stats['joint_states']['rejected'] == 0, stats
+    finally:
+        for sub in subs:
+            ros_node.destroy_subscription(sub)
+        for pub in (map_pub, goal_pub):
+            ros_node.destroy_publisher(pub)
+        for proc in procs:
+            assert stop_process(proc) == 0, text()
