@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from typing import Any
 
 import numpy as np
@@ -122,6 +123,9 @@ PARAMS = (
 )
 
 
+_SIZE = re.compile(r'\d+ (positions|velocities|accelerations) for \d+ joints')
+
+
 def reason_code(problem: str) -> str:
     """Map a problem text of :func:`check_jtc_trajectory` to a ``rejected`` counter key."""
     text = problem.lower()
@@ -137,7 +141,7 @@ def reason_code(problem: str) -> str:
         return 'effort_set'
     if 'nan or inf' in text:
         return 'non_finite'
-    if ' for ' in text and ' joints' in text:
+    if _SIZE.search(text):
         return 'wrong_size'
     if 'limit' in text:
         return 'limits'

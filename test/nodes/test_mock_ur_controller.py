@@ -369,3 +369,78 @@ def test_bringup_starts_the_mock_controller_only_when_switched_on(tmp_path):
     cmd = node_command(NODE, config)
     assert cmd[cmd.index('--params-file') + 1].endswith('config/mock_ur_controller.yaml')
     assert 'autostart:=false' not in cmd
+
+
+def test_every_validator_problem_maps_to_its_reason():
+    """reason_code reads the first problem of check_jtc_trajectory (no DDS)."""
+    from hacoll_ros.nodes.mock_ur_controller import reason_code
+    from hacoll_ros.ros.trajectory_conversions import check_jtc_trajectory, ur_joint_names
+    names = list(ur_joint_names('arm_'))
+    q = START.copy()
+
+    def first_problem(msg):
+        problems = check_jtc_trajectory(msg, names, require_zero_stamp=False, now_ns=10 ** 18)
+        assert problems
+        return reason_code(problems[0])
+
+    class R:
+        joint_names = names
+    effort = JointTrajectory(joint_names=names, points=[_point(q, 1.0, np.zeros(6))])
+    effort.points[0].effort = [0.0] * 6
+    denormal = JointTrajectory(joint_names=names, points=[_point(q, 1.0, np.zeros(6))])
+    denormal.points[0].time_from_start.nanosec = 2_000_000_000
+    too_fast = JointTrajectory(joint_names=names, points=[
+        _point(q, 0.0, np.zeros(6)), _point(q + 2.0, 0.1, np.zeros(6))])
+    outside = JointTrajectory(joint_names=names, points=[_point(q + [0, 0, 3.0, 0, 0, 0], 5.0,
+                                                                np.zeros(6))])
+    short_velocities = JointTrajectory(joint_names=names, points=[_point(q, 1.0, np.zeros(3))])
+    cases = [(_wrong_names(R, q), 'wrong_joints'), (_partial(R, q), 'wrong_joints'),
+             (JointTrajectory(joint_names=[], points=[_point(q, 1.0)]), 'wrong_joints'),
+             (_not_increasing(R, q), 'not_increasing'), (_nan(R, q), 'non_finite'),
+             (_short_positions(R, q), 'wrong_size'), (short_velocities, 'wrong_size'),
+             (_moving_at_the_end(R, q), 'nonzero_final_velocity'), (effort, 'effort_set'),
+             (_in_the_past(R, q), 'in_past'), (too_fast, 'limits'), (outside, 'limits'),
+             (denormal, 'malformed')]
+    assert [first_problem(m) for m, _ in cases] == [r for _, r in cases]
+
+
+def test_any_serial_arm_a_panda_without_tasks(tmp_path, ros_node):
+    """A 7-joint Panda scene without tasks: its names and limits, zeros clipped into them."""
+    scene_path = write_scene(tmp_path / 'panda.yaml', origin=[-0.6, -0.6, -0.2],
+                             upper=[1.0, 1.4, 1.0], resolution=0.1, robot={'model': 'panda'})
+    panda = RobotModel.from_scene(Scene.load(scene_path))
+    names = list(panda.joint_names)
+    assert len(names) == 7
+    log = tmp_path / 'panda.log'
+    proc = start_node(NODE, '-r', '__ns:=/cell_p', '-p', f'scene_file:={scene_path}',
+                      log_path=log)
+    states, stats = [], {}
+    subs = [ros_node.create_subscription(JointState, '/cell_p/joint_states', states.append,
+                                         COMMAND_QOS),
+            ros_node.create_subscription(String, f'/cell_p/{NODE}/stats',
+                                         lambda m: stats.update(json.loads(m.data)),
+                                         LATCHED_QOS)]
+    pub = ros_node.create_publisher(JointTrajectory, f'/cell_p{UR_TOPIC}', COMMAND_QOS)
+    try:
+        assert spin_until(ros_node, lambda: states and stats and pub.get_subscription_count(),
+                          30.0), log.read_text()
+        assert list(states[-1].name) == names
+        q0 = np.array(states[-1].position)
+        np.testing.assert_allclose(q0, np.clip(np.zeros(7), panda.limits.lower,
+                                               panda.limits.upper))
+        goal = q0 + np.array([0.3, -0.2, 0.1, -0.3, 0.2, 0.4, -0.1])
+        traj = time_parameterize(np.linspace(q0, goal, 8), TimingOptions(max_velocity=1.0,
+                                                                         max_acceleration=2.0))
+        pub.publish(joint_trajectory_msg(traj, names))
+        assert spin_until(ros_node, lambda: stats.get('completed') == 1, traj.duration + 20.0), \
+            (stats, log.read_text())
+        spin_until(ros_node, lambda: False, 0.3)
+        np.testing.assert_allclose(states[-1].position, goal, atol=1e-6)
+        # a UR trajectory is not for this arm
+        pub.publish(_partial(type('R', (), {'joint_names': names[:6]}), goal))
+        assert spin_until(ros_node, lambda: stats['rejected']['wrong_joints'] == 1, 10.0), stats
+    finally:
+        for sub in subs:
+            ros_node.destroy_subscription(sub)
+        ros_node.destroy_publisher(pub)
+        assert stop_process(proc) == 0, log.read_text()
