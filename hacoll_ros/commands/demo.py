@@ -123,7 +123,8 @@ def run(args: argparse.Namespace) -> int:
         import rclpy
         from hacoll_ros.ros.demo_client import DemoClient
         rclpy.init()
-        client = DemoClient(scene, deadline=t0 + args.timeout, supervisor=sup)
+        client = DemoClient(scene, deadline=t0 + args.timeout, supervisor=sup,
+                            controller=MOCK_CONTROLLER)
         client.wait_for_nodes()
         print(f'[demo] nodes up after {time.monotonic() - t0:.1f} s; replaying {len(bags)} '
               f'{args.task} trials at {args.rate:g}x', flush=True)

@@ -317,6 +317,9 @@ class TrajectoryExecutor:
         self.counts = {'accepted': 0, 'replaced': 0, 'completed': 0, 'stops': 0,
                        'rejected': {}}
         self.goal: dict = {'id': 0, 'state': IDLE}
+        self._motion_goal: dict = self.goal         # the goal of the running motion
+        #: ``(reason, detail)`` of the last refused trajectory, or None.
+        self.last_rejection: tuple[str, str] | None = None
 
     # -- state ---------------------------------------------------------------------------
     @property
@@ -342,6 +345,7 @@ class TrajectoryExecutor:
     def reject(self, reason: str, detail: str) -> None:
         """Count a trajectory refused by ``reason`` (also those refused before the executor)."""
         self.counts['rejected'][reason] = self.counts['rejected'].get(reason, 0) + 1
+        self.last_rejection = (reason, detail)
         LOG.debug('trajectory rejected (%s): %s', reason, detail)
 
     # -- time ----------------------------------------------------------------------------
@@ -350,7 +354,8 @@ class TrajectoryExecutor:
         Move the state to ``now_ns`` at ``speed_scaling`` (in [0, 1]); return the events.
 
         Events: ``'started'`` (a pending trajectory took over), ``'completed'``,
-        ``'rejected'`` (a pending one no longer starts at the state at its start time).
+        ``'rejected'`` (a pending one no longer starts at the state at its start time; the
+        reason is in :attr:`last_rejection`, the running motion and its goal go on).
         """
         s = float(speed_scaling)
         if not (0.0 <= s <= 1.0):
@@ -366,7 +371,10 @@ class TrajectoryExecutor:
                 events.append('started')
             except TrajectoryRejected as exc:
                 self.reject(exc.reason, str(exc))
-                self.goal = {**self.goal, 'state': 'rejected', 'reason': str(exc)}
+                if self._motion is not None:     # the running motion goes on: its goal
+                    self.goal = self._motion_goal
+                else:
+                    self.goal = {**self.goal, 'state': 'rejected', 'reason': str(exc)}
                 events.append('rejected')
         self._run_to(now_ns, s, events)
         self._scaling = s
@@ -481,6 +489,7 @@ class TrajectoryExecutor:
         self._motion = _Motion(prepared.spline, prepared.tau0, prepared.goal_id)
         if self.goal.get('id') == prepared.goal_id:
             self.goal['state'] = EXECUTING
+            self._motion_goal = self.goal
 
     def stop(self) -> None:
         """Cancel the running and the scheduled trajectory and hold the current position."""

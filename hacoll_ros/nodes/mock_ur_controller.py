@@ -285,6 +285,12 @@ class MockUrControllerNode(Node):
         self._js_pub.publish(msg)
         self._counts['joint_states_published'] += 1
         if events:
+            if 'rejected' in events and self._executor.last_rejection:
+                reason, detail = self._executor.last_rejection
+                self._last_rejection = f'{reason}: {detail}'
+                self.get_logger().warning(
+                    f'scheduled trajectory rejected at its start time ({reason}): {detail}; '
+                    'the arm keeps its current motion')
             if 'completed' in events:
                 self.get_logger().info(f'trajectory {self._executor.goal.get("id")} '
                                        'completed')

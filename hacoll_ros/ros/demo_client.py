@@ -27,7 +27,6 @@ from trajectory_msgs.msg import JointTrajectory
 from hacoll_ros.core.errors import HacollError
 from hacoll_ros.core.robot_model import quat_from_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
-from hacoll_ros.node_table import MOCK_CONTROLLER
 from hacoll_ros.ros.names import COSTMAP_GRID, JOINT_STATES, OCCUPANCY, UR_CONTROLLER
 from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS
 
@@ -45,8 +44,10 @@ class DemoClient(Node):
     """Drives the demo: maps, trajectories and joint states in, services called."""
 
     def __init__(self, scene: Scene, deadline: float, supervisor=None,
-                 task: str = 'a_to_b') -> None:
+                 task: str = 'a_to_b', controller: str = 'mock_ur_controller') -> None:
         super().__init__('hacoll_demo')
+        #: Node name of the controller (``hacoll_ros.node_table.MOCK_CONTROLLER``).
+        self.controller = controller
         self.scene = scene
         self.deadline = deadline
         self.supervisor = supervisor
@@ -64,8 +65,7 @@ class DemoClient(Node):
         self.joint_state: JointState | None = None
         self.joint_states = 0
         self.create_subscription(JointState, JOINT_STATES, self._on_joint_state, COMMAND_QOS)
-        for node in ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher',
-                     MOCK_CONTROLLER):
+        for node in ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher', controller):
             self.create_subscription(String, f'{node}/stats',
                                      lambda m, n=node: self._on_stats(n, m), LATCHED_QOS)
         self.create_subscription(PointCloud2, OCCUPANCY, self._on_occupancy,
@@ -142,8 +142,8 @@ class DemoClient(Node):
         """Wait until every service of the pipeline is up."""
         for cli in (self.save_cli, self.plan_cli, self.stop_cli):
             self._wait(lambda c=cli: c.service_is_ready(), f'service {cli.srv_name}')
-        self._wait(lambda: self.joint_state is not None and MOCK_CONTROLLER in self.stats,
-                   f'joint states from {MOCK_CONTROLLER}')
+        self._wait(lambda: self.joint_state is not None and self.controller in self.stats,
+                   f'joint states from {self.controller}')
         # the recorder's subscriptions need discovery too: give DDS a moment
         self.spin_for(1.0)
 
@@ -197,13 +197,13 @@ class DemoClient(Node):
     def wait_for_execution(self) -> dict:
         """Wait until the controller has executed (or refused) the trajectory; report it."""
         def stats() -> dict:
-            return self.stats.get(MOCK_CONTROLLER, {})
+            return self.stats.get(self.controller, {})
 
         def ended() -> bool:
             s = stats()
             return s.get('completed', 0) >= 1 or s.get('rejected_total', 0) >= 1
         t0 = time.monotonic()
-        self._wait(ended, f'{MOCK_CONTROLLER} executing the trajectory')
+        self._wait(ended, f'{self.controller} executing the trajectory')
         self.spin_for(0.3)      # joint states after the end
         s = stats()
         last = np.asarray(self.trajectory.points[-1].positions, dtype=float)

@@ -270,3 +270,22 @@ def test_bad_input_is_a_clear_error():
         ex.advance(1, 1.5)
     with pytest.raises(TrajectoryRejected):
         ex.prepare(JointTrajectoryData([1.0], [[0.0, 0.0]]), 0)    # two joints for one
+
+
+def test_a_scheduled_trajectory_is_checked_again_when_it_takes_over():
+    """Predicted at 1.0 speed, but the slider went to 0 (paused): the start no longer fits."""
+    ex = TrajectoryExecutor([0.0], ExecutionOptions(start_tolerance=0.05), now_ns=0)
+    ex.accept(ex.prepare(JointTrajectoryData(*_move([0], [1.0], T=2.0)), 0))
+    ex.advance(S // 2, 1.0)
+    start = S
+    q_then = ex.predicted_state(start)[0]
+    times, pos, vel, acc = _move(q_then, [0.0], T=1.0)
+    ex.accept(ex.prepare(JointTrajectoryData(times, pos, vel, acc, start_ns=start), S // 2))
+    events = ex.advance(int(1.1 * S), 0.0)                  # paused: the arm stayed behind
+    assert events == ['rejected'] and ex.counts['rejected'] == {START_MISMATCH: 1}
+    assert ex.last_rejection[0] == START_MISMATCH and 'start_tolerance' in ex.last_rejection[1]
+    assert ex.goal['id'] == 1 and ex.goal['state'] == 'executing'   # the running one
+    ex.advance(4 * S, 1.0)                                   # the first motion goes on
+    np.testing.assert_allclose(ex.positions, [1.0])
+    assert ex.counts['completed'] == 1 and ex.counts['replaced'] == 0
+    assert ex.goal['id'] == 1 and ex.goal['state'] == 'succeeded'
