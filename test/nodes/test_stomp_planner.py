@@ -936,7 +936,11 @@ def test_plans_from_the_mock_controller_state_and_the_arm_reaches_each_goal(
                           and goal_pub.get_subscription_count() > 0 and ctrl and states
                           and stats['joint_states']['received'] > 0, 60.0), text()
         assert list(states[-1].name) == list(robot.joint_names)     # arm_ prefixed
-        for k, goal in enumerate((GOAL, START)):
+        for k, goal in enumerate((GOAL, START, GOAL)):
+            if k == 2:      # stamped now at the planner: started a little late, accepted
+                res = set_parameters(ros_node, 'cell_m/stomp_planner',
+                                     {'stamp_trajectories': True}, timeout=15.0)
+                assert res[0].successful, res[0].reason
             here = arm()
             n = len(status)
             goal_pub.publish(JointState(name=list(robot.joint_names),
@@ -949,9 +953,10 @@ def test_plans_from_the_mock_controller_state_and_the_arm_reaches_each_goal(
                               st['exec_time'] + 30.0), (ctrl, text())
             _, pos, _, _ = joint_trajectory_arrays(trajs[-1], robot.joint_names)
             np.testing.assert_allclose(pos[0], here, atol=1e-9)    # planned from the arm
+            assert (trajs[-1].header.stamp.sec > 0) == (k == 2)
             spin_until(ros_node, lambda: False, 0.3)
             np.testing.assert_allclose(arm(), goal, atol=1e-6)    # executed to the goal
-        assert ctrl['accepted'] == 2 and ctrl['rejected_total'] == 0, ctrl
+        assert ctrl['accepted'] == 3 and ctrl['rejected_total'] == 0, ctrl
         assert stats['joint_states']['rejected'] == 0, stats
     finally:
         for sub in subs:
