@@ -444,3 +444,28 @@ def test_any_serial_arm_a_panda_without_tasks(tmp_path, ros_node):
             ros_node.destroy_subscription(sub)
         ros_node.destroy_publisher(pub)
         assert stop_process(proc) == 0, log.read_text()
+
+
+def test_initial_positions_default_to_the_scene_task_and_bad_ones_fail_at_start(
+        tmp_path, ros_node):
+    scene = Scene.load()                                    # the bundled cell: task a_to_b
+    log = tmp_path / 'default.log'
+    proc = start_node(NODE, '-r', '__ns:=/cell_d', log_path=log)
+    states = []
+    sub = ros_node.create_subscription(JointState, '/cell_d/joint_states', states.append,
+                                       COMMAND_QOS)
+    try:
+        assert spin_until(ros_node, lambda: states, 30.0), log.read_text()
+        np.testing.assert_allclose(states[-1].position, scene.tasks['a_to_b'].start)
+    finally:
+        ros_node.destroy_subscription(sub)
+        assert stop_process(proc) == 0, log.read_text()
+    for args, needle in ((['-p', 'initial_positions:=[0.1, 0.2, 0.3]'], 'has 3 values'),
+                         (['-p', 'initial_task:=nowhere'], "initial_task 'nowhere'"),
+                         (['-p', 'initial_positions:=[0.0, 0.0, 4.0, 0.0, 0.0, 0.0]'],
+                          'outside the joint limits'),
+                         (['-p', 'speed_scaling:=1.5'], 'speed_scaling')):
+        bad_log = tmp_path / 'bad.log'
+        bad = start_node(NODE, '-r', '__ns:=/cell_bad', *args, log_path=bad_log)
+        assert bad.wait(60) == 1, bad_log.read_text()
+        assert needle in bad_log.read_text(), bad_log.read_text()
