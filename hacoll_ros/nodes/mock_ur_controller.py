@@ -41,7 +41,9 @@ Publishes
     (running or scheduled trajectories replaced by a newer one), ``completed``, ``stops``
     (trajectories without points), ``last_rejection`` (the reason text), ``goal`` (the latest
     accepted trajectory: ``id``, ``state`` idle | pending | executing | succeeded | stopped |
-    rejected, ``points``, ``interpolation``, ``duration_s``, ``start_ns``, ``progress_s``),
+    rejected (a scheduled one that no longer fits the state at its start time, with
+    ``reason``; while a motion runs the goal shown stays that motion's), ``points``,
+    ``interpolation``, ``duration_s``, ``start_ns``, ``progress_s``),
     ``joint_states_published``, ``speed_scaling``, ``joint_names``.
     ``/diagnostics``: one status every ``diagnostics_period`` s, WARN when trajectories were
     rejected since the last report (:data:`MOCK_UR_CONTROLLER_RULES`).
