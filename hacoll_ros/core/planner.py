@@ -436,8 +436,16 @@ class Planner:
              cost_map=None, metric_map: CostMap | None = None,
              rng: np.random.Generator | int | None = None,
              cancel: Callable[[], bool] | threading.Event | None = None,
-             progress: Callable[[int, float], None] | None = None) -> PlanResult:
-        """Plan from ``start`` to ``goal`` (joints) or ``goal_pose``; see the module docstring."""
+             progress: Callable[[int, float], None] | None = None,
+             constraint: Any = None) -> PlanResult:
+        """
+        Plan from ``start`` to ``goal`` (joints) or ``goal_pose``; see the module docstring.
+
+        ``constraint`` (optional, e.g. :class:`hacoll_ros.core.monitor.LiveConstraint`, the
+        live bodies): ``config_ok(q)`` must hold at the start (else failure
+        ``start_in_live_body``) and the goal (``goal_in_live_body``), ``cost(rollouts)`` is
+        added to the STOMP state cost and ``trajectory_ok(timed)`` must hold for the result.
+        """
         t0 = time.perf_counter()
         method = method or self.options.method
 
@@ -467,6 +475,13 @@ class Planner:
             q1, code, reason = self._goal_from_pose(goal_pose, q0, gen)
         if q1 is None:
             return failed(code, reason, start=q0)
+        # -- live constraint hook (hacoll_ros.core.monitor.LiveConstraint) --
+        if constraint is not None:
+            for code, q, what in (('start_in_live_body', q0, 'start'),
+                                  ('goal_in_live_body', q1, 'goal')):
+                if not constraint.config_ok(q[None])[0]:
+                    return failed(code, f'the {what} is within the protective distance of a '
+                                  'live body', start=q0, goal=q1)
         plan_map, score_map = self.select_maps(cost_map, method, metric_map)
         if method != 'rrt' and plan_map is None:
             return failed('no_cost_map', f'method {method} needs a cost map and none was given',
@@ -483,10 +498,12 @@ class Planner:
                 code = 'canceled' if rrt.status == 'canceled' else 'no_path'
                 return failed(code, rrt.reason, rrt.status if rrt.status == 'canceled'
                               else STATUS_FAILED, start=q0, goal=q1)
-            timed = self._timed(rrt.waypoints)
+            timed = self._timed(rrt.waypoints, constraint)
             if timed is None:
                 return failed('no_path', 'the timed RRT path cuts into an obstacle even when '
-                              'densified', start=q0, goal=q1)
+                              'densified' + (' (or comes within the protective distance of a '
+                                             'live body)' if constraint is not None else ''),
+                              start=q0, goal=q1)
             return self._finish(t0, method, rrt.waypoints, timed, q0, q1, score_map,
                                 guess='rrt')
         line = straight_line(q0, q1, W)
@@ -516,7 +533,10 @@ class Planner:
                 continue
             guesses[f'rrt_{i + 1}'] = rrt.waypoints
         names = list(guesses)
-        stomp = Stomp(self.state_cost(plan_map), o.stomp)
+        state_cost = self.state_cost(plan_map)
+        if constraint is not None:
+            state_cost = sum_costs([state_cost, constraint.cost])
+        stomp = Stomp(state_cost, o.stomp)
         results = stomp.optimize_batch(np.stack([guesses[n] for n in names]), gen, cancel,
                                        progress)
         if any(r.status == 'canceled' for r in results):
@@ -525,7 +545,7 @@ class Planner:
         order = sorted(range(len(names)), key=lambda i: results[i].cost)
         for i in order:
             traj = results[i].trajectory
-            timed = self._timed(traj)     # checks the executed splines densely
+            timed = self._timed(traj, constraint)     # checks the executed splines densely
             if timed is not None:
                 return self._finish(t0, method, traj, timed, q0, q1, score_map,
                                     guess=names[i], stomp_cost=results[i].cost,
@@ -534,7 +554,7 @@ class Planner:
         # every optimized trajectory collides: keep a collision-free initial guess (RRT)
         for name in names:
             if name.startswith('rrt'):
-                timed = self._timed(guesses[name])
+                timed = self._timed(guesses[name], constraint)
                 if timed is None:
                     continue
                 LOG.warning('every STOMP result collides; returning the %s path', name)
@@ -556,8 +576,12 @@ class Planner:
         q = traj.sample(np.linspace(0.0, traj.duration, n))[0]
         return bool(np.all(self.checker.valid(q)))
 
-    def _timed(self, waypoints: np.ndarray) -> TimedTrajectory | None:
-        """Time the waypoints; densify them (vertex-preserving) if the spline cuts a corner."""
+    def _timed(self, waypoints: np.ndarray, constraint: Any = None) -> TimedTrajectory | None:
+        """
+        Time the waypoints; densify them (vertex-preserving) if the spline cuts a corner.
+
+        With a ``constraint``, a timed motion it refuses (``trajectory_ok``) is None.
+        """
         wp = np.asarray(waypoints, dtype=float)
         for factor in (1, 3, 9):
             pts = wp if factor == 1 else resample_path(wp, factor * (len(wp) - 1) + 1)
@@ -565,6 +589,8 @@ class Planner:
             if self.trajectory_valid(traj):
                 if factor > 1:
                     LOG.info('timed trajectory densified x%d to stay collision-free', factor)
+                if constraint is not None and not constraint.trajectory_ok(traj):
+                    return None
                 return traj
         return None
 

@@ -107,16 +107,21 @@ from trajectory_msgs.msg import JointTrajectory
 from hacoll_ros.core.errors import ConfigError, HacollError
 from hacoll_ros.core.goal_manager import ACCEPTED, CANCELED, FAILED, Goal, GoalManager, \
     SUCCEEDED
+from hacoll_ros.core.layers.live_human import BodyCapsules, FAR, LiveHumanOptions, LiveHumans
+from hacoll_ros.core.monitor import (LiveConstraint, MonitorOptions, predict, ProgressTracker,
+                                     splice, stop_trajectory)
 from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
-from hacoll_ros.ros.conversions import GridMismatchError, MessageError
+from hacoll_ros.core.timing import TimedTrajectory
+from hacoll_ros.ros.conversions import (cloud_to_skeletons, GridMismatchError, MessageError,
+                                        stamp_to_ns)
 from hacoll_ros.ros.costmap_msg import decode_costmap, grid_description, is_grid_cloud
 from hacoll_ros.ros.diagnostics import NodeDiagnostics, STOMP_PLANNER_RULES
 from hacoll_ros.ros.lifecycle import ManagedNode, SUCCESS
 from hacoll_ros.ros.names import (COSTMAP_GRID, deprecated_topic_description,
                                   deprecated_topic_parameter, JOINT_STATES, ROBOT_DESCRIPTION,
-                                  UR_CONTROLLER)
+                                  SKELETON, UR_CONTROLLER)
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import in_range, non_negative, one_of, ParameterTable, ParamSpec, \
     positive
@@ -134,6 +139,8 @@ INACTIVE_REASON = ('stomp_planner is not active (lifecycle): goals are accepted 
                    'configure and activate through ~/change_state')
 #: Reason of the goals canceled by the deactivate transition.
 DEACTIVATED_REASON = 'stomp_planner deactivated (lifecycle)'
+#: Execution events on ~/status (not final: the goal's final status follows them).
+REPLANNED, PAUSED, RESUMED = 'replanned', 'paused', 'resumed'
 
 
 def _integer(lo: int):
@@ -205,6 +212,32 @@ DYNAMIC_PARAMS = (
               's (0 = any age)', check=non_negative, constraints='>= 0'),
     ParamSpec('log_throttle', 5.0, 'at most one rejection warning per this many seconds',
               check=positive),
+    # -- live human layer and execution monitoring (issue 11) --
+    ParamSpec('monitor', True, 'with execute: watch the executing trajectory against the live '
+              'bodies of human/skeleton, replan or stop; the goal succeeds when the arm has '
+              'reached it (false: it succeeds when the trajectory is sent, as before)'),
+    ParamSpec('live_constraint', True, 'at plan time the live bodies are a hard constraint and '
+              'a cost (false: the historical cost map alone, the paper\'s methods)'),
+    ParamSpec('separation_distance', 0.15, 'C, least robot/body surface gap, m',
+              check=non_negative, constraints='>= 0'),
+    ParamSpec('prediction_horizon', 0.4, 'the body speed term d_p = C + v_h * horizon, s '
+              '(robot reaction + stopping time)', check=non_negative, constraints='>= 0'),
+    ParamSpec('staleness_timeout', 0.5, 'a body not seen for this long is dropped, s',
+              check=positive, constraints='> 0'),
+    ParamSpec('max_human_speed', 2.0, 'upper bound of a measured body speed, m/s',
+              check=positive, constraints='> 0'),
+    ParamSpec('lead_time', 0.1, 'replan from the state this far ahead, s (the join with the '
+              'running motion)', check=positive, constraints='> 0'),
+    ParamSpec('replan_budget', 0.5, 'a replan longer than this gives up and stops the arm, s',
+              check=positive, constraints='> 0'),
+    ParamSpec('resume_margin', 0.05, 'a stopped arm resumes when its margin beyond the '
+              'protective distance is at least this, m', check=non_negative,
+              constraints='>= 0'),
+    ParamSpec('goal_tolerance', 0.01, 'joint error at which the goal counts as reached, rad',
+              check=positive, constraints='> 0'),
+    ParamSpec('execution_timeout', 10.0, 'a monitored goal not reached this long after the '
+              'planned duration fails (execution_timeout), s', check=positive,
+              constraints='> 0'),
 )
 
 
@@ -229,6 +262,26 @@ class PlanGoal(Goal):
     goal_pose: np.ndarray | None = None         # (4, 4) in the workspace frame
     start_pose: np.ndarray | None = None        # (4, 4); None = the current joint state
     path: Path | None = None
+    execution: dict | None = None               # monitored execution: replans, pauses, ...
+
+
+class _Execution:
+    """The trajectory the controller runs now, its progress and whether it is a stop (held)."""
+
+    def __init__(self, traj: TimedTrajectory, timeout: float) -> None:
+        self.timeout = timeout
+        self.js_time = time.monotonic()
+        self.switch(traj, False)
+
+    def switch(self, traj: TimedTrajectory, held: bool) -> None:
+        """Record that ``traj`` was sent now."""
+        self.traj, self.tracker, self.held = traj, ProgressTracker(traj), held
+        self.sent = time.monotonic()
+        self.deadline = self.sent + traj.duration + self.timeout
+
+    def progress_now(self) -> float:
+        """Return the trajectory time now: the matched progress plus the joint state's age."""
+        return min(self.tracker.time + (time.monotonic() - self.js_time), self.traj.duration)
 
 
 class StompPlannerNode(ManagedNode):
@@ -257,7 +310,20 @@ class StompPlannerNode(ManagedNode):
                          'map_mode': None, 'layers': None},
             'robot_descriptions': {'received': 0, 'rejected': 0, 'last_reason': ''},
             'robot': None,
+            'skeletons': {'received': 0, 'accepted': 0, 'rejected': 0,
+                          'rejected_by': {'wrong_frame': 0, 'malformed': 0,
+                                          'invalid_stamp': 0},
+                          'last_reason': '', 'bodies': 0, 'bodies_seen': 0,
+                          'dropped_stale': 0},
+            'monitor': {'executions': 0, 'checks': 0, 'last_check_ms': 0.0,
+                        'max_check_ms': 0.0, 'intrusions': 0, 'replans': 0,
+                        'replan_failures': 0, 'last_replan_ms': 0.0, 'max_replan_ms': 0.0,
+                        'stops': 0, 'resumes': 0, 'resume_attempts': 0, 'reached': 0,
+                        'execution_timeouts': 0, 'canceled_stops': 0,
+                        'live_constraint_plans': 0, 'min_separation': None},
         }
+        self._humans = LiveHumans()
+        self._wake = threading.Event()
         self._stats_dirty = True
         self._status_pub = None
         self._goals = GoalManager(self._on_goal_status, active=False,
@@ -289,6 +355,7 @@ class StompPlannerNode(ManagedNode):
                 "prefix of the joint names (as the driver's tf_prefix); default from the "
                 'scene', read_only=True),))
         self._options = planner_options(self._base_options, self.params.values)
+        self._humans.options = self._live_options(self.params.values)
         self._tf_prefix = self.params['tf_prefix']
         self._frame = self._scene.frame
         self._base_pose = pose_matrix(self._scene.robot_base_xyz, self._scene.robot_base_rpy)
@@ -320,6 +387,9 @@ class StompPlannerNode(ManagedNode):
                                  self._on_joint_state, SENSOR_QOS, callback_group=sensors)
         self.create_subscription(PointCloud2, self._topics['costmap_topic'], self._on_costmap,
                                  LATCHED_QOS, callback_group=maps)
+        self._resolved['skeleton_topic'] = self.resolve_topic_name(SKELETON)
+        self.create_subscription(PointCloud2, SKELETON, self._on_skeleton, SENSOR_QOS,
+                                 callback_group=MutuallyExclusiveCallbackGroup())
         if spec == 'topic':
             self.create_subscription(String, self._topics['robot_description_topic'],
                                      self._on_robot_description, LATCHED_QOS,
@@ -361,6 +431,7 @@ class StompPlannerNode(ManagedNode):
             self._status_pub = None
             self._robot = self._planner = self._joint_names = None
             self._costmap, self._costmap_used, self._joint_state = None, False, None
+            self._humans.clear()
             self._stats['robot'] = None     # /diagnostics: no robot model (WARN) until configured
             self._stats_dirty = True
 
@@ -370,6 +441,8 @@ class StompPlannerNode(ManagedNode):
             return None  # the static rows are declared first
         try:
             planner_options(self._base_options, values)
+            self._live_options(values)
+            self._monitor_options(values)
         except (HacollError, TypeError, ValueError) as exc:
             return str(exc)
         return None
@@ -377,6 +450,7 @@ class StompPlannerNode(ManagedNode):
     def _on_change(self, changed: set) -> None:
         options = planner_options(self._base_options, self.params.values)
         with self._lock:
+            self._humans.options = self._live_options(self.params.values)
             if options != self._options:
                 self._options = options
                 if self._robot is not None:
@@ -441,6 +515,44 @@ class StompPlannerNode(ManagedNode):
             return
         with self._lock:
             self._joint_state = (q, time.monotonic())
+        self._wake.set()
+
+    def _live_options(self, values: Mapping[str, Any]) -> LiveHumanOptions:
+        return LiveHumanOptions(separation_distance=float(values['separation_distance']),
+                                prediction_horizon=float(values['prediction_horizon']),
+                                staleness_timeout=float(values['staleness_timeout']),
+                                max_human_speed=float(values['max_human_speed']))
+
+    def _on_skeleton(self, msg: PointCloud2) -> None:
+        """Take the bodies of a ``human/skeleton`` frame into the live layer; wake the worker."""
+        stats = self._stats['skeletons']
+        stats['received'] += 1
+        self._stats_dirty = True
+        if msg.header.stamp.nanosec >= 1_000_000_000:
+            code, reason = 'invalid_stamp', (f'header stamp nanosec {msg.header.stamp.nanosec} '
+                                             'is not below 1e9')
+        elif self._scene is not None and msg.header.frame_id != self._scene.frame:
+            code, reason = 'wrong_frame', (f'frame {msg.header.frame_id!r}, the workspace frame '
+                                           f'is {self._scene.frame!r}')
+        else:
+            try:
+                bodies = cloud_to_skeletons(msg)
+            except HacollError as exc:
+                code, reason = 'malformed', str(exc)
+            else:
+                now = time.monotonic()
+                with self._lock:
+                    self._humans.update(bodies, stamp_to_ns(msg.header.stamp) * 1e-9, now)
+                    stats['accepted'] += 1
+                    stats['bodies'] = len(self._humans)
+                    stats['bodies_seen'] = self._humans.counts['bodies']
+                    self._skeleton_time = now
+                self._wake.set()
+                return
+        stats['rejected'] += 1
+        stats['rejected_by'][code] += 1
+        stats['last_reason'] = f'skeleton refused ({code}): {reason}'
+        self._throttled_warning(stats['last_reason'])
 
     def _on_costmap(self, msg: PointCloud2) -> None:
         stats = self._stats['costmaps']
@@ -633,8 +745,10 @@ class StompPlannerNode(ManagedNode):
                     self._costmap_used = True
                     self._stats['costmaps']['used'] += 1
                     self._stats_dirty = True
+        constraint = self._live_constraint(robot, values)
         result = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose, method=method,
-                              cost_map=costmap, rng=rng, cancel=cancelled, progress=progress)
+                              cost_map=costmap, rng=rng, cancel=cancelled, progress=progress,
+                              constraint=constraint)
         if result.status == CANCELED or (goal.cancel.is_set() and result.status != SUCCEEDED):
             if goal.cancel.is_set():
                 self._finish(goal, CANCELED, goal.cancel_reason, result)
@@ -677,6 +791,9 @@ class StompPlannerNode(ManagedNode):
                 note = 'not executed: the start is not the current joint state'
         self._path_pub.publish(path)
         goal.path = path
+        if executed and values['monitor']:
+            self._execute(goal, result, robot, values)
+            return
         self._finish(goal, SUCCEEDED, note, result, executed=executed)
 
     def _finish(self, goal: PlanGoal, state: str, reason: str,
@@ -685,6 +802,253 @@ class StompPlannerNode(ManagedNode):
         self._goals.finish(goal, state, reason,
                            failure=failure or (result.failure if result is not None else ''),
                            result=result, executed=executed)
+
+    # -- live bodies and execution monitoring ---------------------------------------------
+    def _monitor_options(self, values: Mapping[str, Any]) -> MonitorOptions:
+        return MonitorOptions(lead_time=float(values['lead_time']),
+                              replan_budget=float(values['replan_budget']),
+                              resume_margin=float(values['resume_margin']),
+                              goal_tolerance=float(values['goal_tolerance']))
+
+    def _capsules(self) -> BodyCapsules:
+        """Return a snapshot of the live bodies (stale ones dropped and counted)."""
+        with self._lock:
+            dropped = self._humans.prune(time.monotonic())
+            if dropped:
+                stats = self._stats['skeletons']
+                stats['dropped_stale'] += dropped
+                stats['bodies'] = len(self._humans)
+                self._stats_dirty = True
+            return self._humans.capsules()
+
+    def _live_constraint(self, robot: RobotModel, values: Mapping[str, Any]
+                         ) -> LiveConstraint | None:
+        """Return the live bodies as the plan's constraint (None: disabled or nobody there)."""
+        if not values['live_constraint']:
+            return None
+        caps = self._capsules()
+        if len(caps) == 0:
+            return None
+        self._count('live_constraint_plans')
+        return LiveConstraint(robot, caps, self._monitor_options(values))
+
+    def _count_ms(self, key: str, ms: float) -> None:
+        with self._lock:
+            m = self._stats['monitor']
+            m[f'last_{key}_ms'] = round(ms, 3)
+            m[f'max_{key}_ms'] = round(max(m[f'max_{key}_ms'], ms), 3)
+            self._stats_dirty = True
+
+    def _count(self, key: str) -> None:
+        with self._lock:
+            self._stats['monitor'][key] += 1
+            self._stats_dirty = True
+
+    def _send(self, traj: TimedTrajectory, robot: RobotModel, values: Mapping[str, Any]
+              ) -> list[str]:
+        """Publish ``traj`` to the controller (stamp 0) unless the JTC would refuse it."""
+        msg = joint_trajectory_msg(traj, robot.joint_names, stamp=None)
+        problems = check_jtc_trajectory(
+            msg, robot.joint_names, max_velocity=float(values['max_velocity']),
+            max_acceleration=float(values['max_acceleration']), limits=robot.limits)
+        if not problems:
+            try:
+                self._controller_pub.publish(msg)
+                self._traj_pub.publish(msg)
+            except Exception as exc:  # noqa: BLE001 - shutting down: the context is gone
+                problems = [f'not published: {exc}']
+        return problems
+
+    def _event(self, goal: PlanGoal, state: str, reason: str, separation: float,
+               margin: float) -> None:
+        """Publish a non-final execution event of ``goal`` on ~/status and log it."""
+        self.get_logger().info(f'goal {goal.goal_id} {state}: {reason} (separation '
+                               f'{separation:.3f} m, margin {margin:.3f} m)')
+        body = {'goal_id': goal.goal_id, 'source': goal.source, 'state': state,
+                'reason': reason, 'failure': '',
+                'goal_stamp': {'sec': goal.stamp[0], 'nanosec': goal.stamp[1]},
+                'goal_frame': goal.frame, 'method': self.params['mode'], 'executed': True,
+                **goal.execution,
+                'separation': _finite_or_none(separation), 'margin': _finite_or_none(margin)}
+        try:
+            self._status_pub.publish(String(data=json.dumps(body)))
+        except Exception as exc:  # noqa: BLE001 - shutting down: the context is gone
+            self.get_logger().debug(f'event not published: {exc}')
+
+    def _execute(self, goal: PlanGoal, result: PlanResult, robot: RobotModel,
+                 values: Mapping[str, Any]) -> None:
+        """
+        Watch the sent trajectory until the arm reaches the goal: replan, stop, resume.
+
+        Runs in the goal worker, woken by every skeleton frame and joint state. Final status:
+        ``succeeded`` when the joint state is within ``goal_tolerance`` of the goal at the end
+        of the motion; ``failed`` (``execution_timeout``) when it is not ``execution_timeout``
+        s after the planned end; ``canceled`` on cancel or preemption (a stop is sent first).
+        """
+        opts = self._monitor_options(values)
+        vmax, amax = self._planner.timing.limits(robot.dof)
+        limits = (vmax, amax, robot.limits.lower, robot.limits.upper)
+        goal_q = np.asarray(result.goal, dtype=float)
+        timeout = float(values['execution_timeout'])
+        goal.execution = {'replans': 0, 'pauses': 0, 'min_separation': None}
+        self._count('executions')
+        ex = _Execution(result.trajectory, timeout)
+        seen = None
+        last_try = 0.0
+        while True:
+            self._wake.wait(0.05)
+            self._wake.clear()
+            with self._lock:
+                js = self._joint_state
+            if goal.cancel.is_set():
+                if js is not None and not ex.tracker.reached(goal_q, opts.goal_tolerance):
+                    if self._stop(ex, opts, robot, values, limits):
+                        self._count('canceled_stops')
+                self._finish(goal, CANCELED, goal.cancel_reason, result, executed=True)
+                return
+            now = time.monotonic()
+            if now > ex.deadline:
+                self._count('execution_timeouts')
+                err = float('nan') if js is None else float(np.max(np.abs(js[0] - goal_q)))
+                self._finish(goal, FAILED, f'the arm did not reach the goal within {timeout} s '
+                             f'after the planned end (joint error {err:.4f} rad; is the '
+                             'controller running?)', result, failure='execution_timeout',
+                             executed=True)
+                return
+            if js is None or js[1] < ex.sent - 1.0:
+                continue
+            q, ex.js_time = js
+            t_prog = ex.tracker.update(q, now - ex.sent)
+            caps = self._capsules()
+            clearance, margin = FAR, FAR
+            if len(caps):
+                c, m = caps.query(robot.sample_points(q[None]), robot.point_radii)
+                clearance, margin = float(c[0]), float(m[0])
+                least = goal.execution['min_separation']
+                if least is None or clearance < least:
+                    goal.execution['min_separation'] = round(clearance, 4)
+                    with self._lock:
+                        m_all = self._stats['monitor']['min_separation']
+                        if m_all is None or clearance < m_all:
+                            self._stats['monitor']['min_separation'] = round(clearance, 4)
+            if (not ex.held and t_prog >= ex.traj.duration - 1e-6
+                    and ex.tracker.reached(goal_q, opts.goal_tolerance)):
+                self._count('reached')
+                self._finish(goal, SUCCEEDED, '', result, executed=True)
+                return
+            if not ex.held:
+                if seen == (id(ex.traj), self._humans.version):
+                    continue
+                seen = (id(ex.traj), self._humans.version)
+                t0 = time.perf_counter()
+                t_now = ex.progress_now()
+                pred = predict(ex.traj, t_now, robot, caps, opts.check_step)
+                self._count('checks')
+                self._count_ms('check', 1e3 * (time.perf_counter() - t0))
+                if pred.safe:
+                    continue
+                self._count('intrusions')
+                why = (f'predicted separation {pred.clearance:.3f} m at t = {pred.time:.2f} s '
+                       'is inside the protective distance')
+                reason = self._replan(goal, ex, t_now, goal_q, caps, opts, robot, values,
+                                      limits)
+                if reason is None:
+                    goal.execution['replans'] += 1
+                    self._event(goal, REPLANNED, why, pred.clearance, pred.margin)
+                    continue
+                self._count('replan_failures')
+                if self._stop(ex, opts, robot, values, limits):
+                    self._count('stops')
+                    goal.execution['pauses'] += 1
+                    self._event(goal, PAUSED, f'{why}; no safe replan ({reason}): stopping',
+                                pred.clearance, pred.margin)
+                continue
+            # held: resume when the arm is at rest and the way is clear
+            if (t_prog < ex.traj.duration - 1e-6 or margin < opts.resume_margin
+                    or now - last_try < 0.25):
+                continue
+            self._count('resume_attempts')
+            new = self._resume(goal, ex.traj.positions[-1], goal_q, robot, values, opts)
+            last_try = time.monotonic()
+            if new is not None and not self._send(new, robot, values):
+                ex.switch(new, False)
+                self._count('resumes')
+                self._event(goal, RESUMED, 'the way is clear', clearance, margin)
+
+    def _stop(self, ex: '_Execution', opts: MonitorOptions, robot: RobotModel,
+              values: Mapping[str, Any], limits) -> bool:
+        """Send a stop from the running motion; True when it was sent."""
+        t_send = ex.progress_now()
+        new = stop_trajectory(ex.traj, t_send, t_send + min(opts.lead_time, 0.05), *limits)
+        problems = self._send(new, robot, values)
+        if problems:
+            self.get_logger().error('stop trajectory refused by the JTC check: '
+                                    + '; '.join(problems))
+            return False
+        ex.switch(new, True)
+        return True
+
+    def _replan(self, goal: PlanGoal, ex: '_Execution', t_now: float, goal_q: np.ndarray,
+                caps: BodyCapsules, opts: MonitorOptions, robot: RobotModel,
+                values: Mapping[str, Any], limits) -> str | None:
+        """Replan from the join state and splice; None when sent, else why it was not."""
+        traj = ex.traj
+        t_join = t_now + opts.lead_time
+        if t_join >= traj.duration:
+            return 'the motion ends before the join'
+        q_join = traj.sample(np.array([t_join]))[0][0]
+        constraint = LiveConstraint(robot, caps, opts)
+        t0 = time.perf_counter()
+        budget = t0 + opts.replan_budget
+        seed = int(values['seed'])
+        with self._lock:
+            costmap = self._costmap
+        result = self._planner.plan(
+            q_join, goal_q, method=values['mode'], cost_map=costmap,
+            rng=np.random.default_rng(seed if seed >= 0 else None),
+            cancel=lambda: goal.cancel.is_set() or time.perf_counter() > budget,
+            constraint=constraint)
+        self._count_ms('replan', 1e3 * (time.perf_counter() - t0))
+        if not result.success:
+            return f'{result.failure or result.status}: {result.reason}'
+        t_send = ex.progress_now()
+        if t_join - t_send < 0.005:
+            return (f'the replan took {1e3 * (time.perf_counter() - t0):.0f} ms, past the join '
+                    f'{1e3 * opts.lead_time:.0f} ms ahead')
+        new = splice(traj, t_send, t_join, result.trajectory, *limits)
+        if new is None:
+            return 'no blend onto the new plan within the joint limits'
+        if not constraint.check(new).safe or not self._planner.trajectory_valid(new):
+            return 'the spliced trajectory is not safe'
+        problems = self._send(new, robot, values)
+        if problems:
+            return 'the spliced trajectory would be refused: ' + '; '.join(problems)
+        ex.switch(new, False)
+        self._count('replans')
+        return None
+
+    def _resume(self, goal: PlanGoal, q: np.ndarray, goal_q: np.ndarray, robot: RobotModel,
+                values: Mapping[str, Any], opts: MonitorOptions) -> TimedTrajectory | None:
+        """Plan from the held position ``q`` to the goal around the live bodies (or None)."""
+        seed = int(values['seed'])
+        deadline = time.monotonic() + float(values['planning_timeout'])
+        caps = self._capsules()
+        with self._lock:
+            costmap = self._costmap
+        result = self._planner.plan(
+            q, goal_q, method=values['mode'], cost_map=costmap,
+            rng=np.random.default_rng(seed if seed >= 0 else None),
+            cancel=lambda: goal.cancel.is_set() or time.monotonic() > deadline,
+            constraint=LiveConstraint(robot, caps, opts) if len(caps) else None)
+        if not result.success:
+            self.get_logger().info(f'goal {goal.goal_id}: still paused ({result.reason})',
+                                   throttle_duration_sec=2.0)
+            return None
+        now_caps = self._capsules()      # the bodies may have moved while it planned
+        if len(now_caps) and not LiveConstraint(robot, now_caps, opts).trajectory_ok(
+                result.trajectory):
+            return None
+        return result.trajectory
 
     # -- output --------------------------------------------------------------------------
     def _on_goal_status(self, goal: Goal, state: str, reason: str,
@@ -705,6 +1069,10 @@ class StompPlannerNode(ManagedNode):
                 'executed': executed}
         for key in ('trajcost', 'trajlen', 'exec_time', 'plan_time'):
             body[key] = _finite_or_none(getattr(result, key)) if result is not None else None
+        execution = getattr(goal, 'execution', None)
+        if execution:           # monitored execution: replans, pauses, least separation
+            body.update(execution)
+            body['separation'] = execution['min_separation']
         try:
             self._status_pub.publish(String(data=json.dumps(body)))
         except Exception as exc:  # noqa: BLE001 - shutting down: the context is gone

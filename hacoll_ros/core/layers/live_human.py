@@ -1,0 +1,382 @@
+"""
+Layer ``live_human``: the people who are there now, inflated by a speed-dependent distance.
+
+The paper plans in a map of where people *usually* are; this layer holds where they are *now*:
+the current bodies of ``human/skeleton`` through the 24-link cylinder body model
+(:class:`hacoll_ros.core.body_model.BodyModel`), each link a capsule (axis segment + radius).
+
+Protective distance (in the spirit of ISO/TS 15066 speed and separation monitoring, S_p =
+S_h + S_r + S_s + C; here the robot's own stopping distance is not a term because the monitor
+checks the robot's *planned* motion, so the robot's travel is in the check itself)::
+
+    d_p = separation_distance + v_h * prediction_horizon          [m]
+
+``separation_distance`` (C, m, default 0.15) is the smallest surface-to-surface gap between a
+robot sphere and a body capsule; ``v_h`` (m/s) is the body's measured speed, the fastest of
+its joints between its last two frames (clipped at ``max_human_speed``, ISO 13855's 2.0 m/s
+for reaching by default); ``prediction_horizon`` (s, default 0.4) is the time the person may
+keep moving before the robot has reacted and stopped (T_r + T_s: a skeleton frame period, the
+check, the replan lead time and the stop trajectory). A body not seen for
+``staleness_timeout`` s (default 0.5) is dropped.
+
+:class:`LiveHumans` tracks the bodies (by body id) and answers batched queries: for robot
+sample spheres of many configurations, the clearance (surface to surface, m) and the margin
+(clearance minus the protective distance, m) to the nearest body. Pure numpy.
+
+As a grid layer (``layers: [penetration, obstacles, live_human]``), it rasterizes the inflated
+capsules: ``cost`` (default 2.0) in every voxel whose centre is within link radius + d_p of a
+link axis (known there only; default rule ``max``). Its input is the context entry
+``live_humans`` (``LayerContext.set('live_humans', LiveHumans)``); the planner node does not
+need the grid: it uses :class:`LiveHumans` directly as a hard constraint and a cost
+(:mod:`hacoll_ros.core.monitor`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+from hacoll_ros.core.body_model import BodyModel
+from hacoll_ros.core.errors import ConfigError, SkeletonError
+from hacoll_ros.core.layers import Layer, register
+from hacoll_ros.core.skeleton import NUM_JOINTS
+
+DEFAULT_COST = 2.0
+#: Clearance reported when no body is live, m (a large finite number keeps JSON valid).
+FAR = 1e3
+#: Spheres whose margin is surely above this (m, by the box around the links) are not measured
+#: link by link: their clearance and margin are lower bounds (conservative), exact below it.
+NEAR = 0.5
+
+
+@dataclass(frozen=True)
+class LiveHumanOptions:
+    """
+    Options of :class:`LiveHumans`.
+
+    Parameters
+    ----------
+    separation_distance
+        C, the least surface-to-surface gap robot/body, m (>= 0).
+    prediction_horizon
+        Time the person's speed is projected over (reaction + stopping time), s (>= 0).
+    staleness_timeout
+        A body not seen for this long is dropped, s (> 0).
+    max_human_speed
+        Upper bound of the measured body speed, m/s (> 0); a faster jump is tracking noise.
+
+    """
+
+    separation_distance: float = 0.15
+    prediction_horizon: float = 0.4
+    staleness_timeout: float = 0.5
+    max_human_speed: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name, lo, strict in (('separation_distance', 0.0, False),
+                                 ('prediction_horizon', 0.0, False),
+                                 ('staleness_timeout', 0.0, True),
+                                 ('max_human_speed', 0.0, True)):
+            value = getattr(self, name)
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                v = math.nan
+            if isinstance(value, bool) or not math.isfinite(v) or v < lo or (strict and v == lo):
+                raise ConfigError(f'live human {name} must be a finite number '
+                                  f'{">" if strict else ">="} {lo}, got {value!r}')
+            object.__setattr__(self, name, v)
+
+
+@dataclass
+class LiveBody:
+    """
+    One tracked body.
+
+    Attributes
+    ----------
+    body_id
+        The skeleton's body id.
+    skeleton
+        Canonical joints of the last frame, m, (32, 3) (NaN rows: not provided).
+    a, b, radius
+        Capsules of the usable links: axis ends (L, 3), m, and radii (L,), m.
+    speed
+        Measured speed, m/s (0 on the first frame).
+    stamp
+        Source time of the last frame, s.
+    seen
+        Receive time of the last frame (the caller's clock), s.
+
+    """
+
+    body_id: int
+    skeleton: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    radius: np.ndarray
+    speed: float
+    stamp: float
+    seen: float
+
+
+def segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """
+    Distances (m) of points (N, 3) to segments a-b (L, 3): shape (N, L).
+
+    A degenerate segment (a == b) is its point. Written with matrix products (no (N, L, 3)
+    temporaries): with s = (p - a).(b - a) and t = clip(s / |b - a|^2, 0, 1),
+    d^2 = |p - a|^2 - 2 t s + t^2 |b - a|^2.
+    """
+    p = np.asarray(points, dtype=float)
+    ab = b - a
+    den = np.einsum('ij,ij->i', ab, ab)                               # (L,)
+    pa = (np.einsum('ij,ij->i', p, p)[:, None] - 2.0 * (p @ a.T)
+          + np.einsum('ij,ij->i', a, a)[None])                        # |p - a|^2
+    s = p @ ab.T - np.einsum('ij,ij->i', a, ab)[None]
+    t = np.clip(s / np.where(den > 0, den, 1.0), 0.0, 1.0)
+    return np.sqrt(np.maximum(pa - 2.0 * t * s + t * t * den, 0.0))
+
+
+class LiveHumans:
+    """
+    The live bodies from ``human/skeleton`` with speeds, staleness and distance queries.
+
+    Parameters
+    ----------
+    options
+        :class:`LiveHumanOptions`.
+    body_model
+        The body model whose link radii make the capsules (default: the bundled one).
+
+    """
+
+    def __init__(self, options: LiveHumanOptions | None = None,
+                 body_model: BodyModel | None = None) -> None:
+        self.options = options or LiveHumanOptions()
+        self.body_model = body_model or BodyModel.default()
+        self._bodies: dict[int, LiveBody] = {}
+        #: Counters: frames, bodies seen, bodies dropped as stale.
+        self.counts = {'frames': 0, 'bodies': 0, 'dropped_stale': 0}
+        self.version = 0
+
+    def __len__(self) -> int:
+        return len(self._bodies)
+
+    @property
+    def bodies(self) -> tuple[LiveBody, ...]:
+        """Live bodies, oldest first (call :meth:`prune` first to drop stale ones)."""
+        return tuple(self._bodies.values())
+
+    def update(self, bodies: Mapping[int, np.ndarray], stamp: float, now: float) -> None:
+        """
+        Take one skeleton frame.
+
+        Parameters
+        ----------
+        bodies
+            ``{body_id: (32, 3) canonical joints, m}`` (NaN rows: not provided).
+        stamp
+            Source time of the frame, s (the message header); the speed is measured over it,
+            or over ``now`` when the stamps do not advance.
+        now
+            Receive time, s (any monotonic clock, the same for :meth:`prune`).
+
+        """
+        self.counts['frames'] += 1
+        for body_id, skel in bodies.items():
+            skel = np.asarray(skel, dtype=float)
+            if skel.shape != (NUM_JOINTS, 3):
+                raise SkeletonError(f'body {body_id}: joints must be ({NUM_JOINTS}, 3), got '
+                                    f'{skel.shape}')
+            a, b, r = self.body_model.cylinders(skel)
+            ok = ~np.isnan(a[0]).any(-1)
+            speed = 0.0
+            old = self._bodies.get(int(body_id))
+            if old is None:
+                self.counts['bodies'] += 1
+            else:
+                dt = stamp - old.stamp
+                if not dt > 0:
+                    dt = now - old.seen
+                both = ~np.isnan(skel[:, 0]) & ~np.isnan(old.skeleton[:, 0])
+                if dt > 0 and both.any():
+                    moved = np.linalg.norm(skel[both] - old.skeleton[both], axis=1).max()
+                    speed = min(float(moved / dt), self.options.max_human_speed)
+                else:
+                    speed = old.speed
+            self._bodies[int(body_id)] = LiveBody(int(body_id), skel, a[0, ok], b[0, ok],
+                                                  r[ok], speed, float(stamp), float(now))
+        self.version += 1
+
+    def prune(self, now: float) -> int:
+        """Drop the bodies not seen for ``staleness_timeout`` s; returns how many."""
+        stale = [k for k, body in self._bodies.items()
+                 if now - body.seen > self.options.staleness_timeout]
+        for k in stale:
+            del self._bodies[k]
+        if stale:
+            self.counts['dropped_stale'] += len(stale)
+            self.version += 1
+        return len(stale)
+
+    def clear(self) -> None:
+        """Forget every body."""
+        if self._bodies:
+            self._bodies.clear()
+            self.version += 1
+
+    def protective_distance(self, body: LiveBody) -> float:
+        """d_p = separation_distance + v_h * prediction_horizon, m, of one body."""
+        o = self.options
+        return o.separation_distance + body.speed * o.prediction_horizon
+
+    def capsules(self) -> 'BodyCapsules':
+        """Return a snapshot of every live link as a :class:`BodyCapsules` (not updated)."""
+        bodies = self.bodies
+        if not bodies:
+            z = np.zeros((0, 3))
+            return BodyCapsules(z, z, np.zeros(0), np.zeros(0), ())
+        return BodyCapsules(
+            np.concatenate([bd.a for bd in bodies]), np.concatenate([bd.b for bd in bodies]),
+            np.concatenate([bd.radius for bd in bodies]),
+            np.concatenate([np.full(len(bd.radius), self.protective_distance(bd))
+                            for bd in bodies]),
+            tuple(bd.body_id for bd in bodies))
+
+    def query(self, points: np.ndarray, point_radii: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`BodyCapsules.query` on the current bodies."""
+        return self.capsules().query(points, point_radii)
+
+
+@dataclass(frozen=True, eq=False)
+class BodyCapsules:
+    """
+    The live links at one instant: a plan or a check uses one snapshot throughout.
+
+    Attributes
+    ----------
+    a, b
+        Link axis ends, m, (N, 3).
+    radius
+        Link radii, m, (N,).
+    protective
+        Protective distance d_p of each link's body, m, (N,).
+    body_ids
+        Ids of the bodies in the snapshot.
+
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    radius: np.ndarray
+    protective: np.ndarray
+    body_ids: tuple[int, ...]
+
+    def __len__(self) -> int:
+        return len(self.radius)
+
+    def query(self, points: np.ndarray, point_radii: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Clearance and margin of robot sample spheres against the bodies.
+
+        Parameters
+        ----------
+        points
+            Sphere centres, m, (..., P, 3) (e.g. ``robot.sample_points(q)`` of (M, dof)).
+        point_radii
+            Sphere radii, m, (P,).
+
+        Returns
+        -------
+        clearance
+            Least surface-to-surface distance of each configuration to any body, m,
+            shape (...); :data:`FAR` without bodies (negative: overlap).
+        margin
+            Least (clearance minus that body's protective distance), m, shape (...); >= 0
+            is safe.
+
+        Both are exact up to :data:`NEAR` m of margin; above it they are lower bounds (the
+        distance to the box around every link).
+
+        """
+        pts = np.asarray(points, dtype=float)
+        lead = pts.shape[:-2]
+        if len(self.radius) == 0:
+            return np.full(lead, FAR), np.full(lead, FAR)
+        P = pts.shape[-2]
+        flat = pts.reshape(-1, 3)
+        radii = np.broadcast_to(np.asarray(point_radii, dtype=float), lead + (P,)).reshape(-1)
+        # lower bound of every sphere's gap: its distance to the box around all the links
+        lo, hi = self._box
+        out = np.maximum(np.maximum(lo - flat, flat - hi), 0.0)
+        bound = np.sqrt(np.einsum('ij,ij->i', out, out)) - self._reach - radii
+        gap_min = bound.copy()                       # clearance lower bound of far spheres
+        margin_min = bound - self._dp_max
+        near = np.flatnonzero(bound - self._dp_max < NEAR)
+        if near.size:
+            d = segment_distances(flat[near], self.a, self.b)           # (n, N)
+            gap = d - self.radius[None] - radii[near, None]
+            gap_min[near] = gap.min(axis=1)
+            margin_min[near] = (gap - self.protective[None]).min(axis=1)
+        clearance = gap_min.reshape(lead + (P,)).min(axis=-1)
+        margin = margin_min.reshape(lead + (P,)).min(axis=-1)
+        return clearance, margin
+
+    def __post_init__(self) -> None:
+        if len(self.radius):
+            ends = np.concatenate([self.a, self.b])
+            object.__setattr__(self, '_box', (ends.min(axis=0), ends.max(axis=0)))
+            object.__setattr__(self, '_reach', float(self.radius.max()))
+            object.__setattr__(self, '_dp_max', float(self.protective.max()))
+
+
+def rasterize(humans: LiveHumans, grid, cost: float) -> tuple[np.ndarray, np.ndarray]:
+    """Return (values, known) on ``grid``: ``cost`` within radius + d_p of a live link axis."""
+    values = np.zeros(grid.shape)
+    known = np.zeros(grid.shape, dtype=bool)
+    caps = humans.capsules()
+    if len(caps):
+        reach = (caps.radius + caps.protective)[None]
+        centres = grid.centers().reshape(-1, 3)
+        inside = np.zeros(centres.shape[0], dtype=bool)
+        for lo in range(0, centres.shape[0], 65536):
+            d = segment_distances(centres[lo:lo + 65536], caps.a, caps.b)
+            inside[lo:lo + 65536] = np.any(d <= reach, axis=1)
+        known = inside.reshape(grid.shape)
+        values[known] = cost
+    return values, known
+
+
+@register
+class LiveHumanLayer(Layer):
+    """``cost`` inside the inflated capsules of the live bodies (context input live_humans)."""
+
+    name = 'live_human'
+    default_rule = 'max'
+    inputs = ('live_humans',)
+    options = ('cost',)
+
+    def configure(self, options: Mapping[str, Any]) -> None:
+        """Read ``cost`` (default 2.0)."""
+        cost = options.get('cost', DEFAULT_COST)
+        try:
+            c = float(cost)
+        except (TypeError, ValueError):
+            c = math.nan
+        if isinstance(cost, bool) or not math.isfinite(c):
+            raise ConfigError(f'layer live_human: cost must be a finite number, got {cost!r}')
+        self.cost = c
+
+    def compute(self, ctx) -> tuple[np.ndarray, np.ndarray]:
+        """Rasterize the live bodies of ``ctx.get('live_humans')``."""
+        humans = ctx.get('live_humans')
+        if not isinstance(humans, LiveHumans):
+            raise ConfigError('layer live_human needs the context input live_humans (a '
+                              f'LiveHumans), got {type(humans).__name__}')
+        return rasterize(humans, ctx.grid, self.cost)
