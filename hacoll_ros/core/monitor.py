@@ -19,11 +19,15 @@ Pieces (no ROS; the node ``stomp_planner`` wires them):
 - :class:`LiveConstraint`: the hook :meth:`hacoll_ros.core.planner.Planner.plan` takes as
   ``constraint``: a hinge cost on the margin (beyond ``cost_margin``) in the STOMP state cost,
   the goal and start checks and the final check of the timed trajectory;
-- :func:`splice` and :func:`stop_trajectory`: replacement trajectories whose first point is
+- :func:`stop_trajectory` and :func:`splice`: replacement trajectories whose first point is
   the state of the running motion when they are sent (time 0, header.stamp 0: the JTC starts
   them on arrival) and whose second point is the join state at ``lead_time``, with the same
-  position, velocity and acceleration as the running motion there; the controller's quintic
-  between those is the running motion's continuation, so the join is smooth (C2).
+  position, velocity and acceleration as the running motion there (the controller's quintic
+  between those is the running motion's continuation, so the join is smooth); from the join
+  every joint decelerates uniformly to rest within the limits (:func:`brake`), and a splice
+  continues from there with the new plan, planned from that rest point (:func:`brake_end`).
+  A replan therefore brakes along the old path before it turns away: the brake is part of
+  what the safety check of the replacement sees.
 """
 
 from __future__ import annotations
@@ -35,10 +39,12 @@ import math
 import numpy as np
 
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.layers.live_human import BodyCapsules, FAR
+from hacoll_ros.core.layers.live_human import BodyCapsules, FAR, segment_distances
 from hacoll_ros.core.timing import quintic_sample, TimedTrajectory
 
 LOG = logging.getLogger(__name__)
+#: m, cell of the local margin field behind the STOMP cost (the hard checks are exact).
+FIELD_RESOLUTION = 0.05
 
 
 @dataclass(frozen=True)
@@ -146,6 +152,21 @@ def _configurations(q: np.ndarray, times: np.ndarray, robot, capsules: BodyCapsu
     return Prediction(float(margin[i]), float(clearance.min()), float(times[i]))
 
 
+def _reach(robot) -> float:
+    """Largest distance (m) of a sample sphere's surface from the base origin (cached)."""
+    cached = getattr(robot, '_hacoll_reach', None)
+    if cached is None:
+        q = np.random.default_rng(0).uniform(robot.limits.lower, robot.limits.upper,
+                                             (256, robot.dof))
+        pts = robot.sample_points(q) - robot.base_pose[:3, 3]
+        cached = float((np.linalg.norm(pts, axis=-1) + robot.point_radii).max()) + 0.05
+        try:
+            robot._hacoll_reach = cached
+        except AttributeError:
+            pass
+    return cached
+
+
 class LiveConstraint:
     """
     The live bodies as a planning constraint and cost (the ``constraint`` of Planner.plan).
@@ -166,6 +187,54 @@ class LiveConstraint:
         self.robot = robot
         self.capsules = capsules
         self.options = options or MonitorOptions()
+        self._field: tuple | None = None
+
+    def _margin_field(self) -> tuple:
+        """
+        Margin of a point (radius 0) on a local grid around the bodies, for the cost.
+
+        The grid covers the links' box grown by the largest protective distance, the cost
+        margin, the largest robot sphere and two cells; outside it the cost is 0. Cell size
+        :data:`FIELD_RESOLUTION`; values at the cell corners, read trilinearly.
+        """
+        if self._field is None:
+            caps = self.capsules
+            grow = (float(caps.protective.max()) + self.options.cost_margin
+                    + float(np.max(self.robot.point_radii)) + 2 * FIELD_RESOLUTION)
+            ends = np.concatenate([caps.a, caps.b])
+            reach = _reach(self.robot)
+            base = self.robot.base_pose[:3, 3]
+            lo = np.maximum(ends.min(axis=0) - grow, base - reach)
+            hi = np.maximum(np.minimum(ends.max(axis=0) + grow, base + reach), lo)
+            n = np.ceil((hi - lo) / FIELD_RESOLUTION).astype(int) + 2
+            axes = [lo[i] + FIELD_RESOLUTION * np.arange(n[i]) for i in range(3)]
+            corners = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
+            d = segment_distances(corners, caps.a, caps.b)
+            values = (d - caps.radius[None] - caps.protective[None]).min(axis=1)
+            values = values.astype(np.float32)
+            self._field = (lo, n, values.reshape(tuple(n)))
+        return self._field
+
+    def field_margins(self, q: np.ndarray) -> np.ndarray:
+        """Approximate :meth:`margins` (m) from the local field: for the STOMP cost."""
+        lo, n, values = self._margin_field()
+        pts = self.robot.sample_points(np.asarray(q, dtype=float))      # (..., P, 3)
+        u = (pts - lo) / FIELD_RESOLUTION
+        inside = np.all((u >= 0) & (u <= n - 1), axis=-1)
+        i = np.clip(np.floor(u).astype(int), 0, n - 2)
+        f = np.clip(u - i, 0.0, 1.0)
+        out = np.zeros(u.shape[:-1])
+        for cx in (0, 1):
+            wx = f[..., 0] if cx else 1 - f[..., 0]
+            for cy in (0, 1):
+                wy = f[..., 1] if cy else 1 - f[..., 1]
+                for cz in (0, 1):
+                    wz = f[..., 2] if cz else 1 - f[..., 2]
+                    out += wx * wy * wz * values[i[..., 0] + cx, i[..., 1] + cy,
+                                                 i[..., 2] + cz]
+        far = self.options.cost_margin + 1.0
+        margin = np.where(inside, out, far) - self.robot.point_radii
+        return margin.min(axis=-1)
 
     def margins(self, q: np.ndarray) -> np.ndarray:
         """Margin (m) of configurations (..., dof)."""
@@ -177,10 +246,10 @@ class LiveConstraint:
         return self.margins(q) >= 0.0
 
     def cost(self, rollouts: np.ndarray) -> np.ndarray:
-        """Return w max(0, cost_margin - margin)^2 per waypoint, (K, T), of (K, T, dof) rollouts."""
+        """Return w max(0, cost_margin - margin)^2 per waypoint (K, T) of (K, T, dof) rollouts."""
         if len(self.capsules) == 0:
             return np.zeros(np.shape(rollouts)[:-1])
-        short = np.maximum(self.options.cost_margin - self.margins(rollouts), 0.0)
+        short = np.maximum(self.options.cost_margin - self.field_margins(rollouts), 0.0)
         return self.options.cost_weight * short * short
 
     def check(self, traj: TimedTrajectory, t_from: float = 0.0) -> Prediction:
@@ -272,6 +341,55 @@ def _prefix(old: TimedTrajectory, t_send: float, t_join: float
     return [0.0, t_join - t_send], [q0, qj], [v0, vj], [a0, aj]
 
 
+def _brake_profile(q, v, a, tau: float, T2: float, t: np.ndarray):
+    """Positions, velocities, accelerations (len(t), dof) of the three-phase brake."""
+    a_d = -(v + a * tau / 2) / T2
+    t = t[:, None]
+    # phase 1 [0, tau]: acceleration ramps from a to a_d
+    t1 = np.minimum(t, tau)
+    p = q + v * t1 + a * t1 ** 2 / 2 + (a_d - a) * t1 ** 3 / (6 * tau)
+    vel = v + a * t1 + (a_d - a) * t1 ** 2 / (2 * tau)
+    acc = a + (a_d - a) * t1 / tau
+    # phase 2 [tau, T2]: constant a_d
+    t2 = np.clip(t - tau, 0.0, T2 - tau)
+    p = p + vel * t2 + a_d * t2 ** 2 / 2
+    vel = vel + a_d * t2
+    acc = np.where(t > tau, a_d, acc)
+    # phase 3 [T2, T2 + tau]: acceleration ramps from a_d to 0, the velocity to 0
+    t3 = np.clip(t - T2, 0.0, tau)
+    p = p + vel * t3 + a_d * t3 ** 2 / 2 - a_d * t3 ** 3 / (6 * tau)
+    vel = vel + a_d * t3 - a_d * t3 ** 2 / (2 * tau)
+    acc = np.where(t > T2, a_d * (1 - t3 / tau), acc)
+    return p, vel, acc
+
+
+def brake(q: np.ndarray, v: np.ndarray, a: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
+          lower: np.ndarray, upper: np.ndarray, step: float = 0.05, tau: float = 0.1
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Points (times from the join, s; positions; velocities; accelerations) from (q, v, a) to rest.
+
+    Every joint brakes over the same time T = T2 + ``tau`` along its current velocity: its
+    acceleration ramps from ``a`` to a_d = -(v + a tau / 2) / T2 in ``tau`` s, stays there,
+    and ramps to 0 in the last ``tau`` s, when the velocity reaches 0 (continuous
+    acceleration, bounded jerk). Points every ``step`` s, exact values of that profile.
+    T2 starts at ``max |v + a tau / 2| / (0.9 a_max)`` and grows by 20 % until the
+    controller's quintic through the points stays within ``vmax``, ``amax`` and the position
+    limits (ConfigError when it never does).
+    """
+    q, v, a = (np.asarray(x, dtype=float) for x in (q, v, a))
+    T2 = max(float(np.max(np.abs(v + a * tau / 2) / (0.9 * amax))), tau)
+    for _ in range(30):
+        T = T2 + tau
+        t = np.linspace(0.0, T, max(2, int(math.ceil(T / step))) + 1)
+        pos, vel, acc = _brake_profile(q, v, a, tau, T2, t)
+        vel[-1], acc[-1] = 0.0, 0.0
+        if _within(t, pos, vel, acc, vmax, amax, lower, upper):
+            return t, pos, vel, acc
+        T2 *= 1.2
+    raise ConfigError(f'no stop within the joint limits up to T = {T2 + tau:.2f} s')
+
+
 def stop_trajectory(old: TimedTrajectory, t_send: float, t_join: float, vmax: np.ndarray,
                     amax: np.ndarray, lower: np.ndarray, upper: np.ndarray
                     ) -> TimedTrajectory:
@@ -279,64 +397,62 @@ def stop_trajectory(old: TimedTrajectory, t_send: float, t_join: float, vmax: np
     Decelerate from the running motion to rest within the joint limits, and hold.
 
     Times are trajectory times of ``old`` (s). The points: the running state at ``t_send``
-    (time 0), the join state at ``t_join`` (time ``lead = t_join - t_send``), and rest at
-    ``q_j + v_j T / 2`` (time ``lead + T``), with ``T`` the shortest in a geometric series from
-    ``max |v_j| / a_max`` for which the controller's quintic stays within ``vmax``, ``amax``
-    and the position limits.
+    (time 0), the join state at ``t_join`` (time ``lead = t_join - t_send``), then
+    :func:`brake` from the join.
     """
     times, pos, vel, acc = _prefix(old, t_send, t_join)
-    lead = times[1]
-    qj, vj = pos[1], vel[1]
-    T = max(float(np.max(np.abs(vj) / amax)), 0.05)
-    for _ in range(40):
-        qe = np.clip(qj + 0.5 * vj * T, lower, upper)
-        cand = (np.array(times + [lead + T]), np.array(pos + [qe]),
-                np.array(vel + [np.zeros_like(qj)]), np.array(acc + [np.zeros_like(qj)]))
-        if _within(*cand[:4], vmax, amax, lower, upper):
-            break
-        T *= 1.25
-    else:
-        LOG.warning('no stop within the limits found up to T = %.2f s; sending the last', T)
-    return TimedTrajectory(*cand, old.joint_names)
+    t, p, v, a = brake(pos[1], vel[1], acc[1], vmax, amax, lower, upper)
+    return TimedTrajectory(np.r_[times, times[1] + t[1:]], np.vstack([pos, p[1:]]),
+                           np.vstack([vel, v[1:]]), np.vstack([acc, a[1:]]), old.joint_names)
+
+
+def brake_end(old: TimedTrajectory, t_join: float, vmax: np.ndarray, amax: np.ndarray,
+              lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Where (rad) a stop from the join at ``t_join`` comes to rest: the replan's start."""
+    q, v, a = state_at(old, t_join)
+    if t_join >= old.duration:
+        return q
+    return brake(q, v, a, vmax, amax, lower, upper)[1][-1]
 
 
 def splice(old: TimedTrajectory, t_send: float, t_join: float, new: TimedTrajectory,
            vmax: np.ndarray, amax: np.ndarray, lower: np.ndarray, upper: np.ndarray
-           ) -> TimedTrajectory | None:
+           ) -> TimedTrajectory:
     """
-    Join ``new`` (planned from the join state of ``old`` at ``t_join``, at rest) onto it.
+    Brake the running motion from the join and continue with ``new``.
 
-    Times are trajectory times of ``old`` (s); ``lead = t_join - t_send``. Points: the running
-    state at ``t_send`` (time 0), the join state (time ``lead``), then the
-    points of ``new`` from its point ``k`` on, shifted to start at ``lead + T_b``. The blend
-    from the join to ``new``'s point ``k`` is the controller's quintic; (k, T_b) is the pair
-    with the earliest arrival whose quintics stay within the limits. None when no pair does.
+    ``new`` is planned from :func:`brake_end` (at rest); the result is
+    :func:`stop_trajectory` followed by ``new`` from its point ``k`` on, reached from the
+    rest point in ``T_b`` s (the controller's quintic from rest: a time-optimal plan starts
+    with full acceleration, which a point at rest cannot carry); (k, T_b) is the pair with the
+    earliest arrival whose quintic stays within the limits. Position, velocity and
+    acceleration are continuous at the join (the running motion's) and at the brake's end
+    (rest). ConfigError when ``new`` does not start at the brake's end or no pair fits.
     """
-    times, pos, vel, acc = _prefix(old, t_send, t_join)
-    lead = times[1]
+    stop = stop_trajectory(old, t_send, t_join, vmax, amax, lower, upper)
+    rest = stop.positions[-1]
+    if np.max(np.abs(rest - new.positions[0])) > 1e-6:
+        raise ConfigError('the new plan does not start where the brake from the join ends')
+    zero = np.zeros_like(rest)
     best = None
-    for k in range(1, len(new.times)):
-        for T_b in (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.6, 0.8, 1.0, 1.3, 1.7, 2.2):
-            arrive = lead + T_b + new.duration - new.times[k]
+    for k in range(1, min(len(new.times), 10)):
+        for f in (1.0, 1.1, 1.25, 1.4, 1.6, 1.8, 2.0, 2.5, 3.0):
+            T_b = f * new.times[k]
+            arrive = T_b + new.duration - new.times[k]
             if best is not None and arrive >= best[0]:
                 break
-            blend_t = np.array([lead, lead + T_b])
-            if not _within(blend_t, np.array([pos[1], new.positions[k]]),
-                           np.array([vel[1], new.velocities[k]]),
-                           np.array([acc[1], new.accelerations[k]]), vmax, amax, lower, upper):
-                continue
-            best = (arrive, k, T_b)
-            break
-        if k > 12 and best is not None:
-            break
+            if _within(np.array([0.0, T_b]), np.array([rest, new.positions[k]]),
+                       np.array([zero, new.velocities[k]]),
+                       np.array([zero, new.accelerations[k]]), vmax, amax, lower, upper):
+                best = (arrive, k, T_b)
+                break
     if best is None:
-        return None
+        raise ConfigError('no blend from rest onto the new plan within the joint limits')
     _, k, T_b = best
-    shifted = lead + T_b + new.times[k:] - new.times[k]
-    return TimedTrajectory(np.r_[times, shifted],
-                           np.vstack([np.array(pos), new.positions[k:]]),
-                           np.vstack([np.array(vel), new.velocities[k:]]),
-                           np.vstack([np.array(acc), new.accelerations[k:]]),
+    return TimedTrajectory(np.r_[stop.times, stop.duration + T_b + new.times[k:] - new.times[k]],
+                           np.vstack([stop.positions, new.positions[k:]]),
+                           np.vstack([stop.velocities, new.velocities[k:]]),
+                           np.vstack([stop.accelerations, new.accelerations[k:]]),
                            new.joint_names or old.joint_names)
 
 

@@ -108,8 +108,8 @@ from hacoll_ros.core.errors import ConfigError, HacollError
 from hacoll_ros.core.goal_manager import ACCEPTED, CANCELED, FAILED, Goal, GoalManager, \
     SUCCEEDED
 from hacoll_ros.core.layers.live_human import BodyCapsules, FAR, LiveHumanOptions, LiveHumans
-from hacoll_ros.core.monitor import (LiveConstraint, MonitorOptions, predict, ProgressTracker,
-                                     splice, stop_trajectory)
+from hacoll_ros.core.monitor import (brake_end, LiveConstraint, MonitorOptions, predict,
+                                     ProgressTracker, splice, stop_trajectory)
 from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
@@ -979,7 +979,11 @@ class StompPlannerNode(ManagedNode):
               values: Mapping[str, Any], limits) -> bool:
         """Send a stop from the running motion; True when it was sent."""
         t_send = ex.progress_now()
-        new = stop_trajectory(ex.traj, t_send, t_send + min(opts.lead_time, 0.05), *limits)
+        try:
+            new = stop_trajectory(ex.traj, t_send, t_send + min(opts.lead_time, 0.05), *limits)
+        except HacollError as exc:
+            self.get_logger().error(f'no stop trajectory: {exc}')
+            return False
         problems = self._send(new, robot, values)
         if problems:
             self.get_logger().error('stop trajectory refused by the JTC check: '
@@ -991,12 +995,15 @@ class StompPlannerNode(ManagedNode):
     def _replan(self, goal: PlanGoal, ex: '_Execution', t_now: float, goal_q: np.ndarray,
                 caps: BodyCapsules, opts: MonitorOptions, robot: RobotModel,
                 values: Mapping[str, Any], limits) -> str | None:
-        """Replan from the join state and splice; None when sent, else why it was not."""
+        """Replan from where a brake from the join ends; splice. None when sent, else why not."""
         traj = ex.traj
         t_join = t_now + opts.lead_time
         if t_join >= traj.duration:
             return 'the motion ends before the join'
-        q_join = traj.sample(np.array([t_join]))[0][0]
+        try:
+            q_start = brake_end(traj, t_join, *limits)
+        except HacollError as exc:
+            return str(exc)
         constraint = LiveConstraint(robot, caps, opts)
         t0 = time.perf_counter()
         budget = t0 + opts.replan_budget
@@ -1004,7 +1011,7 @@ class StompPlannerNode(ManagedNode):
         with self._lock:
             costmap = self._costmap
         result = self._planner.plan(
-            q_join, goal_q, method=values['mode'], cost_map=costmap,
+            q_start, goal_q, method=values['mode'], cost_map=costmap,
             rng=np.random.default_rng(seed if seed >= 0 else None),
             cancel=lambda: goal.cancel.is_set() or time.perf_counter() > budget,
             constraint=constraint)
@@ -1015,9 +1022,10 @@ class StompPlannerNode(ManagedNode):
         if t_join - t_send < 0.005:
             return (f'the replan took {1e3 * (time.perf_counter() - t0):.0f} ms, past the join '
                     f'{1e3 * opts.lead_time:.0f} ms ahead')
-        new = splice(traj, t_send, t_join, result.trajectory, *limits)
-        if new is None:
-            return 'no blend onto the new plan within the joint limits'
+        try:
+            new = splice(traj, t_send, t_join, result.trajectory, *limits)
+        except HacollError as exc:
+            return f'no splice: {exc}'
         if not constraint.check(new).safe or not self._planner.trajectory_valid(new):
             return 'the spliced trajectory is not safe'
         problems = self._send(new, robot, values)
