@@ -265,6 +265,10 @@ class PlanGoal(Goal):
     execution: dict | None = None               # monitored execution: replans, pauses, ...
 
 
+#: rad: a joint state this far from every point of the sent trajectory is not following it.
+_FOLLOW_TOLERANCE = 0.1
+
+
 class _Execution:
     """The trajectory the controller runs now, its progress and whether it is a stop (held)."""
 
@@ -276,6 +280,7 @@ class _Execution:
     def switch(self, traj: TimedTrajectory, held: bool) -> None:
         """Record that ``traj`` was sent now."""
         self.traj, self.tracker, self.held = traj, ProgressTracker(traj), held
+        self.unfollowed = False
         self.sent = time.monotonic()
         self.deadline = self.sent + traj.duration + self.timeout
 
@@ -319,7 +324,7 @@ class StompPlannerNode(ManagedNode):
                         'max_check_ms': 0.0, 'intrusions': 0, 'replans': 0,
                         'replan_failures': 0, 'last_replan_ms': 0.0, 'max_replan_ms': 0.0,
                         'stops': 0, 'resumes': 0, 'resume_attempts': 0, 'reached': 0,
-                        'execution_timeouts': 0, 'canceled_stops': 0,
+                        'execution_timeouts': 0, 'canceled_stops': 0, 'not_followed': 0,
                         'live_constraint_plans': 0, 'min_separation': None},
         }
         self._humans = LiveHumans()
@@ -844,10 +849,18 @@ class StompPlannerNode(ManagedNode):
             self._stats['monitor'][key] += 1
             self._stats_dirty = True
 
-    def _send(self, traj: TimedTrajectory, robot: RobotModel, values: Mapping[str, Any]
-              ) -> list[str]:
-        """Publish ``traj`` to the controller (stamp 0) unless the JTC would refuse it."""
+    def _send(self, traj: TimedTrajectory, robot: RobotModel, values: Mapping[str, Any],
+              replacement: bool = False) -> list[str]:
+        """
+        Publish ``traj`` to the controller (stamp 0) unless the JTC would refuse it.
+
+        A ``replacement`` of the running motion goes without its first point (the state when
+        it is sent): its first point is the join at ``lead_time``, and the controller
+        interpolates from its own current state to it, as the JTC does with stamp 0.
+        """
         msg = joint_trajectory_msg(traj, robot.joint_names, stamp=None)
+        if replacement:
+            msg.points = msg.points[1:]
         problems = check_jtc_trajectory(
             msg, robot.joint_names, max_velocity=float(values['max_velocity']),
             max_acceleration=float(values['max_acceleration']), limits=robot.limits)
@@ -919,6 +932,13 @@ class StompPlannerNode(ManagedNode):
                 continue
             q, ex.js_time = js
             t_prog = ex.tracker.update(q, now - ex.sent)
+            if (ex.tracker.error > _FOLLOW_TOLERANCE and now - ex.sent > 0.5
+                    and not ex.unfollowed):
+                ex.unfollowed = True
+                self._count('not_followed')
+                self.get_logger().error(
+                    f'goal {goal.goal_id}: the arm is {ex.tracker.error:.3f} rad off the '
+                    'trajectory sent last (did the controller refuse it? see its log)')
             caps = self._capsules()
             clearance, margin = FAR, FAR
             if len(caps):
@@ -968,7 +988,7 @@ class StompPlannerNode(ManagedNode):
                     or now - last_try < 0.25):
                 continue
             self._count('resume_attempts')
-            new = self._resume(goal, ex.traj.positions[-1], goal_q, robot, values, opts)
+            new = self._resume(goal, q, goal_q, robot, values, opts)
             last_try = time.monotonic()
             if new is not None and not self._send(new, robot, values):
                 ex.switch(new, False)
@@ -980,11 +1000,11 @@ class StompPlannerNode(ManagedNode):
         """Send a stop from the running motion; True when it was sent."""
         t_send = ex.progress_now()
         try:
-            new = stop_trajectory(ex.traj, t_send, t_send + min(opts.lead_time, 0.05), *limits)
+            new = stop_trajectory(ex.traj, t_send, t_send + opts.lead_time, *limits)
         except HacollError as exc:
             self.get_logger().error(f'no stop trajectory: {exc}')
             return False
-        problems = self._send(new, robot, values)
+        problems = self._send(new, robot, values, replacement=True)
         if problems:
             self.get_logger().error('stop trajectory refused by the JTC check: '
                                     + '; '.join(problems))
@@ -1028,7 +1048,7 @@ class StompPlannerNode(ManagedNode):
             return f'no splice: {exc}'
         if not constraint.check(new).safe or not self._planner.trajectory_valid(new):
             return 'the spliced trajectory is not safe'
-        problems = self._send(new, robot, values)
+        problems = self._send(new, robot, values, replacement=True)
         if problems:
             return 'the spliced trajectory would be refused: ' + '; '.join(problems)
         ex.switch(new, False)

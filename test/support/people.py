@@ -49,8 +49,8 @@ def standing_person(feet, toward, target=None, reach: float = 0.0,
         put(f'thumb_{s}', 0.8, sign * 0.2, 0.04)
     if target is not None and reach > 0.0:
         shoulder = pos[JOINT_INDEX['shoulder_right']]
-        tip = pos[JOINT_INDEX['handtip_right']] + reach * (np.asarray(target, float)
-                                                            - pos[JOINT_INDEX['handtip_right']])
+        rest = pos[JOINT_INDEX['handtip_right']].copy()
+        tip = rest + reach * (np.asarray(target, dtype=float) - rest)
         for name, f in (('elbow_right', 0.45), ('wrist_right', 0.85), ('hand_right', 0.93),
                         ('handtip_right', 1.0), ('thumb_right', 0.9)):
             pos[JOINT_INDEX[name]] = shoulder + f * (tip - shoulder)

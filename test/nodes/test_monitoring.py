@@ -1,0 +1,259 @@
+"""Done-when test of issue 11 over DDS: a person reaches into the path of the executing arm.
+
+Processes: stomp_planner (execute, monitor) and mock_ur_controller (the arm); the test node
+publishes the cost map (human/costmap_grid, flat: the historical map is not what this is about)
+and plays the person on human/skeleton at 30 Hz: standing beside the arc the arm sweeps, then,
+when the controller's joint_states show the arm 30 % along, reaching with the right hand to
+where the planned motion will be at 70 %, holding it there, and withdrawing. The separation is
+measured from what the arm did (the controller's joint_states, robot spheres by forward
+kinematics) against the body the test published at that instant.
+
+With monitoring the separation never falls below ``separation_distance`` and the goal is still
+reached; with ``monitor:=false`` the same reach intrudes (so the test can fail).
+"""
+
+import json
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import JointState, PointCloud2
+from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory
+
+from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
+from hacoll_ros.core.robot_model import RobotModel
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.timing import time_parameterize
+from hacoll_ros.ros.conversions import skeletons_to_cloud
+from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
+from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
+from hacoll_ros.ros.trajectory_conversions import joint_state_vector
+from support.people import standing_person
+from support.ros import (ros_node_fixture, set_parameters, spin_until, start_node, stop_process,
+                         write_params)
+from support.scenes import write_scene
+
+NODE = '/stomp_planner'
+UR_TOPIC = '/scaled_joint_trajectory_controller/joint_trajectory'
+START = np.array([-1.4, -1.2, 1.5, -1.87, -1.5708, 0.0])
+GOAL = np.array([1.0, -1.2, 1.5, -1.87, -1.5708, 0.0])
+SEPARATION = 0.15
+MAX_VEL = 1.0
+FINAL = ('succeeded', 'failed', 'canceled')
+
+
+def _scene(tmp_path):
+    return write_scene(tmp_path / 'scene.yaml', origin=[-0.6, -0.6, -0.2], upper=[1.0, 1.4, 1.0],
+                       resolution=0.1, robot={'model': 'ur5e', 'tf_prefix': 'arm_'},
+                       obstacles=[{'type': 'box', 'name': 'table', 'center': [0.25, 0.25, -0.03],
+                                   'size': [1.3, 1.5, 0.06]}])
+
+
+class Person:
+    """The replayed person: where they stand, where they reach, and the frame they are in."""
+
+    def __init__(self, robot, target):
+        self.target = np.asarray(target, dtype=float)
+        out = self.target[:2] / np.linalg.norm(self.target[:2])
+        self.feet = np.r_[self.target[:2] + 0.75 * out, -0.75]
+        self.reach = 0.0
+        self.visible = True
+
+    def skeleton(self):
+        return standing_person(self.feet, self.target, self.target, self.reach)
+
+
+class Cell:
+    """The test's side: cost map, person and goals out; joint states, status, trajectories in."""
+
+    def __init__(self, node, scene, robot):
+        self.node, self.scene, self.robot = node, scene, robot
+        self.person = None
+        self.status = []
+        self.trajectories = []
+        self.q = None
+        self.records = []          # (q, skeleton published last) for every joint state
+        self.on_state = None
+        self.map_pub = node.create_publisher(PointCloud2, '/human/costmap_grid', LATCHED_QOS)
+        self.skel_pub = node.create_publisher(PointCloud2, '/human/skeleton', SENSOR_QOS)
+        self.goal_pub = node.create_publisher(JointState, f'{NODE}/goal_joints', GOAL_QOS)
+        self._subs = [
+            node.create_subscription(String, f'{NODE}/status',
+                                     lambda m: self.status.append(json.loads(m.data)),
+                                     GOAL_QOS),
+            node.create_subscription(JointState, '/joint_states', self._on_js, 10),
+            node.create_subscription(JointTrajectory, UR_TOPIC, self.trajectories.append,
+                                     COMMAND_QOS),
+        ]
+        self._last_skeleton = None
+        node.create_timer(1.0 / 30.0, self._publish_person)
+
+    def _on_js(self, msg):
+        self.q = joint_state_vector(msg, self.robot.joint_names)
+        if self._last_skeleton is not None:
+            self.records.append((self.q, self._last_skeleton))
+        if self.on_state is not None:
+            self.on_state(self.q)
+
+    def _publish_person(self):
+        if self.person is None or not self.person.visible:
+            self._last_skeleton = None
+            return
+        skel = self.person.skeleton()
+        self._last_skeleton = skel
+        stamp = self.node.get_clock().now()
+        self.skel_pub.publish(skeletons_to_cloud({7: skel}, 'world', stamp.to_msg()))
+
+    def spin(self, seconds):
+        spin_until(self.node, lambda: False, seconds)
+
+    def send_goal(self, q):
+        before = max((s['goal_id'] for s in self.status), default=0)
+        self.goal_pub.publish(JointState(name=list(self.robot.joint_names),
+                                         position=[float(v) for v in q]))
+        assert spin_until(self.node, lambda: any(s['goal_id'] > before for s in self.status),
+                          30.0), 'no status for the goal'
+        return min(s['goal_id'] for s in self.status if s['goal_id'] > before)
+
+    def final(self, goal_id, timeout=120.0):
+        def done():
+            return any(s['goal_id'] == goal_id and s['state'] in FINAL for s in self.status)
+        assert spin_until(self.node, done, timeout), f'goal {goal_id} did not finish'
+        finals = [s for s in self.status if s['goal_id'] == goal_id and s['state'] in FINAL]
+        assert len(finals) == 1, finals
+        return finals[0]
+
+    def events(self, goal_id):
+        return [s for s in self.status if s['goal_id'] == goal_id]
+
+    def min_separation(self):
+        """Least clearance (m) of the executed motion to the body published at that time."""
+        least = np.inf
+        humans = LiveHumans(LiveHumanOptions(separation_distance=0.0, prediction_horizon=0.0))
+        for q, skel in self.records:
+            humans.update({0: skel}, 0.0, 0.0)
+            c, _ = humans.query(self.robot.sample_points(q[None]), self.robot.point_radii)
+            least = min(least, float(c[0]))
+        return least
+
+
+ros_node = ros_node_fixture('test_monitoring')
+
+
+@pytest.fixture(scope='module')
+def cell(tmp_path_factory, ros_node):
+    tmp = tmp_path_factory.mktemp('monitoring')
+    scene_path = _scene(tmp)
+    scene = Scene.load(scene_path)
+    robot = RobotModel.from_scene(scene)
+    planner = write_params(tmp, 'stomp_planner', {
+        'scene_file': str(scene_path), 'execute': True, 'monitor': True, 'seed': 1,
+        'max_velocity': MAX_VEL, 'separation_distance': SEPARATION,
+        'prediction_horizon': 0.3, 'replan_budget': 1.5, 'lead_time': 0.25,
+        'joint_state_max_age': 5.0, 'rrt_guesses': 0})
+    mock = write_params(tmp, 'mock_ur_controller', {
+        'scene_file': str(scene_path), 'initial_positions': START.tolist()})
+    logs = {name: tmp / f'{name}.log' for name in ('stomp_planner', 'mock_ur_controller')}
+    procs = {'stomp_planner': start_node('stomp_planner', params_file=planner,
+                                         log_path=logs['stomp_planner']),
+             'mock_ur_controller': start_node('mock_ur_controller', params_file=mock,
+                                              log_path=logs['mock_ur_controller'])}
+    c = Cell(ros_node, scene, robot)
+    ok = spin_until(ros_node, lambda: c.q is not None and c.goal_pub.get_subscription_count() > 0
+                    and c.skel_pub.get_subscription_count() > 0, 60.0)
+    assert ok, '\n'.join(p.read_text() for p in logs.values())
+    c.map_pub.publish(costmap_to_grid_cloud(CostMap(scene.grid, np.full(scene.grid.shape, 0.9))))
+    c.spin(1.0)
+    c.logs = logs
+    yield c
+    for name, proc in procs.items():
+        assert proc.poll() is None, f'{name} died:\n{logs[name].read_text()}'
+        assert stop_process(proc) == 0, logs[name].read_text()
+
+
+def _reach_target(cell):
+    """Where the planned motion START -> GOAL is at 70 % (the end-effector, m)."""
+    timing = time_parameterize(np.linspace(START, GOAL, 30), None, cell.robot.joint_names)
+    q = timing.sample(np.array([0.7 * timing.duration]))[0][0]
+    return cell.robot.ee_position(q)
+
+
+def _run(cell, goal, reach_at=0.3, hold=3.0):
+    """Send ``goal``; at ``reach_at`` of the way (shoulder pan) the person reaches in for
+    ``hold`` s and withdraws. Returns the final status and the goal's events."""
+    person = cell.person
+    start_pan = float(cell.q[0])
+    state = {'t0': None}
+
+    def watch(q):
+        frac = (q[0] - start_pan) / (goal[0] - start_pan)
+        if state['t0'] is None and frac >= reach_at:
+            state['t0'] = cell.node.get_clock().now().nanoseconds * 1e-9
+
+    cell.records.clear()
+    cell.on_state = watch
+    gid = cell.send_goal(goal)
+
+    def animate():
+        t0 = state['t0']
+        if t0 is None:
+            return False
+        t = cell.node.get_clock().now().nanoseconds * 1e-9 - t0
+        person.reach = float(np.clip(t / 0.5, 0.0, 1.0)) if t < 0.5 + hold else \
+            float(np.clip(1.0 - (t - 0.5 - hold) / 0.5, 0.0, 1.0))
+        return t > 1.0 + hold
+
+    def finished():
+        withdrawn = animate()
+        final = any(s['goal_id'] == gid and s['state'] in FINAL for s in cell.status)
+        there = np.max(np.abs(cell.q - goal)) < 0.02
+        return final and there and (withdrawn or state['t0'] is None)
+    assert spin_until(cell.node, finished, 120.0), (
+        f'goal {gid} did not finish: {cell.events(gid)}\n'
+        + cell.logs['stomp_planner'].read_text()[-3000:])
+    cell.on_state = None
+    person.reach = 0.0
+    assert state['t0'] is not None or reach_at > 1.0, 'the arm never got 30 % along'
+    return cell.final(gid), cell.events(gid)
+
+
+def test_person_reaching_in_is_avoided_and_the_goal_still_reached(cell):
+    cell.person = Person(cell.robot, _reach_target(cell))
+    cell.spin(1.0)                       # the planner has seen the person standing
+    final, events = _run(cell, GOAL)
+    states = [e['state'] for e in events]
+    assert final['state'] == 'succeeded', (final, cell.logs['stomp_planner'].read_text()[-3000:])
+    assert final['executed'] is True
+    # the monitor reacted: a replan or a pause (then a resume), each with its separation
+    reacted = [e for e in events if e['state'] in ('replanned', 'paused')]
+    assert reacted, states
+    assert all(isinstance(e['separation'], float) for e in reacted)
+    if 'paused' in states:
+        assert 'resumed' in states[states.index('paused'):], states
+    assert len(cell.trajectories) >= 2        # the first plan and a replacement or stop
+    # the arm ended at the goal
+    assert np.max(np.abs(cell.q - GOAL)) < 0.02, cell.q
+    least = cell.min_separation()
+    assert least >= SEPARATION, f'the arm came within {least:.3f} m of the person'
+    assert final['separation'] is not None and final['separation'] >= SEPARATION - 0.02
+
+
+def test_without_monitoring_the_same_reach_intrudes(cell):
+    cell.person.visible = False
+    cell.spin(1.0)                         # stale: dropped
+    final, _ = _run(cell, START, reach_at=2.0)      # back to the start, no reach
+    assert final['state'] == 'succeeded', final
+    cell.person.visible = True
+    assert set_parameters(cell.node, 'stomp_planner', {'monitor': False}, timeout=15.0,
+                          wait_timeout=10.0)
+    cell.spin(1.0)
+    cell.trajectories.clear()
+    final, events = _run(cell, GOAL)
+    assert final['state'] == 'succeeded', final
+    # the goal 'succeeded' when the trajectory was sent; the arm drove on into the hand
+    assert spin_until(cell.node, lambda: np.max(np.abs(cell.q - GOAL)) < 0.02, 30.0)
+    assert not [e for e in events if e['state'] in ('replanned', 'paused')]
+    assert len(cell.trajectories) == 1
+    least = cell.min_separation()
+    assert least < SEPARATION, f'expected an intrusion, the least separation was {least:.3f} m'
