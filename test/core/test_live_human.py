@@ -1,0 +1,124 @@
+"""The live human layer: capsules, speeds, protective distance, staleness, batched distances."""
+
+import numpy as np
+import pytest
+
+from hacoll_ros.core.body_model import BodyModel
+from hacoll_ros.core.cost_layers import LayerContext
+from hacoll_ros.core.errors import ConfigError, SkeletonError
+from hacoll_ros.core.grid import VoxelGrid
+from hacoll_ros.core.layers import layer_class, LayerSpec
+from hacoll_ros.core.layers.live_human import (FAR, LiveHumanOptions, LiveHumans,
+                                               segment_distances)
+from hacoll_ros.core.skeleton import JOINT_INDEX
+from support.people import standing_person
+
+
+def _point_segment(p, a, b):
+    ab = b - a
+    den = ab @ ab
+    t = 0.0 if den == 0 else min(max((p - a) @ ab / den, 0.0), 1.0)
+    return float(np.linalg.norm(p - (a + t * ab)))
+
+
+def test_segment_distances_batch_equals_loop():
+    rng = np.random.default_rng(3)
+    p = rng.uniform(-1, 1, (2500, 3))          # more than one chunk
+    a = rng.uniform(-1, 1, (7, 3))
+    b = rng.uniform(-1, 1, (7, 3))
+    b[2] = a[2]                                # a degenerate segment is its point
+    d = segment_distances(p, a, b)
+    assert d.shape == (2500, 7)
+    for i in range(0, 2500, 97):
+        for j in range(7):
+            assert d[i, j] == pytest.approx(_point_segment(p[i], a[j], b[j]), abs=1e-9)
+
+
+def test_speed_protective_distance_and_staleness():
+    opts = LiveHumanOptions(separation_distance=0.2, prediction_horizon=0.5,
+                            staleness_timeout=0.3, max_human_speed=1.5)
+    humans = LiveHumans(opts)
+    skel = standing_person([1.0, 0.0], [0.0, 0.0])
+    humans.update({4: skel}, stamp=10.0, now=100.0)
+    (body,) = humans.bodies
+    assert body.speed == 0.0 and humans.protective_distance(body) == pytest.approx(0.2)
+    moved = skel.copy()
+    moved[JOINT_INDEX['hand_right']] += [0.05, 0.0, 0.0]       # the fastest joint: 0.5 m/s
+    humans.update({4: moved}, stamp=10.1, now=100.1)
+    (body,) = humans.bodies
+    assert body.speed == pytest.approx(0.5)
+    assert humans.protective_distance(body) == pytest.approx(0.2 + 0.5 * 0.5)
+    # stamps that do not advance: the receive time is the clock
+    humans.update({4: moved + [0.1, 0, 0]}, stamp=10.1, now=100.3)
+    assert humans.bodies[0].speed == pytest.approx(0.5)
+    # a jump is clipped at max_human_speed
+    humans.update({4: moved + [3.0, 0, 0]}, stamp=10.4, now=100.4)
+    assert humans.bodies[0].speed == pytest.approx(1.5)
+    # a second body; the first goes stale and is dropped (counted)
+    humans.update({5: skel}, stamp=10.6, now=100.6)
+    assert len(humans) == 2
+    assert humans.prune(100.75) == 1 and [b.body_id for b in humans.bodies] == [5]
+    assert humans.counts == {'frames': 5, 'bodies': 2, 'dropped_stale': 1}
+    assert humans.prune(101.0) == 1 and len(humans) == 0
+
+
+def test_query_equals_brute_force_over_the_body_model_links():
+    humans = LiveHumans(LiveHumanOptions(separation_distance=0.1, prediction_horizon=0.0))
+    skel = standing_person([0.8, 0.2], [0.0, 0.0], target=[0.3, 0.1, 0.4], reach=0.8)
+    skel[JOINT_INDEX['knee_left']] = np.nan     # a missing joint: its links are skipped
+    humans.update({1: skel}, 0.0, 0.0)
+    a, b, r = BodyModel.default().cylinders(skel)
+    ok = ~np.isnan(a[0, :, 0])
+    assert len(humans.capsules()) == ok.sum() < 24
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([-0.5, -0.8, -0.2], [1.5, 1.0, 1.6], (5, 40, 3))   # 5 configs, 40 spheres
+    radii = rng.uniform(0.03, 0.08, 40)
+    clearance, margin = humans.query(pts, radii)
+    assert clearance.shape == margin.shape == (5,)
+    for m in range(5):
+        exact = min(_point_segment(pts[m, i], a[0, j], b[0, j]) - r[j] - radii[i]
+                    for i in range(40) for j in np.flatnonzero(ok))
+        # exact where it matters (within NEAR of the protective distance), a lower bound above
+        if exact < 0.5:
+            assert clearance[m] == pytest.approx(exact, abs=1e-9)
+        else:
+            assert clearance[m] <= exact + 1e-9
+        assert margin[m] == pytest.approx(clearance[m] - 0.1, abs=1e-9)
+    empty = LiveHumans()
+    c, m = empty.query(pts, radii)
+    assert np.all(c == FAR) and np.all(m == FAR)
+
+
+def test_bad_inputs_are_clear_errors():
+    with pytest.raises(ConfigError, match='separation_distance'):
+        LiveHumanOptions(separation_distance=-0.1)
+    with pytest.raises(ConfigError, match='staleness_timeout'):
+        LiveHumanOptions(staleness_timeout=0.0)
+    with pytest.raises(ConfigError, match='prediction_horizon'):
+        LiveHumanOptions(prediction_horizon=float('nan'))
+    with pytest.raises(SkeletonError, match='32, 3'):
+        LiveHumans().update({1: np.zeros((25, 3))}, 0.0, 0.0)
+
+
+def test_registered_grid_layer_marks_the_inflated_links():
+    grid = VoxelGrid(origin=np.array([-0.5, -1.0, -1.0]), shape=(40, 40, 60), resolution=0.05,
+                     frame='world')
+    humans = LiveHumans(LiveHumanOptions(separation_distance=0.15))
+    skel = standing_person([0.5, 0.0, -0.9], [0.0, 0.0])
+    humans.update({1: skel}, 0.0, 0.0)
+    layer = layer_class('live_human')(LayerSpec('live_human', options={'cost': 3.0}))
+    assert layer.rule == 'max'
+    ctx = LayerContext(grid)
+    with pytest.raises(ConfigError, match='live_humans'):
+        ctx.get('live_humans')
+    ctx.set('live_humans', humans)
+    assert layer.update(ctx) and not layer.update(ctx)           # current until set again
+    values, known = layer.values, layer.known
+    assert set(np.unique(values)) == {0.0, 3.0} and np.array_equal(values == 3.0, known)
+    centres = grid.centers().reshape(-1, 3)
+    caps = humans.capsules()
+    reach = (segment_distances(centres, caps.a, caps.b) - caps.radius - caps.protective).min(1)
+    assert np.array_equal(known.reshape(-1), reach <= 0)
+    assert known.sum() > 100
+    with pytest.raises(ConfigError, match='cost'):
+        layer_class('live_human')(LayerSpec('live_human', options={'cost': 'x'}))

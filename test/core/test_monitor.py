@@ -1,0 +1,171 @@
+"""Execution monitoring in the core: prediction, the planner's live constraint, stop and splice."""
+
+import numpy as np
+import pytest
+
+from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
+from hacoll_ros.core.monitor import (brake_end, LiveConstraint, MonitorOptions, predict,
+                                     ProgressTracker, splice, state_at, stop_trajectory)
+from hacoll_ros.core.planner import Planner, PlannerOptions
+from hacoll_ros.core.robot_model import RobotModel
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.timing import time_parameterize
+from hacoll_ros.ros.trajectory_conversions import check_jtc_trajectory, joint_trajectory_msg
+from support.people import standing_person
+from support.scenes import write_scene
+
+START = np.array([-1.4, -1.2, 1.5, -1.87, -1.5708, 0.0])
+GOAL = np.array([1.0, -1.2, 1.5, -1.87, -1.5708, 0.0])
+
+
+@pytest.fixture(scope='module')
+def setup(tmp_path_factory):
+    path = write_scene(tmp_path_factory.mktemp('monitor') / 'scene.yaml',
+                       origin=[-0.6, -0.6, -0.2], upper=[1.0, 1.4, 1.0], resolution=0.1,
+                       robot={'model': 'ur5e'},
+                       obstacles=[{'type': 'box', 'name': 'table', 'center': [0.25, 0.25, -0.03],
+                                   'size': [1.3, 1.5, 0.06]}])
+    scene = Scene.load(path)
+    robot = RobotModel.from_scene(scene)
+    planner = Planner(robot, scene.obstacles, PlannerOptions(rrt_guesses=0))
+    cost = CostMap(scene.grid, np.full(scene.grid.shape, 0.9))
+    traj = time_parameterize(np.linspace(START, GOAL, 30), planner.timing, robot.joint_names)
+    target = robot.ee_position(traj.sample(np.array([0.6 * traj.duration]))[0][0])
+    out = target[:2] / np.linalg.norm(target[:2])
+    feet = np.r_[target[:2] + 0.7 * out, -0.75]
+    humans = LiveHumans(LiveHumanOptions(separation_distance=0.15, prediction_horizon=0.0))
+    humans.update({1: standing_person(feet, target, target, reach=1.0)}, 0.0, 0.0)
+    standing = LiveHumans(LiveHumanOptions(separation_distance=0.15, prediction_horizon=0.0))
+    standing.update({1: standing_person(feet, target)}, 0.0, 0.0)
+    vmax, amax = planner.timing.limits(robot.dof)
+    return {'robot': robot, 'planner': planner, 'cost': cost, 'traj': traj,
+            'reach': humans.capsules(), 'standing': standing.capsules(),
+            'limits': (vmax, amax, robot.limits.lower, robot.limits.upper)}
+
+
+def _dense_min_clearance(traj, robot, caps, t0=0.0, t1=None):
+    t = np.linspace(t0, traj.duration if t1 is None else t1, 2000)
+    return caps.query(robot.sample_points(traj.sample(t)[0]), robot.point_radii)[0].min()
+
+
+def test_options_are_validated():
+    with pytest.raises(ConfigError, match='lead_time'):
+        MonitorOptions(lead_time=-1.0)
+    with pytest.raises(ConfigError, match='replan_budget'):
+        MonitorOptions(replan_budget=0.0)
+    assert MonitorOptions().lead_time == 0.1
+
+
+def test_prediction_covers_only_the_remaining_motion_and_is_conservative(setup):
+    robot, traj, reach = setup['robot'], setup['traj'], setup['reach']
+    ahead = predict(traj, 0.3 * traj.duration, robot, reach)
+    assert not ahead.safe and ahead.time > 0.3 * traj.duration
+    dense = _dense_min_clearance(traj, robot, reach, 0.3 * traj.duration)
+    assert ahead.clearance <= dense + 1e-9               # samples + padding: never optimistic
+    assert ahead.clearance > dense - 0.1                 # and not uselessly pessimistic
+    assert ahead.margin == pytest.approx(ahead.clearance - 0.15, abs=1e-6)
+    passed = predict(traj, 0.9 * traj.duration, robot, reach)
+    assert passed.safe and passed.clearance > 0.15
+    assert predict(traj, 0.0, robot, setup['standing']).safe
+
+
+def test_planner_constraint_hook(setup):
+    robot, planner, cost, reach = setup['robot'], setup['planner'], setup['cost'], setup['reach']
+    plain = planner.plan(START, GOAL, cost_map=cost, rng=0)
+    again = planner.plan(START, GOAL, cost_map=cost, rng=0, constraint=None)
+    assert plain.success and np.array_equal(plain.waypoints, again.waypoints)
+    con = LiveConstraint(robot, reach)
+    assert not con.trajectory_ok(plain.trajectory)          # the historical plan hits the hand
+    res = planner.plan(START, GOAL, cost_map=cost, rng=0, constraint=con)
+    assert res.success, res.reason
+    assert con.trajectory_ok(res.trajectory)
+    assert _dense_min_clearance(res.trajectory, robot, reach) >= 0.15 - 0.01
+    # a goal (or start) inside the protective distance fails loudly
+    q_hand = setup['traj'].sample(np.array([0.6 * setup['traj'].duration]))[0][0]
+    bad = planner.plan(START, q_hand, cost_map=cost, rng=0, constraint=con)
+    assert bad.failure == 'goal_in_live_body' and 'protective distance' in bad.reason
+    bad = planner.plan(q_hand, GOAL, cost_map=cost, rng=0, constraint=con)
+    assert bad.failure == 'start_in_live_body'
+
+
+def test_field_margins_approximate_the_exact_margins(setup):
+    robot, traj = setup['robot'], setup['traj']
+    con = LiveConstraint(robot, setup['reach'])
+    q = traj.sample(np.linspace(0, traj.duration, 80))[0]
+    exact, approx = con.margins(q), con.field_margins(q)
+    near = exact < MonitorOptions().cost_margin + 0.05
+    assert near.any()
+    assert np.max(np.abs(exact[near] - approx[near])) < 0.05
+    assert np.all(approx[~near] > MonitorOptions().cost_margin - 0.05)
+    rollouts = q.reshape(8, 10, -1)
+    c = con.cost(rollouts)
+    assert c.shape == (8, 10) and np.all(c >= 0) and c.max() > 0
+
+
+def test_progress_tracker_matches_states_forward_only(setup):
+    traj = setup['traj']
+    tracker = ProgressTracker(traj)
+    for t in (0.0, 0.2, 0.5, 0.51, traj.duration):
+        q = state_at(traj, t)[0]
+        assert tracker.update(q, elapsed=t) == pytest.approx(t, abs=0.006)
+    # an earlier state does not move the progress back
+    assert tracker.update(state_at(traj, 0.2)[0], elapsed=traj.duration + 1) == \
+        pytest.approx(traj.duration)
+    assert tracker.reached(GOAL, 1e-6)
+
+
+def _jtc_ok(traj, robot, replacement):
+    msg = joint_trajectory_msg(traj, robot.joint_names)
+    if replacement:
+        msg.points = msg.points[1:]
+    return check_jtc_trajectory(msg, robot.joint_names, limits=robot.limits,
+                                max_acceleration=5.0)
+
+
+def test_stop_joins_smoothly_decelerates_within_limits_and_holds(setup):
+    robot, traj, limits = setup['robot'], setup['traj'], setup['limits']
+    for frac in (0.1, 0.3, 0.5, 0.8):
+        t_send = frac * traj.duration
+        t_join = t_send + 0.1
+        stop = stop_trajectory(traj, t_send, t_join, *limits)
+        # the first point is the running state when sent, the second the join: same p, v, a
+        for k, t in ((0, t_send), (1, t_join)):
+            for got, want in zip((stop.positions, stop.velocities, stop.accelerations),
+                                 state_at(traj, t)):
+                assert np.allclose(got[k], want, atol=1e-9)
+        assert stop.times[1] == pytest.approx(0.1)
+        assert np.all(stop.velocities[-1] == 0) and np.all(stop.accelerations[-1] == 0)
+        assert _jtc_ok(stop, robot, replacement=True) == []
+        assert _jtc_ok(stop, robot, replacement=False) == []
+        v = stop.sample(np.linspace(0.1, stop.duration, 400))[1]
+        # it brakes: after the join the speed grows at most while the acceleration the arm
+        # had ramps down (0.1 s, jerk-limited), then falls to 0
+        _, vj, aj = state_at(traj, t_join)
+        speed = np.abs(v)
+        assert np.all(speed[-1] < 1e-12)
+        assert np.all(speed.max(axis=0) <= np.abs(vj) + np.abs(aj) * 0.05 + 0.02)
+        assert np.allclose(brake_end(traj, t_join, *limits), stop.positions[-1])
+
+
+def test_splice_brakes_and_continues_with_the_new_plan(setup):
+    robot, planner, traj, limits = setup['robot'], setup['planner'], setup['traj'], \
+        setup['limits']
+    con = LiveConstraint(robot, setup['reach'])
+    t_send = 0.1 * traj.duration
+    t_join = t_send + 0.1
+    q_start = brake_end(traj, t_join, *limits)
+    new = planner.plan(q_start, GOAL, cost_map=setup['cost'], rng=0, constraint=con)
+    assert new.success, new.reason
+    out = splice(traj, t_send, t_join, new.trajectory, *limits)
+    assert np.allclose(out.positions[1], state_at(traj, t_join)[0])
+    assert np.allclose(out.velocities[1], state_at(traj, t_join)[1])
+    assert np.allclose(out.positions[-1], GOAL) and np.all(out.velocities[-1] == 0)
+    assert _jtc_ok(out, robot, replacement=True) == []
+    assert planner.trajectory_valid(out)
+    assert con.check(out).safe
+    with pytest.raises(ConfigError, match='does not start'):
+        splice(traj, t_send, t_join, traj, *limits)
+    with pytest.raises(ConfigError, match='after the send'):
+        stop_trajectory(traj, 0.5, 0.5, *limits)
