@@ -44,7 +44,7 @@ from hacoll_ros.core.timing import quintic_sample, TimedTrajectory
 
 LOG = logging.getLogger(__name__)
 #: m, cell of the local margin field behind the STOMP cost (the hard checks are exact).
-FIELD_RESOLUTION = 0.05
+FIELD_RESOLUTION = 0.06
 
 
 @dataclass(frozen=True)

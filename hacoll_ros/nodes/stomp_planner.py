@@ -228,8 +228,9 @@ DYNAMIC_PARAMS = (
               check=positive, constraints='> 0'),
     ParamSpec('lead_time', 0.1, 'replan from the state this far ahead, s (the join with the '
               'running motion)', check=positive, constraints='> 0'),
-    ParamSpec('replan_budget', 0.5, 'a replan longer than this gives up and stops the arm, s',
-              check=positive, constraints='> 0'),
+    ParamSpec('replan_budget', 0.5, 'a replan longer than this (or than 0.8 lead_time: it '
+              'must be done before the join) gives up and stops the arm, s', check=positive,
+              constraints='> 0'),
     ParamSpec('resume_margin', 0.05, 'a stopped arm resumes when its margin beyond the '
               'protective distance is at least this, m', check=non_negative,
               constraints='>= 0'),
@@ -328,6 +329,7 @@ class StompPlannerNode(ManagedNode):
                         'live_constraint_plans': 0, 'min_separation': None},
         }
         self._humans = LiveHumans()
+        self._skeleton_stamp = None      # header.stamp of the last skeleton frame taken
         self._wake = threading.Event()
         self._stats_dirty = True
         self._status_pub = None
@@ -551,7 +553,8 @@ class StompPlannerNode(ManagedNode):
                     stats['accepted'] += 1
                     stats['bodies'] = len(self._humans)
                     stats['bodies_seen'] = self._humans.counts['bodies']
-                    self._skeleton_time = now
+                    self._skeleton_stamp = {'sec': msg.header.stamp.sec,
+                                            'nanosec': msg.header.stamp.nanosec}
                 self._wake.set()
                 return
         stats['rejected'] += 1
@@ -873,8 +876,14 @@ class StompPlannerNode(ManagedNode):
         return problems
 
     def _event(self, goal: PlanGoal, state: str, reason: str, separation: float,
-               margin: float) -> None:
-        """Publish a non-final execution event of ``goal`` on ~/status and log it."""
+               margin: float, trigger: dict | None = None) -> None:
+        """
+        Publish a non-final execution event of ``goal`` on ~/status and log it.
+
+        ``separation`` (m): the predicted least clearance that triggered a replan or pause,
+        the current one for a resume; ``margin`` (m): that minus the protective distance;
+        ``trigger_stamp``: header.stamp of the skeleton frame that showed it.
+        """
         self.get_logger().info(f'goal {goal.goal_id} {state}: {reason} (separation '
                                f'{separation:.3f} m, margin {margin:.3f} m)')
         body = {'goal_id': goal.goal_id, 'source': goal.source, 'state': state,
@@ -882,7 +891,8 @@ class StompPlannerNode(ManagedNode):
                 'goal_stamp': {'sec': goal.stamp[0], 'nanosec': goal.stamp[1]},
                 'goal_frame': goal.frame, 'method': self.params['mode'], 'executed': True,
                 **goal.execution,
-                'separation': _finite_or_none(separation), 'margin': _finite_or_none(margin)}
+                'separation': _finite_or_none(separation), 'margin': _finite_or_none(margin),
+                'trigger_stamp': trigger}
         try:
             self._status_pub.publish(String(data=json.dumps(body)))
         except Exception as exc:  # noqa: BLE001 - shutting down: the context is gone
@@ -957,9 +967,11 @@ class StompPlannerNode(ManagedNode):
                 self._finish(goal, SUCCEEDED, '', result, executed=True)
                 return
             if not ex.held:
-                if seen == (id(ex.traj), self._humans.version):
+                with self._lock:
+                    version, trigger = self._humans.version, self._skeleton_stamp
+                if seen == (id(ex.traj), version):
                     continue
-                seen = (id(ex.traj), self._humans.version)
+                seen = (id(ex.traj), version)
                 t0 = time.perf_counter()
                 t_now = ex.progress_now()
                 pred = predict(ex.traj, t_now, robot, caps, opts.check_step)
@@ -974,14 +986,14 @@ class StompPlannerNode(ManagedNode):
                                       limits)
                 if reason is None:
                     goal.execution['replans'] += 1
-                    self._event(goal, REPLANNED, why, pred.clearance, pred.margin)
+                    self._event(goal, REPLANNED, why, pred.clearance, pred.margin, trigger)
                     continue
                 self._count('replan_failures')
                 if self._stop(ex, opts, robot, values, limits):
                     self._count('stops')
                     goal.execution['pauses'] += 1
                     self._event(goal, PAUSED, f'{why}; no safe replan ({reason}): stopping',
-                                pred.clearance, pred.margin)
+                                pred.clearance, pred.margin, trigger)
                 continue
             # held: resume when the arm is at rest and the way is clear
             if (t_prog < ex.traj.duration - 1e-6 or margin < opts.resume_margin
@@ -1026,7 +1038,8 @@ class StompPlannerNode(ManagedNode):
             return str(exc)
         constraint = LiveConstraint(robot, caps, opts)
         t0 = time.perf_counter()
-        budget = t0 + opts.replan_budget
+        # the plan must be done before the join: past it, the splice is impossible
+        budget = t0 + min(opts.replan_budget, 0.8 * opts.lead_time)
         seed = int(values['seed'])
         with self._lock:
             costmap = self._costmap
