@@ -73,7 +73,7 @@ class MonitorOptions:
 
     """
 
-    lead_time: float = 0.1
+    lead_time: float = 0.2
     check_step: float = 0.04
     replan_budget: float = 0.5
     resume_margin: float = 0.05
@@ -274,7 +274,7 @@ class ProgressTracker:
 
     """
 
-    def __init__(self, traj: TimedTrajectory, resolution: float = 0.005) -> None:
+    def __init__(self, traj: TimedTrajectory, resolution: float = 0.002) -> None:
         self.traj = traj
         n = max(2, int(math.ceil(traj.duration / resolution)) + 1)
         self.times = np.linspace(0.0, traj.duration, n)

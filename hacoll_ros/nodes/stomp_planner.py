@@ -226,11 +226,11 @@ DYNAMIC_PARAMS = (
               check=positive, constraints='> 0'),
     ParamSpec('max_human_speed', 2.0, 'upper bound of a measured body speed, m/s',
               check=positive, constraints='> 0'),
-    ParamSpec('lead_time', 0.1, 'replan from the state this far ahead, s (the join with the '
-              'running motion)', check=positive, constraints='> 0'),
-    ParamSpec('replan_budget', 0.5, 'a replan longer than this (or than 0.8 lead_time: it '
-              'must be done before the join) gives up and stops the arm, s', check=positive,
-              constraints='> 0'),
+    ParamSpec('lead_time', 0.2, 'replan from the state this far ahead, s (the join with the '
+              'running motion; a replan gets half of it)', check=positive, constraints='> 0'),
+    ParamSpec('replan_budget', 0.5, 'a replan longer than this (or than lead_time / 2: it '
+              'must be done well before the join) gives up and stops the arm, s',
+              check=positive, constraints='> 0'),
     ParamSpec('resume_margin', 0.05, 'a stopped arm resumes when its margin beyond the '
               'protective distance is at least this, m', check=non_negative,
               constraints='>= 0'),
@@ -281,7 +281,6 @@ class _Execution:
     def switch(self, traj: TimedTrajectory, held: bool) -> None:
         """Record that ``traj`` was sent now."""
         self.traj, self.tracker, self.held = traj, ProgressTracker(traj), held
-        self.unfollowed = False
         self.sent = time.monotonic()
         self.deadline = self.sent + traj.duration + self.timeout
 
@@ -853,20 +852,22 @@ class StompPlannerNode(ManagedNode):
             self._stats_dirty = True
 
     def _send(self, traj: TimedTrajectory, robot: RobotModel, values: Mapping[str, Any],
-              replacement: bool = False) -> list[str]:
+              stamp_ns: int | None = None) -> list[str]:
         """
-        Publish ``traj`` to the controller (stamp 0) unless the JTC would refuse it.
+        Publish ``traj`` to the controller unless the JTC would refuse it.
 
-        A ``replacement`` of the running motion goes without its first point (the state when
-        it is sent): its first point is the join at ``lead_time``, and the controller
-        interpolates from its own current state to it, as the JTC does with stamp 0.
+        ``stamp_ns`` None: header.stamp 0 (start on arrival; a plan from rest). A replacement
+        of the running motion is stamped with the clock time of its first point (the running
+        motion's state when it was made): the controller takes over a few ms later, where
+        that point's motion has moved on exactly as the running one, so the transport delay
+        does not shift the join.
         """
-        msg = joint_trajectory_msg(traj, robot.joint_names, stamp=None)
-        if replacement:
-            msg.points = msg.points[1:]
+        msg = joint_trajectory_msg(traj, robot.joint_names, stamp=stamp_ns)
         problems = check_jtc_trajectory(
             msg, robot.joint_names, max_velocity=float(values['max_velocity']),
-            max_acceleration=float(values['max_acceleration']), limits=robot.limits)
+            max_acceleration=float(values['max_acceleration']), limits=robot.limits,
+            require_zero_stamp=stamp_ns is None,
+            now_ns=None if stamp_ns is None else self.get_clock().now().nanoseconds)
         if not problems:
             try:
                 self._controller_pub.publish(msg)
@@ -942,13 +943,13 @@ class StompPlannerNode(ManagedNode):
                 continue
             q, ex.js_time = js
             t_prog = ex.tracker.update(q, now - ex.sent)
-            if (ex.tracker.error > _FOLLOW_TOLERANCE and now - ex.sent > 0.5
-                    and not ex.unfollowed):
-                ex.unfollowed = True
+            if ex.tracker.error > _FOLLOW_TOLERANCE and now - ex.sent > 0.5:
                 self._count('not_followed')
-                self.get_logger().error(
-                    f'goal {goal.goal_id}: the arm is {ex.tracker.error:.3f} rad off the '
-                    'trajectory sent last (did the controller refuse it? see its log)')
+                self._finish(goal, FAILED, f'the arm is {ex.tracker.error:.3f} rad off the '
+                             'trajectory sent last: the controller does not follow it (did it '
+                             'refuse it? see its log); monitoring gave up', result,
+                             failure='not_followed', executed=True)
+                return
             caps = self._capsules()
             clearance, margin = FAR, FAR
             if len(caps):
@@ -1010,13 +1011,13 @@ class StompPlannerNode(ManagedNode):
     def _stop(self, ex: '_Execution', opts: MonitorOptions, robot: RobotModel,
               values: Mapping[str, Any], limits) -> bool:
         """Send a stop from the running motion; True when it was sent."""
-        t_send = ex.progress_now()
+        t_send, stamp_ns = ex.progress_now(), self.get_clock().now().nanoseconds
         try:
             new = stop_trajectory(ex.traj, t_send, t_send + opts.lead_time, *limits)
         except HacollError as exc:
             self.get_logger().error(f'no stop trajectory: {exc}')
             return False
-        problems = self._send(new, robot, values, replacement=True)
+        problems = self._send(new, robot, values, stamp_ns)
         if problems:
             self.get_logger().error('stop trajectory refused by the JTC check: '
                                     + '; '.join(problems))
@@ -1039,7 +1040,7 @@ class StompPlannerNode(ManagedNode):
         constraint = LiveConstraint(robot, caps, opts)
         t0 = time.perf_counter()
         # the plan must be done before the join: past it, the splice is impossible
-        budget = t0 + min(opts.replan_budget, 0.8 * opts.lead_time)
+        budget = t0 + min(opts.replan_budget, 0.5 * opts.lead_time)
         seed = int(values['seed'])
         with self._lock:
             costmap = self._costmap
@@ -1051,8 +1052,8 @@ class StompPlannerNode(ManagedNode):
         self._count_ms('replan', 1e3 * (time.perf_counter() - t0))
         if not result.success:
             return f'{result.failure or result.status}: {result.reason}'
-        t_send = ex.progress_now()
-        if t_join - t_send < 0.005:
+        t_send, stamp_ns = ex.progress_now(), self.get_clock().now().nanoseconds
+        if t_join - t_send < 0.5 * opts.lead_time:
             return (f'the replan took {1e3 * (time.perf_counter() - t0):.0f} ms, past the join '
                     f'{1e3 * opts.lead_time:.0f} ms ahead')
         try:
@@ -1061,7 +1062,7 @@ class StompPlannerNode(ManagedNode):
             return f'no splice: {exc}'
         if not constraint.check(new).safe or not self._planner.trajectory_valid(new):
             return 'the spliced trajectory is not safe'
-        problems = self._send(new, robot, values, replacement=True)
+        problems = self._send(new, robot, values, stamp_ns)
         if problems:
             return 'the spliced trajectory would be refused: ' + '; '.join(problems)
         ex.switch(new, False)
