@@ -20,12 +20,13 @@ Pieces (no ROS; the node ``stomp_planner`` wires them):
   ``constraint``: a hinge cost on the margin (beyond ``cost_margin``) in the STOMP state cost,
   the goal and start checks and the final check of the timed trajectory;
 - :func:`stop_trajectory` and :func:`splice`: replacement trajectories whose first point is
-  the state of the running motion when they are sent (time 0, header.stamp 0: the JTC starts
-  them on arrival) and whose second point is the join state at ``lead_time``, with the same
-  position, velocity and acceleration as the running motion there (the controller's quintic
-  between those is the running motion's continuation, so the join is smooth); from the join
-  every joint decelerates uniformly to rest within the limits (:func:`brake`), and a splice
-  continues from there with the new plan, planned from that rest point (:func:`brake_end`).
+  the state of the running motion when they are made (time 0; the node stamps the message
+  with the clock time of that point, so the controller takes over where that motion has
+  moved on) and whose points up to the join at ``lead_time`` are the running motion's
+  states (same position, velocity and acceleration: the controller's quintic through them
+  is its continuation, so the join is smooth); from the join every joint brakes to rest
+  within the limits with a continuous acceleration (:func:`brake`), and a splice continues
+  from there with the new plan, planned from that rest point (:func:`brake_end`).
   A replan therefore brakes along the old path before it turns away: the brake is part of
   what the safety check of the replacement sees.
 """
@@ -45,6 +46,8 @@ from hacoll_ros.core.timing import quintic_sample, TimedTrajectory
 LOG = logging.getLogger(__name__)
 #: m, cell of the local margin field behind the STOMP cost (the hard checks are exact).
 FIELD_RESOLUTION = 0.06
+#: s, the longest step between the running motion's points a replacement starts with.
+PREFIX_STEP = 0.04
 
 
 @dataclass(frozen=True)
@@ -328,17 +331,21 @@ def _within(times, pos, vel, acc, vmax, amax, lower, upper) -> bool:
 
 def _prefix(old: TimedTrajectory, t_send: float, t_join: float
             ) -> tuple[list, list, list, list]:
-    """Return the points sent (time 0) and join (``t_join - t_send``) of the running motion."""
+    """
+    Points of the running motion from the send time (time 0) to the join (time last).
+
+    States of ``old`` every <= :data:`PREFIX_STEP` s, so that the controller's quintic
+    through them is the running motion (two far points would cut its corners).
+    """
     if not t_join > t_send:
         raise ConfigError(f'the join ({t_join:.3f} s) must come after the send time '
                           f'({t_send:.3f} s)')
-    q0, v0, a0 = state_at(old, t_send)
-    qj, vj, aj = state_at(old, t_join)
-    if t_send >= old.duration:
-        v0, a0 = np.zeros_like(v0), np.zeros_like(a0)
-    if t_join >= old.duration:          # the running motion ends before the join: at rest
-        vj, aj = np.zeros_like(vj), np.zeros_like(aj)
-    return [0.0, t_join - t_send], [q0, qj], [v0, vj], [a0, aj]
+    n = max(1, int(math.ceil((t_join - t_send) / PREFIX_STEP)))
+    t = np.linspace(t_send, t_join, n + 1)
+    q, v, a = old.sample(t)
+    after = t >= old.duration           # the running motion has ended there: at rest
+    v[after], a[after] = 0.0, 0.0
+    return list(t - t_send), list(q), list(v), list(a)
 
 
 def _brake_profile(q, v, a, tau: float, T2: float, t: np.ndarray):
@@ -396,13 +403,13 @@ def stop_trajectory(old: TimedTrajectory, t_send: float, t_join: float, vmax: np
     """
     Decelerate from the running motion to rest within the joint limits, and hold.
 
-    Times are trajectory times of ``old`` (s). The points: the running state at ``t_send``
-    (time 0), the join state at ``t_join`` (time ``lead = t_join - t_send``), then
-    :func:`brake` from the join.
+    Times are trajectory times of ``old`` (s). The points: the running motion's states from
+    ``t_send`` (time 0) to the join at ``t_join`` (time ``lead = t_join - t_send``), every
+    <= :data:`PREFIX_STEP` s, then :func:`brake` from the join.
     """
     times, pos, vel, acc = _prefix(old, t_send, t_join)
-    t, p, v, a = brake(pos[1], vel[1], acc[1], vmax, amax, lower, upper)
-    return TimedTrajectory(np.r_[times, times[1] + t[1:]], np.vstack([pos, p[1:]]),
+    t, p, v, a = brake(pos[-1], vel[-1], acc[-1], vmax, amax, lower, upper)
+    return TimedTrajectory(np.r_[times, times[-1] + t[1:]], np.vstack([pos, p[1:]]),
                            np.vstack([vel, v[1:]]), np.vstack([acc, a[1:]]), old.joint_names)
 
 

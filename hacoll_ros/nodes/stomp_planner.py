@@ -329,6 +329,7 @@ class StompPlannerNode(ManagedNode):
         }
         self._humans = LiveHumans()
         self._skeleton_stamp = None      # header.stamp of the last skeleton frame taken
+        self._joint_state_ns = 0         # header.stamp of the last joint state, ns
         self._wake = threading.Event()
         self._stats_dirty = True
         self._status_pub = None
@@ -521,6 +522,7 @@ class StompPlannerNode(ManagedNode):
             return
         with self._lock:
             self._joint_state = (q, time.monotonic())
+            self._joint_state_ns = stamp_to_ns(msg.header.stamp)
         self._wake.set()
 
     def _live_options(self, values: Mapping[str, Any]) -> LiveHumanOptions:
@@ -923,7 +925,7 @@ class StompPlannerNode(ManagedNode):
             self._wake.wait(0.05)
             self._wake.clear()
             with self._lock:
-                js = self._joint_state
+                js, js_ns = self._joint_state, self._joint_state_ns
             if goal.cancel.is_set():
                 if js is not None and not ex.tracker.reached(goal_q, opts.goal_tolerance):
                     if self._stop(ex, opts, robot, values, limits):
@@ -942,6 +944,10 @@ class StompPlannerNode(ManagedNode):
             if js is None or js[1] < ex.sent - 1.0:
                 continue
             q, ex.js_time = js
+            # the state's age from its stamp (DDS and the executor's queue delay it)
+            age = (self.get_clock().now().nanoseconds - js_ns) * 1e-9 if js_ns else -1.0
+            if 0.0 <= age <= 1.0:
+                ex.js_time = now - age
             t_prog = ex.tracker.update(q, now - ex.sent)
             if ex.tracker.error > _FOLLOW_TOLERANCE and now - ex.sent > 0.5:
                 self._count('not_followed')

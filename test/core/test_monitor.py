@@ -130,12 +130,13 @@ def test_stop_joins_smoothly_decelerates_within_limits_and_holds(setup):
         t_send = frac * traj.duration
         t_join = t_send + 0.1
         stop = stop_trajectory(traj, t_send, t_join, *limits)
-        # the first point is the running state when sent, the second the join: same p, v, a
-        for k, t in ((0, t_send), (1, t_join)):
+        # the points up to the join are the running motion's states: same p, v, a
+        join = int(np.flatnonzero(np.isclose(stop.times, 0.1))[0])
+        assert join >= 1
+        for k in range(join + 1):
             for got, want in zip((stop.positions, stop.velocities, stop.accelerations),
-                                 state_at(traj, t)):
+                                 state_at(traj, t_send + stop.times[k])):
                 assert np.allclose(got[k], want, atol=1e-9)
-        assert stop.times[1] == pytest.approx(0.1)
         assert np.all(stop.velocities[-1] == 0) and np.all(stop.accelerations[-1] == 0)
         assert _jtc_ok(stop, robot, replacement=True) == []
         assert _jtc_ok(stop, robot, replacement=False) == []
@@ -159,8 +160,9 @@ def test_splice_brakes_and_continues_with_the_new_plan(setup):
     new = planner.plan(q_start, GOAL, cost_map=setup['cost'], rng=0, constraint=con)
     assert new.success, new.reason
     out = splice(traj, t_send, t_join, new.trajectory, *limits)
-    assert np.allclose(out.positions[1], state_at(traj, t_join)[0])
-    assert np.allclose(out.velocities[1], state_at(traj, t_join)[1])
+    join = int(np.flatnonzero(np.isclose(out.times, 0.1))[0])
+    assert np.allclose(out.positions[join], state_at(traj, t_join)[0])
+    assert np.allclose(out.velocities[join], state_at(traj, t_join)[1])
     assert np.allclose(out.positions[-1], GOAL) and np.all(out.velocities[-1] == 0)
     assert _jtc_ok(out, robot, replacement=True) == []
     assert planner.trajectory_valid(out)

@@ -73,6 +73,8 @@ class Cell:
         self.status = []
         self.trajectories = []
         self.q = None
+        self.mock_stats = None
+        self.planner_stats = None
         self.records = []          # (q, skeleton published last) for every joint state
         self.on_state = None
         self.map_pub = node.create_publisher(PointCloud2, '/human/costmap_grid', LATCHED_QOS)
@@ -85,6 +87,10 @@ class Cell:
             node.create_subscription(JointState, '/joint_states', self._on_js, 10),
             node.create_subscription(JointTrajectory, UR_TOPIC, self.trajectories.append,
                                      COMMAND_QOS),
+            node.create_subscription(String, '/mock_ur_controller/stats', lambda m: setattr(
+                self, 'mock_stats', json.loads(m.data)), LATCHED_QOS),
+            node.create_subscription(String, f'{NODE}/stats', lambda m: setattr(
+                self, 'planner_stats', json.loads(m.data)), LATCHED_QOS),
         ]
         self._last_skeleton = None
         node.create_timer(1.0 / 30.0, self._publish_person)
@@ -172,16 +178,16 @@ def cell(tmp_path_factory, ros_node):
         assert stop_process(proc) == 0, logs[name].read_text()
 
 
-def _reach_target(cell):
-    """Where the planned motion START -> GOAL is at 70 % (the end-effector, m)."""
+def _reach_target(cell, at=0.7):
+    """Where the planned motion START -> GOAL is at ``at`` (the end-effector, m)."""
     timing = time_parameterize(np.linspace(START, GOAL, 30), None, cell.robot.joint_names)
-    q = timing.sample(np.array([0.7 * timing.duration]))[0][0]
+    q = timing.sample(np.array([at * timing.duration]))[0][0]
     return cell.robot.ee_position(q)
 
 
-def _run(cell, goal, reach_at=0.3, hold=3.0):
-    """Send ``goal``; at ``reach_at`` of the way (shoulder pan) the person reaches in for
-    ``hold`` s and withdraws. Returns the final status and the goal's events."""
+def _run(cell, goal, reach_at=0.3, hold=3.0, reach_time=0.5):
+    """Send ``goal``; at ``reach_at`` of the way (shoulder pan) the person reaches in (over
+    ``reach_time`` s) for ``hold`` s and withdraws. Returns the final status and events."""
     person = cell.person
     start_pan = float(cell.q[0])
     state = {'t0': None}
@@ -200,9 +206,10 @@ def _run(cell, goal, reach_at=0.3, hold=3.0):
         if t0 is None:
             return False
         t = cell.node.get_clock().now().nanoseconds * 1e-9 - t0
-        person.reach = float(np.clip(t / 0.5, 0.0, 1.0)) if t < 0.5 + hold else \
-            float(np.clip(1.0 - (t - 0.5 - hold) / 0.5, 0.0, 1.0))
-        return t > 1.0 + hold
+        rt = reach_time
+        person.reach = float(np.clip(t / rt, 0.0, 1.0)) if t < rt + hold else \
+            float(np.clip(1.0 - (t - rt - hold) / rt, 0.0, 1.0))
+        return t > 2 * rt + hold
 
     def finished():
         withdrawn = animate()
@@ -237,6 +244,37 @@ def test_person_reaching_in_is_avoided_and_the_goal_still_reached(cell):
     least = cell.min_separation()
     assert least >= SEPARATION, f'the arm came within {least:.3f} m of the person'
     assert final['separation'] is not None and final['separation'] >= SEPARATION - 0.02
+    _controller_took_everything(cell)
+
+
+def _controller_took_everything(cell):
+    """Every trajectory the planner sent was accepted by the controller (JTC-valid joins)."""
+    sent = len(cell.trajectories)
+    assert spin_until(cell.node, lambda: cell.mock_stats is not None
+                      and cell.mock_stats['received'] >= sent, 10.0), cell.mock_stats
+    assert cell.mock_stats['rejected_total'] == 0, cell.mock_stats['last_rejection']
+    assert spin_until(cell.node, lambda: cell.planner_stats is not None
+                      and cell.planner_stats['monitor']['not_followed'] == 0, 5.0)
+
+
+def test_a_slow_reach_far_ahead_is_avoided_by_a_replacement_the_controller_accepts(cell):
+    """A hand that creeps towards the end of the path: time to replan (or else to stop)."""
+    cell.person.visible = False
+    cell.spin(1.0)
+    final, _ = _run(cell, START, reach_at=2.0)
+    assert final['state'] == 'succeeded', final
+    cell.person = Person(cell.robot, _reach_target(cell, 0.85))
+    cell.spin(1.0)
+    cell.trajectories.clear()
+    final, events = _run(cell, GOAL, reach_at=0.05, hold=4.0, reach_time=2.0)
+    assert final['state'] == 'succeeded', final
+    states = [e['state'] for e in events]
+    assert {'replanned', 'paused'} & set(states), states
+    assert len(cell.trajectories) >= 2
+    assert np.max(np.abs(cell.q - GOAL)) < 0.02
+    least = cell.min_separation()
+    assert least >= SEPARATION, f'the arm came within {least:.3f} m of the person'
+    _controller_took_everything(cell)
 
 
 def test_without_monitoring_the_same_reach_intrudes(cell):
