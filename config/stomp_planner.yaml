@@ -37,4 +37,19 @@
     planning_timeout: 30.0           # s; a request planning longer fails
     joint_state_max_age: 1.0         # s; older joint states are not a current state (0 = off)
     log_throttle: 5.0                # s between repeated rejection warnings
+    # -- live human layer and execution monitoring (human/skeleton; README "Live separation
+    # monitoring"): protective distance d_p = separation_distance + v_h * prediction_horizon
+    monitor: true                    # with execute: replan / stop while executing; the goal
+                                     # succeeds when the arm is there (false: when sent)
+    live_constraint: true            # plans keep d_p from the live bodies (false: the
+                                     # historical map alone, the paper's methods)
+    separation_distance: 0.15        # m, least robot/body surface gap (C)
+    prediction_horizon: 0.4          # s, robot reaction + stopping time (v_h term)
+    staleness_timeout: 0.5           # s, an unseen body is dropped
+    max_human_speed: 2.0             # m/s, cap of the measured body speed
+    lead_time: 0.2                   # s, the join with the running motion (replan from there)
+    replan_budget: 0.5               # s (and at most lead_time / 2), else stop and hold
+    resume_margin: 0.05              # m beyond d_p before a held arm resumes
+    goal_tolerance: 0.01             # rad, the goal counts as reached
+    execution_timeout: 10.0          # s after the planned end: failed execution_timeout
     diagnostics_period: 1.0          # s, the node status on /diagnostics

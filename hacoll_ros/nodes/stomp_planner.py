@@ -23,6 +23,24 @@ Subscribes
     ``robot_description`` (``std_msgs/String``, transient local; relative like the UR driver's
     and robot_state_publisher's; deprecated: ``robot_description_topic``) when
     ``robot_model`` is ``topic``.
+    ``human/skeleton`` (``sensor_msgs/PointCloud2`` of ``skeleton_ingest``, SENSOR_QOS): the
+    live bodies (:mod:`hacoll_ros.core.layers.live_human`); a frame in another frame than the
+    workspace's (``wrong_frame``), with ``nanosec >= 1e9`` (``invalid_stamp``) or malformed is
+    refused and counted (``skeletons.rejected_by``), the live bodies kept.
+
+Live bodies and execution monitoring (README, *Live separation monitoring*)
+    Protective distance d_p = ``separation_distance`` + v_h * ``prediction_horizon`` per body
+    (v_h its measured speed). With ``live_constraint`` the live bodies are a hard constraint
+    and a cost of every plan (failures ``goal_in_live_body``, ``start_in_live_body``). With
+    ``execute`` and ``monitor`` a goal stays running while the arm executes: every skeleton
+    frame checks the remaining motion (progress matched from ``joint_states``); a predicted
+    separation below d_p replans from where a brake from the state ``lead_time`` ahead ends
+    and splices the new plan onto the running motion (event ``replanned``), or, without a
+    safe plan in the budget, sends a stop within the joint limits (``paused``) and resumes
+    when the way is clear (``resumed``). Replacements carry ``header.stamp`` = the clock time
+    of their first point (the running motion's state when made). The final status is
+    ``succeeded`` when the arm is at the goal, ``failed`` ``execution_timeout`` or
+    ``not_followed``, or ``canceled`` (after a stop).
 
 Goals (a new goal preempts the running one; an invalid goal fails at once without preempting)
     Goal topics use GOAL_QOS (reliable, depth 1000) so that a burst is not overwritten; a
@@ -40,7 +58,10 @@ Goals (a new goal preempts the running one; an invalid goal fails at once withou
 
 Publishes
     ``~/status`` (``std_msgs/String`` JSON, GOAL_QOS): ``goal_id``, ``source``, ``state``
-    (accepted, succeeded, failed, canceled), ``reason``, ``failure`` (code), ``goal_stamp``
+    (accepted, succeeded, failed, canceled; while a monitored goal executes also the
+    non-final events replanned, paused, resumed with ``separation`` and ``margin``, m, and
+    ``trigger_stamp``; a monitored final status has ``separation``, the least measured
+    clearance, ``replans`` and ``pauses``), ``reason``, ``failure`` (code), ``goal_stamp``
     ({sec, nanosec}) and ``goal_frame`` (the request's header echoed: a ``~/plan`` caller
     finds its own status by ``source`` 'plan' and its ``goal.header.stamp``), ``method``,
     ``trajcost``, ``trajlen``, ``exec_time``, ``plan_time``, ``executed``. Every goal gets
@@ -52,7 +73,10 @@ Publishes
     10; remap it for another controller; deprecated: ``controller_topic``).
     ``~/ee_path`` (``nav_msgs/Path``, LATCHED_QOS): the end-effector path.
     ``~/stats`` (``std_msgs/String`` JSON, LATCHED_QOS): counters (``goals.failed_by``: failed
-    goals per failure code).
+    goals per failure code; ``skeletons``: received, accepted, rejected_by, bodies,
+    dropped_stale; ``monitor``: executions, checks, last/max_check_ms, intrusions, replans,
+    replan_failures, last/max_replan_ms, stops, resumes, resume_attempts, reached,
+    execution_timeouts, not_followed, canceled_stops, live_constraint_plans, min_separation).
     ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
     status (OK / WARN / ERROR with the reasons, these counters as key-values plus ``mode``,
     ``costmap_topic`` and ``lifecycle_state``; the OK message names the state when the node is

@@ -159,6 +159,7 @@ def setup(tmp_path_factory, ros_node):
     robot = RobotModel.from_scene(scene)
     params = write_params(tmp, 'stomp_planner', {
         'scene_file': str(scene_path), 'execute': True, 'seed': 3,
+        'monitor': False,   # joint states are hand-fed here: nothing executes (test_monitoring)
         'max_acceleration': MAX_ACC, 'joint_state_max_age': 5.0, 'log_throttle': 0.5})
     log = tmp / 'node.log'
     proc = start_node('stomp_planner', params_file=params, log_path=log)
