@@ -52,8 +52,9 @@ Goals (a new goal preempts the running one; an invalid goal fails at once withou
     ``~/plan``: ``nav_msgs/srv/GetPlan``, synchronous: start and goal end-effector poses; an
     empty start (``frame_id`` '' or an all-zero quaternion) is the current joint state. The
     response's ``plan`` is the planned end-effector path, empty on failure (the reason is on
-    ``~/status``). A trajectory from another start is published on ``~/trajectory`` but never
-    sent to the controller.
+    ``~/status``); a monitored execution answers when the trajectory is sent (its final
+    status follows on ``~/status`` when the arm is at the goal). A trajectory from another
+    start is published on ``~/trajectory`` but never sent to the controller.
     ``~/cancel``: ``std_srvs/Trigger``, cancels the running goal.
 
 Publishes
@@ -288,6 +289,7 @@ class PlanGoal(Goal):
     start_pose: np.ndarray | None = None        # (4, 4); None = the current joint state
     path: Path | None = None
     execution: dict | None = None               # monitored execution: replans, pauses, ...
+    sent: threading.Event = dataclasses.field(default_factory=threading.Event)  # to the arm
 
 
 #: rad: a joint state this far from every point of the sent trajectory is not following it.
@@ -687,10 +689,15 @@ class StompPlannerNode(ManagedNode):
             return response
         self._submit(goal)
         wait = float(self.params['planning_timeout']) + 10.0
-        if not goal.done.wait(wait):
-            goal.request_cancel('the ~/plan call waited too long')
-            goal.done.wait(10.0)
-        if goal.state == SUCCEEDED and goal.path is not None:
+        deadline = time.monotonic() + wait
+        while not goal.done.wait(0.05) and not goal.sent.is_set():
+            if time.monotonic() > deadline:
+                goal.request_cancel('the ~/plan call waited too long')
+                goal.done.wait(10.0)
+                break
+        # a monitored execution answers when the trajectory is sent (the final status follows
+        # on ~/status when the arm is there); a failed or canceled goal has no plan
+        if goal.path is not None and (goal.state == SUCCEEDED or not goal.done.is_set()):
             response.plan = goal.path
         return response
 
@@ -825,6 +832,7 @@ class StompPlannerNode(ManagedNode):
         self._path_pub.publish(path)
         goal.path = path
         if executed and values['monitor']:
+            goal.sent.set()
             self._execute(goal, result, robot, values)
             return
         self._finish(goal, SUCCEEDED, note, result, executed=executed)
