@@ -959,7 +959,7 @@ class StompPlannerNode(ManagedNode):
             with self._lock:
                 js, js_ns = self._joint_state, self._joint_state_ns
             if goal.cancel.is_set():
-                if js is not None and not ex.tracker.reached(goal_q, opts.goal_tolerance):
+                if js is not None and not _at(js[0], goal_q, opts.goal_tolerance):
                     if self._stop(ex, opts, robot, values, limits):
                         self._count('canceled_stops')
                 self._finish(goal, CANCELED, goal.cancel_reason, result, executed=True)
@@ -1000,8 +1000,9 @@ class StompPlannerNode(ManagedNode):
                         m_all = self._stats['monitor']['min_separation']
                         if m_all is None or clearance < m_all:
                             self._stats['monitor']['min_separation'] = round(clearance, 4)
-            if (not ex.held and t_prog >= ex.traj.duration - 1e-6
-                    and ex.tracker.reached(goal_q, opts.goal_tolerance)):
+            if (not ex.held and _at(q, goal_q, opts.goal_tolerance)
+                    and (t_prog >= ex.traj.duration - 1e-6
+                         or now - ex.sent >= ex.traj.duration)):
                 self._count('reached')
                 self._finish(goal, SUCCEEDED, '', result, executed=True)
                 return
@@ -1175,6 +1176,7 @@ class StompPlannerNode(ManagedNode):
         return counters
 
     def _publish_stats(self) -> None:
+        self._capsules()                # drops stale bodies (counted) while nobody plans
         if not self._stats_dirty:
             return
         self._stats_dirty = False
@@ -1204,6 +1206,11 @@ class StompPlannerNode(ManagedNode):
         status_pub = self._status_pub
         if status_pub is not None and not status_pub.wait_for_all_acked(Duration(seconds=3.0)):
             self.get_logger().warning('not every subscriber acknowledged the final status')
+
+
+def _at(q: np.ndarray, target: np.ndarray, tolerance: float) -> bool:
+    """Return True when every joint of ``q`` is within ``tolerance`` rad of ``target``."""
+    return bool(np.max(np.abs(np.asarray(q) - np.asarray(target))) <= tolerance)
 
 
 def _finite_or_none(value: Any) -> float | None:

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
+from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from hacoll_ros.core.costmap import CostMap
@@ -30,8 +31,8 @@ from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
 from hacoll_ros.ros.trajectory_conversions import joint_state_vector
 from support.people import standing_person
-from support.ros import (ros_node_fixture, set_parameters, spin_until, start_node, stop_process,
-                         write_params)
+from support.ros import (call_service, ros_node_fixture, set_parameters, spin_until, start_node,
+                         stop_process, write_params)
 from support.scenes import write_scene
 
 NODE = '/stomp_planner'
@@ -295,3 +296,73 @@ def test_without_monitoring_the_same_reach_intrudes(cell):
     assert len(cell.trajectories) == 1
     least = cell.min_separation()
     assert least < SEPARATION, f'expected an intrusion, the least separation was {least:.3f} m'
+
+
+def test_skeleton_frames_refused_and_counted(cell):
+    before = dict(cell.planner_stats['skeletons']['rejected_by'])
+    wrong = skeletons_to_cloud({3: cell.person.skeleton()}, 'camera')
+    cut = skeletons_to_cloud({3: cell.person.skeleton()}, 'world')
+    cut.data = bytes(cut.data)[:-5]
+    cell.skel_pub.publish(wrong)
+    cell.skel_pub.publish(cut)
+
+    def counted():
+        by = cell.planner_stats['skeletons']['rejected_by']
+        return (by['wrong_frame'] > before['wrong_frame']
+                and by['malformed'] > before['malformed'])
+    assert spin_until(cell.node, counted, 20.0), cell.planner_stats['skeletons']
+    assert 'refused' in cell.planner_stats['skeletons']['last_reason']
+
+
+def test_goal_inside_a_live_body_fails_and_the_map_alone_still_plans(cell):
+    """At plan time the live body is a hard constraint; live_constraint:=false plans anyway."""
+    assert np.max(np.abs(cell.q - GOAL)) < 0.02
+    cell.person = Person(cell.robot, cell.robot.ee_position(START))
+    cell.person.reach = 1.0                       # the hand where the goal puts the tool
+    cell.spin(1.0)
+    n = len(cell.trajectories)
+    gid = cell.send_goal(START)
+    final = cell.final(gid)
+    assert final['state'] == 'failed' and final['failure'] == 'goal_in_live_body', final
+    assert 'protective distance' in final['reason']
+    cell.spin(0.5)
+    assert len(cell.trajectories) == n                  # nothing was sent
+    assert set_parameters(cell.node, 'stomp_planner', {'live_constraint': False,
+                                                       'execute': False}, timeout=15.0,
+                          wait_timeout=10.0)
+    gid = cell.send_goal(START)
+    final = cell.final(gid)
+    assert final['state'] == 'succeeded' and final['executed'] is False, final
+    assert set_parameters(cell.node, 'stomp_planner', {'live_constraint': True,
+                                                       'execute': True, 'monitor': True},
+                          timeout=15.0, wait_timeout=10.0)
+    stale = cell.planner_stats['skeletons']['dropped_stale']
+    cell.person.visible = False
+    assert spin_until(cell.node, lambda: cell.planner_stats['skeletons']['bodies'] == 0
+                      and cell.planner_stats['skeletons']['dropped_stale'] > stale, 10.0)
+
+
+def test_cancel_while_executing_stops_the_arm(cell):
+    n = len(cell.trajectories)
+    stops = cell.planner_stats['monitor']['canceled_stops']
+    start_pan = float(cell.q[0])
+    gid = cell.send_goal(START)
+    assert spin_until(cell.node, lambda: (cell.q[0] - start_pan) / (START[0] - start_pan)
+                      >= 0.3, 60.0)
+    res = call_service(cell.node, Trigger, f'{NODE}/cancel', Trigger.Request(), timeout=20.0)
+    assert res.success, res.message
+    final = cell.final(gid)
+    assert final['state'] == 'canceled' and 'canceled through ~/cancel' in final['reason']
+    assert spin_until(cell.node, lambda: len(cell.trajectories) >= n + 2, 10.0)  # plan, stop
+    # the arm comes to rest short of the goal
+    for _ in range(100):
+        before = cell.q.copy()
+        cell.spin(0.3)
+        if np.max(np.abs(cell.q - before)) < 1e-6:
+            break
+    else:
+        pytest.fail('the arm did not stop')
+    assert np.max(np.abs(cell.q - START)) > 0.1
+    assert spin_until(cell.node, lambda: cell.planner_stats['monitor']['canceled_stops']
+                      > stops, 10.0)
+    _controller_took_everything(cell)
