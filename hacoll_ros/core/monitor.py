@@ -1,0 +1,470 @@
+"""
+Execution monitoring against the live bodies: progress, predicted separation, replan and stop.
+
+While a trajectory executes, every skeleton frame asks: over the *remaining* motion (from the
+progress matched to ``joint_states`` to the end), does any robot sample sphere come closer to a
+live body than that body's protective distance (:mod:`hacoll_ros.core.layers.live_human`)?
+If so the node replans from the state ``lead_time`` s ahead (the *join*) to the same goal and
+splices the new plan onto the running motion (:func:`splice`), or, without a safe plan within
+the budget, sends :func:`stop_trajectory`, a deceleration within the joint limits that holds.
+
+Pieces (no ROS; the node ``stomp_planner`` wires them):
+
+- :class:`ProgressTracker`: the trajectory time of a measured joint state (the nearest
+  sample in a window that moves forward with the wall clock, so a state at rest before the
+  start or at a hold is not matched to a later instant of a path that crosses it);
+- :func:`predict`: least clearance and margin over the remaining motion, sampled every
+  ``check_step`` s; between two samples a sphere can move, so half the largest sphere
+  displacement between neighbouring samples is taken off the margin (conservative);
+- :class:`LiveConstraint`: the hook :meth:`hacoll_ros.core.planner.Planner.plan` takes as
+  ``constraint``: a hinge cost on the margin (beyond ``cost_margin``) in the STOMP state cost,
+  the goal and start checks and the final check of the timed trajectory;
+- :func:`stop_trajectory` and :func:`splice`: replacement trajectories whose first point is
+  the state of the running motion when they are made (time 0; the node stamps the message
+  with the clock time of that point, so the controller takes over where that motion has
+  moved on) and whose points up to the join at ``lead_time`` are the running motion's
+  states (same position, velocity and acceleration: the controller's quintic through them
+  is its continuation, so the join is smooth); from the join every joint brakes to rest
+  within the limits with a continuous acceleration (:func:`brake`), and a splice continues
+  from there with the new plan, planned from that rest point (:func:`brake_end`).
+  A replan therefore brakes along the old path before it turns away: the brake is part of
+  what the safety check of the replacement sees.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import logging
+import math
+
+import numpy as np
+
+from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.core.layers.live_human import BodyCapsules, FAR, segment_distances
+from hacoll_ros.core.timing import quintic_sample, TimedTrajectory
+
+LOG = logging.getLogger(__name__)
+#: m, cell of the local margin field behind the STOMP cost (the hard checks are exact).
+FIELD_RESOLUTION = 0.06
+#: s, the longest step between the running motion's points a replacement starts with.
+PREFIX_STEP = 0.04
+
+
+@dataclass(frozen=True)
+class MonitorOptions:
+    """
+    Options of the execution monitor.
+
+    Parameters
+    ----------
+    lead_time
+        s from the decision to the join with the running motion (covers the replan and the
+        transport to the controller).
+    check_step
+        s between the samples of the remaining motion in :func:`predict`.
+    replan_budget
+        s a replan may take; without a safe plan by then the arm stops.
+    resume_margin
+        m of margin beyond the protective distance that a held arm waits for before it
+        replans to the goal (hysteresis against start-stop chatter).
+    cost_weight
+        Weight of the hinge cost on the margin in the STOMP state cost, per m^2.
+    cost_margin
+        m beyond the protective distance where the cost starts.
+    goal_tolerance
+        rad, largest joint error at which the goal counts as reached.
+
+    """
+
+    lead_time: float = 0.2
+    check_step: float = 0.04
+    replan_budget: float = 0.5
+    resume_margin: float = 0.05
+    cost_weight: float = 2000.0
+    cost_margin: float = 0.1
+    goal_tolerance: float = 0.01
+
+    def __post_init__(self) -> None:
+        for name in ('lead_time', 'check_step', 'replan_budget', 'resume_margin',
+                     'cost_weight', 'cost_margin', 'goal_tolerance'):
+            value = getattr(self, name)
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                v = math.nan
+            strict = name in ('check_step', 'replan_budget', 'goal_tolerance')
+            if isinstance(value, bool) or not math.isfinite(v) or v < 0 or (strict and v == 0):
+                raise ConfigError(f'monitor {name} must be a finite number '
+                                  f'{">" if strict else ">="} 0, got {value!r}')
+            object.__setattr__(self, name, v)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """
+    Separation over the remaining motion.
+
+    Attributes
+    ----------
+    margin
+        Least (clearance - protective distance), m (< 0: the motion would intrude).
+    clearance
+        Least surface-to-surface distance robot/body, m.
+    time
+        Trajectory time of the least margin, s.
+
+    """
+
+    margin: float
+    clearance: float
+    time: float
+
+    @property
+    def safe(self) -> bool:
+        """Return True when the margin is not negative."""
+        return self.margin >= 0.0
+
+
+def predict(traj: TimedTrajectory, t_from: float, robot, capsules: BodyCapsules,
+            check_step: float = 0.04) -> Prediction:
+    """
+    Separation of the motion of ``traj`` from ``t_from`` (s) to its end against ``capsules``.
+
+    Samples every ``check_step`` s (ends included); half the largest sphere displacement
+    between neighbouring samples is taken off the margin and the clearance.
+    """
+    t_from = float(min(max(t_from, 0.0), traj.duration))
+    if len(capsules) == 0:
+        return Prediction(FAR, FAR, t_from)
+    n = max(2, int(math.ceil((traj.duration - t_from) / check_step)) + 1)
+    times = np.linspace(t_from, traj.duration, n)
+    q = traj.sample(times)[0]
+    return _configurations(q, times, robot, capsules)
+
+
+def _configurations(q: np.ndarray, times: np.ndarray, robot, capsules: BodyCapsules
+                    ) -> Prediction:
+    pts = robot.sample_points(q)                                     # (n, P, 3)
+    clearance, margin = capsules.query(pts, robot.point_radii)
+    if len(q) > 1:
+        step = np.linalg.norm(np.diff(pts, axis=0), axis=-1).max(axis=-1)   # (n-1,)
+        pad = 0.5 * np.maximum(np.r_[step, 0.0], np.r_[0.0, step])
+        clearance = clearance - pad
+        margin = margin - pad
+    i = int(np.argmin(margin))
+    return Prediction(float(margin[i]), float(clearance.min()), float(times[i]))
+
+
+def _reach(robot) -> float:
+    """Largest distance (m) of a sample sphere's surface from the base origin (cached)."""
+    cached = getattr(robot, '_hacoll_reach', None)
+    if cached is None:
+        q = np.random.default_rng(0).uniform(robot.limits.lower, robot.limits.upper,
+                                             (256, robot.dof))
+        pts = robot.sample_points(q) - robot.base_pose[:3, 3]
+        cached = float((np.linalg.norm(pts, axis=-1) + robot.point_radii).max()) + 0.05
+        try:
+            robot._hacoll_reach = cached
+        except AttributeError:
+            pass
+    return cached
+
+
+class LiveConstraint:
+    """
+    The live bodies as a planning constraint and cost (the ``constraint`` of Planner.plan).
+
+    Parameters
+    ----------
+    robot
+        The arm (sample spheres).
+    capsules
+        The live bodies' snapshot the plan respects.
+    options
+        :class:`MonitorOptions` (cost weight and margin, check step).
+
+    """
+
+    def __init__(self, robot, capsules: BodyCapsules,
+                 options: MonitorOptions | None = None) -> None:
+        self.robot = robot
+        self.capsules = capsules
+        self.options = options or MonitorOptions()
+        self._field: tuple | None = None
+
+    def _margin_field(self) -> tuple:
+        """
+        Margin of a point (radius 0) on a local grid around the bodies, for the cost.
+
+        The grid covers the links' box grown by the largest protective distance, the cost
+        margin, the largest robot sphere and two cells; outside it the cost is 0. Cell size
+        :data:`FIELD_RESOLUTION`; values at the cell corners, read trilinearly.
+        """
+        if self._field is None:
+            caps = self.capsules
+            grow = (float(caps.protective.max()) + self.options.cost_margin
+                    + float(np.max(self.robot.point_radii)) + 2 * FIELD_RESOLUTION)
+            ends = np.concatenate([caps.a, caps.b])
+            reach = _reach(self.robot)
+            base = self.robot.base_pose[:3, 3]
+            lo = np.maximum(ends.min(axis=0) - grow, base - reach)
+            hi = np.maximum(np.minimum(ends.max(axis=0) + grow, base + reach), lo)
+            n = np.ceil((hi - lo) / FIELD_RESOLUTION).astype(int) + 2
+            axes = [lo[i] + FIELD_RESOLUTION * np.arange(n[i]) for i in range(3)]
+            corners = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
+            d = segment_distances(corners, caps.a, caps.b)
+            values = (d - caps.radius[None] - caps.protective[None]).min(axis=1)
+            values = values.astype(np.float32)
+            self._field = (lo, n, values.reshape(tuple(n)))
+        return self._field
+
+    def field_margins(self, q: np.ndarray) -> np.ndarray:
+        """Approximate :meth:`margins` (m) from the local field: for the STOMP cost."""
+        lo, n, values = self._margin_field()
+        pts = self.robot.sample_points(np.asarray(q, dtype=float))      # (..., P, 3)
+        u = (pts - lo) / FIELD_RESOLUTION
+        inside = np.all((u >= 0) & (u <= n - 1), axis=-1)
+        i = np.clip(np.floor(u).astype(int), 0, n - 2)
+        f = np.clip(u - i, 0.0, 1.0)
+        out = np.zeros(u.shape[:-1])
+        for cx in (0, 1):
+            wx = f[..., 0] if cx else 1 - f[..., 0]
+            for cy in (0, 1):
+                wy = f[..., 1] if cy else 1 - f[..., 1]
+                for cz in (0, 1):
+                    wz = f[..., 2] if cz else 1 - f[..., 2]
+                    out += wx * wy * wz * values[i[..., 0] + cx, i[..., 1] + cy,
+                                                 i[..., 2] + cz]
+        far = self.options.cost_margin + 1.0
+        margin = np.where(inside, out, far) - self.robot.point_radii
+        return margin.min(axis=-1)
+
+    def margins(self, q: np.ndarray) -> np.ndarray:
+        """Margin (m) of configurations (..., dof)."""
+        q = np.asarray(q, dtype=float)
+        return self.capsules.query(self.robot.sample_points(q), self.robot.point_radii)[1]
+
+    def config_ok(self, q: np.ndarray) -> np.ndarray:
+        """Mask (...,) of configurations (..., dof) outside every protective distance."""
+        return self.margins(q) >= 0.0
+
+    def cost(self, rollouts: np.ndarray) -> np.ndarray:
+        """Return w max(0, cost_margin - margin)^2 per waypoint (K, T) of (K, T, dof) rollouts."""
+        if len(self.capsules) == 0:
+            return np.zeros(np.shape(rollouts)[:-1])
+        short = np.maximum(self.options.cost_margin - self.field_margins(rollouts), 0.0)
+        return self.options.cost_weight * short * short
+
+    def check(self, traj: TimedTrajectory, t_from: float = 0.0) -> Prediction:
+        """:func:`predict` of ``traj`` from ``t_from`` against the snapshot."""
+        return predict(traj, t_from, self.robot, self.capsules, self.options.check_step)
+
+    def trajectory_ok(self, traj: TimedTrajectory) -> bool:
+        """Return True when the whole timed motion keeps every protective distance."""
+        return self.check(traj).safe
+
+
+class ProgressTracker:
+    """
+    Trajectory time of measured joint states along one executing trajectory.
+
+    Parameters
+    ----------
+    traj
+        The trajectory sent to the controller (time 0 = its arrival).
+    resolution
+        s between the samples the state is matched against.
+
+    """
+
+    def __init__(self, traj: TimedTrajectory, resolution: float = 0.002) -> None:
+        self.traj = traj
+        n = max(2, int(math.ceil(traj.duration / resolution)) + 1)
+        self.times = np.linspace(0.0, traj.duration, n)
+        self.positions = traj.sample(self.times)[0]
+        self.time = 0.0
+        self.error = 0.0
+
+    def update(self, q: np.ndarray, elapsed: float, slack: float = 0.25) -> float:
+        """
+        Match ``q`` (rad) to a trajectory time; returns it, s.
+
+        The match is searched in [current time, ``elapsed`` + ``slack``] (``elapsed``: wall
+        time since the trajectory was sent, s): the controller never runs ahead of the
+        clock, and the progress never goes back.
+        """
+        hi = np.searchsorted(self.times, max(elapsed, self.time) + slack, side='right')
+        lo = np.searchsorted(self.times, self.time, side='left')
+        lo = min(lo, len(self.times) - 1)
+        hi = max(hi, lo + 1)
+        d = np.abs(self.positions[lo:hi] - np.asarray(q, dtype=float)).max(axis=1)
+        k = int(np.argmin(d))
+        self.time = float(self.times[lo + k])
+        self.error = float(d[k])
+        return self.time
+
+    def reached(self, q: np.ndarray, tolerance: float) -> bool:
+        """Return True when ``q`` is within ``tolerance`` rad of the trajectory's last point."""
+        return bool(np.max(np.abs(np.asarray(q, dtype=float) - self.traj.positions[-1]))
+                    <= tolerance)
+
+
+def state_at(traj: TimedTrajectory, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Position, velocity, acceleration (dof,) of ``traj`` at time ``t`` (s, clipped)."""
+    q, v, a = traj.sample(np.array([t]))
+    return q[0], v[0], a[0]
+
+
+def _peaks(times, pos, vel, acc, samples: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """Peak |velocity| and |acceleration| per joint of the quintics through the points."""
+    t = np.linspace(times[0], times[-1], samples * (len(times) - 1) + 1)
+    _, v, a = quintic_sample(times, pos, vel, acc, t)
+    return np.abs(v).max(axis=0), np.abs(a).max(axis=0)
+
+
+def _within(times, pos, vel, acc, vmax, amax, lower, upper) -> bool:
+    t = np.linspace(times[0], times[-1], 24 * (len(times) - 1) + 1)
+    q, v, a = quintic_sample(times, pos, vel, acc, t)
+    return bool(np.all(np.abs(v) <= vmax * (1 + 1e-6)) and np.all(np.abs(a) <= amax * (1 + 1e-6))
+                and np.all(q >= lower - 1e-9) and np.all(q <= upper + 1e-9))
+
+
+def _prefix(old: TimedTrajectory, t_send: float, t_join: float
+            ) -> tuple[list, list, list, list]:
+    """
+    Points of the running motion from the send time (time 0) to the join (time last).
+
+    States of ``old`` every <= :data:`PREFIX_STEP` s, so that the controller's quintic
+    through them is the running motion (two far points would cut its corners).
+    """
+    if not t_join > t_send:
+        raise ConfigError(f'the join ({t_join:.3f} s) must come after the send time '
+                          f'({t_send:.3f} s)')
+    n = max(1, int(math.ceil((t_join - t_send) / PREFIX_STEP)))
+    t = np.linspace(t_send, t_join, n + 1)
+    q, v, a = old.sample(t)
+    after = t >= old.duration           # the running motion has ended there: at rest
+    v[after], a[after] = 0.0, 0.0
+    return list(t - t_send), list(q), list(v), list(a)
+
+
+def _brake_profile(q, v, a, tau: float, T2: float, t: np.ndarray):
+    """Positions, velocities, accelerations (len(t), dof) of the three-phase brake."""
+    a_d = -(v + a * tau / 2) / T2
+    t = t[:, None]
+    # phase 1 [0, tau]: acceleration ramps from a to a_d
+    t1 = np.minimum(t, tau)
+    p = q + v * t1 + a * t1 ** 2 / 2 + (a_d - a) * t1 ** 3 / (6 * tau)
+    vel = v + a * t1 + (a_d - a) * t1 ** 2 / (2 * tau)
+    acc = a + (a_d - a) * t1 / tau
+    # phase 2 [tau, T2]: constant a_d
+    t2 = np.clip(t - tau, 0.0, T2 - tau)
+    p = p + vel * t2 + a_d * t2 ** 2 / 2
+    vel = vel + a_d * t2
+    acc = np.where(t > tau, a_d, acc)
+    # phase 3 [T2, T2 + tau]: acceleration ramps from a_d to 0, the velocity to 0
+    t3 = np.clip(t - T2, 0.0, tau)
+    p = p + vel * t3 + a_d * t3 ** 2 / 2 - a_d * t3 ** 3 / (6 * tau)
+    vel = vel + a_d * t3 - a_d * t3 ** 2 / (2 * tau)
+    acc = np.where(t > T2, a_d * (1 - t3 / tau), acc)
+    return p, vel, acc
+
+
+def brake(q: np.ndarray, v: np.ndarray, a: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
+          lower: np.ndarray, upper: np.ndarray, step: float = 0.05, tau: float = 0.1
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Points (times from the join, s; positions; velocities; accelerations) from (q, v, a) to rest.
+
+    Every joint brakes over the same time T = T2 + ``tau`` along its current velocity: its
+    acceleration ramps from ``a`` to a_d = -(v + a tau / 2) / T2 in ``tau`` s, stays there,
+    and ramps to 0 in the last ``tau`` s, when the velocity reaches 0 (continuous
+    acceleration, bounded jerk). Points every ``step`` s, exact values of that profile.
+    T2 starts at ``max |v + a tau / 2| / (0.9 a_max)`` and grows by 20 % until the
+    controller's quintic through the points stays within ``vmax``, ``amax`` and the position
+    limits (ConfigError when it never does).
+    """
+    q, v, a = (np.asarray(x, dtype=float) for x in (q, v, a))
+    T2 = max(float(np.max(np.abs(v + a * tau / 2) / (0.9 * amax))), tau)
+    for _ in range(30):
+        T = T2 + tau
+        t = np.linspace(0.0, T, max(2, int(math.ceil(T / step))) + 1)
+        pos, vel, acc = _brake_profile(q, v, a, tau, T2, t)
+        vel[-1], acc[-1] = 0.0, 0.0
+        if _within(t, pos, vel, acc, vmax, amax, lower, upper):
+            return t, pos, vel, acc
+        T2 *= 1.2
+    raise ConfigError(f'no stop within the joint limits up to T = {T2 + tau:.2f} s')
+
+
+def stop_trajectory(old: TimedTrajectory, t_send: float, t_join: float, vmax: np.ndarray,
+                    amax: np.ndarray, lower: np.ndarray, upper: np.ndarray
+                    ) -> TimedTrajectory:
+    """
+    Decelerate from the running motion to rest within the joint limits, and hold.
+
+    Times are trajectory times of ``old`` (s). The points: the running motion's states from
+    ``t_send`` (time 0) to the join at ``t_join`` (time ``lead = t_join - t_send``), every
+    <= :data:`PREFIX_STEP` s, then :func:`brake` from the join.
+    """
+    times, pos, vel, acc = _prefix(old, t_send, t_join)
+    t, p, v, a = brake(pos[-1], vel[-1], acc[-1], vmax, amax, lower, upper)
+    return TimedTrajectory(np.r_[times, times[-1] + t[1:]], np.vstack([pos, p[1:]]),
+                           np.vstack([vel, v[1:]]), np.vstack([acc, a[1:]]), old.joint_names)
+
+
+def brake_end(old: TimedTrajectory, t_join: float, vmax: np.ndarray, amax: np.ndarray,
+              lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Where (rad) a stop from the join at ``t_join`` comes to rest: the replan's start."""
+    q, v, a = state_at(old, t_join)
+    if t_join >= old.duration:
+        return q
+    return brake(q, v, a, vmax, amax, lower, upper)[1][-1]
+
+
+def splice(old: TimedTrajectory, t_send: float, t_join: float, new: TimedTrajectory,
+           vmax: np.ndarray, amax: np.ndarray, lower: np.ndarray, upper: np.ndarray
+           ) -> TimedTrajectory:
+    """
+    Brake the running motion from the join and continue with ``new``.
+
+    ``new`` is planned from :func:`brake_end` (at rest); the result is
+    :func:`stop_trajectory` followed by ``new`` from its point ``k`` on, reached from the
+    rest point in ``T_b`` s (the controller's quintic from rest: a time-optimal plan starts
+    with full acceleration, which a point at rest cannot carry); (k, T_b) is the pair with the
+    earliest arrival whose quintic stays within the limits. Position, velocity and
+    acceleration are continuous at the join (the running motion's) and at the brake's end
+    (rest). ConfigError when ``new`` does not start at the brake's end or no pair fits.
+    """
+    stop = stop_trajectory(old, t_send, t_join, vmax, amax, lower, upper)
+    rest = stop.positions[-1]
+    if np.max(np.abs(rest - new.positions[0])) > 1e-6:
+        raise ConfigError('the new plan does not start where the brake from the join ends')
+    zero = np.zeros_like(rest)
+    best = None
+    for k in range(1, min(len(new.times), 10)):
+        for f in (1.0, 1.1, 1.25, 1.4, 1.6, 1.8, 2.0, 2.5, 3.0):
+            T_b = f * new.times[k]
+            arrive = T_b + new.duration - new.times[k]
+            if best is not None and arrive >= best[0]:
+                break
+            if _within(np.array([0.0, T_b]), np.array([rest, new.positions[k]]),
+                       np.array([zero, new.velocities[k]]),
+                       np.array([zero, new.accelerations[k]]), vmax, amax, lower, upper):
+                best = (arrive, k, T_b)
+                break
+    if best is None:
+        raise ConfigError('no blend from rest onto the new plan within the joint limits')
+    _, k, T_b = best
+    return TimedTrajectory(np.r_[stop.times, stop.duration + T_b + new.times[k:] - new.times[k]],
+                           np.vstack([stop.positions, new.positions[k:]]),
+                           np.vstack([stop.velocities, new.velocities[k:]]),
+                           np.vstack([stop.accelerations, new.accelerations[k:]]),
+                           new.joint_names or old.joint_names)
+
+
+def hold_trajectory(q: np.ndarray, joint_names=(), duration: float = 0.05) -> TimedTrajectory:
+    """Return a trajectory that holds ``q`` (rad): two points at rest."""
+    q = np.asarray(q, dtype=float)
+    z = np.zeros((2, q.size))
+    return TimedTrajectory(np.array([0.0, duration]), np.vstack([q, q]), z, z, joint_names)
