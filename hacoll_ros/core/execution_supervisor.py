@@ -1,0 +1,300 @@
+"""
+The monitoring decision flow of one executing goal: check, replan, stop, resume, finish.
+
+This is ``stomp_planner``'s loop over a monitored execution (issue 11 §3) without ROS, so that
+the node and the closed-loop evaluation (:mod:`hacoll_ros.evaluation.closed_loop`) run the
+same decisions. The caller owns the clock, the controller and the live bodies and hands them
+in as callables; :meth:`ExecutionSupervisor.step` is called on every wake-up (a joint state
+or a skeleton frame) with the latest measured joint state:
+
+1. past ``trajectory duration + timeout`` (from the last trajectory sent): failed,
+   ``execution_timeout``;
+2. no joint state, or one older than the last send by more than 1 s: wait;
+3. the progress along the running trajectory (:class:`ProgressTracker`); a state more than
+   :data:`FOLLOW_TOLERANCE` rad off it 0.5 s after the send: failed, ``not_followed``;
+4. the current clearance against the live bodies (the goal's ``min_separation``);
+5. at the end of a motion that is not a stop and within ``goal_tolerance`` of the goal:
+   succeeded;
+6. moving: once per new skeleton version (or new trajectory), :func:`predict` the remaining
+   motion; unsafe: replan from where a brake from the join (``lead_time`` ahead) ends,
+   splice and send (``replanned``), else send a stop (``paused``);
+7. held: at rest, with a margin of at least ``resume_margin`` and at most one attempt per
+   :data:`RESUME_INTERVAL` s, plan from the held state to the goal around the live bodies
+   and send it (``resumed``) when it is still clear of the bodies seen after planning.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import logging
+import time
+from typing import Callable
+
+import numpy as np
+
+from hacoll_ros.core.errors import HacollError
+from hacoll_ros.core.layers.live_human import BodyCapsules, FAR
+from hacoll_ros.core.monitor import (brake_end, LiveConstraint, MonitorOptions, predict,
+                                     ProgressTracker, splice, stop_trajectory)
+from hacoll_ros.core.timing import TimedTrajectory
+
+LOG = logging.getLogger(__name__)
+
+#: rad: a joint state this far from every point of the sent trajectory is not following it.
+FOLLOW_TOLERANCE = 0.1
+#: s between two resume attempts of a held arm.
+RESUME_INTERVAL = 0.25
+#: Event names (non-final ``~/status`` states of a monitored goal).
+REPLANNED, PAUSED, RESUMED = 'replanned', 'paused', 'resumed'
+#: Final outcomes.
+SUCCEEDED, FAILED = 'succeeded', 'failed'
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How a monitored execution ended: ``state`` succeeded | failed, why, failure code."""
+
+    state: str
+    reason: str = ''
+    failure: str = ''
+
+
+class ExecutionSupervisor:
+    """
+    One monitored execution (see the module docstring for the decision flow).
+
+    Parameters
+    ----------
+    trajectory
+        The trajectory just sent to the controller (time 0 = now).
+    goal_q
+        (dof,) rad, the goal.
+    robot
+        The arm (``sample_points``, ``point_radii``).
+    limits
+        (vmax, amax, lower, upper) per joint: the brakes and blends stay within them.
+    options
+        :class:`MonitorOptions`.
+    timeout
+        s after the planned end of the last trajectory sent before the goal fails.
+    clock
+        Monotonic time now, s (the node: ``time.monotonic``; a simulation: its time).
+    stamp_ns
+        The controller clock now, ns: the stamp of a replacement (its first point's time).
+    plan
+        ``plan(q_start, goal_q, constraint, budget)`` -> a PlanResult (``success``,
+        ``trajectory``, ``failure``, ``status``, ``reason``); ``budget`` s of compute for a
+        replan, None for a resume (the caller's planning timeout).
+    send
+        ``send(trajectory, stamp_ns)`` -> problems (empty: sent); ``stamp_ns`` None = stamp 0.
+    capsules
+        The live bodies now (:class:`BodyCapsules`; stale ones dropped by the caller).
+    trajectory_valid
+        Collision check of a timed trajectory (the planner's ``trajectory_valid``).
+    event
+        ``event(state, reason, separation, margin, trigger)`` for replanned / paused /
+        resumed.
+    count, count_ms
+        Counter hooks: ``count(key)`` and ``count_ms(key, milliseconds)`` (keys of the node's
+        ``~/stats`` ``monitor`` block).
+
+    """
+
+    def __init__(self, trajectory: TimedTrajectory, goal_q: np.ndarray, robot, limits,
+                 options: MonitorOptions, timeout: float, *, clock: Callable[[], float],
+                 stamp_ns: Callable[[], int], plan: Callable, send: Callable,
+                 capsules: Callable[[], BodyCapsules], trajectory_valid: Callable,
+                 event: Callable | None = None, count: Callable | None = None,
+                 count_ms: Callable | None = None) -> None:
+        self.robot = robot
+        self.goal_q = np.asarray(goal_q, dtype=float)
+        self.limits = tuple(limits)
+        self.options = options
+        self.timeout = float(timeout)
+        self._clock, self._stamp_ns = clock, stamp_ns
+        self._plan, self._send, self._capsules = plan, send, capsules
+        self._valid = trajectory_valid
+        self._event = event or (lambda *args: None)
+        self.counts: dict[str, int] = {}
+        self._count_hook = count
+        self._count_ms_hook = count_ms
+        #: The goal's execution record: replans, pauses, least measured clearance (m).
+        self.execution = {'replans': 0, 'pauses': 0, 'min_separation': None}
+        self._seen = None
+        self._last_try = 0.0
+        self.js_time = clock()
+        self.switch(trajectory, False)
+        self._count('executions')
+
+    # -- state ---------------------------------------------------------------------------
+    def switch(self, traj: TimedTrajectory, held: bool) -> None:
+        """Record that ``traj`` was sent now (``held``: it is a stop)."""
+        self.traj, self.tracker, self.held = traj, ProgressTracker(traj), held
+        self.sent = self._clock()
+        self.deadline = self.sent + traj.duration + self.timeout
+
+    def progress_now(self) -> float:
+        """Return the trajectory time now: the matched progress plus the joint state's age."""
+        return min(self.tracker.time + (self._clock() - self.js_time), self.traj.duration)
+
+    def _count(self, key: str) -> None:
+        self.counts[key] = self.counts.get(key, 0) + 1
+        if self._count_hook is not None:
+            self._count_hook(key)
+
+    def _count_ms(self, key: str, ms: float) -> None:
+        if self._count_ms_hook is not None:
+            self._count_ms_hook(key, ms)
+
+    # -- the flow ------------------------------------------------------------------------
+    def cancel(self, q: np.ndarray | None) -> bool:
+        """A canceled goal: stop unless the arm is at the goal; True when a stop was sent."""
+        if q is not None and not self.tracker.reached(self.goal_q, self.options.goal_tolerance):
+            if self._stop():
+                self._count('canceled_stops')
+                return True
+        return False
+
+    def step(self, q: np.ndarray | None, js_time: float | None, version=None,
+             trigger=None) -> Outcome | None:
+        """
+        One wake-up: decide with the latest joint state ``q`` (rad) measured at ``js_time``.
+
+        ``version`` identifies the live bodies' state (a new skeleton frame changes it);
+        ``trigger`` is passed to the events (e.g. the skeleton's stamp). Returns the final
+        :class:`Outcome`, or None while the execution goes on.
+        """
+        opts = self.options
+        now = self._clock()
+        if now > self.deadline:
+            self._count('execution_timeouts')
+            err = float('nan') if q is None else float(np.max(np.abs(q - self.goal_q)))
+            return Outcome(FAILED, f'the arm did not reach the goal within {self.timeout} s '
+                           f'after the planned end (joint error {err:.4f} rad; is the '
+                           'controller running?)', 'execution_timeout')
+        if q is None or js_time is None or js_time < self.sent - 1.0:
+            return None
+        q = np.asarray(q, dtype=float)
+        self.js_time = js_time
+        t_prog = self.tracker.update(q, now - self.sent)
+        if self.tracker.error > FOLLOW_TOLERANCE and now - self.sent > 0.5:
+            self._count('not_followed')
+            return Outcome(FAILED, f'the arm is {self.tracker.error:.3f} rad off the '
+                           'trajectory sent last: the controller does not follow it (did it '
+                           'refuse it? see its log); monitoring gave up', 'not_followed')
+        caps = self._capsules()
+        clearance, margin = FAR, FAR
+        if len(caps):
+            c, m = caps.query(self.robot.sample_points(q[None]), self.robot.point_radii)
+            clearance, margin = float(c[0]), float(m[0])
+            least = self.execution['min_separation']
+            if least is None or clearance < least:
+                self.execution['min_separation'] = round(clearance, 4)
+        if (not self.held and t_prog >= self.traj.duration - 1e-6
+                and self.tracker.reached(self.goal_q, opts.goal_tolerance)):
+            self._count('reached')
+            return Outcome(SUCCEEDED)
+        if not self.held:
+            if self._seen == (id(self.traj), version):
+                return None
+            self._seen = (id(self.traj), version)
+            t0 = time.perf_counter()
+            t_now = self.progress_now()
+            pred = predict(self.traj, t_now, self.robot, caps, opts.check_step)
+            self._count('checks')
+            self._count_ms('check', 1e3 * (time.perf_counter() - t0))
+            if pred.safe:
+                return None
+            self._count('intrusions')
+            why = (f'predicted separation {pred.clearance:.3f} m at t = {pred.time:.2f} s '
+                   'is inside the protective distance')
+            reason = self._replan(t_now, caps)
+            if reason is None:
+                self.execution['replans'] += 1
+                self._event(REPLANNED, why, pred.clearance, pred.margin, trigger)
+                return None
+            self._count('replan_failures')
+            if self._stop():
+                self._count('stops')
+                self.execution['pauses'] += 1
+                self._event(PAUSED, f'{why}; no safe replan ({reason}): stopping',
+                            pred.clearance, pred.margin, trigger)
+            return None
+        # held: resume when the arm is at rest and the way is clear
+        if (t_prog < self.traj.duration - 1e-6 or margin < opts.resume_margin
+                or now - self._last_try < RESUME_INTERVAL):
+            return None
+        self._count('resume_attempts')
+        new = self._resume(q)
+        self._last_try = self._clock()
+        if new is not None and not self._send(new, None):
+            self.switch(new, False)
+            self._count('resumes')
+            self._event(RESUMED, 'the way is clear', clearance, margin, None)
+        return None
+
+    def _stop(self) -> bool:
+        """Send a stop from the running motion; True when it was sent."""
+        t_send, stamp = self.progress_now(), self._stamp_ns()
+        try:
+            new = stop_trajectory(self.traj, t_send, t_send + self.options.lead_time,
+                                  *self.limits)
+        except HacollError as exc:
+            LOG.error('no stop trajectory: %s', exc)
+            return False
+        problems = self._send(new, stamp)
+        if problems:
+            LOG.error('stop trajectory refused by the JTC check: %s', '; '.join(problems))
+            return False
+        self.switch(new, True)
+        return True
+
+    def _replan(self, t_now: float, caps: BodyCapsules) -> str | None:
+        """Replan from where a brake from the join ends; splice. None when sent, else why not."""
+        opts, traj = self.options, self.traj
+        t_join = t_now + opts.lead_time
+        if t_join >= traj.duration:
+            return 'the motion ends before the join'
+        try:
+            q_start = brake_end(traj, t_join, *self.limits)
+        except HacollError as exc:
+            return str(exc)
+        constraint = LiveConstraint(self.robot, caps, opts)
+        t0, c0 = time.perf_counter(), self._clock()
+        # the plan must be done before the join: past it, the splice is impossible
+        result = self._plan(q_start, self.goal_q, constraint,
+                            min(opts.replan_budget, 0.5 * opts.lead_time))
+        self._count_ms('replan', 1e3 * (time.perf_counter() - t0))
+        if not result.success:
+            return f'{result.failure or result.status}: {result.reason}'
+        t_send, stamp = self.progress_now(), self._stamp_ns()
+        if t_join - t_send < 0.5 * opts.lead_time:
+            return (f'the replan took {1e3 * (self._clock() - c0):.0f} ms, past the join '
+                    f'{1e3 * opts.lead_time:.0f} ms ahead')
+        try:
+            new = splice(traj, t_send, t_join, result.trajectory, *self.limits)
+        except HacollError as exc:
+            return f'no splice: {exc}'
+        if not constraint.check(new).safe or not self._valid(new):
+            return 'the spliced trajectory is not safe'
+        problems = self._send(new, stamp)
+        if problems:
+            return 'the spliced trajectory would be refused: ' + '; '.join(problems)
+        self.switch(new, False)
+        self._count('replans')
+        return None
+
+    def _resume(self, q: np.ndarray) -> TimedTrajectory | None:
+        """Plan from the held position ``q`` to the goal around the live bodies (or None)."""
+        caps = self._capsules()
+        result = self._plan(q, self.goal_q,
+                            LiveConstraint(self.robot, caps, self.options) if len(caps) else None,
+                            None)
+        if not result.success:
+            LOG.info('still paused (%s)', result.reason)
+            return None
+        now_caps = self._capsules()      # the bodies may have moved while it planned
+        if len(now_caps) and not LiveConstraint(self.robot, now_caps, self.options
+                                                ).trajectory_ok(result.trajectory):
+            return None
+        return result.trajectory
