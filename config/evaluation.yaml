@@ -48,3 +48,29 @@ evaluation:
   scene: null                # null = config/scene.yaml
   bags_root: null            # null = the bundled bags/
   body_model: null           # null = config/body_model.yaml
+  # Closed loop (issue 11 §4, hacoll_ros.evaluation.closed_loop): held-out trials of `task`
+  # and the reach scenario bags/reach replayed as skeleton frames at their recorded times while
+  # the arm executes each method's plan in the mock controller's core (in process, simulated
+  # time), with stomp_planner's execution monitoring on and off. --closed-loop /
+  # --no-closed-loop override `enabled`.
+  closed_loop:
+    enabled: true
+    task: short              # map, held-out trials and robot task of the runs
+    heldout_trials: 1        # the last N held-out trials of the task ...
+    start_fractions: [0.35]  # ... with the robot starting at these fractions of each
+    reach_trials: 2          # bags/reach trials: the arm meets the hand at the reach target
+    publish_rate: 125.0      # Hz, the mock controller's joint states
+    replan_time: 0.06        # s of simulated time per replan / resume, or 'measured'
+    max_velocity: null       # rad/s of the closed loop's plans; null = the planner's (pi)
+    execution_timeout: 10.0  # s after the planned end: the goal failed
+    seed: 0
+    # the node's live layer and monitor (stomp_planner parameters of the same names)
+    separation_distance: 0.15
+    prediction_horizon: 0.4
+    staleness_timeout: 0.5
+    max_human_speed: 2.0
+    lead_time: 0.2
+    replan_budget: 0.5
+    resume_margin: 0.05
+    check_step: 0.04
+    goal_tolerance: 0.01

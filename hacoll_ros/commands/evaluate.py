@@ -13,7 +13,8 @@ from hacoll_ros.core.errors import ConfigError
 
 HELP = ('reproduce the paper\'s experiment: maps from training trials, RRT / STOMP Occ / '
         'STOMP Occ+SDF plans, metrics, held-out human replay, clearance sweep, further robot '
-        'tasks, eq. (3) unit ablation; writes results.json, results.md and PNG figures')
+        'tasks, eq. (3) unit ablation, closed loop with execution monitoring on/off; writes '
+        'results.json, results.md and PNG figures')
 
 _LOG = logging.getLogger(__name__)
 
@@ -63,6 +64,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_deprecated_config(parser, '--eval-config', 'eval_config')
     add_scene_argument(parser, 'scene file; default the evaluation config\'s '
                                '(config/scene.yaml)')
+    loop = parser.add_mutually_exclusive_group()
+    loop.add_argument('--closed-loop', dest='closed_loop', action='store_const', const=True,
+                      default=None, help='also run the closed-loop experiment: held-out and '
+                      'reach trials replayed while the arm executes in the mock controller, '
+                      'monitoring on and off (default: closed_loop.enabled of the config)')
+    loop.add_argument('--no-closed-loop', dest='closed_loop', action='store_const',
+                      const=False, help='skip the closed-loop experiment')
     parser.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
@@ -77,6 +85,10 @@ def run(args: argparse.Namespace) -> int:
     changes = {k: v for k, v in (('tasks', args.tasks), ('trials', args.trials),
                                  ('holdout', args.holdout), ('seed', args.seed),
                                  ('scene', args.scene)) if v is not None}
+    if args.closed_loop is not None:
+        import dataclasses
+        changes['closed_loop'] = dataclasses.replace(opts.closed_loop,
+                                                     enabled=args.closed_loop)
     opts = opts.replace(**changes) if changes else opts
     out = Path(args.output)
     if out.exists() and not out.is_dir():

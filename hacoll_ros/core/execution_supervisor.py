@@ -148,7 +148,7 @@ class ExecutionSupervisor:
 
     # -- the flow ------------------------------------------------------------------------
     def cancel(self, q: np.ndarray | None) -> bool:
-        """A canceled goal: stop unless the arm is at the goal; True when a stop was sent."""
+        """Stop a canceled goal unless the arm is at the goal; True when a stop was sent."""
         if q is not None and not self.tracker.reached(self.goal_q, self.options.goal_tolerance):
             if self._stop():
                 self._count('canceled_stops')

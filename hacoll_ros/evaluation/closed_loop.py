@@ -24,7 +24,9 @@ too late, as in the node (machine dependent). The arm and the bodies move on whi
 Measured per run (the ground truth, not what the monitor saw): the human-robot separation at
 every joint-state instant, the robot's sample spheres with their radii against the trial's
 body-model capsules interpolated to that instant (the open-loop replay's
-:func:`~hacoll_ros.evaluation.human_replay.sphere_capsule_distance`); its minimum; whether
+:func:`~hacoll_ros.evaluation.human_replay.sphere_capsule_distance`); its minimum, also over
+the instants the arm moves (a person may come close to a held arm: speed and separation
+monitoring stops the arm, it cannot keep the person away); whether
 a replan or a stop was needed; the completion time (from the start of the motion until the
 arm is within ``goal_tolerance`` of the goal at the end of a motion; a timeout is a failure);
 success = the goal reached and the separation never below ``separation_distance``.
@@ -53,6 +55,9 @@ _LOG = logging.getLogger(__name__)
 
 #: Scenario name of the bundled reach bags.
 REACH = 'reach'
+#: rad between two joint states above which the arm counts as moving (ISO/TS 15066 speed and
+#: separation monitoring asks for a stopped arm, not for a gap, once a person is that close).
+MOVING_STEP = 1e-5
 
 
 @dataclass(frozen=True)
@@ -78,6 +83,9 @@ class ClosedLoopOptions:
         Hz of the mock controller's joint states (the decision loop's wake-ups).
     replan_time
         s of simulated time a replan or resume takes, or ``'measured'``.
+    max_velocity
+        rad/s joint velocity limit of the closed loop's plans (None: the experiment's
+        planner's, the UR's pi); the stop's braking distance grows with it.
     execution_timeout
         s after the planned end of the last trajectory before the goal fails.
     seed
@@ -96,6 +104,7 @@ class ClosedLoopOptions:
     reach_trials: int = 2
     publish_rate: float = 125.0
     replan_time: Any = 0.06
+    max_velocity: float | None = None
     execution_timeout: float = 10.0
     seed: int = 0
     separation_distance: float = 0.15
@@ -134,6 +143,11 @@ class ClosedLoopOptions:
                                  or not (math.isfinite(rt) and rt >= 0)):
             raise ConfigError("closed_loop replan_time must be a number of seconds >= 0 or "
                               f"'measured', got {rt!r}")
+        mv = self.max_velocity
+        if mv is not None and (isinstance(mv, bool) or not isinstance(mv, (int, float))
+                               or not (math.isfinite(mv) and mv > 0)):
+            raise ConfigError(f'closed_loop max_velocity must be null or a number > 0 rad/s, '
+                              f'got {mv!r}')
         if not isinstance(self.task, str) or not self.task:
             raise ConfigError(f'closed_loop task must be a task name, got {self.task!r}')
         self.live_options()
@@ -200,6 +214,7 @@ class ClosedLoopRun:
     completion_time: float
     min_separation: float
     time_of_min: float
+    min_separation_moving: float
     replans: int
     pauses: int
     resumes: int
@@ -229,8 +244,10 @@ class ClosedLoopRun:
                 'reached': self.reached, 'success': self.success,
                 'completion_time_s': _num(self.completion_time),
                 'min_separation_m': _num(self.min_separation),
-                'time_of_min_s': _num(self.time_of_min), 'replans': self.replans,
-                'pauses': self.pauses, 'resumes': self.resumes, 'outcome': self.outcome,
+                'time_of_min_s': _num(self.time_of_min),
+                'min_separation_moving_m': _num(self.min_separation_moving),
+                'replans': self.replans, 'pauses': self.pauses, 'resumes': self.resumes,
+                'outcome': self.outcome,
                 'rejected_by_controller': self.rejected,
                 'plan_times_ms': [round(x, 1) for x in self.plan_times_ms],
                 'events': list(self.events)}
@@ -323,7 +340,7 @@ def _ns(t: float) -> int:
 
 
 def skeleton_frames(trial: HumanTrial) -> list[tuple[float, dict[int, np.ndarray]]]:
-    """The trial's skeleton frames in time order: (time s, {body id: (32, 3) joints, m})."""
+    """Return the trial's skeleton frames in time order: (time s, {body id: (32, 3) joints, m})."""
     by_time: dict[int, dict[int, np.ndarray]] = {}
     for track in trial.tracks:
         if track.skeletons is None:
@@ -335,7 +352,7 @@ def skeleton_frames(trial: HumanTrial) -> list[tuple[float, dict[int, np.ndarray
 
 def ground_truth_separation(trial: HumanTrial, times: np.ndarray, states: np.ndarray, robot,
                             chunk: int = 256) -> np.ndarray:
-    """Separation (m) of the robot's spheres at ``states`` from the trial's bodies at ``times``."""
+    """Return the separation (m) of the robot's spheres at ``states``, bodies at ``times``."""
     out = np.empty(len(times))
     for lo in range(0, len(times), chunk):
         t = np.asarray(times[lo:lo + chunk], dtype=float)
@@ -422,12 +439,18 @@ def simulate(scenario: Scenario, trajectory, goal_q: np.ndarray, planner, method
     states = np.asarray(world.log_q)
     sep = ground_truth_separation(scenario.trial, times, states, robot)
     i = int(np.argmin(sep)) if len(sep) else 0
+    moving = np.zeros(len(times), dtype=bool)
+    if len(times) > 1:      # a joint moved since the previous or to the next joint state
+        step = np.abs(np.diff(states, axis=0)).max(axis=1) > MOVING_STEP
+        moving[1:] |= step
+        moving[:-1] |= step
     return ClosedLoopRun(
         method=method, scenario=scenario.kind, trial=scenario.trial.name, monitor=monitor,
         start_offset=scenario.start, reached=reached,
         completion_time=(world.js[1] - scenario.start) if reached else math.nan,
         min_separation=float(sep[i]) if len(sep) else math.inf,
         time_of_min=float(times[i] - scenario.start) if len(sep) else math.nan,
+        min_separation_moving=float(sep[moving].min()) if moving.any() else math.inf,
         replans=sup.execution['replans'] if sup else 0,
         pauses=sup.execution['pauses'] if sup else 0,
         resumes=sup.counts.get('resumes', 0) if sup else 0, outcome=outcome,
@@ -447,6 +470,7 @@ class ClosedLoopSummary:
     runs: int
     min_separation: float           # m, least over the runs
     mean_min_separation: float      # m
+    min_separation_moving: float    # m, least over the instants the arm moves
     intervention_share: float       # runs with a replan or a stop
     replan_share: float
     stop_share: float
@@ -466,11 +490,13 @@ def summarize(runs: Sequence[ClosedLoopRun], method: str, monitor: bool) -> Clos
     n = len(rs)
     if n == 0:
         nan = math.nan
-        return ClosedLoopSummary(method, monitor, 0, nan, nan, nan, nan, nan, nan, nan, nan)
+        return ClosedLoopSummary(method, monitor, 0, nan, nan, nan, nan, nan, nan, nan, nan,
+                                 nan)
     done = [r.completion_time for r in rs if r.reached]
     return ClosedLoopSummary(
         method, monitor, n, float(min(r.min_separation for r in rs)),
         float(np.mean([r.min_separation for r in rs])),
+        float(min(r.min_separation_moving for r in rs)),
         sum(r.intervened for r in rs) / n, sum(r.replans > 0 for r in rs) / n,
         sum(r.pauses > 0 for r in rs) / n,
         float(np.mean(done)) if done else math.nan, sum(r.reached for r in rs) / n,

@@ -47,6 +47,11 @@ other clearances of ``clearance_sweep`` follows from the same replay (no second 
    voxels inside eq. (3) (the ``units: voxels`` option of the ``penetration`` layer), same
    seeds, metrics in the same metres occ_sdf map, replayed like the others.
 
+7. **Closed loop** (``closed_loop``, issue 11 §4; :mod:`hacoll_ros.evaluation.closed_loop`):
+   held-out trials of one task and the reach scenario ``bags/reach`` replayed as skeleton frames
+   while the arm executes each method's plan in the mock controller's core, with the node's
+   execution monitoring on and off: separation, replans and stops, completion time, success.
+
 Results are dataclasses (:class:`EvaluationResult`); the core never prints, progress goes
 through a callback.
 """
@@ -64,6 +69,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 from hacoll_ros.core.config import load_yaml_mapping
 from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.evaluation.closed_loop import ClosedLoopOptions
 from hacoll_ros.evaluation.human_replay import ReplayOptions
 
 _LOG = logging.getLogger(__name__)
@@ -152,6 +158,9 @@ class EvaluationOptions:
         Directory of the demonstration bags; ``None`` = the bundled ``bags/``.
     body_model
         Body model YAML; ``None`` = ``config/body_model.yaml``.
+    closed_loop
+        The closed-loop experiment (:class:`ClosedLoopOptions`, ``closed_loop:`` section; off
+        unless ``enabled``).
 
     """
 
@@ -179,6 +188,8 @@ class EvaluationOptions:
     scene: str | None = None
     bags_root: str | None = None
     body_model: str | None = None
+    closed_loop: ClosedLoopOptions = field(
+        default_factory=lambda: ClosedLoopOptions(enabled=False))
 
     def __post_init__(self) -> None:
         tasks = _tuple(self.tasks, str)
@@ -243,6 +254,15 @@ class EvaluationOptions:
         if not isinstance(self.units_ablation, bool):
             raise ConfigError(f'units_ablation must be true or false, got '
                               f'{self.units_ablation!r}')
+        if self.closed_loop is None or isinstance(self.closed_loop, Mapping):
+            object.__setattr__(self, 'closed_loop', ClosedLoopOptions.from_dict(
+                {'enabled': False} if self.closed_loop is None else self.closed_loop))
+        if not isinstance(self.closed_loop, ClosedLoopOptions):
+            raise ConfigError('closed_loop must be a mapping of closed-loop options')
+        if self.closed_loop.enabled and self.closed_loop.task not in self.tasks:
+            raise ConfigError(f'closed_loop task {self.closed_loop.task!r} is not among the '
+                              f'evaluated tasks {list(self.tasks)} (add it to tasks or '
+                              'disable closed_loop: --no-closed-loop)')
 
     @classmethod
     def from_dict(cls, cfg: Mapping[str, Any] | None) -> 'EvaluationOptions':
@@ -285,6 +305,7 @@ class EvaluationOptions:
         out['random_start_range'] = list(self.random_start_range)
         out['clearance_sweep'] = list(self.clearance_sweep)
         out['extra_robot_tasks'] = list(self.extra_robot_tasks)
+        out['closed_loop'] = self.closed_loop.to_dict()
         return out
 
 
@@ -516,18 +537,22 @@ class EvaluationResult:
     robot: Mapping[str, Any] = field(default_factory=dict)
     robot_tasks: Mapping[str, Mapping[str, TaskResult]] = field(default_factory=dict)
     ablation: Mapping[str, TaskResult] = field(default_factory=dict)
+    closed_loop: Any = None          # ClosedLoopResult when the closed loop ran
 
     def to_dict(self, include_runs: bool = True) -> dict:
         """JSON-friendly mapping."""
-        return {'options': self.options.to_dict(),
-                'planner_options': dict(self.planner_options),
-                'robot': dict(self.robot),
-                'environment': dict(self.environment),
-                'timings_s': {k: round(v, 3) for k, v in self.timings.items()},
-                'tasks': {t: r.to_dict(include_runs) for t, r in self.tasks.items()},
-                'robot_tasks': {rt: {t: r.to_dict(include_runs) for t, r in by.items()}
-                                for rt, by in self.robot_tasks.items()},
-                'ablation': {t: r.to_dict(include_runs) for t, r in self.ablation.items()}}
+        out = {'options': self.options.to_dict(),
+               'planner_options': dict(self.planner_options),
+               'robot': dict(self.robot),
+               'environment': dict(self.environment),
+               'timings_s': {k: round(v, 3) for k, v in self.timings.items()},
+               'tasks': {t: r.to_dict(include_runs) for t, r in self.tasks.items()},
+               'robot_tasks': {rt: {t: r.to_dict(include_runs) for t, r in by.items()}
+                               for rt, by in self.robot_tasks.items()},
+               'ablation': {t: r.to_dict(include_runs) for t, r in self.ablation.items()}}
+        if self.closed_loop is not None:
+            out['closed_loop'] = self.closed_loop.to_dict()
+        return out
 
 
 @dataclass(frozen=True)
@@ -806,6 +831,15 @@ def run_evaluation(options: EvaluationOptions | None = None,
         groups.append(('ablation', opts.robot_task, ('occ_sdf',), VOXEL_VARIANT))
     plans_per_task = sum(len(m) for _, _, m, _ in groups) * opts.trials
     total = sum(1 + plans_per_task + len(h) for _, h in splits.values())
+    cl_opts = opts.closed_loop
+    if cl_opts.enabled:
+        from hacoll_ros.evaluation.closed_loop import reach_entries
+        reach_bags = reach_entries(opts.bags_root)[:cl_opts.reach_trials] \
+            if cl_opts.reach_trials else []
+        total += 2 * len(opts.methods) * (
+            len(cl_opts.start_fractions) * min(cl_opts.heldout_trials, opts.holdout)
+            + len(reach_bags))
+    heldout_trials: dict[str, list] = {}
     done = 0
 
     def step(task: str, stage: str, detail: str = '') -> None:
@@ -919,6 +953,7 @@ def run_evaluation(options: EvaluationOptions | None = None,
             ingestor = SkeletonIngestor.from_scene(scene, profile, SkeletonCheckOptions())
             trial = load_trial(path, ingestor, body_model, name=f'{task}/{path.name}')
             heldout_names.append(trial.name)
+            heldout_trials.setdefault(task, []).append(trial)
             rng = np.random.default_rng([opts.seed, ti, 1000 + _trial_number(path)])
             offsets = start_offsets(trial.duration, opts, rng)
             offsets_by_trial[trial.name] = offsets
@@ -963,6 +998,14 @@ def run_evaluation(options: EvaluationOptions | None = None,
         timings[task] = t_map + t_plan + t_replay
         _LOG.info('task %s: map %.1f s, plans %.1f s, replay %.1f s', task, t_map, t_plan,
                   t_replay)
+    closed = None
+    if cl_opts.enabled:
+        t0 = time.perf_counter()
+        closed = _closed_loop(opts, scene, popts, results[cl_opts.task].layers,
+                              heldout_trials.get(cl_opts.task, []), reach_bags, body_model,
+                              profile, lambda detail: step('closed loop', 'run', detail))
+        timings['closed_loop'] = time.perf_counter() - t0
+        _LOG.info('closed loop: %d runs, %.1f s', len(closed.runs), timings['closed_loop'])
     timings['total'] = time.perf_counter() - t_all
     return EvaluationResult(opts, results, timings,
                             planner_options={'source': psource, **_jsonable(popts)},
@@ -984,7 +1027,38 @@ def run_evaluation(options: EvaluationOptions | None = None,
                                                   'goal_ee': robot.ee_position(
                                                       scene.tasks[rt].goal).tolist()}
                                              for rt in robot_tasks}},
-                            robot_tasks=extra, ablation=ablation)
+                            robot_tasks=extra, ablation=ablation, closed_loop=closed)
+
+
+def _closed_loop(opts: EvaluationOptions, scene, popts, layers, heldout, reach_bags,
+                 body_model, profile, progress):
+    """Plan each method once (closed-loop planner) and run the closed-loop experiment."""
+    from hacoll_ros.core.planner import Planner
+    from hacoll_ros.core.skeleton import SkeletonCheckOptions, SkeletonIngestor
+    from hacoll_ros.evaluation.closed_loop import REACH, run_closed_loop
+    from hacoll_ros.evaluation.human_replay import load_trial
+
+    cl = opts.closed_loop
+    if cl.max_velocity is not None:
+        popts = dataclasses.replace(popts, timing=dataclasses.replace(
+            popts.timing, max_velocity=float(cl.max_velocity)))
+    planner = Planner.from_scene(scene, popts)
+    td = scene.tasks[opts.robot_task]
+    plans = {}
+    for i, method in enumerate(opts.methods):
+        res = planner.plan(td.start, td.goal, method=method, cost_map=layers,
+                           rng=np.random.default_rng([opts.seed, 2000 + i]))
+        if not res.success:
+            raise ConfigError(f'closed loop: {method} found no plan for {opts.robot_task}: '
+                              f'{res.reason}')
+        plans[method] = res.trajectory
+    reach = []
+    for path, entry in reach_bags:
+        ingestor = SkeletonIngestor.from_scene(scene, profile, SkeletonCheckOptions())
+        reach.append((load_trial(path, ingestor, body_model, name=f'{REACH}/{path.name}'),
+                      entry))
+    return run_closed_loop(cl, planner, layers, plans, td.goal, heldout, reach, body_model,
+                           progress)
 
 
 def _jsonable(obj: Any) -> Any:

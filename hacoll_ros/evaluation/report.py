@@ -673,6 +673,9 @@ def summary_lines(result: EvaluationResult) -> list[str]:
                 out.append(f'{t} {rt}: {SHORT[m]}: success % at clearance '
                            f'{"/".join(f"{100 * c:g}" for c in cs)} cm: {sweep}; volume '
                            f'intrusion max {_f(100 * s.intrusion_max, 2)} cm')
+    if result.closed_loop is not None:
+        from hacoll_ros.evaluation.closed_loop_report import closed_loop_summary_lines
+        out += closed_loop_summary_lines(result.closed_loop)
     for t, ab in result.ablation.items():
         main = result.tasks.get(t)
         if main is None or 'occ_sdf' not in main.methods or 'occ_sdf' not in ab.methods:
@@ -914,6 +917,10 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
           '- The same offsets are used for every method and planner run; planner run k uses the '
           'same seed for every method.', '']
 
+    if result.closed_loop is not None:
+        from hacoll_ros.evaluation.closed_loop_report import closed_loop_lines
+        L += closed_loop_lines(result.closed_loop)
+
     # timings
     L += ['## Timings', '']
     for t in tasks:
@@ -923,6 +930,9 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
             [result.ablation[t]] if t in result.ablation else []))
         L.append(f'- {t}: map {tm["map"]:.1f} s, {n_plans} plans '
                  f'{tm["plan"]:.1f} s, replay {tm["replay"]:.1f} s')
+    if 'closed_loop' in result.timings:
+        L.append(f'- closed loop: {len(result.closed_loop.runs)} runs '
+                 f'{result.timings["closed_loop"]:.1f} s')
     L.append(f'- total {result.timings.get("total", float("nan")):.1f} s on '
              f'{result.environment.get("cpus", "?")} CPU(s)')
     env = result.environment
