@@ -90,6 +90,10 @@ def run(args: argparse.Namespace) -> int:
         changes['closed_loop'] = dataclasses.replace(opts.closed_loop,
                                                      enabled=args.closed_loop)
     opts = opts.replace(**changes) if changes else opts
+    if args.closed_loop and opts.closed_loop.task not in opts.tasks:
+        raise ConfigError(f'--closed-loop: its task {opts.closed_loop.task!r} (closed_loop task '
+                          f'of the evaluation config) is not among --tasks '
+                          f'{",".join(opts.tasks)}')
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise ConfigError(f'--output {out} exists and is not a directory')

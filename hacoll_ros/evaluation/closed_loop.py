@@ -533,7 +533,11 @@ def reach_entries(root: str | Path | None = None) -> list[tuple[Path, dict]]:
     """Trials of the bundled reach scenario with their ``reach`` entry of ``index.yaml``."""
     import yaml
     from hacoll_ros.sim.human_demos import trial_bags
-    bags = trial_bags(REACH, root)
+    try:
+        bags = trial_bags(REACH, root)
+    except ConfigError as exc:
+        raise ConfigError(f'{exc} (the closed loop replays the reach scenario: set '
+                          'closed_loop reach_trials: 0 to run without it)') from None
     index_path = bags[0].parent.parent / 'index.yaml' if bags else None
     index = {}
     if index_path is not None and index_path.exists():

@@ -259,10 +259,6 @@ class EvaluationOptions:
                 {'enabled': False} if self.closed_loop is None else self.closed_loop))
         if not isinstance(self.closed_loop, ClosedLoopOptions):
             raise ConfigError('closed_loop must be a mapping of closed-loop options')
-        if self.closed_loop.enabled and self.closed_loop.task not in self.tasks:
-            raise ConfigError(f'closed_loop task {self.closed_loop.task!r} is not among the '
-                              f'evaluated tasks {list(self.tasks)} (add it to tasks or '
-                              'disable closed_loop: --no-closed-loop)')
 
     @classmethod
     def from_dict(cls, cfg: Mapping[str, Any] | None) -> 'EvaluationOptions':
@@ -832,10 +828,17 @@ def run_evaluation(options: EvaluationOptions | None = None,
     plans_per_task = sum(len(m) for _, _, m, _ in groups) * opts.trials
     total = sum(1 + plans_per_task + len(h) for _, h in splits.values())
     cl_opts = opts.closed_loop
+    if cl_opts.enabled and cl_opts.task not in opts.tasks:
+        _LOG.warning('closed loop skipped: its task %r is not among the evaluated tasks %s '
+                     '(closed_loop task, --tasks)', cl_opts.task, list(opts.tasks))
+        cl_opts = dataclasses.replace(cl_opts, enabled=False)
     if cl_opts.enabled:
         from hacoll_ros.evaluation.closed_loop import reach_entries
         reach_bags = reach_entries(opts.bags_root)[:cl_opts.reach_trials] \
             if cl_opts.reach_trials else []
+        if len(reach_bags) < cl_opts.reach_trials:
+            _LOG.warning('closed loop: %d reach trials asked for, %d bundled',
+                         cl_opts.reach_trials, len(reach_bags))
         total += 2 * len(opts.methods) * (
             len(cl_opts.start_fractions) * min(cl_opts.heldout_trials, opts.holdout)
             + len(reach_bags))

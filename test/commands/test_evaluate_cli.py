@@ -132,3 +132,42 @@ def test_evaluate_errors(small_config, tmp_path):
     proc = _hacoll('evaluate', '--config', small_config, '--tasks', 'short', '-o', f)
     assert proc.returncode == 1 and 'not a directory' in proc.stderr
     assert not list(Path(tmp_path).glob('*.json'))
+
+
+def test_evaluate_closed_loop(small_config, tmp_path):
+    """--closed-loop: runs per method and monitoring, the results.md section and the figure."""
+    bags = small_config.parent / 'bags'
+    reach = bags / 'reach'
+    if not reach.exists():
+        reach.mkdir()
+        src = trial_bags('reach', trials=[0])[0]
+        (reach / src.name).symlink_to(src, target_is_directory=True)
+        (bags / 'index.yaml').symlink_to(src.parent.parent / 'index.yaml')
+    cfg = tmp_path / 'evaluation.yaml'
+    cfg.write_text(small_config.read_text() + '  closed_loop: {enabled: false, heldout_trials: 1, '
+                   'reach_trials: 1, start_fractions: [0.3]}\n')
+    out = tmp_path / 'results'
+    proc = _hacoll('evaluate', '--eval-config', cfg, '--tasks', 'short', '--trials', 1,
+                   '--holdout', 1, '--closed-loop', '--no-progress', '-o', out, timeout=400)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    data = json.loads((out / 'results.json').read_text())
+    cl = data['closed_loop']
+    runs = cl['runs']
+    assert len(runs) == 3 * 2 * 2                       # methods x (held-out, reach) x on/off
+    assert {(r['method'], r['monitor']) for r in runs} == {
+        (m, on) for m in ('rrt', 'occ', 'occ_sdf') for on in (False, True)}
+    assert {r['trial'] for r in runs} == {'short/trial_03', 'reach/trial_00'}
+    for s in cl['summary']:
+        mine = [r for r in runs if r['method'] == s['method'] and r['monitor'] == s['monitor']]
+        assert s['min_separation'] == pytest.approx(min(r['min_separation_m'] for r in mine),
+                                                    abs=1e-4)
+        assert s['success_share'] == pytest.approx(
+            sum(r['success'] for r in mine) / len(mine))
+    assert not any(r['replans'] or r['pauses'] for r in runs if not r['monitor'])
+    md = (out / 'results.md').read_text()
+    assert '## Closed loop: execution monitoring on and off' in md
+    assert (out / 'fig_closed_loop_separation.png').stat().st_size > 10_000
+    assert 'closed loop: 12 runs' in proc.stdout
+    bad = _hacoll('evaluate', '--eval-config', cfg, '--tasks', 'long', '--closed-loop',
+                  '-o', tmp_path / 'bad')
+    assert bad.returncode != 0 and '--closed-loop' in bad.stderr and "'short'" in bad.stderr
