@@ -41,7 +41,9 @@ Publishes
     (running or scheduled trajectories replaced by a newer one), ``completed``, ``stops``
     (trajectories without points), ``last_rejection`` (the reason text), ``goal`` (the latest
     accepted trajectory: ``id``, ``state`` idle | pending | executing | succeeded | stopped |
-    rejected, ``points``, ``interpolation``, ``duration_s``, ``start_ns``, ``progress_s``),
+    rejected (a scheduled one that no longer fits the state at its start time, with
+    ``reason``; while a motion runs the goal shown stays that motion's), ``points``,
+    ``interpolation``, ``duration_s``, ``start_ns``, ``progress_s``),
     ``joint_states_published``, ``speed_scaling``, ``joint_names``.
     ``/diagnostics``: one status every ``diagnostics_period`` s, WARN when trajectories were
     rejected since the last report (:data:`MOCK_UR_CONTROLLER_RULES`).
@@ -56,6 +58,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from typing import Any
 
 import numpy as np
@@ -122,6 +125,9 @@ PARAMS = (
 )
 
 
+_SIZE = re.compile(r'\d+ (positions|velocities|accelerations) for \d+ joints')
+
+
 def reason_code(problem: str) -> str:
     """Map a problem text of :func:`check_jtc_trajectory` to a ``rejected`` counter key."""
     text = problem.lower()
@@ -137,7 +143,7 @@ def reason_code(problem: str) -> str:
         return 'effort_set'
     if 'nan or inf' in text:
         return 'non_finite'
-    if ' for ' in text and ' joints' in text:
+    if _SIZE.search(text):
         return 'wrong_size'
     if 'limit' in text:
         return 'limits'
@@ -281,6 +287,12 @@ class MockUrControllerNode(Node):
         self._js_pub.publish(msg)
         self._counts['joint_states_published'] += 1
         if events:
+            if 'rejected' in events and self._executor.last_rejection:
+                reason, detail = self._executor.last_rejection
+                self._last_rejection = f'{reason}: {detail}'
+                self.get_logger().warning(
+                    f'scheduled trajectory rejected at its start time ({reason}): {detail}; '
+                    'the arm keeps its current motion')
             if 'completed' in events:
                 self.get_logger().info(f'trajectory {self._executor.goal.get("id")} '
                                        'completed')
