@@ -23,6 +23,24 @@ Subscribes
     ``robot_description`` (``std_msgs/String``, transient local; relative like the UR driver's
     and robot_state_publisher's; deprecated: ``robot_description_topic``) when
     ``robot_model`` is ``topic``.
+    ``human/skeleton`` (``sensor_msgs/PointCloud2`` of ``skeleton_ingest``, SENSOR_QOS): the
+    live bodies (:mod:`hacoll_ros.core.layers.live_human`); a frame in another frame than the
+    workspace's (``wrong_frame``), with ``nanosec >= 1e9`` (``invalid_stamp``) or malformed is
+    refused and counted (``skeletons.rejected_by``), the live bodies kept.
+
+Live bodies and execution monitoring (README, *Live separation monitoring*)
+    Protective distance d_p = ``separation_distance`` + v_h * ``prediction_horizon`` per body
+    (v_h its measured speed). With ``live_constraint`` the live bodies are a hard constraint
+    and a cost of every plan (failures ``goal_in_live_body``, ``start_in_live_body``). With
+    ``execute`` and ``monitor`` a goal stays running while the arm executes: every skeleton
+    frame checks the remaining motion (progress matched from ``joint_states``); a predicted
+    separation below d_p replans from where a brake from the state ``lead_time`` ahead ends
+    and splices the new plan onto the running motion (event ``replanned``), or, without a
+    safe plan in the budget, sends a stop within the joint limits (``paused``) and resumes
+    when the way is clear (``resumed``). Replacements carry ``header.stamp`` = the clock time
+    of their first point (the running motion's state when made). The final status is
+    ``succeeded`` when the arm is at the goal, ``failed`` ``execution_timeout`` or
+    ``not_followed``, or ``canceled`` (after a stop).
 
 Goals (a new goal preempts the running one; an invalid goal fails at once without preempting)
     Goal topics use GOAL_QOS (reliable, depth 1000) so that a burst is not overwritten; a
@@ -34,13 +52,17 @@ Goals (a new goal preempts the running one; an invalid goal fails at once withou
     ``~/plan``: ``nav_msgs/srv/GetPlan``, synchronous: start and goal end-effector poses; an
     empty start (``frame_id`` '' or an all-zero quaternion) is the current joint state. The
     response's ``plan`` is the planned end-effector path, empty on failure (the reason is on
-    ``~/status``). A trajectory from another start is published on ``~/trajectory`` but never
-    sent to the controller.
+    ``~/status``); a monitored execution answers when the trajectory is sent (its final
+    status follows on ``~/status`` when the arm is at the goal). A trajectory from another
+    start is published on ``~/trajectory`` but never sent to the controller.
     ``~/cancel``: ``std_srvs/Trigger``, cancels the running goal.
 
 Publishes
     ``~/status`` (``std_msgs/String`` JSON, GOAL_QOS): ``goal_id``, ``source``, ``state``
-    (accepted, succeeded, failed, canceled), ``reason``, ``failure`` (code), ``goal_stamp``
+    (accepted, succeeded, failed, canceled; while a monitored goal executes also the
+    non-final events replanned, paused, resumed with ``separation`` and ``margin``, m, and
+    ``trigger_stamp``; a monitored final status has ``separation``, the least measured
+    clearance, ``replans`` and ``pauses``), ``reason``, ``failure`` (code), ``goal_stamp``
     ({sec, nanosec}) and ``goal_frame`` (the request's header echoed: a ``~/plan`` caller
     finds its own status by ``source`` 'plan' and its ``goal.header.stamp``), ``method``,
     ``trajcost``, ``trajlen``, ``exec_time``, ``plan_time``, ``executed``. Every goal gets
@@ -52,7 +74,10 @@ Publishes
     10; remap it for another controller; deprecated: ``controller_topic``).
     ``~/ee_path`` (``nav_msgs/Path``, LATCHED_QOS): the end-effector path.
     ``~/stats`` (``std_msgs/String`` JSON, LATCHED_QOS): counters (``goals.failed_by``: failed
-    goals per failure code).
+    goals per failure code; ``skeletons``: received, accepted, rejected_by, bodies,
+    dropped_stale; ``monitor``: executions, checks, last/max_check_ms, intrusions, replans,
+    replan_failures, last/max_replan_ms, stops, resumes, resume_attempts, reached,
+    execution_timeouts, not_followed, canceled_stops, live_constraint_plans, min_separation).
     ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
     status (OK / WARN / ERROR with the reasons, these counters as key-values plus ``mode``,
     ``costmap_topic`` and ``lifecycle_state``; the OK message names the state when the node is
@@ -264,6 +289,7 @@ class PlanGoal(Goal):
     start_pose: np.ndarray | None = None        # (4, 4); None = the current joint state
     path: Path | None = None
     execution: dict | None = None               # monitored execution: replans, pauses, ...
+    sent: threading.Event = dataclasses.field(default_factory=threading.Event)  # to the arm
 
 
 #: rad: a joint state this far from every point of the sent trajectory is not following it.
@@ -663,10 +689,15 @@ class StompPlannerNode(ManagedNode):
             return response
         self._submit(goal)
         wait = float(self.params['planning_timeout']) + 10.0
-        if not goal.done.wait(wait):
-            goal.request_cancel('the ~/plan call waited too long')
-            goal.done.wait(10.0)
-        if goal.state == SUCCEEDED and goal.path is not None:
+        deadline = time.monotonic() + wait
+        while not goal.done.wait(0.05) and not goal.sent.is_set():
+            if time.monotonic() > deadline:
+                goal.request_cancel('the ~/plan call waited too long')
+                goal.done.wait(10.0)
+                break
+        # a monitored execution answers when the trajectory is sent (the final status follows
+        # on ~/status when the arm is there); a failed or canceled goal has no plan
+        if goal.path is not None and (goal.state == SUCCEEDED or not goal.done.is_set()):
             response.plan = goal.path
         return response
 
@@ -801,6 +832,7 @@ class StompPlannerNode(ManagedNode):
         self._path_pub.publish(path)
         goal.path = path
         if executed and values['monitor']:
+            goal.sent.set()
             self._execute(goal, result, robot, values)
             return
         self._finish(goal, SUCCEEDED, note, result, executed=executed)
@@ -927,7 +959,7 @@ class StompPlannerNode(ManagedNode):
             with self._lock:
                 js, js_ns = self._joint_state, self._joint_state_ns
             if goal.cancel.is_set():
-                if js is not None and not ex.tracker.reached(goal_q, opts.goal_tolerance):
+                if js is not None and not _at(js[0], goal_q, opts.goal_tolerance):
                     if self._stop(ex, opts, robot, values, limits):
                         self._count('canceled_stops')
                 self._finish(goal, CANCELED, goal.cancel_reason, result, executed=True)
@@ -968,8 +1000,9 @@ class StompPlannerNode(ManagedNode):
                         m_all = self._stats['monitor']['min_separation']
                         if m_all is None or clearance < m_all:
                             self._stats['monitor']['min_separation'] = round(clearance, 4)
-            if (not ex.held and t_prog >= ex.traj.duration - 1e-6
-                    and ex.tracker.reached(goal_q, opts.goal_tolerance)):
+            if (not ex.held and _at(q, goal_q, opts.goal_tolerance)
+                    and (t_prog >= ex.traj.duration - 1e-6
+                         or now - ex.sent >= ex.traj.duration)):
                 self._count('reached')
                 self._finish(goal, SUCCEEDED, '', result, executed=True)
                 return
@@ -1143,6 +1176,7 @@ class StompPlannerNode(ManagedNode):
         return counters
 
     def _publish_stats(self) -> None:
+        self._capsules()                # drops stale bodies (counted) while nobody plans
         if not self._stats_dirty:
             return
         self._stats_dirty = False
@@ -1172,6 +1206,11 @@ class StompPlannerNode(ManagedNode):
         status_pub = self._status_pub
         if status_pub is not None and not status_pub.wait_for_all_acked(Duration(seconds=3.0)):
             self.get_logger().warning('not every subscriber acknowledged the final status')
+
+
+def _at(q: np.ndarray, target: np.ndarray, tolerance: float) -> bool:
+    """Return True when every joint of ``q`` is within ``tolerance`` rad of ``target``."""
+    return bool(np.max(np.abs(np.asarray(q) - np.asarray(target))) <= tolerance)
 
 
 def _finite_or_none(value: Any) -> float | None:
