@@ -13,8 +13,8 @@ or a skeleton frame) with the latest measured joint state:
 3. the progress along the running trajectory (:class:`ProgressTracker`); a state more than
    :data:`FOLLOW_TOLERANCE` rad off it 0.5 s after the send: failed, ``not_followed``;
 4. the current clearance against the live bodies (the goal's ``min_separation``);
-5. at the end of a motion that is not a stop and within ``goal_tolerance`` of the goal:
-   succeeded;
+5. the measured state within ``goal_tolerance`` of the goal, the motion not a stop and at
+   its end (by the progress or by the time since it was sent): succeeded;
 6. moving: once per new skeleton version (or new trajectory), :func:`predict` the remaining
    motion; unsafe: replan from where a brake from the join (``lead_time`` ahead) ends,
    splice and send (``replanned``), else send a stop (``paused``);
@@ -48,6 +48,12 @@ RESUME_INTERVAL = 0.25
 REPLANNED, PAUSED, RESUMED = 'replanned', 'paused', 'resumed'
 #: Final outcomes.
 SUCCEEDED, FAILED = 'succeeded', 'failed'
+
+
+def at_goal(q: np.ndarray, target: np.ndarray, tolerance: float) -> bool:
+    """Return True when every joint of ``q`` is within ``tolerance`` rad of ``target``."""
+    return bool(np.max(np.abs(np.asarray(q, dtype=float) - np.asarray(target, dtype=float)))
+                <= tolerance)
 
 
 @dataclass(frozen=True)
@@ -149,7 +155,7 @@ class ExecutionSupervisor:
     # -- the flow ------------------------------------------------------------------------
     def cancel(self, q: np.ndarray | None) -> bool:
         """Stop a canceled goal unless the arm is at the goal; True when a stop was sent."""
-        if q is not None and not self.tracker.reached(self.goal_q, self.options.goal_tolerance):
+        if q is not None and not at_goal(q, self.goal_q, self.options.goal_tolerance):
             if self._stop():
                 self._count('canceled_stops')
                 return True
@@ -190,8 +196,9 @@ class ExecutionSupervisor:
             least = self.execution['min_separation']
             if least is None or clearance < least:
                 self.execution['min_separation'] = round(clearance, 4)
-        if (not self.held and t_prog >= self.traj.duration - 1e-6
-                and self.tracker.reached(self.goal_q, opts.goal_tolerance)):
+        if (not self.held and at_goal(q, self.goal_q, opts.goal_tolerance)
+                and (t_prog >= self.traj.duration - 1e-6
+                     or now - self.sent >= self.traj.duration)):
             self._count('reached')
             return Outcome(SUCCEEDED)
         if not self.held:
