@@ -19,7 +19,8 @@ replan and resume takes (default 0.06 s, the issue's replan p95 target, inside t
 budget ``min(replan_budget, lead_time / 2)`` = 0.1 s); the planner itself runs to the end
 without a wall-clock cancel, so the runs are reproducible. ``measured``: the simulated time
 advances by the measured wall time of each plan, and a plan longer than the node's budget is
-too late, as in the node (machine dependent). The arm and the bodies move on while it plans.
+canceled at that budget, as in the node (machine dependent). The arm and the bodies move on
+while it plans.
 
 Measured per run (the ground truth, not what the monitor saw): the human-robot separation at
 every joint-state instant, the robot's sample spheres with their radii against the trial's
@@ -49,6 +50,7 @@ from hacoll_ros.core.jtc_execution import (ExecutionOptions, JointTrajectoryData
                                            TrajectoryExecutor, TrajectoryRejected)
 from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
 from hacoll_ros.core.monitor import MonitorOptions
+from hacoll_ros.core.planner import PlanResult, STATUS_CANCELED
 from hacoll_ros.evaluation.human_replay import HumanTrial, sphere_capsule_distance
 
 _LOG = logging.getLogger(__name__)
@@ -392,7 +394,15 @@ def simulate(scenario: Scenario, trajectory, goal_q: np.ndarray, planner, method
                               constraint=constraint)
         wall = time.perf_counter() - t0
         plan_ms.append(1e3 * wall)
-        latency = wall if options.replan_time == 'measured' else float(options.replan_time)
+        if options.replan_time != 'measured':
+            latency = float(options.replan_time)
+        elif budget is not None and wall > budget:
+            # the node cancels the planner at its budget: canceled, that much later
+            latency = budget
+            result = PlanResult(STATUS_CANCELED, f'canceled at the budget {1e3 * budget:.0f} ms '
+                                f'(the plan took {1e3 * wall:.0f} ms)', 'canceled')
+        else:
+            latency = wall
         world.advance_to(clock.now + latency)     # the arm and the bodies move on meanwhile
         return result
 

@@ -46,7 +46,7 @@ def closed_loop_lines(result: ClosedLoopResult) -> list[str]:
     o = result.options
     rt = o.replan_time
     latency = (f'the measured wall time of each plan (a plan past the node\'s budget '
-               f'{1e3 * min(o.replan_budget, 0.5 * o.lead_time):.0f} ms is too late)'
+               f'{1e3 * min(o.replan_budget, 0.5 * o.lead_time):.0f} ms is canceled there)'
                if rt == 'measured' else f'a fixed {1e3 * float(rt):.0f} ms of simulated time '
                'per replan or resume (the planner runs to its end, no wall-clock cancel)')
     L = ['## Closed loop: execution monitoring on and off (beyond the paper)', '',

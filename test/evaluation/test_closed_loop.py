@@ -133,6 +133,15 @@ def test_completion_is_later_with_an_intervention_than_without_an_intruder(cell,
     assert on.completion_time > clear.completion_time + 0.5
 
 
+def test_measured_replan_time_cancels_a_plan_past_the_node_budget(cell, runs):
+    """replan_time measured: a 1 ms budget (lead_time 2 ms) cancels every replan: the arm stops."""
+    trial = runs[0]
+    run = _run(cell, True, trial, replan_time='measured', lead_time=0.002)
+    assert run.replans == 0 and run.pauses >= 1, run.events
+    assert 'canceled at the budget 1 ms' in run.events[0]['reason'], run.events[0]
+    assert run.plan_times_ms and run.plan_times_ms[0] > 1.0
+
+
 def test_frames_and_options(cell, runs):
     trial = runs[0]
     frames = skeleton_frames(trial)
