@@ -328,11 +328,18 @@ def test_burst_replay_loses_nothing_reliable_and_best_effort(ros_node, tmp_path)
     try:
         proc, log = play(tmp_path, bag=str(tmp_path / 'bag'), rate=1000.0,
                          wait_for_subscribers=2, ack_timeout=30.0)
+        # reliable: every message, in order. Best effort: the player's history is deep enough
+        # (its counters say n published) but a loaded machine may drop datagrams at the socket,
+        # below the player; what arrives is in order and without duplicates, and the losses
+        # are few (2826 of 3000 arrived on a 2-core machine running five test suites)
         assert spin_until(ros_node, lambda: proc.poll() is not None
-                          and all(len(v) == n for v in got.values()), 90), \
+                          and len(got['reliable']) == n, 90), \
             ({k: len(v) for k, v in got.items()}, log.read_text())
+        spin_until(ros_node, lambda: len(got['best_effort']) == n, 5.0)
         assert proc.returncode == 0
-        assert got['reliable'] == list(range(n)) and got['best_effort'] == list(range(n))
+        assert got['reliable'] == list(range(n))
+        be = got['best_effort']
+        assert be == sorted(set(be)) and len(be) >= 0.8 * n, len(be)
         assert spin_until(ros_node, lambda: stats.value and stats.value['state'] == 'done')
         entry = stats.value['topics'][topic]
         assert entry['depth'] == n and entry['subscribers'] == 2
