@@ -38,13 +38,15 @@
     joint_state_max_age: 1.0         # s; older joint states are not a current state (0 = off)
     log_throttle: 5.0                # s between repeated rejection warnings
     # -- live human layer and execution monitoring (human/skeleton; README "Live separation
-    # monitoring"): protective distance d_p = separation_distance + v_h * prediction_horizon
+    # monitoring"): protective distance d_p = separation_distance + v_h * T, with
+    # T = prediction_horizon + lead_time + max_velocity / (0.9 max_acceleration) + 0.2
     monitor: true                    # with execute: replan / stop while executing; the goal
                                      # succeeds when the arm is there (false: when sent)
     live_constraint: true            # plans keep d_p from the live bodies (false: the
                                      # historical map alone, the paper's methods)
     separation_distance: 0.15        # m, least robot/body surface gap (C)
-    prediction_horizon: 0.4          # s, robot reaction + stopping time (v_h term)
+    prediction_horizon: 0.1          # s, tracking / decision delay (the arm's reaction
+                                     # lead_time and stopping time are added to it)
     staleness_timeout: 0.5           # s, an unseen body is dropped
     max_human_speed: 2.0             # m/s, cap of the measured body speed
     lead_time: 0.2                   # s, the join with the running motion (replan from there)

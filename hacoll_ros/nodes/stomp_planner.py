@@ -29,33 +29,19 @@ Subscribes
     refused and counted (``skeletons.rejected_by``), the live bodies kept.
 
 Live bodies and execution monitoring (README, *Live separation monitoring*)
-    Protective distance d_p = ``separation_distance`` + v_h * ``prediction_horizon`` per body
-    (v_h its measured speed). With ``live_constraint`` the live bodies are a hard constraint
-    and a cost of every plan (failures ``goal_in_live_body``, ``start_in_live_body``). With
-    ``execute`` and ``monitor`` a goal stays running while the arm executes: every skeleton
-    frame checks the remaining motion (progress matched from ``joint_states``); a predicted
-    separation below d_p replans from where a brake from the state ``lead_time`` ahead ends
-    and splices the new plan onto the running motion (event ``replanned``), or, without a
-    safe plan in the budget, sends a stop within the joint limits (``paused``) and resumes
-    when the way is clear (``resumed``). Replacements carry ``header.stamp`` = the clock time
-    of their first point (the running motion's state when made). The final status is
-    ``succeeded`` when the arm is at the goal, ``failed`` ``execution_timeout`` or
-    ``not_followed``, or ``canceled`` (after a stop).
-
-Goals (a new goal preempts the running one; an invalid goal fails at once without preempting)
-    Goal topics use GOAL_QOS (reliable, depth 1000) so that a burst is not overwritten; a
-    quaternion whose norm vanishes or overflows and a ``header.stamp`` with ``nanosec >= 1e9``
-    are ``invalid_input``.
-    ``~/goal_joints``: ``sensor_msgs/JointState``, goal positions by joint name.
-    ``~/goal_pose``: ``geometry_msgs/PoseStamped``, end-effector pose (UR ``tool0``, Panda
-    ``panda_hand_tcp``) in the workspace frame.
-    ``~/plan``: ``nav_msgs/srv/GetPlan``, synchronous: start and goal end-effector poses; an
-    empty start (``frame_id`` '' or an all-zero quaternion) is the current joint state. The
-    response's ``plan`` is the planned end-effector path, empty on failure (the reason is on
-    ``~/status``); a monitored execution answers when the trajectory is sent (its final
-    status follows on ``~/status`` when the arm is at the goal). A trajectory from another
-    start is published on ``~/trajectory`` but never sent to the controller.
-    ``~/cancel``: ``std_srvs/Trigger``, cancels the running goal.
+    Protective distance d_p = ``separation_distance`` + v_h * (``prediction_horizon`` +
+    ``lead_time`` + the longest brake) per body (v_h its measured speed). With
+    ``live_constraint`` the live bodies are a hard constraint and a cost of every plan
+    (failures ``goal_in_live_body``, ``start_in_live_body``). With ``execute`` and
+    ``monitor`` a goal stays running while the arm executes: every skeleton frame checks the
+    remaining motion (progress matched from ``joint_states``); a predicted separation below
+    d_p replans from where a brake from the state ``lead_time`` ahead ends and splices the
+    new plan onto the running motion (event ``replanned``), or, without a safe plan in the
+    budget, sends a stop within the joint limits (``paused``) and resumes when the way is
+    clear (``resumed``). Replacements carry ``header.stamp`` = the clock time of their first
+    point (the running motion's state when made). The final status is ``succeeded`` when the
+    arm is at the goal, ``failed`` ``execution_timeout`` or ``not_followed``, or
+    ``canceled`` (after a stop).
 
 Publishes
     ``~/status`` (``std_msgs/String`` JSON, GOAL_QOS): ``goal_id``, ``source``, ``state``
@@ -245,8 +231,10 @@ DYNAMIC_PARAMS = (
               'a cost (false: the historical cost map alone, the paper\'s methods)'),
     ParamSpec('separation_distance', 0.15, 'C, least robot/body surface gap, m',
               check=non_negative, constraints='>= 0'),
-    ParamSpec('prediction_horizon', 0.4, 'the body speed term d_p = C + v_h * horizon, s '
-              '(robot reaction + stopping time)', check=non_negative, constraints='>= 0'),
+    ParamSpec('prediction_horizon', 0.1, 'd_p = C + v_h * (prediction_horizon + lead_time + '
+              'the arm\'s stopping time), s: the tracking and decision delay beyond the '
+              'robot\'s reaction (lead_time) and stop, which are added', check=non_negative,
+              constraints='>= 0'),
     ParamSpec('staleness_timeout', 0.5, 'a body not seen for this long is dropped, s',
               check=positive, constraints='> 0'),
     ParamSpec('max_human_speed', 2.0, 'upper bound of a measured body speed, m/s',
@@ -552,8 +540,18 @@ class StompPlannerNode(ManagedNode):
         self._wake.set()
 
     def _live_options(self, values: Mapping[str, Any]) -> LiveHumanOptions:
+        """
+        Options of the live bodies: the speed term covers the robot's reaction and stop.
+
+        ISO/TS 15066's v_h (T_r + T_s): the person moves on while the arm reacts (up to
+        ``lead_time``, the join) and brakes (at most ``max_velocity / (0.9 max_acceleration)``
+        plus the 0.1 s acceleration ramps of :func:`hacoll_ros.core.monitor.brake`), so those
+        are added to ``prediction_horizon`` (the tracking and decision delay beyond them).
+        """
+        stop = float(values['max_velocity']) / (0.9 * float(values['max_acceleration'])) + 0.2
+        horizon = float(values['prediction_horizon']) + float(values['lead_time']) + stop
         return LiveHumanOptions(separation_distance=float(values['separation_distance']),
-                                prediction_horizon=float(values['prediction_horizon']),
+                                prediction_horizon=horizon,
                                 staleness_timeout=float(values['staleness_timeout']),
                                 max_human_speed=float(values['max_human_speed']))
 

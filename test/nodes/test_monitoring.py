@@ -99,7 +99,9 @@ class Cell:
     def _on_js(self, msg):
         self.q = joint_state_vector(msg, self.robot.joint_names)
         if self._last_skeleton is not None:
-            self.records.append((self.q, self._last_skeleton))
+            self.records.append((self.q, self._last_skeleton,
+                                 self.node.get_clock().now().nanoseconds * 1e-9,
+                                 self.person.reach))
         if self.on_state is not None:
             self.on_state(self.q)
 
@@ -138,10 +140,12 @@ class Cell:
         """Least clearance (m) of the executed motion to the body published at that time."""
         least = np.inf
         humans = LiveHumans(LiveHumanOptions(separation_distance=0.0, prediction_horizon=0.0))
-        for q, skel in self.records:
+        self.least_at = None
+        for q, skel, t, reach in self.records:
             humans.update({0: skel}, 0.0, 0.0)
             c, _ = humans.query(self.robot.sample_points(q[None]), self.robot.point_radii)
-            least = min(least, float(c[0]))
+            if float(c[0]) < least:
+                least, self.least_at = float(c[0]), (t, reach, q.round(3).tolist())
         return least
 
 
@@ -157,7 +161,7 @@ def cell(tmp_path_factory, ros_node):
     planner = write_params(tmp, 'stomp_planner', {
         'scene_file': str(scene_path), 'execute': True, 'monitor': True, 'seed': 1,
         'max_velocity': MAX_VEL, 'separation_distance': SEPARATION,
-        'prediction_horizon': 0.3, 'replan_budget': 1.5, 'lead_time': 0.4,
+        'prediction_horizon': 0.1, 'replan_budget': 1.5, 'lead_time': 0.4,
         'joint_state_max_age': 5.0, 'rrt_guesses': 0})
     mock = write_params(tmp, 'mock_ur_controller', {
         'scene_file': str(scene_path), 'initial_positions': START.tolist()})
@@ -243,7 +247,8 @@ def test_person_reaching_in_is_avoided_and_the_goal_still_reached(cell):
     # the arm ended at the goal
     assert np.max(np.abs(cell.q - GOAL)) < 0.02, cell.q
     least = cell.min_separation()
-    assert least >= SEPARATION, f'the arm came within {least:.3f} m of the person'
+    assert least >= SEPARATION, (f'the arm came within {least:.3f} m of the person at '
+                                 f'{cell.least_at}; events {events}')
     assert final['separation'] is not None and final['separation'] >= SEPARATION - 0.02
     _controller_took_everything(cell)
 
@@ -274,7 +279,8 @@ def test_a_slow_reach_far_ahead_is_avoided_by_a_replacement_the_controller_accep
     assert len(cell.trajectories) >= 2
     assert np.max(np.abs(cell.q - GOAL)) < 0.02
     least = cell.min_separation()
-    assert least >= SEPARATION, f'the arm came within {least:.3f} m of the person'
+    assert least >= SEPARATION, (f'the arm came within {least:.3f} m of the person at '
+                                 f'{cell.least_at}; events {events}')
     _controller_took_everything(cell)
 
 
@@ -366,3 +372,25 @@ def test_cancel_while_executing_stops_the_arm(cell):
     assert spin_until(cell.node, lambda: cell.planner_stats['monitor']['canceled_stops']
                       > stops, 10.0)
     _controller_took_everything(cell)
+
+
+def test_a_goal_the_arm_does_not_reach_fails_instead_of_succeeding(cell):
+    """The controller paused (speed_scaling 0): the plan is sent, but success waits for the arm."""
+    assert set_parameters(cell.node, 'stomp_planner', {'execution_timeout': 2.0},
+                          timeout=15.0, wait_timeout=10.0)
+    assert set_parameters(cell.node, 'mock_ur_controller', {'speed_scaling': 0.0},
+                          timeout=15.0, wait_timeout=10.0)
+    try:
+        timeouts = cell.planner_stats['monitor']['execution_timeouts']
+        goal = GOAL if np.max(np.abs(cell.q - GOAL)) > 0.5 else START
+        final = cell.final(cell.send_goal(goal), timeout=60.0)
+        assert final['state'] == 'failed' and final['failure'] == 'execution_timeout', final
+        assert 'did not reach the goal' in final['reason']
+        assert spin_until(cell.node, lambda: cell.planner_stats['monitor']['execution_timeouts']
+                          > timeouts, 10.0)
+    finally:
+        assert set_parameters(cell.node, 'mock_ur_controller', {'speed_scaling': 1.0},
+                              timeout=15.0, wait_timeout=10.0)
+        assert set_parameters(cell.node, 'stomp_planner', {'execution_timeout': 10.0},
+                              timeout=15.0, wait_timeout=10.0)
+    cell.spin(4.0)             # the controller finishes the trajectory it had
