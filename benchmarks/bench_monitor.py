@@ -197,11 +197,17 @@ def bench_dds(scene_path: Path, runs: int) -> None:
             start_pan = float(got['q'][0])
             n_traj = len(got['traj'])
             n_status = len(got['status'])
-            t_goal = time.perf_counter()
-            goal_pub.publish(JointState(name=list(robot.joint_names),
-                                        position=[float(v) for v in goal]))
+            if abs(goal[0] - start_pan) < 0.5:
+                print(f'  run {run}: the arm is already at the goal')
+                continue
+            for _ in range(3):          # a goal sent right after discovery can be lost
+                t_goal = time.perf_counter()
+                goal_pub.publish(JointState(name=list(robot.joint_names),
+                                            position=[float(v) for v in goal]))
+                if spin(lambda: len(got['status']) > n_status, 5.0):
+                    break
             if not spin(lambda: len(got['traj']) > n_traj, 30.0):
-                print(f'  run {run}: no trajectory')
+                print(f'  run {run}: no trajectory: {got["status"][n_status:]}')
                 continue
             plan.append(1e3 * (got['traj'][n_traj] - t_goal))
             tgt = target if run % 2 == 0 else np.r_[-target[0], target[1], target[2]]
