@@ -49,8 +49,8 @@
                                      # lead_time and stopping time are added to it)
     staleness_timeout: 0.5           # s, an unseen body is dropped
     max_human_speed: 2.0             # m/s, cap of the measured body speed
-    lead_time: 0.2                   # s, the join with the running motion (replan from there)
-    replan_budget: 0.5               # s (and at most lead_time / 2), else stop and hold
+    lead_time: 0.1                   # s, a stop joins the running motion this far ahead
+    replan_budget: 0.5               # s to replan from where the stop ends, else hold
     resume_margin: 0.05              # m beyond d_p before a held arm resumes
     goal_tolerance: 0.01             # rad, the goal counts as reached
     execution_timeout: 10.0          # s after the planned end: failed execution_timeout

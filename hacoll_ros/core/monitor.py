@@ -76,7 +76,7 @@ class MonitorOptions:
 
     """
 
-    lead_time: float = 0.2
+    lead_time: float = 0.1
     check_step: float = 0.04
     replan_budget: float = 0.5
     resume_margin: float = 0.05
@@ -408,6 +408,9 @@ def stop_trajectory(old: TimedTrajectory, t_send: float, t_join: float, vmax: np
     <= :data:`PREFIX_STEP` s, then :func:`brake` from the join.
     """
     times, pos, vel, acc = _prefix(old, t_send, t_join)
+    if not np.any(vel[-1]) and not np.any(acc[-1]):        # at rest at the join: no brake
+        return TimedTrajectory(np.array(times), np.array(pos), np.array(vel), np.array(acc),
+                               old.joint_names)
     t, p, v, a = brake(pos[-1], vel[-1], acc[-1], vmax, amax, lower, upper)
     return TimedTrajectory(np.r_[times, times[-1] + t[1:]], np.vstack([pos, p[1:]]),
                            np.vstack([vel, v[1:]]), np.vstack([acc, a[1:]]), old.joint_names)

@@ -35,13 +35,13 @@ Live bodies and execution monitoring (README, *Live separation monitoring*)
     (failures ``goal_in_live_body``, ``start_in_live_body``). With ``execute`` and
     ``monitor`` a goal stays running while the arm executes: every skeleton frame checks the
     remaining motion (progress matched from ``joint_states``); a predicted separation below
-    d_p replans from where a brake from the state ``lead_time`` ahead ends and splices the
-    new plan onto the running motion (event ``replanned``), or, without a safe plan in the
-    budget, sends a stop within the joint limits (``paused``) and resumes when the way is
-    clear (``resumed``). Replacements carry ``header.stamp`` = the clock time of their first
-    point (the running motion's state when made). The final status is ``succeeded`` when the
-    arm is at the goal, ``failed`` ``execution_timeout`` or ``not_followed``, or
-    ``canceled`` (after a stop).
+    d_p sends at once a stop that joins the running motion ``lead_time`` ahead and brakes
+    within the joint limits, then replans from where it comes to rest and continues the stop
+    with the new plan (event ``replanned``), or, without a safe plan in the budget, holds
+    (``paused``) and resumes when the way is clear (``resumed``). Replacements carry
+    ``header.stamp`` = the clock time of their first point (the running motion's state when
+    made). The final status is ``succeeded`` when the arm is at the goal, ``failed``
+    ``execution_timeout`` or ``not_followed``, or ``canceled`` (after a stop).
 
 Publishes
     ``~/status`` (``std_msgs/String`` JSON, GOAL_QOS): ``goal_id``, ``source``, ``state``
@@ -119,8 +119,8 @@ from hacoll_ros.core.errors import ConfigError, HacollError
 from hacoll_ros.core.goal_manager import ACCEPTED, CANCELED, FAILED, Goal, GoalManager, \
     SUCCEEDED
 from hacoll_ros.core.layers.live_human import BodyCapsules, FAR, LiveHumanOptions, LiveHumans
-from hacoll_ros.core.monitor import (brake_end, LiveConstraint, MonitorOptions, predict,
-                                     ProgressTracker, splice, stop_trajectory)
+from hacoll_ros.core.monitor import (LiveConstraint, MonitorOptions, predict, ProgressTracker,
+                                     splice, stop_trajectory)
 from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
@@ -239,11 +239,10 @@ DYNAMIC_PARAMS = (
               check=positive, constraints='> 0'),
     ParamSpec('max_human_speed', 2.0, 'upper bound of a measured body speed, m/s',
               check=positive, constraints='> 0'),
-    ParamSpec('lead_time', 0.2, 'replan from the state this far ahead, s (the join with the '
-              'running motion; a replan gets half of it)', check=positive, constraints='> 0'),
-    ParamSpec('replan_budget', 0.5, 'a replan longer than this (or than lead_time / 2: it '
-              'must be done well before the join) gives up and stops the arm, s',
-              check=positive, constraints='> 0'),
+    ParamSpec('lead_time', 0.1, 'a stop joins the running motion this far ahead, s (its brake '
+              'starts there)', check=positive, constraints='> 0'),
+    ParamSpec('replan_budget', 0.5, 'a replan from where the stop ends longer than this gives '
+              'up: the arm stays stopped (paused), s', check=positive, constraints='> 0'),
     ParamSpec('resume_margin', 0.05, 'a stopped arm resumes when its margin beyond the '
               'protective distance is at least this, m', check=non_negative,
               constraints='>= 0'),
@@ -1020,18 +1019,20 @@ class StompPlannerNode(ManagedNode):
                 self._count('intrusions')
                 why = (f'predicted separation {pred.clearance:.3f} m at t = {pred.time:.2f} s '
                        'is inside the protective distance')
-                reason = self._replan(goal, ex, t_now, goal_q, caps, opts, robot, values,
-                                      limits)
+                # the reaction is a stop, sent at once; a replan from where it comes to rest
+                # then turns it into a detour (the same brake, continued)
+                if not self._stop(ex, opts, robot, values, limits):
+                    continue
+                self._count('stops')
+                reason = self._replan(goal, ex, goal_q, caps, opts, robot, values, limits)
                 if reason is None:
                     goal.execution['replans'] += 1
                     self._event(goal, REPLANNED, why, pred.clearance, pred.margin, trigger)
                     continue
                 self._count('replan_failures')
-                if self._stop(ex, opts, robot, values, limits):
-                    self._count('stops')
-                    goal.execution['pauses'] += 1
-                    self._event(goal, PAUSED, f'{why}; no safe replan ({reason}): stopping',
-                                pred.clearance, pred.margin, trigger)
+                goal.execution['pauses'] += 1
+                self._event(goal, PAUSED, f'{why}; no safe replan ({reason}): stopped',
+                            pred.clearance, pred.margin, trigger)
                 continue
             # held: resume when the arm is at rest and the way is clear
             if (t_prog < ex.traj.duration - 1e-6 or margin < opts.resume_margin
@@ -1062,22 +1063,21 @@ class StompPlannerNode(ManagedNode):
         ex.switch(new, True)
         return True
 
-    def _replan(self, goal: PlanGoal, ex: '_Execution', t_now: float, goal_q: np.ndarray,
+    def _replan(self, goal: PlanGoal, ex: '_Execution', goal_q: np.ndarray,
                 caps: BodyCapsules, opts: MonitorOptions, robot: RobotModel,
                 values: Mapping[str, Any], limits) -> str | None:
-        """Replan from where a brake from the join ends; splice. None when sent, else why not."""
-        traj = ex.traj
-        t_join = t_now + opts.lead_time
-        if t_join >= traj.duration:
-            return 'the motion ends before the join'
-        try:
-            q_start = brake_end(traj, t_join, *limits)
-        except HacollError as exc:
-            return str(exc)
+        """
+        Plan from where the stop just sent comes to rest; continue it. None when sent.
+
+        While the stop runs, the replacement is the rest of the stop followed by the new plan
+        (:func:`~hacoll_ros.core.monitor.splice`); once it is over, the new plan alone.
+        Returns why nothing was sent otherwise (the arm then holds: ``paused``).
+        """
+        stop = ex.traj
+        q_start = stop.positions[-1]
         constraint = LiveConstraint(robot, caps, opts)
         t0 = time.perf_counter()
-        # the plan must be done before the join: past it, the splice is impossible
-        budget = t0 + min(opts.replan_budget, 0.5 * opts.lead_time)
+        budget = t0 + opts.replan_budget
         seed = int(values['seed'])
         with self._lock:
             costmap = self._costmap
@@ -1090,18 +1090,18 @@ class StompPlannerNode(ManagedNode):
         if not result.success:
             return f'{result.failure or result.status}: {result.reason}'
         t_send, stamp_ns = ex.progress_now(), self.get_clock().now().nanoseconds
-        if t_join - t_send < 0.5 * opts.lead_time:
-            return (f'the replan took {1e3 * (time.perf_counter() - t0):.0f} ms, past the join '
-                    f'{1e3 * opts.lead_time:.0f} ms ahead')
-        try:
-            new = splice(traj, t_send, t_join, result.trajectory, *limits)
-        except HacollError as exc:
-            return f'no splice: {exc}'
+        if t_send < stop.duration - 0.02:
+            try:
+                new = splice(stop, t_send, stop.duration, result.trajectory, *limits)
+            except HacollError as exc:
+                return f'no splice: {exc}'
+        else:                                   # the stop is over: the arm rests at q_start
+            new, stamp_ns = result.trajectory, None
         if not constraint.check(new).safe or not self._planner.trajectory_valid(new):
-            return 'the spliced trajectory is not safe'
+            return 'the continued trajectory is not safe'
         problems = self._send(new, robot, values, stamp_ns)
         if problems:
-            return 'the spliced trajectory would be refused: ' + '; '.join(problems)
+            return 'the continued trajectory would be refused: ' + '; '.join(problems)
         ex.switch(new, False)
         self._count('replans')
         return None

@@ -55,7 +55,7 @@ def test_options_are_validated():
         MonitorOptions(lead_time=-1.0)
     with pytest.raises(ConfigError, match='replan_budget'):
         MonitorOptions(replan_budget=0.0)
-    assert MonitorOptions().lead_time == 0.2
+    assert MonitorOptions().lead_time == 0.1
 
 
 def test_prediction_covers_only_the_remaining_motion_and_is_conservative(setup):

@@ -161,7 +161,7 @@ def cell(tmp_path_factory, ros_node):
     planner = write_params(tmp, 'stomp_planner', {
         'scene_file': str(scene_path), 'execute': True, 'monitor': True, 'seed': 1,
         'max_velocity': MAX_VEL, 'separation_distance': SEPARATION,
-        'prediction_horizon': 0.1, 'replan_budget': 1.5, 'lead_time': 0.4,
+        'prediction_horizon': 0.1, 'replan_budget': 1.5, 'lead_time': 0.2,
         'joint_state_max_age': 5.0, 'rrt_guesses': 0})
     mock = write_params(tmp, 'mock_ur_controller', {
         'scene_file': str(scene_path), 'initial_positions': START.tolist()})
