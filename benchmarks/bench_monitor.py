@@ -7,15 +7,15 @@ reaches with the right hand to where the motion will be at 70 %. Measured in the
   ``human/skeleton`` cloud, update the live bodies (speed, capsules) and predict the
   separation over the remaining motion from 30 %. Baseline: the planner's dense static
   collision check of the same remaining motion (``Planner.trajectory_valid``).
-- **replan** (target p95 <= 60 ms): plan from where a brake from the join ends to the goal
-  around the reaching person (the live constraint: its margin field, STOMP, the exact final
-  check), for intrusions at 5..20 % and several seeds. Baseline: the same plans without the
-  person (the historical map alone).
+- **replan** (target p95 <= 60 ms): plan from where the stop comes to rest (a brake from the
+  join, as the node does) to the goal around the reaching person (the live constraint: its
+  margin field, STOMP, the exact final check), for intrusions at 5..20 % and several seeds.
+  Baseline: the same plans without the person (the historical map alone).
 - **end to end over DDS** (target p95 <= 100 ms): stomp_planner (monitor) and
   mock_ur_controller as processes; the arm moves, the person reaches in; from publishing the
-  skeleton message that the planner's event names (``trigger_stamp``) to the replacement or
-  stop trajectory arriving on the controller topic. Baseline: from publishing a goal to its
-  trajectory arriving (a full plan over the same DDS path).
+  skeleton message that the planner's event names (``trigger_stamp``) to the stop trajectory
+  (sent at once; a replan then continues it) arriving on the controller topic. Baseline:
+  from publishing a goal to its trajectory arriving (a full plan over the same DDS path).
 
 Run: ``python benchmarks/bench_monitor.py [--repeat R] [--runs N] [--no-dds]``.
 """
