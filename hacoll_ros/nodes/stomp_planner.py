@@ -29,33 +29,19 @@ Subscribes
     refused and counted (``skeletons.rejected_by``), the live bodies kept.
 
 Live bodies and execution monitoring (README, *Live separation monitoring*)
-    Protective distance d_p = ``separation_distance`` + v_h * ``prediction_horizon`` per body
-    (v_h its measured speed). With ``live_constraint`` the live bodies are a hard constraint
-    and a cost of every plan (failures ``goal_in_live_body``, ``start_in_live_body``). With
-    ``execute`` and ``monitor`` a goal stays running while the arm executes: every skeleton
-    frame checks the remaining motion (progress matched from ``joint_states``); a predicted
-    separation below d_p replans from where a brake from the state ``lead_time`` ahead ends
-    and splices the new plan onto the running motion (event ``replanned``), or, without a
-    safe plan in the budget, sends a stop within the joint limits (``paused``) and resumes
-    when the way is clear (``resumed``). Replacements carry ``header.stamp`` = the clock time
-    of their first point (the running motion's state when made). The final status is
-    ``succeeded`` when the arm is at the goal, ``failed`` ``execution_timeout`` or
-    ``not_followed``, or ``canceled`` (after a stop).
-
-Goals (a new goal preempts the running one; an invalid goal fails at once without preempting)
-    Goal topics use GOAL_QOS (reliable, depth 1000) so that a burst is not overwritten; a
-    quaternion whose norm vanishes or overflows and a ``header.stamp`` with ``nanosec >= 1e9``
-    are ``invalid_input``.
-    ``~/goal_joints``: ``sensor_msgs/JointState``, goal positions by joint name.
-    ``~/goal_pose``: ``geometry_msgs/PoseStamped``, end-effector pose (UR ``tool0``, Panda
-    ``panda_hand_tcp``) in the workspace frame.
-    ``~/plan``: ``nav_msgs/srv/GetPlan``, synchronous: start and goal end-effector poses; an
-    empty start (``frame_id`` '' or an all-zero quaternion) is the current joint state. The
-    response's ``plan`` is the planned end-effector path, empty on failure (the reason is on
-    ``~/status``); a monitored execution answers when the trajectory is sent (its final
-    status follows on ``~/status`` when the arm is at the goal). A trajectory from another
-    start is published on ``~/trajectory`` but never sent to the controller.
-    ``~/cancel``: ``std_srvs/Trigger``, cancels the running goal.
+    Protective distance d_p = ``separation_distance`` + v_h * (``prediction_horizon`` +
+    ``lead_time`` + the longest brake) per body (v_h its measured speed). With
+    ``live_constraint`` the live bodies are a hard constraint and a cost of every plan
+    (failures ``goal_in_live_body``, ``start_in_live_body``). With ``execute`` and
+    ``monitor`` a goal stays running while the arm executes: every skeleton frame checks the
+    remaining motion (progress matched from ``joint_states``); a predicted separation below
+    d_p sends at once a stop that joins the running motion ``lead_time`` ahead and brakes
+    within the joint limits, then replans from where it comes to rest and continues the stop
+    with the new plan (event ``replanned``), or, without a safe plan in the budget, holds
+    (``paused``) and resumes when the way is clear (``resumed``). Replacements carry
+    ``header.stamp`` = the clock time of their first point (the running motion's state when
+    made). The final status is ``succeeded`` when the arm is at the goal, ``failed``
+    ``execution_timeout`` or ``not_followed``, or ``canceled`` (after a stop).
 
 Publishes
     ``~/status`` (``std_msgs/String`` JSON, GOAL_QOS): ``goal_id``, ``source``, ``state``
@@ -133,8 +119,8 @@ from hacoll_ros.core.errors import ConfigError, HacollError
 from hacoll_ros.core.goal_manager import ACCEPTED, CANCELED, FAILED, Goal, GoalManager, \
     SUCCEEDED
 from hacoll_ros.core.layers.live_human import BodyCapsules, FAR, LiveHumanOptions, LiveHumans
-from hacoll_ros.core.monitor import (brake_end, LiveConstraint, MonitorOptions, predict,
-                                     ProgressTracker, splice, stop_trajectory)
+from hacoll_ros.core.monitor import (LiveConstraint, MonitorOptions, predict, ProgressTracker,
+                                     splice, stop_trajectory)
 from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
@@ -245,17 +231,18 @@ DYNAMIC_PARAMS = (
               'a cost (false: the historical cost map alone, the paper\'s methods)'),
     ParamSpec('separation_distance', 0.15, 'C, least robot/body surface gap, m',
               check=non_negative, constraints='>= 0'),
-    ParamSpec('prediction_horizon', 0.4, 'the body speed term d_p = C + v_h * horizon, s '
-              '(robot reaction + stopping time)', check=non_negative, constraints='>= 0'),
+    ParamSpec('prediction_horizon', 0.1, 'd_p = C + v_h * (prediction_horizon + lead_time + '
+              'the arm\'s stopping time), s: the tracking and decision delay beyond the '
+              'robot\'s reaction (lead_time) and stop, which are added', check=non_negative,
+              constraints='>= 0'),
     ParamSpec('staleness_timeout', 0.5, 'a body not seen for this long is dropped, s',
               check=positive, constraints='> 0'),
     ParamSpec('max_human_speed', 2.0, 'upper bound of a measured body speed, m/s',
               check=positive, constraints='> 0'),
-    ParamSpec('lead_time', 0.2, 'replan from the state this far ahead, s (the join with the '
-              'running motion; a replan gets half of it)', check=positive, constraints='> 0'),
-    ParamSpec('replan_budget', 0.5, 'a replan longer than this (or than lead_time / 2: it '
-              'must be done well before the join) gives up and stops the arm, s',
-              check=positive, constraints='> 0'),
+    ParamSpec('lead_time', 0.1, 'a stop joins the running motion this far ahead, s (its brake '
+              'starts there)', check=positive, constraints='> 0'),
+    ParamSpec('replan_budget', 0.5, 'a replan from where the stop ends longer than this gives '
+              'up: the arm stays stopped (paused), s', check=positive, constraints='> 0'),
     ParamSpec('resume_margin', 0.05, 'a stopped arm resumes when its margin beyond the '
               'protective distance is at least this, m', check=non_negative,
               constraints='>= 0'),
@@ -552,8 +539,18 @@ class StompPlannerNode(ManagedNode):
         self._wake.set()
 
     def _live_options(self, values: Mapping[str, Any]) -> LiveHumanOptions:
+        """
+        Options of the live bodies: the speed term covers the robot's reaction and stop.
+
+        ISO/TS 15066's v_h (T_r + T_s): the person moves on while the arm reacts (up to
+        ``lead_time``, the join) and brakes (at most ``max_velocity / (0.9 max_acceleration)``
+        plus the 0.1 s acceleration ramps of :func:`hacoll_ros.core.monitor.brake`), so those
+        are added to ``prediction_horizon`` (the tracking and decision delay beyond them).
+        """
+        stop = float(values['max_velocity']) / (0.9 * float(values['max_acceleration'])) + 0.2
+        horizon = float(values['prediction_horizon']) + float(values['lead_time']) + stop
         return LiveHumanOptions(separation_distance=float(values['separation_distance']),
-                                prediction_horizon=float(values['prediction_horizon']),
+                                prediction_horizon=horizon,
                                 staleness_timeout=float(values['staleness_timeout']),
                                 max_human_speed=float(values['max_human_speed']))
 
@@ -1022,18 +1019,20 @@ class StompPlannerNode(ManagedNode):
                 self._count('intrusions')
                 why = (f'predicted separation {pred.clearance:.3f} m at t = {pred.time:.2f} s '
                        'is inside the protective distance')
-                reason = self._replan(goal, ex, t_now, goal_q, caps, opts, robot, values,
-                                      limits)
+                # the reaction is a stop, sent at once; a replan from where it comes to rest
+                # then turns it into a detour (the same brake, continued)
+                if not self._stop(ex, opts, robot, values, limits):
+                    continue
+                self._count('stops')
+                reason = self._replan(goal, ex, goal_q, caps, opts, robot, values, limits)
                 if reason is None:
                     goal.execution['replans'] += 1
                     self._event(goal, REPLANNED, why, pred.clearance, pred.margin, trigger)
                     continue
                 self._count('replan_failures')
-                if self._stop(ex, opts, robot, values, limits):
-                    self._count('stops')
-                    goal.execution['pauses'] += 1
-                    self._event(goal, PAUSED, f'{why}; no safe replan ({reason}): stopping',
-                                pred.clearance, pred.margin, trigger)
+                goal.execution['pauses'] += 1
+                self._event(goal, PAUSED, f'{why}; no safe replan ({reason}): stopped',
+                            pred.clearance, pred.margin, trigger)
                 continue
             # held: resume when the arm is at rest and the way is clear
             if (t_prog < ex.traj.duration - 1e-6 or margin < opts.resume_margin
@@ -1064,22 +1063,21 @@ class StompPlannerNode(ManagedNode):
         ex.switch(new, True)
         return True
 
-    def _replan(self, goal: PlanGoal, ex: '_Execution', t_now: float, goal_q: np.ndarray,
+    def _replan(self, goal: PlanGoal, ex: '_Execution', goal_q: np.ndarray,
                 caps: BodyCapsules, opts: MonitorOptions, robot: RobotModel,
                 values: Mapping[str, Any], limits) -> str | None:
-        """Replan from where a brake from the join ends; splice. None when sent, else why not."""
-        traj = ex.traj
-        t_join = t_now + opts.lead_time
-        if t_join >= traj.duration:
-            return 'the motion ends before the join'
-        try:
-            q_start = brake_end(traj, t_join, *limits)
-        except HacollError as exc:
-            return str(exc)
+        """
+        Plan from where the stop just sent comes to rest; continue it. None when sent.
+
+        While the stop runs, the replacement is the rest of the stop followed by the new plan
+        (:func:`~hacoll_ros.core.monitor.splice`); once it is over, the new plan alone.
+        Returns why nothing was sent otherwise (the arm then holds: ``paused``).
+        """
+        stop = ex.traj
+        q_start = stop.positions[-1]
         constraint = LiveConstraint(robot, caps, opts)
         t0 = time.perf_counter()
-        # the plan must be done before the join: past it, the splice is impossible
-        budget = t0 + min(opts.replan_budget, 0.5 * opts.lead_time)
+        budget = t0 + opts.replan_budget
         seed = int(values['seed'])
         with self._lock:
             costmap = self._costmap
@@ -1092,18 +1090,18 @@ class StompPlannerNode(ManagedNode):
         if not result.success:
             return f'{result.failure or result.status}: {result.reason}'
         t_send, stamp_ns = ex.progress_now(), self.get_clock().now().nanoseconds
-        if t_join - t_send < 0.5 * opts.lead_time:
-            return (f'the replan took {1e3 * (time.perf_counter() - t0):.0f} ms, past the join '
-                    f'{1e3 * opts.lead_time:.0f} ms ahead')
-        try:
-            new = splice(traj, t_send, t_join, result.trajectory, *limits)
-        except HacollError as exc:
-            return f'no splice: {exc}'
+        if t_send < stop.duration - 0.02:
+            try:
+                new = splice(stop, t_send, stop.duration, result.trajectory, *limits)
+            except HacollError as exc:
+                return f'no splice: {exc}'
+        else:                                   # the stop is over: the arm rests at q_start
+            new, stamp_ns = result.trajectory, None
         if not constraint.check(new).safe or not self._planner.trajectory_valid(new):
-            return 'the spliced trajectory is not safe'
+            return 'the continued trajectory is not safe'
         problems = self._send(new, robot, values, stamp_ns)
         if problems:
-            return 'the spliced trajectory would be refused: ' + '; '.join(problems)
+            return 'the continued trajectory would be refused: ' + '; '.join(problems)
         ex.switch(new, False)
         self._count('replans')
         return None
