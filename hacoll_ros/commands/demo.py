@@ -8,8 +8,15 @@ through its ``~/plan`` service (nav_msgs/srv/GetPlan), receives the JointTraject
 driver topic, checks it against the JointTrajectoryController rules, waits until
 ``mock_ur_controller`` (the UR cell without a robot: it starts the arm at A, publishes
 ``/joint_states`` and executes the trajectory like the scaled JTC) has moved the arm to B,
-records the whole session to MCAP and prints a summary. Everything runs on a private
-ROS_DOMAIN_ID unless ``--domain-id``.
+then runs the intrusion leg: the arm goes back to A and plans A -> B again (monitoring on: the
+planner's ``monitor`` parameter) while a person from a bundled reach bag (``bags/reach``)
+reaches into the executing motion, and prints what the planner did (its ``replanned`` /
+``paused`` / ``resumed`` / ``succeeded`` events with their separations), the least separation
+between the robot's volume and the live body over the execution, and whether the goal was
+reached. The demo exits 1 when the goal is not reached, when the person reached into the path and the planner neither
+replanned nor stopped, or when the arm came closer than ``separation_distance`` to the body
+(``--no-monitor`` shows that: the person is not protected). It records the whole session to
+MCAP and prints a summary. Everything runs on a private ROS_DOMAIN_ID unless ``--domain-id``.
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 from hacoll_ros.commands.flags import add_scene_argument
@@ -30,7 +38,8 @@ from hacoll_ros.core.errors import HacollError
 from hacoll_ros.core.scene import PACKAGE_ROOT, Scene
 from hacoll_ros.node_table import MOCK_CONTROLLER, node, PIPELINE as PIPELINE_NODES
 
-HELP = 'end-to-end demo: replay bundled bags, build the map live, plan A -> B, record MCAP'
+HELP = ('end-to-end demo: replay bundled bags, build the map live, plan A -> B, a person '
+        'reaching into the path on the way back, record MCAP')
 
 #: The nodes the demo starts: the pipeline of hacoll_ros/node_table.py and the recorder (and,
 #: through bringup's ``mock_controller``, mock_ur_controller first).
@@ -56,6 +65,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a random one)')
     parser.add_argument('--timeout', type=float, default=240.0,
                         help='give up after this many seconds (default 240)')
+    parser.add_argument('--reach-trial', type=int, default=0,
+                        help='bundled reach trial (bags/reach/trial_NN) whose person reaches into '
+                             'the second A -> B motion (default 0)')
+    parser.add_argument('--no-intrusion', action='store_true',
+                        help='skip the intrusion leg (only map, plan A -> B, execute)')
+    parser.add_argument('--no-monitor', action='store_true',
+                        help="run the intrusion leg with the planner's monitor parameter false: "
+                             'the arm does not react, the demo says the person was not '
+                             'protected and exits 1')
     add_scene_argument(parser, 'scene file for every node and the client (its camera must '
                                'match the bundled bags); default config/scene.yaml')
 
@@ -79,8 +97,9 @@ def _parse_trials(spec: str) -> list[int]:
 def _demo_params(out: Path, args: argparse.Namespace) -> Path:
     params = {
         'occupancy_mapper': {'ros__parameters': {'save_path': str(out / 'MAP.npz')}},
-        'stomp_planner': {'ros__parameters': {'execute': True, 'mode': args.mode,
-                                              'seed': args.seed}},
+        # monitoring on: the intrusion leg shows it (--no-monitor switches it off there)
+        'stomp_planner': {'ros__parameters': {'execute': True, 'monitor': True,
+                                              'mode': args.mode, 'seed': args.seed}},
         # the map must be the mode's preset (eq. 6 or 7); rrt ignores the map
         'costmap_publisher': {'ros__parameters': {
             'mode': args.mode if args.mode in ('occ', 'occ_sdf') else 'occ_sdf'}},
@@ -105,6 +124,9 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     out = out.resolve()
     bags = trial_bags(args.task, trials=_parse_trials(args.trials))
+    reach_bag = None
+    if not args.no_intrusion:
+        reach_bag = trial_bags('reach', trials=[args.reach_trial])[0]
     domain = args.domain_id if args.domain_id is not None else random.randint(1, 100)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
@@ -135,14 +157,38 @@ def run(args: argparse.Namespace) -> int:
         client.wait_for_final_costmap()
         map_path = client.save_map()
         print(f'[demo] cost map ready ({client.summary_map()}); saved {map_path}', flush=True)
+        params = client.planner_parameters(('execute', 'monitor', 'separation_distance'))
+        print(f"[demo] stomp_planner: execute {params['execute']}, monitor "
+              f"{params['monitor']}, separation_distance {params['separation_distance']} m",
+              flush=True)
+        if not (params['execute'] and params['monitor']):
+            raise DemoError(f'stomp_planner does not execute with monitoring ({params}); '
+                            'the demo sets both true in demo_params.yaml')
         result = client.plan_a_to_b()
+        print(f'[demo] A -> B done after {time.monotonic() - t0:.1f} s', flush=True)
+        intrusion = None
+        if reach_bag is not None and result['execution'].get('at_goal'):
+            intrusion = _intrusion(client, scene, reach_bag, args, params)
+            print(f'[demo] intrusion leg done after {time.monotonic() - t0:.1f} s', flush=True)
         client.stop_recorder()
         figures = _figures(Path(map_path), out / 'figures', scene)
         summary = client.summary(result, out, map_path)
         summary['figures'] = [str(p) for p in figures]
-        (out / 'summary.json').write_text(json.dumps(summary, indent=2), encoding='utf-8')
+        summary['intrusion'] = intrusion
+        summary['runtime_s'] = round(time.monotonic() - t0, 1)
+        (out / 'summary.json').write_text(json.dumps(summary, indent=2, default=_json),
+                                          encoding='utf-8')
         _print_summary(summary)
-        return 0 if summary['trajectory_valid'] and summary['executed'] else 1
+        ok = summary['trajectory_valid'] and summary['executed']
+        if reach_bag is not None:
+            if intrusion is None:
+                print('[demo] FAILED: the intrusion leg did not run (A -> B was not executed)')
+                ok = False
+            elif not intrusion['protected']:
+                for problem in intrusion['problems']:
+                    print(f'[demo] FAILED: {problem}')
+                ok = False
+        return 0 if ok else 1
     finally:
         if client is not None:
             client.destroy_node()
@@ -152,6 +198,42 @@ def run(args: argparse.Namespace) -> int:
         except Exception:  # noqa: BLE001 - shutting down anyway
             pass
         sup.stop()
+
+
+def _intrusion(client, scene: Scene, bag: Path, args: argparse.Namespace, params: dict
+               ) -> dict:
+    """Back to A, then A -> B while the reach bag's person reaches in; the leg's report."""
+    from hacoll_ros.ros.demo_client import load_reach_person
+    person = load_reach_person(bag, scene)
+    if args.no_monitor:
+        client.set_planner_parameters({'monitor': False})
+        print('[demo] intrusion leg with monitor false (--no-monitor)', flush=True)
+    # the reach bags' person reaches across the A -> B motion: back to A first, no person
+    task = scene.tasks['a_to_b']
+    back = client.intrusion_leg(np.asarray(task.start, dtype=float), None,
+                                float(params['separation_distance']))
+    if not back['goal_reached']:
+        raise DemoError('the arm did not get back to A for the intrusion leg: '
+                        + '; '.join(back['problems']))
+    print(f'[demo] back at A; A -> B again while the person of {bag.parent.name}/{bag.name} '
+          'reaches into the motion', flush=True)
+    try:
+        report = client.intrusion_leg(np.asarray(task.goal, dtype=float), person,
+                                      float(params['separation_distance']))
+    finally:
+        if args.no_monitor:
+            client.set_planner_parameters({'monitor': True})
+    report['monitor'] = not args.no_monitor
+    return report
+
+
+def _json(value):
+    """JSON for numpy values and inf (summary.json)."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f'not JSON serializable: {type(value).__name__}')
 
 
 def _play(bag: Path, rate: float, env: dict, log_dir: Path, client) -> None:
@@ -205,6 +287,44 @@ def _print_summary(s: dict) -> None:
     print(f"  session bag  : {s['session']}")
     print(f"  trajectory   : {s['trajectory_json']}")
     print(f"  figures      : {', '.join(s['figures'])}")
+    _print_intrusion(s.get('intrusion'))
     print('  look at them : hacoll bag-info ' + str(s['session']))
     print('                 (open the .mcap in Foxglove Studio: /human/costmap_cloud, '
           '/stomp_planner/ee_path)')
+
+
+def _m(v) -> str:
+    return 'n/a' if v is None or not np.isfinite(v) else f'{v:.3f} m'
+
+
+def _print_intrusion(r: dict | None) -> None:
+    if r is None:
+        return
+    sep = r['separation_distance']
+    reach = r['reach']
+    if reach is not None:
+        print(f"  intrusion    : {reach['hand']} hand of {Path(reach['bag']).name} (reach bag) "
+              f"into the A -> B motion ({r['planned_duration']:.2f} s, monitor "
+              f"{'on' if r['monitor'] else 'OFF'}): at the tool's point of t = "
+              f"{reach['t_target']:.2f} s (the recorded reach moved {reach['moved_m']:.2f} m), "
+              f"{r['frames_published']} frames on /human/skeleton")
+        print(f"                 the planned motion came within {_m(r['predicted_clearance'])} "
+              f'of the person (separation_distance {sep} m)')
+    for e in r['events']:
+        extra = ''
+        if e['state'] in ('succeeded', 'failed', 'canceled'):
+            extra = f" ({e.get('replans') or 0} replans, {e.get('pauses') or 0} pauses)"
+        reason = f": {e['reason']}" if e.get('reason') else ''
+        print(f"  planner      : {e['state']:<9} separation {_m(e.get('separation'))}{extra}"
+              f"{reason}")
+    if not r['events']:
+        print('  planner      : no status events')
+    t = r['min_separation_t']
+    print(f"  min separation: {_m(r['min_separation'])} robot spheres / body capsules over "
+          f"{r['joint_states_with_body']} joint states with the person"
+          + (f' (at t = {t:.2f} s)' if t is not None else '')
+          + f"; {'>=' if r['min_separation'] >= sep else 'BELOW'} {sep} m")
+    print(f"  goal reached : {'yes' if r['goal_reached'] else 'NO'} ({r['trajectories']} "
+          f"trajectories on the controller topic, arm {r['final_error_rad']:.2g} rad from the "
+          f"last point)")
+    print(f"  protected    : {'yes' if r['protected'] else 'NO: ' + '; '.join(r['problems'])}")
