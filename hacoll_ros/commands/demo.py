@@ -13,10 +13,11 @@ planner's ``monitor`` parameter) while a person from a bundled reach bag (``bags
 reaches into the executing motion, and prints what the planner did (its ``replanned`` /
 ``paused`` / ``resumed`` / ``succeeded`` events with their separations), the least separation
 between the robot's volume and the live body over the execution, and whether the goal was
-reached. The demo exits 1 when the goal is not reached, when the person reached into the path and the planner neither
-replanned nor stopped, or when the arm came closer than ``separation_distance`` to the body
-(``--no-monitor`` shows that: the person is not protected). It records the whole session to
-MCAP and prints a summary. Everything runs on a private ROS_DOMAIN_ID unless ``--domain-id``.
+reached. The demo exits 1 when the goal is not reached, when the person reached into the path
+and the planner neither replanned nor stopped, or when the arm came closer than
+``separation_distance`` to the body (``--no-monitor`` shows that: the person is not protected).
+It records the whole session to MCAP and prints a summary. Everything runs on a private
+ROS_DOMAIN_ID unless ``--domain-id``.
 """
 
 from __future__ import annotations
@@ -294,7 +295,9 @@ def _print_summary(s: dict) -> None:
 
 
 def _m(v) -> str:
-    return 'n/a' if v is None or not np.isfinite(v) else f'{v:.3f} m'
+    if v is None or not np.isfinite(v):
+        return 'n/a'
+    return 'no body in view' if v >= 100.0 else f'{v:.3f} m'
 
 
 def _print_intrusion(r: dict | None) -> None:
@@ -320,10 +323,13 @@ def _print_intrusion(r: dict | None) -> None:
     if not r['events']:
         print('  planner      : no status events')
     t = r['min_separation_t']
-    print(f"  min separation: {_m(r['min_separation'])} robot spheres / body capsules over "
-          f"{r['joint_states_with_body']} joint states with the person"
-          + (f' (at t = {t:.2f} s)' if t is not None else '')
-          + f"; {'>=' if r['min_separation'] >= sep else 'BELOW'} {sep} m")
+    print(f"  min separation: {_m(r['min_separation'])} robot spheres / body capsules while "
+          f"the arm moved ({r['joint_states_with_body']} joint states with the person"
+          + (f', least at t = {t:.2f} s' if t is not None else '')
+          + f"): {'>=' if r['min_separation'] >= sep else 'BELOW'} {sep} m")
+    if r['joint_states_held']:
+        print(f"                 {_m(r['min_separation_held'])} while it was held still "
+              f"({r['joint_states_held']} joint states)")
     print(f"  goal reached : {'yes' if r['goal_reached'] else 'NO'} ({r['trajectories']} "
           f"trajectories on the controller topic, arm {r['final_error_rad']:.2g} rad from the "
           f"last point)")

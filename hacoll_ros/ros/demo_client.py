@@ -319,21 +319,28 @@ class DemoClient(Node):
         person = leg['person']
         if person is None:
             return
-        plan = plan_intrusion(person, traj, self.robot)
+        plan = plan_intrusion(person, traj, self.robot, visible_before=leg['visible_before'])
         leg['plan'] = plan
         frames = person.retargeted(plan.offset)
         leg['queue'] = [(float(t + plan.shift), f) for t, f in zip(person.times, frames)
                         if t >= plan.first_bag_s]
+        if leg['queue'] and leg['queue'][0][1]:
+            leg['hold'] = leg['queue'][0][1]
         leg['person_end'] = leg['queue'][-1][0] if leg['queue'] else 0.0
 
     def _publish_person(self) -> None:
         leg = self.leg
-        if leg is None or leg['t0'] is None or not leg['queue']:
+        if leg is None or (leg['t0'] is not None and not leg['queue']):
             return
         from hacoll_ros.ros.conversions import skeletons_to_cloud
-        now = time.monotonic() - leg['t0']
-        due = [f for t, f in leg['queue'] if t <= now]
+        now = time.monotonic() - (leg['t0'] if leg['t0'] is not None else 0.0)
+        due = [] if leg['t0'] is None else [f for t, f in leg['queue'] if t <= now]
         if not due:
+            # before the reach is played: the person stands still where the playback starts
+            if leg['hold'] and time.monotonic() - leg['held_at'] >= 1.0 / 30.0:
+                leg['held_at'] = time.monotonic()
+                self.skeleton_pub.publish(skeletons_to_cloud(
+                    leg['hold'], self.scene.frame, self.get_clock().now().to_msg()))
             return
         leg['queue'] = [(t, f) for t, f in leg['queue'] if t > now]
         leg['skipped'] += len(due) - 1      # late ticks of a loaded machine: the latest only
@@ -344,7 +351,8 @@ class DemoClient(Node):
             leg['published'] += 1
 
     def intrusion_leg(self, task_goal: np.ndarray, person: ReachPerson | None,
-                      separation: float, settle_s: float = 30.0) -> dict:
+                      separation: float, settle_s: float = 30.0,
+                      visible_before: float = 1.0) -> dict:
         """
         Plan to ``task_goal`` while ``person`` reaches into the motion; measure what happened.
 
@@ -353,9 +361,18 @@ class DemoClient(Node):
         joint state with the body seen last (within :data:`BODY_STALE_S`), every skeleton frame,
         the planner's status events of the goal. Returns the leg's report (:meth:`judge`).
         """
+        visible_before = float(visible_before)
         self.leg = {'person': person, 't0': None, 'trajectories': [], 'records': [],
                     'skeletons': [], 'queue': [], 'published': 0, 'skipped': 0,
-                    'plan': None, 'planned': None, 'person_end': 0.0}
+                    'plan': None, 'planned': None, 'person_end': 0.0, 'hold': None,
+                    'held_at': 0.0, 'visible_before': visible_before}
+        if person is not None:
+            # the person is there before the plan (the live constraint sees them), standing as
+            # at the start of the playback (before the reach: the frames are not moved there)
+            first = max(person.start_s - visible_before, 0.0)
+            k = int(np.searchsorted(person.times, first))
+            self.leg['hold'] = next((f for f in person.frames[k:] if f), None)
+            self.spin_for(visible_before)
         stamp = self.get_clock().now().to_msg()
         result = self.plan_to(task_goal, stamp)
         leg = self.leg
@@ -393,13 +410,15 @@ class DemoClient(Node):
 
     def judge(self, leg: dict, result: dict, goal_id, separation: float, why: str) -> dict:
         """
-        The leg's report: events, separations, goal, and whether the person was protected.
+        Report the leg: events, separations, goal, and whether the person was protected.
 
         ``predicted_clearance``: the least clearance between each skeleton frame's bodies and
         the rest of the first trajectory from that frame's time on (the motion the arm would
         have made without a reaction): below ``separation`` the person reached into the path.
         ``min_separation``: the least clearance of the executed motion (the controller's joint
-        states, robot sample spheres by forward kinematics) to the body seen at that instant.
+        states while the arm moves, robot sample spheres by forward kinematics) to the body
+        seen at that instant (body-model capsules); ``min_separation_held``: the same while
+        the arm is held still (a person may come closer to a stopped arm).
         """
         events = []
         t0 = leg['t0']
@@ -409,13 +428,27 @@ class DemoClient(Node):
             events.append({k: s.get(k) for k in ('state', 'separation', 'margin', 'reason',
                                                  'replans', 'pauses')})
         reacted = [e for e in events if e['state'] in ('replanned', 'paused')]
+        # the separation while the arm moves (joint speed from neighbouring joint states) is
+        # what the monitor answers for; a person reaching to the arm held still is reported
         least, least_t, n_with = float('inf'), None, 0
+        held, n_held = float('inf'), 0
+        prev = None
         for t, q, bodies in leg['records']:
-            if bodies:
+            moving = prev is None or (t > prev[0] and float(np.max(np.abs(q - prev[1])))
+                                      / (t - prev[0]) > MOVING_RAD_S)
+            if prev is not None and t <= prev[0]:
+                moving = True
+            prev = (t, q)
+            if not bodies:
+                continue
+            c = float(clearance(self.robot, q, bodies)[0])
+            if moving:
                 n_with += 1
-                c = float(clearance(self.robot, q, bodies)[0])
                 if c < least:
                     least, least_t = c, t
+            else:
+                n_held += 1
+                held = min(held, c)
         predicted = float('inf')
         traj = leg['planned']
         if traj is not None and leg['skeletons']:
@@ -451,7 +484,8 @@ class DemoClient(Node):
                                 f'({predicted:.3f} m from the planned motion) and the planner '
                                 'neither replanned nor stopped')
             if n_with == 0:
-                problems.append('no joint state was recorded with the person present')
+                problems.append('no joint state of the moving arm was recorded with the '
+                                'person present')
             elif least < separation:
                 problems.append(f'the person was not protected: the arm came within '
                                 f'{least:.3f} m of the body (separation_distance '
@@ -469,6 +503,7 @@ class DemoClient(Node):
             'frames_published': leg['published'], 'frames_late': leg['skipped'],
             'predicted_clearance': predicted, 'min_separation': least,
             'min_separation_t': least_t, 'joint_states_with_body': n_with,
+            'min_separation_held': held, 'joint_states_held': n_held,
             'separation_distance': separation, 'final': final,
             'final_error_rad': err, 'goal_reached': reached,
             'protected': not problems, 'problems': problems,
@@ -534,6 +569,8 @@ REACH_KEYS = ('hand', 'start_s', 'arrive_s', 'leave_s', 'end_s')
 #: The reaching hand's joints moved onto the robot's path, with their share of the move (the
 #: elbow follows half way, the shoulder stays).
 REACH_JOINTS = {'wrist': 1.0, 'hand': 1.0, 'handtip': 1.0, 'thumb': 1.0, 'elbow': 0.5}
+#: rad/s, the arm moves when a joint is faster than this (between neighbouring joint states).
+MOVING_RAD_S = 1e-3
 #: s, a body not seen for this long no longer counts as present (the planner's default
 #: ``staleness_timeout``).
 BODY_STALE_S = 0.5
@@ -694,7 +731,7 @@ def plan_intrusion(person: ReachPerson, traj: TimedTrajectory, robot: RobotModel
 
 
 def timed_trajectory(msg: JointTrajectory, joint_names) -> TimedTrajectory:
-    """The JointTrajectory as the controller executes it (positions, velocities, accelerations)."""
+    """Return the JointTrajectory as the controller executes it (positions, velocities, ...)."""
     from hacoll_ros.ros.trajectory_conversions import joint_trajectory_arrays
     t, q, v, a = joint_trajectory_arrays(msg, joint_names)
     return TimedTrajectory(t - t[0] if t[0] > 0 else t, q, np.nan_to_num(v), np.nan_to_num(a))
