@@ -201,6 +201,7 @@ class DemoClient(Node):
                        f'the trajectory on {CONTROLLER_TOPIC}')
             execution = self.wait_for_execution()
         result['execution'] = execution
+        result['trajectory'] = self.trajectory   # the later legs' trajectories come after it
         return result
 
     def plan_to(self, goal_q: np.ndarray, stamp) -> dict:
@@ -527,7 +528,7 @@ class DemoClient(Node):
         """Summary mapping of the run; writes the trajectory JSON beside it."""
         from hacoll_ros.ros.trajectory_conversions import check_jtc_trajectory
         status = result['status']
-        traj = self.trajectory
+        traj = result.get('trajectory', self.trajectory)
         problems = (['no trajectory received: ' + str(status.get('reason'))] if traj is None
                     else check_jtc_trajectory(traj, self.joint_names, limits=self.robot.limits))
         execution = result.get('execution', {'state': 'not sent'})
