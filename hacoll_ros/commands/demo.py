@@ -311,6 +311,9 @@ def _print_intrusion(r: dict | None) -> None:
               f"{'on' if r['monitor'] else 'OFF'}): at the tool's point of t = "
               f"{reach['t_target']:.2f} s (the recorded reach moved {reach['moved_m']:.2f} m), "
               f"{r['frames_published']} frames on /human/skeleton")
+        print(f"                 the hand leaves its work at t = {reach['starts_t']:.2f} s, is in "
+              f"the path {reach['arrives_t']:.2f}-{reach['leaves_t']:.2f} s, back at "
+              f"{reach['ends_t']:.2f} s (t: s since the trajectory was sent)")
         print(f"                 the planned motion came within {_m(r['predicted_clearance'])} "
               f'of the person (separation_distance {sep} m)')
     for e in r['events']:
@@ -318,8 +321,9 @@ def _print_intrusion(r: dict | None) -> None:
         if e['state'] in ('succeeded', 'failed', 'canceled'):
             extra = f" ({e.get('replans') or 0} replans, {e.get('pauses') or 0} pauses)"
         reason = f": {e['reason']}" if e.get('reason') else ''
-        print(f"  planner      : {e['state']:<9} separation {_m(e.get('separation'))}{extra}"
-              f"{reason}")
+        when = '' if e.get('t') is None else f"t = {e['t']:.2f} s "
+        print(f"  planner      : {when}{e['state']:<9} separation {_m(e.get('separation'))}"
+              f"{extra}{reason}")
     if not r['events']:
         print('  planner      : no status events')
     t = r['min_separation_t']

@@ -126,7 +126,9 @@ class DemoClient(Node):
 
     def _on_status(self, msg: String) -> None:
         try:
-            self.status.append(json.loads(msg.data))
+            status = json.loads(msg.data)
+            status['_received'] = time.monotonic()   # when the demo saw it (event timing)
+            self.status.append(status)
         except ValueError:
             self.get_logger().warning('unreadable planner status')
 
@@ -426,8 +428,11 @@ class DemoClient(Node):
         for s in self.status:
             if s.get('goal_id') != goal_id or s.get('state') == 'accepted':
                 continue
-            events.append({k: s.get(k) for k in ('state', 'separation', 'margin', 'reason',
-                                                 'replans', 'pauses')})
+            event = {k: s.get(k) for k in ('state', 'separation', 'margin', 'reason',
+                                           'replans', 'pauses')}
+            # s since the trajectory reached the controller topic (the leg's clock)
+            event['t'] = None if t0 is None else round(s['_received'] - t0, 3)
+            events.append(event)
         reacted = [e for e in events if e['state'] in ('replanned', 'paused')]
         # the separation while the arm moves (joint speed from neighbouring joint states) is
         # what the monitor answers for; a person reaching to the arm held still is reported
@@ -500,7 +505,12 @@ class DemoClient(Node):
                 'bag': leg['person'].source, 'hand': leg['person'].hand,
                 't_target': plan.t_target, 'target': plan.target.tolist(),
                 'moved_m': float(np.linalg.norm(plan.offset)),
-                'first_bag_s': plan.first_bag_s, 'shift_s': plan.shift},
+                'first_bag_s': plan.first_bag_s, 'shift_s': plan.shift,
+                # the recorded reach on the leg's clock (s since the trajectory was sent)
+                'starts_t': leg['person'].start_s + plan.shift,
+                'arrives_t': leg['person'].arrive_s + plan.shift,
+                'leaves_t': leg['person'].leave_s + plan.shift,
+                'ends_t': leg['person'].end_s + plan.shift},
             'frames_published': leg['published'], 'frames_late': leg['skipped'],
             'predicted_clearance': predicted, 'min_separation': least,
             'min_separation_t': least_t, 'joint_states_with_body': n_with,
