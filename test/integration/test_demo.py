@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -82,7 +83,8 @@ def test_demo_end_to_end(tmp_path):
     for line in ('intrusion    : right hand of trial_00', 'min separation:',
                  'goal reached : yes', 'protected    : yes'):
         assert line in proc.stdout, line
-    assert 'planner      : paused' in proc.stdout or 'planner      : replanned' in proc.stdout
+    assert re.search(r'planner      : t = [0-9.]+ s (paused|replanned) +separation [0-9.]+ m',
+                     proc.stdout), proc.stdout[-3000:]
     _check_session_separation(summary['session'], sep)
 
 
