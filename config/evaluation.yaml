@@ -66,10 +66,10 @@ evaluation:
     seed: 0
     # the node's live layer and monitor (stomp_planner parameters of the same names)
     separation_distance: 0.15
-    prediction_horizon: 0.4
+    prediction_horizon: 0.1   # s beyond lead_time and the longest brake (they are added)
     staleness_timeout: 0.5
     max_human_speed: 2.0
-    lead_time: 0.2
+    lead_time: 0.1            # s, a stop joins the running motion this far ahead
     replan_budget: 0.5
     resume_margin: 0.05
     check_step: 0.04

@@ -16,11 +16,18 @@ or a skeleton frame) with the latest measured joint state:
 5. the measured state within ``goal_tolerance`` of the goal, the motion not a stop and at
    its end (by the progress or by the time since it was sent): succeeded;
 6. moving: once per new skeleton version (or new trajectory), :func:`predict` the remaining
-   motion; unsafe: replan from where a brake from the join (``lead_time`` ahead) ends,
-   splice and send (``replanned``), else send a stop (``paused``);
+   motion; unsafe: send at once a stop that joins the running motion ``lead_time`` ahead and
+   brakes within the joint limits (``stops``), then plan from where it comes to rest (at
+   most ``replan_budget`` s) and continue the stop with the new plan (:func:`splice`; once
+   the stop is over, the new plan alone): ``replanned``; without a safe plan the arm holds
+   (``paused``);
 7. held: at rest, with a margin of at least ``resume_margin`` and at most one attempt per
    :data:`RESUME_INTERVAL` s, plan from the held state to the goal around the live bodies
    and send it (``resumed``) when it is still clear of the bodies seen after planning.
+
+A cancel (:meth:`ExecutionSupervisor.cancel`) sends a stop unless the arm is at the goal.
+The live bodies' protective distance projects their speed over
+:func:`hacoll_ros.core.monitor.protective_horizon` (the node's and the evaluation's).
 """
 
 from __future__ import annotations
@@ -34,8 +41,8 @@ import numpy as np
 
 from hacoll_ros.core.errors import HacollError
 from hacoll_ros.core.layers.live_human import BodyCapsules, FAR
-from hacoll_ros.core.monitor import (brake_end, LiveConstraint, MonitorOptions, predict,
-                                     ProgressTracker, splice, stop_trajectory)
+from hacoll_ros.core.monitor import (LiveConstraint, MonitorOptions, predict, ProgressTracker,
+                                     splice, stop_trajectory)
 from hacoll_ros.core.timing import TimedTrajectory
 
 LOG = logging.getLogger(__name__)
@@ -103,6 +110,9 @@ class ExecutionSupervisor:
     count, count_ms
         Counter hooks: ``count(key)`` and ``count_ms(key, milliseconds)`` (keys of the node's
         ``~/stats`` ``monitor`` block).
+    log
+        ``log(level, message)`` (level ``'error'`` or ``'info'``) for what went wrong on the
+        way (no stop trajectory, still paused); default this module's logger.
 
     """
 
@@ -111,7 +121,7 @@ class ExecutionSupervisor:
                  stamp_ns: Callable[[], int], plan: Callable, send: Callable,
                  capsules: Callable[[], BodyCapsules], trajectory_valid: Callable,
                  event: Callable | None = None, count: Callable | None = None,
-                 count_ms: Callable | None = None) -> None:
+                 count_ms: Callable | None = None, log: Callable | None = None) -> None:
         self.robot = robot
         self.goal_q = np.asarray(goal_q, dtype=float)
         self.limits = tuple(limits)
@@ -124,6 +134,7 @@ class ExecutionSupervisor:
         self.counts: dict[str, int] = {}
         self._count_hook = count
         self._count_ms_hook = count_ms
+        self._log = log or (lambda level, message: getattr(LOG, level)(message))
         #: The goal's execution record: replans, pauses, least measured clearance (m).
         self.execution = {'replans': 0, 'pauses': 0, 'min_separation': None}
         self._seen = None
@@ -215,17 +226,20 @@ class ExecutionSupervisor:
             self._count('intrusions')
             why = (f'predicted separation {pred.clearance:.3f} m at t = {pred.time:.2f} s '
                    'is inside the protective distance')
-            reason = self._replan(t_now, caps)
+            # the reaction is a stop, sent at once; a replan from where it comes to rest
+            # then turns it into a detour (the same brake, continued)
+            if not self._stop():
+                return None
+            self._count('stops')
+            reason = self._replan(caps)
             if reason is None:
                 self.execution['replans'] += 1
                 self._event(REPLANNED, why, pred.clearance, pred.margin, trigger)
                 return None
             self._count('replan_failures')
-            if self._stop():
-                self._count('stops')
-                self.execution['pauses'] += 1
-                self._event(PAUSED, f'{why}; no safe replan ({reason}): stopping',
-                            pred.clearance, pred.margin, trigger)
+            self.execution['pauses'] += 1
+            self._event(PAUSED, f'{why}; no safe replan ({reason}): stopped',
+                        pred.clearance, pred.margin, trigger)
             return None
         # held: resume when the arm is at rest and the way is clear
         if (t_prog < self.traj.duration - 1e-6 or margin < opts.resume_margin
@@ -247,46 +261,45 @@ class ExecutionSupervisor:
             new = stop_trajectory(self.traj, t_send, t_send + self.options.lead_time,
                                   *self.limits)
         except HacollError as exc:
-            LOG.error('no stop trajectory: %s', exc)
+            self._log('error', f'no stop trajectory: {exc}')
             return False
         problems = self._send(new, stamp)
         if problems:
-            LOG.error('stop trajectory refused by the JTC check: %s', '; '.join(problems))
+            self._log('error', 'stop trajectory refused by the JTC check: '
+                      + '; '.join(problems))
             return False
         self.switch(new, True)
         return True
 
-    def _replan(self, t_now: float, caps: BodyCapsules) -> str | None:
-        """Replan from where a brake from the join ends; splice. None when sent, else why not."""
-        opts, traj = self.options, self.traj
-        t_join = t_now + opts.lead_time
-        if t_join >= traj.duration:
-            return 'the motion ends before the join'
-        try:
-            q_start = brake_end(traj, t_join, *self.limits)
-        except HacollError as exc:
-            return str(exc)
+    def _replan(self, caps: BodyCapsules) -> str | None:
+        """
+        Plan from where the stop just sent comes to rest; continue it. None when sent.
+
+        While the stop runs, the replacement is the rest of the stop followed by the new plan
+        (:func:`~hacoll_ros.core.monitor.splice`); once it is over, the new plan alone.
+        Returns why nothing was sent otherwise (the arm then holds: ``paused``).
+        """
+        opts, stop = self.options, self.traj
+        q_start = stop.positions[-1]
         constraint = LiveConstraint(self.robot, caps, opts)
-        t0, c0 = time.perf_counter(), self._clock()
-        # the plan must be done before the join: past it, the splice is impossible
-        result = self._plan(q_start, self.goal_q, constraint,
-                            min(opts.replan_budget, 0.5 * opts.lead_time))
+        t0 = time.perf_counter()
+        result = self._plan(q_start, self.goal_q, constraint, opts.replan_budget)
         self._count_ms('replan', 1e3 * (time.perf_counter() - t0))
         if not result.success:
             return f'{result.failure or result.status}: {result.reason}'
         t_send, stamp = self.progress_now(), self._stamp_ns()
-        if t_join - t_send < 0.5 * opts.lead_time:
-            return (f'the replan took {1e3 * (self._clock() - c0):.0f} ms, past the join '
-                    f'{1e3 * opts.lead_time:.0f} ms ahead')
-        try:
-            new = splice(traj, t_send, t_join, result.trajectory, *self.limits)
-        except HacollError as exc:
-            return f'no splice: {exc}'
+        if t_send < stop.duration - 0.02:
+            try:
+                new = splice(stop, t_send, stop.duration, result.trajectory, *self.limits)
+            except HacollError as exc:
+                return f'no splice: {exc}'
+        else:                                   # the stop is over: the arm rests at q_start
+            new, stamp = result.trajectory, None
         if not constraint.check(new).safe or not self._valid(new):
-            return 'the spliced trajectory is not safe'
+            return 'the continued trajectory is not safe'
         problems = self._send(new, stamp)
         if problems:
-            return 'the spliced trajectory would be refused: ' + '; '.join(problems)
+            return 'the continued trajectory would be refused: ' + '; '.join(problems)
         self.switch(new, False)
         self._count('replans')
         return None
@@ -298,7 +311,7 @@ class ExecutionSupervisor:
                             LiveConstraint(self.robot, caps, self.options) if len(caps) else None,
                             None)
         if not result.success:
-            LOG.info('still paused (%s)', result.reason)
+            self._log('info', f'still paused ({result.reason})')
             return None
         now_caps = self._capsules()      # the bodies may have moved while it planned
         if len(now_caps) and not LiveConstraint(self.robot, now_caps, self.options

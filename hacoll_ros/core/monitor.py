@@ -466,6 +466,24 @@ def splice(old: TimedTrajectory, t_send: float, t_join: float, new: TimedTraject
                            new.joint_names or old.joint_names)
 
 
+def protective_horizon(prediction_horizon: float, lead_time: float, max_velocity,
+                       max_acceleration) -> float:
+    """
+    Time (s) a body's speed is projected over in its protective distance: T_r + T_s.
+
+    ISO/TS 15066's v_h (T_r + T_s): the person moves on while the arm reacts (the tracking and
+    decision delay ``prediction_horizon`` plus the join ``lead_time``, where the stop's brake
+    starts) and brakes (at most ``max_velocity / (0.9 max_acceleration)``, the longest
+    :func:`brake` from full speed, plus 0.2 s for its two 0.1 s acceleration ramps). The
+    limits (rad/s, rad/s^2) may be per joint: the longest brake counts. The horizon of
+    ``stomp_planner``'s live bodies and of the closed-loop evaluation.
+    """
+    vmax = np.asarray(max_velocity, dtype=float)
+    amax = np.asarray(max_acceleration, dtype=float)
+    stop = float(np.max(vmax / (0.9 * amax))) + 0.2
+    return float(prediction_horizon) + float(lead_time) + stop
+
+
 def hold_trajectory(q: np.ndarray, joint_names=(), duration: float = 0.05) -> TimedTrajectory:
     """Return a trajectory that holds ``q`` (rad): two points at rest."""
     q = np.asarray(q, dtype=float)

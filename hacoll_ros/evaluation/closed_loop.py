@@ -14,9 +14,13 @@ their recorded times while the arm executes a planned trajectory in the mock con
   safe plan, resume), against the live layer
   (:class:`hacoll_ros.core.layers.live_human.LiveHumans`) fed with the same frames.
 
+The live bodies' protective distance is the node's: C + v_h H with H =
+:func:`~hacoll_ros.core.monitor.protective_horizon` (``prediction_horizon`` + ``lead_time`` +
+the longest brake at the plans' joint limits + 0.2 s).
+
 Replan compute time (``replan_time``): a number of seconds of simulated time that every
 replan and resume takes (default 0.06 s, the issue's replan p95 target, inside the node's
-budget ``min(replan_budget, lead_time / 2)`` = 0.1 s); the planner itself runs to the end
+``replan_budget``, 0.5 s); the planner itself runs to the end
 without a wall-clock cancel, so the runs are reproducible. ``measured``: the simulated time
 advances by the measured wall time of each plan, and a plan longer than the node's budget is
 canceled at that budget, as in the node (machine dependent). The arm and the bodies move on
@@ -49,7 +53,7 @@ from hacoll_ros.core.execution_supervisor import ExecutionSupervisor, SUCCEEDED
 from hacoll_ros.core.jtc_execution import (ExecutionOptions, JointTrajectoryData,
                                            TrajectoryExecutor, TrajectoryRejected)
 from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
-from hacoll_ros.core.monitor import MonitorOptions
+from hacoll_ros.core.monitor import MonitorOptions, protective_horizon
 from hacoll_ros.core.planner import PlanResult, STATUS_CANCELED
 from hacoll_ros.evaluation.human_replay import HumanTrial, sphere_capsule_distance
 
@@ -93,7 +97,9 @@ class ClosedLoopOptions:
     seed
         Seed of the replans (the node's ``seed``).
     separation_distance, prediction_horizon, staleness_timeout, max_human_speed
-        The live human layer (:class:`LiveHumanOptions`).
+        The live human layer (:class:`LiveHumanOptions`; as ``stomp_planner``'s parameters,
+        the body speed is projected over :func:`protective_horizon`, not over
+        ``prediction_horizon`` alone).
     lead_time, replan_budget, resume_margin, check_step, goal_tolerance
         The monitor (:class:`MonitorOptions`).
 
@@ -110,10 +116,10 @@ class ClosedLoopOptions:
     execution_timeout: float = 10.0
     seed: int = 0
     separation_distance: float = 0.15
-    prediction_horizon: float = 0.4
+    prediction_horizon: float = 0.1
     staleness_timeout: float = 0.5
     max_human_speed: float = 2.0
-    lead_time: float = 0.2
+    lead_time: float = 0.1
     replan_budget: float = 0.5
     resume_margin: float = 0.05
     check_step: float = 0.04
@@ -155,10 +161,17 @@ class ClosedLoopOptions:
         self.live_options()
         self.monitor_options()
 
-    def live_options(self) -> LiveHumanOptions:
-        """Return the live human layer's options."""
-        return LiveHumanOptions(self.separation_distance, self.prediction_horizon,
-                                self.staleness_timeout, self.max_human_speed)
+    def live_options(self, max_velocity=math.pi, max_acceleration=5.0) -> LiveHumanOptions:
+        """
+        Return the live human layer's options for an arm with these joint limits.
+
+        ``max_velocity`` (rad/s) and ``max_acceleration`` (rad/s^2), scalars or per joint:
+        the longest brake in the horizon (:func:`protective_horizon`, as ``stomp_planner``).
+        """
+        horizon = protective_horizon(self.prediction_horizon, self.lead_time, max_velocity,
+                                     max_acceleration)
+        return LiveHumanOptions(self.separation_distance, horizon, self.staleness_timeout,
+                                self.max_human_speed)
 
     def monitor_options(self) -> MonitorOptions:
         """Return the monitor's options."""
@@ -376,10 +389,10 @@ def simulate(scenario: Scenario, trajectory, goal_q: np.ndarray, planner, method
     """
     robot = planner.robot
     opts = options.monitor_options()
-    world = _World(scenario.trial, scenario.start, trajectory.positions[0],
-                   options.publish_rate, options.live_options(), body_model)
-    clock = world.clock
     vmax, amax = planner.timing.limits(robot.dof)
+    world = _World(scenario.trial, scenario.start, trajectory.positions[0],
+                   options.publish_rate, options.live_options(vmax, amax), body_model)
+    clock = world.clock
     limits = (vmax, amax, robot.limits.lower, robot.limits.upper)
     goal_q = np.asarray(goal_q, dtype=float)
     plan_ms: list[float] = []

@@ -46,7 +46,7 @@ def closed_loop_lines(result: ClosedLoopResult) -> list[str]:
     o = result.options
     rt = o.replan_time
     latency = (f'the measured wall time of each plan (a plan past the node\'s budget '
-               f'{1e3 * min(o.replan_budget, 0.5 * o.lead_time):.0f} ms is canceled there)'
+               f'{1e3 * o.replan_budget:.0f} ms is canceled there)'
                if rt == 'measured' else f'a fixed {1e3 * float(rt):.0f} ms of simulated time '
                'per replan or resume (the planner runs to its end, no wall-clock cancel)')
     L = ['## Closed loop: execution monitoring on and off (beyond the paper)', '',
@@ -56,9 +56,11 @@ def closed_loop_lines(result: ClosedLoopResult) -> list[str]:
          'simulated time. *Monitoring on*: stomp_planner\'s decision flow '
          '(`hacoll_ros.core.execution_supervisor`): every skeleton frame checks the remaining '
          'motion against the live bodies (protective distance '
-         f'{o.separation_distance:g} m + body speed x {o.prediction_horizon:g} s), replans '
-         f'from the join {o.lead_time:g} s ahead and splices, stops when no safe plan is '
-         'found, resumes when the way is clear. *Off*: the plan runs open loop. Replan time: '
+         f'{o.separation_distance:g} m + body speed x ({o.prediction_horizon:g} s + the '
+         'lead time + the longest brake)): on a predicted intrusion it sends at once a stop '
+         f'that joins the motion {o.lead_time:g} s ahead, replans from where it comes to rest '
+         'and continues it, holds when no safe plan is found, resumes when the way is clear. '
+         '*Off*: the plan runs open loop. Replan time: '
          f'{latency}. Joint velocity limit of the plans: '
          + ('the planner\'s' if o.max_velocity is None else f'{o.max_velocity:g} rad/s') + '.',
          '',

@@ -41,7 +41,10 @@ Live bodies and execution monitoring (README, *Live separation monitoring*)
     (``paused``) and resumes when the way is clear (``resumed``). Replacements carry
     ``header.stamp`` = the clock time of their first point (the running motion's state when
     made). The final status is ``succeeded`` when the arm is at the goal, ``failed``
-    ``execution_timeout`` or ``not_followed``, or ``canceled`` (after a stop).
+    ``execution_timeout`` or ``not_followed``, or ``canceled`` (after a stop). The decisions
+    are :class:`hacoll_ros.core.execution_supervisor.ExecutionSupervisor`'s (the closed-loop
+    evaluation runs the same); the horizon of d_p is
+    :func:`hacoll_ros.core.monitor.protective_horizon`. This node only converts messages.
 
 Publishes
     ``~/status`` (``std_msgs/String`` JSON, GOAL_QOS): ``goal_id``, ``source``, ``state``
@@ -118,9 +121,9 @@ from trajectory_msgs.msg import JointTrajectory
 from hacoll_ros.core.errors import ConfigError, HacollError
 from hacoll_ros.core.goal_manager import ACCEPTED, CANCELED, FAILED, Goal, GoalManager, \
     SUCCEEDED
-from hacoll_ros.core.layers.live_human import BodyCapsules, FAR, LiveHumanOptions, LiveHumans
-from hacoll_ros.core.monitor import (LiveConstraint, MonitorOptions, predict, ProgressTracker,
-                                     splice, stop_trajectory)
+from hacoll_ros.core.execution_supervisor import ExecutionSupervisor, SUCCEEDED as ARRIVED
+from hacoll_ros.core.layers.live_human import BodyCapsules, LiveHumanOptions, LiveHumans
+from hacoll_ros.core.monitor import LiveConstraint, MonitorOptions, protective_horizon
 from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
@@ -277,29 +280,6 @@ class PlanGoal(Goal):
     path: Path | None = None
     execution: dict | None = None               # monitored execution: replans, pauses, ...
     sent: threading.Event = dataclasses.field(default_factory=threading.Event)  # to the arm
-
-
-#: rad: a joint state this far from every point of the sent trajectory is not following it.
-_FOLLOW_TOLERANCE = 0.1
-
-
-class _Execution:
-    """The trajectory the controller runs now, its progress and whether it is a stop (held)."""
-
-    def __init__(self, traj: TimedTrajectory, timeout: float) -> None:
-        self.timeout = timeout
-        self.js_time = time.monotonic()
-        self.switch(traj, False)
-
-    def switch(self, traj: TimedTrajectory, held: bool) -> None:
-        """Record that ``traj`` was sent now."""
-        self.traj, self.tracker, self.held = traj, ProgressTracker(traj), held
-        self.sent = time.monotonic()
-        self.deadline = self.sent + traj.duration + self.timeout
-
-    def progress_now(self) -> float:
-        """Return the trajectory time now: the matched progress plus the joint state's age."""
-        return min(self.tracker.time + (time.monotonic() - self.js_time), self.traj.duration)
 
 
 class StompPlannerNode(ManagedNode):
@@ -542,13 +522,14 @@ class StompPlannerNode(ManagedNode):
         """
         Options of the live bodies: the speed term covers the robot's reaction and stop.
 
-        ISO/TS 15066's v_h (T_r + T_s): the person moves on while the arm reacts (up to
-        ``lead_time``, the join) and brakes (at most ``max_velocity / (0.9 max_acceleration)``
-        plus the 0.1 s acceleration ramps of :func:`hacoll_ros.core.monitor.brake`), so those
-        are added to ``prediction_horizon`` (the tracking and decision delay beyond them).
+        The horizon is :func:`hacoll_ros.core.monitor.protective_horizon` (ISO/TS 15066's
+        T_r + T_s): ``prediction_horizon`` (the tracking and decision delay) plus
+        ``lead_time`` (the join) plus the longest brake from ``max_velocity`` at
+        ``max_acceleration``.
         """
-        stop = float(values['max_velocity']) / (0.9 * float(values['max_acceleration'])) + 0.2
-        horizon = float(values['prediction_horizon']) + float(values['lead_time']) + stop
+        horizon = protective_horizon(float(values['prediction_horizon']),
+                                     float(values['lead_time']), float(values['max_velocity']),
+                                     float(values['max_acceleration']))
         return LiveHumanOptions(separation_distance=float(values['separation_distance']),
                                 prediction_horizon=horizon,
                                 staleness_timeout=float(values['staleness_timeout']),
@@ -933,201 +914,84 @@ class StompPlannerNode(ManagedNode):
     def _execute(self, goal: PlanGoal, result: PlanResult, robot: RobotModel,
                  values: Mapping[str, Any]) -> None:
         """
-        Watch the sent trajectory until the arm reaches the goal: replan, stop, resume.
+        Watch the sent trajectory until the arm reaches the goal: stop, replan, resume.
 
-        Runs in the goal worker, woken by every skeleton frame and joint state. Final status:
-        ``succeeded`` when the joint state is within ``goal_tolerance`` of the goal at the end
-        of the motion; ``failed`` (``execution_timeout``) when it is not ``execution_timeout``
-        s after the planned end; ``canceled`` on cancel or preemption (a stop is sent first).
+        Runs in the goal worker, woken by every skeleton frame and joint state; the decisions
+        are :class:`~hacoll_ros.core.execution_supervisor.ExecutionSupervisor`'s (this only
+        hands it the clock, the joint state aged by its stamp, the live bodies, the planner
+        and the controller topic). Final status: ``succeeded`` when the joint state is within
+        ``goal_tolerance`` of the goal at the end of the motion; ``failed``
+        (``execution_timeout``) when it is not ``execution_timeout`` s after the planned end,
+        or (``not_followed``) when the arm does not follow the trajectory sent; ``canceled``
+        on cancel or preemption (a stop is sent first unless the arm is at the goal).
         """
         opts = self._monitor_options(values)
         vmax, amax = self._planner.timing.limits(robot.dof)
         limits = (vmax, amax, robot.limits.lower, robot.limits.upper)
         goal_q = np.asarray(result.goal, dtype=float)
-        timeout = float(values['execution_timeout'])
-        goal.execution = {'replans': 0, 'pauses': 0, 'min_separation': None}
-        self._count('executions')
-        ex = _Execution(result.trajectory, timeout)
-        seen = None
-        last_try = 0.0
+        seed = int(values['seed'])
+
+        def plan(q_start, q_goal, constraint, budget):
+            # a replan gets ``budget`` s (replan_budget), a resume the planning timeout
+            clock = time.perf_counter if budget is not None else time.monotonic
+            deadline = clock() + (budget if budget is not None
+                                  else float(values['planning_timeout']))
+            with self._lock:
+                costmap = self._costmap
+            return self._planner.plan(
+                q_start, q_goal, method=values['mode'], cost_map=costmap,
+                rng=np.random.default_rng(seed if seed >= 0 else None),
+                cancel=lambda: goal.cancel.is_set() or clock() > deadline,
+                constraint=constraint)
+
+        def log(level: str, message: str) -> None:
+            if level == 'info':
+                self.get_logger().info(f'goal {goal.goal_id}: {message}',
+                                       throttle_duration_sec=2.0)
+            else:
+                self.get_logger().error(message)
+
+        sup = ExecutionSupervisor(
+            result.trajectory, goal_q, robot, limits, opts, float(values['execution_timeout']),
+            clock=time.monotonic, stamp_ns=lambda: self.get_clock().now().nanoseconds,
+            plan=plan, send=lambda traj, stamp_ns: self._send(traj, robot, values, stamp_ns),
+            capsules=self._capsules, trajectory_valid=self._planner.trajectory_valid,
+            event=lambda *args: self._event(goal, *args), count=self._count,
+            count_ms=self._count_ms, log=log)
+        goal.execution = sup.execution
         while True:
             self._wake.wait(0.05)
             self._wake.clear()
             with self._lock:
                 js, js_ns = self._joint_state, self._joint_state_ns
             if goal.cancel.is_set():
-                if js is not None and not _at(js[0], goal_q, opts.goal_tolerance):
-                    if self._stop(ex, opts, robot, values, limits):
-                        self._count('canceled_stops')
+                sup.cancel(None if js is None else js[0])
                 self._finish(goal, CANCELED, goal.cancel_reason, result, executed=True)
                 return
-            now = time.monotonic()
-            if now > ex.deadline:
-                self._count('execution_timeouts')
-                err = float('nan') if js is None else float(np.max(np.abs(js[0] - goal_q)))
-                self._finish(goal, FAILED, f'the arm did not reach the goal within {timeout} s '
-                             f'after the planned end (joint error {err:.4f} rad; is the '
-                             'controller running?)', result, failure='execution_timeout',
-                             executed=True)
-                return
-            if js is None or js[1] < ex.sent - 1.0:
-                continue
-            q, ex.js_time = js
-            # the state's age from its stamp (DDS and the executor's queue delay it)
-            age = (self.get_clock().now().nanoseconds - js_ns) * 1e-9 if js_ns else -1.0
-            if 0.0 <= age <= 1.0:
-                ex.js_time = now - age
-            t_prog = ex.tracker.update(q, now - ex.sent)
-            if ex.tracker.error > _FOLLOW_TOLERANCE and now - ex.sent > 0.5:
-                self._count('not_followed')
-                self._finish(goal, FAILED, f'the arm is {ex.tracker.error:.3f} rad off the '
-                             'trajectory sent last: the controller does not follow it (did it '
-                             'refuse it? see its log); monitoring gave up', result,
-                             failure='not_followed', executed=True)
-                return
-            caps = self._capsules()
-            clearance, margin = FAR, FAR
-            if len(caps):
-                c, m = caps.query(robot.sample_points(q[None]), robot.point_radii)
-                clearance, margin = float(c[0]), float(m[0])
-                least = goal.execution['min_separation']
-                if least is None or clearance < least:
-                    goal.execution['min_separation'] = round(clearance, 4)
-                    with self._lock:
-                        m_all = self._stats['monitor']['min_separation']
-                        if m_all is None or clearance < m_all:
-                            self._stats['monitor']['min_separation'] = round(clearance, 4)
-            if (not ex.held and _at(q, goal_q, opts.goal_tolerance)
-                    and (t_prog >= ex.traj.duration - 1e-6
-                         or now - ex.sent >= ex.traj.duration)):
-                self._count('reached')
-                self._finish(goal, SUCCEEDED, '', result, executed=True)
-                return
-            if not ex.held:
+            q = js_time = None
+            if js is not None:
+                q, js_time = js
+                # the state's age from its stamp (DDS and the executor's queue delay it)
+                age = (self.get_clock().now().nanoseconds - js_ns) * 1e-9 if js_ns else -1.0
+                if 0.0 <= age <= 1.0:
+                    js_time = time.monotonic() - age
+            with self._lock:
+                version, trigger = self._humans.version, self._skeleton_stamp
+            outcome = sup.step(q, js_time, version, trigger)
+            least = sup.execution['min_separation']
+            if least is not None:
                 with self._lock:
-                    version, trigger = self._humans.version, self._skeleton_stamp
-                if seen == (id(ex.traj), version):
-                    continue
-                seen = (id(ex.traj), version)
-                t0 = time.perf_counter()
-                t_now = ex.progress_now()
-                pred = predict(ex.traj, t_now, robot, caps, opts.check_step)
-                self._count('checks')
-                self._count_ms('check', 1e3 * (time.perf_counter() - t0))
-                if pred.safe:
-                    continue
-                self._count('intrusions')
-                why = (f'predicted separation {pred.clearance:.3f} m at t = {pred.time:.2f} s '
-                       'is inside the protective distance')
-                # the reaction is a stop, sent at once; a replan from where it comes to rest
-                # then turns it into a detour (the same brake, continued)
-                if not self._stop(ex, opts, robot, values, limits):
-                    continue
-                self._count('stops')
-                reason = self._replan(goal, ex, goal_q, caps, opts, robot, values, limits)
-                if reason is None:
-                    goal.execution['replans'] += 1
-                    self._event(goal, REPLANNED, why, pred.clearance, pred.margin, trigger)
-                    continue
-                self._count('replan_failures')
-                goal.execution['pauses'] += 1
-                self._event(goal, PAUSED, f'{why}; no safe replan ({reason}): stopped',
-                            pred.clearance, pred.margin, trigger)
-                continue
-            # held: resume when the arm is at rest and the way is clear
-            if (t_prog < ex.traj.duration - 1e-6 or margin < opts.resume_margin
-                    or now - last_try < 0.25):
-                continue
-            self._count('resume_attempts')
-            new = self._resume(goal, q, goal_q, robot, values, opts)
-            last_try = time.monotonic()
-            if new is not None and not self._send(new, robot, values):
-                ex.switch(new, False)
-                self._count('resumes')
-                self._event(goal, RESUMED, 'the way is clear', clearance, margin)
-
-    def _stop(self, ex: '_Execution', opts: MonitorOptions, robot: RobotModel,
-              values: Mapping[str, Any], limits) -> bool:
-        """Send a stop from the running motion; True when it was sent."""
-        t_send, stamp_ns = ex.progress_now(), self.get_clock().now().nanoseconds
-        try:
-            new = stop_trajectory(ex.traj, t_send, t_send + opts.lead_time, *limits)
-        except HacollError as exc:
-            self.get_logger().error(f'no stop trajectory: {exc}')
-            return False
-        problems = self._send(new, robot, values, stamp_ns)
-        if problems:
-            self.get_logger().error('stop trajectory refused by the JTC check: '
-                                    + '; '.join(problems))
-            return False
-        ex.switch(new, True)
-        return True
-
-    def _replan(self, goal: PlanGoal, ex: '_Execution', goal_q: np.ndarray,
-                caps: BodyCapsules, opts: MonitorOptions, robot: RobotModel,
-                values: Mapping[str, Any], limits) -> str | None:
-        """
-        Plan from where the stop just sent comes to rest; continue it. None when sent.
-
-        While the stop runs, the replacement is the rest of the stop followed by the new plan
-        (:func:`~hacoll_ros.core.monitor.splice`); once it is over, the new plan alone.
-        Returns why nothing was sent otherwise (the arm then holds: ``paused``).
-        """
-        stop = ex.traj
-        q_start = stop.positions[-1]
-        constraint = LiveConstraint(robot, caps, opts)
-        t0 = time.perf_counter()
-        budget = t0 + opts.replan_budget
-        seed = int(values['seed'])
-        with self._lock:
-            costmap = self._costmap
-        result = self._planner.plan(
-            q_start, goal_q, method=values['mode'], cost_map=costmap,
-            rng=np.random.default_rng(seed if seed >= 0 else None),
-            cancel=lambda: goal.cancel.is_set() or time.perf_counter() > budget,
-            constraint=constraint)
-        self._count_ms('replan', 1e3 * (time.perf_counter() - t0))
-        if not result.success:
-            return f'{result.failure or result.status}: {result.reason}'
-        t_send, stamp_ns = ex.progress_now(), self.get_clock().now().nanoseconds
-        if t_send < stop.duration - 0.02:
-            try:
-                new = splice(stop, t_send, stop.duration, result.trajectory, *limits)
-            except HacollError as exc:
-                return f'no splice: {exc}'
-        else:                                   # the stop is over: the arm rests at q_start
-            new, stamp_ns = result.trajectory, None
-        if not constraint.check(new).safe or not self._planner.trajectory_valid(new):
-            return 'the continued trajectory is not safe'
-        problems = self._send(new, robot, values, stamp_ns)
-        if problems:
-            return 'the continued trajectory would be refused: ' + '; '.join(problems)
-        ex.switch(new, False)
-        self._count('replans')
-        return None
-
-    def _resume(self, goal: PlanGoal, q: np.ndarray, goal_q: np.ndarray, robot: RobotModel,
-                values: Mapping[str, Any], opts: MonitorOptions) -> TimedTrajectory | None:
-        """Plan from the held position ``q`` to the goal around the live bodies (or None)."""
-        seed = int(values['seed'])
-        deadline = time.monotonic() + float(values['planning_timeout'])
-        caps = self._capsules()
-        with self._lock:
-            costmap = self._costmap
-        result = self._planner.plan(
-            q, goal_q, method=values['mode'], cost_map=costmap,
-            rng=np.random.default_rng(seed if seed >= 0 else None),
-            cancel=lambda: goal.cancel.is_set() or time.monotonic() > deadline,
-            constraint=LiveConstraint(robot, caps, opts) if len(caps) else None)
-        if not result.success:
-            self.get_logger().info(f'goal {goal.goal_id}: still paused ({result.reason})',
-                                   throttle_duration_sec=2.0)
-            return None
-        now_caps = self._capsules()      # the bodies may have moved while it planned
-        if len(now_caps) and not LiveConstraint(robot, now_caps, opts).trajectory_ok(
-                result.trajectory):
-            return None
-        return result.trajectory
+                    m_all = self._stats['monitor']['min_separation']
+                    if m_all is None or least < m_all:
+                        self._stats['monitor']['min_separation'] = least
+                        self._stats_dirty = True
+            if outcome is not None:
+                if outcome.state == ARRIVED:
+                    self._finish(goal, SUCCEEDED, '', result, executed=True)
+                else:
+                    self._finish(goal, FAILED, outcome.reason, result,
+                                 failure=outcome.failure, executed=True)
+                return
 
     # -- output --------------------------------------------------------------------------
     def _on_goal_status(self, goal: Goal, state: str, reason: str,
@@ -1204,11 +1068,6 @@ class StompPlannerNode(ManagedNode):
         status_pub = self._status_pub
         if status_pub is not None and not status_pub.wait_for_all_acked(Duration(seconds=3.0)):
             self.get_logger().warning('not every subscriber acknowledged the final status')
-
-
-def _at(q: np.ndarray, target: np.ndarray, tolerance: float) -> bool:
-    """Return True when every joint of ``q`` is within ``tolerance`` rad of ``target``."""
-    return bool(np.max(np.abs(np.asarray(q) - np.asarray(target))) <= tolerance)
 
 
 def _finite_or_none(value: Any) -> float | None:

@@ -1,62 +1,164 @@
 """ExecutionSupervisor (the node's monitoring decision flow) on its own: outcomes and counters."""
 
-import numpy as np
+import logging
 
-from hacoll_ros.core.execution_supervisor import ExecutionSupervisor, FAILED, SUCCEEDED
-from hacoll_ros.core.layers.live_human import LiveHumans
-from hacoll_ros.core.monitor import MonitorOptions
+import numpy as np
+import pytest
+
+from hacoll_ros.core.execution_supervisor import (ExecutionSupervisor, FAILED, PAUSED, REPLANNED,
+                                                  RESUMED, SUCCEEDED)
+from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
+from hacoll_ros.core.monitor import MonitorOptions, protective_horizon
+from hacoll_ros.core.planner import PlanResult, STATUS_FAILED, STATUS_SUCCEEDED
 from hacoll_ros.core.robot_model import RobotModel
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.core.timing import time_parameterize
+from support.people import standing_person
 
 START = np.array([-1.4, -1.2, 1.5, -1.87, -1.5708, 0.0])
 GOAL = np.array([1.0, -1.2, 1.5, -1.87, -1.5708, 0.0])
 
 
-def _supervisor(clock, sent):
-    robot = RobotModel.from_scene(Scene.load(None))
-    traj = time_parameterize(np.linspace(START, GOAL, 20), None, robot.joint_names)
-    n = robot.dof
-    limits = (np.full(n, 3.0), np.full(n, 5.0), robot.limits.lower, robot.limits.upper)
-    humans = LiveHumans()
+class _Cell:
+    """The supervisor with a recording controller, a scripted planner and a live layer."""
 
-    def send(t, stamp):
-        sent.append((t, stamp))
+    def __init__(self, person_at=None, plan_ok=True):
+        self.robot = RobotModel.from_scene(Scene.load(None))
+        self.traj = time_parameterize(np.linspace(START, GOAL, 20), None,
+                                      self.robot.joint_names)
+        n = self.robot.dof
+        self.limits = (np.full(n, np.pi), np.full(n, 5.0), self.robot.limits.lower,
+                       self.robot.limits.upper)
+        self.humans = LiveHumans(LiveHumanOptions(separation_distance=0.15,
+                                                  prediction_horizon=0.0))
+        if person_at is not None:      # a hand on the path, person_at of the way along it
+            q = self.traj.sample(np.array([person_at * self.traj.duration]))[0][0]
+            target = self.robot.ee_position(q)
+            out = target[:2] / np.linalg.norm(target[:2])
+            feet = np.r_[target[:2] + 0.7 * out, target[2] - 1.2]
+            self.humans.update({1: standing_person(feet, target, target, reach=1.0)}, 0.0, 0.0)
+        self.clock = [0.0]
+        self.sent, self.plans, self.events = [], [], []
+        self.plan_ok = plan_ok
+        self.sup = ExecutionSupervisor(
+            self.traj, GOAL, self.robot, self.limits, MonitorOptions(), 2.0,
+            clock=lambda: self.clock[0], stamp_ns=lambda: int(self.clock[0] * 1e9),
+            plan=self._plan, send=self._send, capsules=self.humans.capsules,
+            trajectory_valid=lambda t: True,
+            event=lambda *args: self.events.append(args))
+
+    def _send(self, traj, stamp):
+        self.sent.append((traj, stamp))
         return []
 
-    def plan(*args):
-        raise AssertionError('no plan without a body')
+    def _plan(self, q_start, q_goal, constraint, budget):
+        self.plans.append((np.array(q_start), budget, len(self.sent)))
+        if not self.plan_ok:
+            return PlanResult(STATUS_FAILED, 'the goal is within the protective distance',
+                              'goal_in_live_body')
+        # a short motion away from the hand (the planner's choice is not under test here)
+        back = np.array(q_start) - np.r_[0.3, np.zeros(len(q_start) - 1)]
+        return PlanResult(STATUS_SUCCEEDED, trajectory=time_parameterize(
+            np.linspace(q_start, back, 10), None, self.robot.joint_names))
 
-    sup = ExecutionSupervisor(traj, GOAL, robot, limits, MonitorOptions(), 2.0,
-                              clock=lambda: clock[0], stamp_ns=lambda: int(clock[0] * 1e9),
-                              plan=plan, send=send, capsules=humans.capsules,
-                              trajectory_valid=lambda t: True)
-    return sup, traj
+    def step(self, t, q=None):
+        """Advance the clock to ``t`` and step with ``q`` (default: the planned state at t)."""
+        self.clock[0] = t
+        if q is None:
+            q = self.traj.sample(np.array([min(t, self.traj.duration)]))[0][0]
+        return self.sup.step(q, t, version=len(self.humans), trigger={'sec': 1})
 
 
 def test_following_the_trajectory_succeeds_at_its_end_without_any_check_failing():
-    clock, sent = [0.0], []
-    sup, traj = _supervisor(clock, sent)
+    cell = _Cell()
+    sup, traj = cell.sup, cell.traj
     out = None
     for t in np.arange(0.0, traj.duration + 0.1, 0.008):
-        clock[0] = t
-        out = sup.step(traj.sample(np.array([min(t, traj.duration)]))[0][0], t, version=0)
+        out = cell.step(t)
         if out is not None:
             break
     assert out is not None and out.state == SUCCEEDED
     assert sup.counts['reached'] == 1 and sup.counts['executions'] == 1
     assert sup.counts.get('checks', 0) == 1      # one version of the (empty) live layer
-    assert not sent and sup.execution['min_separation'] is None
+    assert not cell.sent and sup.execution['min_separation'] is None
 
 
 def test_an_arm_that_does_not_follow_and_one_that_never_arrives_fail():
-    clock, sent = [0.0], []
-    sup, traj = _supervisor(clock, sent)
-    clock[0] = 0.6
-    out = sup.step(START + 0.5, 0.6)
+    cell = _Cell()
+    out = cell.step(0.6, START + 0.5)
     assert out.state == FAILED and out.failure == 'not_followed'
-    sup, traj = _supervisor(clock := [0.0], [])
-    clock[0] = traj.duration + 2.5
-    out = sup.step(START, clock[0])
+    cell = _Cell()
+    out = cell.step(cell.traj.duration + 2.5, START)
     assert out.state == FAILED and out.failure == 'execution_timeout'
-    assert sup.counts['execution_timeouts'] == 1
+    assert cell.sup.counts['execution_timeouts'] == 1
+
+
+def test_an_intrusion_sends_a_stop_at_once_and_the_replan_from_its_rest_continues_it():
+    cell = _Cell(person_at=0.95)
+    t = 0.1 * cell.traj.duration
+    assert cell.step(t) is None
+    sup = cell.sup
+    assert sup.counts['intrusions'] == 1 and sup.counts['stops'] == 1
+    stop, stamp = cell.sent[0]
+    assert stamp == int(t * 1e9)                       # a replacement of the running motion
+    assert np.allclose(stop.velocities[-1], 0.0)       # it brakes to rest
+    # the stop went out before the planner was asked, from where the stop comes to rest,
+    # with the replan budget
+    (q_start, budget, sent_before), = cell.plans
+    assert sent_before == 1 and budget == MonitorOptions().replan_budget
+    assert np.allclose(q_start, stop.positions[-1])
+    # the replacement: the rest of the stop, then the new plan
+    spliced, stamp2 = cell.sent[1]
+    assert stamp2 is not None and not sup.held and sup.traj is spliced
+    assert np.allclose(spliced.positions[-1], q_start - np.r_[0.3, np.zeros(5)])
+    k = int(np.searchsorted(spliced.times, stop.duration - 1e-9))
+    assert np.allclose(spliced.positions[k], stop.positions[-1], atol=1e-6)
+    assert sup.counts['replans'] == 1 and sup.execution == {
+        'replans': 1, 'pauses': 0, 'min_separation': sup.execution['min_separation']}
+    state, reason, separation, margin, trigger = cell.events[0]
+    assert state == REPLANNED and margin < 0 and trigger == {'sec': 1}
+    assert 'inside the protective distance' in reason
+
+
+def test_without_a_safe_replan_the_stop_holds_and_resumes_when_the_way_is_clear(caplog):
+    cell = _Cell(person_at=0.95, plan_ok=False)
+    assert cell.step(0.1 * cell.traj.duration) is None
+    sup = cell.sup
+    assert len(cell.sent) == 1 and sup.held
+    assert sup.counts['stops'] == 1 and sup.counts['replan_failures'] == 1
+    assert sup.execution['pauses'] == 1
+    state, reason = cell.events[0][:2]
+    assert state == PAUSED and reason.endswith('no safe replan (goal_in_live_body: the goal is '
+                                               'within the protective distance): stopped')
+    rest = sup.traj.positions[-1]
+    t_rest = 0.1 * cell.traj.duration + sup.traj.duration + 0.05
+    with caplog.at_level(logging.INFO, 'hacoll_ros.core.execution_supervisor'):
+        assert cell.step(t_rest, rest) is None         # at rest: a resume, still no plan
+    assert sup.counts['resume_attempts'] == 1 and 'resumes' not in sup.counts and sup.held
+    assert 'still paused (the goal is within the protective distance)' in caplog.text
+    assert cell.step(t_rest + 0.1, rest) is None       # at most one attempt per 0.25 s
+    assert sup.counts['resume_attempts'] == 1
+    cell.plan_ok = True                                 # the way is clear
+    assert cell.step(t_rest + 0.3, rest) is None
+    assert sup.counts['resume_attempts'] == 2 and sup.counts['resumes'] == 1
+    assert cell.plans[-1][1] is None                    # a resume: the caller's timeout
+    assert cell.sent[-1][1] is None and not sup.held    # from rest: stamp 0
+    assert cell.events[-1][0] == RESUMED
+
+
+def test_cancel_sends_a_stop_unless_the_arm_is_at_the_goal():
+    cell = _Cell()
+    cell.clock[0] = 0.5
+    assert cell.sup.cancel(cell.traj.sample(np.array([0.5]))[0][0])
+    assert len(cell.sent) == 1 and cell.sup.counts['canceled_stops'] == 1
+    cell = _Cell()
+    assert not cell.sup.cancel(GOAL) and not cell.sent
+    assert not cell.sup.cancel(None) and not cell.sent
+
+
+def test_the_protective_horizon_adds_the_reaction_and_the_longest_brake():
+    assert protective_horizon(0.1, 0.1, np.pi, 5.0) == pytest.approx(
+        0.1 + 0.1 + np.pi / 4.5 + 0.2)
+    # per joint: the slowest brake counts
+    assert protective_horizon(0.0, 0.2, [1.0, 2.0], [5.0, 1.0]) == pytest.approx(
+        0.2 + 2.0 / 0.9 + 0.2)

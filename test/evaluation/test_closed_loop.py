@@ -134,9 +134,14 @@ def test_completion_is_later_with_an_intervention_than_without_an_intruder(cell,
 
 
 def test_measured_replan_time_cancels_a_plan_past_the_node_budget(cell, runs):
-    """replan_time measured: a 1 ms budget (lead_time 2 ms) cancels every replan: the arm stops."""
-    trial = runs[0]
-    run = _run(cell, True, trial, replan_time='measured', lead_time=0.002)
+    """
+    replan_time measured: a 1 ms replan_budget cancels every replan: the arm stays stopped.
+
+    With a small speed term (max_human_speed 0.05 m/s) the stop comes to rest outside the
+    protective distance, so the replan gets past its start check and runs into the budget.
+    """
+    run = _run(cell, True, runs[0], replan_time='measured', replan_budget=0.001,
+               max_human_speed=0.05)
     assert run.replans == 0 and run.pauses >= 1, run.events
     assert 'canceled at the budget 1 ms' in run.events[0]['reason'], run.events[0]
     assert run.plan_times_ms and run.plan_times_ms[0] > 1.0

@@ -16,7 +16,9 @@ robot sphere and a body capsule; ``v_h`` (m/s) is the body's measured speed, the
 its joints between its last two frames (clipped at ``max_human_speed``, ISO 13855's 2.0 m/s
 for reaching by default); ``prediction_horizon`` (s, default 0.4) is the time the person may
 keep moving before the robot has reacted and stopped (T_r + T_s: a skeleton frame period, the
-check, the replan lead time and the stop trajectory). A body not seen for
+check, the replan lead time and the stop trajectory; ``stomp_planner`` and the closed-loop
+evaluation pass :func:`hacoll_ros.core.monitor.protective_horizon` of their parameters, its
+``prediction_horizon`` plus the lead time and the longest brake). A body not seen for
 ``staleness_timeout`` s (default 0.5) is dropped.
 
 :class:`LiveHumans` tracks the bodies (by body id) and answers batched queries: for robot
