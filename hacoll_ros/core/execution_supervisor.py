@@ -13,8 +13,9 @@ or a skeleton frame) with the latest measured joint state:
 3. the progress along the running trajectory (:class:`ProgressTracker`); a state more than
    :data:`FOLLOW_TOLERANCE` rad off it 0.5 s after the send: failed, ``not_followed``;
 4. the current clearance against the live bodies (the goal's ``min_separation``);
-5. the measured state within ``goal_tolerance`` of the goal, the motion not a stop and at
-   its end (by the progress or by the time since it was sent): succeeded;
+5. the measured state within ``goal_tolerance`` of the goal at the end of the motion (by the
+   progress or by the time since it was sent), or of a stop (held, by the progress: at
+   rest): succeeded;
 6. moving: once per new skeleton version (or new trajectory), :func:`predict` the remaining
    motion; unsafe: send at once a stop that joins the running motion ``lead_time`` ahead and
    brakes within the joint limits (``stops``), then plan from where it comes to rest (at
@@ -207,9 +208,11 @@ class ExecutionSupervisor:
             least = self.execution['min_separation']
             if least is None or clearance < least:
                 self.execution['min_separation'] = round(clearance, 4)
-        if (not self.held and at_goal(q, self.goal_q, opts.goal_tolerance)
-                and (t_prog >= self.traj.duration - 1e-6
-                     or now - self.sent >= self.traj.duration)):
+        # arrival: the measured state at the goal at the end of a motion, or at rest at the
+        # end of a stop (a stop may come to rest at the goal: nothing is left to resume)
+        if at_goal(q, self.goal_q, opts.goal_tolerance) and (
+                t_prog >= self.traj.duration - 1e-6
+                or (not self.held and now - self.sent >= self.traj.duration)):
             self._count('reached')
             return Outcome(SUCCEEDED)
         if not self.held:

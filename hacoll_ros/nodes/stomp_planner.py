@@ -920,7 +920,8 @@ class StompPlannerNode(ManagedNode):
         are :class:`~hacoll_ros.core.execution_supervisor.ExecutionSupervisor`'s (this only
         hands it the clock, the joint state aged by its stamp, the live bodies, the planner
         and the controller topic). Final status: ``succeeded`` when the joint state is within
-        ``goal_tolerance`` of the goal at the end of the motion; ``failed``
+        ``goal_tolerance`` of the goal at the end of the motion (or at rest there after a
+        stop); ``failed``
         (``execution_timeout``) when it is not ``execution_timeout`` s after the planned end,
         or (``not_followed``) when the arm does not follow the trajectory sent; ``canceled``
         on cancel or preemption (a stop is sent first unless the arm is at the goal).

@@ -146,6 +146,24 @@ def test_without_a_safe_replan_the_stop_holds_and_resumes_when_the_way_is_clear(
     assert cell.events[-1][0] == RESUMED
 
 
+def test_a_stop_that_comes_to_rest_at_the_goal_succeeds():
+    """The intrusion late in the motion: the stop is the motion to its end, at the goal."""
+    cell = _Cell(person_at=0.95, plan_ok=False)
+    t = 0.95 * cell.traj.duration
+    assert cell.step(t) is None
+    sup = cell.sup
+    assert sup.held and sup.counts['stops'] == 1
+    assert np.allclose(sup.traj.positions[-1], GOAL)
+    out = None
+    for t in np.arange(t + 0.008, cell.traj.duration + 3.0, 0.008):
+        out = cell.step(t, GOAL)
+        if out is not None:
+            break
+    assert out is not None and out.state == SUCCEEDED, out
+    assert sup.counts['reached'] == 1 and 'execution_timeouts' not in sup.counts
+    assert t < cell.traj.duration + 0.2               # at rest there, not after the timeout
+
+
 def test_cancel_sends_a_stop_unless_the_arm_is_at_the_goal():
     cell = _Cell()
     cell.clock[0] = 0.5
