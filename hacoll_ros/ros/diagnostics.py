@@ -375,6 +375,14 @@ STOMP_PLANNER_RULES = (
     increased('goals.failed_by.no_joint_state', WARN, 'goal(s) failed for want of a current '
               'joint state'),
     increased('goals.failed_by.internal', WARN, 'goal(s) failed with an internal planner error'),
+    # execution monitoring: the arm had to stop for a person, or the cell did not execute
+    increased('monitor.stops', WARN, 'stop(s) sent to the arm for a predicted intrusion of a '
+              'live body'),
+    increased('monitor.not_followed', WARN, 'monitored goal(s) failed: the arm did not follow '
+              'the trajectory sent (not_followed; is the controller refusing it?)'),
+    increased('monitor.execution_timeouts', WARN, 'monitored goal(s) failed: the arm did not '
+              'reach the goal in time (execution_timeout; is the controller running?)'),
+    increased('skeletons.rejected_by', WARN, 'skeleton frame(s) refused, the live bodies kept'),
 )
 
 SESSION_RECORDER_RULES = (

@@ -179,6 +179,42 @@ def test_planner_refused_maps_and_missing_robot():
     assert evaluate(_planner(robot=None), None, STOMP_PLANNER_RULES)[0] == WARN
 
 
+@pytest.mark.parametrize('path, words', [
+    ('monitor.stops', 'stop(s) sent to the arm for a predicted intrusion'),
+    ('monitor.not_followed', 'monitored goal(s) failed: the arm did not follow the trajectory '
+     'sent (not_followed'),
+    ('monitor.execution_timeouts', 'monitored goal(s) failed: the arm did not reach the goal '
+     'in time (execution_timeout'),
+])
+def test_planner_warns_on_stops_and_failed_executions_since_the_last_report(path, words):
+    section, key = path.split('.')
+    prev = _planner()
+    prev[section] = {'stops': 1, 'not_followed': 0, 'execution_timeouts': 0, 'replans': 0}
+    assert evaluate(prev, prev, STOMP_PLANNER_RULES)[0] == OK        # nothing new
+    cur = _planner()
+    cur[section] = {**prev[section], key: prev[section][key] + 2}
+    cur['monitor']['replans'] = 5                                     # a replan alone is fine
+    level, message = evaluate(cur, prev, STOMP_PLANNER_RULES)
+    assert level == WARN and message.startswith(f'2 {words}'), message
+    assert f'({path} {prev[section][key] + 2})' in message
+    assert evaluate(cur, cur, STOMP_PLANNER_RULES)[0] == OK          # stopped growing: OK
+    replans = {**prev, 'monitor': {**prev['monitor'], 'replans': 3}}
+    assert evaluate(replans, prev, STOMP_PLANNER_RULES)[0] == OK
+
+
+def test_planner_warns_on_refused_skeleton_frames_naming_the_reasons():
+    prev = _planner()
+    prev['skeletons'] = {'received': 10, 'rejected': 0,
+                         'rejected_by': {'wrong_frame': 0, 'malformed': 0, 'invalid_stamp': 0}}
+    cur = _planner()
+    cur['skeletons'] = {'received': 13, 'rejected': 3,
+                        'rejected_by': {'wrong_frame': 2, 'malformed': 0, 'invalid_stamp': 1}}
+    level, message = evaluate(cur, prev, STOMP_PLANNER_RULES)
+    assert level == WARN and message.startswith('3 skeleton frame(s) refused')
+    assert 'invalid_stamp 1, wrong_frame 2' in message and 'skeletons.rejected' in message
+    assert evaluate(cur, cur, STOMP_PLANNER_RULES)[0] == OK
+
+
 def test_recorder_write_errors_are_error_then_warn():
     base = {'state': 'recording', 'messages': 5, 'topics': {}, 'skipped': {},
             'reindex_failed': {}, 'write_errors': 0, 'last_write_error': ''}
