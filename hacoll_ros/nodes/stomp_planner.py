@@ -455,6 +455,7 @@ class StompPlannerNode(ManagedNode):
                 self._options = options
                 if self._robot is not None:
                     self._planner = Planner(self._robot, self._scene.obstacles, options)
+                    self._humans.options = self._live_options(self.params.values)
         self.get_logger().info(f'parameters changed: {sorted(changed)}')
 
     # -- robot ---------------------------------------------------------------------------
@@ -474,6 +475,7 @@ class StompPlannerNode(ManagedNode):
         with self._lock:
             self._robot = robot
             self._planner = Planner(robot, self._scene.obstacles, self._options)
+            self._humans.options = self._live_options(self.params.values)
             self._joint_names = tuple(robot.joint_names)
             self._stats['robot'] = robot.name
             self._stats_dirty = True
@@ -525,11 +527,18 @@ class StompPlannerNode(ManagedNode):
         The horizon is :func:`hacoll_ros.core.monitor.protective_horizon` (ISO/TS 15066's
         T_r + T_s): ``prediction_horizon`` (the tracking and decision delay) plus
         ``lead_time`` (the join) plus the longest brake from ``max_velocity`` at
-        ``max_acceleration``.
+        ``max_acceleration``, per joint capped at the robot model's limits once a robot is
+        loaded (the stop brakes within those: a joint whose model acceleration is below the
+        parameter brakes longer, and the horizon must cover that brake).
         """
+        vmax, amax = float(values['max_velocity']), float(values['max_acceleration'])
+        planner, robot = getattr(self, '_planner', None), getattr(self, '_robot', None)
+        if planner is not None and robot is not None:
+            cap_v, cap_a = dataclasses.replace(
+                planner.timing, max_velocity=vmax, max_acceleration=amax).limits(robot.dof)
+            vmax, amax = cap_v, cap_a
         horizon = protective_horizon(float(values['prediction_horizon']),
-                                     float(values['lead_time']), float(values['max_velocity']),
-                                     float(values['max_acceleration']))
+                                     float(values['lead_time']), vmax, amax)
         return LiveHumanOptions(separation_distance=float(values['separation_distance']),
                                 prediction_horizon=horizon,
                                 staleness_timeout=float(values['staleness_timeout']),
