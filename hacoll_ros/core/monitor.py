@@ -38,6 +38,7 @@ import logging
 import math
 
 import numpy as np
+from scipy.ndimage import map_coordinates
 
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.layers.live_human import BodyCapsules, FAR, segment_distances
@@ -224,19 +225,13 @@ class LiveConstraint:
         pts = self.robot.sample_points(np.asarray(q, dtype=float))      # (..., P, 3)
         u = (pts - lo) / FIELD_RESOLUTION
         inside = np.all((u >= 0) & (u <= n - 1), axis=-1)
-        i = np.clip(np.floor(u).astype(int), 0, n - 2)
-        f = np.clip(u - i, 0.0, 1.0)
-        out = np.zeros(u.shape[:-1])
-        for cx in (0, 1):
-            wx = f[..., 0] if cx else 1 - f[..., 0]
-            for cy in (0, 1):
-                wy = f[..., 1] if cy else 1 - f[..., 1]
-                for cz in (0, 1):
-                    wz = f[..., 2] if cz else 1 - f[..., 2]
-                    out += wx * wy * wz * values[i[..., 0] + cx, i[..., 1] + cy,
-                                                 i[..., 2] + cz]
+        # trilinear read of the corner values, only for the points inside the local grid
+        # (often under half of them: the field read was half of a live replan)
         far = self.options.cost_margin + 1.0
-        margin = np.where(inside, out, far) - self.robot.point_radii
+        out = np.full(u.shape[:-1], far)
+        out[inside] = map_coordinates(values, u[inside].T, order=1, mode='nearest',
+                                      output=np.float64)
+        margin = out - self.robot.point_radii
         return margin.min(axis=-1)
 
     def margins(self, q: np.ndarray) -> np.ndarray:
