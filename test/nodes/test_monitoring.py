@@ -1,8 +1,10 @@
 """Done-when test of issue 11 over DDS: a person reaches into the path of the executing arm.
 
-Processes: stomp_planner (execute, monitor) and mock_ur_controller (the arm); the test node
-publishes the cost map (human/costmap_grid, flat: the historical map is not what this is about)
-and plays the person on human/skeleton at 30 Hz: standing beside the arc the arm sweeps, then,
+Processes: occupancy_mapper (started from an earlier session's MAP.npz: a worker at a bench
+behind the robot, away from the arc it sweeps; it goes on counting the live person too),
+costmap_publisher (its cost map on human/costmap_grid), stomp_planner (execute, monitor, Occ)
+and mock_ur_controller (the arm); the test node plays the person on human/skeleton at 30 Hz
+(what the mapper and the planner both read): standing beside the arc the arm sweeps, then,
 when the controller's joint_states show the arm 30 % along, reaching with the right hand to
 where the planned motion will be at 70 %, holding it there, and withdrawing. The separation is
 measured from what the arm did (the controller's joint_states, robot spheres by forward
@@ -21,13 +23,13 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from hacoll_ros.core.costmap import CostMap
 from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
+from hacoll_ros.core.occupancy import OccupancyMap
 from hacoll_ros.core.robot_model import RobotModel
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.core.timing import time_parameterize
+from hacoll_ros.io.maps import save_map
 from hacoll_ros.ros.conversions import skeletons_to_cloud
-from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
 from hacoll_ros.ros.trajectory_conversions import joint_state_vector
 from support.people import standing_person
@@ -78,7 +80,6 @@ class Cell:
         self.planner_stats = None
         self.records = []          # (q, skeleton published last) for every joint state
         self.on_state = None
-        self.map_pub = node.create_publisher(PointCloud2, '/human/costmap_grid', LATCHED_QOS)
         self.skel_pub = node.create_publisher(PointCloud2, '/human/skeleton', SENSOR_QOS)
         self.goal_pub = node.create_publisher(JointState, f'{NODE}/goal_joints', GOAL_QOS)
         self._subs = [
@@ -158,24 +159,49 @@ def cell(tmp_path_factory, ros_node):
     scene_path = _scene(tmp)
     scene = Scene.load(scene_path)
     robot = RobotModel.from_scene(scene)
+    # the historical map: counts of a worker at a bench behind the robot (x < -0.2 m)
+    counts = np.zeros(scene.grid.shape, dtype=np.int64)
+    i, j, k = np.indices(scene.grid.shape)
+    xyz = scene.grid.origin + (np.stack([i, j, k], axis=-1) + 0.5) * scene.grid.resolution
+    bench = (xyz[..., 0] < -0.25) & (np.abs(xyz[..., 1] - 0.2) < 0.3) & (xyz[..., 2] > 0.0)
+    counts[bench] = 40
+    history = save_map(tmp / 'MAP.npz', OccupancyMap(scene.grid, counts, frames=400))
+    mapper = write_params(tmp, 'occupancy_mapper', {
+        'scene_file': str(scene_path), 'initial_map': str(history), 'publish_rate': 2.0})
+    costmap = write_params(tmp, 'costmap_publisher', {'scene_file': str(scene_path),
+                                                      'mode': 'occ'})
     planner = write_params(tmp, 'stomp_planner', {
         'scene_file': str(scene_path), 'execute': True, 'monitor': True, 'seed': 1,
+        'mode': 'occ',
         'max_velocity': MAX_VEL, 'separation_distance': SEPARATION,
         'prediction_horizon': 0.1, 'replan_budget': 1.5, 'lead_time': 0.2,
         'joint_state_max_age': 5.0, 'rrt_guesses': 0})
     mock = write_params(tmp, 'mock_ur_controller', {
         'scene_file': str(scene_path), 'initial_positions': START.tolist()})
-    logs = {name: tmp / f'{name}.log' for name in ('stomp_planner', 'mock_ur_controller')}
-    procs = {'stomp_planner': start_node('stomp_planner', params_file=planner,
-                                         log_path=logs['stomp_planner']),
-             'mock_ur_controller': start_node('mock_ur_controller', params_file=mock,
-                                              log_path=logs['mock_ur_controller'])}
+    params = {'occupancy_mapper': mapper, 'costmap_publisher': costmap,
+              'stomp_planner': planner, 'mock_ur_controller': mock}
+    logs = {name: tmp / f'{name}.log' for name in params}
+    procs = {name: start_node(name, params_file=path, log_path=logs[name])
+             for name, path in params.items()}
     c = Cell(ros_node, scene, robot)
     ok = spin_until(ros_node, lambda: c.q is not None and c.goal_pub.get_subscription_count() > 0
-                    and c.skel_pub.get_subscription_count() > 0, 60.0)
+                    and c.skel_pub.get_subscription_count() > 1, 60.0)
     assert ok, '\n'.join(p.read_text() for p in logs.values())
-    c.map_pub.publish(costmap_to_grid_cloud(CostMap(scene.grid, np.full(scene.grid.shape, 0.9))))
+    # the planner holds a cost map the chain made from the historical counts: costmap_publisher
+    # built one from the mapper's occupancy (after its obstacles-only start map) and the
+    # planner accepted a map (latched, depth 1: a planner that subscribed late gets the last)
+    cm = {}
+    sub = ros_node.create_subscription(String, '/costmap_publisher/stats',
+                                       lambda m: cm.update(json.loads(m.data)), LATCHED_QOS)
+    ok = spin_until(ros_node, lambda: cm.get('received', 0) > 0 and cm.get('published', 0) > 1
+                    and cm['layer_updates'].get('occupancy', 0) > 0
+                    and c.planner_stats is not None
+                    and c.planner_stats['costmaps']['accepted'] > 0, 60.0)
     c.spin(1.0)
+    ros_node.destroy_subscription(sub)
+    assert ok, (f'costmap_publisher {cm}; planner '
+                f'{c.planner_stats and c.planner_stats["costmaps"]}\n'
+                + '\n'.join(p.read_text()[-2000:] for p in logs.values()))
     c.logs = logs
     yield c
     for name, proc in procs.items():
