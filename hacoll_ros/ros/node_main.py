@@ -54,7 +54,8 @@ def run_node(make_node: Callable[[], N], name: str,
     Returns
     -------
     int
-        0 after a normal or interrupted (SIGINT, SIGTERM, external shutdown) run, 1 on failure.
+        0 after a normal or interrupted (SIGINT, SIGTERM, external shutdown; also during the
+        node's construction) run, 1 on failure.
 
     """
     if threading.current_thread() is not threading.main_thread():
@@ -75,6 +76,13 @@ def run_node(make_node: Callable[[], N], name: str,
     except HacollError as exc:
         rclpy.logging.get_logger(name).error(f'{failure}: {exc}')
         code = 1
+    except Exception as exc:
+        if node is not None or rclpy.ok():
+            raise
+        # SIGINT / SIGTERM while the node was being built: rclpy's handler shut the context
+        # down under the constructor (creating the next publisher fails); an interrupted start
+        rclpy.logging.get_logger(name).info(
+            f'interrupted while starting ({type(exc).__name__}: {exc})')
     finally:
         if node is not None:
             if cleanup is not None:

@@ -247,7 +247,9 @@ def test_player_reports_its_final_state_before_exiting(tmp_path, ros_node):
         assert int(done[4]['published']) == 256          # bags/index.yaml: trial_00
         assert done[1] == OK, done
         assert done[2].startswith('done: 256 messages published from')
-        assert int(done[4]['acked']) == 256 and len(received) == 256
+        # acknowledged = in the test's reader cache; the callbacks run as the node spins
+        assert int(done[4]['acked']) == 256
+        assert spin_until(ros_node, lambda: len(received) == 256, 20.0), len(received)
     finally:
         stop_process(proc)
         ros_node.destroy_subscription(sub)

@@ -1,0 +1,30 @@
+"""``run_node``: exit codes of a node interrupted while it is being built (no DDS traffic)."""
+
+import pytest
+import rclpy
+from std_msgs.msg import String
+
+from hacoll_ros.ros.node_main import run_node
+
+
+def test_a_signal_during_construction_is_an_interrupted_start_not_a_crash():
+    # rclpy's signal handler shuts the context down; the constructor's next publisher fails
+    def make_node():
+        node = rclpy.create_node('interrupted_start')
+        try:
+            rclpy.shutdown()
+            node.create_publisher(String, 'out', 10)
+        finally:
+            node.destroy_node()
+        return node
+
+    assert run_node(make_node, 'interrupted_start', args=[]) == 0
+
+
+def test_an_error_while_the_context_is_up_still_raises():
+    def make_node():
+        raise RuntimeError('a bug in the constructor')
+
+    with pytest.raises(RuntimeError, match='a bug'):
+        run_node(make_node, 'broken_start', args=[])
+    assert not rclpy.ok()
