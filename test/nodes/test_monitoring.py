@@ -183,30 +183,38 @@ def cell(tmp_path_factory, ros_node):
     logs = {name: tmp / f'{name}.log' for name in params}
     procs = {name: start_node(name, params_file=path, log_path=logs[name])
              for name, path in params.items()}
-    c = Cell(ros_node, scene, robot)
-    ok = spin_until(ros_node, lambda: c.q is not None and c.goal_pub.get_subscription_count() > 0
-                    and c.skel_pub.get_subscription_count() > 1, 60.0)
-    assert ok, '\n'.join(p.read_text() for p in logs.values())
-    # the planner holds a cost map the chain made from the historical counts: costmap_publisher
-    # built one from the mapper's occupancy (after its obstacles-only start map) and the
-    # planner accepted a map (latched, depth 1: a planner that subscribed late gets the last)
-    cm = {}
-    sub = ros_node.create_subscription(String, '/costmap_publisher/stats',
-                                       lambda m: cm.update(json.loads(m.data)), LATCHED_QOS)
-    ok = spin_until(ros_node, lambda: cm.get('received', 0) > 0 and cm.get('published', 0) > 1
-                    and cm['layer_updates'].get('occupancy', 0) > 0
-                    and c.planner_stats is not None
-                    and c.planner_stats['costmaps']['accepted'] > 0, 60.0)
-    c.spin(1.0)
-    ros_node.destroy_subscription(sub)
-    assert ok, (f'costmap_publisher {cm}; planner '
-                f'{c.planner_stats and c.planner_stats["costmaps"]}\n'
-                + '\n'.join(p.read_text()[-2000:] for p in logs.values()))
-    c.logs = logs
-    yield c
-    for name, proc in procs.items():
-        assert proc.poll() is None, f'{name} died:\n{logs[name].read_text()}'
-        assert stop_process(proc) == 0, logs[name].read_text()
+    try:
+        c = Cell(ros_node, scene, robot)
+        ok = spin_until(ros_node, lambda: c.q is not None
+                        and c.goal_pub.get_subscription_count() > 0
+                        and c.skel_pub.get_subscription_count() > 1, 60.0)
+        assert ok, '\n'.join(p.read_text() for p in logs.values())
+        # the planner holds a cost map the chain made from the historical counts: costmap_publisher
+        # built one from the mapper's occupancy (after its obstacles-only start map) and the
+        # planner accepted a map (latched, depth 1: a planner that subscribed late gets the last)
+        cm = {}
+        sub = ros_node.create_subscription(String, '/costmap_publisher/stats',
+                                           lambda m: cm.update(json.loads(m.data)), LATCHED_QOS)
+        ok = spin_until(ros_node, lambda: cm.get('received', 0) > 0 and cm.get('published', 0) > 1
+                        and cm['layer_updates'].get('occupancy', 0) > 0
+                        and c.planner_stats is not None
+                        and c.planner_stats['costmaps']['accepted'] > 0, 60.0)
+        c.spin(1.0)
+        ros_node.destroy_subscription(sub)
+        assert ok, (f'costmap_publisher {cm}; planner '
+                    f'{c.planner_stats and c.planner_stats["costmaps"]}\n'
+                    + '\n'.join(p.read_text()[-2000:] for p in logs.values()))
+        c.logs = logs
+        yield c
+        died = {name: proc.poll() for name, proc in procs.items()}
+        assert not any(code is not None for code in died.values()), \
+            '\n'.join(f'{n} died:\n{logs[n].read_text()}' for n, code in died.items()
+                      if code is not None)
+    finally:
+        # a failed setup or test must not leave the nodes running (they load the machine)
+        codes = {name: stop_process(proc) for name, proc in procs.items()}
+    assert all(code == 0 for code in codes.values()), \
+        '\n'.join(logs[n].read_text() for n, code in codes.items() if code != 0)
 
 
 def _reach_target(cell, at=0.7):
