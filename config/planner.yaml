@@ -41,9 +41,9 @@ planner:
     noise_decay: 0.93
     min_noise_fraction: 0.15
     sensitivity: 20.0        # h of exp(-h (S - min S) / (max S - min S))
-    control_cost_weight: 0.02  # smoothness; 0.05 (earlier) keeps STOMP next to the line
-                             # and its trajcost above OMPL BIT*'s; 0.01 lowers trajcost a
-                             # little more for ~5 m tool paths (issue 10 §2)
+    control_cost_weight: 0.015 # smoothness; 0.05 (earlier) keeps STOMP next to the line
+                             # and its trajcost above OMPL BIT*'s; 0.02 is shorter (~3.3 m
+                             # tool paths) but above BIT* on the long map (issue 10 §2)
     step_size: 4.0
     abandon_iteration: 3     # early abandoning: after 3 iterations only the best start goes on
     abandon_keep: 1

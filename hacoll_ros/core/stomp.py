@@ -116,7 +116,7 @@ class StompOptions:
     noise_decay: float = 0.93
     min_noise_fraction: float = 0.15
     sensitivity: float = 20.0
-    control_cost_weight: float = 0.02
+    control_cost_weight: float = 0.015
     step_size: float = 4.0
     abandon_iteration: int = 0
     abandon_keep: int = 1

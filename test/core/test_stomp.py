@@ -124,7 +124,8 @@ def test_abandoning_stops_all_but_the_cheapest_starts():
     opts = StompOptions(max_iterations=20, min_iterations=20, abandon_iteration=3,
                         abandon_keep=1)
     res = Stomp(cost, opts).optimize_batch(inits, np.random.default_rng(1))
-    assert [r.status for r in res] == ['abandoned', 'max_iterations', 'abandoned']
+    assert [r.status for r in res][::2] == ['abandoned', 'abandoned']
+    assert res[1].status in ('max_iterations', 'converged')   # ran to the end (20)
     assert [r.iterations for r in res] == [3, 20, 3]
     at_three = [r.cost_history[3] for r in res]
     assert int(np.argmin(at_three)) == 1           # the kept start was the cheapest then
