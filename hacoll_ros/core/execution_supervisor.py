@@ -114,6 +114,12 @@ class ExecutionSupervisor:
     log
         ``log(level, message)`` (level ``'error'`` or ``'info'``) for what went wrong on the
         way (no stop trajectory, still paused); default this module's logger.
+    separation_distance
+        m, or None (no check). When the measured clearance of the arm *while it moves* (not
+        at rest in a hold) fell below it, the arrival is not a success: the outcome is
+        ``failed`` ``separation_violated`` (the goal was reached but the person was not
+        protected), counted ``separation_violations``. A person who comes up to the held
+        arm does not count (the monitor cannot move it away).
 
     """
 
@@ -122,7 +128,8 @@ class ExecutionSupervisor:
                  stamp_ns: Callable[[], int], plan: Callable, send: Callable,
                  capsules: Callable[[], BodyCapsules], trajectory_valid: Callable,
                  event: Callable | None = None, count: Callable | None = None,
-                 count_ms: Callable | None = None, log: Callable | None = None) -> None:
+                 count_ms: Callable | None = None, log: Callable | None = None,
+                 separation_distance: float | None = None) -> None:
         self.robot = robot
         self.goal_q = np.asarray(goal_q, dtype=float)
         self.limits = tuple(limits)
@@ -137,7 +144,10 @@ class ExecutionSupervisor:
         self._count_ms_hook = count_ms
         self._log = log or (lambda level, message: getattr(LOG, level)(message))
         #: The goal's execution record: replans, pauses, least measured clearance (m).
-        self.execution = {'replans': 0, 'pauses': 0, 'min_separation': None}
+        self.execution = {'replans': 0, 'pauses': 0, 'min_separation': None,
+                          'min_moving_separation': None}
+        self.separation_distance = (None if separation_distance is None
+                                    else float(separation_distance))
         self._seen = None
         self._last_try = 0.0
         self.js_time = clock()
@@ -208,12 +218,25 @@ class ExecutionSupervisor:
             least = self.execution['min_separation']
             if least is None or clearance < least:
                 self.execution['min_separation'] = round(clearance, 4)
+            # moving: anything but resting at the end of a stop (the brake itself moves)
+            if not (self.held and t_prog >= self.traj.duration - 1e-6):
+                least = self.execution['min_moving_separation']
+                if least is None or clearance < least:
+                    self.execution['min_moving_separation'] = round(clearance, 4)
         # arrival: the measured state at the goal at the end of a motion, or at rest at the
         # end of a stop (a stop may come to rest at the goal: nothing is left to resume)
         if at_goal(q, self.goal_q, opts.goal_tolerance) and (
                 t_prog >= self.traj.duration - 1e-6
                 or (not self.held and now - self.sent >= self.traj.duration)):
             self._count('reached')
+            moving = self.execution['min_moving_separation']
+            if self.separation_distance is not None and moving is not None \
+                    and moving < self.separation_distance - 1e-3:
+                self._count('separation_violations')
+                return Outcome(FAILED, f'the goal was reached, but the moving arm came within '
+                               f'{moving:.3f} m of a live body (separation_distance '
+                               f'{self.separation_distance:g} m): the person was not '
+                               'protected', 'separation_violated')
             return Outcome(SUCCEEDED)
         if not self.held:
             if self._seen == (id(self.traj), version):

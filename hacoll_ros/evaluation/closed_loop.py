@@ -433,7 +433,8 @@ def simulate(scenario: Scenario, trajectory, goal_q: np.ndarray, planner, method
             trajectory, goal_q, robot, limits, opts, options.execution_timeout,
             clock=lambda: clock.now, stamp_ns=lambda: _ns(clock.now), plan=plan,
             send=world.send, capsules=world.capsules,
-            trajectory_valid=planner.trajectory_valid, event=event)
+            trajectory_valid=planner.trajectory_valid, event=event,
+            separation_distance=options.separation_distance)
     end = scenario.start + max_time
     deadline = scenario.start + trajectory.duration + options.execution_timeout
     reached, outcome = False, ''
@@ -446,7 +447,9 @@ def simulate(scenario: Scenario, trajectory, goal_q: np.ndarray, planner, method
         if sup is not None:
             res = sup.step(world.js[0], world.js[1], world.humans.version)
             if res is not None:
-                reached = res.state == SUCCEEDED
+                # a separation_violated arrival reached the goal; the success below is
+                # judged on the ground-truth separation, not on what the monitor saw
+                reached = res.state == SUCCEEDED or res.failure == 'separation_violated'
                 outcome = res.state if reached else f'{res.failure}: {res.reason}'
                 break
         else:

@@ -41,7 +41,9 @@ Live bodies and execution monitoring (README, *Live separation monitoring*)
     (``paused``) and resumes when the way is clear (``resumed``). Replacements carry
     ``header.stamp`` = the clock time of their first point (the running motion's state when
     made). The final status is ``succeeded`` when the arm is at the goal, ``failed``
-    ``execution_timeout`` or ``not_followed``, or ``canceled`` (after a stop). The decisions
+    ``execution_timeout`` or ``not_followed``, ``failed`` ``separation_violated`` when it got
+    there but came within ``separation_distance`` of a live body while moving (the person was
+    not protected), or ``canceled`` (after a stop). The decisions
     are :class:`hacoll_ros.core.execution_supervisor.ExecutionSupervisor`'s (the closed-loop
     evaluation runs the same); the horizon of d_p is
     :func:`hacoll_ros.core.monitor.protective_horizon`. This node only converts messages.
@@ -66,7 +68,8 @@ Publishes
     goals per failure code; ``skeletons``: received, accepted, rejected_by, bodies,
     dropped_stale; ``monitor``: executions, checks, last/max_check_ms, intrusions, replans,
     replan_failures, last/max_replan_ms, stops, resumes, resume_attempts, reached,
-    execution_timeouts, not_followed, canceled_stops, live_constraint_plans, min_separation).
+    execution_timeouts, not_followed, separation_violations, canceled_stops,
+    live_constraint_plans, min_separation).
     ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
     status (OK / WARN / ERROR with the reasons, these counters as key-values plus ``mode``,
     ``costmap_topic`` and ``lifecycle_state``; the OK message names the state when the node is
@@ -318,6 +321,7 @@ class StompPlannerNode(ManagedNode):
                         'replan_failures': 0, 'last_replan_ms': 0.0, 'max_replan_ms': 0.0,
                         'stops': 0, 'resumes': 0, 'resume_attempts': 0, 'reached': 0,
                         'execution_timeouts': 0, 'canceled_stops': 0, 'not_followed': 0,
+                        'separation_violations': 0,
                         'live_constraint_plans': 0, 'min_separation': None},
         }
         self._humans = LiveHumans()
@@ -967,7 +971,8 @@ class StompPlannerNode(ManagedNode):
             plan=plan, send=lambda traj, stamp_ns: self._send(traj, robot, values, stamp_ns),
             capsules=self._capsules, trajectory_valid=self._planner.trajectory_valid,
             event=lambda *args: self._event(goal, *args), count=self._count,
-            count_ms=self._count_ms, log=log)
+            count_ms=self._count_ms, log=log,
+            separation_distance=float(values['separation_distance']))
         goal.execution = sup.execution
         while True:
             self._wake.wait(0.05)

@@ -114,7 +114,8 @@ def test_an_intrusion_sends_a_stop_at_once_and_the_replan_from_its_rest_continue
     k = int(np.searchsorted(spliced.times, stop.duration - 1e-9))
     assert np.allclose(spliced.positions[k], stop.positions[-1], atol=1e-6)
     assert sup.counts['replans'] == 1 and sup.execution == {
-        'replans': 1, 'pauses': 0, 'min_separation': sup.execution['min_separation']}
+        'replans': 1, 'pauses': 0, 'min_separation': sup.execution['min_separation'],
+        'min_moving_separation': sup.execution['min_moving_separation']}
     state, reason, separation, margin, trigger = cell.events[0]
     assert state == REPLANNED and margin < 0 and trigger == {'sec': 1}
     assert 'inside the protective distance' in reason
@@ -180,3 +181,28 @@ def test_the_protective_horizon_adds_the_reaction_and_the_longest_brake():
     # per joint: the slowest brake counts
     assert protective_horizon(0.0, 0.2, [1.0, 2.0], [5.0, 1.0]) == pytest.approx(
         0.2 + 2.0 / 0.9 + 0.2)
+
+
+def test_an_arm_that_moved_within_the_separation_distance_does_not_succeed():
+    # the stop cannot be sent (the JTC check refuses it) and the arm drives through the hand:
+    # the goal is reached, but the person was not protected: a failure that says so
+    cell = _Cell(person_at=0.5)
+    sup = ExecutionSupervisor(
+        cell.traj, GOAL, cell.robot, cell.limits, MonitorOptions(), 2.0,
+        clock=lambda: cell.clock[0], stamp_ns=lambda: int(cell.clock[0] * 1e9),
+        plan=cell._plan, send=lambda traj, stamp: ['refused by the test'],
+        capsules=cell.humans.capsules,
+        trajectory_valid=lambda t: True, separation_distance=0.15)
+    out = None
+    for t in np.arange(0.0, cell.traj.duration + 1.0, 0.008):
+        cell.clock[0] = t
+        q = cell.traj.sample(np.array([min(t, cell.traj.duration)]))[0][0]   # not the stop
+        out = sup.step(q, t, version=len(cell.humans), trigger={'sec': 1})
+        if out is not None:
+            break
+    assert out is not None and out.state == FAILED, out
+    assert out.failure == 'separation_violated' and 'not protected' in out.reason
+    assert sup.execution['min_moving_separation'] < 0.15
+    assert sup.counts.get('separation_violations') == 1
+    # without the check (separation_distance None) the same run reports the arrival
+    assert cell.sup.separation_distance is None
