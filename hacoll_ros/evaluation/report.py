@@ -81,6 +81,14 @@ def _f(x: float, nd: int = 3) -> str:
     return 'n/a' if x is None or not math.isfinite(x) else f'{x:.{nd}f}'
 
 
+def _ablation_pairs(result):
+    """Yield (task, Occ+SDF in metres, Occ+SDF in voxels) method results of the ablation."""
+    for t, ab in result.ablation.items():
+        main = result.tasks.get(t)
+        if main is not None and 'occ_sdf' in main.methods and 'occ_sdf' in ab.methods:
+            yield t, main.methods['occ_sdf'], ab.methods['occ_sdf']
+
+
 def _pm(stat, nd: int = 3, scale: float = 1.0) -> str:
     if stat.n == 0:
         return 'n/a'
@@ -573,11 +581,7 @@ def ablation_lines(result: EvaluationResult) -> list[str]:
         L += [f'| {t} | ' + row[2:] for row in _method_rows(ab, 'voxels')]
     L.append('')
     notes = []
-    for t, ab in result.ablation.items():
-        main = result.tasks.get(t)
-        if main is None or 'occ_sdf' not in main.methods or 'occ_sdf' not in ab.methods:
-            continue
-        a, v = main.methods['occ_sdf'], ab.methods['occ_sdf']
+    for t, a, v in _ablation_pairs(result):
         notes.append(f'{t}: voxels vs metres: trajlen {_f(v.trajlen.mean)} vs '
                      f'{_f(a.trajlen.mean)} m, trajcost {_f(v.trajcost.mean, 2)} vs '
                      f'{_f(a.trajcost.mean, 2)}, success {100 * v.success.mean:.1f} vs '
@@ -676,11 +680,7 @@ def summary_lines(result: EvaluationResult) -> list[str]:
     if result.closed_loop is not None:
         from hacoll_ros.evaluation.closed_loop_report import closed_loop_summary_lines
         out += closed_loop_summary_lines(result.closed_loop)
-    for t, ab in result.ablation.items():
-        main = result.tasks.get(t)
-        if main is None or 'occ_sdf' not in main.methods or 'occ_sdf' not in ab.methods:
-            continue
-        a, v = main.methods['occ_sdf'], ab.methods['occ_sdf']
+    for t, a, v in _ablation_pairs(result):
         out.append(f'{t}: ablation Occ+SDF sdf in voxels vs metres: trajcost '
                    f'{_f(v.trajcost.mean, 2)} vs {_f(a.trajcost.mean, 2)}, trajlen '
                    f'{_f(v.trajlen.mean)} vs {_f(a.trajlen.mean)} m, success '

@@ -26,16 +26,6 @@ HOLDOUT = 2
 
 
 @pytest.fixture(scope='module')
-def bags_root(tmp_path_factory):
-    """A bags directory holding the first TRIALS bundled short trials (symlinks)."""
-    root = tmp_path_factory.mktemp('bags')
-    (root / 'short').mkdir()
-    for src in trial_bags('short', trials=range(TRIALS)):
-        (root / 'short' / src.name).symlink_to(src, target_is_directory=True)
-    return root
-
-
-@pytest.fixture(scope='module')
 def options(bags_root):
     return EvaluationOptions(tasks=('short',), trials=2, holdout=HOLDOUT,
                              start_fractions=(0.3,), random_starts=1, bags_root=str(bags_root))

@@ -21,7 +21,6 @@ from hacoll_ros.evaluation.experiment import (EvaluationOptions, line_deviation,
                                               ReplayAttempt, run_evaluation, split_trials,
                                               straight_line_facts, TaskResult, VOXEL_VARIANT)
 from hacoll_ros.evaluation import report
-from hacoll_ros.sim.human_demos import trial_bags
 
 TRIALS = 6
 HOLDOUT = 2
@@ -35,15 +34,6 @@ def scene():
 @pytest.fixture(scope='module')
 def robot(scene):
     return RobotModel.from_scene(scene)
-
-
-@pytest.fixture(scope='module')
-def bags_root(tmp_path_factory):
-    root = tmp_path_factory.mktemp('bags')
-    (root / 'short').mkdir()
-    for src in trial_bags('short', trials=range(TRIALS)):
-        (root / 'short' / src.name).symlink_to(src, target_is_directory=True)
-    return root
 
 
 @pytest.fixture(scope='module')

@@ -32,7 +32,7 @@ from hacoll_ros.ros.qos import COMMAND_QOS, DIAGNOSTICS_QOS, GOAL_QOS, LATCHED_Q
 from hacoll_ros.ros.trajectory_conversions import joint_state_msg
 from support.ros import (ros_node_fixture, set_parameters, spin_until, start_node,
                          stop_process, write_params)
-from support.scenes import write_scene
+from support.scenes import write_scene, write_table_cell
 
 START = np.array([-0.2, -1.2, 1.5, -1.87, -1.5708, 0.0])
 GOAL = np.array([1.9, -1.2, 1.5, -1.87, -1.5708, 0.0])
@@ -44,10 +44,7 @@ ros_node = ros_node_fixture('test_lifecycle_probe')
 
 
 def _scene(tmp_path):
-    return write_scene(tmp_path / 'scene.yaml', origin=[-0.6, -0.6, -0.2], upper=[1.0, 1.4, 1.0],
-                       resolution=0.1, robot={'model': 'ur5e', 'tf_prefix': 'arm_'},
-                       obstacles=[{'type': 'box', 'name': 'table', 'center': [0.25, 0.25, -0.03],
-                                   'size': [1.3, 1.5, 0.06]}])
+    return write_table_cell(tmp_path / 'scene.yaml')
 
 
 _CLIENTS: dict = {}

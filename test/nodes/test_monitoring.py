@@ -35,7 +35,7 @@ from hacoll_ros.ros.trajectory_conversions import joint_state_vector
 from support.people import standing_person
 from support.ros import (call_service, ros_node_fixture, set_parameters, spin_until, start_node,
                          stop_process, write_params)
-from support.scenes import write_scene
+from support.scenes import write_table_cell
 
 NODE = '/stomp_planner'
 UR_TOPIC = '/scaled_joint_trajectory_controller/joint_trajectory'
@@ -47,10 +47,7 @@ FINAL = ('succeeded', 'failed', 'canceled')
 
 
 def _scene(tmp_path):
-    return write_scene(tmp_path / 'scene.yaml', origin=[-0.6, -0.6, -0.2], upper=[1.0, 1.4, 1.0],
-                       resolution=0.1, robot={'model': 'ur5e', 'tf_prefix': 'arm_'},
-                       obstacles=[{'type': 'box', 'name': 'table', 'center': [0.25, 0.25, -0.03],
-                                   'size': [1.3, 1.5, 0.06]}])
+    return write_table_cell(tmp_path / 'scene.yaml')
 
 
 class Person:

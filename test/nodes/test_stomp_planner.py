@@ -32,7 +32,7 @@ from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, joint_s
                                                    pose_to_matrix)
 from support.ros import (get_parameter, ros_node_fixture, set_parameters, spin_until, start_node,
                          stop_process, write_params)
-from support.scenes import write_scene
+from support.scenes import write_scene, write_table_cell
 
 UR_TOPIC = '/scaled_joint_trajectory_controller/joint_trajectory'
 NODE = '/stomp_planner'
@@ -45,10 +45,7 @@ FINAL = ('succeeded', 'failed', 'canceled')
 
 
 def _scene(tmp_path):
-    return write_scene(tmp_path / 'scene.yaml', origin=[-0.6, -0.6, -0.2], upper=[1.0, 1.4, 1.0],
-                       resolution=0.1, robot={'model': 'ur5e', 'tf_prefix': 'arm_'},
-                       obstacles=[{'type': 'box', 'name': 'table', 'center': [0.25, 0.25, -0.03],
-                                   'size': [1.3, 1.5, 0.06]}])
+    return write_table_cell(tmp_path / 'scene.yaml')
 
 
 def _costmap(scene):

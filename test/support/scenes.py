@@ -26,3 +26,15 @@ def write_scene(path: Path, *, origin, upper, resolution: float, obstacles=(),
         scene['robot'] = robot
     path.write_text(yaml.safe_dump({'scene': scene}))
     return path
+
+
+def write_table_cell(path: Path) -> Path:
+    """Write the planner tests' cell to ``path``: a ur5e (``tf_prefix`` 'arm_') over a table.
+
+    Grid [-0.6, -0.6, -0.2] .. [1.0, 1.4, 1.0] m at 0.1 m, one box 'table' (1.3 x 1.5 x
+    0.06 m) just below the robot base. Returns ``path``.
+    """
+    return write_scene(path, origin=[-0.6, -0.6, -0.2], upper=[1.0, 1.4, 1.0],
+                       resolution=0.1, robot={'model': 'ur5e', 'tf_prefix': 'arm_'},
+                       obstacles=[{'type': 'box', 'name': 'table', 'center': [0.25, 0.25, -0.03],
+                                   'size': [1.3, 1.5, 0.06]}])
