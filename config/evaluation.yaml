@@ -74,3 +74,4 @@ evaluation:
     resume_margin: 0.05
     check_step: 0.04
     goal_tolerance: 0.01
+    retreat: true             # a stop inside d_p (outside C) may replan / resume moving away

@@ -52,6 +52,8 @@
     lead_time: 0.1                   # s, a stop joins the running motion this far ahead
     replan_budget: 0.5               # s to replan from where the stop ends, else hold
     resume_margin: 0.05              # m beyond d_p before a held arm resumes
+    retreat: true                    # a stop inside d_p (outside C) may replan / resume
+                                     # moving away (the margin never shrinks until out)
     goal_tolerance: 0.01             # rad, the goal counts as reached
     execution_timeout: 10.0          # s after the planned end: failed execution_timeout
     diagnostics_period: 1.0          # s, the node status on /diagnostics

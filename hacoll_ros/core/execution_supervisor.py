@@ -17,14 +17,18 @@ or a skeleton frame) with the latest measured joint state:
    progress or by the time since it was sent), or of a stop (held, by the progress: at
    rest): succeeded;
 6. moving: once per new skeleton version (or new trajectory), :func:`predict` the remaining
-   motion; unsafe: send at once a stop that joins the running motion ``lead_time`` ahead and
-   brakes within the joint limits (``stops``), then plan from where it comes to rest (at
-   most ``replan_budget`` s) and continue the stop with the new plan (:func:`splice`; once
-   the stop is over, the new plan alone): ``replanned``; without a safe plan the arm holds
-   (``paused``);
-7. held: at rest, with a margin of at least ``resume_margin`` and at most one attempt per
-   :data:`RESUME_INTERVAL` s, plan from the held state to the goal around the live bodies
-   and send it (``resumed``) when it is still clear of the bodies seen after planning.
+   motion (after the part of it that is a brake already under way); unsafe: send at once a
+   stop that joins the running motion ``lead_time`` ahead and brakes within the joint
+   limits (``stops``), then plan from where it comes to rest (at most ``replan_budget`` s)
+   and continue the stop with the new plan (:func:`splice`; once the stop is over, the new
+   plan alone): ``replanned``; without a safe plan the arm holds (``paused``). A stop that
+   rests inside a protective distance but outside the separation distance may replan when
+   the new motion moves away (``retreat``, :func:`~hacoll_ros.core.monitor.predict`);
+7. held: at rest, with a margin of at least ``resume_margin`` (with ``retreat``: or a
+   clearance of at least C + ``resume_margin``, the plan then moving away first) and at most
+   one attempt per :data:`RESUME_INTERVAL` s, plan from the held state to the goal around
+   the live bodies and send it (``resumed``) when it is still clear of the bodies seen after
+   planning.
 
 A cancel (:meth:`ExecutionSupervisor.cancel`) sends a stop unless the arm is at the goal.
 The live bodies' protective distance projects their speed over
@@ -155,9 +159,15 @@ class ExecutionSupervisor:
         self._count('executions')
 
     # -- state ---------------------------------------------------------------------------
-    def switch(self, traj: TimedTrajectory, held: bool) -> None:
-        """Record that ``traj`` was sent now (``held``: it is a stop)."""
+    def switch(self, traj: TimedTrajectory, held: bool, committed: float = 0.0) -> None:
+        """
+        Record that ``traj`` was sent now (``held``: it is a stop).
+
+        ``committed``: s of ``traj`` that are a brake already under way (a continued stop):
+        the checks look at the motion after it (a second stop would brake the same way).
+        """
         self.traj, self.tracker, self.held = traj, ProgressTracker(traj), held
+        self.committed = float(committed)
         self.sent = self._clock()
         self.deadline = self.sent + traj.duration + self.timeout
 
@@ -244,7 +254,8 @@ class ExecutionSupervisor:
             self._seen = (id(self.traj), version)
             t0 = time.perf_counter()
             t_now = self.progress_now()
-            pred = predict(self.traj, t_now, self.robot, caps, opts.check_step)
+            pred = predict(self.traj, max(t_now, self.committed), self.robot, caps,
+                           opts.check_step, opts.retreat)
             self._count('checks')
             self._count_ms('check', 1e3 * (time.perf_counter() - t0))
             if pred.safe:
@@ -267,8 +278,11 @@ class ExecutionSupervisor:
             self._event(PAUSED, f'{why}; no safe replan ({reason}): stopped',
                         pred.clearance, pred.margin, trigger)
             return None
-        # held: resume when the arm is at rest and the way is clear
-        if (t_prog < self.traj.duration - 1e-6 or margin < opts.resume_margin
+        # held: resume when the arm is at rest and the way is clear, or (retreat) when the
+        # arm is clear of the separation distance: the plan must then move away first
+        clear = margin >= opts.resume_margin or (
+            opts.retreat and clearance >= caps.separation + opts.resume_margin)
+        if (t_prog < self.traj.duration - 1e-6 or not clear
                 or now - self._last_try < RESUME_INTERVAL):
             return None
         self._count('resume_attempts')
@@ -319,14 +333,16 @@ class ExecutionSupervisor:
                 new = splice(stop, t_send, stop.duration, result.trajectory, *self.limits)
             except HacollError as exc:
                 return f'no splice: {exc}'
+            committed = stop.duration - t_send      # the rest of the brake, already sent
         else:                                   # the stop is over: the arm rests at q_start
-            new, stamp = result.trajectory, None
-        if not constraint.check(new).safe or not self._valid(new):
+            new, stamp, committed = result.trajectory, None, 0.0
+        # the brake is under way whatever is sent: what must be safe is the motion after it
+        if not constraint.check(new, committed).safe or not self._valid(new):
             return 'the continued trajectory is not safe'
         problems = self._send(new, stamp)
         if problems:
             return 'the continued trajectory would be refused: ' + '; '.join(problems)
-        self.switch(new, False)
+        self.switch(new, False, committed)
         self._count('replans')
         return None
 

@@ -15,10 +15,15 @@ Pieces (no ROS; the node ``stomp_planner`` wires them):
   start or at a hold is not matched to a later instant of a path that crosses it);
 - :func:`predict`: least clearance and margin over the remaining motion, sampled every
   ``check_step`` s; between two samples a sphere can move, so half the largest sphere
-  displacement between neighbouring samples is taken off the margin (conservative);
+  displacement between neighbouring samples is taken off the margin (conservative). A
+  motion that starts inside a protective distance but outside the separation distance may
+  go on when it moves away (``retreat``, on by default: it must not lose margin until it is
+  out, then stay out, and keep the separation distance throughout);
 - :class:`LiveConstraint`: the hook :meth:`hacoll_ros.core.planner.Planner.plan` takes as
   ``constraint``: a hinge cost on the margin (beyond ``cost_margin``) in the STOMP state cost,
-  the goal and start checks and the final check of the timed trajectory;
+  the start and goal checks (outside every protective distance, or with ``retreat`` a start
+  outside the separation distance and a goal with no less margin than it) and the final
+  check of the timed trajectory;
 - :func:`stop_trajectory` and :func:`splice`: replacement trajectories whose first point is
   the state of the running motion when they are made (time 0; the node stamps the message
   with the clock time of that point, so the controller takes over where that motion has
@@ -49,6 +54,9 @@ LOG = logging.getLogger(__name__)
 FIELD_RESOLUTION = 0.06
 #: s, the longest step between the running motion's points a replacement starts with.
 PREFIX_STEP = 0.04
+#: m of margin a retreating motion (:attr:`MonitorOptions.retreat`) may lose from one sample
+#: to the next and still count as moving away (the sampling's jitter, not an approach).
+RETREAT_TOLERANCE = 0.005
 
 
 @dataclass(frozen=True)
@@ -74,6 +82,15 @@ class MonitorOptions:
         m beyond the protective distance where the cost starts.
     goal_tolerance
         rad, largest joint error at which the goal counts as reached.
+    retreat
+        Let a motion that starts inside a protective distance (but outside the separation
+        distance C) move when it moves away: ISO/TS 15066 counts the robot's speed *towards*
+        the person, so a retreat shrinks the protective distance it needs. Such a motion is
+        safe when its sampled margin never drops more than :data:`RETREAT_TOLERANCE` below
+        its best so far (capped at 0) and its clearance stays >= C, or once it is outside,
+        when it stays outside (:func:`predict`). This is what lets a stop that comes to rest
+        inside the speed-inflated distance replan (and a held arm resume) away from the
+        person. False: every motion must keep every protective distance from its start.
 
     """
 
@@ -84,8 +101,12 @@ class MonitorOptions:
     cost_weight: float = 2000.0
     cost_margin: float = 0.1
     goal_tolerance: float = 0.01
+    retreat: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.retreat, (bool, np.bool_)):
+            raise ConfigError(f'monitor retreat must be true or false, got {self.retreat!r}')
+        object.__setattr__(self, 'retreat', bool(self.retreat))
         for name in ('lead_time', 'check_step', 'replan_budget', 'resume_margin',
                      'cost_weight', 'cost_margin', 'goal_tolerance'):
             value = getattr(self, name)
@@ -108,31 +129,47 @@ class Prediction:
     Attributes
     ----------
     margin
-        Least (clearance - protective distance), m (< 0: the motion would intrude).
+        Least (clearance - protective distance), m (< 0: the motion is inside a protective
+        distance somewhere).
     clearance
         Least surface-to-surface distance robot/body, m.
     time
-        Trajectory time of the least margin, s.
+        Trajectory time of the least margin, s (of the worst ``excess`` when retreating).
+    excess
+        m by which the motion keeps what it must (>= 0: safe): the least margin, or, for a
+        motion that starts inside a protective distance and retreats (``retreating``), the
+        least of its margin against its best margin so far and its clearance against C.
+    retreating
+        The motion starts inside a protective distance and was judged by the retreat rule.
 
     """
 
     margin: float
     clearance: float
     time: float
+    excess: float | None = None
+    retreating: bool = False
 
     @property
     def safe(self) -> bool:
-        """Return True when the margin is not negative."""
-        return self.margin >= 0.0
+        """Return True when the motion keeps every protective distance (or retreats)."""
+        return (self.margin if self.excess is None else self.excess) >= 0.0
 
 
 def predict(traj: TimedTrajectory, t_from: float, robot, capsules: BodyCapsules,
-            check_step: float = 0.04) -> Prediction:
+            check_step: float = 0.04, retreat: bool = False) -> Prediction:
     """
     Separation of the motion of ``traj`` from ``t_from`` (s) to its end against ``capsules``.
 
     Samples every ``check_step`` s (ends included); half the largest sphere displacement
     between neighbouring samples is taken off the margin and the clearance.
+
+    ``retreat`` (:attr:`MonitorOptions.retreat`): when the motion starts inside a protective
+    distance but at least the separation distance C (``capsules.separation``) from every
+    body, each sample must either be outside (padded margin >= 0) or not have lost margin:
+    its margin at least its best so far (capped at 0) minus :data:`RETREAT_TOLERANCE`, with
+    its padded clearance >= C. A start within C, or ``retreat`` False, keeps the plain rule
+    (padded margin >= 0 everywhere).
     """
     t_from = float(min(max(t_from, 0.0), traj.duration))
     if len(capsules) == 0:
@@ -140,20 +177,31 @@ def predict(traj: TimedTrajectory, t_from: float, robot, capsules: BodyCapsules,
     n = max(2, int(math.ceil((traj.duration - t_from) / check_step)) + 1)
     times = np.linspace(t_from, traj.duration, n)
     q = traj.sample(times)[0]
-    return _configurations(q, times, robot, capsules)
+    return _configurations(q, times, robot, capsules, retreat)
 
 
-def _configurations(q: np.ndarray, times: np.ndarray, robot, capsules: BodyCapsules
-                    ) -> Prediction:
+def _configurations(q: np.ndarray, times: np.ndarray, robot, capsules: BodyCapsules,
+                    retreat: bool = False) -> Prediction:
     pts = robot.sample_points(q)                                     # (n, P, 3)
-    clearance, margin = capsules.query(pts, robot.point_radii)
+    raw_clearance, raw_margin = capsules.query(pts, robot.point_radii)
+    clearance, margin = raw_clearance, raw_margin
     if len(q) > 1:
         step = np.linalg.norm(np.diff(pts, axis=0), axis=-1).max(axis=-1)   # (n-1,)
         pad = 0.5 * np.maximum(np.r_[step, 0.0], np.r_[0.0, step])
         clearance = clearance - pad
         margin = margin - pad
     i = int(np.argmin(margin))
-    return Prediction(float(margin[i]), float(clearance.min()), float(times[i]))
+    if not (retreat and raw_margin[0] < 0.0
+            and raw_clearance[0] >= float(capsules.separation)):
+        return Prediction(float(margin[i]), float(clearance.min()), float(times[i]))
+    # inside d_p at the start, outside C: each sample outside, or no margin lost and >= C
+    best = np.minimum(np.maximum.accumulate(raw_margin), 0.0)
+    kept = np.minimum(raw_margin - best + RETREAT_TOLERANCE,
+                      clearance - float(capsules.separation))
+    excess = np.maximum(margin, kept)
+    k = int(np.argmin(excess))
+    return Prediction(float(margin[i]), float(clearance.min()), float(times[k]),
+                      float(excess[k]), True)
 
 
 def _reach(robot) -> float:
@@ -243,6 +291,32 @@ class LiveConstraint:
         """Mask (...,) of configurations (..., dof) outside every protective distance."""
         return self.margins(q) >= 0.0
 
+    def endpoint_problem(self, start: np.ndarray, goal: np.ndarray) -> tuple[str, str] | None:
+        """
+        Why a motion from ``start`` to ``goal`` (rad, (dof,)) cannot be planned, or None.
+
+        Both must be outside every protective distance (failures ``start_in_live_body``,
+        ``goal_in_live_body``). With :attr:`MonitorOptions.retreat`, a start inside one may
+        retreat when it is at least the separation distance C from every body, and then the
+        goal may be inside one too when it keeps C and has no less margin than the start
+        (the motion must not lose margin on the way: :meth:`trajectory_ok`).
+        """
+        q = np.stack([np.asarray(start, dtype=float), np.asarray(goal, dtype=float)])
+        clearance, margin = self.capsules.query(self.robot.sample_points(q),
+                                                self.robot.point_radii)
+        c_sep = float(self.capsules.separation)
+        retreat = self.options.retreat and margin[0] < 0.0 and clearance[0] >= c_sep
+        if margin[0] < 0.0 and not retreat:
+            return ('start_in_live_body', 'the start is within the protective distance of a '
+                    'live body' + (f' and within the separation distance {c_sep:g} m (no '
+                                   'retreat from there)' if self.options.retreat else ''))
+        if margin[1] < 0.0 and not (retreat and clearance[1] >= c_sep
+                                    and margin[1] >= margin[0]):
+            return ('goal_in_live_body', 'the goal is within the protective distance of a '
+                    'live body' + (' (closer to it than the start: no retreat leads there)'
+                                   if retreat else ''))
+        return None
+
     def cost(self, rollouts: np.ndarray) -> np.ndarray:
         """Return w max(0, cost_margin - margin)^2 per waypoint (K, T) of (K, T, dof) rollouts."""
         if len(self.capsules) == 0:
@@ -251,11 +325,12 @@ class LiveConstraint:
         return self.options.cost_weight * short * short
 
     def check(self, traj: TimedTrajectory, t_from: float = 0.0) -> Prediction:
-        """:func:`predict` of ``traj`` from ``t_from`` against the snapshot."""
-        return predict(traj, t_from, self.robot, self.capsules, self.options.check_step)
+        """:func:`predict` of ``traj`` from ``t_from`` against the snapshot (with retreat)."""
+        return predict(traj, t_from, self.robot, self.capsules, self.options.check_step,
+                       self.options.retreat)
 
     def trajectory_ok(self, traj: TimedTrajectory) -> bool:
-        """Return True when the whole timed motion keeps every protective distance."""
+        """Return True when the timed motion keeps every protective distance (or retreats)."""
         return self.check(traj).safe
 
 

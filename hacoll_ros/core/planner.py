@@ -469,9 +469,9 @@ class Planner:
         Plan from ``start`` to ``goal`` (joints) or ``goal_pose``; see the module docstring.
 
         ``constraint`` (optional, e.g. :class:`hacoll_ros.core.monitor.LiveConstraint`, the
-        live bodies): ``config_ok(q)`` must hold at the start (else failure
-        ``start_in_live_body``) and the goal (``goal_in_live_body``), ``cost(rollouts)`` is
-        added to the STOMP state cost and ``trajectory_ok(timed)`` must hold for the result.
+        live bodies): ``endpoint_problem(start, goal)`` must be None (else its failure,
+        ``start_in_live_body`` or ``goal_in_live_body``), ``cost(rollouts)`` is added to the
+        STOMP state cost and ``trajectory_ok(timed)`` must hold for the result.
         """
         t0 = time.perf_counter()
         method = method or self.options.method
@@ -497,11 +497,9 @@ class Planner:
             return failed(code, reason, start=q0)
         # -- live constraint hook (hacoll_ros.core.monitor.LiveConstraint) --
         if constraint is not None:
-            for code, q, what in (('start_in_live_body', q0, 'start'),
-                                  ('goal_in_live_body', q1, 'goal')):
-                if not constraint.config_ok(q[None])[0]:
-                    return failed(code, f'the {what} is within the protective distance of a '
-                                  'live body', start=q0, goal=q1)
+            problem = constraint.endpoint_problem(q0, q1)
+            if problem is not None:
+                return failed(*problem, start=q0, goal=q1)
         plan_map, score_map = self.select_maps(cost_map, method, metric_map)
         if method != 'rrt' and plan_map is None:
             return failed('no_cost_map', f'method {method} needs a cost map and none was given',
@@ -520,7 +518,8 @@ class Planner:
             if timed is None:
                 return failed('no_path', 'the timed RRT path cuts into an obstacle even when '
                               'densified' + (' (or comes within the protective distance of a '
-                                             'live body)' if constraint is not None else ''),
+                                             'live body, or loses margin retreating from one)'
+                                             if constraint is not None else ''),
                               start=q0, goal=q1)
             return self._finish(t0, method, rrt.waypoints, timed, q0, q1, score_map,
                                 guess='rrt')
@@ -561,8 +560,10 @@ class Planner:
             LOG.warning('every STOMP result collides; returning the initial guess %s', name)
             return self._finish(t0, method, guesses[name], timed, q0, q1, score_map,
                                 guess=name, candidates=candidates, fallback=True)
+        live = (' or comes within the protective distance of a live body (or, retreating '
+                'from one, loses margin)' if constraint is not None else '')
         return failed('no_path', 'no collision-free trajectory: every STOMP result and every '
-                      f'initial guess ({", ".join(names)}) collides', start=q0, goal=q1,
+                      f'initial guess ({", ".join(names)}) collides{live}', start=q0, goal=q1,
                       candidates=candidates)
 
     def initial_guesses(self, start, goal, cost_map, method: str | None = None,

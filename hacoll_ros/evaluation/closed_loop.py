@@ -100,7 +100,7 @@ class ClosedLoopOptions:
         The live human layer (:class:`LiveHumanOptions`; as ``stomp_planner``'s parameters,
         the body speed is projected over :func:`protective_horizon`, not over
         ``prediction_horizon`` alone).
-    lead_time, replan_budget, resume_margin, check_step, goal_tolerance
+    lead_time, replan_budget, resume_margin, check_step, goal_tolerance, retreat
         The monitor (:class:`MonitorOptions`).
 
     """
@@ -124,6 +124,7 @@ class ClosedLoopOptions:
     resume_margin: float = 0.05
     check_step: float = 0.04
     goal_tolerance: float = 0.01
+    retreat: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -178,7 +179,7 @@ class ClosedLoopOptions:
         return MonitorOptions(lead_time=self.lead_time, check_step=self.check_step,
                               replan_budget=self.replan_budget,
                               resume_margin=self.resume_margin,
-                              goal_tolerance=self.goal_tolerance)
+                              goal_tolerance=self.goal_tolerance, retreat=self.retreat)
 
     @classmethod
     def from_dict(cls, cfg: Mapping[str, Any] | None) -> 'ClosedLoopOptions':

@@ -252,6 +252,9 @@ DYNAMIC_PARAMS = (
     ParamSpec('resume_margin', 0.05, 'a stopped arm resumes when its margin beyond the '
               'protective distance is at least this, m', check=non_negative,
               constraints='>= 0'),
+    ParamSpec('retreat', True, 'a stop that rests inside the protective distance (but outside '
+              'C) may replan or resume when the motion moves away, never losing margin until '
+              'it is out (false: only from outside every protective distance)'),
     ParamSpec('goal_tolerance', 0.01, 'joint error at which the goal counts as reached, rad',
               check=positive, constraints='> 0'),
     ParamSpec('execution_timeout', 10.0, 'a monitored goal not reached this long after the '
@@ -840,7 +843,8 @@ class StompPlannerNode(ManagedNode):
         return MonitorOptions(lead_time=float(values['lead_time']),
                               replan_budget=float(values['replan_budget']),
                               resume_margin=float(values['resume_margin']),
-                              goal_tolerance=float(values['goal_tolerance']))
+                              goal_tolerance=float(values['goal_tolerance']),
+                              retreat=bool(values['retreat']))
 
     def _capsules(self) -> BodyCapsules:
         """Return a snapshot of the live bodies (stale ones dropped and counted)."""

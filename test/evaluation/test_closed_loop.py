@@ -133,6 +133,29 @@ def test_completion_is_later_with_an_intervention_than_without_an_intruder(cell,
     assert on.completion_time > clear.completion_time + 0.5
 
 
+def test_a_slow_intrusion_is_replanned_around_from_inside_the_protective_distance(cell):
+    """
+    A hand that comes in slowly (3 s) at 40 % of the path while the arm is 20 % along.
+
+    The stop rests inside the hand's speed-inflated protective distance but outside C: with
+    the retreat rule the replan from there moves away first and goes on to the goal, no
+    pause; without it (``retreat: false``) the same run has to hold until the hand is still.
+    """
+    trial, _ = _trial(cell[1].robot, cell[4], reach_at=0.2, target_at=0.4, reach_time=3.0,
+                      hold=6.0, duration=14.0, name='synthetic/slow')
+    on = _run(cell, True, trial)
+    assert on.reached and on.success, (on.outcome, on.events)
+    assert on.replans >= 1 and on.pauses == 0, on.events
+    assert on.events[0]['state'] == 'replanned' and on.events[0]['margin'] < 0
+    assert on.min_separation_moving >= on.separation_distance, on.min_separation_moving
+    assert on.rejected == 0
+    strict = _run(cell, True, trial, retreat=False)
+    assert strict.replans == 0 and strict.pauses >= 1, strict.events
+    assert 'start_in_live_body' in strict.events[0]['reason'], strict.events[0]
+    with pytest.raises(ConfigError, match='retreat'):
+        ClosedLoopOptions(retreat=1)
+
+
 def test_measured_replan_time_cancels_a_plan_past_the_node_budget(cell, runs):
     """
     replan_time measured: a 1 ms replan_budget cancels every replan: the arm stays stopped.

@@ -250,13 +250,14 @@ class LiveHumans:
         bodies = self.bodies
         if not bodies:
             z = np.zeros((0, 3))
-            return BodyCapsules(z, z, np.zeros(0), np.zeros(0), ())
+            return BodyCapsules(z, z, np.zeros(0), np.zeros(0), (),
+                                self.options.separation_distance)
         return BodyCapsules(
             np.concatenate([bd.a for bd in bodies]), np.concatenate([bd.b for bd in bodies]),
             np.concatenate([bd.radius for bd in bodies]),
             np.concatenate([np.full(len(bd.radius), self.protective_distance(bd))
                             for bd in bodies]),
-            tuple(bd.body_id for bd in bodies))
+            tuple(bd.body_id for bd in bodies), float(self.options.separation_distance))
 
     def query(self, points: np.ndarray, point_radii: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray]:
@@ -279,6 +280,10 @@ class BodyCapsules:
         Protective distance d_p of each link's body, m, (N,).
     body_ids
         Ids of the bodies in the snapshot.
+    separation
+        The separation distance C, m, the part of every d_p that holds for a body at rest:
+        the floor a motion that starts inside a protective distance must keep
+        (:func:`hacoll_ros.core.monitor.predict` with ``retreat``).
 
     """
 
@@ -287,6 +292,7 @@ class BodyCapsules:
     radius: np.ndarray
     protective: np.ndarray
     body_ids: tuple[int, ...]
+    separation: float = 0.0
 
     def __len__(self) -> int:
         return len(self.radius)
