@@ -69,9 +69,11 @@ evaluation:
     prediction_horizon: 0.1   # s beyond lead_time and the longest brake (they are added)
     staleness_timeout: 0.5
     max_human_speed: 2.0
+    speed_window: 0.2         # s a body's speed is measured over (0: the last two frames)
     lead_time: 0.1            # s, a stop joins the running motion this far ahead
     replan_budget: 0.5
     resume_margin: 0.05
     check_step: 0.04
     goal_tolerance: 0.01
-    retreat: true             # a stop inside d_p (outside C) may replan / resume moving away
+    retreat: false            # true: a stop inside d_p (outside C) may replan / resume
+                              # moving away (beyond ISO/TS 15066's protective stop)

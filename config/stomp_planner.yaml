@@ -49,11 +49,14 @@
                                      # lead_time and stopping time are added to it)
     staleness_timeout: 0.5           # s, an unseen body is dropped
     max_human_speed: 2.0             # m/s, cap of the measured body speed
+    speed_window: 0.2                # s the speed is measured over (0: last two frames,
+                                     # tracking jitter then reads as speed)
     lead_time: 0.1                   # s, a stop joins the running motion this far ahead
     replan_budget: 0.5               # s to replan from where the stop ends, else hold
     resume_margin: 0.05              # m beyond d_p before a held arm resumes
-    retreat: true                    # a stop inside d_p (outside C) may replan / resume
-                                     # moving away (the margin never shrinks until out)
+    retreat: false                   # true: a stop inside d_p (outside C) may replan /
+                                     # resume moving away (beyond ISO/TS 15066's
+                                     # protective stop; README "Live separation monitoring")
     goal_tolerance: 0.01             # rad, the goal counts as reached
     execution_timeout: 10.0          # s after the planned end: failed execution_timeout
     diagnostics_period: 1.0          # s, the node status on /diagnostics

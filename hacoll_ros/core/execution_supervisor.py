@@ -21,9 +21,10 @@ or a skeleton frame) with the latest measured joint state:
    stop that joins the running motion ``lead_time`` ahead and brakes within the joint
    limits (``stops``), then plan from where it comes to rest (at most ``replan_budget`` s)
    and continue the stop with the new plan (:func:`splice`; once the stop is over, the new
-   plan alone): ``replanned``; without a safe plan the arm holds (``paused``). A stop that
-   rests inside a protective distance but outside the separation distance may replan when
-   the new motion moves away (``retreat``, :func:`~hacoll_ros.core.monitor.predict`);
+   plan alone): ``replanned``; without a safe plan the arm holds (``paused``). With the
+   opt-in ``retreat``, a stop that rests inside a protective distance but outside the
+   separation distance may replan when the new motion moves away
+   (:func:`~hacoll_ros.core.monitor.predict`);
 7. held: at rest, with a margin of at least ``resume_margin`` (with ``retreat``: or a
    clearance of at least C + ``resume_margin``, the plan then moving away first) and at most
    one attempt per :data:`RESUME_INTERVAL` s, plan from the held state to the goal around

@@ -15,9 +15,9 @@ Pieces (no ROS; the node ``stomp_planner`` wires them):
   start or at a hold is not matched to a later instant of a path that crosses it);
 - :func:`predict`: least clearance and margin over the remaining motion, sampled every
   ``check_step`` s; between two samples a sphere can move, so half the largest sphere
-  displacement between neighbouring samples is taken off the margin (conservative). A
-  motion that starts inside a protective distance but outside the separation distance may
-  go on when it moves away (``retreat``, on by default: it must not lose margin until it is
+  displacement between neighbouring samples is taken off the margin (conservative). With
+  the opt-in ``retreat``, a motion that starts inside a protective distance but outside the
+  separation distance may go on when it moves away (it must not lose margin until it is
   out, then stay out, and keep the separation distance throughout);
 - :class:`LiveConstraint`: the hook :meth:`hacoll_ros.core.planner.Planner.plan` takes as
   ``constraint``: a hinge cost on the margin (beyond ``cost_margin``) in the STOMP state cost,
@@ -83,14 +83,17 @@ class MonitorOptions:
     goal_tolerance
         rad, largest joint error at which the goal counts as reached.
     retreat
-        Let a motion that starts inside a protective distance (but outside the separation
-        distance C) move when it moves away: ISO/TS 15066 counts the robot's speed *towards*
-        the person, so a retreat shrinks the protective distance it needs. Such a motion is
-        safe when its sampled margin never drops more than :data:`RETREAT_TOLERANCE` below
-        its best so far (capped at 0) and its clearance stays >= C, or once it is outside,
-        when it stays outside (:func:`predict`). This is what lets a stop that comes to rest
-        inside the speed-inflated distance replan (and a held arm resume) away from the
-        person. False: every motion must keep every protective distance from its start.
+        Opt-in (default False, ISO/TS 15066's speed and separation monitoring: inside the
+        protective distance the arm stays in a protective stop). True lets a motion that
+        starts inside a protective distance (but outside the separation distance C) move
+        when it moves away: its sampled margin never drops more than
+        :data:`RETREAT_TOLERANCE` below its best so far (capped at 0) and its clearance
+        stays >= C, or once it is outside, it stays outside (:func:`predict`). A stop that
+        comes to rest inside the speed-inflated distance then replans (and a held arm
+        resumes) away from the person. The arm then moves while a person is inside its
+        protective distance: a person who keeps reaching for it can come within C of the
+        moving arm (the goal then fails ``separation_violated``), though the gap is larger
+        than at a held arm.
 
     """
 
@@ -101,7 +104,7 @@ class MonitorOptions:
     cost_weight: float = 2000.0
     cost_margin: float = 0.1
     goal_tolerance: float = 0.01
-    retreat: bool = True
+    retreat: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.retreat, (bool, np.bool_)):

@@ -96,7 +96,7 @@ class ClosedLoopOptions:
         s after the planned end of the last trajectory before the goal fails.
     seed
         Seed of the replans (the node's ``seed``).
-    separation_distance, prediction_horizon, staleness_timeout, max_human_speed
+    separation_distance, prediction_horizon, staleness_timeout, max_human_speed, speed_window
         The live human layer (:class:`LiveHumanOptions`; as ``stomp_planner``'s parameters,
         the body speed is projected over :func:`protective_horizon`, not over
         ``prediction_horizon`` alone).
@@ -119,12 +119,13 @@ class ClosedLoopOptions:
     prediction_horizon: float = 0.1
     staleness_timeout: float = 0.5
     max_human_speed: float = 2.0
+    speed_window: float = 0.2
     lead_time: float = 0.1
     replan_budget: float = 0.5
     resume_margin: float = 0.05
     check_step: float = 0.04
     goal_tolerance: float = 0.01
-    retreat: bool = True
+    retreat: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -172,7 +173,7 @@ class ClosedLoopOptions:
         horizon = protective_horizon(self.prediction_horizon, self.lead_time, max_velocity,
                                      max_acceleration)
         return LiveHumanOptions(self.separation_distance, horizon, self.staleness_timeout,
-                                self.max_human_speed)
+                                self.max_human_speed, self.speed_window)
 
     def monitor_options(self) -> MonitorOptions:
         """Return the monitor's options."""

@@ -245,6 +245,9 @@ DYNAMIC_PARAMS = (
               check=positive, constraints='> 0'),
     ParamSpec('max_human_speed', 2.0, 'upper bound of a measured body speed, m/s',
               check=positive, constraints='> 0'),
+    ParamSpec('speed_window', 0.2, 'a body\'s speed is its fastest joint\'s displacement over at '
+              'least this long, s (0: between the last two frames, which reads tracking '
+              'jitter as speed)', check=non_negative, constraints='>= 0'),
     ParamSpec('lead_time', 0.1, 'a stop joins the running motion this far ahead, s (its brake '
               'starts there)', check=positive, constraints='> 0'),
     ParamSpec('replan_budget', 0.5, 'a replan from where the stop ends longer than this gives '
@@ -252,9 +255,9 @@ DYNAMIC_PARAMS = (
     ParamSpec('resume_margin', 0.05, 'a stopped arm resumes when its margin beyond the '
               'protective distance is at least this, m', check=non_negative,
               constraints='>= 0'),
-    ParamSpec('retreat', True, 'a stop that rests inside the protective distance (but outside '
-              'C) may replan or resume when the motion moves away, never losing margin until '
-              'it is out (false: only from outside every protective distance)'),
+    ParamSpec('retreat', False, 'opt-in: a stop that rests inside the protective distance (but '
+              'outside C) may replan or resume when the motion moves away, never losing margin '
+              'until it is out (false, ISO/TS 15066: the arm stays stopped inside it)'),
     ParamSpec('goal_tolerance', 0.01, 'joint error at which the goal counts as reached, rad',
               check=positive, constraints='> 0'),
     ParamSpec('execution_timeout', 10.0, 'a monitored goal not reached this long after the '
@@ -549,7 +552,8 @@ class StompPlannerNode(ManagedNode):
         return LiveHumanOptions(separation_distance=float(values['separation_distance']),
                                 prediction_horizon=horizon,
                                 staleness_timeout=float(values['staleness_timeout']),
-                                max_human_speed=float(values['max_human_speed']))
+                                max_human_speed=float(values['max_human_speed']),
+                                speed_window=float(values['speed_window']))
 
     def _on_skeleton(self, msg: PointCloud2) -> None:
         """Take the bodies of a ``human/skeleton`` frame into the live layer; wake the worker."""

@@ -62,6 +62,39 @@ def test_speed_protective_distance_and_staleness():
     assert humans.prune(101.0) == 1 and len(humans) == 0
 
 
+def test_speed_is_measured_over_the_speed_window_so_tracking_jitter_is_not_speed():
+    skel = standing_person([1.0, 0.0], [0.0, 0.0])
+    rng = np.random.default_rng(1)
+    frames = [(k / 30.0, skel + rng.normal(0.0, 0.015, skel.shape)) for k in range(60)]
+    speeds = {}
+    for window in (0.0, 0.2):
+        humans = LiveHumans(LiveHumanOptions(speed_window=window))
+        seen = []
+        for t, frame in frames:
+            humans.update({1: frame}, stamp=t, now=t)
+            seen.append(humans.bodies[0].speed)
+        speeds[window] = np.median(seen[10:])
+        # the frames kept for the speed cover the window, no more
+        assert len(humans.bodies[0].history) <= max(1, round(window * 30) + 1)
+    # 1.5 cm per coordinate and frame at 30 Hz: the cap (2 m/s) between two frames
+    assert speeds[0.0] > 1.5 and speeds[0.2] < 0.4, speeds
+    # a body moving at a constant 0.8 m/s reads 0.8 m/s either way
+    for window in (0.0, 0.2):
+        humans = LiveHumans(LiveHumanOptions(speed_window=window))
+        for k in range(20):
+            humans.update({1: skel + [0.8 * k / 30.0, 0.0, 0.0]}, stamp=k / 30.0, now=k / 30.0)
+        assert humans.bodies[0].speed == pytest.approx(0.8)
+    # irregular frames: measured from the newest frame at least 0.2 s old
+    humans = LiveHumans(LiveHumanOptions(speed_window=0.2))
+    for t, x in ((0.0, 0.0), (0.05, 0.1), (0.3, 0.1), (0.35, 0.1)):
+        humans.update({1: skel + [x, 0.0, 0.0]}, stamp=t, now=t)
+    assert humans.bodies[0].speed == pytest.approx(0.0)        # from the frame at 0.05 s
+    humans.update({1: skel + [0.3, 0.0, 0.0]}, stamp=0.55, now=0.55)
+    assert humans.bodies[0].speed == pytest.approx(0.2 / 0.2)  # from the frame at 0.35 s
+    with pytest.raises(ConfigError, match='speed_window'):
+        LiveHumanOptions(speed_window=-1.0)
+
+
 def test_query_equals_brute_force_over_the_body_model_links():
     humans = LiveHumans(LiveHumanOptions(separation_distance=0.1, prediction_horizon=0.0))
     skel = standing_person([0.8, 0.2], [0.0, 0.0], target=[0.3, 0.1, 0.4], reach=0.8)

@@ -1,4 +1,4 @@
-"""The retreat rule: a motion that starts inside a protective distance may move away from it.
+"""The opt-in retreat rule: a motion that starts inside a protective distance may move away.
 
 A body stands 0.17 m from the arm's start, its protective distance 0.45 m (a moving person),
 its separation distance C 0.15 m. The straight motion from START to GOAL moves the arm away
@@ -22,6 +22,7 @@ START = np.array([-1.4, -1.2, 1.5, -1.87, -1.5708, 0.0])
 GOAL = np.array([1.0, -1.2, 1.5, -1.87, -1.5708, 0.0])
 SEPARATION = 0.15
 PROTECTIVE = 0.45
+RETREAT = MonitorOptions(retreat=True)
 
 
 @pytest.fixture(scope='module')
@@ -59,9 +60,10 @@ def test_a_motion_away_from_a_body_it_starts_near_is_safe_only_with_the_retreat_
     retreat = predict(away, 0.0, robot, body, retreat=True)
     assert retreat.safe and retreat.retreating
     assert retreat.margin == plain.margin and retreat.clearance >= SEPARATION - 0.02
-    # the option is the monitor's: LiveConstraint applies it, or not
-    assert LiveConstraint(robot, body).trajectory_ok(away)
-    assert not LiveConstraint(robot, body, MonitorOptions(retreat=False)).trajectory_ok(away)
+    # the option is the monitor's (opt-in): LiveConstraint applies it, or not
+    assert LiveConstraint(robot, body, RETREAT).trajectory_ok(away)
+    assert not LiveConstraint(robot, body).trajectory_ok(away)
+    assert not MonitorOptions().retreat
 
 
 def test_approaching_coming_back_or_starting_within_C_is_never_safe(cell):
@@ -84,7 +86,7 @@ def test_approaching_coming_back_or_starting_within_C_is_never_safe(cell):
 
 def test_endpoint_checks_name_what_blocks_the_motion(cell):
     robot = cell['robot']
-    con = LiveConstraint(robot, _body(robot, 0.35))
+    con = LiveConstraint(robot, _body(robot, 0.35), RETREAT)
     assert con.endpoint_problem(START, GOAL) is None            # retreat from START
     code, reason = con.endpoint_problem(GOAL, START)
     assert code == 'goal_in_live_body'
@@ -93,10 +95,10 @@ def test_endpoint_checks_name_what_blocks_the_motion(cell):
     assert con.endpoint_problem(START, mid) is None
     code, reason = con.endpoint_problem(mid, START)
     assert code == 'goal_in_live_body' and 'closer to it than the start' in reason
-    strict = LiveConstraint(robot, _body(robot, 0.35), MonitorOptions(retreat=False))
+    strict = LiveConstraint(robot, _body(robot, 0.35))
     code, reason = strict.endpoint_problem(START, GOAL)
     assert code == 'start_in_live_body' and 'separation distance' not in reason
-    within = LiveConstraint(robot, _body(robot, 0.3))
+    within = LiveConstraint(robot, _body(robot, 0.3), RETREAT)
     code, reason = within.endpoint_problem(START, GOAL)
     assert code == 'start_in_live_body' and 'no retreat from there' in reason
 
@@ -104,7 +106,8 @@ def test_endpoint_checks_name_what_blocks_the_motion(cell):
 def test_the_planner_retreats_from_a_start_inside_a_protective_distance(cell):
     robot, planner, cost = cell['robot'], cell['planner'], cell['cost']
     body = _body(robot, 0.35)
-    res = planner.plan(START, GOAL, cost_map=cost, rng=0, constraint=LiveConstraint(robot, body))
+    res = planner.plan(START, GOAL, cost_map=cost, rng=0,
+                       constraint=LiveConstraint(robot, body, RETREAT))
     assert res.success, res.reason
     t = np.linspace(0.0, res.trajectory.duration, 400)
     clearance, margin = body.query(robot.sample_points(res.trajectory.sample(t)[0]),
@@ -115,7 +118,7 @@ def test_the_planner_retreats_from_a_start_inside_a_protective_distance(cell):
     drop = np.maximum.accumulate(margin) - margin
     assert drop[inside].max(initial=0.0) < 0.01
     strict = planner.plan(START, GOAL, cost_map=cost, rng=0,
-                          constraint=LiveConstraint(robot, body, MonitorOptions(retreat=False)))
+                          constraint=LiveConstraint(robot, body))
     assert not strict.success and strict.failure == 'start_in_live_body'
 
 

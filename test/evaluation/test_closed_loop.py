@@ -133,25 +133,67 @@ def test_completion_is_later_with_an_intervention_than_without_an_intruder(cell,
     assert on.completion_time > clear.completion_time + 0.5
 
 
-def test_a_slow_intrusion_is_replanned_around_from_inside_the_protective_distance(cell):
-    """
-    A hand that comes in slowly (3 s) at 40 % of the path while the arm is 20 % along.
+def _jittery_person(robot, traj, stand_off, jitter=0.015, duration=8.0):
+    """A person standing still ``stand_off`` m beyond the path's middle, tracked with jitter."""
+    q = traj.sample(np.array([0.5 * traj.duration]))[0][0]
+    target = robot.ee_position(q)
+    out = target[:2] / np.linalg.norm(target[:2])
+    feet = np.r_[target[:2] + stand_off * out, target[2] - 1.2]
+    times = np.arange(0.0, duration, 1.0 / FPS)
+    still = standing_person(feet, target)
+    skel = still[None] + np.random.default_rng(7).normal(0.0, jitter,
+                                                         (len(times),) + still.shape)
+    a, b, radius = BodyModel.default().cylinders(skel)
+    track = HumanTrack(1, times, a, b, radius, hold=True, skeletons=skel)
+    return HumanTrial('synthetic/jitter', float(times[-1]), (track,), frames=len(times))
 
-    The stop rests inside the hand's speed-inflated protective distance but outside C: with
-    the retreat rule the replan from there moves away first and goes on to the goal, no
-    pause; without it (``retreat: false``) the same run has to hold until the hand is still.
+
+def test_tracking_jitter_is_not_read_as_speed_and_the_arm_replans_around_a_still_person(cell):
     """
-    trial, _ = _trial(cell[1].robot, cell[4], reach_at=0.2, target_at=0.4, reach_time=3.0,
-                      hold=6.0, duration=14.0, name='synthetic/slow')
-    on = _run(cell, True, trial)
-    assert on.reached and on.success, (on.outcome, on.events)
-    assert on.replans >= 1 and on.pauses == 0, on.events
-    assert on.events[0]['state'] == 'replanned' and on.events[0]['margin'] < 0
-    assert on.min_separation_moving >= on.separation_distance, on.min_separation_moving
-    assert on.rejected == 0
-    strict = _run(cell, True, trial, retreat=False)
-    assert strict.replans == 0 and strict.pauses >= 1, strict.events
-    assert 'start_in_live_body' in strict.events[0]['reason'], strict.events[0]
+    A person standing still beside the path, tracked with 1.5 cm of jitter per coordinate.
+
+    Between two frames at 30 Hz the jitter reads as the 2 m/s cap and inflates the protective
+    distance by more than a metre: the arm stops and waits until the person leaves. Measured
+    over ``speed_window`` (0.2 s, the default) it is ~0.3 m/s: 0.7 m away the arm passes
+    without a stop; 0.5 m away it replans around the person without a pause.
+    """
+    robot, traj = cell[1].robot, cell[4]
+    far = _jittery_person(robot, traj, 0.7)
+    jumpy = _run(cell, True, far, speed_window=0.0)
+    assert jumpy.pauses >= 1 and jumpy.completion_time > far.duration - START, jumpy.events
+    calm = _run(cell, True, far)
+    assert ClosedLoopOptions().speed_window == 0.2
+    assert calm.success and calm.replans == 0 and calm.pauses == 0, calm.events
+    assert calm.completion_time == pytest.approx(traj.duration, abs=0.05)
+    near = _run(cell, True, _jittery_person(robot, traj, 0.5))
+    assert near.success and near.replans >= 1 and near.pauses == 0, near.events
+    assert near.events[0]['state'] == 'replanned'
+    assert near.min_separation_moving >= near.separation_distance
+    assert near.completion_time < jumpy.completion_time - 3.0
+    assert near.rejected == 0
+    with pytest.raises(ConfigError, match='speed_window'):
+        ClosedLoopOptions(speed_window=-0.1)
+
+
+def test_opt_in_retreat_moves_the_arm_away_from_a_person_who_reaches_for_it(cell):
+    """
+    A hand reaching (1.5 s) for the point 40 % along the path, the arm 10 % along.
+
+    Default (ISO/TS 15066's protective stop): the arm holds inside the protective distance
+    and the hand reaches it (overlap). ``retreat: true``: the stop replans away from inside
+    the protective distance, which keeps a larger gap, but the arm moves while the person
+    is inside it, so its moving separation falls below C: not a success either.
+    """
+    trial, _ = _trial(cell[1].robot, cell[4], reach_at=0.1, target_at=0.4, reach_time=1.5,
+                      hold=6.0, duration=14.0, name='synthetic/grab')
+    held = _run(cell, True, trial)
+    assert held.min_separation_moving >= held.separation_distance
+    assert not held.success and held.min_separation < 0.02, held.min_separation
+    away = _run(cell, True, trial, retreat=True)
+    assert away.min_separation > held.min_separation + 0.02
+    retreats = [e for e in away.events if e['state'] == 'replanned' and e['margin'] < 0]
+    assert len(retreats) > len([e for e in held.events if e['state'] == 'replanned'])
+    assert not away.success and away.rejected == 0
     with pytest.raises(ConfigError, match='retreat'):
         ClosedLoopOptions(retreat=1)
 

@@ -13,10 +13,13 @@ checks the robot's *planned* motion, so the robot's travel is in the check itsel
 
 ``separation_distance`` (C, m, default 0.15) is the smallest surface-to-surface gap between a
 robot sphere and a body capsule; ``v_h`` (m/s) is the body's measured speed, the fastest of
-its joints between its last two frames (clipped at ``max_human_speed``, ISO 13855's 2.0 m/s
-for reaching by default); ``prediction_horizon`` (s, default 0.4) is the time the person may
-keep moving before the robot has reacted and stopped (T_r + T_s: a skeleton frame period, the
-check, the replan lead time and the stop trajectory; ``stomp_planner`` and the closed-loop
+its joints over the last ``speed_window`` s (from the newest earlier frame at least that old;
+default 0.2 s: tracking jitter is not speed; on the bundled 30 Hz recordings the fastest
+joint reads a median 0.7 m/s between two frames and 0.15 m/s over 0.2 s; 0 = between the
+last two frames), clipped at ``max_human_speed`` (ISO 13855's 2.0 m/s for reaching by
+default); ``prediction_horizon`` (s, default 0.4) is the time the person may keep moving
+before the robot has reacted and stopped (T_r + T_s: a skeleton frame period, the check,
+the replan lead time and the stop trajectory; ``stomp_planner`` and the closed-loop
 evaluation pass :func:`hacoll_ros.core.monitor.protective_horizon` of their parameters, its
 ``prediction_horizon`` plus the lead time and the longest brake). A body not seen for
 ``staleness_timeout`` s (default 0.5) is dropped.
@@ -70,6 +73,10 @@ class LiveHumanOptions:
         A body not seen for this long is dropped, s (> 0).
     max_human_speed
         Upper bound of the measured body speed, m/s (> 0); a faster jump is tracking noise.
+    speed_window
+        s (>= 0) the speed is measured over: each joint's displacement from the newest
+        earlier frame at least this old (the oldest kept one until there is one), per the
+        time between the two; 0 = from the previous frame.
 
     """
 
@@ -77,12 +84,14 @@ class LiveHumanOptions:
     prediction_horizon: float = 0.4
     staleness_timeout: float = 0.5
     max_human_speed: float = 2.0
+    speed_window: float = 0.2
 
     def __post_init__(self) -> None:
         for name, lo, strict in (('separation_distance', 0.0, False),
                                  ('prediction_horizon', 0.0, False),
                                  ('staleness_timeout', 0.0, True),
-                                 ('max_human_speed', 0.0, True)):
+                                 ('max_human_speed', 0.0, True),
+                                 ('speed_window', 0.0, False)):
             value = getattr(self, name)
             try:
                 v = float(value)
@@ -113,6 +122,9 @@ class LiveBody:
         Source time of the last frame, s.
     seen
         Receive time of the last frame (the caller's clock), s.
+    history
+        The earlier frames the speed is measured from, oldest first: (stamp, seen,
+        skeleton), the last frame not included.
 
     """
 
@@ -124,6 +136,7 @@ class LiveBody:
     speed: float
     stamp: float
     seen: float
+    history: tuple = ()
 
 
 def segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -207,21 +220,42 @@ class LiveHumans:
             ok = ~np.isnan(a[0]).any(-1)
             speed = 0.0
             old = self._bodies.get(int(body_id))
+            history: tuple = ()
             if old is None:
                 self.counts['bodies'] += 1
             else:
-                dt = stamp - old.stamp
-                if not dt > 0:
-                    dt = now - old.seen
-                both = ~np.isnan(skel[:, 0]) & ~np.isnan(old.skeleton[:, 0])
+                history = old.history + ((old.stamp, old.seen, old.skeleton),)
+                k, dt = self._reference(history, float(stamp), float(now))
+                history = history[k:]          # older frames are never a reference again
+                ref = history[0][2]
+                both = ~np.isnan(skel[:, 0]) & ~np.isnan(ref[:, 0])
                 if dt > 0 and both.any():
-                    moved = np.linalg.norm(skel[both] - old.skeleton[both], axis=1).max()
+                    moved = np.linalg.norm(skel[both] - ref[both], axis=1).max()
                     speed = min(float(moved / dt), self.options.max_human_speed)
                 else:
                     speed = old.speed
             self._bodies[int(body_id)] = LiveBody(int(body_id), skel, a[0, ok], b[0, ok],
-                                                  r[ok], speed, float(stamp), float(now))
+                                                  r[ok], speed, float(stamp), float(now),
+                                                  history)
         self.version += 1
+
+    def _reference(self, history: tuple, stamp: float, now: float) -> tuple[int, float]:
+        """
+        Index in ``history`` of the frame the speed is measured from, and the time since it.
+
+        The newest frame at least ``speed_window`` s older than (``stamp``, ``now``), else the
+        oldest; the age is by the source stamps, or by the receive times where the stamps
+        do not advance.
+        """
+        def age(frame) -> float:
+            dt = stamp - frame[0]
+            return dt if dt > 0 else now - frame[1]
+
+        window = self.options.speed_window
+        for k in range(len(history) - 1, -1, -1):
+            if age(history[k]) >= window:
+                return k, age(history[k])
+        return 0, age(history[0])
 
     def prune(self, now: float) -> int:
         """Drop the bodies not seen for ``staleness_timeout`` s; returns how many."""
