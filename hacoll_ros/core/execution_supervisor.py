@@ -47,8 +47,9 @@ import numpy as np
 
 from hacoll_ros.core.errors import HacollError
 from hacoll_ros.core.layers.live_human import BodyCapsules, FAR
-from hacoll_ros.core.monitor import (LiveConstraint, MonitorOptions, predict, ProgressTracker,
-                                     splice, stop_trajectory)
+from hacoll_ros.core.monitor import (continue_moving, hold_trajectory, LiveConstraint,
+                                     MonitorOptions, predict, ProgressTracker, splice, state_at,
+                                     stop_trajectory)
 from hacoll_ros.core.timing import TimedTrajectory
 
 LOG = logging.getLogger(__name__)
@@ -302,8 +303,12 @@ class ExecutionSupervisor:
             new = stop_trajectory(self.traj, t_send, t_send + self.options.lead_time,
                                   *self.limits)
         except HacollError as exc:
-            self._log('error', f'no stop trajectory: {exc}')
-            return False
+            # never keep running into the person: hold where the arm is now (abrupt, as the
+            # controller's own stop on an empty trajectory)
+            new = hold_trajectory(state_at(self.traj, t_send)[0], self.traj.joint_names)
+            self._count('emergency_holds')
+            self._log('error', f'no stop trajectory within the joint limits ({exc}): holding '
+                      'the arm where it is now')
         problems = self._send(new, stamp)
         if problems:
             self._log('error', 'stop trajectory refused by the JTC check: '
@@ -314,17 +319,42 @@ class ExecutionSupervisor:
 
     def _replan(self, caps: BodyCapsules) -> str | None:
         """
-        Plan from where the stop just sent comes to rest; continue it. None when sent.
+        Replan the stop just sent into a detour; None when the detour was sent.
 
-        While the stop runs, the replacement is the rest of the stop followed by the new plan
-        (:func:`~hacoll_ros.core.monitor.splice`); once it is over, the new plan alone.
-        Returns why nothing was sent otherwise (the arm then holds: ``paused``).
+        First from the join (the running motion ``lead_time`` ahead, where the stop starts
+        braking): when that plan arrives before the join, the running motion turns onto it
+        there without stopping (:func:`~hacoll_ros.core.monitor.continue_moving`,
+        ``replans_moving``). Otherwise from where the stop comes to rest: while the stop runs,
+        the replacement is the rest of the stop followed by the new plan
+        (:func:`~hacoll_ros.core.monitor.splice`); once it is over, the new plan alone. Both
+        plans share ``replan_budget``. Returns why nothing was sent otherwise (the arm then
+        holds: ``paused``).
         """
         opts, stop = self.options, self.traj
-        q_start = stop.positions[-1]
         constraint = LiveConstraint(self.robot, caps, opts)
         t0 = time.perf_counter()
-        result = self._plan(q_start, self.goal_q, constraint, opts.replan_budget)
+        t_join = min(opts.lead_time, stop.duration)
+        q_join, v_join, a_join = state_at(stop, t_join)
+        if np.any(np.abs(v_join) > 1e-9) or np.any(np.abs(a_join) > 1e-9):
+            result = self._plan(q_join, self.goal_q, constraint, opts.replan_budget)
+            if result.success:
+                t_send, stamp = self.progress_now(), self._stamp_ns()
+                if t_send < t_join - 1e-3:
+                    try:
+                        new = continue_moving(stop, t_send, t_join, result.trajectory,
+                                              *self.limits)
+                    except HacollError:
+                        new = None
+                    if new is not None and constraint.check(new).safe and self._valid(new) \
+                            and not self._send(new, stamp):
+                        self._count_ms('replan', 1e3 * (time.perf_counter() - t0))
+                        self.switch(new, False)
+                        self._count('replans')
+                        self._count('replans_moving')
+                        return None
+        q_start = stop.positions[-1]
+        budget = max(opts.replan_budget - (time.perf_counter() - t0), 1e-3)
+        result = self._plan(q_start, self.goal_q, constraint, budget)
         self._count_ms('replan', 1e3 * (time.perf_counter() - t0))
         if not result.success:
             return f'{result.failure or result.status}: {result.reason}'

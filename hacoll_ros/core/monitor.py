@@ -31,9 +31,11 @@ Pieces (no ROS; the node ``stomp_planner`` wires them):
   states (same position, velocity and acceleration: the controller's quintic through them
   is its continuation, so the join is smooth); from the join every joint brakes to rest
   within the limits with a continuous acceleration (:func:`brake`), and a splice continues
-  from there with the new plan, planned from that rest point (:func:`brake_end`).
-  A replan therefore brakes along the old path before it turns away: the brake is part of
-  what the safety check of the replacement sees.
+  from there with the new plan, planned from that rest point (:func:`brake_end`): a replan
+  that brakes along the old path before it turns away (the brake is part of what the safety
+  check of the replacement sees). :func:`continue_moving` instead turns at the join onto a
+  plan made from the join's position, without stopping, when one quintic from the join's
+  state reaches the plan's first points within the limits.
 """
 
 from __future__ import annotations
@@ -455,19 +457,25 @@ def brake(q: np.ndarray, v: np.ndarray, a: np.ndarray, vmax: np.ndarray, amax: n
     acceleration, bounded jerk). Points every ``step`` s, exact values of that profile.
     T2 starts at ``max |v + a tau / 2| / (0.9 a_max)`` and grows by 20 % until the
     controller's quintic through the points stays within ``vmax``, ``amax`` and the position
-    limits (ConfigError when it never does).
+    limits. A joint near ``vmax`` still accelerating overshoots it during the first ramp
+    (by about a tau / 2) whatever T2 is: the ramp is then shortened (``tau`` / 2, / 5, / 10:
+    a higher jerk, the limits kept). ConfigError when no ramp fits.
     """
     q, v, a = (np.asarray(x, dtype=float) for x in (q, v, a))
-    T2 = max(float(np.max(np.abs(v + a * tau / 2) / (0.9 * amax))), tau)
-    for _ in range(30):
-        T = T2 + tau
-        t = np.linspace(0.0, T, max(2, int(math.ceil(T / step))) + 1)
-        pos, vel, acc = _brake_profile(q, v, a, tau, T2, t)
-        vel[-1], acc[-1] = 0.0, 0.0
-        if _within(t, pos, vel, acc, vmax, amax, lower, upper):
-            return t, pos, vel, acc
-        T2 *= 1.2
-    raise ConfigError(f'no stop within the joint limits up to T = {T2 + tau:.2f} s')
+    vmax = np.asarray(vmax, dtype=float)
+    ramps = [r for r in (tau, tau / 2, tau / 5, tau / 10)
+             if np.all(np.abs(v + a * r / 2) <= vmax)] or [tau / 10]
+    for ramp in ramps:
+        T2 = max(float(np.max(np.abs(v + a * ramp / 2) / (0.9 * amax))), ramp)
+        for _ in range(30):
+            T = T2 + ramp
+            t = np.linspace(0.0, T, max(2, int(math.ceil(T / step))) + 1)
+            pos, vel, acc = _brake_profile(q, v, a, ramp, T2, t)
+            vel[-1], acc[-1] = 0.0, 0.0
+            if _within(t, pos, vel, acc, vmax, amax, lower, upper):
+                return t, pos, vel, acc
+            T2 *= 1.2
+    raise ConfigError(f'no stop within the joint limits up to T = {T2 + ramp:.2f} s')
 
 
 def stop_trajectory(old: TimedTrajectory, t_send: float, t_join: float, vmax: np.ndarray,
@@ -498,6 +506,43 @@ def brake_end(old: TimedTrajectory, t_join: float, vmax: np.ndarray, amax: np.nd
     return brake(q, v, a, vmax, amax, lower, upper)[1][-1]
 
 
+def _blend(q: np.ndarray, v: np.ndarray, a: np.ndarray, new: TimedTrajectory, vmax, amax,
+           lower, upper) -> tuple[int, float] | None:
+    """
+    (k, T_b): the earliest arrival on ``new`` by one quintic from (q, v, a) to its point k.
+
+    k in 1..9 and T_b a multiple of ``new.times[k]`` (the controller's quintic between the two
+    points must stay within the limits); None when no pair fits.
+    """
+    best = None
+    factors = (1.0, 1.1, 1.25, 1.4, 1.6, 1.8, 2.0, 2.5, 3.0)
+    if np.any(v) or np.any(a):                 # already moving: it may get there sooner
+        factors = (0.5, 0.7, 0.85) + factors
+    for k in range(1, min(len(new.times), 10)):
+        for f in factors:
+            T_b = f * new.times[k]
+            arrive = T_b + new.duration - new.times[k]
+            if best is not None and arrive >= best[0]:
+                break
+            if T_b > 0 and _within(np.array([0.0, T_b]), np.array([q, new.positions[k]]),
+                                   np.array([v, new.velocities[k]]),
+                                   np.array([a, new.accelerations[k]]), vmax, amax, lower,
+                                   upper):
+                best = (arrive, k, T_b)
+                break
+    return None if best is None else best[1:]
+
+
+def _continued(head: tuple, T_b: float, k: int, new: TimedTrajectory, joint_names
+               ) -> TimedTrajectory:
+    times, pos, vel, acc = head
+    return TimedTrajectory(np.r_[times, times[-1] + T_b + new.times[k:] - new.times[k]],
+                           np.vstack([pos, new.positions[k:]]),
+                           np.vstack([vel, new.velocities[k:]]),
+                           np.vstack([acc, new.accelerations[k:]]),
+                           new.joint_names or joint_names)
+
+
 def splice(old: TimedTrajectory, t_send: float, t_join: float, new: TimedTrajectory,
            vmax: np.ndarray, amax: np.ndarray, lower: np.ndarray, upper: np.ndarray
            ) -> TimedTrajectory:
@@ -517,26 +562,37 @@ def splice(old: TimedTrajectory, t_send: float, t_join: float, new: TimedTraject
     if np.max(np.abs(rest - new.positions[0])) > 1e-6:
         raise ConfigError('the new plan does not start where the brake from the join ends')
     zero = np.zeros_like(rest)
-    best = None
-    for k in range(1, min(len(new.times), 10)):
-        for f in (1.0, 1.1, 1.25, 1.4, 1.6, 1.8, 2.0, 2.5, 3.0):
-            T_b = f * new.times[k]
-            arrive = T_b + new.duration - new.times[k]
-            if best is not None and arrive >= best[0]:
-                break
-            if _within(np.array([0.0, T_b]), np.array([rest, new.positions[k]]),
-                       np.array([zero, new.velocities[k]]),
-                       np.array([zero, new.accelerations[k]]), vmax, amax, lower, upper):
-                best = (arrive, k, T_b)
-                break
-    if best is None:
+    fit = _blend(rest, zero, zero, new, vmax, amax, lower, upper)
+    if fit is None:
         raise ConfigError('no blend from rest onto the new plan within the joint limits')
-    _, k, T_b = best
-    return TimedTrajectory(np.r_[stop.times, stop.duration + T_b + new.times[k:] - new.times[k]],
-                           np.vstack([stop.positions, new.positions[k:]]),
-                           np.vstack([stop.velocities, new.velocities[k:]]),
-                           np.vstack([stop.accelerations, new.accelerations[k:]]),
-                           new.joint_names or old.joint_names)
+    k, T_b = fit
+    head = (stop.times, stop.positions, stop.velocities, stop.accelerations)
+    return _continued(head, T_b, k, new, old.joint_names)
+
+
+def continue_moving(old: TimedTrajectory, t_send: float, t_join: float, new: TimedTrajectory,
+                    vmax: np.ndarray, amax: np.ndarray, lower: np.ndarray, upper: np.ndarray
+                    ) -> TimedTrajectory:
+    """
+    The running motion up to the join, then ``new`` without stopping.
+
+    ``new`` is planned from the join's position (``old`` at ``t_join``); the result is the
+    running motion's states from ``t_send`` (time 0) to the join (:func:`stop_trajectory`'s
+    prefix), then one quintic from the join's position, velocity and acceleration onto
+    ``new``'s point ``k``, reached in ``T_b`` s (the earliest arrival within the limits), then
+    ``new`` from there: a replan that turns away while moving. ConfigError when ``new`` does
+    not start at the join or no blend fits (the caller then brakes: :func:`splice`).
+    """
+    head = _prefix(old, t_send, t_join)
+    q, v, a = head[1][-1], head[2][-1], head[3][-1]
+    if np.max(np.abs(q - new.positions[0])) > 1e-6:
+        raise ConfigError('the new plan does not start at the join')
+    fit = _blend(q, v, a, new, vmax, amax, lower, upper)
+    if fit is None:
+        raise ConfigError('no blend from the moving join onto the new plan within the joint '
+                          'limits')
+    k, T_b = fit
+    return _continued(tuple(np.array(x) for x in head), T_b, k, new, old.joint_names)
 
 
 def protective_horizon(prediction_horizon: float, lead_time: float, max_velocity,

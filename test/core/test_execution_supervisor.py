@@ -8,11 +8,11 @@ import pytest
 from hacoll_ros.core.execution_supervisor import (ExecutionSupervisor, FAILED, PAUSED, REPLANNED,
                                                   RESUMED, SUCCEEDED)
 from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
-from hacoll_ros.core.monitor import MonitorOptions, protective_horizon
+from hacoll_ros.core.monitor import brake, MonitorOptions, protective_horizon
 from hacoll_ros.core.planner import PlanResult, STATUS_FAILED, STATUS_SUCCEEDED
 from hacoll_ros.core.robot_model import RobotModel
 from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.timing import time_parameterize
+from hacoll_ros.core.timing import time_parameterize, TimedTrajectory
 from support.people import standing_person
 
 START = np.array([-1.4, -1.2, 1.5, -1.87, -1.5708, 0.0])
@@ -22,7 +22,7 @@ GOAL = np.array([1.0, -1.2, 1.5, -1.87, -1.5708, 0.0])
 class _Cell:
     """The supervisor with a recording controller, a scripted planner and a live layer."""
 
-    def __init__(self, person_at=None, plan_ok=True):
+    def __init__(self, person_at=None, plan_ok=True, plan_tail=False):
         self.robot = RobotModel.from_scene(Scene.load(None))
         self.traj = time_parameterize(np.linspace(START, GOAL, 20), None,
                                       self.robot.joint_names)
@@ -40,6 +40,7 @@ class _Cell:
         self.clock = [0.0]
         self.sent, self.plans, self.events = [], [], []
         self.plan_ok = plan_ok
+        self.plan_tail = plan_tail
         self.sup = ExecutionSupervisor(
             self.traj, GOAL, self.robot, self.limits, MonitorOptions(), 2.0,
             clock=lambda: self.clock[0], stamp_ns=lambda: int(self.clock[0] * 1e9),
@@ -56,6 +57,13 @@ class _Cell:
         if not self.plan_ok:
             return PlanResult(STATUS_FAILED, 'the goal is within the protective distance',
                               'goal_in_live_body')
+        if self.plan_tail:       # a plan that starts as the arm moves there (a brake from it)
+            t = np.linspace(0.0, self.traj.duration, 4001)
+            k = int(np.argmin(np.abs(self.traj.sample(t)[0] - q_start).max(axis=1)))
+            _, v, a = self.traj.sample(t[k:k + 1])
+            tt, q, v, a = brake(np.array(q_start), v[0], a[0], *self.limits)
+            return PlanResult(STATUS_SUCCEEDED, trajectory=TimedTrajectory(
+                tt, q, v, a, self.robot.joint_names))
         # a short motion away from the hand (the planner's choice is not under test here)
         back = np.array(q_start) - np.r_[0.3, np.zeros(len(q_start) - 1)]
         return PlanResult(STATUS_SUCCEEDED, trajectory=time_parameterize(
@@ -102,11 +110,15 @@ def test_an_intrusion_sends_a_stop_at_once_and_the_replan_from_its_rest_continue
     stop, stamp = cell.sent[0]
     assert stamp == int(t * 1e9)                       # a replacement of the running motion
     assert np.allclose(stop.velocities[-1], 0.0)       # it brakes to rest
-    # the stop went out before the planner was asked, from where the stop comes to rest,
-    # with the replan budget
-    (q_start, budget, sent_before), = cell.plans
-    assert sent_before == 1 and budget == MonitorOptions().replan_budget
+    # the stop went out before the planner was asked: first from the join (a plan that
+    # backs up cannot be blended onto while moving forward), then from where the stop comes
+    # to rest, within the replan budget
+    (q_join, budget, sent_before), (q_start, budget2, sent_before2) = cell.plans
+    assert sent_before == sent_before2 == 1 and budget == MonitorOptions().replan_budget
+    assert 0 < budget2 <= budget
+    assert np.allclose(q_join, stop.sample(np.array([MonitorOptions().lead_time]))[0][0])
     assert np.allclose(q_start, stop.positions[-1])
+    assert 'replans_moving' not in sup.counts
     # the replacement: the rest of the stop, then the new plan
     spliced, stamp2 = cell.sent[1]
     assert stamp2 is not None and not sup.held and sup.traj is spliced
@@ -119,6 +131,43 @@ def test_an_intrusion_sends_a_stop_at_once_and_the_replan_from_its_rest_continue
     state, reason, separation, margin, trigger = cell.events[0]
     assert state == REPLANNED and margin < 0 and trigger == {'sec': 1}
     assert 'inside the protective distance' in reason
+
+
+def test_a_replan_that_arrives_before_the_join_turns_the_running_motion_without_a_stop():
+    cell = _Cell(person_at=0.95, plan_tail=True)
+    t = 0.1 * cell.traj.duration
+    assert cell.step(t) is None
+    sup = cell.sup
+    (stop, _), (moving, stamp) = cell.sent
+    (q_join, _, _), = cell.plans                       # one plan: from the join
+    lead = MonitorOptions().lead_time
+    assert np.allclose(q_join, stop.sample(np.array([lead]))[0][0])
+    assert sup.counts['replans'] == sup.counts['replans_moving'] == 1
+    assert stamp == int(t * 1e9) and sup.traj is moving and not sup.held
+    # up to the join the replacement is the running motion, then the new plan, moving on
+    k = int(np.flatnonzero(np.isclose(moving.times, lead))[0])
+    assert np.allclose(moving.times[:k + 1], stop.times[:k + 1])
+    for got, want in zip((moving.positions, moving.velocities, moving.accelerations),
+                         (stop.positions, stop.velocities, stop.accelerations)):
+        assert np.allclose(got[:k + 1], want[:k + 1], atol=1e-9)
+    assert np.abs(moving.velocities[k + 1]).max() > 0.05
+    assert np.all(moving.velocities[-1] == 0)
+    assert cell.events[0][0] == REPLANNED
+
+
+def test_a_stop_that_cannot_brake_within_the_limits_holds_the_arm_at_once(caplog):
+    cell = _Cell(person_at=0.95, plan_ok=False)
+    q_now = cell.traj.sample(np.array([0.1 * cell.traj.duration]))[0][0]
+    lower, upper = cell.limits[2].copy(), cell.limits[3].copy()
+    upper[0] = q_now[0] + 0.02                  # joint 0 cannot stop before its limit
+    cell.sup.limits = (cell.limits[0], cell.limits[1], lower, upper)
+    with caplog.at_level(logging.ERROR, 'hacoll_ros.core.execution_supervisor'):
+        assert cell.step(0.1 * cell.traj.duration) is None
+    hold, stamp = cell.sent[0]
+    assert cell.sup.counts['emergency_holds'] == 1 and cell.sup.held
+    assert np.allclose(hold.positions, q_now, atol=0.005) and np.all(hold.velocities == 0)
+    assert stamp == int(0.1 * cell.traj.duration * 1e9)
+    assert 'no stop trajectory within the joint limits' in caplog.text
 
 
 def test_without_a_safe_replan_the_stop_holds_and_resumes_when_the_way_is_clear(caplog):

@@ -1,13 +1,17 @@
 """Execution monitoring in the core: prediction, the planner's live constraint, stop and splice."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from hacoll_ros.core.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
-from hacoll_ros.core.monitor import (brake_end, LiveConstraint, MonitorOptions, predict,
-                                     ProgressTracker, splice, state_at, stop_trajectory)
+from hacoll_ros.core.monitor import (brake, brake_end, continue_moving, LiveConstraint,
+                                     MonitorOptions, predict, ProgressTracker, splice, state_at,
+                                     stop_trajectory)
+from hacoll_ros.core.timing import quintic_sample
 from hacoll_ros.core.planner import Planner, PlannerOptions
 from hacoll_ros.core.robot_model import RobotModel
 from hacoll_ros.core.scene import Scene
@@ -171,3 +175,57 @@ def test_splice_brakes_and_continues_with_the_new_plan(setup):
         splice(traj, t_send, t_join, traj, *limits)
     with pytest.raises(ConfigError, match='after the send'):
         stop_trajectory(traj, 0.5, 0.5, *limits)
+
+
+def test_continue_moving_turns_onto_the_new_plan_at_the_join_without_stopping(setup):
+    # an arm at a collaborative 1 rad/s (at pi rad/s no blend onto a plan from rest fits
+    # within its first points: the supervisor then brakes and plans from the rest)
+    robot = setup['robot']
+    base = setup['planner'].options
+    planner = Planner(robot, setup['planner'].obstacles, dataclasses.replace(
+        base, timing=dataclasses.replace(base.timing, max_velocity=1.0)))
+    traj = time_parameterize(np.linspace(START, GOAL, 30), planner.timing, robot.joint_names)
+    vmax, amax = planner.timing.limits(robot.dof)
+    limits = (vmax, amax, robot.limits.lower, robot.limits.upper)
+    con = LiveConstraint(robot, setup['reach'])
+    t_send = 0.1 * traj.duration
+    t_join = t_send + 0.1
+    q_join, v_join, _ = state_at(traj, t_join)
+    assert np.abs(v_join).max() > 0.1                      # the arm is moving there
+    new = planner.plan(q_join, GOAL, cost_map=setup['cost'], rng=0, constraint=con)
+    assert new.success, new.reason
+    out = continue_moving(traj, t_send, t_join, new.trajectory, *limits)
+    join = int(np.flatnonzero(np.isclose(out.times, 0.1))[0])
+    for k in range(join + 1):                              # the running motion up to the join
+        for got, want in zip((out.positions, out.velocities, out.accelerations),
+                             state_at(traj, t_send + out.times[k])):
+            assert np.allclose(got[k], want, atol=1e-9)
+    # it never stops on the way: the joint speed after the join stays up until near the end
+    speed = np.abs(out.sample(np.linspace(0.1, 0.6 * out.duration, 300))[1]).max(axis=1)
+    assert speed.min() > 0.05
+    assert np.allclose(out.positions[-1], GOAL) and np.all(out.velocities[-1] == 0)
+    assert _jtc_ok(out, robot, replacement=True) == []
+    assert planner.trajectory_valid(out) and con.check(out).safe
+    # it arrives sooner than braking to rest and planning from there
+    q_rest = brake_end(traj, t_join, *limits)
+    rest = planner.plan(q_rest, GOAL, cost_map=setup['cost'], rng=0, constraint=con)
+    assert out.duration < splice(traj, t_send, t_join, rest.trajectory, *limits).duration
+    with pytest.raises(ConfigError, match='does not start at the join'):
+        continue_moving(traj, t_send, t_join, rest.trajectory, *limits)
+
+
+def test_a_joint_at_full_speed_still_accelerating_brakes_within_the_limits():
+    # 0.943 rad/s and 3.4 rad/s^2 with a 1 rad/s limit (met in a closed-loop run): a 0.1 s
+    # acceleration ramp would overshoot the velocity limit whatever the braking time
+    q = np.array([0.276, -1.441, 2.174, -2.499, -1.605, -0.139])
+    v = np.array([0.943, -0.647, 0.205, 0.269, -0.373, 0.095])
+    a = np.array([3.433, -2.572, -1.197, 0.491, -1.135, -1.567])
+    vmax, amax = np.ones(6), np.full(6, 5.0)
+    lo, hi = np.full(6, -2 * np.pi), np.full(6, 2 * np.pi)
+    t, p, vel, acc = brake(q, v, a, vmax, amax, lo, hi)
+    _, vs, acs = quintic_sample(t, p, vel, acc, np.linspace(0.0, t[-1], 2000))
+    assert np.abs(vs).max() <= 1.0 + 1e-6 and np.abs(acs).max() <= 5.0 + 1e-6
+    assert np.allclose(vel[0], v) and np.allclose(acc[0], a) and np.all(vel[-1] == 0)
+    # a joint that cannot stop before its position limit: a clear error
+    with pytest.raises(ConfigError, match='no stop within the joint limits'):
+        brake(q, v, a, vmax, amax, lo, np.r_[q[0] + 0.01, hi[1:]])
