@@ -282,6 +282,68 @@ def cloud_to_skeletons(msg: PointCloud2) -> dict[int, np.ndarray]:
     return {int(uniq[b]): pos[b] for b in np.argsort(first, kind='stable').tolist()}
 
 
+#: Why a ``human/skeleton`` frame is refused: the keys of the ``skeletons.rejected_by``
+#: counters of ``stomp_planner`` and ``costmap_publisher`` (:func:`checked_skeleton_frame`).
+SKELETON_REJECTIONS = ('wrong_frame', 'malformed', 'invalid_stamp')
+
+
+class SkeletonRejected(MessageError):
+    """
+    A ``human/skeleton`` frame that is refused.
+
+    Attributes
+    ----------
+    code : str
+        One of :data:`SKELETON_REJECTIONS`.
+
+    """
+
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def checked_skeleton_frame(msg: PointCloud2, frame: str | None
+                           ) -> tuple[dict[int, np.ndarray], int]:
+    """
+    Check and decode one ``human/skeleton`` frame for the live bodies.
+
+    Parameters
+    ----------
+    msg
+        The cloud of ``skeleton_ingest`` (fields x, y, z, body, joint).
+    frame
+        The workspace frame the bodies must be in; ``None`` = not checked.
+
+    Returns
+    -------
+    bodies
+        ``{body_id: (32, 3) joints, m}`` (:func:`cloud_to_skeletons`).
+    stamp_ns
+        The header stamp, integer nanoseconds.
+
+    Raises
+    ------
+    SkeletonRejected
+        ``invalid_stamp`` (``nanosec >= 1e9``), ``wrong_frame`` (another ``frame_id``) or
+        ``malformed`` (missing fields, truncated data, bad joint indices, non-finite points),
+        checked in that order.
+
+    """
+    stamp = msg.header.stamp
+    if int(stamp.nanosec) >= 1_000_000_000:
+        raise SkeletonRejected('invalid_stamp', f'header stamp nanosec {int(stamp.nanosec)} '
+                               'is not below 1e9')
+    if frame is not None and msg.header.frame_id != frame:
+        raise SkeletonRejected('wrong_frame', f'frame {msg.header.frame_id!r}, the workspace '
+                               f'frame is {frame!r}')
+    try:
+        bodies = cloud_to_skeletons(msg)
+    except (HacollError, ValueError, TypeError) as exc:     # any undecodable cloud
+        raise SkeletonRejected('malformed', str(exc)) from None
+    return bodies, stamp_to_ns(stamp)
+
+
 # -- /human/occupancy ------------------------------------------------------------------------
 OCCUPANCY_DTYPE = np.dtype([('x', '<f4'), ('y', '<f4'), ('z', '<f4'), ('count', '<u4')])
 

@@ -8,7 +8,7 @@ from hacoll_ros.core.cost_layers import LayerContext
 from hacoll_ros.core.errors import ConfigError, SkeletonError
 from hacoll_ros.core.grid import VoxelGrid
 from hacoll_ros.core.layers import layer_class, LayerSpec
-from hacoll_ros.core.layers.live_human import (FAR, LiveHumanOptions, LiveHumans,
+from hacoll_ros.core.layers.live_human import (FAR, LiveHumanOptions, LiveHumans, rasterize,
                                                segment_distances)
 from hacoll_ros.core.skeleton import JOINT_INDEX
 from support.people import standing_person
@@ -122,3 +122,25 @@ def test_registered_grid_layer_marks_the_inflated_links():
     assert known.sum() > 100
     with pytest.raises(ConfigError, match='cost'):
         layer_class('live_human')(LayerSpec('live_human', options={'cost': 'x'}))
+
+
+def test_rasterize_windows_equal_every_voxel_measured():
+    """Bodies measured in their own boxes: the same voxels as every centre against every link."""
+    grid = VoxelGrid(origin=np.array([-1.0, -1.0, -1.0]), shape=(36, 44, 40), resolution=0.05,
+                     frame='world')
+    humans = LiveHumans(LiveHumanOptions(separation_distance=0.1, prediction_horizon=0.3))
+    inside = standing_person([0.2, 0.1, -1.0], [0.0, 0.0], [0.0, 0.0, 0.0], reach=0.7)
+    border = standing_person([0.75, -0.9, -1.0], [0.0, 0.0])       # partly outside the grid
+    outside = standing_person([5.0, 5.0, -1.0], [0.0, 0.0])        # wholly outside
+    humans.update({1: inside, 2: border, 3: outside}, 0.0, 0.0)
+    humans.update({1: inside + [0.05, 0.0, 0.0], 2: border}, 0.1, 0.1)   # body 1 moves
+    assert humans.protective_distance(humans.bodies[0]) > 0.1
+    values, known = rasterize(humans, grid, 2.5)
+    centres = grid.centers().reshape(-1, 3)
+    caps = humans.capsules()
+    brute = np.any(segment_distances(centres, caps.a, caps.b)
+                   <= (caps.radius + caps.protective)[None], axis=1).reshape(grid.shape)
+    assert np.array_equal(known, brute)
+    assert known[0].any() or known[:, 0].any()         # the border body is in the map
+    assert np.array_equal(values, np.where(brute, 2.5, 0.0))
+    assert known.sum() > 1000

@@ -282,6 +282,29 @@ def test_skeleton_malformed_raise(rng):
         conv.skeletons_to_cloud({1: np.zeros((25, 3))}, 'world')
 
 
+def test_checked_skeleton_frame_refuses_by_reason(rng):
+    """The live bodies' frame check: stamp first, then frame, then the cloud; one code each."""
+    skel = rng.normal(size=(32, 3))
+    good = conv.skeletons_to_cloud({4: skel}, 'world', 2_000_000_001)
+    bodies, stamp_ns = conv.checked_skeleton_frame(good, 'world')
+    assert stamp_ns == 2_000_000_001 and list(bodies) == [4]
+    np.testing.assert_allclose(bodies[4], skel, atol=1e-6)
+    assert list(conv.checked_skeleton_frame(good, None)[0]) == [4]    # frame not checked
+    stamp = conv.skeletons_to_cloud({4: skel}, 'camera', 0)
+    stamp.header.stamp.nanosec = 1_000_000_000                         # and the wrong frame
+    truncated = conv.skeletons_to_cloud({4: skel}, 'world')
+    truncated.data = bytes(truncated.data)[:-5]
+    no_joint = conv.array_to_cloud(conv.cloud_to_array(good)[['x', 'y', 'z', 'body']], 'world')
+    cases = ((stamp, 'invalid_stamp', 'nanosec'),
+             (conv.skeletons_to_cloud({4: skel}, 'camera'), 'wrong_frame', "'camera'"),
+             (truncated, 'malformed', 'bytes'), (no_joint, 'malformed', 'joint'))
+    for msg, code, words in cases:
+        with pytest.raises(conv.SkeletonRejected, match=words) as info:
+            conv.checked_skeleton_frame(msg, 'world')
+        assert info.value.code == code and code in conv.SKELETON_REJECTIONS
+        assert isinstance(info.value, conv.MessageError)
+
+
 @pytest.mark.timeout(120)
 def test_skeleton_cloud_of_many_bodies_decodes_linearly():
     """300k one-joint bodies: the old per-body rescan (80 s for 30k) would take hours."""

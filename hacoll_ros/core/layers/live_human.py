@@ -354,19 +354,38 @@ class BodyCapsules:
 
 
 def rasterize(humans: LiveHumans, grid, cost: float) -> tuple[np.ndarray, np.ndarray]:
-    """Return (values, known) on ``grid``: ``cost`` within radius + d_p of a live link axis."""
+    """
+    Return (values, known) on ``grid``: ``cost`` within radius + d_p of a live link axis.
+
+    Only the voxels in the box around each body's inflated links are measured (a body covers
+    a few percent of a workspace grid); the result is that of measuring every voxel centre.
+    """
     values = np.zeros(grid.shape)
     known = np.zeros(grid.shape, dtype=bool)
-    caps = humans.capsules()
-    if len(caps):
-        reach = (caps.radius + caps.protective)[None]
-        centres = grid.centers().reshape(-1, 3)
+    res, origin = float(grid.resolution), np.asarray(grid.origin, dtype=float)
+    shape = np.asarray(grid.shape)
+    for body in humans.bodies:
+        if not len(body.radius):
+            continue
+        reach = body.radius + humans.protective_distance(body)              # (L,)
+        ends = np.concatenate([body.a, body.b])
+        lo = ends.min(axis=0) - reach.max()
+        hi = ends.max(axis=0) + reach.max()
+        # voxel i has its centre at origin + (i + 0.5) res: the indices whose centres can lie
+        # in [lo, hi] (one voxel of slack each side; exact distances decide below)
+        i0 = np.clip(np.floor((lo - origin) / res - 0.5).astype(int), 0, shape)
+        i1 = np.clip(np.ceil((hi - origin) / res - 0.5).astype(int) + 1, 0, shape)
+        if np.any(i1 <= i0):
+            continue                                    # the body is outside the grid
+        axes = [origin[k] + (np.arange(i0[k], i1[k]) + 0.5) * res for k in range(3)]
+        centres = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
         inside = np.zeros(centres.shape[0], dtype=bool)
-        for lo in range(0, centres.shape[0], 65536):
-            d = segment_distances(centres[lo:lo + 65536], caps.a, caps.b)
-            inside[lo:lo + 65536] = np.any(d <= reach, axis=1)
-        known = inside.reshape(grid.shape)
-        values[known] = cost
+        for start in range(0, centres.shape[0], 65536):
+            d = segment_distances(centres[start:start + 65536], body.a, body.b)
+            inside[start:start + 65536] = np.any(d <= reach[None], axis=1)
+        window = tuple(slice(int(i0[k]), int(i1[k])) for k in range(3))
+        known[window] |= inside.reshape(tuple(int(n) for n in i1 - i0))
+    values[known] = cost
     return values, known
 
 
