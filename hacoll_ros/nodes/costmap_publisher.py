@@ -69,20 +69,26 @@ from std_msgs.msg import String
 from hacoll_ros.core.cost_layers import CostLayerOptions, LayeredCostmap
 from hacoll_ros.core.errors import GridError, HacollError
 from hacoll_ros.core.layers import available_layers
+from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros import names
-from hacoll_ros.ros.conversions import (cloud_to_occupancy, costmap_threshold_cloud,
-                                        costmap_to_cloud, MessageError)
+from hacoll_ros.ros.conversions import (checked_skeleton_frame, cloud_to_occupancy,
+                                        costmap_threshold_cloud, costmap_to_cloud, MessageError,
+                                        SKELETON_REJECTIONS, SkeletonRejected)
 from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
 from hacoll_ros.ros.diagnostics import COSTMAP_PUBLISHER_RULES, NodeDiagnostics
 from hacoll_ros.ros.lifecycle import ManagedNode, SUCCESS
 from hacoll_ros.ros.node_main import run_node
-from hacoll_ros.ros.params import finite_vector, one_of, ParameterTable, ParamSpec, positive
-from hacoll_ros.ros.qos import LATCHED_QOS
+from hacoll_ros.ros.params import (finite_vector, non_negative, one_of, ParameterTable,
+                                   ParamSpec, positive)
+from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
 
 NODE_NAME = 'costmap_publisher'
 MODES = ('occ', 'occ_sdf')
 _SHAPING = ('mode', 'layers', 'empty_value', 'occupied_min_count')
+#: The layer fed from ``human/skeleton`` (its parameters below are those of ``stomp_planner``).
+LIVE_LAYER = 'live_human'
+_LIVE = ('separation_distance', 'prediction_horizon', 'staleness_timeout', 'max_human_speed')
 
 
 def _finite_number(value: Any) -> str | None:
@@ -119,6 +125,20 @@ PARAMS = (
               read_only=True),
     ParamSpec('log_throttle', 5.0, 'at most one rejection warning per this many seconds',
               check=positive),
+    # -- the live_human layer (only with live_human in layers; names as stomp_planner's) --
+    ParamSpec('live_rate', 5.0, 'with the live_human layer: at most this many cost-map '
+              'rebuilds per second for changes of the live bodies of human/skeleton, Hz (the '
+              'stale ones are dropped at this rate too)', check=positive, constraints='> 0'),
+    ParamSpec('separation_distance', 0.15, 'C, least robot/body surface gap, m (live_human '
+              'marks link radius + d_p around each live link axis)', check=non_negative,
+              constraints='>= 0'),
+    ParamSpec('prediction_horizon', 0.1, 'd_p = C + v_h * prediction_horizon, s (this node has '
+              'no robot: stomp_planner adds its lead_time and stopping time; set this to the '
+              'sum to draw the planner\'s d_p)', check=non_negative, constraints='>= 0'),
+    ParamSpec('staleness_timeout', 0.5, 'a body not seen for this long is dropped, s',
+              check=positive, constraints='> 0'),
+    ParamSpec('max_human_speed', 2.0, 'upper bound of a measured body speed, m/s',
+              check=positive, constraints='> 0'),
 )
 
 
@@ -130,16 +150,22 @@ def layer_options(values: Mapping[str, Any]) -> CostLayerOptions:
                             occupied_min_count=int(values['occupied_min_count']))
 
 
+def live_options(values: Mapping[str, Any]) -> LiveHumanOptions:
+    """Build the ``LiveHumanOptions`` of the live_human layer from the parameter ``values``."""
+    return LiveHumanOptions(**{name: float(values[name]) for name in _LIVE})
+
+
 def _cross_check(values: Mapping[str, Any]) -> str | None:
     try:
         layer_options(values)
+        live_options(values)
     except HacollError as exc:
         return str(exc)
     return None
 
 
 class CostmapPublisherNode(ManagedNode):
-    """Rebuild and publish the cost map whenever H (or the cost mode) changes."""
+    """Rebuild and publish the cost map whenever H, the live bodies or the cost mode change."""
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
@@ -154,6 +180,17 @@ class CostmapPublisherNode(ManagedNode):
                         'published_dense': 0, 'last_build_ms': 0.0}
         self._layer_updates: dict[str, int] = {}
         self._rejected = {'wrong_frame': 0, 'not_on_grid': 0, 'malformed': 0}
+        # the live_human layer: bodies of human/skeleton, fed only when the layer is listed
+        self._humans = LiveHumans(live_options(self.params.values))
+        self._skeletons = {'received': 0, 'accepted': 0, 'rejected': 0,
+                           'rejected_by': dict.fromkeys(SKELETON_REJECTIONS, 0),
+                           'last_reason': '', 'bodies': 0, 'bodies_seen': 0,
+                           'dropped_stale': 0}
+        self._counts.update(live_builds=0, last_live_build_ms=0.0)
+        self._skeleton_sub = self._live_timer = None
+        self._live_key: tuple | None = None     # the live bodies the published map holds
+        self._live_built = -float('inf')        # monotonic time of the last live rebuild, s
+        self._stats_dirty = False
         # Made before start(): not released on cleanup, reports in every lifecycle state.
         self._diagnostics = NodeDiagnostics(
             self, self.params, 'cost map', self.lifecycle_counters(self.stats),
@@ -173,6 +210,7 @@ class CostmapPublisherNode(ManagedNode):
         self._options = layer_options(self.params.values)
         self._H = np.zeros(self._grid.shape, dtype=np.int64)
         self._layered = self._make_layered()
+        self._skeleton_sub = self._live_timer = None
 
         self._grid_pub = self.create_lifecycle_publisher(
             PointCloud2, names.deprecated_topic_parameter(
@@ -188,6 +226,7 @@ class CostmapPublisherNode(ManagedNode):
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
         self.create_subscription(PointCloud2, names.deprecated_topic_parameter(
             self, self.params, 'input_topic', names.OCCUPANCY), self._on_occupancy, LATCHED_QOS)
+        self._sync_live()
         self._publish_stats()
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -196,11 +235,13 @@ class CostmapPublisherNode(ManagedNode):
         self._active = True
         self._rebuild()
         dense = f' and {self._costmap_pub.topic_name}' if self._costmap_pub else ''
+        live = (f', live bodies from {self._skeleton_sub.topic_name}'
+                if self._skeleton_sub is not None else '')
         self.get_logger().info(
             f'cost map ({self._layered.mode}: {self._layered.label}) on grid '
             f'{self._grid.shape} @ {self._grid.resolution} m in {self._grid.frame!r}, '
             f'{len(self._scene.obstacles)} obstacles, {len(self._scene.keepout)} keep-out '
-            f'boxes -> {self._grid_pub.topic_name}{dense}')
+            f'boxes{live} -> {self._grid_pub.topic_name}{dense}')
         return result
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -218,24 +259,62 @@ class CostmapPublisherNode(ManagedNode):
         self._active = False
         self.release_entities()
         self._scene = self._layered = self._costmap = None
+        self._skeleton_sub = self._live_timer = None
+        self._humans.clear()
+        self._skeletons['bodies'] = 0
+        self._live_key = None
 
     def _make_layered(self) -> LayeredCostmap:
-        return LayeredCostmap(self._grid, self._options, self._scene.obstacles,
-                              self._scene.keepout)
+        layered = LayeredCostmap(self._grid, self._options, self._scene.obstacles,
+                                 self._scene.keepout)
+        layered.context.set('live_humans', self._humans)
+        self._live_key = None       # a new layer has not drawn the bodies yet
+        return layered
+
+    def _has_live_layer(self) -> bool:
+        return self._layered is not None and any(
+            spec.name == LIVE_LAYER for spec in self._layered.specs)
+
+    def _sync_live(self, rate_changed: bool = False) -> None:
+        """Subscribe human/skeleton (and run the live timer) exactly while live_human is listed."""
+        wanted = self._has_live_layer()
+        if self._live_timer is not None and (rate_changed or not wanted):
+            self.destroy_timer(self._live_timer)
+            self._live_timer = None
+        if self._skeleton_sub is not None and not wanted:
+            self.destroy_subscription(self._skeleton_sub)
+            self._skeleton_sub = None
+            self._humans.clear()    # not fed any more: old bodies would come back stale
+            self._skeletons['bodies'] = 0
+            self.get_logger().info(f'no {LIVE_LAYER} layer: {names.SKELETON} unsubscribed')
+        if not wanted:
+            return
+        if self._skeleton_sub is None:
+            self._skeleton_sub = self.create_subscription(
+                PointCloud2, names.SKELETON, self._on_skeleton, SENSOR_QOS)
+        if self._live_timer is None:
+            self._live_timer = self.create_timer(0.5 / float(self.params['live_rate']),
+                                                 self._on_live_timer)
 
     # -- parameters ----------------------------------------------------------------------
     def _on_change(self, changed: set) -> None:
         self._options = layer_options(self.params.values)
+        self._humans.options = live_options(self.params.values)
         self.get_logger().info(f'parameters changed: {sorted(changed)}')
         if self._layered is None:
             return                  # not configured: on_configure reads the parameters
         if changed & set(_SHAPING):
             self._layered = self._make_layered()
+            self._sync_live()
             if self._active:
                 self._rebuild()
+        elif changed & set(_LIVE) and self._has_live_layer():
+            self._on_live_timer()   # d_p or the staleness changed: redraw if the bodies did
         elif 'cloud_threshold' in changed and self._costmap is not None and self._active:
             self._publish(cloud_only=True)
             self._publish_stats()
+        if 'live_rate' in changed:
+            self._sync_live(rate_changed=True)
 
     # -- input ---------------------------------------------------------------------------
     def _reject(self, reason: str, detail: str) -> None:
@@ -266,15 +345,90 @@ class CostmapPublisherNode(ManagedNode):
         if self._active:            # inactive: the latest H waits for on_activate
             self._rebuild()
 
+    def _on_skeleton(self, msg: PointCloud2) -> None:
+        """Take a ``human/skeleton`` frame into the live bodies; redraw them at most live_rate."""
+        stats = self._skeletons
+        stats['received'] += 1
+        self._stats_dirty = True
+        try:
+            bodies, stamp_ns = checked_skeleton_frame(msg, self._grid.frame)
+            if bodies:              # an empty frame changes nothing: bodies leave when stale
+                self._humans.update(bodies, stamp_ns * 1e-9, time.monotonic())
+        except SkeletonRejected as exc:
+            code, reason = exc.code, str(exc)
+        except HacollError as exc:
+            code, reason = 'malformed', str(exc)
+        else:
+            stats['accepted'] += 1
+            stats['bodies'] = len(self._humans)
+            stats['bodies_seen'] = self._humans.counts['bodies']
+            self._on_live_timer()   # drawn now unless the last live rebuild is too recent
+            return
+        stats['rejected'] += 1
+        stats['rejected_by'][code] += 1
+        stats['last_reason'] = f'skeleton refused ({code}): {reason}'
+        self.get_logger().warning(stats['last_reason'] + ' (the live bodies are kept)',
+                                  throttle_duration_sec=float(self.params['log_throttle']))
+
+    def _prune(self) -> None:
+        dropped = self._humans.prune(time.monotonic())
+        if dropped:
+            self._skeletons['dropped_stale'] += dropped
+            self._skeletons['bodies'] = len(self._humans)
+            self._stats_dirty = True
+
+    def _bodies_key(self) -> tuple:
+        """Return what the live layer draws, the inflated links (stale bodies dropped first)."""
+        self._prune()
+        caps = self._humans.capsules()
+        return tuple(np.ascontiguousarray(v, dtype=float).tobytes()
+                     for v in (caps.a, caps.b, caps.radius, caps.protective))
+
+    def _on_live_timer(self) -> None:
+        """
+        Drop stale bodies; rebuild when the drawn bodies changed; publish dirty stats.
+
+        Runs on every accepted skeleton frame and on a timer of twice ``live_rate``; a rebuild
+        for the live bodies comes at least 1 / ``live_rate`` s after the previous one (a
+        change waits at most 1.5 / ``live_rate`` s for the timer).
+        """
+        if self._layered is None:
+            return
+        key = self._bodies_key()        # drops the stale bodies, also while inactive
+        due = time.monotonic() - self._live_built >= 1.0 / float(self.params['live_rate'])
+        if self._active and due and key != self._live_key:
+            self._rebuild(new_h=False)
+        elif self._stats_dirty and due:
+            self._publish_stats()
+
     # -- output --------------------------------------------------------------------------
-    def _rebuild(self) -> None:
+    def _rebuild(self, new_h: bool = True) -> None:
+        """
+        Update the layers that are not current, combine them and publish.
+
+        ``new_h`` false: only the live bodies changed; the layers of H and of the scene are
+        current and are not recomputed (only live_human and the combination are).
+        """
         t0 = time.perf_counter()
-        self._layered.update(H=self._H)
+        inputs: dict[str, Any] = {'H': self._H} if new_h else {}
+        live = self._has_live_layer()
+        if live:
+            key = self._bodies_key()
+            if key != self._live_key:
+                inputs['live_humans'] = self._humans    # bumps the layer's input version
+                self._live_key = key
+        self._layered.update(**inputs)
         for name in self._layered.last_updated:
             self._layer_updates[name] = self._layer_updates.get(name, 0) + 1
         self._costmap = self._layered.cost_map()
+        ms = round(1e3 * (time.perf_counter() - t0), 3)
         self._counts['builds'] += 1
-        self._counts['last_build_ms'] = round(1e3 * (time.perf_counter() - t0), 3)
+        self._counts['last_build_ms'] = ms
+        if 'live_humans' in inputs:
+            self._live_built = time.monotonic()
+            if not new_h:
+                self._counts['live_builds'] += 1
+                self._counts['last_live_build_ms'] = ms
         self._publish()
         self._publish_stats()
 
@@ -293,12 +447,15 @@ class CostmapPublisherNode(ManagedNode):
     def stats(self) -> dict:
         """Counters as published on ``~/stats``."""
         layered = self._layered
+        skeletons = {**self._skeletons, 'rejected_by': dict(self._skeletons['rejected_by'])}
         return {**self._counts, 'rejected': dict(self._rejected),
                 'mode': layered.mode if layered else None,
                 'layers': layered.label if layered else None,
-                'layer_updates': dict(self._layer_updates)}
+                'layer_updates': dict(self._layer_updates),
+                'live_layer': self._skeleton_sub is not None, 'skeletons': skeletons}
 
     def _publish_stats(self) -> None:
+        self._stats_dirty = False
         self._stats_pub.publish(String(data=json.dumps(self.stats(), sort_keys=True)))
 
 

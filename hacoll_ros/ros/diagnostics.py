@@ -347,6 +347,7 @@ OCCUPANCY_MAPPER_RULES = LOSS_RULES + (
 
 COSTMAP_PUBLISHER_RULES = (
     increased('rejected', WARN, 'occupancy cloud(s) rejected, the last good map is kept'),
+    increased('skeletons.rejected_by', WARN, 'skeleton frame(s) refused, the live bodies kept'),
 )
 
 

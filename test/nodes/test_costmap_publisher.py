@@ -142,8 +142,11 @@ def _check_cloud(msg, scene, expected, threshold=THRESHOLD):
     np.testing.assert_array_equal(arr['cost'], expected[tuple(ijk.T)].astype(np.float32))
 
 
-def test_initial_map_is_obstacles_only(setup):
+def test_initial_map_is_obstacles_only(setup, ros_node):
     probe, scene = setup['probe'], setup['scene']
+    # no live_human layer listed: human/skeleton is not subscribed (test_costmap_publisher_live)
+    assert ros_node.count_subscribers('/human/skeleton') == 0
+    assert probe.stats['live_layer'] is False and probe.stats['live_builds'] == 0
     expected = _expected(np.zeros(scene.grid.shape, np.int64), scene, 'occ_sdf')
     _check_costmap(probe.costmaps[0], scene, expected)
     _check_dense(probe.dense[0], scene, expected)

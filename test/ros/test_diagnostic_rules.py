@@ -148,6 +148,16 @@ def test_costmap_publisher_warns_while_clouds_are_rejected():
     assert evaluate(cur, cur, COSTMAP_PUBLISHER_RULES)[0] == OK
 
 
+def test_costmap_publisher_warns_while_skeleton_frames_are_refused():
+    """The live_human layer's input: a refused frame keeps the bodies and warns by reason."""
+    prev = {'rejected': {}, 'skeletons': {'rejected_by': {'wrong_frame': 2, 'malformed': 0}}}
+    cur = {'rejected': {}, 'skeletons': {'rejected_by': {'wrong_frame': 2, 'malformed': 1}}}
+    level, message = evaluate(cur, prev, COSTMAP_PUBLISHER_RULES)
+    assert level == WARN and 'malformed 1' in message and 'live bodies kept' in message
+    assert 'wrong_frame' not in message
+    assert evaluate(cur, cur, COSTMAP_PUBLISHER_RULES)[0] == OK
+
+
 def _planner(accepted=1, robot='ur5e', mode='occ_sdf', **failed_by):
     return {'mode': mode, 'costmap_topic': '/human/costmap', 'robot': robot,
             'costmaps': {'accepted': accepted, 'rejected': 0, 'last_reason': ''},
