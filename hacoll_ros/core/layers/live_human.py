@@ -353,38 +353,47 @@ class BodyCapsules:
             object.__setattr__(self, '_dp_max', float(self.protective.max()))
 
 
+def _window(lo: np.ndarray, hi: np.ndarray, grid) -> tuple[slice, ...] | None:
+    """Index window of the voxels whose centres can lie in the box [lo, hi] (None: none)."""
+    res, origin = float(grid.resolution), np.asarray(grid.origin, dtype=float)
+    shape = np.asarray(grid.shape)
+    # voxel i has its centre at origin + (i + 0.5) res; one voxel of slack each side (exact
+    # distances decide)
+    i0 = np.clip(np.floor((lo - origin) / res - 0.5).astype(int), 0, shape)
+    i1 = np.clip(np.ceil((hi - origin) / res - 0.5).astype(int) + 1, 0, shape)
+    if np.any(i1 <= i0):
+        return None
+    return tuple(slice(int(i0[k]), int(i1[k])) for k in range(3))
+
+
 def rasterize(humans: LiveHumans, grid, cost: float) -> tuple[np.ndarray, np.ndarray]:
     """
     Return (values, known) on ``grid``: ``cost`` within radius + d_p of a live link axis.
 
-    Only the voxels in the box around each body's inflated links are measured (a body covers
-    a few percent of a workspace grid); the result is that of measuring every voxel centre.
+    Each link is measured only on the voxels of the box around its inflated capsule (a body
+    covers a few percent of a workspace grid, a link much less); the result is that of
+    measuring every voxel centre against every link.
     """
     values = np.zeros(grid.shape)
     known = np.zeros(grid.shape, dtype=bool)
     res, origin = float(grid.resolution), np.asarray(grid.origin, dtype=float)
-    shape = np.asarray(grid.shape)
     for body in humans.bodies:
-        if not len(body.radius):
-            continue
-        reach = body.radius + humans.protective_distance(body)              # (L,)
-        ends = np.concatenate([body.a, body.b])
-        lo = ends.min(axis=0) - reach.max()
-        hi = ends.max(axis=0) + reach.max()
-        # voxel i has its centre at origin + (i + 0.5) res: the indices whose centres can lie
-        # in [lo, hi] (one voxel of slack each side; exact distances decide below)
-        i0 = np.clip(np.floor((lo - origin) / res - 0.5).astype(int), 0, shape)
-        i1 = np.clip(np.ceil((hi - origin) / res - 0.5).astype(int) + 1, 0, shape)
-        if np.any(i1 <= i0):
-            continue                                    # the body is outside the grid
-        axes = [origin[k] + (np.arange(i0[k], i1[k]) + 0.5) * res for k in range(3)]
-        centres = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
-        inside = np.zeros(centres.shape[0], dtype=bool)
-        for start in range(0, centres.shape[0], 65536):
-            d = segment_distances(centres[start:start + 65536], body.a, body.b)
-            inside[start:start + 65536] = np.any(d <= reach[None], axis=1)
-        window = tuple(slice(int(i0[k]), int(i1[k])) for k in range(3))
-        known[window] |= inside.reshape(tuple(int(n) for n in i1 - i0))
+        dp = humans.protective_distance(body)
+        for a, b, r in zip(body.a, body.b, body.radius):
+            reach = float(r) + dp
+            window = _window(np.minimum(a, b) - reach, np.maximum(a, b) + reach, grid)
+            if window is None:
+                continue                                # the link is outside the grid
+            # the window's centres minus a, per axis, broadcast to the window (nx, ny, nz)
+            dx, dy, dz = (origin[k] + (np.arange(window[k].start, window[k].stop) + 0.5) * res
+                          - a[k] for k in range(3))
+            dx, dy, dz = dx[:, None, None], dy[None, :, None], dz[None, None, :]
+            ab = b - a
+            den = float(ab @ ab)
+            along = dx * ab[0] + dy * ab[1] + dz * ab[2]                  # (p - a).(b - a)
+            t = np.clip(along / den, 0.0, 1.0) if den > 0 else np.zeros_like(along)
+            d2 = (dx - t * ab[0]) ** 2 + (dy - t * ab[1]) ** 2 + (dz - t * ab[2]) ** 2
+            known[window] |= d2 <= reach * reach
     values[known] = cost
     return values, known
 
