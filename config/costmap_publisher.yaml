@@ -1,4 +1,5 @@
-# costmap_publisher: human/occupancy + scene obstacles (and keep-out boxes) -> the combined
+# costmap_publisher: human/occupancy + scene obstacles (and keep-out boxes, and with the
+# live_human layer the live bodies of human/skeleton) -> the combined
 # cost map on human/costmap_grid (compact hacoll_grid=1 PointCloud2, 4 B/voxel, the planner's
 # input), optionally the old dense cloud on human/costmap, and human/costmap_cloud (voxels
 # above cloud_threshold, for RViz/Foxglove). Cost layers: docs/cost_layers.md.
@@ -13,7 +14,8 @@
     # layers: [penetration, obstacles, keepout]  # cost layers in order, name[:rule[:weight]],
                                      # rule add | max | overwrite; layers: occupancy, distance,
                                      # penetration, obstacles, keepout (the scene's keepout
-                                     # boxes); unset = the preset `mode` ([penetration,
+                                     # boxes), live_human (the bodies of human/skeleton now,
+                                     # see below); unset = the preset `mode` ([penetration,
                                      # obstacles] = occ_sdf, [occupancy, obstacles] = occ)
     empty_value: 0.9                 # occH where no human was seen (eq. 2)
     occupied_min_count: 1            # H from which a voxel counts as human-occupied
@@ -23,5 +25,16 @@
     # Topics are relative names (namespace with -r __ns:=/cell_a); rename one by remapping,
     # e.g. --ros-args -r human/costmap_grid:=/elsewhere (the old *_topic parameters are
     # deprecated).
+    # The live_human layer (only with live_human in layers, e.g. [penetration, obstacles,
+    # live_human]; then human/skeleton is subscribed): the layer's cost within link radius
+    # + d_p of each live link axis, d_p = separation_distance + v_h * prediction_horizon.
+    # Names, defaults and checks as stomp_planner's; this node has no robot, so its horizon
+    # has no lead_time / stopping time (set their sum here to draw the planner's d_p).
+    live_rate: 5.0                   # Hz, at most this many rebuilds/s for live-body changes
+                                     # (only live_human + the combination are recomputed)
+    separation_distance: 0.15        # m, C (>= 0)
+    prediction_horizon: 0.1          # s (>= 0)
+    staleness_timeout: 0.5           # s, a body unseen this long is dropped, map republished
+    max_human_speed: 2.0             # m/s, a faster measured speed is clipped
     log_throttle: 5.0
     diagnostics_period: 1.0          # s, the node status on /diagnostics

@@ -7,6 +7,16 @@ Subscribes
     A cloud whose frame differs from the scene grid's, or whose points are not voxel centres
     of the grid, is rejected (logged, counted) and the last good map is kept.
 
+    ``human/skeleton`` (``sensor_msgs/PointCloud2`` of ``skeleton_ingest``, SENSOR_QOS), only
+    while ``layers`` lists ``live_human``: the live bodies
+    (:class:`hacoll_ros.core.layers.live_human.LiveHumans`) the layer draws. A frame in
+    another frame than the grid's (``wrong_frame``), with ``nanosec >= 1e9``
+    (``invalid_stamp``) or malformed (truncated, missing fields, non-finite points:
+    ``malformed``) is refused and counted (``skeletons.rejected_by``; the checks are
+    :func:`hacoll_ros.ros.conversions.checked_skeleton_frame`, as ``stomp_planner``'s), the
+    last good bodies kept. A body unseen for ``staleness_timeout`` s is dropped
+    (``skeletons.dropped_stale``) and the map republished without it.
+
 Publishes (all LATCHED_QOS: reliable, transient local, depth 1)
     ``human/costmap_grid`` (remap it; deprecated: ``grid_topic``): the planner-facing map, a
     compact, self-describing ``sensor_msgs/PointCloud2`` (format ``hacoll_grid=1``, 4 bytes per
@@ -24,17 +34,29 @@ Publishes (all LATCHED_QOS: reliable, transient local, depth 1)
     for RViz/Foxglove.
 
     ``~/stats``: ``std_msgs/String`` JSON counters, LATCHED_QOS: ``received``, ``unchanged``
-    (clouds equal to the current H, not recomputed), ``rejected`` (by reason: ``wrong_frame``,
-    ``not_on_grid``, ``malformed``), ``builds``, ``published`` (grid maps),
+    (clouds equal to the current H, not recomputed), ``rejected`` (occupancy clouds by reason:
+    ``wrong_frame``, ``not_on_grid``, ``malformed``), ``builds``, ``published`` (grid maps),
     ``published_dense`` (old dense clouds), ``last_build_ms``, ``mode`` (``occ``,
     ``occ_sdf`` or ``custom``), ``layers`` (the layer list), ``layer_updates`` (recomputations
     per layer: a layer that is current, e.g. ``obstacles`` when only H changed, is not
-    recomputed).
+    recomputed); ``live_layer`` (true while ``human/skeleton`` is subscribed),
+    ``live_builds`` (rebuilds for a change of the live bodies alone), ``last_live_build_ms``,
+    ``skeletons``: ``received``, ``accepted``, ``rejected``, ``rejected_by`` (``wrong_frame``,
+    ``malformed``, ``invalid_stamp``), ``last_reason``, ``bodies`` (live now),
+    ``bodies_seen``, ``dropped_stale``.
 
 Cost layers: the parameter ``layers`` (string array, ``name[:rule[:weight]]`` entries, see
 ``docs/cost_layers.md``) lists them in combination order; empty = the preset ``mode`` (``occ``
 = occupancy + obstacles, eq. 6; ``occ_sdf`` = penetration + obstacles, eq. 7). The ``keepout``
-layer reads the scene's ``keepout`` boxes.
+layer reads the scene's ``keepout`` boxes; the ``live_human`` layer the live bodies of
+``human/skeleton``: its cost in every voxel within link radius + d_p of a live link axis,
+d_p = ``separation_distance`` + v_h * ``prediction_horizon`` (parameters as
+``stomp_planner``'s, same names, defaults and checks, plus ``staleness_timeout`` and
+``max_human_speed``; this node has no robot, so the horizon is ``prediction_horizon`` alone,
+without the planner's ``lead_time`` and stopping time). A change of the live bodies rebuilds
+the map at most ``live_rate`` times a second (Hz, default 5; a change waits at most 1.5 /
+``live_rate`` s), and only ``live_human`` and the combination are recomputed: the layers of H
+and of the scene stay cached.
 
     ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
     status (OK / WARN / ERROR with the reasons, these counters as key-values plus
@@ -51,8 +73,11 @@ in ``unconfigured`` for ``~/change_state`` (``bringup`` does that).
 
 At activation the cost map of the current H (at first an empty H: obstacles only) is
 published, so a planner always finds a map. The cost map is recomputed only when H differs
-from the last one used, or when a parameter that shapes it (``mode``, ``layers``,
-``empty_value``, ``occupied_min_count``) changes at run time.
+from the last one used, when the live bodies drawn by ``live_human`` change (a body moved,
+came, went stale, or its d_p changed with a parameter), or when a parameter that shapes it
+(``mode``, ``layers``, ``empty_value``, ``occupied_min_count``) changes at run time. While
+inactive the live bodies are still taken (and dropped when stale); the map of the latest ones
+is published at the next activation.
 """
 
 from __future__ import annotations

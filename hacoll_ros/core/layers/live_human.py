@@ -28,8 +28,9 @@ sample spheres of many configurations, the clearance (surface to surface, m) and
 As a grid layer (``layers: [penetration, obstacles, live_human]``), it rasterizes the inflated
 capsules: ``cost`` (default 2.0) in every voxel whose centre is within link radius + d_p of a
 link axis (known there only; default rule ``max``). Its input is the context entry
-``live_humans`` (``LayerContext.set('live_humans', LiveHumans)``); the planner node does not
-need the grid: it uses :class:`LiveHumans` directly as a hard constraint and a cost
+``live_humans`` (``LayerContext.set('live_humans', LiveHumans)``; ``costmap_publisher`` feeds
+it from ``human/skeleton`` when ``live_human`` is in its ``layers``); the planner node does
+not need the grid: it uses :class:`LiveHumans` directly as a hard constraint and a cost
 (:mod:`hacoll_ros.core.monitor`).
 """
 
