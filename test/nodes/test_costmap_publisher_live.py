@@ -14,6 +14,8 @@ import time
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 
@@ -25,8 +27,8 @@ from hacoll_ros.ros.conversions import (array_to_cloud, cloud_to_array, occupanc
 from hacoll_ros.ros.costmap_msg import grid_cloud_to_costmap, grid_description
 from hacoll_ros.ros.qos import DIAGNOSTICS_QOS, LATCHED_QOS, SENSOR_QOS
 from support.people import standing_person
-from support.ros import (ros_node_fixture, set_parameters, spin_until, start_node, stop_process,
-                         write_params)
+from support.ros import (call_service, ros_node_fixture, set_parameters, spin_until, start_node,
+                         stop_process, write_params)
 from support.scenes import write_scene
 
 LAYERS = ['penetration', 'obstacles', 'live_human']
@@ -276,6 +278,41 @@ def test_layers_without_live_human_do_not_subscribe(setup, ros_node):
         assert result.successful, result.reason
     assert spin_until(ros_node, lambda: probe.skeleton.get_subscription_count() > 0
                       and probe.stats['live_layer'] is True, 15.0)
+
+
+def _transition(node, transition_id):
+    req = ChangeState.Request()
+    req.transition.id = transition_id
+    return call_service(node, ChangeState, '/costmap_publisher/change_state', req, 30.0).success
+
+
+def test_bodies_taken_while_inactive_and_released_on_cleanup(setup, ros_node):
+    probe, scene, static = setup['probe'], setup['scene'], setup['static']
+    person = _person(x=-0.3, y=0.4)
+    expected, _ = _expected(scene, static, person)
+    assert _transition(ros_node, Transition.TRANSITION_DEACTIVATE)
+    n_maps = len(probe.costmaps)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 1.0:                  # seen while inactive: not published
+        probe.publish(person)
+        spin_until(ros_node, lambda: False, 0.05)
+    assert len(probe.costmaps) == n_maps
+    assert spin_until(ros_node, lambda: probe.skeletons()['bodies'] == 1, 10.0)
+    probe.publish(person)
+    assert _transition(ros_node, Transition.TRANSITION_ACTIVATE)
+    # the map of the bodies taken while inactive, at activation
+    assert spin_until(ros_node, lambda: _shows(probe, expected), 15.0), setup['log'].read_text()
+    assert _transition(ros_node, Transition.TRANSITION_DEACTIVATE)
+    assert _transition(ros_node, Transition.TRANSITION_CLEANUP)
+    assert spin_until(ros_node, lambda: probe.skeleton.get_subscription_count() == 0, 15.0)
+    assert _transition(ros_node, Transition.TRANSITION_CONFIGURE)
+    assert _transition(ros_node, Transition.TRANSITION_ACTIVATE)
+    assert spin_until(ros_node, lambda: probe.skeleton.get_subscription_count() > 0, 15.0)
+    # cleanup forgot the bodies: the map of H (latched, taken again) without the person
+    assert spin_until(ros_node, lambda: _shows(probe, static), 15.0), setup['log'].read_text()
+    assert spin_until(ros_node, lambda: probe.skeletons()['bodies'] == 0, 10.0)
+    # ... and a person published now is drawn again
+    assert spin_until(ros_node, lambda: probe.publish(person) or _shows(probe, expected), 15.0)
 
 
 def test_bad_live_parameters_refused(setup, ros_node):
