@@ -132,6 +132,7 @@ def test_rasterize_windows_equal_every_voxel_measured():
     inside = standing_person([0.2, 0.1, -1.0], [0.0, 0.0], [0.0, 0.0, 0.0], reach=0.7)
     border = standing_person([0.75, -0.9, -1.0], [0.0, 0.0])       # partly outside the grid
     outside = standing_person([5.0, 5.0, -1.0], [0.0, 0.0])        # wholly outside
+    inside[JOINT_INDEX['handtip_left']] = inside[JOINT_INDEX['hand_left']]   # a zero-length link
     humans.update({1: inside, 2: border, 3: outside}, 0.0, 0.0)
     humans.update({1: inside + [0.05, 0.0, 0.0], 2: border}, 0.1, 0.1)   # body 1 moves
     assert humans.protective_distance(humans.bodies[0]) > 0.1

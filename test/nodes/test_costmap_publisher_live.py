@@ -129,9 +129,9 @@ def setup(tmp_path_factory, ros_node):
     assert stop_process(proc) == 0, log.read_text()
 
 
-def _expected(scene, static, skel):
+def _expected(scene, static, skel, separation=SEPARATION):
     """The static map, and LIVE_COST (rule max) within radius + C of the person's links."""
-    humans = LiveHumans(LiveHumanOptions(separation_distance=SEPARATION))
+    humans = LiveHumans(LiveHumanOptions(separation_distance=separation))
     humans.update({3: skel}, 0.0, 0.0)                     # at rest: d_p = C
     _, known = rasterize(humans, scene.grid, LIVE_COST)
     assert known.sum() > 500 and not known.all()
@@ -191,6 +191,33 @@ def test_person_appears_at_the_right_voxels_and_goes_stale(setup, ros_node):
     assert spin_until(ros_node, lambda: _shows(probe, static), 30.0), setup['log'].read_text()
     assert spin_until(ros_node, lambda: probe.skeletons()['dropped_stale'] == stale0 + 1
                       and probe.skeletons()['bodies'] == 0, 10.0)
+
+
+def test_separation_distance_at_run_time_redraws_the_bodies(setup, ros_node):
+    probe, scene, static = setup['probe'], setup['scene'], setup['static']
+    person = _person(x=0.1, y=-0.6)
+    narrow, _ = _expected(scene, static, person)
+    wide, known = _expected(scene, static, person, separation=0.2)
+    assert known.sum() > np.count_nonzero(narrow != static)
+
+    def shows(expected):
+        def check():
+            probe.publish(person)
+            spin_until(ros_node, lambda: False, 0.05)
+            return _shows(probe, expected)
+        return check
+    assert spin_until(ros_node, shows(narrow), 30.0), setup['log'].read_text()
+    updates = dict(probe.stats['layer_updates'])
+    result, = set_params(ros_node, separation_distance=0.2)
+    assert result.successful, result.reason
+    try:
+        assert spin_until(ros_node, shows(wide), 30.0), setup['log'].read_text()
+        assert probe.stats['layer_updates']['penetration'] == updates['penetration']
+    finally:
+        result, = set_params(ros_node, separation_distance=SEPARATION)
+        assert result.successful, result.reason
+    assert spin_until(ros_node, shows(narrow), 30.0)
+    assert spin_until(ros_node, lambda: _shows(probe, static), 30.0)      # gone stale
 
 
 def _bad_frames(skel):
