@@ -216,6 +216,7 @@ class CostmapPublisherNode(ManagedNode):
         self._live_key: tuple | None = None     # the live bodies the published map holds
         self._live_built = -float('inf')        # monotonic time of the last live rebuild, s
         self._stats_dirty = False
+        self._stats_at = -float('inf')          # monotonic time of the last ~/stats, s
         # Made before start(): not released on cleanup, reports in every lifecycle state.
         self._diagnostics = NodeDiagnostics(
             self, self.params, 'cost map', self.lifecycle_counters(self.stats),
@@ -411,20 +412,21 @@ class CostmapPublisherNode(ManagedNode):
 
     def _on_live_timer(self) -> None:
         """
-        Drop stale bodies; rebuild when the drawn bodies changed; publish dirty stats.
+        Drop stale bodies; rebuild when the drawn bodies changed; publish changed counters.
 
         Runs on every accepted skeleton frame and on a timer of twice ``live_rate``; a rebuild
         for the live bodies comes at least 1 / ``live_rate`` s after the previous one (a
-        change waits at most 1.5 / ``live_rate`` s for the timer).
+        change waits at most 1.5 / ``live_rate`` s for the timer); the skeleton counters go to
+        ``~/stats`` at most ``live_rate`` times a second (with every map at once).
         """
         if self._layered is None:
             return
         key = self._bodies_key()        # drops the stale bodies, also while inactive
-        due = time.monotonic() - self._live_built >= 1.0 / float(self.params['live_rate'])
-        if self._active and due and key != self._live_key:
+        period, now = 1.0 / float(self.params['live_rate']), time.monotonic()
+        if self._active and now - self._live_built >= period and key != self._live_key:
             self._rebuild(new_h=False)
-        elif self._stats_dirty and due:
-            self._publish_stats()
+        elif self._stats_dirty and now - self._stats_at >= period:
+            self._publish_stats()       # skeleton counters, at most live_rate times a second
 
     # -- output --------------------------------------------------------------------------
     def _rebuild(self, new_h: bool = True) -> None:
@@ -481,6 +483,7 @@ class CostmapPublisherNode(ManagedNode):
 
     def _publish_stats(self) -> None:
         self._stats_dirty = False
+        self._stats_at = time.monotonic()
         self._stats_pub.publish(String(data=json.dumps(self.stats(), sort_keys=True)))
 
 
