@@ -145,3 +145,20 @@ def test_rasterize_windows_equal_every_voxel_measured():
     assert known[0].any() or known[:, 0].any()         # the border body is in the map
     assert np.array_equal(values, np.where(brute, 2.5, 0.0))
     assert known.sum() > 1000
+
+
+def test_rasterize_a_link_to_a_far_away_joint():
+    """A joint 1e20 m away (beyond the int64 voxel index): no overflow, the same voxels."""
+    grid = VoxelGrid(origin=np.array([-1.0, -1.0, -1.0]), shape=(20, 20, 20), resolution=0.1,
+                     frame='world')
+    skel = standing_person([0.0, 0.0, -1.0], [1.0, 0.0])
+    skel[JOINT_INDEX['handtip_right']] = [1e20, 0.0, 0.0]
+    humans = LiveHumans()
+    humans.update({1: skel}, 0.0, 0.0)
+    with np.errstate(over='raise', invalid='raise'):
+        _, known = rasterize(humans, grid, 1.0)
+    centres = grid.centers().reshape(-1, 3)
+    caps = humans.capsules()
+    brute = np.any(segment_distances(centres, caps.a, caps.b)
+                   <= (caps.radius + caps.protective)[None], axis=1).reshape(grid.shape)
+    assert known.any() and np.array_equal(known, brute)

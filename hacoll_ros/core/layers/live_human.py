@@ -360,8 +360,9 @@ def _window(lo: np.ndarray, hi: np.ndarray, grid) -> tuple[slice, ...] | None:
     shape = np.asarray(grid.shape)
     # voxel i has its centre at origin + (i + 0.5) res; one voxel of slack each side (exact
     # distances decide)
-    i0 = np.clip(np.floor((lo - origin) / res - 0.5).astype(int), 0, shape)
-    i1 = np.clip(np.ceil((hi - origin) / res - 0.5).astype(int) + 1, 0, shape)
+    # (clipped as floats: a far-away joint must not overflow the integer cast)
+    i0 = np.clip(np.floor((lo - origin) / res - 0.5), 0, shape).astype(int)
+    i1 = np.clip(np.ceil((hi - origin) / res - 0.5) + 1, 0, shape).astype(int)
     if np.any(i1 <= i0):
         return None
     return tuple(slice(int(i0[k]), int(i1[k])) for k in range(3))
