@@ -31,8 +31,9 @@ sample spheres of many configurations, the clearance (surface to surface, m) and
 As a grid layer (``layers: [penetration, obstacles, live_human]``), it rasterizes the inflated
 capsules: ``cost`` (default 2.0) in every voxel whose centre is within link radius + d_p of a
 link axis (known there only; default rule ``max``). Its input is the context entry
-``live_humans`` (``LayerContext.set('live_humans', LiveHumans)``); the planner node does not
-need the grid: it uses :class:`LiveHumans` directly as a hard constraint and a cost
+``live_humans`` (``LayerContext.set('live_humans', LiveHumans)``; ``costmap_publisher`` feeds
+it from ``human/skeleton`` when ``live_human`` is in its ``layers``); the planner node does
+not need the grid: it uses :class:`LiveHumans` directly as a hard constraint and a cost
 (:mod:`hacoll_ros.core.monitor`).
 """
 
@@ -387,20 +388,49 @@ class BodyCapsules:
             object.__setattr__(self, '_dp_max', float(self.protective.max()))
 
 
+def _window(lo: np.ndarray, hi: np.ndarray, grid) -> tuple[slice, ...] | None:
+    """Index window of the voxels whose centres can lie in the box [lo, hi] (None: none)."""
+    res, origin = float(grid.resolution), np.asarray(grid.origin, dtype=float)
+    shape = np.asarray(grid.shape)
+    # voxel i has its centre at origin + (i + 0.5) res; one voxel of slack each side (exact
+    # distances decide)
+    # (clipped as floats: a far-away joint must not overflow the integer cast)
+    i0 = np.clip(np.floor((lo - origin) / res - 0.5), 0, shape).astype(int)
+    i1 = np.clip(np.ceil((hi - origin) / res - 0.5) + 1, 0, shape).astype(int)
+    if np.any(i1 <= i0):
+        return None
+    return tuple(slice(int(i0[k]), int(i1[k])) for k in range(3))
+
+
 def rasterize(humans: LiveHumans, grid, cost: float) -> tuple[np.ndarray, np.ndarray]:
-    """Return (values, known) on ``grid``: ``cost`` within radius + d_p of a live link axis."""
+    """
+    Return (values, known) on ``grid``: ``cost`` within radius + d_p of a live link axis.
+
+    Each link is measured only on the voxels of the box around its inflated capsule (a body
+    covers a few percent of a workspace grid, a link much less); the result is that of
+    measuring every voxel centre against every link.
+    """
     values = np.zeros(grid.shape)
     known = np.zeros(grid.shape, dtype=bool)
-    caps = humans.capsules()
-    if len(caps):
-        reach = (caps.radius + caps.protective)[None]
-        centres = grid.centers().reshape(-1, 3)
-        inside = np.zeros(centres.shape[0], dtype=bool)
-        for lo in range(0, centres.shape[0], 65536):
-            d = segment_distances(centres[lo:lo + 65536], caps.a, caps.b)
-            inside[lo:lo + 65536] = np.any(d <= reach, axis=1)
-        known = inside.reshape(grid.shape)
-        values[known] = cost
+    res, origin = float(grid.resolution), np.asarray(grid.origin, dtype=float)
+    for body in humans.bodies:
+        dp = humans.protective_distance(body)
+        for a, b, r in zip(body.a, body.b, body.radius):
+            reach = float(r) + dp
+            window = _window(np.minimum(a, b) - reach, np.maximum(a, b) + reach, grid)
+            if window is None:
+                continue                                # the link is outside the grid
+            # the window's centres minus a, per axis, broadcast to the window (nx, ny, nz)
+            dx, dy, dz = (origin[k] + (np.arange(window[k].start, window[k].stop) + 0.5) * res
+                          - a[k] for k in range(3))
+            dx, dy, dz = dx[:, None, None], dy[None, :, None], dz[None, None, :]
+            ab = b - a
+            den = float(ab @ ab)
+            along = dx * ab[0] + dy * ab[1] + dz * ab[2]                  # (p - a).(b - a)
+            t = np.clip(along / den, 0.0, 1.0) if den > 0 else np.zeros_like(along)
+            d2 = (dx - t * ab[0]) ** 2 + (dy - t * ab[1]) ** 2 + (dz - t * ab[2]) ** 2
+            known[window] |= d2 <= reach * reach
+    values[known] = cost
     return values, known
 
 
