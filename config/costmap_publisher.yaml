@@ -36,5 +36,6 @@
     prediction_horizon: 0.1          # s (>= 0)
     staleness_timeout: 0.5           # s, a body unseen this long is dropped, map republished
     max_human_speed: 2.0             # m/s, a faster measured speed is clipped
+    speed_window: 0.2                # s the speed is measured over (0: last two frames)
     log_throttle: 5.0
     diagnostics_period: 1.0          # s, the node status on /diagnostics

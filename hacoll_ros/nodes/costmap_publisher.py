@@ -49,10 +49,10 @@ Cost layers: the parameter ``layers`` (string array, ``name[:rule[:weight]]`` en
 ``docs/cost_layers.md``) lists them in combination order; empty = the preset ``mode`` (``occ``
 = occupancy + obstacles, eq. 6; ``occ_sdf`` = penetration + obstacles, eq. 7). The ``keepout``
 layer reads the scene's ``keepout`` boxes; the ``live_human`` layer the live bodies of
-``human/skeleton``: its cost in every voxel within link radius + d_p of a live link axis,
-d_p = ``separation_distance`` + v_h * ``prediction_horizon`` (parameters as
-``stomp_planner``'s, same names, defaults and checks, plus ``staleness_timeout`` and
-``max_human_speed``; this node has no robot, so the horizon is ``prediction_horizon`` alone,
+``human/skeleton``: its cost in every voxel within link radius + d_p of a live link axis, d_p =
+``separation_distance`` + v_h * ``prediction_horizon`` (parameters as ``stomp_planner``'s, same
+names, defaults and checks, plus ``staleness_timeout``, ``max_human_speed`` and
+``speed_window``; this node has no robot, so the horizon is ``prediction_horizon`` alone,
 without the planner's ``lead_time`` and stopping time). A change of the live bodies rebuilds
 the map at most ``live_rate`` times a second (Hz, default 5; a change waits at most 1.5 /
 ``live_rate`` s), and only ``live_human`` and the combination are recomputed: the layers of H
@@ -113,7 +113,8 @@ MODES = ('occ', 'occ_sdf')
 _SHAPING = ('mode', 'layers', 'empty_value', 'occupied_min_count')
 #: The layer fed from ``human/skeleton`` (its parameters below are those of ``stomp_planner``).
 LIVE_LAYER = 'live_human'
-_LIVE = ('separation_distance', 'prediction_horizon', 'staleness_timeout', 'max_human_speed')
+_LIVE = ('separation_distance', 'prediction_horizon', 'staleness_timeout', 'max_human_speed',
+         'speed_window')
 
 
 def _finite_number(value: Any) -> str | None:
@@ -164,6 +165,9 @@ PARAMS = (
               check=positive, constraints='> 0'),
     ParamSpec('max_human_speed', 2.0, 'upper bound of a measured body speed, m/s',
               check=positive, constraints='> 0'),
+    ParamSpec('speed_window', 0.2, 'a body\'s speed is its fastest joint\'s displacement over at '
+              'least this long, s (0: between the last two frames, which reads tracking '
+              'jitter as speed)', check=non_negative, constraints='>= 0'),
 )
 
 

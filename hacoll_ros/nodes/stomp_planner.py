@@ -131,7 +131,8 @@ from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.core.timing import TimedTrajectory
-from hacoll_ros.ros.conversions import (cloud_to_skeletons, GridMismatchError, MessageError,
+from hacoll_ros.ros.conversions import (checked_skeleton_frame, GridMismatchError,
+                                        MessageError, SKELETON_REJECTIONS, SkeletonRejected,
                                         stamp_to_ns)
 from hacoll_ros.ros.costmap_msg import decode_costmap, grid_description, is_grid_cloud
 from hacoll_ros.ros.diagnostics import NodeDiagnostics, STOMP_PLANNER_RULES
@@ -318,8 +319,7 @@ class StompPlannerNode(ManagedNode):
             'robot_descriptions': {'received': 0, 'rejected': 0, 'last_reason': ''},
             'robot': None,
             'skeletons': {'received': 0, 'accepted': 0, 'rejected': 0,
-                          'rejected_by': {'wrong_frame': 0, 'malformed': 0,
-                                          'invalid_stamp': 0},
+                          'rejected_by': dict.fromkeys(SKELETON_REJECTIONS, 0),
                           'last_reason': '', 'bodies': 0, 'bodies_seen': 0,
                           'dropped_stale': 0},
             'monitor': {'executions': 0, 'checks': 0, 'last_check_ms': 0.0,
@@ -560,28 +560,22 @@ class StompPlannerNode(ManagedNode):
         stats = self._stats['skeletons']
         stats['received'] += 1
         self._stats_dirty = True
-        if msg.header.stamp.nanosec >= 1_000_000_000:
-            code, reason = 'invalid_stamp', (f'header stamp nanosec {msg.header.stamp.nanosec} '
-                                             'is not below 1e9')
-        elif self._scene is not None and msg.header.frame_id != self._scene.frame:
-            code, reason = 'wrong_frame', (f'frame {msg.header.frame_id!r}, the workspace frame '
-                                           f'is {self._scene.frame!r}')
+        try:
+            bodies, stamp_ns = checked_skeleton_frame(
+                msg, self._scene.frame if self._scene is not None else None)
+        except SkeletonRejected as exc:
+            code, reason = exc.code, str(exc)
         else:
-            try:
-                bodies = cloud_to_skeletons(msg)
-            except HacollError as exc:
-                code, reason = 'malformed', str(exc)
-            else:
-                now = time.monotonic()
-                with self._lock:
-                    self._humans.update(bodies, stamp_to_ns(msg.header.stamp) * 1e-9, now)
-                    stats['accepted'] += 1
-                    stats['bodies'] = len(self._humans)
-                    stats['bodies_seen'] = self._humans.counts['bodies']
-                    self._skeleton_stamp = {'sec': msg.header.stamp.sec,
-                                            'nanosec': msg.header.stamp.nanosec}
-                self._wake.set()
-                return
+            now = time.monotonic()
+            with self._lock:
+                self._humans.update(bodies, stamp_ns * 1e-9, now)
+                stats['accepted'] += 1
+                stats['bodies'] = len(self._humans)
+                stats['bodies_seen'] = self._humans.counts['bodies']
+                self._skeleton_stamp = {'sec': msg.header.stamp.sec,
+                                        'nanosec': msg.header.stamp.nanosec}
+            self._wake.set()
+            return
         stats['rejected'] += 1
         stats['rejected_by'][code] += 1
         stats['last_reason'] = f'skeleton refused ({code}): {reason}'
