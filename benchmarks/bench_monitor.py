@@ -7,10 +7,12 @@ reaches with the right hand to where the motion will be at 70 %. Measured in the
   ``human/skeleton`` cloud, update the live bodies (speed, capsules) and predict the
   separation over the remaining motion from 30 %. Baseline: the planner's dense static
   collision check of the same remaining motion (``Planner.trajectory_valid``).
-- **replan** (target p95 <= 60 ms): plan from where the stop comes to rest (a brake from the
-  join, as the node does) to the goal around the reaching person (the live constraint: its
-  margin field, STOMP, the exact final check), for intrusions at 5..20 % and several seeds.
-  Baseline: the same plans without the person (the historical map alone).
+- **replan** (target p95 <= 60 ms): the supervisor's replan around the reaching person (the
+  live constraint: its margin field, STOMP, the exact final check): a plan from where the
+  stop comes to rest (a brake from the join), turned onto at the join without a stop when a
+  blend fits (:func:`continue_moving`), else spliced onto the stop; for intrusions at
+  5..20 % and several seeds. Baseline: the same plans without the person (the historical map
+  alone).
 - **end to end over DDS** (target p95 <= 100 ms): stomp_planner (monitor) and
   mock_ur_controller as processes; the arm moves, the person reaches in; from publishing the
   skeleton message that the planner's event names (``trigger_stamp``) to the stop trajectory
@@ -38,7 +40,9 @@ import yaml
 
 from hacoll_ros.core.costmap import CostMap
 from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
-from hacoll_ros.core.monitor import brake_end, LiveConstraint, predict
+from hacoll_ros.core.errors import HacollError
+from hacoll_ros.core.monitor import (continue_moving, LiveConstraint, predict, splice,
+                                     stop_trajectory)
 from hacoll_ros.core.planner import Planner, PlannerOptions
 from hacoll_ros.core.robot_model import RobotModel
 from hacoll_ros.core.scene import Scene
@@ -107,23 +111,40 @@ def bench_core(scene: Scene, repeat: int) -> None:
     caps = still.capsules()
     vmax, amax = planner.timing.limits(robot.dof)
     limits = (vmax, amax, robot.limits.lower, robot.limits.upper)
-    replan, plain = [], []
+    replan, plain, moving = [], [], 0
     for frac in (0.05, 0.1, 0.15, 0.2):
-        q0 = brake_end(traj, frac * traj.duration + 0.1, *limits)
+        t_send = frac * traj.duration
+        stop = stop_trajectory(traj, t_send, t_send + 0.1, *limits)
+        q_rest = stop.positions[-1]
         for seed in range(max(2, repeat // 10)):
             con = LiveConstraint(robot, caps)
-            if not con.config_ok(q0[None])[0]:
+            if not con.config_ok(q_rest[None])[0]:
                 continue
+            # the supervisor's replan: one plan from where the stop comes to rest, turned
+            # onto at the join without a stop when a blend fits, else spliced onto the stop
             t0 = time.perf_counter()
-            res = planner.plan(q0, GOAL, cost_map=cost, rng=seed, constraint=con)
+            res = planner.plan(q_rest, GOAL, cost_map=cost, rng=seed, constraint=con)
+            new = None
+            if res.success:
+                try:
+                    new = continue_moving(traj, t_send, t_send + 0.1, res.trajectory, *limits)
+                except HacollError:
+                    new = None
+                if new is not None and con.check(new).safe and planner.trajectory_valid(new):
+                    moving += 1
+                else:
+                    new = splice(traj, t_send, t_send + 0.1, res.trajectory, *limits)
+                    con.check(new, stop.duration)
             replan.append(1e3 * (time.perf_counter() - t0))
-            if not res.success:
+            if new is None:
                 print(f'  (replan from {frac:.0%} seed {seed} failed: {res.reason})')
             t0 = time.perf_counter()
-            planner.plan(q0, GOAL, cost_map=cost, rng=seed)
+            planner.plan(q_rest, GOAL, cost_map=cost, rng=seed)
             plain.append(1e3 * (time.perf_counter() - t0))
-    print('replan around the reaching person (from where the brake ends, 5..20 %):')
-    print(f'  live constraint  {_stats(replan)}')
+    print('replan around the reaching person (intrusions at 5..20 %, from where the brake '
+          'ends):')
+    print(f'  live constraint  {_stats(replan)}   ({moving} of {len(replan)} turned without '
+          'a stop)')
     print(f'  map alone        {_stats(plain)}   (baseline: the same plans without the person)')
     p95 = np.percentile(replan, 95)
     print(f'  ratio live/map (p95) {p95 / np.percentile(plain, 95):.2f}; target p95 <= 60 ms: '

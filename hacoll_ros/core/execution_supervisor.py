@@ -319,46 +319,38 @@ class ExecutionSupervisor:
 
     def _replan(self, caps: BodyCapsules) -> str | None:
         """
-        Replan the stop just sent into a detour; None when the detour was sent.
+        Plan from where the stop just sent comes to rest and continue with it; None when sent.
 
-        First from the join (the running motion ``lead_time`` ahead, where the stop starts
-        braking): when that plan arrives before the join, the running motion turns onto it
-        there without stopping (:func:`~hacoll_ros.core.monitor.continue_moving`,
-        ``replans_moving``). Otherwise from where the stop comes to rest: while the stop runs,
-        the replacement is the rest of the stop followed by the new plan
-        (:func:`~hacoll_ros.core.monitor.splice`); once it is over, the new plan alone. Both
-        plans share ``replan_budget``. Returns why nothing was sent otherwise (the arm then
-        holds: ``paused``).
+        While the arm has not reached the join (the running motion ``lead_time`` ahead, where
+        the stop starts braking), it turns there onto the new plan without stopping when one
+        quintic from the join's state reaches one of the plan's first points within the
+        limits and the result is safe (:func:`~hacoll_ros.core.monitor.continue_moving`,
+        counted ``replans_moving``). Otherwise, while the stop runs, the replacement is the
+        rest of the stop followed by the new plan (:func:`~hacoll_ros.core.monitor.splice`);
+        once it is over, the new plan alone. Returns why nothing was sent otherwise (the arm
+        then holds: ``paused``).
         """
         opts, stop = self.options, self.traj
+        q_start = stop.positions[-1]
         constraint = LiveConstraint(self.robot, caps, opts)
         t0 = time.perf_counter()
-        t_join = min(opts.lead_time, stop.duration)
-        q_join, v_join, a_join = state_at(stop, t_join)
-        if np.any(np.abs(v_join) > 1e-9) or np.any(np.abs(a_join) > 1e-9):
-            result = self._plan(q_join, self.goal_q, constraint, opts.replan_budget)
-            if result.success:
-                t_send, stamp = self.progress_now(), self._stamp_ns()
-                if t_send < t_join - 1e-3:
-                    try:
-                        new = continue_moving(stop, t_send, t_join, result.trajectory,
-                                              *self.limits)
-                    except HacollError:
-                        new = None
-                    if new is not None and constraint.check(new).safe and self._valid(new) \
-                            and not self._send(new, stamp):
-                        self._count_ms('replan', 1e3 * (time.perf_counter() - t0))
-                        self.switch(new, False)
-                        self._count('replans')
-                        self._count('replans_moving')
-                        return None
-        q_start = stop.positions[-1]
-        budget = max(opts.replan_budget - (time.perf_counter() - t0), 1e-3)
-        result = self._plan(q_start, self.goal_q, constraint, budget)
+        result = self._plan(q_start, self.goal_q, constraint, opts.replan_budget)
         self._count_ms('replan', 1e3 * (time.perf_counter() - t0))
         if not result.success:
             return f'{result.failure or result.status}: {result.reason}'
         t_send, stamp = self.progress_now(), self._stamp_ns()
+        t_join = min(opts.lead_time, stop.duration)
+        if t_send < t_join - 1e-3 and stop.duration > t_join + 1e-6:
+            try:
+                turn = continue_moving(stop, t_send, t_join, result.trajectory, *self.limits)
+            except HacollError:
+                turn = None
+            if turn is not None and constraint.check(turn).safe and self._valid(turn) \
+                    and not self._send(turn, stamp):
+                self.switch(turn, False)
+                self._count('replans')
+                self._count('replans_moving')
+                return None
         if t_send < stop.duration - 0.02:
             try:
                 new = splice(stop, t_send, stop.duration, result.trajectory, *self.limits)

@@ -576,17 +576,25 @@ def continue_moving(old: TimedTrajectory, t_send: float, t_join: float, new: Tim
     """
     The running motion up to the join, then ``new`` without stopping.
 
-    ``new`` is planned from the join's position (``old`` at ``t_join``); the result is the
-    running motion's states from ``t_send`` (time 0) to the join (:func:`stop_trajectory`'s
-    prefix), then one quintic from the join's position, velocity and acceleration onto
-    ``new``'s point ``k``, reached in ``T_b`` s (the earliest arrival within the limits), then
-    ``new`` from there: a replan that turns away while moving. ConfigError when ``new`` does
-    not start at the join or no blend fits (the caller then brakes: :func:`splice`).
+    ``new`` is planned from the join's position (``old`` at ``t_join``) or from where a brake
+    from the join comes to rest (:func:`brake_end`, the plan :func:`splice` takes); the result
+    is the running motion's states from ``t_send`` (time 0) to the join
+    (:func:`stop_trajectory`'s prefix), then one quintic from the join's position, velocity
+    and acceleration onto one of ``new``'s first points ``k`` (1..9: its start, the rest
+    point, is passed by, not stopped at), reached in ``T_b`` s (the earliest arrival within
+    the limits), then ``new`` from there: a replan that turns away while moving. The quintic
+    leaves the planned path between the join and point ``k``: the caller checks the result
+    (obstacles, live bodies). ConfigError when ``new`` starts elsewhere or no blend fits (the
+    caller then brakes: :func:`splice`).
     """
     head = _prefix(old, t_send, t_join)
     q, v, a = head[1][-1], head[2][-1], head[3][-1]
-    if np.max(np.abs(q - new.positions[0])) > 1e-6:
-        raise ConfigError('the new plan does not start at the join')
+    starts = [q]
+    if np.any(v) or np.any(a):
+        starts.append(brake(q, v, a, vmax, amax, lower, upper)[1][-1])
+    if min(np.max(np.abs(s - new.positions[0])) for s in starts) > 1e-6:
+        raise ConfigError('the new plan starts neither at the join nor where a brake from it '
+                          'comes to rest')
     fit = _blend(q, v, a, new, vmax, amax, lower, upper)
     if fit is None:
         raise ConfigError('no blend from the moving join onto the new plan within the joint '

@@ -110,13 +110,11 @@ def test_an_intrusion_sends_a_stop_at_once_and_the_replan_from_its_rest_continue
     stop, stamp = cell.sent[0]
     assert stamp == int(t * 1e9)                       # a replacement of the running motion
     assert np.allclose(stop.velocities[-1], 0.0)       # it brakes to rest
-    # the stop went out before the planner was asked: first from the join (a plan that
-    # backs up cannot be blended onto while moving forward), then from where the stop comes
-    # to rest, within the replan budget
-    (q_join, budget, sent_before), (q_start, budget2, sent_before2) = cell.plans
-    assert sent_before == sent_before2 == 1 and budget == MonitorOptions().replan_budget
-    assert 0 < budget2 <= budget
-    assert np.allclose(q_join, stop.sample(np.array([MonitorOptions().lead_time]))[0][0])
+    # the stop went out before the planner was asked, from where the stop comes to rest,
+    # with the replan budget; a plan that backs up cannot be turned onto while moving
+    # forward: the stop is continued
+    (q_start, budget, sent_before), = cell.plans
+    assert sent_before == 1 and budget == MonitorOptions().replan_budget
     assert np.allclose(q_start, stop.positions[-1])
     assert 'replans_moving' not in sup.counts
     # the replacement: the rest of the stop, then the new plan
@@ -139,9 +137,9 @@ def test_a_replan_that_arrives_before_the_join_turns_the_running_motion_without_
     assert cell.step(t) is None
     sup = cell.sup
     (stop, _), (moving, stamp) = cell.sent
-    (q_join, _, _), = cell.plans                       # one plan: from the join
+    (q_start, _, _), = cell.plans                      # one plan: from the stop's rest
     lead = MonitorOptions().lead_time
-    assert np.allclose(q_join, stop.sample(np.array([lead]))[0][0])
+    assert np.allclose(q_start, stop.positions[-1])
     assert sup.counts['replans'] == sup.counts['replans_moving'] == 1
     assert stamp == int(t * 1e9) and sup.traj is moving and not sup.held
     # up to the join the replacement is the running motion, then the new plan, moving on

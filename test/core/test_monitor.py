@@ -206,12 +206,17 @@ def test_continue_moving_turns_onto_the_new_plan_at_the_join_without_stopping(se
     assert np.allclose(out.positions[-1], GOAL) and np.all(out.velocities[-1] == 0)
     assert _jtc_ok(out, robot, replacement=True) == []
     assert planner.trajectory_valid(out) and con.check(out).safe
-    # it arrives sooner than braking to rest and planning from there
+    # a plan from where the brake comes to rest (the supervisor's): turned onto at the join,
+    # its start passed by, sooner than braking to rest there
     q_rest = brake_end(traj, t_join, *limits)
     rest = planner.plan(q_rest, GOAL, cost_map=setup['cost'], rng=0, constraint=con)
-    assert out.duration < splice(traj, t_send, t_join, rest.trajectory, *limits).duration
-    with pytest.raises(ConfigError, match='does not start at the join'):
-        continue_moving(traj, t_send, t_join, rest.trajectory, *limits)
+    turned = continue_moving(traj, t_send, t_join, rest.trajectory, *limits)
+    assert turned.duration < splice(traj, t_send, t_join, rest.trajectory, *limits).duration
+    assert np.abs(turned.sample(np.linspace(0.1, 0.6 * turned.duration, 300))[1]).max(
+        axis=1).min() > 0.05
+    assert _jtc_ok(turned, robot, replacement=True) == []
+    with pytest.raises(ConfigError, match='starts neither at the join nor where a brake'):
+        continue_moving(traj, t_send, t_join, setup['traj'], *limits)
 
 
 def test_a_joint_at_full_speed_still_accelerating_brakes_within_the_limits():
