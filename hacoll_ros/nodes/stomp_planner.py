@@ -128,6 +128,7 @@ from hacoll_ros.core.execution_supervisor import ExecutionSupervisor, SUCCEEDED 
 from hacoll_ros.core.layers.live_human import BodyCapsules, LiveHumanOptions, LiveHumans
 from hacoll_ros.core.monitor import LiveConstraint, MonitorOptions, protective_horizon
 from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
+from hacoll_ros.core.preemption import continuation, Motion, preemption_stop, PreemptionStop
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.core.timing import TimedTrajectory
@@ -325,11 +326,13 @@ class StompPlannerNode(ManagedNode):
                         'stops': 0, 'resumes': 0, 'resume_attempts': 0, 'reached': 0,
                         'execution_timeouts': 0, 'canceled_stops': 0, 'not_followed': 0,
                         'separation_violations': 0,
-                        'live_constraint_plans': 0, 'min_separation': None},
+                        'live_constraint_plans': 0, 'min_separation': None,
+                        'preemptions': 0, 'preemption_stops': 0, 'preemption_waits': 0},
         }
         self._humans = LiveHumans()
         self._skeleton_stamp = None      # header.stamp of the last skeleton frame taken
         self._joint_state_ns = 0         # header.stamp of the last joint state, ns
+        self._motion: Motion | None = None   # the trajectory last sent to the controller
         self._wake = threading.Event()
         self._stats_dirty = True
         self._status_pub = None
@@ -438,6 +441,7 @@ class StompPlannerNode(ManagedNode):
             self._status_pub = None
             self._robot = self._planner = self._joint_names = None
             self._costmap, self._costmap_used, self._joint_state = None, False, None
+            self._motion = None
             self._humans.clear()
             self._stats['robot'] = None     # /diagnostics: no robot model (WARN) until configured
             self._stats_dirty = True
@@ -779,6 +783,18 @@ class StompPlannerNode(ManagedNode):
                     self._costmap_used = True
                     self._stats['costmaps']['used'] += 1
                     self._stats_dirty = True
+        pre = None
+        if goal.start_pose is None and values['execute']:
+            try:
+                pre = self._preemption_stop(robot, values)
+            except HacollError as exc:
+                self._finish(goal, FAILED, f'the arm is moving and cannot be stopped ({exc}): '
+                             'not planned', failure='not_stopped')
+                return
+            if pre is not None:
+                start = pre.start
+        held = (' (the arm stays stopped where the preempted motion\'s stop comes to rest)'
+                if pre is not None else '')
         constraint = self._live_constraint(robot, values)
         result = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose, method=method,
                               cost_map=costmap, rng=rng, cancel=cancelled, progress=progress,
@@ -788,18 +804,21 @@ class StompPlannerNode(ManagedNode):
                 self._finish(goal, CANCELED, goal.cancel_reason, result)
             else:
                 self._finish(goal, FAILED, f'planning took longer than '
-                             f'{values["planning_timeout"]} s', result, failure='timeout')
+                             f'{values["planning_timeout"]} s{held}', result, failure='timeout')
             return
         if not result.success:
-            self._finish(goal, FAILED, result.reason, result, failure=result.failure)
+            self._finish(goal, FAILED, result.reason + held, result, failure=result.failure)
             return
         if goal.cancel.is_set():  # canceled after the plan was done: do not publish it
             self._finish(goal, CANCELED, goal.cancel_reason, result)
             return
-        self._publish_result(goal, result, robot, values, from_current=goal.start_pose is None)
+        self._publish_result(goal, result, robot, values, from_current=goal.start_pose is None,
+                             pre=pre, constraint=constraint)
 
     def _publish_result(self, goal: PlanGoal, result: PlanResult, robot: RobotModel,
-                        values: Mapping[str, Any], from_current: bool) -> None:
+                        values: Mapping[str, Any], from_current: bool,
+                        pre: PreemptionStop | None = None,
+                        constraint: LiveConstraint | None = None) -> None:
         now = self.get_clock().now().nanoseconds
         stamped = bool(values['stamp_trajectories'])
         msg = joint_trajectory_msg(result.trajectory, robot.joint_names,
@@ -814,20 +833,39 @@ class StompPlannerNode(ManagedNode):
                          + '; '.join(problems), result, failure='invalid_trajectory')
             return
         path = ee_path_msg(robot.ee_pose(result.trajectory.positions), self._frame, now)
-        self._traj_pub.publish(msg)
         executed = False
         note = ''
-        if values['execute']:
+        sent, committed = result.trajectory, 0.0
+        if values['execute'] and from_current and pre is not None:
+            # a preempted motion's stop runs: continue it with the plan (from its rest point)
+            sent, committed, problems = self._continue_stop(
+                goal, pre, result.trajectory, robot, values, constraint)
+            if sent is None:        # canceled while waiting for the stop to end
+                self._finish(goal, CANCELED, goal.cancel_reason, result)
+                return
+            if problems:
+                self._finish(goal, FAILED, 'the continuation of the preempted motion\'s stop '
+                             'would be refused by the controller: ' + '; '.join(problems)
+                             + ' (the arm stays stopped)', result,
+                             failure='invalid_trajectory')
+                return
+            executed = True
+        else:
+            self._traj_pub.publish(msg)
+        if values['execute'] and not executed:
             if from_current:
                 self._controller_pub.publish(msg)
                 executed = True
             else:
                 note = 'not executed: the start is not the current joint state'
+        if executed:
+            with self._lock:
+                self._motion = Motion(sent, time.monotonic())
         self._path_pub.publish(path)
         goal.path = path
         if executed and values['monitor']:
             goal.sent.set()
-            self._execute(goal, result, robot, values)
+            self._execute(goal, result, robot, values, sent, committed)
             return
         self._finish(goal, SUCCEEDED, note, result, executed=executed)
 
@@ -837,6 +875,99 @@ class StompPlannerNode(ManagedNode):
         self._goals.finish(goal, state, reason,
                            failure=failure or (result.failure if result is not None else ''),
                            result=result, executed=executed)
+
+    # -- preemption of a moving arm ----------------------------------------------------------
+    def _limits(self, robot: RobotModel) -> tuple:
+        """(vmax, amax, lower, upper) per joint: what the stops and blends stay within."""
+        vmax, amax = self._planner.timing.limits(robot.dof)
+        return vmax, amax, robot.limits.lower, robot.limits.upper
+
+    def _measured(self) -> tuple[np.ndarray | None, float | None]:
+        """Return the latest joint state and its monotonic time, aged by its header stamp."""
+        with self._lock:
+            js, js_ns = self._joint_state, self._joint_state_ns
+        if js is None:
+            return None, None
+        q, js_time = js
+        age = (self.get_clock().now().nanoseconds - js_ns) * 1e-9 if js_ns else -1.0
+        if 0.0 <= age <= 1.0:
+            js_time = time.monotonic() - age
+        return q, js_time
+
+    def _preemption_stop(self, robot: RobotModel, values: Mapping[str, Any]
+                         ) -> PreemptionStop | None:
+        """
+        Brake the motion in flight for a new goal; None when the arm is at rest.
+
+        The decision is :func:`hacoll_ros.core.preemption.preemption_stop`'s: the stop a
+        canceled monitored goal sent is reused; a still-running trajectory (of an unmonitored
+        goal) gets a stop now, joined ``lead_time`` ahead and stamped with the clock time of
+        its first point (counted ``monitor.preemption_stops``). HacollError when no stop
+        exists or the JTC check refuses it.
+        """
+        with self._lock:
+            motion = self._motion
+        if motion is None:
+            return None
+        q, js_time = self._measured()
+        stamp_ns, now = self.get_clock().now().nanoseconds, time.monotonic()
+        pre = preemption_stop(motion, q, js_time, now, self._limits(robot),
+                              float(values['lead_time']))
+        if pre is None:
+            return None
+        if pre.new:
+            problems = self._send(pre.stop, robot, values, stamp_ns)
+            if problems:
+                raise HacollError('stop trajectory refused by the JTC check: '
+                                  + '; '.join(problems))
+            self._count('preemption_stops')
+        with self._lock:
+            self._motion = pre.motion()
+        self._count('preemptions')
+        self.get_logger().info('the arm is moving: the new goal is planned from where the '
+                               f'stop comes to rest ({pre.stop.duration:.2f} s stop)')
+        return pre
+
+    def _continue_stop(self, goal: PlanGoal, pre: PreemptionStop, plan, robot: RobotModel,
+                       values: Mapping[str, Any], constraint: LiveConstraint | None
+                       ) -> tuple[Any, float, list[str]]:
+        """
+        Send ``plan`` (from the stop's rest point) as the continuation of the running stop.
+
+        :func:`hacoll_ros.core.preemption.continuation`: the rest of the stop and the plan,
+        stamped like a replan, or, once the stop is over, the plan alone (stamp 0). A blend
+        that does not fit the limits or is not safe (collision, live bodies after the brake)
+        waits for the end of the stop and sends the plan alone (counted
+        ``monitor.preemption_waits``). Returns (trajectory sent, s of it that are the brake,
+        problems); the trajectory is None when the goal was canceled while waiting.
+        """
+        limits = self._limits(robot)
+        stop = pre.motion()
+        q, js_time = self._measured()
+        stamp_ns, now = self.get_clock().now().nanoseconds, time.monotonic()
+        why = ''
+        try:
+            cont = continuation(stop, plan, q, js_time, now, limits)
+        except HacollError as exc:
+            cont, why = None, str(exc)
+        else:
+            if cont.stamped and not (
+                    (constraint is None or constraint.check(cont.trajectory,
+                                                            cont.committed).safe)
+                    and self._planner.trajectory_valid(cont.trajectory)):
+                cont, why = None, 'the blend onto the plan is not safe'
+        if cont is None:
+            self._count('preemption_waits')
+            self.get_logger().info(f'goal {goal.goal_id}: no continuation of the stop ({why}): '
+                                   'the plan follows when the arm is at rest')
+            while time.monotonic() < pre.sent + pre.stop.duration + 0.05:
+                if goal.cancel.wait(0.01):
+                    return None, 0.0, []
+            trajectory, stamp, committed = plan, None, 0.0
+        else:
+            trajectory, committed = cont.trajectory, cont.committed
+            stamp = stamp_ns if cont.stamped else None
+        return trajectory, committed, self._send(trajectory, robot, values, stamp)
 
     # -- live bodies and execution monitoring ---------------------------------------------
     def _monitor_options(self, values: Mapping[str, Any]) -> MonitorOptions:
@@ -929,9 +1060,13 @@ class StompPlannerNode(ManagedNode):
             self.get_logger().debug(f'event not published: {exc}')
 
     def _execute(self, goal: PlanGoal, result: PlanResult, robot: RobotModel,
-                 values: Mapping[str, Any]) -> None:
+                 values: Mapping[str, Any], sent: TimedTrajectory | None = None,
+                 committed: float = 0.0) -> None:
         """
         Watch the sent trajectory until the arm reaches the goal: stop, replan, resume.
+
+        ``sent``: the trajectory sent (default the plan's; a preempting goal's continuation
+        of the stop), ``committed`` s of it the brake already under way.
 
         Runs in the goal worker, woken by every skeleton frame and joint state; the decisions
         are :class:`~hacoll_ros.core.execution_supervisor.ExecutionSupervisor`'s (this only
@@ -970,14 +1105,26 @@ class StompPlannerNode(ManagedNode):
                 self.get_logger().error(message)
 
         sup = ExecutionSupervisor(
-            result.trajectory, goal_q, robot, limits, opts, float(values['execution_timeout']),
+            result.trajectory if sent is None else sent, goal_q, robot, limits, opts,
+            float(values['execution_timeout']),
             clock=time.monotonic, stamp_ns=lambda: self.get_clock().now().nanoseconds,
             plan=plan, send=lambda traj, stamp_ns: self._send(traj, robot, values, stamp_ns),
             capsules=self._capsules, trajectory_valid=self._planner.trajectory_valid,
             event=lambda *args: self._event(goal, *args), count=self._count,
             count_ms=self._count_ms, log=log,
             separation_distance=float(values['separation_distance']))
+        if committed > 0.0:     # the checks look at the motion after the brake under way
+            sup.switch(sup.traj, False, committed)
         goal.execution = sup.execution
+        try:
+            self._supervise(goal, result, sup)
+        finally:                # what the controller runs now (a stop after a cancel)
+            with self._lock:
+                self._motion = Motion(sup.traj, sup.sent, sup.held)
+
+    def _supervise(self, goal: PlanGoal, result: PlanResult, sup: ExecutionSupervisor
+                   ) -> None:
+        """Step ``sup`` on every wake-up until the goal has its final status."""
         while True:
             self._wake.wait(0.05)
             self._wake.clear()
