@@ -936,10 +936,10 @@ class StompPlannerNode(ManagedNode):
 
         :func:`hacoll_ros.core.preemption.continuation`: the rest of the stop and the plan,
         stamped like a replan, or, once the stop is over, the plan alone (stamp 0). A blend
-        that does not fit the limits or is not safe (collision, live bodies after the brake)
-        waits for the end of the stop and sends the plan alone (counted
-        ``monitor.preemption_waits``). Returns (trajectory sent, s of it that are the brake,
-        problems); the trajectory is None when the goal was canceled while waiting.
+        that does not fit the limits, is not safe (collision, live bodies after the brake) or
+        that the JTC check refuses waits for the end of the stop and sends the plan alone
+        (counted ``monitor.preemption_waits``). Returns (trajectory sent, s of it that are the
+        brake, problems); the trajectory is None when the goal was canceled while waiting.
         """
         limits = self._limits(robot)
         stop = pre.motion()
@@ -956,6 +956,11 @@ class StompPlannerNode(ManagedNode):
                                                             cont.committed).safe)
                     and self._planner.trajectory_valid(cont.trajectory)):
                 cont, why = None, 'the blend onto the plan is not safe'
+        if cont is not None and cont.stamped:
+            problems = self._send(cont.trajectory, robot, values, stamp_ns)
+            if not problems:
+                return cont.trajectory, cont.committed, []
+            cont, why = None, 'refused by the JTC check: ' + '; '.join(problems)
         if cont is None:
             self._count('preemption_waits')
             self.get_logger().info(f'goal {goal.goal_id}: no continuation of the stop ({why}): '
@@ -963,11 +968,7 @@ class StompPlannerNode(ManagedNode):
             while time.monotonic() < pre.sent + pre.stop.duration + 0.05:
                 if goal.cancel.wait(0.01):
                     return None, 0.0, []
-            trajectory, stamp, committed = plan, None, 0.0
-        else:
-            trajectory, committed = cont.trajectory, cont.committed
-            stamp = stamp_ns if cont.stamped else None
-        return trajectory, committed, self._send(trajectory, robot, values, stamp)
+        return plan, 0.0, self._send(plan, robot, values, None)
 
     # -- live bodies and execution monitoring ---------------------------------------------
     def _monitor_options(self, values: Mapping[str, Any]) -> MonitorOptions:

@@ -140,7 +140,8 @@ def cell(tmp_path_factory, ros_node):
         c.map_pub.publish(costmap_to_grid_cloud(_costmap(scene)))
         ok = spin_until(ros_node, lambda: c.states and c.ctrl
                         and c.goal_pub.get_subscription_count() > 0
-                        and c.stats.get('costmaps', {}).get('accepted', 0) >= 1, 60.0)
+                        and c.stats.get('costmaps', {}).get('accepted', 0) >= 1
+                        and c.stats['joint_states']['received'] > 0, 60.0)
         assert ok, c.text()
         yield c
         died = {n: p.poll() for n, p in procs.items()}
@@ -166,6 +167,9 @@ def _from_start(cell):
     if np.max(np.abs(cell.q - START)) > 1e-3:
         st = cell.final(cell.send_goal(START))
         assert st['state'] == 'succeeded', (st, cell.text())
+        # unmonitored, the goal succeeds when sent: wait for the arm to get there
+        assert spin_until(cell.node, lambda: np.max(np.abs(cell.q - START)) < 0.011, 60.0), \
+            cell.text()
     assert cell.settle(), cell.text()
 
 
