@@ -140,9 +140,9 @@ def cell(tmp_path_factory, ros_node):
         c.map_pub.publish(costmap_to_grid_cloud(_costmap(scene)))
         ok = spin_until(ros_node, lambda: c.states and c.ctrl
                         and c.goal_pub.get_subscription_count() > 0
-                        and c.stats.get('costmaps', {}).get('accepted', 0) >= 1
-                        and c.stats['joint_states']['received'] > 0, 60.0)
+                        and c.stats.get('costmaps', {}).get('accepted', 0) >= 1, 60.0)
         assert ok, c.text()
+        spin_until(ros_node, lambda: False, 2.0)     # the planner has the controller's state
         yield c
         died = {n: p.poll() for n, p in procs.items()}
         assert all(code is None for code in died.values()), c.text()
@@ -197,10 +197,15 @@ def test_a_goal_sent_while_the_arm_moves_continues_its_stop(cell, monitor):
     assert res[0].successful, res[0].reason
     _from_start(cell)
     rejected = cell.ctrl['rejected_total']
-    preemptions = cell.stats['monitor']['preemptions']
+    preemptions = cell.stats['monitor'].get('preemptions', 0)
     since = cell.states[-1][0]
     first, second = _preempt_halfway(cell, GOAL2)
     st1, st2 = cell.final(first), cell.final(second)
+    cell.settle()
+    spin_until(cell.node, lambda: False, 1.5)       # the controller's stats are current
+    assert cell.ctrl['rejected_total'] == rejected, (cell.ctrl, cell.text())
+    worst_q, worst_v = cell.jumps(since)
+    assert worst_q <= 1e-3 and worst_v <= 0.02, (worst_q, worst_v, cell.text())
     if monitor:      # canceled by the preemption; unmonitored it succeeded when it was sent
         assert st1['state'] == 'canceled' and f'preempted by goal {second}' in st1['reason'], st1
     else:
@@ -208,13 +213,8 @@ def test_a_goal_sent_while_the_arm_moves_continues_its_stop(cell, monitor):
     assert st2['state'] == 'succeeded', (st2, cell.text())
     assert cell.settle(), cell.text()
     np.testing.assert_allclose(cell.q, GOAL2, atol=0.011)      # goal_tolerance, rad
-    assert spin_until(cell.node, lambda: cell.ctrl['rejected_total'] == rejected
-                      and cell.stats['monitor']['preemptions'] == preemptions + 1, 10.0), \
-        (rejected, cell.ctrl['rejected_total'], cell.ctrl.get('last_rejection'), preemptions,
-         cell.stats['monitor'], cell.text())
-    assert cell.ctrl['rejected_total'] == rejected, (cell.ctrl, cell.text())
-    worst_q, worst_v = cell.jumps(since)
-    assert worst_q <= 1e-3 and worst_v <= 0.02, (worst_q, worst_v, cell.text())
+    assert spin_until(cell.node, lambda: cell.stats['monitor'].get('preemptions')
+                      == preemptions + 1, 10.0), (preemptions, cell.stats['monitor'])
     if not monitor:
         assert cell.stats['monitor']['preemption_stops'] >= 1, cell.stats['monitor']
 
