@@ -173,6 +173,19 @@ def _any_integer(value: Any) -> str | None:
         else 'must be an integer'
 
 
+#: ``max_iterations`` default: the planner config's ``stomp.max_iterations``.
+FROM_CONFIG_ITERATIONS = 0
+#: ``min_iterations`` / ``convergence_tol`` default: the planner config's value.
+FROM_CONFIG = -1
+
+
+def _tolerance(value: Any) -> str | None:
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and value == FROM_CONFIG:
+        return None
+    return None if non_negative(value) is None else \
+        'must be a finite number >= 0 (or -1: the planner config\'s)'
+
+
 def _robot_model(value: Any) -> str | None:
     return None if isinstance(value, str) else 'must be a string'
 
@@ -214,14 +227,15 @@ DYNAMIC_PARAMS = (
               constraints='> 0'),
     ParamSpec('num_waypoints', 30, 'W, waypoints of STOMP and of the resampled RRT path',
               check=_integer(3), constraints='>= 3'),
-    ParamSpec('max_iterations', 40, 'STOMP iteration limit', check=_integer(1),
-              constraints='>= 1'),
-    ParamSpec('min_iterations', 4, 'STOMP iterations before the convergence test may stop it '
-              '(= max_iterations: always run max_iterations)', check=_integer(0),
-              constraints='>= 0'),
-    ParamSpec('convergence_tol', 2e-3, 'STOMP has converged when the best cost improves by at '
-              'most this fraction over its patience window', check=non_negative,
-              constraints='>= 0'),
+    ParamSpec('max_iterations', FROM_CONFIG_ITERATIONS, 'STOMP iteration limit; 0 = the '
+              "planner config's stomp.max_iterations (planner_config; '' = the built-in "
+              'defaults, those of config/planner.yaml)', check=_integer(0), constraints='>= 0'),
+    ParamSpec('min_iterations', FROM_CONFIG, 'STOMP iterations before the convergence test may '
+              'stop it (= max_iterations: always run max_iterations); -1 = the planner '
+              "config's stomp.min_iterations", check=_integer(-1), constraints='>= -1'),
+    ParamSpec('convergence_tol', float(FROM_CONFIG), 'STOMP has converged when the best cost '
+              'improves by at most this fraction over its patience window; -1 = the planner '
+              "config's stomp.convergence_tol", check=_tolerance, constraints='>= 0 or -1'),
     ParamSpec('rrt_guesses', 2, 'RRTConnect paths used as extra STOMP initial guesses',
               check=_integer(0), constraints='>= 0'),
     ParamSpec('planning_timeout', 30.0, 'a request still planning after this many seconds fails',
@@ -265,10 +279,21 @@ DYNAMIC_PARAMS = (
 
 
 def planner_options(base: PlannerOptions, values: Mapping[str, Any]) -> PlannerOptions:
-    """Return ``base`` with the node's parameters applied (they take precedence; ConfigError)."""
-    stomp = dataclasses.replace(base.stomp, max_iterations=int(values['max_iterations']),
-                                min_iterations=int(values['min_iterations']),
-                                convergence_tol=float(values['convergence_tol']))
+    """
+    Return ``base`` with the node's parameters applied (they take precedence; ConfigError).
+
+    ``max_iterations`` 0, ``min_iterations`` -1 and ``convergence_tol`` -1 (the defaults) keep
+    ``base.stomp``'s value (the planner config's: ``planner_config``, '' = the built-in
+    defaults, which are config/planner.yaml's).
+    """
+    explicit = {}
+    if int(values['max_iterations']) != FROM_CONFIG_ITERATIONS:
+        explicit['max_iterations'] = int(values['max_iterations'])
+    if int(values['min_iterations']) != FROM_CONFIG:
+        explicit['min_iterations'] = int(values['min_iterations'])
+    if float(values['convergence_tol']) != FROM_CONFIG:
+        explicit['convergence_tol'] = float(values['convergence_tol'])
+    stomp = dataclasses.replace(base.stomp, **explicit)
     timing = dataclasses.replace(base.timing, max_velocity=float(values['max_velocity']),
                                  max_acceleration=float(values['max_acceleration']))
     return dataclasses.replace(base, method=values['mode'],
@@ -286,6 +311,7 @@ class PlanGoal(Goal):
     start_pose: np.ndarray | None = None        # (4, 4); None = the current joint state
     path: Path | None = None
     execution: dict | None = None               # monitored execution: replans, pauses, ...
+    stomp_limits: dict | None = None            # the STOMP limits the plan ran with
     sent: threading.Event = dataclasses.field(default_factory=threading.Event)  # to the arm
 
 
@@ -716,6 +742,10 @@ class StompPlannerNode(ManagedNode):
             planner, robot, costmap = self._planner, self._robot, self._costmap
             joint_state, options = self._joint_state, self._options
             values = self.params.values
+        if options is not None:
+            goal.stomp_limits = {'max_iterations': options.stomp.max_iterations,
+                                 'min_iterations': options.stomp.min_iterations,
+                                 'convergence_tol': options.stomp.convergence_tol}
         if goal.cancel.is_set():
             self._finish(goal, CANCELED, goal.cancel_reason)
             return
@@ -1179,6 +1209,11 @@ class StompPlannerNode(ManagedNode):
                 'executed': executed}
         for key in ('trajcost', 'trajlen', 'exec_time', 'plan_time'):
             body[key] = _finite_or_none(getattr(result, key)) if result is not None else None
+        # STOMP iterations of the winning start, and the limits the plan ran with
+        body['iterations'] = int(result.iterations) if result is not None else None
+        body.update(getattr(goal, 'stomp_limits', None)
+                    or {'max_iterations': None, 'min_iterations': None,
+                        'convergence_tol': None})
         execution = getattr(goal, 'execution', None)
         if execution:           # monitored execution: replans, pauses, least separation
             body.update(execution)

@@ -11,6 +11,7 @@ import signal
 
 import numpy as np
 import pytest
+import yaml
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from nav_msgs.srv import GetPlan
@@ -21,8 +22,9 @@ from trajectory_msgs.msg import JointTrajectory
 
 from hacoll_ros.core.costmap import CostMap
 from hacoll_ros.core.grid import VoxelGrid
+from hacoll_ros.core.planner import PlannerOptions
 from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.scene import default_config_dir, Scene
 from hacoll_ros.core.timing import TimingOptions
 from hacoll_ros.ros.conversions import costmap_to_cloud
 from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
@@ -963,3 +965,84 @@ def test_plans_from_the_mock_controller_state_and_the_arm_reaches_each_goal(
             ros_node.destroy_publisher(pub)
         for proc in procs:
             assert stop_process(proc) == 0, text()
+
+
+def test_stomp_iteration_limits_come_from_the_planner_config_unless_set(setup):
+    """max_iterations 0, min_iterations / convergence_tol -1: the planner config's (its
+    built-in defaults are config/planner.yaml's); an explicit value takes precedence."""
+    probe = setup['probe']
+    tuned = PlannerOptions.load(default_config_dir() / 'planner.yaml').stomp
+    assert probe.get_param('max_iterations') == 0
+    assert probe.get_param('min_iterations') == -1
+    assert probe.get_param('convergence_tol') == -1.0
+    accepted = probe.stats['costmaps']['accepted']
+    probe.map_pub.publish(costmap_to_grid_cloud(_costmap(setup['scene'])))
+    assert spin_until(probe.node, lambda: probe.stats['costmaps']['accepted'] > accepted, 10.0)
+    probe.set_state(START)
+    st = probe.final(probe.send_joints(GOAL))
+    assert st['state'] == 'succeeded', st
+    assert (st['max_iterations'], st['min_iterations'], st['convergence_tol']) == \
+        (tuned.max_iterations, tuned.min_iterations, tuned.convergence_tol), st
+    assert min(tuned.min_iterations, 3) <= st['iterations'] <= tuned.max_iterations, st
+    # explicit values: STOMP runs exactly that many iterations (min = max: no early stop)
+    n = tuned.max_iterations + 5
+    assert all(r.successful for r in probe.set_params(max_iterations=n, min_iterations=n,
+                                                      convergence_tol=0.0))
+    try:
+        probe.set_state(START)
+        st = probe.final(probe.send_joints(GOAL))
+        assert st['state'] == 'succeeded', st
+        assert (st['max_iterations'], st['min_iterations'], st['convergence_tol'],
+                st['iterations']) == (n, n, 0.0, n), st
+    finally:
+        assert all(r.successful for r in probe.set_params(max_iterations=0, min_iterations=-1,
+                                                          convergence_tol=-1.0))
+    probe.set_state(START)
+    st = probe.final(probe.send_joints(GOAL))
+    assert st['max_iterations'] == tuned.max_iterations and st['iterations'] <= n - 5, st
+    for name, value in (('max_iterations', -1), ('min_iterations', -2),
+                        ('convergence_tol', -0.5)):
+        result, = probe.set_params(**{name: value})
+        assert not result.successful, (name, value)
+
+
+def test_a_planner_config_file_sets_the_stomp_iterations(setup, ros_node, tmp_path):
+    """planner_config's stomp.max_iterations / min_iterations reach the node's plans."""
+    scene_path, robot, ns = _scene(tmp_path), setup['robot'], '/cell_it'
+    config = yaml.safe_load((default_config_dir() / 'planner.yaml').read_text())
+    config['planner']['stomp'].update(max_iterations=9, min_iterations=9)
+    (tmp_path / 'planner.yaml').write_text(yaml.safe_dump(config))
+    log = tmp_path / 'node.log'
+    proc = start_node('stomp_planner', '-r', f'__ns:={ns}', '-p', f'scene_file:={scene_path}',
+                      '-p', f'planner_config:={tmp_path / "planner.yaml"}', '-p', 'seed:=3',
+                      log_path=log)
+    status, stats = [], {}
+    subs = [ros_node.create_subscription(String, f'{ns}/stomp_planner/status',
+                                         lambda m: status.append(json.loads(m.data)), GOAL_QOS),
+            ros_node.create_subscription(String, f'{ns}/stomp_planner/stats',
+                                         lambda m: stats.update(json.loads(m.data)),
+                                         LATCHED_QOS)]
+    map_pub = ros_node.create_publisher(PointCloud2, f'{ns}/human/costmap_grid', LATCHED_QOS)
+    goal_pub = ros_node.create_publisher(JointState, f'{ns}/stomp_planner/goal_joints', GOAL_QOS)
+    js_pub = ros_node.create_publisher(JointState, f'{ns}/joint_states', 10)
+    timer = ros_node.create_timer(0.05, lambda: js_pub.publish(
+        joint_state_msg(START, robot.joint_names)))
+    try:
+        map_pub.publish(costmap_to_grid_cloud(_costmap(setup['scene'])))
+        assert spin_until(ros_node, lambda: stats.get('costmaps', {}).get('accepted', 0) >= 1
+                          and goal_pub.get_subscription_count() > 0, 60.0), log.read_text()
+        spin_until(ros_node, lambda: False, 0.5)
+        goal_pub.publish(JointState(name=list(robot.joint_names),
+                                    position=[float(v) for v in GOAL]))
+        assert spin_until(ros_node, lambda: any(s['state'] in FINAL for s in status), 60.0), \
+            log.read_text()
+        st = [s for s in status if s['state'] in FINAL][0]
+        assert st['state'] == 'succeeded', st
+        assert (st['max_iterations'], st['min_iterations'], st['iterations']) == (9, 9, 9), st
+    finally:
+        ros_node.destroy_timer(timer)
+        for sub in subs:
+            ros_node.destroy_subscription(sub)
+        for pub in (map_pub, goal_pub, js_pub):
+            ros_node.destroy_publisher(pub)
+        assert stop_process(proc) == 0, log.read_text()
