@@ -30,9 +30,13 @@
     max_acceleration: 5.0            # rad/s^2 (ur_moveit_config's conservative value; capped
                                      # per joint by the model's)
     num_waypoints: 30                # W (the paper: 30)
-    max_iterations: 40               # STOMP iteration limit
-    min_iterations: 4                # before the convergence test (= max_iterations: no early stop)
-    convergence_tol: 0.002           # converged: best cost improved <= this fraction in the window
+    # STOMP limits: 0 / -1 / -1 = the planner config's (planner_config; '' = the built-in
+    # defaults, config/planner.yaml's: 18 / 6 / 0.001); any other value overrides it
+    max_iterations: 0                # STOMP iteration limit (>= 1), 0 = from the planner config
+    min_iterations: -1               # before the convergence test (= max_iterations: no early
+                                     # stop; >= 0), -1 = from the planner config
+    convergence_tol: -1.0            # converged: best cost improved <= this fraction in the
+                                     # window (>= 0), -1 = from the planner config
     rrt_guesses: 2                   # RRTConnect initial guesses beside the straight line
     planning_timeout: 30.0           # s; a request planning longer fails
     joint_state_max_age: 1.0         # s; older joint states are not a current state (0 = off)

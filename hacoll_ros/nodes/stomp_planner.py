@@ -48,6 +48,19 @@ Live bodies and execution monitoring (README, *Live separation monitoring*)
     evaluation runs the same); the horizon of d_p is
     :func:`hacoll_ros.core.monitor.protective_horizon`. This node only converts messages.
 
+A new goal while the arm moves (with ``execute``; :mod:`hacoll_ros.core.preemption`)
+    The running goal is preempted (``canceled``; a monitored one sends its stop) and the new
+    goal is planned from where that stop comes to rest, not from the moving joint state; the
+    motion of an unmonitored goal (already ``succeeded``) gets its stop when the new goal
+    arrives (``monitor.preemption_stops``). The plan is sent as the stop's continuation (the
+    rest of the brake, then the plan, stamped with the clock time of its first point) or,
+    once the stop is over, alone (stamp 0); a blend that does not fit the limits, is not safe
+    or that the JTC check refuses waits for the rest (``monitor.preemption_waits``). Then it
+    is monitored as usual. A new goal that cannot be planned fails with the reason plus
+    ``(the arm stays stopped where the preempted motion's stop comes to rest)``; one whose
+    stop cannot be made fails ``not_stopped``. ``monitor.preemptions`` counts the goals
+    planned from a stop. At rest nothing changes.
+
 Publishes
     ``~/status`` (``std_msgs/String`` JSON, GOAL_QOS): ``goal_id``, ``source``, ``state``
     (accepted, succeeded, failed, canceled; while a monitored goal executes also the
@@ -56,7 +69,9 @@ Publishes
     clearance, ``replans`` and ``pauses``), ``reason``, ``failure`` (code), ``goal_stamp``
     ({sec, nanosec}) and ``goal_frame`` (the request's header echoed: a ``~/plan`` caller
     finds its own status by ``source`` 'plan' and its ``goal.header.stamp``), ``method``,
-    ``trajcost``, ``trajlen``, ``exec_time``, ``plan_time``, ``executed``. Every goal gets
+    ``trajcost``, ``trajlen``, ``exec_time``, ``plan_time``, ``executed``, ``iterations``
+    (STOMP iterations of the winning start) and the STOMP limits the plan ran with
+    (``max_iterations``, ``min_iterations``, ``convergence_tol``). Every goal gets
     exactly one final status; on SIGINT/SIGTERM the running goal ends ``canceled`` (reason
     ``node shutting down (SIGTERM)``) and the node waits for that status to be acknowledged.
     ``~/feedback`` (``std_msgs/String`` JSON): ``goal_id``, ``iteration``, ``cost``.
@@ -69,7 +84,7 @@ Publishes
     dropped_stale; ``monitor``: executions, checks, last/max_check_ms, intrusions, replans,
     replan_failures, last/max_replan_ms, stops, resumes, resume_attempts, reached,
     execution_timeouts, not_followed, separation_violations, canceled_stops,
-    live_constraint_plans, min_separation).
+    live_constraint_plans, min_separation, preemptions, preemption_stops, preemption_waits).
     ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
     status (OK / WARN / ERROR with the reasons, these counters as key-values plus ``mode``,
     ``costmap_topic`` and ``lifecycle_state``; the OK message names the state when the node is
@@ -87,6 +102,11 @@ true) the node configures and activates itself at start (a bad scene file: exit 
 ``autostart:=false`` it waits in ``unconfigured`` for ``~/change_state`` (``bringup``).
 The goal bookkeeping (ids, queue, preemption, cancel, one final status per goal) is
 :class:`hacoll_ros.core.goal_manager.GoalManager`; this node only translates.
+
+STOMP limits: ``max_iterations`` 0, ``min_iterations`` -1 and ``convergence_tol`` -1 (the
+defaults) take the planner config's ``stomp`` values (``planner_config``; '' = the built-in
+defaults, which are ``config/planner.yaml``'s, as ``hacoll plan`` uses); any other value
+overrides them (:func:`planner_options`).
 
 Every JointTrajectory passes :func:`hacoll_ros.ros.trajectory_conversions.check_jtc_trajectory`
 before it is published, with the model's limits (positions and velocities from the URDF,
