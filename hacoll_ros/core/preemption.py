@@ -11,9 +11,9 @@ refuses it (``start_mismatch``) or jumps. Instead, as the monitor does for a rep
    to the controller) is braked: when it already is a stop (a monitored goal's cancel sent
    one) that stop; otherwise a new :func:`~hacoll_ros.core.monitor.stop_trajectory` that
    joins it ``lead_time`` ahead, which the caller sends at once (stamped with the clock time
-   of its first point). At rest (the motion is over), or when the arm is not following it,
-   there is nothing to brake: None, and the new goal plans from the measured state as
-   before.
+   of its first point). At rest (the motion is over, or two successive measured states are
+   equal), or when the arm is not following it, there is nothing to brake: None, and the
+   new goal plans from the measured state as before.
 2. The new goal is planned from the stop's last point (where it comes to rest).
 3. :func:`continuation`: while the stop still runs, the rest of it followed by the new plan
    (:func:`~hacoll_ros.core.monitor.splice`, stamped like a replan), else the plan alone
@@ -40,6 +40,8 @@ LOG = logging.getLogger(__name__)
 FOLLOW_TOLERANCE = 0.1
 #: s of a stop that must be left for a splice onto it (the supervisor's replan uses the same).
 MIN_REST = 0.02
+#: rad: two successive measured states this close are an arm at rest (whatever was sent).
+REST_TOLERANCE = 1e-5
 
 
 class Motion:
@@ -115,18 +117,25 @@ class PreemptionStop:
 
 
 def preemption_stop(motion: Motion | None, q: np.ndarray | None, js_time: float | None,
-                    now: float, limits, lead_time: float) -> PreemptionStop | None:
+                    now: float, limits, lead_time: float, q_prev: np.ndarray | None = None
+                    ) -> PreemptionStop | None:
     """
     Return the stop that ends the motion in flight (None: at rest, or not following it).
 
     ``motion``: the trajectory last sent (None: nothing sent); ``q``, ``js_time``: the
     latest measured state and its clock time; ``limits``: (vmax, amax, lower, upper) per
     joint; ``lead_time``: s from now to the join of a new stop (its transport to the
-    controller). A running stop is reused (its brake is already under way); a running
-    motion gets a new stop (``new``). ``HacollError`` (ConfigError) when no stop within the
-    limits exists.
+    controller); ``q_prev``: the measured state before ``q`` (within
+    :data:`REST_TOLERANCE` of it: the arm is at rest, e.g. a controller that never started
+    the motion, and nothing is stopped). A running stop is reused (its brake is already
+    under way); a running motion gets a new stop (``new``). ``HacollError`` (ConfigError)
+    when no stop within the limits exists.
     """
     if motion is None:
+        return None
+    if q is not None and q_prev is not None and np.max(
+            np.abs(np.asarray(q, dtype=float) - np.asarray(q_prev, dtype=float))) \
+            <= REST_TOLERANCE:
         return None
     t = motion.progress(q, js_time, now)
     if t is None or t >= motion.traj.duration - 1e-6:

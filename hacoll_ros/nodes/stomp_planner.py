@@ -379,6 +379,7 @@ class StompPlannerNode(ManagedNode):
         self._skeleton_stamp = None      # header.stamp of the last skeleton frame taken
         self._joint_state_ns = 0         # header.stamp of the last joint state, ns
         self._motion: Motion | None = None   # the trajectory last sent to the controller
+        self._joint_state_prev = None    # the joint state before the last (at rest?)
         self._wake = threading.Event()
         self._stats_dirty = True
         self._status_pub = None
@@ -487,7 +488,7 @@ class StompPlannerNode(ManagedNode):
             self._status_pub = None
             self._robot = self._planner = self._joint_names = None
             self._costmap, self._costmap_used, self._joint_state = None, False, None
-            self._motion = None
+            self._motion = self._joint_state_prev = None
             self._humans.clear()
             self._stats['robot'] = None     # /diagnostics: no robot model (WARN) until configured
             self._stats_dirty = True
@@ -573,6 +574,7 @@ class StompPlannerNode(ManagedNode):
             self._throttled_warning(f'joint state rejected: {exc}')
             return
         with self._lock:
+            self._joint_state_prev = self._joint_state
             self._joint_state = (q, time.monotonic())
             self._joint_state_ns = stamp_to_ns(msg.header.stamp)
         self._wake.set()
@@ -960,9 +962,12 @@ class StompPlannerNode(ManagedNode):
         if motion is None:
             return None
         q, js_time = self._measured()
+        with self._lock:
+            prev = self._joint_state_prev
         stamp_ns, now = self.get_clock().now().nanoseconds, time.monotonic()
         pre = preemption_stop(motion, q, js_time, now, self._limits(robot),
-                              float(values['lead_time']))
+                              float(values['lead_time']),
+                              q_prev=None if prev is None else prev[0])
         if pre is None:
             return None
         if pre.new:

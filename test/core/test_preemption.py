@@ -117,3 +117,15 @@ def test_a_plan_from_elsewhere_or_an_arm_off_the_stop_is_refused(arm):
     far = stop.positions[0] + 0.5
     with pytest.raises(HacollError, match='does not follow'):
         continuation(Motion(stop, 0.0, True), plan, far, 0.01, 0.01, limits)
+
+
+def test_an_arm_at_rest_is_not_stopped_whatever_was_sent(arm):
+    """Two equal successive states: at rest (a controller that never ran it), no stop."""
+    robot, limits, traj = arm
+    motion = Motion(traj, sent=0.0)
+    assert preemption_stop(motion, START, 1.0, 1.0, limits, LEAD, q_prev=START.copy()) is None
+    # the same state without the previous one is matched to the start: a stop from there
+    assert preemption_stop(motion, START, 1.0, 1.0, limits, LEAD) is not None
+    t = 0.5 * traj.duration
+    q0, q1 = _at(traj, t - 0.008), _at(traj, t)
+    assert preemption_stop(Motion(traj, 0.0), q1, t, t, limits, LEAD, q_prev=q0).new
