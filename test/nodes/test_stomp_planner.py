@@ -452,8 +452,8 @@ def test_cancel(setup):
         res = probe.call(probe.cancel_cli, Trigger.Request())
         assert not res.success and 'no goal' in res.message
     finally:
-        assert all(r.successful for r in probe.set_params(max_iterations=40,
-                                                          min_iterations=4))
+        assert all(r.successful for r in probe.set_params(max_iterations=0,
+                                                          min_iterations=-1))
 
 
 def test_new_goal_preempts_running_plan_call(setup):
@@ -468,8 +468,8 @@ def test_new_goal_preempts_running_plan_call(setup):
     future = probe.plan_cli.call_async(req)         # blocks in the node while planning
     first = probe._new_goal_id(before)
     _wait_feedback(probe, first)
-    assert all(r.successful for r in probe.set_params(max_iterations=40,
-                                                      min_iterations=4))
+    assert all(r.successful for r in probe.set_params(max_iterations=0,
+                                                      min_iterations=-1))
     n_ur = len(probe.ur)
     second = probe.send_joints(GOAL)
     st1 = probe.final(first, 15.0)
@@ -549,13 +549,13 @@ def test_plan_caller_finds_its_status_by_stamp(setup):
         first = probe.plan_cli.call_async(_plan_request(robot, GOAL2, 1111, 22))
         assert spin_until(probe.node, lambda: any(
             s['goal_stamp'] == {'sec': 1111, 'nanosec': 22} for s in probe.status), 20.0)
-        assert all(r.successful for r in probe.set_params(max_iterations=40,
-                                                          min_iterations=4))
+        assert all(r.successful for r in probe.set_params(max_iterations=0,
+                                                          min_iterations=-1))
         second = probe.plan_cli.call_async(_plan_request(robot, GOAL, 3333, 44))
         assert spin_until(probe.node, lambda: first.done() and second.done(), 60.0)
     finally:
-        assert all(r.successful for r in probe.set_params(max_iterations=40,
-                                                          min_iterations=4))
+        assert all(r.successful for r in probe.set_params(max_iterations=0,
+                                                          min_iterations=-1))
 
     def mine(sec, nanosec, frame='world'):
         sts = [s for s in probe.status if s['source'] == 'plan'
@@ -724,7 +724,7 @@ def test_stale_joint_state_and_timeout_fail(setup):
         assert st['failure'] == 'timeout'
     finally:
         assert all(r.successful for r in probe.set_params(planning_timeout=30.0,
-                                                          max_iterations=40, min_iterations=4))
+                                                          max_iterations=0, min_iterations=-1))
 
 
 def _prefixed_urdf(prefix):
