@@ -1046,3 +1046,19 @@ def test_a_planner_config_file_sets_the_stomp_iterations(setup, ros_node, tmp_pa
         for pub in (map_pub, goal_pub, js_pub):
             ros_node.destroy_publisher(pub)
         assert stop_process(proc) == 0, log.read_text()
+
+
+def test_planner_options_keep_the_config_stomp_values_unless_set():
+    """planner_options (no ROS): the defaults keep the base's STOMP values, others win."""
+    import dataclasses
+    from hacoll_ros.nodes.stomp_planner import DYNAMIC_PARAMS, planner_options
+    base = PlannerOptions.load(default_config_dir() / 'planner.yaml')
+    base = dataclasses.replace(base, stomp=dataclasses.replace(
+        base.stomp, max_iterations=11, min_iterations=3, convergence_tol=0.004))
+    values = {spec.name: spec.default for spec in DYNAMIC_PARAMS}
+    stomp = planner_options(base, values).stomp
+    assert (stomp.max_iterations, stomp.min_iterations, stomp.convergence_tol) == (11, 3, 0.004)
+    values.update(max_iterations=40, min_iterations=0, convergence_tol=0.0)
+    stomp = planner_options(base, values).stomp
+    assert (stomp.max_iterations, stomp.min_iterations, stomp.convergence_tol) == (40, 0, 0.0)
+    assert stomp.num_rollouts == base.stomp.num_rollouts       # the rest is the config's
