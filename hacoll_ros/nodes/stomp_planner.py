@@ -48,6 +48,19 @@ Live bodies and execution monitoring (README, *Live separation monitoring*)
     evaluation runs the same); the horizon of d_p is
     :func:`hacoll_ros.core.monitor.protective_horizon`. This node only converts messages.
 
+A new goal while the arm moves (with ``execute``; :mod:`hacoll_ros.core.preemption`)
+    The running goal is preempted (``canceled``; a monitored one sends its stop) and the new
+    goal is planned from where that stop comes to rest, not from the moving joint state; the
+    motion of an unmonitored goal (already ``succeeded``) gets its stop when the new goal
+    arrives (``monitor.preemption_stops``). The plan is sent as the stop's continuation (the
+    rest of the brake, then the plan, stamped with the clock time of its first point) or,
+    once the stop is over, alone (stamp 0); a blend that does not fit the limits, is not safe
+    or that the JTC check refuses waits for the rest (``monitor.preemption_waits``). Then it
+    is monitored as usual. A new goal that cannot be planned fails with the reason plus
+    ``(the arm stays stopped where the preempted motion's stop comes to rest)``; one whose
+    stop cannot be made fails ``not_stopped``. ``monitor.preemptions`` counts the goals
+    planned from a stop. At rest nothing changes.
+
 Publishes
     ``~/status`` (``std_msgs/String`` JSON, GOAL_QOS): ``goal_id``, ``source``, ``state``
     (accepted, succeeded, failed, canceled; while a monitored goal executes also the
@@ -56,7 +69,9 @@ Publishes
     clearance, ``replans`` and ``pauses``), ``reason``, ``failure`` (code), ``goal_stamp``
     ({sec, nanosec}) and ``goal_frame`` (the request's header echoed: a ``~/plan`` caller
     finds its own status by ``source`` 'plan' and its ``goal.header.stamp``), ``method``,
-    ``trajcost``, ``trajlen``, ``exec_time``, ``plan_time``, ``executed``. Every goal gets
+    ``trajcost``, ``trajlen``, ``exec_time``, ``plan_time``, ``executed``, ``iterations``
+    (STOMP iterations of the winning start) and the STOMP limits the plan ran with
+    (``max_iterations``, ``min_iterations``, ``convergence_tol``). Every goal gets
     exactly one final status; on SIGINT/SIGTERM the running goal ends ``canceled`` (reason
     ``node shutting down (SIGTERM)``) and the node waits for that status to be acknowledged.
     ``~/feedback`` (``std_msgs/String`` JSON): ``goal_id``, ``iteration``, ``cost``.
@@ -69,7 +84,7 @@ Publishes
     dropped_stale; ``monitor``: executions, checks, last/max_check_ms, intrusions, replans,
     replan_failures, last/max_replan_ms, stops, resumes, resume_attempts, reached,
     execution_timeouts, not_followed, separation_violations, canceled_stops,
-    live_constraint_plans, min_separation).
+    live_constraint_plans, min_separation, preemptions, preemption_stops, preemption_waits).
     ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
     status (OK / WARN / ERROR with the reasons, these counters as key-values plus ``mode``,
     ``costmap_topic`` and ``lifecycle_state``; the OK message names the state when the node is
@@ -87,6 +102,11 @@ true) the node configures and activates itself at start (a bad scene file: exit 
 ``autostart:=false`` it waits in ``unconfigured`` for ``~/change_state`` (``bringup``).
 The goal bookkeeping (ids, queue, preemption, cancel, one final status per goal) is
 :class:`hacoll_ros.core.goal_manager.GoalManager`; this node only translates.
+
+STOMP limits: ``max_iterations`` 0, ``min_iterations`` -1 and ``convergence_tol`` -1 (the
+defaults) take the planner config's ``stomp`` values (``planner_config``; '' = the built-in
+defaults, which are ``config/planner.yaml``'s, as ``hacoll plan`` uses); any other value
+overrides them (:func:`planner_options`).
 
 Every JointTrajectory passes :func:`hacoll_ros.ros.trajectory_conversions.check_jtc_trajectory`
 before it is published, with the model's limits (positions and velocities from the URDF,
@@ -128,6 +148,7 @@ from hacoll_ros.core.execution_supervisor import ExecutionSupervisor, SUCCEEDED 
 from hacoll_ros.core.layers.live_human import BodyCapsules, LiveHumanOptions, LiveHumans
 from hacoll_ros.core.monitor import LiveConstraint, MonitorOptions, protective_horizon
 from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
+from hacoll_ros.core.preemption import continuation, Motion, preemption_stop, PreemptionStop
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.core.timing import TimedTrajectory
@@ -173,6 +194,19 @@ def _any_integer(value: Any) -> str | None:
         else 'must be an integer'
 
 
+#: ``max_iterations`` default: the planner config's ``stomp.max_iterations``.
+FROM_CONFIG_ITERATIONS = 0
+#: ``min_iterations`` / ``convergence_tol`` default: the planner config's value.
+FROM_CONFIG = -1
+
+
+def _tolerance(value: Any) -> str | None:
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and value == FROM_CONFIG:
+        return None
+    return None if non_negative(value) is None else \
+        'must be a finite number >= 0 (or -1: the planner config\'s)'
+
+
 def _robot_model(value: Any) -> str | None:
     return None if isinstance(value, str) else 'must be a string'
 
@@ -214,14 +248,15 @@ DYNAMIC_PARAMS = (
               constraints='> 0'),
     ParamSpec('num_waypoints', 30, 'W, waypoints of STOMP and of the resampled RRT path',
               check=_integer(3), constraints='>= 3'),
-    ParamSpec('max_iterations', 40, 'STOMP iteration limit', check=_integer(1),
-              constraints='>= 1'),
-    ParamSpec('min_iterations', 4, 'STOMP iterations before the convergence test may stop it '
-              '(= max_iterations: always run max_iterations)', check=_integer(0),
-              constraints='>= 0'),
-    ParamSpec('convergence_tol', 2e-3, 'STOMP has converged when the best cost improves by at '
-              'most this fraction over its patience window', check=non_negative,
-              constraints='>= 0'),
+    ParamSpec('max_iterations', FROM_CONFIG_ITERATIONS, 'STOMP iteration limit; 0 = the '
+              "planner config's stomp.max_iterations (planner_config; '' = the built-in "
+              'defaults, those of config/planner.yaml)', check=_integer(0), constraints='>= 0'),
+    ParamSpec('min_iterations', FROM_CONFIG, 'STOMP iterations before the convergence test may '
+              'stop it (= max_iterations: always run max_iterations); -1 = the planner '
+              "config's stomp.min_iterations", check=_integer(-1), constraints='>= -1'),
+    ParamSpec('convergence_tol', float(FROM_CONFIG), 'STOMP has converged when the best cost '
+              'improves by at most this fraction over its patience window; -1 = the planner '
+              "config's stomp.convergence_tol", check=_tolerance, constraints='>= 0 or -1'),
     ParamSpec('rrt_guesses', 2, 'RRTConnect paths used as extra STOMP initial guesses',
               check=_integer(0), constraints='>= 0'),
     ParamSpec('planning_timeout', 30.0, 'a request still planning after this many seconds fails',
@@ -268,10 +303,21 @@ DYNAMIC_PARAMS = (
 
 
 def planner_options(base: PlannerOptions, values: Mapping[str, Any]) -> PlannerOptions:
-    """Return ``base`` with the node's parameters applied (they take precedence; ConfigError)."""
-    stomp = dataclasses.replace(base.stomp, max_iterations=int(values['max_iterations']),
-                                min_iterations=int(values['min_iterations']),
-                                convergence_tol=float(values['convergence_tol']))
+    """
+    Return ``base`` with the node's parameters applied (they take precedence; ConfigError).
+
+    ``max_iterations`` 0, ``min_iterations`` -1 and ``convergence_tol`` -1 (the defaults) keep
+    ``base.stomp``'s value (the planner config's: ``planner_config``, '' = the built-in
+    defaults, which are config/planner.yaml's).
+    """
+    explicit = {}
+    if int(values['max_iterations']) != FROM_CONFIG_ITERATIONS:
+        explicit['max_iterations'] = int(values['max_iterations'])
+    if int(values['min_iterations']) != FROM_CONFIG:
+        explicit['min_iterations'] = int(values['min_iterations'])
+    if float(values['convergence_tol']) != FROM_CONFIG:
+        explicit['convergence_tol'] = float(values['convergence_tol'])
+    stomp = dataclasses.replace(base.stomp, **explicit)
     timing = dataclasses.replace(base.timing, max_velocity=float(values['max_velocity']),
                                  max_acceleration=float(values['max_acceleration']))
     return dataclasses.replace(base, method=values['mode'],
@@ -289,6 +335,7 @@ class PlanGoal(Goal):
     start_pose: np.ndarray | None = None        # (4, 4); None = the current joint state
     path: Path | None = None
     execution: dict | None = None               # monitored execution: replans, pauses, ...
+    stomp_limits: dict | None = None            # the STOMP limits the plan ran with
     sent: threading.Event = dataclasses.field(default_factory=threading.Event)  # to the arm
 
 
@@ -328,11 +375,14 @@ class StompPlannerNode(ManagedNode):
                         'stops': 0, 'resumes': 0, 'resume_attempts': 0, 'reached': 0,
                         'execution_timeouts': 0, 'canceled_stops': 0, 'not_followed': 0,
                         'separation_violations': 0,
-                        'live_constraint_plans': 0, 'min_separation': None},
+                        'live_constraint_plans': 0, 'min_separation': None,
+                        'preemptions': 0, 'preemption_stops': 0, 'preemption_waits': 0},
         }
         self._humans = LiveHumans()
         self._skeleton_stamp = None      # header.stamp of the last skeleton frame taken
         self._joint_state_ns = 0         # header.stamp of the last joint state, ns
+        self._motion: Motion | None = None   # the trajectory last sent to the controller
+        self._joint_state_prev = None    # the joint state before the last (at rest?)
         self._wake = threading.Event()
         self._stats_dirty = True
         self._status_pub = None
@@ -441,6 +491,7 @@ class StompPlannerNode(ManagedNode):
             self._status_pub = None
             self._robot = self._planner = self._joint_names = None
             self._costmap, self._costmap_used, self._joint_state = None, False, None
+            self._motion = self._joint_state_prev = None
             self._humans.clear()
             self._stats['robot'] = None     # /diagnostics: no robot model (WARN) until configured
             self._stats_dirty = True
@@ -526,6 +577,7 @@ class StompPlannerNode(ManagedNode):
             self._throttled_warning(f'joint state rejected: {exc}')
             return
         with self._lock:
+            self._joint_state_prev = self._joint_state
             self._joint_state = (q, time.monotonic())
             self._joint_state_ns = stamp_to_ns(msg.header.stamp)
         self._wake.set()
@@ -710,6 +762,10 @@ class StompPlannerNode(ManagedNode):
             planner, robot, costmap = self._planner, self._robot, self._costmap
             joint_state, options = self._joint_state, self._options
             values = self.params.values
+        if options is not None:
+            goal.stomp_limits = {'max_iterations': options.stomp.max_iterations,
+                                 'min_iterations': options.stomp.min_iterations,
+                                 'convergence_tol': options.stomp.convergence_tol}
         if goal.cancel.is_set():
             self._finish(goal, CANCELED, goal.cancel_reason)
             return
@@ -777,6 +833,18 @@ class StompPlannerNode(ManagedNode):
                     self._costmap_used = True
                     self._stats['costmaps']['used'] += 1
                     self._stats_dirty = True
+        pre = None
+        if goal.start_pose is None and values['execute']:
+            try:
+                pre = self._preemption_stop(robot, values)
+            except HacollError as exc:
+                self._finish(goal, FAILED, f'the arm is moving and cannot be stopped ({exc}): '
+                             'not planned', failure='not_stopped')
+                return
+            if pre is not None:
+                start = pre.start
+        held = (' (the arm stays stopped where the preempted motion\'s stop comes to rest)'
+                if pre is not None else '')
         constraint = self._live_constraint(robot, values)
         result = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose, method=method,
                               cost_map=costmap, rng=rng, cancel=cancelled, progress=progress,
@@ -786,18 +854,21 @@ class StompPlannerNode(ManagedNode):
                 self._finish(goal, CANCELED, goal.cancel_reason, result)
             else:
                 self._finish(goal, FAILED, f'planning took longer than '
-                             f'{values["planning_timeout"]} s', result, failure='timeout')
+                             f'{values["planning_timeout"]} s{held}', result, failure='timeout')
             return
         if not result.success:
-            self._finish(goal, FAILED, result.reason, result, failure=result.failure)
+            self._finish(goal, FAILED, result.reason + held, result, failure=result.failure)
             return
         if goal.cancel.is_set():  # canceled after the plan was done: do not publish it
             self._finish(goal, CANCELED, goal.cancel_reason, result)
             return
-        self._publish_result(goal, result, robot, values, from_current=goal.start_pose is None)
+        self._publish_result(goal, result, robot, values, from_current=goal.start_pose is None,
+                             pre=pre, constraint=constraint)
 
     def _publish_result(self, goal: PlanGoal, result: PlanResult, robot: RobotModel,
-                        values: Mapping[str, Any], from_current: bool) -> None:
+                        values: Mapping[str, Any], from_current: bool,
+                        pre: PreemptionStop | None = None,
+                        constraint: LiveConstraint | None = None) -> None:
         now = self.get_clock().now().nanoseconds
         stamped = bool(values['stamp_trajectories'])
         msg = joint_trajectory_msg(result.trajectory, robot.joint_names,
@@ -812,20 +883,39 @@ class StompPlannerNode(ManagedNode):
                          + '; '.join(problems), result, failure='invalid_trajectory')
             return
         path = ee_path_msg(robot.ee_pose(result.trajectory.positions), self._frame, now)
-        self._traj_pub.publish(msg)
         executed = False
         note = ''
-        if values['execute']:
+        sent, committed = result.trajectory, 0.0
+        if values['execute'] and from_current and pre is not None:
+            # a preempted motion's stop runs: continue it with the plan (from its rest point)
+            sent, committed, problems = self._continue_stop(
+                goal, pre, result.trajectory, robot, values, constraint)
+            if sent is None:        # canceled while waiting for the stop to end
+                self._finish(goal, CANCELED, goal.cancel_reason, result)
+                return
+            if problems:
+                self._finish(goal, FAILED, 'the continuation of the preempted motion\'s stop '
+                             'would be refused by the controller: ' + '; '.join(problems)
+                             + ' (the arm stays stopped)', result,
+                             failure='invalid_trajectory')
+                return
+            executed = True
+        else:
+            self._traj_pub.publish(msg)
+        if values['execute'] and not executed:
             if from_current:
                 self._controller_pub.publish(msg)
                 executed = True
             else:
                 note = 'not executed: the start is not the current joint state'
+        if executed:
+            with self._lock:
+                self._motion = Motion(sent, time.monotonic())
         self._path_pub.publish(path)
         goal.path = path
         if executed and values['monitor']:
             goal.sent.set()
-            self._execute(goal, result, robot, values)
+            self._execute(goal, result, robot, values, sent, committed)
             return
         self._finish(goal, SUCCEEDED, note, result, executed=executed)
 
@@ -835,6 +925,103 @@ class StompPlannerNode(ManagedNode):
         self._goals.finish(goal, state, reason,
                            failure=failure or (result.failure if result is not None else ''),
                            result=result, executed=executed)
+
+    # -- preemption of a moving arm ----------------------------------------------------------
+    def _limits(self, robot: RobotModel) -> tuple:
+        """(vmax, amax, lower, upper) per joint: what the stops and blends stay within."""
+        vmax, amax = self._planner.timing.limits(robot.dof)
+        return vmax, amax, robot.limits.lower, robot.limits.upper
+
+    def _measured(self) -> tuple[np.ndarray | None, float | None]:
+        """Return the latest joint state and its monotonic time, aged by its header stamp."""
+        with self._lock:
+            js, js_ns = self._joint_state, self._joint_state_ns
+        if js is None:
+            return None, None
+        q, js_time = js
+        age = (self.get_clock().now().nanoseconds - js_ns) * 1e-9 if js_ns else -1.0
+        if 0.0 <= age <= 1.0:
+            js_time = time.monotonic() - age
+        return q, js_time
+
+    def _preemption_stop(self, robot: RobotModel, values: Mapping[str, Any]
+                         ) -> PreemptionStop | None:
+        """
+        Brake the motion in flight for a new goal; None when the arm is at rest.
+
+        The decision is :func:`hacoll_ros.core.preemption.preemption_stop`'s: the stop a
+        canceled monitored goal sent is reused; a still-running trajectory (of an unmonitored
+        goal) gets a stop now, joined ``lead_time`` ahead and stamped with the clock time of
+        its first point (counted ``monitor.preemption_stops``). HacollError when no stop
+        exists or the JTC check refuses it.
+        """
+        with self._lock:
+            motion = self._motion
+        if motion is None:
+            return None
+        q, js_time = self._measured()
+        with self._lock:
+            prev = self._joint_state_prev
+        stamp_ns, now = self.get_clock().now().nanoseconds, time.monotonic()
+        pre = preemption_stop(motion, q, js_time, now, self._limits(robot),
+                              float(values['lead_time']),
+                              q_prev=None if prev is None else prev[0])
+        if pre is None:
+            return None
+        if pre.new:
+            problems = self._send(pre.stop, robot, values, stamp_ns)
+            if problems:
+                raise HacollError('stop trajectory refused by the JTC check: '
+                                  + '; '.join(problems))
+            self._count('preemption_stops')
+        with self._lock:
+            self._motion = pre.motion()
+        self._count('preemptions')
+        self.get_logger().info('the arm is moving: the new goal is planned from where the '
+                               f'stop comes to rest ({pre.stop.duration:.2f} s stop)')
+        return pre
+
+    def _continue_stop(self, goal: PlanGoal, pre: PreemptionStop, plan, robot: RobotModel,
+                       values: Mapping[str, Any], constraint: LiveConstraint | None
+                       ) -> tuple[Any, float, list[str]]:
+        """
+        Send ``plan`` (from the stop's rest point) as the continuation of the running stop.
+
+        :func:`hacoll_ros.core.preemption.continuation`: the rest of the stop and the plan,
+        stamped like a replan, or, once the stop is over, the plan alone (stamp 0). A blend
+        that does not fit the limits, is not safe (collision, live bodies after the brake) or
+        that the JTC check refuses waits for the end of the stop and sends the plan alone
+        (counted ``monitor.preemption_waits``). Returns (trajectory sent, s of it that are the
+        brake, problems); the trajectory is None when the goal was canceled while waiting.
+        """
+        limits = self._limits(robot)
+        stop = pre.motion()
+        q, js_time = self._measured()
+        stamp_ns, now = self.get_clock().now().nanoseconds, time.monotonic()
+        why = ''
+        try:
+            cont = continuation(stop, plan, q, js_time, now, limits)
+        except HacollError as exc:
+            cont, why = None, str(exc)
+        else:
+            if cont.stamped and not (
+                    (constraint is None or constraint.check(cont.trajectory,
+                                                            cont.committed).safe)
+                    and self._planner.trajectory_valid(cont.trajectory)):
+                cont, why = None, 'the blend onto the plan is not safe'
+        if cont is not None and cont.stamped:
+            problems = self._send(cont.trajectory, robot, values, stamp_ns)
+            if not problems:
+                return cont.trajectory, cont.committed, []
+            cont, why = None, 'refused by the JTC check: ' + '; '.join(problems)
+        if cont is None:
+            self._count('preemption_waits')
+            self.get_logger().info(f'goal {goal.goal_id}: no continuation of the stop ({why}): '
+                                   'the plan follows when the arm is at rest')
+            while time.monotonic() < pre.sent + pre.stop.duration + 0.05:
+                if goal.cancel.wait(0.01):
+                    return None, 0.0, []
+        return plan, 0.0, self._send(plan, robot, values, None)
 
     # -- live bodies and execution monitoring ---------------------------------------------
     def _monitor_options(self, values: Mapping[str, Any]) -> MonitorOptions:
@@ -927,9 +1114,13 @@ class StompPlannerNode(ManagedNode):
             self.get_logger().debug(f'event not published: {exc}')
 
     def _execute(self, goal: PlanGoal, result: PlanResult, robot: RobotModel,
-                 values: Mapping[str, Any]) -> None:
+                 values: Mapping[str, Any], sent: TimedTrajectory | None = None,
+                 committed: float = 0.0) -> None:
         """
         Watch the sent trajectory until the arm reaches the goal: stop, replan, resume.
+
+        ``sent``: the trajectory sent (default the plan's; a preempting goal's continuation
+        of the stop), ``committed`` s of it the brake already under way.
 
         Runs in the goal worker, woken by every skeleton frame and joint state; the decisions
         are :class:`~hacoll_ros.core.execution_supervisor.ExecutionSupervisor`'s (this only
@@ -968,14 +1159,26 @@ class StompPlannerNode(ManagedNode):
                 self.get_logger().error(message)
 
         sup = ExecutionSupervisor(
-            result.trajectory, goal_q, robot, limits, opts, float(values['execution_timeout']),
+            result.trajectory if sent is None else sent, goal_q, robot, limits, opts,
+            float(values['execution_timeout']),
             clock=time.monotonic, stamp_ns=lambda: self.get_clock().now().nanoseconds,
             plan=plan, send=lambda traj, stamp_ns: self._send(traj, robot, values, stamp_ns),
             capsules=self._capsules, trajectory_valid=self._planner.trajectory_valid,
             event=lambda *args: self._event(goal, *args), count=self._count,
             count_ms=self._count_ms, log=log,
             separation_distance=float(values['separation_distance']))
+        if committed > 0.0:     # the checks look at the motion after the brake under way
+            sup.switch(sup.traj, False, committed)
         goal.execution = sup.execution
+        try:
+            self._supervise(goal, result, sup)
+        finally:                # what the controller runs now (a stop after a cancel)
+            with self._lock:
+                self._motion = Motion(sup.traj, sup.sent, sup.held)
+
+    def _supervise(self, goal: PlanGoal, result: PlanResult, sup: ExecutionSupervisor
+                   ) -> None:
+        """Step ``sup`` on every wake-up until the goal has its final status."""
         while True:
             self._wake.wait(0.05)
             self._wake.clear()
@@ -1029,6 +1232,11 @@ class StompPlannerNode(ManagedNode):
                 'executed': executed}
         for key in ('trajcost', 'trajlen', 'exec_time', 'plan_time'):
             body[key] = _finite_or_none(getattr(result, key)) if result is not None else None
+        # STOMP iterations of the winning start, and the limits the plan ran with
+        body['iterations'] = int(result.iterations) if result is not None else None
+        body.update(getattr(goal, 'stomp_limits', None)
+                    or {'max_iterations': None, 'min_iterations': None,
+                        'convergence_tol': None})
         execution = getattr(goal, 'execution', None)
         if execution:           # monitored execution: replans, pauses, least separation
             body.update(execution)
