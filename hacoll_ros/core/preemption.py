@@ -30,14 +30,13 @@ import logging
 import numpy as np
 
 from hacoll_ros.core.errors import HacollError
+# a measured state this far from every point of the motion in flight is not following it
+from hacoll_ros.core.execution_supervisor import FOLLOW_TOLERANCE
 from hacoll_ros.core.monitor import ProgressTracker, splice, stop_trajectory
 from hacoll_ros.core.timing import TimedTrajectory
 
 LOG = logging.getLogger(__name__)
 
-#: rad: a measured state this far from every point of the motion in flight is not following
-#: it (the controller refused it, or something else moves the arm): nothing to continue.
-FOLLOW_TOLERANCE = 0.1
 #: s of a stop that must be left for a splice onto it (the supervisor's replan uses the same).
 MIN_REST = 0.02
 #: rad: two successive measured states this close are an arm at rest (whatever was sent).
