@@ -19,9 +19,12 @@ or a skeleton frame) with the latest measured joint state:
 6. moving: once per new skeleton version (or new trajectory), :func:`predict` the remaining
    motion (after the part of it that is a brake already under way); unsafe: send at once a
    stop that joins the running motion ``lead_time`` ahead and brakes within the joint
-   limits (``stops``), then plan from where it comes to rest (at most ``replan_budget`` s)
-   and continue the stop with the new plan (:func:`splice`; once the stop is over, the new
-   plan alone): ``replanned``; without a safe plan the arm holds (``paused``). With the
+   limits (``stops``), then plan from where it comes to rest (at most ``replan_budget`` s);
+   before the arm reaches the join, turn there onto the new plan without stopping when a
+   blend fits (:func:`continue_moving`, ``replans_moving``), else continue the stop with the
+   new plan (:func:`splice`; once the stop is over, the new plan alone): ``replanned``;
+   without a safe plan the arm holds (``paused``); no stop within the limits: hold at once
+   (``emergency_holds``). With the
    opt-in ``retreat``, a stop that rests inside a protective distance but outside the
    separation distance may replan when the new motion moves away
    (:func:`~hacoll_ros.core.monitor.predict`);
