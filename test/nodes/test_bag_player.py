@@ -21,8 +21,8 @@ from std_msgs.msg import Int32, String
 from visualization_msgs.msg import MarkerArray
 
 from hacoll_ros.io.bags import BagWriter, BagWriterOptions, qos_profile_dict, read_raw_messages
-from support.ros import (ros_node_fixture, set_parameters, spin_until, start_node, stop_process,
-                         write_params)
+from support.ros import (destroy_when_idle, ros_node_fixture, set_parameters, spin_until,
+                         start_node, stop_process, write_params)
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
@@ -70,8 +70,7 @@ class Sink:
         self.status = json.loads(msg.data)
 
     def close(self):
-        for s in self._subs:
-            self.node.destroy_subscription(s)
+        destroy_when_idle(self.node, *self._subs, settle=0.2)
 
 
 def play(tmp_path, **params):
@@ -257,7 +256,7 @@ class Stats:
         self.value = json.loads(msg.data)
 
     def close(self):
-        self.node.destroy_subscription(self._sub)
+        destroy_when_idle(self.node, self._sub, settle=0.2)
 
 
 def test_topics_stored_without_leading_slash_filter_remap_and_empty_type(ros_node, tmp_path):
@@ -404,7 +403,8 @@ def test_unacknowledged_and_best_effort_are_reported_not_claimed(ros_node, tmp_p
     finally:
         frozen.send_signal(signal.SIGCONT)
         stop_process(frozen, signal.SIGKILL)
-        ros_node.destroy_subscription(be_sub)
+        # 200 best-effort messages in a burst: their callbacks must all have run first
+        destroy_when_idle(ros_node, be_sub)
         stats.close()
 
 

@@ -49,6 +49,23 @@ def stop_process(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: floa
     return proc.returncode
 
 
+def destroy_when_idle(node, *subscriptions, settle: float = 0.5) -> None:
+    """
+    Destroy ``subscriptions`` of ``node`` after spinning it ``settle`` s with the traffic over.
+
+    rclpy's executor keeps the entities of a partly consumed batch of ready callbacks "in
+    use" between two ``spin_once`` calls, and ``destroy_subscription`` then waits in C, for
+    ever, for them to be released (out of reach of pytest's timeout): after a burst, spin
+    until every pending callback ran before destroying.
+    """
+    import rclpy
+    deadline = time.monotonic() + settle
+    while time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    for sub in subscriptions:
+        node.destroy_subscription(sub)
+
+
 def spin_until(node, predicate: Callable[[], bool], timeout: float = 20.0) -> bool:
     """Spin ``node`` until ``predicate()`` is true or ``timeout`` seconds pass."""
     import rclpy
