@@ -574,7 +574,7 @@ def continue_moving(old: TimedTrajectory, t_send: float, t_join: float, new: Tim
                     vmax: np.ndarray, amax: np.ndarray, lower: np.ndarray, upper: np.ndarray
                     ) -> TimedTrajectory:
     """
-    The running motion up to the join, then ``new`` without stopping.
+    Return the running motion up to the join, then ``new`` without stopping.
 
     ``new`` is planned from the join's position (``old`` at ``t_join``) or from where a brake
     from the join comes to rest (:func:`brake_end`, the plan :func:`splice` takes); the result
