@@ -384,6 +384,15 @@ STOMP_PLANNER_RULES = (
     increased('monitor.execution_timeouts', WARN, 'monitored goal(s) failed: the arm did not '
               'reach the goal in time (execution_timeout; is the controller running?)'),
     increased('skeletons.rejected_by', WARN, 'skeleton frame(s) refused, the live bodies kept'),
+    # the person was not protected, or a stop could not be made: an error, not a warning
+    increased('monitor.separation_violations', ERROR, 'monitored goal(s) failed: the moving arm '
+              'came within separation_distance of a live body (separation_violated)'),
+    increased('monitor.emergency_holds', ERROR, 'stop(s) that no brake within the joint limits '
+              'fitted: the arm was held at once (abrupt)'),
+    increased('goals.failed_by.not_stopped', ERROR, 'goal(s) failed: the moving arm could not '
+              'be stopped for them (not_stopped)'),
+    increased('monitor.preemption_waits', WARN, 'preempting goal(s) waited for the arm to come '
+              'to rest: their plan could not continue the running stop'),
 )
 
 SESSION_RECORDER_RULES = (

@@ -189,6 +189,26 @@ def test_planner_refused_maps_and_missing_robot():
     assert evaluate(_planner(robot=None), None, STOMP_PLANNER_RULES)[0] == WARN
 
 
+@pytest.mark.parametrize('path, level, words', [
+    ('monitor.separation_violations', ERROR, 'monitored goal(s) failed: the moving arm came '
+     'within separation_distance'),
+    ('monitor.emergency_holds', ERROR, 'stop(s) that no brake within the joint limits fitted'),
+    ('goals.failed_by.not_stopped', ERROR, 'goal(s) failed: the moving arm could not be stopped'),
+    ('monitor.preemption_waits', WARN, 'preempting goal(s) waited for the arm to come to rest'),
+])
+def test_planner_reports_unprotected_people_and_stops_that_could_not_be_made(path, level, words):
+    prev = _planner()
+    prev['monitor'] = {'separation_violations': 0, 'emergency_holds': 0, 'preemption_waits': 0}
+    assert evaluate(prev, prev, STOMP_PLANNER_RULES)[0] == OK
+    cur = _planner(not_stopped=1) if path.startswith('goals') else _planner()
+    cur['monitor'] = dict(prev['monitor'])
+    if path.startswith('monitor'):
+        cur['monitor'][path.split('.')[1]] = 1
+    got, message = evaluate(cur, prev, STOMP_PLANNER_RULES)
+    assert got == level and message.startswith(f'1 {words}'), message
+    assert evaluate(cur, cur, STOMP_PLANNER_RULES)[0] == OK          # nothing new since
+
+
 @pytest.mark.parametrize('path, words', [
     ('monitor.stops', 'stop(s) sent to the arm for a predicted intrusion'),
     ('monitor.not_followed', 'monitored goal(s) failed: the arm did not follow the trajectory '
