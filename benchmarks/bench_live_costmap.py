@@ -35,20 +35,11 @@ from hacoll_ros.ros.conversions import (checked_skeleton_frame, costmap_threshol
 from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_costmap import synthetic_counts  # noqa: E402 - sibling benchmark: the same H
 from support.people import standing_person  # noqa: E402  (the tests' person)
 
 LAYERS = ('penetration', 'obstacles', 'live_human')
-
-
-def synthetic_counts(grid, rng: np.random.Generator) -> np.ndarray:
-    """Make counts like an accumulated person: a few overlapping Gaussian blobs of visits."""
-    c = grid.centers()
-    H = np.zeros(grid.shape)
-    for _ in range(6):
-        mu = grid.origin + rng.uniform(0.3, 0.7, 3) * (grid.upper - grid.origin)
-        sigma = rng.uniform(0.08, 0.2)
-        H += 400 * np.exp(-np.sum((c - mu) ** 2, axis=-1) / (2 * sigma ** 2))
-    return np.floor(H * rng.uniform(0.5, 1.0, grid.shape)).astype(np.int64)
 
 
 def rasterize_every_voxel(humans: LiveHumans, grid) -> np.ndarray:
