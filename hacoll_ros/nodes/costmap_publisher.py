@@ -104,8 +104,8 @@ from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
 from hacoll_ros.ros.diagnostics import COSTMAP_PUBLISHER_RULES, NodeDiagnostics
 from hacoll_ros.ros.lifecycle import ManagedNode, SUCCESS
 from hacoll_ros.ros.node_main import run_node
-from hacoll_ros.ros.params import (finite_vector, non_negative, one_of, ParameterTable,
-                                   ParamSpec, positive)
+from hacoll_ros.ros.params import (finite_vector, LIVE_BODY_PARAMS, non_negative, one_of,
+                                   ParameterTable, ParamSpec, positive)
 from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
 
 NODE_NAME = 'costmap_publisher'
@@ -161,13 +161,7 @@ PARAMS = (
     ParamSpec('prediction_horizon', 0.1, 'd_p = C + v_h * prediction_horizon, s (this node has '
               'no robot: stomp_planner adds its lead_time and stopping time; set this to the '
               'sum to draw the planner\'s d_p)', check=non_negative, constraints='>= 0'),
-    ParamSpec('staleness_timeout', 0.5, 'a body not seen for this long is dropped, s',
-              check=positive, constraints='> 0'),
-    ParamSpec('max_human_speed', 2.0, 'upper bound of a measured body speed, m/s',
-              check=positive, constraints='> 0'),
-    ParamSpec('speed_window', 0.2, 'a body\'s speed is its fastest joint\'s displacement over at '
-              'least this long, s (0: between the last two frames, which reads tracking '
-              'jitter as speed)', check=non_negative, constraints='>= 0'),
+    *LIVE_BODY_PARAMS,
 )
 
 

@@ -162,8 +162,8 @@ from hacoll_ros.ros.names import (COSTMAP_GRID, deprecated_topic_description,
                                   deprecated_topic_parameter, JOINT_STATES, ROBOT_DESCRIPTION,
                                   SKELETON, UR_CONTROLLER)
 from hacoll_ros.ros.node_main import run_node
-from hacoll_ros.ros.params import in_range, non_negative, one_of, ParameterTable, ParamSpec, \
-    positive
+from hacoll_ros.ros.params import (in_range, LIVE_BODY_PARAMS, non_negative, one_of,
+                                   ParameterTable, ParamSpec, positive)
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
 from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, checked_stamp_ns,
                                                    ee_path_msg, joint_state_vector,
@@ -277,13 +277,7 @@ DYNAMIC_PARAMS = (
               'the arm\'s stopping time), s: the tracking and decision delay beyond the '
               'robot\'s reaction (lead_time) and stop, which are added', check=non_negative,
               constraints='>= 0'),
-    ParamSpec('staleness_timeout', 0.5, 'a body not seen for this long is dropped, s',
-              check=positive, constraints='> 0'),
-    ParamSpec('max_human_speed', 2.0, 'upper bound of a measured body speed, m/s',
-              check=positive, constraints='> 0'),
-    ParamSpec('speed_window', 0.2, 'a body\'s speed is its fastest joint\'s displacement over at '
-              'least this long, s (0: between the last two frames, which reads tracking '
-              'jitter as speed)', check=non_negative, constraints='>= 0'),
+    *LIVE_BODY_PARAMS,
     ParamSpec('lead_time', 0.1, 'a stop joins the running motion this far ahead, s (its brake '
               'starts there)', check=positive, constraints='> 0'),
     ParamSpec('replan_budget', 0.5, 'a replan from where the stop ends longer than this gives '

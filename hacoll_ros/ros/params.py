@@ -298,3 +298,18 @@ def finite_vector(*lengths: int) -> Check:
 def _finite(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) \
         and math.isfinite(value)
+
+
+#: The live bodies' parameters that ``stomp_planner`` and ``costmap_publisher`` share (the same
+#: names, defaults and checks; :class:`hacoll_ros.core.layers.live_human.LiveHumanOptions`).
+#: ``separation_distance`` and ``prediction_horizon`` mean the same in both too, but each node
+#: describes how it uses them.
+LIVE_BODY_PARAMS = (
+    ParamSpec('staleness_timeout', 0.5, 'a body not seen for this long is dropped, s',
+              check=positive, constraints='> 0'),
+    ParamSpec('max_human_speed', 2.0, 'upper bound of a measured body speed, m/s',
+              check=positive, constraints='> 0'),
+    ParamSpec('speed_window', 0.2, 'a body\'s speed is its fastest joint\'s displacement over at '
+              'least this long, s (0: between the last two frames, which reads tracking '
+              'jitter as speed)', check=non_negative, constraints='>= 0'),
+)
