@@ -65,6 +65,14 @@ RESUME_INTERVAL = 0.25
 REPLANNED, PAUSED, RESUMED = 'replanned', 'paused', 'resumed'
 #: Final outcomes.
 SUCCEEDED, FAILED = 'succeeded', 'failed'
+#: Every counter the supervisor counts (``count(key)``): a node's ``~/stats`` ``monitor``
+#: block is made from these, so that a counter added here is there from the start.
+COUNTERS = ('executions', 'checks', 'intrusions', 'stops', 'emergency_holds', 'replans',
+            'replans_moving', 'replan_failures', 'resume_attempts', 'resumes', 'reached',
+            'execution_timeouts', 'not_followed', 'canceled_stops', 'separation_violations')
+#: Every timing the supervisor reports (``count_ms(key, ms)``): ``last_<key>_ms``,
+#: ``max_<key>_ms``.
+TIMINGS = ('check', 'replan')
 
 
 def at_goal(q: np.ndarray, target: np.ndarray, tolerance: float) -> bool:

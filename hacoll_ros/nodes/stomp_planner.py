@@ -144,7 +144,9 @@ from trajectory_msgs.msg import JointTrajectory
 from hacoll_ros.core.errors import ConfigError, HacollError
 from hacoll_ros.core.goal_manager import ACCEPTED, CANCELED, FAILED, Goal, GoalManager, \
     SUCCEEDED
-from hacoll_ros.core.execution_supervisor import ExecutionSupervisor, SUCCEEDED as ARRIVED
+from hacoll_ros.core.execution_supervisor import (COUNTERS as SUPERVISOR_COUNTERS,
+                                                  ExecutionSupervisor, SUCCEEDED as ARRIVED,
+                                                  TIMINGS as SUPERVISOR_TIMINGS)
 from hacoll_ros.core.layers.live_human import BodyCapsules, LiveHumanOptions, LiveHumans
 from hacoll_ros.core.monitor import LiveConstraint, MonitorOptions, protective_horizon
 from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
@@ -363,12 +365,10 @@ class StompPlannerNode(ManagedNode):
                           'rejected_by': dict.fromkeys(SKELETON_REJECTIONS, 0),
                           'last_reason': '', 'bodies': 0, 'bodies_seen': 0,
                           'dropped_stale': 0},
-            'monitor': {'executions': 0, 'checks': 0, 'last_check_ms': 0.0,
-                        'max_check_ms': 0.0, 'intrusions': 0, 'replans': 0,
-                        'replan_failures': 0, 'last_replan_ms': 0.0, 'max_replan_ms': 0.0,
-                        'stops': 0, 'resumes': 0, 'resume_attempts': 0, 'reached': 0,
-                        'execution_timeouts': 0, 'canceled_stops': 0, 'not_followed': 0,
-                        'separation_violations': 0,
+            # the supervisor's counters and timings, then the node's own
+            'monitor': {**dict.fromkeys(SUPERVISOR_COUNTERS, 0),
+                        **{f'{k}_{t}_ms': 0.0 for t in SUPERVISOR_TIMINGS
+                           for k in ('last', 'max')},
                         'live_constraint_plans': 0, 'min_separation': None,
                         'preemptions': 0, 'preemption_stops': 0, 'preemption_waits': 0},
         }

@@ -5,8 +5,9 @@ import logging
 import numpy as np
 import pytest
 
-from hacoll_ros.core.execution_supervisor import (ExecutionSupervisor, FAILED, PAUSED, REPLANNED,
-                                                  RESUMED, SUCCEEDED)
+import hacoll_ros.core.execution_supervisor as supervisor_module
+from hacoll_ros.core.execution_supervisor import (COUNTERS, ExecutionSupervisor, FAILED, PAUSED,
+                                                  REPLANNED, RESUMED, SUCCEEDED, TIMINGS)
 from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
 from hacoll_ros.core.monitor import brake, MonitorOptions, protective_horizon
 from hacoll_ros.core.planner import PlanResult, STATUS_FAILED, STATUS_SUCCEEDED
@@ -253,3 +254,14 @@ def test_an_arm_that_moved_within_the_separation_distance_does_not_succeed():
     assert sup.counts.get('separation_violations') == 1
     # without the check (separation_distance None) the same run reports the arrival
     assert cell.sup.separation_distance is None
+
+
+def test_every_counter_and_timing_the_supervisor_reports_is_declared():
+    """A node's ~/stats is made from COUNTERS / TIMINGS: an undeclared key failed the goal."""
+    import inspect
+    import re
+    source = inspect.getsource(supervisor_module)
+    counted = set(re.findall(r"_count\('([a-z_]+)'\)", source))
+    timed = set(re.findall(r"_count_ms\('([a-z_]+)'", source))
+    assert counted and counted == set(COUNTERS), counted ^ set(COUNTERS)
+    assert timed and timed == set(TIMINGS), timed ^ set(TIMINGS)
