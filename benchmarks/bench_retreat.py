@@ -15,43 +15,32 @@ Run: ``python benchmarks/bench_retreat.py``.
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 from pathlib import Path
 import sys
 
 import numpy as np
 
-from hacoll_ros.core.costmap import CostMap
-from hacoll_ros.core.planner import Planner, PlannerOptions
-from hacoll_ros.core.scene import Scene
 from hacoll_ros.evaluation.closed_loop import ClosedLoopOptions, Scenario, simulate
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / 'test'))
-from evaluation.test_closed_loop import _trial, START  # noqa: E402 - the test's reaching person
+from evaluation.test_closed_loop import _trial, make_cell, START  # noqa: E402 - the test's cell
 
 
 def main() -> int:
     """Run the grid; print per reach and the totals."""
-    scene = Scene.load(None)
-    base = PlannerOptions()
-    planner = Planner.from_scene(scene, dataclasses.replace(
-        base, timing=dataclasses.replace(base.timing, max_velocity=1.0)))
-    task = scene.tasks['a_to_b']
-    cost = CostMap(scene.grid, np.full(scene.grid.shape, 0.5))
-    plan = planner.plan(task.start, task.goal, method='occ', cost_map=cost,
-                        rng=np.random.default_rng(3))
+    _, planner, task, cost, trajectory = make_cell()
     rows = {False: [], True: []}
     print('reach_time reach_at target_at | retreat: success, moving / least separation m, '
           'completion s, replans, pauses')
     for rt, ra, ta in itertools.product((1.5, 2.0, 3.0), (0.0, 0.1, 0.2, 0.3),
                                         (0.4, 0.5, 0.6)):
-        trial, _ = _trial(planner.robot, plan.trajectory, reach_at=ra, target_at=ta,
+        trial, _ = _trial(planner.robot, trajectory, reach_at=ra, target_at=ta,
                           reach_time=rt, hold=6.0, duration=14.0, name='synthetic/reach')
         line = f'{rt:4.1f} {ra:4.1f} {ta:4.1f}'
         for retreat in (False, True):
-            run = simulate(Scenario('reach', trial, START), plan.trajectory, task.goal, planner,
+            run = simulate(Scenario('reach', trial, START), trajectory, task.goal, planner,
                            'occ', cost, True, ClosedLoopOptions(retreat=retreat))
             rows[retreat].append(run)
             line += (f' | {"on " if retreat else "off"} {"ok " if run.success else "no "} '

@@ -28,8 +28,8 @@ START = 1.0          # s into the trial when the arm starts
 FPS = 30.0
 
 
-@pytest.fixture(scope='module')
-def cell():
+def make_cell():
+    """(scene, planner, task, cost map, trajectory): the bundled scene's a_to_b at 1 rad/s."""
     scene = Scene.load(None)
     # an arm that can stop for a hand: 1 rad/s (at pi rad/s its brake is longer than the
     # protective distance; test_monitoring over DDS uses the same limit)
@@ -42,6 +42,11 @@ def cell():
                         rng=np.random.default_rng(3))
     assert plan.success, plan.reason
     return scene, planner, task, cost_map, plan.trajectory
+
+
+@pytest.fixture(scope='module')
+def cell():
+    return make_cell()
 
 
 def _trial(robot, traj, reach_at=0.3, target_at=0.7, reach_time=0.5, hold=1.5,

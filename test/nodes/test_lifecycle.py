@@ -30,14 +30,13 @@ from hacoll_ros.ros.conversions import occupancy_to_cloud
 from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
 from hacoll_ros.ros.qos import COMMAND_QOS, DIAGNOSTICS_QOS, GOAL_QOS, LATCHED_QOS
 from hacoll_ros.ros.trajectory_conversions import joint_state_msg
-from support.ros import (ros_node_fixture, set_parameters, spin_until, start_node,
-                         stop_process, write_params)
+from support.ros import (final_goal_status, new_goal_id, ros_node_fixture, set_parameters,
+                         spin_until, start_node, stop_process, write_params)
 from support.scenes import write_scene, write_table_cell
 
 START = np.array([-0.2, -1.2, 1.5, -1.87, -1.5708, 0.0])
 GOAL = np.array([1.9, -1.2, 1.5, -1.87, -1.5708, 0.0])
 GOAL2 = np.array([0.9, -1.6, 1.6, -1.6, -1.5708, 0.3])
-FINAL = ('succeeded', 'failed', 'canceled')
 TS = get_typestore(Stores.ROS2_JAZZY)
 
 ros_node = ros_node_fixture('test_lifecycle_probe')
@@ -93,17 +92,10 @@ class Statuses:
                                             GOAL_QOS)
 
     def final(self, node, goal_id, timeout=60.0):
-        def done():
-            return any(s['goal_id'] == goal_id and s['state'] in FINAL for s in self.items)
-        assert spin_until(node, done, timeout), (goal_id, self.items)
-        finals = [s for s in self.items if s['goal_id'] == goal_id and s['state'] in FINAL]
-        assert len(finals) == 1, finals
-        return finals[0]
+        return final_goal_status(node, self.items, goal_id, timeout)
 
     def next_id(self, node, before, timeout=20.0):
-        assert spin_until(node, lambda: any(s['goal_id'] > before for s in self.items),
-                          timeout), self.items
-        return min(s['goal_id'] for s in self.items if s['goal_id'] > before)
+        return new_goal_id(node, self.items, before, timeout)
 
     def last_id(self):
         return max((s['goal_id'] for s in self.items), default=0)

@@ -33,8 +33,9 @@ from hacoll_ros.ros.conversions import skeletons_to_cloud
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
 from hacoll_ros.ros.trajectory_conversions import joint_state_vector
 from support.people import standing_person
-from support.ros import (call_service, ros_node_fixture, set_parameters, spin_until, start_node,
-                         stop_process, write_params)
+from support.ros import (call_service, FINAL_GOAL_STATES, final_goal_status, ros_node_fixture,
+                         send_joint_goal, set_parameters, spin_until, start_node, stop_process,
+                         write_params)
 from support.scenes import write_table_cell
 
 NODE = '/stomp_planner'
@@ -43,7 +44,6 @@ START = np.array([-1.4, -1.2, 1.5, -1.87, -1.5708, 0.0])
 GOAL = np.array([1.0, -1.2, 1.5, -1.87, -1.5708, 0.0])
 SEPARATION = 0.15
 MAX_VEL = 1.0
-FINAL = ('succeeded', 'failed', 'canceled')
 
 
 def _scene(tmp_path):
@@ -116,20 +116,10 @@ class Cell:
         spin_until(self.node, lambda: False, seconds)
 
     def send_goal(self, q):
-        before = max((s['goal_id'] for s in self.status), default=0)
-        self.goal_pub.publish(JointState(name=list(self.robot.joint_names),
-                                         position=[float(v) for v in q]))
-        assert spin_until(self.node, lambda: any(s['goal_id'] > before for s in self.status),
-                          30.0), 'no status for the goal'
-        return min(s['goal_id'] for s in self.status if s['goal_id'] > before)
+        return send_joint_goal(self.node, self.goal_pub, self.robot.joint_names, self.status, q)
 
     def final(self, goal_id, timeout=120.0):
-        def done():
-            return any(s['goal_id'] == goal_id and s['state'] in FINAL for s in self.status)
-        assert spin_until(self.node, done, timeout), f'goal {goal_id} did not finish'
-        finals = [s for s in self.status if s['goal_id'] == goal_id and s['state'] in FINAL]
-        assert len(finals) == 1, finals
-        return finals[0]
+        return final_goal_status(self.node, self.status, goal_id, timeout)
 
     def events(self, goal_id):
         return [s for s in self.status if s['goal_id'] == goal_id]
@@ -249,7 +239,7 @@ def _run(cell, goal, reach_at=0.3, hold=3.0, reach_time=0.5):
 
     def finished():
         withdrawn = animate()
-        final = any(s['goal_id'] == gid and s['state'] in FINAL for s in cell.status)
+        final = any(s['goal_id'] == gid and s['state'] in FINAL_GOAL_STATES for s in cell.status)
         there = np.max(np.abs(cell.q - goal)) < 0.02
         return final and there and (withdrawn or state['t0'] is None)
     assert spin_until(cell.node, finished, 120.0), (

@@ -23,8 +23,8 @@ from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS
 from hacoll_ros.ros.trajectory_conversions import joint_state_vector
-from support.ros import (ros_node_fixture, set_parameters, spin_until, start_node, stop_process,
-                         write_params)
+from support.ros import (final_goal_status, ros_node_fixture, send_joint_goal, set_parameters,
+                         spin_until, start_node, stop_process, write_params)
 from support.scenes import write_table_cell
 
 NODE = '/stomp_planner'
@@ -34,7 +34,6 @@ GOAL = np.array([1.0, -1.2, 1.5, -1.87, -1.5708, 0.0])
 GOAL2 = np.array([-0.3, -1.6, 1.7, -1.6, -1.5708, 0.4])
 IN_TABLE = np.array([0.0, -0.3, 1.5, -1.87, -1.5708, 0.0])
 MAX_VEL, MAX_ACC = 1.0, 1.5
-FINAL = ('succeeded', 'failed', 'canceled')
 
 
 def _costmap(scene):
@@ -79,20 +78,10 @@ class Cell:
         return self.states[-1][1]
 
     def send_goal(self, q):
-        before = max((s['goal_id'] for s in self.status), default=0)
-        self.goal_pub.publish(JointState(name=list(self.robot.joint_names),
-                                         position=[float(v) for v in q]))
-        assert spin_until(self.node, lambda: any(s['goal_id'] > before for s in self.status),
-                          30.0), 'no status for the goal'
-        return min(s['goal_id'] for s in self.status if s['goal_id'] > before)
+        return send_joint_goal(self.node, self.goal_pub, self.robot.joint_names, self.status, q)
 
     def final(self, goal_id, timeout=90.0):
-        def done():
-            return any(s['goal_id'] == goal_id and s['state'] in FINAL for s in self.status)
-        assert spin_until(self.node, done, timeout), f'goal {goal_id} did not finish'
-        finals = [s for s in self.status if s['goal_id'] == goal_id and s['state'] in FINAL]
-        assert len(finals) == 1, finals
-        return finals[0]
+        return final_goal_status(self.node, self.status, goal_id, timeout)
 
     def settle(self, seconds=0.5, timeout=30.0):
         """Spin until the arm has been still for ``seconds`` (velocities 0)."""

@@ -32,8 +32,9 @@ from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS
 from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, joint_state_msg,
                                                    joint_trajectory_arrays, matrix_to_pose,
                                                    pose_to_matrix)
-from support.ros import (get_parameter, ros_node_fixture, set_parameters, spin_until, start_node,
-                         stop_process, write_params)
+from support.ros import (FINAL_GOAL_STATES, final_goal_status, get_parameter, new_goal_id,
+                         ros_node_fixture, set_parameters, spin_until, start_node, stop_process,
+                         write_params)
 from support.scenes import write_scene, write_table_cell
 
 UR_TOPIC = '/scaled_joint_trajectory_controller/joint_trajectory'
@@ -43,7 +44,6 @@ GOAL = np.array([1.9, -1.2, 1.5, -1.87, -1.5708, 0.0])
 GOAL2 = np.array([0.9, -1.6, 1.6, -1.6, -1.5708, 0.3])
 IN_TABLE = np.array([0.0, -0.3, 1.5, -1.87, -1.5708, 0.0])
 MAX_ACC = 4.0
-FINAL = ('succeeded', 'failed', 'canceled')
 
 
 def _scene(tmp_path):
@@ -109,16 +109,10 @@ class Probe:
         return max((s['goal_id'] for s in self.status), default=0)
 
     def _new_goal_id(self, before, timeout=15.0):
-        assert spin_until(self.node, lambda: self.last_id() > before, timeout), 'no status'
-        return min(s['goal_id'] for s in self.status if s['goal_id'] > before)
+        return new_goal_id(self.node, self.status, before, timeout)
 
     def final(self, goal_id, timeout=30.0):
-        def done():
-            return any(s['goal_id'] == goal_id and s['state'] in FINAL for s in self.status)
-        assert spin_until(self.node, done, timeout), f'goal {goal_id} did not finish'
-        finals = [s for s in self.status if s['goal_id'] == goal_id and s['state'] in FINAL]
-        assert len(finals) == 1, finals
-        return finals[0]
+        return final_goal_status(self.node, self.status, goal_id, timeout)
 
     def send_joints(self, q, names=None):
         before = self.last_id()
@@ -486,7 +480,7 @@ def test_new_goal_preempts_running_plan_call(setup):
 def _goal_statuses(probe, ids, timeout):
     """Spin until every goal in ``ids`` has a final status; return {id: [status, ...]}."""
     def all_final():
-        done = {s['goal_id'] for s in probe.status if s['state'] in FINAL}
+        done = {s['goal_id'] for s in probe.status if s['state'] in FINAL_GOAL_STATES}
         return set(ids) <= done
     assert spin_until(probe.node, all_final, timeout), \
         f'no final status for {sorted(set(ids) - {s["goal_id"] for s in probe.status})}'
@@ -520,7 +514,7 @@ def test_burst_of_goals_each_gets_a_final_status(setup, topic):
     for gid, sts in got.items():
         states = [s['state'] for s in sts]
         assert states.count('accepted') == 1 and len(sts) == 2, sts
-        assert states[-1] in FINAL, sts
+        assert states[-1] in FINAL_GOAL_STATES, sts
         assert all(s['source'] == topic for s in sts)
         if gid != ids[-1] and states[-1] == 'canceled':    # one may finish before the next
             assert 'preempted by goal' in sts[-1]['reason'], sts
@@ -651,10 +645,10 @@ def test_signal_during_planning_cancels_the_goal(setup, ros_node, tmp_path, sig)
             (status, log.read_text())
         gid = feedback[-1]['goal_id']
         proc.send_signal(sig)
-        assert spin_until(ros_node, lambda: any(s['state'] in FINAL for s in status),
+        assert spin_until(ros_node, lambda: any(s['state'] in FINAL_GOAL_STATES for s in status),
                           30.0), log.read_text()
         assert proc.wait(30) == 0, log.read_text()
-        finals = [s for s in status if s['state'] in FINAL]
+        finals = [s for s in status if s['state'] in FINAL_GOAL_STATES]
         assert len(finals) == 1 and finals[0]['goal_id'] == gid, status
         assert finals[0]['state'] == 'canceled', finals
         assert f'node shutting down ({sig.name})' in finals[0]['reason'], finals
@@ -763,9 +757,9 @@ def test_robot_model_from_robot_description_topic(setup, ros_node, tmp_path):
             n = len(status)
             goal_pub.publish(JointState(name=list(robot.joint_names),
                                         position=[float(v) for v in GOAL]))
-            assert spin_until(ros_node, lambda: any(s['state'] in FINAL
+            assert spin_until(ros_node, lambda: any(s['state'] in FINAL_GOAL_STATES
                                                     for s in status[n:]), 30.0)
-            return [s for s in status[n:] if s['state'] in FINAL][0]
+            return [s for s in status[n:] if s['state'] in FINAL_GOAL_STATES][0]
 
         st = send_goal()
         assert st['state'] == 'failed' and 'no robot model yet' in st['reason'], st
@@ -829,9 +823,10 @@ def test_a_panda_plans_over_dds(setup, ros_node, tmp_path):
     timer = ros_node.create_timer(0.05, lambda: js_pub.publish(state))
 
     def finished(n):
-        assert spin_until(ros_node, lambda: any(s['state'] in FINAL for s in status[n:]),
+        assert spin_until(ros_node, lambda: any(s['state'] in FINAL_GOAL_STATES
+                                                for s in status[n:]),
                           60.0), log.read_text()
-        return [s for s in status[n:] if s['state'] in FINAL][0]
+        return [s for s in status[n:] if s['state'] in FINAL_GOAL_STATES][0]
 
     def check(msg):
         assert list(msg.joint_names) == names
@@ -945,9 +940,10 @@ def test_plans_from_the_mock_controller_state_and_the_arm_reaches_each_goal(
             n = len(status)
             goal_pub.publish(JointState(name=list(robot.joint_names),
                                         position=[float(v) for v in goal]))
-            assert spin_until(ros_node, lambda: any(s['state'] in FINAL for s in status[n:]),
+            assert spin_until(ros_node, lambda: any(s['state'] in FINAL_GOAL_STATES
+                                                    for s in status[n:]),
                               60.0), text()
-            st = [s for s in status[n:] if s['state'] in FINAL][0]
+            st = [s for s in status[n:] if s['state'] in FINAL_GOAL_STATES][0]
             assert st['state'] == 'succeeded' and st['executed'], st
             assert spin_until(ros_node, lambda: ctrl.get('completed', 0) == k + 1,
                               st['exec_time'] + 30.0), (ctrl, text())
@@ -1034,9 +1030,10 @@ def test_a_planner_config_file_sets_the_stomp_iterations(setup, ros_node, tmp_pa
         spin_until(ros_node, lambda: False, 0.5)
         goal_pub.publish(JointState(name=list(robot.joint_names),
                                     position=[float(v) for v in GOAL]))
-        assert spin_until(ros_node, lambda: any(s['state'] in FINAL for s in status), 60.0), \
+        assert spin_until(ros_node, lambda: any(s['state'] in FINAL_GOAL_STATES
+                                                for s in status), 60.0), \
             log.read_text()
-        st = [s for s in status if s['state'] in FINAL][0]
+        st = [s for s in status if s['state'] in FINAL_GOAL_STATES][0]
         assert st['state'] == 'succeeded', st
         assert (st['max_iterations'], st['min_iterations'], st['iterations']) == (9, 9, 9), st
     finally:

@@ -77,6 +77,42 @@ def spin_until(node, predicate: Callable[[], bool], timeout: float = 20.0) -> bo
     return predicate()
 
 
+#: The final states of a stomp_planner goal on its ``~/status``.
+FINAL_GOAL_STATES = ('succeeded', 'failed', 'canceled')
+
+
+def new_goal_id(node, statuses: list, before: int, timeout: float = 30.0) -> int:
+    """
+    Spin ``node`` until ``statuses`` holds a goal id above ``before``; return the lowest.
+
+    ``statuses``: the planner's ``~/status`` messages received so far, as dicts (a list the
+    caller's subscription appends to).
+    """
+    assert spin_until(node, lambda: any(s['goal_id'] > before for s in statuses), timeout), \
+        f'no status for a goal after {before}: {statuses[-5:]}'
+    return min(s['goal_id'] for s in statuses if s['goal_id'] > before)
+
+
+def send_joint_goal(node, publisher, joint_names, statuses: list, q,
+                    timeout: float = 30.0) -> int:
+    """Publish the joint goal ``q`` (rad) on ``publisher``; return its id from ``statuses``."""
+    from sensor_msgs.msg import JointState
+    before = max((s['goal_id'] for s in statuses), default=0)
+    publisher.publish(JointState(name=list(joint_names), position=[float(v) for v in q]))
+    return new_goal_id(node, statuses, before, timeout)
+
+
+def final_goal_status(node, statuses: list, goal_id: int, timeout: float = 30.0) -> dict:
+    """Spin ``node`` until goal ``goal_id`` has its final status; assert it has one; return it."""
+    def finals():
+        return [s for s in statuses
+                if s['goal_id'] == goal_id and s['state'] in FINAL_GOAL_STATES]
+    assert spin_until(node, lambda: bool(finals()), timeout), \
+        f'goal {goal_id} did not finish: {statuses[-5:]}'
+    assert len(finals()) == 1, finals()
+    return finals()[0]
+
+
 def ros_node_fixture(node_name: str, scope: str = 'module', fixture_name: str = 'ros_node'):
     """Return a pytest fixture that yields an rclpy node named ``node_name``.
 
