@@ -41,6 +41,7 @@ The live bodies' protective distance projects their speed over
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 import logging
 import time
@@ -50,15 +51,20 @@ import numpy as np
 
 from hacoll_ros.core.errors import HacollError
 from hacoll_ros.core.layers.live_human import BodyCapsules, FAR
-from hacoll_ros.core.monitor import (continue_moving, hold_trajectory, LiveConstraint,
-                                     MonitorOptions, predict, ProgressTracker, splice, state_at,
-                                     stop_trajectory)
+from hacoll_ros.core.monitor import (_prefix, continue_moving, hold_trajectory,
+                                     LiveConstraint, MonitorOptions, predict, ProgressTracker,
+                                     splice, state_at, stop_trajectory, within_limits)
+from hacoll_ros.core.ssm import join_slope, retime, speed_caps, SpeedCaps, SsmOptions
 from hacoll_ros.core.timing import TimedTrajectory
 
 LOG = logging.getLogger(__name__)
 
 #: rad: a joint state this far from every point of the sent trajectory is not following it.
 FOLLOW_TOLERANCE = 0.1
+#: Speed fraction by which the running motion may exceed the caps before a slower one is sent
+#: (one step of :data:`~hacoll_ros.core.ssm.FRACTIONS`: the caps are conservative, and the
+#: exact stop check guards the arm where it is).
+RATE_TOLERANCE = 0.05
 #: s between two resume attempts of a held arm.
 RESUME_INTERVAL = 0.25
 #: Event names (non-final ``~/status`` states of a monitored goal).
@@ -69,7 +75,9 @@ SUCCEEDED, FAILED = 'succeeded', 'failed'
 #: block is made from these, so that a counter added here is there from the start.
 COUNTERS = ('executions', 'checks', 'intrusions', 'stops', 'emergency_holds', 'replans',
             'replans_moving', 'replan_failures', 'resume_attempts', 'resumes', 'reached',
-            'execution_timeouts', 'not_followed', 'canceled_stops', 'separation_violations')
+            'execution_timeouts', 'not_followed', 'canceled_stops', 'separation_violations',
+            'slowdowns', 'speedups', 'halts', 'sp_violations', 'appeared_within_sp',
+            'tracking_stops')
 #: Every timing the supervisor reports (``count_ms(key, ms)``): ``last_<key>_ms``,
 #: ``max_<key>_ms``.
 TIMINGS = ('check', 'replan')
@@ -135,8 +143,18 @@ class ExecutionSupervisor:
         m, or None (no check). When the measured clearance of the arm *while it moves* (not
         at rest in a hold) fell below it, the arrival is not a success: the outcome is
         ``failed`` ``separation_violated`` (the goal was reached but the person was not
-        protected), counted ``separation_violations``. A person who comes up to the held
-        arm does not count (the monitor cannot move it away).
+        protected), counted ``separation_violations``; ``appeared_within_sp`` instead when
+        a body was first seen already within the protective separation distance S_p of the
+        moving arm (no monitor could have kept it; reported with the separation at first
+        sight and S_p then). A person who comes up to the held arm does not count (the
+        monitor cannot move it away).
+    ssm
+        :class:`~hacoll_ros.core.ssm.SsmOptions`: with ``enabled`` the running motion is
+        slowed along its path to keep S_p and stopped only when no speed keeps it (None:
+        the stop-only monitor).
+    tracking
+        ``tracking()`` -> None, or why the live bodies are unknown now (the tracker went
+        silent): a moving arm is then stopped (``tracking_stops``) and a held one waits.
 
     """
 
@@ -146,7 +164,8 @@ class ExecutionSupervisor:
                  capsules: Callable[[], BodyCapsules], trajectory_valid: Callable,
                  event: Callable | None = None, count: Callable | None = None,
                  count_ms: Callable | None = None, log: Callable | None = None,
-                 separation_distance: float | None = None) -> None:
+                 separation_distance: float | None = None, ssm: SsmOptions | None = None,
+                 tracking: Callable[[], str | None] | None = None) -> None:
         self.robot = robot
         self.goal_q = np.asarray(goal_q, dtype=float)
         self.limits = tuple(limits)
@@ -162,7 +181,15 @@ class ExecutionSupervisor:
         self._log = log or (lambda level, message: getattr(LOG, level)(message))
         #: The goal's execution record: replans, pauses, least measured clearance (m).
         self.execution = {'replans': 0, 'pauses': 0, 'min_separation': None,
-                          'min_moving_separation': None}
+                          'min_moving_separation': None, 'speed_fraction': 1.0,
+                          'least_fraction': 1.0, 'reduced_speed_s': 0.0, 'halts': 0,
+                          'appeared_within_sp': None}
+        self.ssm = ssm if ssm is not None else SsmOptions(enabled=False)
+        self._tracking = tracking
+        self._bodies_seen: set = set()
+        self._last_step = None
+        self._last_raise = -1e9
+        self._last_moving_replan = -1e9
         self.separation_distance = (None if separation_distance is None
                                     else float(separation_distance))
         self._seen = None
@@ -171,18 +198,39 @@ class ExecutionSupervisor:
         self.switch(trajectory, False)
         self._count('executions')
 
+    @property
+    def ssm_on(self) -> bool:
+        """True when the speed and separation monitor scales the motion."""
+        return self.ssm.enabled
+
     # -- state ---------------------------------------------------------------------------
-    def switch(self, traj: TimedTrajectory, held: bool, committed: float = 0.0) -> None:
+    def switch(self, traj: TimedTrajectory, held: bool, committed: float = 0.0,
+               base: TimedTrajectory | None = None, mapping: tuple | None = None) -> None:
         """
         Record that ``traj`` was sent now (``held``: it is a stop).
 
         ``committed``: s of ``traj`` that are a brake already under way (a continued stop):
         the checks look at the motion after it (a second stop would brake the same way).
+        ``base`` and ``mapping`` (times of ``traj``, the path times of ``base`` and the speed
+        fractions there): ``traj`` follows ``base``'s path at those rates (a speed-scaled
+        continuation); default ``traj`` is its own path at the nominal rate.
         """
         self.traj, self.tracker, self.held = traj, ProgressTracker(traj), held
         self.committed = float(committed)
         self.sent = self._clock()
         self.deadline = self.sent + traj.duration + self.timeout
+        if base is None:
+            self._settled_tau = 0.0
+            self._stops_short = False
+            self.base = traj
+            self.mapping = (traj.times, traj.times, np.r_[np.ones(len(traj.times) - 1), 0.0])
+        else:
+            self.base, self.mapping = base, mapping
+
+    def path_state(self, t: float) -> tuple[float, float]:
+        """Path time on :attr:`base` (s) and speed fraction at time ``t`` of the sent motion."""
+        times, taus, rates = self.mapping
+        return float(np.interp(t, times, taus)), float(np.interp(t, times, rates))
 
     def progress_now(self) -> float:
         """Return the trajectory time now: the matched progress plus the joint state's age."""
@@ -234,10 +282,14 @@ class ExecutionSupervisor:
                            'trajectory sent last: the controller does not follow it (did it '
                            'refuse it? see its log); monitoring gave up', 'not_followed')
         caps = self._capsules()
+        moving_now = not (self.held and t_prog >= self.traj.duration - 1e-6)
+        self._account_speed(now, t_prog, moving_now)
         clearance, margin = FAR, FAR
         if len(caps):
-            c, m = caps.query(self.robot.sample_points(q[None]), self.robot.point_radii)
+            plan_caps = self.ssm.planning_capsules(caps) if self.ssm_on else caps
+            c, m = plan_caps.query(self.robot.sample_points(q[None]), self.robot.point_radii)
             clearance, margin = float(c[0]), float(m[0])
+            self._first_sight(caps, q, t_prog, moving_now)
             least = self.execution['min_separation']
             if least is None or clearance < least:
                 self.execution['min_separation'] = round(clearance, 4)
@@ -255,12 +307,36 @@ class ExecutionSupervisor:
             moving = self.execution['min_moving_separation']
             if self.separation_distance is not None and moving is not None \
                     and moving < self.separation_distance - 1e-3:
+                seen = self.execution['appeared_within_sp']
+                if seen is not None:
+                    self._count('appeared_within_sp')
+                    return Outcome(FAILED, f'the goal was reached; the moving arm came within '
+                                   f'{moving:.3f} m of a live body (separation_distance '
+                                   f'{self.separation_distance:g} m), which appeared '
+                                   f'{seen["separation"]:.3f} m from it, within the protective '
+                                   f'separation distance S_p {seen["protective"]:.3f} m: no '
+                                   'monitor could keep S_p', 'appeared_within_sp')
                 self._count('separation_violations')
                 return Outcome(FAILED, f'the goal was reached, but the moving arm came within '
                                f'{moving:.3f} m of a live body (separation_distance '
-                               f'{self.separation_distance:g} m): the person was not '
-                               'protected', 'separation_violated')
+                               f'{self.separation_distance:g} m): the monitor did not keep the '
+                               'protective distance; the person was not protected',
+                               'separation_violated')
             return Outcome(SUCCEEDED)
+        unknown = self._tracking() if self._tracking is not None else None
+        if unknown:
+            if not self.held:
+                self._count('tracking_stops')
+                if self._stop():
+                    self.execution['pauses'] += 1
+                    self._event(PAUSED, f'the live bodies are unknown ({unknown}): stopped',
+                                clearance, margin, trigger)
+            return None
+        if not self.held and self.ssm_on:
+            if self._seen == (id(self.traj), version):
+                return None
+            self._seen = (id(self.traj), version)
+            return self._scale(caps, trigger)
         if not self.held:
             if self._seen == (id(self.traj), version):
                 return None
@@ -294,15 +370,14 @@ class ExecutionSupervisor:
         # held: resume when the arm is at rest and the way is clear, or (retreat) when the
         # arm is clear of the separation distance: the plan must then move away first
         clear = margin >= opts.resume_margin or (
-            opts.retreat and clearance >= caps.separation + opts.resume_margin)
+            (opts.retreat or self.ssm_on) and clearance >= caps.separation + opts.resume_margin)
         if (t_prog < self.traj.duration - 1e-6 or not clear
                 or now - self._last_try < RESUME_INTERVAL):
             return None
         self._count('resume_attempts')
         new = self._resume(q)
         self._last_try = self._clock()
-        if new is not None and not self._send(new, None):
-            self.switch(new, False)
+        if new is not None and not self._send_motion(new, None, at_rest=True):
             self._count('resumes')
             self._event(RESUMED, 'the way is clear', clearance, margin, None)
         return None
@@ -343,7 +418,7 @@ class ExecutionSupervisor:
         """
         opts, stop = self.options, self.traj
         q_start = stop.positions[-1]
-        constraint = LiveConstraint(self.robot, caps, opts)
+        constraint = self._constraint(caps)
         t0 = time.perf_counter()
         result = self._plan(q_start, self.goal_q, constraint, opts.replan_budget)
         self._count_ms('replan', 1e3 * (time.perf_counter() - t0))
@@ -357,8 +432,7 @@ class ExecutionSupervisor:
             except HacollError:
                 turn = None
             if turn is not None and constraint.check(turn).safe and self._valid(turn) \
-                    and not self._send(turn, stamp):
-                self.switch(turn, False)
+                    and not self._send_motion(turn, stamp):
                 self._count('replans')
                 self._count('replans_moving')
                 return None
@@ -373,24 +447,315 @@ class ExecutionSupervisor:
         # the brake is under way whatever is sent: what must be safe is the motion after it
         if not constraint.check(new, committed).safe or not self._valid(new):
             return 'the continued trajectory is not safe'
-        problems = self._send(new, stamp)
+        problems = self._send_motion(new, stamp, committed, at_rest=stamp is None)
         if problems:
             return 'the continued trajectory would be refused: ' + '; '.join(problems)
-        self.switch(new, False, committed)
         self._count('replans')
         return None
 
     def _resume(self, q: np.ndarray) -> TimedTrajectory | None:
         """Plan from the held position ``q`` to the goal around the live bodies (or None)."""
         caps = self._capsules()
-        result = self._plan(q, self.goal_q,
-                            LiveConstraint(self.robot, caps, self.options) if len(caps) else None,
+        result = self._plan(q, self.goal_q, self._constraint(caps) if len(caps) else None,
                             None)
         if not result.success:
             self._log('info', f'still paused ({result.reason})')
             return None
         now_caps = self._capsules()      # the bodies may have moved while it planned
-        if len(now_caps) and not LiveConstraint(self.robot, now_caps, self.options
-                                                ).trajectory_ok(result.trajectory):
+        if len(now_caps) and not self._constraint(now_caps).trajectory_ok(result.trajectory):
             return None
         return result.trajectory
+
+    # -- speed and separation monitoring ------------------------------------------------
+    def _constraint(self, caps: BodyCapsules) -> LiveConstraint:
+        """
+        The live bodies as a planning constraint.
+
+        Stop-only: every protective distance d_p (the speed over the whole reaction and
+        stop). With speed scaling: the passable distance C + Z + v_h T_r
+        (:meth:`~hacoll_ros.core.ssm.SsmOptions.planning_capsules`) and the retreat rule
+        for a start inside it (the monitor slows the arm for the rest of S_p).
+        """
+        if not self.ssm_on:
+            return LiveConstraint(self.robot, caps, self.options)
+        opts = dataclasses.replace(self.options, retreat=True)
+        return LiveConstraint(self.robot, self.ssm.planning_capsules(caps), opts)
+
+    def _account_speed(self, now: float, t_prog: float, moving: bool) -> None:
+        """Time at reduced speed and the least fraction of the motion so far."""
+        _, rate = self.path_state(t_prog)
+        ex = self.execution
+        if self._last_step is not None and moving and t_prog < self.traj.duration - 1e-6 \
+                and rate < 0.99 and not self.held:
+            ex['reduced_speed_s'] = round(ex['reduced_speed_s'] + (now - self._last_step), 4)
+        self._last_step = now
+        if not self.held and t_prog < self.traj.duration - 1e-6:
+            ex['speed_fraction'] = round(rate, 3)
+            ex['least_fraction'] = round(min(ex['least_fraction'], rate), 3)
+        elif self.held:
+            ex['speed_fraction'] = 0.0
+
+    def _first_sight(self, caps: BodyCapsules, q: np.ndarray, t_prog: float,
+                     moving: bool) -> None:
+        """Record a body first seen within S_p of the moving arm (the honest verdict)."""
+        new = [i for i, b in enumerate(caps.body_ids) if b not in self._bodies_seen]
+        if not new:
+            return
+        self._bodies_seen.update(caps.body_ids)
+        if not moving or self.execution['appeared_within_sp'] is not None:
+            return
+        sweep = self._stop_sweep(t_prog)
+        if sweep is None:
+            return
+        stop, pts = sweep
+        travel = float(np.linalg.norm(pts - pts[0], axis=-1).max())
+        for i in new:
+            body = caps.body(i)
+            sep = float(body.query(pts[:1], self.robot.point_radii)[0][0])
+            swept = float(body.query(pts, self.robot.point_radii)[0].min())
+            need = self._sp_need(body, stop)
+            if swept < need:
+                s_p = need + travel
+                _, rate = self.path_state(t_prog)
+                self.execution['appeared_within_sp'] = {
+                    'body_id': int(caps.body_ids[i]), 'separation': round(sep, 4),
+                    'protective': round(s_p, 4), 'fraction': round(rate, 3)}
+                self._log('error', f'body {caps.body_ids[i]} appeared {sep:.3f} m from the '
+                          f'moving arm, within its protective separation distance S_p '
+                          f'{s_p:.3f} m (the stop from now sweeps to {swept:.3f} m of it)')
+                return
+
+    def _ssm_for_checks(self) -> SsmOptions:
+        return self.ssm if self.ssm_on else SsmOptions(
+            reaction_time=self.options.lead_time + 0.1)
+
+    def _scale(self, caps: BodyCapsules, trigger) -> Outcome | None:
+        """
+        One speed and separation check of the moving arm: slow down, speed up, or halt.
+
+        The caps (:func:`~hacoll_ros.core.ssm.speed_caps`) of the path ahead against the
+        bodies now. Where the arm's rate is above the cap where it is, the exact check: does
+        the stop a reaction now would send keep S_p (its swept configurations against the
+        bodies inflated by their speed over the reaction and that stop)? If not, zero is the
+        only safe speed: halt (the stop, then a replan from its rest, as the stop-only
+        monitor; ``sp_violations`` counts these). Otherwise a continuation of the path at
+        the rates the caps allow (:func:`~hacoll_ros.core.ssm.retime`) is sent when the
+        running one goes faster than the caps after its own smoothing (at once) or when one
+        may go faster by ``rescale_threshold`` (at most every ``rescale_interval`` s). A
+        continuation that must come to rest before a blocked sample first tries a replan
+        from the moving join (``replans_moving``).
+        """
+        t0 = time.perf_counter()
+        vmax, amax, lower, upper = self.limits
+        t_now = self.progress_now()
+        tau_now, rate_now = self.path_state(t_now)
+        base = self.base
+        if tau_now >= base.duration - 1e-6:
+            return None
+        sc = speed_caps(base, tau_now, self.robot, caps, amax, self.ssm)
+        self._count('checks')
+        cap_now = float(sc.caps[0])
+        why = (f'separation {float(sc.clearance.min()):.3f} m ahead, v_h '
+               f'{sc.human_speed:.2f} m/s')
+        if rate_now > cap_now + 1e-6 and not self._stop_keeps_sp(caps, t_now):
+            self._count('sp_violations')
+            self._count_ms('check', 1e3 * (time.perf_counter() - t0))
+            return self._halt(caps, sc, f'{why}: the stop from speed fraction {rate_now:.2f} '
+                              'would not keep the protective separation distance', trigger)
+        lead = self.options.lead_time
+        t_join = min(t_now + lead, self.traj.duration)
+        times, taus, rates = self.mapping
+        after = (times >= t_join - 1e-9) & (taus >= self._settled_tau - 1e-9)
+        too_fast = bool(np.any(rates[after] > sc.caps_at(taus[after]) + RATE_TOLERANCE))
+        may_raise = (not too_fast and self._clock() - self._last_raise
+                     >= self.ssm.rescale_interval)
+        if may_raise:
+            ahead = (times >= t_join - 1e-9)
+            room = sc.caps_at(taus[ahead]) - rates[ahead]
+            may_raise = bool(room.size) and float(room.max()) >= self.ssm.rescale_threshold
+        if not too_fast and not may_raise:
+            self._count_ms('check', 1e3 * (time.perf_counter() - t0))
+            return None
+        tau_join, rate_join = self.path_state(t_join)
+        cand = self._continuation(t_now, t_join, tau_join, rate_join, sc)
+        self._count_ms('check', 1e3 * (time.perf_counter() - t0))
+        if cand is None:
+            if too_fast:
+                return self._halt(caps, sc, f'{why}: no slowdown along the path within the '
+                                  'joint limits', trigger)
+            return None
+        traj, mapping, retimed = cand
+        if not too_fast:        # a speed-up: only when it is one
+            new_rates = mapping[2][mapping[0] >= lead - 1e-9]
+            if new_rates.size == 0 or float(new_rates.mean()) <= float(
+                    rates[times >= t_join - 1e-9].mean()) + 0.02:
+                return None
+        if retimed.stops_short:
+            if self._replan_moving(caps, t_now):
+                self.execution['replans'] += 1
+                self._event(REPLANNED, f'{why}: the path is blocked ahead',
+                            float(sc.clearance.min()),
+                            float(sc.clearance.min()) - sc.required_distance(0.0), trigger)
+                return None
+        problems = self._send(traj, self._stamp_ns())
+        if problems:
+            return self._halt(caps, sc, f'{why}: the scaled continuation would be refused: '
+                              + '; '.join(problems), trigger)
+        if too_fast:
+            self._count('slowdowns')
+        else:
+            self._count('speedups')
+            self._last_raise = self._clock()
+        was_short = self._stops_short
+        self.switch(traj, False, 0.0, base, mapping)
+        self._settled_tau = tau_join + retimed.smoothing
+        self._stops_short = retimed.stops_short
+        if retimed.stops_short and not was_short:
+            self.execution['pauses'] += 1
+            self._event(PAUSED, f'{why}: the path is blocked ahead; slowing to rest before it',
+                        float(sc.clearance.min()),
+                        float(sc.clearance.min()) - sc.required_distance(0.0), trigger)
+        elif was_short and not retimed.stops_short:
+            self._count('resumes')
+            self._event(RESUMED, f'{why}: the path ahead is passable again',
+                        float(sc.clearance.min()),
+                        float(sc.clearance.min()) - sc.required_distance(0.0), trigger)
+        return None
+
+    def _send_motion(self, traj: TimedTrajectory, stamp_ns: int | None,
+                     committed: float = 0.0, at_rest: bool = False) -> list[str]:
+        """
+        Send a new motion (a replan, a resume), speed-scaled from its start when SSM is on.
+
+        The caps of ``traj`` from its start against the bodies now; the motion leaves at
+        rate 1 (it continues the running one) or, ``at_rest``, at the cap there (its first
+        velocity is zero at any rate). ``traj`` stays the base the later checks follow.
+        Returns the controller's problems (empty: sent and switched to).
+        """
+        base, mapping, sent = traj, None, traj
+        if self.ssm_on:
+            caps = self._capsules()
+            vmax, amax, lower, upper = self.limits
+            sc = speed_caps(traj, 0.0, self.robot, caps, amax, self.ssm)
+            r = retime(traj, 0.0, float(sc.caps[0]) if at_rest else 1.0, sc, vmax, amax,
+                       lower, upper)
+            if r is None:
+                return ['no speed along it keeps the protective separation distance']
+            sent = r.trajectory
+            mapping = (r.trajectory.times, r.taus, r.rates)
+        problems = self._send(sent, stamp_ns)
+        if not problems:
+            self.switch(sent, False, committed, base if mapping is not None else None,
+                        mapping)
+            if mapping is not None:
+                self._settled_tau = r.smoothing
+                self._stops_short = r.stops_short
+        return problems
+
+    def _stop_sweep(self, t_now: float):
+        """The stop a reaction at ``t_now`` would send and its sample spheres, or None."""
+        try:
+            stop = stop_trajectory(self.traj, t_now, t_now + self.options.lead_time,
+                                   *self.limits)
+        except HacollError:
+            return None
+        n = max(2, int(np.ceil(stop.duration / self.options.check_step)) + 1)
+        q = stop.sample(np.linspace(0.0, stop.duration, n))[0]
+        return stop, self.robot.sample_points(q)
+
+    def _sp_need(self, caps: BodyCapsules, stop: TimedTrajectory) -> float:
+        """C + Z + v_h (T_r + T_s), m, for a reaction that sends ``stop``."""
+        ssm = self._ssm_for_checks()
+        return (float(caps.separation) + ssm.position_uncertainty + caps.max_speed
+                * (ssm.reaction_time + stop.duration - self.options.lead_time))
+
+    def _stop_keeps_sp(self, caps: BodyCapsules, t_now: float) -> bool:
+        """True when the stop sent now keeps every body beyond C + Z + v_h (T_r + T_s)."""
+        sweep = self._stop_sweep(t_now)
+        if sweep is None:
+            return False
+        stop, pts = sweep
+        swept = float(caps.query(pts, self.robot.point_radii)[0].min())
+        return swept >= self._sp_need(caps, stop)
+
+    def _continuation(self, t_now: float, t_join: float, tau_join: float, rate_join: float,
+                      sc: SpeedCaps):
+        """(trajectory, mapping, retimed): the running motion to the join, then the caps'."""
+        vmax, amax, lower, upper = self.limits
+        a_join = state_at(self.traj, t_join)[2]
+        slope = join_slope(self.base, tau_join, rate_join, a_join)
+        r = retime(self.base, tau_join, rate_join, sc, vmax, amax, lower, upper, slope0=slope,
+                   accel0=a_join)
+        if r is None:
+            return None
+        if t_join > t_now + 1e-6:
+            times, pos, vel, acc = _prefix(self.traj, t_now, t_join)
+        else:
+            q0, v0, a0 = state_at(self.traj, t_now)
+            times, pos, vel, acc = [0.0], [q0], [v0], [a0]
+        rt = r.trajectory
+        off = times[-1]
+        all_t = np.r_[times, off + rt.times[1:]]
+        traj = TimedTrajectory(all_t, np.vstack([pos, rt.positions[1:]]),
+                               np.vstack([vel, rt.velocities[1:]]),
+                               np.vstack([acc, rt.accelerations[1:]]), self.traj.joint_names)
+        if not within_limits(traj.times, traj.positions, traj.velocities, traj.accelerations,
+                             vmax, amax, lower, upper):
+            return None
+        pre = [self.path_state(t_now + t) for t in times]
+        mapping = (all_t, np.r_[[p[0] for p in pre], r.taus[1:]],
+                   np.r_[[p[1] for p in pre], r.rates[1:]])
+        return traj, mapping, r
+
+    def _replan_moving(self, caps: BodyCapsules, t_now: float) -> bool:
+        """Plan from the join and turn onto it without stopping; True when sent."""
+        now = self._clock()
+        if now - self._last_moving_replan < RESUME_INTERVAL:
+            return False
+        self._last_moving_replan = now
+        opts = self.options
+        t_join = min(t_now + opts.lead_time, self.traj.duration)
+        if not t_join > t_now + 1e-6:
+            return False
+        q_join = state_at(self.traj, t_join)[0]
+        constraint = self._constraint(caps)
+        t0 = time.perf_counter()
+        result = self._plan(q_join, self.goal_q, constraint, opts.replan_budget)
+        self._count_ms('replan', 1e3 * (time.perf_counter() - t0))
+        if not result.success:
+            self._count('replan_failures')
+            return False
+        t_send = self.progress_now()
+        if t_send >= t_join - 1e-3:
+            return False
+        try:
+            turn = continue_moving(self.traj, t_send, t_join, result.trajectory, *self.limits)
+        except HacollError:
+            return False
+        if not constraint.check(turn).safe or not self._valid(turn) \
+                or self._send_motion(turn, self._stamp_ns()):
+            return False
+        self._count('replans')
+        self._count('replans_moving')
+        return True
+
+    def _halt(self, caps: BodyCapsules, sc: SpeedCaps, why: str, trigger) -> Outcome | None:
+        """Zero is the only safe speed: the stop, then a replan from its rest (or a hold)."""
+        self._count('intrusions')
+        if not self._stop():
+            return None
+        self._count('stops')
+        self._count('halts')
+        self.execution['halts'] += 1
+        sep = float(sc.clearance.min())
+        reason = self._replan(caps)
+        if reason is None:
+            self.execution['replans'] += 1
+            self._event(REPLANNED, f'{why}: halted', sep, sep - sc.required_distance(0.0),
+                        trigger)
+            return None
+        self._count('replan_failures')
+        self.execution['pauses'] += 1
+        self._event(PAUSED, f'{why}; no safe replan ({reason}): stopped', sep,
+                    sep - sc.required_distance(0.0), trigger)
+        return None

@@ -397,7 +397,8 @@ def _peaks(times, pos, vel, acc, samples: int = 24) -> tuple[np.ndarray, np.ndar
     return np.abs(v).max(axis=0), np.abs(a).max(axis=0)
 
 
-def _within(times, pos, vel, acc, vmax, amax, lower, upper) -> bool:
+def within_limits(times, pos, vel, acc, vmax, amax, lower, upper) -> bool:
+    """Return True when the controller's quintic through the points keeps every limit."""
     t = np.linspace(times[0], times[-1], 24 * (len(times) - 1) + 1)
     q, v, a = quintic_sample(times, pos, vel, acc, t)
     return bool(np.all(np.abs(v) <= vmax * (1 + 1e-6)) and np.all(np.abs(a) <= amax * (1 + 1e-6))
@@ -472,7 +473,7 @@ def brake(q: np.ndarray, v: np.ndarray, a: np.ndarray, vmax: np.ndarray, amax: n
             t = np.linspace(0.0, T, max(2, int(math.ceil(T / step))) + 1)
             pos, vel, acc = _brake_profile(q, v, a, ramp, T2, t)
             vel[-1], acc[-1] = 0.0, 0.0
-            if _within(t, pos, vel, acc, vmax, amax, lower, upper):
+            if within_limits(t, pos, vel, acc, vmax, amax, lower, upper):
                 return t, pos, vel, acc
             T2 *= 1.2
     raise ConfigError(f'no stop within the joint limits up to T = {T2 + ramp:.2f} s')
@@ -524,10 +525,10 @@ def _blend(q: np.ndarray, v: np.ndarray, a: np.ndarray, new: TimedTrajectory, vm
             arrive = T_b + new.duration - new.times[k]
             if best is not None and arrive >= best[0]:
                 break
-            if T_b > 0 and _within(np.array([0.0, T_b]), np.array([q, new.positions[k]]),
-                                   np.array([v, new.velocities[k]]),
-                                   np.array([a, new.accelerations[k]]), vmax, amax, lower,
-                                   upper):
+            if T_b > 0 and within_limits(
+                    np.array([0.0, T_b]), np.array([q, new.positions[k]]),
+                    np.array([v, new.velocities[k]]), np.array([a, new.accelerations[k]]),
+                    vmax, amax, lower, upper):
                 best = (arrive, k, T_b)
                 break
     return None if best is None else best[1:]

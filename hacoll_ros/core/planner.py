@@ -61,6 +61,7 @@ waypoints, timed the same way.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
 import threading
@@ -330,6 +331,13 @@ class Planner:
         self._dist_cache: dict = {}
         self._map_cache: dict = {}
         self._layer_maps: dict = {}
+
+    def with_timing(self, timing: TimingOptions) -> 'Planner':
+        """Return a planner sharing this one's caches whose plans are timed with ``timing``."""
+        other = copy.copy(self)
+        other.options = dataclasses.replace(self.options, timing=timing)
+        other.timing = timing.capped(self.robot.limits.velocity, self.robot.limits.acceleration)
+        return other
 
     @classmethod
     def from_scene(cls, scene, options: PlannerOptions | None = None,

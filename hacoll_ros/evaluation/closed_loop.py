@@ -39,6 +39,7 @@ success = the goal reached and the separation never below ``separation_distance`
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 import logging
 import math
@@ -55,6 +56,8 @@ from hacoll_ros.core.jtc_execution import (ExecutionOptions, JointTrajectoryData
 from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
 from hacoll_ros.core.monitor import MonitorOptions, protective_horizon
 from hacoll_ros.core.planner import PlanResult, STATUS_CANCELED
+from hacoll_ros.core.ssm import SsmOptions
+from hacoll_ros.core.timing import time_parameterize
 from hacoll_ros.evaluation.human_replay import HumanTrial, sphere_capsule_distance
 
 _LOG = logging.getLogger(__name__)
@@ -102,6 +105,13 @@ class ClosedLoopOptions:
         ``prediction_horizon`` alone).
     lead_time, replan_budget, resume_margin, check_step, goal_tolerance, retreat
         The monitor (:class:`MonitorOptions`).
+    ssm
+        True: speed and separation monitoring (:mod:`hacoll_ros.core.ssm`: the motion is
+        slowed along its path, stopped only when no speed keeps S_p; its plans timed with
+        ``ssm_headroom`` of the acceleration limit); False: the stop-only monitor.
+    ssm_reaction_time, ssm_headroom
+        :class:`~hacoll_ros.core.ssm.SsmOptions` ``reaction_time`` (T_r, s) and
+        ``headroom``.
 
     """
 
@@ -126,6 +136,9 @@ class ClosedLoopOptions:
     check_step: float = 0.04
     goal_tolerance: float = 0.01
     retreat: bool = False
+    ssm: bool = False
+    ssm_reaction_time: float = 0.2
+    ssm_headroom: float = 0.8
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -162,6 +175,12 @@ class ClosedLoopOptions:
             raise ConfigError(f'closed_loop task must be a task name, got {self.task!r}')
         self.live_options()
         self.monitor_options()
+        self.ssm_options()
+
+    def ssm_options(self) -> SsmOptions:
+        """Return the speed and separation monitor's options (``enabled`` = ``ssm``)."""
+        return SsmOptions(enabled=self.ssm, reaction_time=self.ssm_reaction_time,
+                          headroom=self.ssm_headroom)
 
     def live_options(self, max_velocity=math.pi, max_acceleration=5.0) -> LiveHumanOptions:
         """
@@ -391,7 +410,15 @@ def simulate(scenario: Scenario, trajectory, goal_q: np.ndarray, planner, method
     """
     robot = planner.robot
     opts = options.monitor_options()
+    ssm = options.ssm_options()
     vmax, amax = planner.timing.limits(robot.dof)
+    if monitor and ssm.enabled:
+        # a monitored plan keeps acceleration headroom to slow along its path: the same
+        # path, timed again (the replans' planner too)
+        timing = dataclasses.replace(planner.timing, max_acceleration=tuple(
+            (ssm.headroom * amax).tolist()))
+        trajectory = time_parameterize(trajectory.positions, timing, trajectory.joint_names)
+        planner = planner.with_timing(timing)
     world = _World(scenario.trial, scenario.start, trajectory.positions[0],
                    options.publish_rate, options.live_options(vmax, amax), body_model)
     clock = world.clock
@@ -436,7 +463,7 @@ def simulate(scenario: Scenario, trajectory, goal_q: np.ndarray, planner, method
             clock=lambda: clock.now, stamp_ns=lambda: _ns(clock.now), plan=plan,
             send=world.send, capsules=world.capsules,
             trajectory_valid=planner.trajectory_valid, event=event,
-            separation_distance=options.separation_distance)
+            separation_distance=options.separation_distance, ssm=ssm)
     end = scenario.start + max_time
     deadline = scenario.start + trajectory.duration + options.execution_timeout
     reached, outcome = False, ''

@@ -124,9 +124,9 @@ def test_an_intrusion_sends_a_stop_at_once_and_the_replan_from_its_rest_continue
     assert np.allclose(spliced.positions[-1], q_start - np.r_[0.3, np.zeros(5)])
     k = int(np.searchsorted(spliced.times, stop.duration - 1e-9))
     assert np.allclose(spliced.positions[k], stop.positions[-1], atol=1e-6)
-    assert sup.counts['replans'] == 1 and sup.execution == {
-        'replans': 1, 'pauses': 0, 'min_separation': sup.execution['min_separation'],
-        'min_moving_separation': sup.execution['min_moving_separation']}
+    assert sup.counts['replans'] == 1
+    assert {k: sup.execution[k] for k in ('replans', 'pauses', 'halts')} == {
+        'replans': 1, 'pauses': 0, 'halts': 0}
     state, reason, separation, margin, trigger = cell.events[0]
     assert state == REPLANNED and margin < 0 and trigger == {'sec': 1}
     assert 'inside the protective distance' in reason

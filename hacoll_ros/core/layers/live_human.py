@@ -39,6 +39,7 @@ not need the grid: it uses :class:`LiveHumans` directly as a hard constraint and
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 import math
 from typing import Any, Mapping
@@ -292,7 +293,9 @@ class LiveHumans:
             np.concatenate([bd.radius for bd in bodies]),
             np.concatenate([np.full(len(bd.radius), self.protective_distance(bd))
                             for bd in bodies]),
-            tuple(bd.body_id for bd in bodies), float(self.options.separation_distance))
+            tuple(bd.body_id for bd in bodies), float(self.options.separation_distance),
+            np.concatenate([np.full(len(bd.radius), bd.speed) for bd in bodies]),
+            np.concatenate([np.full(len(bd.radius), i) for i, bd in enumerate(bodies)]))
 
     def query(self, points: np.ndarray, point_radii: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray]:
@@ -319,6 +322,10 @@ class BodyCapsules:
         The separation distance C, m, the part of every d_p that holds for a body at rest:
         the floor a motion that starts inside a protective distance must keep
         (:func:`hacoll_ros.core.monitor.predict` with ``retreat``).
+    speed
+        Measured speed of each link's body, m/s, (N,) (None: 0).
+    owner
+        Index into ``body_ids`` of each link's body, (N,) (None: all the first body's).
 
     """
 
@@ -328,6 +335,35 @@ class BodyCapsules:
     protective: np.ndarray
     body_ids: tuple[int, ...]
     separation: float = 0.0
+    speed: np.ndarray | None = None
+    owner: np.ndarray | None = None
+
+    @property
+    def max_speed(self) -> float:
+        """The fastest body's measured speed, m/s (0 without bodies)."""
+        if self.speed is None or len(self.speed) == 0:
+            return 0.0
+        return float(np.max(self.speed))
+
+    def with_horizon(self, horizon: float, extra: float = 0.0) -> 'BodyCapsules':
+        """
+        The same links with d_p = C + ``extra`` + speed * ``horizon`` (s, m).
+
+        The speed and separation monitor's passable distance: its planning constraint
+        projects the speed over the reaction time only (the arm slows for the rest).
+        """
+        speed = np.zeros(len(self.radius)) if self.speed is None else self.speed
+        return dataclasses.replace(
+            self, protective=self.separation + float(extra) + speed * float(horizon))
+
+    def body(self, index: int) -> 'BodyCapsules':
+        """The links of body ``body_ids[index]`` alone."""
+        owner = np.zeros(len(self.radius), dtype=int) if self.owner is None else self.owner
+        k = owner == index
+        return BodyCapsules(self.a[k], self.b[k], self.radius[k], self.protective[k],
+                            (self.body_ids[index],), self.separation,
+                            None if self.speed is None else self.speed[k],
+                            np.zeros(int(k.sum()), dtype=int))
 
     def __len__(self) -> int:
         return len(self.radius)
