@@ -580,10 +580,10 @@ class ExecutionSupervisor:
         cand = self._continuation(t_now, t_join, tau_join, rate_join, sc)
         self._count_ms('check', 1e3 * (time.perf_counter() - t0))
         if cand is None:
-            if too_fast:
+            if too_fast and not self._stop_keeps_sp(caps, t_now):
                 return self._halt(caps, sc, f'{why}: no slowdown along the path within the '
                                   'joint limits', trigger)
-            return None
+            return None         # the stop still keeps S_p: the next frame tries again
         traj, mapping, retimed = cand
         if not too_fast:        # a speed-up: only when it is one
             new_rates = mapping[2][mapping[0] >= lead - 1e-9]
@@ -740,22 +740,20 @@ class ExecutionSupervisor:
         return True
 
     def _halt(self, caps: BodyCapsules, sc: SpeedCaps, why: str, trigger) -> Outcome | None:
-        """Zero is the only safe speed: the stop, then a replan from its rest (or a hold)."""
+        """
+        Zero is the only safe speed: the protective stop, and a hold.
+
+        Unlike the stop-only monitor no replan is spliced onto the stop: the held arm
+        resumes (a plan from where it rests, speed-scaled from there) once it is outside C
+        by ``resume_margin``, at most every :data:`RESUME_INTERVAL` s.
+        """
         self._count('intrusions')
         if not self._stop():
             return None
         self._count('stops')
         self._count('halts')
         self.execution['halts'] += 1
-        sep = float(sc.clearance.min())
-        reason = self._replan(caps)
-        if reason is None:
-            self.execution['replans'] += 1
-            self._event(REPLANNED, f'{why}: halted', sep, sep - sc.required_distance(0.0),
-                        trigger)
-            return None
-        self._count('replan_failures')
         self.execution['pauses'] += 1
-        self._event(PAUSED, f'{why}; no safe replan ({reason}): stopped', sep,
-                    sep - sc.required_distance(0.0), trigger)
+        sep = float(sc.clearance.min())
+        self._event(PAUSED, f'{why}: halted', sep, sep - sc.required_distance(0.0), trigger)
         return None

@@ -15,9 +15,9 @@ Here the arm follows a planned path (a :class:`~hacoll_ros.core.timing.TimedTraj
 *base*: nominal timing, path time ``tau``) at a *speed fraction* ``s`` in [0, 1] of its
 nominal rate. The robot terms are measured along that path rather than bounded by a scalar:
 at a path point ``tau_i`` and fraction ``s``, the arm keeps moving along the path at rate
-``s`` for the reaction and the stop (conservative: the brake is slower than that), so it
-sweeps the path from ``tau_i`` to ``tau_i + s (T_r + T_s(s))``; every configuration of that
-window must keep::
+``s`` for the reaction and then brakes (on average at half that rate), so it sweeps the path
+from ``tau_i`` to ``tau_i + s (T_r + T_s(s) / 2)``; every configuration of that window must
+keep::
 
     clearance >= C + Z + v_h (T_r + T_s(s))                     [m]
 
@@ -84,6 +84,9 @@ class SsmOptions:
         is at the limit (a time-optimal timing is there most of the time).
     horizon
         s of nominal path time ahead the caps are computed over.
+    buffer
+        m the caps keep beyond S_p (>= 0), so that a person who moves a little closer does
+        not at once leave the arm's speed above what S_p allows (only that halts it).
 
     """
 
@@ -94,6 +97,7 @@ class SsmOptions:
     rescale_interval: float = 0.2
     headroom: float = 0.8
     horizon: float = 2.5
+    buffer: float = 0.05
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, (bool, np.bool_)):
@@ -101,7 +105,7 @@ class SsmOptions:
         object.__setattr__(self, 'enabled', bool(self.enabled))
         for name, strict in (('reaction_time', True), ('position_uncertainty', False),
                              ('rescale_threshold', True), ('rescale_interval', False),
-                             ('headroom', True), ('horizon', True)):
+                             ('headroom', True), ('horizon', True), ('buffer', False)):
             value = getattr(self, name)
             try:
                 v = float(value)
@@ -257,11 +261,12 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
         moved = np.linalg.norm(np.diff(pts, axis=0), axis=-1).max(axis=-1)
         clearance = clearance - 0.5 * np.maximum(np.r_[moved, 0.0], np.r_[0.0, moved])
     v_h = capsules.max_speed
-    required = _need(c_z, v_h, t_r, FRACTIONS, t1)                      # (n, F)
+    required = _need(c_z, v_h, t_r, FRACTIONS, t1) + options.buffer     # (n, F)
     ok = np.empty((n, len(FRACTIONS)), dtype=bool)
     for j, s in enumerate(FRACTIONS):
-        # path time swept at rate s during the reaction and the stop (upper bound)
-        width = int(math.ceil(s * (t_r + s * float(t1.max()) + STOP_RAMPS) / h))
+        # path time swept at rate s during the reaction, then the brake (its mean speed is
+        # half the start's: a constant deceleration along its own path)
+        width = int(math.ceil(s * (t_r + 0.5 * (s * float(t1.max()) + STOP_RAMPS)) / h))
         ok[:, j] = _forward_min(clearance, width) >= required[:, j]
     # the largest fraction that keeps S_p (FRACTIONS is fastest first), 0 when none does
     first = np.where(ok.any(axis=1), ok.argmax(axis=1), -1)
@@ -316,21 +321,24 @@ def rate_profile(taus: np.ndarray, caps: SpeedCaps, rate0: float, smoothing: flo
     """
     Speed fraction at each path time ``taus`` (s, from the join).
 
-    The caps' lower envelope, smoothed over ``smoothing`` s of path time by an opening (the
-    least cap within half the window each side, then its mean over the window: never above
-    a cap), joined from the join's rate ``rate0`` by a quintic smoothstep over the same
+    The caps' lower envelope, smoothed over ``smoothing`` s of path time by a one-sided
+    opening (the least cap over the window ahead, then its mean over the window behind:
+    never above a cap, and it falls over the window before a lower cap), joined from the join's rate ``rate0`` by a quintic smoothstep over the same
     window (the running motion cannot change its rate at once; the monitor's exact stop
     check covers that part), leaving the join with the running motion's ``slope0``
     (d rate / d tau, 1/s) so that the acceleration there is continuous.
     """
     tau0, tau1 = float(taus[0]), float(taus[-1])
-    half = max(int(round(0.5 * smoothing / _GRID)), 1)
+    w = max(int(round(smoothing / _GRID)), 1)
     u = np.arange(tau0, tau1 + _GRID, _GRID)
     env = caps.caps_at(u)
-    padded = np.r_[np.full(half, env[0]), env, np.full(half, env[-1])]
-    m = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1).min(axis=1)
-    padded = np.r_[np.full(half, m[0]), m, np.full(half, m[-1])]
-    mean = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1).mean(axis=1)
+    # the least cap over the next w samples (beyond the end: the last), then the mean of
+    # that over the previous w samples (before the join: the first): never above a cap, and
+    # it falls over the ``smoothing`` s before a lower cap
+    ahead = np.lib.stride_tricks.sliding_window_view(
+        np.r_[env, np.full(w, env[-1])], w + 1).min(axis=1)
+    c = np.cumsum(np.r_[0.0, np.full(w, ahead[0]), ahead])
+    mean = (c[w + 1:] - c[:-w - 1]) / (w + 1)
     env_s = np.minimum(np.interp(taus, u, mean), caps.caps_at(taus))
     S, _ = _smoothstep((taus - tau0) / max(smoothing, 1e-6))
     rate = float(min(max(rate0, 0.0), 1.0))
@@ -356,7 +364,7 @@ def join_slope(base: TimedTrajectory, tau: float, rate: float, acceleration: np.
 
 def retime(base: TimedTrajectory, tau0: float, rate0: float, caps: SpeedCaps,
            vmax: np.ndarray, amax: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-           smoothing: float = 0.3, step: float = PATH_STEP, slope0: float = 0.0,
+           smoothing: float = 0.6, step: float = PATH_STEP, slope0: float = 0.0,
            accel0: np.ndarray | None = None) -> Retimed | None:
     """
     ``base`` from path time ``tau0`` (s) on at the rates of :func:`rate_profile`.
