@@ -63,4 +63,16 @@
                                      # protective stop; README "Live separation monitoring")
     goal_tolerance: 0.01             # rad, the goal counts as reached
     execution_timeout: 10.0          # s after the planned end: failed execution_timeout
+    # -- speed and separation monitoring (ISO/TS 15066; README "Speed and separation
+    # monitoring"): the arm slows along its path to keep
+    # S_p = v_h (T_r + T_s) + S_r + S_s + C + Z, T_r = prediction_horizon + lead_time + the
+    # measured skeleton age; it stops only when no speed keeps S_p
+    ssm: true                        # false: the stop-only monitor (stop whenever the
+                                     # remaining motion comes within d_p)
+    position_uncertainty: 0.0        # m, Z_d + Z_r
+    ssm_buffer: 0.05                 # m the speed caps keep beyond S_p
+    ssm_headroom: 0.8                # share of max_acceleration monitored plans are timed
+                                     # with (the rest slows the arm along its path)
+    goal_wait: 3.0                   # s a goal where a person stands waits before it fails
+                                     # goal_in_live_body (0: at once)
     diagnostics_period: 1.0          # s, the node status on /diagnostics

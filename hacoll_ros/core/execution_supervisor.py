@@ -77,7 +77,7 @@ COUNTERS = ('executions', 'checks', 'intrusions', 'stops', 'emergency_holds', 'r
             'replans_moving', 'replan_failures', 'resume_attempts', 'resumes', 'reached',
             'execution_timeouts', 'not_followed', 'canceled_stops', 'separation_violations',
             'slowdowns', 'speedups', 'halts', 'sp_violations', 'appeared_within_sp',
-            'tracking_stops')
+            'tracking_stops', 'late_scalings')
 #: Every timing the supervisor reports (``count_ms(key, ms)``): ``last_<key>_ms``,
 #: ``max_<key>_ms``.
 TIMINGS = ('check', 'replan')
@@ -547,7 +547,7 @@ class ExecutionSupervisor:
         """
         t0 = time.perf_counter()
         vmax, amax, lower, upper = self.limits
-        t_now = self.progress_now()
+        t_now, stamp, clock0 = self.progress_now(), self._stamp_ns(), self._clock()
         tau_now, rate_now = self.path_state(t_now)
         base = self.base
         if tau_now >= base.duration - 1e-6:
@@ -597,7 +597,11 @@ class ExecutionSupervisor:
                             float(sc.clearance.min()),
                             float(sc.clearance.min()) - sc.required_distance(0.0), trigger)
                 return None
-        problems = self._send(traj, self._stamp_ns())
+        if self._clock() - clock0 > 0.8 * lead:
+            # computed for too long: its first points are already behind the arm
+            self._count('late_scalings')
+            return None
+        problems = self._send(traj, stamp)
         if problems:
             return self._halt(caps, sc, f'{why}: the scaled continuation would be refused: '
                               + '; '.join(problems), trigger)
@@ -725,7 +729,7 @@ class ExecutionSupervisor:
         if not result.success:
             self._count('replan_failures')
             return False
-        t_send = self.progress_now()
+        t_send, stamp = self.progress_now(), self._stamp_ns()
         if t_send >= t_join - 1e-3:
             return False
         try:
@@ -733,7 +737,7 @@ class ExecutionSupervisor:
         except HacollError:
             return False
         if not constraint.check(turn).safe or not self._valid(turn) \
-                or self._send_motion(turn, self._stamp_ns()):
+                or self._send_motion(turn, stamp):
             return False
         self._count('replans')
         self._count('replans_moving')

@@ -323,8 +323,8 @@ def rate_profile(taus: np.ndarray, caps: SpeedCaps, rate0: float, smoothing: flo
 
     The caps' lower envelope, smoothed over ``smoothing`` s of path time by a one-sided
     opening (the least cap over the window ahead, then its mean over the window behind:
-    never above a cap, and it falls over the window before a lower cap), joined from the join's rate ``rate0`` by a quintic smoothstep over the same
-    window (the running motion cannot change its rate at once; the monitor's exact stop
+    never above a cap, and it falls over the window before a lower cap), joined from the
+    join's rate ``rate0`` by a quintic smoothstep over the same window (the running motion cannot change its rate at once; the monitor's exact stop
     check covers that part), leaving the join with the running motion's ``slope0``
     (d rate / d tau, 1/s) so that the acceleration there is continuous.
     """

@@ -117,6 +117,7 @@ limits all come from the robot model (``robot_model``, default the scene's; UR i
 
 from __future__ import annotations
 
+import collections
 import copy
 import dataclasses
 from dataclasses import dataclass
@@ -149,6 +150,7 @@ from hacoll_ros.core.execution_supervisor import (COUNTERS as SUPERVISOR_COUNTER
                                                   TIMINGS as SUPERVISOR_TIMINGS)
 from hacoll_ros.core.layers.live_human import BodyCapsules, LiveHumanOptions, LiveHumans
 from hacoll_ros.core.monitor import LiveConstraint, MonitorOptions, protective_horizon
+from hacoll_ros.core.ssm import SsmOptions
 from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.preemption import continuation, Motion, preemption_stop, PreemptionStop
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
@@ -295,16 +297,40 @@ DYNAMIC_PARAMS = (
     ParamSpec('execution_timeout', 10.0, 'a monitored goal not reached this long after the '
               'planned duration fails (execution_timeout), s', check=positive,
               constraints='> 0'),
+    # -- speed and separation monitoring (issue 15) --
+    ParamSpec('ssm', True, 'with monitor: speed and separation monitoring (ISO/TS 15066): the '
+              'arm slows along its path to keep S_p = v_h (T_r + T_s) + S_r + S_s + C + Z '
+              'and stops only when no speed keeps it (false: the stop-only monitor, a stop '
+              'whenever the remaining motion comes within d_p)'),
+    ParamSpec('position_uncertainty', 0.0, 'Z_d + Z_r of S_p: sensing and robot position '
+              'uncertainty, m', check=non_negative, constraints='>= 0'),
+    ParamSpec('ssm_buffer', 0.05, 'm the speed caps keep beyond S_p (a person who moves a '
+              'little closer does not at once halt the arm)', check=non_negative,
+              constraints='>= 0'),
+    ParamSpec('ssm_headroom', 0.8, 'share (0, 1] of max_acceleration the nominal timing of a '
+              'monitored plan uses (ssm): the rest lets the monitor slow the arm along its '
+              'path', check=lambda v: None if in_range(1e-3, 1.0)(v) is None
+              else 'must be in (0, 1]', constraints='(0, 1]'),
+    ParamSpec('goal_wait', 3.0, 'a goal within the passable distance of a live body (C + Z + '
+              'v_h T_r) waits this long for the person to move before it fails '
+              'goal_in_live_body, s (0 = fail at once)', check=non_negative,
+              constraints='>= 0'),
 )
+
+
+def ssm_active(values: Mapping[str, Any]) -> bool:
+    """True when executed goals are watched by the speed and separation monitor."""
+    return bool(values['execute']) and bool(values['monitor']) and bool(values['ssm'])
 
 
 def planner_options(base: PlannerOptions, values: Mapping[str, Any]) -> PlannerOptions:
     """
     Return ``base`` with the node's parameters applied (they take precedence; ConfigError).
 
-    ``max_iterations`` 0, ``min_iterations`` -1 and ``convergence_tol`` -1 (the defaults) keep
-    ``base.stomp``'s value (the planner config's: ``planner_config``, '' = the built-in
-    defaults, which are config/planner.yaml's).
+    With the speed and separation monitor (:func:`ssm_active`) plans are timed with
+    ``ssm_headroom`` of ``max_acceleration``. ``max_iterations`` 0, ``min_iterations`` -1 and
+    ``convergence_tol`` -1 (the defaults) keep ``base.stomp``'s value (the planner config's:
+    ``planner_config``, '' = the built-in defaults, which are config/planner.yaml's).
     """
     explicit = {}
     if int(values['max_iterations']) != FROM_CONFIG_ITERATIONS:
@@ -314,8 +340,11 @@ def planner_options(base: PlannerOptions, values: Mapping[str, Any]) -> PlannerO
     if float(values['convergence_tol']) != FROM_CONFIG:
         explicit['convergence_tol'] = float(values['convergence_tol'])
     stomp = dataclasses.replace(base.stomp, **explicit)
+    accel = float(values['max_acceleration'])
+    if ssm_active(values):      # the monitor slows the arm along its path within the rest
+        accel *= float(values['ssm_headroom'])
     timing = dataclasses.replace(base.timing, max_velocity=float(values['max_velocity']),
-                                 max_acceleration=float(values['max_acceleration']))
+                                 max_acceleration=accel)
     return dataclasses.replace(base, method=values['mode'],
                                num_waypoints=int(values['num_waypoints']),
                                rrt_guesses=int(values['rrt_guesses']), stomp=stomp,
@@ -370,8 +399,14 @@ class StompPlannerNode(ManagedNode):
                         **{f'{k}_{t}_ms': 0.0 for t in SUPERVISOR_TIMINGS
                            for k in ('last', 'max')},
                         'live_constraint_plans': 0, 'min_separation': None,
-                        'preemptions': 0, 'preemption_stops': 0, 'preemption_waits': 0},
+                        'preemptions': 0, 'preemption_stops': 0, 'preemption_waits': 0,
+                        # speed and separation monitoring: the running goal's fraction,
+                        # the least one and the time at reduced speed over every goal
+                        'speed_fraction': 1.0, 'least_fraction': 1.0,
+                        'reduced_speed_s': 0.0, 'reaction_time_s': 0.0,
+                        'skeleton_age_p95_ms': 0.0, 'goal_waits': 0},
         }
+        self._skeleton_ages: collections.deque = collections.deque(maxlen=90)
         self._humans = LiveHumans()
         self._skeleton_stamp = None      # header.stamp of the last skeleton frame taken
         self._joint_state_ns = 0         # header.stamp of the last joint state, ns
@@ -498,6 +533,7 @@ class StompPlannerNode(ManagedNode):
             planner_options(self._base_options, values)
             self._live_options(values)
             self._monitor_options(values)
+            self._ssm_options(values)
         except (HacollError, TypeError, ValueError) as exc:
             return str(exc)
         return None
@@ -613,7 +649,10 @@ class StompPlannerNode(ManagedNode):
             code, reason = exc.code, str(exc)
         else:
             now = time.monotonic()
+            age = (self.get_clock().now().nanoseconds - stamp_ns) * 1e-9
             with self._lock:
+                if 0.0 <= age <= 5.0:          # a sane stamp: the tracking delay
+                    self._skeleton_ages.append(age)
                 self._humans.update(bodies, stamp_ns * 1e-9, now)
                 stats['accepted'] += 1
                 stats['bodies'] = len(self._humans)
@@ -843,6 +882,26 @@ class StompPlannerNode(ManagedNode):
         result = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose, method=method,
                               cost_map=costmap, rng=rng, cancel=cancelled, progress=progress,
                               constraint=constraint)
+        # a goal where a person stands waits (bounded) for them to move, then fails
+        wait_until = time.monotonic() + float(values['goal_wait'])
+        waited = False
+        while (not result.success and result.failure == 'goal_in_live_body'
+               and not goal.cancel.is_set() and time.monotonic() < wait_until):
+            if not waited:
+                waited = True
+                self._count('goal_waits')
+                self._event(goal, 'waiting', f'{result.reason}: waiting up to '
+                            f'{float(values["goal_wait"]):g} s for the person to move',
+                            math.nan, math.nan)
+            goal.cancel.wait(0.2)
+            constraint = self._live_constraint(robot, values)
+            result = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose, method=method,
+                                  cost_map=costmap, rng=rng, cancel=cancelled,
+                                  progress=progress, constraint=constraint)
+        if waited and not result.success and result.failure == 'goal_in_live_body':
+            result = dataclasses.replace(result, reason=f'{result.reason} (waited '
+                                         f'{float(values["goal_wait"]):g} s: the person '
+                                         'stayed there)')
         if result.status == CANCELED or (goal.cancel.is_set() and result.status != SUCCEEDED):
             if goal.cancel.is_set():
                 self._finish(goal, CANCELED, goal.cancel_reason, result)
@@ -922,8 +981,16 @@ class StompPlannerNode(ManagedNode):
 
     # -- preemption of a moving arm ----------------------------------------------------------
     def _limits(self, robot: RobotModel) -> tuple:
-        """(vmax, amax, lower, upper) per joint: what the stops and blends stay within."""
-        vmax, amax = self._planner.timing.limits(robot.dof)
+        """
+        (vmax, amax, lower, upper) per joint: what the stops and blends stay within.
+
+        The full ``max_acceleration`` (capped by the model), also where the planner times
+        its plans with ``ssm_headroom`` of it.
+        """
+        timing = dataclasses.replace(self._planner.timing,
+                                     max_acceleration=float(self.params['max_acceleration']))
+        vmax, amax = timing.capped(robot.limits.velocity,
+                                   robot.limits.acceleration).limits(robot.dof)
         return vmax, amax, robot.limits.lower, robot.limits.upper
 
     def _measured(self) -> tuple[np.ndarray | None, float | None]:
@@ -1025,6 +1092,49 @@ class StompPlannerNode(ManagedNode):
                               goal_tolerance=float(values['goal_tolerance']),
                               retreat=bool(values['retreat']))
 
+    def _speed_stats(self, sup: ExecutionSupervisor) -> None:
+        """The running goal's speed fraction into ~/stats (the least, time at reduced speed)."""
+        ex = sup.execution
+        with self._lock:
+            m = self._stats['monitor']
+            reduced = ex['reduced_speed_s'] - getattr(sup, '_reported_reduced', 0.0)
+            if ex['speed_fraction'] != m['speed_fraction'] or reduced > 0.0:
+                m['speed_fraction'] = ex['speed_fraction']
+                m['least_fraction'] = min(m['least_fraction'], ex['least_fraction'])
+                m['reduced_speed_s'] = round(m['reduced_speed_s'] + reduced, 3)
+                sup._reported_reduced = ex['reduced_speed_s']
+                self._stats_dirty = True
+
+    def _ssm_options(self, values: Mapping[str, Any]) -> SsmOptions:
+        """
+        The speed and separation monitor's options (``enabled`` = ``ssm``).
+
+        T_r = ``prediction_horizon`` + ``lead_time`` + the skeleton frames' measured age at
+        arrival (the 95th percentile of the last frames: tracking and transport delay).
+        """
+        return SsmOptions(enabled=bool(values['ssm']),
+                          reaction_time=self._reaction_time(values),
+                          position_uncertainty=float(values['position_uncertainty']),
+                          buffer=float(values['ssm_buffer']),
+                          headroom=float(values['ssm_headroom']))
+
+    def _reaction_time(self, values: Mapping[str, Any]) -> float:
+        """T_r, s: the configured delays plus the measured skeleton age (p95, <= 0.5 s)."""
+        with self._lock:
+            ages = list(getattr(self, '_skeleton_ages', ()))
+        measured = min(float(np.percentile(ages, 95)), 0.5) if ages else 0.0
+        t_r = float(values['prediction_horizon']) + float(values['lead_time']) + measured
+        stats = getattr(self, '_stats', None)
+        if stats is not None:
+            with self._lock:
+                stats['monitor']['reaction_time_s'] = round(t_r, 4)
+                stats['monitor']['skeleton_age_p95_ms'] = round(1e3 * measured, 2)
+        return t_r
+
+    def _tracking_hook(self):
+        """The supervisor's ``tracking`` hook (None until the tracker state is known)."""
+        return getattr(self, '_tracking_unknown', None)
+
     def _capsules(self) -> BodyCapsules:
         """Return a snapshot of the live bodies (stale ones dropped and counted)."""
         with self._lock:
@@ -1045,7 +1155,14 @@ class StompPlannerNode(ManagedNode):
         if len(caps) == 0:
             return None
         self._count('live_constraint_plans')
-        return LiveConstraint(robot, caps, self._monitor_options(values))
+        opts = self._monitor_options(values)
+        if ssm_active(values):
+            # the passable distance (the monitor slows for the rest of S_p); a start inside
+            # it but outside C may leave when it moves away (the retreat rule)
+            ssm = self._ssm_options(values)
+            return LiveConstraint(robot, ssm.planning_capsules(caps),
+                                  dataclasses.replace(opts, retreat=True))
+        return LiveConstraint(robot, caps, opts)
 
     def _count_ms(self, key: str, ms: float) -> None:
         with self._lock:
@@ -1098,8 +1215,8 @@ class StompPlannerNode(ManagedNode):
         body = {'goal_id': goal.goal_id, 'source': goal.source, 'state': state,
                 'reason': reason, 'failure': '',
                 'goal_stamp': {'sec': goal.stamp[0], 'nanosec': goal.stamp[1]},
-                'goal_frame': goal.frame, 'method': self.params['mode'], 'executed': True,
-                **goal.execution,
+                'goal_frame': goal.frame, 'method': self.params['mode'],
+                'executed': goal.execution is not None, **(goal.execution or {}),
                 'separation': _finite_or_none(separation), 'margin': _finite_or_none(margin),
                 'trigger_stamp': trigger}
         try:
@@ -1127,8 +1244,7 @@ class StompPlannerNode(ManagedNode):
         on cancel or preemption (a stop is sent first unless the arm is at the goal).
         """
         opts = self._monitor_options(values)
-        vmax, amax = self._planner.timing.limits(robot.dof)
-        limits = (vmax, amax, robot.limits.lower, robot.limits.upper)
+        limits = self._limits(robot)
         goal_q = np.asarray(result.goal, dtype=float)
         seed = int(values['seed'])
 
@@ -1160,7 +1276,8 @@ class StompPlannerNode(ManagedNode):
             capsules=self._capsules, trajectory_valid=self._planner.trajectory_valid,
             event=lambda *args: self._event(goal, *args), count=self._count,
             count_ms=self._count_ms, log=log,
-            separation_distance=float(values['separation_distance']))
+            separation_distance=float(values['separation_distance']),
+            ssm=self._ssm_options(values), tracking=self._tracking_hook())
         if committed > 0.0:     # the checks look at the motion after the brake under way
             sup.switch(sup.traj, False, committed)
         goal.execution = sup.execution
@@ -1192,6 +1309,7 @@ class StompPlannerNode(ManagedNode):
             with self._lock:
                 version, trigger = self._humans.version, self._skeleton_stamp
             outcome = sup.step(q, js_time, version, trigger)
+            self._speed_stats(sup)
             least = sup.execution['min_separation']
             if least is not None:
                 with self._lock:
