@@ -14,4 +14,7 @@
     wait_timeout: 10.0                # s
     delay: 0.0                        # s before the first message
     ack_timeout: 5.0                  # s at the end for reliable subscribers (DDS acks every ~3 s)
+    restamp: false                    # true: header stamps = the player's clock at publication
+                                      # (a replayed person is there now for the live readers);
+                                      # false: the recorded stamps (history, refused too_old live)
     diagnostics_period: 1.0           # s, the node status on /diagnostics

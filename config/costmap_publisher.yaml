@@ -34,7 +34,11 @@
                                      # (only live_human + the combination are recomputed)
     separation_distance: 0.15        # m, C (>= 0)
     prediction_horizon: 0.1          # s (>= 0)
-    staleness_timeout: 0.5           # s, a body unseen this long is dropped, map republished
+    staleness_timeout: 0.5           # s, a body unseen this long is dropped, map republished;
+                                     # no frame at all this long: silent, the last bodies stay
+    max_skeleton_age: 0.5            # s, a human/skeleton frame stamped earlier than this
+                                     # before the node clock is refused (too_old; 0: zero_stamp)
+    max_future_stamp: 0.1            # s, clock skew allowed: a later stamp is future_stamp
     max_human_speed: 2.0             # m/s, a faster measured speed is clipped
     speed_window: 0.2                # s the speed is measured over (0: last two frames)
     log_throttle: 5.0

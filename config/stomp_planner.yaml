@@ -51,7 +51,11 @@
     separation_distance: 0.15        # m, least robot/body surface gap (C)
     prediction_horizon: 0.1          # s, tracking / decision delay (the arm's reaction
                                      # lead_time and stopping time are added to it)
-    staleness_timeout: 0.5           # s, an unseen body is dropped
+    staleness_timeout: 0.5           # s, an unseen body is dropped; no frame at all (not
+                                     # even an empty one) this long: the tracker is silent
+    max_skeleton_age: 0.5            # s, a human/skeleton frame stamped earlier than this
+                                     # before the node clock is refused (too_old; 0: zero_stamp)
+    max_future_stamp: 0.1            # s, clock skew allowed: a later stamp is future_stamp
     max_human_speed: 2.0             # m/s, cap of the measured body speed
     speed_window: 0.2                # s the speed is measured over (0: last two frames,
                                      # tracking jitter then reads as speed)
@@ -63,4 +67,6 @@
                                      # protective stop; README "Live separation monitoring")
     goal_tolerance: 0.01             # rad, the goal counts as reached
     execution_timeout: 10.0          # s after the planned end: failed execution_timeout
+    tracking_wait: 2.0               # s a new monitored goal waits for skeleton frames while
+                                     # the tracker is silent, then fails tracking_lost
     diagnostics_period: 1.0          # s, the node status on /diagnostics

@@ -8,6 +8,17 @@ Plays
     once the last message is out and acknowledged by reliable subscribers (at most
     ``ack_timeout`` s). Messages are published as the recorded CDR bytes (no deserialization).
 
+Stamps
+    By default every message keeps its recorded stamps: a replay is history (``occupancy_mapper``
+    accumulates H from any stamp), and the live readers of ``human/skeleton``
+    (``stomp_planner``'s monitor, ``costmap_publisher``'s ``live_human`` layer) refuse its
+    people as ``too_old``: a person of the past is not there now. ``restamp: true`` stamps
+    every message that has a ``std_msgs/Header`` (the message's ``header`` and those of the
+    messages in its sequence fields, e.g. each marker of a MarkerArray) with the player's
+    clock at publication: the replayed person is then a person there now (a replayed test of
+    the live monitor). Those topics are deserialized and serialized again (``restamped`` in
+    ``~/stats`` counts the messages stamped); a message without a header is played as recorded.
+
     Topic names: a bag may store names without the leading ``/`` (other tools write them that
     way); such a name is played as the absolute name (``a/b`` on ``/a/b``), and ``topics`` and
     ``remap`` entries match it with or without the ``/``. An entry of ``topics`` or ``remap``
@@ -57,7 +68,8 @@ Publishes
     ``~/stats``: std_msgs/String JSON counters, latched, every second and at the end:
     ``published`` (total), ``topics`` (per output topic: ``published``, ``reliability``,
     ``depth``, ``subscribers``, ``acked``, ``unacked``, ``ack``: the verdict in words),
-    ``acked``, ``unacked_topics``, ``untracked`` (best-effort messages), ``read_problems``.
+    ``acked``, ``unacked_topics``, ``untracked`` (best-effort messages), ``read_problems``,
+    ``restamped`` (messages stamped now, ``restamp``).
     The final log line says the same.
 
     ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
@@ -79,7 +91,8 @@ from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import String
+from rclpy.serialization import deserialize_message
+from std_msgs.msg import Header, String
 
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.io.bags import BagReadReport, open_bag, ros_message_class
@@ -152,6 +165,11 @@ PARAMS = (
               read_only=True),
     ParamSpec('delay', 0.0, 'pause before the first message, s', check=non_negative,
               read_only=True),
+    ParamSpec('restamp', False, 'stamp every played message that has a std_msgs/Header (and '
+              'the headers of the messages in its sequences, e.g. MarkerArray markers) with the '
+              "player's clock at publication instead of the recorded stamp (a replayed person "
+              'is then there now for the live readers); false = the recorded stamps (history)',
+              read_only=True),
     ParamSpec('ack_timeout', 5.0, 'at the end, wait this long at most for reliable '
               'subscribers to acknowledge (all topics together), s; Fast DDS asks for '
               'acknowledgements every 3 s by default', check=non_negative),
@@ -168,6 +186,28 @@ def qos_from_recorded(profiles, depth: int) -> QoSProfile:
                                    else ReliabilityPolicy.BEST_EFFORT),
                       durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
                                   else DurabilityPolicy.VOLATILE))
+
+
+def set_stamps(msg: Any, stamp: Any) -> int:
+    """
+    Set ``stamp`` on the ``std_msgs/Header`` of ``msg`` and of the messages in its sequences.
+
+    Returns how many headers were stamped (0: the message has none, played as recorded).
+    """
+    stamped = 0
+    header = getattr(msg, 'header', None)
+    if isinstance(header, Header):
+        header.stamp = stamp
+        stamped += 1
+    for field in msg.get_fields_and_field_types():
+        value = getattr(msg, field)
+        if isinstance(value, (list, tuple)):
+            for item in value:
+                inner = getattr(item, 'header', None)
+                if isinstance(inner, Header):
+                    inner.stamp = stamp
+                    stamped += 1
+    return stamped
 
 
 def auto_depth(profiles, count: int) -> int:
@@ -211,6 +251,8 @@ class BagPlayerNode(Node):
                 raise ConfigError(f'{what} entries {missing} name no topic of {self.bag.path} '
                                   f'(its topics: {sorted(known) or "none"})')
         self.publishers_: dict[str, Any] = {}
+        self._classes: dict[str, Any] = {}         # restamp: the topics that may have a header
+        self.restamped = 0
         self.output: dict[str, str] = {}
         self.skipped: dict[str, str] = {}
         self.depth: dict[str, int] = {}
@@ -230,6 +272,8 @@ class BagPlayerNode(Node):
             depth = int(p['qos_depth']) or auto_depth(ti.offered_qos_profiles, ti.count)
             qos = qos_from_recorded(ti.offered_qos_profiles, depth)
             self.publishers_[name] = self.create_publisher(cls, out, qos)
+            if p['restamp']:
+                self._classes[name] = cls
             self.output[name] = out
             self.depth[out] = max(depth, self.depth.get(out, 0))
         if not self.publishers_:
@@ -289,7 +333,8 @@ class BagPlayerNode(Node):
                 'unacked_topics': unacked if self.acks else [],
                 'untracked': sum(e['published'] for e in topics.values()
                                  if e['reliability'] != 'reliable'),
-                'read_problems': len(self.report.problems), 'topics': topics}
+                'read_problems': len(self.report.problems), 'restamped': self.restamped,
+                'topics': topics}
 
     def _diagnostic_counters(self) -> dict[str, Any]:
         """Counters of the /diagnostics status: ``~/stats`` plus bag, loops, skipped topics."""
@@ -415,7 +460,7 @@ class BagPlayerNode(Node):
                 self._wait_until(target, executor)
             if not rclpy.ok():
                 return
-            pubs[m.topic].publish(m.data)
+            pubs[m.topic].publish(self._restamped(m) if m.topic in self._classes else m.data)
             counts[out_names[m.topic]] += 1
             block_n += 1
             if block_n == _BURST_BLOCK:
@@ -428,6 +473,14 @@ class BagPlayerNode(Node):
         self.loops += 1
         if not report.ok:
             self.get_logger().warning(f'{self.bag.path}: {report.summary()}')
+
+    def _restamped(self, m) -> Any:
+        """Return message ``m`` stamped now (``restamp``); one without a header: its bytes."""
+        msg = deserialize_message(bytes(m.data), self._classes[m.topic])
+        if not set_stamps(msg, self.get_clock().now().to_msg()):
+            return m.data           # no header (or an empty sequence): played as recorded
+        self.restamped += 1
+        return msg
 
     def run(self, executor) -> None:
         """Wait for subscribers, play (looping if asked), then wait for acknowledgements."""

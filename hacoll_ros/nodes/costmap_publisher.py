@@ -11,11 +11,17 @@ Subscribes
     while ``layers`` lists ``live_human``: the live bodies
     (:class:`hacoll_ros.core.layers.live_human.LiveHumans`) the layer draws. A frame in
     another frame than the grid's (``wrong_frame``), with ``nanosec >= 1e9``
-    (``invalid_stamp``) or malformed (truncated, missing fields, non-finite points:
-    ``malformed``) is refused and counted (``skeletons.rejected_by``; the checks are
+    (``invalid_stamp``), malformed (truncated, missing fields, non-finite points:
+    ``malformed``), or whose header stamp is not now by the node clock (``zero_stamp``,
+    ``too_old``: older than ``max_skeleton_age``, ``future_stamp``: later than
+    ``max_future_stamp``) is refused and counted (``skeletons.rejected_by``; the checks are
     :func:`hacoll_ros.ros.conversions.checked_skeleton_frame`, as ``stomp_planner``'s), the
-    last good bodies kept. A body unseen for ``staleness_timeout`` s is dropped
-    (``skeletons.dropped_stale``) and the map republished without it.
+    last good bodies kept. A body unseen for ``staleness_timeout`` s while frames (possibly
+    empty) come is dropped (``skeletons.dropped_stale``) and the map republished without it.
+    A tracker that sent no accepted frame for ``staleness_timeout`` s is silent
+    (``skeletons.tracking``: ok, silent, never): who is there is unknown, so the last bodies
+    stay drawn until frames come again (a planner that reads this map must not take the
+    space of a person who may still be there for free; /diagnostics WARN while silent).
 
 Publishes (all LATCHED_QOS: reliable, transient local, depth 1)
     ``human/costmap_grid`` (remap it; deprecated: ``grid_topic``): the planner-facing map, a
@@ -42,8 +48,10 @@ Publishes (all LATCHED_QOS: reliable, transient local, depth 1)
     recomputed); ``live_layer`` (true while ``human/skeleton`` is subscribed),
     ``live_builds`` (rebuilds for a change of the live bodies alone), ``last_live_build_ms``,
     ``skeletons``: ``received``, ``accepted``, ``rejected``, ``rejected_by`` (``wrong_frame``,
-    ``malformed``, ``invalid_stamp``), ``last_reason``, ``bodies`` (live now),
-    ``bodies_seen``, ``dropped_stale``.
+    ``malformed``, ``invalid_stamp``, ``zero_stamp``, ``too_old``, ``future_stamp``),
+    ``last_reason``, ``bodies`` (live now), ``bodies_seen``, ``dropped_stale``, ``tracking``
+    (ok, silent, never), ``since_frame_s`` (s since the last accepted frame, null before
+    one), ``silences`` (silences of the tracker that ended).
 
 Cost layers: the parameter ``layers`` (string array, ``name[:rule[:weight]]`` entries, see
 ``docs/cost_layers.md``) lists them in combination order; empty = the preset ``mode`` (``occ``
@@ -211,6 +219,7 @@ class CostmapPublisherNode(ManagedNode):
                            'dropped_stale': 0}
         self._counts.update(live_builds=0, last_live_build_ms=0.0)
         self._skeleton_sub = self._live_timer = None
+        self._tracking_seen = 'never'           # the tracking state ~/stats last showed
         self._live_key: tuple | None = None     # the live bodies the published map holds
         self._live_built = -float('inf')        # monotonic time of the last live rebuild, s
         self._stats_dirty = False
@@ -375,9 +384,13 @@ class CostmapPublisherNode(ManagedNode):
         stats['received'] += 1
         self._stats_dirty = True
         try:
-            bodies, stamp_ns = checked_skeleton_frame(msg, self._grid.frame)
-            if bodies:              # an empty frame changes nothing: bodies leave when stale
-                self._humans.update(bodies, stamp_ns * 1e-9, time.monotonic())
+            # the stamp's age by the node clock (ROS time; /clock with use_sim_time)
+            bodies, stamp_ns = checked_skeleton_frame(
+                msg, self._grid.frame, now_ns=self.get_clock().now().nanoseconds,
+                max_age=float(self.params['max_skeleton_age']),
+                max_future=float(self.params['max_future_stamp']))
+            # an empty frame is heard too (the tracker sees nobody): bodies leave when stale
+            self._humans.update(bodies, stamp_ns * 1e-9, time.monotonic())
         except SkeletonRejected as exc:
             code, reason = exc.code, str(exc)
         except HacollError as exc:
@@ -395,7 +408,11 @@ class CostmapPublisherNode(ManagedNode):
                                   throttle_duration_sec=float(self.params['log_throttle']))
 
     def _prune(self) -> None:
-        dropped = self._humans.prune(time.monotonic())
+        now = time.monotonic()
+        dropped = self._humans.prune(now, hold_silent=True)     # silent: the last bodies stay
+        if self._humans.tracking(now) != self._tracking_seen:
+            self._tracking_seen = self._humans.tracking(now)
+            self._stats_dirty = True
         if dropped:
             self._skeletons['dropped_stale'] += dropped
             self._skeletons['bodies'] = len(self._humans)
@@ -472,7 +489,12 @@ class CostmapPublisherNode(ManagedNode):
     def stats(self) -> dict:
         """Counters as published on ``~/stats``."""
         layered = self._layered
-        skeletons = {**self._skeletons, 'rejected_by': dict(self._skeletons['rejected_by'])}
+        now = time.monotonic()
+        since = self._humans.since_frame(now)
+        skeletons = {**self._skeletons, 'rejected_by': dict(self._skeletons['rejected_by']),
+                     'tracking': self._humans.tracking(now),
+                     'since_frame_s': None if since is None else round(since, 3),
+                     'silences': self._humans.counts['silences']}
         return {**self._counts, 'rejected': dict(self._rejected),
                 'mode': layered.mode if layered else None,
                 'layers': layered.label if layered else None,

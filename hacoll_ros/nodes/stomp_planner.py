@@ -25,8 +25,13 @@ Subscribes
     ``robot_model`` is ``topic``.
     ``human/skeleton`` (``sensor_msgs/PointCloud2`` of ``skeleton_ingest``, SENSOR_QOS): the
     live bodies (:mod:`hacoll_ros.core.layers.live_human`); a frame in another frame than the
-    workspace's (``wrong_frame``), with ``nanosec >= 1e9`` (``invalid_stamp``) or malformed is
-    refused and counted (``skeletons.rejected_by``), the live bodies kept.
+    workspace's (``wrong_frame``), with ``nanosec >= 1e9`` (``invalid_stamp``), malformed, or
+    stamped not now by the node clock (``too_old``: before ``max_skeleton_age``,
+    ``future_stamp``: after ``max_future_stamp``, ``zero_stamp``) is refused and counted
+    (``skeletons.rejected_by``), the live bodies kept. No accepted frame (not even an empty
+    one) for ``staleness_timeout`` s: the tracker is silent, who is there is unknown
+    (``skeletons.tracking``; :meth:`StompPlannerNode._tracking_unknown`); a new monitored goal
+    then waits ``tracking_wait`` s for frames and fails ``tracking_lost`` without them.
 
 Live bodies and execution monitoring (README, *Live separation monitoring*)
     Protective distance d_p = ``separation_distance`` + v_h * (``prediction_horizon`` +
@@ -85,10 +90,12 @@ Publishes
     replan_failures, last/max_replan_ms, stops, resumes, resume_attempts, reached,
     execution_timeouts, not_followed, separation_violations, canceled_stops,
     live_constraint_plans, min_separation, preemptions, preemption_stops, preemption_waits).
+    ``skeletons`` also holds tracking (ok, silent, never), since_frame_s and silences.
     ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
     status (OK / WARN / ERROR with the reasons, these counters as key-values plus ``mode``,
-    ``costmap_topic`` and ``lifecycle_state``; the OK message names the state when the node is
-    not active); the level rules are :data:`hacoll_ros.ros.diagnostics.STOMP_PLANNER_RULES`.
+    ``costmap_topic``, ``monitoring`` (execute and monitor) and ``lifecycle_state``; the OK
+    message names the state when the node is not active); the level rules are
+    :data:`hacoll_ros.ros.diagnostics.STOMP_PLANNER_RULES`.
     It is made at construction, so it reports in every lifecycle state.
 
 Lifecycle (``rclpy.lifecycle``, :class:`hacoll_ros.ros.lifecycle.ManagedNode`): configure
@@ -295,6 +302,9 @@ DYNAMIC_PARAMS = (
     ParamSpec('execution_timeout', 10.0, 'a monitored goal not reached this long after the '
               'planned duration fails (execution_timeout), s', check=positive,
               constraints='> 0'),
+    ParamSpec('tracking_wait', 2.0, 'a new monitored goal that arrives while the skeleton '
+              'tracker is silent waits this long for frames, then fails (tracking_lost), s',
+              check=non_negative, constraints='>= 0'),
 )
 
 
@@ -364,7 +374,8 @@ class StompPlannerNode(ManagedNode):
             'skeletons': {'received': 0, 'accepted': 0, 'rejected': 0,
                           'rejected_by': dict.fromkeys(SKELETON_REJECTIONS, 0),
                           'last_reason': '', 'bodies': 0, 'bodies_seen': 0,
-                          'dropped_stale': 0},
+                          'dropped_stale': 0, 'tracking': 'never', 'since_frame_s': None,
+                          'silences': 0},
             # the supervisor's counters and timings, then the node's own
             'monitor': {**dict.fromkeys(SUPERVISOR_COUNTERS, 0),
                         **{f'{k}_{t}_ms': 0.0 for t in SUPERVISOR_TIMINGS
@@ -607,8 +618,12 @@ class StompPlannerNode(ManagedNode):
         stats['received'] += 1
         self._stats_dirty = True
         try:
+            # the stamp's age by the node clock (ROS time; /clock with use_sim_time)
             bodies, stamp_ns = checked_skeleton_frame(
-                msg, self._scene.frame if self._scene is not None else None)
+                msg, self._scene.frame if self._scene is not None else None,
+                now_ns=self.get_clock().now().nanoseconds,
+                max_age=float(self.params['max_skeleton_age']),
+                max_future=float(self.params['max_future_stamp']))
         except SkeletonRejected as exc:
             code, reason = exc.code, str(exc)
         else:
@@ -618,6 +633,7 @@ class StompPlannerNode(ManagedNode):
                 stats['accepted'] += 1
                 stats['bodies'] = len(self._humans)
                 stats['bodies_seen'] = self._humans.counts['bodies']
+                self._tracking_state(now)
                 self._skeleton_stamp = {'sec': msg.header.stamp.sec,
                                         'nanosec': msg.header.stamp.nanosec}
             self._wake.set()
@@ -839,6 +855,17 @@ class StompPlannerNode(ManagedNode):
                 start = pre.start
         held = (' (the arm stays stopped where the preempted motion\'s stop comes to rest)'
                 if pre is not None else '')
+        if values['execute'] and values['monitor'] and goal.start_pose is None:
+            lost = self._wait_for_tracking(goal, float(values['tracking_wait']))
+            if goal.cancel.is_set():
+                self._finish(goal, CANCELED, goal.cancel_reason)
+                return
+            if lost is not None:
+                self._finish(goal, FAILED, f'{lost}; waited {values["tracking_wait"]} s '
+                             f'(tracking_wait) for frames: not planned{held}',
+                             failure='tracking_lost')
+                return
+            deadline = time.monotonic() + float(values['planning_timeout'])  # after the wait
         constraint = self._live_constraint(robot, values)
         result = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose, method=method,
                               cost_map=costmap, rng=rng, cancel=cancelled, progress=progress,
@@ -1024,6 +1051,52 @@ class StompPlannerNode(ManagedNode):
                               resume_margin=float(values['resume_margin']),
                               goal_tolerance=float(values['goal_tolerance']),
                               retreat=bool(values['retreat']))
+
+    def _tracking_state(self, now: float | None = None) -> str:
+        """Return the tracker's state ('ok', 'silent', 'never'); refresh it in ~/stats."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            state, since = self._humans.tracking(now), self._humans.since_frame(now)
+            stats = self._stats['skeletons']
+            if state != stats['tracking']:
+                self._stats_dirty = True
+            stats['tracking'] = state
+            stats['since_frame_s'] = None if since is None else round(since, 3)
+            stats['silences'] = self._humans.counts['silences']
+        return state
+
+    def _tracking_unknown(self) -> str | None:
+        """
+        Why who is there is unknown: the monitor is on and the tracker is silent (else None).
+
+        'silent': frames came, then none (not even an empty one) for ``staleness_timeout``
+        s; whatever bodies were last seen, a person may be there. 'never' (no frame yet: no
+        person sensor connected) gives None and a /diagnostics WARN.
+        """
+        values = self.params.values
+        if not (values['execute'] and values['monitor']) or self._tracking_state() != 'silent':
+            return None
+        since = self._stats['skeletons']['since_frame_s'] or 0.0
+        return (f'the skeleton tracker is silent: no human/skeleton frame for {since:.1f} s '
+                f'(staleness_timeout {values["staleness_timeout"]} s), whether a person is '
+                'there is unknown')
+
+    def _wait_for_tracking(self, goal: PlanGoal, wait: float) -> str | None:
+        """
+        Wait up to ``wait`` s for skeleton frames while the tracker is silent.
+
+        Returns the reason the tracking is still unknown, None once it is not (or on cancel).
+        """
+        deadline = time.monotonic() + wait
+        reason = self._tracking_unknown()
+        if reason is not None:
+            self.get_logger().info(f'goal {goal.goal_id}: {reason}; waiting up to {wait} s '
+                                   'for frames')
+        while reason is not None and time.monotonic() < deadline:
+            if goal.cancel.wait(0.02):
+                return None
+            reason = self._tracking_unknown()
+        return reason
 
     def _capsules(self) -> BodyCapsules:
         """Return a snapshot of the live bodies (stale ones dropped and counted)."""
@@ -1251,6 +1324,11 @@ class StompPlannerNode(ManagedNode):
             counters = copy.deepcopy(self._stats)
         counters['goals'] = self._goals.counts()
         counters['mode'] = self.params['mode']
+        counters['monitoring'] = bool(self.params['execute'] and self.params['monitor'])
+        self._tracking_state()
+        with self._lock:
+            counters['skeletons'].update({k: self._stats['skeletons'][k]
+                                          for k in ('tracking', 'since_frame_s', 'silences')})
         counters['costmap_topic'] = (self._resolved.get('costmap_topic')
                                      or self.resolve_topic_name(self.params['costmap_topic']
                                                                 or COSTMAP_GRID))
@@ -1258,6 +1336,7 @@ class StompPlannerNode(ManagedNode):
 
     def _publish_stats(self) -> None:
         self._capsules()                # drops stale bodies (counted) while nobody plans
+        self._tracking_state()          # a change of the tracking state is published
         if not self._stats_dirty:
             return
         self._stats_dirty = False

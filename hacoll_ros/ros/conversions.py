@@ -284,7 +284,10 @@ def cloud_to_skeletons(msg: PointCloud2) -> dict[int, np.ndarray]:
 
 #: Why a ``human/skeleton`` frame is refused: the keys of the ``skeletons.rejected_by``
 #: counters of ``stomp_planner`` and ``costmap_publisher`` (:func:`checked_skeleton_frame`).
-SKELETON_REJECTIONS = ('wrong_frame', 'malformed', 'invalid_stamp')
+#: ``invalid_stamp``: a malformed stamp (``nanosec >= 1e9``); ``zero_stamp``, ``too_old``,
+#: ``future_stamp``: a well-formed stamp that is not now (judged only with ``now_ns``).
+SKELETON_REJECTIONS = ('wrong_frame', 'malformed', 'invalid_stamp', 'zero_stamp', 'too_old',
+                       'future_stamp')
 
 
 class SkeletonRejected(MessageError):
@@ -303,7 +306,8 @@ class SkeletonRejected(MessageError):
         self.code = code
 
 
-def checked_skeleton_frame(msg: PointCloud2, frame: str | None
+def checked_skeleton_frame(msg: PointCloud2, frame: str | None, now_ns: int | None = None,
+                           max_age: float = 0.5, max_future: float = 0.1
                            ) -> tuple[dict[int, np.ndarray], int]:
     """
     Check and decode one ``human/skeleton`` frame for the live bodies.
@@ -314,6 +318,15 @@ def checked_skeleton_frame(msg: PointCloud2, frame: str | None
         The cloud of ``skeleton_ingest`` (fields x, y, z, body, joint).
     frame
         The workspace frame the bodies must be in; ``None`` = not checked.
+    now_ns
+        The reader's clock (the node clock: ROS time, ``/clock`` with ``use_sim_time``),
+        integer nanoseconds; ``None`` = the stamp's age is not judged (a reader of recorded
+        history, e.g. the occupancy accumulation).
+    max_age
+        With ``now_ns``: a frame stamped more than this before now is refused, s (> 0).
+    max_future
+        With ``now_ns``: a frame stamped more than this after now is refused (clock skew
+        between the tracker's host and the reader's), s (>= 0).
 
     Returns
     -------
@@ -325,9 +338,11 @@ def checked_skeleton_frame(msg: PointCloud2, frame: str | None
     Raises
     ------
     SkeletonRejected
-        ``invalid_stamp`` (``nanosec >= 1e9``), ``wrong_frame`` (another ``frame_id``) or
+        ``invalid_stamp`` (``nanosec >= 1e9``), ``wrong_frame`` (another ``frame_id``),
         ``malformed`` (missing fields, truncated data, bad joint indices, non-finite points),
-        checked in that order.
+        then, with ``now_ns``, ``zero_stamp`` (stamp 0: the publisher did not stamp it),
+        ``too_old`` (older than ``max_age``) or ``future_stamp`` (later than now +
+        ``max_future``), checked in that order.
 
     """
     stamp = msg.header.stamp
@@ -341,7 +356,30 @@ def checked_skeleton_frame(msg: PointCloud2, frame: str | None
         bodies = cloud_to_skeletons(msg)
     except (HacollError, ValueError, TypeError) as exc:     # any undecodable cloud
         raise SkeletonRejected('malformed', str(exc)) from None
-    return bodies, stamp_to_ns(stamp)
+    stamp_ns = stamp_to_ns(stamp)
+    if now_ns is not None:
+        check_frame_age(stamp_ns, int(now_ns), max_age, max_future)
+    return bodies, stamp_ns
+
+
+def check_frame_age(stamp_ns: int, now_ns: int, max_age: float, max_future: float) -> None:
+    """
+    Refuse a live frame whose stamp is not now (SkeletonRejected, see above).
+
+    ``stamp_ns`` and ``now_ns`` in integer nanoseconds, ``max_age`` and ``max_future`` in s.
+    """
+    if stamp_ns == 0:
+        raise SkeletonRejected('zero_stamp', 'header stamp is 0 (not stamped): its age is '
+                               'unknown')
+    age = (now_ns - stamp_ns) * 1e-9
+    clock = (' (the node clock reads 0: use_sim_time without /clock?)' if now_ns == 0
+             else '')
+    if age > max_age:
+        raise SkeletonRejected('too_old', f'stamped {age:.3f} s ago, more than max_skeleton_age '
+                               f'{max_age:g} s: a person of the past is not there now{clock}')
+    if -age > max_future:
+        raise SkeletonRejected('future_stamp', f'stamped {-age:.3f} s in the future, more than '
+                               f'max_future_stamp {max_future:g} s (clock skew?){clock}')
 
 
 # -- /human/occupancy ------------------------------------------------------------------------

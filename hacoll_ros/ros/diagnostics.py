@@ -345,9 +345,27 @@ OCCUPANCY_MAPPER_RULES = LOSS_RULES + (
     stale_input('skeleton message'),
 )
 
+
+def _silent_text(c: Mapping[str, Any]) -> str:
+    since = lookup(c, 'skeletons.since_frame_s')
+    ago = f' for {since:.1f} s' if isinstance(since, (int, float)) else ''
+    return f'the skeleton tracker is silent: no human/skeleton frame{ago}'
+
+
+def _tracking(state: str, key: str | None = None) -> Callable[..., bool]:
+    """Predicate: ``skeletons.tracking`` is ``state`` (and the flag at ``key`` is true)."""
+    return lambda c, p: (lookup(c, 'skeletons.tracking') == state
+                         and (key is None or bool(lookup(c, key))))
+
+
 COSTMAP_PUBLISHER_RULES = (
     increased('rejected', WARN, 'occupancy cloud(s) rejected, the last good map is kept'),
     increased('skeletons.rejected_by', WARN, 'skeleton frame(s) refused, the live bodies kept'),
+    condition(_tracking('silent', 'live_layer'), WARN,
+              lambda c: _silent_text(c) + ' (live_human keeps drawing the last bodies: the '
+              'person may still be there)'),
+    condition(_tracking('never', 'live_layer'), WARN, 'live_human layer listed, no skeleton '
+              'frame received yet (is a person sensor publishing human/skeleton?)'),
 )
 
 
@@ -393,6 +411,13 @@ STOMP_PLANNER_RULES = (
               'be stopped for them (not_stopped)'),
     increased('monitor.preemption_waits', WARN, 'preempting goal(s) waited for the arm to come '
               'to rest: their plan could not continue the running stop'),
+    # a silent tracker is unknown, not empty (execute and monitor on: 'monitoring')
+    condition(_tracking('silent', 'monitoring'), WARN,
+              lambda c: _silent_text(c) + ': whether a person is there is unknown'),
+    condition(_tracking('never', 'monitoring'), WARN, 'monitor on, no skeleton frame received '
+              'yet (is a person sensor publishing human/skeleton?)'),
+    increased('goals.failed_by.tracking_lost', WARN, 'monitored goal(s) failed: the skeleton '
+              'tracker was silent (tracking_lost)'),
 )
 
 SESSION_RECORDER_RULES = (

@@ -305,8 +305,15 @@ def _finite(value: Any) -> bool:
 #: ``separation_distance`` and ``prediction_horizon`` mean the same in both too, but each node
 #: describes how it uses them.
 LIVE_BODY_PARAMS = (
-    ParamSpec('staleness_timeout', 0.5, 'a body not seen for this long is dropped, s',
-              check=positive, constraints='> 0'),
+    ParamSpec('staleness_timeout', 0.5, 'a body not seen for this long is dropped, s; a tracker '
+              'that sent no frame (not even an empty one) for this long is silent: who is '
+              'there is unknown', check=positive, constraints='> 0'),
+    ParamSpec('max_skeleton_age', 0.5, 'a human/skeleton frame whose header stamp is older than '
+              'this by the node clock is refused (too_old; stamp 0: zero_stamp), s (a 30 Hz '
+              'tracker over DDS is a few 10 ms old)', check=positive, constraints='> 0'),
+    ParamSpec('max_future_stamp', 0.1, 'a human/skeleton frame stamped more than this after '
+              'the node clock is refused (future_stamp): the clock skew allowed between the '
+              "tracker's host and this one, s", check=non_negative, constraints='>= 0'),
     ParamSpec('max_human_speed', 2.0, 'upper bound of a measured body speed, m/s',
               check=positive, constraints='> 0'),
     ParamSpec('speed_window', 0.2, 'a body\'s speed is its fastest joint\'s displacement over at '

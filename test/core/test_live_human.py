@@ -58,8 +58,40 @@ def test_speed_protective_distance_and_staleness():
     humans.update({5: skel}, stamp=10.6, now=100.6)
     assert len(humans) == 2
     assert humans.prune(100.75) == 1 and [b.body_id for b in humans.bodies] == [5]
-    assert humans.counts == {'frames': 5, 'bodies': 2, 'dropped_stale': 1}
+    assert humans.counts == {'frames': 5, 'bodies': 2, 'dropped_stale': 1, 'silences': 0}
     assert humans.prune(101.0) == 1 and len(humans) == 0
+
+
+def test_a_silent_tracker_is_unknown_not_empty():
+    humans = LiveHumans(LiveHumanOptions(staleness_timeout=0.5))
+    assert humans.tracking(0.0) == 'never' and humans.since_frame(0.0) is None
+    humans.update({}, stamp=1.0, now=10.0)              # an empty frame: nobody there, known
+    assert humans.tracking(10.4) == 'ok' and len(humans) == 0
+    humans.update({4: standing_person([1.0, 0.0], [0.0, 0.0])}, stamp=1.1, now=10.1)
+    assert humans.tracking(10.6) == 'ok' and humans.since_frame(10.6) == pytest.approx(0.5)
+    # no frame for longer than the timeout: silent, also once the body went stale
+    assert humans.tracking(10.61) == 'silent'
+    assert humans.prune(10.7) == 1 and len(humans) == 0
+    assert humans.tracking(10.7) == 'silent' and humans.since_frame(10.7) == pytest.approx(0.6)
+    assert humans.counts['silences'] == 0
+    humans.update({}, stamp=2.0, now=11.0)              # frames again: ok, one silence ended
+    assert humans.tracking(11.0) == 'ok' and humans.counts['silences'] == 1
+    humans.clear()
+    assert humans.tracking(11.0) == 'never'
+
+
+def test_prune_hold_silent_keeps_the_last_bodies_until_frames_resume():
+    humans = LiveHumans(LiveHumanOptions(staleness_timeout=0.5))
+    skel = standing_person([1.0, 0.0], [0.0, 0.0])
+    humans.update({4: skel}, stamp=1.0, now=10.0)
+    assert humans.prune(20.0, hold_silent=True) == 0 and len(humans) == 1   # silent: held
+    assert humans.tracking(20.0) == 'silent'
+    humans.update({}, stamp=11.0, now=20.0)             # the tracker sees nobody now
+    assert humans.prune(20.0, hold_silent=True) == 1 and len(humans) == 0
+    # while frames come, hold_silent changes nothing: a body not in them goes stale
+    humans.update({4: skel}, stamp=11.1, now=20.1)
+    humans.update({}, stamp=11.7, now=20.7)
+    assert humans.prune(20.7, hold_silent=True) == 1
 
 
 def test_speed_is_measured_over_the_speed_window_so_tracking_jitter_is_not_speed():

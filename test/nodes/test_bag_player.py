@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rclpy.time import Time
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores
 from std_msgs.msg import Int32, String
 from visualization_msgs.msg import MarkerArray
@@ -220,6 +222,28 @@ def test_bundled_bag_plays_azure_kinect_markers(ros_node, tmp_path):
         full = [m for m in msgs if m.markers]
         assert full and all(len(m.markers) % 32 == 0 for m in full)
         assert full[0].markers[0].header.frame_id == 'depth_camera_link'
+    finally:
+        sink.close()
+
+
+def test_restamp_stamps_the_replayed_markers_now(ros_node, tmp_path):
+    """restamp: each marker of the replayed MarkerArrays carries the player's clock at play."""
+    sink = Sink(ros_node, {'/body_tracking_data': MarkerArray})
+    try:
+        t0 = ros_node.get_clock().now().nanoseconds
+        proc, log = play(tmp_path, bag=str(BUNDLED), rate=8.0, restamp=True)
+        finish(ros_node, proc, log)
+        t1 = ros_node.get_clock().now().nanoseconds
+        full = [m for m, _ in sink.got['/body_tracking_data'] if m.markers]
+        assert full, log.read_text()
+        stamps = [Time.from_msg(k.header.stamp).nanoseconds for m in full for k in m.markers]
+        assert all(t0 <= s <= t1 for s in stamps), (t0, min(stamps), max(stamps), t1)
+        # the rest of the message as recorded
+        recorded = [m for m in (deserialize_message(bytes(r.data), MarkerArray)
+                                for r in read_raw_messages(BUNDLED)) if m.markers]
+        assert len(full) == len(recorded)
+        assert full[0].markers[0].pose == recorded[0].markers[0].pose
+        assert full[0].markers[0].header.frame_id == recorded[0].markers[0].header.frame_id
     finally:
         sink.close()
 

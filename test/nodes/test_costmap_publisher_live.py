@@ -6,6 +6,8 @@ maps that come back on ``/human/costmap_grid``. The expected map is computed in 
 static layers by ``build_cost_layers`` for the same H and scene, the live voxels by
 ``hacoll_ros.core.layers.live_human.rasterize`` of a ``LiveHumans`` fed the same skeleton.
 Before the node fed the layer, the published map never held the person (these tests fail).
+A person leaves the map when the tracker's frames go on without them (empty frames); while
+the tracker is silent (no frame at all) the last bodies stay drawn: who is there is unknown.
 """
 
 import json
@@ -84,6 +86,11 @@ class Probe:
     def publish(self, skel, frame='world'):
         stamp = self.node.get_clock().now().to_msg()
         self.skeleton.publish(skeletons_to_cloud({3: skel}, frame, stamp))
+
+    def publish_empty(self):
+        """One frame of a live tracker that sees nobody."""
+        stamp = self.node.get_clock().now().to_msg()
+        self.skeleton.publish(skeletons_to_cloud({}, 'world', stamp))
 
     def latest(self):
         return grid_cloud_to_costmap(self.costmaps[-1]).values
@@ -187,10 +194,30 @@ def test_person_appears_at_the_right_voxels_and_goes_stale(setup, ros_node):
         still()
     assert probe.skeletons()['dropped_stale'] == stale0 and _shows(probe, expected)
     assert len(probe.costmaps) == n_maps           # standing still: the map is not rebuilt
-    # no longer seen: dropped after staleness_timeout, the map republished without them
-    assert spin_until(ros_node, lambda: _shows(probe, static), 30.0), setup['log'].read_text()
+    assert probe.skeletons()['tracking'] == 'ok'
+    # the tracker goes silent (no frame at all): unknown, not empty; the person stays drawn
+    diag0 = len(probe.diagnostics)
+    assert spin_until(ros_node, lambda: probe.skeletons()['tracking'] == 'silent', 10.0)
+    assert spin_until(ros_node, lambda: any(
+        level == DiagnosticStatus.WARN and 'tracker is silent' in text
+        and values.get('skeletons.tracking') == 'silent'
+        for level, text, values in probe.diagnostics[diag0:]), 10.0), probe.diagnostics[-1:]
+    assert probe.skeletons()['since_frame_s'] > STALENESS
+    assert _shows(probe, expected) and probe.skeletons()['dropped_stale'] == stale0
+    assert probe.skeletons()['bodies'] == 1
+    # frames again, without the person: dropped (they were unseen for longer than
+    # staleness_timeout), the map republished without them
+    silences0 = probe.skeletons()['silences']
+
+    def empty_shows_static():
+        probe.publish_empty()
+        spin_until(ros_node, lambda: False, 1.0 / 30.0)
+        return _shows(probe, static)
+    assert spin_until(ros_node, empty_shows_static, 30.0), setup['log'].read_text()
     assert spin_until(ros_node, lambda: probe.skeletons()['dropped_stale'] == stale0 + 1
-                      and probe.skeletons()['bodies'] == 0, 10.0)
+                      and probe.skeletons()['bodies'] == 0
+                      and probe.skeletons()['tracking'] == 'ok'
+                      and probe.skeletons()['silences'] == silences0 + 1, 10.0)
 
 
 def test_separation_distance_at_run_time_redraws_the_bodies(setup, ros_node):
@@ -217,7 +244,8 @@ def test_separation_distance_at_run_time_redraws_the_bodies(setup, ros_node):
         result, = set_params(ros_node, separation_distance=SEPARATION)
         assert result.successful, result.reason
     assert spin_until(ros_node, shows(narrow), 30.0)
-    assert spin_until(ros_node, lambda: _shows(probe, static), 30.0)      # gone stale
+    # the tracker sees nobody: gone stale
+    assert spin_until(ros_node, lambda: probe.publish_empty() or _shows(probe, static), 30.0)
 
 
 def _bad_frames(skel):
@@ -231,8 +259,14 @@ def _bad_frames(skel):
     non_finite = array_to_cloud(arr, 'world')
     bad_stamp = skeletons_to_cloud({3: skel}, 'world')
     bad_stamp.header.stamp.sec, bad_stamp.header.stamp.nanosec = 5, 1_000_000_000
+    # well formed, but not now: a person of the past, of the future, or unstamped
+    now = time.time_ns()
+    old = skeletons_to_cloud({3: skel}, 'world', now - 100 * 10**9)
+    future = skeletons_to_cloud({3: skel}, 'world', now + 100 * 10**9)
+    zero = skeletons_to_cloud({3: skel}, 'world')
     return [(wrong_frame, 'wrong_frame'), (truncated, 'malformed'), (no_joint, 'malformed'),
-            (non_finite, 'malformed'), (bad_stamp, 'invalid_stamp')]
+            (non_finite, 'malformed'), (bad_stamp, 'invalid_stamp'), (old, 'too_old'),
+            (future, 'future_stamp'), (zero, 'zero_stamp')]
 
 
 def test_bad_frames_counted_and_ignored_bodies_kept(setup, ros_node):
@@ -277,13 +311,16 @@ def test_bad_frames_counted_and_ignored_bodies_kept(setup, ros_node):
             return any(level == DiagnosticStatus.WARN and 'skeleton frame(s) refused' in text
                        and int(values.get('skeletons.rejected_by.wrong_frame', -1))
                        >= want['wrong_frame']
+                       and int(values.get('skeletons.rejected_by.too_old', -1))
+                       >= want['too_old']
                        for level, text, values in probe.diagnostics[diag0:])
         assert spin_until(ros_node, diagnosed, 10.0), probe.diagnostics[diag0:]
     finally:
         result, = set_params(ros_node, staleness_timeout=STALENESS)
         assert result.successful, result.reason
-    # the body was last seen long before the restored timeout: dropped, the map without it
-    assert spin_until(ros_node, lambda: _shows(probe, static), 15.0)
+    # the body was last seen long before the restored timeout: dropped with the next frame,
+    # the map without it
+    assert spin_until(ros_node, lambda: probe.publish_empty() or _shows(probe, static), 15.0)
 
 
 def test_layers_without_live_human_do_not_subscribe(setup, ros_node):

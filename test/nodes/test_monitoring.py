@@ -104,12 +104,14 @@ class Cell:
             self.on_state(self.q)
 
     def _publish_person(self):
+        stamp = self.node.get_clock().now()
         if self.person is None or not self.person.visible:
             self._last_skeleton = None
+            # a live tracker that sees nobody sends empty frames (silence would be unknown)
+            self.skel_pub.publish(skeletons_to_cloud({}, 'world', stamp.to_msg()))
             return
         skel = self.person.skeleton()
         self._last_skeleton = skel
-        stamp = self.node.get_clock().now()
         self.skel_pub.publish(skeletons_to_cloud({7: skel}, 'world', stamp.to_msg()))
 
     def spin(self, seconds):

@@ -305,6 +305,45 @@ def test_checked_skeleton_frame_refuses_by_reason(rng):
         assert isinstance(info.value, conv.MessageError)
 
 
+def test_checked_skeleton_frame_judges_the_stamp_against_now(rng):
+    """A live reader refuses a frame of the past, of the future beyond the skew, or stamp 0."""
+    skel = rng.normal(size=(32, 3))
+    now = 1_700_000_000 * 10**9
+
+    def frame(stamp_ns):
+        return conv.skeletons_to_cloud({4: skel}, 'world', stamp_ns)
+
+    def check(msg):
+        return conv.checked_skeleton_frame(msg, 'world', now_ns=now, max_age=0.5,
+                                           max_future=0.1)
+    for ok in (now, now - 499_000_000, now + 99_000_000):
+        bodies, stamp_ns = check(frame(ok))
+        assert stamp_ns == ok and list(bodies) == [4]
+    cases = ((now - 100 * 10**9, 'too_old', '100.000 s ago'),
+             (now - 501_000_000, 'too_old', 'max_skeleton_age'),
+             (now + 100 * 10**9, 'future_stamp', '100.000 s in the future'),
+             (now + 101_000_000, 'future_stamp', 'max_future_stamp'))
+    for stamp_ns, code, words in cases:
+        with pytest.raises(conv.SkeletonRejected, match=words) as info:
+            check(frame(stamp_ns))
+        assert info.value.code == code and code in conv.SKELETON_REJECTIONS
+    with pytest.raises(conv.SkeletonRejected, match='not stamped') as info:
+        check(conv.skeletons_to_cloud({4: skel}, 'world'))
+    assert info.value.code == 'zero_stamp'
+    # a frame of recorded history (no now given) keeps any stamp, 0 included
+    assert conv.checked_skeleton_frame(frame(5), 'world')[1] == 5
+    assert conv.checked_skeleton_frame(conv.skeletons_to_cloud({}, 'world'), 'world')[1] == 0
+    # the structure is judged before the age: a stamp-0 frame in the wrong frame is wrong_frame
+    with pytest.raises(conv.SkeletonRejected) as info:
+        conv.checked_skeleton_frame(conv.skeletons_to_cloud({4: skel}, 'camera'), 'world',
+                                    now_ns=now)
+    assert info.value.code == 'wrong_frame'
+    # a sim-time clock not yet running (0) says so
+    with pytest.raises(conv.SkeletonRejected, match='use_sim_time') as info:
+        conv.checked_skeleton_frame(frame(now), 'world', now_ns=0)
+    assert info.value.code == 'future_stamp'
+
+
 @pytest.mark.timeout(120)
 def test_skeleton_cloud_of_many_bodies_decodes_linearly():
     """300k one-joint bodies: the old per-body rescan (80 s for 30k) would take hours."""

@@ -245,6 +245,53 @@ def test_planner_warns_on_refused_skeleton_frames_naming_the_reasons():
     assert evaluate(cur, cur, STOMP_PLANNER_RULES)[0] == OK
 
 
+def test_planner_warns_on_old_future_and_unstamped_skeleton_frames():
+    prev = _planner()
+    prev['skeletons'] = {'rejected_by': {'too_old': 0, 'future_stamp': 0, 'zero_stamp': 0}}
+    cur = _planner()
+    cur['skeletons'] = {'rejected_by': {'too_old': 4, 'future_stamp': 1, 'zero_stamp': 2}}
+    level, message = evaluate(cur, prev, STOMP_PLANNER_RULES)
+    assert level == WARN and message.startswith('7 skeleton frame(s) refused')
+    assert 'future_stamp 1, too_old 4, zero_stamp 2' in message
+
+
+@pytest.mark.parametrize('state, monitoring, words', [
+    ('silent', True, 'the skeleton tracker is silent: no human/skeleton frame for 2.5 s: '
+     'whether a person is there is unknown'),
+    ('never', True, 'monitor on, no skeleton frame received yet'),
+    ('ok', True, None), ('silent', False, None), ('never', False, None),
+])
+def test_planner_warns_while_the_tracker_is_silent_or_never_heard(state, monitoring, words):
+    cur = {**_planner(), 'monitoring': monitoring,
+           'skeletons': {'tracking': state, 'since_frame_s': 2.5}}
+    level, message = evaluate(cur, cur, STOMP_PLANNER_RULES)
+    if words is None:
+        assert level == OK, message
+    else:
+        assert level == WARN and message.startswith(words), message
+
+
+def test_planner_warns_on_goals_failed_tracking_lost():
+    prev, cur = _planner(), _planner(tracking_lost=1)
+    level, message = evaluate(cur, prev, STOMP_PLANNER_RULES)
+    assert level == WARN and message.startswith('1 monitored goal(s) failed: the skeleton '
+                                                'tracker was silent (tracking_lost)')
+    assert evaluate(cur, cur, STOMP_PLANNER_RULES)[0] == OK
+
+
+def test_costmap_publisher_warns_while_its_tracker_is_silent():
+    cur = {'rejected': {}, 'live_layer': True,
+           'skeletons': {'tracking': 'silent', 'since_frame_s': 3.0}}
+    level, message = evaluate(cur, cur, COSTMAP_PUBLISHER_RULES)
+    assert level == WARN and 'silent: no human/skeleton frame for 3.0 s' in message
+    assert 'keeps drawing the last bodies' in message
+    never = {**cur, 'skeletons': {'tracking': 'never'}}
+    assert 'no skeleton frame received yet' in evaluate(never, never,
+                                                        COSTMAP_PUBLISHER_RULES)[1]
+    for quiet in ({**cur, 'live_layer': False}, {**cur, 'skeletons': {'tracking': 'ok'}}):
+        assert evaluate(quiet, quiet, COSTMAP_PUBLISHER_RULES)[0] == OK
+
+
 def test_recorder_write_errors_are_error_then_warn():
     base = {'state': 'recording', 'messages': 5, 'topics': {}, 'skipped': {},
             'reindex_failed': {}, 'write_errors': 0, 'last_write_error': ''}

@@ -24,6 +24,14 @@ evaluation pass :func:`hacoll_ros.core.monitor.protective_horizon` of their para
 ``prediction_horizon`` plus the lead time and the longest brake). A body not seen for
 ``staleness_timeout`` s (default 0.5) is dropped.
 
+A tracker that has gone silent is unknown, not empty: an empty frame (zero bodies) means nobody
+is there, no frame at all for ``staleness_timeout`` s means it is not known who is there.
+:meth:`LiveHumans.tracking` tells the two apart ('ok', 'silent', 'never'), whether or not
+the bodies were dropped as stale meanwhile; :meth:`LiveHumans.prune` with ``hold_silent`` keeps
+the last bodies while the tracker is silent (what a map for a planner must show: the person
+may still be there). The same timeout judges bodies and the tracker, so a body is never
+dropped as stale, by silence, while the tracker still looks 'ok'.
+
 :class:`LiveHumans` tracks the bodies (by body id) and answers batched queries: for robot
 sample spheres of many configurations, the clearance (surface to surface, m) and the margin
 (clearance minus the protective distance, m) to the nearest body. Pure numpy.
@@ -71,7 +79,8 @@ class LiveHumanOptions:
     prediction_horizon
         Time the person's speed is projected over (reaction + stopping time), s (>= 0).
     staleness_timeout
-        A body not seen for this long is dropped, s (> 0).
+        A body not seen for this long is dropped, s (> 0); a tracker that sent no frame (not
+        even an empty one) for this long is 'silent' (:meth:`LiveHumans.tracking`).
     max_human_speed
         Upper bound of the measured body speed, m/s (> 0); a faster jump is tracking noise.
     speed_window
@@ -184,9 +193,11 @@ class LiveHumans:
         self.options = options or LiveHumanOptions()
         self.body_model = body_model or BodyModel.default()
         self._bodies: dict[int, LiveBody] = {}
-        #: Counters: frames, bodies seen, bodies dropped as stale.
-        self.counts = {'frames': 0, 'bodies': 0, 'dropped_stale': 0}
+        #: Counters: frames, bodies seen, bodies dropped as stale, silences of the tracker
+        #: that ended (a frame after more than ``staleness_timeout`` s without one).
+        self.counts = {'frames': 0, 'bodies': 0, 'dropped_stale': 0, 'silences': 0}
         self.version = 0
+        self._heard: float | None = None    # receive time of the last frame (empty or not)
 
     def __len__(self) -> int:
         return len(self._bodies)
@@ -208,10 +219,14 @@ class LiveHumans:
             Source time of the frame, s (the message header); the speed is measured over it,
             or over ``now`` when the stamps do not advance.
         now
-            Receive time, s (any monotonic clock, the same for :meth:`prune`).
+            Receive time, s (any monotonic clock, the same for :meth:`prune` and
+            :meth:`tracking`). An empty ``bodies`` is a frame too: the tracker sees nobody.
 
         """
         self.counts['frames'] += 1
+        if self._heard is not None and now - self._heard > self.options.staleness_timeout:
+            self.counts['silences'] += 1
+        self._heard = float(now)
         for body_id, skel in bodies.items():
             skel = np.asarray(skel, dtype=float)
             if skel.shape != (NUM_JOINTS, 3):
@@ -258,8 +273,35 @@ class LiveHumans:
                 return k, age(history[k])
         return 0, age(history[0])
 
-    def prune(self, now: float) -> int:
-        """Drop the bodies not seen for ``staleness_timeout`` s; returns how many."""
+    def tracking(self, now: float) -> str:
+        """
+        State of the tracker at ``now`` (the clock of :meth:`update`).
+
+        Returns
+        -------
+        str
+            ``'ok'``: a frame (possibly empty) within ``staleness_timeout`` s; ``'silent'``:
+            frames were seen, then none for longer (who is there is unknown, whatever
+            :attr:`bodies` holds); ``'never'``: no frame yet (since :meth:`clear`).
+
+        """
+        if self._heard is None:
+            return 'never'
+        return 'ok' if now - self._heard <= self.options.staleness_timeout else 'silent'
+
+    def since_frame(self, now: float) -> float | None:
+        """Seconds since the last frame (empty or not) at ``now``; None before the first."""
+        return None if self._heard is None else float(now - self._heard)
+
+    def prune(self, now: float, hold_silent: bool = False) -> int:
+        """
+        Drop the bodies not seen for ``staleness_timeout`` s; returns how many.
+
+        ``hold_silent``: while the tracker is silent (:meth:`tracking`) nothing is dropped: the
+        last bodies stay until frames come again (then a body not in them goes at once).
+        """
+        if hold_silent and self.tracking(now) == 'silent':
+            return 0
         stale = [k for k, body in self._bodies.items()
                  if now - body.seen > self.options.staleness_timeout]
         for k in stale:
@@ -270,7 +312,8 @@ class LiveHumans:
         return len(stale)
 
     def clear(self) -> None:
-        """Forget every body."""
+        """Forget every body and the tracker (:meth:`tracking` is 'never' again)."""
+        self._heard = None
         if self._bodies:
             self._bodies.clear()
             self.version += 1
