@@ -10,8 +10,9 @@ Subscribes
     samples points on its 24 cylindrical links and each point increments its voxel (mode
     ``points``), or each voxel a link covers is incremented once per frame (mode
     ``voxels_once``). Messages whose
-    frame differs from the grid frame, whose header stamp has ``nanosec >= 1e9``, malformed or
-    empty messages are rejected and counted.
+    frame differs from the grid frame, whose header stamp has ``nanosec >= 1e9`` and malformed
+    messages are rejected and counted; an empty frame (nobody in view) adds nothing and is
+    counted ``empty_frames``. Stamps are not judged by age: H is built from history.
 
     Lost messages: the callback takes rclpy's message info; gaps in its
     ``publication_sequence_number`` count the messages published but never received (lost on
@@ -39,7 +40,7 @@ Publishes
 
     ``~/stats``: ``std_msgs/String`` JSON counters, LATCHED_QOS: ``messages``, ``frames``
     (bodies added), ``points_added``, ``points_dropped`` (outside the grid), ``rejected``
-    (messages by reason: ``wrong_frame``, ``invalid_stamp``, ``malformed``, ``empty``),
+    (messages by reason: ``wrong_frame``, ``invalid_stamp``, ``malformed``), ``empty_frames``,
     ``published``, ``total`` (sum of H), ``max_count``, ``saturated_voxels`` (voxels whose
     count the last published cloud clipped to the UINT32 maximum; logged once per
     publication that clips), ``saturated_increments`` (increments not made because a voxel
@@ -134,8 +135,8 @@ class OccupancyMapperNode(Node):
         self._body = self._load_body_model(self.params['body_model_file'])
         self._map = self._initial_map(self.params['initial_map'])
         self._counts = {'messages': 0, 'frames': 0, 'points_added': 0, 'points_dropped': 0,
-                        'published': 0}
-        self._rejected = {'wrong_frame': 0, 'invalid_stamp': 0, 'malformed': 0, 'empty': 0}
+                        'published': 0, 'empty_frames': 0}
+        self._rejected = {'wrong_frame': 0, 'invalid_stamp': 0, 'malformed': 0}
         self._saturated_voxels = 0
         self._changed = True
         self._stats_changed = True
@@ -225,8 +226,8 @@ class OccupancyMapperNode(Node):
         except HacollError as exc:
             self._reject('malformed', str(exc))
             return
-        if not bodies:
-            self._reject('empty', 'no bodies')
+        if not bodies:          # nobody in view (a live tracker says so): nothing to add
+            self._counts['empty_frames'] += 1
             return
         if not self._pending:
             self._pending_mode = self.params['mode']

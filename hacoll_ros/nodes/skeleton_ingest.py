@@ -25,7 +25,10 @@ Publishes
     (FLOAT32, metres), ``body`` (UINT32, source body id), ``joint`` (UINT16, index into
     ``hacoll_ros.core.skeleton.CANONICAL_JOINTS``, the 32 K4ABT joints); only the joints the
     source provides. Little endian, packed (point_step 18), height 1. SENSOR_QOS (best effort).
-    Nothing is published for a message without an accepted body.
+    An input message without any body (nobody in view) gives an empty frame (stamped with the
+    PoseArray's stamp, or the node clock for an empty MarkerArray, which has no header;
+    ``published_empty``): a live tracker that sees nobody is not a silent one. Nothing is
+    published for a message whose bodies were all rejected (something was seen, not trusted).
 
     ``~/stats``: ``std_msgs/String`` holding JSON counters, LATCHED_QOS, sent every
     ``stats_period`` s when they changed: ``messages`` (received), ``empty_messages``,
@@ -39,12 +42,13 @@ Publishes
     :data:`hacoll_ros.io.skeleton_decode.DECODE_COUNTERS` - ``ignored_markers``,
     ``joint_index_out_of_range``, ``duplicate_markers``, ``duplicate_bodies`` (a body with a
     marker id given twice is dropped whole), ``extra_poses``, ``invalid_stamp``),
-    ``published`` (messages), ``lost``, ``lost_before_first`` and ``loss_untracked`` (below,
-    summed over both inputs; ``loss_by_input`` has them per input, ``markers`` and
-    ``poses``); ``frames_seen`` (bodies per ``frame_id``), ``wrong_frames`` (bodies rejected
-    ``wrong_frame`` per ``frame_id``) against ``expected_frames`` (the camera frames, then the
-    workspace frame), ``outside_limit_after_transform`` (bodies within ``max_abs_coordinate``
-    in camera coordinates but beyond it in the workspace; counted in ``non_finite``).
+    ``published`` (messages), ``published_empty`` (empty frames), ``lost``,
+    ``lost_before_first`` and ``loss_untracked`` (below, summed over both inputs;
+    ``loss_by_input`` has them per input, ``markers`` and ``poses``); ``frames_seen`` (bodies
+    per ``frame_id``), ``wrong_frames`` (bodies rejected ``wrong_frame`` per ``frame_id``)
+    against ``expected_frames`` (the camera frames, then the workspace frame),
+    ``outside_limit_after_transform`` (bodies within ``max_abs_coordinate`` in camera
+    coordinates but beyond it in the workspace; counted in ``non_finite``).
 
     ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
     status (OK / WARN / ERROR with the reasons, these counters as key-values, WARN after
@@ -288,7 +292,7 @@ class SkeletonIngestNode(Node):
         self._scene = Scene.load(self.params['scene_file'] or None)
         self.params.declare(scene_params(self._scene))
         self._ingestors = self._build_ingestors(IngestStats())
-        self._counts = {'messages': 0, 'malformed': 0, 'published': 0}
+        self._counts = {'messages': 0, 'malformed': 0, 'published': 0, 'published_empty': 0}
         self._decode: dict[str, int] = {}
         self._gaps = {'markers': SequenceGapCounter(), 'poses': SequenceGapCounter()}
         self._stats_dirty = True
@@ -397,7 +401,13 @@ class SkeletonIngestNode(Node):
             return  # not empty: every body had duplicate markers (counted in decode)
         if not bodies:
             ingestor.ingest(bodies)
-            self.get_logger().warning('empty message dropped', throttle_duration_sec=throttle)
+            # nobody in view: an empty frame says so to the live readers (no frame at all
+            # would be a silent tracker: unknown). An empty MarkerArray has no header (the
+            # Azure Kinect driver sends one per frame then): stamped with the node clock.
+            header = getattr(msg, 'header', None)
+            stamp = header.stamp if header is not None else self.get_clock().now().to_msg()
+            self._pub.publish(skeletons_to_cloud({}, self._scene.frame, stamp))
+            self._counts['published_empty'] += 1
             return
         accepted = []
         for body in bodies:

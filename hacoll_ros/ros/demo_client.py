@@ -76,6 +76,7 @@ class DemoClient(Node):
         self.skeleton: tuple[float, dict] | None = None
         self.create_subscription(PointCloud2, SKELETON, self._on_skeleton, SENSOR_QOS)
         self.skeleton_pub = self.create_publisher(PointCloud2, SKELETON, SENSOR_QOS)
+        self._skeleton_sent = -float('inf')     # monotonic time of the last frame sent, s
         self.create_timer(0.01, self._publish_person)
         self.create_subscription(JointState, JOINT_STATES, self._on_joint_state, COMMAND_QOS)
         for node in ('skeleton_ingest', 'occupancy_mapper', 'costmap_publisher', controller):
@@ -332,6 +333,22 @@ class DemoClient(Node):
         leg['person_end'] = leg['queue'][-1][0] if leg['queue'] else 0.0
 
     def _publish_person(self) -> None:
+        """
+        Play the leg's person; between their frames, an empty frame every 0.1 s at most.
+
+        The demo is the cell's person sensor: a live tracker that sees nobody says so (a
+        silent one would be unknown to the planner's monitor, README *Live separation
+        monitoring*).
+        """
+        self._publish_leg()
+        now = time.monotonic()
+        if now - self._skeleton_sent >= EMPTY_FRAME_PERIOD_S:
+            from hacoll_ros.ros.conversions import skeletons_to_cloud
+            self._skeleton_sent = now
+            self.skeleton_pub.publish(skeletons_to_cloud({}, self.scene.frame,
+                                                         self.get_clock().now().to_msg()))
+
+    def _publish_leg(self) -> None:
         leg = self.leg
         if leg is None or (leg['t0'] is not None and not leg['queue']):
             return
@@ -341,7 +358,7 @@ class DemoClient(Node):
         if not due:
             # before the reach is played: the person stands still where the playback starts
             if leg['hold'] and time.monotonic() - leg['held_at'] >= 1.0 / 30.0:
-                leg['held_at'] = time.monotonic()
+                leg['held_at'] = self._skeleton_sent = time.monotonic()
                 self.skeleton_pub.publish(skeletons_to_cloud(
                     leg['hold'], self.scene.frame, self.get_clock().now().to_msg()))
             return
@@ -349,6 +366,7 @@ class DemoClient(Node):
         leg['skipped'] += len(due) - 1      # late ticks of a loaded machine: the latest only
         frame = due[-1]
         if frame:
+            self._skeleton_sent = time.monotonic()
             self.skeleton_pub.publish(skeletons_to_cloud(frame, self.scene.frame,
                                                          self.get_clock().now().to_msg()))
             leg['published'] += 1
@@ -585,6 +603,9 @@ MOVING_RAD_S = 1e-3
 #: s, a body not seen for this long no longer counts as present (the planner's default
 #: ``staleness_timeout``).
 BODY_STALE_S = 0.5
+#: Period of the empty frames the demo sends while it shows no person, s (the monitor's
+#: tracker goes silent after its staleness_timeout, 0.5 s by default).
+EMPTY_FRAME_PERIOD_S = 0.1
 
 
 @dataclass

@@ -149,12 +149,15 @@ def test_bad_messages_rejected_counted_map_unchanged(setup, ros_node):
     empty = skeletons_to_cloud({}, 'world', 4)
     bad_stamp = skeletons_to_cloud({0: plausible_skeleton(rng, [0.1, 0, 0])}, 'world', 5)
     bad_stamp.header.stamp.nanosec = 1_000_000_000
+    empty0 = probe.stats['empty_frames']
     for msg in (wrong_frame, no_joint, empty, bad_stamp):
         probe.send(msg)
     assert spin_until(ros_node, lambda: sum(probe.stats['rejected'].values())
-                      == sum(before.values()) + 4, 5.0)
+                      == sum(before.values()) + 3 and probe.stats['empty_frames'] > empty0, 5.0)
     delta = {k: probe.stats['rejected'][k] - before.get(k, 0) for k in probe.stats['rejected']}
-    assert delta == {'wrong_frame': 1, 'malformed': 1, 'empty': 1, 'invalid_stamp': 1}
+    assert delta == {'wrong_frame': 1, 'malformed': 1, 'invalid_stamp': 1}
+    # an empty frame is a live tracker seeing nobody: not a rejection, nothing added
+    assert probe.stats['empty_frames'] == empty0 + 1
     spin_until(ros_node, lambda: False, 0.3)
     np.testing.assert_array_equal(cloud_to_occupancy(probe.maps[-1], setup['grid']),
                                   cloud_to_occupancy(first, setup['grid']))

@@ -161,16 +161,22 @@ def test_bad_frames_rejected_and_counted_while_good_ones_flow(ingest):
         (marker_array({1: cam}, 'some_other_frame', 12), None),
         (marker_array({1: cam}, 'cam', 13, skip={(1, JOINT_INDEX['head'])}), None),
         (marker_array({1: long_bone}, 'cam', 14), None),
-        (MarkerArray(), None),
+        (MarkerArray(), 'now'),     # nobody in view: an empty frame, stamped now (no header)
         (marker_array({1: inf}, 'cam', 15), None),
         (marker_array({1: cam, 2: nan}, 'cam', 16), 16),
     ]
+    t0 = probe.node.get_clock().now().nanoseconds
     for msg, _ in sequence:
         probe.send(probe.markers, msg)
     expected_stamps = [s for _, s in sequence if s is not None]
     assert probe.settle(n0 + len(expected_stamps)) == n0 + len(expected_stamps)
     out = probe.out[n0:]
-    assert [stamp_to_ns(m.header.stamp) for m in out] == expected_stamps
+    empty = [m for m in out if not cloud_to_skeletons(m)]
+    assert len(empty) == 1 and t0 <= stamp_to_ns(empty[0].header.stamp) \
+        <= probe.node.get_clock().now().nanoseconds
+    out = [m for m in out if m is not empty[0]]
+    assert [stamp_to_ns(m.header.stamp) for m in out] == [s for s in expected_stamps
+                                                          if s != 'now']
     elbow = JOINT_INDEX['elbow_left']
     for m, bodies_in in zip(out, ([1], [1], [1, 2])):
         bodies = cloud_to_skeletons(m)
