@@ -15,9 +15,12 @@ import time
 
 import numpy as np
 import pytest
+import yaml
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 
@@ -387,3 +390,51 @@ def test_bad_live_parameters_refused(setup, ros_node):
         result, = set_params(ros_node, **{name: value})
         assert not result.successful, name
         assert words in result.reason or name in result.reason, (name, result.reason)
+
+
+def test_stamps_are_judged_by_the_node_clock_with_use_sim_time(tmp_path, ros_node):
+    """use_sim_time, a /clock from 1000 s on: a frame stamped then is now; wall time is not."""
+    params = tmp_path / 'simtime.yaml'
+    params.write_text(yaml.safe_dump({'/**/costmap_publisher': {'ros__parameters': {
+        'scene_file': str(_scene(tmp_path)), 'layers': LAYERS, 'use_sim_time': True}}}))
+    log = tmp_path / 'simtime.log'
+    proc = start_node('costmap_publisher', '-r', '__ns:=/simtime', params_file=params,
+                      log_path=log)
+    wall0 = time.monotonic()
+
+    def sim_ns():               # a replayed clock: 1000 s at the start, advancing (timers run)
+        return 1000 * 10**9 + int((time.monotonic() - wall0) * 1e9)
+    clock = ros_node.create_publisher(Clock, '/clock', 10)
+    skeleton = ros_node.create_publisher(PointCloud2, '/simtime/human/skeleton', SENSOR_QOS)
+    stats = {}
+    sub = ros_node.create_subscription(String, '/simtime/costmap_publisher/stats',
+                                       lambda m: stats.update(json.loads(m.data)), LATCHED_QOS)
+
+    def tick():                 # one reading: sec and nanosec of the same instant
+        now = sim_ns()
+        clock.publish(Clock(clock=Time(sec=now // 10**9, nanosec=now % 10**9)))
+    timer = ros_node.create_timer(0.02, tick)
+    try:
+        assert spin_until(ros_node, lambda: bool(stats) and skeleton.get_subscription_count()
+                          > 0, 30.0), log.read_text()
+        person = {3: _person()}
+        cases = ((lambda: sim_ns() - 10**8, 'accepted'), (time.time_ns, 'future_stamp'),
+                 (lambda: sim_ns() - 100 * 10**9, 'too_old'))
+        for stamp, what in cases:
+            before = (stats['skeletons']['accepted'] if what == 'accepted'
+                      else stats['skeletons']['rejected_by'][what])
+
+            def counted(stamp=stamp, what=what, before=before):
+                skeleton.publish(skeletons_to_cloud(person, 'world', stamp()))
+                spin_until(ros_node, lambda: False, 0.1)
+                sk = stats['skeletons']
+                return (sk['accepted'] if what == 'accepted' else sk['rejected_by'][what]) \
+                    > before
+            assert spin_until(ros_node, counted, 20.0), (what, stats.get('skeletons'),
+                                                         log.read_text()[-2000:])
+    finally:
+        ros_node.destroy_timer(timer)
+        ros_node.destroy_subscription(sub)
+        ros_node.destroy_publisher(clock)
+        ros_node.destroy_publisher(skeleton)
+        assert stop_process(proc) == 0, log.read_text()
