@@ -469,7 +469,7 @@ class ExecutionSupervisor:
     # -- speed and separation monitoring ------------------------------------------------
     def _constraint(self, caps: BodyCapsules) -> LiveConstraint:
         """
-        The live bodies as a planning constraint.
+        Return the live bodies as a planning constraint.
 
         Stop-only: every protective distance d_p (the speed over the whole reaction and
         stop). With speed scaling: the passable distance C + Z + v_h T_r
@@ -657,7 +657,7 @@ class ExecutionSupervisor:
         return problems
 
     def _stop_sweep(self, t_now: float):
-        """The stop a reaction at ``t_now`` would send and its sample spheres, or None."""
+        """Return the stop a reaction at ``t_now`` would send and its sample spheres, or None."""
         try:
             stop = stop_trajectory(self.traj, t_now, t_now + self.options.lead_time,
                                    *self.limits)
@@ -674,7 +674,7 @@ class ExecutionSupervisor:
                 * (ssm.reaction_time + stop.duration - self.options.lead_time))
 
     def _stop_keeps_sp(self, caps: BodyCapsules, t_now: float) -> bool:
-        """True when the stop sent now keeps every body beyond C + Z + v_h (T_r + T_s)."""
+        """Return True when the stop sent now keeps every body beyond C + Z + v_h (T_r + T_s)."""
         sweep = self._stop_sweep(t_now)
         if sweep is None:
             return False

@@ -120,7 +120,7 @@ class SsmOptions:
 
     def planning_capsules(self, capsules: BodyCapsules) -> BodyCapsules:
         """
-        The bodies as the planner's live constraint sees them under this monitor.
+        Return the bodies as the planner's live constraint sees them under this monitor.
 
         The passable distance C + Z + v_h T_r: a path that keeps it can be driven at some
         speed; the monitor scales the speed for the rest of S_p.
@@ -233,7 +233,7 @@ def path_samples(base: TimedTrajectory, tau_from: float, step: float = PATH_STEP
 def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCapsules,
                amax: np.ndarray, options: SsmOptions, step: float = PATH_STEP) -> SpeedCaps:
     """
-    The admissible speed fraction at each sample of ``base`` from ``tau_from`` (s) on.
+    Return the admissible speed fraction at each sample of ``base`` from ``tau_from`` (s) on.
 
     See the module docstring for the condition. ``amax`` (rad/s^2, per joint) is the brake's
     acceleration limit. Without bodies every cap is 1.
@@ -303,7 +303,7 @@ class Retimed:
 
 
 def _smoothstep(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The quintic smoothstep on [0, 1] and its derivative (zero slope and curvature at 0, 1)."""
+    """Return the quintic smoothstep on [0, 1] and its derivative (flat at both ends)."""
     u = np.clip(u, 0.0, 1.0)
     return u ** 3 * (10 - 15 * u + 6 * u * u), 30 * u * u * (1 - u) ** 2
 
@@ -324,9 +324,10 @@ def rate_profile(taus: np.ndarray, caps: SpeedCaps, rate0: float, smoothing: flo
     The caps' lower envelope, smoothed over ``smoothing`` s of path time by a one-sided
     opening (the least cap over the window ahead, then its mean over the window behind:
     never above a cap, and it falls over the window before a lower cap), joined from the
-    join's rate ``rate0`` by a quintic smoothstep over the same window (the running motion cannot change its rate at once; the monitor's exact stop
-    check covers that part), leaving the join with the running motion's ``slope0``
-    (d rate / d tau, 1/s) so that the acceleration there is continuous.
+    join's rate ``rate0`` by a quintic smoothstep over the same window (the running motion
+    cannot change its rate at once; the monitor's exact stop check covers that part),
+    leaving the join with the running motion's ``slope0`` (d rate / d tau, 1/s) so that the
+    acceleration there is continuous.
     """
     tau0, tau1 = float(taus[0]), float(taus[-1])
     w = max(int(round(smoothing / _GRID)), 1)
@@ -350,8 +351,10 @@ def rate_profile(taus: np.ndarray, caps: SpeedCaps, rate0: float, smoothing: flo
 def join_slope(base: TimedTrajectory, tau: float, rate: float, acceleration: np.ndarray
                ) -> float:
     """
-    d rate / d tau (1/s) of a motion along ``base`` at ``tau`` with ``rate`` and this
-    ``acceleration`` (rad/s^2): the least-squares k of q'' rate^2 + q' rate k = acceleration.
+    Return d rate / d tau (1/s) of a motion along ``base`` at ``tau`` (s).
+
+    With ``rate`` and this ``acceleration`` (rad/s^2): the least-squares k of
+    q'' rate^2 + q' rate k = acceleration.
     """
     _, qd, qdd = base.sample(np.array([tau]))
     qd, qdd = qd[0], qdd[0]
@@ -367,7 +370,7 @@ def retime(base: TimedTrajectory, tau0: float, rate0: float, caps: SpeedCaps,
            smoothing: float = 0.6, step: float = PATH_STEP, slope0: float = 0.0,
            accel0: np.ndarray | None = None) -> Retimed | None:
     """
-    ``base`` from path time ``tau0`` (s) on at the rates of :func:`rate_profile`.
+    Time ``base`` from path time ``tau0`` (s) on at the rates of :func:`rate_profile`.
 
     ``rate0`` and ``slope0``: the running motion's speed fraction and its d rate / d tau
     (1/s) at the join (:func:`join_slope`); ``accel0`` (rad/s^2): its acceleration there,
