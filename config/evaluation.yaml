@@ -12,6 +12,11 @@ evaluation:
   # Eq. (3) unit ablation: occ_sdf planned again with the sdf in voxels (layer option
   # `units: voxels`, docs/cost_layers.md); the planner's default stays metres.
   units_ablation: true
+  # Human-aware timing from the map (planner map_timing, hacoll_ros.core.map_timing): also time
+  # every plan's waypoints with the map's ISO/TS 15066 speed bound and report the durations
+  # with and without (results.md section); the plans and other metrics are unchanged. To plan
+  # and replay with it instead, set planner: {map_timing: {enabled: true}} below.
+  map_timing_comparison: false
   methods: [rrt, occ, occ_sdf]
   profile: azure_kinect      # joint profile of the bags
   map_mode: points           # eq. (1): every body-model sample point counts
@@ -77,3 +82,5 @@ evaluation:
     goal_tolerance: 0.01
     retreat: false            # true: a stop inside d_p (outside C) may replan / resume
                               # moving away (beyond ISO/TS 15066's protective stop)
+    map_timing: false         # true: the closed loop's plans and replans use the map-aware
+                              # timing (planner map_timing values, on for every method)

@@ -73,6 +73,20 @@ planner:
     num_points: 45           # toppra: the waypoints plus even subdivisions, gaps <= T / 44
     optimum_slack: 0.04      # toppra: stop refining within 4 % of TOPP-RA's optimum (each
                              # further round is one more TOPP-RA solve)
+  map_timing:                # hacoll_ros.core.map_timing.MapTimingOptions: human-aware timing from
+                             # the map. Near the region H > 0 the speed is bounded so that the
+                             # arm can stop before a person leaving it reaches it (ISO/TS 15066:
+                             # S_p = v_h (T_r + T_s) + v_r T_r + S_s + C + Z <= d, the stop as
+                             # the monitor's brake: T_s = |qdot| / (0.9 a_max) + 0.2 s)
+    enabled: false           # off: the time-optimal timing above, unchanged
+    methods: [rrt, occ, occ_sdf]  # the presets (planner methods) that get it when enabled
+    human_speed: 1.6         # v_h, m/s (ISO/TS 15066's default)
+    reaction_time: 0.2       # T_r, s = the monitor's prediction_horizon 0.1 + lead_time 0.1
+    separation_distance: 0.15  # C, m (the live monitor's separation_distance)
+    uncertainty: 0.0         # Z_d + Z_r, m
+    min_speed_fraction: 0.1  # floor: never below 10 % of the joint velocity limit (where the
+                             # region is nearer than v_h (T_r + 0.2 s) + C, about 0.79 m, the
+                             # map cannot promise a stop; the live monitor takes over there)
   ik:                        # hacoll_ros.core.robot_model.IkOptions
     max_iterations: 200
     restarts: 12

@@ -10,6 +10,7 @@ The last line printed is ``trajcost=... trajlen=... exec_time=... plan_time=...`
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
@@ -58,6 +59,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_deprecated_config(parser, '--planner-config', 'planner_config')
     add_scene_argument(parser, 'scene file (robot, obstacles, tasks); default '
                                'config/scene.yaml')
+    parser.add_argument('--map-timing', action=argparse.BooleanOptionalAction, default=None,
+                        help='human-aware timing from the map: limit the speed near the '
+                             'region H > 0 so that the arm can stop before a person leaving '
+                             'it reaches it (ISO/TS 15066; planner.map_timing); '
+                             '--no-map-timing turns it off; default: the planner config\'s')
     parser.add_argument('--allow-empty-map', action='store_true',
                         help='plan even when the map has no occupied voxel (the person is not '
                              'in it, so the plan ignores them)')
@@ -77,6 +83,11 @@ def run(args: argparse.Namespace) -> int:
     if config is None and (default_config_dir() / 'planner.yaml').exists():
         config = default_config_dir() / 'planner.yaml'
     options = PlannerOptions.load(config) if config else PlannerOptions()
+    if args.map_timing is not None:
+        mt = options.map_timing
+        methods = mt.methods if args.mode in mt.methods else mt.methods + (args.mode,)
+        options = dataclasses.replace(options, map_timing=dataclasses.replace(
+            mt, enabled=bool(args.map_timing), methods=methods))
     occupancy = load_map(args.map)
     if occupancy.grid.frame != scene.frame:
         raise ConfigError(f'map frame {occupancy.grid.frame!r} differs from the scene frame '
@@ -121,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
             'trajcost': result.trajcost, 'trajlen': result.trajlen,
             'exec_time': result.exec_time, 'plan_time': result.plan_time}.items()},
         'guess': result.guess, 'iterations': result.iterations, 'fallback': result.fallback,
-        'straight_line': result.straight_line,
+        'straight_line': result.straight_line, 'map_timing': result.map_timing,
         'candidates': {k: (None if not math.isfinite(v) else v)
                        for k, v in result.candidates.items()},
     }
@@ -133,7 +144,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f'cannot write {out}: {exc}') from None
     print(f'{result.method}: {len(traj.times)} waypoints from guess {result.guess or "-"} '
           f'({result.iterations} STOMP iterations'
-          f'{"; fallback: every STOMP result collided" if result.fallback else ""}); wrote {out}')
+          f'{"; fallback: every STOMP result collided" if result.fallback else ""}'
+          f'{"; map-aware timing" if result.map_timing else ""}); wrote {out}')
     if result.candidates:
         print('STOMP cost per initial guess: ' + ', '.join(
             f'{k} {v:.3f}' for k, v in result.candidates.items()))

@@ -40,7 +40,8 @@ e.g. simplified to the straight line - is run once),
 ``fallback`` (True when every STOMP result collided and a collision-free initial guess - the
 straight line, a detour or an RRT path, the cheapest first - was kept),
 ``straight_line`` (True when the waypoints lie on the straight start-goal line within
-``rrt_baseline.STRAIGHT_LINE_TOLERANCE`` rad: how often the baseline is STOMP's own first guess).
+``rrt_baseline.STRAIGHT_LINE_TOLERANCE`` rad: how often the baseline is STOMP's own first guess),
+``map_timing`` (True when the timing kept the map's speed bound, ``options.map_timing``).
 
 Pipeline (methods ``occ``/``occ_sdf``): initial guesses = the straight joint-space line,
 ``guesses.count`` smooth detours of it chosen where STOMP's objective is low
@@ -75,6 +76,7 @@ from hacoll_ros.core.config import load_yaml_mapping
 from hacoll_ros.core.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.initial_guesses import detour_guesses, GuessOptions
+from hacoll_ros.core.map_timing import HumanDistance, MapSpeedBound, MapTimingOptions
 from hacoll_ros.core.metrics import trajcost as metric_trajcost, trajlen as metric_trajlen
 from hacoll_ros.core.obstacles import ObstacleSet
 from hacoll_ros.core.robot_model import IkOptions, RobotModel, pose_from_xyz_quat
@@ -143,6 +145,10 @@ class PlannerOptions:
         straight line chosen where STOMP's objective is low (``count: 0`` turns them off).
     stomp, rrt, timing, ik
         Options of the parts (``rrt``: STOMP's RRT initial guesses).
+    map_timing
+        :class:`hacoll_ros.core.map_timing.MapTimingOptions`: the human-aware timing from the
+        map (off by default): a speed bound near the region H > 0 that TOPP-RA respects, for
+        the plans of ``map_timing.methods`` given CostLayers (or a ``human_distance``).
     baseline
         Options of method ``rrt``, the paper's baseline: OMPL RRTConnect with a 0.25 rad step
         (OMPL's automatic step, a fifth of the joint box, ~6 rad for a UR, makes the first
@@ -172,6 +178,7 @@ class PlannerOptions:
     rrt: RrtOptions = field(default_factory=RrtOptions)
     timing: TimingOptions = field(default_factory=TimingOptions)
     ik: IkOptions = field(default_factory=IkOptions)
+    map_timing: MapTimingOptions = field(default_factory=MapTimingOptions)
     baseline: RrtOptions = field(default_factory=lambda: RrtOptions(
         planner='RRTConnect', simplifier='ompl_steps', simplify_time=1.0, range=0.25))
 
@@ -198,7 +205,7 @@ class PlannerOptions:
                 raise ConfigError(f'{name} must be > 0, got {getattr(self, name)!r}')
         for name, cls in (('guesses', GuessOptions), ('stomp', StompOptions),
                           ('rrt', RrtOptions), ('timing', TimingOptions), ('ik', IkOptions),
-                          ('baseline', RrtOptions)):
+                          ('map_timing', MapTimingOptions), ('baseline', RrtOptions)):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f'{name} must be a {cls.__name__}')
         if not self.straight_line_guess and int(self.rrt_guesses) == 0 \
@@ -218,8 +225,8 @@ class PlannerOptions:
         """
         Build from a mapping like ``config/planner.yaml``'s ``planner`` section.
 
-        Nested sections ``guesses``, ``stomp``, ``rrt``, ``timing``, ``ik``, ``baseline`` map
-        to the part
+        Nested sections ``guesses``, ``stomp``, ``rrt``, ``timing``, ``ik``, ``map_timing``,
+        ``baseline`` map to the part
         options (``baseline``: keys over the defaults of :class:`PlannerOptions`); an unknown
         key raises ConfigError (typos must not pass silently).
         """
@@ -227,7 +234,8 @@ class PlannerOptions:
         if 'planner' in cfg and isinstance(cfg['planner'], Mapping):
             cfg = dict(cfg['planner'])
         parts = {'guesses': GuessOptions, 'stomp': StompOptions, 'rrt': RrtOptions,
-                 'timing': TimingOptions, 'ik': IkOptions, 'baseline': RrtOptions}
+                 'timing': TimingOptions, 'ik': IkOptions, 'map_timing': MapTimingOptions,
+                 'baseline': RrtOptions}
         kwargs: dict[str, Any] = {}
         own = {f.name for f in dataclasses.fields(cls)}
         for key, value in cfg.items():
@@ -280,6 +288,7 @@ class PlanResult:
     candidates: Mapping[str, float] = field(default_factory=dict)
     fallback: bool = False
     straight_line: bool = False
+    map_timing: bool = False
 
     @property
     def success(self) -> bool:
@@ -464,7 +473,8 @@ class Planner:
              rng: np.random.Generator | int | None = None,
              cancel: Callable[[], bool] | threading.Event | None = None,
              progress: Callable[[int, float], None] | None = None,
-             constraint: Any = None) -> PlanResult:
+             constraint: Any = None,
+             human_distance: HumanDistance | None = None) -> PlanResult:
         """
         Plan from ``start`` to ``goal`` (joints) or ``goal_pose``; see the module docstring.
 
@@ -472,6 +482,9 @@ class Planner:
         live bodies): ``endpoint_problem(start, goal)`` must be None (else its failure,
         ``start_in_live_body`` or ``goal_in_live_body``), ``cost(rollouts)`` is added to the
         STOMP state cost and ``trajectory_ok(timed)`` must hold for the result.
+        ``human_distance`` (optional): the distance field of the person's usual region for
+        ``options.map_timing``; default the ``sdf`` of ``cost_map`` when it is CostLayers
+        (:meth:`speed_bound`).
         """
         t0 = time.perf_counter()
         method = method or self.options.method
@@ -507,6 +520,7 @@ class Planner:
         if is_cancelled(cancel):
             return failed('canceled', 'canceled', STATUS_CANCELED, start=q0, goal=q1)
         o = self.options
+        bound = self.speed_bound(method, cost_map, human_distance)
         if method == 'rrt':
             rrt = plan_rrt(self.robot, self.obstacles, q0, q1, o.baseline, seed=seed,
                            cancel=cancel, checker=self.checker, rng=gen)
@@ -514,7 +528,7 @@ class Planner:
                 code = 'canceled' if rrt.status == 'canceled' else 'no_path'
                 return failed(code, rrt.reason, rrt.status if rrt.status == 'canceled'
                               else STATUS_FAILED, start=q0, goal=q1)
-            timed = self._timed(rrt.waypoints, constraint)
+            timed = self._timed(rrt.waypoints, constraint, bound)
             if timed is None:
                 return failed('no_path', 'the timed RRT path cuts into an obstacle even when '
                               'densified' + (' (or comes within the protective distance of a '
@@ -522,7 +536,7 @@ class Planner:
                                              if constraint is not None else ''),
                               start=q0, goal=q1)
             return self._finish(t0, method, rrt.waypoints, timed, q0, q1, score_map,
-                                guess='rrt')
+                                guess='rrt', map_timing=bound is not None)
         state_cost = self.state_cost(plan_map)
         if constraint is not None:
             state_cost = sum_costs([state_cost, constraint.cost])
@@ -544,22 +558,24 @@ class Planner:
         order = sorted(range(len(names)), key=lambda i: results[i].cost)
         for i in order:
             traj = results[i].trajectory
-            timed = self._timed(traj, constraint)     # checks the executed splines densely
+            timed = self._timed(traj, constraint, bound)  # checks the executed splines densely
             if timed is not None:
                 return self._finish(t0, method, traj, timed, q0, q1, score_map,
                                     guess=names[i], stomp_cost=results[i].cost,
-                                    iterations=results[i].iterations, candidates=candidates)
+                                    iterations=results[i].iterations, candidates=candidates,
+                                    map_timing=bound is not None)
             LOG.info('STOMP result from %s collides with a static obstacle', names[i])
         # every optimized trajectory collides: keep the cheapest collision-free initial guess
         # (the straight line, a detour or an RRT path), in the order of their initial cost
         for i in sorted(range(len(names)), key=lambda i: results[i].initial_cost):
             name = names[i]
-            timed = self._timed(guesses[name], constraint)
+            timed = self._timed(guesses[name], constraint, bound)
             if timed is None:
                 continue
             LOG.warning('every STOMP result collides; returning the initial guess %s', name)
             return self._finish(t0, method, guesses[name], timed, q0, q1, score_map,
-                                guess=name, candidates=candidates, fallback=True)
+                                guess=name, candidates=candidates, fallback=True,
+                                map_timing=bound is not None)
         live = (' or comes within the protective distance of a live body (or, retreating '
                 'from one, loses margin)' if constraint is not None else '')
         return failed('no_path', 'no collision-free trajectory: every STOMP result and every '
@@ -659,16 +675,56 @@ class Planner:
         q = traj.sample(np.linspace(0.0, traj.duration, n))[0]
         return bool(np.all(self.checker.valid(q)))
 
-    def _timed(self, waypoints: np.ndarray, constraint: Any = None) -> TimedTrajectory | None:
+    def speed_bound(self, method: str, cost_map=None,
+                    human_distance: HumanDistance | None = None) -> MapSpeedBound | None:
+        """
+        Return the map's speed bound of a plan of ``method``, or None (timing unbounded).
+
+        None when ``options.map_timing`` is off or not for this method, or when the region is
+        empty. The distance field is ``human_distance`` or the ``sdf`` of CostLayers given as
+        ``cost_map``; with neither (a plain CostMap carries no H) a warning is logged and the
+        plan is timed without the bound (``PlanResult.map_timing`` False).
+        """
+        o = self.options.map_timing
+        if not o.applies_to(method):
+            return None
+        if human_distance is None:
+            if cost_map is None or isinstance(cost_map, CostMap) or \
+                    getattr(cost_map, 'sdf', None) is None:
+                LOG.warning('map_timing is on but the plan has no distance field of the '
+                            'region H > 0 (CostLayers or human_distance): timed without the '
+                            'map speed bound')
+                return None
+            human_distance = HumanDistance.from_layers(cost_map)
+        if not human_distance.occupied:
+            return None
+        vmax, amax = self.timing.limits(self.robot.dof)
+        return MapSpeedBound(self.robot, human_distance, o, vmax, amax)
+
+    def time_path(self, waypoints: np.ndarray, method: str | None = None, cost_map=None,
+                  human_distance: HumanDistance | None = None) -> TimedTrajectory | None:
+        """
+        Time a path (W, dof) as :meth:`plan` times its result for ``method`` in ``cost_map``.
+
+        The same densification and checks (None when it collides even densified); with
+        ``options.map_timing`` on for the method, the map's speed bound (the evaluation retimes
+        each plan's waypoints with and without it).
+        """
+        method = method or self.options.method
+        return self._timed(waypoints, None, self.speed_bound(method, cost_map, human_distance))
+
+    def _timed(self, waypoints: np.ndarray, constraint: Any = None,
+               bound: MapSpeedBound | None = None) -> TimedTrajectory | None:
         """
         Time the waypoints; densify them (vertex-preserving) if the spline cuts a corner.
 
-        With a ``constraint``, a timed motion it refuses (``trajectory_ok``) is None.
+        With a ``constraint``, a timed motion it refuses (``trajectory_ok``) is None; with a
+        ``bound`` the timing keeps the map's speed bound.
         """
         wp = np.asarray(waypoints, dtype=float)
         for factor in (1, 3, 9):
             pts = wp if factor == 1 else resample_path(wp, factor * (len(wp) - 1) + 1)
-            traj = time_parameterize(pts, self.timing, self.robot.joint_names)
+            traj = time_parameterize(pts, self.timing, self.robot.joint_names, bound)
             if self.trajectory_valid(traj):
                 if factor > 1:
                     LOG.info('timed trajectory densified x%d to stay collision-free', factor)
@@ -681,7 +737,7 @@ class Planner:
                 q0: np.ndarray, q1: np.ndarray, score_map: CostMap | None, guess: str,
                 stomp_cost: float = float('nan'), iterations: int = 0,
                 candidates: Mapping[str, float] | None = None,
-                fallback: bool = False) -> PlanResult:
+                fallback: bool = False, map_timing: bool = False) -> PlanResult:
         plan_time = time.perf_counter() - t0
         cost = metric_trajcost(traj, self.robot, score_map) if score_map is not None \
             else float('nan')
@@ -692,4 +748,4 @@ class Planner:
                           exec_time=traj.duration, plan_time=plan_time, stomp_cost=stomp_cost,
                           iterations=iterations, guess=guess,
                           candidates=dict(candidates or {}), fallback=fallback,
-                          straight_line=straight)
+                          straight_line=straight, map_timing=map_timing)

@@ -30,6 +30,12 @@ Methods (``TimingOptions.method``):
     ``sqrt(|a| / a_max)`` exceed 1 (in the spirit of MoveIt's iterative time parameterization),
     then uniformly by the worst remaining ratio. W points, the waypoints themselves; each piece
     is a cubic, which the controller's quintic reproduces exactly.
+
+A ``speed_bound`` (:data:`SpeedBound`, the planner's human-aware timing from the map,
+:mod:`hacoll_ros.core.map_timing`) adds a path-speed bound per TOPP-RA gridpoint (an upper
+bound on sdot^2 in the velocity constraint: no extra constraint row, no extra solve) and a
+check of every output point's velocity against it (uniform stretch if one exceeds it; the
+positions never change). Without one the result is exactly the unbounded timing.
 """
 
 from __future__ import annotations
@@ -39,7 +45,7 @@ import dataclasses
 from dataclasses import dataclass
 import logging
 import math
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -50,6 +56,11 @@ LOG = logging.getLogger(__name__)
 
 #: Methods of :func:`time_parameterize`.
 TIMING_METHODS = ('toppra', 'spline_scaling')
+
+#: ``speed_bound(q, v)``: configurations (N, dof) and joint velocities (N, dof) -> the largest
+#: factor (N,) > 0 by which each v may be multiplied (:class:`hacoll_ros.core.map_timing.
+#: MapSpeedBound`); it must scale as 1 / |v| (a bound on the speed, not on the direction).
+SpeedBound = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -397,7 +408,23 @@ def _toppra_modules():
                 return toppra.constraint.linear_constraint.canlinear_colloc_to_interpolate(
                     ps, pss, np.zeros_like(ps), F, g, None, None, gridpoints, identical=True)
 
-        _TOPPRA.append((toppra, ScaledJointAcceleration))
+        class BoundedJointVelocity(toppra.constraint.JointVelocityConstraint):
+            """Joint velocity bounds plus a path-speed bound sdot <= ``bound`` per gridpoint."""
+
+            def __init__(self, vlim: np.ndarray, bound: np.ndarray) -> None:
+                super().__init__(vlim)
+                self.bound = np.asarray(bound, dtype=float)
+
+            def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
+                if len(gridpoints) != len(self.bound):
+                    raise ValueError('one speed bound per gridpoint is needed')
+                out = list(super().compute_constraint_params(path, gridpoints))
+                xbound = np.array(out[-1], dtype=float)
+                xbound[:, 1] = np.minimum(xbound[:, 1], self.bound ** 2)
+                out[-1] = xbound
+                return tuple(out)
+
+        _TOPPRA.append((toppra, ScaledJointAcceleration, BoundedJointVelocity))
     return _TOPPRA[0]
 
 
@@ -416,7 +443,7 @@ def _constraints(vmax: np.ndarray, amax: np.ndarray):
     key = (vmax.tobytes(), amax.tobytes())
     hit = _CONSTRAINTS.get(key)
     if hit is None:
-        ta, scaled_cls = _toppra_modules()
+        ta, scaled_cls, _ = _toppra_modules()
         hit = (ta.constraint.JointVelocityConstraint(vmax.copy()),
                scaled_cls(amax.copy(), np.ones(1)))
         if len(_CONSTRAINTS) >= 16:
@@ -434,12 +461,13 @@ class ToppraProblem:
     it plus the waypoints (``knots``: the gridpoint index of each waypoint). :meth:`solve` runs
     TOPP-RA rest to rest, optionally with the acceleration bound times ``scale`` (one factor
     <= 1 per gridpoint). The unscaled result is the reference of
-    ``benchmarks/bench_timing.py``.
+    ``benchmarks/bench_timing.py``. With a ``speed_bound`` (:func:`time_parameterize`) the
+    path speed at each gridpoint is also at most ``speed_bound(q(s), q'(s))`` (``bound``).
     """
 
     def __init__(self, waypoints: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
-                 grid_points: int = 100) -> None:
-        ta, _ = _toppra_modules()
+                 grid_points: int = 100, speed_bound: SpeedBound | None = None) -> None:
+        ta, _, bounded_cls = _toppra_modules()
         q = np.asarray(waypoints, dtype=float)
         keep = np.concatenate([[True], np.linalg.norm(np.diff(q, axis=0), axis=1) > 1e-12])
         q = q[keep]
@@ -460,6 +488,12 @@ class ToppraProblem:
                                       np.asarray(amax, dtype=float))
         self._acc = copy.copy(acc)      # own ``scale``; the limits arrays are shared
         self._acc.scale = np.ones(len(self.gridpoints))
+        #: path-speed bound per gridpoint (None: the joint limits alone)
+        self.bound = None
+        if speed_bound is not None:
+            g = self.gridpoints
+            self.bound = np.asarray(speed_bound(self.path(g), self.path(g, 1)), dtype=float)
+            self._vel = bounded_cls(np.asarray(vmax, dtype=float).copy(), self.bound)
 
     def solve(self, scale: np.ndarray | None = None):
         """
@@ -505,10 +539,22 @@ def _sample_times(knot_t: np.ndarray, num_points: int) -> tuple[np.ndarray, np.n
     return times, at_knot
 
 
+def _bound_ratio(speed_bound: SpeedBound | None, pos: np.ndarray, vel: np.ndarray) -> float:
+    """Return the largest speed / allowed speed over the points (1.0 or less: within)."""
+    if speed_bound is None:
+        return 0.0
+    moving = np.flatnonzero(np.any(vel != 0.0, axis=1))
+    if moving.size == 0:
+        return 0.0
+    k = np.asarray(speed_bound(pos[moving], vel[moving]), dtype=float)
+    return float(np.max(1.0 / np.maximum(k, 1e-300)))
+
+
 def _toppra_parameterize(q: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
-                         opts: TimingOptions) -> tuple | None:
+                         opts: TimingOptions, speed_bound: SpeedBound | None = None
+                         ) -> tuple | None:
     """Return times, pos, vel, acc of the ``'toppra'`` method (module notes), or None."""
-    problem = ToppraProblem(q, vmax, amax, opts.grid_points)
+    problem = ToppraProblem(q, vmax, amax, opts.grid_points, speed_bound)
     traj, grid_t = problem.solve()
     if traj is None:
         return None
@@ -529,7 +575,8 @@ def _toppra_parameterize(q: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
         rv, ra = _segment_ratios(times, pos, vel, acc, v_chk, a_chk, checks)
         # this round's candidate: uniformly stretched by its worst ratio (v ~ 1/k, a ~ 1/k^2,
         # positions unchanged) if it exceeds a limit anywhere
-        k = max(float(rv.max()), math.sqrt(float(ra.max())), 1.0) * (1.0 + 1e-9)
+        k = max(float(rv.max()), math.sqrt(float(ra.max())), 1.0,
+                _bound_ratio(speed_bound, pos, vel)) * (1.0 + 1e-9)
         if best is None or k * times[-1] < best[0][-1]:
             best = (times * k, pos, vel / k, acc / k ** 2)
         bad = np.flatnonzero(ra > 1.0)
@@ -553,9 +600,16 @@ def _toppra_parameterize(q: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
 
 
 def time_parameterize(waypoints: np.ndarray, options: TimingOptions | None = None,
-                      joint_names: tuple[str, ...] = ()) -> TimedTrajectory:
+                      joint_names: tuple[str, ...] = (),
+                      speed_bound: SpeedBound | None = None) -> TimedTrajectory:
     """
     Time the waypoints (W, dof), rad, within the limits of ``options``.
+
+    ``speed_bound`` (optional, :data:`SpeedBound`; the planner's human-aware timing from the
+    map, :mod:`hacoll_ros.core.map_timing`): with ``'toppra'`` the path speed at every
+    TOPP-RA gridpoint is also at most ``speed_bound(q(s), q'(s))``; with either method the
+    result is stretched uniformly (positions unchanged) until every output point's velocity
+    is within the bound. None (the default): exactly the timing without it.
 
     Returns
     -------
@@ -580,12 +634,16 @@ def time_parameterize(waypoints: np.ndarray, options: TimingOptions | None = Non
             zero = np.zeros((2, q.shape[1]))
             return TimedTrajectory(np.array([0.0, opts.min_segment]), q[[0, -1]], zero, zero,
                                    tuple(joint_names))
-        out = _toppra_parameterize(q, vmax, amax, opts)
+        out = _toppra_parameterize(q, vmax, amax, opts, speed_bound)
         if out is not None:
             return TimedTrajectory(*out, tuple(joint_names))
         LOG.warning('TOPP-RA found no time parameterization of a %d-waypoint path; using '
                     'spline scaling', q.shape[0])
-    return TimedTrajectory(*_spline_scaling(q, vmax, amax, opts), tuple(joint_names))
+    times, pos, vel, acc = _spline_scaling(q, vmax, amax, opts)
+    k = _bound_ratio(speed_bound, pos, vel) * (1.0 + 1e-9)
+    if k > 1.0:     # v ~ 1/k, a ~ 1/k^2: the limits still hold
+        times, vel, acc = times * k, vel / k, acc / k ** 2
+    return TimedTrajectory(times, pos, vel, acc, tuple(joint_names))
 
 
 def _spline_scaling(q: np.ndarray, vmax: np.ndarray, amax: np.ndarray,

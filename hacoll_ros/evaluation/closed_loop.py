@@ -102,6 +102,11 @@ class ClosedLoopOptions:
         ``prediction_horizon`` alone).
     lead_time, replan_budget, resume_margin, check_step, goal_tolerance, retreat
         The monitor (:class:`MonitorOptions`).
+    map_timing
+        True: the closed loop's plans and replans are timed with the human-aware timing from
+        the map (the planner options' ``map_timing`` values, switched on for every method;
+        :mod:`hacoll_ros.core.map_timing`), e.g. for a "speed-scaled SSM + map-aware timing"
+        mode; default False (the planner options as given).
 
     """
 
@@ -126,10 +131,13 @@ class ClosedLoopOptions:
     check_step: float = 0.04
     goal_tolerance: float = 0.01
     retreat: bool = False
+    map_timing: bool = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.enabled, bool):
-            raise ConfigError(f'closed_loop enabled must be true or false, got {self.enabled!r}')
+        for name in ('enabled', 'map_timing'):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f'closed_loop {name} must be true or false, got '
+                                  f'{getattr(self, name)!r}')
         for name in ('heldout_trials', 'reach_trials', 'seed'):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:

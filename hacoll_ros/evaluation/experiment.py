@@ -161,6 +161,12 @@ class EvaluationOptions:
     closed_loop
         The closed-loop experiment (:class:`ClosedLoopOptions`, ``closed_loop:`` section; off
         unless ``enabled``).
+    map_timing_comparison
+        Also time each successful plan's waypoints with the human-aware timing from the map
+        (the planner options' ``map_timing`` values, switched on for every method;
+        :mod:`hacoll_ros.core.map_timing`): ``PlanRun.exec_time_map`` and the report's
+        section on its cost in execution time. The plans themselves and every other metric
+        keep the planner options as given.
 
     """
 
@@ -190,6 +196,7 @@ class EvaluationOptions:
     body_model: str | None = None
     closed_loop: ClosedLoopOptions = field(
         default_factory=lambda: ClosedLoopOptions(enabled=False))
+    map_timing_comparison: bool = False
 
     def __post_init__(self) -> None:
         tasks = _tuple(self.tasks, str)
@@ -251,9 +258,10 @@ class EvaluationOptions:
             raise ConfigError('extra_robot_tasks must be distinct task names other than '
                               f'robot_task {self.robot_task!r}, got {self.extra_robot_tasks!r}')
         object.__setattr__(self, 'extra_robot_tasks', extra)
-        if not isinstance(self.units_ablation, bool):
-            raise ConfigError(f'units_ablation must be true or false, got '
-                              f'{self.units_ablation!r}')
+        for name in ('units_ablation', 'map_timing_comparison'):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f'{name} must be true or false, got '
+                                  f'{getattr(self, name)!r}')
         if self.closed_loop is None or isinstance(self.closed_loop, Mapping):
             object.__setattr__(self, 'closed_loop', ClosedLoopOptions.from_dict(
                 {'enabled': False} if self.closed_loop is None else self.closed_loop))
@@ -340,7 +348,9 @@ class PlanRun:
     ``trajcost`` is eq. (9) in the task's occ_sdf map, ``penetration`` the share of robot sample
     points in voxels with H > 0, both over ``ee_path``'s instants (evenly spaced in time);
     ``intrusion`` the robot-volume intrusion depth (m) over the densely sampled motion and
-    ``intrusion_share`` the share of its time samples with some sphere intruding.
+    ``intrusion_share`` the share of its time samples with some sphere intruding;
+    ``exec_time_map`` the duration (s) of the same waypoints with the human-aware timing from
+    the map (``map_timing_comparison``; NaN otherwise).
     """
 
     task: str
@@ -363,6 +373,7 @@ class PlanRun:
     configurations: np.ndarray | None = field(default=None, repr=False)   # (W, dof) rad
     ee_path: np.ndarray | None = field(default=None, repr=False)          # (W, 3) m
     trajectory: Any = field(default=None, repr=False)                     # TimedTrajectory
+    exec_time_map: float = float('nan')
 
     @property
     def success(self) -> bool:
@@ -380,6 +391,8 @@ class PlanRun:
                'guess': self.guess,
                'fallback': self.fallback, 'straight_line': self.straight_line,
                'line_deviation': _num(self.line_deviation)}
+        if math.isfinite(self.exec_time_map):
+            out['exec_time_map'] = _num(self.exec_time_map)
         if self.configurations is not None:
             out['configurations'] = np.round(self.configurations, 6).tolist()
         if self.ee_path is not None:
@@ -818,6 +831,11 @@ def run_evaluation(options: EvaluationOptions | None = None,
     profile = get_profile(opts.profile)
     popts, psource = _planner_options(opts)
     planner = Planner.from_scene(scene, popts)
+    map_planner = None
+    if opts.map_timing_comparison:
+        map_planner = Planner.from_scene(scene, dataclasses.replace(
+            popts, map_timing=dataclasses.replace(popts.map_timing, enabled=True,
+                                                  methods=METHODS)))
     robot = planner.robot
     splits = {t: split_trials(t, opts.holdout, opts.bags_root) for t in opts.tasks}
     # planner groups per threading task: (key, robot task, methods, variant)
@@ -928,7 +946,9 @@ def run_evaluation(options: EvaluationOptions | None = None,
                             intrusion=vi.depth, intrusion_share=vi.fraction, guess=res.guess,
                             fallback=bool(res.fallback), straight_line=bool(res.straight_line),
                             line_deviation=line_deviation(ee, lines[rt][1]),
-                            configurations=q, ee_path=ee, trajectory=traj)
+                            configurations=q, ee_path=ee, trajectory=traj,
+                            exec_time_map=_map_timed_duration(map_planner, res, method,
+                                                              layers))
                     else:
                         _LOG.warning('%s %s %s%s trial %d: planning %s: %s', task, rt, method,
                                      f' ({variant})' if variant else '', k, res.status,
@@ -1033,6 +1053,14 @@ def run_evaluation(options: EvaluationOptions | None = None,
                             robot_tasks=extra, ablation=ablation, closed_loop=closed)
 
 
+def _map_timed_duration(planner, res, method: str, cost_map) -> float:
+    """Duration (s) of a plan's waypoints with the map-aware timing; NaN without a planner."""
+    if planner is None:
+        return float('nan')
+    timed = planner.time_path(res.waypoints, method, cost_map)
+    return float(timed.duration) if timed is not None else float('nan')
+
+
 def _closed_loop(opts: EvaluationOptions, scene, popts, layers, heldout, reach_bags,
                  body_model, profile, progress):
     """Plan each method once (closed-loop planner) and run the closed-loop experiment."""
@@ -1045,6 +1073,9 @@ def _closed_loop(opts: EvaluationOptions, scene, popts, layers, heldout, reach_b
     if cl.max_velocity is not None:
         popts = dataclasses.replace(popts, timing=dataclasses.replace(
             popts.timing, max_velocity=float(cl.max_velocity)))
+    if cl.map_timing:       # plans and replans with the map's speed bound, every method
+        popts = dataclasses.replace(popts, map_timing=dataclasses.replace(
+            popts.map_timing, enabled=True, methods=METHODS))
     planner = Planner.from_scene(scene, popts)
     td = scene.tasks[opts.robot_task]
     plans = {}

@@ -613,6 +613,44 @@ class TaskResultView:
         return self._task.runs_of(method)
 
 
+def map_timing_lines(result: EvaluationResult) -> list[str]:
+    """
+    Return the cost of the human-aware timing from the map in execution time (a section).
+
+    Per task and method, the duration of the same planned waypoints timed without and with
+    the map's speed bound (``map_timing_comparison``; :mod:`hacoll_ros.core.map_timing`).
+    Empty when no run was timed both ways.
+    """
+    rows = []
+    for t, task in result.tasks.items():
+        for m in task.methods:
+            pairs = [(r.exec_time, r.exec_time_map) for r in task.runs
+                     if r.method == m and r.success and math.isfinite(r.exec_time_map)]
+            if not pairs:
+                continue
+            off, on = (np.array(v) for v in zip(*pairs))
+            rows.append(f'| {t} | {METHOD_LABELS[m]} | {len(pairs)} | '
+                        f'{off.mean():.2f} +- {off.std(ddof=1) if len(off) > 1 else 0.0:.2f} | '
+                        f'{on.mean():.2f} +- {on.std(ddof=1) if len(on) > 1 else 0.0:.2f} | '
+                        f'{np.mean(on / off):.2f} ({np.min(on / off):.2f} - '
+                        f'{np.max(on / off):.2f}) |')
+    if not rows:
+        return []
+    mt = dict(result.planner_options.get('map_timing') or {})
+    keys = ('human_speed', 'reaction_time', 'separation_distance', 'uncertainty',
+            'min_speed_fraction')
+    params = ', '.join(f'{k} {mt[k]}' for k in keys if k in mt)
+    return ['## Human-aware timing from the map: its cost in execution time', '',
+            'Each successful plan\'s waypoints timed without (the time-optimal TOPP-RA timing '
+            'of the rows above) and with the map\'s speed bound (planner `map_timing`, ISO/TS '
+            '15066 S_p = v_h (T_r + T_s) + v_r T_r + S_s + C + Z <= d, d the distance of the '
+            'robot\'s spheres to the region H > 0; ' + (params or 'defaults') + '). Same '
+            'paths; duration in s, mean +- std over the runs; ratio = with / without per run, '
+            'mean (min - max).', '',
+            '| Task | Method | runs | without [s] | with [s] | ratio |',
+            '|---|---|---|---|---|---|'] + rows + ['']
+
+
 def _beats(by_m: Mapping[str, float]) -> str:
     """``yes`` when both STOMP variants beat the baseline, ``tie`` when all three are equal."""
     if by_m['occ'] == by_m['occ_sdf'] == by_m['rrt']:
@@ -896,6 +934,7 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
 
     L += robot_task_lines(result)
     L += ablation_lines(result)
+    L += map_timing_lines(result)
 
     # protocol
     L += ['## Protocol of the simulated task success', '',

@@ -27,6 +27,11 @@ Subscribes
     live bodies (:mod:`hacoll_ros.core.layers.live_human`); a frame in another frame than the
     workspace's (``wrong_frame``), with ``nanosec >= 1e9`` (``invalid_stamp``) or malformed is
     refused and counted (``skeletons.rejected_by``), the live bodies kept.
+    ``human/occupancy`` (``occupancy_mapper``'s sparse H cloud, LATCHED_QOS): with
+    ``map_timing`` the signed distance of H > 0 (the cost layers' EDT) bounds the timing's
+    speed near the person's usual region (:mod:`hacoll_ros.core.map_timing`); a bad cloud is
+    refused with a throttled warning and the last map kept; without one the plans are timed
+    without the bound (warning).
 
 Live bodies and execution monitoring (README, *Live separation monitoring*)
     Protective distance d_p = ``separation_distance`` + v_h * (``prediction_horizon`` +
@@ -148,21 +153,22 @@ from hacoll_ros.core.execution_supervisor import (COUNTERS as SUPERVISOR_COUNTER
                                                   ExecutionSupervisor, SUCCEEDED as ARRIVED,
                                                   TIMINGS as SUPERVISOR_TIMINGS)
 from hacoll_ros.core.layers.live_human import BodyCapsules, LiveHumanOptions, LiveHumans
+from hacoll_ros.core.map_timing import HumanDistance
 from hacoll_ros.core.monitor import LiveConstraint, MonitorOptions, protective_horizon
 from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.preemption import continuation, Motion, preemption_stop, PreemptionStop
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.core.timing import TimedTrajectory
-from hacoll_ros.ros.conversions import (checked_skeleton_frame, GridMismatchError,
-                                        MessageError, SKELETON_REJECTIONS, SkeletonRejected,
-                                        stamp_to_ns)
+from hacoll_ros.ros.conversions import (checked_skeleton_frame, cloud_to_occupancy,
+                                        GridMismatchError, MessageError, SKELETON_REJECTIONS,
+                                        SkeletonRejected, stamp_to_ns)
 from hacoll_ros.ros.costmap_msg import decode_costmap, grid_description, is_grid_cloud
 from hacoll_ros.ros.diagnostics import NodeDiagnostics, STOMP_PLANNER_RULES
 from hacoll_ros.ros.lifecycle import ManagedNode, SUCCESS
 from hacoll_ros.ros.names import (COSTMAP_GRID, deprecated_topic_description,
-                                  deprecated_topic_parameter, JOINT_STATES, ROBOT_DESCRIPTION,
-                                  SKELETON, UR_CONTROLLER)
+                                  deprecated_topic_parameter, JOINT_STATES, OCCUPANCY,
+                                  ROBOT_DESCRIPTION, SKELETON, UR_CONTROLLER)
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import (in_range, LIVE_BODY_PARAMS, non_negative, one_of,
                                    ParameterTable, ParamSpec, positive)
@@ -261,6 +267,10 @@ DYNAMIC_PARAMS = (
               "config's stomp.convergence_tol", check=_tolerance, constraints='>= 0 or -1'),
     ParamSpec('rrt_guesses', 2, 'RRTConnect paths used as extra STOMP initial guesses',
               check=_integer(0), constraints='>= 0'),
+    ParamSpec('map_timing', False, 'human-aware timing from the map: near the region H > 0 of '
+              'human/occupancy the arm moves no faster than lets it stop before a person '
+              'leaving it reaches it (ISO/TS 15066; v_h, T_r, C and the floor from '
+              "planner_config's map_timing section); false: the time-optimal timing"),
     ParamSpec('planning_timeout', 30.0, 'a request still planning after this many seconds fails',
               check=positive, constraints='> 0'),
     ParamSpec('joint_state_max_age', 1.0, 'the current joint state must be younger than this, '
@@ -316,10 +326,11 @@ def planner_options(base: PlannerOptions, values: Mapping[str, Any]) -> PlannerO
     stomp = dataclasses.replace(base.stomp, **explicit)
     timing = dataclasses.replace(base.timing, max_velocity=float(values['max_velocity']),
                                  max_acceleration=float(values['max_acceleration']))
+    map_timing = dataclasses.replace(base.map_timing, enabled=values['map_timing'])
     return dataclasses.replace(base, method=values['mode'],
                                num_waypoints=int(values['num_waypoints']),
                                rrt_guesses=int(values['rrt_guesses']), stomp=stomp,
-                               timing=timing)
+                               timing=timing, map_timing=map_timing)
 
 
 @dataclass(eq=False)
@@ -351,6 +362,7 @@ class StompPlannerNode(ManagedNode):
         self._joint_names: tuple[str, ...] | None = None
         self._costmap = None
         self._costmap_used = False      # has a plan used self._costmap?
+        self._occupancy = None          # (H of human/occupancy, its HumanDistance or None)
         self._joint_state: tuple[np.ndarray, float] | None = None
         self._stats = {
             'joint_states': {'received': 0, 'rejected': 0, 'last_reason': ''},
@@ -442,6 +454,8 @@ class StompPlannerNode(ManagedNode):
         self.create_subscription(PointCloud2, self._topics['costmap_topic'], self._on_costmap,
                                  LATCHED_QOS, callback_group=maps)
         self._resolved['skeleton_topic'] = self.resolve_topic_name(SKELETON)
+        self.create_subscription(PointCloud2, OCCUPANCY, self._on_occupancy, LATCHED_QOS,
+                                 callback_group=maps)
         self.create_subscription(PointCloud2, SKELETON, self._on_skeleton, SENSOR_QOS,
                                  callback_group=MutuallyExclusiveCallbackGroup())
         if spec == 'topic':
@@ -485,6 +499,7 @@ class StompPlannerNode(ManagedNode):
             self._status_pub = None
             self._robot = self._planner = self._joint_names = None
             self._costmap, self._costmap_used, self._joint_state = None, False, None
+            self._occupancy = None
             self._motion = self._joint_state_prev = None
             self._humans.clear()
             self._stats['robot'] = None     # /diagnostics: no robot model (WARN) until configured
@@ -658,6 +673,29 @@ class StompPlannerNode(ManagedNode):
         stats['rejected_by'][code] += 1
         stats['last_reason'] = reason
         self._throttled_warning(reason + ' (the last good map is kept)')
+
+    def _on_occupancy(self, msg: PointCloud2) -> None:
+        """Keep H of ``human/occupancy`` for ``map_timing`` (its distance field made on use)."""
+        try:
+            counts = cloud_to_occupancy(msg, self._scene.grid)
+        except Exception as exc:  # noqa: BLE001 - a bad map is refused, the last one kept
+            self._throttled_warning(f'occupancy map refused (the last one is kept): {exc}')
+            return
+        with self._lock:
+            self._occupancy = (counts, None)
+
+    def _human_distance(self) -> HumanDistance | None:
+        """Return the distance field of H > 0 for ``map_timing`` (None: off or no map yet)."""
+        if not self.params['map_timing']:
+            return None
+        with self._lock:
+            if self._occupancy is None:
+                return None
+            counts, field = self._occupancy
+            if field is None:
+                field = HumanDistance.from_counts(counts, self._scene.grid)
+                self._occupancy = (counts, field)
+            return field
 
     # -- goals ---------------------------------------------------------------------------
     def _new_goal(self, source: str, header) -> PlanGoal:
@@ -842,7 +880,7 @@ class StompPlannerNode(ManagedNode):
         constraint = self._live_constraint(robot, values)
         result = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose, method=method,
                               cost_map=costmap, rng=rng, cancel=cancelled, progress=progress,
-                              constraint=constraint)
+                              constraint=constraint, human_distance=self._human_distance())
         if result.status == CANCELED or (goal.cancel.is_set() and result.status != SUCCEEDED):
             if goal.cancel.is_set():
                 self._finish(goal, CANCELED, goal.cancel_reason, result)
@@ -1143,7 +1181,7 @@ class StompPlannerNode(ManagedNode):
                 q_start, q_goal, method=values['mode'], cost_map=costmap,
                 rng=np.random.default_rng(seed if seed >= 0 else None),
                 cancel=lambda: goal.cancel.is_set() or clock() > deadline,
-                constraint=constraint)
+                constraint=constraint, human_distance=self._human_distance())
 
         def log(level: str, message: str) -> None:
             if level == 'info':

@@ -131,3 +131,19 @@ def test_the_panda_scene_plans_seven_joints(tmp_path):
     proc = _plan('--map', map_path, '--scene', scene_path, '--goal', '0 0 0 0 0 0', '-o',
                  tmp_path / 'x.json')
     assert proc.returncode == 1 and '--goal must be 7 finite numbers' in proc.stderr
+
+
+def test_map_timing_flag_slows_the_same_path(map_path, tmp_path):
+    runs = {}
+    for flag in ('--no-map-timing', '--map-timing'):
+        out = tmp_path / f'{flag}.json'
+        proc = _plan('--map', map_path, '--mode', 'occ', '--seed', 3, flag, '-o', out)
+        assert proc.returncode == 0, proc.stderr
+        runs[flag] = _read(out)
+        assert ('map-aware timing' in proc.stdout) == (flag == '--map-timing')
+    (off, t_off, q_off), (on, t_on, q_on) = runs['--no-map-timing'], runs['--map-timing']
+    assert off['map_timing'] is False and on['map_timing'] is True
+    assert t_on[-1] > t_off[-1]
+    # the same STOMP result (only its timing differs)
+    assert on['guess'] == off['guess'] and on['iterations'] == off['iterations']
+    np.testing.assert_array_equal(q_on[[0, -1]], q_off[[0, -1]])

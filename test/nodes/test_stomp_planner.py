@@ -1059,3 +1059,42 @@ def test_planner_options_keep_the_config_stomp_values_unless_set():
     stomp = planner_options(base, values).stomp
     assert (stomp.max_iterations, stomp.min_iterations, stomp.convergence_tol) == (40, 0, 0.0)
     assert stomp.num_rollouts == base.stomp.num_rollouts       # the rest is the config's
+
+
+def test_map_timing_parameter_reaches_the_planner(setup):
+    """map_timing true: the same plan, timed slower near H > 0 of human/occupancy."""
+    from hacoll_ros.ros.conversions import occupancy_to_cloud
+    probe, scene = setup['probe'], setup['scene']
+    d = np.linalg.norm(scene.grid.centers() - np.array([0.25, 0.5, 0.3]), axis=-1)
+    pub = probe.node.create_publisher(PointCloud2, '/human/occupancy', LATCHED_QOS)
+    try:
+        probe.map_pub.publish(costmap_to_grid_cloud(_costmap(scene)))
+        pub.publish(occupancy_to_cloud((d < 0.2).astype(np.int64), scene.grid))
+        probe.set_state(START)
+        assert probe.get_param('map_timing') is False
+        off = probe.final(probe.send_joints(GOAL))
+        result, = probe.set_params(map_timing='yes')
+        assert not result.successful and 'type' in result.reason.lower(), result.reason
+        assert all(r.successful for r in probe.set_params(map_timing=True))
+        on = probe.final(probe.send_joints(GOAL))
+        assert off['state'] == on['state'] == 'succeeded', (off, on)
+        # the same path (trajlen is measured at instants evenly spaced in time)
+        assert on['trajlen'] == pytest.approx(off['trajlen'], rel=1e-3)
+        assert on['exec_time'] > 1.2 * off['exec_time']
+    finally:
+        assert all(r.successful for r in probe.set_params(map_timing=False))
+        probe.node.destroy_publisher(pub)
+
+
+def test_planner_options_take_the_map_timing_parameter():
+    """planner_options (no ROS): map_timing switches the config's map_timing section on."""
+    import dataclasses
+    from hacoll_ros.core.map_timing import MapTimingOptions
+    from hacoll_ros.nodes.stomp_planner import DYNAMIC_PARAMS, planner_options
+    base = dataclasses.replace(PlannerOptions(), map_timing=MapTimingOptions(
+        human_speed=2.0, methods=('occ',)))
+    values = {spec.name: spec.default for spec in DYNAMIC_PARAMS}
+    assert planner_options(base, values).map_timing == base.map_timing     # default: off
+    values['map_timing'] = True
+    got = planner_options(base, values).map_timing
+    assert got.enabled and got.human_speed == 2.0 and got.methods == ('occ',)
