@@ -82,7 +82,7 @@ class MapTimingOptions:
         The floor in (0, 1]: the bound never asks the fastest joint to move slower than this
         fraction of its velocity limit (0.1: pi / 10 rad/s for a UR; where the region is too
         near for any stop from the map, the live monitor takes over).
-    methods
+    methods : tuple of str
         Planner methods (``rrt``, ``occ``, ``occ_sdf``) whose plans get the bound when
         ``enabled``; default all three.
 

@@ -54,6 +54,9 @@ penalty, joint-limit and joint-step penalties; the lowest-cost result that passe
 collision check (joint limits and no sample sphere inside a static obstacle, checked densely)
 is timed within ``options.timing`` capped per joint at the model's velocity and acceleration limits
 (``Planner.timing``; UR: pi rad/s and 5 rad/s^2, the Panda: its URDF and Franka's limits).
+With ``options.map_timing`` on for the method, the timing also keeps the human-aware speed bound
+from the map (:mod:`hacoll_ros.core.map_timing`: near the region H > 0 of the CostLayers' sdf,
+or of ``human_distance``, no faster than lets the arm stop before a person leaving it arrives).
 Method ``rrt`` is the paper's baseline (``options.baseline``): an OMPL RRTConnect path seeded
 from ``rng`` (a different path per seed), simplified by OMPL's PathSimplifier steps (partial
 shortcuts and B-spline smoothing, not the direct start-goal jump) and resampled to W

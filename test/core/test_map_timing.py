@@ -238,3 +238,18 @@ def test_bound_object_matches_its_terms(layers, planners, plans):
     d2, cv, ct, frac = bound.terms(traj.positions, traj.velocities)
     np.testing.assert_allclose(d, d2)
     assert np.all(cv[1:-1] > 0) and cv[0] == 0.0
+
+
+def test_spline_scaling_is_stretched_into_the_bound(plans, planners, layers):
+    _, on = planners
+    wp = plans['occ'].waypoints
+    opts = dataclasses.replace(on.timing, method='spline_scaling')
+    bound = on.speed_bound('occ', layers)
+    plain = time_parameterize(wp, opts, on.robot.joint_names)
+    timed = time_parameterize(wp, opts, on.robot.joint_names, bound)
+    np.testing.assert_array_equal(timed.positions, wp)
+    assert timed.duration > plain.duration
+    vr, ar = check_limits(timed, opts)
+    assert vr <= 1.0 + 1e-6 and ar <= 1.0 + 1e-6
+    vmax, amax = opts.limits(on.robot.dof)
+    _independent_check(timed, on.robot, layers, ON, vmax, amax)
