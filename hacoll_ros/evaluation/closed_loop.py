@@ -112,6 +112,11 @@ class ClosedLoopOptions:
     ssm_reaction_time, ssm_headroom
         :class:`~hacoll_ros.core.ssm.SsmOptions` ``reaction_time`` (T_r, s) and
         ``headroom``.
+    map_timing
+        True: the closed loop's plans and replans are timed with the human-aware timing from
+        the map (the planner options' ``map_timing`` values, switched on for every method;
+        :mod:`hacoll_ros.core.map_timing`), e.g. for a "speed-scaled SSM + map-aware timing"
+        mode; default False (the planner options as given).
 
     """
 
@@ -139,10 +144,13 @@ class ClosedLoopOptions:
     ssm: bool = False
     ssm_reaction_time: float = 0.2
     ssm_headroom: float = 0.8
+    map_timing: bool = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.enabled, bool):
-            raise ConfigError(f'closed_loop enabled must be true or false, got {self.enabled!r}')
+        for name in ('enabled', 'map_timing', 'ssm'):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f'closed_loop {name} must be true or false, got '
+                                  f'{getattr(self, name)!r}')
         for name in ('heldout_trials', 'reach_trials', 'seed'):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
