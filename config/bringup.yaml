@@ -19,7 +19,9 @@ status_file: ''              # JSON with every node's state, rewritten on change
 manage_lifecycle: true       # configure + activate costmap_publisher, stomp_planner and
                              # session_recorder through change_state (they start with
                              # autostart:=false); false: they autostart themselves
-lifecycle_timeout: 60.0      # s to wait for a managed node's change_state and each transition
+lifecycle_timeout: 60.0      # s a managed process gets to answer get_state and for each transition
+lifecycle_retry: 1.0         # s: a get_state / change_state not answered is sent again (a killed
+                             # node stays in the ROS graph a while; a request to it is lost)
 mock_controller: false       # true: also start mock_ur_controller (the UR cell without a
                              # robot: executes the planner's trajectories, publishes
                              # joint_states). Keep false on a real cell (ur_robot_driver)

@@ -19,17 +19,22 @@ code, lifecycle state) is logged on every change and, with ``status_file`` /
 
 Managed nodes (:data:`MANAGED_NODES`: ``costmap_publisher``, ``stomp_planner``,
 ``session_recorder``, rclpy lifecycle nodes) are started with ``autostart:=false`` and driven
-through their ``<node>/change_state`` service (``lifecycle_msgs/srv/ChangeState``), as nav2's
-lifecycle manager does: configure, then activate, one node after the other in the configured
-order (waiting at most ``lifecycle_timeout`` s for each service and transition). A node that
-fails to configure (or to activate) is reported (log error with the node's own reason, read
+through their ``<node>/get_state`` and ``<node>/change_state`` services (``lifecycle_msgs``), as
+nav2's lifecycle manager does: configure, then activate, one node after the other in the
+configured order at start. Each process is driven by a :class:`LifecycleDriver` advanced from
+the supervisor's loop (nothing waits there): it asks the process its state with clients made
+for that process, sends a request again after ``lifecycle_retry`` s without an answer, and
+gives up after ``lifecycle_timeout`` s per transition. A node that fails to configure (or to
+activate) is reported (log error with the node's own reason, read
 from ``/rosout``; state ``configure_failed`` / ``activate_failed`` and ``reason`` in the
 status, its name in ``configure_failed``), stopped and left down; the other nodes keep
 running, and ``bringup`` exits 1 when it stops. On shutdown the active managed nodes are
 deactivated first (in reverse order: the planner cancels its running goal with a final
 status, the recorder finalizes its bag), then every node is signalled. A respawned managed node
-is configured and activated again. ``manage_lifecycle: false`` lets the managed nodes
-configure and activate themselves (their ``autostart``) instead.
+is driven back to ``active`` (the others stay watched meanwhile: a second node that dies is
+restarted too); the status file's ``lifecycle`` / ``lifecycle_at`` are the state the running
+process itself last answered and when (``null`` until it answered). ``manage_lifecycle: false``
+lets the managed nodes configure and activate themselves (their ``autostart``) instead.
 
 Usage::
 
@@ -50,7 +55,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Callable, Sequence
 
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
@@ -115,8 +120,12 @@ class BringupConfig:
         Drive the managed nodes' transitions (configure, activate; deactivate at stop);
         False: they configure and activate themselves (``autostart``).
     lifecycle_timeout
-        Seconds to wait for a managed node's ``change_state`` service and for each
+        Seconds a managed process gets to answer its first ``get_state`` and to finish each
         transition (> 0).
+    lifecycle_retry
+        Seconds after which an unanswered ``get_state`` / ``change_state`` request is sent
+        again (> 0, <= ``lifecycle_timeout``): a killed node stays in the ROS graph for a
+        while, and a request that went to it is answered by nobody.
     mock_controller
         Also start :data:`MOCK_CONTROLLER` (``mock_ur_controller``, first), the UR cell
         without a robot: it executes the planner's trajectories and publishes
@@ -137,6 +146,7 @@ class BringupConfig:
     status_file: str = ''
     manage_lifecycle: bool = True
     lifecycle_timeout: float = 60.0
+    lifecycle_retry: float = 1.0
     mock_controller: bool = False
 
     def __post_init__(self) -> None:
@@ -168,6 +178,9 @@ class BringupConfig:
             raise ConfigError(f'respawn_window must be > 0 s, got {self.respawn_window}')
         if not self.lifecycle_timeout > 0:
             raise ConfigError(f'lifecycle_timeout must be > 0 s, got {self.lifecycle_timeout}')
+        if not 0 < self.lifecycle_retry <= self.lifecycle_timeout:
+            raise ConfigError(f'lifecycle_retry must be > 0 s and <= lifecycle_timeout '
+                              f'({self.lifecycle_timeout} s), got {self.lifecycle_retry}')
 
     def managed(self, name: str) -> bool:
         """Tell whether bringup drives the lifecycle transitions of node ``name``."""
@@ -199,7 +212,7 @@ class BringupConfig:
         kwargs = {k: v for k, v in cfg.items() if k not in ('nodes', 'params_files')}
         try:
             for key in ('grace_s', 'respawn_delay', 'respawn_factor', 'respawn_max_delay',
-                        'respawn_window', 'lifecycle_timeout'):
+                        'respawn_window', 'lifecycle_timeout', 'lifecycle_retry'):
                 if key in kwargs:
                     kwargs[key] = float(kwargs[key])
         except (TypeError, ValueError):
@@ -237,7 +250,8 @@ class NodeState:
     """What the supervisor knows about one node."""
 
     state: str = 'waiting'  # running | waiting | given_up | exited | configure/activate_failed
-    lifecycle: str | None = None        # managed nodes: unconfigured | inactive | active
+    lifecycle: str | None = None        # managed: the state this process last answered
+    lifecycle_at: float | None = None   # when it answered it (time.time(), s)
     reason: str = ''                    # why a managed node failed to configure or activate
     pid: int | None = None
     starts: int = 0
@@ -253,16 +267,20 @@ class NodeState:
                 'delays': [round(d, 3) for d in self.delays],
                 'next_start_in': round(max(0.0, self.next_start - now), 3)
                 if self.state == 'waiting' else None,
-                'lifecycle': self.lifecycle, 'reason': self.reason}
+                'lifecycle': self.lifecycle,
+                'lifecycle_at': round(self.lifecycle_at, 3) if self.lifecycle_at else None,
+                'reason': self.reason}
 
 
 class LifecycleClient:
     """
-    Calls ``<node>/change_state`` of the managed nodes from an rclpy node of its own context.
+    The rclpy node of bringup's own context that talks to the managed nodes.
 
     The context is private (the process may use the default one, as ``hacoll demo`` does) and
     installs no signal handlers (bringup has its own). The last ERROR each node logged on
-    ``/rosout`` is kept, to give the reason of a failed transition.
+    ``/rosout`` is kept, to give the reason of a failed transition. Nothing here blocks: the
+    supervisor's loop spins it (:meth:`spin`) and advances one :class:`LifecycleDriver` per
+    managed process.
     """
 
     def __init__(self, env: dict, namespace: str = '') -> None:
@@ -277,8 +295,6 @@ class LifecycleClient:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.errors: dict[str, str] = {}
-        self._clients: dict[str, Any] = {}
-        self._used: set[str] = set()
         self.node.create_subscription(Log, '/rosout', self._on_log, QoSProfile(
             depth=1000, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL))
@@ -288,87 +304,211 @@ class LifecycleClient:
             self.errors[msg.name.rsplit('.', 1)[-1]] = msg.msg
 
     def spin(self, seconds: float) -> None:
-        """Process callbacks (the /rosout subscription) for ``seconds``."""
+        """Process callbacks (answers, the /rosout subscription) for ``seconds``."""
         deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
-
-    def change_state(self, name: str, transition: int, timeout: float,
-                     alive: Callable[[], bool]) -> str | None:
-        """
-        Trigger ``transition`` on node ``name``; '' on success, else why it failed.
-
-        Waits up to ``timeout`` s for the service and as long for the answer, while
-        ``alive()`` is true (the process runs, bringup is not interrupted).
-        """
-        service = f'{self.namespace}/{name}/change_state'
-        self.errors.pop(name, None)         # an error of an earlier run is not the reason
-        client = self._ready_client(ChangeState, service, timeout, alive)
-        if isinstance(client, str):
-            return client
-        request = ChangeState.Request()
-        request.transition.id = transition
-        answer = self._call(client, request, timeout, alive)
-        if answer is None:
-            # the answer may be lost (response path not matched yet): ask for the state
-            state = self._state(name, min(timeout, 10.0), alive)
-            if state == _GOAL_STATES.get(transition):
-                return ''
-            return (f'{service} did not answer within {timeout:.0f} s (state '
-                    f'{state or "unknown"})' if alive() else
-                    'the node exited or bringup was interrupted')
-        if answer.success:
-            return ''
-        self.spin(0.5)                      # the node's error message on /rosout
-        return self.errors.get(name) or 'the transition failed (see the node log)'
-
-    def _ready_client(self, srv_type, service: str, timeout: float,
-                      alive: Callable[[], bool]):
-        """
-        Return the client of ``service`` once it is ready (or why not, as a string).
-
-        Clients are kept per service: ``service_is_ready`` only says the request path
-        matched; a first call waits 0.3 s more so that the answer is not lost.
-        """
-        client = self._clients.get(service)
-        if client is None:
-            client = self._clients[service] = self.node.create_client(srv_type, service)
-        deadline = time.monotonic() + timeout
-        fresh = not client.service_is_ready()
-        while not client.service_is_ready():
-            if not alive():
-                return 'the node exited or bringup was interrupted'
-            if time.monotonic() > deadline:
-                return f'{service} did not appear within {timeout:.0f} s'
-            self.spin(0.1)
-        if fresh or service not in self._used:
-            self.spin(0.3)
-            self._used.add(service)
-        return client
-
-    def _call(self, client, request, timeout: float, alive: Callable[[], bool]):
-        future = client.call_async(request)
-        deadline = time.monotonic() + timeout
-        while not future.done():
-            if time.monotonic() > deadline or not alive():
-                client.remove_pending_request(future)
-                return None
-            self.executor.spin_once(timeout_sec=0.05)
-        return future.result()
-
-    def _state(self, name: str, timeout: float, alive: Callable[[], bool]) -> str:
-        client = self._ready_client(GetState, f'{self.namespace}/{name}/get_state', timeout,
-                                    alive)
-        if isinstance(client, str):
-            return ''
-        answer = self._call(client, GetState.Request(), timeout, alive)
-        return answer.current_state.label if answer is not None else ''
+        while True:
+            left = deadline - time.monotonic()
+            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, left)))
+            if left <= 0:
+                return
 
     def close(self) -> None:
         """Destroy the node and shut the private context down."""
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+
+
+class LifecycleDriver:
+    """
+    Drives one process incarnation of a managed node to ``target``, one step per :meth:`step`.
+
+    A state machine advanced from the supervisor's loop, never waiting itself: it asks the node
+    its state (``get_state``, safe to repeat) with a fresh client per process, so that a
+    client matched to a killed process (which stays in the ROS graph for a while and answers
+    nothing) is never used again; a request not answered within ``retry`` s is given up and
+    sent again. From the state the node answered it triggers the next transition (configure,
+    activate or deactivate) once; while that transition is not answered it asks the state
+    again every ``retry`` s (an answer lost on a response path not yet matched, or a request
+    that went to nobody, shows there) and sends the transition again when the node is still
+    in the state before it. ``timeout`` s bound the wait for the first answer and for each
+    transition. :attr:`state` / :attr:`answered_at` are the last state the node itself
+    answered and when (``time.time()``).
+    """
+
+    #: transition to take from a stable state towards 'active' / 'inactive'.
+    _NEXT = {('unconfigured', 'active'): Transition.TRANSITION_CONFIGURE,
+             ('inactive', 'active'): Transition.TRANSITION_ACTIVATE,
+             ('unconfigured', 'inactive'): Transition.TRANSITION_CONFIGURE,
+             ('active', 'inactive'): Transition.TRANSITION_DEACTIVATE}
+    _NAMES = {Transition.TRANSITION_CONFIGURE: 'configure',
+              Transition.TRANSITION_ACTIVATE: 'activate',
+              Transition.TRANSITION_DEACTIVATE: 'deactivate'}
+
+    def __init__(self, client: LifecycleClient, name: str, target: str, timeout: float,
+                 retry: float) -> None:
+        self.client, self.name, self.target = client, name, target
+        self.timeout, self.retry = timeout, retry
+        base = f'{client.namespace}/{name}'
+        self._get = client.node.create_client(GetState, f'{base}/get_state')
+        self._change = client.node.create_client(ChangeState, f'{base}/change_state')
+        self.state: str | None = None       # last state the node answered
+        self.answered_at: float | None = None
+        self.done = False
+        self.error = ''                     # why the target was not reached ('' = not failed)
+        self.failed_transition = ''         # 'configure' | 'activate' | 'deactivate'
+        self.tries = 0                      # requests sent (get_state and change_state)
+        self._get_future = None
+        self._get_sent = 0.0
+        self._transition: int | None = None     # the transition asked for, not answered yet
+        self._from: str | None = None           # the state it was asked from
+        self._change_future = None
+        self._change_sent = 0.0
+        self._since = time.monotonic()          # start of the current wait (bounded)
+        self.started = self._since
+        self._refused_at: float | None = None   # change_state said no: why (/rosout)?
+        self._answered_mono = 0.0
+
+    @property
+    def finished(self) -> bool:
+        """Tell whether the target was reached or the driver gave up."""
+        return self.done or bool(self.error)
+
+    def close(self) -> None:
+        """Destroy this incarnation's clients."""
+        for cli, future in ((self._get, self._get_future), (self._change, self._change_future)):
+            if future is not None and not future.done():
+                cli.remove_pending_request(future)
+            self.client.node.destroy_client(cli)
+        self._get_future = self._change_future = None
+
+    def step(self, now: float | None = None) -> bool:
+        """Advance once (no waiting); True when :attr:`state` changed or the driver finished."""
+        if self.finished:
+            return False
+        now = time.monotonic() if now is None else now
+        before = self.state
+        self._collect_state(now)
+        self._collect_change(now)
+        if self._refused_at is not None:
+            self._refused(now)
+        else:
+            self._advance(now)
+        return self.finished or self.state != before
+
+    def _answered(self, label: str) -> None:
+        self.state, self.answered_at = label, time.time()
+        self._answered_mono = time.monotonic()
+
+    def _collect_state(self, now: float) -> None:
+        future = self._get_future
+        if future is None:
+            return
+        if future.done():
+            self._get_future = None
+            result = future.result()
+            if result is not None:
+                self._answered(result.current_state.label)
+        elif now - self._get_sent > self.retry:
+            self._get.remove_pending_request(future)     # went to nobody: ask again
+            self._get_future = None
+
+    def _collect_change(self, now: float) -> None:
+        future = self._change_future
+        if future is None:
+            return
+        if future.done():
+            self._change_future = None
+            result = future.result()
+            if result is None:
+                return
+            if result.success:
+                self._answered(_GOAL_STATES[self._transition])
+                self._transition = None
+                self._since = now
+            else:
+                self._refused_at = now          # why: the node's error, or a repeated request
+                self._ask_state(now)
+
+    def _ask_state(self, now: float) -> None:
+        if self._get_future is None and self._get.service_is_ready():
+            self._get_future = self._get.call_async(GetState.Request())
+            self._get_sent = now
+            self.tries += 1
+
+    def _send(self, transition: int, now: float) -> None:
+        if not self._change.service_is_ready():
+            return
+        if self._change_future is not None:
+            self._change.remove_pending_request(self._change_future)
+        request = ChangeState.Request()
+        request.transition.id = transition
+        self._change_future = self._change.call_async(request)
+        self._change_sent = now
+        self.tries += 1
+        if self._transition != transition:
+            self._since = now
+            LOG.info('%s: %sing', self.name, self._NAMES[transition][:-1])
+        self._transition, self._from = transition, self.state
+
+    def _refused(self, now: float) -> None:
+        """
+        Handle a ``success`` false: fail with the node's reason unless it is there already.
+
+        A transition sent again (its first request seemed lost) is refused by a node that
+        took the first one: the state it answers after the refusal tells.
+        """
+        error = self.client.errors.get(self.name)
+        answered = self._answered_mono >= self._refused_at
+        if answered and self.state == _GOAL_STATES[self._transition]:
+            self._refused_at, self._transition = None, None
+            self._since = now
+        elif error or (answered and now - self._refused_at > 0.5) \
+                or now - self._refused_at > 2 * max(0.5, self.retry):
+            self._fail(error or 'the transition failed (see the node log)')
+        else:
+            self._ask_state(now)
+
+    def _fail(self, reason: str) -> None:
+        self.error = reason
+        self.failed_transition = self._NAMES.get(self._transition, 'configure')
+        self._refused_at = None
+
+    def _advance(self, now: float) -> None:
+        waited = now - self._since
+        if self._transition is not None:
+            if self.state == _GOAL_STATES[self._transition]:
+                self._transition = None         # its answer was lost, the node is there
+                self._since = now
+                if self._change_future is not None:
+                    self._change.remove_pending_request(self._change_future)
+                    self._change_future = None
+            else:
+                if waited > self.timeout:
+                    self._fail(f'{self.name}/change_state: {self._NAMES[self._transition]} '
+                               f'not done within {self.timeout:.0f} s (last answered state '
+                               f'{self.state or "none"}, {self.tries} requests)')
+                    return
+                if now - self._change_sent > self.retry:
+                    if self._get_future is None and self.state == self._from \
+                            and self._answered_mono > self._change_sent:
+                        self._send(self._transition, now)   # the request went to nobody
+                    elif now - self._get_sent > self.retry:
+                        self._ask_state(now)
+                return
+        if self.state == self.target:
+            self.done = True
+            return
+        step = self._NEXT.get((self.state, self.target)) if self.state else None
+        if step is not None and self._get_future is None:
+            self._send(step, now)
+            return
+        if waited > self.timeout:
+            self._fail(f'{self.name} did not answer get_state within {self.timeout:.0f} s '
+                       f'({self.tries} requests)' if self.state is None else
+                       f'{self.name} stays {self.state!r}, cannot reach {self.target!r}')
+            return
+        self._ask_state(now)        # no answer yet, or a transitional state: ask (again)
 
 
 def _namespace(ros_args: Sequence[str]) -> str:
@@ -395,17 +535,33 @@ class Supervisor:
         self.start_times: dict[str, list[float]] = {n: [] for n in config.nodes}
         self._stopping = False
         self._lifecycle: LifecycleClient | None = None
+        self._drivers: dict[str, LifecycleDriver] = {}      # managed: this process's driver
+        self._left: dict[str, tuple[str, str, float]] = {}  # being left down: state, why, kill
+        self._queue: list[str] = []         # managed nodes whose first bring-up waits its turn
         #: Returns True when bringup is asked to stop (checked while waiting for nodes).
         self.interrupted: Callable[[], bool] = lambda: False
 
     def start(self) -> None:
-        """Start every configured node, then configure and activate the managed ones."""
+        """
+        Start every configured node, then configure and activate the managed ones.
+
+        The managed nodes are brought up one after the other in the configured order; the
+        processes are watched meanwhile (:meth:`poll`: a node that dies is seen and
+        respawned). Returns when every first bring-up finished (or bringup is interrupted).
+        """
         for name in self.config.nodes:
             self._spawn(name)
         self._changed()
-        for name in self.config.nodes:
-            if self.config.managed(name):
-                self._bring_up(name)
+        self._queue = [n for n in self.config.nodes if self.config.managed(n)]
+        while self._queue and not self.interrupted() and self.poll():
+            self.wait(0.05)
+
+    def wait(self, seconds: float) -> None:
+        """Let ``seconds`` pass, answering the managed nodes meanwhile (the loop's pause)."""
+        if self._lifecycle is not None:
+            self._lifecycle.spin(seconds)
+        else:
+            time.sleep(seconds)
 
     # -- lifecycle ---------------------------------------------------------------------------
     def _client(self) -> LifecycleClient:
@@ -413,63 +569,84 @@ class Supervisor:
             self._lifecycle = LifecycleClient(self.env, _namespace(self.extra_ros_args))
         return self._lifecycle
 
-    def _alive(self, name: str) -> Callable[[], bool]:
-        def alive() -> bool:
-            proc = self.procs.get(name)
-            return proc is not None and proc.poll() is None and not self.interrupted()
-        return alive
+    def _drive(self, name: str, target: str = 'active') -> LifecycleDriver:
+        """Start driving the running process of ``name`` to ``target`` (fresh clients)."""
+        self._forget_driver(name)
+        driver = self._drivers[name] = LifecycleDriver(
+            self._client(), name, target, self.config.lifecycle_timeout,
+            self.config.lifecycle_retry)
+        return driver
 
-    def _bring_up(self, name: str) -> None:
-        """Configure, then activate node ``name``; report and stop it when either fails."""
-        st = self.nodes[name]
-        st.lifecycle, st.reason = 'unconfigured', ''
-        for transition, done, failed in ((Transition.TRANSITION_CONFIGURE, 'inactive',
-                                          'configure_failed'),
-                                         (Transition.TRANSITION_ACTIVATE, 'active',
-                                          'activate_failed')):
-            if self._stopping or name not in self.procs:
-                return
-            LOG.info('%s: %s', name, 'configuring' if done == 'inactive' else 'activating')
-            error = self._client().change_state(name, transition, self.config.lifecycle_timeout,
-                                                self._alive(name))
-            if not self._alive(name)():
-                return                  # exited (poll() handles it) or interrupted
-            if error:
-                self._left_down(name, failed, error)
-                return
-            st.lifecycle = done
-            self._changed()
+    def _forget_driver(self, name: str) -> None:
+        driver = self._drivers.pop(name, None)
+        if driver is not None:
+            driver.close()
+
+    def _advance_lifecycles(self) -> bool:
+        """Start the next queued first bring-up, step every driver; True when a state changed."""
+        while self._queue:
+            head = self._queue[0]
+            driver = self._drivers.get(head)
+            if driver is None and head in self.procs and head not in self._left \
+                    and not self._stopping:
+                self._drive(head)
+                break
+            if driver is not None and not driver.finished:
+                break
+            self._queue.pop(0)
+        changed = False
+        for name, driver in list(self._drivers.items()):
+            if driver.finished or not driver.step():
+                continue
+            st = self.nodes[name]
+            st.lifecycle, st.lifecycle_at = driver.state, driver.answered_at
+            changed = True
+            if driver.done:
+                LOG.info('%s: %s, answered by pid %s, %.1f s after it was started (%d '
+                         'requests)', name, driver.state, st.pid,
+                         time.monotonic() - self.start_times[name][-1], driver.tries)
+            elif driver.error:
+                self._left_down(name, f'{driver.failed_transition}_failed'
+                                if driver.failed_transition != 'deactivate'
+                                else 'activate_failed', driver.error)
+        return changed
 
     def _left_down(self, name: str, state: str, reason: str) -> None:
-        st = self.nodes[name]
+        """Stop node ``name`` (SIGINT now, SIGKILL after ``grace_s``; :meth:`poll` reaps it)."""
         what = 'configure' if state == 'configure_failed' else 'activate'
         LOG.error('%s failed to %s: %s; it is left down, the other nodes keep running', name,
                   what, reason)
-        proc = self.procs.pop(name)
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(self.config.grace_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-        st.state, st.reason, st.pid, st.last_exit_code = state, reason, None, proc.returncode
-        self._changed()
+        proc = self.procs[name]
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+        self._left[name] = (state, reason, time.monotonic() + self.config.grace_s)
+
+    def _reap_left_down(self, name: str, code: int) -> None:
+        state, reason, _ = self._left.pop(name)
+        self.procs.pop(name)
+        self._forget_driver(name)
+        st = self.nodes[name]
+        st.state, st.reason, st.pid, st.last_exit_code = state, reason, None, code
+        st.lifecycle, st.lifecycle_at = None, None
 
     def _deactivate_all(self) -> None:
         """Deactivate the active managed nodes, the last started first."""
         for name in reversed(self.config.nodes):
             st = self.nodes[name]
             proc = self.procs.get(name)
-            if st.lifecycle != 'active' or proc is None or proc.poll() is not None:
+            if st.lifecycle != 'active' or proc is None or proc.poll() is not None \
+                    or name in self._left:
                 continue
             LOG.info('deactivating %s', name)
-            error = self._client().change_state(
-                name, Transition.TRANSITION_DEACTIVATE, self.config.lifecycle_timeout,
-                lambda proc=proc: proc.poll() is None)
-            if error:
-                LOG.warning('%s did not deactivate: %s (it is stopped anyway)', name, error)
+            driver = self._drive(name, 'inactive')
+            while not driver.finished and proc.poll() is None:
+                driver.step()
+                self._lifecycle.spin(0.05)
+            if driver.done:
+                st.lifecycle, st.lifecycle_at = driver.state, driver.answered_at
             else:
-                st.lifecycle = 'inactive'
+                LOG.warning('%s did not deactivate: %s (it is stopped anyway)', name,
+                            driver.error or 'the process exited')
 
     def _spawn(self, name: str) -> None:
         cmd = node_command(name, self.config, self.extra_ros_args)
@@ -515,7 +692,9 @@ class Supervisor:
     def _on_exit(self, name: str, code: int) -> None:
         st = self.nodes[name]
         st.last_exit_code, st.pid = code, None
+        st.lifecycle, st.lifecycle_at = None, None
         self.procs.pop(name)
+        self._forget_driver(name)
         if code == 0 or self._stopping:
             st.state = 'exited'
             LOG.info('%s exited with code %d', name, code)
@@ -543,20 +722,35 @@ class Supervisor:
                     self.config.max_restarts, window, delay)
 
     def poll(self) -> bool:
-        """Check the nodes once; returns False when no node is running or waiting."""
+        """
+        Check the nodes once, without waiting; returns False when none is running or waiting.
+
+        Reaps exited processes, starts the due restarts, and advances every managed node's
+        :class:`LifecycleDriver` one step (a restarted managed node is driven back to
+        ``active`` while the others are watched).
+        """
         changed = False
+        now = time.monotonic()
         for name, proc in list(self.procs.items()):
             code = proc.poll()
-            if code is not None:
+            if code is not None and name in self._left:
+                self._reap_left_down(name, code)
+                changed = True
+            elif code is not None:
                 self._on_exit(name, code)
                 changed = True
-        now = time.monotonic()
+            elif name in self._left and now > self._left[name][2]:
+                LOG.warning('%s did not stop within %.0f s: killing it', name,
+                            self.config.grace_s)
+                proc.kill()
         for name, st in self.nodes.items():
             if st.state == 'waiting' and not self._stopping and now >= st.next_start:
                 self._spawn(name)
                 self._changed()
-                if self.config.managed(name):
-                    self._bring_up(name)
+                if self.config.managed(name) and name not in self._queue:
+                    self._drive(name)
+        if self._advance_lifecycles():
+            changed = True
         if changed:
             self._changed()
         return any(st.state in ('running', 'waiting') for st in self.nodes.values())
@@ -582,11 +776,16 @@ class Supervisor:
                 self.failed.setdefault(name, proc.returncode)
             st = self.nodes[name]
             st.state, st.pid, st.last_exit_code = 'exited', None, proc.returncode
+            if name in self._left:
+                st.state, st.reason = self._left.pop(name)[:2]
+                st.lifecycle, st.lifecycle_at = None, None
+        for name in list(self._drivers):
+            self._forget_driver(name)
         for st in self.nodes.values():
             if st.state == 'waiting':
                 st.state = 'exited'
             if st.state == 'exited':
-                st.lifecycle = None
+                st.lifecycle, st.lifecycle_at = None, None
         self.procs.clear()
         if self._lifecycle is not None:
             self._lifecycle.close()
@@ -635,7 +834,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sup.start()
         while not stop_signal and sup.poll():
-            time.sleep(0.2)
+            sup.wait(0.2)
     finally:
         sup.stop(stop_signal[0] if stop_signal else signal.SIGINT)
     status = sup.status()

@@ -183,8 +183,8 @@ def expand_pattern(pattern: str, namespace: str, node_name: str) -> str:
 class SessionRecorderNode(ManagedNode):
     """Subscribe raw to the selected topics and write every message into one session bag."""
 
-    def __init__(self) -> None:
-        super().__init__(NODE_NAME)
+    def __init__(self, node_name: str = NODE_NAME) -> None:
+        super().__init__(node_name)
         self.params = ParameterTable(self, PARAMS)
         self.reindexed: dict[str, str] = {}
         self.reindex_failed: dict[str, str] = {}

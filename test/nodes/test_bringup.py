@@ -135,6 +135,10 @@ def test_restart_delay_grows_and_is_capped():
         BringupConfig(nodes=('skeleton_ingest',), respawn_delay=5.0, respawn_max_delay=1.0)
     with pytest.raises(ConfigError, match='max_restarts'):
         BringupConfig(nodes=('skeleton_ingest',), max_restarts=-1)
+    with pytest.raises(ConfigError, match='lifecycle_retry'):
+        BringupConfig(nodes=('skeleton_ingest',), lifecycle_retry=0.0)
+    with pytest.raises(ConfigError, match='lifecycle_retry'):
+        BringupConfig(nodes=('skeleton_ingest',), lifecycle_timeout=5.0, lifecycle_retry=6.0)
 
 
 def test_unknown_config_key_is_an_error(tmp_path):
@@ -157,3 +161,94 @@ def test_config_is_validated(tmp_path):
     assert cmd[:3] == [sys.executable, '-m', 'hacoll_ros.nodes.occupancy_mapper']
     assert cmd[-2:] == ['-p', 'scene_file:=/s.yaml']
     assert any(a.endswith('config/occupancy_mapper.yaml') for a in cmd)
+
+
+def _wait_status(path, predicate, timeout, what, proc, log):
+    """Read the status file until ``predicate(status)``; assert it within ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    st = None
+    while time.monotonic() < deadline and proc.poll() is None:
+        st = _read_status(path)
+        if st and predicate(st):
+            return st
+        time.sleep(0.1)
+    raise AssertionError(f'not within {timeout} s: {what}; status {st}; bringup exit '
+                         f'{proc.poll()}; log tail:\n{log.read_text()[-3000:]}')
+
+
+def _asked_state(node, name):
+    """The state node ``name`` answers itself (a fresh client, the request sent again)."""
+    from lifecycle_msgs.srv import GetState
+    from support.ros import call_service
+    return call_service(node, GetState, f'/{name}/get_state', GetState.Request(), timeout=20.0,
+                        resend_period=1.0).current_state.label
+
+
+MANAGED_CHILDREN = ('costmap_publisher', 'stomp_planner', 'session_recorder')
+
+
+def test_killed_managed_nodes_are_driven_back_to_active(tmp_path, ros_node):
+    """
+    kill -9 of each managed child: restarted and active again within 30 s, asked of the node.
+
+    costmap_publisher is killed, then session_recorder while the first is still being
+    brought back, then stomp_planner: each new process is active within 30 s of its kill.
+    """
+    status_file = tmp_path / 'status.json'
+    cfg = tmp_path / 'bringup.yaml'
+    cfg.write_text(yaml.safe_dump({
+        'nodes': list(MANAGED_CHILDREN), 'respawn': True, 'respawn_delay': 0.5,
+        'status_file': str(status_file)}))
+    rec = tmp_path / 'recorder.yaml'
+    rec.write_text(yaml.safe_dump({'session_recorder': {'ros__parameters': {
+        'output_dir': str(tmp_path / 'sessions'), 'topics': [f'/unused_{os.getpid()}']}}}))
+    log = tmp_path / 'bringup.log'
+    with open(log, 'wb') as out:
+        proc = subprocess.Popen([sys.executable, '-m', 'hacoll_ros.nodes.bringup', '--config',
+                                 str(cfg), '--params-file', str(rec)], env=dict(os.environ),
+                                stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+
+    def active(name, starts):
+        def check(st):
+            node = st['nodes'][name]
+            return node['starts'] == starts and node['lifecycle'] == 'active'
+        return check
+
+    def kill(st, name):
+        pid = st['nodes'][name]['pid']
+        os.kill(pid, signal.SIGKILL)
+        return pid, time.monotonic(), time.time()
+
+    try:
+        st = _wait_status(status_file, lambda s: all(active(n, 1)(s) for n in MANAGED_CHILDREN),
+                          180, 'the three managed nodes active after the start', proc, log)
+        for name in MANAGED_CHILDREN:
+            assert _asked_state(ros_node, name) == 'active', name
+        kills = {'costmap_publisher': kill(st, 'costmap_publisher')}
+        # the second kill lands while the first node is being brought back
+        st = _wait_status(status_file, lambda s: s['nodes']['costmap_publisher']['starts'] == 2,
+                          10, 'costmap_publisher restarted', proc, log)
+        assert st['nodes']['costmap_publisher']['lifecycle'] != 'active', st
+        kills['session_recorder'] = kill(st, 'session_recorder')
+        for name in ('costmap_publisher', 'session_recorder'):
+            left = 30 - (time.monotonic() - kills[name][1])
+            st = _wait_status(status_file, active(name, 2), left,
+                              f'{name} active again within 30 s of its kill -9', proc, log)
+        kills['stomp_planner'] = kill(st, 'stomp_planner')
+        st = _wait_status(status_file, active('stomp_planner', 2),
+                          30 - (time.monotonic() - kills['stomp_planner'][1]),
+                          'stomp_planner active again within 30 s of its kill -9', proc, log)
+        for name, (old_pid, t_kill, wall_kill) in kills.items():
+            node = st['nodes'][name]
+            assert node['pid'] != old_pid and node['lifecycle_at'] > wall_kill, node
+            assert _asked_state(ros_node, name) == 'active', name
+            assert time.monotonic() - t_kill < 60
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(60) == 1, log.read_text()      # nodes crashed (restarted since)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    text = log.read_text()
+    assert 'did not answer' not in text and 'failed to' not in text, text
+    st = _read_status(status_file)
+    assert st['failed'] == {n: -9 for n in MANAGED_CHILDREN}, st

@@ -7,6 +7,7 @@ planner without a cost map receiving goals), then removes the cause.
 """
 
 import json
+import os
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -264,7 +265,9 @@ def test_recorder_write_errors_are_error_then_warn(tmp_path, ros_node, monkeypat
     from hacoll_ros.nodes.session_recorder import SessionRecorderNode
     monkeypatch.chdir(tmp_path)                       # output_dir 'sessions' -> tmp_path
     diag = Diagnostics(ros_node)
-    recorder = SessionRecorderNode()
+    # a name of its own: rclpy keeps a destroyed lifecycle node's services advertised, and a
+    # default-named one answered later tests' (and bringup's) /session_recorder/change_state
+    recorder = SessionRecorderNode(f'test_diagnostics_recorder_{os.getpid()}')
     js = ros_node.create_publisher(JointState, '/joint_states', 10)
     name = f'{recorder.get_fully_qualified_name()}: recorder'
 
