@@ -22,4 +22,8 @@
     max_velocity: 3.141592653589793  # rad/s, capped by the model's limits (as stomp_planner)
     max_acceleration: 5.0            # rad/s^2, capped by the model's (ur_moveit_config: 5.0)
     log_throttle: 5.0                # s between rejection warnings
+    queue_depth: 1000                # trajectory input queue (reliable, keep last): a burst
+                                     # waits; what is lost anyway is counted (lost, WARN)
+    max_points: 10000                # more points: refused (too_long) before decoding, so
+                                     # that joint_states never stall on a huge message
     diagnostics_period: 1.0          # s, /diagnostics

@@ -11,7 +11,8 @@ message rules (names, sizes, increasing times, limits) are checked by
 - :class:`JointTrajectoryData` is one received trajectory as arrays (controller joint order).
 - :class:`TrajectoryExecutor` runs them: the replacement semantics of the JTC (a trajectory
   with start 0 replaces the running one at once, from the current state; a start in the future
-  takes over then; points already in the past are dropped; no points = stop and hold), the
+  takes over then; points already in the past are dropped; :meth:`TrajectoryExecutor.stop`
+  holds; the node refuses a message without points, as the JTC does), the
   segment from the current state to the first point when that point's ``time_from_start`` is
   > 0, and the UR speed slider (``speed_scaling`` in [0, 1] scales the trajectory time axis as
   the scaled JTC does: at 0.5 a motion takes twice as long; at 0 it pauses).
@@ -143,28 +144,29 @@ class Spline:
         self.velocities, self.accelerations = vel, acc
         has_v = ~np.isnan(vel).any(axis=1)
         has_a = has_v & ~np.isnan(acc).any(axis=1)
-        self.kinds = tuple('quintic' if has_a[i] and has_a[i + 1] else
-                           'cubic' if has_v[i] and has_v[i + 1] else 'linear'
-                           for i in range(M - 1))
-        # coefficients of p(s) = sum_k c_k s^k, s in [0, 1] over each segment
-        self._coeffs = np.zeros((max(M - 1, 0), 6, dof))
-        for i, kind in enumerate(self.kinds):
-            T = self.times[i + 1] - self.times[i]
-            p0, p1 = self.positions[i], self.positions[i + 1]
-            c = self._coeffs[i]
-            c[0] = p0
-            if kind == 'linear':
-                c[1] = p1 - p0
-                continue
-            v0, v1 = vel[i] * T, vel[i + 1] * T
-            if kind == 'cubic':
-                c[1], c[2], c[3] = v0, 3 * (p1 - p0) - 2 * v0 - v1, 2 * (p0 - p1) + v0 + v1
-                continue
-            a0, a1 = acc[i] * T ** 2, acc[i + 1] * T ** 2
-            c[1], c[2] = v0, 0.5 * a0
-            c[3] = 10 * (p1 - p0) - 6 * v0 - 4 * v1 - 1.5 * a0 + 0.5 * a1
-            c[4] = -15 * (p1 - p0) + 8 * v0 + 7 * v1 + 1.5 * a0 - a1
-            c[5] = 6 * (p1 - p0) - 3 * v0 - 3 * v1 - 0.5 * a0 + 0.5 * a1
+        quintic = has_a[:-1] & has_a[1:]
+        cubic = has_v[:-1] & has_v[1:] & ~quintic
+        kinds = np.where(quintic, 'quintic', np.where(cubic, 'cubic', 'linear'))
+        self.kinds = tuple(kinds.tolist())
+        # coefficients of p(s) = sum_k c_k s^k, s in [0, 1] over each segment, all at once
+        T = np.diff(self.times)[:, None]                           # (S, 1)
+        p0, p1 = self.positions[:-1], self.positions[1:]
+        v0 = np.where(cubic[:, None] | quintic[:, None], vel[:-1] * T, 0.0)
+        v1 = np.where(cubic[:, None] | quintic[:, None], vel[1:] * T, 0.0)
+        a0 = np.where(quintic[:, None], acc[:-1] * T ** 2, 0.0)
+        a1 = np.where(quintic[:, None], acc[1:] * T ** 2, 0.0)
+        c = self._coeffs = np.zeros((max(M - 1, 0), 6, dof))
+        c[:, 0] = p0
+        lin, cub, qui = ~(cubic | quintic), cubic, quintic
+        c[lin, 1] = (p1 - p0)[lin]
+        c[cub, 1] = v0[cub]
+        c[cub, 2] = (3 * (p1 - p0) - 2 * v0 - v1)[cub]
+        c[cub, 3] = (2 * (p0 - p1) + v0 + v1)[cub]
+        c[qui, 1] = v0[qui]
+        c[qui, 2] = 0.5 * a0[qui]
+        c[qui, 3] = (10 * (p1 - p0) - 6 * v0 - 4 * v1 - 1.5 * a0 + 0.5 * a1)[qui]
+        c[qui, 4] = (-15 * (p1 - p0) + 8 * v0 + 7 * v1 + 1.5 * a0 - a1)[qui]
+        c[qui, 5] = (6 * (p1 - p0) - 3 * v0 - 3 * v1 - 0.5 * a0 + 0.5 * a1)[qui]
 
     @property
     def start(self) -> float:

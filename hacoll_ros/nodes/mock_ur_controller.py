@@ -9,9 +9,16 @@ names and limits. The execution is :class:`hacoll_ros.core.jtc_execution.Traject
 
 Subscribes
     ``scaled_joint_trajectory_controller/joint_trajectory`` (``trajectory_msgs/JointTrajectory``,
-    reliable, depth 10; relative, as ``stomp_planner`` publishes it). Each message is checked by
-    :func:`hacoll_ros.ros.trajectory_conversions.check_jtc_trajectory` (the JTC's rules: the
-    arm's joints with ``tf_prefix`` in any order, no partial goals, strictly increasing
+    reliable, keep last ``queue_depth`` (1000: a burst waits instead of being overwritten);
+    relative, as ``stomp_planner`` publishes it). Messages published but never taken show as
+    DDS sequence gaps (:mod:`hacoll_ros.ros.loss`: ``lost``, ``lost_before_first``,
+    ``loss_untracked``, a throttled warning, WARN on ``/diagnostics``). A message of more than
+    ``max_points`` points is refused (``too_long``) from its serialized length, before it is
+    decoded. The subscription is raw and has a callback group of its own on a two-thread
+    executor: a message is decoded and checked (vectorized over its points) while
+    ``joint_states`` go on; only the takeover holds the executor's lock. Each message is
+    checked by :func:`hacoll_ros.ros.trajectory_conversions.check_jtc_trajectory` (the JTC's
+    rules: the arm's joints with ``tf_prefix`` in any order, no partial goals, strictly increasing
     ``time_from_start``, one value per joint, no effort, zero velocity at the last point, a
     stamp + last time not in the past; then finite values and the limits over the interpolated
     motion, ``max_velocity`` / ``max_acceleration`` capped by the model's), then against the
@@ -24,7 +31,8 @@ Subscribes
     Replacement, as the JTC: ``header.stamp`` 0 = start now, replacing the running motion
     from the current state; a stamp in the future takes over at that time (the running motion
     goes on until then; a later message replaces a scheduled one); points already in the past
-    (a past stamp) are dropped. A message without points stops: the arm holds where it is.
+    (a past stamp) are dropped. A message without points is refused (``empty``), as the JTC
+    refuses it: the running motion goes on (a stop is a stop trajectory).
     Interpolation per segment: quintic with positions, velocities and accelerations, cubic
     with positions and velocities, linear with positions only.
 
@@ -35,18 +43,21 @@ Publishes
     ``speed_scaling_factor`` (``std_msgs/Float64``, LATCHED_QOS): ``speed_scaling``, at start
     and on every change (the driver publishes the pendant's slider the same way).
     ``~/stats`` (``std_msgs/String`` JSON, LATCHED_QOS), on every trajectory event and at 1 Hz:
-    ``received``, ``accepted``, ``rejected`` (by reason: ``wrong_joints``, ``not_increasing``,
+    ``received``, ``accepted``, ``rejected`` (by reason: ``wrong_joints``, ``empty``,
+    ``too_long``, ``not_increasing``,
     ``wrong_size``, ``non_finite``, ``limits``, ``nonzero_final_velocity``, ``effort_set``,
     ``in_past``, ``start_mismatch``, ``malformed``), ``rejected_total``, ``replaced``
-    (running or scheduled trajectories replaced by a newer one), ``completed``, ``stops``
-    (trajectories without points), ``last_rejection`` (the reason text), ``goal`` (the latest
+    (running or scheduled trajectories replaced by a newer one), ``completed``, ``lost``,
+    ``lost_before_first``, ``loss_untracked``, ``input_publishers``, ``processing_ms``
+    (``last_ms``, ``max_ms`` of the trajectory callback), ``last_rejection`` (the reason
+    text), ``goal`` (the latest
     accepted trajectory: ``id``, ``state`` idle | pending | executing | succeeded | stopped |
     rejected (a scheduled one that no longer fits the state at its start time, with
     ``reason``; while a motion runs the goal shown stays that motion's), ``points``,
     ``interpolation``, ``duration_s``, ``start_ns``, ``progress_s``),
     ``joint_states_published``, ``speed_scaling``, ``joint_names``.
     ``/diagnostics``: one status every ``diagnostics_period`` s, WARN when trajectories were
-    rejected since the last report (:data:`MOCK_UR_CONTROLLER_RULES`).
+    rejected or lost since the last report (:data:`MOCK_UR_CONTROLLER_RULES`).
 
 Parameters: see :data:`PARAMS` (``config/mock_ur_controller.yaml``); ``tf_prefix`` defaults
 to the scene's ``robot.tf_prefix``; ``initial_positions`` ``[]`` = the start of the scene's
@@ -56,13 +67,20 @@ into the limits when the scene has no task.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import re
-from typing import Any
+import threading
+import time
+from typing import Any, Mapping
 
 import numpy as np
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Header, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -73,30 +91,37 @@ from hacoll_ros.core.jtc_execution import (ExecutionOptions, JointTrajectoryData
 from hacoll_ros.core.robot_model import RobotModel
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.ros.conversions import ns_to_stamp
-from hacoll_ros.ros.diagnostics import increased, NodeDiagnostics, WARN
+from hacoll_ros.ros.diagnostics import increased, LOSS_RULES, NodeDiagnostics, WARN
+from hacoll_ros.ros.loss import before_first_warning, loss_warning, SequenceGapCounter
 from hacoll_ros.ros.names import JOINT_STATES, UR_CONTROLLER
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import in_range, ParameterTable, ParamSpec, positive
 from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS
-from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, checked_stamp_ns,
+from hacoll_ros.ros.trajectory_conversions import (cdr_trajectory_point_count,
+                                                   check_jtc_trajectory, checked_stamp_ns,
                                                    joint_trajectory_arrays,
                                                    seconds_to_duration)
 
 NODE_NAME = 'mock_ur_controller'
 SPEED_SCALING_TOPIC = 'speed_scaling_factor'
 #: Rejection reasons (keys of ~/stats ``rejected``).
-REASONS = ('wrong_joints', 'not_increasing', 'wrong_size', 'non_finite', 'limits',
-           'nonzero_final_velocity', 'effort_set', 'in_past', 'start_mismatch', 'malformed')
+REASONS = ('wrong_joints', 'empty', 'too_long', 'not_increasing', 'wrong_size', 'non_finite',
+           'limits', 'nonzero_final_velocity', 'effort_set', 'in_past', 'start_mismatch',
+           'malformed')
 
 MOCK_UR_CONTROLLER_RULES = (
     increased('rejected', WARN, 'trajectory(ies) rejected, the arm kept its motion'),
-)
+) + LOSS_RULES
 
 
 def _finite_list(value: Any) -> str | None:
     ok = all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
              for v in value)
     return None if ok else 'must be finite numbers (rad), one per joint, or [] for the default'
+
+
+def _at_least_one(value: Any) -> str | None:
+    return None if value >= 1 else 'must be an integer >= 1'
 
 
 PARAMS = (
@@ -122,6 +147,13 @@ PARAMS = (
               "model's", check=positive, constraints='> 0'),
     ParamSpec('log_throttle', 5.0, 'at most one rejection warning per this many seconds',
               check=positive),
+    ParamSpec('queue_depth', 1000, 'trajectory subscription queue depth (reliable, keep '
+              'last): a burst of this many waits to be processed; what still overflows is '
+              'counted lost (sequence gaps)', check=_at_least_one, constraints='>= 1',
+              read_only=True),
+    ParamSpec('max_points', 10000, 'trajectories with more points are refused (too_long) '
+              'before they are decoded, so that joint_states never stall on one',
+              check=_at_least_one, constraints='>= 1'),
 )
 
 
@@ -133,6 +165,8 @@ def reason_code(problem: str) -> str:
     text = problem.lower()
     if 'joint names' in text or 'joint_names' in text or 'joints missing' in text:
         return 'wrong_joints'
+    if 'points is empty' in text:
+        return 'empty'
     if 'in the past' in text:
         return 'in_past'
     if 'last point velocity' in text:
@@ -167,18 +201,30 @@ class MockUrControllerNode(Node):
         self._executor = TrajectoryExecutor(q0, self._options, now_ns=self._now())
         self._counts = {'received': 0, 'joint_states_published': 0}
         self._last_rejection = ''
+        self._gaps = SequenceGapCounter()
+        self._timing = {'last_ms': 0.0, 'max_ms': 0.0}     # trajectory callback, wall ms
+        # trajectories are decoded and checked in their own callback group (a thread of the
+        # MultiThreadedExecutor) while joint_states go on; the executor state is shared
+        self._lock = threading.RLock()
+        self._input_group = MutuallyExclusiveCallbackGroup()
+        self._output_group = MutuallyExclusiveCallbackGroup()
 
         self._js_pub = self.create_publisher(JointState, JOINT_STATES, COMMAND_QOS)
         self._scaling_pub = self.create_publisher(Float64, SPEED_SCALING_TOPIC, LATCHED_QOS)
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
-        self.create_subscription(JointTrajectory, UR_CONTROLLER, self._on_trajectory,
-                                 COMMAND_QOS)
+        qos = copy.copy(COMMAND_QOS)
+        qos.depth = int(self.params['queue_depth'])
+        # raw: the point count is read before the message is decoded (max_points)
+        self._sub = self.create_subscription(JointTrajectory, UR_CONTROLLER,
+                                             self._on_trajectory, qos, raw=True,
+                                             callback_group=self._input_group)
         self._diagnostics = NodeDiagnostics(
             self, self.params, 'mock controller', self.stats, MOCK_UR_CONTROLLER_RULES,
             ok_message=lambda c: f"{c['goal']['state']}: {c['accepted']} trajectories "
                                  f"accepted, {c['completed']} completed")
-        self.create_timer(1.0 / float(self.params['publish_rate']), self._tick)
-        self.create_timer(1.0, self._publish_stats)
+        self.create_timer(1.0 / float(self.params['publish_rate']), self._tick,
+                          callback_group=self._output_group)
+        self.create_timer(1.0, self._publish_stats, callback_group=self._output_group)
         self._publish_scaling()
         self._publish_stats()
         self.get_logger().info(
@@ -218,25 +264,55 @@ class MockUrControllerNode(Node):
         if 'start_tolerance' in changed:
             self._options = ExecutionOptions(
                 start_tolerance=float(self.params['start_tolerance']))
-            self._executor.options = self._options
+            with self._lock:
+                self._executor.options = self._options
         if 'speed_scaling' in changed:
             self._publish_scaling()
         self.get_logger().info(f'parameters changed: {sorted(changed)}')
 
     # -- trajectories --------------------------------------------------------------------
     def _reject(self, reason: str, detail: str) -> None:
-        self._executor.reject(reason, detail)
+        with self._lock:
+            self._executor.reject(reason, detail)
         self._last_rejection = f'{reason}: {detail}'
         self.get_logger().warning(
             f'trajectory rejected ({reason}): {detail}; the arm keeps its current motion',
             throttle_duration_sec=float(self.params['log_throttle']))
         self._publish_stats()
 
-    def _on_trajectory(self, msg: JointTrajectory) -> None:
-        self._counts['received'] += 1
-        now = self._now()
-        self._executor.advance(now, float(self.params['speed_scaling']))
+    def _count_losses(self, info: Mapping[str, Any] | None) -> None:
+        gap, seq = self._gaps.update_from_info(info, self._sub.get_publisher_count())
+        throttle = float(self.params['log_throttle'])
+        if gap:
+            self.get_logger().warning(
+                loss_warning(gap, seq, self._sub.topic_name, self._gaps.lost),
+                throttle_duration_sec=throttle)
+        if self._gaps.last_before_first:
+            self.get_logger().warning(
+                before_first_warning(self._gaps.last_before_first, seq, self._sub.topic_name,
+                                     self._gaps.lost_before_first),
+                throttle_duration_sec=throttle)
+
+    def _on_trajectory(self, data: bytes, info: Mapping[str, Any] | None) -> None:
+        t0 = time.perf_counter()
         try:
+            self._take(data, info)
+        finally:
+            ms = 1e3 * (time.perf_counter() - t0)
+            self._timing['last_ms'] = round(ms, 3)
+            self._timing['max_ms'] = round(max(self._timing['max_ms'], ms), 3)
+
+    def _take(self, data: bytes, info: Mapping[str, Any] | None) -> None:
+        self._counts['received'] += 1
+        self._count_losses(info)
+        now = self._now()
+        try:
+            points = cdr_trajectory_point_count(data)
+            limit = int(self.params['max_points'])
+            if points is not None and points > limit:
+                raise TrajectoryRejected('too_long', f'{points} points, more than max_points '
+                                         f'{limit}; not decoded')
+            msg = deserialize_message(data, JointTrajectory)
             self._handle(msg, now)
         except TrajectoryRejected as exc:
             self._reject(exc.reason, str(exc))
@@ -245,11 +321,6 @@ class MockUrControllerNode(Node):
         self._publish_stats()
 
     def _handle(self, msg: JointTrajectory, now: int) -> None:
-        if not msg.points:
-            self._executor.stop()
-            self.get_logger().info('trajectory without points: stop, holding at '
-                                   f'{np.round(self._executor.positions, 4).tolist()}')
-            return
         stamp_ns = checked_stamp_ns(msg.header.stamp, 'header.stamp')
         limits = dict(max_velocity=float(self.params['max_velocity']),
                       max_acceleration=float(self.params['max_acceleration']),
@@ -260,6 +331,14 @@ class MockUrControllerNode(Node):
             raise TrajectoryRejected(reason_code(problems[0]), '; '.join(problems))
         times, pos, vel, acc = joint_trajectory_arrays(msg, self._joint_names)
         data = JointTrajectoryData(times, pos, vel, acc, start_ns=stamp_ns)
+        # decoded and checked without the lock (joint_states go on meanwhile); the takeover
+        # is from the state when it is handed over, as the JTC takes it in its update
+        with self._lock:
+            now = self._now()
+            self._executor.advance(now, float(self.params['speed_scaling']))
+            self._accept(data, now, limits, len(msg.points))
+
+    def _accept(self, data: JointTrajectoryData, now: int, limits: dict, points: int) -> None:
         prepared = self._executor.prepare(data, now)
         if prepared.prepended:
             # the segment from the current state to the first point: the same rules
@@ -272,18 +351,20 @@ class MockUrControllerNode(Node):
                     + '; '.join(problems))
         goal = self._executor.accept(prepared)
         self.get_logger().info(
-            f'trajectory {goal} accepted: {len(msg.points)} points, '
-            f'{prepared.spline.kind()}, {float(times[-1]):.3f} s'
+            f'trajectory {goal} accepted: {points} points, '
+            f'{prepared.spline.kind()}, {float(data.times[-1]):.3f} s'
             + (f', starts in {(prepared.start_ns - now) * 1e-9:.3f} s'
                if prepared.start_ns > now else ''))
 
     # -- output --------------------------------------------------------------------------
     def _tick(self) -> None:
-        now = self._now()
-        events = self._executor.advance(now, float(self.params['speed_scaling']))
+        with self._lock:
+            now = self._now()
+            events = self._executor.advance(now, float(self.params['speed_scaling']))
+            position = self._executor.positions.tolist()
+            velocity = self._executor.velocities.tolist()
         msg = JointState(header=Header(stamp=ns_to_stamp(now)), name=list(self._joint_names),
-                         position=self._executor.positions.tolist(),
-                         velocity=self._executor.velocities.tolist())
+                         position=position, velocity=velocity)
         self._js_pub.publish(msg)
         self._counts['joint_states_published'] += 1
         if events:
@@ -303,12 +384,18 @@ class MockUrControllerNode(Node):
 
     def stats(self) -> dict:
         """Counters as published on ``~/stats``."""
+        with self._lock:
+            return self._stats()
+
+    def _stats(self) -> dict:
         c = self._executor.counts
         rejected = {r: c['rejected'].get(r, 0) for r in REASONS}
         rejected.update(c['rejected'])
         return {**self._counts, 'accepted': c['accepted'], 'rejected': rejected,
                 'rejected_total': sum(rejected.values()), 'replaced': c['replaced'],
-                'completed': c['completed'], 'stops': c['stops'],
+                'completed': c['completed'], **self._gaps.stats(),
+                'input_publishers': self._sub.get_publisher_count(),
+                'processing_ms': dict(self._timing),
                 'last_rejection': self._last_rejection, 'goal': dict(self._executor.goal),
                 'speed_scaling': float(self.params['speed_scaling']),
                 'joint_names': list(self._joint_names)}
@@ -334,9 +421,22 @@ def _knots_msg(joint_names, times, positions, velocities, accelerations) -> Join
     return msg
 
 
+def _spin(node: MockUrControllerNode) -> None:
+    """Spin on two threads: trajectories are decoded while joint_states are published."""
+    executor = MultiThreadedExecutor(num_threads=2)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except Exception:  # noqa: BLE001 - re-raised unless the context was shut down (SIGINT)
+        if rclpy.ok():
+            raise
+    finally:
+        executor.shutdown(timeout_sec=5.0)
+
+
 def main(args: list[str] | None = None) -> int:
     """Run the node until interrupted; returns the exit code."""
-    return run_node(MockUrControllerNode, NODE_NAME, args=args)
+    return run_node(MockUrControllerNode, NODE_NAME, spin=_spin, args=args)
 
 
 if __name__ == '__main__':

@@ -289,3 +289,40 @@ def test_a_scheduled_trajectory_is_checked_again_when_it_takes_over():
     np.testing.assert_allclose(ex.positions, [1.0])
     assert ex.counts['completed'] == 1 and ex.counts['replaced'] == 0
     assert ex.goal['id'] == 1 and ex.goal['state'] == 'succeeded'
+
+
+def _loop_coefficients(sp):
+    """The per-segment coefficients as the loop before the vectorization computed them."""
+    out = np.zeros((len(sp.kinds), 6, sp.positions.shape[1]))
+    for i, kind in enumerate(sp.kinds):
+        T = sp.times[i + 1] - sp.times[i]
+        p0, p1 = sp.positions[i], sp.positions[i + 1]
+        c = out[i]
+        c[0] = p0
+        if kind == 'linear':
+            c[1] = p1 - p0
+            continue
+        v0, v1 = sp.velocities[i] * T, sp.velocities[i + 1] * T
+        if kind == 'cubic':
+            c[1], c[2], c[3] = v0, 3 * (p1 - p0) - 2 * v0 - v1, 2 * (p0 - p1) + v0 + v1
+            continue
+        a0, a1 = sp.accelerations[i] * T ** 2, sp.accelerations[i + 1] * T ** 2
+        c[1], c[2] = v0, 0.5 * a0
+        c[3] = 10 * (p1 - p0) - 6 * v0 - 4 * v1 - 1.5 * a0 + 0.5 * a1
+        c[4] = -15 * (p1 - p0) + 8 * v0 + 7 * v1 + 1.5 * a0 - a1
+        c[5] = 6 * (p1 - p0) - 3 * v0 - 3 * v1 - 0.5 * a0 + 0.5 * a1
+    return out
+
+
+def test_spline_coefficients_of_mixed_segments_equal_the_loop():
+    rng = np.random.default_rng(3)
+    M, dof = 40, 3
+    times = np.cumsum(rng.uniform(0.05, 0.5, M))
+    pos = rng.normal(size=(M, dof))
+    vel = rng.normal(size=(M, dof))
+    acc = rng.normal(size=(M, dof))
+    vel[rng.random(M) < 0.3] = np.nan          # linear segments around these knots
+    acc[rng.random(M) < 0.4] = np.nan          # cubic ones
+    sp = Spline(times, pos, vel, acc)
+    assert {'linear', 'cubic', 'quintic'} <= set(sp.kinds)
+    np.testing.assert_allclose(sp._coeffs, _loop_coefficients(sp), rtol=0, atol=1e-12)

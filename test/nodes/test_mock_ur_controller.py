@@ -13,6 +13,7 @@ from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -43,7 +44,10 @@ class Probe:
         self.scaling = []
         self.diagnostics = []
         self.pub = node.create_publisher(JointTrajectory, UR_TOPIC, COMMAND_QOS)
-        node.create_subscription(JointState, '/joint_states', self._on_state, COMMAND_QOS)
+        # deep: the test process may be busy (serializing a long trajectory) for a second,
+        # and the gaps between joint states are measured from what arrives here
+        node.create_subscription(JointState, '/joint_states', self._on_state, QoSProfile(
+            depth=5000, reliability=ReliabilityPolicy.RELIABLE))
         node.create_subscription(String, f'/{NODE}/stats', self._on_stats, LATCHED_QOS)
         node.create_subscription(Float64, '/speed_scaling_factor',
                                  lambda m: self.scaling.append(m.data), LATCHED_QOS)
@@ -303,23 +307,152 @@ def test_replacement_mid_motion_is_continuous(setup):
     assert pan.max() > q0[0] + 0.3 and pan[-1] == pytest.approx(target[0], abs=1e-6)
 
 
-def test_an_empty_trajectory_stops_and_holds(setup):
+def test_an_empty_trajectory_is_refused_and_the_motion_goes_on(setup):
+    """The JTC refuses a trajectory without points; it is no stop (the planner sends one)."""
     probe, robot = setup['probe'], setup['robot']
     q0 = probe.settle()
-    msg, traj = _planned(robot, q0, START if np.abs(q0 - START).max() > 0.5 else GOAL)
+    target = START if np.abs(q0 - START).max() > 0.5 else GOAL
+    msg, traj = _planned(robot, q0, target)
     before = probe.stats
     probe.send(msg)
     probe.wait_stats(lambda s: s['accepted'] == before['accepted'] + 1)
     spin_until(probe.node, lambda: np.abs(probe.q - q0).max() > 0.2, 20.0)
     probe.send(JointTrajectory(joint_names=list(robot.joint_names)))
-    st = probe.wait_stats(lambda s: s['stops'] == before['stops'] + 1)
-    assert st['goal']['state'] == 'stopped'
+    st = probe.wait_stats(lambda s: s['rejected']['empty'] == before['rejected']['empty'] + 1)
+    assert st['last_rejection'].startswith('empty') and st['goal']['state'] == 'executing'
+    st = probe.wait_stats(lambda s: s['completed'] == before['completed'] + 1,
+                          traj.duration + 20.0)
+    assert st['goal']['state'] == 'succeeded'
     probe.spin(0.3)
-    held = probe.q.copy()
-    probe.spin(1.0)
-    np.testing.assert_allclose(probe.q, held, atol=1e-12)
-    assert np.abs(held - q0).max() > 0.2
-    assert probe.stats['completed'] == before['completed']
+    np.testing.assert_allclose(probe.q, target, atol=1e-6)
+    assert 'trajectory rejected (empty)' in setup['log'].read_text()
+
+
+def _hold_here(robot, q, t=0.5):
+    msg = JointTrajectory(joint_names=list(robot.joint_names))
+    msg.points = [_point(q, t, np.zeros(6))]
+    return msg
+
+
+def test_a_burst_of_100_trajectories_is_processed_or_counted_lost(setup):
+    """100 trajectories published at once: each is taken or shows as a sequence gap."""
+    probe, robot = setup['probe'], setup['robot']
+    q = probe.settle()
+    before = probe.stats
+    probe.diagnostics.clear()
+    for _ in range(100):
+        probe.send(_hold_here(robot, q))
+
+    def accounted(s):
+        return s['received'] - before['received'] + s['lost'] - before['lost'] == 100
+    st = probe.wait_stats(accounted, 30.0)
+    received = st['received'] - before['received']
+    lost = st['lost'] - before['lost']
+    assert st['lost_before_first'] == before['lost_before_first']
+    assert st['loss_untracked'] == before['loss_untracked'], st
+    handled = (st['accepted'] - before['accepted']) + (st['rejected_total']
+                                                       - before['rejected_total'])
+    assert handled == received, (received, handled)
+    print(f'burst of 100: {received} received, {lost} counted lost')
+    if lost:
+        assert spin_until(probe.node, lambda: any(
+            d.level == b'\x01' and 'lost' in d.message for d in probe.diagnostics), 10.0), \
+            [d.message for d in probe.diagnostics]
+    probe.settle()
+
+
+def test_a_burst_into_a_shallow_queue_is_counted_lost_with_a_warn(tmp_path, setup, ros_node):
+    """A burst that overruns queue_depth 1 and a depth-1 writer: the loss is counted, a WARN."""
+    robot = setup['robot']
+    scene = tmp_path / 'scene.yaml'
+    write_scene(scene, origin=[-0.6, -0.6, -0.2], upper=[1.0, 1.4, 1.0], resolution=0.1,
+                robot={'model': 'ur5e', 'tf_prefix': 'arm_'})
+    params = write_params(tmp_path, NODE, {'scene_file': str(scene),
+                                           'initial_positions': START.tolist(),
+                                           'queue_depth': 1, 'diagnostics_period': 0.5})
+    log = tmp_path / 'shallow.log'
+    proc = start_node(NODE, '-r', '__ns:=/cell_q', params_file=params, log_path=log)
+    stats, diags = {}, []
+    subs = [ros_node.create_subscription(String, f'/cell_q/{NODE}/stats',
+                                         lambda m: stats.update(json.loads(m.data)),
+                                         LATCHED_QOS),
+            ros_node.create_subscription(
+                DiagnosticArray, '/diagnostics',
+                lambda m: diags.extend(d for d in m.status if d.name.startswith('/cell_q/')),
+                DIAGNOSTICS_QOS)]
+    # a writer that keeps only its last message: what the reader has not taken is replaced
+    pub = ros_node.create_publisher(JointTrajectory, f'/cell_q{UR_TOPIC}', QoSProfile(
+        depth=1, reliability=ReliabilityPolicy.RELIABLE))
+    msg = _long(robot, START, 5000)         # slow enough to take that the burst overruns it
+    try:
+        assert spin_until(ros_node, lambda: stats and pub.get_subscription_count(), 30.0), \
+            log.read_text()
+        for _ in range(100):
+            pub.publish(msg)
+        assert spin_until(ros_node, lambda: stats['received'] + stats['lost'] == 100, 60.0), \
+            f'the burst is not accounted for: {stats}'
+        assert stats['loss_untracked'] == 0 and stats['lost_before_first'] == 0, stats
+        print(f"burst of 100 into queue_depth 1: {stats['received']} received, "
+              f"{stats['lost']} counted lost")
+        assert stats['lost'] > 0, stats
+        assert spin_until(ros_node, lambda: any(
+            d.level == b'\x01' and 'lost' in d.message for d in diags), 10.0), \
+            [d.message for d in diags]
+        assert 'message(s) lost before publication' in log.read_text()
+    finally:
+        for sub in subs:
+            ros_node.destroy_subscription(sub)
+        ros_node.destroy_publisher(pub)
+        assert stop_process(proc) == 0, log.read_text()
+
+
+def _long(robot, q, n):
+    """A slow 0.1 rad move of n quintic points (n up to 10^6: built as arrays)."""
+    from types import SimpleNamespace
+    times = np.linspace(0.0, 4.0, n)
+    s = times / 4.0
+    blend = 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5
+    dblend = (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / 4.0
+    ddblend = (60 * s - 180 * s ** 2 + 120 * s ** 3) / 16.0
+    step = np.array([0.1, 0, 0, 0, 0, 0])
+    traj = SimpleNamespace(times=times, positions=q + blend[:, None] * step,
+                           velocities=dblend[:, None] * step,
+                           accelerations=ddblend[:, None] * step)
+    return joint_trajectory_msg(traj, robot.joint_names)
+
+
+def _largest_gap(states, t_from):
+    stamps = np.array([s[0] for s in states if s[0] >= t_from])
+    return float(np.max(np.diff(stamps))) if stamps.size > 1 else float('inf')
+
+
+@pytest.mark.parametrize('points, accepted', [(200_000, False), (10_000, True)])
+def test_a_long_trajectory_does_not_stall_joint_states(setup, points, accepted):
+    """Above max_points (10000): refused before decoding; at it: taken; joint_states go on."""
+    probe, robot = setup['probe'], setup['robot']
+    q = probe.settle()
+    msg = _long(robot, q, points)
+    before = probe.stats
+    probe.spin(0.2)
+    t_sent = probe.states[-1][0]
+    probe.send(msg)
+    if accepted:
+        st = probe.wait_stats(lambda s: s['completed'] == before['completed'] + 1, 30.0)
+        assert st['accepted'] == before['accepted'] + 1 and st['goal']['points'] == points
+        probe.spin(0.2)
+        np.testing.assert_allclose(probe.q, q + np.array([0.1, 0, 0, 0, 0, 0]), atol=1e-6)
+    else:
+        st = probe.wait_stats(
+            lambda s: s['rejected']['too_long'] == before['rejected']['too_long'] + 1, 30.0)
+        assert f'{points} points, more than max_points 10000' in st['last_rejection']
+        probe.spin(0.5)
+        np.testing.assert_allclose(probe.q, q, atol=1e-12)
+    gap = _largest_gap(probe.states, t_sent)
+    print(f'{points} points: largest joint_states gap {gap * 1e3:.0f} ms, callback '
+          f"{probe.stats['processing_ms']['last_ms']:.0f} ms")
+    # measured on a loaded 2-core machine: 0.2 s refused (taking 37 MB), 0.2-0.3 s taken;
+    # before: 14.9 s for 200k points, 1.1 s for 20k
+    assert gap < 0.6, f'joint_states stopped for {gap:.3f} s'
 
 
 def test_speed_scaling_one_half_takes_about_twice_as_long(setup):

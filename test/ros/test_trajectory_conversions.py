@@ -313,3 +313,28 @@ def test_raw_toppra_samples_break_the_limits_between_points(bundled_plans):
                                         max_velocity=vmax, max_acceleration=amax)
         overshoots += any('interpolated acceleration' in x for x in problems)
     assert overshoots >= len(plans) // 2
+
+
+def test_cdr_point_count_reads_the_serialized_message_without_decoding():
+    from rclpy.serialization import serialize_message
+    from hacoll_ros.ros.trajectory_conversions import cdr_trajectory_point_count
+    for names, n, frame in ((NAMES, 7, ''), ([], 0, 'base'), (['j'], 1, 'odd_frame_12')):
+        msg = JointTrajectory(joint_names=list(names))
+        msg.header.frame_id = frame
+        msg.points = [JointTrajectoryPoint(positions=[0.5] * len(names)) for _ in range(n)]
+        raw = serialize_message(msg)
+        assert cdr_trajectory_point_count(raw) == n
+        assert cdr_trajectory_point_count(raw[:12]) is None
+    assert cdr_trajectory_point_count(b'') is None
+    assert cdr_trajectory_point_count(b'\x07\x01\x00\x00' + bytes(40)) is None
+
+
+def test_many_bad_points_are_reported_first_three_then_counted():
+    msg = JointTrajectory(joint_names=list(NAMES))
+    msg.points = [JointTrajectoryPoint(positions=[0.1] * 6, effort=[1.0] * 6,
+                                       time_from_start=seconds_to_duration(0.1 * (i + 1)))
+                  for i in range(10)]
+    msg.points[-1].velocities = [0.0] * 6
+    effort = [p for p in check_jtc_trajectory(msg, NAMES) if 'effort' in p or 'more' in p]
+    assert effort == [f'point {i}: effort is set (the controller takes no effort)'
+                      for i in range(3)] + ['... and 7 more point(s) like the last one']
