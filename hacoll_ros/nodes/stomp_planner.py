@@ -265,6 +265,9 @@ DYNAMIC_PARAMS = (
               check=positive, constraints='> 0'),
     ParamSpec('joint_state_max_age', 1.0, 'the current joint state must be younger than this, '
               's (0 = any age)', check=non_negative, constraints='>= 0'),
+    ParamSpec('joint_state_timeout', 2.0, 'a goal that arrives before the first joint state '
+              'waits this long, s, for it before failing no_joint_state (0 = fail at once)',
+              check=non_negative, constraints='>= 0'),
     ParamSpec('log_throttle', 5.0, 'at most one rejection warning per this many seconds',
               check=positive),
     # -- live human layer and execution monitoring (issue 11) --
@@ -576,6 +579,22 @@ class StompPlannerNode(ManagedNode):
             self._joint_state_ns = stamp_to_ns(msg.header.stamp)
         self._wake.set()
 
+    def _first_joint_state(self, goal: PlanGoal, timeout: float
+                           ) -> tuple[np.ndarray, float] | None:
+        """Wait (worker thread) up to ``timeout`` s for a first joint state; None if none."""
+        start = time.monotonic()
+        while True:
+            with self._lock:
+                joint_state = self._joint_state
+            if joint_state is not None or goal.cancel.is_set() \
+                    or time.monotonic() - start >= timeout:
+                break
+            time.sleep(0.01)
+        if joint_state is not None:
+            self.get_logger().info(f'goal {goal.goal_id} waited {time.monotonic() - start:.2f} '
+                                   's for the first joint state')
+        return joint_state
+
     def _live_options(self, values: Mapping[str, Any]) -> LiveHumanOptions:
         """
         Options of the live bodies: the speed term covers the robot's reaction and stop.
@@ -768,6 +787,11 @@ class StompPlannerNode(ManagedNode):
                          f'{self._resolved["robot_description_topic"]})',
                          failure='no_robot_model')
             return
+        if joint_state is None and goal.start_pose is None:
+            joint_state = self._first_joint_state(goal, float(values['joint_state_timeout']))
+            if goal.cancel.is_set():
+                self._finish(goal, CANCELED, goal.cancel_reason)
+                return
         current = None
         if joint_state is not None:
             q, stamp = joint_state
@@ -781,7 +805,8 @@ class StompPlannerNode(ManagedNode):
                 return
         if current is None and goal.start_pose is None:
             self._finish(goal, FAILED,
-                         f'no joint state yet on {self._resolved["joint_states_topic"]}',
+                         f'no joint state yet on {self._resolved["joint_states_topic"]} '
+                         f'(waited joint_state_timeout {values["joint_state_timeout"]} s)',
                          failure='no_joint_state')
             return
         method = values['mode']

@@ -688,6 +688,7 @@ def test_rrt_mode_and_stamped_trajectories(setup):
     ('max_acceleration', -1.0, '> 0'),
     ('num_waypoints', 2, '>= 3'),
     ('planning_timeout', 0.0, '> 0'),
+    ('joint_state_timeout', -1.0, '>= 0'),
     ('controller_topic', '/elsewhere', 'read-only'),
 ])
 def test_bad_parameter_refused(setup, name, value, needle):
@@ -1059,3 +1060,55 @@ def test_planner_options_keep_the_config_stomp_values_unless_set():
     stomp = planner_options(base, values).stomp
     assert (stomp.max_iterations, stomp.min_iterations, stomp.convergence_tol) == (40, 0, 0.0)
     assert stomp.num_rollouts == base.stomp.num_rollouts       # the rest is the config's
+
+
+def test_a_goal_sent_as_the_nodes_come_up_waits_for_the_first_joint_state(
+        setup, ros_node, tmp_path):
+    """
+    Start-up race: planner and controller started together, the goal sent at once.
+
+    From 0.1 s after both processes started the goal is published the moment the planner's
+    goal topic is matched (mostly before the controller's first joint state reached the
+    planner); it waits for that joint state (``joint_state_timeout``) and succeeds. RRT mode:
+    no cost map to race for. Measured on the loaded 2-core machine over 10 runs: 8 needed no
+    wait, one waited 1.9 s, one more than 2 s (the default): DDS discovery between two
+    processes started together; the test allows 5 s.
+    """
+    import time
+    scene_path, robot, ns = _scene(tmp_path), setup['robot'], '/cell_r'
+    logs = {n: tmp_path / f'{n}.log' for n in ('stomp_planner', 'mock_ur_controller')}
+    status = []
+    sub = ros_node.create_subscription(String, f'{ns}/stomp_planner/status',
+                                       lambda m: status.append(json.loads(m.data)), GOAL_QOS)
+    goal_pub = ros_node.create_publisher(JointState, f'{ns}/stomp_planner/goal_joints', GOAL_QOS)
+    t0 = time.monotonic()
+    procs = [start_node('stomp_planner', '-r', f'__ns:={ns}', '-p', f'scene_file:={scene_path}',
+                        '-p', 'mode:=rrt', '-p', 'execute:=true', '-p', 'seed:=3',
+                        '-p', 'joint_state_timeout:=5.0', log_path=logs['stomp_planner']),
+             start_node('mock_ur_controller', '-r', f'__ns:={ns}',
+                        '-p', f'scene_file:={scene_path}',
+                        '-p', f'initial_positions:={START.tolist()}',
+                        log_path=logs['mock_ur_controller'])]
+
+    def text():
+        return '\n'.join(f'--- {n}\n{p.read_text()}' for n, p in logs.items())
+    try:
+        spin_until(ros_node, lambda: time.monotonic() - t0 >= 0.1, 1.0)
+        assert spin_until(ros_node, lambda: goal_pub.get_subscription_count() > 0, 60.0), \
+            f'the planner never subscribed its goal topic\n{text()}'
+        goal_pub.publish(JointState(name=list(robot.joint_names),
+                                    position=[float(v) for v in GOAL2]))
+        sent = time.monotonic() - t0
+        assert spin_until(ros_node, lambda: any(s['state'] in FINAL_GOAL_STATES
+                                                for s in status), 60.0), \
+            f'no final status for the goal sent {sent:.1f} s after the start\n{text()}'
+        st = [s for s in status if s['state'] in FINAL_GOAL_STATES][0]
+        assert st['state'] == 'succeeded', (st, text())
+        waited = [line for line in logs['stomp_planner'].read_text().splitlines()
+                  if 'for the first joint state' in line]
+        print(f'goal sent {sent:.2f} s after the start; {waited or "no wait needed"}')
+    finally:
+        ros_node.destroy_subscription(sub)
+        ros_node.destroy_publisher(goal_pub)
+        for proc in procs:
+            assert stop_process(proc) == 0, text()
