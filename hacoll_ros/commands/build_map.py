@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 from typing import Any
 
 from hacoll_ros.commands.flags import add_deprecated_config, add_scene_argument
@@ -22,7 +23,8 @@ from hacoll_ros.core.skeleton import (get_profile, SkeletonCheckOptions, Skeleto
                                       SkeletonProfile)
 from hacoll_ros.io.map_builder import (  # noqa: F401 - re-exported: the command's public API
     accumulate, bag_messages, BuildMapSummary, FLUSH_FRAMES, jazzy_marker_array_hash,
-    MARKER_ARRAY, MAX_REJECTED_SHARE, raw_topics, refusal, rejection_detail, SKELETON_TYPES)
+    MARKER_ARRAY, MAX_REJECTED_SHARE, off_grid_warning, raw_topics, refusal, rejection_detail,
+    SKELETON_TYPES)
 
 HELP = 'accumulate the human occupancy map H (MAP.npz) from rosbag2 skeleton recordings'
 
@@ -57,6 +59,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--allow-rejections', action='store_true',
                         help='write the map whatever share of bodies was rejected (a map '
                              'without any accepted frame is still refused)')
+    parser.add_argument('--strict', action='store_true',
+                        help='refuse to write the map when most skeleton joints fall outside '
+                             'the grid (otherwise a warning)')
     add_check_arguments(parser)
 
 
@@ -172,6 +177,12 @@ def run(args: argparse.Namespace) -> int:
     why = refusal(summary, ingestor, None if args.allow_rejections else args.max_rejected_share)
     if why is not None:
         raise SkeletonError(f'{why}; {args.output} not written')
+    off_grid = off_grid_warning(occupancy)
+    if off_grid is not None:
+        if args.strict:
+            raise SkeletonError(f'{off_grid}; --strict: {args.output} not written')
+        print(f'build-map: warning: {off_grid}; the map is written anyway (--strict refuses '
+              'it)', file=sys.stderr)
     from hacoll_ros.io.maps import save_map
     save_map(args.output, occupancy, bags=json.dumps([str(b) for b in args.bags]),
              profile=profile.name, mode=args.mode,
@@ -179,6 +190,7 @@ def run(args: argparse.Namespace) -> int:
                                  'rejected': summary.rejected,
                                  'empty_messages': summary.empty_messages,
                                  'points_dropped': summary.points_dropped,
+                                 'joints': summary.joints,
                                  'frames_seen': ingestor.stats.frames_seen}))
     print(f'max count: {occupancy.max_count}; wrote {args.output}')
     return 0

@@ -14,6 +14,14 @@ Points (or covered voxel centres) outside the grid are counted in ``dropped`` an
 into the border. NaN sample points (links whose joints a profile lacks) are not points: they are
 neither added nor dropped.
 
+Where the skeleton joints themselves fall is kept beside H (:class:`JointCoverage`): how many
+finite joints of the accumulated frames lie inside / outside the grid and their extent. When
+most lie outside (more than :data:`OFF_GRID_WARN_SHARE`: a camera extrinsic that puts the
+person elsewhere) the map is nearly empty for a reason no count shows; ``hacoll build-map``
+warns (an error with ``--strict``) and ``occupancy_mapper`` reports it (``~/stats``
+``joints``, a ``/diagnostics`` WARN), both naming the share and the joints' extent against the
+grid's.
+
 Counts are int64 and saturate at :data:`COUNT_MAX` (2^63 - 1) instead of wrapping: increments
 beyond it are counted in :attr:`OccupancyMap.saturated_increments` and logged. (The UINT32
 ``count`` field of the ``/human/occupancy`` cloud is narrower; ``occupancy_mapper`` clips to it
@@ -38,6 +46,98 @@ BATCH_FRAMES = 128
 
 #: Largest count a voxel holds; increments beyond it are counted, not wrapped.
 COUNT_MAX = int(np.iinfo(np.int64).max)
+
+#: Share of the skeleton joints outside the grid above which a capture is "off the grid".
+OFF_GRID_WARN_SHARE = 0.5
+
+
+def _box(lo: np.ndarray, hi: np.ndarray) -> str:
+    return ', '.join(f'{ax} [{a:.2f}, {b:.2f}]' for ax, a, b in zip('xyz', lo, hi))
+
+
+class JointCoverage:
+    """
+    Finite skeleton joints inside / outside a grid, and their extent (metres, grid frame).
+
+    Parameters
+    ----------
+    grid
+        The grid the joints are compared with.
+
+    """
+
+    def __init__(self, grid: VoxelGrid) -> None:
+        self.grid = grid
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every joint."""
+        self.inside = 0
+        self.outside = 0
+        self.lower = np.full(3, np.inf)
+        self.upper = np.full(3, -np.inf)
+
+    def add(self, joints: np.ndarray) -> None:
+        """Count the finite joints of ``joints`` (..., 3), metres; NaN joints are skipped."""
+        pts = np.asarray(joints, dtype=float).reshape(-1, 3)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if not pts.size:
+            return
+        _, inside = self.grid.flat_index(pts)
+        n_in = int(np.count_nonzero(inside))
+        self.inside += n_in
+        self.outside += int(pts.shape[0]) - n_in
+        self.lower = np.minimum(self.lower, pts.min(axis=0))
+        self.upper = np.maximum(self.upper, pts.max(axis=0))
+
+    def merge(self, other: 'JointCoverage') -> None:
+        """Add the joints counted by ``other`` (same grid)."""
+        self.inside += other.inside
+        self.outside += other.outside
+        self.lower = np.minimum(self.lower, other.lower)
+        self.upper = np.maximum(self.upper, other.upper)
+
+    def copy(self) -> 'JointCoverage':
+        """Independent copy."""
+        out = JointCoverage(self.grid)
+        out.merge(self)
+        return out
+
+    @property
+    def total(self) -> int:
+        """Finite joints counted."""
+        return self.inside + self.outside
+
+    @property
+    def share_outside(self) -> float:
+        """Share of the counted joints outside the grid (0 when none was counted)."""
+        return self.outside / self.total if self.total else 0.0
+
+    @property
+    def off_grid(self) -> bool:
+        """Tell whether more than :data:`OFF_GRID_WARN_SHARE` of the joints are outside."""
+        return self.share_outside > OFF_GRID_WARN_SHARE
+
+    def extent(self) -> str:
+        """Return the joints' bounding box as text ('none' before the first joint)."""
+        return _box(self.lower, self.upper) if self.total else 'none'
+
+    def grid_extent(self) -> str:
+        """Return the grid's box as text."""
+        return _box(self.grid.origin, self.grid.upper)
+
+    def message(self) -> str:
+        """Say how many joints fell outside, and where they were against the grid."""
+        return (f'{self.share_outside:.1%} of the skeleton joints ({self.outside} of '
+                f'{self.total}) are outside the grid: the joints span {self.extent()} m, the '
+                f'grid {self.grid_extent()} m ({self.grid.frame!r}); check the camera '
+                'extrinsic of the scene')
+
+    def stats(self) -> dict:
+        """Counters for ``~/stats`` and ``/diagnostics``."""
+        return {'inside': self.inside, 'outside': self.outside,
+                'outside_share': round(self.share_outside, 4), 'extent': self.extent(),
+                'grid': self.grid_extent()}
 
 
 class OccupancyMap:
@@ -80,6 +180,8 @@ class OccupancyMap:
         self._saturated = 0
         self._bound = self.max_count    # upper bound of the largest count (saturation check)
         self._revision = 0
+        #: Where the joints of the frames added by :meth:`add_skeletons` fell.
+        self.joints = JointCoverage(grid)
 
     # -- state ----------------------------------------------------------------------------
     @property
@@ -134,6 +236,7 @@ class OccupancyMap:
         self._skipped = 0
         self._saturated = 0
         self._bound = 0
+        self.joints.reset()
         self._revision += 1
 
     def copy(self) -> 'OccupancyMap':
@@ -141,6 +244,7 @@ class OccupancyMap:
         out = OccupancyMap(self.grid, self._H.copy(), self._frames, self._dropped)
         out._skipped = self._skipped
         out._saturated = self._saturated
+        out.joints = self.joints.copy()
         return out
 
     def merge(self, other: 'OccupancyMap') -> None:
@@ -155,6 +259,7 @@ class OccupancyMap:
         self._frames += other.frames
         self._dropped += other.dropped
         self._skipped += other.skipped_nonfinite
+        self.joints.merge(other.joints)
         self._revision += 1
 
     # -- updates --------------------------------------------------------------------------
@@ -243,6 +348,7 @@ class OccupancyMap:
             skel = skel[None]
         if skel.ndim != 3 or skel.shape[1:] != (32, 3):
             raise GridError(f'skeletons must be (F, 32, 3), got {skel.shape}')
+        self.joints.add(skel)
         added = dropped = 0
         for start in range(0, skel.shape[0], BATCH_FRAMES):
             batch = skel[start:start + BATCH_FRAMES]

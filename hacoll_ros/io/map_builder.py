@@ -6,7 +6,8 @@ argparse): :func:`bag_messages` yields the skeleton messages of rosbag2 bags in 
 :func:`accumulate` decodes, checks and adds them to an
 :class:`~hacoll_ros.core.occupancy.OccupancyMap` and counts what it drops in a
 :class:`BuildMapSummary`, :func:`refusal` says why a map built from those counters cannot be
-right.
+right, :func:`off_grid_warning` says when most skeleton joints fell outside the grid (a
+camera extrinsic that puts the person elsewhere: the map is then nearly empty).
 
 MarkerArray topics recorded with the Jazzy definition (the bag's type hash is the one of
 ``visualization_msgs/msg/MarkerArray`` in ROS 2 Jazzy) are read as serialized bytes and decoded
@@ -29,7 +30,7 @@ import numpy as np
 
 from hacoll_ros.core.body_model import BodyModel
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.occupancy import OccupancyMap
+from hacoll_ros.core.occupancy import OccupancyMap, OFF_GRID_WARN_SHARE
 from hacoll_ros.core.skeleton import (BUILTIN_PROFILES, RejectReason, SkeletonIngestor,
                                       SkeletonProfile)
 from hacoll_ros.io.marker_cdr import bodies_from_marker_array_cdr, MarkerCdrError
@@ -65,6 +66,8 @@ class BuildMapSummary:
     frames_seen: dict[str, int] = field(default_factory=dict)
     wrong_frames: dict[str, int] = field(default_factory=dict)
     expected_frames: tuple[str, ...] = ()
+    #: :meth:`~hacoll_ros.core.occupancy.JointCoverage.stats` of the accepted frames' joints.
+    joints: dict[str, Any] = field(default_factory=dict)
 
     def lines(self) -> list[str]:
         """Human-readable summary lines."""
@@ -75,6 +78,11 @@ class BuildMapSummary:
                f'messages without bodies: {self.empty_messages}',
                f'occupancy increments: {self.points_added}',
                f'points dropped outside the grid: {self.points_dropped}']
+        if self.joints:
+            j = self.joints
+            out.append(f'skeleton joints outside the grid: {j["outside"]} of '
+                       f'{j["inside"] + j["outside"]} ({j["outside_share"]:.1%}); joints span '
+                       f'{j["extent"]} m, the grid {j["grid"]} m')
         if self.wrong_frames:
             seen = ', '.join(f'{f!r} {n}' for f, n in sorted(self.wrong_frames.items()))
             out.append(f'bodies in frames no camera declares: {seen} (expected '
@@ -157,7 +165,22 @@ def accumulate(messages: Iterable[Any], occupancy: OccupancyMap, ingestor: Skele
     summary.frames_seen = dict(stats.frames_seen)
     summary.wrong_frames = dict(stats.wrong_frames)
     summary.expected_frames = ingestor.expected_frames
+    summary.joints = occupancy.joints.stats()
     return summary
+
+
+def off_grid_warning(occupancy: OccupancyMap) -> str | None:
+    """
+    Say that most skeleton joints fell outside the grid, or ``None``.
+
+    More than :data:`~hacoll_ros.core.occupancy.OFF_GRID_WARN_SHARE` of the finite joints of
+    the accumulated frames: the text names the share and the joints' extent against the grid's.
+    """
+    joints = occupancy.joints
+    if not joints.off_grid:
+        return None
+    return (f'{joints.message()} (more than {OFF_GRID_WARN_SHARE:.0%} outside: the map is '
+            'nearly empty)')
 
 
 def _decode_raw(item: Any, profile: SkeletonProfile, summary: BuildMapSummary) -> list:

@@ -43,7 +43,13 @@ Publishes
     ``published``, ``total`` (sum of H), ``max_count``, ``saturated_voxels`` (voxels whose
     count the last published cloud clipped to the UINT32 maximum; logged once per
     publication that clips), ``saturated_increments`` (increments not made because a voxel
-    held 2^63 - 1), ``lost``, ``lost_before_first`` and ``loss_untracked`` (above).
+    held 2^63 - 1), ``lost``, ``lost_before_first`` and ``loss_untracked`` (above), and
+    ``joints`` (where the skeleton joints of the added frames fell,
+    :class:`hacoll_ros.core.occupancy.JointCoverage`: ``inside``, ``outside``,
+    ``outside_share``, ``extent`` of the joints and ``grid``, metres). When more than half of
+    a batch's joints lie outside the grid (a camera extrinsic that puts the person elsewhere:
+    H stays nearly empty) a throttled warning names the share and the extents, and
+    ``/diagnostics`` WARNs for the report.
 
     ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
     status (OK / WARN / ERROR with the reasons, these counters as key-values, WARN after
@@ -78,7 +84,7 @@ from std_srvs.srv import Trigger
 
 from hacoll_ros.core.body_model import BodyModel, default_body_model_path
 from hacoll_ros.core.errors import ConfigError, GridError, HacollError
-from hacoll_ros.core.occupancy import OccupancyMap
+from hacoll_ros.core.occupancy import OccupancyMap, OFF_GRID_WARN_SHARE
 from hacoll_ros.core.scene import Scene
 from hacoll_ros.io.maps import load_map, save_map
 from hacoll_ros.ros import names
@@ -240,6 +246,7 @@ class OccupancyMapperNode(Node):
             return
         frames = np.stack(self._pending)
         self._pending = []
+        outside_before, total_before = self._map.joints.outside, self._map.joints.total
         try:
             added, dropped = self._map.add_skeletons(frames, self._body, self._pending_mode)
         except HacollError as exc:  # cannot happen for decoded clouds; never lose it silently
@@ -247,6 +254,13 @@ class OccupancyMapperNode(Node):
             self.get_logger().error(f'{frames.shape[0]} skeleton frame(s) could not be added: '
                                     f'{exc}')
             return
+        joints = self._map.joints
+        batch_out, batch_all = joints.outside - outside_before, joints.total - total_before
+        if batch_all and batch_out / batch_all > OFF_GRID_WARN_SHARE:
+            self.get_logger().warning(
+                f'{batch_out} of {batch_all} skeleton joints of the last {frames.shape[0]} '
+                f'frame(s) are outside the grid; in total {joints.message()}',
+                throttle_duration_sec=float(self.params['log_throttle']))
         self._counts['frames'] += frames.shape[0]
         self._counts['points_added'] += int(added)
         self._counts['points_dropped'] += int(dropped)
@@ -287,7 +301,8 @@ class OccupancyMapperNode(Node):
         return {**self._counts, **self._gaps.stats(), 'rejected': dict(self._rejected),
                 'total': self._map.total, 'max_count': self._map.max_count,
                 'saturated_voxels': self._saturated_voxels,
-                'saturated_increments': self._map.saturated_increments}
+                'saturated_increments': self._map.saturated_increments,
+                'joints': self._map.joints.stats()}
 
     def _diagnostic_counters(self) -> dict:
         """Counters of the /diagnostics status: ``~/stats`` plus the input's publishers."""

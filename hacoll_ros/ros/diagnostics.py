@@ -35,6 +35,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
+from hacoll_ros.core.occupancy import OFF_GRID_WARN_SHARE
 from hacoll_ros.ros.params import ParameterTable, ParamSpec, positive
 from hacoll_ros.ros.qos import DIAGNOSTICS_QOS
 
@@ -338,9 +339,25 @@ SKELETON_INGEST_RULES = (
     stale_input('tracker message'),
 )
 
+
+def _off_grid(c: Mapping[str, Any], p: Mapping[str, Any]) -> bool:
+    """Most skeleton joints added since the last report lie outside the grid."""
+    out = delta(c, p, 'joints.outside')
+    whole = out + delta(c, p, 'joints.inside')
+    return whole > 0 and out / whole > OFF_GRID_WARN_SHARE
+
+
+def _off_grid_text(c: Mapping[str, Any]) -> str:
+    j = c.get('joints') or {}
+    return (f'most skeleton joints are outside the grid ({float(j.get("outside_share", 0)):.0%}'
+            f' of all, more than {OFF_GRID_WARN_SHARE:.0%} since the last report): joints '
+            f'span {j.get("extent")} m, the grid {j.get("grid")} m; check the camera extrinsic')
+
+
 OCCUPANCY_MAPPER_RULES = LOSS_RULES + (
     fraction_above('rejected', 'messages', REJECTED_WARN_FRACTION, WARN,
                    'skeleton messages rejected'),
+    condition(_off_grid, WARN, _off_grid_text),
     increased('saturated_increments', WARN, 'voxel increment(s) not made (count at 2^63 - 1)'),
     stale_input('skeleton message'),
 )

@@ -242,3 +242,30 @@ def test_every_skeleton_check_is_a_build_map_option(tmp_path, capsys):
     assert rc == 0, err
     rc, _, err = build(capsys, bag, '--required-joints', 'head,tail', '-o', tmp_path / 'M2.npz')
     assert rc == 1 and 'tail' in err and not (tmp_path / 'M2.npz').exists()
+
+
+def test_a_capture_off_the_grid_warns_and_strict_refuses(tmp_path, capsys):
+    """Joints mostly outside the grid (an extrinsic that puts them elsewhere): said, counted."""
+    scene = Scene.load()
+    cam = scene_doc()['scene']['camera']
+    cam = (cam['frame'], cam['xyz'], cam['rpy'])
+    worlds = people(30, scene)
+    on_grid = write_bag(tmp_path / 'on_grid', [(cam[0], in_camera(w, cam)) for w in worlds])
+    rc, out, err = build(capsys, on_grid, '-o', tmp_path / 'on.npz')
+    # the bundled grid starts 0.2 m below the table: the feet (180 of 960 joints) are below it
+    assert rc == 0 and 'skeleton joints outside the grid: 180 of 960 (18.8%)' in out, out
+    assert 'are outside the grid' not in err, err
+    away = [w + np.array([0.0, 0.0, 6.0]) for w in worlds]      # 6 m up: above the grid
+    off = write_bag(tmp_path / 'off_grid', [(cam[0], in_camera(w, cam)) for w in away])
+    rc, out, err = build(capsys, off, '-o', tmp_path / 'off.npz')
+    assert rc == 0 and (tmp_path / 'off.npz').exists(), err
+    assert 'skeleton joints outside the grid: 960 of 960 (100.0%)' in out, out
+    assert '100.0% of the skeleton joints (960 of 960) are outside the grid' in err, err
+    lo, hi = scene.grid.origin, scene.grid.upper
+    assert f'the grid x [{lo[0]:.2f}, {hi[0]:.2f}]' in err and 'the joints span x [' in err
+    assert 'check the camera extrinsic' in err and '--strict refuses it' in err
+    meta = json.loads(load_map_meta(tmp_path / 'off.npz')['summary'])
+    assert meta['joints']['outside'] == 960
+    rc, _, err = build(capsys, off, '-o', tmp_path / 'strict.npz', '--strict')
+    assert rc == 1 and not (tmp_path / 'strict.npz').exists()
+    assert 'outside the grid' in err and '--strict' in err and 'not written' in err

@@ -267,3 +267,29 @@ def test_counts_beyond_int64_refused():
         OccupancyMap(small_grid(), H)
     with pytest.raises(GridError, match='2\\^63'):
         OccupancyMap(small_grid(), H.astype(float))
+
+
+def test_joint_coverage_counts_inside_outside_and_the_extent():
+    from hacoll_ros.core.occupancy import JointCoverage
+    grid = VoxelGrid(origin=np.zeros(3), shape=(10, 10, 10), resolution=0.1)
+    cov = JointCoverage(grid)
+    assert cov.total == 0 and cov.share_outside == 0.0 and not cov.off_grid
+    assert cov.extent() == 'none'
+    joints = np.array([[0.5, 0.5, 0.5], [0.2, 0.3, 0.4], [2.0, 0.5, 0.5], [np.nan, 0, 0]])
+    cov.add(joints)
+    assert (cov.inside, cov.outside) == (2, 1) and not cov.off_grid
+    other = JointCoverage(grid)
+    other.add(np.array([[0.5, 0.5, -3.0], [0.5, 5.0, 0.5]]))
+    both = cov.copy()
+    both.merge(other)
+    assert (both.inside, both.outside) == (2, 3) and both.off_grid
+    assert both.share_outside == pytest.approx(0.6)
+    assert both.extent() == 'x [0.20, 2.00], y [0.30, 5.00], z [-3.00, 0.50]'
+    assert '60.0% of the skeleton joints (3 of 5)' in both.message()
+    assert 'the grid x [0.00, 1.00], y [0.00, 1.00], z [0.00, 1.00] m' in both.message()
+    assert (cov.inside, cov.outside) == (2, 1)          # the copy is independent
+    om = OccupancyMap(grid)
+    om.add_skeletons(np.full((2, 32, 3), 0.55), BodyModel.default())
+    assert om.joints.stats()['inside'] == 64 and om.copy().joints.inside == 64
+    om.reset()
+    assert om.joints.total == 0

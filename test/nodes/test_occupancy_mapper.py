@@ -453,3 +453,37 @@ def test_many_one_joint_bodies_do_not_block_the_mapper(setup, ros_node, tmp_path
         ros_node.destroy_subscription(sub)
         ros_node.destroy_publisher(pub)
         assert stop_process(proc) == 0, log.read_text()
+
+
+def test_skeletons_off_the_grid_are_counted_and_warned(setup, ros_node):
+    """Bodies 5 m above the grid: joints counted outside, a warning, /diagnostics WARN."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from hacoll_ros.ros.qos import DIAGNOSTICS_QOS
+    probe = setup['probe']
+    _reset(ros_node, probe)
+    diags = []
+    sub = ros_node.create_subscription(
+        DiagnosticArray, '/diagnostics',
+        lambda m: diags.extend(s for s in m.status if s.name.startswith('/occupancy_mapper:')),
+        DIAGNOSTICS_QOS)
+    rng = np.random.default_rng(21)
+    try:
+        frames0 = probe.stats['frames']
+        for k in range(4):
+            probe.send(skeletons_to_cloud({0: plausible_skeleton(rng, [0.0, 0.0, 5.0])},
+                                          'world', k))
+        assert spin_until(ros_node, lambda: probe.stats['frames'] == frames0 + 4, 5.0)
+        joints = probe.stats['joints']
+        assert joints['outside'] == 128 and joints['inside'] == 0, joints
+        assert joints['outside_share'] == 1.0 and 'z [-1.00, 1.00]' in joints['grid'], joints
+        assert spin_until(ros_node, lambda: any(
+            s.level == b'\x01' and 'most skeleton joints are outside the grid' in s.message
+            for s in diags), 10.0), [s.message for s in diags]
+        warn = next(s for s in diags if b'\x01' == s.level and 'outside the grid' in s.message)
+        assert 'joints span x [' in warn.message and 'the grid x [-1.00, 1.00]' in warn.message
+        values = {kv.key: kv.value for kv in warn.values}
+        assert values['joints.outside'] == '128'
+        assert 'skeleton joints of the last' in setup['log'].read_text()
+    finally:
+        ros_node.destroy_subscription(sub)
+        _reset(ros_node, probe)
