@@ -17,7 +17,8 @@ reached. The demo exits 1 when the goal is not reached, when the person reached 
 and the planner neither replanned nor stopped, or when the arm came closer than
 ``separation_distance`` to the body (``--no-monitor`` shows that: the person is not protected).
 It records the whole session to MCAP and prints a summary. Everything runs on a private
-ROS_DOMAIN_ID unless ``--domain-id``.
+ROS_DOMAIN_ID unless ``--domain-id``: one no other demo or test run on this machine holds
+(:func:`hacoll_ros.ros.domain.claim_domain_id`, locked while the demo runs).
 """
 
 from __future__ import annotations
@@ -25,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
 import subprocess
 import sys
 import time
@@ -38,6 +38,7 @@ from hacoll_ros.commands.flags import add_scene_argument
 from hacoll_ros.core.errors import HacollError
 from hacoll_ros.core.scene import PACKAGE_ROOT, Scene
 from hacoll_ros.node_table import MOCK_CONTROLLER, node, PIPELINE as PIPELINE_NODES
+from hacoll_ros.ros.domain import claim_domain_id
 
 HELP = ('end-to-end demo: replay bundled bags, build the map live, plan A -> B, a person '
         'reaching into the path on the way back, record MCAP')
@@ -63,7 +64,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='planner cost (default occ_sdf)')
     parser.add_argument('--seed', type=int, default=0, help='planner seed')
     parser.add_argument('-o', '--out', help='output directory (default out/demo-<time>)')
-    parser.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a random one)')
+    parser.add_argument('--domain-id', type=int,
+                        help='ROS_DOMAIN_ID (default: one no other run on this machine holds, '
+                             'locked while the demo runs)')
     parser.add_argument('--timeout', type=float, default=240.0,
                         help='give up after this many seconds (default 240)')
     parser.add_argument('--reach-trial', type=int, default=0,
@@ -128,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
     reach_bag = None
     if not args.no_intrusion:
         reach_bag = trial_bags('reach', trials=[args.reach_trial])[0]
-    domain = args.domain_id if args.domain_id is not None else random.randint(1, 100)
+    domain = args.domain_id if args.domain_id is not None else claim_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
