@@ -40,7 +40,7 @@
     rrt_guesses: 2                   # RRTConnect initial guesses beside the straight line
     planning_timeout: 30.0           # s; a request planning longer fails
     joint_state_max_age: 1.0         # s; older joint states are not a current state (0 = off)
-    joint_state_timeout: 2.0         # s a goal that arrives before the first joint state waits
+    joint_state_timeout: 5.0         # s a goal that arrives before the first joint state waits
                                      # for it before failing no_joint_state (0 = fail at once)
     log_throttle: 5.0                # s between repeated rejection warnings
     # -- live human layer and execution monitoring (human/skeleton; README "Live separation

@@ -389,8 +389,8 @@ class ExecutionSupervisor:
             new = stop_trajectory(self.traj, t_send, t_send + self.options.lead_time,
                                   *self.limits)
         except HacollError as exc:
-            # never keep running into the person: hold where the arm is now (abrupt, as the
-            # controller's own stop on an empty trajectory)
+            # never keep running into the person: hold where the arm is now (abrupt: a
+            # two-point trajectory at the current position)
             new = hold_trajectory(state_at(self.traj, t_send)[0], self.traj.joint_names)
             self._count('emergency_holds')
             self._log('error', f'no stop trajectory within the joint limits ({exc}): holding '

@@ -284,7 +284,7 @@ DYNAMIC_PARAMS = (
               check=positive, constraints='> 0'),
     ParamSpec('joint_state_max_age', 1.0, 'the current joint state must be younger than this, '
               's (0 = any age)', check=non_negative, constraints='>= 0'),
-    ParamSpec('joint_state_timeout', 2.0, 'a goal that arrives before the first joint state '
+    ParamSpec('joint_state_timeout', 5.0, 'a goal that arrives before the first joint state '
               'waits this long, s, for it before failing no_joint_state (0 = fail at once)',
               check=non_negative, constraints='>= 0'),
     ParamSpec('log_throttle', 5.0, 'at most one rejection warning per this many seconds',

@@ -1110,8 +1110,8 @@ def test_a_goal_sent_as_the_nodes_come_up_waits_for_the_first_joint_state(
     goal topic is matched (mostly before the controller's first joint state reached the
     planner); it waits for that joint state (``joint_state_timeout``) and succeeds. RRT mode:
     no cost map to race for. Measured on the loaded 2-core machine over 10 runs: 8 needed no
-    wait, one waited 1.9 s, one more than 2 s (the default): DDS discovery between two
-    processes started together; the test allows 5 s.
+    wait, one waited 1.9 s, one more than 2 s: DDS discovery between two processes started
+    together; the default ``joint_state_timeout`` is therefore 5 s, which the test uses.
     """
     import time
     scene_path, robot, ns = _scene(tmp_path), setup['robot'], '/cell_r'
@@ -1123,7 +1123,7 @@ def test_a_goal_sent_as_the_nodes_come_up_waits_for_the_first_joint_state(
     t0 = time.monotonic()
     procs = [start_node('stomp_planner', '-r', f'__ns:={ns}', '-p', f'scene_file:={scene_path}',
                         '-p', 'mode:=rrt', '-p', 'execute:=true', '-p', 'seed:=3',
-                        '-p', 'joint_state_timeout:=5.0', log_path=logs['stomp_planner']),
+                        log_path=logs['stomp_planner']),
              start_node('mock_ur_controller', '-r', f'__ns:={ns}',
                         '-p', f'scene_file:={scene_path}',
                         '-p', f'initial_positions:={START.tolist()}',
