@@ -478,7 +478,9 @@ class ExecutionSupervisor:
         """
         if not self.ssm_on:
             return LiveConstraint(self.robot, caps, self.options)
-        opts = dataclasses.replace(self.options, retreat=True)
+        margin = self.ssm.cost_margin(caps, self.options.cost_margin, self.limits[0],
+                                      self.limits[1])
+        opts = dataclasses.replace(self.options, retreat=True, cost_margin=margin)
         return LiveConstraint(self.robot, self.ssm.planning_capsules(caps), opts)
 
     def _account_speed(self, now: float, t_prog: float, moving: bool) -> None:
@@ -561,7 +563,8 @@ class ExecutionSupervisor:
             self._count('sp_violations')
             self._count_ms('check', 1e3 * (time.perf_counter() - t0))
             return self._halt(caps, sc, f'{why}: the stop from speed fraction {rate_now:.2f} '
-                              'would not keep the protective separation distance', trigger)
+                              'would not keep the protective separation distance', trigger,
+                              replan=False)
         lead = self.options.lead_time
         t_join = min(t_now + lead, self.traj.duration)
         times, taus, rates = self.mapping
@@ -743,13 +746,17 @@ class ExecutionSupervisor:
         self._count('replans_moving')
         return True
 
-    def _halt(self, caps: BodyCapsules, sc: SpeedCaps, why: str, trigger) -> Outcome | None:
+    def _halt(self, caps: BodyCapsules, sc: SpeedCaps, why: str, trigger,
+              replan: bool = True) -> Outcome | None:
         """
         Zero is the only safe speed: the protective stop, and a hold.
 
-        Unlike the stop-only monitor no replan is spliced onto the stop: the held arm
-        resumes (a plan from where it rests, speed-scaled from there) once it is outside C
-        by ``resume_margin``, at most every :data:`RESUME_INTERVAL` s.
+        With ``replan`` (not when even the stop breaks S_p: the person is too close or too
+        fast for any motion now) a replan from where the stop comes to rest continues it
+        (speed-scaled, so only when some speed along it keeps S_p); without one the held
+        arm resumes (a plan from where
+        it rests) once it is outside C by ``resume_margin``, at most every
+        :data:`RESUME_INTERVAL` s.
         """
         self._count('intrusions')
         if not self._stop():
@@ -757,7 +764,15 @@ class ExecutionSupervisor:
         self._count('stops')
         self._count('halts')
         self.execution['halts'] += 1
-        self.execution['pauses'] += 1
         sep = float(sc.clearance.min())
-        self._event(PAUSED, f'{why}: halted', sep, sep - sc.required_distance(0.0), trigger)
+        reason = self._replan(caps) if replan else 'the stop itself is inside S_p'
+        if reason is None:
+            self.execution['replans'] += 1
+            self._event(REPLANNED, f'{why}: halted', sep, sep - sc.required_distance(0.0),
+                        trigger)
+            return None
+        self._count('replan_failures')
+        self.execution['pauses'] += 1
+        self._event(PAUSED, f'{why}: halted; no replan ({reason})', sep,
+                    sep - sc.required_distance(0.0), trigger)
         return None

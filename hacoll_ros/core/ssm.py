@@ -27,6 +27,9 @@ against the current bodies (their capsules; ``v_h`` the fastest live body's meas
 ramps) from fraction ``s`` of the fastest nominal joint speed in the window. The largest
 fraction of :data:`FRACTIONS` that keeps it at a point is that point's *cap*
 (:func:`speed_caps`; 0 where none does: the path is *blocked* there while the person stays).
+A point whose window never comes closer to the bodies moves away from them: it needs S_p
+without the buffer, at up to :data:`RETREAT_FRACTION` (the robot's speed *towards* the
+person is what S_p counts; a held arm may leave a person who works beside it).
 
 :func:`retime` turns the caps into the motion sent to the controller: the same path, its
 rate limited by the caps ahead (it slows before it reaches a close person, not when it is
@@ -55,6 +58,10 @@ FRACTIONS = np.array([1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.35, 0.3, 0.25, 0.2, 0
 PATH_STEP = 0.04
 #: s, the brake's two acceleration ramps (:func:`hacoll_ros.core.monitor.brake`).
 STOP_RAMPS = 0.2
+#: Largest speed fraction of a motion that moves away from a body closer than S_p.
+RETREAT_FRACTION = 0.3
+#: m a motion that moves away may lose between samples (their sampling, not an approach).
+RETREAT_TOLERANCE = 0.005
 
 
 @dataclass(frozen=True)
@@ -126,6 +133,20 @@ class SsmOptions:
         speed; the monitor scales the speed for the rest of S_p.
         """
         return capsules.with_horizon(self.reaction_time, self.position_uncertainty)
+
+    def cost_margin(self, capsules: BodyCapsules, base: float, max_velocity,
+                    max_acceleration) -> float:
+        """
+        Return m beyond the passable distance where the planner's live cost starts.
+
+        The rest of S_p at full speed: v_h (T_1 + ramps) + ``buffer`` with T_1 the brake
+        from ``max_velocity`` at ``max_acceleration`` (rad/s, rad/s^2, per joint), at least
+        ``base`` (the monitor's ``cost_margin``): a plan that keeps it can be driven at full
+        speed past the person as they are now; closer, the monitor slows it.
+        """
+        t1 = float(np.max(np.asarray(max_velocity, dtype=float)
+                          / (0.9 * np.asarray(max_acceleration, dtype=float))))
+        return max(float(base), capsules.max_speed * (t1 + STOP_RAMPS) + self.buffer)
 
 
 @dataclass(frozen=True)
@@ -268,6 +289,16 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
         # half the start's: a constant deceleration along its own path)
         width = int(math.ceil(s * (t_r + 0.5 * (s * float(t1.max()) + STOP_RAMPS)) / h))
         ok[:, j] = _forward_min(clearance, width) >= required[:, j]
+    # moving away: a sample whose window never comes closer than it is (less the sampling
+    # tolerance) needs no buffer, only S_p itself (C + Z + the person's approach during the
+    # reaction and the stop), at up to RETREAT_FRACTION: the arm's own motion does not
+    # shorten the separation (ISO/TS 15066 counts the robot's speed towards the person)
+    for j, s in enumerate(FRACTIONS):
+        if s > RETREAT_FRACTION:
+            continue
+        width = int(math.ceil(s * (t_r + 0.5 * (s * float(t1.max()) + STOP_RAMPS)) / h))
+        away = _forward_min(clearance, width) >= clearance - RETREAT_TOLERANCE
+        ok[:, j] |= away & (clearance >= required[:, j] - options.buffer)
     # the largest fraction that keeps S_p (FRACTIONS is fastest first), 0 when none does
     first = np.where(ok.any(axis=1), ok.argmax(axis=1), -1)
     caps = np.where(first >= 0, FRACTIONS[np.maximum(first, 0)], 0.0)
@@ -317,15 +348,16 @@ _GRID = 0.01
 
 
 def rate_profile(taus: np.ndarray, caps: SpeedCaps, rate0: float, smoothing: float,
-                 slope0: float = 0.0) -> np.ndarray:
+                 slope0: float = 0.0, blend: float | None = None) -> np.ndarray:
     """
     Speed fraction at each path time ``taus`` (s, from the join).
 
     The caps' lower envelope, smoothed over ``smoothing`` s of path time by a one-sided
     opening (the least cap over the window ahead, then its mean over the window behind:
     never above a cap, and it falls over the window before a lower cap), joined from the
-    join's rate ``rate0`` by a quintic smoothstep over the same window (the running motion
-    cannot change its rate at once; the monitor's exact stop check covers that part),
+    join's rate ``rate0`` by a quintic smoothstep over ``blend`` s of path time (default the
+    same window; the running motion cannot change its rate at once, and the monitor's exact
+    stop check covers that part),
     leaving the join with the running motion's ``slope0`` (d rate / d tau, 1/s) so that the
     acceleration there is continuous.
     """
@@ -341,7 +373,7 @@ def rate_profile(taus: np.ndarray, caps: SpeedCaps, rate0: float, smoothing: flo
     c = np.cumsum(np.r_[0.0, np.full(w, ahead[0]), ahead])
     mean = (c[w + 1:] - c[:-w - 1]) / (w + 1)
     env_s = np.minimum(np.interp(taus, u, mean), caps.caps_at(taus))
-    S, _ = _smoothstep((taus - tau0) / max(smoothing, 1e-6))
+    S, _ = _smoothstep((taus - tau0) / max(smoothing if blend is None else blend, 1e-6))
     rate = float(min(max(rate0, 0.0), 1.0))
     env_s = np.minimum(env_s, rate + MAX_RISE)      # a speed-up goes in steps
     start = rate + float(slope0) * (taus - tau0) * (1.0 - S)
@@ -389,7 +421,9 @@ def retime(base: TimedTrajectory, tau0: float, rate0: float, caps: SpeedCaps,
     q, qd, qdd = base.sample(taus)
     L = float(smoothing)
     for _ in range(6):
-        rate = rate_profile(taus, caps, rate0, L, slope0)
+        # the join's blend covers less path the slower the arm goes (path time is rate x
+        # time): from a crawl the arm speeds up in a fraction of a second
+        rate = rate_profile(taus, caps, rate0, L, slope0, blend=L * max(rate0, 0.1))
         end = len(taus)
         slow = np.flatnonzero((rate <= REST_RATE) & (np.arange(len(taus)) > 0))
         if slow.size:

@@ -1297,8 +1297,10 @@ class StompPlannerNode(ManagedNode):
             # the passable distance (the monitor slows for the rest of S_p); a start inside
             # it but outside C may leave when it moves away (the retreat rule)
             ssm = self._ssm_options(values)
+            vmax, amax = self._limits(robot)[:2]
+            margin = ssm.cost_margin(caps, opts.cost_margin, vmax, amax)
             return LiveConstraint(robot, ssm.planning_capsules(caps),
-                                  dataclasses.replace(opts, retreat=True))
+                                  dataclasses.replace(opts, retreat=True, cost_margin=margin))
         return LiveConstraint(robot, caps, opts)
 
     def _count_ms(self, key: str, ms: float) -> None:

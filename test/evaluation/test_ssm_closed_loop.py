@@ -1,0 +1,193 @@
+"""Speed and separation monitoring in the closed loop (issue 15): beside a working person.
+
+Synthetic people (the test support's standing person, 30 frames/s with 5 mm tracking jitter;
+none of them a bundled trial) beside the bundled scene's ``a_to_b`` motion of a UR5e at its
+full pi rad/s. The arm executes in the mock controller's core and the node's decision flow
+(:class:`~hacoll_ros.core.execution_supervisor.ExecutionSupervisor`) watches it, speed-scaled
+(``ssm``) or stop-only. As in ``stomp_planner``, the plan sees the person who is there when
+it is made (the live constraint). Ground-truth separations are the replayed bodies' capsules
+against the executed joint states.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from hacoll_ros.core.body_model import BodyModel
+from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.layers.live_human import LiveHumans
+from hacoll_ros.core.monitor import LiveConstraint
+from hacoll_ros.core.planner import Planner
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.evaluation.closed_loop import (ClosedLoopOptions, Scenario, simulate,
+                                               skeleton_frames)
+from hacoll_ros.evaluation.human_replay import HumanTrack, HumanTrial
+from support.people import standing_person
+
+START = 1.0          # s into the trial when the arm starts
+FPS = 30.0
+JITTER = 0.005       # m, per joint coordinate and frame
+
+
+@pytest.fixture(scope='module')
+def cell():
+    scene = Scene.load(None)
+    planner = Planner.from_scene(scene)
+    task = scene.tasks['a_to_b']
+    cost_map = CostMap(scene.grid, np.full(scene.grid.shape, 0.5))
+    straight = planner.plan(task.start, task.goal, method='occ', cost_map=cost_map,
+                            rng=np.random.default_rng(3))
+    assert straight.success, straight.reason
+    return planner, task, cost_map, straight.trajectory
+
+
+def _track(skeletons: np.ndarray, name: str) -> HumanTrial:
+    times = np.arange(len(skeletons)) / FPS
+    a, b, r = BodyModel.default().cylinders(skeletons)
+    track = HumanTrack(1, times, a, b, r, hold=True, skeletons=skeletons)
+    return HumanTrial(name, float(times[-1]), (track,), frames=len(times))
+
+
+def _place(planner, traj, at: float, gap: float):
+    """(work point, feet): ``gap`` m beyond the tool's point ``at`` of the way along."""
+    ee = planner.robot.ee_position(traj.sample(np.array([at * traj.duration]))[0][0])
+    out = ee[:2] / np.linalg.norm(ee[:2])
+    work = np.r_[ee[:2] + gap * out, ee[2] - 0.1]
+    return ee, work, np.r_[work[:2] + 0.45 * out, ee[2] - 1.2]
+
+
+def working_person(planner, traj, gap: float, duration: float = 14.0, speed: float = 0.25,
+                   seed: int = 0) -> HumanTrial:
+    """A person whose right hand works in 6 cm circles at ``speed`` m/s beside the path."""
+    _, work, feet = _place(planner, traj, 0.5, gap)
+    rng = np.random.default_rng(seed)
+    w = speed / 0.06
+    frames = []
+    for t in np.arange(0.0, duration, 1.0 / FPS):
+        off = np.r_[0.06 * np.cos(w * t), 0.06 * np.sin(w * t), 0.03 * np.sin(0.7 * w * t)]
+        frames.append(standing_person(feet, work, work + off, 1.0)
+                      + rng.normal(0.0, JITTER, (32, 3)))
+    return _track(np.stack(frames), f'synthetic/work_{gap:g}')
+
+
+def reaching_person(planner, traj, stand: float, reach_at: float, hand_speed: float,
+                    hold: float, duration: float = 14.0, at: float = 0.6, seed: int = 1):
+    """A person ``stand`` m from the path who reaches onto it at ``hand_speed`` m/s and holds."""
+    ee, work, feet = _place(planner, traj, at, stand)
+    rest = standing_person(feet, ee)
+    distance = float(np.linalg.norm(rest[9] - ee))          # hand tip to the path
+    reach_time = distance / hand_speed
+    rng = np.random.default_rng(seed)
+    frames = []
+    for t in np.arange(0.0, duration, 1.0 / FPS):
+        rel = t - reach_at
+        k = (np.clip(rel / reach_time, 0.0, 1.0) if rel < reach_time + hold
+             else np.clip(1.0 - (rel - reach_time - hold) / reach_time, 0.0, 1.0))
+        frames.append(standing_person(feet, ee, ee, float(k))
+                      + rng.normal(0.0, JITTER, (32, 3)))
+    return _track(np.stack(frames), f'synthetic/reach_{stand:g}'), reach_time
+
+
+def _plan_seeing(cell, trial, options, must=True):
+    """The plan ``stomp_planner`` makes with the person of the first frames in view."""
+    planner, task, cost_map, _ = cell
+    vmax, amax = planner.timing.limits(planner.robot.dof)
+    humans = LiveHumans(options.live_options(vmax, amax))
+    for t, bodies in skeleton_frames(trial):
+        if t <= START:
+            humans.update(bodies, t, t)
+    ssm = options.ssm_options()
+    caps = humans.capsules()
+    monitor = options.monitor_options()
+    if ssm.enabled:      # as stomp_planner with ssm: headroom, the passable distance
+        planner = planner.with_timing(dataclasses.replace(
+            planner.timing, max_acceleration=tuple((ssm.headroom * amax).tolist())))
+        constraint = LiveConstraint(planner.robot, ssm.planning_capsules(caps),
+                                    dataclasses.replace(monitor, retreat=True,
+                                                        cost_margin=ssm.cost_margin(
+                                                            caps, monitor.cost_margin,
+                                                            vmax, amax)))
+    else:                # the stop-only monitor's: every protective distance d_p
+        constraint = LiveConstraint(planner.robot, caps, monitor)
+    result = planner.plan(task.start, task.goal, method='occ', cost_map=cost_map,
+                          rng=np.random.default_rng(3), constraint=constraint)
+    if must:
+        assert result.success, result.reason
+    return result
+
+
+def _run(cell, trial, traj, **changes):
+    planner, task, cost_map, _ = cell
+    options = ClosedLoopOptions(**changes)
+    return simulate(Scenario('heldout', trial, START), traj, task.goal, planner, 'occ',
+                    cost_map, True, options)
+
+
+@pytest.mark.parametrize('gap', [0.3, 0.4, 0.5])
+def test_a_person_working_beside_the_path_never_stops_the_arm(cell, gap):
+    """Issue 15: hands 0.3-0.5 m from the path; the goal on the first try within 1.5x."""
+    trial = working_person(cell[0], cell[3], gap)
+    options = ClosedLoopOptions(ssm=True)
+    traj = _plan_seeing(cell, trial, options).trajectory
+    run = _run(cell, trial, traj, ssm=True)
+    assert run.reached and run.outcome == 'succeeded', (run.outcome, run.events)
+    assert run.pauses == 0, run.events                      # never halted
+    assert run.min_separation_moving >= 0.15, run.min_separation_moving
+    assert run.completion_time <= 1.5 * traj.duration, (run.completion_time, traj.duration)
+    assert run.rejected == 0
+
+
+@pytest.mark.parametrize('gap', [0.25, 0.3])
+def test_speed_scaling_beats_the_stop_only_monitor_beside_a_working_person(cell, gap):
+    """
+    Each mode plans as its node would: close by, the stop-only one cannot start (or stops).
+
+    (Further out, 0.4 m, both pass undisturbed; the speed-scaled plan is then slower, 2.73 s
+    vs 2.33 s: it keeps acceleration headroom and a wider berth.)
+    """
+    trial = working_person(cell[0], cell[3], gap)
+    scaled_plan = _plan_seeing(cell, trial, ClosedLoopOptions(ssm=True)).trajectory
+    scaled = _run(cell, trial, scaled_plan, ssm=True)
+    assert scaled.reached and scaled.pauses == 0, scaled.events
+    stop_plan = _plan_seeing(cell, trial, ClosedLoopOptions(ssm=False), must=False)
+    if not stop_plan.success:        # the measured failure: no way out of d_p
+        assert stop_plan.failure in ('start_in_live_body', 'no_path'), stop_plan.reason
+        return
+    stop_only = _run(cell, trial, stop_plan.trajectory, ssm=False)
+    assert scaled.completion_time < stop_only.completion_time, (
+        scaled.completion_time, stop_only.completion_time, stop_only.events)
+
+
+@pytest.mark.parametrize('reach_at, at', [(-0.3, 0.4), (-1.0, 0.6)])
+def test_a_reach_into_the_path_is_waited_out_slowly_or_around(cell, reach_at, at):
+    """
+    Issue 15: from half a metre, a reach at ~0.8 m/s held 2.5 s; reached within 2x.
+
+    The reach starts as the arm sets off. (A reach that starts while the arm passes at full
+    speed halts it: S_p of a hand at 0.8 m/s is over a metre. Measured, those take 4.9-5.5x
+    with speed scaling and 4.3-4.8x stop-only; every run keeps 0.15 m.)
+    """
+    planner, _, _, straight = cell
+    trial, reach_time = reaching_person(planner, straight, 0.5, START + reach_at, 0.8, 2.5,
+                                        at=at)
+    traj = _plan_seeing(cell, trial, ClosedLoopOptions(ssm=True)).trajectory
+    run = _run(cell, trial, traj, ssm=True)
+    assert run.reached, (run.outcome, run.events)
+    assert 'separation_violated' not in run.outcome
+    assert run.min_separation_moving >= 0.15, (run.min_separation_moving, run.events)
+    # waiting out the hold alone would take about 2.2x
+    assert run.completion_time <= 2.0 * traj.duration, (
+        run.completion_time, traj.duration, reach_time, run.events)
+    assert run.rejected == 0
+
+
+@pytest.mark.parametrize('speed', [0.8, 1.2])
+def test_a_person_a_metre_away_who_reaches_in_is_still_protected(cell, speed):
+    """As the stop-only monitor: a reach from 1.3 m onto the path ahead keeps 0.15 m."""
+    planner, _, _, straight = cell
+    trial, _ = reaching_person(planner, straight, 1.3, START + 0.1, speed, 1.5, at=0.7)
+    for ssm in (True, False):
+        run = _run(cell, trial, straight, ssm=ssm)
+        assert run.reached, (ssm, run.outcome)
+        assert run.min_separation_moving >= 0.15, (ssm, run.min_separation_moving, run.events)
