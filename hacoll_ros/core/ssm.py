@@ -217,16 +217,27 @@ def _need(floor: float, v_h: float, t_r: float, s: np.ndarray, t1: np.ndarray) -
     return floor + v_h * (t_r + s[None, :] * t1[:, None] + STOP_RAMPS)
 
 
-def _forward_min(values: np.ndarray, width: int) -> np.ndarray:
-    """min(values[i : i + width + 1]) for every i, the last value repeated past the end."""
-    if width <= 0:
-        return values.copy()
-    padded = np.concatenate([values, np.full(width, values[-1])])
-    return np.lib.stride_tricks.sliding_window_view(padded, width + 1).min(axis=1)
+class _Windows:
+    """Least / greatest of a sampled quantity over the path-time window ahead of each sample."""
 
+    def __init__(self, taus: np.ndarray, values: np.ndarray) -> None:
+        n = len(taus)
+        upper = np.arange(n)[None, :] >= np.arange(n)[:, None]
+        self.taus = taus
+        self.lo = np.minimum.accumulate(np.where(upper, values[None, :], np.inf), axis=1)
+        self.hi = np.maximum.accumulate(np.where(upper, values[None, :], -np.inf), axis=1)
 
-def _forward_max(values: np.ndarray, width: int) -> np.ndarray:
-    return -_forward_min(-values, width)
+    def _end(self, width: float) -> np.ndarray:
+        # the last sample within [tau_i, tau_i + width] (past the end the arm rests there)
+        return np.searchsorted(self.taus, self.taus + width + 1e-12, side='right') - 1
+
+    def min(self, width: float) -> np.ndarray:
+        """Return the least over [tau_i, tau_i + width] (s of path time) of every sample."""
+        return self.lo[np.arange(len(self.taus)), self._end(width)]
+
+    def max(self, width: float) -> np.ndarray:
+        """Return the greatest over [tau_i, tau_i + width] (s of path time) of every sample."""
+        return self.hi[np.arange(len(self.taus)), self._end(width)]
 
 
 def path_samples(base: TimedTrajectory, tau_from: float, step: float = PATH_STEP
@@ -265,12 +276,10 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
         taus = np.array([taus[0], min(taus[0] + step, base.duration)])
     q, qd, _ = base.sample(taus)
     amax = np.broadcast_to(np.asarray(amax, dtype=float), (base.dof,))
-    h = float(np.max(np.diff(taus))) if len(taus) > 1 else step
-    h = max(min(h, step), 1e-3)     # windows by the largest sample step (conservative)
     # T_1: the brake from the fastest nominal joint speed within a full-rate window ahead
     t1_local = np.max(np.abs(qd) / (0.9 * amax), axis=1)
     horizon = options.reaction_time + float(t1_local.max()) + STOP_RAMPS
-    t1 = _forward_max(t1_local, int(math.ceil(horizon / h)))
+    t1 = _Windows(taus, t1_local).max(horizon)
     n = len(taus)
     c_z = float(capsules.separation) + options.position_uncertainty
     t_r = options.reaction_time
@@ -283,12 +292,13 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
         clearance = clearance - 0.5 * np.maximum(np.r_[moved, 0.0], np.r_[0.0, moved])
     v_h = capsules.max_speed
     required = _need(c_z, v_h, t_r, FRACTIONS, t1) + options.buffer     # (n, F)
+    windows = _Windows(taus, clearance)
     ok = np.empty((n, len(FRACTIONS)), dtype=bool)
     for j, s in enumerate(FRACTIONS):
         # path time swept at rate s during the reaction, then the brake (its mean speed is
         # half the start's: a constant deceleration along its own path)
-        width = int(math.ceil(s * (t_r + 0.5 * (s * float(t1.max()) + STOP_RAMPS)) / h))
-        ok[:, j] = _forward_min(clearance, width) >= required[:, j]
+        width = s * (t_r + 0.5 * (s * float(t1.max()) + STOP_RAMPS))
+        ok[:, j] = windows.min(width) >= required[:, j]
     # moving away: a sample whose window never comes closer than it is (less the sampling
     # tolerance) needs no buffer, only S_p itself (C + Z + the person's approach during the
     # reaction and the stop), at up to RETREAT_FRACTION: the arm's own motion does not
@@ -296,8 +306,8 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
     for j, s in enumerate(FRACTIONS):
         if s > RETREAT_FRACTION:
             continue
-        width = int(math.ceil(s * (t_r + 0.5 * (s * float(t1.max()) + STOP_RAMPS)) / h))
-        away = _forward_min(clearance, width) >= clearance - RETREAT_TOLERANCE
+        width = s * (t_r + 0.5 * (s * float(t1.max()) + STOP_RAMPS))
+        away = windows.min(width) >= clearance - RETREAT_TOLERANCE
         ok[:, j] |= away & (clearance >= required[:, j] - options.buffer)
     # the largest fraction that keeps S_p (FRACTIONS is fastest first), 0 when none does
     first = np.where(ok.any(axis=1), ok.argmax(axis=1), -1)

@@ -1,0 +1,223 @@
+"""Speed and separation monitoring in the core: speed caps, the retimed path, the verdicts."""
+
+import numpy as np
+import pytest
+
+from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.core.execution_supervisor import ExecutionSupervisor, FAILED, PAUSED
+from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
+from hacoll_ros.core.monitor import MonitorOptions, within_limits
+from hacoll_ros.core.planner import PlanResult, STATUS_FAILED
+from hacoll_ros.core.robot_model import RobotModel
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.ssm import (FRACTIONS, join_slope, path_samples, rate_profile, retime,
+                                 speed_caps, SsmOptions)
+from hacoll_ros.core.timing import time_parameterize, TimingOptions
+from support.people import standing_person
+
+START = np.array([-1.4, -1.2, 1.5, -1.87, -1.5708, 0.0])
+GOAL = np.array([1.0, -1.2, 1.5, -1.87, -1.5708, 0.0])
+VMAX, AMAX = np.pi, 5.0
+
+
+@pytest.fixture(scope='module')
+def arm():
+    robot = RobotModel.from_scene(Scene.load(None))
+    timing = TimingOptions(max_velocity=VMAX, max_acceleration=0.8 * AMAX)
+    traj = time_parameterize(np.linspace(START, GOAL, 30), timing, robot.joint_names)
+    n = robot.dof
+    limits = (np.full(n, VMAX), np.full(n, AMAX), robot.limits.lower, robot.limits.upper)
+    return robot, traj, limits
+
+
+def _person(robot, traj, at, gap, speed):
+    """Capsules of a person whose hand is ``gap`` m beyond the tool ``at`` along the path."""
+    ee = robot.ee_position(traj.sample(np.array([at * traj.duration]))[0][0])
+    out = ee[:2] / np.linalg.norm(ee[:2])
+    hand = np.r_[ee[:2] + gap * out, ee[2]]
+    feet = np.r_[hand[:2] + 0.45 * out, ee[2] - 1.2]
+    humans = LiveHumans(LiveHumanOptions(separation_distance=0.15, prediction_horizon=1.0))
+    humans.update({1: standing_person(feet, hand, hand, 1.0)}, 0.0, 0.0)
+    humans._bodies[1].speed = speed          # the measured speed under test
+    return humans.capsules()
+
+
+def test_options_are_validated():
+    with pytest.raises(ConfigError, match='reaction_time'):
+        SsmOptions(reaction_time=0.0)
+    with pytest.raises(ConfigError, match='headroom'):
+        SsmOptions(headroom=1.5)
+    with pytest.raises(ConfigError, match='enabled'):
+        SsmOptions(enabled='yes')
+    assert SsmOptions().buffer == 0.05
+
+
+def test_path_samples_keep_every_knot_and_the_step(arm):
+    _, traj, _ = arm
+    taus = path_samples(traj, 0.3)
+    assert taus[0] == 0.3 and taus[-1] == traj.duration
+    assert np.all(np.diff(taus) <= 0.04 + 1e-9)
+    knots = traj.times[traj.times > 0.3 + 0.01]
+    assert np.all(np.min(np.abs(knots[:, None] - taus[None]), axis=1) < 1e-12)
+
+
+def test_the_caps_keep_s_p_with_the_arms_own_travel(arm):
+    """Recompute each cap's condition independently: the window of path it sweeps."""
+    robot, traj, limits = arm
+    caps = _person(robot, traj, 0.5, 0.35, 0.3)
+    opts = SsmOptions()
+    sc = speed_caps(traj, 0.0, robot, caps, limits[1], opts)
+    assert set(np.unique(sc.caps)) <= set(FRACTIONS) | {0.0}
+    assert sc.caps.min() < 1.0                      # the person slows the arm somewhere
+    dense = np.linspace(0.0, traj.duration, 1500)
+    clear = caps.query(robot.sample_points(traj.sample(dense)[0]), robot.point_radii)[0]
+    for k in range(0, len(sc.taus), 7):
+        s = float(sc.caps[k])
+        if s <= 0.0:
+            continue
+        t1 = float(sc.stop_time.max())
+        swept = sc.taus[k] + s * (opts.reaction_time + 0.5 * (s * t1 + 0.2))
+        window = (dense >= sc.taus[k]) & (dense <= swept)
+        need = 0.15 + 0.3 * (opts.reaction_time + s * sc.stop_time[k] + 0.2)
+        # the caps are computed on samples with half a step of padding: never optimistic by
+        # more than the dense sampling's own resolution
+        assert clear[window].min() >= need - 0.01, (k, s, clear[window].min(), need)
+
+
+def test_a_faster_person_lowers_the_caps_and_a_far_one_leaves_full_speed(arm):
+    robot, traj, limits = arm
+    slow = speed_caps(traj, 0.0, robot, _person(robot, traj, 0.5, 0.4, 0.1), limits[1],
+                      SsmOptions())
+    fast = speed_caps(traj, 0.0, robot, _person(robot, traj, 0.5, 0.4, 0.8), limits[1],
+                      SsmOptions())
+    far = speed_caps(traj, 0.0, robot, _person(robot, traj, 0.5, 2.5, 0.8), limits[1],
+                     SsmOptions())
+    assert np.all(fast.caps <= slow.caps) and fast.caps.mean() < slow.caps.mean()
+    assert np.all(far.caps == 1.0)
+
+
+def test_the_rate_profile_never_exceeds_a_cap_after_its_blend(arm):
+    robot, traj, limits = arm
+    sc = speed_caps(traj, 0.0, robot, _person(robot, traj, 0.5, 0.35, 0.3), limits[1],
+                    SsmOptions())
+    taus = path_samples(traj, 0.0)
+    rate = rate_profile(taus, sc, 0.0, 0.6)
+    assert np.all(rate <= sc.caps_at(taus) + 1e-9)
+    # it falls before the lowest cap, not at it
+    k = int(np.argmin(sc.caps_at(taus)))
+    assert rate[max(k - 5, 0)] < 1.0
+
+
+def test_the_retimed_path_is_the_same_path_within_the_limits(arm):
+    robot, traj, limits = arm
+    sc = speed_caps(traj, 0.2, robot, _person(robot, traj, 0.5, 0.35, 0.3), limits[1],
+                    SsmOptions())
+    q, v, a = traj.sample(np.array([0.2]))
+    slope = join_slope(traj, 0.2, 1.0, a[0])
+    r = retime(traj, 0.2, 1.0, sc, *limits, slope0=slope, accel0=a[0])
+    assert r is not None
+    rt = r.trajectory
+    assert within_limits(rt.times, rt.positions, rt.velocities, rt.accelerations, *limits)
+    assert np.allclose(rt.positions, traj.sample(r.taus)[0])     # the same path
+    assert np.allclose(rt.velocities[0], v[0])                   # continues the motion
+    assert rt.duration > traj.duration - 0.2                    # slower, never faster
+    assert r.rates.min() < 1.0 and np.allclose(rt.velocities[-1], 0.0)
+
+
+def test_a_blocked_path_comes_to_rest_before_the_person(arm):
+    robot, traj, limits = arm
+    caps = _person(robot, traj, 0.6, 0.05, 0.2)        # the hand on the path
+    sc = speed_caps(traj, 0.0, robot, caps, limits[1], SsmOptions())
+    assert sc.blocked() is not None
+    r = retime(traj, 0.0, 1.0, sc, *limits)
+    assert r is not None and r.stops_short
+    rest = r.trajectory.positions[-1]
+    clear = caps.query(robot.sample_points(rest[None]), robot.point_radii)[0][0]
+    assert clear >= 0.15 and r.taus[-1] < sc.blocked()
+
+
+class _Cell:
+    """The supervisor with a recording controller (the arm follows what was sent)."""
+
+    def __init__(self, arm, humans, ssm=True, tracking=None, capsules=None):
+        self.robot, self.traj, self.limits = arm
+        self.humans = humans
+        self.clock = [0.0]
+        self.sent, self.events = [], []
+        self.sup = ExecutionSupervisor(
+            self.traj, GOAL, self.robot, self.limits, MonitorOptions(), 2.0,
+            clock=lambda: self.clock[0], stamp_ns=lambda: int(self.clock[0] * 1e9),
+            plan=lambda *a: PlanResult(STATUS_FAILED, 'no plan in this test', 'no_path'),
+            send=self._send, capsules=capsules or humans.capsules,
+            trajectory_valid=lambda t: True,
+            event=lambda *args: self.events.append(args), separation_distance=0.15,
+            ssm=SsmOptions(enabled=ssm), tracking=tracking)
+        self.t0 = 0.0
+
+    def _send(self, traj, stamp):
+        self.sent.append(traj)
+        self.t0 = self.clock[0]
+        return []
+
+    def run(self, until, frames=None):
+        out = None
+        for t in np.arange(0.0, until, 0.008):
+            self.clock[0] = t
+            if frames is not None:
+                frames(t)
+            cur = self.sup.traj
+            q = cur.sample(np.array([min(t - self.sup.sent, cur.duration)]))[0][0]
+            out = self.sup.step(q, t, version=(self.humans.version, int(t * 30)))
+            if out is not None:
+                return out, t
+        return out, until
+
+
+def test_the_supervisor_slows_beside_a_person_and_reaches_the_goal(arm):
+    robot, traj, _ = arm
+    caps = _person(robot, traj, 0.5, 0.45, 0.2)        # standing there, measured 0.2 m/s
+    cell = _Cell(arm, LiveHumans(), capsules=lambda: caps)
+    out, t = cell.run(traj.duration * 3 + 2.0)
+    assert out is not None and out.state == 'succeeded', out
+    assert cell.sup.counts.get('slowdowns', 0) >= 1 and cell.sup.counts.get('halts', 0) == 0
+    assert 0.0 < cell.sup.execution['least_fraction'] < 1.0
+    assert cell.sup.execution['reduced_speed_s'] > 0.0
+    for sent in cell.sent:
+        assert within_limits(sent.times, sent.positions, sent.velocities, sent.accelerations,
+                             *cell.limits)
+
+
+def test_a_silent_tracker_stops_the_moving_arm(arm):
+    humans = LiveHumans()
+    silent = {'reason': None}
+    cell = _Cell(arm, humans, tracking=lambda: silent['reason'])
+
+    def frames(t):
+        if t >= 0.3:
+            silent['reason'] = 'the skeleton tracker is silent'
+    out, _ = cell.run(0.6, frames)
+    assert out is None and cell.sup.held
+    assert cell.sup.counts['tracking_stops'] == 1
+    assert cell.events[0][0] == PAUSED and 'unknown' in cell.events[0][1]
+
+
+def test_a_body_that_appears_within_s_p_is_reported_as_such(arm):
+    """The honest verdict: a person first seen inside S_p is not the monitor's failure."""
+    robot, traj, limits = arm
+    humans = LiveHumans(LiveHumanOptions(separation_distance=0.15, prediction_horizon=1.0))
+    q = traj.sample(np.array([0.55 * traj.duration]))[0][0]
+    ee = robot.ee_position(q)
+    out_dir = ee[:2] / np.linalg.norm(ee[:2])
+    feet = np.r_[ee[:2] + 0.5 * out_dir, ee[2] - 1.2]
+    cell = _Cell(arm, humans)
+
+    def frames(t):
+        if abs(t - 0.5 * traj.duration) < 0.004:        # appears right beside the tool
+            humans.update({7: standing_person(feet, ee, ee, 1.0)}, t, t)
+    # the controller refuses every replacement: the arm drives on as planned
+    cell.sup._send = lambda traj_, stamp: ['refused by the test']
+    out, _ = cell.run(traj.duration + 1.0, frames)
+    assert out is not None and out.state == FAILED
+    assert out.failure == 'appeared_within_sp', out
+    seen = cell.sup.execution['appeared_within_sp']
+    assert seen['body_id'] == 7 and seen['separation'] < seen['protective']
