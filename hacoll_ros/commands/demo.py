@@ -337,6 +337,16 @@ def _print_intrusion(r: dict | None) -> None:
     if r['joint_states_held']:
         print(f"                 {_m(r['min_separation_held'])} while it was held still "
               f"({r['joint_states_held']} joint states)")
+    speed = r.get('speed') or {}
+    if speed.get('least_fraction') is not None:
+        print(f"  speed        : least fraction {speed['least_fraction']:.2f} of the planned "
+              f"speed, {speed.get('reduced_speed_s') or 0.0:.2f} s at reduced speed, "
+              f"{speed.get('halts') or 0} halts (speed and separation monitoring)")
+    seen = speed.get('appeared_within_sp')
+    if seen:
+        print(f"  first sight  : body {seen['body_id']} appeared {seen['separation']:.3f} m "
+              f"from the moving arm, within S_p {seen['protective']:.3f} m")
+    print(f"  verdict      : {r.get('verdict', 'n/a')}")
     print(f"  goal reached : {'yes' if r['goal_reached'] else 'NO'} ({r['trajectories']} "
           f"trajectories on the controller topic, arm {r['final_error_rad']:.2g} rad from the "
           f"last point)")

@@ -488,6 +488,12 @@ class DemoClient(Node):
                 c, _ = humans.query(pts[later], self.robot.point_radii)
                 predicted = min(predicted, float(c.min()))
         final = self._final(goal_id)
+        # speed and separation monitoring: slowing down is a reaction too (no event)
+        speed = {k: (final or {}).get(k) for k in ('least_fraction', 'reduced_speed_s',
+                                                   'halts', 'appeared_within_sp')}
+        if speed['least_fraction'] is not None and speed['least_fraction'] < 1.0:
+            reacted = reacted + [{'state': 'slowed', 'least_fraction':
+                                  speed['least_fraction']}]
         last = leg['trajectories'][-1] if leg['trajectories'] else None
         q = self.arm_positions()
         err = (float(np.max(np.abs(q - np.asarray(last.points[-1].positions))))
@@ -506,14 +512,23 @@ class DemoClient(Node):
             elif not reacted:
                 problems.append(f'the person was not protected: they reached into the path '
                                 f'({predicted:.3f} m from the planned motion) and the planner '
-                                'neither replanned nor stopped')
+                                'neither slowed, replanned nor stopped')
             if n_with == 0:
                 problems.append('no joint state of the moving arm was recorded with the '
                                 'person present')
             elif least < separation:
-                problems.append(f'the person was not protected: the arm came within '
-                                f'{least:.3f} m of the body (separation_distance '
-                                f'{separation} m) at t = {least_t:.2f} s')
+                seen = speed['appeared_within_sp']
+                if seen:        # no monitor could have: the body appeared within S_p
+                    problems.append(f'the person was not protected: the arm came within '
+                                    f'{least:.3f} m of the body (separation_distance '
+                                    f'{separation} m) at t = {least_t:.2f} s; it appeared '
+                                    f"{seen['separation']:.3f} m from the moving arm, within "
+                                    f"S_p {seen['protective']:.3f} m (appeared_within_sp)")
+                else:
+                    problems.append(f'the person was not protected: the arm came within '
+                                    f'{least:.3f} m of the body (separation_distance '
+                                    f'{separation} m) at t = {least_t:.2f} s: the monitor '
+                                    'did not keep S_p (separation_violated)')
         plan = leg['plan']
         return {
             'goal_id': goal_id, 'events': events, 'reacted': len(reacted),
@@ -533,7 +548,8 @@ class DemoClient(Node):
             'predicted_clearance': predicted, 'min_separation': least,
             'min_separation_t': least_t, 'joint_states_with_body': n_with,
             'min_separation_held': held, 'joint_states_held': n_held,
-            'separation_distance': separation, 'final': final,
+            'separation_distance': separation, 'final': final, 'speed': speed,
+            'verdict': _verdict(final, least, separation),
             'final_error_rad': err, 'goal_reached': reached,
             'protected': not problems, 'problems': problems,
         }
@@ -775,3 +791,21 @@ def clearance(robot: RobotModel, q: np.ndarray, bodies: dict) -> np.ndarray:
     humans.update(bodies, 0.0, 0.0)
     c, _ = humans.query(robot.sample_points(np.atleast_2d(q)), robot.point_radii)
     return c
+
+
+def _verdict(final: dict | None, least: float, separation: float) -> str:
+    """
+    Return the honest verdict of a monitored goal (issue 15 item 5).
+
+    ``appeared_within_sp``: a body appeared within S_p of the moving arm (no monitor could
+    keep it); ``separation_violated``: the monitor did not keep S_p; otherwise ``protected``
+    (or ``protected (the goal failed)``).
+    """
+    failure = (final or {}).get('failure') or ''
+    if failure in ('appeared_within_sp', 'separation_violated'):
+        return failure
+    if least < separation:
+        seen = (final or {}).get('appeared_within_sp')
+        return 'appeared_within_sp' if seen else 'separation_violated'
+    return 'protected' if (final or {}).get('state') == 'succeeded' else \
+        'protected (the goal failed)'
