@@ -1,0 +1,271 @@
+"""Speed and separation monitoring: speed fraction per frame, replan while moving, DDS reaction.
+
+The cell of ``bench_monitor`` (a UR5e sweeping an arc over a table at pi rad/s, a person
+beside it). Measured in the same run, each against a baseline:
+
+- **speed fraction per skeleton frame** (target median <= 2 ms): decode the
+  ``human/skeleton`` cloud, update the live bodies and compute the speed caps of the
+  remaining motion from 30 % (:func:`hacoll_ros.core.ssm.speed_caps`). Baseline: the stop-only
+  monitor's check of the same frame (:func:`hacoll_ros.core.monitor.predict`).
+- **replan from a moving state** (target p95 <= 60 ms): the supervisor's replan of a blocked
+  path: one plan from the join ``lead_time`` ahead of the moving arm around the person (the
+  passable distance, the live cost to the rest of S_p), turned onto at the join
+  (:func:`~hacoll_ros.core.monitor.continue_moving`) and speed-scaled (caps + retime), from
+  5..40 % of the motion and several seeds. Baseline: the same plans without the person.
+- **skeleton frame -> first scaled or stop trajectory over DDS** (target p95 <= 60 ms):
+  stomp_planner (``ssm`` true) and mock_ur_controller as processes; empty skeleton frames at
+  30 Hz while the arm moves, then, at 30 % of the motion, a person beside the path (the same
+  body every frame from then on); from publishing the first frame with the person to the
+  first trajectory arriving on the controller topic after it. Baseline: goal -> its plan on
+  the controller topic over the same DDS path.
+
+Run: ``python benchmarks/bench_ssm.py [--repeat R] [--runs N] [--no-dds]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+from pathlib import Path
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+import yaml
+
+from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.errors import HacollError
+from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
+from hacoll_ros.core.monitor import (continue_moving, LiveConstraint, MonitorOptions, predict,
+                                     state_at)
+from hacoll_ros.core.planner import Planner, PlannerOptions
+from hacoll_ros.core.robot_model import RobotModel
+from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.ssm import retime, speed_caps, SsmOptions
+from hacoll_ros.ros.conversions import cloud_to_skeletons, skeletons_to_cloud
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / 'test'))
+sys.path.insert(0, str(REPO / 'benchmarks'))
+from bench_monitor import _person, _scene, _stats, GOAL, START  # noqa: E402
+from support.people import standing_person  # noqa: E402
+
+
+def bench_core(scene: Scene, repeat: int) -> None:
+    """Speed fraction per frame and replan from a moving state, with their baselines."""
+    robot = RobotModel.from_scene(scene)
+    planner = Planner(robot, scene.obstacles, PlannerOptions(rrt_guesses=0))
+    vmax, amax = planner.timing.limits(robot.dof)
+    limits = (vmax, amax, robot.limits.lower, robot.limits.upper)
+    ssm = SsmOptions()
+    planner = planner.with_timing(dataclasses.replace(
+        planner.timing, max_acceleration=tuple((ssm.headroom * amax).tolist())))
+    cost = CostMap(scene.grid, np.full(scene.grid.shape, 0.9))
+    traj = planner.plan(START, GOAL, cost_map=cost, rng=0).trajectory
+    feet, target = _person(robot, traj)
+    humans = LiveHumans(LiveHumanOptions(prediction_horizon=1.1))
+    frames = [skeletons_to_cloud({1: standing_person(feet, target, target, r)}, 'world',
+                                 int(1e9 * (1 + k / 30)))
+              for k, r in enumerate(np.linspace(0.0, 0.8, repeat))]
+    t_from = 0.3 * traj.duration
+    caps_ms, base_ms = [], []
+    for k, msg in enumerate(frames):
+        t0 = time.perf_counter()
+        humans.update(cloud_to_skeletons(msg), 1 + k / 30, time.perf_counter())
+        speed_caps(traj, t_from, robot, humans.capsules(), amax, ssm)
+        caps_ms.append(1e3 * (time.perf_counter() - t0))
+        t0 = time.perf_counter()
+        humans.update(cloud_to_skeletons(msg), 1 + k / 30 + 1e-3, time.perf_counter())
+        predict(traj, t_from, robot, humans.capsules())
+        base_ms.append(1e3 * (time.perf_counter() - t0))
+    med = float(np.median(caps_ms))
+    print('speed fraction per skeleton frame (decode + live bodies + speed caps ahead):')
+    print(f'  speed caps       {_stats(caps_ms)}')
+    print(f'  stop-only check  {_stats(base_ms)}   (baseline: predict over the same motion)')
+    print(f'  ratio caps/check (median) {med / np.median(base_ms):.2f}; target median <= 2 ms: '
+          f'{"met" if med <= 2.0 else "NOT met"}')
+    # the hand held beside the path; the replan from the moving join
+    still = LiveHumans(LiveHumanOptions(prediction_horizon=1.1))
+    feet, target = _person(robot, traj, 0.6)
+    still.update({1: standing_person(feet, target, target, 1.0)}, 0.0, 0.0)
+    caps = still.capsules()
+    monitor = MonitorOptions()
+    con = LiveConstraint(robot, ssm.planning_capsules(caps), dataclasses.replace(
+        monitor, retreat=True, cost_margin=ssm.cost_margin(caps, monitor.cost_margin, vmax,
+                                                           amax)))
+    replan, plain, turned = [], [], 0
+    for frac in (0.05, 0.15, 0.25, 0.4):
+        t_send = frac * traj.duration
+        t_join = t_send + monitor.lead_time
+        q_join = state_at(traj, t_join)[0]
+        for seed in range(max(2, repeat // 15)):
+            t0 = time.perf_counter()
+            res = planner.plan(q_join, GOAL, cost_map=cost, rng=seed, constraint=con)
+            ok = False
+            if res.success:
+                try:
+                    turn = continue_moving(traj, t_send, t_join, res.trajectory, *limits)
+                except HacollError:
+                    turn = None
+                if turn is not None and con.check(turn).safe:
+                    sc = speed_caps(turn, 0.0, robot, caps, amax, ssm)
+                    ok = retime(turn, 0.0, 1.0, sc, *limits) is not None
+            replan.append(1e3 * (time.perf_counter() - t0))
+            turned += ok
+            t0 = time.perf_counter()
+            planner.plan(q_join, GOAL, cost_map=cost, rng=seed)
+            plain.append(1e3 * (time.perf_counter() - t0))
+    p95 = float(np.percentile(replan, 95))
+    print('replan from a moving state (plan from the join, turn onto it, speed-scale it):')
+    print(f'  live replan      {_stats(replan)}   ({turned} of {len(replan)} turned and '
+          'scaled)')
+    print(f'  map alone        {_stats(plain)}   (baseline: the same plans without the person)')
+    print(f'  ratio live/map (p95) {p95 / np.percentile(plain, 95):.2f}; target p95 <= 60 ms: '
+          f'{"met" if p95 <= 60.0 else "NOT met"}')
+
+
+def bench_dds(scene_path: Path, runs: int) -> None:
+    """A person appearing beside the moving arm -> the first reaction on the controller topic."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(101, 200))
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
+    import rclpy
+    from sensor_msgs.msg import JointState, PointCloud2
+    from std_msgs.msg import String
+    from trajectory_msgs.msg import JointTrajectory
+
+    from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
+    from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
+    from hacoll_ros.ros.trajectory_conversions import joint_state_vector
+
+    tmp = scene_path.parent
+    params = tmp / 'params.yaml'
+    params.write_text(yaml.safe_dump({
+        'stomp_planner': {'ros__parameters': {
+            'scene_file': str(scene_path), 'execute': True, 'monitor': True, 'ssm': True,
+            'rrt_guesses': 0, 'joint_state_max_age': 5.0}},
+        'mock_ur_controller': {'ros__parameters': {
+            'scene_file': str(scene_path), 'initial_positions': START.tolist()}}}))
+    procs = [subprocess.Popen([sys.executable, '-m', f'hacoll_ros.nodes.{name}', '--ros-args',
+                               '--params-file', str(params)], cwd=REPO, env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                              start_new_session=True)
+             for name in ('stomp_planner', 'mock_ur_controller')]
+    rclpy.init()
+    node = rclpy.create_node('bench_ssm')
+    scene = Scene.load(scene_path)
+    robot = RobotModel.from_scene(scene)
+    got = {'q': None, 'traj': [], 'status': []}
+    node.create_subscription(JointState, '/joint_states', lambda m: got.__setitem__(
+        'q', joint_state_vector(m, robot.joint_names)), 10)
+    node.create_subscription(JointTrajectory,
+                             '/scaled_joint_trajectory_controller/joint_trajectory',
+                             lambda m: got['traj'].append(time.perf_counter()), COMMAND_QOS)
+    node.create_subscription(String, '/stomp_planner/status',
+                             lambda m: got['status'].append(json.loads(m.data)), GOAL_QOS)
+    map_pub = node.create_publisher(PointCloud2, '/human/costmap_grid', LATCHED_QOS)
+    skel_pub = node.create_publisher(PointCloud2, '/human/skeleton', SENSOR_QOS)
+    goal_pub = node.create_publisher(JointState, '/stomp_planner/goal_joints', GOAL_QOS)
+
+    def spin(cond, timeout):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and not cond():
+            rclpy.spin_once(node, timeout_sec=0.005)
+        return cond()
+
+    def frame(bodies):
+        skel_pub.publish(skeletons_to_cloud(bodies, 'world', int(1e9 * time.time())))
+
+    from hacoll_ros.core.timing import time_parameterize
+    arc = time_parameterize(np.linspace(START, GOAL, 30), None, robot.joint_names)
+    feet, target = _person(robot, arc, 0.6)
+    e2e, plan = [], []
+    try:
+        assert spin(lambda: got['q'] is not None and goal_pub.get_subscription_count() > 0
+                    and skel_pub.get_subscription_count() > 0, 60.0), 'nodes did not start'
+        map_pub.publish(costmap_to_grid_cloud(CostMap(scene.grid,
+                                                      np.full(scene.grid.shape, 0.9))))
+        for _ in range(30):
+            frame({})
+            spin(lambda: False, 1 / 30)
+        goals = [GOAL, START]
+        for run in range(runs):
+            goal = goals[run % 2]
+            side = 1.0 if run % 2 == 0 else -1.0
+            person = standing_person(np.r_[side * feet[0], feet[1], feet[2]],
+                                     np.r_[side * target[0], target[1], target[2]],
+                                     np.r_[side * target[0], target[1], target[2]], 0.35)
+            start_pan = float(got['q'][0])
+            n_traj, n_status = len(got['traj']), len(got['status'])
+            t_goal = time.perf_counter()
+            goal_pub.publish(JointState(name=list(robot.joint_names),
+                                        position=[float(v) for v in goal]))
+            if not spin(lambda: len(got['traj']) > n_traj, 30.0):
+                print(f'  run {run}: no trajectory: {got["status"][n_status:]}')
+                continue
+            plan.append(1e3 * (got['traj'][n_traj] - t_goal))
+            t_first = None
+            while True:
+                frac = (got['q'][0] - start_pan) / (goal[0] - start_pan)
+                if frac >= 0.3 and t_first is None:
+                    t_first, n_before = time.perf_counter(), len(got['traj'])
+                frame({1: person} if t_first is not None else {})
+                spin(lambda: False, 1 / 30)
+                done = [s for s in got['status'][n_status:]
+                        if s['state'] in ('succeeded', 'failed', 'canceled')]
+                if done:
+                    break
+            final = done[0]
+            later = [t for t in got['traj'][n_before:]] if t_first is not None else []
+            if later:
+                e2e.append(1e3 * (later[0] - t_first))
+                print(f'  run {run}: {final["state"]}, first reaction {e2e[-1]:.1f} ms, least '
+                      f'fraction {final.get("least_fraction")}, halts {final.get("halts")}')
+            else:
+                print(f'  run {run}: {final["state"]}, no reaction to the person')
+            for _ in range(30):
+                frame({})
+                spin(lambda: False, 1 / 30)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        for p in procs:
+            p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    if e2e:
+        p95 = float(np.percentile(e2e, 95))
+        print('skeleton frame -> first scaled or stop trajectory over DDS:')
+        print(f'  first reaction   {_stats(e2e)}')
+        print(f'  goal -> plan     {_stats(plan)}   (baseline: a full plan over DDS)')
+        print(f'  ratio reaction/plan (p95) {p95 / np.percentile(plan, 95):.2f}; target p95 '
+              f'<= 60 ms: {"met" if p95 <= 60.0 else "NOT met"}')
+
+
+def main() -> int:
+    """Run the benchmark and print the tables."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--repeat', type=int, default=60, help='frames / replans')
+    parser.add_argument('--runs', type=int, default=8, help='DDS runs')
+    parser.add_argument('--no-dds', action='store_true', help='skip the DDS part')
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        scene_path = _scene(Path(tmp))
+        bench_core(Scene.load(scene_path), args.repeat)
+        if not args.no_dds:
+            bench_dds(scene_path, args.runs)
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
