@@ -593,16 +593,13 @@ class ExecutionSupervisor:
             if new_rates.size == 0 or float(new_rates.mean()) <= float(
                     rates[times >= t_join - 1e-9].mean()) + 0.02:
                 return None
-        if retimed.stops_short:
-            if self._replan_moving(caps, t_now):
-                self.execution['replans'] += 1
-                self._event(REPLANNED, f'{why}: the path is blocked ahead',
-                            float(sc.clearance.min()),
-                            float(sc.clearance.min()) - sc.required_distance(0.0), trigger)
-                return None
         if self._clock() - clock0 > 0.8 * lead:
-            # computed for too long: its first points are already behind the arm
+            # computed for too long (a loaded machine): its first points are already behind
+            # the arm; a motion that must slow down stops instead (computed from now)
             self._count('late_scalings')
+            if too_fast:
+                return self._halt(caps, sc, f'{why}: the slower continuation came too late',
+                                  trigger, replan=False)
             return None
         problems = self._send(traj, stamp)
         if problems:
@@ -617,6 +614,14 @@ class ExecutionSupervisor:
         self.switch(traj, False, 0.0, base, mapping)
         self._settled_tau = tau_join + retimed.smoothing
         self._stops_short = retimed.stops_short
+        # the slowdown is on its way first; then a way around the person, turned onto from
+        # the slowed motion without stopping
+        if retimed.stops_short and self._replan_moving(caps, self.progress_now()):
+            self.execution['replans'] += 1
+            self._event(REPLANNED, f'{why}: the path is blocked ahead',
+                        float(sc.clearance.min()),
+                        float(sc.clearance.min()) - sc.required_distance(0.0), trigger)
+            return None
         if retimed.stops_short and not was_short:
             self.execution['pauses'] += 1
             self._event(PAUSED, f'{why}: the path is blocked ahead; slowing to rest before it',

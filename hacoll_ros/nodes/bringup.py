@@ -634,8 +634,11 @@ class Supervisor:
         for name in reversed(self.config.nodes):
             st = self.nodes[name]
             proc = self.procs.get(name)
-            if st.lifecycle != 'active' or proc is None or proc.poll() is not None \
-                    or name in self._left:
+            # 'active', or not yet answered (an activation whose reply is still on its way
+            # on a loaded machine): the driver asks the node itself first
+            if st.lifecycle in ('unconfigured', 'inactive', 'finalized') or proc is None \
+                    or proc.poll() is not None or name in self._left \
+                    or not self.config.managed(name):
                 continue
             LOG.info('deactivating %s', name)
             driver = self._drive(name, 'inactive')

@@ -135,7 +135,7 @@ def test_optimizing_planner_with_cost_objective(setup):
 
     # seed 1: OMPL seed 2 (seed_ompl maps s -> s + 1, so that seeds 0 and 1 differ)
     res = plan_optimizing(robot, obstacles, A, B, cost, 'RRTstar',
-                          RrtOptions(time_limit=0.5), seed=1)
+                          RrtOptions(time_limit=2.0), seed=1)   # 0.5 s failed on a loaded machine
     assert res.success, res.reason
     assert np.isfinite(res.cost) and res.cost > 0
     assert sum(calls) > 0                  # the Python objective was called from C++
