@@ -200,7 +200,7 @@ class ExecutionSupervisor:
 
     @property
     def ssm_on(self) -> bool:
-        """True when the speed and separation monitor scales the motion."""
+        """Return True when the speed and separation monitor scales the motion."""
         return self.ssm.enabled
 
     # -- state ---------------------------------------------------------------------------

@@ -383,7 +383,7 @@ class BodyCapsules:
 
     @property
     def max_speed(self) -> float:
-        """The fastest body's measured speed, m/s (0 without bodies)."""
+        """Return the fastest body's measured speed, m/s (0 without bodies)."""
         if self.speed is None or len(self.speed) == 0:
             return 0.0
         return float(np.max(self.speed))
