@@ -65,6 +65,9 @@ FOLLOW_TOLERANCE = 0.1
 #: (one step of :data:`~hacoll_ros.core.ssm.FRACTIONS`: the caps are conservative, and the
 #: exact stop check guards the arm where it is).
 RATE_TOLERANCE = 0.05
+#: s after a send before a speed-scaled continuation replaces it (unless the stop from the
+#: arm's state would no longer keep S_p).
+SETTLE_TIME = 0.15
 #: s between two resume attempts of a held arm.
 RESUME_INTERVAL = 0.25
 #: Event names (non-final ``~/status`` states of a monitored goal).
@@ -577,6 +580,11 @@ class ExecutionSupervisor:
             room = sc.caps_at(taus[ahead]) - rates[ahead]
             may_raise = bool(room.size) and float(room.max()) >= self.ssm.rescale_threshold
         if not too_fast and not may_raise:
+            self._count_ms('check', 1e3 * (time.perf_counter() - t0))
+            return None
+        if self._clock() - self.sent < SETTLE_TIME and self._stop_keeps_sp(caps, t_now):
+            # the last trajectory may still be on its way and the joint states that place
+            # the arm on it few: wait (the stop from here keeps S_p meanwhile)
             self._count_ms('check', 1e3 * (time.perf_counter() - t0))
             return None
         tau_join, rate_join = self.path_state(t_join)

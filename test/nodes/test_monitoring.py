@@ -164,6 +164,9 @@ def cell(tmp_path_factory, ros_node):
         'mode': 'occ',
         'max_velocity': MAX_VEL, 'separation_distance': SEPARATION,
         'prediction_horizon': 0.1, 'replan_budget': 1.5, 'lead_time': 0.2,
+        # the stop-only monitor, whose flow these tests pin down; the speed and separation
+        # monitor (the default) has its own test here and test/evaluation/test_ssm_closed_loop
+        'ssm': False,
         'joint_state_max_age': 5.0, 'rrt_guesses': 0})
     mock = write_params(tmp, 'mock_ur_controller', {
         'scene_file': str(scene_path), 'initial_positions': START.tolist()})
@@ -253,7 +256,49 @@ def _run(cell, goal, reach_at=0.3, hold=3.0, reach_time=0.5):
     return cell.final(gid), cell.events(gid)
 
 
+class WorkingPerson(Person):
+    """A person whose hand works in small circles (0.2 m/s) beside the path."""
+
+    def __init__(self, robot, target, gap, clock):
+        out = np.r_[np.asarray(target[:2]) / np.linalg.norm(target[:2]), 0.0]
+        super().__init__(robot, np.asarray(target, dtype=float) + gap * out)
+        self.work, self.clock, self.reach = self.target.copy(), clock, 1.0
+
+    def skeleton(self):
+        t = self.clock()
+        self.target = self.work + 0.05 * np.r_[np.cos(4 * t), np.sin(4 * t), 0.0]
+        return super().skeleton()
+
+
+def test_speed_scaling_keeps_the_arm_moving_beside_a_working_person(cell):
+    """ssm (the default): the arm slows past the person's hand and never halts, over DDS."""
+    clock = lambda: cell.node.get_clock().now().nanoseconds * 1e-9  # noqa: E731
+    assert set_parameters(cell.node, 'stomp_planner', {'ssm': True}, timeout=15.0,
+                          wait_timeout=10.0)
+    try:
+        cell.person = WorkingPerson(cell.robot, _reach_target(cell, 0.5), 0.3, clock)
+        cell.spin(1.0)
+        for goal in (GOAL, START):                  # there and back, past the person twice
+            gid = cell.send_goal(goal)
+            final = cell.final(gid)
+            assert final['state'] == 'succeeded', (
+                final, cell.logs['stomp_planner'].read_text()[-3000:])
+            assert final['halts'] == 0 and final['pauses'] == 0, final
+            assert final['separation'] >= SEPARATION, final
+            assert 0.0 < final['least_fraction'] <= 1.0, final
+            assert spin_until(cell.node, lambda: np.max(np.abs(cell.q - goal)) < 0.02, 10.0)
+        cell.person.visible = False
+        cell.spin(1.0)
+        _controller_took_everything(cell)
+    finally:
+        if cell.person is not None:
+            cell.person.visible = False
+        assert set_parameters(cell.node, 'stomp_planner', {'ssm': False}, timeout=15.0,
+                              wait_timeout=10.0)
+
+
 def test_person_reaching_in_is_avoided_and_the_goal_still_reached(cell):
+    """The stop-only monitor (ssm false) against a fast reach onto the path ahead."""
     cell.person = Person(cell.robot, _reach_target(cell))
     cell.spin(1.0)                       # the planner has seen the person standing
     final, events = _run(cell, GOAL)
