@@ -36,7 +36,7 @@
     prediction_horizon: 0.1          # s (>= 0)
     staleness_timeout: 0.5           # s, a body unseen this long is dropped, map republished;
                                      # no frame at all this long: silent, the last bodies stay
-    max_skeleton_age: 0.5            # s, a human/skeleton frame stamped earlier than this
+    max_skeleton_age: 1.0            # s, a human/skeleton frame stamped earlier than this
                                      # before the node clock is refused (too_old; 0: zero_stamp)
     max_future_stamp: 0.1            # s, clock skew allowed: a later stamp is future_stamp
     max_human_speed: 2.0             # m/s, a faster measured speed is clipped

@@ -55,7 +55,7 @@
                                      # lead_time and stopping time are added to it)
     staleness_timeout: 0.5           # s, an unseen body is dropped; no frame at all (not
                                      # even an empty one) this long: the tracker is silent
-    max_skeleton_age: 0.5            # s, a human/skeleton frame stamped earlier than this
+    max_skeleton_age: 1.0            # s, a human/skeleton frame stamped earlier than this
                                      # before the node clock is refused (too_old; 0: zero_stamp)
     max_future_stamp: 0.1            # s, clock skew allowed: a later stamp is future_stamp
     max_human_speed: 2.0             # m/s, cap of the measured body speed

@@ -328,7 +328,9 @@ class ExecutionSupervisor:
             return Outcome(SUCCEEDED)
         unknown = self._tracking() if self._tracking is not None else None
         if unknown:
-            if not self.held:
+            # a stop needs a joint state on the running motion (its first point must be where
+            # the controller is); wait for one
+            if not self.held and js_time >= self.sent:
                 self._count('tracking_stops')
                 if self._stop():
                     self.execution['pauses'] += 1

@@ -308,7 +308,7 @@ LIVE_BODY_PARAMS = (
     ParamSpec('staleness_timeout', 0.5, 'a body not seen for this long is dropped, s; a tracker '
               'that sent no frame (not even an empty one) for this long is silent: who is '
               'there is unknown', check=positive, constraints='> 0'),
-    ParamSpec('max_skeleton_age', 0.5, 'a human/skeleton frame whose header stamp is older than '
+    ParamSpec('max_skeleton_age', 1.0, 'a human/skeleton frame whose header stamp is older than '
               'this by the node clock is refused (too_old; stamp 0: zero_stamp), s (a 30 Hz '
               'tracker over DDS is a few 10 ms old)', check=positive, constraints='> 0'),
     ParamSpec('max_future_stamp', 0.1, 'a human/skeleton frame stamped more than this after '
