@@ -19,6 +19,10 @@
                                      # obstacles] = occ_sdf, [occupancy, obstacles] = occ)
     empty_value: 0.9                 # occH where no human was seen (eq. 2)
     occupied_min_count: 1            # H from which a voxel counts as human-occupied
+    sdf_units: '0.05'                # m per unit of the sdf inside eq. (3)'s atan | 'm' |
+                                     # 'voxels' (a scene task's cost.sdf_units; 0.05: sdfH
+                                     # falls off within ~0.2 m of H > 0; 'm' swung the arm
+                                     # wide, results/cost_sweep.md); changeable at run time
     cloud_threshold: 0.5
     dense_costmap: false             # true: also the old dense x y z cost cloud (16 B/voxel)
                                      # on human/costmap

@@ -14,6 +14,11 @@ planner:
     spread: 1.0              # rad, stddev of a moved joint's offset at the midpoint
     joint_probability: 0.5   # chance that a joint moves in a candidate
     min_separation: 0.3      # rad, kept detours differ this much from the line and each other
+    routes: [over, left, right]  # directed detours (issue 16 §5): the end effector over, left
+                             # and right of the line's costliest waypoint (Jacobian of the
+                             # model, any arm; [] = none): on a UR the sampled detours all
+                             # lifted the arm and the RRT guesses collapse to the free line
+    route_distances: [0.15, 0.3, 0.45]  # m tried per route, the cheapest by STOMP's objective
   map_weight: 1.0            # weight of eq. (8) in the STOMP state cost
   state_cost_samples: volume # where eq. (8) reads the map per link sphere: volume (the largest
                              # cost over the sphere, the map grey-dilated by each radius, so
@@ -42,8 +47,12 @@ planner:
     min_noise_fraction: 0.15
     sensitivity: 20.0        # h of exp(-h (S - min S) / (max S - min S))
     control_cost_weight: 0.015 # smoothness; 0.05 (earlier) keeps STOMP next to the line
-                             # and its trajcost above OMPL BIT*'s; 0.02 is shorter (~3.3 m
-                             # tool paths) but above BIT* on the long map (issue 10 §2)
+                             # and its trajcost above OMPL BIT*'s (issue 10 §2). With the
+                             # sdf of eq. (3) in 0.05 m units (issue 16) 0.015 gives Occ
+                             # 1.10x and Occ+SDF 1.33-1.36x the baseline's tool path with
+                             # >= 0.09 m clearance; 0.05 lets Occ+SDF graze H > 0 on the long
+                             # map (0.044 m; results/cost_sweep.md). A scene task's
+                             # cost.control_weight overrides it.
     step_size: 4.0
     abandon_iteration: 3     # early abandoning: after 3 iterations only the best start goes on
     abandon_keep: 1

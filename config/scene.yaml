@@ -55,6 +55,12 @@ scene:
       start: [-0.65, -1.31, 2.28, -2.54, -1.5708, 0.0]
       goal: [2.05, -1.31, 2.28, -2.54, -1.5708, 0.0]
       goal_pose: [-0.317, 0.3209, 0.1499, 0.9714, 0.2373, 0.0001, 0.0004]   # tool0 at goal
+      # cost:                # optional per-task cost settings (issue 16; unset = the planner's,
+      #   sdf_units: 0.05    # hacoll_ros.core.task_cost, docs/cost_layers.md): eq. (3)'s unit
+      #   map_weight: 1.0    # (a length in m | m | voxels), eq. (8)'s weight, STOMP's control
+      #   control_weight: 0.015  # cost weight and per STOMP method a layer list; used by
+      #   layers: {occ_sdf: [penetration, obstacles, 'keepout:max:1.5']}  # hacoll plan and
+      #                      # hacoll evaluate; on the nodes: docs/planner_interface.md
     a_to_c:                  # the same start A, the shoulder pan turning the other way
       # (-0.65 -> -2.6 rad): tool0 sweeps the arc on the robot's side of the table, away from
       # the person, to C = [-0.301, -0.336, 0.15]. Its straight joint line stays out of the

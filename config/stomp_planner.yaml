@@ -38,6 +38,12 @@
     convergence_tol: -1.0            # converged: best cost improved <= this fraction in the
                                      # window (>= 0), -1 = from the planner config
     rrt_guesses: 2                   # RRTConnect initial guesses beside the straight line
+    # A scene task's cost settings (tasks.NAME.cost, docs/planner_interface.md): its
+    # control_weight and map_weight are these two (changeable at run time, -1 = the planner
+    # config's); its sdf_units and layers.occ_sdf / layers.occ are costmap_publisher's
+    # sdf_units and layers (this node plans in the map it receives).
+    map_weight: -1.0                 # weight of eq. (8) in STOMP's state cost (>= 0)
+    control_weight: -1.0             # STOMP control cost weight (> 0)
     planning_timeout: 30.0           # s; a request planning longer fails
     joint_state_max_age: 1.0         # s; older joint states are not a current state (0 = off)
     joint_state_timeout: 2.0         # s a goal that arrives before the first joint state waits

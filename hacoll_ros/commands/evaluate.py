@@ -71,6 +71,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       'monitoring on and off (default: closed_loop.enabled of the config)')
     loop.add_argument('--no-closed-loop', dest='closed_loop', action='store_const',
                       const=False, help='skip the closed-loop experiment')
+    parser.add_argument('--sweep', action='append', default=None, metavar='KEY=V1,V2,...',
+                        help='instead of the experiment, sweep cost settings and write the '
+                             'trade-off table and figure (cost_sweep.md / .json, '
+                             'fig_cost_sweep.png): KEY one of sdf_units (m | voxels | a '
+                             'length in m), map_weight, control_weight, outside (edge | min); '
+                             'repeat the flag to sweep the product')
     parser.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
@@ -97,6 +103,17 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise ConfigError(f'--output {out} exists and is not a directory')
+    command = 'hacoll evaluate ' + ' '.join(shlex.quote(a) for a in sys.argv[2:]) \
+        if len(sys.argv) > 1 and sys.argv[1] == 'evaluate' else ''
+    if args.sweep:
+        from hacoll_ros.evaluation.cost_sweep import parse_sweep, run_sweep, write_sweep
+        sweep = parse_sweep(args.sweep)
+        out.mkdir(parents=True, exist_ok=True)
+        res = run_sweep(opts, sweep, None if args.no_progress else
+                        (lambda text: print(f'sweep: {text}', file=sys.stderr)))
+        paths = write_sweep(res, out, figure=not args.no_figures, command=command)
+        print(f'wrote {", ".join(str(p) for p in paths)} ({res.seconds:.1f} s)')
+        return 0
     out.mkdir(parents=True, exist_ok=True)
 
     bar = None
@@ -123,8 +140,6 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_figures:
         from hacoll_ros.evaluation.figures import write_figures
         figures = write_figures(result, out)
-    command = 'hacoll evaluate ' + ' '.join(shlex.quote(a) for a in sys.argv[2:]) \
-        if len(sys.argv) > 1 and sys.argv[1] == 'evaluate' else ''
     jpath = write_json(result, out / 'results.json', figures)
     mpath = write_markdown(result, out / 'results.md', figures, command)
     for c in check_orderings(result):

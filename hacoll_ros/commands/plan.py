@@ -4,6 +4,9 @@
 The map's counts H go through :func:`hacoll_ros.core.cost_layers.build_cost_layers` with the
 scene's static obstacles; the planner (:class:`hacoll_ros.core.planner.Planner`) then runs the
 requested method. trajcost is always measured in the ``occ_sdf`` map (eq. 9, as the paper).
+The task's cost settings (``tasks.NAME.cost`` of the scene: layers per method, sdf units, map
+and control weights; :mod:`hacoll_ros.core.task_cost`) apply, and ``--layers``,
+``--sdf-units``, ``--map-weight``, ``--control-weight`` override them.
 The last line printed is ``trajcost=... trajlen=... exec_time=... plan_time=...``.
 """
 
@@ -64,6 +67,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'region H > 0 so that the arm can stop before a person leaving '
                              'it reaches it (ISO/TS 15066; planner.map_timing); '
                              '--no-map-timing turns it off; default: the planner config\'s')
+    parser.add_argument('--layers', default=None, metavar='L1,L2:rule:weight',
+                        help='cost layers of the STOMP map (name[:rule[:weight]], '
+                             'comma-separated, e.g. penetration,obstacles,keepout:max:1.5); '
+                             'default: the task\'s cost.layers for --mode, else the preset')
+    parser.add_argument('--sdf-units', default=None, metavar='U',
+                        help="length of one unit of the sdf in eq. (3)'s atan: a length in m, "
+                             "'m' or 'voxels' (default: the task's cost.sdf_units, else 0.05)")
+    parser.add_argument('--map-weight', type=float, default=None, metavar='W',
+                        help='weight of eq. (8) in the STOMP state cost (default: the task\'s '
+                             'cost.map_weight, else the planner config\'s)')
+    parser.add_argument('--control-weight', type=float, default=None, metavar='W',
+                        help='STOMP control cost weight (default: the task\'s '
+                             'cost.control_weight, else the planner config\'s)')
     parser.add_argument('--allow-empty-map', action='store_true',
                         help='plan even when the map has no occupied voxel (the person is not '
                              'in it, so the plan ignores them)')
@@ -73,16 +89,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``hacoll plan``."""
-    from hacoll_ros.core.cost_layers import build_cost_layers
     from hacoll_ros.core.planner import Planner, PlannerOptions
     from hacoll_ros.core.scene import Scene, default_config_dir
+    from hacoll_ros.core.task_cost import build_task_layers, TaskCost
     from hacoll_ros.io.maps import load_map
 
     scene = Scene.load(args.scene)
+    task = scene.tasks.get(args.task)
+    if args.layers is not None and args.mode == 'rrt':
+        raise ConfigError('--layers: the rrt baseline plans without a cost map (use --mode '
+                          'occ or occ_sdf)')
+    cost = (task.cost if task is not None else TaskCost()).merged(TaskCost(
+        layers={args.mode: args.layers} if args.layers is not None else {},
+        sdf_units=args.sdf_units, map_weight=args.map_weight,
+        control_weight=args.control_weight))
     config = args.planner_config
     if config is None and (default_config_dir() / 'planner.yaml').exists():
         config = default_config_dir() / 'planner.yaml'
     options = PlannerOptions.load(config) if config else PlannerOptions()
+    options = cost.planner_options(options)
     if args.map_timing is not None:
         mt = options.map_timing
         methods = mt.methods if args.mode in mt.methods else mt.methods + (args.mode,)
@@ -99,11 +124,11 @@ def run(args: argparse.Namespace) -> int:
             raise PlanningError(f'{message}; rebuild it with hacoll build-map, or pass '
                                 '--allow-empty-map')
         _LOG.warning('%s (--allow-empty-map)', message)
-    layers = build_cost_layers(occupancy.counts, occupancy.grid, scene.obstacles)
+    layers = build_task_layers(occupancy.counts, occupancy.grid, scene.obstacles, cost,
+                               args.mode, keepout=scene.keepout)
 
     planner = Planner.from_scene(scene, options)  # checks the tasks against the robot's joints
     dof = planner.robot.dof
-    task = scene.tasks.get(args.task)
     if (args.start is None or (args.goal is None and args.goal_pose is None)) and task is None:
         raise ConfigError(f'no task {args.task!r} in the scene for the missing start/goal')
     start = _numbers(args.start, dof, '--start') if args.start is not None else task.start
@@ -131,6 +156,9 @@ def run(args: argparse.Namespace) -> int:
         'metrics': {k: (None if not math.isfinite(v) else v) for k, v in {
             'trajcost': result.trajcost, 'trajlen': result.trajlen,
             'exec_time': result.exec_time, 'plan_time': result.plan_time}.items()},
+        'cost': {'layers': layers.layers, 'sdf_units': layers.sdf_units,
+                 'map_weight': options.map_weight,
+                 'control_weight': options.stomp.control_cost_weight},
         'guess': result.guess, 'iterations': result.iterations, 'fallback': result.fallback,
         'straight_line': result.straight_line, 'map_timing': result.map_timing,
         'candidates': {k: (None if not math.isfinite(v) else v)

@@ -59,6 +59,12 @@ except ImportError:  # pragma: no cover - exercised only without the package
 
 MODES = tuple(PRESETS)
 
+#: Default length (m) of one unit of the sdf inside eq. (3)'s atan (issue 16): in metres the
+#: bundled grid's distances (-0.13 .. 1.41 m) stay on atan's linear part, so sdfH falls all
+#: the way to the grid's edge and STOMP Occ+SDF paths were 3.2-3.3x the baseline's; in 5 cm
+#: units sdfH falls off within ~0.2 m of the region (results/cost_sweep.md).
+DEFAULT_SDF_UNITS = 0.05
+
 #: Label of a cost built from a layer list that is no preset.
 CUSTOM = 'custom'
 
@@ -84,6 +90,11 @@ class CostLayerOptions:
         Voxels with H >= this count form the human-occupied region of the sdf (>= 1).
     threads
         Threads of the ``edt`` distance transform.
+    sdf_units
+        The length that counts as one inside eq. (3)'s atan, for the ``distance`` and
+        ``penetration`` layers that do not set their own ``units``: a length in metres (default
+        :data:`DEFAULT_SDF_UNITS`, 0.05 m), ``'m'`` (the sdf in metres, the default before
+        issue 16) or ``'voxels'`` (the grid's resolution).
 
     """
 
@@ -92,6 +103,7 @@ class CostLayerOptions:
     occupied_min_count: int = 1
     threads: int = 2
     layers: Any = ()
+    sdf_units: Any = None
 
     def __post_init__(self) -> None:
         given = self.layers if not isinstance(self.layers, str) else self.layers.strip()
@@ -116,6 +128,8 @@ class CostLayerOptions:
         if th < 1 or th > 64:
             raise ConfigError(f'threads must be in 1..64, got {self.threads!r}')
         object.__setattr__(self, 'threads', th)
+        units = DEFAULT_SDF_UNITS if self.sdf_units is None else self.sdf_units
+        object.__setattr__(self, 'sdf_units', check_sdf_units(units, 'sdf_units'))
 
     @property
     def specs(self) -> tuple[LayerSpec, ...]:
@@ -224,15 +238,47 @@ def signed_distance(occupied: np.ndarray, resolution: float, threads: int = 2,
     return dist
 
 
-#: Units of the signed distance inside eq. (3)'s atan: metres (the default) or voxel edges.
+#: Named units of the signed distance inside eq. (3)'s atan: metres or voxel edges. A number
+#: is accepted too: the length (m) that counts as one unit (``0.1``: atan(sdf / 0.1 m)).
 SDF_UNITS = ('m', 'voxels')
 
 
-def check_sdf_units(units: Any, where: str = 'sdf units') -> str:
-    """Return ``units`` when it is one of :data:`SDF_UNITS`, else raise ConfigError."""
-    if not isinstance(units, str) or units not in SDF_UNITS:
-        raise ConfigError(f'{where} must be one of {SDF_UNITS}, got {units!r}')
-    return units
+def check_sdf_units(units: Any, where: str = 'sdf units') -> str | float:
+    """
+    Return ``units`` checked: ``m``, ``voxels`` or a length in metres (> 0, finite).
+
+    A number (or a numeric string) is returned as a float; ``1`` is the same as ``m``. Raise
+    ConfigError naming ``where`` for anything else.
+    """
+    if isinstance(units, str):
+        text = units.strip()
+        if text in SDF_UNITS:
+            return text
+        try:
+            units = float(text)
+        except ValueError:
+            raise ConfigError(f'{where} must be one of {SDF_UNITS} or a length in metres '
+                              f'(> 0), got {units!r}') from None
+    if isinstance(units, bool) or not isinstance(units, (int, float, np.floating, np.integer)):
+        raise ConfigError(f'{where} must be one of {SDF_UNITS} or a length in metres (> 0), '
+                          f'got {units!r}')
+    value = float(units)
+    if not (math.isfinite(value) and value > 0):
+        raise ConfigError(f'{where}: a length unit must be > 0 m and finite, got {units!r}')
+    return 'm' if value == 1.0 else value
+
+
+def sdf_scale(units: Any, resolution: float | None = None) -> float:
+    """Return the length (m) of one unit of ``units`` (``voxels``: the resolution)."""
+    u = check_sdf_units(units)
+    if u == 'm':
+        return 1.0
+    if u == 'voxels':
+        res = float(resolution) if resolution is not None else math.nan
+        if not (math.isfinite(res) and res > 0):
+            raise ConfigError(f'sdf in voxels needs a resolution > 0 m, got {resolution!r}')
+        return res
+    return float(u)
 
 
 def sdf_layer(sdf: np.ndarray, occupied_any: bool | None = None, units: str = 'm',
@@ -253,7 +299,8 @@ def sdf_layer(sdf: np.ndarray, occupied_any: bool | None = None, units: str = 'm
         For a constant field (maxSH = minSH): whether the map has occupied voxels (then 1
         everywhere) or not (0). ``None`` infers it from the sign of the field.
     units
-        ``m`` (metres, the default) or ``voxels`` (the distance divided by ``resolution``).
+        ``m`` (metres), ``voxels`` (the distance divided by ``resolution``) or a length in
+        metres (the distance divided by it: atan(sdf / units)).
     resolution
         Voxel edge length, metres; required for ``units='voxels'``.
 
@@ -264,11 +311,9 @@ def sdf_layer(sdf: np.ndarray, occupied_any: bool | None = None, units: str = 'm
 
     """
     s = np.asarray(sdf, dtype=float)
-    if check_sdf_units(units) == 'voxels':
-        res = float(resolution) if resolution is not None else math.nan
-        if not (math.isfinite(res) and res > 0):
-            raise ConfigError(f'sdf in voxels needs a resolution > 0 m, got {resolution!r}')
-        s = s / res
+    scale = sdf_scale(units, resolution)
+    if scale != 1.0:
+        s = s / scale
     if s.size == 0:
         return np.zeros(s.shape)
     if not np.all(np.isfinite(s)):
@@ -362,6 +407,9 @@ class CostLayers:
         '' = the preset ``mode``.
     extra
         Values of the layers beyond the built-in arrays (e.g. ``keepout``), by layer name.
+    sdf_units
+        The units of the sdf inside eq. (3) of ``sdfH`` and ``pencost`` (see
+        :class:`CostLayerOptions`).
 
     """
 
@@ -375,6 +423,7 @@ class CostLayers:
     mode: str = 'occ_sdf'
     layers: str = ''
     extra: Mapping[str, np.ndarray] = field(default_factory=dict)
+    sdf_units: Any = DEFAULT_SDF_UNITS
 
     def __post_init__(self) -> None:
         if self.mode not in MODES + (CUSTOM,):
@@ -391,11 +440,11 @@ class CostLayers:
                  for k, v in dict(self.extra).items()}
         object.__setattr__(self, 'extra', extra)
 
-    def cost_map(self, outside: float | None = None) -> CostMap:
-        """Return the combined cost as a :class:`CostMap` (outside: the minimum by default)."""
+    def cost_map(self, outside: Any = None) -> CostMap:
+        """Return the combined cost as a :class:`CostMap` (outside: the nearest voxel's)."""
         return CostMap(self.grid, self.cost, outside=outside, mode=self.mode)
 
-    def preset_map(self, preset: str, outside: float | None = None) -> CostMap:
+    def preset_map(self, preset: str, outside: Any = None) -> CostMap:
         """
         Return the cost of a preset (``occ`` or ``occ_sdf``) from these layers as a CostMap.
 
@@ -431,8 +480,7 @@ class LayerContext:
     (eq. 3), :meth:`pencost` (eq. 4), :meth:`obstacle` (eq. 5).
     """
 
-    _DERIVED = {'H': ('occ', 'occupied', 'sdf', 'sdfH', 'pencost', 'sdfH@voxels',
-                      'pencost@voxels'),
+    _DERIVED = {'H': ('occ', 'occupied', 'sdf', 'sdfH', 'pencost'),
                 'obstacles': ('obstacle',), 'keepout': ()}
 
     def __init__(self, grid: VoxelGrid, options: CostLayerOptions | None = None) -> None:
@@ -465,6 +513,9 @@ class LayerContext:
         self._versions[key] = self.version(key) + 1
         for name in self._DERIVED.get(key, ()):
             self._cache.pop(name, None)
+        if key == 'H':   # sdfH / pencost in other units
+            for name in [n for n in self._cache if '@' in n]:
+                self._cache.pop(name, None)
 
     def set_obstacle_layer(self, obstacle: np.ndarray) -> None:
         """Use a precomputed eq. (5) array for the current obstacles (not rasterized again)."""
@@ -494,16 +545,18 @@ class LayerContext:
         return self._derived('sdf', lambda: signed_distance(
             self.occupied(), self.grid.resolution, threads=self.options.threads))
 
-    def sdf_h(self, units: str = 'm') -> np.ndarray:
-        """Eq. (3) sdfH, the sdf in ``units`` (``m`` or ``voxels``) inside the atan."""
-        key = 'sdfH' if check_sdf_units(units) == 'm' else f'sdfH@{units}'
+    def sdf_h(self, units: Any = None) -> np.ndarray:
+        """Eq. (3) sdfH, the sdf in ``units`` inside the atan (None = ``options.sdf_units``)."""
+        units = check_sdf_units(self.options.sdf_units if units is None else units)
+        key = 'sdfH' if units == 'm' else f'sdfH@{units}'
         return self._derived(key, lambda: sdf_layer(
             self.sdf(), occupied_any=bool(self.occupied().any()), units=units,
             resolution=self.grid.resolution))
 
-    def pencost(self, units: str = 'm') -> np.ndarray:
-        """Eq. (4) pencost = occH * sdfH (sdfH with the sdf in ``units``)."""
-        key = 'pencost' if check_sdf_units(units) == 'm' else f'pencost@{units}'
+    def pencost(self, units: Any = None) -> np.ndarray:
+        """Eq. (4) pencost = occH * sdfH (sdfH with the sdf in ``units``, None = the options')."""
+        units = check_sdf_units(self.options.sdf_units if units is None else units)
+        key = 'pencost' if units == 'm' else f'pencost@{units}'
         return self._derived(key, lambda: pencost_layer(self.occ_h(), self.sdf_h(units)))
 
     def obstacle(self) -> np.ndarray:
@@ -537,13 +590,19 @@ class LayeredCostmap:
         self.options = options or CostLayerOptions()
         self.specs: tuple[LayerSpec, ...] = self.options.specs
         self.layers = make_layers(self.specs)
-        units = sorted({getattr(la, 'units', 'm') for la in self.layers
-                        if la.name in _SDF_LAYERS})
+        default = self.options.sdf_units
+        units = sorted({str(u) for u in (getattr(la, 'units', None) for la in self.layers
+                                         if la.name in _SDF_LAYERS)
+                        if u is not None} | ({str(default)} if any(
+                            getattr(la, 'units', None) is None for la in self.layers
+                            if la.name in _SDF_LAYERS) else set()))
         if len(units) > 1:
             raise ConfigError('layers distance and penetration must use the same sdf units, '
                               f'got {units}')
-        #: Units of the sdf in eq. (3) for sdfH and pencost (``m`` unless a layer says so).
-        self.sdf_units: str = units[0] if units else 'm'
+        own = [la.units for la in self.layers if la.name in _SDF_LAYERS
+               and getattr(la, 'units', None) is not None]
+        #: Units of the sdf in eq. (3) for sdfH and pencost (a layer's own, else the options').
+        self.sdf_units: str | float = own[0] if own else default
         self.context = LayerContext(grid, self.options)
         self.context.set('obstacles', obstacles)
         self.context.set('keepout', keepout)
@@ -579,7 +638,7 @@ class LayeredCostmap:
             self.cost = combine((la.contribution() for la in self.layers), self.grid.shape)
         return self.cost
 
-    def cost_map(self, outside: float | None = None) -> CostMap:
+    def cost_map(self, outside: Any = None) -> CostMap:
         """Return the combined cost as a CostMap labelled with the mode (updating if needed)."""
         cost = self.cost if self.is_current() else self.update()
         return CostMap(self.grid, cost, outside=outside, mode=self.mode)
@@ -591,7 +650,7 @@ class LayeredCostmap:
         extra = {la.name: la.values for la in self.layers if la.array_name is None}
         u = self.sdf_units
         return CostLayers(ctx.occ_h(), ctx.sdf(), ctx.sdf_h(u), ctx.pencost(u), ctx.obstacle(),
-                          cost, self.grid, self.mode, self.label, extra)
+                          cost, self.grid, self.mode, self.label, extra, u)
 
 
 def build_cost_layers(H: np.ndarray, grid: VoxelGrid, obstacles: ObstacleSet | None = None,

@@ -23,13 +23,24 @@ here are built to differ from the line and from each other:
 
 Everything is drawn from the Generator passed in: the same seed gives the same guesses.
 
-Public API: :class:`GuessOptions`, :func:`detour`, :func:`detour_guesses`.
+*Routes* (:func:`route_guesses`, issue 16 §5): sampled detours that score well are alike
+(on a UR both lifted the arm, and the RRT guesses collapse to the free straight line), so
+three detours are also built by direction, one per way around the costly stretch of the line:
+``over`` (the end effector raised), ``left`` and ``right`` (moved sideways, horizontally and
+across its path). At the waypoint where the line's state cost is highest, the end-effector
+displacement of ``route_distances`` metres in that direction is turned into a joint offset by
+the damped pseudo-inverse of the position Jacobian (finite differences of the model's
+forward kinematics; any serial arm), applied through the bump; per direction the cheapest
+distance by the same batched objective is kept. They need no sampling (deterministic).
+
+Public API: :class:`GuessOptions`, :func:`detour`, :func:`detour_guesses`,
+:func:`route_guesses`, :data:`ROUTES`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -57,6 +68,11 @@ class GuessOptions:
     min_separation
         Smallest largest-joint difference, rad, of a returned guess from the straight line and
         from every other returned guess.
+    routes
+        Directed detours (:func:`route_guesses`) among ``over``, ``left``, ``right``; empty =
+        none.
+    route_distances
+        End-effector displacements tried per route, metres (> 0); the cheapest is kept.
 
     """
 
@@ -66,8 +82,24 @@ class GuessOptions:
     spread: float = 1.0
     joint_probability: float = 0.5
     min_separation: float = 0.3
+    routes: Sequence[str] = ('over', 'left', 'right')
+    route_distances: Sequence[float] = (0.15, 0.3, 0.45)
 
     def __post_init__(self) -> None:
+        routes = (self.routes,) if isinstance(self.routes, str) else tuple(self.routes or ())
+        bad = [r for r in routes if r not in ROUTES]
+        if bad or len(set(routes)) != len(routes):
+            raise ConfigError(f'guesses.routes must be distinct names of {ROUTES}, got '
+                              f'{self.routes!r}')
+        object.__setattr__(self, 'routes', routes)
+        try:
+            dist = tuple(float(d) for d in (self.route_distances or ()))
+        except (TypeError, ValueError):
+            dist = (float('nan'),)
+        if (routes and not dist) or any(not (np.isfinite(d) and d > 0) for d in dist):
+            raise ConfigError('guesses.route_distances must be distances > 0 m, got '
+                              f'{self.route_distances!r}')
+        object.__setattr__(self, 'route_distances', dist)
         for name, low in (('count', 0), ('candidates', 1), ('rounds', 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or int(v) < low:
@@ -80,6 +112,10 @@ class GuessOptions:
         p = float(self.joint_probability)
         if not (0.0 < p <= 1.0):
             raise ConfigError(f'guesses.joint_probability must be in (0, 1], got {p!r}')
+
+
+#: The directed detours of :func:`route_guesses`.
+ROUTES = ('over', 'left', 'right')
 
 
 def bump(num_waypoints: int) -> np.ndarray:
@@ -179,3 +215,97 @@ def detour_guesses(line: np.ndarray, score: Callable[[np.ndarray], np.ndarray],
         spread *= 0.5
     chosen = _separated(all_t, all_c, line, o.count, o.min_separation)
     return all_t[chosen], all_c[chosen]
+
+
+def _position_jacobian(robot, q: np.ndarray, step: float = 1e-4) -> np.ndarray:
+    """Return the end-effector position Jacobian (3, dof) at q by central differences."""
+    dof = q.shape[0]
+    qs = np.repeat(q[None], 2 * dof, axis=0)
+    idx = np.arange(dof)
+    qs[2 * idx, idx] += step
+    qs[2 * idx + 1, idx] -= step
+    p = np.asarray(robot.ee_position(qs), dtype=float)
+    return ((p[0::2] - p[1::2]) / (2.0 * step)).T
+
+
+def route_directions(robot, line: np.ndarray, at: int) -> dict[str, np.ndarray]:
+    """
+    Return the unit end-effector directions of the routes at waypoint ``at`` of the line.
+
+    ``over``: +z; ``left`` / ``right``: horizontal, perpendicular to the end effector's path
+    there (left = z x path direction); a vertical path takes the x axis instead.
+    """
+    ee = np.asarray(robot.ee_position(line), dtype=float)
+    lo, hi = max(at - 1, 0), min(at + 1, len(line) - 1)
+    t = ee[hi] - ee[lo]
+    t[2] = 0.0
+    n = float(np.linalg.norm(t))
+    t = t / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
+    up = np.array([0.0, 0.0, 1.0])
+    left = np.cross(up, t)
+    left /= np.linalg.norm(left)
+    return {'over': up, 'left': left, 'right': -left}
+
+
+def route_guesses(line: np.ndarray, robot, score: Callable[[np.ndarray], np.ndarray],
+                  options: GuessOptions | None = None, lower: np.ndarray | None = None,
+                  upper: np.ndarray | None = None,
+                  waypoint_cost: np.ndarray | None = None, damping: float = 1e-3
+                  ) -> dict[str, np.ndarray]:
+    """
+    Build the directed detours ``over``, ``left``, ``right`` of the line (module notes).
+
+    Parameters
+    ----------
+    line
+        The straight joint-space line, rad, (W, dof).
+    robot
+        The arm (``ee_position`` of configurations (n, dof)).
+    score
+        Batch objective (C, W, dof) -> (C,), lower is better.
+    options
+        :class:`GuessOptions` (``routes``, ``route_distances``).
+    lower, upper
+        Joint limits, rad, to clip into.
+    waypoint_cost
+        The line's state cost per waypoint (W,): the routes pass the costliest one; ``None``
+        or flat = the midpoint.
+    damping
+        Damping of the pseudo-inverse, m^2.
+
+    Returns
+    -------
+    dict
+        Route name -> detour (W, dof), in ``options.routes`` order; a route whose every
+        distance scores non-finite is left out.
+
+    """
+    o = options or GuessOptions()
+    line = np.asarray(line, dtype=float)
+    W = line.shape[0]
+    if not o.routes or W < 3:
+        return {}
+    at = W // 2
+    if waypoint_cost is not None:
+        c = np.asarray(waypoint_cost, dtype=float).reshape(-1)
+        if c.shape == (W,) and np.all(np.isfinite(c)) and np.ptp(c[1:-1]) > 0:
+            # the costliest stretch, kept where the bump still lifts by >= 0.7 of its peak
+            at = int(np.clip(1 + np.argmax(c[1:-1]), round(0.3 * (W - 1)),
+                             round(0.7 * (W - 1))))
+    b = float(bump(W)[at])
+    J = _position_jacobian(robot, line[at])
+    pinv = J.T @ np.linalg.inv(J @ J.T + damping * np.eye(3))
+    dirs = route_directions(robot, line, at)
+    names, offsets = [], []
+    for name in o.routes:
+        for dist in o.route_distances:
+            names.append(name)
+            offsets.append(pinv @ (dirs[name] * dist) / b)
+    trajs = detour(line, np.asarray(offsets), lower, upper)
+    costs = np.asarray(score(trajs), dtype=float).reshape(len(names))
+    out: dict[str, np.ndarray] = {}
+    for name in o.routes:
+        idx = [i for i, n in enumerate(names) if n == name and np.isfinite(costs[i])]
+        if idx:
+            out[name] = trajs[min(idx, key=lambda i: costs[i])]
+    return out

@@ -300,3 +300,47 @@ def volume_intrusion(traj: TimedTrajectory | np.ndarray, robot, counts: np.ndarr
     return VolumeIntrusion(float(depth[i, p]),
                            float(np.mean(per_sample > INTRUSION_TOLERANCE)), len(t),
                            float(t[i]), int(p))
+
+
+def volume_clearance(traj: TimedTrajectory | np.ndarray, robot, sdf: np.ndarray,
+                     grid: VoxelGrid, time_step: float = INTRUSION_TIME_STEP) -> float:
+    """
+    Least clearance (m) of the robot's volume to the human region over a motion.
+
+    The smallest ``sdf(c) - r`` over every sample sphere (centre c, radius r) of the motion
+    sampled as :func:`volume_intrusion` does; ``sdf`` is the signed distance to the region
+    (:func:`hacoll_ros.core.cost_layers.signed_distance`, m), read by trilinear interpolation
+    of its voxel-centre values (exact on the boundary faces, within a few mm elsewhere) and,
+    outside the grid, at the nearest grid point. Negative: a sphere reaches into the region.
+
+    Parameters
+    ----------
+    traj
+        The executed motion (:class:`TimedTrajectory`) or waypoints (W, dof).
+    robot
+        The arm: ``sample_points`` and ``point_radii``.
+    sdf
+        Signed distance to the human region on ``grid``, metres.
+    grid
+        Geometry of ``sdf``.
+    time_step
+        Largest sampling step of a timed motion, s (refined to half a voxel per step).
+
+    Returns
+    -------
+    float
+        Metres; ``inf`` when the map has no human region (sdf positive and constant).
+
+    """
+    from scipy import ndimage
+    field = np.asarray(grid.check_array(sdf, 'sdf'), dtype=float)
+    if not (np.isfinite(time_step) and time_step > 0):
+        raise ConfigError(f'time_step must be > 0 s, got {time_step!r}')
+    if field.size and field.min() == field.max() and field.min() > 0:
+        return float('inf')
+    _, pts = _dense_configurations(traj, robot, float(time_step), 0.5 * grid.resolution)
+    coords = (pts.reshape(-1, 3) - np.asarray(grid.origin, dtype=float)) / grid.resolution - 0.5
+    d = ndimage.map_coordinates(field, coords.T, order=1, mode='nearest')
+    radii = np.broadcast_to(np.asarray(robot.point_radii, dtype=float),
+                            pts.shape[:-1]).reshape(-1)
+    return float(np.min(d - radii))

@@ -79,7 +79,7 @@ from hacoll_ros.core.cancellation import is_cancelled
 from hacoll_ros.core.config import load_yaml_mapping
 from hacoll_ros.core.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.initial_guesses import detour_guesses, GuessOptions
+from hacoll_ros.core.initial_guesses import detour_guesses, GuessOptions, route_guesses
 from hacoll_ros.core.map_timing import HumanDistance, MapSpeedBound, MapTimingOptions
 from hacoll_ros.core.metrics import trajcost as metric_trajcost, trajlen as metric_trajlen
 from hacoll_ros.core.obstacles import ObstacleSet
@@ -374,9 +374,13 @@ class Planner:
         """
         Return (planning map, metric map) for a method from CostLayers or a CostMap.
 
-        CostLayers give their preset map (:meth:`CostLayers.preset_map`): eq. (6) for ``occ``,
-        eq. (7) for ``occ_sdf`` (also the metric map); a CostMap is used as given, and as the
-        metric map unless ``metric_map`` is passed.
+        CostLayers combined from a preset give their preset map by method
+        (:meth:`CostLayers.preset_map`): eq. (6) for ``occ``, eq. (7) for ``occ_sdf``; CostLayers
+        combined from a custom layer list (``mode`` ``custom``: a task's or the CLI's
+        ``layers``) plan in their own combined ``cost`` whatever the STOMP method (it is the
+        cost asked for). The metric map is the ``occ_sdf`` preset of the layers' arrays (eq. 7
+        in their sdf units) unless ``metric_map`` is passed. A CostMap is used as given, and as
+        the metric map unless ``metric_map`` is passed.
         """
         if cost_map is None:
             return None, metric_map
@@ -386,7 +390,10 @@ class Planner:
         cached = self._layer_maps.get(method)
         if cached is None or cached[0] is not layers:
             occ_sdf = layers.preset_map('occ_sdf')
-            plan_map = layers.preset_map('occ') if method == 'occ' else occ_sdf
+            if getattr(layers, 'mode', None) == 'custom':
+                plan_map = layers.cost_map()
+            else:
+                plan_map = layers.preset_map('occ') if method == 'occ' else occ_sdf
             self._layer_maps = {k: v for k, v in self._layer_maps.items() if v[0] is layers}
             cached = (layers, plan_map, occ_sdf)
             self._layer_maps[method] = cached
@@ -626,25 +633,35 @@ class Planner:
         Return the named initial guesses (W, dof) and None, or {} and (code, reason, status).
 
         Order: ``straight_line``, ``detour_1``.. (:func:`detour_guesses`, scored by STOMP's
-        objective), ``rrt_1``.. (RRTConnect on the static obstacles; skipped when the
-        straight line is free and the ``shortcut`` simplifier would return it).
+        objective), ``route_over``, ``route_left``, ``route_right`` (:func:`route_guesses`:
+        the end effector over, left and right of the line's costliest stretch), ``rrt_1``..
+        (RRTConnect on the static obstacles; skipped when the straight line is free and the
+        ``shortcut`` simplifier would return it).
         """
         o = self.options
         line = straight_line(q0, q1, o.num_waypoints)
         guesses: dict[str, np.ndarray] = {}
         if o.straight_line_guess:
             guesses['straight_line'] = line
-        if o.guesses.count:
-            def score(trajs: np.ndarray) -> np.ndarray:
-                state, ctrl = stomp.total_cost(trajs)
-                return state + ctrl
 
+        def score(trajs: np.ndarray) -> np.ndarray:
+            state, ctrl = stomp.total_cost(trajs)
+            return state + ctrl
+
+        if o.guesses.count:
             margin = o.joint_limit_margin
             detours, _ = detour_guesses(line, score, np.random.default_rng([stomp_seed, 1]),
                                         o.guesses, self.robot.limits.lower + margin,
                                         self.robot.limits.upper - margin)
             for i, d in enumerate(detours):
                 guesses[f'detour_{i + 1}'] = d
+        if o.guesses.routes:
+            margin = o.joint_limit_margin
+            per_wp = stomp.state_cost(line[None])[0]
+            for name, d in route_guesses(line, self.robot, score, o.guesses,
+                                         self.robot.limits.lower + margin,
+                                         self.robot.limits.upper - margin, per_wp).items():
+                guesses[f'route_{name}'] = d
         rrt_count = o.rrt_guesses
         if rrt_count and o.rrt.simplifier == 'shortcut' and self.checker.path_valid(
                 line[[0, -1]], o.rrt.resolution):

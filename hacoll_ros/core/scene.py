@@ -27,8 +27,12 @@ Schema (metres, radians; everything under an optional top-level ``scene:``)::
     keepout: [{name, center, size[, cost]}]   # soft keep-out boxes of the `keepout` cost layer
     human: {stand_xy, facing_yaw, floor_z, height, tasks: {NAME: {work_center, work_radius,
             trial_duration}}}
-    tasks: {NAME: {start, goal[, goal_pose]}}   # one value per joint of the robot model,
-                                                # checked when the model is loaded
+    tasks: {NAME: {start, goal[, goal_pose][, cost]}}   # one value per joint of the robot
+                                                # model, checked when the model is loaded;
+                                                # cost: the task's cost settings
+                                                # {layers: {occ | occ_sdf: [...]}, sdf_units,
+                                                # map_weight, control_weight}
+                                                # (hacoll_ros.core.task_cost.TaskCost)
 
 A scene with neither ``camera`` nor ``cameras`` has one camera ``depth_camera_link`` at the
 workspace origin (identity extrinsic), as before.
@@ -47,6 +51,7 @@ from hacoll_ros.core.grid import VoxelGrid
 from hacoll_ros.core.layers.keepout import KeepOutBox, parse_keepout
 from hacoll_ros.core.obstacles import ObstacleSet
 from hacoll_ros.core.skeleton import rotation_from_quat, rotation_from_rpy
+from hacoll_ros.core.task_cost import TASK_COST_KEYS, TaskCost
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
@@ -61,7 +66,7 @@ _CAMERA_KEYS = ('frame_id', 'frame', 'xyz', 'rpy', 'quat')
 _OBSTACLE_KEYS = ('type', 'name', 'center', 'size', 'radius', 'height')
 _HUMAN_KEYS = ('stand_xy', 'facing_yaw', 'floor_z', 'height', 'tasks')
 _HUMAN_TASK_KEYS = ('work_center', 'work_radius', 'trial_duration')
-_TASK_KEYS = ('start', 'goal', 'goal_pose')
+_TASK_KEYS = ('start', 'goal', 'goal_pose', 'cost')
 
 
 def default_config_dir() -> Path:
@@ -279,6 +284,9 @@ class Task:
     start: np.ndarray
     goal: np.ndarray
     goal_pose: np.ndarray | None = None  # (7,) x y z qx qy qz qw in the workspace frame
+    #: The task's cost settings (:class:`hacoll_ros.core.task_cost.TaskCost`; empty = the
+    #: planner's): layers per STOMP method, eq. (3)'s sdf units, map and control weights.
+    cost: TaskCost = field(default_factory=TaskCost)
 
 
 def _default_cameras() -> tuple[CameraExtrinsic, ...]:
@@ -479,8 +487,15 @@ def _parse_tasks(items: Any, where: _Where) -> dict[str, Task]:
         goal = (tw / 'goal').joint_vector(t['goal'])
         if start.shape != goal.shape:
             raise tw.error(f'start has {start.size} joint values but goal has {goal.size}')
+        try:
+            cost = TaskCost.from_dict((tw / 'cost').mapping(t.get('cost'), TASK_COST_KEYS))
+        except ConfigError as exc:
+            if str(exc).startswith(where.source):
+                raise
+            raise (tw / 'cost').error(str(exc)) from None
         tasks[str(name)] = Task(str(name), start, goal,
-                                None if pose is None else (tw / 'goal_pose').vector(pose, 7))
+                                None if pose is None else (tw / 'goal_pose').vector(pose, 7),
+                                cost)
     return tasks
 
 

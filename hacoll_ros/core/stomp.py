@@ -288,9 +288,10 @@ class VoxelLookup:
     """
     Nearest-voxel lookup of several grid layers at once, with a padded border.
 
-    Each layer is padded by one voxel (a constant for cost maps - the ``outside`` value - or
-    the edge values for distance fields), so out-of-grid points clamp onto the border and no
-    mask is needed. Agrees with :meth:`CostMap.query` on every point.
+    Each layer is padded by one voxel (a constant for cost maps with a constant
+    ``outside`` value, or the edge values: distance fields and edge-extended cost maps), so
+    out-of-grid points clamp onto the border and no mask is needed. Agrees with
+    :meth:`CostMap.query` on every point.
     """
 
     def __init__(self, grid: VoxelGrid) -> None:
@@ -357,7 +358,7 @@ def ball_offsets(radius: float, resolution: float) -> np.ndarray:
 
 
 def dilate_max(values: np.ndarray, radii: Sequence[float], resolution: float,
-               outside: float) -> list[np.ndarray]:
+               outside: float | None) -> list[np.ndarray]:
     """
     Return the largest value within each radius of every voxel (a grey dilation per radius).
 
@@ -370,7 +371,8 @@ def dilate_max(values: np.ndarray, radii: Sequence[float], resolution: float,
     resolution
         Voxel edge, metres.
     outside
-        Value beyond the grid (the cost map's ``outside``).
+        Value beyond the grid (the cost map's ``outside``); ``None``: the nearest grid voxel's
+        value (the map extended beyond its edge, :class:`CostMap` ``outside='edge'``).
 
     Returns
     -------
@@ -386,13 +388,16 @@ def dilate_max(values: np.ndarray, radii: Sequence[float], resolution: float,
 
     vals = np.asarray(values, dtype=float)
     res = float(resolution)
-    out_v = float(outside)
+    out_v = 0.0 if outside is None else float(outside)
+    edge = outside is None
     if not len(radii):
         return []
 
     def run_max(arr: np.ndarray, half: int, axis: int) -> np.ndarray:
         if half == 0:
             return arr
+        if edge:
+            return ndimage.maximum_filter1d(arr, 2 * half + 1, axis=axis, mode='nearest')
         return ndimage.maximum_filter1d(arr, 2 * half + 1, axis=axis, mode='constant',
                                         cval=out_v)
 
@@ -412,8 +417,10 @@ def dilate_max(values: np.ndarray, radii: Sequence[float], resolution: float,
         if (a, b) not in rects:
             if a not in rows:
                 rows[a] = run_max(cube, a, 0)
-            rects[(a, b)] = np.pad(run_max(rows[a], b, 1), ((0, 0), (0, 0), (wz, wz)),
-                                   mode='constant', constant_values=out_v)
+            pad = ((0, 0), (0, 0), (wz, wz))
+            rm = run_max(rows[a], b, 1)
+            rects[(a, b)] = np.pad(rm, pad, mode='edge') if edge else \
+                np.pad(rm, pad, mode='constant', constant_values=out_v)
         return rects[(a, b)]
 
     out: list[np.ndarray] = []

@@ -80,8 +80,11 @@ METHODS = ('rrt', 'occ', 'occ_sdf')
 METHOD_LABELS = {'rrt': 'Baseline (RRT)', 'occ': 'STOMP Occ', 'occ_sdf': 'STOMP Occ and SDF'}
 #: Bundled threading tasks.
 TASKS = ('short', 'long')
-#: Variant label of the eq. (3) unit ablation (occ_sdf with the sdf in voxels).
-VOXEL_VARIANT = 'sdf in voxels'
+#: Variant label of the eq. (3) unit ablation (occ_sdf with the sdf in metres, the paper's
+#: literal reading and the default before issue 16).
+VOXEL_VARIANT = 'sdf in metres'
+#: The sdf units of the ablation's occ_sdf map.
+ABLATION_UNITS = 'm'
 
 
 def default_evaluation_config() -> Path:
@@ -197,6 +200,7 @@ class EvaluationOptions:
     closed_loop: ClosedLoopOptions = field(
         default_factory=lambda: ClosedLoopOptions(enabled=False))
     map_timing_comparison: bool = False
+    cost: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         tasks = _tuple(self.tasks, str)
@@ -244,6 +248,12 @@ class EvaluationOptions:
         if not isinstance(self.planner, Mapping):
             raise ConfigError('planner must be a mapping of planner options')
         object.__setattr__(self, 'planner', dict(self.planner))
+        from hacoll_ros.core.task_cost import TaskCost
+        if not isinstance(self.cost, (Mapping, TaskCost)):
+            raise ConfigError('cost must be a mapping of task cost settings (layers, sdf_units, '
+                              f'map_weight, control_weight), got {self.cost!r}')
+        cost = self.cost if isinstance(self.cost, TaskCost) else TaskCost.from_dict(self.cost)
+        object.__setattr__(self, 'cost', cost)
         if not self.robot_task:
             raise ConfigError('robot_task must be named')
         sweep = _tuple(self.clearance_sweep) if self.clearance_sweep is not None else ()
@@ -310,6 +320,7 @@ class EvaluationOptions:
         out['clearance_sweep'] = list(self.clearance_sweep)
         out['extra_robot_tasks'] = list(self.extra_robot_tasks)
         out['closed_loop'] = self.closed_loop.to_dict()
+        out['cost'] = self.cost.to_dict()
         return out
 
 
@@ -374,6 +385,7 @@ class PlanRun:
     ee_path: np.ndarray | None = field(default=None, repr=False)          # (W, 3) m
     trajectory: Any = field(default=None, repr=False)                     # TimedTrajectory
     exec_time_map: float = float('nan')
+    clearance: float = float('nan')        # m: least robot-volume clearance to H > 0
 
     @property
     def success(self) -> bool:
@@ -390,7 +402,8 @@ class PlanRun:
                'intrusion': _num(self.intrusion), 'intrusion_share': _num(self.intrusion_share),
                'guess': self.guess,
                'fallback': self.fallback, 'straight_line': self.straight_line,
-               'line_deviation': _num(self.line_deviation)}
+               'line_deviation': _num(self.line_deviation),
+               'clearance': _num(self.clearance)}
         if math.isfinite(self.exec_time_map):
             out['exec_time_map'] = _num(self.exec_time_map)
         if self.configurations is not None:
@@ -458,6 +471,8 @@ class MethodSummary:
     intrusion_max: float = float('nan')
     intrusion_runs: int = 0
     straight_lines: int = 0                # successful plans equal to the straight line
+    clearance: Stat = field(default_factory=lambda: Stat.of([]))   # m, per run
+    clearance_min: float = float('nan')    # m: the least robot-volume clearance of any run
 
     def to_dict(self) -> dict:
         """JSON-friendly mapping."""
@@ -692,7 +707,10 @@ def _summarize(method: str, runs: Sequence[PlanRun], attempts: Sequence[ReplayAt
         min_distance_mean=float(np.mean(finite)) if finite else float('nan'),
         intrusion=Stat.of(depths), intrusion_share=Stat.of([r.intrusion_share for r in ok]),
         intrusion_max=float(max(depths)) if depths else float('nan'),
-        intrusion_runs=int(sum(d > 0 for d in depths)))
+        intrusion_runs=int(sum(d > 0 for d in depths)),
+        clearance=Stat.of([r.clearance for r in ok if np.isfinite(r.clearance)]),
+        clearance_min=float(min((r.clearance for r in ok if np.isfinite(r.clearance)),
+                                default=float('nan'))))
 
 
 #: Configurations along the straight line for :func:`straight_line_facts` and the deviation.
@@ -810,10 +828,11 @@ def run_evaluation(options: EvaluationOptions | None = None,
     """
     from hacoll_ros.core import metrics
     from hacoll_ros.core.body_model import BodyModel
-    from hacoll_ros.core.cost_layers import CostLayerOptions, build_cost_layers
+    from hacoll_ros.core.cost_layers import CostLayerOptions
     from hacoll_ros.core.planner import Planner
     from hacoll_ros.core.scene import Scene
     from hacoll_ros.core.skeleton import SkeletonCheckOptions, SkeletonIngestor, get_profile
+    from hacoll_ros.core.task_cost import build_task_layers, TaskCost
     from hacoll_ros.evaluation.human_replay import load_trial, replay, robot_motion_samples
 
     opts = options or EvaluationOptions()
@@ -831,6 +850,10 @@ def run_evaluation(options: EvaluationOptions | None = None,
     profile = get_profile(opts.profile)
     popts, psource = _planner_options(opts)
     planner = Planner.from_scene(scene, popts)
+    # the task's cost settings (scene tasks.NAME.cost), the evaluation's `cost` over them
+    task_costs = {rt: scene.tasks[rt].cost.merged(opts.cost) for rt in robot_tasks}
+    planners = {rt: Planner.from_scene(scene, task_costs[rt].planner_options(popts),
+                                       robot=planner.robot) for rt in robot_tasks}
     map_planner = None
     if opts.map_timing_comparison:
         map_planner = Planner.from_scene(scene, dataclasses.replace(
@@ -880,18 +903,24 @@ def run_evaluation(options: EvaluationOptions | None = None,
                                    f'building the map of {len(train)} trials'))
         t0 = time.perf_counter()
         occupancy, summary = build_task_map(train, scene, body_model, profile, opts.map_mode)
-        layers = build_cost_layers(occupancy.counts, scene.grid, scene.obstacles,
-                                   CostLayerOptions(mode='occ_sdf',
-                                                    occupied_min_count=opts.occupied_min_count))
+        base_layers = CostLayerOptions(mode='occ_sdf',
+                                       occupied_min_count=opts.occupied_min_count)
+        main_cost = task_costs[opts.robot_task]
+        layers = build_task_layers(occupancy.counts, scene.grid, scene.obstacles, main_cost,
+                                   'occ_sdf', base_layers)
+        # trajcost (eq. 9) of every group: the primary robot task's Occ+SDF map
         occ_sdf_map = layers.preset_map('occ_sdf')
-        plan_maps = {'main': layers}
-        if opts.units_ablation:
-            plan_maps['ablation'] = build_cost_layers(
-                occupancy.counts, scene.grid, scene.obstacles,
-                CostLayerOptions(layers=[{'name': 'penetration', 'units': 'voxels'},
-                                         'obstacles'],
-                                 occupied_min_count=opts.occupied_min_count),
-                obstacle=layers.obstacle).preset_map('occ_sdf')
+        # per group and method the map it plans in (the task's layers and sdf units)
+        plan_maps: dict[tuple[str, str], Any] = {}
+        for key, rt, methods, _ in groups:
+            cost = task_costs[rt]
+            if key == 'ablation':
+                cost = cost.merged(TaskCost(sdf_units=ABLATION_UNITS))
+            for m in methods:
+                if m != 'rrt':
+                    plan_maps[(key, m)] = build_task_layers(
+                        occupancy.counts, scene.grid, scene.obstacles, cost, m, base_layers,
+                        obstacle=layers.obstacle)
         H = occupancy.counts
         map_info = {'frames': int(summary.skeletons_used), 'max_count': int(occupancy.max_count),
                     'occupied_voxels': int(np.count_nonzero(H)),
@@ -917,17 +946,17 @@ def run_evaluation(options: EvaluationOptions | None = None,
         t0 = time.perf_counter()
         for gi, (key, rt, methods, variant) in enumerate(groups):
             td = scene.tasks[rt]
-            cost_map = plan_maps.get(key, layers)
             runs = runs_by_group.setdefault(key, [])
             for method in methods:
+                cost_map = plan_maps.get((key, method), layers)
                 for k in range(opts.trials):
                     # the primary group keeps the seeds (seed, task, k); the ablation shares
                     # them (common random numbers); other robot tasks get their own
                     seed = (opts.seed, ti, k) if not key.startswith('robot:') else \
                         (opts.seed, ti, k, 1 + opts.extra_robot_tasks.index(rt))
-                    res = planner.plan(td.start, td.goal, method=method, cost_map=cost_map,
-                                       metric_map=occ_sdf_map,
-                                       rng=np.random.default_rng(list(seed)))
+                    res = planners[rt].plan(td.start, td.goal, method=method,
+                                            cost_map=cost_map, metric_map=occ_sdf_map,
+                                            rng=np.random.default_rng(list(seed)))
                     if res.success:
                         traj = res.trajectory
                         q = metrics.metric_configurations(traj, opts.metric_waypoints)
@@ -948,7 +977,10 @@ def run_evaluation(options: EvaluationOptions | None = None,
                             line_deviation=line_deviation(ee, lines[rt][1]),
                             configurations=q, ee_path=ee, trajectory=traj,
                             exec_time_map=_map_timed_duration(map_planner, res, method,
-                                                              layers))
+                                                              layers),
+                            clearance=metrics.volume_clearance(
+                                traj, robot, layers.sdf, scene.grid,
+                                opts.intrusion_time_step))
                     else:
                         _LOG.warning('%s %s %s%s trial %d: planning %s: %s', task, rt, method,
                                      f' ({variant})' if variant else '', k, res.status,
@@ -1031,7 +1063,9 @@ def run_evaluation(options: EvaluationOptions | None = None,
         _LOG.info('closed loop: %d runs, %.1f s', len(closed.runs), timings['closed_loop'])
     timings['total'] = time.perf_counter() - t_all
     return EvaluationResult(opts, results, timings,
-                            planner_options={'source': psource, **_jsonable(popts)},
+                            planner_options={'source': psource, **_jsonable(popts),
+                                             'task_costs': {rt: c.to_dict() for rt, c in
+                                                            task_costs.items()}},
                             environment=_environment(),
                             robot={'model': robot.name, 'sample_points': int(robot.num_points),
                                    'radius_min': float(np.min(robot.point_radii)),

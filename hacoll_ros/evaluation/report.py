@@ -562,43 +562,95 @@ def robot_task_lines(result: EvaluationResult) -> list[str]:
     return L
 
 
+def _units_label(units) -> str:
+    return 'metres' if units == 'm' else ('voxels' if units == 'voxels' else f'{units:g} m')
+
+
+def _main_units(result: EvaluationResult):
+    costs = result.planner_options.get('task_costs', {})
+    task = result.robot.get('task')
+    units = (costs.get(task) or {}).get('sdf_units')
+    if units is None:
+        for tr in result.tasks.values():
+            if tr.layers is not None:
+                return getattr(tr.layers, 'sdf_units', None) or 'm'
+    return units
+
+
 def ablation_lines(result: EvaluationResult) -> list[str]:
-    """Return the eq. (3) unit ablation: Occ+SDF with the sdf in metres and in voxels."""
+    """Return the eq. (3) unit ablation: Occ+SDF with the default sdf units and in metres."""
     if not result.ablation:
         return []
+    main_u = _units_label(_main_units(result))
     L = ['## Ablation: the unit of the sdf in eq. (3)', '',
-         'STOMP Occ+SDF with the sdf of eq. (3) in metres (the default, the rows above) and in '
-         'voxels (sdf / resolution; the `units: voxels` option of the `penetration` layer, '
-         'docs/cost_layers.md), same seeds; trajcost is measured in the metres Occ+SDF map for '
-         'both.', '',
+         f'STOMP Occ+SDF with the sdf of eq. (3) in units of {main_u} (the default, the rows '
+         'above) and in metres (the paper\'s literal reading and the default before issue '
+         '16; `sdf_units`, docs/cost_layers.md), same seeds; trajcost is measured in the '
+         'default Occ+SDF map for both.', '',
          '| Task | sdf unit | ' + ' | '.join(_METHOD_HEAD) + ' |',
          '|---|---|' + '---|' * len(_METHOD_HEAD)]
     for t, ab in result.ablation.items():
         main = result.tasks.get(t)
         if main is not None and 'occ_sdf' in main.methods:
             sub = TaskResultView(main, ('occ_sdf',))
-            L += [f'| {t} | ' + row[2:] for row in _method_rows(sub, 'm')]
-        L += [f'| {t} | ' + row[2:] for row in _method_rows(ab, 'voxels')]
+            L += [f'| {t} | ' + row[2:] for row in _method_rows(sub, main_u)]
+        L += [f'| {t} | ' + row[2:] for row in _method_rows(ab, 'metres')]
     L.append('')
     notes = []
     for t, a, v in _ablation_pairs(result):
-        notes.append(f'{t}: voxels vs metres: trajlen {_f(v.trajlen.mean)} vs '
+        notes.append(f'{t}: metres vs {main_u}: trajlen {_f(v.trajlen.mean)} vs '
                      f'{_f(a.trajlen.mean)} m, trajcost {_f(v.trajcost.mean, 2)} vs '
-                     f'{_f(a.trajcost.mean, 2)}, success {100 * v.success.mean:.1f} vs '
-                     f'{100 * a.success.mean:.1f} %, smallest distance {_f(v.min_distance)} vs '
-                     f'{_f(a.min_distance)} m.')
-    res = None
-    for tr in result.tasks.values():
-        if tr.layers is not None:
-            res = tr.layers.grid.resolution
-            break
-    if res:
-        notes.append(f'In voxels the sdf is divided by {res:g} m: the grid\'s distances reach '
-                     'tens of voxels, where atan saturates, so sdfH drops to near 0 a few voxels '
-                     'outside the region; in metres it falls off slowly over the whole grid and '
-                     'pushes the path farther away.')
+                     f'{_f(a.trajcost.mean, 2)}, least volume clearance '
+                     f'{_f(v.clearance_min)} vs {_f(a.clearance_min)} m, success '
+                     f'{100 * v.success.mean:.1f} vs {100 * a.success.mean:.1f} %.')
+    notes.append('In metres the grid\'s distances (-0.13 .. 1.41 m) stay on the near-linear '
+                 'part of atan, so sdfH keeps falling all the way to the grid\'s edge and '
+                 'rewards every further centimetre away from the person: the arm swings wide. '
+                 f'In units of {main_u} atan saturates within a few units: sdfH falls off '
+                 'within ~0.2 m of the region and is nearly flat beyond (results/cost_sweep.md).')
     L += ['Notes from the data:', ''] + [f'- {n}' for n in notes] + ['']
     return L
+
+
+#: Issue 16's conditions: trajlen ratio to RRT at most this per method ...
+FIDELITY_RATIO = {'occ': 1.2, 'occ_sdf': 1.7}
+#: ... and the least robot-volume clearance to H > 0 at least this (m).
+FIDELITY_CLEARANCE = {'occ': 0.0, 'occ_sdf': 0.05}
+
+
+def fidelity_lines(result: EvaluationResult) -> list[str]:
+    """Return the planner-fidelity table: trajlen ratio to RRT, least clearance, trajcost."""
+    rows = []
+    for t, tr in result.tasks.items():
+        if 'rrt' not in tr.methods:
+            continue
+        rrt = tr.methods['rrt']
+        for m, s in tr.methods.items():
+            ratio = s.trajlen.mean / rrt.trajlen.mean if rrt.trajlen.n and s.trajlen.n \
+                else float('nan')
+            ok = ''
+            if m in FIDELITY_RATIO and math.isfinite(ratio):
+                good = ratio <= FIDELITY_RATIO[m] and math.isfinite(s.clearance_min) and \
+                    s.clearance_min >= FIDELITY_CLEARANCE[m]
+                ok = 'yes' if good else 'no'
+            rows.append(f'| {t} | {METHOD_LABELS[m]} | {_ratio(s.trajlen.mean, rrt.trajlen.mean)}'
+                        f' | {_f(s.clearance_min)} | {_pm(s.clearance)} | {_pm(s.trajcost, 2)}'
+                        f' | {ok or "-"} |')
+    if not rows:
+        return []
+    units = _units_label(_main_units(result))
+    return ['## Planner fidelity: path length, clearance and trajcost (issue 16)', '',
+            'trajlen as a ratio to the RRT baseline\'s mean (the paper: Occ 1.118, Occ+SDF '
+            '1.632); least volume clearance: the smallest distance (m) of any robot sample '
+            'sphere, with its radius, to the voxels with H > 0 over the executed motion (the '
+            'sdf of H interpolated trilinearly; negative: inside), the least over the runs and '
+            'the mean of each run\'s least; trajcost (eq. 9) in the task\'s Occ+SDF map (sdf '
+            f'in units of {units}; outside the grid a point costs its nearest grid voxel). '
+            'Conditions: Occ <= 1.2x and clearance >= 0 (out of H > 0), Occ+SDF <= 1.7x and '
+            'clearance >= 0.05 m. The sweep behind the defaults: results/cost_sweep.md.', '',
+            '| Task | Method | trajlen / RRT | least volume clearance [m] | per-run least '
+            '[m] | trajcost | conditions hold |',
+            '|---|---|---|---|---|---|---|'] + rows + ['']
 
 
 class TaskResultView:
@@ -719,7 +771,7 @@ def summary_lines(result: EvaluationResult) -> list[str]:
         from hacoll_ros.evaluation.closed_loop_report import closed_loop_summary_lines
         out += closed_loop_summary_lines(result.closed_loop)
     for t, a, v in _ablation_pairs(result):
-        out.append(f'{t}: ablation Occ+SDF sdf in voxels vs metres: trajcost '
+        out.append(f'{t}: ablation Occ+SDF sdf in metres vs the default units: trajcost '
                    f'{_f(v.trajcost.mean, 2)} vs {_f(a.trajcost.mean, 2)}, trajlen '
                    f'{_f(v.trajlen.mean)} vs {_f(a.trajlen.mean)} m, success '
                    f'{100 * v.success.mean:.1f} vs {100 * a.success.mean:.1f} %')
@@ -932,6 +984,7 @@ def markdown(result: EvaluationResult, figures: Sequence[Path] = (),
           f'planner options ({result.planner_options.get("source", "defaults")}); the methods '
           'differ only in the cost map (none, eq. 6, eq. 7).', '']
 
+    L += fidelity_lines(result)
     L += robot_task_lines(result)
     L += ablation_lines(result)
     L += map_timing_lines(result)

@@ -83,7 +83,8 @@ At activation the cost map of the current H (at first an empty H: obstacles only
 published, so a planner always finds a map. The cost map is recomputed only when H differs
 from the last one used, when the live bodies drawn by ``live_human`` change (a body moved,
 came, went stale, or its d_p changed with a parameter), or when a parameter that shapes it
-(``mode``, ``layers``, ``empty_value``, ``occupied_min_count``) changes at run time. While
+(``mode``, ``layers``, ``empty_value``, ``occupied_min_count``, ``sdf_units``) changes at run
+time. While
 inactive the live bodies are still taken (and dropped when stale); the map of the latest ones
 is published at the next activation.
 """
@@ -118,7 +119,7 @@ from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
 
 NODE_NAME = 'costmap_publisher'
 MODES = ('occ', 'occ_sdf')
-_SHAPING = ('mode', 'layers', 'empty_value', 'occupied_min_count')
+_SHAPING = ('mode', 'layers', 'empty_value', 'occupied_min_count', 'sdf_units')
 #: The layer fed from ``human/skeleton`` (its parameters below are those of ``stomp_planner``).
 LIVE_LAYER = 'live_human'
 _LIVE = ('separation_distance', 'prediction_horizon', 'staleness_timeout', 'max_human_speed',
@@ -127,6 +128,16 @@ _LIVE = ('separation_distance', 'prediction_horizon', 'staleness_timeout', 'max_
 
 def _finite_number(value: Any) -> str | None:
     return None if finite_vector(1)([value]) is None else 'must be a finite number'
+
+
+def _sdf_units(value: Any) -> str | None:
+    from hacoll_ros.core.cost_layers import check_sdf_units
+    from hacoll_ros.core.errors import ConfigError
+    try:
+        check_sdf_units(value)
+    except ConfigError as exc:
+        return str(exc)
+    return None
 
 
 def _min_count(value: Any) -> str | None:
@@ -145,6 +156,9 @@ PARAMS = (
               check=_finite_number),
     ParamSpec('occupied_min_count', 1, 'H count from which a voxel is human-occupied (for the '
               'signed distance of eq. 3)', check=_min_count, constraints='>= 1'),
+    ParamSpec('sdf_units', '0.05', "length of one unit of the sdf inside eq. (3)'s atan: a "
+              "length in m, 'm' (metres) or 'voxels' (a task's cost.sdf_units; "
+              'docs/cost_layers.md)', check=_sdf_units, constraints="> 0 m | m | voxels"),
     ParamSpec('cloud_threshold', 0.5, 'voxels with cost above this go to human/costmap_cloud',
               check=_finite_number),
     ParamSpec('input_topic', '', names.deprecated_topic_description(names.OCCUPANCY),
@@ -178,7 +192,8 @@ def layer_options(values: Mapping[str, Any]) -> CostLayerOptions:
     layers = tuple(str(v) for v in values.get('layers') or () if str(v).strip())
     return CostLayerOptions(mode=values['mode'], layers=layers,
                             empty_value=float(values['empty_value']),
-                            occupied_min_count=int(values['occupied_min_count']))
+                            occupied_min_count=int(values['occupied_min_count']),
+                            sdf_units=values.get('sdf_units'))
 
 
 def live_options(values: Mapping[str, Any]) -> LiveHumanOptions:

@@ -246,6 +246,19 @@ STATIC_PARAMS = (
               read_only=True),
 )
 
+
+def _config_or(low: float, strict: bool):
+    """Check a weight: -1 (from the planner config) or a finite number >= / > ``low``."""
+    def check(value: Any) -> str | None:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not math.isfinite(value):
+            return 'must be a finite number'
+        if value == FROM_CONFIG or (value > low if strict else value >= low):
+            return None
+        return f'must be {">" if strict else ">="} {low:g} or -1 (the planner config\'s)'
+    return check
+
+
 DYNAMIC_PARAMS = (
     ParamSpec('mode', 'occ_sdf', 'occ | occ_sdf: STOMP in the received cost map (eq. 6 or 7, '
               'as costmap_publisher computes it); rrt: the OMPL RRTConnect baseline',
@@ -276,6 +289,13 @@ DYNAMIC_PARAMS = (
               "config's stomp.convergence_tol", check=_tolerance, constraints='>= 0 or -1'),
     ParamSpec('rrt_guesses', 2, 'RRTConnect paths used as extra STOMP initial guesses',
               check=_integer(0), constraints='>= 0'),
+    # -- a task's cost weights (scene tasks.NAME.cost, issue 16; -1 = the planner config's) --
+    ParamSpec('map_weight', -1.0, 'weight of eq. (8) in the STOMP state cost (a task\'s '
+              "cost.map_weight); -1 = the planner config's map_weight",
+              check=_config_or(0.0, False), constraints='>= 0 or -1'),
+    ParamSpec('control_weight', -1.0, 'STOMP control (smoothness) cost weight (a task\'s '
+              "cost.control_weight); -1 = the planner config's stomp.control_cost_weight",
+              check=_config_or(0.0, True), constraints='> 0 or -1'),
     ParamSpec('map_timing', False, 'human-aware timing from the map: near the region H > 0 of '
               'human/occupancy the arm moves no faster than lets it stop before a person '
               'leaving it reaches it (ISO/TS 15066; v_h, T_r, C and the floor from '
@@ -362,7 +382,11 @@ def planner_options(base: PlannerOptions, values: Mapping[str, Any]) -> PlannerO
         explicit['min_iterations'] = int(values['min_iterations'])
     if float(values['convergence_tol']) != FROM_CONFIG:
         explicit['convergence_tol'] = float(values['convergence_tol'])
+    if float(values.get('control_weight', FROM_CONFIG)) != FROM_CONFIG:
+        explicit['control_cost_weight'] = float(values['control_weight'])
     stomp = dataclasses.replace(base.stomp, **explicit)
+    weights = {} if float(values.get('map_weight', FROM_CONFIG)) == FROM_CONFIG else \
+        {'map_weight': float(values['map_weight'])}
     accel = float(values['max_acceleration'])
     if ssm_active(values):      # the monitor slows the arm along its path within the rest
         accel *= float(values['ssm_headroom'])
@@ -372,7 +396,7 @@ def planner_options(base: PlannerOptions, values: Mapping[str, Any]) -> PlannerO
     return dataclasses.replace(base, method=values['mode'],
                                num_waypoints=int(values['num_waypoints']),
                                rrt_guesses=int(values['rrt_guesses']), stomp=stomp,
-                               timing=timing, map_timing=map_timing)
+                               timing=timing, map_timing=map_timing, **weights)
 
 
 @dataclass(eq=False)
@@ -871,7 +895,9 @@ class StompPlannerNode(ManagedNode):
         if options is not None:
             goal.stomp_limits = {'max_iterations': options.stomp.max_iterations,
                                  'min_iterations': options.stomp.min_iterations,
-                                 'convergence_tol': options.stomp.convergence_tol}
+                                 'convergence_tol': options.stomp.convergence_tol,
+                                 'map_weight': options.map_weight,
+                                 'control_weight': options.stomp.control_cost_weight}
         if goal.cancel.is_set():
             self._finish(goal, CANCELED, goal.cancel_reason)
             return

@@ -171,3 +171,26 @@ def test_evaluate_closed_loop(small_config, tmp_path):
     bad = _hacoll('evaluate', '--eval-config', cfg, '--tasks', 'long', '--closed-loop',
                   '-o', tmp_path / 'bad')
     assert bad.returncode != 0 and '--closed-loop' in bad.stderr and "'short'" in bad.stderr
+
+
+def test_evaluate_sweep_writes_the_trade_off_table(small_config, tmp_path):
+    """--sweep KEY=V1,V2 (issue 16): one row per method and value, in a table and JSON."""
+    out = tmp_path / 'sweep'
+    proc = _hacoll('evaluate', '--eval-config', small_config, '--tasks', 'short', '--trials', 1,
+                   '--holdout', 1, '--sweep', 'control_weight=0.015,0.05', '--sweep',
+                   'sdf_units=0.05', '--no-figures', '--no-progress', '-o', out)
+    assert proc.returncode == 0, proc.stderr
+    md = (out / 'cost_sweep.md').read_text()
+    assert '| Task | control_weight | sdf_units | Method | trajlen [m] | trajlen / RRT |' in md
+    doc = json.loads((out / 'cost_sweep.json').read_text())
+    rows = doc['rows']
+    assert len(rows) == 2 * 3 and {r['method'] for r in rows} == {'rrt', 'occ', 'occ_sdf'}
+    assert [r['values']['control_weight'] for r in rows] == [0.015] * 3 + [0.05] * 3
+    for r in rows:
+        assert r['failed'] == 0 and r['trajlen'] > 0 and r['clearance'] is not None
+        assert f"| short | {r['values']['control_weight']:g} | 0.05 |" in md
+    assert not (out / 'results.md').exists()
+    for bad, words in (('nosuch=1', 'unknown key'), ('control_weight=0', 'control_weight'),
+                       ('sdf_units=cm', 'sdf_units'), ('map_weight', 'KEY=V1,V2')):
+        proc = _hacoll('evaluate', '--eval-config', small_config, '--sweep', bad, '-o', out)
+        assert proc.returncode == 1 and words in proc.stderr, (bad, proc.stderr)

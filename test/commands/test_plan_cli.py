@@ -147,3 +147,39 @@ def test_map_timing_flag_slows_the_same_path(map_path, tmp_path):
     # the same STOMP result (only its timing differs)
     assert on['guess'] == off['guess'] and on['iterations'] == off['iterations']
     np.testing.assert_array_equal(q_on[[0, -1]], q_off[[0, -1]])
+
+
+def test_task_cost_settings_and_flags_reach_the_planner(map_path, tmp_path):
+    """A scene task's cost (issue 16) and --layers / --sdf-units / --*-weight over it."""
+    import yaml
+    from hacoll_ros.core.scene import default_config_dir
+    cfg = yaml.safe_load((default_config_dir() / 'scene.yaml').read_text())
+    cfg['scene']['tasks']['a_to_b']['cost'] = {'sdf_units': 'voxels', 'control_weight': 0.04,
+                                               'map_weight': 1.5}
+    scene = tmp_path / 'scene.yaml'
+    scene.write_text(yaml.safe_dump(cfg))
+    out = tmp_path / 'task.json'
+    proc = _plan('--map', map_path, '--mode', 'occ_sdf', '--scene', scene, '-o', out)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out.read_text())
+    assert doc['cost'] == {'layers': 'penetration,obstacles', 'sdf_units': 'voxels',
+                           'map_weight': 1.5, 'control_weight': 0.04}
+    out2 = tmp_path / 'flags.json'
+    proc = _plan('--map', map_path, '--mode', 'occ_sdf', '--scene', scene, '--layers',
+                 'penetration,obstacles,keepout:max:2', '--sdf-units', '0.1',
+                 '--control-weight', '0.07', '-o', out2)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out2.read_text())
+    assert doc['cost'] == {'layers': 'penetration,obstacles,keepout:max:2', 'sdf_units': 0.1,
+                           'map_weight': 1.5, 'control_weight': 0.07}
+    # the default scene's task has no cost settings: the planner's and the 0.05 m unit
+    proc = _plan('--map', map_path, '--mode', 'occ', '-o', out2)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out2.read_text())
+    assert doc['cost']['sdf_units'] == 0.05 and doc['cost']['control_weight'] == 0.015
+    for args, words in ((('--control-weight', '0'), 'control_weight'),
+                        (('--sdf-units', 'cm'), 'sdf_units'),
+                        (('--layers', 'penetration,nosuch'), 'nosuch'),
+                        (('--mode', 'rrt', '--layers', 'penetration'), '--layers')):
+        proc = _plan('--map', map_path, *args, '-o', tmp_path / 'bad.json')
+        assert proc.returncode == 1 and words in proc.stderr, (args, proc.stderr)

@@ -162,7 +162,7 @@ def test_build_cost_layers_3x1x1_by_hand():
     H = line([0, 1, 3])
     obs = ObstacleSet.from_config([{'type': 'box', 'center': [0.05, 0.05, 0.05],
                                     'size': [0.1, 0.1, 0.1]}])
-    layers = build_cost_layers(H, grid, obs, CostLayerOptions(mode='occ_sdf'))
+    layers = build_cost_layers(H, grid, obs, CostLayerOptions(mode='occ_sdf', sdf_units='m'))
     occ = np.array([math.log(1.9) / math.log(4), math.log(2) / math.log(4), 1.0])
     sdf = np.array([0.05, -0.05, -0.15])   # the grid border is no boundary
     sdfH = (math.atan(0.05) - np.arctan(sdf)) / (math.atan(0.05) - math.atan(-0.15))
@@ -174,11 +174,16 @@ def test_build_cost_layers_3x1x1_by_hand():
     np.testing.assert_allclose(layers.cost.ravel(), occ * sdfH + [1, 0, 0], atol=1e-6)
     occ_mode = build_cost_layers(H, grid, obs, CostLayerOptions(mode='occ'))
     np.testing.assert_allclose(occ_mode.cost.ravel(), occ + [1, 0, 0], rtol=1e-12)
-    # queries: nearest voxel, outside = the map minimum
+    # queries: nearest voxel, outside = the nearest voxel (edge extension, issue 16)
     cm = layers.cost_map()
     q = cm.query(np.array([[0.15, 0.05, 0.05], [0.25, 0.01, 0.09], [5.0, 0.0, 0.0]]))
     np.testing.assert_allclose(q, [layers.cost.ravel()[1], layers.cost.ravel()[2],
-                                   layers.cost.min()])
+                                   layers.cost.ravel()[2]])
+    # the default unit of eq. (3): atan(sdf / 0.05 m)
+    default = build_cost_layers(H, grid, obs, CostLayerOptions(mode='occ_sdf'))
+    assert default.sdf_units == 0.05 and layers.sdf_units == 'm'
+    want = (math.atan(1.0) - np.arctan(sdf / 0.05)) / (math.atan(1.0) - math.atan(-3.0))
+    np.testing.assert_allclose(default.sdfH.ravel(), want, atol=1e-5)
 
 
 def test_occupied_min_count_selects_the_sdf_region():

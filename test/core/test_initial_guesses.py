@@ -83,3 +83,51 @@ def test_no_guesses_and_bad_options():
                 dict(joint_probability=0.0), dict(min_separation=-1.0), dict(count=1.5)):
         with pytest.raises(ConfigError, match='guesses'):
             GuessOptions(**bad)
+
+
+@pytest.mark.parametrize('scene_file', [None, 'config/scenes/panda.yaml'])
+def test_routes_go_over_left_and_right_of_the_region_on_ur_and_panda(scene_file):
+    """Issue 16 §5: the starts span distinct routes, measured by their pairwise distance."""
+    from hacoll_ros.core.cost_layers import build_cost_layers
+    from hacoll_ros.core.planner import Planner
+    from hacoll_ros.core.scene import PACKAGE_ROOT, Scene
+    from hacoll_ros.sim.synthetic_map import synthetic_counts
+
+    scene = Scene.load(None if scene_file is None else PACKAGE_ROOT / scene_file)
+    layers = build_cost_layers(synthetic_counts(Scene.load()), scene.grid, scene.obstacles)
+    planner = Planner.from_scene(scene)
+    task = scene.tasks['a_to_b']
+    guesses = planner.initial_guesses(task.start, task.goal, layers, 'occ_sdf', rng=3)
+    routes = {n: g for n, g in guesses.items() if n.startswith('route_')}
+    assert list(routes) == ['route_over', 'route_left', 'route_right']
+    robot = planner.robot
+    ee = {n: robot.ee_position(g) for n, g in guesses.items()}
+    line = ee['straight_line']
+    mid = len(line) // 2
+    # over lifts the end effector, left and right move it to opposite sides of the line
+    assert np.max(ee['route_over'][:, 2] - line[:, 2]) > 0.08
+    side = np.cross([0.0, 0.0, 1.0], line[mid + 1] - line[mid - 1])
+    side /= np.linalg.norm(side)
+    left = (ee['route_left'] - line) @ side
+    right = (ee['route_right'] - line) @ side
+    assert left.max() > 0.05 and right.min() < -0.05
+    # every pair of starts differs by a route: >= 0.1 m apart somewhere along the path
+    names = list(routes) + ['straight_line']
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            assert np.max(np.linalg.norm(ee[a] - ee[b], axis=1)) > 0.1, (a, b)
+    for g in routes.values():
+        np.testing.assert_array_equal(g[[0, -1]], guesses['straight_line'][[0, -1]])
+        assert robot.within_limits(g).all()
+    # deterministic: no sampling in the routes
+    again = planner.initial_guesses(task.start, task.goal, layers, 'occ_sdf', rng=4)
+    for n in routes:
+        np.testing.assert_array_equal(again[n], routes[n])
+
+
+def test_route_options_are_checked():
+    with pytest.raises(ConfigError, match='routes'):
+        GuessOptions(routes=('over', 'under'))
+    with pytest.raises(ConfigError, match='route_distances'):
+        GuessOptions(route_distances=(0.2, -0.1))
+    assert GuessOptions(routes=()).routes == () and GuessOptions(routes='over').routes == ('over',)

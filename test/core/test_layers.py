@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import yaml
 
-from hacoll_ros.core.cost_layers import (build_cost_layers, CostLayerOptions, LayeredCostmap,
+from hacoll_ros.core.cost_layers import (build_cost_layers, CostLayerOptions, DEFAULT_SDF_UNITS,
+                                         LayeredCostmap,
                                          obstacle_layer, occ_layer, pencost_layer, sdf_layer,
                                          signed_distance)
 from hacoll_ros.core.errors import ConfigError
@@ -64,7 +65,8 @@ def test_presets_equal_eq6_and_eq7_exactly(scene, mode):
     H = _blob(grid, [0.3, 0.8, 0.3], seed=1)
     occ = occ_layer(H)
     occupied = H >= 1
-    sdfH = sdf_layer(signed_distance(occupied, grid.resolution), occupied_any=True)
+    sdfH = sdf_layer(signed_distance(occupied, grid.resolution), occupied_any=True,
+                     units=DEFAULT_SDF_UNITS)
     obs = obstacle_layer(scene.obstacles, grid)
     human = occ if mode == 'occ' else pencost_layer(occ, sdfH)
     by_mode = build_cost_layers(H, grid, scene.obstacles, CostLayerOptions(mode=mode))

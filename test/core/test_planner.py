@@ -165,7 +165,7 @@ def test_multi_start_is_never_worse_than_the_single_start(scene, layers, planner
     no_abandon = PlannerOptions(stomp=StompOptions(abandon_iteration=0))
     multi = Planner(planner.robot, scene.obstacles, no_abandon)
     single = Planner(planner.robot, scene.obstacles, dataclasses.replace(
-        no_abandon, guesses=GuessOptions(count=0)))
+        no_abandon, guesses=GuessOptions(count=0, routes=())))
     better = 0
     for seed in range(4):
         m = multi.plan(task.start, task.goal, cost_map=layers, rng=seed)
@@ -189,7 +189,8 @@ def test_falls_back_to_the_free_straight_line_when_every_stomp_result_collides(s
     pull = CostMap(scene.grid, 5.0 * np.linalg.norm(scene.grid.centers() - centre, axis=-1))
     for count in (0, 2):
         p = Planner(base.robot, obstacles, PlannerOptions(obstacle_weight=0.0,
-                                                          guesses=GuessOptions(count=count)))
+                                                          guesses=GuessOptions(count=count,
+                                                                               routes=())))
         assert p.checker.path_valid(line, resolution=0.01)
         res = p.plan(task.start, task.goal, cost_map=pull, rng=0)
         _assert_valid_result(res, p, task.start, task.goal)
@@ -201,7 +202,7 @@ def test_falls_back_to_the_free_straight_line_when_every_stomp_result_collides(s
     pillar = Box('pillar', [0.33, 0.30, 0.25], [0.12, 0.12, 0.5])
     blocked = Planner(base.robot, ObstacleSet(scene.obstacles.obstacles + (pillar,)),
                       PlannerOptions(obstacle_weight=0.0, rrt_guesses=0,
-                                     guesses=GuessOptions(count=0)))
+                                     guesses=GuessOptions(count=0, routes=())))
     res = blocked.plan(task.start, task.goal, cost_map=CostMap(scene.grid, np.zeros(
         scene.grid.shape)), rng=0)
     assert not res.success and res.failure == 'no_path' and res.trajectory is None
@@ -213,7 +214,7 @@ def test_no_initial_guess_is_a_clear_failure(scene, task):
     pillar = Box('pillar', [0.33, 0.30, 0.25], [0.12, 0.12, 0.5])
     base = Planner.from_scene(scene)
     p = Planner(base.robot, ObstacleSet(scene.obstacles.obstacles + (pillar,)), PlannerOptions(
-        straight_line_guess=False, rrt_guesses=1, guesses=GuessOptions(count=0),
+        straight_line_guess=False, rrt_guesses=1, guesses=GuessOptions(count=0, routes=()),
         rrt=RrtOptions(time_limit=1e-6)))
     lay = build_cost_layers(synthetic_counts(scene), scene.grid, p.obstacles)
     res = p.plan(task.start, task.goal, cost_map=lay, rng=0)
@@ -314,7 +315,7 @@ def test_options_from_config_file_and_validation():
         PlannerOptions(method='prm')
     with pytest.raises(ConfigError):
         PlannerOptions(straight_line_guess=False, rrt_guesses=0,
-                       guesses=GuessOptions(count=0))
+                       guesses=GuessOptions(count=0, routes=()))
     o = PlannerOptions.from_dict({'num_waypoints': 40, 'stomp': {'max_iterations': 5}})
     assert o.stomp.num_waypoints == 40 and o.rrt.num_waypoints == 40
     assert o.stomp.max_iterations == 5

@@ -306,6 +306,34 @@ def test_dilate_max_equals_a_maximum_filter_over_the_ball(resolution):
         np.testing.assert_array_equal(got, want)
 
 
+@pytest.mark.parametrize('resolution', [0.025, 0.05])
+def test_dilate_max_of_an_edge_extended_map_equals_the_nearest_mode_filter(resolution):
+    """outside=None (CostMap 'edge'): beyond the grid the nearest voxel's value (issue 16)."""
+    from scipy import ndimage
+    values = np.random.default_rng(8).uniform(0.0, 1.0, (20, 18, 16))
+    radii = [0.0, 0.0575, 0.1]
+    for r, got in zip(radii, dilate_max(values, radii, resolution, outside=None)):
+        off = ball_offsets(r, resolution)
+        w = int(np.abs(off).max())
+        footprint = np.zeros((2 * w + 1,) * 3, dtype=bool)
+        footprint[tuple((off + w).T)] = True
+        want = ndimage.maximum_filter(values, footprint=footprint, mode='nearest')
+        np.testing.assert_array_equal(got, want)
+
+
+def test_robot_map_cost_of_an_edge_extended_map_matches_its_queries():
+    """Sample spheres outside the grid read the nearest voxel's cost, as CostMap.query."""
+    robot = RobotModel.from_name('ur5e')
+    grid = VoxelGrid([-0.31, -0.29, -0.21], 0.05, (12, 12, 10))   # the arm reaches out of it
+    values = np.random.default_rng(9).uniform(0.0, 1.0, grid.shape)
+    cmap = CostMap(grid, values)
+    term = RobotMapCost(robot, cmap, samples='centres')
+    q = np.random.default_rng(10).uniform(-2, 2, (3, 5, 6))
+    pts = robot.sample_points(q)
+    assert not grid.index(pts)[1].all()
+    np.testing.assert_allclose(term(q), cmap.query(pts).sum(axis=-1))
+
+
 def test_volume_samples_charge_a_sphere_whose_surface_reaches_a_costly_voxel():
     robot = RobotModel.from_name('ur5e')
     grid = VoxelGrid([-1.0, -1.0, -0.2], 0.025, (80, 80, 60))

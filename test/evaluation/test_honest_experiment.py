@@ -179,17 +179,16 @@ def test_run_reports_the_further_robot_task(result, robot, scene):
 
 
 # -- the eq. (3) unit ablation ----------------------------------------------------------------
-def test_ablation_plans_in_the_voxel_map_with_the_same_seeds(result, scene):
+def test_ablation_plans_in_the_metre_map_with_the_same_seeds(result, scene):
     res, _ = result
     main, ab = res.tasks['short'], res.ablation['short']
     assert list(ab.methods) == ['occ_sdf'] and ab.variant == VOXEL_VARIANT
     assert [r.seed for r in ab.runs] == [r.seed for r in main.runs_of('occ_sdf')]
     vox = build_cost_layers(main.counts, scene.grid, scene.obstacles, CostLayerOptions(
-        layers=[{'name': 'penetration', 'units': 'voxels'}, 'obstacles']))
-    metres = build_cost_layers(main.counts, scene.grid, scene.obstacles)
-    np.testing.assert_allclose(vox.sdfH, report_eq3(metres.sdf / scene.grid.resolution),
-                               atol=1e-12)
-    # replanning run 0 in the voxel map with its seed gives the ablation's trajectory
+        sdf_units='m'))
+    metres = build_cost_layers(main.counts, scene.grid, scene.obstacles)   # the default
+    np.testing.assert_allclose(vox.sdfH, report_eq3(metres.sdf), atol=1e-12)
+    # replanning run 0 in the metre map with its seed gives the ablation's trajectory
     planner = Planner.from_scene(scene, res.options.planner or _bundled_planner())
     task = scene.tasks['a_to_b']
     run = ab.runs[0]
@@ -267,8 +266,9 @@ def test_markdown_shows_sweep_line_facts_robot_task_and_ablation(result):
     assert '## Robot task `a_to_c`: where avoiding the human costs nothing' in md
     assert '## Ablation: the unit of the sdf in eq. (3)' in md
     ab = res.ablation['short'].methods['occ_sdf']
-    assert f'| short | voxels | {ab.trajcost.mean:.2f} ± {ab.trajcost.std:.2f} |' in md
+    assert f'| short | metres | {ab.trajcost.mean:.2f} ± {ab.trajcost.std:.2f} |' in md
+    assert '## Planner fidelity: path length, clearance and trajcost (issue 16)' in md
     assert '## Table I side by side' in md
     lines = report.summary_lines(res)
     assert any(ln.startswith('short a_to_c: straight line:') for ln in lines)
-    assert any('ablation Occ+SDF sdf in voxels vs metres' in ln for ln in lines)
+    assert any('ablation Occ+SDF sdf in metres vs the default units' in ln for ln in lines)

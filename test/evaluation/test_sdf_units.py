@@ -1,7 +1,7 @@
 """The unit of the sdf in eq. (3): the ``units`` option of the distance and penetration layers.
 
-The voxel form is checked against eq. (3) written out here with the sdf divided by the voxel
-edge; the default stays metres and the presets are unchanged.
+The voxel and length forms are checked against eq. (3) written out here with the sdf divided by
+the voxel edge or the length; the default unit is 0.05 m (issue 16), metres on request.
 """
 
 import math
@@ -50,7 +50,7 @@ def test_voxel_units_divide_the_sdf_by_the_voxel_edge(grid, counts):
 
 
 def test_layer_option_reaches_sdfh_pencost_and_the_cost(grid, counts):
-    metres = build_cost_layers(counts, grid)
+    metres = build_cost_layers(counts, grid, options=CostLayerOptions(sdf_units='m'))
     vox = build_cost_layers(counts, grid, options=CostLayerOptions(
         layers=[{'name': 'penetration', 'units': 'voxels'}, 'obstacles']))
     assert metres.mode == 'occ_sdf' and vox.mode == 'custom'
@@ -83,7 +83,8 @@ def test_new_h_drops_the_voxel_layers_too(grid, counts):
 
 @pytest.mark.parametrize('entry, words', [
     ({'name': 'penetration', 'units': 'cm'}, 'layer penetration: units'),
-    ({'name': 'distance', 'units': 1}, 'layer distance: units'),
+    ({'name': 'distance', 'units': 0}, 'layer distance: units'),
+    ({'name': 'distance', 'units': True}, 'layer distance: units'),
     ({'name': 'occupancy', 'units': 'voxels'}, 'unknown options'),
 ])
 def test_bad_units_are_config_errors(grid, entry, words):
@@ -97,3 +98,17 @@ def test_mixed_units_are_refused(grid):
             {'name': 'penetration', 'units': 'voxels'}, {'name': 'distance', 'units': 'm'}]))
     with pytest.raises(ConfigError, match='resolution'):
         sdf_layer(np.linspace(-1, 1, 5), units='voxels')
+
+
+def test_a_length_unit_and_the_default(grid, counts):
+    """sdf_units 0.05 (the default) divides the sdf by 5 cm in every sdf layer."""
+    metres = build_cost_layers(counts, grid, options=CostLayerOptions(sdf_units='m'))
+    default = build_cost_layers(counts, grid)
+    assert default.sdf_units == 0.05 and default.mode == 'occ_sdf'
+    np.testing.assert_allclose(default.sdfH, _eq3(metres.sdf / 0.05), atol=1e-12)
+    tenth = build_cost_layers(counts, grid, options=CostLayerOptions(
+        layers=[{'name': 'penetration', 'units': 0.1}, 'obstacles']))
+    np.testing.assert_allclose(tenth.pencost, metres.occ * _eq3(metres.sdf / 0.1), atol=1e-12)
+    for bad in ('cm', -0.1, 0, float('inf')):
+        with pytest.raises(ConfigError, match='sdf_units'):
+            CostLayerOptions(sdf_units=bad)

@@ -1151,3 +1151,32 @@ def test_a_goal_sent_as_the_nodes_come_up_waits_for_the_first_joint_state(
         ros_node.destroy_publisher(goal_pub)
         for proc in procs:
             assert stop_process(proc) == 0, text()
+
+
+def test_cost_weights_are_dynamic_parameters_reaching_the_planner(setup):
+    """map_weight / control_weight (a task's cost weights) change at run time; bad refused."""
+    probe = setup['probe']
+    tuned = PlannerOptions.load(default_config_dir() / 'planner.yaml')
+    assert probe.get_param('map_weight') == -1.0 and probe.get_param('control_weight') == -1.0
+    accepted = probe.stats['costmaps']['accepted']
+    probe.map_pub.publish(costmap_to_grid_cloud(_costmap(setup['scene'])))
+    assert spin_until(probe.node, lambda: probe.stats['costmaps']['accepted'] > accepted, 10.0)
+    probe.set_state(START)
+    st = probe.final(probe.send_joints(GOAL))
+    assert st['state'] == 'succeeded', st
+    assert (st['map_weight'], st['control_weight']) == \
+        (tuned.map_weight, tuned.stomp.control_cost_weight), st
+    assert all(r.successful for r in probe.set_params(map_weight=2.5, control_weight=0.07))
+    try:
+        probe.set_state(START)
+        st = probe.final(probe.send_joints(GOAL))
+        assert st['state'] == 'succeeded', st
+        assert (st['map_weight'], st['control_weight']) == (2.5, 0.07), st
+    finally:
+        assert all(r.successful for r in probe.set_params(map_weight=-1.0,
+                                                          control_weight=-1.0))
+    for name, value in (('map_weight', -0.5), ('control_weight', 0.0),
+                        ('control_weight', float('nan'))):
+        result, = probe.set_params(**{name: value})
+        assert not result.successful, (name, value)
+        assert 'or -1' in result.reason or 'finite' in result.reason, result.reason

@@ -9,14 +9,24 @@ import numpy as np
 from hacoll_ros.core.layers import Layer, register
 
 
-def sdf_units_option(layer: str, options: Mapping[str, Any]) -> str:
+def sdf_units_option(layer: str, options: Mapping[str, Any]) -> str | float | None:
     """
-    Return the ``units`` option of a layer reading sdfH: ``m`` (default) or ``voxels``.
+    Return the ``units`` option of a layer reading sdfH: ``m``, ``voxels``, a length or None.
 
-    Raises ConfigError naming the layer for any other value.
+    None (the option not given) means the cost layers' ``sdf_units``
+    (:class:`hacoll_ros.core.cost_layers.CostLayerOptions`, 0.05 m by default). Raises
+    ConfigError naming the layer for any other value.
     """
     from hacoll_ros.core.cost_layers import check_sdf_units
-    return check_sdf_units(options.get('units', 'm'), f'layer {layer}: units')
+    if options.get('units') is None:
+        return None
+    return check_sdf_units(options['units'], f'layer {layer}: units')
+
+
+def resolved_units(layer: Any, ctx: Any) -> str | float:
+    """Return a layer's sdf units: its own ``units`` option or the context's ``sdf_units``."""
+    units = getattr(layer, 'units', None)
+    return units if units is not None else ctx.options.sdf_units
 
 
 @register
@@ -24,8 +34,9 @@ class DistanceLayer(Layer):
     """
     ``(atan(maxSH) - atan(sdf)) / (atan(maxSH) - atan(minSH))``: 1 deepest inside, 0 far.
 
-    Option ``units``: ``m`` (default, the sdf in metres inside the atan) or ``voxels`` (the
-    sdf in voxel edges, sdf / resolution), the ablation of eq. (3)'s unit.
+    Option ``units``: the length that counts as one inside the atan: ``m`` (the sdf in
+    metres), ``voxels`` (sdf / resolution) or a length in metres; not given = the cost
+    layers' ``sdf_units`` (0.05 m by default, docs/cost_layers.md).
     """
 
     name = 'distance'
@@ -35,9 +46,9 @@ class DistanceLayer(Layer):
     array_name = 'sdfH'
 
     def configure(self, options: Mapping[str, Any]) -> None:
-        """Read ``units`` (``m`` or ``voxels``)."""
+        """Read ``units`` (``m``, ``voxels``, a length in metres; None = the default)."""
         self.units = sdf_units_option(self.name, options)
 
     def compute(self, ctx) -> np.ndarray:
         """Return sdfH of the context's H."""
-        return ctx.sdf_h(self.units)
+        return ctx.sdf_h(resolved_units(self, ctx))

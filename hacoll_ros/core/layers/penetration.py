@@ -7,7 +7,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from hacoll_ros.core.layers import Layer, register
-from hacoll_ros.core.layers.distance import sdf_units_option
+from hacoll_ros.core.layers.distance import resolved_units, sdf_units_option
 
 
 @register
@@ -15,8 +15,8 @@ class PenetrationLayer(Layer):
     """
     Occupancy weighted by the depth inside the human region, dimensionless in [0, 1].
 
-    Option ``units``: the unit of the sdf inside sdfH's atan, ``m`` (default) or ``voxels``
-    (see the ``distance`` layer).
+    Option ``units``: the unit of the sdf inside sdfH's atan, ``m``, ``voxels`` or a length
+    in metres; not given = the cost layers' ``sdf_units`` (see the ``distance`` layer).
     """
 
     name = 'penetration'
@@ -26,9 +26,9 @@ class PenetrationLayer(Layer):
     array_name = 'pencost'
 
     def configure(self, options: Mapping[str, Any]) -> None:
-        """Read ``units`` (``m`` or ``voxels``)."""
+        """Read ``units`` (``m``, ``voxels``, a length in metres; None = the default)."""
         self.units = sdf_units_option(self.name, options)
 
     def compute(self, ctx) -> np.ndarray:
         """Return pencost of the context's H."""
-        return ctx.pencost(self.units)
+        return ctx.pencost(resolved_units(self, ctx))
