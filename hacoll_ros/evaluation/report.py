@@ -552,11 +552,12 @@ def robot_task_lines(result: EvaluationResult) -> list[str]:
                                      f'{100 * s.success.mean:.1f} %.')
             if 'occ' in tr.methods and 'occ_sdf' in tr.methods and f:
                 o, sd = tr.methods['occ'], tr.methods['occ_sdf']
-                if sd.trajlen.n and o.trajlen.n and sd.trajlen.mean > 1.05 * o.trajlen.mean:
-                    notes.append('Occ+SDF leaves the line even here: sdfH (eq. 3) falls off '
-                                 'with the distance from the region everywhere in the grid, '
-                                 'so its cost still rewards moving farther away, while occH '
-                                 '(Occ) is flat outside the region.')
+                if sd.trajlen.n and o.trajlen.n and sd.trajlen.mean > 1.2 * o.trajlen.mean:
+                    notes.append('Occ+SDF leaves the line even here: sdfH (eq. 3) still falls '
+                                 'off with the distance from the region where the line runs '
+                                 '(the sdf units decide how far: results/cost_sweep.md), so '
+                                 'its cost rewards moving farther away, while occH (Occ) is '
+                                 'flat outside the region.')
             if notes:
                 L += ['Notes from the data:', ''] + [f'- {n}' for n in notes] + ['']
     return L
