@@ -30,7 +30,7 @@ import zlib
 
 import numpy as np
 
-from hacoll_ros.core.cost_layers import CostLayers
+from hacoll_ros.core.cost_layers import check_sdf_units, CostLayers
 from hacoll_ros.core.errors import ConfigError, GridError
 from hacoll_ros.core.grid import VoxelGrid
 from hacoll_ros.core.occupancy import OccupancyMap
@@ -173,7 +173,8 @@ def save_cost_layers(path: str | Path, layers: CostLayers) -> Path:
     arrays.update({'format': np.array(COST_FORMAT), 'origin': g.origin,
                    'resolution': np.array(g.resolution), 'frame': np.array(g.frame),
                    'shape': np.array(g.shape, dtype=np.int64), 'mode': np.array(layers.mode),
-                   'layers': np.array(layers.layers)})
+                   'layers': np.array(layers.layers),
+                   'sdf_units': np.array(str(layers.sdf_units))})
     arrays.update({f'layer_{name}': values for name, values in layers.extra.items()})
     return _write_npz(path, arrays)
 
@@ -192,6 +193,9 @@ def load_cost_layers(path: str | Path) -> CostLayers:
         return CostLayers(*(data[n] for n in LAYER_NAMES), grid=grid,
                           mode=str(data.get('mode', 'occ_sdf')),
                           layers=str(data.get('layers', '')),
-                          extra={k[6:]: data[k] for k in data if k.startswith('layer_')})
+                          extra={k[6:]: data[k] for k in data if k.startswith('layer_')},
+                          # files before issue 16 have no sdf_units: their sdf was in metres
+                          sdf_units=check_sdf_units(str(data.get('sdf_units', 'm')),
+                                                    'sdf_units'))
     except (GridError, ConfigError) as exc:
         raise ConfigError(f'cost file {path}: {exc}') from None

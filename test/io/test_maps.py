@@ -48,6 +48,14 @@ def test_cost_layers_round_trip(tmp_path):
     assert back.mode == 'occ' and back.grid == om.grid
     for name in ('occ', 'sdf', 'sdfH', 'pencost', 'obstacle', 'cost'):
         assert np.array_equal(back.layer(name), layers.layer(name))
+    # the sdf units of eq. (3) travel with the file (0.05 m default; an old file: metres)
+    assert str(np.load(path)['sdf_units']) == '0.05' and back.sdf_units == 0.05
+    voxels = build_cost_layers(om.counts, om.grid, obs, CostLayerOptions(sdf_units='voxels'))
+    assert load_cost_layers(save_cost_layers(tmp_path / 'V.npz', voxels)).sdf_units == 'voxels'
+    with np.load(path) as data:
+        old = {k: data[k] for k in data.files if k != 'sdf_units'}
+    np.savez(tmp_path / 'old.npz', **old)
+    assert load_cost_layers(tmp_path / 'old.npz').sdf_units == 'm'
 
 
 def test_bad_files_give_clear_errors(tmp_path):
