@@ -89,4 +89,6 @@ def test_stomp_keeps_the_volume_out_of_the_bundled_short_task_map(scene, task, p
     layers = build_cost_layers(H, scene.grid, scene.obstacles)
     for method in ('occ', 'occ_sdf'):
         assert _depths(planners['volume'], task, H, scene.grid, layers, method) == [0.0] * 3
-    assert max(_depths(planners['centres'], task, H, scene.grid, layers, 'occ')) > 0.01
+    # centres only: the links' surface still enters the region (2-3 mm since the routes of
+    # issue 16 give starts around it; over 1 cm from the lifted detours before)
+    assert min(_depths(planners['centres'], task, H, scene.grid, layers, 'occ')) > 0.001
