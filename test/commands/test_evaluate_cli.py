@@ -99,7 +99,8 @@ def test_evaluate_progress_bar_on_stderr_and_orderings_on_stdout(run_dir):
     assert any(ln.startswith('short a_to_b: straight line: ee ') for ln in lines)
     assert any(ln.startswith('short a_to_c: Occ+SDF: success % at clearance 0/4/10 cm: ')
                for ln in lines)
-    assert any(ln.startswith('short: ablation Occ+SDF sdf in voxels vs metres') for ln in lines)
+    assert any(ln.startswith('short: ablation Occ+SDF sdf in metres vs the default units')
+               for ln in lines)
     assert lines[-1].startswith('wrote ')
 
 
