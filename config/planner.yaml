@@ -30,6 +30,7 @@ planner:
   collision_margin: 0.0      # m, hard collision check (RRT and final trajectory)
   check_resolution: 0.05     # rad, joint-space step of the hard check along the trajectory
   ik_attempts: 3
+  hold_tolerance: 0.001      # rad: a goal this near the start (every joint) is a hold, not planned
   stomp:                     # Kalakrishnan et al. 2011 (hacoll_ros.core.stomp.StompOptions)
     num_rollouts: 8          # K new rollouts per iteration
     reused_rollouts: 4

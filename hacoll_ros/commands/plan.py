@@ -4,7 +4,10 @@
 The map's counts H go through :func:`hacoll_ros.core.cost_layers.build_cost_layers` with the
 scene's static obstacles; the planner (:class:`hacoll_ros.core.planner.Planner`) then runs the
 requested method. trajcost is always measured in the ``occ_sdf`` map (eq. 9, as the paper).
-The last line printed is ``trajcost=... trajlen=... exec_time=... plan_time=...``.
+The last line printed is ``trajcost=... trajlen=... exec_time=... plan_time=...``; the line
+before it is the start-up time (``startup_time``, s: imports, scene, map, cost layers, the
+planner's tables for the map and its warm-up, :meth:`Planner.warm_up`), which ``plan_time``
+does not include.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import json
 import logging
 import math
 from pathlib import Path
+import time
 
 import numpy as np
 
@@ -73,6 +77,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``hacoll plan``."""
+    t_start = time.perf_counter()
     from hacoll_ros.core.cost_layers import build_cost_layers
     from hacoll_ros.core.planner import Planner, PlannerOptions
     from hacoll_ros.core.scene import Scene, default_config_dir
@@ -116,6 +121,8 @@ def run(args: argparse.Namespace) -> int:
         goal = task.goal
 
     planner.prepare(layers, args.mode)
+    planner.warm_up()       # first-use costs (the toppra import, ...) not in plan_time
+    startup = time.perf_counter() - t_start
     result = planner.plan(start, goal, goal_pose=goal_pose, method=args.mode, cost_map=layers,
                           rng=int(args.seed))
     if not result.success:
@@ -133,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
             'exec_time': result.exec_time, 'plan_time': result.plan_time}.items()},
         'guess': result.guess, 'iterations': result.iterations, 'fallback': result.fallback,
         'straight_line': result.straight_line, 'map_timing': result.map_timing,
+        'startup_time': startup,
         'candidates': {k: (None if not math.isfinite(v) else v)
                        for k, v in result.candidates.items()},
     }
@@ -149,5 +157,7 @@ def run(args: argparse.Namespace) -> int:
     if result.candidates:
         print('STOMP cost per initial guess: ' + ', '.join(
             f'{k} {v:.3f}' for k, v in result.candidates.items()))
+    print(f'startup_time={startup:.3f} s (imports, scene, map, cost layers, prepare, warm-up; '
+          'not in plan_time)')
     print(result.summary())
     return 0

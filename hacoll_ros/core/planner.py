@@ -9,11 +9,15 @@ Stable public API (the ``stomp_planner`` node and ``hacoll plan`` build on it):
 ``Planner.prepare(cost_map, method=None)`` optionally precomputes per-map data (obstacle
     distance field on the map's grid) so that it is not part of the first ``plan_time``.
 
+``Planner.warm_up()`` runs one small plan so that the first real one pays no first-use cost
+    (imports, the timing's constraints); the node calls it at configure, ``hacoll plan`` before
+    its plan.
+
 ``Planner.initial_guesses(start, goal, cost_map, method=None, rng=None)`` the named guesses
     a plan with the same arguments starts STOMP from.
 
 ``Planner.plan(start, goal=None, *, goal_pose=None, method=None, cost_map=None,
-metric_map=None, rng=None, cancel=None, progress=None) -> PlanResult``
+metric_map=None, rng=None, cancel=None, progress=None, empty_map=None) -> PlanResult``
     ``start``/``goal`` joint configurations (dof,) in ``robot.joint_names`` order (rad; a UR:
     6 in driver order, the Panda: 7); or ``goal_pose``
     ``x y z qx qy qz qw`` / (4, 4) of the end effector (UR ``tool0``) in the workspace frame
@@ -25,6 +29,12 @@ metric_map=None, rng=None, cancel=None, progress=None) -> PlanResult``
     does not. ``rng`` a numpy Generator or an int seed. ``cancel`` a threading.Event or a
     callable returning True. ``progress(iteration, cost)`` is called by STOMP.
     Never raises for planning failures: the result carries ``status`` and ``reason``.
+    Edge cases: a goal within ``options.hold_tolerance`` rad (every joint) of the start is
+    answered at once with a hold (succeeded, ``guess`` ``'already_there'``: a rest trajectory
+    of two points at the start, ``options.timing.min_segment`` s, trajlen 0); in a map that
+    holds no person (``empty_map`` True, or None and CostLayers whose occupancy is uniform:
+    H all zero) the straight line is the plan when it is collision-free (``guess``
+    ``'straight_line'``, no STOMP: the objective there has nothing of the person to avoid).
 
 ``PlanResult`` fields: ``status`` ('succeeded' | 'failed' | 'canceled'), ``reason`` (text),
 ``failure`` (code, '' on success, see ``FAILURE_CODES``), ``method``, ``trajectory``
@@ -34,9 +44,9 @@ the W waypoints would cut a corner; the time-optimal timing adds up to
 ``timing.num_points`` - 1 points in its longer gaps), ``waypoints`` (W, dof), ``start``,
 ``goal`` (dof,), ``trajcost``, ``trajlen`` (m), ``exec_time`` (s), ``plan_time`` (s),
 ``stomp_cost``, ``iterations``, ``guess`` (which initial guess won: 'straight_line',
-'detour_1'.., 'rrt_1'.. or, for method rrt, 'rrt'), ``candidates`` (guess -> final STOMP
-cost, or its cost when it was abandoned early; an RRT path identical to an earlier guess -
-e.g. simplified to the straight line - is run once),
+'detour_1'.., 'rrt_1'.., 'already_there' (a hold) or, for method rrt, 'rrt'),
+``candidates`` (guess -> final STOMP cost, or its cost when it was abandoned early; an RRT
+path identical to an earlier guess - e.g. simplified to the straight line - is run once),
 ``fallback`` (True when every STOMP result collided and a collision-free initial guess - the
 straight line, a detour or an RRT path, the cheapest first - was kept),
 ``straight_line`` (True when the waypoints lie on the straight start-goal line within
@@ -79,6 +89,7 @@ from hacoll_ros.core.cancellation import is_cancelled
 from hacoll_ros.core.config import load_yaml_mapping
 from hacoll_ros.core.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.core.grid import VoxelGrid
 from hacoll_ros.core.initial_guesses import detour_guesses, GuessOptions
 from hacoll_ros.core.map_timing import HumanDistance, MapSpeedBound, MapTimingOptions
 from hacoll_ros.core.metrics import trajcost as metric_trajcost, trajlen as metric_trajlen
@@ -144,6 +155,9 @@ class PlannerOptions:
         Joint-space resolution of the hard collision check along the trajectory, rad.
     ik_attempts
         IK calls (each with its own random restarts) to find a collision-free goal.
+    hold_tolerance
+        A goal within this many rad of the start on every joint is answered with a hold
+        (``guess`` ``'already_there'``), not planned (>= 0; 0: only an identical goal).
     guesses
         :class:`hacoll_ros.core.initial_guesses.GuessOptions`: the smooth detours of the
         straight line chosen where STOMP's objective is low (``count: 0`` turns them off).
@@ -177,6 +191,7 @@ class PlannerOptions:
     collision_margin: float = 0.0
     check_resolution: float = 0.05
     ik_attempts: int = 3
+    hold_tolerance: float = 1e-3
     guesses: GuessOptions = field(default_factory=GuessOptions)
     stomp: StompOptions = field(default_factory=lambda: StompOptions(abandon_iteration=3))
     rrt: RrtOptions = field(default_factory=RrtOptions)
@@ -199,7 +214,8 @@ class PlannerOptions:
         if int(self.rrt_guesses) < 0 or int(self.ik_attempts) < 1:
             raise ConfigError('rrt_guesses must be >= 0 and ik_attempts >= 1')
         for name in ('map_weight', 'obstacle_weight', 'joint_limit_weight', 'velocity_weight',
-                     'joint_limit_margin', 'collision_margin', 'state_cost_margin'):
+                     'joint_limit_margin', 'collision_margin', 'state_cost_margin',
+                     'hold_tolerance'):
             v = float(getattr(self, name))
             if not (np.isfinite(v) and v >= 0):
                 raise ConfigError(f'{name} must be >= 0, got {getattr(self, name)!r}')
@@ -316,6 +332,19 @@ def _generator(rng: np.random.Generator | int | None) -> tuple[np.random.Generat
     return gen, seed
 
 
+def holds_no_person(cost_map) -> bool:
+    """
+    Return True when ``cost_map`` is CostLayers whose occupancy layer is uniform (H all zero).
+
+    A plain CostMap cannot tell the person's cost from the obstacles' (False: unknown).
+    """
+    occ = getattr(cost_map, 'occ', None)
+    if cost_map is None or isinstance(cost_map, CostMap) or occ is None:
+        return False
+    occ = np.asarray(occ)
+    return occ.size == 0 or float(occ.max()) == float(occ.min())
+
+
 class Planner:
     """
     Plans one request at a time; caches per-grid data between requests.
@@ -404,6 +433,41 @@ class Planner:
         if plan_map is not None:
             self._map_term(plan_map)
 
+    def warm_up(self, seed: int = 0) -> float:
+        """
+        Run one small plan so that later plans pay no first-use cost; return its wall time, s.
+
+        It imports toppra (without ``matplotlib.pyplot``), builds the timing's constraints for
+        this planner's limits and runs every step of an ``occ_sdf`` plan (guesses, STOMP,
+        timing, the dense check, metrics) between two nearby collision-free configurations
+        (drawn from ``seed``) on a uniform 4 x 4 x 4 map, in a copy of this planner with four
+        STOMP iterations and without RRT guesses: this planner's caches (obstacle distances,
+        map terms) stay as they were and OMPL is not used.
+        """
+        t0 = time.perf_counter()
+        gen = np.random.default_rng(seed)
+        lo, hi = self.robot.limits.lower, self.robot.limits.upper
+        lo, hi = np.maximum(lo, -np.pi), np.minimum(hi, np.pi)
+        other = copy.copy(self)
+        # a few STOMP iterations (the options may ask for a million), no RRT guesses
+        stomp = dataclasses.replace(self.options.stomp, max_iterations=4, min_iterations=4)
+        try:
+            other.options = dataclasses.replace(self.options, rrt_guesses=0, stomp=stomp)
+        except ConfigError:     # the RRT guesses are the only ones
+            other.options = dataclasses.replace(self.options, stomp=stomp)
+        grid = VoxelGrid(np.zeros(3), 0.05, (4, 4, 4), 'warm_up')
+        cost_map = CostMap(grid, np.ones(grid.shape))
+        for _ in range(200):
+            q0 = gen.uniform(lo, hi)
+            q1 = np.clip(q0 + gen.uniform(-0.3, 0.3, q0.shape), lo, hi)
+            if other.checker.path_valid(np.stack([q0, q1]), self.options.check_resolution):
+                other.plan(q0, q1, method='occ_sdf', cost_map=cost_map, rng=seed)
+                break
+        else:
+            time_parameterize(np.stack([np.zeros(self.robot.dof),
+                                        np.full(self.robot.dof, 0.1)]), self.timing)
+        return time.perf_counter() - t0
+
     def _map_term(self, cost_map: CostMap) -> RobotMapCost:
         key = id(cost_map)
         cached = self._map_cache.get(key)
@@ -485,7 +549,8 @@ class Planner:
              cancel: Callable[[], bool] | threading.Event | None = None,
              progress: Callable[[int, float], None] | None = None,
              constraint: Any = None,
-             human_distance: HumanDistance | None = None) -> PlanResult:
+             human_distance: HumanDistance | None = None,
+             empty_map: bool | None = None) -> PlanResult:
         """
         Plan from ``start`` to ``goal`` (joints) or ``goal_pose``; see the module docstring.
 
@@ -495,7 +560,9 @@ class Planner:
         STOMP state cost and ``trajectory_ok(timed)`` must hold for the result.
         ``human_distance`` (optional): the distance field of the person's usual region for
         ``options.map_timing``; default the ``sdf`` of ``cost_map`` when it is CostLayers
-        (:meth:`speed_bound`).
+        (:meth:`speed_bound`). ``empty_map``: True when the map is known to hold no person
+        (the node knows it from the message's history), None to judge it from CostLayers
+        (:func:`holds_no_person`).
         """
         t0 = time.perf_counter()
         method = method or self.options.method
@@ -532,6 +599,14 @@ class Planner:
             return failed('canceled', 'canceled', STATUS_CANCELED, start=q0, goal=q1)
         o = self.options
         bound = self.speed_bound(method, cost_map, human_distance)
+        if float(np.max(np.abs(q1 - q0))) <= o.hold_tolerance:
+            # already there: a hold at the start, not a loop out and back
+            rest = np.zeros((2, self.robot.dof))
+            hold = TimedTrajectory(np.array([0.0, self.timing.min_segment]),
+                                   np.stack([q0, q0]), rest, rest,
+                                   tuple(self.robot.joint_names))
+            return self._finish(t0, method, np.repeat(q0[None], o.num_waypoints, axis=0),
+                                hold, q0, q1, score_map, guess='already_there')
         if method == 'rrt':
             rrt = plan_rrt(self.robot, self.obstacles, q0, q1, o.baseline, seed=seed,
                            cancel=cancel, checker=self.checker, rng=gen)
@@ -548,6 +623,14 @@ class Planner:
                               start=q0, goal=q1)
             return self._finish(t0, method, rrt.waypoints, timed, q0, q1, score_map,
                                 guess='rrt', map_timing=bound is not None)
+        if constraint is None and (holds_no_person(cost_map) if empty_map is None
+                                   else empty_map):
+            # nothing of a person to avoid: the straight line when it is collision-free
+            line = straight_line(q0, q1, o.num_waypoints)
+            timed = self._timed(line, None, bound)
+            if timed is not None:
+                return self._finish(t0, method, line, timed, q0, q1, score_map,
+                                    guess='straight_line', map_timing=bound is not None)
         state_cost = self.state_cost(plan_map)
         if constraint is not None:
             state_cost = sum_costs([state_cost, constraint.cost])

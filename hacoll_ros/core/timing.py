@@ -43,8 +43,11 @@ from __future__ import annotations
 import copy
 import dataclasses
 from dataclasses import dataclass
+import importlib
 import logging
 import math
+import sys
+import types
 from typing import Callable, Sequence
 
 import numpy as np
@@ -372,13 +375,47 @@ _TOPPRA: list = []
 _MARGIN = 1e-3
 
 
-def _toppra_modules():
-    """Import toppra lazily (its import is slow) and keep its INFO logging quiet."""
-    if not _TOPPRA:
+class _OnFirstUse(types.ModuleType):
+    """Stand-in for a module imported only to plot: the real one is imported on first use."""
+
+    def __getattr__(self, name: str):
+        if name.startswith('__'):
+            raise AttributeError(name)
+        return getattr(importlib.import_module(self.__name__), name)
+
+
+def _import_toppra():
+    """
+    Import toppra without ``matplotlib.pyplot`` (0.5-0.7 s of its ~1 s import).
+
+    ``toppra.algorithm`` imports ``matplotlib.pyplot`` at module level only for its plotting
+    helpers. While toppra is imported, ``matplotlib`` and ``matplotlib.pyplot`` (unless
+    already imported) are stand-ins that import the real modules on first attribute use
+    (a toppra plot still works), and are removed again right after.
+    """
+    names = ('matplotlib', 'matplotlib.pyplot')
+    if any(name in sys.modules for name in names):
+        stand_ins = {}
+    else:
+        stand_ins = {name: _OnFirstUse(name) for name in names}
+        stand_ins['matplotlib'].pyplot = stand_ins['matplotlib.pyplot']
+        sys.modules.update(stand_ins)
+    try:
         import toppra
         import toppra.algorithm
         import toppra.constraint
         import toppra.solverwrapper
+    finally:
+        for name, module in stand_ins.items():
+            if sys.modules.get(name) is module:
+                del sys.modules[name]
+    return toppra
+
+
+def _toppra_modules():
+    """Import toppra lazily (its import is slow) and keep its INFO logging quiet."""
+    if not _TOPPRA:
+        toppra = _import_toppra()
         logging.getLogger('toppra').setLevel(logging.WARNING)
         # every TOPPRA() asks importlib whether qpoases and cvxpy are installed (~0.3 ms, a
         # tenth of a solve); the answer cannot change within a process, so it is asked once

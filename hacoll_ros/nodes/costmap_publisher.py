@@ -27,7 +27,9 @@ Publishes (all LATCHED_QOS: reliable, transient local, depth 1)
     ``human/costmap_grid`` (remap it; deprecated: ``grid_topic``): the planner-facing map, a
     compact, self-describing ``sensor_msgs/PointCloud2`` (format ``hacoll_grid=1``, 4 bytes per
     voxel: one FLOAT32 ``cost`` field, organized nx*ny rows of nz voxels, grid shape, origin,
-    resolution, mode and layer list in zero-count ``key=value`` fields, frame in the header;
+    resolution, mode, layer list and history (``history``: the sum of the counts H it was
+    built from, 0 for the obstacles-only start map; ``occupied``: voxels with H > 0) in
+    zero-count ``key=value`` fields, frame in the header;
     :mod:`hacoll_ros.ros.costmap_msg`). ``stomp_planner`` subscribes to it.
 
     ``human/costmap`` (remap it; deprecated: ``costmap_topic``), only with ``dense_costmap``
@@ -477,8 +479,9 @@ class CostmapPublisherNode(ManagedNode):
     def _publish(self, cloud_only: bool = False) -> None:
         stamp = self.get_clock().now().nanoseconds
         if not cloud_only:
-            self._grid_pub.publish(costmap_to_grid_cloud(self._costmap, stamp,
-                                                         self._layered.label))
+            self._grid_pub.publish(costmap_to_grid_cloud(
+                self._costmap, stamp, self._layered.label,
+                history=(int(self._H.sum()), int(np.count_nonzero(self._H)))))
             self._counts['published'] += 1
             if self._costmap_pub is not None:
                 self._costmap_pub.publish(costmap_to_cloud(self._costmap, stamp))

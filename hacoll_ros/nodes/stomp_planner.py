@@ -15,7 +15,12 @@ Subscribes
     cloud in another frame (``wrong_frame``), of another shape, origin or resolution
     (``wrong_grid``) or a malformed one (``malformed``) is rejected (throttled warning naming
     expected vs got, counted by reason) and the last good map kept. Good maps replaced by a
-    newer one before any plan used them are counted (``replaced_unused``).
+    newer one before any plan used them are counted (``replaced_unused``). Each accepted map
+    is prepared at once on the node's prepare thread (:meth:`Planner.prepare`,
+    ``costmaps.prepared``), not in the next goal; the planner is warmed at configure
+    (:meth:`Planner.warm_up`, ``warm_up_ms``). A map whose ``history`` (the sum of the counts
+    H it was built from, :func:`hacoll_ros.ros.costmap_msg.grid_history`) is below
+    ``min_history`` is not planned on (failure ``no_history``, ``costmaps.without_history``).
     ``joint_states`` (remap it; deprecated: ``joint_states_topic``): ``sensor_msgs/JointState``,
     the arm model's joints by name (six for a UR, seven ``panda_joint1..7`` for the Panda; with
     ``tf_prefix``, any order, extra joints such as fingers ignored); messages with a missing
@@ -81,7 +86,9 @@ Publishes
     finds its own status by ``source`` 'plan' and its ``goal.header.stamp``), ``method``,
     ``trajcost``, ``trajlen``, ``exec_time``, ``plan_time``, ``executed``, ``iterations``
     (STOMP iterations of the winning start) and the STOMP limits the plan ran with
-    (``max_iterations``, ``min_iterations``, ``convergence_tol``). Every goal gets
+    (``max_iterations``, ``min_iterations``, ``convergence_tol``), ``map`` (the cost map the
+    plan used: ``received``, ``stamp``, ``mode``, ``layers``, ``history``, ``occupied``; null
+    for rrt). Every goal gets
     exactly one final status; on SIGINT/SIGTERM the running goal ends ``canceled`` (reason
     ``node shutting down (SIGTERM)``) and the node waits for that status to be acknowledged.
     ``~/feedback`` (``std_msgs/String`` JSON): ``goal_id``, ``iteration``, ``cost``.
@@ -172,7 +179,8 @@ from hacoll_ros.core.timing import TimedTrajectory
 from hacoll_ros.ros.conversions import (checked_skeleton_frame, cloud_to_occupancy,
                                         GridMismatchError, MessageError, SKELETON_REJECTIONS,
                                         SkeletonRejected, stamp_to_ns)
-from hacoll_ros.ros.costmap_msg import decode_costmap, grid_description, is_grid_cloud
+from hacoll_ros.ros.costmap_msg import (decode_costmap, grid_description, grid_history,
+                                        is_grid_cloud)
 from hacoll_ros.ros.diagnostics import NodeDiagnostics, STOMP_PLANNER_RULES
 from hacoll_ros.ros.lifecycle import ManagedNode, SUCCESS
 from hacoll_ros.ros.names import (COSTMAP_GRID, deprecated_topic_description,
@@ -280,6 +288,11 @@ DYNAMIC_PARAMS = (
               'human/occupancy the arm moves no faster than lets it stop before a person '
               'leaving it reaches it (ISO/TS 15066; v_h, T_r, C and the floor from '
               "planner_config's map_timing section); false: the time-optimal timing"),
+    ParamSpec('min_history', 1, 'a cost map whose message says it was built from fewer '
+              'occupancy counts than this (history: the sum of H; costmap_publisher\'s '
+              'obstacles-only start map has 0) is not planned on: STOMP goals fail no_history; '
+              '0 = plan on any map (a map without the description is planned on)',
+              check=_integer(0), constraints='>= 0'),
     ParamSpec('planning_timeout', 30.0, 'a request still planning after this many seconds fails',
               check=positive, constraints='> 0'),
     ParamSpec('joint_state_max_age', 1.0, 'the current joint state must be younger than this, '
@@ -385,6 +398,7 @@ class PlanGoal(Goal):
     path: Path | None = None
     execution: dict | None = None               # monitored execution: replans, pauses, ...
     stomp_limits: dict | None = None            # the STOMP limits the plan ran with
+    map_version: dict | None = None             # the cost map the plan used (~/status map)
     sent: threading.Event = dataclasses.field(default_factory=threading.Event)  # to the arm
 
 
@@ -404,6 +418,15 @@ class StompPlannerNode(ManagedNode):
         self._joint_names: tuple[str, ...] | None = None
         self._costmap = None
         self._costmap_used = False      # has a plan used self._costmap?
+        self._costmap_version: dict | None = None   # ~/status 'map' of self._costmap
+        # map arrival -> Planner.prepare on its own thread (the executor is not blocked)
+        self._prepare_job = None        # (planner, cost map) not yet prepared
+        self._prepare_wake = threading.Event()
+        self._prepared = threading.Event()
+        self._prepared.set()
+        self._prepare_stop = False
+        threading.Thread(target=self._prepare_worker, name='stomp_planner_prepare',
+                         daemon=True).start()
         self._occupancy = None          # (H of human/occupancy, its HumanDistance or None)
         self._joint_state: tuple[np.ndarray, float] | None = None
         self._stats = {
@@ -412,7 +435,10 @@ class StompPlannerNode(ManagedNode):
                          'rejected_by': {'wrong_frame': 0, 'wrong_grid': 0, 'malformed': 0},
                          'used': 0, 'replaced_unused': 0, 'last_reason': '',
                          'last_decode_ms': 0.0, 'shape': None, 'format': None,
-                         'map_mode': None, 'layers': None},
+                         'map_mode': None, 'layers': None, 'stamp': None, 'history': None,
+                         'occupied': None, 'without_history': 0, 'prepared': 0,
+                         'last_prepare_ms': 0.0},
+            'warm_up_ms': 0.0,
             'robot_descriptions': {'received': 0, 'rejected': 0, 'last_reason': ''},
             'robot': None,
             'skeletons': {'received': 0, 'accepted': 0, 'rejected': 0,
@@ -548,6 +574,8 @@ class StompPlannerNode(ManagedNode):
             self._status_pub = None
             self._robot = self._planner = self._joint_names = None
             self._costmap, self._costmap_used, self._joint_state = None, False, None
+            self._costmap_version, self._prepare_job = None, None
+            self._prepared.set()
             self._occupancy = None
             self._motion = self._joint_state_prev = None
             self._humans.clear()
@@ -576,6 +604,7 @@ class StompPlannerNode(ManagedNode):
                 if self._robot is not None:
                     self._planner = Planner(self._robot, self._scene.obstacles, options)
                     self._humans.options = self._live_options(self.params.values)
+                    self._schedule_prepare()     # the new planner's tables for the map
         self.get_logger().info(f'parameters changed: {sorted(changed)}')
 
     # -- robot ---------------------------------------------------------------------------
@@ -592,13 +621,18 @@ class StompPlannerNode(ManagedNode):
         return RobotModel.from_spec(spec, **self._robot_kwargs())
 
     def _set_robot(self, robot: RobotModel) -> None:
+        planner = Planner(robot, self._scene.obstacles, self._options)
+        # imports and first-use costs now, not in the first goal (Planner.warm_up)
+        warm_ms = round(1e3 * planner.warm_up(), 3)
         with self._lock:
             self._robot = robot
-            self._planner = Planner(robot, self._scene.obstacles, self._options)
+            self._planner = planner
             self._humans.options = self._live_options(self.params.values)
             self._joint_names = tuple(robot.joint_names)
             self._stats['robot'] = robot.name
+            self._stats['warm_up_ms'] = warm_ms
             self._stats_dirty = True
+            self._schedule_prepare()
 
     def _on_robot_description(self, msg: String) -> None:
         stats = self._stats['robot_descriptions']
@@ -723,6 +757,7 @@ class StompPlannerNode(ManagedNode):
         t0 = time.perf_counter()
         try:
             grid_format = is_grid_cloud(msg)
+            history = grid_history(msg) if grid_format else None
             costmap = decode_costmap(msg, expected=self._scene.grid,
                                      mode=None if grid_format else
                                      'occ' if self.params['mode'] == 'occ' else 'occ_sdf')
@@ -737,16 +772,66 @@ class StompPlannerNode(ManagedNode):
             stats['map_mode'] = costmap.mode
             stats['layers'] = grid_description(msg).get('layers') if grid_format else None
             stats['accepted'] += 1
+            history, occupied = history if history is not None else (None, None)
+            stamp = {'sec': msg.header.stamp.sec, 'nanosec': msg.header.stamp.nanosec}
+            stats.update(stamp=stamp, history=history, occupied=occupied)
+            if history is not None and history < int(self.params['min_history']):
+                stats['without_history'] += 1
             with self._lock:
                 if self._costmap is not None and not self._costmap_used:
                     stats['replaced_unused'] += 1
                 self._costmap = costmap
                 self._costmap_used = False
+                self._costmap_version = {'received': stats['accepted'], 'stamp': stamp,
+                                         'mode': costmap.mode, 'layers': stats['layers'],
+                                         'history': history, 'occupied': occupied}
+                self._schedule_prepare()
             return
         stats['rejected'] += 1
         stats['rejected_by'][code] += 1
         stats['last_reason'] = reason
         self._throttled_warning(reason + ' (the last good map is kept)')
+
+    def _schedule_prepare(self) -> None:
+        """Hand the current planner and cost map to the prepare thread (caller holds the lock)."""
+        if self._planner is None or self._costmap is None:
+            return
+        self._prepare_job = (self._planner, self._costmap)
+        self._prepared.clear()
+        self._prepare_wake.set()
+
+    def _prepare_worker(self) -> None:
+        """
+        Run :meth:`Planner.prepare` for every new map (or planner) on this thread.
+
+        A goal waits for the preparation of its map (:meth:`_wait_prepared`) instead of
+        computing the tables a second time; ``costmaps.prepared`` counts the maps prepared.
+        """
+        while not self._prepare_stop:
+            self._prepare_wake.wait(0.5)
+            with self._lock:
+                job, self._prepare_job = self._prepare_job, None
+                self._prepare_wake.clear()
+            if job is None:
+                continue
+            planner, costmap = job
+            t0 = time.perf_counter()
+            try:
+                planner.prepare(costmap, self.params['mode'])
+            except Exception as exc:  # noqa: BLE001 - the plan then prepares it itself
+                self.get_logger().error(f'preparing the cost map failed: {exc}')
+            with self._lock:
+                stats = self._stats['costmaps']
+                stats['prepared'] += 1
+                stats['last_prepare_ms'] = round(1e3 * (time.perf_counter() - t0), 3)
+                self._stats_dirty = True
+                if self._prepare_job is None:
+                    self._prepared.set()
+
+    def _wait_prepared(self, goal: PlanGoal) -> None:
+        """Wait (worker thread) until the map's tables are ready, or the goal is canceled."""
+        while not self._prepared.wait(0.02) and not goal.cancel.is_set():
+            pass
 
     def _on_occupancy(self, msg: PointCloud2) -> None:
         """Keep H of ``human/occupancy`` for ``map_timing`` (its distance field made on use)."""
@@ -868,6 +953,7 @@ class StompPlannerNode(ManagedNode):
             planner, robot, costmap = self._planner, self._robot, self._costmap
             joint_state, options = self._joint_state, self._options
             values = self.params.values
+            version = self._costmap_version
         if options is not None:
             goal.stomp_limits = {'max_iterations': options.stomp.max_iterations,
                                  'min_iterations': options.stomp.min_iterations,
@@ -914,6 +1000,19 @@ class StompPlannerNode(ManagedNode):
                          f'no cost map yet on {self._resolved["costmap_topic"]}{refused}{hint}',
                          failure='no_cost_map')
             return
+        history = None
+        if method != 'rrt':
+            goal.map_version = version
+            history = version['history'] if version is not None else None
+            if history is not None and history < int(values['min_history']):
+                self._finish(goal, FAILED, f'the cost map (stamp {version["stamp"]}, layers '
+                             f'{version["layers"]}) was built from {history} occupancy counts, '
+                             f'fewer than min_history {values["min_history"]}: it holds no '
+                             'history of the person yet (costmap_publisher publishes the map '
+                             'of human/occupancy when occupancy_mapper has one)',
+                             failure='no_history')
+                return
+            self._wait_prepared(goal)   # its tables are made on the map's arrival
         seed = int(values['seed'])
         rng = np.random.default_rng(seed if seed >= 0 else None)
         deadline = time.monotonic() + float(values['planning_timeout'])
@@ -969,9 +1068,11 @@ class StompPlannerNode(ManagedNode):
                 return
             deadline = time.monotonic() + float(values['planning_timeout'])  # after the wait
         constraint = self._live_constraint(robot, values)
+        empty = None if history is None else history == 0      # a map known to hold nobody
         result = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose, method=method,
                               cost_map=costmap, rng=rng, cancel=cancelled, progress=progress,
-                              constraint=constraint, human_distance=self._human_distance())
+                              constraint=constraint, human_distance=self._human_distance(),
+                              empty_map=empty)
         # a goal where a person stands waits (bounded) for them to move, then fails
         wait_until = time.monotonic() + float(values['goal_wait'])
         waited = False
@@ -988,7 +1089,7 @@ class StompPlannerNode(ManagedNode):
             result = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose, method=method,
                                   cost_map=costmap, rng=rng, cancel=cancelled,
                                   progress=progress, constraint=constraint,
-                                  human_distance=self._human_distance())
+                                  human_distance=self._human_distance(), empty_map=empty)
         if waited and not result.success and result.failure == 'goal_in_live_body':
             result = dataclasses.replace(result, reason=f'{result.reason} (waited '
                                          f'{float(values["goal_wait"]):g} s: the person '
@@ -1486,6 +1587,7 @@ class StompPlannerNode(ManagedNode):
         body.update(getattr(goal, 'stomp_limits', None)
                     or {'max_iterations': None, 'min_iterations': None,
                         'convergence_tol': None})
+        body['map'] = getattr(goal, 'map_version', None)     # the cost map the plan used
         execution = getattr(goal, 'execution', None)
         if execution:           # monitored execution: replans, pauses, least separation
             body.update(execution)
@@ -1527,7 +1629,9 @@ class StompPlannerNode(ManagedNode):
         self._stats_pub.publish(String(data=text))
 
     def stop(self, reason: str = 'node shutting down') -> None:
-        """Cancel any goal (final status ``canceled``) and stop the worker thread."""
+        """Cancel any goal (final status ``canceled``) and stop the worker threads."""
+        self._prepare_stop = True
+        self._prepare_wake.set()
         if not self._goals.shutdown(reason, timeout=10.0):
             self.get_logger().warning('the running goal did not stop within 10 s')
 

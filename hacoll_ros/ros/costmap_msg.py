@@ -13,7 +13,10 @@ Topic ``/human/costmap_grid`` (``costmap_publisher`` -> ``stomp_planner``). Layo
   ``hacoll_grid=1`` (format and version), ``shape=nx,ny,nz``, ``origin=x,y,z`` (metres, the
   grid's lower corner, Python ``repr`` of float64: exact round trip), ``resolution=r``
   (metres), ``order=x,y,z`` (the axis order above), ``mode=occ_sdf`` and
-  ``layers=penetration,obstacles`` (which cost it is).
+  ``layers=penetration,obstacles`` (which cost it is); from ``costmap_publisher`` also
+  ``history=N`` (the sum of the occupancy counts H the map was built from; 0: no person
+  history yet, the obstacles-only map it publishes before the first ``human/occupancy``) and
+  ``occupied=M`` (voxels with H > 0); :func:`grid_history` reads them (None when absent).
 
 Why PointCloud2 and not ``std_msgs/Float32MultiArray``: the map needs a ``header`` (the
 frame decides where the map is, the stamp how old it is) and a multi-array has none, so frame
@@ -50,7 +53,8 @@ def _describe(name: str) -> PointField:
     return PointField(name=name, offset=4, datatype=PointField.FLOAT32, count=0)
 
 
-def costmap_to_grid_cloud(costmap: CostMap, stamp=None, layers: str = '') -> PointCloud2:
+def costmap_to_grid_cloud(costmap: CostMap, stamp=None, layers: str = '',
+                          history: tuple[int, int] | None = None) -> PointCloud2:
     """
     Encode a cost map as the ``hacoll_grid=1`` cloud of the module doc.
 
@@ -62,6 +66,9 @@ def costmap_to_grid_cloud(costmap: CostMap, stamp=None, layers: str = '') -> Poi
         ``builtin_interfaces/Time`` or integer nanoseconds (``None``: zero).
     layers
         The layer list of the cost (``penetration,obstacles``), for the description.
+    history
+        (sum of the counts H, voxels with H > 0) of the occupancy the map was built from, for
+        the ``history`` and ``occupied`` descriptions; None: not described.
 
     """
     g = costmap.grid
@@ -77,6 +84,9 @@ def costmap_to_grid_cloud(costmap: CostMap, stamp=None, layers: str = '') -> Poi
                   _describe(f'resolution={float(g.resolution)!r}'),
                   _describe(f'order={_ORDER}'), _describe(f'mode={costmap.mode}'),
                   _describe(f'layers={layers}')]
+    if history is not None:
+        msg.fields += [_describe(f'history={int(history[0])}'),
+                       _describe(f'occupied={int(history[1])}')]
     msg.is_bigendian = False
     msg.point_step = 4
     msg.row_step = 4 * nz
@@ -99,6 +109,26 @@ def grid_description(msg: PointCloud2) -> dict[str, str]:
             if key in out:
                 raise MessageError(f'cost map grid cloud repeats the description {key!r}')
             out[key] = value
+    return out
+
+
+def grid_history(msg: PointCloud2) -> tuple[int, int] | None:
+    """
+    Return (history, occupied) of a grid cloud: the counts H it was built from, or None.
+
+    None when the cloud does not describe them (an old publisher, the dense cloud); a
+    description that is not two integers >= 0 is a :class:`MessageError`.
+    """
+    desc = grid_description(msg)
+    if 'history' not in desc and 'occupied' not in desc:
+        return None
+    try:
+        out = (int(desc['history']), int(desc['occupied']))
+    except (KeyError, ValueError):
+        out = (-1, -1)
+    if min(out) < 0:
+        raise MessageError('cost map grid cloud: history and occupied must both be integers '
+                           f'>= 0, got {desc.get("history")!r}, {desc.get("occupied")!r}')
     return out
 
 

@@ -410,6 +410,8 @@ STOMP_PLANNER_RULES = (
     increased('joint_states.rejected', WARN, 'joint state message(s) rejected'),
     increased('goals.failed_by.no_joint_state', WARN, 'goal(s) failed for want of a current '
               'joint state'),
+    increased('goals.failed_by.no_history', WARN, 'goal(s) failed: the cost map holds no '
+              'history of the person yet (min_history)'),
     increased('goals.failed_by.internal', WARN, 'goal(s) failed with an internal planner error'),
     # execution monitoring: the arm had to stop for a person, or the cell did not execute
     increased('monitor.stops', WARN, 'stop(s) sent to the arm for a predicted intrusion of a '

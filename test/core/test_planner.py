@@ -366,3 +366,69 @@ def test_the_panda_refuses_six_joint_requests(panda_planner, task):
     res = panda_planner.plan(task.start, task.goal, method='rrt')
     assert res.failure == 'invalid_input'
     assert 'start needs 7 joint values (one per joint of panda), got 6' in res.reason
+
+
+@pytest.mark.parametrize('method', ['rrt', 'occ', 'occ_sdf'])
+def test_a_goal_at_the_start_is_a_hold_not_a_loop(method, layers, planner, task):
+    # issue 16: goal == start (within hold_tolerance) used to plan a 2.15 m, 2.36 s loop
+    for goal in (task.start, task.start + 0.5 * planner.options.hold_tolerance):
+        res = planner.plan(task.start, goal, method=method, cost_map=layers, rng=0)
+        assert res.success and res.guess == 'already_there', res.reason
+        traj = res.trajectory
+        np.testing.assert_array_equal(traj.positions, np.stack([task.start, task.start]))
+        assert np.all(traj.velocities == 0.0) and np.all(traj.accelerations == 0.0)
+        assert traj.times.tolist() == [0.0, planner.timing.min_segment]
+        assert res.trajlen == 0.0 and res.exec_time == planner.timing.min_segment
+        np.testing.assert_array_equal(res.goal, goal)
+        assert res.straight_line and np.isfinite(res.trajcost)
+
+
+def test_a_goal_beyond_the_hold_tolerance_is_planned(layers, planner, task):
+    goal = task.start.copy()
+    goal[0] += 0.2
+    res = planner.plan(task.start, goal, method='occ_sdf', cost_map=layers, rng=0)
+    assert res.success and res.guess != 'already_there' and res.trajlen > 0
+    np.testing.assert_allclose(res.trajectory.positions[-1], goal, atol=1e-12)
+    with pytest.raises(ConfigError, match='hold_tolerance'):
+        PlannerOptions(hold_tolerance=-1e-3)
+
+
+def test_an_empty_map_gives_the_straight_line(scene, planner, task):
+    # issue 16: with H all zero there is nobody to avoid; it used to detour (1.44 m vs 1.22 m)
+    empty = build_cost_layers(np.zeros(scene.grid.shape), scene.grid, scene.obstacles)
+    line = straight_line(task.start, task.goal, planner.options.num_waypoints)
+    for method in ('occ', 'occ_sdf'):
+        for seed in (0, 1, 3):
+            res = planner.plan(task.start, task.goal, method=method, cost_map=empty, rng=seed)
+            _assert_valid_result(res, planner, task.start, task.goal)
+            assert res.guess == 'straight_line' and res.straight_line and res.iterations == 0
+            np.testing.assert_allclose(res.waypoints, line)
+    # a plain CostMap: only when the caller says the map holds nobody (the node, history 0)
+    plain = empty.preset_map('occ_sdf')
+    said = planner.plan(task.start, task.goal, cost_map=plain, rng=0, empty_map=True)
+    assert said.guess == 'straight_line'
+    assert planner.plan(task.start, task.goal, cost_map=plain, rng=0).guess != 'straight_line'
+
+
+def test_an_empty_map_with_the_line_in_collision_is_planned_around(scene, task):
+    # a pillar on the straight line: the empty map's line collides, STOMP plans around it
+    pillar = Box('pillar', [0.33, 0.30, 0.25], [0.12, 0.12, 0.5])
+    obstacles = ObstacleSet(scene.obstacles.obstacles + (pillar,))
+    blocked = Planner(Planner.from_scene(scene).robot, obstacles)
+    empty = build_cost_layers(np.zeros(scene.grid.shape), scene.grid, obstacles)
+    res = blocked.plan(task.start, task.goal, method='occ_sdf', cost_map=empty, rng=0)
+    _assert_valid_result(res, blocked, task.start, task.goal)
+    assert res.guess != 'straight_line' and not res.straight_line
+
+
+def test_warm_up_keeps_the_planner_caches_and_plans_alike(scene, layers, task):
+    cold = Planner.from_scene(scene)
+    warm = Planner.from_scene(scene)
+    warm.prepare(layers, 'occ_sdf')
+    caches = (dict(warm._dist_cache), dict(warm._map_cache), dict(warm._layer_maps))
+    assert warm.warm_up() > 0
+    assert (warm._dist_cache, warm._map_cache, warm._layer_maps) == caches
+    a = cold.plan(task.start, task.goal, cost_map=layers, rng=5)
+    b = warm.plan(task.start, task.goal, cost_map=layers, rng=5)
+    np.testing.assert_array_equal(a.waypoints, b.waypoints)
+    np.testing.assert_array_equal(a.trajectory.times, b.trajectory.times)

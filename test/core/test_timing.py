@@ -1,6 +1,8 @@
 """Tests of hacoll_ros.core.timing: UR limits and the JointTrajectoryController's rules."""
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -223,3 +225,18 @@ def test_capped_lowers_the_limits_to_a_robot_per_joint():
     np.testing.assert_array_equal(same.limits(6)[0], TimingOptions().limits(6)[0])
     with pytest.raises(ConfigError, match='do not fit a robot with 7 joints'):
         TimingOptions(max_velocity=(1.0,) * 6).capped(np.ones(7), np.ones(7))
+
+
+def test_toppra_is_imported_without_matplotlib_pyplot():
+    # issue 16: toppra.algorithm imports matplotlib.pyplot (0.5-0.7 s) only to plot; the first
+    # plan of a node or of hacoll plan paid for it
+    code = ('import sys, numpy as np\n'
+            'from hacoll_ros.core.timing import time_parameterize\n'
+            'time_parameterize(np.array([[0.0] * 6, [0.1] * 6]))\n'
+            'assert "matplotlib" not in sys.modules, "matplotlib imported"\n'
+            'import toppra.algorithm.algorithm as a\n'
+            'assert callable(a.plt.figure)\n'          # a toppra plot imports it on use
+            'assert "matplotlib.pyplot" in sys.modules\n')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr

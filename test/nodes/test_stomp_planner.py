@@ -1151,3 +1151,76 @@ def test_a_goal_sent_as_the_nodes_come_up_waits_for_the_first_joint_state(
         ros_node.destroy_publisher(goal_pub)
         for proc in procs:
             assert stop_process(proc) == 0, text()
+
+
+def test_map_arrival_prepares_the_planner_and_status_names_the_map(setup):
+    # issue 16: the planner's tables are made when a map arrives, not on the next goal, and
+    # each final status says which map the plan used (stamp, layers, history)
+    probe, scene = setup['probe'], setup['scene']
+    probe.set_state(START)
+    assert spin_until(probe.node, lambda: probe.stats['warm_up_ms'] > 0, 10.0), probe.stats
+    before = probe.stats['costmaps']['prepared']
+    counts = np.zeros(scene.grid.shape, dtype=np.int64)
+    counts[10:14, 10:14, 5:9] = 3
+    probe.map_pub.publish(costmap_to_grid_cloud(_costmap(scene), 1_700_000_000_000_000_007,
+                                                'penetration,obstacles',
+                                                history=(int(counts.sum()), 64)))
+    assert spin_until(probe.node, lambda: probe.stats['costmaps']['prepared'] > before
+                      and probe.stats['costmaps']['history'] == 192, 10.0), \
+        f'waited 10 s for costmaps.prepared to pass {before}: {probe.stats["costmaps"]}'
+    maps = probe.stats['costmaps']
+    assert maps['occupied'] == 64 and maps['last_prepare_ms'] > 0, maps
+    assert maps['stamp'] == {'sec': 1_700_000_000, 'nanosec': 7}, maps
+    st = probe.final(probe.send_joints(GOAL))
+    assert st['state'] == 'succeeded', st
+    assert st['map'] == {'received': maps['accepted'], 'stamp': maps['stamp'],
+                         'mode': 'occ_sdf', 'layers': 'penetration,obstacles',
+                         'history': 192, 'occupied': 64}, st
+    # a map without the description (an old publisher): planned on, history unknown
+    n = probe.stats['costmaps']['accepted']
+    probe.map_pub.publish(costmap_to_grid_cloud(_costmap(scene)))
+    assert spin_until(probe.node, lambda: probe.stats['costmaps']['accepted'] == n + 1, 10.0)
+    st = probe.final(probe.send_joints(GOAL2))
+    assert st['state'] == 'succeeded' and st['map']['history'] is None, st
+
+
+def test_a_map_without_the_person_history_is_not_planned_on(setup):
+    # costmap_publisher's obstacles-only start map (history 0): with min_history 1 (the
+    # default) a goal fails no_history instead of a plan that ignores the person
+    probe, scene = setup['probe'], setup['scene']
+    probe.set_state(START)
+    n, refused = probe.stats['costmaps']['accepted'], probe.stats['costmaps']['without_history']
+    probe.map_pub.publish(costmap_to_grid_cloud(_costmap(scene), layers='penetration,obstacles',
+                                                history=(0, 0)))
+    assert spin_until(probe.node, lambda: probe.stats['costmaps']['accepted'] == n + 1, 10.0), \
+        f'waited 10 s for the history-0 map to be accepted: {probe.stats["costmaps"]}'
+    assert probe.stats['costmaps']['without_history'] == refused + 1
+    st = _failed_with(probe, probe.send_joints(GOAL), 'min_history', 'no history')
+    assert st['failure'] == 'no_history' and st['map']['history'] == 0, st
+    # min_history 0: the same map is planned on (the straight line: nobody to avoid)
+    assert probe.set_params(min_history=0)[0].successful
+    try:
+        st = probe.final(probe.send_joints(GOAL))
+        assert st['state'] == 'succeeded' and st['map']['history'] == 0, st
+        assert probe.set_params(min_history=-1)[0].successful is False
+    finally:
+        assert probe.set_params(min_history=1)[0].successful
+        n = probe.stats['costmaps']['accepted']
+        probe.map_pub.publish(costmap_to_grid_cloud(_costmap(scene)))   # for the next tests
+        assert spin_until(probe.node, lambda: probe.stats['costmaps']['accepted'] == n + 1,
+                          10.0)
+
+
+def test_a_goal_at_the_start_is_answered_with_a_hold(setup):
+    probe, robot = setup['probe'], setup['robot']
+    probe.set_state(START)
+    n_ur = len(probe.ur)
+    st = probe.final(probe.send_joints(START + 2e-4))
+    assert st['state'] == 'succeeded' and st['trajlen'] == 0.0, st
+    assert st['exec_time'] < 0.01, st
+    assert spin_until(probe.node, lambda: len(probe.ur) > n_ur, 10.0)
+    msg = probe.ur[-1]
+    assert _valid(msg, robot) == []
+    _, pos, vel, _ = joint_trajectory_arrays(msg, robot.joint_names)
+    np.testing.assert_allclose(pos, np.stack([START, START]), atol=1e-9)
+    assert np.all(vel == 0.0)

@@ -11,7 +11,7 @@ from hacoll_ros.ros.conversions import (array_to_cloud, costmap_to_cloud, GridMi
                                         MessageError)
 from hacoll_ros.ros.costmap_msg import (costmap_to_grid_cloud, decode_costmap,
                                         grid_cloud_geometry, grid_cloud_to_costmap,
-                                        grid_description, is_grid_cloud)
+                                        grid_description, grid_history, is_grid_cloud)
 
 GRID = VoxelGrid([-0.615, 0.1, -0.2], 0.025, (7, 5, 3), 'world')
 
@@ -140,3 +140,18 @@ def test_decode_costmap_reads_the_old_dense_cloud_and_names_the_formats():
 def test_geometry_only():
     grid = grid_cloud_geometry(costmap_to_grid_cloud(_map()))
     assert grid.same_geometry(GRID)
+
+
+def test_the_history_of_the_map_travels_with_it():
+    # issue 16: a planner must tell the obstacles-only start map (history 0) from a map of H
+    cm = _map()
+    msg = _wire(costmap_to_grid_cloud(cm, 5, 'penetration,obstacles', history=(230627, 4179)))
+    assert grid_history(msg) == (230627, 4179)
+    assert grid_history(_wire(costmap_to_grid_cloud(cm, history=(0, 0)))) == (0, 0)
+    assert grid_history(_wire(costmap_to_grid_cloud(cm))) is None       # not described
+    np.testing.assert_array_equal(grid_cloud_to_costmap(msg).values,
+                                  cm.values.astype(np.float32))         # the data unchanged
+    bad = costmap_to_grid_cloud(cm, history=(3, 1))
+    bad.fields[-2].name = 'history=-3'
+    with pytest.raises(MessageError, match='history and occupied'):
+        grid_history(bad)

@@ -1,0 +1,230 @@
+"""The ``stomp_planner`` ``~/plan`` round trip over DDS against the in-process plan.
+
+For each mode (``--modes``, default occ_sdf and occ) a real ``stomp_planner`` process (the
+bundled scene, ``seed`` 0, ``execute`` false) is started on a private ``ROS_DOMAIN_ID``; this
+script's node publishes the task's start on ``joint_states`` and the bundled task's cost map
+on ``human/costmap_grid`` (a synthetic person at the scene's work centres, the map
+``costmap_publisher`` would send: eq. (7) / (6) with the obstacles, ``history`` described),
+then calls ``~/plan`` (nav_msgs/GetPlan) with the ``a_to_b`` goal as a ``tool0`` pose. Printed:
+
+* start-up: process start -> ``~/plan`` ready (configure: scene, robot model, warm-up), and the
+  node's ``warm_up_ms``;
+* first call after configure (the map prepared on arrival: ``~/stats`` ``costmaps.prepared``);
+* warm calls: the median of ``--calls`` further calls;
+* a new map (the person moved 10 cm): the time from publishing it until the node reports it
+  prepared, then the first call on it;
+* the reference measured in the same run: the in-process plan
+  (:meth:`hacoll_ros.core.planner.Planner.plan`, the same options, map, pose goal and seed),
+  median over ``--calls`` after one warm-up, and each figure's ratio to it; the node's own
+  ``plan_time`` (``~/status``) beside the round trip shows the DDS and executor overhead.
+
+Targets on the 2-core machine (issue 16, item 3): first call after configure <= 150 ms, warm
+median <= 40 ms, first call after a new map <= 60 ms. Wall-clock figures, never test asserts.
+
+Run: ``python benchmarks/bench_plan_service.py [--calls 9] [--modes occ_sdf,occ]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+
+def _args() -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--calls', type=int, default=9, help='warm calls per mode')
+    parser.add_argument('--modes', default='occ_sdf,occ', help='comma-separated: occ, occ_sdf')
+    return parser.parse_args()
+
+
+def _map_cloud(scene, counts, mode: str, stamp_ns: int):
+    """Return the grid cloud costmap_publisher would publish for ``counts`` in ``mode``."""
+    from hacoll_ros.core.cost_layers import build_cost_layers
+    from hacoll_ros.core.layers import PRESETS
+    from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
+    layers = build_cost_layers(counts, scene.grid, scene.obstacles)
+    return costmap_to_grid_cloud(layers.preset_map(mode), stamp_ns, ','.join(PRESETS[mode]),
+                                 history=(int(counts.sum()), int(np.count_nonzero(counts))))
+
+
+def _in_process(scene, mode: str, msg, start, goal_pose, calls: int) -> list[float]:
+    """Plan times, s, of the in-process planner on the decoded map (after one warm-up)."""
+    from hacoll_ros.core.planner import Planner, PlannerOptions
+    from hacoll_ros.ros.costmap_msg import decode_costmap
+    import dataclasses
+    cost_map = decode_costmap(msg, expected=scene.grid)
+    planner = Planner.from_scene(scene, dataclasses.replace(PlannerOptions(), method=mode))
+    planner.warm_up()
+    planner.prepare(cost_map, mode)
+    times = []
+    for i in range(calls + 1):
+        res = planner.plan(start, goal_pose=goal_pose, method=mode, cost_map=cost_map,
+                           rng=np.random.default_rng(0))
+        if not res.success:
+            raise RuntimeError(f'in-process plan failed: {res.reason}')
+        if i:
+            times.append(res.plan_time)
+    return times
+
+
+class Client:
+    """The benchmark's node: joint states, the map, ~/plan, ~/status and ~/stats."""
+
+    def __init__(self, robot, start):
+        import rclpy
+        from nav_msgs.srv import GetPlan
+        from sensor_msgs.msg import PointCloud2
+        from std_msgs.msg import String
+
+        from hacoll_ros.ros.qos import GOAL_QOS, LATCHED_QOS
+        from hacoll_ros.ros.trajectory_conversions import joint_state_msg
+        from sensor_msgs.msg import JointState
+        self.node = rclpy.create_node('bench_plan_service')
+        self.stats: dict = {}
+        self.status: list = []
+        self.map_pub = self.node.create_publisher(PointCloud2, 'human/costmap_grid',
+                                                  LATCHED_QOS)
+        js_pub = self.node.create_publisher(JointState, 'joint_states', 10)
+        self.node.create_timer(0.05, lambda: js_pub.publish(
+            joint_state_msg(start, robot.joint_names)))
+        self.node.create_subscription(String, 'stomp_planner/stats',
+                                      lambda m: self.stats.update(json.loads(m.data)),
+                                      LATCHED_QOS)
+        self.node.create_subscription(String, 'stomp_planner/status',
+                                      lambda m: self.status.append(json.loads(m.data)),
+                                      GOAL_QOS)
+        self.plan = self.node.create_client(GetPlan, 'stomp_planner/plan')
+        self._GetPlan = GetPlan
+        self._rclpy = rclpy
+
+    def spin_until(self, predicate, timeout: float, what: str) -> float:
+        """Spin until ``predicate()``; return the seconds waited (RuntimeError on timeout)."""
+        t0 = time.perf_counter()
+        while not predicate():
+            if time.perf_counter() - t0 > timeout:
+                raise RuntimeError(f'waited {timeout} s for {what}')
+            self._rclpy.spin_once(self.node, timeout_sec=0.005)
+        return time.perf_counter() - t0
+
+    def prepared(self) -> int:
+        """Return the node's ``costmaps.prepared`` counter."""
+        return int(self.stats.get('costmaps', {}).get('prepared', 0))
+
+    def call(self, goal_pose, stamp: int) -> tuple[float, dict]:
+        """One ~/plan round trip, s, and its final ~/status."""
+        from hacoll_ros.ros.trajectory_conversions import matrix_to_pose
+        req = self._GetPlan.Request()
+        req.goal.header.frame_id = 'world'
+        req.goal.header.stamp.sec = stamp
+        req.goal.pose = matrix_to_pose(goal_pose)
+        t0 = time.perf_counter()
+        future = self.plan.call_async(req)
+        self.spin_until(future.done, 60.0, 'the ~/plan response')
+        dt = time.perf_counter() - t0
+        if not future.result().plan.poses:
+            raise RuntimeError(f'~/plan returned no path: {self.status[-1:]}')
+
+        def final():
+            return [s for s in self.status if s['goal_stamp']['sec'] == stamp
+                    and s['state'] in ('succeeded', 'failed', 'canceled')]
+        self.spin_until(lambda: bool(final()), 10.0, 'the final ~/status')
+        return dt, final()[0]
+
+
+def _run_mode(client: Client, scene, robot, mode: str, calls: int, task) -> dict:
+    from hacoll_ros.sim.synthetic_map import synthetic_counts
+    counts = synthetic_counts(scene)
+    moved = np.roll(counts, 4, axis=0)      # the person 4 voxels (10 cm) further along x
+    goal_pose = robot.ee_pose(task.goal[None])[0]
+    msg = _map_cloud(scene, counts, mode, time.time_ns())
+    env = dict(os.environ)
+    cmd = [sys.executable, '-m', 'hacoll_ros.nodes.stomp_planner', '--ros-args',
+           '-p', f'mode:={mode}', '-p', 'seed:=0', '-p', 'execute:=false']
+    out: dict = {}
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        client.spin_until(lambda: client.plan.service_is_ready(), 120.0, '~/plan')
+        out['startup'] = time.perf_counter() - t0
+        client.map_pub.publish(msg)
+        client.spin_until(lambda: client.prepared() >= 1, 60.0, 'the first map prepared')
+        out['warm_up_ms'] = client.stats.get('warm_up_ms')
+        client.status.clear()
+        out['first'], st = client.call(goal_pose, 1)
+        out['first_plan_time'] = st['plan_time']
+        warm, node_times = [], []
+        for i in range(calls):
+            dt, st = client.call(goal_pose, 2 + i)
+            warm.append(dt)
+            node_times.append(st['plan_time'])
+        out['warm'], out['warm_plan_time'] = warm, node_times
+        before = client.prepared()
+        client.map_pub.publish(_map_cloud(scene, moved, mode, time.time_ns()))
+        out['prepare_wait'] = client.spin_until(lambda: client.prepared() > before, 60.0,
+                                                'the new map prepared')
+        out['prepare_ms'] = client.stats['costmaps']['last_prepare_ms']
+        out['new_map'], st = client.call(goal_pose, 100)
+        out['new_map_plan_time'] = st['plan_time']
+        out['map'] = st['map']
+    finally:
+        proc.send_signal(2)
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    out['reference'] = _in_process(scene, mode, msg, task.start, goal_pose, calls)
+    return out
+
+
+def main() -> None:
+    """Run the benchmark and print the figures."""
+    args = _args()
+    from hacoll_ros.ros.domain import claim_domain_id
+    os.environ['ROS_DOMAIN_ID'] = str(claim_domain_id())
+    import rclpy
+
+    from hacoll_ros.core.robot_model import RobotModel
+    from hacoll_ros.core.scene import Scene
+    scene = Scene.load()
+    robot = RobotModel.from_scene(scene)
+    task = scene.tasks['a_to_b']
+    rclpy.init()
+    client = Client(robot, task.start)
+    print(f'ROS_DOMAIN_ID {os.environ["ROS_DOMAIN_ID"]}; {os.cpu_count()} cores; task a_to_b, '
+          f'goal as a tool0 pose, seed 0, {args.calls} warm calls')
+    try:
+        for mode in args.modes.split(','):
+            r = _run_mode(client, scene, robot, mode.strip(), args.calls, task)
+            ref = statistics.median(r['reference'])
+            warm = statistics.median(r['warm'])
+            ms = 1e3
+            print(f'{mode:8s} start-up {r["startup"]:.2f} s (warm-up {r["warm_up_ms"]:.0f} ms) '
+                  f'| first call {r["first"] * ms:.0f} ms (node plan_time '
+                  f'{r["first_plan_time"] * ms:.0f}) | warm median {warm * ms:.0f} ms (node '
+                  f'{statistics.median(r["warm_plan_time"]) * ms:.0f}, range '
+                  f'{min(r["warm"]) * ms:.0f}-{max(r["warm"]) * ms:.0f}) | new map: prepared '
+                  f'{r["prepare_wait"] * ms:.0f} ms after publishing (prepare '
+                  f'{r["prepare_ms"]:.0f} ms), first call {r["new_map"] * ms:.0f} ms (node '
+                  f'{r["new_map_plan_time"] * ms:.0f})')
+            print(f'{"":8s} in-process plan median {ref * ms:.0f} ms (range '
+                  f'{min(r["reference"]) * ms:.0f}-{max(r["reference"]) * ms:.0f}) | ratios to '
+                  f'it: first {r["first"] / ref:.2f}, warm {warm / ref:.2f}, new map '
+                  f'{r["new_map"] / ref:.2f} | targets first <= 150 ms '
+                  f'({"meets" if r["first"] <= 0.15 else "misses"}), warm <= 40 ms '
+                  f'({"meets" if warm <= 0.04 else "misses"}), new map <= 60 ms '
+                  f'({"meets" if r["new_map"] <= 0.06 else "misses"}) | map used {r["map"]}')
+    finally:
+        client.node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
