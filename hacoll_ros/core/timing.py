@@ -19,7 +19,9 @@ Methods (``TimingOptions.method``):
     W + ``num_points`` - 1 points, about 45-60 for the paper's W = 30 - and the quintic through
     those samples is checked (accelerations exactly, velocities densely, against limits 0.1 %
     below the true ones); where it exceeds a limit the acceleration bound of TOPP-RA is lowered at
-    the gridpoints under that stretch by the overshoot (``retime_passes`` rounds); each round's
+    the gridpoints under that stretch by the overshoot, for the joints that overshoot only
+    (``retime_passes`` rounds; lowering every joint's bound there cost up to 6 % of duration on
+    RRT paths, ``benchmarks/bench_timing.py``); each round's
     result, uniformly stretched by its remaining worst ratio (v ~ 1/k, a ~ 1/k^2, positions
     unchanged), is within the limits, and the fastest is kept.
     Durations are within a few per cent of the unconstrained TOPP-RA optimum
@@ -332,10 +334,12 @@ def quintic_sample(times: np.ndarray, pos: np.ndarray, vel: np.ndarray, acc: np.
 
 
 def _segment_ratios(times: np.ndarray, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray,
-                    vmax: np.ndarray, amax: np.ndarray, samples: int
+                    vmax: np.ndarray, amax: np.ndarray, samples: int, per_joint: bool = False
                     ) -> tuple[np.ndarray, np.ndarray]:
     """
     Per segment the largest |v| / v_max and |a| / a_max of the quintic, (M-1,) each.
+
+    ``per_joint``: the acceleration ratios per segment and joint, (M-1, dof).
 
     Accelerations exactly (the quintic's acceleration is a cubic: its ends and the roots of
     its derivative), velocities at ``samples`` instants per segment and the points.
@@ -362,11 +366,11 @@ def _segment_ratios(times: np.ndarray, pos: np.ndarray, vel: np.ndarray, acc: np
             cand.append(np.where(disc >= 0, np.clip(np.nan_to_num(root), 0.0, 1.0), 0.0))
     u = np.stack(cand)                                                # (4, S, dof)
     a = (a0 + u * (6 * c3 + u * (12 * c4 + u * 20 * c5))) / T ** 2
-    ra = np.max(np.abs(a) / amax, axis=(0, 2))
+    ra = np.max(np.abs(a) / amax, axis=0)                            # (S, dof)
     uv = np.linspace(0.0, 1.0, samples)[:, None, None]
     v = (v0 + uv * (a0 + uv * (3 * c3 + uv * (4 * c4 + uv * 5 * c5)))) / T
     rv = np.max(np.abs(v) / vmax, axis=(0, 2))
-    return rv, ra
+    return rv, (ra if per_joint else np.max(ra, axis=1))
 
 
 _TOPPRA: list = []
@@ -428,7 +432,7 @@ def _toppra_modules():
         toppra.solverwrapper.available_solvers = available_solvers
 
         class ScaledJointAcceleration(toppra.constraint.JointAccelerationConstraint):
-            """Joint acceleration bounds times ``scale`` (one factor per gridpoint)."""
+            """Joint acceleration bounds times ``scale``: (gridpoints,) or (gridpoints, dof)."""
 
             def __init__(self, alim: np.ndarray, scale: np.ndarray) -> None:
                 super().__init__(alim)
@@ -437,9 +441,10 @@ def _toppra_modules():
             def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
                 if len(gridpoints) != len(self.scale):
                     raise ValueError('one scale per gridpoint is needed')
-                # a u + b x <= f g  <=>  (a / f) u + (b / f) x <= g, per gridpoint
-                ps = path(gridpoints, order=1).reshape(-1, path.dof) / self.scale[:, None]
-                pss = path(gridpoints, order=2).reshape(-1, path.dof) / self.scale[:, None]
+                # a u + b x <= f g  <=>  (a / f) u + (b / f) x <= g, per gridpoint (and joint)
+                f = self.scale if self.scale.ndim == 2 else self.scale[:, None]
+                ps = path(gridpoints, order=1).reshape(-1, path.dof) / f
+                pss = path(gridpoints, order=2).reshape(-1, path.dof) / f
                 F = np.vstack([np.eye(path.dof), -np.eye(path.dof)])
                 g = np.concatenate([self.alim[:, 1], -self.alim[:, 0]])
                 return toppra.constraint.linear_constraint.canlinear_colloc_to_interpolate(
@@ -496,10 +501,11 @@ class ToppraProblem:
     The path is parameterized by cumulative joint-space chord length (consecutive duplicate
     waypoints dropped; not-a-knot ends), on ``grid_points`` + 1 gridpoints evenly spaced along
     it plus the waypoints (``knots``: the gridpoint index of each waypoint). :meth:`solve` runs
-    TOPP-RA rest to rest, optionally with the acceleration bound times ``scale`` (one factor
-    <= 1 per gridpoint). The unscaled result is the reference of
-    ``benchmarks/bench_timing.py``. With a ``speed_bound`` (:func:`time_parameterize`) the
-    path speed at each gridpoint is also at most ``speed_bound(q(s), q'(s))`` (``bound``).
+    TOPP-RA rest to rest, optionally with the acceleration bound times ``scale`` (factors
+    <= 1, one per gridpoint or one per gridpoint and joint). The unscaled result is the
+    reference of ``benchmarks/bench_timing.py``. With a ``speed_bound``
+    (:func:`time_parameterize`) the path speed at each gridpoint is also at most
+    ``speed_bound(q(s), q'(s))`` (``bound``).
     """
 
     def __init__(self, waypoints: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
@@ -596,7 +602,8 @@ def _toppra_parameterize(q: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
     if traj is None:
         return None
     optimum = float(traj.duration)
-    scale = np.ones(len(problem.gridpoints))
+    # per gridpoint and joint: only the joints whose quintic overshoots are slowed down
+    scale = np.ones((len(problem.gridpoints), q.shape[1]))
     checks = max(opts.check_samples, 32)
     # ratios are taken to limits 0.1 % below the true ones (sampling and rounding slack)
     v_chk, a_chk = vmax * (1.0 - _MARGIN), amax * (1.0 - _MARGIN)
@@ -609,7 +616,9 @@ def _toppra_parameterize(q: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
         acc = np.asarray(traj(times, 2), dtype=float)
         pos[at_knot] = q[np.searchsorted(problem.kept, np.arange(len(problem.knots)))]
         vel[0] = vel[-1] = 0.0
-        rv, ra = _segment_ratios(times, pos, vel, acc, v_chk, a_chk, checks)
+        rv, ra_joint = _segment_ratios(times, pos, vel, acc, v_chk, a_chk, checks,
+                                       per_joint=True)
+        ra = np.max(ra_joint, axis=1)
         # this round's candidate: uniformly stretched by its worst ratio (v ~ 1/k, a ~ 1/k^2,
         # positions unchanged) if it exceeds a limit anywhere
         k = max(float(rv.max()), math.sqrt(float(ra.max())), 1.0,
@@ -627,7 +636,9 @@ def _toppra_parameterize(q: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
             # from an acceleration jump inside or next to it)
             lo, hi = times[max(i - 1, 0)], times[min(i + 2, n - 1)]
             under = (grid_t >= lo - 1e-12) & (grid_t <= hi + 1e-12)
-            new_scale[under] = np.minimum(new_scale[under], scale[under] / ra[i])
+            joints = np.flatnonzero(ra_joint[i] > 1.0)
+            sub = np.ix_(under, joints)
+            new_scale[sub] = np.minimum(new_scale[sub], scale[sub] / ra_joint[i, joints])
         scale = new_scale
         traj, grid_t = problem.solve(scale)
         if traj is None:

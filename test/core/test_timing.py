@@ -240,3 +240,35 @@ def test_toppra_is_imported_without_matplotlib_pyplot():
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr
+
+
+@pytest.fixture(scope='module')
+def rrt_paths():
+    """The bundled task's RRT baseline paths (the planner's W waypoints) of several seeds."""
+    from hacoll_ros.core.planner import Planner, PlannerOptions
+    from hacoll_ros.core.scene import default_config_dir, Scene
+    scene = Scene.load()
+    planner = Planner.from_scene(scene, PlannerOptions.load(default_config_dir()
+                                                            / 'planner.yaml'))
+    paths = {}
+    for name in ('a_to_b', 'a_to_c'):
+        task = scene.tasks[name]
+        for seed in (6, 7, 9, 11):      # the seeds that were 1.055-1.064x TOPP-RA
+            res = planner.plan(task.start, task.goal, method='rrt', rng=seed)
+            assert res.success, res.reason
+            paths[f'{name} rrt seed {seed}'] = res.waypoints
+    return planner.timing, paths
+
+
+def test_toppra_within_5_percent_of_time_optimal_on_the_tasks_rrt_paths(rrt_paths):
+    # issue 16 item 6: the acceleration bound is lowered only for the joints whose quintic
+    # overshoots (lowering every joint's bound there cost up to 6.4 % on these paths)
+    opts, paths = rrt_paths
+    ratios = {}
+    for label, wp in paths.items():
+        traj = time_parameterize(wp, opts)
+        _assert_jtc_valid(traj, wp, opts)
+        vr, ar = check_limits(traj, opts, samples=20000)
+        assert vr <= 1.0 + 1e-6 and ar <= 1.0 + 1e-6, (label, vr, ar)
+        ratios[label] = traj.duration / _toppra_reference(wp, opts)
+    assert max(ratios.values()) <= 1.05, ratios
