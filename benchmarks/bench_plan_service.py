@@ -14,8 +14,9 @@ then calls ``~/plan`` (nav_msgs/GetPlan) with the ``a_to_b`` goal as a ``tool0``
 * a new map (the person moved 10 cm): the time from publishing it until the node reports it
   prepared, then the first call on it;
 * the reference measured in the same run: the in-process plan
-  (:meth:`hacoll_ros.core.planner.Planner.plan`, the same options, map, pose goal and seed),
-  median over ``--calls`` after one warm-up, and each figure's ratio to it; the node's own
+  (:meth:`hacoll_ros.core.planner.Planner.plan`, the same options, map, pose goal and seed,
+  warmed and prepared), one after each warm call (the same load for both), its median and
+  each figure's ratio to it; the node's own
   ``plan_time`` (``~/status``) beside the round trip shows the DDS and executor overhead.
 
 Targets on the 2-core machine (issue 16, item 3): first call after configure <= 150 ms, warm
@@ -37,6 +38,9 @@ import time
 import numpy as np
 
 
+_GOAL_POSE: list = []
+
+
 def _args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--calls', type=int, default=9, help='warm calls per mode')
@@ -54,8 +58,8 @@ def _map_cloud(scene, counts, mode: str, stamp_ns: int):
                                  history=(int(counts.sum()), int(np.count_nonzero(counts))))
 
 
-def _in_process(scene, mode: str, msg, start, goal_pose, calls: int) -> list[float]:
-    """Plan times, s, of the in-process planner on the decoded map (after one warm-up)."""
+def _in_process(scene, mode: str, msg):
+    """Return plan(start, goal_pose) -> plan time, s: the in-process planner, warm, prepared."""
     from hacoll_ros.core.planner import Planner, PlannerOptions
     from hacoll_ros.ros.costmap_msg import decode_costmap
     import dataclasses
@@ -63,15 +67,15 @@ def _in_process(scene, mode: str, msg, start, goal_pose, calls: int) -> list[flo
     planner = Planner.from_scene(scene, dataclasses.replace(PlannerOptions(), method=mode))
     planner.warm_up()
     planner.prepare(cost_map, mode)
-    times = []
-    for i in range(calls + 1):
+
+    def plan(start, goal_pose) -> float:
         res = planner.plan(start, goal_pose=goal_pose, method=mode, cost_map=cost_map,
                            rng=np.random.default_rng(0))
         if not res.success:
             raise RuntimeError(f'in-process plan failed: {res.reason}')
-        if i:
-            times.append(res.plan_time)
-    return times
+        return res.plan_time
+    plan(scene.tasks['a_to_b'].start, _GOAL_POSE[0])             # one untimed plan
+    return plan
 
 
 class Client:
@@ -143,11 +147,14 @@ def _run_mode(client: Client, scene, robot, mode: str, calls: int, task) -> dict
     counts = synthetic_counts(scene)
     moved = np.roll(counts, 4, axis=0)      # the person 4 voxels (10 cm) further along x
     goal_pose = robot.ee_pose(task.goal[None])[0]
+    _GOAL_POSE[:] = [goal_pose]
     msg = _map_cloud(scene, counts, mode, time.time_ns())
+    reference = _in_process(scene, mode, msg)
     env = dict(os.environ)
     cmd = [sys.executable, '-m', 'hacoll_ros.nodes.stomp_planner', '--ros-args',
            '-p', f'mode:={mode}', '-p', 'seed:=0', '-p', 'execute:=false']
     out: dict = {}
+    client.stats.clear()                    # not the previous node's latched counters
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.STDOUT, start_new_session=True)
@@ -160,12 +167,13 @@ def _run_mode(client: Client, scene, robot, mode: str, calls: int, task) -> dict
         client.status.clear()
         out['first'], st = client.call(goal_pose, 1)
         out['first_plan_time'] = st['plan_time']
-        warm, node_times = [], []
-        for i in range(calls):
+        warm, node_times, ref = [], [], []
+        for i in range(calls):          # alternating: both under the same load
             dt, st = client.call(goal_pose, 2 + i)
             warm.append(dt)
             node_times.append(st['plan_time'])
-        out['warm'], out['warm_plan_time'] = warm, node_times
+            ref.append(reference(task.start, goal_pose))
+        out['warm'], out['warm_plan_time'], out['reference'] = warm, node_times, ref
         before = client.prepared()
         client.map_pub.publish(_map_cloud(scene, moved, mode, time.time_ns()))
         out['prepare_wait'] = client.spin_until(lambda: client.prepared() > before, 60.0,
@@ -180,7 +188,6 @@ def _run_mode(client: Client, scene, robot, mode: str, calls: int, task) -> dict
             proc.wait(20)
         except subprocess.TimeoutExpired:
             proc.kill()
-    out['reference'] = _in_process(scene, mode, msg, task.start, goal_pose, calls)
     return out
 
 

@@ -438,8 +438,9 @@ class Planner:
         Run one small plan so that later plans pay no first-use cost; return its wall time, s.
 
         It imports toppra (without ``matplotlib.pyplot``), builds the timing's constraints for
-        this planner's limits and runs every step of an ``occ_sdf`` plan (guesses, STOMP,
-        timing, the dense check, metrics) between two nearby collision-free configurations
+        this planner's limits and runs every step of an ``occ_sdf`` plan (IK of a pose goal,
+        guesses, STOMP, timing, the dense check, metrics) from and to nearby collision-free
+        configurations
         (drawn from ``seed``) on a uniform 4 x 4 x 4 map, in a copy of this planner with four
         STOMP iterations and without RRT guesses: this planner's caches (obstacle distances,
         map terms) stay as they were and OMPL is not used.
@@ -461,7 +462,9 @@ class Planner:
             q0 = gen.uniform(lo, hi)
             q1 = np.clip(q0 + gen.uniform(-0.3, 0.3, q0.shape), lo, hi)
             if other.checker.path_valid(np.stack([q0, q1]), self.options.check_resolution):
-                other.plan(q0, q1, method='occ_sdf', cost_map=cost_map, rng=seed)
+                # a pose goal: the IK too (the ~/plan service's goals are poses)
+                other.plan(q0, goal_pose=self.robot.ee_pose(q1), method='occ_sdf',
+                           cost_map=cost_map, rng=seed)
                 break
         else:
             time_parameterize(np.stack([np.zeros(self.robot.dof),

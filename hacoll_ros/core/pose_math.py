@@ -72,10 +72,14 @@ def quat_to_matrix(quat: Sequence[float], min_norm: float = 1e-9, error: type = 
 
 
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
-    """Return the unit quaternion ``(x, y, z, w)``, ``w >= 0``, of a rotation (3, 3) or (4, 4)."""
-    q = Rotation.from_matrix(np.asarray(R, dtype=float)[:3, :3]).as_quat()
+    """
+    Return the unit quaternion ``(x, y, z, w)``, ``w >= 0``, of a rotation (3, 3) or (4, 4).
+
+    A stack (N, 3, 3) or (N, 4, 4) gives (N, 4) in one call.
+    """
+    q = Rotation.from_matrix(np.asarray(R, dtype=float)[..., :3, :3]).as_quat()
     q = np.asarray(q, dtype=float)
-    return -q if q[3] < 0 else q
+    return np.where(q[..., 3:] < 0, -q, q)
 
 
 def vec3(value: Any, what: str, error: type = ConfigError) -> np.ndarray:

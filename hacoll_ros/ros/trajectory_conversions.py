@@ -394,8 +394,14 @@ def ee_path_msg(poses: np.ndarray, frame_id: str, stamp: Time | int | None = Non
     poses = np.asarray(poses, dtype=float).reshape(-1, 4, 4)
     st = stamp if isinstance(stamp, Time) else ns_to_stamp(stamp or 0)
     header = Header(stamp=st, frame_id=frame_id)
-    return Path(header=header, poses=[PoseStamped(header=header, pose=matrix_to_pose(T))
-                                      for T in poses])
+    if len(poses) == 0:
+        return Path(header=header, poses=[])
+    # one batched rotation conversion (a Rotation per pose was 10 ms of a 60-point path)
+    quat = pose_math.matrix_to_quat(poses)
+    rows = np.concatenate([poses[:, :3, 3], quat], axis=1).tolist()
+    return Path(header=header, poses=[PoseStamped(header=header, pose=Pose(
+        position=Point(x=r[0], y=r[1], z=r[2]),
+        orientation=Quaternion(x=r[3], y=r[4], z=r[5], w=r[6]))) for r in rows])
 
 
 # -- validation ------------------------------------------------------------------------------

@@ -80,3 +80,15 @@ def test_quaternion_errors_are_kept():
     np.testing.assert_allclose(rotation_from_quat([0, 0, 1e200, 1e200]), _rz(math.pi / 2),
                                atol=1e-12)
     assert pose_math.quat_norm([0, 0, 3e200, 4e200]) == pytest.approx(5e200)
+
+
+def test_matrix_to_quat_of_a_stack_equals_the_loop():
+    rng = np.random.default_rng(4)
+    R = Rotation.random(50, random_state=5).as_matrix()
+    R[0] = np.diag([1.0, -1.0, -1.0])                   # w = 0 exactly
+    T = np.tile(np.eye(4), (50, 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = R, rng.normal(size=(50, 3))
+    for stack in (R, T):
+        batch = pose_math.matrix_to_quat(stack)
+        assert batch.shape == (50, 4) and np.all(batch[:, 3] >= 0)
+        np.testing.assert_array_equal(batch, [pose_math.matrix_to_quat(m) for m in stack])

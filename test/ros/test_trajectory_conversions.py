@@ -221,6 +221,16 @@ def test_ee_path():
     assert ee_path_msg(np.zeros((0, 4, 4)), 'world').poses == []
 
 
+def test_ee_path_of_many_poses_equals_one_pose_at_a_time():
+    # the path converts every rotation in one batch (issue 16: 10 ms of each ~/plan answer)
+    from scipy.spatial.transform import Rotation
+    T = np.tile(np.eye(4), (40, 1, 1))
+    T[:, :3, :3] = Rotation.random(40, random_state=3).as_matrix()
+    T[:, :3, 3] = np.random.default_rng(3).normal(size=(40, 3))
+    path = ee_path_msg(T, 'world', 7)
+    assert [p.pose for p in path.poses] == [matrix_to_pose(m) for m in T]
+
+
 def test_durations():
     for t in (0.0, 0.5, 1.000000001, 12.3456789):
         assert abs(duration_to_seconds(seconds_to_duration(t)) - t) < 1e-9
