@@ -625,14 +625,18 @@ class StompPlannerNode(ManagedNode):
         # imports and first-use costs now, not in the first goal (Planner.warm_up), and the
         # messages of an answer (trajectory, its JTC check, the end-effector path)
         t0 = time.perf_counter()
-        planner.warm_up()
-        mid = 0.5 * (robot.limits.lower + robot.limits.upper)
-        zero = np.zeros((2, robot.dof))
-        hold = TimedTrajectory(np.array([0.0, 0.1]), np.stack([mid, mid]), zero, zero,
-                               tuple(robot.joint_names))
-        check_jtc_trajectory(joint_trajectory_msg(hold, robot.joint_names), robot.joint_names,
-                             limits=robot.limits)
-        ee_path_msg(robot.ee_pose(hold.positions), self._scene.frame, 0)
+        try:
+            planner.warm_up()
+            mid = 0.5 * (robot.limits.lower + robot.limits.upper)
+            zero = np.zeros((2, robot.dof))
+            hold = TimedTrajectory(np.array([0.0, 0.1]), np.stack([mid, mid]), zero, zero,
+                                   tuple(robot.joint_names))
+            check_jtc_trajectory(joint_trajectory_msg(hold, robot.joint_names),
+                                 robot.joint_names, limits=robot.limits)
+            ee_path_msg(robot.ee_pose(hold.positions), self._scene.frame, 0)
+        except Exception as exc:  # noqa: BLE001 - never fatal: the first goal pays instead
+            self.get_logger().warning(f'planner warm-up failed ({exc}): the first goal pays '
+                                      'its first-use costs')
         warm_ms = round(1e3 * (time.perf_counter() - t0), 3)
         with self._lock:
             self._robot = robot
