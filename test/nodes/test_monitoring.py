@@ -181,13 +181,15 @@ def cell(tmp_path_factory, ros_node):
         # the planner holds a cost map the chain made from the historical counts: costmap_publisher
         # built one from the mapper's occupancy (after its obstacles-only start map) and the
         # planner accepted a map (latched, depth 1: a planner that subscribed late gets the last)
+        # with the history (min_history: the obstacles-only start map is not planned on)
         cm = {}
         sub = ros_node.create_subscription(String, '/costmap_publisher/stats',
                                            lambda m: cm.update(json.loads(m.data)), LATCHED_QOS)
         ok = spin_until(ros_node, lambda: cm.get('received', 0) > 0 and cm.get('published', 0) > 1
                         and cm['layer_updates'].get('occupancy', 0) > 0
                         and c.planner_stats is not None
-                        and c.planner_stats['costmaps']['accepted'] > 0, 60.0)
+                        and c.planner_stats['costmaps']['accepted'] > 0
+                        and (c.planner_stats['costmaps'].get('history') or 0) > 0, 60.0)
         c.spin(1.0)
         ros_node.destroy_subscription(sub)
         assert ok, (f'costmap_publisher {cm}; planner '
