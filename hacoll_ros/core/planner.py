@@ -439,11 +439,10 @@ class Planner:
 
         It imports toppra (without ``matplotlib.pyplot``), builds the timing's constraints for
         this planner's limits and runs every step of an ``occ_sdf`` plan (IK of a pose goal,
-        guesses, STOMP, timing, the dense check, metrics) from and to nearby collision-free
-        configurations
-        (drawn from ``seed``) on a uniform 4 x 4 x 4 map, in a copy of this planner with four
-        STOMP iterations and without RRT guesses: this planner's caches (obstacle distances,
-        map terms) stay as they were and OMPL is not used.
+        guesses, STOMP, timing, the dense check, metrics) between nearby collision-free
+        configurations (drawn from ``seed``) on a uniform 4 x 4 x 4 map, in a copy of this
+        planner with four STOMP iterations and without RRT guesses: this planner's caches
+        (obstacle distances, map terms) stay as they were and OMPL is not used.
         """
         t0 = time.perf_counter()
         gen = np.random.default_rng(seed)

@@ -420,9 +420,9 @@ class StompPlannerNode(ManagedNode):
         self._costmap_used = False      # has a plan used self._costmap?
         self._costmap_version: dict | None = None   # ~/status 'map' of self._costmap
         # map arrival -> Planner.prepare on its own thread (the executor is not blocked)
-        self._prepare_job = None        # (planner, cost map) not yet prepared
+        self._prepare_job = None        # (planner, cost map, done event) not yet started
         self._prepare_wake = threading.Event()
-        self._prepared = threading.Event()
+        self._prepared = threading.Event()      # set: self._costmap's tables are made
         self._prepared.set()
         self._prepare_stop = False
         threading.Thread(target=self._prepare_worker, name='stomp_planner_prepare',
@@ -574,8 +574,8 @@ class StompPlannerNode(ManagedNode):
             self._status_pub = None
             self._robot = self._planner = self._joint_names = None
             self._costmap, self._costmap_used, self._joint_state = None, False, None
-            self._costmap_version, self._prepare_job = None, None
-            self._prepared.set()
+            self._costmap_version = None
+            self._claim_prepare(None)
             self._occupancy = None
             self._motion = self._joint_state_prev = None
             self._humans.clear()
@@ -806,45 +806,71 @@ class StompPlannerNode(ManagedNode):
         stats['last_reason'] = reason
         self._throttled_warning(reason + ' (the last good map is kept)')
 
+    def _claim_prepare(self, costmap) -> None:
+        """
+        Drop the pending (not started) preparation, if ``costmap`` is None or its map.
+
+        Its plan (or nobody, for a replaced map) makes the tables itself; caller holds the lock.
+        """
+        job = self._prepare_job
+        if job is not None and (costmap is None or job[1] is costmap):
+            self._prepare_job = None
+            job[2].set()
+
     def _schedule_prepare(self) -> None:
         """Hand the current planner and cost map to the prepare thread (caller holds the lock)."""
         if self._planner is None or self._costmap is None:
             return
-        self._prepare_job = (self._planner, self._costmap)
-        self._prepared.clear()
+        self._claim_prepare(None)           # a replaced map is not prepared any more
+        self._prepared = threading.Event()
+        self._prepare_job = (self._planner, self._costmap, self._prepared)
         self._prepare_wake.set()
 
     def _prepare_worker(self) -> None:
         """
-        Run :meth:`Planner.prepare` for every new map (or planner) on this thread.
+        Run :meth:`Planner.prepare` for each new map (or planner) on this thread.
 
-        A goal waits for the preparation of its map (:meth:`_wait_prepared`) instead of
-        computing the tables a second time; ``costmaps.prepared`` counts the maps prepared.
+        Only while no goal runs (a running goal's plans and replans make their tables as
+        before, never competing with a preparation for the cores), only the latest map (a
+        map replaced before its turn is skipped), and after a preparation of d s the thread
+        rests d s (at most 1 s), so maps that arrive faster (the ``live_human`` layer) take
+        at most half a core. A goal waits for the preparation of its map while it runs
+        (:meth:`_wait_prepared`), and takes over one that has not started;
+        ``costmaps.prepared`` counts the maps prepared.
         """
         while not self._prepare_stop:
-            self._prepare_wake.wait(0.5)
+            self._prepare_wake.wait(0.1)
+            goals = getattr(self, '_goals', None)
+            if goals is None or goals.current is not None:
+                time.sleep(0.05)            # a goal plans or executes: not now
+                continue
             with self._lock:
                 job, self._prepare_job = self._prepare_job, None
                 self._prepare_wake.clear()
             if job is None:
                 continue
-            planner, costmap = job
+            planner, costmap, done = job
             t0 = time.perf_counter()
             try:
                 planner.prepare(costmap, self.params['mode'])
             except Exception as exc:  # noqa: BLE001 - the plan then prepares it itself
                 self.get_logger().error(f'preparing the cost map failed: {exc}')
+            finally:
+                done.set()
+            took = time.perf_counter() - t0
             with self._lock:
                 stats = self._stats['costmaps']
                 stats['prepared'] += 1
-                stats['last_prepare_ms'] = round(1e3 * (time.perf_counter() - t0), 3)
+                stats['last_prepare_ms'] = round(1e3 * took, 3)
                 self._stats_dirty = True
-                if self._prepare_job is None:
-                    self._prepared.set()
+            time.sleep(min(took, 1.0))
 
-    def _wait_prepared(self, goal: PlanGoal) -> None:
-        """Wait (worker thread) until the map's tables are ready, or the goal is canceled."""
-        while not self._prepared.wait(0.02) and not goal.cancel.is_set():
+    def _wait_prepared(self, goal: PlanGoal, costmap) -> None:
+        """Wait (worker thread) while the prepare thread makes ``costmap``'s tables."""
+        with self._lock:
+            self._claim_prepare(costmap)    # not started: this plan makes them itself
+            done = self._prepared if self._costmap is costmap else None
+        while done is not None and not done.wait(0.02) and not goal.cancel.is_set():
             pass
 
     def _on_occupancy(self, msg: PointCloud2) -> None:
@@ -1026,7 +1052,7 @@ class StompPlannerNode(ManagedNode):
                              'of human/occupancy when occupancy_mapper has one)',
                              failure='no_history')
                 return
-            self._wait_prepared(goal)   # its tables are made on the map's arrival
+            self._wait_prepared(goal, costmap)  # its tables are made on the map's arrival
         seed = int(values['seed'])
         rng = np.random.default_rng(seed if seed >= 0 else None)
         deadline = time.monotonic() + float(values['planning_timeout'])
