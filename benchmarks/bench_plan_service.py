@@ -117,9 +117,11 @@ class Client:
             self._rclpy.spin_once(self.node, timeout_sec=0.005)
         return time.perf_counter() - t0
 
-    def prepared(self) -> int:
-        """Return the node's ``costmaps.prepared`` counter."""
-        return int(self.stats.get('costmaps', {}).get('prepared', 0))
+    def prepared(self, msg) -> int:
+        """Return the node's ``costmaps.prepared`` once it holds ``msg`` (the map), else 0."""
+        maps = self.stats.get('costmaps', {})
+        stamp = {'sec': msg.header.stamp.sec, 'nanosec': msg.header.stamp.nanosec}
+        return int(maps.get('prepared', 0)) if maps.get('stamp') == stamp else 0
 
     def call(self, goal_pose, stamp: int) -> tuple[float, dict]:
         """One ~/plan round trip, s, and its final ~/status."""
@@ -162,7 +164,7 @@ def _run_mode(client: Client, scene, robot, mode: str, calls: int, task) -> dict
         client.spin_until(lambda: client.plan.service_is_ready(), 120.0, '~/plan')
         out['startup'] = time.perf_counter() - t0
         client.map_pub.publish(msg)
-        client.spin_until(lambda: client.prepared() >= 1, 60.0, 'the first map prepared')
+        client.spin_until(lambda: client.prepared(msg) >= 1, 60.0, 'the first map prepared')
         out['warm_up_ms'] = client.stats.get('warm_up_ms')
         client.status.clear()
         out['first'], st = client.call(goal_pose, 1)
@@ -174,9 +176,10 @@ def _run_mode(client: Client, scene, robot, mode: str, calls: int, task) -> dict
             node_times.append(st['plan_time'])
             ref.append(reference(task.start, goal_pose))
         out['warm'], out['warm_plan_time'], out['reference'] = warm, node_times, ref
-        before = client.prepared()
-        client.map_pub.publish(_map_cloud(scene, moved, mode, time.time_ns()))
-        out['prepare_wait'] = client.spin_until(lambda: client.prepared() > before, 60.0,
+        before = client.prepared(msg)
+        new = _map_cloud(scene, moved, mode, time.time_ns())
+        client.map_pub.publish(new)
+        out['prepare_wait'] = client.spin_until(lambda: client.prepared(new) > before, 60.0,
                                                 'the new map prepared')
         out['prepare_ms'] = client.stats['costmaps']['last_prepare_ms']
         out['new_map'], st = client.call(goal_pose, 100)
