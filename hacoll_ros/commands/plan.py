@@ -7,7 +7,10 @@ requested method. trajcost is always measured in the ``occ_sdf`` map (eq. 9, as 
 The task's cost settings (``tasks.NAME.cost`` of the scene: layers per method, sdf units, map
 and control weights; :mod:`hacoll_ros.core.task_cost`) apply, and ``--layers``,
 ``--sdf-units``, ``--map-weight``, ``--control-weight`` override them.
-The last line printed is ``trajcost=... trajlen=... exec_time=... plan_time=...``.
+The last line printed is ``trajcost=... trajlen=... exec_time=... plan_time=...``; the line
+before it is the start-up time (``startup_time``, s: imports, scene, map, cost layers, the
+planner's tables for the map and its warm-up, :meth:`Planner.warm_up`), which ``plan_time``
+does not include.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import json
 import logging
 import math
 from pathlib import Path
+import time
 
 import numpy as np
 
@@ -89,6 +93,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``hacoll plan``."""
+    t_start = time.perf_counter()
     from hacoll_ros.core.planner import Planner, PlannerOptions
     from hacoll_ros.core.scene import Scene, default_config_dir
     from hacoll_ros.core.task_cost import build_task_layers, TaskCost
@@ -141,6 +146,8 @@ def run(args: argparse.Namespace) -> int:
         goal = task.goal
 
     planner.prepare(layers, args.mode)
+    planner.warm_up()       # first-use costs (the toppra import, ...) not in plan_time
+    startup = time.perf_counter() - t_start
     result = planner.plan(start, goal, goal_pose=goal_pose, method=args.mode, cost_map=layers,
                           rng=int(args.seed))
     if not result.success:
@@ -161,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
                  'control_weight': options.stomp.control_cost_weight},
         'guess': result.guess, 'iterations': result.iterations, 'fallback': result.fallback,
         'straight_line': result.straight_line, 'map_timing': result.map_timing,
+        'startup_time': startup,
         'candidates': {k: (None if not math.isfinite(v) else v)
                        for k, v in result.candidates.items()},
     }
@@ -177,5 +185,7 @@ def run(args: argparse.Namespace) -> int:
     if result.candidates:
         print('STOMP cost per initial guess: ' + ', '.join(
             f'{k} {v:.3f}' for k, v in result.candidates.items()))
+    print(f'startup_time={startup:.3f} s (imports, scene, map, cost layers, prepare, warm-up; '
+          'not in plan_time)')
     print(result.summary())
     return 0

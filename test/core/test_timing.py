@@ -1,6 +1,8 @@
 """Tests of hacoll_ros.core.timing: UR limits and the JointTrajectoryController's rules."""
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -223,3 +225,50 @@ def test_capped_lowers_the_limits_to_a_robot_per_joint():
     np.testing.assert_array_equal(same.limits(6)[0], TimingOptions().limits(6)[0])
     with pytest.raises(ConfigError, match='do not fit a robot with 7 joints'):
         TimingOptions(max_velocity=(1.0,) * 6).capped(np.ones(7), np.ones(7))
+
+
+def test_toppra_is_imported_without_matplotlib_pyplot():
+    # issue 16: toppra.algorithm imports matplotlib.pyplot (0.5-0.7 s) only to plot; the first
+    # plan of a node or of hacoll plan paid for it
+    code = ('import sys, numpy as np\n'
+            'from hacoll_ros.core.timing import time_parameterize\n'
+            'time_parameterize(np.array([[0.0] * 6, [0.1] * 6]))\n'
+            'assert "matplotlib" not in sys.modules, "matplotlib imported"\n'
+            'import toppra.algorithm.algorithm as a\n'
+            'assert callable(a.plt.figure)\n'          # a toppra plot imports it on use
+            'assert "matplotlib.pyplot" in sys.modules\n')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+
+
+@pytest.fixture(scope='module')
+def rrt_paths():
+    """The bundled task's RRT baseline paths (the planner's W waypoints) of several seeds."""
+    from hacoll_ros.core.planner import Planner, PlannerOptions
+    from hacoll_ros.core.scene import default_config_dir, Scene
+    scene = Scene.load()
+    planner = Planner.from_scene(scene, PlannerOptions.load(default_config_dir()
+                                                            / 'planner.yaml'))
+    paths = {}
+    for name in ('a_to_b', 'a_to_c'):
+        task = scene.tasks[name]
+        for seed in (6, 7, 9, 11):      # the seeds that were 1.055-1.064x TOPP-RA
+            res = planner.plan(task.start, task.goal, method='rrt', rng=seed)
+            assert res.success, res.reason
+            paths[f'{name} rrt seed {seed}'] = res.waypoints
+    return planner.timing, paths
+
+
+def test_toppra_within_5_percent_of_time_optimal_on_the_tasks_rrt_paths(rrt_paths):
+    # issue 16 item 6: the acceleration bound is lowered only for the joints whose quintic
+    # overshoots (lowering every joint's bound there cost up to 6.4 % on these paths)
+    opts, paths = rrt_paths
+    ratios = {}
+    for label, wp in paths.items():
+        traj = time_parameterize(wp, opts)
+        _assert_jtc_valid(traj, wp, opts)
+        vr, ar = check_limits(traj, opts, samples=20000)
+        assert vr <= 1.0 + 1e-6 and ar <= 1.0 + 1e-6, (label, vr, ar)
+        ratios[label] = traj.duration / _toppra_reference(wp, opts)
+    assert max(ratios.values()) <= 1.05, ratios
