@@ -151,65 +151,99 @@ def bench_core(scene: Scene, repeat: int) -> None:
           f'{"met" if p95 <= 60.0 else "NOT met"}')
 
 
-def bench_dds(scene_path: Path, runs: int) -> None:
-    """Intrusion skeleton -> replacement/stop on the controller topic, over DDS."""
-    env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(101, 200))
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
-    import rclpy
-    from sensor_msgs.msg import JointState, PointCloud2
-    from std_msgs.msg import String
-    from trajectory_msgs.msg import JointTrajectory
+class DdsCell:
+    """stomp_planner and mock_ur_controller as processes, and this side's topics."""
 
-    from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
-    from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
-    from hacoll_ros.ros.trajectory_conversions import joint_state_vector
+    def __init__(self, scene_path: Path, planner_params: dict, name: str) -> None:
+        env = dict(os.environ)
+        env['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(101, 200))
+        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID',
+                                               'ROS_AUTOMATIC_DISCOVERY_RANGE')})
+        import rclpy
+        from sensor_msgs.msg import JointState, PointCloud2
+        from std_msgs.msg import String
+        from trajectory_msgs.msg import JointTrajectory
 
-    tmp = scene_path.parent
-    params = tmp / 'params.yaml'
-    params.write_text(yaml.safe_dump({
-        'stomp_planner': {'ros__parameters': {
-            'scene_file': str(scene_path), 'execute': True, 'monitor': True,
-            'max_velocity': 1.0, 'rrt_guesses': 0, 'joint_state_max_age': 5.0}},
-        'mock_ur_controller': {'ros__parameters': {
-            'scene_file': str(scene_path), 'initial_positions': START.tolist()}}}))
-    procs = [subprocess.Popen([sys.executable, '-m', f'hacoll_ros.nodes.{name}', '--ros-args',
-                               '--params-file', str(params)], cwd=REPO, env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                              start_new_session=True)
-             for name in ('stomp_planner', 'mock_ur_controller')]
-    rclpy.init()
-    node = rclpy.create_node('bench_monitor')
-    scene = Scene.load(scene_path)
-    robot = RobotModel.from_scene(scene)
-    got = {'q': None, 'traj': [], 'status': []}
-    node.create_subscription(JointState, '/joint_states', lambda m: got.__setitem__(
-        'q', joint_state_vector(m, robot.joint_names)), 10)
-    node.create_subscription(JointTrajectory,
-                             '/scaled_joint_trajectory_controller/joint_trajectory',
-                             lambda m: got['traj'].append(time.perf_counter()), COMMAND_QOS)
-    node.create_subscription(String, '/stomp_planner/status',
-                             lambda m: got['status'].append(json.loads(m.data)), GOAL_QOS)
-    map_pub = node.create_publisher(PointCloud2, '/human/costmap_grid', LATCHED_QOS)
-    skel_pub = node.create_publisher(PointCloud2, '/human/skeleton', SENSOR_QOS)
-    goal_pub = node.create_publisher(JointState, '/stomp_planner/goal_joints', GOAL_QOS)
+        from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
+        from hacoll_ros.ros.trajectory_conversions import joint_state_vector
 
-    def spin(cond, timeout):
+        self.rclpy, self.JointState = rclpy, JointState
+        params = scene_path.parent / 'params.yaml'
+        params.write_text(yaml.safe_dump({
+            'stomp_planner': {'ros__parameters': {
+                'scene_file': str(scene_path), 'execute': True, 'monitor': True,
+                'rrt_guesses': 0, 'joint_state_max_age': 5.0, **planner_params}},
+            'mock_ur_controller': {'ros__parameters': {
+                'scene_file': str(scene_path), 'initial_positions': START.tolist()}}}))
+        self.procs = [subprocess.Popen(
+            [sys.executable, '-m', f'hacoll_ros.nodes.{n}', '--ros-args', '--params-file',
+             str(params)], cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL, start_new_session=True)
+            for n in ('stomp_planner', 'mock_ur_controller')]
+        rclpy.init()
+        self.node = node = rclpy.create_node(name)
+        self.scene = Scene.load(scene_path)
+        self.robot = robot = RobotModel.from_scene(self.scene)
+        self.got = got = {'q': None, 'traj': [], 'status': []}
+        node.create_subscription(JointState, '/joint_states', lambda m: got.__setitem__(
+            'q', joint_state_vector(m, robot.joint_names)), 10)
+        node.create_subscription(JointTrajectory,
+                                 '/scaled_joint_trajectory_controller/joint_trajectory',
+                                 lambda m: got['traj'].append(time.perf_counter()), COMMAND_QOS)
+        node.create_subscription(String, '/stomp_planner/status',
+                                 lambda m: got['status'].append(json.loads(m.data)), GOAL_QOS)
+        self.map_pub = node.create_publisher(PointCloud2, '/human/costmap_grid', LATCHED_QOS)
+        self.skel_pub = node.create_publisher(PointCloud2, '/human/skeleton', SENSOR_QOS)
+        self.goal_pub = node.create_publisher(JointState, '/stomp_planner/goal_joints',
+                                              GOAL_QOS)
+
+    def spin(self, cond, timeout: float) -> bool:
+        """Spin until ``cond()`` or ``timeout`` s; return ``cond()``."""
         end = time.monotonic() + timeout
         while time.monotonic() < end and not cond():
-            rclpy.spin_once(node, timeout_sec=0.005)
+            self.rclpy.spin_once(self.node, timeout_sec=0.005)
         return cond()
 
+    def ready(self) -> bool:
+        """Wait (60 s) for the nodes and publish a flat cost map."""
+        from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
+        ok = self.spin(lambda: self.got['q'] is not None
+                       and self.goal_pub.get_subscription_count() > 0
+                       and self.skel_pub.get_subscription_count() > 0, 60.0)
+        self.map_pub.publish(costmap_to_grid_cloud(CostMap(
+            self.scene.grid, np.full(self.scene.grid.shape, 0.9))))
+        return ok
+
+    def send_goal(self, goal) -> None:
+        """Publish a joint goal."""
+        self.goal_pub.publish(self.JointState(name=list(self.robot.joint_names),
+                                              position=[float(v) for v in goal]))
+
+    def close(self) -> None:
+        """Stop this side and the processes."""
+        self.node.destroy_node()
+        self.rclpy.try_shutdown()
+        for p in self.procs:
+            p.send_signal(signal.SIGINT)
+        for p in self.procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def bench_dds(scene_path: Path, runs: int) -> None:
+    """Intrusion skeleton -> replacement/stop on the controller topic, over DDS."""
+    cell = DdsCell(scene_path, {'max_velocity': 1.0, 'ssm': False}, 'bench_monitor')
+    robot, got, spin = cell.robot, cell.got, cell.spin
+    skel_pub = cell.skel_pub
     timing = time_parameterize(np.linspace(START, GOAL, 30), None, robot.joint_names)
     feet, target = _person(robot, timing)
     sent = {}
     e2e, plan = [], []
     try:
-        assert spin(lambda: got['q'] is not None and goal_pub.get_subscription_count() > 0
-                    and skel_pub.get_subscription_count() > 0, 60.0), 'nodes did not start'
-        map_pub.publish(costmap_to_grid_cloud(CostMap(scene.grid,
-                                                      np.full(scene.grid.shape, 0.9))))
+        assert cell.ready(), 'nodes did not start'
         spin(lambda: False, 1.0)
         goals = [GOAL, START]
         for run in range(runs):
@@ -223,8 +257,7 @@ def bench_dds(scene_path: Path, runs: int) -> None:
                 continue
             for _ in range(3):          # a goal sent right after discovery can be lost
                 t_goal = time.perf_counter()
-                goal_pub.publish(JointState(name=list(robot.joint_names),
-                                            position=[float(v) for v in goal]))
+                cell.send_goal(goal)
                 if spin(lambda: len(got['status']) > n_status, 5.0):
                     break
             if not spin(lambda: len(got['traj']) > n_traj, 30.0):
@@ -263,15 +296,7 @@ def bench_dds(scene_path: Path, runs: int) -> None:
             # the person withdraws and leaves
             spin(lambda: False, 1.0)
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-        for p in procs:
-            p.send_signal(signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        cell.close()
     if e2e:
         print('end to end over DDS (intrusion skeleton -> replacement/stop trajectory):')
         print(f'  intrusion        {_stats(e2e)}')

@@ -26,18 +26,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import os
 from pathlib import Path
-import random
-import signal
-import subprocess
 import sys
 import tempfile
 import time
 
 import numpy as np
-import yaml
 
 from hacoll_ros.core.costmap import CostMap
 from hacoll_ros.core.errors import HacollError
@@ -53,7 +47,7 @@ from hacoll_ros.ros.conversions import cloud_to_skeletons, skeletons_to_cloud
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / 'test'))
 sys.path.insert(0, str(REPO / 'benchmarks'))
-from bench_monitor import _person, _scene, _stats, GOAL, START  # noqa: E402
+from bench_monitor import _person, _scene, _stats, DdsCell, GOAL, START  # noqa: E402
 from support.people import standing_person  # noqa: E402
 
 
@@ -132,53 +126,8 @@ def bench_core(scene: Scene, repeat: int) -> None:
 
 def bench_dds(scene_path: Path, runs: int) -> None:
     """A person appearing beside the moving arm -> the first reaction on the controller topic."""
-    env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(101, 200))
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
-    import rclpy
-    from sensor_msgs.msg import JointState, PointCloud2
-    from std_msgs.msg import String
-    from trajectory_msgs.msg import JointTrajectory
-
-    from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
-    from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
-    from hacoll_ros.ros.trajectory_conversions import joint_state_vector
-
-    tmp = scene_path.parent
-    params = tmp / 'params.yaml'
-    params.write_text(yaml.safe_dump({
-        'stomp_planner': {'ros__parameters': {
-            'scene_file': str(scene_path), 'execute': True, 'monitor': True, 'ssm': True,
-            'rrt_guesses': 0, 'joint_state_max_age': 5.0}},
-        'mock_ur_controller': {'ros__parameters': {
-            'scene_file': str(scene_path), 'initial_positions': START.tolist()}}}))
-    procs = [subprocess.Popen([sys.executable, '-m', f'hacoll_ros.nodes.{name}', '--ros-args',
-                               '--params-file', str(params)], cwd=REPO, env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                              start_new_session=True)
-             for name in ('stomp_planner', 'mock_ur_controller')]
-    rclpy.init()
-    node = rclpy.create_node('bench_ssm')
-    scene = Scene.load(scene_path)
-    robot = RobotModel.from_scene(scene)
-    got = {'q': None, 'traj': [], 'status': []}
-    node.create_subscription(JointState, '/joint_states', lambda m: got.__setitem__(
-        'q', joint_state_vector(m, robot.joint_names)), 10)
-    node.create_subscription(JointTrajectory,
-                             '/scaled_joint_trajectory_controller/joint_trajectory',
-                             lambda m: got['traj'].append(time.perf_counter()), COMMAND_QOS)
-    node.create_subscription(String, '/stomp_planner/status',
-                             lambda m: got['status'].append(json.loads(m.data)), GOAL_QOS)
-    map_pub = node.create_publisher(PointCloud2, '/human/costmap_grid', LATCHED_QOS)
-    skel_pub = node.create_publisher(PointCloud2, '/human/skeleton', SENSOR_QOS)
-    goal_pub = node.create_publisher(JointState, '/stomp_planner/goal_joints', GOAL_QOS)
-
-    def spin(cond, timeout):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end and not cond():
-            rclpy.spin_once(node, timeout_sec=0.005)
-        return cond()
+    cell = DdsCell(scene_path, {'ssm': True}, 'bench_ssm')
+    robot, got, spin, skel_pub = cell.robot, cell.got, cell.spin, cell.skel_pub
 
     def frame(bodies):
         skel_pub.publish(skeletons_to_cloud(bodies, 'world', int(1e9 * time.time())))
@@ -188,10 +137,7 @@ def bench_dds(scene_path: Path, runs: int) -> None:
     feet, target = _person(robot, arc, 0.6)
     e2e, plan = [], []
     try:
-        assert spin(lambda: got['q'] is not None and goal_pub.get_subscription_count() > 0
-                    and skel_pub.get_subscription_count() > 0, 60.0), 'nodes did not start'
-        map_pub.publish(costmap_to_grid_cloud(CostMap(scene.grid,
-                                                      np.full(scene.grid.shape, 0.9))))
+        assert cell.ready(), 'nodes did not start'
         for _ in range(30):
             frame({})
             spin(lambda: False, 1 / 30)
@@ -201,12 +147,11 @@ def bench_dds(scene_path: Path, runs: int) -> None:
             side = 1.0 if run % 2 == 0 else -1.0
             person = standing_person(np.r_[side * feet[0], feet[1], feet[2]],
                                      np.r_[side * target[0], target[1], target[2]],
-                                     np.r_[side * target[0], target[1], target[2]], 0.35)
+                                     np.r_[side * target[0], target[1], target[2]], 0.75)
             start_pan = float(got['q'][0])
             n_traj, n_status = len(got['traj']), len(got['status'])
             t_goal = time.perf_counter()
-            goal_pub.publish(JointState(name=list(robot.joint_names),
-                                        position=[float(v) for v in goal]))
+            cell.send_goal(goal)
             if not spin(lambda: len(got['traj']) > n_traj, 30.0):
                 print(f'  run {run}: no trajectory: {got["status"][n_status:]}')
                 continue
@@ -234,15 +179,7 @@ def bench_dds(scene_path: Path, runs: int) -> None:
                 frame({})
                 spin(lambda: False, 1 / 30)
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-        for p in procs:
-            p.send_signal(signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        cell.close()
     if e2e:
         p95 = float(np.percentile(e2e, 95))
         print('skeleton frame -> first scaled or stop trajectory over DDS:')
