@@ -125,12 +125,20 @@ def bench_core(scene: Scene, repeat: int) -> None:
 
 
 def bench_dds(scene_path: Path, runs: int) -> None:
-    """A person appearing beside the moving arm -> the first reaction on the controller topic."""
+    """Measure a person appearing beside the moving arm -> the first reaction, over DDS."""
     cell = DdsCell(scene_path, {'ssm': True}, 'bench_ssm')
     robot, got, spin, skel_pub = cell.robot, cell.got, cell.spin, cell.skel_pub
 
     def frame(bodies):
         skel_pub.publish(skeletons_to_cloud(bodies, 'world', int(1e9 * time.time())))
+
+    def spin_empty(cond, timeout):
+        """Spin with empty frames at 30 Hz (a tracker that sees nobody; silence: unknown)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and not cond():
+            frame({})
+            spin(cond, 1 / 30)
+        return cond()
 
     from hacoll_ros.core.timing import time_parameterize
     arc = time_parameterize(np.linspace(START, GOAL, 30), None, robot.joint_names)
@@ -138,7 +146,7 @@ def bench_dds(scene_path: Path, runs: int) -> None:
     e2e, plan = [], []
     try:
         assert cell.ready(), 'nodes did not start'
-        for _ in range(30):
+        for _ in range(60):
             frame({})
             spin(lambda: False, 1 / 30)
         goals = [GOAL, START]
@@ -152,7 +160,7 @@ def bench_dds(scene_path: Path, runs: int) -> None:
             n_traj, n_status = len(got['traj']), len(got['status'])
             t_goal = time.perf_counter()
             cell.send_goal(goal)
-            if not spin(lambda: len(got['traj']) > n_traj, 30.0):
+            if not spin_empty(lambda: len(got['traj']) > n_traj, 30.0):
                 print(f'  run {run}: no trajectory: {got["status"][n_status:]}')
                 continue
             plan.append(1e3 * (got['traj'][n_traj] - t_goal))
