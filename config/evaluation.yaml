@@ -53,17 +53,28 @@ evaluation:
   scene: null                # null = config/scene.yaml
   bags_root: null            # null = the bundled bags/
   body_model: null           # null = config/body_model.yaml
-  # Closed loop (issue 11 §4, hacoll_ros.evaluation.closed_loop): held-out trials of `task`
-  # and the reach scenario bags/reach replayed as skeleton frames at their recorded times while
-  # the arm executes each method's plan in the mock controller's core (in process, simulated
-  # time), with stomp_planner's execution monitoring on and off. --closed-loop /
-  # --no-closed-loop override `enabled`.
+  # Closed loop (issues 11 §4 and 15, hacoll_ros.evaluation.closed_loop): the held-out trials
+  # of each of `tasks` at several robot start offsets, and the reach scenario bags/reach,
+  # replayed as skeleton frames at their recorded times while the arm executes each method's
+  # plan for that task (planned once on the task's map) in the mock controller's core (in
+  # process, simulated time), in every monitoring mode. --closed-loop / --no-closed-loop
+  # override `enabled`; --closed-loop-only runs this part alone and replaces its section of an
+  # existing results.md / results.json (closed_loop_*.csv, fig_closed_loop_*.png).
+  # Runs: modes x methods x tasks x (heldout_trials x start_fractions + reach_trials); the
+  # full campaign below is 4 x 3 x 2 x (5 x 3 + 2) = 408 runs (about 2/3 of them monitored,
+  # several seconds each: tens of minutes on 2 shared cores; results/ states what ran).
   closed_loop:
     enabled: true
-    task: short              # map, held-out trials and robot task of the runs
-    heldout_trials: 1        # the last N held-out trials of the task ...
-    start_fractions: [0.35]  # ... with the robot starting at these fractions of each
-    reach_trials: 2          # bags/reach trials: the arm meets the hand at the reach target
+    tasks: [short, long]     # maps, held-out trials and plans of the runs (among `tasks`)
+    # none: no monitoring (open loop); stop: the stop-only monitor; ssm: speed and separation
+    # monitoring (slowed along the path, halted only when no speed keeps S_p; the path timed
+    # with ssm_headroom of the acceleration limit); ssm_map: ssm with the path and its replans
+    # timed by the map-aware timing (planner map_timing on for every method). Every mode runs
+    # the same path. (The old `ssm` / `map_timing` switches are the modes ssm / ssm_map.)
+    modes: [none, stop, ssm, ssm_map]
+    heldout_trials: 5        # the last N held-out trials of each task ...
+    start_fractions: [0.2, 0.35, 0.5]  # ... with the robot starting at these fractions of each
+    reach_trials: 2          # bags/reach trials per task: the arm meets the hand at the target
     publish_rate: 125.0      # Hz, the mock controller's joint states
     replan_time: 0.06        # s of simulated time per replan / resume, or 'measured'
     max_velocity: null       # rad/s of the closed loop's plans; null = the planner's (pi)
@@ -82,5 +93,5 @@ evaluation:
     goal_tolerance: 0.01
     retreat: false            # true: a stop inside d_p (outside C) may replan / resume
                               # moving away (beyond ISO/TS 15066's protective stop)
-    map_timing: false         # true: the closed loop's plans and replans use the map-aware
-                              # timing (planner map_timing values, on for every method)
+    ssm_reaction_time: 0.2    # s, T_r of S_p (modes ssm, ssm_map)
+    ssm_headroom: 0.8         # share of the acceleration limit the ssm modes' paths are timed at

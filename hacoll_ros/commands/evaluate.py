@@ -13,8 +13,8 @@ from hacoll_ros.core.errors import ConfigError
 
 HELP = ('reproduce the paper\'s experiment: maps from training trials, RRT / STOMP Occ / '
         'STOMP Occ+SDF plans, metrics, held-out human replay, clearance sweep, further robot '
-        'tasks, eq. (3) unit ablation, closed loop with execution monitoring on/off; writes '
-        'results.json, results.md and PNG figures')
+        'tasks, eq. (3) unit ablation, closed loop in four monitoring modes; writes '
+        'results.json, results.md, CSV and PNG figures')
 
 _LOG = logging.getLogger(__name__)
 
@@ -68,9 +68,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     loop.add_argument('--closed-loop', dest='closed_loop', action='store_const', const=True,
                       default=None, help='also run the closed-loop experiment: held-out and '
                       'reach trials replayed while the arm executes in the mock controller, '
-                      'monitoring on and off (default: closed_loop.enabled of the config)')
+                      'in the monitoring modes of closed_loop.modes (default: '
+                      'closed_loop.enabled of the config)')
     loop.add_argument('--no-closed-loop', dest='closed_loop', action='store_const',
                       const=False, help='skip the closed-loop experiment')
+    loop.add_argument('--closed-loop-only', dest='closed_loop', action='store_const',
+                      const='only', help='run only the closed-loop experiment (its maps, no '
+                      'planner runs or open-loop replay) and replace its section of an '
+                      'existing results.md and its entry of results.json in --output')
     parser.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
@@ -88,11 +93,13 @@ def run(args: argparse.Namespace) -> int:
     if args.closed_loop is not None:
         import dataclasses
         changes['closed_loop'] = dataclasses.replace(opts.closed_loop,
-                                                     enabled=args.closed_loop)
+                                                     enabled=bool(args.closed_loop))
     opts = opts.replace(**changes) if changes else opts
-    if args.closed_loop and opts.closed_loop.task not in opts.tasks:
-        raise ConfigError(f'--closed-loop: its task {opts.closed_loop.task!r} (closed_loop task '
-                          f'of the evaluation config) is not among --tasks '
+    missing = [t for t in opts.closed_loop.tasks if t not in opts.tasks]
+    if args.closed_loop and missing:
+        flag = '--closed-loop-only' if args.closed_loop == 'only' else '--closed-loop'
+        raise ConfigError(f'{flag}: its task(s) {", ".join(map(repr, missing))} (closed_loop '
+                          f'tasks of the evaluation config) are not among --tasks '
                           f'{",".join(opts.tasks)}')
     out = Path(args.output)
     if out.exists() and not out.is_dir():
@@ -114,6 +121,20 @@ def run(args: argparse.Namespace) -> int:
         bar.set_postfix_str(f'{ev.task} {ev.stage} {ev.detail}'.strip(), refresh=False)
         bar.refresh()
 
+    if args.closed_loop == 'only':
+        from hacoll_ros.evaluation.closed_loop_report import (closed_loop_summary_lines,
+                                                              update_results)
+        from hacoll_ros.evaluation.experiment import run_closed_loop_only
+        try:
+            closed = run_closed_loop_only(opts, progress)
+        finally:
+            if bar is not None:
+                bar.close()
+        paths = update_results(closed, out, figures=not args.no_figures)
+        for line in closed_loop_summary_lines(closed):
+            print(line)
+        print(f'wrote {", ".join(str(p) for p in paths)} ({closed.seconds:.1f} s)')
+        return 0
     try:
         result = run_evaluation(opts, progress)
     finally:
@@ -126,6 +147,9 @@ def run(args: argparse.Namespace) -> int:
     command = 'hacoll evaluate ' + ' '.join(shlex.quote(a) for a in sys.argv[2:]) \
         if len(sys.argv) > 1 and sys.argv[1] == 'evaluate' else ''
     jpath = write_json(result, out / 'results.json', figures)
+    if result.closed_loop is not None:
+        from hacoll_ros.evaluation.closed_loop_report import write_closed_loop_files
+        write_closed_loop_files(result.closed_loop, out)
     mpath = write_markdown(result, out / 'results.md', figures, command)
     for c in check_orderings(result):
         state = {True: 'holds', False: 'does NOT hold', None: 'not tested'}[c.holds]

@@ -47,10 +47,14 @@ other clearances of ``clearance_sweep`` follows from the same replay (no second 
    voxels inside eq. (3) (the ``units: voxels`` option of the ``penetration`` layer), same
    seeds, metrics in the same metres occ_sdf map, replayed like the others.
 
-7. **Closed loop** (``closed_loop``, issue 11 §4; :mod:`hacoll_ros.evaluation.closed_loop`):
-   held-out trials of one task and the reach scenario ``bags/reach`` replayed as skeleton frames
-   while the arm executes each method's plan in the mock controller's core, with the node's
-   execution monitoring on and off: separation, replans and stops, completion time, success.
+7. **Closed loop** (``closed_loop``, issues 11 §4 and 15;
+   :mod:`hacoll_ros.evaluation.closed_loop`):
+   the held-out trials of each closed-loop task at several robot start offsets and the reach
+   scenario ``bags/reach`` replayed as skeleton frames while the arm executes each method's plan
+   for that task in the mock controller's core, in each monitoring mode (none, stop-only,
+   speed-scaled SSM, SSM with the map-aware timing): completion time against the undisturbed
+   duration, separation, stops, time at reduced speed, S_p violations, success.
+   :func:`run_closed_loop_only` runs this part alone (``hacoll evaluate --closed-loop-only``).
 
 Results are dataclasses (:class:`EvaluationResult`); the core never prints, progress goes
 through a callback.
@@ -845,21 +849,9 @@ def run_evaluation(options: EvaluationOptions | None = None,
         groups.append(('ablation', opts.robot_task, ('occ_sdf',), VOXEL_VARIANT))
     plans_per_task = sum(len(m) for _, _, m, _ in groups) * opts.trials
     total = sum(1 + plans_per_task + len(h) for _, h in splits.values())
-    cl_opts = opts.closed_loop
-    if cl_opts.enabled and cl_opts.task not in opts.tasks:
-        _LOG.warning('closed loop skipped: its task %r is not among the evaluated tasks %s '
-                     '(closed_loop task, --tasks)', cl_opts.task, list(opts.tasks))
-        cl_opts = dataclasses.replace(cl_opts, enabled=False)
+    cl_opts, reach_bags = _closed_loop_setup(opts)
     if cl_opts.enabled:
-        from hacoll_ros.evaluation.closed_loop import reach_entries
-        reach_bags = reach_entries(opts.bags_root)[:cl_opts.reach_trials] \
-            if cl_opts.reach_trials else []
-        if len(reach_bags) < cl_opts.reach_trials:
-            _LOG.warning('closed loop: %d reach trials asked for, %d bundled',
-                         cl_opts.reach_trials, len(reach_bags))
-        total += 2 * len(opts.methods) * (
-            len(cl_opts.start_fractions) * min(cl_opts.heldout_trials, opts.holdout)
-            + len(reach_bags))
+        total += _closed_loop_steps(opts, cl_opts, reach_bags)
     heldout_trials: dict[str, list] = {}
     done = 0
 
@@ -1024,9 +1016,10 @@ def run_evaluation(options: EvaluationOptions | None = None,
     closed = None
     if cl_opts.enabled:
         t0 = time.perf_counter()
-        closed = _closed_loop(opts, scene, popts, results[cl_opts.task].layers,
-                              heldout_trials.get(cl_opts.task, []), reach_bags, body_model,
-                              profile, lambda detail: step('closed loop', 'run', detail))
+        closed = _closed_loop(dataclasses.replace(opts, closed_loop=cl_opts), scene, popts,
+                              {t: results[t].layers for t in cl_opts.tasks},
+                              heldout_trials, reach_bags, body_model, profile,
+                              lambda detail: step('closed loop', 'run', detail))
         timings['closed_loop'] = time.perf_counter() - t0
         _LOG.info('closed loop: %d runs, %.1f s', len(closed.runs), timings['closed_loop'])
     timings['total'] = time.perf_counter() - t_all
@@ -1061,9 +1054,44 @@ def _map_timed_duration(planner, res, method: str, cost_map) -> float:
     return float(timed.duration) if timed is not None else float('nan')
 
 
-def _closed_loop(opts: EvaluationOptions, scene, popts, layers, heldout, reach_bags,
-                 body_model, profile, progress):
-    """Plan each method once (closed-loop planner) and run the closed-loop experiment."""
+def _closed_loop_setup(opts: EvaluationOptions):
+    """Return (the closed-loop options over the evaluated tasks only, the reach bags)."""
+    cl_opts = opts.closed_loop
+    missing = [t for t in cl_opts.tasks if t not in opts.tasks]
+    if cl_opts.enabled and missing:
+        kept = tuple(t for t in cl_opts.tasks if t in opts.tasks)
+        _LOG.warning('closed loop: its task(s) %s are not among the evaluated tasks %s '
+                     '(closed_loop tasks, --tasks)%s', missing, list(opts.tasks),
+                     '' if kept else ': skipped')
+        cl_opts = dataclasses.replace(cl_opts, enabled=False) if not kept else \
+            dataclasses.replace(cl_opts, tasks=kept)
+    reach_bags = []
+    if cl_opts.enabled and cl_opts.reach_trials:
+        from hacoll_ros.evaluation.closed_loop import reach_entries
+        reach_bags = reach_entries(opts.bags_root)[:cl_opts.reach_trials]
+        if len(reach_bags) < cl_opts.reach_trials:
+            _LOG.warning('closed loop: %d reach trials asked for, %d bundled',
+                         cl_opts.reach_trials, len(reach_bags))
+    return cl_opts, reach_bags
+
+
+def _closed_loop_steps(opts: EvaluationOptions, cl_opts, reach_bags) -> int:
+    """Progress steps of the closed loop: one per run."""
+    return len(cl_opts.modes) * len(opts.methods) * len(cl_opts.tasks) * (
+        len(cl_opts.start_fractions) * min(cl_opts.heldout_trials, opts.holdout)
+        + len(reach_bags))
+
+
+def _closed_loop(opts: EvaluationOptions, scene, popts, layers: Mapping[str, Any],
+                 heldout: Mapping[str, Sequence], reach_bags, body_model, profile, progress):
+    """
+    Plan each method once per closed-loop task and run the closed-loop experiment.
+
+    ``layers``: task -> its CostLayers; ``heldout``: task -> its held-out trials. The plans are
+    made without the map-aware timing (the planner options as given, at ``max_velocity``);
+    mode ``ssm_map`` times the same paths and its replans with ``map_timing`` on for every
+    method.
+    """
     from hacoll_ros.core.planner import Planner
     from hacoll_ros.core.skeleton import SkeletonCheckOptions, SkeletonIngestor
     from hacoll_ros.evaluation.closed_loop import REACH, run_closed_loop
@@ -1073,26 +1101,87 @@ def _closed_loop(opts: EvaluationOptions, scene, popts, layers, heldout, reach_b
     if cl.max_velocity is not None:
         popts = dataclasses.replace(popts, timing=dataclasses.replace(
             popts.timing, max_velocity=float(cl.max_velocity)))
-    if cl.map_timing:       # plans and replans with the map's speed bound, every method
-        popts = dataclasses.replace(popts, map_timing=dataclasses.replace(
-            popts.map_timing, enabled=True, methods=METHODS))
+    map_popts = dataclasses.replace(popts, map_timing=dataclasses.replace(
+        popts.map_timing, enabled=True, methods=METHODS))
+    popts = dataclasses.replace(popts, map_timing=dataclasses.replace(popts.map_timing,
+                                                                      enabled=False))
     planner = Planner.from_scene(scene, popts)
+    map_planner = Planner.from_scene(scene, map_popts) if 'ssm_map' in cl.modes else None
     td = scene.tasks[opts.robot_task]
-    plans = {}
-    for i, method in enumerate(opts.methods):
-        res = planner.plan(td.start, td.goal, method=method, cost_map=layers,
-                           rng=np.random.default_rng([opts.seed, 2000 + i]))
-        if not res.success:
-            raise ConfigError(f'closed loop: {method} found no plan for {opts.robot_task}: '
-                              f'{res.reason}')
-        plans[method] = res.trajectory
+    plans: dict[str, dict[str, Any]] = {}
+    for ti, task in enumerate(cl.tasks):
+        for i, method in enumerate(opts.methods):
+            # the first task keeps the seeds of the single-task closed loop
+            seed = [opts.seed, 2000 + i] if ti == 0 else [opts.seed, 2000 + i, ti]
+            res = planner.plan(td.start, td.goal, method=method, cost_map=layers[task],
+                               rng=np.random.default_rng(seed))
+            if not res.success:
+                raise ConfigError(f'closed loop: {method} found no plan for '
+                                  f'{opts.robot_task} on the {task} map: {res.reason}')
+            plans.setdefault(task, {})[method] = res.trajectory
     reach = []
     for path, entry in reach_bags:
         ingestor = SkeletonIngestor.from_scene(scene, profile, SkeletonCheckOptions())
         reach.append((load_trial(path, ingestor, body_model, name=f'{REACH}/{path.name}'),
                       entry))
     return run_closed_loop(cl, planner, layers, plans, td.goal, heldout, reach, body_model,
-                           progress)
+                           progress, map_planner=map_planner)
+
+
+def run_closed_loop_only(options: EvaluationOptions | None = None,
+                         progress: Callable[[ProgressEvent], None] | None = None):
+    """
+    Run the closed-loop experiment alone (no planner runs, no open-loop replay).
+
+    For each closed-loop task: its map from the training trials (as :func:`run_evaluation`),
+    its held-out trials; then :func:`_closed_loop`. Returns the
+    :class:`~hacoll_ros.evaluation.closed_loop.ClosedLoopResult` (``seconds``: the runs' wall
+    time, without the maps).
+    """
+    from hacoll_ros.core.body_model import BodyModel
+    from hacoll_ros.core.cost_layers import CostLayerOptions, build_cost_layers
+    from hacoll_ros.core.scene import Scene
+    from hacoll_ros.core.skeleton import SkeletonCheckOptions, SkeletonIngestor, get_profile
+    from hacoll_ros.evaluation.human_replay import load_trial
+
+    opts = options or EvaluationOptions.load()
+    opts = dataclasses.replace(opts, closed_loop=dataclasses.replace(opts.closed_loop,
+                                                                     enabled=True))
+    cl_opts, reach_bags = _closed_loop_setup(opts)
+    if not cl_opts.enabled:
+        raise ConfigError('closed loop: none of its tasks is among the evaluated tasks')
+    scene = Scene.load(opts.scene)
+    body_model = BodyModel.load(opts.body_model)
+    profile = get_profile(opts.profile)
+    popts, _ = _planner_options(opts)
+    total = len(cl_opts.tasks) + _closed_loop_steps(opts, cl_opts, reach_bags)
+    done = 0
+
+    def step(task: str, stage: str, detail: str = '') -> None:
+        nonlocal done
+        done += 1
+        if progress is not None:
+            progress(ProgressEvent(task, stage, done, total, detail))
+
+    layers, heldout = {}, {}
+    for task in cl_opts.tasks:
+        t0 = time.perf_counter()
+        train, held = split_trials(task, opts.holdout, opts.bags_root)
+        occupancy, summary = build_task_map(train, scene, body_model, profile, opts.map_mode)
+        if summary.skeletons_used == 0:
+            raise ConfigError(f'task {task}: no usable skeleton frame in the training bags')
+        layers[task] = build_cost_layers(
+            occupancy.counts, scene.grid, scene.obstacles,
+            CostLayerOptions(mode='occ_sdf', occupied_min_count=opts.occupied_min_count))
+        heldout[task] = [load_trial(path, SkeletonIngestor.from_scene(
+            scene, profile, SkeletonCheckOptions()), body_model, name=f'{task}/{path.name}')
+            for path in held[-cl_opts.heldout_trials:]] if cl_opts.heldout_trials else []
+        _LOG.info('closed loop: %s map and %d held-out trials, %.1f s', task,
+                  len(heldout[task]), time.perf_counter() - t0)
+        step(task, 'map', f'{len(train)} trials')
+    return _closed_loop(dataclasses.replace(opts, closed_loop=cl_opts), scene, popts, layers,
+                        heldout, reach_bags, body_model, profile,
+                        lambda detail: step('closed loop', 'run', detail))
 
 
 def _jsonable(obj: Any) -> Any:

@@ -274,6 +274,9 @@ def write_figures(result: EvaluationResult, out_dir: str | Path, robot=None) -> 
         for name, task in by_task.items():
             paths.append(trajectories(task, robot, out / f'fig4_{name}_{rt}_trajectories.png'))
     if result.closed_loop is not None and result.closed_loop.runs:
-        from hacoll_ros.evaluation.closed_loop_report import separation_plot
-        paths.append(separation_plot(result.closed_loop, out / 'fig_closed_loop_separation.png'))
+        from hacoll_ros.evaluation.closed_loop_report import (MODES_FIGURE, modes_plot,
+                                                              SEPARATION_FIGURE,
+                                                              separation_plot)
+        paths.append(separation_plot(result.closed_loop, out / SEPARATION_FIGURE))
+        paths.append(modes_plot(result.closed_loop, out / MODES_FIGURE))
     return paths

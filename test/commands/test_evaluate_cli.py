@@ -135,7 +135,8 @@ def test_evaluate_errors(small_config, tmp_path):
 
 
 def test_evaluate_closed_loop(small_config, tmp_path):
-    """--closed-loop: runs per method and monitoring, the results.md section and the figure."""
+    """--closed-loop: runs per method and mode, the results.md section, CSV, figures; then
+    --closed-loop-only replaces that section and keeps the rest of the report."""
     bags = small_config.parent / 'bags'
     reach = bags / 'reach'
     if not reach.exists():
@@ -145,7 +146,8 @@ def test_evaluate_closed_loop(small_config, tmp_path):
         (bags / 'index.yaml').symlink_to(src.parent.parent / 'index.yaml')
     cfg = tmp_path / 'evaluation.yaml'
     cfg.write_text(small_config.read_text() + '  closed_loop: {enabled: false, heldout_trials: 1, '
-                   'reach_trials: 1, start_fractions: [0.3]}\n')
+                   'reach_trials: 1, start_fractions: [0.3], tasks: [short], '
+                   'modes: [none, stop]}\n')
     out = tmp_path / 'results'
     proc = _hacoll('evaluate', '--eval-config', cfg, '--tasks', 'short', '--trials', 1,
                    '--holdout', 1, '--closed-loop', '--no-progress', '-o', out, timeout=400)
@@ -153,21 +155,38 @@ def test_evaluate_closed_loop(small_config, tmp_path):
     data = json.loads((out / 'results.json').read_text())
     cl = data['closed_loop']
     runs = cl['runs']
-    assert len(runs) == 3 * 2 * 2                       # methods x (held-out, reach) x on/off
-    assert {(r['method'], r['monitor']) for r in runs} == {
-        (m, on) for m in ('rrt', 'occ', 'occ_sdf') for on in (False, True)}
+    assert len(runs) == 3 * 2 * 2                       # methods x (held-out, reach) x modes
+    assert {(r['method'], r['mode'], r['monitor']) for r in runs} == {
+        (m, mode, mode != 'none') for m in ('rrt', 'occ', 'occ_sdf') for mode in ('none', 'stop')}
     assert {r['trial'] for r in runs} == {'short/trial_03', 'reach/trial_00'}
     for s in cl['summary']:
-        mine = [r for r in runs if r['method'] == s['method'] and r['monitor'] == s['monitor']]
+        mine = [r for r in runs if r['method'] == s['method'] and r['mode'] == s['mode']]
         assert s['min_separation'] == pytest.approx(min(r['min_separation_m'] for r in mine),
                                                     abs=1e-4)
         assert s['success_share'] == pytest.approx(
             sum(r['success'] for r in mine) / len(mine))
     assert not any(r['replans'] or r['pauses'] for r in runs if not r['monitor'])
     md = (out / 'results.md').read_text()
-    assert '## Closed loop: execution monitoring on and off' in md
+    assert '## Closed loop: monitoring modes' in md and '| Occ | stop-only | 2 |' in md
     assert (out / 'fig_closed_loop_separation.png').stat().st_size > 10_000
+    assert (out / 'fig_closed_loop_modes.png').stat().st_size > 10_000
+    assert len((out / 'closed_loop_runs.csv').read_text().splitlines()) == 1 + 12
     assert 'closed loop: 12 runs' in proc.stdout
+    # the closed loop alone, another mode, one method: only its section changes
+    only = tmp_path / 'only.yaml'
+    only.write_text(cfg.read_text().replace('modes: [none, stop]', 'modes: [ssm]')
+                    + '  methods: [occ]\n')
+    proc = _hacoll('evaluate', '--eval-config', only, '--tasks', 'short', '--holdout', 1,
+                   '--closed-loop-only', '--no-progress', '--no-figures', '-o', out,
+                   timeout=400)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    md2 = (out / 'results.md').read_text()
+    assert md2.split('## Closed loop: ')[0] == md.split('## Closed loop: ')[0]
+    assert '| Occ | SSM | 2 |' in md2 and '| Occ | stop-only |' not in md2
+    data2 = json.loads((out / 'results.json').read_text())
+    assert data2['tasks'] == data['tasks']
+    assert {(r['method'], r['mode']) for r in data2['closed_loop']['runs']} == {('occ', 'ssm')}
+    assert 'closed loop: 2 runs' in proc.stdout
     bad = _hacoll('evaluate', '--eval-config', cfg, '--tasks', 'long', '--closed-loop',
                   '-o', tmp_path / 'bad')
     assert bad.returncode != 0 and '--closed-loop' in bad.stderr and "'short'" in bad.stderr

@@ -24,10 +24,10 @@ HOLDOUT = 1
 
 def test_options_default_off_and_refuse_bad_values():
     bundled = EvaluationOptions.load()
-    assert bundled.map_timing_comparison is False and bundled.closed_loop.map_timing is False
-    assert ClosedLoopOptions.from_dict({'map_timing': True}).map_timing is True
-    with pytest.raises(ConfigError, match='closed_loop map_timing must be true or false'):
-        ClosedLoopOptions(map_timing='on')
+    assert bundled.map_timing_comparison is False and 'ssm_map' in bundled.closed_loop.modes
+    # the old switch is the mode now
+    with pytest.raises(ConfigError, match='map_timing were replaced by modes'):
+        ClosedLoopOptions.from_dict({'map_timing': True})
     with pytest.raises(ConfigError, match='map_timing_comparison must be true or false'):
         EvaluationOptions(map_timing_comparison=1)
     with pytest.raises(ConfigError, match='map_timing human_speed'):
@@ -56,7 +56,7 @@ def test_comparison_times_the_same_plans_both_ways(bags_root):
 
 
 def test_the_closed_loop_runs_a_map_timed_plan():
-    """A planner with map_timing on in the closed loop's simulation (a person far away)."""
+    """Mode ssm_map: a planner with map_timing on in the closed loop (a person far away)."""
     scene = Scene.load(None)
     base = PlannerOptions()
     planner = Planner.from_scene(scene, dataclasses.replace(
@@ -73,6 +73,16 @@ def test_the_closed_loop_runs_a_map_timed_plan():
                        (HumanTrack(1, times, a, b, radius, hold=True, skeletons=skel),),
                        frames=len(times))
     run = simulate(Scenario('far', trial, 0.0), plan.trajectory, task.goal, planner, 'occ',
-                   layers, True, ClosedLoopOptions(map_timing=True))
+                   layers, 'ssm_map', ClosedLoopOptions())
     assert run.reached and run.success and run.replans == 0, run.outcome
-    assert run.completion_time >= plan.exec_time
+    assert run.mode == 'ssm_map' and run.halts == 0 and run.sp_violations == 0
+    # the path timed again with the SSM headroom and the map's bound (from the plan's points,
+    # a finer grid than its waypoints: within a few % of the plan's map-timed duration)
+    assert run.duration == pytest.approx(plan.exec_time, rel=0.05)
+    assert run.completion_time == pytest.approx(run.duration, abs=0.05)
+    # ssm_map needs a planner with map_timing
+    plain = Planner.from_scene(scene, dataclasses.replace(
+        base, timing=dataclasses.replace(base.timing, max_velocity=1.0)))
+    with pytest.raises(ConfigError, match='ssm_map'):
+        simulate(Scenario('far', trial, 0.0), plan.trajectory, task.goal, plain, 'occ',
+                 layers, 'ssm_map', ClosedLoopOptions())

@@ -4,9 +4,9 @@ Synthetic people (the test support's standing person, 30 frames/s with 5 mm trac
 none of them a bundled trial) beside the bundled scene's ``a_to_b`` motion of a UR5e at its
 full pi rad/s. The arm executes in the mock controller's core and the node's decision flow
 (:class:`~hacoll_ros.core.execution_supervisor.ExecutionSupervisor`) watches it, speed-scaled
-(``ssm``) or stop-only. As in ``stomp_planner``, the plan sees the person who is there when
-it is made (the live constraint). Ground-truth separations are the replayed bodies' capsules
-against the executed joint states.
+(mode ``ssm``) or stop-only (mode ``stop``). As in ``stomp_planner``, the plan sees the person
+who is there when it is made (the live constraint). Ground-truth separations are the replayed
+bodies' capsules against the executed joint states.
 """
 
 import dataclasses
@@ -89,15 +89,15 @@ def reaching_person(planner, traj, stand: float, reach_at: float, hand_speed: fl
     return _track(np.stack(frames), f'synthetic/reach_{stand:g}'), reach_time
 
 
-def _plan_seeing(cell, trial, options, must=True):
-    """The plan ``stomp_planner`` makes with the person of the first frames in view."""
+def _plan_seeing(cell, trial, options, must=True, mode='ssm'):
+    """The plan ``stomp_planner`` makes in ``mode`` with the person of the first frames in view."""
     planner, task, cost_map, _ = cell
     vmax, amax = planner.timing.limits(planner.robot.dof)
     humans = LiveHumans(options.live_options(vmax, amax))
     for t, bodies in skeleton_frames(trial):
         if t <= START:
             humans.update(bodies, t, t)
-    ssm = options.ssm_options()
+    ssm = options.ssm_options(mode == 'ssm')
     caps = humans.capsules()
     monitor = options.monitor_options()
     if ssm.enabled:      # as stomp_planner with ssm: headroom, the passable distance
@@ -117,20 +117,19 @@ def _plan_seeing(cell, trial, options, must=True):
     return result
 
 
-def _run(cell, trial, traj, **changes):
+def _run(cell, trial, traj, mode, **changes):
     planner, task, cost_map, _ = cell
     options = ClosedLoopOptions(**changes)
     return simulate(Scenario('heldout', trial, START), traj, task.goal, planner, 'occ',
-                    cost_map, True, options)
+                    cost_map, mode, options)
 
 
 @pytest.mark.parametrize('gap', [0.3, 0.4, 0.5])
 def test_a_person_working_beside_the_path_never_stops_the_arm(cell, gap):
     """Issue 15: hands 0.3-0.5 m from the path; the goal on the first try within 1.5x."""
     trial = working_person(cell[0], cell[3], gap)
-    options = ClosedLoopOptions(ssm=True)
-    traj = _plan_seeing(cell, trial, options).trajectory
-    run = _run(cell, trial, traj, ssm=True)
+    traj = _plan_seeing(cell, trial, ClosedLoopOptions()).trajectory
+    run = _run(cell, trial, traj, 'ssm')
     assert run.reached and run.outcome == 'succeeded', (run.outcome, run.events)
     assert run.pauses == 0, run.events                      # never halted
     assert run.min_separation_moving >= 0.15, run.min_separation_moving
@@ -147,14 +146,14 @@ def test_speed_scaling_beats_the_stop_only_monitor_beside_a_working_person(cell,
     vs 2.33 s: it keeps acceleration headroom and a wider berth.)
     """
     trial = working_person(cell[0], cell[3], gap)
-    scaled_plan = _plan_seeing(cell, trial, ClosedLoopOptions(ssm=True)).trajectory
-    scaled = _run(cell, trial, scaled_plan, ssm=True)
+    scaled_plan = _plan_seeing(cell, trial, ClosedLoopOptions()).trajectory
+    scaled = _run(cell, trial, scaled_plan, 'ssm')
     assert scaled.reached and scaled.pauses == 0, scaled.events
-    stop_plan = _plan_seeing(cell, trial, ClosedLoopOptions(ssm=False), must=False)
+    stop_plan = _plan_seeing(cell, trial, ClosedLoopOptions(), must=False, mode='stop')
     if not stop_plan.success:        # the measured failure: no way out of d_p
         assert stop_plan.failure in ('start_in_live_body', 'no_path'), stop_plan.reason
         return
-    stop_only = _run(cell, trial, stop_plan.trajectory, ssm=False)
+    stop_only = _run(cell, trial, stop_plan.trajectory, 'stop')
     assert scaled.completion_time < stop_only.completion_time, (
         scaled.completion_time, stop_only.completion_time, stop_only.events)
 
@@ -171,8 +170,8 @@ def test_a_reach_into_the_path_is_waited_out_slowly_or_around(cell, reach_at, at
     planner, _, _, straight = cell
     trial, reach_time = reaching_person(planner, straight, 0.5, START + reach_at, 0.8, 2.5,
                                         at=at)
-    traj = _plan_seeing(cell, trial, ClosedLoopOptions(ssm=True)).trajectory
-    run = _run(cell, trial, traj, ssm=True)
+    traj = _plan_seeing(cell, trial, ClosedLoopOptions()).trajectory
+    run = _run(cell, trial, traj, 'ssm')
     assert run.reached, (run.outcome, run.events)
     assert 'separation_violated' not in run.outcome
     assert run.min_separation_moving >= 0.15, (run.min_separation_moving, run.events)
@@ -187,7 +186,7 @@ def test_a_person_a_metre_away_who_reaches_in_is_still_protected(cell, speed):
     """As the stop-only monitor: a reach from 1.3 m onto the path ahead keeps 0.15 m."""
     planner, _, _, straight = cell
     trial, _ = reaching_person(planner, straight, 1.3, START + 0.1, speed, 1.5, at=0.7)
-    for ssm in (True, False):
-        run = _run(cell, trial, straight, ssm=ssm)
-        assert run.reached, (ssm, run.outcome)
-        assert run.min_separation_moving >= 0.15, (ssm, run.min_separation_moving, run.events)
+    for mode in ('ssm', 'stop'):
+        run = _run(cell, trial, straight, mode)
+        assert run.reached, (mode, run.outcome)
+        assert run.min_separation_moving >= 0.15, (mode, run.min_separation_moving, run.events)
