@@ -673,6 +673,7 @@ class ClosedLoopSummary:
     duration: float = math.nan               # s, mean undisturbed duration
     stretch: float = math.nan                # mean completion / duration (reached runs)
     stretch_median: float = math.nan
+    delay: float = math.nan                  # s, mean completion - duration (reached runs)
     mean_min_separation_moving: float = math.nan
     reduced_speed_s: float = math.nan        # s, mean time at reduced speed
     halts: float = math.nan                  # protective stops, total
@@ -728,6 +729,7 @@ def summarize(runs: Sequence[ClosedLoopRun], method: str, mode: str | bool) -> C
         completion_median=median([r.completion_time for r in done]),
         duration=mean([r.duration for r in rs]), stretch=mean([r.stretch for r in done]),
         stretch_median=median([r.stretch for r in done]),
+        delay=mean([r.completion_time - r.duration for r in done]),
         mean_min_separation_moving=mean([min(r.min_separation_moving, 10.0) for r in rs]),
         reduced_speed_s=mean([r.reduced_speed_s for r in sup]) if sup else nan,
         halts=float(sum(r.halts for r in sup)) if sup else nan,

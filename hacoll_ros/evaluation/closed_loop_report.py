@@ -51,11 +51,12 @@ def _label(method: str) -> str:
 
 def _table(result: ClosedLoopResult, kind: str | None) -> list[str]:
     L = ['| Method | Mode | Runs | Undisturbed [s] | Completion [s] mean / median | '
-         'Completion / undisturbed mean / median | Reached [%] | Least sep. moving [cm] | '
-         'Mean least sep. moving [cm] | Reduced speed [s] | Protective stops (runs) | '
+         'Completion / undisturbed mean / median | Delay [s] | Reached [%] | '
+         'Least sep. moving [cm] | Mean least sep. moving [cm] | Reduced speed [s] | '
+         'Protective stops (runs) | '
          'S_p violations (runs) | appeared_within_sp | separation_violated | '
          'Moving within C | Success [%] |',
-         '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
+         '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     for s in result.summaries(kind):
         if s.runs == 0:
             continue
@@ -66,7 +67,8 @@ def _table(result: ClosedLoopResult, kind: str | None) -> list[str]:
         sup = s.mode != 'none'
         L.append(f'| {_label(s.method)} | {MODE_LABELS.get(s.mode, s.mode)} | {s.runs} | '
                  f'{_s(s.duration)} | {_s(s.completion_time)} / {_s(s.completion_median)} | '
-                 f'{_s(s.stretch)} / {_s(s.stretch_median)} | {_pct(s.reached_share)} | '
+                 f'{_s(s.stretch)} / {_s(s.stretch_median)} | {_s(s.delay)} | '
+                 f'{_pct(s.reached_share)} | '
                  f'{_cm(s.min_separation_moving)} | {_cm(s.mean_min_separation_moving)} | '
                  f'{_s(s.reduced_speed_s)} | {stops} | {spv} | '
                  f'{s.appeared_within_sp if sup else "-"} | '
@@ -112,7 +114,9 @@ def map_answer_lines(result: ClosedLoopResult) -> list[str]:
             continue
         line = (f'- {_label(m)}: undisturbed {_s(b.duration)} -> {_s(a.duration)} s; '
                 f'completion {_s(b.completion_time)} -> {_s(a.completion_time)} s (median '
-                f'{_s(b.completion_median)} -> {_s(a.completion_median)} s), paired difference '
+                f'{_s(b.completion_median)} -> {_s(a.completion_median)} s), time lost to '
+                f'the person (completion - undisturbed) {_s(b.delay)} -> {_s(a.delay)} s, '
+                f'paired difference '
                 f'median {_s(p["completion_diff_median_s"])} s, faster in {p["faster"]}, slower '
                 f'in {p["slower"]}, tied in {p["tied"]} of {p["both_reached"]}; reached '
                 f'{_pct(b.reached_share)} -> {_pct(a.reached_share)} %; protective stops '
@@ -176,21 +180,23 @@ def closed_loop_lines(result: ClosedLoopResult) -> list[str]:
          'The plans do not see the live person at planning time (they are made once, on the '
          'map); the replans do.', '',
          '*Undisturbed*: the executed trajectory\'s own duration in that mode (what the arm '
-         'takes with nobody there). *Completion*: from the start of the motion until the arm '
-         f'is within {o.goal_tolerance:g} rad of the goal at the end of a motion (not reached '
-         f'within {o.execution_timeout:g} s after the planned end of the last trajectory = '
-         'failure). *Least sep. moving*: the ground-truth separation (robot sample spheres '
-         'with radii against the trial\'s body-model capsules at every joint-state instant, '
-         'surface to surface) over the instants a joint moves. *Reduced speed*: the time the '
-         'supervisor ran the motion below 0.99 of its planned rate (mean per run). *Protective '
-         'stops*: stops to rest the supervisor sent (total, and the runs with one). *S_p '
-         'violations*: checks where the running speed was above what S_p allows (SSM modes; '
-         'each one halts the arm). *appeared_within_sp* / *separation_violated*: the '
-         'supervisor\'s verdict on an arrival whose moving arm came within '
-         f'{o.separation_distance:g} m of a body (a body first seen already within S_p, which '
-         'no monitor could keep, or not). *Moving within C*: runs where the ground truth was '
-         f'below {o.separation_distance:g} m while the arm moved (any mode). *Success*: reached '
-         f'and the separation never below {o.separation_distance:g} m, held or moving.', '']
+         'takes with nobody there). *Delay*: completion - undisturbed, mean over the reached '
+         'runs (the time lost to the person). *Completion*: from the start of the motion '
+         f'until the arm is within {o.goal_tolerance:g} rad of the goal at the end of a motion '
+         f'(not reached within {o.execution_timeout:g} s after the planned end of the last '
+         'trajectory = failure). *Least sep. moving*: the ground-truth separation (robot '
+         'sample spheres with radii against the trial\'s body-model capsules at every '
+         'joint-state instant, surface to surface) over the instants a joint moves. *Reduced '
+         'speed*: the time the supervisor ran the motion below 0.99 of its planned rate (mean '
+         'per run). *Protective stops*: stops to rest the supervisor sent (total, and the runs '
+         'with one). *S_p violations*: checks where the running speed was above what S_p '
+         'allows (SSM modes; each one halts the arm). *appeared_within_sp* / '
+         '*separation_violated*: the supervisor\'s verdict on an arrival whose moving arm came '
+         f'within {o.separation_distance:g} m of a body (a body first seen already within S_p, '
+         'which no monitor could keep, or not). *Moving within C*: runs where the ground truth '
+         f'was below {o.separation_distance:g} m while the arm moved (any mode). *Success*: '
+         f'reached and the separation never below {o.separation_distance:g} m, held or '
+         'moving.', '']
     L += ['### All closed-loop runs', ''] + _table(result, None) + ['']
     kinds = sorted({r.scenario for r in result.runs})
     for kind in kinds:

@@ -110,6 +110,7 @@ def test_summaries_count_what_the_runs_say(small):
         if rs[0].reached:
             assert s.completion_time == pytest.approx(rs[0].completion_time)
             assert s.stretch == pytest.approx(rs[0].stretch)
+            assert s.delay == pytest.approx(rs[0].completion_time - rs[0].duration)
     # the bool of the old code is the stop-only mode
     assert summarize(small.runs, 'occ', True) == summarize(small.runs, 'occ', 'stop')
     p = paired(small.runs, 'occ', 'ssm_map', 'ssm')
