@@ -324,13 +324,15 @@ class SkeletonIngestNode(Node):
             SKELETON_INGEST_RULES, input_counter='messages',
             ok_message=lambda c: f'{c["accepted"]} bodies accepted, {c["published"]} '
                                  'messages published')
-        self.create_timer(self.params['stats_period'], self._publish_stats)
-        self._publish_stats()
+        # the start-up line before the first ~/stats: a reader that saw the stats and stops
+        # the node at once finds it in the log
         self.get_logger().info(
             f'ingesting {self.params["marker_topic"] or "-"} (markers, '
             f'{self.params["marker_profile"]}) and {self.params["pose_topic"] or "-"} (poses, '
             f'{self.params["pose_profile"]}) from frame {self.params["camera_frame"]!r} into '
             f'{self._scene.frame!r} on {self._pub.topic_name}')
+        self.create_timer(self.params['stats_period'], self._publish_stats)
+        self._publish_stats()
 
     # -- parameters ----------------------------------------------------------------------
     def _cross_check(self, values: Mapping[str, Any]) -> str | None:

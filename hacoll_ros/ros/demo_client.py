@@ -67,6 +67,7 @@ class DemoClient(Node):
         self.last_costmap_rx = 0.0
         self.costmap_msg: PointCloud2 | None = None
         self.trajectory: JointTrajectory | None = None
+        self.trajectories_seen: list[JointTrajectory] = []   # every one, in arrival order
         self.status: list[dict] = []
         self.joint_state: JointState | None = None
         self.joint_states = 0
@@ -123,6 +124,7 @@ class DemoClient(Node):
 
     def _on_trajectory(self, msg: JointTrajectory) -> None:
         self.trajectory = msg
+        self.trajectories_seen.append(msg)
         self._on_leg_trajectory(msg)
 
     def _on_status(self, msg: String) -> None:
@@ -192,6 +194,7 @@ class DemoClient(Node):
 
     def plan_a_to_b(self) -> dict:
         """Call ``~/plan`` from the current state to B's end-effector pose; wait for the result."""
+        seen = len(self.trajectories_seen)
         result = self.plan_to(np.asarray(self.task.goal, dtype=float),
                               self.get_clock().now().to_msg())
         goal_id = result['status'].get('goal_id')
@@ -204,7 +207,10 @@ class DemoClient(Node):
                        f'the trajectory on {CONTROLLER_TOPIC}')
             execution = self.wait_for_execution()
         result['execution'] = execution
-        result['trajectory'] = self.trajectory   # the later legs' trajectories come after it
+        # the plan itself: the first trajectory after the call (speed-scaled continuations,
+        # stamped replacements of it, may follow; the later legs' come after it)
+        result['trajectory'] = (self.trajectories_seen[seen]
+                                if len(self.trajectories_seen) > seen else self.trajectory)
         return result
 
     def plan_to(self, goal_q: np.ndarray, stamp) -> dict:
