@@ -83,8 +83,10 @@ def play(tmp_path, **params):
     return proc, log
 
 
-def finish(node, proc, log, timeout=30.0):
-    assert spin_until(node, lambda: proc.poll() is not None, timeout), log.read_text()
+def finish(node, proc, log, timeout=90.0):
+    # bounded, generous: a player started on a loaded 2-core machine took over 30 s once
+    assert spin_until(node, lambda: proc.poll() is not None, timeout), \
+        f'the player did not exit within {timeout} s:\n{log.read_text()}'
     spin_until(node, lambda: False, 0.3)           # last deliveries
     assert proc.returncode == 0, log.read_text()
 
