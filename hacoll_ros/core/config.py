@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from hacoll_ros.core.errors import ConfigError
@@ -44,3 +46,28 @@ def load_yaml_mapping(path: str | Path, what: str) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ConfigError(f'{what} {path} must hold a mapping, not {type(data).__name__}')
     return data
+
+
+def checked_number(what: str, name: str, value: Any, strict: bool = False,
+                   floor: float = 0) -> float:
+    """
+    Return ``value`` as a finite float >= ``floor`` (> ``floor`` with ``strict``).
+
+    ConfigError ``'<what> <name> must be a finite number >= <floor>, got <value>'`` otherwise
+    (a bool is not a number): the one check behind the options dataclasses' numbers.
+    """
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = math.nan
+    if isinstance(value, bool) or not math.isfinite(v) or v < floor or (strict and v == floor):
+        raise ConfigError(f'{what} {name} must be a finite number '
+                          f'{">" if strict else ">="} {floor}, got {value!r}')
+    return v
+
+
+def checked_flag(what: str, name: str, value: Any) -> bool:
+    """Return ``value`` as a bool; ConfigError ``'<what> <name> must be true or false'``."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ConfigError(f'{what} {name} must be true or false, got {value!r}')
+    return bool(value)

@@ -39,12 +39,12 @@ the grid (the distance to the region is 1-Lipschitz, so that is a lower bound).
 from __future__ import annotations
 
 from dataclasses import dataclass
-import math
 from typing import Any
 
 import numpy as np
 from scipy.ndimage import map_coordinates
 
+from hacoll_ros.core.config import checked_flag, checked_number
 from hacoll_ros.core.errors import ConfigError
 
 #: Planner methods the bound may apply to (``MapTimingOptions.methods``).
@@ -97,21 +97,13 @@ class MapTimingOptions:
     methods: tuple[str, ...] = MAP_TIMING_METHODS
 
     def __post_init__(self) -> None:
-        if not isinstance(self.enabled, (bool, np.bool_)):
-            raise ConfigError(f'map_timing enabled must be true or false, got {self.enabled!r}')
-        object.__setattr__(self, 'enabled', bool(self.enabled))
+        object.__setattr__(self, 'enabled', checked_flag('map_timing', 'enabled',
+                                                         self.enabled))
         for name, strict in (('human_speed', False), ('reaction_time', False),
                              ('separation_distance', False), ('uncertainty', False),
                              ('min_speed_fraction', True)):
-            value = getattr(self, name)
-            try:
-                v = float(value)
-            except (TypeError, ValueError):
-                v = math.nan
-            if isinstance(value, bool) or not math.isfinite(v) or v < 0 or (strict and v == 0):
-                raise ConfigError(f'map_timing {name} must be a finite number '
-                                  f'{">" if strict else ">="} 0, got {value!r}')
-            object.__setattr__(self, name, v)
+            object.__setattr__(self, name, checked_number('map_timing', name,
+                                                          getattr(self, name), strict))
         if self.min_speed_fraction > 1.0:
             raise ConfigError('map_timing min_speed_fraction must be in (0, 1], got '
                               f'{self.min_speed_fraction!r}')

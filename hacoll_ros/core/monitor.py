@@ -47,6 +47,7 @@ import math
 import numpy as np
 from scipy.ndimage import map_coordinates
 
+from hacoll_ros.core.config import checked_flag, checked_number
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.layers.live_human import BodyCapsules, FAR, segment_distances
 from hacoll_ros.core.timing import quintic_sample, TimedTrajectory
@@ -109,21 +110,12 @@ class MonitorOptions:
     retreat: bool = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.retreat, (bool, np.bool_)):
-            raise ConfigError(f'monitor retreat must be true or false, got {self.retreat!r}')
-        object.__setattr__(self, 'retreat', bool(self.retreat))
+        object.__setattr__(self, 'retreat', checked_flag('monitor', 'retreat', self.retreat))
         for name in ('lead_time', 'check_step', 'replan_budget', 'resume_margin',
                      'cost_weight', 'cost_margin', 'goal_tolerance'):
-            value = getattr(self, name)
-            try:
-                v = float(value)
-            except (TypeError, ValueError):
-                v = math.nan
             strict = name in ('check_step', 'replan_budget', 'goal_tolerance')
-            if isinstance(value, bool) or not math.isfinite(v) or v < 0 or (strict and v == 0):
-                raise ConfigError(f'monitor {name} must be a finite number '
-                                  f'{">" if strict else ">="} 0, got {value!r}')
-            object.__setattr__(self, name, v)
+            object.__setattr__(self, name, checked_number('monitor', name, getattr(self, name),
+                                                          strict))
 
 
 @dataclass(frozen=True)

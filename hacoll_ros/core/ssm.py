@@ -42,10 +42,10 @@ numpy.
 from __future__ import annotations
 
 from dataclasses import dataclass
-import math
 
 import numpy as np
 
+from hacoll_ros.core.config import checked_flag, checked_number
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.layers.live_human import BodyCapsules
 from hacoll_ros.core.monitor import within_limits
@@ -107,21 +107,12 @@ class SsmOptions:
     buffer: float = 0.05
 
     def __post_init__(self) -> None:
-        if not isinstance(self.enabled, (bool, np.bool_)):
-            raise ConfigError(f'ssm enabled must be true or false, got {self.enabled!r}')
-        object.__setattr__(self, 'enabled', bool(self.enabled))
+        object.__setattr__(self, 'enabled', checked_flag('ssm', 'enabled', self.enabled))
         for name, strict in (('reaction_time', True), ('position_uncertainty', False),
                              ('rescale_threshold', True), ('rescale_interval', False),
                              ('headroom', True), ('horizon', True), ('buffer', False)):
-            value = getattr(self, name)
-            try:
-                v = float(value)
-            except (TypeError, ValueError):
-                v = math.nan
-            if isinstance(value, bool) or not math.isfinite(v) or v < 0 or (strict and v == 0):
-                raise ConfigError(f'ssm {name} must be a finite number '
-                                  f'{">" if strict else ">="} 0, got {value!r}')
-            object.__setattr__(self, name, v)
+            object.__setattr__(self, name, checked_number('ssm', name, getattr(self, name),
+                                                          strict))
         if self.headroom > 1.0:
             raise ConfigError(f'ssm headroom must be in (0, 1], got {self.headroom!r}')
 

@@ -55,6 +55,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from hacoll_ros.core.body_model import BodyModel
+from hacoll_ros.core.config import checked_number
 from hacoll_ros.core.errors import ConfigError, SkeletonError
 from hacoll_ros.core.layers import Layer, register
 from hacoll_ros.core.skeleton import NUM_JOINTS
@@ -103,15 +104,8 @@ class LiveHumanOptions:
                                  ('staleness_timeout', 0.0, True),
                                  ('max_human_speed', 0.0, True),
                                  ('speed_window', 0.0, False)):
-            value = getattr(self, name)
-            try:
-                v = float(value)
-            except (TypeError, ValueError):
-                v = math.nan
-            if isinstance(value, bool) or not math.isfinite(v) or v < lo or (strict and v == lo):
-                raise ConfigError(f'live human {name} must be a finite number '
-                                  f'{">" if strict else ">="} {lo}, got {value!r}')
-            object.__setattr__(self, name, v)
+            object.__setattr__(self, name, checked_number('live human', name,
+                                                          getattr(self, name), strict, lo))
 
 
 @dataclass
