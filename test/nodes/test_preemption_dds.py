@@ -1,7 +1,8 @@
 """A new goal while the arm moves, over DDS: stomp_planner + mock_ur_controller.
 
-The second goal is sent when the controller's joint_states show the arm halfway through the
-first goal's motion. It must be planned from where the stop of the first motion comes to rest
+The second goal is sent when the controller's joint_states show the arm a third of the way
+through the first goal's motion (the stop then still ends well before the goal on a loaded
+machine, where the states reach the test late). It must be planned from where the stop of the first motion comes to rest
 and sent as that stop's continuation (or, once the stop is over, alone): the controller refuses
 nothing, the measured joint states never jump (position and velocity steps within what the
 limits allow between two states), the first goal ends canceled (preempted) when it was
@@ -162,13 +163,15 @@ def _from_start(cell):
     assert cell.settle(), cell.text()
 
 
-def _preempt_halfway(cell, second):
-    """Send GOAL; when the arm is halfway (shoulder pan), send ``second``. Returns both ids."""
+TRIGGER = START[0] + (GOAL[0] - START[0]) / 3.0     # shoulder pan, rad
+
+
+def _preempt_early(cell, second):
+    """Send GOAL; a third of the way (shoulder pan), send ``second``. Returns both ids."""
     state = {'second': None}
-    half = 0.5 * (START[0] + GOAL[0])
 
     def watch(q):
-        if state['second'] is None and q[0] >= half:
+        if state['second'] is None and q[0] >= TRIGGER:
             state['second'] = 'due'
 
     cell.on_state = watch
@@ -188,7 +191,7 @@ def test_a_goal_sent_while_the_arm_moves_continues_its_stop(cell, monitor):
     rejected = cell.ctrl['rejected_total']
     preemptions = cell.stats['monitor'].get('preemptions', 0)
     since = cell.states[-1][0]
-    first, second = _preempt_halfway(cell, GOAL2)
+    first, second = _preempt_early(cell, GOAL2)
     st1, st2 = cell.final(first), cell.final(second)
     cell.settle()
     spin_until(cell.node, lambda: False, 1.5)       # the controller's stats are current
@@ -214,14 +217,17 @@ def test_a_second_goal_that_cannot_be_planned_fails_and_the_arm_stays_stopped(ce
     _from_start(cell)
     rejected = cell.ctrl['rejected_total']
     since = cell.states[-1][0]
-    first, second = _preempt_halfway(cell, IN_TABLE)
+    first, second = _preempt_early(cell, IN_TABLE)
     st1, st2 = cell.final(first), cell.final(second)
     assert st1['state'] == 'canceled', st1
     assert st2['state'] == 'failed' and 'collision' in st2['reason'] \
         and 'stays stopped' in st2['reason'], st2
     assert cell.settle(1.0), cell.text()
     rest = cell.q.copy()
-    assert rest[0] > 0.5 * (START[0] + GOAL[0]) and np.max(np.abs(rest - GOAL)) > 0.1, rest
+    # at rest where the last trajectory the controller got (the stop) ends, short of the goal
+    end = np.array(cell.trajs[-1].points[-1].positions)
+    np.testing.assert_allclose(rest, end, atol=1e-6)
+    assert rest[0] > TRIGGER and np.max(np.abs(rest - GOAL)) > 0.1, (rest, cell.text())
     spin_until(cell.node, lambda: False, 1.0)
     np.testing.assert_allclose(cell.q, rest, atol=1e-9)       # held where the stop ended
     assert cell.ctrl['rejected_total'] == rejected, (cell.ctrl, cell.text())
