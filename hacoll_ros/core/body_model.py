@@ -92,7 +92,7 @@ DEFAULT_LENGTHS: Mapping[str, float] = {row[0]: row[4] for row in _LINK_TABLE}
 
 def default_body_model_path() -> Path:
     """Path of the bundled ``config/body_model.yaml``."""
-    from hacoll_ros.core.scene import default_config_dir
+    from hacoll_ros.core.config import default_config_dir
     return default_config_dir() / 'body_model.yaml'
 
 

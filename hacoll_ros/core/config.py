@@ -11,6 +11,21 @@ import yaml
 
 from hacoll_ros.core.errors import ConfigError
 
+#: The source tree's root (the directory holding ``config/`` and ``hacoll_ros/``).
+PACKAGE_ROOT = Path(__file__).resolve().parents[2]
+
+
+def default_config_dir() -> Path:
+    """``config/`` of the source tree, or ``share/hacoll_ros/config`` of an install."""
+    src = PACKAGE_ROOT / 'config'
+    if (src / 'scene.yaml').exists():
+        return src
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return Path(get_package_share_directory('hacoll_ros')) / 'config'
+    except Exception:  # noqa: BLE001 - no ament index: fall back to the source layout
+        return src
+
 
 def load_yaml_mapping(path: str | Path, what: str) -> dict[str, Any]:
     """

@@ -48,6 +48,7 @@ from hacoll_ros.core.grid import VoxelGrid
 from hacoll_ros.core.layers import (combine, layers_label, LayerSpec, make_layers, parse_layers,
                                     PRESETS, preset_of)
 from hacoll_ros.core.obstacles import Box, Cylinder, ObstacleSet
+from hacoll_ros.core.sdf_units import check_sdf_units, SDF_UNITS  # noqa: F401 - re-exported
 
 _LOG = logging.getLogger(__name__)
 
@@ -236,36 +237,6 @@ def signed_distance(occupied: np.ndarray, resolution: float, threads: int = 2,
     dist -= half
     np.negative(dist, out=dist, where=occ)
     return dist
-
-
-#: Named units of the signed distance inside eq. (3)'s atan: metres or voxel edges. A number
-#: is accepted too: the length (m) that counts as one unit (``0.1``: atan(sdf / 0.1 m)).
-SDF_UNITS = ('m', 'voxels')
-
-
-def check_sdf_units(units: Any, where: str = 'sdf units') -> str | float:
-    """
-    Return ``units`` checked: ``m``, ``voxels`` or a length in metres (> 0, finite).
-
-    A number (or a numeric string) is returned as a float; ``1`` is the same as ``m``. Raise
-    ConfigError naming ``where`` for anything else.
-    """
-    if isinstance(units, str):
-        text = units.strip()
-        if text in SDF_UNITS:
-            return text
-        try:
-            units = float(text)
-        except ValueError:
-            raise ConfigError(f'{where} must be one of {SDF_UNITS} or a length in metres '
-                              f'(> 0), got {units!r}') from None
-    if isinstance(units, bool) or not isinstance(units, (int, float, np.floating, np.integer)):
-        raise ConfigError(f'{where} must be one of {SDF_UNITS} or a length in metres (> 0), '
-                          f'got {units!r}')
-    value = float(units)
-    if not (math.isfinite(value) and value > 0):
-        raise ConfigError(f'{where}: a length unit must be > 0 m and finite, got {units!r}')
-    return 'm' if value == 1.0 else value
 
 
 def sdf_scale(units: Any, resolution: float | None = None) -> float:

@@ -45,15 +45,15 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 import numpy as np
-from hacoll_ros.core.config import load_yaml_mapping
+# default_config_dir and PACKAGE_ROOT are re-exported: callers import them from here too
+from hacoll_ros.core.config import (default_config_dir, load_yaml_mapping,  # noqa: F401
+                                    PACKAGE_ROOT)
 from hacoll_ros.core.errors import ConfigError, GridError
 from hacoll_ros.core.grid import VoxelGrid
 from hacoll_ros.core.layers.keepout import KeepOutBox, parse_keepout
 from hacoll_ros.core.obstacles import ObstacleSet
 from hacoll_ros.core.skeleton import rotation_from_quat, rotation_from_rpy
 from hacoll_ros.core.task_cost import TASK_COST_KEYS, TaskCost
-
-PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
 #: Frame of the camera a scene without ``camera``/``cameras`` has (identity extrinsic).
 DEFAULT_CAMERA_FRAME = 'depth_camera_link'
@@ -67,18 +67,6 @@ _OBSTACLE_KEYS = ('type', 'name', 'center', 'size', 'radius', 'height')
 _HUMAN_KEYS = ('stand_xy', 'facing_yaw', 'floor_z', 'height', 'tasks')
 _HUMAN_TASK_KEYS = ('work_center', 'work_radius', 'trial_duration')
 _TASK_KEYS = ('start', 'goal', 'goal_pose', 'cost')
-
-
-def default_config_dir() -> Path:
-    """``config/`` of the source tree, or ``share/hacoll_ros/config`` of an install."""
-    src = PACKAGE_ROOT / 'config'
-    if (src / 'scene.yaml').exists():
-        return src
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory('hacoll_ros')) / 'config'
-    except Exception:  # noqa: BLE001 - no ament index: fall back to the source layout
-        return src
 
 
 def default_scene_path() -> Path:

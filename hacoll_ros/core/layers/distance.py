@@ -7,6 +7,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from hacoll_ros.core.layers import Layer, register
+from hacoll_ros.core.sdf_units import check_sdf_units
 
 
 def sdf_units_option(layer: str, options: Mapping[str, Any]) -> str | float | None:
@@ -17,7 +18,6 @@ def sdf_units_option(layer: str, options: Mapping[str, Any]) -> str | float | No
     (:class:`hacoll_ros.core.cost_layers.CostLayerOptions`, 0.05 m by default). Raises
     ConfigError naming the layer for any other value.
     """
-    from hacoll_ros.core.cost_layers import check_sdf_units
     if options.get('units') is None:
         return None
     return check_sdf_units(options['units'], f'layer {layer}: units')
