@@ -18,10 +18,10 @@ import time
 import numpy as np
 
 from hacoll_ros.commands.build_map import accumulate, bag_messages
-from hacoll_ros.core.body_model import BodyModel
-from hacoll_ros.core.occupancy import OccupancyMap
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.skeleton import get_profile, SkeletonIngestor
+from hacoll_ros.core.human.body_model import BodyModel
+from hacoll_ros.core.human.occupancy import OccupancyMap
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.human.skeleton import get_profile, SkeletonIngestor
 from hacoll_ros.io.bags import RawBagMessage
 from hacoll_ros.io.marker_cdr import bodies_from_marker_array_cdr
 from hacoll_ros.io.skeleton_decode import decode_message

@@ -18,9 +18,9 @@ import time
 import numpy as np
 from scipy import ndimage
 
-from hacoll_ros.core.cost_layers import CostLayerOptions, build_cost_layers, obstacle_layer
+from hacoll_ros.core.maps.cost_layers import CostLayerOptions, build_cost_layers, obstacle_layer
 from hacoll_ros.core.grid import VoxelGrid
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.maps.scene import Scene
 
 
 def synthetic_counts(grid: VoxelGrid, rng: np.random.Generator) -> np.ndarray:

@@ -22,9 +22,9 @@ import numpy as np
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2
 
-from hacoll_ros.core.cost_layers import build_cost_layers
+from hacoll_ros.core.maps.cost_layers import build_cost_layers
 from hacoll_ros.core.grid import VoxelGrid
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.ros.conversions import cloud_to_costmap, costmap_to_cloud
 from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud, decode_costmap
 

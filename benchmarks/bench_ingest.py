@@ -55,8 +55,8 @@ def _bag_messages(bag: Path) -> list[bytes]:
 
 
 def _ingestor():
-    from hacoll_ros.core.scene import Scene
-    from hacoll_ros.core.skeleton import get_profile, SkeletonIngestor
+    from hacoll_ros.core.maps.scene import Scene
+    from hacoll_ros.core.human.skeleton import get_profile, SkeletonIngestor
     return SkeletonIngestor.from_scene(Scene.load(), get_profile('azure_kinect'))
 
 
@@ -122,7 +122,7 @@ def bench_scaling(n: int, repeat: int) -> None:
     from rclpy.serialization import deserialize_message, serialize_message
     from visualization_msgs.msg import Marker, MarkerArray
 
-    from hacoll_ros.core.skeleton import get_profile
+    from hacoll_ros.core.human.skeleton import get_profile
     from hacoll_ros.io.marker_cdr import bodies_from_marker_array_cdr
     from hacoll_ros.io.skeleton_decode import bodies_from_marker_array
     from hacoll_ros.ros.conversions import array_to_cloud, cloud_to_skeletons

@@ -27,9 +27,9 @@ import time
 
 import numpy as np
 
-from hacoll_ros.core.cost_layers import CostLayerOptions, LayeredCostmap
-from hacoll_ros.core.layers.live_human import LiveHumans, rasterize, segment_distances
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.maps.cost_layers import CostLayerOptions, LayeredCostmap
+from hacoll_ros.core.maps.layers.live_human import LiveHumans, rasterize, segment_distances
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.ros.conversions import (checked_skeleton_frame, costmap_threshold_cloud,
                                         skeletons_to_cloud)
 from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud

@@ -24,8 +24,8 @@ import time
 
 import numpy as np
 
-from hacoll_ros.core.planner import Planner
-from hacoll_ros.core.timing import time_parameterize
+from hacoll_ros.core.planning.planner import Planner
+from hacoll_ros.core.planning.timing import time_parameterize
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_plan import load_task, task_arguments  # noqa: E402 - sibling benchmark script

@@ -38,15 +38,15 @@ import time
 import numpy as np
 import yaml
 
-from hacoll_ros.core.costmap import CostMap
-from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
+from hacoll_ros.core.maps.costmap import CostMap
+from hacoll_ros.core.maps.layers.live_human import LiveHumanOptions, LiveHumans
 from hacoll_ros.core.errors import HacollError
-from hacoll_ros.core.monitor import (continue_moving, LiveConstraint, predict, splice,
-                                     stop_trajectory)
-from hacoll_ros.core.planner import Planner, PlannerOptions
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.timing import time_parameterize
+from hacoll_ros.core.execution.monitor import (continue_moving, LiveConstraint, predict, splice,
+                                               stop_trajectory)
+from hacoll_ros.core.planning.planner import Planner, PlannerOptions
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.planning.timing import time_parameterize
 from hacoll_ros.ros.conversions import cloud_to_skeletons, skeletons_to_cloud
 
 REPO = Path(__file__).resolve().parents[1]

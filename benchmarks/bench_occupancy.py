@@ -15,10 +15,10 @@ import time
 
 import numpy as np
 
-from hacoll_ros.core.body_model import BodyModel
-from hacoll_ros.core.occupancy import OccupancyMap
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.skeleton import neutral_skeleton
+from hacoll_ros.core.human.body_model import BodyModel
+from hacoll_ros.core.human.occupancy import OccupancyMap
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.human.skeleton import neutral_skeleton
 
 
 def make_frames(scene: Scene, count: int, rng: np.random.Generator) -> np.ndarray:

@@ -1,6 +1,6 @@
 """Plan latency and quality of the bundled A -> B task, for the rrt, occ and occ_sdf methods.
 
-For each method the planner (``hacoll_ros.core.planner.Planner``, options of
+For each method the planner (``hacoll_ros.core.planning.planner.Planner``, options of
 ``config/planner.yaml``) plans the scene's ``a_to_b`` task once per seed (the paper ran 15
 trials per method) and the script prints the median and spread of ``plan_time`` and the mean and
 standard deviation of trajcost (eq. 9, occ_sdf map), trajlen (eq. 10) and execution time.
@@ -21,7 +21,7 @@ Eq. (8) over the robot's volume against its axis, in the same run: the occ and o
 the same seeds, alternating ``state_cost_samples: volume`` and ``centres`` (the old sampling at
 the sphere centres), with the median plan time, the time to prepare a map (the grey dilations
 of the volume sampling) and the robot-volume intrusion into the voxels with H > 0
-(:func:`hacoll_ros.core.metrics.volume_intrusion`).
+(:func:`hacoll_ros.core.planning.metrics.volume_intrusion`).
 
 Map: ``--map MAP.npz`` (``hacoll build-map``), else a synthetic person working at the scene's two
 work centres (the same counts as test/core/test_planner.py).
@@ -39,12 +39,12 @@ import time
 
 import numpy as np
 
-from hacoll_ros.core.cost_layers import build_cost_layers
-from hacoll_ros.core.metrics import volume_intrusion
-from hacoll_ros.core.planner import Planner, PlannerOptions
-from hacoll_ros.core.scene import Scene, default_config_dir
-from hacoll_ros.core.stomp import (JointLimitCost, Stomp, VelocityCost, straight_line,
-                                   sum_costs)
+from hacoll_ros.core.maps.cost_layers import build_cost_layers
+from hacoll_ros.core.planning.metrics import volume_intrusion
+from hacoll_ros.core.planning.planner import Planner, PlannerOptions
+from hacoll_ros.core.maps.scene import Scene, default_config_dir
+from hacoll_ros.core.planning.stomp import (JointLimitCost, Stomp, VelocityCost, straight_line,
+                                            sum_costs)
 from hacoll_ros.sim.synthetic_map import synthetic_counts
 
 
@@ -65,7 +65,7 @@ def reference_state_cost(planner: Planner, cost_map):
     term = planner._map_term(cost_map)
     dist_map = term.cost_map  # same map; obstacle distance field from the planner
     obstacle = planner.obstacle_distance(cost_map.grid)
-    from hacoll_ros.core.costmap import CostMap
+    from hacoll_ros.core.maps.costmap import CostMap
     dist = CostMap(cost_map.grid, obstacle, outside=float(obstacle.max()))
     clear = np.asarray(robot.point_radii) + o.clearance_margin
 
@@ -108,9 +108,9 @@ def task_arguments(doc: str, seeds: int, seeds_help: str,
 def ompl_reference(scene, planner: Planner, layers, budget: float,
                    seeds: int) -> tuple[np.ndarray, np.ndarray]:
     """Trajcost and planning time (s) of OMPL BIT* with the hinged eq. (8) objective."""
-    from hacoll_ros.core.metrics import trajcost
-    from hacoll_ros.core.rrt_baseline import plan_optimizing, RrtOptions
-    from hacoll_ros.core.timing import time_parameterize
+    from hacoll_ros.core.planning.metrics import trajcost
+    from hacoll_ros.core.planning.rrt_baseline import plan_optimizing, RrtOptions
+    from hacoll_ros.core.planning.timing import time_parameterize
     task = scene.tasks['a_to_b']
     plan_map, metric_map = planner.select_maps(layers, 'occ_sdf')
     term = planner._map_term(plan_map)

@@ -14,10 +14,10 @@ then calls ``~/plan`` (nav_msgs/GetPlan) with the ``a_to_b`` goal as a ``tool0``
 * a new map (the person moved 10 cm): the time from publishing it until the node reports it
   prepared, then the first call on it;
 * the reference measured in the same run: the in-process plan
-  (:meth:`hacoll_ros.core.planner.Planner.plan`, the same options, map, pose goal and seed,
-  warmed and prepared), one after each warm call (the same load for both), its median and
-  each figure's ratio to it; the node's own
-  ``plan_time`` (``~/status``) beside the round trip shows the DDS and executor overhead.
+  (:meth:`hacoll_ros.core.planning.planner.Planner.plan`, the same options, map, pose goal and
+  seed, warmed and prepared), one after each warm call (the same load for both), its median and
+  each figure's ratio to it; the node's own ``plan_time`` (``~/status``) beside the round trip
+  shows the DDS and executor overhead.
 
 Targets on the 2-core machine (issue 16, item 3): first call after configure <= 150 ms, warm
 median <= 40 ms, first call after a new map <= 60 ms. Wall-clock figures, never test asserts.
@@ -50,8 +50,8 @@ def _args() -> argparse.Namespace:
 
 def _map_cloud(scene, counts, mode: str, stamp_ns: int):
     """Return the grid cloud costmap_publisher would publish for ``counts`` in ``mode``."""
-    from hacoll_ros.core.cost_layers import build_cost_layers
-    from hacoll_ros.core.layers import PRESETS
+    from hacoll_ros.core.maps.cost_layers import build_cost_layers
+    from hacoll_ros.core.maps.layers import PRESETS
     from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
     layers = build_cost_layers(counts, scene.grid, scene.obstacles)
     return costmap_to_grid_cloud(layers.preset_map(mode), stamp_ns, ','.join(PRESETS[mode]),
@@ -60,7 +60,7 @@ def _map_cloud(scene, counts, mode: str, stamp_ns: int):
 
 def _in_process(scene, mode: str, msg):
     """Return plan(start, goal_pose) -> plan time, s: the in-process planner, warm, prepared."""
-    from hacoll_ros.core.planner import Planner, PlannerOptions
+    from hacoll_ros.core.planning.planner import Planner, PlannerOptions
     from hacoll_ros.ros.costmap_msg import decode_costmap
     import dataclasses
     cost_map = decode_costmap(msg, expected=scene.grid)
@@ -201,8 +201,8 @@ def main() -> None:
     os.environ['ROS_DOMAIN_ID'] = str(claim_domain_id())
     import rclpy
 
-    from hacoll_ros.core.robot_model import RobotModel
-    from hacoll_ros.core.scene import Scene
+    from hacoll_ros.core.robot.robot_model import RobotModel
+    from hacoll_ros.core.maps.scene import Scene
     scene = Scene.load()
     robot = RobotModel.from_scene(scene)
     task = scene.tasks['a_to_b']

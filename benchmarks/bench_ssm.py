@@ -4,14 +4,14 @@ The cell of ``bench_monitor`` (a UR5e sweeping an arc over a table at pi rad/s, 
 beside it). Measured in the same run, each against a baseline:
 
 - **speed fraction per skeleton frame** (target median <= 2 ms): decode the
-  ``human/skeleton`` cloud, update the live bodies and compute the speed caps of the
-  remaining motion from 30 % (:func:`hacoll_ros.core.ssm.speed_caps`). Baseline: the stop-only
-  monitor's check of the same frame (:func:`hacoll_ros.core.monitor.predict`).
+  ``human/skeleton`` cloud, update the live bodies and compute the speed caps of the remaining
+  motion from 30 % (:func:`hacoll_ros.core.execution.ssm.speed_caps`). Baseline: the stop-only
+  monitor's check of the same frame (:func:`hacoll_ros.core.execution.monitor.predict`).
 - **replan from a moving state** (target p95 <= 60 ms): the supervisor's replan of a blocked
   path: one plan from the join ``lead_time`` ahead of the moving arm around the person (the
   passable distance, the live cost to the rest of S_p), turned onto at the join
-  (:func:`~hacoll_ros.core.monitor.continue_moving`) and speed-scaled (caps + retime), from
-  5..40 % of the motion and several seeds. Baseline: the same plans without the person.
+  (:func:`~hacoll_ros.core.execution.monitor.continue_moving`) and speed-scaled (caps + retime),
+  from 5..40 % of the motion and several seeds. Baseline: the same plans without the person.
 - **skeleton frame -> first scaled or stop trajectory over DDS** (target p95 <= 60 ms):
   stomp_planner (``ssm`` true) and mock_ur_controller as processes; empty skeleton frames at
   30 Hz while the arm moves, then, at 30 % of the motion, a person beside the path (the same
@@ -33,15 +33,15 @@ import time
 
 import numpy as np
 
-from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.maps.costmap import CostMap
 from hacoll_ros.core.errors import HacollError
-from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
-from hacoll_ros.core.monitor import (continue_moving, LiveConstraint, MonitorOptions, predict,
-                                     state_at)
-from hacoll_ros.core.planner import Planner, PlannerOptions
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.ssm import retime, speed_caps, SsmOptions
+from hacoll_ros.core.maps.layers.live_human import LiveHumanOptions, LiveHumans
+from hacoll_ros.core.execution.monitor import (continue_moving, LiveConstraint, MonitorOptions,
+                                               predict, state_at)
+from hacoll_ros.core.planning.planner import Planner, PlannerOptions
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.execution.ssm import retime, speed_caps, SsmOptions
 from hacoll_ros.ros.conversions import cloud_to_skeletons, skeletons_to_cloud
 
 REPO = Path(__file__).resolve().parents[1]
@@ -140,7 +140,7 @@ def bench_dds(scene_path: Path, runs: int) -> None:
             spin(cond, 1 / 30)
         return cond()
 
-    from hacoll_ros.core.timing import time_parameterize
+    from hacoll_ros.core.planning.timing import time_parameterize
     arc = time_parameterize(np.linspace(START, GOAL, 30), None, robot.joint_names)
     feet, target = _person(robot, arc, 0.6)
     e2e, plan = [], []

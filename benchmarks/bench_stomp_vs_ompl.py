@@ -49,13 +49,13 @@ import time
 
 import numpy as np
 
-from hacoll_ros.core.cost_layers import build_cost_layers
-from hacoll_ros.core.metrics import trajcost, trajlen
-from hacoll_ros.core.planner import Planner
-from hacoll_ros.core.rrt_baseline import RrtOptions, plan_optimizing
-from hacoll_ros.core.scene import default_config_dir
-from hacoll_ros.core.stomp import straight_line
-from hacoll_ros.core.timing import time_parameterize
+from hacoll_ros.core.maps.cost_layers import build_cost_layers
+from hacoll_ros.core.planning.metrics import trajcost, trajlen
+from hacoll_ros.core.planning.planner import Planner
+from hacoll_ros.core.planning.rrt_baseline import RrtOptions, plan_optimizing
+from hacoll_ros.core.maps.scene import default_config_dir
+from hacoll_ros.core.planning.stomp import straight_line
+from hacoll_ros.core.planning.timing import time_parameterize
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_plan import load_task  # noqa: E402 - sibling benchmark script

@@ -6,8 +6,8 @@ each plan's W waypoints are then timed three ways within the same limits
 (``Planner.timing``):
 
 * ``TOPP-RA`` - the reference: toppra's time-optimal profile on the same spline path and
-  gridpoints (``hacoll_ros.core.timing.ToppraProblem``), the ideal duration, without the points
-  the controller needs;
+  gridpoints (``hacoll_ros.core.planning.timing.ToppraProblem``), the ideal duration, without the
+  points the controller needs;
 * ``toppra`` - ``time_parameterize`` (the default method): that profile sampled into points
   whose quintic interpolation (what the JointTrajectoryController executes) holds the limits;
 * ``spline_scaling`` - the earlier method (clamped cubic stretched by its worst segments).
@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from hacoll_ros.core.timing import ToppraProblem, time_parameterize
+from hacoll_ros.core.planning.timing import ToppraProblem, time_parameterize
 from hacoll_ros.ros.trajectory_conversions import check_jtc_trajectory, joint_trajectory_msg
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))

@@ -1,4 +1,4 @@
-# Human body model of the occupancy map (hacoll_ros.core.body_model; shared/paper Sec. II-A):
+# Human body model of the occupancy map (hacoll_ros.core.human.body_model; shared/paper Sec. II-A):
 # 24 cylindrical links between canonical (Azure Kinect K4ABT) joints. Metres.
 body_model:
   points_per_metre: 40.0     # sample density along each link axis and around each ring

@@ -12,7 +12,7 @@ evaluation:
   # Eq. (3) unit ablation: occ_sdf planned again with the sdf in voxels (layer option
   # `units: voxels`, docs/cost_layers.md); the planner's default stays metres.
   units_ablation: true
-  # Human-aware timing from the map (planner map_timing, hacoll_ros.core.map_timing): also time
+  # Human-aware timing from the map (planner map_timing, hacoll_ros.core.planning.map_timing): also time
   # every plan's waypoints with the map's ISO/TS 15066 speed bound and report the durations
   # with and without (results.md section); the plans and other metrics are unchanged. To plan
   # and replay with it instead, set planner: {map_timing: {enabled: true}} below.

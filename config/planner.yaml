@@ -1,4 +1,4 @@
-# Planner options (hacoll_ros.core.planner.PlannerOptions.from_dict): used by `hacoll plan` and,
+# Planner options (hacoll_ros.core.planning.planner.PlannerOptions.from_dict): used by `hacoll plan` and,
 # through the `planner_config` parameter, by the stomp_planner node. Units: rad, m, s.
 planner:
   method: occ_sdf            # rrt (OMPL RRTConnect baseline) | occ (eq. 6) | occ_sdf (eq. 7)
@@ -7,7 +7,7 @@ planner:
   rrt_guesses: 2             # ... and this many RRTConnect paths (skipped when the straight
                              # line is collision-free: they would simplify to it)
   guesses:                   # ... and smooth detours of the line where STOMP's objective is
-                             # low (hacoll_ros.core.initial_guesses.GuessOptions)
+                             # low (hacoll_ros.core.planning.initial_guesses.GuessOptions)
     count: 2                 # detours kept (0 = none)
     candidates: 24           # candidate via offsets scored per round (one batched cost call)
     rounds: 2                # the second samples around the best with half the spread
@@ -36,7 +36,7 @@ planner:
   check_resolution: 0.05     # rad, joint-space step of the hard check along the trajectory
   ik_attempts: 3
   hold_tolerance: 0.001      # rad: a goal this near the start (every joint) is a hold, not planned
-  stomp:                     # Kalakrishnan et al. 2011 (hacoll_ros.core.stomp.StompOptions)
+  stomp:                     # Kalakrishnan et al. 2011 (hacoll_ros.core.planning.stomp.StompOptions)
     num_rollouts: 8          # K new rollouts per iteration
     reused_rollouts: 4
     max_iterations: 18
@@ -57,7 +57,7 @@ planner:
     step_size: 4.0
     abandon_iteration: 3     # early abandoning: after 3 iterations only the best start goes on
     abandon_keep: 1
-  rrt:                       # hacoll_ros.core.rrt_baseline.RrtOptions: STOMP's RRT guesses
+  rrt:                       # hacoll_ros.core.planning.rrt_baseline.RrtOptions: STOMP's RRT guesses
     time_limit: 1.0
     planner: RRTConnect      # RRTConnect | RRT
     simplifier: shortcut     # shortcut (numpy-seeded) | ompl | ompl_steps | none
@@ -73,7 +73,7 @@ planner:
     simplify_time: 1.0       # s, upper bound (it stops when no step improves)
     resolution: 0.05
     margin: 0.0
-  timing:                    # hacoll_ros.core.timing.TimingOptions (UR limits; the planner caps
+  timing:                    # hacoll_ros.core.planning.timing.TimingOptions (UR limits; the planner caps
                              # them per joint at the robot model's limits, Planner.timing)
     max_velocity: 3.14159265 # rad/s, every joint
     max_acceleration: 5.0    # rad/s^2, ur_moveit_config's conservative value
@@ -83,7 +83,7 @@ planner:
     num_points: 45           # toppra: the waypoints plus even subdivisions, gaps <= T / 44
     optimum_slack: 0.04      # toppra: stop refining within 4 % of TOPP-RA's optimum (each
                              # further round is one more TOPP-RA solve)
-  map_timing:                # hacoll_ros.core.map_timing.MapTimingOptions: human-aware timing from
+  map_timing:                # hacoll_ros.core.planning.map_timing.MapTimingOptions: human-aware timing from
                              # the map. Near the region H > 0 the speed is bounded so that the
                              # arm can stop before a person leaving it reaches it (ISO/TS 15066:
                              # S_p = v_h (T_r + T_s) + v_r T_r + S_s + C + Z <= d, the stop as
@@ -97,7 +97,7 @@ planner:
     min_speed_fraction: 0.1  # floor: never below 10 % of the joint velocity limit (where the
                              # region is nearer than v_h (T_r + 0.2 s) + C, about 0.79 m, the
                              # map cannot promise a stop; the live monitor takes over there)
-  ik:                        # hacoll_ros.core.robot_model.IkOptions
+  ik:                        # hacoll_ros.core.robot.robot_model.IkOptions
     max_iterations: 200
     restarts: 12
     solutions: 4             # with a reference (the start): nearest of the first 4 found

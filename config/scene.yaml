@@ -56,7 +56,7 @@ scene:
       goal: [2.05, -1.31, 2.28, -2.54, -1.5708, 0.0]
       goal_pose: [-0.317, 0.3209, 0.1499, 0.9714, 0.2373, 0.0001, 0.0004]   # tool0 at goal
       # cost:                # optional per-task cost settings (issue 16; unset = the planner's,
-      #   sdf_units: 0.05    # hacoll_ros.core.task_cost, docs/cost_layers.md): eq. (3)'s unit
+      #   sdf_units: 0.05    # hacoll_ros.core.maps.task_cost, docs/cost_layers.md): eq. (3)'s unit
       #   map_weight: 1.0    # (a length in m | m | voxels), eq. (8)'s weight, STOMP's control
       #   control_weight: 0.015  # cost weight and per STOMP method a layer list; used by
       #   layers: {occ_sdf: [penetration, obstacles, 'keepout:max:1.5']}  # hacoll plan and

@@ -1,6 +1,6 @@
-# A skeleton profile defined in YAML (hacoll_ros.core.skeleton.get_profile('path/to/this.yaml')).
+# A skeleton profile defined in YAML (hacoll_ros.core.human.skeleton.get_profile('path/to/this.yaml')).
 # `joints`: source joint names in source order (PoseArray order, or marker id % 100).
-# `canonical`: source name -> canonical K4ABT joint (hacoll_ros.core.skeleton.CANONICAL_JOINTS);
+# `canonical`: source name -> canonical K4ABT joint (hacoll_ros.core.human.skeleton.CANONICAL_JOINTS);
 # source joints not listed have no canonical counterpart and are ignored.
 profile:
   name: upper_body_tracker

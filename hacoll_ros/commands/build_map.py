@@ -15,12 +15,12 @@ import sys
 from typing import Any
 
 from hacoll_ros.commands.flags import add_deprecated_config, add_scene_argument
-from hacoll_ros.core.body_model import BodyModel
+from hacoll_ros.core.human.body_model import BodyModel
 from hacoll_ros.core.errors import SkeletonError
-from hacoll_ros.core.occupancy import MODES, OccupancyMap
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.skeleton import (get_profile, SkeletonCheckOptions, SkeletonIngestor,
-                                      SkeletonProfile)
+from hacoll_ros.core.human.occupancy import MODES, OccupancyMap
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.human.skeleton import (get_profile, SkeletonCheckOptions, SkeletonIngestor,
+                                            SkeletonProfile)
 from hacoll_ros.io.map_builder import (  # noqa: F401 - re-exported: the command's public API
     accumulate, bag_messages, BuildMapSummary, FLUSH_FRAMES, jazzy_marker_array_hash,
     MARKER_ARRAY, MAX_REJECTED_SHARE, off_grid_warning, raw_topics, refusal, rejection_detail,

@@ -10,11 +10,11 @@ from typing import Any
 import numpy as np
 
 from hacoll_ros.commands.flags import add_deprecated_config, add_scene_argument
-from hacoll_ros.core.cost_layers import MODES, CostLayerOptions, build_cost_layers
+from hacoll_ros.core.maps.cost_layers import MODES, CostLayerOptions, build_cost_layers
 from hacoll_ros.core.config import load_yaml_mapping
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.layers import available_layers
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.maps.layers import available_layers
+from hacoll_ros.core.maps.scene import Scene
 
 HELP = 'compute the cost layers (occ, sdf, sdfH, pencost, obstacle, cost) of a MAP.npz'
 

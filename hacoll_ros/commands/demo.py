@@ -36,7 +36,7 @@ import yaml
 
 from hacoll_ros.commands.flags import add_scene_argument
 from hacoll_ros.core.errors import HacollError
-from hacoll_ros.core.scene import PACKAGE_ROOT, Scene
+from hacoll_ros.core.maps.scene import PACKAGE_ROOT, Scene
 from hacoll_ros.node_table import MOCK_CONTROLLER, node, PIPELINE as PIPELINE_NODES
 from hacoll_ros.ros.domain import claim_domain_id
 
@@ -261,7 +261,7 @@ def _play(bag: Path, rate: float, env: dict, log_dir: Path, client) -> None:
 def _figures(map_path: Path, out_dir: Path, scene: Scene) -> list[Path]:
     """PNG slices of occH, sdfH and pencost of the live-built map (the paper's Fig. 3)."""
     from hacoll_ros.evaluation.map_plots import plot_layers
-    from hacoll_ros.core.cost_layers import build_cost_layers
+    from hacoll_ros.core.maps.cost_layers import build_cost_layers
     from hacoll_ros.io.maps import load_map
     occupancy = load_map(map_path)
     layers = build_cost_layers(occupancy.counts, occupancy.grid, scene.obstacles)

@@ -1,16 +1,15 @@
 """
 ``hacoll plan``: plan one motion in a recorded occupancy map (MAP.npz -> TRAJ.json).
 
-The map's counts H go through :func:`hacoll_ros.core.cost_layers.build_cost_layers` with the
-scene's static obstacles; the planner (:class:`hacoll_ros.core.planner.Planner`) then runs the
-requested method. trajcost is always measured in the ``occ_sdf`` map (eq. 9, as the paper).
-The task's cost settings (``tasks.NAME.cost`` of the scene: layers per method, sdf units, map
-and control weights; :mod:`hacoll_ros.core.task_cost`) apply, and ``--layers``,
-``--sdf-units``, ``--map-weight``, ``--control-weight`` override them.
-The last line printed is ``trajcost=... trajlen=... exec_time=... plan_time=...``; the line
-before it is the start-up time (``startup_time``, s: imports, scene, map, cost layers, the
-planner's tables for the map and its warm-up, :meth:`Planner.warm_up`), which ``plan_time``
-does not include.
+The map's counts H go through :func:`hacoll_ros.core.maps.cost_layers.build_cost_layers` with the
+scene's static obstacles; the planner (:class:`hacoll_ros.core.planning.planner.Planner`) then runs
+the requested method. trajcost is always measured in the ``occ_sdf`` map (eq. 9, as the paper). The
+task's cost settings (``tasks.NAME.cost`` of the scene: layers per method, sdf units, map and
+control weights; :mod:`hacoll_ros.core.maps.task_cost`) apply, and ``--layers``, ``--sdf-units``,
+``--map-weight``, ``--control-weight`` override them. The last line printed is ``trajcost=...
+trajlen=... exec_time=... plan_time=...``; the line before it is the start-up time
+(``startup_time``, s: imports, scene, map, cost layers, the planner's tables for the map and its
+warm-up, :meth:`Planner.warm_up`), which ``plan_time`` does not include.
 """
 
 from __future__ import annotations
@@ -94,9 +93,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``hacoll plan``."""
     t_start = time.perf_counter()
-    from hacoll_ros.core.planner import Planner, PlannerOptions
-    from hacoll_ros.core.scene import Scene, default_config_dir
-    from hacoll_ros.core.task_cost import build_task_layers, TaskCost
+    from hacoll_ros.core.planning.planner import Planner, PlannerOptions
+    from hacoll_ros.core.maps.scene import Scene, default_config_dir
+    from hacoll_ros.core.maps.task_cost import build_task_layers, TaskCost
     from hacoll_ros.io.maps import load_map
 
     scene = Scene.load(args.scene)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 
 from hacoll_ros.commands.flags import add_scene_argument
-from hacoll_ros.core.cost_layers import CostLayerOptions, build_cost_layers
+from hacoll_ros.core.maps.cost_layers import CostLayerOptions, build_cost_layers
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.evaluation.map_plots import (  # noqa: F401 - re-exported
     AXES, plot_layers, PLOTTED, slice_indices)
@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     occupancy = load_map(args.map)
     obstacles = None
     if args.scene is not None:
-        from hacoll_ros.core.scene import Scene
+        from hacoll_ros.core.maps.scene import Scene
         scene = Scene.load(args.scene)
         if scene.frame != occupancy.grid.frame:
             raise ConfigError(f'map frame {occupancy.grid.frame!r} differs from the scene '

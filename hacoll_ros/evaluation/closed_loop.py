@@ -3,28 +3,29 @@ The experiment closed loop: humans replayed while the arm executes, in four moni
 
 In process, no DDS, simulated time. One *run* is a human trial (a held-out trial of one of the
 threading tasks, or a trial of the bundled reach scenario ``bags/reach``) replayed as skeleton
-frames at their recorded times while the arm executes a planned trajectory in the mock
-controller's core (:class:`hacoll_ros.core.jtc_execution.TrajectoryExecutor`, joint states every
-1 / ``publish_rate`` s), in one of the :data:`MODES`:
+frames at their recorded times while the arm executes a planned trajectory in the mock controller's
+core (:class:`hacoll_ros.core.execution.jtc_execution.TrajectoryExecutor`, joint states every 1 /
+``publish_rate`` s), in one of the :data:`MODES`:
 
 - ``none``: no monitoring, the trajectory runs as planned (the paper's open loop);
 - ``stop``: the stop-only monitor: every skeleton frame and joint state goes through
-  :class:`hacoll_ros.core.execution_supervisor.ExecutionSupervisor`, the decision flow of
+  :class:`hacoll_ros.core.execution.execution_supervisor.ExecutionSupervisor`, the decision flow of
   ``stomp_planner`` (check per skeleton frame, replan from the join and splice, stop when no
   safe plan, resume), against the live layer
-  (:class:`hacoll_ros.core.layers.live_human.LiveHumans`) fed with the same frames;
+  (:class:`hacoll_ros.core.maps.layers.live_human.LiveHumans`) fed with the same frames;
 - ``ssm``: the same supervisor with speed and separation monitoring
-  (:mod:`hacoll_ros.core.ssm`: slowed along its path, halted only when no speed keeps S_p); the
-  plan's path timed again with ``ssm_headroom`` of the acceleration limit;
+  (:mod:`hacoll_ros.core.execution.ssm`: slowed along its path, halted only when no speed keeps
+  S_p); the plan's path timed again with ``ssm_headroom`` of the acceleration limit;
 - ``ssm_map``: ``ssm`` with the plan's path and every replan timed by the human-aware timing
-  from the occupancy map (:mod:`hacoll_ros.core.map_timing`, a planner with ``map_timing`` on).
+  from the occupancy map (:mod:`hacoll_ros.core.planning.map_timing`, a planner with ``map_timing``
+  on).
 
 Every mode executes the same path (the method's plan for the task); only its timing and the
 monitor differ. A run's *undisturbed duration* is that trajectory's own duration in its mode.
 
 The live bodies' protective distance is the node's: C + v_h H with H =
-:func:`~hacoll_ros.core.monitor.protective_horizon` (``prediction_horizon`` + ``lead_time`` +
-the longest brake at the plans' joint limits + 0.2 s).
+:func:`~hacoll_ros.core.execution.monitor.protective_horizon` (``prediction_horizon`` +
+``lead_time`` + the longest brake at the plans' joint limits + 0.2 s).
 
 Replan compute time (``replan_time``): a number of seconds of simulated time that every
 replan and resume takes (default 0.06 s, the issue's replan p95 target, inside the node's
@@ -63,14 +64,14 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.execution_supervisor import ExecutionSupervisor, SUCCEEDED
-from hacoll_ros.core.jtc_execution import (ExecutionOptions, JointTrajectoryData,
-                                           TrajectoryExecutor, TrajectoryRejected)
-from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
-from hacoll_ros.core.monitor import MonitorOptions, protective_horizon
-from hacoll_ros.core.planner import PlanResult, STATUS_CANCELED
-from hacoll_ros.core.ssm import SsmOptions
-from hacoll_ros.core.timing import time_parameterize
+from hacoll_ros.core.execution.execution_supervisor import ExecutionSupervisor, SUCCEEDED
+from hacoll_ros.core.execution.jtc_execution import (ExecutionOptions, JointTrajectoryData,
+                                                     TrajectoryExecutor, TrajectoryRejected)
+from hacoll_ros.core.maps.layers.live_human import LiveHumanOptions, LiveHumans
+from hacoll_ros.core.execution.monitor import MonitorOptions, protective_horizon
+from hacoll_ros.core.planning.planner import PlanResult, STATUS_CANCELED
+from hacoll_ros.core.execution.ssm import SsmOptions
+from hacoll_ros.core.planning.timing import time_parameterize
 from hacoll_ros.evaluation.human_replay import HumanTrial, sphere_capsule_distance
 
 _LOG = logging.getLogger(__name__)
@@ -140,7 +141,7 @@ class ClosedLoopOptions:
     lead_time, replan_budget, resume_margin, check_step, goal_tolerance, retreat
         The monitor (:class:`MonitorOptions`).
     ssm_reaction_time, ssm_headroom
-        :class:`~hacoll_ros.core.ssm.SsmOptions` ``reaction_time`` (T_r, s) and
+        :class:`~hacoll_ros.core.execution.ssm.SsmOptions` ``reaction_time`` (T_r, s) and
         ``headroom`` of the ``ssm`` and ``ssm_map`` modes (the old ``ssm`` and
         ``map_timing`` switches are these modes now).
 
@@ -506,7 +507,7 @@ def simulate(scenario: Scenario, trajectory, goal_q: np.ndarray, planner, method
     """
     Execute ``trajectory`` (planned from the arm's start) while ``scenario`` replays.
 
-    ``planner``: the :class:`~hacoll_ros.core.planner.Planner` of the replans (method
+    ``planner``: the :class:`~hacoll_ros.core.planning.planner.Planner` of the replans (method
     ``method`` on ``cost_map``, the live bodies as constraint); for mode ``ssm_map`` one with
     ``map_timing`` on for ``method`` (a ConfigError otherwise). ``mode``: one of
     :data:`MODES` (a bool: True = ``'stop'``, False = ``'none'``). In the ssm modes the path of

@@ -11,6 +11,7 @@ import re
 import numpy as np
 
 from hacoll_ros.evaluation.closed_loop import ClosedLoopResult, MODES, REACH
+from hacoll_ros.evaluation.plotting import pyplot
 
 _SHORT = {'rrt': 'RRT', 'occ': 'Occ', 'occ_sdf': 'Occ+SDF'}
 #: Table names of the modes.
@@ -328,8 +329,7 @@ def modes_plot(result: ClosedLoopResult, out_path: str | Path) -> Path:
     Per mode: every reached run's completion time (dots), the mean undisturbed duration (bar
     outline) and the mean completion (bar); not reached runs as crosses at the top.
     """
-    from hacoll_ros.evaluation.figures import _plt
-    plt = _plt()
+    plt = pyplot()
     methods = list(result.methods)
     modes = list(result.modes)
     fig, axes = plt.subplots(1, len(methods), figsize=(4.2 * len(methods), 3.8),
@@ -377,8 +377,7 @@ def separation_plot(result: ClosedLoopResult, out_path: str | Path,
     Runs of scenario ``kind`` (default the reach scenario; every run when it has none): one
     line per run, the separation distance dashed, replan / pause / resume events marked.
     """
-    from hacoll_ros.evaluation.figures import _plt
-    plt = _plt()
+    plt = pyplot()
     runs = [r for r in result.runs if r.scenario == kind] or list(result.runs)
     methods = [m for m in result.methods if any(r.method == m for r in runs)]
     fig, axes = plt.subplots(1, len(methods), figsize=(5 * len(methods), 3.8), squeeze=False,

@@ -1,15 +1,15 @@
 """
 The cost trade-off sweep of ``hacoll evaluate --sweep KEY=V1,V2,...`` (issue 16).
 
-For each threading task it builds the map of the training trials (as the experiment does),
-plans the primary robot task with the RRT baseline once per seed and, for every combination
-of the swept values, with STOMP Occ and STOMP Occ+SDF (the same seeds), and measures per
-method: trajlen (eq. 10) and its ratio to the baseline's mean, the least robot-volume
-clearance to H > 0 (:func:`hacoll_ros.core.metrics.volume_clearance`), trajcost (eq. 9) in the
-combination's Occ+SDF map (the baseline's too, so the ordering reads along a row) and the share
-of configurations with a sample sphere outside the grid.
+For each threading task it builds the map of the training trials (as the experiment does), plans
+the primary robot task with the RRT baseline once per seed and, for every combination of the swept
+values, with STOMP Occ and STOMP Occ+SDF (the same seeds), and measures per method: trajlen (eq.
+10) and its ratio to the baseline's mean, the least robot-volume clearance to H > 0
+(:func:`hacoll_ros.core.planning.metrics.volume_clearance`), trajcost (eq. 9) in the combination's
+Occ+SDF map (the baseline's too, so the ordering reads along a row) and the share of configurations
+with a sample sphere outside the grid.
 
-Keys: the task cost settings (:class:`hacoll_ros.core.task_cost.TaskCost`) ``sdf_units``,
+Keys: the task cost settings (:class:`hacoll_ros.core.maps.task_cost.TaskCost`) ``sdf_units``,
 ``map_weight``, ``control_weight``, and ``outside`` (``edge`` | ``min``, how the planning map
 prices the space outside the grid; ``min`` is the behaviour before issue 16). Several keys
 sweep their product. A value not swept is the scene task's (``tasks.NAME.cost``), else the
@@ -47,9 +47,9 @@ def parse_sweep(items: Sequence[str]) -> dict[str, tuple]:
         Malformed item, unknown or repeated key, a value the key does not accept.
 
     """
-    from hacoll_ros.core.cost_layers import check_sdf_units
-    from hacoll_ros.core.costmap import OUTSIDE_POLICIES
-    from hacoll_ros.core.task_cost import TaskCost
+    from hacoll_ros.core.maps.cost_layers import check_sdf_units
+    from hacoll_ros.core.maps.costmap import OUTSIDE_POLICIES
+    from hacoll_ros.core.maps.task_cost import TaskCost
     out: dict[str, tuple] = {}
     for item in items:
         key, sep, text = str(item).partition('=')
@@ -135,7 +135,7 @@ class SweepResult:
 
 
 def _outside_share(traj, robot, grid) -> float:
-    from hacoll_ros.core import metrics
+    from hacoll_ros.core.planning import metrics
     q = metrics.metric_configurations(traj)
     pts = robot.sample_points(q)
     _, inside = grid.flat_index(pts.reshape(-1, 3))
@@ -158,14 +158,14 @@ def run_sweep(options, sweep: Mapping[str, Sequence[Any]],
         Called with a short text after each combination.
 
     """
-    from hacoll_ros.core import metrics
-    from hacoll_ros.core.body_model import BodyModel
-    from hacoll_ros.core.cost_layers import CostLayerOptions
-    from hacoll_ros.core.costmap import CostMap
-    from hacoll_ros.core.planner import Planner
-    from hacoll_ros.core.scene import Scene
-    from hacoll_ros.core.skeleton import get_profile
-    from hacoll_ros.core.task_cost import build_task_layers, TaskCost
+    from hacoll_ros.core.planning import metrics
+    from hacoll_ros.core.human.body_model import BodyModel
+    from hacoll_ros.core.maps.cost_layers import CostLayerOptions
+    from hacoll_ros.core.maps.costmap import CostMap
+    from hacoll_ros.core.planning.planner import Planner
+    from hacoll_ros.core.maps.scene import Scene
+    from hacoll_ros.core.human.skeleton import get_profile
+    from hacoll_ros.core.maps.task_cost import build_task_layers, TaskCost
     from hacoll_ros.evaluation.experiment import (_planner_options, build_task_map,
                                                   split_trials)
 

@@ -13,13 +13,14 @@ For each bundled threading task (``short``, ``long``):
    of every method uses the same seed, ``numpy.random.default_rng([seed, task, k])`` (common
    random numbers; the methods differ only by their cost). The planner options are the same for
    every method.
-3. **Metrics** of each trajectory (:mod:`hacoll_ros.core.metrics`): trajcost (eq. 9) in the
+3. **Metrics** of each trajectory (:mod:`hacoll_ros.core.planning.metrics`): trajcost (eq. 9) in
+the
    ``occ_sdf`` map over 30 waypoints evenly spaced in time, trajlen (eq. 10), execution time,
    penetration share (robot sample points in voxels with H > 0 over those waypoints), and the
-   robot-volume intrusion (:func:`hacoll_ros.core.metrics.volume_intrusion`): over the executed
-   motion sampled every ``intrusion_time_step`` s (or finer), the largest depth (m) by which a
-   sample sphere with its radius enters the voxels with H >= ``intrusion_min_count`` and the
-   share of time samples with some intrusion.
+   robot-volume intrusion (:func:`hacoll_ros.core.planning.metrics.volume_intrusion`): over the
+   executed motion sampled every ``intrusion_time_step`` s (or finer), the largest depth (m) by
+   which a sample sphere with its radius enters the voxels with H >= ``intrusion_min_count`` and
+   the share of time samples with some intrusion.
 4. **Simulated task success.** Every held-out human trial is replayed in time
    (:mod:`hacoll_ros.evaluation.human_replay`) against every executed trajectory, with the
    robot starting at several offsets into the human trial: the fixed ``start_fractions`` of the
@@ -93,7 +94,7 @@ ABLATION_UNITS = 'm'
 
 def default_evaluation_config() -> Path:
     """Path of the bundled ``config/evaluation.yaml``."""
-    from hacoll_ros.core.scene import default_config_dir
+    from hacoll_ros.core.maps.scene import default_config_dir
     return default_config_dir() / 'evaluation.yaml'
 
 
@@ -171,7 +172,7 @@ class EvaluationOptions:
     map_timing_comparison
         Also time each successful plan's waypoints with the human-aware timing from the map
         (the planner options' ``map_timing`` values, switched on for every method;
-        :mod:`hacoll_ros.core.map_timing`): ``PlanRun.exec_time_map`` and the report's
+        :mod:`hacoll_ros.core.planning.map_timing`): ``PlanRun.exec_time_map`` and the report's
         section on its cost in execution time. The plans themselves and every other metric
         keep the planner options as given.
 
@@ -246,13 +247,13 @@ class EvaluationOptions:
             object.__setattr__(self, 'replay', ReplayOptions(**dict(self.replay)))
         if not isinstance(self.replay, ReplayOptions):
             raise ConfigError('replay must be ReplayOptions or a mapping')
-        from hacoll_ros.core.occupancy import MODES
+        from hacoll_ros.core.human.occupancy import MODES
         if self.map_mode not in MODES:
             raise ConfigError(f'map_mode must be one of {MODES}, got {self.map_mode!r}')
         if not isinstance(self.planner, Mapping):
             raise ConfigError('planner must be a mapping of planner options')
         object.__setattr__(self, 'planner', dict(self.planner))
-        from hacoll_ros.core.task_cost import TaskCost
+        from hacoll_ros.core.maps.task_cost import TaskCost
         if not isinstance(self.cost, (Mapping, TaskCost)):
             raise ConfigError('cost must be a mapping of task cost settings (layers, sdf_units, '
                               f'map_weight, control_weight), got {self.cost!r}')
@@ -604,8 +605,8 @@ ProgressCallback = Callable[[ProgressEvent], None]
 
 # -- the experiment -------------------------------------------------------------------------
 def _planner_options(opts: EvaluationOptions):
-    from hacoll_ros.core.planner import PlannerOptions
-    from hacoll_ros.core.scene import PACKAGE_ROOT, default_config_dir
+    from hacoll_ros.core.planning.planner import PlannerOptions
+    from hacoll_ros.core.maps.scene import PACKAGE_ROOT, default_config_dir
     if opts.planner:
         return PlannerOptions.from_dict(opts.planner), 'evaluation config planner section'
     path = Path(opts.planner_config) if opts.planner_config else \
@@ -655,8 +656,8 @@ def build_task_map(bags: Sequence[Path], scene, body_model, profile, mode: str):
     """
     from hacoll_ros.io.map_builder import accumulate, bag_messages, refusal
     from hacoll_ros.core.errors import SkeletonError
-    from hacoll_ros.core.occupancy import OccupancyMap
-    from hacoll_ros.core.skeleton import SkeletonCheckOptions, SkeletonIngestor
+    from hacoll_ros.core.human.occupancy import OccupancyMap
+    from hacoll_ros.core.human.skeleton import SkeletonCheckOptions, SkeletonIngestor
 
     occupancy = OccupancyMap(scene.grid)
     ingestor = SkeletonIngestor.from_scene(scene, profile, SkeletonCheckOptions())
@@ -737,7 +738,7 @@ def straight_line_facts(start: np.ndarray, goal: np.ndarray, robot, counts: np.n
     counts
         Occupancy counts H on ``grid``.
     sdf
-        Signed distance to the human region (m, :func:`hacoll_ros.core.cost_layers.
+        Signed distance to the human region (m, :func:`hacoll_ros.core.maps.cost_layers.
         signed_distance` of H >= ``min_count``) on ``grid``.
     grid
         Geometry of both.
@@ -754,7 +755,7 @@ def straight_line_facts(start: np.ndarray, goal: np.ndarray, robot, counts: np.n
     -------
     dict
         ``penetration`` (share of sample points in voxels with H > 0 over ``num`` instants),
-        ``intrusion`` (m) and ``intrusion_share`` (:func:`hacoll_ros.core.metrics.
+        ``intrusion`` (m) and ``intrusion_share`` (:func:`hacoll_ros.core.planning.metrics.
         volume_intrusion` of the line), ``clearance`` (m: the smallest sdf at a sphere centre
         minus its radius, to within a voxel; negative: the arm's volume is inside the region;
         ``None`` when no sphere is in the grid), ``ee_to_work_center`` and
@@ -762,7 +763,7 @@ def straight_line_facts(start: np.ndarray, goal: np.ndarray, robot, counts: np.n
         smallest distance from the work centre; ``None`` without one), ``ee_path_length`` (m).
 
     """
-    from hacoll_ros.core import metrics
+    from hacoll_ros.core.planning import metrics
     a = np.asarray(start, dtype=float)
     b = np.asarray(goal, dtype=float)
     line = np.stack([a, b])
@@ -830,13 +831,13 @@ def run_evaluation(options: EvaluationOptions | None = None,
         Bad options, unknown task, too few trials to hold some out.
 
     """
-    from hacoll_ros.core import metrics
-    from hacoll_ros.core.body_model import BodyModel
-    from hacoll_ros.core.cost_layers import CostLayerOptions
-    from hacoll_ros.core.planner import Planner
-    from hacoll_ros.core.scene import Scene
-    from hacoll_ros.core.skeleton import SkeletonCheckOptions, SkeletonIngestor, get_profile
-    from hacoll_ros.core.task_cost import build_task_layers, TaskCost
+    from hacoll_ros.core.planning import metrics
+    from hacoll_ros.core.human.body_model import BodyModel
+    from hacoll_ros.core.maps.cost_layers import CostLayerOptions
+    from hacoll_ros.core.planning.planner import Planner
+    from hacoll_ros.core.maps.scene import Scene
+    from hacoll_ros.core.human.skeleton import SkeletonCheckOptions, SkeletonIngestor, get_profile
+    from hacoll_ros.core.maps.task_cost import build_task_layers, TaskCost
     from hacoll_ros.evaluation.human_replay import load_trial, replay, robot_motion_samples
 
     opts = options or EvaluationOptions()
@@ -1126,8 +1127,8 @@ def _closed_loop(opts: EvaluationOptions, scene, popts, layers: Mapping[str, Any
     mode ``ssm_map`` times the same paths and its replans with ``map_timing`` on for every
     method.
     """
-    from hacoll_ros.core.planner import Planner
-    from hacoll_ros.core.skeleton import SkeletonCheckOptions, SkeletonIngestor
+    from hacoll_ros.core.planning.planner import Planner
+    from hacoll_ros.core.human.skeleton import SkeletonCheckOptions, SkeletonIngestor
     from hacoll_ros.evaluation.closed_loop import REACH, run_closed_loop
     from hacoll_ros.evaluation.human_replay import load_trial
 
@@ -1172,10 +1173,10 @@ def run_closed_loop_only(options: EvaluationOptions | None = None,
     :class:`~hacoll_ros.evaluation.closed_loop.ClosedLoopResult` (``seconds``: the runs' wall
     time, without the maps).
     """
-    from hacoll_ros.core.body_model import BodyModel
-    from hacoll_ros.core.cost_layers import CostLayerOptions, build_cost_layers
-    from hacoll_ros.core.scene import Scene
-    from hacoll_ros.core.skeleton import SkeletonCheckOptions, SkeletonIngestor, get_profile
+    from hacoll_ros.core.human.body_model import BodyModel
+    from hacoll_ros.core.maps.cost_layers import CostLayerOptions, build_cost_layers
+    from hacoll_ros.core.maps.scene import Scene
+    from hacoll_ros.core.human.skeleton import SkeletonCheckOptions, SkeletonIngestor, get_profile
     from hacoll_ros.evaluation.human_replay import load_trial
 
     opts = options or EvaluationOptions.load()
@@ -1248,7 +1249,7 @@ def _environment() -> dict:
 def _git_state() -> dict:
     """Commit of the source tree and its uncommitted code/config files (provenance)."""
     import subprocess
-    from hacoll_ros.core.scene import PACKAGE_ROOT
+    from hacoll_ros.core.maps.scene import PACKAGE_ROOT
     try:
         head = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=PACKAGE_ROOT, text=True,
                               capture_output=True, timeout=10)

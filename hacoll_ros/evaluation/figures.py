@@ -21,16 +21,10 @@ from typing import Sequence
 import numpy as np
 
 from hacoll_ros.evaluation.experiment import METHOD_LABELS, EvaluationResult, TaskResult
+from hacoll_ros.evaluation.plotting import pyplot as _plt
 
 #: One colour per method (baseline grey-red, Occ blue, Occ+SDF green).
 COLORS = {'rrt': '#c0504d', 'occ': '#4f81bd', 'occ_sdf': '#9bbb59'}
-
-
-def _plt():
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    return plt
 
 
 def cost_map_slices(task: TaskResult, out_dir: str | Path, slices: int = 6) -> list[Path]:
@@ -260,8 +254,8 @@ def write_figures(result: EvaluationResult, out_dir: str | Path, robot=None) -> 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if robot is None:
-        from hacoll_ros.core.robot_model import RobotModel
-        from hacoll_ros.core.scene import Scene
+        from hacoll_ros.core.robot.robot_model import RobotModel
+        from hacoll_ros.core.maps.scene import Scene
         robot = RobotModel.from_scene(Scene.load(result.options.scene))
     paths: list[Path] = []
     for name, task in result.tasks.items():

@@ -26,9 +26,9 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from hacoll_ros.core.body_model import BodyModel
+from hacoll_ros.core.human.body_model import BodyModel
 from hacoll_ros.core.errors import ConfigError, SkeletonError
-from hacoll_ros.core.skeleton import SkeletonIngestor
+from hacoll_ros.core.human.skeleton import SkeletonIngestor
 
 _LOG = logging.getLogger(__name__)
 
@@ -361,7 +361,7 @@ def robot_motion_samples(trajectory: Any, robot: Any, time_step: float
     """
     Sample a timed trajectory: times (N,), s, and robot sample points (N, P, 3).
 
-    ``trajectory`` is a :class:`hacoll_ros.core.timing.TimedTrajectory` (``duration``,
+    ``trajectory`` is a :class:`hacoll_ros.core.planning.timing.TimedTrajectory` (``duration``,
     ``sample(t)``); the samples cover [0, duration] with both ends.
     """
     T = float(trajectory.duration)

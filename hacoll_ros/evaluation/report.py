@@ -671,7 +671,7 @@ def map_timing_lines(result: EvaluationResult) -> list[str]:
     Return the cost of the human-aware timing from the map in execution time (a section).
 
     Per task and method, the duration of the same planned waypoints timed without and with
-    the map's speed bound (``map_timing_comparison``; :mod:`hacoll_ros.core.map_timing`).
+    the map's speed bound (``map_timing_comparison``; :mod:`hacoll_ros.core.planning.map_timing`).
     Empty when no run was timed both ways.
     """
     rows = []

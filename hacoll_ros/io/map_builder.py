@@ -4,7 +4,7 @@ Skeleton bags -> the occupancy map H (eq. 1): read, decode, ingest and accumulat
 The offline map building behind ``hacoll build-map`` and ``hacoll evaluate`` (no rclpy, no
 argparse): :func:`bag_messages` yields the skeleton messages of rosbag2 bags in log-time order,
 :func:`accumulate` decodes, checks and adds them to an
-:class:`~hacoll_ros.core.occupancy.OccupancyMap` and counts what it drops in a
+:class:`~hacoll_ros.core.human.occupancy.OccupancyMap` and counts what it drops in a
 :class:`BuildMapSummary`, :func:`refusal` says why a map built from those counters cannot be
 right, :func:`off_grid_warning` says when most skeleton joints fell outside the grid (a
 camera extrinsic that puts the person elsewhere: the map is then nearly empty).
@@ -28,11 +28,11 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from hacoll_ros.core.body_model import BodyModel
+from hacoll_ros.core.human.body_model import BodyModel
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.occupancy import OccupancyMap, OFF_GRID_WARN_SHARE
-from hacoll_ros.core.skeleton import (BUILTIN_PROFILES, RejectReason, SkeletonIngestor,
-                                      SkeletonProfile)
+from hacoll_ros.core.human.occupancy import OccupancyMap, OFF_GRID_WARN_SHARE
+from hacoll_ros.core.human.skeleton import (BUILTIN_PROFILES, RejectReason, SkeletonIngestor,
+                                            SkeletonProfile)
 from hacoll_ros.io.marker_cdr import bodies_from_marker_array_cdr, MarkerCdrError
 from hacoll_ros.io.skeleton_decode import decode_message
 
@@ -66,7 +66,7 @@ class BuildMapSummary:
     frames_seen: dict[str, int] = field(default_factory=dict)
     wrong_frames: dict[str, int] = field(default_factory=dict)
     expected_frames: tuple[str, ...] = ()
-    #: :meth:`~hacoll_ros.core.occupancy.JointCoverage.stats` of the accepted frames' joints.
+    #: :meth:`~hacoll_ros.core.human.occupancy.JointCoverage.stats` of the accepted frames' joints.
     joints: dict[str, Any] = field(default_factory=dict)
 
     def lines(self) -> list[str]:
@@ -173,7 +173,7 @@ def off_grid_warning(occupancy: OccupancyMap) -> str | None:
     """
     Say that most skeleton joints fell outside the grid, or ``None``.
 
-    More than :data:`~hacoll_ros.core.occupancy.OFF_GRID_WARN_SHARE` of the finite joints of
+    More than :data:`~hacoll_ros.core.human.occupancy.OFF_GRID_WARN_SHARE` of the finite joints of
     the accumulated frames: the text names the share and the joints' extent against the grid's.
     """
     joints = occupancy.joints

@@ -30,10 +30,10 @@ import zlib
 
 import numpy as np
 
-from hacoll_ros.core.cost_layers import check_sdf_units, CostLayers
+from hacoll_ros.core.maps.cost_layers import check_sdf_units, CostLayers
 from hacoll_ros.core.errors import ConfigError, GridError
 from hacoll_ros.core.grid import VoxelGrid
-from hacoll_ros.core.occupancy import OccupancyMap
+from hacoll_ros.core.human.occupancy import OccupancyMap
 
 MAP_FORMAT = 'hacoll_map/1'
 COST_FORMAT = 'hacoll_cost/1'

@@ -40,7 +40,7 @@ from typing import MutableMapping, NamedTuple
 import numpy as np
 
 from hacoll_ros.core.errors import SkeletonError
-from hacoll_ros.core.skeleton import DecodedBody, SkeletonProfile
+from hacoll_ros.core.human.skeleton import DecodedBody, SkeletonProfile
 from hacoll_ros.io.skeleton_decode import check_nanosec, group_markers, NANOSEC_PER_SEC
 
 __all__ = ['MarkerCdrError', 'MarkerFields', 'MIN_MARKER_BYTES', 'bodies_from_marker_array_cdr',

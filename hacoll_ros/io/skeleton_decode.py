@@ -1,5 +1,5 @@
 """
-Decode skeleton messages into :class:`~hacoll_ros.core.skeleton.DecodedBody` objects.
+Decode skeleton messages into :class:`~hacoll_ros.core.human.skeleton.DecodedBody` objects.
 
 Duck-typed: works on rclpy messages and on messages deserialized by ``rosbags`` or
 ``mcap_ros2`` alike, since all use the ROS field names. Imports no rclpy.
@@ -34,7 +34,7 @@ from typing import Any, MutableMapping, Sequence
 import numpy as np
 
 from hacoll_ros.core.errors import SkeletonError
-from hacoll_ros.core.skeleton import DecodedBody, SkeletonProfile
+from hacoll_ros.core.human.skeleton import DecodedBody, SkeletonProfile
 
 __all__ = ['DECODE_COUNTERS', 'DecodedBody', 'InvalidStampError', 'bodies_from_marker_array',
            'bodies_from_pose_array', 'check_nanosec', 'decode_message', 'group_markers',
@@ -125,8 +125,8 @@ def group_markers(ids: Sequence[int], actions: Sequence[int], frame_ids: Sequenc
         one).
     confidence
         Optional raw confidence per marker (``color.a``), mapped by
-        :meth:`~hacoll_ros.core.skeleton.SkeletonProfile.confidence_from_raw`; joints without a
-        marker get 0.
+        :meth:`~hacoll_ros.core.human.skeleton.SkeletonProfile.confidence_from_raw`; joints without
+        a marker get 0.
 
     Returns
     -------

@@ -68,7 +68,7 @@ from rclpy.signals import SignalHandlerOptions
 import yaml
 
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.scene import default_config_dir
+from hacoll_ros.core.maps.scene import default_config_dir
 from hacoll_ros.node_table import MANAGED, MOCK_CONTROLLER as MOCK_CONTROLLER_NODE, node, \
     NODE_NAMES
 

@@ -9,7 +9,7 @@ Subscribes
 
     ``human/skeleton`` (``sensor_msgs/PointCloud2`` of ``skeleton_ingest``, SENSOR_QOS), only
     while ``layers`` lists ``live_human``: the live bodies
-    (:class:`hacoll_ros.core.layers.live_human.LiveHumans`) the layer draws. A frame in
+    (:class:`hacoll_ros.core.maps.layers.live_human.LiveHumans`) the layer draws. A frame in
     another frame than the grid's (``wrong_frame``), with ``nanosec >= 1e9``
     (``invalid_stamp``), malformed (truncated, missing fields, non-finite points:
     ``malformed``), or whose header stamp is not now by the node clock (``zero_stamp``,
@@ -102,11 +102,11 @@ from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 
-from hacoll_ros.core.cost_layers import CostLayerOptions, LayeredCostmap
+from hacoll_ros.core.maps.cost_layers import CostLayerOptions, LayeredCostmap
 from hacoll_ros.core.errors import GridError, HacollError
-from hacoll_ros.core.layers import available_layers
-from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.maps.layers import available_layers
+from hacoll_ros.core.maps.layers.live_human import LiveHumanOptions, LiveHumans
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.ros import names
 from hacoll_ros.ros.conversions import (checked_skeleton_frame, cloud_to_occupancy,
                                         costmap_threshold_cloud, costmap_to_cloud, MessageError,
@@ -133,7 +133,7 @@ def _finite_number(value: Any) -> str | None:
 
 
 def _sdf_units(value: Any) -> str | None:
-    from hacoll_ros.core.cost_layers import check_sdf_units
+    from hacoll_ros.core.maps.cost_layers import check_sdf_units
     from hacoll_ros.core.errors import ConfigError
     try:
         check_sdf_units(value)

@@ -5,7 +5,8 @@ It stands in for ``ur_robot_driver`` with ``use_mock_hardware:=true``: the
 ``scaled_joint_trajectory_controller`` executes the trajectories it receives and the
 joint_state_broadcaster publishes where the arm is. Any serial arm of the scene (``robot.model``
 and ``robot.tf_prefix`` of ``scene_file``: a UR by default, the Panda, a URDF) gives the joint
-names and limits. The execution is :class:`hacoll_ros.core.jtc_execution.TrajectoryExecutor`.
+names and limits. The execution is
+:class:`hacoll_ros.core.execution.jtc_execution.TrajectoryExecutor`.
 
 Subscribes
     ``scaled_joint_trajectory_controller/joint_trajectory`` (``trajectory_msgs/JointTrajectory``,
@@ -86,10 +87,10 @@ from std_msgs.msg import Float64, Header, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.jtc_execution import (ExecutionOptions, JointTrajectoryData,
-                                           TrajectoryExecutor, TrajectoryRejected)
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.execution.jtc_execution import (ExecutionOptions, JointTrajectoryData,
+                                                     TrajectoryExecutor, TrajectoryRejected)
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.ros.conversions import ns_to_stamp
 from hacoll_ros.ros.diagnostics import increased, LOSS_RULES, NodeDiagnostics, WARN
 from hacoll_ros.ros.loss import before_first_warning, loss_warning, SequenceGapCounter

@@ -6,7 +6,7 @@ Subscribes
     of ``skeleton_ingest`` (fields x, y, z FLOAT32 m, body UINT32, joint UINT16 index into
     ``CANONICAL_JOINTS``). Best effort, keep last ``queue_depth`` (default 100: a burst waits
     in the queue instead of being overwritten). Every body of a message is one frame of
-    eq. (1): the body model (``config/body_model.yaml``, ``hacoll_ros.core.body_model``)
+    eq. (1): the body model (``config/body_model.yaml``, ``hacoll_ros.core.human.body_model``)
     samples points on its 24 cylindrical links and each point increments its voxel (mode
     ``points``), or each voxel a link covers is incremented once per frame (mode
     ``voxels_once``). Messages whose
@@ -46,7 +46,7 @@ Publishes
     publication that clips), ``saturated_increments`` (increments not made because a voxel
     held 2^63 - 1), ``lost``, ``lost_before_first`` and ``loss_untracked`` (above), and
     ``joints`` (where the skeleton joints of the added frames fell,
-    :class:`hacoll_ros.core.occupancy.JointCoverage`: ``inside``, ``outside``,
+    :class:`hacoll_ros.core.human.occupancy.JointCoverage`: ``inside``, ``outside``,
     ``outside_share``, ``extent`` of the joints and ``grid``, metres). When more than half of
     a batch's joints lie outside the grid (a camera extrinsic that puts the person elsewhere:
     H stays nearly empty) a throttled warning names the share and the extents, and
@@ -83,10 +83,10 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from hacoll_ros.core.body_model import BodyModel, default_body_model_path
+from hacoll_ros.core.human.body_model import BodyModel, default_body_model_path
 from hacoll_ros.core.errors import ConfigError, GridError, HacollError
-from hacoll_ros.core.occupancy import OccupancyMap, OFF_GRID_WARN_SHARE
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.human.occupancy import OccupancyMap, OFF_GRID_WARN_SHARE
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.io.maps import load_map, save_map
 from hacoll_ros.ros import names
 from hacoll_ros.ros.conversions import cloud_to_skeletons, occupancy_to_cloud

@@ -23,7 +23,7 @@ Publishes
     ``header.frame_id`` = workspace frame (the scene's ``frame``, default ``world``),
     ``header.stamp`` = source stamp; fields ``x, y, z``
     (FLOAT32, metres), ``body`` (UINT32, source body id), ``joint`` (UINT16, index into
-    ``hacoll_ros.core.skeleton.CANONICAL_JOINTS``, the 32 K4ABT joints); only the joints the
+    ``hacoll_ros.core.human.skeleton.CANONICAL_JOINTS``, the 32 K4ABT joints); only the joints the
     source provides. Little endian, packed (point_step 18), height 1. SENSOR_QOS (best effort).
     An input message without any body (nobody in view) gives an empty frame (stamped with the
     PoseArray's stamp, or the node clock for an empty MarkerArray, which has no header;
@@ -63,7 +63,7 @@ details). A publisher's messages before the first one received (its first sequen
 are ``lost_before_first``: sent before this node subscribed (normal for a live sensor started
 first) or lost. Losses are logged with a throttled warning.
 
-Processing (``hacoll_ros.core.skeleton.SkeletonIngestor``): a body whose ``frame_id`` is
+Processing (``hacoll_ros.core.human.skeleton.SkeletonIngestor``): a body whose ``frame_id`` is
 ``camera_frame`` is transformed by the static camera -> workspace extrinsic (``camera_xyz`` and
 ``camera_rpy``, or ``camera_quat`` when set; defaults from the scene file's first camera); a
 body whose ``frame_id`` is one of ``extra_cameras`` (default: the scene's other ``cameras:``)
@@ -82,7 +82,7 @@ declare one, e.g. ``config/skeleton_profiles/kinect_v2_tracking_state.yaml``; su
 ``color.a``), the distal joint of a bone shorter than ``min_bone_length`` (a 2 mm finger
 bone), and a joint faster than ``max_joint_speed`` since its last accepted position in the
 same body id (the first frame of a body id is taken as it is; see
-``hacoll_ros.core.skeleton.JointTracks``).
+``hacoll_ros.core.human.skeleton.JointTracks``).
 
 Parameters: see :data:`STATIC_PARAMS` and :func:`scene_params` (``ros2 param describe``).
 """
@@ -102,10 +102,10 @@ from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from hacoll_ros.core.errors import ConfigError, HacollError
-from hacoll_ros.core.scene import CameraExtrinsic, Scene
-from hacoll_ros.core.skeleton import (CORE_JOINTS, get_profile, IngestedSkeleton, IngestStats,
-                                      JOINT_INDEX, RejectReason,
-                                      SkeletonCheckOptions, SkeletonIngestor)
+from hacoll_ros.core.maps.scene import CameraExtrinsic, Scene
+from hacoll_ros.core.human.skeleton import (CORE_JOINTS, get_profile, IngestedSkeleton,
+                                            IngestStats, JOINT_INDEX, RejectReason,
+                                            SkeletonCheckOptions, SkeletonIngestor)
 from hacoll_ros.io.marker_cdr import bodies_from_marker_array_cdr
 from hacoll_ros.io.skeleton_decode import bodies_from_marker_array, bodies_from_pose_array
 from hacoll_ros.ros import names

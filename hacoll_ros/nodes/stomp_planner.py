@@ -1,69 +1,64 @@
 """
 stomp_planner: human-aware STOMP (or the RRT baseline) for a serial arm, action-style.
 
-Wraps :class:`hacoll_ros.core.planner.Planner` (Zhao & Pan, Section II-C) for one request at a
-time; ``docs/planner_interface.md`` has the full interface with examples.
+Wraps :class:`hacoll_ros.core.planning.planner.Planner` (Zhao & Pan, Section II-C) for one request
+at a time; ``docs/planner_interface.md`` has the full interface with examples.
 
 Subscribes
-    ``human/costmap_grid`` (remap it; deprecated: ``costmap_topic``): the compact,
-    self-describing ``sensor_msgs/PointCloud2`` of ``costmap_publisher`` (format
-    ``hacoll_grid=1``: FLOAT32 cost per voxel, grid geometry in the message,
-    :mod:`hacoll_ros.ros.costmap_msg`), LATCHED_QOS; the old dense x, y, z, cost cloud
-    (``human/costmap``, published with ``costmap_publisher``'s ``dense_costmap`` true) is read
-    too when this input is remapped there. Decoded with
-    :func:`hacoll_ros.ros.costmap_msg.decode_costmap` with ``expected`` = the scene grid: a
-    cloud in another frame (``wrong_frame``), of another shape, origin or resolution
-    (``wrong_grid``) or a malformed one (``malformed``) is rejected (throttled warning naming
-    expected vs got, counted by reason) and the last good map kept. Good maps replaced by a
-    newer one before any plan used them are counted (``replaced_unused``). Each accepted map
-    is prepared at once on the node's prepare thread (:meth:`Planner.prepare`,
-    ``costmaps.prepared``), not in the next goal; the planner is warmed at configure
-    (:meth:`Planner.warm_up`, ``warm_up_ms``). A map whose ``history`` (the sum of the counts
-    H it was built from, :func:`hacoll_ros.ros.costmap_msg.grid_history`) is below
-    ``min_history`` is not planned on (failure ``no_history``, ``costmaps.without_history``).
-    ``joint_states`` (remap it; deprecated: ``joint_states_topic``): ``sensor_msgs/JointState``,
-    the arm model's joints by name (six for a UR, seven ``panda_joint1..7`` for the Panda; with
-    ``tf_prefix``, any order, extra joints such as fingers ignored); messages with a missing
-    or non-finite arm joint are rejected and counted.
-    ``robot_description`` (``std_msgs/String``, transient local; relative like the UR driver's
-    and robot_state_publisher's; deprecated: ``robot_description_topic``) when
-    ``robot_model`` is ``topic``.
-    ``human/skeleton`` (``sensor_msgs/PointCloud2`` of ``skeleton_ingest``, SENSOR_QOS): the
-    live bodies (:mod:`hacoll_ros.core.layers.live_human`); a frame in another frame than the
-    workspace's (``wrong_frame``), with ``nanosec >= 1e9`` (``invalid_stamp``), malformed, or
-    stamped not now by the node clock (``too_old``: before ``max_skeleton_age``,
-    ``future_stamp``: after ``max_future_stamp``, ``zero_stamp``) is refused and counted
-    (``skeletons.rejected_by``), the live bodies kept. No accepted frame (not even an empty
-    one) for ``staleness_timeout`` s: the tracker is silent, who is there is unknown
-    (``skeletons.tracking``; :meth:`StompPlannerNode._tracking_unknown`); a new monitored goal
-    then waits ``tracking_wait`` s for frames and fails ``tracking_lost`` without them.
-    ``human/occupancy`` (``occupancy_mapper``'s sparse H cloud, LATCHED_QOS): with
-    ``map_timing`` the signed distance of H > 0 (the cost layers' EDT) bounds the timing's
-    speed near the person's usual region (:mod:`hacoll_ros.core.map_timing`); a bad cloud is
-    refused with a throttled warning and the last map kept; without one the plans are timed
-    without the bound (warning).
+    ``human/costmap_grid`` (remap it; deprecated: ``costmap_topic``): the compact, self-describing
+    ``sensor_msgs/PointCloud2`` of ``costmap_publisher`` (format ``hacoll_grid=1``: FLOAT32 cost
+    per voxel, grid geometry in the message, :mod:`hacoll_ros.ros.costmap_msg`), LATCHED_QOS; the
+    old dense x, y, z, cost cloud (``human/costmap``, published with ``costmap_publisher``'s
+    ``dense_costmap`` true) is read too when this input is remapped there. Decoded with
+    :func:`hacoll_ros.ros.costmap_msg.decode_costmap` with ``expected`` = the scene grid: a cloud
+    in another frame (``wrong_frame``), of another shape, origin or resolution (``wrong_grid``) or
+    a malformed one (``malformed``) is rejected (throttled warning naming expected vs got, counted
+    by reason) and the last good map kept. Good maps replaced by a newer one before any plan used
+    them are counted (``replaced_unused``). Each accepted map is prepared at once on the node's
+    prepare thread (:meth:`Planner.prepare`, ``costmaps.prepared``), not in the next goal; the
+    planner is warmed at configure (:meth:`Planner.warm_up`, ``warm_up_ms``). A map whose
+    ``history`` (the sum of the counts H it was built from,
+    :func:`hacoll_ros.ros.costmap_msg.grid_history`) is below ``min_history`` is not planned on
+    (failure ``no_history``, ``costmaps.without_history``). ``joint_states`` (remap it; deprecated:
+    ``joint_states_topic``): ``sensor_msgs/JointState``, the arm model's joints by name (six for a
+    UR, seven ``panda_joint1..7`` for the Panda; with ``tf_prefix``, any order, extra joints such
+    as fingers ignored); messages with a missing or non-finite arm joint are rejected and counted.
+    ``robot_description`` (``std_msgs/String``, transient local; relative like the UR driver's and
+    robot_state_publisher's; deprecated: ``robot_description_topic``) when ``robot_model`` is
+    ``topic``. ``human/skeleton`` (``sensor_msgs/PointCloud2`` of ``skeleton_ingest``, SENSOR_QOS):
+    the live bodies (:mod:`hacoll_ros.core.maps.layers.live_human`); a frame in another frame than
+    the workspace's (``wrong_frame``), with ``nanosec >= 1e9`` (``invalid_stamp``), malformed, or
+    stamped not now by the node clock (``too_old``: before ``max_skeleton_age``, ``future_stamp``:
+    after ``max_future_stamp``, ``zero_stamp``) is refused and counted (``skeletons.rejected_by``),
+    the live bodies kept. No accepted frame (not even an empty one) for ``staleness_timeout`` s:
+    the tracker is silent, who is there is unknown (``skeletons.tracking``;
+    :meth:`StompPlannerNode._tracking_unknown`); a new monitored goal then waits ``tracking_wait``
+    s for frames and fails ``tracking_lost`` without them. ``human/occupancy``
+    (``occupancy_mapper``'s sparse H cloud, LATCHED_QOS): with ``map_timing`` the signed distance
+    of H > 0 (the cost layers' EDT) bounds the timing's speed near the person's usual region
+    (:mod:`hacoll_ros.core.planning.map_timing`); a bad cloud is refused with a throttled warning
+    and the last map kept; without one the plans are timed without the bound (warning).
 
 Live bodies and execution monitoring (README, *Live separation monitoring*)
     Protective distance d_p = ``separation_distance`` + v_h * (``prediction_horizon`` +
-    ``lead_time`` + the longest brake) per body (v_h its measured speed). With
-    ``live_constraint`` the live bodies are a hard constraint and a cost of every plan
-    (failures ``goal_in_live_body``, ``start_in_live_body``). With ``execute`` and
-    ``monitor`` a goal stays running while the arm executes: every skeleton frame checks the
-    remaining motion (progress matched from ``joint_states``); a predicted separation below
-    d_p sends at once a stop that joins the running motion ``lead_time`` ahead and brakes
-    within the joint limits, then replans from where it comes to rest and continues the stop
-    with the new plan (event ``replanned``), or, without a safe plan in the budget, holds
-    (``paused``) and resumes when the way is clear (``resumed``). Replacements carry
-    ``header.stamp`` = the clock time of their first point (the running motion's state when
+    ``lead_time`` + the longest brake) per body (v_h its measured speed). With ``live_constraint``
+    the live bodies are a hard constraint and a cost of every plan (failures ``goal_in_live_body``,
+    ``start_in_live_body``). With ``execute`` and ``monitor`` a goal stays running while the arm
+    executes: every skeleton frame checks the remaining motion (progress matched from
+    ``joint_states``); a predicted separation below d_p sends at once a stop that joins the running
+    motion ``lead_time`` ahead and brakes within the joint limits, then replans from where it comes
+    to rest and continues the stop with the new plan (event ``replanned``), or, without a safe plan
+    in the budget, holds (``paused``) and resumes when the way is clear (``resumed``). Replacements
+    carry ``header.stamp`` = the clock time of their first point (the running motion's state when
     made). The final status is ``succeeded`` when the arm is at the goal, ``failed``
-    ``execution_timeout`` or ``not_followed``, ``failed`` ``separation_violated`` when it got
-    there but came within ``separation_distance`` of a live body while moving (the person was
-    not protected), or ``canceled`` (after a stop). The decisions
-    are :class:`hacoll_ros.core.execution_supervisor.ExecutionSupervisor`'s (the closed-loop
+    ``execution_timeout`` or ``not_followed``, ``failed`` ``separation_violated`` when it got there
+    but came within ``separation_distance`` of a live body while moving (the person was not
+    protected), or ``canceled`` (after a stop). The decisions are
+    :class:`hacoll_ros.core.execution.execution_supervisor.ExecutionSupervisor`'s (the closed-loop
     evaluation runs the same); the horizon of d_p is
-    :func:`hacoll_ros.core.monitor.protective_horizon`. This node only converts messages.
+    :func:`hacoll_ros.core.execution.monitor.protective_horizon`. This node only converts messages.
 
-A new goal while the arm moves (with ``execute``; :mod:`hacoll_ros.core.preemption`)
+A new goal while the arm moves (with ``execute``; :mod:`hacoll_ros.core.execution.preemption`)
     The running goal is preempted (``canceled``; a monitored one sends its stop) and the new
     goal is planned from where that stop comes to rest, not from the moving joint state; the
     motion of an unmonitored goal (already ``succeeded``) gets its stop when the new goal
@@ -120,7 +115,7 @@ failure ``inactive``; cleanup destroys the topics and services. With ``autostart
 true) the node configures and activates itself at start (a bad scene file: exit 1); with
 ``autostart:=false`` it waits in ``unconfigured`` for ``~/change_state`` (``bringup``).
 The goal bookkeeping (ids, queue, preemption, cancel, one final status per goal) is
-:class:`hacoll_ros.core.goal_manager.GoalManager`; this node only translates.
+:class:`hacoll_ros.core.execution.goal_manager.GoalManager`; this node only translates.
 
 STOMP limits: ``max_iterations`` 0, ``min_iterations`` -1 and ``convergence_tol`` -1 (the
 defaults) take the planner config's ``stomp`` values (``planner_config``; '' = the built-in
@@ -162,20 +157,22 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from hacoll_ros.core.errors import ConfigError, HacollError
-from hacoll_ros.core.goal_manager import ACCEPTED, CANCELED, FAILED, Goal, GoalManager, \
+from hacoll_ros.core.execution.goal_manager import ACCEPTED, CANCELED, FAILED, Goal, GoalManager, \
     SUCCEEDED
-from hacoll_ros.core.execution_supervisor import (COUNTERS as SUPERVISOR_COUNTERS,
-                                                  ExecutionSupervisor, SUCCEEDED as ARRIVED,
-                                                  TIMINGS as SUPERVISOR_TIMINGS)
-from hacoll_ros.core.layers.live_human import BodyCapsules, LiveHumanOptions, LiveHumans
-from hacoll_ros.core.map_timing import HumanDistance
-from hacoll_ros.core.monitor import LiveConstraint, MonitorOptions, protective_horizon
-from hacoll_ros.core.ssm import SsmOptions
-from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
-from hacoll_ros.core.preemption import continuation, Motion, preemption_stop, PreemptionStop
-from hacoll_ros.core.robot_model import pose_matrix, RobotModel
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.timing import TimedTrajectory
+from hacoll_ros.core.execution.execution_supervisor import (COUNTERS as SUPERVISOR_COUNTERS,
+                                                            ExecutionSupervisor,
+                                                            SUCCEEDED as ARRIVED,
+                                                            TIMINGS as SUPERVISOR_TIMINGS)
+from hacoll_ros.core.maps.layers.live_human import BodyCapsules, LiveHumanOptions, LiveHumans
+from hacoll_ros.core.planning.map_timing import HumanDistance
+from hacoll_ros.core.execution.monitor import LiveConstraint, MonitorOptions, protective_horizon
+from hacoll_ros.core.execution.ssm import SsmOptions
+from hacoll_ros.core.planning.planner import Planner, PlannerOptions, PlanResult
+from hacoll_ros.core.execution.preemption import (continuation, Motion, preemption_stop,
+                                                  PreemptionStop)
+from hacoll_ros.core.robot.robot_model import pose_matrix, RobotModel
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.planning.timing import TimedTrajectory
 from hacoll_ros.ros.conversions import (checked_skeleton_frame, cloud_to_occupancy,
                                         GridMismatchError, MessageError, SKELETON_REJECTIONS,
                                         SkeletonRejected, stamp_to_ns)
@@ -733,7 +730,7 @@ class StompPlannerNode(ManagedNode):
         """
         Options of the live bodies: the speed term covers the robot's reaction and stop.
 
-        The horizon is :func:`hacoll_ros.core.monitor.protective_horizon` (ISO/TS 15066's
+        The horizon is :func:`hacoll_ros.core.execution.monitor.protective_horizon` (ISO/TS 15066's
         T_r + T_s): ``prediction_horizon`` (the tracking and decision delay) plus
         ``lead_time`` (the join) plus the longest brake from ``max_velocity`` at
         ``max_acceleration``, per joint capped at the robot model's limits once a robot is
@@ -1268,7 +1265,7 @@ class StompPlannerNode(ManagedNode):
         """
         Brake the motion in flight for a new goal; None when the arm is at rest.
 
-        The decision is :func:`hacoll_ros.core.preemption.preemption_stop`'s: the stop a
+        The decision is :func:`hacoll_ros.core.execution.preemption.preemption_stop`'s: the stop a
         canceled monitored goal sent is reused; a still-running trajectory (of an unmonitored
         goal) gets a stop now, joined ``lead_time`` ahead and stamped with the clock time of
         its first point (counted ``monitor.preemption_stops``). HacollError when no stop
@@ -1306,12 +1303,12 @@ class StompPlannerNode(ManagedNode):
         """
         Send ``plan`` (from the stop's rest point) as the continuation of the running stop.
 
-        :func:`hacoll_ros.core.preemption.continuation`: the rest of the stop and the plan,
-        stamped like a replan, or, once the stop is over, the plan alone (stamp 0). A blend
-        that does not fit the limits, is not safe (collision, live bodies after the brake) or
-        that the JTC check refuses waits for the end of the stop and sends the plan alone
-        (counted ``monitor.preemption_waits``). Returns (trajectory sent, s of it that are the
-        brake, problems); the trajectory is None when the goal was canceled while waiting.
+        :func:`hacoll_ros.core.execution.preemption.continuation`: the rest of the stop and the
+        plan, stamped like a replan, or, once the stop is over, the plan alone (stamp 0). A blend
+        that does not fit the limits, is not safe (collision, live bodies after the brake) or that
+        the JTC check refuses waits for the end of the stop and sends the plan alone (counted
+        ``monitor.preemption_waits``). Returns (trajectory sent, s of it that are the brake,
+        problems); the trajectory is None when the goal was canceled while waiting.
         """
         limits = self._limits(robot)
         stop = pre.motion()
@@ -1539,14 +1536,13 @@ class StompPlannerNode(ManagedNode):
         ``sent``: the trajectory sent (default the plan's; a preempting goal's continuation
         of the stop), ``committed`` s of it the brake already under way.
 
-        Runs in the goal worker, woken by every skeleton frame and joint state; the decisions
-        are :class:`~hacoll_ros.core.execution_supervisor.ExecutionSupervisor`'s (this only
-        hands it the clock, the joint state aged by its stamp, the live bodies, the planner
-        and the controller topic). Final status: ``succeeded`` when the joint state is within
-        ``goal_tolerance`` of the goal at the end of the motion (or at rest there after a
-        stop); ``failed``
-        (``execution_timeout``) when it is not ``execution_timeout`` s after the planned end,
-        or (``not_followed``) when the arm does not follow the trajectory sent; ``canceled``
+        Runs in the goal worker, woken by every skeleton frame and joint state; the decisions are
+        :class:`~hacoll_ros.core.execution.execution_supervisor.ExecutionSupervisor`'s (this only
+        hands it the clock, the joint state aged by its stamp, the live bodies, the planner and the
+        controller topic). Final status: ``succeeded`` when the joint state is within
+        ``goal_tolerance`` of the goal at the end of the motion (or at rest there after a stop);
+        ``failed`` (``execution_timeout``) when it is not ``execution_timeout`` s after the planned
+        end, or (``not_followed``) when the arm does not follow the trajectory sent; ``canceled``
         on cancel or preemption (a stop is sent first unless the arm is at the goal).
         """
         opts = self._monitor_options(values)

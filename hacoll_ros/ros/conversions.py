@@ -5,10 +5,10 @@ Layouts (little endian, packed, ``height`` 1, ``is_dense`` true unless said othe
 
 ``/human/skeleton`` (:func:`skeletons_to_cloud`, :func:`cloud_to_skeletons`)
     One message per input frame with every accepted body. ``header.frame_id`` = workspace frame,
-    ``header.stamp`` = source stamp. Fields ``x, y, z`` (FLOAT32, metres), ``body`` (UINT32,
-    source body id), ``joint`` (UINT16, index into
-    :data:`hacoll_ros.core.skeleton.CANONICAL_JOINTS`, the 32 K4ABT joints). Only the joints the
-    source provides are present.
+    ``header.stamp`` = source stamp. Fields ``x, y, z`` (FLOAT32, metres), ``body`` (UINT32, source
+    body id), ``joint`` (UINT16, index into
+    :data:`hacoll_ros.core.human.skeleton.CANONICAL_JOINTS`, the 32 K4ABT joints). Only the joints
+    the source provides are present.
 ``/human/occupancy`` (:func:`occupancy_to_cloud`, :func:`cloud_to_occupancy`)
     Sparse: one point per voxel with H > 0 at the voxel centre; fields ``x, y, z`` (FLOAT32,
     metres) and ``count`` (UINT32). ``header.frame_id`` = grid frame. The grid geometry is not
@@ -37,11 +37,11 @@ import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
 
-from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.maps.costmap import CostMap
 from hacoll_ros.core.errors import GridError, HacollError
 from hacoll_ros.core.grid import VoxelGrid
 
-N_CANONICAL = 32  # len(hacoll_ros.core.skeleton.CANONICAL_JOINTS), the K4ABT joints
+N_CANONICAL = 32  # len(hacoll_ros.core.human.skeleton.CANONICAL_JOINTS), the K4ABT joints
 
 _NUMPY_OF = {
     PointField.INT8: 'i1', PointField.UINT8: 'u1', PointField.INT16: 'i2',
@@ -539,7 +539,7 @@ def cloud_to_costmap(msg: PointCloud2, mode: str = 'occ_sdf',
                      resolution: float | None = None,
                      expected: VoxelGrid | None = None, tolerance: float = 0.05) -> CostMap:
     """
-    Convert the dense ``/human/costmap`` cloud to a :class:`~hacoll_ros.core.costmap.CostMap`.
+    Convert the dense ``/human/costmap`` cloud to a :class:`~hacoll_ros.core.maps.costmap.CostMap`.
 
     The grid is reconstructed from the voxel centres: per axis the smallest and largest
     coordinate and the spacing of the distinct levels give the resolution (the same on all

@@ -37,7 +37,7 @@ import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
 
-from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.maps.costmap import CostMap
 from hacoll_ros.core.errors import GridError
 from hacoll_ros.core.grid import VoxelGrid
 from hacoll_ros.ros.conversions import (_stamp, check_grid_matches, cloud_to_costmap,

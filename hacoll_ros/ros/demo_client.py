@@ -26,11 +26,11 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from hacoll_ros.core.errors import HacollError
-from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
-from hacoll_ros.core.robot_model import quat_from_matrix, RobotModel
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.skeleton import CANONICAL_JOINTS
-from hacoll_ros.core.timing import TimedTrajectory
+from hacoll_ros.core.maps.layers.live_human import LiveHumanOptions, LiveHumans
+from hacoll_ros.core.robot.robot_model import quat_from_matrix, RobotModel
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.human.skeleton import CANONICAL_JOINTS
+from hacoll_ros.core.planning.timing import TimedTrajectory
 from hacoll_ros.ros.names import COSTMAP_GRID, JOINT_STATES, OCCUPANCY, SKELETON, UR_CONTROLLER
 from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
 
@@ -706,7 +706,7 @@ def load_reach_person(bag: str | Path, scene: Scene, profile: str = 'azure_kinec
     camera extrinsic, the profile's joint mapping and checks); its custom data
     ``hacoll.reach.*`` says when the hand reaches (DemoStepError when it has none).
     """
-    from hacoll_ros.core.skeleton import get_profile, SkeletonIngestor
+    from hacoll_ros.core.human.skeleton import get_profile, SkeletonIngestor
     from hacoll_ros.io.bags import BagReadReport, open_bag
     from hacoll_ros.io.marker_cdr import bodies_from_marker_array_cdr
     from hacoll_ros.io.map_builder import MARKER_ARRAY

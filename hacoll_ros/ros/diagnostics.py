@@ -35,7 +35,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-from hacoll_ros.core.occupancy import OFF_GRID_WARN_SHARE
+from hacoll_ros.core.human.occupancy import OFF_GRID_WARN_SHARE
 from hacoll_ros.ros.params import ParameterTable, ParamSpec, positive
 from hacoll_ros.ros.qos import DIAGNOSTICS_QOS
 

@@ -301,7 +301,7 @@ def _finite(value: Any) -> bool:
 
 
 #: The live bodies' parameters that ``stomp_planner`` and ``costmap_publisher`` share (the same
-#: names, defaults and checks; :class:`hacoll_ros.core.layers.live_human.LiveHumanOptions`).
+#: names, defaults and checks; :class:`hacoll_ros.core.maps.layers.live_human.LiveHumanOptions`).
 #: ``separation_distance`` and ``prediction_horizon`` mean the same in both too, but each node
 #: describes how it uses them.
 LIVE_BODY_PARAMS = (

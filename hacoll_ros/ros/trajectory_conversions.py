@@ -2,10 +2,11 @@
 Messages <-> core types for the planner: joint trajectories, joint states, poses, ee paths.
 
 - :func:`joint_trajectory_msg` turns a core
-  :class:`~hacoll_ros.core.timing.TimedTrajectory` into a ``trajectory_msgs/JointTrajectory``
-  for the UR driver's ``scaled_joint_trajectory_controller`` (positions, velocities and
-  accelerations per point, so the controller interpolates quintic; ``header.stamp`` zero =
-  start on arrival); :func:`joint_trajectory_arrays` reads one back by joint name.
+  :class:`~hacoll_ros.core.planning.timing.TimedTrajectory` into a
+  ``trajectory_msgs/JointTrajectory`` for the UR driver's ``scaled_joint_trajectory_controller``
+  (positions, velocities and accelerations per point, so the controller interpolates quintic;
+  ``header.stamp`` zero = start on arrival); :func:`joint_trajectory_arrays` reads one back by
+  joint name.
 - :func:`joint_state_vector` picks the arm joints (any number: six for a UR, seven for the
   Panda) out of a ``sensor_msgs/JointState`` by name (any order, extra joints ignored,
   names as the driver publishes them, i.e. with ``tf_prefix``); :func:`joint_state_msg`
@@ -75,7 +76,7 @@ def duration_to_seconds(d: Duration) -> float:
 def joint_trajectory_msg(traj, joint_names: Sequence[str],
                          stamp: Time | int | None = None) -> JointTrajectory:
     """
-    Convert a :class:`~hacoll_ros.core.timing.TimedTrajectory` to a JointTrajectory.
+    Convert a :class:`~hacoll_ros.core.planning.timing.TimedTrajectory` to a JointTrajectory.
 
     Parameters
     ----------
@@ -439,7 +440,7 @@ def check_jtc_trajectory(msg: JointTrajectory, joint_names: Sequence[str], *,
         (lower, upper) per entry of ``joint_names``, rad; ``None``: those of ``limits``, else
         the UR limits.
     limits
-        The arm model's limits (a :class:`~hacoll_ros.core.kinematics.JointLimits`, or any
+        The arm model's limits (a :class:`~hacoll_ros.core.robot.kinematics.JointLimits`, or any
         object with ``lower``, ``upper``, ``velocity`` and ``acceleration`` arrays, one entry
         per ``joint_names``): positions from it unless ``position_limits`` is given, and the
         velocity / acceleration bounds lowered to it per joint (``min(max_velocity,

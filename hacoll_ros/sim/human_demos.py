@@ -168,17 +168,17 @@ class Camera:
     @classmethod
     def from_config(cls, cam: Mapping[str, Any]) -> 'Camera':
         """Build from a ``camera:`` section (``frame``, ``xyz``, ``rpy`` or ``quat``)."""
-        from hacoll_ros.core.scene import CameraExtrinsic
+        from hacoll_ros.core.maps.scene import CameraExtrinsic
         return cls.from_extrinsic(CameraExtrinsic.from_config(cam))
 
     @classmethod
     def from_extrinsic(cls, cam: Any) -> 'Camera':
-        """Build from a :class:`hacoll_ros.core.scene.CameraExtrinsic`."""
+        """Build from a :class:`hacoll_ros.core.maps.scene.CameraExtrinsic`."""
         return cls(cam.frame_id, np.array(cam.camera_to_world, dtype=float))
 
     @classmethod
     def from_scene(cls, scene: Any) -> 'Camera':
-        """Take the first camera of a :class:`~hacoll_ros.core.scene.Scene` (or scene mapping)."""
+        """Take the first camera of a :class:`~hacoll_ros.core.maps.scene.Scene` (or a mapping)."""
         return cls.from_extrinsic(_scene(scene).cameras[0])
 
     def to_camera(self, points: np.ndarray) -> np.ndarray:
@@ -252,8 +252,8 @@ def task_regions(scene: Any) -> dict[str, TaskRegion]:
 
 
 def _scene(scene: Any = None):
-    """``scene`` as a :class:`~hacoll_ros.core.scene.Scene`: None = bundled, a mapping parsed."""
-    from hacoll_ros.core.scene import Scene
+    """``scene`` as a :class:`~hacoll_ros.core.maps.scene.Scene`: None = bundled, a dict parsed."""
+    from hacoll_ros.core.maps.scene import Scene
     if scene is None:
         return Scene.load()
     if isinstance(scene, Scene):
@@ -328,7 +328,7 @@ def robot_task_path(scene: Any, task: str = REACH_ROBOT_TASK, samples: int = 81
         (samples,) fractions 0..1 and (samples, 3) workspace positions, metres.
 
     """
-    from hacoll_ros.core.robot_model import RobotModel
+    from hacoll_ros.core.robot.robot_model import RobotModel
     scene = _scene(scene)
     if task not in scene.tasks:
         raise ConfigError(f'{scene.source}: no robot task {task!r} for the reach scenario '
@@ -835,7 +835,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--force', action='store_true', help='replace existing trials')
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format='%(message)s')
-    from hacoll_ros.core.scene import Scene
+    from hacoll_ros.core.maps.scene import Scene
     try:
         scene = Scene.load(args.scene)
         paths = generate_bundled_bags(args.out, seed=args.seed, scene=scene,

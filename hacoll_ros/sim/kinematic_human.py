@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.skeleton import CANONICAL_JOINTS
+from hacoll_ros.core.human.skeleton import CANONICAL_JOINTS
 
 #: K4ABT joint names in driver order (index = joint id in the Azure Kinect MarkerArray).
 K4ABT_JOINTS: tuple[str, ...] = CANONICAL_JOINTS

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.maps.scene import Scene
 
 
 def synthetic_counts(scene: Scene, peak: float = 200.0) -> np.ndarray:

@@ -10,7 +10,7 @@ import yaml
 from mcap.reader import make_reader
 from mcap_ros2.reader import read_ros2_messages
 
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.sim.human_demos import (DEFAULT_SEED, Camera, simulate_trial, task_regions,
                                         trial_bags, write_trial_bag)
 

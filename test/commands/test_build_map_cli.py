@@ -12,11 +12,11 @@ from std_msgs.msg import String
 
 from hacoll_ros.cli import build_parser, main as hacoll
 from hacoll_ros.commands.build_map import INGESTOR_CHECKS
-from hacoll_ros.core.body_model import BodyModel
-from hacoll_ros.core.occupancy import OccupancyMap
-from hacoll_ros.core.scene import default_scene_path, Scene
-from hacoll_ros.core.skeleton import (apply_transform, neutral_skeleton, SkeletonCheckOptions,
-                                      transform_from_xyz_rpy)
+from hacoll_ros.core.human.body_model import BodyModel
+from hacoll_ros.core.human.occupancy import OccupancyMap
+from hacoll_ros.core.maps.scene import default_scene_path, Scene
+from hacoll_ros.core.human.skeleton import (apply_transform, neutral_skeleton,
+                                            SkeletonCheckOptions, transform_from_xyz_rpy)
 from hacoll_ros.io.bags import BagWriter
 from hacoll_ros.io.maps import load_map, load_map_meta
 from hacoll_ros.nodes.skeleton_ingest import STATIC_PARAMS
@@ -169,7 +169,7 @@ def test_refuses_a_wrong_profile_and_says_what_was_seen(tmp_path, capsys):
     assert 'azure_kinect 32' in err
     # a Kinect v2 recording read as azure_kinect: 25 joints seen, the profile has 32
     scene = Scene.load()
-    from hacoll_ros.core.skeleton import get_profile
+    from hacoll_ros.core.human.skeleton import get_profile
     v2 = get_profile('kinect_v2')
     worlds = people(10, scene)
     frames = []

@@ -12,12 +12,12 @@ from visualization_msgs.msg import MarkerArray
 from hacoll_ros.cli import main as hacoll
 from hacoll_ros.commands.build_map import (accumulate, bag_messages, BuildMapSummary,
                                            jazzy_marker_array_hash)
-from hacoll_ros.core.body_model import BodyModel
-from hacoll_ros.core.cost_layers import CostLayerOptions, build_cost_layers
-from hacoll_ros.core.occupancy import OccupancyMap
-from hacoll_ros.core.scene import default_config_dir, Scene
-from hacoll_ros.core.skeleton import (JOINT_INDEX, SkeletonIngestor, apply_transform,
-                                      get_profile, neutral_skeleton, transform_from_xyz_rpy)
+from hacoll_ros.core.human.body_model import BodyModel
+from hacoll_ros.core.maps.cost_layers import CostLayerOptions, build_cost_layers
+from hacoll_ros.core.human.occupancy import OccupancyMap
+from hacoll_ros.core.maps.scene import default_config_dir, Scene
+from hacoll_ros.core.human.skeleton import (JOINT_INDEX, SkeletonIngestor, apply_transform,
+                                            get_profile, neutral_skeleton, transform_from_xyz_rpy)
 from hacoll_ros.io.bags import BagMessage, BagWriter, RawBagMessage, read_messages
 from hacoll_ros.io.maps import load_cost_layers, load_map
 from hacoll_ros.sim.human_demos import trial_bags

@@ -8,8 +8,8 @@ import pytest
 import yaml
 
 from hacoll_ros.cli import build_parser, main as hacoll
-from hacoll_ros.core.occupancy import OccupancyMap
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.human.occupancy import OccupancyMap
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.io.maps import save_map
 from hacoll_ros.sim.human_demos import trial_bags
 

@@ -8,9 +8,9 @@ import sys
 import numpy as np
 import pytest
 
-from hacoll_ros.core.occupancy import OccupancyMap
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.human.occupancy import OccupancyMap
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.io.maps import save_map
 
 SUMMARY = re.compile(r'^trajcost=(\S+) trajlen=(\S+) exec_time=(\S+) plan_time=(\S+)$')
@@ -102,7 +102,7 @@ def test_errors_exit_1_with_a_message(map_path, tmp_path):
 
 
 def test_the_panda_scene_plans_seven_joints(tmp_path):
-    from hacoll_ros.core.scene import default_config_dir
+    from hacoll_ros.core.maps.scene import default_config_dir
     from hacoll_ros.sim.synthetic_map import synthetic_counts
     scene_path = default_config_dir() / 'scenes' / 'panda.yaml'
     scene = Scene.load(scene_path)
@@ -152,7 +152,7 @@ def test_map_timing_flag_slows_the_same_path(map_path, tmp_path):
 def test_task_cost_settings_and_flags_reach_the_planner(map_path, tmp_path):
     """A scene task's cost (issue 16) and --layers / --sdf-units / --*-weight over it."""
     import yaml
-    from hacoll_ros.core.scene import default_config_dir
+    from hacoll_ros.core.maps.scene import default_config_dir
     cfg = yaml.safe_load((default_config_dir() / 'scene.yaml').read_text())
     cfg['scene']['tasks']['a_to_b']['cost'] = {'sdf_units': 'voxels', 'control_weight': 0.04,
                                                'map_weight': 1.5}

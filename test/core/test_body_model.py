@@ -5,10 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hacoll_ros.core.body_model import (DEFAULT_RADII, LINK_NAMES, BodyModel,
-                                        BodyModelOptions)
+from hacoll_ros.core.human.body_model import DEFAULT_RADII, LINK_NAMES, BodyModel, BodyModelOptions
 from hacoll_ros.core.errors import ConfigError, SkeletonError
-from hacoll_ros.core.skeleton import JOINT_INDEX, get_profile, neutral_skeleton
+from hacoll_ros.core.human.skeleton import JOINT_INDEX, get_profile, neutral_skeleton
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -2,11 +2,11 @@
 
 import pytest
 
-from hacoll_ros.core.body_model import BodyModel
+from hacoll_ros.core.human.body_model import BodyModel
 from hacoll_ros.core.config import load_yaml_mapping
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.planner import PlannerOptions
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.planning.planner import PlannerOptions
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.evaluation.experiment import EvaluationOptions
 
 

@@ -5,14 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from hacoll_ros.core import cost_layers as cl
-from hacoll_ros.core.cost_layers import (CostLayerOptions, build_cost_layers, combined_cost,
-                                         obstacle_layer, occ_layer, pencost_layer,
-                                         sdf_layer, signed_distance)
+from hacoll_ros.core.maps import cost_layers as cl
+from hacoll_ros.core.maps.cost_layers import (CostLayerOptions, build_cost_layers, combined_cost,
+                                              obstacle_layer, occ_layer, pencost_layer, sdf_layer,
+                                              signed_distance)
 from hacoll_ros.core.errors import ConfigError, GridError
 from hacoll_ros.core.grid import VoxelGrid
-from hacoll_ros.core.obstacles import ObstacleSet
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.maps.obstacles import ObstacleSet
+from hacoll_ros.core.maps.scene import Scene
 
 
 def line(values):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.maps.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError, GridError
 from hacoll_ros.core.grid import VoxelGrid
 

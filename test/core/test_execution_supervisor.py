@@ -5,15 +5,16 @@ import logging
 import numpy as np
 import pytest
 
-import hacoll_ros.core.execution_supervisor as supervisor_module
-from hacoll_ros.core.execution_supervisor import (COUNTERS, ExecutionSupervisor, FAILED, PAUSED,
-                                                  REPLANNED, RESUMED, SUCCEEDED, TIMINGS)
-from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
-from hacoll_ros.core.monitor import brake, MonitorOptions, protective_horizon
-from hacoll_ros.core.planner import PlanResult, STATUS_FAILED, STATUS_SUCCEEDED
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.timing import time_parameterize, TimedTrajectory
+import hacoll_ros.core.execution.execution_supervisor as supervisor_module
+from hacoll_ros.core.execution.execution_supervisor import (COUNTERS, ExecutionSupervisor, FAILED,
+                                                            PAUSED, REPLANNED, RESUMED, SUCCEEDED,
+                                                            TIMINGS)
+from hacoll_ros.core.maps.layers.live_human import LiveHumanOptions, LiveHumans
+from hacoll_ros.core.execution.monitor import brake, MonitorOptions, protective_horizon
+from hacoll_ros.core.planning.planner import PlanResult, STATUS_FAILED, STATUS_SUCCEEDED
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.planning.timing import time_parameterize, TimedTrajectory
 from support.people import standing_person
 
 START = np.array([-1.4, -1.2, 1.5, -1.87, -1.5708, 0.0])
@@ -160,7 +161,7 @@ def test_a_stop_that_cannot_brake_within_the_limits_holds_the_arm_at_once(caplog
     lower, upper = cell.limits[2].copy(), cell.limits[3].copy()
     upper[0] = q_now[0] + 0.02                  # joint 0 cannot stop before its limit
     cell.sup.limits = (cell.limits[0], cell.limits[1], lower, upper)
-    with caplog.at_level(logging.ERROR, 'hacoll_ros.core.execution_supervisor'):
+    with caplog.at_level(logging.ERROR, 'hacoll_ros.core.execution.execution_supervisor'):
         assert cell.step(0.1 * cell.traj.duration) is None
     hold, stamp = cell.sent[0]
     assert cell.sup.counts['emergency_holds'] == 1 and cell.sup.held
@@ -181,7 +182,7 @@ def test_without_a_safe_replan_the_stop_holds_and_resumes_when_the_way_is_clear(
                                                'within the protective distance): stopped')
     rest = sup.traj.positions[-1]
     t_rest = 0.1 * cell.traj.duration + sup.traj.duration + 0.05
-    with caplog.at_level(logging.INFO, 'hacoll_ros.core.execution_supervisor'):
+    with caplog.at_level(logging.INFO, 'hacoll_ros.core.execution.execution_supervisor'):
         assert cell.step(t_rest, rest) is None         # at rest: a resume, still no plan
     assert sup.counts['resume_attempts'] == 1 and 'resumes' not in sup.counts and sup.held
     assert 'still paused (the goal is within the protective distance)' in caplog.text

@@ -6,8 +6,8 @@ import threading
 
 import pytest
 
-from hacoll_ros.core.goal_manager import ACCEPTED, CANCELED, FAILED, FINAL_STATES, Goal, \
-    GoalManager, SUCCEEDED
+from hacoll_ros.core.execution.goal_manager import (ACCEPTED, CANCELED, FAILED, FINAL_STATES,
+                                                    Goal, GoalManager, SUCCEEDED)
 
 
 class Recorder:

@@ -1,11 +1,11 @@
-"""Tests of hacoll_ros.core.initial_guesses: smooth detours, diverse and chosen by cost."""
+"""Tests of core.planning.initial_guesses: smooth detours, diverse and chosen by cost."""
 
 import numpy as np
 import pytest
 
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.initial_guesses import bump, detour, detour_guesses, GuessOptions
-from hacoll_ros.core.stomp import straight_line
+from hacoll_ros.core.planning.initial_guesses import bump, detour, detour_guesses, GuessOptions
+from hacoll_ros.core.planning.stomp import straight_line
 
 START = np.array([-0.65, -1.31, 2.28, -2.54, -1.5708, 0.0])
 GOAL = np.array([2.05, -1.31, 2.28, -2.54, -1.5708, 0.0])
@@ -88,9 +88,9 @@ def test_no_guesses_and_bad_options():
 @pytest.mark.parametrize('scene_file', [None, 'config/scenes/panda.yaml'])
 def test_routes_go_over_left_and_right_of_the_region_on_ur_and_panda(scene_file):
     """Issue 16 §5: the starts span distinct routes, measured by their pairwise distance."""
-    from hacoll_ros.core.cost_layers import build_cost_layers
-    from hacoll_ros.core.planner import Planner
-    from hacoll_ros.core.scene import PACKAGE_ROOT, Scene
+    from hacoll_ros.core.maps.cost_layers import build_cost_layers
+    from hacoll_ros.core.planning.planner import Planner
+    from hacoll_ros.core.maps.scene import PACKAGE_ROOT, Scene
     from hacoll_ros.sim.synthetic_map import synthetic_counts
 
     scene = Scene.load(None if scene_file is None else PACKAGE_ROOT / scene_file)

@@ -1,12 +1,12 @@
-"""Trajectory execution with the JTC rules (hacoll_ros.core.jtc_execution)."""
+"""Trajectory execution with the JTC rules (hacoll_ros.core.execution.jtc_execution)."""
 
 import numpy as np
 import pytest
 
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.jtc_execution import (ExecutionOptions, JointTrajectoryData, Spline,
-                                           START_MISMATCH, TrajectoryExecutor,
-                                           TrajectoryRejected)
+from hacoll_ros.core.execution.jtc_execution import (ExecutionOptions, JointTrajectoryData, Spline,
+                                                     START_MISMATCH, TrajectoryExecutor,
+                                                     TrajectoryRejected)
 
 S = 1_000_000_000    # ns per s
 

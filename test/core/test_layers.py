@@ -8,18 +8,17 @@ import numpy as np
 import pytest
 import yaml
 
-from hacoll_ros.core.cost_layers import (build_cost_layers, CostLayerOptions, DEFAULT_SDF_UNITS,
-                                         LayeredCostmap,
-                                         obstacle_layer, occ_layer, pencost_layer, sdf_layer,
-                                         signed_distance)
+from hacoll_ros.core.maps.cost_layers import (build_cost_layers, CostLayerOptions,
+                                              DEFAULT_SDF_UNITS, LayeredCostmap, obstacle_layer,
+                                              occ_layer, pencost_layer, sdf_layer, signed_distance)
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.grid import VoxelGrid
-from hacoll_ros.core.layers import (available_layers, combine, layer_class, layers_label,
-                                    parse_layers, preset_of, PRESETS)
-from hacoll_ros.core.layers.keepout import KeepOutBox
-from hacoll_ros.core.obstacles import ObstacleSet
-from hacoll_ros.core.planner import Planner
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.maps.layers import (available_layers, combine, layer_class, layers_label,
+                                         parse_layers, preset_of, PRESETS)
+from hacoll_ros.core.maps.layers.keepout import KeepOutBox
+from hacoll_ros.core.maps.obstacles import ObstacleSet
+from hacoll_ros.core.planning.planner import Planner
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.io.maps import load_cost_layers, save_cost_layers
 
 
@@ -232,7 +231,7 @@ def test_scene_keepout_schema(tmp_path, keepout, words):
 def test_a_layer_from_another_module_plugs_in(tmp_path, monkeypatch, scene):
     (tmp_path / 'my_cell_layers.py').write_text(textwrap.dedent('''
         import numpy as np
-        from hacoll_ros.core.layers import Layer, register
+        from hacoll_ros.core.maps.layers import Layer, register
 
         @register
         class FloorLayer(Layer):

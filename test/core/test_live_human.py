@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from hacoll_ros.core.body_model import BodyModel
-from hacoll_ros.core.cost_layers import LayerContext
+from hacoll_ros.core.human.body_model import BodyModel
+from hacoll_ros.core.maps.cost_layers import LayerContext
 from hacoll_ros.core.errors import ConfigError, SkeletonError
 from hacoll_ros.core.grid import VoxelGrid
-from hacoll_ros.core.layers import layer_class, LayerSpec
-from hacoll_ros.core.layers.live_human import (FAR, LiveHumanOptions, LiveHumans, rasterize,
-                                               segment_distances)
-from hacoll_ros.core.skeleton import JOINT_INDEX
+from hacoll_ros.core.maps.layers import layer_class, LayerSpec
+from hacoll_ros.core.maps.layers.live_human import (FAR, LiveHumanOptions, LiveHumans, rasterize,
+                                                    segment_distances)
+from hacoll_ros.core.human.skeleton import JOINT_INDEX
 from support.people import standing_person
 
 

@@ -1,4 +1,4 @@
-"""Tests of hacoll_ros.core.map_timing and the planner's human-aware timing from the map."""
+"""Tests of core.planning.map_timing and the planner's human-aware timing from the map."""
 
 import dataclasses
 
@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 from scipy.interpolate import RegularGridInterpolator
 
-from hacoll_ros.core.cost_layers import build_cost_layers
+from hacoll_ros.core.maps.cost_layers import build_cost_layers
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.map_timing import (HumanDistance, MapSpeedBound, MapTimingOptions,
-                                        speed_limit)
-from hacoll_ros.core.planner import Planner, PlannerOptions
-from hacoll_ros.core.scene import default_config_dir, Scene
-from hacoll_ros.core.timing import check_limits, time_parameterize
+from hacoll_ros.core.planning.map_timing import (HumanDistance, MapSpeedBound, MapTimingOptions,
+                                                 speed_limit)
+from hacoll_ros.core.planning.planner import Planner, PlannerOptions
+from hacoll_ros.core.maps.scene import default_config_dir, Scene
+from hacoll_ros.core.planning.timing import check_limits, time_parameterize
 from hacoll_ros.sim.synthetic_map import synthetic_counts
 
 ON = MapTimingOptions(enabled=True)

@@ -1,18 +1,18 @@
-"""Tests of hacoll_ros.core.metrics: eqs. (9) and (10), execution time, penetration share."""
+"""Tests of core.planning.metrics: eqs. (9) and (10), execution time, penetration share."""
 
 import math
 
 import numpy as np
 import pytest
 
-from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.maps.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.grid import VoxelGrid
-from hacoll_ros.core.metrics import (evaluate, metric_configurations, penetration_share,
-                                     sphere_depths, state_costs, trajcost, trajlen,
-                                     volume_intrusion)
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.timing import time_parameterize
+from hacoll_ros.core.planning.metrics import (evaluate, metric_configurations, penetration_share,
+                                              sphere_depths, state_costs, trajcost, trajlen,
+                                              volume_intrusion)
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.planning.timing import time_parameterize
 
 GRID = VoxelGrid([-1.2, -1.2, -0.4], 0.05, (48, 48, 36))
 

@@ -5,17 +5,17 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.maps.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
-from hacoll_ros.core.monitor import (brake, brake_end, continue_moving, LiveConstraint,
-                                     MonitorOptions, predict, ProgressTracker, splice, state_at,
-                                     stop_trajectory)
-from hacoll_ros.core.timing import quintic_sample
-from hacoll_ros.core.planner import Planner, PlannerOptions
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.timing import time_parameterize
+from hacoll_ros.core.maps.layers.live_human import LiveHumanOptions, LiveHumans
+from hacoll_ros.core.execution.monitor import (brake, brake_end, continue_moving, LiveConstraint,
+                                               MonitorOptions, predict, ProgressTracker, splice,
+                                               state_at, stop_trajectory)
+from hacoll_ros.core.planning.timing import quintic_sample
+from hacoll_ros.core.planning.planner import Planner, PlannerOptions
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.planning.timing import time_parameterize
 from hacoll_ros.ros.trajectory_conversions import check_jtc_trajectory, joint_trajectory_msg
 from support.people import standing_person
 from support.scenes import write_scene

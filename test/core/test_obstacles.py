@@ -5,7 +5,7 @@ import pytest
 
 from hacoll_ros.core.errors import ConfigError, HacollError
 from hacoll_ros.core.grid import VoxelGrid
-from hacoll_ros.core.obstacles import Box, Cylinder, ObstacleSet
+from hacoll_ros.core.maps.obstacles import Box, Cylinder, ObstacleSet
 
 
 def test_box_contains_and_margin():

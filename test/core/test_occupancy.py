@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from hacoll_ros.core.body_model import BodyModel, BodyModelOptions
+from hacoll_ros.core.human.body_model import BodyModel, BodyModelOptions
 from hacoll_ros.core.errors import ConfigError, GridError
 from hacoll_ros.core.grid import VoxelGrid
-from hacoll_ros.core.occupancy import OccupancyMap, rasterize_capsules
-from hacoll_ros.core.skeleton import JOINT_INDEX, neutral_skeleton
+from hacoll_ros.core.human.occupancy import OccupancyMap, rasterize_capsules
+from hacoll_ros.core.human.skeleton import JOINT_INDEX, neutral_skeleton
 
 
 def small_grid():
@@ -242,7 +242,7 @@ def test_sparse_and_dense_update_paths_agree():
 
 
 def test_counts_saturate_at_the_int64_limit_instead_of_wrapping():
-    from hacoll_ros.core.occupancy import COUNT_MAX
+    from hacoll_ros.core.human.occupancy import COUNT_MAX
     H = np.zeros((3, 2, 2), dtype=np.int64)
     H[0, 0, 0] = COUNT_MAX - 1
     om = OccupancyMap(small_grid(), H)
@@ -270,7 +270,7 @@ def test_counts_beyond_int64_refused():
 
 
 def test_joint_coverage_counts_inside_outside_and_the_extent():
-    from hacoll_ros.core.occupancy import JointCoverage
+    from hacoll_ros.core.human.occupancy import JointCoverage
     grid = VoxelGrid(origin=np.zeros(3), shape=(10, 10, 10), resolution=0.1)
     cov = JointCoverage(grid)
     assert cov.total == 0 and cov.share_outside == 0.0 and not cov.off_grid

@@ -1,4 +1,4 @@
-"""Tests of hacoll_ros.core.planner: the pipeline, its failure modes and its results."""
+"""Tests of hacoll_ros.core.planning.planner: the pipeline, its failure modes and its results."""
 
 import dataclasses
 import threading
@@ -6,18 +6,18 @@ import threading
 import numpy as np
 import pytest
 
-from hacoll_ros.core.cost_layers import build_cost_layers
-from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.maps.cost_layers import build_cost_layers
+from hacoll_ros.core.maps.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.initial_guesses import GuessOptions
-from hacoll_ros.core.metrics import trajcost
-from hacoll_ros.core.obstacles import Box, ObstacleSet
-from hacoll_ros.core.planner import FAILURE_CODES, Planner, PlannerOptions
-from hacoll_ros.core.robot_model import pose_matrix, quat_from_matrix
-from hacoll_ros.core.rrt_baseline import RrtOptions
-from hacoll_ros.core.scene import Scene, default_config_dir
-from hacoll_ros.core.stomp import StompOptions, straight_line
-from hacoll_ros.core.timing import check_limits
+from hacoll_ros.core.planning.initial_guesses import GuessOptions
+from hacoll_ros.core.planning.metrics import trajcost
+from hacoll_ros.core.maps.obstacles import Box, ObstacleSet
+from hacoll_ros.core.planning.planner import FAILURE_CODES, Planner, PlannerOptions
+from hacoll_ros.core.robot.robot_model import pose_matrix, quat_from_matrix
+from hacoll_ros.core.planning.rrt_baseline import RrtOptions
+from hacoll_ros.core.maps.scene import Scene, default_config_dir
+from hacoll_ros.core.planning.stomp import StompOptions, straight_line
+from hacoll_ros.core.planning.timing import check_limits
 from hacoll_ros.sim.synthetic_map import synthetic_counts
 
 

@@ -11,11 +11,11 @@ the arm out of the grid.
 import numpy as np
 import pytest
 
-from hacoll_ros.core import metrics
-from hacoll_ros.core.cost_layers import build_cost_layers, CostLayerOptions
-from hacoll_ros.core.costmap import CostMap
-from hacoll_ros.core.planner import Planner, PlannerOptions
-from hacoll_ros.core.scene import default_config_dir, Scene
+from hacoll_ros.core.planning import metrics
+from hacoll_ros.core.maps.cost_layers import build_cost_layers, CostLayerOptions
+from hacoll_ros.core.maps.costmap import CostMap
+from hacoll_ros.core.planning.planner import Planner, PlannerOptions
+from hacoll_ros.core.maps.scene import default_config_dir, Scene
 
 SEEDS = (0, 1, 2)
 

@@ -8,9 +8,9 @@ from scipy.spatial.transform import Rotation
 
 from hacoll_ros.core import pose_math
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.robot_model import pose_from_xyz_quat, pose_matrix, quat_from_matrix
-from hacoll_ros.core.skeleton import (rotation_from_quat, rotation_from_rpy,
-                                      transform_from_xyz_quat, transform_from_xyz_rpy)
+from hacoll_ros.core.robot.robot_model import pose_from_xyz_quat, pose_matrix, quat_from_matrix
+from hacoll_ros.core.human.skeleton import (rotation_from_quat, rotation_from_rpy,
+                                            transform_from_xyz_quat, transform_from_xyz_rpy)
 
 
 def _rx(a):

@@ -1,14 +1,14 @@
-"""A new goal while the arm moves (core.preemption): which stop, where it rests, what follows."""
+"""A goal while the arm moves (core.execution.preemption): which stop, its rest, what follows."""
 
 import numpy as np
 import pytest
 
 from hacoll_ros.core.errors import HacollError
-from hacoll_ros.core.monitor import brake_end, state_at, stop_trajectory
-from hacoll_ros.core.preemption import continuation, Motion, preemption_stop
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.timing import quintic_sample, time_parameterize
+from hacoll_ros.core.execution.monitor import brake_end, state_at, stop_trajectory
+from hacoll_ros.core.execution.preemption import continuation, Motion, preemption_stop
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.planning.timing import quintic_sample, time_parameterize
 
 START = np.array([-1.4, -1.2, 1.5, -1.87, -1.5708, 0.0])
 GOAL = np.array([1.0, -1.2, 1.5, -1.87, -1.5708, 0.0])

@@ -8,14 +8,14 @@ from it (the margin grows from -0.28 m to +0.16 m); the reversed one approaches 
 import numpy as np
 import pytest
 
-from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.maps.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.layers.live_human import BodyCapsules
-from hacoll_ros.core.monitor import LiveConstraint, MonitorOptions, predict
-from hacoll_ros.core.planner import Planner, PlannerOptions
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.timing import time_parameterize
+from hacoll_ros.core.maps.layers.live_human import BodyCapsules
+from hacoll_ros.core.execution.monitor import LiveConstraint, MonitorOptions, predict
+from hacoll_ros.core.planning.planner import Planner, PlannerOptions
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.planning.timing import time_parameterize
 from support.scenes import write_scene
 
 START = np.array([-1.4, -1.2, 1.5, -1.87, -1.5708, 0.0])

@@ -1,4 +1,4 @@
-"""Tests of hacoll_ros.core.robot_model: batched FK vs pinocchio and UR DH, IK, URDF loading."""
+"""Tests of core.robot.robot_model: batched FK vs pinocchio and UR DH, IK, URDF loading."""
 
 import math
 
@@ -7,12 +7,12 @@ import pinocchio as pin
 import pytest
 
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.robot_model import (
+from hacoll_ros.core.robot.robot_model import (
     DEFAULT_LINK_RADII, PANDA_ACCELERATION_LIMITS, PANDA_JOINT_NAMES, UR_DH, UR_JOINT_NAMES,
     IkOptions, JointLimits, RobotModel, SampleOptions, dh_forward_kinematics,
     example_robot_data_dir, example_robot_data_robots, generated_ur_urdf, pose_from_xyz_quat,
     pose_matrix, quat_from_matrix)
-from hacoll_ros.core.scene import default_config_dir
+from hacoll_ros.core.maps.scene import default_config_dir
 
 # UR's DH ``base`` frame is base_link rotated by pi about z
 RZ_PI = np.diag([-1.0, -1.0, 1.0, 1.0])
@@ -385,7 +385,7 @@ def test_any_revolute_chain_from_a_urdf_string(n):
 
 
 def test_scene_tasks_are_checked_against_the_model(tmp_path):
-    from hacoll_ros.core.scene import Scene
+    from hacoll_ros.core.maps.scene import Scene
     scene = Scene.load(default_config_dir() / 'scenes' / 'panda.yaml')
     assert scene.tasks['a_to_b'].start.shape == (7,)
     robot = RobotModel.from_scene(scene)
@@ -401,7 +401,7 @@ def test_scene_tasks_are_checked_against_the_model(tmp_path):
 
 def test_scene_config_tables_override_radii_and_accelerations():
     import yaml
-    from hacoll_ros.core.scene import Scene
+    from hacoll_ros.core.maps.scene import Scene
     cfg = yaml.safe_load((default_config_dir() / 'scenes' / 'panda.yaml').read_text())['scene']
     cfg['robot']['link_radii'] = [0.09, 0.08]
     cfg['robot']['acceleration'] = 4.0

@@ -1,21 +1,21 @@
-"""Tests of hacoll_ros.core.rrt_baseline: OMPL RRTConnect paths are collision-free."""
+"""Tests of hacoll_ros.core.planning.rrt_baseline: OMPL RRTConnect paths are collision-free."""
 
 import dataclasses
 
 import numpy as np
 import pytest
 
-from hacoll_ros.core.cost_layers import build_cost_layers
+from hacoll_ros.core.maps.cost_layers import build_cost_layers
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.obstacles import Box, ObstacleSet
-from hacoll_ros.core.planner import Planner, PlannerOptions
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.rrt_baseline import (CollisionChecker, RrtOptions,
-                                          STRAIGHT_LINE_TOLERANCE, decimate_path,
-                                          plan_optimizing, plan_rrt, resample_path,
-                                          shortcut_path, straight_line_deviation)
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.stomp import straight_line
+from hacoll_ros.core.maps.obstacles import Box, ObstacleSet
+from hacoll_ros.core.planning.planner import Planner, PlannerOptions
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.planning.rrt_baseline import (CollisionChecker, RrtOptions,
+                                                   STRAIGHT_LINE_TOLERANCE, decimate_path,
+                                                   plan_optimizing, plan_rrt, resample_path,
+                                                   shortcut_path, straight_line_deviation)
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.planning.stomp import straight_line
 from hacoll_ros.sim.synthetic_map import synthetic_counts
 
 A = np.array([-0.65, -1.31, 2.28, -2.54, -1.5708, 0.0])

@@ -1,4 +1,4 @@
-"""hacoll_ros.core.scene: the one scene loader and its schema."""
+"""hacoll_ros.core.maps.scene: the one scene loader and its schema."""
 
 import numpy as np
 import pytest
@@ -6,9 +6,9 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import CameraExtrinsic, default_scene_path, Scene
-from hacoll_ros.core.skeleton import get_profile, SkeletonIngestor, transform_from_xyz_rpy
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import CameraExtrinsic, default_scene_path, Scene
+from hacoll_ros.core.human.skeleton import get_profile, SkeletonIngestor, transform_from_xyz_rpy
 
 RPY = [-2.2, 0.0, 0.8]
 XYZ = [1.2, -0.3, 0.9]

@@ -7,12 +7,12 @@ import pytest
 
 from hacoll_ros.core.errors import ConfigError, SkeletonError
 from hacoll_ros.core.grid import VoxelGrid
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.skeleton import (BONES, CANONICAL_JOINTS, JOINT_INDEX, DecodedBody,
-                                      IngestedSkeleton, RejectReason, SkeletonCheckOptions,
-                                      SkeletonIngestor, apply_transform, check_skeleton,
-                                      get_profile, neutral_skeleton, transform_from_xyz_quat,
-                                      transform_from_xyz_rpy)
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.human.skeleton import (BONES, CANONICAL_JOINTS, JOINT_INDEX, DecodedBody,
+                                            IngestedSkeleton, RejectReason, SkeletonCheckOptions,
+                                            SkeletonIngestor, apply_transform, check_skeleton,
+                                            get_profile, neutral_skeleton, transform_from_xyz_quat,
+                                            transform_from_xyz_rpy)
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.scene import CameraExtrinsic, Scene
-from hacoll_ros.core.skeleton import (apply_transform, DecodedBody, get_profile,
-                                      IngestedSkeleton, neutral_skeleton, RejectReason,
-                                      SkeletonCheckOptions, SkeletonIngestor,
-                                      transform_from_xyz_rpy)
+from hacoll_ros.core.maps.scene import CameraExtrinsic, Scene
+from hacoll_ros.core.human.skeleton import (apply_transform, DecodedBody, get_profile,
+                                            IngestedSkeleton, neutral_skeleton, RejectReason,
+                                            SkeletonCheckOptions, SkeletonIngestor,
+                                            transform_from_xyz_rpy)
 
 PROFILE = get_profile('azure_kinect')
 

@@ -10,14 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hacoll_ros.core.body_model import BodyModel, LINK_NAMES
+from hacoll_ros.core.human.body_model import BodyModel, LINK_NAMES
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.grid import VoxelGrid
-from hacoll_ros.core.occupancy import OccupancyMap
-from hacoll_ros.core.skeleton import (assess_skeleton, DecodedBody, formed_links, get_profile,
-                                      IngestedSkeleton, JOINT_INDEX, LINK_ENDS, neutral_skeleton,
-                                      profile_from_mapping, RejectReason, SkeletonCheckOptions,
-                                      SkeletonIngestor, transform_from_xyz_rpy)
+from hacoll_ros.core.human.occupancy import OccupancyMap
+from hacoll_ros.core.human.skeleton import (assess_skeleton, DecodedBody, formed_links,
+                                            get_profile, IngestedSkeleton, JOINT_INDEX, LINK_ENDS,
+                                            neutral_skeleton, profile_from_mapping, RejectReason,
+                                            SkeletonCheckOptions, SkeletonIngestor,
+                                            transform_from_xyz_rpy)
 from hacoll_ros.io.skeleton_decode import bodies_from_marker_array
 from support.markers import marker_array
 
@@ -258,7 +259,7 @@ def test_profile_confidence_declaration_errors(tmp_path):
 def test_documented_extrinsics():
     """The rpy / quat formulas of config/skeleton_profiles/README.md, per source's axes."""
     from scipy.spatial.transform import Rotation
-    from hacoll_ros.core.skeleton import rotation_from_quat, rotation_from_rpy
+    from hacoll_ros.core.human.skeleton import rotation_from_quat, rotation_from_rpy
     text = (REPO / 'config' / 'skeleton_profiles' / 'README.md').read_text()
     # camera axes (x, y, z) in the body convention (x forward, y left, z up) of each source
     axes = {'azure': np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0]], float).T,   # right down fwd

@@ -4,15 +4,15 @@ import numpy as np
 import pytest
 
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.execution_supervisor import ExecutionSupervisor, FAILED, PAUSED
-from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
-from hacoll_ros.core.monitor import MonitorOptions, within_limits
-from hacoll_ros.core.planner import PlanResult, STATUS_FAILED
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.ssm import (FRACTIONS, join_slope, path_samples, rate_profile, retime,
-                                 speed_caps, SsmOptions)
-from hacoll_ros.core.timing import time_parameterize, TimingOptions
+from hacoll_ros.core.execution.execution_supervisor import ExecutionSupervisor, FAILED, PAUSED
+from hacoll_ros.core.maps.layers.live_human import LiveHumanOptions, LiveHumans
+from hacoll_ros.core.execution.monitor import MonitorOptions, within_limits
+from hacoll_ros.core.planning.planner import PlanResult, STATUS_FAILED
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.execution.ssm import (FRACTIONS, join_slope, path_samples, rate_profile,
+                                           retime, speed_caps, SsmOptions)
+from hacoll_ros.core.planning.timing import time_parameterize, TimingOptions
 from support.people import standing_person
 
 START = np.array([-1.4, -1.2, 1.5, -1.87, -1.5708, 0.0])

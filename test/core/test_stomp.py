@@ -1,15 +1,15 @@
-"""Tests of hacoll_ros.core.stomp: convergence on a toy cost with a known optimum, API rules."""
+"""Tests of core.planning.stomp: convergence on a toy cost with a known optimum, API rules."""
 
 import threading
 
 import numpy as np
 import pytest
 
-from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.maps.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.grid import VoxelGrid
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.stomp import (
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.planning.stomp import (
     JointLimitCost, RobotMapCost, Stomp, StompOptions, VelocityCost, VoxelLookup,
     acceleration_matrix, ball_offsets, control_cost, dilate_max, straight_line, sum_costs)
 

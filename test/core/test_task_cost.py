@@ -1,15 +1,15 @@
-"""A task's cost settings (core/task_cost.py): scene parsing, checks, reaching the planner."""
+"""A task's cost settings (core/maps/task_cost.py): scene parsing, checks, reaching the planner."""
 
 import textwrap
 
 import numpy as np
 import pytest
 
-from hacoll_ros.core.cost_layers import build_cost_layers, CostLayerOptions
+from hacoll_ros.core.maps.cost_layers import build_cost_layers, CostLayerOptions
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.planner import Planner, PlannerOptions
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.task_cost import build_task_layers, TaskCost
+from hacoll_ros.core.planning.planner import Planner, PlannerOptions
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.maps.task_cost import build_task_layers, TaskCost
 from hacoll_ros.sim.synthetic_map import synthetic_counts
 
 START = [-0.65, -1.31, 2.28, -2.54, -1.5708, 0.0]

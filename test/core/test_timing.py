@@ -1,4 +1,4 @@
-"""Tests of hacoll_ros.core.timing: UR limits and the JointTrajectoryController's rules."""
+"""Tests of core.planning.timing: UR limits and the JointTrajectoryController's rules."""
 
 import math
 import subprocess
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.timing import (TIMING_METHODS, TimedTrajectory, TimingOptions,
-                                    ToppraProblem, check_limits, time_parameterize)
+from hacoll_ros.core.planning.timing import (TIMING_METHODS, TimedTrajectory, TimingOptions,
+                                             ToppraProblem, check_limits, time_parameterize)
 
 SPLINE = TimingOptions(method='spline_scaling')
 
@@ -231,7 +231,7 @@ def test_toppra_is_imported_without_matplotlib_pyplot():
     # issue 16: toppra.algorithm imports matplotlib.pyplot (0.5-0.7 s) only to plot; the first
     # plan of a node or of hacoll plan paid for it
     code = ('import sys, numpy as np\n'
-            'from hacoll_ros.core.timing import time_parameterize\n'
+            'from hacoll_ros.core.planning.timing import time_parameterize\n'
             'time_parameterize(np.array([[0.0] * 6, [0.1] * 6]))\n'
             'assert "matplotlib" not in sys.modules, "matplotlib imported"\n'
             'import toppra.algorithm.algorithm as a\n'
@@ -245,8 +245,8 @@ def test_toppra_is_imported_without_matplotlib_pyplot():
 @pytest.fixture(scope='module')
 def rrt_paths():
     """The bundled task's RRT baseline paths (the planner's W waypoints) of several seeds."""
-    from hacoll_ros.core.planner import Planner, PlannerOptions
-    from hacoll_ros.core.scene import default_config_dir, Scene
+    from hacoll_ros.core.planning.planner import Planner, PlannerOptions
+    from hacoll_ros.core.maps.scene import default_config_dir, Scene
     scene = Scene.load()
     planner = Planner.from_scene(scene, PlannerOptions.load(default_config_dir()
                                                             / 'planner.yaml'))

@@ -5,13 +5,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hacoll_ros.core.body_model import BodyModel
-from hacoll_ros.core.cost_layers import build_cost_layers
+from hacoll_ros.core.human.body_model import BodyModel
+from hacoll_ros.core.maps.cost_layers import build_cost_layers
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.metrics import volume_intrusion
-from hacoll_ros.core.planner import Planner, PlannerOptions
-from hacoll_ros.core.scene import default_config_dir, Scene
-from hacoll_ros.core.skeleton import get_profile
+from hacoll_ros.core.planning.metrics import volume_intrusion
+from hacoll_ros.core.planning.planner import Planner, PlannerOptions
+from hacoll_ros.core.maps.scene import default_config_dir, Scene
+from hacoll_ros.core.human.skeleton import get_profile
 from hacoll_ros.evaluation.experiment import build_task_map, split_trials
 from hacoll_ros.sim.synthetic_map import synthetic_counts
 

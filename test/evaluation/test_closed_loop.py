@@ -4,7 +4,7 @@ A synthetic trial (the test support's standing person, 30 frames/s) stands 0.75 
 point 70 % along the planned motion of the bundled scene's ``a_to_b`` and reaches there with
 the right hand when the arm is 30 % along, holds, and withdraws. The arm executes in the mock
 controller's core; with monitoring the node's decision flow
-(:class:`~hacoll_ros.core.execution_supervisor.ExecutionSupervisor`) replans or stops.
+(:class:`~hacoll_ros.core.execution.execution_supervisor.ExecutionSupervisor`) replans or stops.
 """
 
 import dataclasses
@@ -13,12 +13,12 @@ import math
 import numpy as np
 import pytest
 
-from hacoll_ros.core.body_model import BodyModel
-from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.human.body_model import BodyModel
+from hacoll_ros.core.maps.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.layers.live_human import segment_distances
-from hacoll_ros.core.planner import Planner, PlannerOptions
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.maps.layers.live_human import segment_distances
+from hacoll_ros.core.planning.planner import Planner, PlannerOptions
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.evaluation.closed_loop import (ClosedLoopOptions, ClosedLoopRun, Scenario,
                                                simulate, skeleton_frames)
 from hacoll_ros.evaluation.human_replay import HumanTrack, HumanTrial

@@ -11,11 +11,11 @@ import math
 import numpy as np
 import pytest
 
-from hacoll_ros.core.body_model import BodyModel
+from hacoll_ros.core.human.body_model import BodyModel
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.skeleton import SkeletonIngestor, get_profile
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.human.skeleton import SkeletonIngestor, get_profile
 from hacoll_ros.evaluation.experiment import (METHODS, EvaluationOptions, Stat, run_evaluation,
                                               split_trials, start_offsets)
 from hacoll_ros.evaluation.human_replay import load_trial, replay
@@ -108,7 +108,7 @@ def test_run_metrics_recomputed_from_the_layers(result, robot):
 
 
 def test_volume_intrusion_of_each_run_and_its_summary(result, robot):
-    from hacoll_ros.core.metrics import sphere_depths
+    from hacoll_ros.core.planning.metrics import sphere_depths
     res, _ = result
     tr = res.tasks['short']
     grid = tr.layers.grid

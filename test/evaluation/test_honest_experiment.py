@@ -12,11 +12,11 @@ import math
 import numpy as np
 import pytest
 
-from hacoll_ros.core.cost_layers import build_cost_layers, CostLayerOptions
+from hacoll_ros.core.maps.cost_layers import build_cost_layers, CostLayerOptions
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.planner import Planner
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.planning.planner import Planner
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.evaluation.experiment import (EvaluationOptions, line_deviation, METHODS,
                                               ReplayAttempt, run_evaluation, split_trials,
                                               straight_line_facts, TaskResult, VOXEL_VARIANT)
@@ -130,8 +130,8 @@ def _brute_clearance(robot, start, goal, H, grid, configs=40):
 
 @pytest.mark.parametrize('task', ['short', 'long'])
 def test_a_to_c_line_is_free_of_the_human_region_in_the_bundled_maps(scene, robot, task):
-    from hacoll_ros.core.body_model import BodyModel
-    from hacoll_ros.core.skeleton import get_profile
+    from hacoll_ros.core.human.body_model import BodyModel
+    from hacoll_ros.core.human.skeleton import get_profile
     from hacoll_ros.evaluation.experiment import build_task_map
     train, _ = split_trials(task, 5)          # the bundled evaluation's map
     occ, _ = build_task_map(train, scene, BodyModel.load(), get_profile('azure_kinect'),
@@ -207,8 +207,8 @@ def report_eq3(sdf):
 
 
 def _bundled_planner():
-    from hacoll_ros.core.planner import PlannerOptions
-    from hacoll_ros.core.scene import default_config_dir
+    from hacoll_ros.core.planning.planner import PlannerOptions
+    from hacoll_ros.core.maps.scene import default_config_dir
     return PlannerOptions.load(default_config_dir() / 'planner.yaml')
 
 

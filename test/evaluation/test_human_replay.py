@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from hacoll_ros.core.body_model import BodyModel
+from hacoll_ros.core.human.body_model import BodyModel
 from hacoll_ros.core.errors import ConfigError, SkeletonError
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.skeleton import SkeletonIngestor, get_profile, neutral_skeleton
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.human.skeleton import SkeletonIngestor, get_profile, neutral_skeleton
 from hacoll_ros.evaluation.human_replay import (HumanTrack, HumanTrial, ReplayOptions,
                                                 load_trial, replay, robot_motion_samples,
                                                 sphere_capsule_distance, trial_from_messages)
@@ -142,9 +142,9 @@ def test_replay_blocks_when_the_robot_sits_in_the_hand_and_not_when_far(trial_03
 
 
 def test_replay_chunking_does_not_change_the_result(trial_03, scene):
-    from hacoll_ros.core.robot_model import RobotModel
-    from hacoll_ros.core.stomp import straight_line
-    from hacoll_ros.core.timing import time_parameterize
+    from hacoll_ros.core.robot.robot_model import RobotModel
+    from hacoll_ros.core.planning.stomp import straight_line
+    from hacoll_ros.core.planning.timing import time_parameterize
     robot = RobotModel.from_scene(scene)
     task = scene.tasks['a_to_b']
     traj = time_parameterize(straight_line(task.start, task.goal, 30))

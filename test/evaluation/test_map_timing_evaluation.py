@@ -5,12 +5,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hacoll_ros.core.body_model import BodyModel
-from hacoll_ros.core.cost_layers import build_cost_layers
+from hacoll_ros.core.human.body_model import BodyModel
+from hacoll_ros.core.maps.cost_layers import build_cost_layers
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.map_timing import MapTimingOptions
-from hacoll_ros.core.planner import Planner, PlannerOptions
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.planning.map_timing import MapTimingOptions
+from hacoll_ros.core.planning.planner import Planner, PlannerOptions
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.evaluation.closed_loop import ClosedLoopOptions, Scenario, simulate
 from hacoll_ros.evaluation.experiment import EvaluationOptions, METHODS, run_evaluation
 from hacoll_ros.evaluation.human_replay import HumanTrack, HumanTrial

@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from hacoll_ros.core.cost_layers import (build_cost_layers, CostLayerOptions, LayeredCostmap,
-                                         sdf_layer, signed_distance)
+from hacoll_ros.core.maps.cost_layers import (build_cost_layers, CostLayerOptions, LayeredCostmap,
+                                              sdf_layer, signed_distance)
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.grid import VoxelGrid
 

@@ -1,12 +1,12 @@
 """Speed and separation monitoring in the closed loop (issue 15): beside a working person.
 
-Synthetic people (the test support's standing person, 30 frames/s with 5 mm tracking jitter;
-none of them a bundled trial) beside the bundled scene's ``a_to_b`` motion of a UR5e at its
-full pi rad/s. The arm executes in the mock controller's core and the node's decision flow
-(:class:`~hacoll_ros.core.execution_supervisor.ExecutionSupervisor`) watches it, speed-scaled
-(mode ``ssm``) or stop-only (mode ``stop``). As in ``stomp_planner``, the plan sees the person
-who is there when it is made (the live constraint). Ground-truth separations are the replayed
-bodies' capsules against the executed joint states.
+Synthetic people (the test support's standing person, 30 frames/s with 5 mm tracking jitter; none
+of them a bundled trial) beside the bundled scene's ``a_to_b`` motion of a UR5e at its full pi
+rad/s. The arm executes in the mock controller's core and the node's decision flow
+(:class:`~hacoll_ros.core.execution.execution_supervisor.ExecutionSupervisor`) watches it,
+speed-scaled (mode ``ssm``) or stop-only (mode ``stop``). As in ``stomp_planner``, the plan sees
+the person who is there when it is made (the live constraint). Ground-truth separations are the
+replayed bodies' capsules against the executed joint states.
 """
 
 import dataclasses
@@ -14,12 +14,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hacoll_ros.core.body_model import BodyModel
-from hacoll_ros.core.costmap import CostMap
-from hacoll_ros.core.layers.live_human import LiveHumans
-from hacoll_ros.core.monitor import LiveConstraint
-from hacoll_ros.core.planner import Planner
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.human.body_model import BodyModel
+from hacoll_ros.core.maps.costmap import CostMap
+from hacoll_ros.core.maps.layers.live_human import LiveHumans
+from hacoll_ros.core.execution.monitor import LiveConstraint
+from hacoll_ros.core.planning.planner import Planner
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.evaluation.closed_loop import (ClosedLoopOptions, Scenario, simulate,
                                                skeleton_frames)
 from hacoll_ros.evaluation.human_replay import HumanTrack, HumanTrial

@@ -90,9 +90,9 @@ def test_demo_end_to_end(tmp_path):
 
 def _check_session_separation(session, separation):
     """From the MCAP: the arm (joint_states) never closer than ``separation`` while it moved."""
-    from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
-    from hacoll_ros.core.robot_model import RobotModel
-    from hacoll_ros.core.scene import Scene
+    from hacoll_ros.core.maps.layers.live_human import LiveHumanOptions, LiveHumans
+    from hacoll_ros.core.robot.robot_model import RobotModel
+    from hacoll_ros.core.maps.scene import Scene
     robot = RobotModel.from_scene(Scene.load(None))
     names = list(robot.joint_names)
     events = []

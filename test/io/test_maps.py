@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from hacoll_ros.core.cost_layers import CostLayerOptions, build_cost_layers
+from hacoll_ros.core.maps.cost_layers import CostLayerOptions, build_cost_layers
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.grid import VoxelGrid
-from hacoll_ros.core.obstacles import ObstacleSet
-from hacoll_ros.core.occupancy import OccupancyMap
+from hacoll_ros.core.maps.obstacles import ObstacleSet
+from hacoll_ros.core.human.occupancy import OccupancyMap
 from hacoll_ros.io.maps import (load_cost_layers, load_map, load_map_meta, save_cost_layers,
                                 save_map)
 

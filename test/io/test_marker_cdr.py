@@ -18,7 +18,7 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray, UVCoordinate
 
 from hacoll_ros.core.errors import HacollError
-from hacoll_ros.core.skeleton import get_profile
+from hacoll_ros.core.human.skeleton import get_profile
 from hacoll_ros.io.marker_cdr import (bodies_from_marker_array_cdr, MarkerCdrError,
                                       parse_marker_array_cdr)
 from hacoll_ros.io.skeleton_decode import bodies_from_marker_array, InvalidStampError
@@ -311,10 +311,10 @@ def test_random_corruption_never_escapes_as_another_error(make):
 def test_build_map_summary_carries_the_decode_counters(raw):
     """build-map's decode_stats (printed in its summary) get the same counters either way."""
     from hacoll_ros.commands.build_map import accumulate
-    from hacoll_ros.core.body_model import BodyModel
-    from hacoll_ros.core.occupancy import OccupancyMap
-    from hacoll_ros.core.scene import Scene
-    from hacoll_ros.core.skeleton import neutral_skeleton, SkeletonIngestor
+    from hacoll_ros.core.human.body_model import BodyModel
+    from hacoll_ros.core.human.occupancy import OccupancyMap
+    from hacoll_ros.core.maps.scene import Scene
+    from hacoll_ros.core.human.skeleton import neutral_skeleton, SkeletonIngestor
     from hacoll_ros.io.bags import RawBagMessage
 
     s = neutral_skeleton()

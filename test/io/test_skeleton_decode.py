@@ -8,7 +8,7 @@ from rosbags.typesys import Stores, get_typestore
 from visualization_msgs.msg import Marker, MarkerArray
 
 from hacoll_ros.core.errors import SkeletonError
-from hacoll_ros.core.skeleton import get_profile, neutral_skeleton, SkeletonProfile
+from hacoll_ros.core.human.skeleton import get_profile, neutral_skeleton, SkeletonProfile
 from hacoll_ros.io.skeleton_decode import (bodies_from_marker_array, bodies_from_pose_array,
                                            decode_message, group_markers, InvalidStampError,
                                            stamp_to_ns)

@@ -14,8 +14,8 @@ import yaml
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 
-from hacoll_ros.core.cost_layers import build_cost_layers, CostLayerOptions
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.maps.cost_layers import build_cost_layers, CostLayerOptions
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.ros.conversions import (array_to_cloud, cloud_to_array, cloud_to_costmap,
                                         occupancy_to_cloud)
 from hacoll_ros.ros.costmap_msg import grid_cloud_to_costmap, grid_description

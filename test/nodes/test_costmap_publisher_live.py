@@ -4,7 +4,7 @@ The node runs ``layers: [penetration, obstacles, live_human]``; the test publish
 ``/human/skeleton`` (as skeleton_ingest does: PointCloud2, SENSOR_QOS) and decodes the cost
 maps that come back on ``/human/costmap_grid``. The expected map is computed in the test: the
 static layers by ``build_cost_layers`` for the same H and scene, the live voxels by
-``hacoll_ros.core.layers.live_human.rasterize`` of a ``LiveHumans`` fed the same skeleton.
+``hacoll_ros.core.maps.layers.live_human.rasterize`` of a ``LiveHumans`` fed the same skeleton.
 Before the node fed the layer, the published map never held the person (these tests fail).
 A person leaves the map when the tracker's frames go on without them (empty frames); while
 the tracker is silent (no frame at all) the last bodies stay drawn: who is there is unknown.
@@ -24,9 +24,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 
-from hacoll_ros.core.cost_layers import build_cost_layers, CostLayerOptions
-from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans, rasterize
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.maps.cost_layers import build_cost_layers, CostLayerOptions
+from hacoll_ros.core.maps.layers.live_human import LiveHumanOptions, LiveHumans, rasterize
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.ros.conversions import (array_to_cloud, cloud_to_array, occupancy_to_cloud,
                                         skeletons_to_cloud)
 from hacoll_ros.ros.costmap_msg import grid_cloud_to_costmap, grid_description

@@ -17,7 +17,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
-from hacoll_ros.core.scene import PACKAGE_ROOT
+from hacoll_ros.core.maps.scene import PACKAGE_ROOT
 from hacoll_ros.ros.conversions import skeletons_to_cloud
 from hacoll_ros.ros.qos import COMMAND_QOS, DIAGNOSTICS_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
 from hacoll_ros.ros.trajectory_conversions import joint_state_msg

@@ -22,9 +22,9 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 import yaml
 
-from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.maps.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.nodes.bringup import _namespace, BringupConfig, node_command
 from hacoll_ros.ros.conversions import occupancy_to_cloud
 from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud

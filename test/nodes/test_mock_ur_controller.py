@@ -1,9 +1,9 @@
 """mock_ur_controller as a real process over DDS: trajectories in, executed joint_states out.
 
 The test node plays the planner: it sends JointTrajectory messages (timed by the planner's own
-core.timing, converted by joint_trajectory_msg as stomp_planner does) to the relative UR driver
-topic and reads the controller's joint_states, speed_scaling_factor, ~/stats and /diagnostics.
-The scene has a tf_prefix, so every name carries it.
+core.planning.timing, converted by joint_trajectory_msg as stomp_planner does) to the relative UR
+driver topic and reads the controller's joint_states, speed_scaling_factor, ~/stats and
+/diagnostics. The scene has a tf_prefix, so every name carries it.
 """
 
 import json
@@ -18,9 +18,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.timing import time_parameterize, TimingOptions
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.planning.timing import time_parameterize, TimingOptions
 from hacoll_ros.ros.qos import COMMAND_QOS, DIAGNOSTICS_QOS, LATCHED_QOS
 from hacoll_ros.ros.trajectory_conversions import joint_trajectory_msg
 from support.ros import ros_node_fixture, set_parameters, spin_until, start_node, \
@@ -114,7 +114,7 @@ def setup(tmp_path_factory, ros_node):
 
 
 def _planned(robot, q0, q1, stamp=None):
-    """A trajectory as stomp_planner makes it: waypoints timed by core.timing, quintic."""
+    """A trajectory as stomp_planner makes it: waypoints timed by core.planning.timing, quintic."""
     waypoints = np.linspace(q0, q1, 12)
     traj = time_parameterize(waypoints, TimingOptions(max_velocity=1.0, max_acceleration=2.0))
     return joint_trajectory_msg(traj, robot.joint_names, stamp=stamp), traj

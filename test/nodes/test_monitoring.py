@@ -23,11 +23,11 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from hacoll_ros.core.layers.live_human import LiveHumanOptions, LiveHumans
-from hacoll_ros.core.occupancy import OccupancyMap
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.timing import time_parameterize
+from hacoll_ros.core.maps.layers.live_human import LiveHumanOptions, LiveHumans
+from hacoll_ros.core.human.occupancy import OccupancyMap
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.planning.timing import time_parameterize
 from hacoll_ros.io.maps import save_map
 from hacoll_ros.ros.conversions import skeletons_to_cloud
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS

@@ -14,7 +14,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.ros.conversions import cloud_to_occupancy, cloud_to_skeletons
 from hacoll_ros.ros.qos import LATCHED_QOS, SENSOR_QOS
 from support.markers import marker_array

@@ -13,10 +13,10 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from hacoll_ros.core.body_model import BodyModel
+from hacoll_ros.core.human.body_model import BodyModel
 from hacoll_ros.core.grid import VoxelGrid
-from hacoll_ros.core.occupancy import OccupancyMap
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.human.occupancy import OccupancyMap
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.io.maps import load_map, save_map
 from hacoll_ros.ros.conversions import (array_to_cloud, cloud_to_array, cloud_to_occupancy,
                                         cloud_to_skeletons, skeletons_to_cloud)

@@ -1,13 +1,13 @@
 """A new goal while the arm moves, over DDS: stomp_planner + mock_ur_controller.
 
-The second goal is sent when the controller's joint_states show the arm a third of the way
-through the first goal's motion (the stop then still ends well before the goal on a loaded
-machine, where the states reach the test late). It must be planned from where the stop of the first motion comes to rest
-and sent as that stop's continuation (or, once the stop is over, alone): the controller refuses
-nothing, the measured joint states never jump (position and velocity steps within what the
-limits allow between two states), the first goal ends canceled (preempted) when it was
-monitored, and the second reaches its goal. A second goal that cannot be planned fails with the
-reason, and the arm stays stopped where the brake ends.
+The second goal is sent when the controller's joint_states show the arm a third of the way through
+the first goal's motion (the stop then still ends well before the goal on a loaded machine, where
+the states reach the test late). It must be planned from where the stop of the first motion comes
+to rest and sent as that stop's continuation (or, once the stop is over, alone): the controller
+refuses nothing, the measured joint states never jump (position and velocity steps within what the
+limits allow between two states), the first goal ends canceled (preempted) when it was monitored,
+and the second reaches its goal. A second goal that cannot be planned fails with the reason, and
+the arm stays stopped where the brake ends.
 """
 
 import json
@@ -18,9 +18,9 @@ from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
-from hacoll_ros.core.costmap import CostMap
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.maps.costmap import CostMap
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS
 from hacoll_ros.ros.trajectory_conversions import joint_state_vector

@@ -16,7 +16,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
-from hacoll_ros.core.skeleton import get_profile, JOINT_INDEX
+from hacoll_ros.core.human.skeleton import get_profile, JOINT_INDEX
 from hacoll_ros.ros.conversions import cloud_to_skeletons, ns_to_stamp, stamp_to_ns
 from hacoll_ros.ros.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
 from support.burst import publish_after_early, publish_burst

@@ -17,8 +17,8 @@ import pytest
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
 
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.ros.conversions import skeletons_to_cloud
 from hacoll_ros.ros.qos import DIAGNOSTICS_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
 from hacoll_ros.ros.trajectory_conversions import joint_state_vector

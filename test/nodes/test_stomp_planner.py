@@ -20,12 +20,12 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.maps.costmap import CostMap
 from hacoll_ros.core.grid import VoxelGrid
-from hacoll_ros.core.planner import PlannerOptions
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import default_config_dir, Scene
-from hacoll_ros.core.timing import TimingOptions
+from hacoll_ros.core.planning.planner import PlannerOptions
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import default_config_dir, Scene
+from hacoll_ros.core.planning.timing import TimingOptions
 from hacoll_ros.ros.conversions import costmap_to_cloud
 from hacoll_ros.ros.costmap_msg import costmap_to_grid_cloud
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS
@@ -723,7 +723,7 @@ def test_stale_joint_state_and_timeout_fail(setup):
 
 
 def _prefixed_urdf(prefix):
-    from hacoll_ros.core.robot_model import generated_ur_urdf, UR_JOINT_NAMES
+    from hacoll_ros.core.robot.robot_model import generated_ur_urdf, UR_JOINT_NAMES
     text = generated_ur_urdf('ur5e')
     for name in UR_JOINT_NAMES:
         text = text.replace(f'name="{name}"', f'name="{prefix}{name}"')
@@ -1090,7 +1090,7 @@ def test_map_timing_parameter_reaches_the_planner(setup):
 def test_planner_options_take_the_map_timing_parameter():
     """planner_options (no ROS): map_timing switches the config's map_timing section on."""
     import dataclasses
-    from hacoll_ros.core.map_timing import MapTimingOptions
+    from hacoll_ros.core.planning.map_timing import MapTimingOptions
     from hacoll_ros.nodes.stomp_planner import DYNAMIC_PARAMS, planner_options
     base = dataclasses.replace(PlannerOptions(), map_timing=MapTimingOptions(
         human_speed=2.0, methods=('occ',)))

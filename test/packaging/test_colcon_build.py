@@ -76,7 +76,7 @@ def test_installed_node_comes_up_with_installed_config(install, monkeypatch, tmp
     share = prefix / 'share' / 'hacoll_ros'
     # The installed copy is the one that runs, and it finds its config in share/.
     probe = subprocess.run(
-        [sys.executable, '-c', 'import hacoll_ros.core.scene as s; '
+        [sys.executable, '-c', 'import hacoll_ros.core.maps.scene as s; '
          'print(s.__file__); print(s.default_scene_path())'],
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
     assert probe.returncode == 0, probe.stderr

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import PointCloud2, PointField
 
-from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.maps.costmap import CostMap
 from hacoll_ros.core.errors import GridError, HacollError
 from hacoll_ros.core.grid import VoxelGrid
-from hacoll_ros.core.skeleton import CANONICAL_JOINTS
+from hacoll_ros.core.human.skeleton import CANONICAL_JOINTS
 from hacoll_ros.ros import conversions as conv
 
 
@@ -72,7 +72,7 @@ def test_costmap_from_shuffled_points(grid, rng):
 
 
 def test_costmap_bundled_scene_grid(rng):
-    from hacoll_ros.core.scene import Scene
+    from hacoll_ros.core.maps.scene import Scene
     g = Scene.load().grid
     values = rng.random(g.shape)
     back = conv.cloud_to_costmap(conv.costmap_to_cloud(CostMap(g, values)))

@@ -5,7 +5,7 @@ import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2, PointField
 
-from hacoll_ros.core.costmap import CostMap
+from hacoll_ros.core.maps.costmap import CostMap
 from hacoll_ros.core.grid import VoxelGrid
 from hacoll_ros.ros.conversions import (array_to_cloud, costmap_to_cloud, GridMismatchError,
                                         MessageError)

@@ -10,7 +10,7 @@ import pytest
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from hacoll_ros.core.timing import time_parameterize, TimedTrajectory, TimingOptions
+from hacoll_ros.core.planning.timing import time_parameterize, TimedTrajectory, TimingOptions
 from hacoll_ros.ros.conversions import MessageError
 from hacoll_ros.ros.trajectory_conversions import (
     array_to_pose, check_jtc_trajectory, checked_stamp_ns, duration_to_seconds, ee_path_msg,
@@ -239,7 +239,7 @@ def test_durations():
 
 
 def test_validator_uses_the_model_limits_of_a_seven_joint_arm():
-    from hacoll_ros.core.robot_model import RobotModel
+    from hacoll_ros.core.robot.robot_model import RobotModel
     panda = RobotModel.from_name('panda')
     names = list(panda.joint_names)
     start = np.array([-0.6, 0.3, 0.0, -2.2, 0.0, 2.5, 0.785])
@@ -267,9 +267,9 @@ def test_validator_uses_the_model_limits_of_a_seven_joint_arm():
 
 @pytest.fixture(scope='module')
 def bundled_plans():
-    from hacoll_ros.core.cost_layers import build_cost_layers
-    from hacoll_ros.core.planner import Planner
-    from hacoll_ros.core.scene import Scene
+    from hacoll_ros.core.maps.cost_layers import build_cost_layers
+    from hacoll_ros.core.planning.planner import Planner
+    from hacoll_ros.core.maps.scene import Scene
     from hacoll_ros.sim.synthetic_map import synthetic_counts
     scene = Scene.load()
     layers = build_cost_layers(synthetic_counts(scene), scene.grid, scene.obstacles)
@@ -284,7 +284,7 @@ def bundled_plans():
 def test_bundled_plans_are_time_optimal_and_jtc_valid(bundled_plans):
     # every planned trajectory: accepted by the controller with the model's limits over the
     # interpolated quintic, and within 1.05x of TOPP-RA's optimum on the same waypoints
-    from hacoll_ros.core.timing import ToppraProblem
+    from hacoll_ros.core.planning.timing import ToppraProblem
     planner, plans = bundled_plans
     names = list(planner.robot.joint_names)
     vmax, amax = planner.timing.limits(len(names))
@@ -308,7 +308,7 @@ def test_bundled_plans_are_time_optimal_and_jtc_valid(bundled_plans):
 def test_raw_toppra_samples_break_the_limits_between_points(bundled_plans):
     # TOPP-RA's bang-bang profile sampled into points as it is: the controller's quintic
     # between them overshoots the acceleration limit; the verification + retime fixes that
-    from hacoll_ros.core.timing import ToppraProblem
+    from hacoll_ros.core.planning.timing import ToppraProblem
     planner, plans = bundled_plans
     names = list(planner.robot.joint_names)
     vmax, amax = planner.timing.limits(len(names))

@@ -7,7 +7,7 @@ import pytest
 from mcap_ros2.reader import read_ros2_messages
 
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.sim.human_demos import (HAND_JOINTS, TABLE_CLEARANCE, Camera, DemoOptions,
                                         simulate_trial, task_regions, write_trial_bag)
 from hacoll_ros.sim.kinematic_human import J, K4ABT_JOINTS, StandingHuman
@@ -32,7 +32,7 @@ def test_joint_order_is_k4abt():
     assert len(K4ABT_JOINTS) == 32
     assert (K4ABT_JOINTS[0], K4ABT_JOINTS[8], K4ABT_JOINTS[15], K4ABT_JOINTS[26],
             K4ABT_JOINTS[31]) == ('pelvis', 'hand_left', 'hand_right', 'head', 'ear_right')
-    from hacoll_ros.core.skeleton import CANONICAL_JOINTS
+    from hacoll_ros.core.human.skeleton import CANONICAL_JOINTS
     assert K4ABT_JOINTS == CANONICAL_JOINTS
 
 

@@ -16,8 +16,8 @@ import pytest
 import yaml
 
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.robot_model import RobotModel
-from hacoll_ros.core.scene import Scene
+from hacoll_ros.core.robot.robot_model import RobotModel
+from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.sim.human_demos import (Camera, DEFAULT_SEED, generate_bundled_bags, Reach,
                                         simulate_trial, trial_bags, write_trial_bag)
 from hacoll_ros.sim.kinematic_human import J

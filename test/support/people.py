@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hacoll_ros.core.skeleton import JOINT_INDEX, NUM_JOINTS
+from hacoll_ros.core.human.skeleton import JOINT_INDEX, NUM_JOINTS
 
 
 def standing_person(feet, toward, target=None, reach: float = 0.0,

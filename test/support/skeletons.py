@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hacoll_ros.core.skeleton import BONES, JOINT_INDEX
+from hacoll_ros.core.human.skeleton import BONES, JOINT_INDEX
 
 
 def plausible_skeleton(rng: np.random.Generator, root) -> np.ndarray:

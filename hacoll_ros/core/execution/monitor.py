@@ -1,0 +1,621 @@
+"""
+Execution monitoring against the live bodies: progress, predicted separation, replan and stop.
+
+While a trajectory executes, every skeleton frame asks: over the *remaining* motion (from the
+progress matched to ``joint_states`` to the end), does any robot sample sphere come closer to a
+live body than that body's protective distance (:mod:`hacoll_ros.core.maps.layers.live_human`)?
+If so the node replans from the state ``lead_time`` s ahead (the *join*) to the same goal and
+splices the new plan onto the running motion (:func:`splice`), or, without a safe plan within
+the budget, sends :func:`stop_trajectory`, a deceleration within the joint limits that holds.
+
+Pieces (no ROS; the node ``stomp_planner`` wires them):
+
+- :class:`ProgressTracker`: the trajectory time of a measured joint state (the nearest
+  sample in a window that moves forward with the wall clock, so a state at rest before the
+  start or at a hold is not matched to a later instant of a path that crosses it);
+- :func:`predict`: least clearance and margin over the remaining motion, sampled every
+  ``check_step`` s; between two samples a sphere can move, so half the largest sphere
+  displacement between neighbouring samples is taken off the margin (conservative). With
+  the opt-in ``retreat``, a motion that starts inside a protective distance but outside the
+  separation distance may go on when it moves away (it must not lose margin until it is
+  out, then stay out, and keep the separation distance throughout);
+- :class:`LiveConstraint`: the hook :meth:`hacoll_ros.core.planning.planner.Planner.plan` takes as
+  ``constraint``: a hinge cost on the margin (beyond ``cost_margin``) in the STOMP state cost,
+  the start and goal checks (outside every protective distance, or with ``retreat`` a start
+  outside the separation distance and a goal with no less margin than it) and the final
+  check of the timed trajectory;
+- :func:`stop_trajectory` and :func:`splice`: replacement trajectories whose first point is
+  the state of the running motion when they are made (time 0; the node stamps the message
+  with the clock time of that point, so the controller takes over where that motion has
+  moved on) and whose points up to the join at ``lead_time`` are the running motion's
+  states (same position, velocity and acceleration: the controller's quintic through them
+  is its continuation, so the join is smooth); from the join every joint brakes to rest
+  within the limits with a continuous acceleration (:func:`brake`), and a splice continues
+  from there with the new plan, planned from that rest point (:func:`brake_end`): a replan
+  that brakes along the old path before it turns away (the brake is part of what the safety
+  check of the replacement sees). :func:`continue_moving` instead turns at the join onto a
+  plan made from the join's position, without stopping, when one quintic from the join's
+  state reaches the plan's first points within the limits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import logging
+import math
+
+import numpy as np
+from scipy.ndimage import map_coordinates
+
+from hacoll_ros.core.config import checked_flag, checked_number
+from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.core.maps.layers.live_human import BodyCapsules, FAR, segment_distances
+from hacoll_ros.core.planning.timing import quintic_sample, TimedTrajectory
+
+LOG = logging.getLogger(__name__)
+#: m, cell of the local margin field behind the STOMP cost (the hard checks are exact).
+FIELD_RESOLUTION = 0.06
+#: s, the longest step between the running motion's points a replacement starts with.
+PREFIX_STEP = 0.04
+#: m of margin a retreating motion (:attr:`MonitorOptions.retreat`) may lose from one sample
+#: to the next and still count as moving away (the sampling's jitter, not an approach).
+RETREAT_TOLERANCE = 0.005
+
+
+@dataclass(frozen=True)
+class MonitorOptions:
+    """
+    Options of the execution monitor.
+
+    Parameters
+    ----------
+    lead_time
+        s from the decision to the join with the running motion (covers the replan and the
+        transport to the controller).
+    check_step
+        s between the samples of the remaining motion in :func:`predict`.
+    replan_budget
+        s a replan may take; without a safe plan by then the arm stops.
+    resume_margin
+        m of margin beyond the protective distance that a held arm waits for before it
+        replans to the goal (hysteresis against start-stop chatter).
+    cost_weight
+        Weight of the hinge cost on the margin in the STOMP state cost, per m^2.
+    cost_margin
+        m beyond the protective distance where the cost starts.
+    goal_tolerance
+        rad, largest joint error at which the goal counts as reached.
+    retreat
+        Opt-in (default False, ISO/TS 15066's speed and separation monitoring: inside the
+        protective distance the arm stays in a protective stop). True lets a motion that
+        starts inside a protective distance (but outside the separation distance C) move
+        when it moves away: its sampled margin never drops more than
+        :data:`RETREAT_TOLERANCE` below its best so far (capped at 0) and its clearance
+        stays >= C, or once it is outside, it stays outside (:func:`predict`). A stop that
+        comes to rest inside the speed-inflated distance then replans (and a held arm
+        resumes) away from the person. The arm then moves while a person is inside its
+        protective distance: a person who keeps reaching for it can come within C of the
+        moving arm (the goal then fails ``separation_violated``), though the gap is larger
+        than at a held arm.
+
+    """
+
+    lead_time: float = 0.1
+    check_step: float = 0.04
+    replan_budget: float = 0.5
+    resume_margin: float = 0.05
+    cost_weight: float = 2000.0
+    cost_margin: float = 0.1
+    goal_tolerance: float = 0.01
+    retreat: bool = False
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, 'retreat', checked_flag('monitor', 'retreat', self.retreat))
+        for name in ('lead_time', 'check_step', 'replan_budget', 'resume_margin',
+                     'cost_weight', 'cost_margin', 'goal_tolerance'):
+            strict = name in ('check_step', 'replan_budget', 'goal_tolerance')
+            object.__setattr__(self, name, checked_number('monitor', name, getattr(self, name),
+                                                          strict))
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """
+    Separation over the remaining motion.
+
+    Attributes
+    ----------
+    margin
+        Least (clearance - protective distance), m (< 0: the motion is inside a protective
+        distance somewhere).
+    clearance
+        Least surface-to-surface distance robot/body, m.
+    time
+        Trajectory time of the least margin, s (of the worst ``excess`` when retreating).
+    excess
+        m by which the motion keeps what it must (>= 0: safe): the least margin, or, for a
+        motion that starts inside a protective distance and retreats (``retreating``), the
+        least of its margin against its best margin so far and its clearance against C.
+    retreating
+        The motion starts inside a protective distance and was judged by the retreat rule.
+
+    """
+
+    margin: float
+    clearance: float
+    time: float
+    excess: float | None = None
+    retreating: bool = False
+
+    @property
+    def safe(self) -> bool:
+        """Return True when the motion keeps every protective distance (or retreats)."""
+        return (self.margin if self.excess is None else self.excess) >= 0.0
+
+
+def predict(traj: TimedTrajectory, t_from: float, robot, capsules: BodyCapsules,
+            check_step: float = 0.04, retreat: bool = False) -> Prediction:
+    """
+    Separation of the motion of ``traj`` from ``t_from`` (s) to its end against ``capsules``.
+
+    Samples every ``check_step`` s (ends included); half the largest sphere displacement
+    between neighbouring samples is taken off the margin and the clearance.
+
+    ``retreat`` (:attr:`MonitorOptions.retreat`): when the motion starts inside a protective
+    distance but at least the separation distance C (``capsules.separation``) from every
+    body, each sample must either be outside (padded margin >= 0) or not have lost margin:
+    its margin at least its best so far (capped at 0) minus :data:`RETREAT_TOLERANCE`, with
+    its padded clearance >= C. A start within C, or ``retreat`` False, keeps the plain rule
+    (padded margin >= 0 everywhere).
+    """
+    t_from = float(min(max(t_from, 0.0), traj.duration))
+    if len(capsules) == 0:
+        return Prediction(FAR, FAR, t_from)
+    n = max(2, int(math.ceil((traj.duration - t_from) / check_step)) + 1)
+    times = np.linspace(t_from, traj.duration, n)
+    q = traj.sample(times)[0]
+    return _configurations(q, times, robot, capsules, retreat)
+
+
+def _configurations(q: np.ndarray, times: np.ndarray, robot, capsules: BodyCapsules,
+                    retreat: bool = False) -> Prediction:
+    pts = robot.sample_points(q)                                     # (n, P, 3)
+    raw_clearance, raw_margin = capsules.query(pts, robot.point_radii)
+    clearance, margin = raw_clearance, raw_margin
+    if len(q) > 1:
+        step = np.linalg.norm(np.diff(pts, axis=0), axis=-1).max(axis=-1)   # (n-1,)
+        pad = 0.5 * np.maximum(np.r_[step, 0.0], np.r_[0.0, step])
+        clearance = clearance - pad
+        margin = margin - pad
+    i = int(np.argmin(margin))
+    if not (retreat and raw_margin[0] < 0.0
+            and raw_clearance[0] >= float(capsules.separation)):
+        return Prediction(float(margin[i]), float(clearance.min()), float(times[i]))
+    # inside d_p at the start, outside C: each sample outside, or no margin lost and >= C
+    best = np.minimum(np.maximum.accumulate(raw_margin), 0.0)
+    kept = np.minimum(raw_margin - best + RETREAT_TOLERANCE,
+                      clearance - float(capsules.separation))
+    excess = np.maximum(margin, kept)
+    k = int(np.argmin(excess))
+    return Prediction(float(margin[i]), float(clearance.min()), float(times[k]),
+                      float(excess[k]), True)
+
+
+def _reach(robot) -> float:
+    """Largest distance (m) of a sample sphere's surface from the base origin (cached)."""
+    cached = getattr(robot, '_hacoll_reach', None)
+    if cached is None:
+        q = np.random.default_rng(0).uniform(robot.limits.lower, robot.limits.upper,
+                                             (256, robot.dof))
+        pts = robot.sample_points(q) - robot.base_pose[:3, 3]
+        cached = float((np.linalg.norm(pts, axis=-1) + robot.point_radii).max()) + 0.05
+        try:
+            robot._hacoll_reach = cached
+        except AttributeError:
+            pass
+    return cached
+
+
+class LiveConstraint:
+    """
+    The live bodies as a planning constraint and cost (the ``constraint`` of Planner.plan).
+
+    Parameters
+    ----------
+    robot
+        The arm (sample spheres).
+    capsules
+        The live bodies' snapshot the plan respects.
+    options
+        :class:`MonitorOptions` (cost weight and margin, check step).
+
+    """
+
+    def __init__(self, robot, capsules: BodyCapsules,
+                 options: MonitorOptions | None = None) -> None:
+        self.robot = robot
+        self.capsules = capsules
+        self.options = options or MonitorOptions()
+        self._field: tuple | None = None
+
+    def _margin_field(self) -> tuple:
+        """
+        Margin of a point (radius 0) on a local grid around the bodies, for the cost.
+
+        The grid covers the links' box grown by the largest protective distance, the cost
+        margin, the largest robot sphere and two cells; outside it the cost is 0. Cell size
+        :data:`FIELD_RESOLUTION`; values at the cell corners, read trilinearly.
+        """
+        if self._field is None:
+            caps = self.capsules
+            grow = (float(caps.protective.max()) + self.options.cost_margin
+                    + float(np.max(self.robot.point_radii)) + 2 * FIELD_RESOLUTION)
+            ends = np.concatenate([caps.a, caps.b])
+            reach = _reach(self.robot)
+            base = self.robot.base_pose[:3, 3]
+            lo = np.maximum(ends.min(axis=0) - grow, base - reach)
+            hi = np.maximum(np.minimum(ends.max(axis=0) + grow, base + reach), lo)
+            n = np.ceil((hi - lo) / FIELD_RESOLUTION).astype(int) + 2
+            axes = [lo[i] + FIELD_RESOLUTION * np.arange(n[i]) for i in range(3)]
+            corners = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
+            d = segment_distances(corners, caps.a, caps.b)
+            values = (d - caps.radius[None] - caps.protective[None]).min(axis=1)
+            values = values.astype(np.float32)
+            self._field = (lo, n, values.reshape(tuple(n)))
+        return self._field
+
+    def field_margins(self, q: np.ndarray) -> np.ndarray:
+        """Approximate :meth:`margins` (m) from the local field: for the STOMP cost."""
+        lo, n, values = self._margin_field()
+        pts = self.robot.sample_points(np.asarray(q, dtype=float))      # (..., P, 3)
+        u = (pts - lo) / FIELD_RESOLUTION
+        inside = np.all((u >= 0) & (u <= n - 1), axis=-1)
+        # trilinear read of the corner values, only for the points inside the local grid
+        # (often under half of them: the field read was half of a live replan)
+        far = self.options.cost_margin + 1.0
+        out = np.full(u.shape[:-1], far)
+        out[inside] = map_coordinates(values, u[inside].T, order=1, mode='nearest',
+                                      output=np.float64)
+        margin = out - self.robot.point_radii
+        return margin.min(axis=-1)
+
+    def margins(self, q: np.ndarray) -> np.ndarray:
+        """Margin (m) of configurations (..., dof)."""
+        q = np.asarray(q, dtype=float)
+        return self.capsules.query(self.robot.sample_points(q), self.robot.point_radii)[1]
+
+    def config_ok(self, q: np.ndarray) -> np.ndarray:
+        """Mask (...,) of configurations (..., dof) outside every protective distance."""
+        return self.margins(q) >= 0.0
+
+    def endpoint_problem(self, start: np.ndarray, goal: np.ndarray) -> tuple[str, str] | None:
+        """
+        Why a motion from ``start`` to ``goal`` (rad, (dof,)) cannot be planned, or None.
+
+        Both must be outside every protective distance (failures ``start_in_live_body``,
+        ``goal_in_live_body``). With :attr:`MonitorOptions.retreat`, a start inside one may
+        retreat when it is at least the separation distance C from every body, and then the
+        goal may be inside one too when it keeps C and has no less margin than the start
+        (the motion must not lose margin on the way: :meth:`trajectory_ok`).
+        """
+        q = np.stack([np.asarray(start, dtype=float), np.asarray(goal, dtype=float)])
+        clearance, margin = self.capsules.query(self.robot.sample_points(q),
+                                                self.robot.point_radii)
+        c_sep = float(self.capsules.separation)
+        retreat = self.options.retreat and margin[0] < 0.0 and clearance[0] >= c_sep
+        if margin[0] < 0.0 and not retreat:
+            return ('start_in_live_body', 'the start is within the protective distance of a '
+                    'live body' + (f' and within the separation distance {c_sep:g} m (no '
+                                   'retreat from there)' if self.options.retreat else ''))
+        if margin[1] < 0.0 and not (retreat and clearance[1] >= c_sep
+                                    and margin[1] >= margin[0]):
+            return ('goal_in_live_body', 'the goal is within the protective distance of a '
+                    'live body' + (' (closer to it than the start: no retreat leads there)'
+                                   if retreat else ''))
+        return None
+
+    def cost(self, rollouts: np.ndarray) -> np.ndarray:
+        """Return w max(0, cost_margin - margin)^2 per waypoint (K, T) of (K, T, dof) rollouts."""
+        if len(self.capsules) == 0:
+            return np.zeros(np.shape(rollouts)[:-1])
+        short = np.maximum(self.options.cost_margin - self.field_margins(rollouts), 0.0)
+        return self.options.cost_weight * short * short
+
+    def check(self, traj: TimedTrajectory, t_from: float = 0.0) -> Prediction:
+        """:func:`predict` of ``traj`` from ``t_from`` against the snapshot (with retreat)."""
+        return predict(traj, t_from, self.robot, self.capsules, self.options.check_step,
+                       self.options.retreat)
+
+    def trajectory_ok(self, traj: TimedTrajectory) -> bool:
+        """Return True when the timed motion keeps every protective distance (or retreats)."""
+        return self.check(traj).safe
+
+
+class ProgressTracker:
+    """
+    Trajectory time of measured joint states along one executing trajectory.
+
+    Parameters
+    ----------
+    traj
+        The trajectory sent to the controller (time 0 = its arrival).
+    resolution
+        s between the samples the state is matched against.
+
+    """
+
+    def __init__(self, traj: TimedTrajectory, resolution: float = 0.002) -> None:
+        self.traj = traj
+        n = max(2, int(math.ceil(traj.duration / resolution)) + 1)
+        self.times = np.linspace(0.0, traj.duration, n)
+        self.positions = traj.sample(self.times)[0]
+        self.time = 0.0
+        self.error = 0.0
+
+    def update(self, q: np.ndarray, elapsed: float, slack: float = 0.25) -> float:
+        """
+        Match ``q`` (rad) to a trajectory time; returns it, s.
+
+        The match is searched in [current time, ``elapsed`` + ``slack``] (``elapsed``: wall
+        time since the trajectory was sent, s): the controller never runs ahead of the
+        clock, and the progress never goes back.
+        """
+        hi = np.searchsorted(self.times, max(elapsed, self.time) + slack, side='right')
+        lo = np.searchsorted(self.times, self.time, side='left')
+        lo = min(lo, len(self.times) - 1)
+        hi = max(hi, lo + 1)
+        d = np.abs(self.positions[lo:hi] - np.asarray(q, dtype=float)).max(axis=1)
+        k = int(np.argmin(d))
+        self.time = float(self.times[lo + k])
+        self.error = float(d[k])
+        return self.time
+
+    def reached(self, q: np.ndarray, tolerance: float) -> bool:
+        """Return True when ``q`` is within ``tolerance`` rad of the trajectory's last point."""
+        return bool(np.max(np.abs(np.asarray(q, dtype=float) - self.traj.positions[-1]))
+                    <= tolerance)
+
+
+def state_at(traj: TimedTrajectory, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Position, velocity, acceleration (dof,) of ``traj`` at time ``t`` (s, clipped)."""
+    q, v, a = traj.sample(np.array([t]))
+    return q[0], v[0], a[0]
+
+
+def _peaks(times, pos, vel, acc, samples: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """Peak |velocity| and |acceleration| per joint of the quintics through the points."""
+    t = np.linspace(times[0], times[-1], samples * (len(times) - 1) + 1)
+    _, v, a = quintic_sample(times, pos, vel, acc, t)
+    return np.abs(v).max(axis=0), np.abs(a).max(axis=0)
+
+
+def within_limits(times, pos, vel, acc, vmax, amax, lower, upper) -> bool:
+    """Return True when the controller's quintic through the points keeps every limit."""
+    t = np.linspace(times[0], times[-1], 24 * (len(times) - 1) + 1)
+    q, v, a = quintic_sample(times, pos, vel, acc, t)
+    return bool(np.all(np.abs(v) <= vmax * (1 + 1e-6)) and np.all(np.abs(a) <= amax * (1 + 1e-6))
+                and np.all(q >= lower - 1e-9) and np.all(q <= upper + 1e-9))
+
+
+def _prefix(old: TimedTrajectory, t_send: float, t_join: float
+            ) -> tuple[list, list, list, list]:
+    """
+    Points of the running motion from the send time (time 0) to the join (time last).
+
+    States of ``old`` every <= :data:`PREFIX_STEP` s, so that the controller's quintic
+    through them is the running motion (two far points would cut its corners).
+    """
+    if not t_join > t_send:
+        raise ConfigError(f'the join ({t_join:.3f} s) must come after the send time '
+                          f'({t_send:.3f} s)')
+    n = max(1, int(math.ceil((t_join - t_send) / PREFIX_STEP)))
+    t = np.linspace(t_send, t_join, n + 1)
+    q, v, a = old.sample(t)
+    after = t >= old.duration           # the running motion has ended there: at rest
+    v[after], a[after] = 0.0, 0.0
+    return list(t - t_send), list(q), list(v), list(a)
+
+
+def _brake_profile(q, v, a, tau: float, T2: float, t: np.ndarray):
+    """Positions, velocities, accelerations (len(t), dof) of the three-phase brake."""
+    a_d = -(v + a * tau / 2) / T2
+    t = t[:, None]
+    # phase 1 [0, tau]: acceleration ramps from a to a_d
+    t1 = np.minimum(t, tau)
+    p = q + v * t1 + a * t1 ** 2 / 2 + (a_d - a) * t1 ** 3 / (6 * tau)
+    vel = v + a * t1 + (a_d - a) * t1 ** 2 / (2 * tau)
+    acc = a + (a_d - a) * t1 / tau
+    # phase 2 [tau, T2]: constant a_d
+    t2 = np.clip(t - tau, 0.0, T2 - tau)
+    p = p + vel * t2 + a_d * t2 ** 2 / 2
+    vel = vel + a_d * t2
+    acc = np.where(t > tau, a_d, acc)
+    # phase 3 [T2, T2 + tau]: acceleration ramps from a_d to 0, the velocity to 0
+    t3 = np.clip(t - T2, 0.0, tau)
+    p = p + vel * t3 + a_d * t3 ** 2 / 2 - a_d * t3 ** 3 / (6 * tau)
+    vel = vel + a_d * t3 - a_d * t3 ** 2 / (2 * tau)
+    acc = np.where(t > T2, a_d * (1 - t3 / tau), acc)
+    return p, vel, acc
+
+
+def brake(q: np.ndarray, v: np.ndarray, a: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
+          lower: np.ndarray, upper: np.ndarray, step: float = 0.05, tau: float = 0.1
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Points (times from the join, s; positions; velocities; accelerations) from (q, v, a) to rest.
+
+    Every joint brakes over the same time T = T2 + ``tau`` along its current velocity: its
+    acceleration ramps from ``a`` to a_d = -(v + a tau / 2) / T2 in ``tau`` s, stays there,
+    and ramps to 0 in the last ``tau`` s, when the velocity reaches 0 (continuous
+    acceleration, bounded jerk). Points every ``step`` s, exact values of that profile.
+    T2 starts at ``max |v + a tau / 2| / (0.9 a_max)`` and grows by 20 % until the
+    controller's quintic through the points stays within ``vmax``, ``amax`` and the position
+    limits. A joint near ``vmax`` still accelerating overshoots it during the first ramp
+    (by about a tau / 2) whatever T2 is: the ramp is then shortened (``tau`` / 2, / 5, / 10:
+    a higher jerk, the limits kept). ConfigError when no ramp fits.
+    """
+    q, v, a = (np.asarray(x, dtype=float) for x in (q, v, a))
+    vmax = np.asarray(vmax, dtype=float)
+    ramps = [r for r in (tau, tau / 2, tau / 5, tau / 10)
+             if np.all(np.abs(v + a * r / 2) <= vmax)] or [tau / 10]
+    for ramp in ramps:
+        T2 = max(float(np.max(np.abs(v + a * ramp / 2) / (0.9 * amax))), ramp)
+        for _ in range(30):
+            T = T2 + ramp
+            t = np.linspace(0.0, T, max(2, int(math.ceil(T / step))) + 1)
+            pos, vel, acc = _brake_profile(q, v, a, ramp, T2, t)
+            vel[-1], acc[-1] = 0.0, 0.0
+            if within_limits(t, pos, vel, acc, vmax, amax, lower, upper):
+                return t, pos, vel, acc
+            T2 *= 1.2
+    raise ConfigError(f'no stop within the joint limits up to T = {T2 + ramp:.2f} s')
+
+
+def stop_trajectory(old: TimedTrajectory, t_send: float, t_join: float, vmax: np.ndarray,
+                    amax: np.ndarray, lower: np.ndarray, upper: np.ndarray
+                    ) -> TimedTrajectory:
+    """
+    Decelerate from the running motion to rest within the joint limits, and hold.
+
+    Times are trajectory times of ``old`` (s). The points: the running motion's states from
+    ``t_send`` (time 0) to the join at ``t_join`` (time ``lead = t_join - t_send``), every
+    <= :data:`PREFIX_STEP` s, then :func:`brake` from the join.
+    """
+    times, pos, vel, acc = _prefix(old, t_send, t_join)
+    if not np.any(vel[-1]) and not np.any(acc[-1]):        # at rest at the join: no brake
+        return TimedTrajectory(np.array(times), np.array(pos), np.array(vel), np.array(acc),
+                               old.joint_names)
+    t, p, v, a = brake(pos[-1], vel[-1], acc[-1], vmax, amax, lower, upper)
+    return TimedTrajectory(np.r_[times, times[-1] + t[1:]], np.vstack([pos, p[1:]]),
+                           np.vstack([vel, v[1:]]), np.vstack([acc, a[1:]]), old.joint_names)
+
+
+def brake_end(old: TimedTrajectory, t_join: float, vmax: np.ndarray, amax: np.ndarray,
+              lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Where (rad) a stop from the join at ``t_join`` comes to rest: the replan's start."""
+    q, v, a = state_at(old, t_join)
+    if t_join >= old.duration:
+        return q
+    return brake(q, v, a, vmax, amax, lower, upper)[1][-1]
+
+
+def _blend(q: np.ndarray, v: np.ndarray, a: np.ndarray, new: TimedTrajectory, vmax, amax,
+           lower, upper) -> tuple[int, float] | None:
+    """
+    (k, T_b): the earliest arrival on ``new`` by one quintic from (q, v, a) to its point k.
+
+    k in 1..9 and T_b a multiple of ``new.times[k]`` (the controller's quintic between the two
+    points must stay within the limits); None when no pair fits.
+    """
+    best = None
+    factors = (1.0, 1.1, 1.25, 1.4, 1.6, 1.8, 2.0, 2.5, 3.0)
+    if np.any(v) or np.any(a):                 # already moving: it may get there sooner
+        factors = (0.5, 0.7, 0.85) + factors
+    for k in range(1, min(len(new.times), 10)):
+        for f in factors:
+            T_b = f * new.times[k]
+            arrive = T_b + new.duration - new.times[k]
+            if best is not None and arrive >= best[0]:
+                break
+            if T_b > 0 and within_limits(
+                    np.array([0.0, T_b]), np.array([q, new.positions[k]]),
+                    np.array([v, new.velocities[k]]), np.array([a, new.accelerations[k]]),
+                    vmax, amax, lower, upper):
+                best = (arrive, k, T_b)
+                break
+    return None if best is None else best[1:]
+
+
+def _continued(head: tuple, T_b: float, k: int, new: TimedTrajectory, joint_names
+               ) -> TimedTrajectory:
+    times, pos, vel, acc = head
+    return TimedTrajectory(np.r_[times, times[-1] + T_b + new.times[k:] - new.times[k]],
+                           np.vstack([pos, new.positions[k:]]),
+                           np.vstack([vel, new.velocities[k:]]),
+                           np.vstack([acc, new.accelerations[k:]]),
+                           new.joint_names or joint_names)
+
+
+def splice(old: TimedTrajectory, t_send: float, t_join: float, new: TimedTrajectory,
+           vmax: np.ndarray, amax: np.ndarray, lower: np.ndarray, upper: np.ndarray
+           ) -> TimedTrajectory:
+    """
+    Brake the running motion from the join and continue with ``new``.
+
+    ``new`` is planned from :func:`brake_end` (at rest); the result is
+    :func:`stop_trajectory` followed by ``new`` from its point ``k`` on, reached from the
+    rest point in ``T_b`` s (the controller's quintic from rest: a time-optimal plan starts
+    with full acceleration, which a point at rest cannot carry); (k, T_b) is the pair with the
+    earliest arrival whose quintic stays within the limits. Position, velocity and
+    acceleration are continuous at the join (the running motion's) and at the brake's end
+    (rest). ConfigError when ``new`` does not start at the brake's end or no pair fits.
+    """
+    stop = stop_trajectory(old, t_send, t_join, vmax, amax, lower, upper)
+    rest = stop.positions[-1]
+    if np.max(np.abs(rest - new.positions[0])) > 1e-6:
+        raise ConfigError('the new plan does not start where the brake from the join ends')
+    zero = np.zeros_like(rest)
+    fit = _blend(rest, zero, zero, new, vmax, amax, lower, upper)
+    if fit is None:
+        raise ConfigError('no blend from rest onto the new plan within the joint limits')
+    k, T_b = fit
+    head = (stop.times, stop.positions, stop.velocities, stop.accelerations)
+    return _continued(head, T_b, k, new, old.joint_names)
+
+
+def continue_moving(old: TimedTrajectory, t_send: float, t_join: float, new: TimedTrajectory,
+                    vmax: np.ndarray, amax: np.ndarray, lower: np.ndarray, upper: np.ndarray
+                    ) -> TimedTrajectory:
+    """
+    Return the running motion up to the join, then ``new`` without stopping.
+
+    ``new`` is planned from the join's position (``old`` at ``t_join``) or from where a brake
+    from the join comes to rest (:func:`brake_end`, the plan :func:`splice` takes); the result
+    is the running motion's states from ``t_send`` (time 0) to the join
+    (:func:`stop_trajectory`'s prefix), then one quintic from the join's position, velocity
+    and acceleration onto one of ``new``'s first points ``k`` (1..9: its start, the rest
+    point, is passed by, not stopped at), reached in ``T_b`` s (the earliest arrival within
+    the limits), then ``new`` from there: a replan that turns away while moving. The quintic
+    leaves the planned path between the join and point ``k``: the caller checks the result
+    (obstacles, live bodies). ConfigError when ``new`` starts elsewhere or no blend fits (the
+    caller then brakes: :func:`splice`).
+    """
+    head = _prefix(old, t_send, t_join)
+    q, v, a = head[1][-1], head[2][-1], head[3][-1]
+    starts = [q]
+    if np.any(v) or np.any(a):
+        starts.append(brake(q, v, a, vmax, amax, lower, upper)[1][-1])
+    if min(np.max(np.abs(s - new.positions[0])) for s in starts) > 1e-6:
+        raise ConfigError('the new plan starts neither at the join nor where a brake from it '
+                          'comes to rest')
+    fit = _blend(q, v, a, new, vmax, amax, lower, upper)
+    if fit is None:
+        raise ConfigError('no blend from the moving join onto the new plan within the joint '
+                          'limits')
+    k, T_b = fit
+    return _continued(tuple(np.array(x) for x in head), T_b, k, new, old.joint_names)
+
+
+def protective_horizon(prediction_horizon: float, lead_time: float, max_velocity,
+                       max_acceleration) -> float:
+    """
+    Time (s) a body's speed is projected over in its protective distance: T_r + T_s.
+
+    ISO/TS 15066's v_h (T_r + T_s): the person moves on while the arm reacts (the tracking and
+    decision delay ``prediction_horizon`` plus the join ``lead_time``, where the stop's brake
+    starts) and brakes (at most ``max_velocity / (0.9 max_acceleration)``, the longest
+    :func:`brake` from full speed, plus 0.2 s for its two 0.1 s acceleration ramps). The
+    limits (rad/s, rad/s^2) may be per joint: the longest brake counts. The horizon of
+    ``stomp_planner``'s live bodies and of the closed-loop evaluation.
+    """
+    vmax = np.asarray(max_velocity, dtype=float)
+    amax = np.asarray(max_acceleration, dtype=float)
+    stop = float(np.max(vmax / (0.9 * amax))) + 0.2
+    return float(prediction_horizon) + float(lead_time) + stop
+
+
+def hold_trajectory(q: np.ndarray, joint_names=(), duration: float = 0.05) -> TimedTrajectory:
+    """Return a trajectory that holds ``q`` (rad): two points at rest."""
+    q = np.asarray(q, dtype=float)
+    z = np.zeros((2, q.size))
+    return TimedTrajectory(np.array([0.0, duration]), np.vstack([q, q]), z, z, joint_names)

@@ -1,0 +1,449 @@
+"""
+Speed and separation monitoring (ISO/TS 15066): how fast the running motion may go on.
+
+ISO/TS 15066 lets the arm move as long as the measured separation stays at least the
+protective separation distance::
+
+    S_p = v_h (T_r + T_s) + v_r T_r + S_s + C + Z             [m]
+
+(``v_h`` the person's speed, ``T_r`` the reaction time, ``T_s`` / ``S_s`` the arm's stopping
+time and distance, ``v_r`` its speed, ``C`` the intrusion (separation) distance, ``Z`` the
+sensing and position uncertainty). A speed and separation monitor limits the arm's speed so
+that this holds, slowing as the person comes closer and stopping only when it must.
+
+Here the arm follows a planned path (a :class:`~hacoll_ros.core.planning.timing.TimedTrajectory`,
+its *base*: nominal timing, path time ``tau``) at a *speed fraction* ``s`` in [0, 1] of its nominal
+rate. The robot terms are measured along that path rather than bounded by a scalar: at a path point
+``tau_i`` and fraction ``s``, the arm keeps moving along the path at rate ``s`` for the reaction
+and then brakes (on average at half that rate), so it sweeps the path from ``tau_i`` to ``tau_i + s
+(T_r + T_s(s) / 2)``; every configuration of that window must keep::
+
+    clearance >= C + Z + v_h (T_r + T_s(s))                     [m]
+
+against the current bodies (their capsules; ``v_h`` the fastest live body's measured speed).
+``T_s(s) = s T_1 + ramp`` is the stopping time of the monitor's brake
+(:func:`hacoll_ros.core.execution.monitor.brake`: ``max |q'| / (0.9 a_max)`` plus its acceleration
+ramps) from fraction ``s`` of the fastest nominal joint speed in the window. The largest
+fraction of :data:`FRACTIONS` that keeps it at a point is that point's *cap*
+(:func:`speed_caps`; 0 where none does: the path is *blocked* there while the person stays).
+A point whose window never comes closer to the bodies moves away from them: it needs S_p
+without the buffer, at up to :data:`RETREAT_FRACTION` (the robot's speed *towards* the
+person is what S_p counts; a held arm may leave a person who works beside it).
+
+:func:`retime` turns the caps into the motion sent to the controller: the same path, its
+rate limited by the caps ahead (it slows before it reaches a close person, not when it is
+there) and by the joint accelerations (a time-optimal forward / backward pass over the path's
+samples, TOPP-style, within ``a_max``), starting from the rate the running motion has at the
+join. Where a cap is 0 ahead, the retimed motion comes to rest on the path before it. Pure
+numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hacoll_ros.core.config import checked_flag, checked_number
+from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.core.maps.layers.live_human import BodyCapsules
+from hacoll_ros.core.execution.monitor import within_limits
+from hacoll_ros.core.planning.timing import TimedTrajectory
+
+#: The speed fractions the monitor chooses from, fastest first.
+FRACTIONS = np.array([1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.35, 0.3, 0.25, 0.2, 0.15, 0.1,
+                      0.05])
+#: s of path time between the samples of the path the caps and the retiming use (at most).
+PATH_STEP = 0.04
+#: s, the brake's two acceleration ramps (:func:`hacoll_ros.core.execution.monitor.brake`).
+STOP_RAMPS = 0.2
+#: Largest speed fraction of a motion that moves away from a body closer than S_p.
+RETREAT_FRACTION = 0.3
+#: m a motion that moves away may lose between samples (their sampling, not an approach).
+RETREAT_TOLERANCE = 0.005
+
+
+@dataclass(frozen=True)
+class SsmOptions:
+    """
+    Options of the speed and separation monitor.
+
+    Parameters
+    ----------
+    enabled
+        True: the running motion is slowed (and stopped only when zero is the only safe
+        speed) to keep S_p; False: the stop-only monitor (a stop whenever the remaining
+        motion comes within the speed-inflated protective distance of a body).
+    reaction_time
+        T_r, s (> 0): from a skeleton frame to the controller following the reaction
+        (tracking and decision delay plus the join lead time).
+    position_uncertainty
+        Z_d + Z_r, m (>= 0), added to the separation distance C.
+    rescale_threshold
+        Change of the speed fraction (0..1) ahead that is worth a new trajectory when it
+        may go faster (a slower one is always sent).
+    rescale_interval
+        s, least time between two faster continuations (slower ones are never delayed).
+    headroom
+        Share (0, 1] of the joint acceleration limit the nominal timing of a monitored plan
+        uses: the rest lets the monitor slow the arm along its path where the nominal timing
+        is at the limit (a time-optimal timing is there most of the time).
+    horizon
+        s of nominal path time ahead the caps are computed over.
+    buffer
+        m the caps keep beyond S_p (>= 0), so that a person who moves a little closer does
+        not at once leave the arm's speed above what S_p allows (only that halts it).
+
+    """
+
+    enabled: bool = True
+    reaction_time: float = 0.2
+    position_uncertainty: float = 0.0
+    rescale_threshold: float = 0.1
+    rescale_interval: float = 0.2
+    headroom: float = 0.8
+    horizon: float = 2.5
+    buffer: float = 0.05
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, 'enabled', checked_flag('ssm', 'enabled', self.enabled))
+        for name, strict in (('reaction_time', True), ('position_uncertainty', False),
+                             ('rescale_threshold', True), ('rescale_interval', False),
+                             ('headroom', True), ('horizon', True), ('buffer', False)):
+            object.__setattr__(self, name, checked_number('ssm', name, getattr(self, name),
+                                                          strict))
+        if self.headroom > 1.0:
+            raise ConfigError(f'ssm headroom must be in (0, 1], got {self.headroom!r}')
+
+    def planning_capsules(self, capsules: BodyCapsules) -> BodyCapsules:
+        """
+        Return the bodies as the planner's live constraint sees them under this monitor.
+
+        The passable distance C + Z + v_h T_r: a path that keeps it can be driven at some
+        speed; the monitor scales the speed for the rest of S_p.
+        """
+        return capsules.with_horizon(self.reaction_time, self.position_uncertainty)
+
+    def cost_margin(self, capsules: BodyCapsules, base: float, max_velocity,
+                    max_acceleration) -> float:
+        """
+        Return m beyond the passable distance where the planner's live cost starts.
+
+        The rest of S_p at full speed: v_h (T_1 + ramps) + ``buffer`` with T_1 the brake
+        from ``max_velocity`` at ``max_acceleration`` (rad/s, rad/s^2, per joint), at least
+        ``base`` (the monitor's ``cost_margin``): a plan that keeps it can be driven at full
+        speed past the person as they are now; closer, the monitor slows it.
+        """
+        t1 = float(np.max(np.asarray(max_velocity, dtype=float)
+                          / (0.9 * np.asarray(max_acceleration, dtype=float))))
+        return max(float(base), capsules.max_speed * (t1 + STOP_RAMPS) + self.buffer)
+
+
+@dataclass(frozen=True)
+class SpeedCaps:
+    """
+    The largest admissible speed fraction along the remaining path.
+
+    Attributes
+    ----------
+    taus
+        Path times of the samples, s, (n,), from the first checked point to the path's end.
+    caps
+        Largest fraction of :data:`FRACTIONS` that keeps S_p from each sample (0: blocked).
+    clearance
+        Clearance of each sample's configuration to the bodies, m (less the sampling pad).
+    human_speed
+        v_h used, m/s.
+    stop_time
+        T_1 of each sample: the brake's time from the full nominal rate, without the
+        ramps, s.
+    floor
+        C + Z, m.
+    reaction_time
+        T_r, s.
+
+    """
+
+    taus: np.ndarray
+    caps: np.ndarray
+    clearance: np.ndarray
+    human_speed: float
+    stop_time: np.ndarray
+    floor: float = 0.0
+    reaction_time: float = 0.0
+
+    def cap_at(self, tau: float) -> float:
+        """Cap at path time ``tau`` (s): the least of the two samples around it."""
+        k = int(np.searchsorted(self.taus, tau, side='right'))
+        lo, hi = max(k - 1, 0), min(k, len(self.taus) - 1)
+        return float(min(self.caps[lo], self.caps[hi]))
+
+    def caps_at(self, taus: np.ndarray) -> np.ndarray:
+        """Caps at path times ``taus`` (s): the least of the samples around each (1 beyond)."""
+        taus = np.asarray(taus, dtype=float)
+        k = np.searchsorted(self.taus, taus, side='right')
+        lo = self.caps[np.clip(k - 1, 0, len(self.caps) - 1)]
+        hi = self.caps[np.clip(k, 0, len(self.caps) - 1)]
+        out = np.minimum(lo, hi)
+        return np.where(taus > self.taus[-1] + 1e-9, 1.0, out)
+
+    def blocked(self) -> float | None:
+        """Path time (s) of the first blocked sample, or None."""
+        k = np.flatnonzero(self.caps <= 0.0)
+        return float(self.taus[k[0]]) if k.size else None
+
+    def required_distance(self, fraction: float, k: int = 0) -> float:
+        """
+        S_p less the robot's own travel, m: C + Z + v_h (T_r + T_s) at ``fraction``.
+
+        At sample ``k``; the robot's travel is in the swept window (module docstring).
+        """
+        return float(_need(self.floor, self.human_speed, self.reaction_time,
+                           np.array([fraction]), self.stop_time[k:k + 1])[0, 0])
+
+
+def _need(floor: float, v_h: float, t_r: float, s: np.ndarray, t1: np.ndarray) -> np.ndarray:
+    """C + Z + v_h (T_r + T_s(s)) with T_s(s) = s T_1 + ramps, m, (len(t1), len(s))."""
+    return floor + v_h * (t_r + s[None, :] * t1[:, None] + STOP_RAMPS)
+
+
+class _Windows:
+    """Least / greatest of a sampled quantity over the path-time window ahead of each sample."""
+
+    def __init__(self, taus: np.ndarray, values: np.ndarray) -> None:
+        n = len(taus)
+        upper = np.arange(n)[None, :] >= np.arange(n)[:, None]
+        self.taus = taus
+        self.lo = np.minimum.accumulate(np.where(upper, values[None, :], np.inf), axis=1)
+        self.hi = np.maximum.accumulate(np.where(upper, values[None, :], -np.inf), axis=1)
+
+    def _end(self, width: float) -> np.ndarray:
+        # the last sample within [tau_i, tau_i + width] (past the end the arm rests there)
+        return np.searchsorted(self.taus, self.taus + width + 1e-12, side='right') - 1
+
+    def min(self, width: float) -> np.ndarray:
+        """Return the least over [tau_i, tau_i + width] (s of path time) of every sample."""
+        return self.lo[np.arange(len(self.taus)), self._end(width)]
+
+    def max(self, width: float) -> np.ndarray:
+        """Return the greatest over [tau_i, tau_i + width] (s of path time) of every sample."""
+        return self.hi[np.arange(len(self.taus)), self._end(width)]
+
+
+def path_samples(base: TimedTrajectory, tau_from: float, step: float = PATH_STEP
+                 ) -> np.ndarray:
+    """
+    Path times (s) from ``tau_from`` to the end of ``base``, at most ``step`` apart.
+
+    Every knot of ``base`` is a sample (each interval between two samples lies inside one of
+    its quintics), so that the controller's quintic through the samples at the nominal rate
+    is ``base`` itself.
+    """
+    tau_from = float(min(max(tau_from, 0.0), base.duration))
+    # a knot just after the start would make a sliver the controller's quintic spikes on
+    knots = base.times[base.times > tau_from + 0.25 * step]
+    edges = np.r_[tau_from, knots] if len(knots) else np.array([tau_from, base.duration])
+    if len(edges) < 2:
+        edges = np.array([tau_from, base.duration])
+    parts = np.maximum(1, np.ceil(np.diff(edges) / step - 1e-9).astype(int))
+    frac = [np.arange(k) / k for k in parts]
+    out = np.concatenate([edges[i] + f * (edges[i + 1] - edges[i])
+                          for i, f in enumerate(frac)] + [edges[-1:]])
+    return out
+
+
+def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCapsules,
+               amax: np.ndarray, options: SsmOptions, step: float = PATH_STEP) -> SpeedCaps:
+    """
+    Return the admissible speed fraction at each sample of ``base`` from ``tau_from`` (s) on.
+
+    See the module docstring for the condition. ``amax`` (rad/s^2, per joint) is the brake's
+    acceleration limit. Without bodies every cap is 1.
+    """
+    taus = path_samples(base, tau_from, step)
+    taus = taus[taus <= taus[0] + options.horizon + 1e-9]
+    if len(taus) < 2:
+        taus = np.array([taus[0], min(taus[0] + step, base.duration)])
+    q, qd, _ = base.sample(taus)
+    amax = np.broadcast_to(np.asarray(amax, dtype=float), (base.dof,))
+    # T_1: the brake from the fastest nominal joint speed within a full-rate window ahead
+    t1_local = np.max(np.abs(qd) / (0.9 * amax), axis=1)
+    horizon = options.reaction_time + float(t1_local.max()) + STOP_RAMPS
+    t1 = _Windows(taus, t1_local).max(horizon)
+    n = len(taus)
+    c_z = float(capsules.separation) + options.position_uncertainty
+    t_r = options.reaction_time
+    if len(capsules) == 0:
+        return SpeedCaps(taus, np.ones(n), np.full(n, np.inf), 0.0, t1, c_z, t_r)
+    pts = robot.sample_points(q)                                         # (n, P, 3)
+    clearance = capsules.query(pts, robot.point_radii)[0]
+    if n > 1:       # a sphere may move between two samples: half the largest step off
+        moved = np.linalg.norm(np.diff(pts, axis=0), axis=-1).max(axis=-1)
+        clearance = clearance - 0.5 * np.maximum(np.r_[moved, 0.0], np.r_[0.0, moved])
+    v_h = capsules.max_speed
+    required = _need(c_z, v_h, t_r, FRACTIONS, t1) + options.buffer     # (n, F)
+    windows = _Windows(taus, clearance)
+    ok = np.empty((n, len(FRACTIONS)), dtype=bool)
+    for j, s in enumerate(FRACTIONS):
+        # path time swept at rate s during the reaction, then the brake (its mean speed is
+        # half the start's: a constant deceleration along its own path)
+        width = s * (t_r + 0.5 * (s * float(t1.max()) + STOP_RAMPS))
+        ok[:, j] = windows.min(width) >= required[:, j]
+    # moving away: a sample whose window never comes closer than it is (less the sampling
+    # tolerance) needs no buffer, only S_p itself (C + Z + the person's approach during the
+    # reaction and the stop), at up to RETREAT_FRACTION: the arm's own motion does not
+    # shorten the separation (ISO/TS 15066 counts the robot's speed towards the person)
+    for j, s in enumerate(FRACTIONS):
+        if s > RETREAT_FRACTION:
+            continue
+        width = s * (t_r + 0.5 * (s * float(t1.max()) + STOP_RAMPS))
+        away = windows.min(width) >= clearance - RETREAT_TOLERANCE
+        ok[:, j] |= away & (clearance >= required[:, j] - options.buffer)
+    # the largest fraction that keeps S_p (FRACTIONS is fastest first), 0 when none does
+    first = np.where(ok.any(axis=1), ok.argmax(axis=1), -1)
+    caps = np.where(first >= 0, FRACTIONS[np.maximum(first, 0)], 0.0)
+    return SpeedCaps(taus, caps, clearance, float(v_h), t1, c_z, t_r)
+
+
+@dataclass(frozen=True)
+class Retimed:
+    """
+    The base path from the join on, at the rates the caps allow.
+
+    Attributes
+    ----------
+    trajectory
+        Points from the join (time 0) on: to the base's end, or to rest on the path before
+        a blocked sample (``stops_short``).
+    taus
+        Path time of each point, s.
+    rates
+        Speed fraction of each point.
+    smoothing
+        s of path time the rate profile was smoothed over.
+    stops_short
+        The motion comes to rest before the base's end.
+
+    """
+
+    trajectory: TimedTrajectory
+    taus: np.ndarray
+    rates: np.ndarray
+    smoothing: float
+    stops_short: bool = False
+
+
+def _smoothstep(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return the quintic smoothstep on [0, 1] and its derivative (flat at both ends)."""
+    u = np.clip(u, 0.0, 1.0)
+    return u ** 3 * (10 - 15 * u + 6 * u * u), 30 * u * u * (1 - u) ** 2
+
+
+#: Largest rise of the speed fraction one continuation makes (a speed-up is not urgent: the
+#: next check raises it further).
+MAX_RISE = 0.3
+#: Rate below which a profile that falls to a blocked sample counts as at rest there.
+REST_RATE = 0.02
+_GRID = 0.01
+
+
+def rate_profile(taus: np.ndarray, caps: SpeedCaps, rate0: float, smoothing: float,
+                 slope0: float = 0.0, blend: float | None = None) -> np.ndarray:
+    """
+    Speed fraction at each path time ``taus`` (s, from the join).
+
+    The caps' lower envelope, smoothed over ``smoothing`` s of path time by a one-sided
+    opening (the least cap over the window ahead, then its mean over the window behind:
+    never above a cap, and it falls over the window before a lower cap), joined from the
+    join's rate ``rate0`` by a quintic smoothstep over ``blend`` s of path time (default the
+    same window; the running motion cannot change its rate at once, and the monitor's exact
+    stop check covers that part),
+    leaving the join with the running motion's ``slope0`` (d rate / d tau, 1/s) so that the
+    acceleration there is continuous.
+    """
+    tau0, tau1 = float(taus[0]), float(taus[-1])
+    w = max(int(round(smoothing / _GRID)), 1)
+    u = np.arange(tau0, tau1 + _GRID, _GRID)
+    env = caps.caps_at(u)
+    # the least cap over the next w samples (beyond the end: the last), then the mean of
+    # that over the previous w samples (before the join: the first): never above a cap, and
+    # it falls over the ``smoothing`` s before a lower cap
+    ahead = np.lib.stride_tricks.sliding_window_view(
+        np.r_[env, np.full(w, env[-1])], w + 1).min(axis=1)
+    c = np.cumsum(np.r_[0.0, np.full(w, ahead[0]), ahead])
+    mean = (c[w + 1:] - c[:-w - 1]) / (w + 1)
+    env_s = np.minimum(np.interp(taus, u, mean), caps.caps_at(taus))
+    S, _ = _smoothstep((taus - tau0) / max(smoothing if blend is None else blend, 1e-6))
+    rate = float(min(max(rate0, 0.0), 1.0))
+    env_s = np.minimum(env_s, rate + MAX_RISE)      # a speed-up goes in steps
+    start = rate + float(slope0) * (taus - tau0) * (1.0 - S)
+    return np.clip(start + (env_s - rate) * S, 0.0, 1.0)
+
+
+def join_slope(base: TimedTrajectory, tau: float, rate: float, acceleration: np.ndarray
+               ) -> float:
+    """
+    Return d rate / d tau (1/s) of a motion along ``base`` at ``tau`` (s).
+
+    With ``rate`` and this ``acceleration`` (rad/s^2): the least-squares k of
+    q'' rate^2 + q' rate k = acceleration.
+    """
+    _, qd, qdd = base.sample(np.array([tau]))
+    qd, qdd = qd[0], qdd[0]
+    norm = float(qd @ qd)
+    if rate < 0.05 or norm < 1e-12:
+        return 0.0
+    return float(qd @ (np.asarray(acceleration, dtype=float) - qdd * rate * rate)) / (
+        rate * norm)
+
+
+def retime(base: TimedTrajectory, tau0: float, rate0: float, caps: SpeedCaps,
+           vmax: np.ndarray, amax: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+           smoothing: float = 0.6, step: float = PATH_STEP, slope0: float = 0.0,
+           accel0: np.ndarray | None = None) -> Retimed | None:
+    """
+    Time ``base`` from path time ``tau0`` (s) on at the rates of :func:`rate_profile`.
+
+    ``rate0`` and ``slope0``: the running motion's speed fraction and its d rate / d tau
+    (1/s) at the join (:func:`join_slope`); ``accel0`` (rad/s^2): its acceleration there,
+    kept at the first point (the controller's quintic continues the running motion).
+
+    Each point is the base's state at its path time, its velocity ``q' rate`` and its
+    acceleration ``q'' rate^2 + q' rate d rate / d tau``; the profile's ``smoothing`` grows
+    by 1.5x (up to 6 times) until the controller's quintic through the points stays within
+    ``vmax``, ``amax`` (rad/s, rad/s^2) and the position limits. Where the profile falls to
+    :data:`REST_RATE` before a blocked sample the motion ends there at rest. None when no
+    smoothing fits or the motion cannot leave the join (at rest before a blocked sample).
+    """
+    taus = path_samples(base, tau0, step)
+    if len(taus) < 2 or taus[-1] - taus[0] <= 1e-9:
+        return None
+    q, qd, qdd = base.sample(taus)
+    L = float(smoothing)
+    for _ in range(6):
+        # the join's blend covers less path the slower the arm goes (path time is rate x
+        # time): from a crawl the arm speeds up in a fraction of a second
+        rate = rate_profile(taus, caps, rate0, L, slope0, blend=L * max(rate0, 0.1))
+        end = len(taus)
+        slow = np.flatnonzero((rate <= REST_RATE) & (np.arange(len(taus)) > 0))
+        if slow.size:
+            end = int(slow[0]) + 1
+            rate = rate[:end].copy()
+            rate[-1] = 0.0
+        if end < 2 or rate[0] + rate[1] <= 0.0:
+            return None
+        tk, r = taus[:end], rate
+        dtau = np.diff(tk)
+        times = np.r_[0.0, np.cumsum(2.0 * dtau / (r[:-1] + r[1:]))]
+        slope = np.gradient(r, tk) if end > 2 else np.r_[np.diff(r) / dtau, np.diff(r) / dtau]
+        vel = qd[:end] * r[:, None]
+        acc = qdd[:end] * (r * r)[:, None] + qd[:end] * (r * slope)[:, None]
+        vel[-1] = 0.0
+        if accel0 is not None:
+            acc[0] = accel0
+        if np.all(np.isfinite(times)) and np.all(np.diff(times) > 0) and within_limits(
+                times, q[:end], vel, acc, vmax, amax, lower, upper):
+            traj = TimedTrajectory(times, q[:end], vel, acc, base.joint_names)
+            return Retimed(traj, tk, r, L, end < len(taus))
+        L *= 1.5
+    return None
