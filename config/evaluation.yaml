@@ -95,3 +95,5 @@ evaluation:
                               # moving away (beyond ISO/TS 15066's protective stop)
     ssm_reaction_time: 0.2    # s, T_r of S_p (modes ssm, ssm_map)
     ssm_headroom: 0.8         # share of the acceleration limit the ssm modes' paths are timed at
+    ssm_human_speed: directed # v_h of S_p: directed (towards the arm) | measured | standard
+    ssm_approach_floor: 0.1   # m/s, the least directed approach speed

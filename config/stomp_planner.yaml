@@ -83,6 +83,8 @@
                                      # remaining motion comes within d_p)
     position_uncertainty: 0.0        # m, Z_d + Z_r
     ssm_buffer: 0.05                 # m the speed caps keep beyond S_p
+    ssm_human_speed: directed        # v_h: directed (towards the arm) | measured | standard
+    ssm_approach_floor: 0.1          # m/s, the least directed approach speed
     ssm_headroom: 0.8                # share of max_acceleration monitored plans are timed
                                      # with (the rest slows the arm along its path)
     goal_wait: 3.0                   # s a goal where a person stands waits before it fails

@@ -54,7 +54,8 @@ from hacoll_ros.core.layers.live_human import BodyCapsules, FAR
 from hacoll_ros.core.monitor import (_prefix, continue_moving, hold_trajectory,
                                      LiveConstraint, MonitorOptions, predict, ProgressTracker,
                                      splice, state_at, stop_trajectory, within_limits)
-from hacoll_ros.core.ssm import join_slope, retime, speed_caps, SpeedCaps, SsmOptions
+from hacoll_ros.core.ssm import (join_slope, protective_clearance, retime, speed_caps,
+                                 SpeedCaps, SsmOptions)
 from hacoll_ros.core.timing import TimedTrajectory
 
 LOG = logging.getLogger(__name__)
@@ -520,9 +521,14 @@ class ExecutionSupervisor:
             body = caps.body(i)
             sep = float(body.query(pts[:1], self.robot.point_radii)[0][0])
             swept = float(body.query(pts, self.robot.point_radii)[0].min())
-            need = self._sp_need(body, stop)
-            if swept < need:
-                s_p = need + travel
+            eff = float(protective_clearance(body, pts, self.robot.point_radii,
+                                             self._sp_horizon(stop),
+                                             self._ssm_for_checks()).min())
+            floor = self._sp_floor(body)
+            if eff < floor:
+                # S_p as a distance from the arm now: C + Z + the body's approach during the
+                # reaction and the stop (what the swept stop lacked) + the arm's own travel
+                s_p = floor + (swept - eff) + travel
                 _, rate = self.path_state(t_prog)
                 self.execution['appeared_within_sp'] = {
                     'body_id': int(caps.body_ids[i]), 'separation': round(sep, 4),
@@ -685,20 +691,28 @@ class ExecutionSupervisor:
         q = stop.sample(np.linspace(0.0, stop.duration, n))[0]
         return stop, self.robot.sample_points(q)
 
-    def _sp_need(self, caps: BodyCapsules, stop: TimedTrajectory) -> float:
-        """C + Z + v_h (T_r + T_s), m, for a reaction that sends ``stop``."""
-        ssm = self._ssm_for_checks()
-        return (float(caps.separation) + ssm.position_uncertainty + caps.max_speed
-                * (ssm.reaction_time + stop.duration - self.options.lead_time))
+    def _sp_horizon(self, stop: TimedTrajectory) -> float:
+        """T_r + T_s, s, of a reaction that sends ``stop`` (its join lead is in T_r)."""
+        return self._ssm_for_checks().reaction_time + stop.duration - self.options.lead_time
+
+    def _sp_floor(self, caps: BodyCapsules) -> float:
+        """C + Z, m."""
+        return float(caps.separation) + self._ssm_for_checks().position_uncertainty
 
     def _stop_keeps_sp(self, caps: BodyCapsules, t_now: float) -> bool:
-        """Return True when the stop sent now keeps every body beyond C + Z + v_h (T_r + T_s)."""
+        """
+        Return True when the stop sent now keeps S_p: every link beyond C + Z + v_l (T_r + T_s).
+
+        ``v_l`` the link's approach speed towards each swept configuration
+        (:func:`~hacoll_ros.core.ssm.approach`: directed by default).
+        """
         sweep = self._stop_sweep(t_now)
         if sweep is None:
             return False
         stop, pts = sweep
-        swept = float(caps.query(pts, self.robot.point_radii)[0].min())
-        return swept >= self._sp_need(caps, stop)
+        eff = protective_clearance(caps, pts, self.robot.point_radii, self._sp_horizon(stop),
+                                   self._ssm_for_checks())
+        return float(eff.min()) >= self._sp_floor(caps)
 
     def _continuation(self, t_now: float, t_join: float, tau_join: float, rate_join: float,
                       sc: SpeedCaps):

@@ -19,9 +19,21 @@ at a path point ``tau_i`` and fraction ``s``, the arm keeps moving along the pat
 from ``tau_i`` to ``tau_i + s (T_r + T_s(s) / 2)``; every configuration of that window must
 keep::
 
-    clearance >= C + Z + v_h (T_r + T_s(s))                     [m]
+    clearance_l >= C + Z + v_l (T_r + T_s(s))                   [m]
 
-against the current bodies (their capsules; ``v_h`` the fastest live body's measured speed).
+against every link ``l`` of the current bodies (their capsules; ``clearance_l`` the link's
+clearance to that configuration, ``v_l`` its *approach speed*: :func:`approach`).
+
+The approach speed is ISO/TS 15066's v_h, the person's speed *towards* the robot: the
+component of the link's velocity (measured over the live layer's ``speed_window``, the
+velocity of its point nearest the configuration, interpolated between the velocities of its
+axis ends) along the direction to the configuration's nearest sphere, floored at
+``approach_floor`` (a hand that holds still or withdraws still counts that fast), never above
+the body's measured speed. Where the direction is unknown (a link end not in the reference
+frame, a body's first frames) it is the body's full measured speed. ``human_speed`` chooses
+``'directed'`` (default, the above), ``'measured'`` (the undirected speed of the fastest
+joint, the monitor before directed speeds) or ``'standard'`` (ISO/TS 15066's default
+:data:`STANDARD_SPEED`, 1.6 m/s, or the directed speed where that is higher).
 ``T_s(s) = s T_1 + ramp`` is the stopping time of the monitor's brake
 (:func:`hacoll_ros.core.monitor.brake`: ``max |q'| / (0.9 a_max)`` plus its acceleration
 ramps) from fraction ``s`` of the fastest nominal joint speed in the window. The largest
@@ -41,13 +53,14 @@ numpy.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from hacoll_ros.core.config import checked_flag, checked_number
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.layers.live_human import BodyCapsules
+from hacoll_ros.core.layers.live_human import BodyCapsules, FAR, segment_distances
 from hacoll_ros.core.monitor import within_limits
 from hacoll_ros.core.timing import TimedTrajectory
 
@@ -62,6 +75,10 @@ STOP_RAMPS = 0.2
 RETREAT_FRACTION = 0.3
 #: m a motion that moves away may lose between samples (their sampling, not an approach).
 RETREAT_TOLERANCE = 0.005
+#: m/s, ISO/TS 15066's default human approach speed (``human_speed: standard``).
+STANDARD_SPEED = 1.6
+#: How the monitor takes the human speed v_h (:func:`approach`).
+HUMAN_SPEEDS = ('directed', 'measured', 'standard')
 
 
 @dataclass(frozen=True)
@@ -94,6 +111,13 @@ class SsmOptions:
     buffer
         m the caps keep beyond S_p (>= 0), so that a person who moves a little closer does
         not at once leave the arm's speed above what S_p allows (only that halts it).
+    human_speed
+        v_h of S_p (:func:`approach`): ``'directed'`` each link's measured speed towards the
+        arm's nearest point, ``'measured'`` the body's undirected measured speed,
+        ``'standard'`` ISO/TS 15066's 1.6 m/s or the directed speed where higher.
+    approach_floor
+        m/s (>= 0), the least directed approach speed (a link that holds still or moves
+        away counts this fast).
 
     """
 
@@ -105,25 +129,43 @@ class SsmOptions:
     headroom: float = 0.8
     horizon: float = 2.5
     buffer: float = 0.05
+    human_speed: str = 'directed'
+    approach_floor: float = 0.1
 
     def __post_init__(self) -> None:
         object.__setattr__(self, 'enabled', checked_flag('ssm', 'enabled', self.enabled))
         for name, strict in (('reaction_time', True), ('position_uncertainty', False),
                              ('rescale_threshold', True), ('rescale_interval', False),
-                             ('headroom', True), ('horizon', True), ('buffer', False)):
+                             ('headroom', True), ('horizon', True), ('buffer', False),
+                             ('approach_floor', False)):
             object.__setattr__(self, name, checked_number('ssm', name, getattr(self, name),
                                                           strict))
         if self.headroom > 1.0:
             raise ConfigError(f'ssm headroom must be in (0, 1], got {self.headroom!r}')
+        if self.human_speed not in HUMAN_SPEEDS:
+            raise ConfigError(f'ssm human_speed must be one of {", ".join(HUMAN_SPEEDS)}, '
+                              f'got {self.human_speed!r}')
 
     def planning_capsules(self, capsules: BodyCapsules) -> BodyCapsules:
         """
         Return the bodies as the planner's live constraint sees them under this monitor.
 
-        The passable distance C + Z + v_h T_r: a path that keeps it can be driven at some
-        speed; the monitor scales the speed for the rest of S_p.
+        The passable distance C + Z + ``buffer`` + v_h T_r + v_0 ramps, v_h the body's
+        measured (undirected) speed and v_0 ``approach_floor`` (the plan's own direction is
+        not known yet): at a body that holds still, what the caps need at the slowest
+        fraction (C + Z + ``buffer`` + v_0 (T_r + ramps)), so that a path that keeps it can be
+        driven at some speed; the monitor scales the speed for the rest of S_p. With
+        ``human_speed`` ``'measured'`` v_h stands for v_0 too; with ``'standard'`` v_h is at
+        least :data:`STANDARD_SPEED` over T_r + ramps.
         """
-        return capsules.with_horizon(self.reaction_time, self.position_uncertainty)
+        if self.human_speed == 'directed':
+            return capsules.with_horizon(self.reaction_time, self.position_uncertainty
+                                         + self.buffer + self.approach_floor * STOP_RAMPS)
+        if self.human_speed == 'standard':
+            speed = np.zeros(len(capsules)) if capsules.speed is None else capsules.speed
+            capsules = dataclasses.replace(capsules, speed=np.maximum(speed, STANDARD_SPEED))
+        return capsules.with_horizon(self.reaction_time + STOP_RAMPS,
+                                     self.position_uncertainty + self.buffer)
 
     def cost_margin(self, capsules: BodyCapsules, base: float, max_velocity,
                     max_acceleration) -> float:
@@ -137,7 +179,89 @@ class SsmOptions:
         """
         t1 = float(np.max(np.asarray(max_velocity, dtype=float)
                           / (0.9 * np.asarray(max_acceleration, dtype=float))))
-        return max(float(base), capsules.max_speed * (t1 + STOP_RAMPS) + self.buffer)
+        v_h = capsules.max_speed
+        if self.human_speed == 'standard':
+            v_h = max(v_h, STANDARD_SPEED)
+        return max(float(base), v_h * t1)
+
+
+def approach(capsules: BodyCapsules, points: np.ndarray, point_radii: np.ndarray,
+             options: SsmOptions) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Clearance and approach speed of every link to every configuration.
+
+    Parameters
+    ----------
+    capsules
+        The live bodies (N links).
+    points
+        Robot sphere centres, m, (M, P, 3).
+    point_radii
+        Sphere radii, m, (P,).
+    options
+        ``human_speed`` and ``approach_floor`` (module docstring).
+
+    Returns
+    -------
+    gap
+        Least surface-to-surface distance of each link to each configuration, m, (M, N).
+    speed
+        v_h of each link towards each configuration, m/s, (M, N): the velocity of the link's
+        point nearest the configuration's nearest sphere along the direction to that
+        sphere, at least ``approach_floor`` and at most the body's measured speed (its
+        measured speed where the direction is unknown); ``'measured'``: that speed;
+        ``'standard'``: at least :data:`STANDARD_SPEED`.
+
+    """
+    pts = np.asarray(points, dtype=float)
+    M, P = pts.shape[0], pts.shape[1]
+    N = len(capsules)
+    radii = np.broadcast_to(np.asarray(point_radii, dtype=float), (P,))
+    measured = (np.zeros(N) if capsules.speed is None
+                else np.asarray(capsules.speed, dtype=float))
+    if N == 0:
+        return np.zeros((M, 0)), np.zeros((M, 0))
+    d = segment_distances(pts.reshape(-1, 3), capsules.a, capsules.b).reshape(M, P, N)
+    gap_all = d - capsules.radius[None, None, :] - radii[None, :, None]
+    k = np.argmin(gap_all, axis=1)                                      # (M, N)
+    gap = np.take_along_axis(gap_all, k[:, None, :], axis=1)[:, 0, :]
+    if options.human_speed == 'measured' or capsules.velocity_a is None:
+        speed = np.broadcast_to(measured, (M, N)).copy()
+    else:
+        near = pts[np.arange(M)[:, None], k]                                # (M, N, 3)
+        a, ab = capsules.a, capsules.b - capsules.a
+        den = np.einsum('ij,ij->i', ab, ab)
+        t = np.clip(np.einsum('mnk,nk->mn', near - a, ab) / np.where(den > 0, den, 1.0),
+                    0.0, 1.0)
+        x = a + t[..., None] * ab
+        u = near - x
+        u /= np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), 1e-9)
+        v = ((1.0 - t)[..., None] * capsules.velocity_a[None]
+             + t[..., None] * capsules.velocity_b[None])
+        toward = np.einsum('mnk,mnk->mn', v, u)
+        speed = np.minimum(np.maximum(toward, options.approach_floor), measured[None])
+        unknown = ~np.isfinite(toward)
+        speed[unknown] = np.broadcast_to(measured, (M, N))[unknown]
+        if options.human_speed == 'standard':
+            speed = np.maximum(speed, STANDARD_SPEED)
+    return gap, speed
+
+
+def protective_clearance(capsules: BodyCapsules, points: np.ndarray, point_radii: np.ndarray,
+                         horizon, options: SsmOptions) -> np.ndarray:
+    """
+    Least ``gap_l - v_l horizon`` over the links of each configuration, m, (M,).
+
+    :func:`approach`'s clearance less each link's travel towards the configuration over
+    ``horizon`` s (a scalar or per configuration, (M,)): the configurations keep S_p less
+    their own travel where this is at least C + Z. :data:`FAR` without bodies.
+    """
+    pts = np.asarray(points, dtype=float)
+    if len(capsules) == 0:
+        return np.full(pts.shape[0], FAR)
+    gap, speed = approach(capsules, pts, point_radii, options)
+    h = np.asarray(horizon, dtype=float).reshape(-1, 1)
+    return (gap - speed * h).min(axis=1)
 
 
 @dataclass(frozen=True)
@@ -231,6 +355,19 @@ class _Windows:
         return self.hi[np.arange(len(self.taus)), self._end(width)]
 
 
+def _window_min(taus: np.ndarray, values: np.ndarray, widths: np.ndarray) -> np.ndarray:
+    """
+    Least of ``values[j]`` over [tau_i, tau_i + widths[j]] (s of path time), (F, n).
+
+    ``values`` (F, n): one sampled quantity per window width.
+    """
+    n = len(taus)
+    upper = np.arange(n)[None, :] >= np.arange(n)[:, None]                 # (n, n)
+    lo = np.minimum.accumulate(np.where(upper[None], values[:, None, :], np.inf), axis=2)
+    end = np.searchsorted(taus, taus[None, :] + widths[:, None] + 1e-12, side='right') - 1
+    return np.take_along_axis(lo, end[:, :, None], axis=2)[:, :, 0]
+
+
 def path_samples(base: TimedTrajectory, tau_from: float, step: float = PATH_STEP
                  ) -> np.ndarray:
     """
@@ -277,33 +414,39 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
     if len(capsules) == 0:
         return SpeedCaps(taus, np.ones(n), np.full(n, np.inf), 0.0, t1, c_z, t_r)
     pts = robot.sample_points(q)                                         # (n, P, 3)
-    clearance = capsules.query(pts, robot.point_radii)[0]
+    gap, v = approach(capsules, pts, robot.point_radii, options)         # (n, N)
     if n > 1:       # a sphere may move between two samples: half the largest step off
         moved = np.linalg.norm(np.diff(pts, axis=0), axis=-1).max(axis=-1)
-        clearance = clearance - 0.5 * np.maximum(np.r_[moved, 0.0], np.r_[0.0, moved])
-    v_h = capsules.max_speed
-    required = _need(c_z, v_h, t_r, FRACTIONS, t1) + options.buffer     # (n, F)
-    windows = _Windows(taus, clearance)
-    ok = np.empty((n, len(FRACTIONS)), dtype=bool)
-    for j, s in enumerate(FRACTIONS):
-        # path time swept at rate s during the reaction, then the brake (its mean speed is
-        # half the start's: a constant deceleration along its own path)
-        width = s * (t_r + 0.5 * (s * float(t1.max()) + STOP_RAMPS))
-        ok[:, j] = windows.min(width) >= required[:, j]
+        gap = gap - 0.5 * np.maximum(np.r_[moved, 0.0], np.r_[0.0, moved])[:, None]
+    clearance = gap.min(axis=1)
+    widths = FRACTIONS * (t_r + 0.5 * (FRACTIONS * float(t1.max()) + STOP_RAMPS))
+    # T_s at a window's sample k of any window that contains it: the stop time of the window's
+    # first sample i is at most the greatest T_1 over the samples up to the widest window
+    # behind k (T_1 is itself the greatest over the stop ahead)
+    t1_back = _Windows(taus[::-1] * -1.0, t1[::-1]).max(float(widths.max()))[::-1]
+    # S_p less the robot's travel at each sample, per fraction: the least over the links of
+    # (clearance - approach speed x (T_r + T_s(s))) must be >= C + Z (+ buffer)
+    horizon = t_r + FRACTIONS[:, None] * t1_back[None, :] + STOP_RAMPS     # (F, n)
+    eff = (gap[None] - v[None] * horizon[:, :, None]).min(axis=2)          # (F, n)
+    lo = _window_min(taus, eff, widths)                                    # (F, n)
+    ok = (lo >= c_z + options.buffer).T                                    # (n, F)
     # moving away: a sample whose window never comes closer than it is (less the sampling
     # tolerance) needs no buffer, only S_p itself (C + Z + the person's approach during the
     # reaction and the stop), at up to RETREAT_FRACTION: the arm's own motion does not
     # shorten the separation (ISO/TS 15066 counts the robot's speed towards the person)
+    windows = _Windows(taus, clearance)
     for j, s in enumerate(FRACTIONS):
         if s > RETREAT_FRACTION:
             continue
-        width = s * (t_r + 0.5 * (s * float(t1.max()) + STOP_RAMPS))
-        away = windows.min(width) >= clearance - RETREAT_TOLERANCE
-        ok[:, j] |= away & (clearance >= required[:, j] - options.buffer)
+        away = windows.min(float(widths[j])) >= clearance - RETREAT_TOLERANCE
+        ok[:, j] |= away & (eff[j] >= c_z)
     # the largest fraction that keeps S_p (FRACTIONS is fastest first), 0 when none does
     first = np.where(ok.any(axis=1), ok.argmax(axis=1), -1)
     caps = np.where(first >= 0, FRACTIONS[np.maximum(first, 0)], 0.0)
-    return SpeedCaps(taus, caps, clearance, float(v_h), t1, c_z, t_r)
+    # v_h reported: the approach speed of the link that binds at the first sample
+    binding = int(np.argmin(gap[0] - v[0] * horizon[0, 0]))
+    v_h = float(v[0, binding])
+    return SpeedCaps(taus, caps, clearance, v_h, t1, c_z, t_r)
 
 
 @dataclass(frozen=True)

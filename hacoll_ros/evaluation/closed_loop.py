@@ -139,10 +139,11 @@ class ClosedLoopOptions:
         ``prediction_horizon`` alone).
     lead_time, replan_budget, resume_margin, check_step, goal_tolerance, retreat
         The monitor (:class:`MonitorOptions`).
-    ssm_reaction_time, ssm_headroom
-        :class:`~hacoll_ros.core.ssm.SsmOptions` ``reaction_time`` (T_r, s) and
-        ``headroom`` of the ``ssm`` and ``ssm_map`` modes (the old ``ssm`` and
-        ``map_timing`` switches are these modes now).
+    ssm_reaction_time, ssm_headroom, ssm_human_speed, ssm_approach_floor
+        :class:`~hacoll_ros.core.ssm.SsmOptions` ``reaction_time`` (T_r, s), ``headroom``,
+        ``human_speed`` (directed | measured | standard) and ``approach_floor`` (m/s) of the
+        ``ssm`` and ``ssm_map`` modes (the old ``ssm`` and ``map_timing`` switches are these
+        modes now).
 
     """
 
@@ -170,6 +171,8 @@ class ClosedLoopOptions:
     retreat: bool = False
     ssm_reaction_time: float = 0.2
     ssm_headroom: float = 0.8
+    ssm_human_speed: str = 'directed'
+    ssm_approach_floor: float = 0.1
 
     def __post_init__(self) -> None:
         for name in ('enabled',):
@@ -227,7 +230,8 @@ class ClosedLoopOptions:
     def ssm_options(self, enabled: bool = True) -> SsmOptions:
         """Return the speed and separation monitor's options (the ``ssm`` modes: enabled)."""
         return SsmOptions(enabled=enabled, reaction_time=self.ssm_reaction_time,
-                          headroom=self.ssm_headroom)
+                          headroom=self.ssm_headroom, human_speed=self.ssm_human_speed,
+                          approach_floor=self.ssm_approach_floor)
 
     def live_options(self, max_velocity=math.pi, max_acceleration=5.0) -> LiveHumanOptions:
         """

@@ -170,7 +170,7 @@ from hacoll_ros.core.execution_supervisor import (COUNTERS as SUPERVISOR_COUNTER
 from hacoll_ros.core.layers.live_human import BodyCapsules, LiveHumanOptions, LiveHumans
 from hacoll_ros.core.map_timing import HumanDistance
 from hacoll_ros.core.monitor import LiveConstraint, MonitorOptions, protective_horizon
-from hacoll_ros.core.ssm import SsmOptions
+from hacoll_ros.core.ssm import HUMAN_SPEEDS, SsmOptions
 from hacoll_ros.core.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.preemption import continuation, Motion, preemption_stop, PreemptionStop
 from hacoll_ros.core.robot_model import pose_matrix, RobotModel
@@ -359,6 +359,15 @@ DYNAMIC_PARAMS = (
               'uncertainty, m', check=non_negative, constraints='>= 0'),
     ParamSpec('ssm_buffer', 0.05, 'm the speed caps keep beyond S_p (a person who moves a '
               'little closer does not at once halt the arm)', check=non_negative,
+              constraints='>= 0'),
+    ParamSpec('ssm_human_speed', 'directed', 'v_h of S_p: directed (each body part\'s measured '
+              'speed towards the arm\'s nearest point, at least ssm_approach_floor; the full '
+              'measured speed where the direction is unknown), measured (the undirected '
+              'speed of the fastest joint) or standard (ISO/TS 15066\'s 1.6 m/s, or the '
+              'directed speed where higher)', check=one_of(*HUMAN_SPEEDS),
+              constraints=' | '.join(HUMAN_SPEEDS)),
+    ParamSpec('ssm_approach_floor', 0.1, 'm/s, the least directed approach speed (a hand that '
+              'holds still or withdraws counts this fast)', check=non_negative,
               constraints='>= 0'),
     ParamSpec('ssm_headroom', 0.8, 'share (0, 1] of max_acceleration the nominal timing of a '
               'monitored plan uses (ssm): the rest lets the monitor slow the arm along its '
@@ -1374,7 +1383,9 @@ class StompPlannerNode(ManagedNode):
                           reaction_time=self._reaction_time(values),
                           position_uncertainty=float(values['position_uncertainty']),
                           buffer=float(values['ssm_buffer']),
-                          headroom=float(values['ssm_headroom']))
+                          headroom=float(values['ssm_headroom']),
+                          human_speed=str(values['ssm_human_speed']),
+                          approach_floor=float(values['ssm_approach_floor']))
 
     def _reaction_time(self, values: Mapping[str, Any]) -> float:
         """T_r, s: the configured delays plus the measured skeleton age (p95, <= 0.5 s)."""

@@ -10,8 +10,9 @@ from hacoll_ros.core.monitor import MonitorOptions, within_limits
 from hacoll_ros.core.planner import PlanResult, STATUS_FAILED
 from hacoll_ros.core.robot_model import RobotModel
 from hacoll_ros.core.scene import Scene
-from hacoll_ros.core.ssm import (FRACTIONS, join_slope, path_samples, rate_profile, retime,
-                                 speed_caps, SsmOptions)
+from hacoll_ros.core.ssm import (approach, FRACTIONS, join_slope, path_samples,
+                                 protective_clearance, rate_profile, retime, speed_caps,
+                                 SsmOptions, STANDARD_SPEED)
 from hacoll_ros.core.timing import time_parameterize, TimingOptions
 from support.people import standing_person
 
@@ -50,6 +51,74 @@ def test_options_are_validated():
     with pytest.raises(ConfigError, match='enabled'):
         SsmOptions(enabled='yes')
     assert SsmOptions().buffer == 0.05
+    with pytest.raises(ConfigError, match='human_speed'):
+        SsmOptions(human_speed='fast')
+    with pytest.raises(ConfigError, match='approach_floor'):
+        SsmOptions(approach_floor=-0.1)
+    assert SsmOptions().human_speed == 'directed'
+
+
+def _moving_person(robot, traj, at, gap, velocity, dt=0.2):
+    """Capsules of ``_person``'s body that moved at ``velocity`` (m/s, (3,)) for ``dt`` s."""
+    ee = robot.ee_position(traj.sample(np.array([at * traj.duration]))[0][0])
+    out = ee[:2] / np.linalg.norm(ee[:2])
+    hand = np.r_[ee[:2] + gap * out, ee[2]]
+    feet = np.r_[hand[:2] + 0.45 * out, ee[2] - 1.2]
+    body = standing_person(feet, hand, hand, 1.0)
+    humans = LiveHumans(LiveHumanOptions(separation_distance=0.15, prediction_horizon=1.0))
+    shift = np.asarray(velocity, dtype=float) * dt
+    humans.update({1: body - shift}, 0.0, 0.0)
+    humans.update({1: body}, dt, dt)
+    return humans.capsules(), np.r_[out, 0.0]
+
+
+@pytest.mark.parametrize('toward, expect', [(1.0, 0.8), (-1.0, 0.1), (0.0, 0.1)])
+def test_the_directed_speed_is_the_approach_towards_the_arm(arm, toward, expect):
+    """A body at 0.8 m/s towards the arm counts 0.8; away or sideways, the floor."""
+    robot, traj, limits = arm
+    out = _moving_person(robot, traj, 0.5, 0.35, np.zeros(3))[1]
+    side = np.cross(out, [0.0, 0.0, 1.0])
+    velocity = -0.8 * toward * out if toward else 0.8 * side
+    caps, out = _moving_person(robot, traj, 0.5, 0.35, velocity)
+    assert caps.max_speed == pytest.approx(0.8, abs=1e-6)         # measured, undirected
+    q = traj.sample(np.array([0.5 * traj.duration]))[0]
+    gap, speed = approach(caps, robot.sample_points(q), robot.point_radii, SsmOptions())
+    near = int(np.argmin(gap[0]))                                  # the hand's link
+    assert speed[0, near] == pytest.approx(expect, abs=0.05)
+    assert np.all(speed <= 0.8 + 1e-9) and np.all(speed >= 0.1 - 1e-9)
+    measured = approach(caps, robot.sample_points(q), robot.point_radii,
+                        SsmOptions(human_speed='measured'))[1]
+    assert np.allclose(measured, 0.8)
+    standard = approach(caps, robot.sample_points(q), robot.point_radii,
+                        SsmOptions(human_speed='standard'))[1]
+    assert np.all(standard >= STANDARD_SPEED) and np.all(standard >= speed)
+
+
+def test_a_withdrawing_hand_lets_the_arm_go_faster_than_an_approaching_one(arm):
+    robot, traj, limits = arm
+    out = _moving_person(robot, traj, 0.5, 0.4, np.zeros(3))[1]
+    towards = _moving_person(robot, traj, 0.5, 0.4, -0.8 * out)[0]
+    away = _moving_person(robot, traj, 0.5, 0.4, 0.8 * out)[0]
+    fast = speed_caps(traj, 0.0, robot, towards, limits[1], SsmOptions())
+    slow = speed_caps(traj, 0.0, robot, away, limits[1], SsmOptions())
+    undirected = speed_caps(traj, 0.0, robot, away, limits[1],
+                            SsmOptions(human_speed='measured'))
+    assert np.all(slow.caps >= fast.caps) and slow.caps.mean() > fast.caps.mean()
+    assert np.all(undirected.caps <= fast.caps)     # without direction: at least as slow
+    q = traj.sample(np.linspace(0.0, traj.duration, 20))[0]
+    pts = robot.sample_points(q)
+    eff_away = protective_clearance(away, pts, robot.point_radii, 1.0, SsmOptions())
+    eff_in = protective_clearance(towards, pts, robot.point_radii, 1.0, SsmOptions())
+    assert np.all(eff_away >= eff_in - 1e-9)
+
+
+def test_a_direction_that_is_not_known_counts_the_full_measured_speed(arm):
+    """A body's first frame (or a link end missing before) has no direction: its speed."""
+    robot, traj, limits = arm
+    caps = _person(robot, traj, 0.5, 0.35, 0.6)        # one frame: velocities unknown
+    q = traj.sample(np.array([0.5 * traj.duration]))[0]
+    speed = approach(caps, robot.sample_points(q), robot.point_radii, SsmOptions())[1]
+    assert np.allclose(speed, 0.6)
 
 
 def test_path_samples_keep_every_knot_and_the_step(arm):

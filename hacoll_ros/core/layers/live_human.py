@@ -130,6 +130,11 @@ class LiveBody:
     history
         The earlier frames the speed is measured from, oldest first: (stamp, seen,
         skeleton), the last frame not included.
+    velocity_a, velocity_b
+        Velocities of the link axis ends ``a`` and ``b`` over the same window as ``speed``,
+        m/s, (L, 3); NaN rows where a link's end was not in the reference frame (its
+        direction is unknown: the monitor then takes the full ``speed``); None on the first
+        frame.
 
     """
 
@@ -142,6 +147,8 @@ class LiveBody:
     stamp: float
     seen: float
     history: tuple = ()
+    velocity_a: np.ndarray | None = None
+    velocity_b: np.ndarray | None = None
 
 
 def segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -230,6 +237,7 @@ class LiveHumans:
             a, b, r = self.body_model.cylinders(skel)
             ok = ~np.isnan(a[0]).any(-1)
             speed = 0.0
+            va = vb = None
             old = self._bodies.get(int(body_id))
             history: tuple = ()
             if old is None:
@@ -243,12 +251,35 @@ class LiveHumans:
                 if dt > 0 and both.any():
                     moved = np.linalg.norm(skel[both] - ref[both], axis=1).max()
                     speed = min(float(moved / dt), self.options.max_human_speed)
+                    va, vb = self._link_velocities(a[0, ok], b[0, ok], ok, ref, dt, speed)
                 else:
                     speed = old.speed
+                    va, vb = old.velocity_a, old.velocity_b
+                    if va is not None and len(va) != int(ok.sum()):
+                        va = vb = None
             self._bodies[int(body_id)] = LiveBody(int(body_id), skel, a[0, ok], b[0, ok],
                                                   r[ok], speed, float(stamp), float(now),
-                                                  history)
+                                                  history, va, vb)
         self.version += 1
+
+    def _link_velocities(self, a: np.ndarray, b: np.ndarray, ok: np.ndarray, ref: np.ndarray,
+                         dt: float, speed: float) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Velocities (m/s, (L, 3)) of the usable links' ends ``a``, ``b`` since ``ref``.
+
+        ``ok``: which of the model's links are usable now; a link end missing in the reference
+        frame ``ref`` (32, 3) gets NaN (unknown direction). A velocity faster than ``speed``
+        (the body's clipped speed) is scaled down to it: the directed speed is never above
+        the measured one.
+        """
+        a0, b0, _ = self.body_model.cylinders(ref)
+        va = (a - a0[0, ok]) / dt
+        vb = (b - b0[0, ok]) / dt
+        for v in (va, vb):
+            norm = np.linalg.norm(v, axis=1)
+            fast = norm > speed
+            v[fast] *= (speed / norm[fast])[:, None]
+        return va, vb
 
     def _reference(self, history: tuple, stamp: float, now: float) -> tuple[int, float]:
         """
@@ -325,6 +356,10 @@ class LiveHumans:
             z = np.zeros((0, 3))
             return BodyCapsules(z, z, np.zeros(0), np.zeros(0), (),
                                 self.options.separation_distance)
+
+        def velocity(bd: LiveBody, v: np.ndarray | None) -> np.ndarray:
+            return np.full((len(bd.radius), 3), np.nan) if v is None else v
+
         return BodyCapsules(
             np.concatenate([bd.a for bd in bodies]), np.concatenate([bd.b for bd in bodies]),
             np.concatenate([bd.radius for bd in bodies]),
@@ -332,7 +367,9 @@ class LiveHumans:
                             for bd in bodies]),
             tuple(bd.body_id for bd in bodies), float(self.options.separation_distance),
             np.concatenate([np.full(len(bd.radius), bd.speed) for bd in bodies]),
-            np.concatenate([np.full(len(bd.radius), i) for i, bd in enumerate(bodies)]))
+            np.concatenate([np.full(len(bd.radius), i) for i, bd in enumerate(bodies)]),
+            np.concatenate([velocity(bd, bd.velocity_a) for bd in bodies]),
+            np.concatenate([velocity(bd, bd.velocity_b) for bd in bodies]))
 
     def query(self, points: np.ndarray, point_radii: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray]:
@@ -363,6 +400,10 @@ class BodyCapsules:
         Measured speed of each link's body, m/s, (N,) (None: 0).
     owner
         Index into ``body_ids`` of each link's body, (N,) (None: all the first body's).
+    velocity_a, velocity_b
+        Velocities of each link's axis ends ``a`` and ``b``, m/s, (N, 3) (NaN rows or None:
+        the direction is unknown; the speed and separation monitor then takes ``speed`` as
+        the approach speed, :func:`hacoll_ros.core.ssm.approach`).
 
     """
 
@@ -374,6 +415,8 @@ class BodyCapsules:
     separation: float = 0.0
     speed: np.ndarray | None = None
     owner: np.ndarray | None = None
+    velocity_a: np.ndarray | None = None
+    velocity_b: np.ndarray | None = None
 
     @property
     def max_speed(self) -> float:
@@ -400,7 +443,9 @@ class BodyCapsules:
         return BodyCapsules(self.a[k], self.b[k], self.radius[k], self.protective[k],
                             (self.body_ids[index],), self.separation,
                             None if self.speed is None else self.speed[k],
-                            np.zeros(int(k.sum()), dtype=int))
+                            np.zeros(int(k.sum()), dtype=int),
+                            None if self.velocity_a is None else self.velocity_a[k],
+                            None if self.velocity_b is None else self.velocity_b[k])
 
     def __len__(self) -> int:
         return len(self.radius)
