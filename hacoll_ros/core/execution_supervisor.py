@@ -71,6 +71,8 @@ RATE_TOLERANCE = 0.05
 SETTLE_TIME = 0.15
 #: s between two resume attempts of a held arm.
 RESUME_INTERVAL = 0.25
+#: m beyond C from which a held arm under speed scaling tries to resume (the retreat rule).
+RESUME_CLEARANCE = 0.01
 #: Event names (non-final ``~/status`` states of a monitored goal).
 REPLANNED, PAUSED, RESUMED = 'replanned', 'paused', 'resumed'
 #: Final outcomes.
@@ -375,8 +377,12 @@ class ExecutionSupervisor:
             return None
         # held: resume when the arm is at rest and the way is clear, or (retreat) when the
         # arm is clear of the separation distance: the plan must then move away first
+        # (with speed scaling: outside C, the plan moving away first and its speed-scaled
+        # timing leaving only at a speed that keeps S_p; a held arm beside a hand that holds
+        # still may go around it)
         clear = margin >= opts.resume_margin or (
-            (opts.retreat or self.ssm_on) and clearance >= caps.separation + opts.resume_margin)
+            opts.retreat and clearance >= caps.separation + opts.resume_margin) or (
+            self.ssm_on and clearance >= caps.separation + RESUME_CLEARANCE)
         if (t_prog < self.traj.duration - 1e-6 or not clear
                 or now - self._last_try < RESUME_INTERVAL):
             return None
@@ -522,7 +528,7 @@ class ExecutionSupervisor:
             sep = float(body.query(pts[:1], self.robot.point_radii)[0][0])
             swept = float(body.query(pts, self.robot.point_radii)[0].min())
             eff = float(protective_clearance(body, pts, self.robot.point_radii,
-                                             self._sp_horizon(stop),
+                                             self._sp_horizon(stop, len(pts)),
                                              self._ssm_for_checks()).min())
             floor = self._sp_floor(body)
             if eff < floor:
@@ -691,9 +697,18 @@ class ExecutionSupervisor:
         q = stop.sample(np.linspace(0.0, stop.duration, n))[0]
         return stop, self.robot.sample_points(q)
 
-    def _sp_horizon(self, stop: TimedTrajectory) -> float:
-        """T_r + T_s, s, of a reaction that sends ``stop`` (its join lead is in T_r)."""
-        return self._ssm_for_checks().reaction_time + stop.duration - self.options.lead_time
+    def _sp_horizon(self, stop: TimedTrajectory, n: int | None = None):
+        """
+        T_r + T_s, s, of a reaction that sends ``stop`` (its join lead is in T_r).
+
+        With ``n``: per sample of the stop's sweep (``n`` evenly in its time), the time since
+        the frame the arm is there (time-resolved S_p: the person's approach up to then).
+        """
+        ssm = self._ssm_for_checks()
+        age = ssm.reaction_time - self.options.lead_time
+        if n is None:
+            return age + stop.duration
+        return age + np.linspace(0.0, stop.duration, n)
 
     def _sp_floor(self, caps: BodyCapsules) -> float:
         """C + Z, m."""
@@ -704,14 +719,18 @@ class ExecutionSupervisor:
         Return True when the stop sent now keeps S_p: every link beyond C + Z + v_l (T_r + T_s).
 
         ``v_l`` the link's approach speed towards each swept configuration
-        (:func:`~hacoll_ros.core.ssm.approach`: directed by default).
+        (:func:`~hacoll_ros.core.ssm.approach`: directed by default). The scalar form of S_p
+        (the person's approach over the whole reaction and stop against every swept
+        configuration), not the caps' time-resolved one: this check decides the halt, and the
+        measured speed lags a reach that has just started (measured: a reach at 1.6 m/s from
+        1 m came to 0.025 m of the braking arm with the time-resolved form, 0.069 m with this).
         """
         sweep = self._stop_sweep(t_now)
         if sweep is None:
             return False
         stop, pts = sweep
-        eff = protective_clearance(caps, pts, self.robot.point_radii, self._sp_horizon(stop),
-                                   self._ssm_for_checks())
+        eff = protective_clearance(caps, pts, self.robot.point_radii,
+                                   self._sp_horizon(stop), self._ssm_for_checks())
         return float(eff.min()) >= self._sp_floor(caps)
 
     def _continuation(self, t_now: float, t_join: float, tau_join: float, rate_join: float,

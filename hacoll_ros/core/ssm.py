@@ -19,9 +19,13 @@ at a path point ``tau_i`` and fraction ``s``, the arm keeps moving along the pat
 from ``tau_i`` to ``tau_i + s (T_r + T_s(s) / 2)``; every configuration of that window must
 keep::
 
-    clearance_l >= C + Z + v_l (T_r + T_s(s))                   [m]
+    clearance_l >= C + Z + v_l t                                [m]
 
-against every link ``l`` of the current bodies (their capsules; ``clearance_l`` the link's
+with ``t`` the time since the frame at which the arm is at that configuration (at most
+``T_r + T_s(s)``: the time-resolved, integral form of S_p: the person can have closed no more
+than their approach up to then; the scalar form ``v_l (T_r + T_s(s))`` for every
+configuration is the supervisor's exact stop check, which decides a halt), against every
+link ``l`` of the current bodies (their capsules; ``clearance_l`` the link's
 clearance to that configuration, ``v_l`` its *approach speed*: :func:`approach`).
 
 The approach speed is ISO/TS 15066's v_h, the person's speed *towards* the robot: the
@@ -77,6 +81,8 @@ RETREAT_FRACTION = 0.3
 RETREAT_TOLERANCE = 0.005
 #: m/s, ISO/TS 15066's default human approach speed (``human_speed: standard``).
 STANDARD_SPEED = 1.6
+#: Times on which the links' approach is tabulated for the time-resolved S_p of the caps.
+_TIME_STEPS = 24
 #: How the monitor takes the human speed v_h (:func:`approach`).
 HUMAN_SPEEDS = ('directed', 'measured', 'standard')
 
@@ -355,19 +361,6 @@ class _Windows:
         return self.hi[np.arange(len(self.taus)), self._end(width)]
 
 
-def _window_min(taus: np.ndarray, values: np.ndarray, widths: np.ndarray) -> np.ndarray:
-    """
-    Least of ``values[j]`` over [tau_i, tau_i + widths[j]] (s of path time), (F, n).
-
-    ``values`` (F, n): one sampled quantity per window width.
-    """
-    n = len(taus)
-    upper = np.arange(n)[None, :] >= np.arange(n)[:, None]                 # (n, n)
-    lo = np.minimum.accumulate(np.where(upper[None], values[:, None, :], np.inf), axis=2)
-    end = np.searchsorted(taus, taus[None, :] + widths[:, None] + 1e-12, side='right') - 1
-    return np.take_along_axis(lo, end[:, :, None], axis=2)[:, :, 0]
-
-
 def path_samples(base: TimedTrajectory, tau_from: float, step: float = PATH_STEP
                  ) -> np.ndarray:
     """
@@ -419,17 +412,34 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
         moved = np.linalg.norm(np.diff(pts, axis=0), axis=-1).max(axis=-1)
         gap = gap - 0.5 * np.maximum(np.r_[moved, 0.0], np.r_[0.0, moved])[:, None]
     clearance = gap.min(axis=1)
-    widths = FRACTIONS * (t_r + 0.5 * (FRACTIONS * float(t1.max()) + STOP_RAMPS))
-    # T_s at a window's sample k of any window that contains it: the stop time of the window's
-    # first sample i is at most the greatest T_1 over the samples up to the widest window
-    # behind k (T_1 is itself the greatest over the stop ahead)
-    t1_back = _Windows(taus[::-1] * -1.0, t1[::-1]).max(float(widths.max()))[::-1]
-    # S_p less the robot's travel at each sample, per fraction: the least over the links of
-    # (clearance - approach speed x (T_r + T_s(s))) must be >= C + Z (+ buffer)
-    horizon = t_r + FRACTIONS[:, None] * t1_back[None, :] + STOP_RAMPS     # (F, n)
-    eff = (gap[None] - v[None] * horizon[:, :, None]).min(axis=2)          # (F, n)
-    lo = _window_min(taus, eff, widths)                                    # (F, n)
-    ok = (lo >= c_z + options.buffer).T                                    # (n, F)
+    # time-resolved S_p (the integral form of ISO/TS 15066's): the configuration the arm is in
+    # t s after the frame (at rate s for T_r, then braking over T_s(s) = s T_1 + ramps) must
+    # keep C + Z (+ buffer) plus each link's approach over those t s; the arm at rest after
+    # the stop is the protective stop. E(k, t) = least over the links of gap - v t, on a grid
+    # of t (looked up at the grid time at or after t: E falls with t, so never optimistic)
+    t_end = t_r + float(t1.max()) + STOP_RAMPS
+    grid = np.linspace(0.0, t_end, _TIME_STEPS)
+    env = (gap[:, None, :] - v[:, None, :] * grid[None, :, None]).min(axis=2)   # (n, G)
+    s_ = FRACTIONS[:, None, None]                                             # (F, 1, 1)
+    dtau = taus[None, None, :] - taus[None, :, None]                          # (1, n, n)
+    t_s = s_ * t1[None, :, None] + STOP_RAMPS                                 # (F, n, 1)
+    # the path a stop from rate s sweeps: s T_r reacting, then on average s / 2 braking
+    reach = s_ * (t_r + 0.5 * t_s)
+    # at the time the arm reaches the *next* sample: between two samples it may be there
+    # that late (their gap is padded for the distance, this for the time)
+    nxt = np.r_[taus[1:], taus[-1]][None, None, :] - taus[None, :, None]
+    t_at = np.where(nxt <= s_ * t_r, nxt / s_, t_r + 2.0 * (nxt - s_ * t_r) / s_)
+    t_at = np.minimum(t_at, t_r + t_s)
+    inside = (dtau >= -1e-12) & (dtau <= reach + 1e-12)
+    g = np.minimum(np.searchsorted(grid, t_at.ravel() - 1e-12), _TIME_STEPS - 1)
+    val = env[np.broadcast_to(np.arange(n)[None, None, :], t_at.shape).ravel(), g]
+    val = np.where(inside, val.reshape(t_at.shape), np.inf)
+    lo = val.min(axis=2)                                                      # (F, n)
+    ok = (lo >= c_z + options.buffer).T                                       # (n, F)
+    # S_p at the full T_r + T_s (the scalar form), for the moving-away rule and v_h below
+    horizon = t_r + FRACTIONS[:, None] * t1[None, :] + STOP_RAMPS             # (F, n)
+    eff = (gap[None] - v[None] * horizon[:, :, None]).min(axis=2)             # (F, n)
+    widths = reach[:, :, 0]                                                   # (F, n)
     # moving away: a sample whose window never comes closer than it is (less the sampling
     # tolerance) needs no buffer, only S_p itself (C + Z + the person's approach during the
     # reaction and the stop), at up to RETREAT_FRACTION: the arm's own motion does not
@@ -438,7 +448,7 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
     for j, s in enumerate(FRACTIONS):
         if s > RETREAT_FRACTION:
             continue
-        away = windows.min(float(widths[j])) >= clearance - RETREAT_TOLERANCE
+        away = windows.min(float(widths[j].max())) >= clearance - RETREAT_TOLERANCE
         ok[:, j] |= away & (eff[j] >= c_z)
     # the largest fraction that keeps S_p (FRACTIONS is fastest first), 0 when none does
     first = np.where(ok.any(axis=1), ok.argmax(axis=1), -1)

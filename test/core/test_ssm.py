@@ -131,7 +131,12 @@ def test_path_samples_keep_every_knot_and_the_step(arm):
 
 
 def test_the_caps_keep_s_p_with_the_arms_own_travel(arm):
-    """Recompute each cap's condition independently: the window of path it sweeps."""
+    """
+    Recompute each cap's condition independently: the window of path it sweeps.
+
+    Time-resolved S_p: the arm at rate s for T_r, then braking (on average at s / 2) over
+    T_s = s T_1 + 0.2 s; where it is t s after the frame it keeps C + buffer + v_h t.
+    """
     robot, traj, limits = arm
     caps = _person(robot, traj, 0.5, 0.35, 0.3)
     opts = SsmOptions()
@@ -140,17 +145,22 @@ def test_the_caps_keep_s_p_with_the_arms_own_travel(arm):
     assert sc.caps.min() < 1.0                      # the person slows the arm somewhere
     dense = np.linspace(0.0, traj.duration, 1500)
     clear = caps.query(robot.sample_points(traj.sample(dense)[0]), robot.point_radii)[0]
+    t_r = opts.reaction_time
     for k in range(0, len(sc.taus), 7):
         s = float(sc.caps[k])
         if s <= 0.0:
             continue
-        t1 = float(sc.stop_time.max())
-        swept = sc.taus[k] + s * (opts.reaction_time + 0.5 * (s * t1 + 0.2))
-        window = (dense >= sc.taus[k]) & (dense <= swept)
-        need = 0.15 + 0.3 * (opts.reaction_time + s * sc.stop_time[k] + 0.2)
+        t_s = s * float(sc.stop_time[k]) + 0.2
+        d = dense - sc.taus[k]
+        window = (d >= 0.0) & (d <= s * (t_r + 0.5 * t_s))
+        t = np.minimum(np.where(d <= s * t_r, d / s, t_r + 2.0 * (d - s * t_r) / s), t_r + t_s)
+        need = 0.15 + opts.buffer + 0.3 * t[window]
         # the caps are computed on samples with half a step of padding: never optimistic by
         # more than the dense sampling's own resolution
-        assert clear[window].min() >= need - 0.01, (k, s, clear[window].min(), need)
+        short = float((clear[window] - need).min())
+        assert short >= -0.01, (k, s, short)
+        # and the scalar form's full T_r + T_s holds where the arm is at the window's start
+        assert clear[window][0] >= 0.15 + opts.buffer - 0.01
 
 
 def test_a_faster_person_lowers_the_caps_and_a_far_one_leaves_full_speed(arm):

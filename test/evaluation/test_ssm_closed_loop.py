@@ -182,6 +182,30 @@ def test_a_reach_into_the_path_is_waited_out_safely(cell, reach_at, at):
     assert run.rejected == 0
 
 
+@pytest.mark.parametrize('reach_at, at', [(0.3, 0.4), (0.6, 0.5)])
+def test_a_reach_that_starts_while_the_arm_passes_is_waited_out_faster(cell, reach_at, at):
+    """
+    Issue 15: the reach from half a metre at 0.8 m/s starts 0.3-0.6 s into the motion.
+
+    Never within 0.15 m of the moving arm, no ``separation_violated``, one halt at most and
+    within 3x (measured 2.7x and 2.9x; before the directed approach speed, the passable
+    distance the caps can drive and their time-resolved S_p: 4.6-4.8x with 4-5 halts). The
+    issue's 2x is not met: the halt from full speed is needed while the hand approaches, and
+    the arm then waits until it holds still (README, *Speed and separation monitoring*).
+    """
+    planner, _, _, straight = cell
+    trial, _ = reaching_person(planner, straight, 0.5, START + reach_at, 0.8, 2.5, at=at)
+    traj = _plan_seeing(cell, trial, ClosedLoopOptions()).trajectory
+    run = _run(cell, trial, traj, 'ssm')
+    assert run.reached and run.outcome == 'succeeded', (run.outcome, run.events)
+    assert run.failure != 'separation_violated'
+    assert run.min_separation_moving >= 0.15, (run.min_separation_moving, run.events)
+    assert run.halts <= 1, run.events
+    assert run.completion_time <= 3.0 * traj.duration, (run.completion_time, traj.duration,
+                                                        run.events)
+    assert run.rejected == 0
+
+
 @pytest.mark.parametrize('speed', [0.8, 1.2])
 def test_a_person_a_metre_away_who_reaches_in_is_still_protected(cell, speed):
     """As the stop-only monitor: a reach from 1.3 m onto the path ahead keeps 0.15 m."""
