@@ -421,18 +421,23 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
     grid = np.linspace(0.0, t_end, _TIME_STEPS)
     env = (gap[:, None, :] - v[:, None, :] * grid[None, :, None]).min(axis=2)   # (n, G)
     s_ = FRACTIONS[:, None, None]                                             # (F, 1, 1)
-    dtau = taus[None, None, :] - taus[None, :, None]                          # (1, n, n)
     t_s = s_ * t1[None, :, None] + STOP_RAMPS                                 # (F, n, 1)
     # the path a stop from rate s sweeps: s T_r reacting, then on average s / 2 braking
     reach = s_ * (t_r + 0.5 * t_s)
+    # a band of the samples ahead of each one (the widest window and one more): (F, n, w)
+    w = min(int((np.searchsorted(taus, taus + float(reach.max()) + 1e-12, side='right')
+                 - np.arange(n)).max()) + 2, n)
+    idx = np.minimum(np.arange(n)[:, None] + np.arange(w)[None, :], n - 1)   # (n, w)
+    dtau = (taus[idx] - taus[:, None])[None]                                  # (1, n, w)
     # at the time the arm reaches the *next* sample: between two samples it may be there
     # that late (their gap is padded for the distance, this for the time)
-    nxt = np.r_[taus[1:], taus[-1]][None, None, :] - taus[None, :, None]
+    nxt = (taus[np.minimum(idx + 1, n - 1)] - taus[:, None])[None]
     t_at = np.where(nxt <= s_ * t_r, nxt / s_, t_r + 2.0 * (nxt - s_ * t_r) / s_)
     t_at = np.minimum(t_at, t_r + t_s)
-    inside = (dtau >= -1e-12) & (dtau <= reach + 1e-12)
+    ahead = (np.arange(n)[:, None] + np.arange(w)[None, :] < n)[None]
+    inside = ahead & (dtau <= reach + 1e-12)
     g = np.minimum(np.searchsorted(grid, t_at.ravel() - 1e-12), _TIME_STEPS - 1)
-    val = env[np.broadcast_to(np.arange(n)[None, None, :], t_at.shape).ravel(), g]
+    val = env[np.broadcast_to(idx[None], t_at.shape).ravel(), g]
     val = np.where(inside, val.reshape(t_at.shape), np.inf)
     lo = val.min(axis=2)                                                      # (F, n)
     ok = (lo >= c_z + options.buffer).T                                       # (n, F)
