@@ -418,6 +418,9 @@ STOMP_PLANNER_RULES = (
               'live body'),
     increased('monitor.not_followed', WARN, 'monitored goal(s) failed: the arm did not follow '
               'the trajectory sent (not_followed; is the controller refusing it?)'),
+    increased('monitor.refusal_stops', WARN, 'stop(s) sent because the controller refused the '
+              'trajectory sent last and kept its motion (refusal_stops; a late stop or '
+              'continuation on a loaded machine?)'),
     increased('monitor.execution_timeouts', WARN, 'monitored goal(s) failed: the arm did not '
               'reach the goal in time (execution_timeout; is the controller running?)'),
     increased('skeletons.rejected_by', WARN, 'skeleton frame(s) refused, the live bodies kept'),

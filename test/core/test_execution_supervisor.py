@@ -103,6 +103,35 @@ def test_an_arm_that_does_not_follow_and_one_that_never_arrives_fail():
     assert cell.sup.counts['execution_timeouts'] == 1
 
 
+def test_a_stop_the_controller_refused_is_sent_again_from_the_motion_it_kept():
+    """The JTC refused the stop (it came late) and kept the plan: a new stop, not a give-up."""
+    cell = _Cell(person_at=0.95, plan_ok=False)
+    sup, traj = cell.sup, cell.traj
+    t = 0.1 * traj.duration
+    assert cell.step(t) is None and len(cell.sent) == 1 and sup.held
+    first_stop = cell.sent[0][0]
+    # the controller refused it: the arm goes on along the plan, far from the stop's rest
+    for t in np.arange(t + 0.008, t + 0.7, 0.008):
+        out = cell.step(t, traj.sample(np.array([t]))[0][0])
+        if sup.counts.get('refusal_stops'):
+            break
+    assert out is None, out
+    assert sup.counts['refusal_stops'] == 1 and sup.counts.get('not_followed', 0) == 0
+    again = [tr for tr, _ in cell.sent[1:] if tr is not first_stop]
+    assert again and sup.held
+    # the new stop joins the plan where the arm is now, not where the refused one did
+    q_now = traj.sample(np.array([t]))[0][0]
+    assert np.max(np.abs(sup.traj.positions[0] - q_now)) < 0.2
+    assert np.max(np.abs(first_stop.positions[0] - q_now)) > 0.2
+    # an arm that follows neither (a controller that does something else) still fails
+    out = None
+    for t2 in np.arange(t + 0.01, t + 1.5, 0.05):
+        out = cell.step(t2, START + 0.5)
+        if out is not None:
+            break
+    assert out is not None and out.failure == 'not_followed', out
+
+
 def test_an_intrusion_sends_a_stop_at_once_and_the_replan_from_its_rest_continues_it():
     cell = _Cell(person_at=0.95)
     t = 0.1 * cell.traj.duration

@@ -11,7 +11,11 @@ or a skeleton frame) with the latest measured joint state:
    ``execution_timeout``;
 2. no joint state, or one older than the last send by more than 1 s: wait;
 3. the progress along the running trajectory (:class:`ProgressTracker`); a state more than
-   :data:`FOLLOW_TOLERANCE` rad off it 0.5 s after the send: failed, ``not_followed``;
+   :data:`FOLLOW_TOLERANCE` rad off it 0.5 s after the send: when the arm still follows the
+   trajectory sent before it, the controller refused the last one (a stop or continuation
+   that arrived too late on a loaded machine: the JTC keeps its motion), so a stop from that
+   motion is sent now (``refusal_stops``, at most :data:`MAX_REFUSAL_STOPS` per execution);
+   otherwise failed, ``not_followed``;
 4. the current clearance against the live bodies (the goal's ``min_separation``);
 5. the measured state within ``goal_tolerance`` of the goal at the end of the motion (by the
    progress or by the time since it was sent), or of a stop (held, by the progress: at
@@ -63,6 +67,8 @@ LOG = logging.getLogger(__name__)
 
 #: rad: a joint state this far from every point of the sent trajectory is not following it.
 FOLLOW_TOLERANCE = 0.1
+#: Stops sent per execution because the controller refused the trajectory sent last.
+MAX_REFUSAL_STOPS = 3
 #: Speed fraction by which the running motion may exceed the caps before a slower one is sent (one
 #: step of :data:`~hacoll_ros.core.execution.ssm.FRACTIONS`: the caps are conservative, and the
 #: exact stop check guards the arm where it is).
@@ -84,7 +90,7 @@ COUNTERS = ('executions', 'checks', 'intrusions', 'stops', 'emergency_holds', 'r
             'replans_moving', 'replan_failures', 'resume_attempts', 'resumes', 'reached',
             'execution_timeouts', 'not_followed', 'canceled_stops', 'separation_violations',
             'slowdowns', 'speedups', 'halts', 'sp_violations', 'appeared_within_sp',
-            'tracking_stops', 'late_scalings')
+            'tracking_stops', 'late_scalings', 'refusal_stops')
 #: Every timing the supervisor reports (``count_ms(key, ms)``): ``last_<key>_ms``,
 #: ``max_<key>_ms``.
 TIMINGS = ('check', 'replan')
@@ -202,6 +208,8 @@ class ExecutionSupervisor:
         self._seen = None
         self._last_try = 0.0
         self.js_time = clock()
+        self._previous: tuple | None = None
+        self._refusal_stops = 0
         self.switch(trajectory, False)
         self._count('executions')
 
@@ -222,6 +230,9 @@ class ExecutionSupervisor:
         fractions there): ``traj`` follows ``base``'s path at those rates (a speed-scaled
         continuation); default ``traj`` is its own path at the nominal rate.
         """
+        if hasattr(self, 'traj'):      # what the controller runs if it refuses ``traj``
+            self._previous = (self.traj, self.held, self.committed, self.sent, self.base,
+                              self.mapping, self._settled_tau, self._stops_short)
         self.traj, self.tracker, self.held = traj, ProgressTracker(traj), held
         self.committed = float(committed)
         self.sent = self._clock()
@@ -284,6 +295,8 @@ class ExecutionSupervisor:
         self.js_time = js_time
         t_prog = self.tracker.update(q, now - self.sent)
         if self.tracker.error > FOLLOW_TOLERANCE and now - self.sent > 0.5:
+            if self._refused_stop(q, now):
+                return None
             self._count('not_followed')
             return Outcome(FAILED, f'the arm is {self.tracker.error:.3f} rad off the '
                            'trajectory sent last: the controller does not follow it (did it '
@@ -394,6 +407,42 @@ class ExecutionSupervisor:
             self._count('resumes')
             self._event(RESUMED, 'the way is clear', clearance, margin, None)
         return None
+
+    def _refused_stop(self, q: np.ndarray, now: float) -> bool:
+        """
+        Stop the motion the controller still runs when it refused the trajectory sent last.
+
+        True when ``q`` follows the trajectory sent before the last one (within
+        :data:`FOLLOW_TOLERANCE`): that motion is taken back as the running one and a stop
+        from it is sent (``refusal_stops``). A JTC refuses a trajectory that takes over too
+        far from its state (one that arrived after its stamp by more than ``lead_time``, as
+        on a starved machine) and keeps its motion: without this the arm would go on
+        unmonitored.
+        """
+        if self._previous is None or self._refusal_stops >= MAX_REFUSAL_STOPS:
+            return False
+        traj, held, committed, sent, base, mapping, settled, short = self._previous
+        tracker = ProgressTracker(traj)
+        tracker.update(q, now - sent, slack=1.0)
+        if tracker.error > FOLLOW_TOLERANCE:
+            return False
+        refused = self.traj
+        self.traj, self.tracker, self.held, self.committed = traj, tracker, held, committed
+        self.sent, self.base, self.mapping = sent, base, mapping
+        self._settled_tau, self._stops_short = settled, short
+        self.deadline = max(self.deadline, sent + traj.duration + self.timeout)
+        self._previous = None
+        self._refusal_stops += 1
+        self._count('refusal_stops')
+        self._log('error', f'the controller did not take the last trajectory '
+                  f'({refused.duration:.2f} s; the arm still follows the one before, '
+                  f'{tracker.error:.3f} rad off it): stopping that motion')
+        if held and tracker.time >= traj.duration - 1e-6:
+            return True                 # it is a stop and it has come to rest: nothing to do
+        if not self._stop():
+            return False
+        self.execution['pauses'] += 1
+        return True
 
     def _stop(self) -> bool:
         """Send a stop from the running motion; True when it was sent."""
