@@ -147,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         sup.start()
         import rclpy
-        from hacoll_ros.ros.demo_client import DemoClient
+        from hacoll_ros.commands.demo_client import DemoClient
         rclpy.init()
         client = DemoClient(scene, deadline=t0 + args.timeout, supervisor=sup,
                             controller=MOCK_CONTROLLER)
@@ -207,7 +207,7 @@ def run(args: argparse.Namespace) -> int:
 def _intrusion(client, scene: Scene, bag: Path, args: argparse.Namespace, params: dict
                ) -> dict:
     """Back to A, then A -> B while the reach bag's person reaches in; the leg's report."""
-    from hacoll_ros.ros.demo_client import load_reach_person
+    from hacoll_ros.commands.demo_client import load_reach_person
     person = load_reach_person(bag, scene)
     if args.no_monitor:
         client.set_planner_parameters({'monitor': False})

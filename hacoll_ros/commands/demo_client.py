@@ -1,6 +1,10 @@
 """
 The rclpy side of ``hacoll demo``: a client of the node suite.
 
+Not a subcommand (``hacoll_ros/cli.py`` lists its commands by name): the client node that
+:mod:`hacoll_ros.commands.demo` starts once the node processes are up, beside it because it is
+the demo, not ROS glue the nodes share.
+
 The robot is ``mock_ur_controller`` (the UR cell without a robot): the planner's start is the
 controller's ``joint_states`` (the task's start at first), and the controller executes the
 planned trajectory. The client watches the map being built, calls the planner's ``~/plan``
