@@ -32,8 +32,9 @@ Subscribes
     after ``max_future_stamp``, ``zero_stamp``) is refused and counted (``skeletons.rejected_by``),
     the live bodies kept. No accepted frame (not even an empty one) for ``staleness_timeout`` s:
     the tracker is silent, who is there is unknown (``skeletons.tracking``;
-    :meth:`StompPlannerNode._tracking_unknown`); a new monitored goal then waits ``tracking_wait``
-    s for frames and fails ``tracking_lost`` without them. ``human/occupancy``
+    :meth:`hacoll_ros.ros.live_bodies.LiveBodies.tracking_unknown`); a new monitored goal
+    then waits ``tracking_wait`` s for frames and fails ``tracking_lost`` without them.
+    ``human/occupancy``
     (``occupancy_mapper``'s sparse H cloud, LATCHED_QOS): with ``map_timing`` the signed distance
     of H > 0 (the cost layers' EDT) bounds the timing's speed near the person's usual region
     (:mod:`hacoll_ros.core.planning.map_timing`); a bad cloud is refused with a throttled warning
@@ -117,6 +118,19 @@ true) the node configures and activates itself at start (a bad scene file: exit 
 The goal bookkeeping (ids, queue, preemption, cancel, one final status per goal) is
 :class:`hacoll_ros.core.execution.goal_manager.GoalManager`; this node only translates.
 
+Where the logic lives (this module declares the parameters, topics and services, builds the
+options from the parameters and converts messages):
+
+- :mod:`hacoll_ros.ros.planner_goals`: goal intake (``~/goal_joints``, ``~/goal_pose`` and
+  ``~/plan`` -> checked goals, refused ones failed at once) and the ``~/status`` /
+  ``~/feedback`` JSON bodies;
+- :mod:`hacoll_ros.ros.live_bodies`: the live bodies (``human/skeleton`` frames judged by
+  the node clock, the tracker's state, stale bodies dropped, the measured tracking delay);
+- :mod:`hacoll_ros.core.execution.goal_run`: a goal's run in the worker (the checks, the
+  waits for the first joint state, the tracker and a person at the goal, the preemption stop
+  and its continuation, the answer, the supervised execution), no ROS: the node hands it
+  callables (clock, publishers, the JTC check, its inputs).
+
 STOMP limits: ``max_iterations`` 0, ``min_iterations`` -1 and ``convergence_tol`` -1 (the
 defaults) take the planner config's ``stomp`` values (``planner_config``; '' = the built-in
 defaults, which are ``config/planner.yaml``'s, as ``hacoll plan`` uses); any other value
@@ -131,10 +145,8 @@ limits all come from the robot model (``robot_model``, default the scene's; UR i
 
 from __future__ import annotations
 
-import collections
 import copy
 import dataclasses
-from dataclasses import dataclass
 import json
 import math
 import signal
@@ -157,39 +169,37 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from hacoll_ros.core.errors import ConfigError, HacollError
-from hacoll_ros.core.execution.goal_manager import ACCEPTED, CANCELED, FAILED, Goal, GoalManager, \
-    SUCCEEDED
 from hacoll_ros.core.execution.execution_supervisor import (COUNTERS as SUPERVISOR_COUNTERS,
-                                                            ExecutionSupervisor,
-                                                            SUCCEEDED as ARRIVED,
                                                             TIMINGS as SUPERVISOR_TIMINGS)
-from hacoll_ros.core.maps.layers.live_human import BodyCapsules, LiveHumanOptions, LiveHumans
-from hacoll_ros.core.planning.map_timing import HumanDistance
-from hacoll_ros.core.execution.monitor import LiveConstraint, MonitorOptions, protective_horizon
+from hacoll_ros.core.execution.goal_manager import ACCEPTED, FAILED, Goal, GoalManager, \
+    SUCCEEDED
+from hacoll_ros.core.execution.goal_run import (GoalRun, GoalRunPorts, PlanGoal, RunInputs,
+                                                ssm_active)
+from hacoll_ros.core.execution.monitor import MonitorOptions, protective_horizon
 from hacoll_ros.core.execution.ssm import SsmOptions
-from hacoll_ros.core.planning.planner import Planner, PlannerOptions, PlanResult
-from hacoll_ros.core.execution.preemption import (continuation, Motion, preemption_stop,
-                                                  PreemptionStop)
-from hacoll_ros.core.robot.robot_model import pose_matrix, RobotModel
+from hacoll_ros.core.maps.layers.live_human import LiveHumanOptions
 from hacoll_ros.core.maps.scene import Scene
+from hacoll_ros.core.planning.map_timing import HumanDistance
+from hacoll_ros.core.planning.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.planning.timing import TimedTrajectory
-from hacoll_ros.ros.conversions import (checked_skeleton_frame, cloud_to_occupancy,
-                                        GridMismatchError, MessageError, SKELETON_REJECTIONS,
-                                        SkeletonRejected, stamp_to_ns)
+from hacoll_ros.core.robot.robot_model import pose_matrix, RobotModel
+from hacoll_ros.ros.conversions import (cloud_to_occupancy, GridMismatchError, MessageError,
+                                        SKELETON_REJECTIONS, stamp_to_ns)
 from hacoll_ros.ros.costmap_msg import (decode_costmap, grid_description, grid_history,
                                         is_grid_cloud)
 from hacoll_ros.ros.diagnostics import NodeDiagnostics, STOMP_PLANNER_RULES
 from hacoll_ros.ros.lifecycle import ManagedNode, SUCCESS
+from hacoll_ros.ros.live_bodies import LiveBodies
 from hacoll_ros.ros.names import (COSTMAP_GRID, deprecated_topic_description,
                                   deprecated_topic_parameter, JOINT_STATES, OCCUPANCY,
                                   ROBOT_DESCRIPTION, SKELETON, UR_CONTROLLER)
 from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import (in_range, LIVE_BODY_PARAMS, non_negative, one_of,
                                    ParameterTable, ParamSpec, positive)
+from hacoll_ros.ros.planner_goals import event_body, feedback_body, GoalIntake, status_body
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
-from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, checked_stamp_ns,
-                                                   ee_path_msg, joint_state_vector,
-                                                   joint_trajectory_msg, pose_to_matrix)
+from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, ee_path_msg,
+                                                   joint_state_vector, joint_trajectory_msg)
 
 NODE_NAME = 'stomp_planner'
 MODES = ('occ', 'occ_sdf', 'rrt')
@@ -371,11 +381,6 @@ DYNAMIC_PARAMS = (
 )
 
 
-def ssm_active(values: Mapping[str, Any]) -> bool:
-    """Return True when executed goals are watched by the speed and separation monitor."""
-    return bool(values['execute']) and bool(values['monitor']) and bool(values['ssm'])
-
-
 def planner_options(base: PlannerOptions, values: Mapping[str, Any]) -> PlannerOptions:
     """
     Return ``base`` with the node's parameters applied (they take precedence; ConfigError).
@@ -409,26 +414,15 @@ def planner_options(base: PlannerOptions, values: Mapping[str, Any]) -> PlannerO
                                timing=timing, map_timing=map_timing, **weights)
 
 
-@dataclass(eq=False)
-class PlanGoal(Goal):
-    """One planning request: the goal, its optional start, the planned path for ~/plan."""
-
-    goal_q: np.ndarray | None = None            # (dof,) rad, the model's joints
-    goal_pose: np.ndarray | None = None         # (4, 4) in the workspace frame
-    start_pose: np.ndarray | None = None        # (4, 4); None = the current joint state
-    path: Path | None = None
-    execution: dict | None = None               # monitored execution: replans, pauses, ...
-    stomp_limits: dict | None = None            # the STOMP limits the plan ran with
-    map_version: dict | None = None             # the cost map the plan used (~/status map)
-    sent: threading.Event = dataclasses.field(default_factory=threading.Event)  # to the arm
-
-
 class StompPlannerNode(ManagedNode):
     """Plan arm trajectories in the human cost map; publish them JTC-valid."""
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         self._lock = threading.RLock()
+        self._stats_dirty = True
+        # before the parameter table: its checks ask the live bodies for T_r
+        self._bodies = LiveBodies(self._lock, self._mark_dirty)
         self._base_options = PlannerOptions()
         self._options: PlannerOptions | None = None
         self.params = ParameterTable(self, STATIC_PARAMS + DYNAMIC_PARAMS,
@@ -449,7 +443,6 @@ class StompPlannerNode(ManagedNode):
         threading.Thread(target=self._prepare_worker, name='stomp_planner_prepare',
                          daemon=True).start()
         self._occupancy = None          # (H of human/occupancy, its HumanDistance or None)
-        self._joint_state: tuple[np.ndarray, float] | None = None
         self._stats = {
             'joint_states': {'received': 0, 'rejected': 0, 'last_reason': ''},
             'costmaps': {'received': 0, 'accepted': 0, 'rejected': 0,
@@ -479,19 +472,27 @@ class StompPlannerNode(ManagedNode):
                         'reduced_speed_s': 0.0, 'reaction_time_s': 0.0,
                         'skeleton_age_p95_ms': 0.0, 'goal_waits': 0},
         }
-        self._skeleton_ages: collections.deque = collections.deque(maxlen=90)
-        self._humans = LiveHumans()
-        self._skeleton_stamp = None      # header.stamp of the last skeleton frame taken
-        self._joint_state_ns = 0         # header.stamp of the last joint state, ns
-        self._motion: Motion | None = None   # the trajectory last sent to the controller
-        self._joint_state_prev = None    # the joint state before the last (at rest?)
-        self._wake = threading.Event()
-        self._stats_dirty = True
+        self._bodies.attach(self._stats)
         self._status_pub = None
+        self._resolved: dict[str, str] = {}
         self._goals = GoalManager(self._on_goal_status, active=False,
                                   inactive_reason=INACTIVE_REASON)
-        self._goals.start(self._run, name='stomp_planner_worker')
-        self._resolved: dict[str, str] = {}
+        self._intake = GoalIntake(self._goals, joint_names=lambda: self._joint_names,
+                                  frame=lambda: self._frame, topic=self._resolved.__getitem__,
+                                  planning_timeout=lambda: self.params['planning_timeout'])
+        self._runner = GoalRun(self._goals, self._stats, self._lock, GoalRunPorts(
+            now_ns=lambda: self.get_clock().now().nanoseconds, logger=self.get_logger(),
+            inputs=self._inputs, topic=self._resolved.__getitem__,
+            feedback=self._publish_feedback, answer=self._answer,
+            publish_trajectory=lambda msg: self._traj_pub.publish(msg),
+            publish_controller=lambda msg: self._controller_pub.publish(msg),
+            publish_path=lambda msg: self._path_pub.publish(msg), send=self._send,
+            event=self._event, capsules=self._bodies.capsules,
+            tracking_unknown=self._tracking_unknown, live_version=self._bodies.version,
+            wait_prepared=self._wait_prepared, use_costmap=self._use_costmap,
+            human_distance=self._human_distance, monitor_options=self._monitor_options,
+            ssm_options=self._ssm_options, mark_dirty=self._mark_dirty))
+        self._goals.start(self._runner.run, name='stomp_planner_worker')
         # Made before start(): not released on cleanup, reports in every lifecycle state.
         self._diagnostics = NodeDiagnostics(
             self, self.params, 'planner', self.lifecycle_counters(self._diagnostic_counters),
@@ -517,7 +518,7 @@ class StompPlannerNode(ManagedNode):
                 "prefix of the joint names (as the driver's tf_prefix); default from the "
                 'scene', read_only=True),))
         self._options = planner_options(self._base_options, self.params.values)
-        self._humans.options = self._live_options(self.params.values)
+        self._bodies.humans.options = self._live_options(self.params.values)
         self._tf_prefix = self.params['tf_prefix']
         self._frame = self._scene.frame
         self._base_pose = pose_matrix(self._scene.robot_base_xyz, self._scene.robot_base_rpy)
@@ -540,7 +541,8 @@ class StompPlannerNode(ManagedNode):
                                             ('costmap_topic', COSTMAP_GRID),
                                             ('joint_states_topic', JOINT_STATES),
                                             ('controller_topic', UR_TOPIC))}
-        self._resolved = {p: self.resolve_topic_name(t) for p, t in self._topics.items()}
+        self._resolved.clear()      # the goal intake and run read this dict
+        self._resolved.update({p: self.resolve_topic_name(t) for p, t in self._topics.items()})
         self._controller_pub = self.create_lifecycle_publisher(
             JointTrajectory, self._topics['controller_topic'], COMMAND_QOS)
         self._path_pub = self.create_lifecycle_publisher(Path, '~/ee_path', LATCHED_QOS)
@@ -558,12 +560,12 @@ class StompPlannerNode(ManagedNode):
             self.create_subscription(String, self._topics['robot_description_topic'],
                                      self._on_robot_description, LATCHED_QOS,
                                      callback_group=maps)
-        self.create_subscription(JointState, '~/goal_joints', self._on_goal_joints,
+        self.create_subscription(JointState, '~/goal_joints', self._intake.on_goal_joints,
                                  GOAL_QOS, callback_group=goals)
-        self.create_subscription(PoseStamped, '~/goal_pose', self._on_goal_pose, GOAL_QOS,
-                                 callback_group=goals)
+        self.create_subscription(PoseStamped, '~/goal_pose', self._intake.on_goal_pose,
+                                 GOAL_QOS, callback_group=goals)
         self.create_service(Trigger, '~/cancel', self._on_cancel, callback_group=goals)
-        self.create_service(GetPlan, '~/plan', self._on_plan, callback_group=blocking)
+        self.create_service(GetPlan, '~/plan', self._intake.on_plan, callback_group=blocking)
         self.create_timer(0.5, self._publish_stats, callback_group=goals)
         self._publish_stats()
 
@@ -594,12 +596,12 @@ class StompPlannerNode(ManagedNode):
         with self._lock:
             self._status_pub = None
             self._robot = self._planner = self._joint_names = None
-            self._costmap, self._costmap_used, self._joint_state = None, False, None
+            self._costmap, self._costmap_used = None, False
+            self._runner.clear()
             self._costmap_version = None
             self._claim_prepare(None)
             self._occupancy = None
-            self._motion = self._joint_state_prev = None
-            self._humans.clear()
+            self._bodies.clear()
             self._stats['robot'] = None     # /diagnostics: no robot model (WARN) until configured
             self._stats_dirty = True
 
@@ -619,12 +621,12 @@ class StompPlannerNode(ManagedNode):
     def _on_change(self, changed: set) -> None:
         options = planner_options(self._base_options, self.params.values)
         with self._lock:
-            self._humans.options = self._live_options(self.params.values)
+            self._bodies.humans.options = self._live_options(self.params.values)
             if options != self._options:
                 self._options = options
                 if self._robot is not None:
                     self._planner = Planner(self._robot, self._scene.obstacles, options)
-                    self._humans.options = self._live_options(self.params.values)
+                    self._bodies.humans.options = self._live_options(self.params.values)
                     self._schedule_prepare()     # the new planner's tables for the map
         self.get_logger().info(f'parameters changed: {sorted(changed)}')
 
@@ -662,7 +664,7 @@ class StompPlannerNode(ManagedNode):
         with self._lock:
             self._robot = robot
             self._planner = planner
-            self._humans.options = self._live_options(self.params.values)
+            self._bodies.humans.options = self._live_options(self.params.values)
             self._joint_names = tuple(robot.joint_names)
             self._stats['robot'] = robot.name
             self._stats['warm_up_ms'] = warm_ms
@@ -704,27 +706,7 @@ class StompPlannerNode(ManagedNode):
             self._stats_dirty = True
             self._throttled_warning(f'joint state rejected: {exc}')
             return
-        with self._lock:
-            self._joint_state_prev = self._joint_state
-            self._joint_state = (q, time.monotonic())
-            self._joint_state_ns = stamp_to_ns(msg.header.stamp)
-        self._wake.set()
-
-    def _first_joint_state(self, goal: PlanGoal, timeout: float
-                           ) -> tuple[np.ndarray, float] | None:
-        """Wait (worker thread) up to ``timeout`` s for a first joint state; None if none."""
-        start = time.monotonic()
-        while True:
-            with self._lock:
-                joint_state = self._joint_state
-            if joint_state is not None or goal.cancel.is_set() \
-                    or time.monotonic() - start >= timeout:
-                break
-            time.sleep(0.01)
-        if joint_state is not None:
-            self.get_logger().info(f'goal {goal.goal_id} waited {time.monotonic() - start:.2f} '
-                                   's for the first joint state')
-        return joint_state
+        self._runner.take_joint_state(q, stamp_to_ns(msg.header.stamp))
 
     def _live_options(self, values: Mapping[str, Any]) -> LiveHumanOptions:
         """
@@ -753,37 +735,15 @@ class StompPlannerNode(ManagedNode):
 
     def _on_skeleton(self, msg: PointCloud2) -> None:
         """Take the bodies of a ``human/skeleton`` frame into the live layer; wake the worker."""
-        stats = self._stats['skeletons']
-        stats['received'] += 1
-        self._stats_dirty = True
-        try:
-            # the stamp's age by the node clock (ROS time; /clock with use_sim_time)
-            bodies, stamp_ns = checked_skeleton_frame(
-                msg, self._scene.frame if self._scene is not None else None,
-                now_ns=self.get_clock().now().nanoseconds,
-                max_age=float(self.params['max_skeleton_age']),
-                max_future=float(self.params['max_future_stamp']))
-        except SkeletonRejected as exc:
-            code, reason = exc.code, str(exc)
+        refused = self._bodies.take(
+            msg, self._scene.frame if self._scene is not None else None,
+            now_ns=lambda: self.get_clock().now().nanoseconds,
+            max_age=float(self.params['max_skeleton_age']),
+            max_future=float(self.params['max_future_stamp']))
+        if refused is None:
+            self._runner.wake.set()
         else:
-            now = time.monotonic()
-            age = (self.get_clock().now().nanoseconds - stamp_ns) * 1e-9
-            with self._lock:
-                if 0.0 <= age <= 5.0:          # a sane stamp: the tracking delay
-                    self._skeleton_ages.append(age)
-                self._humans.update(bodies, stamp_ns * 1e-9, now)
-                stats['accepted'] += 1
-                stats['bodies'] = len(self._humans)
-                stats['bodies_seen'] = self._humans.counts['bodies']
-                self._tracking_state(now)
-                self._skeleton_stamp = {'sec': msg.header.stamp.sec,
-                                        'nanosec': msg.header.stamp.nanosec}
-            self._wake.set()
-            return
-        stats['rejected'] += 1
-        stats['rejected_by'][code] += 1
-        stats['last_reason'] = f'skeleton refused ({code}): {reason}'
-        self._throttled_warning(stats['last_reason'])
+            self._throttled_warning(refused)
 
     def _on_costmap(self, msg: PointCloud2) -> None:
         stats = self._stats['costmaps']
@@ -918,85 +878,6 @@ class StompPlannerNode(ManagedNode):
             return field
 
     # -- goals ---------------------------------------------------------------------------
-    def _new_goal(self, source: str, header) -> PlanGoal:
-        """Make a goal with a fresh id that echoes the request's header (stamp, frame)."""
-        return self._goals.new_goal(source, (header.stamp.sec, header.stamp.nanosec),
-                                    header.frame_id, goal_type=PlanGoal)
-
-    def _reject(self, goal: PlanGoal, reason: str) -> None:
-        """Fail an unusable goal at once; the running goal is not touched."""
-        self._goals.reject(goal, reason)
-
-    def _on_goal_joints(self, msg: JointState) -> None:
-        goal = self._new_goal('goal_joints', msg.header)
-        names = self._joint_names
-        if names is None:
-            self._reject(goal, 'no robot model yet (waiting for '
-                         f'{self._resolved["robot_description_topic"]})')
-            return
-        unknown = [n for n in msg.name if n not in names]
-        if unknown:
-            self._reject(goal, f'unknown joint names {unknown}; the arm has {list(names)}')
-            return
-        try:
-            checked_stamp_ns(msg.header.stamp, 'goal joints header.stamp')
-            goal.goal_q = joint_state_vector(msg, names)
-        except MessageError as exc:
-            self._reject(goal, f'goal joints: {exc}')
-            return
-        self._submit(goal)
-
-    def _pose_goal(self, msg: PoseStamped, what: str) -> np.ndarray:
-        """4x4 pose of a PoseStamped in the workspace frame (MessageError)."""
-        if msg.header.frame_id != self._frame:
-            raise MessageError(f'{what} frame {msg.header.frame_id!r} is not the workspace '
-                               f'frame {self._frame!r} (no TF lookup here)')
-        checked_stamp_ns(msg.header.stamp, f'{what} header.stamp')
-        try:
-            return pose_to_matrix(msg.pose)
-        except MessageError as exc:
-            raise MessageError(f'{what}: {exc}') from None
-
-    def _on_goal_pose(self, msg: PoseStamped) -> None:
-        goal = self._new_goal('goal_pose', msg.header)
-        try:
-            goal.goal_pose = self._pose_goal(msg, 'goal pose')
-        except MessageError as exc:
-            self._reject(goal, str(exc))
-            return
-        self._submit(goal)
-
-    @staticmethod
-    def _empty_start(msg: PoseStamped) -> bool:
-        o = msg.pose.orientation
-        return msg.header.frame_id == '' or (o.x == 0 and o.y == 0 and o.z == 0 and o.w == 0)
-
-    def _on_plan(self, request: GetPlan.Request, response: GetPlan.Response
-                 ) -> GetPlan.Response:
-        goal = self._new_goal('plan', request.goal.header)
-        response.plan = Path()
-        response.plan.header.frame_id = self._frame
-        try:
-            goal.goal_pose = self._pose_goal(request.goal, 'plan goal')
-            goal.start_pose = None if self._empty_start(request.start) else \
-                self._pose_goal(request.start, 'plan start')
-        except MessageError as exc:
-            self._reject(goal, str(exc))
-            return response
-        self._submit(goal)
-        wait = float(self.params['planning_timeout']) + 10.0
-        deadline = time.monotonic() + wait
-        while not goal.done.wait(0.05) and not goal.sent.is_set():
-            if time.monotonic() > deadline:
-                goal.request_cancel('the ~/plan call waited too long')
-                goal.done.wait(10.0)
-                break
-        # a monitored execution answers when the trajectory is sent (the final status follows
-        # on ~/status when the arm is there); a failed or canceled goal has no plan
-        if goal.path is not None and (goal.state == SUCCEEDED or not goal.done.is_set()):
-            response.plan = goal.path
-        return response
-
     def _on_cancel(self, _request: Trigger.Request, response: Trigger.Response
                    ) -> Trigger.Response:
         ids = self._goals.cancel('canceled through ~/cancel')
@@ -1004,179 +885,38 @@ class StompPlannerNode(ManagedNode):
         response.message = f'canceling goal(s) {ids}' if ids else 'no goal is running'
         return response
 
-    def _submit(self, goal: PlanGoal) -> None:
-        """Queue ``goal``, preempting the running and any pending goal."""
-        self._goals.submit(goal)
-
-    # -- worker --------------------------------------------------------------------------
-    def _run(self, goal: PlanGoal) -> None:
+    # -- the goal run's ports (core/execution/goal_run) -----------------------------------
+    def _inputs(self) -> RunInputs:
+        """Return what a goal plans with now: planner, robot model, cost map, parameters."""
         with self._lock:
-            planner, robot, costmap = self._planner, self._robot, self._costmap
-            joint_state, options = self._joint_state, self._options
-            values = self.params.values
-            version = self._costmap_version
-        if options is not None:
-            goal.stomp_limits = {'max_iterations': options.stomp.max_iterations,
-                                 'min_iterations': options.stomp.min_iterations,
-                                 'convergence_tol': options.stomp.convergence_tol,
-                                 'map_weight': options.map_weight,
-                                 'control_weight': options.stomp.control_cost_weight}
-        if goal.cancel.is_set():
-            self._finish(goal, CANCELED, goal.cancel_reason)
-            return
-        if planner is None or robot is None:
-            self._finish(goal, FAILED, 'no robot model yet (waiting for '
-                         f'{self._resolved["robot_description_topic"]})',
-                         failure='no_robot_model')
-            return
-        if joint_state is None and goal.start_pose is None:
-            joint_state = self._first_joint_state(goal, float(values['joint_state_timeout']))
-            if goal.cancel.is_set():
-                self._finish(goal, CANCELED, goal.cancel_reason)
-                return
-        current = None
-        if joint_state is not None:
-            q, stamp = joint_state
-            age = time.monotonic() - stamp
-            max_age = float(values['joint_state_max_age'])
-            if max_age <= 0 or age <= max_age:
-                current = q
-            elif goal.start_pose is None:
-                self._finish(goal, FAILED, f'the last joint state is {age:.1f} s old (limit '
-                             f'{max_age} s)', failure='no_joint_state')
-                return
-        if current is None and goal.start_pose is None:
-            self._finish(goal, FAILED,
-                         f'no joint state yet on {self._resolved["joint_states_topic"]} '
-                         f'(waited joint_state_timeout {values["joint_state_timeout"]} s)',
-                         failure='no_joint_state')
-            return
-        method = values['mode']
-        if costmap is None and method != 'rrt':
-            maps = self._stats['costmaps']
-            refused = (f' ({maps["rejected"]} refused, the last: {maps["last_reason"]})'
-                       if maps['rejected'] else '')
-            hint = ('' if maps['received'] else ' (costmap_publisher publishes '
-                    'human/costmap_grid; the old dense human/costmap only with its '
-                    'dense_costmap true)')
-            self._finish(goal, FAILED,
-                         f'no cost map yet on {self._resolved["costmap_topic"]}{refused}{hint}',
-                         failure='no_cost_map')
-            return
-        history = None
-        if method != 'rrt':
-            goal.map_version = version
-            history = version['history'] if version is not None else None
-            if history is not None and history < int(values['min_history']):
-                self._finish(goal, FAILED, f'the cost map (stamp {version["stamp"]}, layers '
-                             f'{version["layers"]}) was built from {history} occupancy counts, '
-                             f'fewer than min_history {values["min_history"]}: it holds no '
-                             'history of the person yet (costmap_publisher publishes the map '
-                             'of human/occupancy when occupancy_mapper has one)',
-                             failure='no_history')
-                return
-            self._wait_prepared(goal, costmap)  # its tables are made on the map's arrival
-        seed = int(values['seed'])
-        rng = np.random.default_rng(seed if seed >= 0 else None)
-        deadline = time.monotonic() + float(values['planning_timeout'])
+            return RunInputs(self._planner, self._robot, self._costmap, self._options,
+                             self.params.values, self._costmap_version)
 
-        def cancelled() -> bool:
-            return goal.cancel.is_set() or time.monotonic() > deadline
+    def _use_costmap(self, costmap) -> None:
+        """Count the first plan on ``costmap`` (``costmaps.used``)."""
+        with self._lock:
+            if self._costmap is costmap and not self._costmap_used:
+                self._costmap_used = True
+                self._stats['costmaps']['used'] += 1
+                self._stats_dirty = True
 
-        start = current
-        if goal.start_pose is not None:
-            ik = robot.ik(goal.start_pose, seeds=current, rng=rng, options=options.ik,
-                          reference=current)
-            if not ik.success:
-                self._finish(goal, FAILED, 'IK found no joint solution for the start pose '
-                             f'(best error {ik.position_error:.4f} m)', failure='ik_no_solution')
-                return
-            start = ik.q
+    def _mark_dirty(self) -> None:
+        self._stats_dirty = True
 
-        def progress(iteration: int, cost: float) -> None:
-            try:
-                self._feedback_pub.publish(String(data=json.dumps(
-                    {'goal_id': goal.goal_id, 'iteration': int(iteration),
-                     'cost': _finite_or_none(cost)})))
-            except Exception as exc:  # noqa: BLE001 - shutting down: the context is gone
-                self.get_logger().debug(f'feedback not published: {exc}')
+    def _tracking_unknown(self) -> str | None:
+        """Why who is there is unknown (:meth:`LiveBodies.tracking_unknown`), or None."""
+        return self._bodies.tracking_unknown(self.params.values)
 
-        if method != 'rrt':
-            with self._lock:
-                if self._costmap is costmap and not self._costmap_used:
-                    self._costmap_used = True
-                    self._stats['costmaps']['used'] += 1
-                    self._stats_dirty = True
-        pre = None
-        if goal.start_pose is None and values['execute']:
-            try:
-                pre = self._preemption_stop(robot, values)
-            except HacollError as exc:
-                self._finish(goal, FAILED, f'the arm is moving and cannot be stopped ({exc}): '
-                             'not planned', failure='not_stopped')
-                return
-            if pre is not None:
-                start = pre.start
-        held = (' (the arm stays stopped where the preempted motion\'s stop comes to rest)'
-                if pre is not None else '')
-        if values['execute'] and values['monitor'] and goal.start_pose is None:
-            lost = self._wait_for_tracking(goal, float(values['tracking_wait']))
-            if goal.cancel.is_set():
-                self._finish(goal, CANCELED, goal.cancel_reason)
-                return
-            if lost is not None:
-                self._finish(goal, FAILED, f'{lost}; waited {values["tracking_wait"]} s '
-                             f'(tracking_wait) for frames: not planned{held}',
-                             failure='tracking_lost')
-                return
-            deadline = time.monotonic() + float(values['planning_timeout'])  # after the wait
-        constraint = self._live_constraint(robot, values)
-        empty = None if history is None else history == 0      # a map known to hold nobody
-        result = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose, method=method,
-                              cost_map=costmap, rng=rng, cancel=cancelled, progress=progress,
-                              constraint=constraint, human_distance=self._human_distance(),
-                              empty_map=empty)
-        # a goal where a person stands waits (bounded) for them to move, then fails
-        wait_until = time.monotonic() + float(values['goal_wait'])
-        waited = False
-        while (not result.success and result.failure == 'goal_in_live_body'
-               and not goal.cancel.is_set() and time.monotonic() < wait_until):
-            if not waited:
-                waited = True
-                self._count('goal_waits')
-                self._event(goal, 'waiting', f'{result.reason}: waiting up to '
-                            f'{float(values["goal_wait"]):g} s for the person to move',
-                            math.nan, math.nan)
-            goal.cancel.wait(0.2)
-            constraint = self._live_constraint(robot, values)
-            result = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose, method=method,
-                                  cost_map=costmap, rng=rng, cancel=cancelled,
-                                  progress=progress, constraint=constraint,
-                                  human_distance=self._human_distance(), empty_map=empty)
-        if waited and not result.success and result.failure == 'goal_in_live_body':
-            result = dataclasses.replace(result, reason=f'{result.reason} (waited '
-                                         f'{float(values["goal_wait"]):g} s: the person '
-                                         'stayed there)')
-        if result.status == CANCELED or (goal.cancel.is_set() and result.status != SUCCEEDED):
-            if goal.cancel.is_set():
-                self._finish(goal, CANCELED, goal.cancel_reason, result)
-            else:
-                self._finish(goal, FAILED, f'planning took longer than '
-                             f'{values["planning_timeout"]} s{held}', result, failure='timeout')
-            return
-        if not result.success:
-            self._finish(goal, FAILED, result.reason + held, result, failure=result.failure)
-            return
-        if goal.cancel.is_set():  # canceled after the plan was done: do not publish it
-            self._finish(goal, CANCELED, goal.cancel_reason, result)
-            return
-        self._publish_result(goal, result, robot, values, from_current=goal.start_pose is None,
-                             pre=pre, constraint=constraint)
+    def _publish_feedback(self, goal: PlanGoal, iteration: int, cost: float) -> None:
+        try:
+            self._feedback_pub.publish(String(data=json.dumps(
+                feedback_body(goal, iteration, cost))))
+        except Exception as exc:  # noqa: BLE001 - shutting down: the context is gone
+            self.get_logger().debug(f'feedback not published: {exc}')
 
-    def _publish_result(self, goal: PlanGoal, result: PlanResult, robot: RobotModel,
-                        values: Mapping[str, Any], from_current: bool,
-                        pre: PreemptionStop | None = None,
-                        constraint: LiveConstraint | None = None) -> None:
+    def _answer(self, result: PlanResult, robot: RobotModel, values: Mapping[str, Any]
+                ) -> tuple[JointTrajectory, list[str], Path | None]:
+        """Return the plan as the controller's message, its JTC problems and the ee path."""
         now = self.get_clock().now().nanoseconds
         stamped = bool(values['stamp_trajectories'])
         msg = joint_trajectory_msg(result.trajectory, robot.joint_names,
@@ -1187,178 +927,15 @@ class StompPlannerNode(ManagedNode):
             limits=robot.limits,
             require_zero_stamp=not stamped, now_ns=now)
         if problems:
-            self._finish(goal, FAILED, 'the trajectory would be refused by the controller: '
-                         + '; '.join(problems), result, failure='invalid_trajectory')
-            return
-        path = ee_path_msg(robot.ee_pose(result.trajectory.positions), self._frame, now)
-        executed = False
-        note = ''
-        sent, committed = result.trajectory, 0.0
-        if values['execute'] and from_current and pre is not None:
-            # a preempted motion's stop runs: continue it with the plan (from its rest point)
-            sent, committed, problems = self._continue_stop(
-                goal, pre, result.trajectory, robot, values, constraint)
-            if sent is None:        # canceled while waiting for the stop to end
-                self._finish(goal, CANCELED, goal.cancel_reason, result)
-                return
-            if problems:
-                self._finish(goal, FAILED, 'the continuation of the preempted motion\'s stop '
-                             'would be refused by the controller: ' + '; '.join(problems)
-                             + ' (the arm stays stopped)', result,
-                             failure='invalid_trajectory')
-                return
-            executed = True
-        else:
-            self._traj_pub.publish(msg)
-        if values['execute'] and not executed:
-            if from_current:
-                self._controller_pub.publish(msg)
-                executed = True
-            else:
-                note = 'not executed: the start is not the current joint state'
-        if executed:
-            with self._lock:
-                self._motion = Motion(sent, time.monotonic())
-        self._path_pub.publish(path)
-        goal.path = path
-        if executed and values['monitor']:
-            goal.sent.set()
-            self._execute(goal, result, robot, values, sent, committed)
-            return
-        self._finish(goal, SUCCEEDED, note, result, executed=executed)
+            return msg, problems, None
+        return msg, [], ee_path_msg(robot.ee_pose(result.trajectory.positions), self._frame, now)
 
-    def _finish(self, goal: PlanGoal, state: str, reason: str,
-                result: PlanResult | None = None, failure: str = '',
-                executed: bool = False) -> None:
-        self._goals.finish(goal, state, reason,
-                           failure=failure or (result.failure if result is not None else ''),
-                           result=result, executed=executed)
-
-    # -- preemption of a moving arm ----------------------------------------------------------
-    def _limits(self, robot: RobotModel) -> tuple:
-        """
-        (vmax, amax, lower, upper) per joint: what the stops and blends stay within.
-
-        The full ``max_acceleration`` (capped by the model), also where the planner times
-        its plans with ``ssm_headroom`` of it.
-        """
-        timing = dataclasses.replace(self._planner.timing,
-                                     max_acceleration=float(self.params['max_acceleration']))
-        vmax, amax = timing.capped(robot.limits.velocity,
-                                   robot.limits.acceleration).limits(robot.dof)
-        return vmax, amax, robot.limits.lower, robot.limits.upper
-
-    def _measured(self) -> tuple[np.ndarray | None, float | None]:
-        """Return the latest joint state and its monotonic time, aged by its header stamp."""
-        with self._lock:
-            js, js_ns = self._joint_state, self._joint_state_ns
-        if js is None:
-            return None, None
-        q, js_time = js
-        age = (self.get_clock().now().nanoseconds - js_ns) * 1e-9 if js_ns else -1.0
-        if 0.0 <= age <= 1.0:
-            js_time = time.monotonic() - age
-        return q, js_time
-
-    def _preemption_stop(self, robot: RobotModel, values: Mapping[str, Any]
-                         ) -> PreemptionStop | None:
-        """
-        Brake the motion in flight for a new goal; None when the arm is at rest.
-
-        The decision is :func:`hacoll_ros.core.execution.preemption.preemption_stop`'s: the stop a
-        canceled monitored goal sent is reused; a still-running trajectory (of an unmonitored
-        goal) gets a stop now, joined ``lead_time`` ahead and stamped with the clock time of
-        its first point (counted ``monitor.preemption_stops``). HacollError when no stop
-        exists or the JTC check refuses it.
-        """
-        with self._lock:
-            motion = self._motion
-        if motion is None:
-            return None
-        q, js_time = self._measured()
-        with self._lock:
-            prev = self._joint_state_prev
-        stamp_ns, now = self.get_clock().now().nanoseconds, time.monotonic()
-        pre = preemption_stop(motion, q, js_time, now, self._limits(robot),
-                              float(values['lead_time']),
-                              q_prev=None if prev is None else prev[0])
-        if pre is None:
-            return None
-        if pre.new:
-            problems = self._send(pre.stop, robot, values, stamp_ns)
-            if problems:
-                raise HacollError('stop trajectory refused by the JTC check: '
-                                  + '; '.join(problems))
-            self._count('preemption_stops')
-        with self._lock:
-            self._motion = pre.motion()
-        self._count('preemptions')
-        self.get_logger().info('the arm is moving: the new goal is planned from where the '
-                               f'stop comes to rest ({pre.stop.duration:.2f} s stop)')
-        return pre
-
-    def _continue_stop(self, goal: PlanGoal, pre: PreemptionStop, plan, robot: RobotModel,
-                       values: Mapping[str, Any], constraint: LiveConstraint | None
-                       ) -> tuple[Any, float, list[str]]:
-        """
-        Send ``plan`` (from the stop's rest point) as the continuation of the running stop.
-
-        :func:`hacoll_ros.core.execution.preemption.continuation`: the rest of the stop and the
-        plan, stamped like a replan, or, once the stop is over, the plan alone (stamp 0). A blend
-        that does not fit the limits, is not safe (collision, live bodies after the brake) or that
-        the JTC check refuses waits for the end of the stop and sends the plan alone (counted
-        ``monitor.preemption_waits``). Returns (trajectory sent, s of it that are the brake,
-        problems); the trajectory is None when the goal was canceled while waiting.
-        """
-        limits = self._limits(robot)
-        stop = pre.motion()
-        q, js_time = self._measured()
-        stamp_ns, now = self.get_clock().now().nanoseconds, time.monotonic()
-        why = ''
-        try:
-            cont = continuation(stop, plan, q, js_time, now, limits)
-        except HacollError as exc:
-            cont, why = None, str(exc)
-        else:
-            if cont.stamped and not (
-                    (constraint is None or constraint.check(cont.trajectory,
-                                                            cont.committed).safe)
-                    and self._planner.trajectory_valid(cont.trajectory)):
-                cont, why = None, 'the blend onto the plan is not safe'
-        if cont is not None and cont.stamped:
-            problems = self._send(cont.trajectory, robot, values, stamp_ns)
-            if not problems:
-                return cont.trajectory, cont.committed, []
-            cont, why = None, 'refused by the JTC check: ' + '; '.join(problems)
-        if cont is None:
-            self._count('preemption_waits')
-            self.get_logger().info(f'goal {goal.goal_id}: no continuation of the stop ({why}): '
-                                   'the plan follows when the arm is at rest')
-            while time.monotonic() < pre.sent + pre.stop.duration + 0.05:
-                if goal.cancel.wait(0.01):
-                    return None, 0.0, []
-        return plan, 0.0, self._send(plan, robot, values, None)
-
-    # -- live bodies and execution monitoring ---------------------------------------------
     def _monitor_options(self, values: Mapping[str, Any]) -> MonitorOptions:
         return MonitorOptions(lead_time=float(values['lead_time']),
                               replan_budget=float(values['replan_budget']),
                               resume_margin=float(values['resume_margin']),
                               goal_tolerance=float(values['goal_tolerance']),
                               retreat=bool(values['retreat']))
-
-    def _speed_stats(self, sup: ExecutionSupervisor) -> None:
-        """Copy the running goal's speed fraction, least one, time at reduced speed to ~/stats."""
-        ex = sup.execution
-        with self._lock:
-            m = self._stats['monitor']
-            reduced = ex['reduced_speed_s'] - getattr(sup, '_reported_reduced', 0.0)
-            if ex['speed_fraction'] != m['speed_fraction'] or reduced > 0.0:
-                m['speed_fraction'] = ex['speed_fraction']
-                m['least_fraction'] = min(m['least_fraction'], ex['least_fraction'])
-                m['reduced_speed_s'] = round(m['reduced_speed_s'] + reduced, 3)
-                sup._reported_reduced = ex['reduced_speed_s']
-                self._stats_dirty = True
 
     def _ssm_options(self, values: Mapping[str, Any]) -> SsmOptions:
         """
@@ -1368,116 +945,10 @@ class StompPlannerNode(ManagedNode):
         arrival (the 95th percentile of the last frames: tracking and transport delay).
         """
         return SsmOptions(enabled=bool(values['ssm']),
-                          reaction_time=self._reaction_time(values),
+                          reaction_time=self._bodies.reaction_time(values),
                           position_uncertainty=float(values['position_uncertainty']),
                           buffer=float(values['ssm_buffer']),
                           headroom=float(values['ssm_headroom']))
-
-    def _reaction_time(self, values: Mapping[str, Any]) -> float:
-        """T_r, s: the configured delays plus the measured skeleton age (p95, <= 0.5 s)."""
-        with self._lock:
-            ages = list(getattr(self, '_skeleton_ages', ()))
-        measured = min(float(np.percentile(ages, 95)), 0.5) if ages else 0.0
-        t_r = float(values['prediction_horizon']) + float(values['lead_time']) + measured
-        stats = getattr(self, '_stats', None)
-        if stats is not None:
-            with self._lock:
-                stats['monitor']['reaction_time_s'] = round(t_r, 4)
-                stats['monitor']['skeleton_age_p95_ms'] = round(1e3 * measured, 2)
-        return t_r
-
-    def _tracking_hook(self):
-        """Return the supervisor's ``tracking`` hook: why the live bodies are unknown, or None."""
-        return self._tracking_unknown
-
-    def _tracking_state(self, now: float | None = None) -> str:
-        """Return the tracker's state ('ok', 'silent', 'never'); refresh it in ~/stats."""
-        now = time.monotonic() if now is None else now
-        with self._lock:
-            state, since = self._humans.tracking(now), self._humans.since_frame(now)
-            stats = self._stats['skeletons']
-            if state != stats['tracking']:
-                self._stats_dirty = True
-            stats['tracking'] = state
-            stats['since_frame_s'] = None if since is None else round(since, 3)
-            stats['silences'] = self._humans.counts['silences']
-        return state
-
-    def _tracking_unknown(self) -> str | None:
-        """
-        Why who is there is unknown: the monitor is on and the tracker is silent (else None).
-
-        'silent': frames came, then none (not even an empty one) for ``staleness_timeout``
-        s; whatever bodies were last seen, a person may be there. 'never' (no frame yet: no
-        person sensor connected) gives None and a /diagnostics WARN.
-        """
-        values = self.params.values
-        if not (values['execute'] and values['monitor']) or self._tracking_state() != 'silent':
-            return None
-        since = self._stats['skeletons']['since_frame_s'] or 0.0
-        return (f'the skeleton tracker is silent: no human/skeleton frame for {since:.1f} s '
-                f'(staleness_timeout {values["staleness_timeout"]} s), whether a person is '
-                'there is unknown')
-
-    def _wait_for_tracking(self, goal: PlanGoal, wait: float) -> str | None:
-        """
-        Wait up to ``wait`` s for skeleton frames while the tracker is silent.
-
-        Returns the reason the tracking is still unknown, None once it is not (or on cancel).
-        """
-        deadline = time.monotonic() + wait
-        reason = self._tracking_unknown()
-        if reason is not None:
-            self.get_logger().info(f'goal {goal.goal_id}: {reason}; waiting up to {wait} s '
-                                   'for frames')
-        while reason is not None and time.monotonic() < deadline:
-            if goal.cancel.wait(0.02):
-                return None
-            reason = self._tracking_unknown()
-        return reason
-
-    def _capsules(self) -> BodyCapsules:
-        """Return a snapshot of the live bodies (stale ones dropped and counted)."""
-        with self._lock:
-            dropped = self._humans.prune(time.monotonic())
-            if dropped:
-                stats = self._stats['skeletons']
-                stats['dropped_stale'] += dropped
-                stats['bodies'] = len(self._humans)
-                self._stats_dirty = True
-            return self._humans.capsules()
-
-    def _live_constraint(self, robot: RobotModel, values: Mapping[str, Any]
-                         ) -> LiveConstraint | None:
-        """Return the live bodies as the plan's constraint (None: disabled or nobody there)."""
-        if not values['live_constraint']:
-            return None
-        caps = self._capsules()
-        if len(caps) == 0:
-            return None
-        self._count('live_constraint_plans')
-        opts = self._monitor_options(values)
-        if ssm_active(values):
-            # the passable distance (the monitor slows for the rest of S_p); a start inside
-            # it but outside C may leave when it moves away (the retreat rule)
-            ssm = self._ssm_options(values)
-            vmax, amax = self._limits(robot)[:2]
-            margin = ssm.cost_margin(caps, opts.cost_margin, vmax, amax)
-            return LiveConstraint(robot, ssm.planning_capsules(caps),
-                                  dataclasses.replace(opts, retreat=True, cost_margin=margin))
-        return LiveConstraint(robot, caps, opts)
-
-    def _count_ms(self, key: str, ms: float) -> None:
-        with self._lock:
-            m = self._stats['monitor']
-            m[f'last_{key}_ms'] = round(ms, 3)
-            m[f'max_{key}_ms'] = round(max(m[f'max_{key}_ms'], ms), 3)
-            self._stats_dirty = True
-
-    def _count(self, key: str) -> None:
-        with self._lock:
-            self._stats['monitor'][key] += 1
-            self._stats_dirty = True
 
     def _send(self, traj: TimedTrajectory, robot: RobotModel, values: Mapping[str, Any],
               stamp_ns: int | None = None) -> list[str]:
@@ -1515,117 +986,11 @@ class StompPlannerNode(ManagedNode):
         """
         self.get_logger().info(f'goal {goal.goal_id} {state}: {reason} (separation '
                                f'{separation:.3f} m, margin {margin:.3f} m)')
-        body = {'goal_id': goal.goal_id, 'source': goal.source, 'state': state,
-                'reason': reason, 'failure': '',
-                'goal_stamp': {'sec': goal.stamp[0], 'nanosec': goal.stamp[1]},
-                'goal_frame': goal.frame, 'method': self.params['mode'],
-                'executed': goal.execution is not None, **(goal.execution or {}),
-                'separation': _finite_or_none(separation), 'margin': _finite_or_none(margin),
-                'trigger_stamp': trigger}
+        body = event_body(goal, state, reason, self.params['mode'], separation, margin, trigger)
         try:
             self._status_pub.publish(String(data=json.dumps(body)))
         except Exception as exc:  # noqa: BLE001 - shutting down: the context is gone
             self.get_logger().debug(f'event not published: {exc}')
-
-    def _execute(self, goal: PlanGoal, result: PlanResult, robot: RobotModel,
-                 values: Mapping[str, Any], sent: TimedTrajectory | None = None,
-                 committed: float = 0.0) -> None:
-        """
-        Watch the sent trajectory until the arm reaches the goal: stop, replan, resume.
-
-        ``sent``: the trajectory sent (default the plan's; a preempting goal's continuation
-        of the stop), ``committed`` s of it the brake already under way.
-
-        Runs in the goal worker, woken by every skeleton frame and joint state; the decisions are
-        :class:`~hacoll_ros.core.execution.execution_supervisor.ExecutionSupervisor`'s (this only
-        hands it the clock, the joint state aged by its stamp, the live bodies, the planner and the
-        controller topic). Final status: ``succeeded`` when the joint state is within
-        ``goal_tolerance`` of the goal at the end of the motion (or at rest there after a stop);
-        ``failed`` (``execution_timeout``) when it is not ``execution_timeout`` s after the planned
-        end, or (``not_followed``) when the arm does not follow the trajectory sent; ``canceled``
-        on cancel or preemption (a stop is sent first unless the arm is at the goal).
-        """
-        opts = self._monitor_options(values)
-        limits = self._limits(robot)
-        goal_q = np.asarray(result.goal, dtype=float)
-        seed = int(values['seed'])
-
-        def plan(q_start, q_goal, constraint, budget):
-            # a replan gets ``budget`` s (replan_budget), a resume the planning timeout
-            clock = time.perf_counter if budget is not None else time.monotonic
-            deadline = clock() + (budget if budget is not None
-                                  else float(values['planning_timeout']))
-            with self._lock:
-                costmap = self._costmap
-            return self._planner.plan(
-                q_start, q_goal, method=values['mode'], cost_map=costmap,
-                rng=np.random.default_rng(seed if seed >= 0 else None),
-                cancel=lambda: goal.cancel.is_set() or clock() > deadline,
-                constraint=constraint, human_distance=self._human_distance())
-
-        def log(level: str, message: str) -> None:
-            if level == 'info':
-                self.get_logger().info(f'goal {goal.goal_id}: {message}',
-                                       throttle_duration_sec=2.0)
-            else:
-                self.get_logger().error(message)
-
-        sup = ExecutionSupervisor(
-            result.trajectory if sent is None else sent, goal_q, robot, limits, opts,
-            float(values['execution_timeout']),
-            clock=time.monotonic, stamp_ns=lambda: self.get_clock().now().nanoseconds,
-            plan=plan, send=lambda traj, stamp_ns: self._send(traj, robot, values, stamp_ns),
-            capsules=self._capsules, trajectory_valid=self._planner.trajectory_valid,
-            event=lambda *args: self._event(goal, *args), count=self._count,
-            count_ms=self._count_ms, log=log,
-            separation_distance=float(values['separation_distance']),
-            ssm=self._ssm_options(values), tracking=self._tracking_hook())
-        if committed > 0.0:     # the checks look at the motion after the brake under way
-            sup.switch(sup.traj, False, committed)
-        goal.execution = sup.execution
-        try:
-            self._supervise(goal, result, sup)
-        finally:                # what the controller runs now (a stop after a cancel)
-            with self._lock:
-                self._motion = Motion(sup.traj, sup.sent, sup.held)
-
-    def _supervise(self, goal: PlanGoal, result: PlanResult, sup: ExecutionSupervisor
-                   ) -> None:
-        """Step ``sup`` on every wake-up until the goal has its final status."""
-        while True:
-            self._wake.wait(0.05)
-            self._wake.clear()
-            with self._lock:
-                js, js_ns = self._joint_state, self._joint_state_ns
-            if goal.cancel.is_set():
-                sup.cancel(None if js is None else js[0])
-                self._finish(goal, CANCELED, goal.cancel_reason, result, executed=True)
-                return
-            q = js_time = None
-            if js is not None:
-                q, js_time = js
-                # the state's age from its stamp (DDS and the executor's queue delay it)
-                age = (self.get_clock().now().nanoseconds - js_ns) * 1e-9 if js_ns else -1.0
-                if 0.0 <= age <= 1.0:
-                    js_time = time.monotonic() - age
-            with self._lock:
-                version, trigger = self._humans.version, self._skeleton_stamp
-            outcome = sup.step(q, js_time, version, trigger)
-            self._speed_stats(sup)
-            least = sup.execution['min_separation']
-            if least is not None:
-                with self._lock:
-                    m_all = self._stats['monitor']['min_separation']
-                    if m_all is None or least < m_all:
-                        self._stats['monitor']['min_separation'] = least
-                        self._stats_dirty = True
-            if outcome is not None:
-                if outcome.state == ARRIVED:
-                    self._finish(goal, SUCCEEDED, '', result, executed=True)
-                else:
-                    self._finish(goal, FAILED, outcome.reason, result,
-                                 failure=outcome.failure, executed=True)
-                return
 
     # -- output --------------------------------------------------------------------------
     def _on_goal_status(self, goal: Goal, state: str, reason: str,
@@ -1638,24 +1003,7 @@ class StompPlannerNode(ManagedNode):
         elif state != ACCEPTED:
             self.get_logger().info(f'goal {goal.goal_id} ({goal.source}) {state}'
                                    + (f': {reason}' if reason else ''))
-        body = {'goal_id': goal.goal_id, 'source': goal.source, 'state': state,
-                'reason': reason, 'failure': failure if state == FAILED else '',
-                'goal_stamp': {'sec': goal.stamp[0], 'nanosec': goal.stamp[1]},
-                'goal_frame': goal.frame,
-                'method': result.method if result is not None else self.params['mode'],
-                'executed': executed}
-        for key in ('trajcost', 'trajlen', 'exec_time', 'plan_time'):
-            body[key] = _finite_or_none(getattr(result, key)) if result is not None else None
-        # STOMP iterations of the winning start, and the limits the plan ran with
-        body['iterations'] = int(result.iterations) if result is not None else None
-        body.update(getattr(goal, 'stomp_limits', None)
-                    or {'max_iterations': None, 'min_iterations': None,
-                        'convergence_tol': None})
-        body['map'] = getattr(goal, 'map_version', None)     # the cost map the plan used
-        execution = getattr(goal, 'execution', None)
-        if execution:           # monitored execution: replans, pauses, least separation
-            body.update(execution)
-            body['separation'] = execution['min_separation']
+        body = status_body(goal, state, reason, self.params['mode'], result, failure, executed)
         try:
             self._status_pub.publish(String(data=json.dumps(body)))
         except Exception as exc:  # noqa: BLE001 - shutting down: the context is gone
@@ -1673,7 +1021,7 @@ class StompPlannerNode(ManagedNode):
         counters['goals'] = self._goals.counts()
         counters['mode'] = self.params['mode']
         counters['monitoring'] = bool(self.params['execute'] and self.params['monitor'])
-        self._tracking_state()
+        self._bodies.tracking_state()
         with self._lock:
             counters['skeletons'].update({k: self._stats['skeletons'][k]
                                           for k in ('tracking', 'since_frame_s', 'silences')})
@@ -1683,8 +1031,8 @@ class StompPlannerNode(ManagedNode):
         return counters
 
     def _publish_stats(self) -> None:
-        self._capsules()                # drops stale bodies (counted) while nobody plans
-        self._tracking_state()          # a change of the tracking state is published
+        self._bodies.capsules()         # drops stale bodies (counted) while nobody plans
+        self._bodies.tracking_state()          # a change of the tracking state is published
         if not self._stats_dirty:
             return
         self._stats_dirty = False
@@ -1716,14 +1064,6 @@ class StompPlannerNode(ManagedNode):
         status_pub = self._status_pub
         if status_pub is not None and not status_pub.wait_for_all_acked(Duration(seconds=3.0)):
             self.get_logger().warning('not every subscriber acknowledged the final status')
-
-
-def _finite_or_none(value: Any) -> float | None:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
 
 
 def _spin(executor: MultiThreadedExecutor) -> None:
