@@ -124,6 +124,8 @@ options from the parameters and converts messages):
 - :mod:`hacoll_ros.ros.planner_goals`: goal intake (``~/goal_joints``, ``~/goal_pose`` and
   ``~/plan`` -> checked goals, refused ones failed at once) and the ``~/status`` /
   ``~/feedback`` JSON bodies;
+- :mod:`hacoll_ros.ros.planner_maps`: the cost map and H intake (decoded against the scene
+  grid, refusals counted, the map's version) and the prepare thread;
 - :mod:`hacoll_ros.ros.live_bodies`: the live bodies (``human/skeleton`` frames judged by
   the node clock, the tracker's state, stale bodies dropped, the measured tracking delay);
 - :mod:`hacoll_ros.core.execution.goal_run`: a goal's run in the worker (the checks, the
@@ -179,14 +181,10 @@ from hacoll_ros.core.execution.monitor import MonitorOptions, protective_horizon
 from hacoll_ros.core.execution.ssm import SsmOptions
 from hacoll_ros.core.maps.layers.live_human import LiveHumanOptions
 from hacoll_ros.core.maps.scene import Scene
-from hacoll_ros.core.planning.map_timing import HumanDistance
 from hacoll_ros.core.planning.planner import Planner, PlannerOptions, PlanResult
 from hacoll_ros.core.planning.timing import TimedTrajectory
 from hacoll_ros.core.robot.robot_model import pose_matrix, RobotModel
-from hacoll_ros.ros.conversions import (cloud_to_occupancy, GridMismatchError, MessageError,
-                                        SKELETON_REJECTIONS, stamp_to_ns)
-from hacoll_ros.ros.costmap_msg import (decode_costmap, grid_description, grid_history,
-                                        is_grid_cloud)
+from hacoll_ros.ros.conversions import MessageError, SKELETON_REJECTIONS, stamp_to_ns
 from hacoll_ros.ros.diagnostics import NodeDiagnostics, STOMP_PLANNER_RULES
 from hacoll_ros.ros.lifecycle import ManagedNode, SUCCESS
 from hacoll_ros.ros.live_bodies import LiveBodies
@@ -197,6 +195,7 @@ from hacoll_ros.ros.node_main import run_node
 from hacoll_ros.ros.params import (in_range, LIVE_BODY_PARAMS, non_negative, one_of,
                                    ParameterTable, ParamSpec, positive)
 from hacoll_ros.ros.planner_goals import event_body, feedback_body, GoalIntake, status_body
+from hacoll_ros.ros.planner_maps import PlannerMaps
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
 from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, ee_path_msg,
                                                    joint_state_vector, joint_trajectory_msg)
@@ -431,18 +430,6 @@ class StompPlannerNode(ManagedNode):
         self._robot: RobotModel | None = None
         self._planner: Planner | None = None
         self._joint_names: tuple[str, ...] | None = None
-        self._costmap = None
-        self._costmap_used = False      # has a plan used self._costmap?
-        self._costmap_version: dict | None = None   # ~/status 'map' of self._costmap
-        # map arrival -> Planner.prepare on its own thread (the executor is not blocked)
-        self._prepare_job = None        # (planner, cost map, done event) not yet started
-        self._prepare_wake = threading.Event()
-        self._prepared = threading.Event()      # set: self._costmap's tables are made
-        self._prepared.set()
-        self._prepare_stop = False
-        threading.Thread(target=self._prepare_worker, name='stomp_planner_prepare',
-                         daemon=True).start()
-        self._occupancy = None          # (H of human/occupancy, its HumanDistance or None)
         self._stats = {
             'joint_states': {'received': 0, 'rejected': 0, 'last_reason': ''},
             'costmaps': {'received': 0, 'accepted': 0, 'rejected': 0,
@@ -473,6 +460,11 @@ class StompPlannerNode(ManagedNode):
                         'skeleton_age_p95_ms': 0.0, 'goal_waits': 0},
         }
         self._bodies.attach(self._stats)
+        self._maps = PlannerMaps(
+            self._lock, self._stats, self._mark_dirty, planner=lambda: self._planner,
+            busy=lambda: getattr(self, '_goals', None) is None or self._goals.current is not None,
+            param=self.params.__getitem__, grid=lambda: self._scene.grid,
+            warn=self._throttled_warning, logger=self.get_logger())
         self._status_pub = None
         self._resolved: dict[str, str] = {}
         self._goals = GoalManager(self._on_goal_status, active=False,
@@ -489,8 +481,8 @@ class StompPlannerNode(ManagedNode):
             publish_path=lambda msg: self._path_pub.publish(msg), send=self._send,
             event=self._event, capsules=self._bodies.capsules,
             tracking_unknown=self._tracking_unknown, live_version=self._bodies.version,
-            wait_prepared=self._wait_prepared, use_costmap=self._use_costmap,
-            human_distance=self._human_distance, monitor_options=self._monitor_options,
+            wait_prepared=self._maps.wait_prepared, use_costmap=self._maps.use_costmap,
+            human_distance=self._maps.human_distance, monitor_options=self._monitor_options,
             ssm_options=self._ssm_options, mark_dirty=self._mark_dirty))
         self._goals.start(self._runner.run, name='stomp_planner_worker')
         # Made before start(): not released on cleanup, reports in every lifecycle state.
@@ -549,10 +541,10 @@ class StompPlannerNode(ManagedNode):
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
         self.create_subscription(JointState, self._topics['joint_states_topic'],
                                  self._on_joint_state, SENSOR_QOS, callback_group=sensors)
-        self.create_subscription(PointCloud2, self._topics['costmap_topic'], self._on_costmap,
-                                 LATCHED_QOS, callback_group=maps)
+        self.create_subscription(PointCloud2, self._topics['costmap_topic'],
+                                 self._maps.on_costmap, LATCHED_QOS, callback_group=maps)
         self._resolved['skeleton_topic'] = self.resolve_topic_name(SKELETON)
-        self.create_subscription(PointCloud2, OCCUPANCY, self._on_occupancy, LATCHED_QOS,
+        self.create_subscription(PointCloud2, OCCUPANCY, self._maps.on_occupancy, LATCHED_QOS,
                                  callback_group=maps)
         self.create_subscription(PointCloud2, SKELETON, self._on_skeleton, SENSOR_QOS,
                                  callback_group=MutuallyExclusiveCallbackGroup())
@@ -596,11 +588,8 @@ class StompPlannerNode(ManagedNode):
         with self._lock:
             self._status_pub = None
             self._robot = self._planner = self._joint_names = None
-            self._costmap, self._costmap_used = None, False
+            self._maps.clear()
             self._runner.clear()
-            self._costmap_version = None
-            self._claim_prepare(None)
-            self._occupancy = None
             self._bodies.clear()
             self._stats['robot'] = None     # /diagnostics: no robot model (WARN) until configured
             self._stats_dirty = True
@@ -627,7 +616,7 @@ class StompPlannerNode(ManagedNode):
                 if self._robot is not None:
                     self._planner = Planner(self._robot, self._scene.obstacles, options)
                     self._bodies.humans.options = self._live_options(self.params.values)
-                    self._schedule_prepare()     # the new planner's tables for the map
+                    self._maps.schedule_prepare()    # the new planner's tables for the map
         self.get_logger().info(f'parameters changed: {sorted(changed)}')
 
     # -- robot ---------------------------------------------------------------------------
@@ -669,7 +658,7 @@ class StompPlannerNode(ManagedNode):
             self._stats['robot'] = robot.name
             self._stats['warm_up_ms'] = warm_ms
             self._stats_dirty = True
-            self._schedule_prepare()
+            self._maps.schedule_prepare()
 
     def _on_robot_description(self, msg: String) -> None:
         stats = self._stats['robot_descriptions']
@@ -745,138 +734,6 @@ class StompPlannerNode(ManagedNode):
         else:
             self._throttled_warning(refused)
 
-    def _on_costmap(self, msg: PointCloud2) -> None:
-        stats = self._stats['costmaps']
-        stats['received'] += 1
-        self._stats_dirty = True
-        t0 = time.perf_counter()
-        try:
-            grid_format = is_grid_cloud(msg)
-            history = grid_history(msg) if grid_format else None
-            costmap = decode_costmap(msg, expected=self._scene.grid,
-                                     mode=None if grid_format else
-                                     'occ' if self.params['mode'] == 'occ' else 'occ_sdf')
-        except GridMismatchError as exc:
-            code, reason = exc.code, f'cost map refused ({exc.code}): {exc}'
-        except Exception as exc:  # noqa: BLE001 - any malformed cloud is refused
-            code, reason = 'malformed', f'cost map refused (malformed): {exc}'
-        else:
-            stats['last_decode_ms'] = round(1e3 * (time.perf_counter() - t0), 3)
-            stats['shape'] = list(costmap.grid.shape)
-            stats['format'] = 'grid' if grid_format else 'dense'
-            stats['map_mode'] = costmap.mode
-            stats['layers'] = grid_description(msg).get('layers') if grid_format else None
-            stats['accepted'] += 1
-            history, occupied = history if history is not None else (None, None)
-            stamp = {'sec': msg.header.stamp.sec, 'nanosec': msg.header.stamp.nanosec}
-            stats.update(stamp=stamp, history=history, occupied=occupied)
-            if history is not None and history < int(self.params['min_history']):
-                stats['without_history'] += 1
-            with self._lock:
-                if self._costmap is not None and not self._costmap_used:
-                    stats['replaced_unused'] += 1
-                self._costmap = costmap
-                self._costmap_used = False
-                self._costmap_version = {'received': stats['accepted'], 'stamp': stamp,
-                                         'mode': costmap.mode, 'layers': stats['layers'],
-                                         'history': history, 'occupied': occupied}
-                self._schedule_prepare()
-            return
-        stats['rejected'] += 1
-        stats['rejected_by'][code] += 1
-        stats['last_reason'] = reason
-        self._throttled_warning(reason + ' (the last good map is kept)')
-
-    def _claim_prepare(self, costmap) -> None:
-        """
-        Drop the pending (not started) preparation, if ``costmap`` is None or its map.
-
-        Its plan (or nobody, for a replaced map) makes the tables itself; caller holds the lock.
-        """
-        job = self._prepare_job
-        if job is not None and (costmap is None or job[1] is costmap):
-            self._prepare_job = None
-            job[2].set()
-
-    def _schedule_prepare(self) -> None:
-        """Hand the current planner and cost map to the prepare thread (caller holds the lock)."""
-        if self._planner is None or self._costmap is None:
-            return
-        self._claim_prepare(None)           # a replaced map is not prepared any more
-        self._prepared = threading.Event()
-        self._prepare_job = (self._planner, self._costmap, self._prepared)
-        self._prepare_wake.set()
-
-    def _prepare_worker(self) -> None:
-        """
-        Run :meth:`Planner.prepare` for each new map (or planner) on this thread.
-
-        Only while no goal runs (a running goal's plans and replans make their tables as
-        before, never competing with a preparation for the cores), only the latest map (a
-        map replaced before its turn is skipped), and after a preparation of d s the thread
-        rests d s (at most 1 s), so maps that arrive faster (the ``live_human`` layer) take
-        at most half a core. A goal waits for the preparation of its map while it runs
-        (:meth:`_wait_prepared`), and takes over one that has not started;
-        ``costmaps.prepared`` counts the maps prepared.
-        """
-        while not self._prepare_stop:
-            self._prepare_wake.wait(0.1)
-            goals = getattr(self, '_goals', None)
-            if goals is None or goals.current is not None:
-                time.sleep(0.05)            # a goal plans or executes: not now
-                continue
-            with self._lock:
-                job, self._prepare_job = self._prepare_job, None
-                self._prepare_wake.clear()
-            if job is None:
-                continue
-            planner, costmap, done = job
-            t0 = time.perf_counter()
-            try:
-                planner.prepare(costmap, self.params['mode'])
-            except Exception as exc:  # noqa: BLE001 - the plan then prepares it itself
-                self.get_logger().error(f'preparing the cost map failed: {exc}')
-            finally:
-                done.set()
-            took = time.perf_counter() - t0
-            with self._lock:
-                stats = self._stats['costmaps']
-                stats['prepared'] += 1
-                stats['last_prepare_ms'] = round(1e3 * took, 3)
-                self._stats_dirty = True
-            time.sleep(min(took, 1.0))
-
-    def _wait_prepared(self, goal: PlanGoal, costmap) -> None:
-        """Wait (worker thread) while the prepare thread makes ``costmap``'s tables."""
-        with self._lock:
-            self._claim_prepare(costmap)    # not started: this plan makes them itself
-            done = self._prepared if self._costmap is costmap else None
-        while done is not None and not done.wait(0.02) and not goal.cancel.is_set():
-            pass
-
-    def _on_occupancy(self, msg: PointCloud2) -> None:
-        """Keep H of ``human/occupancy`` for ``map_timing`` (its distance field made on use)."""
-        try:
-            counts = cloud_to_occupancy(msg, self._scene.grid)
-        except Exception as exc:  # noqa: BLE001 - a bad map is refused, the last one kept
-            self._throttled_warning(f'occupancy map refused (the last one is kept): {exc}')
-            return
-        with self._lock:
-            self._occupancy = (counts, None)
-
-    def _human_distance(self) -> HumanDistance | None:
-        """Return the distance field of H > 0 for ``map_timing`` (None: off or no map yet)."""
-        if not self.params['map_timing']:
-            return None
-        with self._lock:
-            if self._occupancy is None:
-                return None
-            counts, field = self._occupancy
-            if field is None:
-                field = HumanDistance.from_counts(counts, self._scene.grid)
-                self._occupancy = (counts, field)
-            return field
-
     # -- goals ---------------------------------------------------------------------------
     def _on_cancel(self, _request: Trigger.Request, response: Trigger.Response
                    ) -> Trigger.Response:
@@ -889,16 +746,8 @@ class StompPlannerNode(ManagedNode):
     def _inputs(self) -> RunInputs:
         """Return what a goal plans with now: planner, robot model, cost map, parameters."""
         with self._lock:
-            return RunInputs(self._planner, self._robot, self._costmap, self._options,
-                             self.params.values, self._costmap_version)
-
-    def _use_costmap(self, costmap) -> None:
-        """Count the first plan on ``costmap`` (``costmaps.used``)."""
-        with self._lock:
-            if self._costmap is costmap and not self._costmap_used:
-                self._costmap_used = True
-                self._stats['costmaps']['used'] += 1
-                self._stats_dirty = True
+            return RunInputs(self._planner, self._robot, self._maps.costmap, self._options,
+                             self.params.values, self._maps.version)
 
     def _mark_dirty(self) -> None:
         self._stats_dirty = True
@@ -1042,8 +891,7 @@ class StompPlannerNode(ManagedNode):
 
     def stop(self, reason: str = 'node shutting down') -> None:
         """Cancel any goal (final status ``canceled``) and stop the worker threads."""
-        self._prepare_stop = True
-        self._prepare_wake.set()
+        self._maps.stop()
         if not self._goals.shutdown(reason, timeout=10.0):
             self.get_logger().warning('the running goal did not stop within 10 s')
 
