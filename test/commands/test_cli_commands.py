@@ -15,7 +15,7 @@ def test_every_module_of_commands_is_a_subcommand_or_a_known_helper():
     assert modules - set(cli.COMMANDS.values()) == HELPERS
 
 
-def test_the_demo_client_is_no_subcommand(capsys):
+def test_the_demo_client_is_no_subcommand():
     parser = cli.build_parser()
     choices = parser._subparsers._group_actions[0].choices
     assert set(choices) == set(cli.COMMANDS)
