@@ -12,7 +12,8 @@ from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.planning.initial_guesses import GuessOptions
 from hacoll_ros.core.planning.metrics import trajcost
 from hacoll_ros.core.maps.obstacles import Box, ObstacleSet
-from hacoll_ros.core.planning.planner import FAILURE_CODES, Planner, PlannerOptions
+from hacoll_ros.core.planning.planner import (ARRIVAL_TOLERANCE, FAILURE_CODES, least_duration,
+                                              Planner, PlannerOptions)
 from hacoll_ros.core.robot.robot_model import pose_matrix, quat_from_matrix
 from hacoll_ros.core.planning.rrt_baseline import RrtOptions
 from hacoll_ros.core.maps.scene import Scene, default_config_dir
@@ -433,3 +434,57 @@ def test_warm_up_keeps_the_planner_caches_and_plans_alike(scene, layers, task):
     b = warm.plan(task.start, task.goal, cost_map=layers, rng=5)
     np.testing.assert_array_equal(a.waypoints, b.waypoints)
     np.testing.assert_array_equal(a.trajectory.times, b.trajectory.times)
+
+
+class _Pull:
+    """A live constraint whose cost pulls every waypoint towards ``centre`` (m), never refusing."""
+
+    def __init__(self, robot, centre, execution_time=None):
+        self.robot, self.centre, self.execution_time = robot, np.asarray(centre), execution_time
+
+    def endpoint_problem(self, start, goal):
+        return None
+
+    def cost(self, rollouts):
+        ee = self.robot.ee_position(rollouts.reshape(-1, rollouts.shape[-1]))
+        d = np.linalg.norm(ee - self.centre, axis=-1).reshape(rollouts.shape[:-1])
+        return 50.0 * d
+
+    def trajectory_ok(self, traj):
+        return True
+
+
+def test_a_constraint_with_an_execution_time_chooses_the_plan_that_arrives_first(
+        scene, planner, task):
+    """Issue 15: beside a body the live cost alone took a long way round (2.54 s vs 0.92 s)."""
+    flat = CostMap(scene.grid, np.full(scene.grid.shape, 0.5))
+    line = straight_line(task.start, task.goal, planner.options.num_waypoints)
+    centre = planner.robot.ee_position(line[15]) + np.array([0.0, 0.0, 0.4])
+    by_cost = planner.plan(task.start, task.goal, method='occ', cost_map=flat, rng=3,
+                           constraint=_Pull(planner.robot, centre))
+    soonest = planner.plan(task.start, task.goal, method='occ', cost_map=flat, rng=3,
+                           constraint=_Pull(planner.robot, centre, lambda t: t.duration))
+    _assert_valid_result(soonest, planner, task.start, task.goal)
+    assert not by_cost.by_arrival and soonest.by_arrival
+    straight = planner.time_path(line, 'occ', flat)
+    assert soonest.exec_time <= straight.duration + ARRIVAL_TOLERANCE
+    assert soonest.exec_time < by_cost.exec_time, (soonest.exec_time, by_cost.exec_time)
+    # a rank that no candidate passes (no speed keeps S_p on any): the cost order as before
+    never = planner.plan(task.start, task.goal, method='occ', cost_map=flat, rng=3,
+                         constraint=_Pull(planner.robot, centre, lambda t: float('inf')))
+    assert not never.by_arrival and never.guess == by_cost.guess
+    np.testing.assert_allclose(never.waypoints, by_cost.waypoints)
+
+
+def test_the_least_duration_bounds_every_timing_from_below(layers, planner, task):
+    vmax, amax = planner.timing.limits(planner.robot.dof)
+    guesses = planner.initial_guesses(task.start, task.goal, layers, 'occ', rng=0)
+    timed_any = False
+    for name, w in guesses.items():
+        timed = planner.time_path(w, 'occ', layers)
+        if timed is None:          # a guess through an obstacle
+            continue
+        timed_any = True
+        assert least_duration(w, vmax, amax) <= timed.duration + 1e-6, name
+    assert timed_any
+    assert least_duration(np.zeros((5, 6)), vmax, amax) == 0.0

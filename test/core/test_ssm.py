@@ -10,7 +10,8 @@ from hacoll_ros.core.execution.monitor import MonitorOptions, within_limits
 from hacoll_ros.core.planning.planner import PlanResult, STATUS_FAILED
 from hacoll_ros.core.robot.robot_model import RobotModel
 from hacoll_ros.core.maps.scene import Scene
-from hacoll_ros.core.execution.ssm import (approach, FRACTIONS, join_slope, path_samples,
+from hacoll_ros.core.execution.ssm import (approach, FRACTIONS, join_slope, live_constraint,
+                                           monitored_duration, path_samples,
                                            protective_clearance, rate_profile, retime, speed_caps,
                                            SsmOptions, STANDARD_SPEED)
 from hacoll_ros.core.planning.timing import time_parameterize, TimingOptions
@@ -56,6 +57,9 @@ def test_options_are_validated():
     with pytest.raises(ConfigError, match='approach_floor'):
         SsmOptions(approach_floor=-0.1)
     assert SsmOptions().human_speed == 'directed'
+    with pytest.raises(ConfigError, match='plan_selection'):
+        SsmOptions(plan_selection='fastest')
+    assert SsmOptions().plan_selection == 'arrival'
 
 
 def _moving_person(robot, traj, at, gap, velocity, dt=0.2):
@@ -300,3 +304,32 @@ def test_a_body_that_appears_within_s_p_is_reported_as_such(arm):
     assert out.failure == 'appeared_within_sp', out
     seen = cell.sup.execution['appeared_within_sp']
     assert seen['body_id'] == 7 and seen['separation'] < seen['protective']
+
+
+def test_the_monitored_duration_is_the_time_the_monitor_runs_a_plan(arm):
+    """Issue 15: the arrival a replan beside the bodies is chosen by (live_constraint)."""
+    robot, traj, limits = arm
+    nobody = LiveHumans(LiveHumanOptions()).capsules()
+    assert monitored_duration(traj, robot, nobody, SsmOptions(), limits) == traj.duration
+    far = monitored_duration(traj, robot, _person(robot, traj, 0.5, 2.5, 0.1), SsmOptions(),
+                             limits)
+    assert far == pytest.approx(traj.duration, rel=0.02)
+    near = monitored_duration(traj, robot, _person(robot, traj, 0.5, 0.35, 0.3), SsmOptions(),
+                              limits)
+    assert np.isfinite(near) and near > far                # slowed beside the person
+    blocked = monitored_duration(traj, robot, _person(robot, traj, 0.6, 0.05, 0.2),
+                                 SsmOptions(), limits)
+    assert blocked == float('inf')                         # the hand on the path
+
+
+def test_the_live_constraint_ranks_by_arrival_unless_told_the_cost(arm):
+    robot, traj, limits = arm
+    caps = _person(robot, traj, 0.5, 0.35, 0.3)
+    monitor = MonitorOptions()
+    ranked = live_constraint(robot, caps, monitor, SsmOptions(), limits)
+    assert ranked.options.retreat and ranked.execution_time(traj) == pytest.approx(
+        monitored_duration(traj, robot, caps, SsmOptions(), limits))
+    assert len(ranked.capsules) == len(caps)
+    assert float(ranked.capsules.protective.min()) > float(caps.separation)   # passable d.
+    plain = live_constraint(robot, caps, monitor, SsmOptions(plan_selection='cost'), limits)
+    assert plain.execution_time is None

@@ -18,6 +18,7 @@ from hacoll_ros.core.human.body_model import BodyModel
 from hacoll_ros.core.maps.costmap import CostMap
 from hacoll_ros.core.maps.layers.live_human import LiveHumans
 from hacoll_ros.core.execution.monitor import LiveConstraint
+from hacoll_ros.core.execution.ssm import live_constraint
 from hacoll_ros.core.planning.planner import Planner
 from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.evaluation.closed_loop import (ClosedLoopOptions, Scenario, simulate,
@@ -103,11 +104,9 @@ def _plan_seeing(cell, trial, options, must=True, mode='ssm'):
     if ssm.enabled:      # as stomp_planner with ssm: headroom, the passable distance
         planner = planner.with_timing(dataclasses.replace(
             planner.timing, max_acceleration=tuple((ssm.headroom * amax).tolist())))
-        constraint = LiveConstraint(planner.robot, ssm.planning_capsules(caps),
-                                    dataclasses.replace(monitor, retreat=True,
-                                                        cost_margin=ssm.cost_margin(
-                                                            caps, monitor.cost_margin,
-                                                            vmax, amax)))
+        constraint = live_constraint(planner.robot, caps, monitor, ssm,
+                                     (vmax, amax, planner.robot.limits.lower,
+                                      planner.robot.limits.upper), arrival=False)
     else:                # the stop-only monitor's: every protective distance d_p
         constraint = LiveConstraint(planner.robot, caps, monitor)
     result = planner.plan(task.start, task.goal, method='occ', cost_map=cost_map,
@@ -188,10 +187,11 @@ def test_a_reach_that_starts_while_the_arm_passes_is_waited_out_faster(cell, rea
     Issue 15: the reach from half a metre at 0.8 m/s starts 0.3-0.6 s into the motion.
 
     Never within 0.15 m of the moving arm, no ``separation_violated``, one halt at most and
-    within 3x (measured 2.7x and 2.9x; before the directed approach speed, the passable
-    distance the caps can drive and their time-resolved S_p: 4.6-4.8x with 4-5 halts). The
-    issue's 2x is not met: the halt from full speed is needed while the hand approaches, and
-    the arm then waits until it holds still (README, *Speed and separation monitoring*).
+    within the issue's 2x (measured 1.74x and 1.64x). The halt from full speed is needed
+    while the hand approaches; once it holds still the resume passes it on the plan the
+    monitor runs soonest (``plan_selection`` arrival: the straight line, 0.92 s, kept the
+    passable distance, where the STOMP result with the least live cost went 2.6 rad round the
+    hand, 2.54 s: 2.7x and 2.9x before). Waiting out the hold would take 2.4x.
     """
     planner, _, _, straight = cell
     trial, _ = reaching_person(planner, straight, 0.5, START + reach_at, 0.8, 2.5, at=at)
@@ -201,7 +201,7 @@ def test_a_reach_that_starts_while_the_arm_passes_is_waited_out_faster(cell, rea
     assert run.failure != 'separation_violated'
     assert run.min_separation_moving >= 0.15, (run.min_separation_moving, run.events)
     assert run.halts <= 1, run.events
-    assert run.completion_time <= 3.0 * traj.duration, (run.completion_time, traj.duration,
+    assert run.completion_time <= 2.0 * traj.duration, (run.completion_time, traj.duration,
                                                         run.events)
     assert run.rejected == 0
 

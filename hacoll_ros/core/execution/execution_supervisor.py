@@ -45,7 +45,6 @@ The live bodies' protective distance projects their speed over
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 import logging
 import time
@@ -59,8 +58,8 @@ from hacoll_ros.core.execution.monitor import (_prefix, continue_moving, hold_tr
                                                LiveConstraint, MonitorOptions, predict,
                                                ProgressTracker, splice, state_at, stop_trajectory,
                                                within_limits)
-from hacoll_ros.core.execution.ssm import (join_slope, protective_clearance, retime, speed_caps,
-                                           SpeedCaps, SsmOptions)
+from hacoll_ros.core.execution.ssm import (join_slope, live_constraint, protective_clearance,
+                                           retime, speed_caps, SpeedCaps, SsmOptions)
 from hacoll_ros.core.planning.timing import TimedTrajectory
 
 LOG = logging.getLogger(__name__)
@@ -535,15 +534,14 @@ class ExecutionSupervisor:
 
         Stop-only: every protective distance d_p (the speed over the whole reaction and
         stop). With speed scaling: the passable distance C + Z + v_h T_r
-        (:meth:`~hacoll_ros.core.execution.ssm.SsmOptions.planning_capsules`) and the retreat rule
-        for a start inside it (the monitor slows the arm for the rest of S_p).
+        (:meth:`~hacoll_ros.core.execution.ssm.SsmOptions.planning_capsules`), the retreat rule
+        for a start inside it (the monitor slows the arm for the rest of S_p) and, with
+        ``plan_selection`` ``'arrival'``, the plan that the monitor runs to the goal soonest
+        (:func:`~hacoll_ros.core.execution.ssm.live_constraint`).
         """
         if not self.ssm_on:
             return LiveConstraint(self.robot, caps, self.options)
-        margin = self.ssm.cost_margin(caps, self.options.cost_margin, self.limits[0],
-                                      self.limits[1])
-        opts = dataclasses.replace(self.options, retreat=True, cost_margin=margin)
-        return LiveConstraint(self.robot, self.ssm.planning_capsules(caps), opts)
+        return live_constraint(self.robot, caps, self.options, self.ssm, self.limits)
 
     def _account_speed(self, now: float, t_prog: float, moving: bool) -> None:
         """Time at reduced speed and the least fraction of the motion so far."""

@@ -40,7 +40,7 @@ from hacoll_ros.core.execution.goal_manager import CANCELED, FAILED, Goal, GoalM
 from hacoll_ros.core.execution.monitor import LiveConstraint, MonitorOptions
 from hacoll_ros.core.execution.preemption import (continuation, Motion, preemption_stop,
                                                   PreemptionStop)
-from hacoll_ros.core.execution.ssm import SsmOptions
+from hacoll_ros.core.execution.ssm import live_constraint, SsmOptions
 from hacoll_ros.core.maps.layers.live_human import BodyCapsules
 from hacoll_ros.core.planning.map_timing import HumanDistance
 from hacoll_ros.core.planning.planner import Planner, PlannerOptions, PlanResult
@@ -522,11 +522,8 @@ class GoalRun:
         if ssm_active(values):
             # the passable distance (the monitor slows for the rest of S_p); a start inside
             # it but outside C may leave when it moves away (the retreat rule)
-            ssm = self._ports.ssm_options(values)
-            vmax, amax = self._limits(robot)[:2]
-            margin = ssm.cost_margin(caps, opts.cost_margin, vmax, amax)
-            return LiveConstraint(robot, ssm.planning_capsules(caps),
-                                  dataclasses.replace(opts, retreat=True, cost_margin=margin))
+            return live_constraint(robot, caps, opts, self._ports.ssm_options(values),
+                                   self._limits(robot), arrival=False)
         return LiveConstraint(robot, caps, opts)
 
     def _count_ms(self, key: str, ms: float) -> None:

@@ -43,6 +43,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 import logging
 import math
+from typing import Callable
 
 import numpy as np
 from scipy.ndimage import map_coordinates
@@ -228,14 +229,22 @@ class LiveConstraint:
         The live bodies' snapshot the plan respects.
     options
         :class:`MonitorOptions` (cost weight and margin, check step).
+    execution_time
+        Optional ``execution_time(timed)`` -> s the monitor would take to run a timed plan
+        from its start against the bodies now (``inf``: no speed along it keeps the
+        protective distance): with it the planner chooses, among the candidates that pass
+        every check, the one that arrives first (the speed and separation monitor's:
+        :func:`hacoll_ros.core.execution.ssm.live_constraint`).
 
     """
 
     def __init__(self, robot, capsules: BodyCapsules,
-                 options: MonitorOptions | None = None) -> None:
+                 options: MonitorOptions | None = None,
+                 execution_time: Callable[[TimedTrajectory], float] | None = None) -> None:
         self.robot = robot
         self.capsules = capsules
         self.options = options or MonitorOptions()
+        self.execution_time = execution_time
         self._field: tuple | None = None
 
     def _margin_field(self) -> tuple:

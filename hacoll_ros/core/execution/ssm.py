@@ -58,13 +58,14 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+import functools
 
 import numpy as np
 
 from hacoll_ros.core.config import checked_flag, checked_number
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.maps.layers.live_human import BodyCapsules, FAR, segment_distances
-from hacoll_ros.core.execution.monitor import within_limits
+from hacoll_ros.core.execution.monitor import LiveConstraint, MonitorOptions, within_limits
 from hacoll_ros.core.planning.timing import TimedTrajectory
 
 #: The speed fractions the monitor chooses from, fastest first.
@@ -84,6 +85,8 @@ STANDARD_SPEED = 1.6
 _TIME_STEPS = 24
 #: How the monitor takes the human speed v_h (:func:`approach`).
 HUMAN_SPEEDS = ('directed', 'measured', 'standard')
+#: How a plan beside the live bodies is chosen (:attr:`SsmOptions.plan_selection`).
+PLAN_SELECTIONS = ('arrival', 'cost')
 
 
 @dataclass(frozen=True)
@@ -123,6 +126,12 @@ class SsmOptions:
     approach_floor
         m/s (>= 0), the least directed approach speed (a link that holds still or moves
         away counts this fast).
+    plan_selection
+        How a plan made beside the live bodies is chosen among the planner's candidates that
+        pass every check (:func:`live_constraint`): ``'arrival'`` (default) the one the
+        monitor runs to the goal soonest from its start against the bodies now
+        (:func:`monitored_duration`; ties and plans no speed can drive: the STOMP cost), or
+        ``'cost'`` the cheapest STOMP result (the planner's order without a monitor).
 
     """
 
@@ -136,6 +145,7 @@ class SsmOptions:
     buffer: float = 0.05
     human_speed: str = 'directed'
     approach_floor: float = 0.1
+    plan_selection: str = 'arrival'
 
     def __post_init__(self) -> None:
         object.__setattr__(self, 'enabled', checked_flag('ssm', 'enabled', self.enabled))
@@ -150,6 +160,9 @@ class SsmOptions:
         if self.human_speed not in HUMAN_SPEEDS:
             raise ConfigError(f'ssm human_speed must be one of {", ".join(HUMAN_SPEEDS)}, '
                               f'got {self.human_speed!r}')
+        if self.plan_selection not in PLAN_SELECTIONS:
+            raise ConfigError(f'ssm plan_selection must be one of {", ".join(PLAN_SELECTIONS)}'
+                              f', got {self.plan_selection!r}')
 
     def planning_capsules(self, capsules: BodyCapsules) -> BodyCapsules:
         """
@@ -605,3 +618,51 @@ def retime(base: TimedTrajectory, tau0: float, rate0: float, caps: SpeedCaps,
             return Retimed(traj, tk, r, L, end < len(taus))
         L *= 1.5
     return None
+
+
+def monitored_duration(traj: TimedTrajectory, robot, capsules: BodyCapsules,
+                       options: SsmOptions, limits) -> float:
+    """
+    Return s the monitor takes to run ``traj`` from its start against ``capsules`` now.
+
+    The speed caps of ``traj`` from its start (:func:`speed_caps`) and the motion the monitor
+    would send for it from rest (:func:`retime` leaving at the cap there), as a held arm's
+    resume or a replan is sent. ``limits``: (vmax, amax, lower, upper) per joint (rad/s,
+    rad/s^2, rad). ``inf`` when no speed along it keeps S_p or the retimed motion comes to
+    rest before the end (blocked while the bodies stay as they are). Without bodies: the
+    trajectory's own duration.
+    """
+    if len(capsules) == 0:
+        return float(traj.duration)
+    vmax, amax, lower, upper = limits
+    sc = speed_caps(traj, 0.0, robot, capsules, amax, options)
+    r = retime(traj, 0.0, float(sc.caps[0]), sc, vmax, amax, lower, upper)
+    if r is None or r.stops_short:
+        return float('inf')
+    return float(r.trajectory.duration)
+
+
+def live_constraint(robot, capsules: BodyCapsules, monitor: MonitorOptions,
+                    options: SsmOptions, limits, arrival: bool = True) -> LiveConstraint:
+    """
+    Return the live bodies as the planning constraint of a plan the speed-scaled monitor runs.
+
+    The passable distance (:meth:`SsmOptions.planning_capsules`: the monitor slows for the
+    rest of S_p), the live cost from :meth:`SsmOptions.cost_margin` on, the retreat rule (a
+    start inside the passable distance but outside C may leave when it moves away) and,
+    with ``plan_selection`` ``'arrival'``, the candidates ranked by
+    :func:`monitored_duration` against ``capsules`` (the bodies as measured, not inflated).
+    Measured beside a held hand: the STOMP result with the least live cost went 2.6 rad
+    around it for a 0.83 rad move (2.54 s), the straight line kept the passable distance and
+    the monitor ran it at full speed in 0.92 s. ``limits``: (vmax, amax, lower, upper).
+    ``arrival`` False: no ranking whatever ``plan_selection`` says (a goal's first plan,
+    ``goal_run``: ranked by arrival, the mid-motion reach's first plan became an unoptimized
+    detour whose halt rested 0.09 m from the held hand, inside C: the hold waited out, 3.3x).
+    """
+    vmax, amax = limits[0], limits[1]
+    margin = options.cost_margin(capsules, monitor.cost_margin, vmax, amax)
+    opts = dataclasses.replace(monitor, retreat=True, cost_margin=margin)
+    rank = (functools.partial(monitored_duration, robot=robot, capsules=capsules,
+                              options=options, limits=tuple(limits))
+            if arrival and options.plan_selection == 'arrival' else None)
+    return LiveConstraint(robot, options.planning_capsules(capsules), opts, execution_time=rank)

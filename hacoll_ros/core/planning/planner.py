@@ -51,7 +51,16 @@ path identical to an earlier guess - e.g. simplified to the straight line - is r
 straight line, a detour or an RRT path, the cheapest first - was kept),
 ``straight_line`` (True when the waypoints lie on the straight start-goal line within
 ``rrt_baseline.STRAIGHT_LINE_TOLERANCE`` rad: how often the baseline is STOMP's own first guess),
-``map_timing`` (True when the timing kept the map's speed bound, ``options.map_timing``).
+``map_timing`` (True when the timing kept the map's speed bound, ``options.map_timing``),
+``by_arrival`` (True when the constraint's ``execution_time`` chose the plan: below) and
+``unoptimized`` (True when that choice was an initial guess as it was, not its STOMP result).
+
+A ``constraint`` with an ``execution_time(timed)`` (s; the speed-scaled monitor's
+:func:`hacoll_ros.core.execution.ssm.live_constraint`) changes the selection: every STOMP result
+and every initial guess that passes the checks is ranked by the time the monitor would take to
+run it, and the soonest wins (within ``ARRIVAL_TOLERANCE``, the cheaper STOMP result); none
+with a finite time: the cost order below. Beside a body the live cost alone prefers a long way
+round (measured: 2.6 rad of joint travel for a 0.83 rad move past a held hand).
 
 Pipeline (methods ``occ``/``occ_sdf``): initial guesses = the straight joint-space line,
 ``guesses.count`` smooth detours of it chosen where STOMP's objective is low
@@ -110,6 +119,11 @@ METHODS = ('rrt', 'occ', 'occ_sdf')
 STATUS_SUCCEEDED = 'succeeded'
 STATUS_FAILED = 'failed'
 STATUS_CANCELED = 'canceled'
+#: s: a candidate that arrives within this of the soonest counts as tied with it
+#: (:meth:`Planner._soonest`; the STOMP cost then decides).
+ARRIVAL_TOLERANCE = 0.02
+#: Most candidates :meth:`Planner._soonest` times (the quickest by :func:`least_duration`).
+ARRIVAL_CANDIDATES = 5
 
 #: Failure codes of PlanResult.failure.
 FAILURE_CODES = ('invalid_input', 'start_out_of_limits', 'start_in_collision',
@@ -310,6 +324,8 @@ class PlanResult:
     fallback: bool = False
     straight_line: bool = False
     map_timing: bool = False
+    unoptimized: bool = False
+    by_arrival: bool = False
 
     @property
     def success(self) -> bool:
@@ -320,6 +336,23 @@ class PlanResult:
         """``trajcost=... trajlen=... exec_time=... plan_time=...`` (the CLI's last line)."""
         return (f'trajcost={self.trajcost:.3f} trajlen={self.trajlen:.4f} '
                 f'exec_time={self.exec_time:.3f} plan_time={self.plan_time:.4f}')
+
+
+def least_duration(waypoints: np.ndarray, max_velocity, max_acceleration) -> float:
+    """
+    Return a lower bound, s, of any rest-to-rest timing of the joint path ``waypoints``.
+
+    Per joint its total travel ``L`` (rad, the sum of its steps: a reversal stops it, so a
+    back-and-forth takes no less than one move of the whole length) at ``max_velocity``
+    (rad/s) and ``max_acceleration`` (rad/s^2): ``2 sqrt(L / a)`` below ``v^2 / a``, else
+    ``L / v + v / a`` (the bang-bang and trapezoidal profiles); the largest over the joints.
+    """
+    wp = np.asarray(waypoints, dtype=float)
+    travel = np.abs(np.diff(wp, axis=0)).sum(axis=0)
+    v = np.broadcast_to(np.asarray(max_velocity, dtype=float), travel.shape)
+    a = np.broadcast_to(np.asarray(max_acceleration, dtype=float), travel.shape)
+    t = np.where(travel < v * v / a, 2.0 * np.sqrt(travel / a), travel / v + v / a)
+    return float(t.max()) if t.size else 0.0
 
 
 def _generator(rng: np.random.Generator | int | None) -> tuple[np.random.Generator, int]:
@@ -659,9 +692,24 @@ class Planner:
             return failed('canceled', 'canceled', STATUS_CANCELED, start=q0, goal=q1)
         candidates = {n: r.cost for n, r in zip(names, results)}
         order = sorted(range(len(names)), key=lambda i: results[i].cost)
+        rank = getattr(constraint, 'execution_time', None)
+        timed_cache: dict[int, TimedTrajectory | None] = {}
+        if callable(rank):
+            chosen = self._soonest(names, guesses, results, order, constraint, bound, rank,
+                                   timed_cache)
+            if chosen is not None:
+                name, traj, timed, optimized = chosen
+                i = names.index(name)
+                return self._finish(t0, method, traj, timed, q0, q1, score_map, guess=name,
+                                    stomp_cost=results[i].cost if optimized else float('nan'),
+                                    iterations=results[i].iterations if optimized else 0,
+                                    candidates=candidates, map_timing=bound is not None,
+                                    unoptimized=not optimized, by_arrival=True)
         for i in order:
             traj = results[i].trajectory
-            timed = self._timed(traj, constraint, bound)  # checks the executed splines densely
+            # checks the executed splines densely
+            timed = (timed_cache[i] if i in timed_cache
+                     else self._timed(traj, constraint, bound))
             if timed is not None:
                 return self._finish(t0, method, traj, timed, q0, q1, score_map,
                                     guess=names[i], stomp_cost=results[i].cost,
@@ -684,6 +732,54 @@ class Planner:
         return failed('no_path', 'no collision-free trajectory: every STOMP result and every '
                       f'initial guess ({", ".join(names)}) collides{live}', start=q0, goal=q1,
                       candidates=candidates)
+
+    def _soonest(self, names: list[str], guesses: Mapping[str, np.ndarray], results,
+                 order: list[int], constraint: Any, bound, rank: Callable,
+                 timed_cache: dict) -> tuple | None:
+        """
+        Return (name, waypoints, timed, optimized) of the candidate that arrives first, or None.
+
+        The candidates are every STOMP result (in cost order) and every initial guess
+        unoptimized (smooth by construction: beside a body the live cost may pull STOMP into a
+        long way round); each must pass the timed checks (:meth:`_timed`, with the constraint)
+        and is ranked by ``rank(timed)`` (s, the constraint's ``execution_time``). The first
+        in that order within :data:`ARRIVAL_TOLERANCE` s of the soonest wins (the cheaper STOMP
+        result on a tie). They are timed in the order of :func:`least_duration` (a lower
+        bound of any timing of the path), at most :data:`ARRIVAL_CANDIDATES` of them, and
+        none whose bound is later than the soonest so far. ``timed_cache`` collects the
+        timed STOMP results by index (the cost order's loop reuses them). None when no
+        candidate has a finite rank (the caller keeps the cost order).
+        """
+        pool = [(names[i], results[i].trajectory, i) for i in order]
+        pool += [(names[i], guesses[names[i]], None)
+                 for i in sorted(range(len(names)), key=lambda i: results[i].initial_cost)]
+        vmax, amax = self.timing.limits(self.robot.dof)
+        lower = [least_duration(w, vmax, amax) for _, w, _ in pool]
+        ranked: dict[int, float] = {}
+        soonest = float('inf')
+        for k in np.argsort(lower, kind='stable')[:ARRIVAL_CANDIDATES]:
+            if lower[k] > soonest + ARRIVAL_TOLERANCE:
+                break
+            name, waypoints, i = pool[k]
+            timed = self._timed(waypoints, constraint, bound)
+            if i is not None:
+                timed_cache[i] = timed
+            if timed is None:
+                continue
+            arrival = float(rank(timed))
+            if np.isfinite(arrival):
+                ranked[int(k)] = arrival
+                soonest = min(soonest, arrival)
+                pool[k] = (name, waypoints, i, timed)
+        if not ranked:
+            return None
+        k = min(k for k, a in ranked.items() if a <= soonest + ARRIVAL_TOLERANCE)
+        name, waypoints, i, timed = pool[k]
+        LOG.info('plan beside the live bodies: %s%s arrives in %.2f s (of %s)', name,
+                 '' if i is not None else ' (unoptimized)', ranked[k],
+                 ', '.join(f'{pool[j][0]}{"" if pool[j][2] is not None else "*"} {a:.2f}'
+                           for j, a in ranked.items()))
+        return name, waypoints, timed, i is not None
 
     def initial_guesses(self, start, goal, cost_map, method: str | None = None,
                         rng: np.random.Generator | int | None = None
@@ -850,7 +946,8 @@ class Planner:
                 q0: np.ndarray, q1: np.ndarray, score_map: CostMap | None, guess: str,
                 stomp_cost: float = float('nan'), iterations: int = 0,
                 candidates: Mapping[str, float] | None = None,
-                fallback: bool = False, map_timing: bool = False) -> PlanResult:
+                fallback: bool = False, map_timing: bool = False, unoptimized: bool = False,
+                by_arrival: bool = False) -> PlanResult:
         plan_time = time.perf_counter() - t0
         cost = metric_trajcost(traj, self.robot, score_map) if score_map is not None \
             else float('nan')
@@ -861,4 +958,5 @@ class Planner:
                           exec_time=traj.duration, plan_time=plan_time, stomp_cost=stomp_cost,
                           iterations=iterations, guess=guess,
                           candidates=dict(candidates or {}), fallback=fallback,
-                          straight_line=straight, map_timing=map_timing)
+                          straight_line=straight, map_timing=map_timing,
+                          unoptimized=unoptimized, by_arrival=by_arrival)
