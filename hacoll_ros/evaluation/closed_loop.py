@@ -140,9 +140,10 @@ class ClosedLoopOptions:
         ``prediction_horizon`` alone).
     lead_time, replan_budget, resume_margin, check_step, goal_tolerance, retreat
         The monitor (:class:`MonitorOptions`).
-    ssm_reaction_time, ssm_headroom, ssm_human_speed, ssm_approach_floor
+    ssm_reaction_time, ssm_headroom, ssm_human_speed, ssm_approach_floor, ssm_plan_selection
         :class:`~hacoll_ros.core.execution.ssm.SsmOptions` ``reaction_time`` (T_r, s),
-        ``headroom``, ``human_speed`` (directed | measured | standard) and ``approach_floor`` (m/s)
+        ``headroom``, ``human_speed`` (directed | measured | standard), ``approach_floor`` (m/s)
+        and ``plan_selection`` (arrival | cost: how a replan beside the bodies is chosen)
         of the ``ssm`` and ``ssm_map`` modes (the old ``ssm`` and ``map_timing`` switches are these
         modes now).
 
@@ -174,6 +175,7 @@ class ClosedLoopOptions:
     ssm_headroom: float = 0.8
     ssm_human_speed: str = 'directed'
     ssm_approach_floor: float = 0.1
+    ssm_plan_selection: str = 'arrival'
 
     def __post_init__(self) -> None:
         for name in ('enabled',):
@@ -232,7 +234,8 @@ class ClosedLoopOptions:
         """Return the speed and separation monitor's options (the ``ssm`` modes: enabled)."""
         return SsmOptions(enabled=enabled, reaction_time=self.ssm_reaction_time,
                           headroom=self.ssm_headroom, human_speed=self.ssm_human_speed,
-                          approach_floor=self.ssm_approach_floor)
+                          approach_floor=self.ssm_approach_floor,
+                          plan_selection=self.ssm_plan_selection)
 
     def live_options(self, max_velocity=math.pi, max_acceleration=5.0) -> LiveHumanOptions:
         """

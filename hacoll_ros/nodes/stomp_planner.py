@@ -178,7 +178,7 @@ from hacoll_ros.core.execution.goal_manager import ACCEPTED, FAILED, Goal, GoalM
 from hacoll_ros.core.execution.goal_run import (GoalRun, GoalRunPorts, PlanGoal, RunInputs,
                                                 ssm_active)
 from hacoll_ros.core.execution.monitor import MonitorOptions, protective_horizon
-from hacoll_ros.core.execution.ssm import HUMAN_SPEEDS, SsmOptions
+from hacoll_ros.core.execution.ssm import HUMAN_SPEEDS, PLAN_SELECTIONS, SsmOptions
 from hacoll_ros.core.maps.layers.live_human import LiveHumanOptions
 from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.core.planning.planner import Planner, PlannerOptions, PlanResult
@@ -375,6 +375,11 @@ DYNAMIC_PARAMS = (
     ParamSpec('ssm_approach_floor', 0.1, 'm/s, the least directed approach speed (a hand that '
               'holds still or withdraws counts this fast)', check=non_negative,
               constraints='>= 0'),
+    ParamSpec('ssm_plan_selection', 'arrival', 'how a replan or resume beside the live bodies '
+              'is chosen (ssm): arrival (among the STOMP results and initial guesses that pass '
+              'every check, the one the monitor runs to the goal soonest) or cost (the cheapest '
+              'STOMP result)', check=one_of(*PLAN_SELECTIONS),
+              constraints=' | '.join(PLAN_SELECTIONS)),
     ParamSpec('ssm_headroom', 0.8, 'share (0, 1] of max_acceleration the nominal timing of a '
               'monitored plan uses (ssm): the rest lets the monitor slow the arm along its '
               'path', check=lambda v: None if in_range(1e-3, 1.0)(v) is None
@@ -808,7 +813,8 @@ class StompPlannerNode(ManagedNode):
                           buffer=float(values['ssm_buffer']),
                           headroom=float(values['ssm_headroom']),
                           human_speed=str(values['ssm_human_speed']),
-                          approach_floor=float(values['ssm_approach_floor']))
+                          approach_floor=float(values['ssm_approach_floor']),
+                          plan_selection=str(values['ssm_plan_selection']))
 
     def _send(self, traj: TimedTrajectory, robot: RobotModel, values: Mapping[str, Any],
               stamp_ns: int | None = None) -> list[str]:
