@@ -8,9 +8,10 @@ import pytest
 from hacoll_ros.core.maps.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.maps.layers.live_human import LiveHumanOptions, LiveHumans
-from hacoll_ros.core.execution.monitor import (brake, brake_end, continue_moving, LiveConstraint,
-                                               MonitorOptions, predict, ProgressTracker, splice,
-                                               state_at, stop_trajectory)
+from hacoll_ros.core.execution.monitor import (brake, brake_end, continue_moving,
+                                               hold_trajectory, LiveConstraint, MonitorOptions,
+                                               predict, ProgressTracker, splice, state_at,
+                                               stop_trajectory)
 from hacoll_ros.core.planning.timing import quintic_sample
 from hacoll_ros.core.planning.planner import Planner, PlannerOptions
 from hacoll_ros.core.robot.robot_model import RobotModel
@@ -118,6 +119,18 @@ def test_progress_tracker_matches_states_forward_only(setup):
     assert tracker.update(state_at(traj, 0.2)[0], elapsed=traj.duration + 1) == \
         pytest.approx(traj.duration)
     assert tracker.reached(GOAL, 1e-6)
+
+
+def test_progress_tracker_on_a_hold_follows_the_clock_not_time_zero(setup):
+    """A trajectory that holds still (a stop's rest, a hold): at rest on it is progress."""
+    robot = setup['robot']
+    hold = hold_trajectory(GOAL, robot.joint_names)
+    tracker = ProgressTracker(hold)
+    assert tracker.update(GOAL, elapsed=0.0) == pytest.approx(0.0)
+    assert tracker.update(GOAL, elapsed=0.5 * hold.duration) == \
+        pytest.approx(0.5 * hold.duration, abs=0.003)
+    assert tracker.update(GOAL, elapsed=hold.duration + 1.0) == pytest.approx(hold.duration)
+    assert tracker.error == pytest.approx(0.0)
 
 
 def _jtc_ok(traj, robot, replacement):

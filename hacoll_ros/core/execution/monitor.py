@@ -367,7 +367,9 @@ class ProgressTracker:
 
         The match is searched in [current time, ``elapsed`` + ``slack``] (``elapsed``: wall
         time since the trajectory was sent, s): the controller never runs ahead of the
-        clock, and the progress never goes back.
+        clock, and the progress never goes back. Where several times match equally (the arm
+        at rest on a part that holds still, e.g. a hold or a stop's rest), the latest of them
+        not after ``elapsed`` is taken: a rest that lasts is progress, not time 0.
         """
         hi = np.searchsorted(self.times, max(elapsed, self.time) + slack, side='right')
         lo = np.searchsorted(self.times, self.time, side='left')
@@ -375,6 +377,10 @@ class ProgressTracker:
         hi = max(hi, lo + 1)
         d = np.abs(self.positions[lo:hi] - np.asarray(q, dtype=float)).max(axis=1)
         k = int(np.argmin(d))
+        ties = np.flatnonzero(d <= d[k] + 1e-9)
+        if len(ties) > 1:
+            due = ties[self.times[lo + ties] <= max(elapsed, self.time) + 1e-9]
+            k = int(due[-1]) if len(due) else k
         self.time = float(self.times[lo + k])
         self.error = float(d[k])
         return self.time
