@@ -103,6 +103,17 @@ def test_an_arm_that_does_not_follow_and_one_that_never_arrives_fail():
     assert cell.sup.counts['execution_timeouts'] == 1
 
 
+def test_a_joint_state_from_before_the_send_does_not_put_the_stop_ahead_of_the_arm():
+    """The last state predates the send (a loaded machine): the stop starts where the arm is."""
+    cell = _Cell(person_at=0.95, plan_ok=False)
+    sup, traj = cell.sup, cell.traj
+    cell.clock[0] = 0.3                     # 0.3 s after the send, the state from 0.5 s before
+    assert sup.step(START, -0.5, version=len(cell.humans), trigger={'sec': 1}) is None
+    assert len(cell.sent) == 1 and sup.held
+    start = cell.sent[0][0].positions[0]
+    np.testing.assert_allclose(start, traj.sample(np.array([0.3]))[0][0], atol=1e-6)
+
+
 def test_a_stop_the_controller_refused_is_sent_again_from_the_motion_it_kept():
     """The JTC refused the stop (it came late) and kept the plan: a new stop, not a give-up."""
     cell = _Cell(person_at=0.95, plan_ok=False)

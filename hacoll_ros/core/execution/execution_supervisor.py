@@ -250,8 +250,16 @@ class ExecutionSupervisor:
         return float(np.interp(t, times, taus)), float(np.interp(t, times, rates))
 
     def progress_now(self) -> float:
-        """Return the trajectory time now: the matched progress plus the joint state's age."""
-        return min(self.tracker.time + (self._clock() - self.js_time), self.traj.duration)
+        """
+        Return the trajectory time now: the matched progress plus the joint state's age.
+
+        A joint state measured before the running trajectory was sent places the arm at its
+        start at best: the age counts from the send then, not from the measurement (else the
+        stop of a loaded machine, whose last state predates the send, starts ahead of the arm
+        and the controller refuses it).
+        """
+        since = max(self.js_time, self.sent)
+        return min(self.tracker.time + (self._clock() - since), self.traj.duration)
 
     def _count(self, key: str) -> None:
         self.counts[key] = self.counts.get(key, 0) + 1
