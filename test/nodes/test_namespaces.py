@@ -115,7 +115,7 @@ def test_each_cell_has_its_own_topics_and_nothing_at_the_root(cells, ros_node):
             infos = _endpoints(ros_node, f'/{ns}/{topic}')
             assert infos, topic
             for info in infos:
-                assert info.node_namespace == f'/{ns}' or info.node_name == 'test_namespaces', \
+                assert info.node_namespace == f'/{ns}' or info.node_name == ros_node.get_name(), \
                     (ns, topic, info.node_namespace, info.node_name)
 
 

@@ -5,6 +5,7 @@ its ``~/set_parameters`` service from a second node, as ``ros2 param set`` would
 """
 
 import itertools
+import os
 
 import pytest
 import rclpy
@@ -16,7 +17,7 @@ from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.ros.params import (finite_vector, in_range, non_empty, one_of, ParameterTable,
                                    ParamSpec, positive)
 
-_names = (f'params_test_{i}' for i in itertools.count())
+_names = (f'params_test_{os.getpid()}_{i}' for i in itertools.count())
 
 
 @pytest.fixture(scope='module', autouse=True)

@@ -114,10 +114,12 @@ def final_goal_status(node, statuses: list, goal_id: int, timeout: float = 30.0)
 
 
 def ros_node_fixture(node_name: str, scope: str = 'module', fixture_name: str = 'ros_node'):
-    """Return a pytest fixture that yields an rclpy node named ``node_name``.
+    """Return a pytest fixture that yields an rclpy node named ``node_name`` + ``_<pid>``.
 
     The fixture initialises rclpy, creates the node, and on teardown destroys it and calls
     ``rclpy.try_shutdown()``. Assign it in a test module: ``ros_node = ros_node_fixture(...)``.
+    The pid suffix keeps the name unique across concurrent pytest processes (xdist workers,
+    two runs on one machine); ``node.get_name()`` is the name.
     """
     import pytest
 
@@ -125,7 +127,7 @@ def ros_node_fixture(node_name: str, scope: str = 'module', fixture_name: str = 
     def _ros_node():
         import rclpy
         rclpy.init()
-        node = rclpy.create_node(node_name)
+        node = rclpy.create_node(f'{node_name}_{os.getpid()}')
         yield node
         node.destroy_node()
         rclpy.try_shutdown()
