@@ -5,8 +5,15 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.hacoll-installed
 PYTEST_ARGS ?=
+# `make test` runs the suite in TEST_WORKERS pytest-xdist processes, each on its own
+# ROS_DOMAIN_ID (test/conftest.py), a test file per worker (--dist loadfile: a file's
+# module-scoped node fixtures start once). One file in one process:
+#   make test PYTEST_ARGS='-n 0 test/nodes/test_bringup.py'
+# Tests marked `slow` (campaigns, soaks; pytest.ini) run only in `make test-all`.
+TEST_WORKERS ?= 3
+XDIST := -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
-.PHONY: venv demo test lint bench clean
+.PHONY: venv demo test test-all lint bench clean
 
 venv: $(STAMP)
 
@@ -22,7 +29,10 @@ demo: $(STAMP)
 	$(VENV)/bin/hacoll demo
 
 test: $(STAMP)
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest $(XDIST) $(PYTEST_ARGS)
+
+test-all: $(STAMP)
+	$(PY) -m pytest $(XDIST) -m '' $(PYTEST_ARGS)
 
 lint: $(STAMP)
 	$(PY) -m flake8 hacoll_ros test benchmarks

@@ -13,3 +13,19 @@ from support.domains import choose_domain_id
 os.environ['ROS_DOMAIN_ID'] = str(choose_domain_id(os.environ, claim_domain_id, os.getpid()))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+
+# Under pytest-xdist (`make test`: --dist loadfile --no-loadscope-reorder) the files are handed
+# to the workers in collection order; the ones that start node processes and run the pipeline
+# take longest, so they go first and the quick pure tests fill the gaps at the end.
+_FIRST = ('integration', 'nodes', 'commands', 'evaluation')
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under xdist, order the files so that the long node and pipeline ones start first."""
+    if 'PYTEST_XDIST_WORKER' not in os.environ:
+        return
+
+    def rank(item):
+        parts = item.nodeid.split('/')
+        return _FIRST.index(parts[1]) if len(parts) > 2 and parts[1] in _FIRST else len(_FIRST)
+    items.sort(key=rank)        # stable: the order within a file and a rank is kept

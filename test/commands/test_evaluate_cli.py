@@ -135,9 +135,8 @@ def test_evaluate_errors(small_config, tmp_path):
     assert not list(Path(tmp_path).glob('*.json'))
 
 
-def test_evaluate_closed_loop(small_config, tmp_path):
-    """--closed-loop: runs per method and mode, the results.md section, CSV, figures; then
-    --closed-loop-only replaces that section and keeps the rest of the report."""
+def _with_reach_bag(small_config):
+    """Add the first bundled reach trial (and the bags index) beside the short trials."""
     bags = small_config.parent / 'bags'
     reach = bags / 'reach'
     if not reach.exists():
@@ -145,6 +144,45 @@ def test_evaluate_closed_loop(small_config, tmp_path):
         src = trial_bags('reach', trials=[0])[0]
         (reach / src.name).symlink_to(src, target_is_directory=True)
         (bags / 'index.yaml').symlink_to(src.parent.parent / 'index.yaml')
+
+
+def test_evaluate_closed_loop_of_one_method_then_another_mode_alone(small_config, tmp_path):
+    """The cheap representative of the campaign below: --closed-loop with one method and mode
+    on the held-out trial, then --closed-loop-only in another mode replaces only its section."""
+    _with_reach_bag(small_config)
+    cfg = tmp_path / 'evaluation.yaml'
+    cfg.write_text(small_config.read_text() + '  closed_loop: {enabled: false, heldout_trials: 1, '
+                   'reach_trials: 0, start_fractions: [0.3], tasks: [short], modes: [stop]}\n'
+                   '  methods: [occ]\n')
+    out = tmp_path / 'results'
+    proc = _hacoll('evaluate', '--eval-config', cfg, '--tasks', 'short', '--trials', 1,
+                   '--holdout', 1, '--closed-loop', '--no-progress', '--no-figures', '-o', out)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    runs = json.loads((out / 'results.json').read_text())['closed_loop']['runs']
+    assert [(r['method'], r['mode'], r['monitor'], r['trial']) for r in runs] == [
+        ('occ', 'stop', True, 'short/trial_03')]
+    md = (out / 'results.md').read_text()
+    assert '## Closed loop: monitoring modes' in md and '| Occ | stop-only | 1 |' in md
+    assert len((out / 'closed_loop_runs.csv').read_text().splitlines()) == 1 + 1
+    assert 'closed loop: 1 runs' in proc.stdout
+    only = tmp_path / 'only.yaml'
+    only.write_text(cfg.read_text().replace('modes: [stop]', 'modes: [ssm]'))
+    proc = _hacoll('evaluate', '--eval-config', only, '--tasks', 'short', '--holdout', 1,
+                   '--closed-loop-only', '--no-progress', '--no-figures', '-o', out)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    md2 = (out / 'results.md').read_text()
+    assert md2.split('## Closed loop: ')[0] == md.split('## Closed loop: ')[0]
+    assert '| Occ | SSM | 1 |' in md2 and '| Occ | stop-only |' not in md2
+
+
+@pytest.mark.slow
+def test_evaluate_closed_loop(small_config, tmp_path):
+    """--closed-loop: runs per method and mode, the results.md section, CSV, figures; then
+    --closed-loop-only replaces that section and keeps the rest of the report.
+
+    A campaign of 14 closed-loop runs in two processes (about 45 s): `make test-all`.
+    """
+    _with_reach_bag(small_config)
     cfg = tmp_path / 'evaluation.yaml'
     cfg.write_text(small_config.read_text() + '  closed_loop: {enabled: false, heldout_trials: 1, '
                    'reach_trials: 1, start_fractions: [0.3], tasks: [short], '
