@@ -479,13 +479,19 @@ def test_skeletons_off_the_grid_are_counted_and_warned(setup, ros_node):
         joints = probe.stats['joints']
         assert joints['outside'] == 128 and joints['inside'] == 0, joints
         assert joints['outside_share'] == 1.0 and 'z [-1.00, 1.00]' in joints['grid'], joints
-        assert spin_until(ros_node, lambda: any(
-            s.level == b'\x01' and 'most skeleton joints are outside the grid' in s.message
-            for s in diags), 10.0), [s.message for s in diags]
-        warn = next(s for s in diags if b'\x01' == s.level and 'outside the grid' in s.message)
+        # the WARN of the four frames (a status published while they were being taken, on a
+        # loaded machine, already warns with the joints of the first ones)
+
+        def warns():
+            return [s for s in diags if s.level == b'\x01'
+                    and 'most skeleton joints are outside the grid' in s.message
+                    and {kv.key: kv.value for kv in s.values}.get('joints.outside') == '128']
+        assert spin_until(ros_node, lambda: bool(warns()), 10.0), \
+            ('no WARN with the 128 joints outside on /diagnostics within 10 s',
+             [(s.message, {kv.key: kv.value for kv in s.values}.get('joints.outside'))
+              for s in diags])
+        warn = warns()[0]
         assert 'joints span x [' in warn.message and 'the grid x [-1.00, 1.00]' in warn.message
-        values = {kv.key: kv.value for kv in warn.values}
-        assert values['joints.outside'] == '128'
         assert 'skeleton joints of the last' in setup['log'].read_text()
     finally:
         ros_node.destroy_subscription(sub)
