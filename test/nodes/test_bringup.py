@@ -249,6 +249,9 @@ def test_killed_managed_nodes_are_driven_back_to_active(tmp_path, ros_node):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     text = log.read_text()
-    assert 'did not answer' not in text and 'failed to' not in text, text
+    # bringup's own lines (its children's output is in the log too: a restarted child's rclpy
+    # may warn 'failed to send response' to a get_state that bringup already asked again)
+    mine = [line for line in text.splitlines() if line.startswith('[bringup]')]
+    assert not [line for line in mine if 'did not answer' in line or 'failed to' in line], text
     st = _read_status(status_file)
     assert st['failed'] == {n: -9 for n in MANAGED_CHILDREN}, st

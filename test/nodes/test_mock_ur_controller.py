@@ -105,9 +105,11 @@ def setup(tmp_path_factory, ros_node):
     log = tmp / 'node.log'
     proc = start_node(NODE, params_file=params, log_path=log)
     probe = Probe(ros_node)
+    # up: its stats, joint states, the latched speed scaling, and a reader of the commands
     ok = spin_until(ros_node, lambda: probe.stats is not None and len(probe.states) > 5
-                    and probe.pub.get_subscription_count() > 0, 30.0)
-    assert ok, f'node did not come up:\n{log.read_text()}'
+                    and probe.scaling and probe.pub.get_subscription_count() > 0, 30.0)
+    assert ok, f'node did not come up within 30 s (stats, joint states, speed scaling, a ' \
+        f'command reader):\n{log.read_text()}'
     yield {'probe': probe, 'robot': robot, 'log': log, 'proc': proc}
     assert proc.poll() is None, f'node died:\n{log.read_text()}'
     assert stop_process(proc) == 0, log.read_text()

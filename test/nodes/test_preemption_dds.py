@@ -50,6 +50,7 @@ class Cell:
         self.node, self.robot = node, robot
         self.status, self.states, self.trajs = [], [], []
         self.ctrl, self.stats = {}, {}
+        self.ctrl_updates = 0
         self.on_state = None
         self.map_pub = node.create_publisher(PointCloud2, '/human/costmap_grid', LATCHED_QOS)
         self.goal_pub = node.create_publisher(JointState, f'{NODE}/goal_joints', GOAL_QOS)
@@ -59,12 +60,22 @@ class Cell:
             node.create_subscription(String, f'{NODE}/stats',
                                      lambda m: self.stats.update(json.loads(m.data)),
                                      LATCHED_QOS),
-            node.create_subscription(String, '/mock_ur_controller/stats',
-                                     lambda m: self.ctrl.update(json.loads(m.data)),
+            node.create_subscription(String, '/mock_ur_controller/stats', self._on_ctrl,
                                      LATCHED_QOS),
             node.create_subscription(JointState, '/joint_states', self._on_js, COMMAND_QOS),
             node.create_subscription(JointTrajectory, UR_TOPIC, self.trajs.append, COMMAND_QOS),
         ]
+
+    def _on_ctrl(self, msg):
+        self.ctrl.update(json.loads(msg.data))
+        self.ctrl_updates += 1
+
+    def ctrl_current(self, timeout=10.0):
+        """Spin until a controller ~/stats published after this call arrived (1 Hz)."""
+        n = self.ctrl_updates
+        # the first one to arrive may have been on its way before the call
+        assert spin_until(self.node, lambda: self.ctrl_updates >= n + 2, timeout), \
+            f'no new /mock_ur_controller/stats within {timeout} s: {self.text()}'
 
     def _on_js(self, msg):
         q = joint_state_vector(msg, self.robot.joint_names)
@@ -132,7 +143,9 @@ def cell(tmp_path_factory, ros_node):
                         and c.goal_pub.get_subscription_count() > 0
                         and c.stats.get('costmaps', {}).get('accepted', 0) >= 1, 60.0)
         assert ok, c.text()
-        spin_until(ros_node, lambda: False, 2.0)     # the planner has the controller's state
+        # the planner has the controller's joint states
+        assert spin_until(ros_node, lambda: c.stats.get('joint_states', {}).get('received', 0)
+                          > 0, 30.0), f'the planner took no joint state within 30 s: {c.text()}'
         yield c
         died = {n: p.poll() for n, p in procs.items()}
         assert all(code is None for code in died.values()), c.text()
@@ -194,7 +207,7 @@ def test_a_goal_sent_while_the_arm_moves_continues_its_stop(cell, monitor):
     first, second = _preempt_early(cell, GOAL2)
     st1, st2 = cell.final(first), cell.final(second)
     cell.settle()
-    spin_until(cell.node, lambda: False, 1.5)       # the controller's stats are current
+    cell.ctrl_current()
     assert cell.ctrl['rejected_total'] == rejected, (cell.ctrl, cell.text())
     worst_q, worst_v = cell.jumps(since)
     assert worst_q <= 1e-3 and worst_v <= 0.02, (worst_q, worst_v, cell.text())
