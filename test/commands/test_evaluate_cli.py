@@ -2,6 +2,7 @@
 
 import json
 from pathlib import Path
+import shutil
 import subprocess
 import sys
 
@@ -146,33 +147,34 @@ def _with_reach_bag(small_config):
         (bags / 'index.yaml').symlink_to(src.parent.parent / 'index.yaml')
 
 
-def test_evaluate_closed_loop_of_one_method_then_another_mode_alone(small_config, tmp_path):
-    """The cheap representative of the campaign below: --closed-loop with one method and mode
-    on the held-out trial, then --closed-loop-only in another mode replaces only its section."""
+def test_evaluate_closed_loop_only_adds_its_section_to_a_run(run_dir, small_config, tmp_path):
+    """The cheap representative of the campaign below (one process, one closed-loop run):
+    --closed-loop-only over an earlier run's results adds the closed-loop section, the runs'
+    JSON and CSV, and keeps the rest of the report."""
     _with_reach_bag(small_config)
+    out = tmp_path / 'results'
+    shutil.copytree(run_dir[1], out)
+    md = (out / 'results.md').read_text()
+    tasks = json.loads((out / 'results.json').read_text())['tasks']
     cfg = tmp_path / 'evaluation.yaml'
     cfg.write_text(small_config.read_text() + '  closed_loop: {enabled: false, heldout_trials: 1, '
                    'reach_trials: 0, start_fractions: [0.3], tasks: [short], modes: [stop]}\n'
                    '  methods: [occ]\n')
-    out = tmp_path / 'results'
-    proc = _hacoll('evaluate', '--eval-config', cfg, '--tasks', 'short', '--trials', 1,
-                   '--holdout', 1, '--closed-loop', '--no-progress', '--no-figures', '-o', out)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    runs = json.loads((out / 'results.json').read_text())['closed_loop']['runs']
-    assert [(r['method'], r['mode'], r['monitor'], r['trial']) for r in runs] == [
-        ('occ', 'stop', True, 'short/trial_03')]
-    md = (out / 'results.md').read_text()
-    assert '## Closed loop: monitoring modes' in md and '| Occ | stop-only | 1 |' in md
-    assert len((out / 'closed_loop_runs.csv').read_text().splitlines()) == 1 + 1
-    assert 'closed loop: 1 runs' in proc.stdout
-    only = tmp_path / 'only.yaml'
-    only.write_text(cfg.read_text().replace('modes: [stop]', 'modes: [ssm]'))
-    proc = _hacoll('evaluate', '--eval-config', only, '--tasks', 'short', '--holdout', 1,
+    proc = _hacoll('evaluate', '--eval-config', cfg, '--tasks', 'short', '--holdout', 1,
                    '--closed-loop-only', '--no-progress', '--no-figures', '-o', out)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    data = json.loads((out / 'results.json').read_text())
+    assert data['tasks'] == tasks
+    runs = data['closed_loop']['runs']
+    assert [(r['method'], r['mode'], r['monitor'], r['trial']) for r in runs] == [
+        ('occ', 'stop', True, 'short/trial_03')]
     md2 = (out / 'results.md').read_text()
-    assert md2.split('## Closed loop: ')[0] == md.split('## Closed loop: ')[0]
-    assert '| Occ | SSM | 1 |' in md2 and '| Occ | stop-only |' not in md2
+    assert '## Closed loop: monitoring modes' in md2 and '| Occ | stop-only | 1 |' in md2
+    head, section = md2.split('## Closed loop: ', 1)
+    rest = section[section.index('\n## '):] if '\n## ' in section else ''
+    assert (head + rest).split() == md.split()          # the rest of the report as it was
+    assert len((out / 'closed_loop_runs.csv').read_text().splitlines()) == 1 + 1
+    assert 'closed loop: 1 runs' in proc.stdout
 
 
 @pytest.mark.slow
