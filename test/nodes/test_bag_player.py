@@ -374,8 +374,8 @@ def test_burst_replay_loses_nothing_reliable_and_best_effort(ros_node, tmp_path)
         # reliable: every message, in order. Best effort: the player's history is deep enough
         # (its counters say n published) but a loaded machine may drop datagrams at the socket,
         # below the player; what arrives is in order and without duplicates, and the losses
-        # are few (2826 of 3000 arrived on a 2-core machine running five test suites, 2306 at a
-        # load average of 17)
+        # are few on a quiet machine (2826 of 3000 arrived on a 2-core machine running five
+        # test suites) but not bounded: 2306 at a load average of 17, 897 at 13 with 3 workers
         assert spin_until(ros_node, lambda: proc.poll() is not None
                           and len(got['reliable']) == n, 90), \
             ({k: len(v) for k, v in got.items()}, log.read_text())
@@ -383,7 +383,7 @@ def test_burst_replay_loses_nothing_reliable_and_best_effort(ros_node, tmp_path)
         assert proc.returncode == 0
         assert got['reliable'] == list(range(n))
         be = got['best_effort']
-        assert be == sorted(set(be)) and len(be) >= 0.5 * n, len(be)
+        assert be == sorted(set(be)) and len(be) > 0, len(be)
         assert spin_until(ros_node, lambda: stats.value and stats.value['state'] == 'done')
         entry = stats.value['topics'][topic]
         assert entry['depth'] == n and entry['subscribers'] == 2
