@@ -1,15 +1,31 @@
-"""Test-wide setup: a private ROS_DOMAIN_ID per test run, localhost-only discovery."""
+"""Test-wide setup: a private ROS_DOMAIN_ID per pytest process, localhost-only discovery."""
 
 import os
 
 from hacoll_ros.ros.domain import claim_domain_id
+from support.domains import choose_domain_id
 
-# Chosen once per pytest process, before any rclpy import, so that concurrent runs on one
-# machine (two developers, CI, a demo) never see each other's topics: the id is locked for the
-# run's lifetime (hacoll_ros/ros/domain.py, shared with `hacoll demo`). HACOLL_TEST_DOMAIN_ID
-# (set by the caller) overrides the choice.
-if 'HACOLL_TEST_DOMAIN_ID' not in os.environ:
-    os.environ['HACOLL_TEST_DOMAIN_ID'] = str(claim_domain_id())
-os.environ['ROS_DOMAIN_ID'] = os.environ['HACOLL_TEST_DOMAIN_ID']
+# Chosen once per pytest process (a run alone, or each pytest-xdist worker), before any rclpy
+# import, so that concurrent runs on one machine (two developers, CI, a demo) and the workers of
+# one run never see each other's topics: the id is locked for the process's lifetime
+# (hacoll_ros/ros/domain.py, shared with `hacoll demo`). HACOLL_TEST_DOMAIN_ID set by the caller
+# overrides the choice; under xdist worker gw<N> then takes that id + N (test/support/domains.py).
+os.environ['ROS_DOMAIN_ID'] = str(choose_domain_id(os.environ, claim_domain_id, os.getpid()))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+
+# Under pytest-xdist (`make test`: --dist loadfile --no-loadscope-reorder) the files are handed
+# to the workers in collection order; the ones that start node processes and run the pipeline
+# take longest, so they go first and the quick pure tests fill the gaps at the end.
+_FIRST = ('integration', 'nodes', 'commands', 'evaluation')
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under xdist, order the files so that the long node and pipeline ones start first."""
+    if 'PYTEST_XDIST_WORKER' not in os.environ:
+        return
+
+    def rank(item):
+        parts = item.nodeid.split('/')
+        return _FIRST.index(parts[1]) if len(parts) > 2 and parts[1] in _FIRST else len(_FIRST)
+    items.sort(key=rank)        # stable: the order within a file and a rank is kept
