@@ -104,7 +104,32 @@ class DemoClient(Node):
         if self.leg is not None:
             q = self.arm_positions()
             if q is not None:
+                self._anchor_leg(q, msg)
                 self._on_leg_joint_state(q)
+
+    def _anchor_leg(self, q: np.ndarray, msg: JointState) -> None:
+        """
+        Move the leg's time 0 back to when the arm started moving, by the joint state's stamp.
+
+        The person's frames are timed from the trajectory's arrival on the controller topic as
+        this node saw it; a loaded machine hands this node the message late, while the
+        controller already runs it, and the person would come late to the motion. The first
+        joint state off the trajectory's start (1 mrad) dates the start by its stamp (the
+        controller's clock, ROS time here), converted to this node's monotonic clock; time 0
+        only ever moves earlier, once per leg.
+        """
+        leg = self.leg
+        if leg['t0'] is None or leg.get('anchored') or leg['planned'] is None:
+            return
+        if float(np.max(np.abs(q - leg['planned'].positions[0]))) < 1e-3:
+            return
+        leg['anchored'] = True
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if stamp_ns <= 0:
+            return
+        age = (self.get_clock().now().nanoseconds - stamp_ns) * 1e-9
+        if 0.0 <= age <= 5.0:
+            leg['t0'] = min(leg['t0'], time.monotonic() - age)
 
     def arm_positions(self) -> np.ndarray | None:
         """Return where the controller reports the arm (rad, the model's joints), or None."""
