@@ -698,6 +698,7 @@ class StompPlannerNode(ManagedNode):
     def _on_joint_state(self, msg: JointState) -> None:
         stats = self._stats['joint_states']
         stats['received'] += 1
+        self._stats_dirty = True        # ~/stats shows the count (at most once per period)
         names = self._joint_names
         if names is None:
             return  # no robot model yet: nothing to read
