@@ -693,7 +693,9 @@ class Planner:
         candidates = {n: r.cost for n, r in zip(names, results)}
         order = sorted(range(len(names)), key=lambda i: results[i].cost)
         rank = getattr(constraint, 'execution_time', None)
-        timed_cache: dict[int, TimedTrajectory | None] = {}
+        # (index, optimized) -> the timed check of that STOMP result / initial guess: each
+        # candidate is timed (TOPP-RA, dense checks) at most once across the three loops
+        timed_cache: dict[tuple[int, bool], TimedTrajectory | None] = {}
         if callable(rank):
             chosen = self._soonest(names, guesses, results, order, constraint, bound, rank,
                                    timed_cache)
@@ -708,7 +710,7 @@ class Planner:
         for i in order:
             traj = results[i].trajectory
             # checks the executed splines densely
-            timed = (timed_cache[i] if i in timed_cache
+            timed = (timed_cache[i, True] if (i, True) in timed_cache
                      else self._timed(traj, constraint, bound))
             if timed is not None:
                 return self._finish(t0, method, traj, timed, q0, q1, score_map,
@@ -720,7 +722,8 @@ class Planner:
         # (the straight line, a detour or an RRT path), in the order of their initial cost
         for i in sorted(range(len(names)), key=lambda i: results[i].initial_cost):
             name = names[i]
-            timed = self._timed(guesses[name], constraint, bound)
+            timed = (timed_cache[i, False] if (i, False) in timed_cache
+                     else self._timed(guesses[name], constraint, bound))
             if timed is None:
                 continue
             LOG.warning('every STOMP result collides; returning the initial guess %s', name)
@@ -746,40 +749,38 @@ class Planner:
         in that order within :data:`ARRIVAL_TOLERANCE` s of the soonest wins (the cheaper STOMP
         result on a tie). They are timed in the order of :func:`least_duration` (a lower
         bound of any timing of the path), at most :data:`ARRIVAL_CANDIDATES` of them, and
-        none whose bound is later than the soonest so far. ``timed_cache`` collects the
-        timed STOMP results by index (the cost order's loop reuses them). None when no
-        candidate has a finite rank (the caller keeps the cost order).
+        none whose bound is later than the soonest so far. ``timed_cache`` collects every
+        timed candidate by (index, optimized) (the cost order's loops reuse them). None when
+        no candidate has a finite rank (the caller keeps the cost order).
         """
-        pool = [(names[i], results[i].trajectory, i) for i in order]
-        pool += [(names[i], guesses[names[i]], None)
+        pool = [(names[i], results[i].trajectory, i, True) for i in order]
+        pool += [(names[i], guesses[names[i]], i, False)
                  for i in sorted(range(len(names)), key=lambda i: results[i].initial_cost)]
         vmax, amax = self.timing.limits(self.robot.dof)
-        lower = [least_duration(w, vmax, amax) for _, w, _ in pool]
+        lower = [least_duration(w, vmax, amax) for _, w, _, _ in pool]
         ranked: dict[int, float] = {}
         soonest = float('inf')
         for k in np.argsort(lower, kind='stable')[:ARRIVAL_CANDIDATES]:
             if lower[k] > soonest + ARRIVAL_TOLERANCE:
                 break
-            name, waypoints, i = pool[k]
+            name, waypoints, i, optimized = pool[k]
             timed = self._timed(waypoints, constraint, bound)
-            if i is not None:
-                timed_cache[i] = timed
+            timed_cache[i, optimized] = timed
             if timed is None:
                 continue
             arrival = float(rank(timed))
             if np.isfinite(arrival):
                 ranked[int(k)] = arrival
                 soonest = min(soonest, arrival)
-                pool[k] = (name, waypoints, i, timed)
         if not ranked:
             return None
         k = min(k for k, a in ranked.items() if a <= soonest + ARRIVAL_TOLERANCE)
-        name, waypoints, i, timed = pool[k]
+        name, waypoints, i, optimized = pool[k]
         LOG.info('plan beside the live bodies: %s%s arrives in %.2f s (of %s)', name,
-                 '' if i is not None else ' (unoptimized)', ranked[k],
-                 ', '.join(f'{pool[j][0]}{"" if pool[j][2] is not None else "*"} {a:.2f}'
+                 '' if optimized else ' (unoptimized)', ranked[k],
+                 ', '.join(f'{pool[j][0]}{"" if pool[j][3] else "*"} {a:.2f}'
                            for j, a in ranked.items()))
-        return name, waypoints, timed, i is not None
+        return name, waypoints, timed_cache[i, optimized], optimized
 
     def initial_guesses(self, start, goal, cost_map, method: str | None = None,
                         rng: np.random.Generator | int | None = None
