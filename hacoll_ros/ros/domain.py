@@ -17,11 +17,12 @@ import os
 import random
 import tempfile
 
-__all__ = ['claim_domain_id', 'DOMAIN_IDS']
+__all__ = ['claim_domain_id', 'DOMAIN_IDS', 'MAX_DOMAIN_ID']
 
-#: The ids handed out (ROS 2 allows 0..101 on Linux with the default port mapping; 0 is the
-#: default everyone shares, so it is never claimed).
-DOMAIN_IDS = range(1, 101)
+#: The highest ROS_DOMAIN_ID ROS 2 allows on Linux with the default port mapping.
+MAX_DOMAIN_ID = 101
+#: The ids handed out (0 is the default everyone shares, so it is never claimed).
+DOMAIN_IDS = range(1, MAX_DOMAIN_ID)
 
 _HELD: list[int] = []       # the open, locked descriptors (kept for the process's lifetime)
 

@@ -1,6 +1,7 @@
 """The ``ROS_DOMAIN_ID`` of one pytest process: a run alone or one pytest-xdist worker.
 
-Standard library only: ``test/conftest.py`` calls it before anything imports rclpy.
+Standard library (and ``hacoll_ros.ros.domain``, standard library too) only: ``test/conftest.py``
+calls it before anything imports rclpy.
 """
 
 from __future__ import annotations
@@ -8,13 +9,13 @@ from __future__ import annotations
 import re
 from typing import Callable, MutableMapping
 
+from hacoll_ros.ros.domain import MAX_DOMAIN_ID
+
 #: The variable a caller sets to choose the suite's domain (the base id under xdist).
 OVERRIDE = 'HACOLL_TEST_DOMAIN_ID'
 #: Set beside ``OVERRIDE`` when the id in it was claimed by a pytest process (not chosen by the
 #: caller): the pid of the process that holds its lock.
 CLAIMED_BY = 'HACOLL_TEST_DOMAIN_CLAIMED_BY'
-#: The highest id a worker's derived id may reach (ROS 2 on Linux, default port mapping).
-MAX_DOMAIN_ID = 101
 
 
 def worker_index(worker: str) -> int:
