@@ -298,27 +298,38 @@ def bench_dds(scene_path: Path, runs: int) -> None:
     finally:
         cell.close()
     if e2e:
-        print('end to end over DDS (intrusion skeleton -> replacement/stop trajectory):')
-        print(f'  intrusion        {_stats(e2e)}')
-        print(f'  goal -> plan     {_stats(plan)}   (baseline: a full plan over DDS)')
-        p95 = np.percentile(e2e, 95)
-        print(f'  ratio intrusion/plan (p95) {p95 / np.percentile(plan, 95):.2f}; target p95 '
-              f'<= 100 ms: {"met" if p95 <= 100.0 else "NOT met"}')
+        report_dds('end to end over DDS (intrusion skeleton -> replacement/stop trajectory):',
+                   'intrusion', e2e, plan, 100.0)
 
 
-def main() -> int:
-    """Run the benchmark and print the tables."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def report_dds(title: str, label: str, e2e: list, plan: list, target_ms: float) -> None:
+    """Print a DDS reaction's times (ms) against the goal -> plan baseline and its p95 target."""
+    print(title)
+    print(f'  {label:<16} {_stats(e2e)}')
+    print(f'  goal -> plan     {_stats(plan)}   (baseline: a full plan over DDS)')
+    p95 = float(np.percentile(e2e, 95))
+    print(f'  ratio {label}/plan (p95) {p95 / np.percentile(plan, 95):.2f}; target p95 '
+          f'<= {target_ms:g} ms: {"met" if p95 <= target_ms else "NOT met"}')
+
+
+def run_benchmark(doc: str, core, dds, runs: int) -> int:
+    """The command line of a monitoring benchmark: ``core(scene, repeat)``, ``dds(path, runs)``."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument('--repeat', type=int, default=60, help='frames / replans')
-    parser.add_argument('--runs', type=int, default=6, help='DDS runs')
+    parser.add_argument('--runs', type=int, default=runs, help='DDS runs')
     parser.add_argument('--no-dds', action='store_true', help='skip the DDS part')
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         scene_path = _scene(Path(tmp))
-        bench_core(Scene.load(scene_path), args.repeat)
+        core(Scene.load(scene_path), args.repeat)
         if not args.no_dds:
-            bench_dds(scene_path, args.runs)
+            dds(scene_path, args.runs)
     return 0
+
+
+def main() -> int:
+    """Run the benchmark and print the tables."""
+    return run_benchmark(__doc__, bench_core, bench_dds, runs=6)
 
 
 if __name__ == '__main__':

@@ -24,11 +24,9 @@ Run: ``python benchmarks/bench_ssm.py [--repeat R] [--runs N] [--no-dds]``.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 from pathlib import Path
 import sys
-import tempfile
 import time
 
 import numpy as np
@@ -47,7 +45,8 @@ from hacoll_ros.ros.conversions import cloud_to_skeletons, skeletons_to_cloud
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / 'test'))
 sys.path.insert(0, str(REPO / 'benchmarks'))
-from bench_monitor import _person, _scene, _stats, DdsCell, GOAL, START  # noqa: E402
+from bench_monitor import (_person, _stats, DdsCell, GOAL, report_dds,  # noqa: E402
+                           run_benchmark, START)
 from support.people import standing_person  # noqa: E402
 
 
@@ -189,27 +188,13 @@ def bench_dds(scene_path: Path, runs: int) -> None:
     finally:
         cell.close()
     if e2e:
-        p95 = float(np.percentile(e2e, 95))
-        print('skeleton frame -> first scaled or stop trajectory over DDS:')
-        print(f'  first reaction   {_stats(e2e)}')
-        print(f'  goal -> plan     {_stats(plan)}   (baseline: a full plan over DDS)')
-        print(f'  ratio reaction/plan (p95) {p95 / np.percentile(plan, 95):.2f}; target p95 '
-              f'<= 60 ms: {"met" if p95 <= 60.0 else "NOT met"}')
+        report_dds('skeleton frame -> first scaled or stop trajectory over DDS:', 'reaction',
+                   e2e, plan, 60.0)
 
 
 def main() -> int:
     """Run the benchmark and print the tables."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--repeat', type=int, default=60, help='frames / replans')
-    parser.add_argument('--runs', type=int, default=8, help='DDS runs')
-    parser.add_argument('--no-dds', action='store_true', help='skip the DDS part')
-    args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        scene_path = _scene(Path(tmp))
-        bench_core(Scene.load(scene_path), args.repeat)
-        if not args.no_dds:
-            bench_dds(scene_path, args.runs)
-    return 0
+    return run_benchmark(__doc__, bench_core, bench_dds, runs=8)
 
 
 if __name__ == '__main__':
