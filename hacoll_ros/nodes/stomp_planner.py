@@ -197,6 +197,7 @@ from hacoll_ros.ros.params import (in_range, LIVE_BODY_PARAMS, non_negative, one
 from hacoll_ros.ros.planner_goals import event_body, feedback_body, GoalIntake, status_body
 from hacoll_ros.ros.planner_maps import PlannerMaps
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
+from hacoll_ros.ros.sensor_intake import SensorIntake
 from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, ee_path_msg,
                                                    joint_state_vector, joint_trajectory_msg)
 
@@ -436,6 +437,7 @@ class StompPlannerNode(ManagedNode):
         self._stats_dirty = True
         # before the parameter table: its checks ask the live bodies for T_r
         self._bodies = LiveBodies(self._lock, self._mark_dirty)
+        self._sensors: SensorIntake | None = None   # made by configure, closed by cleanup
         self._base_options = PlannerOptions()
         self._options: PlannerOptions | None = None
         self.params = ParameterTable(self, STATIC_PARAMS + DYNAMIC_PARAMS,
@@ -534,7 +536,6 @@ class StompPlannerNode(ManagedNode):
             self._set_robot(self._build_robot(spec))
         self._spec = spec
 
-        sensors = MutuallyExclusiveCallbackGroup()
         maps = MutuallyExclusiveCallbackGroup()
         goals = MutuallyExclusiveCallbackGroup()
         blocking = ReentrantCallbackGroup()
@@ -553,15 +554,18 @@ class StompPlannerNode(ManagedNode):
             JointTrajectory, self._topics['controller_topic'], COMMAND_QOS)
         self._path_pub = self.create_lifecycle_publisher(Path, '~/ee_path', LATCHED_QOS)
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
-        self.create_subscription(JointState, self._topics['joint_states_topic'],
-                                 self._on_joint_state, SENSOR_QOS, callback_group=sensors)
+        # the high-rate inputs (joint states at up to 500 Hz, skeleton frames) on their own
+        # executor thread: this node's executor costs ~3 ms per wake (ros/sensor_intake)
+        self._sensors = SensorIntake(self)
+        self._sensors.subscribe(JointState, self._topics['joint_states_topic'],
+                                self._on_joint_state, SENSOR_QOS)
         self.create_subscription(PointCloud2, self._topics['costmap_topic'],
                                  self._maps.on_costmap, LATCHED_QOS, callback_group=maps)
         self._resolved['skeleton_topic'] = self.resolve_topic_name(SKELETON)
         self.create_subscription(PointCloud2, OCCUPANCY, self._maps.on_occupancy, LATCHED_QOS,
                                  callback_group=maps)
-        self.create_subscription(PointCloud2, SKELETON, self._on_skeleton, SENSOR_QOS,
-                                 callback_group=MutuallyExclusiveCallbackGroup())
+        self._sensors.subscribe(PointCloud2, SKELETON, self._on_skeleton, SENSOR_QOS)
+        self._sensors.start()
         if spec == 'topic':
             self.create_subscription(String, self._topics['robot_description_topic'],
                                      self._on_robot_description, LATCHED_QOS,
@@ -598,6 +602,7 @@ class StompPlannerNode(ManagedNode):
         return SUCCESS
 
     def _release(self) -> None:
+        self._close_sensors()
         self.release_entities()
         with self._lock:
             self._status_pub = None
@@ -912,6 +917,17 @@ class StompPlannerNode(ManagedNode):
         self._maps.stop()
         if not self._goals.shutdown(reason, timeout=10.0):
             self.get_logger().warning('the running goal did not stop within 10 s')
+        self._close_sensors()
+
+    def _close_sensors(self) -> None:
+        sensors, self._sensors = self._sensors, None
+        if sensors is not None:
+            sensors.close()
+
+    def destroy_node(self) -> None:
+        """Close the sensor intake (its helper node) with the node."""
+        self._close_sensors()
+        super().destroy_node()
 
     def on_signal(self, signum: int) -> None:
         """

@@ -1,0 +1,85 @@
+"""
+High-rate sensor subscriptions served by their own small executor thread.
+
+rclpy's executors rebuild their wait set in Python on every wake, at a cost that grows with
+the entities of the node (every publisher, subscription, service, timer, QoS event handler of
+it). The planner node has some fifty; with its ``MultiThreadedExecutor`` one ``/joint_states``
+message cost about 3 ms of CPU (measured here: 43 % of a core at the 125 Hz of a CB3 driver,
+and messages dropped at the 500 Hz of an e-Series driver). :class:`SensorIntake` puts the
+high-rate inputs on a hidden helper node (name ``_<node>_sensors``, same namespace, no
+parameter services, no rosout) spun by a ``SingleThreadedExecutor`` in a thread of its own:
+about 0.5 ms per message, and a slow goal or map callback of the main node no longer delays a
+joint state or a skeleton frame.
+
+The helper subscribes to the names the owner node resolves (``Node.resolve_topic_name``: its
+namespace and every remap rule, node-targeted ones too), and it ignores the process's global
+arguments so a remap is not applied twice. Callbacks run on the intake thread: they must be
+thread safe (they were already, under the multi-threaded executor).
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any, Callable
+
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+#: how often the intake thread looks at its stop flag, s (bounds :meth:`SensorIntake.close`)
+POLL_S = 0.1
+
+
+class SensorIntake:
+    """A hidden helper node and its executor thread for the high-rate inputs of ``owner``."""
+
+    def __init__(self, owner: Node, name: str | None = None) -> None:
+        """Create the helper node next to ``owner`` (``name``: default ``_<owner>_sensors``)."""
+        self._owner = owner
+        self._node = Node(name or f'_{owner.get_name()}_sensors',
+                          namespace=owner.get_namespace(), context=owner.context,
+                          use_global_arguments=False, enable_rosout=False,
+                          start_parameter_services=False)
+        self._executor = SingleThreadedExecutor(context=owner.context)
+        self._executor.add_node(self._node)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    @property
+    def node_name(self) -> str:
+        """The helper node's name (it shows in the ROS graph beside the owner)."""
+        return self._node.get_name()
+
+    def subscribe(self, msg_type: Any, topic: str, callback: Callable[[Any], None],
+                  qos: Any) -> str:
+        """Subscribe ``callback`` to ``topic`` as the owner resolves it; returns that name."""
+        resolved = self._owner.resolve_topic_name(topic)
+        self._node.create_subscription(msg_type, resolved, callback, qos)
+        return resolved
+
+    def start(self) -> None:
+        """Start serving the subscriptions (idempotent)."""
+        if self._thread is not None:
+            return
+        self._thread = threading.Thread(target=self._spin, daemon=True,
+                                        name=f'{self._node.get_name()}_executor')
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self._node.context.ok():
+            try:
+                self._executor.spin_once(timeout_sec=POLL_S)
+            except (ExternalShutdownException, KeyboardInterrupt):
+                return
+            except Exception:  # noqa: BLE001 - the context went away under the wait
+                if self._stop.is_set() or not self._node.context.ok():
+                    return
+                raise
+
+    def close(self, timeout: float = 2.0) -> None:
+        """Stop the thread (within ``timeout`` s) and destroy the helper node."""
+        self._stop.set()
+        thread, self._thread = self._thread, None
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout)
+        self._executor.shutdown(timeout_sec=timeout)
+        self._node.destroy_node()
