@@ -16,10 +16,12 @@ Subscribes
     ``loss_untracked``, a throttled warning, WARN on ``/diagnostics``). A message of more than
     ``max_points`` points is refused (``too_long``) from its serialized length, before it is
     decoded. The subscription is raw and has a callback group of its own on a two-thread
-    executor: a message is decoded and checked (vectorized over its points) while
-    ``joint_states`` go on; only the takeover holds the executor's lock. Each message is
-    checked by :func:`hacoll_ros.ros.trajectory_conversions.check_jtc_trajectory` (the JTC's
-    rules: the arm's joints with ``tf_prefix`` in any order, no partial goals, strictly increasing
+    executor, and the ``joint_states`` tick runs on a thread of its own
+    (:mod:`hacoll_ros.ros.fast_lane`): a message is decoded and checked (vectorized over its
+    points) while ``joint_states`` go on; only the takeover holds the executor's lock. Each
+    message is checked by
+    :func:`hacoll_ros.ros.trajectory_conversions.check_jtc_trajectory` (the JTC's rules: the
+    arm's joints with ``tf_prefix`` in any order, no partial goals, strictly increasing
     ``time_from_start``, one value per joint, no effort, zero velocity at the last point, a
     stamp + last time not in the past; then finite values and the limits over the interpolated
     motion, ``max_velocity`` / ``max_acceleration`` capped by the model's), then against the
@@ -93,6 +95,7 @@ from hacoll_ros.core.robot.robot_model import RobotModel
 from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.ros.conversions import ns_to_stamp
 from hacoll_ros.ros.diagnostics import increased, LOSS_RULES, NodeDiagnostics, WARN
+from hacoll_ros.ros.fast_lane import FastLane
 from hacoll_ros.ros.loss import before_first_warning, loss_warning, SequenceGapCounter
 from hacoll_ros.ros.names import JOINT_STATES, UR_CONTROLLER
 from hacoll_ros.ros.node_main import run_node
@@ -223,8 +226,11 @@ class MockUrControllerNode(Node):
             self, self.params, 'mock controller', self.stats, MOCK_UR_CONTROLLER_RULES,
             ok_message=lambda c: f"{c['goal']['state']}: {c['accepted']} trajectories "
                                  f"accepted, {c['completed']} completed")
-        self.create_timer(1.0 / float(self.params['publish_rate']), self._tick,
-                          callback_group=self._output_group)
+        # the joint_states tick on its own executor thread (ros/fast_lane): this node's
+        # executor would rebuild its wait set in Python on every tick
+        self._lane = FastLane(self)
+        self._lane.timer(1.0 / float(self.params['publish_rate']), self._tick)
+        self._lane.start()
         self.create_timer(1.0, self._publish_stats, callback_group=self._output_group)
         self._publish_scaling()
         self._publish_stats()
@@ -379,6 +385,13 @@ class MockUrControllerNode(Node):
                 self.get_logger().info(f'trajectory {self._executor.goal.get("id")} '
                                        'completed')
             self._publish_stats()
+
+    def destroy_node(self) -> None:
+        """Stop the joint_states tick (the fast lane's helper node) with the node."""
+        lane, self._lane = getattr(self, '_lane', None), None
+        if lane is not None:
+            lane.close()
+        super().destroy_node()
 
     def _publish_scaling(self) -> None:
         self._scaling_pub.publish(Float64(data=float(self.params['speed_scaling'])))

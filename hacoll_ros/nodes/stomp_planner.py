@@ -23,6 +23,9 @@ Subscribes
     ``joint_states_topic``): ``sensor_msgs/JointState``, the arm model's joints by name (six for a
     UR, seven ``panda_joint1..7`` for the Panda; with ``tf_prefix``, any order, extra joints such
     as fingers ignored); messages with a missing or non-finite arm joint are rejected and counted.
+    ``joint_states`` and ``human/skeleton`` are taken by a hidden helper node
+    ``_stomp_planner_fast`` on a thread of its own (:mod:`hacoll_ros.ros.fast_lane`; the names
+    this node resolves, remaps included), so 500 Hz joint states cost ~0.5 ms each.
     ``robot_description`` (``std_msgs/String``, transient local; relative like the UR driver's and
     robot_state_publisher's; deprecated: ``robot_description_topic``) when ``robot_model`` is
     ``topic``. ``human/skeleton`` (``sensor_msgs/PointCloud2`` of ``skeleton_ingest``, SENSOR_QOS):
@@ -197,7 +200,7 @@ from hacoll_ros.ros.params import (in_range, LIVE_BODY_PARAMS, non_negative, one
 from hacoll_ros.ros.planner_goals import event_body, feedback_body, GoalIntake, status_body
 from hacoll_ros.ros.planner_maps import PlannerMaps
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
-from hacoll_ros.ros.sensor_intake import SensorIntake
+from hacoll_ros.ros.fast_lane import FastLane
 from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, ee_path_msg,
                                                    joint_state_vector, joint_trajectory_msg)
 
@@ -437,7 +440,7 @@ class StompPlannerNode(ManagedNode):
         self._stats_dirty = True
         # before the parameter table: its checks ask the live bodies for T_r
         self._bodies = LiveBodies(self._lock, self._mark_dirty)
-        self._sensors: SensorIntake | None = None   # made by configure, closed by cleanup
+        self._sensors: FastLane | None = None   # made by configure, closed by cleanup
         self._base_options = PlannerOptions()
         self._options: PlannerOptions | None = None
         self.params = ParameterTable(self, STATIC_PARAMS + DYNAMIC_PARAMS,
@@ -555,8 +558,8 @@ class StompPlannerNode(ManagedNode):
         self._path_pub = self.create_lifecycle_publisher(Path, '~/ee_path', LATCHED_QOS)
         self._stats_pub = self.create_publisher(String, '~/stats', LATCHED_QOS)
         # the high-rate inputs (joint states at up to 500 Hz, skeleton frames) on their own
-        # executor thread: this node's executor costs ~3 ms per wake (ros/sensor_intake)
-        self._sensors = SensorIntake(self)
+        # executor thread: this node's executor costs ~3 ms per wake (ros/fast_lane)
+        self._sensors = FastLane(self)
         self._sensors.subscribe(JointState, self._topics['joint_states_topic'],
                                 self._on_joint_state, SENSOR_QOS)
         self.create_subscription(PointCloud2, self._topics['costmap_topic'],
@@ -925,7 +928,7 @@ class StompPlannerNode(ManagedNode):
             sensors.close()
 
     def destroy_node(self) -> None:
-        """Close the sensor intake (its helper node) with the node."""
+        """Close the fast lane (its helper node) with the node."""
         self._close_sensors()
         super().destroy_node()
 

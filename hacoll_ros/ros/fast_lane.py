@@ -1,20 +1,22 @@
 """
-High-rate sensor subscriptions served by their own small executor thread.
+High-rate subscriptions and timers served by their own small executor thread.
 
 rclpy's executors rebuild their wait set in Python on every wake, at a cost that grows with
 the entities of the node (every publisher, subscription, service, timer, QoS event handler of
 it). The planner node has some fifty; with its ``MultiThreadedExecutor`` one ``/joint_states``
 message cost about 3 ms of CPU (measured here: 43 % of a core at the 125 Hz of a CB3 driver,
-and messages dropped at the 500 Hz of an e-Series driver). :class:`SensorIntake` puts the
-high-rate inputs on a hidden helper node (name ``_<node>_sensors``, same namespace, no
+and messages dropped at the 500 Hz of an e-Series driver). :class:`FastLane` puts the
+high-rate entities on a hidden helper node (name ``_<node>_fast``, same namespace, no
 parameter services, no rosout) spun by a ``SingleThreadedExecutor`` in a thread of its own:
 about 0.5 ms per message, and a slow goal or map callback of the main node no longer delays a
-joint state or a skeleton frame.
+joint state or a skeleton frame (the planner), or a ``/joint_states`` tick (the mock
+controller).
 
 The helper subscribes to the names the owner node resolves (``Node.resolve_topic_name``: its
 namespace and every remap rule, node-targeted ones too), and it ignores the process's global
-arguments so a remap is not applied twice. Callbacks run on the intake thread: they must be
-thread safe (they were already, under the multi-threaded executor).
+arguments so a remap is not applied twice; it has the owner's ``use_sim_time``, so its timers
+keep the owner's clock. Callbacks run on the lane's thread: they must be thread safe (they
+were already, under the multi-threaded executor).
 """
 
 from __future__ import annotations
@@ -24,21 +26,24 @@ from typing import Any, Callable
 
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
-#: how often the intake thread looks at its stop flag, s (bounds :meth:`SensorIntake.close`)
+#: how often the intake thread looks at its stop flag, s (bounds :meth:`FastLane.close`)
 POLL_S = 0.1
 
 
-class SensorIntake:
-    """A hidden helper node and its executor thread for the high-rate inputs of ``owner``."""
+class FastLane:
+    """A hidden helper node and its executor thread for the high-rate entities of ``owner``."""
 
     def __init__(self, owner: Node, name: str | None = None) -> None:
-        """Create the helper node next to ``owner`` (``name``: default ``_<owner>_sensors``)."""
+        """Create the helper node next to ``owner`` (``name``: default ``_<owner>_fast``)."""
         self._owner = owner
-        self._node = Node(name or f'_{owner.get_name()}_sensors',
+        sim_time = owner.get_parameter('use_sim_time').value
+        self._node = Node(name or f'_{owner.get_name()}_fast',
                           namespace=owner.get_namespace(), context=owner.context,
                           use_global_arguments=False, enable_rosout=False,
-                          start_parameter_services=False)
+                          start_parameter_services=False,
+                          parameter_overrides=[Parameter('use_sim_time', value=bool(sim_time))])
         self._executor = SingleThreadedExecutor(context=owner.context)
         self._executor.add_node(self._node)
         self._stop = threading.Event()
@@ -55,6 +60,10 @@ class SensorIntake:
         resolved = self._owner.resolve_topic_name(topic)
         self._node.create_subscription(msg_type, resolved, callback, qos)
         return resolved
+
+    def timer(self, period_s: float, callback: Callable[[], None]) -> Any:
+        """Call ``callback`` every ``period_s`` s of the owner's clock, on the lane's thread."""
+        return self._node.create_timer(period_s, callback)
 
     def start(self) -> None:
         """Start serving the subscriptions (idempotent)."""
