@@ -51,7 +51,7 @@ class FastLane:
 
     @property
     def node_name(self) -> str:
-        """The helper node's name (it shows in the ROS graph beside the owner)."""
+        """Return the helper node's name (it shows in the ROS graph beside the owner)."""
         return self._node.get_name()
 
     def subscribe(self, msg_type: Any, topic: str, callback: Callable[[Any], None],

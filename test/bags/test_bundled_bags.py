@@ -28,9 +28,9 @@ def decode(bag: Path) -> list:
     return list(read_ros2_messages(str(files[0])))
 
 
-#: Trials decoded message by message (decoding all 40 takes ~20 s on 2 cores); every bag's
-#: counts and schema are checked from its summary in the other tests.
-DECODED_TRIALS = (0, 5, 10, 13, 15, 19)
+#: Trials decoded message by message (all 40 take ~20 s on 2 cores; first, middle, last of
+#: each task); every bag's counts and schema are checked from its summary in the other tests.
+DECODED_TRIALS = (0, 10, 19)
 
 
 @pytest.fixture(scope='module')

@@ -81,6 +81,12 @@ class Probe:
     def send(self, msg):
         self.pub.publish(msg)
 
+    def wait_at(self, target, atol=1e-6, timeout=10.0):
+        """Spin until the latest joint state is ``target`` (the probe lags on a busy machine)."""
+        spin_until(self.node, lambda: bool(self.states) and np.allclose(self.q, target, atol=atol,
+                                                                        rtol=0.0), timeout)
+        np.testing.assert_allclose(self.q, target, atol=atol, err_msg=f'within {timeout} s')
+
     def settle(self):
         """Wait until the arm holds (no goal executing) and return where it is."""
         self.wait_stats(lambda s: s['goal']['state'] not in ('executing', 'pending'), 30.0)
@@ -167,8 +173,7 @@ def test_executes_a_planner_made_trajectory_to_its_last_point(setup):
     assert st['accepted'] == before['accepted'] + 1 and st['rejected_total'] == 0
     assert st['goal']['state'] == 'succeeded' and st['goal']['interpolation'] == 'quintic'
     assert st['goal']['points'] == len(msg.points)
-    probe.spin(0.3)
-    np.testing.assert_allclose(probe.q, GOAL, atol=1e-6)
+    probe.wait_at(GOAL)
     np.testing.assert_allclose(probe.states[-1][2], 0.0, atol=1e-9)
     # it moved through the planned motion: at most the planned speed, reached the middle
     assert _max_speed(probe.states) < 1.0 * 1.05
@@ -274,8 +279,7 @@ def test_a_rejection_mid_motion_keeps_the_motion_and_diagnostics_warn(setup):
     st = probe.wait_stats(lambda s: s['completed'] == before['completed'] + 1,
                           traj.duration + 20.0)
     assert st['rejected']['start_mismatch'] == before['rejected']['start_mismatch'] + 1
-    probe.spin(0.3)
-    np.testing.assert_allclose(probe.q, START, atol=1e-6)
+    probe.wait_at(START)
     assert spin_until(probe.node, lambda: any(d.level == b'\x01' for d in probe.diagnostics),
                       10.0), [d.message for d in probe.diagnostics]
     warn = [d for d in probe.diagnostics if d.level == b'\x01'][0]
@@ -300,8 +304,7 @@ def test_replacement_mid_motion_is_continuous(setup):
     assert st['completed'] == before['completed']          # the first one did not complete
     st = probe.wait_stats(lambda s: s['completed'] == before['completed'] + 1, 20.0)
     assert st['goal']['interpolation'] == 'cubic'
-    probe.spin(0.3)
-    np.testing.assert_allclose(probe.q, target, atol=1e-6)
+    probe.wait_at(target)
     # no jump: between any two joint states the arm moved at most at the limit speed
     assert _max_speed(probe.states) < np.pi * 1.05
     # and it really turned back: the pan joint went up, then down to the target
@@ -325,8 +328,7 @@ def test_an_empty_trajectory_is_refused_and_the_motion_goes_on(setup):
     st = probe.wait_stats(lambda s: s['completed'] == before['completed'] + 1,
                           traj.duration + 20.0)
     assert st['goal']['state'] == 'succeeded'
-    probe.spin(0.3)
-    np.testing.assert_allclose(probe.q, target, atol=1e-6)
+    probe.wait_at(target)
     assert 'trajectory rejected (empty)' in setup['log'].read_text()
 
 
