@@ -1,7 +1,8 @@
 """
 Rigid-transform math in one place: fixed-axis rpy, quaternions, 4x4 transforms.
 
-Built on :class:`scipy.spatial.transform.Rotation`. Conventions (those of URDF and ROS):
+Quaternions through :class:`scipy.spatial.transform.Rotation`, imported when first needed (it
+adds ~0.3 s to the start of every node process). Conventions (those of URDF and ROS):
 
 * ``rpy`` is fixed-axis roll, pitch, yaw in radians, ``R = Rz(yaw) Ry(pitch) Rx(roll)``
   (scipy's extrinsic ``'xyz'``);
@@ -17,7 +18,6 @@ from __future__ import annotations
 from typing import Any, Sequence
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from hacoll_ros.core.errors import ConfigError
 
@@ -68,6 +68,7 @@ def quat_to_matrix(quat: Sequence[float], min_norm: float = 1e-9, error: type = 
         raise error(f'quaternion must be 4 finite numbers (x, y, z, w), got {quat!r}')
     if quat_norm(q) < min_norm:
         raise error('quaternion has zero norm')
+    from scipy.spatial.transform import Rotation   # lazy: ~0.3 s to import, per process
     return Rotation.from_quat(q / float(np.max(np.abs(q)))).as_matrix()
 
 
@@ -77,6 +78,7 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
 
     A stack (N, 3, 3) or (N, 4, 4) gives (N, 4) in one call.
     """
+    from scipy.spatial.transform import Rotation
     q = Rotation.from_matrix(np.asarray(R, dtype=float)[..., :3, :3]).as_quat()
     q = np.asarray(q, dtype=float)
     return np.where(q[..., 3:] < 0, -q, q)
