@@ -69,7 +69,10 @@ class FastLane:
         """Start serving the subscriptions (idempotent)."""
         if self._thread is not None:
             return
-        self._thread = threading.Thread(target=self._spin, daemon=True,
+        # not a daemon: the interpreter waits for it at exit (it ends within POLL_S of the
+        # context's shutdown); a daemon thread still inside rcl's wait at exit aborts the
+        # process (seen on a SIGINT that came while the node was being built)
+        self._thread = threading.Thread(target=self._spin, daemon=False,
                                         name=f'{self._node.get_name()}_executor')
         self._thread.start()
 
@@ -84,11 +87,21 @@ class FastLane:
                     return
                 raise
 
-    def close(self, timeout: float = 2.0) -> None:
-        """Stop the thread (within ``timeout`` s) and destroy the helper node."""
+    def close(self, timeout: float = 5.0) -> bool:
+        """
+        Stop the thread (within ``timeout`` s) and destroy the helper node; True when done.
+
+        A thread still inside its wait after ``timeout`` keeps the node (destroying the wait
+        set under it aborts the process); the helper goes with the context.
+        """
         self._stop.set()
         thread, self._thread = self._thread, None
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout)
+            if thread.is_alive():
+                self._owner.get_logger().warning(
+                    f'{self._node.get_name()}: its thread did not stop within {timeout:g} s')
+                return False
         self._executor.shutdown(timeout_sec=timeout)
         self._node.destroy_node()
+        return True

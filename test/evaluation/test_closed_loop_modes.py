@@ -2,7 +2,9 @@
 
 One small campaign over the bundled data: the map of the first short trial, the second held out
 and replayed at one robot start offset, STOMP Occ's plan, every mode (none, stop-only, SSM,
-SSM + map timing). No full campaign here.
+SSM + map timing). No full campaign here. The campaign (~35 CPU-s) is `slow`: in `make test`
+the modes are test_closed_loop's and test_ssm_closed_loop's runs, and the report section
+test_evaluate_cli's test_evaluate_closed_loop_only_adds_its_section_to_a_run.
 """
 
 import csv
@@ -57,6 +59,7 @@ def small(bags_root):
     return run_closed_loop_only(opts)
 
 
+@pytest.mark.slow
 def test_a_small_campaign_has_a_run_and_a_row_per_mode(small):
     assert [r.mode for r in small.runs] == list(MODES)
     assert {(r.task, r.trial, r.method) for r in small.runs} == {('short', 'short/trial_01',
@@ -87,6 +90,7 @@ def test_a_small_campaign_has_a_run_and_a_row_per_mode(small):
         assert d['duration_s'] == pytest.approx(r.duration, abs=1e-4)
 
 
+@pytest.mark.slow
 def test_summaries_count_what_the_runs_say(small):
     rows = small.summaries()
     assert [(s.method, s.mode) for s in rows] == [('occ', m) for m in MODES]
@@ -122,6 +126,7 @@ def test_summaries_count_what_the_runs_say(small):
     assert d['modes'] == list(MODES) and len(d['summary']) == len(MODES) and d['paired']
 
 
+@pytest.mark.slow
 def test_report_tables_csv_and_an_existing_report_updated_in_place(small, tmp_path):
     lines = closed_loop_lines(small)
     text = '\n'.join(lines)
@@ -152,6 +157,7 @@ def test_report_tables_csv_and_an_existing_report_updated_in_place(small, tmp_pa
         '# R\n\n## Closed loop: x')
 
 
+@pytest.mark.slow
 def test_a_campaign_without_the_map_mode_needs_no_map_planner(small):
     opts = dataclasses.replace(small.options, modes=('none', 'stop'))
     assert 'ssm_map' not in opts.modes

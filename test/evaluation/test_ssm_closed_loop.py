@@ -157,7 +157,8 @@ def test_speed_scaling_beats_the_stop_only_monitor_beside_a_working_person(cell,
         scaled.completion_time, stop_only.completion_time, stop_only.events)
 
 
-@pytest.mark.parametrize('reach_at, at', [(-0.3, 0.4), (-1.0, 0.4)])
+@pytest.mark.parametrize('reach_at, at', [
+    (-0.3, 0.4), pytest.param(-1.0, 0.4, marks=pytest.mark.slow)])
 def test_a_reach_into_the_path_is_waited_out_safely(cell, reach_at, at):
     """
     Issue 15: from half a metre, a reach at ~0.8 m/s held 2.5 s: protected, then reached.
