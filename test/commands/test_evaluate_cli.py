@@ -9,6 +9,7 @@ import sys
 import pytest
 
 from hacoll_ros.sim.human_demos import trial_bags
+from support.cli import hacoll_here
 
 
 def _hacoll(*args, timeout=180):
@@ -119,19 +120,21 @@ def test_ordering_verdicts_agree_with_the_numbers(run_dir):
     assert verdict['success STOMP Occ+SDF > RRT'] == (succ[2] > succ[0])
 
 
-def test_evaluate_errors(small_config, tmp_path):
+def test_evaluate_errors(small_config, tmp_path, capsys):
     proc = _hacoll('evaluate', '--config', small_config, '--tasks', 'nosuch', '-o', tmp_path)
-    assert proc.returncode == 1 and 'nosuch' in proc.stderr
-    proc = _hacoll('evaluate', '--config', small_config, '--holdout', 4, '--tasks', 'short',
-                   '-o', tmp_path)
+    assert proc.returncode == 1 and 'nosuch' in proc.stderr        # the real process too
+    proc = hacoll_here(capsys, 'evaluate', '--config', small_config, '--holdout', 4,
+                       '--tasks', 'short', '-o', tmp_path)
     assert proc.returncode == 1 and 'hold out' in proc.stderr
-    proc = _hacoll('evaluate', '--trials', 0, '-o', tmp_path)
+    proc = hacoll_here(capsys, 'evaluate', '--trials', 0, '-o', tmp_path)
     assert proc.returncode == 2 and '--trials' in proc.stderr
-    proc = _hacoll('evaluate', '--config', tmp_path / 'missing.yaml', '-o', tmp_path)
+    proc = hacoll_here(capsys, 'evaluate', '--config', tmp_path / 'missing.yaml', '-o',
+                       tmp_path)
     assert proc.returncode == 1 and 'missing.yaml' in proc.stderr
     f = tmp_path / 'file'
     f.write_text('')
-    proc = _hacoll('evaluate', '--config', small_config, '--tasks', 'short', '-o', f)
+    proc = hacoll_here(capsys, 'evaluate', '--config', small_config, '--tasks', 'short',
+                       '-o', f)
     assert proc.returncode == 1 and 'not a directory' in proc.stderr
     assert not list(Path(tmp_path).glob('*.json'))
 
@@ -233,8 +236,14 @@ def test_evaluate_closed_loop(small_config, tmp_path):
     assert bad.returncode != 0 and '--closed-loop' in bad.stderr and "'short'" in bad.stderr
 
 
+@pytest.mark.slow
 def test_evaluate_sweep_writes_the_trade_off_table(small_config, tmp_path):
-    """--sweep KEY=V1,V2 (issue 16): one row per method and value, in a table and JSON."""
+    """
+    --sweep KEY=V1,V2 (issue 16): one row per method and value, in a table and JSON.
+
+    Slow (a sweep campaign); in `make test` the sweep is test_honest_experiment's
+    test_sweep_of_the_run_is_monotone_and_matches_the_replay.
+    """
     out = tmp_path / 'sweep'
     proc = _hacoll('evaluate', '--eval-config', small_config, '--tasks', 'short', '--trials', 1,
                    '--holdout', 1, '--sweep', 'control_weight=0.015,0.05', '--sweep',

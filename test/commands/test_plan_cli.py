@@ -1,4 +1,8 @@
-"""Tests of ``hacoll plan`` run as a real process on a MAP.npz."""
+"""Tests of ``hacoll plan`` on a MAP.npz: run as a real process; error cases in this process.
+
+The error cases call the same ``hacoll_ros.cli.main`` the console script runs (a process start
+is ~2 s of CPU on 2 cores): exit code and stderr are what the process would give.
+"""
 
 import json
 import re
@@ -12,6 +16,7 @@ from hacoll_ros.core.human.occupancy import OccupancyMap
 from hacoll_ros.core.robot.robot_model import RobotModel
 from hacoll_ros.core.maps.scene import Scene
 from hacoll_ros.io.maps import save_map
+from support.cli import hacoll_here
 
 SUMMARY = re.compile(r'^trajcost=(\S+) trajlen=(\S+) exec_time=(\S+) plan_time=(\S+)$')
 
@@ -34,6 +39,10 @@ def map_path(tmp_path_factory):
 def _plan(*args):
     return subprocess.run([sys.executable, '-m', 'hacoll_ros.cli', 'plan', *map(str, args)],
                           capture_output=True, text=True, timeout=120)
+
+
+def _plan_here(capsys, *args):
+    return hacoll_here(capsys, 'plan', *args)
 
 
 def _read(path):
@@ -88,15 +97,15 @@ def test_joint_goal_and_goal_pose(map_path, tmp_path):
     np.testing.assert_allclose(robot.ee_pose(q[-1])[:3, 3], pose[:3], atol=1e-3)
 
 
-def test_errors_exit_1_with_a_message(map_path, tmp_path):
+def test_errors_exit_1_with_a_message(map_path, tmp_path, capsys):
     out = tmp_path / 'x.json'
     proc = _plan('--map', map_path, '--start', '0 0 0 0 0 nan', '-o', out)
-    assert proc.returncode == 1 and '--start' in proc.stderr
-    proc = _plan('--map', map_path, '--goal-pose', '3 0 0 0 0 0 1', '-o', out)
+    assert proc.returncode == 1 and '--start' in proc.stderr        # the real process too
+    proc = _plan_here(capsys, '--map', map_path, '--goal-pose', '3 0 0 0 0 0 1', '-o', out)
     assert proc.returncode == 1 and 'ik_no_solution' in proc.stderr
-    proc = _plan('--map', map_path, '--goal', '0 0.3 1.0 -1.3 -1.57 0', '-o', out)
+    proc = _plan_here(capsys, '--map', map_path, '--goal', '0 0.3 1.0 -1.3 -1.57 0', '-o', out)
     assert proc.returncode == 1 and 'goal_in_collision' in proc.stderr
-    proc = _plan('--map', tmp_path / 'missing.npz', '-o', out)
+    proc = _plan_here(capsys, '--map', tmp_path / 'missing.npz', '-o', out)
     assert proc.returncode == 1
     assert not out.exists()
 
@@ -149,7 +158,7 @@ def test_map_timing_flag_slows_the_same_path(map_path, tmp_path):
     np.testing.assert_array_equal(q_on[[0, -1]], q_off[[0, -1]])
 
 
-def test_task_cost_settings_and_flags_reach_the_planner(map_path, tmp_path):
+def test_task_cost_settings_and_flags_reach_the_planner(map_path, tmp_path, capsys):
     """A scene task's cost (issue 16) and --layers / --sdf-units / --*-weight over it."""
     import yaml
     from hacoll_ros.core.maps.scene import default_config_dir
@@ -181,5 +190,5 @@ def test_task_cost_settings_and_flags_reach_the_planner(map_path, tmp_path):
                         (('--sdf-units', 'cm'), 'sdf_units'),
                         (('--layers', 'penetration,nosuch'), 'nosuch'),
                         (('--mode', 'rrt', '--layers', 'penetration'), '--layers')):
-        proc = _plan('--map', map_path, *args, '-o', tmp_path / 'bad.json')
+        proc = _plan_here(capsys, '--map', map_path, *args, '-o', tmp_path / 'bad.json')
         assert proc.returncode == 1 and words in proc.stderr, (args, proc.stderr)
