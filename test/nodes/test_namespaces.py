@@ -7,6 +7,7 @@ endpoint of a cell's topics belongs to that cell's nodes.
 """
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -124,21 +125,34 @@ def test_skeletons_fed_to_one_cell_stay_in_that_cell(cells, ros_node):
     a, b = probes['cell_a'], probes['cell_b']
     builds_b = b.stats['costmap_publisher']['builds']
     rng = np.random.default_rng(7)
+    # Warm-up: cell A's ingest -> mapper link is matched once a frame got through (a frame
+    # published before the mapper's reader matched the ingest's writer is gone: best effort,
+    # volatile). A's counts are then judged against what the warm-up left (>=: ~/stats comes
+    # once a second, the snapshot may be older than the counts); cell B's must stay zero.
+    warm = plausible_skeleton(rng, [0.0, 0.0, 0.0])
+    deadline, sent = time.monotonic() + 30.0, 0
+    while a.stats['occupancy_mapper']['frames'] == 0:
+        assert time.monotonic() < deadline, 'cell A mapped no warm-up frame in 30 s\n' + dump()
+        sent += 1
+        a.markers.publish(marker_array({50: warm}, 'world', sent * 100_000_000))
+        spin_until(ros_node, lambda: a.stats['occupancy_mapper']['frames'] > 0, 0.2)
+    base = {node: dict(a.stats[node]) for node in ('skeleton_ingest', 'occupancy_mapper')}
     n = 5
     for k in range(n):
         skel = plausible_skeleton(rng, [0.1 * k - 0.2, 0.0, 0.0])
-        a.markers.publish(marker_array({k + 1: skel}, 'world', (k + 1) * 10_000_000_000))
+        a.markers.publish(marker_array({k + 1: skel}, 'world', (k + 10) * 10_000_000_000))
         spin_until(ros_node, lambda: False, 0.05)
-    assert spin_until(ros_node, lambda: a.stats['occupancy_mapper']['frames'] == n, 30.0), \
+    assert spin_until(ros_node, lambda: a.stats['occupancy_mapper']['frames']
+                      >= base['occupancy_mapper']['frames'] + n, 30.0), \
         json.dumps(a.stats) + dump()
     assert spin_until(ros_node, lambda: a.occupancy
                       and cloud_to_occupancy(a.occupancy[-1], grid).sum() > 0, 30.0)
     assert spin_until(ros_node, lambda: a.stats['costmap_publisher']['builds'] >= 2, 30.0)
     spin_until(ros_node, lambda: False, 1.0)        # let anything that crossed arrive
 
-    assert a.stats['skeleton_ingest']['messages'] == n
-    assert a.stats['skeleton_ingest']['published'] == n
-    assert a.stats['occupancy_mapper']['messages'] == n
+    for node, key in (('skeleton_ingest', 'messages'), ('skeleton_ingest', 'published'),
+                      ('occupancy_mapper', 'messages')):
+        assert a.stats[node][key] >= base[node][key] + n, (node, key, base[node], a.stats[node])
     # Cell B saw nothing: no input, no skeleton, an empty map, no rebuilt cost map.
     assert b.stats['skeleton_ingest']['messages'] == 0
     assert b.stats['skeleton_ingest']['published'] == 0
