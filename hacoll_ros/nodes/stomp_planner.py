@@ -189,6 +189,7 @@ from hacoll_ros.core.planning.timing import TimedTrajectory
 from hacoll_ros.core.robot.robot_model import pose_matrix, RobotModel
 from hacoll_ros.ros.conversions import MessageError, SKELETON_REJECTIONS, stamp_to_ns
 from hacoll_ros.ros.diagnostics import NodeDiagnostics, STOMP_PLANNER_RULES
+from hacoll_ros.ros.fast_lane import FastLane
 from hacoll_ros.ros.lifecycle import ManagedNode, SUCCESS
 from hacoll_ros.ros.live_bodies import LiveBodies
 from hacoll_ros.ros.names import (COSTMAP_GRID, deprecated_topic_description,
@@ -200,7 +201,6 @@ from hacoll_ros.ros.params import (in_range, LIVE_BODY_PARAMS, non_negative, one
 from hacoll_ros.ros.planner_goals import event_body, feedback_body, GoalIntake, status_body
 from hacoll_ros.ros.planner_maps import PlannerMaps
 from hacoll_ros.ros.qos import COMMAND_QOS, GOAL_QOS, LATCHED_QOS, SENSOR_QOS
-from hacoll_ros.ros.fast_lane import FastLane
 from hacoll_ros.ros.trajectory_conversions import (check_jtc_trajectory, ee_path_msg,
                                                    joint_state_vector, joint_trajectory_msg)
 

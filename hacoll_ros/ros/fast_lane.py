@@ -28,7 +28,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-#: how often the intake thread looks at its stop flag, s (bounds :meth:`FastLane.close`)
+#: how often the lane's thread looks at its stop flag, s (bounds :meth:`FastLane.close`)
 POLL_S = 0.1
 
 
