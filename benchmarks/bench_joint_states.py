@@ -25,6 +25,9 @@ import subprocess
 import sys
 import time
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_recorder import _cpu_seconds  # noqa: E402 - sibling benchmark script
+
 BARE = r'''
 import sys, rclpy
 from rclpy.node import Node
@@ -44,11 +47,6 @@ try:
 except Exception:
     pass
 '''
-
-
-def _cpu_s(pid: int) -> float:
-    fields = open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def main() -> int:
@@ -92,7 +90,7 @@ def main() -> int:
             return 1
         time.sleep(2.0)       # both settled after their start
         before = stats.get('joint_states', {}).get('received', 0)
-        cpu0 = (_cpu_s(planner.pid), _cpu_s(bare.pid))
+        cpu0 = (_cpu_seconds(planner.pid), _cpu_seconds(bare.pid))
         period, t0 = 1.0 / args.rate, time.monotonic()
         for i in range(args.count):
             pub.publish(JointState(name=names, position=q))
@@ -100,7 +98,7 @@ def main() -> int:
             if delay > 0:
                 time.sleep(delay)
         window = time.monotonic() - t0
-        cpu1 = (_cpu_s(planner.pid), _cpu_s(bare.pid))
+        cpu1 = (_cpu_seconds(planner.pid), _cpu_seconds(bare.pid))
         end = time.monotonic() + 3.0     # ~/stats is republished at most every 0.5 s
         while time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.1)
