@@ -436,7 +436,7 @@ def _knots_msg(joint_names, times, positions, velocities, accelerations) -> Join
 
 
 def _spin(node: MockUrControllerNode) -> None:
-    """Spin on two threads: trajectories are decoded while joint_states are published."""
+    """Spin on two threads: a trajectory is decoded while ~/stats goes on (the tick: fast lane)."""
     executor = MultiThreadedExecutor(num_threads=2)
     executor.add_node(node)
     try:

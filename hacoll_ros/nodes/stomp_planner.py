@@ -25,7 +25,8 @@ Subscribes
     as fingers ignored); messages with a missing or non-finite arm joint are rejected and counted.
     ``joint_states`` and ``human/skeleton`` are taken by a hidden helper node
     ``_stomp_planner_fast`` on a thread of its own (:mod:`hacoll_ros.ros.fast_lane`; the names
-    this node resolves, remaps included), so 500 Hz joint states cost ~0.5 ms each.
+    this node resolves, remaps included): 500 Hz joint states cost ~0.7 ms each
+    (``benchmarks/bench_joint_states.py``).
     ``robot_description`` (``std_msgs/String``, transient local; relative like the UR driver's and
     robot_state_publisher's; deprecated: ``robot_description_topic``) when ``robot_model`` is
     ``topic``. ``human/skeleton`` (``sensor_msgs/PointCloud2`` of ``skeleton_ingest``, SENSOR_QOS):

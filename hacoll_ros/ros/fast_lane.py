@@ -8,9 +8,10 @@ message cost about 3 ms of CPU (measured here: 43 % of a core at the 125 Hz of a
 and messages dropped at the 500 Hz of an e-Series driver). :class:`FastLane` puts the
 high-rate entities on a hidden helper node (name ``_<node>_fast``, same namespace, no
 parameter services, no rosout) spun by a ``SingleThreadedExecutor`` in a thread of its own:
-about 0.5 ms per message, and a slow goal or map callback of the main node no longer delays a
-joint state or a skeleton frame (the planner), or a ``/joint_states`` tick (the mock
-controller).
+about 0.7 ms per message in the planner, 1.2x a bare rclpy subscriber
+(``benchmarks/bench_joint_states.py``), and a slow goal or map callback of the main node no
+longer delays a joint state or a skeleton frame (the planner), or a ``/joint_states`` tick
+(the mock controller).
 
 The helper subscribes to the names the owner node resolves (``Node.resolve_topic_name``: its
 namespace and every remap rule, node-targeted ones too), and it ignores the process's global
