@@ -85,11 +85,13 @@
     ssm_buffer: 0.05                 # m the speed caps keep beyond S_p
     ssm_human_speed: directed        # v_h: directed (towards the arm) | measured | standard
     ssm_approach_floor: 0.1          # m/s, the least directed approach speed
+    ssm_approach_acceleration: 1.0   # m/s^2 a still hand's approach may speed up by
     ssm_plan_selection: arrival   # replans beside a body: arrival (the soonest) | cost
     ssm_headroom: 0.8                # share of max_acceleration monitored plans are timed
                                      # with (the rest slows the arm along its path)
-    goal_wait: 3.0                   # s a goal where a person stands waits before it fails
-                                     # goal_in_live_body (0: at once)
+    goal_wait: 3.0                   # s a goal where a person stands (or whose every path
+                                     # a person closes) waits before it fails
+                                     # goal_in_live_body / no_path (0: at once)
     tracking_wait: 2.0               # s a new monitored goal waits for skeleton frames while
                                      # the tracker is silent, then fails tracking_lost
     diagnostics_period: 1.0          # s, the node status on /diagnostics

@@ -146,6 +146,9 @@ class ClosedLoopOptions:
         and ``plan_selection`` (arrival | cost: how a replan beside the bodies is chosen)
         of the ``ssm`` and ``ssm_map`` modes (the old ``ssm`` and ``map_timing`` switches are these
         modes now).
+    ssm_approach_acceleration
+        Their ``approach_acceleration`` (m/s^2: how fast a still link may start towards the
+        arm during the reaction and the stop).
 
     """
 
@@ -175,6 +178,7 @@ class ClosedLoopOptions:
     ssm_headroom: float = 0.8
     ssm_human_speed: str = 'directed'
     ssm_approach_floor: float = 0.1
+    ssm_approach_acceleration: float = 1.0
     ssm_plan_selection: str = 'arrival'
 
     def __post_init__(self) -> None:
@@ -235,6 +239,7 @@ class ClosedLoopOptions:
         return SsmOptions(enabled=enabled, reaction_time=self.ssm_reaction_time,
                           headroom=self.ssm_headroom, human_speed=self.ssm_human_speed,
                           approach_floor=self.ssm_approach_floor,
+                          approach_acceleration=self.ssm_approach_acceleration,
                           plan_selection=self.ssm_plan_selection)
 
     def live_options(self, max_velocity=math.pi, max_acceleration=5.0) -> LiveHumanOptions:

@@ -101,7 +101,8 @@ Publishes
     dropped_stale; ``monitor``: executions, checks, last/max_check_ms, intrusions, replans,
     replan_failures, last/max_replan_ms, stops, resumes, resume_attempts, reached,
     execution_timeouts, not_followed, separation_violations, canceled_stops,
-    live_constraint_plans, min_separation, preemptions, preemption_stops, preemption_waits).
+    live_constraint_plans, plans_without_speedup, goal_waits, min_separation, preemptions,
+    preemption_stops, preemption_waits).
     ``skeletons`` also holds tracking (ok, silent, never), since_frame_s and silences.
     ``/diagnostics``: ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period`` s, one
     status (OK / WARN / ERROR with the reasons, these counters as key-values plus ``mode``,
@@ -380,6 +381,10 @@ DYNAMIC_PARAMS = (
     ParamSpec('ssm_approach_floor', 0.1, 'm/s, the least directed approach speed (a hand that '
               'holds still or withdraws counts this fast)', check=non_negative,
               constraints='>= 0'),
+    ParamSpec('ssm_approach_acceleration', 1.0, 'm/s^2, how fast a body part\'s approach may '
+              'speed up during the reaction and the stop (a hand that holds still may start '
+              'towards the arm before its measured speed shows it; 0: the speed of the frame '
+              'holds throughout)', check=non_negative, constraints='>= 0'),
     ParamSpec('ssm_plan_selection', 'arrival', 'how a replan or resume beside the live bodies '
               'is chosen (ssm): arrival (among the STOMP results and initial guesses that pass '
               'every check, the one the monitor runs to the goal soonest) or cost (the cheapest '
@@ -390,9 +395,9 @@ DYNAMIC_PARAMS = (
               'path', check=lambda v: None if in_range(1e-3, 1.0)(v) is None
               else 'must be in (0, 1]', constraints='(0, 1]'),
     ParamSpec('goal_wait', 3.0, 'a goal within the passable distance of a live body (C + Z + '
-              'v_h T_r) waits this long for the person to move before it fails '
-              'goal_in_live_body, s (0 = fail at once)', check=non_negative,
-              constraints='>= 0'),
+              'v_h T_r), or one whose every path a live body closes, waits this long for the '
+              'person to move before it fails goal_in_live_body (no_path), s (0 = fail at '
+              'once)', check=non_negative, constraints='>= 0'),
     ParamSpec('tracking_wait', 2.0, 'a new monitored goal that arrives while the skeleton '
               'tracker is silent waits this long for frames, then fails (tracking_lost), s',
               check=non_negative, constraints='>= 0'),
@@ -477,7 +482,8 @@ class StompPlannerNode(ManagedNode):
                         # the least one and the time at reduced speed over every goal
                         'speed_fraction': 1.0, 'least_fraction': 1.0,
                         'reduced_speed_s': 0.0, 'reaction_time_s': 0.0,
-                        'skeleton_age_p95_ms': 0.0, 'goal_waits': 0},
+                        'skeleton_age_p95_ms': 0.0, 'goal_waits': 0,
+                        'plans_without_speedup': 0},
         }
         self._bodies.attach(self._stats)
         self._maps = PlannerMaps(
@@ -824,6 +830,7 @@ class StompPlannerNode(ManagedNode):
                           headroom=float(values['ssm_headroom']),
                           human_speed=str(values['ssm_human_speed']),
                           approach_floor=float(values['ssm_approach_floor']),
+                          approach_acceleration=float(values['ssm_approach_acceleration']),
                           plan_selection=str(values['ssm_plan_selection']))
 
     def _send(self, traj: TimedTrajectory, robot: RobotModel, values: Mapping[str, Any],

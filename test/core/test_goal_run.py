@@ -95,3 +95,22 @@ def test_a_map_without_history_is_not_planned_on():
     assert goal.map_version is version
     run.clear()
     assert run.joint_state is None and run.motion is None
+
+
+def test_a_goal_waits_for_a_person_at_the_goal_or_in_the_way_of_every_path():
+    """goal_wait: goal_in_live_body, or no_path while live bodies were the plan's constraint."""
+    from types import SimpleNamespace
+
+    from hacoll_ros.core.execution.goal_run import _person_blocks
+
+    def result(failure, success=False):
+        return SimpleNamespace(success=success, failure=failure)
+
+    someone = SimpleNamespace(capsules=[object()])
+    nobody = SimpleNamespace(capsules=[])
+    assert _person_blocks(result('goal_in_live_body'), None)
+    assert _person_blocks(result('no_path'), someone)
+    assert not _person_blocks(result('no_path'), None)          # the map alone closes it
+    assert not _person_blocks(result('no_path'), nobody)
+    assert not _person_blocks(result('timeout'), someone)
+    assert not _person_blocks(result(None, success=True), someone)

@@ -10,8 +10,8 @@ from hacoll_ros.core.execution.monitor import MonitorOptions, within_limits
 from hacoll_ros.core.planning.planner import PlanResult, STATUS_FAILED
 from hacoll_ros.core.robot.robot_model import RobotModel
 from hacoll_ros.core.maps.scene import Scene
-from hacoll_ros.core.execution.ssm import (approach, FRACTIONS, join_slope, live_constraint,
-                                           monitored_duration, path_samples,
+from hacoll_ros.core.execution.ssm import (approach, closing, FRACTIONS, join_slope,
+                                           live_constraint, monitored_duration, path_samples,
                                            protective_clearance, rate_profile, retime, speed_caps,
                                            SsmOptions, STANDARD_SPEED)
 from hacoll_ros.core.planning.timing import time_parameterize, TimingOptions
@@ -56,6 +56,8 @@ def test_options_are_validated():
         SsmOptions(human_speed='fast')
     with pytest.raises(ConfigError, match='approach_floor'):
         SsmOptions(approach_floor=-0.1)
+    with pytest.raises(ConfigError, match='approach_acceleration'):
+        SsmOptions(approach_acceleration=-1.0)
     assert SsmOptions().human_speed == 'directed'
     with pytest.raises(ConfigError, match='plan_selection'):
         SsmOptions(plan_selection='fastest')
@@ -314,7 +316,7 @@ def test_the_monitored_duration_is_the_time_the_monitor_runs_a_plan(arm):
     far = monitored_duration(traj, robot, _person(robot, traj, 0.5, 2.5, 0.1), SsmOptions(),
                              limits)
     assert far == pytest.approx(traj.duration, rel=0.02)
-    near = monitored_duration(traj, robot, _person(robot, traj, 0.5, 0.35, 0.3), SsmOptions(),
+    near = monitored_duration(traj, robot, _person(robot, traj, 0.5, 0.5, 0.3), SsmOptions(),
                               limits)
     assert np.isfinite(near) and near > far                # slowed beside the person
     blocked = monitored_duration(traj, robot, _person(robot, traj, 0.6, 0.05, 0.2),
@@ -333,3 +335,34 @@ def test_the_live_constraint_ranks_by_arrival_unless_told_the_cost(arm):
     assert float(ranked.capsules.protective.min()) > float(caps.separation)   # passable d.
     plain = live_constraint(robot, caps, monitor, SsmOptions(plan_selection='cost'), limits)
     assert plain.execution_time is None
+
+
+def test_a_link_may_speed_up_its_approach_up_to_the_standard_speed():
+    """closing(): v t + a t^2 / 2 until ISO/TS 15066's 1.6 m/s (or the link's own), then linear."""
+    assert closing(0.2, 0.5, 0.0) == pytest.approx(0.1)
+    assert closing(0.2, 0.5, 1.0) == pytest.approx(0.1 + 0.125)
+    # from 0.2 m/s at 4 m/s^2 the standard speed is reached after 0.35 s
+    assert closing(0.2, 1.0, 4.0) == pytest.approx(0.2 * 0.35 + 2.0 * 0.35 ** 2 + 1.6 * 0.65)
+    assert closing(2.0, 0.5, 1.0) == pytest.approx(1.0)          # faster than the standard
+    table = closing(np.array([[0.0], [0.5]]), np.array([0.0, 0.2, 0.4]), 1.0)
+    assert table.shape == (2, 3) and np.all(np.diff(table, axis=1) > 0)
+
+
+def test_a_hand_that_holds_still_beside_the_path_slows_the_arm_more_with_the_speed_up(arm):
+    """
+    The bound on how fast a still hand may start: without it the caps let the arm pass a hand
+    that holds still at full speed, and one that then comes on is met (the closed loop's
+    creeping hand, test_ssm_closed_loop).
+    """
+    robot, traj, limits = arm
+    caps = _person(robot, traj, 0.5, 0.5, 0.0)
+    amax = limits[1]
+    fixed = speed_caps(traj, 0.0, robot, caps, amax, SsmOptions(approach_acceleration=0.0))
+    bound = speed_caps(traj, 0.0, robot, caps, amax, SsmOptions())
+    assert np.all(bound.caps <= fixed.caps)
+    assert bound.caps.min() < fixed.caps.min()
+    eff0 = protective_clearance(caps, robot.sample_points(traj.positions[:1]), robot.point_radii,
+                                0.6, SsmOptions(approach_acceleration=0.0))
+    eff1 = protective_clearance(caps, robot.sample_points(traj.positions[:1]), robot.point_radii,
+                                0.6, SsmOptions())
+    assert eff1[0] == pytest.approx(eff0[0] - 0.5 * 1.0 * 0.6 ** 2, abs=1e-6)

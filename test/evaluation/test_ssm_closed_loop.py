@@ -90,13 +90,13 @@ def reaching_person(planner, traj, stand: float, reach_at: float, hand_speed: fl
     return _track(np.stack(frames), f'synthetic/reach_{stand:g}'), reach_time
 
 
-def _plan_seeing(cell, trial, options, must=True, mode='ssm'):
-    """The plan ``stomp_planner`` makes in ``mode`` with the person of the first frames in view."""
+def _plan_seeing(cell, trial, options, must=True, mode='ssm', start=START):
+    """The plan ``stomp_planner`` makes in ``mode`` seeing the person's frames up to ``start``."""
     planner, task, cost_map, _ = cell
     vmax, amax = planner.timing.limits(planner.robot.dof)
     humans = LiveHumans(options.live_options(vmax, amax))
     for t, bodies in skeleton_frames(trial):
-        if t <= START:
+        if t <= start:
             humans.update(bodies, t, t)
     ssm = options.ssm_options(mode == 'ssm')
     caps = humans.capsules()
@@ -116,10 +116,23 @@ def _plan_seeing(cell, trial, options, must=True, mode='ssm'):
     return result
 
 
-def _run(cell, trial, traj, mode, **changes):
+def _plan_waiting(cell, trial, options, wait: float):
+    """
+    (plan, start): as ``stomp_planner``'s ``goal_wait`` for a way a person blocks, the plan made
+    again every 0.2 s from START while it fails ``no_path``, for up to ``wait`` s.
+    """
+    for start in START + np.arange(0.0, wait + 1e-9, 0.2):
+        result = _plan_seeing(cell, trial, options, must=False, start=float(start))
+        if result.success or result.failure != 'no_path':
+            break
+    assert result.success, (start, result.reason)
+    return result, float(start)
+
+
+def _run(cell, trial, traj, mode, start=START, **changes):
     planner, task, cost_map, _ = cell
     options = ClosedLoopOptions(**changes)
-    return simulate(Scenario('heldout', trial, START), traj, task.goal, planner, 'occ',
+    return simulate(Scenario('heldout', trial, start), traj, task.goal, planner, 'occ',
                     cost_map, mode, options)
 
 
@@ -165,45 +178,93 @@ def test_a_reach_into_the_path_is_waited_out_safely(cell, reach_at, at):
 
     Never within 0.15 m of the moving arm and never ``separation_violated``; the goal is
     reached once the hand is back (bounded: the reach, the hold, the way back and three times
-    the motion). The issue's 2x is not met: S_p of a hand at 0.8 m/s is over a metre with the
+    the motion). A reach already under way when the goal comes (-1.0 s) leaves no path until
+    the hand is back: the goal waits for one as the node's ``goal_wait`` does. The issue's 2x
+    is not met: S_p of a hand at 0.8 m/s is over a metre with the
     arm's stop, so the reach halts the arm and it waits out the hold (README, *Speed and
     separation monitoring*, what is measured).
     """
     planner, _, _, straight = cell
     trial, reach_time = reaching_person(planner, straight, 0.5, START + reach_at, 0.8, 2.5,
                                         at=at)
-    traj = _plan_seeing(cell, trial, ClosedLoopOptions()).trajectory
-    run = _run(cell, trial, traj, 'ssm')
+    result, start = _plan_waiting(cell, trial, ClosedLoopOptions(), 2 * reach_time + 2.5)
+    traj = result.trajectory
+    run = _run(cell, trial, traj, 'ssm', start=start)
     assert run.reached, (run.outcome, run.events)
     assert 'separation_violated' not in run.outcome
     assert run.min_separation_moving >= 0.15, (run.min_separation_moving, run.events)
     bound = max(reach_at, 0.0) + 2 * reach_time + 2.5 + 3 * traj.duration
-    assert run.completion_time <= bound, (run.completion_time, traj.duration, run.events)
+    waited = start - START
+    assert waited + run.completion_time <= bound, (waited, run.completion_time, traj.duration,
+                                                   run.events)
     assert run.rejected == 0
 
 
 @pytest.mark.parametrize('reach_at, at', [(0.3, 0.4), (0.6, 0.5)])
-def test_a_reach_that_starts_while_the_arm_passes_is_waited_out_faster(cell, reach_at, at):
+def test_a_reach_that_starts_while_the_arm_passes_is_waited_out_safely(cell, reach_at, at):
     """
     Issue 15: the reach from half a metre at 0.8 m/s starts 0.3-0.6 s into the motion.
 
-    Never within 0.15 m of the moving arm, no ``separation_violated``, one halt at most and
-    within the issue's 2x (measured 1.74x and 1.64x). The halt from full speed is needed
-    while the hand approaches; once it holds still the resume passes it on the plan the
-    monitor runs soonest (``plan_selection`` arrival: the straight line, 0.92 s, kept the
-    passable distance, where the STOMP result with the least live cost went 2.6 rad round the
-    hand, 2.54 s: 2.7x and 2.9x before). Waiting out the hold would take 2.4x.
+    Never within 0.15 m of the moving arm, no ``separation_violated``, one halt, and the arm
+    moves on while the hand goes back (before the reach, the hold and the way back are over,
+    then the whole motion: measured 3.6x and 3.5x of the motion). The issue's 2x is not met:
+    that needs the held arm to go on beside the hand while it holds still, and a hand that
+    holds still may start again (measured before the bound on that, ``approach_acceleration``:
+    1.74x and 1.64x, and the creeping hand below met the arm).
     """
     planner, _, _, straight = cell
-    trial, _ = reaching_person(planner, straight, 0.5, START + reach_at, 0.8, 2.5, at=at)
+    trial, reach_time = reaching_person(planner, straight, 0.5, START + reach_at, 0.8, 2.5,
+                                        at=at)
     traj = _plan_seeing(cell, trial, ClosedLoopOptions()).trajectory
     run = _run(cell, trial, traj, 'ssm')
     assert run.reached and run.outcome == 'succeeded', (run.outcome, run.events)
     assert run.failure != 'separation_violated'
     assert run.min_separation_moving >= 0.15, (run.min_separation_moving, run.events)
     assert run.halts <= 1, run.events
-    assert run.completion_time <= 2.0 * traj.duration, (run.completion_time, traj.duration,
-                                                        run.events)
+    bound = reach_at + 2 * reach_time + 2.5 + traj.duration
+    assert run.completion_time <= bound, (run.completion_time, bound, run.events)
+    assert run.rejected == 0
+
+
+def creeping_person(planner, traj, reach_at: float, back: float, at: float,
+                    creep: float = 0.3, stand: float = 0.5, duration: float = 20.0,
+                    seed: int = 1) -> HumanTrial:
+    """
+    A person ``stand`` m from the path who reaches 0.8 of the way onto it (0.6 s), holds 0.8 s,
+    draws the hand ``back`` (of that way) and holds 0.5 s, then creeps on at ``creep`` m/s past
+    the path and stays there until 9 s, when the hand goes back (1 s).
+    """
+    ee, _, feet = _place(planner, traj, at, stand)
+    distance = float(np.linalg.norm(standing_person(feet, ee)[9] - ee))
+    t0 = START + reach_at
+    t1 = t0 + 0.6 + 0.8 + 0.3 + 0.5
+    knots = [(0.0, 0.0), (t0, 0.0), (t0 + 0.6, 0.8), (t0 + 1.4, 0.8), (t0 + 1.7, 0.8 - back),
+             (t1, 0.8 - back), (t1 + (0.4 + back) * distance / creep, 1.2), (9.0, 1.2),
+             (10.0, 0.0), (duration, 0.0)]
+    ts, ks = zip(*knots)
+    rng = np.random.default_rng(seed)
+    frames = [standing_person(feet, ee, ee, float(np.interp(t, ts, ks)))
+              + rng.normal(0.0, JITTER, (32, 3)) for t in np.arange(0.0, duration, 1.0 / FPS)]
+    return _track(np.stack(frames), f'synthetic/creep_{back:g}_{at:g}')
+
+
+@pytest.mark.parametrize('back, at', [(0.05, 0.5), (0.0, 0.6)])
+def test_a_hand_that_holds_still_beside_the_arm_and_comes_on_again_is_kept_off(cell, back, at):
+    """
+    A reach halts the arm, the hand holds still close by, then creeps on at 0.3 m/s.
+
+    The held arm does not go on beside a hand inside the passable distance, and the caps count
+    a still hand's approach as one that may speed up (``approach_acceleration``). Measured
+    before (0.05, 0.5): resumed 0.03 m beyond C, inside the passable distance, and the moving
+    arm came within 0.147 m of the hand: ``separation_violated`` (other creeps of that sweep:
+    down to 0.02 m).
+    """
+    planner, _, _, straight = cell
+    trial = creeping_person(planner, straight, 0.3, back, at)
+    traj = _plan_seeing(cell, trial, ClosedLoopOptions()).trajectory
+    run = _run(cell, trial, traj, 'ssm')
+    assert run.reached and run.outcome == 'succeeded', (run.outcome, run.events)
+    assert run.min_separation_moving >= 0.15, (run.min_separation_moving, run.events)
     assert run.rejected == 0
 
 

@@ -77,8 +77,6 @@ RATE_TOLERANCE = 0.05
 SETTLE_TIME = 0.15
 #: s between two resume attempts of a held arm.
 RESUME_INTERVAL = 0.25
-#: m beyond C from which a held arm under speed scaling tries to resume (the retreat rule).
-RESUME_CLEARANCE = 0.01
 #: Event names (non-final ``~/status`` states of a monitored goal).
 REPLANNED, PAUSED, RESUMED = 'replanned', 'paused', 'resumed'
 #: Final outcomes.
@@ -396,14 +394,14 @@ class ExecutionSupervisor:
             self._event(PAUSED, f'{why}; no safe replan ({reason}): stopped',
                         pred.clearance, pred.margin, trigger)
             return None
-        # held: resume when the arm is at rest and the way is clear, or (retreat) when the
-        # arm is clear of the separation distance: the plan must then move away first
-        # (with speed scaling: outside C, the plan moving away first and its speed-scaled
-        # timing leaving only at a speed that keeps S_p; a held arm beside a hand that holds
-        # still may go around it)
+        # held: resume when the arm is at rest and the way is clear (with speed scaling:
+        # outside the passable distance, where the monitor can drive a plan), or (retreat)
+        # when the arm is clear of the separation distance: the plan must then move away
+        # first. Not beside a hand inside the passable distance that holds still: it may
+        # start again (measured: resumed 0.05 m beyond C, the hand came on at 0.3 m/s and
+        # the moving arm came to 0.05 m of it)
         clear = margin >= opts.resume_margin or (
-            opts.retreat and clearance >= caps.separation + opts.resume_margin) or (
-            self.ssm_on and clearance >= caps.separation + RESUME_CLEARANCE)
+            opts.retreat and clearance >= caps.separation + opts.resume_margin)
         if (t_prog < self.traj.duration - 1e-6 or not clear
                 or now - self._last_try < RESUME_INTERVAL):
             return None

@@ -6,7 +6,8 @@ The node's goal worker (:class:`~hacoll_ros.core.execution.goal_manager.GoalMana
 -- waited for up to ``joint_state_timeout`` s --, cost map, ``min_history``), the start (the
 joint state, IK of a start pose, or where the preempted motion's stop comes to rest:
 :mod:`hacoll_ros.core.execution.preemption`), ``tracking_wait`` for a silent tracker, the plan
-with the live bodies as a constraint, ``goal_wait`` for a person standing at the goal, then
+with the live bodies as a constraint, ``goal_wait`` for a person standing at the goal or in
+the way of every path, then
 the answer: published, sent as the stop's continuation, and with ``monitor`` watched by
 :class:`~hacoll_ros.core.execution.execution_supervisor.ExecutionSupervisor` until the arm is
 there. Every goal ends in exactly one :meth:`GoalManager.finish
@@ -77,6 +78,20 @@ class RunInputs:
     options: PlannerOptions | None
     values: Mapping[str, Any]   # the node's parameters (a copy)
     version: dict | None        # ~/status 'map' of ``costmap``
+
+
+def _person_blocks(result, constraint: LiveConstraint | None) -> bool:
+    """
+    Return True when a person stands at the goal or in the way of every path.
+
+    ``goal_in_live_body``, or ``no_path`` while the plan had live bodies as its constraint
+    (their passable distance closes the way; measured in the closed loop: a hand on its way
+    onto the path when the goal came left no path until it was back, 3.4 s later).
+    """
+    if result.success:
+        return False
+    return result.failure == 'goal_in_live_body' or (
+        result.failure == 'no_path' and constraint is not None and len(constraint.capsules) > 0)
 
 
 @dataclass(frozen=True)
@@ -261,16 +276,34 @@ class GoalRun:
                              failure='tracking_lost')
                 return
             deadline = time.monotonic() + float(values['planning_timeout'])  # after the wait
-        constraint = self._live_constraint(robot, values)
         empty = None if history is None else history == 0      # a map known to hold nobody
-        result = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose, method=method,
-                              cost_map=costmap, rng=rng, cancel=cancelled, progress=progress,
-                              constraint=constraint, human_distance=self._ports.human_distance(),
-                              empty_map=empty)
-        # a goal where a person stands waits (bounded) for them to move, then fails
+
+        def plan_now():
+            constraint = self._live_constraint(robot, values)
+            result = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose, method=method,
+                                  cost_map=costmap, rng=rng, cancel=cancelled,
+                                  progress=progress, constraint=constraint,
+                                  human_distance=self._ports.human_distance(), empty_map=empty)
+            if result.failure == 'no_path' and constraint is not None and ssm_active(values):
+                # no path keeps the speed-up of a hand that holds still: the one that keeps
+                # the rest of the passable distance, which the monitor slows or halts on
+                relaxed = self._live_constraint(robot, values, speedup=False)
+                again = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose,
+                                     method=method, cost_map=costmap, rng=rng,
+                                     cancel=cancelled, progress=progress, constraint=relaxed,
+                                     human_distance=self._ports.human_distance(),
+                                     empty_map=empty)
+                if again.success:
+                    self._count('plans_without_speedup')
+                    return again, relaxed
+            return result, constraint
+
+        result, constraint = plan_now()
+        # a goal where a person stands, or a way a person blocks (no path with live bodies in
+        # the constraint), waits (bounded) for them to move, then fails
         wait_until = time.monotonic() + float(values['goal_wait'])
         waited = False
-        while (not result.success and result.failure == 'goal_in_live_body'
+        while (_person_blocks(result, constraint)
                and not goal.cancel.is_set() and time.monotonic() < wait_until):
             if not waited:
                 waited = True
@@ -279,12 +312,8 @@ class GoalRun:
                                   f'{float(values["goal_wait"]):g} s for the person to move',
                                   math.nan, math.nan)
             goal.cancel.wait(0.2)
-            constraint = self._live_constraint(robot, values)
-            result = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose, method=method,
-                                  cost_map=costmap, rng=rng, cancel=cancelled,
-                                  progress=progress, constraint=constraint,
-                                  human_distance=self._ports.human_distance(), empty_map=empty)
-        if waited and not result.success and result.failure == 'goal_in_live_body':
+            result, constraint = plan_now()
+        if waited and _person_blocks(result, constraint):
             result = dataclasses.replace(result, reason=f'{result.reason} (waited '
                                          f'{float(values["goal_wait"]):g} s: the person '
                                          'stayed there)')
@@ -509,9 +538,14 @@ class GoalRun:
                 sup._reported_reduced = ex['reduced_speed_s']
                 self._ports.mark_dirty()
 
-    def _live_constraint(self, robot: RobotModel, values: Mapping[str, Any]
-                         ) -> LiveConstraint | None:
-        """Return the live bodies as the plan's constraint (None: disabled or nobody there)."""
+    def _live_constraint(self, robot: RobotModel, values: Mapping[str, Any],
+                         speedup: bool = True) -> LiveConstraint | None:
+        """
+        Return the live bodies as the plan's constraint (None: disabled or nobody there).
+
+        ``speedup`` False (speed scaling): the passable distance without the speed-up of a
+        hand that holds still (:func:`~hacoll_ros.core.execution.ssm.live_constraint`).
+        """
         if not values['live_constraint']:
             return None
         caps = self._ports.capsules()
@@ -523,7 +557,7 @@ class GoalRun:
             # the passable distance (the monitor slows for the rest of S_p); a start inside
             # it but outside C may leave when it moves away (the retreat rule)
             return live_constraint(robot, caps, opts, self._ports.ssm_options(values),
-                                   self._limits(robot), arrival=False)
+                                   self._limits(robot), arrival=False, speedup=speedup)
         return LiveConstraint(robot, caps, opts)
 
     def _count_ms(self, key: str, ms: float) -> None:

@@ -18,11 +18,14 @@ rate. The robot terms are measured along that path rather than bounded by a scal
 and then brakes (on average at half that rate), so it sweeps the path from ``tau_i`` to ``tau_i + s
 (T_r + T_s(s) / 2)``; every configuration of that window must keep::
 
-    clearance_l >= C + Z + v_l t                                [m]
+    clearance_l >= C + Z + v_l t + a_h t^2 / 2                 [m]
 
-with ``t`` the time since the frame at which the arm is at that configuration (at most
+(the link's approach ``v_l`` may speed up at ``a_h`` = ``approach_acceleration`` until
+:data:`STANDARD_SPEED`, :func:`closing`: a hand that holds still may start towards the arm,
+and its measured speed shows that only later) with ``t`` the time since the frame at which
+the arm is at that configuration (at most
 ``T_r + T_s(s)``: the time-resolved, integral form of S_p: the person can have closed no more
-than their approach up to then; the scalar form ``v_l (T_r + T_s(s))`` for every
+than their approach up to then; the scalar form, the closing over ``T_r + T_s(s)``, for every
 configuration is the supervisor's exact stop check, which decides a halt), against every
 link ``l`` of the current bodies (their capsules; ``clearance_l`` the link's
 clearance to that configuration, ``v_l`` its *approach speed*: :func:`approach`).
@@ -126,6 +129,11 @@ class SsmOptions:
     approach_floor
         m/s (>= 0), the least directed approach speed (a link that holds still or moves
         away counts this fast).
+    approach_acceleration
+        m/s^2 (>= 0), how fast a link's approach may speed up after the frame
+        (:func:`closing`): during the reaction and the stop a link that holds still may start
+        towards the arm, and its measured speed shows that only a ``speed_window`` later.
+        0: the approach speed of the frame holds throughout (the monitor before this bound).
     plan_selection
         How a plan made beside the live bodies is chosen among the planner's candidates that
         pass every check (:func:`live_constraint`): ``'arrival'`` (default) the one the
@@ -145,6 +153,7 @@ class SsmOptions:
     buffer: float = 0.05
     human_speed: str = 'directed'
     approach_floor: float = 0.1
+    approach_acceleration: float = 1.0
     plan_selection: str = 'arrival'
 
     def __post_init__(self) -> None:
@@ -152,7 +161,7 @@ class SsmOptions:
         for name, strict in (('reaction_time', True), ('position_uncertainty', False),
                              ('rescale_threshold', True), ('rescale_interval', False),
                              ('headroom', True), ('horizon', True), ('buffer', False),
-                             ('approach_floor', False)):
+                             ('approach_floor', False), ('approach_acceleration', False)):
             object.__setattr__(self, name, checked_number('ssm', name, getattr(self, name),
                                                           strict))
         if self.headroom > 1.0:
@@ -164,26 +173,32 @@ class SsmOptions:
             raise ConfigError(f'ssm plan_selection must be one of {", ".join(PLAN_SELECTIONS)}'
                               f', got {self.plan_selection!r}')
 
-    def planning_capsules(self, capsules: BodyCapsules) -> BodyCapsules:
+    def planning_capsules(self, capsules: BodyCapsules, speedup: bool = True) -> BodyCapsules:
         """
         Return the bodies as the planner's live constraint sees them under this monitor.
 
         The passable distance C + Z + ``buffer`` + v_h T_r + v_0 ramps, v_h the body's
         measured (undirected) speed and v_0 ``approach_floor`` (the plan's own direction is
         not known yet): at a body that holds still, what the caps need at the slowest
-        fraction (C + Z + ``buffer`` + v_0 (T_r + ramps)), so that a path that keeps it can be
+        fraction (C + Z + ``buffer`` + v_0 (T_r + ramps) + the speed-up over that time,
+        ``approach_acceleration`` (T_r + ramps)^2 / 2), so that a path that keeps it can be
         driven at some speed; the monitor scales the speed for the rest of S_p. With
         ``human_speed`` ``'measured'`` v_h stands for v_0 too; with ``'standard'`` v_h is at
-        least :data:`STANDARD_SPEED` over T_r + ramps.
+        least :data:`STANDARD_SPEED` over T_r + ramps. ``speedup`` False: without the speed-up
+        (a plan that may pass where the monitor halts while a hand holds still close by).
         """
+        # a body that holds still may start towards the arm within T_r + ramps
+        speedup = (0.5 * self.approach_acceleration * (self.reaction_time + STOP_RAMPS) ** 2
+                   if speedup else 0.0)
         if self.human_speed == 'directed':
             return capsules.with_horizon(self.reaction_time, self.position_uncertainty
-                                         + self.buffer + self.approach_floor * STOP_RAMPS)
+                                         + self.buffer + self.approach_floor * STOP_RAMPS
+                                         + speedup)
         if self.human_speed == 'standard':
             speed = np.zeros(len(capsules)) if capsules.speed is None else capsules.speed
             capsules = dataclasses.replace(capsules, speed=np.maximum(speed, STANDARD_SPEED))
         return capsules.with_horizon(self.reaction_time + STOP_RAMPS,
-                                     self.position_uncertainty + self.buffer)
+                                     self.position_uncertainty + self.buffer + speedup)
 
     def cost_margin(self, capsules: BodyCapsules, base: float, max_velocity,
                     max_acceleration) -> float:
@@ -201,6 +216,23 @@ class SsmOptions:
         if self.human_speed == 'standard':
             v_h = max(v_h, STANDARD_SPEED)
         return max(float(base), v_h * t1)
+
+
+def closing(speed, t, acceleration: float):
+    """
+    Distance (m) a link approaching at ``speed`` (m/s) can close in ``t`` s.
+
+    Its approach may speed up at ``acceleration`` (m/s^2) up to :data:`STANDARD_SPEED` (or its
+    own speed where higher): ``v t + a t^2 / 2`` until then, that speed after. Broadcasts
+    ``speed`` against ``t``.
+    """
+    speed = np.asarray(speed, dtype=float)
+    t = np.asarray(t, dtype=float)
+    if acceleration <= 0.0:
+        return speed * t
+    top = np.maximum(speed, STANDARD_SPEED)
+    ramp = np.minimum(t, (top - speed) / acceleration)
+    return speed * ramp + 0.5 * acceleration * ramp ** 2 + top * (t - ramp)
 
 
 def approach(capsules: BodyCapsules, points: np.ndarray, point_radii: np.ndarray,
@@ -268,18 +300,19 @@ def approach(capsules: BodyCapsules, points: np.ndarray, point_radii: np.ndarray
 def protective_clearance(capsules: BodyCapsules, points: np.ndarray, point_radii: np.ndarray,
                          horizon, options: SsmOptions) -> np.ndarray:
     """
-    Least ``gap_l - v_l horizon`` over the links of each configuration, m, (M,).
+    Least ``gap_l - closing(v_l, horizon)`` over the links of each configuration, m, (M,).
 
     :func:`approach`'s clearance less each link's travel towards the configuration over
-    ``horizon`` s (a scalar or per configuration, (M,)): the configurations keep S_p less
-    their own travel where this is at least C + Z. :data:`FAR` without bodies.
+    ``horizon`` s (a scalar or per configuration, (M,); :func:`closing`: the approach may
+    speed up at ``approach_acceleration``): the configurations keep S_p less their own travel
+    where this is at least C + Z. :data:`FAR` without bodies.
     """
     pts = np.asarray(points, dtype=float)
     if len(capsules) == 0:
         return np.full(pts.shape[0], FAR)
     gap, speed = approach(capsules, pts, point_radii, options)
     h = np.asarray(horizon, dtype=float).reshape(-1, 1)
-    return (gap - speed * h).min(axis=1)
+    return (gap - closing(speed, h, options.approach_acceleration)).min(axis=1)
 
 
 @dataclass(frozen=True)
@@ -431,7 +464,8 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
     # of t (looked up at the grid time at or after t: E falls with t, so never optimistic)
     t_end = t_r + float(t1.max()) + STOP_RAMPS
     grid = np.linspace(0.0, t_end, _TIME_STEPS)
-    env = (gap[:, None, :] - v[:, None, :] * grid[None, :, None]).min(axis=2)   # (n, G)
+    acc = options.approach_acceleration
+    env = (gap[:, None, :] - closing(v[:, None, :], grid[None, :, None], acc)).min(axis=2)
     s_ = FRACTIONS[:, None, None]                                             # (F, 1, 1)
     t_s = s_ * t1[None, :, None] + STOP_RAMPS                                 # (F, n, 1)
     # the path a stop from rate s sweeps: s T_r reacting, then on average s / 2 braking
@@ -455,7 +489,7 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
     ok = (lo >= c_z + options.buffer).T                                       # (n, F)
     # S_p at the full T_r + T_s (the scalar form), for the moving-away rule and v_h below
     horizon = t_r + FRACTIONS[:, None] * t1[None, :] + STOP_RAMPS             # (F, n)
-    eff = (gap[None] - v[None] * horizon[:, :, None]).min(axis=2)             # (F, n)
+    eff = (gap[None] - closing(v[None], horizon[:, :, None], acc)).min(axis=2)  # (F, n)
     widths = reach[:, :, 0]                                                   # (F, n)
     # moving away: a sample whose window never comes closer than it is (less the sampling
     # tolerance) needs no buffer, only S_p itself (C + Z + the person's approach during the
@@ -643,7 +677,8 @@ def monitored_duration(traj: TimedTrajectory, robot, capsules: BodyCapsules,
 
 
 def live_constraint(robot, capsules: BodyCapsules, monitor: MonitorOptions,
-                    options: SsmOptions, limits, arrival: bool = True) -> LiveConstraint:
+                    options: SsmOptions, limits, arrival: bool = True,
+                    speedup: bool = True) -> LiveConstraint:
     """
     Return the live bodies as the planning constraint of a plan the speed-scaled monitor runs.
 
@@ -658,6 +693,9 @@ def live_constraint(robot, capsules: BodyCapsules, monitor: MonitorOptions,
     ``arrival`` False: no ranking whatever ``plan_selection`` says (a goal's first plan,
     ``goal_run``: ranked by arrival, the mid-motion reach's first plan became an unoptimized
     detour whose halt rested 0.09 m from the held hand, inside C: the hold waited out, 3.3x).
+    ``speedup`` False: the passable distance without ``approach_acceleration``'s speed-up (a
+    goal's first plan when no path keeps it: the monitor slows or halts the arm where a hand
+    that holds still close by could start towards it).
     """
     vmax, amax = limits[0], limits[1]
     margin = options.cost_margin(capsules, monitor.cost_margin, vmax, amax)
@@ -665,4 +703,5 @@ def live_constraint(robot, capsules: BodyCapsules, monitor: MonitorOptions,
     rank = (functools.partial(monitored_duration, robot=robot, capsules=capsules,
                               options=options, limits=tuple(limits))
             if arrival and options.plan_selection == 'arrival' else None)
-    return LiveConstraint(robot, options.planning_capsules(capsules), opts, execution_time=rank)
+    return LiveConstraint(robot, options.planning_capsules(capsules, speedup), opts,
+                          execution_time=rank)
