@@ -2,7 +2,9 @@
 
 Timing tolerance (issue 4 asks for one): every message arrives within 20 ms of its recorded
 time relative to the first message (scaled by the rate), the median error is below 5 ms. Times
-are the middleware's receive timestamps at the test subscriber (about 1 ms was measured here).
+are the messages' source timestamps (the player's DDS writer stamps each when it publishes it):
+the player's timing, not the delivery's. With receive timestamps a reader that matched after the
+writer already saw it got the first 12 messages late in a burst (247 ms, a loaded run).
 """
 
 from __future__ import annotations
@@ -65,7 +67,7 @@ class Sink:
 
     def _cb(self, topic):
         def cb(msg, info):
-            self.got[topic].append((msg, info['received_timestamp']))
+            self.got[topic].append((msg, info['source_timestamp']))
         return cb
 
     def _on_status(self, msg):
@@ -129,11 +131,11 @@ def test_replay_keeps_the_recorded_timing(ros_node, tmp_path, rate):
         finish(ros_node, proc, log, sink)
         got = sink.got[topic]
         assert [m.data for m, _ in got] == list(range(25))
-        recv = np.array([r for _, r in got], dtype=np.int64)
+        sent = np.array([r for _, r in got], dtype=np.int64)
         want = (t - t[0]) / rate
-        # against the run's typical delivery delay, not the first message's: a receiver busy
-        # for one callback (a loaded machine) delays one message, not the player's timing
-        lag = (recv - recv[0]) - want
+        # against the run's typical offset, not the first message's: a player preempted for
+        # one publish (a loaded machine) delays one message, not its timing
+        lag = (sent - sent[0]) - want
         err = np.abs(lag - np.median(lag)) / 1e6              # ms
         assert np.median(err) < 5 and np.sort(err)[-2] < 20, err.round(1)
         assert sink.status['state'] == 'done' and sink.status['loops'] == 1
