@@ -11,7 +11,8 @@ beside it). Measured in the same run, each against a baseline:
   path: one plan from the join ``lead_time`` ahead of the moving arm around the person (the
   passable distance, the live cost to the rest of S_p), turned onto at the join
   (:func:`~hacoll_ros.core.execution.monitor.continue_moving`) and speed-scaled (caps + retime),
-  from 5..40 % of the motion and several seeds. Baseline: the same plans without the person.
+  from 5..25 % of the motion and several seeds, a hand held half way along the path. Baseline:
+  the same plans without the person.
 - **skeleton frame -> first scaled or stop trajectory over DDS** (target p95 <= 60 ms):
   stomp_planner (``ssm`` true) and mock_ur_controller as processes; empty skeleton frames at
   30 Hz while the arm moves, then, at 30 % of the motion, a person beside the path (the same
@@ -85,15 +86,16 @@ def bench_core(scene: Scene, repeat: int) -> None:
           f'{"met" if med <= 2.0 else "NOT met"}')
     # the hand held beside the path; the replan from the moving join
     still = LiveHumans(LiveHumanOptions(prediction_horizon=1.1))
-    feet, target = _person(robot, traj, 0.6)
+    # half way (at 0.6 the passable distance with the speed-up of a still hand covers the goal)
+    feet, target = _person(robot, traj, 0.5)
     still.update({1: standing_person(feet, target, target, 1.0)}, 0.0, 0.0)
     caps = still.capsules()
     monitor = MonitorOptions()
     con = LiveConstraint(robot, ssm.planning_capsules(caps), dataclasses.replace(
         monitor, retreat=True, cost_margin=ssm.cost_margin(caps, monitor.cost_margin, vmax,
                                                            amax)))
-    replan, plain, turned = [], [], 0
-    for frac in (0.05, 0.15, 0.25, 0.4):
+    replan, plain, turned, planned = [], [], 0, 0
+    for frac in (0.05, 0.15, 0.25):
         t_send = frac * traj.duration
         t_join = t_send + monitor.lead_time
         q_join = state_at(traj, t_join)[0]
@@ -101,6 +103,7 @@ def bench_core(scene: Scene, repeat: int) -> None:
             t0 = time.perf_counter()
             res = planner.plan(q_join, GOAL, cost_map=cost, rng=seed, constraint=con)
             ok = False
+            planned += res.success
             if res.success:
                 try:
                     turn = continue_moving(traj, t_send, t_join, res.trajectory, *limits)
@@ -116,11 +119,13 @@ def bench_core(scene: Scene, repeat: int) -> None:
             plain.append(1e3 * (time.perf_counter() - t0))
     p95 = float(np.percentile(replan, 95))
     print('replan from a moving state (plan from the join, turn onto it, speed-scale it):')
-    print(f'  live replan      {_stats(replan)}   ({turned} of {len(replan)} turned and '
-          'scaled)')
+    print(f'  live replan      {_stats(replan)}   ({planned} of {len(replan)} planned, {turned} '
+          'turned and scaled)')
     print(f'  map alone        {_stats(plain)}   (baseline: the same plans without the person)')
+    verdict = ('met' if p95 <= 60.0 else 'NOT met') if planned == len(replan) else \
+        'not measured: a replan failed'
     print(f'  ratio live/map (p95) {p95 / np.percentile(plain, 95):.2f}; target p95 <= 60 ms: '
-          f'{"met" if p95 <= 60.0 else "NOT met"}')
+          f'{verdict}')
 
 
 def bench_dds(scene_path: Path, runs: int) -> None:

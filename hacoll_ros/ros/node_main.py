@@ -11,6 +11,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from hacoll_ros.core.allocator import keep_freed_memory
 from hacoll_ros.core.errors import HacollError
 
 N = TypeVar('N', bound=Node)
@@ -58,6 +59,7 @@ def run_node(make_node: Callable[[], N], name: str,
         node's construction) run, 1 on failure.
 
     """
+    keep_freed_memory()                 # numpy's temporaries reuse the heap (core.allocator)
     if threading.current_thread() is not threading.main_thread():
         on_signal = None                # Python signal handlers need the main thread
     if on_signal is not None:

@@ -428,6 +428,64 @@ def path_samples(base: TimedTrajectory, tau_from: float, step: float = PATH_STEP
     return out
 
 
+class _PathTable:
+    """
+    A base path's samples from every knot on, with their joint speeds and robot spheres.
+
+    :func:`path_samples` from ``tau_from`` differs from it only before the first knot after
+    ``tau_from``: a monitor computes the caps of the same running motion on every skeleton
+    frame, so the rest is made once per base (measured: a third of the caps' time).
+    """
+
+    def __init__(self, base: TimedTrajectory, robot, step: float) -> None:
+        self.base, self.robot, self.step = base, robot, step
+        edges = np.asarray(base.times, dtype=float)
+        parts = np.maximum(1, np.ceil(np.diff(edges) / step - 1e-9).astype(int))
+        #: index in ``taus`` of each knot
+        self.start = np.r_[0, np.cumsum(parts)]
+        self.taus = np.concatenate([edges[i] + np.arange(k) / k * (edges[i + 1] - edges[i])
+                                    for i, k in enumerate(parts)] + [edges[-1:]])
+        _, self.qd, _ = base.sample(self.taus)
+        self.pts = robot.sample_points(base.sample(self.taus)[0])
+
+    def samples(self, tau_from: float, horizon: float):
+        """(taus, joint speeds, spheres) of :func:`path_samples` within ``horizon`` s, or None."""
+        base, step = self.base, self.step
+        tau_from = float(min(max(tau_from, 0.0), base.duration))
+        j = int(np.searchsorted(base.times, tau_from + 0.25 * step, side='right'))
+        if j >= len(base.times):
+            return None
+        edge = float(base.times[j])
+        k = max(1, int(np.ceil((edge - tau_from) / step - 1e-9)))
+        head = tau_from + np.arange(k) / k * (edge - tau_from)
+        lo = int(self.start[j])
+        taus = np.r_[head, self.taus[lo:]]
+        m = int(np.searchsorted(taus, taus[0] + horizon + 1e-9, side='right'))
+        if m < 2:
+            return None
+        q_head, qd_head, _ = base.sample(head)
+        n_rest = m - k
+        if n_rest <= 0:
+            return None
+        qd = np.concatenate([qd_head, self.qd[lo:lo + n_rest]])
+        pts = np.concatenate([self.robot.sample_points(q_head), self.pts[lo:lo + n_rest]])
+        return taus[:m], qd, pts
+
+
+#: The path tables of the last bases (:class:`_PathTable`), newest last.
+_TABLES: list[_PathTable] = []
+
+
+def _path_table(base: TimedTrajectory, robot, step: float) -> _PathTable:
+    for table in _TABLES:
+        if table.base is base and table.robot is robot and table.step == step:
+            return table
+    table = _PathTable(base, robot, step)
+    _TABLES.append(table)
+    del _TABLES[:-4]
+    return table
+
+
 def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCapsules,
                amax: np.ndarray, options: SsmOptions, step: float = PATH_STEP) -> SpeedCaps:
     """
@@ -436,11 +494,16 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
     See the module docstring for the condition. ``amax`` (rad/s^2, per joint) is the brake's
     acceleration limit. Without bodies every cap is 1.
     """
-    taus = path_samples(base, tau_from, step)
-    taus = taus[taus <= taus[0] + options.horizon + 1e-9]
-    if len(taus) < 2:
-        taus = np.array([taus[0], min(taus[0] + step, base.duration)])
-    q, qd, _ = base.sample(taus)
+    cached = _path_table(base, robot, step).samples(tau_from, options.horizon)
+    if cached is not None:
+        taus, qd, pts = cached
+    else:                       # at the path's end
+        taus = path_samples(base, tau_from, step)
+        taus = taus[taus <= taus[0] + options.horizon + 1e-9]
+        if len(taus) < 2:
+            taus = np.array([taus[0], min(taus[0] + step, base.duration)])
+        q, qd, _ = base.sample(taus)
+        pts = robot.sample_points(q)                                     # (n, P, 3)
     amax = np.broadcast_to(np.asarray(amax, dtype=float), (base.dof,))
     # T_1: the brake from the fastest nominal joint speed within a full-rate window ahead
     t1_local = np.max(np.abs(qd) / (0.9 * amax), axis=1)
@@ -451,7 +514,6 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
     t_r = options.reaction_time
     if len(capsules) == 0:
         return SpeedCaps(taus, np.ones(n), np.full(n, np.inf), 0.0, t1, c_z, t_r)
-    pts = robot.sample_points(q)                                         # (n, P, 3)
     gap, v = approach(capsules, pts, robot.point_radii, options)         # (n, N)
     if n > 1:       # a sphere may move between two samples: half the largest step off
         moved = np.linalg.norm(np.diff(pts, axis=0), axis=-1).max(axis=-1)
