@@ -97,5 +97,5 @@ evaluation:
     ssm_headroom: 0.8         # share of the acceleration limit the ssm modes' paths are timed at
     ssm_human_speed: directed # v_h of S_p: directed (towards the arm) | measured | standard
     ssm_approach_floor: 0.1   # m/s, the least directed approach speed
-    ssm_approach_acceleration: 1.0 # m/s^2 a still hand's approach may speed up by
+    ssm_approach_acceleration: 0.75 # m/s^2 a still hand's approach may speed up by
     ssm_plan_selection: arrival # replans beside a body: arrival (the soonest) | cost

@@ -85,7 +85,7 @@
     ssm_buffer: 0.05                 # m the speed caps keep beyond S_p
     ssm_human_speed: directed        # v_h: directed (towards the arm) | measured | standard
     ssm_approach_floor: 0.1          # m/s, the least directed approach speed
-    ssm_approach_acceleration: 1.0   # m/s^2 a still hand's approach may speed up by
+    ssm_approach_acceleration: 0.75  # m/s^2 a still hand's approach may speed up by
     ssm_plan_selection: arrival   # replans beside a body: arrival (the soonest) | cost
     ssm_headroom: 0.8                # share of max_acceleration monitored plans are timed
                                      # with (the rest slows the arm along its path)

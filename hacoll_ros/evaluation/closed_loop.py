@@ -178,7 +178,7 @@ class ClosedLoopOptions:
     ssm_headroom: float = 0.8
     ssm_human_speed: str = 'directed'
     ssm_approach_floor: float = 0.1
-    ssm_approach_acceleration: float = 1.0
+    ssm_approach_acceleration: float = 0.75
     ssm_plan_selection: str = 'arrival'
 
     def __post_init__(self) -> None:

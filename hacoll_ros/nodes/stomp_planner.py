@@ -381,7 +381,7 @@ DYNAMIC_PARAMS = (
     ParamSpec('ssm_approach_floor', 0.1, 'm/s, the least directed approach speed (a hand that '
               'holds still or withdraws counts this fast)', check=non_negative,
               constraints='>= 0'),
-    ParamSpec('ssm_approach_acceleration', 1.0, 'm/s^2, how fast a body part\'s approach may '
+    ParamSpec('ssm_approach_acceleration', 0.75, 'm/s^2, how fast a body part\'s approach may '
               'speed up during the reaction and the stop (a hand that holds still may start '
               'towards the arm before its measured speed shows it; 0: the speed of the frame '
               'holds throughout)', check=non_negative, constraints='>= 0'),

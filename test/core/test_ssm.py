@@ -365,4 +365,5 @@ def test_a_hand_that_holds_still_beside_the_path_slows_the_arm_more_with_the_spe
                                 0.6, SsmOptions(approach_acceleration=0.0))
     eff1 = protective_clearance(caps, robot.sample_points(traj.positions[:1]), robot.point_radii,
                                 0.6, SsmOptions())
-    assert eff1[0] == pytest.approx(eff0[0] - 0.5 * 1.0 * 0.6 ** 2, abs=1e-6)
+    a_h = SsmOptions().approach_acceleration
+    assert eff1[0] == pytest.approx(eff0[0] - 0.5 * a_h * 0.6 ** 2, abs=1e-6)

@@ -339,6 +339,21 @@ def _point_count_ok(n: int) -> bool:
     return 30 <= n <= 3 * 29 + 1 + TimingOptions().num_points - 1
 
 
+def _final_plan_status(probe, before: int) -> dict:
+    """
+    The final ``~/status`` of the ``~/plan`` call made after ``before`` statuses were seen.
+
+    A topic message: it may arrive after the service's answer (once the last one seen was
+    ``accepted``, a loaded CI run).
+    """
+    def final():
+        done = [s for s in probe.status[before:]
+                if s['source'] == 'plan' and s['state'] in ('succeeded', 'failed', 'canceled')]
+        return done[-1] if done else None
+    assert spin_until(probe.node, lambda: final() is not None, 10.0), probe.status[before:]
+    return final()
+
+
 def test_plan_service_returns_ee_path(setup):
     probe, robot = setup['probe'], setup['robot']
     probe.set_state(START)
@@ -348,6 +363,7 @@ def test_plan_service_returns_ee_path(setup):
     req.goal.header.frame_id = 'world'
     req.goal.pose = matrix_to_pose(target)
     n_ur = len(probe.ur)
+    before = len(probe.status)
     res = probe.call(probe.plan_cli, req)
     assert _point_count_ok(len(res.plan.poses)) and res.plan.header.frame_id == 'world'
     np.testing.assert_allclose(pose_to_matrix(res.plan.poses[0].pose), robot.ee_pose(START),
@@ -355,7 +371,7 @@ def test_plan_service_returns_ee_path(setup):
     end = pose_to_matrix(res.plan.poses[-1].pose)
     assert np.linalg.norm(end[:3, 3] - target[:3, 3]) < 1e-3
     assert np.linalg.norm(end[:3, :3] - target[:3, :3]) < 1e-2
-    st = [s for s in probe.status if s['source'] == 'plan'][-1]
+    st = _final_plan_status(probe, before)
     assert st['state'] == 'succeeded' and st['executed'], st
     assert spin_until(probe.node, lambda: len(probe.ur) > n_ur, 10.0)
     assert _valid(probe.ur[-1], robot) == []
@@ -364,11 +380,12 @@ def test_plan_service_returns_ee_path(setup):
     req.start.header.frame_id = 'world'
     req.start.pose = matrix_to_pose(robot.ee_pose(GOAL))
     n_ur = len(probe.ur)
+    before = len(probe.status)
     res = probe.call(probe.plan_cli, req)
     assert _point_count_ok(len(res.plan.poses))
     first = pose_to_matrix(res.plan.poses[0].pose)
     assert np.linalg.norm(first[:3, 3] - robot.ee_pose(GOAL)[:3, 3]) < 1e-3
-    st = [s for s in probe.status if s['source'] == 'plan'][-1]
+    st = _final_plan_status(probe, before)
     assert st['state'] == 'succeeded' and not st['executed'] and 'not executed' in st['reason']
     probe.spin(0.5)
     assert len(probe.ur) == n_ur
@@ -557,6 +574,12 @@ def test_plan_caller_finds_its_status_by_stamp(setup):
         assert len({s['goal_id'] for s in sts}) == 1, sts
         assert all(s['goal_frame'] == frame for s in sts)
         return sts
+
+    def finals_seen():          # topic messages: they may arrive after the answers
+        return all(any(s['goal_stamp'] == {'sec': sec, 'nanosec': ns}
+                       and s['state'] in ('succeeded', 'failed', 'canceled')
+                       for s in probe.status) for sec, ns in ((1111, 22), (3333, 44)))
+    assert spin_until(probe.node, finals_seen, 10.0), probe.status[-4:]
     one, two = mine(1111, 22), mine(3333, 44)
     assert [s['state'] for s in one] == ['accepted', 'canceled'], one
     assert f'preempted by goal {two[0]["goal_id"]}' in one[-1]['reason']

@@ -284,9 +284,10 @@ class GoalRun:
                                   cost_map=costmap, rng=rng, cancel=cancelled,
                                   progress=progress, constraint=constraint,
                                   human_distance=self._ports.human_distance(), empty_map=empty)
-            if result.failure == 'no_path' and constraint is not None and ssm_active(values):
-                # no path keeps the speed-up of a hand that holds still: the one that keeps
-                # the rest of the passable distance, which the monitor slows or halts on
+            if _person_blocks(result, constraint) and ssm_active(values):
+                # no path (or no goal) keeps the speed-up of a hand that holds still: the one
+                # that keeps the rest of the passable distance, which the monitor slows or
+                # halts on while the hand is there
                 relaxed = self._live_constraint(robot, values, speedup=False)
                 again = planner.plan(start, goal.goal_q, goal_pose=goal.goal_pose,
                                      method=method, cost_map=costmap, rng=rng,

@@ -153,7 +153,7 @@ class SsmOptions:
     buffer: float = 0.05
     human_speed: str = 'directed'
     approach_floor: float = 0.1
-    approach_acceleration: float = 1.0
+    approach_acceleration: float = 0.75
     plan_selection: str = 'arrival'
 
     def __post_init__(self) -> None:
