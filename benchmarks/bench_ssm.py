@@ -156,10 +156,9 @@ def bench_dds(scene_path: Path, runs: int) -> None:
         goals = [GOAL, START]
         for run in range(runs):
             goal = goals[run % 2]
-            side = 1.0 if run % 2 == 0 else -1.0
-            person = standing_person(np.r_[side * feet[0], feet[1], feet[2]],
-                                     np.r_[side * target[0], target[1], target[2]],
-                                     np.r_[side * target[0], target[1], target[2]], 0.75)
+            # beside the arc on both legs (mirrored in x it stood behind the robot: the return
+            # legs never reacted); appearing this close, a goal fails appeared_within_sp
+            person = standing_person(feet, target, target, 0.75)
             start_pan = float(got['q'][0])
             n_traj, n_status = len(got['traj']), len(got['status'])
             t_goal = time.perf_counter()
@@ -183,8 +182,9 @@ def bench_dds(scene_path: Path, runs: int) -> None:
             later = [t for t in got['traj'][n_before:]] if t_first is not None else []
             if later:
                 e2e.append(1e3 * (later[0] - t_first))
-                print(f'  run {run}: {final["state"]}, first reaction {e2e[-1]:.1f} ms, least '
-                      f'fraction {final.get("least_fraction")}, halts {final.get("halts")}')
+                print(f'  run {run}: {final["state"]} {final.get("failure") or ""}, first '
+                      f'reaction {e2e[-1]:.1f} ms, least fraction {final.get("least_fraction")}, '
+                      f'halts {final.get("halts")}')
             else:
                 print(f'  run {run}: {final["state"]}, no reaction to the person')
             for _ in range(30):
