@@ -207,7 +207,7 @@ def test_a_reach_that_starts_while_the_arm_passes_is_waited_out_safely(cell, rea
 
     Never within 0.15 m of the moving arm, no ``separation_violated``, one halt, and the arm
     moves on while the hand goes back (before the reach, the hold and the way back are over,
-    then the whole motion: measured 3.6x and 3.5x of the motion). The issue's 2x is not met:
+    then the whole motion: measured 3.5x and 3.3x of the motion). The issue's 2x is not met:
     that needs the held arm to go on beside the hand while it holds still, and a hand that
     holds still may start again (measured before the bound on that, ``approach_acceleration``:
     1.74x and 1.64x, and the creeping hand below met the arm).
