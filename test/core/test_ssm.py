@@ -272,6 +272,25 @@ def test_the_supervisor_slows_beside_a_person_and_reaches_the_goal(arm):
                              *cell.limits)
 
 
+def test_a_slowdown_computed_too_late_is_tried_again_while_the_stop_keeps_s_p(arm):
+    """A loaded machine: the first slower continuation takes 0.09 s (> 0.8 lead_time)."""
+    robot, traj, _ = arm
+    caps = _person(robot, traj, 0.5, 0.45, 0.2)
+    cell = _Cell(arm, LiveHumans(), capsules=lambda: caps)
+    original, calls = cell.sup._continuation, []
+
+    def slow(*args, **kw):
+        calls.append(cell.clock[0])
+        if len(calls) == 1:
+            cell.clock[0] += 0.09
+        return original(*args, **kw)
+    cell.sup._continuation = slow
+    out, _ = cell.run(traj.duration * 3 + 2.0)
+    assert out is not None and out.state == 'succeeded', out
+    assert cell.sup.counts['late_scalings'] == 1 and len(calls) >= 2
+    assert cell.sup.counts.get('halts', 0) == 0 and cell.sup.counts['slowdowns'] >= 1
+
+
 def test_a_silent_tracker_stops_the_moving_arm(arm):
     humans = LiveHumans()
     silent = {'reason': None}

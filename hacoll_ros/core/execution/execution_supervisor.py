@@ -671,9 +671,11 @@ class ExecutionSupervisor:
                 return None
         if self._clock() - clock0 > 0.8 * lead:
             # computed for too long (a loaded machine): its first points are already behind
-            # the arm; a motion that must slow down stops instead (computed from now)
+            # the arm. A motion that must slow down stops when the stop from where the arm is
+            # now no longer keeps S_p, else the next frame tries again (measured: beside a
+            # working person a fresh-clone CI run halted the arm on one late slowdown)
             self._count('late_scalings')
-            if too_fast:
+            if too_fast and not self._stop_keeps_sp(caps, self.progress_now()):
                 return self._halt(caps, sc, f'{why}: the slower continuation came too late',
                                   trigger, replan=False)
             return None
