@@ -509,7 +509,8 @@ class StompPlannerNode(ManagedNode):
             tracking_unknown=self._tracking_unknown, live_version=self._bodies.version,
             wait_prepared=self._maps.wait_prepared, use_costmap=self._maps.use_costmap,
             human_distance=self._maps.human_distance, monitor_options=self._monitor_options,
-            ssm_options=self._ssm_options, mark_dirty=self._mark_dirty))
+            ssm_options=self._ssm_options, mark_dirty=self._mark_dirty,
+            controller_subscribers=self._controller_subscribers))
         self._goals.start(self._runner.run, name='stomp_planner_worker')
         # Made before start(): not released on cleanup, reports in every lifecycle state.
         self._diagnostics = NodeDiagnostics(
@@ -832,6 +833,14 @@ class StompPlannerNode(ManagedNode):
                           approach_floor=float(values['ssm_approach_floor']),
                           approach_acceleration=float(values['ssm_approach_acceleration']),
                           plan_selection=str(values['ssm_plan_selection']))
+
+    def _controller_subscribers(self) -> int:
+        """Subscriptions matched to the controller topic (0 before configure)."""
+        pub = getattr(self, '_controller_pub', None)
+        try:
+            return 0 if pub is None else int(pub.get_subscription_count())
+        except Exception:  # noqa: BLE001 - released or shutting down: nobody to send to
+            return 0
 
     def _send(self, traj: TimedTrajectory, robot: RobotModel, values: Mapping[str, Any],
               stamp_ns: int | None = None) -> list[str]:

@@ -114,3 +114,19 @@ def test_a_goal_waits_for_a_person_at_the_goal_or_in_the_way_of_every_path():
     assert not _person_blocks(result('no_path'), nobody)
     assert not _person_blocks(result('timeout'), someone)
     assert not _person_blocks(result(None, success=True), someone)
+
+
+def test_a_plan_is_not_sent_before_a_controller_subscribes():
+    """The controller topic is volatile: a message before the first subscription is lost."""
+    import dataclasses
+
+    run, goal, _, logger = _run()
+    subscribers = {'n': 0}
+    run._ports = dataclasses.replace(run._ports, controller_subscribers=lambda: subscribers['n'])
+    t0 = time.monotonic()
+    assert run._wait_for_controller(goal, 0.2) is None           # nobody: bounded, then no
+    assert 0.2 <= time.monotonic() - t0 < 5.0
+    threading.Timer(0.1, lambda: subscribers.update(n=1)).start()
+    waited = run._wait_for_controller(goal, 5.0)
+    assert waited is not None and 0.05 <= waited < 5.0
+    assert any('waited' in line and 'controller' in line for line in logger.lines)

@@ -393,9 +393,12 @@ def test_a_burst_into_a_shallow_queue_is_counted_lost_with_a_warn(tmp_path, setu
             log.read_text()
         for _ in range(100):
             pub.publish(msg)
-        assert spin_until(ros_node, lambda: stats['received'] + stats['lost'] == 100, 60.0), \
+        # the writer keeps one message: under load even the first may be replaced before it is
+        # delivered, a loss the reader sees only as its first sequence number (counted apart)
+        assert spin_until(ros_node, lambda: stats['received'] + stats['lost']
+                          + stats['lost_before_first'] == 100, 60.0), \
             f'the burst is not accounted for: {stats}'
-        assert stats['loss_untracked'] == 0 and stats['lost_before_first'] == 0, stats
+        assert stats['loss_untracked'] == 0, stats
         print(f"burst of 100 into queue_depth 1: {stats['received']} received, "
               f"{stats['lost']} counted lost")
         if stats['lost'] == 0:

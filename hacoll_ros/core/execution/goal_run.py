@@ -130,6 +130,9 @@ class GoalRunPorts:
     monitor_options: Callable[[Mapping[str, Any]], MonitorOptions]
     ssm_options: Callable[[Mapping[str, Any]], SsmOptions]
     mark_dirty: Callable[[], None]                  # the stats changed: publish them
+    #: subscriptions matched to the controller topic's publisher (a message before the first
+    #: one matched is lost: the topic is volatile)
+    controller_subscribers: Callable[[], int] = lambda: 1
 
 
 class GoalRun:
@@ -350,6 +353,26 @@ class GoalRun:
                                     f'{time.monotonic() - start:.2f} s for the first joint state')
         return joint_state
 
+    def _wait_for_controller(self, goal: PlanGoal, wait: float) -> float | None:
+        """
+        Wait up to ``wait`` s for a subscription to the controller topic; s waited, or None.
+
+        Measured: a goal sent as the nodes came up was planned and published while the
+        controller's subscription had not matched the planner's publisher yet: the message
+        was lost and the goal failed 10 s later (the arm did not move).
+        """
+        t0 = time.monotonic()
+        deadline = t0 + wait
+        while self._ports.controller_subscribers() < 1:
+            if time.monotonic() >= deadline or goal.cancel.is_set():
+                return None
+            goal.cancel.wait(0.02)
+        waited = time.monotonic() - t0
+        if waited > 0.0:
+            self._ports.logger.info(f'goal {goal.goal_id} waited {waited:.2f} s for the '
+                                    'controller to subscribe')
+        return waited
+
     def _wait_for_tracking(self, goal: PlanGoal, wait: float) -> str | None:
         """
         Wait up to ``wait`` s for skeleton frames while the tracker is silent.
@@ -397,6 +420,13 @@ class GoalRun:
             self._ports.publish_trajectory(msg)
         if values['execute'] and not executed:
             if from_current:
+                waited = self._wait_for_controller(goal, float(values['joint_state_timeout']))
+                if waited is None:
+                    self._finish(goal, FAILED, 'no controller subscribes to '
+                                 f'{self._ports.topic("controller_topic")} (waited '
+                                 f'joint_state_timeout {values["joint_state_timeout"]} s): not '
+                                 'sent', result, failure='no_controller')
+                    return
                 self._ports.publish_controller(msg)
                 executed = True
             else:
