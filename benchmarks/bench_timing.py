@@ -5,9 +5,9 @@ For every task of the scene (``scene.tasks``) and every method (rrt, occ, occ_sd
 each plan's W waypoints are then timed three ways within the same limits
 (``Planner.timing``):
 
-* ``TOPP-RA`` - the reference: toppra's time-optimal profile on the same spline path and
-  gridpoints (``hacoll_ros.core.planning.timing.ToppraProblem``), the ideal duration, without the
-  points the controller needs;
+* ``TOPP-RA`` - the reference: the ``toppra`` library's time-optimal profile on the same
+  spline path and gridpoints (``hacoll_ros.core.planning.timing.ToppraProblem`` with
+  ``backend='toppra'``), the ideal duration, without the points the controller needs;
 * ``toppra`` - ``time_parameterize`` (the default method): that profile sampled into points
   whose quintic interpolation (what the JointTrajectoryController executes) holds the limits;
 * ``spline_scaling`` - the earlier method (clamped cubic stretched by its worst segments).
@@ -15,7 +15,10 @@ each plan's W waypoints are then timed three ways within the same limits
 Printed per task and method: the duration ratios to TOPP-RA (mean and max), compute times
 (median, ms), point counts, and the JointTrajectoryController check
 (``check_jtc_trajectory`` with the model's limits) of every result. Target: every ``toppra``
-duration within 1.05x of TOPP-RA.
+duration within 1.05x of TOPP-RA. Also printed, in the same run: the planner's own TOPP-RA
+solve (:mod:`hacoll_ros.core.planning.topp_box`, numpy, the default backend) on the same
+path: its median compute time, its speed-up over the library (the baseline) and its
+optimum's ratio to the library's.
 
 Run: ``python benchmarks/bench_timing.py [--map MAP.npz] [--seeds 5]``.
 """
@@ -68,6 +71,8 @@ def main() -> None:
                     continue
                 wp = res.waypoints
                 (ref, _), t_ref = _timed(lambda: ToppraProblem(
+                    wp, vmax, amax, new.grid_points, backend='toppra').solve())
+                (own, _), t_own = _timed(lambda: ToppraProblem(
                     wp, vmax, amax, new.grid_points).solve())
                 tn, t_new = _timed(lambda: time_parameterize(wp, new, robot.joint_names))
                 to, t_old = _timed(lambda: time_parameterize(wp, old, robot.joint_names))
@@ -77,7 +82,7 @@ def main() -> None:
                         max_velocity=vmax, max_acceleration=amax, limits=robot.limits))
                 rows.append((tn.duration / ref.duration, to.duration / ref.duration,
                              t_ref, t_new, t_old, len(tn.times), len(to.times),
-                             ref.duration))
+                             ref.duration, own.duration / ref.duration, t_own))
             if not rows:
                 continue
             r = np.array(rows)
@@ -88,7 +93,11 @@ def main() -> None:
                   f'TOPP-RA {np.median(r[:, 2]) * 1e3:.1f}, toppra '
                   f'{np.median(r[:, 3]) * 1e3:.1f}, spline_scaling '
                   f'{np.median(r[:, 4]) * 1e3:.1f} | points {int(r[:, 5].min())}-'
-                  f'{int(r[:, 5].max())} (spline_scaling {int(r[:, 6].max())})')
+                  f'{int(r[:, 5].max())} (spline_scaling {int(r[:, 6].max())}) | numpy '
+                  f'TOPP-RA solve {np.median(r[:, 9]) * 1e3:.2f} ms, '
+                  f'{np.median(r[:, 2] / r[:, 9]):.1f}x faster than the library, its optimum / '
+                  f'the library\'s '
+                  f'{r[:, 8].min():.4f}-{r[:, 8].max():.4f}')
     verdict = 'meets' if worst <= 1.05 else 'misses'
     print(f'target every toppra duration <= 1.05x TOPP-RA: worst {worst:.3f} ({verdict}); '
           f'JointTrajectoryController problems: {problems}')

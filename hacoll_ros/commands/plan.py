@@ -145,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
         goal = task.goal
 
     planner.prepare(layers, args.mode)
-    planner.warm_up()       # first-use costs (the toppra import, ...) not in plan_time
+    planner.warm_up()       # first-use costs (imports, first calls) not in plan_time
     startup = time.perf_counter() - t_start
     result = planner.plan(start, goal, goal_pose=goal_pose, method=args.mode, cost_map=layers,
                           rng=int(args.seed))

@@ -86,7 +86,8 @@ def _smooth_curve(rng, dof=6, n=30):
 
 def _toppra_reference(wp, opts):
     vmax, amax = opts.limits(wp.shape[1])
-    return ToppraProblem(wp, vmax, amax, opts.grid_points).solve()[0].duration
+    # the toppra library's optimum: an independent implementation of TOPP-RA
+    return ToppraProblem(wp, vmax, amax, opts.grid_points, backend='toppra').solve()[0].duration
 
 
 @pytest.mark.parametrize('seed', [0, 1, 2, 3, 4])

@@ -294,7 +294,8 @@ def test_bundled_plans_are_time_optimal_and_jtc_valid(bundled_plans):
         assert check_jtc_trajectory(msg, names, max_velocity=vmax, max_acceleration=amax,
                                     limits=planner.robot.limits, tolerance=1e-6,
                                     samples_per_segment=64) == []
-        ref = ToppraProblem(p.waypoints, vmax, amax, planner.timing.grid_points).solve()[0]
+        ref = ToppraProblem(p.waypoints, vmax, amax, planner.timing.grid_points,
+                            backend='toppra').solve()[0]    # the library's optimum
         timed = time_parameterize(p.waypoints, planner.timing, names)
         assert timed.duration <= 1.05 * ref.duration, (p.method, timed.duration / ref.duration)
         # the old method: the clamped cubic stretched by its worst point; on a near-straight

@@ -478,8 +478,7 @@ class Planner:
         """
         Run one small plan so that later plans pay no first-use cost; return its wall time, s.
 
-        It imports toppra (without ``matplotlib.pyplot``), builds the timing's constraints for
-        this planner's limits and runs every step of an ``occ_sdf`` plan (IK of a pose goal,
+        It runs every step of an ``occ_sdf`` plan (IK of a pose goal,
         guesses, STOMP, timing, the dense check, metrics) between nearby collision-free
         configurations (drawn from ``seed``) on a uniform 4 x 4 x 4 map, in a copy of this
         planner with four STOMP iterations and without RRT guesses: this planner's caches

@@ -10,8 +10,11 @@ exactly that quintic, and every method here holds the limits over it, not only a
 Methods (``TimingOptions.method``):
 
 ``'toppra'`` (default): time-optimal path parameterization by reachability analysis (TOPP-RA,
-    the ``toppra`` library, Pham & Pham 2018) of the cubic spline through the waypoints (chord-
-    length parameter, not-a-knot ends), with the per-joint velocity and acceleration limits,
+    Pham & Pham 2018; solved by :mod:`hacoll_ros.core.planning.topp_box`, the same algorithm
+    as the ``toppra`` library for these box constraints in numpy, 3-4x faster, the library's
+    optimum to 1e-4; the library stays available as ``ToppraProblem(..., backend='toppra')``,
+    the reference of the tests and ``bench_timing``) of the cubic spline through the waypoints
+    (chord-length parameter, not-a-knot ends), with the per-joint velocity and acceleration limits,
     rest to rest. The optimal profile is bang-bang: its joint accelerations jump, which no
     quintic through pos/vel/acc points reproduces (the controller's quintic overshoots up to
     ~25 % near a jump). So the profile is sampled at the W waypoints (unchanged) plus even
@@ -56,11 +59,17 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from hacoll_ros.core.errors import ConfigError
+from hacoll_ros.core.planning import topp_box
 
 LOG = logging.getLogger(__name__)
 
 #: Methods of :func:`time_parameterize`.
 TIMING_METHODS = ('toppra', 'spline_scaling')
+
+#: Solvers of :class:`ToppraProblem`: this package's numpy TOPP-RA for box constraints
+#: (:mod:`hacoll_ros.core.planning.topp_box`, the default) or the ``toppra`` library (the
+#: reference it is checked against).
+TOPPRA_BACKENDS = ('numpy', 'toppra')
 
 #: ``speed_bound(q, v)``: configurations (N, dof) and joint velocities (N, dof) -> the largest
 #: factor (N,) > 0 by which each v may be multiplied (:class:`hacoll_ros.core.planning.map_timing.
@@ -509,17 +518,24 @@ class ToppraProblem:
     """
 
     def __init__(self, waypoints: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
-                 grid_points: int = 100, speed_bound: SpeedBound | None = None) -> None:
-        ta, _, bounded_cls = _toppra_modules()
+                 grid_points: int = 100, speed_bound: SpeedBound | None = None,
+                 backend: str = 'numpy') -> None:
+        if backend not in TOPPRA_BACKENDS:
+            raise ConfigError(f'TOPP-RA backend must be one of {TOPPRA_BACKENDS}, got '
+                              f'{backend!r}')
         q = np.asarray(waypoints, dtype=float)
         keep = np.concatenate([[True], np.linalg.norm(np.diff(q, axis=0), axis=1) > 1e-12])
         q = q[keep]
         if len(q) < 2:
             raise ConfigError('TOPP-RA needs a path of non-zero length')
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=1))])
-        self._ta = ta
-        self.path = ta.SplineInterpolator(s, q, bc_type='not-a-knot' if len(q) > 3
-                                          else 'natural')
+        self.backend = backend
+        bc_type = 'not-a-knot' if len(q) > 3 else 'natural'
+        if backend == 'toppra':
+            self._ta = _toppra_modules()[0]
+            self.path = self._ta.SplineInterpolator(s, q, bc_type=bc_type)
+        else:
+            self.path = CubicSpline(s, q, bc_type=bc_type)   # path(s, order), as toppra's
         even = np.linspace(0.0, float(s[-1]), int(grid_points) + 1)
         near = np.min(np.abs(even[:, None] - s[None]), axis=1) < 1e-6 * float(s[-1])
         self.gridpoints = np.union1d(even[~near], s)
@@ -527,25 +543,37 @@ class ToppraProblem:
         self.knots = np.searchsorted(self.gridpoints, s)
         #: index of each input waypoint among the kept ones
         self.kept = np.cumsum(keep) - 1
-        self._vel, acc = _constraints(np.asarray(vmax, dtype=float),
-                                      np.asarray(amax, dtype=float))
-        self._acc = copy.copy(acc)      # own ``scale``; the limits arrays are shared
-        self._acc.scale = np.ones(len(self.gridpoints))
+        self._vmax = np.asarray(vmax, dtype=float)
+        self._amax = np.asarray(amax, dtype=float)
         #: path-speed bound per gridpoint (None: the joint limits alone)
         self.bound = None
         if speed_bound is not None:
             g = self.gridpoints
             self.bound = np.asarray(speed_bound(self.path(g), self.path(g, 1)), dtype=float)
-            self._vel = bounded_cls(np.asarray(vmax, dtype=float).copy(), self.bound)
+        if backend == 'toppra':
+            _, _, bounded_cls = _toppra_modules()
+            self._vel, acc = _constraints(self._vmax, self._amax)
+            self._acc = copy.copy(acc)      # own ``scale``; the limits arrays are shared
+            self._acc.scale = np.ones(len(self.gridpoints))
+            if self.bound is not None:
+                self._vel = bounded_cls(self._vmax.copy(), self.bound)
 
     def solve(self, scale: np.ndarray | None = None):
         """
         Return (trajectory, gridpoint_times), or (None, None) when TOPP-RA found no profile.
 
-        ``trajectory(t, order)`` is toppra's ParametrizeConstAccel result (positions at
-        order 0, velocities 1, accelerations 2); ``gridpoint_times`` the time at which it
-        passes each gridpoint.
+        ``trajectory(t, order)`` is the constant-path-acceleration profile (positions at
+        order 0, velocities 1, accelerations 2; :class:`~hacoll_ros.core.planning.topp_box.
+        ConstAccelProfile`, or toppra's ParametrizeConstAccel result with the ``toppra``
+        backend); ``gridpoint_times`` the time at which it passes each gridpoint.
         """
+        if self.backend == 'numpy':
+            prof = topp_box.solve(self.path, self.gridpoints, self._vmax, self._amax,
+                                  scale=scale, speed_bound=self.bound)
+            if prof is None:
+                LOG.debug('TOPP-RA found no profile')
+                return None, None
+            return prof, prof.times
         self._acc.scale = np.ones(len(self.gridpoints)) if scale is None else \
             np.asarray(scale, dtype=float)
         algo = self._ta.algorithm.TOPPRA([self._vel, self._acc], self.path,
@@ -574,10 +602,10 @@ def _sample_times(knot_t: np.ndarray, num_points: int) -> tuple[np.ndarray, np.n
     dt = float(knot_t[-1]) / max(num_points - 1, 1)
     counts = np.maximum(1, np.ceil(np.diff(knot_t) / dt - 1e-9).astype(int))
     at_knot = np.concatenate([[0], np.cumsum(counts)])
+    seg = np.repeat(np.arange(len(counts)), counts)          # the gap of each output point
+    step = np.arange(at_knot[-1]) - at_knot[seg]            # its index within the gap
     times = np.empty(at_knot[-1] + 1)
-    for i, n in enumerate(counts):
-        times[at_knot[i]:at_knot[i + 1]] = knot_t[i] + (knot_t[i + 1] - knot_t[i]) \
-            * np.arange(n) / n
+    times[:-1] = knot_t[seg] + (knot_t[seg + 1] - knot_t[seg]) * step / counts[seg]
     times[at_knot] = knot_t
     return times, at_knot
 
@@ -629,17 +657,16 @@ def _toppra_parameterize(q: np.ndarray, vmax: np.ndarray, amax: np.ndarray,
         if bad.size == 0 or round_ == opts.retime_passes or \
                 best[0][-1] <= (1.0 + opts.optimum_slack) * optimum:
             break
-        new_scale = scale.copy()
+        # per bad segment, the gridpoints under it and its neighbours (the quintic's overshoot
+        # comes from an acceleration jump inside or next to it) get the overshooting joints'
+        # bound divided by their overshoot (the largest division where windows overlap)
         n = len(times)
-        for i in bad:
-            # gridpoints under this segment and its neighbours (the quintic's overshoot comes
-            # from an acceleration jump inside or next to it)
-            lo, hi = times[max(i - 1, 0)], times[min(i + 2, n - 1)]
-            under = (grid_t >= lo - 1e-12) & (grid_t <= hi + 1e-12)
-            joints = np.flatnonzero(ra_joint[i] > 1.0)
-            sub = np.ix_(under, joints)
-            new_scale[sub] = np.minimum(new_scale[sub], scale[sub] / ra_joint[i, joints])
-        scale = new_scale
+        lo = times[np.maximum(bad - 1, 0)]
+        hi = times[np.minimum(bad + 2, n - 1)]
+        under = (grid_t[None] >= lo[:, None] - 1e-12) & (grid_t[None] <= hi[:, None] + 1e-12)
+        over = ra_joint[bad]                                             # (bad, dof)
+        factor = np.where(over > 1.0, 1.0 / np.where(over > 1.0, over, 1.0), 1.0)
+        scale = scale * np.min(np.where(under[:, :, None], factor[:, None, :], 1.0), axis=0)
         traj, grid_t = problem.solve(scale)
         if traj is None:
             break
