@@ -40,7 +40,9 @@
          mcap (module mcap), rosbags (rosbags), edt (edt), lz4 and zstandard (installed with
          mcap; imported by the bag reader and reindexer), example-robot-data (UR URDFs read from
          its install prefix, not imported). Tests also need mcap-ros2-support (mcap_ros2).
-       toppra (time-optimal timing, core/planning/timing.py) likewise: pip install 'toppra>=0.6,<0.7'. -->
+       toppra (time-optimal timing, core/planning/timing.py) likewise: pip install 'toppra>=0.6,<0.7'.
+       threadpoolctl (one BLAS thread per process, core/blas.py) likewise: no rosdep key was
+       checked for it, so it is installed with pip (requirements.txt), not declared. -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

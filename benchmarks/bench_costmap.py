@@ -97,4 +97,6 @@ def main() -> None:
 
 
 if __name__ == '__main__':
+    from hacoll_ros.core.blas import single_threaded_blas
+    single_threaded_blas()      # one BLAS thread, as the nodes and hacoll (core/blas.py)
     main()

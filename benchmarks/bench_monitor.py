@@ -333,4 +333,6 @@ def main() -> int:
 
 
 if __name__ == '__main__':
+    from hacoll_ros.core.blas import single_threaded_blas
+    single_threaded_blas()      # one BLAS thread, as the nodes and hacoll (core/blas.py)
     raise SystemExit(main())

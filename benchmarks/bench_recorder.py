@@ -274,4 +274,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == '__main__':
+    from hacoll_ros.core.blas import single_threaded_blas
+    single_threaded_blas()      # one BLAS thread, as the nodes and hacoll (core/blas.py)
     sys.exit(main())

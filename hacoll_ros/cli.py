@@ -13,6 +13,7 @@ import logging
 import sys
 
 from hacoll_ros.core.allocator import keep_freed_memory
+from hacoll_ros.core.blas import single_threaded_blas
 from hacoll_ros.core.errors import HacollError
 
 #: Subcommand name -> module under hacoll_ros.commands.
@@ -49,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``hacoll`` console script."""
     keep_freed_memory()         # numpy's temporaries reuse the heap (core.allocator)
+    single_threaded_blas()      # one BLAS thread (core.blas)
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,

@@ -3,11 +3,13 @@
 import os
 
 from hacoll_ros.core.allocator import keep_freed_memory
+from hacoll_ros.core.blas import single_threaded_blas
 from hacoll_ros.ros.domain import claim_domain_id
 from support.domains import choose_domain_id
 
 # as every node executable and `hacoll` do (hacoll_ros/core/allocator.py)
 keep_freed_memory()
+single_threaded_blas()      # one BLAS thread per process (hacoll_ros/core/blas.py)
 
 # Chosen once per pytest process (a run alone, or each pytest-xdist worker), before any rclpy
 # import, so that concurrent runs on one machine (two developers, CI, a demo) and the workers of

@@ -12,6 +12,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from hacoll_ros.core.allocator import keep_freed_memory
+from hacoll_ros.core.blas import single_threaded_blas
 from hacoll_ros.core.errors import HacollError
 
 N = TypeVar('N', bound=Node)
@@ -60,6 +61,7 @@ def run_node(make_node: Callable[[], N], name: str,
 
     """
     keep_freed_memory()                 # numpy's temporaries reuse the heap (core.allocator)
+    single_threaded_blas()              # no spinning BLAS threads beside the other nodes
     if threading.current_thread() is not threading.main_thread():
         on_signal = None                # Python signal handlers need the main thread
     if on_signal is not None:

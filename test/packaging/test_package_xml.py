@@ -55,6 +55,7 @@ PIP_ONLY = {
     'lz4': 'lz4',
     'zstandard': 'zstandard',
     'toppra': 'toppra',
+    'threadpoolctl': 'threadpoolctl',
 }
 
 #: Runtime dependencies that are not imported (data read from their install prefix).
