@@ -107,6 +107,10 @@ def test_field_margins_approximate_the_exact_margins(setup):
     rollouts = q.reshape(8, 10, -1)
     c = con.cost(rollouts)
     assert c.shape == (8, 10) and np.all(c >= 0) and c.max() > 0
+    # the planner's form: from the sample points it shares with the map's cost
+    pts = robot.sample_points_xyz(q)
+    assert np.array_equal(con.points_cost(pts), c.reshape(-1))
+    assert np.array_equal(con.field_margins_xyz(pts), approx)
 
 
 def test_progress_tracker_matches_states_forward_only(setup):
@@ -247,3 +251,37 @@ def test_a_joint_at_full_speed_still_accelerating_brakes_within_the_limits():
     # a joint that cannot stop before its position limit: a clear error
     with pytest.raises(ConfigError, match='no stop within the joint limits'):
         brake(q, v, a, vmax, amax, lo, np.r_[q[0] + 0.01, hi[1:]])
+
+
+def test_the_blend_is_the_soonest_arrival_within_limits_of_every_candidate():
+    # _blend's batched check against within_limits of each (point k, factor) pair on its own:
+    # the pair it picks arrives soonest of all pairs within the limits (the lowest k on a tie)
+    from hacoll_ros.core.execution.monitor import _blend, within_limits
+    rng = np.random.default_rng(4)
+    vmax, amax = np.full(6, np.pi), np.full(6, 5.0)
+    lo, hi = np.full(6, -2 * np.pi), np.full(6, 2 * np.pi)
+    factors = (0.5, 0.7, 0.85, 1.0, 1.1, 1.25, 1.4, 1.6, 1.8, 2.0, 2.5, 3.0)
+    found = 0
+    for case in range(40):
+        wp = rng.uniform(-1, 1, 6) + np.cumsum(rng.normal(0, 0.1, (30, 6)), axis=0)
+        new = time_parameterize(wp)
+        q = wp[0] + rng.normal(0, 0.02, 6)
+        v, a = rng.normal(0, 0.5, 6), rng.normal(0, 1.5, 6)
+        best = None
+        for k in range(1, 10):
+            for f in factors:
+                T_b = f * new.times[k]
+                if within_limits(np.array([0.0, T_b]), np.array([q, new.positions[k]]),
+                                 np.array([v, new.velocities[k]]),
+                                 np.array([a, new.accelerations[k]]), vmax, amax, lo, hi):
+                    arrive = T_b + new.duration - new.times[k]
+                    if best is None or arrive < best[0] - 1e-12:
+                        best = (arrive, k, T_b)
+                    break
+        got = _blend(q, v, a, new, vmax, amax, lo, hi)
+        if best is None:
+            assert got is None
+            continue
+        found += 1
+        assert got[0] == best[1] and got[1] == pytest.approx(best[2], abs=1e-12)
+    assert found >= 20

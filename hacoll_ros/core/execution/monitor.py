@@ -275,15 +275,26 @@ class LiveConstraint:
 
     def field_margins(self, q: np.ndarray) -> np.ndarray:
         """Approximate :meth:`margins` (m) from the local field: for the STOMP cost."""
+        q = np.asarray(q, dtype=float)
+        pts = self.robot.sample_points_xyz(q.reshape(-1, q.shape[-1]))
+        return self.field_margins_xyz(pts).reshape(q.shape[:-1])
+
+    def field_margins_xyz(self, pts: np.ndarray) -> np.ndarray:
+        """
+        :meth:`field_margins` (n,) of the sample points of n configurations, m.
+
+        ``pts`` (3, n, P) in coordinate-major layout
+        (:meth:`~hacoll_ros.core.robot.robot_model.RobotModel.sample_points_xyz`), so the
+        planner's cost reads the robot's forward kinematics once for the map and the bodies.
+        """
         lo, n, values = self._margin_field()
-        pts = self.robot.sample_points(np.asarray(q, dtype=float))      # (..., P, 3)
-        u = (pts - lo) / FIELD_RESOLUTION
-        inside = np.all((u >= 0) & (u <= n - 1), axis=-1)
+        u = (pts - lo[:, None, None]) * (1.0 / FIELD_RESOLUTION)       # (3, n, P)
+        inside = np.all((u >= 0) & (u <= (n - 1)[:, None, None]), axis=0)
         # trilinear read of the corner values, only for the points inside the local grid
         # (often under half of them: the field read was half of a live replan)
         far = self.options.cost_margin + 1.0
-        out = np.full(u.shape[:-1], far)
-        out[inside] = map_coordinates(values, u[inside].T, order=1, mode='nearest',
+        out = np.full(inside.shape, far)
+        out[inside] = map_coordinates(values, u[:, inside], order=1, mode='nearest',
                                       output=np.float64)
         margin = out - self.robot.point_radii
         return margin.min(axis=-1)
@@ -328,6 +339,13 @@ class LiveConstraint:
         if len(self.capsules) == 0:
             return np.zeros(np.shape(rollouts)[:-1])
         short = np.maximum(self.options.cost_margin - self.field_margins(rollouts), 0.0)
+        return self.options.cost_weight * short * short
+
+    def points_cost(self, pts: np.ndarray) -> np.ndarray:
+        """:meth:`cost` (n,) from the sample points (3, n, P) of n configurations."""
+        if len(self.capsules) == 0:
+            return np.zeros(pts.shape[1])
+        short = np.maximum(self.options.cost_margin - self.field_margins_xyz(pts), 0.0)
         return self.options.cost_weight * short * short
 
     def check(self, traj: TimedTrajectory, t_from: float = 0.0) -> Prediction:
@@ -522,23 +540,52 @@ def _blend(q: np.ndarray, v: np.ndarray, a: np.ndarray, new: TimedTrajectory, vm
     k in 1..9 and T_b a multiple of ``new.times[k]`` (the controller's quintic between the two
     points must stay within the limits); None when no pair fits.
     """
-    best = None
     factors = (1.0, 1.1, 1.25, 1.4, 1.6, 1.8, 2.0, 2.5, 3.0)
     if np.any(v) or np.any(a):                 # already moving: it may get there sooner
         factors = (0.5, 0.7, 0.85) + factors
-    for k in range(1, min(len(new.times), 10)):
-        for f in factors:
-            T_b = f * new.times[k]
-            arrive = T_b + new.duration - new.times[k]
-            if best is not None and arrive >= best[0]:
-                break
-            if T_b > 0 and within_limits(
-                    np.array([0.0, T_b]), np.array([q, new.positions[k]]),
-                    np.array([v, new.velocities[k]]), np.array([a, new.accelerations[k]]),
-                    vmax, amax, lower, upper):
-                best = (arrive, k, T_b)
-                break
-    return None if best is None else best[1:]
+    ks = np.arange(1, min(len(new.times), 10))
+    if ks.size == 0:
+        return None
+    f = np.asarray(factors)
+    T_b = f[None, :] * new.times[ks][:, None]                          # (k, f)
+    arrive = T_b + new.duration - new.times[ks][:, None]
+    fits = (T_b > 0) & _single_quintics_within(
+        q, v, a, new.positions[ks], new.velocities[ks], new.accelerations[ks], T_b,
+        vmax, amax, lower, upper)
+    if not fits.any():
+        return None
+    # per point k the first factor that fits (the soonest arrival there); the soonest of
+    # those, the lowest k on a tie
+    first = np.argmax(fits, axis=1)
+    arrival = np.where(fits.any(axis=1), arrive[np.arange(len(ks)), first], np.inf)
+    i = int(np.argmin(arrival))
+    return int(ks[i]), float(T_b[i, first[i]])
+
+
+def _single_quintics_within(q, v, a, pos, vel, acc, T, vmax, amax, lower, upper,
+                            samples: int = 24) -> np.ndarray:
+    """
+    :func:`within_limits` of many one-segment quintics from (q, v, a) at once.
+
+    ``pos``, ``vel``, ``acc`` (K, dof): the end states; ``T`` (K, F) the durations (> 0 where
+    it matters). Returns (K, F): the quintic from (q, v, a) to end k in ``T[k, f]`` s keeps
+    every limit at ``samples`` + 1 instants (as :func:`within_limits` samples one segment).
+    """
+    Tn = np.where(T > 0, T, 1.0)[:, :, None]                           # (K, F, 1)
+    p0 = q[None, None]
+    v0, v1 = v[None, None] * Tn, vel[:, None] * Tn
+    a0, a1 = a[None, None] * Tn ** 2, acc[:, None] * Tn ** 2
+    dp = pos[:, None] - p0
+    c3 = 10 * dp - 6 * v0 - 4 * v1 - 1.5 * a0 + 0.5 * a1
+    c4 = -15 * dp + 8 * v0 + 7 * v1 + 1.5 * a0 - a1
+    c5 = 6 * dp - 3 * v0 - 3 * v1 - 0.5 * a0 + 0.5 * a1
+    u = np.linspace(0.0, 1.0, samples + 1)[:, None, None, None]        # (S, 1, 1, 1)
+    pq = p0 + u * (v0 + u * (0.5 * a0 + u * (c3 + u * (c4 + u * c5))))
+    dq = (v0 + u * (a0 + u * (3 * c3 + u * (4 * c4 + u * 5 * c5)))) / Tn
+    ddq = (a0 + u * (6 * c3 + u * (12 * c4 + u * 20 * c5))) / Tn ** 2
+    ok = (np.abs(dq) <= vmax * (1 + 1e-6)) & (np.abs(ddq) <= amax * (1 + 1e-6)) \
+        & (pq >= lower - 1e-9) & (pq <= upper + 1e-9)
+    return np.all(ok, axis=(0, 3))
 
 
 def _continued(head: tuple, T_b: float, k: int, new: TimedTrajectory, joint_names

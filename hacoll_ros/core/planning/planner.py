@@ -90,7 +90,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -524,10 +524,17 @@ class Planner:
         self._map_cache = {key: (cost_map, term)}
         return term
 
-    def state_cost(self, cost_map: CostMap) -> Callable[[np.ndarray], np.ndarray]:
-        """Build the STOMP state cost of this planner in ``cost_map``: (K, T, dof) -> (K, T)."""
+    def state_cost(self, cost_map: CostMap, points_terms: Sequence[Callable] = ()
+                   ) -> Callable[[np.ndarray], np.ndarray]:
+        """
+        Build the STOMP state cost of this planner in ``cost_map``: (K, T, dof) -> (K, T).
+
+        ``points_terms``: further costs read from the robot's sample points (3, n, P) -> (n,)
+        (a live constraint's ``points_cost``), computed from the map term's kinematics.
+        """
         o = self.options
-        terms = [self._map_term(cost_map)]
+        map_term = self._map_term(cost_map)
+        terms = [map_term.with_points_terms(points_terms) if points_terms else map_term]
         if o.joint_limit_weight > 0:
             terms.append(JointLimitCost(self.robot.limits.lower, self.robot.limits.upper,
                                         o.joint_limit_weight, o.joint_limit_margin))
@@ -672,9 +679,12 @@ class Planner:
             if timed is not None:
                 return self._finish(t0, method, line, timed, q0, q1, score_map,
                                     guess='straight_line', map_timing=bound is not None)
-        state_cost = self.state_cost(plan_map)
-        if constraint is not None:
-            state_cost = sum_costs([state_cost, constraint.cost])
+        if constraint is not None and hasattr(constraint, 'points_cost'):
+            state_cost = self.state_cost(plan_map, [constraint.points_cost])
+        else:
+            state_cost = self.state_cost(plan_map)
+            if constraint is not None:
+                state_cost = sum_costs([state_cost, constraint.cost])
         stomp = Stomp(state_cost, o.stomp)
         # one draw fixes every STOMP noise stream and the detour sampling: a guess's noise
         # depends only on the seed and its place in the list (the straight line first), not

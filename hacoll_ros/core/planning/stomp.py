@@ -571,9 +571,35 @@ class RobotMapCost:
         """Cost per waypoint (K, T) of rollouts (K, T, dof)."""
         lead = rollouts.shape[:-1]
         q = np.asarray(rollouts, dtype=float).reshape(-1, rollouts.shape[-1])
-        idx = self.lookup.index_xyz(self.robot.sample_points_xyz(q))
+        return self.points_cost(self.robot.sample_points_xyz(q)).reshape(lead)
+
+    def points_cost(self, pts: np.ndarray) -> np.ndarray:
+        """Cost (n,) of n configurations from their sample points (3, n, P), metres."""
+        idx = self.lookup.index_xyz(pts)
         idx += self._fused_slot
-        return self._fused[idx].sum(axis=1).reshape(lead)
+        return self._fused[idx].sum(axis=1)
+
+    def with_points_terms(self, terms: Sequence[Callable[[np.ndarray], np.ndarray]]
+                          ) -> CostTerm:
+        """
+        Return one cost term: this map's cost plus ``terms`` read from the same points.
+
+        Each term maps the sample points (3, n, P) of n configurations to a cost (n,) (e.g.
+        :meth:`hacoll_ros.core.execution.monitor.LiveConstraint.points_cost`), so the robot's
+        forward kinematics is computed once per rollout batch for all of them.
+        """
+        terms = tuple(terms)
+
+        def total(rollouts: np.ndarray) -> np.ndarray:
+            lead = rollouts.shape[:-1]
+            q = np.asarray(rollouts, dtype=float).reshape(-1, rollouts.shape[-1])
+            pts = self.robot.sample_points_xyz(q)
+            out = self.points_cost(pts)
+            for term in terms:
+                out = out + term(pts)
+            return out.reshape(lead)
+
+        return total
 
 
 class Stomp:
