@@ -104,3 +104,5 @@ planner:
     damping: 0.001
     position_tolerance: 0.00001  # m
     orientation_tolerance: 0.0001  # rad
+    stall_iterations: 30     # a restart whose error has not fallen 1 % in 30 iterations gives up
+                             # (stuck at a joint limit; it ran all 200 iterations, 8.5 ms, before)

@@ -231,6 +231,28 @@ def test_ik_reports_no_solution_for_unreachable_pose(ur5e):
         ur5e.ik(np.full(7, np.nan))
 
 
+def test_ik_restarts_that_stall_give_up_early_and_the_goal_is_still_found(ur5e):
+    # an unreachable pose: every restart stands still far away; with stall_iterations 30
+    # each gives up after ~30 iterations of no progress instead of running all 200
+    far = pose_matrix([3.0, 0.0, 0.5])
+    stuck = ur5e.ik(far, rng=np.random.default_rng(0), options=IkOptions(restarts=3))
+    full = ur5e.ik(far, rng=np.random.default_rng(0),
+                   options=IkOptions(restarts=3, stall_iterations=0))
+    assert full.iterations == 4 * 200
+    assert stuck.iterations < 4 * 80 and not stuck.success
+    assert stuck.position_error > 1.0 and full.position_error > 1.0      # no solution either way
+    # a reachable pose nearest a reference: the same answer as without giving up
+    q_ref = np.array([0.5, -1.3, 1.6, -1.9, -1.57, 0.3])
+    T = ur5e.ee_pose(q_ref)
+    for seed in range(5):
+        res = ur5e.ik(T, seeds=q_ref + 0.3, rng=np.random.default_rng(seed), reference=q_ref)
+        assert res.success
+        np.testing.assert_allclose(res.q, q_ref, atol=1e-3)
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ConfigError, match='stall_iterations'):
+            IkOptions(stall_iterations=bad)
+
+
 def test_ik_prefers_the_solution_nearest_the_reference(ur5e):
     q_ref = np.array([0.5, -1.3, 1.6, -1.9, -1.57, 0.3])
     T = ur5e.ee_pose(q_ref)

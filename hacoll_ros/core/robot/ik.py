@@ -43,6 +43,13 @@ class IkOptions:
         Success threshold on the position error, metres.
     orientation_tolerance
         Success threshold on the rotation error (angle), rad.
+    stall_iterations
+        A restart whose error (position + 0.1 rotation) has not fallen by 1 % within this many
+        iterations gives up (a local minimum, typically against a joint limit); 0 = never.
+        Measured on the bundled UR goal: 30 gave up on the stuck restarts after about 40
+        iterations instead of 200 (8.5 ms each), and 2 of 120 restarts that did converge
+        would have been given up (their error stood still 30 iterations first): the next
+        restart goes on.
 
     """
 
@@ -53,10 +60,15 @@ class IkOptions:
     step: float = 1.0
     position_tolerance: float = 1e-5
     orientation_tolerance: float = 1e-4
+    stall_iterations: int = 30
 
     def __post_init__(self) -> None:
         if self.max_iterations < 1 or self.restarts < 0 or self.solutions < 1:
             raise ConfigError('IK needs max_iterations >= 1, restarts >= 0, solutions >= 1')
+        if isinstance(self.stall_iterations, bool) or int(self.stall_iterations) != \
+                self.stall_iterations or self.stall_iterations < 0:
+            raise ConfigError(f'IK stall_iterations must be an integer >= 0, got '
+                              f'{self.stall_iterations!r}')
         if not (self.damping >= 0 and 0 < self.step <= 1):
             raise ConfigError('IK damping must be >= 0 and step in (0, 1]')
         if not (self.position_tolerance > 0 and self.orientation_tolerance > 0):
@@ -166,6 +178,8 @@ def _dls(m: 'pin.Model', d: 'pin.Data', fid: int, q0: np.ndarray, target: 'pin.S
     eye = np.eye(6)
     perr = rerr = np.inf
     it = 0
+    best, improved = np.inf, 0          # the least error so far and when it fell by 1 %
+    stall = int(opts.stall_iterations)
     for it in range(1, opts.max_iterations + 1):
         pin.framesForwardKinematics(m, d, q)
         cur = d.oMf[fid]
@@ -175,6 +189,11 @@ def _dls(m: 'pin.Model', d: 'pin.Data', fid: int, q0: np.ndarray, target: 'pin.S
         rerr = float(np.linalg.norm(err[3:]))
         if perr <= opts.position_tolerance and rerr <= opts.orientation_tolerance:
             break
+        score = perr + 0.1 * rerr
+        if score < 0.99 * best:
+            best, improved = score, it
+        elif stall and it - improved >= stall:
+            break                       # stuck: this restart will not converge
         J = pin.computeFrameJacobian(m, d, q, fid, pin.ReferenceFrame.LOCAL)
         J = pin.Jlog6(err_se3) @ J
         # damping shrinks with the error: robust far away, Newton-fast near the solution
