@@ -285,7 +285,9 @@ def test_speed_scaling_keeps_the_arm_moving_beside_a_working_person(cell):
             final = cell.final(gid)
             assert final['state'] == 'succeeded', (
                 final, cell.logs['stomp_planner'].read_text()[-3000:])
-            assert final['halts'] == 0 and final['pauses'] == 0, final
+            events = [(e['state'], e['reason']) for e in cell.events(gid)]
+            assert final['halts'] == 0 and final['pauses'] == 0, (
+                events, cell.logs['stomp_planner'].read_text()[-3000:])
             assert final['separation'] >= SEPARATION, final
             assert 0.0 < final['least_fraction'] <= 1.0, final
             assert spin_until(cell.node, lambda: np.max(np.abs(cell.q - goal)) < 0.02, 10.0)
@@ -297,6 +299,10 @@ def test_speed_scaling_keeps_the_arm_moving_beside_a_working_person(cell):
             cell.person.visible = False
         assert set_parameters(cell.node, 'stomp_planner', {'ssm': False}, timeout=15.0,
                               wait_timeout=10.0)
+        if cell.q is not None and np.max(np.abs(cell.q - START)) > 0.02:
+            # a failure half way leaves the arm at the goal: the next test starts at START
+            cell.final(cell.send_goal(START))
+            spin_until(cell.node, lambda: np.max(np.abs(cell.q - START)) < 0.02, 10.0)
 
 
 def test_person_reaching_in_is_avoided_and_the_goal_still_reached(cell):
