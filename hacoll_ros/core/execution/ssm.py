@@ -86,6 +86,8 @@ RETREAT_TOLERANCE = 0.005
 STANDARD_SPEED = 1.6
 #: Times on which the links' approach is tabulated for the time-resolved S_p of the caps.
 _TIME_STEPS = 24
+#: Indices in FRACTIONS of the fractions a motion that moves away may keep (RETREAT_FRACTION).
+_AWAY = np.flatnonzero(FRACTIONS <= RETREAT_FRACTION)
 #: How the monitor takes the human speed v_h (:func:`approach`).
 HUMAN_SPEEDS = ('directed', 'measured', 'standard')
 #: How a plan beside the live bodies is chosen (:attr:`SsmOptions.plan_selection`).
@@ -272,9 +274,12 @@ def approach(capsules: BodyCapsules, points: np.ndarray, point_radii: np.ndarray
     if N == 0:
         return np.zeros((M, 0)), np.zeros((M, 0))
     d = segment_distances(pts.reshape(-1, 3), capsules.a, capsules.b).reshape(M, P, N)
-    gap_all = d - capsules.radius[None, None, :] - radii[None, :, None]
-    k = np.argmin(gap_all, axis=1)                                      # (M, N)
-    gap = np.take_along_axis(gap_all, k[:, None, :], axis=1)[:, 0, :]
+    # sphere-major (P, M, N): the least over the spheres reduces over the outer axis (fast)
+    gap_all = np.subtract(d.transpose(1, 0, 2), capsules.radius[None, None, :],
+                          out=np.empty((P, M, N)))
+    gap_all -= radii[:, None, None]
+    k = np.argmin(gap_all, axis=0)                                      # (M, N)
+    gap = gap_all.min(axis=0)
     if options.human_speed == 'measured' or capsules.velocity_a is None:
         speed = np.broadcast_to(measured, (M, N)).copy()
     else:
@@ -383,27 +388,21 @@ def _need(floor: float, v_h: float, t_r: float, s: np.ndarray, t1: np.ndarray) -
     return floor + v_h * (t_r + s[None, :] * t1[:, None] + STOP_RAMPS)
 
 
-class _Windows:
-    """Least / greatest of a sampled quantity over the path-time window ahead of each sample."""
+def _over_windows(ufunc: np.ufunc, taus: np.ndarray, values: np.ndarray, width) -> np.ndarray:
+    """
+    Reduce ``values`` over the path-time window [tau_i, tau_i + width] of each sample, (..., n).
 
-    def __init__(self, taus: np.ndarray, values: np.ndarray) -> None:
-        n = len(taus)
-        upper = np.arange(n)[None, :] >= np.arange(n)[:, None]
-        self.taus = taus
-        self.lo = np.minimum.accumulate(np.where(upper, values[None, :], np.inf), axis=1)
-        self.hi = np.maximum.accumulate(np.where(upper, values[None, :], -np.inf), axis=1)
-
-    def _end(self, width: float) -> np.ndarray:
-        # the last sample within [tau_i, tau_i + width] (past the end the arm rests there)
-        return np.searchsorted(self.taus, self.taus + width + 1e-12, side='right') - 1
-
-    def min(self, width: float) -> np.ndarray:
-        """Return the least over [tau_i, tau_i + width] (s of path time) of every sample."""
-        return self.lo[np.arange(len(self.taus)), self._end(width)]
-
-    def max(self, width: float) -> np.ndarray:
-        """Return the greatest over [tau_i, tau_i + width] (s of path time) of every sample."""
-        return self.hi[np.arange(len(self.taus)), self._end(width)]
+    ``ufunc``: ``np.minimum`` or ``np.maximum``; ``width``: s of path time, a scalar or (K, 1)
+    for K windows at once. A window holds its own sample and those after it up to the last
+    within it (past the end the arm rests there).
+    """
+    n = len(taus)
+    end = np.searchsorted(taus, taus + width + 1e-12, side='right')           # (..., n), > i
+    # one reduceat over the pairs (i, end_i): every second result is a window's
+    bounds = np.empty(end.shape + (2,), dtype=np.intp)
+    bounds[..., 0] = np.arange(n)
+    bounds[..., 1] = end
+    return ufunc.reduceat(np.append(values, values[-1]), bounds.ravel())[::2].reshape(end.shape)
 
 
 def path_samples(base: TimedTrajectory, tau_from: float, step: float = PATH_STEP
@@ -447,9 +446,15 @@ class _PathTable:
                                     for i, k in enumerate(parts)] + [edges[-1:]])
         _, self.qd, _ = base.sample(self.taus)
         self.pts = robot.sample_points(base.sample(self.taus)[0])
+        #: m, the farthest any sphere moves from each sample to the next
+        self.moved = _moved(self.pts)
 
     def samples(self, tau_from: float, horizon: float):
-        """(taus, joint speeds, spheres) of :func:`path_samples` within ``horizon`` s, or None."""
+        """
+        Return :func:`path_samples` within ``horizon`` s, or None.
+
+        (taus, joint speeds, spheres, the farthest any sphere moves to the next sample).
+        """
         base, step = self.base, self.step
         tau_from = float(min(max(tau_from, 0.0), base.duration))
         j = int(np.searchsorted(base.times, tau_from + 0.25 * step, side='right'))
@@ -459,7 +464,7 @@ class _PathTable:
         k = max(1, int(np.ceil((edge - tau_from) / step - 1e-9)))
         head = tau_from + np.arange(k) / k * (edge - tau_from)
         lo = int(self.start[j])
-        taus = np.r_[head, self.taus[lo:]]
+        taus = np.concatenate((head, self.taus[lo:]))
         m = int(np.searchsorted(taus, taus[0] + horizon + 1e-9, side='right'))
         if m < 2:
             return None
@@ -468,8 +473,16 @@ class _PathTable:
         if n_rest <= 0:
             return None
         qd = np.concatenate([qd_head, self.qd[lo:lo + n_rest]])
-        pts = np.concatenate([self.robot.sample_points(q_head), self.pts[lo:lo + n_rest]])
-        return taus[:m], qd, pts
+        pts_head = self.robot.sample_points(q_head)
+        pts = np.concatenate([pts_head, self.pts[lo:lo + n_rest]])
+        moved = np.concatenate((_moved(np.concatenate((pts_head, self.pts[lo:lo + 1]))),
+                                self.moved[lo:lo + n_rest - 1]))
+        return taus[:m], qd, pts, moved
+
+
+def _moved(pts: np.ndarray) -> np.ndarray:
+    """m, the farthest any sphere moves between consecutive samples, (n - 1,) of (n, P, 3)."""
+    return np.linalg.norm(np.diff(pts, axis=0), axis=-1).max(axis=-1)
 
 
 #: The path tables of the last bases (:class:`_PathTable`), newest last.
@@ -496,7 +509,7 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
     """
     cached = _path_table(base, robot, step).samples(tau_from, options.horizon)
     if cached is not None:
-        taus, qd, pts = cached
+        taus, qd, pts, moved = cached
     else:                       # at the path's end
         taus = path_samples(base, tau_from, step)
         taus = taus[taus <= taus[0] + options.horizon + 1e-9]
@@ -504,11 +517,12 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
             taus = np.array([taus[0], min(taus[0] + step, base.duration)])
         q, qd, _ = base.sample(taus)
         pts = robot.sample_points(q)                                     # (n, P, 3)
+        moved = _moved(pts)
     amax = np.broadcast_to(np.asarray(amax, dtype=float), (base.dof,))
     # T_1: the brake from the fastest nominal joint speed within a full-rate window ahead
     t1_local = np.max(np.abs(qd) / (0.9 * amax), axis=1)
     horizon = options.reaction_time + float(t1_local.max()) + STOP_RAMPS
-    t1 = _Windows(taus, t1_local).max(horizon)
+    t1 = _over_windows(np.maximum, taus, t1_local, horizon)
     n = len(taus)
     c_z = float(capsules.separation) + options.position_uncertainty
     t_r = options.reaction_time
@@ -516,8 +530,11 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
         return SpeedCaps(taus, np.ones(n), np.full(n, np.inf), 0.0, t1, c_z, t_r)
     gap, v = approach(capsules, pts, robot.point_radii, options)         # (n, N)
     if n > 1:       # a sphere may move between two samples: half the largest step off
-        moved = np.linalg.norm(np.diff(pts, axis=0), axis=-1).max(axis=-1)
-        gap = gap - 0.5 * np.maximum(np.r_[moved, 0.0], np.r_[0.0, moved])[:, None]
+        pad = np.empty(n)
+        pad[0], pad[-1] = moved[0], moved[-1]
+        np.maximum(moved[1:], moved[:-1], out=pad[1:-1])
+        pad *= 0.5
+        gap -= pad[:, None]
     clearance = gap.min(axis=1)
     # time-resolved S_p (the integral form of ISO/TS 15066's): the configuration the arm is in
     # t s after the frame (at rate s for T_r, then braking over T_s(s) = s T_1 + ramps) must
@@ -527,7 +544,14 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
     t_end = t_r + float(t1.max()) + STOP_RAMPS
     grid = np.linspace(0.0, t_end, _TIME_STEPS)
     acc = options.approach_acceleration
-    env = (gap[:, None, :] - closing(v[:, None, :], grid[None, :, None], acc)).min(axis=2)
+    # S_p at the full T_r + T_s (the scalar form) too, for the moving-away rule (only the
+    # fractions up to RETREAT_FRACTION): E at those times, in the same pass
+    times = np.empty((n, _TIME_STEPS + len(_AWAY)))
+    times[:, :_TIME_STEPS] = grid
+    times[:, _TIME_STEPS:] = (t_r + FRACTIONS[_AWAY][:, None] * t1[None, :] + STOP_RAMPS).T
+    margins = _least_margin(gap.T[:, :, None], v.T[:, :, None], times[None], acc)
+    env = margins[:, :_TIME_STEPS]                                            # (n, T)
+    eff = margins[:, _TIME_STEPS:].T                                          # (A, n)
     s_ = FRACTIONS[:, None, None]                                             # (F, 1, 1)
     t_s = s_ * t1[None, :, None] + STOP_RAMPS                                 # (F, n, 1)
     # the path a stop from rate s sweeps: s T_r reacting, then on average s / 2 braking
@@ -535,41 +559,65 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
     # a band of the samples ahead of each one (the widest window and one more): (F, n, w)
     w = min(int((np.searchsorted(taus, taus + float(reach.max()) + 1e-12, side='right')
                  - np.arange(n)).max()) + 2, n)
-    idx = np.minimum(np.arange(n)[:, None] + np.arange(w)[None, :], n - 1)   # (n, w)
-    dtau = (taus[idx] - taus[:, None])[None]                                  # (1, n, w)
+    band = np.arange(n)[:, None] + np.arange(w)[None, :]                      # (n, w)
+    idx = np.minimum(band, n - 1)
+    dtau = taus[idx] - taus[:, None]
+    # the samples of each window, (F, n, w): a prefix of each band (j = 0 always)
+    inside = (band < n)[None] & (dtau[None] <= reach + 1e-12)
+    f, i, j = np.nonzero(inside)
     # at the time the arm reaches the *next* sample: between two samples it may be there
     # that late (their gap is padded for the distance, this for the time)
-    nxt = (taus[np.minimum(idx + 1, n - 1)] - taus[:, None])[None]
-    t_at = np.where(nxt <= s_ * t_r, nxt / s_, t_r + 2.0 * (nxt - s_ * t_r) / s_)
-    t_at = np.minimum(t_at, t_r + t_s)
-    ahead = (np.arange(n)[:, None] + np.arange(w)[None, :] < n)[None]
-    inside = ahead & (dtau <= reach + 1e-12)
-    g = np.minimum(np.searchsorted(grid, t_at.ravel() - 1e-12), _TIME_STEPS - 1)
-    val = env[np.broadcast_to(idx[None], t_at.shape).ravel(), g]
-    val = np.where(inside, val.reshape(t_at.shape), np.inf)
-    lo = val.min(axis=2)                                                      # (F, n)
+    nxt = (taus[np.minimum(idx + 1, n - 1)] - taus[:, None])[i, j]
+    s_w = FRACTIONS[f]
+    s_t_r = s_w * t_r
+    t_at = np.where(nxt <= s_t_r, nxt / s_w, t_r + 2.0 * (nxt - s_t_r) / s_w)
+    t_at = np.minimum(t_at, (t_r + t_s[:, :, 0])[f, i])
+    g = np.minimum(np.searchsorted(grid, t_at - 1e-12), _TIME_STEPS - 1)
+    # the least over each window: f, i run in order, each (f, i) has its run of j
+    runs = np.cumsum(inside.sum(axis=2).ravel())
+    runs[1:] = runs[:-1]
+    runs[0] = 0
+    lo = np.minimum.reduceat(env[i + j, g], runs).reshape(len(FRACTIONS), n)   # (F, n)
     ok = (lo >= c_z + options.buffer).T                                       # (n, F)
-    # S_p at the full T_r + T_s (the scalar form), for the moving-away rule and v_h below
-    horizon = t_r + FRACTIONS[:, None] * t1[None, :] + STOP_RAMPS             # (F, n)
-    eff = (gap[None] - closing(v[None], horizon[:, :, None], acc)).min(axis=2)  # (F, n)
-    widths = reach[:, :, 0]                                                   # (F, n)
     # moving away: a sample whose window never comes closer than it is (less the sampling
     # tolerance) needs no buffer, only S_p itself (C + Z + the person's approach during the
     # reaction and the stop), at up to RETREAT_FRACTION: the arm's own motion does not
     # shorten the separation (ISO/TS 15066 counts the robot's speed towards the person)
-    windows = _Windows(taus, clearance)
-    for j, s in enumerate(FRACTIONS):
-        if s > RETREAT_FRACTION:
-            continue
-        away = windows.min(float(widths[j].max())) >= clearance - RETREAT_TOLERANCE
-        ok[:, j] |= away & (eff[j] >= c_z)
+    widths = reach[_AWAY, :, 0].max(axis=1)                                   # (A,)
+    away = (_over_windows(np.minimum, taus, clearance, widths[:, None])
+            >= clearance - RETREAT_TOLERANCE)                                 # (A, n)
+    ok[:, _AWAY] |= (away & (eff >= c_z)).T
     # the largest fraction that keeps S_p (FRACTIONS is fastest first), 0 when none does
     first = np.where(ok.any(axis=1), ok.argmax(axis=1), -1)
     caps = np.where(first >= 0, FRACTIONS[np.maximum(first, 0)], 0.0)
     # v_h reported: the approach speed of the link that binds at the first sample
-    binding = int(np.argmin(gap[0] - v[0] * horizon[0, 0]))
+    binding = int(np.argmin(gap[0] - v[0] * (t_r + FRACTIONS[0] * t1[0] + STOP_RAMPS)))
     v_h = float(v[0, binding])
     return SpeedCaps(taus, caps, clearance, v_h, t1, c_z, t_r)
+
+
+def _least_margin(gap: np.ndarray, speed: np.ndarray, t: np.ndarray, acceleration: float
+                  ) -> np.ndarray:
+    """
+    Least ``gap - closing(speed, t, acceleration)`` over the first axis (the links).
+
+    The arithmetic of :func:`closing`, in place on its full-size (broadcast) arrays; the links
+    first, so that the least is taken over the outer axis (7x faster than over the last).
+    """
+    if acceleration <= 0.0:
+        out = speed * t
+    else:
+        top = np.maximum(speed, STANDARD_SPEED)
+        ramp = np.minimum(t, (top - speed) / acceleration)
+        out = speed * ramp
+        sq = np.square(ramp)
+        sq *= 0.5 * acceleration
+        out += sq
+        np.subtract(t, ramp, out=ramp)
+        ramp *= top
+        out += ramp
+    np.subtract(gap, out, out=out)
+    return out.min(axis=0)
 
 
 @dataclass(frozen=True)

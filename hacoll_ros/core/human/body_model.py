@@ -172,17 +172,6 @@ def _link_samples(radius: float, length: float, opts: BodyModelOptions) -> np.nd
     return coef.reshape(-1, 3)
 
 
-def _resolve(skel: np.ndarray, primary: int, fallbacks: tuple[int, ...]) -> np.ndarray:
-    """Joint positions (F, 3) of ``primary``, replaced row-wise by the first present fallback."""
-    out = skel[:, primary, :].copy()
-    for fb in fallbacks:
-        missing = np.isnan(out).any(axis=1)
-        if not missing.any():
-            break
-        out[missing] = skel[missing, fb, :]
-    return out
-
-
 class BodyModel:
     """The 24-link cylinder body model (see the module docstring)."""
 
@@ -208,6 +197,13 @@ class BodyModel:
         #: (P,) link index of every sample point.
         self.point_link = np.repeat(np.arange(len(self.links)), sizes)
         self.radii = np.array([ln.radius for ln in self.links])
+        # the joint of every axis end (the links' a ends, then their b ends) to take first,
+        # then each fallback in turn (-1: none left), (1 + fallbacks, 2 L)
+        ends = [(ln.joint_a,) + ln.fallback_a for ln in self.links] + \
+            [(ln.joint_b,) + ln.fallback_b for ln in self.links]
+        depth = max(len(e) for e in ends)
+        self._end_joints = np.array([[e[k] if k < len(e) else -1 for e in ends]
+                                     for k in range(depth)], dtype=np.intp)
 
     # -- construction ---------------------------------------------------------------------
     @classmethod
@@ -266,12 +262,17 @@ class BodyModel:
 
         """
         skel = self._check(skeletons)
-        F, L = skel.shape[0], len(self.links)
-        a = np.empty((F, L, 3))
-        b = np.empty((F, L, 3))
-        for n, ln in enumerate(self.links):
-            a[:, n] = _resolve(skel, ln.joint_a, ln.fallback_a)
-            b[:, n] = _resolve(skel, ln.joint_b, ln.fallback_b)
+        L = len(self.links)
+        # each end's joint, replaced row-wise by its first present fallback
+        ends = skel[:, self._end_joints[0]]                                   # (F, 2 L, 3)
+        for joints in self._end_joints[1:]:
+            missing = np.isnan(ends).any(axis=2) & (joints >= 0)[None]
+            if not missing.any():
+                break
+            f, e = np.nonzero(missing)
+            ends[f, e] = skel[f, joints[e]]
+        a = np.ascontiguousarray(ends[:, :L])
+        b = np.ascontiguousarray(ends[:, L:])
         bad = np.isnan(a).any(-1) | np.isnan(b).any(-1)
         a[bad] = np.nan
         b[bad] = np.nan

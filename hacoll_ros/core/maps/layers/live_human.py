@@ -167,13 +167,25 @@ def segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.nd
     aa = np.einsum('ij,ij->i', a, a)
     aab = np.einsum('ij,ij->i', a, ab)
     out = np.empty((p.shape[0], a.shape[0]))
-    for lo in range(0, p.shape[0], _CHUNK):        # chunks stay in the cache: 3x faster
+    # chunks stay in the cache (3x faster); their work arrays are reused from chunk to chunk
+    pa, s, t = (np.empty((min(_CHUNK, p.shape[0]), a.shape[0])) for _ in range(3))
+    for lo in range(0, p.shape[0], _CHUNK):
         q = p[lo:lo + _CHUNK]
-        pa = np.einsum('ij,ij->i', q, q)[:, None] - 2.0 * (q @ a.T) + aa   # |p - a|^2
-        s = q @ ab.T - aab
-        t = np.clip(s * inv, 0.0, 1.0)
-        d2 = pa - t * (2.0 * s - t * den)
-        np.sqrt(np.maximum(d2, 0.0, out=d2), out=out[lo:lo + _CHUNK])
+        m = q.shape[0]
+        pa_, s_, t_ = pa[:m], s[:m], t[:m]
+        np.matmul(q, a.T, out=pa_)
+        np.multiply(pa_, 2.0, out=pa_)
+        np.subtract(np.einsum('ij,ij->i', q, q)[:, None], pa_, out=pa_)
+        pa_ += aa                                                      # |p - a|^2
+        np.matmul(q, ab.T, out=s_)
+        s_ -= aab
+        np.clip(np.multiply(s_, inv, out=t_), 0.0, 1.0, out=t_)
+        # d^2 = |p - a|^2 - t (2 s - t |b - a|^2)
+        np.multiply(s_, 2.0, out=s_)
+        s_ -= np.multiply(t_, den, out=out[lo:lo + m])
+        s_ *= t_
+        pa_ -= s_
+        np.sqrt(np.maximum(pa_, 0.0, out=pa_), out=out[lo:lo + m])
     return out
 
 
