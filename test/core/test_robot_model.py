@@ -76,6 +76,23 @@ def test_batch_shapes_broadcast(ur5e):
         ur5e.forward(np.zeros(5))
 
 
+@pytest.mark.parametrize('name', ('ur5e', 'panda'))
+def test_one_configuration_is_the_batch_bit_for_bit(name):
+    # one configuration takes its own path (Python floats): bit for bit the batched frames'
+    # points of that configuration alone (a longer batch may differ in the last bit: its
+    # vectorized cos / sin and matrix product)
+    robot = RobotModel.from_name(name, base_pose=pose_matrix([0.1, -0.2, 0.05], [0.1, 0, 0.4]))
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-2 * np.pi, 2 * np.pi, (200, robot.dof))
+    batch = robot.sample_points(q)
+    for k in range(len(q)):
+        cols, pos = robot._frames(q[k:k + 1])
+        alone = robot._points_xyz(cols, pos).transpose(1, 2, 0)[0]
+        assert np.array_equal(robot.sample_points(q[k]), alone)
+        assert np.array_equal(robot.sample_points(q[k:k + 1])[0], alone)
+        np.testing.assert_allclose(alone, batch[k], rtol=0, atol=1e-14)
+
+
 def test_joint_names_limits_and_prefix():
     robot = RobotModel.from_name('ur5e', tf_prefix='left_')
     assert robot.joint_names == tuple('left_' + n for n in UR_JOINT_NAMES)

@@ -268,7 +268,9 @@ def approach(capsules: BodyCapsules, points: np.ndarray, point_radii: np.ndarray
     pts = np.asarray(points, dtype=float)
     M, P = pts.shape[0], pts.shape[1]
     N = len(capsules)
-    radii = np.broadcast_to(np.asarray(point_radii, dtype=float), (P,))
+    radii = np.asarray(point_radii, dtype=float)
+    if radii.shape != (P,):
+        radii = np.broadcast_to(radii, (P,))
     measured = (np.zeros(N) if capsules.speed is None
                 else np.asarray(capsules.speed, dtype=float))
     if N == 0:
@@ -283,7 +285,7 @@ def approach(capsules: BodyCapsules, points: np.ndarray, point_radii: np.ndarray
     if options.human_speed == 'measured' or capsules.velocity_a is None:
         speed = np.broadcast_to(measured, (M, N)).copy()
     else:
-        near = pts[np.arange(M)[:, None], k]                                # (M, N, 3)
+        near = pts.reshape(-1, 3)[k + (P * np.arange(M))[:, None]]         # (M, N, 3)
         a, ab = capsules.a, capsules.b - capsules.a
         den = np.einsum('ij,ij->i', ab, ab)
         t = np.clip(np.einsum('mnk,nk->mn', near - a, ab) / np.where(den > 0, den, 1.0),
@@ -295,8 +297,7 @@ def approach(capsules: BodyCapsules, points: np.ndarray, point_radii: np.ndarray
              + t[..., None] * capsules.velocity_b[None])
         toward = np.einsum('mnk,mnk->mn', v, u)
         speed = np.minimum(np.maximum(toward, options.approach_floor), measured[None])
-        unknown = ~np.isfinite(toward)
-        speed[unknown] = np.broadcast_to(measured, (M, N))[unknown]
+        np.copyto(speed, measured[None], where=~np.isfinite(toward))     # unknown direction
         if options.human_speed == 'standard':
             speed = np.maximum(speed, STANDARD_SPEED)
     return gap, speed
@@ -518,7 +519,9 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
         q, qd, _ = base.sample(taus)
         pts = robot.sample_points(q)                                     # (n, P, 3)
         moved = _moved(pts)
-    amax = np.broadcast_to(np.asarray(amax, dtype=float), (base.dof,))
+    amax = np.asarray(amax, dtype=float)
+    if amax.shape != (base.dof,):
+        amax = np.broadcast_to(amax, (base.dof,))
     # T_1: the brake from the fastest nominal joint speed within a full-rate window ahead
     t1_local = np.max(np.abs(qd) / (0.9 * amax), axis=1)
     horizon = options.reaction_time + float(t1_local.max()) + STOP_RAMPS
@@ -572,12 +575,9 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
     s_t_r = s_w * t_r
     t_at = np.where(nxt <= s_t_r, nxt / s_w, t_r + 2.0 * (nxt - s_t_r) / s_w)
     t_at = np.minimum(t_at, (t_r + t_s[:, :, 0])[f, i])
-    g = np.minimum(np.searchsorted(grid, t_at - 1e-12), _TIME_STEPS - 1)
-    # the least over each window: f, i run in order, each (f, i) has its run of j
-    runs = np.cumsum(inside.sum(axis=2).ravel())
-    runs[1:] = runs[:-1]
-    runs[0] = 0
-    lo = np.minimum.reduceat(env[i + j, g], runs).reshape(len(FRACTIONS), n)   # (F, n)
+    g = _grid_index(grid, t_at - 1e-12)
+    # the least over each window, (F, n): f, i run in order, each (f, i) has its j from 0 on
+    lo = np.minimum.reduceat(env[i + j, g], np.flatnonzero(j == 0)).reshape(len(FRACTIONS), n)
     ok = (lo >= c_z + options.buffer).T                                       # (n, F)
     # moving away: a sample whose window never comes closer than it is (less the sampling
     # tolerance) needs no buffer, only S_p itself (C + Z + the person's approach during the
@@ -594,6 +594,22 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
     binding = int(np.argmin(gap[0] - v[0] * (t_r + FRACTIONS[0] * t1[0] + STOP_RAMPS)))
     v_h = float(v[0, binding])
     return SpeedCaps(taus, caps, clearance, v_h, t1, c_z, t_r)
+
+
+def _grid_index(grid: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """
+    ``np.searchsorted(grid, x)`` (the first grid time at or after each x), at most the last.
+
+    ``grid``: ``np.linspace(0, t, T)``, t > 0. Its index from x / step is off by at most one
+    (the rounding of the step and of the grid's times), so one comparison with the grid on
+    each side makes it exact; 2x faster than the binary search of every x.
+    """
+    last = len(grid) - 1
+    k = np.clip(np.ceil(x / grid[1]), 0, last + 1).astype(np.intp)
+    ext = np.concatenate(([-np.inf], grid, [np.inf]))                    # ext[k + 1] = grid[k]
+    k -= ext[k] >= x                                                    # grid[k - 1] >= x
+    k += ext[k + 1] < x                                                 # grid[k] < x
+    return np.minimum(k, last, out=k)
 
 
 def _least_margin(gap: np.ndarray, speed: np.ndarray, t: np.ndarray, acceleration: float

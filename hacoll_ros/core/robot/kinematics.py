@@ -706,9 +706,50 @@ class RobotModel:
     def sample_points(self, q: np.ndarray) -> np.ndarray:
         """Sample points (..., P, 3), metres, of configurations (..., dof)."""
         q = self._check_q(q)
-        cols, pos = self._frames(q.reshape(-1, self._dof))
-        pts = self._points_xyz(cols, pos).transpose(1, 2, 0)
+        if q.size == self._dof:     # one configuration (the monitor's path head): 2.5x faster
+            pts = self._points_one(q.reshape(self._dof)).T
+        else:
+            cols, pos = self._frames(q.reshape(-1, self._dof))
+            pts = self._points_xyz(cols, pos).transpose(1, 2, 0)
         return pts.reshape(q.shape[:-1] + (self.num_points, 3))
+
+    def _points_one(self, q: np.ndarray) -> np.ndarray:
+        """
+        Sample points (3, P) of one configuration (dof,): :meth:`_frames` in Python floats.
+
+        The same products and sums in the same order as the batched frames (bit for bit the
+        same points, ``test_one_configuration_is_the_batch_bit_for_bit``) and the same matrix
+        product: for one configuration numpy's per-call cost is most of the batched frames'.
+        """
+        cs = np.cos(q).tolist()
+        sn = np.sin(q).tolist()
+        prev = self.base_pose[:3, :3].T.tolist()     # the base's rotation columns
+        p_prev = self.base_pose[:3, 3].tolist()
+        rows = []                                     # per joint: c0, c1, c2, p (3 each)
+        for i in range(self._dof):
+            rot_terms, trans_terms = self._terms[i]
+            c, s_ = cs[i], sn[i]
+            r0 = r1 = r2 = None
+            for j, coef in rot_terms[0]:
+                t0 = [(coef * c) * x for x in prev[j]]
+                t1 = [(coef * s_) * x for x in prev[j]]
+                r0 = t0 if r0 is None else [u + v for u, v in zip(r0, t0)]
+                r1 = [-v for v in t1] if r1 is None else [u - v for u, v in zip(r1, t1)]
+            for j, coef in rot_terms[1]:
+                t0 = [(coef * s_) * x for x in prev[j]]
+                t1 = [(coef * c) * x for x in prev[j]]
+                r0 = t0 if r0 is None else [u + v for u, v in zip(r0, t0)]
+                r1 = t1 if r1 is None else [u + v for u, v in zip(r1, t1)]
+            for j, coef in rot_terms[2]:
+                t2 = [x * coef for x in prev[j]]
+                r2 = t2 if r2 is None else [u + v for u, v in zip(r2, t2)]
+            for j, coef in trans_terms:
+                p_prev = [u + x * coef for u, x in zip(p_prev, prev[j])]
+            prev = [r0, r1, r2]
+            rows.append((r0, r1, r2, p_prev))
+        # G[a, j, b] = [c0 c1 c2 p] of joint j, as in _points_xyz
+        G = np.array([[[r[0][a], r[1][a], r[2][a], r[3][a]] for r in rows] for a in range(3)])
+        return np.matmul(G.reshape(3, 4 * self._dof), self._select)
 
     def sample_points_xyz(self, q: np.ndarray) -> np.ndarray:
         """
