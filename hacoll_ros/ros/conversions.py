@@ -270,8 +270,12 @@ def cloud_to_skeletons(msg: PointCloud2) -> dict[int, np.ndarray]:
     if joints.size and (joints.min() < 0 or joints.max() >= N_CANONICAL):
         raise MessageError(f'skeleton cloud joint index out of 0..{N_CANONICAL - 1}')
     body_ids = arr['body'].astype(np.int64)
-    uniq, first, inverse = np.unique(body_ids, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    if body_ids.size and body_ids.min() == body_ids.max():     # one body: np.unique's answer
+        uniq, first, inverse = body_ids[:1], np.zeros(1, np.intp), np.zeros(body_ids.size,
+                                                                            np.intp)
+    else:
+        uniq, first, inverse = np.unique(body_ids, return_index=True, return_inverse=True)
+        inverse = inverse.reshape(-1)
     key = np.sort(inverse * N_CANONICAL + joints)   # one sort, linear in the bodies
     twice = np.flatnonzero(key[1:] == key[:-1])
     if twice.size:

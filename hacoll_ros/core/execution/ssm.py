@@ -292,7 +292,7 @@ def approach(capsules: BodyCapsules, points: np.ndarray, point_radii: np.ndarray
                     0.0, 1.0)
         x = a + t[..., None] * ab
         u = near - x
-        u /= np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), 1e-9)
+        u /= np.maximum(_norms(u)[..., None], 1e-9)
         v = ((1.0 - t)[..., None] * capsules.velocity_a[None]
              + t[..., None] * capsules.velocity_b[None])
         toward = np.einsum('mnk,mnk->mn', v, u)
@@ -483,7 +483,12 @@ class _PathTable:
 
 def _moved(pts: np.ndarray) -> np.ndarray:
     """m, the farthest any sphere moves between consecutive samples, (n - 1,) of (n, P, 3)."""
-    return np.linalg.norm(np.diff(pts, axis=0), axis=-1).max(axis=-1)
+    return _norms(np.diff(pts, axis=0)).max(axis=-1)
+
+
+def _norms(x: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(x, axis=-1)`` of a real array: its arithmetic without its call cost."""
+    return np.sqrt(np.add.reduce(x * x, axis=-1))
 
 
 #: The path tables of the last bases (:class:`_PathTable`), newest last.
@@ -549,12 +554,14 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
     acc = options.approach_acceleration
     # S_p at the full T_r + T_s (the scalar form) too, for the moving-away rule (only the
     # fractions up to RETREAT_FRACTION): E at those times, in the same pass
-    times = np.empty((n, _TIME_STEPS + len(_AWAY)))
-    times[:, :_TIME_STEPS] = grid
-    times[:, _TIME_STEPS:] = (t_r + FRACTIONS[_AWAY][:, None] * t1[None, :] + STOP_RAMPS).T
-    margins = _least_margin(gap.T[:, :, None], v.T[:, :, None], times[None], acc)
-    env = margins[:, :_TIME_STEPS]                                            # (n, T)
-    eff = margins[:, _TIME_STEPS:].T                                          # (A, n)
+    # (links, times, samples): each link's row of samples is the inner loop of every term
+    times = np.empty((_TIME_STEPS + len(_AWAY), n))
+    times[:_TIME_STEPS] = grid[:, None]
+    times[_TIME_STEPS:] = t_r + FRACTIONS[_AWAY][:, None] * t1[None, :] + STOP_RAMPS
+    margins = _least_margin(np.ascontiguousarray(gap.T)[:, None, :],
+                            np.ascontiguousarray(v.T)[:, None, :], times[None], acc)
+    env = margins[:_TIME_STEPS]                                               # (T, n)
+    eff = margins[_TIME_STEPS:]                                               # (A, n)
     s_ = FRACTIONS[:, None, None]                                             # (F, 1, 1)
     t_s = s_ * t1[None, :, None] + STOP_RAMPS                                 # (F, n, 1)
     # the path a stop from rate s sweeps: s T_r reacting, then on average s / 2 braking
@@ -577,7 +584,7 @@ def speed_caps(base: TimedTrajectory, tau_from: float, robot, capsules: BodyCaps
     t_at = np.minimum(t_at, (t_r + t_s[:, :, 0])[f, i])
     g = _grid_index(grid, t_at - 1e-12)
     # the least over each window, (F, n): f, i run in order, each (f, i) has its j from 0 on
-    lo = np.minimum.reduceat(env[i + j, g], np.flatnonzero(j == 0)).reshape(len(FRACTIONS), n)
+    lo = np.minimum.reduceat(env[g, i + j], np.flatnonzero(j == 0)).reshape(len(FRACTIONS), n)
     ok = (lo >= c_z + options.buffer).T                                       # (n, F)
     # moving away: a sample whose window never comes closer than it is (less the sampling
     # tolerance) needs no buffer, only S_p itself (C + Z + the person's approach during the

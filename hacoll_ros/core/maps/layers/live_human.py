@@ -189,6 +189,11 @@ def segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.nd
     return out
 
 
+def _norms(x: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(x, axis=-1)`` of a real array: its arithmetic without its call cost."""
+    return np.sqrt(np.add.reduce(x * x, axis=-1))
+
+
 class LiveHumans:
     """
     The live bodies from ``human/skeleton`` with speeds, staleness and distance queries.
@@ -261,7 +266,7 @@ class LiveHumans:
                 ref = history[0][2]
                 both = ~np.isnan(skel[:, 0]) & ~np.isnan(ref[:, 0])
                 if dt > 0 and both.any():
-                    moved = np.linalg.norm(skel[both] - ref[both], axis=1).max()
+                    moved = _norms(skel[both] - ref[both]).max()
                     speed = min(float(moved / dt), self.options.max_human_speed)
                     va, vb = self._link_velocities(a[0, ok], b[0, ok], ok, ref, dt, speed)
                 else:
@@ -288,7 +293,7 @@ class LiveHumans:
         va = (a - a0[0, ok]) / dt
         vb = (b - b0[0, ok]) / dt
         for v in (va, vb):
-            norm = np.linalg.norm(v, axis=1)
+            norm = _norms(v)
             fast = norm > speed
             v[fast] *= (speed / norm[fast])[:, None]
         return va, vb
