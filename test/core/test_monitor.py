@@ -93,6 +93,15 @@ def test_planner_constraint_hook(setup):
     assert bad.failure == 'goal_in_live_body' and 'protective distance' in bad.reason
     bad = planner.plan(q_hand, GOAL, cost_map=cost, rng=0, constraint=con)
     assert bad.failure == 'start_in_live_body'
+    # the planner's state cost reads the kinematics once for the map and the bodies: the same
+    # cost as the map's state cost plus the constraint's own (rounding aside)
+    from hacoll_ros.core.planning.stomp import sum_costs
+    rollouts = setup['traj'].sample(np.linspace(0, setup['traj'].duration, 90))[0]
+    rollouts = rollouts.reshape(3, 30, -1)
+    shared = planner.state_cost(cost, [con.points_cost])(rollouts)
+    separate = sum_costs([planner.state_cost(cost), con.cost])(rollouts)
+    assert shared.shape == (3, 30) and np.any(con.cost(rollouts) > 0)
+    np.testing.assert_allclose(shared, separate, rtol=1e-12, atol=1e-12)
 
 
 def test_field_margins_approximate_the_exact_margins(setup):
