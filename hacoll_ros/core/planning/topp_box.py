@@ -7,9 +7,12 @@ per-joint velocity bounds (plus an optional path-speed bound per gridpoint) and 
 acceleration bounds (optionally scaled per gridpoint and joint). It is the algorithm of the
 ``toppra`` library with its first-order interpolation discretization, written for these box
 constraints in numpy: every stage's 2-D linear program (variables ``x = sdot^2``, ``u = sddot``)
-is solved in closed form from the constraint pairs, the parts that do not depend on the next
-stage's controllable set for all stages at once, so a solve of a 60-gridpoint path takes about
-a tenth of a millisecond per stage and pass instead of the library's Python-level LP calls.
+is solved in closed form from the pairs of its constraint rows. The parts that do not depend on
+the next stage's controllable set are computed for all stages at once, and the rows that
+cannot bind are dropped before the two sequential passes, which then run on plain floats. A
+solve of a planner's path (about 130 gridpoints) takes 1.2-1.5 ms, 3.0-3.8x faster than the
+library's per-stage LP calls, with the library's optimum to 1e-4
+(``benchmarks/bench_timing.py``, ``test/core/test_topp_box.py``).
 
 Problem, on gridpoints ``s_0 < ... < s_N`` of a path ``q(s)`` (any twice differentiable
 callable ``path(s, order)``), ``x_i = sdot(s_i)^2 >= 0``, constant ``u_i`` on
@@ -21,10 +24,11 @@ callable ``path(s, order)``), ``x_i = sdot(s_i)^2 >= 0``, constant ``u_i`` on
   interpolation scheme, the same at ``s_{i+1}`` with ``x_{i+1} = x_i + 2 delta_i u_i``.
 
 The backward pass computes the controllable sets ``K_i`` (every ``x_i`` from which the end is
-reachable at rest), the forward pass takes the largest ``u_i`` that keeps ``x_{i+1}`` in
-``K_{i+1}``. The profile is exact for the discretized problem; a path's continuous limits can
-still be exceeded slightly between gridpoints (which the caller checks, as it does with the
-library).
+reachable at rest; with box constraints ``x = u = 0`` is always allowed, so each starts at 0
+and only its upper end is computed), the forward pass takes the largest ``u_i`` that keeps
+``x_{i+1}`` in ``K_{i+1}``. The profile is exact for the discretized problem; a path's
+continuous limits can still be exceeded slightly between gridpoints (which the caller checks,
+as it does with the library).
 """
 
 from __future__ import annotations
