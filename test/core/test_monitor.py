@@ -120,6 +120,14 @@ def test_field_margins_approximate_the_exact_margins(setup):
     pts = robot.sample_points_xyz(q)
     assert np.array_equal(con.points_cost(pts), c.reshape(-1))
     assert np.array_equal(con.field_margins_xyz(pts), approx)
+    # it skips the field where no sphere can be within cost_margin: the same cost on rollouts
+    # all around the path, near the hand and far from it
+    rng = np.random.default_rng(3)
+    qs = np.repeat(q, 20, axis=0) + rng.normal(0.0, 0.3, (len(q) * 20, q.shape[1]))
+    full = con.cost(qs[None])[0]
+    assert np.any(full > 0) and np.any(full == 0)
+    np.testing.assert_allclose(con.points_cost(robot.sample_points_xyz(qs)), full,
+                               rtol=0, atol=1e-12)
 
 
 def test_progress_tracker_matches_states_forward_only(setup):

@@ -269,8 +269,12 @@ class LiveConstraint:
             corners = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
             d = segment_distances(corners, caps.a, caps.b)
             values = (d - caps.radius[None] - caps.protective[None]).min(axis=1)
-            values = values.astype(np.float32)
-            self._field = (lo, n, values.reshape(tuple(n)))
+            values = values.astype(np.float32).reshape(tuple(n))
+            # the least corner value of each cell: a trilinear read inside it is no lower
+            v = values
+            cell_min = np.minimum.reduce([v[a:a + n[0] - 1, b:b + n[1] - 1, c:c + n[2] - 1]
+                                          for a in (0, 1) for b in (0, 1) for c in (0, 1)])
+            self._field = (lo, n, values, cell_min.reshape(-1))
         return self._field
 
     def field_margins(self, q: np.ndarray) -> np.ndarray:
@@ -287,7 +291,7 @@ class LiveConstraint:
         (:meth:`~hacoll_ros.core.robot.robot_model.RobotModel.sample_points_xyz`), so the
         planner's cost reads the robot's forward kinematics once for the map and the bodies.
         """
-        lo, n, values = self._margin_field()
+        lo, n, values, _ = self._margin_field()
         u = (pts - lo[:, None, None]) * (1.0 / FIELD_RESOLUTION)       # (3, n, P)
         inside = np.all((u >= 0) & (u <= (n - 1)[:, None, None]), axis=0)
         # trilinear read of the corner values, only for the points inside the local grid
@@ -342,10 +346,33 @@ class LiveConstraint:
         return self.options.cost_weight * short * short
 
     def points_cost(self, pts: np.ndarray) -> np.ndarray:
-        """:meth:`cost` (n,) from the sample points (3, n, P) of n configurations."""
+        """
+        :meth:`cost` (n,) from the sample points (3, n, P) of n configurations.
+
+        The same cost as from :meth:`field_margins_xyz`, with the field read only where it
+        can matter: a point in a cell whose least corner value keeps the largest sphere
+        ``cost_margin`` away has a margin of at least ``cost_margin`` (a trilinear read is no
+        lower than its corners) and adds nothing, so it is not read (about a fifth of the
+        points are read in a live replan, against the half inside the local grid).
+        """
         if len(self.capsules) == 0:
             return np.zeros(pts.shape[1])
-        short = np.maximum(self.options.cost_margin - self.field_margins_xyz(pts), 0.0)
+        lo, n, values, cell_min = self._margin_field()
+        u = (pts - lo[:, None, None]) * (1.0 / FIELD_RESOLUTION)       # (3, n, P)
+        inside = np.all((u >= 0) & (u <= (n - 1)[:, None, None]), axis=0)
+        ui = u[:, inside]
+        cell = np.minimum(ui.astype(np.intp), (n - 2)[:, None])        # u >= 0: floor
+        m = n - 1
+        near = cell_min[(cell[0] * m[1] + cell[1]) * m[2] + cell[2]] \
+            < self.options.cost_margin + float(np.max(self.robot.point_radii))
+        far = self.options.cost_margin + 1.0
+        read = np.full(ui.shape[1], far)
+        read[near] = map_coordinates(values, ui[:, near], order=1, mode='nearest',
+                                     output=np.float64)
+        out = np.full(inside.shape, far)
+        out[inside] = read
+        margin = (out - self.robot.point_radii).min(axis=-1)
+        short = np.maximum(self.options.cost_margin - margin, 0.0)
         return self.options.cost_weight * short * short
 
     def check(self, traj: TimedTrajectory, t_from: float = 0.0) -> Prediction:
