@@ -84,6 +84,11 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     return np.where(q[..., 3:] < 0, -q, q)
 
 
+def row_norms(x: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(x, axis=-1)`` of a real array: its arithmetic without its call cost."""
+    return np.sqrt(np.add.reduce(x * x, axis=-1))
+
+
 def vec3(value: Any, what: str, error: type = ConfigError) -> np.ndarray:
     """``value`` as 3 finite floats (``error`` naming ``what`` otherwise)."""
     arr = np.asarray(value, dtype=float).reshape(-1)

@@ -70,6 +70,7 @@ from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.maps.layers.live_human import BodyCapsules, FAR, segment_distances
 from hacoll_ros.core.execution.monitor import LiveConstraint, MonitorOptions, within_limits
 from hacoll_ros.core.planning.timing import TimedTrajectory
+from hacoll_ros.core.pose_math import row_norms
 
 #: The speed fractions the monitor chooses from, fastest first.
 FRACTIONS = np.array([1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.35, 0.3, 0.25, 0.2, 0.15, 0.1,
@@ -292,7 +293,7 @@ def approach(capsules: BodyCapsules, points: np.ndarray, point_radii: np.ndarray
                     0.0, 1.0)
         x = a + t[..., None] * ab
         u = near - x
-        u /= np.maximum(_norms(u)[..., None], 1e-9)
+        u /= np.maximum(row_norms(u)[..., None], 1e-9)
         v = ((1.0 - t)[..., None] * capsules.velocity_a[None]
              + t[..., None] * capsules.velocity_b[None])
         toward = np.einsum('mnk,mnk->mn', v, u)
@@ -483,12 +484,7 @@ class _PathTable:
 
 def _moved(pts: np.ndarray) -> np.ndarray:
     """m, the farthest any sphere moves between consecutive samples, (n - 1,) of (n, P, 3)."""
-    return _norms(np.diff(pts, axis=0)).max(axis=-1)
-
-
-def _norms(x: np.ndarray) -> np.ndarray:
-    """``np.linalg.norm(x, axis=-1)`` of a real array: its arithmetic without its call cost."""
-    return np.sqrt(np.add.reduce(x * x, axis=-1))
+    return row_norms(np.diff(pts, axis=0)).max(axis=-1)
 
 
 #: The path tables of the last bases (:class:`_PathTable`), newest last.

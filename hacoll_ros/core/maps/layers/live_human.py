@@ -59,6 +59,7 @@ from hacoll_ros.core.config import checked_number
 from hacoll_ros.core.errors import ConfigError, SkeletonError
 from hacoll_ros.core.maps.layers import Layer, register
 from hacoll_ros.core.human.skeleton import NUM_JOINTS
+from hacoll_ros.core.pose_math import row_norms
 
 DEFAULT_COST = 2.0
 #: Clearance reported when no body is live, m (a large finite number keeps JSON valid).
@@ -189,11 +190,6 @@ def segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.nd
     return out
 
 
-def _norms(x: np.ndarray) -> np.ndarray:
-    """``np.linalg.norm(x, axis=-1)`` of a real array: its arithmetic without its call cost."""
-    return np.sqrt(np.add.reduce(x * x, axis=-1))
-
-
 class LiveHumans:
     """
     The live bodies from ``human/skeleton`` with speeds, staleness and distance queries.
@@ -266,7 +262,7 @@ class LiveHumans:
                 ref = history[0][2]
                 both = ~np.isnan(skel[:, 0]) & ~np.isnan(ref[:, 0])
                 if dt > 0 and both.any():
-                    moved = _norms(skel[both] - ref[both]).max()
+                    moved = row_norms(skel[both] - ref[both]).max()
                     speed = min(float(moved / dt), self.options.max_human_speed)
                     va, vb = self._link_velocities(a[0, ok], b[0, ok], ok, ref, dt, speed)
                 else:
@@ -293,7 +289,7 @@ class LiveHumans:
         va = (a - a0[0, ok]) / dt
         vb = (b - b0[0, ok]) / dt
         for v in (va, vb):
-            norm = _norms(v)
+            norm = row_norms(v)
             fast = norm > speed
             v[fast] *= (speed / norm[fast])[:, None]
         return va, vb
