@@ -51,7 +51,7 @@ from scipy.ndimage import map_coordinates
 from hacoll_ros.core.config import checked_flag, checked_number
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.maps.layers.live_human import BodyCapsules, FAR, segment_distances
-from hacoll_ros.core.planning.timing import quintic_sample, TimedTrajectory
+from hacoll_ros.core.planning.timing import quintic_coefficients, quintic_sample, TimedTrajectory
 
 LOG = logging.getLogger(__name__)
 #: m, cell of the local margin field behind the STOMP cost (the hard checks are exact).
@@ -602,10 +602,7 @@ def _single_quintics_within(q, v, a, pos, vel, acc, T, vmax, amax, lower, upper,
     p0 = q[None, None]
     v0, v1 = v[None, None] * Tn, vel[:, None] * Tn
     a0, a1 = a[None, None] * Tn ** 2, acc[:, None] * Tn ** 2
-    dp = pos[:, None] - p0
-    c3 = 10 * dp - 6 * v0 - 4 * v1 - 1.5 * a0 + 0.5 * a1
-    c4 = -15 * dp + 8 * v0 + 7 * v1 + 1.5 * a0 - a1
-    c5 = 6 * dp - 3 * v0 - 3 * v1 - 0.5 * a0 + 0.5 * a1
+    c3, c4, c5 = quintic_coefficients(pos[:, None] - p0, v0, v1, a0, a1)
     u = np.linspace(0.0, 1.0, samples + 1)[:, None, None, None]        # (S, 1, 1, 1)
     pq = p0 + u * (v0 + u * (0.5 * a0 + u * (c3 + u * (c4 + u * c5))))
     dq = (v0 + u * (a0 + u * (3 * c3 + u * (4 * c4 + u * 5 * c5)))) / Tn

@@ -314,6 +314,20 @@ def _profile_segments(q: np.ndarray, vmax: np.ndarray, amax: np.ndarray) -> np.n
     return du / mean
 
 
+def quintic_coefficients(dp, v0, v1, a0, a1):
+    """
+    Return c3, c4, c5 of the quintic on u in [0, 1] through both ends' states.
+
+    ``dp``: the position change; ``v0``, ``v1`` and ``a0``, ``a1``: the end velocities and
+    accelerations already scaled to u (times T and T^2). The quintic is
+    ``p0 + v0 u + a0 u^2 / 2 + c3 u^3 + c4 u^4 + c5 u^5`` (any broadcastable arrays).
+    """
+    c3 = 10 * dp - 6 * v0 - 4 * v1 - 1.5 * a0 + 0.5 * a1
+    c4 = -15 * dp + 8 * v0 + 7 * v1 + 1.5 * a0 - a1
+    c5 = 6 * dp - 3 * v0 - 3 * v1 - 0.5 * a0 + 0.5 * a1
+    return c3, c4, c5
+
+
 def quintic_sample(times: np.ndarray, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray,
                    t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
@@ -332,10 +346,7 @@ def quintic_sample(times: np.ndarray, pos: np.ndarray, vel: np.ndarray, acc: np.
     p0, p1 = pos[k], pos[k + 1]
     v0, v1 = vel[k] * T, vel[k + 1] * T
     a0, a1 = acc[k] * T ** 2, acc[k + 1] * T ** 2
-    dp = p1 - p0
-    c3 = 10 * dp - 6 * v0 - 4 * v1 - 1.5 * a0 + 0.5 * a1
-    c4 = -15 * dp + 8 * v0 + 7 * v1 + 1.5 * a0 - a1
-    c5 = 6 * dp - 3 * v0 - 3 * v1 - 0.5 * a0 + 0.5 * a1
+    c3, c4, c5 = quintic_coefficients(p1 - p0, v0, v1, a0, a1)
     q = p0 + u * (v0 + u * (0.5 * a0 + u * (c3 + u * (c4 + u * c5))))
     dq = v0 + u * (a0 + u * (3 * c3 + u * (4 * c4 + u * 5 * c5)))
     ddq = a0 + u * (6 * c3 + u * (12 * c4 + u * 20 * c5))
@@ -357,10 +368,7 @@ def _segment_ratios(times: np.ndarray, pos: np.ndarray, vel: np.ndarray, acc: np
     p0, p1 = pos[:-1], pos[1:]
     v0, v1 = vel[:-1] * T, vel[1:] * T
     a0, a1 = acc[:-1] * T ** 2, acc[1:] * T ** 2
-    dp = p1 - p0
-    c3 = 10 * dp - 6 * v0 - 4 * v1 - 1.5 * a0 + 0.5 * a1
-    c4 = -15 * dp + 8 * v0 + 7 * v1 + 1.5 * a0 - a1
-    c5 = 6 * dp - 3 * v0 - 3 * v1 - 0.5 * a0 + 0.5 * a1
+    c3, c4, c5 = quintic_coefficients(p1 - p0, v0, v1, a0, a1)
     # acceleration a(u) = a0 + 6 c3 u + 12 c4 u^2 + 20 c5 u^3; a'(u) = 0 where
     # 60 c5 u^2 + 24 c4 u + 6 c3 = 0
     qa, qb, qc = 60 * c5, 24 * c4, 6 * c3
