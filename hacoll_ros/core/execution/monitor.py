@@ -291,17 +291,37 @@ class LiveConstraint:
         (:meth:`~hacoll_ros.core.robot.robot_model.RobotModel.sample_points_xyz`), so the
         planner's cost reads the robot's forward kinematics once for the map and the bodies.
         """
-        lo, n, values, _ = self._margin_field()
+        return (self._field_reads(pts, skip_far=False) - self.robot.point_radii).min(axis=-1)
+
+    def _field_reads(self, pts: np.ndarray, skip_far: bool) -> np.ndarray:
+        """
+        Return the field's trilinear read (n, P) at the sample points (3, n, P), m.
+
+        Points outside the local grid read ``cost_margin`` + 1 m; so do, with ``skip_far``,
+        the points in a cell whose least corner value keeps the largest sphere
+        ``cost_margin`` away (a trilinear read is no lower than its corners: their margin is
+        ``cost_margin`` or more either way).
+        """
+        lo, n, values, cell_min = self._margin_field()
         u = (pts - lo[:, None, None]) * (1.0 / FIELD_RESOLUTION)       # (3, n, P)
         inside = np.all((u >= 0) & (u <= (n - 1)[:, None, None]), axis=0)
         # trilinear read of the corner values, only for the points inside the local grid
         # (often under half of them: the field read was half of a live replan)
         far = self.options.cost_margin + 1.0
+        ui = u[:, inside]
+        if skip_far:
+            cell = np.minimum(ui.astype(np.intp), (n - 2)[:, None])    # u >= 0: floor
+            m = n - 1
+            near = cell_min[(cell[0] * m[1] + cell[1]) * m[2] + cell[2]] \
+                < self.options.cost_margin + float(np.max(self.robot.point_radii))
+            read = np.full(ui.shape[1], far)
+            read[near] = map_coordinates(values, ui[:, near], order=1, mode='nearest',
+                                         output=np.float64)
+        else:
+            read = map_coordinates(values, ui, order=1, mode='nearest', output=np.float64)
         out = np.full(inside.shape, far)
-        out[inside] = map_coordinates(values, u[:, inside], order=1, mode='nearest',
-                                      output=np.float64)
-        margin = out - self.robot.point_radii
-        return margin.min(axis=-1)
+        out[inside] = read
+        return out
 
     def margins(self, q: np.ndarray) -> np.ndarray:
         """Margin (m) of configurations (..., dof)."""
@@ -357,21 +377,7 @@ class LiveConstraint:
         """
         if len(self.capsules) == 0:
             return np.zeros(pts.shape[1])
-        lo, n, values, cell_min = self._margin_field()
-        u = (pts - lo[:, None, None]) * (1.0 / FIELD_RESOLUTION)       # (3, n, P)
-        inside = np.all((u >= 0) & (u <= (n - 1)[:, None, None]), axis=0)
-        ui = u[:, inside]
-        cell = np.minimum(ui.astype(np.intp), (n - 2)[:, None])        # u >= 0: floor
-        m = n - 1
-        near = cell_min[(cell[0] * m[1] + cell[1]) * m[2] + cell[2]] \
-            < self.options.cost_margin + float(np.max(self.robot.point_radii))
-        far = self.options.cost_margin + 1.0
-        read = np.full(ui.shape[1], far)
-        read[near] = map_coordinates(values, ui[:, near], order=1, mode='nearest',
-                                     output=np.float64)
-        out = np.full(inside.shape, far)
-        out[inside] = read
-        margin = (out - self.robot.point_radii).min(axis=-1)
+        margin = (self._field_reads(pts, skip_far=True) - self.robot.point_radii).min(axis=-1)
         short = np.maximum(self.options.cost_margin - margin, 0.0)
         return self.options.cost_weight * short * short
 
