@@ -106,3 +106,5 @@ planner:
     orientation_tolerance: 0.0001  # rad
     stall_iterations: 30     # a restart whose error has not fallen 1 % in 30 iterations gives up
                              # (stuck at a joint limit; it ran all 200 iterations, 8.5 ms, before)
+    closed_form: true        # a UR arm whose FK matches a UR DH table: every branch in closed form
+                             # (0.2 ms; the iterations above only when no branch reaches the pose)

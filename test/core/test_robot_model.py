@@ -219,12 +219,15 @@ def test_sample_points_lie_on_the_link_chain(ur5e):
     assert dense.num_points > 4 * ur5e.num_points
 
 
-def test_ik_round_trip(ur5e):
+@pytest.mark.parametrize('closed_form', [True, False])
+def test_ik_round_trip(ur5e, closed_form):
     rng = np.random.default_rng(5)
+    opts = IkOptions(closed_form=closed_form)
     for _ in range(8):
         q = rng.uniform(ur5e.limits.lower / 2, ur5e.limits.upper / 2)
         target = ur5e.ee_pose(q)
-        res = ur5e.ik(target, seeds=q + rng.normal(0, 0.2, 6), rng=rng)
+        res = ur5e.ik(target, seeds=q + rng.normal(0, 0.2, 6), rng=rng, options=opts)
+        assert (res.iterations == 0) == closed_form
         assert res.success, res
         np.testing.assert_allclose(ur5e.ee_pose(res.q), target, atol=1e-4)
         assert ur5e.within_limits(res.q)
@@ -232,7 +235,7 @@ def test_ik_round_trip(ur5e):
     T = ur5e.ee_pose(np.array([0.3, -1.2, 1.4, -1.8, -1.57, 0.2]))
     pose7 = np.concatenate([T[:3, 3], quat_from_matrix(T[:3, :3])])
     np.testing.assert_allclose(pose_from_xyz_quat(pose7), T, atol=1e-12)
-    res = ur5e.ik(pose7, seeds=np.zeros(6), rng=rng)
+    res = ur5e.ik(pose7, seeds=np.zeros(6), rng=rng, options=opts)
     assert res.success
     np.testing.assert_allclose(ur5e.ee_pose(res.q), T, atol=1e-4)
 
@@ -262,7 +265,8 @@ def test_ik_restarts_that_stall_give_up_early_and_the_goal_is_still_found(ur5e):
     q_ref = np.array([0.5, -1.3, 1.6, -1.9, -1.57, 0.3])
     T = ur5e.ee_pose(q_ref)
     for seed in range(5):
-        res = ur5e.ik(T, seeds=q_ref + 0.3, rng=np.random.default_rng(seed), reference=q_ref)
+        res = ur5e.ik(T, seeds=q_ref + 0.3, rng=np.random.default_rng(seed), reference=q_ref,
+                      options=IkOptions(closed_form=False))
         assert res.success
         np.testing.assert_allclose(res.q, q_ref, atol=1e-3)
     for bad in (-1, 2.5, True):
@@ -270,10 +274,12 @@ def test_ik_restarts_that_stall_give_up_early_and_the_goal_is_still_found(ur5e):
             IkOptions(stall_iterations=bad)
 
 
-def test_ik_prefers_the_solution_nearest_the_reference(ur5e):
+@pytest.mark.parametrize('closed_form', [True, False])
+def test_ik_prefers_the_solution_nearest_the_reference(ur5e, closed_form):
     q_ref = np.array([0.5, -1.3, 1.6, -1.9, -1.57, 0.3])
     T = ur5e.ee_pose(q_ref)
-    res = ur5e.ik(T, seeds=q_ref + 0.05, rng=np.random.default_rng(1), reference=q_ref)
+    res = ur5e.ik(T, seeds=q_ref + 0.05, rng=np.random.default_rng(1), reference=q_ref,
+                  options=IkOptions(closed_form=closed_form))
     assert res.success
     np.testing.assert_allclose(res.q, q_ref, atol=1e-3)
 

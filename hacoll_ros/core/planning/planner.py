@@ -572,6 +572,17 @@ class Planner:
                 raise ConfigError('goal pose must be x y z qx qy qz qw or a 4x4 transform')
         except (ConfigError, TypeError, ValueError) as exc:
             return None, 'invalid_input', f'goal pose: {exc}'
+        ik = self.options.ik
+        if ik.closed_form and self.robot.closed_form_ik is not None:
+            sols = self.robot.ik_solutions(T, start, ik)      # nearest the start first
+            if len(sols):
+                free = ~self.checker.colliding(sols)
+                if free.any():
+                    return sols[int(np.argmax(free))], '', ''
+                return None, 'goal_in_collision', f'every IK solution of the goal pose (all ' \
+                    f'{len(sols)} closed-form branches within the joint limits) is in ' \
+                    'collision with a static obstacle'
+            # no branch within the tolerances: the iterative IK's best error says how far
         last = None
         for attempt in range(self.options.ik_attempts):
             res = self.robot.ik(T, seeds=start, rng=rng, options=self.options.ik,

@@ -50,6 +50,11 @@ class IkOptions:
         iterations instead of 200 (8.5 ms each), and 2 of 120 restarts that did converge
         would have been given up (their error stood still 30 iterations first): the next
         restart goes on.
+    closed_form
+        Solve a UR arm in closed form (:mod:`hacoll_ros.core.robot.ur_ik`: every branch,
+        about 0.2 ms) when its FK matches a UR DH table; the iterations above are then only
+        the fallback (a pose no branch reaches within the tolerances). Measured on the
+        bundled UR5e goal: 7 ms of the 36 ms plan was the iterative IK.
 
     """
 
@@ -61,6 +66,7 @@ class IkOptions:
     position_tolerance: float = 1e-5
     orientation_tolerance: float = 1e-4
     stall_iterations: int = 30
+    closed_form: bool = True
 
     def __post_init__(self) -> None:
         if self.max_iterations < 1 or self.restarts < 0 or self.solutions < 1:
@@ -69,6 +75,8 @@ class IkOptions:
                 self.stall_iterations or self.stall_iterations < 0:
             raise ConfigError(f'IK stall_iterations must be an integer >= 0, got '
                               f'{self.stall_iterations!r}')
+        if not isinstance(self.closed_form, (bool, np.bool_)):
+            raise ConfigError(f'IK closed_form must be true or false, got {self.closed_form!r}')
         if not (self.damping >= 0 and 0 < self.step <= 1):
             raise ConfigError('IK damping must be >= 0 and step in (0, 1]')
         if not (self.position_tolerance > 0 and self.orientation_tolerance > 0):

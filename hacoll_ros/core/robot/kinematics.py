@@ -55,6 +55,7 @@ import numpy as np
 
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.robot.ik import IkOptions, IkResult, solve_ik
+from hacoll_ros.core.robot.ur_ik import nearest_turns, UrAnalyticIk
 from hacoll_ros.core.robot.robot_models import (DEFAULT_ACCELERATION_LIMIT, DEFAULT_LINK_RADII,
                                                 LoadedArm, load_preset, load_urdf,
                                                 pose_from_xyz_quat, pose_matrix, PRESETS,
@@ -844,14 +845,73 @@ class RobotModel:
             ``status`` ``'solved'`` or ``'no_solution'``.
 
         """
+        T = self._ik_target(target)
+        opts = options or IkOptions()
+        if opts.closed_form and self.closed_form_ik is not None:
+            near = reference
+            if near is None and seeds is not None:
+                near = np.asarray(seeds, dtype=float).reshape(-1, self._dof)[0]
+            sols = self.ik_solutions(T, near, opts)
+            if len(sols):
+                q = sols[0]
+                pos, rot = self._pose_errors(q, T)
+                return IkResult('solved', q, float(pos), float(rot), 0, 1)
+        return solve_ik(self.model, self.data, self.ee_frame_id, pin.SE3(self._base_inv @ T),
+                        self.limits.lower, self.limits.upper, seeds=seeds, rng=rng,
+                        options=options, reference=reference)
+
+    @property
+    def closed_form_ik(self) -> UrAnalyticIk | None:
+        """The closed-form IK of a UR arm whose FK matches a UR DH table, else None (cached)."""
+        if not hasattr(self, '_closed_form'):
+            self._closed_form = UrAnalyticIk.detect(
+                lambda q: self._base_inv @ self.ee_pose(q), self._dof)
+        return self._closed_form
+
+    def ik_solutions(self, target: np.ndarray, reference: np.ndarray | None = None,
+                     options: IkOptions | None = None) -> np.ndarray:
+        """
+        Every closed-form IK solution within the joint limits, nearest ``reference`` first.
+
+        (k, dof), rad; k = 0 when the arm has no closed form (:attr:`closed_form_ik`) or no
+        branch reaches ``target`` ((4, 4) or ``x y z qx qy qz qw``, workspace frame) within
+        ``options``' tolerances. Each joint takes the turn (+- 2 pi) within its limits
+        nearest ``reference`` (rad, (dof,); default the middle of the limits); the order is by
+        L1 distance to it.
+        """
+        solver = self.closed_form_ik
+        if solver is None:
+            return np.zeros((0, self._dof))
+        T = self._ik_target(target)
+        opts = options or IkOptions()
+        lo, hi = self.limits.lower, self.limits.upper
+        ref = 0.5 * (lo + hi) if reference is None else np.asarray(reference, dtype=float)
+        q = nearest_turns(solver.solutions(self._base_inv @ T), ref, lo, hi)
+        q = q[np.all(np.isfinite(q), axis=1)]
+        if not len(q):
+            return q
+        pos, rot = self._pose_errors(q, T)
+        q = q[(pos <= opts.position_tolerance) & (rot <= opts.orientation_tolerance)]
+        q = q[np.argsort(np.abs(q - ref).sum(axis=1), kind='stable')]
+        # two branches can meet (a singular wrist): keep one of each configuration
+        same = np.max(np.abs(q[:, None] - q[None]), axis=-1) < 1e-9      # (k, k)
+        return q[~np.any(np.tril(same, -1), axis=1)]
+
+    def _ik_target(self, target) -> np.ndarray:
         T = np.asarray(target, dtype=float)
         if T.shape == (7,):
             T = pose_from_xyz_quat(T)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ConfigError('IK target must be a finite 4x4 pose or x y z qx qy qz qw')
-        return solve_ik(self.model, self.data, self.ee_frame_id, pin.SE3(self._base_inv @ T),
-                        self.limits.lower, self.limits.upper, seeds=seeds, rng=rng,
-                        options=options, reference=reference)
+        return T
+
+    def _pose_errors(self, q: np.ndarray, T: np.ndarray):
+        """Position (m) and rotation angle (rad) errors of the end effector at ``q`` to ``T``."""
+        P = self.ee_pose(q)
+        pos = np.linalg.norm(P[..., :3, 3] - T[:3, 3], axis=-1)
+        tr = np.einsum('...ij,ij->...', P[..., :3, :3], T[:3, :3])
+        rot = np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0))
+        return pos, rot
 
     # -- helpers ----------------------------------------------------------------------------
     def within_limits(self, q: np.ndarray) -> np.ndarray:
