@@ -88,7 +88,11 @@ def test_other_layouts_a_tool_offset_and_a_mismatched_model():
 
 
 def test_the_nearest_solution_is_the_nearest_of_all_turns():
-    robot = RobotModel.from_name('ur5e')
+    base = np.eye(4)                        # an arm mounted away from the workspace origin
+    c, s = math.cos(0.7), math.sin(0.7)
+    base[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    base[:3, 3] = (0.4, -0.2, 0.8)
+    robot = RobotModel.from_name('ur5e', base_pose=base)
     rng = np.random.default_rng(4)
     for _ in range(30):
         q = rng.uniform(robot.limits.lower / 2, robot.limits.upper / 2)
