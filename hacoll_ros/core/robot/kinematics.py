@@ -862,7 +862,7 @@ class RobotModel:
 
     @property
     def closed_form_ik(self) -> UrAnalyticIk | None:
-        """The closed-form IK of a UR arm whose FK matches a UR DH table, else None (cached)."""
+        """Return the closed-form IK of a UR arm whose FK matches a UR DH table, or None."""
         if not hasattr(self, '_closed_form'):
             self._closed_form = UrAnalyticIk.detect(
                 lambda q: self._base_inv @ self.ee_pose(q), self._dof)
