@@ -7,8 +7,9 @@ import pytest
 
 from hacoll_ros.core.maps.costmap import CostMap
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.maps.layers.live_human import LiveHumanOptions, LiveHumans
-from hacoll_ros.core.execution.monitor import (brake, brake_end, continue_moving,
+from hacoll_ros.core.maps.layers.live_human import (LiveHumanOptions, LiveHumans,
+                                                    segment_distances)
+from hacoll_ros.core.execution.monitor import (brake, brake_end, continue_moving, FIELD_RESOLUTION,
                                                hold_trajectory, LiveConstraint, MonitorOptions,
                                                predict, ProgressTracker, splice, state_at,
                                                stop_trajectory)
@@ -102,6 +103,44 @@ def test_planner_constraint_hook(setup):
     separate = sum_costs([planner.state_cost(cost), con.cost])(rollouts)
     assert shared.shape == (3, 30) and np.any(con.cost(rollouts) > 0)
     np.testing.assert_allclose(shared, separate, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize('bodies, cost_margin', [('reach', 0.1), ('standing', 0.1),
+                                                 ('reach', 0.45)])
+def test_the_local_field_is_exact_where_the_cost_can_read_it(setup, bodies, cost_margin):
+    """
+    Each link is measured only in its own box (``_link_boxes_field``): against every link at
+    every corner, the field is the same below its ceiling and at least the ceiling above,
+    and the cost from it equals the cost from the full field on rollouts near and far.
+    """
+    robot, traj = setup['robot'], setup['traj']
+    con = LiveConstraint(robot, setup[bodies], MonitorOptions(cost_margin=cost_margin))
+    lo, n, values, cell_min = con._margin_field()
+    caps = con.capsules
+    axes = [lo[i] + FIELD_RESOLUTION * np.arange(n[i]) for i in range(3)]
+    corners = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
+    full = (segment_distances(corners, caps.a, caps.b) - caps.radius[None]
+            - caps.protective[None]).min(axis=1).astype(np.float32).reshape(tuple(n))
+    ceiling = cost_margin + float(np.max(robot.point_radii)) + FIELD_RESOLUTION * 3 ** 0.5
+    exact = full < ceiling
+    assert exact.any() and not exact.all()
+    np.testing.assert_allclose(values[exact], full[exact], rtol=0, atol=1e-6)
+    assert np.all(values[~exact] >= np.float32(ceiling) - 1e-6)
+    assert np.all(values[~exact] <= full[~exact] + 1e-6)
+    ref = LiveConstraint(robot, setup[bodies], MonitorOptions(cost_margin=cost_margin))
+    v = full
+    ref_min = np.minimum.reduce([v[a:a + n[0] - 1, b:b + n[1] - 1, c:c + n[2] - 1]
+                                 for a in (0, 1) for b in (0, 1) for c in (0, 1)])
+    ref._field = (lo, n, full, ref_min.reshape(-1))
+    q = traj.sample(np.linspace(0, traj.duration, 80))[0]
+    rng = np.random.default_rng(5)
+    qs = np.repeat(q, 10, axis=0) + rng.normal(0.0, 0.3, (800, q.shape[1]))
+    pts = robot.sample_points_xyz(qs)
+    cost = con.points_cost(pts)
+    assert np.any(cost > 0) or bodies == 'standing'     # the hand on the path costs
+    np.testing.assert_allclose(cost, ref.points_cost(pts), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(con.cost(qs[None])[0], ref.cost(qs[None])[0], rtol=1e-9,
+                               atol=1e-12)
 
 
 def test_field_margins_approximate_the_exact_margins(setup):

@@ -50,7 +50,7 @@ from scipy.ndimage import map_coordinates
 
 from hacoll_ros.core.config import checked_flag, checked_number
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.maps.layers.live_human import BodyCapsules, FAR, segment_distances
+from hacoll_ros.core.maps.layers.live_human import BodyCapsules, FAR
 from hacoll_ros.core.planning.timing import quintic_coefficients, quintic_sample, TimedTrajectory
 
 LOG = logging.getLogger(__name__)
@@ -266,16 +266,56 @@ class LiveConstraint:
             hi = np.maximum(np.minimum(ends.max(axis=0) + grow, base + reach), lo)
             n = np.ceil((hi - lo) / FIELD_RESOLUTION).astype(int) + 2
             axes = [lo[i] + FIELD_RESOLUTION * np.arange(n[i]) for i in range(3)]
-            corners = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
-            d = segment_distances(corners, caps.a, caps.b)
-            values = (d - caps.radius[None] - caps.protective[None]).min(axis=1)
-            values = values.astype(np.float32).reshape(tuple(n))
+            values = self._link_boxes_field(lo, n, axes).astype(np.float32)
             # the least corner value of each cell: a trilinear read inside it is no lower
             v = values
             cell_min = np.minimum.reduce([v[a:a + n[0] - 1, b:b + n[1] - 1, c:c + n[2] - 1]
                                           for a in (0, 1) for b in (0, 1) for c in (0, 1)])
             self._field = (lo, n, values, cell_min.reshape(-1))
         return self._field
+
+    def _link_boxes_field(self, lo: np.ndarray, n: np.ndarray, axes: list) -> np.ndarray:
+        """
+        Least margin ``d - radius - protective`` over the links at the grid corners, m.
+
+        Exact where it is below ``ceiling`` = ``cost_margin`` + the largest sphere radius + a
+        cell diagonal, ``ceiling`` elsewhere: each link is measured only at the corners of its
+        box grown by ``ceiling`` + its radius + protective distance (a corner outside is more
+        than ``ceiling`` from it). The cost reads the same: a cell with a corner below
+        ``cost_margin`` + the largest radius (the only cells whose read can cost, and the
+        only ones :meth:`points_cost` reads) has every corner within a cell diagonal of it
+        (the margin is 1-Lipschitz), so below ``ceiling`` and exact. Measured on a standing
+        person: a quarter of the link-corner pairs, 10 -> 3 ms per live constraint.
+        """
+        caps = self.capsules
+        ceiling = (self.options.cost_margin + float(np.max(self.robot.point_radii))
+                   + FIELD_RESOLUTION * math.sqrt(3.0) + 1e-6)
+        values = np.full(tuple(n), ceiling)
+        box_lo, box_hi = np.minimum(caps.a, caps.b), np.maximum(caps.a, caps.b)
+        for k in range(len(caps)):
+            grow = ceiling + float(caps.radius[k]) + float(caps.protective[k])
+            i0 = np.clip(np.ceil((box_lo[k] - grow - lo) / FIELD_RESOLUTION), 0, n).astype(int)
+            i1 = np.clip(np.floor((box_hi[k] + grow - lo) / FIELD_RESOLUTION) + 1, 0,
+                         n).astype(int)
+            if np.any(i1 <= i0):
+                continue
+            # the grid is separable: (p - a).(b - a) and |p - a|^2 are sums of one term per
+            # axis, broadcast over the box (no corner list, no matrix product)
+            a, ab = caps.a[k], caps.b[k] - caps.a[k]
+            rel = [axes[i][i0[i]:i1[i]] - a[i] for i in range(3)]
+            shape = [(-1, 1, 1), (1, -1, 1), (1, 1, -1)]
+            s_ = sum((rel[i] * ab[i]).reshape(shape[i]) for i in range(3))
+            sq = sum((rel[i] * rel[i]).reshape(shape[i]) for i in range(3))
+            den = float(ab @ ab)
+            t = np.clip(s_ * (1.0 / den), 0.0, 1.0) if den > 0 else np.zeros_like(s_)
+            # d^2 = |p - a|^2 - t (2 s - t |b - a|^2)
+            sq -= t * (2.0 * s_ - t * den)
+            d = np.sqrt(np.maximum(sq, 0.0, out=sq), out=sq)
+            d -= float(caps.radius[k])
+            d -= float(caps.protective[k])
+            block = values[i0[0]:i1[0], i0[1]:i1[1], i0[2]:i1[2]]
+            np.minimum(block, d, out=block)
+        return values
 
     def field_margins(self, q: np.ndarray) -> np.ndarray:
         """Approximate :meth:`margins` (m) from the local field: for the STOMP cost."""
@@ -304,11 +344,17 @@ class LiveConstraint:
         """
         lo, n, values, cell_min = self._margin_field()
         u = (pts - lo[:, None, None]) * (1.0 / FIELD_RESOLUTION)       # (3, n, P)
-        inside = np.all((u >= 0) & (u <= (n - 1)[:, None, None]), axis=0)
+        top = n - 1
+        inside = (u[0] >= 0) & (u[0] <= top[0])
+        for i in (1, 2):
+            inside &= u[i] >= 0
+            inside &= u[i] <= top[i]
         # trilinear read of the corner values, only for the points inside the local grid
-        # (often under half of them: the field read was half of a live replan)
+        # (often under half of them: the field read was half of a live replan); the axes
+        # compared one by one and the points taken by compress: 6x faster than np.all and a
+        # 2-D boolean index
         far = self.options.cost_margin + 1.0
-        ui = u[:, inside]
+        ui = np.compress(inside.ravel(), u.reshape(3, -1), axis=1)
         if skip_far:
             cell = np.minimum(ui.astype(np.intp), (n - 2)[:, None])    # u >= 0: floor
             m = n - 1
