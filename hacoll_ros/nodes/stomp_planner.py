@@ -178,8 +178,7 @@ from trajectory_msgs.msg import JointTrajectory
 from hacoll_ros.core.errors import ConfigError, HacollError
 from hacoll_ros.core.execution.execution_supervisor import (COUNTERS as SUPERVISOR_COUNTERS,
                                                             TIMINGS as SUPERVISOR_TIMINGS)
-from hacoll_ros.core.execution.goal_manager import ACCEPTED, FAILED, Goal, GoalManager, \
-    SUCCEEDED
+from hacoll_ros.core.execution.goal_manager import FAILED, Goal, GoalManager, SUCCEEDED
 from hacoll_ros.core.execution.goal_run import (GoalRun, GoalRunPorts, PlanGoal, RunInputs,
                                                 ssm_active)
 from hacoll_ros.core.execution.monitor import MonitorOptions, protective_horizon
@@ -494,7 +493,7 @@ class StompPlannerNode(ManagedNode):
         self._status_pub = None
         self._resolved: dict[str, str] = {}
         self._goals = GoalManager(self._on_goal_status, active=False,
-                                  inactive_reason=INACTIVE_REASON)
+                                  inactive_reason=INACTIVE_REASON, after=self._log_goal_status)
         self._intake = GoalIntake(self._goals, joint_names=lambda: self._joint_names,
                                   frame=lambda: self._frame, topic=self._resolved.__getitem__,
                                   planning_timeout=lambda: self.params['planning_timeout'])
@@ -888,18 +887,21 @@ class StompPlannerNode(ManagedNode):
     def _on_goal_status(self, goal: Goal, state: str, reason: str,
                         result: PlanResult | None = None, failure: str = '',
                         executed: bool = False) -> None:
-        """Log and publish a status the goal manager reports (accepted or final)."""
+        """Publish a status the goal manager reports (accepted or final)."""
         self._stats_dirty = True
-        if state == FAILED:
-            self.get_logger().warning(f'goal {goal.goal_id} ({goal.source}) failed: {reason}')
-        elif state != ACCEPTED:
-            self.get_logger().info(f'goal {goal.goal_id} ({goal.source}) {state}'
-                                   + (f': {reason}' if reason else ''))
         body = status_body(goal, state, reason, self.params['mode'], result, failure, executed)
         try:
             self._status_pub.publish(String(data=json.dumps(body)))
         except Exception as exc:  # noqa: BLE001 - shutting down: the context is gone
             self.get_logger().debug(f'status not published: {exc}')
+
+    def _log_goal_status(self, goal: Goal, state: str, reason: str) -> None:
+        """Log a final status, after ``~/status`` and once the waiting service may answer."""
+        if state == FAILED:
+            self.get_logger().warning(f'goal {goal.goal_id} ({goal.source}) failed: {reason}')
+        else:
+            self.get_logger().info(f'goal {goal.goal_id} ({goal.source}) {state}'
+                                   + (f': {reason}' if reason else ''))
 
     def _diagnostic_counters(self) -> dict:
         """

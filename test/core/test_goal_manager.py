@@ -221,6 +221,28 @@ def test_a_failing_report_sink_does_not_break_the_bookkeeping():
     assert manager.finish(goal, SUCCEEDED, '') and goal.done.is_set()
 
 
+def test_after_runs_once_per_final_state_once_done_is_set():
+    rec = Recorder()
+    seen = []
+
+    def after(goal, state, reason):
+        seen.append((goal.goal_id, state, reason, goal.done.is_set(),
+                     rec.finals(goal.goal_id)))
+        if state == FAILED:
+            raise RuntimeError('logger gone')          # logged, the bookkeeping goes on
+
+    manager = GoalManager(rec, after=after)
+    a, b = manager.new_goal('t'), manager.new_goal('t')
+    manager.submit(a)
+    assert manager.finish(a, SUCCEEDED, 'ok') and not manager.finish(a, FAILED, 'again')
+    manager.submit(b)
+    assert manager.finish(b, FAILED, 'no', failure='timeout') and b.done.is_set()
+    # after the report and the done event, one call per goal, not for accepted
+    assert seen == [(a.goal_id, SUCCEEDED, 'ok', True, [(SUCCEEDED, 'ok')]),
+                    (b.goal_id, FAILED, 'no', True, [(FAILED, 'no')])]
+    assert manager.counts()[FAILED] == 1
+
+
 def test_burst_of_50_goals_each_gets_exactly_one_final_status(managed):
     manager, rec, run = managed
     goals = []

@@ -88,6 +88,11 @@ class GoalManager:
         :meth:`finish`, e.g. the planner's result; ``failure`` is always given for a final
         state). Called outside the lock, never twice with a final state for one goal; an
         exception it raises is logged and does not stop the bookkeeping.
+    after
+        Optional; called as ``after(goal, state, reason)`` for a final state once
+        ``goal.done`` is set (the waiting service answers meanwhile): for what need not
+        delay the answer, e.g. the log line (an rclpy log line is 0.6 ms: /rosout and the
+        console). Its exceptions are logged too.
     active
         Accept goals from the start (False: every submitted goal fails ``inactive`` until
         :meth:`activate`).
@@ -97,8 +102,10 @@ class GoalManager:
     """
 
     def __init__(self, report: Report, active: bool = True,
-                 inactive_reason: str = 'not active') -> None:
+                 inactive_reason: str = 'not active',
+                 after: Callable[[Goal, str, str], None] | None = None) -> None:
         self._report = report
+        self._after = after
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
         self._next_id = 1
@@ -192,6 +199,11 @@ class GoalManager:
                 self._failed_by[code] = self._failed_by.get(code, 0) + 1
         self._call_report(goal, state, reason, failure=goal.failure, **details)
         goal.done.set()
+        if self._after is not None:
+            try:
+                self._after(goal, state, reason)
+            except Exception as exc:  # noqa: BLE001 - as for report
+                LOG.error('goal %d: after %s failed: %r', goal.goal_id, state, exc)
         return True
 
     def cancel(self, reason: str) -> list[int]:
