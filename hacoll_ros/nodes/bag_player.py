@@ -510,7 +510,11 @@ def main(args: list[str] | None = None) -> int:
     def spin(node: BagPlayerNode) -> None:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        node.run(executor)
+        try:
+            node.run(executor)
+        finally:
+            # release what its last spin_once still holds before the node is destroyed
+            executor.shutdown(timeout_sec=1.0)
 
     return run_node(BagPlayerNode, NODE_NAME, spin=spin, args=args, failure='cannot play')
 

@@ -511,7 +511,11 @@ def main(args: list[str] | None = None) -> int:
     def spin(node: SessionRecorderNode) -> None:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        run_loop(node, executor, lambda: stop['signal'] is not None or node.stop_requested)
+        try:
+            run_loop(node, executor, lambda: stop['signal'] is not None or node.stop_requested)
+        finally:
+            # release what its last spin_once still holds before the node is destroyed
+            executor.shutdown(timeout_sec=1.0)
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)

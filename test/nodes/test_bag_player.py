@@ -25,8 +25,8 @@ from std_msgs.msg import Int32, String
 from visualization_msgs.msg import MarkerArray
 
 from hacoll_ros.io.bags import BagWriter, BagWriterOptions, qos_profile_dict, read_raw_messages
-from support.ros import (destroy_when_idle, ros_node_fixture, set_parameters, spin_until,
-                         start_node, stop_process, write_params)
+from support.ros import (destroy_when_idle, dump_stacks, ros_node_fixture, set_parameters,
+                         spin_until, start_node, stop_process, write_params)
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
@@ -94,8 +94,10 @@ def finish(node, proc, log, sink: Sink | None = None, timeout=90.0):
     not have taken them yet (61 of 256 taken 0.3 s after the exit, in a parallel run).
     """
     # bounded, generous: a player started on a loaded 2-core machine took over 30 s once
-    assert spin_until(node, lambda: proc.poll() is not None, timeout), \
-        f'the player did not exit within {timeout} s:\n{log.read_text()}'
+    if not spin_until(node, lambda: proc.poll() is not None, timeout):
+        dump_stacks(proc)       # where it hangs, in its log (once: after "done", 90 s)
+        raise AssertionError(f'the player did not exit within {timeout} s; its log and its '
+                             f'threads\' stacks:\n{log.read_text()}')
     assert proc.returncode == 0, log.read_text()
     if sink is None:
         spin_until(node, lambda: False, 0.3)           # last deliveries

@@ -33,8 +33,39 @@ def start_node(module: str, *ros_args: str, params_file: Path | None = None,
             cmd += ['--params-file', str(params_file)]
         cmd += list(ros_args)
     out = open(log_path, 'wb') if log_path else subprocess.DEVNULL
-    return subprocess.Popen(cmd, cwd=REPO, env=dict(os.environ), stdout=out,
+    return subprocess.Popen(cmd, cwd=REPO, env=node_env(), stdout=out,
                             stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def node_env() -> dict:
+    """
+    The test's environment for a node process, its log written as it happens.
+
+    Python and rcutils write a log file line by line (block buffered, a node still running when
+    a test gives up on it had written nothing), and a fatal signal prints every thread's
+    Python stack (:func:`dump_stacks`).
+    """
+    env = dict(os.environ)
+    env.setdefault('PYTHONUNBUFFERED', '1')
+    env.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '0')
+    env.setdefault('PYTHONFAULTHANDLER', '1')
+    return env
+
+
+def dump_stacks(proc: subprocess.Popen, timeout: float = 5.0) -> None:
+    """
+    End a node process that hangs with SIGABRT: its threads' Python stacks go to its log.
+
+    (``PYTHONFAULTHANDLER`` from :func:`node_env`.) Waits up to ``timeout`` s, then kills.
+    """
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGABRT)
+    try:
+        proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
 
 
 def stop_process(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
