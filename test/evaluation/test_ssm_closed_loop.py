@@ -149,6 +149,31 @@ def test_a_person_working_beside_the_path_never_stops_the_arm(cell, gap):
     assert run.rejected == 0
 
 
+def test_a_person_standing_beside_the_start_does_not_keep_the_arm_there(cell):
+    """
+    A person who stands still 0.35 m beside the path where it starts (the plan sees them).
+
+    The arm sets off at full speed and the exact stop check halts it at once; the held arm,
+    inside the passable distance but outside C, resumes on a plan that moves away first (the
+    retreat rule of every SSM plan). Measured before, when a held arm resumed only outside
+    the passable distance: held until the person left (here: never, execution_timeout);
+    now 3.0 s for the 2.3 s plan.
+    """
+    planner, _, _, straight = cell
+    _, work, feet = _place(planner, straight, 0.05, 0.35)
+    rng = np.random.default_rng(0)
+    frames = np.stack([standing_person(feet, work, work, 1.0) + rng.normal(0.0, JITTER, (32, 3))
+                       for _ in np.arange(0.0, 14.0, 1.0 / FPS)])
+    trial = _track(frames, 'synthetic/still_by_the_start')
+    traj = _plan_seeing(cell, trial, ClosedLoopOptions()).trajectory
+    run = _run(cell, trial, traj, 'ssm')
+    assert run.reached and run.outcome == 'succeeded', (run.outcome, run.events)
+    assert run.min_separation_moving >= 0.15, (run.min_separation_moving, run.events)
+    assert run.completion_time <= 2.0 * traj.duration, (run.completion_time, traj.duration,
+                                                        run.events)
+    assert run.rejected == 0
+
+
 @pytest.mark.parametrize('gap', [0.25, 0.3])
 def test_speed_scaling_beats_the_stop_only_monitor_beside_a_working_person(cell, gap):
     """

@@ -394,14 +394,15 @@ class ExecutionSupervisor:
             self._event(PAUSED, f'{why}; no safe replan ({reason}): stopped',
                         pred.clearance, pred.margin, trigger)
             return None
-        # held: resume when the arm is at rest and the way is clear (with speed scaling:
-        # outside the passable distance, where the monitor can drive a plan), or (retreat)
-        # when the arm is clear of the separation distance: the plan must then move away
-        # first. Not beside a hand inside the passable distance that holds still: it may
-        # start again (measured: resumed 0.05 m beyond C, the hand came on at 0.3 m/s and
-        # the moving arm came to 0.05 m of it)
+        # held: resume when the arm is at rest and the way is clear (outside the passable
+        # distance, where the monitor can drive a plan), or (retreat, and always with speed
+        # scaling, whose plans keep the retreat rule) when the arm is clear of the separation
+        # distance: the plan must then move away first, never losing margin until it is out.
+        # (Measured with speed scaling before: a person standing still 0.35 m beside the
+        # path's start held the halted arm there until they left; the sweep of 72 creeping
+        # hands gave the same 6 runs within C as before, all one known timing.)
         clear = margin >= opts.resume_margin or (
-            opts.retreat and clearance >= caps.separation + opts.resume_margin)
+            (opts.retreat or self.ssm_on) and clearance >= caps.separation + opts.resume_margin)
         if (t_prog < self.traj.duration - 1e-6 or not clear
                 or now - self._last_try < RESUME_INTERVAL):
             return None
