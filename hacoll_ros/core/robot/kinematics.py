@@ -824,6 +824,10 @@ class RobotModel:
         """
         Joint configuration placing the end effector at ``target``.
 
+        A UR arm with a closed form (:attr:`closed_form_ik`, ``options.closed_form``) gets the
+        branch nearest ``reference`` (else the first seed): seeds and ``rng`` are then not
+        used, and the damped least squares below run only when no branch reaches the pose.
+
         Parameters
         ----------
         target
