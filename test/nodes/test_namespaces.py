@@ -183,10 +183,18 @@ def test_remap_rule_and_deprecated_parameter_move_the_output(tmp_path, ros_node)
                           and subs[1].get_publisher_count() == 1, 60.0), \
             '\n'.join(log.read_text() for log in logs)
         skel = plausible_skeleton(np.random.default_rng(3), [0.0, 0.0, 0.0])
-        for k in range(3):
-            markers.publish(marker_array({0: skel}, 'world', (k + 1) * 1_000_000_000))
-            spin_until(ros_node, lambda: False, 0.1)
-        assert spin_until(ros_node, lambda: got['/other/skel'] and got['/old/skel'], 20.0)
+        # best effort: a frame sent before both nodes' readers matched this writer is lost
+        # (once, 3 frames 0.1 s apart reached neither in a loaded CI run): send until both
+        # outputs showed one, at most 20 s
+        deadline = time.monotonic() + 20.0
+        k = 0
+        while not (got['/other/skel'] and got['/old/skel']) and time.monotonic() < deadline:
+            k += 1
+            markers.publish(marker_array({0: skel}, 'world', k * 1_000_000_000))
+            spin_until(ros_node, lambda: bool(got['/other/skel'] and got['/old/skel']), 0.1)
+        assert got['/other/skel'] and got['/old/skel'], (
+            f'{k} frames sent in 20 s: /other/skel got {len(got["/other/skel"])}, /old/skel '
+            f'{len(got["/old/skel"])}\n' + '\n'.join(log.read_text() for log in logs))
         spin_until(ros_node, lambda: False, 0.5)
         np.testing.assert_allclose(cloud_to_skeletons(got['/other/skel'][-1])[0], skel,
                                    atol=1e-6)
