@@ -51,7 +51,8 @@ from scipy.ndimage import map_coordinates
 from hacoll_ros.core.config import checked_flag, checked_number
 from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.maps.layers.live_human import BodyCapsules, FAR
-from hacoll_ros.core.planning.timing import quintic_coefficients, quintic_sample, TimedTrajectory
+from hacoll_ros.core.planning.timing import (quintic_coefficients, quintic_sample,
+                                             quintic_states, TimedTrajectory)
 
 LOG = logging.getLogger(__name__)
 #: m, cell of the local margin field behind the STOMP cost (the hard checks are exact).
@@ -505,8 +506,13 @@ def within_limits(times, pos, vel, acc, vmax, amax, lower, upper) -> bool:
     """Return True when the controller's quintic through the points keeps every limit."""
     t = np.linspace(times[0], times[-1], 24 * (len(times) - 1) + 1)
     q, v, a = quintic_sample(times, pos, vel, acc, t)
-    return bool(np.all(np.abs(v) <= vmax * (1 + 1e-6)) and np.all(np.abs(a) <= amax * (1 + 1e-6))
-                and np.all(q >= lower - 1e-9) and np.all(q <= upper + 1e-9))
+    return bool(np.all(_kept(q, v, a, vmax, amax, lower, upper)))
+
+
+def _kept(q, v, a, vmax, amax, lower, upper) -> np.ndarray:
+    """Mask of the samples (positions, velocities, accelerations) within every limit."""
+    return ((np.abs(v) <= vmax * (1 + 1e-6)) & (np.abs(a) <= amax * (1 + 1e-6))
+            & (q >= lower - 1e-9) & (q <= upper + 1e-9))
 
 
 def _prefix(old: TimedTrajectory, t_send: float, t_join: float
@@ -656,12 +662,8 @@ def _single_quintics_within(q, v, a, pos, vel, acc, T, vmax, amax, lower, upper,
     a0, a1 = a[None, None] * Tn ** 2, acc[:, None] * Tn ** 2
     c3, c4, c5 = quintic_coefficients(pos[:, None] - p0, v0, v1, a0, a1)
     u = np.linspace(0.0, 1.0, samples + 1)[:, None, None, None]        # (S, 1, 1, 1)
-    pq = p0 + u * (v0 + u * (0.5 * a0 + u * (c3 + u * (c4 + u * c5))))
-    dq = (v0 + u * (a0 + u * (3 * c3 + u * (4 * c4 + u * 5 * c5)))) / Tn
-    ddq = (a0 + u * (6 * c3 + u * (12 * c4 + u * 20 * c5))) / Tn ** 2
-    ok = (np.abs(dq) <= vmax * (1 + 1e-6)) & (np.abs(ddq) <= amax * (1 + 1e-6)) \
-        & (pq >= lower - 1e-9) & (pq <= upper + 1e-9)
-    return np.all(ok, axis=(0, 3))
+    pq, dq, ddq = quintic_states(p0, v0, a0, c3, c4, c5, u)
+    return np.all(_kept(pq, dq / Tn, ddq / Tn ** 2, vmax, amax, lower, upper), axis=(0, 3))
 
 
 def _continued(head: tuple, T_b: float, k: int, new: TimedTrajectory, joint_names

@@ -328,6 +328,19 @@ def quintic_coefficients(dp, v0, v1, a0, a1):
     return c3, c4, c5
 
 
+def quintic_states(p0, v0, a0, c3, c4, c5, u):
+    """
+    Return position and its first two derivatives in u of the quintic at u in [0, 1].
+
+    The quintic of :func:`quintic_coefficients` (``v0``, ``a0`` scaled to u); divide the
+    derivatives by T and T^2 for time (any broadcastable arrays).
+    """
+    q = p0 + u * (v0 + u * (0.5 * a0 + u * (c3 + u * (c4 + u * c5))))
+    dq = v0 + u * (a0 + u * (3 * c3 + u * (4 * c4 + u * 5 * c5)))
+    ddq = a0 + u * (6 * c3 + u * (12 * c4 + u * 20 * c5))
+    return q, dq, ddq
+
+
 def quintic_sample(times: np.ndarray, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray,
                    t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
@@ -347,9 +360,7 @@ def quintic_sample(times: np.ndarray, pos: np.ndarray, vel: np.ndarray, acc: np.
     v0, v1 = vel[k] * T, vel[k + 1] * T
     a0, a1 = acc[k] * T ** 2, acc[k + 1] * T ** 2
     c3, c4, c5 = quintic_coefficients(p1 - p0, v0, v1, a0, a1)
-    q = p0 + u * (v0 + u * (0.5 * a0 + u * (c3 + u * (c4 + u * c5))))
-    dq = v0 + u * (a0 + u * (3 * c3 + u * (4 * c4 + u * 5 * c5)))
-    ddq = a0 + u * (6 * c3 + u * (12 * c4 + u * 20 * c5))
+    q, dq, ddq = quintic_states(p0, v0, a0, c3, c4, c5, u)
     return q, dq / T, ddq / T ** 2
 
 
