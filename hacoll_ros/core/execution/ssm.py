@@ -229,13 +229,23 @@ def closing(speed, t, acceleration: float):
     own speed where higher): ``v t + a t^2 / 2`` until then, that speed after. Broadcasts
     ``speed`` against ``t``.
     """
-    speed = np.asarray(speed, dtype=float)
-    t = np.asarray(t, dtype=float)
+    return _closing(np.asarray(speed, dtype=float), np.asarray(t, dtype=float), acceleration)
+
+
+def _closing(speed: np.ndarray, t: np.ndarray, acceleration: float) -> np.ndarray:
+    """:func:`closing`'s arithmetic, in place on its full-size (broadcast) result."""
     if acceleration <= 0.0:
         return speed * t
     top = np.maximum(speed, STANDARD_SPEED)
-    ramp = np.minimum(t, (top - speed) / acceleration)
-    return speed * ramp + 0.5 * acceleration * ramp ** 2 + top * (t - ramp)
+    ramp = np.asarray(np.minimum(t, (top - speed) / acceleration))   # 0-d for scalars
+    out = speed * ramp
+    sq = np.square(ramp)
+    sq *= 0.5 * acceleration
+    out += sq
+    np.subtract(t, ramp, out=ramp)
+    ramp *= top
+    out += ramp
+    return out
 
 
 def approach(capsules: BodyCapsules, points: np.ndarray, point_radii: np.ndarray,
@@ -620,21 +630,10 @@ def _least_margin(gap: np.ndarray, speed: np.ndarray, t: np.ndarray, acceleratio
     """
     Least ``gap - closing(speed, t, acceleration)`` over the first axis (the links).
 
-    The arithmetic of :func:`closing`, in place on its full-size (broadcast) arrays; the links
-    first, so that the least is taken over the outer axis (7x faster than over the last).
+    The links first, so that the least is taken over the outer axis (7x faster than over the
+    last).
     """
-    if acceleration <= 0.0:
-        out = speed * t
-    else:
-        top = np.maximum(speed, STANDARD_SPEED)
-        ramp = np.minimum(t, (top - speed) / acceleration)
-        out = speed * ramp
-        sq = np.square(ramp)
-        sq *= 0.5 * acceleration
-        out += sq
-        np.subtract(t, ramp, out=ramp)
-        ramp *= top
-        out += ramp
+    out = _closing(speed, t, acceleration)
     np.subtract(gap, out, out=out)
     return out.min(axis=0)
 
