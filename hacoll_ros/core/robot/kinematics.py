@@ -54,7 +54,7 @@ from typing import Sequence
 import numpy as np
 
 from hacoll_ros.core.errors import ConfigError
-from hacoll_ros.core.robot.ik import IkOptions, IkResult, solve_ik
+from hacoll_ros.core.robot.ik import IkOptions, IkResult, pose_error, solve_ik
 from hacoll_ros.core.robot.ur_ik import nearest_turns, UrAnalyticIk
 from hacoll_ros.core.robot.robot_models import (DEFAULT_ACCELERATION_LIMIT, DEFAULT_LINK_RADII,
                                                 LoadedArm, load_preset, load_urdf,
@@ -858,8 +858,8 @@ class RobotModel:
             sols = self.ik_solutions(T, near, opts)
             if len(sols):
                 q = sols[0]
-                pos, rot = self._pose_errors(q, T)
-                return IkResult('solved', q, float(pos), float(rot), 0, 1)
+                pos, rot = self._pose_errors(q[None], T)
+                return IkResult('solved', q, float(pos[0]), float(rot[0]), 0, 1)
         return solve_ik(self.model, self.data, self.ee_frame_id, pin.SE3(self._base_inv @ T),
                         self.limits.lower, self.limits.upper, seeds=seeds, rng=rng,
                         options=options, reference=reference)
@@ -909,13 +909,17 @@ class RobotModel:
             raise ConfigError('IK target must be a finite 4x4 pose or x y z qx qy qz qw')
         return T
 
-    def _pose_errors(self, q: np.ndarray, T: np.ndarray):
-        """Position (m) and rotation angle (rad) errors of the end effector at ``q`` to ``T``."""
-        P = self.ee_pose(q)
-        pos = np.linalg.norm(P[..., :3, 3] - T[:3, 3], axis=-1)
-        tr = np.einsum('...ij,ij->...', P[..., :3, :3], T[:3, :3])
-        rot = np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0))
-        return pos, rot
+    def _pose_errors(self, q: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Position (m) and rotation (rad) errors (k,) of configurations (k, dof) to ``T``.
+
+        :func:`~hacoll_ros.core.robot.ik.pose_error`'s, the measure the iterative IK's
+        tolerances are defined on.
+        """
+        target = pin.SE3(self._base_inv @ T)
+        errs = [pose_error(self.model, self.data, self.ee_frame_id, qi, target) for qi in q]
+        err = np.array(errs).reshape(-1, 2)
+        return err[:, 0], err[:, 1]
 
     # -- helpers ----------------------------------------------------------------------------
     def within_limits(self, q: np.ndarray) -> np.ndarray:
