@@ -193,13 +193,16 @@ def dh_forward_kinematics(dh: Sequence[float], q: np.ndarray,
     a = (0.0, a2, a3, 0.0, 0.0, 0.0)
     T = np.eye(4)
     for i in range(len(d)):
-        ct, st = math.cos(q[i]), math.sin(q[i])
-        ca, sa = math.cos(alpha[i]), math.sin(alpha[i])
-        T = T @ np.array([[ct, -st * ca, st * sa, a[i] * ct],
-                          [st, ct * ca, -ct * sa, a[i] * st],
-                          [0.0, sa, ca, d[i]],
-                          [0.0, 0.0, 0.0, 1.0]])
+        T = T @ dh_link(q[i], d[i], a[i], alpha[i])
     return T
+
+
+def dh_link(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
+    """Return the standard DH link transform Rz(theta) Tz(d) Tx(a) Rx(alpha), (4, 4) (m, rad)."""
+    ct, st = math.cos(theta), math.sin(theta)
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    return np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st],
+                     [0.0, sa, ca, d], [0.0, 0.0, 0.0, 1.0]])
 
 
 def generated_ur_urdf(name: str = 'ur5e') -> str:

@@ -24,7 +24,8 @@ from typing import Callable
 
 import numpy as np
 
-from hacoll_ros.core.robot.robot_models import dh_forward_kinematics, UR_DH
+from hacoll_ros.core.pose_math import xyz_rpy_to_matrix
+from hacoll_ros.core.robot.robot_models import dh_forward_kinematics, dh_link, UR_DH
 
 #: m / rad, largest FK mismatch of a model that counts as matching a DH table.
 MATCH_TOLERANCE = 1e-6
@@ -34,20 +35,6 @@ MATCH_SAMPLES = 8
 _EDGE = 1e-9
 #: |sin(wrist 2)| below which the wrist is singular (wrist 1 and 3 aligned), 1.
 _SINGULAR = 1e-9
-
-
-def _rz(angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0],
-                     [0.0, 0.0, 0.0, 1.0]])
-
-
-def _dh_link(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
-    """Return the standard DH link transform Rz(theta) Tz(d) Tx(a) Rx(alpha)."""
-    ct, st = math.cos(theta), math.sin(theta)
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    return np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st],
-                     [0.0, sa, ca, d], [0.0, 0.0, 0.0, 1.0]])
 
 
 def _rigid_inv(T: np.ndarray) -> np.ndarray:
@@ -77,7 +64,7 @@ def dh_solutions(dh, target: np.ndarray) -> np.ndarray:
     out = []
     # frame 5 lies d4 along joint 2's axis: r sin(q1 - psi) = d4
     for q1 in (psi + off, psi + math.pi - off):
-        T16 = _rigid_inv(_dh_link(q1, d1, 0.0, math.pi / 2)) @ T
+        T16 = _rigid_inv(dh_link(q1, d1, 0.0, math.pi / 2)) @ T
         R = T16[:3, :3]
         c5 = R[2, 2]
         if abs(c5) > 1.0 + 1e-6:
@@ -87,8 +74,8 @@ def dh_solutions(dh, target: np.ndarray) -> np.ndarray:
             s5 = math.sin(q5)
             # row z of R16 is (s5 c6, -s5 s6, c5)
             q6 = (math.atan2(-R[2, 1] / s5, R[2, 0] / s5) if abs(s5) > _SINGULAR else 0.0)
-            T14 = T16 @ _rigid_inv(_dh_link(q5, d5, 0.0, -math.pi / 2)
-                                   @ _dh_link(q6, d6, 0.0, 0.0))
+            T14 = T16 @ _rigid_inv(dh_link(q5, d5, 0.0, -math.pi / 2)
+                                   @ dh_link(q6, d6, 0.0, 0.0))
             # the planar chain q2, q3 (links a2, a3) to frame 3's origin = frame 4's (d4 along z)
             x, y = T14[0, 3], T14[1, 3]
             c3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
@@ -150,7 +137,7 @@ class UrAnalyticIk:
         poses = np.asarray(fk(qs), dtype=float)
         for name, dh in UR_DH.items():
             dpose = [dh_forward_kinematics(dh, q) for q in qs]
-            for base in (_rz(math.pi), np.eye(4)):
+            for base in (xyz_rpy_to_matrix((0.0, 0.0, 0.0), (0.0, 0.0, math.pi)), np.eye(4)):
                 tool = _rigid_inv(base @ dpose[0]) @ poses[0]
                 if all(np.max(np.abs(base @ d @ tool - p)) < MATCH_TOLERANCE
                        for d, p in zip(dpose[1:], poses[1:])):
