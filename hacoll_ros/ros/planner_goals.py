@@ -131,7 +131,9 @@ class GoalIntake:
         self._submit(goal)
         wait = float(self._planning_timeout()) + 10.0
         deadline = time.monotonic() + wait
-        while not goal.done.wait(0.05) and not goal.sent.is_set():
+        # woken when the trajectory is sent or the goal is final (waiting on done alone saw
+        # a sent trajectory only at the next 50 ms tick)
+        while not goal.answered.wait(0.05):
             if time.monotonic() > deadline:
                 goal.request_cancel('the ~/plan call waited too long')
                 goal.done.wait(10.0)

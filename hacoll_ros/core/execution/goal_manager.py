@@ -51,6 +51,9 @@ class Goal:
     frame: str = ''                             # the request's header.frame_id
     cancel: threading.Event = field(default_factory=threading.Event)
     done: threading.Event = field(default_factory=threading.Event)
+    # the caller may be answered: set with ``done``, or before it by the worker (the planner's
+    # monitored goal once its trajectory is sent)
+    answered: threading.Event = field(default_factory=threading.Event)
     cancel_reason: str = 'canceled'
     state: str = ''                             # '' until submitted or rejected
     reason: str = ''                            # the reason of the final status
@@ -199,6 +202,7 @@ class GoalManager:
                 self._failed_by[code] = self._failed_by.get(code, 0) + 1
         self._call_report(goal, state, reason, failure=goal.failure, **details)
         goal.done.set()
+        goal.answered.set()
         if self._after is not None:
             try:
                 self._after(goal, state, reason)

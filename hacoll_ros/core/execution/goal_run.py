@@ -65,7 +65,6 @@ class PlanGoal(Goal):
     execution: dict | None = None               # monitored execution: replans, pauses, ...
     stomp_limits: dict | None = None            # the STOMP limits the plan ran with
     map_version: dict | None = None             # the cost map the plan used (~/status map)
-    sent: threading.Event = dataclasses.field(default_factory=threading.Event)  # to the arm
 
 
 @dataclass(frozen=True)
@@ -437,7 +436,8 @@ class GoalRun:
         self._ports.publish_path(path)
         goal.path = path
         if executed and values['monitor']:
-            goal.sent.set()
+            goal.answered.set()     # ~/plan answers now; the final status follows
+            goal.answered.set()
             self._execute(goal, result, robot, values, sent, committed)
             return
         self._finish(goal, SUCCEEDED, note, result, executed=executed)
