@@ -10,17 +10,21 @@ then calls ``~/plan`` (nav_msgs/GetPlan) with the ``a_to_b`` goal as a ``tool0``
 * start-up: process start -> ``~/plan`` ready (configure: scene, robot model, warm-up), and the
   node's ``warm_up_ms``;
 * first call after configure (the map prepared on arrival: ``~/stats`` ``costmaps.prepared``);
-* warm calls: the median of ``--calls`` further calls;
+* warm calls: the median of ``--calls`` further calls with ``seed`` 0 (the same plan each
+  time: one draw of the planner's time), then of ``--calls`` calls with the seeds 1..calls
+  (``seed`` set between the calls, untimed: the median over plans, what a caller meets);
 * a new map (the person moved 10 cm): the time from publishing it until the node reports it
   prepared, then the first call on it;
 * the reference measured in the same run: the in-process plan
   (:meth:`hacoll_ros.core.planning.planner.Planner.plan`, the same options, map, pose goal and
   seed, warmed and prepared), one after each warm call (the same load for both), its median and
   each figure's ratio to it; the node's own ``plan_time`` (``~/status``) beside the round trip
-  shows the DDS and executor overhead.
+  shows the DDS and executor overhead, and the median of round trip - ``plan_time`` per call
+  the node's and the transport's share alone.
 
 Targets on the 2-core machine (issue 16, item 3): first call after configure <= 150 ms, warm
-median <= 40 ms, first call after a new map <= 60 ms. Wall-clock figures, never test asserts.
+median <= 40 ms (judged on both warm medians, each printed), first call after a new map
+<= 60 ms. Wall-clock figures, never test asserts.
 
 Run: ``python benchmarks/bench_plan_service.py [--calls 9] [--modes occ_sdf,occ]``.
 """
@@ -68,9 +72,9 @@ def _in_process(scene, mode: str, msg):
     planner.warm_up()
     planner.prepare(cost_map, mode)
 
-    def plan(start, goal_pose) -> float:
+    def plan(start, goal_pose, seed: int = 0) -> float:
         res = planner.plan(start, goal_pose=goal_pose, method=mode, cost_map=cost_map,
-                           rng=np.random.default_rng(0))
+                           rng=np.random.default_rng(seed))
         if not res.success:
             raise RuntimeError(f'in-process plan failed: {res.reason}')
         return res.plan_time
@@ -105,6 +109,9 @@ class Client:
                                       lambda m: self.status.append(json.loads(m.data)),
                                       GOAL_QOS)
         self.plan = self.node.create_client(GetPlan, 'stomp_planner/plan')
+        from rcl_interfaces.srv import SetParameters
+        self._SetParameters = SetParameters
+        self.params = self.node.create_client(SetParameters, 'stomp_planner/set_parameters')
         self._GetPlan = GetPlan
         self._rclpy = rclpy
 
@@ -116,6 +123,16 @@ class Client:
                 raise RuntimeError(f'waited {timeout} s for {what}')
             self._rclpy.spin_once(self.node, timeout_sec=0.005)
         return time.perf_counter() - t0
+
+    def set_seed(self, seed: int) -> None:
+        """Set the node's ``seed`` parameter (RuntimeError when it is refused)."""
+        from rclpy.parameter import Parameter
+        req = self._SetParameters.Request(
+            parameters=[Parameter('seed', value=int(seed)).to_parameter_msg()])
+        future = self.params.call_async(req)
+        self.spin_until(future.done, 10.0, 'the seed parameter set')
+        if not all(r.successful for r in future.result().results):
+            raise RuntimeError(f'seed {seed} refused: {future.result().results}')
 
     def prepared(self, msg) -> int:
         """Return the node's ``costmaps.prepared`` once it holds ``msg`` (the map), else 0."""
@@ -176,6 +193,16 @@ def _run_mode(client: Client, scene, robot, mode: str, calls: int, task) -> dict
             node_times.append(st['plan_time'])
             ref.append(reference(task.start, goal_pose))
         out['warm'], out['warm_plan_time'], out['reference'] = warm, node_times, ref
+        seeded, seeded_node, seeded_ref = [], [], []
+        for seed in range(1, calls + 1):    # a different plan each call, the same in process
+            client.set_seed(seed)
+            dt, st = client.call(goal_pose, 1000 + seed)
+            seeded.append(dt)
+            seeded_node.append(st['plan_time'])
+            seeded_ref.append(reference(task.start, goal_pose, seed))
+        client.set_seed(0)
+        out['seeded'], out['seeded_plan_time'], out['seeded_ref'] = (seeded, seeded_node,
+                                                                     seeded_ref)
         before = client.prepared(msg)
         new = _map_cloud(scene, moved, mode, time.time_ns())
         client.map_pub.publish(new)
@@ -215,6 +242,11 @@ def main() -> None:
             r = _run_mode(client, scene, robot, mode.strip(), args.calls, task)
             ref = statistics.median(r['reference'])
             warm = statistics.median(r['warm'])
+            seeded = statistics.median(r['seeded'])
+            seeded_ref = statistics.median(r['seeded_ref'])
+            share = statistics.median([a - b for a, b in zip(r['warm'] + r['seeded'],
+                                                             r['warm_plan_time']
+                                                             + r['seeded_plan_time'])])
             ms = 1e3
             print(f'{mode:8s} start-up {r["startup"]:.2f} s (warm-up {r["warm_up_ms"]:.0f} ms) '
                   f'| first call {r["first"] * ms:.0f} ms (node plan_time '
@@ -231,6 +263,12 @@ def main() -> None:
                   f'({"meets" if r["first"] <= 0.15 else "misses"}), warm <= 40 ms '
                   f'({"meets" if warm <= 0.04 else "misses"}), new map <= 60 ms '
                   f'({"meets" if r["new_map"] <= 0.06 else "misses"}) | map used {r["map"]}')
+            print(f'{"":8s} warm over seeds 1-{len(r["seeded"])}: median {seeded * ms:.0f} ms '
+                  f'(node {statistics.median(r["seeded_plan_time"]) * ms:.0f}, range '
+                  f'{min(r["seeded"]) * ms:.0f}-{max(r["seeded"]) * ms:.0f}; in-process '
+                  f'{seeded_ref * ms:.0f}, ratio {seeded / seeded_ref:.2f}; target <= 40 ms '
+                  f'{"meets" if seeded <= 0.04 else "misses"}) | round trip - node plan_time, '
+                  f'median over every warm call: {share * ms:.1f} ms')
     finally:
         client.node.destroy_node()
         rclpy.try_shutdown()
