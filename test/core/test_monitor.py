@@ -11,8 +11,10 @@ from hacoll_ros.core.maps.layers.live_human import (LiveHumanOptions, LiveHumans
                                                     segment_distances)
 from hacoll_ros.core.execution.monitor import (brake, brake_end, continue_moving, FIELD_RESOLUTION,
                                                hold_trajectory, LiveConstraint, MonitorOptions,
-                                               predict, ProgressTracker, splice, state_at,
+                                               predict, ProgressTracker, RETREAT_OUT,
+                                               RETREAT_TOLERANCE, splice, state_at,
                                                stop_trajectory)
+from hacoll_ros.core.planning.rrt_baseline import resample_path
 from hacoll_ros.core.planning.timing import quintic_sample
 from hacoll_ros.core.planning.planner import Planner, PlannerOptions
 from hacoll_ros.core.robot.robot_model import RobotModel
@@ -341,3 +343,41 @@ def test_the_blend_is_the_soonest_arrival_within_limits_of_every_candidate():
         found += 1
         assert got[0] == best[1] and got[1] == pytest.approx(best[2], abs=1e-12)
     assert found >= 20
+
+
+def test_a_retreat_leaves_the_protective_distance_without_losing_margin(setup):
+    """
+    ``retreat_path``: from inside a protective distance (outside C) out by RETREAT_OUT.
+
+    Every step keeps the retreat rule (a timed motion along the way is one the constraint
+    accepts); no way out where the rule forbids one (inside C, ``retreat`` off) or where
+    none is needed (outside).
+    """
+    robot, traj = setup['robot'], setup['traj']
+    caps = setup['reach'].with_horizon(0.2, 0.1)       # d_p = C + 0.1 m: room between them
+    con = LiveConstraint(robot, caps, MonitorOptions(retreat=True))
+    q = traj.sample(np.linspace(0.0, traj.duration, 400))[0]
+    clearance, margin = caps.query(robot.sample_points(q), robot.point_radii)
+    c_sep = float(caps.separation)
+    inside = np.flatnonzero((margin < -0.02) & (clearance >= c_sep + 0.01))
+    assert inside.size, (clearance.min(), margin.min())
+    lower, upper = robot.limits.lower, robot.limits.upper
+    for i in inside[[0, len(inside) // 2, -1]]:
+        way = con.retreat_path(q[i], lower, upper)
+        assert way is not None, (clearance[i], margin[i])
+        np.testing.assert_array_equal(way[0], q[i])
+        assert np.all(way >= lower) and np.all(way <= upper)
+        dense = resample_path(way, 40 * len(way))
+        c, m = caps.query(robot.sample_points(dense), robot.point_radii)
+        assert m[-1] >= RETREAT_OUT and c.min() >= c_sep, (m[-1], c.min())
+        assert np.all(np.diff(m) > -RETREAT_TOLERANCE), np.diff(m).min()
+        timed = time_parameterize(resample_path(way, 30), setup['planner'].timing,
+                                  robot.joint_names)
+        assert con.trajectory_ok(timed), con.check(timed)
+    assert LiveConstraint(robot, caps, MonitorOptions()).retreat_path(
+        q[inside[0]], lower, upper) is None                             # retreat off
+    outside = int(np.flatnonzero(margin >= 0.0)[0])
+    assert con.retreat_path(q[outside], lower, upper) is None          # nothing to leave
+    within_c = np.flatnonzero(clearance < c_sep)
+    if within_c.size:
+        assert con.retreat_path(q[within_c[0]], lower, upper) is None  # the rule forbids it

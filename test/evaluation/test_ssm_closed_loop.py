@@ -174,6 +174,32 @@ def test_a_person_standing_beside_the_start_does_not_keep_the_arm_there(cell):
     assert run.rejected == 0
 
 
+def test_a_person_standing_closer_beside_the_start_is_left_on_a_way_out_first(cell):
+    """
+    A person who stands still 0.3 m beside the path where it starts, 0.24 m from the arm.
+
+    Inside the passable distance at the start, every guess heading for the goal loses margin
+    at once (the retreat rule refuses it): the plans of the goal and of the held arm's resume
+    begin with the way out of ``LiveConstraint.retreat_path``. Measured before: the goal's
+    plan a 4.2 s detour, halted at once and held until the end (execution_timeout); now the
+    2.4 s plan, halted at once, resumed 0.4 s later and at the goal in 8.8 s, the arm slowed
+    beside the person who stays all along.
+    """
+    planner, _, _, straight = cell
+    _, work, feet = _place(planner, straight, 0.0, 0.3)
+    rng = np.random.default_rng(0)
+    frames = np.stack([standing_person(feet, work, work, 1.0) + rng.normal(0.0, JITTER, (32, 3))
+                       for _ in np.arange(0.0, 14.0, 1.0 / FPS)])
+    trial = _track(frames, 'synthetic/still_closer_by_the_start')
+    traj = _plan_seeing(cell, trial, ClosedLoopOptions()).trajectory
+    run = _run(cell, trial, traj, 'ssm')
+    assert run.reached and run.outcome == 'succeeded', (run.outcome, run.events)
+    assert run.min_separation_moving >= 0.15, (run.min_separation_moving, run.events)
+    assert run.completion_time <= 5.0 * traj.duration, (run.completion_time, traj.duration,
+                                                        run.events)
+    assert run.rejected == 0
+
+
 @pytest.mark.parametrize('gap', [0.25, 0.3])
 def test_speed_scaling_beats_the_stop_only_monitor_beside_a_working_person(cell, gap):
     """

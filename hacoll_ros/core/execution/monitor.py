@@ -62,6 +62,12 @@ PREFIX_STEP = 0.04
 #: m of margin a retreating motion (:attr:`MonitorOptions.retreat`) may lose from one sample
 #: to the next and still count as moving away (the sampling's jitter, not an approach).
 RETREAT_TOLERANCE = 0.005
+#: rad, the longest step of :meth:`LiveConstraint.retreat_path` (its samples are checked
+#: every ``RETREAT_STEP / 4``).
+RETREAT_STEP = 0.1
+#: m of margin :meth:`LiveConstraint.retreat_path` leads out to beyond the protective
+#: distance (room for the rest of the plan to stay out).
+RETREAT_OUT = 0.03
 
 
 @dataclass(frozen=True)
@@ -201,6 +207,14 @@ def _configurations(q: np.ndarray, times: np.ndarray, robot, capsules: BodyCapsu
     k = int(np.argmin(excess))
     return Prediction(float(margin[i]), float(clearance.min()), float(times[k]),
                       float(excess[k]), True)
+
+
+def _retreat_directions(dof: int) -> np.ndarray:
+    """Return unit joint-space directions (D, dof): each joint and each pair, both signs."""
+    eye = np.eye(dof)
+    pairs = [s0 * eye[i] + s1 * eye[j] for i in range(dof) for j in range(i + 1, dof)
+             for s0 in (1.0, -1.0) for s1 in (1.0, -1.0)]
+    return np.concatenate([eye, -eye, np.asarray(pairs).reshape(-1, dof) / math.sqrt(2.0)])
 
 
 def _reach(robot) -> float:
@@ -374,6 +388,55 @@ class LiveConstraint:
         """Margin (m) of configurations (..., dof)."""
         q = np.asarray(q, dtype=float)
         return self.capsules.query(self.robot.sample_points(q), self.robot.point_radii)[1]
+
+    def retreat_path(self, start: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                     max_steps: int = 12) -> np.ndarray | None:
+        """
+        Return the way out of the protective distance from a start the retreat rule lets leave.
+
+        ``start`` (dof,) rad within a protective distance but at least C from every body,
+        with :attr:`MonitorOptions.retreat`: steps of :data:`RETREAT_STEP` rad (or half of
+        it) along the best of a fixed set of joint-space directions (each joint and each pair
+        of joints, both signs: the margin is a minimum over links, whose gradient flips
+        between two close links, so the step that raises the minimum is searched), each
+        within ``[lower, upper]`` and gaining margin at each of its samples (so the path keeps
+        the retreat rule), until the margin is :data:`RETREAT_OUT` m. Returns the polyline
+        (m, dof) from ``start``, or None (no such start, no step that gains, a body it would
+        come within C of, or still inside after ``max_steps``). A planner prefixes its guesses
+        with it: a way round a person beside the arm that first approaches them is refused
+        by the rule, and STOMP's guesses all head for the goal.
+        """
+        q = np.asarray(start, dtype=float).reshape(-1)
+        lower, upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+        c_sep = float(self.capsules.separation)
+        if not self.options.retreat or len(self.capsules) == 0:
+            return None
+        clearance, margin = (float(v[0]) for v in self.capsules.query(
+            self.robot.sample_points(q[None]), self.robot.point_radii))
+        if margin >= 0.0 or clearance < c_sep:
+            return None
+        dirs = _retreat_directions(q.size)
+        s = np.linspace(0.0, 1.0, 5)[1:]                   # the samples of a step
+        path = [q]
+        for _ in range(max_steps):
+            if margin >= RETREAT_OUT:
+                return np.stack(path)
+            for step in (RETREAT_STEP, RETREAT_STEP / 2):
+                ends = np.clip(q + step * dirs, lower, upper)                   # (D, dof)
+                probe = q + s[None, :, None] * (ends - q)[:, None, :]          # (D, 4, dof)
+                c, m = self.capsules.query(self.robot.sample_points(probe),
+                                           self.robot.point_radii)               # (D, 4)
+                ok = (np.all(np.diff(np.c_[np.full(len(m), margin), m], axis=1)
+                             > -RETREAT_TOLERANCE, axis=1)
+                      & (c.min(axis=1) >= c_sep) & (m[:, -1] > margin + 1e-4))
+                if ok.any():
+                    best = int(np.flatnonzero(ok)[np.argmax(m[ok, -1])])
+                    q, margin = ends[best], float(m[best, -1])
+                    path.append(q)
+                    break
+            else:
+                return None
+        return np.stack(path) if margin >= RETREAT_OUT else None
 
     def config_ok(self, q: np.ndarray) -> np.ndarray:
         """Mask (...,) of configurations (..., dof) outside every protective distance."""

@@ -44,7 +44,8 @@ the W waypoints would cut a corner; the time-optimal timing adds up to
 ``timing.num_points`` - 1 points in its longer gaps), ``waypoints`` (W, dof), ``start``,
 ``goal`` (dof,), ``trajcost``, ``trajlen`` (m), ``exec_time`` (s), ``plan_time`` (s),
 ``stomp_cost``, ``iterations``, ``guess`` (which initial guess won: 'straight_line',
-'detour_1'.., 'rrt_1'.., 'already_there' (a hold) or, for method rrt, 'rrt'),
+'detour_1'.., 'route_over'.., 'rrt_1'.., 'retreat_line'.. (below), 'already_there' (a hold)
+or, for method rrt, 'rrt'),
 ``candidates`` (guess -> final STOMP cost, or its cost when it was abandoned early; an RRT
 path identical to an earlier guess - e.g. simplified to the straight line - is run once),
 ``fallback`` (True when every STOMP result collided and a collision-free initial guess - the
@@ -60,7 +61,12 @@ A ``constraint`` with an ``execution_time(timed)`` (s; the speed-scaled monitor'
 and every initial guess that passes the checks is ranked by the time the monitor would take to
 run it, and the soonest wins (within ``ARRIVAL_TOLERANCE``, the cheaper STOMP result); none
 with a finite time: the cost order below. Beside a body the live cost alone prefers a long way
-round (measured: 2.6 rad of joint travel for a 0.83 rad move past a held hand).
+round (measured: 2.6 rad of joint travel for a 0.83 rad move past a held hand). A constraint
+with a ``retreat_path(start, lower, upper)`` (the way out of a protective distance the start is
+inside, :meth:`hacoll_ros.core.execution.monitor.LiveConstraint.retreat_path`) adds the
+guesses ``retreat_line``, ``retreat_over``, ``retreat_left``, ``retreat_right``: that way out,
+then the line or a route to the goal (every other guess heads for the goal and loses margin
+at once, which the retreat rule refuses).
 
 Pipeline (methods ``occ``/``occ_sdf``): initial guesses = the straight joint-space line,
 ``guesses.count`` smooth detours of it chosen where STOMP's objective is low
@@ -704,6 +710,7 @@ class Planner:
         guesses, failure = self._initial_guesses(q0, q1, stomp, stomp_seed, seed, gen, cancel)
         if failure is not None:
             return failed(*failure, start=q0, goal=q1)
+        guesses.update(self._retreat_guesses(q0, q1, constraint, stomp))
         names = list(guesses)
         streams = [np.random.default_rng([stomp_seed, 2, i]) for i in range(len(names))]
         results = stomp.optimize_batch(np.stack([guesses[n] for n in names]), streams,
@@ -891,6 +898,46 @@ class Planner:
             return {}, ('no_path', 'no initial guess: the straight line is off, no detour was '
                         'found and every RRT initial guess failed', STATUS_FAILED)
         return guesses, None
+
+    def _retreat_guesses(self, q0: np.ndarray, q1: np.ndarray, constraint: Any,
+                         stomp: Stomp) -> dict[str, np.ndarray]:
+        """
+        Guesses that first leave a live body's protective distance the start is inside.
+
+        With a constraint that has ``retreat_path`` (:class:`~hacoll_ros.core.execution.
+        monitor.LiveConstraint`) and a start it lets retreat: its way out (resampled to the
+        share of the waypoints its length is of the whole), then the straight line
+        (``retreat_line``) and the routes (``retreat_over``, ...) from where it is out, each W
+        waypoints. Empty otherwise. (Measured: an arm halted 0.21 m from a hand held still
+        found no plan, every guess heading for the goal first lost margin.)
+        """
+        retreat = getattr(constraint, 'retreat_path', None)
+        if not callable(retreat):
+            return {}
+        o = self.options
+        lower = self.robot.limits.lower + o.joint_limit_margin
+        upper = self.robot.limits.upper - o.joint_limit_margin
+        way = retreat(q0, lower, upper)
+        if way is None:
+            return {}
+        W = o.num_waypoints
+        out_len = float(np.linalg.norm(np.diff(way, axis=0), axis=1).sum())
+        rest_len = float(np.linalg.norm(q1 - way[-1]))
+        k = int(np.clip(round((W - 1) * out_len / max(out_len + rest_len, 1e-9)) + 1, 3, W - 3))
+        prefix = resample_path(way, k)[:-1]
+        rest = straight_line(way[-1], q1, W - k + 1)
+        out = {'retreat_line': np.vstack([prefix, rest])}
+        if o.guesses.routes:
+            def score(trajs: np.ndarray) -> np.ndarray:
+                state, ctrl = stomp.total_cost(trajs)
+                return state + ctrl
+
+            per_wp = stomp.state_cost(rest[None])[0]
+            for name, d in route_guesses(rest, self.robot, score, o.guesses, lower, upper,
+                                         per_wp).items():
+                out[f'retreat_{name}'] = np.vstack([prefix, d])
+        LOG.debug('retreat guesses: out in %.3f rad (%d of %d waypoints)', out_len, k, W)
+        return out
 
     def trajectory_valid(self, traj: TimedTrajectory) -> bool:
         """
