@@ -72,6 +72,15 @@ def working_person(planner, traj, gap: float, duration: float = 14.0, speed: flo
     return _track(np.stack(frames), f'synthetic/work_{gap:g}')
 
 
+def still_person(planner, traj, at: float, gap: float, duration: float = 14.0) -> HumanTrial:
+    """A person whose right hand holds still ``gap`` m beyond the tool's point ``at`` along."""
+    _, work, feet = _place(planner, traj, at, gap)
+    rng = np.random.default_rng(0)
+    frames = np.stack([standing_person(feet, work, work, 1.0) + rng.normal(0.0, JITTER, (32, 3))
+                       for _ in np.arange(0.0, duration, 1.0 / FPS)])
+    return _track(frames, f'synthetic/still_{at:g}_{gap:g}')
+
+
 def reaching_person(planner, traj, stand: float, reach_at: float, hand_speed: float,
                     hold: float, duration: float = 14.0, at: float = 0.6, seed: int = 1):
     """A person ``stand`` m from the path who reaches onto it at ``hand_speed`` m/s and holds."""
@@ -159,12 +168,7 @@ def test_a_person_standing_beside_the_start_does_not_keep_the_arm_there(cell):
     the passable distance: held until the person left (here: never, execution_timeout);
     now 3.0 s for the 2.3 s plan.
     """
-    planner, _, _, straight = cell
-    _, work, feet = _place(planner, straight, 0.05, 0.35)
-    rng = np.random.default_rng(0)
-    frames = np.stack([standing_person(feet, work, work, 1.0) + rng.normal(0.0, JITTER, (32, 3))
-                       for _ in np.arange(0.0, 14.0, 1.0 / FPS)])
-    trial = _track(frames, 'synthetic/still_by_the_start')
+    trial = still_person(cell[0], cell[3], 0.05, 0.35)
     traj = _plan_seeing(cell, trial, ClosedLoopOptions()).trajectory
     run = _run(cell, trial, traj, 'ssm')
     assert run.reached and run.outcome == 'succeeded', (run.outcome, run.events)
@@ -185,13 +189,10 @@ def test_a_person_standing_closer_beside_the_start_is_left_on_a_way_out_first(ce
     2.4 s plan, halted at once, resumed 0.4 s later and at the goal in 8.8 s, the arm slowed
     beside the person who stays all along.
     """
-    planner, _, _, straight = cell
-    _, work, feet = _place(planner, straight, 0.0, 0.3)
-    rng = np.random.default_rng(0)
-    frames = np.stack([standing_person(feet, work, work, 1.0) + rng.normal(0.0, JITTER, (32, 3))
-                       for _ in np.arange(0.0, 14.0, 1.0 / FPS)])
-    trial = _track(frames, 'synthetic/still_closer_by_the_start')
-    traj = _plan_seeing(cell, trial, ClosedLoopOptions()).trajectory
+    trial = still_person(cell[0], cell[3], 0.0, 0.3)
+    plan = _plan_seeing(cell, trial, ClosedLoopOptions())
+    assert {'retreat_line', 'retreat_over'} <= set(plan.candidates), plan.candidates
+    traj = plan.trajectory
     run = _run(cell, trial, traj, 'ssm')
     assert run.reached and run.outcome == 'succeeded', (run.outcome, run.events)
     assert run.min_separation_moving >= 0.15, (run.min_separation_moving, run.events)

@@ -437,7 +437,6 @@ class GoalRun:
         goal.path = path
         if executed and values['monitor']:
             goal.answered.set()     # ~/plan answers now; the final status follows
-            goal.answered.set()
             self._execute(goal, result, robot, values, sent, committed)
             return
         self._finish(goal, SUCCEEDED, note, result, executed=executed)

@@ -908,8 +908,9 @@ class Planner:
         monitor.LiveConstraint`) and a start it lets retreat: its way out (resampled to the
         share of the waypoints its length is of the whole), then the straight line
         (``retreat_line``) and the routes (``retreat_over``, ...) from where it is out, each W
-        waypoints. Empty otherwise. (Measured: an arm halted 0.21 m from a hand held still
-        found no plan, every guess heading for the goal first lost margin.)
+        waypoints. Empty otherwise. (Measured: a person standing still 0.3 m beside the
+        start, 0.24 m from the arm, kept every plan from leaving: each guess heading for the
+        goal lost margin at once.)
         """
         retreat = getattr(constraint, 'retreat_path', None)
         if not callable(retreat):
