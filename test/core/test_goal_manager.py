@@ -109,9 +109,10 @@ def test_queued_goal_is_replaced_and_canceled_at_once():
     manager = GoalManager(rec)          # no worker: goals stay queued
     a, b = manager.new_goal('t'), manager.new_goal('t')
     manager.submit(a)
-    assert manager.pending is a and not a.done.is_set()
+    assert manager.pending is a and not a.done.is_set() and not a.answered.is_set()
     manager.submit(b)
-    assert a.done.is_set() and manager.pending is b
+    # every final status answers the goal's caller too (~/plan waits on ``answered``)
+    assert a.done.is_set() and a.answered.is_set() and manager.pending is b
     assert rec.of(a.goal_id) == [(ACCEPTED, ''), (CANCELED, f'preempted by goal {b.goal_id}')]
 
 
