@@ -913,9 +913,9 @@ class Planner:
         goal lost margin at once.)
         """
         retreat = getattr(constraint, 'retreat_path', None)
-        if not callable(retreat):
-            return {}
         o = self.options
+        if not callable(retreat) or o.num_waypoints < 7:    # 3 + 3 waypoints and a join
+            return {}
         lower = self.robot.limits.lower + o.joint_limit_margin
         upper = self.robot.limits.upper - o.joint_limit_margin
         way = retreat(q0, lower, upper)
