@@ -14,6 +14,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -391,8 +392,9 @@ def test_a_burst_into_a_shallow_queue_is_counted_lost_with_a_warn(tmp_path, setu
     try:
         assert spin_until(ros_node, lambda: stats and pub.get_subscription_count(), 30.0), \
             log.read_text()
+        raw = serialize_message(msg)    # converted once (100 conversions took ~30 s)
         for _ in range(100):
-            pub.publish(msg)
+            pub.publish(raw)
         # the writer keeps one message: under load even the first may be replaced before it is
         # delivered, a loss the reader sees only as its first sequence number (counted apart)
         assert spin_until(ros_node, lambda: stats['received'] + stats['lost']
