@@ -14,6 +14,7 @@ import json
 import os
 import signal
 from pathlib import Path
+import time
 
 import numpy as np
 import pytest
@@ -386,7 +387,14 @@ def test_burst_replay_loses_nothing_reliable_and_best_effort(ros_node, tmp_path)
         assert spin_until(ros_node, lambda: proc.poll() is not None
                           and len(got['reliable']) == n, 90), \
             ({k: len(v) for k, v in got.items()}, log.read_text())
-        spin_until(ros_node, lambda: len(got['best_effort']) == n, 5.0)
+        # the best-effort stragglers: until all are in or none came for 0.5 s (at most 5 s)
+        seen = [len(got['best_effort']), time.monotonic()]
+
+        def settled() -> bool:
+            if len(got['best_effort']) != seen[0]:
+                seen[:] = [len(got['best_effort']), time.monotonic()]
+            return seen[0] == n or time.monotonic() - seen[1] > 0.5
+        spin_until(ros_node, settled, 5.0)
         assert proc.returncode == 0
         assert got['reliable'] == list(range(n))
         be = got['best_effort']
