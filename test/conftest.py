@@ -19,12 +19,6 @@ single_threaded_blas()      # one BLAS thread per process (hacoll_ros/core/blas.
 os.environ['ROS_DOMAIN_ID'] = str(choose_domain_id(os.environ, claim_domain_id, os.getpid()))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
-# Fast DDS over UDP loopback only, for this process and every node it starts: the suite kills
-# node processes (SIGKILL), and a participant that opens a shared-memory port a killed one left
-# half made spins forever in boost::interprocess (measured: a mock_ur_controller hung 30+ min in
-# SharedMemGlobal::open_port_internal, /dev/shm holding 579 stale fastrtps files after a day of
-# runs; the fresh-clone CI failed 3 tests and 19 setups). UDP leaves nothing behind.
-os.environ.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
 
 # Under pytest-xdist (`make test`: --dist loadfile --no-loadscope-reorder) the files are handed
 # to the workers in collection order; the ones that start node processes and run the pipeline
