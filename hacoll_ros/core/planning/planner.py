@@ -385,6 +385,14 @@ def holds_no_person(cost_map) -> bool:
     return occ.size == 0 or float(occ.max()) == float(occ.min())
 
 
+def _objective(stomp: Stomp) -> Callable[[np.ndarray], np.ndarray]:
+    """Return STOMP's objective (state + control cost) of trajectories (C, W, dof) -> (C,)."""
+    def score(trajs: np.ndarray) -> np.ndarray:
+        state, ctrl = stomp.total_cost(trajs)
+        return state + ctrl
+    return score
+
+
 class Planner:
     """
     Plans one request at a time; caches per-grid data between requests.
@@ -852,25 +860,15 @@ class Planner:
         guesses: dict[str, np.ndarray] = {}
         if o.straight_line_guess:
             guesses['straight_line'] = line
-
-        def score(trajs: np.ndarray) -> np.ndarray:
-            state, ctrl = stomp.total_cost(trajs)
-            return state + ctrl
-
+        lower, upper = self._guess_limits()
         if o.guesses.count:
-            margin = o.joint_limit_margin
-            detours, _ = detour_guesses(line, score, np.random.default_rng([stomp_seed, 1]),
-                                        o.guesses, self.robot.limits.lower + margin,
-                                        self.robot.limits.upper - margin)
+            detours, _ = detour_guesses(line, _objective(stomp),
+                                        np.random.default_rng([stomp_seed, 1]), o.guesses,
+                                        lower, upper)
             for i, d in enumerate(detours):
                 guesses[f'detour_{i + 1}'] = d
-        if o.guesses.routes:
-            margin = o.joint_limit_margin
-            per_wp = stomp.state_cost(line[None])[0]
-            for name, d in route_guesses(line, self.robot, score, o.guesses,
-                                         self.robot.limits.lower + margin,
-                                         self.robot.limits.upper - margin, per_wp).items():
-                guesses[f'route_{name}'] = d
+        for name, d in self._routes(line, stomp, lower, upper).items():
+            guesses[f'route_{name}'] = d
         rrt_count = o.rrt_guesses
         if rrt_count and o.rrt.simplifier == 'shortcut' and self.checker.path_valid(
                 line[[0, -1]], o.rrt.resolution):
@@ -916,8 +914,7 @@ class Planner:
         o = self.options
         if not callable(retreat) or o.num_waypoints < 7:    # 3 + 3 waypoints and a join
             return {}
-        lower = self.robot.limits.lower + o.joint_limit_margin
-        upper = self.robot.limits.upper - o.joint_limit_margin
+        lower, upper = self._guess_limits()
         way = retreat(q0, lower, upper)
         if way is None:
             return {}
@@ -928,17 +925,24 @@ class Planner:
         prefix = resample_path(way, k)[:-1]
         rest = straight_line(way[-1], q1, W - k + 1)
         out = {'retreat_line': np.vstack([prefix, rest])}
-        if o.guesses.routes:
-            def score(trajs: np.ndarray) -> np.ndarray:
-                state, ctrl = stomp.total_cost(trajs)
-                return state + ctrl
-
-            per_wp = stomp.state_cost(rest[None])[0]
-            for name, d in route_guesses(rest, self.robot, score, o.guesses, lower, upper,
-                                         per_wp).items():
-                out[f'retreat_{name}'] = np.vstack([prefix, d])
+        for name, d in self._routes(rest, stomp, lower, upper).items():
+            out[f'retreat_{name}'] = np.vstack([prefix, d])
         LOG.debug('retreat guesses: out in %.3f rad (%d of %d waypoints)', out_len, k, W)
         return out
+
+    def _guess_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return the joint limits (rad) guesses are clipped into: ``joint_limit_margin`` in."""
+        margin = self.options.joint_limit_margin
+        return self.robot.limits.lower + margin, self.robot.limits.upper - margin
+
+    def _routes(self, line: np.ndarray, stomp: Stomp, lower: np.ndarray,
+                upper: np.ndarray) -> dict[str, np.ndarray]:
+        """Return :func:`route_guesses` of ``line`` past its costliest waypoint ({} if none)."""
+        if not self.options.guesses.routes:
+            return {}
+        per_wp = stomp.state_cost(line[None])[0]
+        return route_guesses(line, self.robot, _objective(stomp), self.options.guesses,
+                             lower, upper, per_wp)
 
     def trajectory_valid(self, traj: TimedTrajectory) -> bool:
         """
