@@ -169,13 +169,7 @@ def test_a_person_standing_beside_the_start_does_not_keep_the_arm_there(cell):
     now 3.0 s for the 2.3 s plan.
     """
     trial = still_person(cell[0], cell[3], 0.05, 0.35)
-    traj = _plan_seeing(cell, trial, ClosedLoopOptions()).trajectory
-    run = _run(cell, trial, traj, 'ssm')
-    assert run.reached and run.outcome == 'succeeded', (run.outcome, run.events)
-    assert run.min_separation_moving >= 0.15, (run.min_separation_moving, run.events)
-    assert run.completion_time <= 2.0 * traj.duration, (run.completion_time, traj.duration,
-                                                        run.events)
-    assert run.rejected == 0
+    _reached_safely(cell, trial, _plan_seeing(cell, trial, ClosedLoopOptions()).trajectory, 2.0)
 
 
 def test_a_person_standing_closer_beside_the_start_is_left_on_a_way_out_first(cell):
@@ -192,12 +186,16 @@ def test_a_person_standing_closer_beside_the_start_is_left_on_a_way_out_first(ce
     trial = still_person(cell[0], cell[3], 0.0, 0.3)
     plan = _plan_seeing(cell, trial, ClosedLoopOptions())
     assert {'retreat_line', 'retreat_over'} <= set(plan.candidates), plan.candidates
-    traj = plan.trajectory
+    _reached_safely(cell, trial, plan.trajectory, 5.0)
+
+
+def _reached_safely(cell, trial, traj, within: float) -> None:
+    """Run ``traj`` under SSM: succeeded, 0.15 m kept moving, within ``within`` x its duration."""
     run = _run(cell, trial, traj, 'ssm')
     assert run.reached and run.outcome == 'succeeded', (run.outcome, run.events)
     assert run.min_separation_moving >= 0.15, (run.min_separation_moving, run.events)
-    assert run.completion_time <= 5.0 * traj.duration, (run.completion_time, traj.duration,
-                                                        run.events)
+    assert run.completion_time <= within * traj.duration, (run.completion_time, traj.duration,
+                                                           run.events)
     assert run.rejected == 0
 
 
