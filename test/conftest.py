@@ -5,6 +5,7 @@ import os
 from hacoll_ros.core.allocator import keep_freed_memory
 from hacoll_ros.core.blas import single_threaded_blas
 from hacoll_ros.ros.domain import claim_domain_id
+from hacoll_ros.ros.shm_leftovers import remove_leftovers
 from support.domains import choose_domain_id
 
 # as every node executable and `hacoll` do (hacoll_ros/core/allocator.py)
@@ -24,6 +25,24 @@ os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 # to the workers in collection order; the ones that start node processes and run the pipeline
 # take longest, so they go first and the quick pure tests fill the gaps at the end.
 _FIRST = ('integration', 'nodes', 'commands', 'evaluation')
+
+
+def pytest_sessionstart(session):
+    """
+    Remove the Fast DDS shared-memory files killed processes left (once per run, not per worker).
+
+    A port file left without its lock file makes every new participant spin forever (measured:
+    a red CI, nodes that never came up); hacoll_ros/ros/shm_leftovers.py judges by the
+    processes' mappings and the files' locks, so another run's live nodes keep theirs.
+    """
+    if 'PYTEST_XDIST_WORKER' in os.environ:
+        return
+    removed = remove_leftovers()
+    if removed:
+        reporter = session.config.pluginmanager.get_plugin('terminalreporter')
+        if reporter is not None:
+            reporter.write_line(f'removed {len(removed)} Fast DDS shared-memory files that no '
+                                'live process uses (hacoll_ros/ros/shm_leftovers.py)')
 
 
 def pytest_collection_modifyitems(config, items):

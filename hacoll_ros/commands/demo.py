@@ -39,6 +39,7 @@ from hacoll_ros.core.errors import HacollError
 from hacoll_ros.core.maps.scene import PACKAGE_ROOT, Scene
 from hacoll_ros.node_table import MOCK_CONTROLLER, node, PIPELINE as PIPELINE_NODES
 from hacoll_ros.ros.domain import claim_domain_id
+from hacoll_ros.ros.shm_leftovers import remove_leftovers
 
 HELP = ('end-to-end demo: replay bundled bags, build the map live, plan A -> B, a person '
         'reaching into the path on the way back, record MCAP')
@@ -138,6 +139,10 @@ def run(args: argparse.Namespace) -> int:
     log_dir = out / 'logs'
     log_dir.mkdir(exist_ok=True)
     print(f'[demo] output in {out} (ROS_DOMAIN_ID={domain})', flush=True)
+    removed = remove_leftovers()
+    if removed:
+        print(f'[demo] removed {len(removed)} Fast DDS shared-memory files no live process '
+              'uses (left by killed nodes; they can keep new nodes from starting)', flush=True)
 
     config = BringupConfig(nodes=PIPELINE, params_files=(str(_demo_params(out, args)),),
                            scene_file=scene_file, grace_s=15.0, mock_controller=True)

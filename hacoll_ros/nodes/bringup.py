@@ -15,7 +15,10 @@ k = restarts within the last ``respawn_window`` s). A node that has been restart
 when it stops. The state of every node (``running``, ``waiting`` for a restart, ``given_up``,
 ``exited``, ``configure_failed``, ``activate_failed``; pid, starts, restart delays, last exit
 code, lifecycle state) is logged on every change and, with ``status_file`` /
-``--status-file``, written there as JSON.
+``--status-file``, written there as JSON. A node killed by a signal leaves its Fast DDS
+shared-memory files behind; they are removed (those no live process maps or locks:
+:mod:`hacoll_ros.ros.shm_leftovers`) before it is restarted, since a port file left half made
+keeps any new participant from starting.
 
 Managed nodes (:data:`MANAGED_NODES`: ``costmap_publisher``, ``stomp_planner``,
 ``session_recorder``, rclpy lifecycle nodes) are started with ``autostart:=false`` and driven
@@ -71,6 +74,7 @@ from hacoll_ros.core.errors import ConfigError
 from hacoll_ros.core.maps.scene import default_config_dir
 from hacoll_ros.node_table import MANAGED, MOCK_CONTROLLER as MOCK_CONTROLLER_NODE, node, \
     NODE_NAMES
+from hacoll_ros.ros.shm_leftovers import remove_leftovers
 
 LOG = logging.getLogger('bringup')
 
@@ -704,6 +708,13 @@ class Supervisor:
             return
         LOG.error('%s exited with code %d', name, code)
         self.failed[name] = code
+        if code < 0:
+            # killed: its Fast DDS shared-memory files stay behind, and a port file left half
+            # made keeps the restarted node (any new node) from starting (what ``fastdds shm
+            # clean`` does, for the files no live process maps or locks)
+            removed = remove_leftovers()
+            if removed:
+                LOG.info('removed %d Fast DDS shared-memory files %s left', len(removed), name)
         if not self.config.respawn:
             st.state = 'exited'
             return
