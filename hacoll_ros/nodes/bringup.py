@@ -16,9 +16,10 @@ when it stops. The state of every node (``running``, ``waiting`` for a restart, 
 ``exited``, ``configure_failed``, ``activate_failed``; pid, starts, restart delays, last exit
 code, lifecycle state) is logged on every change and, with ``status_file`` /
 ``--status-file``, written there as JSON. A node killed by a signal leaves its Fast DDS
-shared-memory files behind; they are removed (those no live process maps or locks:
-:mod:`hacoll_ros.ros.shm_leftovers`) before it is restarted, since a port file left half made
-keeps any new participant from starting.
+shared-memory files behind, and a port file left half made can keep any new participant from
+starting: when one is, the Fast DDS files that no live process maps or locks
+(:mod:`hacoll_ros.ros.shm_leftovers`) are removed before its restart (those of earlier kills
+whose peers have gone; the killed node's own stay while the other nodes still map them).
 
 Managed nodes (:data:`MANAGED_NODES`: ``costmap_publisher``, ``stomp_planner``,
 ``session_recorder``, rclpy lifecycle nodes) are started with ``autostart:=false`` and driven
@@ -709,9 +710,9 @@ class Supervisor:
         LOG.error('%s exited with code %d', name, code)
         self.failed[name] = code
         if code < 0:
-            # killed: its Fast DDS shared-memory files stay behind, and a port file left half
-            # made keeps the restarted node (any new node) from starting (what ``fastdds shm
-            # clean`` does, for the files no live process maps or locks)
+            # killed: its Fast DDS shared-memory files stay behind (a port file left half made
+            # can keep any new node from starting); what ``fastdds shm clean`` does, for the
+            # files no live process maps or locks (earlier kills' whose peers have gone)
             removed = remove_leftovers()
             if removed:
                 LOG.info('removed %d Fast DDS shared-memory files %s left', len(removed), name)

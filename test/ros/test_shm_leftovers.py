@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 
+from hacoll_ros.ros.domain import claim_domain_id
 from hacoll_ros.ros.shm_leftovers import leftover_groups, remove_leftovers, SHM_DIR
 
 _NODE = r'''
@@ -77,9 +78,15 @@ def _shm_files(pid):
 
 
 def test_a_live_participant_is_kept_and_a_killed_one_is_found():
-    """A real Fast DDS participant (rclpy, this run's domain): kept alive, found once killed."""
+    """
+    A real Fast DDS participant (rclpy): kept while alive, found once killed.
+
+    It runs alone in a domain of its own, so that no other participant maps its segment
+    (a peer reads a writer's segment: it stays mapped while the peer lives).
+    """
+    env = dict(os.environ, ROS_DOMAIN_ID=str(claim_domain_id()))
     proc = subprocess.Popen([sys.executable, '-c', _NODE], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, text=True, env=env)
     try:
         assert proc.stdout.readline().strip() == 'up', 'the probe node did not come up'
         mine = _shm_files(proc.pid)
