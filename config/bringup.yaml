@@ -22,6 +22,9 @@ manage_lifecycle: true       # configure + activate costmap_publisher, stomp_pla
 lifecycle_timeout: 60.0      # s a managed process gets to answer get_state and for each transition
 lifecycle_retry: 1.0         # s: a get_state / change_state not answered is sent again (a killed
                              # node stays in the ROS graph a while; a request to it is lost)
+ready_timeout: 60.0          # s a started node gets to appear in the ROS graph; one that does
+                             # not (hung while it starts, e.g. in its DDS transport) is killed
+                             # and, with respawn, restarted (0 = no check)
 mock_controller: false       # true: also start mock_ur_controller (the UR cell without a
                              # robot: executes the planner's trajectories, publishes
                              # joint_states). Keep false on a real cell (ur_robot_driver)

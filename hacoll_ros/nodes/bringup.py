@@ -20,6 +20,12 @@ shared-memory files behind, and a port file left half made can keep any new part
 starting: when one is, the Fast DDS files that no live process maps or locks
 (:mod:`hacoll_ros.ros.shm_leftovers`) are removed before its restart (those of earlier kills
 whose peers have gone; the killed node's own stay while the other nodes still map them).
+A started process must come up: within ``ready_timeout`` s its node appears in the ROS graph
+(a ``/rosout`` writer of its name that was not there before it started, so a killed
+predecessor still in the graph does not count; status ``ready``, ``up_after_s``). One that does
+not, or a managed one that never answers ``get_state``, is taken for hung while it starts (a
+participant stuck in its shared-memory transport never gets there), killed (``hung`` counts
+it) and restarted like a node that died (not checked with ``--disable-rosout-logs``).
 
 Managed nodes (:data:`MANAGED_NODES`: ``costmap_publisher``, ``stomp_planner``,
 ``session_recorder``, rclpy lifecycle nodes) are started with ``autostart:=false`` and driven
@@ -78,6 +84,8 @@ from hacoll_ros.node_table import MANAGED, MOCK_CONTROLLER as MOCK_CONTROLLER_NO
 from hacoll_ros.ros.shm_leftovers import remove_leftovers
 
 LOG = logging.getLogger('bringup')
+#: s between two looks at the ROS graph for nodes that have not come up yet.
+READY_CHECK_PERIOD = 0.5
 
 #: Every node executable of the package (from :mod:`hacoll_ros.node_table`).
 KNOWN_NODES = NODE_NAMES
@@ -135,6 +143,11 @@ class BringupConfig:
         Also start :data:`MOCK_CONTROLLER` (``mock_ur_controller``, first), the UR cell
         without a robot: it executes the planner's trajectories and publishes
         ``joint_states``. Off by default: on a real cell ``ur_robot_driver`` owns those topics.
+    ready_timeout
+        Seconds a started node gets to appear in the ROS graph (its node name in bringup's
+        namespace); one that does not is taken for hung while it starts (a process stuck in
+        its DDS transport never gets there) and killed, then restarted as a node that died
+        (with ``respawn``). 0: no check (>= 0).
 
     """
 
@@ -153,6 +166,7 @@ class BringupConfig:
     lifecycle_timeout: float = 60.0
     lifecycle_retry: float = 1.0
     mock_controller: bool = False
+    ready_timeout: float = 60.0
 
     def __post_init__(self) -> None:
         if self.mock_controller and MOCK_CONTROLLER not in self.nodes:
@@ -186,6 +200,9 @@ class BringupConfig:
         if not 0 < self.lifecycle_retry <= self.lifecycle_timeout:
             raise ConfigError(f'lifecycle_retry must be > 0 s and <= lifecycle_timeout '
                               f'({self.lifecycle_timeout} s), got {self.lifecycle_retry}')
+        if not self.ready_timeout >= 0:
+            raise ConfigError(f'ready_timeout must be >= 0 s (0: no check), got '
+                              f'{self.ready_timeout}')
 
     def managed(self, name: str) -> bool:
         """Tell whether bringup drives the lifecycle transitions of node ``name``."""
@@ -217,7 +234,8 @@ class BringupConfig:
         kwargs = {k: v for k, v in cfg.items() if k not in ('nodes', 'params_files')}
         try:
             for key in ('grace_s', 'respawn_delay', 'respawn_factor', 'respawn_max_delay',
-                        'respawn_window', 'lifecycle_timeout', 'lifecycle_retry'):
+                        'respawn_window', 'lifecycle_timeout', 'lifecycle_retry',
+                        'ready_timeout'):
                 if key in kwargs:
                     kwargs[key] = float(kwargs[key])
         except (TypeError, ValueError):
@@ -264,6 +282,9 @@ class NodeState:
     restart_times: list[float] = dataclasses.field(default_factory=list)  # monotonic
     delays: list[float] = dataclasses.field(default_factory=list)         # scheduled, s
     next_start: float = 0.0             # monotonic time of the next start while waiting
+    ready_at: float | None = None       # when this process was seen in the ROS graph (time.time())
+    up_after: float | None = None       # s from its start to then
+    hung: int = 0                       # processes killed for not coming up (ready_timeout)
 
     def report(self, now: float) -> dict:
         """JSON-ready view (``next_start_in`` in s while waiting)."""
@@ -274,7 +295,9 @@ class NodeState:
                 if self.state == 'waiting' else None,
                 'lifecycle': self.lifecycle,
                 'lifecycle_at': round(self.lifecycle_at, 3) if self.lifecycle_at else None,
-                'reason': self.reason}
+                'ready': self.ready_at is not None,
+                'up_after_s': None if self.up_after is None else round(self.up_after, 3),
+                'hung': self.hung, 'reason': self.reason}
 
 
 class LifecycleClient:
@@ -516,6 +539,15 @@ class LifecycleDriver:
         self._ask_state(now)        # no answer yet, or a transitional state: ask (again)
 
 
+def _node_name(name: str, ros_args: Sequence[str]) -> str:
+    """Return node ``name`` as ``ros_args`` rename it (``__node:=`` / ``__name:=``)."""
+    for arg in ros_args:
+        for key in ('__node:=', '__name:='):
+            if arg.startswith(key):
+                name = arg[len(key):]
+    return name
+
+
 def _namespace(ros_args: Sequence[str]) -> str:
     """Return the ``__ns:=`` remapping among ``ros_args`` ('' = none)."""
     ns = ''
@@ -543,6 +575,9 @@ class Supervisor:
         self._drivers: dict[str, LifecycleDriver] = {}      # managed: this process's driver
         self._left: dict[str, tuple[str, str, float]] = {}  # being left down: state, why, kill
         self._queue: list[str] = []         # managed nodes whose first bring-up waits its turn
+        self._hung: set[str] = set()        # killed for not coming up within ready_timeout
+        self._old_gids: dict[str, set] = {}  # /rosout writers of earlier processes, per node
+        self._ready_checked = 0.0
         #: Returns True when bringup is asked to stop (checked while waiting for nodes).
         self.interrupted: Callable[[], bool] = lambda: False
 
@@ -610,6 +645,11 @@ class Supervisor:
                 LOG.info('%s: %s, answered by pid %s, %.1f s after it was started (%d '
                          'requests)', name, driver.state, st.pid,
                          time.monotonic() - self.start_times[name][-1], driver.tries)
+            elif driver.error and driver.state is None and st.ready_at is None \
+                    and self.config.ready_timeout:
+                self._kill_hung(name, 'it never answered get_state and is not in the ROS '
+                                f'graph {time.monotonic() - self.start_times[name][-1]:.0f} s '
+                                'after it was started')
             elif driver.error:
                 self._left_down(name, f'{driver.failed_transition}_failed'
                                 if driver.failed_transition != 'deactivate'
@@ -669,7 +709,12 @@ class Supervisor:
             out.close()
         st.state, st.pid = 'running', self.procs[name].pid
         st.starts += 1
+        st.ready_at = st.up_after = None
         self.start_times[name].append(time.monotonic())
+        if self.config.ready_timeout and '--disable-rosout-logs' not in self.extra_ros_args:
+            # a killed process stays in the ROS graph for a while: only a /rosout writer that
+            # was not there before this start is the new process
+            self._old_gids[name] = self._rosout_writers(name)
 
     def exited(self) -> dict[str, int]:
         """Nodes that have exited so far, with their exit codes."""
@@ -707,7 +752,12 @@ class Supervisor:
             st.state = 'exited'
             LOG.info('%s exited with code %d', name, code)
             return
-        LOG.error('%s exited with code %d', name, code)
+        if name in self._hung:
+            self._hung.discard(name)
+            LOG.error('%s was killed: it did not come up within %.0f s', name,
+                      self.config.ready_timeout)
+        else:
+            LOG.error('%s exited with code %d', name, code)
         self.failed[name] = code
         if code < 0:
             # killed: its Fast DDS shared-memory files stay behind (a port file left half made
@@ -766,9 +816,61 @@ class Supervisor:
                     self._drive(name)
         if self._advance_lifecycles():
             changed = True
+        if self._check_ready():
+            changed = True
         if changed:
             self._changed()
         return any(st.state in ('running', 'waiting') for st in self.nodes.values())
+
+    def _rosout_writers(self, name: str) -> set:
+        """Return the gids of the ``/rosout`` writers of node ``name`` in the ROS graph."""
+        node = self._client().node
+        nname = _node_name(name, self.extra_ros_args)
+        ns = _namespace(self.extra_ros_args) or '/'
+        return {bytes(info.endpoint_gid) for info in node.get_publishers_info_by_topic('/rosout')
+                if info.node_name == nname and info.node_namespace == ns}
+
+    def _check_ready(self) -> bool:
+        """
+        Mark the started processes that came up; kill those past ``ready_timeout``.
+
+        Up: a ``/rosout`` writer of the node's name that was not in the graph before this
+        process started (every rclpy node has one). Checked every
+        :data:`READY_CHECK_PERIOD` s. A process killed here exits with SIGKILL's code and
+        :meth:`poll` restarts it as any node that died (``respawn``). True when a state changed.
+        """
+        timeout = self.config.ready_timeout
+        if not timeout or self._stopping or '--disable-rosout-logs' in self.extra_ros_args:
+            return False        # (no /rosout writer to see: not checked)
+        pending = [n for n, p in self.procs.items() if self.nodes[n].ready_at is None
+                   and n not in self._left and p.poll() is None]
+        now = time.monotonic()
+        if not pending or now - self._ready_checked < READY_CHECK_PERIOD:
+            return False
+        self._ready_checked = now
+        changed = False
+        for name in pending:
+            st = self.nodes[name]
+            since = now - self.start_times[name][-1]
+            if self._rosout_writers(name) - self._old_gids.get(name, set()):
+                st.ready_at, st.up_after = time.time(), since
+                LOG.info('%s is up (in the ROS graph) %.1f s after it was started', name, since)
+                changed = True
+            elif since > timeout:
+                self._kill_hung(name, f'it is not in the ROS graph {since:.0f} s after it was '
+                                'started (ready_timeout)')
+                changed = True
+        return changed
+
+    def _kill_hung(self, name: str, why: str) -> None:
+        """Kill a process taken for hung while it starts; :meth:`poll` restarts it."""
+        st = self.nodes[name]
+        LOG.error('%s (pid %s): %s; taken for hung while it starts, killing it', name, st.pid,
+                  why)
+        st.hung += 1
+        self._hung.add(name)
+        self._forget_driver(name)
+        self.procs[name].kill()
 
     def stop(self, sig: int = signal.SIGINT) -> None:
         """Deactivate the managed nodes, signal every node, wait ``grace_s``, kill the rest."""

@@ -156,6 +156,11 @@ def test_config_is_validated(tmp_path):
         BringupConfig(nodes=('skeleton_ingest', 'skeleton_ingest'))
     with pytest.raises(ConfigError, match='does not exist'):
         BringupConfig(nodes=('skeleton_ingest',), params_files=(str(tmp_path / 'x.yaml'),))
+    with pytest.raises(ConfigError, match='ready_timeout must be >= 0'):
+        BringupConfig(nodes=('skeleton_ingest',), ready_timeout=-1.0)
+    cfg = tmp_path / 'bringup.yaml'
+    cfg.write_text(yaml.safe_dump({'nodes': ['skeleton_ingest'], 'ready_timeout': '0'}))
+    assert BringupConfig.load(cfg).ready_timeout == 0.0         # no check
     cmd = node_command('occupancy_mapper', BringupConfig(nodes=('occupancy_mapper',),
                                                          scene_file='/s.yaml'))
     assert cmd[:3] == [sys.executable, '-m', 'hacoll_ros.nodes.occupancy_mapper']
@@ -185,6 +190,60 @@ def _asked_state(node, name):
 
 
 MANAGED_CHILDREN = ('costmap_publisher', 'stomp_planner', 'session_recorder')
+
+
+def _gone(pid):
+    return not os.path.exists(f'/proc/{pid}') or \
+        open(f'/proc/{pid}/stat').read().split()[2] == 'Z'
+
+
+def test_a_start_that_never_comes_up_is_killed_and_restarted(tmp_path, ros_node):
+    """
+    A process frozen as it starts (SIGSTOP: never in the ROS graph) is taken for hung.
+
+    As a participant stuck in its shared-memory transport: at ``ready_timeout`` bringup kills
+    it and, with respawn, starts another, which comes up (a /rosout writer of its own).
+    """
+    status_file = tmp_path / 'status.json'
+    cfg = tmp_path / 'bringup.yaml'
+    cfg.write_text(yaml.safe_dump({
+        'nodes': ['skeleton_ingest'], 'respawn': True, 'respawn_delay': 0.5,
+        'ready_timeout': 6.0, 'status_file': str(status_file)}))
+    log = tmp_path / 'bringup.log'
+    with open(log, 'wb') as out:
+        proc = subprocess.Popen([sys.executable, '-m', 'hacoll_ros.nodes.bringup', '--config',
+                                 str(cfg)], env=dict(os.environ), stdout=out,
+                                stderr=subprocess.STDOUT, start_new_session=True)
+    frozen = None
+    try:
+        st = _wait_status(status_file, lambda s: s['nodes']['skeleton_ingest']['pid'], 30,
+                          'skeleton_ingest started', proc, log)
+        frozen = st['nodes']['skeleton_ingest']['pid']
+        os.kill(frozen, signal.SIGSTOP)     # long before its imports are done
+        st = _wait_status(status_file, lambda s: s['nodes']['skeleton_ingest']['hung'] >= 1,
+                          30, 'the frozen start killed at ready_timeout', proc, log)
+        node = st['nodes']['skeleton_ingest']
+        assert node['ready'] is False or node['pid'] != frozen, node
+        st = _wait_status(status_file, lambda s: s['nodes']['skeleton_ingest']['ready'], 60,
+                          'a restarted skeleton_ingest up', proc, log)
+        node = st['nodes']['skeleton_ingest']
+        assert node['pid'] != frozen and node['starts'] >= 2 and node['up_after_s'] > 0, node
+        assert _gone(frozen)
+        deadline = time.monotonic() + 20
+        while 'skeleton_ingest' not in ros_node.get_node_names() \
+                and time.monotonic() < deadline:
+            rclpy.spin_once(ros_node, timeout_sec=0.1)
+        assert 'skeleton_ingest' in ros_node.get_node_names(), 'not in the graph seen here'
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(30) == 1, log.read_text()      # a node failed (killed), restarted since
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        if frozen is not None and not _gone(frozen):
+            os.kill(frozen, signal.SIGKILL)
+    text = log.read_text()
+    assert 'taken for hung while it starts' in text, text
+    assert st['failed'] == {'skeleton_ingest': -9}, st
 
 
 def test_killed_managed_nodes_are_driven_back_to_active(tmp_path, ros_node):
@@ -243,6 +302,10 @@ def test_killed_managed_nodes_are_driven_back_to_active(tmp_path, ros_node):
             assert node['pid'] != old_pid and node['lifecycle_at'] > wall_kill, node
             assert _asked_state(ros_node, name) == 'active', name
             assert time.monotonic() - t_kill < 60
+            assert node['hung'] == 0, node          # each came up: killed only by the test
+        st = _wait_status(status_file, lambda s: all(s['nodes'][n]['ready']
+                                                     for n in MANAGED_CHILDREN), 10,
+                          'every restarted node seen in the ROS graph', proc, log)
         proc.send_signal(signal.SIGINT)
         assert proc.wait(60) == 1, log.read_text()      # nodes crashed (restarted since)
     finally:
