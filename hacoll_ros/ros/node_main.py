@@ -57,7 +57,8 @@ def run_node(make_node: Callable[[], N], name: str,
     -------
     int
         0 after a normal or interrupted (SIGINT, SIGTERM, external shutdown; also during the
-        node's construction) run, 1 on failure.
+        node's construction, and an error of ``spin`` once the context was shut down) run,
+        1 on failure.
 
     """
     keep_freed_memory()                 # numpy's temporaries reuse the heap (core.allocator)
@@ -81,12 +82,15 @@ def run_node(make_node: Callable[[], N], name: str,
         rclpy.logging.get_logger(name).error(f'{failure}: {exc}')
         code = 1
     except Exception as exc:
-        if node is not None or rclpy.ok():
+        if rclpy.ok():
             raise
-        # SIGINT / SIGTERM while the node was being built: rclpy's handler shut the context
-        # down under the constructor (creating the next publisher fails); an interrupted start
+        # SIGINT / SIGTERM: rclpy's handler shut the context down under the constructor
+        # (creating the next publisher fails) or under the executor between its check of the
+        # context and its next wait set (RCLError 'the given context is not valid'; measured:
+        # 2 of 24 SIGINT/SIGTERM stops of a bringup child exited 1 with it): an interrupted run
         rclpy.logging.get_logger(name).info(
-            f'interrupted while starting ({type(exc).__name__}: {exc})')
+            f'interrupted while {"starting" if node is None else "spinning"} '
+            f'({type(exc).__name__}: {exc})')
     finally:
         if node is not None:
             if cleanup is not None:

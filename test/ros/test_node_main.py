@@ -1,4 +1,4 @@
-"""``run_node``: exit codes of a node interrupted while it is being built (no DDS traffic)."""
+"""``run_node``: exit codes of a node interrupted while it is built or spins (no DDS traffic)."""
 
 import pytest
 import rclpy
@@ -27,4 +27,25 @@ def test_an_error_while_the_context_is_up_still_raises():
 
     with pytest.raises(RuntimeError, match='a bug'):
         run_node(make_node, 'broken_start', args=[])
+    assert not rclpy.ok()
+
+
+def test_a_signal_under_the_executor_is_an_interrupted_run_not_a_crash():
+    # the signal handler shuts the context down between the executor's check of it and its
+    # next wait set: spinning raises RCLError ('the given context is not valid')
+    def spin(node):
+        rclpy.shutdown()
+        rclpy.spin_once(node, timeout_sec=0.01)
+
+    assert run_node(lambda: rclpy.create_node('interrupted_spin'), 'interrupted_spin',
+                    spin=spin, args=[]) == 0
+    assert not rclpy.ok()
+
+
+def test_an_error_while_spinning_with_the_context_up_still_raises():
+    def spin(node):
+        raise RuntimeError('a bug in a callback')
+
+    with pytest.raises(RuntimeError, match='a bug in a callback'):
+        run_node(lambda: rclpy.create_node('broken_spin'), 'broken_spin', spin=spin, args=[])
     assert not rclpy.ok()
