@@ -2,6 +2,7 @@
 
 import pytest
 import rclpy
+from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import String
 
 from hacoll_ros.ros.node_main import run_node
@@ -34,8 +35,10 @@ def test_a_signal_under_the_executor_is_an_interrupted_run_not_a_crash():
     # the signal handler shuts the context down between the executor's check of it and its
     # next wait set: spinning raises RCLError ('the given context is not valid')
     def spin(node):
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
         rclpy.shutdown()
-        rclpy.spin_once(node, timeout_sec=0.01)
+        executor.spin_once(timeout_sec=0.01)
 
     assert run_node(lambda: rclpy.create_node('interrupted_spin'), 'interrupted_spin',
                     spin=spin, args=[]) == 0
