@@ -6,18 +6,18 @@ its transport in ``/dev/shm``: per participant a segment ``fastrtps_<id>``, per 
 ``fastrtps_port<n>`` with the semaphore ``sem.fastrtps_port<n>_mutex``, and beside each an
 ``<name>_el`` file that its owner holds an exclusive ``flock`` on while it lives. A process
 that is killed leaves them behind. Fast DDS takes over most of them itself (a free ``_el``
-lock marks its owner dead), but not all: a port file left without its ``_el`` file made every
-new participant of a test run spin forever in ``SharedMemGlobal::open_port_internal`` (measured
-here: a red CI, nodes that never came up, empty node logs), and the segments of killed
-processes stay in memory until the machine restarts.
+lock marks its owner dead), but not all: killed nodes leave port files without their ``_el``
+file here, and with 579 such leftovers from a day of suite runs a new participant spun forever
+in ``SharedMemGlobal::open_port_internal`` (measured here: a red CI, nodes that never came up,
+empty node logs); the segments of killed processes stay in memory until the machine restarts.
 
 A group of files (a name with its ``_el`` file and, for a port, its semaphore) is a leftover
 when no process maps any of them (``/proc/<pid>/maps`` of every process this user may read)
 and nobody holds its ``_el`` lock (Fast DDS holds it for every segment and port in use, so a
 process whose mappings cannot be read still keeps its files); only files this user owns are
-considered. Used by the test suite at the start of a run
-(``test/conftest.py``) and by ``hacoll demo`` before it starts its nodes. Standard library
-only (it runs before rclpy is imported).
+considered. Used by the test suite at the start of a run (``test/conftest.py``), by
+``hacoll demo`` before it starts its nodes and by ``bringup`` when a node was killed. Standard
+library only (it runs before rclpy is imported).
 """
 
 from __future__ import annotations
