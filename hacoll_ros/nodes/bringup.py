@@ -576,6 +576,9 @@ class Supervisor:
         self._left: dict[str, tuple[str, str, float]] = {}  # being left down: state, why, kill
         self._queue: list[str] = []         # managed nodes whose first bring-up waits its turn
         self._hung: set[str] = set()        # killed for not coming up within ready_timeout
+        #: starts are watched (``ready_timeout``; a node without /rosout has nothing to see)
+        self._watch_starts = bool(config.ready_timeout) and \
+            '--disable-rosout-logs' not in self.extra_ros_args
         self._old_gids: dict[str, set] = {}  # /rosout writers of earlier processes, per node
         self._ready_checked = 0.0
         #: Returns True when bringup is asked to stop (checked while waiting for nodes).
@@ -646,7 +649,7 @@ class Supervisor:
                          'requests)', name, driver.state, st.pid,
                          time.monotonic() - self.start_times[name][-1], driver.tries)
             elif driver.error and driver.state is None and st.ready_at is None \
-                    and self.config.ready_timeout:
+                    and self._watch_starts:
                 self._kill_hung(name, 'it never answered get_state and is not in the ROS '
                                 f'graph {time.monotonic() - self.start_times[name][-1]:.0f} s '
                                 'after it was started')
@@ -711,7 +714,7 @@ class Supervisor:
         st.starts += 1
         st.ready_at = st.up_after = None
         self.start_times[name].append(time.monotonic())
-        if self.config.ready_timeout and '--disable-rosout-logs' not in self.extra_ros_args:
+        if self._watch_starts:
             # a killed process stays in the ROS graph for a while: only a /rosout writer that
             # was not there before this start is the new process
             self._old_gids[name] = self._rosout_writers(name)
@@ -840,8 +843,8 @@ class Supervisor:
         :meth:`poll` restarts it as any node that died (``respawn``). True when a state changed.
         """
         timeout = self.config.ready_timeout
-        if not timeout or self._stopping or '--disable-rosout-logs' in self.extra_ros_args:
-            return False        # (no /rosout writer to see: not checked)
+        if not self._watch_starts or self._stopping:
+            return False
         pending = [n for n, p in self.procs.items() if self.nodes[n].ready_at is None
                    and n not in self._left and p.poll() is None]
         now = time.monotonic()

@@ -25,6 +25,12 @@ def _children(pid: int) -> list[int]:
 ros_node = ros_node_fixture('test_bringup_probe', scope='function')
 
 
+def _gone(pid: int) -> bool:
+    """Tell whether process ``pid`` has exited (gone, or a zombie not yet reaped)."""
+    return not os.path.exists(f'/proc/{pid}') or \
+        open(f'/proc/{pid}/stat').read().split()[2] == 'Z'
+
+
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_bringup_starts_nodes_and_stops_them(tmp_path, ros_node, sig):
     cfg = tmp_path / 'bringup.yaml'
@@ -49,8 +55,7 @@ def test_bringup_starts_nodes_and_stops_them(tmp_path, ros_node, sig):
         assert proc.wait(30) == 0
         time.sleep(0.2)
         for pid in kids:
-            assert not os.path.exists(f'/proc/{pid}') or \
-                open(f'/proc/{pid}/stat').read().split()[2] == 'Z'
+            assert _gone(pid)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -190,11 +195,6 @@ def _asked_state(node, name):
 
 
 MANAGED_CHILDREN = ('costmap_publisher', 'stomp_planner', 'session_recorder')
-
-
-def _gone(pid):
-    return not os.path.exists(f'/proc/{pid}') or \
-        open(f'/proc/{pid}/stat').read().split()[2] == 'Z'
 
 
 def test_a_start_that_never_comes_up_is_killed_and_restarted(tmp_path, ros_node):
