@@ -791,6 +791,10 @@ def test_robot_model_from_robot_description_topic(setup, ros_node, tmp_path):
         assert spin_until(ros_node, lambda: stats['robot_descriptions']['rejected'] == 1, 10.0)
         rd_pub.publish(String(data=_prefixed_urdf('arm_')))
         assert spin_until(ros_node, lambda: stats['robot'] == 'ur5e', 10.0), stats
+        # its own map (the latched one of an earlier test may not be there when this test
+        # runs alone)
+        probe.map_pub.publish(costmap_to_grid_cloud(_costmap(setup['scene'])))
+        assert spin_until(ros_node, lambda: stats['costmaps']['accepted'] >= 1, 10.0), stats
         probe.set_state(START)
         n_ur = len(probe.ur)
         st = send_goal()
