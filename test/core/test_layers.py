@@ -228,7 +228,7 @@ def test_scene_keepout_schema(tmp_path, keepout, words):
 
 
 # -- adding a layer: one module + one entry --------------------------------------------------
-def test_a_layer_from_another_module_plugs_in(tmp_path, monkeypatch, scene):
+def test_a_layer_from_another_module_plugs_in(tmp_path, monkeypatch, scene, request):
     (tmp_path / 'my_cell_layers.py').write_text(textwrap.dedent('''
         import numpy as np
         from hacoll_ros.core.maps.layers import Layer, register
@@ -249,6 +249,9 @@ def test_a_layer_from_another_module_plugs_in(tmp_path, monkeypatch, scene):
     '''))
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.delitem(sys.modules, 'my_cell_layers', raising=False)
+    # the registration lasts for this test only: later tests list the package's layers alone
+    import hacoll_ros.core.maps.layers as layers_pkg
+    request.addfinalizer(lambda: layers_pkg._REGISTRY.pop('floor_band', None))
     with pytest.raises(ConfigError, match="unknown cost layer 'floor_band'"):
         parse_layers('floor_band')
     spec = ['penetration', 'obstacles',

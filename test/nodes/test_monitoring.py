@@ -226,7 +226,8 @@ def _run(cell, goal, reach_at=0.3, hold=3.0, reach_time=0.5):
     state = {'t0': None}
 
     def watch(q):
-        frac = (q[0] - start_pan) / (goal[0] - start_pan)
+        span = goal[0] - start_pan
+        frac = (q[0] - start_pan) / span if span != 0.0 else 1.0   # already there: a hold
         if state['t0'] is None and frac >= reach_at:
             state['t0'] = cell.node.get_clock().now().nanoseconds * 1e-9
 
@@ -253,7 +254,8 @@ def _run(cell, goal, reach_at=0.3, hold=3.0, reach_time=0.5):
         f'goal {gid} did not finish: {cell.events(gid)}\n'
         + cell.logs['stomp_planner'].read_text()[-3000:])
     cell.on_state = None
-    person.reach = 0.0
+    if person is not None:
+        person.reach = 0.0
     assert state['t0'] is not None or reach_at > 1.0, 'the arm never got 30 % along'
     return cell.final(gid), cell.events(gid)
 
@@ -329,6 +331,12 @@ def test_person_reaching_in_is_avoided_and_the_goal_still_reached(cell):
     _controller_took_everything(cell)
 
 
+def _hide_person(cell):
+    """The person (if one was placed) leaves the sensor's view."""
+    if cell.person is not None:
+        cell.person.visible = False
+
+
 def _controller_took_everything(cell):
     """Every trajectory the planner sent was accepted by the controller (JTC-valid joins)."""
     sent = len(cell.trajectories)
@@ -341,7 +349,7 @@ def _controller_took_everything(cell):
 
 def test_a_slow_reach_far_ahead_is_avoided_by_a_replacement_the_controller_accepts(cell):
     """A hand that creeps towards the end of the path: time to replan (or else to stop)."""
-    cell.person.visible = False
+    _hide_person(cell)
     cell.spin(1.0)
     final, _ = _run(cell, START, reach_at=2.0)
     assert final['state'] == 'succeeded', final
@@ -361,6 +369,7 @@ def test_a_slow_reach_far_ahead_is_avoided_by_a_replacement_the_controller_accep
 
 
 def test_without_monitoring_the_same_reach_intrudes(cell):
+    cell.person = Person(cell.robot, _reach_target(cell, 0.85))    # the slow reach's person
     cell.person.visible = False
     cell.spin(1.0)                         # stale: dropped
     final, _ = _run(cell, START, reach_at=2.0)      # back to the start, no reach
@@ -382,8 +391,9 @@ def test_without_monitoring_the_same_reach_intrudes(cell):
 
 def test_skeleton_frames_refused_and_counted(cell):
     before = dict(cell.planner_stats['skeletons']['rejected_by'])
-    wrong = skeletons_to_cloud({3: cell.person.skeleton()}, 'camera')
-    cut = skeletons_to_cloud({3: cell.person.skeleton()}, 'world')
+    person = cell.person or Person(cell.robot, _reach_target(cell))
+    wrong = skeletons_to_cloud({3: person.skeleton()}, 'camera')
+    cut = skeletons_to_cloud({3: person.skeleton()}, 'world')
     cut.data = bytes(cut.data)[:-5]
     cell.skel_pub.publish(wrong)
     cell.skel_pub.publish(cut)
@@ -398,7 +408,10 @@ def test_skeleton_frames_refused_and_counted(cell):
 
 def test_goal_inside_a_live_body_fails_and_the_map_alone_still_plans(cell):
     """At plan time the live body is a hard constraint; live_constraint:=false plans anyway."""
-    assert np.max(np.abs(cell.q - GOAL)) < 0.02
+    if np.max(np.abs(cell.q - GOAL)) >= 0.02:       # run alone: the arm is still at START
+        _hide_person(cell)
+        assert cell.final(cell.send_goal(GOAL))['state'] == 'succeeded'
+        assert spin_until(cell.node, lambda: np.max(np.abs(cell.q - GOAL)) < 0.02, 30.0)
     cell.person = Person(cell.robot, cell.robot.ee_position(START))
     cell.person.reach = 1.0                       # the hand where the goal puts the tool
     cell.spin(1.0)

@@ -203,12 +203,17 @@ def test_a_silent_tracker_is_reported_and_a_new_goal_fails_tracking_lost(cell):
 
 
 def test_a_goal_that_waits_for_the_tracker_goes_ahead_when_frames_come_again(cell):
+    # heard, then silent (also when this test runs alone: 'never' is not silent)
+    cell.live = True
+    assert spin_until(cell.node, lambda: cell.skeletons()['tracking'] == 'ok', 10.0)
     cell.live = False
     assert spin_until(cell.node, lambda: cell.skeletons()['tracking'] == 'silent', 10.0)
     silences = cell.skeletons()['silences']
-    gid = cell.send_goal(START)             # accepted: the goal waits for frames
+    # a real motion (a goal at the arm's own position would be a hold)
+    target = START if np.max(np.abs(cell.q - START)) > 0.1 else GOAL
+    gid = cell.send_goal(target)            # accepted: the goal waits for frames
     cell.live = True
     final = _final(cell, gid)
     assert final['state'] == 'succeeded', (final, cell.logs['stomp_planner'].read_text()[-3000:])
-    assert _at(cell, START)
+    assert _at(cell, target)
     assert spin_until(cell.node, lambda: cell.skeletons()['silences'] > silences, 10.0)

@@ -105,6 +105,14 @@ class Probe:
         self.q = np.asarray(q, dtype=float)
         self.spin(0.4)  # several joint states reach the planner
 
+    def ensure_map(self, scene):
+        """Give the planner the test cost map when it holds none yet (a test run alone)."""
+        if self.stats is not None and self.stats['costmaps']['accepted'] > 0:
+            return
+        self.map_pub.publish(costmap_to_grid_cloud(_costmap(scene)))
+        assert spin_until(self.node, lambda: self.stats is not None
+                          and self.stats['costmaps']['accepted'] > 0, 10.0), self.stats
+
     def last_id(self):
         return max((s['goal_id'] for s in self.status), default=0)
 
@@ -1269,6 +1277,7 @@ def test_a_map_without_the_person_history_is_not_planned_on(setup):
 
 def test_a_goal_at_the_start_is_answered_with_a_hold(setup):
     probe, robot = setup['probe'], setup['robot']
+    probe.ensure_map(setup['scene'])
     probe.set_state(START)
     n_ur = len(probe.ur)
     st = probe.final(probe.send_joints(START + 2e-4))
