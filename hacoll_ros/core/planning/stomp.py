@@ -715,7 +715,8 @@ class Stomp:
             if rngs is None:
                 z = rng.standard_normal((A_, K, D, self._N))
             else:
-                z = np.stack([rngs[g].standard_normal((K, D, self._N)) for g in act])
+                z = (rngs[act[0]].standard_normal((1, K, D, self._N)) if A_ == 1 else
+                     np.stack([rngs[g].standard_normal((K, D, self._N)) for g in act]))
             # eps = L z per joint: (A*K*D, N) @ L^T, then to (A, K, N, D)
             eps_int = (z.reshape(-1, self._N) @ self._noise_L.T).reshape(A_, K, D, self._N)
             eps_int = eps_int.transpose(0, 1, 3, 2) * (sigma0 * noise_scale)
@@ -741,8 +742,9 @@ class Stomp:
             # keep the best rollouts (by summed cost) for the next iteration
             if reuse:
                 order = np.argsort(S.sum(axis=2), axis=1)[:, :reuse]
-                keep_r = np.take_along_axis(rollouts, order[:, :, None, None], axis=1)
-                keep_s = np.take_along_axis(S, order[:, :, None], axis=1)
+                rows = np.arange(A_)[:, None]
+                keep_r = rollouts[rows, order]                             # (A, reuse, W, D)
+                keep_s = S[rows, order]
                 if prev_rollouts is None:
                     prev_rollouts = np.zeros((G, reuse, W, D))
                     prev_costs = np.zeros((G, reuse, W))
