@@ -117,7 +117,13 @@ class GoalIntake:
 
     def on_plan(self, request: GetPlan.Request, response: GetPlan.Response
                 ) -> GetPlan.Response:
-        """Answer ``~/plan``: the end-effector path once sent (or final), else an empty one."""
+        """
+        Answer ``~/plan``: the end-effector path, else (failed, canceled) an empty one.
+
+        It answers when the trajectory is sent (executed: a monitored goal's final status
+        follows when the arm is there), when a plan that is not executed is made (its topics
+        and final status follow within milliseconds), or when the goal is final.
+        """
         goal = self.new_goal('plan', request.goal.header)
         response.plan = Path()
         response.plan.header.frame_id = self._frame()
@@ -139,7 +145,8 @@ class GoalIntake:
                 goal.done.wait(10.0)
                 break
         # a monitored execution answers when the trajectory is sent (the final status follows
-        # on ~/status when the arm is there); a failed or canceled goal has no plan
+        # on ~/status when the arm is there), a plan not executed when it is made (its final
+        # status a moment later); a failed or canceled goal has no plan
         if goal.path is not None and (goal.state == SUCCEEDED or not goal.done.is_set()):
             response.plan = goal.path
         return response

@@ -52,7 +52,7 @@ class Goal:
     cancel: threading.Event = field(default_factory=threading.Event)
     done: threading.Event = field(default_factory=threading.Event)
     # the caller may be answered: set with ``done``, or before it by the worker (the planner's
-    # monitored goal once its trajectory is sent)
+    # monitored goal once its trajectory is sent, a plan not sent to the controller once made)
     answered: threading.Event = field(default_factory=threading.Event)
     cancel_reason: str = 'canceled'
     state: str = ''                             # '' until submitted or rejected

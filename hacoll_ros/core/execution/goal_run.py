@@ -416,6 +416,13 @@ class GoalRun:
                 return
             executed = True
         else:
+            if not (values['execute'] and from_current):
+                # not sent to the controller: nothing can fail from here, so ~/plan answers
+                # now and the topics and the final status follow (measured: 1.5-2 ms of the
+                # round trip, the trajectory's, the path's and the status's publishing)
+                goal.path = path
+                goal.answered.set()
+                time.sleep(0)       # let the waiting ~/plan call take the GIL and answer
             self._ports.publish_trajectory(msg)
         if values['execute'] and not executed:
             if from_current:
