@@ -155,6 +155,9 @@ def _shows(probe, expected):
 def test_person_appears_at_the_right_voxels_and_goes_stale(setup, ros_node):
     probe, scene, static = setup['probe'], setup['scene'], setup['static']
     assert probe.stats['live_layer'] is True
+    # nobody from an earlier test is still live (their going stale would be counted here)
+    assert spin_until(ros_node, lambda: probe.skeletons()['bodies'] == 0, 10.0), \
+        probe.skeletons()
     before = dict(probe.stats['layer_updates'])
     builds0 = probe.stats['live_builds']
     stale0 = probe.skeletons()['dropped_stale']

@@ -51,7 +51,10 @@ class Cell:
                 lambda m, n=name: self.stats.__setitem__(n, json.loads(m.data)), LATCHED_QOS))
 
     def up(self):
+        # up: every node's counters in, the first occupancy and the first cost map built (a
+        # snapshot of the counts taken before that build would see it as new)
         return (len(self.stats) == len(PIPELINE) and self.occupancy
+                and self.stats['costmap_publisher'].get('builds', 0) >= 1
                 and self.markers.get_subscription_count() > 0)
 
 
