@@ -144,11 +144,17 @@ def _max_speed(states):
     return float(np.max(np.abs(np.diff(q, axis=0)[keep]) / dt[keep][:, None]))
 
 
+def _far_end(q):
+    """GOAL, or START when the arm is already near GOAL (an earlier test took it there)."""
+    return GOAL if np.abs(q - GOAL).max() > 0.5 else START
+
+
 def test_joint_states_at_the_publish_rate_with_the_prefixed_names(setup):
     probe, robot = setup['probe'], setup['robot']
     assert probe.names == list(robot.joint_names)
     assert all(n.startswith('arm_') for n in probe.names)
-    np.testing.assert_allclose(probe.q, START)
+    if probe.stats['accepted'] == 0:            # nothing sent yet: still where it started
+        np.testing.assert_allclose(probe.q, START)
     assert probe.scaling and probe.scaling[-1] == 1.0
     probe.states.clear()
     t0 = time.monotonic()
@@ -166,15 +172,17 @@ def test_executes_a_planner_made_trajectory_to_its_last_point(setup):
     probe, robot = setup['probe'], setup['robot']
     q0 = probe.settle()
     before = probe.stats
-    msg, traj = _planned(robot, q0, GOAL)
+    goal = _far_end(q0)
+    msg, traj = _planned(robot, q0, goal)
     probe.states.clear()
     probe.send(msg)
     st = probe.wait_stats(lambda s: s['completed'] == before['completed'] + 1,
                           traj.duration + 20.0)
-    assert st['accepted'] == before['accepted'] + 1 and st['rejected_total'] == 0
+    assert st['accepted'] == before['accepted'] + 1
+    assert st['rejected_total'] == before['rejected_total']
     assert st['goal']['state'] == 'succeeded' and st['goal']['interpolation'] == 'quintic'
     assert st['goal']['points'] == len(msg.points)
-    probe.wait_at(GOAL)
+    probe.wait_at(goal)
     np.testing.assert_allclose(probe.states[-1][2], 0.0, atol=1e-9)
     # it moved through the planned motion: at most the planned speed, reached the middle
     assert _max_speed(probe.states) < 1.0 * 1.05
@@ -183,7 +191,7 @@ def test_executes_a_planner_made_trajectory_to_its_last_point(setup):
     assert min(dist) < 0.05
     # the motion took about the planned time (node clock stamps)
     moving = [s[0] for s in probe.states if np.abs(s[1] - q0).max() > 1e-6
-              and np.abs(s[1] - GOAL).max() > 1e-6]
+              and np.abs(s[1] - goal).max() > 1e-6]
     assert moving[-1] - moving[0] == pytest.approx(traj.duration, abs=0.2)
 
 
@@ -290,14 +298,16 @@ def test_a_rejection_mid_motion_keeps_the_motion_and_diagnostics_warn(setup):
 def test_replacement_mid_motion_is_continuous(setup):
     probe, robot = setup['probe'], setup['robot']
     q0 = probe.settle()
-    msg, traj = _planned(robot, q0, GOAL)
+    goal = _far_end(q0)
+    up = np.sign(goal[0] - q0[0])                # the pan joint's direction to the goal
+    msg, traj = _planned(robot, q0, goal)
     before = probe.stats
     probe.states.clear()
     probe.send(msg)
     probe.wait_stats(lambda s: s['accepted'] == before['accepted'] + 1)
     spin_until(probe.node, lambda: np.abs(probe.q - q0).max() > 0.3, 20.0)
     # stamp 0, first point 0.4 s ahead: from the current state (whatever it is on arrival)
-    target = q0 + np.array([-0.3, 0.1, -0.1, 0.0, 0.0, 0.0])
+    target = q0 + np.array([-0.3 * up, 0.1, -0.1, 0.0, 0.0, 0.0])
     new = JointTrajectory(joint_names=list(robot.joint_names))
     new.points = [_point(target, 1.6, np.zeros(6))]
     probe.send(new)
@@ -308,9 +318,9 @@ def test_replacement_mid_motion_is_continuous(setup):
     probe.wait_at(target)
     # no jump: between any two joint states the arm moved at most at the limit speed
     assert _max_speed(probe.states) < np.pi * 1.05
-    # and it really turned back: the pan joint went up, then down to the target
+    # and it really turned back: the pan joint went towards the goal, then back to the target
     pan = np.array([s[1][0] for s in probe.states])
-    assert pan.max() > q0[0] + 0.3 and pan[-1] == pytest.approx(target[0], abs=1e-6)
+    assert (up * (pan - q0[0])).max() > 0.3 and pan[-1] == pytest.approx(target[0], abs=1e-6)
 
 
 def test_an_empty_trajectory_is_refused_and_the_motion_goes_on(setup):

@@ -309,6 +309,10 @@ def test_speed_scaling_keeps_the_arm_moving_beside_a_working_person(cell):
 
 def test_person_reaching_in_is_avoided_and_the_goal_still_reached(cell):
     """The stop-only monitor (ssm false) against a fast reach onto the path ahead."""
+    if np.max(np.abs(cell.q - START)) >= 0.02:      # the arm starts this test at START
+        _hide_person(cell)
+        assert cell.final(cell.send_goal(START))['state'] == 'succeeded'
+        assert spin_until(cell.node, lambda: np.max(np.abs(cell.q - START)) < 0.02, 30.0)
     cell.person = Person(cell.robot, _reach_target(cell))
     cell.spin(1.0)                       # the planner has seen the person standing
     final, events = _run(cell, GOAL)
@@ -377,12 +381,16 @@ def test_without_monitoring_the_same_reach_intrudes(cell):
     cell.person.visible = True
     assert set_parameters(cell.node, 'stomp_planner', {'monitor': False}, timeout=15.0,
                           wait_timeout=10.0)
-    cell.spin(1.0)
-    cell.trajectories.clear()
-    final, events = _run(cell, GOAL)
-    assert final['state'] == 'succeeded', final
-    # the goal 'succeeded' when the trajectory was sent; the arm drove on into the hand
-    assert spin_until(cell.node, lambda: np.max(np.abs(cell.q - GOAL)) < 0.02, 30.0)
+    try:
+        cell.spin(1.0)
+        cell.trajectories.clear()
+        final, events = _run(cell, GOAL)
+        assert final['state'] == 'succeeded', final
+        # the goal 'succeeded' when the trajectory was sent; the arm drove on into the hand
+        assert spin_until(cell.node, lambda: np.max(np.abs(cell.q - GOAL)) < 0.02, 30.0)
+    finally:        # the tests after this one monitor again
+        assert set_parameters(cell.node, 'stomp_planner', {'monitor': True}, timeout=15.0,
+                              wait_timeout=10.0)
     assert not [e for e in events if e['state'] in ('replanned', 'paused')]
     assert len(cell.trajectories) == 1
     least = cell.min_separation()

@@ -409,7 +409,8 @@ def test_duplicate_ids_and_joint_indices_beyond_the_profile_counted(ingest):
     probe.send(probe.markers, twice)
     assert spin_until(probe.node, lambda: probe.stats['decode'].get('duplicate_bodies', 0)
                       == decode0.get('duplicate_bodies', 0) + 2, 5.0), probe.stats
-    delta = {k: v - decode0.get(k, 0) for k, v in probe.stats['decode'].items()}
+    delta = {k: v - decode0.get(k, 0) for k, v in probe.stats['decode'].items()
+             if v != decode0.get(k, 0)}           # a counter an earlier test left is not new
     assert delta == {'duplicate_markers': 64, 'duplicate_bodies': 2,
                      'joint_index_out_of_range': 1}, probe.stats['decode']
     assert probe.stats['empty_messages'] == empty0
