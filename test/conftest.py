@@ -46,7 +46,17 @@ def pytest_sessionstart(session):
 
 
 def pytest_collection_modifyitems(config, items):
-    """Under xdist, order the files so that the long node and pipeline ones start first."""
+    """
+    Order the tests: under xdist the long node and pipeline files start first.
+
+    ``HACOLL_TEST_ORDER=reverse`` runs every file's tests in reverse order (the files stay
+    whole): a test that passes only after the ones before it in its file fails then.
+    """
+    if os.environ.get('HACOLL_TEST_ORDER', '') == 'reverse':
+        files: dict[str, list] = {}
+        for item in items:
+            files.setdefault(item.nodeid.split('::')[0], []).append(item)
+        items[:] = [item for group in files.values() for item in reversed(group)]
     if 'PYTEST_XDIST_WORKER' not in os.environ:
         return
 

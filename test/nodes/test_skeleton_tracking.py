@@ -138,6 +138,9 @@ def _at(cell, q):
 
 def test_no_frame_yet_warns_and_a_monitored_goal_goes_ahead(cell):
     """'never' (no person sensor connected): a WARN on /diagnostics, not a failed goal."""
+    if cell.skeletons()['received']:
+        pytest.skip('needs the fresh node of this module (no frame yet): it runs first in its '
+                    'file or alone')
     assert cell.skeletons()['tracking'] == 'never'
     assert cell.warned(0, 'monitor on, no skeleton frame received yet',
                        'skeletons.tracking', 'never'), cell.diagnostics[-1:]

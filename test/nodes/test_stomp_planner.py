@@ -188,6 +188,9 @@ def _failed_with(probe, goal_id, *needles):
 
 def test_failures_before_inputs(setup):
     probe, scene = setup['probe'], setup['scene']
+    if probe.q is not None or probe.stats['costmaps']['received']:
+        pytest.skip('needs the fresh node of this module (no joint state, no map yet): it runs '
+                    'first in its file or alone')
     gid = probe.send_joints(GOAL)
     _failed_with(probe, gid, 'no joint state yet')
     probe.set_state(START)
