@@ -309,10 +309,7 @@ def test_speed_scaling_keeps_the_arm_moving_beside_a_working_person(cell):
 
 def test_person_reaching_in_is_avoided_and_the_goal_still_reached(cell):
     """The stop-only monitor (ssm false) against a fast reach onto the path ahead."""
-    if np.max(np.abs(cell.q - START)) >= 0.02:      # the arm starts this test at START
-        _hide_person(cell)
-        assert cell.final(cell.send_goal(START))['state'] == 'succeeded'
-        assert spin_until(cell.node, lambda: np.max(np.abs(cell.q - START)) < 0.02, 30.0)
+    _start_at(cell, START)
     cell.person = Person(cell.robot, _reach_target(cell))
     cell.spin(1.0)                       # the planner has seen the person standing
     final, events = _run(cell, GOAL)
@@ -339,6 +336,18 @@ def _hide_person(cell):
     """The person (if one was placed) leaves the sensor's view."""
     if cell.person is not None:
         cell.person.visible = False
+
+
+def _start_at(cell, q):
+    """
+    Have the arm at ``q`` for a test.
+
+    Moved there with nobody in view when it is not (the test runs alone, or in another order).
+    """
+    if np.max(np.abs(cell.q - q)) >= 0.02:
+        _hide_person(cell)
+        assert cell.final(cell.send_goal(q))['state'] == 'succeeded'
+        assert spin_until(cell.node, lambda: np.max(np.abs(cell.q - q)) < 0.02, 30.0)
 
 
 def _controller_took_everything(cell):
@@ -416,10 +425,7 @@ def test_skeleton_frames_refused_and_counted(cell):
 
 def test_goal_inside_a_live_body_fails_and_the_map_alone_still_plans(cell):
     """At plan time the live body is a hard constraint; live_constraint:=false plans anyway."""
-    if np.max(np.abs(cell.q - GOAL)) >= 0.02:       # run alone: the arm is still at START
-        _hide_person(cell)
-        assert cell.final(cell.send_goal(GOAL))['state'] == 'succeeded'
-        assert spin_until(cell.node, lambda: np.max(np.abs(cell.q - GOAL)) < 0.02, 30.0)
+    _start_at(cell, GOAL)
     cell.person = Person(cell.robot, cell.robot.ee_position(START))
     cell.person.reach = 1.0                       # the hand where the goal puts the tool
     cell.spin(1.0)
