@@ -825,12 +825,16 @@ class Supervisor:
             self._changed()
         return any(st.state in ('running', 'waiting') for st in self.nodes.values())
 
-    def _rosout_writers(self, name: str) -> set:
-        """Return the gids of the ``/rosout`` writers of node ``name`` in the ROS graph."""
-        node = self._client().node
+    def _rosout_infos(self) -> list:
+        """Return the ROS graph's ``/rosout`` writers (one graph query)."""
+        return self._client().node.get_publishers_info_by_topic('/rosout')
+
+    def _rosout_writers(self, name: str, infos: list | None = None) -> set:
+        """Return the gids of node ``name``'s ``/rosout`` writers (``infos``: of one query)."""
         nname = _node_name(name, self.extra_ros_args)
         ns = _namespace(self.extra_ros_args) or '/'
-        return {bytes(info.endpoint_gid) for info in node.get_publishers_info_by_topic('/rosout')
+        return {bytes(info.endpoint_gid)
+                for info in (self._rosout_infos() if infos is None else infos)
                 if info.node_name == nname and info.node_namespace == ns}
 
     def _check_ready(self) -> bool:
@@ -852,10 +856,11 @@ class Supervisor:
             return False
         self._ready_checked = now
         changed = False
+        infos = self._rosout_infos()        # one graph query for every pending node
         for name in pending:
             st = self.nodes[name]
             since = now - self.start_times[name][-1]
-            if self._rosout_writers(name) - self._old_gids.get(name, set()):
+            if self._rosout_writers(name, infos) - self._old_gids.get(name, set()):
                 st.ready_at, st.up_after = time.time(), since
                 LOG.info('%s is up (in the ROS graph) %.1f s after it was started', name, since)
                 changed = True
